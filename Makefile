@@ -1,0 +1,30 @@
+# The two set-up commands of the README:
+#   make run    the main job: a full recorded scenario on embedded defaults
+#   make test   the whole test suite, lint included
+# Both create .venv and install the package with its pinned dependencies on first use.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench clean
+
+$(STAMP): setup.py pyproject.toml package.xml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/kite-scenario
+
+test: $(STAMP)
+	$(BIN)/ruff check kite_ros test bench
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info
