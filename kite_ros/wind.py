@@ -1,0 +1,538 @@
+"""Wind profiles W0(t) and the anemometer model; pure Python, no ROS.
+
+The wind blows along +x of the ``world`` frame (ENU, x downwind). A profile maps the time t in s
+since the start of a run to the horizontal wind speed W0 in m/s, the paper's ``W_0`` of
+equation (9). Every profile is a frozen dataclass validated on construction (a non-finite or
+out-of-range field raises :class:`ValueError` naming the field) and is called on a float, giving
+a float, or on a numpy array of times, giving an array of the same shape::
+
+    >>> gust = Ramp(start=7.0, end=7.5, t_start=30.0, duration=5.0)
+    >>> gust(32.5)
+    7.25
+
+:func:`profile_from_dict` builds a profile from the flat dict a ROS parameter set or a YAML file
+gives; :func:`section6_gust` is the gust of the paper's section 6.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+MAX_SPEED = 100.0
+"""Largest wind speed a profile field may take, m/s (a hurricane is ~70 m/s)."""
+
+MAX_TIME = 1.0e6
+"""Largest time a profile field may take, s (about 11.6 days)."""
+
+
+def _number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf,
+            *, lo_open: bool = False) -> float:
+    """Return ``value`` as a float; raise a ValueError naming the field unless finite in range."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {number}")
+    if number < lo or (lo_open and number == lo) or number > hi:
+        bracket = "(" if lo_open else "["
+        raise ValueError(f"{name} must be in {bracket}{lo:g}, {hi:g}], got {number:g}")
+    return number
+
+
+def _integer(name: str, value: object, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
+    return int(value)
+
+
+def _speed(name: str, value: object) -> float:
+    return _number(name, value, 0.0, MAX_SPEED)
+
+
+def _time(name: str, value: object) -> float:
+    return _number(name, value, 0.0, MAX_TIME)
+
+
+def _duration(name: str, value: object) -> float:
+    return _number(name, value, 0.0, MAX_TIME, lo_open=True)
+
+
+class WindProfile:
+    """Base of the wind profiles: the scalar/array calling convention.
+
+    Subclasses implement :meth:`_evaluate` on a float64 array of times.
+    """
+
+    def __call__(self, t: ArrayLike) -> Any:
+        """Return the wind speed W0 (m/s) at ``t`` (s): float for a scalar, else t's shape."""
+        times = np.asarray(t, dtype=float)
+        speed = self._evaluate(times)
+        if times.ndim == 0:
+            return float(speed)
+        return speed
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    # Frozen dataclasses store their normalised (float) fields through object.__setattr__.
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True)
+class Constant(WindProfile):
+    """Steady wind: W0(t) = ``speed`` (m/s)."""
+
+    speed: float
+
+    def __post_init__(self) -> None:
+        _set(self, "speed", _speed("speed", self.speed))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.full_like(t, self.speed)
+
+
+@dataclass(frozen=True)
+class Step(WindProfile):
+    """Step change: ``before`` (m/s) for t < ``t_step`` (s), ``after`` (m/s) from then on."""
+
+    before: float
+    after: float
+    t_step: float
+
+    def __post_init__(self) -> None:
+        _set(self, "before", _speed("before", self.before))
+        _set(self, "after", _speed("after", self.after))
+        _set(self, "t_step", _time("t_step", self.t_step))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.where(t < self.t_step, self.before, self.after)
+
+
+@dataclass(frozen=True)
+class Ramp(WindProfile):
+    """Linear change from ``start`` to ``end`` (m/s) over ``duration`` s beginning at ``t_start`` s.
+
+    Held at ``start`` before and at ``end`` after the ramp.
+    """
+
+    start: float
+    end: float
+    t_start: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        _set(self, "start", _speed("start", self.start))
+        _set(self, "end", _speed("end", self.end))
+        _set(self, "t_start", _time("t_start", self.t_start))
+        _set(self, "duration", _duration("duration", self.duration))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        fraction = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
+        return self.start + (self.end - self.start) * fraction
+
+
+@dataclass(frozen=True)
+class OneMinusCosineGust(WindProfile):
+    """The discrete "1-cosine" gust of the airworthiness codes (e.g. CS-25.341, MIL-F-8785C 3.7.4).
+
+    W0(t) = base + amplitude/2 · (1 − cos(2π (t − t_start)/duration)) for t_start ≤ t ≤
+    t_start + duration, ``base`` elsewhere: the wind rises smoothly to ``base + amplitude`` at
+    mid-gust and returns to ``base``. A negative ``amplitude`` is a lull.
+
+    Parameters
+    ----------
+    base : float
+        Wind speed outside the gust, m/s.
+    amplitude : float
+        Peak gust increment, m/s; ``base + amplitude`` must be a valid speed.
+    t_start : float
+        Start of the gust, s.
+    duration : float
+        Gust length (the full 1-cosine period), s.
+
+    """
+
+    base: float
+    amplitude: float
+    t_start: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        _set(self, "base", _speed("base", self.base))
+        _set(self, "amplitude", _number("amplitude", self.amplitude,
+                                        -self.base, MAX_SPEED - self.base))
+        _set(self, "t_start", _time("t_start", self.t_start))
+        _set(self, "duration", _duration("duration", self.duration))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        phase = (t - self.t_start) / self.duration
+        inside = (phase >= 0.0) & (phase <= 1.0)
+        bump = 0.5 * self.amplitude * (1.0 - np.cos(2.0 * np.pi * phase))
+        return self.base + np.where(inside, bump, 0.0)
+
+
+@dataclass(frozen=True)
+class Sinusoid(WindProfile):
+    """Periodic wind: W0(t) = mean + amplitude · sin(2π t/period + phase).
+
+    Parameters
+    ----------
+    mean : float
+        Mean speed, m/s.
+    amplitude : float
+        Half the peak-to-peak variation, m/s, 0 ≤ amplitude ≤ mean (the wind never reverses).
+    period : float
+        Period, s.
+    phase : float
+        Phase at t = 0, rad.
+
+    """
+
+    mean: float
+    amplitude: float
+    period: float
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        _set(self, "mean", _speed("mean", self.mean))
+        _set(self, "amplitude", _number("amplitude", self.amplitude, 0.0,
+                                        min(self.mean, MAX_SPEED - self.mean)))
+        _set(self, "period", _duration("period", self.period))
+        _set(self, "phase", _number("phase", self.phase, -2.0 * math.pi, 2.0 * math.pi))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.mean + self.amplitude * np.sin(2.0 * np.pi * t / self.period + self.phase)
+
+
+SPECTRA = ("dryden", "von_karman")
+
+# von Kármán's constant a = 1.339 in (1 + (a L Ω)²): it makes the spectrum integrate to σ².
+_VON_KARMAN_A = 1.339
+
+
+def turbulence_psd(frequency_hz: ArrayLike, intensity: float, length_scale: float,
+                   mean: float, spectrum: str = "dryden") -> NDArray[np.float64]:
+    """One-sided power spectral density of the longitudinal gust velocity u, (m/s)²/Hz.
+
+    The MIL-F-8785C (Dryden) and MIL-HDBK-1797 (von Kármán) longitudinal spectra, written in
+    spatial frequency Ω (rad/m) as
+
+    - Dryden:      Φ_u(Ω) = σ_u² (2 L_u/π) / (1 + (L_u Ω)²)
+    - von Kármán:  Φ_u(Ω) = σ_u² (2 L_u/π) / (1 + (1.339 L_u Ω)²)^(5/6)
+
+    and turned into a temporal spectrum in Hz with Taylor's frozen-turbulence hypothesis,
+    Ω = 2π f / V with V = ``mean``: S_u(f) = (2π/V) Φ_u(2π f/V). Both integrate over
+    0 ≤ f < ∞ to σ_u².
+
+    Parameters
+    ----------
+    frequency_hz : array_like
+        Frequencies f ≥ 0, Hz.
+    intensity : float
+        σ_u, the standard deviation of u, m/s.
+    length_scale : float
+        L_u, the turbulence scale length, m.
+    mean : float
+        Mean wind speed V that carries the frozen turbulence past the kite, m/s (> 0).
+    spectrum : {'dryden', 'von_karman'}
+        Spectral form.
+
+    """
+    omega = 2.0 * np.pi * np.asarray(frequency_hz, dtype=float) / mean
+    scale = intensity**2 * 2.0 * length_scale / np.pi * (2.0 * np.pi / mean)
+    if spectrum == "dryden":
+        return scale / (1.0 + (length_scale * omega) ** 2)
+    if spectrum == "von_karman":
+        return scale / (1.0 + (_VON_KARMAN_A * length_scale * omega) ** 2) ** (5.0 / 6.0)
+    raise ValueError(f"spectrum must be one of {', '.join(SPECTRA)}, got {spectrum!r}")
+
+
+@dataclass(frozen=True)
+class Turbulence(WindProfile):
+    """Longitudinal turbulence on a mean wind, Dryden or von Kármán spectrum.
+
+    W0(t) = mean + u(t), with u a zero-mean random signal whose one-sided spectrum is
+    :func:`turbulence_psd` (MIL-F-8785C "Flying Qualities of Piloted Airplanes", 3.7.2, for the
+    Dryden form; MIL-HDBK-1797, 3.7.2, for the von Kármán form), frozen turbulence convected at
+    ``mean`` (Taylor's hypothesis).
+
+    u is synthesised as a sum of sinusoids (Shinozuka's spectral representation) on the fixed
+    frequency grid f_k = k/duration, k = 1 … duration·f_max, with amplitudes √(2 S_u(f_k) Δf) and
+    phases drawn from ``seed``: the same seed always gives the same signal, it can be evaluated
+    exactly at any t, and it repeats with period ``duration``. Its variance is σ_u² less the share
+    of the spectrum outside [Δf/2, f_max]; for the Dryden form the low end misses about
+    2 L_u/(mean · duration) of it, so choose ``duration`` ≫ L_u/mean. Evaluating costs
+    O(duration·f_max) per time (≈ 9000 terms with the defaults).
+
+    Parameters
+    ----------
+    mean : float
+        Mean wind speed, m/s (> 0, it convects the turbulence).
+    intensity : float
+        σ_u, standard deviation of the longitudinal gust velocity, m/s. Large ratios
+        intensity/mean can make W0 momentarily negative; that is not clipped.
+    length_scale : float
+        L_u, turbulence scale length, m (MIL-F-8785C gives L_u = h/(0.177 + 0.000823 h)^1.2 with
+        h in ft below 1000 ft: about 150 m at 30 m altitude).
+    spectrum : {'dryden', 'von_karman'}
+        Spectral form.
+    seed : int
+        Seed of the random phases.
+    duration : float
+        Period of the synthesised signal, s; also the inverse of the frequency resolution.
+    f_max : float
+        Highest frequency synthesised, Hz.
+
+    """
+
+    mean: float
+    intensity: float
+    length_scale: float
+    spectrum: str = "dryden"
+    seed: int = 0
+    duration: float = 1800.0
+    f_max: float = 5.0
+    _frequencies: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _amplitudes: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _phases: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    MAX_COMPONENTS: ClassVar[int] = 1_000_000
+    _CHUNK: ClassVar[int] = 4_000_000  # times × components evaluated at once, bounds memory
+
+    def __post_init__(self) -> None:
+        _set(self, "mean", _number("mean", self.mean, 0.0, MAX_SPEED, lo_open=True))
+        _set(self, "intensity", _number("intensity", self.intensity, 0.0, MAX_SPEED))
+        _set(self, "length_scale", _number("length_scale", self.length_scale, 0.0, 1.0e5,
+                                           lo_open=True))
+        if self.spectrum not in SPECTRA:
+            raise ValueError(f"spectrum must be one of {', '.join(SPECTRA)}, "
+                             f"got {self.spectrum!r}")
+        _set(self, "seed", _integer("seed", self.seed, 0, 2**63 - 1))
+        _set(self, "duration", _number("duration", self.duration, 1.0, MAX_TIME))
+        _set(self, "f_max", _number("f_max", self.f_max, 0.0, 1000.0, lo_open=True))
+        count = round(self.duration * self.f_max)
+        if not 1 <= count <= self.MAX_COMPONENTS:
+            raise ValueError(f"duration · f_max must give 1..{self.MAX_COMPONENTS} frequency "
+                             f"components, got {count} (duration={self.duration:g} s, "
+                             f"f_max={self.f_max:g} Hz)")
+        df = 1.0 / self.duration
+        frequencies = df * np.arange(1, count + 1)
+        psd = turbulence_psd(frequencies, self.intensity, self.length_scale, self.mean,
+                             self.spectrum)
+        phases = np.random.default_rng(self.seed).uniform(0.0, 2.0 * np.pi, count)
+        for name, array in (("_frequencies", 2.0 * np.pi * frequencies),
+                            ("_amplitudes", np.sqrt(2.0 * psd * df)), ("_phases", phases)):
+            array.setflags(write=False)
+            _set(self, name, array)
+
+    @property
+    def synthesised_std(self) -> float:
+        """Standard deviation of the synthesised u over one period, m/s (≤ intensity)."""
+        return float(np.sqrt(0.5 * np.sum(self._amplitudes**2)))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Reduced to one period first: exact periodicity, and cos(ω t) keeps its precision at
+        # large t.
+        flat = np.mod(t, self.duration).reshape(-1)
+        gust = np.empty_like(flat)
+        step = max(1, self._CHUNK // self._frequencies.size)
+        for begin in range(0, flat.size, step):
+            chunk = flat[begin:begin + step]
+            angles = np.outer(chunk, self._frequencies) + self._phases
+            gust[begin:begin + step] = np.cos(angles) @ self._amplitudes
+        return self.mean + gust.reshape(t.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class TimeSeries(WindProfile):
+    """Measured or scripted wind: linear interpolation of (t, speed) samples, held at the ends.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Strictly increasing sample times, s (n ≥ 1).
+    speed : array_like, shape (n,)
+        Wind speed at those times, m/s.
+
+    """
+
+    t: NDArray[np.float64]
+    speed: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        times = np.array(self.t, dtype=float).reshape(-1)
+        speeds = np.array(self.speed, dtype=float).reshape(-1)
+        if times.size == 0:
+            raise ValueError("t must hold at least one sample")
+        if speeds.shape != times.shape:
+            raise ValueError(f"speed must have as many samples as t ({times.size}), "
+                             f"got {speeds.size}")
+        for name, values in (("t", times), ("speed", speeds)):
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                raise ValueError(f"{name} must be finite, sample {bad[0]} is {values[bad[0]]}")
+        backwards = np.flatnonzero(np.diff(times) <= 0.0)
+        if backwards.size:
+            i = backwards[0] + 1
+            raise ValueError(f"t must be strictly increasing, sample {i} ({times[i]:g} s) "
+                             f"follows {times[i - 1]:g} s")
+        out = np.flatnonzero((speeds < 0.0) | (speeds > MAX_SPEED))
+        if out.size:
+            raise ValueError(f"speed must be in [0, {MAX_SPEED:g}], sample {out[0]} is "
+                             f"{speeds[out[0]]:g}")
+        times.setflags(write=False)
+        speeds.setflags(write=False)
+        _set(self, "t", times)
+        _set(self, "speed", speeds)
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> TimeSeries:
+        """Read a CSV file with a header row naming the columns ``t`` (s) and ``speed`` (m/s).
+
+        Other columns are ignored; blank lines and lines starting with ``#`` are skipped.
+        Raises :class:`FileNotFoundError` for a missing file and :class:`ValueError`, naming the
+        file and line, for a broken, empty or non-monotonic one.
+        """
+        path = Path(path)
+        with path.open(newline="") as stream:
+            rows = [(number, row) for number, row in enumerate(csv.reader(stream), start=1)
+                    if row and "".join(row).strip() and not row[0].lstrip().startswith("#")]
+        if not rows:
+            raise ValueError(f"{path}: empty file, expected a header 't,speed' and data rows")
+        header_line, header = rows[0]
+        names = [name.strip() for name in header]
+        missing = [name for name in ("t", "speed") if name not in names]
+        if missing:
+            raise ValueError(f"{path}:{header_line}: header must name the columns 't' and "
+                             f"'speed', missing {', '.join(missing)} (got {header})")
+        columns = names.index("t"), names.index("speed")
+        if len(rows) == 1:
+            raise ValueError(f"{path}: no data rows after the header")
+        values = []
+        for number, row in rows[1:]:
+            try:
+                values.append([float(row[column]) for column in columns])
+            except (IndexError, ValueError):
+                raise ValueError(f"{path}:{number}: expected numbers in columns t and speed, "
+                                 f"got {row}") from None
+        data = np.array(values)
+        try:
+            return cls(data[:, 0], data[:, 1])
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
+
+    def to_csv(self, path: str | Path) -> None:
+        """Write the samples as a ``t,speed`` CSV file that :meth:`from_csv` reads back exactly."""
+        with Path(path).open("w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(["t", "speed"])
+            rows = zip(self.t.tolist(), self.speed.tolist(), strict=True)
+            writer.writerows((repr(t), repr(s)) for t, s in rows)
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.interp(t, self.t, self.speed)
+
+
+PROFILES: dict[str, type[WindProfile]] = {
+    "constant": Constant,
+    "step": Step,
+    "ramp": Ramp,
+    "gust": OneMinusCosineGust,
+    "sinusoid": Sinusoid,
+    "turbulence": Turbulence,
+    "csv": TimeSeries,
+}
+"""Profile names, as :func:`profile_from_dict` and the wind node's ``profile`` use them."""
+
+CSV_PATH = "csv_path"
+
+
+def profile_fields(profile: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Return the (required, optional) field names of the profile called ``profile``.
+
+    The ``csv`` profile has one required field, ``csv_path``.
+    """
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    if profile == "csv":
+        return (CSV_PATH,), ()
+    declared = [f for f in fields(PROFILES[profile]) if f.init]  # type: ignore[arg-type]
+    required = tuple(f.name for f in declared if f.default is MISSING)
+    optional = tuple(f.name for f in declared if f.default is not MISSING)
+    return required, optional
+
+
+def profile_from_dict(config: Mapping[str, Any]) -> WindProfile:
+    """Build a profile from a flat dict: ``{'profile': 'step', 'before': 7, 'after': 8, ...}``.
+
+    ``profile`` is one of :data:`PROFILES` (default ``'constant'``); the other keys are the
+    fields of that profile (:func:`profile_fields`), ``csv_path`` for ``'csv'``. A missing
+    required field or a key the profile does not have raises :class:`ValueError` naming it.
+    """
+    values = dict(config)
+    profile = values.pop("profile", "constant")
+    required, optional = profile_fields(profile)
+    unknown = sorted(set(values) - set(required) - set(optional))
+    if unknown:
+        raise ValueError(f"unknown key(s) for the {profile!r} wind profile: {', '.join(unknown)}"
+                         f" (it takes {', '.join(required + optional)})")
+    missing = [name for name in required if name not in values]
+    if missing:
+        raise ValueError(f"the {profile!r} wind profile needs {', '.join(missing)}")
+    if profile == "csv":
+        path = values[CSV_PATH]
+        if not isinstance(path, (str, Path)) or not str(path):
+            raise ValueError(f"{CSV_PATH} must be a file path, got {path!r}")
+        return TimeSeries.from_csv(path)
+    return PROFILES[profile](**values)
+
+
+def section6_gust() -> Ramp:
+    """Return the gust of the paper's section 6: W0 = 7 m/s, rising to 7.5 m/s at t = 30 s.
+
+    The paper gives the levels and the onset; its Fig. 11 is not numeric, so the 5 s linear rise
+    is an assumption of this package (the same as ``config/wind_section6_gust.yaml``).
+    """
+    return Ramp(start=7.0, end=7.5, t_start=30.0, duration=5.0)
+
+
+@dataclass
+class Anemometer:
+    """Wind sensor: the true speed plus zero-mean Gaussian noise, reproducible from ``seed``.
+
+    Parameters
+    ----------
+    noise_std : float
+        Standard deviation of the measurement noise, m/s (0 = perfect sensor).
+    seed : int
+        Seed of the noise sequence.
+
+    """
+
+    noise_std: float = 0.0
+    seed: int = 0
+    _rng: np.random.Generator = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.noise_std = _number("noise_std", self.noise_std, 0.0, MAX_SPEED)
+        self.seed = _integer("seed", self.seed, 0, 2**63 - 1)
+        self._rng = np.random.default_rng(self.seed)
+
+    def measure(self, true_speed: ArrayLike) -> Any:
+        """Return the sensor reading(s) for the true speed(s), m/s: float in, float out."""
+        speed = np.asarray(true_speed, dtype=float)
+        reading = speed + self.noise_std * self._rng.standard_normal(speed.shape)
+        return float(reading) if speed.ndim == 0 else reading
