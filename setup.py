@@ -37,8 +37,14 @@ TEST = [
 
 # Executable name -> entry point. Each node is exposed twice: the short name that
 # `ros2 run kite_ros <name>` resolves in lib/kite_ros, and a `kite-` name for PATH.
-NODES = {}
-TOOLS = {}
+NODES = {
+    "wind": "kite_ros.nodes.wind:main",
+    "recorder": "kite_ros.nodes.recorder:main",
+    "player": "kite_ros.nodes.player:main",
+}
+TOOLS = {
+    "kite-bag": "kite_ros.recording.cli:main",
+}
 
 scripts = [f"{name}={target}" for name, target in NODES.items()]
 scripts += [f"kite-{name}={target}" for name, target in NODES.items()]
