@@ -480,7 +480,8 @@ def profile_from_dict(config: Mapping[str, Any]) -> WindProfile:
 
     ``profile`` is one of :data:`PROFILES` (default ``'constant'``); the other keys are the
     fields of that profile (:func:`profile_fields`), ``csv_path`` for ``'csv'``. A missing
-    required field or a key the profile does not have raises :class:`ValueError` naming it.
+    required field, a key the profile does not have or an unreadable CSV file raises
+    :class:`ValueError` naming it.
     """
     values = dict(config)
     profile = values.pop("profile", "constant")
@@ -496,7 +497,10 @@ def profile_from_dict(config: Mapping[str, Any]) -> WindProfile:
         path = values[CSV_PATH]
         if not isinstance(path, (str, Path)) or not str(path):
             raise ValueError(f"{CSV_PATH} must be a file path, got {path!r}")
-        return TimeSeries.from_csv(path)
+        try:
+            return TimeSeries.from_csv(path)
+        except OSError as error:
+            raise ValueError(f"{CSV_PATH}: cannot read {path}: {error.strerror}") from None
     return PROFILES[profile](**values)
 
 

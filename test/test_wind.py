@@ -139,6 +139,7 @@ def test_profile_from_dict_builds_each_profile(tmp_path):
     ({"profile": "hurricane"}, "profile must be one of"),
     ({"profile": "csv"}, "needs csv_path"),
     ({"profile": "csv", "csv_path": ""}, "csv_path must be a file path"),
+    ({"profile": "csv", "csv_path": "/nonexistent/wind.csv"}, "^csv_path: cannot read"),
     ({"profile": "ramp", "start": 7.0, "end": 7.5, "t_start": 30.0, "duration": -5.0},
      "^duration "),
 ])

@@ -1,0 +1,307 @@
+"""The wind node over real DDS, and the node infrastructure it stands on (kite_ros.nodes.common).
+
+Each test starts ``kite-wind`` as its own process in this run's private domain and watches it
+with the in-process probe (see harness.py).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import statistics
+import sys
+import time
+
+import harness
+import numpy as np
+import pytest
+from geometry_msgs.msg import Vector3Stamped
+from rosgraph_msgs.msg import Clock
+
+from kite_ros.nodes.common import EXIT_BAD_PARAMETER, InputCheck, descriptor, topic_qos
+from kite_ros.ros_env import config_dir
+
+STARTUP_S = 15.0  # generous: start-up to first match is 0.4-0.9 s, but the machine is noisy
+
+
+def _stamp_s(message: Vector3Stamped) -> float:
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+def _start(launch, probe, topics=("/wind",), **kwargs):
+    """Start the wind node; subscribe the probe to ``topics`` and wait until they match."""
+    inboxes = [probe.subscribe(topic, Vector3Stamped) for topic in topics]
+    node = launch("wind", **kwargs)
+    for topic in topics:
+        if not probe.wait_for_publishers(topic, 1, timeout=STARTUP_S):
+            pytest.fail(f"no publisher on {topic} in {STARTUP_S} s:\n{node.output()}")
+    return node, inboxes
+
+
+def _collect(probe, inbox, count, timeout=10.0):
+    assert probe.spin_until(lambda: len(inbox) >= count, timeout), \
+        f"got {len(inbox)} of {count} messages in {timeout} s"
+    return inbox.messages
+
+
+def test_default_is_a_constant_7_m_s_at_20_hz(launch, probe):
+    node, (measured, true) = _start(launch, probe, topics=("/wind", "/wind/true"))
+    probe.spin_for(2.5)
+    assert node.returncode is None
+    messages = measured.messages
+    assert len(messages) >= 30
+    for message in messages + true.messages:
+        assert message.header.frame_id == "world"
+        assert (message.vector.x, message.vector.y, message.vector.z) == (7.0, 0.0, 0.0)
+    stamps = np.array([_stamp_s(m) for m in messages])
+    period = np.diff(stamps)
+    # The timer's stamps: mean rate within 2 %, and no sample more than a period late.
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert rate == pytest.approx(20.0, rel=0.02)
+    assert np.max(period) < 0.1
+    # Arrivals over the window: within 10 % of 20 Hz (DDS delivery on a loaded machine).
+    received = np.array(measured.times)
+    arrival_rate = (len(received) - 1) / (received[-1] - received[0])
+    assert arrival_rate == pytest.approx(20.0, rel=0.1)
+    assert "publishing Constant(speed=7.0) on /wind at 20 Hz" in node.output()
+
+
+def test_step_profile_at_the_configured_rate(launch, probe):
+    _, (measured, true) = _start(
+        launch, probe, topics=("/wind", "/wind/true"),
+        params={"profile": "step", "before": 6.0, "after": 9.0, "t_step": 2.0, "rate_hz": 40.0,
+                "noise_std": 0.05, "noise_seed": 3})
+    _collect(probe, true, 1)
+    assert probe.spin_until(lambda: true.messages[-1].vector.x == 9.0, timeout=10.0)
+    probe.spin_for(0.5)
+    levels = [m.vector.x for m in true.messages]
+    assert set(levels) == {6.0, 9.0}
+    first_after = levels.index(9.0)
+    assert all(v == 6.0 for v in levels[:first_after]) and all(v == 9.0 for v in
+                                                               levels[first_after:])
+    stamps = np.array([_stamp_s(m) for m in true.messages])
+    assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(40.0, rel=0.02)
+    # The measured topic carries the same samples plus the anemometer noise (σ = 0.05 m/s).
+    truth_at = {_stamp_s(m): m.vector.x for m in true.messages}
+    errors = [m.vector.x - truth_at[_stamp_s(m)] for m in measured.messages
+              if _stamp_s(m) in truth_at]
+    assert len(errors) > 40
+    assert 0.02 < statistics.pstdev(errors) < 0.09
+    assert abs(statistics.fmean(errors)) < 0.03
+
+
+def test_section6_params_file(launch, probe):
+    # The shipped file, with the gust brought forward to 0.5 s so the ramp shows in a short run.
+    node, (true,) = _start(launch, probe, topics=("/wind/true",),
+                           params_file=config_dir() / "wind_section6_gust.yaml",
+                           params={"t_start": 0.5, "rate_hz": 50.0})
+    node.wait_for_output(r"Ramp\(start=7\.0, end=7\.5, t_start=0\.5, duration=5\.0\)")
+    probe.spin_for(2.0)
+    samples = [(_stamp_s(m), m.vector.x) for m in true.messages if 7.0 < m.vector.x < 7.5]
+    assert len(samples) > 50
+    t, speed = np.array(samples).T
+    slope = np.polyfit(t, speed, 1)[0]
+    assert slope == pytest.approx(0.5 / 5.0, rel=0.01)  # (7.5 − 7.0) m/s over 5 s
+    assert np.all(np.diff(speed) > 0)
+
+
+def test_section6_file_as_shipped(launch, probe):
+    node, (true,) = _start(launch, probe, topics=("/wind/true",),
+                           params_file=config_dir() / "wind_section6_gust.yaml")
+    node.wait_for_output(r"Ramp\(start=7\.0, end=7\.5, t_start=30\.0, duration=5\.0\)")
+    assert {m.vector.x for m in _collect(probe, true, 5)} == {7.0}
+
+
+@pytest.mark.parametrize(("params", "name"), [
+    ({"rate_hz": -1.0}, "rate_hz"),
+    ({"rate_hz": 0.0}, "rate_hz"),
+    ({"speed": math.nan}, "speed"),
+    ({"profile": "hurricane"}, "profile"),
+    ({"profile": "step", "before": 7.0}, "after"),
+    ({"profile": "sinusoid", "mean": 7.0, "amplitude": 9.0, "period": 3.0}, "amplitude"),
+    ({"profile": "csv", "csv_path": "/nonexistent/wind.csv"}, "csv"),
+    ({"noise_std": math.inf}, "noise_std"),
+    ({"speed": 7}, "speed"),  # an integer where a double is declared
+])
+def test_bad_parameter_at_startup_exits_with_a_message(launch, params, name):
+    node = launch("wind", params=params)
+    assert node.wait(STARTUP_S) == EXIT_BAD_PARAMETER, node.output()
+    output = node.output()
+    assert "Traceback" not in output
+    error_lines = [line for line in output.splitlines() if "[ERROR]" in line]
+    assert len(error_lines) == 1, output
+    assert name in error_lines[0]
+
+
+def test_bad_parameter_in_the_params_file(launch, tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("wind:\n  ros__parameters:\n    profile: ramp\n    start: 7.0\n"
+                    "    end: 7.5\n    t_start: 30.0\n    duration: -5.0\n")
+    node = launch("wind", params_file=path)
+    assert node.wait(STARTUP_S) == EXIT_BAD_PARAMETER
+    assert "duration" in node.output() and "Traceback" not in node.output()
+
+
+def test_live_set_parameters(launch, probe):
+    node, (true,) = _start(launch, probe, topics=("/wind/true",))
+    _collect(probe, true, 2)
+    refused = {"rate_hz": -5.0, "speed": math.nan, "profile": "hurricane", "noise_std": -1.0}
+    for name, value in refused.items():
+        (result,) = probe.set_parameters("/wind", {name: value})
+        assert not result.successful, name
+        assert name in result.reason, result.reason
+    # Switching to a step needs its fields set with it: alone it is refused, naming them.
+    (result,) = probe.set_parameters("/wind", {"profile": "step"})
+    assert not result.successful and "before" in result.reason
+    values = probe.get_parameters("/wind", ["profile", "speed", "rate_hz"])
+    assert values == {"profile": "constant", "speed": 7.0, "rate_hz": 20.0}
+    with pytest.raises(LookupError):
+        probe.get_parameters("/wind", ["before"])  # declared (as a double), still unset
+    assert {m.vector.x for m in true.messages} == {7.0}
+    assert "refused parameter change" in node.output()
+
+    (result,) = probe.set_parameters("/wind", {"speed": 8.5})
+    assert result.successful
+    assert probe.spin_until(lambda: true.messages[-1].vector.x == 8.5, timeout=5.0)
+
+    (result,) = probe.set_parameters(
+        "/wind", {"profile": "step", "before": 5.0, "after": 6.0, "t_step": 0.0,
+                  "rate_hz": 50.0}, atomic=True)
+    assert result.successful, result.reason
+    assert probe.spin_until(lambda: true.messages[-1].vector.x == 6.0, timeout=5.0)
+    true.clear()
+    probe.spin_for(1.0)
+    stamps = np.array([_stamp_s(m) for m in true.messages])
+    assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(50.0, rel=0.03)
+    assert node.returncode is None
+
+
+def test_namespace_remap(launch, probe):
+    _, (inbox,) = _start(launch, probe, topics=("/kite2/wind",), namespace="/kite2",
+                         params={"speed": 6.5})
+    assert {m.vector.x for m in _collect(probe, inbox, 3)} == {6.5}
+    assert probe.node.count_publishers("/wind") == 0
+    (result,) = probe.set_parameters("/kite2/wind", {"speed": 6.0})
+    assert result.successful
+
+
+def test_sim_time(launch, probe):
+    """With use_sim_time the profile runs on /clock, from the first clock reading."""
+    clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
+    node, (true,) = _start(launch, probe, topics=("/wind/true",),
+                           params={"use_sim_time": True, "profile": "step", "before": 7.0,
+                                   "after": 9.0, "t_step": 2.0, "rate_hz": 10.0})
+    assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
+    probe.spin_for(0.5)
+    assert len(true) == 0  # no clock, no time: nothing published
+    sim_ns = 1_000 * 10**9
+    deadline = time.monotonic() + 10.0
+    while (not true.messages or _stamp_s(true.messages[-1]) < 1_003.5) and \
+            time.monotonic() < deadline:
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(sim_ns, 10**9)
+        clock.publish(message)
+        sim_ns += 25_000_000  # 25 ms of sim time per 10 ms: 2.5 times real time
+        probe.spin_for(0.01)
+    stamps = np.array([_stamp_s(m) for m in true.messages])
+    assert len(stamps) > 20, node.output()
+    assert stamps[0] >= 1_000.0  # sim time, not wall time
+    t0 = stamps[0]  # the first reading publishes at profile time 0
+    for stamp, message in zip(stamps, true.messages, strict=True):
+        expected = 7.0 if stamp - t0 < 2.0 - 1e-9 else 9.0
+        assert message.vector.x == expected, f"t = {stamp - t0:.3f} s"
+    assert statistics.median(np.diff(stamps)) == pytest.approx(0.1, abs=0.03)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_clean_exit_on_signal(launch, probe, sig):
+    node, (inbox,) = _start(launch, probe)
+    _collect(probe, inbox, 2)
+    segments = node.shm_segments()
+    sent = time.monotonic()
+    node.send(sig)
+    code = node.wait(5.0)
+    elapsed = time.monotonic() - sent
+    assert code == 0, node.output()
+    assert node.signals_sent == [sig]
+    assert elapsed < 2.0
+    assert "Traceback" not in node.output()
+    # Fast DDS removes its shared-memory segments on a clean exit; those the probe still maps
+    # (ports it shares with the node) are the probe's to remove.
+    assert segments, "the node mapped no /dev/shm/fastdds_* file"
+    left = {p for p in segments if p.exists()} - harness.mapped_by_this_process()
+    assert not left
+
+
+def test_stop_escalates_only_when_needed(launch, probe):
+    node, _ = _start(launch, probe)
+    assert node.stop() == 0
+    assert node.signals_sent == [signal.SIGINT]
+    assert node.stop() == 0  # idempotent
+
+
+def test_stop_escalates_to_sigterm_and_sigkill(launch, tmp_path):
+    # A process deaf to SIGINT (and one deaf to both) is ended by the next signal in line.
+    script = ("import signal, sys, time\n"
+              "for name in sys.argv[1].split(','):\n"
+              "    signal.signal(getattr(signal, name), signal.SIG_IGN)\n"
+              "print('ready', flush=True)\n"
+              "time.sleep(60)\n")
+    for ignored, expected in (("SIGINT", -signal.SIGTERM), ("SIGINT,SIGTERM", -signal.SIGKILL)):
+        process = launch("deaf", executable=[sys.executable, "-c", script, ignored])
+        process.wait_for_output("ready")
+        assert process.stop(timeout=0.5) == expected
+        assert process.signals_sent[-1] == -expected
+
+
+# Infrastructure -------------------------------------------------------------------------------
+
+
+def test_descriptor_ranges_and_units():
+    double = descriptor("publish rate", "Hz", 0.1, 1000.0)
+    assert double.description == "publish rate [Hz]"
+    assert (double.floating_point_range[0].from_value,
+            double.floating_point_range[0].to_value) == (0.1, 1000.0)
+    assert not double.integer_range
+    integer = descriptor("seed", "", 0, 10)
+    assert integer.description == "seed"
+    assert integer.integer_range[0].to_value == 10 and not integer.floating_point_range
+    assert not descriptor("name").floating_point_range
+    with pytest.raises(ValueError, match="both bounds"):
+        descriptor("x", "m", 0.0, None)
+
+
+def test_topic_qos():
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    data, clock = topic_qos(), topic_qos(clock=True)
+    assert (data.reliability, data.depth, data.durability) == (
+        ReliabilityPolicy.RELIABLE, 10, DurabilityPolicy.VOLATILE)
+    assert (clock.reliability, clock.depth) == (ReliabilityPolicy.BEST_EFFORT, 1)
+
+
+def test_input_check_refuses_and_throttles(probe):
+    check = InputCheck(probe.node, "/wind", {"vector.x": (0.0, 100.0)}, period_s=60.0)
+    assert check.accept({"vector.x": 7.0, "vector.y": 0.0})
+    assert not check.accept({"vector.x": math.nan})
+    assert not check.accept({"vector.x": 7.0, "vector.y": math.inf})
+    assert not check.accept({"vector.x": -1.0})
+    assert not check.accept({"vector.x": 101.0})
+    assert check.accept({"vector.x": 100.0})
+    assert check.rejected == 4
+    assert check._suppressed == 3  # one warning logged, three held back by the throttle
+
+
+def test_domain_ids_are_exclusive(ros_session):
+    import os
+
+    assert os.environ["ROS_DOMAIN_ID"] == str(ros_session.domain_id)
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    other, lock = harness.claim_domain_id()
+    try:
+        assert other != ros_session.domain_id
+        assert 1 <= other <= 101
+    finally:
+        lock.close()
+    with pytest.raises(RuntimeError, match="held by another test run"):
+        harness.claim_domain_id([ros_session.domain_id])
