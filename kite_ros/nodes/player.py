@@ -1,0 +1,246 @@
+"""The player node: a recorded bag published again, as ``ros2 bag play``.
+
+Each topic gets a publisher of its recorded type (the message class imported by name) and of the
+QoS its original publishers offered (from the bag; rosbag2's rule: their common profile if they
+agree, the default otherwise). Messages are published as raw CDR bytes at their recorded log
+times, scaled by ``rate``. Publisher names go through the node's remapping, so
+``--ros-args -r /kite/pose:=/replay/pose`` works, and so does the ``remap`` parameter.
+
+Parameters (read only)
+    ``bag`` (string, required): the bag directory. ``rate`` (factor, 1 = recorded speed).
+    ``start_offset`` (s): skip the first seconds of the bag. ``loop`` (bool): start again at the
+    end instead of exiting. ``topics`` (string[]): play only these (default all).
+    ``remap`` (string[] of ``old:=new``). ``clock`` (bool): publish ``/clock`` from the recorded
+    times at ``clock_rate_hz``, so that nodes with ``use_sim_time`` follow the bag.
+    ``delay_s`` (s): wait before playing; ``wait_for_subscribers`` (count): before playing, wait
+    until every publisher has this many subscribers (messages sent before a match are lost).
+
+The node exits by itself once the last message is published and acknowledged, unless looping.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from kite_ros.nodes.common import ParameterError, bind_parameters, descriptor, run_node, topic_qos
+from kite_ros.nodes.recorder import message_class, qos_from_profile
+from kite_ros.recording import BagError, BagReader, QosProfile, TopicSummary
+
+PARAMETERS: dict[str, tuple[Any, Any]] = {
+    "bag": ("", descriptor("bag directory to play", read_only=True)),
+    "rate": (1.0, descriptor("playback speed factor", "", 0.01, 100.0, read_only=True)),
+    "start_offset": (0.0, descriptor("skip this much of the bag's start", "s", 0.0, 1.0e7,
+                                     read_only=True)),
+    "loop": (False, descriptor("play again from the start at the end", read_only=True)),
+    "topics": (Parameter.Type.STRING_ARRAY, descriptor("topics to play; empty: all",
+                                                       read_only=True)),
+    "remap": (Parameter.Type.STRING_ARRAY, descriptor("topic remappings 'old:=new'",
+                                                      read_only=True)),
+    "clock": (False, descriptor("publish /clock from the recorded times", read_only=True)),
+    "clock_rate_hz": (100.0, descriptor("/clock publication rate", "Hz", 1.0, 10000.0,
+                                        read_only=True)),
+    "delay_s": (0.0, descriptor("wait before playing", "s", 0.0, 3600.0, read_only=True)),
+    "wait_for_subscribers": (0, descriptor("subscribers each publisher waits for before playing",
+                                           "", 0, 1000, read_only=True)),
+}
+
+
+@dataclass(frozen=True)
+class PlayerConfig:
+    """What the player runs on, from its parameters."""
+
+    bag: Path
+    rate: float
+    start_offset_s: float
+    loop: bool
+    topics: tuple[str, ...]
+    remap: dict[str, str]
+    clock: bool
+    clock_rate_hz: float
+    delay_s: float
+    wait_for_subscribers: int
+
+
+def build_config(values: Mapping[str, Any]) -> PlayerConfig:
+    """Check the parameters; :class:`ValueError` naming the bad one."""
+    if not values["bag"]:
+        raise ValueError("bag: no bag given (-p bag:=<directory>)")
+    remap = {}
+    for rule in values["remap"] or ():
+        old, sep, new = rule.partition(":=")
+        if not sep or not old or not new:
+            raise ValueError(f"remap: {rule!r} is not 'old:=new'")
+        remap[old] = new
+    return PlayerConfig(
+        bag=Path(values["bag"]), rate=float(values["rate"]),
+        start_offset_s=float(values["start_offset"]), loop=bool(values["loop"]),
+        topics=tuple(values["topics"] or ()), remap=remap, clock=bool(values["clock"]),
+        clock_rate_hz=float(values["clock_rate_hz"]), delay_s=float(values["delay_s"]),
+        wait_for_subscribers=int(values["wait_for_subscribers"]),
+    )
+
+
+def playback_qos(topic: TopicSummary) -> QoSProfile:
+    """Choose the QoS to offer on a played topic, as rosbag2's ``adapt_offer_to_recorded_offers``.
+
+    The recorded publishers' profile if they all agree on the policies that decide
+    compatibility (reliability, durability, deadline, liveliness), else the default
+    (reliable, volatile, keep-last 10).
+    """
+    profiles = topic.metadata.offered_qos_profiles.profiles
+    if not profiles:
+        return topic_qos()
+
+    def key(p: QosProfile) -> tuple[Any, ...]:
+        return (p.reliability, p.durability, p.deadline_ns, p.liveliness,
+                p.liveliness_lease_duration_ns)
+
+    if any(key(p) != key(profiles[0]) for p in profiles):
+        return topic_qos()
+    return qos_from_profile(profiles[0], depth=max(profiles[0].depth, 10))
+
+
+class PlayerNode(Node):
+    """Publishes a bag on a thread of its own; shuts its context down when done."""
+
+    NODE_NAME = "player"
+
+    def __init__(self) -> None:
+        # destroy_node may run on a half-built node
+        self.reader: BagReader | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        super().__init__(self.NODE_NAME)
+        for name, (default, desc) in PARAMETERS.items():
+            self.declare_parameter(name, default, desc)
+        self.config = bind_parameters(self, build_config, lambda _config: None)
+        try:
+            self.reader = BagReader(self.config.bag)
+            self.topics = [self.reader.topic(name) for name in self.config.topics] \
+                if self.config.topics else self.reader.topics
+        except BagError as error:
+            raise ParameterError(f"bag: {error}") from None
+        if self.config.start_offset_s * 1e9 > self.reader.duration_ns:
+            raise ParameterError(f"start_offset: {self.config.start_offset_s} s is past the end of "
+                                 f"the bag ({self.reader.duration_ns / 1e9:.3f} s)")
+        self.publishers_by_topic: dict[str, Any] = {}
+        for topic in self.topics:
+            try:
+                msg_type = message_class(topic.type)
+            except BagError as error:
+                raise ParameterError(f"bag: {topic.name}: {error}") from None
+            name = self.config.remap.get(topic.name, topic.name)
+            self.publishers_by_topic[topic.name] = self.create_publisher(
+                msg_type, name, playback_qos(topic)
+            )
+        self.clock_publisher = (self.create_publisher(Clock, "/clock", topic_qos(clock=True))
+                                if self.config.clock else None)
+        self.published = 0
+        self._thread = threading.Thread(target=self._play, name="player", daemon=True)
+        self.get_logger().info(
+            f"playing {self.config.bag} ({self.reader.message_count} messages, "
+            f"{self.reader.duration_ns / 1e9:.3f} s) at rate {self.config.rate}: "
+            + ", ".join(f"{t.name} -> {self.publishers_by_topic[t.name].topic_name}"
+                        for t in self.topics)
+        )
+        self._thread.start()
+
+    def _wait(self, seconds: float) -> bool:
+        """Sleep ``seconds`` unless stopped; False once stopped."""
+        return not self._stop.wait(max(0.0, seconds))
+
+    def _publish_clock(self, bag_time_ns: int) -> None:
+        if self.clock_publisher is not None:
+            message = Clock()
+            message.clock.sec, message.clock.nanosec = divmod(bag_time_ns, 1_000_000_000)
+            self.clock_publisher.publish(message)
+
+    def _wait_for_subscribers(self) -> bool:
+        needed = self.config.wait_for_subscribers
+        while needed and any(p.get_subscription_count() < needed
+                             for p in self.publishers_by_topic.values()):
+            if not self._wait(0.02):
+                return False
+        return self._wait(self.config.delay_s)
+
+    def _play_once(self) -> bool:
+        """Play the selection once; False if stopped on the way."""
+        begin_ns = self.reader.start_time_ns + round(self.config.start_offset_s * 1e9)
+        clock_period_s = 1.0 / self.config.clock_rate_hz
+        wall_start = time.monotonic()
+        next_clock = wall_start
+
+        def bag_now_ns() -> int:
+            return begin_ns + round((time.monotonic() - wall_start) * self.config.rate * 1e9)
+
+        names = [t.name for t in self.topics]
+        for message in self.reader.messages(names):
+            if message.log_time_ns < begin_ns:
+                continue
+            due = wall_start + (message.log_time_ns - begin_ns) / 1e9 / self.config.rate
+            while (now := time.monotonic()) < due:
+                if self.clock_publisher is not None and now >= next_clock:
+                    self._publish_clock(bag_now_ns())
+                    next_clock += clock_period_s
+                wait_until = min(due, next_clock) if self.clock_publisher is not None else due
+                if not self._wait(wait_until - time.monotonic()):
+                    return False
+            if self._stop.is_set():
+                return False
+            if self.clock_publisher is not None:
+                self._publish_clock(message.log_time_ns)
+            self.publishers_by_topic[message.topic].publish(message.data)
+            self.published += 1
+        return True
+
+    def _play(self) -> None:
+        try:
+            if not self._wait_for_subscribers():
+                return
+            while self._play_once() and self.config.loop:
+                pass
+            if self._stop.is_set():
+                return
+            for publisher in self.publishers_by_topic.values():
+                if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                    publisher.wait_for_all_acked(Duration(seconds=2))
+            self.get_logger().info(f"done: published {self.published} messages")
+        except BagError as error:
+            self.get_logger().error(str(error))
+        except Exception as error:  # a dying context while publishing ends playback too
+            if not self._stop.is_set() and self.context.ok():
+                self.get_logger().error(f"playback failed: {error!r}")
+        finally:
+            if not self._stop.is_set():
+                rclpy.try_shutdown(context=self.context)
+
+    def destroy_node(self) -> None:
+        """Stop the playback thread and close the bag, then destroy the node."""
+        self._stop.set()
+        thread = self._thread
+        if thread is not None and thread.is_alive() and threading.current_thread() is not thread:
+            thread.join(timeout=5.0)
+        if self.reader is not None:
+            self.reader.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run kite_ros player`` / ``kite-player``."""
+    return run_node(PlayerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

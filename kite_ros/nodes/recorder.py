@@ -1,0 +1,296 @@
+"""The recorder node: topics of the ROS graph into a rosbag2 MCAP bag, as ``ros2 bag record``.
+
+Subscriptions are raw (CDR bytes straight into the file, no deserialise/serialise round trip),
+one per topic, typed from the graph. The QoS profiles the publishers offer are stored per topic
+(channel metadata and ``metadata.yaml``), and the subscription QoS is chosen from them the way
+rosbag2 does: reliable only if every publisher is, transient-local only if every publisher is.
+Log time is the receive time (the middleware's, or the node clock with ``use_sim_time``);
+publish time is the publisher's ``source_timestamp``.
+
+Parameters (read only)
+    ``topics`` (string[]): topics to record; empty (default) records every topic found except
+    those in ``exclude``. The graph is scanned every ``discovery_period_s`` so late publishers
+    are picked up. ``exclude`` (string[], default ``/rosout``, ``/parameter_events``).
+    ``output`` (string): the bag directory, default ``bags/kite_<date>-<time>``.
+    ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes),
+    ``flush_period_s``: the open chunk is written at least this often, which bounds what a
+    SIGKILL can lose (0: only when full). ``queue_depth``: subscription history.
+
+SIGINT and SIGTERM finalise the bag (last chunk, MCAP summary, ``metadata.yaml``) before exit;
+after a SIGKILL, ``kite-bag recover <bag>`` rebuilds it from its complete chunks.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import rclpy.logging
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.subscription import MessageInfo
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from kite_ros.nodes.common import ParameterError, bind_parameters, descriptor, run_node
+from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles
+from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
+
+DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
+
+
+# --- rclpy <-> kite_ros.recording (shared with the player) ---------------------------------
+
+def message_class(type_name: str) -> type:
+    """Import the Python class of ``pkg/msg/Type``; :class:`BagError` if it is not installed."""
+    parts = type_name.split("/")
+    if len(parts) != 3 or not all(parts):
+        raise BagError(f"message type name not understood: {type_name!r}")
+    package, kind, name = parts
+    try:
+        return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    except (ImportError, AttributeError):
+        raise BagError(f"message type {type_name} is not installed") from None
+
+
+def _policy_name(policy: Any) -> str:
+    return str(policy.name).lower()
+
+
+def profile_from_qos(qos: QoSProfile) -> QosProfile:
+    """Convert an rclpy QoS profile (as the graph reports a publisher's) to rosbag2's record."""
+    return QosProfile(
+        history=_policy_name(qos.history),
+        depth=int(qos.depth),
+        reliability=_policy_name(qos.reliability),
+        durability=_policy_name(qos.durability),
+        deadline_ns=qos.deadline.nanoseconds,
+        lifespan_ns=qos.lifespan.nanoseconds,
+        liveliness=_policy_name(qos.liveliness),
+        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
+    )
+
+
+def _duration(ns: int) -> Duration:
+    # "Infinite" and "unspecified" mean the same to a publisher; unspecified is portable.
+    return Duration(nanoseconds=0 if ns >= 2**63 - 1 else ns)
+
+
+def qos_from_profile(profile: QosProfile, depth: int | None = None) -> QoSProfile:
+    """Build the rclpy QoS that offers what ``profile`` records (``depth`` overrides its depth)."""
+    history = HistoryPolicy[profile.history.upper()]
+    if history not in (HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL):
+        history = HistoryPolicy.KEEP_LAST
+    return QoSProfile(
+        history=history,
+        depth=max(1, depth if depth is not None else profile.depth),
+        reliability=ReliabilityPolicy[profile.reliability.upper()],
+        durability=DurabilityPolicy[profile.durability.upper()],
+        deadline=_duration(profile.deadline_ns),
+        lifespan=_duration(profile.lifespan_ns),
+        liveliness=LivelinessPolicy[profile.liveliness.upper()],
+        liveliness_lease_duration=_duration(profile.liveliness_lease_duration_ns),
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+
+
+def subscription_qos(offered: Iterable[QosProfile], depth: int) -> QoSProfile:
+    """Choose a subscription QoS that matches every offered profile and gets the most from them.
+
+    Reliable if every publisher is reliable (a reliable request would not match a best-effort
+    publisher), transient-local if every publisher is (to get their latched samples);
+    deadline and liveliness unspecified, which every offer satisfies.
+    """
+    offered = list(offered)
+    reliable = bool(offered) and all(p.reliability == "reliable" for p in offered)
+    latched = bool(offered) and all(p.durability == "transient_local" for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+# --- the node -----------------------------------------------------------------------------------
+
+PARAMETERS: dict[str, tuple[Any, Any]] = {
+    "topics": (Parameter.Type.STRING_ARRAY,
+               descriptor("topics to record; empty: every topic found", read_only=True)),
+    "exclude": (DEFAULT_EXCLUDE,
+                descriptor("topics not recorded unless listed in 'topics'", read_only=True)),
+    "output": ("", descriptor("bag directory; empty: bags/kite_<date>-<time>", read_only=True)),
+    "compression": ("zstd", descriptor(f"chunk compression: {' | '.join(COMPRESSIONS)}",
+                                       read_only=True)),
+    "chunk_size": (DEFAULT_CHUNK_SIZE, descriptor("uncompressed chunk size", "bytes", 1024,
+                                                  256 * 1024 * 1024, read_only=True)),
+    "flush_period_s": (1.0, descriptor("write the open chunk at least this often (0: never)",
+                                       "s", 0.0, 3600.0, read_only=True)),
+    "discovery_period_s": (0.5, descriptor("graph scan period for new topics", "s", 0.05, 60.0,
+                                           read_only=True)),
+    "queue_depth": (1000, descriptor("subscription history depth", "messages", 1, 100000,
+                                     read_only=True)),
+}
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """What the recorder runs on, from its parameters."""
+
+    topics: tuple[str, ...]
+    exclude: frozenset[str]
+    output: Path
+    compression: str
+    chunk_size: int
+    flush_period_s: float
+    discovery_period_s: float
+    queue_depth: int
+
+
+def default_output() -> Path:
+    """``bags/kite_<YYYY_MM_DD-HH_MM_SS>``, rosbag2's naming under ``bags/``."""
+    return Path("bags") / datetime.now().strftime("kite_%Y_%m_%d-%H_%M_%S")
+
+
+def build_config(values: Mapping[str, Any]) -> RecorderConfig:
+    """Check the parameters; :class:`ValueError` naming the bad one."""
+    if values["compression"] not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, "
+                         f"got {values['compression']!r}")
+    topics = tuple(values["topics"] or ())
+    for name in topics:
+        if not name.startswith("/"):
+            raise ValueError(f"topics: {name!r} is not an absolute topic name")
+    return RecorderConfig(
+        topics=topics,
+        exclude=frozenset(values["exclude"] or ()),
+        output=Path(values["output"]) if values["output"] else default_output(),
+        compression=values["compression"],
+        chunk_size=int(values["chunk_size"]),
+        flush_period_s=float(values["flush_period_s"]),
+        discovery_period_s=float(values["discovery_period_s"]),
+        queue_depth=int(values["queue_depth"]),
+    )
+
+
+class RecorderNode(Node):
+    """Records topics to a bag until shut down; :meth:`destroy_node` finalises the bag."""
+
+    NODE_NAME = "recorder"
+
+    def __init__(self) -> None:
+        self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
+        super().__init__(self.NODE_NAME)
+        for name, (default, desc) in PARAMETERS.items():
+            self.declare_parameter(name, default, desc)
+        self.config = bind_parameters(self, build_config, lambda _config: None)
+        try:
+            self.bag = BagWriter(
+                self.config.output, self.config.compression, self.config.chunk_size
+            )
+        except BagError as error:
+            raise ParameterError(f"output: {error}") from None
+        self._recorded: dict[str, Any] = {}
+        self._unflushed = 0
+        self.get_logger().info(f"recording to {self.config.output}")
+        self._scan_graph()
+        self.create_timer(self.config.discovery_period_s, self._scan_graph)
+        if self.config.flush_period_s > 0:
+            self.create_timer(self.config.flush_period_s, self._flush)
+
+    def _wanted(self, topic: str) -> bool:
+        if self.config.topics:
+            return topic in self.config.topics
+        return topic not in self.config.exclude
+
+    def _scan_graph(self) -> None:
+        for topic, _types in self.get_topic_names_and_types():
+            if topic in self._recorded or not self._wanted(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if publishers:
+                self._subscribe(topic, publishers)
+
+    def _subscribe(self, topic: str, publishers: list[TopicEndpointInfo]) -> None:
+        types = {p.topic_type for p in publishers}
+        if len(types) != 1:
+            self.get_logger().warning(f"not recording {topic}: publishers disagree on its type "
+                                      f"({', '.join(sorted(types))})")
+            self._recorded[topic] = None
+            return
+        type_name = types.pop()
+        offered = QosProfiles(tuple(profile_from_qos(p.qos_profile) for p in publishers))
+        try:
+            msg_type = message_class(type_name)
+            assert self.bag is not None
+            self.bag.add_topic(topic, type_name, offered,
+                               type_description_hash=str(publishers[0].topic_type_hash))
+        except BagError as error:
+            self.get_logger().warning(f"not recording {topic}: {error}")
+            self._recorded[topic] = None
+            return
+        qos = subscription_qos(offered.profiles, self.config.queue_depth)
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
+        )
+        self.get_logger().info(f"recording {topic} [{type_name}] "
+                               f"({_policy_name(qos.reliability)}, "
+                               f"{_policy_name(qos.durability)})")
+
+    def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
+        if self.bag is None:
+            return
+        if self.get_parameter("use_sim_time").value:
+            log_ns = self.get_clock().now().nanoseconds
+        else:
+            log_ns = info["received_timestamp"] or time.time_ns()
+        self.bag.write(topic, data, log_ns, info["source_timestamp"])
+        self._unflushed += 1
+
+    def _flush(self) -> None:
+        if self.bag is not None and self._unflushed:
+            self.bag.flush()
+            self._unflushed = 0
+
+    def close_bag(self) -> None:
+        """Finalise the bag (idempotent); logs what it holds."""
+        if self.bag is None:
+            return
+        bag, self.bag = self.bag, None
+        metadata = bag.close()
+        counts = ", ".join(f"{t.topic_metadata.name}: {t.message_count}"
+                           for t in metadata.topics_with_message_count)
+        # Usually runs after the context is shut down, when the node's logger can no longer
+        # reach /rosout: a logger of its own prints to the console only.
+        rclpy.logging.get_logger(f"{self.get_name()}_bag").info(
+            f"bag finalised: {bag.path} ({metadata.message_count} messages; "
+            f"{counts or 'no topics'})"
+        )
+
+    def destroy_node(self) -> None:
+        """Finalise the bag, then destroy the node."""
+        self.close_bag()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run kite_ros recorder`` / ``kite-recorder``."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,139 @@
+"""The recorder node over real DDS: what a probe publishes is in the bag, byte for byte."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from mcap.reader import make_reader
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import Stores, get_typestore
+from std_msgs.msg import Float64, String
+
+TYPESTORE = get_typestore(Stores.ROS2_KILTED)
+N = 40
+BEST_EFFORT = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
+LATCHED = QoSProfile(depth=5, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _pose(i):
+    m = PoseStamped()
+    m.header.frame_id = "world"
+    m.header.stamp.sec = i
+    m.pose.position.x, m.pose.position.z = 0.25 * i, 20.0 + i
+    return m
+
+
+def publish_suite(probe, topics=("/kite/pose", "/wind/speed", "/kite/status"), n=N):
+    """Publish n messages on each topic once the recorder matched; return what was sent."""
+    makers = {
+        "/kite/pose": (PoseStamped, None, _pose),
+        "/wind/speed": (Float64, BEST_EFFORT, lambda i: Float64(data=7.0 + 0.01 * i)),
+        "/kite/status": (String, LATCHED, lambda i: String(data=f"status {i}")),
+        "/other": (Float64, None, lambda i: Float64(data=-float(i))),
+    }
+    publishers = {t: probe.publisher(t, makers[t][0], makers[t][1]) for t in topics}
+    for topic in topics:
+        assert probe.wait_for_subscribers(topic, 1, timeout=15), f"recorder never matched {topic}"
+    sent = {t: [] for t in topics}
+    for i in range(n):
+        for topic in topics:
+            message = makers[topic][2](i)
+            publishers[topic].publish(message)
+            sent[topic].append(message)
+        probe.spin_for(0.003)
+    for topic in topics:
+        if topics and makers[topic][1] is not BEST_EFFORT:
+            from rclpy.duration import Duration
+
+            assert publishers[topic].wait_for_all_acked(Duration(seconds=5))
+    probe.spin_for(1.0)  # the recorder's callbacks drain its queue
+    return sent
+
+
+def read_bag(path):
+    """{topic: [decoded, ...]}, {topic: type}, {topic: offered QoS list} via rosbags."""
+    with RosbagsReader(path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        decoded = {t: [] for t in types}
+        for connection, _, raw in reader.messages():
+            decoded[connection.topic].append(TYPESTORE.deserialize_cdr(raw, connection.msgtype))
+    assert {t: len(v) for t, v in decoded.items()} == counts
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+           for t in info["topics_with_message_count"]}
+    return decoded, types, qos
+
+
+def assert_same(sent, decoded):
+    for topic, messages in sent.items():
+        got = decoded[topic]
+        assert len(got) == len(messages), topic
+        for original, copy in zip(messages, got, strict=True):
+            if isinstance(original, PoseStamped):
+                assert (copy.header.frame_id, copy.header.stamp.sec, copy.pose.position.x,
+                        copy.pose.position.z) == (original.header.frame_id,
+                                                  original.header.stamp.sec,
+                                                  original.pose.position.x,
+                                                  original.pose.position.z)
+            else:
+                assert copy.data == original.data, topic
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_records_every_message_and_finalises_on_signal(launch, probe, tmp_path, sig):
+    bag = tmp_path / "bag"
+    node = launch("recorder", params={"output": str(bag), "discovery_period_s": 0.1})
+    node.wait_for_output("recording to", timeout=15)
+    sent = publish_suite(probe)
+    node.send(sig)
+    assert node.wait(15) == 0, node.output()
+    assert "Traceback" not in node.output()
+    assert "bag finalised" in node.output()
+
+    decoded, types, qos = read_bag(bag)
+    assert set(types) == set(sent)  # not /rosout, not /parameter_events
+    assert types == {"/kite/pose": "geometry_msgs/msg/PoseStamped",
+                     "/wind/speed": "std_msgs/msg/Float64",
+                     "/kite/status": "std_msgs/msg/String"}
+    assert_same(sent, decoded)
+    assert [p["reliability"] for p in qos["/wind/speed"]] == ["best_effort"]
+    # DDS discovery carries no history or depth: the graph (and so rosbag2) reports them unknown.
+    assert [(p["reliability"], p["durability"], p["history"]) for p in qos["/kite/status"]] == \
+        [("reliable", "transient_local", "unknown")]
+
+    with open(bag / "bag_0.mcap", "rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        times = [(m.log_time, m.publish_time) for _, _, m in reader.iter_messages()]
+        channels = reader.get_summary().channels.values()
+        assert {c.metadata["topic_type_hash"][:7] for c in channels} == {"RIHS01_"}
+    assert len(times) == 3 * N
+    for log_time, publish_time in times:  # publish time = source timestamp, before receipt
+        assert 0 < publish_time <= log_time < publish_time + 1_000_000_000
+
+
+def test_topic_selection_and_rosout_on_request(launch, probe, tmp_path):
+    bag = tmp_path / "sel"
+    node = launch("recorder", params={"output": str(bag), "topics": "['/other', '/rosout']",
+                                      "discovery_period_s": 0.1})
+    node.wait_for_output("recording /rosout", timeout=15)
+    sent = publish_suite(probe, topics=("/other",), n=10)
+    probe.publisher("/kite/pose", PoseStamped).publish(_pose(0))
+    assert node.stop() == 0
+    decoded, types, _ = read_bag(bag)
+    assert set(types) == {"/other", "/rosout"}
+    assert types["/rosout"] == "rcl_interfaces/msg/Log"
+    assert_same(sent, decoded)
+
+
+def test_refuses_an_existing_bag(launch, tmp_path):
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "x").write_text("x")
+    node = launch("recorder", params={"output": str(tmp_path / "taken")})
+    assert node.wait(20) == 2
+    assert "exists already" in node.output() and "Traceback" not in node.output()
