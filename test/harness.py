@@ -339,19 +339,23 @@ class Probe:
         return topic_qos()
 
     def subscribe(self, topic: str, msg_type: type, qos: Any = None) -> Inbox:
-        """Subscribe to ``topic`` (give absolute names) and return its inbox."""
+        """Subscribe to ``topic`` and return its inbox (also in ``inboxes[resolved name]``)."""
         inbox = Inbox()
         subscription = self.node.create_subscription(msg_type, topic, inbox._append,
                                                      self._qos(qos))
-        self.inboxes[subscription.topic_name] = inbox
-        self._subscriptions[subscription.topic_name] = subscription
+        self.inboxes[self._resolve(topic)] = inbox
+        self._subscriptions[self._resolve(topic)] = subscription
         return inbox
+
+    def _resolve(self, topic: str) -> str:
+        return self.node.resolve_topic_name(topic)
 
     def publisher(self, topic: str, msg_type: type, qos: Any = None) -> Any:
         """Create (once) and return a publisher on ``topic``."""
-        if topic not in self._publishers:
-            self._publishers[topic] = self.node.create_publisher(msg_type, topic, self._qos(qos))
-        return self._publishers[topic]
+        name = self._resolve(topic)
+        if name not in self._publishers:
+            self._publishers[name] = self.node.create_publisher(msg_type, topic, self._qos(qos))
+        return self._publishers[name]
 
     def spin_for(self, seconds: float) -> None:
         """Process callbacks for ``seconds``."""
@@ -375,7 +379,7 @@ class Probe:
         Counts matched publishers (``get_publisher_count``) if the probe subscribes to
         ``topic``, else publishers in the graph.
         """
-        subscription = self._subscriptions.get(topic)
+        subscription = self._subscriptions.get(self._resolve(topic))
         count = subscription.get_publisher_count if subscription is not None else \
             (lambda: self.node.count_publishers(topic))
         return self.spin_until(lambda: count() >= n, timeout)
@@ -386,7 +390,7 @@ class Probe:
         Counts matched subscriptions (``get_subscription_count``) if the probe publishes on
         ``topic``, else subscriptions in the graph.
         """
-        publisher = self._publishers.get(topic)
+        publisher = self._publishers.get(self._resolve(topic))
         count = publisher.get_subscription_count if publisher is not None else \
             (lambda: self.node.count_subscribers(topic))
         return self.spin_until(lambda: count() >= n, timeout)

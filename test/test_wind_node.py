@@ -18,6 +18,7 @@ import pytest
 from geometry_msgs.msg import Vector3Stamped
 from rosgraph_msgs.msg import Clock
 
+from kite_ros import wind
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, InputCheck, descriptor, topic_qos
 from kite_ros.ros_env import config_dir
 
@@ -185,12 +186,19 @@ def test_namespace_remap(launch, probe):
     assert result.successful
 
 
-def test_sim_time(launch, probe):
+SIM_PROFILES = [
+    {"profile": "step", "before": 7.0, "after": 9.0, "t_step": 2.0},
+    {"profile": "turbulence", "mean": 7.0, "intensity": 1.0, "length_scale": 30.0, "seed": 5,
+     "duration": 60.0, "f_max": 2.0},
+]
+
+
+@pytest.mark.parametrize("config", SIM_PROFILES, ids=lambda c: c["profile"])
+def test_sim_time(launch, probe, config):
     """With use_sim_time the profile runs on /clock, from the first clock reading."""
     clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
     node, (true,) = _start(launch, probe, topics=("/wind/true",),
-                           params={"use_sim_time": True, "profile": "step", "before": 7.0,
-                                   "after": 9.0, "t_step": 2.0, "rate_hz": 10.0})
+                           params={"use_sim_time": True, "rate_hz": 10.0, **config})
     assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
     probe.spin_for(0.5)
     assert len(true) == 0  # no clock, no time: nothing published
@@ -203,14 +211,17 @@ def test_sim_time(launch, probe):
         clock.publish(message)
         sim_ns += 25_000_000  # 25 ms of sim time per 10 ms: 2.5 times real time
         probe.spin_for(0.01)
-    stamps = np.array([_stamp_s(m) for m in true.messages])
-    assert len(stamps) > 20, node.output()
-    assert stamps[0] >= 1_000.0  # sim time, not wall time
-    t0 = stamps[0]  # the first reading publishes at profile time 0
-    for stamp, message in zip(stamps, true.messages, strict=True):
-        expected = 7.0 if stamp - t0 < 2.0 - 1e-9 else 9.0
-        assert message.vector.x == expected, f"t = {stamp - t0:.3f} s"
-    assert statistics.median(np.diff(stamps)) == pytest.approx(0.1, abs=0.03)
+    stamps_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                          for m in true.messages])
+    assert len(stamps_ns) > 20, node.output()
+    assert stamps_ns[0] >= 1_000 * 10**9  # sim time, not wall time
+    # The first reading publishes at profile time 0; each sample is the profile at its stamp.
+    profile = wind.profile_from_dict(config)
+    t = (stamps_ns - stamps_ns[0]) * 1e-9
+    speeds = np.array([m.vector.x for m in true.messages])
+    np.testing.assert_allclose(speeds, profile(t), rtol=0, atol=1e-9)
+    assert np.ptp(speeds) > 0.5
+    assert statistics.median(np.diff(t)) == pytest.approx(0.1, abs=0.03)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)

@@ -5,8 +5,9 @@ Topics (relative, so ``-r __ns:=/kite2`` moves them)
     sensor noise, y = z = 0 (the wind blows along +x, ENU).
     ``wind/true`` (same type): the noise-free W0, for analysis.
 
-The profile is evaluated at the time since the node started; with ``use_sim_time`` the clock is
-``/clock`` and the profile time runs from the first clock reading. Parameters: ``profile`` (one of
+The profile is evaluated at the time since the node started; with ``use_sim_time`` (read at
+start-up) the clock is ``/clock``, the profile time runs from the first clock reading and
+``rate_hz`` counts in sim time. Parameters: ``profile`` (one of
 :data:`kite_ros.wind.PROFILES`) and that profile's fields as flat parameters (see
 :func:`kite_ros.wind.profile_fields`; unset optional ones take the profile's defaults),
 ``rate_hz``, ``noise_std``, ``noise_seed``. With no parameters: constant 7 m/s at 20 Hz.
