@@ -1,0 +1,94 @@
+"""Control laws for the bridle angle δ. No ROS here: the controller node is a shell over this.
+
+The paper's open-loop law (section 6): the controller knows the altitude h0 the kite must fly at
+and measures the wind W0. Then
+
+1. Γ = asin(h0 / l)                       (eq. 27, the line angle of that altitude),
+2. θ such that eq. 24 gives that Γ at W0  (:func:`kite_ros.model.pitch_for_line_angle`),
+3. δ such that eq. 23 holds for that θ    (:func:`kite_ros.model.bridle_for_pitch`),
+
+and δ is imposed. It reuses the model's equilibrium equations; nothing is written twice. Like
+the paper, it sets the altitude of the confluence point Q (l sin Γ); the centre of mass flies
+r·sin(δ − θ) higher, under a metre for the Table 1 kite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from kite_ros.model import KiteParams, bridle_for_pitch, pitch_for_line_angle
+from kite_ros.model.checks import check_wind
+
+__all__ = ["DELTA_SEARCH", "BridleCommand", "open_loop_delta"]
+
+#: Bridle angles (rad) searched for the law's solution before the motor's range is applied, so
+#: that a saturated command can say how far outside the range the law wanted to go.
+DELTA_SEARCH = (math.radians(1.0), math.radians(89.0))
+
+
+@dataclass(frozen=True)
+class BridleCommand:
+    """Output of a bridle control law.
+
+    Attributes
+    ----------
+    delta
+        Command to send to the motor, within its range (rad).
+    delta_required
+        What the law asked for before clamping (rad).
+    saturated
+        Whether the range limited the command.
+    gamma, theta
+        Line angle and pitch the law aims at (rad).
+
+    """
+
+    delta: float
+    delta_required: float
+    saturated: bool
+    gamma: float
+    theta: float
+
+
+def open_loop_delta(
+    params: KiteParams,
+    altitude: float,
+    wind: float,
+    delta_range: tuple[float, float] = DELTA_SEARCH,
+) -> BridleCommand:
+    """The paper's open-loop law: bridle angle that holds altitude ``altitude`` (m) at ``wind``.
+
+    Parameters
+    ----------
+    params
+        The kite.
+    altitude
+        Setpoint h0 (m), 0 < h0 < l.
+    wind
+        Measured wind W0 (m/s).
+    delta_range
+        (min, max) the motor can reach (rad); the command is clamped to it.
+
+    Raises
+    ------
+    ValueError
+        If the setpoint is unreachable: h0 outside (0, l), or no unstalled equilibrium at this
+        wind flies at that line angle, or no bridle angle at all holds the needed pitch.
+
+    """
+    if not math.isfinite(altitude) or not 0.0 < altitude < params.l:
+        raise ValueError(
+            f"altitude setpoint must be within (0, l = {params.l:g}) m, got {altitude}"
+        )
+    lo, hi = delta_range
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi < math.pi):
+        raise ValueError(f"delta_range must satisfy 0 < min < max < 180°, got {delta_range}")
+    check_wind(wind)
+    gamma = math.asin(altitude / params.l)
+    theta = pitch_for_line_angle(params, gamma, wind)
+    required = bridle_for_pitch(
+        params, theta, wind, (min(lo, DELTA_SEARCH[0]), max(hi, DELTA_SEARCH[1]))
+    )
+    delta = min(max(required, lo), hi)
+    return BridleCommand(delta, required, delta != required, gamma, theta)

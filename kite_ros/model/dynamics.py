@@ -1,0 +1,210 @@
+"""Equations of motion of the single-line kite, from the Lagrangian of the paper (section 2).
+
+Frame and coordinates
+---------------------
+Earth frame T: x downwind (the wind blows along +x), z up; the motion is in the x–z plane.
+Generalised coordinates: Γ, the elevation of the main line above the ground (the paper's
+"azimuth"), and θ, the kite's pitch (nose up positive). The state is x = (Γ, Γ̇, θ, θ̇) in rad and
+rad/s. The bridle (length r from the confluence point Q to the centre of mass G, angle δ) may move
+with time; its rates enter the equations (the rheonomic terms), so they are part of
+:class:`Bridle`.
+
+Derivation (checked against a sympy derivation in ``test/test_dynamics_derivation.py``)
+---------------------------------------------------------------------------------------
+With φ = δ − θ and ψ = φ − Γ, the centre of mass is r_G = l·u(Γ) + r·u(φ), u(a) = (cos a, sin a),
+so that ∂r_G/∂Γ = l·e(Γ) and ∂r_G/∂θ = −r·e(φ), with e(a) = (−sin a, cos a). For
+T = ½m|v_G|² + ½m r_g² θ̇² and V = m g z_G, Lagrange's equations are
+m (∂r_G/∂q)·(a_G + g k) + m r_g² θ̈ δ_qθ = Q_q, where
+a_G = l Γ̈ e(Γ) − l Γ̇² u(Γ) + (r̈ − r φ̇²) u(φ) + (2 ṙ φ̇ + r φ̈) e(φ). Collecting Γ̈ and θ̈:
+
+    m [ l²          −l r cos ψ ] [Γ̈]   [ Q_Γ − m l ((r̈ − rφ̇²) sin ψ + (2ṙφ̇ + rδ̈) cos ψ + g cos Γ) ]
+      [ −l r cos ψ   r² + r_g² ] [θ̈] = [ Q_θ + m r (l Γ̇² sin ψ + 2ṙφ̇ + r δ̈ + g cos φ)         ]
+
+whose determinant is m² l² (r_g² + r² sin² ψ), the paper's |A| (eq. 20). The generalised
+aerodynamic forces are Q_Γ = N l cos(Γ + θ) and Q_θ = N (x_cp − r cos δ) (eqs. 12–13), with the
+normal force N = ½ ρ A |V_A|² C_N(α), V_A = v_G − W0 i, α = θ + atan(V_A·k / V_A·i) (eq. 11) and
+x_cp = x_G − x_COP(α) (eq. 10).
+
+All functions take ``xp``: numpy (the default, vectorised over any number of kites that share
+the parameters) or :data:`~kite_ros.model.scalar_math.SCALAR` for plain floats.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from kite_ros.model.params import KiteParams
+
+__all__ = [
+    "Bridle",
+    "airflow",
+    "com_position",
+    "com_velocity",
+    "energy",
+    "generalised_forces",
+    "line_tension",
+    "state_derivative",
+]
+
+
+class Bridle(NamedTuple):
+    """Bridle geometry and its motion at one instant.
+
+    Attributes
+    ----------
+    delta, delta_rate, delta_accel
+        Bridle angle δ (rad) and its first and second time derivatives (rad/s, rad/s²).
+    r, r_rate, r_accel
+        Bridle length r (m) and its derivatives (m/s, m/s²).
+
+    """
+
+    delta: Any
+    r: Any
+    delta_rate: Any = 0.0
+    delta_accel: Any = 0.0
+    r_rate: Any = 0.0
+    r_accel: Any = 0.0
+
+
+def com_position(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+    """Centre of mass (x_G, z_G) in the earth frame (m), eq. 1."""
+    gamma, theta = x[0], x[2]
+    phi = bridle.delta - theta
+    return (
+        params.l * xp.cos(gamma) + bridle.r * xp.cos(phi),
+        params.l * xp.sin(gamma) + bridle.r * xp.sin(phi),
+    )
+
+
+def com_velocity(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+    """Velocity of the centre of mass (ẋ_G, ż_G) in the earth frame (m/s), eq. 2."""
+    gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
+    phi = bridle.delta - theta
+    dphi = bridle.delta_rate - dtheta
+    cos_phi, sin_phi = xp.cos(phi), xp.sin(phi)
+    r_dphi = bridle.r * dphi
+    l_dgamma = params.l * dgamma
+    return (
+        -l_dgamma * xp.sin(gamma) + bridle.r_rate * cos_phi - r_dphi * sin_phi,
+        l_dgamma * xp.cos(gamma) + bridle.r_rate * sin_phi + r_dphi * cos_phi,
+    )
+
+
+def airflow(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+    """Squared airspeed |V_A|² (m²/s²) and angle of attack α (rad), eqs. 9 and 11.
+
+    ``wind`` is W0 (m/s) along +x. The paper's α = θ + atan(V_A·k / V_A·i) assumes the air
+    comes from upwind (V_A·i < 0); atan2 of the negated components is the same there and stays
+    meaningful when the kite overruns the wind.
+    """
+    vx, vz = com_velocity(x, bridle, params, xp)
+    ax = vx - wind
+    return ax * ax + vz * vz, x[2] + xp.arctan2(-vz, -ax)
+
+
+def generalised_forces(
+    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+) -> tuple[Any, Any]:
+    """Generalised aerodynamic forces (Q_Γ, Q_θ) in N·m (eqs. 12–13)."""
+    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
+    cn, xcop_over_c = params.aero.coefficients(alpha, xp)
+    normal_force = 0.5 * params.rho * params.A * airspeed_sq * cn
+    x_cp = params.x_com - params.c * xcop_over_c
+    return (
+        normal_force * params.l * xp.cos(x[0] + x[2]),
+        normal_force * (x_cp - bridle.r * xp.cos(bridle.delta)),
+    )
+
+
+def _mass_system(
+    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any
+) -> tuple[Any, Any, Any, Any]:
+    """The 2×2 system M q̈ = b per unit mass: returns (cos ψ, sin ψ, b_Γ, b_θ)."""
+    gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
+    m, l, g = params.m, params.l, params.g
+    r, dr = bridle.r, bridle.r_rate
+    phi = bridle.delta - theta
+    dphi = bridle.delta_rate - dtheta
+    psi = phi - gamma
+    f1, f2 = xp.sin(psi), xp.cos(psi)
+    q_gamma, q_theta = generalised_forces(x, bridle, wind, params, xp)
+    b_gamma = q_gamma / m - l * (
+        (bridle.r_accel - r * dphi * dphi) * f1
+        + (2.0 * dr * dphi + r * bridle.delta_accel) * f2
+        + g * xp.cos(gamma)
+    )
+    b_theta = q_theta / m + r * (
+        l * dgamma * dgamma * f1 + 2.0 * dr * dphi + r * bridle.delta_accel + g * xp.cos(phi)
+    )
+    return f2, f1, b_gamma, b_theta
+
+
+def state_derivative(
+    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+) -> tuple[Any, Any, Any, Any]:
+    """Time derivative of the state, (Γ̇, Γ̈, θ̇, θ̈).
+
+    Parameters
+    ----------
+    x
+        State (Γ, Γ̇, θ, θ̇) in rad, rad/s: a sequence of four floats or arrays (leading axis).
+    bridle
+        Bridle geometry and motion at this instant.
+    wind
+        Wind speed W0 (m/s) along +x of the earth frame.
+    params
+        Kite parameters.
+    xp
+        numpy or :data:`~kite_ros.model.scalar_math.SCALAR`.
+
+    """
+    l, r, r_g = params.l, bridle.r, params.r_g
+    cos_psi, sin_psi, b_gamma, b_theta = _mass_system(x, bridle, wind, params, xp)
+    # Inverse of the mass matrix (per unit mass): 1/(l² (r_g² + r² sin²ψ)) · adj(M).
+    det = l * l * (r_g * r_g + r * r * sin_psi * sin_psi)
+    off = l * r * cos_psi
+    gamma_accel = ((r * r + r_g * r_g) * b_gamma + off * b_theta) / det
+    theta_accel = (off * b_gamma + l * l * b_theta) / det
+    return x[1], gamma_accel, x[3], theta_accel
+
+
+def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np) -> Any:
+    """Tension of the main line (N); negative means the line would have to push.
+
+    The line is a massless rod pinned at both ends, so the force it exerts on the kite is along
+    −u(Γ). The Γ equation holds the line's moment about the ground; the tension follows from the
+    kite's momentum balance along the line: T = u(Γ)·(F_aero − m g k − m a_G).
+    """
+    gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
+    _, _, _, theta_accel = state_derivative(x, bridle, wind, params, xp)
+    r, dr = bridle.r, bridle.r_rate
+    phi = bridle.delta - theta
+    dphi = bridle.delta_rate - dtheta
+    ddphi = bridle.delta_accel - theta_accel
+    # a_G projected on u(Γ), using u(Γ)·e(Γ) = 0, u(Γ)·u(φ) = cos ψ and u(Γ)·e(φ) = −sin ψ.
+    psi = phi - gamma
+    a_along = (
+        -params.l * dgamma * dgamma
+        + (bridle.r_accel - r * dphi * dphi) * xp.cos(psi)
+        - (2.0 * dr * dphi + r * ddphi) * xp.sin(psi)
+    )
+    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
+    cn, _ = params.aero.coefficients(alpha, xp)
+    normal_force = 0.5 * params.rho * params.A * airspeed_sq * cn
+    # n = (sin θ, cos θ), so n·u(Γ) = sin(Γ + θ); k·u(Γ) = sin Γ.
+    return (
+        normal_force * xp.sin(gamma + theta)
+        - params.m * params.g * xp.sin(gamma)
+        - params.m * a_along
+    )
+
+
+def energy(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> Any:
+    """Mechanical energy T + V (J) with the ground at z = 0."""
+    vx, vz = com_velocity(x, bridle, params, xp)
+    _, z = com_position(x, bridle, params, xp)
+    kinetic = 0.5 * params.m * (vx * vx + vz * vz) + 0.5 * params.inertia * x[3] * x[3]
+    return kinetic + params.m * params.g * z

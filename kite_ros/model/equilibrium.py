@@ -1,0 +1,242 @@
+"""Equilibrium states of the kite with a fixed bridle (the paper's section 3, eqs. 23–25).
+
+With δ̇ = ṙ = 0 and the kite at rest, the θ equation gives the pitch (eq. 23) and the Γ equation
+then gives the line angle (eq. 24):
+
+    cos(δ − θ) + β (σ − cos δ) C_N(θ) = 0,          tan Γ = (β C_N cos θ − 1) / (β C_N sin θ),
+
+with β = ρ A W0² / (2 m g) and σ = x_cp(θ)/r (at rest α = θ). There can be none, one or three
+solutions; the useful one (the paper's point P) is the one below stall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import brentq
+
+from kite_ros.model.checks import check_delta, check_wind
+from kite_ros.model.dynamics import Bridle, com_position
+from kite_ros.model.params import KiteParams
+
+__all__ = [
+    "Equilibrium",
+    "bridle_for_pitch",
+    "equilibria",
+    "line_angle",
+    "load_factor",
+    "minimum_wind",
+    "pitch_balance",
+    "pitch_for_line_angle",
+    "useful_equilibrium",
+]
+
+# Pitch angles searched for solutions of eq. 23 (rad). A grid this fine brackets every root of
+# the flat-plate model (its roots are > 1° apart); each bracket is then refined by Brent's method.
+_THETA_GRID = np.linspace(-math.pi / 2 + 1e-6, math.pi / 2 - 1e-6, 3601)
+_ROOT_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """A fixed point of the kite.
+
+    Attributes
+    ----------
+    theta
+        Pitch θ (rad).
+    gamma
+        Line angle Γ (rad).
+    alpha
+        Angle of attack (rad); equal to θ at rest.
+    altitude
+        Height of the centre of mass above the ground (m).
+    stalled
+        Whether α is past the stall angle.
+    delta, r, wind
+        The bridle angle (rad), bridle length (m) and wind (m/s) it belongs to.
+
+    """
+
+    theta: float
+    gamma: float
+    alpha: float
+    altitude: float
+    stalled: bool
+    delta: float
+    r: float
+    wind: float
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state vector (Γ, Γ̇, θ, θ̇) of this fixed point."""
+        return np.array([self.gamma, 0.0, self.theta, 0.0])
+
+
+def load_factor(params: KiteParams, wind: Any) -> Any:
+    """β = ρ A W0² / (2 m g): dynamic-pressure force per unit C_N over the weight (eq. 25)."""
+    return params.rho * params.A * np.square(wind) / (2.0 * params.m * params.g)
+
+
+def pitch_balance(
+    theta: Any, delta: Any, wind: Any, params: KiteParams, r: Any = None, xp: Any = np
+) -> Any:
+    """Residual of eq. 23 (dimensionless): zero at an equilibrium pitch θ (rad)."""
+    r = params.r if r is None else r
+    cn, xcop_over_c = params.aero.coefficients(theta, xp)
+    sigma = (params.x_com - params.c * xcop_over_c) / r
+    return xp.cos(delta - theta) + load_factor(params, wind) * (sigma - xp.cos(delta)) * cn
+
+
+def line_angle(theta: Any, wind: Any, params: KiteParams, xp: Any = np) -> Any:
+    """Line angle Γ (rad) of eq. 24 at pitch θ; its quadrant follows the line's pull.
+
+    Γ lies in (−90°, 90°) when the line is in traction (β C_N sin θ > 0), outside otherwise.
+    """
+    force = load_factor(params, wind) * params.aero.coefficients(theta, xp)[0]
+    return xp.arctan2(force * xp.cos(theta) - 1.0, force * xp.sin(theta))
+
+
+def _make(theta: float, delta: float, r: float, wind: float, params: KiteParams) -> Equilibrium:
+    gamma = float(line_angle(theta, wind, params))
+    _, altitude = com_position((gamma, 0.0, theta, 0.0), Bridle(delta, r), params)
+    return Equilibrium(
+        theta=theta,
+        gamma=gamma,
+        alpha=theta,
+        altitude=float(altitude),
+        stalled=abs(theta) > params.alpha_stall,
+        delta=delta,
+        r=r,
+        wind=wind,
+    )
+
+
+def _roots(function: Any, grid: np.ndarray) -> list[float]:
+    """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not."""
+    values = function(grid)
+    roots = []
+    for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) <= 0):
+        a, b = grid[i], grid[i + 1]
+        if values[i] == 0.0:
+            root = float(a)
+        elif values[i + 1] == 0.0:
+            continue  # found as the next bracket's left end
+        else:
+            root = brentq(lambda s: float(function(s)), a, b, xtol=_ROOT_TOL)
+        scale = max(1.0, float(np.max(np.abs(values[i : i + 2]))))
+        if abs(float(function(root))) < 1e-9 * scale:
+            roots.append(root)
+    return roots
+
+
+def equilibria(
+    params: KiteParams, delta: float, wind: float, r: float | None = None
+) -> list[Equilibrium]:
+    """All equilibria of eqs. 23–24 with the kite airborne, sorted by pitch.
+
+    Parameters
+    ----------
+    params
+        Kite parameters.
+    delta
+        Bridle angle δ (rad).
+    wind
+        Wind speed W0 (m/s).
+    r
+        Bridle length (m); defaults to ``params.r``.
+
+    Returns
+    -------
+    list of Equilibrium
+        Empty when the wind cannot hold the kite up (no solution with the line in traction and
+        0 < Γ < 90°), otherwise one or three solutions (possibly two at a fold).
+
+    """
+    delta = float(check_delta(delta))
+    wind = float(check_wind(wind))
+    r = params.r if r is None else float(r)
+    found = []
+    for theta in _roots(lambda th: pitch_balance(th, delta, wind, params, r), _THETA_GRID):
+        eq = _make(theta, delta, r, wind, params)
+        if 0.0 < eq.gamma < math.pi / 2:
+            found.append(eq)
+    return found
+
+
+def useful_equilibrium(
+    params: KiteParams, delta: float, wind: float, r: float | None = None
+) -> Equilibrium:
+    """The paper's point P: the airborne equilibrium of lowest pitch below stall.
+
+    Raises
+    ------
+    ValueError
+        If there is none at this δ and W0 (the wind is too low, or every solution is stalled).
+
+    """
+    for eq in equilibria(params, delta, wind, r):
+        if not eq.stalled:
+            return eq
+    raise ValueError(
+        f"no unstalled equilibrium at delta = {math.degrees(delta):.6g}°, wind = {wind:.6g} m/s"
+    )
+
+
+def minimum_wind(params: KiteParams, delta: float, w_max: float = 40.0, tol: float = 1e-6) -> float:
+    """Lowest wind (m/s) at which an unstalled airborne equilibrium exists: Fig. 8's line A.
+
+    Found by bisection on W0 in (0, w_max]; raises ``ValueError`` if even ``w_max`` is not enough.
+    """
+
+    def holds(w: float) -> bool:
+        return any(not eq.stalled for eq in equilibria(params, delta, w))
+
+    if not holds(w_max):
+        raise ValueError(f"no equilibrium up to {w_max} m/s at delta = {math.degrees(delta):.6g}°")
+    lo, hi = 0.0, w_max
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if holds(mid) else (mid, hi)
+    return hi
+
+
+def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float:
+    """The unstalled pitch θ (rad) whose equilibrium line angle (eq. 24) is Γ (rad).
+
+    Used by the open-loop control law. Raises ``ValueError`` when no pitch below stall gives Γ.
+    """
+    wind = float(check_wind(wind))
+    if not 0.0 < gamma < math.pi / 2:
+        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
+    top = min(params.alpha_stall, math.pi / 2) - 1e-9
+    grid = np.linspace(1e-6, top, 2001)
+    roots = _roots(lambda th: line_angle(th, wind, params) - gamma, grid)
+    if not roots:
+        raise ValueError(
+            f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
+            f"at wind = {wind:.6g} m/s"
+        )
+    # Γ rises with θ up to its maximum, then falls: the low-pitch root is the one the kite flies.
+    return roots[0]
+
+
+def bridle_for_pitch(
+    params: KiteParams, theta: float, wind: float, delta_range: tuple[float, float]
+) -> float:
+    """The bridle angle δ (rad) within ``delta_range`` that makes θ an equilibrium (eq. 23).
+
+    Raises ``ValueError`` when none in the range does.
+    """
+    lo, hi = delta_range
+    grid = np.linspace(lo, hi, 721)
+    roots = _roots(lambda d: pitch_balance(theta, d, wind, params), grid)
+    if not roots:
+        raise ValueError(
+            f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "
+            f"pitch {math.degrees(theta):.6g}° at wind = {wind:.6g} m/s"
+        )
+    return roots[0]

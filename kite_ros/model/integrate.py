@@ -1,0 +1,394 @@
+"""Time integration of the kite: fixed-step RK4 and adaptive (scipy), with flight events.
+
+Inputs are *schedules*: a number (held constant) or a function of time in seconds. A bridle
+schedule also supplies the first and second derivatives that the rheonomic equations need: a
+:class:`Schedule` can give them exactly; for a plain function they are taken by central
+differences.
+
+Two integrators share one right-hand side (:func:`kite_ros.model.dynamics.state_derivative`):
+
+- :func:`rk4_step` / the fixed-step path of :func:`simulate`, as the simulator node's real-time
+  loop uses it (floats, no numpy overhead), and :func:`rk4_batch` for many kites at once;
+- the adaptive path of :func:`simulate` (``scipy.integrate.solve_ivp``, DOP853), for analysis.
+
+Events (each a sign change, detected by both paths): ``stall`` (|α| crosses α_s), ``zenith``
+(Γ reaches 90°, where the model stops being valid) and ``ground`` (the centre of mass reaches
+z = 0). ``zenith`` and ``ground`` end the simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from kite_ros.model.checks import check_delta, check_wind
+from kite_ros.model.dynamics import Bridle, airflow, com_position, state_derivative
+from kite_ros.model.equilibrium import useful_equilibrium
+from kite_ros.model.params import KiteParams
+from kite_ros.model.scalar_math import SCALAR
+
+__all__ = [
+    "Schedule",
+    "Trajectory",
+    "as_schedule",
+    "flight_events",
+    "rk4_batch",
+    "rk4_step",
+    "simulate",
+]
+
+_DIFF_STEP = 1e-4  # s, for derivatives of a plain function of time
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A scalar input as a function of time with its first two derivatives.
+
+    ``value``, ``rate`` and ``accel`` map t (s) to the value and its derivatives. Build one with
+    :func:`as_schedule`.
+    """
+
+    value: Callable[[float], float]
+    rate: Callable[[float], float]
+    accel: Callable[[float], float]
+    constant: bool = False
+
+
+ScheduleLike = float | Callable[[float], float] | Schedule
+
+
+def as_schedule(source: ScheduleLike) -> Schedule:
+    """A :class:`Schedule` from a number, a function of time, or a Schedule."""
+    if isinstance(source, Schedule):
+        return source
+    if callable(source):
+        f = source
+        h = _DIFF_STEP
+        return Schedule(
+            value=lambda t: float(f(t)),
+            rate=lambda t: (float(f(t + h)) - float(f(t - h))) / (2 * h),
+            accel=lambda t: (float(f(t + h)) - 2 * float(f(t)) + float(f(t - h))) / (h * h),
+        )
+    value = float(source)
+    return Schedule(lambda t: value, lambda t: 0.0, lambda t: 0.0, constant=True)
+
+
+def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
+    return Bridle(
+        delta=delta.value(t),
+        r=r.value(t),
+        delta_rate=delta.rate(t),
+        delta_accel=delta.accel(t),
+        r_rate=r.rate(t),
+        r_accel=r.accel(t),
+    )
+
+
+def rk4_step(
+    params: KiteParams,
+    x: tuple[float, float, float, float],
+    dt: float,
+    bridles: tuple[Bridle, Bridle, Bridle],
+    winds: tuple[float, float, float],
+    xp: Any = SCALAR,
+) -> tuple[Any, Any, Any, Any]:
+    """One classical Runge–Kutta step of length ``dt`` (s).
+
+    ``bridles`` and ``winds`` are the inputs at the start, middle and end of the step.
+    With ``xp=numpy`` and array states it advances many kites at once.
+    """
+    (b0, b1, b2), (w0, w1, w2) = bridles, winds
+    g, dg, th, dth = x
+    half = 0.5 * dt
+    # Written out per component: generator expressions would double the cost of a step.
+    k1 = state_derivative(x, b0, w0, params, xp)
+    k2 = state_derivative(
+        (g + half * k1[0], dg + half * k1[1], th + half * k1[2], dth + half * k1[3]),
+        b1,
+        w1,
+        params,
+        xp,
+    )
+    k3 = state_derivative(
+        (g + half * k2[0], dg + half * k2[1], th + half * k2[2], dth + half * k2[3]),
+        b1,
+        w1,
+        params,
+        xp,
+    )
+    k4 = state_derivative(
+        (g + dt * k3[0], dg + dt * k3[1], th + dt * k3[2], dth + dt * k3[3]), b2, w2, params, xp
+    )
+    sixth = dt / 6.0
+    return (
+        g + sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+        dg + sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        th + sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        dth + sixth * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+    )
+
+
+def rk4_batch(
+    params: KiteParams,
+    x0: np.ndarray,
+    t_final: float,
+    dt: float,
+    delta: Any,
+    wind: Callable[[float], Any] | Any,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate N kites at once with fixed-step RK4; returns times (M,) and states (M, 4, N).
+
+    ``x0`` is (4, N); ``delta`` (rad) an array of N fixed bridle angles; ``wind`` a number, an
+    array of N speeds (m/s), or a function of t returning either. The kites share ``params``.
+    """
+    x = tuple(np.array(x0, dtype=float))
+    delta = np.asarray(delta, dtype=float)
+    bridle = Bridle(delta, np.full_like(delta, params.r))
+    wind_at = wind if callable(wind) else (lambda t: wind)
+    steps = int(round(t_final / dt))
+    times = np.arange(steps + 1) * dt
+    out = np.empty((steps + 1, 4, delta.size))
+    out[0] = np.array(x)
+    for i in range(steps):
+        t = times[i]
+        winds = (wind_at(t), wind_at(t + 0.5 * dt), wind_at(t + dt))
+        x = rk4_step(params, x, dt, (bridle, bridle, bridle), winds, np)
+        out[i + 1] = np.array(x)
+    return times, out
+
+
+def flight_events(
+    params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np
+) -> dict[str, Any]:
+    """Event functions, each crossing zero at its event: positive while the flight is normal.
+
+    ``stall``: α_s − |α| (rad); ``zenith``: 90° − Γ (rad); ``ground``: z_G (m).
+    """
+    _, alpha = airflow(x, bridle, wind, params, xp)
+    _, z = com_position(x, bridle, params, xp)
+    return {
+        "stall": params.alpha_stall - abs(alpha),
+        "zenith": math.pi / 2 - x[0],
+        "ground": z,
+    }
+
+
+TERMINAL_EVENTS = ("zenith", "ground")
+
+
+@dataclass
+class Trajectory:
+    """Result of :func:`simulate`; unpacks as ``t, x = simulate(...)``.
+
+    Attributes
+    ----------
+    t
+        Times (s), shape (M,).
+    x
+        States (Γ, Γ̇, θ, θ̇) in rad, rad/s, shape (M, 4).
+    delta
+        Bridle angle applied at each time (rad), shape (M,).
+    wind
+        Wind speed at each time (m/s), shape (M,).
+    events
+        ``(time, name)`` of each event, in order; ``stall`` is reported at each crossing.
+    params
+        The kite the trajectory belongs to.
+
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    delta: np.ndarray
+    wind: np.ndarray
+    r: np.ndarray
+    params: KiteParams
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter((self.t, self.x))
+
+    @property
+    def altitude(self) -> np.ndarray:
+        """Height of the centre of mass (m)."""
+        return com_position(self.x.T, Bridle(self.delta, self.r), self.params)[1]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Angle of attack (rad); uses δ̇ = ṙ = 0, exact for a fixed bridle."""
+        return airflow(self.x.T, Bridle(self.delta, self.r), self.wind, self.params)[1]
+
+    @property
+    def ended_by(self) -> str | None:
+        """The terminal event that stopped the run, if any."""
+        for _, name in reversed(self.events):
+            if name in TERMINAL_EVENTS:
+                return name
+        return None
+
+
+def simulate(
+    params: KiteParams,
+    t_final: float,
+    delta: ScheduleLike,
+    wind: float | Callable[[float], float],
+    x0: Any = None,
+    dt: float | None = None,
+    *,
+    bridle_length: ScheduleLike | None = None,
+    max_step: float = 0.05,
+    rtol: float = 1e-9,
+    atol: float = 1e-11,
+) -> Trajectory:
+    """Integrate the kite from ``x0`` for ``t_final`` seconds.
+
+    Parameters
+    ----------
+    params
+        Kite parameters.
+    t_final
+        Duration (s).
+    delta
+        Bridle angle δ (rad): a number or a function of t (s → rad), or a :class:`Schedule`.
+    wind
+        Wind speed W0 (m/s): a number or a function of t (s → m/s).
+    x0
+        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at the useful equilibrium of δ(0), W0(0).
+    dt
+        Fixed RK4 step (s), the simulator's path; ``None`` integrates adaptively (DOP853 with
+        ``rtol``/``atol``, output every ``max_step`` at most), the analysis path.
+    bridle_length
+        Bridle length r (m) as a number or function of time; ``params.r`` by default.
+    max_step, rtol, atol
+        Adaptive path only: largest step and output interval (s), relative and absolute
+        tolerances of DOP853.
+
+    Returns
+    -------
+    Trajectory
+        Stops early at a terminal event (``zenith``, ``ground``).
+
+    """
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final must be positive and finite, got {t_final}")
+    if dt is not None and not (math.isfinite(dt) and 0 < dt <= 1.0):
+        raise ValueError(f"dt must be in (0, 1] s, got {dt}")
+    delta_s = as_schedule(delta)
+    r_s = as_schedule(params.r if bridle_length is None else bridle_length)
+    wind_at = as_schedule(wind).value
+    check_delta(delta_s.value(0.0))
+    check_wind(wind_at(0.0))
+    if x0 is None:
+        x0 = useful_equilibrium(params, delta_s.value(0.0), wind_at(0.0), r_s.value(0.0)).state
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be 4 finite numbers (Γ, Γ̇, θ, θ̇), got {x0}")
+    if dt is None:
+        t, x, events = _adaptive(params, t_final, x0, delta_s, r_s, wind_at, max_step, rtol, atol)
+    else:
+        t, x, events = _fixed(params, t_final, x0, delta_s, r_s, wind_at, dt)
+    deltas = np.array([delta_s.value(s) for s in t])
+    rs = np.array([r_s.value(s) for s in t])
+    winds = np.array([wind_at(s) for s in t])
+    for value, name in ((deltas, "delta"), (winds, "wind")):
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"the {name} schedule returned a non-finite value")
+    return Trajectory(t, x, deltas, winds, rs, params, events)
+
+
+def _fixed(
+    params: KiteParams,
+    t_final: float,
+    x0: np.ndarray,
+    delta: Schedule,
+    r: Schedule,
+    wind_at: Callable[[float], float],
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
+    steps = int(math.ceil(t_final / dt - 1e-9))
+    out = np.empty((steps + 1, 4))
+    out[0] = x0
+    x = tuple(float(v) for v in x0)
+    events: list[tuple[float, str]] = []
+    t = 0.0
+    b0, w0 = _bridle_at(delta, r, 0.0), wind_at(0.0)
+    sign = {k: v > 0 for k, v in flight_events(params, x, b0, w0, SCALAR).items()}
+    n = steps
+    for i in range(steps):
+        b1, w1 = _bridle_at(delta, r, t + 0.5 * dt), wind_at(t + 0.5 * dt)
+        b2, w2 = _bridle_at(delta, r, t + dt), wind_at(t + dt)
+        x = rk4_step(params, x, dt, (b0, b1, b2), (w0, w1, w2))
+        t = (i + 1) * dt
+        out[i + 1] = x
+        if not all(math.isfinite(v) for v in x):
+            raise FloatingPointError(f"the state became non-finite at t = {t:.6g} s")
+        stop = False
+        for name, value in flight_events(params, x, b2, w2, SCALAR).items():
+            if (value > 0) != sign[name]:
+                sign[name] = value > 0
+                events.append((t, name))
+                stop = stop or name in TERMINAL_EVENTS
+        b0, w0 = b2, w2
+        if stop:
+            n = i + 1
+            break
+    return np.arange(n + 1) * dt, out[: n + 1], events
+
+
+def _adaptive(
+    params: KiteParams,
+    t_final: float,
+    x0: np.ndarray,
+    delta: Schedule,
+    r: Schedule,
+    wind_at: Callable[[float], float],
+    max_step: float,
+    rtol: float,
+    atol: float,
+) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
+    def rhs(t: float, x: np.ndarray) -> list[float]:
+        return list(
+            state_derivative(x.tolist(), _bridle_at(delta, r, t), wind_at(t), params, SCALAR)
+        )
+
+    def event(name: str) -> Callable[[float, np.ndarray], float]:
+        def f(t: float, x: np.ndarray) -> float:
+            return float(
+                flight_events(params, x.tolist(), _bridle_at(delta, r, t), wind_at(t), SCALAR)[name]
+            )
+
+        f.terminal = name in TERMINAL_EVENTS  # type: ignore[attr-defined]
+        return f
+
+    names = ("stall", "zenith", "ground")
+    n_out = max(2, int(math.ceil(t_final / max_step)) + 1)
+    sol = solve_ivp(
+        rhs,
+        (0.0, t_final),
+        x0,
+        method="DOP853",
+        t_eval=np.linspace(0.0, t_final, n_out),
+        events=[event(n) for n in names],
+        rtol=rtol,
+        atol=atol,
+        max_step=max_step,
+    )
+    if sol.status < 0:
+        raise FloatingPointError(f"integration failed: {sol.message}")
+    events = sorted((float(te), name) for name, times in zip(names, sol.t_events) for te in times)
+    t, x = sol.t, sol.y.T
+    if sol.status == 1:  # a terminal event: end the output exactly where it happened
+        k = max(
+            (i for i, n in enumerate(names) if n in TERMINAL_EVENTS and len(sol.t_events[i])),
+            key=lambda i: sol.t_events[i][-1],
+        )
+        t_end = sol.t_events[k][-1]
+        keep = t < t_end
+        t = np.append(t[keep], t_end)
+        x = np.vstack([x[keep], sol.y_events[k][-1]])
+    return t, x, events

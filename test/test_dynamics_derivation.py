@@ -1,0 +1,204 @@
+"""The fast equations of motion against an independent symbolic derivation.
+
+sympy builds T, V and the generalised forces from the kinematics of MODEL.md alone (r_G, the
+plate normal, the air-relative velocity), with δ(t) and r(t) as unknown functions of time, and
+forms Lagrange's equations. Nothing here is taken from kite_ros.model.dynamics: the only shared
+piece is the aerodynamic coefficient model, evaluated at the α that sympy computes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from kite_ros.aero import FlatPlateAero, LinearAero
+from kite_ros.model import Bridle, KiteParams, energy, line_tension, simulate, state_derivative
+from kite_ros.model.scalar_math import SCALAR
+
+
+@pytest.fixture(scope="module")
+def derivation():
+    t = sp.symbols("t")
+    m, l, r_g, rho, area, g, x_com, chord, wind = sp.symbols("m l r_g rho A g x_com c W0")
+    cn, xcop = sp.symbols("C_N xcop")  # values of the aero model at the α below
+    gam = sp.Function("Gamma")(t)
+    th = sp.Function("theta")(t)
+    dl = sp.Function("delta")(t)
+    rr = sp.Function("r")(t)
+
+    r_com = sp.Matrix(
+        [l * sp.cos(gam) + rr * sp.cos(dl - th), l * sp.sin(gam) + rr * sp.sin(dl - th)]
+    )
+    v_com = r_com.diff(t)
+    kinetic = (
+        sp.Rational(1, 2) * m * (v_com.dot(v_com))
+        + sp.Rational(1, 2) * m * r_g**2 * th.diff(t) ** 2
+    )
+    potential = m * g * r_com[1]
+    lagrangian = kinetic - potential
+
+    v_air = v_com - sp.Matrix([wind, 0])
+    alpha = th + sp.atan2(-v_air[1], -v_air[0])
+    normal = sp.Matrix([sp.sin(th), sp.cos(th)])
+    force = sp.Rational(1, 2) * rho * area * (v_air.dot(v_air)) * cn * normal
+    moment = sp.Rational(1, 2) * rho * area * (v_air.dot(v_air)) * cn * (x_com - chord * xcop)
+    # Virtual work of the force at G and of the pitching moment (ω = θ̇ j).
+    q_gamma = force.dot(r_com.diff(gam))
+    q_theta = force.dot(r_com.diff(th)) + moment
+
+    eqs = []
+    for q, force_q in ((gam, q_gamma), (th, q_theta)):
+        dq = q.diff(t)
+        eqs.append(sp.diff(lagrangian.diff(dq), t) - lagrangian.diff(q) - force_q)
+
+    # Replace derivatives by plain symbols, then solve for the accelerations.
+    names = "G dG ddG T dT ddT D dD ddD R dR ddR".split()
+    sym = dict(zip(names, sp.symbols(names)))
+    subs = [
+        (gam.diff(t, 2), sym["ddG"]),
+        (th.diff(t, 2), sym["ddT"]),
+        (dl.diff(t, 2), sym["ddD"]),
+        (rr.diff(t, 2), sym["ddR"]),
+        (gam.diff(t), sym["dG"]),
+        (th.diff(t), sym["dT"]),
+        (dl.diff(t), sym["dD"]),
+        (rr.diff(t), sym["dR"]),
+        (gam, sym["G"]),
+        (th, sym["T"]),
+        (dl, sym["D"]),
+        (rr, sym["R"]),
+    ]
+    eqs = [e.subs(subs) for e in eqs]
+    # The equations are linear in the accelerations: M·(Γ̈, θ̈) = b, solved numerically below
+    # (a symbolic solve of these expressions takes minutes and adds nothing).
+    mass, rhs = sp.linear_eq_to_matrix(eqs, [sym["ddG"], sym["ddT"]])
+    args = [sym[n] for n in names if not n.startswith("dd") or n in ("ddD", "ddR")]
+    args += [m, l, r_g, rho, area, g, x_com, chord, wind, cn, xcop]
+    mass_f = sp.lambdify(args, mass.tolist(), "math")
+    rhs_f = sp.lambdify(args, rhs.tolist(), "math")
+
+    def accel(*values):
+        return np.linalg.solve(
+            np.array(mass_f(*values), dtype=float), np.array(rhs_f(*values), dtype=float)
+        ).ravel()
+
+    alpha_f = sp.lambdify(
+        [*args[:10], m, l, r_g, rho, area, g, x_com, chord, wind], alpha.subs(subs), "math"
+    )
+    energy_f = sp.lambdify(args, (kinetic + potential).subs(subs), "math")
+    return accel, alpha_f, energy_f
+
+
+def _random_case(rng):
+    state = (
+        rng.uniform(0.1, 1.4),
+        rng.uniform(-0.5, 0.5),
+        rng.uniform(-0.6, 0.9),
+        rng.uniform(-3.0, 3.0),
+    )
+    bridle = Bridle(
+        delta=rng.uniform(0.3, 1.4),
+        r=rng.uniform(0.5, 1.5),
+        delta_rate=rng.uniform(-1.0, 1.0),
+        delta_accel=rng.uniform(-5.0, 5.0),
+        r_rate=rng.uniform(-0.5, 0.5),
+        r_accel=rng.uniform(-2.0, 2.0),
+    )
+    return state, bridle, rng.uniform(0.0, 15.0)
+
+
+@pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
+def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
+    accel, alpha_f, _ = derivation
+    params = KiteParams(aero=aero)
+    rng = np.random.default_rng(20261213)
+    worst = 0.0
+    for _ in range(300):
+        state, b, wind = _random_case(rng)
+        consts = (
+            params.m,
+            params.l,
+            params.r_g,
+            params.rho,
+            params.A,
+            params.g,
+            params.x_com,
+            params.c,
+            wind,
+        )
+        # lambdify's argument order: G dG T dT D dD ddD R dR ddR (ddG, ddT are the unknowns)
+        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        alpha = alpha_f(*ordered, *consts)
+        cn, xcop = aero.coefficients(alpha, SCALAR)
+        expected = accel(*ordered, *consts, cn, xcop)
+        for xp in (SCALAR, np):
+            got = state_derivative(state, b, wind, params, xp)
+            for e, g_ in zip(expected, (got[1], got[3])):
+                worst = max(worst, abs(g_ - e) / max(1.0, abs(e)))
+    assert worst < 1e-9
+
+
+def test_energy_matches_symbolic(derivation):
+    _, _, energy_f = derivation
+    params = KiteParams()
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        state, b, wind = _random_case(rng)
+        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        consts = (
+            params.m,
+            params.l,
+            params.r_g,
+            params.rho,
+            params.A,
+            params.g,
+            params.x_com,
+            params.c,
+            wind,
+        )
+        expected = energy_f(*ordered, *consts, 0.0, 0.0)
+        assert energy(state, b, params) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
+
+def _no_aero():
+    from kite_ros.aero import TabulatedAero
+
+    return TabulatedAero(alpha=[-math.pi, math.pi], cn=[0.0, 0.0], xcop_over_c=[0.5, 0.5])
+
+
+def test_energy_conserved_without_aerodynamics():
+    """With C_N ≡ 0 the kite is a double pendulum: T + V stays constant over 100 s.
+
+    Upright, the line is an inverted pendulum and the kite falls to the ground, so it swings
+    hanging below its anchor: Γ around −90°, 40° out, with the bridle swinging too.
+    """
+    params = KiteParams(aero=_no_aero())
+    x0 = [math.radians(-90 + 40), 0.0, math.radians(20), 1.0]
+    delta = math.radians(45)
+    traj = simulate(params, 100.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
+    assert traj.t[-1] == pytest.approx(100.0)
+    e = energy(traj.x.T, Bridle(delta, params.r), params)
+    assert np.ptp(e) / abs(e[0]) < 1e-8
+    # the motion is real, not a kite at rest
+    assert np.ptp(traj.x[:, 0]) > math.radians(50)
+    # The fixed-step path converges to the same: this free double pendulum whirls its bridle
+    # (θ spans > 200°), far from the simulator's regime, so it needs a step of 1 ms here.
+    fixed = simulate(params, 100.0, delta, 0.0, x0=x0, dt=0.001)
+    e_fixed = energy(fixed.x.T, Bridle(delta, params.r), params)
+    assert np.ptp(e_fixed) / abs(e_fixed[0]) < 1e-5
+
+
+def test_line_tension_at_equilibrium_balances_forces():
+    """At rest the line carries the resultant of weight and aerodynamic force."""
+    from kite_ros.model import useful_equilibrium
+
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(45), 6.0)
+    tension = line_tension(eq.state, Bridle(eq.delta, eq.r), 6.0, params)
+    beta_cn = params.rho * params.A * 36.0 / 2 * params.aero.coefficients(eq.theta)[0]
+    weight = params.m * params.g
+    expected = math.hypot(beta_cn * math.sin(eq.theta), beta_cn * math.cos(eq.theta) - weight)
+    assert tension == pytest.approx(expected, rel=1e-9)
