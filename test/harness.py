@@ -325,8 +325,13 @@ class Probe:
         self.inboxes: dict[str, Inbox] = {}
         self._subscriptions: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}
+        self._closed = False
 
     def close(self) -> None:
+        """Destroy the probe node and its context; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
