@@ -1,0 +1,145 @@
+"""The bridle motor (kite_ros.actuator): servo response, limits, and the kinematics RK4 gets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_ros.actuator import BridleMotor, MotorParams
+from kite_ros.model import Bridle, KiteParams, rk4_step, simulate, useful_equilibrium
+
+DT = 0.01
+
+
+def run(motor: BridleMotor, seconds: float, dt: float = DT) -> np.ndarray:
+    """(t, δ, δ̇, δ̈) at every step start."""
+    rows = []
+    for i in range(int(round(seconds / dt))):
+        b0, _, _ = motor.step(dt, 1.0)
+        rows.append((i * dt, b0.delta, b0.delta_rate, b0.delta_accel))
+    return np.array(rows)
+
+
+def test_step_response_of_the_unlimited_servo_matches_the_second_order_system():
+    # Limits far away: the zero-order-hold servo is the continuous one within a few per cent.
+    params = MotorParams(natural_frequency=10.0, damping=0.5, rate_limit=100.0,
+                         accel_limit=1e4, delta_min=0.1, delta_max=3.0)
+    motor = BridleMotor(params, 1.0)
+    motor.set_command(1.1)
+    t, delta, _, _ = run(motor, 3.0, dt=0.001).T
+    wd = 10.0 * math.sqrt(1 - 0.25)
+    exact = 1.1 - 0.1 * np.exp(-5.0 * t) * (np.cos(wd * t) + 5.0 / wd * np.sin(wd * t))
+    np.testing.assert_allclose(delta, exact, atol=0.1 * 0.01)
+    overshoot = (delta.max() - 1.1) / 0.1
+    assert overshoot == pytest.approx(math.exp(-math.pi * 0.5 / math.sqrt(0.75)), rel=0.05)
+    assert delta[-1] == pytest.approx(1.1, abs=1e-6)
+
+
+def test_rate_and_acceleration_limits_hold():
+    params = MotorParams(rate_limit=math.radians(60), accel_limit=math.radians(600))
+    motor = BridleMotor(params, math.radians(55))
+    motor.set_command(math.radians(38.5))
+    _, delta, rate, accel = run(motor, 2.0).T
+    assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-12)
+    assert np.max(np.abs(accel)) <= params.accel_limit * (1 + 1e-12)
+    # It cruises at the speed limit: 16.5° at 60°/s takes a bit more than 0.275 s.
+    assert np.min(rate) == pytest.approx(-params.rate_limit)
+    reached = t_first(delta, lambda d: d <= math.radians(38.5) + 1e-3)
+    assert 0.275 < reached * DT < 0.5
+    assert delta[-1] == pytest.approx(math.radians(38.5), abs=1e-6)
+
+
+def t_first(values: np.ndarray, condition) -> int:
+    return int(np.flatnonzero([condition(v) for v in values])[0])
+
+
+@pytest.mark.parametrize("damping", [0.2, 0.9])
+def test_the_motor_never_passes_its_end_stops(damping):
+    # A lightly damped servo commanded to its end stop would overshoot it; the braking
+    # constraint stops it at the stop instead, without exceeding the acceleration limit.
+    params = MotorParams(damping=damping, rate_limit=math.radians(200),
+                         accel_limit=math.radians(1000), delta_min=math.radians(38.5),
+                         delta_max=math.radians(55))
+    motor = BridleMotor(params, math.radians(54))
+    for command in (math.radians(10), math.radians(170), math.radians(38.5), math.radians(55)):
+        motor.set_command(command)
+        _, delta, rate, accel = run(motor, 1.5).T
+        assert np.all(delta >= params.delta_min - 1e-12)
+        assert np.all(delta <= params.delta_max + 1e-12)
+        assert np.max(np.abs(accel)) <= params.accel_limit * (1 + 1e-9)
+        assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-9)
+    assert motor.state.delta == pytest.approx(params.delta_max, abs=1e-4)
+
+
+def test_samples_within_a_step_are_consistent_kinematics():
+    motor = BridleMotor(MotorParams(), math.radians(50))
+    motor.set_command(math.radians(60))
+    for _ in range(5):
+        motor.step(DT, 1.0)
+    b0, bm, b1 = motor.step(DT, 1.0)
+    assert b0.delta_accel == bm.delta_accel == b1.delta_accel
+    assert bm.delta_rate == pytest.approx(b0.delta_rate + 0.5 * DT * b0.delta_accel)
+    assert b1.delta == pytest.approx(b0.delta + DT * b0.delta_rate + 0.5 * DT**2 * b0.delta_accel)
+    assert motor.state.delta == b1.delta and motor.state.rate == b1.delta_rate
+    assert (b0.r, b0.r_rate, b0.r_accel) == (1.0, 0.0, 0.0)
+
+
+def test_a_motor_at_rest_on_its_command_drives_the_kite_like_a_fixed_bridle():
+    kite = KiteParams()
+    delta = math.radians(55)
+    motor = BridleMotor(MotorParams(), delta)
+    x = tuple(useful_equilibrium(kite, delta, 6.5).state)
+    for _ in range(300):
+        x = rk4_step(kite, x, DT, motor.step(DT, kite.r), (6.5, 6.5, 6.5))
+    reference = simulate(kite, 3.0, delta, 6.5, dt=DT).x[-1]
+    np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12)
+
+
+def test_moving_bridle_reaches_the_new_equilibrium():
+    # A slow δ change through the motor moves the kite to the equilibrium of the new angle.
+    kite = KiteParams()
+    motor = BridleMotor(MotorParams(rate_limit=math.radians(5)), math.radians(55))
+    x = tuple(useful_equilibrium(kite, math.radians(55), 7.0).state)
+    motor.set_command(math.radians(45))
+    for _ in range(int(150 / DT)):
+        x = rk4_step(kite, x, DT, motor.step(DT, kite.r), (7.0, 7.0, 7.0))
+    target = useful_equilibrium(kite, math.radians(45), 7.0)
+    assert motor.state.delta == pytest.approx(math.radians(45), abs=1e-9)
+    assert x[0] == pytest.approx(target.gamma, abs=math.radians(0.1))
+    assert x[2] == pytest.approx(target.theta, abs=math.radians(0.1))
+
+
+@pytest.mark.parametrize(("changes", "name"), [
+    ({"natural_frequency": 0.0}, "natural_frequency"),
+    ({"damping": math.nan}, "damping"),
+    ({"rate_limit": -1.0}, "rate_limit"),
+    ({"accel_limit": math.inf}, "accel_limit"),
+    ({"delta_min": 1.0, "delta_max": 0.5}, "range"),
+    ({"delta_max": 3.5}, "range"),
+    ({"damping": True}, "damping"),
+])
+def test_bad_parameters_are_refused(changes, name):
+    with pytest.raises(ValueError, match=name):
+        MotorParams(**changes)
+
+
+def test_step_length_is_checked_against_the_bandwidth():
+    params = MotorParams(natural_frequency=25.0)
+    params.check_step(0.02)
+    with pytest.raises(ValueError, match="natural_frequency"):
+        params.check_step(0.05)
+    with pytest.raises(ValueError, match="positive"):
+        params.check_step(0.0)
+
+
+def test_command_must_be_finite_and_is_clamped_to_the_range():
+    params = MotorParams()
+    motor = BridleMotor(params, math.radians(50))
+    with pytest.raises(ValueError, match="finite"):
+        motor.set_command(math.nan)
+    motor.set_command(3.0)
+    run(motor, 3.0)
+    assert motor.state.delta == pytest.approx(params.delta_max, abs=1e-6)
+    assert isinstance(motor.step(DT, 1.0)[0], Bridle)
