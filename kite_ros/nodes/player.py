@@ -34,8 +34,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from kite_ros.nodes.common import ParameterError, bind_parameters, descriptor, run_node, topic_qos
-from kite_ros.nodes.recorder import message_class, qos_from_profile
+from kite_ros.nodes.common import ParameterError, bind_parameters, descriptor, topic_qos
+from kite_ros.nodes.recorder import message_class, qos_from_profile, run_until_shutdown
 from kite_ros.recording import BagError, BagReader, QosProfile, TopicSummary
 
 PARAMETERS: dict[str, tuple[Any, Any]] = {
@@ -97,7 +97,7 @@ def playback_qos(topic: TopicSummary) -> QoSProfile:
 
     The recorded publishers' profile if they all agree on the policies that decide
     compatibility (reliability, durability, deadline, liveliness), else the default
-    (reliable, volatile, keep-last 10).
+    (reliable, volatile, keep-last 10); keep-last depth at least 1000 (10 if latched).
     """
     profiles = topic.metadata.offered_qos_profiles.profiles
     if not profiles:
@@ -109,7 +109,10 @@ def playback_qos(topic: TopicSummary) -> QoSProfile:
 
     if any(key(p) != key(profiles[0]) for p in profiles):
         return topic_qos()
-    return qos_from_profile(profiles[0], depth=max(profiles[0].depth, 10))
+    # The graph reports no depth (0). A deep volatile history lets a burst reach a reliable
+    # subscriber whole; a latched topic keeps a short one, so late joiners get little history.
+    latched = profiles[0].durability == "transient_local"
+    return qos_from_profile(profiles[0], depth=max(profiles[0].depth, 10 if latched else 1000))
 
 
 class PlayerNode(Node):
@@ -239,7 +242,7 @@ class PlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros player`` / ``kite-player``."""
-    return run_node(PlayerNode, args)
+    return run_until_shutdown(PlayerNode, args)
 
 
 if __name__ == "__main__":
