@@ -15,16 +15,21 @@ r·sin(δ − θ) higher, under a metre for the Table 1 kite.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
-from kite_ros.model import KiteParams, bridle_for_pitch, pitch_for_line_angle
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from kite_ros.model import KiteParams, Schedule, bridle_for_pitch, pitch_for_line_angle
 from kite_ros.model.checks import check_wind
 
-__all__ = ["DELTA_SEARCH", "BridleCommand", "open_loop_delta"]
+__all__ = ["DELTA_SEARCH", "BridleCommand", "open_loop_delta", "open_loop_schedule"]
 
 #: Bridle angles (rad) searched for the law's solution before the motor's range is applied, so
 #: that a saturated command can say how far outside the range the law wanted to go.
 DELTA_SEARCH = (math.radians(1.0), math.radians(89.0))
+_SATURATION_TOL = 1e-9  # rad
 
 
 @dataclass(frozen=True)
@@ -91,4 +96,30 @@ def open_loop_delta(
         params, theta, wind, (min(lo, DELTA_SEARCH[0]), max(hi, DELTA_SEARCH[1]))
     )
     delta = min(max(required, lo), hi)
-    return BridleCommand(delta, required, delta != required, gamma, theta)
+    # A law that lands on a limit to rounding error has not saturated.
+    return BridleCommand(delta, required, abs(delta - required) > _SATURATION_TOL, gamma, theta)
+
+
+def open_loop_schedule(
+    params: KiteParams,
+    altitude: float,
+    wind: Callable[[float], float],
+    t_final: float,
+    delta_range: tuple[float, float] = DELTA_SEARCH,
+    period: float = 0.05,
+) -> Schedule:
+    """The open-loop law applied to a known wind history, as a bridle schedule for ``simulate``.
+
+    The law is evaluated every ``period`` seconds from 0 to ``t_final`` (what a controller ticking
+    at 1/period Hz with a perfect anemometer and motor would command) and joined by a cubic
+    spline, so the rheonomic terms get smooth δ̇ and δ̈.
+    """
+    times = np.arange(0.0, t_final + 2 * period, period)
+    deltas = [open_loop_delta(params, altitude, wind(t), delta_range).delta for t in times]
+    spline = CubicSpline(times, deltas)
+    rate, accel = spline.derivative(1), spline.derivative(2)
+    return Schedule(
+        value=lambda t: float(spline(t)),
+        rate=lambda t: float(rate(t)),
+        accel=lambda t: float(accel(t)),
+    )

@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from kite_ros.model.checks import check_delta, check_wind
+from kite_ros.model.checks import DELTA_RANGE, WIND_RANGE, check_delta, check_wind
 from kite_ros.model.dynamics import Bridle, airflow, com_position, state_derivative
 from kite_ros.model.equilibrium import useful_equilibrium
 from kite_ros.model.params import KiteParams
@@ -76,6 +76,22 @@ def as_schedule(source: ScheduleLike) -> Schedule:
         )
     value = float(source)
     return Schedule(lambda t: value, lambda t: 0.0, lambda t: 0.0, constant=True)
+
+
+def _checked(schedule: Schedule, name: str, bounds: tuple[float, float]) -> Schedule:
+    """The schedule, with every value it returns checked to be finite and within ``bounds``."""
+    if schedule.constant:
+        return schedule
+    lo, hi = bounds
+    source = schedule.value
+
+    def value(t: float) -> float:
+        v = source(t)
+        if not (lo <= v <= hi):  # also False for NaN
+            raise ValueError(f"the {name} schedule returned {v} at t = {t:.6g} s")
+        return v
+
+    return replace(schedule, value=value)
 
 
 def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
@@ -278,9 +294,11 @@ def simulate(
         raise ValueError(f"t_final must be positive and finite, got {t_final}")
     if dt is not None and not (math.isfinite(dt) and 0 < dt <= 1.0):
         raise ValueError(f"dt must be in (0, 1] s, got {dt}")
-    delta_s = as_schedule(delta)
-    r_s = as_schedule(params.r if bridle_length is None else bridle_length)
-    wind_at = as_schedule(wind).value
+    delta_s = _checked(as_schedule(delta), "delta", DELTA_RANGE)
+    r_s = _checked(
+        as_schedule(params.r if bridle_length is None else bridle_length), "r", (0.0, params.l)
+    )
+    wind_at = _checked(as_schedule(wind), "wind", WIND_RANGE).value
     check_delta(delta_s.value(0.0))
     check_wind(wind_at(0.0))
     if x0 is None:
@@ -295,9 +313,6 @@ def simulate(
     deltas = np.array([delta_s.value(s) for s in t])
     rs = np.array([r_s.value(s) for s in t])
     winds = np.array([wind_at(s) for s in t])
-    for value, name in ((deltas, "delta"), (winds, "wind")):
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"the {name} schedule returned a non-finite value")
     return Trajectory(t, x, deltas, winds, rs, params, events)
 
 
