@@ -15,10 +15,10 @@ terms at — are consistent with each other, and the limits can be enforced exac
 
 1. the servo's acceleration is clamped to ±a_max;
 2. then to what keeps the end-of-step speed within ±v_max;
-3. then to what keeps the motor able to stop before either end stop with a_max: after the step,
-   δ + δ̇|δ̇| / (2 a_max) must stay in [δ_min, δ_max]. This is a quadratic condition on the
-   acceleration, solved in closed form. Braking at a_max always satisfies it once it holds, so
-   the motor never hits an end stop and δ never leaves its range.
+3. then to what keeps the motor able to stop before either end stop, in whole steps of held
+   acceleration no larger than a_max (see :func:`_stoppable_accel`), a condition solved in
+   closed form. Braking always satisfies it once it holds, so the motor never hits an end stop
+   and δ never leaves its range; it comes to rest on a stop with a last step of gentle braking.
 
 The range wins over the speed limit when they conflict (that needs a state outside the limits,
 e.g. an initial state the node was given).
@@ -154,26 +154,27 @@ class BridleMotor:
 
         samples = (at(0.0), at(0.5 * dt), at(dt))
         end = samples[2]
-        self.state = MotorState(self.params.clamp(end.delta), end.delta_rate)
+        self.state = MotorState(end.delta, end.delta_rate)
         return samples
 
 
 def _stoppable_accel(room: float, rate: float, dt: float, a_max: float) -> float:
-    """Largest constant acceleration over ``dt`` after which the motor can still stop in ``room``.
+    """Largest constant acceleration over ``dt`` that keeps the motor short of an end stop.
 
     ``room`` (rad) is the distance to the end stop ahead, ``rate`` (rad/s) the speed towards it.
-    After the step the position has advanced by d = v dt + a dt²/2 at speed v1 = v + a dt; the
-    motor can stop if d + max(v1, 0)²/(2 a_max) ≤ room. Both terms grow with a, so the bound is
-    the root of the equality (the quadratic when v1 > 0, the linear one otherwise).
+    In whole steps of held acceleration a motor at speed v stops within
+    D(v) = v²/(2 a_max) + v dt/2: braking at a_max, then a last step of a = −v'/dt that ends at
+    rest. A state can stop if D(v) ≤ room, and braking keeps that true from step to step, so
+    this is the invariant the motor keeps: after the step, at speed v1 = v + a dt, having moved
+    d = v dt + a dt²/2, d + D(max(v1, 0)) ≤ room. With v1 ≥ 0 this is a quadratic in a,
+    increasing; its larger root is the bound. A state that breaks the invariant (by rounding, on
+    a stop) stops within the step, braking at a_max at most.
     """
-    linear = 2.0 * (room - rate * dt) / (dt * dt)  # the bound if v1 ≤ 0 at it
-    if rate + linear * dt <= 0.0:
-        return linear
-    # (dt²/2a) a² + (dt²/2 + v dt/a) a + (v dt + v²/2a − room) = 0, larger root.
+    if 0.5 * rate * dt > room:
+        return max(-rate / dt, -a_max)
+    # (dt²/2a) a² + (dt² + v dt/a) a + (3 v dt/2 + v²/2a − room) = 0, larger root.
     qa = dt * dt / (2.0 * a_max)
-    qb = 0.5 * dt * dt + rate * dt / a_max
-    qc = rate * dt + rate * rate / (2.0 * a_max) - room
-    disc = qb * qb - 4.0 * qa * qc
-    if disc < 0.0:  # cannot happen for a state that could stop; brake as hard as allowed
-        return -a_max
-    return (-qb + math.sqrt(disc)) / (2.0 * qa)
+    qb = dt * dt + rate * dt / a_max
+    qc = 1.5 * rate * dt + rate * rate / (2.0 * a_max) - room
+    root = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+    return max(root, -a_max)

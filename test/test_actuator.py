@@ -14,11 +14,11 @@ DT = 0.01
 
 
 def run(motor: BridleMotor, seconds: float, dt: float = DT) -> np.ndarray:
-    """(t, δ, δ̇, δ̈) at every step start."""
+    """(t, δ, δ̇, δ̈) at the start, middle and end of every step."""
     rows = []
     for i in range(int(round(seconds / dt))):
-        b0, _, _ = motor.step(dt, 1.0)
-        rows.append((i * dt, b0.delta, b0.delta_rate, b0.delta_accel))
+        for s, bridle in zip((0.0, 0.5, 1.0), motor.step(dt, 1.0)):
+            rows.append(((i + s) * dt, bridle.delta, bridle.delta_rate, bridle.delta_accel))
     return np.array(rows)
 
 
@@ -41,13 +41,13 @@ def test_rate_and_acceleration_limits_hold():
     params = MotorParams(rate_limit=math.radians(60), accel_limit=math.radians(600))
     motor = BridleMotor(params, math.radians(55))
     motor.set_command(math.radians(38.5))
-    _, delta, rate, accel = run(motor, 2.0).T
+    t, delta, rate, accel = run(motor, 2.0).T
     assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-12)
     assert np.max(np.abs(accel)) <= params.accel_limit * (1 + 1e-12)
     # It cruises at the speed limit: 16.5° at 60°/s takes a bit more than 0.275 s.
     assert np.min(rate) == pytest.approx(-params.rate_limit)
     reached = t_first(delta, lambda d: d <= math.radians(38.5) + 1e-3)
-    assert 0.275 < reached * DT < 0.5
+    assert 0.275 < t[reached] < 0.5
     assert delta[-1] == pytest.approx(math.radians(38.5), abs=1e-6)
 
 
@@ -70,6 +70,7 @@ def test_the_motor_never_passes_its_end_stops(damping):
         assert np.all(delta <= params.delta_max + 1e-12)
         assert np.max(np.abs(accel)) <= params.accel_limit * (1 + 1e-9)
         assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-9)
+        assert np.max(np.abs(rate[-150:])) < 1e-6  # at rest where it ends, no chatter on a stop
     assert motor.state.delta == pytest.approx(params.delta_max, abs=1e-4)
 
 
