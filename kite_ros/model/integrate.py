@@ -94,6 +94,24 @@ def _checked(schedule: Schedule, name: str, bounds: tuple[float, float]) -> Sche
     return replace(schedule, value=value)
 
 
+def _sample(wind: float | Callable[[Any], Any], times: np.ndarray) -> np.ndarray:
+    """Wind speeds (m/s) at ``times``, checked; one call when the profile takes arrays."""
+    if not callable(wind):
+        values = np.full(times.shape, float(wind))
+    else:
+        try:
+            values = np.asarray(wind(times), dtype=float)
+        except (TypeError, ValueError):
+            values = np.empty(0)
+        if values.shape != times.shape:  # a function of scalar time only
+            values = np.array([float(wind(t)) for t in times.tolist()])
+    bad = ~((values >= WIND_RANGE[0]) & (values <= WIND_RANGE[1]))
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(f"the wind schedule returned {values[i]} at t = {times[i]:.6g} s")
+    return values
+
+
 def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
     return Bridle(
         delta=delta.value(t),
@@ -309,7 +327,7 @@ def simulate(
     if dt is None:
         t, x, events = _adaptive(params, t_final, x0, delta_s, r_s, wind_at, max_step, rtol, atol)
     else:
-        t, x, events = _fixed(params, t_final, x0, delta_s, r_s, wind_at, dt)
+        t, x, events = _fixed(params, t_final, x0, delta_s, r_s, wind, dt)
     deltas = np.array([delta_s.value(s) for s in t])
     rs = np.array([r_s.value(s) for s in t])
     winds = np.array([wind_at(s) for s in t])
@@ -322,33 +340,43 @@ def _fixed(
     x0: np.ndarray,
     delta: Schedule,
     r: Schedule,
-    wind_at: Callable[[float], float],
+    wind: float | Callable[[Any], Any],
     dt: float,
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
     steps = int(math.ceil(t_final / dt - 1e-9))
+    # Inputs at every half step, sampled before the loop: a vectorised wind profile is then
+    # evaluated once, and a fixed bridle is built once, instead of three times a step.
+    half_steps = np.arange(2 * steps + 1) * (0.5 * dt)
+    winds = _sample(wind, half_steps).tolist()
+    if delta.constant and r.constant:
+        bridles = [_bridle_at(delta, r, 0.0)] * len(half_steps)
+    else:
+        bridles = [_bridle_at(delta, r, t) for t in half_steps.tolist()]
     out = np.empty((steps + 1, 4))
     out[0] = x0
     x = tuple(float(v) for v in x0)
     events: list[tuple[float, str]] = []
-    t = 0.0
-    b0, w0 = _bridle_at(delta, r, 0.0), wind_at(0.0)
-    sign = {k: v > 0 for k, v in flight_events(params, x, b0, w0, SCALAR).items()}
+    sign = {k: v > 0 for k, v in flight_events(params, x, bridles[0], winds[0], SCALAR).items()}
     n = steps
     for i in range(steps):
-        b1, w1 = _bridle_at(delta, r, t + 0.5 * dt), wind_at(t + 0.5 * dt)
-        b2, w2 = _bridle_at(delta, r, t + dt), wind_at(t + dt)
-        x = rk4_step(params, x, dt, (b0, b1, b2), (w0, w1, w2))
+        b2, w2 = bridles[2 * i + 2], winds[2 * i + 2]
+        x = rk4_step(
+            params,
+            x,
+            dt,
+            (bridles[2 * i], bridles[2 * i + 1], b2),
+            (winds[2 * i], winds[2 * i + 1], w2),
+        )
         t = (i + 1) * dt
         out[i + 1] = x
         if not all(math.isfinite(v) for v in x):
-            raise FloatingPointError(f"the state became non-finite at t = {t:.6g} s")
+            raise FloatingPointError(f"the state became non-finite at t = {(i + 1) * dt:.6g} s")
         stop = False
         for name, value in flight_events(params, x, b2, w2, SCALAR).items():
             if (value > 0) != sign[name]:
                 sign[name] = value > 0
-                events.append((t, name))
+                events.append(((i + 1) * dt, name))
                 stop = stop or name in TERMINAL_EVENTS
-        b0, w0 = b2, w2
         if stop:
             n = i + 1
             break
