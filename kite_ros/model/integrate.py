@@ -370,12 +370,12 @@ def _fixed(
         t = (i + 1) * dt
         out[i + 1] = x
         if not all(math.isfinite(v) for v in x):
-            raise FloatingPointError(f"the state became non-finite at t = {(i + 1) * dt:.6g} s")
+            raise FloatingPointError(f"the state became non-finite at t = {t:.6g} s")
         stop = False
         for name, value in flight_events(params, x, b2, w2, SCALAR).items():
             if (value > 0) != sign[name]:
                 sign[name] = value > 0
-                events.append(((i + 1) * dt, name))
+                events.append((t, name))
                 stop = stop or name in TERMINAL_EVENTS
         if stop:
             n = i + 1
