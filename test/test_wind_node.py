@@ -68,25 +68,30 @@ def test_default_is_a_constant_7_m_s_at_20_hz(launch, probe):
 
 
 def test_step_profile_at_the_configured_rate(launch, probe):
-    _, (measured, true) = _start(
+    t_step = 3.0
+    node, (measured, true) = _start(
         launch, probe, topics=("/wind", "/wind/true"),
-        params={"profile": "step", "before": 6.0, "after": 9.0, "t_step": 2.0, "rate_hz": 40.0,
-                "noise_std": 0.05, "noise_seed": 3})
+        params={"profile": "step", "before": 6.0, "after": 9.0, "t_step": t_step,
+                "rate_hz": 40.0, "noise_std": 0.05, "noise_seed": 3})
+    # The node takes its time origin just before it logs the start-up line, stamped in the same
+    # (system) time as its messages.
+    started = float(node.wait_for_output(r"\[INFO\] \[(\d+\.\d+)\] \[wind\]: publishing")[1])
     _collect(probe, true, 1)
     assert probe.spin_until(lambda: true.messages[-1].vector.x == 9.0, timeout=10.0)
-    probe.spin_for(0.5)
-    levels = [m.vector.x for m in true.messages]
-    assert set(levels) == {6.0, 9.0}
-    first_after = levels.index(9.0)
-    assert all(v == 6.0 for v in levels[:first_after]) and all(v == 9.0 for v in
-                                                               levels[first_after:])
+    _collect(probe, true, len(true) + 40)
+    probe.spin_for(0.1)  # the last /wind samples, sent just after their /wind/true twins
     stamps = np.array([_stamp_s(m) for m in true.messages])
+    levels = np.array([m.vector.x for m in true.messages])
+    t = stamps - started
+    clear = np.abs(t - t_step) > 0.1  # the origin is known to the log line's precision
+    np.testing.assert_array_equal(levels[clear], np.where(t[clear] < t_step, 6.0, 9.0))
+    assert np.all(np.diff(levels) >= 0.0)  # one step up, no going back
     assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(40.0, rel=0.02)
     # The measured topic carries the same samples plus the anemometer noise (σ = 0.05 m/s).
     truth_at = {_stamp_s(m): m.vector.x for m in true.messages}
     errors = [m.vector.x - truth_at[_stamp_s(m)] for m in measured.messages
               if _stamp_s(m) in truth_at]
-    assert len(errors) > 40
+    assert len(errors) >= 40
     assert 0.02 < statistics.pstdev(errors) < 0.09
     assert abs(statistics.fmean(errors)) < 0.03
 
