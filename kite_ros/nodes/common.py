@@ -30,6 +30,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -202,8 +203,11 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
     command line, so ``--ros-args`` work), builds the node and spins it on a
     ``SingleThreadedExecutor``. SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's
     own handlers shut the context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT
-    gives (it also covers a SIGTERM that arrives before rclpy is initialised). Parameters refused
-    at start-up are logged as one error line and give :data:`EXIT_BAD_PARAMETER`.
+    gives (it also covers a SIGTERM that arrives before rclpy is initialised). A signal that lands
+    between the executor's context check and its wait-set creation makes ``spin`` raise
+    ``RCLError`` ("context is not valid") instead of ``ExternalShutdownException``: once the
+    context is shut down that is the same clean exit. Parameters refused at start-up are logged
+    as one error line and give :data:`EXIT_BAD_PARAMETER`.
     """
     apply_loopback_defaults()
     signal.signal(signal.SIGTERM, _interrupt)
@@ -217,6 +221,9 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError as error:
+        if "context is not valid" not in str(error) or rclpy.ok():
+            raise
     except (ParameterError, ParameterException) as error:
         name = node.get_name() if node is not None else _node_name(node_factory)
         rclpy.logging.get_logger(name).error(str(error))

@@ -34,8 +34,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from kite_ros.nodes.common import ParameterError, bind_parameters, descriptor, topic_qos
-from kite_ros.nodes.recorder import message_class, qos_from_profile, run_until_shutdown
+from kite_ros.nodes.common import (
+    ParameterError,
+    bind_parameters,
+    descriptor,
+    run_node,
+    topic_qos,
+)
+from kite_ros.nodes.recorder import message_class, qos_from_profile
 from kite_ros.recording import BagError, BagReader, QosProfile, TopicSummary
 
 PARAMETERS: dict[str, tuple[Any, Any]] = {
@@ -242,7 +248,7 @@ class PlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros player`` / ``kite-player``."""
-    return run_until_shutdown(PlayerNode, args)
+    return run_node(PlayerNode, args)
 
 
 if __name__ == "__main__":

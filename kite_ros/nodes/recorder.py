@@ -33,7 +33,6 @@ from typing import Any
 
 import rclpy.logging
 from rclpy.duration import Duration
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -47,7 +46,6 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.nodes.common import (
-    EXIT_OK,
     ParameterError,
     bind_parameters,
     descriptor,
@@ -294,24 +292,9 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-def run_until_shutdown(node_factory: Any, args: list[str] | None) -> int:
-    """``run_node``, plus a clean exit for the shutdown race it lets through.
-
-    A SIGINT that lands between the executor's context check and its wait-set creation makes
-    ``spin`` raise ``RCLError`` ("context is not valid") instead of ``ExternalShutdownException``;
-    ``run_node`` has already destroyed the node (so the bag is finalised) when it reaches us.
-    """
-    try:
-        return run_node(node_factory, args)
-    except _rclpy.RCLError as error:
-        if "context is not valid" in str(error):
-            return EXIT_OK
-        raise
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros recorder`` / ``kite-recorder``."""
-    return run_until_shutdown(RecorderNode, args)
+    return run_node(RecorderNode, args)
 
 
 if __name__ == "__main__":
