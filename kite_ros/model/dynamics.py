@@ -45,6 +45,7 @@ __all__ = [
     "energy",
     "generalised_forces",
     "line_tension",
+    "normal_force",
     "state_derivative",
 ]
 
@@ -105,41 +106,30 @@ def airflow(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np)
     return ax * ax + vz * vz, x[2] + xp.arctan2(-vz, -ax)
 
 
+def normal_force(
+    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+) -> tuple[Any, Any]:
+    """Aerodynamic normal force N = ½ρA|V_A|²C_N(α) (N) along n, and its arm x_cp (m), eq. 10.
+
+    x_cp = x_G − x_COP(α) is the distance from the centre of pressure to the centre of mass.
+    """
+    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
+    cn, xcop_over_c = params.aero.coefficients(alpha, xp)
+    return (
+        0.5 * params.rho * params.A * airspeed_sq * cn,
+        params.x_com - params.c * xcop_over_c,
+    )
+
+
 def generalised_forces(
     x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
 ) -> tuple[Any, Any]:
     """Generalised aerodynamic forces (Q_Γ, Q_θ) in N·m (eqs. 12–13)."""
-    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
-    cn, xcop_over_c = params.aero.coefficients(alpha, xp)
-    normal_force = 0.5 * params.rho * params.A * airspeed_sq * cn
-    x_cp = params.x_com - params.c * xcop_over_c
+    normal_force_, x_cp = normal_force(x, bridle, wind, params, xp)
     return (
-        normal_force * params.l * xp.cos(x[0] + x[2]),
-        normal_force * (x_cp - bridle.r * xp.cos(bridle.delta)),
+        normal_force_ * params.l * xp.cos(x[0] + x[2]),
+        normal_force_ * (x_cp - bridle.r * xp.cos(bridle.delta)),
     )
-
-
-def _mass_system(
-    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any
-) -> tuple[Any, Any, Any, Any]:
-    """The 2×2 system M q̈ = b per unit mass: returns (cos ψ, sin ψ, b_Γ, b_θ)."""
-    gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
-    m, l, g = params.m, params.l, params.g
-    r, dr = bridle.r, bridle.r_rate
-    phi = bridle.delta - theta
-    dphi = bridle.delta_rate - dtheta
-    psi = phi - gamma
-    f1, f2 = xp.sin(psi), xp.cos(psi)
-    q_gamma, q_theta = generalised_forces(x, bridle, wind, params, xp)
-    b_gamma = q_gamma / m - l * (
-        (bridle.r_accel - r * dphi * dphi) * f1
-        + (2.0 * dr * dphi + r * bridle.delta_accel) * f2
-        + g * xp.cos(gamma)
-    )
-    b_theta = q_theta / m + r * (
-        l * dgamma * dgamma * f1 + 2.0 * dr * dphi + r * bridle.delta_accel + g * xp.cos(phi)
-    )
-    return f2, f1, b_gamma, b_theta
 
 
 def state_derivative(
@@ -159,16 +149,30 @@ def state_derivative(
         Kite parameters.
     xp
         numpy or :data:`~kite_ros.model.scalar_math.SCALAR`.
-
     """
-    l, r, r_g = params.l, bridle.r, params.r_g
-    cos_psi, sin_psi, b_gamma, b_theta = _mass_system(x, bridle, wind, params, xp)
-    # Inverse of the mass matrix (per unit mass): 1/(l² (r_g² + r² sin²ψ)) · adj(M).
+    gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
+    l, g, r_g = params.l, params.g, params.r_g
+    r, dr = bridle.r, bridle.r_rate
+    phi = bridle.delta - theta
+    dphi = bridle.delta_rate - dtheta
+    psi = phi - gamma
+    sin_psi, cos_psi = xp.sin(psi), xp.cos(psi)
+    q_gamma, q_theta = generalised_forces(x, bridle, wind, params, xp)
+    # Right-hand side b of M·q̈ = b, per unit mass.
+    b_gamma = q_gamma / params.m - l * (
+        (bridle.r_accel - r * dphi * dphi) * sin_psi
+        + (2.0 * dr * dphi + r * bridle.delta_accel) * cos_psi
+        + g * xp.cos(gamma)
+    )
+    b_theta = q_theta / params.m + r * (
+        l * dgamma * dgamma * sin_psi + 2.0 * dr * dphi + r * bridle.delta_accel + g * xp.cos(phi)
+    )
+    # M⁻¹ per unit mass: adj(M) / (l² (r_g² + r² sin²ψ)).
     det = l * l * (r_g * r_g + r * r * sin_psi * sin_psi)
     off = l * r * cos_psi
     gamma_accel = ((r * r + r_g * r_g) * b_gamma + off * b_theta) / det
     theta_accel = (off * b_gamma + l * l * b_theta) / det
-    return x[1], gamma_accel, x[3], theta_accel
+    return dgamma, gamma_accel, dtheta, theta_accel
 
 
 def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np) -> Any:
@@ -191,15 +195,9 @@ def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any 
         + (bridle.r_accel - r * dphi * dphi) * xp.cos(psi)
         - (2.0 * dr * dphi + r * ddphi) * xp.sin(psi)
     )
-    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
-    cn, _ = params.aero.coefficients(alpha, xp)
-    normal_force = 0.5 * params.rho * params.A * airspeed_sq * cn
+    force, _ = normal_force(x, bridle, wind, params, xp)
     # n = (sin θ, cos θ), so n·u(Γ) = sin(Γ + θ); k·u(Γ) = sin Γ.
-    return (
-        normal_force * xp.sin(gamma + theta)
-        - params.m * params.g * xp.sin(gamma)
-        - params.m * a_along
-    )
+    return force * xp.sin(gamma + theta) - params.m * params.g * xp.sin(gamma) - params.m * a_along
 
 
 def energy(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> Any:
