@@ -1,1 +1,1 @@
-"""Analysis that reproduces the paper from the model: equilibria, modes, stability, orbits, gusts."""
+"""Analysis that reproduces the paper from the model: equilibria, modes, stability, orbits."""
