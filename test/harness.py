@@ -13,8 +13,9 @@ Use it through the fixtures of ``conftest.py``::
         assert inbox.messages[-1].vector.x == 8.0
         assert node.stop() == 0
 
-- :func:`claim_domain_id` takes a domain no other kite_ros test run on the machine uses (an
-  exclusive ``flock`` on ``/tmp/kite_ros-domain-<id>.lock``, held until the process ends);
+- :func:`claim_domain_id` (:mod:`kite_ros.bringup`'s, shared with ``kite-scenario``) takes a
+  domain no other kite_ros run on the machine uses (an exclusive ``flock`` on
+  ``/tmp/kite_ros-domain-<id>.lock``, held until the process ends);
   ``conftest.py`` calls it once per session and exports it with the loopback environment.
 - :class:`NodeProcess` is one node started with ``--ros-args``; stdout and stderr go to files the
   test reads (:meth:`NodeProcess.output`, :meth:`NodeProcess.wait_for_output`);
@@ -27,7 +28,6 @@ Use it through the fixtures of ``conftest.py``::
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import re
@@ -40,15 +40,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from kite_ros.bringup import claim_domain_id
 from kite_ros.ros_env import child_env, loopback_env
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 """The venv's bin directory, where pip put the ``kite-<node>`` console scripts."""
-
-DOMAIN_IDS = range(1, 102)  # 0 is everybody's default domain: never use it for tests
-LOCK_PATTERN = "/tmp/kite_ros-domain-{}.lock"
-
 
 @dataclass
 class Session:
@@ -71,28 +68,6 @@ class Session:
 
 
 _session: Session | None = None
-
-
-def claim_domain_id(candidates: Sequence[int] = DOMAIN_IDS) -> tuple[int, IO[str]]:
-    """Take a ROS domain id no other process holds; return it and the lock file to keep open.
-
-    The search starts at a pid-dependent offset so that simultaneous runs rarely contend.
-    """
-    offset = os.getpid() % len(candidates)
-    for index in range(len(candidates)):
-        domain_id = candidates[(offset + index) % len(candidates)]
-        lock = open(LOCK_PATTERN.format(domain_id), "a")
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        lock.seek(0)
-        lock.truncate()
-        lock.write(f"{os.getpid()}\n")
-        lock.flush()
-        return domain_id, lock
-    raise RuntimeError(f"every ROS domain id in {candidates} is held by another test run")
 
 
 def configure(log_dir: Path) -> Session:
