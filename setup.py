@@ -33,6 +33,7 @@ TEST = [
     "sympy==1.14.0",
     "rosbags==0.11.9",
     "ruff==0.17.7",
+    "mypy==2.4.1",
 ]
 
 # Executable name -> entry point. Each node is exposed twice: the short name that
@@ -41,6 +42,8 @@ NODES = {
     "wind": "kite_ros.nodes.wind:main",
     "recorder": "kite_ros.nodes.recorder:main",
     "player": "kite_ros.nodes.player:main",
+    "simulator": "kite_ros.nodes.simulator:main",
+    "controller": "kite_ros.nodes.controller:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",

@@ -33,7 +33,7 @@ C_N is odd in α and x_COP is even, so a kite flying "upside down" gets the mirr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
 
 import numpy as np
@@ -60,8 +60,10 @@ those eigenvalues; alpha_stall was chosen with the paper's section 5 and 6 in vi
 class AeroModel(Protocol):
     """What the equations of motion need from an aerodynamic model."""
 
-    alpha_stall: float
-    """Stall angle α_s (rad); ``math.inf`` for a model that never stalls."""
+    @property
+    def alpha_stall(self) -> float:
+        """Stall angle α_s (rad); ``math.inf`` for a model that never stalls."""
+        ...
 
     def coefficients(self, alpha: Any, xp: Any = np) -> tuple[Any, Any]:
         """Return ``(C_N, x_COP/c)`` at angle of attack ``alpha`` (rad)."""
@@ -238,7 +240,7 @@ def aero_from_dict(spec: dict[str, Any]) -> AeroModel:
     if kind not in classes:
         raise ValueError(f"aero.model must be one of {sorted(classes)}, got {kind!r}")
     cls = classes[kind]
-    allowed = {f for f in cls.__dataclass_fields__ if cls.__dataclass_fields__[f].init}
+    allowed = {f.name for f in fields(cls) if f.init}
     unknown = sorted(set(spec) - allowed)
     if unknown:
         raise ValueError(f"unknown aero parameter(s) for {kind}: {', '.join(unknown)}")

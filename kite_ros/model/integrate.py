@@ -96,6 +96,7 @@ def _checked(schedule: Schedule, name: str, bounds: tuple[float, float]) -> Sche
 
 def _sample(wind: float | Callable[[Any], Any], times: np.ndarray) -> np.ndarray:
     """Wind speeds (m/s) at ``times``, checked; one call when the profile takes arrays."""
+    values: np.ndarray
     if not callable(wind):
         values = np.full(times.shape, float(wind))
     else:
@@ -354,7 +355,7 @@ def _fixed(
         bridles = [_bridle_at(delta, r, t) for t in half_steps.tolist()]
     out = np.empty((steps + 1, 4))
     out[0] = x0
-    x = tuple(float(v) for v in x0)
+    x = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
     events: list[tuple[float, str]] = []
     sign = {k: v > 0 for k, v in flight_events(params, x, bridles[0], winds[0], SCALAR).items()}
     n = steps
