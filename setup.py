@@ -47,6 +47,7 @@ NODES = {
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
+    "kite-scenario": "kite_ros.scenario:main",
 }
 
 scripts = [f"{name}={target}" for name, target in NODES.items()]
@@ -63,6 +64,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*"))),
+        (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,

@@ -1,0 +1,407 @@
+"""The main job, ``kite-scenario`` (``make run``): the paper's section-6 gust, flown by the suite.
+
+Brings up, through :mod:`kite_ros.bringup`, in one private loopback domain:
+
+- ``recorder``: the suite's topics into ``bags/<name>/`` (wall-clock log times; every message
+  carries its sim-time stamp);
+- ``controller``: the open-loop law, answering every ``/clock`` tick (lockstep, sim time);
+- ``simulator``: the kite, the clock of the run, in lockstep: each period waits for the
+  controller's command and the wind sample of that tick, so the run is reproducible and as fast
+  as the machine allows (``--realtime``: no faster than the wall clock);
+- ``wind``: ``config/wind_section6_gust.yaml`` (7 → 7.5 m/s from t = 30 s, 5 s rise) on sim
+  time, sampled at the simulator's rate.
+
+It runs ``--duration`` seconds of sim time (default 120), stops the nodes (recorder last, so the
+bag keeps everything), reads the bag back and prints a summary: topics and counts, altitude
+before and after the gust, the δ range applied and commanded, saturation, where the bag is.
+SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
+
+Start order
+    The lockstep simulator starts its clock as soon as it sees its answering nodes (the
+    controller's stamped command and the wind), so everything the recorder must see from the
+    first tick is started before the gate closes: recorder, controller, simulator, each
+    waited for until the recorder has subscribed to its topics, and the wind last. Only the
+    first wind samples can then reach the recorder's new ``/wind`` subscription late (they are
+    constant, 7 m/s, long before the gust).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from kite_ros.bringup import Bringup, Interrupted, NodeError, NodeSpec, claim_domain_id
+from kite_ros.ros_env import config_dir
+
+NS = 1_000_000_000
+
+DEFAULT_DURATION_S = 120.0
+RATE_HZ = 20.0
+"""Simulator publish rate, wind rate and lockstep tick (the controller's own default, 20 Hz)."""
+
+SIM_START_S = 1.0
+"""Sim time of the initial state (ROS reads a zero time as "no clock yet")."""
+
+WIND_FILE = "wind_section6_gust.yaml"
+
+SIMULATOR_TOPICS = ("/pose", "/line_angle", "/joint_states", "/altitude", "/bridle_angle",
+                    "/angle_of_attack", "/line_tension", "/flight_state", "/markers", "/clock")
+CONTROLLER_TOPICS = ("/bridle_angle_cmd", "/bridle_angle_cmd/stamped", "/saturated")
+WIND_TOPICS = ("/wind", "/wind/true")
+ALL_TOPICS = SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
+
+KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/saturated",
+              "/flight_state")
+"""What the committed reference bag keeps: inputs, the state, the command and the flags."""
+
+STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
+"""The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
+
+STALL_TIMEOUT_S = 20.0
+"""Wall seconds without a new ``/clock`` tick after which the run is declared stalled."""
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """One run of the scenario (see :func:`parse_args` for the command-line flags)."""
+
+    duration_s: float = DEFAULT_DURATION_S
+    output: Path | None = None
+    control: bool = True
+    realtime: bool = False
+    gust_start_s: float | None = None
+    topics: tuple[str, ...] = ALL_TOPICS
+    domain_id: int | None = None
+    log_dir: Path | None = None
+
+    def bag_path(self) -> Path:
+        """The bag directory: ``--output``, or ``bags/scenario_<date>-<time>``."""
+        if self.output is not None:
+            return self.output.resolve()
+        return (Path("bags") / datetime.now().strftime("scenario_%Y_%m_%d-%H_%M_%S")).resolve()
+
+
+def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
+    """The nodes of a run, by name; the controller only with control on."""
+    period_s = 1.0 / RATE_HZ
+    specs = {
+        "recorder": NodeSpec(
+            "recorder", "kite-recorder",
+            params={"output": str(bag), "topics": list(config.topics),
+                    "discovery_period_s": 0.05}),
+        "simulator": NodeSpec(
+            "simulator", "kite-simulator",
+            params={"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
+                    "sim_start_time_s": SIM_START_S,
+                    "real_time_factor": 1.0 if config.realtime else 0.0,
+                    "lockstep_command": config.control,
+                    # Wait for the sample of this very tick (stamps are on the tick grid).
+                    "lockstep_wind_period_s": period_s,
+                    # Never go on without an answer: a slow machine only makes the run slower.
+                    "lockstep_timeout_s": 3600.0},
+            publishes=SIMULATOR_TOPICS),
+        "wind": NodeSpec(
+            "wind", "kite-wind", params_files=(config_dir() / WIND_FILE,),
+            params={"use_sim_time": True, "rate_hz": RATE_HZ,
+                    **({"t_start": config.gust_start_s}
+                       if config.gust_start_s is not None else {})},
+            publishes=WIND_TOPICS),
+    }
+    if config.control:
+        specs["controller"] = NodeSpec(
+            "controller", "kite-controller",
+            params={"use_sim_time": True, "lockstep": True, "lockstep_wind_period_s": period_s},
+            publishes=CONTROLLER_TOPICS)
+    return specs
+
+
+def gust_start_s(config: ScenarioConfig) -> float:
+    """When the gust starts (s since the start of the run): the flag or the wind file's."""
+    if config.gust_start_s is not None:
+        return config.gust_start_s
+    import yaml
+
+    with (config_dir() / WIND_FILE).open() as stream:
+        return float(yaml.safe_load(stream)["wind"]["ros__parameters"]["t_start"])
+
+
+# --- running ------------------------------------------------------------------------------------
+
+def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSummary | None]:
+    """Run the scenario; return the exit code, the bag path and the bag's summary.
+
+    Exit code 0: the run completed; 1: a node failed (its log tail is printed); 128 + signal
+    number when interrupted (the bag is still finalised and summarised).
+    """
+    say = log or (lambda line: print(f"[kite-scenario] {line}", file=sys.stderr, flush=True))
+    bag = config.bag_path()
+    if bag.exists():
+        say(f"error: {bag} exists already; choose another --output")
+        return 1, bag, None
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    log_dir = (config.log_dir or Path("log") / bag.name).resolve()
+    lock = None
+    domain_id = config.domain_id
+    if domain_id is None:
+        domain_id, lock = claim_domain_id()
+    specs = node_specs(config, bag)
+    code = 0
+    wall_start = time.monotonic()
+    try:
+        with Bringup(log_dir, domain_id, log=say) as bringup:
+            bringup.stop_order = STOP_ORDER
+            say(f"ROS_DOMAIN_ID={domain_id} (loopback only); node logs in {log_dir}")
+            try:
+                _bring_up_and_fly(bringup, specs, config, say)
+            except Interrupted as interruption:
+                code = 128 + interruption.signum
+            except NodeError as error:
+                say(f"error: {error}")
+                code = 1
+        failed = {name: c for name, c in bringup.exit_codes.items() if c != 0}
+        if failed and code == 0:
+            say("error: nodes ended badly: "
+                + ", ".join(f"{name} (exit code {c})" for name, c in failed.items()))
+            code = 1
+    finally:
+        if lock is not None:
+            lock.close()
+    say(f"wall time {time.monotonic() - wall_start:.1f} s")
+    if not (bag / "metadata.yaml").is_file():
+        say(f"error: no finalised bag at {bag}")
+        return code or 1, bag, None
+    summary = summarize(bag, gust_start_s(config))
+    return code, bag, summary
+
+
+def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: ScenarioConfig,
+                      say: Any) -> None:
+    bringup.start(specs["recorder"])
+    bringup.wait_ready("recorder")
+    for name in ("controller", "simulator"):
+        if name in specs:
+            bringup.start(specs[name])
+            bringup.wait_ready(name)
+            bringup.wait_subscribed("recorder",
+                                    [t for t in specs[name].publishes if t in config.topics])
+    # The simulator's clock starts once it sees the wind: the gate of the run.
+    assert bringup.watcher is not None
+    watcher = bringup.watcher
+    watcher.watch_clock()
+    bringup.start(specs["wind"])
+    bringup.wait_ready("wind")
+    end_ns = round((SIM_START_S + config.duration_s) * NS)
+    say(f"flying {config.duration_s:g} s of sim time"
+        + (" at real time" if config.realtime else " as fast as lockstep allows")
+        + ("" if config.control else ", no control"))
+    last_ns, last_change = -1, time.monotonic()
+    next_report = time.monotonic() + 10.0
+    while (watcher.clock_ns or 0) < end_ns:
+        bringup.check()
+        watcher.spin_once(0.05)
+        now = time.monotonic()
+        if watcher.clock_ns != last_ns:
+            last_ns, last_change = watcher.clock_ns or 0, now
+        elif now - last_change > STALL_TIMEOUT_S:
+            raise NodeError(f"the simulation stalled at t = {_since_start(last_ns):.2f} s "
+                            f"(no /clock tick for {STALL_TIMEOUT_S:g} s); see the logs")
+        if now >= next_report:
+            say(f"t = {_since_start(last_ns):.1f} s")
+            next_report = now + 10.0
+
+
+def _since_start(clock_ns: int) -> float:
+    return max(0.0, clock_ns / NS - SIM_START_S)
+
+
+# --- the summary --------------------------------------------------------------------------------
+
+@dataclass
+class ScenarioSummary:
+    """What a scenario bag shows; times in s since the start of the run, angles in rad."""
+
+    bag: Path
+    size_bytes: int
+    counts: dict[str, int]
+    t_first: float
+    t_last: float
+    gust_start: float
+    altitude_before: float | None = None
+    altitude_after: float | None = None
+    altitude_peak_change: float | None = None
+    applied_delta: tuple[float, float] | None = None
+    commanded_delta: tuple[float, float] | None = None
+    saturated_count: int = 0
+    saturated_first: float | None = None
+    flags_seen: dict[str, int] = field(default_factory=dict)
+
+    def format(self) -> str:
+        """The summary as the lines a person reads."""
+        lines = [f"bag: {self.bag} ({self.size_bytes / 1024:.1f} KiB)",
+                 f"sim time recorded: {self.t_first:.2f} .. {self.t_last:.2f} s",
+                 "topics:"]
+        width = max((len(name) for name in self.counts), default=0)
+        lines += [f"  {name:<{width}}  {count:6d}" for name, count in self.counts.items()]
+
+        def metres(value: float | None) -> str:
+            return "n/a" if value is None else f"{value:.3f} m"
+
+        lines.append(f"altitude (centre of mass): {metres(self.altitude_before)} at the gust "
+                     f"start (t = {self.gust_start:g} s), {metres(self.altitude_after)} at the "
+                     f"end; largest change after the gust "
+                     + ("n/a" if self.altitude_peak_change is None
+                        else f"{self.altitude_peak_change:+.3f} m"))
+        for what, pair in (("applied", self.applied_delta),
+                           ("commanded", self.commanded_delta)):
+            lines.append(f"δ {what}: " + ("not recorded" if pair is None else
+                                           f"{math.degrees(pair[0]):.2f}° .. "
+                                           f"{math.degrees(pair[1]):.2f}°"))
+        if "/saturated" in self.counts:
+            lines.append("saturation: " + (
+                f"{self.saturated_count} of {self.counts['/saturated']} commands saturated, "
+                f"first at t = {self.saturated_first:.2f} s" if self.saturated_count
+                else "none"))
+        if self.flags_seen:
+            lines.append("flight states seen: " + ", ".join(
+                f"{name} ({count} samples)" for name, count in self.flags_seen.items()))
+        return "\n".join(lines)
+
+
+def _stamp_s(stamp: Any) -> float:
+    return stamp.sec + stamp.nanosec / NS - SIM_START_S
+
+
+def read_topic(bag: Path, topic: str) -> list[Any]:
+    """Every message of ``topic`` in ``bag``, deserialised (rclpy), in log-time order."""
+    from rclpy.serialization import deserialize_message
+
+    from kite_ros.nodes.recorder import message_class
+    from kite_ros.recording import BagReader
+
+    with BagReader(bag) as reader:
+        msg_type = message_class(reader.topic(topic).type)
+        return [deserialize_message(m.data, msg_type) for m in reader.messages([topic])]
+
+
+def summarize(bag: Path, gust_start: float) -> ScenarioSummary:
+    """Read a scenario bag back (:class:`~kite_ros.recording.BagReader` + rclpy) and sum it up."""
+    from kite_ros.recording import BagReader
+
+    with BagReader(bag) as reader:
+        counts = {t.name: t.message_count for t in sorted(reader.topics, key=lambda t: t.name)}
+        size = reader.storage_path.stat().st_size
+    summary = ScenarioSummary(bag=bag, size_bytes=size, counts=counts, t_first=math.nan,
+                              t_last=math.nan, gust_start=gust_start)
+    times: list[float] = []
+    if counts.get("/pose"):
+        poses = read_topic(bag, "/pose")
+        t = [_stamp_s(p.header.stamp) for p in poses]
+        z = [p.pose.position.z for p in poses]
+        times += [t[0], t[-1]]
+        before = [h for s, h in zip(t, z) if s <= gust_start]
+        if before:
+            summary.altitude_before = before[-1]
+            summary.altitude_after = z[-1]
+            changes = [h - before[-1] for s, h in zip(t, z) if s > gust_start]
+            if changes:
+                summary.altitude_peak_change = max(changes, key=abs)
+    if counts.get("/joint_states"):
+        states = read_topic(bag, "/joint_states")
+        deltas = [m.position[m.name.index("bridle_angle")] for m in states]
+        summary.applied_delta = (min(deltas), max(deltas))
+        times += [_stamp_s(states[0].header.stamp), _stamp_s(states[-1].header.stamp)]
+    if counts.get("/bridle_angle_cmd/stamped"):
+        commands = read_topic(bag, "/bridle_angle_cmd/stamped")
+        deltas = [m.position[m.name.index("bridle_angle")] for m in commands]
+        summary.commanded_delta = (min(deltas), max(deltas))
+        stamps = [_stamp_s(m.header.stamp) for m in commands]
+        if counts.get("/saturated"):
+            flags = [m.data for m in read_topic(bag, "/saturated")]
+            summary.saturated_count = sum(flags)
+            # /saturated and the stamped command go out together, one pair per tick.
+            first = next((i for i, f in enumerate(flags) if f), None)
+            if first is not None and len(flags) == len(stamps):
+                summary.saturated_first = stamps[first]
+    if counts.get("/flight_state"):
+        seen: dict[str, int] = {}
+        for message in read_topic(bag, "/flight_state"):
+            state = json.loads(message.data)
+            for name in ("stalled", "line_slack", "past_zenith", "on_ground", "wind_stale"):
+                if state.get(name):
+                    seen[name] = seen.get(name, 0) + 1
+        summary.flags_seen = seen
+    if times:
+        summary.t_first, summary.t_last = min(times), max(times)
+    return summary
+
+
+# --- command line -------------------------------------------------------------------------------
+
+def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
+    """The command line of ``kite-scenario``; no argument is needed."""
+    parser = argparse.ArgumentParser(
+        prog="kite-scenario",
+        description="Fly the paper's section-6 gust with the whole node suite, record it to a "
+                    "bag and summarise it.")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
+                        help="sim time to fly, s (default %(default)g)")
+    parser.add_argument("--output", type=Path,
+                        help="bag directory (default bags/scenario_<date>-<time>)")
+    parser.add_argument("--no-control", action="store_true",
+                        help="no controller: δ stays at its initial 55°")
+    parser.add_argument("--realtime", action="store_true",
+                        help="no faster than the wall clock (default: as fast as it can)")
+    parser.add_argument("--gust-start", type=float,
+                        help="move the gust's start, s (default: the wind file's 30 s)")
+    parser.add_argument("--topics", type=_topic_list,
+                        help="comma-separated topics to record (default: every topic of the "
+                             "suite); 'key' for " + ",".join(KEY_TOPICS))
+    parser.add_argument("--domain-id", type=int,
+                        help="ROS_DOMAIN_ID (default: a free one, claimed with a lock file)")
+    parser.add_argument("--log-dir", type=Path,
+                        help="node logs (default log/<bag name>/)")
+    args = parser.parse_args(argv)
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        parser.error(f"--duration must be positive, got {args.duration}")
+    if args.gust_start is not None and not 0 <= args.gust_start < 1e6:
+        parser.error(f"--gust-start must be in [0, 1e6) s, got {args.gust_start}")
+    topics = args.topics or ALL_TOPICS
+    if args.no_control:
+        topics = tuple(t for t in topics if t not in CONTROLLER_TOPICS)
+    return ScenarioConfig(duration_s=args.duration, output=args.output,
+                          control=not args.no_control, realtime=args.realtime,
+                          gust_start_s=args.gust_start, topics=topics,
+                          domain_id=args.domain_id, log_dir=args.log_dir)
+
+
+def _topic_list(text: str) -> tuple[str, ...]:
+    if text == "key":
+        return KEY_TOPICS
+    topics = tuple(t.strip() for t in text.split(",") if t.strip())
+    unknown = [t for t in topics if t not in ALL_TOPICS]
+    if unknown or not topics:
+        raise argparse.ArgumentTypeError(
+            f"not a topic of the suite: {', '.join(unknown) or text!r} "
+            f"(known: {', '.join(ALL_TOPICS)})")
+    return topics
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    """Entry point of ``kite-scenario``."""
+    config = parse_args(None if argv is None else list(argv))
+    code, _bag, summary = run(config)
+    if summary is not None:
+        print(summary.format(), flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
