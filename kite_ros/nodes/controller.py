@@ -1,0 +1,267 @@
+"""The controller node: the paper's open-loop altitude law (section 6) on the onboard anemometer.
+
+A thin shell over :func:`kite_ros.control.open_loop_delta`: from the altitude setpoint h0 and
+the measured wind W0 it computes the bridle angle δ that makes h0 the kite's equilibrium, clamps
+it to the motor's range and publishes it. Like the paper, h0 is the height of the confluence
+point Q, l·sin Γ (the centre of mass flies r·sin(δ − θ) higher, under a metre).
+
+Topics (relative names; SI units, radians)
+    Subscribed: ``wind`` (geometry_msgs/Vector3Stamped, m/s, x = W0), ``altitude_setpoint``
+    (std_msgs/Float64, m). Published at ``rate_hz`` (on the node's clock, so sim time with
+    ``use_sim_time``): ``bridle_angle_cmd`` (Float64, rad), ``bridle_angle_cmd/stamped``
+    (sensor_msgs/JointState, joint ``bridle_angle``, the same command with its stamp) and
+    ``saturated`` (std_msgs/Bool: the law asked for more than the range gives).
+
+Behaviour
+    A setpoint outside (0, l), or one no unstalled equilibrium reaches at the current wind, is
+    refused with its reason logged; the last good setpoint and command stay. Until the first
+    wind message nothing is published; when the wind is older than ``wind_timeout_s`` (or the
+    law has no solution at the new wind) the last command is held and republished, logged once
+    per episode. With ``lockstep: true`` (and ``use_sim_time``, against a simulator in lockstep)
+    the node answers every ``/clock`` tick instead of running a timer: one command stamped
+    with that tick's time, once it has a wind sample stamped after the tick minus
+    ``lockstep_wind_period_s`` (0: with the wind it has).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64
+
+from kite_ros.control import BridleCommand, open_loop_delta
+from kite_ros.model import KiteParams, load_params, useful_equilibrium
+from kite_ros.model.checks import WIND_RANGE
+from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_node, topic_qos
+
+NS = 1_000_000_000
+#: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
+DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
+
+# name: (default or type, description, unit, range or None, read-only)
+PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = {
+    "kite_params_file": ("", "YAML of kite parameters (kite_ros.model.load_params); "
+                         "empty: the paper's Table 1", "", None, True),
+    "rate_hz": (20.0, "command rate (node clock)", "Hz", (0.1, 1000.0), True),
+    "altitude_setpoint": (Parameter.Type.DOUBLE, "altitude of Q, l·sinΓ, to hold; unset: the "
+                          "equilibrium at 55° and 7 m/s", "m", (0.0, 1.0e5), False),
+    "delta_min_deg": (20.0, "lowest bridle angle the motor gives", "deg", (1.0, 179.0), False),
+    "delta_max_deg": (80.0, "highest bridle angle the motor gives", "deg", (1.0, 179.0), False),
+    "wind_timeout_s": (1.0, "a wind message older than this is stale; 0: never", "s",
+                       (0.0, 3600.0), False),
+    "lockstep": (False, "answer every /clock tick with a stamped command (use_sim_time)", "",
+                 None, True),
+    "lockstep_wind_period_s": (0.0, "lockstep: wait for a wind sample stamped after the tick "
+                               "minus this; 0: do not wait", "s", (0.0, 60.0), True),
+}
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What the node runs on, built from its parameters by :func:`build_config`."""
+
+    kite: KiteParams
+    rate_hz: float
+    setpoint: float
+    delta_range: tuple[float, float]
+    wind_timeout_s: float
+    lockstep: bool
+    lockstep_wind_period_s: float
+
+
+def default_setpoint(kite: KiteParams) -> float:
+    """l·sin Γ of the useful equilibrium at :data:`DEFAULT_SETPOINT_AT` (m)."""
+    delta, wind = DEFAULT_SETPOINT_AT
+    return kite.l * math.sin(useful_equilibrium(kite, delta, wind).gamma)
+
+
+def build_config(values: Mapping[str, Any]) -> ControllerConfig:
+    """Build and check the configuration; ``ValueError`` names the offending parameter."""
+    path = values["kite_params_file"]
+    kite = load_params(path) if path else KiteParams()
+    lo, hi = math.radians(values["delta_min_deg"]), math.radians(values["delta_max_deg"])
+    if not lo < hi:
+        raise ValueError(f"delta_min_deg ({values['delta_min_deg']:g}) must be below "
+                         f"delta_max_deg ({values['delta_max_deg']:g})")
+    setpoint = values.get("altitude_setpoint")
+    setpoint = default_setpoint(kite) if setpoint is None else float(setpoint)
+    if not 0.0 < setpoint < kite.l:
+        raise ValueError(f"altitude_setpoint must be within (0, l = {kite.l:g}) m, "
+                         f"got {setpoint:g}")
+    if values["lockstep"] and not values.get("use_sim_time"):
+        raise ValueError("lockstep needs use_sim_time: true (it answers /clock ticks)")
+    return ControllerConfig(kite=kite, rate_hz=float(values["rate_hz"]), setpoint=setpoint,
+                            delta_range=(lo, hi),
+                            wind_timeout_s=float(values["wind_timeout_s"]),
+                            lockstep=bool(values["lockstep"]),
+                            lockstep_wind_period_s=float(values["lockstep_wind_period_s"]))
+
+
+def _stamp_ns(stamp: Any) -> int:
+    return stamp.sec * NS + stamp.nanosec
+
+
+class ControllerNode(Node):
+    """Publishes the open-loop bridle command; see the module docstring."""
+
+    NODE_NAME = "controller"
+
+    def __init__(self) -> None:
+        super().__init__(self.NODE_NAME)
+        for name, (default, text, unit, bounds, read_only) in PARAMETERS.items():
+            lo, hi = bounds if bounds is not None else (None, None)
+            self.declare_parameter(name, default,
+                                   descriptor(text, unit, lo, hi, read_only=read_only))
+        self._wind: float | None = None
+        self.config = bind_parameters(self, self._build, self._apply)
+        qos = topic_qos()
+        self._cmd = self.create_publisher(Float64, "bridle_angle_cmd", qos)
+        self._stamped = self.create_publisher(JointState, "bridle_angle_cmd/stamped", qos)
+        self._saturated = self.create_publisher(Bool, "saturated", qos)
+        self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
+        self._setpoint_check = InputCheck(self, "altitude_setpoint")
+        self.create_subscription(Vector3Stamped, "wind", self._on_wind, qos)
+        self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
+        self.setpoint = self.config.setpoint
+        self._wind_received: Time | None = None
+        self._wind_stamp_ns = -1
+        self._command: BridleCommand | None = None
+        self._solved_for: tuple[float, float, tuple[float, float]] | None = None
+        self._holding: str | None = None  # why the last command is held, once logged
+        self._pending_ns: int | None = None
+        if self.config.lockstep:
+            self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
+        else:
+            self.create_timer(1.0 / self.config.rate_hz, self._on_timer)
+        lo, hi = self.config.delta_range
+        self.get_logger().info(
+            f"holding Q at {self.setpoint:.3f} m, δ within [{math.degrees(lo):g}°, "
+            f"{math.degrees(hi):g}°], "
+            + ("lockstep" if self.config.lockstep else f"{self.config.rate_hz:g} Hz"))
+
+    def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
+        config = build_config(values)
+        if self._wind is not None and config.setpoint != self.config.setpoint:
+            reason = self._unreachable(config.setpoint, config)
+            if reason is not None:
+                raise ValueError(f"altitude_setpoint {config.setpoint:g} m: {reason}")
+        return config
+
+    def _apply(self, config: ControllerConfig) -> None:
+        if config.setpoint != self.config.setpoint:
+            self.setpoint = config.setpoint
+            self.get_logger().info(f"altitude setpoint now {config.setpoint:g} m")
+        self.config = config
+
+    # Inputs --------------------------------------------------------------------------------
+
+    def _on_wind(self, message: Vector3Stamped) -> None:
+        v = message.vector
+        if not self._wind_check.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
+            return
+        self._wind = v.x
+        self._wind_received = self.get_clock().now()
+        self._wind_stamp_ns = _stamp_ns(message.header.stamp)
+        if self._pending_ns is not None:
+            self._try_answer()
+
+    def _on_setpoint(self, message: Float64) -> None:
+        if self._setpoint_check.accept({"data": message.data}):
+            self._accept_setpoint(message.data, self.config)
+
+    def _unreachable(self, altitude: float, config: ControllerConfig) -> str | None:
+        """Why the law cannot hold ``altitude`` at the current wind, or None if it can."""
+        if not 0.0 < altitude < config.kite.l:
+            return f"outside (0, l = {config.kite.l:g}) m"
+        if self._wind is not None:
+            try:
+                open_loop_delta(config.kite, altitude, self._wind, config.delta_range)
+            except ValueError as error:
+                return str(error)
+        return None
+
+    def _accept_setpoint(self, altitude: float, config: ControllerConfig) -> bool:
+        """Take ``altitude`` as the setpoint if the law reaches it at the current wind."""
+        reason = self._unreachable(altitude, config)
+        if reason is not None:
+            self.get_logger().warning(f"refused altitude setpoint {altitude:g} m: {reason}; "
+                                      f"keeping {self.setpoint:g} m")
+            return False
+        self.setpoint = altitude
+        self.get_logger().info(f"altitude setpoint now {altitude:g} m")
+        return True
+
+    # Output --------------------------------------------------------------------------------
+
+    def _on_timer(self) -> None:
+        self._publish(self.get_clock().now().to_msg())
+
+    def _on_clock(self, message: Clock) -> None:
+        self._pending_ns = _stamp_ns(message.clock)
+        self._try_answer()
+
+    def _try_answer(self) -> None:
+        pending = self._pending_ns
+        period_ns = round(self.config.lockstep_wind_period_s * NS)
+        if pending is None or (period_ns and self._wind_stamp_ns <= pending - period_ns):
+            return
+        self._pending_ns = None
+        self._publish(Time(nanoseconds=pending).to_msg())
+
+    def _hold(self, kind: str, why: str) -> None:
+        """Keep the last command; log ``why`` once per episode of this ``kind``."""
+        if self._holding != kind:
+            self._holding = kind
+            held = (f"holding δ = {math.degrees(self._command.delta):.3f}°"
+                    if self._command is not None else "no command yet")
+            self.get_logger().warning(f"{why}: {held}")
+
+    def _current(self) -> BridleCommand | None:
+        """The command for now: solved again when setpoint, wind or range changed."""
+        if self._wind is None or self._wind_received is None:
+            self._hold("no wind", "no wind message yet")
+            return self._command
+        timeout = self.config.wind_timeout_s
+        age_s = (self.get_clock().now() - self._wind_received).nanoseconds / NS
+        if timeout > 0 and age_s > timeout:
+            self._hold("stale", f"wind older than {timeout:g} s")
+            return self._command
+        key = (self.setpoint, self._wind, self.config.delta_range)
+        if key != self._solved_for:
+            try:
+                self._command = open_loop_delta(self.config.kite, self.setpoint, self._wind,
+                                                self.config.delta_range)
+            except ValueError as error:
+                self._hold("no solution", f"no solution at wind {self._wind:g} m/s ({error})")
+                return self._command
+            self._solved_for = key
+        if self._holding is not None:
+            self.get_logger().info("commanding again")
+            self._holding = None
+        return self._command
+
+    def _publish(self, stamp: Any) -> None:
+        command = self._current()
+        if command is None:
+            return
+        self._cmd.publish(Float64(data=command.delta))
+        self._saturated.publish(Bool(data=command.saturated))
+        stamped = JointState()
+        stamped.header.stamp = stamp
+        stamped.name = ["bridle_angle"]
+        stamped.position = [command.delta]
+        self._stamped.publish(stamped)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run kite_ros controller`` / ``kite-controller``."""
+    return run_node(ControllerNode, args)

@@ -1,0 +1,210 @@
+"""One kite in time: the model, the bridle motor and the flight states, stepped by fixed RK4.
+
+No ROS here: the simulator node is a shell over :class:`KiteSimulation`, which owns the state,
+advances it with :func:`kite_ros.model.rk4_step` (the scalar path) and the
+:class:`~kite_ros.actuator.BridleMotor`, and reports what the flight is doing.
+
+Flight states
+-------------
+``stalled``
+    |α| is past the stall angle of the aerodynamic model. The model covers it: reported only.
+``line_slack``
+    The line tension is negative: the rigid line of the model is pushing, which a real line
+    cannot. The model goes on (it has no slack line); reported so that nobody trusts it blindly.
+``past_zenith``
+    Γ reached 90°, the model's validity limit (the paper's equations assume the kite downwind
+    of the anchor), and ``on_ground``: the centre of mass reached z = 0. Both are terminal
+    events of :func:`kite_ros.model.simulate`; here they *freeze* the simulation: the state is
+    held at the last valid step (before the crossing), time goes on, and :attr:`frozen` says why.
+    :meth:`KiteSimulation.reset` starts again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from kite_ros.actuator import BridleMotor, MotorParams
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    com_position,
+    line_tension,
+    rk4_step,
+    useful_equilibrium,
+)
+from kite_ros.model.pose import Pose, kite_pose, line_anchor_point
+from kite_ros.model.scalar_math import SCALAR
+
+__all__ = ["FlightSnapshot", "KiteSimulation"]
+
+State = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class FlightSnapshot:
+    """What the kite is doing at one instant (SI units, radians, frame ``world``).
+
+    Attributes
+    ----------
+    t
+        Simulation time (s) since the start.
+    state
+        (Γ, Γ̇, θ, θ̇) in rad, rad/s.
+    delta, delta_rate
+        Applied bridle angle (rad) and its rate (rad/s).
+    wind
+        Wind speed W0 (m/s) the last step used.
+    pose
+        Centre of mass and attitude of the ``kite`` frame.
+    anchor_q
+        The confluence point Q (m), where the line meets the bridle.
+    altitude
+        Height of the centre of mass (m).
+    alpha
+        Angle of attack (rad).
+    tension
+        Line tension (N); negative when the line would push.
+    stalled, line_slack, past_zenith, on_ground
+        The flight states (see the module docstring).
+    frozen
+        ``"zenith"``, ``"ground"`` or ``"non-finite"`` once the simulation is frozen, else None.
+
+    """
+
+    t: float
+    state: State
+    delta: float
+    delta_rate: float
+    wind: float
+    pose: Pose
+    anchor_q: tuple[float, float, float]
+    altitude: float
+    alpha: float
+    tension: float
+    stalled: bool
+    line_slack: bool
+    past_zenith: bool
+    on_ground: bool
+    frozen: str | None
+
+    def flags(self) -> dict[str, bool]:
+        """The four flight states by name."""
+        return {"stalled": self.stalled, "past_zenith": self.past_zenith,
+                "on_ground": self.on_ground, "line_slack": self.line_slack}
+
+
+class KiteSimulation:
+    """The kite, its motor and the clock of the simulation.
+
+    Parameters
+    ----------
+    kite
+        Kite parameters.
+    motor
+        Bridle motor parameters.
+    dt
+        Physics step (s).
+    delta
+        Initial bridle angle (rad), within the motor's range; the motor starts at rest on it.
+    wind
+        Initial wind speed (m/s), for the initial equilibrium.
+    state
+        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at the useful equilibrium of ``delta`` and
+        ``wind`` (``ValueError`` if there is none).
+
+    """
+
+    def __init__(self, kite: KiteParams, motor: MotorParams, dt: float, delta: float,
+                 wind: float, state: Sequence[float] | None = None) -> None:
+        motor.check_step(dt)
+        if not motor.delta_min <= delta <= motor.delta_max:
+            raise ValueError(
+                f"initial bridle angle {math.degrees(delta):g}° is outside the motor's range "
+                f"[{math.degrees(motor.delta_min):g}°, {math.degrees(motor.delta_max):g}°]")
+        self.kite = kite
+        self.dt = dt
+        self._initial = (delta, wind, None if state is None else tuple(state))
+        self._motor_params = motor
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial state, time zero, motor at rest, not frozen."""
+        delta, wind, state = self._initial
+        if state is None:
+            state = tuple(float(v) for v in useful_equilibrium(self.kite, delta, wind).state)
+        elif len(state) != 4 or not all(math.isfinite(v) for v in state):
+            raise ValueError(f"initial state must be 4 finite numbers (Γ, Γ̇, θ, θ̇), got {state}")
+        elif not 0.0 < state[0] < math.pi / 2:
+            raise ValueError(f"initial line angle must be within (0°, 90°), got "
+                             f"{math.degrees(state[0]):g}°")
+        self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
+        self.motor = BridleMotor(self._motor_params, delta)
+        self.steps = 0
+        self.wind = float(wind)
+        self.frozen: str | None = None
+        self._bridle = Bridle(delta, self.kite.r)
+
+    @property
+    def t(self) -> float:
+        """Simulation time (s)."""
+        return self.steps * self.dt
+
+    def set_motor_params(self, motor: MotorParams) -> None:
+        """Change the motor (its state is kept); ``ValueError`` if the step is too long for it."""
+        motor.check_step(self.dt)
+        self._motor_params = motor
+        self.motor.params = motor
+
+    def advance(self, steps: int, wind: float) -> None:
+        """Integrate ``steps`` physics steps with the wind held at ``wind`` (m/s).
+
+        Stops early, frozen, when the line reaches the zenith, the kite the ground, or the state
+        would become non-finite; time still advances while frozen.
+        """
+        self.wind = float(wind)
+        winds = (self.wind, self.wind, self.wind)
+        for _ in range(steps):
+            self.steps += 1
+            if self.frozen is not None:
+                continue
+            bridles = self.motor.step(self.dt, self.kite.r)
+            x = rk4_step(self.kite, self.state, self.dt, bridles, winds)
+            reason = self._terminal(x, bridles[2])
+            if reason is not None:
+                self.frozen = reason
+                continue
+            self.state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+            self._bridle = bridles[2]
+
+    def _terminal(self, x: Sequence[float], bridle: Bridle) -> str | None:
+        if not all(math.isfinite(v) for v in x):
+            return "non-finite"
+        if x[0] >= math.pi / 2:
+            return "zenith"
+        if com_position(x, bridle, self.kite, SCALAR)[1] <= 0.0:
+            return "ground"
+        return None
+
+    def snapshot(self) -> FlightSnapshot:
+        """The current state and everything derived from it."""
+        x, bridle, kite = self.state, self._bridle, self.kite
+        gamma, _, theta, _ = x
+        if self.frozen is None:
+            # The kite is moving with the motor: use its rates in α and the tension.
+            _, alpha = airflow(x, bridle, self.wind, kite, SCALAR)
+            tension = float(line_tension(x, bridle, self.wind, kite, SCALAR))
+        else:  # held: what the held state would give at rest
+            held = Bridle(bridle.delta, bridle.r)
+            _, alpha = airflow(x, held, self.wind, kite, SCALAR)
+            tension = float(line_tension(x, held, self.wind, kite, SCALAR))
+        pose = kite_pose(gamma, theta, bridle.delta, kite, bridle.r)
+        return FlightSnapshot(
+            t=self.t, state=x, delta=bridle.delta, delta_rate=bridle.delta_rate,
+            wind=self.wind, pose=pose, anchor_q=line_anchor_point(gamma, kite),
+            altitude=pose.z, alpha=float(alpha), tension=tension,
+            stalled=abs(alpha) > kite.alpha_stall, line_slack=tension < 0.0,
+            past_zenith=self.frozen == "zenith", on_ground=self.frozen == "ground",
+            frozen=self.frozen)

@@ -1,0 +1,306 @@
+"""The simulator node over real DDS: what it publishes, its clock modes, inputs and flight states.
+
+Each test starts ``kite-simulator`` (and, where needed, ``kite-wind``) as its own process in
+this run's private domain and watches it with the in-process probe (see harness.py).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
+from kite_ros.model.pose import line_anchor_point
+from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
+
+STARTUP_S = 15.0
+KITE = KiteParams()
+EQ = useful_equilibrium(KITE, math.radians(55), 7.0)
+FLOAT_TOPICS = ("line_angle", "altitude", "bridle_angle", "angle_of_attack", "line_tension")
+SIM_FAST = {"clock_mode": "sim", "real_time_factor": 10.0}
+
+
+def stamp_s(message) -> float:
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+OTHER_TOPICS = {"pose": PoseStamped, "joint_states": JointState, "flight_state": String,
+                "markers": MarkerArray}
+
+
+def start(launch, probe, params=None, topics=FLOAT_TOPICS + tuple(OTHER_TOPICS),
+          wait=("altitude",), **kwargs):
+    """Start the simulator with ``topics`` watched; wait until the ``wait`` topics match.
+
+    The probe is one Python process: at a high speed-up it keeps up with a few topics only
+    (a slow reader of a keep-last-10 topic loses samples), so fast tests watch few.
+    """
+    inboxes = {name: probe.subscribe(f"/{name}", OTHER_TOPICS.get(name, Float64))
+               for name in topics}
+    node = launch("simulator", params=params, **kwargs)
+    for name in wait:
+        if not probe.wait_for_publishers(f"/{name}", 1, timeout=STARTUP_S):
+            pytest.fail(f"no publisher on /{name} in {STARTUP_S} s:\n{node.output()}")
+    return node, inboxes
+
+
+def flight(inboxes) -> list[dict]:
+    return [json.loads(m.data) for m in inboxes["flight_state"].messages]
+
+
+def assert_all_finite(inboxes) -> None:
+    """Nothing published was NaN or infinite."""
+    for name in FLOAT_TOPICS:
+        values = [m.data for m in inboxes[name].messages]
+        assert np.all(np.isfinite(values)), name
+    for m in inboxes["pose"].messages:
+        p, o = m.pose.position, m.pose.orientation
+        assert np.all(np.isfinite([p.x, p.y, p.z, o.x, o.y, o.z, o.w]))
+    for m in inboxes["joint_states"].messages:
+        assert np.all(np.isfinite(list(m.position) + list(m.velocity)))
+    for state in flight(inboxes):
+        assert math.isfinite(state["t"]) and math.isfinite(state["wind"])
+
+
+def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
+    node, inboxes = start(launch, probe, wait=("altitude", "pose", "joint_states",
+                                               "flight_state", "markers"))
+    probe.spin_for(2.0)
+    assert node.returncode is None, node.output()
+    poses = inboxes["pose"].messages
+    assert len(poses) >= 80
+    # Wall time, 50 Hz: stamps 20 ms apart exactly, arrivals at 50 Hz within 10 %.
+    stamps = np.array([stamp_s(m) for m in poses])
+    assert abs(stamps[-1] - time.time()) < 1.0
+    np.testing.assert_allclose(np.diff(stamps), 0.02, atol=1e-6)
+    arrivals = np.array(inboxes["pose"].times)
+    assert (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) == pytest.approx(50.0, rel=0.1)
+
+    expected = kite_pose(EQ.gamma, EQ.theta, math.radians(55), KITE)
+    pose = poses[-1]
+    assert pose.header.frame_id == "world"
+    p, o = pose.pose.position, pose.pose.orientation
+    np.testing.assert_allclose([p.x, p.y, p.z, o.x, o.y, o.z, o.w], expected, atol=1e-9)
+    assert inboxes["altitude"].messages[-1].data == pytest.approx(EQ.altitude, abs=1e-9)
+    assert inboxes["line_angle"].messages[-1].data == pytest.approx(EQ.gamma, abs=1e-12)
+    assert inboxes["bridle_angle"].messages[-1].data == pytest.approx(math.radians(55))
+    assert inboxes["angle_of_attack"].messages[-1].data == pytest.approx(EQ.theta, abs=1e-9)
+    assert 0 < inboxes["line_tension"].messages[-1].data < 10.0
+    joints = inboxes["joint_states"].messages[-1]
+    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle"]
+    np.testing.assert_allclose(joints.position, [EQ.gamma, EQ.theta, math.radians(55)],
+                               atol=1e-9)
+    np.testing.assert_allclose(joints.velocity, [0, 0, 0], atol=1e-9)
+    state = flight(inboxes)[-1]
+    assert {k: state[k] for k in ("stalled", "past_zenith", "on_ground", "line_slack",
+                                  "frozen", "wind", "wind_stale")} == {
+        "stalled": False, "past_zenith": False, "on_ground": False, "line_slack": False,
+        "frozen": None, "wind": 7.0, "wind_stale": False}
+    # Markers at 10 Hz: the plate at the pose, the line anchor -> Q -> kite.
+    markers = inboxes["markers"].messages
+    assert 12 <= len(markers) <= 25
+    plate, line = markers[-1].markers
+    assert (plate.type, line.type) == (Marker.CUBE, Marker.LINE_STRIP)
+    assert plate.header.frame_id == line.header.frame_id == "world"
+    assert (plate.scale.x, plate.scale.y) == pytest.approx((0.8, 0.6))
+    qx, _, qz = line_anchor_point(EQ.gamma, KITE)
+    assert [(pt.x, pt.z) for pt in line.points[:2]] == [(0.0, 0.0), pytest.approx((qx, qz))]
+    assert line.points[2].z == pytest.approx(plate.pose.position.z)
+    assert "tf2_msgs is not installed" in node.output()
+    assert probe.node.count_publishers("/clock") == 0
+
+
+def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, probe):
+    clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
+    node, inboxes = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 20.0},
+                          topics=("altitude", "pose"), wait=("altitude", "clock"))
+    wall = time.monotonic()
+    probe.spin_for(3.0)
+    wall = time.monotonic() - wall
+    stamps = np.array([stamp_s(m) for m in inboxes["pose"].messages])
+    sim_span = stamps[-1] - stamps[0]
+    # Paced at 20: never faster; slower only as much as a loaded 2-core machine makes it.
+    assert 10.0 < sim_span / wall < 21.0, node.output()
+    # In order on the 20 ms grid of the publish period; a one-process probe reading 2000
+    # messages a second may miss a few (keep-last 10), not many.
+    periods = np.diff(stamps) / 0.02
+    np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
+    assert np.all(np.round(periods) >= 1) and len(stamps) > 0.8 * (sim_span / 0.02)
+    assert stamps[0] >= 1.0  # sim time starts at sim_start_time_s
+    ticks = np.array([m.clock.sec + m.clock.nanosec * 1e-9 for m in clock.messages])
+    assert len(ticks) > 100
+    np.testing.assert_allclose(np.diff(ticks) / 0.02, np.round(np.diff(ticks) / 0.02), atol=1e-6)
+    # Steady 7 m/s (the wind_speed parameter, no wind node): the equilibrium holds to 1 µm.
+    altitude = np.array([m.data for m in inboxes["altitude"].messages])
+    assert np.max(np.abs(altitude - EQ.altitude)) < 1e-6
+    assert np.all(np.isfinite(altitude))
+
+
+def test_bridle_command_moves_the_motor_within_its_limits(launch, probe):
+    node, inboxes = start(launch, probe, params={**SIM_FAST, "motor_rate_limit_deg_s": 20.0})
+    command = probe.publisher("/bridle_angle_cmd", Float64)
+    assert probe.wait_for_subscribers("/bridle_angle_cmd", 1, timeout=STARTUP_S)
+    inboxes["bridle_angle"].clear()
+    command.publish(Float64(data=math.radians(45)))
+    assert probe.spin_until(
+        lambda: inboxes["bridle_angle"].messages and
+        abs(inboxes["bridle_angle"].messages[-1].data - math.radians(45)) < 1e-6, 10.0)
+    delta = np.array([m.data for m in inboxes["bridle_angle"].messages])
+    # Monotonic down to the command; the ζ = 0.9 servo overshoots it by a hair at most.
+    assert np.all(np.diff(delta) <= 1e-6)
+    assert np.min(delta) > math.radians(45) - math.radians(0.01)
+    rates = np.array([m.velocity[2] for m in inboxes["joint_states"].messages])
+    assert np.min(rates) == pytest.approx(-math.radians(20), rel=1e-9)  # the rate limit
+    assert node.returncode is None
+    assert_all_finite(inboxes)
+
+
+def test_wind_topic_drives_the_kite_and_staleness_is_logged_once(launch, probe):
+    wind = probe.publisher("/wind", Vector3Stamped)
+    node, inboxes = start(launch, probe, params={**SIM_FAST, "wind_timeout_s": 2.0,
+                                                 "stale_wind": "fallback", "wind_speed": 6.0},
+                          wait=("flight_state",))
+    assert probe.wait_for_subscribers("/wind", 1, timeout=STARTUP_S)
+    message = Vector3Stamped()
+    message.vector.x = 7.5
+    for _ in range(10):
+        wind.publish(message)
+        probe.spin_for(0.05)
+    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind"] == 7.5, 5.0)
+    # No more wind: after 2 s of sim time the fallback (6 m/s) takes over, logged once.
+    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind_stale"], 10.0)
+    assert flight(inboxes)[-1]["wind"] == 6.0
+    probe.spin_for(1.0)
+    assert node.output().count("no wind message for 2 s: falling back to wind_speed") == 1
+    wind.publish(message)
+    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind"] == 7.5, 5.0)
+    assert "wind messages are back" in node.output()
+    assert not flight(inboxes)[-1]["wind_stale"]
+
+
+def test_bad_input_is_dropped_and_logged_and_nothing_nan_is_published(launch, probe):
+    node, inboxes = start(launch, probe, params=SIM_FAST, wait=FLOAT_TOPICS + tuple(OTHER_TOPICS))
+    wind = probe.publisher("/wind", Vector3Stamped)
+    command = probe.publisher("/bridle_angle_cmd", Float64)
+    stamped = probe.publisher("/bridle_angle_cmd/stamped", JointState)
+    for topic in ("/wind", "/bridle_angle_cmd", "/bridle_angle_cmd/stamped"):
+        assert probe.wait_for_subscribers(topic, 1, timeout=STARTUP_S)
+    bad_winds = [math.nan, math.inf, -math.inf, 61.0, -0.5]
+    bad_deltas = [math.nan, math.inf, math.radians(10), math.radians(85), -1.0]
+    for value in bad_winds:
+        message = Vector3Stamped()
+        message.vector.x = value
+        wind.publish(message)
+    message = Vector3Stamped()
+    message.vector.x, message.vector.z = 7.0, math.nan
+    wind.publish(message)
+    for value in bad_deltas:
+        command.publish(Float64(data=value))
+        joint = JointState(name=["bridle_angle"], position=[value])
+        stamped.publish(joint)
+    stamped.publish(JointState(name=["something_else"], position=[0.9]))
+    probe.spin_for(2.0)
+    output = node.output()
+    assert "dropped a message on wind: vector.x = nan is not finite" in output
+    assert "dropped a message on bridle_angle_cmd: data = nan is not finite" in output
+    assert "dropped a message on bridle_angle_cmd/stamped: position = nan" in output
+    assert node.returncode is None
+    # Nothing bad got through: still 7 m/s (the parameter), δ at 55°, the equilibrium.
+    assert flight(inboxes)[-1]["wind"] == 7.0
+    assert {m.data for m in inboxes["bridle_angle"].messages} == {math.radians(55)}
+    altitude = np.array([m.data for m in inboxes["altitude"].messages])
+    assert np.max(np.abs(altitude - EQ.altitude)) < 1e-6
+    assert_all_finite(inboxes)
+    # A good command afterwards is obeyed, the node having survived the bad ones.
+    command.publish(Float64(data=math.radians(50)))
+    assert probe.spin_until(
+        lambda: abs(inboxes["bridle_angle"].messages[-1].data - math.radians(50)) < 1e-6, 10.0)
+
+
+@pytest.mark.parametrize(("initial_state", "wind", "event"), [
+    ([math.radians(85), 0.3, 0.1, 0.0], 12.0, "past_zenith"),
+    ([math.radians(10), 0.0, 0.2, 0.0], 0.0, "on_ground"),
+])
+def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_state, wind,
+                                                        event):
+    node, inboxes = start(launch, probe, params={**SIM_FAST, "initial_state": initial_state,
+                                                 "wind_speed": wind},
+                          wait=FLOAT_TOPICS + tuple(OTHER_TOPICS))
+    assert probe.spin_until(lambda: any(s[event] for s in flight(inboxes)), 15.0), \
+        node.output()
+    probe.spin_for(0.5)
+    states = flight(inboxes)
+    first = next(i for i, s in enumerate(states) if s[event])
+    assert all(s[event] and s["frozen"] for s in states[first:])
+    assert states[-1]["t"] > states[first]["t"]  # time goes on while frozen
+    held = {m.data for m in inboxes["line_angle"].messages[-10:]}
+    assert len(held) == 1
+    gamma = held.pop()
+    assert gamma < math.pi / 2 and (event != "past_zenith" or gamma > math.radians(85))
+    assert node.output().count("simulation frozen") == 1
+    assert node.returncode is None
+    assert_all_finite(inboxes)
+
+
+@pytest.mark.parametrize(("params", "name"), [
+    ({"physics_dt": 0.03}, "physics_dt"),  # too long for the 25 rad/s servo
+    ({"publish_rate_hz": 30.0}, "publish_rate_hz"),  # not a whole number of 10 ms steps
+    ({"initial_delta_deg": 10.0}, "initial_delta_deg"),  # outside the motor's range
+    ({"initial_delta_deg": 55.0, "wind_speed": 2.0}, "wind_speed"),  # no equilibrium
+    ({"clock_mode": "warp"}, "clock_mode"),
+    ({"lockstep": True}, "lockstep"),  # needs the sim clock
+    ({"kite_params_file": "/nonexistent.yaml"}, "nonexistent"),
+    ({"delta_min_deg": 60.0, "delta_max_deg": 50.0}, "delta_min_deg"),
+])
+def test_bad_parameter_at_startup_exits_with_a_message(launch, params, name):
+    node = launch("simulator", params=params)
+    assert node.wait(STARTUP_S) == EXIT_BAD_PARAMETER, node.output()
+    output = node.output()
+    assert "Traceback" not in output
+    error_lines = [line for line in output.splitlines() if "[ERROR]" in line]
+    assert len(error_lines) == 1 and name in error_lines[0], output
+
+
+def test_live_parameters_are_validated(launch, probe):
+    node, inboxes = start(launch, probe, params=SIM_FAST)
+    for values, name in (({"delta_max_deg": 10.0}, "motor"),
+                         ({"motor_natural_frequency": 500.0}, "natural_frequency"),
+                         ({"stale_wind": "forget"}, "stale_wind")):
+        (result,) = probe.set_parameters("/simulator", values)
+        assert not result.successful and name in result.reason, result.reason
+    (result,) = probe.set_parameters("/simulator", {"physics_dt": 0.005})
+    assert not result.successful  # read-only
+    (result,) = probe.set_parameters("/simulator", {"delta_max_deg": 50.0})
+    assert result.successful, result.reason
+    # The new end stop pulls the bridle (at 55°) back into the range.
+    assert probe.spin_until(
+        lambda: abs(inboxes["bridle_angle"].messages[-1].data - math.radians(50)) < 1e-3, 10.0)
+    assert node.returncode is None
+    assert_all_finite(inboxes)
+
+
+@pytest.mark.parametrize("node_name", ["simulator", "controller"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_clean_exit_on_signal(launch, probe, node_name, sig):
+    topic = "/altitude" if node_name == "simulator" else "/bridle_angle_cmd"
+    probe.subscribe(topic, Float64)
+    node = launch(node_name)
+    assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), node.output()
+    probe.spin_for(0.3)
+    sent = time.monotonic()
+    node.send(sig)
+    code = node.wait(5.0)
+    assert code == 0, node.output()
+    assert time.monotonic() - sent < 2.0
+    assert node.signals_sent == [sig]
+    assert "Traceback" not in node.output()
