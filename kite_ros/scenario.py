@@ -18,11 +18,14 @@ SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summ
 
 Start order
     The lockstep simulator starts its clock as soon as it sees its answering nodes (the
-    controller's stamped command and the wind), so everything the recorder must see from the
-    first tick is started before the gate closes: recorder, controller, simulator, each
-    waited for until the recorder has subscribed to its topics, and the wind last. Only the
-    first wind samples can then reach the recorder's new ``/wind`` subscription late (they are
-    constant, 7 m/s, long before the gust).
+    controller's stamped command and the wind), and a sample written before its writer has
+    matched a reader is lost for good (volatile durability; the wind node writes again only
+    when the clock advances, so a lost first sample would stall the run). So the recorder comes
+    first, then the controller and the wind, which say nothing before the first tick, and the
+    simulator joins last: the others, already running, match its readers before it has
+    matched theirs. The recorder may then subscribe to the simulator's topics a little late
+    under load and miss the first ticks of state (the kite at rest on its equilibrium, long
+    before the gust); ``summarize`` reports the recorded range.
 """
 
 from __future__ import annotations
@@ -184,20 +187,21 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
 
 def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: ScenarioConfig,
                       say: Any) -> None:
-    bringup.start(specs["recorder"])
-    bringup.wait_ready("recorder")
-    for name in ("controller", "simulator"):
-        if name in specs:
-            bringup.start(specs[name])
-            bringup.wait_ready(name)
-            bringup.wait_subscribed("recorder",
-                                    [t for t in specs[name].publishes if t in config.topics])
-    # The simulator's clock starts once it sees the wind: the gate of the run.
     assert bringup.watcher is not None
     watcher = bringup.watcher
     watcher.watch_clock()
-    bringup.start(specs["wind"])
-    bringup.wait_ready("wind")
+    bringup.start(specs["recorder"])
+    bringup.wait_ready("recorder")
+    # Controller and wind say nothing before the first /clock tick, so the recorder can
+    # subscribe to their topics at leisure; the simulator, last, opens the gate.
+    for group in (("controller", "wind"), ("simulator",)):
+        names = [name for name in group if name in specs]
+        for name in names:
+            bringup.start(specs[name])
+        for name in names:
+            bringup.wait_ready(name)
+            bringup.wait_subscribed("recorder",
+                                    [t for t in specs[name].publishes if t in config.topics])
     end_ns = round((SIM_START_S + config.duration_s) * NS)
     say(f"flying {config.duration_s:g} s of sim time"
         + (" at real time" if config.realtime else " as fast as lockstep allows")

@@ -1,0 +1,198 @@
+"""kite-scenario end to end: the whole suite flies the gust; the bag is checked by other readers.
+
+The bag ``kite-scenario`` leaves is read with ``rosbags``' AnyReader (types from the schemas in
+the file alone) and with ``mcap``'s own reader, never with kite_ros.recording, and compared
+with the pure model: ``kite_ros.model.simulate`` with the same wind profile and the open-loop
+law as a bridle schedule (``kite_ros.control.open_loop_schedule``), or δ = 55° without control.
+
+Tolerances, from what separates the two: the node suite samples the wind and the law at 20 Hz
+and the bridle motor (a 25 rad/s servo with rate limits) follows the command with a lag of about
+0.07 s, while the model's schedule is a spline of the law through the same 20 Hz samples,
+applied exactly. During the 5 s ramp δ falls at about 3.4°/s, so the lag is worth ~0.3-0.5°
+of δ and about a centimetre of altitude; once the wind is steady both settle on the same
+equilibrium.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from kite_ros.control import open_loop_delta, open_loop_schedule
+from kite_ros.model import KiteParams, simulate
+from kite_ros.nodes.controller import default_setpoint
+from kite_ros.scenario import (
+    CONTROLLER_TOPICS,
+    RATE_HZ,
+    SIM_START_S,
+    SIMULATOR_TOPICS,
+    WIND_TOPICS,
+)
+from kite_ros.wind import Ramp
+
+BIN = Path(sys.executable).parent
+DURATION_S = 30.0
+GUST_START_S = 10.0
+PERIOD_S = 1.0 / RATE_HZ
+MOTOR_RANGE = (math.radians(20.0), math.radians(80.0))  # the nodes' default end stops
+
+ALTITUDE_TOL_M = 0.05
+DELTA_TOL_RAMP_DEG = 1.0
+DELTA_TOL_STEADY_DEG = 0.05
+
+
+def gust() -> Ramp:
+    """The section-6 gust (config/wind_section6_gust.yaml) moved to GUST_START_S."""
+    return Ramp(start=7.0, end=7.5, t_start=GUST_START_S, duration=5.0)
+
+
+def run_scenario(tmp: Path, *flags: str) -> tuple[subprocess.CompletedProcess[str], Path]:
+    bag = tmp / "bag"
+    result = subprocess.run(
+        [str(BIN / "kite-scenario"), "--duration", str(DURATION_S), "--gust-start",
+         str(GUST_START_S), "--output", str(bag), "--log-dir", str(tmp / "log"), *flags],
+        capture_output=True, text=True, timeout=240, cwd=tmp)
+    return result, bag
+
+
+def read_with_rosbags(bag: Path) -> dict[str, list[tuple[float, object]]]:
+    """topic -> [(stamp or log time in s since the run's start, message)] via AnyReader."""
+    out: dict[str, list[tuple[float, object]]] = {}
+    with AnyReader([bag]) as reader:
+        for connection, log_ns, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            header = getattr(message, "header", None)
+            t = (header.stamp.sec + header.stamp.nanosec * 1e-9 - SIM_START_S
+                 if header is not None else log_ns * 1e-9)
+            out.setdefault(connection.topic, []).append((t, message))
+    return out
+
+
+def mcap_counts(bag: Path) -> tuple[Counter[str], dict[str, str]]:
+    """Message counts by topic and schema names, from mcap's reader (CRCs checked)."""
+    (storage,) = bag.glob("*.mcap")
+    with storage.open("rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None, "the MCAP file has no summary: not finalised"
+        counts: Counter[str] = Counter()
+        for _schema, channel, _message in reader.iter_messages():
+            counts[channel.topic] += 1
+        schemas = {channel.topic: summary.schemas[channel.schema_id].name
+                   for channel in summary.channels.values()}
+    return counts, schemas
+
+
+def stamps(messages: list[tuple[float, object]]) -> np.ndarray:
+    return np.array([t for t, _ in messages])
+
+
+@pytest.fixture(scope="module")
+def controlled(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("scenario")
+    started = time.monotonic()
+    result, bag = run_scenario(tmp)
+    wall = time.monotonic() - started
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result, bag, wall
+
+
+def test_every_topic_is_recorded_at_its_rate(controlled):
+    _, bag, wall = controlled
+    counts, schemas = mcap_counts(bag)
+    assert set(counts) == set(SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS)
+    assert schemas["/pose"] == "geometry_msgs/msg/PoseStamped"
+    assert schemas["/bridle_angle_cmd/stamped"] == "sensor_msgs/msg/JointState"
+    decoded = read_with_rosbags(bag)
+    ticks = round(DURATION_S * RATE_HZ)
+    for topic in ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/wind", "/wind/true"):
+        t = stamps(decoded[topic])
+        # One message per lockstep tick, none missing, none twice, up to the end of the run
+        # (the wind stops first, so the last tick may have no wind sample or command).
+        np.testing.assert_allclose(np.diff(t), PERIOD_S, atol=1e-6, err_msg=topic)
+        assert t[-1] >= DURATION_S - PERIOD_S - 1e-6, topic
+        # The recorder may subscribe to the simulator's topics late and miss the first ticks
+        # (see kite_ros.scenario); nothing may be lost of what the gust changes.
+        assert t[0] <= (0.0 if topic in WIND_TOPICS + CONTROLLER_TOPICS
+                        else GUST_START_S - 2.0), topic
+        assert counts[topic] == len(t) >= ticks * 0.7
+    for topic in ("/altitude", "/bridle_angle", "/line_angle", "/flight_state"):
+        assert counts[topic] == counts["/pose"], topic
+    assert counts["/saturated"] == counts["/bridle_angle_cmd"] \
+        == counts["/bridle_angle_cmd/stamped"]
+    assert abs(counts["/markers"] - counts["/pose"] / 2) <= 2  # 10 Hz of 20
+    assert counts["/clock"] >= counts["/pose"]  # a tick per period, repeated while waiting
+    print(f"\nscenario wall time {wall:.1f} s for {DURATION_S:g} s simulated; "
+          f"bag {sum(p.stat().st_size for p in bag.iterdir()) / 1024:.0f} KiB")
+
+
+def test_wind_is_the_section6_gust(controlled):
+    _, bag, _ = controlled
+    decoded = read_with_rosbags(bag)
+    t = stamps(decoded["/wind/true"])
+    speed = np.array([m.vector.x for _, m in decoded["/wind/true"]])
+    np.testing.assert_allclose(speed, gust()(t), atol=1e-12)
+
+
+def test_controlled_flight_matches_the_model(controlled):
+    result, bag, _ = controlled
+    kite = KiteParams()
+    h0 = default_setpoint(kite)
+    schedule = open_loop_schedule(kite, h0, gust(), DURATION_S, MOTOR_RANGE, period=PERIOD_S)
+    model = simulate(kite, DURATION_S, schedule, gust(), dt=0.01)
+    decoded = read_with_rosbags(bag)
+    t = stamps(decoded["/pose"])
+    altitude = np.array([m.pose.position.z for _, m in decoded["/pose"]])
+    model_altitude = np.interp(t, model.t, model.altitude)
+    assert np.max(np.abs(altitude - model_altitude)) < ALTITUDE_TOL_M
+    before = altitude[np.searchsorted(t, GUST_START_S)]
+    assert before == pytest.approx(model_altitude[np.searchsorted(t, GUST_START_S)], abs=1e-3)
+    assert altitude[-1] == pytest.approx(model.altitude[-1], abs=ALTITUDE_TOL_M)
+
+    tj = stamps(decoded["/joint_states"])
+    applied = np.array([m.position[list(m.name).index("bridle_angle")]
+                        for _, m in decoded["/joint_states"]])
+    gap_deg = np.degrees(np.abs(applied - np.interp(tj, model.t, model.delta)))
+    assert gap_deg.max() < DELTA_TOL_RAMP_DEG
+    settled = tj > GUST_START_S + 5.0 + 3.0
+    assert gap_deg[settled].max() < DELTA_TOL_STEADY_DEG
+    # The law at the gust's end, 7.5 m/s: the paper's δ "between 55° and 38.5°".
+    final = open_loop_delta(kite, h0, 7.5, MOTOR_RANGE)
+    commanded = [m.position[0] for _, m in decoded["/bridle_angle_cmd/stamped"]]
+    assert commanded[-1] == pytest.approx(final.delta, abs=1e-9)
+    assert not any(m.data for _, m in decoded["/saturated"])
+
+    # The summary says the same.
+    out = result.stdout
+    assert f"bag: {bag}" in out
+    assert f"{before:.3f} m at the gust start" in out
+    assert f"{altitude[-1]:.3f} m at the end" in out
+    assert (f"δ commanded: {math.degrees(min(commanded)):.2f}° .. "
+            f"{math.degrees(max(commanded)):.2f}°") in out
+    assert "saturation: none" in out
+
+
+def test_without_control_the_kite_climbs_as_the_model(tmp_path):
+    result, bag = run_scenario(tmp_path, "--no-control")
+    assert result.returncode == 0, result.stdout + result.stderr
+    counts, _ = mcap_counts(bag)
+    assert not set(CONTROLLER_TOPICS) & set(counts)
+    model = simulate(KiteParams(), DURATION_S, math.radians(55.0), gust(), dt=0.01)
+    decoded = read_with_rosbags(bag)
+    t = stamps(decoded["/pose"])
+    altitude = np.array([m.pose.position.z for _, m in decoded["/pose"]])
+    np.testing.assert_allclose(altitude, np.interp(t, model.t, model.altitude),
+                               atol=ALTITUDE_TOL_M)
+    applied = {m.position[2] for _, m in decoded["/joint_states"]}
+    assert applied == {math.radians(55.0)}
+    # It climbs, towards the paper's "about 96 m" (the run ends before it has settled).
+    assert altitude[-1] - altitude[np.searchsorted(t, GUST_START_S)] > 0.3
