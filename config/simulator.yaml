@@ -17,6 +17,7 @@ simulator:
     lockstep: false               # sim mode: wait for answers before each period
     lockstep_command: true        # lockstep: wait for bridle_angle_cmd/stamped at/after t
     lockstep_wind_period_s: 0.0   # lockstep: wait for a wind sample stamped after t - this; 0 = no
+    lockstep_start_delay_s: 0.5   # lockstep: wall s from seeing the answering nodes to the first tick
     lockstep_timeout_s: 1.0       # lockstep: longest wait (wall s), then go on and say so
     motor_natural_frequency: 25.0 # rad/s, bridle servo
     motor_damping: 0.9

@@ -30,7 +30,10 @@ Time
     other nodes follow with ``use_sim_time: true``. ``lockstep: true`` (sim mode) makes a run
     reproducible: after publishing the state at t_k the simulator waits for a stamped bridle
     command with stamp ≥ t_k (``lockstep_command``) and, if ``lockstep_wind_period_s`` > 0, a
-    wind sample stamped after t_k − that period, before integrating to t_k+1. While waiting it
+    wind sample stamped after t_k − that period, before integrating to t_k+1. The first tick
+    goes out ``lockstep_start_delay_s`` after those publishers are seen (so that the answering
+    nodes have matched each other too: a wind sample lost to a late match would leave its tick
+    unanswered by the controller). While waiting it
     republishes ``/clock`` every 0.1 s (a lost clock message does not stall the run); after
     ``lockstep_timeout_s`` of wall time it goes on with what it has and says so (throttled).
 """
@@ -105,6 +108,9 @@ PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = 
                          "state's time", "", None, True),
     "lockstep_wind_period_s": (0.0, "lockstep: also wait for a wind sample stamped after "
                                "t - this; 0: do not wait for wind", "s", (0.0, 60.0), True),
+    "lockstep_start_delay_s": (0.5, "lockstep: wall time between seeing the answering nodes "
+                               "and the first tick, for them to discover each other", "s",
+                               (0.0, 60.0), True),
     "lockstep_timeout_s": (1.0, "lockstep: longest wait for an answer (wall time)", "s",
                            (0.001, 3600.0), False),
     "motor_natural_frequency": (25.0, "bridle servo natural frequency", "rad/s",
@@ -139,6 +145,7 @@ class SimulatorConfig:
     lockstep: bool
     lockstep_command: bool
     lockstep_wind_period_s: float
+    lockstep_start_delay_s: float
     lockstep_timeout_s: float
 
     @property
@@ -218,6 +225,7 @@ def build_config(values: Mapping[str, Any], initial: bool = True) -> SimulatorCo
         sim_start_ns=round(float(values["sim_start_time_s"]) * NS), lockstep=lockstep,
         lockstep_command=bool(values["lockstep_command"]),
         lockstep_wind_period_s=float(values["lockstep_wind_period_s"]),
+        lockstep_start_delay_s=float(values["lockstep_start_delay_s"]),
         lockstep_timeout_s=float(values["lockstep_timeout_s"]))
 
 
@@ -278,6 +286,7 @@ class SimulatorNode(Node):
         self._epoch_ns = (c.sim_start_ns if c.clock_mode == "sim"
                           else self.get_clock().now().nanoseconds)
         self._started = not c.lockstep
+        self._found_at: float | None = None  # lockstep: when the answering nodes were seen
         self._waiting_since = 0.0
         self._clock_sent = 0.0
         self._timeouts = 0
@@ -410,6 +419,12 @@ class SimulatorNode(Node):
             if c.lockstep_command and self._stamped_sub.get_publisher_count() == 0:
                 return
             if c.lockstep_wind_period_s and self._wind_sub.get_publisher_count() == 0:
+                return
+            # They may not have matched each other yet (the controller the wind node, say):
+            # a sample published before that match is lost, and its tick never answered.
+            if self._found_at is None:
+                self._found_at = now
+            if now - self._found_at < c.lockstep_start_delay_s:
                 return
             self._started = True
             self._wall0 = now
