@@ -1,0 +1,79 @@
+"""KiteSimulation (kite_ros.simulation): the pure core of the simulator node."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_ros.actuator import MotorParams
+from kite_ros.model import KiteParams, line_tension, simulate, useful_equilibrium
+from kite_ros.model.dynamics import Bridle
+from kite_ros.simulation import KiteSimulation
+
+KITE = KiteParams()
+MOTOR = MotorParams()
+DELTA = math.radians(55)
+
+
+def test_starts_at_the_equilibrium_and_matches_the_model_with_a_still_motor():
+    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 6.5)
+    eq = useful_equilibrium(KITE, DELTA, 6.5)
+    np.testing.assert_allclose(sim.state, eq.state, atol=0)
+    snap = sim.snapshot()
+    assert snap.altitude == pytest.approx(eq.altitude, abs=1e-12)
+    assert snap.alpha == pytest.approx(eq.theta, abs=1e-12)
+    assert snap.tension == pytest.approx(line_tension(eq.state, Bridle(DELTA, 1.0), 6.5, KITE))
+    assert snap.flags() == {"stalled": False, "past_zenith": False, "on_ground": False,
+                            "line_slack": False}
+    # A gust through advance() is the model's fixed-step path with the same wind.
+    sim.advance(200, 7.5)
+    reference = simulate(KITE, 2.0, DELTA, 7.5, x0=eq.state, dt=0.01).x[-1]
+    np.testing.assert_allclose(sim.state, reference, rtol=0, atol=1e-12)
+    assert sim.t == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(("state", "wind", "reason"), [
+    ((math.radians(85), 0.3, 0.1, 0.0), 12.0, "zenith"),
+    ((math.radians(10), 0.0, 0.2, 0.0), 0.0, "ground"),
+])
+def test_terminal_events_freeze_the_last_valid_state(state, wind, reason):
+    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, wind, state)
+    for _ in range(2000):
+        before = sim.state
+        sim.advance(1, wind)
+        if sim.frozen:
+            break
+    assert sim.frozen == reason
+    assert sim.state == before  # the step that crossed is not taken
+    assert before[0] < math.pi / 2
+    t = sim.t
+    sim.advance(10, wind)
+    assert sim.state == before and sim.t == pytest.approx(t + 0.1)  # time goes on
+    snap = sim.snapshot()
+    assert snap.past_zenith == (reason == "zenith") and snap.on_ground == (reason == "ground")
+    assert all(math.isfinite(v) for v in (snap.alpha, snap.tension, snap.altitude))
+    sim.reset()
+    assert sim.frozen is None and sim.t == 0.0 and sim.state == tuple(state)
+
+
+def test_stall_and_slack_line_are_reported_not_hidden():
+    # Pitched far up at rest in a strong wind: past stall; thrown down the line: slack.
+    stalled = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 10.0, (0.8, 0.0, 0.9, 0.0)).snapshot()
+    assert stalled.stalled and stalled.frozen is None
+    slack = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 0.5, (0.5, 0.0, 0.0, 0.0)).snapshot()
+    assert slack.tension < 0 and slack.line_slack
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"delta": math.radians(10)}, "outside the motor's range"),
+    ({"wind": 2.0}, "no unstalled equilibrium"),
+    ({"state": (math.nan, 0, 0, 0)}, "finite"),
+    ({"state": (math.radians(95), 0, 0, 0)}, "line angle"),
+    ({"dt": 0.05}, "natural_frequency"),
+])
+def test_bad_initial_conditions_are_refused(kwargs, match):
+    args = {"dt": 0.01, "delta": DELTA, "wind": 7.0, "state": None, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        KiteSimulation(KITE, MOTOR, args["dt"], args["delta"], args["wind"], args["state"])
