@@ -273,6 +273,38 @@ class GraphWatcher:
         """Names of the nodes subscribed to ``topic``."""
         return {info.node_name for info in self.node.get_subscriptions_info_by_topic(topic)}
 
+    def set_parameters(self, node: str, values: Mapping[str, Any], timeout: float = 10.0,
+                       spin: Callable[[float], None] | None = None) -> None:
+        """Set parameters of ``node`` through its ``set_parameters`` service.
+
+        :class:`RuntimeError` if the service does not answer in ``timeout`` s or refuses a
+        value (with the node's reason). ``spin`` replaces :meth:`spin_once` while waiting.
+        """
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        wait = spin or self.spin_once
+        client = self.node.create_client(SetParameters, f"{node}/set_parameters")
+        try:
+            deadline = time.monotonic() + timeout
+            while not client.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{node}/set_parameters is not available")
+                wait(0.02)
+            request = SetParameters.Request()
+            request.parameters = [Parameter(name, value=value).to_parameter_msg()
+                                  for name, value in values.items()]
+            future = client.call_async(request)
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{node}/set_parameters did not answer in {timeout:g} s")
+                wait(0.02)
+            for name, result in zip(values, future.result().results):
+                if not result.successful:
+                    raise RuntimeError(f"{node} refused {name}: {result.reason}")
+        finally:
+            self.node.destroy_client(client)
+
     def node_names(self) -> set[str]:
         """Names of the nodes in the graph."""
         return set(self.node.get_node_names())
@@ -433,6 +465,28 @@ class Bringup:
                         timeout, f"{subscriber} subscribed to {', '.join(topics)}",
                         node=subscriber)
 
+    def wait_idle(self, name: str, timeout: float = 10.0, window: float = 0.25,
+                  cpu_fraction: float = 0.05) -> bool:
+        """Wait until node ``name`` uses under ``cpu_fraction`` of a core over ``window`` s.
+
+        A recorder that has written everything it was sent goes idle: this is how a caller
+        knows it has caught up. False if it is still busy after ``timeout`` s.
+        """
+        process = self.nodes[name]
+        deadline = time.monotonic() + timeout
+        last = _cpu_seconds(process.pid)
+        while time.monotonic() < deadline:
+            end = time.monotonic() + window
+            while time.monotonic() < end:
+                self.check()
+                assert self.watcher is not None
+                self.watcher.spin_once(0.02)
+            now = _cpu_seconds(process.pid)
+            if now - last < cpu_fraction * window:
+                return True
+            last = now
+        return False
+
     def stop(self, name: str) -> int:
         """Stop one node (SIGINT → SIGTERM → SIGKILL); its exit code, also in :attr:`exit_codes`."""
         process = self.nodes[name]
@@ -458,6 +512,15 @@ class Bringup:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         return self.exit_codes
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of ``pid`` (s), from ``/proc/<pid>/stat``; 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _indent(text: str) -> str:

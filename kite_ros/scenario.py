@@ -16,16 +16,15 @@ bag keeps everything), reads the bag back and prints a summary: topics and count
 before and after the gust, the δ range applied and commanded, saturation, where the bag is.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
-Start order
-    The lockstep simulator starts its clock as soon as it sees its answering nodes (the
-    controller's stamped command and the wind), and a sample written before its writer has
-    matched a reader is lost for good (volatile durability; the wind node writes again only
-    when the clock advances, so a lost first sample would stall the run). So the recorder comes
-    first, then the controller and the wind, which say nothing before the first tick, and the
-    simulator joins last: the others, already running, match its readers before it has
-    matched theirs. The recorder may then subscribe to the simulator's topics a little late
-    under load and miss the first ticks of state (the kite at rest on its equilibrium, long
-    before the gust); ``summarize`` reports the recorded range.
+Start order and end
+    The lockstep simulator starts its clock ``lockstep_start_delay_s`` after it sees its
+    answering nodes (the controller's stamped command and the wind). A sample written before
+    its writer has matched a reader is lost for good (volatile durability), so the recorder
+    comes first, then the controller and the wind, which say nothing before the first tick,
+    and the simulator joins last; its start delay (:data:`START_DELAY_S`) gives the recorder
+    time to subscribe to the simulator's topics, so the bag has every tick from the first.
+    At the end the run is held (see :func:`_freeze_and_drain`) until the recorder has caught
+    up, then the nodes stop, the recorder last.
 """
 
 from __future__ import annotations
@@ -68,6 +67,13 @@ KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/
 STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
+HOLD_WIND_PERIOD_S = 10.0
+"""Wind sample period (sim s) that holds the lockstep run at its end (the slowest allowed)."""
+
+START_DELAY_S = 2.0
+"""Wall time between the simulator seeing its answering nodes and its first tick: time for the
+recorder to subscribe to the simulator's topics (and for the others to match each other)."""
+
 STALL_TIMEOUT_S = 20.0
 """Wall seconds without a new ``/clock`` tick after which the run is declared stalled."""
 
@@ -109,7 +115,8 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
                     # Wait for the sample of this very tick (stamps are on the tick grid).
                     "lockstep_wind_period_s": period_s,
                     # Never go on without an answer: a slow machine only makes the run slower.
-                    "lockstep_timeout_s": 3600.0},
+                    "lockstep_timeout_s": 3600.0,
+                    "lockstep_start_delay_s": START_DELAY_S},
             publishes=SIMULATOR_TOPICS),
         "wind": NodeSpec(
             "wind", "kite-wind", params_files=(config_dir() / WIND_FILE,),
@@ -220,6 +227,31 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
         if now >= next_report:
             say(f"t = {_since_start(last_ns):.1f} s")
             next_report = now + 10.0
+    _freeze_and_drain(bringup, say)
+
+
+def _freeze_and_drain(bringup: Bringup, say: Any) -> None:
+    """Hold the simulation and let the recorder catch up before anything stops.
+
+    A node that exits takes with it what it published and the recorder has not yet
+    acknowledged, and under load the recorder runs some ticks behind. The wind node slowed to
+    one sample per :data:`HOLD_WIND_PERIOD_S` of sim time leaves the next tick without its wind
+    sample, so the lockstep simulator and controller wait, publishing nothing new but the
+    repeated ``/clock``, while the recorder drains; then the nodes can stop without loss.
+    """
+    watcher = bringup.watcher
+    assert watcher is not None
+
+    def spin(timeout: float) -> None:
+        bringup.check()
+        watcher.spin_once(timeout)
+
+    try:
+        watcher.set_parameters("/wind", {"rate_hz": 1.0 / HOLD_WIND_PERIOD_S}, spin=spin)
+    except RuntimeError as error:
+        raise NodeError(f"could not hold the simulation at the end: {error}") from None
+    if not bringup.wait_idle("recorder"):
+        say("warning: the recorder is still busy; stopping anyway")
 
 
 def _since_start(clock_ns: int) -> float:

@@ -120,11 +120,8 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
         # (the wind stops first, so the last tick may have no wind sample or command).
         np.testing.assert_allclose(np.diff(t), PERIOD_S, atol=1e-6, err_msg=topic)
         assert t[-1] >= DURATION_S - PERIOD_S - 1e-6, topic
-        # The recorder may subscribe to the simulator's topics late and miss the first ticks
-        # (see kite_ros.scenario); nothing may be lost of what the gust changes.
-        assert t[0] <= (0.0 if topic in WIND_TOPICS + CONTROLLER_TOPICS
-                        else GUST_START_S - 2.0), topic
-        assert counts[topic] == len(t) >= ticks * 0.7
+        assert t[0] == pytest.approx(0.0, abs=1e-9), topic
+        assert counts[topic] == len(t) >= ticks
     for topic in ("/altitude", "/bridle_angle", "/line_angle", "/flight_state"):
         assert counts[topic] == counts["/pose"], topic
     assert counts["/saturated"] == counts["/bridle_angle_cmd"] \
