@@ -48,6 +48,7 @@ NODES = {
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
     "kite-scenario": "kite_ros.scenario:main",
+    "kite-analyze": "kite_ros.analysis.cli:main",
 }
 
 scripts = [f"{name}={target}" for name, target in NODES.items()]

@@ -30,7 +30,7 @@ PAPER_TABLES = {
 }
 
 #: State variables of the eigenvector, with the labels the figures use.
-COMPONENTS = ("Γ", "Γ̇/|ν|", "θ", "θ̇/|ν|")
+COMPONENTS = ("Γ", "(dΓ/dt)/|ν|", "θ", "(dθ/dt)/|ν|")
 
 
 def mode_phasors(mode: Mode) -> dict[str, complex]:
@@ -43,7 +43,7 @@ def mode_phasors(mode: Mode) -> dict[str, complex]:
     Returns
     -------
     dict
-        ``{'Γ': …, 'Γ̇/|ν|': …, 'θ': …, 'θ̇/|ν|': …}`` complex numbers.
+        ``{'Γ': …, '(dΓ/dt)/|ν|': …, 'θ': …, '(dθ/dt)/|ν|': …}`` complex numbers.
 
     """
     v = np.asarray(mode.vector, dtype=complex)

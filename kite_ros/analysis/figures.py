@@ -1,0 +1,489 @@
+"""The paper's figures, drawn from the analysis results (matplotlib, no display needed).
+
+Each function takes results computed elsewhere in :mod:`kite_ros.analysis` and a file path, draws
+one figure with labelled axes (angles in degrees, as the paper's axes), and writes it as PNG. The
+figures are built on :class:`matplotlib.figure.Figure` directly, so nothing here touches pyplot's
+global state or needs a display.
+
+Line conventions, throughout: stable solid, unstable dashed; equilibria past the stall angle of
+the kite in red; periodic orbits as dots (filled stable, open unstable), as AUTO draws them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from kite_ros.analysis.bifurcation import BifurcationDiagram
+from kite_ros.analysis.branches import Branch
+from kite_ros.analysis.gust import PAPER_GUST, GustResponse
+from kite_ros.analysis.mode_shapes import mode_phasors
+from kite_ros.analysis.orbits import PeriodicOrbit
+from kite_ros.analysis.stability_map import HopfCurve, StabilityMap
+from kite_ros.model import Mode
+
+__all__ = [
+    "plot_bifurcation",
+    "plot_delta_branches",
+    "plot_gust_response",
+    "plot_gust_wind",
+    "plot_mode",
+    "plot_orbit",
+    "plot_orbit_properties",
+    "plot_recorded_run",
+    "plot_saturation",
+    "plot_stability_map",
+    "plot_wind_branches",
+    "save",
+]
+
+_DPI = 110
+_ATTACHED, _STALLED = "tab:blue", "tab:red"
+
+
+def save(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` as PNG to ``path`` (parents created) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    return path
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the runs of True in a boolean array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _draw_branch(
+    ax: Axes,
+    x: np.ndarray,
+    y: np.ndarray,
+    branch: Branch,
+    color: str | None = None,
+    label: str | None = None,
+    linewidth: float = 1.6,
+) -> None:
+    """Draw y(x) along a branch: solid where stable, dashed where not, red where stalled."""
+    labelled = False
+    valid = branch.airborne & np.isfinite(x) & np.isfinite(y)
+    for stable in (True, False):
+        for stalled in (False, True):
+            mask = valid & (branch.stable == stable) & (branch.stalled == stalled)
+            for a, b in _runs(mask):
+                # Join each run to its neighbours where only the stability changes, so the
+                # curve has no gap there; a stall is a jump and stays one.
+                lo = a - 1 if a > 0 and branch.stalled[a - 1] == stalled else a
+                hi = b + 1 if b < x.size and branch.stalled[b] == stalled else b
+                keep = valid[lo:hi]
+                ax.plot(
+                    x[lo:hi][keep],
+                    y[lo:hi][keep],
+                    linestyle="-" if stable else "--",
+                    color=_STALLED if stalled and color is None else (color or _ATTACHED),
+                    alpha=0.55 if stalled and color is not None else 1.0,
+                    linewidth=linewidth,
+                    label=None if labelled else label,
+                )
+                labelled = True
+
+
+def _style_legend(ax: Axes, extra: bool = True) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    if extra:
+        handles += [
+            ax.plot([], [], "k-")[0],
+            ax.plot([], [], "k--")[0],
+        ]
+        labels += ["stable", "unstable"]
+    ax.legend(handles, labels, fontsize=8, loc="best")
+
+
+def plot_wind_branches(
+    branches: Sequence[Branch],
+    quantity: str,
+    path: str | Path,
+    title: str,
+    labels: Sequence[str] | None = None,
+    wind_range: tuple[float, float] = (0.0, 15.0),
+    note: str | None = None,
+) -> Path:
+    """Equilibria against the wind (Figs. 3, 4, 5): ``quantity`` is gamma, theta or altitude."""
+    fig = Figure(figsize=(6.4, 4.6), layout="constrained")
+    ax = fig.add_subplot()
+    colors = [None] if len(branches) == 1 else [f"C{k}" for k in range(len(branches))]
+    for k, branch in enumerate(branches):
+        y = {
+            "gamma": np.degrees(branch.gamma),
+            "theta": np.degrees(branch.theta),
+            "altitude": branch.altitude,
+        }[quantity]
+        _draw_branch(ax, branch.wind, y, branch, colors[k], labels[k] if labels else None)
+    ax.set_xlim(*wind_range)
+    ax.set_xlabel("wind speed W0 (m/s)")
+    ax.set_ylabel(
+        {
+            "gamma": "line angle Γ (deg)",
+            "theta": "pitch θ = angle of attack (deg)",
+            "altitude": "altitude of the centre of mass (m)",
+        }[quantity]
+    )
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    if len(branches) == 1:
+        ax.plot([], [], color=_ATTACHED, label="below stall")
+        ax.plot([], [], color=_STALLED, label="past stall")
+    _style_legend(ax)
+    if note:
+        ax.text(0.01, 0.01, note, transform=ax.transAxes, fontsize=7, va="bottom")
+    return save(fig, path)
+
+
+def plot_delta_branches(
+    diagrams: dict[float, list[Branch]], path: str | Path, title: str
+) -> Path:
+    """Equilibria against the bridle angle, pitch and line angle, at several winds."""
+    fig = Figure(figsize=(10, 4.4), layout="constrained")
+    axes = fig.subplots(1, 2)
+    for k, (wind, branches) in enumerate(sorted(diagrams.items())):
+        for j, branch in enumerate(branches):
+            label = f"W0 = {wind:g} m/s" if j == 0 else None
+            x = np.degrees(branch.delta)
+            _draw_branch(axes[0], x, np.degrees(branch.theta), branch, f"C{k}", label)
+            _draw_branch(axes[1], x, np.degrees(branch.gamma), branch, f"C{k}", None)
+    axes[0].set_ylabel("pitch θ (deg)")
+    axes[1].set_ylabel("line angle Γ (deg)")
+    for ax in axes:
+        ax.set_xlabel("bridle angle δ (deg)")
+        ax.grid(alpha=0.3)
+    _style_legend(axes[0])
+    axes[0].text(0.01, 0.99, "faded: past stall", transform=axes[0].transAxes, fontsize=7,
+                 va="top")
+    fig.suptitle(title, fontsize=10)
+    return save(fig, path)
+
+
+def plot_mode(mode: Mode, path: str | Path, title: str) -> Path:
+    """Vector diagram of an eigenmode (Figs. 6 and 7): phasors of Γ, θ and their rates."""
+    phasors = mode_phasors(mode)
+    fig = Figure(figsize=(5.2, 5.2), layout="constrained")
+    ax = fig.add_subplot()
+    colors = {"Γ": "tab:blue", "θ": "tab:orange"}
+    lines = []
+    for name, value in phasors.items():
+        base = "Γ" if "Γ" in name else "θ"
+        dashed = "|ν|" in name
+        ax.annotate(
+            "",
+            xy=(value.real, value.imag),
+            xytext=(0, 0),
+            arrowprops={
+                "arrowstyle": "->",
+                "color": colors[base],
+                "linestyle": "--" if dashed else "-",
+                "linewidth": 1.4 if dashed else 2.2,
+            },
+        )
+        text = f"{name}: {abs(value):.3g} ∠ {math.degrees(np.angle(value)):.0f}°"
+        lines.append(text)
+        if abs(value) > 0.2:  # label long arrows at their tips; all are listed in the box
+            ax.annotate(name, xy=(value.real, value.imag), fontsize=8, color=colors[base],
+                        xytext=(4, 4), textcoords="offset points")
+    ax.text(0.02, 0.02, "\n".join(lines), transform=ax.transAxes, fontsize=8, va="bottom",
+            bbox={"facecolor": "white", "edgecolor": "0.8"})
+    ax.add_patch(_circle())
+    ax.set_xlim(-1.3, 1.3)
+    ax.set_ylim(-1.3, 1.3)
+    ax.set_aspect("equal")
+    ax.axhline(0, color="0.7", linewidth=0.6)
+    ax.axvline(0, color="0.7", linewidth=0.6)
+    ax.set_xlabel("real part (relative amplitude)")
+    ax.set_ylabel("imaginary part (relative amplitude)")
+    ax.set_title(
+        f"{title}\nν = {mode.eta:.3g} ± {mode.omega:.4g}i 1/s, T½ = {mode.half_life:.3g} s, "
+        f"period = {mode.period:.3g} s",
+        fontsize=9,
+    )
+    return save(fig, path)
+
+
+def _circle() -> Any:
+    from matplotlib.patches import Circle
+
+    return Circle((0, 0), 1.0, fill=False, color="0.8", linestyle=":")
+
+
+def plot_stability_map(
+    stability: StabilityMap,
+    line_a: tuple[np.ndarray, np.ndarray],
+    line_b: HopfCurve,
+    path: str | Path,
+    title: str,
+    criticality: Sequence[dict[str, Any]] = (),
+) -> Path:
+    """The δ–W0 plane (Fig. 8): where P is stable, unstable or absent; lines A and B."""
+    fig = Figure(figsize=(7.2, 5.2), layout="constrained")
+    ax = fig.add_subplot()
+    status = np.where(stability.exists, np.where(stability.stable, 1.0, 2.0), 0.0)
+    from matplotlib.colors import ListedColormap
+
+    cmap = ListedColormap(["0.85", "#d8f0d0", "#f6c8c0"])
+    ax.pcolormesh(
+        np.degrees(stability.delta), stability.wind, status, cmap=cmap, vmin=-0.5, vmax=2.5,
+        shading="nearest", rasterized=True,
+    )
+    delta_a, wind_a = line_a
+    ax.plot(np.degrees(delta_a), wind_a, "k-", linewidth=1.8, label="line A: minimum wind")
+    for k, segment in enumerate(line_b.segments):
+        ax.plot(np.degrees(segment[:, 0]), segment[:, 1], color="tab:red", linewidth=1.8,
+                label="line B: Hopf" if k == 0 else None)
+    for row in criticality:
+        for side in ("lower", "upper"):
+            kind = row.get(f"{side}_criticality")
+            if kind:
+                ax.plot(row[f"{side}_delta_deg"], row["wind_m_s"], "o", color="tab:red",
+                        markersize=4.5, markerfacecolor="tab:red" if kind == "supercritical"
+                        else "white")
+    if criticality:
+        ax.plot([], [], "o", color="tab:red", markersize=4.5, label="supercritical Hopf")
+        ax.plot([], [], "o", color="tab:red", markerfacecolor="white", markersize=4.5,
+                label="subcritical Hopf")
+    ax.fill_between([], [], color="#d8f0d0", label="P stable")
+    ax.fill_between([], [], color="#f6c8c0", label="P unstable")
+    ax.fill_between([], [], color="0.85", label="no unstalled equilibrium")
+    ax.set_xlim(np.degrees(stability.delta[0]), np.degrees(stability.delta[-1]))
+    ax.set_ylim(stability.wind[0], stability.wind[-1])
+    ax.set_xlabel("bridle angle δ (deg)")
+    ax.set_ylabel("wind speed W0 (m/s)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper left")
+    return save(fig, path)
+
+
+def plot_bifurcation(
+    diagrams: Sequence[BifurcationDiagram], path: str | Path, title: str,
+    delta_range: tuple[float, float] = (50.0, 85.0),
+) -> Path:
+    """Γ_max against δ at each wind (Fig. 9): equilibria, Hopf points and periodic branches."""
+    fig = Figure(figsize=(5.0 * len(diagrams), 4.8))
+    axes = np.atleast_1d(fig.subplots(1, len(diagrams), sharey=True))
+    for ax, diagram, letter in zip(axes, diagrams, "abcdefgh"):
+        for branch in diagram.fixed_points:
+            _draw_branch(ax, np.degrees(branch.delta), np.degrees(branch.gamma), branch, "k",
+                         linewidth=1.2)
+        for orbits in diagram.branches:
+            valid = orbits.valid
+            for orbit, ok in zip(orbits.orbits, valid):
+                ax.plot(
+                    math.degrees(orbit.delta), math.degrees(orbit.gamma_max), "o",
+                    markersize=3.2, color="tab:green" if ok else "0.6",
+                    markerfacecolor=("tab:green" if ok else "0.6") if orbit.stable else "white",
+                )
+            for event in orbits.events:
+                marker = {"fold": "v", "stall": "X", "zenith": "^", "hopf": "s",
+                          "stability": None, "period-doubling": "D", "torus": "P"}[event.kind]
+                if marker:
+                    ax.plot(math.degrees(event.delta), math.degrees(event.gamma_max), marker,
+                            color="tab:purple", markersize=7, markerfacecolor="none")
+        for hopf, kind in zip(diagram.hopf, diagram.criticality):
+            ax.plot(math.degrees(hopf.delta), math.degrees(hopf.gamma), "s", color="tab:red",
+                    markersize=6, markerfacecolor="tab:red" if kind == "supercritical"
+                    else "white")
+        ax.axhline(90.0, color="0.5", linewidth=0.7, linestyle=":")
+        ax.set_xlim(*delta_range)
+        ax.set_ylim(55, 92)
+        ax.set_xlabel("bridle angle δ (deg)")
+        ax.set_title(f"({letter}) W0 = {diagram.wind:g} m/s", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("Γ_max (orbits), Γ (equilibria) (deg)")
+    handles = [
+        axes[0].plot([], [], "k-")[0], axes[0].plot([], [], "k--")[0],
+        axes[0].plot([], [], "o", color="tab:green", markersize=4)[0],
+        axes[0].plot([], [], "o", color="tab:green", markerfacecolor="white", markersize=4)[0],
+        axes[0].plot([], [], "s", color="tab:red")[0],
+        axes[0].plot([], [], "s", color="tab:red", markerfacecolor="white")[0],
+        axes[0].plot([], [], "v", color="tab:purple", markerfacecolor="none")[0],
+        axes[0].plot([], [], "X", color="tab:purple", markerfacecolor="none")[0],
+        axes[0].plot([], [], "^", color="tab:purple", markerfacecolor="none")[0],
+    ]
+    labels = ["stable equilibrium", "unstable equilibrium", "stable orbit", "unstable orbit",
+              "supercritical Hopf", "subcritical Hopf", "cyclic fold", "orbit stalls",
+              "Γ_max = 90°"]
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8,
+               bbox_to_anchor=(0.5, -0.08))
+    fig.suptitle(title, fontsize=10)
+    return save(fig, path)
+
+
+def plot_orbit_properties(
+    diagrams: Sequence[BifurcationDiagram], path: str | Path, title: str
+) -> Path:
+    """Period and the largest nontrivial Floquet multiplier along each periodic branch."""
+    fig = Figure(figsize=(10, 4.2), layout="constrained")
+    axes = fig.subplots(1, 2)
+    for k, diagram in enumerate(diagrams):
+        for j, branch in enumerate(diagram.branches):
+            delta = [math.degrees(o.delta) for o in branch.orbits]
+            period = [o.period for o in branch.orbits]
+            largest = [float(np.abs(o.nontrivial_multipliers).max()) for o in branch.orbits]
+            label = f"W0 = {diagram.wind:g} m/s" if j == 0 else None
+            axes[0].plot(delta, period, ".-", color=f"C{k}", markersize=3, label=label)
+            axes[1].plot(delta, largest, ".-", color=f"C{k}", markersize=3, label=label)
+    axes[0].set_ylabel("period T (s)")
+    axes[1].set_ylabel("largest nontrivial |Floquet multiplier|")
+    axes[1].axhline(1.0, color="0.4", linewidth=0.8, linestyle=":")
+    for ax in axes:
+        ax.set_xlabel("bridle angle δ (deg)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    return save(fig, path)
+
+
+def plot_orbit(orbit: PeriodicOrbit, path: str | Path, title: str, stall_angle: float) -> Path:
+    """Projections of one periodic orbit (Fig. 10) and its time histories."""
+    fig = Figure(figsize=(10, 7.6), layout="constrained")
+    axes = fig.subplots(2, 2)
+    x = orbit.x
+    gamma, dgamma = np.degrees(x[:, 0]), np.degrees(x[:, 1])
+    theta, dtheta = np.degrees(x[:, 2]), np.degrees(x[:, 3])
+    axes[0, 0].plot(theta, gamma)
+    axes[0, 0].set_xlabel("pitch θ (deg)")
+    axes[0, 0].set_ylabel("line angle Γ (deg)")
+    axes[0, 1].plot(gamma, dgamma)
+    axes[0, 1].set_xlabel("line angle Γ (deg)")
+    axes[0, 1].set_ylabel("dΓ/dt (deg/s)")
+    axes[1, 0].plot(theta, dtheta)
+    axes[1, 0].set_xlabel("pitch θ (deg)")
+    axes[1, 0].set_ylabel("dθ/dt (deg/s)")
+    ax = axes[1, 1]
+    ax.plot(orbit.t, gamma, label="Γ")
+    ax.plot(orbit.t, theta, label="θ")
+    ax.plot(orbit.t, np.degrees(orbit.alpha), label="α")
+    ax.axhline(math.degrees(stall_angle), color="tab:red", linestyle=":", label="α_s")
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel("angle (deg)")
+    ax.legend(fontsize=8, ncol=2)
+    for a in axes.flat:
+        a.grid(alpha=0.3)
+    for a in axes.flat[:3]:
+        a.plot(*a.lines[0].get_xydata()[0], "ko", markersize=4)
+    mags = np.abs(orbit.nontrivial_multipliers)
+    fig.suptitle(
+        f"{title}\nT = {orbit.period:.3f} s, Γ from {math.degrees(orbit.gamma_min):.2f}° to "
+        f"{math.degrees(orbit.gamma_max):.2f}°, α_max = {math.degrees(orbit.alpha_max):.2f}°, "
+        f"|μ| = 1 (trivial), {', '.join(f'{m:.3g}' for m in mags)} "
+        f"({'stable' if orbit.stable else 'unstable'})",
+        fontsize=9,
+    )
+    return save(fig, path)
+
+
+def plot_gust_wind(response: GustResponse, path: str | Path) -> Path:
+    """The wind through the gust (Fig. 11)."""
+    fig = Figure(figsize=(6.4, 3.4), layout="constrained")
+    ax = fig.add_subplot()
+    ax.plot(response.trajectory.t, response.trajectory.wind)
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel("wind speed W0 (m/s)")
+    ax.set_title("Fig. 11: wind velocity evolution (section-6 gust)", fontsize=10)
+    ax.grid(alpha=0.3)
+    return save(fig, path)
+
+
+def plot_gust_response(
+    without: GustResponse, with_control: GustResponse, path: str | Path
+) -> Path:
+    """Altitude, bridle angle, pitch and line angle through the gust, with and without control."""
+    fig = Figure(figsize=(10, 7.2), layout="constrained")
+    axes = fig.subplots(2, 2, sharex=True)
+    for response, label, color in ((without, "δ held (no control)", "tab:red"),
+                                   (with_control, "open-loop control", "tab:blue")):
+        tr = response.trajectory
+        axes[0, 0].plot(tr.t, tr.altitude, color=color, label=f"{label}: centre of mass")
+        axes[0, 0].plot(tr.t, response.line_altitude, color=color, linestyle=":",
+                        label=f"{label}: point Q (l sin Γ)")
+        axes[0, 1].plot(tr.t, np.degrees(tr.delta), color=color, label=label)
+        axes[1, 0].plot(tr.t, np.degrees(tr.x[:, 2]), color=color, label=label)
+        axes[1, 1].plot(tr.t, np.degrees(tr.x[:, 0]), color=color, label=label)
+    axes[0, 0].axhline(PAPER_GUST["uncontrolled_altitude"], color="0.5", linestyle="--",
+                       linewidth=0.8, label="paper: uncontrolled climbs to 96 m")
+    axes[0, 1].axhline(math.degrees(PAPER_GUST["delta_after"]), color="0.5", linestyle="--",
+                       linewidth=0.8, label="paper: δ after the gust, 38.5°")
+    axes[0, 0].set_ylabel("altitude (m)")
+    axes[0, 1].set_ylabel("bridle angle δ (deg)")
+    axes[1, 0].set_ylabel("pitch θ (deg)")
+    axes[1, 1].set_ylabel("line angle Γ (deg)")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="center right")
+    for ax in axes[1]:
+        ax.set_xlabel("time t (s)")
+    fig.suptitle("Fig. 12: behaviour of the kite against the gust (W0 7 → 7.5 m/s, δ0 = 55°)",
+                 fontsize=10)
+    return save(fig, path)
+
+
+def plot_saturation(rows: Sequence[dict[str, float]], path: str | Path,
+                    delta_range_deg: tuple[float, float]) -> Path:
+    """The bridle angle the open-loop law needs against the size of a wind step."""
+    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    gust = np.array([r["gust_m_s"] for r in rows])
+    required = np.array([r["delta_required_deg"] for r in rows])
+    ax.plot(gust, required, "b-", label="δ required by the law")
+    for limit in delta_range_deg:
+        ax.axhline(limit, color="0.4", linestyle=":", linewidth=0.9)
+    ax.plot(PAPER_GUST["gust"], math.degrees(PAPER_GUST["delta_after"]), "rs",
+            label="paper: 0.5 m/s gust needs 38.5° (saturated)")
+    step = float(np.min(np.diff(gust))) if gust.size > 1 else 0.0
+    for k, (a, b) in enumerate(_runs(~np.isfinite(required))):
+        ax.axvspan(gust[a] - 0.5 * step, gust[b - 1] + 0.5 * step, color="0.9",
+                   label="the law has no solution" if k == 0 else None)
+    ax.set_xlabel("wind step ΔW above 7 m/s (m/s)")
+    ax.set_ylabel("bridle angle δ (deg)")
+    ax.set_title("Open-loop law: δ needed to hold the altitude of the δ = 55°, 7 m/s trim",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save(fig, path)
+
+
+def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str | Path,
+                      title: str) -> Path:
+    """A recorded run (``kite-analyze bag``): one panel per quantity, δ command with δ applied.
+
+    ``series`` maps the names of :data:`kite_ros.analysis.recorded.SERIES` to
+    :class:`~kite_ros.analysis.recorded.Series`; panels of missing quantities say so.
+    """
+    from kite_ros.analysis.recorded import SERIES
+
+    panels = [("altitude",), ("line_angle",), ("pitch",), ("angle_of_attack",),
+              ("bridle_angle_cmd", "bridle_angle"), ("wind",)]
+    fig = Figure(figsize=(10, 9), layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
+    for ax, names in zip(axes.flat, panels):
+        shown = [n for n in names if n in series]
+        for name in shown:
+            s = series[name]
+            ax.plot(s.t, s.values, label=f"{SERIES[name][0]} [{s.topic}]",
+                    drawstyle="steps-post" if name == "bridle_angle_cmd" else "default")
+        ax.set_ylabel(SERIES[names[-1]][0] if len(names) == 1 else "bridle angle δ (deg)")
+        absent = [n for n in names if n not in series]
+        if absent:
+            ax.text(0.5, 0.06, "not in the bag: " + ", ".join(absent), transform=ax.transAxes,
+                    ha="center", va="center", fontsize=8, color="0.4")
+        if shown:
+            ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time since the start of the bag t (s)")
+    note = f"missing: {'; '.join(missing)}" if missing else "all quantities recorded"
+    fig.suptitle(f"{title}\n{note}", fontsize=9)
+    return save(fig, path)

@@ -1,0 +1,181 @@
+"""Time series of a recorded kite run, read from a rosbag2 MCAP bag.
+
+The simulator publishes (names relative to its namespace): ``altitude`` (std_msgs/Float64, m),
+``line_angle`` (Float64, rad), ``joint_states`` (sensor_msgs/JointState with joints
+``line_angle``, ``pitch``, ``bridle_angle``), ``angle_of_attack`` (Float64, rad),
+``bridle_angle`` (Float64, the applied δ, rad), and the controller ``bridle_angle_cmd`` (Float64,
+rad); the wind node ``wind`` (geometry_msgs/Vector3Stamped, m/s, x = W0). A topic is matched by
+its full name or, if the run was namespaced, by its last name component.
+
+Messages are read with :class:`kite_ros.recording.BagReader` and decoded from CDR with
+``rclpy.serialization.deserialize_message``; rclpy is imported only here, so the rest of the
+analysis needs no ROS.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kite_ros.recording import BagError, BagReader
+
+__all__ = ["SERIES", "Series", "read_run"]
+
+
+@dataclass(frozen=True)
+class Series:
+    """One recorded quantity.
+
+    Attributes
+    ----------
+    name
+        What it is (a key of :data:`SERIES`).
+    topic
+        The topic it came from.
+    t
+        Log time since the first message of the bag (s).
+    values
+        The values, in the unit of :data:`SERIES` (degrees for angles).
+
+    """
+
+    name: str
+    topic: str
+    t: np.ndarray
+    values: np.ndarray
+
+
+def _float64(message: Any) -> float:
+    return float(message.data)
+
+
+def _joint(name: str) -> Callable[[Any], float]:
+    def get(message: Any) -> float:
+        names = list(message.name)
+        if name not in names:
+            return math.nan
+        return float(message.position[names.index(name)])
+
+    return get
+
+
+def _wind_x(message: Any) -> float:
+    return float(message.vector.x)
+
+
+#: Quantity → (label with unit, degrees?, [(topic, type, extractor), …] in order of preference).
+SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]]] = {
+    "altitude": ("altitude (m)", False, [("/altitude", "std_msgs/msg/Float64", _float64)]),
+    "line_angle": (
+        "line angle Γ (deg)",
+        True,
+        [
+            ("/line_angle", "std_msgs/msg/Float64", _float64),
+            ("/joint_states", "sensor_msgs/msg/JointState", _joint("line_angle")),
+        ],
+    ),
+    "pitch": (
+        "pitch θ (deg)",
+        True,
+        [("/joint_states", "sensor_msgs/msg/JointState", _joint("pitch"))],
+    ),
+    "angle_of_attack": (
+        "angle of attack α (deg)",
+        True,
+        [("/angle_of_attack", "std_msgs/msg/Float64", _float64)],
+    ),
+    "bridle_angle": (
+        "bridle angle δ applied (deg)",
+        True,
+        [
+            ("/bridle_angle", "std_msgs/msg/Float64", _float64),
+            ("/joint_states", "sensor_msgs/msg/JointState", _joint("bridle_angle")),
+        ],
+    ),
+    "bridle_angle_cmd": (
+        "bridle angle δ commanded (deg)",
+        True,
+        [("/bridle_angle_cmd", "std_msgs/msg/Float64", _float64)],
+    ),
+    "wind": ("wind W0 (m/s)", False, [("/wind", "geometry_msgs/msg/Vector3Stamped", _wind_x)]),
+}
+
+
+def _message_class(type_name: str) -> Any:
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def _find_topic(names: list[str], wanted: str) -> str | None:
+    if wanted in names:
+        return wanted
+    suffix = wanted.rsplit("/", 1)[-1]
+    matches = [n for n in names if n.rsplit("/", 1)[-1] == suffix]
+    return matches[0] if len(matches) == 1 else None
+
+
+def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
+    """Read the recorded kite quantities of a bag.
+
+    Parameters
+    ----------
+    bag
+        The bag directory (or its ``.mcap`` file).
+
+    Returns
+    -------
+    series : dict
+        Quantity name → :class:`Series`, for those the bag has.
+    missing : list of str
+        The quantities it does not have, each with the topic(s) looked for.
+
+    Raises
+    ------
+    kite_ros.recording.BagError
+        If the bag cannot be read, a topic has an unexpected type, or a message does not decode.
+
+    """
+    from rclpy.serialization import deserialize_message
+
+    with BagReader(bag) as reader:
+        types = {t.name: t.type for t in reader.topics}
+        plan: dict[str, tuple[str, Callable[[Any], float]]] = {}
+        missing = []
+        for quantity, (_, _, sources) in SERIES.items():
+            for wanted, type_name, extract in sources:
+                topic = _find_topic(list(types), wanted)
+                if topic is None:
+                    continue
+                if types[topic] != type_name:
+                    raise BagError(f"{bag}: topic {topic} has type {types[topic]}, expected "
+                                   f"{type_name}")
+                plan[quantity] = (topic, extract)
+                break
+            else:
+                missing.append(f"{quantity} ({' or '.join(s[0] for s in sources)})")
+        topics = sorted({topic for topic, _ in plan.values()})
+        classes = {topic: _message_class(types[topic]) for topic in topics}
+        decoded: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in topics}
+        start = reader.start_time_ns
+        if topics:
+            for message in reader.messages(topics):
+                try:
+                    value = deserialize_message(message.data, classes[message.topic])
+                except Exception as exc:  # rclpy raises bare errors for bad CDR
+                    raise BagError(f"{bag}: a message on {message.topic} does not decode: "
+                                   f"{exc}") from exc
+                decoded[message.topic].append((message.log_time_ns, value))
+    series = {}
+    for quantity, (topic, extract) in plan.items():
+        times = np.array([(t - start) * 1e-9 for t, _ in decoded[topic]])
+        values = np.array([extract(m) for _, m in decoded[topic]], dtype=float)
+        if SERIES[quantity][1]:
+            values = np.degrees(values)
+        series[quantity] = Series(quantity, topic, times, values)
+    return series, missing
