@@ -18,13 +18,15 @@ SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summ
 
 Start order and end
     The lockstep simulator starts its clock ``lockstep_start_delay_s`` after it sees its
-    answering nodes (the controller's stamped command and the wind). A sample written before
-    its writer has matched a reader is lost for good (volatile durability), so the recorder
-    comes first, then the controller and the wind, which say nothing before the first tick,
-    and the simulator joins last; its start delay (:data:`START_DELAY_S`) gives the recorder
-    time to subscribe to the simulator's topics, so the bag has every tick from the first.
-    At the end the run is held (see :func:`_freeze_and_drain`) until the recorder has caught
-    up, then the nodes stop, the recorder last.
+    answering nodes (the controller's stamped command and the wind); nothing is published
+    before that first tick. The recorder comes first, then the simulator and the controller,
+    and only once the recorder has subscribed to all their topics, the wind, which opens the
+    gate. The start delay (:data:`START_DELAY_S`) lets the wind's writer match the others'
+    readers (a sample written before its match is lost for good, volatile durability) and the
+    recorder subscribe to ``/wind``; the recorder's discovery of a new node can take seconds
+    on a loaded machine, so only the wind topics may miss their first samples (7 m/s, long
+    before the gust). At the end the run is held (see :func:`_freeze_and_drain`) until the
+    recorder has caught up, then the nodes stop, the recorder last.
 """
 
 from __future__ import annotations
@@ -60,9 +62,9 @@ CONTROLLER_TOPICS = ("/bridle_angle_cmd", "/bridle_angle_cmd/stamped", "/saturat
 WIND_TOPICS = ("/wind", "/wind/true")
 ALL_TOPICS = SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
 
-KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/saturated",
-              "/flight_state")
-"""What the committed reference bag keeps: inputs, the state, the command and the flags."""
+KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped")
+"""What the committed reference bag keeps: the wind, the state (pose, Γ, θ, applied δ) and the
+command, one message each per tick (about 400 KiB for the 120 s run)."""
 
 STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
@@ -199,9 +201,9 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     watcher.watch_clock()
     bringup.start(specs["recorder"])
     bringup.wait_ready("recorder")
-    # Controller and wind say nothing before the first /clock tick, so the recorder can
-    # subscribe to their topics at leisure; the simulator, last, opens the gate.
-    for group in (("controller", "wind"), ("simulator",)):
+    # Nothing is published before the first tick, and the simulator holds it until it sees
+    # the wind: the recorder subscribes to the others at leisure, the wind opens the gate.
+    for group in (("simulator", "controller"), ("wind",)):
         names = [name for name in group if name in specs]
         for name in names:
             bringup.start(specs[name])

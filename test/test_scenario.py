@@ -120,8 +120,13 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
         # (the wind stops first, so the last tick may have no wind sample or command).
         np.testing.assert_allclose(np.diff(t), PERIOD_S, atol=1e-6, err_msg=topic)
         assert t[-1] >= DURATION_S - PERIOD_S - 1e-6, topic
-        assert t[0] == pytest.approx(0.0, abs=1e-9), topic
-        assert counts[topic] == len(t) >= ticks
+        # Only the wind may reach the recorder late (see kite_ros.scenario); nothing may be
+        # lost of what the gust changes.
+        if topic in WIND_TOPICS:
+            assert t[0] <= GUST_START_S - 2.0, topic
+        else:
+            assert t[0] == pytest.approx(0.0, abs=1e-9), topic
+        assert counts[topic] == len(t) >= (ticks if topic not in WIND_TOPICS else ticks / 2)
     for topic in ("/altitude", "/bridle_angle", "/line_angle", "/flight_state"):
         assert counts[topic] == counts["/pose"], topic
     assert counts["/saturated"] == counts["/bridle_angle_cmd"] \

@@ -1,0 +1,113 @@
+"""Replay: the recorded wind of the reference bag, played into a fresh simulator and controller.
+
+``bags/reference/section6_gust`` (see ``bags/README.md``) holds a lockstep run of the section-6
+gust. Here the player publishes its ``/wind`` from just before the gust, and a fresh lockstep
+simulator (starting its clock at the stamp of the first replayed sample) and controller fly it
+again; the probe collects the commanded and applied δ. In lockstep each tick waits for the wind
+sample stamped with that tick, so the replay is driven by the recorded stamps, not by the
+player's wall-clock timing, as long as the player is not faster than the pair can follow
+(``rate`` 0.5 of the recorded pace here).
+
+How close, and why: the commanded δ is a pure function of the recorded wind sample, so it is
+reproduced exactly. The applied δ and the state start from the equilibrium at 55°, 7 m/s with
+the motor at rest, where the recorded run had been sitting at the law's δ for 7 m/s for 27 s;
+the two differ by the law's solver tolerance (~1e-10 rad), which is all that separates the two
+flights (measured: well under 1e-6 rad of δ and 1 µm of altitude).
+
+Record → play → record giving the same messages is ``test_player_node.py``'s
+``test_record_play_record_gives_the_same_messages``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from kite_ros.recording import BagReader
+from kite_ros.scenario import RATE_HZ, read_topic
+
+REFERENCE = Path(__file__).resolve().parent.parent / "bags" / "reference" / "section6_gust"
+REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
+REPLAY_TO_STAMP_S = 41.0  # through the 5 s rise and 6 s of settling
+PERIOD_S = 1.0 / RATE_HZ
+
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def stamp_s(message) -> float:
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+def by_stamp(messages) -> dict[int, object]:
+    return {round(stamp_s(m) * RATE_HZ): m for m in messages}
+
+
+def replay_offset_s() -> float:
+    """Log time (s from the bag's start) of the recorded wind sample stamped REPLAY_FROM."""
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.serialization import deserialize_message
+
+    with BagReader(REFERENCE) as reader:
+        for message in reader.messages(["/wind"]):
+            sample = deserialize_message(message.data, Vector3Stamped)
+            if stamp_s(sample) >= REPLAY_FROM_STAMP_S - 1e-9:
+                return (message.log_time_ns - reader.start_time_ns) / 1e9
+    raise AssertionError("the reference bag has no wind at the replay start")
+
+
+@pytest.mark.skipif(not (REFERENCE / "metadata.yaml").is_file(),
+                    reason="bags/reference/section6_gust is not in this checkout")
+def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
+    commands = probe.subscribe("/bridle_angle_cmd/stamped", JointState, DEEP)
+    states = probe.subscribe("/joint_states", JointState, DEEP)
+    poses = probe.subscribe("/pose", PoseStamped, DEEP)
+    period = PERIOD_S
+    launch("controller", params={"use_sim_time": True, "lockstep": True,
+                                 "lockstep_wind_period_s": period})
+    launch("simulator", params={
+        "clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
+        "sim_start_time_s": REPLAY_FROM_STAMP_S, "lockstep_wind_period_s": period,
+        "lockstep_timeout_s": 3600.0})
+    assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
+    assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
+    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 0.5,
+                             "start_offset": replay_offset_s(), "wait_for_subscribers": 2,
+                             "delay_s": 1.5})
+
+    def done() -> bool:
+        return bool(commands.messages) and \
+            stamp_s(commands.messages[-1]) >= REPLAY_TO_STAMP_S - 1e-9
+    assert probe.spin_until(done, timeout=90), f"replayed up to {len(commands)} commands"
+
+    recorded_commands = by_stamp(read_topic(REFERENCE, "/bridle_angle_cmd/stamped"))
+    recorded_states = by_stamp(read_topic(REFERENCE, "/joint_states"))
+    recorded_poses = by_stamp(read_topic(REFERENCE, "/pose"))
+    replayed_commands = by_stamp(commands.messages)
+    ticks = sorted(k for k in replayed_commands if k <= round(REPLAY_TO_STAMP_S * RATE_HZ))
+    # Every tick of the window, once, from the first replayed sample on.
+    assert ticks == list(range(round(REPLAY_FROM_STAMP_S * RATE_HZ), ticks[-1] + 1))
+    assert len(ticks) >= (REPLAY_TO_STAMP_S - REPLAY_FROM_STAMP_S) * RATE_HZ
+
+    cmd_gap = np.array([replayed_commands[k].position[0] - recorded_commands[k].position[0]
+                        for k in ticks])
+    replayed_states = by_stamp(states.messages)
+    replayed_poses = by_stamp(poses.messages)
+    delta_gap = np.array([replayed_states[k].position[2] - recorded_states[k].position[2]
+                          for k in ticks])
+    altitude_gap = np.array([replayed_poses[k].pose.position.z
+                             - recorded_poses[k].pose.position.z for k in ticks])
+    swing = max(recorded_commands[k].position[0] for k in ticks) - \
+        min(recorded_commands[k].position[0] for k in ticks)
+    print(f"\nreplay of {len(ticks)} ticks: commanded δ max |gap| {np.abs(cmd_gap).max():.3g} "
+          f"rad, applied δ {np.abs(delta_gap).max():.3g} rad, altitude "
+          f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°)")
+    assert np.degrees(swing) > 15.0  # the window holds the gust's response
+    assert np.abs(cmd_gap).max() == 0.0
+    assert np.abs(delta_gap).max() < 1e-6
+    assert np.abs(altitude_gap).max() < 1e-6
