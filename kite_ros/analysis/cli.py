@@ -68,7 +68,10 @@ def write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> Path:
         writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+            writer.writerow(
+                {k: repr(float(v)) if isinstance(v, (float, np.floating)) else v
+                 for k, v in row.items()}
+            )
     return path
 
 

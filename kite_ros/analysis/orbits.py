@@ -558,9 +558,9 @@ def _mark(
             BranchEvent(
                 kind,
                 index,
-                prev.delta + fraction * (orbit.delta - prev.delta),
-                prev.gamma_max + fraction * (orbit.gamma_max - prev.gamma_max),
-                prev.period + fraction * (orbit.period - prev.period),
+                float(prev.delta + fraction * (orbit.delta - prev.delta)),
+                float(prev.gamma_max + fraction * (orbit.gamma_max - prev.gamma_max)),
+                float(prev.period + fraction * (orbit.period - prev.period)),
             )
         )
 
