@@ -476,9 +476,11 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
                     drawstyle="steps-post" if name == "bridle_angle_cmd" else "default")
         ax.set_ylabel(SERIES[names[-1]][0] if len(names) == 1 else "bridle angle δ (deg)")
         absent = [n for n in names if n not in series]
-        if absent:
-            ax.text(0.5, 0.06, "not in the bag: " + ", ".join(absent), transform=ax.transAxes,
+        if absent and not shown:
+            ax.text(0.5, 0.5, "not in the bag: " + ", ".join(absent), transform=ax.transAxes,
                     ha="center", va="center", fontsize=8, color="0.4")
+        elif absent:
+            ax.plot([], [], " ", label="not in the bag: " + ", ".join(absent))
         if shown:
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)

@@ -3,9 +3,11 @@
 The simulator publishes (names relative to its namespace): ``altitude`` (std_msgs/Float64, m),
 ``line_angle`` (Float64, rad), ``joint_states`` (sensor_msgs/JointState with joints
 ``line_angle``, ``pitch``, ``bridle_angle``), ``angle_of_attack`` (Float64, rad),
-``bridle_angle`` (Float64, the applied δ, rad), and the controller ``bridle_angle_cmd`` (Float64,
-rad); the wind node ``wind`` (geometry_msgs/Vector3Stamped, m/s, x = W0). A topic is matched by
-its full name or, if the run was namespaced, by its last name component.
+``bridle_angle`` (Float64, the applied δ, rad) and ``pose`` (geometry_msgs/PoseStamped, the
+centre of mass); the controller ``bridle_angle_cmd`` (Float64, rad) and
+``bridle_angle_cmd/stamped`` (JointState); the wind node ``wind`` (geometry_msgs/Vector3Stamped,
+m/s, x = W0). Each quantity is taken from the first of its topics the bag has (see
+:data:`SERIES`), matched by full name or, for a namespaced run, by the end of the name.
 
 Messages are read with :class:`kite_ros.recording.BagReader` and decoded from CDR with
 ``rclpy.serialization.deserialize_message``; rclpy is imported only here, so the rest of the
@@ -69,9 +71,20 @@ def _wind_x(message: Any) -> float:
     return float(message.vector.x)
 
 
+def _pose_z(message: Any) -> float:
+    return float(message.pose.position.z)
+
+
 #: Quantity → (label with unit, degrees?, [(topic, type, extractor), …] in order of preference).
 SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]]] = {
-    "altitude": ("altitude (m)", False, [("/altitude", "std_msgs/msg/Float64", _float64)]),
+    "altitude": (
+        "altitude (m)",
+        False,
+        [
+            ("/altitude", "std_msgs/msg/Float64", _float64),
+            ("/pose", "geometry_msgs/msg/PoseStamped", _pose_z),
+        ],
+    ),
     "line_angle": (
         "line angle Γ (deg)",
         True,
@@ -101,7 +114,10 @@ SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]
     "bridle_angle_cmd": (
         "bridle angle δ commanded (deg)",
         True,
-        [("/bridle_angle_cmd", "std_msgs/msg/Float64", _float64)],
+        [
+            ("/bridle_angle_cmd", "std_msgs/msg/Float64", _float64),
+            ("/bridle_angle_cmd/stamped", "sensor_msgs/msg/JointState", _joint("bridle_angle")),
+        ],
     ),
     "wind": ("wind W0 (m/s)", False, [("/wind", "geometry_msgs/msg/Vector3Stamped", _wind_x)]),
 }
@@ -115,8 +131,7 @@ def _message_class(type_name: str) -> Any:
 def _find_topic(names: list[str], wanted: str) -> str | None:
     if wanted in names:
         return wanted
-    suffix = wanted.rsplit("/", 1)[-1]
-    matches = [n for n in names if n.rsplit("/", 1)[-1] == suffix]
+    matches = [n for n in names if n.endswith(wanted)]  # a namespaced run: /kite/altitude
     return matches[0] if len(matches) == 1 else None
 
 
