@@ -11,6 +11,9 @@ Brings up, through :mod:`kite_ros.bringup`, in one private loopback domain:
 - ``wind``: ``config/wind_section6_gust.yaml`` (7 → 7.5 m/s from t = 30 s, 5 s rise) on sim
   time, sampled at the simulator's rate.
 
+Simulator and controller take ``config/scenario_section6_gust.yaml`` (the Table 1 kite, the
+bridle within the paper's 38.5°–55°), with the tick at 20 Hz (the controller's own rate).
+
 It runs ``--duration`` seconds of sim time (default 120), stops the nodes (recorder last, so the
 bag keeps everything), reads the bag back and prints a summary: topics and counts, altitude
 before and after the gust, the δ range applied and commanded, saturation, where the bag is.
@@ -55,6 +58,9 @@ SIM_START_S = 1.0
 """Sim time of the initial state (ROS reads a zero time as "no clock yet")."""
 
 WIND_FILE = "wind_section6_gust.yaml"
+SCENARIO_FILE = "scenario_section6_gust.yaml"
+"""Simulator and controller parameters of the section-6 scenario: the bridle moves within the
+paper's 38.5°–55°, so the law saturates during the gust, as the paper reports."""
 
 SIMULATOR_TOPICS = ("/pose", "/line_angle", "/joint_states", "/altitude", "/bridle_angle",
                     "/angle_of_attack", "/line_tension", "/flight_state", "/markers", "/clock")
@@ -101,15 +107,21 @@ class ScenarioConfig:
 
 
 def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
-    """The nodes of a run, by name; the controller only with control on."""
+    """The nodes of a run, by name; the controller only with control on.
+
+    Simulator and controller take :data:`SCENARIO_FILE` (the section-6 kite, motor range and
+    lockstep), the wind :data:`WIND_FILE`; the overrides here set the tick rate and what the
+    orchestration relies on.
+    """
     period_s = 1.0 / RATE_HZ
+    scenario_file = config_dir() / SCENARIO_FILE
     specs = {
         "recorder": NodeSpec(
             "recorder", "kite-recorder",
             params={"output": str(bag), "topics": list(config.topics),
                     "discovery_period_s": 0.05}),
         "simulator": NodeSpec(
-            "simulator", "kite-simulator",
+            "simulator", "kite-simulator", params_files=(scenario_file,),
             params={"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
                     "sim_start_time_s": SIM_START_S,
                     "real_time_factor": 1.0 if config.realtime else 0.0,
@@ -129,10 +141,19 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
     }
     if config.control:
         specs["controller"] = NodeSpec(
-            "controller", "kite-controller",
+            "controller", "kite-controller", params_files=(scenario_file,),
             params={"use_sim_time": True, "lockstep": True, "lockstep_wind_period_s": period_s},
             publishes=CONTROLLER_TOPICS)
     return specs
+
+
+def motor_range(config_file: str = SCENARIO_FILE) -> tuple[float, float]:
+    """The simulator's bridle range in the scenario file, (min, max) in rad."""
+    import yaml
+
+    with (config_dir() / config_file).open() as stream:
+        values = yaml.safe_load(stream)["simulator"]["ros__parameters"]
+    return math.radians(values["delta_min_deg"]), math.radians(values["delta_max_deg"])
 
 
 def gust_start_s(config: ScenarioConfig) -> float:

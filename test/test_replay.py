@@ -3,16 +3,19 @@
 ``bags/reference/section6_gust`` (see ``bags/README.md``) holds a lockstep run of the section-6
 gust. Here the player publishes its ``/wind`` from just before the gust, and a fresh lockstep
 simulator (starting its clock at the stamp of the first replayed sample) and controller fly it
-again; the probe collects the commanded and applied δ. In lockstep each tick waits for the wind
+again, with the executables and parameters of the recorded run (``kite_ros.scenario``); the
+probe collects the commanded and applied δ. In lockstep each tick waits for the wind
 sample stamped with that tick, so the replay is driven by the recorded stamps, not by the
 player's wall-clock timing, as long as the player is not faster than the pair can follow
 (``rate`` 0.5 of the recorded pace here).
 
-How close, and why: the commanded δ is a pure function of the recorded wind sample, so it is
-reproduced exactly. The applied δ and the state start from the equilibrium at 55°, 7 m/s with
-the motor at rest, where the recorded run had been sitting at the law's δ for 7 m/s for 27 s;
-the two differ by the law's solver tolerance (~1e-10 rad), which is all that separates the two
-flights (measured: well under 1e-6 rad of δ and 1 µm of altitude).
+How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
+parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
+55°, 7 m/s with the motor at rest, where the recorded run had been sitting at the law's δ for
+7 m/s for 27 s; those differ at most by the law's solver tolerance, and in practice not at all:
+measured, the applied δ and the altitude of the 261 ticks match bit for bit. Should a replay
+differ, the likely causes are a player faster than the pair can follow (a tick then sees a
+newer sample than its own) or other parameters than the recorded run's.
 
 Record → play → record giving the same messages is ``test_player_node.py``'s
 ``test_record_play_record_gives_the_same_messages``.
@@ -29,7 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from kite_ros.recording import BagReader
-from kite_ros.scenario import RATE_HZ, read_topic
+from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs, read_topic
 
 REFERENCE = Path(__file__).resolve().parent.parent / "bags" / "reference" / "section6_gust"
 REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
@@ -67,13 +70,13 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     commands = probe.subscribe("/bridle_angle_cmd/stamped", JointState, DEEP)
     states = probe.subscribe("/joint_states", JointState, DEEP)
     poses = probe.subscribe("/pose", PoseStamped, DEEP)
-    period = PERIOD_S
-    launch("controller", params={"use_sim_time": True, "lockstep": True,
-                                 "lockstep_wind_period_s": period})
-    launch("simulator", params={
-        "clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
-        "sim_start_time_s": REPLAY_FROM_STAMP_S, "lockstep_wind_period_s": period,
-        "lockstep_timeout_s": 3600.0})
+    # The executables and parameters of the recorded run, the clock starting at the replay.
+    specs = node_specs(ScenarioConfig(), Path("unused"))
+    for name, extra in (("controller", {}),
+                        ("simulator", {"sim_start_time_s": REPLAY_FROM_STAMP_S})):
+        spec = specs[name]
+        (params_file,) = spec.params_files
+        launch(name, params={**spec.params, **extra}, params_file=params_file)
     assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
     assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
     launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 0.5,
@@ -107,7 +110,7 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     print(f"\nreplay of {len(ticks)} ticks: commanded δ max |gap| {np.abs(cmd_gap).max():.3g} "
           f"rad, applied δ {np.abs(delta_gap).max():.3g} rad, altitude "
           f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°)")
-    assert np.degrees(swing) > 15.0  # the window holds the gust's response
+    assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
     assert np.abs(cmd_gap).max() == 0.0
     assert np.abs(delta_gap).max() < 1e-6
     assert np.abs(altitude_gap).max() < 1e-6

@@ -36,6 +36,7 @@ from kite_ros.scenario import (
     SIM_START_S,
     SIMULATOR_TOPICS,
     WIND_TOPICS,
+    motor_range,
 )
 from kite_ros.wind import Ramp
 
@@ -43,7 +44,7 @@ BIN = Path(sys.executable).parent
 DURATION_S = 30.0
 GUST_START_S = 10.0
 PERIOD_S = 1.0 / RATE_HZ
-MOTOR_RANGE = (math.radians(20.0), math.radians(80.0))  # the nodes' default end stops
+MOTOR_RANGE = motor_range()  # the paper's 38.5°-55°: the law saturates in the gust
 
 ALTITUDE_TOL_M = 0.05
 DELTA_TOL_RAMP_DEG = 1.0
@@ -167,11 +168,20 @@ def test_controlled_flight_matches_the_model(controlled):
     assert gap_deg.max() < DELTA_TOL_RAMP_DEG
     settled = tj > GUST_START_S + 5.0 + 3.0
     assert gap_deg[settled].max() < DELTA_TOL_STEADY_DEG
-    # The law at the gust's end, 7.5 m/s: the paper's δ "between 55° and 38.5°".
+    # The law at the gust's end, 7.5 m/s, wants 37.7°: below the paper's 38.5° stop, so it
+    # saturates there, as the paper says it does.
     final = open_loop_delta(kite, h0, 7.5, MOTOR_RANGE)
+    assert final.saturated and math.degrees(final.delta_required) < 38.5
     commanded = [m.position[0] for _, m in decoded["/bridle_angle_cmd/stamped"]]
     assert commanded[-1] == pytest.approx(final.delta, abs=1e-9)
-    assert not any(m.data for _, m in decoded["/saturated"])
+    saturated = [m.data for _, m in decoded["/saturated"]]
+    command_times = stamps(decoded["/bridle_angle_cmd/stamped"])
+    first = command_times[saturated.index(True)]
+    # It saturates during the rise, where the law's δ crosses 38.5°, and stays so.
+    law_at_first = open_loop_delta(kite, h0, float(gust()(first)), MOTOR_RANGE)
+    law_before = open_loop_delta(kite, h0, float(gust()(first - PERIOD_S)), MOTOR_RANGE)
+    assert law_at_first.saturated and not law_before.saturated
+    assert all(saturated[saturated.index(True):])
 
     # The summary says the same.
     out = result.stdout
@@ -180,7 +190,8 @@ def test_controlled_flight_matches_the_model(controlled):
     assert f"{altitude[-1]:.3f} m at the end" in out
     assert (f"δ commanded: {math.degrees(min(commanded)):.2f}° .. "
             f"{math.degrees(max(commanded)):.2f}°") in out
-    assert "saturation: none" in out
+    assert (f"saturation: {sum(saturated)} of {len(saturated)} commands saturated, "
+            f"first at t = {first:.2f} s") in out
 
 
 def test_without_control_the_kite_climbs_as_the_model(tmp_path):
