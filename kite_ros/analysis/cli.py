@@ -162,8 +162,11 @@ def run_modes(params: Any, out: Path, progress: Progress, delta_deg: float,
     from kite_ros.model import modes
 
     delta = math.radians(delta_deg)
+    try:
+        found = modes(params, delta, wind)
+    except ValueError as exc:  # no point P there, or δ, W0 out of range
+        raise _InputError(str(exc)) from exc
     files = [write_csv(out / "tables_2_3_modes.csv", mode_table(params, delta, wind))]
-    found = modes(params, delta, wind)
     phasor_rows = [
         {"mode": m.name, "component": name, "amplitude": abs(v),
          "phase_deg": math.degrees(np.angle(v)), "re": v.real, "im": v.imag}
@@ -342,6 +345,13 @@ class _InputError(Exception):
     """A bad input: reported as one line, exit status 2."""
 
 
+def _grid_size(text: str) -> int:
+    value = int(text)
+    if not 10 <= value <= 2000:
+        raise argparse.ArgumentTypeError(f"grid must be within [10, 2000], got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kite-analyze",
@@ -356,7 +366,7 @@ def _parser() -> argparse.ArgumentParser:
     modes.add_argument("--delta", type=float, default=45.0, help="bridle angle (deg)")
     modes.add_argument("--wind", type=float, default=6.0, help="wind speed (m/s)")
     smap = sub.add_parser("stability-map", help="Fig. 8")
-    smap.add_argument("--grid", type=int, default=200, help="grid points per axis")
+    smap.add_argument("--grid", type=_grid_size, default=200, help="grid points per axis")
     smap.add_argument("--no-criticality", action="store_true",
                       help="skip the Hopf criticality scan along line B")
     orbits = sub.add_parser("orbits", help="Figs. 9-10")
