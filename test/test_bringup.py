@@ -113,3 +113,21 @@ def test_the_scenario_refuses_an_existing_bag(tmp_path):
     assert result.returncode == 1
     assert "exists already" in result.stderr
     assert os.listdir(tmp_path / "bag") == []
+
+
+def test_the_launch_file_names_files_and_executables_that_exist():
+    """launch/kite.launch.py cannot run here (no launch_ros); check what it refers to."""
+    import ast
+
+    repo = Path(__file__).resolve().parent.parent
+    source = (repo / "launch" / "kite.launch.py").read_text()
+    tree = ast.parse(source)
+    strings = {node.value for node in ast.walk(tree)
+               if isinstance(node, ast.Constant) and isinstance(node.value, str)}
+    configs = {s.removeprefix("/config/") for s in strings if s.startswith("/config/")}
+    assert configs == {"scenario_section6_gust.yaml", "wind_section6_gust.yaml"}
+    assert all((repo / "config" / name).is_file() for name in configs)
+    executables = {kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
+                   for kw in node.keywords if kw.arg == "executable"}
+    assert executables == {"recorder", "controller", "wind", "simulator"}
+    assert all((BIN / name).is_file() for name in executables)  # the ros2 run names
