@@ -17,12 +17,13 @@ to ``share/kite_ros/launch``. Set the loopback variables of ``kite_ros.ros_env``
 before ``ros2 launch``: the nodes only default them for themselves.
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 RATE_HZ = 20.0
 PERIOD_S = 1.0 / RATE_HZ
