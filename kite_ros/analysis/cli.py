@@ -295,7 +295,7 @@ def run_orbits(params: Any, out: Path, progress: Progress, winds: Sequence[float
 def run_gust(params: Any, out: Path, progress: Progress) -> list[Path]:
     """Figs. 11–12 and the saturation of the open-loop law."""
     from kite_ros.analysis import figures
-    from kite_ros.analysis.gust import gust_response, required_bridle_angles
+    from kite_ros.analysis.gust import PAPER_DELTA_RANGE, gust_response, required_bridle_angles
     from kite_ros.control import DELTA_SEARCH
 
     without = gust_response(params, controlled=False)
@@ -304,14 +304,25 @@ def run_gust(params: Any, out: Path, progress: Progress) -> list[Path]:
     with_control = gust_response(params, controlled=True)
     final = math.degrees(with_control.trajectory.delta[-1])
     progress.say(f"gust with control: δ ends at {final:.2f}°")
+    paper_range = PAPER_DELTA_RANGE
+    limited = gust_response(params, controlled=True, delta_range=paper_range)
+    offset = limited.line_altitude[-1] - limited.setpoint
+    progress.say(f"gust with control limited to 38.5-55°: Q settles {offset:+.3f} m off")
     rows = [{"run": "no_control", **r} for r in without.rows()]
     rows += [{"run": "open_loop", **r} for r in with_control.rows()]
-    saturation = required_bridle_angles(params, np.round(np.arange(-1.0, 2.5001, 0.05), 10))
+    rows += [{"run": "open_loop_38.5_55_deg", **r} for r in limited.rows()]
+    gusts = np.round(np.arange(-1.0, 2.5001, 0.05), 10)
+    saturation = required_bridle_angles(params, gusts)
+    clamped_rows = required_bridle_angles(params, gusts, delta_range=paper_range)
+    for row, clamped in zip(saturation, clamped_rows):
+        row["delta_command_38.5_55_deg"] = clamped["delta_command_deg"]
+        row["saturated_38.5_55_deg"] = clamped["saturated"]
     limits = tuple(math.degrees(v) for v in DELTA_SEARCH)
     return [
         write_csv(out / "fig12_gust_response.csv", rows),
         figures.plot_gust_wind(without, out / "fig11_gust_wind.png"),
-        figures.plot_gust_response(without, with_control, out / "fig12_gust_response.png"),
+        figures.plot_gust_response([without, with_control, limited],
+                                   out / "fig12_gust_response.png"),
         write_csv(out / "fig12_saturation.csv", saturation),
         figures.plot_saturation(saturation, out / "fig12_saturation.png",
                                 (limits[0], limits[1])),

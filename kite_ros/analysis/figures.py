@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from kite_ros.analysis.bifurcation import BifurcationDiagram
 from kite_ros.analysis.branches import Branch
-from kite_ros.analysis.gust import PAPER_GUST, GustResponse
+from kite_ros.analysis.gust import PAPER_DELTA_RANGE, PAPER_GUST, GustResponse
 from kite_ros.analysis.mode_shapes import mode_phasors
 from kite_ros.analysis.orbits import PeriodicOrbit
 from kite_ros.analysis.stability_map import HopfCurve, StabilityMap
@@ -397,32 +397,37 @@ def plot_gust_wind(response: GustResponse, path: str | Path) -> Path:
     return save(fig, path)
 
 
-def plot_gust_response(
-    without: GustResponse, with_control: GustResponse, path: str | Path
-) -> Path:
-    """Altitude, bridle angle, pitch and line angle through the gust, with and without control."""
+def plot_gust_response(responses: Sequence[GustResponse], path: str | Path) -> Path:
+    """Altitude, bridle angle, pitch and line angle through the gust (Fig. 12), one colour a run."""
     fig = Figure(figsize=(10, 7.2), layout="constrained")
     axes = fig.subplots(2, 2, sharex=True)
-    for response, label, color in ((without, "δ held (no control)", "tab:red"),
-                                   (with_control, "open-loop control", "tab:blue")):
+    colors = ("tab:red", "tab:blue", "tab:green", "tab:purple")
+    for response, color in zip(responses, colors):
         tr = response.trajectory
-        axes[0, 0].plot(tr.t, tr.altitude, color=color, label=f"{label}: centre of mass")
-        axes[0, 0].plot(tr.t, response.line_altitude, color=color, linestyle=":",
-                        label=f"{label}: point Q (l sin Γ)")
+        if not response.controlled:
+            label = "δ held (no control)"
+        else:
+            lo, hi = (math.degrees(v) for v in response.delta_range)
+            label = f"open-loop law, δ in [{lo:.4g}°, {hi:.4g}°]"
+        axes[0, 0].plot(tr.t, tr.altitude, color=color)
+        axes[0, 0].plot(tr.t, response.line_altitude, color=color, linestyle=":")
         axes[0, 1].plot(tr.t, np.degrees(tr.delta), color=color, label=label)
-        axes[1, 0].plot(tr.t, np.degrees(tr.x[:, 2]), color=color, label=label)
-        axes[1, 1].plot(tr.t, np.degrees(tr.x[:, 0]), color=color, label=label)
+        axes[1, 0].plot(tr.t, np.degrees(tr.x[:, 2]), color=color)
+        axes[1, 1].plot(tr.t, np.degrees(tr.x[:, 0]), color=color)
     axes[0, 0].axhline(PAPER_GUST["uncontrolled_altitude"], color="0.5", linestyle="--",
                        linewidth=0.8, label="paper: uncontrolled climbs to 96 m")
     axes[0, 1].axhline(math.degrees(PAPER_GUST["delta_after"]), color="0.5", linestyle="--",
-                       linewidth=0.8, label="paper: δ after the gust, 38.5°")
+                       linewidth=0.8, label="paper: the law saturates at 38.5°")
     axes[0, 0].set_ylabel("altitude (m)")
     axes[0, 1].set_ylabel("bridle angle δ (deg)")
     axes[1, 0].set_ylabel("pitch θ (deg)")
     axes[1, 1].set_ylabel("line angle Γ (deg)")
+    axes[0, 0].set_title("solid: centre of mass; dotted: point Q (l sin Γ, what the law holds)",
+                         fontsize=8)
     for ax in axes.flat:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="center right")
+    axes[0, 0].legend(fontsize=7, loc="center right")
+    axes[0, 1].legend(fontsize=7, loc="center right")
     for ax in axes[1]:
         ax.set_xlabel("time t (s)")
     fig.suptitle("Fig. 12: behaviour of the kite against the gust (W0 7 → 7.5 m/s, δ0 = 55°)",
@@ -440,8 +445,10 @@ def plot_saturation(rows: Sequence[dict[str, float]], path: str | Path,
     ax.plot(gust, required, "b-", label="δ required by the law")
     for limit in delta_range_deg:
         ax.axhline(limit, color="0.4", linestyle=":", linewidth=0.9)
+    lo, hi = (math.degrees(v) for v in PAPER_DELTA_RANGE)
+    ax.axhspan(lo, hi, color="tab:orange", alpha=0.12, label="bridle range 38.5°–55° (scenario)")
     ax.plot(PAPER_GUST["gust"], math.degrees(PAPER_GUST["delta_after"]), "rs",
-            label="paper: 0.5 m/s gust needs 38.5° (saturated)")
+            label="paper: 0.5 m/s gust, saturated at 38.5°")
     step = float(np.min(np.diff(gust))) if gust.size > 1 else 0.0
     for k, (a, b) in enumerate(_runs(~np.isfinite(required))):
         ax.axvspan(gust[a] - 0.5 * step, gust[b - 1] + 0.5 * step, color="0.9",

@@ -25,13 +25,15 @@ from kite_ros.model import KiteParams, Trajectory, simulate, useful_equilibrium
 from kite_ros.wind import section6_gust
 
 __all__ = [
+    "PAPER_DELTA_RANGE",
     "PAPER_GUST",
     "GustResponse",
     "gust_response",
     "required_bridle_angles",
 ]
 
-#: The paper's section 6: start δ (rad), start wind (m/s), gust (m/s), δ the law reached (rad).
+#: The paper's section 6: start δ (rad), start wind (m/s), gust (m/s), the δ at which it says
+#: the law saturates (rad) and the altitude the uncontrolled kite climbs to (m).
 PAPER_GUST = {
     "delta": math.radians(55.0),
     "wind": 7.0,
@@ -39,6 +41,9 @@ PAPER_GUST = {
     "delta_after": math.radians(38.5),
     "uncontrolled_altitude": 96.0,
 }
+#: The bridle range the project reads into "δ may change between 55° and 38.5°" (rad): the motor
+#: range of ``config/scenario_section6_gust.yaml``.
+PAPER_DELTA_RANGE = (math.radians(38.5), math.radians(55.0))
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,8 @@ class GustResponse:
         The simulated run (states, applied δ, wind).
     controlled
         Whether δ followed the open-loop law.
+    delta_range
+        The motor's range the law was clamped to (rad).
     setpoint
         Altitude of Q the law holds (m), l·sin Γ at the start.
 
@@ -58,6 +65,7 @@ class GustResponse:
 
     trajectory: Trajectory
     controlled: bool
+    delta_range: tuple[float, float]
     setpoint: float
 
     @property
@@ -91,6 +99,7 @@ def gust_response(
     delta0: float = PAPER_GUST["delta"],
     t_final: float = 120.0,
     max_step: float = 0.05,
+    delta_range: tuple[float, float] = DELTA_SEARCH,
 ) -> GustResponse:
     """Fly the kite through a gust from its equilibrium, with δ held or set by the law.
 
@@ -109,17 +118,20 @@ def gust_response(
         Duration (s).
     max_step
         Output interval and largest step of the adaptive integrator (s).
+    delta_range
+        The motor's range (rad) the law's command is clamped to; by default the law's whole
+        search range, so that it does not saturate.
 
     """
     wind_at: Callable[[float], float] = wind if wind is not None else section6_gust()
     start = useful_equilibrium(params, delta0, float(wind_at(0.0)))
     setpoint = params.l * math.sin(start.gamma)
     if controlled:
-        delta = open_loop_schedule(params, setpoint, wind_at, t_final)
+        delta = open_loop_schedule(params, setpoint, wind_at, t_final, delta_range)
         trajectory = simulate(params, t_final, delta, wind_at, start.state, max_step=max_step)
     else:
         trajectory = simulate(params, t_final, delta0, wind_at, start.state, max_step=max_step)
-    return GustResponse(trajectory, controlled, setpoint)
+    return GustResponse(trajectory, controlled, delta_range, setpoint)
 
 
 def required_bridle_angles(
