@@ -48,6 +48,7 @@ __all__ = [
     "NodeProcess",
     "NodeSpec",
     "claim_domain_id",
+    "cpu_seconds",
     "executable_path",
     "ros_args",
 ]
@@ -474,14 +475,14 @@ class Bringup:
         """
         process = self.nodes[name]
         deadline = time.monotonic() + timeout
-        last = _cpu_seconds(process.pid)
+        last = cpu_seconds(process.pid)
         while time.monotonic() < deadline:
             end = time.monotonic() + window
             while time.monotonic() < end:
                 self.check()
                 assert self.watcher is not None
                 self.watcher.spin_once(0.02)
-            now = _cpu_seconds(process.pid)
+            now = cpu_seconds(process.pid)
             if now - last < cpu_fraction * window:
                 return True
             last = now
@@ -514,7 +515,7 @@ class Bringup:
         return self.exit_codes
 
 
-def _cpu_seconds(pid: int) -> float:
+def cpu_seconds(pid: int) -> float:
     """User + system CPU time of ``pid`` (s), from ``/proc/<pid>/stat``; 0 if it is gone."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
