@@ -160,7 +160,11 @@ def equilibria(
     wind = float(check_wind(wind))
     r = params.r if r is None else float(r)
     found = []
-    for theta in _roots(lambda th: pitch_balance(th, delta, wind, params, r), _THETA_GRID):
+    grid = _THETA_GRID
+    if params.alpha_stall < math.pi / 2:
+        # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
+        grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
+    for theta in _roots(lambda th: pitch_balance(th, delta, wind, params, r), grid):
         eq = _make(theta, delta, r, wind, params)
         if 0.0 < eq.gamma < math.pi / 2:
             found.append(eq)

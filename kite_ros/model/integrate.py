@@ -126,16 +126,17 @@ def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
 
 def rk4_step(
     params: KiteParams,
-    x: tuple[float, float, float, float],
-    dt: float,
+    x: Any,
+    dt: Any,
     bridles: tuple[Bridle, Bridle, Bridle],
-    winds: tuple[float, float, float],
+    winds: tuple[Any, Any, Any],
     xp: Any = SCALAR,
 ) -> tuple[Any, Any, Any, Any]:
     """One classical Runge–Kutta step of length ``dt`` (s).
 
-    ``bridles`` and ``winds`` are the inputs at the start, middle and end of the step.
-    With ``xp=numpy`` and array states it advances many kites at once.
+    ``x`` is (Γ, Γ̇, θ, θ̇); ``bridles`` and ``winds`` are the inputs at the start, middle and end
+    of the step. With ``xp=numpy``, the state's four entries, ``dt``, the bridles and the winds
+    may be arrays (broadcast together): it then advances many kites at once.
     """
     (b0, b1, b2), (w0, w1, w2) = bridles, winds
     g, dg, th, dth = x
