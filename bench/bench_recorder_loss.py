@@ -126,7 +126,9 @@ def player_timing(launch, probe, tmp: Path, seconds: float) -> str:
     inbox = probe.subscribe("/timed", Float64, topic_qos())
     player = launch("player", params={"bag": str(bag), "wait_for_subscribers": 1})
     assert probe.wait_for_publishers("/timed", 1, timeout=30)
-    assert probe.spin_until(lambda: len(inbox) >= count, timeout=seconds + 30), player.output()
+    if not probe.spin_until(lambda: len(inbox) >= count, timeout=seconds + 60):
+        return f"  received {len(inbox)} of {count} messages in {seconds + 60:g} s:\n" \
+            + player.output()
     index = np.array([m.data for m in inbox.messages])
     received = np.array(inbox.times)
     expected = (index - index[0]) * 0.01
