@@ -58,6 +58,12 @@ def flight(inboxes) -> list[dict]:
     return [json.loads(m.data) for m in inboxes["flight_state"].messages]
 
 
+def last_flight(inboxes) -> dict:
+    """The last flight state received, or {} before the first."""
+    states = inboxes["flight_state"].messages
+    return json.loads(states[-1].data) if states else {}
+
+
 def assert_all_finite(inboxes) -> None:
     """Nothing published was NaN or infinite."""
     for name in FLOAT_TOPICS:
@@ -176,16 +182,16 @@ def test_wind_topic_drives_the_kite_and_staleness_is_logged_once(launch, probe):
     for _ in range(10):
         wind.publish(message)
         probe.spin_for(0.05)
-    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind"] == 7.5, 5.0)
+    assert probe.spin_until(lambda: last_flight(inboxes).get("wind") == 7.5, 5.0)
     # No more wind: after 2 s of sim time the fallback (6 m/s) takes over, logged once.
-    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind_stale"], 10.0)
-    assert flight(inboxes)[-1]["wind"] == 6.0
+    assert probe.spin_until(lambda: last_flight(inboxes).get("wind_stale"), 10.0)
+    assert last_flight(inboxes).get("wind") == 6.0
     probe.spin_for(1.0)
     assert node.output().count("no wind message for 2 s: falling back to wind_speed") == 1
     wind.publish(message)
-    assert probe.spin_until(lambda: flight(inboxes)[-1]["wind"] == 7.5, 5.0)
+    assert probe.spin_until(lambda: last_flight(inboxes).get("wind") == 7.5, 5.0)
     assert "wind messages are back" in node.output()
-    assert not flight(inboxes)[-1]["wind_stale"]
+    assert not last_flight(inboxes).get("wind_stale")
 
 
 def test_bad_input_is_dropped_and_logged_and_nothing_nan_is_published(launch, probe):
