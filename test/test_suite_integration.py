@@ -43,8 +43,7 @@ class Run:
         self.joints = probe.subscribe("/joint_states", JointState)
         self.flight = probe.subscribe("/flight_state", String)
         self.saturated = probe.subscribe("/saturated", Bool)
-        self.nodes = {"wind": launch("wind", params_file=wind_file,
-                                     params={**GUST, **(wind_params or {})})}
+        self.nodes = {}
         lockstep = {"lockstep": True, "lockstep_wind_period_s": PERIOD_S}
         if control:
             self.nodes["controller"] = launch(
@@ -57,6 +56,13 @@ class Run:
                                  "delta_min_deg": 38.5, "delta_max_deg": 55.0})
         for topic in ("/pose", "/joint_states", "/flight_state"):
             assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), self.output()
+        if control:
+            assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, STARTUP_S)
+        # The wind last: its first sample (the first tick's, published once) must reach the
+        # controller, which is up by now; the simulator's clock starts when it sees the wind
+        # (plus lockstep_start_delay_s for the wind's writer to match the others' readers).
+        self.nodes["wind"] = launch("wind", params_file=wind_file,
+                                    params={**GUST, **(wind_params or {})})
 
     def output(self) -> str:
         return "\n".join(f"--- {name}\n{node.output()}" for name, node in self.nodes.items())

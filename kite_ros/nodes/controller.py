@@ -20,9 +20,7 @@ Behaviour
     per episode. With ``lockstep: true`` (and ``use_sim_time``, against a simulator in lockstep)
     the node answers every ``/clock`` tick instead of running a timer: one command stamped
     with that tick's time, once it has a wind sample stamped after the tick minus
-    ``lockstep_wind_period_s`` (0: with the wind it has). It creates the stamped publisher only
-    once a wind publisher has matched: the simulator starts its clock when it sees that
-    publisher, and the sample of the first tick, published once, must not be lost.
+    ``lockstep_wind_period_s`` (0: with the wind it has).
 """
 
 from __future__ import annotations
@@ -33,8 +31,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.clock import Clock as RclpyClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -129,15 +125,11 @@ class ControllerNode(Node):
         self.config = bind_parameters(self, self._build, self._apply)
         qos = topic_qos()
         self._cmd = self.create_publisher(Float64, "bridle_angle_cmd", qos)
-        self._qos = qos
-        # In lockstep the stamped command is the simulator's cue that the controller is there:
-        # it appears only once the wind is matched (see _announce), else not at all.
-        self._stamped = (None if self.config.lockstep else
-                         self.create_publisher(JointState, "bridle_angle_cmd/stamped", qos))
+        self._stamped = self.create_publisher(JointState, "bridle_angle_cmd/stamped", qos)
         self._saturated = self.create_publisher(Bool, "saturated", qos)
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
         self._setpoint_check = InputCheck(self, "altitude_setpoint")
-        self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind, qos)
+        self.create_subscription(Vector3Stamped, "wind", self._on_wind, qos)
         self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
         self.setpoint = self.config.setpoint
         self._wind_received: Time | None = None
@@ -148,9 +140,6 @@ class ControllerNode(Node):
         self._pending_ns: int | None = None
         if self.config.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
-            # Sim time stands still until the simulator starts: poll on the steady clock.
-            self._announce_timer = self.create_timer(
-                0.05, self._announce, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
         else:
             self.create_timer(1.0 / self.config.rate_hz, self._on_timer)
         lo, hi = self.config.delta_range
@@ -166,18 +155,6 @@ class ControllerNode(Node):
             if reason is not None:
                 raise ValueError(f"altitude_setpoint {config.setpoint:g} m: {reason}")
         return config
-
-    def _announce(self) -> None:
-        """Lockstep: publish the stamped command once a wind publisher has matched.
-
-        A lockstep simulator starts its clock when it sees this publisher; the first tick's
-        wind sample is published once, so the controller must be matched to the wind by then.
-        """
-        if self._wind_sub.get_publisher_count() == 0:
-            return
-        self.destroy_timer(self._announce_timer)
-        self._stamped = self.create_publisher(JointState, "bridle_angle_cmd/stamped", self._qos)
-        self.get_logger().info("lockstep: wind matched, answering /clock ticks")
 
     def _apply(self, config: ControllerConfig) -> None:
         if config.setpoint != self.config.setpoint:
@@ -278,8 +255,6 @@ class ControllerNode(Node):
             return
         self._cmd.publish(Float64(data=command.delta))
         self._saturated.publish(Bool(data=command.saturated))
-        if self._stamped is None:
-            return
         stamped = JointState()
         stamped.header.stamp = stamp
         stamped.name = ["bridle_angle"]
