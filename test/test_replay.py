@@ -7,15 +7,17 @@ again, with the executables and parameters of the recorded run (``kite_ros.scena
 probe collects the commanded and applied δ. In lockstep each tick waits for the wind
 sample stamped with that tick, so the replay is driven by the recorded stamps, not by the
 player's wall-clock timing, as long as the player is not faster than the pair can follow
-(``rate`` 0.5 of the recorded pace here).
+(``rate`` 0.25 of the recorded pace here, about 1.5x real time).
 
 How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
 parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
 55°, 7 m/s with the motor at rest, where the recorded run had been sitting at the law's δ for
 7 m/s for 27 s; those differ at most by the law's solver tolerance, and in practice not at all:
 measured, the applied δ and the altitude of the 261 ticks match bit for bit. Should a replay
-differ, the likely causes are a player faster than the pair can follow (a tick then sees a
-newer sample than its own) or other parameters than the recorded run's.
+differ, the likely causes are a player faster than the pair can follow (the controller answers
+a tick with the latest sample it holds, so a tick can see its successor's: seen once at rate 0.5
+on a loaded machine, 0.16° of δ, one tick's worth of the ramp) or other parameters than the
+recorded run's.
 
 Record → play → record giving the same messages is ``test_player_node.py``'s
 ``test_record_play_record_gives_the_same_messages``.
@@ -79,7 +81,7 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
         launch(name, params={**spec.params, **extra}, params_file=params_file)
     assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
     assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
-    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 0.5,
+    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 0.25,
                              "start_offset": replay_offset_s(), "wait_for_subscribers": 2,
                              "delay_s": 1.5})
 
