@@ -170,11 +170,9 @@ def test_a_lockstep_run_is_reproducible(launch, probe):
         t, q_altitude, _ = run.series()
         runs.append(dict(zip(np.round(t, 6), q_altitude)))
         run.check_clean()
-        for node in run.nodes.values():
-            # Not asserted 0 here: a node stopped by SIGINT mid-stream can die in rclpy's
-            # take_message once its context is shut down (a RuntimeError that run_node does not
-            # catch; reported). test_simulator_node.py checks clean exits of idle nodes.
-            node.stop()
+        for name, node in run.nodes.items():
+            # stopped mid-stream, under traffic: still a clean exit
+            assert node.stop() == 0, f"{name}:\n{node.output()}"
         for inbox in (run.pose, run.joints, run.flight, run.saturated):
             inbox.clear()
     # The probe may miss the first periods of a run (the simulator starts its clock when it

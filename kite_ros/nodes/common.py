@@ -30,7 +30,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -204,10 +203,10 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
     ``SingleThreadedExecutor``. SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's
     own handlers shut the context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT
     gives (it also covers a SIGTERM that arrives before rclpy is initialised). A signal that lands
-    between the executor's context check and its wait-set creation makes ``spin`` raise
-    ``RCLError`` ("context is not valid") instead of ``ExternalShutdownException``: once the
-    context is shut down that is the same clean exit. Parameters refused at start-up are logged
-    as one error line and give :data:`EXIT_BAD_PARAMETER`.
+    mid-spin can make ``spin`` raise a ``RuntimeError`` (``RCLError`` "context is not valid", or
+    a failed take) instead of ``ExternalShutdownException``: once the context is shut down that is
+    the same clean exit. Parameters refused at start-up are logged as one error line and give
+    :data:`EXIT_BAD_PARAMETER`.
     """
     apply_loopback_defaults()
     signal.signal(signal.SIGTERM, _interrupt)
@@ -221,8 +220,11 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except _rclpy.RCLError as error:
-        if "context is not valid" not in str(error) or rclpy.ok():
+    except RuntimeError:
+        # A signal landing mid-spin surfaces as RCLError ("context is not valid") or, under
+        # traffic, as a failed take on a subscription whose context just went. Once the context
+        # is shut down both are the clean exit the signal asked for; before, they are real errors.
+        if rclpy.ok():
             raise
     except (ParameterError, ParameterException) as error:
         name = node.get_name() if node is not None else _node_name(node_factory)

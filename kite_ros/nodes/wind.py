@@ -14,6 +14,12 @@ start-up) the clock is ``/clock``, the profile time runs from the first clock re
 Values are checked at start-up (a bad one ends the node with a message naming it) and on every
 ``set_parameters`` (a bad one is refused; a good one takes effect at the next sample, the profile
 time keeping its origin).
+
+Under sim time a sample is published once per ``rate_hz`` period of *sim* time, so while the
+clock stands still (a simulator in lockstep waiting for an answer) nothing new goes out, and a
+subscriber whose match came just after the last sample would wait for ever. So while sim time
+stands still the last sample is sent again, unchanged (same stamp, same noise), every
+:data:`REPEAT_PERIOD_S` of wall time: a late subscriber gets it, others see a duplicate stamp.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -32,6 +39,8 @@ from kite_ros import wind
 from kite_ros.nodes.common import bind_parameters, descriptor, run_node, topic_qos
 
 FRAME_ID = "world"
+REPEAT_PERIOD_S = 0.5
+"""Wall time (s) after which a sample is sent again while sim time stands still."""
 
 _SPEED = (0.0, wind.MAX_SPEED)
 _TIME = (0.0, wind.MAX_TIME)
@@ -114,6 +123,12 @@ class WindNode(Node):
         # Wall time starts now; sim time at the first /clock reading the timer sees.
         self._t0: Time | None = None if sim_time else self.get_clock().now()
         self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
+        self._last: list[tuple[Any, Vector3Stamped]] = []
+        self._last_wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_sent = self._last_wall.now()
+        if sim_time:
+            self.create_timer(REPEAT_PERIOD_S / 2, self._repeat_while_clock_stands,
+                              clock=self._last_wall)
         self.get_logger().info(
             f"publishing {self._config.profile} on {self._measured.topic_name} at "
             f"{self._config.rate_hz:g} Hz, noise {self._config.noise_std:g} m/s"
@@ -139,6 +154,7 @@ class WindNode(Node):
         t = (now - self._t0).nanoseconds * 1e-9
         true_speed = self._config.profile(t)
         stamp = now.to_msg()
+        self._last = []
         for publisher, speed in ((self._true, true_speed),
                                  (self._measured, self._anemometer.measure(true_speed))):
             message = Vector3Stamped()
@@ -146,6 +162,17 @@ class WindNode(Node):
             message.header.frame_id = FRAME_ID
             message.vector.x = speed
             publisher.publish(message)
+            self._last.append((publisher, message))
+        self._last_sent = self._last_wall.now()
+
+    def _repeat_while_clock_stands(self) -> None:
+        if not self._last:
+            return
+        if (self._last_wall.now() - self._last_sent).nanoseconds < REPEAT_PERIOD_S * 1e9:
+            return
+        for publisher, message in self._last:
+            publisher.publish(message)
+        self._last_sent = self._last_wall.now()
 
 
 def main(args: list[str] | None = None) -> int:
