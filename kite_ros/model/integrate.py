@@ -113,6 +113,12 @@ def _sample(wind: float | Callable[[Any], Any], times: np.ndarray) -> np.ndarray
     return values
 
 
+def _values(schedule: Schedule, times: np.ndarray) -> np.ndarray:
+    if schedule.constant:
+        return np.full(times.shape, schedule.value(0.0))
+    return np.array([schedule.value(t) for t in times.tolist()])
+
+
 def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
     return Bridle(
         delta=delta.value(t),
@@ -330,9 +336,9 @@ def simulate(
         t, x, events = _adaptive(params, t_final, x0, delta_s, r_s, wind_at, max_step, rtol, atol)
     else:
         t, x, events = _fixed(params, t_final, x0, delta_s, r_s, wind, dt)
-    deltas = np.array([delta_s.value(s) for s in t])
-    rs = np.array([r_s.value(s) for s in t])
-    winds = np.array([wind_at(s) for s in t])
+    deltas = _values(delta_s, t)
+    rs = _values(r_s, t)
+    winds = _sample(wind, t)
     return Trajectory(t, x, deltas, winds, rs, params, events)
 
 
@@ -354,12 +360,10 @@ def _fixed(
         bridles = [_bridle_at(delta, r, 0.0)] * len(half_steps)
     else:
         bridles = [_bridle_at(delta, r, t) for t in half_steps.tolist()]
-    out = np.empty((steps + 1, 4))
-    out[0] = x0
     x = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
+    out = [x]
     events: list[tuple[float, str]] = []
     sign = {k: v > 0 for k, v in flight_events(params, x, bridles[0], winds[0], SCALAR).items()}
-    n = steps
     for i in range(steps):
         b2, w2 = bridles[2 * i + 2], winds[2 * i + 2]
         x = rk4_step(
@@ -370,8 +374,8 @@ def _fixed(
             (winds[2 * i], winds[2 * i + 1], w2),
         )
         t = (i + 1) * dt
-        out[i + 1] = x
-        if not all(math.isfinite(v) for v in x):
+        out.append(x)
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3]):  # NaN and inf propagate into the sum
             raise FloatingPointError(f"the state became non-finite at t = {t:.6g} s")
         stop = False
         for name, value in flight_events(params, x, b2, w2, SCALAR).items():
@@ -380,9 +384,8 @@ def _fixed(
                 events.append((t, name))
                 stop = stop or name in TERMINAL_EVENTS
         if stop:
-            n = i + 1
             break
-    return np.arange(n + 1) * dt, out[: n + 1], events
+    return np.arange(len(out)) * dt, np.array(out), events
 
 
 def _adaptive(
