@@ -370,7 +370,9 @@ def test_pose_position_is_the_centre_of_mass_and_the_normal_points_along_n():
 
 def test_physics_modules_import_no_ros():
     code = (
-        "import sys, kite_ros.model, kite_ros.aero, kite_ros.control, kite_ros.wind;"
+        "import sys, kite_ros.model, kite_ros.aero, kite_ros.control, kite_ros.wind,"
+        " kite_ros.actuator, kite_ros.simulation, kite_ros.recording, kite_ros.analysis.orbits,"
+        " kite_ros.analysis.stability_map;"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py')];"
         "print(bad); sys.exit(1 if bad else 0)"
     )
