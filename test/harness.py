@@ -28,7 +28,6 @@ Use it through the fixtures of ``conftest.py``::
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import signal
@@ -40,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from kite_ros import bringup
 from kite_ros.bringup import claim_domain_id
 from kite_ros.ros_env import child_env, loopback_env
 
@@ -91,29 +91,15 @@ def session() -> Session:
 def ros_args(params: Mapping[str, Any] | None = None, params_file: str | Path | None = None,
              namespace: str | None = None, remap: Mapping[str, str] | None = None,
              name: str | None = None) -> list[str]:
-    """``--ros-args`` for a node: ``-p`` per parameter, ``--params-file``, ``-r`` remappings."""
-    args = ["--ros-args"]
-    if params_file is not None:
-        args += ["--params-file", str(params_file)]
-    for key, value in (params or {}).items():
-        args += ["-p", f"{key}:={_yaml_value(value)}"]
+    """``--ros-args`` for a node: the orchestrator's, plus the namespace and node-name remaps."""
+    remaps = {}
     if namespace is not None:
-        args += ["-r", f"__ns:={namespace}"]
+        remaps["__ns"] = namespace
     if name is not None:
-        args += ["-r", f"__node:={name}"]
-    for old, new in (remap or {}).items():
-        args += ["-r", f"{old}:={new}"]
-    return args
-
-
-def _yaml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float) and math.isnan(value):
-        return ".nan"
-    if isinstance(value, float) and math.isinf(value):
-        return ".inf" if value > 0 else "-.inf"
-    return repr(value) if isinstance(value, float) else str(value)
+        remaps["__node"] = name
+    remaps.update(remap or {})
+    files = [] if params_file is None else [params_file]
+    return bringup.ros_args(params, files, remaps)
 
 
 class NodeProcess:
