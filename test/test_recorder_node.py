@@ -7,7 +7,10 @@ import signal
 import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
@@ -67,6 +70,18 @@ def read_bag(path):
     qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
            for t in info["topics_with_message_count"]}
     return decoded, types, qos
+
+
+def messages_on_disk(storage):
+    """Messages in the complete records of an MCAP file still being written."""
+    count = 0
+    with open(storage, "rb") as stream:
+        try:
+            for record in StreamReader(stream).records:
+                count += isinstance(record, McapMessage)
+        except EndOfFile:  # no footer yet: the file ends after its last flushed chunk
+            pass
+    return count
 
 
 def assert_same(sent, decoded):
@@ -137,3 +152,28 @@ def test_refuses_an_existing_bag(launch, tmp_path):
     node = launch("recorder", params={"output": str(tmp_path / "taken")})
     assert node.wait(20) == 2
     assert "exists already" in node.output() and "Traceback" not in node.output()
+
+
+def test_sim_time_without_clock_still_discovers_and_flushes(launch, probe, tmp_path):
+    """Graph scan and flush run on a steady clock: no /clock, still a topic found and written.
+
+    Log times stay on the node clock, which under sim time with no /clock reads 0.
+    """
+    bag = tmp_path / "sim"
+    node = launch("recorder", params={"output": str(bag), "use_sim_time": True,
+                                      "discovery_period_s": 0.1, "flush_period_s": 0.2})
+    node.wait_for_output("recording to", timeout=15)
+    probe.spin_for(1.5)  # the start-up scan is over: only the timer can find /other now
+    assert probe.node.count_publishers("/clock") == 0
+    sent = publish_suite(probe, topics=("/other",), n=10)
+    node.wait_for_output("recording /other", timeout=5)
+    storage = bag / "sim_0.mcap"
+    # Flushed while running (the chunk is far from full): the messages are on disk already.
+    assert messages_on_disk(storage) == len(sent["/other"])
+    assert node.stop() == 0, node.output()
+    decoded, types, _ = read_bag(bag)
+    assert types == {"/other": "std_msgs/msg/Float64"}
+    assert_same(sent, decoded)
+    with open(storage, "rb") as stream:
+        log_times = {m.log_time for _, _, m in make_reader(stream).iter_messages()}
+    assert log_times == {0}

@@ -14,7 +14,20 @@ Parameters (read only)
     ``output`` (string): the bag directory, default ``bags/kite_<date>-<time>``.
     ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes),
     ``flush_period_s``: the open chunk is written at least this often, which bounds what a
-    SIGKILL can lose (0: only when full). ``queue_depth``: subscription history.
+    SIGKILL can lose (0: only when full). ``queue_depth``: subscription history (keep-last;
+    bursts wait there, in the middleware, while the recorder writes). ``take_batch``: at most
+    this many messages taken from one subscription per wake-up (1: one per executor iteration,
+    rclpy's own way).
+
+Throughput: the executor hands the recorder one message per iteration, and every iteration
+rebuilds its wait set, which costs far more than writing the message. So a wake-up of a
+subscription drains it: the callback takes what else is queued with
+``subscription.handle.take_message`` (what the executor itself calls) until the queue is empty or
+``take_batch`` messages are taken, then the executor runs its timers and other subscriptions.
+
+The graph-scan and flush timers run on a steady clock: with ``use_sim_time`` and ``/clock``
+standing still (or not published yet) the recorder still finds topics and flushes. Log times
+stay on the node clock.
 
 SIGINT and SIGTERM finalise the bag (last chunk, MCAP summary, ``metadata.yaml``) before exit;
 after a SIGKILL, ``kite-bag recover <bag>`` rebuilds it from its complete chunks.
@@ -32,7 +45,9 @@ from pathlib import Path
 from typing import Any
 
 import rclpy.logging
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -149,6 +164,8 @@ PARAMETERS: dict[str, tuple[Any, Any]] = {
                                            read_only=True)),
     "queue_depth": (1000, descriptor("subscription history depth", "messages", 1, 100000,
                                      read_only=True)),
+    "take_batch": (1000, descriptor("most messages taken from one subscription per wake-up",
+                                    "messages", 1, 100000, read_only=True)),
 }
 
 
@@ -164,6 +181,7 @@ class RecorderConfig:
     flush_period_s: float
     discovery_period_s: float
     queue_depth: int
+    take_batch: int
 
 
 def default_output() -> Path:
@@ -189,6 +207,7 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
         flush_period_s=float(values["flush_period_s"]),
         discovery_period_s=float(values["discovery_period_s"]),
         queue_depth=int(values["queue_depth"]),
+        take_batch=int(values["take_batch"]),
     )
 
 
@@ -213,9 +232,12 @@ class RecorderNode(Node):
         self._unflushed = 0
         self.get_logger().info(f"recording to {self.config.output}")
         self._scan_graph()
-        self.create_timer(self.config.discovery_period_s, self._scan_graph)
+        # Steady, not the node clock: under sim time the node clock stands still until /clock
+        # moves, and discovery and flushing must not wait for it.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.config.discovery_period_s, self._scan_graph, clock=steady)
         if self.config.flush_period_s > 0:
-            self.create_timer(self.config.flush_period_s, self._flush)
+            self.create_timer(self.config.flush_period_s, self._flush, clock=steady)
 
     def _wanted(self, topic: str) -> bool:
         if self.config.topics:
@@ -257,14 +279,35 @@ class RecorderNode(Node):
                                f"{_policy_name(qos.durability)})")
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
-        if self.bag is None:
+        """Record the message the executor took, then what else waits on the subscription."""
+        bag = self.bag
+        if bag is None:
             return
-        if self.get_parameter("use_sim_time").value:
-            log_ns = self.get_clock().now().nanoseconds
-        else:
-            log_ns = info["received_timestamp"] or time.time_ns()
-        self.bag.write(topic, data, log_ns, info["source_timestamp"])
-        self._unflushed += 1
+        write = bag.write
+        sim_clock = self.get_clock() if self.get_parameter("use_sim_time").value else None
+        subscription = self._recorded.get(topic)
+        handle = subscription.handle if subscription is not None else None
+        msg_type = subscription.msg_type if subscription is not None else None
+        taken = 0
+        try:
+            while True:
+                if sim_clock is not None:
+                    log_ns = sim_clock.now().nanoseconds
+                else:
+                    log_ns = info["received_timestamp"] or time.time_ns()
+                write(topic, data, log_ns, info["source_timestamp"])
+                taken += 1
+                if handle is None or taken >= self.config.take_batch:
+                    break
+                with handle:
+                    message = handle.take_message(msg_type, True)
+                if message is None:
+                    break
+                data, info = message
+        except InvalidHandle:
+            pass  # the subscription went (shutdown) between two takes
+        finally:
+            self._unflushed += taken
 
     def _flush(self) -> None:
         if self.bag is not None and self._unflushed:
