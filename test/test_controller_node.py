@@ -171,6 +171,70 @@ def test_lockstep_answers_each_clock_tick_with_its_stamp(launch, probe):
     assert np.all(np.isfinite([m.data for m in rig.cmd.messages]))
 
 
+def test_lockstep_answers_a_tick_with_that_ticks_wind_sample(launch, probe):
+    """Samples ahead of their tick, out of order, or re-sent: each tick gets its own."""
+    clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
+    rig = Rig(launch, probe, params={**SECTION6, "use_sim_time": True, "lockstep": True,
+                                     "lockstep_wind_period_s": 0.02})
+    assert probe.wait_for_subscribers("/clock", 2, timeout=STARTUP_S)
+    t0 = 1_000_000_000
+    tick_ns = [t0 + k * 20_000_000 for k in range(5)]  # 1.00, 1.02, ... 1.08 s
+    winds = [7.0, 7.1, 7.2, 7.3, 7.15]
+    expected = [open_loop_delta(KITE, SETPOINT, w, RANGE).delta for w in winds]
+    assert len(set(expected)) == len(expected)  # each sample gives its own command
+
+    def stamp_ns(m) -> int:
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    def answers(ns: int) -> list[float]:
+        return [m.position[0] for m in rig.stamped.messages if stamp_ns(m) == ns]
+
+    def tick(ns: int) -> None:
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(ns, 10**9)
+        clock.publish(message)
+
+    def tick_until_answered(ns: int, times: int = 1) -> bool:
+        for _ in range(50):  # /clock is best effort: repeat the tick, as the simulator does
+            tick(ns)
+            if probe.spin_until(lambda: len(answers(ns)) >= times, 0.1):
+                return True
+        return False
+
+    # Two samples ahead of the first tick: the tick is not answered with either of them.
+    rig.blow(winds[1], stamp_ns=tick_ns[1])
+    rig.blow(winds[2], stamp_ns=tick_ns[2])
+    for _ in range(5):
+        tick(tick_ns[0])
+        probe.spin_for(0.1)
+    assert answers(tick_ns[0]) == [], rig.node.output()
+    assert "no wind sample for the tick at 1.000 s" in rig.node.output()
+    # Its own sample comes late: answered from it, not from the newest (7.2 m/s).
+    rig.blow(winds[0], stamp_ns=tick_ns[0])
+    assert probe.spin_until(lambda: answers(tick_ns[0]), 5.0), rig.node.output()
+    assert answers(tick_ns[0])[0] == expected[0] == math.radians(55)
+    # The next ticks, with a later sample already in: each from its own.
+    for k in (1, 2):
+        assert tick_until_answered(tick_ns[k]), rig.node.output()
+        assert answers(tick_ns[k])[0] == expected[k]
+    # A re-send of tick 2's stamp (here even with another value) is ignored; the tick
+    # repeated by a simulator still waiting is answered again, with the same command.
+    rig.blow(7.4, stamp_ns=tick_ns[2])
+    probe.spin_for(0.3)
+    assert tick_until_answered(tick_ns[2], times=len(answers(tick_ns[2])) + 1)
+    assert set(answers(tick_ns[2])) == {expected[2]}
+    # Out of order: 1.08 s before 1.06 s; each tick still gets its own.
+    rig.blow(winds[4], stamp_ns=tick_ns[4])
+    rig.blow(winds[3], stamp_ns=tick_ns[3])
+    for k in (3, 4):
+        assert tick_until_answered(tick_ns[k]), rig.node.output()
+        assert set(answers(tick_ns[k])) == {expected[k]}
+    # Every answer of every tick was that tick's command.
+    for ns, delta in zip(tick_ns, expected, strict=True):
+        assert set(answers(ns)) == {delta}
+    assert {stamp_ns(m) for m in rig.stamped.messages} == set(tick_ns)
+
+
 @pytest.mark.parametrize(("params", "name"), [
     ({"altitude_setpoint": 120.0}, "altitude_setpoint"),
     ({"delta_min_deg": 60.0, "delta_max_deg": 50.0}, "delta_min_deg"),

@@ -5,19 +5,21 @@ gust. Here the player publishes its ``/wind`` from just before the gust, and a f
 simulator (starting its clock at the stamp of the first replayed sample) and controller fly it
 again, with the executables and parameters of the recorded run (``kite_ros.scenario``); the
 probe collects the commanded and applied δ. In lockstep each tick waits for the wind
-sample stamped with that tick, so the replay is driven by the recorded stamps, not by the
-player's wall-clock timing, as long as the player is not faster than the pair can follow
-(``rate`` 0.25 of the recorded pace here, about 1.5x real time).
+sample stamped with that tick, and the controller answers it from that sample even when later
+ones have come already (it keeps them in a stamp-ordered buffer), so the commands are driven
+by the recorded stamps, not by the player's wall-clock timing: the player runs at the recorded
+pace (``rate`` 1.0, about 6x real time), which on a loaded machine is faster than the pair.
 
 How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
 parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
 55°, 7 m/s with the motor at rest, where the recorded run had been sitting at the law's δ for
 7 m/s for 27 s; those differ at most by the law's solver tolerance, and in practice not at all:
-measured, the applied δ and the altitude of the 261 ticks match bit for bit. Should a replay
-differ, the likely causes are a player faster than the pair can follow (the controller answers
-a tick with the latest sample it holds, so a tick can see its successor's: seen once at rate 0.5
-on a loaded machine, 0.16° of δ, one tick's worth of the ramp) or other parameters than the
-recorded run's.
+measured, the applied δ of the 261 ticks matches bit for bit. The altitude does too, as long
+as the simulator integrated each period with the tick's sample: unlike the controller, it uses
+the latest sample it holds, so once the player is ahead of it (seen at rate 0.5 and 1.0 on a
+loaded machine) it flies a later wind and the altitude departs (up to 0.18 m measured). The test
+reads the wind each period used from ``/flight_state`` and demands the exact altitude up to the
+first period flown with another wind than the recorded one (all of them, when none was).
 
 Record → play → record giving the same messages is ``test_player_node.py``'s
 ``test_record_play_record_gives_the_same_messages``.
@@ -25,13 +27,15 @@ Record → play → record giving the same messages is ``test_player_node.py``'s
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from kite_ros.recording import BagReader
 from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs, read_topic
@@ -55,7 +59,6 @@ def by_stamp(messages) -> dict[int, object]:
 
 def replay_offset_s() -> float:
     """Log time (s from the bag's start) of the recorded wind sample stamped REPLAY_FROM."""
-    from geometry_msgs.msg import Vector3Stamped
     from rclpy.serialization import deserialize_message
 
     with BagReader(REFERENCE) as reader:
@@ -72,6 +75,7 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     commands = probe.subscribe("/bridle_angle_cmd/stamped", JointState, DEEP)
     states = probe.subscribe("/joint_states", JointState, DEEP)
     poses = probe.subscribe("/pose", PoseStamped, DEEP)
+    flight = probe.subscribe("/flight_state", String, DEEP)
     # The executables and parameters of the recorded run, the clock starting at the replay.
     specs = node_specs(ScenarioConfig(), Path("unused"))
     for name, extra in (("controller", {}),
@@ -81,18 +85,21 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
         launch(name, params={**spec.params, **extra}, params_file=params_file)
     assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
     assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
-    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 0.25,
+    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 1.0,
                              "start_offset": replay_offset_s(), "wait_for_subscribers": 2,
                              "delay_s": 1.5})
 
-    def done() -> bool:
-        return bool(commands.messages) and \
-            stamp_s(commands.messages[-1]) >= REPLAY_TO_STAMP_S - 1e-9
+    def done() -> bool:  # each topic through the window's end (they may arrive in any order)
+        return all(inbox.messages and stamp_s(inbox.messages[-1]) >= REPLAY_TO_STAMP_S - 1e-9
+                   for inbox in (commands, states, poses)) and bool(flight.messages) and \
+            json.loads(flight.messages[-1].data)["t"] >= \
+            REPLAY_TO_STAMP_S - REPLAY_FROM_STAMP_S - 1e-9
     assert probe.spin_until(done, timeout=90), f"replayed up to {len(commands)} commands"
 
     recorded_commands = by_stamp(read_topic(REFERENCE, "/bridle_angle_cmd/stamped"))
     recorded_states = by_stamp(read_topic(REFERENCE, "/joint_states"))
     recorded_poses = by_stamp(read_topic(REFERENCE, "/pose"))
+    recorded_wind = {k: m.vector.x for k, m in by_stamp(read_topic(REFERENCE, "/wind")).items()}
     replayed_commands = by_stamp(commands.messages)
     ticks = sorted(k for k in replayed_commands if k <= round(REPLAY_TO_STAMP_S * RATE_HZ))
     # Every tick of the window, once, from the first replayed sample on.
@@ -107,12 +114,21 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
                           for k in ticks])
     altitude_gap = np.array([replayed_poses[k].pose.position.z
                              - recorded_poses[k].pose.position.z for k in ticks])
+    # The wind the simulator flew over each period, (k - 1, k], against the sample of tick k - 1.
+    flown = {round((REPLAY_FROM_STAMP_S + s["t"]) * RATE_HZ): s["wind"]
+             for s in (json.loads(m.data) for m in flight.messages)}
+    same_wind = [flown.get(k) == recorded_wind[k - 1] for k in ticks[1:]]
+    exact_to = ticks[same_wind.index(False)] if False in same_wind else ticks[-1]
+    exact = [i for i, k in enumerate(ticks) if k <= exact_to]
     swing = max(recorded_commands[k].position[0] for k in ticks) - \
         min(recorded_commands[k].position[0] for k in ticks)
     print(f"\nreplay of {len(ticks)} ticks: commanded δ max |gap| {np.abs(cmd_gap).max():.3g} "
           f"rad, applied δ {np.abs(delta_gap).max():.3g} rad, altitude "
-          f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°)")
+          f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°); simulator "
+          f"flew another wind than the recorded one in {same_wind.count(False)} periods, "
+          f"altitude exact over the first {len(exact)} ticks: "
+          f"{np.abs(altitude_gap[exact]).max():.3g} m")
     assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
     assert np.abs(cmd_gap).max() == 0.0
     assert np.abs(delta_gap).max() < 1e-6
-    assert np.abs(altitude_gap).max() < 1e-6
+    assert np.abs(altitude_gap[exact]).max() < 1e-6

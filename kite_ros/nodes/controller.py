@@ -19,12 +19,25 @@ Behaviour
     law has no solution at the new wind) the last command is held and republished, logged once
     per episode. With ``lockstep: true`` (and ``use_sim_time``, against a simulator in lockstep)
     the node answers every ``/clock`` tick instead of running a timer: one command stamped
-    with that tick's time, once it has a wind sample stamped after the tick minus
-    ``lockstep_wind_period_s`` (0: with the wind it has).
+    with that tick's time, computed from *that tick's* wind sample, the newest one stamped at
+    or before the tick, found in a short stamp-ordered buffer (:data:`WIND_BUFFER`) of the
+    samples received. Samples that arrive ahead of their tick (a player faster than the
+    lockstep pair, a burst after a stall) wait there for their tick, and a tick whose sample
+    has not come yet is not answered with a newer one: it waits for it. With
+    ``lockstep_wind_period_s`` > 0 the tick's sample must also be stamped after the tick minus
+    that period (0: any sample at or before the tick, however old). A sample whose stamp is
+    already in the buffer (the wind node re-sending while sim time stands still) is a
+    duplicate and ignored; a ``/clock`` tick repeated by a simulator still waiting is answered
+    again, from the same sample, so with the same command. In lockstep the wind's age (for
+    ``wind_timeout_s``) is the tick's time minus the sample's stamp, and the ``wind``
+    subscription keeps :data:`WIND_BUFFER` samples instead of 10, so that samples ahead are not
+    dropped. A tick whose sample is lost for good is not answered (a warning says so): the
+    simulator's ``lockstep_timeout_s`` then ends the wait.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -46,6 +59,8 @@ from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_n
 NS = 1_000_000_000
 #: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
 DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
+#: Lockstep: most wind samples kept for the ticks to come (the oldest go first), 10 s at 50 Hz.
+WIND_BUFFER = 500
 
 # name: (default or type, description, unit, range or None, read-only)
 PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = {
@@ -129,15 +144,21 @@ class ControllerNode(Node):
         self._saturated = self.create_publisher(Bool, "saturated", qos)
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
         self._setpoint_check = InputCheck(self, "altitude_setpoint")
-        self.create_subscription(Vector3Stamped, "wind", self._on_wind, qos)
+        # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
+        wind_qos = topic_qos()
+        if self.config.lockstep:
+            wind_qos.depth = WIND_BUFFER
+        self.create_subscription(Vector3Stamped, "wind", self._on_wind, wind_qos)
         self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
         self.setpoint = self.config.setpoint
         self._wind_received: Time | None = None
-        self._wind_stamp_ns = -1
         self._command: BridleCommand | None = None
         self._solved_for: tuple[float, float, tuple[float, float]] | None = None
         self._holding: str | None = None  # why the last command is held, once logged
         self._pending_ns: int | None = None
+        # Lockstep: the wind samples not yet behind the last answered tick, by stamp.
+        self._buffer_ns: list[int] = []
+        self._buffer_wind: list[float] = []
         if self.config.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
         else:
@@ -168,11 +189,27 @@ class ControllerNode(Node):
         v = message.vector
         if not self._wind_check.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
             return
+        stamp_ns = _stamp_ns(message.header.stamp)
+        if self.config.lockstep and not self._buffer(stamp_ns, v.x):
+            return  # a duplicate: the tick it belongs to gets the sample already held
         self._wind = v.x
         self._wind_received = self.get_clock().now()
-        self._wind_stamp_ns = _stamp_ns(message.header.stamp)
         if self._pending_ns is not None:
             self._try_answer()
+
+    def _buffer(self, stamp_ns: int, wind: float) -> bool:
+        """Lockstep: keep a sample for its tick; False if its stamp is already held."""
+        i = bisect.bisect_left(self._buffer_ns, stamp_ns)
+        if i < len(self._buffer_ns) and self._buffer_ns[i] == stamp_ns:
+            return False
+        self._buffer_ns.insert(i, stamp_ns)
+        self._buffer_wind.insert(i, wind)
+        if len(self._buffer_ns) > WIND_BUFFER:
+            del self._buffer_ns[0], self._buffer_wind[0]
+            self.get_logger().warning(
+                f"more than {WIND_BUFFER} wind samples ahead of the ticks: dropping the oldest",
+                throttle_duration_sec=5.0)
+        return True
 
     def _on_setpoint(self, message: Float64) -> None:
         if self._setpoint_check.accept({"data": message.data}):
@@ -211,11 +248,24 @@ class ControllerNode(Node):
 
     def _try_answer(self) -> None:
         pending = self._pending_ns
+        if pending is None:
+            return
+        # The tick's sample: the newest stamped at or before the tick.
+        i = bisect.bisect_right(self._buffer_ns, pending) - 1
         period_ns = round(self.config.lockstep_wind_period_s * NS)
-        if pending is None or (period_ns and self._wind_stamp_ns <= pending - period_ns):
+        if i < 0 or (period_ns and self._buffer_ns[i] <= pending - period_ns):
+            if i + 1 < len(self._buffer_ns):  # only newer ones: the tick's was lost or late
+                self.get_logger().warning(
+                    f"lockstep: no wind sample for the tick at {pending / NS:.3f} s (stamped "
+                    + (f"after {(pending - period_ns) / NS:.3f} s and " if period_ns else "")
+                    + "at or before it), only newer ones: waiting for it",
+                    throttle_duration_sec=5.0)
             return
         self._pending_ns = None
-        self._publish(Time(nanoseconds=pending).to_msg())
+        # Samples older than this one serve no later tick.
+        del self._buffer_ns[:i], self._buffer_wind[:i]
+        wind, age_s = self._buffer_wind[0], (pending - self._buffer_ns[0]) / NS
+        self._publish(Time(nanoseconds=pending).to_msg(), (wind, age_s))
 
     def _hold(self, kind: str, why: str) -> None:
         """Keep the last command; log ``why`` once per episode of this ``kind``."""
@@ -225,23 +275,31 @@ class ControllerNode(Node):
                     if self._command is not None else "no command yet")
             self.get_logger().warning(f"{why}: {held}")
 
-    def _current(self) -> BridleCommand | None:
-        """The command for now: solved again when setpoint, wind or range changed."""
-        if self._wind is None or self._wind_received is None:
+    def _current(self, sample: tuple[float, float] | None = None) -> BridleCommand | None:
+        """The command for now: solved again when setpoint, wind or range changed.
+
+        ``sample``: the wind (m/s) and its age (s) to use (a lockstep tick's); None: the last
+        wind received, aged on the node's clock.
+        """
+        if sample is not None:
+            wind, age_s = sample
+        elif self._wind is None or self._wind_received is None:
             self._hold("no wind", "no wind message yet")
             return self._command
+        else:
+            wind = self._wind
+            age_s = (self.get_clock().now() - self._wind_received).nanoseconds / NS
         timeout = self.config.wind_timeout_s
-        age_s = (self.get_clock().now() - self._wind_received).nanoseconds / NS
         if timeout > 0 and age_s > timeout:
             self._hold("stale", f"wind older than {timeout:g} s")
             return self._command
-        key = (self.setpoint, self._wind, self.config.delta_range)
+        key = (self.setpoint, wind, self.config.delta_range)
         if key != self._solved_for:
             try:
-                self._command = open_loop_delta(self.config.kite, self.setpoint, self._wind,
+                self._command = open_loop_delta(self.config.kite, self.setpoint, wind,
                                                 self.config.delta_range)
             except ValueError as error:
-                self._hold("no solution", f"no solution at wind {self._wind:g} m/s ({error})")
+                self._hold("no solution", f"no solution at wind {wind:g} m/s ({error})")
                 return self._command
             self._solved_for = key
         if self._holding is not None:
@@ -249,8 +307,8 @@ class ControllerNode(Node):
             self._holding = None
         return self._command
 
-    def _publish(self, stamp: Any) -> None:
-        command = self._current()
+    def _publish(self, stamp: Any, sample: tuple[float, float] | None = None) -> None:
+        command = self._current(sample)
         if command is None:
             return
         self._cmd.publish(Float64(data=command.delta))
