@@ -112,3 +112,32 @@ def test_modes_subcommand_writes_tables_and_figures(tmp_path):
     assert float(rows["pendulum"]["omega_rad_s"]) == pytest.approx(0.22, rel=0.01)
     for name in ("fig06_pitch_mode.png", "fig07_pendulum_mode.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_a_bag_with_clock_is_plotted_on_sim_time(tmp_path):
+    """A lockstep run logs wall time; its /clock puts every sample back at its sim time."""
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from kite_ros.analysis.recorded import read_run
+
+    path = tmp_path / "lockstep"
+    wall0 = 1_700_000_000_000_000_000
+    with BagWriter(path) as bag:
+        bag.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        bag.add_topic("/altitude", "std_msgs/msg/Float64")
+        for k in range(50):
+            sim_s = 1.0 + 0.05 * k  # the simulator's clock starts at 1 s, 20 Hz ticks
+            log = wall0 + k * 7_000_000  # 7 ms of wall time per tick: faster than real time
+            clock = Clock()
+            clock.clock.sec, clock.clock.nanosec = int(sim_s), round((sim_s % 1) * 1e9)
+            bag.write("/clock", serialize_message(clock), log)
+            bag.write("/altitude", serialize_message(Float64(data=90.0 + k)), log + 1_000_000)
+    series, _ = read_run(path)
+    altitude = series["altitude"]
+    assert altitude.time_base == "sim"
+    # sample k sits 1 ms of wall time after tick k: 1/7 of the way to tick k+1
+    expected = 0.05 * np.arange(50) + 0.05 / 7
+    np.testing.assert_allclose(altitude.t[:-1], expected[:-1], atol=1e-9)
+    np.testing.assert_allclose(altitude.values, 90.0 + np.arange(50))

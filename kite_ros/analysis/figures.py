@@ -492,7 +492,9 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
-        ax.set_xlabel("time since the start of the bag t (s)")
+        ax.set_xlabel("sim time since the first /clock message t (s)"
+                      if any(s.time_base == "sim" for s in series.values())
+                      else "time since the start of the bag t (s)")
     note = f"missing: {'; '.join(missing)}" if missing else "all quantities recorded"
     fig.suptitle(f"{title}\n{note}", fontsize=9)
     return save(fig, path)

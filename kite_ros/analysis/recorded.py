@@ -41,9 +41,13 @@ class Series:
     topic
         The topic it came from.
     t
-        Log time since the first message of the bag (s).
+        Time (s): sim time since the first ``/clock`` message when the bag has ``/clock`` (a
+        lockstep or sim-time run, whose log times are wall clock), else log time since the
+        first message of the bag. :attr:`time_base` says which.
     values
         The values, in the unit of :data:`SERIES` (degrees for angles).
+    time_base
+        ``"sim"`` or ``"log"``.
 
     """
 
@@ -51,6 +55,7 @@ class Series:
     topic: str
     t: np.ndarray
     values: np.ndarray
+    time_base: str = "log"
 
 
 def _float64(message: Any) -> float:
@@ -174,7 +179,10 @@ def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
                 break
             else:
                 missing.append(f"{quantity} ({' or '.join(s[0] for s in sources)})")
-        topics = sorted({topic for topic, _ in plan.values()})
+        clock = _find_topic(list(types), "/clock")
+        if clock is not None and types[clock] != "rosgraph_msgs/msg/Clock":
+            clock = None
+        topics = sorted({topic for topic, _ in plan.values()} | ({clock} if clock else set()))
         classes = {topic: _message_class(types[topic]) for topic in topics}
         decoded: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in topics}
         start = reader.start_time_ns
@@ -186,11 +194,31 @@ def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
                     raise BagError(f"{bag}: a message on {message.topic} does not decode: "
                                    f"{exc}") from exc
                 decoded[message.topic].append((message.log_time_ns, value))
+    to_time, base = _time_axis(decoded.get(clock, []) if clock else [], start)
     series = {}
     for quantity, (topic, extract) in plan.items():
-        times = np.array([(t - start) * 1e-9 for t, _ in decoded[topic]])
+        times = to_time(np.array([t - start for t, _ in decoded[topic]], dtype=float))
         values = np.array([extract(m) for _, m in decoded[topic]], dtype=float)
         if SERIES[quantity][1]:
             values = np.degrees(values)
-        series[quantity] = Series(quantity, topic, times, values)
+        series[quantity] = Series(quantity, topic, times, values, base)
     return series, missing
+
+
+def _time_axis(
+    clock: list[tuple[int, Any]], start_ns: int
+) -> tuple[Callable[[np.ndarray], np.ndarray], str]:
+    """Map log times (ns since ``start_ns``) to the plot's time axis (s).
+
+    Where the bag has ``/clock``, each clock message pairs a log time with a sim time, and a
+    message is placed at the sim time of its log time, interpolated between those pairs (the
+    clock is monotonic). Times are taken relative to the start before they become floats, which
+    would round an absolute epoch in ns to 256 ns.
+    """
+    if len(clock) >= 2:
+        log = np.array([t - start_ns for t, _ in clock], dtype=float)
+        sim = np.array([m.clock.sec + m.clock.nanosec * 1e-9 for _, m in clock])
+        order = np.argsort(log, kind="stable")
+        log, sim = log[order], np.maximum.accumulate(sim[order])
+        return (lambda t: np.interp(t, log, sim) - sim[0]), "sim"
+    return (lambda t: t * 1e-9), "log"
