@@ -30,11 +30,12 @@ from kite_ros.model import (
     Bridle,
     KiteParams,
     airflow,
-    com_position,
+    flight_events,
     line_tension,
     rk4_step,
     useful_equilibrium,
 )
+from kite_ros.model.integrate import TERMINAL_EVENTS
 from kite_ros.model.pose import Pose, kite_pose, line_anchor_point
 from kite_ros.model.scalar_math import SCALAR
 
@@ -182,10 +183,10 @@ class KiteSimulation:
     def _terminal(self, x: Sequence[float], bridle: Bridle) -> str | None:
         if not all(math.isfinite(v) for v in x):
             return "non-finite"
-        if x[0] >= math.pi / 2:
-            return "zenith"
-        if com_position(x, bridle, self.kite, SCALAR)[1] <= 0.0:
-            return "ground"
+        events = flight_events(self.kite, x, bridle, self.wind, SCALAR)
+        for name in TERMINAL_EVENTS:  # the model's own terminal events, as simulate() uses them
+            if events[name] <= 0.0:
+                return name
         return None
 
     def snapshot(self) -> FlightSnapshot:

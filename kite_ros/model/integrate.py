@@ -33,6 +33,7 @@ from kite_ros.model.params import KiteParams
 from kite_ros.model.scalar_math import SCALAR
 
 __all__ = [
+    "TERMINAL_EVENTS",
     "Schedule",
     "Trajectory",
     "as_schedule",
