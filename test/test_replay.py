@@ -4,22 +4,23 @@
 gust. Here the player publishes its ``/wind`` from just before the gust, and a fresh lockstep
 simulator (starting its clock at the stamp of the first replayed sample) and controller fly it
 again, with the executables and parameters of the recorded run (``kite_ros.scenario``); the
-probe collects the commanded and applied δ. In lockstep each tick waits for the wind
-sample stamped with that tick, and the controller answers it from that sample even when later
-ones have come already (it keeps them in a stamp-ordered buffer), so the commands are driven
-by the recorded stamps, not by the player's wall-clock timing: the player runs at the recorded
-pace (``rate`` 1.0, about 6x real time), which on a loaded machine is faster than the pair.
+probe collects the commanded and applied δ and the altitude. In lockstep each tick waits for
+the wind sample stamped with that tick, and both the controller (answering the tick) and the
+simulator (flying the period after it) use that sample even when later ones have come already
+(both keep them in a stamp-ordered buffer, :class:`kite_ros.lockstep.TickSamples`), so the run
+is driven by the recorded stamps, not by the player's wall-clock timing: the player runs at the
+recorded pace (``rate`` 1.0, about 6x real time), which on a loaded machine is faster than the
+pair.
 
 How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
 parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
 55°, 7 m/s with the motor at rest, where the recorded run had been sitting at the law's δ for
 7 m/s for 27 s; those differ at most by the law's solver tolerance, and in practice not at all:
-measured, the applied δ of the 261 ticks matches bit for bit. The altitude does too, as long
-as the simulator integrated each period with the tick's sample: unlike the controller, it uses
-the latest sample it holds, so once the player is ahead of it (seen at rate 0.5 and 1.0 on a
-loaded machine) it flies a later wind and the altitude departs (up to 0.18 m measured). The test
-reads the wind each period used from ``/flight_state`` and demands the exact altitude up to the
-first period flown with another wind than the recorded one (all of them, when none was).
+measured, the applied δ of the 261 ticks matches bit for bit, and so does the altitude, over
+the whole window: each period is flown with the recorded sample of its tick (the test checks
+that too, from the wind ``/flight_state`` reports), so the state follows the recorded one.
+(When the simulator still flew the latest sample it held, a player ahead of it made it fly later
+winds and the altitude departed, by up to 0.18 m.)
 
 Record → play → record giving the same messages is ``test_player_node.py``'s
 ``test_record_play_record_gives_the_same_messages``.
@@ -117,18 +118,15 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     # The wind the simulator flew over each period, (k - 1, k], against the sample of tick k - 1.
     flown = {round((REPLAY_FROM_STAMP_S + s["t"]) * RATE_HZ): s["wind"]
              for s in (json.loads(m.data) for m in flight.messages)}
-    same_wind = [flown.get(k) == recorded_wind[k - 1] for k in ticks[1:]]
-    exact_to = ticks[same_wind.index(False)] if False in same_wind else ticks[-1]
-    exact = [i for i, k in enumerate(ticks) if k <= exact_to]
+    other_wind = [k for k in ticks[1:] if flown.get(k) != recorded_wind[k - 1]]
     swing = max(recorded_commands[k].position[0] for k in ticks) - \
         min(recorded_commands[k].position[0] for k in ticks)
     print(f"\nreplay of {len(ticks)} ticks: commanded δ max |gap| {np.abs(cmd_gap).max():.3g} "
           f"rad, applied δ {np.abs(delta_gap).max():.3g} rad, altitude "
           f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°); simulator "
-          f"flew another wind than the recorded one in {same_wind.count(False)} periods, "
-          f"altitude exact over the first {len(exact)} ticks: "
-          f"{np.abs(altitude_gap[exact]).max():.3g} m")
+          f"flew another wind than the recorded one in {len(other_wind)} periods")
     assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
     assert np.abs(cmd_gap).max() == 0.0
     assert np.abs(delta_gap).max() < 1e-6
-    assert np.abs(altitude_gap[exact]).max() < 1e-6
+    assert other_wind == [], f"periods flown with another wind than their tick's: {other_wind}"
+    assert np.abs(altitude_gap).max() < 1e-6

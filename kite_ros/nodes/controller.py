@@ -37,7 +37,6 @@ Behaviour
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
 from kite_ros.control import BridleCommand, open_loop_delta
+from kite_ros.lockstep import TickSamples
 from kite_ros.model import KiteParams, load_params, useful_equilibrium
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_node, topic_qos
@@ -157,8 +157,7 @@ class ControllerNode(Node):
         self._holding: str | None = None  # why the last command is held, once logged
         self._pending_ns: int | None = None
         # Lockstep: the wind samples not yet behind the last answered tick, by stamp.
-        self._buffer_ns: list[int] = []
-        self._buffer_wind: list[float] = []
+        self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
         if self.config.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
         else:
@@ -199,13 +198,10 @@ class ControllerNode(Node):
 
     def _buffer(self, stamp_ns: int, wind: float) -> bool:
         """Lockstep: keep a sample for its tick; False if its stamp is already held."""
-        i = bisect.bisect_left(self._buffer_ns, stamp_ns)
-        if i < len(self._buffer_ns) and self._buffer_ns[i] == stamp_ns:
+        dropped = self._samples.overflowed
+        if not self._samples.add(stamp_ns, wind):
             return False
-        self._buffer_ns.insert(i, stamp_ns)
-        self._buffer_wind.insert(i, wind)
-        if len(self._buffer_ns) > WIND_BUFFER:
-            del self._buffer_ns[0], self._buffer_wind[0]
+        if self._samples.overflowed > dropped:
             self.get_logger().warning(
                 f"more than {WIND_BUFFER} wind samples ahead of the ticks: dropping the oldest",
                 throttle_duration_sec=5.0)
@@ -251,10 +247,10 @@ class ControllerNode(Node):
         if pending is None:
             return
         # The tick's sample: the newest stamped at or before the tick.
-        i = bisect.bisect_right(self._buffer_ns, pending) - 1
         period_ns = round(self.config.lockstep_wind_period_s * NS)
-        if i < 0 or (period_ns and self._buffer_ns[i] <= pending - period_ns):
-            if i + 1 < len(self._buffer_ns):  # only newer ones: the tick's was lost or late
+        sample = self._samples.for_tick(pending, period_ns)
+        if sample is None:
+            if self._samples.has_newer(pending):  # only newer ones: the tick's was lost or late
                 self.get_logger().warning(
                     f"lockstep: no wind sample for the tick at {pending / NS:.3f} s (stamped "
                     + (f"after {(pending - period_ns) / NS:.3f} s and " if period_ns else "")
@@ -262,9 +258,10 @@ class ControllerNode(Node):
                     throttle_duration_sec=5.0)
             return
         self._pending_ns = None
+        stamp_ns, wind = sample
         # Samples older than this one serve no later tick.
-        del self._buffer_ns[:i], self._buffer_wind[:i]
-        wind, age_s = self._buffer_wind[0], (pending - self._buffer_ns[0]) / NS
+        self._samples.release_before(stamp_ns)
+        age_s = (pending - stamp_ns) / NS
         self._publish(Time(nanoseconds=pending).to_msg(), (wind, age_s))
 
     def _hold(self, kind: str, why: str) -> None:

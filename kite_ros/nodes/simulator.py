@@ -29,8 +29,16 @@ Time
     clock yet") and runs ``real_time_factor`` times faster than the wall (0: as fast as it can);
     other nodes follow with ``use_sim_time: true``. ``lockstep: true`` (sim mode) makes a run
     reproducible: after publishing the state at t_k the simulator waits for a stamped bridle
-    command with stamp ≥ t_k (``lockstep_command``) and, if ``lockstep_wind_period_s`` > 0, a
-    wind sample stamped after t_k − that period, before integrating to t_k+1. The first tick
+    command with stamp ≥ t_k (``lockstep_command``) and, if ``lockstep_wind_period_s`` > 0, the
+    tick's wind sample, the newest stamped at or before t_k and after t_k − that period, before
+    integrating to t_k+1. That period is flown with the tick's sample (the newest stamped at or
+    before t_k, after t_k − the period if it is > 0), the one the controller answered the tick
+    from: wind samples are kept, like the controller's, in a stamp-ordered buffer
+    (:data:`WIND_BUFFER`, also the ``wind`` queue's depth in lockstep; a duplicate stamp is
+    ignored), so samples arriving ahead of their tick (a player faster than the lockstep pair)
+    wait for it instead of being flown early. With no such sample (none yet, or a time-out) the
+    latest wind received is flown, as out of lockstep; a tick's sample is stale when older than
+    ``wind_timeout_s`` at the tick. The first tick
     goes out ``lockstep_start_delay_s`` after those publishers are seen (so that the answering
     nodes have matched each other too: a wind sample lost to a late match would leave its tick
     unanswered by the controller). While waiting it
@@ -57,6 +65,7 @@ from std_msgs.msg import Float64, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from kite_ros.actuator import MotorParams
+from kite_ros.lockstep import TickSamples
 from kite_ros.model import KiteParams, load_params
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_node, topic_qos
@@ -76,6 +85,7 @@ STALE_WIND = ("hold", "fallback")
 NS = 1_000_000_000
 CLOCK_REPEAT_S = 0.1  # lockstep: republish the waiting /clock this often (wall s)
 MAX_CATCH_UP_S = 1.0  # paced modes integrate at most this much sim time per timer callback
+WIND_BUFFER = 500  # lockstep: wind samples kept for their ticks (and the wind queue's depth)
 
 _RO = {"read_only": True}
 # name: (default or type, description, unit, range or None, read-only)
@@ -272,11 +282,17 @@ class SimulatorNode(Node):
         self.create_subscription(Float64, "bridle_angle_cmd", self._on_command, qos)
         self._stamped_sub = self.create_subscription(JointState, "bridle_angle_cmd/stamped",
                                                      self._on_stamped_command, qos)
-        self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind, qos)
+        # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
+        wind_qos = topic_qos()
+        if c.lockstep:
+            wind_qos.depth = WIND_BUFFER
+        self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind,
+                                                  wind_qos)
+        # Lockstep: the wind samples not yet behind the last period flown, by stamp.
+        self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
 
         self._wind: float = c.wind_speed
         self._wind_received_ns: int | None = None  # sim time (ns since start) of the last one
-        self._wind_stamp_ns = -1
         self._wind_stale = False
         self._answer_stamp_ns = -1
         self._published = 0  # periods published
@@ -351,9 +367,17 @@ class SimulatorNode(Node):
         v = message.vector
         if not self._wind_check.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
             return
+        stamp_ns = _stamp_ns(message.header.stamp)
+        if self.config.lockstep:
+            dropped = self._samples.overflowed
+            if not self._samples.add(stamp_ns, v.x):
+                return  # a duplicate: its tick gets the sample already held
+            if self._samples.overflowed > dropped:
+                self.get_logger().warning(
+                    f"more than {WIND_BUFFER} wind samples ahead of the ticks: dropping the "
+                    "oldest", throttle_duration_sec=5.0)
         self._wind = v.x
         self._wind_received_ns = self._sim_ns()
-        self._wind_stamp_ns = _stamp_ns(message.header.stamp)
         if self._wind_stale:
             self._wind_stale = False
             self.get_logger().info(f"wind messages are back ({v.x:g} m/s)")
@@ -362,20 +386,39 @@ class SimulatorNode(Node):
     def _sim_ns(self) -> int:
         return self.sim.steps * round(self.config.physics_dt * NS)
 
+    def _tick_ns(self) -> int:
+        """Sim time (ns, the stamps' epoch) of the state published last: the pending tick."""
+        return self._epoch_ns + self._published * self.config.period_ns
+
+    def _tick_sample(self) -> tuple[int, float] | None:
+        """Lockstep: the pending tick's wind sample (stamp ns, m/s), as the controller's."""
+        if not self.config.lockstep:
+            return None
+        return self._samples.for_tick(self._tick_ns(),
+                                      round(self.config.lockstep_wind_period_s * NS))
+
     def _current_wind(self) -> float:
+        """The wind for the next period: in lockstep the tick's sample, else the latest."""
         c = self.config
-        if self._wind_received_ns is None:
+        sample = self._tick_sample()
+        if sample is not None:
+            stamp_ns, wind = sample
+            self._samples.release_before(stamp_ns)  # older ones serve no later tick
+            age_s = (self._tick_ns() - stamp_ns) / NS
+        elif self._wind_received_ns is None:
             return self._wind  # wind_speed until the first message
-        age_s = (self._sim_ns() - self._wind_received_ns) / NS
+        else:
+            wind = self._wind
+            age_s = (self._sim_ns() - self._wind_received_ns) / NS
         if c.wind_timeout_s > 0 and age_s > c.wind_timeout_s:
             if not self._wind_stale:
                 self._wind_stale = True
-                what = (f"holding {self._wind:g} m/s" if c.stale_wind == "hold"
+                what = (f"holding {wind:g} m/s" if c.stale_wind == "hold"
                         else f"falling back to wind_speed = {c.wind_speed:g} m/s")
                 self.get_logger().warning(f"no wind message for {c.wind_timeout_s:g} s: {what}")
             if c.stale_wind == "fallback":
                 return c.wind_speed
-        return self._wind
+        return wind
 
     # Time ----------------------------------------------------------------------------------
 
@@ -403,11 +446,9 @@ class SimulatorNode(Node):
 
     def _answered(self) -> bool:
         c = self.config
-        t_ns = self._epoch_ns + self._published * c.period_ns
-        if c.lockstep_command and self._answer_stamp_ns < t_ns:
+        if c.lockstep_command and self._answer_stamp_ns < self._tick_ns():
             return False
-        period_ns = round(c.lockstep_wind_period_s * NS)
-        return not (period_ns and self._wind_stamp_ns <= t_ns - period_ns)
+        return not round(c.lockstep_wind_period_s * NS) or self._tick_sample() is not None
 
     def _lockstep_advance(self) -> None:
         c = self.config
