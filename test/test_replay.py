@@ -8,9 +8,10 @@ probe collects the commanded and applied δ and the altitude. In lockstep each t
 the wind sample stamped with that tick, and both the controller (answering the tick) and the
 simulator (flying the period after it) use that sample even when later ones have come already
 (both keep them in a stamp-ordered buffer, :class:`kite_ros.lockstep.TickSamples`), so the run
-is driven by the recorded stamps, not by the player's wall-clock timing: the player runs at the
-recorded pace (``rate`` 1.0, about 6x real time), which on a loaded machine is faster than the
-pair.
+is driven by the recorded stamps, not by the player's wall-clock timing. The player runs at 3x
+the recorded pace (the recording itself ran about 6x real time), ahead of the lockstep pair, so
+a node that flew or answered with the latest sample instead of the tick's fails this test
+(measured with the simulator of before: 160 periods flown with a later wind, altitude 1.1 m off).
 
 How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
 parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
@@ -86,7 +87,7 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
         launch(name, params={**spec.params, **extra}, params_file=params_file)
     assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
     assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
-    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 1.0,
+    launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 3.0,
                              "start_offset": replay_offset_s(), "wait_for_subscribers": 2,
                              "delay_s": 1.5})
 
