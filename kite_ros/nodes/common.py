@@ -81,6 +81,18 @@ def descriptor(description: str, unit: str = "", lo: float | None = None,
     return result
 
 
+def declare_parameters(node: Node, table: Mapping[str, tuple[Any, ...]]) -> None:
+    """Declare a node's parameters from its table, each with its descriptor.
+
+    ``table`` maps a name to ``(default, description, unit, (lo, hi) or None[, read_only])``;
+    the default may be a ``Parameter.Type`` for a parameter with no value by default.
+    """
+    for name, (default, text, unit, bounds, *flags) in table.items():
+        lo, hi = bounds if bounds is not None else (None, None)
+        read_only = bool(flags and flags[0])
+        node.declare_parameter(name, default, descriptor(text, unit, lo, hi, read_only=read_only))
+
+
 class ParameterError(ValueError):
     """A parameter value a node refuses; the message names the parameter."""
 

@@ -54,7 +54,13 @@ from kite_ros.control import BridleCommand, open_loop_delta
 from kite_ros.lockstep import TickSamples
 from kite_ros.model import KiteParams, load_params, useful_equilibrium
 from kite_ros.model.checks import WIND_RANGE
-from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_node, topic_qos
+from kite_ros.nodes.common import (
+    InputCheck,
+    bind_parameters,
+    declare_parameters,
+    run_node,
+    topic_qos,
+)
 
 NS = 1_000_000_000
 #: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
@@ -132,10 +138,7 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NODE_NAME)
-        for name, (default, text, unit, bounds, read_only) in PARAMETERS.items():
-            lo, hi = bounds if bounds is not None else (None, None)
-            self.declare_parameter(name, default,
-                                   descriptor(text, unit, lo, hi, read_only=read_only))
+        declare_parameters(self, PARAMETERS)
         self._wind: float | None = None
         self.config = bind_parameters(self, self._build, self._apply)
         qos = topic_qos()

@@ -68,7 +68,13 @@ from kite_ros.actuator import MotorParams
 from kite_ros.lockstep import TickSamples
 from kite_ros.model import KiteParams, load_params
 from kite_ros.model.checks import WIND_RANGE
-from kite_ros.nodes.common import InputCheck, bind_parameters, descriptor, run_node, topic_qos
+from kite_ros.nodes.common import (
+    InputCheck,
+    bind_parameters,
+    declare_parameters,
+    run_node,
+    topic_qos,
+)
 from kite_ros.simulation import FlightSnapshot, KiteSimulation
 
 try:
@@ -254,10 +260,7 @@ class SimulatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NODE_NAME)
-        for name, (default, text, unit, bounds, read_only) in PARAMETERS.items():
-            lo, hi = bounds if bounds is not None else (None, None)
-            self.declare_parameter(name, default,
-                                   descriptor(text, unit, lo, hi, read_only=read_only))
+        declare_parameters(self, PARAMETERS)
         self._running = False  # the initial state is checked at start-up only
         self.config = bind_parameters(
             self, lambda values: build_config(values, initial=not self._running), self._apply)

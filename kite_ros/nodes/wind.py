@@ -36,7 +36,7 @@ from rclpy.parameter import Parameter
 from rclpy.time import Time
 
 from kite_ros import wind
-from kite_ros.nodes.common import bind_parameters, descriptor, run_node, topic_qos
+from kite_ros.nodes.common import bind_parameters, declare_parameters, run_node, topic_qos
 
 FRAME_ID = "world"
 REPEAT_PERIOD_S = 0.5
@@ -112,9 +112,7 @@ class WindNode(Node):
 
     def __init__(self) -> None:
         super().__init__(self.NODE_NAME)
-        for name, (default, text, unit, bounds) in PARAMETERS.items():
-            lo, hi = bounds if bounds is not None else (None, None)
-            self.declare_parameter(name, default, descriptor(text, unit, lo, hi))
+        declare_parameters(self, PARAMETERS)
         self._config = bind_parameters(self, build_config, self._apply)
         self._anemometer = wind.Anemometer(self._config.noise_std, self._config.noise_seed)
         self._measured = self.create_publisher(Vector3Stamped, "wind", topic_qos())
