@@ -92,6 +92,12 @@ def derivation():
     return accel, alpha_f, energy_f
 
 
+def _constants(params, wind):
+    """The derivation's constant arguments, in lambdify's order."""
+    return (params.m, params.l, params.r_g, params.rho, params.A, params.g, params.x_com,
+            params.c, wind)
+
+
 def _random_case(rng):
     state = (
         rng.uniform(0.1, 1.4),
@@ -118,17 +124,7 @@ def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
     worst = 0.0
     for _ in range(300):
         state, b, wind = _random_case(rng)
-        consts = (
-            params.m,
-            params.l,
-            params.r_g,
-            params.rho,
-            params.A,
-            params.g,
-            params.x_com,
-            params.c,
-            wind,
-        )
+        consts = _constants(params, wind)
         # lambdify's argument order: G dG T dT D dD ddD R dR ddR (ddG, ddT are the unknowns)
         ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
         alpha = alpha_f(*ordered, *consts)
@@ -148,17 +144,7 @@ def test_energy_matches_symbolic(derivation):
     for _ in range(50):
         state, b, wind = _random_case(rng)
         ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
-        consts = (
-            params.m,
-            params.l,
-            params.r_g,
-            params.rho,
-            params.A,
-            params.g,
-            params.x_com,
-            params.c,
-            wind,
-        )
+        consts = _constants(params, wind)
         expected = energy_f(*ordered, *consts, 0.0, 0.0)
         assert energy(state, b, params) == pytest.approx(expected, rel=1e-12, abs=1e-9)
 
