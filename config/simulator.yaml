@@ -14,6 +14,7 @@ simulator:
     clock_mode: wall              # wall (real time) | sim (publish /clock)
     real_time_factor: 0.0         # sim mode: sim s per wall s; 0 = as fast as possible
     sim_start_time_s: 1.0         # sim mode: sim time of the initial state, s
+    end_time_s: 0.0               # s of sim time after the initial state, then hold; 0 = no end
     lockstep: false               # sim mode: wait for answers before each period
     lockstep_command: true        # lockstep: wait for bridle_angle_cmd/stamped at/after t
     lockstep_wind_period_s: 0.0   # lockstep: wait for a wind sample stamped after t - this; 0 = no

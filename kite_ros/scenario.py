@@ -28,8 +28,9 @@ Start order and end
     readers (a sample written before its match is lost for good, volatile durability) and the
     recorder subscribe to ``/wind``; the recorder's discovery of a new node can take seconds
     on a loaded machine, so only the wind topics may miss their first samples (7 m/s, long
-    before the gust). At the end the run is held (see :func:`_freeze_and_drain`) until the
-    recorder has caught up, then the nodes stop, the recorder last.
+    before the gust). At the end the simulator holds on its own at the last tick
+    (``end_time_s``, so the bag covers exactly ``--duration`` however loaded the machine); once
+    the recorder has caught up the nodes stop, the recorder last.
 """
 
 from __future__ import annotations
@@ -74,9 +75,6 @@ command, one message each per tick (about 400 KiB for the 120 s run)."""
 
 STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
-
-HOLD_WIND_PERIOD_S = 10.0
-"""Wind sample period (sim s) that holds the lockstep run at its end (the slowest allowed)."""
 
 START_DELAY_S = 2.0
 """Wall time between the simulator seeing its answering nodes and its first tick: time for the
@@ -124,6 +122,8 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
             "simulator", "kite-simulator", params_files=(scenario_file,),
             params={"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
                     "sim_start_time_s": SIM_START_S,
+                    # Holds at the last tick: the bag is exactly the duration long.
+                    "end_time_s": config.duration_s,
                     "real_time_factor": 1.0 if config.realtime else 0.0,
                     "lockstep_command": config.control,
                     # Wait for the sample of this very tick (stamps are on the tick grid).
@@ -232,7 +232,8 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
             bringup.wait_ready(name)
             bringup.wait_subscribed("recorder",
                                     [t for t in specs[name].publishes if t in config.topics])
-    end_ns = round((SIM_START_S + config.duration_s) * NS)
+    period_ns = round(NS / RATE_HZ)
+    end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
         + (" at real time" if config.realtime else " as fast as lockstep allows")
         + ("" if config.control else ", no control"))
@@ -250,29 +251,7 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
         if now >= next_report:
             say(f"t = {_since_start(last_ns):.1f} s")
             next_report = now + 10.0
-    _freeze_and_drain(bringup, say)
-
-
-def _freeze_and_drain(bringup: Bringup, say: Any) -> None:
-    """Hold the simulation and let the recorder catch up before anything stops.
-
-    A node that exits takes with it what it published and the recorder has not yet
-    acknowledged, and under load the recorder runs some ticks behind. The wind node slowed to
-    one sample per :data:`HOLD_WIND_PERIOD_S` of sim time leaves the next tick without its wind
-    sample, so the lockstep simulator and controller wait, publishing nothing new but the
-    repeated ``/clock``, while the recorder drains; then the nodes can stop without loss.
-    """
-    watcher = bringup.watcher
-    assert watcher is not None
-
-    def spin(timeout: float) -> None:
-        bringup.check()
-        watcher.spin_once(timeout)
-
-    try:
-        watcher.set_parameters("/wind", {"rate_hz": 1.0 / HOLD_WIND_PERIOD_S}, spin=spin)
-    except RuntimeError as error:
-        raise NodeError(f"could not hold the simulation at the end: {error}") from None
+    # The simulator holds at end_time_s: nothing new is published while the recorder drains.
     if not bringup.wait_idle("recorder"):
         say("warning: the recorder is still busy; stopping anyway")
 

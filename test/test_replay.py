@@ -14,10 +14,12 @@ a node that flew or answered with the latest sample instead of the tick's fails 
 (measured with the simulator of before: 160 periods flown with a later wind, altitude 1.1 m off).
 
 How close, and why: the commanded δ is a pure function of the recorded wind sample (and of the
-parameters), so it is reproduced exactly. The fresh simulator starts from the equilibrium at
-55°, 7 m/s with the motor at rest, where the recorded run had been sitting at the law's δ for
-7 m/s for 27 s; those differ at most by the law's solver tolerance, and in practice not at all:
-measured, the applied δ of the 261 ticks matches bit for bit, and so does the altitude, over
+parameters), so it is reproduced to round-off: bit for bit on the machine that recorded the bag,
+within 2e-15 rad on another CPU (numpy and libm take other SIMD paths there). The fresh
+simulator starts from the equilibrium at 55°, 7 m/s with the motor at rest, where the recorded
+run had been sitting at the law's δ for 7 m/s for 27 s; those differ at most by the law's solver
+tolerance, and in practice not at all: measured, the applied δ of the 261 ticks matches bit for
+bit on the recording machine (1.3e-15 rad on another), and the altitude too (1.4e-14 m), over
 the whole window: each period is flown with the recorded sample of its tick (the test checks
 that too, from the wind ``/flight_state`` reports), so the state follows the recorded one.
 (When the simulator still flew the latest sample it held, a player ahead of it made it fly later
@@ -127,7 +129,7 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
           f"{np.abs(altitude_gap).max():.3g} m (δ swing {np.degrees(swing):.2f}°); simulator "
           f"flew another wind than the recorded one in {len(other_wind)} periods")
     assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
-    assert np.abs(cmd_gap).max() == 0.0
+    assert np.abs(cmd_gap).max() < 1e-12  # round-off; a later wind sample moves δ by > 1e-4
     assert np.abs(delta_gap).max() < 1e-6
     assert other_wind == [], f"periods flown with another wind than their tick's: {other_wind}"
     assert np.abs(altitude_gap).max() < 1e-6

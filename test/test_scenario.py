@@ -117,17 +117,21 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
     ticks = round(DURATION_S * RATE_HZ)
     for topic in ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/wind", "/wind/true"):
         t = stamps(decoded[topic])
-        # One message per lockstep tick, none missing, none twice, up to the end of the run
-        # (the wind stops first, so the last tick may have no wind sample or command).
+        if topic in WIND_TOPICS:
+            # While the clock stands still the wind node repeats its last sample (same stamp).
+            t = np.unique(t)
+        # One message per lockstep tick, none missing, none twice, up to the last tick: the
+        # simulator holds there (end_time_s), however late the orchestrator sees the clock.
         np.testing.assert_allclose(np.diff(t), PERIOD_S, atol=1e-6, err_msg=topic)
-        assert t[-1] >= DURATION_S - PERIOD_S - 1e-6, topic
+        assert t[-1] == pytest.approx(DURATION_S, abs=1e-6), topic
         # Only the wind may reach the recorder late (see kite_ros.scenario); nothing may be
         # lost of what the gust changes.
         if topic in WIND_TOPICS:
             assert t[0] <= GUST_START_S - 2.0, topic
+            assert counts[topic] >= len(t) >= ticks / 2
         else:
             assert t[0] == pytest.approx(0.0, abs=1e-9), topic
-        assert counts[topic] == len(t) >= (ticks if topic not in WIND_TOPICS else ticks / 2)
+            assert counts[topic] == len(t) == ticks + 1, topic
     for topic in ("/altitude", "/bridle_angle", "/line_angle", "/flight_state"):
         assert counts[topic] == counts["/pose"], topic
     assert counts["/saturated"] == counts["/bridle_angle_cmd"] \

@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from kite_ros.bringup import cpu_seconds
 from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
 from kite_ros.model.pose import line_anchor_point
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
@@ -150,6 +151,57 @@ def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, 
     altitude = np.array([m.data for m in inboxes["altitude"].messages])
     assert np.max(np.abs(altitude - EQ.altitude)) < 1e-6
     assert np.all(np.isfinite(altitude))
+
+
+def last_stamp(inbox) -> float:
+    return stamp_s(inbox.messages[-1]) if inbox.messages else -1.0
+
+
+def hold_at(probe, inboxes, end_s: float) -> float:
+    """Set ``end_time_s``; wait until the node holds; the stamp it holds at (s)."""
+    (result,) = probe.set_parameters("/simulator", {"end_time_s": end_s})
+    assert result.successful, result.reason
+    # The last tick at or before the end, on the 20 ms grid from sim_start_time_s (1 s).
+    expected = 1.0 + math.floor(end_s / 0.02 + 1e-9) * 0.02
+    assert probe.spin_until(lambda: last_stamp(inboxes["pose"]) >= expected - 1e-9, 10.0)
+    return expected
+
+
+def test_end_time_holds_on_the_last_tick_and_raising_it_flies_on(launch, probe):
+    node, inboxes = start(launch, probe, params=SIM_FAST, topics=("pose",), wait=("pose",))
+    assert probe.spin_until(lambda: inboxes["pose"].messages, STARTUP_S)
+    # An end between two ticks, 1.5 s of sim time ahead: the last tick before it is held.
+    expected = hold_at(probe, inboxes, last_stamp(inboxes["pose"]) - 1.0 + 1.511)
+    node.wait_for_output(r"end_time_s = [\d.]+ s reached", timeout=5.0)
+    count, cpu = len(inboxes["pose"].messages), cpu_seconds(node.pid)
+    probe.spin_for(1.0)
+    assert len(inboxes["pose"].messages) == count  # nothing more while held...
+    assert cpu_seconds(node.pid) - cpu < 0.3  # ...and no busy loop
+    assert last_stamp(inboxes["pose"]) == pytest.approx(expected, abs=1e-9)
+    # Raised: it flies on from the held state, paced without a backlog (no burst, no warning).
+    wall = time.monotonic()
+    expected = hold_at(probe, inboxes, expected - 1.0 + 1.0)
+    assert time.monotonic() - wall > 0.09  # 1 s of sim time at x10
+    stamps = np.array([stamp_s(m) for m in inboxes["pose"].messages])
+    assert np.all(np.diff(stamps) > 0) and stamps[-1] == pytest.approx(expected, abs=1e-9)
+    assert "flying on" in node.output() and "cannot keep up" not in node.output()
+    # The kite was held, not reset: 7 m/s and 55° all along, still the equilibrium.
+    z = [m.pose.position.z for m in inboxes["pose"].messages]
+    assert np.max(np.abs(np.array(z) - EQ.altitude)) < 1e-6
+
+
+def test_end_time_on_the_wall_clock_keeps_stamps_on_wall_time(launch, probe):
+    node, inboxes = start(launch, probe, params={"end_time_s": 0.5}, topics=("pose",),
+                          wait=("pose",))
+    node.wait_for_output(r"end_time_s = 0.5 s reached", timeout=STARTUP_S)
+    probe.spin_for(1.5)
+    (result,) = probe.set_parameters("/simulator", {"end_time_s": 1.0})
+    assert result.successful, result.reason
+    resumed = time.time()
+    assert probe.spin_until(lambda: inboxes["pose"].messages and
+                            last_stamp(inboxes["pose"]) > resumed, 5.0)
+    # The stamps skip the hold: they are wall time again, not 1.5 s behind it.
+    assert abs(last_stamp(inboxes["pose"]) - time.time()) < 0.3
 
 
 def test_bridle_command_moves_the_motor_within_its_limits(launch, probe):

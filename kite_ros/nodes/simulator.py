@@ -44,6 +44,11 @@ Time
     unanswered by the controller). While waiting it
     republishes ``/clock`` every 0.1 s (a lost clock message does not stall the run); after
     ``lockstep_timeout_s`` of wall time it goes on with what it has and says so (throttled).
+
+    ``end_time_s`` > 0 (any mode): the simulation holds at the last tick at or before that
+    much sim time after the initial state, publishing nothing more, and says so once; raising
+    the parameter flies on from there (paced modes without a backlog; on the wall clock the
+    stamps skip the hold). A scripted run gets exactly its duration, however loaded the machine.
 """
 
 from __future__ import annotations
@@ -119,6 +124,9 @@ PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = 
                          "", (0.0, 10000.0), True),
     "sim_start_time_s": (1.0, "sim mode: sim time of the initial state", "s", (0.0, 1.0e9),
                          True),
+    "end_time_s": (0.0, "sim time after the initial state at which the simulation holds "
+                   "(the last tick at or before it); 0: no end; raising it flies on", "s",
+                   (0.0, 1.0e9), False),
     "lockstep": (False, "sim mode: wait for answers before each period", "", None, True),
     "lockstep_command": (True, "lockstep: wait for a bridle_angle_cmd/stamped at/after the "
                          "state's time", "", None, True),
@@ -158,6 +166,7 @@ class SimulatorConfig:
     clock_mode: str
     real_time_factor: float
     sim_start_ns: int
+    end_ns: int
     lockstep: bool
     lockstep_command: bool
     lockstep_wind_period_s: float
@@ -238,7 +247,8 @@ def build_config(values: Mapping[str, Any], initial: bool = True) -> SimulatorCo
         stale_wind=_choice(values, "stale_wind", STALE_WIND), physics_dt=dt,
         steps_per_publish=steps, marker_every=marker_every, clock_mode=clock_mode,
         real_time_factor=float(values["real_time_factor"]),
-        sim_start_ns=round(float(values["sim_start_time_s"]) * NS), lockstep=lockstep,
+        sim_start_ns=round(float(values["sim_start_time_s"]) * NS),
+        end_ns=round(float(values["end_time_s"]) * NS), lockstep=lockstep,
         lockstep_command=bool(values["lockstep_command"]),
         lockstep_wind_period_s=float(values["lockstep_wind_period_s"]),
         lockstep_start_delay_s=float(values["lockstep_start_delay_s"]),
@@ -345,6 +355,10 @@ class SimulatorNode(Node):
         self._cmd_check = self._delta_check("bridle_angle_cmd")
         self._stamped_check = self._delta_check("bridle_angle_cmd/stamped")
         self.get_logger().info("parameters updated")
+        if self._timer.is_canceled() and not self._holding_at_end():
+            self.get_logger().info(f"end_time_s = {config.end_ns / NS:g} s: flying on")
+            self._reanchor_wall()
+            self._timer.reset()
 
     # Inputs --------------------------------------------------------------------------------
 
@@ -431,21 +445,51 @@ class SimulatorNode(Node):
             self._lockstep_advance()
             return
         if c.clock_mode == "sim" and c.real_time_factor == 0:
-            self._advance_period()
+            if not self._holding_at_end():
+                self._advance_period()
             return
-        factor = 1.0 if c.clock_mode == "wall" else c.real_time_factor
         if self._wall0 is None:
             self._wall0 = time.monotonic()
-        target_ns = (time.monotonic() - self._wall0) * factor * NS
+        target_ns = (time.monotonic() - self._wall0) * self._speed() * NS
         budget = max(1, round(MAX_CATCH_UP_S * NS / c.period_ns))
         while (self._published + 1) * c.period_ns <= target_ns and budget > 0:
+            if self._holding_at_end():
+                return
             self._advance_period()
             budget -= 1
         if (self._published + 1) * c.period_ns <= target_ns:
             # Behind by more than MAX_CATCH_UP_S: drop the backlog, say so.
-            self._wall0 = time.monotonic() - self._published * c.period_ns / NS / factor
+            self._reanchor_wall()
             self.get_logger().warning("cannot keep up with the requested speed: the "
                                       "simulation runs slower", throttle_duration_sec=5.0)
+
+    def _speed(self) -> float:
+        """Sim seconds per wall second of the paced modes (0: as fast as possible)."""
+        return 1.0 if self.config.clock_mode == "wall" else self.config.real_time_factor
+
+    def _reanchor_wall(self) -> None:
+        """Paced modes: count wall time from the state published last (no backlog).
+
+        On the wall clock the stamps move on by the wall time skipped, so they stay wall time.
+        """
+        if self._speed() == 0:
+            return
+        wall0 = time.monotonic() - self._published * self.config.period_ns / NS / self._speed()
+        if self.config.clock_mode == "wall" and self._wall0 is not None:
+            self._epoch_ns += round((wall0 - self._wall0) * NS)
+        self._wall0 = wall0
+
+    def _holding_at_end(self) -> bool:
+        """Whether the next period would pass ``end_time_s``; if so the timer stops."""
+        c = self.config
+        if not c.end_ns or (self._published + 1) * c.period_ns <= c.end_ns:
+            return False
+        if not self._timer.is_canceled():
+            self._timer.cancel()
+            self.get_logger().info(
+                f"end_time_s = {c.end_ns / NS:g} s reached: holding the state of "
+                f"t = {self._published * c.period_ns / NS:g} s (raise end_time_s to fly on)")
+        return True
 
     def _answered(self) -> bool:
         c = self.config
@@ -475,6 +519,8 @@ class SimulatorNode(Node):
             self.get_logger().info("lockstep: answering nodes found, starting")
             self._publish()
             self._waiting_since = self._clock_sent = now
+            return
+        if self._holding_at_end():
             return
         if c.real_time_factor > 0 and self._wall0 is not None:  # paced: not ahead of the wall
             if (self._published + 1) * c.period_ns > (now - self._wall0) * c.real_time_factor * NS:
