@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from kite_ros.analysis.bifurcation import continuous_params, criticality
-from kite_ros.analysis.orbits import Shooting, continue_from_hopf, orbit_at
+from kite_ros.analysis.orbits import (
+    OrbitBranch,
+    PeriodicOrbit,
+    Shooting,
+    _mark,
+    continue_from_hopf,
+    orbit_at,
+)
 from kite_ros.analysis.stability_map import hopf_points
 from kite_ros.model import KiteParams, simulate
 
@@ -93,3 +100,54 @@ def test_lower_branch_at_7_5_subcritical_then_cyclic_fold_then_stall():
     stall = next(e for e in branch.events if e.kind == "stall")
     assert stall.delta > fold.delta
     assert branch.orbits[-1].alpha_max >= PARAMS.alpha_stall > branch.orbits[-2].alpha_max
+
+
+def synthetic_orbit(delta: float, multipliers, alpha_max: float = 0.1,
+                    gamma_max: float = 1.2) -> PeriodicOrbit:
+    """An orbit with given nontrivial multipliers (the trivial one is 1), for the classifier."""
+    x = np.zeros((2, 4))
+    x[:, 0] = (0.9, gamma_max)
+    return PeriodicOrbit(delta=delta, wind=7.0, period=10.0, nodes=np.zeros((1, 4)),
+                         t=np.array([0.0, 10.0]), x=x,
+                         multipliers=np.array([1.0, *multipliers], complex),
+                         alpha=np.array([0.0, alpha_max]))
+
+
+# No Table 1 branch has a period doubling or a torus bifurcation, so the classification of a
+# crossing of the unit circle is checked on synthetic pairs of orbits, δ = 1.0 then 1.1 rad.
+@pytest.mark.parametrize(("before", "after", "turns", "kinds", "at"), [
+    ((0.9, 0.5, 0.1), (1.1, 0.5, 0.1), False, ["stability"], 0.5),
+    ((0.9, 0.5, 0.1), (1.1, 0.5, 0.1), True, ["fold", "stability"], 0.5),
+    ((-0.9, 0.5, 0.1), (-1.1, 0.5, 0.1), False, ["stability", "period-doubling"], 0.5),
+    ((0.6 + 0.6j, 0.6 - 0.6j, 0.1), (0.8 + 0.8j, 0.8 - 0.8j, 0.1), False,
+     ["stability", "torus"], (0.6 * 2**0.5 - 1) / (0.6 * 2**0.5 - 0.8 * 2**0.5)),
+    ((0.5, 0.4, 0.1), (0.6, 0.4, 0.1), False, [], None),
+], ids=["+1", "fold", "-1", "complex pair", "inside"])
+def test_a_multiplier_leaving_the_unit_circle_is_classified_and_located(before, after, turns,
+                                                                         kinds, at):
+    branch = OrbitBranch(hopf=None, stall_angle=math.radians(30.0))
+    branch.orbits.append(synthetic_orbit(1.0, before))
+    old_tangent = np.array([0.0, 0.0, 1.0])
+    _mark(branch, synthetic_orbit(1.1, after), -old_tangent if turns else old_tangent,
+          old_tangent)
+    assert [e.kind for e in branch.events] == kinds
+    for event in branch.events:
+        assert event.index == 1
+        if event.kind != "fold":
+            assert event.delta == pytest.approx(1.0 + 0.1 * at, abs=1e-12)
+
+
+def test_stall_and_zenith_are_marked_where_they_are_reached():
+    branch = OrbitBranch(hopf=None, stall_angle=0.5)
+    branch.orbits.append(synthetic_orbit(1.0, (0.5, 0.4, 0.1), alpha_max=0.4))
+    tangent = np.array([0.0, 0.0, 1.0])
+    _mark(branch, synthetic_orbit(1.1, (0.5, 0.4, 0.1), alpha_max=0.6, gamma_max=1.5),
+          tangent, tangent)
+    branch.orbits.append(synthetic_orbit(1.1, (0.5, 0.4, 0.1), alpha_max=0.6, gamma_max=1.5))
+    _mark(branch, synthetic_orbit(1.2, (0.5, 0.4, 0.1), alpha_max=0.7, gamma_max=1.7),
+          tangent, tangent)
+    stall, zenith = branch.events
+    assert stall.kind == "stall" and stall.index == 1 and stall.delta == pytest.approx(1.05)
+    assert zenith.kind == "zenith" and zenith.index == 2
+    assert zenith.delta == pytest.approx(1.1 + 0.1 * (math.pi / 2 - 1.5) / 0.2)
+    assert zenith.gamma_max == pytest.approx(math.pi / 2)

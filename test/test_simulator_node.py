@@ -136,8 +136,9 @@ def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, 
     wall = time.monotonic() - wall
     stamps = np.array([stamp_s(m) for m in inboxes["pose"].messages])
     sim_span = stamps[-1] - stamps[0]
-    # Paced at 20: never faster; slower only as much as a loaded 2-core machine makes it.
-    assert 10.0 < sim_span / wall < 21.0, node.output()
+    # Paced at 20: never faster. Slower as much as a loaded 2-core machine makes it (idle:
+    # 19-20); only "well faster than real time" is asserted, the speed is bench/'s business.
+    assert 3.0 < sim_span / wall < 21.0, node.output()
     # In order on the 20 ms grid of the publish period; a one-process probe reading 2000
     # messages a second may miss a few (keep-last 10), not many.
     periods = np.diff(stamps) / 0.02
