@@ -15,6 +15,7 @@ ROS = [
     "ros-std-msgs==5.5.1",
     "ros-geometry-msgs==5.5.1",
     "ros-sensor-msgs==5.5.1",
+    "ros-std-srvs==5.5.1",
     "ros-visualization-msgs==5.5.1",
     "ros-rosgraph-msgs==2.3.0",
 ]

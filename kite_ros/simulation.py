@@ -16,7 +16,8 @@ Flight states
     of the anchor), and ``on_ground``: the centre of mass reached z = 0. Both are terminal
     events of :func:`kite_ros.model.simulate`; here they *freeze* the simulation: the state is
     held at the last valid step (before the crossing), time goes on, and :attr:`frozen` says why.
-    :meth:`KiteSimulation.reset` starts again.
+    :meth:`KiteSimulation.reset` starts again from time zero, :meth:`KiteSimulation.restart`
+    from the initial state with the clock running on.
 """
 
 from __future__ import annotations
@@ -132,7 +133,12 @@ class KiteSimulation:
         self.reset()
 
     def reset(self) -> None:
-        """Back to the initial state, time zero, motor at rest, not frozen."""
+        """Back to the initial state at time zero, motor at rest, not frozen."""
+        self.steps = 0
+        self.restart()
+
+    def restart(self) -> None:
+        """Back to the initial state, motor at rest, not frozen; the clock runs on."""
         delta, wind, state = self._initial
         if state is None:
             state = tuple(float(v) for v in useful_equilibrium(self.kite, delta, wind).state)
@@ -143,7 +149,6 @@ class KiteSimulation:
                              f"{math.degrees(state[0]):g}°")
         self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
         self.motor = BridleMotor(self._motor_params, delta)
-        self.steps = 0
         self.wind = float(wind)
         self.frozen: str | None = None
         self._bridle = Bridle(delta, self.kite.r)

@@ -361,7 +361,8 @@ class Probe:
             (lambda: self.node.count_subscribers(topic))
         return self.spin_until(lambda: count() >= n, timeout)
 
-    def _call(self, service_type: type, service: str, request: Any, timeout: float) -> Any:
+    def call(self, service_type: type, service: str, request: Any, timeout: float = 10.0) -> Any:
+        """Call ``service`` once it is there; its response (AssertionError on a time-out)."""
         client = self.node.create_client(service_type, service)
         try:
             if not self.spin_until(client.service_is_ready, timeout):
@@ -387,7 +388,7 @@ class Probe:
         request.parameters = [Parameter(name, value=value).to_parameter_msg()
                               for name, value in values.items()]
         service = f"{node}/set_parameters{'_atomically' if atomic else ''}"
-        response = self._call(service_type, service, request, timeout)
+        response = self.call(service_type, service, request, timeout)
         return [response.result] if atomic else list(response.results)
 
     def get_parameters(self, node: str, names: Sequence[str],
@@ -402,7 +403,7 @@ class Probe:
 
         request = GetParameters.Request()
         request.names = list(names)
-        response = self._call(GetParameters, f"{node}/get_parameters", request, timeout)
+        response = self.call(GetParameters, f"{node}/get_parameters", request, timeout)
         if len(response.values) != len(names):
             raise LookupError(f"{node} has no value for one of {', '.join(names)}")
         return {name: parameter_value_to_python(value)

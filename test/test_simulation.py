@@ -54,6 +54,10 @@ def test_terminal_events_freeze_the_last_valid_state(state, wind, reason):
     snap = sim.snapshot()
     assert snap.past_zenith == (reason == "zenith") and snap.on_ground == (reason == "ground")
     assert all(math.isfinite(v) for v in (snap.alpha, snap.tension, snap.altitude))
+    sim.restart()
+    assert sim.frozen is None and sim.t == pytest.approx(t + 0.1) and sim.state == tuple(state)
+    sim.advance(1, wind)
+    assert sim.state != tuple(state) and sim.t == pytest.approx(t + 0.11)  # flying again
     sim.reset()
     assert sim.frozen is None and sim.t == 0.0 and sim.state == tuple(state)
 

@@ -17,6 +17,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from kite_ros.bringup import cpu_seconds
@@ -307,6 +308,16 @@ def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_s
     gamma = held.pop()
     assert gamma < math.pi / 2 and (event != "past_zenith" or gamma > math.radians(85))
     assert node.output().count("simulation frozen") == 1
+    # ~/reset flies again from the initial state, the clock running on: the same flight
+    # freezes the same way a second time.
+    t_frozen = states[-1]["t"]
+    response = probe.call(Trigger, "/simulator/reset", Trigger.Request())
+    reason = {"past_zenith": "zenith", "on_ground": "ground"}[event]
+    assert response.success and f"it was frozen: {reason}" in response.message, \
+        response.message
+    assert probe.spin_until(lambda: any(not s["frozen"] and s["t"] > t_frozen
+                                        for s in flight(inboxes)), 10.0)
+    assert probe.spin_until(lambda: node.output().count("simulation frozen") == 2, 15.0)
     assert node.returncode is None
     assert_all_finite(inboxes)
 

@@ -23,6 +23,11 @@ Topics (relative names; frame ``world`` = ENU with x downwind, z up; SI units, r
     finite, wind outside [0, 60] m/s, δ outside the motor's range) is dropped with a throttled
     warning; nothing the node publishes is ever NaN.
 
+Service ``~/reset`` (std_srvs/Trigger)
+    Back to the initial state (the equilibrium, or ``initial_state``; motor at rest on
+    ``initial_delta_deg``), frozen or not: the clock runs on and the next period flies from
+    there. The response says the time and, if it was frozen, why.
+
 Time
     ``clock_mode: wall`` (default): real time; stamps are wall time. ``clock_mode: sim``: the
     node is the clock. Sim time starts at ``sim_start_time_s`` (ROS reads a zero time as "no
@@ -67,6 +72,7 @@ from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from kite_ros.actuator import MotorParams
@@ -301,6 +307,7 @@ class SimulatorNode(Node):
             wind_qos.depth = WIND_BUFFER
         self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind,
                                                   wind_qos)
+        self.create_service(Trigger, "~/reset", self._on_reset)
         # Lockstep: the wind samples not yet behind the last period flown, by stamp.
         self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
 
@@ -399,6 +406,17 @@ class SimulatorNode(Node):
             self._wind_stale = False
             self.get_logger().info(f"wind messages are back ({v.x:g} m/s)")
         self._lockstep_advance()
+
+    def _on_reset(self, _request: Trigger.Request,
+                  response: Trigger.Response) -> Trigger.Response:
+        frozen = self.sim.frozen
+        self.sim.restart()
+        self._frozen_logged = False
+        response.success = True
+        response.message = (f"reset to the initial state at t = {self.sim.t:.3f} s"
+                            + (f" (it was frozen: {frozen})" if frozen else ""))
+        self.get_logger().info(response.message)
+        return response
 
     def _sim_ns(self) -> int:
         return self.sim.steps * round(self.config.physics_dt * NS)
