@@ -147,7 +147,7 @@ def test_lockstep_answers_each_clock_tick_with_its_stamp(launch, probe):
 
     def tick_until_answered(ns: int) -> bool:
         # /clock is best effort: a tick may be lost, so it is repeated (as the simulator does
-        # while it waits); the controller answers a repeated tick again.
+        # while it waits) until the controller has answered it.
         for _ in range(50):
             tick(ns)
             if probe.spin_until(lambda: answered(ns), 0.1):
@@ -194,10 +194,10 @@ def test_lockstep_answers_a_tick_with_that_ticks_wind_sample(launch, probe):
         message.clock.sec, message.clock.nanosec = divmod(ns, 10**9)
         clock.publish(message)
 
-    def tick_until_answered(ns: int, times: int = 1) -> bool:
+    def tick_until_answered(ns: int) -> bool:
         for _ in range(50):  # /clock is best effort: repeat the tick, as the simulator does
             tick(ns)
-            if probe.spin_until(lambda: len(answers(ns)) >= times, 0.1):
+            if probe.spin_until(lambda: answers(ns), 0.1):
                 return True
         return False
 
@@ -217,21 +217,22 @@ def test_lockstep_answers_a_tick_with_that_ticks_wind_sample(launch, probe):
     for k in (1, 2):
         assert tick_until_answered(tick_ns[k]), rig.node.output()
         assert answers(tick_ns[k])[0] == expected[k]
-    # A re-send of tick 2's stamp (here even with another value) is ignored; the tick
-    # repeated by a simulator still waiting is answered again, with the same command.
+    # A re-send of tick 2's stamp (here even with another value) is ignored, and so is the
+    # tick repeated by a simulator still waiting: it has its answer, one per tick.
     rig.blow(7.4, stamp_ns=tick_ns[2])
-    probe.spin_for(0.3)
-    assert tick_until_answered(tick_ns[2], times=len(answers(tick_ns[2])) + 1)
-    assert set(answers(tick_ns[2])) == {expected[2]}
+    for _ in range(5):
+        tick(tick_ns[2])
+        probe.spin_for(0.1)
+    assert answers(tick_ns[2]) == [expected[2]]
     # Out of order: 1.08 s before 1.06 s; each tick still gets its own.
     rig.blow(winds[4], stamp_ns=tick_ns[4])
     rig.blow(winds[3], stamp_ns=tick_ns[3])
     for k in (3, 4):
         assert tick_until_answered(tick_ns[k]), rig.node.output()
         assert set(answers(tick_ns[k])) == {expected[k]}
-    # Every answer of every tick was that tick's command.
+    # Every tick was answered once, with its command.
     for ns, delta in zip(tick_ns, expected, strict=True):
-        assert set(answers(ns)) == {delta}
+        assert answers(ns) == [delta]
     assert {stamp_ns(m) for m in rig.stamped.messages} == set(tick_ns)
 
 

@@ -27,9 +27,10 @@ Behaviour
     ``lockstep_wind_period_s`` > 0 the tick's sample must also be stamped after the tick minus
     that period (0: any sample at or before the tick, however old). A sample whose stamp is
     already in the buffer (the wind node re-sending while sim time stands still) is a
-    duplicate and ignored; a ``/clock`` tick repeated by a simulator still waiting is answered
-    again, from the same sample, so with the same command. In lockstep the wind's age (for
-    ``wind_timeout_s``) is the tick's time minus the sample's stamp, and the ``wind``
+    duplicate and ignored; a ``/clock`` tick repeated by a simulator still waiting (``/clock``
+    is best effort, so a tick may be lost) is answered if it has not been yet, and only once:
+    the answer is reliable, so a recording holds one command per tick. In lockstep the wind's
+    age (for ``wind_timeout_s``) is the tick's time minus the sample's stamp, and the ``wind``
     subscription keeps :data:`WIND_BUFFER` samples instead of 10, so that samples ahead are not
     dropped. A tick whose sample is lost for good is not answered (a warning says so): the
     simulator's ``lockstep_timeout_s`` then ends the wait.
@@ -158,7 +159,8 @@ class ControllerNode(Node):
         self._command: BridleCommand | None = None
         self._solved_for: tuple[float, float, tuple[float, float]] | None = None
         self._holding: str | None = None  # why the last command is held, once logged
-        self._pending_ns: int | None = None
+        self._pending_ns: int | None = None  # lockstep: the tick waiting for its answer
+        self._answered_ns: int | None = None  # lockstep: the tick answered last
         # Lockstep: the wind samples not yet behind the last answered tick, by stamp.
         self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
         if self.config.lockstep:
@@ -242,7 +244,10 @@ class ControllerNode(Node):
         self._publish(self.get_clock().now().to_msg())
 
     def _on_clock(self, message: Clock) -> None:
-        self._pending_ns = _stamp_ns(message.clock)
+        tick_ns = _stamp_ns(message.clock)
+        if tick_ns == self._answered_ns:
+            return  # repeated by a simulator whose answer is still on its way
+        self._pending_ns = tick_ns
         self._try_answer()
 
     def _try_answer(self) -> None:
@@ -261,6 +266,7 @@ class ControllerNode(Node):
                     throttle_duration_sec=5.0)
             return
         self._pending_ns = None
+        self._answered_ns = pending
         stamp_ns, wind = sample
         # Samples older than this one serve no later tick.
         self._samples.release_before(stamp_ns)
