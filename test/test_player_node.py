@@ -98,7 +98,7 @@ def test_record_play_record_gives_the_same_messages(launch, probe, tmp_path):
     recorder = launch("recorder", params={"output": str(first), "discovery_period_s": 0.1})
     recorder.wait_for_output("recording to", timeout=15)
     sent = publish_suite(probe, n=30)
-    assert recorder.stop() == 0
+    assert recorder.stop() == 0, recorder.output()
     probe.close()  # its publishers must not be recorded a second time
 
     recorder = launch("recorder", params={"output": str(second), "discovery_period_s": 0.1})
@@ -109,7 +109,7 @@ def test_record_play_record_gives_the_same_messages(launch, probe, tmp_path):
         time.sleep(0.05)
     assert player.returncode == 0, player.output()
     time.sleep(0.5)
-    assert recorder.stop() == 0
+    assert recorder.stop() == 0, recorder.output()
 
     decoded_first, types_first, _ = read_bag(first)
     decoded_second, types_second, qos_second = read_bag(second)

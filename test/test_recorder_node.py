@@ -139,7 +139,7 @@ def test_topic_selection_and_rosout_on_request(launch, probe, tmp_path):
     node.wait_for_output("recording /rosout", timeout=15)
     sent = publish_suite(probe, topics=("/other",), n=10)
     probe.publisher("/kite/pose", PoseStamped).publish(_pose(0))
-    assert node.stop() == 0
+    assert node.stop() == 0, node.output()
     decoded, types, _ = read_bag(bag)
     assert set(types) == {"/other", "/rosout"}
     assert types["/rosout"] == "rcl_interfaces/msg/Log"

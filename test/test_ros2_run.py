@@ -106,6 +106,6 @@ def test_ros2_run_wind_starts_publishes_and_stops(ament_prefix, launch, probe):
     assert probe.wait_for_publishers("/wind", 1, timeout=15.0), node.output()
     assert probe.spin_until(lambda: len(inbox) >= 3, timeout=10.0)
     assert {m.vector.x for m in inbox.messages} == {5.5}
-    assert node.stop() == 0
+    assert node.stop() == 0, node.output()
     assert node.signals_sent == [signal.SIGINT]
     assert "Traceback" not in node.output()

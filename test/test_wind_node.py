@@ -251,7 +251,7 @@ def test_clean_exit_on_signal(launch, probe, sig):
 
 def test_stop_escalates_only_when_needed(launch, probe):
     node, _ = _start(launch, probe)
-    assert node.stop() == 0
+    assert node.stop() == 0, node.output()
     assert node.signals_sent == [signal.SIGINT]
     assert node.stop() == 0  # idempotent
 

@@ -15,6 +15,7 @@ A node module keeps to this shape (the ros2/examples and turtlesim one)::
 
 from __future__ import annotations
 
+import faulthandler
 import math
 import signal
 import time
@@ -221,6 +222,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
     :data:`EXIT_BAD_PARAMETER`.
     """
     apply_loopback_defaults()
+    faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
     signal.signal(signal.SIGTERM, _interrupt)
     node: Node | None = None
     executor: SingleThreadedExecutor | None = None
