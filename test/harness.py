@@ -188,10 +188,21 @@ class NodeProcess:
         return {Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", maps)}
 
 
-def mapped_by_this_process() -> set[Path]:
-    """The ``/dev/shm/fastdds_*`` files the test process itself (its probe) has mapped."""
-    maps = Path("/proc/self/maps").read_text()
-    return {Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", maps)}
+def fastdds_segments() -> set[Path]:
+    """The Fast DDS shared-memory files (``/dev/shm/fastdds_*``) that exist now."""
+    return set(Path("/dev/shm").glob("fastdds_*"))
+
+
+def mapped_by_live_processes() -> set[Path]:
+    """The ``/dev/shm/fastdds_*`` files some live process (the probe, another node) has mapped."""
+    mapped: set[Path] = set()
+    for maps in Path("/proc").glob("[0-9]*/maps"):
+        try:
+            text = maps.read_text()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        mapped.update(Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", text))
+    return mapped
 
 
 class Launcher:

@@ -231,6 +231,7 @@ def test_sim_time(launch, probe, config):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
 def test_clean_exit_on_signal(launch, probe, sig):
+    existing = harness.fastdds_segments()
     node, (inbox,) = _start(launch, probe)
     _collect(probe, inbox, 2)
     segments = node.shm_segments()
@@ -242,10 +243,13 @@ def test_clean_exit_on_signal(launch, probe, sig):
     assert node.signals_sent == [sig]
     assert elapsed < 2.0
     assert "Traceback" not in node.output()
-    # Fast DDS removes its shared-memory segments on a clean exit; those the probe still maps
-    # (ports it shares with the node) are the probe's to remove.
+    # Fast DDS removes the shared-memory segments it created on a clean exit. Those a live
+    # process still maps (the probe, sharing ports with the node) are that process's to
+    # remove, and those that were there before the node started (left by a node an earlier
+    # test killed, whose stale locators the node was told of) were never the node's.
     assert segments, "the node mapped no /dev/shm/fastdds_* file"
-    left = {p for p in segments if p.exists()} - harness.mapped_by_this_process()
+    left = ({p for p in segments if p.exists()} - existing
+            - harness.mapped_by_live_processes())
     assert not left
 
 

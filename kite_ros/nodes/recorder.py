@@ -314,25 +314,35 @@ class RecorderNode(Node):
             self.bag.flush()
             self._unflushed = 0
 
-    def close_bag(self) -> None:
-        """Finalise the bag (idempotent); logs what it holds."""
+    def close_bag(self, name: str | None = None) -> None:
+        """Finalise the bag (idempotent); logs what it holds, as ``<name>_bag``."""
         if self.bag is None:
             return
+        name = name or self.get_name()
         bag, self.bag = self.bag, None
         metadata = bag.close()
         counts = ", ".join(f"{t.topic_metadata.name}: {t.message_count}"
                            for t in metadata.topics_with_message_count)
         # Usually runs after the context is shut down, when the node's logger can no longer
         # reach /rosout: a logger of its own prints to the console only.
-        rclpy.logging.get_logger(f"{self.get_name()}_bag").info(
+        rclpy.logging.get_logger(f"{name}_bag").info(
             f"bag finalised: {bag.path} ({metadata.message_count} messages; "
             f"{counts or 'no topics'})"
         )
 
     def destroy_node(self) -> None:
-        """Finalise the bag, then destroy the node."""
-        self.close_bag()
-        super().destroy_node()
+        """Destroy the node, then finalise the bag.
+
+        The subscriptions go first. After a signal the context is already shut down while the
+        middleware's threads still serve the node's readers, and a Fast DDS thread crashed the
+        process (SIGSEGV) in that window while the bag was being written and synced, leaving it
+        without ``metadata.yaml``. With the readers gone first, finalising is plain file work.
+        """
+        name = self.get_name()
+        try:
+            super().destroy_node()
+        finally:
+            self.close_bag(name)
 
 
 def main(args: list[str] | None = None) -> int:
