@@ -188,6 +188,20 @@ class NodeProcess:
         return {Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", maps)}
 
 
+def deep_qos(depth: int = 10000) -> Any:
+    """Reliable, keep-last ``depth``: a probe slower than a lockstep run still misses nothing.
+
+    The suite's own QoS keeps 10 samples; a lockstep run publishes a period every few ms, faster
+    than one Python process reading several topics takes them, and a keep-last-10 reader then
+    loses the oldest. The middleware's threads fill this deep history instead.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def fastdds_segments() -> set[Path]:
     """The Fast DDS shared-memory files (``/dev/shm/fastdds_*``) that exist now."""
     return set(Path("/dev/shm").glob("fastdds_*"))

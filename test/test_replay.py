@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from harness import deep_qos
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -49,8 +49,7 @@ REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
 REPLAY_TO_STAMP_S = 41.0  # through the 5 s rise and 6 s of settling
 PERIOD_S = 1.0 / RATE_HZ
 
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
-                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+DEEP = deep_qos()
 
 
 def stamp_s(message) -> float:

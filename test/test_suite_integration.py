@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
+from harness import deep_qos
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 
@@ -39,10 +40,11 @@ class Run:
     def __init__(self, launch, probe, *, control: bool, wind_params: dict | None = None,
                  wind_file=SECTION6_WIND, setpoint: float | None = None):
         self.probe = probe
-        self.pose = probe.subscribe("/pose", PoseStamped)
-        self.joints = probe.subscribe("/joint_states", JointState)
-        self.flight = probe.subscribe("/flight_state", String)
-        self.saturated = probe.subscribe("/saturated", Bool)
+        # Deep histories: the run outpaces the one-process probe (see harness.deep_qos).
+        self.pose = probe.subscribe("/pose", PoseStamped, deep_qos())
+        self.joints = probe.subscribe("/joint_states", JointState, deep_qos())
+        self.flight = probe.subscribe("/flight_state", String, deep_qos())
+        self.saturated = probe.subscribe("/saturated", Bool, deep_qos())
         self.nodes = {}
         lockstep = {"lockstep": True, "lockstep_wind_period_s": PERIOD_S}
         if control:
