@@ -30,8 +30,12 @@ def _stamp_s(message: Vector3Stamped) -> float:
 
 
 def _start(launch, probe, topics=("/wind",), **kwargs):
-    """Start the wind node; subscribe the probe to ``topics`` and wait until they match."""
-    inboxes = [probe.subscribe(topic, Vector3Stamped) for topic in topics]
+    """Start the wind node; subscribe the probe to ``topics`` and wait until they match.
+
+    Deep reader histories: a probe stalled by a loaded machine loses no sample, so rates and
+    counts measure the node, not the probe.
+    """
+    inboxes = [probe.subscribe(topic, Vector3Stamped, harness.deep_qos()) for topic in topics]
     node = launch("wind", **kwargs)
     for topic in topics:
         if not probe.wait_for_publishers(topic, 1, timeout=STARTUP_S):
