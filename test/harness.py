@@ -181,11 +181,7 @@ class NodeProcess:
 
     def shm_segments(self) -> set[Path]:
         """The Fast DDS shared-memory files (``/dev/shm/fastdds_*``) the process has mapped."""
-        try:
-            maps = Path(f"/proc/{self.pid}/maps").read_text()
-        except OSError:
-            return set()
-        return {Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", maps)}
+        return _fastdds_mapped(Path(f"/proc/{self.pid}/maps"))
 
 
 def deep_qos(depth: int = 10000) -> Any:
@@ -207,16 +203,18 @@ def fastdds_segments() -> set[Path]:
     return set(Path("/dev/shm").glob("fastdds_*"))
 
 
+def _fastdds_mapped(maps: Path) -> set[Path]:
+    """The ``/dev/shm/fastdds_*`` files in a ``/proc/<pid>/maps``; none if the process is gone."""
+    try:
+        text = maps.read_text()
+    except OSError:
+        return set()
+    return {Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", text)}
+
+
 def mapped_by_live_processes() -> set[Path]:
     """The ``/dev/shm/fastdds_*`` files some live process (the probe, another node) has mapped."""
-    mapped: set[Path] = set()
-    for maps in Path("/proc").glob("[0-9]*/maps"):
-        try:
-            text = maps.read_text()
-        except OSError:  # gone meanwhile, or not ours to read
-            continue
-        mapped.update(Path(p) for p in re.findall(r"(/dev/shm/fastdds_\S+)", text))
-    return mapped
+    return set().union(*map(_fastdds_mapped, Path("/proc").glob("[0-9]*/maps")))
 
 
 class Launcher:

@@ -314,11 +314,13 @@ class RecorderNode(Node):
             self.bag.flush()
             self._unflushed = 0
 
-    def close_bag(self, name: str | None = None) -> None:
-        """Finalise the bag (idempotent); logs what it holds, as ``<name>_bag``."""
+    def close_bag(self, name: str) -> None:
+        """Finalise the bag (idempotent); logs what it holds, as ``<name>_bag``.
+
+        ``name`` is the node's, taken before :meth:`destroy_node` (it is gone afterwards).
+        """
         if self.bag is None:
             return
-        name = name or self.get_name()
         bag, self.bag = self.bag, None
         metadata = bag.close()
         counts = ", ".join(f"{t.topic_metadata.name}: {t.message_count}"
