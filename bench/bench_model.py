@@ -59,11 +59,11 @@ def bench_rhs(params: KiteParams, repeat: int) -> None:
 
     def scalar() -> None:
         for _ in range(n):
-            state_derivative(scalar_x, bridle, 7.0, params, SCALAR)
+            state_derivative(params, scalar_x, bridle, 7.0, SCALAR)
 
     def array() -> None:
         for _ in range(n):
-            state_derivative(array_x, bridle, 7.0, params, np)
+            state_derivative(params, array_x, bridle, 7.0, np)
 
     t_scalar, t_array = best_of(repeat, scalar), best_of(repeat, array)
     print(
@@ -82,7 +82,7 @@ def bench_flight(params: KiteParams, repeat: int, flight: float) -> None:
 
     def plain_solve_ivp() -> None:
         solve_ivp(
-            lambda t, x: state_derivative(x, bridle, wind(t), params),
+            lambda t, x: state_derivative(params, x, bridle, wind(t)),
             (0.0, flight),
             eq.state,
         )

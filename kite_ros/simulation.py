@@ -103,7 +103,7 @@ class KiteSimulation:
 
     Parameters
     ----------
-    kite
+    params
         Kite parameters.
     motor
         Bridle motor parameters.
@@ -119,14 +119,14 @@ class KiteSimulation:
 
     """
 
-    def __init__(self, kite: KiteParams, motor: MotorParams, dt: float, delta: float,
+    def __init__(self, params: KiteParams, motor: MotorParams, dt: float, delta: float,
                  wind: float, state: Sequence[float] | None = None) -> None:
         motor.check_step(dt)
         if not motor.delta_min <= delta <= motor.delta_max:
             raise ValueError(
                 f"initial bridle angle {math.degrees(delta):g}° is outside the motor's range "
                 f"[{math.degrees(motor.delta_min):g}°, {math.degrees(motor.delta_max):g}°]")
-        self.kite = kite
+        self.params = params
         self.dt = dt
         self._initial = (delta, wind, None if state is None else tuple(state))
         self._motor_params = motor
@@ -141,7 +141,7 @@ class KiteSimulation:
         """Back to the initial state, motor at rest, not frozen; the clock runs on."""
         delta, wind, state = self._initial
         if state is None:
-            state = tuple(float(v) for v in useful_equilibrium(self.kite, delta, wind).state)
+            state = tuple(float(v) for v in useful_equilibrium(self.params, delta, wind).state)
         elif len(state) != 4 or not all(math.isfinite(v) for v in state):
             raise ValueError(f"initial state must be 4 finite numbers (Γ, Γ̇, θ, θ̇), got {state}")
         elif not 0.0 < state[0] < math.pi / 2:
@@ -151,7 +151,7 @@ class KiteSimulation:
         self.motor = BridleMotor(self._motor_params, delta)
         self.wind = float(wind)
         self.frozen: str | None = None
-        self._bridle = Bridle(delta, self.kite.r)
+        self._bridle = Bridle(delta, self.params.r)
 
     @property
     def t(self) -> float:
@@ -176,8 +176,8 @@ class KiteSimulation:
             self.steps += 1
             if self.frozen is not None:
                 continue
-            bridles = self.motor.step(self.dt, self.kite.r)
-            x = rk4_step(self.kite, self.state, self.dt, bridles, winds)
+            bridles = self.motor.step(self.dt, self.params.r)
+            x = rk4_step(self.params, self.state, self.dt, bridles, winds)
             reason = self._terminal(x, bridles[2])
             if reason is not None:
                 self.frozen = reason
@@ -188,7 +188,7 @@ class KiteSimulation:
     def _terminal(self, x: Sequence[float], bridle: Bridle) -> str | None:
         if not all(math.isfinite(v) for v in x):
             return "non-finite"
-        events = flight_events(self.kite, x, bridle, self.wind, SCALAR)
+        events = flight_events(self.params, x, bridle, self.wind, SCALAR)
         for name in TERMINAL_EVENTS:  # the model's own terminal events, as simulate() uses them
             if events[name] <= 0.0:
                 return name
@@ -196,21 +196,21 @@ class KiteSimulation:
 
     def snapshot(self) -> FlightSnapshot:
         """The current state and everything derived from it."""
-        x, bridle, kite = self.state, self._bridle, self.kite
+        x, bridle, params = self.state, self._bridle, self.params
         gamma, _, theta, _ = x
         if self.frozen is None:
             # The kite is moving with the motor: use its rates in α and the tension.
-            _, alpha = airflow(x, bridle, self.wind, kite, SCALAR)
-            tension = float(line_tension(x, bridle, self.wind, kite, SCALAR))
+            _, alpha = airflow(params, x, bridle, self.wind, SCALAR)
+            tension = float(line_tension(params, x, bridle, self.wind, SCALAR))
         else:  # held: what the held state would give at rest
             held = Bridle(bridle.delta, bridle.r)
-            _, alpha = airflow(x, held, self.wind, kite, SCALAR)
-            tension = float(line_tension(x, held, self.wind, kite, SCALAR))
-        pose = kite_pose(gamma, theta, bridle.delta, kite, bridle.r)
+            _, alpha = airflow(params, x, held, self.wind, SCALAR)
+            tension = float(line_tension(params, x, held, self.wind, SCALAR))
+        pose = kite_pose(params, gamma, theta, bridle.delta, bridle.r)
         return FlightSnapshot(
             t=self.t, state=x, delta=bridle.delta, delta_rate=bridle.delta_rate,
-            wind=self.wind, pose=pose, anchor_q=line_anchor_point(gamma, kite),
+            wind=self.wind, pose=pose, anchor_q=line_anchor_point(params, gamma),
             altitude=pose.z, alpha=float(alpha), tension=tension,
-            stalled=abs(alpha) > kite.alpha_stall, line_slack=tension < 0.0,
+            stalled=abs(alpha) > params.alpha_stall, line_slack=tension < 0.0,
             past_zenith=self.frozen == "zenith", on_ground=self.frozen == "ground",
             frozen=self.frozen)

@@ -79,11 +79,11 @@ def test_useful_equilibria_match_useful_equilibrium_including_where_there_is_non
 
 
 def _assert_fixed_points(params, theta, gamma, delta, wind):
-    residual = pitch_balance(theta, delta, wind, params)
+    residual = pitch_balance(params, theta, delta, wind)
     np.testing.assert_allclose(residual, 0.0, atol=1e-9)
-    np.testing.assert_allclose(line_angle(theta, wind, params), gamma, atol=1e-12)
+    np.testing.assert_allclose(line_angle(params, theta, wind), gamma, atol=1e-12)
     zeros = np.zeros_like(theta)
-    rates = state_derivative((gamma, zeros, theta, zeros), Bridle(delta, params.r), wind, params)
+    rates = state_derivative(params, (gamma, zeros, theta, zeros), Bridle(delta, params.r), wind)
     np.testing.assert_allclose(np.array(rates), 0.0, atol=1e-7)
 
 

@@ -131,7 +131,7 @@ def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
         cn, xcop = aero.coefficients(alpha, SCALAR)
         expected = accel(*ordered, *consts, cn, xcop)
         for xp in (SCALAR, np):
-            got = state_derivative(state, b, wind, params, xp)
+            got = state_derivative(params, state, b, wind, xp)
             for e, g_ in zip(expected, (got[1], got[3])):
                 worst = max(worst, abs(g_ - e) / max(1.0, abs(e)))
     assert worst < 1e-9
@@ -146,7 +146,7 @@ def test_energy_matches_symbolic(derivation):
         ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
         consts = _constants(params, wind)
         expected = energy_f(*ordered, *consts, 0.0, 0.0)
-        assert energy(state, b, params) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+        assert energy(params, state, b) == pytest.approx(expected, rel=1e-12, abs=1e-9)
 
 
 def _no_aero():
@@ -166,14 +166,14 @@ def test_energy_conserved_without_aerodynamics():
     delta = math.radians(45)
     traj = simulate(params, 100.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
     assert traj.t[-1] == pytest.approx(100.0)
-    e = energy(traj.x.T, Bridle(delta, params.r), params)
+    e = energy(params, traj.x.T, Bridle(delta, params.r))
     assert np.ptp(e) / abs(e[0]) < 1e-8
     # the motion is real, not a kite at rest
     assert np.ptp(traj.x[:, 0]) > math.radians(50)
     # The fixed-step path converges to the same: this free double pendulum whirls its bridle
     # (θ spans > 200°), far from the simulator's regime, so it needs a step of 1 ms here.
     fixed = simulate(params, 100.0, delta, 0.0, x0=x0, dt=0.001)
-    e_fixed = energy(fixed.x.T, Bridle(delta, params.r), params)
+    e_fixed = energy(params, fixed.x.T, Bridle(delta, params.r))
     assert np.ptp(e_fixed) / abs(e_fixed[0]) < 1e-5
 
 
@@ -183,7 +183,7 @@ def test_line_tension_at_equilibrium_balances_forces():
 
     params = KiteParams()
     eq = useful_equilibrium(params, math.radians(45), 6.0)
-    tension = line_tension(eq.state, Bridle(eq.delta, eq.r), 6.0, params)
+    tension = line_tension(params, eq.state, Bridle(eq.delta, eq.r), 6.0)
     beta_cn = params.rho * params.A * 36.0 / 2 * params.aero.coefficients(eq.theta)[0]
     weight = params.m * params.g
     expected = math.hypot(beta_cn * math.sin(eq.theta), beta_cn * math.cos(eq.theta) - weight)

@@ -178,11 +178,11 @@ def test_equilibria_are_fixed_points_of_the_dynamics(delta_deg, wind):
     found = equilibria(params, delta, wind)
     assert found
     for eq in found:
-        assert pitch_balance(eq.theta, delta, wind, params) == pytest.approx(0.0, abs=1e-10)
+        assert pitch_balance(params, eq.theta, delta, wind) == pytest.approx(0.0, abs=1e-10)
         assert math.tan(eq.gamma) == pytest.approx(
-            math.tan(float(line_angle(eq.theta, wind, params))), rel=1e-12
+            math.tan(float(line_angle(params, eq.theta, wind))), rel=1e-12
         )
-        derivative = state_derivative(eq.state, Bridle(delta, params.r), wind, params)
+        derivative = state_derivative(params, eq.state, Bridle(delta, params.r), wind)
         assert np.max(np.abs(derivative)) < 1e-9
         assert 0 < eq.gamma < math.pi / 2
         assert eq.stalled == (abs(eq.alpha) > params.alpha_stall)
@@ -349,7 +349,7 @@ def test_pose_position_is_the_centre_of_mass_and_the_normal_points_along_n():
 
     params = KiteParams()
     gamma, theta, delta = 1.1, 0.2, DELTA_45
-    pose = kite_pose(gamma, theta, delta, params)
+    pose = kite_pose(params, gamma, theta, delta)
     assert pose.x == pytest.approx(params.l * math.cos(gamma) + params.r * math.cos(delta - theta))
     assert pose.z == pytest.approx(params.l * math.sin(gamma) + params.r * math.sin(delta - theta))
     assert pose.y == 0.0

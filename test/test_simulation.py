@@ -24,7 +24,7 @@ def test_starts_at_the_equilibrium_and_matches_the_model_with_a_still_motor():
     snap = sim.snapshot()
     assert snap.altitude == pytest.approx(eq.altitude, abs=1e-12)
     assert snap.alpha == pytest.approx(eq.theta, abs=1e-12)
-    assert snap.tension == pytest.approx(line_tension(eq.state, Bridle(DELTA, 1.0), 6.5, KITE))
+    assert snap.tension == pytest.approx(line_tension(KITE, eq.state, Bridle(DELTA, 1.0), 6.5))
     assert snap.flags() == {"stalled": False, "past_zenith": False, "on_ground": False,
                             "line_slack": False}
     # A gust through advance() is the model's fixed-step path with the same wind.

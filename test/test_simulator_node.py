@@ -94,7 +94,7 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     arrivals = np.array(inboxes["pose"].times)
     assert (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) == pytest.approx(50.0, rel=0.1)
 
-    expected = kite_pose(EQ.gamma, EQ.theta, math.radians(55), KITE)
+    expected = kite_pose(KITE, EQ.gamma, EQ.theta, math.radians(55))
     pose = poses[-1]
     assert pose.header.frame_id == "world"
     p, o = pose.pose.position, pose.pose.orientation
@@ -121,7 +121,7 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     assert (plate.type, line.type) == (Marker.CUBE, Marker.LINE_STRIP)
     assert plate.header.frame_id == line.header.frame_id == "world"
     assert (plate.scale.x, plate.scale.y) == pytest.approx((0.8, 0.6))
-    qx, _, qz = line_anchor_point(EQ.gamma, KITE)
+    qx, _, qz = line_anchor_point(KITE, EQ.gamma)
     assert [(pt.x, pt.z) for pt in line.points[:2]] == [(0.0, 0.0), pytest.approx((qx, qz))]
     assert line.points[2].z == pytest.approx(plate.pose.position.z)
     assert "tf2_msgs is not installed" in node.output()

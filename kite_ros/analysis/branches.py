@@ -132,10 +132,10 @@ def equilibrium_grid(
     delta, wind = np.asarray(delta, float), np.asarray(wind, float)
     grid = _theta_grid(-math.pi / 2 + _EDGE, math.pi / 2 - _EDGE)
     theta = bracketed_roots(
-        lambda th, d, w: pitch_balance(th, d, w, params, r), grid, (delta, wind)
+        lambda th, d, w: pitch_balance(params, th, d, w, r), grid, (delta, wind)
     )
     shape = theta.shape[:-1]
-    gamma = line_angle(theta, np.broadcast_to(wind, shape)[..., None], params)
+    gamma = line_angle(params, theta, np.broadcast_to(wind, shape)[..., None])
     finite = np.isfinite(theta)
     return EquilibriumGrid(
         delta=np.broadcast_to(delta, shape).copy(),
@@ -176,11 +176,11 @@ def useful_equilibria(
     top = min(params.alpha_stall, math.pi / 2 - _EDGE)
     grid = _theta_grid(-top, top)
     theta = bracketed_roots(
-        lambda th, d, w: pitch_balance(th, d, w, params, r), grid, (delta, wind)
+        lambda th, d, w: pitch_balance(params, th, d, w, r), grid, (delta, wind)
     )
     if theta.shape[-1] == 0:  # no cell has a root
         theta = np.full((*theta.shape[:-1], 1), np.nan)
-    gamma = line_angle(theta, np.broadcast_to(wind, theta.shape[:-1])[..., None], params)
+    gamma = line_angle(params, theta, np.broadcast_to(wind, theta.shape[:-1])[..., None])
     ok = np.isfinite(theta) & _airborne(np.where(np.isfinite(theta), gamma, -1.0))
     first = np.argmax(ok, axis=-1)[..., None]
     found = np.take_along_axis(ok, first, axis=-1)[..., 0]
@@ -254,10 +254,10 @@ def _branch(
 ) -> Branch:
     finite = np.isfinite(theta) & np.isfinite(delta) & np.isfinite(wind)
     theta = np.where(finite, theta, np.nan)
-    gamma = np.where(finite, line_angle(theta, np.where(finite, wind, 1.0), params), np.nan)
+    gamma = np.where(finite, line_angle(params, theta, np.where(finite, wind, 1.0)), np.nan)
     airborne = finite & _airborne(np.where(finite, gamma, -1.0))
     gamma = np.where(airborne, gamma, np.nan)
-    _, altitude = com_position((gamma, 0.0, theta, 0.0), Bridle(delta, r), params)
+    _, altitude = com_position(params, (gamma, 0.0, theta, 0.0), Bridle(delta, r))
     abscissa, frequency = stability_at(params, gamma, theta, delta, wind, r)
     return Branch(
         theta=theta,
@@ -309,7 +309,7 @@ def wind_branch(
     r = params.r if r is None else float(r)
     theta = _pitch_range(theta_range)
     wind = bracketed_roots(
-        lambda w, th: pitch_balance(th, delta, w, params, r), _WIND_GRID, (theta,), max_roots=1
+        lambda w, th: pitch_balance(params, th, delta, w, r), _WIND_GRID, (theta,), max_roots=1
     )[:, 0]
     return _branch(params, theta, np.full_like(theta, delta), wind, r)
 
@@ -347,7 +347,7 @@ def delta_branches(
     r = params.r if r is None else float(r)
     theta = _pitch_range(theta_range)
     deltas = bracketed_roots(
-        lambda d, th: pitch_balance(th, d, wind, params, r), _DELTA_GRID, (theta,), max_roots=2
+        lambda d, th: pitch_balance(params, th, d, wind, r), _DELTA_GRID, (theta,), max_roots=2
     )
     winds = np.full_like(theta, float(wind))
     return [_branch(params, theta, deltas[:, k], winds, r) for k in range(2)]

@@ -64,7 +64,7 @@ def jacobians(
         offsets[j, 4 + j] = -h[j]
     perturbed = states[:, None, :] + offsets
     bridle = Bridle(delta[None, :], r if np.ndim(r) == 0 else r[None, :])
-    derivative = np.array(state_derivative(perturbed, bridle, wind[None, :], params))  # (4, 8, N)
+    derivative = np.array(state_derivative(params, perturbed, bridle, wind[None, :]))  # (4, 8, N)
     matrices = (derivative[:, :4, :] - derivative[:, 4:, :]) / (2.0 * h[None, :, :])
     matrices = np.moveaxis(matrices, 2, 0)  # (N, 4, 4)
     return matrices[0] if single else matrices

@@ -293,7 +293,7 @@ class Shooting:
         x = np.concatenate([path[:, :n, :].reshape(-1, 4), path[-1:, n, :]])
         t = np.arange(x.shape[0]) * (period / (self.segments * n))
         bridle = Bridle(delta, self.params.r)
-        _, alpha = airflow(x.T, bridle, self.wind, self.params)
+        _, alpha = airflow(self.params, x.T, bridle, self.wind)
         return PeriodicOrbit(
             delta=float(delta),
             wind=self.wind,

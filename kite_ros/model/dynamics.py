@@ -70,7 +70,7 @@ class Bridle(NamedTuple):
     r_accel: Any = 0.0
 
 
-def com_position(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+def com_position(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> tuple[Any, Any]:
     """Centre of mass (x_G, z_G) in the earth frame (m), eq. 1."""
     gamma, theta = x[0], x[2]
     phi = bridle.delta - theta
@@ -80,7 +80,7 @@ def com_position(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tu
     )
 
 
-def com_velocity(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+def com_velocity(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> tuple[Any, Any]:
     """Velocity of the centre of mass (ẋ_G, ż_G) in the earth frame (m/s), eq. 2."""
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
     phi = bridle.delta - theta
@@ -94,26 +94,26 @@ def com_velocity(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> tu
     )
 
 
-def airflow(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np) -> tuple[Any, Any]:
+def airflow(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np) -> tuple[Any, Any]:
     """Squared airspeed |V_A|² (m²/s²) and angle of attack α (rad), eqs. 9 and 11.
 
     ``wind`` is W0 (m/s) along +x. The paper's α = θ + atan(V_A·k / V_A·i) assumes the air
     comes from upwind (V_A·i < 0); atan2 of the negated components is the same there and stays
     meaningful when the kite overruns the wind.
     """
-    vx, vz = com_velocity(x, bridle, params, xp)
+    vx, vz = com_velocity(params, x, bridle, xp)
     ax = vx - wind
     return ax * ax + vz * vz, x[2] + xp.arctan2(-vz, -ax)
 
 
 def normal_force(
-    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+    params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np
 ) -> tuple[Any, Any]:
     """Aerodynamic normal force N = ½ρA|V_A|²C_N(α) (N) along n, and its arm x_cp (m), eq. 10.
 
     x_cp = x_G − x_COP(α) is the distance from the centre of pressure to the centre of mass.
     """
-    airspeed_sq, alpha = airflow(x, bridle, wind, params, xp)
+    airspeed_sq, alpha = airflow(params, x, bridle, wind, xp)
     cn, xcop_over_c = params.aero.coefficients(alpha, xp)
     return (
         0.5 * params.rho * params.A * airspeed_sq * cn,
@@ -122,10 +122,10 @@ def normal_force(
 
 
 def generalised_forces(
-    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+    params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np
 ) -> tuple[Any, Any]:
     """Generalised aerodynamic forces (Q_Γ, Q_θ) in N·m (eqs. 12–13)."""
-    normal_force_, x_cp = normal_force(x, bridle, wind, params, xp)
+    normal_force_, x_cp = normal_force(params, x, bridle, wind, xp)
     return (
         normal_force_ * params.l * xp.cos(x[0] + x[2]),
         normal_force_ * (x_cp - bridle.r * xp.cos(bridle.delta)),
@@ -133,7 +133,7 @@ def generalised_forces(
 
 
 def state_derivative(
-    x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np
+    params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np
 ) -> tuple[Any, Any, Any, Any]:
     """Time derivative of the state, (Γ̇, Γ̈, θ̇, θ̈).
 
@@ -157,7 +157,7 @@ def state_derivative(
     dphi = bridle.delta_rate - dtheta
     psi = phi - gamma
     sin_psi, cos_psi = xp.sin(psi), xp.cos(psi)
-    q_gamma, q_theta = generalised_forces(x, bridle, wind, params, xp)
+    q_gamma, q_theta = generalised_forces(params, x, bridle, wind, xp)
     # Right-hand side b of M·q̈ = b, per unit mass.
     b_gamma = q_gamma / params.m - l * (
         (bridle.r_accel - r * dphi * dphi) * sin_psi
@@ -175,7 +175,7 @@ def state_derivative(
     return dgamma, gamma_accel, dtheta, theta_accel
 
 
-def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any = np) -> Any:
+def line_tension(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any = np) -> Any:
     """Tension of the main line (N); negative means the line would have to push.
 
     The line is a massless rod pinned at both ends, so the force it exerts on the kite is along
@@ -183,7 +183,7 @@ def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any 
     kite's momentum balance along the line: T = u(Γ)·(F_aero − m g k − m a_G).
     """
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
-    _, _, _, theta_accel = state_derivative(x, bridle, wind, params, xp)
+    _, _, _, theta_accel = state_derivative(params, x, bridle, wind, xp)
     r, dr = bridle.r, bridle.r_rate
     phi = bridle.delta - theta
     dphi = bridle.delta_rate - dtheta
@@ -195,14 +195,14 @@ def line_tension(x: Any, bridle: Bridle, wind: Any, params: KiteParams, xp: Any 
         + (bridle.r_accel - r * dphi * dphi) * xp.cos(psi)
         - (2.0 * dr * dphi + r * ddphi) * xp.sin(psi)
     )
-    force, _ = normal_force(x, bridle, wind, params, xp)
+    force, _ = normal_force(params, x, bridle, wind, xp)
     # n = (sin θ, cos θ), so n·u(Γ) = sin(Γ + θ); k·u(Γ) = sin Γ.
     return force * xp.sin(gamma + theta) - params.m * params.g * xp.sin(gamma) - params.m * a_along
 
 
-def energy(x: Any, bridle: Bridle, params: KiteParams, xp: Any = np) -> Any:
+def energy(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> Any:
     """Mechanical energy T + V (J) with the ground at z = 0."""
-    vx, vz = com_velocity(x, bridle, params, xp)
-    _, z = com_position(x, bridle, params, xp)
+    vx, vz = com_velocity(params, x, bridle, xp)
+    _, z = com_position(params, x, bridle, xp)
     kinetic = 0.5 * params.m * (vx * vx + vz * vz) + 0.5 * params.inertia * x[3] * x[3]
     return kinetic + params.m * params.g * z

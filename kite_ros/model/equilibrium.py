@@ -82,7 +82,7 @@ def load_factor(params: KiteParams, wind: Any) -> Any:
 
 
 def pitch_balance(
-    theta: Any, delta: Any, wind: Any, params: KiteParams, r: Any = None, xp: Any = np
+    params: KiteParams, theta: Any, delta: Any, wind: Any, r: Any = None, xp: Any = np
 ) -> Any:
     """Residual of eq. 23 (dimensionless): zero at an equilibrium pitch θ (rad)."""
     r = params.r if r is None else r
@@ -91,7 +91,7 @@ def pitch_balance(
     return xp.cos(delta - theta) + load_factor(params, wind) * (sigma - xp.cos(delta)) * cn
 
 
-def line_angle(theta: Any, wind: Any, params: KiteParams, xp: Any = np) -> Any:
+def line_angle(params: KiteParams, theta: Any, wind: Any, xp: Any = np) -> Any:
     """Line angle Γ (rad) of eq. 24 at pitch θ; its quadrant follows the line's pull.
 
     Γ lies in (−90°, 90°) when the line is in traction (β C_N sin θ > 0), outside otherwise.
@@ -100,9 +100,9 @@ def line_angle(theta: Any, wind: Any, params: KiteParams, xp: Any = np) -> Any:
     return xp.arctan2(force * xp.cos(theta) - 1.0, force * xp.sin(theta))
 
 
-def _make(theta: float, delta: float, r: float, wind: float, params: KiteParams) -> Equilibrium:
-    gamma = float(line_angle(theta, wind, params))
-    _, altitude = com_position((gamma, 0.0, theta, 0.0), Bridle(delta, r), params)
+def _make(params: KiteParams, theta: float, delta: float, r: float, wind: float) -> Equilibrium:
+    gamma = float(line_angle(params, theta, wind))
+    _, altitude = com_position(params, (gamma, 0.0, theta, 0.0), Bridle(delta, r))
     return Equilibrium(
         theta=theta,
         gamma=gamma,
@@ -164,8 +164,8 @@ def equilibria(
     if params.alpha_stall < math.pi / 2:
         # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
         grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
-    for theta in _roots(lambda th: pitch_balance(th, delta, wind, params, r), grid):
-        eq = _make(theta, delta, r, wind, params)
+    for theta in _roots(lambda th: pitch_balance(params, th, delta, wind, r), grid):
+        eq = _make(params, theta, delta, r, wind)
         if 0.0 < eq.gamma < math.pi / 2:
             found.append(eq)
     return found
@@ -218,7 +218,7 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = _roots(lambda th: line_angle(th, wind, params) - gamma, grid)
+    roots = _roots(lambda th: line_angle(params, th, wind) - gamma, grid)
     if not roots:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
@@ -237,7 +237,7 @@ def bridle_for_pitch(
     """
     lo, hi = delta_range
     grid = np.linspace(lo, hi, 721)
-    roots = _roots(lambda d: pitch_balance(theta, d, wind, params), grid)
+    roots = _roots(lambda d: pitch_balance(params, theta, d, wind), grid)
     if not roots:
         raise ValueError(
             f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "

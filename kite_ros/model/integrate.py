@@ -149,23 +149,23 @@ def rk4_step(
     g, dg, th, dth = x
     half = 0.5 * dt
     # Written out per component: generator expressions would double the cost of a step.
-    k1 = state_derivative(x, b0, w0, params, xp)
+    k1 = state_derivative(params, x, b0, w0, xp)
     k2 = state_derivative(
+        params,
         (g + half * k1[0], dg + half * k1[1], th + half * k1[2], dth + half * k1[3]),
         b1,
         w1,
-        params,
         xp,
     )
     k3 = state_derivative(
+        params,
         (g + half * k2[0], dg + half * k2[1], th + half * k2[2], dth + half * k2[3]),
         b1,
         w1,
-        params,
         xp,
     )
     k4 = state_derivative(
-        (g + dt * k3[0], dg + dt * k3[1], th + dt * k3[2], dth + dt * k3[3]), b2, w2, params, xp
+        params, (g + dt * k3[0], dg + dt * k3[1], th + dt * k3[2], dth + dt * k3[3]), b2, w2, xp
     )
     sixth = dt / 6.0
     return (
@@ -212,8 +212,8 @@ def flight_events(
 
     ``stall``: α_s − |α| (rad); ``zenith``: 90° − Γ (rad); ``ground``: z_G (m).
     """
-    _, alpha = airflow(x, bridle, wind, params, xp)
-    _, z = com_position(x, bridle, params, xp)
+    _, alpha = airflow(params, x, bridle, wind, xp)
+    _, z = com_position(params, x, bridle, xp)
     return {
         "stall": params.alpha_stall - abs(alpha),
         "zenith": math.pi / 2 - x[0],
@@ -259,12 +259,12 @@ class Trajectory:
     @property
     def altitude(self) -> np.ndarray:
         """Height of the centre of mass (m)."""
-        return com_position(self.x.T, Bridle(self.delta, self.r), self.params)[1]
+        return com_position(self.params, self.x.T, Bridle(self.delta, self.r))[1]
 
     @property
     def alpha(self) -> np.ndarray:
         """Angle of attack (rad); uses δ̇ = ṙ = 0, exact for a fixed bridle."""
-        return airflow(self.x.T, Bridle(self.delta, self.r), self.wind, self.params)[1]
+        return airflow(self.params, self.x.T, Bridle(self.delta, self.r), self.wind)[1]
 
     @property
     def ended_by(self) -> str | None:
@@ -402,7 +402,7 @@ def _adaptive(
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
     def rhs(t: float, x: np.ndarray) -> list[float]:
         return list(
-            state_derivative(x.tolist(), _bridle_at(delta, r, t), wind_at(t), params, SCALAR)
+            state_derivative(params, x.tolist(), _bridle_at(delta, r, t), wind_at(t), SCALAR)
         )
 
     def event(name: str) -> Callable[[float, np.ndarray], float]:

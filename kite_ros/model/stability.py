@@ -29,7 +29,7 @@ def jacobian(
     state = np.asarray(state, dtype=float)
     h = step * np.maximum(1.0, np.abs(state))
     perturbed = np.concatenate([state[:, None] + np.diag(h), state[:, None] - np.diag(h)], axis=1)
-    derivative = np.array(state_derivative(perturbed, bridle, wind, params))
+    derivative = np.array(state_derivative(params, perturbed, bridle, wind))
     return (derivative[:, :4] - derivative[:, 4:]) / (2.0 * h)
 
 

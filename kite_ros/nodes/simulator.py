@@ -617,8 +617,8 @@ class SimulatorNode(Node):
         o = kite.pose.orientation
         o.x, o.y, o.z, o.w = snap.pose.qx, snap.pose.qy, snap.pose.qz, snap.pose.qw
         # A flat plate: chord along the kite's x, span A/c along y, thin along the normal.
-        kite.scale.x, kite.scale.y, kite.scale.z = (self.sim.kite.c,
-                                                    self.sim.kite.A / self.sim.kite.c, 0.02)
+        kite.scale.x, kite.scale.y, kite.scale.z = (self.sim.params.c,
+                                                    self.sim.params.A / self.sim.params.c, 0.02)
         kite.color.r, kite.color.g, kite.color.b, kite.color.a = 0.9, 0.2, 0.1, 1.0
         line = Marker()
         line.header.stamp, line.header.frame_id = stamp, FRAME_ID
