@@ -2,10 +2,12 @@
 
 A node module keeps to this shape (the ros2/examples and turtlesim one)::
 
+    PARAMETERS = {"rate_hz": Param(20.0, "publish rate", "Hz", (0.1, 1000.0))}
+
     class WindNode(Node):
         def __init__(self):
             super().__init__("wind")
-            self.declare_parameter("rate_hz", 20.0, descriptor("publish rate", "Hz", 0.1, 1000))
+            declare_parameters(self, PARAMETERS)
             config = bind_parameters(self, build_config, self._apply)  # refuses bad values
             ...
 
@@ -20,6 +22,7 @@ import math
 import signal
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import rclpy
@@ -82,16 +85,41 @@ def descriptor(description: str, unit: str = "", lo: float | None = None,
     return result
 
 
-def declare_parameters(node: Node, table: Mapping[str, tuple[Any, ...]]) -> None:
-    """Declare a node's parameters from its table, each with its descriptor.
+@dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table.
 
-    ``table`` maps a name to ``(default, description, unit, (lo, hi) or None[, read_only])``;
-    the default may be a ``Parameter.Type`` for a parameter with no value by default.
+    Attributes
+    ----------
+    default
+        The default value, or a ``Parameter.Type`` for a parameter with no value by default.
+    description
+        What it sets, for the descriptor and the node's usage.
+    unit
+        Its unit (``deg`` only where a person types it, and then in the name too).
+    range
+        Inclusive (lo, hi), or None (strings, booleans, arrays).
+    read_only
+        Fixed at start-up (a live change is refused).
+
     """
-    for name, (default, text, unit, bounds, *flags) in table.items():
-        lo, hi = bounds if bounds is not None else (None, None)
-        read_only = bool(flags and flags[0])
-        node.declare_parameter(name, default, descriptor(text, unit, lo, hi, read_only=read_only))
+
+    default: Any
+    description: str
+    unit: str = ""
+    range: tuple[float, float] | None = None
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ROS descriptor of this row."""
+        lo, hi = self.range if self.range is not None else (None, None)
+        return descriptor(self.description, self.unit, lo, hi, read_only=self.read_only)
+
+
+def declare_parameters(node: Node, table: Mapping[str, Param]) -> None:
+    """Declare a node's parameters from its table, each with its descriptor."""
+    for name, row in table.items():
+        node.declare_parameter(name, row.default, row.descriptor())
 
 
 class ParameterError(ValueError):

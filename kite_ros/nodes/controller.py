@@ -57,6 +57,7 @@ from kite_ros.model import KiteParams, load_params, useful_equilibrium
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
     InputCheck,
+    Param,
     bind_parameters,
     declare_parameters,
     run_node,
@@ -69,21 +70,24 @@ DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
 #: Lockstep: most wind samples kept for the ticks to come (the oldest go first), 10 s at 50 Hz.
 WIND_BUFFER = 500
 
-# name: (default or type, description, unit, range or None, read-only)
-PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = {
-    "kite_params_file": ("", "YAML of kite parameters (kite_ros.model.load_params); "
-                         "empty: the paper's Table 1", "", None, True),
-    "rate_hz": (20.0, "command rate (node clock)", "Hz", (0.1, 1000.0), True),
-    "altitude_setpoint": (Parameter.Type.DOUBLE, "altitude of Q, l·sinΓ, to hold; unset: the "
-                          "equilibrium at 55° and 7 m/s", "m", (0.0, 1.0e5), False),
-    "delta_min_deg": (20.0, "lowest bridle angle the motor gives", "deg", (1.0, 179.0), False),
-    "delta_max_deg": (80.0, "highest bridle angle the motor gives", "deg", (1.0, 179.0), False),
-    "wind_timeout_s": (1.0, "a wind message older than this is stale; 0: never", "s",
-                       (0.0, 3600.0), False),
-    "lockstep": (False, "answer every /clock tick with a stamped command (use_sim_time)", "",
-                 None, True),
-    "lockstep_wind_period_s": (0.0, "lockstep: wait for a wind sample stamped after the tick "
-                               "minus this; 0: do not wait", "s", (0.0, 60.0), True),
+PARAMETERS: dict[str, Param] = {
+    "kite_params_file": Param(
+        "", "YAML of kite parameters (kite_ros.model.load_params); empty: the paper's Table 1",
+        read_only=True),
+    "rate_hz": Param(20.0, "command rate (node clock)", "Hz", (0.1, 1000.0), read_only=True),
+    "altitude_setpoint": Param(
+        Parameter.Type.DOUBLE,
+        "altitude of Q, l·sinΓ, to hold; unset: the equilibrium at 55° and 7 m/s", "m",
+        (0.0, 1.0e5)),
+    "delta_min_deg": Param(20.0, "lowest bridle angle the motor gives", "deg", (1.0, 179.0)),
+    "delta_max_deg": Param(80.0, "highest bridle angle the motor gives", "deg", (1.0, 179.0)),
+    "wind_timeout_s": Param(
+        1.0, "a wind message older than this is stale; 0: never", "s", (0.0, 3600.0)),
+    "lockstep": Param(
+        False, "answer every /clock tick with a stamped command (use_sim_time)", read_only=True),
+    "lockstep_wind_period_s": Param(
+        0.0, "lockstep: wait for a wind sample stamped after the tick minus this; 0: do not wait",
+        "s", (0.0, 60.0), read_only=True),
 }
 
 

@@ -35,31 +35,30 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from kite_ros.nodes.common import (
+    Param,
     ParameterError,
     bind_parameters,
-    descriptor,
+    declare_parameters,
     run_node,
     topic_qos,
 )
 from kite_ros.nodes.recorder import message_class, qos_from_profile
 from kite_ros.recording import BagError, BagReader, QosProfile, TopicSummary
 
-PARAMETERS: dict[str, tuple[Any, Any]] = {
-    "bag": ("", descriptor("bag directory to play", read_only=True)),
-    "rate": (1.0, descriptor("playback speed factor", "", 0.01, 100.0, read_only=True)),
-    "start_offset": (0.0, descriptor("skip this much of the bag's start", "s", 0.0, 1.0e7,
-                                     read_only=True)),
-    "loop": (False, descriptor("play again from the start at the end", read_only=True)),
-    "topics": (Parameter.Type.STRING_ARRAY, descriptor("topics to play; empty: all",
-                                                       read_only=True)),
-    "remap": (Parameter.Type.STRING_ARRAY, descriptor("topic remappings 'old:=new'",
-                                                      read_only=True)),
-    "clock": (False, descriptor("publish /clock from the recorded times", read_only=True)),
-    "clock_rate_hz": (100.0, descriptor("/clock publication rate", "Hz", 1.0, 10000.0,
-                                        read_only=True)),
-    "delay_s": (0.0, descriptor("wait before playing", "s", 0.0, 3600.0, read_only=True)),
-    "wait_for_subscribers": (0, descriptor("subscribers each publisher waits for before playing",
-                                           "", 0, 1000, read_only=True)),
+PARAMETERS: dict[str, Param] = {
+    "bag": Param("", "bag directory to play", read_only=True),
+    "rate": Param(1.0, "playback speed factor", "", (0.01, 100.0), read_only=True),
+    "start_offset": Param(0.0, "skip this much of the bag's start", "s", (0.0, 1.0e7),
+                          read_only=True),
+    "loop": Param(False, "play again from the start at the end", read_only=True),
+    "topics": Param(Parameter.Type.STRING_ARRAY, "topics to play; empty: all", read_only=True),
+    "remap": Param(Parameter.Type.STRING_ARRAY, "topic remappings 'old:=new'", read_only=True),
+    "clock": Param(False, "publish /clock from the recorded times", read_only=True),
+    "clock_rate_hz": Param(100.0, "/clock publication rate", "Hz", (1.0, 10000.0),
+                           read_only=True),
+    "delay_s": Param(0.0, "wait before playing", "s", (0.0, 3600.0), read_only=True),
+    "wait_for_subscribers": Param(0, "subscribers each publisher waits for before playing", "",
+                                  (0, 1000), read_only=True),
 }
 
 
@@ -132,8 +131,7 @@ class PlayerNode(Node):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         super().__init__(self.NODE_NAME)
-        for name, (default, desc) in PARAMETERS.items():
-            self.declare_parameter(name, default, desc)
+        declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
         try:
             self.reader = BagReader(self.config.bag)

@@ -61,9 +61,10 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.nodes.common import (
+    Param,
     ParameterError,
     bind_parameters,
-    descriptor,
+    declare_parameters,
     run_node,
 )
 from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles
@@ -148,24 +149,24 @@ def subscription_qos(offered: Iterable[QosProfile], depth: int) -> QoSProfile:
 
 # --- the node -----------------------------------------------------------------------------------
 
-PARAMETERS: dict[str, tuple[Any, Any]] = {
-    "topics": (Parameter.Type.STRING_ARRAY,
-               descriptor("topics to record; empty: every topic found", read_only=True)),
-    "exclude": (DEFAULT_EXCLUDE,
-                descriptor("topics not recorded unless listed in 'topics'", read_only=True)),
-    "output": ("", descriptor("bag directory; empty: bags/kite_<date>-<time>", read_only=True)),
-    "compression": ("zstd", descriptor(f"chunk compression: {' | '.join(COMPRESSIONS)}",
-                                       read_only=True)),
-    "chunk_size": (DEFAULT_CHUNK_SIZE, descriptor("uncompressed chunk size", "bytes", 1024,
-                                                  256 * 1024 * 1024, read_only=True)),
-    "flush_period_s": (1.0, descriptor("write the open chunk at least this often (0: never)",
-                                       "s", 0.0, 3600.0, read_only=True)),
-    "discovery_period_s": (0.5, descriptor("graph scan period for new topics", "s", 0.05, 60.0,
-                                           read_only=True)),
-    "queue_depth": (1000, descriptor("subscription history depth", "messages", 1, 100000,
-                                     read_only=True)),
-    "take_batch": (1000, descriptor("most messages taken from one subscription per wake-up",
-                                    "messages", 1, 100000, read_only=True)),
+PARAMETERS: dict[str, Param] = {
+    "topics": Param(Parameter.Type.STRING_ARRAY, "topics to record; empty: every topic found",
+                    read_only=True),
+    "exclude": Param(DEFAULT_EXCLUDE, "topics not recorded unless listed in 'topics'",
+                     read_only=True),
+    "output": Param("", "bag directory; empty: bags/kite_<date>-<time>", read_only=True),
+    "compression": Param("zstd", f"chunk compression: {' | '.join(COMPRESSIONS)}",
+                         read_only=True),
+    "chunk_size": Param(DEFAULT_CHUNK_SIZE, "uncompressed chunk size", "bytes",
+                        (1024, 256 * 1024 * 1024), read_only=True),
+    "flush_period_s": Param(1.0, "write the open chunk at least this often (0: never)", "s",
+                            (0.0, 3600.0), read_only=True),
+    "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
+                                read_only=True),
+    "queue_depth": Param(1000, "subscription history depth", "messages", (1, 100000),
+                         read_only=True),
+    "take_batch": Param(1000, "most messages taken from one subscription per wake-up",
+                        "messages", (1, 100000), read_only=True),
 }
 
 
@@ -219,8 +220,7 @@ class RecorderNode(Node):
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
         super().__init__(self.NODE_NAME)
-        for name, (default, desc) in PARAMETERS.items():
-            self.declare_parameter(name, default, desc)
+        declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
         try:
             self.bag = BagWriter(

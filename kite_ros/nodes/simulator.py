@@ -81,6 +81,7 @@ from kite_ros.model import KiteParams, load_params
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
     InputCheck,
+    Param,
     bind_parameters,
     declare_parameters,
     run_node,
@@ -104,54 +105,62 @@ CLOCK_REPEAT_S = 0.1  # lockstep: republish the waiting /clock this often (wall 
 MAX_CATCH_UP_S = 1.0  # paced modes integrate at most this much sim time per timer callback
 WIND_BUFFER = 500  # lockstep: wind samples kept for their ticks (and the wind queue's depth)
 
-_RO = {"read_only": True}
-# name: (default or type, description, unit, range or None, read-only)
-PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None, bool]] = {
-    "kite_params_file": ("", "YAML of kite parameters (kite_ros.model.load_params); "
-                         "empty: the paper's Table 1", "", None, True),
-    "initial_delta_deg": (55.0, "initial bridle angle (and motor command)", "deg",
-                          (1.0, 179.0), True),
-    "initial_state": (Parameter.Type.DOUBLE_ARRAY, "initial [Γ, Γ̇, θ, θ̇]; unset: the "
-                      "useful equilibrium of initial_delta_deg and wind_speed", "rad, rad/s",
-                      None, True),
-    "wind_speed": (7.0, "wind before the first wind message, and the stale_wind fallback",
-                   "m/s", WIND_RANGE, False),
-    "wind_timeout_s": (1.0, "a wind message older than this is stale; 0: never", "s",
-                       (0.0, 3600.0), False),
-    "stale_wind": ("hold", "stale wind: hold the last one | fallback to wind_speed", "", None,
-                   False),
-    "physics_dt": (0.01, "RK4 step", "s", (1.0e-4, 0.1), True),
-    "publish_rate_hz": (50.0, "state publication rate (an integer number of physics steps)",
-                        "Hz", (0.1, 1000.0), True),
-    "marker_rate_hz": (10.0, "markers publication rate (sim time)", "Hz", (0.1, 1000.0), True),
-    "clock_mode": ("wall", "wall: real time | sim: publish /clock, run at real_time_factor",
-                   "", None, True),
-    "real_time_factor": (0.0, "sim mode: sim seconds per wall second; 0: as fast as possible",
-                         "", (0.0, 10000.0), True),
-    "sim_start_time_s": (1.0, "sim mode: sim time of the initial state", "s", (0.0, 1.0e9),
-                         True),
-    "end_time_s": (0.0, "sim time after the initial state at which the simulation holds "
-                   "(the last tick at or before it); 0: no end; raising it flies on", "s",
-                   (0.0, 1.0e9), False),
-    "lockstep": (False, "sim mode: wait for answers before each period", "", None, True),
-    "lockstep_command": (True, "lockstep: wait for a bridle_angle_cmd/stamped at/after the "
-                         "state's time", "", None, True),
-    "lockstep_wind_period_s": (0.0, "lockstep: also wait for a wind sample stamped after "
-                               "t - this; 0: do not wait for wind", "s", (0.0, 60.0), True),
-    "lockstep_start_delay_s": (0.5, "lockstep: wall time between seeing the answering nodes "
-                               "and the first tick, for them to discover each other", "s",
-                               (0.0, 60.0), True),
-    "lockstep_timeout_s": (1.0, "lockstep: longest wait for an answer (wall time)", "s",
-                           (0.001, 3600.0), False),
-    "motor_natural_frequency": (25.0, "bridle servo natural frequency", "rad/s",
-                                (0.1, 10000.0), False),
-    "motor_damping": (0.9, "bridle servo damping ratio", "", (0.01, 100.0), False),
-    "motor_rate_limit_deg_s": (60.0, "bridle motor speed limit", "deg/s", (0.01, 1.0e5),
-                               False),
-    "motor_accel_limit_deg_s2": (1800.0, "bridle motor acceleration limit", "deg/s^2",
-                                 (0.01, 1.0e7), False),
-    "delta_min_deg": (20.0, "bridle motor lower end stop", "deg", (1.0, 179.0), False),
-    "delta_max_deg": (80.0, "bridle motor upper end stop", "deg", (1.0, 179.0), False),
+PARAMETERS: dict[str, Param] = {
+    "kite_params_file": Param(
+        "", "YAML of kite parameters (kite_ros.model.load_params); empty: the paper's Table 1",
+        read_only=True),
+    "initial_delta_deg": Param(
+        55.0, "initial bridle angle (and motor command)", "deg", (1.0, 179.0), read_only=True),
+    "initial_state": Param(
+        Parameter.Type.DOUBLE_ARRAY,
+        "initial [Γ, Γ̇, θ, θ̇]; unset: the useful equilibrium of initial_delta_deg and wind_speed",
+        "rad, rad/s", read_only=True),
+    "wind_speed": Param(
+        7.0, "wind before the first wind message, and the stale_wind fallback", "m/s", WIND_RANGE),
+    "wind_timeout_s": Param(
+        1.0, "a wind message older than this is stale; 0: never", "s", (0.0, 3600.0)),
+    "stale_wind": Param("hold", "stale wind: hold the last one | fallback to wind_speed"),
+    "physics_dt": Param(0.01, "RK4 step", "s", (1.0e-4, 0.1), read_only=True),
+    "publish_rate_hz": Param(
+        50.0, "state publication rate (an integer number of physics steps)", "Hz", (0.1, 1000.0),
+        read_only=True),
+    "marker_rate_hz": Param(
+        10.0, "markers publication rate (sim time)", "Hz", (0.1, 1000.0), read_only=True),
+    "clock_mode": Param(
+        "wall", "wall: real time | sim: publish /clock, run at real_time_factor", read_only=True),
+    "real_time_factor": Param(
+        0.0, "sim mode: sim seconds per wall second; 0: as fast as possible", "", (0.0, 10000.0),
+        read_only=True),
+    "sim_start_time_s": Param(
+        1.0, "sim mode: sim time of the initial state", "s", (0.0, 1.0e9), read_only=True),
+    "end_time_s": Param(
+        0.0,
+        "sim time after the initial state at which the simulation holds (the last tick at or "
+        "before it); 0: no end; raising it flies on",
+        "s", (0.0, 1.0e9)),
+    "lockstep": Param(False, "sim mode: wait for answers before each period", read_only=True),
+    "lockstep_command": Param(
+        True, "lockstep: wait for a bridle_angle_cmd/stamped at/after the state's time",
+        read_only=True),
+    "lockstep_wind_period_s": Param(
+        0.0,
+        "lockstep: also wait for a wind sample stamped after t - this; 0: do not wait for wind",
+        "s", (0.0, 60.0), read_only=True),
+    "lockstep_start_delay_s": Param(
+        0.5,
+        "lockstep: wall time between seeing the answering nodes and the first tick, for them to "
+        "discover each other",
+        "s", (0.0, 60.0), read_only=True),
+    "lockstep_timeout_s": Param(
+        1.0, "lockstep: longest wait for an answer (wall time)", "s", (0.001, 3600.0)),
+    "motor_natural_frequency": Param(
+        25.0, "bridle servo natural frequency", "rad/s", (0.1, 10000.0)),
+    "motor_damping": Param(0.9, "bridle servo damping ratio", "", (0.01, 100.0)),
+    "motor_rate_limit_deg_s": Param(60.0, "bridle motor speed limit", "deg/s", (0.01, 1.0e5)),
+    "motor_accel_limit_deg_s2": Param(
+        1800.0, "bridle motor acceleration limit", "deg/s^2", (0.01, 1.0e7)),
+    "delta_min_deg": Param(20.0, "bridle motor lower end stop", "deg", (1.0, 179.0)),
+    "delta_max_deg": Param(80.0, "bridle motor upper end stop", "deg", (1.0, 179.0)),
 }
 
 

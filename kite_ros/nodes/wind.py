@@ -36,7 +36,7 @@ from rclpy.parameter import Parameter
 from rclpy.time import Time
 
 from kite_ros import wind
-from kite_ros.nodes.common import bind_parameters, declare_parameters, run_node, topic_qos
+from kite_ros.nodes.common import Param, bind_parameters, declare_parameters, run_node, topic_qos
 
 FRAME_ID = "world"
 REPEAT_PERIOD_S = 0.5
@@ -46,36 +46,37 @@ _SPEED = (0.0, wind.MAX_SPEED)
 _TIME = (0.0, wind.MAX_TIME)
 _SEED = (0, 2**31 - 1)
 
-# name: (default, or the type of a parameter that is unset by default), description, unit, range
-PARAMETERS: dict[str, tuple[Any, str, str, tuple[float, float] | None]] = {
-    "profile": ("constant", f"wind profile: {' | '.join(wind.PROFILES)}", "", None),
-    "speed": (7.0, "constant: wind speed", "m/s", _SPEED),
-    "before": (Parameter.Type.DOUBLE, "step: speed before the step", "m/s", _SPEED),
-    "after": (Parameter.Type.DOUBLE, "step: speed after the step", "m/s", _SPEED),
-    "t_step": (Parameter.Type.DOUBLE, "step: time of the step", "s", _TIME),
-    "start": (Parameter.Type.DOUBLE, "ramp: initial speed", "m/s", _SPEED),
-    "end": (Parameter.Type.DOUBLE, "ramp: final speed", "m/s", _SPEED),
-    "t_start": (Parameter.Type.DOUBLE, "ramp, gust: start time", "s", _TIME),
-    "duration": (Parameter.Type.DOUBLE,
-                 "ramp: rise time; gust: length; turbulence: synthesis period", "s", _TIME),
-    "base": (Parameter.Type.DOUBLE, "gust: speed outside the gust", "m/s", _SPEED),
-    "amplitude": (Parameter.Type.DOUBLE, "gust: peak increment; sinusoid: half peak-to-peak",
-                  "m/s", (-wind.MAX_SPEED, wind.MAX_SPEED)),
-    "mean": (Parameter.Type.DOUBLE, "sinusoid, turbulence: mean speed", "m/s", _SPEED),
-    "period": (Parameter.Type.DOUBLE, "sinusoid: period", "s", _TIME),
-    "phase": (Parameter.Type.DOUBLE, "sinusoid: phase at t = 0", "rad",
-              (-2.0 * math.pi, 2.0 * math.pi)),
-    "intensity": (Parameter.Type.DOUBLE, "turbulence: sigma_u, std of the gust velocity", "m/s",
-                  _SPEED),
-    "length_scale": (Parameter.Type.DOUBLE, "turbulence: scale length L_u", "m", (0.0, 1.0e5)),
-    "spectrum": (Parameter.Type.STRING, f"turbulence: {' | '.join(wind.SPECTRA)}", "", None),
-    "seed": (Parameter.Type.INTEGER, "turbulence: seed of the random phases", "", _SEED),
-    "f_max": (Parameter.Type.DOUBLE, "turbulence: highest synthesised frequency", "Hz",
-              (0.0, 1000.0)),
-    "csv_path": (Parameter.Type.STRING, "csv: file with columns t [s], speed [m/s]", "", None),
-    "rate_hz": (20.0, "publish rate", "Hz", (0.1, 1000.0)),
-    "noise_std": (0.0, "anemometer noise standard deviation", "m/s", (0.0, 10.0)),
-    "noise_seed": (0, "anemometer noise seed", "", _SEED),
+PARAMETERS: dict[str, Param] = {
+    "profile": Param("constant", f"wind profile: {' | '.join(wind.PROFILES)}"),
+    "speed": Param(7.0, "constant: wind speed", "m/s", _SPEED),
+    "before": Param(Parameter.Type.DOUBLE, "step: speed before the step", "m/s", _SPEED),
+    "after": Param(Parameter.Type.DOUBLE, "step: speed after the step", "m/s", _SPEED),
+    "t_step": Param(Parameter.Type.DOUBLE, "step: time of the step", "s", _TIME),
+    "start": Param(Parameter.Type.DOUBLE, "ramp: initial speed", "m/s", _SPEED),
+    "end": Param(Parameter.Type.DOUBLE, "ramp: final speed", "m/s", _SPEED),
+    "t_start": Param(Parameter.Type.DOUBLE, "ramp, gust: start time", "s", _TIME),
+    "duration": Param(
+        Parameter.Type.DOUBLE, "ramp: rise time; gust: length; turbulence: synthesis period", "s",
+        _TIME),
+    "base": Param(Parameter.Type.DOUBLE, "gust: speed outside the gust", "m/s", _SPEED),
+    "amplitude": Param(
+        Parameter.Type.DOUBLE, "gust: peak increment; sinusoid: half peak-to-peak", "m/s",
+        (-wind.MAX_SPEED, wind.MAX_SPEED)),
+    "mean": Param(Parameter.Type.DOUBLE, "sinusoid, turbulence: mean speed", "m/s", _SPEED),
+    "period": Param(Parameter.Type.DOUBLE, "sinusoid: period", "s", _TIME),
+    "phase": Param(
+        Parameter.Type.DOUBLE, "sinusoid: phase at t = 0", "rad", (-2.0 * math.pi, 2.0 * math.pi)),
+    "intensity": Param(
+        Parameter.Type.DOUBLE, "turbulence: sigma_u, std of the gust velocity", "m/s", _SPEED),
+    "length_scale": Param(Parameter.Type.DOUBLE, "turbulence: scale length L_u", "m", (0.0, 1.0e5)),
+    "spectrum": Param(Parameter.Type.STRING, f"turbulence: {' | '.join(wind.SPECTRA)}"),
+    "seed": Param(Parameter.Type.INTEGER, "turbulence: seed of the random phases", "", _SEED),
+    "f_max": Param(
+        Parameter.Type.DOUBLE, "turbulence: highest synthesised frequency", "Hz", (0.0, 1000.0)),
+    "csv_path": Param(Parameter.Type.STRING, "csv: file with columns t [s], speed [m/s]"),
+    "rate_hz": Param(20.0, "publish rate", "Hz", (0.1, 1000.0)),
+    "noise_std": Param(0.0, "anemometer noise standard deviation", "m/s", (0.0, 10.0)),
+    "noise_seed": Param(0, "anemometer noise seed", "", _SEED),
 }
 
 
