@@ -1,6 +1,6 @@
-"""Control laws for the bridle angle δ. No ROS here: the controller node is a shell over this.
+"""The paper's open-loop law (section 6): δ from the measured wind and the altitude setpoint.
 
-The paper's open-loop law (section 6): the controller knows the altitude h0 the kite must fly at
+The law: the controller knows the altitude h0 the kite must fly at
 and measures the wind W0. Then
 
 1. Γ = asin(h0 / l)                       (eq. 27, the line angle of that altitude),
@@ -21,10 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from kite_ros.control.law import ActuatorLimits, Command, Measurement
 from kite_ros.model import KiteParams, Schedule, bridle_for_pitch, pitch_for_line_angle
 from kite_ros.model.checks import check_wind
 
-__all__ = ["DELTA_SEARCH", "BridleCommand", "open_loop_delta", "open_loop_schedule"]
+__all__ = ["DELTA_SEARCH", "BridleCommand", "OpenLoop", "open_loop_delta", "open_loop_schedule"]
 
 #: Bridle angles (rad) searched for the law's solution before the motor's range is applied, so
 #: that a saturated command can say how far outside the range the law wanted to go.
@@ -123,3 +124,23 @@ def open_loop_schedule(
         rate=lambda t: float(rate(t)),
         accel=lambda t: float(accel(t)),
     )
+
+
+class OpenLoop:
+    """The open-loop law as a :class:`~kite_ros.control.law.ControlLaw`: it reads the wind only.
+
+    r is not moved: the command keeps the measured bridle length.
+    """
+
+    def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
+                 period: float) -> None:
+        self.params = params
+        self.limits = limits
+        self.setpoint = setpoint
+        self.period = period
+
+    def update(self, measurement: Measurement) -> Command:
+        """δ of :func:`open_loop_delta` at the measured wind; ``ValueError`` if unreachable."""
+        law = open_loop_delta(self.params, self.setpoint, measurement.wind,
+                              self.limits.delta_range)
+        return Command(law.delta, measurement.r, delta_saturated=law.saturated)

@@ -1,0 +1,43 @@
+"""Control laws for the kite, behind one protocol; no ROS here.
+
+- :mod:`~kite_ros.control.law`: the :class:`ControlLaw` protocol, :class:`Measurement`,
+  :class:`Command`, :class:`ActuatorLimits`, :func:`make_law` (a name or ``package.module:Class``);
+- :mod:`~kite_ros.control.open_loop`: the paper's open-loop law of section 6;
+- :data:`LAWS`: the laws by name.
+"""
+
+from kite_ros.control.law import (
+    ActuatorLimits,
+    Command,
+    ControlLaw,
+    LawFactory,
+    Measurement,
+    make_law,
+)
+from kite_ros.control.open_loop import (
+    DELTA_SEARCH,
+    BridleCommand,
+    OpenLoop,
+    open_loop_delta,
+    open_loop_schedule,
+)
+
+#: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
+LAWS: dict[str, LawFactory] = {
+    "open_loop": OpenLoop,
+}
+
+__all__ = [
+    "DELTA_SEARCH",
+    "LAWS",
+    "ActuatorLimits",
+    "BridleCommand",
+    "Command",
+    "ControlLaw",
+    "LawFactory",
+    "Measurement",
+    "OpenLoop",
+    "make_law",
+    "open_loop_delta",
+    "open_loop_schedule",
+]

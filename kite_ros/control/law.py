@@ -1,0 +1,177 @@
+"""The control-law protocol: what a law is built from, what it reads, what it commands.
+
+- A law is built from the kite's :class:`~kite_ros.model.KiteParams`, the
+  :class:`ActuatorLimits` and a setpoint (the altitude of Q, l·sin Γ, in m), and is told its
+  control period.
+- Each period it takes a :class:`Measurement` (what onboard and ground sensors give) and returns a
+  :class:`Command` for the motors, with a saturation flag for each actuator.
+- The law never imports ROS: the same object runs in :func:`kite_ros.control.fly`, in an
+  ensemble worker and in the controller node.
+- :func:`make_law` builds a law from a name in :data:`kite_ros.control.LAWS` or from an import
+  path ``package.module:Class`` (a user's own law).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+from kite_ros.model import KiteParams
+
+__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "make_law"]
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Ranges the motors can reach; a law clamps its commands to them.
+
+    Attributes
+    ----------
+    delta_range
+        (min, max) bridle angle δ (rad), 0 < min < max < π.
+    r_range
+        (min, max) bridle length r (m), or ``None``: r is not a control and stays at the value
+        measured.
+
+    """
+
+    delta_range: tuple[float, float]
+    r_range: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        lo, hi = self.delta_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi < math.pi):
+            raise ValueError(f"delta_range must satisfy 0 < min < max < π rad, got "
+                             f"{self.delta_range}")
+        if self.r_range is not None:
+            r_lo, r_hi = self.r_range
+            if not (math.isfinite(r_lo) and math.isfinite(r_hi) and 0.0 < r_lo < r_hi):
+                raise ValueError(f"r_range must satisfy 0 < min < max (m), got {self.r_range}")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the sensors give the law at one control instant (SI units, radians).
+
+    Attributes
+    ----------
+    t
+        Time (s).
+    wind
+        Wind speed W0 from the onboard anemometer (m/s).
+    gamma, gamma_rate
+        Line angle Γ and its rate (rad, rad/s), from the line-angle sensor.
+    theta, theta_rate
+        Pitch θ and its rate (rad, rad/s), from the IMU.
+    delta
+        Bridle angle δ the motor applies (rad).
+    r
+        Bridle length r the motor applies (m).
+    altitude_q
+        Altitude of the confluence point Q, l·sin Γ (m).
+
+    """
+
+    t: float
+    wind: float
+    gamma: float
+    gamma_rate: float
+    theta: float
+    theta_rate: float
+    delta: float
+    r: float
+    altitude_q: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a law commands for one period.
+
+    Attributes
+    ----------
+    delta
+        Bridle angle for the motor (rad), within its range.
+    r
+        Bridle length for the motor (m), within its range (the measured r when r is not a
+        control).
+    delta_saturated, r_saturated
+        Whether the law wanted more than that actuator's range gives.
+
+    """
+
+    delta: float
+    r: float
+    delta_saturated: bool = False
+    r_saturated: bool = False
+
+    @property
+    def saturated(self) -> bool:
+        """Whether any actuator is at a limit the law wanted to pass."""
+        return self.delta_saturated or self.r_saturated
+
+
+@runtime_checkable
+class ControlLaw(Protocol):
+    """A control law: built by a :class:`LawFactory`, stepped once per control period."""
+
+    setpoint: float
+    """Altitude of Q to hold (m); the node and ``fly`` may change it between periods."""
+
+    def update(self, measurement: Measurement) -> Command:
+        """The command for the period that starts at ``measurement.t``.
+
+        Raises ``ValueError`` when the law cannot answer (for example, no equilibrium holds the
+        setpoint at this wind); the caller then keeps the last command and says why.
+        """
+        ...
+
+
+class LawFactory(Protocol):
+    """How a law is built: a class (or function) called with these arguments."""
+
+    def __call__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
+                 period: float) -> ControlLaw:
+        """The law for kite ``params``, motors ``limits``, ``setpoint`` (m), ``period`` (s)."""
+        ...
+
+
+def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: float,
+             period: float, laws: Mapping[str, LawFactory] | None = None) -> ControlLaw:
+    """Build the law ``spec``: a name in ``laws`` or an import path ``package.module:Class``.
+
+    ``laws`` defaults to :data:`kite_ros.control.LAWS`. Raises ``ValueError`` naming ``spec``
+    and what is wrong: an unknown name (with the known ones), a module or attribute that does
+    not import, or an object that is not a law.
+    """
+    if laws is None:
+        from kite_ros.control import LAWS  # the package's table, which imports this module
+
+        laws = LAWS
+    if ":" in spec:
+        module_name, _, attribute = spec.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module_name), attribute)
+        except ImportError as error:
+            raise ValueError(f"control law {spec!r}: cannot import {module_name!r}: {error}") \
+                from None
+        except AttributeError:
+            raise ValueError(f"control law {spec!r}: {module_name!r} has no {attribute!r}") \
+                from None
+    elif spec in laws:
+        factory = laws[spec]
+    else:
+        raise ValueError(f"unknown control law {spec!r}: use one of {', '.join(sorted(laws))} "
+                         f"or an import path package.module:Class")
+    if not callable(factory):
+        raise ValueError(f"control law {spec!r} is not a class or function")
+    try:
+        law = factory(params, limits, setpoint, period)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"control law {spec!r} could not be built: {error}") from None
+    if not isinstance(law, ControlLaw):
+        raise ValueError(f"control law {spec!r} does not implement the ControlLaw protocol "
+                         f"(a setpoint attribute and update(measurement) -> Command)")
+    return law
