@@ -1,20 +1,68 @@
-"""Lockstep bookkeeping, free of ROS: the stamped samples waiting for their ``/clock`` tick.
+"""The simulator's clock and the lockstep bookkeeping, free of ROS.
 
-In lockstep each tick t_k is answered from *its* sample: the newest one stamped at or before
-t_k (and, with a sample period > 0, after t_k minus that period). Samples can arrive ahead of
-their tick (a player faster than the lockstep pair, a burst after a stall) or out of order;
-:class:`TickSamples` keeps them ordered by stamp until their tick has passed. The controller
-and the simulator both use it for the wind, so that they fly the same sample at each tick.
+- :class:`TickSamples`: stamped samples kept, ordered by stamp, until their ``/clock`` tick.
+- :class:`WindIntake`: the wind as the simulator and the controller both take it in lockstep,
+  so that both fly a tick with the same sample (the newest stamped at or before the tick).
+- :class:`Pacer`: when the simulator flies its next publish period and with which wind: pacing
+  on the wall clock or at ``real_time_factor``, the ``end_time_s`` hold, the lockstep waits,
+  ``/clock`` repeats and time-outs. The node feeds it events with plain numbers (stamps in ns,
+  wall times in s from :func:`time.monotonic`) and carries out the :class:`Plan` it returns.
+- Times: stamps and sim times in integer ns (:data:`NS` per second), wall times in float s.
 """
 
 from __future__ import annotations
 
 import bisect
-from typing import Generic, TypeVar
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["TickSamples"]
+__all__ = ["CLOCK_MODES", "NS", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period",
+           "Plan", "TickSamples", "WindIntake", "stamp_ns"]
+
+NS = 1_000_000_000
+"""Nanoseconds per second."""
+WIND_BUFFER = 500
+"""Lockstep: most wind samples kept for the ticks to come (10 s at 50 Hz); also the depth of the
+``wind`` subscription in lockstep, so that samples running ahead are not lost to the queue."""
+CLOCK_MODES = ("wall", "sim")
+STALE_WIND = ("hold", "fallback")
+CLOCK_REPEAT_S = 0.1
+"""Lockstep: while waiting, ``/clock`` is sent again this often (wall s): it is best effort."""
+MAX_CATCH_UP_S = 1.0
+"""Paced modes: most sim time flown per timer call; a larger backlog is dropped, and said."""
+LOCKSTEP_POLL_S = 0.01
+"""Lockstep as fast as possible: the timer period (wall s) that starts the run and times out."""
+WARNING_PERIOD_S = 5.0
+"""Least wall time between two repeated warnings of one kind."""
+
+
+def stamp_ns(stamp: Any) -> int:
+    """A ROS time message (``sec``, ``nanosec``) in ns."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> str:
+    value = values[name]
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {' | '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+class _Throttle:
+    """At most one warning of each kind per :data:`WARNING_PERIOD_S` of wall time."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+
+    def __call__(self, kind: str, now: float) -> bool:
+        if now - self._last.get(kind, -math.inf) < WARNING_PERIOD_S:
+            return False
+        self._last[kind] = now
+        return True
 
 
 class TickSamples(Generic[T]):
@@ -73,3 +121,373 @@ class TickSamples(Generic[T]):
         i = bisect.bisect_left(self._stamps, stamp_ns)
         del self._stamps[:i], self._values[:i]
         return i
+
+
+class WindIntake:
+    """Lockstep: the wind samples (m/s) a node keeps for its ticks.
+
+    The simulator and the controller take the wind through one of these each, so that both fly
+    a tick with the same sample: the newest stamped at or before the tick and, with
+    ``period_ns`` > 0, after the tick minus that period.
+    """
+
+    def __init__(self, period_ns: int = 0, capacity: int = WIND_BUFFER) -> None:
+        self.period_ns = period_ns
+        self.samples: TickSamples[float] = TickSamples(capacity)
+        self._throttle = _Throttle()
+
+    def receive(self, stamp: int, speed: float, now: float) -> tuple[bool, str | None]:
+        """Keep a (checked) sample for its tick.
+
+        Returns ``(kept, warning)``: ``kept`` is False for a stamp already held (the wind node
+        re-sending while sim time stands still; the tick gets the sample held); ``warning``, at
+        most every :data:`WARNING_PERIOD_S` of wall time ``now``, says the buffer overflowed.
+        """
+        dropped = self.samples.overflowed
+        if not self.samples.add(stamp, speed):
+            return False, None
+        if self.samples.overflowed > dropped and self._throttle("overflow", now):
+            return True, (f"more than {self.samples.capacity} wind samples ahead of the ticks: "
+                          "dropping the oldest")
+        return True, None
+
+    def ready(self, tick_ns: int) -> bool:
+        """Whether the tick's sample is in."""
+        return self.samples.for_tick(tick_ns, self.period_ns) is not None
+
+    def has_newer(self, tick_ns: int) -> bool:
+        """Whether a sample stamped after the tick is in."""
+        return self.samples.has_newer(tick_ns)
+
+    def take(self, tick_ns: int) -> tuple[float, float] | None:
+        """The tick's sample as (speed m/s, age s at the tick), or None if it is not in.
+
+        The samples older than it are released: they serve no later tick.
+        """
+        sample = self.samples.for_tick(tick_ns, self.period_ns)
+        if sample is None:
+            return None
+        stamp, speed = sample
+        self.samples.release_before(stamp)
+        return speed, (tick_ns - stamp) / NS
+
+
+@dataclass(frozen=True)
+class PacerConfig:
+    """How the simulator's clock runs: the node's parameters of the same names, in s or ns.
+
+    ``period_ns`` is the publish period; ``end_ns`` 0: no end; ``lockstep_wind_period_ns`` 0:
+    lockstep does not wait for wind.
+    """
+
+    period_ns: int
+    clock_mode: str = "wall"
+    real_time_factor: float = 0.0
+    sim_start_ns: int = NS
+    end_ns: int = 0
+    lockstep: bool = False
+    lockstep_command: bool = True
+    lockstep_wind_period_ns: int = 0
+    lockstep_start_delay_s: float = 0.5
+    lockstep_timeout_s: float = 1.0
+    wind_speed: float = 7.0
+    wind_timeout_s: float = 1.0
+    stale_wind: str = "hold"
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
+        """From the simulator node's parameter values; ``ValueError`` names a bad one."""
+        clock_mode = _choice(values, "clock_mode", CLOCK_MODES)
+        lockstep = bool(values["lockstep"])
+        if lockstep and clock_mode != "sim":
+            raise ValueError("lockstep needs clock_mode: sim")
+        if lockstep and not values["lockstep_command"] and not values["lockstep_wind_period_s"]:
+            raise ValueError("lockstep with lockstep_command false and lockstep_wind_period_s 0 "
+                             "waits for nothing")
+        return cls(
+            period_ns=period_ns, clock_mode=clock_mode,
+            real_time_factor=float(values["real_time_factor"]),
+            sim_start_ns=round(float(values["sim_start_time_s"]) * NS),
+            end_ns=round(float(values["end_time_s"]) * NS), lockstep=lockstep,
+            lockstep_command=bool(values["lockstep_command"]),
+            lockstep_wind_period_ns=round(float(values["lockstep_wind_period_s"]) * NS),
+            lockstep_start_delay_s=float(values["lockstep_start_delay_s"]),
+            lockstep_timeout_s=float(values["lockstep_timeout_s"]),
+            wind_speed=float(values["wind_speed"]),
+            wind_timeout_s=float(values["wind_timeout_s"]),
+            stale_wind=_choice(values, "stale_wind", STALE_WIND))
+
+    @property
+    def speed(self) -> float:
+        """Sim seconds per wall second of the paced modes (0: as fast as possible)."""
+        return 1.0 if self.clock_mode == "wall" else self.real_time_factor
+
+    @property
+    def timer_period_s(self) -> float:
+        """The node's timer period (wall s): a period, a scaled one, or 0 (as fast as it can)."""
+        period = self.period_ns / NS
+        if self.speed > 0:
+            return period / self.speed
+        return LOCKSTEP_POLL_S if self.lockstep else 0.0
+
+
+@dataclass(frozen=True)
+class Period:
+    """One publish period to fly: integrate it at ``wind`` (m/s), then publish the state.
+
+    ``index``: the state's number (periods since the initial state); ``stamp_ns``: its stamp;
+    ``wind_stale``: whether the wind was stale when it was chosen.
+    """
+
+    index: int
+    stamp_ns: int
+    wind: float
+    wind_stale: bool
+
+
+@dataclass
+class Plan:
+    """What the node does after an event, in this order.
+
+    Attributes
+    ----------
+    log
+        ``(level, text)`` lines to log (``info``, ``warning``), already throttled.
+    publish
+        Publish the current state again (its stamp :attr:`Pacer.tick_ns`): the lockstep start.
+    periods
+        The periods to fly and publish, oldest first.
+    clock
+        Send ``/clock`` at :attr:`Pacer.tick_ns` again (lockstep, still waiting).
+    hold
+        Stop the timer: ``end_time_s`` is reached, nothing happens until it is raised.
+    resume
+        Start the timer again (``end_time_s`` was raised).
+
+    """
+
+    log: list[tuple[str, str]] = field(default_factory=list)
+    publish: bool = False
+    periods: list[Period] = field(default_factory=list)
+    clock: bool = False
+    hold: bool = False
+    resume: bool = False
+
+
+class Pacer:
+    """When the simulator flies its next period, and with which wind.
+
+    - Wall clock: one period per period of wall time; stamps are wall time from ``wall_ns``
+      (the node's clock at start-up). Sim clock: stamps from ``sim_start_ns``, at
+      ``real_time_factor`` (0: one period per timer call). A paced mode behind the wall flies
+      up to :data:`MAX_CATCH_UP_S` of its backlog per call, then drops the rest and says so.
+    - ``end_ns``: the state held is the last one at or before that much sim time; the timer
+      stops (:attr:`Plan.hold`) until :meth:`reconfigure` raises it (paced modes fly on without a
+      backlog; on the wall clock the stamps skip the hold, staying wall time).
+    - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
+      answering publishers are seen. Each next period waits for a stamped command at or after
+      the pending tick (``lockstep_command``) and, with ``lockstep_wind_period_ns``, the tick's
+      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`; after
+      ``lockstep_timeout_s`` it flies on with what it has and says so (throttled).
+    - Wind: in lockstep a period is flown with its tick's sample (:class:`WindIntake`); with
+      none (none yet, or a time-out), and out of lockstep, with the latest wind received;
+      ``wind_speed`` before the first. Older than ``wind_timeout_s`` it is stale: said once,
+      then held or (``stale_wind: fallback``) replaced by ``wind_speed``.
+    """
+
+    def __init__(self, config: PacerConfig, now: float, wall_ns: int) -> None:
+        self.config = config
+        self.published = 0
+        """Periods flown since the initial state."""
+        self.started = not config.lockstep
+        """Whether the initial state is out (lockstep starts once the answering nodes are in)."""
+        self.holding = False
+        """Whether the timer is stopped at ``end_ns``."""
+        self.wind_stale = False
+        self.timeouts = 0
+        """Lockstep: periods flown without their answer."""
+        self.intake = WindIntake(config.lockstep_wind_period_ns)
+        self._epoch_ns = config.sim_start_ns if config.clock_mode == "sim" else wall_ns
+        # Wall time of the initial state: now on the wall clock; in sim mode at the first timer
+        # call (lockstep: at the start), so that start-up does not count as lag.
+        self._wall0: float | None = now if config.clock_mode == "wall" else None
+        self._wind = config.wind_speed
+        self._wind_received_ns: int | None = None  # sim time (since start) of the last one
+        self._answer_ns = -1  # lockstep: the newest stamp of a command received
+        self._found_at: float | None = None  # lockstep: when the answering nodes were seen
+        self._waiting_since = 0.0
+        self._clock_sent = 0.0
+        self._throttle = _Throttle()
+
+    @property
+    def tick_ns(self) -> int:
+        """Stamp (ns) of the state published last: in lockstep, the tick waiting for answers."""
+        return self._epoch_ns + self.published * self.config.period_ns
+
+    # Events --------------------------------------------------------------------------------
+
+    def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0)) -> Plan:
+        """The node's timer fired at wall time ``now``.
+
+        ``answerers``: lockstep, before the start: how many publishers the stamped command and
+        the wind have (the run starts once those it waits for are there).
+        """
+        c, plan = self.config, Plan()
+        if c.lockstep:
+            self._lockstep(plan, now, answerers)
+        elif c.speed == 0:
+            if not self._holding_at_end(plan):
+                self._fly(plan, now)
+        else:
+            if self._wall0 is None:
+                self._wall0 = now
+            target_ns = (now - self._wall0) * c.speed * NS
+            budget = max(1, round(MAX_CATCH_UP_S * NS / c.period_ns))
+            while (self.published + 1) * c.period_ns <= target_ns and budget > 0:
+                if self._holding_at_end(plan):
+                    return plan
+                self._fly(plan, now)
+                budget -= 1
+            if (self.published + 1) * c.period_ns <= target_ns:
+                self._reanchor_wall(now)
+                if self._throttle("slow", now):
+                    plan.log.append(("warning", "cannot keep up with the requested speed: the "
+                                                "simulation runs slower"))
+        return plan
+
+    def on_command(self, stamp: int, now: float) -> Plan:
+        """A stamped bridle command (stamp in ns) came in: it answers the ticks up to its stamp."""
+        self._answer_ns = max(self._answer_ns, stamp)
+        plan = Plan()
+        self._lockstep(plan, now)
+        return plan
+
+    def on_wind(self, stamp: int, speed: float, now: float) -> Plan:
+        """A (checked) wind message came in: ``speed`` m/s, stamped ``stamp`` ns."""
+        plan = Plan()
+        if self.config.lockstep:
+            kept, warning = self.intake.receive(stamp, speed, now)
+            if warning is not None:
+                plan.log.append(("warning", warning))
+            if not kept:
+                return plan  # a duplicate: its tick gets the sample already held
+        self._wind = speed
+        self._wind_received_ns = self.published * self.config.period_ns
+        if self.wind_stale:
+            self.wind_stale = False
+            plan.log.append(("info", f"wind messages are back ({speed:g} m/s)"))
+        self._lockstep(plan, now)
+        return plan
+
+    def reconfigure(self, config: PacerConfig, now: float) -> Plan:
+        """The live parameters changed (the read-only ones are as before)."""
+        self.config, plan = config, Plan()
+        if self.holding and not self._holding_at_end(plan):
+            self.holding = False
+            plan.log.append(("info", f"end_time_s = {config.end_ns / NS:g} s: flying on"))
+            self._reanchor_wall(now)
+            plan.resume = True
+        return plan
+
+    # The machine ---------------------------------------------------------------------------
+
+    def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None) -> None:
+        c = self.config
+        if not c.lockstep:
+            return
+        if not self.started:
+            if answerers is None:
+                return  # only the timer starts the run: it knows who is there
+            commands, winds = answerers
+            if (c.lockstep_command and commands == 0) or (c.lockstep_wind_period_ns and
+                                                          winds == 0):
+                return
+            # They may not have matched each other yet (the controller the wind node, say): a
+            # sample published before that match is lost, and its tick never answered.
+            if self._found_at is None:
+                self._found_at = now
+            if now - self._found_at < c.lockstep_start_delay_s:
+                return
+            self.started = True
+            self._wall0 = self._waiting_since = self._clock_sent = now
+            plan.log.append(("info", "lockstep: answering nodes found, starting"))
+            plan.publish = True
+            return
+        if self._holding_at_end(plan):
+            return
+        if c.speed > 0 and self._wall0 is not None:  # paced: not ahead of the wall
+            if (self.published + 1) * c.period_ns > (now - self._wall0) * c.speed * NS:
+                return
+        if not self._answered():
+            if now - self._waiting_since < c.lockstep_timeout_s:
+                if now - self._clock_sent >= CLOCK_REPEAT_S:
+                    plan.clock = True
+                    self._clock_sent = now
+                return
+            self.timeouts += 1
+            if self._throttle("timeout", now):
+                plan.log.append((
+                    "warning",
+                    f"lockstep: no answer within {c.lockstep_timeout_s:g} s at t = "
+                    f"{self.tick_ns / NS:.3f} s; going on with the last command and wind "
+                    f"({self.timeouts} time-outs so far)"))
+        self._fly(plan, now)
+        self._waiting_since = now
+
+    def _answered(self) -> bool:
+        c = self.config
+        if c.lockstep_command and self._answer_ns < self.tick_ns:
+            return False
+        return not c.lockstep_wind_period_ns or self.intake.ready(self.tick_ns)
+
+    def _holding_at_end(self, plan: Plan) -> bool:
+        """Whether the next period would pass ``end_ns``; if so the timer stops."""
+        c = self.config
+        if not c.end_ns or (self.published + 1) * c.period_ns <= c.end_ns:
+            return False
+        if not self.holding:
+            self.holding = plan.hold = True
+            plan.log.append(("info", f"end_time_s = {c.end_ns / NS:g} s reached: holding the "
+                                     f"state of t = {self.published * c.period_ns / NS:g} s "
+                                     "(raise end_time_s to fly on)"))
+        return True
+
+    def _reanchor_wall(self, now: float) -> None:
+        """Paced modes: count wall time from the state published last (no backlog).
+
+        On the wall clock the stamps move on by the wall time skipped, so they stay wall time.
+        """
+        speed = self.config.speed
+        if speed == 0:
+            return
+        wall0 = now - self.published * self.config.period_ns / NS / speed
+        if self.config.clock_mode == "wall" and self._wall0 is not None:
+            self._epoch_ns += round((wall0 - self._wall0) * NS)
+        self._wall0 = wall0
+
+    def _fly(self, plan: Plan, now: float) -> None:
+        wind = self._wind_for_period(plan)
+        self.published += 1
+        plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale))
+        self._clock_sent = now
+
+    def _wind_for_period(self, plan: Plan) -> float:
+        """The wind for the next period: in lockstep the tick's sample, else the latest."""
+        c = self.config
+        sample = self.intake.take(self.tick_ns) if c.lockstep else None
+        if sample is not None:
+            wind, age_s = sample
+        elif self._wind_received_ns is None:
+            return self._wind  # wind_speed until the first message
+        else:
+            wind = self._wind
+            age_s = (self.published * c.period_ns - self._wind_received_ns) / NS
+        if c.wind_timeout_s > 0 and age_s > c.wind_timeout_s:
+            if not self.wind_stale:
+                self.wind_stale = True
+                what = (f"holding {wind:g} m/s" if c.stale_wind == "hold"
+                        else f"falling back to wind_speed = {c.wind_speed:g} m/s")
+                plan.log.append(("warning", f"no wind message for {c.wind_timeout_s:g} s: {what}"))
+            if c.stale_wind == "fallback":
+                return c.wind_speed
+        return wind

@@ -27,8 +27,9 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-MAX_SPEED = 100.0
-"""Largest wind speed a profile field may take, m/s (a hurricane is ~70 m/s)."""
+MAX_SPEED = 60.0
+"""Largest wind speed anywhere in the suite, m/s: a profile field, the wind node's parameters,
+and what the model, the simulator and the controller accept (``kite_ros.model.checks``)."""
 
 MAX_TIME = 1.0e6
 """Largest time a profile field may take, s (about 11.6 days)."""

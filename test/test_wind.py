@@ -266,7 +266,7 @@ def test_time_series_csv_tolerates_comments_and_extra_columns(tmp_path):
     ("t,speed\n0,7\n1,abc\n", r":3: expected numbers"),
     ("t,speed\n0,7\n1\n", r":3: expected numbers"),
     ("t,speed\n0,7\n2,7\n1,7\n", "strictly increasing, sample 2"),
-    ("t,speed\n0,7\n1,-3\n", r"speed must be in \[0, 100\], sample 1"),
+    ("t,speed\n0,7\n1,-3\n", r"speed must be in \[0, 60\], sample 1"),
 ])
 def test_broken_csv_is_refused_clearly(tmp_path, text, message):
     path = tmp_path / "broken.csv"
@@ -279,3 +279,28 @@ def test_broken_csv_is_refused_clearly(tmp_path, text, message):
 def test_missing_csv_file():
     with pytest.raises(FileNotFoundError):
         TimeSeries.from_csv(Path("/nonexistent/wind.csv"))
+
+
+def test_the_wind_node_refuses_what_the_simulator_and_the_controller_would_drop():
+    """One wind-speed limit: the model's WIND_RANGE, which the simulator and the controller check
+    every wind message against (test_simulator_node sees 61 m/s dropped), bounds the profiles
+    and the wind node's parameters too."""
+    from kite_ros.model.checks import WIND_RANGE, check_wind
+    from kite_ros.nodes import wind as wind_node
+
+    top = WIND_RANGE[1]
+    above = math.nextafter(top, math.inf)
+    assert wind.MAX_SPEED == top
+    check_wind(top)
+    with pytest.raises(ValueError, match="wind"):
+        check_wind(above)
+    assert profile_from_dict({"profile": "constant", "speed": top})(0.0) == top
+    for fields in ({"profile": "constant", "speed": above},
+                   {"profile": "step", "before": 7.0, "after": above, "t_step": 1.0},
+                   {"profile": "sinusoid", "mean": 50.0, "amplitude": 10.5, "period": 10.0},
+                   {"profile": "gust", "base": 55.0, "amplitude": 5.5, "t_start": 1.0,
+                    "duration": 1.0}):
+        with pytest.raises(ValueError, match="must be in"):
+            profile_from_dict(fields)
+    for name in ("speed", "before", "after", "start", "end", "base", "mean"):
+        assert wind_node.PARAMETERS[name].range == WIND_RANGE, name

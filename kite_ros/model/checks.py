@@ -7,10 +7,14 @@ from typing import Any
 
 import numpy as np
 
+from kite_ros.wind import MAX_SPEED
+
 #: Bridle angles the model accepts (rad): the bridle must point ahead of the line.
 DELTA_RANGE = (0.0, math.pi)
-#: Wind speeds the model accepts (m/s); beyond this the kite model is meaningless.
-WIND_RANGE = (0.0, 60.0)
+#: Wind speeds the model accepts (m/s), the limit of the wind profiles too; beyond this the kite
+#: model is meaningless. (The constant lives in the light ``kite_ros.wind``, which the wind node
+#: imports without the model.)
+WIND_RANGE = (0.0, MAX_SPEED)
 
 
 def check_in_range(name: str, value: Any, lo: float, hi: float, unit: str = "") -> Any:

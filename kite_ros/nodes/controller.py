@@ -39,6 +39,7 @@ Behaviour
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -52,7 +53,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
 from kite_ros.control import BridleCommand, open_loop_delta
-from kite_ros.lockstep import TickSamples
+from kite_ros.lockstep import NS, WIND_BUFFER, WindIntake, stamp_ns
 from kite_ros.model import KiteParams, load_params, useful_equilibrium
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
@@ -64,11 +65,8 @@ from kite_ros.nodes.common import (
     topic_qos,
 )
 
-NS = 1_000_000_000
 #: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
 DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
-#: Lockstep: most wind samples kept for the ticks to come (the oldest go first), 10 s at 50 Hz.
-WIND_BUFFER = 500
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -132,10 +130,6 @@ def build_config(values: Mapping[str, Any]) -> ControllerConfig:
                             lockstep_wind_period_s=float(values["lockstep_wind_period_s"]))
 
 
-def _stamp_ns(stamp: Any) -> int:
-    return stamp.sec * NS + stamp.nanosec
-
-
 class ControllerNode(Node):
     """Publishes the open-loop bridle command; see the module docstring."""
 
@@ -166,7 +160,7 @@ class ControllerNode(Node):
         self._pending_ns: int | None = None  # lockstep: the tick waiting for its answer
         self._answered_ns: int | None = None  # lockstep: the tick answered last
         # Lockstep: the wind samples not yet behind the last answered tick, by stamp.
-        self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
+        self._intake = WindIntake(round(self.config.lockstep_wind_period_s * NS))
         if self.config.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
         else:
@@ -197,24 +191,17 @@ class ControllerNode(Node):
         v = message.vector
         if not self._wind_check.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
             return
-        stamp_ns = _stamp_ns(message.header.stamp)
-        if self.config.lockstep and not self._buffer(stamp_ns, v.x):
-            return  # a duplicate: the tick it belongs to gets the sample already held
+        if self.config.lockstep:
+            kept, warning = self._intake.receive(stamp_ns(message.header.stamp), v.x,
+                                                 time.monotonic())
+            if warning is not None:
+                self.get_logger().warning(warning)
+            if not kept:
+                return  # a duplicate: the tick it belongs to gets the sample already held
         self._wind = v.x
         self._wind_received = self.get_clock().now()
         if self._pending_ns is not None:
             self._try_answer()
-
-    def _buffer(self, stamp_ns: int, wind: float) -> bool:
-        """Lockstep: keep a sample for its tick; False if its stamp is already held."""
-        dropped = self._samples.overflowed
-        if not self._samples.add(stamp_ns, wind):
-            return False
-        if self._samples.overflowed > dropped:
-            self.get_logger().warning(
-                f"more than {WIND_BUFFER} wind samples ahead of the ticks: dropping the oldest",
-                throttle_duration_sec=5.0)
-        return True
 
     def _on_setpoint(self, message: Float64) -> None:
         if self._setpoint_check.accept({"data": message.data}):
@@ -248,7 +235,7 @@ class ControllerNode(Node):
         self._publish(self.get_clock().now().to_msg())
 
     def _on_clock(self, message: Clock) -> None:
-        tick_ns = _stamp_ns(message.clock)
+        tick_ns = stamp_ns(message.clock)
         if tick_ns == self._answered_ns:
             return  # repeated by a simulator whose answer is still on its way
         self._pending_ns = tick_ns
@@ -259,10 +246,10 @@ class ControllerNode(Node):
         if pending is None:
             return
         # The tick's sample: the newest stamped at or before the tick.
-        period_ns = round(self.config.lockstep_wind_period_s * NS)
-        sample = self._samples.for_tick(pending, period_ns)
+        sample = self._intake.take(pending)
         if sample is None:
-            if self._samples.has_newer(pending):  # only newer ones: the tick's was lost or late
+            if self._intake.has_newer(pending):  # only newer ones: the tick's was lost or late
+                period_ns = self._intake.period_ns
                 self.get_logger().warning(
                     f"lockstep: no wind sample for the tick at {pending / NS:.3f} s (stamped "
                     + (f"after {(pending - period_ns) / NS:.3f} s and " if period_ns else "")
@@ -271,11 +258,7 @@ class ControllerNode(Node):
             return
         self._pending_ns = None
         self._answered_ns = pending
-        stamp_ns, wind = sample
-        # Samples older than this one serve no later tick.
-        self._samples.release_before(stamp_ns)
-        age_s = (pending - stamp_ns) / NS
-        self._publish(Time(nanoseconds=pending).to_msg(), (wind, age_s))
+        self._publish(Time(nanoseconds=pending).to_msg(), sample)
 
     def _hold(self, kind: str, why: str) -> None:
         """Keep the last command; log ``why`` once per episode of this ``kind``."""
