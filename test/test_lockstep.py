@@ -1,10 +1,23 @@
-"""kite_ros.lockstep.TickSamples: the stamp-ordered buffer of samples waiting for their tick."""
+"""kite_ros.lockstep without ROS: the tick buffer, the shared wind intake, the simulator's Pacer."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
-from kite_ros.lockstep import TickSamples
+from kite_ros.lockstep import (
+    LOCKSTEP_POLL_S,
+    MAX_CATCH_UP_S,
+    NS,
+    WARNING_PERIOD_S,
+    Pacer,
+    PacerConfig,
+    Plan,
+    TickSamples,
+    WindIntake,
+    stamp_ns,
+)
 
 MS = 1_000_000
 
@@ -79,3 +92,254 @@ def test_release_before_drops_the_older_samples_only():
 def test_capacity_must_be_positive():
     with pytest.raises(ValueError, match="capacity"):
         TickSamples(0)
+
+
+# WindIntake and stamp_ns -----------------------------------------------------------------------
+
+
+def test_stamp_ns_reads_a_time_message():
+    assert stamp_ns(SimpleNamespace(sec=3, nanosec=250_000_000)) == 3_250_000_000
+
+
+def test_wind_intake_takes_the_ticks_sample_with_its_age_and_releases_older_ones():
+    intake = WindIntake(20 * MS)
+    for stamp, speed in ((990, 7.0), (1005, 7.25), (1030, 7.5)):
+        assert intake.receive(stamp * MS, speed, 0.0) == (True, None)
+    assert intake.ready(1010 * MS) and not intake.ready(1050 * MS)  # 1030: a period old
+    assert intake.take(1010 * MS) == (7.25, 0.005)
+    assert intake.samples.stamps == (1005 * MS, 1030 * MS)
+    assert intake.has_newer(1010 * MS) and not intake.has_newer(1030 * MS)
+    assert intake.take(1000 * MS) is None  # only 1005 and 1030 left: none at or before
+
+
+def test_wind_intake_ignores_a_duplicate_and_throttles_the_overflow_warning():
+    intake = WindIntake(capacity=2)
+    assert intake.receive(1, 7.0, 0.0) == (True, None)
+    assert intake.receive(1, 9.0, 0.0) == (False, None)  # re-sent while sim time stood still
+    assert intake.take(1) == (7.0, 0.0)
+    assert intake.receive(2, 7.0, 0.0) == (True, None)
+    kept, warning = intake.receive(3, 7.0, 10.0)
+    assert kept and warning == "more than 2 wind samples ahead of the ticks: dropping the oldest"
+    assert intake.receive(4, 7.0, 10.0 + WARNING_PERIOD_S / 2) == (True, None)  # throttled
+    assert intake.receive(5, 7.0, 10.0 + WARNING_PERIOD_S)[1] == warning
+    assert intake.samples.overflowed == 3
+
+
+# Pacer -----------------------------------------------------------------------------------------
+
+PERIOD = 20 * MS
+START = 1000 * MS  # sim_start_time_s = 1 s
+VALUES = {"clock_mode": "sim", "real_time_factor": 0.0, "sim_start_time_s": 1.0,
+          "end_time_s": 0.0, "lockstep": False, "lockstep_command": True,
+          "lockstep_wind_period_s": 0.0, "lockstep_start_delay_s": 0.5,
+          "lockstep_timeout_s": 1.0, "wind_speed": 7.0, "wind_timeout_s": 1.0,
+          "stale_wind": "hold"}
+
+
+def pacer(now: float = 0.0, wall_ns: int = 0, **values) -> Pacer:
+    return Pacer(PacerConfig.from_parameters({**VALUES, **values}, PERIOD), now, wall_ns)
+
+
+def stamps(plan: Plan) -> list[int]:
+    return [p.stamp_ns for p in plan.periods]
+
+
+def logged(plan: Plan, text: str) -> bool:
+    return any(text in line for _, line in plan.log)
+
+
+def test_config_from_parameters_refuses_what_cannot_run():
+    config = PacerConfig.from_parameters(VALUES, PERIOD)
+    assert (config.sim_start_ns, config.period_ns, config.speed) == (START, PERIOD, 0.0)
+    for values, message in (({"lockstep": True, "clock_mode": "wall"}, "needs clock_mode: sim"),
+                            ({"lockstep": True, "lockstep_command": False}, "waits for nothing"),
+                            ({"clock_mode": "warp"}, "clock_mode must be one of wall | sim"),
+                            ({"stale_wind": "forget"}, "stale_wind must be one of")):
+        with pytest.raises(ValueError, match=message):
+            PacerConfig.from_parameters({**VALUES, **values}, PERIOD)
+
+
+def test_timer_period_per_mode():
+    def timer(**values) -> float:
+        return PacerConfig.from_parameters({**VALUES, **values}, PERIOD).timer_period_s
+
+    assert timer(clock_mode="wall", real_time_factor=5.0) == 0.02  # the wall ignores the factor
+    assert timer(real_time_factor=4.0) == 0.005
+    assert timer() == 0.0  # as fast as possible
+    assert timer(lockstep=True) == LOCKSTEP_POLL_S
+
+
+def test_as_fast_as_possible_flies_one_period_per_call_on_the_sim_clock():
+    p = pacer()
+    assert p.started and p.tick_ns == START
+    plans = [p.on_timer(float(k)) for k in range(3)]
+    assert [stamps(plan) for plan in plans] == [[START + PERIOD], [START + 2 * PERIOD],
+                                                [START + 3 * PERIOD]]
+    assert [plan.periods[0].index for plan in plans] == [1, 2, 3]
+    assert plans[0].periods[0].wind == 7.0 and not plans[0].periods[0].wind_stale
+
+
+def test_pacing_at_a_factor_counts_from_the_first_call_and_drops_a_large_backlog():
+    p = pacer(real_time_factor=10.0)
+    assert stamps(p.on_timer(100.0)) == []  # the first call is the start: start-up is no lag
+    plan = p.on_timer(100.01)  # 0.1 s of sim time: five periods
+    assert stamps(plan) == [START + k * PERIOD for k in range(1, 6)]
+    assert stamps(p.on_timer(100.01)) == []  # never ahead of the wall
+    # 10 s behind: at most MAX_CATCH_UP_S of sim time per call, then the backlog goes.
+    plan = p.on_timer(101.01)
+    assert len(plan.periods) == round(MAX_CATCH_UP_S * NS / PERIOD)
+    assert logged(plan, "cannot keep up with the requested speed")
+    published = p.published
+    assert len(p.on_timer(101.01 + 0.003).periods) == 1  # on from now, no burst
+    assert p.published == published + 1
+    plan = p.on_timer(101.01 + 1.1)  # behind again, within the warning's throttle
+    assert plan.periods and not plan.log
+
+
+def test_wall_clock_stamps_are_wall_time_from_the_start():
+    wall_ns = 1_700_000_000 * NS
+    p = pacer(now=50.0, wall_ns=wall_ns, clock_mode="wall", real_time_factor=3.0)
+    assert p.on_timer(50.0).periods == []
+    assert stamps(p.on_timer(50.05)) == [wall_ns + PERIOD, wall_ns + 2 * PERIOD]
+
+
+def test_end_time_holds_the_last_tick_before_it_and_raising_it_flies_on():
+    p = pacer(end_time_s=0.05)
+    plans = [p.on_timer(float(k)) for k in range(3)]
+    assert [stamps(plan) for plan in plans[:2]] == [[START + PERIOD], [START + 2 * PERIOD]]
+    assert plans[2].periods == [] and plans[2].hold and p.holding
+    assert plans[2].log == [("info", "end_time_s = 0.05 s reached: holding the state of "
+                                     "t = 0.04 s (raise end_time_s to fly on)")]
+    again = p.on_timer(3.0)  # a timer call already queued: nothing, and said once
+    assert again.periods == [] and not again.hold and not again.log
+    lower = p.reconfigure(PacerConfig.from_parameters({**VALUES, "end_time_s": 0.055}, PERIOD),
+                          4.0)
+    assert not lower.resume and p.holding  # still before the next tick: still held
+    plan = p.reconfigure(PacerConfig.from_parameters({**VALUES, "end_time_s": 0.1}, PERIOD), 5.0)
+    assert plan.resume and not p.holding and logged(plan, "end_time_s = 0.1 s: flying on")
+    flown = [p.on_timer(6.0 + k) for k in range(4)]
+    assert [stamps(f) for f in flown[:3]] == [[START + k * PERIOD] for k in (3, 4, 5)]
+    assert flown[3].hold and logged(flown[3], "holding the state of t = 0.1 s")
+
+
+def test_raising_the_end_on_a_paced_clock_flies_on_without_a_backlog():
+    p = pacer(real_time_factor=10.0, end_time_s=0.1)
+    p.on_timer(0.0)
+    plan = p.on_timer(0.02)  # 0.2 s due: five periods to the end, then the hold
+    assert len(plan.periods) == 5 and plan.hold
+    plan = p.reconfigure(PacerConfig.from_parameters(
+        {**VALUES, "real_time_factor": 10.0, "end_time_s": 1.0}, PERIOD), 10.0)
+    assert plan.resume
+    assert stamps(p.on_timer(10.0)) == []  # 10 s of wall in the hold are not owed
+    assert len(p.on_timer(10.005).periods) == 2
+    assert not logged(p.on_timer(10.007), "cannot keep up")
+
+
+def test_end_time_on_the_wall_clock_skips_the_hold_in_the_stamps():
+    wall_ns = 5000 * NS
+    p = pacer(now=0.0, wall_ns=wall_ns, clock_mode="wall", end_time_s=0.1)
+    plan = p.on_timer(0.2)
+    assert len(plan.periods) == 5 and plan.hold
+    plan = p.reconfigure(PacerConfig.from_parameters(
+        {**VALUES, "clock_mode": "wall", "end_time_s": 0.2}, PERIOD), 1.5)
+    assert plan.resume
+    # At 1.52 s of wall time the next state is stamped 1.52 s after the start, not 0.12 s.
+    assert stamps(p.on_timer(1.52)) == [wall_ns + 1520 * MS]
+
+
+LOCKSTEP = {"lockstep": True, "lockstep_wind_period_s": 0.02}
+
+
+def started_lockstep(**values) -> tuple[Pacer, float]:
+    """A lockstep pacer past its start; the wall time (s) of the start."""
+    p = pacer(**{**LOCKSTEP, **values})
+    assert not p.started
+    assert p.on_timer(0.0, (0, 0)) == Plan()
+    assert p.on_timer(0.25, (0, 1)) == Plan()  # the controller is not there yet
+    assert p.on_timer(0.5, (1, 1)) == Plan()  # both are: wait lockstep_start_delay_s
+    assert p.on_command(START - PERIOD, 0.6) == Plan()  # only the timer starts the run
+    assert p.on_timer(0.75, (1, 1)) == Plan()
+    plan = p.on_timer(1.0, (1, 1))
+    assert plan.publish and plan.periods == [] and p.started and p.tick_ns == START
+    assert plan.log == [("info", "lockstep: answering nodes found, starting")]
+    return p, 1.0
+
+
+def test_lockstep_waits_for_the_command_and_the_ticks_wind_sample():
+    p, t = started_lockstep()
+    assert p.on_timer(t + 0.01).periods == []
+    assert p.on_command(START, t + 0.02).periods == []  # the command is in, the wind is not
+    plan = p.on_wind(START - 5 * MS, 7.5, t + 0.03)
+    assert stamps(plan) == [START + PERIOD] and plan.periods[0].wind == 7.5
+    # A sample ahead of its tick waits for it; the tick flies with its own sample.
+    tick = START + PERIOD
+    assert p.on_wind(tick + PERIOD, 8.0, t + 0.04).periods == []
+    assert p.on_command(tick, t + 0.05).periods == []  # 995 ms is too old for the 1.02 s tick
+    plan = p.on_wind(tick, 7.75, t + 0.06)
+    assert [pd.wind for pd in plan.periods] == [7.75]
+    # A re-sent stamp is ignored: the tick at 1.04 s flies the 8.0 m/s first received.
+    assert p.on_wind(tick + PERIOD, 9.0, t + 0.07) == Plan()
+    assert [pd.wind for pd in p.on_command(tick + PERIOD, t + 0.08).periods] == [8.0]
+    assert p.timeouts == 0
+
+
+def test_lockstep_on_commands_only_flies_the_latest_wind():
+    p, t = started_lockstep(lockstep_wind_period_s=0.0)
+    p.on_wind(START + 10 * PERIOD, 8.5, t)  # however far ahead: the latest wind
+    assert [pd.wind for pd in p.on_command(START, t + 0.01).periods] == [8.5]
+    assert p.on_command(START, t + 0.02).periods == []  # answers the old tick: wait
+    assert stamps(p.on_command(START + 5 * PERIOD, t + 0.03)) == [START + 2 * PERIOD]
+
+
+def test_lockstep_repeats_the_clock_while_it_waits():
+    p, t = started_lockstep(lockstep_timeout_s=10.0)
+    step = 1 / 32  # exact in binary: the 0.1 s repeat falls on every fourth call
+    repeats = [k for k in range(1, 33) if p.on_timer(t + k * step).clock]
+    assert repeats == [4, 8, 12, 16, 20, 24, 28, 32]
+    assert p.published == 0
+
+
+def test_lockstep_times_out_and_goes_on_with_what_it_has():
+    p, t = started_lockstep()
+    p.on_wind(START, 7.25, t)  # the wind is in, the command never comes
+    assert p.on_timer(t + 0.999).periods == []
+    plan = p.on_timer(t + 1.0)
+    assert [pd.wind for pd in plan.periods] == [7.25] and p.timeouts == 1
+    assert plan.log == [("warning", "lockstep: no answer within 1 s at t = 1.000 s; going on "
+                                    "with the last command and wind (1 time-outs so far)")]
+    plan = p.on_timer(t + 2.0)  # the next tick times out too; the warning is throttled
+    assert len(plan.periods) == 1 and p.timeouts == 2 and not plan.log
+    plan = p.on_timer(t + 2.0 + WARNING_PERIOD_S)
+    assert logged(plan, "(3 time-outs so far)")
+
+
+def test_lockstep_paced_is_never_ahead_of_the_wall():
+    p, t = started_lockstep(real_time_factor=1.0, lockstep_wind_period_s=0.0)
+    assert p.on_command(START, t + 0.01).periods == []  # answered, but 20 ms are not up
+    assert len(p.on_timer(t + 0.02).periods) == 1
+
+
+def test_stale_wind_is_said_once_then_held_or_replaced_and_fresh_wind_clears_it():
+    p = pacer(stale_wind="fallback", wind_speed=6.0, wind_timeout_s=0.1)
+    assert [pd.wind for pd in p.on_timer(0.0).periods] == [6.0]  # wind_speed before any wind
+    p.on_wind(0, 7.5, 0.0)
+    winds = [p.on_timer(0.0) for _ in range(8)]  # aged 0, 20, ... 140 ms at the periods
+    assert [plan.periods[0].wind for plan in winds] == [7.5] * 6 + [6.0] * 2
+    assert [plan.periods[0].wind_stale for plan in winds] == [False] * 6 + [True] * 2
+    assert winds[6].log == [("warning", "no wind message for 0.1 s: falling back to "
+                                        "wind_speed = 6 m/s")]
+    assert not winds[7].log
+    plan = p.on_wind(0, 8.0, 0.0)
+    assert plan.log == [("info", "wind messages are back (8 m/s)")] and not p.wind_stale
+    held = pacer(wind_timeout_s=0.1)
+    held.on_wind(0, 7.5, 0.0)
+    plans = [held.on_timer(0.0) for _ in range(7)]
+    assert plans[6].periods[0].wind == 7.5 and plans[6].periods[0].wind_stale
+    assert plans[6].log == [("warning", "no wind message for 0.1 s: holding 7.5 m/s")]
+
+
+def test_lockstep_wind_age_is_the_ticks_time_minus_the_samples_stamp():
+    p, t = started_lockstep(lockstep_wind_period_s=0.0, wind_timeout_s=0.5)
+    p.on_wind(START - 600 * MS, 7.5, t)  # 0.6 s old at the tick
+    plan = p.on_command(START, t)
+    assert plan.periods[0].wind_stale and logged(plan, "no wind message for 0.5 s")

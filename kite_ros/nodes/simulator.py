@@ -284,7 +284,10 @@ class SimulatorNode(Node):
     def _carry_out(self, plan: Plan) -> None:
         logger = self.get_logger()
         for level, text in plan.log:
-            getattr(logger, level)(text)
+            if level == "warning":  # one call site per severity: rclpy insists
+                logger.warning(text)
+            else:
+                logger.info(text)
         if plan.publish:
             self._publish(self._pacer.published, self._pacer.tick_ns, self._pacer.wind_stale)
         for period in plan.periods:
