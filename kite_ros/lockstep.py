@@ -181,18 +181,18 @@ class PacerConfig:
     """
 
     period_ns: int
-    clock_mode: str = "wall"
-    real_time_factor: float = 0.0
-    sim_start_ns: int = NS
-    end_ns: int = 0
-    lockstep: bool = False
-    lockstep_command: bool = True
-    lockstep_wind_period_ns: int = 0
-    lockstep_start_delay_s: float = 0.5
-    lockstep_timeout_s: float = 1.0
-    wind_speed: float = 7.0
-    wind_timeout_s: float = 1.0
-    stale_wind: str = "hold"
+    clock_mode: str
+    real_time_factor: float
+    sim_start_ns: int
+    end_ns: int
+    lockstep: bool
+    lockstep_command: bool
+    lockstep_wind_period_ns: int
+    lockstep_start_delay_s: float
+    lockstep_timeout_s: float
+    wind_speed: float
+    wind_timeout_s: float
+    stale_wind: str
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
