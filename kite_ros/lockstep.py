@@ -25,9 +25,11 @@ __all__ = ["CLOCK_MODES", "NS", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConf
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
-WIND_BUFFER = 500
-"""Lockstep: most wind samples kept for the ticks to come (10 s at 50 Hz); also the depth of the
-``wind`` subscription in lockstep, so that samples running ahead are not lost to the queue."""
+WIND_BUFFER = 4000
+"""Lockstep: most wind samples kept for the ticks to come (80 s at 50 Hz); also the depth of the
+``wind`` subscription in lockstep, so that samples running ahead are not lost to the queue. A
+player far ahead of a loaded lockstep pair must not push out the sample of a tick still to come:
+that tick would wait for ever."""
 CLOCK_MODES = ("wall", "sim")
 STALE_WIND = ("hold", "fallback")
 CLOCK_REPEAT_S = 0.1
