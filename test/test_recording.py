@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -29,12 +30,14 @@ from visualization_msgs.msg import Marker
 
 from kite_ros.recording import (
     METADATA_VERSION,
+    STORAGE_PLUGINS,
     BagError,
     BagReader,
     BagWriter,
     QosProfile,
     QosProfiles,
     message_definition,
+    recover,
 )
 from kite_ros.recording.cli import main as kite_bag
 from kite_ros.recording.msgdefs import type_hash
@@ -273,6 +276,45 @@ def test_own_reader_and_errors(bag_path, tmp_path):
             bag.write("/b", b"\0\1\0\0", 1)
     with BagReader(tmp_path / "w") as empty:
         assert empty.message_count == 0 and empty.topic("/a").message_count == 0
+
+
+def test_storage_is_picked_from_the_table(bag_path, tmp_path, monkeypatch):
+    """Writer, reader and recovery take the storage from STORAGE_PLUGINS, by name or extension."""
+    path, _ = bag_path
+    with BagReader(path) as bag:
+        assert bag.storage_identifier == "mcap" and bag.plugin is STORAGE_PLUGINS["mcap"]
+    with pytest.raises(BagError, match=r"storage 'sqlite3' is not supported \(supported: mcap\)"):
+        BagWriter(tmp_path / "sqlite", storage="sqlite3")
+    other = tmp_path / "other"
+    shutil.copytree(path, other)
+    metadata = other / "metadata.yaml"
+    metadata.write_text(metadata.read_text().replace("storage_identifier: mcap",
+                                                     "storage_identifier: sqlite3"))
+    with pytest.raises(BagError, match=r"other: storage 'sqlite3' is not supported"):
+        BagReader(other)
+    (other / "run_0.mcap").rename(other / "run_0.db3")
+    with pytest.raises(BagError, match="not a storage file of a supported format"):
+        BagReader(other / "run_0.db3")
+
+    # A second row (MCAP under another name and extension) is found by all three.
+    copy = dataclasses.replace(STORAGE_PLUGINS["mcap"], identifier="mcap_copy", extension=".mcx")
+    monkeypatch.setitem(STORAGE_PLUGINS, "mcap_copy", copy)
+    bag = tmp_path / "copy"
+    with BagWriter(bag, storage="mcap_copy") as writer:
+        writer.add_topic("/x", "std_msgs/msg/Float64")
+        for i in range(10):
+            writer.write("/x", serialize_message(Float64(data=float(i))), T0 + i)
+    assert sorted(p.name for p in bag.iterdir()) == ["copy_0.mcx", "metadata.yaml"]
+    assert "storage_identifier: mcap_copy" in (bag / "metadata.yaml").read_text()
+    with BagReader(bag) as reader:
+        assert reader.plugin is copy and reader.message_count == 10
+    with BagReader(bag / "copy_0.mcx") as reader:
+        assert reader.plugin is copy
+    (bag / "metadata.yaml").unlink()
+    assert recover(bag).recovered_messages == 10
+    assert (bag / "copy_0.mcx.orig").is_file()
+    with BagReader(bag) as reader:
+        assert reader.storage_identifier == "mcap_copy" and reader.message_count == 10
 
 
 def _run_cli(*args):

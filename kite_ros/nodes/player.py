@@ -31,9 +31,10 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
+from kite_ros.bag_ros import message_class, playback_qos
 from kite_ros.nodes.common import (
     Param,
     ParameterError,
@@ -42,8 +43,7 @@ from kite_ros.nodes.common import (
     run_node,
     topic_qos,
 )
-from kite_ros.nodes.recorder import message_class, qos_from_profile
-from kite_ros.recording import BagError, BagReader, QosProfile, TopicSummary
+from kite_ros.recording import BagError, BagReader
 
 PARAMETERS: dict[str, Param] = {
     "bag": Param("", "bag directory to play", read_only=True),
@@ -57,8 +57,10 @@ PARAMETERS: dict[str, Param] = {
     "clock_rate_hz": Param(100.0, "/clock publication rate", "Hz", (1.0, 10000.0),
                            read_only=True),
     "delay_s": Param(0.0, "wait before playing", "s", (0.0, 3600.0), read_only=True),
-    "wait_for_subscribers": Param(0, "subscribers each publisher waits for before playing", "",
-                                  (0, 1000), read_only=True),
+    "wait_for_subscribers": Param(1, "subscribers each played topic waits for before playing; "
+                                  "0: do not wait", "", (0, 1000), read_only=True),
+    "wait_timeout_s": Param(10.0, "longest wait for subscribers, then play anyway with a "
+                            "warning; 0: wait for ever", "s", (0.0, 86400.0), read_only=True),
 }
 
 
@@ -76,6 +78,7 @@ class PlayerConfig:
     clock_rate_hz: float
     delay_s: float
     wait_for_subscribers: int
+    wait_timeout_s: float
 
 
 def build_config(values: Mapping[str, Any]) -> PlayerConfig:
@@ -94,30 +97,8 @@ def build_config(values: Mapping[str, Any]) -> PlayerConfig:
         topics=tuple(values["topics"] or ()), remap=remap, clock=bool(values["clock"]),
         clock_rate_hz=float(values["clock_rate_hz"]), delay_s=float(values["delay_s"]),
         wait_for_subscribers=int(values["wait_for_subscribers"]),
+        wait_timeout_s=float(values["wait_timeout_s"]),
     )
-
-
-def playback_qos(topic: TopicSummary) -> QoSProfile:
-    """Choose the QoS to offer on a played topic, as rosbag2's ``adapt_offer_to_recorded_offers``.
-
-    The recorded publishers' profile if they all agree on the policies that decide
-    compatibility (reliability, durability, deadline, liveliness), else the default
-    (reliable, volatile, keep-last 10); keep-last depth at least 1000 (10 if latched).
-    """
-    profiles = topic.metadata.offered_qos_profiles.profiles
-    if not profiles:
-        return topic_qos()
-
-    def key(p: QosProfile) -> tuple[Any, ...]:
-        return (p.reliability, p.durability, p.deadline_ns, p.liveliness,
-                p.liveliness_lease_duration_ns)
-
-    if any(key(p) != key(profiles[0]) for p in profiles):
-        return topic_qos()
-    # The graph reports no depth (0). A deep volatile history lets a burst reach a reliable
-    # subscriber whole; a latched topic keeps a short one, so late joiners get little history.
-    latched = profiles[0].durability == "transient_local"
-    return qos_from_profile(profiles[0], depth=max(profiles[0].depth, 10 if latched else 1000))
 
 
 class PlayerNode(Node):
@@ -174,12 +155,37 @@ class PlayerNode(Node):
             message.clock.sec, message.clock.nanosec = divmod(bag_time_ns, 1_000_000_000)
             self.clock_publisher.publish(message)
 
+    def _short_of_subscribers(self) -> dict[str, int]:
+        """Played topics with fewer than ``wait_for_subscribers`` subscribers: their counts."""
+        counts = {p.topic_name: p.get_subscription_count()
+                  for p in self.publishers_by_topic.values()}
+        return {name: n for name, n in counts.items() if n < self.config.wait_for_subscribers}
+
     def _wait_for_subscribers(self) -> bool:
-        needed = self.config.wait_for_subscribers
-        while needed and any(p.get_subscription_count() < needed
-                             for p in self.publishers_by_topic.values()):
-            if not self._wait(0.02):
-                return False
+        """Wait until every played topic has its subscribers, or the timeout; False if stopped.
+
+        A message published before a subscriber matched is lost to it (volatile durability),
+        so playing at once would drop the start of the bag.
+        """
+        needed, timeout = self.config.wait_for_subscribers, self.config.wait_timeout_s
+        if needed and self._short_of_subscribers():
+            self.get_logger().info(
+                f"waiting for {needed} subscriber{'s' * (needed > 1)} on each of "
+                f"{len(self.publishers_by_topic)} topics"
+                + (f" (at most {timeout:g} s)" if timeout else ""))
+            start = time.monotonic()
+            while short := self._short_of_subscribers():
+                if timeout and time.monotonic() - start >= timeout:
+                    self.get_logger().warning(
+                        f"after {timeout:g} s still short of subscribers: "
+                        + ", ".join(f"{name} ({n} of {needed})" for name, n in short.items())
+                        + "; playing anyway")
+                    break
+                if not self._wait(0.02):
+                    return False
+            else:
+                self.get_logger().info(
+                    f"subscribers matched after {time.monotonic() - start:.2f} s")
         return self._wait(self.config.delay_s)
 
     def _play_once(self) -> bool:

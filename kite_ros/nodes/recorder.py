@@ -36,9 +36,8 @@ after a SIGKILL, ``kite-bag recover <bag>`` rebuilds it from its complete chunks
 from __future__ import annotations
 
 import functools
-import importlib
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -46,20 +45,13 @@ from typing import Any
 
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    LivelinessPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
 from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
+from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
 from kite_ros.nodes.common import (
     Param,
     ParameterError,
@@ -67,87 +59,10 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
 )
-from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles
+from kite_ros.recording import BagError, BagWriter, QosProfiles
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
-
-
-# --- rclpy <-> kite_ros.recording (shared with the player) ---------------------------------
-
-def message_class(type_name: str) -> type:
-    """Import the Python class of ``pkg/msg/Type``; :class:`BagError` if it is not installed."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or not all(parts):
-        raise BagError(f"message type name not understood: {type_name!r}")
-    package, kind, name = parts
-    try:
-        return getattr(importlib.import_module(f"{package}.{kind}"), name)
-    except (ImportError, AttributeError):
-        raise BagError(f"message type {type_name} is not installed") from None
-
-
-def _policy_name(policy: Any) -> str:
-    return str(policy.name).lower()
-
-
-def profile_from_qos(qos: QoSProfile) -> QosProfile:
-    """Convert an rclpy QoS profile (as the graph reports a publisher's) to rosbag2's record."""
-    return QosProfile(
-        history=_policy_name(qos.history),
-        depth=int(qos.depth),
-        reliability=_policy_name(qos.reliability),
-        durability=_policy_name(qos.durability),
-        deadline_ns=qos.deadline.nanoseconds,
-        lifespan_ns=qos.lifespan.nanoseconds,
-        liveliness=_policy_name(qos.liveliness),
-        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
-        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
-    )
-
-
-def _duration(ns: int) -> Duration:
-    # "Infinite" and "unspecified" mean the same to a publisher; unspecified is portable.
-    return Duration(nanoseconds=0 if ns >= 2**63 - 1 else ns)
-
-
-def qos_from_profile(profile: QosProfile, depth: int | None = None) -> QoSProfile:
-    """Build the rclpy QoS that offers what ``profile`` records (``depth`` overrides its depth)."""
-    history = HistoryPolicy[profile.history.upper()]
-    if history not in (HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL):
-        history = HistoryPolicy.KEEP_LAST
-    return QoSProfile(
-        history=history,
-        depth=max(1, depth if depth is not None else profile.depth),
-        reliability=ReliabilityPolicy[profile.reliability.upper()],
-        durability=DurabilityPolicy[profile.durability.upper()],
-        deadline=_duration(profile.deadline_ns),
-        lifespan=_duration(profile.lifespan_ns),
-        liveliness=LivelinessPolicy[profile.liveliness.upper()],
-        liveliness_lease_duration=_duration(profile.liveliness_lease_duration_ns),
-        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
-    )
-
-
-def subscription_qos(offered: Iterable[QosProfile], depth: int) -> QoSProfile:
-    """Choose a subscription QoS that matches every offered profile and gets the most from them.
-
-    Reliable if every publisher is reliable (a reliable request would not match a best-effort
-    publisher), transient-local if every publisher is (to get their latched samples);
-    deadline and liveliness unspecified, which every offer satisfies.
-    """
-    offered = list(offered)
-    reliable = bool(offered) and all(p.reliability == "reliable" for p in offered)
-    latched = bool(offered) and all(p.durability == "transient_local" for p in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
-
-
-# --- the node -----------------------------------------------------------------------------------
 
 PARAMETERS: dict[str, Param] = {
     "topics": Param(Parameter.Type.STRING_ARRAY, "topics to record; empty: every topic found",
@@ -275,8 +190,8 @@ class RecorderNode(Node):
             msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
         )
         self.get_logger().info(f"recording {topic} [{type_name}] "
-                               f"({_policy_name(qos.reliability)}, "
-                               f"{_policy_name(qos.durability)})")
+                               f"({policy_name(qos.reliability)}, "
+                               f"{policy_name(qos.durability)})")
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         """Record the message the executor took, then what else waits on the subscription."""

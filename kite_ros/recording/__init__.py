@@ -11,18 +11,27 @@ A bag is a directory ``<name>/`` with ``metadata.yaml`` and ``<name>_0.mcap``, l
 - :class:`BagError`: every failure, with a message that names the file.
 
 The storage format is one module, :mod:`kite_ros.recording.storage_mcap`, behind the small
-protocol of :mod:`kite_ros.recording.protocol`. Nothing here imports rclpy.
+protocol of :mod:`kite_ros.recording.protocol`; the bag picks it from :data:`STORAGE_PLUGINS`.
+Nothing here imports rclpy (:mod:`kite_ros.bag_ros` is the rclpy side).
 """
 
-from kite_ros.recording.bag import BagReader, BagWriter, RecoveryReport, TopicSummary, recover
+from kite_ros.recording.bag import (
+    STORAGE_PLUGINS,
+    BagReader,
+    BagWriter,
+    RecoveryReport,
+    TopicSummary,
+    recover,
+)
 from kite_ros.recording.errors import BagError
 from kite_ros.recording.metadata import METADATA_VERSION, BagMetadata
 from kite_ros.recording.msgdefs import MessageDefinition, message_definition
-from kite_ros.recording.protocol import BagMessage, TopicMetadata
+from kite_ros.recording.protocol import BagMessage, StoragePlugin, TopicMetadata
 from kite_ros.recording.qos import QosProfile, QosProfiles
 
 __all__ = [
     "METADATA_VERSION",
+    "STORAGE_PLUGINS",
     "BagError",
     "BagMessage",
     "BagMetadata",
@@ -32,6 +41,7 @@ __all__ = [
     "QosProfile",
     "QosProfiles",
     "RecoveryReport",
+    "StoragePlugin",
     "TopicMetadata",
     "TopicSummary",
     "message_definition",

@@ -1,8 +1,12 @@
 """Bag directories as ``ros2 bag record -s mcap`` lays them out.
 
-``<name>/metadata.yaml`` and ``<name>/<name>_0.mcap``. :class:`BagWriter` writes one,
-:class:`BagReader` reads one (metadata from ``metadata.yaml``, topics and messages from the
-MCAP file), :func:`recover` rebuilds one whose writer was killed.
+- ``<name>/metadata.yaml`` and ``<name>/<name>_0.mcap``;
+- :class:`BagWriter` writes one, :class:`BagReader` reads one (metadata from ``metadata.yaml``,
+  topics and messages from the storage file), :func:`recover` rebuilds one whose writer was
+  killed;
+- the storage format is a row of :data:`STORAGE_PLUGINS`, which all three use, chosen by the
+  ``storage_identifier`` of ``metadata.yaml`` (or the file's extension), as rosbag2 chooses its
+  storage plugin.
 """
 
 from __future__ import annotations
@@ -22,22 +26,42 @@ from kite_ros.recording.metadata import (
     TopicInformation,
 )
 from kite_ros.recording.msgdefs import MessageDefinition, message_definition, type_hash
-from kite_ros.recording.protocol import BagMessage, TopicMetadata
-from kite_ros.recording.qos import QosProfiles
-from kite_ros.recording.storage_mcap import (
-    DEFAULT_CHUNK_SIZE,
-    FILE_EXTENSION,
-    STORAGE_IDENTIFIER,
-    McapStorageReader,
-    McapStorageWriter,
+from kite_ros.recording.protocol import (
+    BagMessage,
     SalvageReport,
-    salvage,
+    StoragePlugin,
+    StorageReader,
+    StorageWriter,
+    TopicMetadata,
 )
+from kite_ros.recording.qos import QosProfiles
+from kite_ros.recording.storage_mcap import PLUGIN as MCAP
+
+#: Storage formats by ``storage_identifier``; the first is the default.
+STORAGE_PLUGINS: dict[str, StoragePlugin] = {MCAP.identifier: MCAP}
+DEFAULT_STORAGE = next(iter(STORAGE_PLUGINS))
 
 
-def storage_file_name(bag: Path) -> str:
+def storage_plugin(identifier: str) -> StoragePlugin:
+    """The plugin of ``identifier``; :class:`BagError` naming the supported ones."""
+    try:
+        return STORAGE_PLUGINS[identifier]
+    except KeyError:
+        raise BagError(f"storage '{identifier}' is not supported "
+                       f"(supported: {', '.join(STORAGE_PLUGINS)})") from None
+
+
+def _plugin_of_file(path: Path) -> StoragePlugin:
+    for plugin in STORAGE_PLUGINS.values():
+        if path.name.endswith(plugin.extension):
+            return plugin
+    raise BagError(f"{path}: not a storage file of a supported format "
+                   f"({', '.join(p.extension for p in STORAGE_PLUGINS.values())})")
+
+
+def storage_file_name(bag: Path, storage: str = DEFAULT_STORAGE) -> str:
     """``<name>_0.mcap`` for bag directory ``<name>``, as rosbag2 names its first file."""
-    return f"{Path(bag).name}_0{FILE_EXTENSION}"
+    return f"{Path(bag).name}_0{storage_plugin(storage).extension}"
 
 
 class BagWriter:
@@ -50,10 +74,12 @@ class BagWriter:
     compression
         MCAP chunk compression: ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
     chunk_size
-        Uncompressed bytes per chunk. A SIGKILL loses at most the chunk being filled (and
-        whatever came after the last :meth:`flush`).
+        Uncompressed bytes per chunk (default: the storage's). A SIGKILL loses at most the chunk
+        being filled (and whatever came after the last :meth:`flush`).
     file_name
-        Name of the MCAP file; default ``<name>_0.mcap``.
+        Name of the storage file; default ``<name>_0.mcap``.
+    storage
+        A key of :data:`STORAGE_PLUGINS`; ``"mcap"``, the only one.
 
     Use as a context manager, or call :meth:`close`; only then are the MCAP summary and
     ``metadata.yaml`` written.
@@ -62,9 +88,11 @@ class BagWriter:
 
     def __init__(
         self, path: str | os.PathLike[str], compression: str = "zstd",
-        chunk_size: int = DEFAULT_CHUNK_SIZE, file_name: str | None = None,
+        chunk_size: int | None = None, file_name: str | None = None,
+        storage: str = DEFAULT_STORAGE,
     ) -> None:
         self.path = Path(path)
+        self.plugin = storage_plugin(storage)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise BagError(f"{self.path} exists already and is not an empty directory")
         try:
@@ -72,8 +100,9 @@ class BagWriter:
         except OSError as exc:
             raise BagError(f"cannot create bag directory {self.path}: {exc.strerror}") from None
         self.compression = compression
-        self._storage = McapStorageWriter(
-            self.path / (file_name or storage_file_name(self.path)), compression, chunk_size
+        self._storage: StorageWriter = self.plugin.open_writer(
+            self.path / (file_name or storage_file_name(self.path, storage)), compression,
+            chunk_size or self.plugin.default_chunk_size,
         )
         self._topics: dict[str, TopicMetadata] = {}
         self._counts: dict[str, int] = {}
@@ -83,7 +112,7 @@ class BagWriter:
 
     @property
     def storage_path(self) -> Path:
-        """The MCAP file."""
+        """The storage file."""
         return self._storage.path
 
     @property
@@ -148,7 +177,7 @@ class BagWriter:
         count = self.message_count
         file_name = self._storage.path.name
         return BagMetadata(
-            storage_identifier=STORAGE_IDENTIFIER,
+            storage_identifier=self.plugin.identifier,
             relative_file_paths=[file_name],
             starting_time_ns=start,
             duration_ns=duration,
@@ -198,10 +227,11 @@ class TopicSummary:
 
 
 class BagReader:
-    """Read a rosbag2 MCAP bag directory (or a single ``.mcap`` file of one).
+    """Read a rosbag2 bag directory (or a single storage file of one, ``.mcap``).
 
     Raises :class:`BagError` for a missing or malformed ``metadata.yaml``, a missing, truncated
-    or corrupt MCAP file, another storage plugin, or (in :meth:`messages`) an unknown topic.
+    or corrupt storage file, a storage not in :data:`STORAGE_PLUGINS`, or (in :meth:`messages`)
+    an unknown topic.
 
     """
 
@@ -211,12 +241,14 @@ class BagReader:
             raise BagError(f"{self.path}: no such bag")
         if self.path.is_file():
             self.metadata: BagMetadata | None = None
+            self.plugin = _plugin_of_file(self.path)
             files = [self.path]
         else:
             self.metadata = BagMetadata.read(self.path)
-            if self.metadata.storage_identifier != STORAGE_IDENTIFIER:
-                raise BagError(f"{self.path}: storage '{self.metadata.storage_identifier}' is "
-                               f"not supported (only {STORAGE_IDENTIFIER})")
+            try:
+                self.plugin = storage_plugin(self.metadata.storage_identifier)
+            except BagError as error:
+                raise BagError(f"{self.path}: {error}") from None
             if self.metadata.compression_mode:
                 raise BagError(f"{self.path}: rosbag2 {self.metadata.compression_mode} "
                                "compression is not supported (MCAP chunk compression is)")
@@ -227,7 +259,7 @@ class BagReader:
             raise BagError(f"{self.path}: split bags ({len(files)} files) are not supported")
         if not files[0].is_file():
             raise BagError(f"{self.path}: storage file {files[0].name} is missing")
-        self._storage = McapStorageReader(files[0])
+        self._storage: StorageReader = self.plugin.open_reader(files[0])
         summary = self._storage.summary()
         self._topics = [
             TopicSummary(t, summary.topic_message_counts.get(t.name, 0))
@@ -236,11 +268,15 @@ class BagReader:
         self.message_count = summary.message_count
         self.start_time_ns = summary.start_time_ns
         self.end_time_ns = summary.end_time_ns
-        self.profile = self._storage.profile
+
+    @property
+    def storage_identifier(self) -> str:
+        """The storage format, as ``metadata.yaml`` names it (``mcap``)."""
+        return self.plugin.identifier
 
     @property
     def storage_path(self) -> Path:
-        """The MCAP file."""
+        """The storage file."""
         return self._storage.path
 
     @property
@@ -306,29 +342,35 @@ class RecoveryReport:
 
 
 def _storage_file_of(bag: Path) -> Path:
+    """The one storage file of ``bag`` (no ``metadata.yaml`` to name it after a SIGKILL)."""
     if bag.is_file():
         return bag
     if not bag.is_dir():
         raise BagError(f"{bag}: no such bag")
-    expected = bag / storage_file_name(bag)
-    if expected.is_file():
-        return expected
-    candidates = sorted(bag.glob(f"*{FILE_EXTENSION}"))
+    for plugin in STORAGE_PLUGINS.values():
+        expected = bag / storage_file_name(bag, plugin.identifier)
+        if expected.is_file():
+            return expected
+    extensions = tuple(p.extension for p in STORAGE_PLUGINS.values())
+    candidates = sorted(p for p in bag.iterdir() if p.is_file() and p.name.endswith(extensions))
     if len(candidates) != 1:
-        raise BagError(f"{bag}: expected one {FILE_EXTENSION} file, found {len(candidates)}")
+        raise BagError(f"{bag}: expected one storage file ({', '.join(extensions)}), "
+                       f"found {len(candidates)}")
     return candidates[0]
 
 
 def recover(bag: str | os.PathLike[str], compression: str = "zstd") -> RecoveryReport:
-    """Rebuild a bag whose MCAP file was cut short (writer killed) or has damaged chunks.
+    """Rebuild a bag whose storage file was cut short (writer killed) or has damaged chunks.
 
-    Every message of every intact chunk is copied into a new, finalised MCAP file (indexes,
-    statistics, summary, ``rosbag2`` record) that takes the original's name, and
-    ``metadata.yaml`` is written. The original file is kept beside it as
-    ``<name>_0.mcap.orig``. Raises :class:`BagError` if there is nothing to recover from.
+    Every message of every intact chunk (the storage plugin's ``salvage``) is copied into a new,
+    finalised file of the same format (for MCAP: indexes, statistics, summary, ``rosbag2``
+    record) that takes the original's name, and ``metadata.yaml`` is written. The original file
+    is kept beside it as ``<name>_0.mcap.orig``. Raises :class:`BagError` if there is nothing
+    to recover from.
     """
     bag_dir = Path(bag)
     source = _storage_file_of(bag_dir)
+    plugin = _plugin_of_file(source)
     bag_dir = source.parent
     original = source.with_name(source.name + ".orig")
     if original.exists():
@@ -336,7 +378,8 @@ def recover(bag: str | os.PathLike[str], compression: str = "zstd") -> RecoveryR
     staging = bag_dir / ".recovering"
     if staging.exists():
         raise BagError(f"{staging} exists: remove it first")
-    writer = BagWriter(staging, compression=compression, file_name=source.name)
+    writer = BagWriter(staging, compression=compression, file_name=source.name,
+                       storage=plugin.identifier)
     counts: dict[str, int] = {}
 
     def on_topic(topic: TopicMetadata, definition: MessageDefinition) -> None:
@@ -349,7 +392,7 @@ def recover(bag: str | os.PathLike[str], compression: str = "zstd") -> RecoveryR
         counts[message.topic] += 1
 
     try:
-        report: SalvageReport = salvage(source, on_topic, on_message)
+        report: SalvageReport = plugin.salvage(source, on_topic, on_message)
         writer.close()
         if not counts:
             raise BagError(f"{source}: no intact topic or message to recover")
@@ -378,11 +421,14 @@ def _remove_tree(path: Path) -> None:
 
 
 __all__ = [
+    "DEFAULT_STORAGE",
     "METADATA_FILENAME",
+    "STORAGE_PLUGINS",
     "BagReader",
     "BagWriter",
     "RecoveryReport",
     "TopicSummary",
     "recover",
     "storage_file_name",
+    "storage_plugin",
 ]

@@ -1,13 +1,18 @@
 """The small protocol between a bag and its storage format.
 
-A bag (:mod:`kite_ros.recording.bag`) is a directory with ``metadata.yaml`` and one storage file;
-the storage format is one module behind :class:`StorageWriter` / :class:`StorageReader`
-(only MCAP today, :mod:`kite_ros.recording.storage_mcap`). The types here are plain data.
+- A bag (:mod:`kite_ros.recording.bag`) is a directory with ``metadata.yaml`` and one storage
+  file, whose format ``metadata.yaml`` names (``storage_identifier``, as rosbag2's plugins).
+- A storage format is one module that provides a :class:`StoragePlugin`: a
+  :class:`StorageWriter`, a :class:`StorageReader` and a salvage function for a damaged file.
+  The bag picks it from ``kite_ros.recording.bag.STORAGE_PLUGINS`` by identifier (writing, and
+  reading a directory) or file extension (reading or recovering a single file); only MCAP
+  today, :mod:`kite_ros.recording.storage_mcap`.
+- The other types here are plain data.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -73,6 +78,9 @@ class StorageReader(Protocol):
     def topics(self) -> list[TopicMetadata]:
         """Topics in the file, in registration order."""
 
+    def definitions(self) -> dict[str, MessageDefinition]:
+        """Return the stored definition of each type, by type name."""
+
     def summary(self) -> StorageSummary:
         """Return counts and time range."""
 
@@ -81,3 +89,41 @@ class StorageReader(Protocol):
 
     def close(self) -> None:
         """Release the file."""
+
+
+@dataclass
+class SalvageReport:
+    """What a storage's salvage function found in a damaged file."""
+
+    messages: int = 0
+    complete_chunks: int = 0
+    damaged_chunks: int = 0
+    truncated_at: int | None = None
+    """Offset of the first incomplete record, ``None`` if the file ended on a record boundary."""
+
+
+#: ``salvage(path, on_topic, on_message)``: hand on every intact topic and message of a file.
+Salvage = Callable[
+    [Path, Callable[[TopicMetadata, MessageDefinition], None], Callable[[BagMessage], None]],
+    SalvageReport,
+]
+
+
+@dataclass(frozen=True)
+class StoragePlugin:
+    """One storage format, as a row of ``STORAGE_PLUGINS``.
+
+    ``open_writer(path, compression, chunk_size)`` creates a file (``compression`` and
+    ``chunk_size`` as the format understands them), ``open_reader(path)`` opens a complete one,
+    ``salvage`` reads what is intact in a damaged one.
+    """
+
+    identifier: str
+    """``storage_identifier`` in ``metadata.yaml`` (rosbag2's plugin name)."""
+    extension: str
+    """File extension with its dot, ``.mcap``."""
+    compressions: tuple[str, ...]
+    default_chunk_size: int
+    open_writer: Callable[[Path, str, int], StorageWriter]
+    open_reader: Callable[[Path], StorageReader]
+    salvage: Salvage

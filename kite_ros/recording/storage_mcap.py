@@ -20,7 +20,6 @@ import io
 import mmap
 import os
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
@@ -34,7 +33,13 @@ from mcap.writer import CompressionType, Writer
 
 from kite_ros.recording.errors import BagError
 from kite_ros.recording.msgdefs import MessageDefinition
-from kite_ros.recording.protocol import BagMessage, StorageSummary, TopicMetadata
+from kite_ros.recording.protocol import (
+    BagMessage,
+    SalvageReport,
+    StoragePlugin,
+    StorageSummary,
+    TopicMetadata,
+)
 from kite_ros.recording.qos import QosProfiles
 
 STORAGE_IDENTIFIER = "mcap"
@@ -216,18 +221,12 @@ class McapStorageReader:
             if summary is None or summary.statistics is None:
                 raise BagError(f"{self.path}: MCAP file has no summary/statistics section")
             self._summary = summary
-            self._header = self._reader.get_header()
         except BagError:
             self._stream.close()
             raise
         except Exception as exc:
             self._stream.close()
             raise BagError(f"{self.path}: corrupt MCAP file: {exc!r}") from None
-
-    @property
-    def profile(self) -> str:
-        """The MCAP header's profile (``ros2`` for a rosbag2 file)."""
-        return self._header.profile
 
     def topics(self) -> list[TopicMetadata]:
         """Topics from the summary's channels, in channel-id order."""
@@ -258,16 +257,6 @@ class McapStorageReader:
             stats.message_count, stats.message_start_time, stats.message_end_time, counts
         )
 
-    def bag_metadata(self) -> str | None:
-        """``serialized_metadata`` of the ``rosbag2`` record, if the file has one."""
-        try:
-            for record in self._reader.iter_metadata():
-                if record.name == METADATA_RECORD:
-                    return record.metadata.get("serialized_metadata")
-        except Exception as exc:
-            raise BagError(f"{self.path}: corrupt metadata record: {exc!r}") from None
-        return None
-
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Messages in log-time order; :class:`BagError` on a corrupt chunk."""
         selection = None if topics is None else list(topics)
@@ -284,17 +273,6 @@ class McapStorageReader:
     def close(self) -> None:
         """Close the file."""
         self._stream.close()
-
-
-@dataclass
-class SalvageReport:
-    """What :func:`salvage` found in a damaged MCAP file."""
-
-    messages: int = 0
-    complete_chunks: int = 0
-    damaged_chunks: int = 0
-    truncated_at: int | None = None
-    """Offset of the first incomplete record, ``None`` if the file ended on a record boundary."""
 
 
 def salvage(
@@ -369,13 +347,20 @@ def salvage(
     return report
 
 
+PLUGIN = StoragePlugin(
+    identifier=STORAGE_IDENTIFIER, extension=FILE_EXTENSION, compressions=tuple(COMPRESSIONS),
+    default_chunk_size=DEFAULT_CHUNK_SIZE, open_writer=McapStorageWriter,
+    open_reader=McapStorageReader, salvage=salvage,
+)
+"""The MCAP row of :data:`kite_ros.recording.bag.STORAGE_PLUGINS`."""
+
 __all__ = [
     "COMPRESSIONS",
     "DEFAULT_CHUNK_SIZE",
     "FILE_EXTENSION",
+    "PLUGIN",
     "STORAGE_IDENTIFIER",
     "McapStorageReader",
     "McapStorageWriter",
-    "SalvageReport",
     "salvage",
 ]
