@@ -15,8 +15,10 @@ Simulator and controller take ``config/scenario_section6_gust.yaml`` (the Table 
 bridle within the paper's 38.5°–55°), with the tick at 20 Hz (the controller's own rate).
 
 It runs ``--duration`` seconds of sim time (default 120), stops the nodes (recorder last, so the
-bag keeps everything), reads the bag back and prints a summary: topics and counts, altitude
-before and after the gust, the δ range applied and commanded, saturation, where the bag is.
+bag keeps everything), reads the bag back and prints a summary: topics and counts, the height of
+Q (l·sin Γ, what the law holds) against its setpoint (peak and final error), the centre of
+mass's altitude before and after the gust, the δ range applied and commanded, saturation, where
+the bag is.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
@@ -156,6 +158,25 @@ def motor_range(config_file: str = SCENARIO_FILE) -> tuple[float, float]:
     return math.radians(values["delta_min_deg"]), math.radians(values["delta_max_deg"])
 
 
+def setpoint_and_line(config_file: str = SCENARIO_FILE) -> tuple[float, float]:
+    """The controller's setpoint (altitude of Q, m) and the kite's line length l (m).
+
+    From the controller's parameters in the scenario file: its ``altitude_setpoint``, or the
+    controller's default for its kite (``kite_params_file``, or Table 1).
+    """
+    import yaml
+
+    from kite_ros.model import KiteParams, load_params
+    from kite_ros.nodes.controller import default_setpoint
+
+    with (config_dir() / config_file).open() as stream:
+        values = yaml.safe_load(stream)["controller"]["ros__parameters"]
+    path = values.get("kite_params_file") or ""
+    params = load_params(path) if path else KiteParams()
+    setpoint = values.get("altitude_setpoint")
+    return (default_setpoint(params) if setpoint is None else float(setpoint)), params.l
+
+
 def gust_start_s(config: ScenarioConfig) -> float:
     """When the gust starts (s since the start of the run): the flag or the wind file's."""
     if config.gust_start_s is not None:
@@ -211,7 +232,8 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
     if not (bag / "metadata.yaml").is_file():
         say(f"error: no finalised bag at {bag}")
         return code or 1, bag, None
-    summary = summarize(bag, gust_start_s(config))
+    setpoint, line_length = setpoint_and_line()
+    summary = summarize(bag, gust_start_s(config), setpoint, line_length)
     return code, bag, summary
 
 
@@ -264,7 +286,12 @@ def _since_start(clock_ns: int) -> float:
 
 @dataclass
 class ScenarioSummary:
-    """What a scenario bag shows; times in s since the start of the run, angles in rad."""
+    """What a scenario bag shows; times in s since the start of the run, angles in rad.
+
+    ``q_*`` is the altitude of Q, l·sin Γ (the bridle's confluence point at the end of the
+    line): the height the law holds, against ``setpoint``. ``com_*`` is the centre of mass
+    (``/pose``), r sin(δ−θ) above Q, which moves with δ and θ although Q is held.
+    """
 
     bag: Path
     size_bytes: int
@@ -272,9 +299,14 @@ class ScenarioSummary:
     t_first: float
     t_last: float
     gust_start: float
-    altitude_before: float | None = None
-    altitude_after: float | None = None
-    altitude_peak_change: float | None = None
+    setpoint: float
+    q_final: float | None = None
+    q_final_error: float | None = None
+    q_peak_error: float | None = None
+    q_peak_time: float | None = None
+    com_before: float | None = None
+    com_after: float | None = None
+    com_peak_change: float | None = None
     applied_delta: tuple[float, float] | None = None
     commanded_delta: tuple[float, float] | None = None
     saturated_count: int = 0
@@ -292,11 +324,22 @@ class ScenarioSummary:
         def metres(value: float | None) -> str:
             return "n/a" if value is None else f"{value:.3f} m"
 
-        lines.append(f"altitude (centre of mass): {metres(self.altitude_before)} at the gust "
-                     f"start (t = {self.gust_start:g} s), {metres(self.altitude_after)} at the "
-                     f"end; largest change after the gust "
-                     + ("n/a" if self.altitude_peak_change is None
-                        else f"{self.altitude_peak_change:+.3f} m"))
+        controlled = "/bridle_angle_cmd/stamped" in self.counts
+        reference = (f"the setpoint {self.setpoint:.3f} m" if controlled else
+                     f"the controller's setpoint {self.setpoint:.3f} m (no controller ran)")
+        if self.q_final is None:
+            lines.append("height of Q (l·sin Γ, the height the law holds): not recorded "
+                         "(needs /joint_states)")
+        else:
+            lines.append(f"height of Q (l·sin Γ, the height the law holds) against {reference}: "
+                         f"peak error {self.q_peak_error:+.3f} m at t = {self.q_peak_time:.2f} s, "
+                         f"final error {self.q_final_error:+.3f} m ({self.q_final:.3f} m at the "
+                         f"end)")
+        lines.append(f"altitude of the centre of mass (not what the law holds): "
+                     f"{metres(self.com_before)} at the gust start (t = {self.gust_start:g} s), "
+                     f"{metres(self.com_after)} at the end; largest change after the gust "
+                     + ("n/a" if self.com_peak_change is None
+                        else f"{self.com_peak_change:+.3f} m"))
         for what, pair in (("applied", self.applied_delta),
                            ("commanded", self.commanded_delta)):
             lines.append(f"δ {what}: " + ("not recorded" if pair is None else
@@ -313,69 +356,75 @@ class ScenarioSummary:
         return "\n".join(lines)
 
 
+SUMMARY_TOPICS = ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/saturated",
+                  "/flight_state")
+"""What :func:`summarize` decodes (those of them the bag has)."""
+
+
 def _stamp_s(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec / NS - SIM_START_S
 
 
-def read_topic(bag: Path, topic: str) -> list[Any]:
-    """Every message of ``topic`` in ``bag``, deserialised (rclpy), in log-time order."""
-    from rclpy.serialization import deserialize_message
-
-    from kite_ros.nodes.recorder import message_class
-    from kite_ros.recording import BagReader
-
-    with BagReader(bag) as reader:
-        msg_type = message_class(reader.topic(topic).type)
-        return [deserialize_message(m.data, msg_type) for m in reader.messages([topic])]
+def _joint(message: Any, name: str) -> float:
+    return float(message.position[list(message.name).index(name)])
 
 
-def summarize(bag: Path, gust_start: float) -> ScenarioSummary:
-    """Read a scenario bag back (:class:`~kite_ros.recording.BagReader` + rclpy) and sum it up."""
+def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float) -> ScenarioSummary:
+    """Read a scenario bag back, in one pass, and sum it up.
+
+    ``setpoint`` is the controller's (altitude of Q, m), ``line_length`` the kite's l (m): Q's
+    altitude is l·sin Γ with Γ from ``/joint_states``, whose stamps give its sim time.
+    """
+    from kite_ros.bag_ros import decode_messages
     from kite_ros.recording import BagReader
 
     with BagReader(bag) as reader:
         counts = {t.name: t.message_count for t in sorted(reader.topics, key=lambda t: t.name)}
         size = reader.storage_path.stat().st_size
+        decoded = decode_messages(reader, [t for t in SUMMARY_TOPICS if counts.get(t)])
+    messages = {topic: [m for _, m in pairs] for topic, pairs in decoded.items()}
     summary = ScenarioSummary(bag=bag, size_bytes=size, counts=counts, t_first=math.nan,
-                              t_last=math.nan, gust_start=gust_start)
+                              t_last=math.nan, gust_start=gust_start, setpoint=setpoint)
     times: list[float] = []
-    if counts.get("/pose"):
-        poses = read_topic(bag, "/pose")
+    if poses := messages.get("/pose"):
         t = [_stamp_s(p.header.stamp) for p in poses]
         z = [p.pose.position.z for p in poses]
         times += [t[0], t[-1]]
         before = [h for s, h in zip(t, z) if s <= gust_start]
         if before:
-            summary.altitude_before = before[-1]
-            summary.altitude_after = z[-1]
+            summary.com_before = before[-1]
+            summary.com_after = z[-1]
             changes = [h - before[-1] for s, h in zip(t, z) if s > gust_start]
             if changes:
-                summary.altitude_peak_change = max(changes, key=abs)
-    if counts.get("/joint_states"):
-        states = read_topic(bag, "/joint_states")
-        deltas = [m.position[m.name.index("bridle_angle")] for m in states]
+                summary.com_peak_change = max(changes, key=abs)
+    if states := messages.get("/joint_states"):
+        t = [_stamp_s(m.header.stamp) for m in states]
+        errors = [line_length * math.sin(_joint(m, "line_angle")) - setpoint for m in states]
+        peak = max(range(len(errors)), key=lambda i: abs(errors[i]))
+        summary.q_peak_error, summary.q_peak_time = errors[peak], t[peak]
+        summary.q_final_error = errors[-1]
+        summary.q_final = setpoint + errors[-1]
+        deltas = [_joint(m, "bridle_angle") for m in states]
         summary.applied_delta = (min(deltas), max(deltas))
-        times += [_stamp_s(states[0].header.stamp), _stamp_s(states[-1].header.stamp)]
-    if counts.get("/bridle_angle_cmd/stamped"):
-        commands = read_topic(bag, "/bridle_angle_cmd/stamped")
-        deltas = [m.position[m.name.index("bridle_angle")] for m in commands]
+        times += [t[0], t[-1]]
+    if commands := messages.get("/bridle_angle_cmd/stamped"):
+        deltas = [_joint(m, "bridle_angle") for m in commands]
         summary.commanded_delta = (min(deltas), max(deltas))
         stamps = [_stamp_s(m.header.stamp) for m in commands]
-        if counts.get("/saturated"):
-            flags = [m.data for m in read_topic(bag, "/saturated")]
+        if flags_messages := messages.get("/saturated"):
+            flags = [m.data for m in flags_messages]
             summary.saturated_count = sum(flags)
             # /saturated and the stamped command go out together, one pair per tick.
             first = next((i for i, f in enumerate(flags) if f), None)
             if first is not None and len(flags) == len(stamps):
                 summary.saturated_first = stamps[first]
-    if counts.get("/flight_state"):
-        seen: dict[str, int] = {}
-        for message in read_topic(bag, "/flight_state"):
-            state = json.loads(message.data)
-            for name in ("stalled", "line_slack", "past_zenith", "on_ground", "wind_stale"):
-                if state.get(name):
-                    seen[name] = seen.get(name, 0) + 1
-        summary.flags_seen = seen
+    seen: dict[str, int] = {}
+    for message in messages.get("/flight_state", []):
+        state = json.loads(message.data)
+        for name in ("stalled", "line_slack", "past_zenith", "on_ground", "wind_stale"):
+            if state.get(name):
+                seen[name] = seen.get(name, 0) + 1
+    summary.flags_seen = seen
     if times:
         summary.t_first, summary.t_last = min(times), max(times)
     return summary

@@ -1,4 +1,5 @@
-"""The player node over real DDS: timing, types, QoS, remapping, /clock; record → play → record."""
+"""The player node over real DDS: timing, types, QoS, remapping, /clock; record → play → record;
+play into a recorder started with it, by default, keeps every message."""
 
 from __future__ import annotations
 
@@ -10,12 +11,13 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_recorder_node import assert_same, publish_suite, read_bag
 
+from kite_ros.bag_ros import decode_messages
 from kite_ros.recording import BagReader, BagWriter, QosProfile, QosProfiles
 
 T0 = 1_700_000_000_000_000_000
@@ -82,6 +84,53 @@ def test_rate_offset_and_selection(launch, probe, tmp_path):
     span = poses.times[-1] - poses.times[0]
     assert 0.08 < span < 0.4, span  # 24 periods of 20 ms at rate 4: 0.12 s
     assert probe.node.count_publishers("/wind/speed") == 0
+
+
+def test_play_into_a_recorder_started_with_it_keeps_every_message(launch, tmp_path):
+    """Both started at once, both on their defaults: the player waits for the recorder's
+    subscriptions (which appear only once the recorder has seen the player's publishers), so
+    nothing of the bag's start is lost, on a reliable, a best-effort and a latched topic."""
+    source, copy = tmp_path / "source", tmp_path / "copy"
+    n = 300  # per topic, 5 ms apart: 600 messages/s over 1.5 s
+    latched = QosProfiles((QosProfile(durability="transient_local"),))
+    with BagWriter(source) as bag:
+        bag.add_topic("/kite/pose", "geometry_msgs/msg/PoseStamped")
+        bag.add_topic("/wind/speed", "std_msgs/msg/Float64", BEST_EFFORT)
+        bag.add_topic("/kite/status", "std_msgs/msg/String", latched)
+        for i in range(n):
+            pose = PoseStamped()
+            pose.pose.position.x = float(i)
+            t = T0 + i * 5_000_000
+            bag.write("/kite/pose", serialize_message(pose), t)
+            bag.write("/wind/speed", serialize_message(Float64(data=float(i))), t + 1000)
+            if i % 3 == 0:
+                bag.write("/kite/status", serialize_message(String(data=f"status {i}")), t + 2000)
+    recorder = launch("recorder", params={"output": str(copy)})
+    player = launch("player", params={"bag": str(source)})
+    assert player.wait(60) == 0, player.output()
+    assert "waiting for 1 subscriber on each of 3 topics (at most 10 s)" in player.output()
+    assert "subscribers matched after" in player.output(), player.output()
+    assert "playing anyway" not in player.output()
+    time.sleep(0.5)  # the recorder drains what it has taken
+    assert recorder.stop() == 0, recorder.output()
+    with BagReader(source) as a, BagReader(copy) as b:
+        assert {t.name: t.message_count for t in b.topics} == \
+            {t.name: t.message_count for t in a.topics} == \
+            {"/kite/pose": n, "/wind/speed": n, "/kite/status": n // 3}
+        # Decoded, not byte for byte: the wire pads a serialized String to 4 bytes.
+        played, recorded = (decode_messages(r, r.topic_names) for r in (a, b))
+    for topic, messages in played.items():
+        assert [m for _, m in recorded[topic]] == [m for _, m in messages], topic
+
+
+def test_without_subscribers_it_plays_after_the_timeout_with_a_warning(launch, tmp_path):
+    bag = _bag(tmp_path / "in")
+    node = launch("player", params={"bag": str(bag), "wait_timeout_s": 0.5,
+                                    "topics": "['/kite/pose']"})
+    assert node.wait(20) == 0, node.output()
+    assert "after 0.5 s still short of subscribers: /kite/pose (0 of 1); playing anyway" \
+        in node.output()
+    assert f"done: published {N} messages" in node.output()
 
 
 def test_bad_bag_or_topic_is_one_clear_error(launch, tmp_path):

@@ -41,8 +41,9 @@ from harness import deep_qos
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from kite_ros.bag_ros import decode_messages
 from kite_ros.recording import BagReader
-from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs, read_topic
+from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs
 
 REFERENCE = Path(__file__).resolve().parent.parent / "bags" / "reference" / "section6_gust"
 REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
@@ -99,10 +100,13 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
             REPLAY_TO_STAMP_S - REPLAY_FROM_STAMP_S - 1e-9
     assert probe.spin_until(done, timeout=90), f"replayed up to {len(commands)} commands"
 
-    recorded_commands = by_stamp(read_topic(REFERENCE, "/bridle_angle_cmd/stamped"))
-    recorded_states = by_stamp(read_topic(REFERENCE, "/joint_states"))
-    recorded_poses = by_stamp(read_topic(REFERENCE, "/pose"))
-    recorded_wind = {k: m.vector.x for k, m in by_stamp(read_topic(REFERENCE, "/wind")).items()}
+    with BagReader(REFERENCE) as reader:
+        recorded = {topic: by_stamp([m for _, m in pairs]) for topic, pairs in decode_messages(
+            reader, ["/bridle_angle_cmd/stamped", "/joint_states", "/pose", "/wind"]).items()}
+    recorded_commands = recorded["/bridle_angle_cmd/stamped"]
+    recorded_states = recorded["/joint_states"]
+    recorded_poses = recorded["/pose"]
+    recorded_wind = {k: m.vector.x for k, m in recorded["/wind"].items()}
     replayed_commands = by_stamp(commands.messages)
     ticks = sorted(k for k in replayed_commands if k <= round(REPLAY_TO_STAMP_S * RATE_HZ))
     # Every tick of the window, once, from the first replayed sample on.

@@ -9,14 +9,13 @@ centre of mass); the controller ``bridle_angle_cmd`` (Float64, rad) and
 m/s, x = W0). Each quantity is taken from the first of its topics the bag has (see
 :data:`SERIES`), matched by full name or, for a namespaced run, by the end of the name.
 
-Messages are read with :class:`kite_ros.recording.BagReader` and decoded from CDR with
-``rclpy.serialization.deserialize_message``; rclpy is imported only here, so the rest of the
-analysis needs no ROS.
+Messages are read with :class:`kite_ros.recording.BagReader` and decoded, in one pass, by
+:func:`kite_ros.bag_ros.decode_messages` (rclpy), imported only when a bag is read, so the
+rest of the analysis needs no ROS.
 """
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -128,11 +127,6 @@ SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]
 }
 
 
-def _message_class(type_name: str) -> Any:
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
-
-
 def _find_topic(names: list[str], wanted: str) -> str | None:
     if wanted in names:
         return wanted
@@ -161,7 +155,7 @@ def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
         If the bag cannot be read, a topic has an unexpected type, or a message does not decode.
 
     """
-    from rclpy.serialization import deserialize_message
+    from kite_ros.bag_ros import decode_messages
 
     with BagReader(bag) as reader:
         types = {t.name: t.type for t in reader.topics}
@@ -183,17 +177,8 @@ def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
         if clock is not None and types[clock] != "rosgraph_msgs/msg/Clock":
             clock = None
         topics = sorted({topic for topic, _ in plan.values()} | ({clock} if clock else set()))
-        classes = {topic: _message_class(types[topic]) for topic in topics}
-        decoded: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in topics}
+        decoded = decode_messages(reader, topics)
         start = reader.start_time_ns
-        if topics:
-            for message in reader.messages(topics):
-                try:
-                    value = deserialize_message(message.data, classes[message.topic])
-                except Exception as exc:  # rclpy raises bare errors for bad CDR
-                    raise BagError(f"{bag}: a message on {message.topic} does not decode: "
-                                   f"{exc}") from exc
-                decoded[message.topic].append((message.log_time_ns, value))
     to_time, base = _time_axis(decoded.get(clock, []) if clock else [], start)
     series = {}
     for quantity, (topic, extract) in plan.items():
