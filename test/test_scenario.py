@@ -30,6 +30,7 @@ from rosbags.highlevel import AnyReader
 from kite_ros.control import open_loop_delta, open_loop_schedule
 from kite_ros.model import KiteParams, simulate
 from kite_ros.nodes.controller import default_setpoint
+from kite_ros.recording import BagWriter
 from kite_ros.scenario import (
     CONTROLLER_TOPICS,
     RATE_HZ,
@@ -37,6 +38,8 @@ from kite_ros.scenario import (
     SIMULATOR_TOPICS,
     WIND_TOPICS,
     motor_range,
+    setpoint_and_line,
+    summarize,
 )
 from kite_ros.wind import Ramp
 
@@ -95,6 +98,49 @@ def mcap_counts(bag: Path) -> tuple[Counter[str], dict[str, str]]:
 
 def stamps(messages: list[tuple[float, object]]) -> np.ndarray:
     return np.array([t for t, _ in messages])
+
+
+def q_altitude(decoded: dict[str, list[tuple[float, object]]], line: float) -> np.ndarray:
+    """l·sin Γ of each /joint_states message."""
+    return np.array([line * math.sin(m.position[list(m.name).index("line_angle")])
+                     for _, m in decoded["/joint_states"]])
+
+
+def test_summary_reports_q_against_the_setpoint_and_the_centre_of_mass_apart(tmp_path):
+    """Q = l·sin Γ from /joint_states against the setpoint, peak and final; /pose is the CoM."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    line, setpoint, gust_at = 100.0, 95.0, 2.0
+    q = [95.0, 95.0, 95.0, 95.4, 94.5, 95.1, 95.05]  # peak error -0.5 m at t = 2 s
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        writer.add_topic("/pose", "geometry_msgs/msg/PoseStamped")
+        for i, h in enumerate(q):
+            stamp = SIM_START_S + 0.5 * i
+            states = JointState(name=["line_angle", "pitch", "bridle_angle"],
+                                position=[math.asin(h / line), 0.2, math.radians(50.0 - i)])
+            pose = PoseStamped()
+            states.header.stamp.sec, pose.header.stamp.sec = (int(stamp),) * 2
+            states.header.stamp.nanosec = pose.header.stamp.nanosec = round(stamp % 1 * 1e9)
+            pose.pose.position.z = h + 0.6 - 0.1 * i
+            writer.write("/joint_states", serialize_message(states), 10 + i)
+            writer.write("/pose", serialize_message(pose), 10 + i)
+    summary = summarize(bag, gust_at, setpoint, line)
+    assert summary.q_peak_error == pytest.approx(-0.5, abs=1e-9)
+    assert summary.q_peak_time == pytest.approx(2.0)
+    assert summary.q_final_error == pytest.approx(0.05, abs=1e-9)
+    assert summary.com_before == pytest.approx(94.5 + 0.6 - 0.4)  # t = 2 s, the gust start
+    assert summary.com_after == pytest.approx(95.05 + 0.6 - 0.6)
+    assert summary.applied_delta == pytest.approx((math.radians(44.0), math.radians(50.0)))
+    text = summary.format()
+    assert ("height of Q (l·sin Γ, the height the law holds) against the controller's setpoint "
+            "95.000 m (no controller ran): peak error -0.500 m at t = 2.00 s, final error "
+            "+0.050 m (95.050 m at the end)") in text
+    assert "altitude of the centre of mass (not what the law holds): 94.700 m at the gust " \
+        "start (t = 2 s), 95.050 m at the end" in text
 
 
 @pytest.fixture(scope="module")
@@ -187,10 +233,18 @@ def test_controlled_flight_matches_the_model(controlled):
     assert law_at_first.saturated and not law_before.saturated
     assert all(saturated[saturated.index(True):])
 
-    # The summary says the same.
+    # The summary says the same: Q (what the law holds) against the setpoint, then the CoM.
     out = result.stdout
     assert f"bag: {bag}" in out
-    assert f"{before:.3f} m at the gust start" in out
+    setpoint, line = setpoint_and_line()
+    assert setpoint == pytest.approx(h0, abs=1e-12) and line == kite.l
+    q_error = q_altitude(decoded, line) - h0
+    peak = int(np.argmax(np.abs(q_error)))
+    assert (f"against the setpoint {h0:.3f} m: peak error {q_error[peak]:+.3f} m at "
+            f"t = {tj[peak]:.2f} s, final error {q_error[-1]:+.3f} m") in out
+    # Saturated at 38.5° while the law wants 37.7°: Q settles above its setpoint.
+    assert 0.0 < q_error[-1] < 0.2
+    assert f"centre of mass (not what the law holds): {before:.3f} m at the gust start" in out
     assert f"{altitude[-1]:.3f} m at the end" in out
     assert (f"δ commanded: {math.degrees(min(commanded)):.2f}° .. "
             f"{math.degrees(max(commanded)):.2f}°") in out
@@ -213,3 +267,6 @@ def test_without_control_the_kite_climbs_as_the_model(tmp_path):
     assert applied == {math.radians(55.0)}
     # It climbs, towards the paper's "about 96 m" (the run ends before it has settled).
     assert altitude[-1] - altitude[np.searchsorted(t, GUST_START_S)] > 0.3
+    q_error = q_altitude(decoded, KiteParams().l) - default_setpoint(KiteParams())
+    assert (f"(no controller ran): peak error {q_error[np.argmax(np.abs(q_error))]:+.3f} m") \
+        in result.stdout
