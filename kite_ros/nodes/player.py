@@ -190,7 +190,9 @@ class PlayerNode(Node):
 
     def _play_once(self) -> bool:
         """Play the selection once; False if stopped on the way."""
-        begin_ns = self.reader.start_time_ns + round(self.config.start_offset_s * 1e9)
+        reader = self.reader
+        assert reader is not None  # set in __init__ before the thread starts
+        begin_ns = reader.start_time_ns + round(self.config.start_offset_s * 1e9)
         clock_period_s = 1.0 / self.config.clock_rate_hz
         wall_start = time.monotonic()
         next_clock = wall_start
@@ -199,7 +201,7 @@ class PlayerNode(Node):
             return begin_ns + round((time.monotonic() - wall_start) * self.config.rate * 1e9)
 
         names = [t.name for t in self.topics]
-        for message in self.reader.messages(names):
+        for message in reader.messages(names):
             if message.log_time_ns < begin_ns:
                 continue
             due = wall_start + (message.log_time_ns - begin_ns) / 1e9 / self.config.rate
