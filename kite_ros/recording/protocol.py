@@ -122,8 +122,8 @@ class StoragePlugin:
     """``storage_identifier`` in ``metadata.yaml`` (rosbag2's plugin name)."""
     extension: str
     """File extension with its dot, ``.mcap``."""
-    compressions: tuple[str, ...]
     default_chunk_size: int
+    """Bytes of uncompressed messages per chunk unless the writer is told otherwise."""
     open_writer: Callable[[Path, str, int], StorageWriter]
     open_reader: Callable[[Path], StorageReader]
     salvage: Salvage

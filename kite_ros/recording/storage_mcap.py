@@ -348,9 +348,8 @@ def salvage(
 
 
 PLUGIN = StoragePlugin(
-    identifier=STORAGE_IDENTIFIER, extension=FILE_EXTENSION, compressions=tuple(COMPRESSIONS),
-    default_chunk_size=DEFAULT_CHUNK_SIZE, open_writer=McapStorageWriter,
-    open_reader=McapStorageReader, salvage=salvage,
+    identifier=STORAGE_IDENTIFIER, extension=FILE_EXTENSION, default_chunk_size=DEFAULT_CHUNK_SIZE,
+    open_writer=McapStorageWriter, open_reader=McapStorageReader, salvage=salvage,
 )
 """The MCAP row of :data:`kite_ros.recording.bag.STORAGE_PLUGINS`."""
 
