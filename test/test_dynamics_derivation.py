@@ -89,7 +89,13 @@ def derivation():
         [*args[:10], m, l, r_g, rho, area, g, x_com, chord, wind], alpha.subs(subs), "math"
     )
     energy_f = sp.lambdify(args, (kinetic + potential).subs(subs), "math")
-    return accel, alpha_f, energy_f
+    # Line tension from the kite's momentum balance along the line, with a_G = r̈_G differentiated
+    # here: T = u(Γ)·(F − m g k − m a_G), the accelerations Γ̈, θ̈ as extra arguments.
+    line = sp.Matrix([sp.cos(gam), sp.sin(gam)])
+    accel_com = r_com.diff(t, 2)
+    tension = line.dot(force - m * g * sp.Matrix([0, 1]) - m * accel_com).subs(subs)
+    tension_f = sp.lambdify([*args, sym["ddG"], sym["ddT"]], tension, "math")
+    return accel, alpha_f, energy_f, tension_f
 
 
 def _constants(params, wind):
@@ -118,7 +124,7 @@ def _random_case(rng):
 
 @pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
 def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
-    accel, alpha_f, _ = derivation
+    accel, alpha_f, _, _ = derivation
     params = KiteParams(aero=aero)
     rng = np.random.default_rng(20261213)
     worst = 0.0
@@ -138,7 +144,7 @@ def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
 
 
 def test_energy_matches_symbolic(derivation):
-    _, _, energy_f = derivation
+    _, _, energy_f, _ = derivation
     params = KiteParams()
     rng = np.random.default_rng(7)
     for _ in range(50):
@@ -147,6 +153,32 @@ def test_energy_matches_symbolic(derivation):
         consts = _constants(params, wind)
         expected = energy_f(*ordered, *consts, 0.0, 0.0)
         assert energy(params, state, b) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
+def test_line_tension_matches_symbolic_momentum_balance(derivation, aero):
+    """The tension at random states and bridle motions, δ̇, δ̈, ṙ, r̈ all non-zero.
+
+    At equilibrium (the test below) the rate terms of a_G vanish, so only this test sees a wrong
+    sign or factor in (2ṙφ̇ + rφ̈) or (r̈ − rφ̇²).
+    """
+    accel, alpha_f, _, tension_f = derivation
+    params = KiteParams(aero=aero)
+    rng = np.random.default_rng(20261216)
+    worst = 0.0
+    for _ in range(300):
+        state, b, wind = _random_case(rng)
+        consts = _constants(params, wind)
+        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        cn, xcop = aero.coefficients(alpha_f(*ordered, *consts), SCALAR)
+        gamma_accel, theta_accel = accel(*ordered, *consts, cn, xcop)
+        expected = tension_f(*ordered, *consts, cn, xcop, gamma_accel, theta_accel)
+        for xp in (SCALAR, np):
+            got = float(line_tension(params, state, b, wind, xp))
+            worst = max(worst, abs(got - expected) / max(1.0, abs(expected)))
+    # Both sides are the same quantity in double precision (measured worst 2.3e-13); a wrong
+    # rate term moves it by order m·r·φ̇² ≈ 0.1 N or more.
+    assert worst < 1e-9
 
 
 def _no_aero():

@@ -162,8 +162,10 @@ def test_a_tabulated_copy_of_the_flat_plate_flies_the_same_kite():
     table = TabulatedAero(alpha, cn, xcop, alpha_stall=plate.alpha_stall)
     a = modes(KiteParams(), DELTA_45, 6.0)
     b = modes(KiteParams(aero=table), DELTA_45, 6.0)
+    # Below stall C_N is linear and x_COP linear in |α|, which a linear table reproduces exactly:
+    # what is left is the round-off of the Jacobian's central differences (measured 2.2e-11).
     for ma, mb in zip(a, b):
-        assert mb.eigenvalue == pytest.approx(ma.eigenvalue, rel=2e-3)
+        assert mb.eigenvalue == pytest.approx(ma.eigenvalue, rel=1e-9)
 
 
 # --- equilibria -------------------------------------------------------------------------------
@@ -282,18 +284,55 @@ def test_moving_bridle_drives_the_kite_through_the_rheonomic_terms():
     # the same run with derivatives given exactly, not by finite differences
     omega = 2 * math.pi * 1.5
     amplitude = math.radians(5.0)
+
+    def exact_rate(t):
+        return amplitude * omega * math.cos(omega * t)
+
+    def exact_accel(t):
+        return -amplitude * omega**2 * math.sin(omega * t)
+
     exact = simulate(
-        params,
-        5.0,
-        replace(
-            as_schedule(delta),
-            rate=lambda t: amplitude * omega * math.cos(omega * t),
-            accel=lambda t: -amplitude * omega**2 * math.sin(omega * t),
-        ),
-        6.0,
+        params, 5.0, replace(as_schedule(delta), rate=exact_rate, accel=exact_accel), 6.0,
         x0=eq.state,
     )
     np.testing.assert_allclose(traj.x, exact.x, atol=1e-5)
+    # The rheonomic terms do the work: the same δ(t) with δ̇ = 0, δ̈ = 0, or both in the
+    # equations flies another path (measured: θ differs by 0.118, 0.092 and 0.11 rad), far
+    # beyond the 1e-5 above, so dropping either term fails here.
+    def without(rate, accel):
+        schedule = replace(as_schedule(delta), rate=rate, accel=accel)
+        run = simulate(params, 5.0, schedule, 6.0, x0=eq.state)
+        return np.max(np.abs(np.interp(exact.t, run.t, run.x[:, 2]) - exact.x[:, 2]))
+
+    def zero(t):
+        return 0.0
+
+    assert without(zero, exact_accel) > 0.05
+    assert without(exact_rate, zero) > 0.05
+    assert without(zero, zero) > 0.05
+
+
+def test_fixed_step_follows_a_moving_bridle_as_the_adaptive_path():
+    """RK4's stages take the bridle at the start, middle and end of each step.
+
+    A smooth δ(t) (1.5 Hz, ±5°) near the pitch mode: the fixed 10 ms path against DOP853 on the
+    same grid. Measured: angles within 4.1e-7 rad, rates within 3.6e-6 rad/s (RK4's own error);
+    the last stage taking the mid-step bridle instead gives 8e-4 rad and 8e-3 rad/s.
+    """
+    params = KiteParams()
+    eq = useful_equilibrium(params, DELTA_45, 6.0)
+    omega, amplitude = 2 * math.pi * 1.5, math.radians(5.0)
+    schedule = replace(
+        as_schedule(lambda t: DELTA_45 + amplitude * math.sin(omega * t)),
+        rate=lambda t: amplitude * omega * math.cos(omega * t),
+        accel=lambda t: -amplitude * omega**2 * math.sin(omega * t),
+    )
+    adaptive = simulate(params, 10.0, schedule, 6.0, x0=eq.state, max_step=0.01)
+    fixed = simulate(params, 10.0, schedule, 6.0, x0=eq.state, dt=0.01)
+    np.testing.assert_array_equal(adaptive.t, fixed.t)
+    error = np.max(np.abs(adaptive.x - fixed.x), axis=0)
+    assert error[0] < 1e-6 and error[2] < 1e-6
+    assert error[1] < 1e-5 and error[3] < 1e-5
 
 
 def test_batch_integration_matches_single_kites():

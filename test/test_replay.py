@@ -32,6 +32,7 @@ Record → play → record giving the same messages is ``test_player_node.py``'s
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +73,8 @@ def replay_offset_s() -> float:
     raise AssertionError("the reference bag has no wind at the replay start")
 
 
-@pytest.mark.skipif(not (REFERENCE / "metadata.yaml").is_file(),
+# The bag is committed: a checkout without it may skip, CI (CI=true) must not.
+@pytest.mark.skipif(not (REFERENCE / "metadata.yaml").is_file() and os.environ.get("CI") != "true",
                     reason="bags/reference/section6_gust is not in this checkout")
 def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     commands = probe.subscribe("/bridle_angle_cmd/stamped", JointState, DEEP)
@@ -129,6 +131,8 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
           f"flew another wind than the recorded one in {len(other_wind)} periods")
     assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
     assert np.abs(cmd_gap).max() < 1e-12  # round-off; a later wind sample moves δ by > 1e-4
-    assert np.abs(delta_gap).max() < 1e-6
+    # Measured on another CPU than the recording's: 1.3e-15 rad and 1.4e-14 m (numpy's and libm's
+    # SIMD paths); 1e-9 leaves room for that and still fails a node that flies a later sample.
+    assert np.abs(delta_gap).max() < 1e-9
     assert other_wind == [], f"periods flown with another wind than their tick's: {other_wind}"
-    assert np.abs(altitude_gap).max() < 1e-6
+    assert np.abs(altitude_gap).max() < 1e-9
