@@ -220,3 +220,35 @@ def test_line_tension_at_equilibrium_balances_forces():
     weight = params.m * params.g
     expected = math.hypot(beta_cn * math.sin(eq.theta), beta_cn * math.cos(eq.theta) - weight)
     assert tension == pytest.approx(expected, rel=1e-9)
+
+
+def test_free_kite_swings_at_the_closed_form_double_pendulum_frequencies():
+    """An end-to-end check the model code did not produce: small swings of the hanging kite.
+
+    With C_N ≡ 0 and no wind the kite hangs below the anchor (Γ = −90°, G below Q: φ = δ − θ =
+    −90°). For small deviations a = Γ + 90°, b = φ + 90°, T = ½m(l ȧ + r ḃ)² + ½m r_g² ḃ² and
+    V = ½ m g (l a² + r b²) + const, so the normal modes solve det(K − ω²M) = 0 with
+    M = [[l², l r], [l r, r² + r_g²]] and K = g·diag(l, r). Each mode, started alone at 1e-4 rad,
+    must swing at its ω in the fixed-step integration the simulator uses.
+    """
+    params = KiteParams(aero=_no_aero())
+    l, r, r_g, g = params.l, params.r, params.r_g, params.g
+    delta = math.radians(45)
+    mass = np.array([[l * l, l * r], [l * r, r * r + r_g * r_g]])
+    stiffness = g * np.diag([l, r])
+    omega_sq, shapes = np.linalg.eig(np.linalg.solve(mass, stiffness))
+    for w2, (a, b) in zip(omega_sq.real, shapes.real.T):
+        omega = math.sqrt(w2)
+        period = 2 * math.pi / omega
+        scale = 1e-4 / max(abs(a), abs(b))
+        # θ = δ − φ, so b > 0 lowers θ
+        x0 = [-math.pi / 2 + scale * a, 0.0, delta + math.pi / 2 - scale * b, 0.0]
+        dt = period / 2000
+        run = simulate(params, 3 * period, delta, 0.0, x0=x0, dt=dt)
+        gamma = run.x[:, 0] + math.pi / 2
+        # a pure mode: cos(ωt) in both coordinates, with the mode's ratio
+        expected = scale * a * np.cos(omega * run.t)
+        # Measured 1.1e-8 (pendulum mode, 20.2 s) and 1.2e-6 (pitch mode, 0.38 s) of the
+        # amplitude: the swing's own nonlinearity and RK4; 10 % more r_g² in the mass matrix
+        # gives 0.8.
+        np.testing.assert_allclose(gamma, expected, atol=1e-5 * scale * abs(a))
