@@ -89,7 +89,13 @@ def derivation():
         [*args[:10], m, l, r_g, rho, area, g, x_com, chord, wind], alpha.subs(subs), "math"
     )
     energy_f = sp.lambdify(args, (kinetic + potential).subs(subs), "math")
-    return accel, alpha_f, energy_f
+    # Line tension from the kite's momentum balance along the line, with a_G = r̈_G differentiated
+    # here: T = u(Γ)·(F − m g k − m a_G), the accelerations Γ̈, θ̈ as extra arguments.
+    line = sp.Matrix([sp.cos(gam), sp.sin(gam)])
+    accel_com = r_com.diff(t, 2)
+    tension = line.dot(force - m * g * sp.Matrix([0, 1]) - m * accel_com).subs(subs)
+    tension_f = sp.lambdify([*args, sym["ddG"], sym["ddT"]], tension, "math")
+    return accel, alpha_f, energy_f, tension_f
 
 
 def _constants(params, wind):
@@ -118,7 +124,7 @@ def _random_case(rng):
 
 @pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
 def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
-    accel, alpha_f, _ = derivation
+    accel, alpha_f, _, _ = derivation
     params = KiteParams(aero=aero)
     rng = np.random.default_rng(20261213)
     worst = 0.0
@@ -138,7 +144,7 @@ def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
 
 
 def test_energy_matches_symbolic(derivation):
-    _, _, energy_f = derivation
+    _, _, energy_f, _ = derivation
     params = KiteParams()
     rng = np.random.default_rng(7)
     for _ in range(50):
@@ -147,6 +153,32 @@ def test_energy_matches_symbolic(derivation):
         consts = _constants(params, wind)
         expected = energy_f(*ordered, *consts, 0.0, 0.0)
         assert energy(params, state, b) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
+def test_line_tension_matches_symbolic_momentum_balance(derivation, aero):
+    """The tension at random states and bridle motions, δ̇, δ̈, ṙ, r̈ all non-zero.
+
+    At equilibrium (the test below) the rate terms of a_G vanish, so only this test sees a wrong
+    sign or factor in (2ṙφ̇ + rφ̈) or (r̈ − rφ̇²).
+    """
+    accel, alpha_f, _, tension_f = derivation
+    params = KiteParams(aero=aero)
+    rng = np.random.default_rng(20261216)
+    worst = 0.0
+    for _ in range(300):
+        state, b, wind = _random_case(rng)
+        consts = _constants(params, wind)
+        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        cn, xcop = aero.coefficients(alpha_f(*ordered, *consts), SCALAR)
+        gamma_accel, theta_accel = accel(*ordered, *consts, cn, xcop)
+        expected = tension_f(*ordered, *consts, cn, xcop, gamma_accel, theta_accel)
+        for xp in (SCALAR, np):
+            got = float(line_tension(params, state, b, wind, xp))
+            worst = max(worst, abs(got - expected) / max(1.0, abs(expected)))
+    # Both sides are the same quantity in double precision (measured worst 2.3e-13); a wrong
+    # rate term moves it by order m·r·φ̇² ≈ 0.1 N or more.
+    assert worst < 1e-9
 
 
 def _no_aero():
@@ -188,3 +220,35 @@ def test_line_tension_at_equilibrium_balances_forces():
     weight = params.m * params.g
     expected = math.hypot(beta_cn * math.sin(eq.theta), beta_cn * math.cos(eq.theta) - weight)
     assert tension == pytest.approx(expected, rel=1e-9)
+
+
+def test_free_kite_swings_at_the_closed_form_double_pendulum_frequencies():
+    """An end-to-end check the model code did not produce: small swings of the hanging kite.
+
+    With C_N ≡ 0 and no wind the kite hangs below the anchor (Γ = −90°, G below Q: φ = δ − θ =
+    −90°). For small deviations a = Γ + 90°, b = φ + 90°, T = ½m(l ȧ + r ḃ)² + ½m r_g² ḃ² and
+    V = ½ m g (l a² + r b²) + const, so the normal modes solve det(K − ω²M) = 0 with
+    M = [[l², l r], [l r, r² + r_g²]] and K = g·diag(l, r). Each mode, started alone at 1e-4 rad,
+    must swing at its ω in the fixed-step integration the simulator uses.
+    """
+    params = KiteParams(aero=_no_aero())
+    l, r, r_g, g = params.l, params.r, params.r_g, params.g
+    delta = math.radians(45)
+    mass = np.array([[l * l, l * r], [l * r, r * r + r_g * r_g]])
+    stiffness = g * np.diag([l, r])
+    omega_sq, shapes = np.linalg.eig(np.linalg.solve(mass, stiffness))
+    for w2, (a, b) in zip(omega_sq.real, shapes.real.T):
+        omega = math.sqrt(w2)
+        period = 2 * math.pi / omega
+        scale = 1e-4 / max(abs(a), abs(b))
+        # θ = δ − φ, so b > 0 lowers θ
+        x0 = [-math.pi / 2 + scale * a, 0.0, delta + math.pi / 2 - scale * b, 0.0]
+        dt = period / 2000
+        run = simulate(params, 3 * period, delta, 0.0, x0=x0, dt=dt)
+        gamma = run.x[:, 0] + math.pi / 2
+        # a pure mode: cos(ωt) in both coordinates, with the mode's ratio
+        expected = scale * a * np.cos(omega * run.t)
+        # Measured 1.1e-8 (pendulum mode, 20.2 s) and 1.2e-6 (pitch mode, 0.38 s) of the
+        # amplitude: the swing's own nonlinearity and RK4; 10 % more r_g² in the mass matrix
+        # gives 0.8.
+        np.testing.assert_allclose(gamma, expected, atol=1e-5 * scale * abs(a))
