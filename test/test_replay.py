@@ -32,6 +32,7 @@ Record → play → record giving the same messages is ``test_player_node.py``'s
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +42,9 @@ from harness import deep_qos
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from kite_ros.bag_ros import decode_messages
 from kite_ros.recording import BagReader
-from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs, read_topic
+from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs
 
 REFERENCE = Path(__file__).resolve().parent.parent / "bags" / "reference" / "section6_gust"
 REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
@@ -72,7 +74,8 @@ def replay_offset_s() -> float:
     raise AssertionError("the reference bag has no wind at the replay start")
 
 
-@pytest.mark.skipif(not (REFERENCE / "metadata.yaml").is_file(),
+# The bag is committed: a checkout without it may skip, CI (CI=true) must not.
+@pytest.mark.skipif(not (REFERENCE / "metadata.yaml").is_file() and os.environ.get("CI") != "true",
                     reason="bags/reference/section6_gust is not in this checkout")
 def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
     commands = probe.subscribe("/bridle_angle_cmd/stamped", JointState, DEEP)
@@ -99,10 +102,13 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
             REPLAY_TO_STAMP_S - REPLAY_FROM_STAMP_S - 1e-9
     assert probe.spin_until(done, timeout=90), f"replayed up to {len(commands)} commands"
 
-    recorded_commands = by_stamp(read_topic(REFERENCE, "/bridle_angle_cmd/stamped"))
-    recorded_states = by_stamp(read_topic(REFERENCE, "/joint_states"))
-    recorded_poses = by_stamp(read_topic(REFERENCE, "/pose"))
-    recorded_wind = {k: m.vector.x for k, m in by_stamp(read_topic(REFERENCE, "/wind")).items()}
+    with BagReader(REFERENCE) as reader:
+        recorded = {topic: by_stamp([m for _, m in pairs]) for topic, pairs in decode_messages(
+            reader, ["/bridle_angle_cmd/stamped", "/joint_states", "/pose", "/wind"]).items()}
+    recorded_commands = recorded["/bridle_angle_cmd/stamped"]
+    recorded_states = recorded["/joint_states"]
+    recorded_poses = recorded["/pose"]
+    recorded_wind = {k: m.vector.x for k, m in recorded["/wind"].items()}
     replayed_commands = by_stamp(commands.messages)
     ticks = sorted(k for k in replayed_commands if k <= round(REPLAY_TO_STAMP_S * RATE_HZ))
     # Every tick of the window, once, from the first replayed sample on.
@@ -129,6 +135,8 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
           f"flew another wind than the recorded one in {len(other_wind)} periods")
     assert np.degrees(swing) > 15.0  # the window holds the gust's response, saturation too
     assert np.abs(cmd_gap).max() < 1e-12  # round-off; a later wind sample moves δ by > 1e-4
-    assert np.abs(delta_gap).max() < 1e-6
+    # Measured on another CPU than the recording's: 1.3e-15 rad and 1.4e-14 m (numpy's and libm's
+    # SIMD paths); 1e-9 leaves room for that and still fails a node that flies a later sample.
+    assert np.abs(delta_gap).max() < 1e-9
     assert other_wind == [], f"periods flown with another wind than their tick's: {other_wind}"
-    assert np.abs(altitude_gap).max() < 1e-6
+    assert np.abs(altitude_gap).max() < 1e-9
