@@ -1,16 +1,17 @@
-"""The bridle motor: the onboard electric servo that moves δ towards the controller's command.
+"""The bridle motors: onboard servos that move δ and r towards the controller's commands.
 
-No ROS here; the simulator node is a shell over :class:`BridleMotor`.
+No ROS here; the simulator is a shell over :class:`BridleMotor` (δ) and a :class:`Servo` on
+:class:`WinchParams` (r). One servo implementation serves both; only the parameters differ.
 
 Model
 -----
-A second-order servo, δ̈ = ω_n² (δ_ref − δ) − 2 ζ ω_n δ̇, with δ_ref the command clamped to the
-motor's range, and three limits of a real motor: its acceleration (torque) |δ̈| ≤ a_max, its speed
-|δ̇| ≤ v_max, and its end stops δ_min ≤ δ ≤ δ_max.
+A second-order servo, ü = ω_n² (u_ref − u) − 2 ζ ω_n u̇, with u the position (δ in rad, r in m)
+and u_ref the command clamped to the servo's range, and three limits of a real motor: its
+acceleration (torque) |ü| ≤ a_max, its speed |u̇| ≤ v_max, and its end stops u_min ≤ u ≤ u_max.
 
 The motor driver is digital: over one physics step of length dt it holds the acceleration
-constant (a zero-order hold on torque). Within the step δ is then an exact parabola, so δ, δ̇ and
-δ̈ at the start, middle and end of the step — the three instants RK4 evaluates the rheonomic
+constant (a zero-order hold on torque). Within the step u is then an exact parabola, so u, u̇ and
+ü at the start, middle and end of the step — the three instants RK4 evaluates the rheonomic
 terms at — are consistent with each other, and the limits can be enforced exactly:
 
 1. the servo's acceleration is clamped to ±a_max;
@@ -18,29 +19,43 @@ terms at — are consistent with each other, and the limits can be enforced exac
 3. then to what keeps the motor able to stop before either end stop, in whole steps of held
    acceleration no larger than a_max (see :func:`_stoppable_accel`), a condition solved in
    closed form. Braking always satisfies it once it holds, so the motor never hits an end stop
-   and δ never leaves its range; it comes to rest on a stop with a last step of gentle braking.
+   and u never leaves its range; it comes to rest on a stop with a last step of gentle braking.
 
 The range wins over the speed limit when they conflict (that needs a state outside the limits,
 e.g. an initial state the node was given).
+
+Defaults
+--------
+- δ (:class:`MotorParams`): a hobby-class servo on the bridle arm, 25 rad/s, 60°/s, 20–80°.
+- r (:class:`WinchParams`): a small geared winch reeling the front bridle leg. A 25 mm drum at
+  about 380 rpm reels 0.5 m/s; ω_n = 15 rad/s (slower than δ's servo: a reel and its line
+  carry more inertia), ζ = 0.9 like δ; 5 m/s² reaches full speed in 0.1 s. The range
+  0.7–1.3 m is ±30 % of the Table 1 bridle: it moves the holdable wind by about ±0.5 m/s at
+  the section-6 setpoint (see the README), and keeps Q well away from the plate.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import ClassVar
 
 from kite_ros.model import Bridle
 
-__all__ = ["BridleMotor", "MotorParams", "MotorState"]
+__all__ = ["BridleMotor", "MotorParams", "MotorState", "Servo", "ServoParams", "WinchParams",
+           "bridle_samples"]
 
 #: Largest ω_n·dt accepted: the zero-order-hold servo is then within a few per cent of the
 #: continuous one and far from its discrete stability limit (ω_n·dt ≈ 2 at ζ = 1).
 MAX_STEP_BANDWIDTH = 0.5
 
+#: Position, rate and acceleration of a servo at one instant (rad or m, per s, per s²).
+Sample = tuple[float, float, float]
+
 
 @dataclass(frozen=True)
-class MotorParams:
-    """Parameters of the bridle motor (SI units, radians).
+class ServoParams:
+    """Dynamics and limits of a bridle servo; a subclass names its range.
 
     Attributes
     ----------
@@ -49,20 +64,19 @@ class MotorParams:
     damping
         Servo damping ratio ζ (dimensionless).
     rate_limit
-        Largest speed |δ̇| (rad/s).
+        Largest speed |u̇| (rad/s or m/s).
     accel_limit
-        Largest acceleration |δ̈| (rad/s²).
-    delta_min, delta_max
-        End stops of δ (rad), 0 < min < max < π.
+        Largest acceleration |ü| (rad/s² or m/s²).
 
     """
 
-    natural_frequency: float = 25.0
-    damping: float = 0.9
-    rate_limit: float = math.radians(60.0)
-    accel_limit: float = math.radians(1800.0)
-    delta_min: float = math.radians(20.0)
-    delta_max: float = math.radians(80.0)
+    #: What the servo moves, for messages.
+    quantity: ClassVar[str] = "position"
+
+    natural_frequency: float
+    damping: float
+    rate_limit: float
+    accel_limit: float
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -71,11 +85,11 @@ class MotorParams:
                 raise ValueError(f"{f.name} must be a number, got {value!r}")
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{f.name} must be positive and finite, got {value}")
-        if not self.delta_min < self.delta_max < math.pi:
-            raise ValueError(
-                f"the motor range must satisfy 0 < delta_min < delta_max < 180°, got "
-                f"[{math.degrees(self.delta_min):g}°, {math.degrees(self.delta_max):g}°]"
-            )
+
+    @property
+    def range(self) -> tuple[float, float]:
+        """(min, max) end stops."""
+        raise NotImplementedError
 
     def check_step(self, dt: float) -> None:
         """Raise ``ValueError`` if a physics step of ``dt`` (s) is too long for this servo."""
@@ -88,9 +102,62 @@ class MotorParams:
                 f"(natural_frequency ≤ {MAX_STEP_BANDWIDTH / dt:.3g} rad/s at dt = {dt:g} s)"
             )
 
-    def clamp(self, delta: float) -> float:
-        """``delta`` (rad) clamped to the motor's range."""
-        return min(max(delta, self.delta_min), self.delta_max)
+    def clamp(self, value: float) -> float:
+        """``value`` clamped to the servo's range."""
+        lo, hi = self.range
+        return min(max(value, lo), hi)
+
+
+@dataclass(frozen=True)
+class MotorParams(ServoParams):
+    """The bridle-angle motor (SI units, radians); δ_min, δ_max its end stops, 0 < min < max < π."""
+
+    quantity: ClassVar[str] = "bridle angle"
+
+    natural_frequency: float = 25.0
+    damping: float = 0.9
+    rate_limit: float = math.radians(60.0)
+    accel_limit: float = math.radians(1800.0)
+    delta_min: float = math.radians(20.0)
+    delta_max: float = math.radians(80.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.delta_min < self.delta_max < math.pi:
+            raise ValueError(
+                f"the motor range must satisfy 0 < delta_min < delta_max < 180°, got "
+                f"[{math.degrees(self.delta_min):g}°, {math.degrees(self.delta_max):g}°]"
+            )
+
+    @property
+    def range(self) -> tuple[float, float]:
+        """(δ_min, δ_max) in rad."""
+        return self.delta_min, self.delta_max
+
+
+@dataclass(frozen=True)
+class WinchParams(ServoParams):
+    """The bridle-length winch (SI units: m, m/s, m/s²); r_min < r_max its end stops."""
+
+    quantity: ClassVar[str] = "bridle length"
+
+    natural_frequency: float = 15.0
+    damping: float = 0.9
+    rate_limit: float = 0.5
+    accel_limit: float = 5.0
+    r_min: float = 0.7
+    r_max: float = 1.3
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.r_min < self.r_max:
+            raise ValueError(f"the winch range must satisfy 0 < r_min < r_max, got "
+                             f"[{self.r_min:g}, {self.r_max:g}] m")
+
+    @property
+    def range(self) -> tuple[float, float]:
+        """(r_min, r_max) in m."""
+        return self.r_min, self.r_max
 
 
 @dataclass(frozen=True)
@@ -101,44 +168,70 @@ class MotorState:
     rate: float = 0.0
 
 
-class BridleMotor:
-    """The motor in time: holds its state and the last command, advances by physics steps.
+class Servo:
+    """A servo in time: holds its position, speed and last command, advances by physics steps.
 
     Parameters
     ----------
     params
-        The motor.
-    delta
-        Initial bridle angle (rad), at rest; it is also the initial command.
+        The servo.
+    position
+        Initial position (rad or m), at rest; it is also the initial command.
 
     """
 
-    def __init__(self, params: MotorParams, delta: float) -> None:
-        if not math.isfinite(delta):
-            raise ValueError(f"initial bridle angle must be finite, got {delta}")
+    def __init__(self, params: ServoParams, position: float) -> None:
+        if not math.isfinite(position):
+            raise ValueError(f"initial {params.quantity} must be finite, got {position}")
         self.params = params
-        self.state = MotorState(float(delta))
-        self.command = float(delta)
+        self.position = float(position)
+        self.rate = 0.0
+        self.command = float(position)
 
-    def set_command(self, delta: float) -> None:
-        """Set the commanded δ (rad); a value outside the range is clamped to it."""
-        if not math.isfinite(delta):
-            raise ValueError(f"bridle angle command must be finite, got {delta}")
-        self.command = float(delta)
+    def set_command(self, value: float) -> None:
+        """Set the commanded position; a value outside the range is clamped to it."""
+        if not math.isfinite(value):
+            raise ValueError(f"{self.params.quantity} command must be finite, got {value}")
+        self.command = float(value)
 
     def acceleration(self, dt: float) -> float:
-        """The acceleration (rad/s²) the motor holds over the next step of ``dt`` (s)."""
+        """The acceleration the servo holds over the next step of ``dt`` (s)."""
         p = self.params
-        delta, rate = self.state.delta, self.state.rate
+        position, rate = self.position, self.rate
+        lo, hi = p.range
         omega = p.natural_frequency
-        accel = omega * omega * (p.clamp(self.command) - delta) - 2.0 * p.damping * omega * rate
+        accel = omega * omega * (p.clamp(self.command) - position) - 2.0 * p.damping * omega * rate
         accel = min(max(accel, -p.accel_limit), p.accel_limit)
         accel = min(max(accel, (-p.rate_limit - rate) / dt), (p.rate_limit - rate) / dt)
-        upper = _stoppable_accel(p.delta_max - delta, rate, dt, p.accel_limit)
-        lower = -_stoppable_accel(delta - p.delta_min, -rate, dt, p.accel_limit)
+        upper = _stoppable_accel(hi - position, rate, dt, p.accel_limit)
+        lower = -_stoppable_accel(position - lo, -rate, dt, p.accel_limit)
         if lower > upper:  # a range narrower than one braking distance: split the difference
             return 0.5 * (lower + upper)
         return min(max(accel, lower), upper)
+
+    def advance(self, dt: float) -> tuple[Sample, Sample, Sample]:
+        """Advance by ``dt`` (s); (position, rate, acceleration) at the start, middle and end."""
+        accel = self.acceleration(dt)
+        position, rate = self.position, self.rate
+
+        def at(s: float) -> Sample:
+            return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
+
+        samples = (at(0.0), at(0.5 * dt), at(dt))
+        self.position, self.rate = samples[2][0], samples[2][1]
+        return samples
+
+
+class BridleMotor(Servo):
+    """The bridle-angle servo, with δ's names: ``state`` and :meth:`step`."""
+
+    def __init__(self, params: MotorParams, delta: float) -> None:
+        super().__init__(params, delta)
+
+    @property
+    def state(self) -> MotorState:
+        """Bridle angle (rad) and rate (rad/s) now."""
+        return MotorState(self.position, self.rate)
 
     def step(self, dt: float, r: float) -> tuple[Bridle, Bridle, Bridle]:
         """Advance the motor by ``dt`` (s); the bridle (length ``r``, m) at start, middle, end.
@@ -146,16 +239,16 @@ class BridleMotor:
         The three :class:`~kite_ros.model.Bridle` values are what
         :func:`kite_ros.model.rk4_step` takes as ``bridles``.
         """
-        accel = self.acceleration(dt)
-        delta, rate = self.state.delta, self.state.rate
+        fixed = (r, 0.0, 0.0)
+        return bridle_samples(self.advance(dt), (fixed, fixed, fixed))
 
-        def at(s: float) -> Bridle:
-            return Bridle(delta + rate * s + 0.5 * accel * s * s, r, rate + accel * s, accel)
 
-        samples = (at(0.0), at(0.5 * dt), at(dt))
-        end = samples[2]
-        self.state = MotorState(end.delta, end.delta_rate)
-        return samples
+def bridle_samples(
+    delta: tuple[Sample, Sample, Sample], r: tuple[Sample, Sample, Sample]
+) -> tuple[Bridle, Bridle, Bridle]:
+    """The three :class:`~kite_ros.model.Bridle` values of one step from δ's and r's samples."""
+    b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta, r))
+    return b0, b1, b2
 
 
 def _stoppable_accel(room: float, rate: float, dt: float, a_max: float) -> float:

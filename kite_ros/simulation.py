@@ -1,8 +1,10 @@
 """One kite in time: the model, the bridle motor and the flight states, stepped by fixed RK4.
 
 No ROS here: the simulator node is a shell over :class:`KiteSimulation`, which owns the state,
-advances it with :func:`kite_ros.model.rk4_step` (the scalar path) and the
-:class:`~kite_ros.actuator.BridleMotor`, and reports what the flight is doing.
+advances it with :func:`kite_ros.model.rk4_step` (the scalar path), the
+:class:`~kite_ros.actuator.BridleMotor` (δ) and, when r is a control, a winch
+(:class:`~kite_ros.actuator.Servo` on :class:`~kite_ros.actuator.WinchParams`), and reports
+what the flight is doing. Without a winch r stays at ``params.r``.
 
 Flight states
 -------------
@@ -26,7 +28,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from kite_ros.actuator import BridleMotor, MotorParams
+from kite_ros.actuator import BridleMotor, MotorParams, Servo, WinchParams, bridle_samples
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -57,6 +59,8 @@ class FlightSnapshot:
         (Γ, Γ̇, θ, θ̇) in rad, rad/s.
     delta, delta_rate
         Applied bridle angle (rad) and its rate (rad/s).
+    r, r_rate
+        Applied bridle length (m) and its rate (m/s).
     wind
         Wind speed W0 (m/s) the last step used.
     pose
@@ -80,6 +84,8 @@ class FlightSnapshot:
     state: State
     delta: float
     delta_rate: float
+    r: float
+    r_rate: float
     wind: float
     pose: Pose
     anchor_q: tuple[float, float, float]
@@ -114,22 +120,32 @@ class KiteSimulation:
     wind
         Initial wind speed (m/s), for the initial equilibrium.
     state
-        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at the useful equilibrium of ``delta`` and
-        ``wind`` (``ValueError`` if there is none).
+        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at the useful equilibrium of ``delta``,
+        ``wind`` and ``params.r`` (``ValueError`` if there is none).
+    winch
+        The bridle-length winch, or ``None``: r stays at ``params.r``. The winch starts at rest
+        on ``params.r``, which must be within its range.
 
     """
 
     def __init__(self, params: KiteParams, motor: MotorParams, dt: float, delta: float,
-                 wind: float, state: Sequence[float] | None = None) -> None:
+                 wind: float, state: Sequence[float] | None = None,
+                 winch: WinchParams | None = None) -> None:
         motor.check_step(dt)
         if not motor.delta_min <= delta <= motor.delta_max:
             raise ValueError(
                 f"initial bridle angle {math.degrees(delta):g}° is outside the motor's range "
                 f"[{math.degrees(motor.delta_min):g}°, {math.degrees(motor.delta_max):g}°]")
+        if winch is not None:
+            winch.check_step(dt)
+            if not winch.r_min <= params.r <= winch.r_max:
+                raise ValueError(f"the kite's bridle length r = {params.r:g} m is outside the "
+                                 f"winch's range [{winch.r_min:g}, {winch.r_max:g}] m")
         self.params = params
         self.dt = dt
         self._initial = (delta, wind, None if state is None else tuple(state))
         self._motor_params = motor
+        self._winch_params = winch
         self.reset()
 
     def reset(self) -> None:
@@ -149,6 +165,10 @@ class KiteSimulation:
                              f"{math.degrees(state[0]):g}°")
         self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
         self.motor = BridleMotor(self._motor_params, delta)
+        #: The r servo; ``None`` when r is fixed at ``params.r``. Command r with its
+        #: ``set_command``.
+        self.winch = None if self._winch_params is None else Servo(self._winch_params,
+                                                                   self.params.r)
         self.wind = float(wind)
         self.frozen: str | None = None
         self._bridle = Bridle(delta, self.params.r)
@@ -157,6 +177,11 @@ class KiteSimulation:
     def t(self) -> float:
         """Simulation time (s)."""
         return self.steps * self.dt
+
+    @property
+    def bridle(self) -> Bridle:
+        """The bridle as the motors apply it now: δ, r and their rates."""
+        return self._bridle
 
     def set_motor_params(self, motor: MotorParams) -> None:
         """Change the motor (its state is kept); ``ValueError`` if the step is too long for it."""
@@ -176,7 +201,10 @@ class KiteSimulation:
             self.steps += 1
             if self.frozen is not None:
                 continue
-            bridles = self.motor.step(self.dt, self.params.r)
+            if self.winch is None:
+                bridles = self.motor.step(self.dt, self.params.r)
+            else:
+                bridles = bridle_samples(self.motor.advance(self.dt), self.winch.advance(self.dt))
             x = rk4_step(self.params, self.state, self.dt, bridles, winds)
             reason = self._terminal(x, bridles[2])
             if reason is not None:
@@ -208,7 +236,8 @@ class KiteSimulation:
             tension = float(line_tension(params, x, held, self.wind, SCALAR))
         pose = kite_pose(params, gamma, theta, bridle.delta, bridle.r)
         return FlightSnapshot(
-            t=self.t, state=x, delta=bridle.delta, delta_rate=bridle.delta_rate,
+            t=self.t, state=x, delta=bridle.delta, delta_rate=bridle.delta_rate, r=bridle.r,
+            r_rate=bridle.r_rate,
             wind=self.wind, pose=pose, anchor_q=line_anchor_point(params, gamma),
             altitude=pose.z, alpha=float(alpha), tension=tension,
             stalled=abs(alpha) > params.alpha_stall, line_slack=tension < 0.0,

@@ -3,9 +3,11 @@
 - :mod:`~kite_ros.control.law`: the :class:`ControlLaw` protocol, :class:`Measurement`,
   :class:`Command`, :class:`ActuatorLimits`, :func:`make_law` (a name or ``package.module:Class``);
 - :mod:`~kite_ros.control.open_loop`: the paper's open-loop law of section 6;
+- :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
 - :data:`LAWS`: the laws by name.
 """
 
+from kite_ros.control.fly import PHYSICS_DT, Flight, FlightEvent, closed_loop, fly, true_measurement
 from kite_ros.control.law import (
     ActuatorLimits,
     Command,
@@ -30,14 +32,20 @@ LAWS: dict[str, LawFactory] = {
 __all__ = [
     "DELTA_SEARCH",
     "LAWS",
+    "PHYSICS_DT",
     "ActuatorLimits",
     "BridleCommand",
     "Command",
     "ControlLaw",
+    "Flight",
+    "FlightEvent",
     "LawFactory",
     "Measurement",
     "OpenLoop",
+    "closed_loop",
+    "fly",
     "make_law",
     "open_loop_delta",
     "open_loop_schedule",
+    "true_measurement",
 ]

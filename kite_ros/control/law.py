@@ -4,7 +4,9 @@
   :class:`ActuatorLimits` and a setpoint (the altitude of Q, l·sin Γ, in m), and is told its
   control period.
 - Each period it takes a :class:`Measurement` (what onboard and ground sensors give) and returns a
-  :class:`Command` for the motors, with a saturation flag for each actuator.
+  :class:`Command` for the motors, with a saturation flag for each actuator. ``reset`` starts
+  it afresh (integrators, held commands) from a measurement, before the first period; a law
+  that was never reset resets itself on its first ``update``.
 - The law never imports ROS: the same object runs in :func:`kite_ros.control.fly`, in an
   ensemble worker and in the controller node.
 - :func:`make_law` builds a law from a name in :data:`kite_ros.control.LAWS` or from an import
@@ -120,6 +122,10 @@ class ControlLaw(Protocol):
     setpoint: float
     """Altitude of Q to hold (m); the node and ``fly`` may change it between periods."""
 
+    def reset(self, measurement: Measurement) -> None:
+        """Start afresh from ``measurement``: clear integrators, take the applied δ and r."""
+        ...
+
     def update(self, measurement: Measurement) -> Command:
         """The command for the period that starts at ``measurement.t``.
 
@@ -173,5 +179,6 @@ def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: fl
         raise ValueError(f"control law {spec!r} could not be built: {error}") from None
     if not isinstance(law, ControlLaw):
         raise ValueError(f"control law {spec!r} does not implement the ControlLaw protocol "
-                         f"(a setpoint attribute and update(measurement) -> Command)")
+                         f"(a setpoint attribute, reset(measurement) and "
+                         f"update(measurement) -> Command)")
     return law

@@ -139,6 +139,9 @@ class OpenLoop:
         self.setpoint = setpoint
         self.period = period
 
+    def reset(self, measurement: Measurement) -> None:
+        """Nothing to clear: the law keeps no state."""
+
     def update(self, measurement: Measurement) -> Command:
         """δ of :func:`open_loop_delta` at the measured wind; ``ValueError`` if unreachable."""
         law = open_loop_delta(self.params, self.setpoint, measurement.wind,

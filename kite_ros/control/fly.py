@@ -1,0 +1,245 @@
+"""Closed-loop flight without ROS: a law flies the simulated kite through its motors.
+
+- :func:`fly` builds the kite, its motors and the law, and flies; :func:`closed_loop` is the
+  loop itself, on a :class:`~kite_ros.simulation.KiteSimulation` (the simulator node's core) and
+  a sensor model (:func:`true_measurement`, noise-free, by default).
+- The law runs every control period on a :class:`~kite_ros.control.law.Measurement`; its
+  command is held (zero-order hold) until the next period. Physics steps of
+  :data:`PHYSICS_DT` (the node's default) integrate the kite and the motors; the wind of each
+  step is its mid-step value.
+- SI units and radians; the altitude is that of Q, l·sin Γ (m).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from kite_ros.actuator import MotorParams, WinchParams
+from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, make_law
+from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.simulation import KiteSimulation
+
+__all__ = ["PHYSICS_DT", "Flight", "FlightEvent", "Sensors", "closed_loop", "fly",
+           "true_measurement"]
+
+#: Physics step (s): the simulator node's default ``physics_dt``.
+PHYSICS_DT = 0.01
+
+#: A sensor model: (simulation, true wind in m/s) → what the law measures.
+Sensors = Callable[[KiteSimulation, float], Measurement]
+
+
+@dataclass(frozen=True)
+class FlightEvent:
+    """Something that happened in a flight.
+
+    Attributes
+    ----------
+    t
+        Time (s).
+    kind
+        ``"law_error"`` (the law raised ``ValueError``: the last command is kept),
+        ``"law_recovered"`` (it answers again) or ``"frozen"`` (zenith, ground or non-finite:
+        the flight ends there).
+    message
+        What the law or the simulation said.
+
+    """
+
+    t: float
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Flight:
+    """A closed-loop flight, sampled at every physics step (M samples, t = 0 included).
+
+    Attributes
+    ----------
+    t
+        Times (s), (M,).
+    x
+        States (Γ, Γ̇, θ, θ̇) in rad, rad/s, (M, 4).
+    delta, r
+        Bridle angle (rad) and length (m) as the motors apply them, (M,).
+    delta_command, r_command
+        What the law commands, held over each control period, (M,).
+    wind
+        Wind W0 the kite flew in (m/s), (M,).
+    altitude_q
+        Altitude of Q, l·sin Γ (m), (M,).
+    setpoint
+        The altitude the law holds (m), (M,).
+    saturated
+        Whether any actuator is at a limit the law wanted to pass, (M,) bool.
+    events
+        Law errors and the end of the flight, in time order.
+
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    delta: np.ndarray
+    r: np.ndarray
+    delta_command: np.ndarray
+    r_command: np.ndarray
+    wind: np.ndarray
+    altitude_q: np.ndarray
+    setpoint: np.ndarray
+    saturated: np.ndarray
+    events: list[FlightEvent]
+
+    @property
+    def error(self) -> np.ndarray:
+        """Altitude error of Q against the setpoint (m), (M,)."""
+        return self.altitude_q - self.setpoint
+
+
+def true_measurement(sim: KiteSimulation, wind: float) -> Measurement:
+    """What perfect sensors give: the true state, the applied δ and r, the true wind."""
+    gamma, gamma_rate, theta, theta_rate = sim.state
+    bridle = sim.bridle
+    return Measurement(t=sim.t, wind=wind, gamma=gamma, gamma_rate=gamma_rate, theta=theta,
+                       theta_rate=theta_rate, delta=bridle.delta, r=bridle.r,
+                       altitude_q=sim.params.l * math.sin(gamma))
+
+
+def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], float],
+                t_final: float, period: float, sensors: Sensors = true_measurement) -> Flight:
+    """Fly ``sim`` under ``law`` for ``t_final`` (s), the law called every ``period`` (s).
+
+    ``period`` must be a whole number of ``sim.dt``. The law is reset on the first measurement.
+    A law that raises ``ValueError`` keeps its last command (the motors' initial positions
+    before the first answer), recorded in the events. When the simulation freezes, the flight
+    ends there.
+    """
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final must be positive and finite, got {t_final}")
+    steps_per_period = round(period / sim.dt)
+    if steps_per_period < 1 or abs(steps_per_period * sim.dt - period) > 1e-9 * period:
+        raise ValueError(f"the control period ({period:g} s) must be a whole number of physics "
+                         f"steps ({sim.dt:g} s)")
+    steps = round(t_final / sim.dt)
+    t = np.empty(steps + 1)
+    x = np.empty((steps + 1, 4))
+    applied = np.empty((steps + 1, 2))
+    commanded = np.empty((steps + 1, 2))
+    winds = np.empty(steps + 1)
+    setpoint = np.empty(steps + 1)
+    saturated = np.zeros(steps + 1, dtype=bool)
+    events: list[FlightEvent] = []
+    bridle = sim.bridle
+    command = (bridle.delta, bridle.r)
+    flags = False
+    failing = False
+    law.reset(sensors(sim, float(wind(sim.t))))
+    t0 = sim.t
+    for i in range(steps + 1):
+        now = sim.t
+        if i % steps_per_period == 0:
+            try:
+                answer = law.update(sensors(sim, float(wind(now))))
+            except ValueError as error:
+                if not failing:
+                    events.append(FlightEvent(now, "law_error", str(error)))
+                failing = True
+            else:
+                if failing:
+                    events.append(FlightEvent(now, "law_recovered", ""))
+                failing = False
+                command, flags = (answer.delta, answer.r), answer.saturated
+                sim.motor.set_command(answer.delta)
+                if sim.winch is not None:
+                    sim.winch.set_command(answer.r)
+        bridle = sim.bridle
+        t[i], x[i], winds[i] = now - t0, sim.state, sim.wind
+        applied[i] = bridle.delta, bridle.r
+        commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
+        if i == steps:
+            break
+        sim.advance(1, float(wind(now + 0.5 * sim.dt)))
+        if sim.frozen is not None:
+            events.append(FlightEvent(sim.t, "frozen", sim.frozen))
+            steps = i
+            break
+    end = steps + 1
+    winds[0] = float(wind(t0))  # before the first step the kite sat in the initial wind
+    return Flight(t=t[:end], x=x[:end], delta=applied[:end, 0], r=applied[:end, 1],
+                  delta_command=commanded[:end, 0], r_command=commanded[:end, 1],
+                  wind=winds[:end], altitude_q=sim.params.l * np.sin(x[:end, 0]),
+                  setpoint=setpoint[:end], saturated=saturated[:end], events=events)
+
+
+def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float], float],
+        t_final: float, *, setpoint: float | None = None, delta0: float = math.radians(55),
+        delta_range: tuple[float, float] = (math.radians(20), math.radians(80)),
+        r_range: tuple[float, float] | None = None, x0: np.ndarray | None = None,
+        rate_hz: float = 20.0) -> Flight:
+    """Fly the kite in closed loop with the simulator's motors; every angle in radians.
+
+    Parameters
+    ----------
+    params
+        The kite.
+    law
+        A name in :data:`kite_ros.control.LAWS`, an import path ``package.module:Class``, or a
+        :class:`~kite_ros.control.law.ControlLaw` (its setpoint is set to ``setpoint``).
+    wind
+        W0 (m/s): a number or a function of time (s).
+    t_final
+        Duration (s).
+    setpoint
+        Altitude of Q to hold (m); ``None``: that of the useful equilibrium of ``delta0`` in
+        ``wind(0)`` with r = ``params.r``.
+    delta0
+        Initial bridle angle (rad), within ``delta_range``; the motor starts at rest on it.
+    delta_range
+        The δ motor's end stops (rad).
+    r_range
+        The winch's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
+    x0
+        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
+    rate_hz
+        Control rate (Hz); 1/rate_hz must be a whole number of :data:`PHYSICS_DT`.
+
+    Returns
+    -------
+    Flight
+        Sampled at every physics step; see :class:`Flight`.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments, a law that cannot be built, or no equilibrium for the default setpoint
+        or start.
+
+    """
+    wind_at: Callable[[float], float] = wind if callable(wind) else _constant(float(wind))
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be positive and finite, got {rate_hz}")
+    if setpoint is None or x0 is None:
+        trim = useful_equilibrium(params, delta0, float(wind_at(0.0)))
+        setpoint = params.l * math.sin(trim.gamma) if setpoint is None else setpoint
+    if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
+        raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+    motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
+    winch = None if r_range is None else WinchParams(r_min=r_range[0], r_max=r_range[1])
+    sim = KiteSimulation(params, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
+                         None if x0 is None else tuple(float(v) for v in x0), winch)
+    period = 1.0 / rate_hz
+    if isinstance(law, str):
+        law = make_law(law, params, ActuatorLimits(delta_range, r_range), setpoint, period)
+    elif not isinstance(law, ControlLaw):
+        raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")
+    else:
+        law.setpoint = setpoint
+    return closed_loop(sim, law, wind_at, t_final, period)
+
+
+def _constant(value: float) -> Callable[[float], float]:
+    return lambda t: value
