@@ -16,6 +16,7 @@ from kite_ros.control.law import (
     Measurement,
     make_law,
 )
+from kite_ros.control.lqr import Lqr
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -27,6 +28,7 @@ from kite_ros.control.open_loop import (
 #: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
+    "lqr": Lqr,
 }
 
 __all__ = [

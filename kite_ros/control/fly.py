@@ -106,7 +106,8 @@ def true_measurement(sim: KiteSimulation, wind: float) -> Measurement:
     bridle = sim.bridle
     return Measurement(t=sim.t, wind=wind, gamma=gamma, gamma_rate=gamma_rate, theta=theta,
                        theta_rate=theta_rate, delta=bridle.delta, r=bridle.r,
-                       altitude_q=sim.params.l * math.sin(gamma))
+                       altitude_q=sim.params.l * math.sin(gamma), delta_rate=bridle.delta_rate,
+                       r_rate=bridle.r_rate)
 
 
 def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], float],
@@ -233,7 +234,8 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
                          None if x0 is None else tuple(float(v) for v in x0), winch)
     period = 1.0 / rate_hz
     if isinstance(law, str):
-        law = make_law(law, params, ActuatorLimits(delta_range, r_range), setpoint, period)
+        limits = ActuatorLimits(delta_range, r_range, motor, winch or WinchParams())
+        law = make_law(law, params, limits, setpoint, period)
     elif not isinstance(law, ControlLaw):
         raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")
     else:

@@ -18,9 +18,10 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from kite_ros.actuator import MotorParams, ServoParams, WinchParams
 from kite_ros.model import KiteParams
 
 __all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "make_law"]
@@ -37,11 +38,16 @@ class ActuatorLimits:
     r_range
         (min, max) bridle length r (m), or ``None``: r is not a control and stays at the value
         measured.
+    delta_servo, r_servo
+        The motors' dynamics (natural frequency, damping, speed and acceleration limits) that a
+        model-based law designs with; their own end stops are ignored, the ranges above rule.
 
     """
 
     delta_range: tuple[float, float]
     r_range: tuple[float, float] | None = None
+    delta_servo: ServoParams = field(default_factory=MotorParams)
+    r_servo: ServoParams = field(default_factory=WinchParams)
 
     def __post_init__(self) -> None:
         lo, hi = self.delta_range
@@ -74,6 +80,8 @@ class Measurement:
         Bridle length r the motor applies (m).
     altitude_q
         Altitude of the confluence point Q, l·sin Γ (m).
+    delta_rate, r_rate
+        The motors' speeds (rad/s, m/s), from their encoders (``joint_states`` velocities).
 
     """
 
@@ -86,6 +94,8 @@ class Measurement:
     delta: float
     r: float
     altitude_q: float
+    delta_rate: float = 0.0
+    r_rate: float = 0.0
 
 
 @dataclass(frozen=True)
