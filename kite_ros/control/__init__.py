@@ -24,10 +24,12 @@ from kite_ros.control.open_loop import (
     open_loop_delta,
     open_loop_schedule,
 )
+from kite_ros.control.pid import Pid
 
 #: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
+    "pid": Pid,
     "lqr": Lqr,
 }
 

@@ -156,13 +156,14 @@ class Lqr:
         want_delta = delta_ref + float(u[0])
         delta = min(max(want_delta, lo), hi)
         delta_saturated = delta != want_delta
+        # A trim already on a stop is a saturation too: the setpoint needs more than the range.
+        delta_saturated = delta_saturated or (row[4] > 0.5 and delta in (lo, hi))
         r, r_saturated = m.r, False
-        if uses_r:
-            assert self.limits.r_range is not None
+        if self.limits.r_range is not None:
             r_lo, r_hi = self.limits.r_range
             want_r = r_ref + float(u[1])
             r = min(max(want_r, r_lo), r_hi)
-            r_saturated = r != want_r
+            r_saturated = r != want_r or (row[5] > 0.5 and r in (r_lo, r_hi))
         error = m.altitude_q - self.setpoint
         if not (delta_saturated or r_saturated):
             self._integral += error * self.period
