@@ -36,6 +36,8 @@ from kite_ros.model import KiteParams
 
 __all__ = ["Lqr", "LqrWeights", "design_gain"]
 
+_SATURATION_TOL = 1e-9  # rad or m: a command on a stop to rounding error has not saturated
+
 
 @dataclass(frozen=True)
 class LqrWeights:
@@ -155,7 +157,7 @@ class Lqr:
         lo, hi = self.limits.delta_range
         want_delta = delta_ref + float(u[0])
         delta = min(max(want_delta, lo), hi)
-        delta_saturated = delta != want_delta
+        delta_saturated = abs(delta - want_delta) > _SATURATION_TOL
         # A trim already on a stop is a saturation too: the setpoint needs more than the range.
         delta_saturated = delta_saturated or (row[4] > 0.5 and delta in (lo, hi))
         r, r_saturated = m.r, False
@@ -163,7 +165,8 @@ class Lqr:
             r_lo, r_hi = self.limits.r_range
             want_r = r_ref + float(u[1])
             r = min(max(want_r, r_lo), r_hi)
-            r_saturated = r != want_r or (row[5] > 0.5 and r in (r_lo, r_hi))
+            r_saturated = (abs(r - want_r) > _SATURATION_TOL
+                           or (row[5] > 0.5 and r in (r_lo, r_hi)))
         error = m.altitude_q - self.setpoint
         if not (delta_saturated or r_saturated):
             self._integral += error * self.period

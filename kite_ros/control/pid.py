@@ -28,6 +28,7 @@ __all__ = ["Pid", "PidGains", "sensitivities"]
 #: changes sign, and there δ has no static authority over Q.
 _MIN_SENSITIVITY = 0.5
 _STEP = 1e-6
+_SATURATION_TOL = 1e-9  # rad or m: a command on a stop to rounding error has not saturated
 
 
 @dataclass(frozen=True)
@@ -102,16 +103,15 @@ class Pid:
         self._integral = 0.0
 
     def build_table(self, measurement: Measurement) -> WindTable:
-        """Per wind: (δ needed, r*, Γ*, θ*, ∂Q/∂δ, ∂Q/∂r), from this flight."""
+        """Per wind: (δ*, r*, Γ*, θ*, ∂Q/∂δ, ∂Q/∂r, δ* saturated, r* saturated)."""
         m = measurement
 
         def row(wind: float, previous: np.ndarray | None) -> np.ndarray:
             near = (m.theta, m.delta) if previous is None else (previous[3], previous[0])
             point = trim(self.params, self.setpoint, wind, self.limits, near=near)
-            # δ's range applies to the sum of feed-forward and feedback, so that the command
-            # says when the feed-forward alone is beyond the range.
-            return np.array([point.delta_required, point.r, point.gamma, point.theta,
-                             *sensitivities(self.params, point)])
+            return np.array([point.delta, point.r, point.gamma, point.theta,
+                             *sensitivities(self.params, point),
+                             float(point.delta_saturated), float(point.r_saturated)])
 
         return WindTable(WIND_GRID, m.wind, row)
 
@@ -127,7 +127,8 @@ class Pid:
             self.reset(measurement)
         assert self.table is not None
         m, k = measurement, self.gains
-        (delta_ref, r_ref, _, _, g_delta, g_r), _ = self.table.at(m.wind)
+        (delta_ref, r_ref, _, _, g_delta, g_r, trim_delta_saturated,
+         trim_r_saturated), _ = self.table.at(m.wind)
         g_delta = math.copysign(max(abs(g_delta), _MIN_SENSITIVITY), g_delta)
         error = m.altitude_q - self.setpoint
         error_rate = self.params.l * math.cos(m.gamma) * m.gamma_rate
@@ -135,14 +136,19 @@ class Pid:
         lo, hi = self.limits.delta_range
         want_delta = delta_ref + wanted / g_delta
         delta = min(max(want_delta, lo), hi)
+        # The feedback is measured from the trim within the ranges, so that a trim beyond them
+        # (the setpoint unreachable) does not wind the integral up; it saturates all the same.
+        delta_saturated = (abs(delta - want_delta) > _SATURATION_TOL
+                           or (trim_delta_saturated > 0.5 and delta in (lo, hi)))
         applied = (delta - delta_ref) * g_delta
         r, r_saturated = m.r, False
         if self.limits.r_range is not None and abs(g_r) > 0:
             r_lo, r_hi = self.limits.r_range
             want_r = r_ref + (wanted - applied) / g_r
             r = min(max(want_r, r_lo), r_hi)
-            r_saturated = r != want_r
+            r_saturated = (abs(r - want_r) > _SATURATION_TOL
+                           or (trim_r_saturated > 0.5 and r in (r_lo, r_hi)))
             applied += (r - r_ref) * g_r
         self._integral += self.period * (
             k.integral * error - (applied - wanted) / k.tracking_time)
-        return Command(delta, r, delta != want_delta, r_saturated)
+        return Command(delta, r, delta_saturated, r_saturated)

@@ -57,8 +57,6 @@ class OperatingPoint:
         Line angle and pitch (rad).
     delta, r
         Bridle angle (rad) and length (m), within the ranges.
-    delta_required
-        The δ that holds the setpoint at this r before δ's range clamps it (rad).
     delta_saturated, r_saturated
         Whether holding the setpoint needs more than that range gives (the point then holds Q
         elsewhere: the kite settles off the setpoint).
@@ -70,7 +68,6 @@ class OperatingPoint:
     theta: float
     delta: float
     r: float
-    delta_required: float
     delta_saturated: bool
     r_saturated: bool
 
@@ -143,7 +140,7 @@ def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimit
 
     def point(delta: float, r: float, r_saturated: bool = False) -> OperatingPoint:
         clamped = min(max(delta, lo), hi)
-        return OperatingPoint(wind, gamma, theta, clamped, r, delta,
+        return OperatingPoint(wind, gamma, theta, clamped, r,
                               abs(clamped - delta) > _SATURATION_TOL, r_saturated)
 
     if limits.r_range is None:

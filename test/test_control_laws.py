@@ -1,0 +1,290 @@
+"""The control laws (kite_ros.control): protocol, signs, saturation, anti-windup, gain tables.
+
+Pure tests, no ROS. The laws are stepped on hand-made measurements, or flown with ``fly``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm, solve_discrete_are
+
+from kite_ros.control import (
+    LAWS,
+    ActuatorLimits,
+    Command,
+    ControlLaw,
+    Measurement,
+    fly,
+    make_law,
+)
+from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
+from kite_ros.control.pid import Pid, PidGains, sensitivities
+from kite_ros.control.schedule import WIND_GRID, linear_model, state_names, trim
+from kite_ros.model import KiteParams, jacobian, rk4_step, useful_equilibrium
+from kite_ros.model.dynamics import Bridle
+
+PARAMS = KiteParams()
+PERIOD = 0.05
+DELTA_55 = math.radians(55)
+PAPER_RANGE = (math.radians(38.5), DELTA_55)
+R_RANGE = (0.7, 1.3)
+START = useful_equilibrium(PARAMS, DELTA_55, 7.0)
+SETPOINT = PARAMS.l * math.sin(START.gamma)
+
+
+class HoldLaw:
+    """A user's own law: holds the bridle where it was when reset."""
+
+    def __init__(self, params, limits, setpoint, period):
+        self.setpoint = setpoint
+        self.delta = math.nan
+
+    def reset(self, measurement):
+        self.delta = measurement.delta
+
+    def update(self, measurement):
+        return Command(self.delta, measurement.r)
+
+
+class NotALaw:
+    def __init__(self, params, limits, setpoint, period):
+        pass
+
+
+def measurement(wind=7.0, gamma=START.gamma, theta=START.theta, delta=DELTA_55, r=1.0):
+    return Measurement(t=0.0, wind=wind, gamma=gamma, gamma_rate=0.0, theta=theta,
+                       theta_rate=0.0, delta=delta, r=r,
+                       altitude_q=PARAMS.l * math.sin(gamma))
+
+
+def build(name, r_range=None, delta_range=PAPER_RANGE):
+    return make_law(name, PARAMS, ActuatorLimits(delta_range, r_range), SETPOINT, PERIOD)
+
+
+# --- the protocol -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["open_loop", "pid", "lqr"])
+def test_laws_are_built_by_name_and_implement_the_protocol(name):
+    assert name in LAWS
+    law = build(name)
+    assert isinstance(law, ControlLaw)
+    command = law.update(measurement())
+    # At the trim it starts from, every law commands that trim.
+    assert command.delta == pytest.approx(DELTA_55, abs=1e-6)
+    assert command.r == 1.0 and not command.saturated
+
+
+def test_a_user_law_is_loaded_by_its_import_path():
+    law = make_law(f"{__name__}:HoldLaw", PARAMS, ActuatorLimits(PAPER_RANGE), SETPOINT, PERIOD)
+    assert isinstance(law, HoldLaw)
+    flight = fly(PARAMS, law, 7.5, 2.0)  # the same object flies
+    assert np.all(flight.delta_command == DELTA_55)
+
+
+@pytest.mark.parametrize(("spec", "match"), [
+    ("no_such_law", "unknown control law 'no_such_law'.*lqr.*open_loop.*pid"),
+    ("no_such_module:Law", "'no_such_module:Law': cannot import 'no_such_module'"),
+    (f"{__name__}:Missing", f"'{__name__}:Missing': '{__name__}' has no 'Missing'"),
+    (f"{__name__}:NotALaw", "does not implement the ControlLaw protocol"),
+    (f"{__name__}:PARAMS", "is not a class or function"),
+])
+def test_a_bad_name_or_path_is_a_value_error_naming_it(spec, match):
+    with pytest.raises(ValueError, match=match):
+        make_law(spec, PARAMS, ActuatorLimits(PAPER_RANGE), SETPOINT, PERIOD)
+
+
+def test_a_bad_setpoint_is_refused_when_the_law_is_built():
+    for name in ("pid", "lqr"):
+        with pytest.raises(ValueError, match="could not be built: setpoint"):
+            make_law(name, PARAMS, ActuatorLimits(PAPER_RANGE), 2 * PARAMS.l, PERIOD)
+
+
+# --- signs and saturation -----------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["open_loop", "pid", "lqr"])
+def test_wind_up_moves_delta_down_to_hold_q(name):
+    # The kite still at its 7 m/s trim, the anemometer reads a gust: the laws' feed-forward.
+    command = build(name, delta_range=(math.radians(20), math.radians(80))).update(
+        measurement(wind=7.3))
+    assert command.delta < DELTA_55 - math.radians(5)
+    assert not command.saturated
+
+
+@pytest.mark.parametrize("name", ["pid", "lqr"])
+def test_q_below_the_setpoint_makes_the_law_climb(name):
+    # 0.5° low in Γ (Q 0.28 m low) in a steady wind: both laws raise δ above the trim at once,
+    # the direction in which the equilibrium climbs here (∂Q/∂δ = +2.9 m/rad at 7 m/s, 55°).
+    x0 = START.state - np.array([math.radians(0.5), 0, 0, 0])
+    wide = (math.radians(20), math.radians(80))
+    flight = fly(PARAMS, name, 7.0, 60.0, x0=x0, delta_range=wide)
+    assert flight.error[0] < -0.25
+    assert flight.delta_command[0] > DELTA_55 + math.radians(1)
+    assert sensitivities(PARAMS, trim(PARAMS, SETPOINT, 7.0, ActuatorLimits(wide)))[0] > 0
+    if name == "lqr":  # and the state feedback brings it back better than the open loop
+        rms = {law: np.sqrt(np.mean(f.error**2)) for law, f in
+               (("lqr", flight), ("open_loop", fly(PARAMS, "open_loop", 7.0, 60.0, x0=x0,
+                                                   delta_range=wide)))}
+        assert rms["lqr"] < 0.9 * rms["open_loop"]
+        assert abs(flight.error[-1]) < 1e-3
+
+
+def _settled(delta, wind, r=1.0):
+    eq = useful_equilibrium(PARAMS, delta, wind, r)
+    return measurement(wind=wind, gamma=eq.gamma, theta=eq.theta, delta=delta, r=r)
+
+
+@pytest.mark.parametrize("name", ["open_loop", "pid", "lqr"])
+def test_delta_saturates_without_r_and_r_takes_over_when_free(name):
+    # 7.5 m/s needs 37.7° at r = 1 m: below the paper's 38.5°. The kite settled on the stop
+    # flies 7 cm high, and every law wants to go further. (Each law is reset by its first
+    # measurement, so that it sees a steady wind.)
+    fixed = build(name).update(_settled(PAPER_RANGE[0], 7.5))
+    assert fixed.delta == pytest.approx(PAPER_RANGE[0]) and fixed.delta_saturated
+    assert fixed.r == 1.0 and not fixed.r_saturated
+    if name == "open_loop":
+        return  # the paper's law never moves r
+    point = trim(PARAMS, SETPOINT, 7.5, ActuatorLimits(PAPER_RANGE, R_RANGE))
+    free = build(name, R_RANGE).update(_settled(point.delta, 7.5, point.r))
+    assert not free.saturated
+    assert free.delta > PAPER_RANGE[0] and free.r > 1.0  # longer bridle: more δ for the pitch
+    beyond = build(name, R_RANGE).update(_settled(PAPER_RANGE[0], 8.0, R_RANGE[1]))
+    assert beyond.delta_saturated and beyond.r_saturated and beyond.r == R_RANGE[1]
+
+
+def test_trim_hands_over_to_r_before_delta_reaches_its_stop():
+    limits = ActuatorLimits(PAPER_RANGE, R_RANGE)
+    point = trim(PARAMS, SETPOINT, 7.5, limits)
+    assert math.degrees(point.delta) == pytest.approx(40.5)  # the 2° margin
+    held = useful_equilibrium(PARAMS, point.delta, 7.5, point.r)
+    assert PARAMS.l * math.sin(held.gamma) == pytest.approx(SETPOINT, abs=1e-9)
+    assert not (point.delta_saturated or point.r_saturated)
+    with pytest.raises(ValueError, match="no unstalled pitch"):
+        trim(PARAMS, SETPOINT, 6.5, limits)  # 95 m is out of reach below 7 m/s
+
+
+# --- anti-windup --------------------------------------------------------------------------
+
+def _gust_and_back(t):
+    """7 → 7.5 m/s at 30 s, back to 7 m/s at 80 s (5 s ramps): 45 s on δ's lower stop."""
+    return 7.0 + 0.5 * np.clip((t - 30.0) / 5.0, 0, 1) - 0.5 * np.clip((t - 80.0) / 5.0, 0, 1)
+
+
+def _undershoot(gains):
+    law = Pid(PARAMS, ActuatorLimits(PAPER_RANGE), SETPOINT, PERIOD, gains)
+    flight = fly(PARAMS, law, _gust_and_back, 150.0, delta_range=PAPER_RANGE)
+    held = (flight.t > 45) & (flight.t < 80)
+    return -np.min(flight.error[flight.t > 80]), flight.error[held], flight.saturated[held]
+
+
+def test_back_calculation_bounds_the_overshoot_after_a_long_saturation():
+    gains = PidGains()
+    undershoot, held_error, held_saturated = _undershoot(gains)
+    # 3 cm high or more all the hold, and on δ's stop for most of it (the P part lifts δ off
+    # while the pendulum swings Q down).
+    assert np.all(held_error > 0.03) and held_saturated.mean() > 0.5
+    # The bound: in a steady saturation back-calculation settles where K_i e = (c_applied −
+    # c)/T_t, so the demand the saturation leaves behind is K_i·e_sat·T_t (m of altitude). When
+    # the wind falls back, the law can then undershoot by no more than its feed-forward alone
+    # (the same wind, no feedback) plus that leftover.
+    feed_forward, _, _ = _undershoot(PidGains(0.0, 0.0, 0.0))
+    bound = feed_forward + gains.integral * np.max(held_error) * gains.tracking_time
+    assert undershoot <= bound
+    # Without it (T_t → ∞) the integral winds up over the 45 s and the kite falls far below.
+    wound, _, _ = _undershoot(PidGains(tracking_time=1e9))
+    assert wound > 1.2 * bound
+
+
+# --- gain tables against a fresh linearisation ---------------------------------------------
+
+def test_the_linear_model_is_the_model_jacobian_plus_the_servos():
+    limits = ActuatorLimits(PAPER_RANGE, R_RANGE)
+    point = trim(PARAMS, SETPOINT, 7.2, limits)
+    a, b = linear_model(PARAMS, point, limits)
+    assert a.shape == (9, 9) and b.shape == (9, 2)
+    np.testing.assert_allclose(a[:4, :4], jacobian(PARAMS, point.state,
+                                                   Bridle(point.delta, point.r), 7.2))
+    # A small step of the δ command: the nonlinear kite with its servo, integrated finely,
+    # against the linear model's exact response (rheonomic δ̇, δ̈ terms included), over the
+    # servo's transient and the pitch mode's first swing.
+    step, dt = math.radians(0.2), 1e-4
+    x, servo = tuple(point.state), [point.delta, 0.0]
+    omega, zeta = limits.delta_servo.natural_frequency, limits.delta_servo.damping
+    augmented = np.zeros((11, 11))
+    augmented[:9, :9], augmented[:9, 9:] = a, b
+    nonlinear, linear = [], []
+    for i in range(1, 4001):
+        accel = omega**2 * (point.delta + step - servo[0]) - 2 * zeta * omega * servo[1]
+        samples = [Bridle(servo[0] + servo[1] * s + 0.5 * accel * s * s, point.r,
+                          servo[1] + accel * s, accel) for s in (0.0, dt / 2, dt)]
+        x = rk4_step(PARAMS, x, dt, tuple(samples), (7.2, 7.2, 7.2))
+        servo = [samples[2].delta, samples[2].delta_rate]
+        if i % 200 == 0:
+            nonlinear.append([*(np.array(x) - point.state), servo[0] - point.delta, servo[1]])
+            linear.append((expm(augmented * i * dt) @ np.r_[np.zeros(9), step, 0.0])[:6])
+    nonlinear, linear = np.array(nonlinear), np.array(linear)
+    relative = np.abs(nonlinear - linear).max(axis=0) / np.abs(linear).max(axis=0)
+    assert np.all(relative < 0.02), relative
+    assert np.abs(linear[:, 2]).max() > 1e-3  # the pitch really moved
+
+
+@pytest.mark.parametrize("r_range", [None, R_RANGE])
+def test_each_lqr_gain_in_the_table_solves_the_discrete_riccati_equation(r_range):
+    limits = ActuatorLimits(PAPER_RANGE, r_range)
+    law = Lqr(PARAMS, limits, SETPOINT, PERIOD)
+    law.reset(measurement())
+    n = len(state_names(limits))
+    table = law.table
+    assert table is not None
+    assert table.flyable[0] == pytest.approx(7.0) and table.flyable[1] >= 7.5
+    weights = LqrWeights()
+    for wind in (7.0, 7.3, 7.5):
+        row, _ = table.at(wind)
+        gain = row[6:].reshape(-1, n)
+        point = trim(PARAMS, SETPOINT, wind, limits, near=(START.theta, DELTA_55))
+        assert row[0] == pytest.approx(point.delta, abs=1e-9)
+        # A fresh discretisation and an independent Riccati solver (scipy, not python-control).
+        a, b = linear_model(PARAMS, point, limits)
+        big = np.zeros((n + b.shape[1],) * 2)
+        big[:n, :n], big[:n, n:] = a, b
+        phi = expm(big * PERIOD)
+        ad, bd = phi[:n, :n], phi[:n, n:]
+        q, r = _bryson(limits, point, weights)
+        p = solve_discrete_are(ad, bd, q, r)
+        expected = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+        np.testing.assert_allclose(gain, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+        assert np.all(np.abs(np.linalg.eigvals(ad - bd @ gain)) < 1.0)
+        np.testing.assert_allclose(design_gain(PARAMS, point, limits, PERIOD), gain, rtol=1e-9)
+
+
+def _bryson(limits, point, w):
+    scale = {"gamma": w.altitude / (PARAMS.l * math.cos(point.gamma)),
+             "gamma_rate": w.gamma_rate, "theta": w.theta, "theta_rate": w.theta_rate,
+             "delta": w.delta, "delta_rate": w.delta_rate, "r": w.r, "r_rate": w.r_rate,
+             "altitude_error_integral": w.integral}
+    q = np.diag([scale[name] ** -2.0 for name in state_names(limits)])
+    commands = [w.delta_command] + ([w.r_command] if limits.r_range else [])
+    return q, np.diag(np.array(commands) ** -2.0)
+
+
+def test_pid_table_holds_the_model_static_sensitivities():
+    limits = ActuatorLimits(PAPER_RANGE, R_RANGE)
+    law = Pid(PARAMS, limits, SETPOINT, PERIOD)
+    law.reset(measurement())
+    assert law.table is not None
+    for wind in (7.0, 7.5):
+        row, _ = law.table.at(wind)
+        point = trim(PARAMS, SETPOINT, wind, limits)
+        h = 1e-5
+
+        def q(delta, r, wind=wind):
+            return PARAMS.l * math.sin(useful_equilibrium(PARAMS, delta, wind, r).gamma)
+
+        by_delta = (q(point.delta + h, point.r) - q(point.delta - h, point.r)) / (2 * h)
+        by_r = (q(point.delta, point.r + h) - q(point.delta, point.r - h)) / (2 * h)
+        assert row[4] == pytest.approx(by_delta, rel=1e-5)
+        assert row[5] == pytest.approx(by_r, rel=1e-5)
+        assert sensitivities(PARAMS, point) == pytest.approx((row[4], row[5]))
+    assert WIND_GRID[1] - WIND_GRID[0] == pytest.approx(0.1)
