@@ -48,15 +48,17 @@ def _error_row(law: str, flight: Flight) -> dict[str, float | str]:
 
 
 def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "lqr"),
-               t_final: float = 120.0) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
+               t_final: float = 120.0, r_range: tuple[float, float] | None = GUST_R_RANGE,
+               ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
     """Scenario 1 for each law: one row each, and the flights by law name.
 
-    The open loop never moves r (it is the paper's law); the others may.
+    ``r_range`` is the winch's (m), ``None`` for δ alone. The open loop never moves r (it is
+    the paper's law); the others may.
     """
     rows, flights = [], {}
     for law in laws:
         flight = fly(params, law, section6_gust(), t_final, delta_range=PAPER_DELTA_RANGE,
-                     r_range=GUST_R_RANGE)
+                     r_range=r_range)
         rows.append(_error_row(law, flight))
         flights[law] = flight
     return rows, flights

@@ -3,6 +3,10 @@
 - :mod:`~kite_ros.control.law`: the :class:`ControlLaw` protocol, :class:`Measurement`,
   :class:`Command`, :class:`ActuatorLimits`, :func:`make_law` (a name or ``package.module:Class``);
 - :mod:`~kite_ros.control.open_loop`: the paper's open-loop law of section 6;
+- :mod:`~kite_ros.control.pid`: its feed-forward plus PID on the altitude of Q;
+- :mod:`~kite_ros.control.lqr`: gain-scheduled discrete LQR with integral action;
+- :mod:`~kite_ros.control.schedule`: trim (model inversion), linear models and tables over W0
+  that ``pid`` and ``lqr`` share;
 - :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
 - :data:`LAWS`: the laws by name.
 """
@@ -44,8 +48,10 @@ __all__ = [
     "Flight",
     "FlightEvent",
     "LawFactory",
+    "Lqr",
     "Measurement",
     "OpenLoop",
+    "Pid",
     "closed_loop",
     "fly",
     "make_law",
