@@ -57,12 +57,12 @@ class FlightEvent:
 
 @dataclass(frozen=True)
 class Flight:
-    """A closed-loop flight, sampled at every physics step (M samples, t = 0 included).
+    """A closed-loop flight, sampled at every physics step (M samples, the start included).
 
     Attributes
     ----------
     t
-        Times (s), (M,).
+        Simulation times (s), (M,); ``fly`` starts at 0.
     x
         States (Γ, Γ̇, θ, θ̇) in rad, rad/s, (M, 4).
     delta, r
@@ -114,9 +114,10 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 t_final: float, period: float, sensors: Sensors = true_measurement) -> Flight:
     """Fly ``sim`` under ``law`` for ``t_final`` (s), the law called every ``period`` (s).
 
-    ``period`` must be a whole number of ``sim.dt``. The law is reset on the first measurement.
-    A law that raises ``ValueError`` keeps its last command (the motors' initial positions
-    before the first answer), recorded in the events. When the simulation freezes, the flight
+    ``wind`` is a function of the simulation's time (s); ``period`` must be a whole number of
+    ``sim.dt``. The law is reset on the first measurement. A law that raises ``ValueError``
+    keeps its last command (the motors' initial positions before the first answer), recorded
+    in the events. When the simulation freezes, the flight
     ends there.
     """
     if not (math.isfinite(t_final) and t_final > 0):
@@ -138,8 +139,8 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     command = (bridle.delta, bridle.r)
     flags = False
     failing = False
-    law.reset(sensors(sim, float(wind(sim.t))))
     t0 = sim.t
+    law.reset(sensors(sim, float(wind(t0))))
     for i in range(steps + 1):
         now = sim.t
         if i % steps_per_period == 0:
@@ -158,7 +159,7 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 if sim.winch is not None:
                     sim.winch.set_command(answer.r)
         bridle = sim.bridle
-        t[i], x[i], winds[i] = now - t0, sim.state, sim.wind
+        t[i], x[i], winds[i] = now, sim.state, sim.wind
         applied[i] = bridle.delta, bridle.r
         commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
         if i == steps:
