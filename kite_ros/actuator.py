@@ -1,7 +1,7 @@
 """The bridle motors: onboard servos that move δ and r towards the controller's commands.
 
 No ROS here; the simulator is a shell over :class:`BridleMotor` (δ) and a :class:`Servo` on
-:class:`WinchParams` (r). One servo implementation serves both; only the parameters differ.
+:class:`ReelParams` (r). One servo implementation serves both; only the parameters differ.
 
 Model
 -----
@@ -27,11 +27,12 @@ e.g. an initial state the node was given).
 Defaults
 --------
 - δ (:class:`MotorParams`): a hobby-class servo on the bridle arm, 25 rad/s, 60°/s, 20–80°.
-- r (:class:`WinchParams`): a small geared winch reeling the front bridle leg. A 25 mm drum at
-  about 380 rpm reels 0.5 m/s; ω_n = 15 rad/s (slower than δ's servo: a reel and its line
-  carry more inertia), ζ = 0.9 like δ; 5 m/s² reaches full speed in 0.1 s. The range
-  0.7–1.3 m is ±30 % of the Table 1 bridle: it moves the holdable wind by about ±0.5 m/s at
-  the section-6 setpoint (see the README), and keeps Q well away from the plate.
+- r (:class:`ReelParams`): a small geared reel on the front bridle leg ("winch" is kept for the
+  ground winch of the main line). A 25 mm drum at about 380 rpm reels 0.5 m/s; ω_n = 15 rad/s
+  (slower than δ's servo: a reel and its line carry more inertia), ζ = 0.9 like δ; 5 m/s²
+  reaches full speed in 0.1 s. The range 0.7–1.3 m is ±30 % of the Table 1 bridle: it moves the
+  holdable wind by about ±0.5 m/s at the section-6 setpoint (see the README), and keeps Q well
+  away from the plate.
 """
 
 from __future__ import annotations
@@ -42,8 +43,15 @@ from typing import ClassVar
 
 from kite_ros.model import Bridle
 
-__all__ = ["BridleMotor", "MotorParams", "MotorState", "Servo", "ServoParams", "WinchParams",
-           "bridle_samples"]
+__all__ = [
+    "BridleMotor",
+    "MotorParams",
+    "MotorState",
+    "ReelParams",
+    "Servo",
+    "ServoParams",
+    "bridle_samples",
+]
 
 #: Largest ω_n·dt accepted: the zero-order-hold servo is then within a few per cent of the
 #: continuous one and far from its discrete stability limit (ω_n·dt ≈ 2 at ζ = 1).
@@ -136,8 +144,8 @@ class MotorParams(ServoParams):
 
 
 @dataclass(frozen=True)
-class WinchParams(ServoParams):
-    """The bridle-length winch (SI units: m, m/s, m/s²); r_min < r_max its end stops."""
+class ReelParams(ServoParams):
+    """The bridle-length reel (SI units: m, m/s, m/s²); r_min < r_max its end stops."""
 
     quantity: ClassVar[str] = "bridle length"
 
@@ -151,7 +159,7 @@ class WinchParams(ServoParams):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.r_min < self.r_max:
-            raise ValueError(f"the winch range must satisfy 0 < r_min < r_max, got "
+            raise ValueError(f"the reel range must satisfy 0 < r_min < r_max, got "
                              f"[{self.r_min:g}, {self.r_max:g}] m")
 
     @property

@@ -2,9 +2,9 @@
 
 No ROS here: the simulator node is a shell over :class:`KiteSimulation`, which owns the state,
 advances it with :func:`kite_ros.model.rk4_step` (the scalar path), the
-:class:`~kite_ros.actuator.BridleMotor` (δ) and, when r is a control, a winch
-(:class:`~kite_ros.actuator.Servo` on :class:`~kite_ros.actuator.WinchParams`), and reports
-what the flight is doing. Without a winch r stays at ``params.r``.
+:class:`~kite_ros.actuator.BridleMotor` (δ) and, when r is a control, a reel
+(:class:`~kite_ros.actuator.Servo` on :class:`~kite_ros.actuator.ReelParams`), and reports
+what the flight is doing. Without a reel r stays at ``params.r``.
 
 Flight states
 -------------
@@ -28,7 +28,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from kite_ros.actuator import BridleMotor, MotorParams, Servo, WinchParams, bridle_samples
+from kite_ros.actuator import BridleMotor, MotorParams, ReelParams, Servo, bridle_samples
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -122,30 +122,30 @@ class KiteSimulation:
     state
         Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at the useful equilibrium of ``delta``,
         ``wind`` and ``params.r`` (``ValueError`` if there is none).
-    winch
-        The bridle-length winch, or ``None``: r stays at ``params.r``. The winch starts at rest
+    reel
+        The bridle-length reel, or ``None``: r stays at ``params.r``. The reel starts at rest
         on ``params.r``, which must be within its range.
 
     """
 
     def __init__(self, params: KiteParams, motor: MotorParams, dt: float, delta: float,
                  wind: float, state: Sequence[float] | None = None,
-                 winch: WinchParams | None = None) -> None:
+                 reel: ReelParams | None = None) -> None:
         motor.check_step(dt)
         if not motor.delta_min <= delta <= motor.delta_max:
             raise ValueError(
                 f"initial bridle angle {math.degrees(delta):g}° is outside the motor's range "
                 f"[{math.degrees(motor.delta_min):g}°, {math.degrees(motor.delta_max):g}°]")
-        if winch is not None:
-            winch.check_step(dt)
-            if not winch.r_min <= params.r <= winch.r_max:
+        if reel is not None:
+            reel.check_step(dt)
+            if not reel.r_min <= params.r <= reel.r_max:
                 raise ValueError(f"the kite's bridle length r = {params.r:g} m is outside the "
-                                 f"winch's range [{winch.r_min:g}, {winch.r_max:g}] m")
+                                 f"reel's range [{reel.r_min:g}, {reel.r_max:g}] m")
         self.params = params
         self.dt = dt
         self._initial = (delta, wind, None if state is None else tuple(state))
         self._motor_params = motor
-        self._winch_params = winch
+        self._reel_params = reel
         self.reset()
 
     def reset(self) -> None:
@@ -167,7 +167,7 @@ class KiteSimulation:
         self.motor = BridleMotor(self._motor_params, delta)
         #: The r servo; ``None`` when r is fixed at ``params.r``. Command r with its
         #: ``set_command``.
-        self.winch = None if self._winch_params is None else Servo(self._winch_params,
+        self.reel = None if self._reel_params is None else Servo(self._reel_params,
                                                                    self.params.r)
         self.wind = float(wind)
         self.frozen: str | None = None
@@ -201,10 +201,10 @@ class KiteSimulation:
             self.steps += 1
             if self.frozen is not None:
                 continue
-            if self.winch is None:
+            if self.reel is None:
                 bridles = self.motor.step(self.dt, self.params.r)
             else:
-                bridles = bridle_samples(self.motor.advance(self.dt), self.winch.advance(self.dt))
+                bridles = bridle_samples(self.motor.advance(self.dt), self.reel.advance(self.dt))
             x = rk4_step(self.params, self.state, self.dt, bridles, winds)
             reason = self._terminal(x, bridles[2])
             if reason is not None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from kite_ros.actuator import BridleMotor, MotorParams, Servo, WinchParams, bridle_samples
+from kite_ros.actuator import BridleMotor, MotorParams, ReelParams, Servo, bridle_samples
 from kite_ros.model import Bridle, KiteParams, rk4_step, simulate, useful_equilibrium
 
 DT = 0.01
@@ -146,29 +146,29 @@ def test_command_must_be_finite_and_is_clamped_to_the_range():
     assert isinstance(motor.step(DT, 1.0)[0], Bridle)
 
 
-# --- the bridle-length winch: the same servo on r --------------------------------------------
+# --- the bridle-length reel: the same servo on r --------------------------------------------
 
-def run_winch(winch: Servo, seconds: float, dt: float = DT) -> np.ndarray:
+def run_reel(reel: Servo, seconds: float, dt: float = DT) -> np.ndarray:
     """(t, r, ṙ, r̈) at the start, middle and end of every step."""
     rows = []
     for i in range(int(round(seconds / dt))):
-        for s, (r, rate, accel) in zip((0.0, 0.5, 1.0), winch.advance(dt)):
+        for s, (r, rate, accel) in zip((0.0, 0.5, 1.0), reel.advance(dt)):
             rows.append(((i + s) * dt, r, rate, accel))
     return np.array(rows)
 
 
-def test_winch_defaults_are_a_small_bridle_winch():
-    params = WinchParams()
+def test_reel_defaults_are_a_small_bridle_reel():
+    params = ReelParams()
     assert (params.r_min, params.r_max) == (0.7, 1.3) and params.range == (0.7, 1.3)
     assert params.rate_limit == 0.5 and 10.0 <= params.natural_frequency <= 20.0
     params.check_step(0.01)  # the simulator's physics step
 
 
-def test_winch_rate_and_acceleration_limits_hold_and_it_reaches_the_command():
-    params = WinchParams()
-    winch = Servo(params, 1.0)
-    winch.set_command(1.25)
-    t, r, rate, accel = run_winch(winch, 2.0).T
+def test_reel_rate_and_acceleration_limits_hold_and_it_reaches_the_command():
+    params = ReelParams()
+    reel = Servo(params, 1.0)
+    reel.set_command(1.25)
+    t, r, rate, accel = run_reel(reel, 2.0).T
     assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-12)
     assert np.max(np.abs(accel)) <= params.accel_limit * (1 + 1e-12)
     assert np.max(rate) == pytest.approx(params.rate_limit)  # 0.25 m at 0.5 m/s: it cruises
@@ -177,37 +177,37 @@ def test_winch_rate_and_acceleration_limits_hold_and_it_reaches_the_command():
 
 
 @pytest.mark.parametrize("damping", [0.2, 0.9])
-def test_the_winch_never_leaves_its_range(damping):
-    params = WinchParams(damping=damping, rate_limit=2.0, accel_limit=20.0)
-    winch = Servo(params, 1.2)
+def test_the_reel_never_leaves_its_range(damping):
+    params = ReelParams(damping=damping, rate_limit=2.0, accel_limit=20.0)
+    reel = Servo(params, 1.2)
     for command in (5.0, -3.0, 1.3, 0.7):
-        winch.set_command(command)
-        _, r, rate, _ = run_winch(winch, 2.0).T
+        reel.set_command(command)
+        _, r, rate, _ = run_reel(reel, 2.0).T
         assert np.all((r >= params.r_min - 1e-12) & (r <= params.r_max + 1e-12))
         assert np.max(np.abs(rate)) <= params.rate_limit * (1 + 1e-9)
-    assert winch.position == pytest.approx(params.r_min, abs=1e-4)
+    assert reel.position == pytest.approx(params.r_min, abs=1e-4)
 
 
 def test_delta_and_r_samples_make_one_bridle_per_instant():
-    motor, winch = BridleMotor(MotorParams(), math.radians(50)), Servo(WinchParams(), 1.0)
+    motor, reel = BridleMotor(MotorParams(), math.radians(50)), Servo(ReelParams(), 1.0)
     motor.set_command(math.radians(52))
-    winch.set_command(1.1)
-    b0, bm, b1 = bridle_samples(motor.advance(DT), winch.advance(DT))
+    reel.set_command(1.1)
+    b0, bm, b1 = bridle_samples(motor.advance(DT), reel.advance(DT))
     assert (b0.delta, b0.r) == (math.radians(50), 1.0)
     assert bm.r_rate == pytest.approx(0.5 * DT * b0.r_accel) and b1.r_accel == b0.r_accel > 0
-    assert b1.delta_rate > 0 and (b1.delta, b1.r) == (motor.position, winch.position)
+    assert b1.delta_rate > 0 and (b1.delta, b1.r) == (motor.position, reel.position)
 
 
 @pytest.mark.parametrize(("changes", "name"), [
-    ({"r_min": 1.3, "r_max": 0.7}, "winch range"),
+    ({"r_min": 1.3, "r_max": 0.7}, "reel range"),
     ({"r_min": -0.1}, "r_min"),
     ({"rate_limit": 0.0}, "rate_limit"),
 ])
-def test_bad_winch_parameters_are_refused(changes, name):
+def test_bad_reel_parameters_are_refused(changes, name):
     with pytest.raises(ValueError, match=name):
-        WinchParams(**changes)
+        ReelParams(**changes)
 
 
-def test_winch_command_must_be_finite():
+def test_reel_command_must_be_finite():
     with pytest.raises(ValueError, match="bridle length command must be finite"):
-        Servo(WinchParams(), 1.0).set_command(math.inf)
+        Servo(ReelParams(), 1.0).set_command(math.inf)

@@ -90,7 +90,7 @@ def test_without_r_range_r_stays_at_the_kite_bridle_length(law):
     assert np.all(flight.r == PARAMS.r)
 
 
-def test_with_r_range_the_winch_moves_r_within_its_range():
+def test_with_r_range_the_reel_moves_r_within_its_range():
     flight = fly(PARAMS, "lqr", section6_gust(), 60.0, delta_range=PAPER_DELTA_RANGE,
                  r_range=(0.7, 1.3))
     assert flight.r.max() > PARAMS.r + 0.05 and np.all((flight.r >= 0.7) & (flight.r <= 1.3))
@@ -132,7 +132,7 @@ def test_the_flight_ends_where_the_simulation_freezes():
     ({"rate_hz": 0.0}, "rate_hz"),
     ({"delta0": math.radians(85), "x0": START.state, "setpoint": SETPOINT},
      "outside the motor's range"),
-    ({"r_range": (1.1, 1.3)}, "outside the winch's range"),
+    ({"r_range": (1.1, 1.3)}, "outside the reel's range"),
     ({"setpoint": 150.0}, "setpoint"),
     ({"law": "nope"}, "unknown control law 'nope'"),
     ({"law": object()}, "must be a name"),

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from kite_ros.actuator import BridleMotor, MotorParams, Servo, WinchParams, bridle_samples
+from kite_ros.actuator import BridleMotor, MotorParams, ReelParams, Servo, bridle_samples
 from kite_ros.model import KiteParams, line_tension, rk4_step, simulate, useful_equilibrium
 from kite_ros.model.dynamics import Bridle
 from kite_ros.simulation import KiteSimulation
@@ -85,21 +85,21 @@ def test_bad_initial_conditions_are_refused(kwargs, match):
 
 # --- the r motor ----------------------------------------------------------------------------
 
-def test_without_a_winch_r_is_the_kites_and_a_still_winch_changes_nothing():
+def test_without_a_reel_r_is_the_kites_and_a_still_reel_changes_nothing():
     plain = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0)
-    winched = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, winch=WinchParams())
-    assert plain.winch is None and winched.winch is not None
-    for sim in (plain, winched):
+    reeled = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams())
+    assert plain.reel is None and reeled.reel is not None
+    for sim in (plain, reeled):
         sim.advance(300, 7.5)
-    assert winched.state == plain.state  # bit for bit
-    snap = winched.snapshot()
+    assert reeled.state == plain.state  # bit for bit
+    snap = reeled.snapshot()
     assert (snap.r, snap.r_rate) == (KITE.r, 0.0) == (plain.snapshot().r, plain.snapshot().r_rate)
 
 
 def test_a_commanded_r_moves_the_kite_to_the_equilibrium_of_the_new_bridle():
-    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, winch=WinchParams())
-    assert sim.winch is not None
-    sim.winch.set_command(1.1)
+    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams())
+    assert sim.reel is not None
+    sim.reel.set_command(1.1)
     sim.advance(20, 7.0)
     moving = sim.snapshot()
     assert 1.0 < moving.r < 1.1 and moving.r_rate > 0
@@ -111,33 +111,33 @@ def test_a_commanded_r_moves_the_kite_to_the_equilibrium_of_the_new_bridle():
     assert target.gamma < useful_equilibrium(KITE, DELTA, 7.0).gamma  # a longer bridle flies lower
 
 
-def test_the_winch_motion_reaches_the_model_as_r_rate_and_r_accel():
+def test_the_reel_motion_reaches_the_model_as_r_rate_and_r_accel():
     # The simulation's steps are rk4_step with the two servos' samples: ṙ, r̈ included.
-    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, winch=WinchParams())
-    assert sim.winch is not None
-    sim.winch.set_command(1.3)
-    motor, winch = BridleMotor(MOTOR, DELTA), Servo(WinchParams(), KITE.r)
-    winch.set_command(1.3)
+    sim = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams())
+    assert sim.reel is not None
+    sim.reel.set_command(1.3)
+    motor, reel = BridleMotor(MOTOR, DELTA), Servo(ReelParams(), KITE.r)
+    reel.set_command(1.3)
     x = sim.state
     rheonomic = 0.0
     for _ in range(100):
-        bridles = bridle_samples(motor.advance(0.01), winch.advance(0.01))
+        bridles = bridle_samples(motor.advance(0.01), reel.advance(0.01))
         rheonomic = max(rheonomic, abs(bridles[1].r_accel))
         x = rk4_step(KITE, x, 0.01, bridles, (7.0, 7.0, 7.0))
         sim.advance(1, 7.0)
     assert sim.state == tuple(float(v) for v in x) and rheonomic > 1.0
     # and leaving ṙ, r̈ out gives another flight: the terms matter
     y = KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0).state
-    winch = Servo(WinchParams(), KITE.r)
-    winch.set_command(1.3)
+    reel = Servo(ReelParams(), KITE.r)
+    reel.set_command(1.3)
     for _ in range(100):
-        r = [s[0] for s in winch.advance(0.01)]
+        r = [s[0] for s in reel.advance(0.01)]
         y = rk4_step(KITE, y, 0.01, tuple(Bridle(DELTA, v) for v in r), (7.0, 7.0, 7.0))
     assert abs(y[2] - sim.state[2]) > 1e-4
 
 
-def test_a_winch_that_cannot_hold_the_kites_bridle_length_is_refused():
-    with pytest.raises(ValueError, match="outside the winch's range"):
-        KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, winch=WinchParams(r_min=1.1, r_max=1.3))
+def test_a_reel_that_cannot_hold_the_kites_bridle_length_is_refused():
+    with pytest.raises(ValueError, match="outside the reel's range"):
+        KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams(r_min=1.1, r_max=1.3))
     with pytest.raises(ValueError, match="natural_frequency"):
-        KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, winch=WinchParams(natural_frequency=80.0))
+        KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams(natural_frequency=80.0))

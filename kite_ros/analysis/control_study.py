@@ -22,7 +22,7 @@ from kite_ros.wind import section6_gust
 
 __all__ = ["GUST_R_RANGE", "HOPF", "gust_study", "hopf_study"]
 
-#: The winch's range in scenario 1 (m).
+#: The reel's range in scenario 1 (m).
 GUST_R_RANGE = (0.7, 1.3)
 #: Scenario 3: wind (m/s), bridle angle (rad), offset of Γ at the start (rad), duration (s).
 HOPF = {"wind": 6.5, "delta": math.radians(67.0), "offset": math.radians(1.0), "t_final": 300.0}
@@ -52,7 +52,7 @@ def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "l
                ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
     """Scenario 1 for each law: one row each, and the flights by law name.
 
-    ``r_range`` is the winch's (m), ``None`` for δ alone. The open loop never moves r (it is
+    ``r_range`` is the reel's (m), ``None`` for δ alone. The open loop never moves r (it is
     the paper's law); the others may.
     """
     rows, flights = [], {}

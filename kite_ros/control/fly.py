@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.actuator import MotorParams, WinchParams
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, make_law
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
@@ -156,8 +156,8 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 failing = False
                 command, flags = (answer.delta, answer.r), answer.saturated
                 sim.motor.set_command(answer.delta)
-                if sim.winch is not None:
-                    sim.winch.set_command(answer.r)
+                if sim.reel is not None:
+                    sim.reel.set_command(answer.r)
         bridle = sim.bridle
         t[i], x[i], winds[i] = now, sim.state, sim.wind
         applied[i] = bridle.delta, bridle.r
@@ -203,7 +203,7 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
     delta_range
         The δ motor's end stops (rad).
     r_range
-        The winch's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
+        The reel's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
     x0
         Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
     rate_hz
@@ -230,12 +230,12 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
     if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
         raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
     motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
-    winch = None if r_range is None else WinchParams(r_min=r_range[0], r_max=r_range[1])
+    reel = None if r_range is None else ReelParams(r_min=r_range[0], r_max=r_range[1])
     sim = KiteSimulation(params, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
-                         None if x0 is None else tuple(float(v) for v in x0), winch)
+                         None if x0 is None else tuple(float(v) for v in x0), reel)
     period = 1.0 / rate_hz
     if isinstance(law, str):
-        limits = ActuatorLimits(delta_range, r_range, motor, winch or WinchParams())
+        limits = ActuatorLimits(delta_range, r_range, motor, reel or ReelParams())
         law = make_law(law, params, limits, setpoint, period)
     elif not isinstance(law, ControlLaw):
         raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
-from kite_ros.actuator import MotorParams, ServoParams, WinchParams
+from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 
 __all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "make_law"]
@@ -47,7 +47,7 @@ class ActuatorLimits:
     delta_range: tuple[float, float]
     r_range: tuple[float, float] | None = None
     delta_servo: ServoParams = field(default_factory=MotorParams)
-    r_servo: ServoParams = field(default_factory=WinchParams)
+    r_servo: ServoParams = field(default_factory=ReelParams)
 
     def __post_init__(self) -> None:
         lo, hi = self.delta_range
