@@ -34,6 +34,20 @@ MAX_TIME = 1.0e6
 """Largest time a profile field may take, s (about 11.6 days)."""
 
 
+SPEED_RANGE = (0.0, MAX_SPEED)
+TIME_RANGE = (0.0, MAX_TIME)
+
+
+def _meta(description: str, unit: str = "",
+          bounds: tuple[float, float] | None = None) -> dict[str, Any]:
+    """A profile field's metadata, what the wind node's parameter of that name says about it.
+
+    ``description`` and ``unit`` (SI, radians) for the parameter's descriptor; ``bounds``: the
+    inclusive range the parameter accepts (the profile's own checks may be stricter).
+    """
+    return {"description": description, "unit": unit, "range": bounds}
+
+
 def _number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf,
             *, lo_open: bool = False) -> float:
     """Return ``value`` as a float; raise a ValueError naming the field unless finite in range."""
@@ -95,7 +109,7 @@ def _set(obj: object, name: str, value: object) -> None:
 class Constant(WindProfile):
     """Steady wind: W0(t) = ``speed`` (m/s)."""
 
-    speed: float
+    speed: float = field(metadata=_meta("wind speed", "m/s", SPEED_RANGE))
 
     def __post_init__(self) -> None:
         _set(self, "speed", _speed("speed", self.speed))
@@ -108,9 +122,9 @@ class Constant(WindProfile):
 class Step(WindProfile):
     """Step change: ``before`` (m/s) for t < ``t_step`` (s), ``after`` (m/s) from then on."""
 
-    before: float
-    after: float
-    t_step: float
+    before: float = field(metadata=_meta("speed before the step", "m/s", SPEED_RANGE))
+    after: float = field(metadata=_meta("speed after the step", "m/s", SPEED_RANGE))
+    t_step: float = field(metadata=_meta("time of the step", "s", TIME_RANGE))
 
     def __post_init__(self) -> None:
         _set(self, "before", _speed("before", self.before))
@@ -128,10 +142,10 @@ class Ramp(WindProfile):
     Held at ``start`` before and at ``end`` after the ramp.
     """
 
-    start: float
-    end: float
-    t_start: float
-    duration: float
+    start: float = field(metadata=_meta("initial speed", "m/s", SPEED_RANGE))
+    end: float = field(metadata=_meta("final speed", "m/s", SPEED_RANGE))
+    t_start: float = field(metadata=_meta("start time", "s", TIME_RANGE))
+    duration: float = field(metadata=_meta("rise time", "s", TIME_RANGE))
 
     def __post_init__(self) -> None:
         _set(self, "start", _speed("start", self.start))
@@ -165,10 +179,10 @@ class OneMinusCosineGust(WindProfile):
 
     """
 
-    base: float
-    amplitude: float
-    t_start: float
-    duration: float
+    base: float = field(metadata=_meta("speed outside the gust", "m/s", SPEED_RANGE))
+    amplitude: float = field(metadata=_meta("peak increment", "m/s", (-MAX_SPEED, MAX_SPEED)))
+    t_start: float = field(metadata=_meta("start time", "s", TIME_RANGE))
+    duration: float = field(metadata=_meta("length", "s", TIME_RANGE))
 
     def __post_init__(self) -> None:
         _set(self, "base", _speed("base", self.base))
@@ -201,10 +215,11 @@ class Sinusoid(WindProfile):
 
     """
 
-    mean: float
-    amplitude: float
-    period: float
-    phase: float = 0.0
+    mean: float = field(metadata=_meta("mean speed", "m/s", SPEED_RANGE))
+    amplitude: float = field(metadata=_meta("half peak-to-peak", "m/s", SPEED_RANGE))
+    period: float = field(metadata=_meta("period", "s", TIME_RANGE))
+    phase: float = field(default=0.0, metadata=_meta("phase at t = 0", "rad",
+                                                     (-2.0 * math.pi, 2.0 * math.pi)))
 
     def __post_init__(self) -> None:
         _set(self, "mean", _speed("mean", self.mean))
@@ -298,13 +313,17 @@ class Turbulence(WindProfile):
 
     """
 
-    mean: float
-    intensity: float
-    length_scale: float
-    spectrum: str = "dryden"
-    seed: int = 0
-    duration: float = 1800.0
-    f_max: float = 5.0
+    mean: float = field(metadata=_meta("mean speed", "m/s", SPEED_RANGE))
+    intensity: float = field(metadata=_meta("sigma_u, std of the gust velocity", "m/s",
+                                            SPEED_RANGE))
+    length_scale: float = field(metadata=_meta("scale length L_u", "m", (0.0, 1.0e5)))
+    spectrum: str = field(default="dryden", metadata=_meta(" | ".join(SPECTRA)))
+    seed: int = field(default=0, metadata=_meta("seed of the random phases", "",
+                                                (0, 2**31 - 1)))
+    duration: float = field(default=1800.0, metadata=_meta("synthesis period", "s",
+                                                           TIME_RANGE))
+    f_max: float = field(default=5.0, metadata=_meta("highest synthesised frequency", "Hz",
+                                                     (0.0, 1000.0)))
     _frequencies: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _amplitudes: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _phases: NDArray[np.float64] = field(init=False, repr=False, compare=False)
@@ -458,6 +477,8 @@ PROFILES: dict[str, type[WindProfile]] = {
 """Profile names, as :func:`profile_from_dict` and the wind node's ``profile`` use them."""
 
 CSV_PATH = "csv_path"
+CSV_PATH_METADATA = _meta("file with columns t [s], speed [m/s]")
+"""The ``csv`` profile's one field, a path (:class:`TimeSeries` itself holds the samples)."""
 
 
 def profile_fields(profile: str) -> tuple[tuple[str, ...], tuple[str, ...]]:

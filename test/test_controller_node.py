@@ -33,7 +33,8 @@ class Rig:
         self.saturated = probe.subscribe("/saturated", Bool)
         self.node = launch("controller", params=params, **kwargs)
         self.wind = probe.publisher("/wind", Vector3Stamped)
-        self.setpoint = probe.publisher("/altitude_setpoint", Float64)
+        # Latched, as the controller's subscription: a publisher must be to match it.
+        self.setpoint = probe.publisher("/altitude_setpoint", Float64, topic_qos(latched=True))
         for topic in ("/bridle_angle_cmd", "/saturated"):
             assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), self.node.output()
         for topic in ("/wind", "/altitude_setpoint"):
@@ -81,13 +82,21 @@ def test_the_law_with_the_section6_range(launch, probe):
     assert "holding Q at 95.024 m" in rig.node.output()
 
 
+def setpoint_parameter(probe) -> float:
+    return probe.get_parameters("/controller", ["altitude_setpoint"])["altitude_setpoint"]
+
+
 def test_setpoint_changes_and_unreachable_setpoints_are_refused(launch, probe):
     rig = Rig(launch, probe, params=SECTION6)
+    # Unset, the parameter holds the default the controller computed: param get tells the truth.
+    assert setpoint_parameter(probe) == SETPOINT
     rig.blow(7.0)
     rig.settle_on(math.radians(55))
     rig.setpoint.publish(Float64(data=94.3))
     rig.settle_on(open_loop_delta(KITE, 94.3, 7.0, RANGE).delta)
     good = rig.cmd.messages[-1].data
+    # One source of truth: the topic's setpoint is the parameter now.
+    assert setpoint_parameter(probe) == 94.3
     for bad, reason in ((100.0, "outside"), (150.0, "outside"), (0.0, "outside"),
                         (-5.0, "outside"), (99.9, "no unstalled pitch")):
         rig.setpoint.publish(Float64(data=bad))
@@ -100,14 +109,29 @@ def test_setpoint_changes_and_unreachable_setpoints_are_refused(launch, probe):
     assert "dropped a message on altitude_setpoint: data = nan is not finite" in \
         rig.node.output()
     assert {m.data for m in rig.cmd.messages[-5:]} == {good}
+    assert setpoint_parameter(probe) == 94.3  # a refused setpoint changed neither
     # The parameter sets it too, refused alike when unreachable.
     (result,) = probe.set_parameters("/controller", {"altitude_setpoint": 99.9})
     assert not result.successful and "altitude_setpoint" in result.reason
     (result,) = probe.set_parameters("/controller", {"altitude_setpoint": 94.8})
     assert result.successful, result.reason
     rig.settle_on(open_loop_delta(KITE, 94.8, 7.0, RANGE).delta)
+    assert setpoint_parameter(probe) == 94.8
     (result,) = probe.set_parameters("/controller", {"delta_min_deg": 60.0})
     assert not result.successful and "delta_min_deg" in result.reason
+
+
+def test_a_setpoint_sent_before_the_controller_starts_is_held(launch, probe):
+    """The setpoint is latched: a controller that starts after it was sent still gets it."""
+    latched = probe.publisher("/altitude_setpoint", Float64, topic_qos(latched=True))
+    latched.publish(Float64(data=94.3))
+    probe.spin_for(0.2)
+    rig = Rig(launch, probe, params=SECTION6)
+    assert rig.setpoint is latched
+    rig.node.wait_for_output(r"altitude setpoint now 94\.3 m", timeout=STARTUP_S)
+    rig.blow(7.0)
+    rig.settle_on(open_loop_delta(KITE, 94.3, 7.0, RANGE).delta)
+    assert setpoint_parameter(probe) == 94.3
 
 
 def test_stale_and_bad_wind_hold_the_last_command(launch, probe):

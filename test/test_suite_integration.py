@@ -21,6 +21,7 @@ from std_msgs.msg import Bool, Float64, String
 from kite_ros import wind
 from kite_ros.control import open_loop_delta
 from kite_ros.model import KiteParams, simulate, useful_equilibrium
+from kite_ros.nodes.common import topic_qos
 from kite_ros.ros_env import config_dir
 
 STARTUP_S = 15.0
@@ -150,7 +151,7 @@ def test_gust_with_controller_returns_to_the_setpoint(launch, probe):
 def test_setpoint_change_is_followed(launch, probe):
     run = Run(launch, probe, control=True, wind_file=config_dir() / "wind.yaml",
               wind_params={"speed": 7.0})
-    setpoint = probe.publisher("/altitude_setpoint", Float64)
+    setpoint = probe.publisher("/altitude_setpoint", Float64, topic_qos(latched=True))
     assert probe.wait_for_subscribers("/altitude_setpoint", 1, timeout=STARTUP_S)
     run.fly_until(1.0)
     setpoint.publish(Float64(data=94.6))

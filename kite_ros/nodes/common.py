@@ -1,29 +1,42 @@
-"""What every kite_ros node shares: QoS, parameter descriptors and validation, input checks, main.
+"""What every kite_ros node shares: QoS, parameter and topic tables, refusals, usage, main.
+
+- A node module has a ``PARAMETERS: dict[str, Param]`` and a ``TOPICS: dict[str, Topic]`` table;
+  its ``--help``, the README's parameter reference (:mod:`kite_ros.nodes.reference`) and its
+  declarations all come from them.
+- :class:`KiteNode` refuses live parameter changes with a reason naming the parameter.
+- :func:`declare_parameters` refuses unknown overrides (``-p``, ``--params-file``) and wrong
+  types at start-up; :func:`run_node` turns that into one error line and exit code 2.
 
 A node module keeps to this shape (the ros2/examples and turtlesim one)::
 
     PARAMETERS = {"rate_hz": Param(20.0, "publish rate", "Hz", (0.1, 1000.0))}
+    TOPICS = {"wind": Topic("publishes", Vector3Stamped, "the measured wind", "m/s")}
 
-    class WindNode(Node):
+    class WindNode(KiteNode):
         def __init__(self):
             super().__init__("wind")
             declare_parameters(self, PARAMETERS)
             config = bind_parameters(self, build_config, self._apply)  # refuses bad values
+            self._wind = create_publisher(self, TOPICS, "wind")
             ...
 
     def main(args=None):
-        return run_node(WindNode, args)
+        return run_node(WindNode, args, PARAMETERS, TOPICS)
 """
 
 from __future__ import annotations
 
+import difflib
 import faulthandler
+import inspect
 import math
 import signal
+import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import Any, Literal, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -32,7 +45,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -47,21 +60,92 @@ EXIT_BAD_PARAMETER = 2
 """Exit code of a node whose parameters are refused at start-up."""
 
 
-def topic_qos(*, clock: bool = False) -> QoSProfile:
+def topic_qos(*, clock: bool = False, latched: bool = False) -> QoSProfile:
     """QoS of the suite's topics.
 
     Data topics are reliable, volatile, keep-last 10 (a late subscriber gets no history, a slow
     one loses the oldest samples first). ``clock=True`` gives what ``/clock`` needs, rclcpp's
     ``ClockQoS``: best effort, keep-last 1, so that a time source never queues stale time and a
-    best-effort subscriber such as rclpy's own time source matches it.
+    best-effort subscriber such as rclpy's own time source matches it. ``latched=True``: reliable,
+    transient-local, keep-last 1, as ``/map`` or ``/robot_description``: a subscriber that comes
+    late still gets the last sample (publisher and subscription must both be latched to match).
     """
     if clock:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE)
+    if latched:
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+QosKind = Literal["data", "clock", "latched", "adapted"]
+"""A topic's QoS: :func:`topic_qos`'s three, or ``adapted`` (chosen per topic at run time)."""
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One row of a node's topic table (``TOPICS``, keyed by the topic name as the node uses it).
+
+    Attributes
+    ----------
+    direction
+        ``publishes``, ``subscribes`` or ``serves`` (a service).
+    msg_type
+        The message (or service) class, its ``pkg/msg/Name`` where the class may be missing, or
+        None for topics found at run time (the recorder's, the player's).
+    description
+        What it carries.
+    unit
+        Units of its fields (SI, radians).
+    qos
+        ``data``, ``clock`` or ``latched`` (:func:`topic_qos`), or ``adapted``.
+    when
+        The condition under which the node has it (empty: always).
+
+    """
+
+    direction: Literal["publishes", "subscribes", "serves"]
+    msg_type: type | str | None
+    description: str
+    unit: str = ""
+    qos: QosKind = "data"
+    when: str = ""
+
+    @property
+    def type_name(self) -> str:
+        """``pkg/msg/Name`` (``pkg/srv/Name`` for a service); ``any`` for run-time topics."""
+        if self.msg_type is None:
+            return "any"
+        if isinstance(self.msg_type, str):
+            return self.msg_type
+        package, kind = self.msg_type.__module__.split(".")[:2]
+        return f"{package}/{kind}/{self.msg_type.__name__}"
+
+    def profile(self) -> QoSProfile:
+        """The QoS profile of a ``data``, ``clock`` or ``latched`` topic."""
+        if self.qos == "adapted":
+            raise ValueError("an adapted QoS is chosen at run time")
+        return topic_qos(clock=self.qos == "clock", latched=self.qos == "latched")
+
+
+def create_publisher(node: Node, topics: Mapping[str, Topic], name: str) -> Any:
+    """A publisher for row ``name`` of ``topics``, with its type and QoS."""
+    row = topics[name]
+    assert row.direction == "publishes" and isinstance(row.msg_type, type), name
+    return node.create_publisher(row.msg_type, name, row.profile())
+
+
+def create_subscription(node: Node, topics: Mapping[str, Topic], name: str,
+                        callback: Callable[[Any], None], qos: QoSProfile | None = None) -> Any:
+    """A subscription to row ``name`` of ``topics``, with its type and QoS (or ``qos``)."""
+    row = topics[name]
+    assert row.direction == "subscribes" and isinstance(row.msg_type, type), name
+    return node.create_subscription(row.msg_type, name, callback, qos or row.profile())
 
 
 def descriptor(description: str, unit: str = "", lo: float | None = None,
@@ -115,15 +199,89 @@ class Param:
         lo, hi = self.range if self.range is not None else (None, None)
         return descriptor(self.description, self.unit, lo, hi, read_only=self.read_only)
 
-
-def declare_parameters(node: Node, table: Mapping[str, Param]) -> None:
-    """Declare a node's parameters from its table, each with its descriptor."""
-    for name, row in table.items():
-        node.declare_parameter(name, row.default, row.descriptor())
+    @property
+    def type(self) -> Parameter.Type:
+        """The parameter's ROS type (from the default, or the default itself if it is a type)."""
+        if isinstance(self.default, Parameter.Type):
+            return self.default
+        return Parameter.Type.from_parameter_value(self.default)
 
 
 class ParameterError(ValueError):
     """A parameter value a node refuses; the message names the parameter."""
+
+
+def type_name(kind: Parameter.Type | int) -> str:
+    """A person's name of a parameter type: ``double``, ``integer``, ``string[]``, ..."""
+    name = Parameter.Type(kind).name.lower()
+    return name.removesuffix("_array") + "[]" if name.endswith("_array") else name
+
+
+def _type_refusal(name: str, value: Any, expected: Parameter.Type | int) -> str:
+    given = Parameter.Type.from_parameter_value(value)
+    hint = ""
+    if Parameter.Type(expected) == Parameter.Type.DOUBLE and given == Parameter.Type.INTEGER:
+        hint = f" (write {float(value)!r})"
+    return (f"{name} must be of type {type_name(expected)}, got {type_name(given)} "
+            f"{value!r}{hint}")
+
+
+def _unknown_refusal(name: str, known: Sequence[str]) -> str:
+    closest = difflib.get_close_matches(name, known, n=1, cutoff=0.0)
+    suggestion = f" (did you mean '{closest[0]}'?)" if closest else ""
+    return f"unknown parameter '{name}'{suggestion}"
+
+
+class KiteNode(Node):
+    """An rclpy node whose refusals of live parameter changes name the parameter and the reason.
+
+    rclpy's own refusals, through the ``set_parameters`` services, say "Wrong parameter type,
+    expected ... got ..." without the name, and "undeclared parameter(s): []" (its generator is
+    consumed before the list is built). Both services call :meth:`set_parameters_atomically`,
+    so the checks go there, before rclpy's.
+    """
+
+    def set_parameters_atomically(
+            self, parameter_list: list[Parameter[Any]]) -> SetParametersResult:
+        """Set ``parameter_list`` all at once; refused with a reason that names the parameter."""
+        reason = self._refusal(parameter_list)
+        if reason is None:
+            result = super().set_parameters_atomically(parameter_list)
+            names = [p.name for p in parameter_list]
+            if result.successful or any(name in result.reason for name in names):
+                return result
+            reason = f"{', '.join(names)}: {result.reason}"
+        self.get_logger().warning(f"refused parameter change: {reason}")
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _refusal(self, parameter_list: list[Parameter[Any]]) -> str | None:
+        for parameter in parameter_list:
+            if not self.has_parameter(parameter.name):
+                return _unknown_refusal(parameter.name, sorted(self._parameters))
+            expected = self.describe_parameter(parameter.name)
+            if (not expected.dynamic_typing and parameter.type_ != Parameter.Type.NOT_SET
+                    and parameter.type_.value != expected.type):
+                return _type_refusal(parameter.name, parameter.value, expected.type)
+        return None
+
+
+def declare_parameters(node: Node, table: Mapping[str, Param]) -> None:
+    """Declare a node's parameters from its table, each with its descriptor.
+
+    Refuses, with :class:`ParameterError` naming the parameter, an override (``-p``, a
+    ``--params-file`` section for this node or ``/**``) of a parameter the node does not have
+    (rclpy ignores those silently), with the closest valid name, and one of the wrong type.
+    """
+    known = sorted(set(table) | set(node._parameters))
+    for name in node._parameter_overrides:
+        if name not in known:
+            raise ParameterError(_unknown_refusal(name, known))
+    for name, row in table.items():
+        try:
+            node.declare_parameter(name, row.default, row.descriptor())
+        except InvalidParameterTypeException:
+            given = node._parameter_overrides[name].value
+            raise ParameterError(_type_refusal(name, given, row.type)) from None
 
 
 def bind_parameters(node: Node, build: Callable[[Mapping[str, Any]], T],
@@ -232,30 +390,132 @@ class InputCheck:
         return False
 
 
+# Usage: the tables as text (``--help``) and as Markdown (the README's reference) -----------
+
+PARAMETER_COLUMNS = ("parameter", "type", "unit", "range", "default", "changes", "description")
+TOPIC_COLUMNS = ("topic", "direction", "type", "unit", "QoS", "description")
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, Parameter.Type):
+        return "unset"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_value_text(item) for item in value) + "]"
+    return repr(value)
+
+
+def _bound_text(bound: float) -> str:
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"
+
+
+def parameter_rows(table: Mapping[str, Param]) -> list[tuple[str, ...]]:
+    """One row of :data:`PARAMETER_COLUMNS` per parameter."""
+    return [(name, type_name(row.type), row.unit or "—",
+             "—" if row.range is None else
+             f"[{_bound_text(row.range[0])}, {_bound_text(row.range[1])}]",
+             _value_text(row.default), "read-only" if row.read_only else "live",
+             row.description)
+            for name, row in table.items()]
+
+
+def topic_rows(topics: Mapping[str, Topic]) -> list[tuple[str, ...]]:
+    """One row of :data:`TOPIC_COLUMNS` per topic."""
+    return [(name, row.direction, row.type_name, row.unit or "—", row.qos,
+             row.description + (f" ({row.when})" if row.when else ""))
+            for name, row in topics.items()]
+
+
+def _columns(header: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> list[str]:
+    """A header and rows as text: every cell but the last in aligned columns, the last below."""
+    cells = [header[:-1], *(row[:-1] for row in rows)]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(header) - 1)]
+
+    def line(row: Sequence[str]) -> str:
+        return "  " + "  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip()
+
+    lines = [line(header[:-1])]
+    for row in rows:
+        lines += [line(row[:-1]), "      " + row[-1]]
+    return lines
+
+
+def summary(node_factory: Callable[[], Node]) -> str:
+    """The first line of the node module's docstring."""
+    module = inspect.getmodule(node_factory)
+    doc = inspect.getdoc(module) if module is not None else None
+    return doc.splitlines()[0].replace("``", "") if doc else ""
+
+
+def usage(program: str, node_factory: Callable[[], Node], parameters: Mapping[str, Param],
+          topics: Mapping[str, Topic]) -> str:
+    """The node's ``--help``: what it is, its parameters and its topics."""
+    lines = [f"usage: {program} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE]... "
+             "[-r FROM:=TO]...]", "", summary(node_factory), "",
+             "Parameters (set with -p NAME:=VALUE or a --params-file; 'live' ones also with "
+             "set_parameters while it runs):"]
+    lines += _columns(PARAMETER_COLUMNS, parameter_rows(parameters))
+    lines += ["", "Topics and services (relative names follow the namespace, -r __ns:=/kite2; "
+              "SI units, radians):"]
+    lines += _columns(TOPIC_COLUMNS, topic_rows(topics))
+    return "\n".join(lines) + "\n"
+
+
+def _user_arguments(arguments: Sequence[str]) -> list[str]:
+    """The arguments outside ``--ros-args ... [--]``, the ones rclpy leaves to the program."""
+    outside, in_ros = [], False
+    for argument in arguments:
+        if argument == "--ros-args":
+            in_ros = True
+        elif in_ros and argument == "--":
+            in_ros = False
+        elif not in_ros:
+            outside.append(argument)
+    return outside
+
+
 def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run_node(node_factory: Callable[[], Node], args: list[str] | None,
+             parameters: Mapping[str, Param], topics: Mapping[str, Topic]) -> int:
     """Run one node until SIGINT, SIGTERM or an external shutdown; return the exit code.
 
-    Sets the loopback ROS environment defaults, initialises rclpy with ``args`` (``None``: the
-    command line, so ``--ros-args`` work), builds the node and spins it on a
-    ``SingleThreadedExecutor``. SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's
-    own handlers shut the context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT
-    gives (it also covers a SIGTERM that arrives before rclpy is initialised). A signal that lands
-    mid-spin can make ``spin`` raise a ``RuntimeError`` (``RCLError`` "context is not valid", or
-    a failed take) instead of ``ExternalShutdownException``: once the context is shut down that is
-    the same clean exit. Parameters refused at start-up are logged as one error line and give
+    ``args`` is the command line with the program name first (``None``: ``sys.argv``). ``-h`` or
+    ``--help`` before ``--ros-args`` prints :func:`usage` and returns 0 without starting ROS;
+    another argument outside ``--ros-args`` is refused with exit code 2.
+
+    Otherwise sets the loopback ROS environment defaults, initialises rclpy with ``args`` (so
+    ``--ros-args`` work), builds the node and spins it on a ``SingleThreadedExecutor``. SIGINT
+    and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the context
+    down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a SIGTERM
+    that arrives before rclpy is initialised). A signal that lands mid-spin can make ``spin``
+    raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take) instead of
+    ``ExternalShutdownException``: once the context is shut down that is the same clean exit.
+    Parameters refused at start-up are logged as one error line and give
     :data:`EXIT_BAD_PARAMETER`.
     """
+    argv = list(sys.argv if args is None else args)
+    program = Path(argv[0]).name if argv else _node_name(node_factory)
+    extra = _user_arguments(argv[1:])
+    if "-h" in extra or "--help" in extra:
+        sys.stdout.write(usage(program, node_factory, parameters, topics))
+        return EXIT_OK
+    if extra:
+        sys.stderr.write(f"{program}: unknown argument(s) {' '.join(extra)}; parameters go "
+                         f"after --ros-args (see {program} --help)\n")
+        return EXIT_BAD_PARAMETER
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
     signal.signal(signal.SIGTERM, _interrupt)
     node: Node | None = None
     executor: SingleThreadedExecutor | None = None
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=argv)
         node = node_factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)

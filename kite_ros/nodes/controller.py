@@ -1,39 +1,13 @@
 """The controller node: the paper's open-loop altitude law (section 6) on the onboard anemometer.
 
-A thin shell over :func:`kite_ros.control.open_loop_delta`: from the altitude setpoint h0 and
-the measured wind W0 it computes the bridle angle δ that makes h0 the kite's equilibrium, clamps
-it to the motor's range and publishes it. Like the paper, h0 is the height of the confluence
-point Q, l·sin Γ (the centre of mass flies r·sin(δ − θ) higher, under a metre).
-
-Topics (relative names; SI units, radians)
-    Subscribed: ``wind`` (geometry_msgs/Vector3Stamped, m/s, x = W0), ``altitude_setpoint``
-    (std_msgs/Float64, m). Published at ``rate_hz`` (on the node's clock, so sim time with
-    ``use_sim_time``): ``bridle_angle_cmd`` (Float64, rad), ``bridle_angle_cmd/stamped``
-    (sensor_msgs/JointState, joint ``bridle_angle``, the same command with its stamp) and
-    ``saturated`` (std_msgs/Bool: the law asked for more than the range gives).
-
-Behaviour
-    A setpoint outside (0, l), or one no unstalled equilibrium reaches at the current wind, is
-    refused with its reason logged; the last good setpoint and command stay. Until the first
-    wind message nothing is published; when the wind is older than ``wind_timeout_s`` (or the
-    law has no solution at the new wind) the last command is held and republished, logged once
-    per episode. With ``lockstep: true`` (and ``use_sim_time``, against a simulator in lockstep)
-    the node answers every ``/clock`` tick instead of running a timer: one command stamped
-    with that tick's time, computed from *that tick's* wind sample, the newest one stamped at
-    or before the tick, found in a short stamp-ordered buffer (:data:`WIND_BUFFER`) of the
-    samples received. Samples that arrive ahead of their tick (a player faster than the
-    lockstep pair, a burst after a stall) wait there for their tick, and a tick whose sample
-    has not come yet is not answered with a newer one: it waits for it. With
-    ``lockstep_wind_period_s`` > 0 the tick's sample must also be stamped after the tick minus
-    that period (0: any sample at or before the tick, however old). A sample whose stamp is
-    already in the buffer (the wind node re-sending while sim time stands still) is a
-    duplicate and ignored; a ``/clock`` tick repeated by a simulator still waiting (``/clock``
-    is best effort, so a tick may be lost) is answered if it has not been yet, and only once:
-    the answer is reliable, so a recording holds one command per tick. In lockstep the wind's
-    age (for ``wind_timeout_s``) is the tick's time minus the sample's stamp, and the ``wind``
-    subscription keeps :data:`WIND_BUFFER` samples instead of 10, so that samples ahead are not
-    dropped. A tick whose sample is lost for good is not answered (a warning says so): the
-    simulator's ``lockstep_timeout_s`` then ends the wait.
+- A thin shell over :func:`kite_ros.control.open_loop_delta`: from the setpoint h0 (the height
+  of Q, l·sin Γ, as in the paper) and the measured W0, the bridle angle δ whose equilibrium is
+  at h0, clamped to [``delta_min_deg``, ``delta_max_deg``] (``saturated`` says when).
+- Commands at ``rate_hz`` on the node's clock or, with ``lockstep``, one stamped answer per
+  ``/clock`` tick, from that tick's wind sample (:class:`kite_ros.lockstep.TickSamples`).
+- One setpoint: the latched ``altitude_setpoint`` topic and the ``altitude_setpoint`` parameter
+  are the same value (an accepted message sets the parameter; a refused one changes neither).
+- Holds, refusals and lockstep waits: the README, "The nodes' behaviour".
 """
 
 from __future__ import annotations
@@ -44,7 +18,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -57,8 +30,12 @@ from kite_ros.model import KiteParams, load_params, useful_equilibrium
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
     InputCheck,
+    KiteNode,
     Param,
+    Topic,
     bind_parameters,
+    create_publisher,
+    create_subscription,
     declare_parameters,
     run_node,
     topic_qos,
@@ -88,6 +65,22 @@ PARAMETERS: dict[str, Param] = {
     "lockstep_wind_period_s": Param(
         0.0, "lockstep: wait for a wind sample stamped after the tick minus this; 0: do not wait",
         "s", (0.0, 60.0), read_only=True),
+}
+
+TOPICS: dict[str, Topic] = {
+    "wind": Topic("subscribes", Vector3Stamped,
+                  f"the measured wind, x = W0 (lockstep: {WIND_BUFFER} samples kept)", "m/s"),
+    "altitude_setpoint": Topic(
+        "subscribes", Float64,
+        "height of Q to hold; an accepted one becomes the altitude_setpoint parameter", "m",
+        qos="latched"),
+    "/clock": Topic("subscribes", Clock, "ticks to answer, one stamped command each",
+                    qos="clock", when="lockstep"),
+    "bridle_angle_cmd": Topic("publishes", Float64, "the bridle angle command δ", "rad"),
+    "bridle_angle_cmd/stamped": Topic(
+        "publishes", JointState,
+        "the same command, joint bridle_angle, stamped with the time (tick) it answers", "rad"),
+    "saturated": Topic("publishes", Bool, "the law asked for δ outside the range"),
 }
 
 
@@ -136,7 +129,7 @@ def _stamp_ns(stamp: Any) -> int:
     return stamp.sec * NS + stamp.nanosec
 
 
-class ControllerNode(Node):
+class ControllerNode(KiteNode):
     """Publishes the open-loop bridle command; see the module docstring."""
 
     NODE_NAME = "controller"
@@ -146,10 +139,9 @@ class ControllerNode(Node):
         declare_parameters(self, PARAMETERS)
         self._wind: float | None = None
         self.config = bind_parameters(self, self._build, self._apply)
-        qos = topic_qos()
-        self._cmd = self.create_publisher(Float64, "bridle_angle_cmd", qos)
-        self._stamped = self.create_publisher(JointState, "bridle_angle_cmd/stamped", qos)
-        self._saturated = self.create_publisher(Bool, "saturated", qos)
+        self._cmd = create_publisher(self, TOPICS, "bridle_angle_cmd")
+        self._stamped = create_publisher(self, TOPICS, "bridle_angle_cmd/stamped")
+        self._saturated = create_publisher(self, TOPICS, "saturated")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
         self._setpoint_check = InputCheck(self, "altitude_setpoint")
         # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
@@ -157,8 +149,12 @@ class ControllerNode(Node):
         if self.config.lockstep:
             wind_qos.depth = WIND_BUFFER
         self.create_subscription(Vector3Stamped, "wind", self._on_wind, wind_qos)
-        self.create_subscription(Float64, "altitude_setpoint", self._on_setpoint, qos)
+        # Latched: a controller that starts after the last setpoint was sent still gets it.
+        create_subscription(self, TOPICS, "altitude_setpoint", self._on_setpoint)
         self.setpoint = self.config.setpoint
+        if self.get_parameter_or("altitude_setpoint").value is None:
+            # The default the config computed, so that the parameter tells the truth.
+            self.set_parameters([Parameter("altitude_setpoint", value=self.setpoint)])
         self._wind_received: Time | None = None
         self._command: BridleCommand | None = None
         self._solved_for: tuple[float, float, tuple[float, float]] | None = None
@@ -168,7 +164,7 @@ class ControllerNode(Node):
         # Lockstep: the wind samples not yet behind the last answered tick, by stamp.
         self._samples: TickSamples[float] = TickSamples(WIND_BUFFER)
         if self.config.lockstep:
-            self.create_subscription(Clock, "/clock", self._on_clock, topic_qos(clock=True))
+            create_subscription(self, TOPICS, "/clock", self._on_clock)
         else:
             self.create_timer(1.0 / self.config.rate_hz, self._on_timer)
         lo, hi = self.config.delta_range
@@ -218,7 +214,7 @@ class ControllerNode(Node):
 
     def _on_setpoint(self, message: Float64) -> None:
         if self._setpoint_check.accept({"data": message.data}):
-            self._accept_setpoint(message.data, self.config)
+            self._accept_setpoint(message.data)
 
     def _unreachable(self, altitude: float, config: ControllerConfig) -> str | None:
         """Why the law cannot hold ``altitude`` at the current wind, or None if it can."""
@@ -231,16 +227,16 @@ class ControllerNode(Node):
                 return str(error)
         return None
 
-    def _accept_setpoint(self, altitude: float, config: ControllerConfig) -> bool:
-        """Take ``altitude`` as the setpoint if the law reaches it at the current wind."""
-        reason = self._unreachable(altitude, config)
+    def _accept_setpoint(self, altitude: float) -> None:
+        """Make ``altitude`` the setpoint parameter if the law reaches it at the current wind."""
+        reason = self._unreachable(altitude, self.config)
+        if reason is None:
+            # Through the parameter, so that parameter and topic are one setpoint; _apply logs.
+            (result,) = self.set_parameters([Parameter("altitude_setpoint", value=altitude)])
+            reason = None if result.successful else result.reason
         if reason is not None:
             self.get_logger().warning(f"refused altitude setpoint {altitude:g} m: {reason}; "
                                       f"keeping {self.setpoint:g} m")
-            return False
-        self.setpoint = altitude
-        self.get_logger().info(f"altitude setpoint now {altitude:g} m")
-        return True
 
     # Output --------------------------------------------------------------------------------
 
@@ -332,4 +328,4 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros controller`` / ``kite-controller``."""
-    return run_node(ControllerNode, args)
+    return run_node(ControllerNode, args, PARAMETERS, TOPICS)

@@ -1,21 +1,10 @@
 """The player node: a recorded bag published again, as ``ros2 bag play``.
 
-Each topic gets a publisher of its recorded type (the message class imported by name) and of the
-QoS its original publishers offered (from the bag; rosbag2's rule: their common profile if they
-agree, the default otherwise). Messages are published as raw CDR bytes at their recorded log
-times, scaled by ``rate``. Publisher names go through the node's remapping, so
-``--ros-args -r /kite/pose:=/replay/pose`` works, and so does the ``remap`` parameter.
-
-Parameters (read only)
-    ``bag`` (string, required): the bag directory. ``rate`` (factor, 1 = recorded speed).
-    ``start_offset`` (s): skip the first seconds of the bag. ``loop`` (bool): start again at the
-    end instead of exiting. ``topics`` (string[]): play only these (default all).
-    ``remap`` (string[] of ``old:=new``). ``clock`` (bool): publish ``/clock`` from the recorded
-    times at ``clock_rate_hz``, so that nodes with ``use_sim_time`` follow the bag.
-    ``delay_s`` (s): wait before playing; ``wait_for_subscribers`` (count): before playing, wait
-    until every publisher has this many subscribers (messages sent before a match are lost).
-
-The node exits by itself once the last message is published and acknowledged, unless looping.
+- One publisher per topic, of its recorded type (the class imported by name) and QoS
+  (:func:`playback_qos`, rosbag2's rule); raw CDR at the recorded log times scaled by ``rate``.
+- Topic names go through the node's remapping (``-r /kite/pose:=/replay/pose``) and ``remap``.
+- ``clock: true`` publishes ``/clock`` from the recorded times, for nodes with ``use_sim_time``.
+- Exits by itself once the last message is published and acknowledged, unless looping.
 """
 
 from __future__ import annotations
@@ -29,14 +18,15 @@ from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from kite_ros.nodes.common import (
+    KiteNode,
     Param,
     ParameterError,
+    Topic,
     bind_parameters,
     declare_parameters,
     run_node,
@@ -57,8 +47,17 @@ PARAMETERS: dict[str, Param] = {
     "clock_rate_hz": Param(100.0, "/clock publication rate", "Hz", (1.0, 10000.0),
                            read_only=True),
     "delay_s": Param(0.0, "wait before playing", "s", (0.0, 3600.0), read_only=True),
-    "wait_for_subscribers": Param(0, "subscribers each publisher waits for before playing", "",
-                                  (0, 1000), read_only=True),
+    "wait_for_subscribers": Param(
+        0, "subscribers each publisher waits for before playing (messages sent before a match "
+        "are lost)", "", (0, 1000), read_only=True),
+}
+
+TOPICS: dict[str, Topic] = {
+    "(the bag's topics)": Topic(
+        "publishes", None, "each topic of the bag (or of 'topics'), remapped, with its recorded "
+        "type", qos="adapted"),
+    "/clock": Topic("publishes", Clock, "the recorded times, at clock_rate_hz", qos="clock",
+                    when="clock: true"),
 }
 
 
@@ -120,7 +119,7 @@ def playback_qos(topic: TopicSummary) -> QoSProfile:
     return qos_from_profile(profiles[0], depth=max(profiles[0].depth, 10 if latched else 1000))
 
 
-class PlayerNode(Node):
+class PlayerNode(KiteNode):
     """Publishes a bag on a thread of its own; shuts its context down when done."""
 
     NODE_NAME = "player"
@@ -246,7 +245,7 @@ class PlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros player`` / ``kite-player``."""
-    return run_node(PlayerNode, args)
+    return run_node(PlayerNode, args, PARAMETERS, TOPICS)
 
 
 if __name__ == "__main__":

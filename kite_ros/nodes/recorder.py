@@ -1,36 +1,17 @@
 """The recorder node: topics of the ROS graph into a rosbag2 MCAP bag, as ``ros2 bag record``.
 
-Subscriptions are raw (CDR bytes straight into the file, no deserialise/serialise round trip),
-one per topic, typed from the graph. The QoS profiles the publishers offer are stored per topic
-(channel metadata and ``metadata.yaml``), and the subscription QoS is chosen from them the way
-rosbag2 does: reliable only if every publisher is, transient-local only if every publisher is.
-Log time is the receive time (the middleware's, or the node clock with ``use_sim_time``);
-publish time is the publisher's ``source_timestamp``.
-
-Parameters (read only)
-    ``topics`` (string[]): topics to record; empty (default) records every topic found except
-    those in ``exclude``. The graph is scanned every ``discovery_period_s`` so late publishers
-    are picked up. ``exclude`` (string[], default ``/rosout``, ``/parameter_events``).
-    ``output`` (string): the bag directory, default ``bags/kite_<date>-<time>``.
-    ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes),
-    ``flush_period_s``: the open chunk is written at least this often, which bounds what a
-    SIGKILL can lose (0: only when full). ``queue_depth``: subscription history (keep-last;
-    bursts wait there, in the middleware, while the recorder writes). ``take_batch``: at most
-    this many messages taken from one subscription per wake-up (1: one per executor iteration,
-    rclpy's own way).
-
-Throughput: the executor hands the recorder one message per iteration, and every iteration
-rebuilds its wait set, which costs far more than writing the message. So a wake-up of a
-subscription drains it: the callback takes what else is queued with
-``subscription.handle.take_message`` (what the executor itself calls) until the queue is empty or
-``take_batch`` messages are taken, then the executor runs its timers and other subscriptions.
-
-The graph-scan and flush timers run on a steady clock: with ``use_sim_time`` and ``/clock``
-standing still (or not published yet) the recorder still finds topics and flushes. Log times
-stay on the node clock.
-
-SIGINT and SIGTERM finalise the bag (last chunk, MCAP summary, ``metadata.yaml``) before exit;
-after a SIGKILL, ``kite-bag recover <bag>`` rebuilds it from its complete chunks.
+- One raw subscription per topic (CDR bytes straight into the file), typed from the graph,
+  found by a graph scan every ``discovery_period_s``.
+- Subscription QoS from the publishers' offers, rosbag2's rule: reliable only if every publisher
+  is, transient-local only if every one is; the offers are stored per topic (channel metadata,
+  ``metadata.yaml``).
+- Log time: the receive time (the middleware's; the node clock with ``use_sim_time``); publish
+  time: the publisher's ``source_timestamp``.
+- A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
+  executor calls): the executor rebuilds its wait set per message, which costs far more than
+  writing one.
+- Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
+- SIGINT and SIGTERM finalise the bag; after a SIGKILL, ``kite-bag recover <bag>``.
 """
 
 from __future__ import annotations
@@ -48,7 +29,6 @@ import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
@@ -61,8 +41,10 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.nodes.common import (
+    KiteNode,
     Param,
     ParameterError,
+    Topic,
     bind_parameters,
     declare_parameters,
     run_node,
@@ -159,14 +141,23 @@ PARAMETERS: dict[str, Param] = {
                          read_only=True),
     "chunk_size": Param(DEFAULT_CHUNK_SIZE, "uncompressed chunk size", "bytes",
                         (1024, 256 * 1024 * 1024), read_only=True),
-    "flush_period_s": Param(1.0, "write the open chunk at least this often (0: never)", "s",
-                            (0.0, 3600.0), read_only=True),
+    "flush_period_s": Param(
+        1.0, "write the open chunk at least this often, bounding what a SIGKILL loses (0: only "
+        "when full)", "s", (0.0, 3600.0), read_only=True),
     "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
                                 read_only=True),
-    "queue_depth": Param(1000, "subscription history depth", "messages", (1, 100000),
-                         read_only=True),
-    "take_batch": Param(1000, "most messages taken from one subscription per wake-up",
-                        "messages", (1, 100000), read_only=True),
+    "queue_depth": Param(
+        1000, "subscription history (keep-last): bursts wait there while the recorder writes",
+        "messages", (1, 100000), read_only=True),
+    "take_batch": Param(
+        1000, "most messages taken from one subscription per wake-up (1: one per executor "
+        "iteration, rclpy's way)", "messages", (1, 100000), read_only=True),
+}
+
+TOPICS: dict[str, Topic] = {
+    "(recorded topics)": Topic(
+        "subscribes", None, "each topic in 'topics', or every one found but 'exclude', raw",
+        qos="adapted"),
 }
 
 
@@ -212,7 +203,7 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
     )
 
 
-class RecorderNode(Node):
+class RecorderNode(KiteNode):
     """Records topics to a bag until shut down; :meth:`destroy_node` finalises the bag."""
 
     NODE_NAME = "recorder"
@@ -349,7 +340,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros recorder`` / ``kite-recorder``."""
-    return run_node(RecorderNode, args)
+    return run_node(RecorderNode, args, PARAMETERS, TOPICS)
 
 
 if __name__ == "__main__":

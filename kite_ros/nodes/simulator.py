@@ -66,7 +66,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Point, PoseStamped, Vector3Stamped
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -81,7 +80,9 @@ from kite_ros.model import KiteParams, load_params
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
     InputCheck,
+    KiteNode,
     Param,
+    Topic,
     bind_parameters,
     declare_parameters,
     run_node,
@@ -161,6 +162,34 @@ PARAMETERS: dict[str, Param] = {
         1800.0, "bridle motor acceleration limit", "deg/s^2", (0.01, 1.0e7)),
     "delta_min_deg": Param(20.0, "bridle motor lower end stop", "deg", (1.0, 179.0)),
     "delta_max_deg": Param(80.0, "bridle motor upper end stop", "deg", (1.0, 179.0)),
+}
+
+TOPICS: dict[str, Topic] = {
+    "pose": Topic("publishes", PoseStamped, "the kite frame at the centre of mass, frame world",
+                  "m, quaternion"),
+    "line_angle": Topic("publishes", Float64, "Γ, the elevation of the line", "rad"),
+    "joint_states": Topic("publishes", JointState,
+                          "joints line_angle, pitch, bridle_angle (applied δ)", "rad, rad/s"),
+    "altitude": Topic("publishes", Float64, "height of the centre of mass", "m"),
+    "bridle_angle": Topic("publishes", Float64, "δ applied by the motor", "rad"),
+    "angle_of_attack": Topic("publishes", Float64, "α", "rad"),
+    "line_tension": Topic("publishes", Float64, "tension of the main line", "N"),
+    "flight_state": Topic(
+        "publishes", String,
+        "one JSON object: t, stalled, past_zenith, on_ground, line_slack, frozen, wind, "
+        "wind_stale"),
+    "markers": Topic("publishes", MarkerArray, "the plate and the line, at marker_rate_hz", "m"),
+    "/tf": Topic("publishes", "tf2_msgs/msg/TFMessage", "world → kite", "m, quaternion",
+                 when="tf2_msgs installed"),
+    "/clock": Topic("publishes", Clock, "sim time, once a period", qos="clock",
+                    when="clock_mode: sim"),
+    "bridle_angle_cmd": Topic("subscribes", Float64, "the motor's command δ, held", "rad"),
+    "bridle_angle_cmd/stamped": Topic(
+        "subscribes", JointState, "the same, joint bridle_angle; its stamp answers a lockstep tick",
+        "rad"),
+    "wind": Topic("subscribes", Vector3Stamped,
+                  f"the wind, x = W0, held (lockstep: {WIND_BUFFER} samples kept)", "m/s"),
+    "~/reset": Topic("serves", Trigger, "fly again from the initial state"),
 }
 
 
@@ -278,7 +307,7 @@ def _time_msg(ns: int) -> Any:
     return Time(nanoseconds=ns).to_msg()
 
 
-class SimulatorNode(Node):
+class SimulatorNode(KiteNode):
     """Integrates the kite and publishes its state; see the module docstring."""
 
     NODE_NAME = "simulator"
@@ -652,4 +681,4 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros simulator`` / ``kite-simulator``."""
-    return run_node(SimulatorNode, args)
+    return run_node(SimulatorNode, args, PARAMETERS, TOPICS)

@@ -1,82 +1,109 @@
 """The wind node: an anemometer reading of a wind profile, published as a vector in ``world``.
 
-Topics (relative, so ``-r __ns:=/kite2`` moves them)
-    ``wind`` (geometry_msgs/Vector3Stamped, m/s, frame ``world``): the measured wind, x = W0 plus
-    sensor noise, y = z = 0 (the wind blows along +x, ENU).
-    ``wind/true`` (same type): the noise-free W0, for analysis.
-
-The profile is evaluated at the time since the node started; with ``use_sim_time`` (read at
-start-up) the clock is ``/clock``, the profile time runs from the first clock reading and
-``rate_hz`` counts in sim time. Parameters: ``profile`` (one of
-:data:`kite_ros.wind.PROFILES`) and that profile's fields as flat parameters (see
-:func:`kite_ros.wind.profile_fields`; unset optional ones take the profile's defaults),
-``rate_hz``, ``noise_std``, ``noise_seed``. With no parameters: constant 7 m/s at 20 Hz.
-Values are checked at start-up (a bad one ends the node with a message naming it) and on every
-``set_parameters`` (a bad one is refused; a good one takes effect at the next sample, the profile
-time keeping its origin).
-
-Under sim time a sample is published once per ``rate_hz`` period of *sim* time, so while the
-clock stands still (a simulator in lockstep waiting for an answer) nothing new goes out, and a
-subscriber whose match came just after the last sample would wait for ever. So while sim time
-stands still the last sample is sent again, unchanged (same stamp, same noise), every
-:data:`REPEAT_PERIOD_S` of wall time: a late subscriber gets it, others see a duplicate stamp.
+- Publishes ``wind`` (the measured W0 along +x, m/s, ENU) and ``wind/true`` (noise-free).
+- ``profile`` is one of :data:`kite_ros.wind.PROFILES`; that profile's fields are flat
+  parameters, built here from the profile dataclasses' fields and metadata.
+- Profile time runs from the node's start (wall clock) or its first ``/clock`` reading
+  (``use_sim_time``); see the README, "The nodes' behaviour".
+- While sim time stands still the last sample is sent again every :data:`REPEAT_PERIOD_S` of
+  wall time, unchanged, for subscribers that matched after it.
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 
 from kite_ros import wind
-from kite_ros.nodes.common import Param, bind_parameters, declare_parameters, run_node, topic_qos
+from kite_ros.nodes.common import (
+    KiteNode,
+    Param,
+    Topic,
+    bind_parameters,
+    create_publisher,
+    declare_parameters,
+    run_node,
+)
 
 FRAME_ID = "world"
 REPEAT_PERIOD_S = 0.5
 """Wall time (s) after which a sample is sent again while sim time stands still."""
 
-_SPEED = (0.0, wind.MAX_SPEED)
-_TIME = (0.0, wind.MAX_TIME)
 _SEED = (0, 2**31 - 1)
+_FIELD_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER,
+                "str": Parameter.Type.STRING}
+#: Values of the profile parameters when none is given: constant 7 m/s. The others are unset
+#: (a profile's optional fields then take its own defaults).
+PROFILE_DEFAULTS: dict[str, Any] = {"speed": 7.0}
+
+
+def profile_field_metadata(profile: str) -> dict[str, tuple[Parameter.Type, Mapping[str, Any]]]:
+    """Each field of ``profile`` (:func:`kite_ros.wind.profile_fields`): its type and metadata.
+
+    The metadata of an optional field also holds its ``default``.
+    """
+    required, optional = wind.profile_fields(profile)
+    if profile == "csv":
+        return {wind.CSV_PATH: (Parameter.Type.STRING, wind.CSV_PATH_METADATA)}
+    declared = {f.name: f for f in dataclasses.fields(wind.PROFILES[profile])}  # type: ignore[arg-type]
+    result = {}
+    for name in required + optional:
+        f = declared[name]
+        meta = dict(f.metadata)
+        if name in optional:
+            meta["default"] = f.default
+        result[name] = (_FIELD_TYPES[str(f.type)], meta)
+    return result
+
+
+def profile_parameters() -> dict[str, Param]:
+    """One parameter per profile field; a name several profiles share is one parameter.
+
+    Its description says what it is for each profile, its range covers them all.
+    """
+    uses: dict[str, list[tuple[str, Parameter.Type, Mapping[str, Any]]]] = {}
+    for profile in wind.PROFILES:
+        for name, (kind, meta) in profile_field_metadata(profile).items():
+            uses.setdefault(name, []).append((profile, kind, meta))
+    table = {}
+    for name, rows in uses.items():
+        kinds = {kind for _, kind, _ in rows}
+        units = {meta["unit"] for _, _, meta in rows}
+        assert len(kinds) == 1 and len(units) == 1, f"profiles disagree on {name}"
+        by_description: dict[str, list[str]] = {}
+        for profile, _, meta in rows:
+            text = meta["description"]
+            if "default" in meta:
+                text += f" (unset: {meta['default']})"
+            by_description.setdefault(text, []).append(profile)
+        description = "; ".join(f"{', '.join(profiles)}: {text}"
+                                for text, profiles in by_description.items())
+        bounds = [meta["range"] for _, _, meta in rows if meta["range"] is not None]
+        table[name] = Param(
+            PROFILE_DEFAULTS.get(name, kinds.pop()), description, units.pop(),
+            (min(b[0] for b in bounds), max(b[1] for b in bounds)) if bounds else None)
+    return table
+
 
 PARAMETERS: dict[str, Param] = {
     "profile": Param("constant", f"wind profile: {' | '.join(wind.PROFILES)}"),
-    "speed": Param(7.0, "constant: wind speed", "m/s", _SPEED),
-    "before": Param(Parameter.Type.DOUBLE, "step: speed before the step", "m/s", _SPEED),
-    "after": Param(Parameter.Type.DOUBLE, "step: speed after the step", "m/s", _SPEED),
-    "t_step": Param(Parameter.Type.DOUBLE, "step: time of the step", "s", _TIME),
-    "start": Param(Parameter.Type.DOUBLE, "ramp: initial speed", "m/s", _SPEED),
-    "end": Param(Parameter.Type.DOUBLE, "ramp: final speed", "m/s", _SPEED),
-    "t_start": Param(Parameter.Type.DOUBLE, "ramp, gust: start time", "s", _TIME),
-    "duration": Param(
-        Parameter.Type.DOUBLE, "ramp: rise time; gust: length; turbulence: synthesis period", "s",
-        _TIME),
-    "base": Param(Parameter.Type.DOUBLE, "gust: speed outside the gust", "m/s", _SPEED),
-    "amplitude": Param(
-        Parameter.Type.DOUBLE, "gust: peak increment; sinusoid: half peak-to-peak", "m/s",
-        (-wind.MAX_SPEED, wind.MAX_SPEED)),
-    "mean": Param(Parameter.Type.DOUBLE, "sinusoid, turbulence: mean speed", "m/s", _SPEED),
-    "period": Param(Parameter.Type.DOUBLE, "sinusoid: period", "s", _TIME),
-    "phase": Param(
-        Parameter.Type.DOUBLE, "sinusoid: phase at t = 0", "rad", (-2.0 * math.pi, 2.0 * math.pi)),
-    "intensity": Param(
-        Parameter.Type.DOUBLE, "turbulence: sigma_u, std of the gust velocity", "m/s", _SPEED),
-    "length_scale": Param(Parameter.Type.DOUBLE, "turbulence: scale length L_u", "m", (0.0, 1.0e5)),
-    "spectrum": Param(Parameter.Type.STRING, f"turbulence: {' | '.join(wind.SPECTRA)}"),
-    "seed": Param(Parameter.Type.INTEGER, "turbulence: seed of the random phases", "", _SEED),
-    "f_max": Param(
-        Parameter.Type.DOUBLE, "turbulence: highest synthesised frequency", "Hz", (0.0, 1000.0)),
-    "csv_path": Param(Parameter.Type.STRING, "csv: file with columns t [s], speed [m/s]"),
+    **profile_parameters(),
     "rate_hz": Param(20.0, "publish rate", "Hz", (0.1, 1000.0)),
     "noise_std": Param(0.0, "anemometer noise standard deviation", "m/s", (0.0, 10.0)),
     "noise_seed": Param(0, "anemometer noise seed", "", _SEED),
+}
+
+TOPICS: dict[str, Topic] = {
+    "wind": Topic("publishes", Vector3Stamped,
+                  "the anemometer: x = W0 + noise, y = z = 0, frame world", "m/s"),
+    "wind/true": Topic("publishes", Vector3Stamped, "the noise-free W0, for analysis", "m/s"),
 }
 
 
@@ -106,7 +133,7 @@ def build_config(values: Mapping[str, Any]) -> WindConfig:
                       int(values.get("noise_seed", 0)))
 
 
-class WindNode(Node):
+class WindNode(KiteNode):
     """Publishes the anemometer reading and the true wind of the configured profile."""
 
     NODE_NAME = "wind"
@@ -116,8 +143,8 @@ class WindNode(Node):
         declare_parameters(self, PARAMETERS)
         self._config = bind_parameters(self, build_config, self._apply)
         self._anemometer = wind.Anemometer(self._config.noise_std, self._config.noise_seed)
-        self._measured = self.create_publisher(Vector3Stamped, "wind", topic_qos())
-        self._true = self.create_publisher(Vector3Stamped, "wind/true", topic_qos())
+        self._measured = create_publisher(self, TOPICS, "wind")
+        self._true = create_publisher(self, TOPICS, "wind/true")
         sim_time = self.get_parameter("use_sim_time").value
         # Wall time starts now; sim time at the first /clock reading the timer sees.
         self._t0: Time | None = None if sim_time else self.get_clock().now()
@@ -176,4 +203,4 @@ class WindNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros wind`` / ``kite-wind``."""
-    return run_node(WindNode, args)
+    return run_node(WindNode, args, PARAMETERS, TOPICS)
