@@ -15,6 +15,7 @@ import harness
 import pytest
 from rclpy.parameter import Parameter
 
+from kite_ros.nodes import reference
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, parameter_rows, topic_rows
 
 NODES = ("simulator", "wind", "controller", "recorder", "player")
@@ -220,3 +221,26 @@ def test_type_names_come_from_the_classes():
     assert topics["/tf"].type_name == "tf2_msgs/msg/TFMessage"
     parameters, _ = tables("controller")
     assert parameters["altitude_setpoint"].type == Parameter.Type.DOUBLE
+
+
+def test_the_readme_reference_is_the_code():
+    readme = (harness.REPO / "README.md").read_text()
+    assert reference.section(readme) == reference.render(), \
+        "README.md is out of date: run python -m kite_ros.nodes.reference"
+    for node in NODES:
+        parameters, topics = tables(node)
+        section = reference.section(readme)
+        assert all(f"| `{name}` |" in section for name in [*parameters, *topics])
+
+
+def test_the_reference_tool_checks_and_rewrites(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{reference.BEGIN}\nold\n{reference.END}\n\nafter\n")
+    assert reference.main([str(readme), "--check"]) == 1
+    assert reference.main([str(readme)]) == 0
+    assert reference.main([str(readme), "--check"]) == 0
+    text = readme.read_text()
+    assert text.startswith("# x\n\n") and text.endswith("\n\nafter\n")
+    assert reference.section(text) == reference.render()
+    readme.write_text("no markers")
+    assert reference.main([str(readme)]) == 2

@@ -19,6 +19,7 @@ from geometry_msgs.msg import Vector3Stamped
 from rosgraph_msgs.msg import Clock
 
 from kite_ros import wind
+from kite_ros.nodes import wind as wind_node
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, InputCheck, descriptor, topic_qos
 from kite_ros.ros_env import config_dir
 
@@ -276,6 +277,45 @@ def test_stop_escalates_to_sigterm_and_sigkill(launch, tmp_path):
         process.wait_for_output("ready")
         assert process.stop(timeout=0.5) == expected
         assert process.signals_sent[-1] == -expected
+
+
+def test_every_profile_field_is_a_parameter_of_the_node():
+    """The profile parameters come from the profile dataclasses, none is written by hand."""
+    for profile in wind.PROFILES:
+        required, optional = wind.profile_fields(profile)
+        for name, (kind, meta) in wind_node.profile_field_metadata(profile).items():
+            assert name in required + optional
+            row = wind_node.PARAMETERS[name]
+            assert row.type == kind, name
+            assert row.unit == meta["unit"], name
+            assert f"{profile}" in row.description and meta["description"] in row.description
+            if meta["range"] is not None:
+                lo, hi = row.range
+                assert lo <= meta["range"][0] and meta["range"][1] <= hi, name
+        assert set(required + optional) <= set(wind_node.PARAMETERS)
+    # Unset but for the default profile's, so that an optional field takes the profile's default.
+    assert wind_node.PARAMETERS["speed"].default == 7.0
+    assert wind_node.PARAMETERS["spectrum"].default == wind_node.Parameter.Type.STRING
+    assert "turbulence: dryden | von_karman (unset: dryden)" in \
+        wind_node.PARAMETERS["spectrum"].description
+    assert wind_node.PARAMETERS["duration"].description == (
+        "ramp: rise time; gust: length; turbulence: synthesis period (unset: 1800.0)")
+
+
+def test_a_new_profile_is_one_dataclass(monkeypatch):
+    """A profile added to kite_ros.wind alone gets its parameters, with their metadata."""
+    from dataclasses import dataclass, field
+
+    @dataclass(frozen=True)
+    class Gusty(wind.WindProfile):
+        peak: float = field(metadata=wind._meta("peak speed", "m/s", wind.SPEED_RANGE))
+        gusts: int = field(default=3, metadata=wind._meta("number of gusts", "", (1, 10)))
+
+    monkeypatch.setitem(wind.PROFILES, "gusty", Gusty)
+    table = wind_node.profile_parameters()
+    assert table["peak"].unit == "m/s" and table["peak"].range == wind.SPEED_RANGE
+    assert table["gusts"].type == wind_node.Parameter.Type.INTEGER
+    assert table["gusts"].description == "gusty: number of gusts (unset: 3)"
 
 
 # Infrastructure -------------------------------------------------------------------------------

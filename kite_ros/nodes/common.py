@@ -424,7 +424,8 @@ def parameter_rows(table: Mapping[str, Param]) -> list[tuple[str, ...]]:
 
 def topic_rows(topics: Mapping[str, Topic]) -> list[tuple[str, ...]]:
     """One row of :data:`TOPIC_COLUMNS` per topic."""
-    return [(name, row.direction, row.type_name, row.unit or "—", row.qos,
+    return [(name, row.direction, row.type_name, row.unit or "—",
+             "—" if row.direction == "serves" else row.qos,
              row.description + (f" ({row.when})" if row.when else ""))
             for name, row in topics.items()]
 

@@ -183,6 +183,7 @@ class PlayerNode(KiteNode):
 
     def _play_once(self) -> bool:
         """Play the selection once; False if stopped on the way."""
+        assert self.reader is not None  # opened by __init__, closed only by destroy_node
         begin_ns = self.reader.start_time_ns + round(self.config.start_offset_s * 1e9)
         clock_period_s = 1.0 / self.config.clock_rate_hz
         wall_start = time.monotonic()

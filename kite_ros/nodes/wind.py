@@ -53,7 +53,7 @@ def profile_field_metadata(profile: str) -> dict[str, tuple[Parameter.Type, Mapp
     if profile == "csv":
         return {wind.CSV_PATH: (Parameter.Type.STRING, wind.CSV_PATH_METADATA)}
     declared = {f.name: f for f in dataclasses.fields(wind.PROFILES[profile])}  # type: ignore[arg-type]
-    result = {}
+    result: dict[str, tuple[Parameter.Type, Mapping[str, Any]]] = {}
     for name in required + optional:
         f = declared[name]
         meta = dict(f.metadata)
