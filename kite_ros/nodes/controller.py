@@ -54,7 +54,8 @@ PARAMETERS: dict[str, Param] = {
     "rate_hz": Param(20.0, "command rate (node clock)", "Hz", (0.1, 1000.0), read_only=True),
     "altitude_setpoint": Param(
         Parameter.Type.DOUBLE,
-        "altitude of Q, l·sinΓ, to hold; unset: the equilibrium at 55° and 7 m/s", "m",
+        "altitude of Q, l·sinΓ, to hold, also set by the altitude_setpoint topic; unset: the "
+        "node sets it to the equilibrium at 55° and 7 m/s", "m",
         (0.0, 1.0e5)),
     "delta_min_deg": Param(20.0, "lowest bridle angle the motor gives", "deg", (1.0, 179.0)),
     "delta_max_deg": Param(80.0, "highest bridle angle the motor gives", "deg", (1.0, 179.0)),
@@ -69,7 +70,7 @@ PARAMETERS: dict[str, Param] = {
 
 TOPICS: dict[str, Topic] = {
     "wind": Topic("subscribes", Vector3Stamped,
-                  f"the measured wind, x = W0 (lockstep: {WIND_BUFFER} samples kept)", "m/s"),
+                  "the measured wind, x = W0 (lockstep: kept for their ticks)", "m/s"),
     "altitude_setpoint": Topic(
         "subscribes", Float64,
         "height of Q to hold; an accepted one becomes the altitude_setpoint parameter", "m",

@@ -188,7 +188,7 @@ TOPICS: dict[str, Topic] = {
         "subscribes", JointState, "the same, joint bridle_angle; its stamp answers a lockstep tick",
         "rad"),
     "wind": Topic("subscribes", Vector3Stamped,
-                  f"the wind, x = W0, held (lockstep: {WIND_BUFFER} samples kept)", "m/s"),
+                  "the wind, x = W0, held (lockstep: samples kept for their ticks)", "m/s"),
     "~/reset": Topic("serves", Trigger, "fly again from the initial state"),
 }
 
