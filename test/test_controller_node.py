@@ -87,7 +87,8 @@ def setpoint_parameter(probe) -> float:
 
 
 def test_setpoint_changes_and_unreachable_setpoints_are_refused(launch, probe):
-    rig = Rig(launch, probe, params=SECTION6)
+    # The wind never goes stale here: one sample serves the whole test, however slow the machine.
+    rig = Rig(launch, probe, params={**SECTION6, "wind_timeout_s": 0.0})
     # Unset, the parameter holds the default the controller computed: param get tells the truth.
     assert setpoint_parameter(probe) == SETPOINT
     rig.blow(7.0)
@@ -103,11 +104,14 @@ def test_setpoint_changes_and_unreachable_setpoints_are_refused(launch, probe):
         assert probe.spin_until(
             lambda bad=bad: f"refused altitude setpoint {bad:g} m" in rig.node.output(), 5.0)
         assert reason in rig.node.output()
-    for bad in (math.nan, math.inf):
-        rig.setpoint.publish(Float64(data=bad))
+    # One at a time: the latched topic keeps only the last sample, so a burst may lose all but
+    # it (and the log is throttled: the inf that follows within a second is counted, not shown).
+    rig.setpoint.publish(Float64(data=math.nan))
+    assert probe.spin_until(
+        lambda: "dropped a message on altitude_setpoint: data = nan is not finite"
+        in rig.node.output(), 5.0), rig.node.output()
+    rig.setpoint.publish(Float64(data=math.inf))
     probe.spin_for(0.5)
-    assert "dropped a message on altitude_setpoint: data = nan is not finite" in \
-        rig.node.output()
     assert {m.data for m in rig.cmd.messages[-5:]} == {good}
     assert setpoint_parameter(probe) == 94.3  # a refused setpoint changed neither
     # The parameter sets it too, refused alike when unreachable.
