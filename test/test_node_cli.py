@@ -45,10 +45,10 @@ def run(command, tmp_path, ros_session):
 
 
 @pytest.mark.parametrize("node", NODES)
-@pytest.mark.parametrize("flag", ["--help", "-h"])
+@pytest.mark.parametrize("flag", ["--help", "-h", "--ros-args -p rate_hz:=5.0 --help"])
 def test_help_prints_every_parameter_and_topic_and_starts_nothing(node, flag, tmp_path,
                                                                   ros_session):
-    result, log_dir = run([harness.BIN / f"kite-{node}", flag], tmp_path, ros_session)
+    result, log_dir = run([harness.BIN / f"kite-{node}", *flag.split()], tmp_path, ros_session)
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
     lines = result.stdout.splitlines()

@@ -487,8 +487,8 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
     """Run one node until SIGINT, SIGTERM or an external shutdown; return the exit code.
 
     ``args`` is the command line with the program name first (``None``: ``sys.argv``). ``-h`` or
-    ``--help`` before ``--ros-args`` prints :func:`usage` and returns 0 without starting ROS;
-    another argument outside ``--ros-args`` is refused with exit code 2.
+    ``--help`` prints :func:`usage` and returns 0 without starting ROS; an argument outside
+    ``--ros-args`` is refused with exit code 2.
 
     Otherwise sets the loopback ROS environment defaults, initialises rclpy with ``args`` (so
     ``--ros-args`` work), builds the node and spins it on a ``SingleThreadedExecutor``. SIGINT
@@ -503,7 +503,8 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
     argv = list(sys.argv if args is None else args)
     program = Path(argv[0]).name if argv else _node_name(node_factory)
     extra = _user_arguments(argv[1:])
-    if "-h" in extra or "--help" in extra:
+    # Anywhere: rcl has no --help of its own and would start the node on one inside --ros-args.
+    if "-h" in argv[1:] or "--help" in argv[1:]:
         sys.stdout.write(usage(program, node_factory, parameters, topics))
         return EXIT_OK
     if extra:
