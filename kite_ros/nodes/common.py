@@ -280,6 +280,8 @@ def declare_parameters(node: Node, table: Mapping[str, Param]) -> None:
         try:
             node.declare_parameter(name, row.default, row.descriptor())
         except InvalidParameterTypeException:
+            if name not in node._parameter_overrides:
+                raise  # the table's own default does not fit its type: a bug, not user input
             given = node._parameter_overrides[name].value
             raise ParameterError(_type_refusal(name, given, row.type)) from None
 
