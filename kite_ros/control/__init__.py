@@ -3,9 +3,15 @@
 - :mod:`~kite_ros.control.law`: the :class:`ControlLaw` protocol, :class:`Measurement`,
   :class:`Command`, :class:`ActuatorLimits`, :func:`make_law` (a name or ``package.module:Class``);
 - :mod:`~kite_ros.control.open_loop`: the paper's open-loop law of section 6;
+- :mod:`~kite_ros.control.pid`: its feed-forward plus PID on the altitude of Q;
+- :mod:`~kite_ros.control.lqr`: gain-scheduled discrete LQR with integral action;
+- :mod:`~kite_ros.control.schedule`: trim (model inversion), linear models and tables over W0
+  that ``pid`` and ``lqr`` share;
+- :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
 - :data:`LAWS`: the laws by name.
 """
 
+from kite_ros.control.fly import PHYSICS_DT, Flight, FlightEvent, closed_loop, fly, true_measurement
 from kite_ros.control.law import (
     ActuatorLimits,
     Command,
@@ -14,6 +20,7 @@ from kite_ros.control.law import (
     Measurement,
     make_law,
 )
+from kite_ros.control.lqr import Lqr
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -21,23 +28,34 @@ from kite_ros.control.open_loop import (
     open_loop_delta,
     open_loop_schedule,
 )
+from kite_ros.control.pid import Pid
 
 #: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
+    "pid": Pid,
+    "lqr": Lqr,
 }
 
 __all__ = [
     "DELTA_SEARCH",
     "LAWS",
+    "PHYSICS_DT",
     "ActuatorLimits",
     "BridleCommand",
     "Command",
     "ControlLaw",
+    "Flight",
+    "FlightEvent",
     "LawFactory",
+    "Lqr",
     "Measurement",
     "OpenLoop",
+    "Pid",
+    "closed_loop",
+    "fly",
     "make_law",
     "open_loop_delta",
     "open_loop_schedule",
+    "true_measurement",
 ]
