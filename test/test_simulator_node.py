@@ -28,7 +28,8 @@ from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
 STARTUP_S = 15.0
 KITE = KiteParams()
 EQ = useful_equilibrium(KITE, math.radians(55), 7.0)
-FLOAT_TOPICS = ("line_angle", "altitude", "bridle_angle", "angle_of_attack", "line_tension")
+FLOAT_TOPICS = ("line_angle", "altitude", "bridle_angle", "bridle_length", "angle_of_attack",
+                "line_tension")
 SIM_FAST = {"clock_mode": "sim", "real_time_factor": 10.0}
 
 
@@ -105,10 +106,11 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     assert inboxes["angle_of_attack"].messages[-1].data == pytest.approx(EQ.theta, abs=1e-9)
     assert 0 < inboxes["line_tension"].messages[-1].data < 10.0
     joints = inboxes["joint_states"].messages[-1]
-    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle"]
-    np.testing.assert_allclose(joints.position, [EQ.gamma, EQ.theta, math.radians(55)],
+    assert inboxes["bridle_length"].messages[-1].data == KITE.r
+    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length"]
+    np.testing.assert_allclose(joints.position, [EQ.gamma, EQ.theta, math.radians(55), KITE.r],
                                atol=1e-9)
-    np.testing.assert_allclose(joints.velocity, [0, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(joints.velocity, [0, 0, 0, 0], atol=1e-9)
     state = flight(inboxes)[-1]
     assert {k: state[k] for k in ("stalled", "past_zenith", "on_ground", "line_slack",
                                   "frozen", "wind", "wind_stale")} == {
@@ -285,6 +287,51 @@ def test_bad_input_is_dropped_and_logged_and_nothing_nan_is_published(launch, pr
     command.publish(Float64(data=math.radians(50)))
     assert probe.spin_until(
         lambda: abs(inboxes["bridle_angle"].messages[-1].data - math.radians(50)) < 1e-6, 10.0)
+
+
+def test_the_reel_takes_bridle_length_cmd_and_refuses_bad_ones(launch, probe):
+    node, inboxes = start(launch, probe, params={**SIM_FAST, "reel_enabled": True},
+                          topics=("bridle_length", "joint_states"),
+                          wait=("bridle_length", "joint_states"))
+    command = probe.publisher("/bridle_length_cmd", Float64)
+    stamped = probe.publisher("/bridle_angle_cmd/stamped", JointState)
+    for topic in ("/bridle_length_cmd", "/bridle_angle_cmd/stamped"):
+        assert probe.wait_for_subscribers(topic, 1, timeout=STARTUP_S)
+    for value in (math.nan, -0.5, 0.5, 1.5, math.inf):  # the default range is [0.7, 1.3] m
+        command.publish(Float64(data=value))
+        stamped.publish(JointState(name=["bridle_angle", "bridle_length"],
+                                   position=[math.radians(55), value]))
+    probe.spin_for(2.0)
+    output = node.output()
+    assert "dropped a message on bridle_length_cmd: data = nan is not finite" in output
+    assert "dropped a message on bridle_angle_cmd/stamped: bridle_length = nan" in output
+    assert {m.data for m in inboxes["bridle_length"].messages} == {KITE.r}
+    # A good one is obeyed: the reel runs to it within its speed limit (0.5 m/s) and settles.
+    command.publish(Float64(data=1.2))
+    assert probe.spin_until(
+        lambda: abs(inboxes["bridle_length"].messages[-1].data - 1.2) < 1e-6, 10.0), output
+    joints = inboxes["joint_states"].messages[-1]
+    assert joints.name[3] == "bridle_length"
+    assert joints.position[3] == pytest.approx(1.2, abs=1e-4)  # maybe a period before
+    rates = [m.velocity[3] for m in inboxes["joint_states"].messages]
+    assert 0.0 < max(rates) <= 0.5 + 1e-9
+    # And the stamped joint moves it too.
+    stamped.publish(JointState(name=["bridle_angle", "bridle_length"],
+                               position=[math.radians(55), 0.9]))
+    assert probe.spin_until(
+        lambda: abs(inboxes["bridle_length"].messages[-1].data - 0.9) < 1e-6, 10.0)
+    assert node.returncode is None
+
+
+def test_without_the_reel_a_length_command_is_refused(launch, probe):
+    node, inboxes = start(launch, probe, params=SIM_FAST, topics=("bridle_length",),
+                          wait=("bridle_length",))
+    command = probe.publisher("/bridle_length_cmd", Float64)
+    assert probe.wait_for_subscribers("/bridle_length_cmd", 1, timeout=STARTUP_S)
+    command.publish(Float64(data=1.1))
+    probe.spin_for(1.5)
+    assert "dropped a message on bridle_length_cmd: the reel is off" in node.output()
+    assert {m.data for m in inboxes["bridle_length"].messages} == {KITE.r}
 
 
 @pytest.mark.parametrize(("initial_state", "wind", "event"), [

@@ -28,9 +28,10 @@ except ImportError:
 
 FRAME_ID = "world"
 CHILD_FRAME_ID = "kite"
-JOINTS = ("line_angle", "pitch", "bridle_angle")
+JOINTS = ("line_angle", "pitch", "bridle_angle", "bridle_length")
 HAVE_TF = TFMessage is not None
-FLOATS = ("line_angle", "altitude", "bridle_angle", "angle_of_attack", "line_tension")
+FLOATS = ("line_angle", "altitude", "bridle_angle", "bridle_length", "angle_of_attack",
+          "line_tension")
 STATE_TOPICS: dict[str, Any] = {
     **dict.fromkeys(FLOATS, Float64), "pose": PoseStamped, "joint_states": JointState,
     "flight_state": String, "markers": MarkerArray, **({"/tf": TFMessage} if HAVE_TF else {})}
@@ -42,7 +43,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     gamma, dgamma, theta, dtheta = snap.state
     messages: dict[str, Any] = {
         name: Float64(data=float(value)) for name, value in zip(
-            FLOATS, (gamma, snap.altitude, snap.delta, snap.alpha, snap.tension), strict=True)}
+            FLOATS, (gamma, snap.altitude, snap.delta, snap.r, snap.alpha, snap.tension),
+            strict=True)}
     pose = PoseStamped()
     pose.header.stamp, pose.header.frame_id = stamp, FRAME_ID
     p = snap.pose
@@ -53,8 +55,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     joints = JointState()
     joints.header.stamp = stamp
     joints.name = list(JOINTS)
-    joints.position = [gamma, theta, snap.delta]
-    joints.velocity = [dgamma, dtheta, snap.delta_rate]
+    joints.position = [gamma, theta, snap.delta, snap.r]
+    joints.velocity = [dgamma, dtheta, snap.delta_rate, snap.r_rate]
     messages["joint_states"] = joints
     messages["flight_state"] = String(data=json.dumps({
         "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,

@@ -7,8 +7,12 @@
 - Publishes the state once a period: ``pose``, ``line_angle``, ``joint_states``, ``altitude``,
   ``bridle_angle``, ``angle_of_attack``, ``line_tension``, ``flight_state`` (JSON); ``markers``
   at ``marker_rate_hz``; ``/tf`` where tf2_msgs exists; ``/clock`` in ``clock_mode: sim``.
-- Subscribes ``bridle_angle_cmd`` (Float64, rad), ``bridle_angle_cmd/stamped`` (JointState; its
-  stamp answers a lockstep tick) and ``wind`` (Vector3Stamped, m/s, x = W0); bad input dropped.
+- Subscribes ``bridle_angle_cmd`` (Float64, rad), ``bridle_length_cmd`` (Float64, m; with
+  ``reel_enabled``), ``bridle_angle_cmd/stamped`` (JointState, joints ``bridle_angle`` and, when
+  the law moves r, ``bridle_length``; its stamp answers a lockstep tick, both commands applied from
+  it) and ``wind`` (Vector3Stamped, m/s, x = W0); bad input dropped with a logged reason.
+- The reel (``reel_enabled``): r moves within [``r_min``, ``r_max``] m by a servo like δ's
+  (:class:`kite_ros.actuator.ReelParams`); off, r stays at the kite's r.
 - Service ``~/reset`` (std_srvs/Trigger): back to the initial state, the clock running on.
 - Behaviour: README.md, "The nodes' behaviour"; tested in ``test/test_simulator_node.py`` and,
   without ROS, ``test/test_lockstep.py``.
@@ -31,7 +35,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from kite_ros.actuator import MotorParams
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.lockstep import NS, WIND_BUFFER, Pacer, PacerConfig, Period, Plan, stamp_ns
 from kite_ros.model import KiteParams, load_params
 from kite_ros.model.checks import WIND_RANGE
@@ -108,6 +112,22 @@ PARAMETERS: dict[str, Param] = {
         1800.0, "bridle motor acceleration limit", "deg/s^2", (0.01, 1.0e7)),
     "delta_min_deg": Param(20.0, "bridle motor lower end stop", "deg", (1.0, 179.0)),
     "delta_max_deg": Param(80.0, "bridle motor upper end stop", "deg", (1.0, 179.0)),
+    "reel_enabled": Param(
+        False, "move the bridle length r with the reel (bridle_length_cmd); false: r stays at "
+        "the kite's r", read_only=True),
+    "r_min": Param(0.7, "reel lower end stop (bridle length)", "m", (0.01, 100.0),
+                   read_only=True),
+    "r_max": Param(1.3, "reel upper end stop (bridle length)", "m", (0.01, 100.0),
+                   read_only=True),
+    "reel_natural_frequency": Param(
+        15.0, "reel servo natural frequency", "rad/s", (0.1, 10000.0),
+        read_only=True),
+    "reel_damping": Param(0.9, "reel servo damping ratio", "", (0.01, 100.0),
+                          read_only=True),
+    "reel_rate_limit": Param(0.5, "reel speed limit", "m/s", (1.0e-4, 1.0e3),
+                             read_only=True),
+    "reel_accel_limit": Param(5.0, "reel acceleration limit", "m/s^2",
+                              (1.0e-4, 1.0e5), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -115,9 +135,12 @@ TOPICS: dict[str, Topic] = {
                   "m, quaternion"),
     "line_angle": Topic("publishes", Float64, "Γ, the elevation of the line", "rad"),
     "joint_states": Topic("publishes", JointState,
-                          "joints line_angle, pitch, bridle_angle (applied δ)", "rad, rad/s"),
+                          "joints line_angle, pitch, bridle_angle (applied δ), bridle_length "
+                          "(applied r)", "rad, rad/s; m, m/s"),
     "altitude": Topic("publishes", Float64, "height of the centre of mass", "m"),
     "bridle_angle": Topic("publishes", Float64, "δ applied by the motor", "rad"),
+    "bridle_length": Topic("publishes", Float64, "r applied by the reel (the kite's r when off)",
+                           "m"),
     "angle_of_attack": Topic("publishes", Float64, "α", "rad"),
     "line_tension": Topic("publishes", Float64, "tension of the main line", "N"),
     "flight_state": Topic(
@@ -130,9 +153,13 @@ TOPICS: dict[str, Topic] = {
     "/clock": Topic("publishes", Clock, "sim time, once a period", qos="clock",
                     when="clock_mode: sim"),
     "bridle_angle_cmd": Topic("subscribes", Float64, "the motor's command δ, held", "rad"),
+    "bridle_length_cmd": Topic(
+        "subscribes", Float64, "the reel's command r, held (refused while reel_enabled is false)",
+        "m"),
     "bridle_angle_cmd/stamped": Topic(
-        "subscribes", JointState, "the same, joint bridle_angle; its stamp answers a lockstep tick",
-        "rad"),
+        "subscribes", JointState,
+        "the same, joint bridle_angle (and bridle_length, m, with the reel); its stamp answers a "
+        "lockstep tick", "rad, m"),
     "wind": Topic("subscribes", Vector3Stamped,
                   "the wind, x = W0, held (lockstep: samples kept for their ticks)", "m/s"),
     "~/reset": Topic("serves", Trigger, "fly again from the initial state"),
@@ -145,6 +172,7 @@ class SimulatorConfig:
 
     kite: KiteParams
     motor: MotorParams
+    reel: ReelParams | None
     initial_delta: float
     initial_state: tuple[float, ...] | None
     physics_dt: float
@@ -168,6 +196,21 @@ def motor_from(values: Mapping[str, Any]) -> MotorParams:
                          f"{error}") from None
 
 
+def reel_from(values: Mapping[str, Any]) -> ReelParams | None:
+    """The reel of the node's parameters, or None when ``reel_enabled`` is false."""
+    if not values["reel_enabled"]:
+        return None
+    try:
+        return ReelParams(
+            natural_frequency=float(values["reel_natural_frequency"]),
+            damping=float(values["reel_damping"]),
+            rate_limit=float(values["reel_rate_limit"]),
+            accel_limit=float(values["reel_accel_limit"]),
+            r_min=float(values["r_min"]), r_max=float(values["r_max"]))
+    except ValueError as error:
+        raise ValueError(f"reel parameters (reel_*, r_min, r_max): {error}") from None
+
+
 def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
     """Build and check the configuration; ``ValueError`` names the offending parameter.
 
@@ -179,8 +222,11 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
     path = values["kite_params_file"]
     motor = motor_from(values)
     dt = float(values["physics_dt"])
+    reel = reel_from(values)
     try:
         motor.check_step(dt)
+        if reel is not None:
+            reel.check_step(dt)
     except ValueError as error:
         raise ValueError(f"physics_dt: {error}") from None
     rate = float(values["publish_rate_hz"])
@@ -190,7 +236,7 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
                          f"n; physics_dt = {dt:g} s")
     given = values.get("initial_state")
     return SimulatorConfig(
-        kite=load_params(path) if path else KiteParams(), motor=motor,
+        kite=load_params(path) if path else KiteParams(), motor=motor, reel=reel,
         initial_delta=math.radians(values["initial_delta_deg"]),
         initial_state=None if given is None or len(given) == 0 else tuple(given),
         physics_dt=dt, steps_per_publish=steps,
@@ -203,10 +249,10 @@ def make_simulation(config: SimulatorConfig) -> KiteSimulation:
     try:
         return KiteSimulation(config.kite, config.motor, config.physics_dt,
                               config.initial_delta, config.pacer.wind_speed,
-                              config.initial_state)
+                              config.initial_state, config.reel)
     except ValueError as error:
         raise ParameterError(f"invalid parameter: initial_delta_deg / initial_state / "
-                             f"wind_speed: {error}") from None
+                             f"wind_speed / r_min / r_max: {error}") from None
 
 
 class SimulatorNode(KiteNode):
@@ -228,7 +274,10 @@ class SimulatorNode(KiteNode):
         self._cmd_check = self._delta_check("bridle_angle_cmd")
         self._stamped_check = self._delta_check("bridle_angle_cmd/stamped")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
+        self._reel_check = self._length_check("bridle_length_cmd")
+        self._stamped_reel_check = self._length_check("bridle_angle_cmd/stamped")
         self.create_subscription(Float64, "bridle_angle_cmd", self._on_command, qos)
+        self.create_subscription(Float64, "bridle_length_cmd", self._on_length_command, qos)
         self._stamped_sub = self.create_subscription(JointState, "bridle_angle_cmd/stamped",
                                                      self._on_stamped_command, qos)
         # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
@@ -252,12 +301,18 @@ class SimulatorNode(KiteNode):
             f"{eq.wind:g} m/s; {p.clock_mode} clock"
             + (f" x{p.real_time_factor:g}" if p.clock_mode == "sim" and p.real_time_factor
                else "") + (", lockstep" if p.lockstep else "")
-            + f", {NS / p.period_ns:g} Hz, physics dt {c.physics_dt:g} s")
+            + f", {NS / p.period_ns:g} Hz, physics dt {c.physics_dt:g} s"
+            + (f", reel r in [{c.reel.r_min:g}, {c.reel.r_max:g}] m" if c.reel else ""))
 
     def _delta_check(self, topic: str) -> InputCheck:
         m = self.config.motor
         return InputCheck(self, topic, {"data": (m.delta_min, m.delta_max),
                                         "position": (m.delta_min, m.delta_max)})
+
+    def _length_check(self, topic: str) -> InputCheck:
+        reel = self.config.reel
+        r_range = (reel.r_min, reel.r_max) if reel is not None else (self.config.kite.r,) * 2
+        return InputCheck(self, topic, {"data": r_range, "bridle_length": r_range})
 
     def _apply(self, config: SimulatorConfig) -> None:
         self.config = config
@@ -279,17 +334,39 @@ class SimulatorNode(KiteNode):
         if self._cmd_check.accept({"data": message.data}):
             self.sim.motor.set_command(message.data)
 
+    def _on_length_command(self, message: Float64) -> None:
+        if self.sim.reel is None:
+            self.get_logger().warning("dropped a message on bridle_length_cmd: the reel is off "
+                                      "(reel_enabled: false)", throttle_duration_sec=1.0)
+        elif self._reel_check.accept({"data": message.data}):
+            self.sim.reel.set_command(message.data)
+
     def _on_stamped_command(self, message: JointState) -> None:
-        if "bridle_angle" not in message.name or \
-                message.name.index("bridle_angle") >= len(message.position):
+        names = list(message.name)
+        if "bridle_angle" not in names or names.index("bridle_angle") >= len(message.position):
             self.get_logger().warning("dropped a message on bridle_angle_cmd/stamped: no "
                                       "position for joint 'bridle_angle'",
                                       throttle_duration_sec=1.0)
             return
-        index = message.name.index("bridle_angle")
-        if not self._stamped_check.accept({"position": message.position[index]}):
+        delta = message.position[names.index("bridle_angle")]
+        length = None
+        if "bridle_length" in names:
+            if names.index("bridle_length") >= len(message.position) or self.sim.reel is None:
+                self.get_logger().warning(
+                    "dropped a message on bridle_angle_cmd/stamped: joint 'bridle_length' "
+                    + ("without a position" if self.sim.reel is not None
+                       else "but the reel is off (reel_enabled: false)"),
+                    throttle_duration_sec=1.0)
+                return
+            length = message.position[names.index("bridle_length")]
+        if not self._stamped_check.accept({"position": delta}) or (
+                length is not None and
+                not self._stamped_reel_check.accept({"bridle_length": length})):
             return
-        self.sim.motor.set_command(message.position[index])
+        # Both commands from the one message that answers the tick: lockstep stays bit for bit.
+        self.sim.motor.set_command(delta)
+        if length is not None and self.sim.reel is not None:
+            self.sim.reel.set_command(length)
         self._carry_out(self._pacer.on_command(stamp_ns(message.header.stamp), time.monotonic()))
 
     def _on_wind(self, message: Vector3Stamped) -> None:
