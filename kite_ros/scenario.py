@@ -4,7 +4,9 @@ Brings up, through :mod:`kite_ros.bringup`, in one private loopback domain:
 
 - ``recorder``: the suite's topics into ``bags/<name>/`` (wall-clock log times; every message
   carries its sim-time stamp);
-- ``controller``: the open-loop law, answering every ``/clock`` tick (lockstep, sim time);
+- ``controller``: the law of ``--law`` (default: see below), answering every ``/clock`` tick
+  (lockstep, sim time); a feedback law gets r free in ``--r-range`` (default 0.7–1.3 m, the
+  reel's range; ``--fixed-r`` keeps r at the kite's), the simulator's reel on;
 - ``simulator``: the kite, the clock of the run, in lockstep: each period waits for the
   controller's command and the wind sample of that tick, so the run is reproducible and as fast
   as the machine allows (``--realtime``: no faster than the wall clock);
@@ -16,9 +18,12 @@ bridle within the paper's 38.5°–55°), with the tick at 20 Hz (the controller
 
 It runs ``--duration`` seconds of sim time (default 120), stops the nodes (recorder last, so the
 bag keeps everything), reads the bag back and prints a summary: topics and counts, the height of
-Q (l·sin Γ, what the law holds) against its setpoint (peak and final error), the centre of
-mass's altitude before and after the gust, the δ range applied and commanded, saturation, where
-the bag is.
+Q (l·sin Γ, what the law holds) against its setpoint (peak, final and RMS error), the centre of
+mass's altitude before and after the gust, the δ (and r) range applied and commanded,
+saturation and the time at a limit, where the bag is.
+With no ``--law`` (the main job, ``make run``) it flies twice, :data:`COMPARED_LAWS`: the paper's
+open loop and the best closed-loop law (lqr, r free), two lockstep runs and two bags
+(``<bag>_open_loop``, ``<bag>_lqr``), and prints their errors side by side.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
@@ -43,7 +48,7 @@ import math
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -66,10 +71,19 @@ SCENARIO_FILE = "scenario_section6_gust.yaml"
 paper's 38.5°–55°, so the law saturates during the gust, as the paper reports."""
 
 SIMULATOR_TOPICS = ("/pose", "/line_angle", "/joint_states", "/altitude", "/bridle_angle",
-                    "/angle_of_attack", "/line_tension", "/flight_state", "/markers", "/clock")
-CONTROLLER_TOPICS = ("/bridle_angle_cmd", "/bridle_angle_cmd/stamped", "/saturated")
+                    "/bridle_length", "/angle_of_attack", "/line_tension", "/flight_state",
+                    "/markers", "/clock")
+CONTROLLER_TOPICS = ("/bridle_angle_cmd", "/bridle_angle_cmd/stamped", "/saturated",
+                     "/bridle_length_cmd")
 WIND_TOPICS = ("/wind", "/wind/true")
 ALL_TOPICS = SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
+
+COMPARED_LAWS = ("open_loop", "lqr")
+"""The main job's two runs: the paper's law and the best closed-loop law."""
+
+DEFAULT_R_RANGE = (0.7, 1.3)
+"""r free within this (m) for a law other than open_loop, unless ``--fixed-r``: the reel's
+range (:class:`kite_ros.actuator.ReelParams`), the issue's 0.7–1.3 m."""
 
 KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped")
 """What the committed reference bag keeps: the wind, the state (pose, Γ, θ, applied δ) and the
@@ -93,6 +107,10 @@ class ScenarioConfig:
     duration_s: float = DEFAULT_DURATION_S
     output: Path | None = None
     control: bool = True
+    law: str = "open_loop"
+    r_range: tuple[float, float] | None = None
+    compare: bool = False
+    fixed_r: bool = False
     realtime: bool = False
     gust_start_s: float | None = None
     topics: tuple[str, ...] = ALL_TOPICS
@@ -123,6 +141,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         "simulator": NodeSpec(
             "simulator", "kite-simulator", params_files=(scenario_file,),
             params={"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
+                    **_reel(config, simulator=True),
                     "sim_start_time_s": SIM_START_S,
                     # Holds at the last tick: the bag is exactly the duration long.
                     "end_time_s": config.duration_s,
@@ -144,9 +163,19 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
     if config.control:
         specs["controller"] = NodeSpec(
             "controller", "kite-controller", params_files=(scenario_file,),
-            params={"use_sim_time": True, "lockstep": True, "lockstep_wind_period_s": period_s},
-            publishes=CONTROLLER_TOPICS)
+            params={"use_sim_time": True, "lockstep": True, "lockstep_wind_period_s": period_s,
+                    "law": config.law, **_reel(config)},
+            publishes=tuple(t for t in CONTROLLER_TOPICS
+                            if config.r_range or t != "/bridle_length_cmd"))
     return specs
+
+
+def _reel(config: ScenarioConfig, simulator: bool = False) -> dict[str, Any]:
+    """The r range's parameters (and, for the simulator, the reel switched on)."""
+    if config.r_range is None or not config.control:
+        return {}
+    r_min, r_max = config.r_range
+    return {"r_min": r_min, "r_max": r_max, **({"reel_enabled": True} if simulator else {})}
 
 
 def motor_range(config_file: str = SCENARIO_FILE) -> tuple[float, float]:
@@ -234,6 +263,7 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
         return code or 1, bag, None
     setpoint, line_length = setpoint_and_line()
     summary = summarize(bag, gust_start_s(config), setpoint, line_length)
+    summary.law = config.law if config.control else None
     return code, bag, summary
 
 
@@ -258,7 +288,9 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
         + (" at real time" if config.realtime else " as fast as lockstep allows")
-        + ("" if config.control else ", no control"))
+        + (f", law {config.law}" + (f", r in [{config.r_range[0]:g}, {config.r_range[1]:g}] m"
+                                    if config.r_range else "")
+           if config.control else ", no control"))
     last_ns, last_change = -1, time.monotonic()
     next_report = time.monotonic() + 10.0
     while (watcher.clock_ns or 0) < end_ns:
@@ -304,18 +336,22 @@ class ScenarioSummary:
     q_final_error: float | None = None
     q_peak_error: float | None = None
     q_peak_time: float | None = None
+    q_rms_error: float | None = None
+    law: str | None = None
     com_before: float | None = None
     com_after: float | None = None
     com_peak_change: float | None = None
     applied_delta: tuple[float, float] | None = None
     commanded_delta: tuple[float, float] | None = None
+    applied_r: tuple[float, float] | None = None
     saturated_count: int = 0
     saturated_first: float | None = None
     flags_seen: dict[str, int] = field(default_factory=dict)
 
     def format(self) -> str:
         """The summary as the lines a person reads."""
-        lines = [f"bag: {self.bag} ({self.size_bytes / 1024:.1f} KiB)",
+        lines = [*([f"law: {self.law}"] if self.law else []),
+                 f"bag: {self.bag} ({self.size_bytes / 1024:.1f} KiB)",
                  f"sim time recorded: {self.t_first:.2f} .. {self.t_last:.2f} s",
                  "topics:"]
         width = max((len(name) for name in self.counts), default=0)
@@ -334,7 +370,7 @@ class ScenarioSummary:
             lines.append(f"height of Q (l·sin Γ, the height the law holds) against {reference}: "
                          f"peak error {self.q_peak_error:+.3f} m at t = {self.q_peak_time:.2f} s, "
                          f"final error {self.q_final_error:+.3f} m ({self.q_final:.3f} m at the "
-                         f"end)")
+                         f"end), RMS error {self.q_rms_error:.3f} m")
         lines.append(f"altitude of the centre of mass (not what the law holds): "
                      f"{metres(self.com_before)} at the gust start (t = {self.gust_start:g} s), "
                      f"{metres(self.com_after)} at the end; largest change after the gust "
@@ -345,15 +381,51 @@ class ScenarioSummary:
             lines.append(f"δ {what}: " + ("not recorded" if pair is None else
                                            f"{math.degrees(pair[0]):.2f}° .. "
                                            f"{math.degrees(pair[1]):.2f}°"))
+        if self.applied_r is not None and self.applied_r[0] != self.applied_r[1]:
+            lines.append(f"r applied: {self.applied_r[0]:.3f} .. {self.applied_r[1]:.3f} m")
         if "/saturated" in self.counts:
             lines.append("saturation: " + (
-                f"{self.saturated_count} of {self.counts['/saturated']} commands saturated, "
-                f"first at t = {self.saturated_first:.2f} s" if self.saturated_count
-                else "none"))
+                f"{self.saturated_count} of {self.counts['/saturated']} commands saturated "
+                f"({self.time_at_limit:.2f} s at a limit), first at t = "
+                f"{self.saturated_first:.2f} s" if self.saturated_count else "none"))
         if self.flags_seen:
             lines.append("flight states seen: " + ", ".join(
                 f"{name} ({count} samples)" for name, count in self.flags_seen.items()))
         return "\n".join(lines)
+
+
+    @property
+    def time_at_limit(self) -> float:
+        """Sim time (s) the law spent at a limit it wanted to pass: saturated ticks × period."""
+        return self.saturated_count / RATE_HZ
+
+
+def compare(summaries: dict[str, ScenarioSummary]) -> str:
+    """The laws' errors side by side: one column per law (the main job's last lines)."""
+    rows: list[tuple[str, list[str]]] = []
+
+    def row(label: str, values: Iterable[str]) -> None:
+        rows.append((label, list(values)))
+
+    def m(value: float | None, signed: bool = True) -> str:
+        return "n/a" if value is None else (f"{value:+.3f} m" if signed else f"{value:.3f} m")
+
+    runs = list(summaries.values())
+    row("law", summaries)
+    row("peak error of Q", (m(s.q_peak_error) for s in runs))
+    row("final error of Q", (m(s.q_final_error) for s in runs))
+    row("RMS error of Q", (m(s.q_rms_error, signed=False) for s in runs))
+    row("time at a limit", (f"{s.time_at_limit:.2f} s" for s in runs))
+    row("δ applied", ("n/a" if s.applied_delta is None else
+                      f"{math.degrees(s.applied_delta[0]):.2f}°..{math.degrees(s.applied_delta[1]):.2f}°"
+                      for s in runs))
+    row("r applied", ("n/a" if s.applied_r is None else
+                      f"{s.applied_r[0]:.3f}..{s.applied_r[1]:.3f} m" for s in runs))
+    label_width = max(len(label) for label, _ in rows)
+    widths = [max(len(values[i]) for _, values in rows) for i in range(len(runs))]
+    return "\n".join(f"  {label:<{label_width}}  "
+                     + "  ".join(f"{v:>{w}}" for v, w in zip(values, widths, strict=True))
+                     for label, values in rows)
 
 
 SUMMARY_TOPICS = ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/saturated",
@@ -404,6 +476,10 @@ def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float)
         summary.q_peak_error, summary.q_peak_time = errors[peak], t[peak]
         summary.q_final_error = errors[-1]
         summary.q_final = setpoint + errors[-1]
+        summary.q_rms_error = math.sqrt(sum(e * e for e in errors) / len(errors))
+        if "bridle_length" in states[0].name:
+            lengths = [_joint(m, "bridle_length") for m in states]
+            summary.applied_r = (min(lengths), max(lengths))
         deltas = [_joint(m, "bridle_angle") for m in states]
         summary.applied_delta = (min(deltas), max(deltas))
         times += [t[0], t[-1]]
@@ -444,6 +520,16 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                         help="bag directory (default bags/scenario_<date>-<time>)")
     parser.add_argument("--no-control", action="store_true",
                         help="no controller: δ stays at its initial 55°")
+    parser.add_argument("--law",
+                        help="the controller's law: a name in kite_ros.control.LAWS or an import "
+                             "path package.module:Class (default: the main job, "
+                             + " beside ".join(COMPARED_LAWS) + ", two runs)")
+    parser.add_argument("--r-range", type=float, nargs=2, metavar=("MIN", "MAX"),
+                        help="bridle length r free within [MIN, MAX] m (default "
+                             f"{DEFAULT_R_RANGE[0]:g} {DEFAULT_R_RANGE[1]:g} for any law but "
+                             "open_loop)")
+    parser.add_argument("--fixed-r", action="store_true",
+                        help="keep r at the kite's (no reel), whatever the law")
     parser.add_argument("--realtime", action="store_true",
                         help="no faster than the wall clock (default: as fast as it can)")
     parser.add_argument("--gust-start", type=float,
@@ -460,11 +546,34 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
         parser.error(f"--duration must be positive, got {args.duration}")
     if args.gust_start is not None and not 0 <= args.gust_start < 1e6:
         parser.error(f"--gust-start must be in [0, 1e6) s, got {args.gust_start}")
+    if args.no_control and args.law:
+        parser.error("--law needs a controller: drop --no-control")
+    law = args.law or COMPARED_LAWS[0]
+    if args.law:
+        from kite_ros.control import ActuatorLimits, make_law
+        from kite_ros.model import KiteParams
+
+        try:  # a bad name or path: said now, not after the nodes are up
+            make_law(args.law, KiteParams(), ActuatorLimits(motor_range(), DEFAULT_R_RANGE),
+                     setpoint_and_line()[0], 1.0 / RATE_HZ)
+        except ValueError as error:
+            parser.error(str(error))
+    r_range = None
+    if args.r_range is not None:
+        r_range = (float(args.r_range[0]), float(args.r_range[1]))
+        if not 0 < r_range[0] <= 1.0 <= r_range[1] or not r_range[0] < r_range[1]:
+            parser.error(f"--r-range must hold the kite's r = 1 m, MIN < MAX, got {r_range}")
+    elif law != "open_loop":
+        r_range = DEFAULT_R_RANGE
+    if args.fixed_r:
+        r_range = None
     topics = args.topics or ALL_TOPICS
     if args.no_control:
         topics = tuple(t for t in topics if t not in CONTROLLER_TOPICS)
     return ScenarioConfig(duration_s=args.duration, output=args.output,
-                          control=not args.no_control, realtime=args.realtime,
+                          control=not args.no_control, law=law, r_range=r_range,
+                          compare=not args.law and not args.no_control,
+                          fixed_r=bool(args.fixed_r), realtime=args.realtime,
                           gust_start_s=args.gust_start, topics=topics,
                           domain_id=args.domain_id, log_dir=args.log_dir)
 
@@ -484,9 +593,27 @@ def _topic_list(text: str) -> tuple[str, ...]:
 def main(argv: Iterable[str] | None = None) -> int:
     """Entry point of ``kite-scenario``."""
     config = parse_args(None if argv is None else list(argv))
-    code, _bag, summary = run(config)
-    if summary is not None:
-        print(summary.format(), flush=True)
+    if not config.compare:
+        code, _bag, summary = run(config)
+        if summary is not None:
+            print(summary.format(), flush=True)
+        return code
+    # The main job: the same gust with each law, one bag each, then side by side.
+    base = config.bag_path()
+    summaries: dict[str, ScenarioSummary] = {}
+    code = 0
+    for law in COMPARED_LAWS:
+        r_range = DEFAULT_R_RANGE if law != "open_loop" and not config.fixed_r else None
+        one = replace(config, law=law, r_range=r_range, output=base.with_name(f"{base.name}_{law}"),
+                      log_dir=None if config.log_dir is None else config.log_dir / law)
+        code, _bag, summary = run(one)
+        if summary is not None:
+            print(summary.format(), flush=True)
+            summaries[law] = summary
+        if code != 0:
+            return code
+    print("the laws side by side (height of Q, l·sin Γ, against the setpoint):")
+    print(compare(summaries), flush=True)
     return code
 
 

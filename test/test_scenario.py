@@ -27,17 +27,19 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from kite_ros.control import open_loop_delta, open_loop_schedule
+from kite_ros.control import fly, open_loop_delta, open_loop_schedule
 from kite_ros.model import KiteParams, simulate
 from kite_ros.nodes.controller import default_setpoint
 from kite_ros.recording import BagWriter
 from kite_ros.scenario import (
     CONTROLLER_TOPICS,
+    DEFAULT_R_RANGE,
     RATE_HZ,
     SIM_START_S,
     SIMULATOR_TOPICS,
     WIND_TOPICS,
     motor_range,
+    parse_args,
     setpoint_and_line,
     summarize,
 )
@@ -63,7 +65,10 @@ def run_scenario(tmp: Path, *flags: str) -> tuple[subprocess.CompletedProcess[st
     bag = tmp / "bag"
     result = subprocess.run(
         [str(BIN / "kite-scenario"), "--duration", str(DURATION_S), "--gust-start",
-         str(GUST_START_S), "--output", str(bag), "--log-dir", str(tmp / "log"), *flags],
+         str(GUST_START_S), "--output", str(bag), "--log-dir", str(tmp / "log"),
+         # One run: the open loop unless told (no --law is the main job, two runs).
+         *(() if "--law" in flags or "--no-control" in flags else ("--law", "open_loop")),
+         *flags],
         capture_output=True, text=True, timeout=240, cwd=tmp)
     return result, bag
 
@@ -156,7 +161,9 @@ def controlled(tmp_path_factory):
 def test_every_topic_is_recorded_at_its_rate(controlled):
     _, bag, wall = controlled
     counts, schemas = mcap_counts(bag)
-    assert set(counts) == set(SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS)
+    # The open loop does not move r: no /bridle_length_cmd.
+    assert set(counts) == set(SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS) - {
+        "/bridle_length_cmd"}
     assert schemas["/pose"] == "geometry_msgs/msg/PoseStamped"
     assert schemas["/bridle_angle_cmd/stamped"] == "sensor_msgs/msg/JointState"
     decoded = read_with_rosbags(bag)
@@ -270,3 +277,42 @@ def test_without_control_the_kite_climbs_as_the_model(tmp_path):
     q_error = q_altitude(decoded, KiteParams().l) - default_setpoint(KiteParams())
     assert (f"(no controller ran): peak error {q_error[np.argmax(np.abs(q_error))]:+.3f} m") \
         in result.stdout
+
+
+def test_the_law_flags():
+    main_job = parse_args([])
+    assert main_job.compare and main_job.law == "open_loop" and main_job.r_range is None
+    lqr = parse_args(["--law", "lqr"])
+    assert not lqr.compare and lqr.r_range == DEFAULT_R_RANGE == (0.7, 1.3)
+    assert parse_args(["--law", "lqr", "--fixed-r"]).r_range is None
+    assert parse_args(["--law", "pid", "--r-range", "0.8", "1.2"]).r_range == (0.8, 1.2)
+    assert parse_args(["--law", "open_loop"]).r_range is None
+    for bad in (["--law", "nope"], ["--law", "no_such_module:Law"], ["--no-control", "--law",
+                                                                      "lqr"],
+                ["--law", "lqr", "--r-range", "1.1", "1.3"]):
+        with pytest.raises(SystemExit) as exit_info:
+            parse_args(bad)
+        assert exit_info.value.code == 2
+
+
+def test_law_lqr_flies_the_gust_as_fly_does_with_r_free(tmp_path):
+    result, bag = run_scenario(tmp_path, "--law", "lqr")
+    assert result.returncode == 0, result.stdout + result.stderr
+    decoded = read_with_rosbags(bag)
+    t = stamps(decoded["/joint_states"])
+    q = q_altitude(decoded, KiteParams().l)
+    held = gust()
+
+    def wind(time_s: float) -> float:  # the wind node's sample of each 20 Hz tick, held
+        return held(math.floor(time_s * RATE_HZ + 1e-9) / RATE_HZ)
+
+    pure = fly(KiteParams(), "lqr", wind, DURATION_S, delta_range=MOTOR_RANGE,
+               r_range=DEFAULT_R_RANGE, rate_hz=RATE_HZ)
+    index = np.round(t / pure.t[1]).astype(int)
+    # The same law, motors and samples in lockstep: the same flight to rounding.
+    assert np.max(np.abs(q - pure.altitude_q[index])) < 1e-9
+    error = q - default_setpoint(KiteParams())
+    assert np.max(np.abs(error)) < 0.05 and abs(error[-1]) < 0.01
+    assert "law: lqr" in result.stdout and "r applied: " in result.stdout
+    assert f"RMS error {np.sqrt(np.mean(error ** 2)):.3f} m" in result.stdout
+    assert "/bridle_length_cmd" in mcap_counts(bag)[0]
