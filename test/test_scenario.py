@@ -255,8 +255,8 @@ def test_controlled_flight_matches_the_model(controlled):
     assert f"{altitude[-1]:.3f} m at the end" in out
     assert (f"δ commanded: {math.degrees(min(commanded)):.2f}° .. "
             f"{math.degrees(max(commanded)):.2f}°") in out
-    assert (f"saturation: {sum(saturated)} of {len(saturated)} commands saturated, "
-            f"first at t = {first:.2f} s") in out
+    assert (f"saturation: {sum(saturated)} of {len(saturated)} commands saturated "
+            f"({sum(saturated) * PERIOD_S:.2f} s at a limit), first at t = {first:.2f} s") in out
 
 
 def test_without_control_the_kite_climbs_as_the_model(tmp_path):
