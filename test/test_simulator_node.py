@@ -334,6 +334,27 @@ def test_without_the_reel_a_length_command_is_refused(launch, probe):
     assert {m.data for m in inboxes["bridle_length"].messages} == {KITE.r}
 
 
+def test_sensor_noise_and_latency_reach_the_sensor_topics_only(launch, probe):
+    sigma = 0.01
+    node, inboxes = start(launch, probe, params={
+        **SIM_FAST, "sensor_noise_line_angle": sigma, "sensor_seed": 5,
+        "sensor_latency_s": 0.1}, topics=("line_angle", "joint_states", "pose"),
+        wait=("line_angle", "joint_states", "pose"))
+    assert probe.spin_until(lambda: len(inboxes["joint_states"]) >= 150, 20.0), node.output()
+    joints = {stamp_s(m): m for m in inboxes["joint_states"].messages}
+    gamma = np.array([m.position[0] for m in joints.values()])
+    # At the equilibrium the latency shows nothing; the noise is there, of its σ, on Γ only.
+    assert np.std(gamma - EQ.gamma) == pytest.approx(sigma, rel=0.3)
+    theta = np.array([m.position[1] for m in joints.values()])
+    assert np.max(np.abs(theta - EQ.theta)) < 1e-9
+    lines = np.array([m.data for m in inboxes["line_angle"].messages])
+    assert np.std(lines - EQ.gamma) == pytest.approx(sigma, rel=0.3)  # the same sensor
+    # The pose stays true.
+    expected = kite_pose(KITE, EQ.gamma, EQ.theta, math.radians(55))
+    p = inboxes["pose"].messages[-1].pose.position
+    np.testing.assert_allclose([p.x, p.y, p.z], expected[:3], atol=1e-9)
+
+
 @pytest.mark.parametrize(("initial_state", "wind", "event"), [
     ([math.radians(85), 0.3, 0.1, 0.0], 12.0, "past_zenith"),
     ([math.radians(10), 0.0, 0.2, 0.0], 0.0, "on_ground"),

@@ -13,6 +13,11 @@
   it) and ``wind`` (Vector3Stamped, m/s, x = W0); bad input dropped with a logged reason.
 - The reel (``reel_enabled``): r moves within [``r_min``, ``r_max``] m by a servo like δ's
   (:class:`kite_ros.actuator.ReelParams`); off, r stays at the kite's r.
+- Sensors (optional, off by default): seeded Gaussian noise on Γ, θ and their rates and a
+  latency (whole publish periods) on what the controller reads (``joint_states``, ``line_angle``,
+  ``altitude``): :class:`SensorModel`. A late reading goes out stamped when it arrives, so a
+  lockstep tick still gets one; ``pose``, ``markers`` and the rest stay true. Deterministic for
+  a seed: lockstep stays reproducible.
 - Service ``~/reset`` (std_srvs/Trigger): back to the initial state, the clock running on.
 - Behaviour: README.md, "The nodes' behaviour"; tested in ``test/test_simulator_node.py`` and,
   without ROS, ``test/test_lockstep.py``.
@@ -22,10 +27,12 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -51,7 +58,7 @@ from kite_ros.nodes.common import (
     topic_qos,
 )
 from kite_ros.nodes.flight_msgs import HAVE_TF, STATE_TOPICS, state_messages
-from kite_ros.simulation import KiteSimulation
+from kite_ros.simulation import FlightSnapshot, KiteSimulation
 
 FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
           "ground": "the kite reached the ground", "non-finite": "the state became non-finite"}
@@ -112,6 +119,19 @@ PARAMETERS: dict[str, Param] = {
         1800.0, "bridle motor acceleration limit", "deg/s^2", (0.01, 1.0e7)),
     "delta_min_deg": Param(20.0, "bridle motor lower end stop", "deg", (1.0, 179.0)),
     "delta_max_deg": Param(80.0, "bridle motor upper end stop", "deg", (1.0, 179.0)),
+    "sensor_noise_line_angle": Param(
+        0.0, "σ of the Gaussian noise on Γ (joint_states, line_angle)", "rad", (0.0, 1.0),
+        read_only=True),
+    "sensor_noise_line_angle_rate": Param(
+        0.0, "σ of the noise on Γ̇ (joint_states)", "rad/s", (0.0, 10.0), read_only=True),
+    "sensor_noise_pitch": Param(
+        0.0, "σ of the noise on θ (joint_states)", "rad", (0.0, 1.0), read_only=True),
+    "sensor_noise_pitch_rate": Param(
+        0.0, "σ of the noise on θ̇ (joint_states)", "rad/s", (0.0, 10.0), read_only=True),
+    "sensor_seed": Param(0, "seed of the sensor noise", "", (0, 2**31 - 1), read_only=True),
+    "sensor_latency_s": Param(
+        0.0, "latency of joint_states, line_angle and altitude (rounded to whole publish "
+        "periods)", "s", (0.0, 10.0), read_only=True),
     "reel_enabled": Param(
         False, "move the bridle length r with the reel (bridle_length_cmd); false: r stays at "
         "the kite's r", read_only=True),
@@ -179,6 +199,42 @@ class SimulatorConfig:
     steps_per_publish: int
     marker_every: int
     pacer: PacerConfig
+    noise: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    seed: int = 0
+    latency_periods: int = 0
+
+
+#: The noise parameters, in the order of the state (Γ, Γ̇, θ, θ̇).
+NOISE_PARAMETERS = ("sensor_noise_line_angle", "sensor_noise_line_angle_rate",
+                    "sensor_noise_pitch", "sensor_noise_pitch_rate")
+
+
+class SensorModel:
+    """What the state sensors read: the true state ``latency`` periods ago, plus noise.
+
+    Each publish period :meth:`read` takes the true snapshot and returns the (Γ, Γ̇, θ, θ̇) and
+    centre-of-mass altitude the sensors give now: the values of ``latency`` periods before (the
+    first ones until then), Γ, Γ̇, θ, θ̇ with zero-mean Gaussian noise of σ ``noise`` (rad,
+    rad/s), drawn in order from a generator seeded with ``seed``. The altitude is delayed only.
+    """
+
+    def __init__(self, noise: tuple[float, float, float, float], seed: int,
+                 latency: int) -> None:
+        self.noise = np.asarray(noise, dtype=float)
+        self._rng = np.random.default_rng(seed)
+        self._past: deque[tuple[tuple[float, ...], float]] = deque(maxlen=latency + 1)
+
+    @property
+    def active(self) -> bool:
+        """Whether the sensors differ from the truth at all."""
+        return bool(np.any(self.noise > 0)) or self._past.maxlen != 1
+
+    def read(self, snap: FlightSnapshot) -> tuple[tuple[float, ...], float]:
+        """((Γ, Γ̇, θ, θ̇), altitude) as read now."""
+        self._past.append((tuple(snap.state), snap.altitude))
+        state, altitude = self._past[0]
+        noisy = np.asarray(state) + self._rng.standard_normal(4) * self.noise
+        return tuple(float(v) for v in noisy), altitude
 
 
 def motor_from(values: Mapping[str, Any]) -> MotorParams:
@@ -235,13 +291,16 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
         raise ValueError(f"publish_rate_hz ({rate:g} Hz) must be 1/(n·physics_dt) for a whole "
                          f"n; physics_dt = {dt:g} s")
     given = values.get("initial_state")
+    latency = round(float(values["sensor_latency_s"]) * rate)
     return SimulatorConfig(
         kite=load_params(path) if path else KiteParams(), motor=motor, reel=reel,
         initial_delta=math.radians(values["initial_delta_deg"]),
         initial_state=None if given is None or len(given) == 0 else tuple(given),
         physics_dt=dt, steps_per_publish=steps,
         marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
-        pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)))
+        pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
+        noise=tuple(float(values[name]) for name in NOISE_PARAMETERS),  # type: ignore[arg-type]
+        seed=int(values["sensor_seed"]), latency_periods=latency)
 
 
 def make_simulation(config: SimulatorConfig) -> KiteSimulation:
@@ -265,6 +324,7 @@ class SimulatorNode(KiteNode):
         declare_parameters(self, PARAMETERS)
         self.config = c = bind_parameters(self, build_config, self._apply)
         self.sim = make_simulation(c)
+        self._sensors = SensorModel(c.noise, c.seed, c.latency_periods)
         self._pacer = Pacer(c.pacer, time.monotonic(), self.get_clock().now().nanoseconds)
         qos = topic_qos()
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
@@ -417,9 +477,17 @@ class SimulatorNode(KiteNode):
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False) -> None:
         stamp = Time(nanoseconds=ns).to_msg()
-        for name, message in state_messages(
-                self.sim.params, self.sim.snapshot(), stamp, wind_stale=wind_stale,
-                markers=index % self.config.marker_every == 0).items():
+        snap = self.sim.snapshot()
+        messages = state_messages(self.sim.params, snap, stamp, wind_stale=wind_stale,
+                                  markers=index % self.config.marker_every == 0)
+        if self._sensors.active:
+            (gamma, dgamma, theta, dtheta), altitude = self._sensors.read(snap)
+            joints = messages["joint_states"]
+            joints.position[0], joints.velocity[0] = gamma, dgamma
+            joints.position[1], joints.velocity[1] = theta, dtheta
+            messages["line_angle"].data = gamma
+            messages["altitude"].data = altitude
+        for name, message in messages.items():
             self._state_pubs[name].publish(message)
         self._publish_clock(ns)
 
