@@ -26,3 +26,16 @@ simulator:
     motor_accel_limit_deg_s2: 1800.0  # deg/s²
     delta_min_deg: 20.0           # motor end stops, deg
     delta_max_deg: 80.0
+    reel_enabled: false           # true: r moves with bridle_length_cmd within r_min..r_max
+    r_min: 0.7                    # m, reel end stops
+    r_max: 1.3
+    reel_natural_frequency: 15.0  # rad/s, reel servo
+    reel_damping: 0.9
+    reel_rate_limit: 0.5          # m/s
+    reel_accel_limit: 5.0         # m/s²
+    sensor_noise_line_angle: 0.0  # rad, σ on Γ (joint_states, line_angle); 0 = true
+    sensor_noise_line_angle_rate: 0.0  # rad/s, σ on Γ̇
+    sensor_noise_pitch: 0.0       # rad, σ on θ
+    sensor_noise_pitch_rate: 0.0  # rad/s, σ on θ̇
+    sensor_seed: 0
+    sensor_latency_s: 0.0         # s, on joint_states, line_angle, altitude (whole periods)
