@@ -27,6 +27,8 @@ CORE = [
     "zstandard==0.26.0",
     "lz4==4.4.5",
     "matplotlib==3.11.2",
+    "control==0.10.2",
+    "casadi==3.8.2",
 ]
 TEST = [
     "pytest==9.2.0",

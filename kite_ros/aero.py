@@ -9,7 +9,9 @@ eigenvalues (see :data:`CALIBRATION`).
 Every model is a frozen dataclass with one method, :meth:`coefficients`, that returns
 ``(C_N, x_COP/c)`` and works on floats and on numpy arrays alike: ``xp`` is the math namespace to
 use (:mod:`numpy` for arrays, :data:`kite_ros.model.scalar_math.SCALAR` for plain floats, which is
-an order of magnitude faster for a single kite in the simulator's real-time loop).
+an order of magnitude faster for a single kite in the simulator's real-time loop,
+:data:`kite_ros.model.casadi_math.CASADI` for CasADi symbols). No model branches in Python on
+a value: every choice goes through ``xp``.
 
 The models
 ----------
@@ -211,13 +213,8 @@ class TabulatedAero:
 
     def coefficients(self, alpha: Any, xp: Any = np) -> tuple[Any, Any]:
         """Return ``(C_N, x_COP/c)`` at ``alpha`` (rad)."""
-        if xp is np:
-            return np.interp(alpha, self.alpha, self.cn), np.interp(
-                alpha, self.alpha, self.xcop_over_c
-            )
-        return float(np.interp(alpha, self.alpha, self.cn)), float(
-            np.interp(alpha, self.alpha, self.xcop_over_c)
-        )
+        return xp.interp(alpha, self.alpha, self.cn), xp.interp(alpha, self.alpha,
+                                                                 self.xcop_over_c)
 
 
 def aero_from_dict(spec: dict[str, Any]) -> AeroModel:

@@ -10,10 +10,17 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
 
 
 def _where(condition: bool, a: float, b: float) -> float:
     return a if condition else b
+
+
+def _interp(x: float, points: Any, values: Any) -> float:
+    return float(np.interp(x, points, values))
 
 
 SCALAR = SimpleNamespace(
@@ -24,4 +31,5 @@ SCALAR = SimpleNamespace(
     where=_where,
     minimum=min,
     maximum=max,
+    interp=_interp,
 )
