@@ -3,9 +3,11 @@
 - :mod:`~kite_ros.control.law`: the :class:`ControlLaw` protocol, :class:`Measurement`,
   :class:`Command`, :class:`ActuatorLimits`, :func:`make_law` (a name or ``package.module:Class``);
 - :mod:`~kite_ros.control.open_loop`: the paper's open-loop law of section 6;
+- :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
 - :data:`LAWS`: the laws by name.
 """
 
+from kite_ros.control.fly import PHYSICS_DT, Flight, FlightEvent, closed_loop, fly, true_measurement
 from kite_ros.control.law import (
     ActuatorLimits,
     Command,
@@ -14,6 +16,7 @@ from kite_ros.control.law import (
     Measurement,
     make_law,
 )
+from kite_ros.control.lqr import Lqr
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -25,19 +28,26 @@ from kite_ros.control.open_loop import (
 #: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
+    "lqr": Lqr,
 }
 
 __all__ = [
     "DELTA_SEARCH",
     "LAWS",
+    "PHYSICS_DT",
     "ActuatorLimits",
     "BridleCommand",
     "Command",
     "ControlLaw",
+    "Flight",
+    "FlightEvent",
     "LawFactory",
     "Measurement",
     "OpenLoop",
+    "closed_loop",
+    "fly",
     "make_law",
     "open_loop_delta",
     "open_loop_schedule",
+    "true_measurement",
 ]
