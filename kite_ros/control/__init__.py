@@ -17,6 +17,7 @@ from kite_ros.control.law import (
     make_law,
 )
 from kite_ros.control.lqr import Lqr
+from kite_ros.control.nmpc import Nmpc
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -29,6 +30,7 @@ from kite_ros.control.open_loop import (
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
     "lqr": Lqr,
+    "nmpc": Nmpc,
 }
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "FlightEvent",
     "LawFactory",
     "Measurement",
+    "Nmpc",
     "OpenLoop",
     "closed_loop",
     "fly",

@@ -2,8 +2,9 @@
 
 - Prediction model: the model's own equations (:func:`kite_ros.model.state_derivative` with
   ``xp=CASADI``, rheonomic terms included) driven by the bridle servos, each a second-order
-  system δ̈ = ω_n² (δ_ref − δ) − 2 ζ ω_n δ̇ on the motor's command, as in
-  :mod:`kite_ros.actuator` (its rate and acceleration limits become constraints).
+  system δ̈ = ω_n² (δ_ref − δ) − 2 ζ ω_n δ̇ on the motor's command, with the servos of
+  :class:`~kite_ros.control.law.ActuatorLimits` (their rate and acceleration limits become
+  constraints). The measured δ̇, ṙ start the prediction.
 - Transcription: multiple shooting, one interval per control period, RK4 with
   :attr:`NmpcParams.substeps` steps per interval; the commands are held over each interval (the
   motor's zero-order hold). The wind measured now is held over the horizon.
@@ -11,8 +12,10 @@
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
   l·Γ̇ (m/s), θ̇ (rad/s), the command moves, and, when r is a control too, a small pull of the
-  commands to the middle of their ranges (the pair that holds Q is not unique; this keeps both
-  off their limits). The last node weighs :attr:`NmpcParams.terminal_weight` times more.
+  commands to the operating point: the equilibrium that holds the setpoint at the measured
+  wind, with δ mid-range and r solving eq. 23 when r is a control (the pair that holds Q is not
+  unique; this keeps both off their limits). The last node carries the infinite-horizon LQR
+  cost-to-go about that point (discrete Riccati equation of the same transcription).
 - Solver: IPOPT, warm-started from the previous solution shifted by one period, with a bounded
   iteration count. Every command says what happened (:class:`NmpcCommand.status`): when the
   solver fails, the law falls back to the previous plan's next command, or holds the measured
@@ -24,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi
@@ -32,19 +35,19 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 
-from kite_ros.actuator import MotorParams
+from kite_ros.actuator import ServoParams
 from kite_ros.control.law import ActuatorLimits, Command, Measurement
 from kite_ros.model import (
     Bridle,
     KiteParams,
+    line_angle,
     load_factor,
     pitch_balance,
-    line_angle,
     state_derivative,
 )
 from kite_ros.model.casadi_math import CASADI
 
-__all__ = ["Nmpc", "NmpcCommand", "NmpcParams", "ServoModel"]
+__all__ = ["Nmpc", "NmpcCommand", "NmpcParams"]
 
 #: Distance to a bound (rad or m) within which a command counts as on that limit.
 _BOUND_TOL = 1e-6
@@ -54,35 +57,6 @@ _REFERENCE_TOL = (1e-3, 1e-4, 1e-4)
 #: Largest constraint violation (rad, m, rad/s) of an iterate the solver stopped on early that
 #: the law still uses.
 _FEASIBLE_TOL = 1e-6
-
-
-@dataclass(frozen=True)
-class ServoModel:
-    """The servo of one actuator as the law predicts it (SI units).
-
-    Attributes
-    ----------
-    natural_frequency
-        ω_n (rad/s).
-    damping
-        ζ.
-    rate_limit
-        Largest speed (rad/s or m/s).
-    accel_limit
-        Largest acceleration (rad/s² or m/s²).
-
-    """
-
-    natural_frequency: float
-    damping: float
-    rate_limit: float
-    accel_limit: float
-
-
-def _delta_servo() -> ServoModel:
-    motor = MotorParams()
-    return ServoModel(motor.natural_frequency, motor.damping, motor.rate_limit,
-                      motor.accel_limit)
 
 
 @dataclass(frozen=True)
@@ -103,28 +77,21 @@ class NmpcParams:
         Weight of the pull of the commands to mid-range (used when r is a control).
     pitch_rate_weight
         Weight of the θ̇ term.
-    terminal_weight
-        Factor on the state terms at the last node.
     max_iterations
         IPOPT's iteration limit per control period.
-    delta_servo, r_servo
-        The servos of δ and r as the prediction models them.
 
     """
 
-    horizon: float = 2.0
-    substeps: int = 2
-    altitude_scale: float = 0.01
+    horizon: float = 1.0
+    substeps: int = 1
+    altitude_scale: float = 0.2
     climb_scale: float = 0.05
     pitch_rate_scale: float = 0.05
     delta_move_scale: float = math.radians(1.0)
     r_move_scale: float = 0.01
     centre_weight: float = 1e-3
     pitch_rate_weight: float = 0.1
-    terminal_weight: float = 10.0
     max_iterations: int = 15
-    delta_servo: ServoModel = field(default_factory=_delta_servo)
-    r_servo: ServoModel = field(default_factory=lambda: ServoModel(15.0, 0.9, 0.5, 5.0))
 
 
 @dataclass(frozen=True)
@@ -202,16 +169,16 @@ class Nmpc:
         self._build()
         self._guess: np.ndarray | None = None
         self._multipliers: tuple[np.ndarray, np.ndarray] | None = None
-        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (z measured, u sent)
+        self._sent: np.ndarray | None = None  # the last command
         self._terminal_key: tuple[float, float, float] | None = None
         self._terminal_value = np.empty(0)
 
     # --- the prediction model and the NLP, built once -----------------------------------------
 
-    def _servos(self) -> list[tuple[ServoModel, tuple[float, float]]]:
-        servos = [(self.settings.delta_servo, self.limits.delta_range)]
+    def _servos(self) -> list[tuple[ServoParams, tuple[float, float]]]:
+        servos = [(self.limits.delta_servo, self.limits.delta_range)]
         if self.limits.r_range is not None:
-            servos.append((self.settings.r_servo, self.limits.r_range))
+            servos.append((self.limits.r_servo, self.limits.r_range))
         return servos
 
     def _build(self) -> None:
@@ -311,7 +278,7 @@ class Nmpc:
         residual = casadi.vertcat(*residuals)
         g = casadi.vertcat(*constraints)
         nlp = {"x": x, "f": casadi.sumsqr(residual), "g": g, "p": p}
-        options = {
+        options: dict[str, Any] = {
             "print_time": False,
             "ipopt": {
                 "print_level": 0,
@@ -348,8 +315,8 @@ class Nmpc:
 
         With r a control, δ is put mid-range and r solves eq. 23 (which is linear in 1/r); if
         that r is out of range it is clamped and δ solves eq. 23 instead. With r fixed, δ is the
-        root of eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is then the nearest one
-        the motors reach. ``ValueError`` when the setpoint has no unstalled equilibrium at all.
+        root of eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
+        then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled equilibrium at all.
         """
         params = self.params
         gamma = math.asin(self.setpoint / params.l)
@@ -418,26 +385,24 @@ class Nmpc:
     # --- one control period ---------------------------------------------------------------------
 
     def _initial_node(self, m: Measurement) -> np.ndarray:
-        """The measured state, with the servo rates the motor should have now.
+        """The measured state; the servo positions within their ranges and rates within limits.
 
-        The sensors give δ and r, not their rates: the law predicts them by stepping its own
-        servo model over the last period from the last measurement and the command it sent.
+        A measurement a hair outside a bound must not make the problem infeasible.
         """
-        measured = [m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, 0.0]
+        measured = [m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.delta_rate]
         if self.moves_r:
-            measured += [m.r, 0.0]
+            measured += [m.r, m.r_rate]
         z0 = np.array(measured)
-        if self._last is not None:
-            z_last, u_sent = self._last
-            predicted = np.asarray(self._step(z_last, u_sent, m.wind, m.r)).ravel()
-            for i, (servo, _) in enumerate(self._servos()):
-                z0[5 + 2 * i] = min(max(predicted[5 + 2 * i], -servo.rate_limit),
-                                    servo.rate_limit)
-        # The range bounds hold at node 0 too; a measurement a hair outside must not make the
-        # problem infeasible.
-        for i, (_, (lo, hi)) in enumerate(self._servos()):
+        for i, (servo, (lo, hi)) in enumerate(self._servos()):
             z0[4 + 2 * i] = min(max(z0[4 + 2 * i], lo), hi)
+            z0[5 + 2 * i] = min(max(z0[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
         return z0
+
+    def reset(self, measurement: Measurement) -> None:
+        """Forget the plan (no warm start, no fallback plan); the applied δ, r are the last move."""
+        self._guess = None
+        self._multipliers = None
+        self._sent = np.array([measurement.delta, measurement.r][:self._nu])
 
     def update(self, measurement: Measurement) -> NmpcCommand:
         """Solve the horizon from ``measurement``; the first command of the plan.
@@ -452,7 +417,7 @@ class Nmpc:
         nz, nu, n = self._nz, self._nu, self.intervals
         stride = nz + nu
         measured_u = np.array([m.delta, m.r][:nu])
-        u_prev = self._last[1] if self._last is not None else measured_u
+        u_prev = self._sent if self._sent is not None else measured_u
         if self._guess is None:
             guess = np.concatenate([np.concatenate([z0, measured_u])] * n + [z0])
         else:
@@ -460,8 +425,8 @@ class Nmpc:
         guess = np.clip(guess, self._lbx, self._ubx)
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[:nz] = ubx[:nz] = guess[:nz] = z0
-        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r], self._terminal(m.wind, m.r, m.delta,
-                                                                    m.theta)])
+        reference = self._terminal(m.wind, m.r, m.delta, m.theta)
+        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r], reference])
         kwargs: dict[str, Any] = {}
         if self._multipliers is not None:
             kwargs = {"lam_x0": self._multipliers[0], "lam_g0": self._multipliers[1]}
@@ -501,7 +466,7 @@ class Nmpc:
         u0 = np.clip(u0, self._u_lo, self._u_hi)
         # Warm start of the next period: the plan shifted by one interval, its end repeated.
         self._guess = np.concatenate([plan[stride:], plan[-stride:]])
-        self._last = (z0, u0)
+        self._sent = u0
         at_limit = (np.abs(u0 - self._u_lo) < _BOUND_TOL) | (np.abs(u0 - self._u_hi) < _BOUND_TOL)
         return NmpcCommand(
             delta=float(u0[0]),

@@ -1,0 +1,119 @@
+"""The NMPC law: its symbolic model is the model, its sign, its limits, its fallback, its loop."""
+
+from __future__ import annotations
+
+import math
+
+import casadi
+import numpy as np
+import pytest
+
+from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
+from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
+from kite_ros.control.nmpc import Nmpc, NmpcParams
+from kite_ros.model import Bridle, KiteParams, state_derivative, useful_equilibrium
+from kite_ros.model.casadi_math import CASADI
+
+PERIOD = 0.05
+TABLE = TabulatedAero(alpha=np.radians([-90.0, 0.0, 10.0, 20.0, 30.0, 90.0]),
+                      cn=[-1.2, 0.0, 0.45, 0.9, 1.2, 1.2],
+                      xcop_over_c=[0.5, 0.2, 0.28, 0.36, 0.45, 0.5])
+
+
+@pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero(), TABLE],
+                         ids=["flat_plate", "linear", "tabulated"])
+def test_casadi_evaluation_is_the_numpy_model(aero):
+    params = KiteParams(aero=aero)
+    x, b, w = casadi.SX.sym("x", 4), casadi.SX.sym("b", 6), casadi.SX.sym("w")
+    symbolic = state_derivative(params, [x[i] for i in range(4)],
+                                Bridle(*[b[i] for i in range(6)]), w, CASADI)
+    f = casadi.Function("f", [x, b, w], [casadi.vertcat(*symbolic)])
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        # States across attached and stalled flow, bridles moving in δ and r.
+        state = rng.uniform([0.2, -0.3, -0.6, -2.0], [1.5, 0.3, 0.9, 2.0])
+        bridle = rng.uniform([0.4, 0.6, -1.0, -20.0, -0.5, -5.0], [1.4, 1.4, 1.0, 20.0, 0.5, 5.0])
+        wind = rng.uniform(3.0, 12.0)
+        expected = np.array(state_derivative(params, state, Bridle(*bridle), wind))
+        got = np.asarray(f(state, bridle, wind)).ravel()
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+def _law(limits, **settings):
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    return params, eq, Nmpc(params, limits, setpoint, PERIOD, NmpcParams(**settings))
+
+
+def _measurement(params, eq, delta, wind, gamma_offset=0.0):
+    gamma = eq.gamma + gamma_offset
+    return Measurement(0.0, wind, gamma, 0.0, eq.theta, 0.0, delta, params.r,
+                       params.l * math.sin(gamma))
+
+
+def test_wind_up_moves_delta_down():
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    params, eq, law = _law(limits)
+    delta = math.radians(55.0)
+    calm = law.update(_measurement(params, eq, delta, 7.0))
+    law.reset(_measurement(params, eq, delta, 7.0))
+    gust = law.update(_measurement(params, eq, delta, 7.1))
+    assert calm.status == gust.status == "solved"
+    # At the equilibrium the law holds δ; in more wind it lowers δ (the open-loop law's sign).
+    assert abs(calm.delta - delta) < math.radians(0.05)
+    assert gust.delta < delta - math.radians(0.02)
+    assert not (calm.saturated or gust.saturated)
+
+
+def test_saturation_is_flagged_at_the_limit():
+    # 7.5 m/s needs δ ≈ 38° at r = 1 m; a motor stopped at 54° cannot follow.
+    limits = ActuatorLimits((math.radians(54.0), math.radians(55.0)))
+    params, eq, law = _law(limits)
+    command = law.update(_measurement(params, eq, math.radians(55.0), 7.5))
+    assert command.delta == pytest.approx(math.radians(54.0), abs=1e-6)
+    assert command.delta_saturated and not command.r_saturated
+
+
+def test_a_failed_solve_falls_back_and_says_so():
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    params, eq, law = _law(limits, max_iterations=1)
+    delta = math.radians(55.0)
+    first = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    assert first.status == "fallback_hold"
+    assert first.solver_status == "Maximum_Iterations_Exceeded"
+    assert first.delta == delta
+    second = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    assert second.status == "fallback_plan"
+
+
+def test_registered_and_rejects_bad_input():
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    params = KiteParams()
+    law = make_law("nmpc", params, limits, 90.0, PERIOD)
+    assert isinstance(law, Nmpc)
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        law.update(_measurement(params, eq, math.nan, 7.0))
+    with pytest.raises(ValueError, match="horizon"):
+        Nmpc(params, limits, 90.0, PERIOD, NmpcParams(horizon=0.05))
+
+
+def test_holds_the_hopf_band_better_than_open_loop():
+    # W0 = 6.5 m/s, δ = 67°: the pendulum mode grows at about +0.008 1/s, so the open-loop
+    # kite keeps swinging on its ~29 s period (measured 0.48° between 6 s and 10 s). The law
+    # must be below 0.25° there: the error left after 6 s by a decay from 1° with a 4 s time
+    # constant, about the rate the 300 s target (RMS of Γ < 0.1°) needs.
+    params = KiteParams()
+    delta, wind = math.radians(67.0), 6.5
+    eq = useful_equilibrium(params, delta, wind)
+    x0 = eq.state.copy()
+    x0[0] += math.radians(1.0)
+    errors = {}
+    for name in ("open_loop", "nmpc"):
+        flight = fly(params, name, wind, 10.0, delta0=delta, x0=x0)
+        late = flight.t > 6.0
+        errors[name] = float(np.degrees(np.abs(flight.x[late, 0] - eq.gamma)).max())
+    assert errors["open_loop"] > 0.4
+    assert errors["nmpc"] < 0.25
+    assert errors["nmpc"] < 0.5 * errors["open_loop"]
