@@ -316,7 +316,8 @@ class Nmpc:
         With r a control, δ is put mid-range and r solves eq. 23 (which is linear in 1/r); if
         that r is out of range it is clamped and δ solves eq. 23 instead. With r fixed, δ is the
         root of eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
-        then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled equilibrium at all.
+        then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled
+        equilibrium at all.
         """
         params = self.params
         gamma = math.asin(self.setpoint / params.l)
