@@ -13,7 +13,7 @@
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
   l·Γ̇ (m/s), θ̇ (rad/s), the command moves, and, when r is a control too, a small pull of the
   commands to the operating point: the equilibrium that holds the setpoint at the measured
-  wind, with δ mid-range and r solving eq. 23 when r is a control (the pair that holds Q is not
+  wind, with δ and r clear of their limits when r is a control (the pair that holds Q is not
   unique; this keeps both off their limits). The last node carries the infinite-horizon LQR
   cost-to-go about that point (discrete Riccati equation of the same transcription).
 - Solver: IPOPT, warm-started from the previous solution shifted by one period, with a bounded
@@ -51,9 +51,12 @@ __all__ = ["Nmpc", "NmpcCommand", "NmpcParams"]
 
 #: Distance to a bound (rad or m) within which a command counts as on that limit.
 _BOUND_TOL = 1e-6
-#: Changes of wind (m/s), setpoint (m) and fixed r (m) below which the operating point and
+#: Changes of wind (m/s), setpoint (m), r (m) and δ (rad) below which the operating point and
 #: terminal cost are kept.
-_REFERENCE_TOL = (1e-3, 1e-4, 1e-4)
+_REFERENCE_TOL = (1e-3, 1e-4, 1e-4, math.radians(0.1))
+#: Fraction of each actuator's range, at either end, that the operating point keeps clear of
+#: when r is a control, so that neither ends on a limit.
+_BAND = 0.1
 #: Largest constraint violation (rad, m, rad/s) of an iterate the solver stopped on early that
 #: the law still uses.
 _FEASIBLE_TOL = 1e-6
@@ -73,8 +76,8 @@ class NmpcParams:
         Scales of the altitude error of Q (m), of l·Γ̇ (m/s) and of θ̇ (rad/s) in the cost.
     delta_move_scale, r_move_scale
         Scales of one period's command move of δ (rad) and r (m).
-    centre_weight
-        Weight of the pull of the commands to mid-range (used when r is a control).
+    trim_weight
+        Weight of the pull of the commands to the operating point's.
     pitch_rate_weight
         Weight of the θ̇ term.
     max_iterations
@@ -89,7 +92,7 @@ class NmpcParams:
     pitch_rate_scale: float = 0.05
     delta_move_scale: float = math.radians(1.0)
     r_move_scale: float = 0.01
-    centre_weight: float = 1e-3
+    trim_weight: float = 1e-3
     pitch_rate_weight: float = 0.1
     max_iterations: int = 15
 
@@ -117,6 +120,13 @@ class NmpcCommand(Command):
     solver_status: str = ""
     iterations: int = 0
     solve_time: float = 0.0
+
+
+def _inside(value: float, bounds: tuple[float, float]) -> float:
+    """``value`` clamped to ``bounds`` narrowed by :data:`_BAND` of their width at each end."""
+    lo, hi = bounds
+    margin = _BAND * (hi - lo)
+    return min(max(value, lo + margin), hi - margin)
 
 
 def _nearest_root(f: Callable[[Any], Any], bracket: tuple[float, float],
@@ -170,7 +180,7 @@ class Nmpc:
         self._guess: np.ndarray | None = None
         self._multipliers: tuple[np.ndarray, np.ndarray] | None = None
         self._sent: np.ndarray | None = None  # the last command
-        self._terminal_key: tuple[float, float, float] | None = None
+        self._terminal_key: tuple[float, float, float, float] | None = None
         self._terminal_value = np.empty(0)
 
     # --- the prediction model and the NLP, built once -----------------------------------------
@@ -249,13 +259,13 @@ class Nmpc:
         lbg: list[float] = []
         ubg: list[float] = []
         previous = u_prev
-        centre_root = math.sqrt(s.centre_weight)
+        trim_root = math.sqrt(s.trim_weight)
         for k in range(n):
             if k > 0:
                 residuals += state_residuals(zs[k])
             for i in range(nu):
                 residuals.append((us[k][i] - previous[i]) / move_scales[i])
-                residuals.append(centre_root * (us[k][i] - u_ref[i]) / half_ranges[i])
+                residuals.append(trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
             previous = us[k]
             constraints.append(self._step(zs[k], us[k], wind, r_fixed) - zs[k + 1])
             lbg += [0.0] * nz
@@ -313,8 +323,9 @@ class Nmpc:
                          theta_measured: float) -> tuple[np.ndarray, np.ndarray]:
         """The equilibrium that holds the setpoint at ``wind``: its node and its commands.
 
-        With r a control, δ is put mid-range and r solves eq. 23 (which is linear in 1/r); if
-        that r is out of range it is clamped and δ solves eq. 23 instead. With r fixed, δ is the
+        With r a control, δ is the measured δ kept :data:`_BAND` clear of its limits and r
+        solves eq. 23 (which is linear in 1/r); if that r is not as clear of its limits it is
+        clamped so and δ solves eq. 23 instead. With r fixed, δ is the
         root of eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
         then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled
         equilibrium at all.
@@ -340,14 +351,14 @@ class Nmpc:
             return lo if abs(ends[0]) < abs(ends[1]) else hi
 
         if self.limits.r_range is not None:
-            delta = 0.5 * (lo + hi)
+            delta = _inside(delta_measured, (lo, hi))
             cn, xcop_over_c = params.aero.coefficients(theta)
             x_cp = params.x_com - params.c * xcop_over_c
             inverse = (math.cos(delta) - math.cos(delta - theta)
                        / (load_factor(params, wind) * cn)) / x_cp
-            r_lo, r_hi = self.limits.r_range
-            r = r_hi if inverse <= 0.0 else min(max(1.0 / inverse, r_lo), r_hi)
-            if not r_lo < r < r_hi:
+            r = 1.0 / inverse if inverse > 0.0 else math.inf
+            if _inside(r, self.limits.r_range) != r:
+                r = _inside(r, self.limits.r_range)
                 delta = bridle_for_pitch(r)
         else:
             r = r_measured
@@ -368,7 +379,7 @@ class Nmpc:
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
                   theta_measured: float) -> np.ndarray:
         """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged."""
-        key = (wind, self.setpoint, r_measured)
+        key = (wind, self.setpoint, r_measured, delta_measured)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
@@ -420,7 +431,13 @@ class Nmpc:
         measured_u = np.array([m.delta, m.r][:nu])
         u_prev = self._sent if self._sent is not None else measured_u
         if self._guess is None:
-            guess = np.concatenate([np.concatenate([z0, measured_u])] * n + [z0])
+            # A cold start: the model rolled out with the applied bridle held, a guess without
+            # defects in the dynamics.
+            nodes = [z0]
+            for _ in range(n):
+                nodes.append(np.asarray(self._step(nodes[-1], measured_u, m.wind, m.r)).ravel())
+            guess = np.concatenate([np.concatenate([node, measured_u]) for node in nodes[:-1]]
+                                   + [nodes[-1]])
         else:
             guess = self._guess
         guess = np.clip(guess, self._lbx, self._ubx)
