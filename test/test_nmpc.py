@@ -102,8 +102,9 @@ def test_registered_and_rejects_bad_input():
 def test_holds_the_hopf_band_better_than_open_loop():
     # W0 = 6.5 m/s, δ = 67°: the pendulum mode grows at about +0.008 1/s, so the open-loop
     # kite keeps swinging on its ~29 s period (measured: 0.43° at most over 14-20 s; the 1°
-    # start also excites the pitch mode, which decays). The 300 s target (RMS of Γ < 0.1°) needs a decay from 1° with a time
-    # constant of at most 6 s, which leaves 0.1° at 14 s; the bound is twice that.
+    # start also excites the pitch mode, which decays). The 300 s target (RMS of Γ < 0.1°)
+    # needs a decay from 1° with a time constant of at most 6 s, which leaves 0.1° at 14 s;
+    # the bound is twice that.
     params = KiteParams()
     delta, wind = math.radians(67.0), 6.5
     eq = useful_equilibrium(params, delta, wind)
