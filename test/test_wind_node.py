@@ -92,13 +92,18 @@ def test_step_profile_at_the_configured_rate(launch, probe):
     np.testing.assert_array_equal(levels[clear], np.where(t[clear] < t_step, 6.0, 9.0))
     assert np.all(np.diff(levels) >= 0.0)  # one step up, no going back
     assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(40.0, rel=0.02)
-    # The measured topic carries the same samples plus the anemometer noise (σ = 0.05 m/s).
+    # The measured topic carries the same samples plus the anemometer's seeded noise, one draw a
+    # sample: the k-th reading is truth + σ·z_k with z from the seed. The probe may join after
+    # the first samples, so the readings are a contiguous run of that sequence from some k0.
     truth_at = {_stamp_s(m): m.vector.x for m in true.messages}
-    errors = [m.vector.x - truth_at[_stamp_s(m)] for m in measured.messages
-              if _stamp_s(m) in truth_at]
-    assert len(errors) >= 40
-    assert 0.02 < statistics.pstdev(errors) < 0.09
-    assert abs(statistics.fmean(errors)) < 0.03
+    pairs = [(truth_at[_stamp_s(m)], m.vector.x) for m in measured.messages
+             if _stamp_s(m) in truth_at]
+    assert len(pairs) >= 40
+    draws = np.random.default_rng(3).standard_normal(len(pairs) + 10_000)
+    first_truth, first_reading = pairs[0]
+    k0 = int(np.argmin(np.abs(first_truth + 0.05 * draws - first_reading)))
+    expected = [truth + 0.05 * z for (truth, _), z in zip(pairs, draws[k0:])]
+    assert [reading for _, reading in pairs] == expected
 
 
 def test_section6_params_file(launch, probe):
