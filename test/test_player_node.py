@@ -66,9 +66,6 @@ def test_plays_with_timing_remap_and_clock(launch, probe, tmp_path):
     assert len(stamps) >= N
     assert stamps == sorted(stamps)
     assert T0 <= stamps[0] and stamps[-1] <= T0 + N * PERIOD_NS
-    # The played publisher offers what the recording says: best effort for /wind/speed.
-    offered = probe.node.get_publishers_info_by_topic("/wind/speed")
-    assert offered == [] or offered[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
 
 
 def test_rate_offset_and_selection(launch, probe, tmp_path):
@@ -82,8 +79,34 @@ def test_rate_offset_and_selection(launch, probe, tmp_path):
     probe.spin_for(0.2)
     assert [m.pose.position.x for m in poses.messages] == [float(i) for i in range(25, N)]
     span = poses.times[-1] - poses.times[0]
-    assert 0.08 < span < 0.4, span  # 24 periods of 20 ms at rate 4: 0.12 s
+    # 24 periods of 20 ms at rate 4: 0.12 s (a player pacing by √rate would take 0.24 s)
+    assert 0.10 < span < 0.20, span
     assert probe.node.count_publishers("/wind/speed") == 0
+
+
+def test_slow_playback_offers_the_recorded_qos_while_it_plays(launch, probe, tmp_path):
+    bag = _bag(tmp_path / "in")
+    poses = probe.subscribe("/kite/pose", PoseStamped)
+    winds = probe.subscribe("/wind/speed", Float64,
+                            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+    node = launch("player", params={"bag": str(bag), "rate": 0.5})
+    assert probe.wait_for_publishers("/wind/speed", 1, timeout=15)
+    assert probe.spin_until(lambda: len(poses) >= 5, timeout=15)
+    # Still playing (about 2 s in all): the publisher the graph shows is the player's own.
+    assert node.returncode is None
+    offered = probe.node.get_publishers_info_by_topic("/wind/speed")
+    assert len(offered) == 1
+    assert offered[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert probe.node.get_publishers_info_by_topic("/kite/pose")[0].qos_profile.reliability \
+        == ReliabilityPolicy.RELIABLE
+    assert probe.spin_until(lambda: node.returncode is not None, timeout=20), node.output()
+    assert node.returncode == 0, node.output()
+    probe.spin_for(0.3)
+    assert [m.pose.position.x for m in poses.messages] == [float(i) for i in range(N)]
+    assert len(winds) > 0
+    span = poses.times[-1] - poses.times[0]
+    # 49 periods of 20 ms at rate 0.5: 1.96 s (√rate pacing would take 1.39 s)
+    assert 1.8 < span < 2.2, span
 
 
 def test_play_into_a_recorder_started_with_it_keeps_every_message(launch, tmp_path):
