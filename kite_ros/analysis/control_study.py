@@ -22,7 +22,7 @@ from kite_ros.wind import section6_gust
 
 __all__ = ["GUST_R_RANGE", "HOPF", "gust_study", "hopf_study"]
 
-#: The winch's range in scenario 1 (m).
+#: The reel's range in scenario 1 (m).
 GUST_R_RANGE = (0.7, 1.3)
 #: Scenario 3: wind (m/s), bridle angle (rad), offset of Γ at the start (rad), duration (s).
 HOPF = {"wind": 6.5, "delta": math.radians(67.0), "offset": math.radians(1.0), "t_final": 300.0}
@@ -48,15 +48,17 @@ def _error_row(law: str, flight: Flight) -> dict[str, float | str]:
 
 
 def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "lqr"),
-               t_final: float = 120.0) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
+               t_final: float = 120.0, r_range: tuple[float, float] | None = GUST_R_RANGE,
+               ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
     """Scenario 1 for each law: one row each, and the flights by law name.
 
-    The open loop never moves r (it is the paper's law); the others may.
+    ``r_range`` is the reel's (m), ``None`` for δ alone. The open loop never moves r (it is
+    the paper's law); the others may.
     """
     rows, flights = [], {}
     for law in laws:
         flight = fly(params, law, section6_gust(), t_final, delta_range=PAPER_DELTA_RANGE,
-                     r_range=GUST_R_RANGE)
+                     r_range=r_range)
         rows.append(_error_row(law, flight))
         flights[law] = flight
     return rows, flights

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.actuator import MotorParams, WinchParams
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, make_law
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
@@ -57,12 +57,12 @@ class FlightEvent:
 
 @dataclass(frozen=True)
 class Flight:
-    """A closed-loop flight, sampled at every physics step (M samples, t = 0 included).
+    """A closed-loop flight, sampled at every physics step (M samples, the start included).
 
     Attributes
     ----------
     t
-        Times (s), (M,).
+        Simulation times (s), (M,); ``fly`` starts at 0.
     x
         States (Γ, Γ̇, θ, θ̇) in rad, rad/s, (M, 4).
     delta, r
@@ -114,9 +114,10 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 t_final: float, period: float, sensors: Sensors = true_measurement) -> Flight:
     """Fly ``sim`` under ``law`` for ``t_final`` (s), the law called every ``period`` (s).
 
-    ``period`` must be a whole number of ``sim.dt``. The law is reset on the first measurement.
-    A law that raises ``ValueError`` keeps its last command (the motors' initial positions
-    before the first answer), recorded in the events. When the simulation freezes, the flight
+    ``wind`` is a function of the simulation's time (s); ``period`` must be a whole number of
+    ``sim.dt``. The law is reset on the first measurement. A law that raises ``ValueError``
+    keeps its last command (the motors' initial positions before the first answer), recorded
+    in the events. When the simulation freezes, the flight
     ends there.
     """
     if not (math.isfinite(t_final) and t_final > 0):
@@ -138,8 +139,8 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     command = (bridle.delta, bridle.r)
     flags = False
     failing = False
-    law.reset(sensors(sim, float(wind(sim.t))))
     t0 = sim.t
+    law.reset(sensors(sim, float(wind(t0))))
     for i in range(steps + 1):
         now = sim.t
         if i % steps_per_period == 0:
@@ -155,10 +156,10 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 failing = False
                 command, flags = (answer.delta, answer.r), answer.saturated
                 sim.motor.set_command(answer.delta)
-                if sim.winch is not None:
-                    sim.winch.set_command(answer.r)
+                if sim.reel is not None:
+                    sim.reel.set_command(answer.r)
         bridle = sim.bridle
-        t[i], x[i], winds[i] = now - t0, sim.state, sim.wind
+        t[i], x[i], winds[i] = now, sim.state, sim.wind
         applied[i] = bridle.delta, bridle.r
         commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
         if i == steps:
@@ -202,7 +203,7 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
     delta_range
         The δ motor's end stops (rad).
     r_range
-        The winch's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
+        The reel's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
     x0
         Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
     rate_hz
@@ -229,12 +230,12 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
     if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
         raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
     motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
-    winch = None if r_range is None else WinchParams(r_min=r_range[0], r_max=r_range[1])
+    reel = None if r_range is None else ReelParams(r_min=r_range[0], r_max=r_range[1])
     sim = KiteSimulation(params, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
-                         None if x0 is None else tuple(float(v) for v in x0), winch)
+                         None if x0 is None else tuple(float(v) for v in x0), reel)
     period = 1.0 / rate_hz
     if isinstance(law, str):
-        limits = ActuatorLimits(delta_range, r_range, motor, winch or WinchParams())
+        limits = ActuatorLimits(delta_range, r_range, motor, reel or ReelParams())
         law = make_law(law, params, limits, setpoint, period)
     elif not isinstance(law, ControlLaw):
         raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")

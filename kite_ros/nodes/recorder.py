@@ -1,44 +1,24 @@
 """The recorder node: topics of the ROS graph into a rosbag2 MCAP bag, as ``ros2 bag record``.
 
-Subscriptions are raw (CDR bytes straight into the file, no deserialise/serialise round trip),
-one per topic, typed from the graph. The QoS profiles the publishers offer are stored per topic
-(channel metadata and ``metadata.yaml``), and the subscription QoS is chosen from them the way
-rosbag2 does: reliable only if every publisher is, transient-local only if every publisher is.
-Log time is the receive time (the middleware's, or the node clock with ``use_sim_time``);
-publish time is the publisher's ``source_timestamp``.
-
-Parameters (read only)
-    ``topics`` (string[]): topics to record; empty (default) records every topic found except
-    those in ``exclude``. The graph is scanned every ``discovery_period_s`` so late publishers
-    are picked up. ``exclude`` (string[], default ``/rosout``, ``/parameter_events``).
-    ``output`` (string): the bag directory, default ``bags/kite_<date>-<time>``.
-    ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes),
-    ``flush_period_s``: the open chunk is written at least this often, which bounds what a
-    SIGKILL can lose (0: only when full). ``queue_depth``: subscription history (keep-last;
-    bursts wait there, in the middleware, while the recorder writes). ``take_batch``: at most
-    this many messages taken from one subscription per wake-up (1: one per executor iteration,
-    rclpy's own way).
-
-Throughput: the executor hands the recorder one message per iteration, and every iteration
-rebuilds its wait set, which costs far more than writing the message. So a wake-up of a
-subscription drains it: the callback takes what else is queued with
-``subscription.handle.take_message`` (what the executor itself calls) until the queue is empty or
-``take_batch`` messages are taken, then the executor runs its timers and other subscriptions.
-
-The graph-scan and flush timers run on a steady clock: with ``use_sim_time`` and ``/clock``
-standing still (or not published yet) the recorder still finds topics and flushes. Log times
-stay on the node clock.
-
-SIGINT and SIGTERM finalise the bag (last chunk, MCAP summary, ``metadata.yaml``) before exit;
-after a SIGKILL, ``kite-bag recover <bag>`` rebuilds it from its complete chunks.
+- One raw subscription per topic (CDR bytes straight into the file), typed from the graph,
+  found by a graph scan every ``discovery_period_s``.
+- Subscription QoS from the publishers' offers, rosbag2's rule: reliable only if every publisher
+  is, transient-local only if every one is; the offers are stored per topic (channel metadata,
+  ``metadata.yaml``).
+- Log time: the receive time (the middleware's; the node clock with ``use_sim_time``); publish
+  time: the publisher's ``source_timestamp``.
+- A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
+  executor calls): the executor rebuilds its wait set per message, which costs far more than
+  writing one.
+- Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
+- SIGINT and SIGTERM finalise the bag; after a SIGKILL, ``kite-bag recover <bag>``.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -46,108 +26,25 @@ from typing import Any
 
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    LivelinessPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
 from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
+from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
 from kite_ros.nodes.common import (
+    KiteNode,
     Param,
     ParameterError,
+    Topic,
     bind_parameters,
     declare_parameters,
     run_node,
 )
-from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles
+from kite_ros.recording import BagError, BagWriter, QosProfiles
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
-
-
-# --- rclpy <-> kite_ros.recording (shared with the player) ---------------------------------
-
-def message_class(type_name: str) -> type:
-    """Import the Python class of ``pkg/msg/Type``; :class:`BagError` if it is not installed."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or not all(parts):
-        raise BagError(f"message type name not understood: {type_name!r}")
-    package, kind, name = parts
-    try:
-        return getattr(importlib.import_module(f"{package}.{kind}"), name)
-    except (ImportError, AttributeError):
-        raise BagError(f"message type {type_name} is not installed") from None
-
-
-def _policy_name(policy: Any) -> str:
-    return str(policy.name).lower()
-
-
-def profile_from_qos(qos: QoSProfile) -> QosProfile:
-    """Convert an rclpy QoS profile (as the graph reports a publisher's) to rosbag2's record."""
-    return QosProfile(
-        history=_policy_name(qos.history),
-        depth=int(qos.depth),
-        reliability=_policy_name(qos.reliability),
-        durability=_policy_name(qos.durability),
-        deadline_ns=qos.deadline.nanoseconds,
-        lifespan_ns=qos.lifespan.nanoseconds,
-        liveliness=_policy_name(qos.liveliness),
-        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
-        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
-    )
-
-
-def _duration(ns: int) -> Duration:
-    # "Infinite" and "unspecified" mean the same to a publisher; unspecified is portable.
-    return Duration(nanoseconds=0 if ns >= 2**63 - 1 else ns)
-
-
-def qos_from_profile(profile: QosProfile, depth: int | None = None) -> QoSProfile:
-    """Build the rclpy QoS that offers what ``profile`` records (``depth`` overrides its depth)."""
-    history = HistoryPolicy[profile.history.upper()]
-    if history not in (HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL):
-        history = HistoryPolicy.KEEP_LAST
-    return QoSProfile(
-        history=history,
-        depth=max(1, depth if depth is not None else profile.depth),
-        reliability=ReliabilityPolicy[profile.reliability.upper()],
-        durability=DurabilityPolicy[profile.durability.upper()],
-        deadline=_duration(profile.deadline_ns),
-        lifespan=_duration(profile.lifespan_ns),
-        liveliness=LivelinessPolicy[profile.liveliness.upper()],
-        liveliness_lease_duration=_duration(profile.liveliness_lease_duration_ns),
-        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
-    )
-
-
-def subscription_qos(offered: Iterable[QosProfile], depth: int) -> QoSProfile:
-    """Choose a subscription QoS that matches every offered profile and gets the most from them.
-
-    Reliable if every publisher is reliable (a reliable request would not match a best-effort
-    publisher), transient-local if every publisher is (to get their latched samples);
-    deadline and liveliness unspecified, which every offer satisfies.
-    """
-    offered = list(offered)
-    reliable = bool(offered) and all(p.reliability == "reliable" for p in offered)
-    latched = bool(offered) and all(p.durability == "transient_local" for p in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
-
-
-# --- the node -----------------------------------------------------------------------------------
 
 PARAMETERS: dict[str, Param] = {
     "topics": Param(Parameter.Type.STRING_ARRAY, "topics to record; empty: every topic found",
@@ -159,14 +56,23 @@ PARAMETERS: dict[str, Param] = {
                          read_only=True),
     "chunk_size": Param(DEFAULT_CHUNK_SIZE, "uncompressed chunk size", "bytes",
                         (1024, 256 * 1024 * 1024), read_only=True),
-    "flush_period_s": Param(1.0, "write the open chunk at least this often (0: never)", "s",
-                            (0.0, 3600.0), read_only=True),
+    "flush_period_s": Param(
+        1.0, "write the open chunk at least this often, bounding what a SIGKILL loses (0: only "
+        "when full)", "s", (0.0, 3600.0), read_only=True),
     "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
                                 read_only=True),
-    "queue_depth": Param(1000, "subscription history depth", "messages", (1, 100000),
-                         read_only=True),
-    "take_batch": Param(1000, "most messages taken from one subscription per wake-up",
-                        "messages", (1, 100000), read_only=True),
+    "queue_depth": Param(
+        1000, "subscription history (keep-last): bursts wait there while the recorder writes",
+        "messages", (1, 100000), read_only=True),
+    "take_batch": Param(
+        1000, "most messages taken from one subscription per wake-up (1: one per executor "
+        "iteration, rclpy's way)", "messages", (1, 100000), read_only=True),
+}
+
+TOPICS: dict[str, Topic] = {
+    "(recorded topics)": Topic(
+        "subscribes", None, "each topic in 'topics', or every one found but 'exclude', raw",
+        qos="adapted"),
 }
 
 
@@ -212,7 +118,7 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
     )
 
 
-class RecorderNode(Node):
+class RecorderNode(KiteNode):
     """Records topics to a bag until shut down; :meth:`destroy_node` finalises the bag."""
 
     NODE_NAME = "recorder"
@@ -275,8 +181,8 @@ class RecorderNode(Node):
             msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
         )
         self.get_logger().info(f"recording {topic} [{type_name}] "
-                               f"({_policy_name(qos.reliability)}, "
-                               f"{_policy_name(qos.durability)})")
+                               f"({policy_name(qos.reliability)}, "
+                               f"{policy_name(qos.durability)})")
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         """Record the message the executor took, then what else waits on the subscription."""
@@ -349,7 +255,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros recorder`` / ``kite-recorder``."""
-    return run_node(RecorderNode, args)
+    return run_node(RecorderNode, args, PARAMETERS, TOPICS)
 
 
 if __name__ == "__main__":
