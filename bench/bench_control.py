@@ -7,7 +7,8 @@ The section-6 gust (7 → 7.5 m/s from t = 30 s, δ in 38.5–55°, r free in 0.
 baselines measured in the same run, so a loaded machine moves both sides alike:
 
 1. the ``nmpc`` update: median, p99 and max (ms), and p99 over one control period (50 ms).
-   Target: p99 < 1 (one period);
+   Target: p99 < 1 (one period). Its CPU time too, with the load average: on a shared
+   machine the wall time also counts the waits for a core;
 2. the ``lqr`` update over the same flight, and one model evaluation
    (``state_derivative``, scalar path), as the ratio nmpc median / baseline.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
@@ -32,11 +34,12 @@ R_RANGE = (0.7, 1.3)
 
 
 class Timed:
-    """A law whose every ``update`` is timed (wall clock, s)."""
+    """A law whose every ``update`` is timed: wall clock and process CPU time (s)."""
 
     def __init__(self, law) -> None:
         self.law = law
         self.times: list[float] = []
+        self.cpu: list[float] = []
 
     @property
     def setpoint(self) -> float:
@@ -50,20 +53,21 @@ class Timed:
         self.law.reset(measurement)
 
     def update(self, measurement: Measurement) -> Command:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         command = self.law.update(measurement)
         self.times.append(time.perf_counter() - start)
+        self.cpu.append(time.process_time() - cpu)
         return command
 
 
-def timed_flight(params: KiteParams, name: str, flight: float) -> tuple[np.ndarray, object]:
+def timed_flight(params: KiteParams, name: str, flight: float):
     eq = useful_equilibrium(params, DELTA_RANGE[1], 7.0)
     setpoint = params.l * math.sin(eq.gamma)
     limits = ActuatorLimits(DELTA_RANGE, R_RANGE)
     law = Timed(LAWS[name](params, limits, setpoint, 1.0 / RATE_HZ))
     result = fly(params, law, section6_gust(), flight, setpoint=setpoint,
                  delta_range=DELTA_RANGE, r_range=R_RANGE, rate_hz=RATE_HZ)
-    return np.array(law.times), result
+    return np.array(law.times), np.array(law.cpu), result
 
 
 def model_evaluation(params: KiteParams) -> float:
@@ -82,8 +86,8 @@ def main() -> None:
     params = KiteParams()
     period = 1.0 / RATE_HZ
     settings = Nmpc(params, ActuatorLimits(DELTA_RANGE, R_RANGE), 95.0, period).settings
-    nmpc_times, result = timed_flight(params, "nmpc", args.flight)
-    lqr_times, _ = timed_flight(params, "lqr", args.flight)
+    nmpc_times, nmpc_cpu, result = timed_flight(params, "nmpc", args.flight)
+    lqr_times, _, _ = timed_flight(params, "lqr", args.flight)
     rhs = model_evaluation(params)
     ms = 1e3
     median, p99, worst = (float(np.percentile(nmpc_times, q)) for q in (50, 99, 100))
@@ -93,6 +97,11 @@ def main() -> None:
           f"{period * ms:.0f} ms, RK4 x{settings.substeps}): median {median * ms:.1f} ms, "
           f"p99 {p99 * ms:.1f} ms, max {worst * ms:.1f} ms; p99 / period {p99 / period:.2f}  "
           f"(target < 1)")
+    cpu_median, cpu_p99 = (float(np.percentile(nmpc_cpu, q)) for q in (50, 99))
+    print(f"  its CPU time (what it costs given a core; wall time includes waiting for one on a "
+          f"loaded machine): median {cpu_median * ms:.1f} ms, p99 {cpu_p99 * ms:.1f} ms; "
+          f"p99 / period {cpu_p99 / period:.2f}; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
     print(f"baselines: lqr update median {np.median(lqr_times) * ms:.3f} ms "
           f"(nmpc/lqr {median / np.median(lqr_times):,.0f}x); one model evaluation "
           f"{rhs * 1e6:.1f} us (nmpc median = {median / rhs:,.0f} evaluations)")
