@@ -11,10 +11,10 @@
 - Constraints: the actuator ranges on commands and servo positions, the servo rate limits, and
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
-  l·Γ̇ (m/s), θ̇ (rad/s), the command moves, and, when r is a control too, a small pull of the
-  commands to the operating point: the equilibrium that holds the setpoint at the measured
-  wind, with δ and r clear of their limits when r is a control (the pair that holds Q is not
-  unique; this keeps both off their limits). The last node carries the infinite-horizon LQR
+  l·Γ̇ (m/s), θ̇ (rad/s), the command moves, and a small pull of the commands to the
+  operating point's: the equilibrium that holds the setpoint at the measured wind, with δ and r
+  clear of their limits when r is a control (the pair that holds Q is not unique; this keeps
+  both off their limits). The last node carries the infinite-horizon LQR
   cost-to-go about that point (discrete Riccati equation of the same transcription).
 - Solver: IPOPT, warm-started from the previous solution shifted by one period, with a bounded
   iteration count. Every command says what happened (:class:`NmpcCommand.status`): when the
