@@ -27,6 +27,7 @@ CORE = [
     "zstandard==0.26.0",
     "lz4==4.4.5",
     "matplotlib==3.11.2",
+    "foxglove-sdk==0.30.3",
 ]
 TEST = [
     "pytest==9.2.0",
@@ -35,6 +36,7 @@ TEST = [
     "rosbags==0.11.9",
     "ruff==0.17.7",
     "mypy==2.4.1",
+    "websockets==17.4",
 ]
 
 # Executable name -> entry point. Each node is exposed twice: the short name that
@@ -45,6 +47,7 @@ NODES = {
     "player": "kite_ros.nodes.player:main",
     "simulator": "kite_ros.nodes.simulator:main",
     "controller": "kite_ros.nodes.controller:main",
+    "foxglove": "kite_ros.nodes.foxglove_bridge:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",

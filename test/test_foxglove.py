@@ -1,0 +1,351 @@
+"""The Foxglove bridge over real DDS and a real WebSocket client speaking the Foxglove protocol.
+
+``kite-foxglove`` runs as its own process beside a lockstep suite (test_suite_integration's
+``Run``); :class:`FoxgloveClient` is a ``websockets`` client of the ``foxglove.websocket.v1``
+subprotocol that subscribes, publishes, gets and sets parameters, calls services and drives
+playback, and decodes the CDR it receives with rosbags. Every server listens on a free port
+(``port:=0``, read from its log) so parallel runs never meet.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from harness import deep_qos
+from rosbags.typesys import Stores, get_typestore
+from std_msgs.msg import Float64
+from test_suite_integration import KITE, STARTUP_S, Run
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from kite_ros.control import open_loop_delta
+from kite_ros.nodes.foxglove_bridge import Playback, decode_float64, split_parameter_name
+from kite_ros.recording import BagReader
+from kite_ros.ros_env import config_dir
+
+TYPESTORE = get_typestore(Stores.ROS2_KILTED)
+REPO = Path(__file__).resolve().parent.parent
+REFERENCE_BAG = REPO / "bags" / "reference" / "section6_gust"
+RANGE = (math.radians(38.5), math.radians(55.0))
+
+
+def cdr_float64(value: float) -> bytes:
+    """std_msgs/msg/Float64 in little-endian CDR."""
+    return b"\x00\x01\x00\x00" + struct.pack("<d", value)
+
+
+class FoxgloveClient:
+    """A Foxglove WebSocket client; a thread files everything the server sends."""
+
+    def __init__(self, port: int) -> None:
+        self._connection = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                   max_size=None, open_timeout=10, proxy=None)
+        self.ws = self._connection.__enter__()
+        self.lock = threading.RLock()
+        self.json: list[dict] = []
+        self.data: dict[int, list[tuple[int, bytes]]] = {}  # subscription id -> (ns, payload)
+        self.times: list[int] = []
+        self.service_responses: dict[int, bytes] = {}
+        self.binary_other: list[bytes] = []
+        self.channels: dict[str, dict] = {}
+        self.services: dict[str, dict] = {}
+        self.closed = False
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        try:
+            for frame in self.ws:
+                with self.lock:
+                    if isinstance(frame, str):
+                        message = json.loads(frame)
+                        self.json.append(message)
+                        if message["op"] == "advertise":
+                            self.channels.update({c["topic"]: c for c in message["channels"]})
+                        elif message["op"] == "advertiseServices":
+                            self.services.update({s["name"]: s for s in message["services"]})
+                    elif frame[0] == 1:
+                        sub, ns = struct.unpack_from("<IQ", frame, 1)
+                        self.data.setdefault(sub, []).append((ns, bytes(frame[13:])))
+                    elif frame[0] == 2:
+                        self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+                    elif frame[0] == 3:
+                        _service, call, length = struct.unpack_from("<III", frame, 1)
+                        self.service_responses[call] = bytes(frame[13 + length:])
+                    else:
+                        self.binary_other.append(bytes(frame))
+        except ConnectionClosed:
+            pass
+        self.closed = True
+
+    def wait(self, predicate, timeout: float = 15.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if predicate():
+                    return True
+            time.sleep(0.02)
+        return False
+
+    def send(self, message: dict) -> None:
+        self.ws.send(json.dumps(message))
+
+    def subscribe(self, topics: list[str]) -> dict[str, int]:
+        """Subscribe to ``topics`` once advertised; their subscription ids."""
+        assert self.wait(lambda: all(t in self.channels for t in topics)), \
+            f"not advertised: {set(topics) - set(self.channels)}"
+        ids = {topic: i for i, topic in enumerate(topics)}
+        self.send({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": self.channels[t]["id"]} for t, i in ids.items()]})
+        return ids
+
+    def decoded(self, sub: int, type_name: str) -> list:
+        with self.lock:
+            return [TYPESTORE.deserialize_cdr(raw, type_name) for _, raw in self.data.get(sub, [])]
+
+    def ops(self, op: str) -> list[dict]:
+        with self.lock:
+            return [m for m in self.json if m["op"] == op]
+
+    def parameters(self, request_id: str, timeout: float = 15.0) -> dict:
+        assert self.wait(lambda: any(m.get("id") == request_id
+                                     for m in self.json if m["op"] == "parameterValues"),
+                         timeout), f"no parameterValues for {request_id}"
+        reply = next(m for m in self.ops("parameterValues") if m.get("id") == request_id)
+        return {p["name"]: p.get("value") for p in reply["parameters"]}
+
+    def call(self, service: str, call_id: int, payload: bytes) -> bytes:
+        assert self.wait(lambda: service in self.services), f"{service} not advertised"
+        header = struct.pack("<BIII", 2, self.services[service]["id"], call_id, 3) + b"cdr"
+        self.ws.send(header + payload)
+        assert self.wait(lambda: call_id in self.service_responses), f"{service}: no answer"
+        return self.service_responses[call_id]
+
+    def playback(self, play: bool, speed: float = 1.0, seek_ns: int | None = None,
+                 request_id: str = "r") -> None:
+        self.ws.send(struct.pack("<BBfBQI", 3, 0 if play else 1, speed, seek_ns is not None,
+                                 seek_ns or 0, len(request_id)) + request_id.encode())
+
+    def close(self) -> None:
+        self._connection.__exit__(None, None, None)
+        self.thread.join(timeout=5)
+
+
+def start_bridge(launch, **params):
+    node = launch("foxglove", params={"port": 0, "discovery_period_s": 0.1, **params})
+    port = int(node.wait_for_output(r"server on ws://127\.0\.0\.1:(\d+)", timeout=STARTUP_S)[1])
+    return node, port
+
+
+def assert_subsequence(part: list, whole: list) -> None:
+    """``part`` is a contiguous run of ``whole``, and long enough to mean something."""
+    assert len(part) >= 20, len(part)
+    start = whole.index(part[0])
+    assert whole[start:start + len(part)] == part
+
+
+# --- pure pieces ------------------------------------------------------------------------------
+
+def test_float64_decoding_refuses_what_is_not_one():
+    assert decode_float64("cdr", cdr_float64(94.6)) == 94.6
+    assert decode_float64("cdr", b"\x00\x00\x00\x00" + struct.pack(">d", 2.5)) == 2.5
+    assert decode_float64("json", b'{"data": 3}') == 3.0
+    assert math.isnan(decode_float64("cdr", cdr_float64(math.nan)))  # the range check refuses
+    for encoding, data in [("cdr", b"\x00\x01\x00"), ("cdr", cdr_float64(1.0) + b"\x00"),
+                           ("cdr", b"\x07\x01\x00\x00" + bytes(8)), ("json", b"{"),
+                           ("json", b'{"data": "x"}'), ("json", b'{"data": true}'),
+                           ("json", b"[1]"), ("json", b"\xff")]:
+        assert decode_float64(encoding, data) is None, (encoding, data)
+
+
+def test_parameter_names_are_node_dot_name():
+    assert split_parameter_name("/simulator.wind_speed") == ("/simulator", "wind_speed")
+    assert split_parameter_name("/kite2/controller.a.b") == ("/kite2/controller", "a.b")
+    for bad in ("simulator.x", "/simulator", "/simulator.", ""):
+        assert split_parameter_name(bad) is None
+
+
+def test_playback_plays_pauses_seeks_and_scales():
+    times = [0, 10, 20, 30, 40]
+    playback = Playback(times)
+    assert list(playback.due(0.0)) == []  # paused at the start
+    playback.command(True, 1.0, None, now_s=100.0)
+    assert list(playback.due(100.0)) == [0]
+    assert list(playback.due(100.0 + 25e-9)) == [1, 2]
+    playback.command(False, 1.0, None, now_s=100.0 + 26e-9)
+    assert list(playback.due(200.0)) == []  # paused: time stands
+    assert playback.command(True, 2.0, 30, now_s=300.0)  # seek to 30 at 2x
+    assert playback.current_ns == 30 and list(playback.due(300.0)) == [3]
+    assert list(playback.due(300.0 + 5e-9)) == [4]  # 5 ns of wall time is 10 ns of bag
+    assert playback.status().name == "Ended" and not playback.playing
+    playback.command(True, math.nan, 0, now_s=400.0)  # a NaN speed keeps the last speed
+    assert playback.speed == 2.0 and playback.index == 0
+
+
+# --- the bridge over DDS ------------------------------------------------------------------------
+
+def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
+    bridge, port = start_bridge(launch, use_sim_time=True)
+    client = FoxgloveClient(port)
+    try:
+        info = client.ops("serverInfo") or (client.wait(lambda: client.ops("serverInfo"))
+                                            and client.ops("serverInfo"))
+        assert {"clientPublish", "parameters", "services", "time"} <= \
+            set(info[0]["capabilities"])
+        altitude = probe.subscribe("/altitude", Float64, deep_qos())
+        run = Run(launch, probe, control=True, wind_file=config_dir() / "wind.yaml",
+                  wind_params={"speed": 7.0})
+        subs = client.subscribe(["/pose", "/altitude", "/foxglove/transforms"])
+        assert client.channels["/pose"]["schemaName"] == "geometry_msgs/msg/PoseStamped"
+        assert client.channels["/pose"]["encoding"] == "cdr"
+        assert client.channels["/pose"]["schemaEncoding"] == "ros2msg"
+        run.fly_until(6.0)
+        probe.spin_for(1.0)  # the last messages reach both
+        poses = client.decoded(subs["/pose"], "geometry_msgs/msg/PoseStamped")
+        heights = [m.data for m in client.decoded(subs["/altitude"], "std_msgs/msg/Float64")]
+
+        def key(m):
+            p, q = m.pose.position, m.pose.orientation
+            return (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                    p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+
+        assert_subsequence([key(m) for m in poses], [key(m) for m in run.pose.messages])
+        assert_subsequence(heights, [m.data for m in altitude.messages])
+        # Sim time: the server time follows /clock and the log times are on it.
+        with client.lock:
+            stamps = [ns for ns, _ in client.data[subs["/pose"]]]
+            times = list(client.times)
+        assert len(times) > 100 and times == sorted(times)
+        assert abs(stamps[-1] - times[-1]) < 0.1e9
+        assert times[-1] - times[0] > 4e9  # seconds of sim time, not of wall time
+        # The frames: the kite where /pose puts it, the anchor at the origin.
+        with client.lock:
+            n_transforms = len(client.data.get(subs["/foxglove/transforms"], []))
+        assert n_transforms >= len(poses) - 5
+        assert client.channels["/foxglove/transforms"]["schemaName"] == \
+            "foxglove.FrameTransforms"
+        run.check_clean()
+        assert bridge.returncode is None and "Traceback" not in bridge.output()
+    finally:
+        client.close()
+
+
+def test_client_commands_parameters_and_reset(launch, probe):
+    run = Run(launch, probe, control=True, wind_file=config_dir() / "wind.yaml",
+              wind_params={"speed": 7.0})
+    bridge, port = start_bridge(launch, use_sim_time=True, delta_min_deg=38.5,
+                                delta_max_deg=55.0)
+    client = FoxgloveClient(port)
+    try:
+        assert client.wait(lambda: "/simulator/reset" in client.services), bridge.output()
+        client.send({"op": "advertise", "channels": [
+            {"id": 7, "topic": "/altitude_setpoint", "encoding": "cdr",
+             "schemaName": "std_msgs/msg/Float64"},
+            {"id": 8, "topic": "/not_a_command", "encoding": "cdr",
+             "schemaName": "std_msgs/msg/Float64"},
+            {"id": 9, "topic": "/bridle_angle_cmd", "encoding": "json",
+             "schemaName": "std_msgs/msg/Float64"}]})
+        assert probe.wait_for_subscribers("/altitude_setpoint", 1, timeout=STARTUP_S)
+        bridge.wait_for_output(r"client \d+ publishes /altitude_setpoint")
+        bridge.wait_for_output(r"refused client \d+ channel 8: topic /not_a_command")
+        run.fly_until(1.0)
+        # Bad input first: NaN, out of range, malformed, an unknown and a refused channel.
+        for channel, payload in [(7, cdr_float64(math.nan)), (7, cdr_float64(150.0)),
+                                 (7, b"\x00\x01"), (42, cdr_float64(94.0)),
+                                 (8, cdr_float64(94.0)), (9, b'{"data": 3.0}')]:
+            client.ws.send(struct.pack("<BI", 1, channel) + payload)
+            time.sleep(1.1)  # the refusals are logged at most once a second
+        bridge.wait_for_output(r"altitude_setpoint \(client\): data = nan is not finite")
+        bridge.wait_for_output(r"altitude_setpoint \(client\): data = 150 is outside")
+        bridge.wait_for_output(r"does not decode as std_msgs/msg/Float64")
+        bridge.wait_for_output(r"channel 42, which it did not advertise")
+        bridge.wait_for_output(r"bridle_angle_cmd \(client\): data = 3 is outside")
+        # Then a good setpoint: the controller takes it and the kite goes there.
+        client.ws.send(struct.pack("<BI", 1, 7) + cdr_float64(94.6))
+        run.nodes["controller"].wait_for_output(r"altitude setpoint now 94\.6 m")
+        changed_at = run.t()
+
+        # Parameters through the nodes' services: read, set, and a refusal.
+        client.send({"op": "getParameters", "id": "g1",
+                     "parameterNames": ["/controller.delta_max_deg", "/simulator.physics_dt"]})
+        assert client.parameters("g1") == {"/controller.delta_max_deg": 55.0,
+                                           "/simulator.physics_dt": 0.01}
+        client.send({"op": "setParameters", "id": "s1", "parameters": [
+            {"name": "/controller.wind_timeout_s", "value": 2}]})
+        assert client.parameters("s1") == {"/controller.wind_timeout_s": 2.0}
+        assert probe.get_parameters("/controller", ["wind_timeout_s"]) == \
+            {"wind_timeout_s": 2.0}
+        client.send({"op": "setParameters", "id": "s2", "parameters": [
+            {"name": "/controller.delta_min_deg", "value": 60.0, "type": "float64"}]})
+        assert client.parameters("s2") == {"/controller.delta_min_deg": 38.5}
+        assert client.wait(lambda: any("refused delta_min_deg" in m["message"]
+                                       for m in client.json if m["op"] == "status"))
+        client.send({"op": "getParameters", "id": "all", "parameterNames": []})
+        everything = client.parameters("all")
+        assert everything["/simulator.lockstep"] is True
+        assert "/wind.profile" in everything
+
+        run.fly_until(changed_at + 35.0)
+        t, q_altitude, delta = run.series()
+        assert delta[-1] == pytest.approx(open_loop_delta(KITE, 94.6, 7.0, RANGE).delta,
+                                          abs=1e-9)
+        assert np.max(np.abs(q_altitude[t > changed_at + 30.0] - 94.6)) < 0.1
+
+        # The simulator's reset, called through the bridge with a CDR Trigger request.
+        request = TYPESTORE.serialize_cdr(TYPESTORE.types["std_srvs/srv/Trigger_Request"](),
+                                          "std_srvs/srv/Trigger_Request")
+        answer = TYPESTORE.deserialize_cdr(client.call("/simulator/reset", 1, bytes(request)),
+                                           "std_srvs/srv/Trigger_Response")
+        assert answer.success, answer.message
+        run.nodes["simulator"].wait_for_output(r"reset")
+        run.check_clean()
+        assert "dropped a message on altitude_setpoint" not in \
+            run.nodes["controller"].output()  # nothing bad was forwarded
+        assert bridge.returncode is None and "Traceback" not in bridge.output()
+        assert not client.closed  # bad input did not cost the client its connection
+    finally:
+        client.close()
+
+
+def test_a_bag_is_served_with_playback_control(launch):
+    with BagReader(REFERENCE_BAG) as reader:
+        start, end = reader.start_time_ns, reader.end_time_ns
+        poses = [m for m in reader.messages(["/pose"])]
+    bridge, port = start_bridge(launch, bag=str(REFERENCE_BAG))
+    client = FoxgloveClient(port)
+    try:
+        assert client.wait(lambda: client.ops("serverInfo"))
+        info = client.ops("serverInfo")[0]
+        assert "playbackControl" in info["capabilities"], info
+        subs = client.subscribe(["/pose", "/wind"])
+        time.sleep(0.5)
+        assert not client.data.get(subs["/pose"])  # paused until the client plays
+        middle = start + (end - start) // 2
+        client.playback(True, speed=4.0, seek_ns=middle, request_id="seek")
+        assert client.wait(lambda: len(client.data.get(subs["/pose"], [])) >= 50), \
+            bridge.output()
+        client.playback(False, speed=4.0, request_id="pause")
+        bridge.wait_for_output(r"playback: paused")
+        time.sleep(0.3)
+        with client.lock:
+            got = list(client.data[subs["/pose"]])
+        time.sleep(0.5)
+        with client.lock:
+            assert len(client.data[subs["/pose"]]) == len(got)  # paused: nothing more
+        # Played from the seek point on, bytes and log times as recorded.
+        first = next(i for i, m in enumerate(poses) if m.log_time_ns >= middle)
+        expected = [(m.log_time_ns, m.data) for m in poses[first:first + len(got)]]
+        assert got == expected
+        assert client.times and min(client.times) >= middle - 1
+        assert re.search(r"playback: playing at 10\.\d+ s, speed 4, seek", bridge.output())
+        assert bridge.returncode is None and "Traceback" not in bridge.output()
+    finally:
+        client.close()
