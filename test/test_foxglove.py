@@ -148,8 +148,8 @@ def start_bridge(launch, **params):
 def assert_subsequence(part: list, whole: list) -> None:
     """``part`` is a contiguous run of ``whole``, and long enough to mean something."""
     assert len(part) >= 20, len(part)
-    start = whole.index(part[0])
-    assert whole[start:start + len(part)] == part
+    assert any(whole[i:i + len(part)] == part for i in range(len(whole) - len(part) + 1)), \
+        (len(part), len(whole), sorted(set(part) - set(whole))[:5], part[:3], whole[:3])
 
 
 # --- pure pieces ------------------------------------------------------------------------------
@@ -201,16 +201,15 @@ def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
         assert {"clientPublish", "parameters", "services", "time"} <= \
             set(info[0]["capabilities"])
         altitude = probe.subscribe("/altitude", Float64, deep_qos())
-        run = Run(launch, probe, control=True, wind_file=config_dir() / "wind.yaml",
-                  wind_params={"speed": 7.0})
+        run = Run(launch, probe, control=True)  # the gust at 5 s moves the altitude
         subs = client.subscribe(["/pose", "/altitude", "/foxglove/transforms"])
         assert client.channels["/pose"]["schemaName"] == "geometry_msgs/msg/PoseStamped"
         assert client.channels["/pose"]["encoding"] == "cdr"
         assert client.channels["/pose"]["schemaEncoding"] == "ros2msg"
-        run.fly_until(6.0)
-        probe.spin_for(1.0)  # the last messages reach both
+        run.fly_until(8.0)
         poses = client.decoded(subs["/pose"], "geometry_msgs/msg/PoseStamped")
         heights = [m.data for m in client.decoded(subs["/altitude"], "std_msgs/msg/Float64")]
+        probe.spin_for(1.0)  # the probe then has everything the client had (and more)
 
         def key(m):
             p, q = m.pose.position, m.pose.orientation
@@ -219,6 +218,7 @@ def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
 
         assert_subsequence([key(m) for m in poses], [key(m) for m in run.pose.messages])
         assert_subsequence(heights, [m.data for m in altitude.messages])
+        assert max(heights) - min(heights) > 0.01  # the gust: a sequence that can misalign
         # Sim time: the server time follows /clock and the log times are on it.
         with client.lock:
             stamps = [ns for ns, _ in client.data[subs["/pose"]]]

@@ -329,10 +329,10 @@ class FoxgloveBridgeNode(Node):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._channels: dict[str, Any] = {}
-        self._subscriptions: dict[str, Any] = {}
-        self._services: dict[str, Any] = {}
+        self._forwarded: dict[str, Any] = {}
+        self._served_services: dict[str, Any] = {}
         self._client_channels: dict[tuple[int, int], ClientChannel] = {}
-        self._publishers: dict[str, Any] = {}
+        self._command_publishers: dict[str, Any] = {}
         self._param_clients: dict[tuple[str, type], Any] = {}
         lo, hi = self.config.delta_range
         l = self.config.kite.l
@@ -370,18 +370,18 @@ class FoxgloveBridgeNode(Node):
 
     def _scan_graph(self) -> None:
         for topic, _types in self.get_topic_names_and_types():
-            if topic in self._subscriptions or topic in self.config.exclude:
+            if topic in self._forwarded or topic in self.config.exclude:
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if publishers:
                 self._forward(topic, publishers)
         for service, types in self.get_service_names_and_types():
-            if service not in self._services and len(types) == 1:
+            if service not in self._served_services and len(types) == 1:
                 self._advertise_service(service, types[0])
 
     def _forward(self, topic: str, publishers: list[TopicEndpointInfo]) -> None:
         types = {p.topic_type for p in publishers}
-        self._subscriptions[topic] = None
+        self._forwarded[topic] = None
         if len(types) != 1:
             self.get_logger().warning(f"not forwarding {topic}: publishers disagree on its "
                                       f"type ({', '.join(sorted(types))})")
@@ -396,7 +396,7 @@ class FoxgloveBridgeNode(Node):
             return
         qos = subscription_qos([profile_from_qos(p.qos_profile) for p in publishers],
                                self.config.queue_depth)
-        self._subscriptions[topic] = self.create_subscription(
+        self._forwarded[topic] = self.create_subscription(
             msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True)
         self.get_logger().info(f"forwarding {topic} [{type_name}]")
 
@@ -421,7 +421,7 @@ class FoxgloveBridgeNode(Node):
     # --- services ----------------------------------------------------------------------------
 
     def _advertise_service(self, name: str, type_name: str) -> None:
-        self._services[name] = None
+        self._served_services[name] = None
         if type_name.startswith(HIDDEN_SERVICE_PACKAGES):
             return
         try:
@@ -431,7 +431,7 @@ class FoxgloveBridgeNode(Node):
             self.get_logger().warning(f"not advertising service {name}: {error}")
             return
         client = self.create_client(srv_type, name)
-        self._services[name] = client
+        self._served_services[name] = client
         handler = functools.partial(self._call_service, client, srv_type)
         self.server.add_services([foxglove.Service(name, schema=schema, handler=handler)])
         self.get_logger().info(f"advertising service {name} [{type_name}]")
@@ -482,8 +482,8 @@ class FoxgloveBridgeNode(Node):
             return
         with self._lock:
             self._client_channels[(client.id, channel.id)] = channel
-            if topic not in self._publishers:
-                self._publishers[topic] = self.create_publisher(Float64, topic, topic_qos())
+            if topic not in self._command_publishers:
+                self._command_publishers[topic] = self.create_publisher(Float64, topic, topic_qos())
         self.get_logger().info(f"client {client.id} publishes {topic} ({channel.encoding})")
 
     def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
@@ -506,7 +506,7 @@ class FoxgloveBridgeNode(Node):
             return
         check, _unit = self._commands[channel.topic]
         if check.accept({"data": value}):
-            self._publishers[channel.topic].publish(Float64(data=value))
+            self._command_publishers[channel.topic].publish(Float64(data=value))
 
     def _refuse(self, problem: str) -> None:
         self.get_logger().warning(f"dropped client input: {problem}", throttle_duration_sec=1.0)
