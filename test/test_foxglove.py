@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from harness import deep_qos
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import Float64
 from test_suite_integration import KITE, STARTUP_S, Run
 from websockets.exceptions import ConnectionClosed
@@ -266,7 +266,8 @@ def test_client_commands_parameters_and_reset(launch, probe):
         bridge.wait_for_output(r"altitude_setpoint \(client\): data = nan is not finite")
         bridge.wait_for_output(r"altitude_setpoint \(client\): data = 150 is outside")
         bridge.wait_for_output(r"does not decode as std_msgs/msg/Float64")
-        bridge.wait_for_output(r"channel 42, which it did not advertise")
+        bridge.wait_for_output(r"unknown channel: 42")  # the SDK refuses it itself
+        bridge.wait_for_output(r"channel 8, which it did not advertise \(or which was refused")
         bridge.wait_for_output(r"bridle_angle_cmd \(client\): data = 3 is outside")
         # Then a good setpoint: the controller takes it and the kite goes there.
         client.ws.send(struct.pack("<BI", 1, 7) + cdr_float64(94.6))
@@ -290,7 +291,7 @@ def test_client_commands_parameters_and_reset(launch, probe):
                                        for m in client.json if m["op"] == "status"))
         client.send({"op": "getParameters", "id": "all", "parameterNames": []})
         everything = client.parameters("all")
-        assert everything["/simulator.lockstep"] is True
+        assert everything.get("/simulator.lockstep") is True, sorted(everything)
         assert "/wind.profile" in everything
 
         run.fly_until(changed_at + 35.0)
@@ -300,10 +301,16 @@ def test_client_commands_parameters_and_reset(launch, probe):
         assert np.max(np.abs(q_altitude[t > changed_at + 30.0] - 94.6)) < 0.1
 
         # The simulator's reset, called through the bridge with a CDR Trigger request.
-        request = TYPESTORE.serialize_cdr(TYPESTORE.types["std_srvs/srv/Trigger_Request"](),
-                                          "std_srvs/srv/Trigger_Request")
-        answer = TYPESTORE.deserialize_cdr(client.call("/simulator/reset", 1, bytes(request)),
-                                           "std_srvs/srv/Trigger_Response")
+        # From the schemas the server advertised (rosbags' store has no std_srvs).
+        store, names = get_typestore(Stores.ROS2_KILTED), {}
+        for part in ("request", "response"):
+            schema = client.services["/simulator/reset"][part]
+            types = get_types_from_msg(schema["schema"], schema["schemaName"])
+            store.register(types)
+            names[part] = next(iter(types))  # rosbags files it as std_srvs/srv/msg/...
+        request = store.serialize_cdr(store.types[names["request"]](), names["request"])
+        answer = store.deserialize_cdr(client.call("/simulator/reset", 1, bytes(request)),
+                                       names["response"])
         assert answer.success, answer.message
         run.nodes["simulator"].wait_for_output(r"reset")
         run.check_clean()

@@ -166,6 +166,7 @@ def ros2msg_schema(type_name: str) -> foxglove.Schema:
                            data=definition.text.encode())
 
 
+_SRV_SEPARATOR = re.compile(r"^---[ \t]*$", re.MULTILINE)
 _FIELD_TYPE = re.compile(r"^\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+\w+", re.MULTILINE)
 
 
@@ -182,8 +183,10 @@ def service_schema(type_name: str) -> foxglove.ServiceSchema:
             break
     else:
         raise BagError(f"no .srv file for {type_name}")
-    request, _, response = path.read_text(encoding="utf-8").partition("\n---")
-    response = response.lstrip("-").lstrip("\n")
+    parts = _SRV_SEPARATOR.split(path.read_text(encoding="utf-8"), maxsplit=1)
+    if len(parts) != 2:
+        raise BagError(f"{path}: no '---' between request and response")
+    request, response = parts[0], parts[1].lstrip("\n")
 
     def schema(part: str, suffix: str) -> foxglove.MessageSchema:
         text = part
@@ -537,9 +540,18 @@ class FoxgloveBridgeNode(Node):
         return sorted(set(names))
 
     def _get(self, node: str, names: list[str]) -> dict[str, RosParameterValue]:
-        request = GetParameters.Request(names=names)
-        response = self._call(self._param_client(node, GetParameters), request)
-        return dict(zip(names, response.values, strict=False))
+        """Values by name; one declared without a value (or not at all) is left out."""
+        client = self._param_client(node, GetParameters)
+        response = self._call(client, GetParameters.Request(names=names))
+        if len(response.values) == len(names):
+            return dict(zip(names, response.values, strict=True))
+        # rclpy answers all or nothing: ask one by one to keep those that have a value.
+        values = {}
+        for name in names:
+            single = self._call(client, GetParameters.Request(names=[name]))
+            if single.values:
+                values[name] = single.values[0]
+        return values
 
     def on_get_parameters(self, client: Client, param_names: list[str],
                           request_id: str | None = None) -> list[foxglove.Parameter]:
