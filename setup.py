@@ -28,12 +28,12 @@ CORE = [
     "lz4==4.4.5",
     "matplotlib==3.11.2",
     "foxglove-sdk==0.30.3",
+    "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
 ]
 TEST = [
     "pytest==9.2.0",
     "pytest-timeout==2.4.0",
     "sympy==1.14.0",
-    "rosbags==0.11.9",
     "ruff==0.17.7",
     "mypy==2.4.1",
     "websockets==17.4",
@@ -68,7 +68,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", sorted(glob("config/*"))),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.*"))),
+        (f"share/{PACKAGE}/config/foxglove", ["config/foxglove/kite.json"]),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     python_requires=">=3.10",

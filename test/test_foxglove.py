@@ -9,6 +9,7 @@ playback, and decodes the CDR it receives with rosbags. Every server listens on 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import re
@@ -17,9 +18,13 @@ import threading
 import time
 from pathlib import Path
 
+import harness
 import numpy as np
 import pytest
+import yaml
 from harness import deep_qos
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import Float64
 from test_suite_integration import KITE, STARTUP_S, Run
@@ -28,7 +33,7 @@ from websockets.sync.client import connect
 
 from kite_ros.control import open_loop_delta
 from kite_ros.nodes.foxglove_bridge import Playback, decode_float64, split_parameter_name
-from kite_ros.recording import BagReader
+from kite_ros.recording import BagReader, tf
 from kite_ros.ros_env import config_dir
 
 TYPESTORE = get_typestore(Stores.ROS2_KILTED)
@@ -356,3 +361,165 @@ def test_a_bag_is_served_with_playback_control(launch):
         assert bridge.returncode is None and "Traceback" not in bridge.output()
     finally:
         client.close()
+
+
+# --- a recorded run: /tf in the bag, and the layout's message paths -----------------------------
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory, ros_session):
+    """A bag of the whole suite in lockstep (every topic) with a setpoint published mid-run."""
+    logs = tmp_path_factory.mktemp("recorded_run")
+    launcher, probe = harness.Launcher(logs, ros_session), harness.Probe("kite_probe_rec")
+    bag = logs / "bag"
+    try:
+        recorder = launcher("recorder", params={"output": str(bag), "discovery_period_s": 0.1,
+                                                "use_sim_time": True})
+        recorder.wait_for_output("recording to", timeout=STARTUP_S)
+        run = Run(launcher, probe, control=True)  # the section-6 gust at 5 s
+        setpoint = probe.publisher("/altitude_setpoint", Float64)
+        assert probe.wait_for_subscribers("/altitude_setpoint", 2, timeout=STARTUP_S)
+        run.fly_until(2.0)
+        setpoint.publish(Float64(data=95.7))
+        run.fly_until(8.0)
+        run.check_clean()
+        poses = list(run.pose.messages)
+        for node in run.nodes.values():
+            node.stop()
+        assert recorder.stop() == 0, recorder.output()
+        assert "bag finalised" in recorder.output()
+    finally:
+        launcher.stop_all()
+        probe.close()
+    return bag, poses
+
+
+def test_the_bag_has_tf_world_to_kite_at_each_pose(recorded_run):
+    bag, _ = recorded_run
+    with RosbagsReader(bag) as reader:
+        topics = {c.topic: c for c in reader.connections}
+        assert topics["/tf"].msgtype == "tf2_msgs/msg/TFMessage"
+        pose_conn, tf_conn = topics["/pose"], topics["/tf"]
+        poses, tfs = [], []
+        for connection, log_ns, raw in reader.messages([pose_conn, tf_conn]):
+            message = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+            (poses if connection is pose_conn else tfs).append((log_ns, message))
+    assert len(poses) > 200 and len(tfs) == len(poses)
+    for (pose_ns, pose), (tf_ns, tf_message) in zip(poses, tfs, strict=True):
+        (transform,) = tf_message.transforms
+        assert tf_ns == pose_ns
+        assert (transform.header.frame_id, transform.child_frame_id) == ("world", "kite")
+        assert transform.header.stamp == pose.header.stamp
+        t, p = transform.transform.translation, pose.pose.position
+        assert (t.x, t.y, t.z) == (p.x, p.y, p.z)
+        r, q = transform.transform.rotation, pose.pose.orientation
+        assert (r.x, r.y, r.z, r.w) == (q.x, q.y, q.z, q.w)
+    # mcap's own reader: the schema rosbag2 would store, decoded from its text alone.
+    with open(next(bag.glob("*.mcap")), "rb") as stream:
+        reader = make_reader(stream)
+        schema, channel, message = next(reader.iter_messages(topics=["/tf"]))
+    assert (schema.name, schema.encoding, channel.message_encoding) == \
+        ("tf2_msgs/msg/TFMessage", "ros2msg", "cdr")
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(schema.data.decode(), schema.name))
+    decoded = store.deserialize_cdr(message.data, schema.name)
+    assert decoded.transforms[0].child_frame_id == "kite"
+    assert metadata_hash(bag, "/tf") == tf.tf_type_hash()
+
+
+def metadata_hash(bag, topic):
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return next(t["topic_metadata"]["type_description_hash"]
+                for t in info["topics_with_message_count"] if t["topic_metadata"]["name"] == topic)
+
+
+def test_tf_from_pose_refuses_bytes_that_are_not_a_pose():
+    with pytest.raises(Exception):  # noqa: B017 - rosbags raises several kinds
+        tf.tf_from_pose(b"\x00\x01\x00\x00\x01")
+
+
+LAYOUT = REPO / "config" / "foxglove" / "kite.json"
+
+
+def load_generator():
+    spec = importlib.util.spec_from_file_location("make_layout", LAYOUT.with_name(
+        "make_layout.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def layout_paths(node, found=None):
+    """Every message path of a layout: plot and state series, raw-message and 3D topics."""
+    found = [] if found is None else found
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key in ("value", "topicPath") and isinstance(value, str):
+                found.append(value)
+            elif key == "topics" and isinstance(value, dict):
+                found.extend(value)
+            else:
+                layout_paths(value, found)
+    elif isinstance(node, list):
+        for item in node:
+            layout_paths(item, found)
+    return found
+
+
+def check_path(path, schemas, store, script_outputs):
+    """None if ``path`` names a topic of the bag (or a script) and fields of its type."""
+    topic = max((t for t in [*schemas, *script_outputs] if path == t or path.startswith(t + ".")),
+                key=len, default=None)
+    if topic is None:
+        return f"{path}: no such topic"
+    rest = path[len(topic) + 1:]
+    if topic in script_outputs:
+        fields = script_outputs[topic]
+        return None if not rest or rest in fields else f"{path}: the script has no {rest}"
+    type_name = schemas[topic]
+    for segment in filter(None, rest.split(".")):
+        match = re.fullmatch(r"(\w+)((?:\[\d+\])*)", segment)
+        if match is None:
+            return f"{path}: {segment!r} is not a field name"
+        fields = dict(store.fielddefs[type_name][1])
+        if match[1] not in fields:
+            return f"{path}: {type_name} has no field {match[1]}"
+        kind, detail = fields[match[1]]
+        if match[2]:
+            if kind not in (3, 4):  # Nodetype.ARRAY, Nodetype.SEQUENCE
+                return f"{path}: {match[1]} is not an array"
+            kind, detail = detail[0]
+        if kind == 2:  # Nodetype.NAME: a message type
+            type_name = detail
+        elif segment != rest.split(".")[-1]:
+            return f"{path}: {match[1]} has no fields"
+    return None
+
+
+def test_the_shipped_layout_is_generated_and_every_path_is_in_a_recorded_run(recorded_run):
+    generator = load_generator()
+    assert LAYOUT.read_text(encoding="utf-8") == generator.text(), \
+        "config/foxglove/kite.json is stale: run config/foxglove/make_layout.py"
+    layout = json.loads(LAYOUT.read_text(encoding="utf-8"))
+    bag, _ = recorded_run
+    store = get_typestore(Stores.EMPTY)
+    with RosbagsReader(bag) as reader:
+        schemas = {c.topic: c.msgtype for c in reader.connections}
+        for connection in reader.connections:
+            store.register(get_types_from_msg(connection.msgdef.data, connection.msgtype))
+    scripts = {s["name"]: s["sourceCode"] for s in layout["userScripts"].values()}
+    outputs = {}
+    for source in scripts.values():
+        inputs = json.loads(re.search(r"export const inputs = (\[.*?\]);", source)[1])
+        assert set(inputs) <= set(schemas), f"script inputs not recorded: {inputs}"
+        output = re.search(r'export const output = "(.*?)";', source)[1]
+        outputs[output] = generator.SCRIPT_FIELDS if output == generator.SCRIPT_OUTPUT else ()
+    for field in generator.SCRIPT_FIELDS:
+        assert f"last.{field}" in scripts["kite"] or f"{field}:" in scripts["kite"], field
+    paths = layout_paths(layout["content"])
+    assert len(paths) >= 15, paths
+    problems = [p for p in (check_path(path, schemas, store, outputs) for path in paths) if p]
+    assert not problems, problems
+    # The checker itself refuses what is wrong.
+    for bad in ("/nope.data", "/pose.pose.posture.x", "/altitude.data.x", "/wind.vector[0]",
+                "/studio_script/kite.nope"):
+        assert check_path(bad, schemas, store, outputs), bad

@@ -67,7 +67,7 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
 )
-from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles
+from kite_ros.recording import BagError, BagWriter, QosProfile, QosProfiles, tf
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
@@ -229,6 +229,7 @@ class RecorderNode(Node):
         except BagError as error:
             raise ParameterError(f"output: {error}") from None
         self._recorded: dict[str, Any] = {}
+        self._tf_from: str | None = None
         self._unflushed = 0
         self.get_logger().info(f"recording to {self.config.output}")
         self._scan_graph()
@@ -277,6 +278,14 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{type_name}] "
                                f"({_policy_name(qos.reliability)}, "
                                f"{_policy_name(qos.durability)})")
+        if topic == tf.TF_SOURCE and self._wanted(tf.TF_TOPIC) and \
+                tf.TF_TOPIC not in self._recorded:
+            # No node publishes /tf (no tf2_msgs wheel): world → kite from each pose instead.
+            assert self.bag is not None
+            self.bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered, definition=tf.tf_definition(),
+                               type_description_hash=tf.tf_type_hash())
+            self._recorded[tf.TF_TOPIC] = None
+            self._tf_from = topic
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         """Record the message the executor took, then what else waits on the subscription."""
@@ -296,6 +305,8 @@ class RecorderNode(Node):
                 else:
                     log_ns = info["received_timestamp"] or time.time_ns()
                 write(topic, data, log_ns, info["source_timestamp"])
+                if topic == self._tf_from:
+                    write(tf.TF_TOPIC, tf.tf_from_pose(data), log_ns, info["source_timestamp"])
                 taken += 1
                 if handle is None or taken >= self.config.take_batch:
                     break
