@@ -31,6 +31,9 @@ from test_suite_integration import KITE, STARTUP_S, Run
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from kite_ros.analysis import figures
+from kite_ros.analysis.cli import main as analyze
+from kite_ros.analysis.recorded import read_run
 from kite_ros.control import open_loop_delta
 from kite_ros.nodes.foxglove_bridge import Playback, decode_float64, split_parameter_name
 from kite_ros.recording import BagReader, tf
@@ -380,7 +383,7 @@ def recorded_run(tmp_path_factory, ros_session):
         assert probe.wait_for_subscribers("/altitude_setpoint", 2, timeout=STARTUP_S)
         run.fly_until(2.0)
         setpoint.publish(Float64(data=95.7))
-        run.fly_until(8.0)
+        run.fly_until(14.0)  # the law saturates at 38.5° during the ramp (5-10 s)
         run.check_clean()
         poses = list(run.pose.messages)
         for node in run.nodes.values():
@@ -523,3 +526,46 @@ def test_the_shipped_layout_is_generated_and_every_path_is_in_a_recorded_run(rec
     for bad in ("/nope.data", "/pose.pose.posture.x", "/altitude.data.x", "/wind.vector[0]",
                 "/studio_script/kite.nope"):
         assert check_path(bad, schemas, store, outputs), bad
+
+
+def stamped_line_angle(bag):
+    """Γ of every /joint_states message at its stamp (s since the first /clock), via rosbags."""
+    stamps, gamma, origin = [], [], None
+    with RosbagsReader(bag) as reader:
+        wanted = [c for c in reader.connections if c.topic in ("/clock", "/joint_states")]
+        for connection, _, raw in reader.messages(wanted):
+            message = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+            if connection.topic == "/clock":
+                if origin is None:
+                    origin = message.clock.sec + message.clock.nanosec * 1e-9
+            else:
+                stamps.append(message.header.stamp.sec + message.header.stamp.nanosec * 1e-9)
+                gamma.append(message.position[0])
+    return np.array(stamps) - origin, np.array(gamma)
+
+
+def test_the_run_plots_judge_the_recorded_run(recorded_run, tmp_path):
+    bag, _ = recorded_run
+    series, missing = read_run(bag)
+    assert not missing, missing
+    assert {s.time_base for s in series.values()} == {"sim"}
+    # Run's gust starts at 5 s of sim time (the first /clock is at 0). The series are placed
+    # on sim time through their log times, and the wind node publishes in bursts ahead of the
+    # lockstep ticks, so its samples land up to a few tenths of a second early.
+    wind = series["wind_true"]
+    assert figures.gust_start(wind.t, wind.values) == pytest.approx(5.0, abs=0.3)
+    # The model flown offline on the recorded δ and wind is the flight the nodes flew.
+    t0, flight = figures.offline_flight(KITE, series)
+    stamps, gamma = stamped_line_angle(bag)
+    recorded_q = KITE.l * np.sin(np.interp(flight.t + t0, stamps, gamma))
+    model_q = KITE.l * np.sin(flight.x[:, 0])
+    error = np.max(np.abs(model_q - recorded_q))
+    # Measured 0.04 m over the gust and the saturation (δ̇, δ̈ of the replay are differences
+    # of 50 Hz samples); a kite that did not fly the model is metres off.
+    assert error < 0.1, error
+    # Saturation is there to shade (the gust drives δ to the 38.5° stop) and the flags read.
+    assert series["saturated"].values.max() == 1.0
+    assert set(series["stalled"].values) == {0.0}
+    assert series["altitude_setpoint"].values.tolist() == [95.7]
+    assert analyze(["--out", str(tmp_path), "bag", str(bag)]) == 0
+    assert (tmp_path / "bag_bag.png").stat().st_size > 50_000

@@ -251,8 +251,7 @@ def run_orbits(params: Any, out: Path, progress: Progress, winds: Sequence[float
         write_csv(out / "fig09_equilibria.csv", fixed_rows),
         figures.plot_bifurcation(
             diagrams, out / "fig09_bifurcation.png",
-            "Fig. 9: bifurcation diagrams (continuous aerodynamics, eq. 26; grey orbits past "
-            "the kite's stall)",
+            "Fig. 9: bifurcation diagrams (continuous aerodynamics, eq. 26)",
         ),
         figures.plot_orbit_properties(
             diagrams, out / "fig09_orbit_properties.png",

@@ -28,6 +28,11 @@ from kite_ros.analysis.orbits import PeriodicOrbit
 from kite_ros.analysis.stability_map import HopfCurve, StabilityMap
 from kite_ros.model import Mode
 
+PAPER_LINE_B_DEG = 55.0
+"""The paper's line B of Fig. 8: the useful equilibrium is unstable for δ above it."""
+ROUND_OFF_MULTIPLIER = 1e-6
+"""Floquet multipliers below this are round-off of a strongly damped mode: not printed."""
+
 __all__ = [
     "plot_bifurcation",
     "plot_delta_branches",
@@ -250,6 +255,8 @@ def plot_stability_map(
                 ax.plot(row[f"{side}_delta_deg"], row["wind_m_s"], "o", color="tab:red",
                         markersize=4.5, markerfacecolor="tab:red" if kind == "supercritical"
                         else "white")
+    ax.axvline(PAPER_LINE_B_DEG, color="tab:red", linestyle="--", linewidth=1.2,
+               label=f"paper's line B: unstable above δ = {PAPER_LINE_B_DEG:g}°")
     if criticality:
         ax.plot([], [], "o", color="tab:red", markersize=4.5, label="supercritical Hopf")
         ax.plot([], [], "o", color="tab:red", markerfacecolor="white", markersize=4.5,
@@ -315,6 +322,10 @@ def plot_bifurcation(
     labels = ["stable equilibrium", "unstable equilibrium", "stable orbit", "unstable orbit",
               "supercritical Hopf", "subcritical Hopf", "cyclic fold", "orbit stalls",
               "Γ_max = 90°"]
+    if any(not ok for d in diagrams for b in d.branches for ok in b.valid):
+        # Only when some are drawn: a legend entry for nothing misleads.
+        handles.append(axes[0].plot([], [], "o", color="0.6", markersize=4)[0])
+        labels.append("orbit past the kite's stall (grey)")
     fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8,
                bbox_to_anchor=(0.5, -0.08))
     fig.suptitle(title, fontsize=10)
@@ -375,10 +386,13 @@ def plot_orbit(orbit: PeriodicOrbit, path: str | Path, title: str, stall_angle: 
     for a in axes.flat[:3]:
         a.plot(*a.lines[0].get_xydata()[0], "ko", markersize=4)
     mags = np.abs(orbit.nontrivial_multipliers)
+    shown = [m for m in mags if m >= ROUND_OFF_MULTIPLIER]
+    small = len(mags) - len(shown)
     fig.suptitle(
         f"{title}\nT = {orbit.period:.3f} s, Γ from {math.degrees(orbit.gamma_min):.2f}° to "
         f"{math.degrees(orbit.gamma_max):.2f}°, α_max = {math.degrees(orbit.alpha_max):.2f}°, "
-        f"|μ| = 1 (trivial), {', '.join(f'{m:.3g}' for m in mags)} "
+        f"|μ| = 1 (trivial){''.join(f', {m:.3g}' for m in shown)}"
+        f"{f' and {small} below {ROUND_OFF_MULTIPLIER:g}' if small else ''} "
         f"({'stable' if orbit.stable else 'unstable'})",
         fontsize=9,
     )
@@ -462,33 +476,163 @@ def plot_saturation(rows: Sequence[dict[str, float]], path: str | Path,
     return save(fig, path)
 
 
+def gust_start(t: np.ndarray, wind: np.ndarray, tolerance: float = 0.05) -> float | None:
+    """When the wind starts to leave its initial value for good, or None if it never does.
+
+    The gust is where the wind first differs from its initial value (the median over the first
+    second, so anemometer noise does not count) by more than ``tolerance`` (m/s); its start is
+    the last sample before that within a tenth of the tolerance, so a ramp is dated from its
+    foot, not from where it crossed the tolerance.
+    """
+    if t.size < 2:
+        return None
+    deviation = np.abs(wind - float(np.median(wind[t <= t[0] + 1.0])))
+    away = np.flatnonzero(deviation > tolerance)
+    if not away.size:
+        return None
+    calm = np.flatnonzero(deviation[:away[0]] <= 0.1 * tolerance)
+    return float(t[calm[-1]] if calm.size else t[away[0]])
+
+
+def offline_flight(params: Any, series: dict[str, Any]) -> Any:
+    """The model flown offline on the run's inputs: applied δ and (true) wind, or None.
+
+    ``simulate`` with the simulator's fixed RK4 step from the useful equilibrium of the first δ
+    and wind, as the simulator starts; only on sim time (log times of a lockstep run are wall
+    clock and do not match the model's time).
+    """
+    from kite_ros.model import simulate
+    from kite_ros.model.integrate import Schedule
+
+    wind = series.get("wind_true") or series.get("wind")
+    delta = series.get("bridle_angle")
+    if wind is None or delta is None or "sim" not in (wind.time_base, delta.time_base):
+        return None
+    # By stamp where there is one: the time a sample is for, not when it was received.
+    wind_t = wind.stamps if wind.stamps is not None else wind.t
+    delta_t = delta.stamps if delta.stamps is not None else delta.t
+    t0 = max(float(wind_t[0]), float(delta_t[0]))
+    t_final = min(float(wind_t[-1]), float(delta_t[-1])) - t0
+    if t_final <= 0:
+        return None
+    # δ̇ and δ̈ enter the rheonomic terms: differentiate the samples, not the interpolant
+    # (the second difference of a piecewise-linear curve is a train of spikes).
+    # Samples that share a sim time (published while a lockstep tick waited): keep the last.
+    t_last, index = np.unique(delta_t[::-1], return_index=True)
+    value = np.radians(delta.values[::-1][index])
+    rate = np.gradient(value, t_last)
+    accel = np.gradient(rate, t_last)
+    schedule = Schedule(value=lambda t: float(np.interp(t + t0, t_last, value)),
+                        rate=lambda t: float(np.interp(t + t0, t_last, rate)),
+                        accel=lambda t: float(np.interp(t + t0, t_last, accel)))
+    trajectory = simulate(params, t_final, schedule,
+                          lambda t: float(np.interp(t + t0, wind_t, wind.values)), dt=0.01)
+    return t0, trajectory
+
+
 def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str | Path,
-                      title: str) -> Path:
-    """A recorded run (``kite-analyze bag``): one panel per quantity, δ command with δ applied.
+                      title: str, params: Any = None) -> Path:
+    """A recorded run (``kite-analyze bag``), drawn to judge the control.
 
     ``series`` maps the names of :data:`kite_ros.analysis.recorded.SERIES` to
-    :class:`~kite_ros.analysis.recorded.Series`; panels of missing quantities say so.
+    :class:`~kite_ros.analysis.recorded.Series`; a panel whose quantities are missing says so.
+    Panels: Q's altitude l·sin Γ against the setpoint; the centre of mass's altitude; Γ and θ;
+    α; δ commanded (dashed steps) against applied (solid), the limits the law hit and shaded
+    intervals where it saturated; measured and true wind; the line tension; the flight-state
+    flags. A dotted line marks the gust's start (from the wind) on every panel, and grey dashes
+    the model flown offline on the recorded δ and wind (:func:`offline_flight`), so a departure
+    of the nodes from the model shows at once. ``params``: the kite (Table 1 by default).
     """
-    from kite_ros.analysis.recorded import SERIES
+    from kite_ros.analysis.recorded import FLIGHT_FLAGS, SERIES
+    from kite_ros.model import KiteParams
 
-    panels = [("altitude",), ("line_angle",), ("pitch",), ("angle_of_attack",),
-              ("bridle_angle_cmd", "bridle_angle"), ("wind",)]
-    fig = Figure(figsize=(10, 9), layout="constrained")
-    axes = fig.subplots(3, 2, sharex=True)
-    for ax, names in zip(axes.flat, panels):
-        shown = [n for n in names if n in series]
-        for name in shown:
+    params = params if params is not None else KiteParams()
+    fig = Figure(figsize=(11, 12), layout="constrained")
+    axes = fig.subplots(4, 2, sharex=True)
+    (q_ax, com_ax), (angle_ax, alpha_ax), (delta_ax, wind_ax), (tension_ax, flag_ax) = axes
+    offline = offline_flight(params, series)
+    model_style = {"color": "0.45", "linestyle": "--", "linewidth": 1.0}
+
+    def draw(ax: Axes, name: str, label: str | None = None, **style: Any) -> bool:
+        if name not in series:
+            return False
+        s = series[name]
+        ax.plot(s.t, s.values, label=f"{label or SERIES[name][0]} [{s.topic}]", **style)
+        return True
+
+    def absent(ax: Axes, names: Sequence[str]) -> None:
+        gone = [n for n in names if n not in series]
+        if gone:
+            ax.plot([], [], " ", label="not in the bag: " + ", ".join(gone))
+
+    if "line_angle" in series:
+        s = series["line_angle"]
+        q_ax.plot(s.t, params.l * np.sin(np.radians(s.values)),
+                  label=f"Q altitude l·sin Γ, l = {params.l:g} m [{s.topic}]")
+    draw(q_ax, "altitude_setpoint", drawstyle="steps-post", color="tab:red", linestyle="--")
+    absent(q_ax, ["line_angle", "altitude_setpoint"])
+    q_ax.set_ylabel("altitude of Q (m)")
+    draw(com_ax, "altitude")
+    absent(com_ax, ["altitude"])
+    com_ax.set_ylabel(SERIES["altitude"][0])
+    draw(angle_ax, "line_angle")
+    draw(angle_ax, "pitch")
+    absent(angle_ax, ["line_angle", "pitch"])
+    angle_ax.set_ylabel("angle (deg)")
+    draw(alpha_ax, "angle_of_attack")
+    absent(alpha_ax, ["angle_of_attack"])
+    alpha_ax.set_ylabel(SERIES["angle_of_attack"][0])
+    if offline is not None:
+        t0, tr = offline
+        t = tr.t + t0
+        q_ax.plot(t, params.l * np.sin(tr.x[:, 0]), label="model offline", **model_style)
+        com_ax.plot(t, tr.altitude, label="model offline", **model_style)
+        angle_ax.plot(t, np.degrees(tr.x[:, 0]), label="model offline Γ", **model_style)
+        angle_ax.plot(t, np.degrees(tr.x[:, 2]), label="model offline θ", **model_style)
+
+    draw(delta_ax, "bridle_angle", label="δ applied", color="tab:blue")
+    draw(delta_ax, "bridle_angle_cmd", label="δ commanded", color="tab:orange",
+         linestyle="--", drawstyle="steps-post")
+    absent(delta_ax, ["bridle_angle", "bridle_angle_cmd"])
+    if "saturated" in series:
+        s = series["saturated"]
+        on = s.values > 0.5
+        for k, (a, b) in enumerate(_runs(on)):
+            end = s.t[b] if b < s.t.size else s.t[-1]
+            for ax in (delta_ax, q_ax):
+                ax.axvspan(s.t[a], end, color="tab:orange", alpha=0.15,
+                           label="the law saturated" if k == 0 and ax is delta_ax else None)
+        if "bridle_angle_cmd" in series and on.any():
+            cmd = series["bridle_angle_cmd"]
+            held = np.interp(s.t[on], cmd.t, cmd.values)
+            for k, limit in enumerate(sorted({round(float(v), 6) for v in held})[:2]):
+                delta_ax.axhline(limit, color="0.3", linestyle=":", linewidth=0.9,
+                                 label="δ limit the law hit" if k == 0 else None)
+    delta_ax.set_ylabel("bridle angle δ (deg)")
+    draw(wind_ax, "wind", label="measured")
+    draw(wind_ax, "wind_true", label="true", linestyle="--")
+    absent(wind_ax, ["wind", "wind_true"])
+    wind_ax.set_ylabel("wind W0 (m/s)")
+    draw(tension_ax, "line_tension")
+    absent(tension_ax, ["line_tension"])
+    tension_ax.set_ylabel(SERIES["line_tension"][0])
+    for k, name in enumerate(("saturated", *FLIGHT_FLAGS)):
+        if name in series:
             s = series[name]
-            ax.plot(s.t, s.values, label=f"{SERIES[name][0]} [{s.topic}]",
-                    drawstyle="steps-post" if name == "bridle_angle_cmd" else "default")
-        ax.set_ylabel(SERIES[names[-1]][0] if len(names) == 1 else "bridle angle δ (deg)")
-        absent = [n for n in names if n not in series]
-        if absent and not shown:
-            ax.text(0.5, 0.5, "not in the bag: " + ", ".join(absent), transform=ax.transAxes,
-                    ha="center", va="center", fontsize=8, color="0.4")
-        elif absent:
-            ax.plot([], [], " ", label="not in the bag: " + ", ".join(absent))
-        if shown:
+            flag_ax.plot(s.t, 1.2 * k + 0.9 * s.values, drawstyle="steps-post",
+                         label=f"{SERIES[name][0]} [{s.topic}]")
+    absent(flag_ax, ["saturated", *FLIGHT_FLAGS])
+    flag_ax.set_yticks([1.2 * k + 0.45 for k in range(1 + len(FLIGHT_FLAGS))],
+                       [SERIES[n][0] for n in ("saturated", *FLIGHT_FLAGS)])
+    flag_ax.set_ylabel("flags (raised: true)")
+
+    wind = series.get("wind_true") or series.get("wind")
+    gust = gust_start(wind.t, wind.values) if wind is not None else None
+    for ax in axes.flat:
+        if gust is not None:
+            ax.axvline(gust, color="tab:green", linestyle=":", linewidth=1.0,
+                       label=f"gust starts, t = {gust:.2f} s" if ax is wind_ax else None)
+        if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -496,5 +640,7 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
                       if any(s.time_base == "sim" for s in series.values())
                       else "time since the start of the bag t (s)")
     note = f"missing: {'; '.join(missing)}" if missing else "all quantities recorded"
-    fig.suptitle(f"{title}\n{note}", fontsize=9)
+    model = "grey dashes: the model flown offline on the recorded δ and wind" \
+        if offline is not None else "no offline model: the bag has no /clock (sim time)"
+    fig.suptitle(f"{title}\n{note}\n{model}", fontsize=9)
     return save(fig, path)

@@ -17,6 +17,7 @@ analysis needs no ROS.
 from __future__ import annotations
 
 import importlib
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -56,6 +57,9 @@ class Series:
     t: np.ndarray
     values: np.ndarray
     time_base: str = "log"
+    stamps: np.ndarray | None = None
+    """Header stamps (s, on the sim-time axis of ``t``) of a stamped topic in a sim-time bag:
+    the time a sample is *for* (a lockstep wind sample is published ahead of its tick)."""
 
 
 def _float64(message: Any) -> float:
@@ -78,6 +82,24 @@ def _wind_x(message: Any) -> float:
 
 def _pose_z(message: Any) -> float:
     return float(message.pose.position.z)
+
+
+def _bool(message: Any) -> float:
+    return float(bool(message.data))
+
+
+#: The flags of the simulator's ``flight_state`` JSON that the run plots show.
+FLIGHT_FLAGS = ("stalled", "frozen", "line_slack")
+
+
+def _flight_flag(name: str) -> Callable[[Any], float]:
+    def get(message: Any) -> float:
+        try:
+            return float(bool(json.loads(message.data)[name]))
+        except (ValueError, KeyError, TypeError):
+            return math.nan
+
+    return get
 
 
 #: Quantity → (label with unit, degrees?, [(topic, type, extractor), …] in order of preference).
@@ -125,6 +147,16 @@ SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]
         ],
     ),
     "wind": ("wind W0 (m/s)", False, [("/wind", "geometry_msgs/msg/Vector3Stamped", _wind_x)]),
+    "wind_true": ("true wind W0 (m/s)", False,
+                  [("/wind/true", "geometry_msgs/msg/Vector3Stamped", _wind_x)]),
+    "altitude_setpoint": ("altitude setpoint of Q (m)", False,
+                          [("/altitude_setpoint", "std_msgs/msg/Float64", _float64)]),
+    "line_tension": ("line tension (N)", False,
+                     [("/line_tension", "std_msgs/msg/Float64", _float64)]),
+    "saturated": ("saturated", False, [("/saturated", "std_msgs/msg/Bool", _bool)]),
+    **{flag: (flag.replace("_", " "), False,
+              [("/flight_state", "std_msgs/msg/String", _flight_flag(flag))])
+       for flag in FLIGHT_FLAGS},
 }
 
 
@@ -201,7 +233,13 @@ def read_run(bag: str | Path) -> tuple[dict[str, Series], list[str]]:
         values = np.array([extract(m) for _, m in decoded[topic]], dtype=float)
         if SERIES[quantity][1]:
             values = np.degrees(values)
-        series[quantity] = Series(quantity, topic, times, values, base)
+        stamps = None
+        if base == "sim" and decoded[topic] and hasattr(decoded[topic][0][1], "header"):
+            first = decoded[clock][0][1].clock if clock else None
+            origin = first.sec + first.nanosec * 1e-9 if first is not None else 0.0
+            stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 - origin
+                               for _, m in decoded[topic]])
+        series[quantity] = Series(quantity, topic, times, values, base, stamps)
     return series, missing
 
 
