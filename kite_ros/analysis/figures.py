@@ -569,7 +569,13 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
         s = series["line_angle"]
         q_ax.plot(s.t, params.l * np.sin(np.radians(s.values)),
                   label=f"Q altitude l·sin Γ, l = {params.l:g} m [{s.topic}]")
-    draw(q_ax, "altitude_setpoint", drawstyle="steps-post", color="tab:red", linestyle="--")
+    if "altitude_setpoint" in series:
+        # A setpoint holds until the next one: draw each to the end of the run.
+        s = series["altitude_setpoint"]
+        end = max(float(other.t[-1]) for other in series.values() if other.t.size)
+        q_ax.plot(np.append(s.t, end), np.append(s.values, s.values[-1]), color="tab:red",
+                  linestyle="--", drawstyle="steps-post",
+                  label=f"{SERIES['altitude_setpoint'][0]} [{s.topic}]")
     absent(q_ax, ["line_angle", "altitude_setpoint"])
     q_ax.set_ylabel("altitude of Q (m)")
     draw(com_ax, "altitude")
@@ -632,8 +638,8 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
         if gust is not None:
             ax.axvline(gust, color="tab:green", linestyle=":", linewidth=1.0,
                        label=f"gust starts, t = {gust:.2f} s" if ax is wind_ax else None)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+        if ax is not flag_ax and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)  # the flags' rows are named by their ticks
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("sim time since the first /clock message t (s)"
