@@ -78,6 +78,7 @@ from rclpy.topic_endpoint_info import TopicEndpointInfo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
+from kite_ros.bag_ros import message_class, profile_from_qos, subscription_qos
 from kite_ros.model import KiteParams, load_params
 from kite_ros.nodes.common import (
     InputCheck,
@@ -88,12 +89,7 @@ from kite_ros.nodes.common import (
     run_node,
     topic_qos,
 )
-from kite_ros.nodes.recorder import (
-    DEFAULT_EXCLUDE,
-    message_class,
-    profile_from_qos,
-    subscription_qos,
-)
+from kite_ros.nodes.recorder import DEFAULT_EXCLUDE
 from kite_ros.recording import BagError, BagReader, message_definition
 from kite_ros.recording.msgdefs import DELIMITER, share_prefixes
 
