@@ -73,7 +73,7 @@ def test_bag_plots_every_recorded_quantity_and_names_the_missing_one(recorded_ba
     rows = _read(tmp_path / "bag_run.csv")
     quantities = {r["quantity"] for r in rows}
     assert quantities == {"altitude", "line_angle", "pitch", "angle_of_attack", "bridle_angle",
-                          "wind"}
+                          "bridle_angle_joint", "wind"}
     pitch = np.array([float(r["value"]) for r in rows if r["quantity"] == "pitch"])
     times = np.array([float(r["t_s"]) for r in rows if r["quantity"] == "pitch"])
     np.testing.assert_allclose(pitch, np.degrees(run.x[::10, 2]), atol=1e-9)

@@ -560,9 +560,9 @@ def test_the_run_plots_judge_the_recorded_run(recorded_run, tmp_path):
     recorded_q = KITE.l * np.sin(np.interp(flight.t + t0, stamps, gamma))
     model_q = KITE.l * np.sin(flight.x[:, 0])
     error = np.max(np.abs(model_q - recorded_q))
-    # Measured 0.04 m over the gust and the saturation (δ̇, δ̈ of the replay are differences
-    # of 50 Hz samples); a kite that did not fly the model is metres off.
-    assert error < 0.1, error
+    # Measured 2 mm over the gust and the saturation (δ̇, δ̈ of the replay are differences of
+    # 50 Hz samples); a kite that did not fly the model is metres off.
+    assert error < 0.01, error
     # Saturation is there to shade (the gust drives δ to the 38.5° stop) and the flags read.
     assert series["saturated"].values.max() == 1.0
     assert set(series["stalled"].values) == {0.0}

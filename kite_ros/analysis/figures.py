@@ -505,7 +505,7 @@ def offline_flight(params: Any, series: dict[str, Any]) -> Any:
     from kite_ros.model.integrate import Schedule
 
     wind = series.get("wind_true") or series.get("wind")
-    delta = series.get("bridle_angle")
+    delta = series.get("bridle_angle_joint") or series.get("bridle_angle")
     if wind is None or delta is None or "sim" not in (wind.time_base, delta.time_base):
         return None
     # By stamp where there is one: the time a sample is for, not when it was received.

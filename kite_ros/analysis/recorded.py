@@ -137,6 +137,11 @@ SERIES: dict[str, tuple[str, bool, list[tuple[str, str, Callable[[Any], float]]]
             ("/joint_states", "sensor_msgs/msg/JointState", _joint("bridle_angle")),
         ],
     ),
+    "bridle_angle_joint": (
+        "bridle angle δ applied, stamped (deg)",
+        True,
+        [("/joint_states", "sensor_msgs/msg/JointState", _joint("bridle_angle"))],
+    ),
     "bridle_angle_cmd": (
         "bridle angle δ commanded (deg)",
         True,
