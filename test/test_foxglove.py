@@ -61,6 +61,7 @@ class FoxgloveClient:
         self.json: list[dict] = []
         self.data: dict[int, list[tuple[int, bytes]]] = {}  # subscription id -> (ns, payload)
         self.times: list[int] = []
+        self.arrivals: dict[int, list[tuple[float, bytes]]] = {}  # wall time of receipt (s)
         self.service_responses: dict[int, bytes] = {}
         self.binary_other: list[bytes] = []
         self.channels: dict[str, dict] = {}
@@ -83,6 +84,8 @@ class FoxgloveClient:
                     elif frame[0] == 1:
                         sub, ns = struct.unpack_from("<IQ", frame, 1)
                         self.data.setdefault(sub, []).append((ns, bytes(frame[13:])))
+                        self.arrivals.setdefault(sub, []).append((time.time(),
+                                                                  bytes(frame[13:])))
                     elif frame[0] == 2:
                         self.times.append(struct.unpack_from("<Q", frame, 1)[0])
                     elif frame[0] == 3:
