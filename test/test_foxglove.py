@@ -35,6 +35,7 @@ from kite_ros.analysis import figures
 from kite_ros.analysis.cli import main as analyze
 from kite_ros.analysis.recorded import read_run
 from kite_ros.control import open_loop_delta
+from kite_ros.nodes.common import EXIT_BAD_PARAMETER
 from kite_ros.nodes.foxglove_bridge import Playback, decode_float64, split_parameter_name
 from kite_ros.recording import BagReader, tf
 from kite_ros.ros_env import config_dir
@@ -201,6 +202,22 @@ def test_playback_plays_pauses_seeks_and_scales():
     assert playback.speed == 2.0 and playback.index == 0
 
 
+def test_bad_parameters_are_refused_at_start_up(launch, tmp_path):
+    first, port = start_bridge(launch)
+    taken = launch("foxglove", params={"port": port})
+    assert taken.wait(15) == EXIT_BAD_PARAMETER, taken.output()
+    assert f"cannot serve on 127.0.0.1:{port}" in taken.output()
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "metadata.yaml").write_text("not: [a bag")
+    for params, message in [({"bag": str(tmp_path / "nowhere")}, "does not exist"),
+                            ({"bag": str(tmp_path / "broken")}, "bag: "),
+                            ({"delta_min_deg": 60.0, "delta_max_deg": 50.0}, "must be below")]:
+        node = launch("foxglove", params={"port": 0, **params})
+        assert node.wait(15) == EXIT_BAD_PARAMETER, node.output()
+        assert message in node.output() and "Traceback" not in node.output()
+    assert first.returncode is None  # the server that holds the port is unharmed
+
+
 # --- the bridge over DDS ------------------------------------------------------------------------
 
 def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
@@ -273,7 +290,7 @@ def test_client_commands_parameters_and_reset(launch, probe):
                                  (7, b"\x00\x01"), (42, cdr_float64(94.0)),
                                  (8, cdr_float64(94.0)), (9, b'{"data": 3.0}')]:
             client.ws.send(struct.pack("<BI", 1, channel) + payload)
-            time.sleep(1.1)  # the refusals are logged at most once a second
+            probe.spin_for(1.1)  # the refusals are logged at most once a second
         bridge.wait_for_output(r"altitude_setpoint \(client\): data = nan is not finite")
         bridge.wait_for_output(r"altitude_setpoint \(client\): data = 150 is outside")
         bridge.wait_for_output(r"does not decode as std_msgs/msg/Float64")
@@ -283,6 +300,7 @@ def test_client_commands_parameters_and_reset(launch, probe):
         # Then a good setpoint: the controller takes it and the kite goes there.
         client.ws.send(struct.pack("<BI", 1, 7) + cdr_float64(94.6))
         run.nodes["controller"].wait_for_output(r"altitude setpoint now 94\.6 m")
+        probe.spin_for(1.0)  # the probe reads up to now: run.t() is after the change
         changed_at = run.t()
 
         # Parameters through the nodes' services: read, set, and a refusal.

@@ -350,16 +350,23 @@ class FoxgloveBridgeNode(Node):
         else:
             self._start_live()
 
+    def _serve(self, **options: Any) -> Any:
+        """Start the WebSocket server; a refused address is a parameter error (exit 2)."""
+        try:
+            return foxglove.start_server(host=self.config.host, port=self.config.port,
+                                         server_listener=self, **options)
+        except (RuntimeError, OSError, ValueError) as error:
+            raise ParameterError(f"host/port: cannot serve on {self.config.host}:"
+                                 f"{self.config.port}: {error}") from None
+
     # --- live --------------------------------------------------------------------------------
 
     def _start_live(self) -> None:
         capabilities = [Capability.ClientPublish, Capability.Parameters, Capability.Services]
         if self.sim_time:
             capabilities.append(Capability.Time)
-        self.server = foxglove.start_server(
-            name="kite_ros", host=self.config.host, port=self.config.port,
-            capabilities=capabilities, server_listener=self,
-            supported_encodings=ENCODINGS)
+        self.server = self._serve(name="kite_ros", capabilities=capabilities,
+                                  supported_encodings=ENCODINGS)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.config.host}:"
                                f"{self.server.port} (live graph"
                                f"{', sim time' if self.sim_time else ''})")
@@ -633,9 +640,8 @@ class FoxgloveBridgeNode(Node):
                     name=topic.type, encoding=definition.encoding,
                     data=definition.text.encode()))
         self.playback = Playback([m.log_time_ns for m in self._messages])
-        self.server = foxglove.start_server(
-            name=f"kite_ros bag {path.name}", host=self.config.host, port=self.config.port,
-            capabilities=[Capability.Time], server_listener=self,
+        self.server = self._serve(
+            name=f"kite_ros bag {path.name}", capabilities=[Capability.Time],
             playback_time_range=(self.playback.start_ns, self.playback.end_ns))
         self.get_logger().info(
             f"Foxglove WebSocket server on ws://{self.config.host}:{self.server.port} "
