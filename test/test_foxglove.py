@@ -308,9 +308,16 @@ def test_client_commands_parameters_and_reset(launch, probe):
                      "parameterNames": ["/controller.delta_max_deg", "/simulator.physics_dt"]})
         assert client.parameters("g1") == {"/controller.delta_max_deg": 55.0,
                                            "/simulator.physics_dt": 0.01}
+        client.send({"op": "subscribeParameterUpdates",
+                     "parameterNames": ["/controller.wind_timeout_s"]})
         client.send({"op": "setParameters", "id": "s1", "parameters": [
             {"name": "/controller.wind_timeout_s", "value": 2}]})
         assert client.parameters("s1") == {"/controller.wind_timeout_s": 2.0}
+        # The change also comes as an update, from /parameter_events.
+        assert client.wait(lambda: any(
+            m.get("id") is None and {"name": "/controller.wind_timeout_s", "value": 2.0,
+                                     "type": "float64"} in m["parameters"]
+            for m in client.json if m["op"] == "parameterValues")), client.ops("parameterValues")
         assert probe.get_parameters("/controller", ["wind_timeout_s"]) == \
             {"wind_timeout_s": 2.0}
         client.send({"op": "setParameters", "id": "s2", "parameters": [

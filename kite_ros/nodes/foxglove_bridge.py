@@ -22,6 +22,7 @@ Built on ``foxglove-sdk``'s WebSocket server; the Foxglove app connects to
 - **Parameters.** Named ``<node>.<parameter>`` (``/simulator.wind_speed``), read and set through
   the nodes' own ``get_parameters`` / ``set_parameters`` services, so each node validates its
   own values; a refusal is sent to the client as a warning status with the node's reason.
+  Changes on ``/parameter_events`` (anyone's) go to the clients subscribed to parameters.
 - **Services.** Services found in the graph (``std_srvs/srv/Trigger`` ``/simulator/reset`` and
   any other whose type is installed, except the parameter and type-description services) are
   advertised with their ``ros2msg`` request and response schemas and called with the CDR the
@@ -66,12 +67,14 @@ from foxglove.websocket import (
 )
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.msg import ParameterType as RosParameterType
 from rcl_interfaces.msg import ParameterValue as RosParameterValue
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
@@ -370,6 +373,9 @@ class FoxgloveBridgeNode(Node):
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.config.host}:"
                                f"{self.server.port} (live graph"
                                f"{', sim time' if self.sim_time else ''})")
+        # Parameter changes reach subscribed clients (the Parameters panel) as they happen.
+        self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event,
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self._scan_graph()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.config.discovery_period_s, self._scan_graph, clock=steady)
@@ -586,6 +592,13 @@ class FoxgloveBridgeNode(Node):
                 if parameter is not None:
                     result.append(parameter)
         return result
+
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        changed = [to_foxglove_parameter(f"{event.node}.{p.name}", p.value)
+                   for p in [*event.new_parameters, *event.changed_parameters]]
+        changed = [p for p in changed if p is not None]
+        if changed and self.server is not None:
+            self.server.publish_parameter_values(changed)
 
     def on_set_parameters(self, client: Client, parameters: list[foxglove.Parameter],
                           request_id: str | None = None) -> list[foxglove.Parameter]:
