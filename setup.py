@@ -27,6 +27,8 @@ CORE = [
     "zstandard==0.26.0",
     "lz4==4.4.5",
     "matplotlib==3.11.2",
+    "control==0.10.2",
+    "casadi==3.8.2",
     "foxglove-sdk==0.30.3",
     "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
 ]

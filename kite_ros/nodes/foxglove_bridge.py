@@ -49,7 +49,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import foxglove
 from foxglove.channels import FrameTransformsChannel
@@ -63,6 +63,7 @@ from foxglove.websocket import (
     PlaybackControlRequest,
     PlaybackState,
     PlaybackStatus,
+    ServerListener,
     ServiceRequest,
 )
 from geometry_msgs.msg import PoseStamped
@@ -72,7 +73,6 @@ from rcl_interfaces.msg import ParameterType as RosParameterType
 from rcl_interfaces.msg import ParameterValue as RosParameterValue
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -85,12 +85,14 @@ from kite_ros.bag_ros import message_class, profile_from_qos, subscription_qos
 from kite_ros.model import KiteParams, load_params
 from kite_ros.nodes.common import (
     InputCheck,
+    KiteNode,
     Param,
     ParameterError,
+    Topic,
     bind_parameters,
+    create_publisher,
     declare_parameters,
     run_node,
-    topic_qos,
 )
 from kite_ros.nodes.recorder import DEFAULT_EXCLUDE
 from kite_ros.recording import BagError, BagReader, message_definition
@@ -121,6 +123,22 @@ PARAMETERS: dict[str, Param] = {
                            (1.0, 179.0), read_only=True),
     "delta_max_deg": Param(80.0, "highest bridle angle a client may command", "deg",
                            (1.0, 179.0), read_only=True),
+}
+
+
+TOPICS: dict[str, Topic] = {
+    "(every topic)": Topic("subscribes", None,
+                           "each topic found but 'exclude', raw, forwarded as CDR", qos="adapted"),
+    "/clock": Topic("subscribes", ClockMsg, "the server time", qos="clock",
+                    when="use_sim_time"),
+    "pose": Topic("subscribes", PoseStamped, "world → kite for /foxglove/transforms",
+                  "m, quaternion"),
+    "/parameter_events": Topic("subscribes", ParameterEvent,
+                               "parameter changes, to the clients subscribed to them"),
+    "altitude_setpoint": Topic("publishes", Float64, "a client's setpoint of Q, checked", "m",
+                               when="a client publishes it"),
+    "bridle_angle_cmd": Topic("publishes", Float64, "a client's δ command, checked", "rad",
+                              when="a client publishes it"),
 }
 
 
@@ -220,7 +238,7 @@ def frame_transforms(pose: PoseStamped) -> FrameTransforms:
 
 def to_foxglove_parameter(name: str, value: RosParameterValue) -> foxglove.Parameter | None:
     """A ROS parameter value as a Foxglove parameter (doubles keep their float type)."""
-    python = parameter_value_to_python(value)
+    python: Any = parameter_value_to_python(value)
     if value.type == RosParameterType.PARAMETER_NOT_SET:
         return None
     if value.type == RosParameterType.PARAMETER_DOUBLE:
@@ -230,8 +248,9 @@ def to_foxglove_parameter(name: str, value: RosParameterValue) -> foxglove.Param
                                   type=foxglove.ParameterType.Float64Array)
     if value.type == RosParameterType.PARAMETER_BYTE_ARRAY:
         return foxglove.Parameter(name, value=bytes(python))
-    return foxglove.Parameter(name, value=list(python) if isinstance(python, (list, tuple))
-                              or hasattr(python, "tolist") else python)
+    # Integer, bool and string arrays come as array.array or list: a list either way.
+    return foxglove.Parameter(name, value=python if isinstance(python, (str, bool, int, float))
+                              else list(python))
 
 
 def to_ros_value(value: Any, current: RosParameterValue | None) -> RosParameterValue:
@@ -316,7 +335,7 @@ class Playback:
 
 # --- the node -----------------------------------------------------------------------------------
 
-class FoxgloveBridgeNode(Node):
+class FoxgloveBridgeNode(KiteNode):
     """Serves the graph (or a bag) to Foxglove until shut down."""
 
     NODE_NAME = "foxglove"
@@ -338,12 +357,14 @@ class FoxgloveBridgeNode(Node):
         self._param_clients: dict[tuple[str, type], Any] = {}
         lo, hi = self.config.delta_range
         l = self.config.kite.l
+        # Resolved topic → (its check, its row in TOPICS).
         self._commands: dict[str, tuple[InputCheck, str]] = {
             self.resolve_topic_name("altitude_setpoint"): (InputCheck(
                 self, "altitude_setpoint (client)",
-                {"data": (math.nextafter(0.0, 1.0), math.nextafter(l, 0.0))}), "m"),
+                {"data": (math.nextafter(0.0, 1.0), math.nextafter(l, 0.0))}),
+                "altitude_setpoint"),
             self.resolve_topic_name("bridle_angle_cmd"): (InputCheck(
-                self, "bridle_angle_cmd (client)", {"data": (lo, hi)}), "rad"),
+                self, "bridle_angle_cmd (client)", {"data": (lo, hi)}), "bridle_angle_cmd"),
         }
         self.transforms = FrameTransformsChannel(TRANSFORMS_TOPIC)
         self._pose_topic = self.resolve_topic_name("pose")
@@ -357,7 +378,8 @@ class FoxgloveBridgeNode(Node):
         """Start the WebSocket server; a refused address is a parameter error (exit 2)."""
         try:
             return foxglove.start_server(host=self.config.host, port=self.config.port,
-                                         server_listener=self, **options)
+                                         server_listener=cast(ServerListener, self),
+                                         **options)
         except (RuntimeError, OSError, ValueError) as error:
             raise ParameterError(f"host/port: cannot serve on {self.config.host}:"
                                  f"{self.config.port}: {error}") from None
@@ -442,7 +464,7 @@ class FoxgloveBridgeNode(Node):
         except BagError as error:
             self.get_logger().warning(f"not advertising service {name}: {error}")
             return
-        client = self.create_client(srv_type, name)
+        client: Any = self.create_client(srv_type, name)
         self._served_services[name] = client
         handler = functools.partial(self._call_service, client, srv_type)
         self.server.add_services([foxglove.Service(name, schema=schema, handler=handler)])
@@ -495,7 +517,8 @@ class FoxgloveBridgeNode(Node):
         with self._lock:
             self._client_channels[(client.id, channel.id)] = channel
             if topic not in self._command_publishers:
-                self._command_publishers[topic] = self.create_publisher(Float64, topic, topic_qos())
+                self._command_publishers[topic] = create_publisher(
+                    self, TOPICS, self._commands[topic][1])
         self.get_logger().info(f"client {client.id} publishes {topic} ({channel.encoding})")
 
     def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
@@ -516,7 +539,7 @@ class FoxgloveBridgeNode(Node):
             self._refuse(f"client {client.id}: a message on {channel.topic} does not decode as "
                          f"std_msgs/msg/Float64 ({channel.encoding})")
             return
-        check, _unit = self._commands[channel.topic]
+        check, _row = self._commands[channel.topic]
         if check.accept({"data": value}):
             self._command_publishers[channel.topic].publish(Float64(data=value))
 
@@ -741,5 +764,5 @@ def decode_float64(encoding: str, data: bytes) -> float | None:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``kite-foxglove`` and ``ros2 run kite_ros foxglove``."""
-    return run_node(FoxgloveBridgeNode, args)
+    return run_node(FoxgloveBridgeNode, args, PARAMETERS, TOPICS)
 
