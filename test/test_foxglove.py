@@ -35,7 +35,7 @@ from kite_ros.analysis import figures
 from kite_ros.analysis.cli import main as analyze
 from kite_ros.analysis.recorded import read_run
 from kite_ros.control import open_loop_delta
-from kite_ros.nodes.common import EXIT_BAD_PARAMETER
+from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
 from kite_ros.nodes.foxglove_bridge import Playback, decode_float64, split_parameter_name
 from kite_ros.recording import BagReader, tf
 from kite_ros.ros_env import config_dir
@@ -407,7 +407,7 @@ def recorded_run(tmp_path_factory, ros_session):
                                                 "use_sim_time": True})
         recorder.wait_for_output("recording to", timeout=STARTUP_S)
         run = Run(launcher, probe, control=True)  # the section-6 gust at 5 s
-        setpoint = probe.publisher("/altitude_setpoint", Float64)
+        setpoint = probe.publisher("/altitude_setpoint", Float64, topic_qos(latched=True))
         assert probe.wait_for_subscribers("/altitude_setpoint", 2, timeout=STARTUP_S)
         run.fly_until(2.0)
         setpoint.publish(Float64(data=95.7))

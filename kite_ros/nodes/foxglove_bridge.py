@@ -136,7 +136,7 @@ TOPICS: dict[str, Topic] = {
     "/parameter_events": Topic("subscribes", ParameterEvent,
                                "parameter changes, to the clients subscribed to them"),
     "altitude_setpoint": Topic("publishes", Float64, "a client's setpoint of Q, checked", "m",
-                               when="a client publishes it"),
+                               qos="latched", when="a client publishes it"),
     "bridle_angle_cmd": Topic("publishes", Float64, "a client's δ command, checked", "rad",
                               when="a client publishes it"),
 }
