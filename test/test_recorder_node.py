@@ -116,10 +116,20 @@ def test_records_every_message_and_finalises_on_signal(launch, probe, tmp_path, 
                      "/wind/speed": "std_msgs/msg/Float64",
                      "/kite/status": "std_msgs/msg/String"}
     assert_same(sent, decoded)
-    assert [p["reliability"] for p in qos["/wind/speed"]] == ["best_effort"]
-    # DDS discovery carries no history or depth: the graph (and so rosbag2) reports them unknown.
-    assert [(p["reliability"], p["durability"], p["history"]) for p in qos["/kite/status"]] == \
-        [("reliable", "transient_local", "unknown")]
+    # The whole offered profile of each publisher, as rosbag2 writes it. DDS discovery carries no
+    # history or depth (the graph, and so rosbag2, reports them unknown); the publishers left
+    # deadline, lifespan and lease at their defaults, which the graph reports as infinite.
+    infinite = {"sec": 9223372036, "nsec": 854775807}
+
+    def profile(reliability, durability):
+        return {"history": "unknown", "depth": 0, "reliability": reliability,
+                "durability": durability, "deadline": infinite, "lifespan": infinite,
+                "liveliness": "automatic", "liveliness_lease_duration": infinite,
+                "avoid_ros_namespace_conventions": False}
+
+    assert qos == {"/kite/pose": [profile("reliable", "volatile")],
+                   "/wind/speed": [profile("best_effort", "volatile")],
+                   "/kite/status": [profile("reliable", "transient_local")]}
 
     with open(bag / "bag_0.mcap", "rb") as stream:
         reader = make_reader(stream, validate_crcs=True)
