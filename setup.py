@@ -29,14 +29,16 @@ CORE = [
     "matplotlib==3.11.2",
     "control==0.10.2",
     "casadi==3.8.2",
+    "foxglove-sdk==0.30.3",
+    "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
 ]
 TEST = [
     "pytest==9.2.0",
     "pytest-timeout==2.4.0",
     "sympy==1.14.0",
-    "rosbags==0.11.9",
     "ruff==0.17.7",
     "mypy==2.4.1",
+    "websockets==17.4",
 ]
 
 # Executable name -> entry point. Each node is exposed twice: the short name that
@@ -47,6 +49,7 @@ NODES = {
     "player": "kite_ros.nodes.player:main",
     "simulator": "kite_ros.nodes.simulator:main",
     "controller": "kite_ros.nodes.controller:main",
+    "foxglove": "kite_ros.nodes.foxglove_bridge:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
@@ -67,7 +70,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", sorted(glob("config/*"))),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.*"))),
+        (f"share/{PACKAGE}/config/foxglove", ["config/foxglove/kite.json"]),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     python_requires=">=3.10",
