@@ -285,7 +285,7 @@ class GraphWatcher:
         from rclpy.parameter import Parameter
 
         wait = spin or self.spin_once
-        client = self.node.create_client(SetParameters, f"{node}/set_parameters")
+        client: Any = self.node.create_client(SetParameters, f"{node}/set_parameters")
         try:
             deadline = time.monotonic() + timeout
             while not client.service_is_ready():
@@ -300,7 +300,10 @@ class GraphWatcher:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{node}/set_parameters did not answer in {timeout:g} s")
                 wait(0.02)
-            for name, result in zip(values, future.result().results):
+            response = future.result()
+            if response is None:  # the call failed (the node went away)
+                raise RuntimeError(f"{node}/set_parameters failed: {future.exception()}")
+            for name, result in zip(values, response.results):
                 if not result.successful:
                     raise RuntimeError(f"{node} refused {name}: {result.reason}")
         finally:
