@@ -35,10 +35,15 @@ TEST = [
     "rosbags==0.11.9",
     "ruff==0.17.7",
     "mypy==2.4.1",
+    # test/test_colcon_build.py builds the package with the real colcon (ament_python).
+    "colcon-core==0.21.3",
+    "colcon-ros==0.5.0",
+    "colcon-python-setup-py==0.2.9",
 ]
 
-# Executable name -> entry point. Each node is exposed twice: the short name that
-# `ros2 run kite_ros <name>` resolves in lib/kite_ros, and a `kite-` name for PATH.
+# Executable name -> entry point. Each node is exposed twice: a `kite-` console script on PATH,
+# and the short name that `ros2 run kite_ros <name>` resolves in lib/kite_ros: a launcher
+# (ros2_run/<name>) installed there as a data file, so that no bare name lands on PATH.
 NODES = {
     "wind": "kite_ros.nodes.wind:main",
     "recorder": "kite_ros.nodes.recorder:main",
@@ -50,10 +55,10 @@ TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
     "kite-scenario": "kite_ros.scenario:main",
     "kite-analyze": "kite_ros.analysis.cli:main",
+    "kite-ctl": "kite_ros.ctl:main",
 }
 
-scripts = [f"{name}={target}" for name, target in NODES.items()]
-scripts += [f"kite-{name}={target}" for name, target in NODES.items()]
+scripts = [f"kite-{name}={target}" for name, target in NODES.items()]
 scripts += [f"{name}={target}" for name, target in TOOLS.items()]
 
 setup(
@@ -67,6 +72,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
+        (f"lib/{PACKAGE}", [f"ros2_run/{name}" for name in NODES]),
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,

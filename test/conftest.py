@@ -4,14 +4,22 @@ The domain id is claimed before any test imports rclpy, and exported with the lo
 (``kite_ros.ros_env.loopback_env``) into ``os.environ``, so the in-process probe node and every
 node process a test starts use it. Fixtures: ``ros_session`` (the :class:`harness.Session`),
 ``launch`` (a :class:`harness.Launcher` that stops its nodes after the test) and ``probe`` (a
-:class:`harness.Probe`). See ``test/harness.py``.
+:class:`harness.Probe`). See ``test/harness.py``. ``colcon_install`` builds the package once per
+session with the real ``colcon build``.
+
+Every test that starts ROS is marked ``ros``: those using these fixtures automatically, whole
+files that start nodes otherwise by ``pytestmark = pytest.mark.ros``. ``pytest -m "not ros"``
+runs the pure tests alone.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -53,3 +61,52 @@ def probe():
     node = harness.Probe()
     yield node
     node.close()
+
+
+ROS_FIXTURES = frozenset({"ros_session", "launch", "probe"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if ROS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.ros)
+
+
+@dataclass(frozen=True)
+class ColconInstall:
+    """A ``colcon build`` of this package: its install space and what colcon printed."""
+
+    install_base: Path
+    output: str
+
+    @property
+    def prefix(self) -> Path:
+        """The package's own prefix (colcon's default isolated layout)."""
+        return self.install_base / "kite_ros"
+
+    def env(self) -> dict[str, str]:
+        """What sourcing ``install/setup.sh`` in the venv's shell gives a child process.
+
+        The ``ros2 run`` launchers start ``python3`` from PATH, as on a ROS install.
+        """
+        site = f"lib/python{sys.version_info.major}.{sys.version_info.minor}/site-packages"
+        return {"AMENT_PREFIX_PATH": str(self.prefix), "PYTHONPATH": str(self.prefix / site),
+                "PATH": os.pathsep.join([str(harness.BIN), os.environ.get("PATH", "")])}
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> ColconInstall:
+    """``colcon build`` of the work tree, with build, install and log spaces in a temporary folder.
+
+    colcon runs ``setup.py`` with its build and egg-info folders in the build space, so the
+    shared work tree gets no output.
+    """
+    work = tmp_path_factory.mktemp("colcon")
+    result = subprocess.run(
+        [str(harness.BIN / "colcon"), "--log-base", str(work / "log"), "build",
+         "--base-paths", str(harness.REPO), "--build-base", str(work / "build"),
+         "--install-base", str(work / "install"), "--event-handlers", "console_direct+"],
+        cwd=work, capture_output=True, text=True, timeout=300, check=False)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output
+    return ColconInstall(work / "install", output)
