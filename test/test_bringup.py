@@ -21,6 +21,8 @@ from mcap.reader import make_reader
 
 from kite_ros.bringup import Bringup, NodeError, NodeSpec
 
+pytestmark = pytest.mark.ros
+
 BIN = Path(sys.executable).parent
 
 

@@ -16,6 +16,8 @@ from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
 from kite_ros.ros_env import config_dir
 
+pytestmark = pytest.mark.ros
+
 STARTUP_S = 15.0
 KITE = KiteParams()
 SECTION6 = {"delta_min_deg": 38.5, "delta_max_deg": 55.0}

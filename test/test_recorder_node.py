@@ -16,6 +16,8 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Float64, String
 
+pytestmark = pytest.mark.ros
+
 TYPESTORE = get_typestore(Stores.ROS2_KILTED)
 N = 40
 BEST_EFFORT = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -44,6 +44,8 @@ from std_msgs.msg import String
 from kite_ros.recording import BagReader
 from kite_ros.scenario import RATE_HZ, ScenarioConfig, node_specs, read_topic
 
+pytestmark = pytest.mark.ros
+
 REFERENCE = Path(__file__).resolve().parent.parent / "bags" / "reference" / "section6_gust"
 REPLAY_FROM_STAMP_S = 28.0  # sim time 27 s of the run, 3 s before the gust
 REPLAY_TO_STAMP_S = 41.0  # through the 5 s rise and 6 s of settling

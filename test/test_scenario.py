@@ -40,6 +40,8 @@ from kite_ros.scenario import (
 )
 from kite_ros.wind import Ramp
 
+pytestmark = pytest.mark.ros
+
 BIN = Path(sys.executable).parent
 DURATION_S = 30.0
 GUST_START_S = 10.0

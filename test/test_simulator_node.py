@@ -25,6 +25,8 @@ from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
 from kite_ros.model.pose import line_anchor_point
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
 
+pytestmark = pytest.mark.ros
+
 STARTUP_S = 15.0
 KITE = KiteParams()
 EQ = useful_equilibrium(KITE, math.radians(55), 7.0)

@@ -23,6 +23,8 @@ from kite_ros.control import open_loop_delta
 from kite_ros.model import KiteParams, simulate, useful_equilibrium
 from kite_ros.ros_env import config_dir
 
+pytestmark = pytest.mark.ros
+
 STARTUP_S = 15.0
 KITE = KiteParams()
 START_S = 1.0  # the simulator's sim_start_time_s
