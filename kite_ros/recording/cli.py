@@ -1,14 +1,18 @@
 """``kite-bag``: inspect and repair bags from the command line.
 
-``kite-bag info <bag>`` prints what ``ros2 bag info`` prints; ``kite-bag check <bag>`` reads every
-message and verifies the chunk CRCs; ``kite-bag recover <bag>`` rebuilds a bag cut short by a
-killed recorder. Errors are one line on stderr and exit status 1 (2 for a
-usage error), never a traceback.
+- ``kite-bag info <bag>`` prints what ``ros2 bag info`` prints, and, for a bag with ``/clock``
+  (a sim-time or lockstep run, whose log times are wall clock), the sim-time duration beside the
+  wall-clock one;
+- ``kite-bag check <bag>`` reads every message and verifies the chunk CRCs;
+- ``kite-bag recover <bag>`` rebuilds a bag cut short by a killed recorder.
+
+Errors are one line on stderr and exit status 1 (2 for a usage error), never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 from collections.abc import Sequence
 from datetime import datetime, timezone
@@ -31,6 +35,39 @@ def _stamp(ns: int) -> str:
     return f"{when:%b %d %Y %H:%M:%S}.{milliseconds:03d} ({ns // 10**9}.{ns % 10**9:09d})"
 
 
+CLOCK_TOPIC = "/clock"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+
+
+def clock_ns(data: bytes) -> int:
+    """The time (ns) in a serialized ``rosgraph_msgs/msg/Clock``: CDR ``int32 sec, uint32 nanosec``.
+
+    The 4-byte encapsulation header says the byte order (``00 01``: little-endian, ``00 00``:
+    big-endian); the two fields follow it, aligned. :class:`BagError` if the bytes are not one.
+    """
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise BagError(f"{CLOCK_TOPIC}: {len(data)}-byte message is not a CDR Clock")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] else ">iI", data, 4)
+    if nanosec >= 10**9:
+        raise BagError(f"{CLOCK_TOPIC}: nanosec {nanosec} out of range")
+    return sec * 10**9 + nanosec
+
+
+def _sim_time_range(bag: BagReader) -> tuple[int, int] | None:
+    """First and last ``/clock`` time (ns) of the bag, or None if it has no ``/clock``."""
+    if not any(t.name == CLOCK_TOPIC and t.type == CLOCK_TYPE for t in bag.topics):
+        return None
+    try:
+        times = [clock_ns(message.data) for message in bag.messages([CLOCK_TOPIC])]
+    except BagError as exc:
+        raise BagError(f"{bag.path}: {exc}") from exc
+    return (min(times), max(times)) if times else None
+
+
+def _seconds(ns: int) -> str:
+    return f"{ns // 10**9}.{ns % 10**9:09d} s"
+
+
 def info_text(path: str) -> str:
     """Summarise a bag as ``ros2 bag info`` does."""
     with BagReader(path) as bag:
@@ -41,6 +78,12 @@ def info_text(path: str) -> str:
             "Storage id:        mcap",
             f"ROS Distro:        {bag.metadata.ros_distro if bag.metadata else 'unknown'}",
             f"Duration:          {bag.duration_ns / 1e9:.9f}s",
+        ]
+        sim = _sim_time_range(bag)
+        if sim is not None:
+            lines.append(f"Sim duration:      {(sim[1] - sim[0]) / 1e9:.9f}s ({CLOCK_TOPIC} "
+                         f"{_seconds(sim[0])} to {_seconds(sim[1])}; Duration is wall clock)")
+        lines += [
             f"Start:             {_stamp(bag.start_time_ns)}",
             f"End:               {_stamp(bag.end_time_ns)}",
             f"Messages:          {bag.message_count}",
