@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+import signal
 import subprocess
 
 import harness
@@ -100,6 +101,17 @@ def test_topic_list_echo_hz(ros_session, wind):
     assert hz.returncode == 0, hz.stderr
     rate = float(re.search(r"/wind: ([\d.]+) Hz", hz.stdout.splitlines()[-1])[1])
     assert 10.0 < rate < 30.0  # the wind node's 20 Hz, give or take a loaded machine
+
+
+def test_echo_runs_until_ctrl_c(ros_session, wind, tmp_path):
+    echo = harness.NodeProcess([harness.BIN / "kite-ctl", "topic", "echo", "/wind"],
+                               tmp_path / "echo", ros_session.env())
+    try:
+        echo.wait_for_output(r"(?s)(x: 5\.5.*---.*){3}", timeout=20.0)
+    finally:
+        code = echo.stop()
+    assert code == 0 and echo.signals_sent == [signal.SIGINT], echo.output()
+    assert "Traceback" not in echo.output()
 
 
 def test_missing_nodes_and_topics_are_one_line_and_status_1(ros_session):
