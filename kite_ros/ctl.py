@@ -105,16 +105,13 @@ class Graph:
 def setpoint(graph: Graph, altitude: float) -> str:
     """Publish the altitude setpoint (m) and wait until a subscriber has acknowledged it."""
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy
     from std_msgs.msg import Float64
 
-    from kite_ros.nodes.common import topic_qos
+    from kite_ros.nodes.controller import TOPICS
 
-    # Latched, as the controller's subscription: a late subscriber still gets the last one.
-    qos = topic_qos()
-    qos.depth = 1
-    qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    publisher = graph.node.create_publisher(Float64, SETPOINT_TOPIC, qos)
+    # The QoS (latched) the controller subscribes with: a late subscriber still gets it.
+    publisher = graph.node.create_publisher(Float64, SETPOINT_TOPIC,
+                                            TOPICS[SETPOINT_TOPIC].profile())
     topic = publisher.topic_name
     if not graph.spin_until(lambda: publisher.get_subscription_count() > 0):
         raise CtlError(f"no subscriber on {topic} in {graph.timeout:g} s (is the controller "

@@ -15,7 +15,6 @@ import harness
 import pytest
 import yaml
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.qos import DurabilityPolicy
 from std_msgs.msg import Float64
 
 from kite_ros.control import open_loop_delta
@@ -156,9 +155,7 @@ def test_setpoint_reaches_the_controller(ros_session, launch, probe):
 
 
 def test_setpoint_in_a_namespace_reaches_a_latched_subscription(ros_session, probe):
-    qos = topic_qos()
-    qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    inbox = probe.subscribe("/kite2/altitude_setpoint", Float64, qos)
+    inbox = probe.subscribe("/kite2/altitude_setpoint", Float64, topic_qos(latched=True))
     result = ctl(ros_session, "--ns", "/kite2", "setpoint", "88", "--timeout", "20")
     assert result.returncode == 0, result.stderr
     assert probe.spin_until(lambda: len(inbox) >= 1, timeout=5.0)
