@@ -132,4 +132,5 @@ def test_the_launch_file_names_files_and_executables_that_exist():
     executables = {kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
                    for kw in node.keywords if kw.arg == "executable"}
     assert executables == {"recorder", "controller", "wind", "simulator"}
-    assert all((BIN / name).is_file() for name in executables)  # the ros2 run names
+    # what colcon installs in lib/kite_ros for ros2 run (test_colcon_build checks the install)
+    assert all((repo / "ros2_run" / name).is_file() for name in executables)
