@@ -260,18 +260,22 @@ def param(graph: Graph, args: argparse.Namespace) -> str:
 
 
 def topic_list(graph: Graph, types: bool) -> str:
-    """Topics in the graph, once discovery has settled (1 s, then 0.5 s with no change)."""
+    """Topics in the graph, once discovery has settled.
+
+    There is no daemon that knows the graph already: wait until another node is discovered and
+    the topics have not changed for 1 s (or ``--timeout``, for an empty graph).
+    """
+    me = (graph.node.get_name(), graph.node.get_namespace())
     seen: list[Any] = []
-    stable_since = time.monotonic()
-    started = stable_since
+    changed = time.monotonic()
 
     def settled() -> bool:
-        nonlocal seen, stable_since
-        now = time.monotonic()
+        nonlocal seen, changed
         topics = sorted(graph.node.get_topic_names_and_types())
         if topics != seen:
-            seen, stable_since = topics, now
-        return now - started >= min(1.0, graph.timeout) and now - stable_since >= 0.5
+            seen, changed = topics, time.monotonic()
+        others = set(graph.node.get_node_names_and_namespaces()) - {me}
+        return bool(others) and time.monotonic() - changed >= 1.0
 
     graph.spin_until(settled)
     return "\n".join(f"{name} [{', '.join(kinds)}]" if types else name for name, kinds in seen)
