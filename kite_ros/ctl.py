@@ -283,7 +283,7 @@ def topic_list(graph: Graph, types: bool) -> str:
 
 def _subscribe(graph: Graph, topic: str, callback: Callable[[Any], None], raw: bool) -> None:
     """Subscribe to ``topic`` with its type from the graph and a QoS every publisher matches."""
-    from kite_ros.nodes.recorder import message_class, profile_from_qos, subscription_qos
+    from kite_ros.bag_ros import message_class, profile_from_qos, subscription_qos
     from kite_ros.recording import BagError
 
     name = graph.topic_name(topic)

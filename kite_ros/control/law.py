@@ -4,7 +4,9 @@
   :class:`ActuatorLimits` and a setpoint (the altitude of Q, l·sin Γ, in m), and is told its
   control period.
 - Each period it takes a :class:`Measurement` (what onboard and ground sensors give) and returns a
-  :class:`Command` for the motors, with a saturation flag for each actuator.
+  :class:`Command` for the motors, with a saturation flag for each actuator. ``reset`` starts
+  it afresh (integrators, held commands) from a measurement, before the first period; a law
+  that was never reset resets itself on its first ``update``.
 - The law never imports ROS: the same object runs in :func:`kite_ros.control.fly`, in an
   ensemble worker and in the controller node.
 - :func:`make_law` builds a law from a name in :data:`kite_ros.control.LAWS` or from an import
@@ -16,9 +18,10 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 
 __all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "make_law"]
@@ -35,11 +38,16 @@ class ActuatorLimits:
     r_range
         (min, max) bridle length r (m), or ``None``: r is not a control and stays at the value
         measured.
+    delta_servo, r_servo
+        The motors' dynamics (natural frequency, damping, speed and acceleration limits) that a
+        model-based law designs with; their own end stops are ignored, the ranges above rule.
 
     """
 
     delta_range: tuple[float, float]
     r_range: tuple[float, float] | None = None
+    delta_servo: ServoParams = field(default_factory=MotorParams)
+    r_servo: ServoParams = field(default_factory=ReelParams)
 
     def __post_init__(self) -> None:
         lo, hi = self.delta_range
@@ -72,6 +80,8 @@ class Measurement:
         Bridle length r the motor applies (m).
     altitude_q
         Altitude of the confluence point Q, l·sin Γ (m).
+    delta_rate, r_rate
+        The motors' speeds (rad/s, m/s), from their encoders (``joint_states`` velocities).
 
     """
 
@@ -84,6 +94,8 @@ class Measurement:
     delta: float
     r: float
     altitude_q: float
+    delta_rate: float = 0.0
+    r_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -119,6 +131,10 @@ class ControlLaw(Protocol):
 
     setpoint: float
     """Altitude of Q to hold (m); the node and ``fly`` may change it between periods."""
+
+    def reset(self, measurement: Measurement) -> None:
+        """Start afresh from ``measurement``: clear integrators, take the applied δ and r."""
+        ...
 
     def update(self, measurement: Measurement) -> Command:
         """The command for the period that starts at ``measurement.t``.
@@ -173,5 +189,6 @@ def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: fl
         raise ValueError(f"control law {spec!r} could not be built: {error}") from None
     if not isinstance(law, ControlLaw):
         raise ValueError(f"control law {spec!r} does not implement the ControlLaw protocol "
-                         f"(a setpoint attribute and update(measurement) -> Command)")
+                         f"(a setpoint attribute, reset(measurement) and "
+                         f"update(measurement) -> Command)")
     return law
