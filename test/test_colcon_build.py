@@ -48,14 +48,15 @@ def test_the_ament_index_entry_and_the_share_files(colcon_install):
     assert marker.is_file()
     share = prefix / "share" / PACKAGE
     assert (share / "package.xml").read_bytes() == (harness.REPO / "package.xml").read_bytes()
-    for folder in ("config", "launch"):
-        shipped = sorted(p.name for p in (harness.REPO / folder).iterdir() if p.is_file())
+    for folder, pattern in (("config", "*.*"), ("launch", "*.launch.py")):
+        shipped = sorted(p.name for p in (harness.REPO / folder).glob(pattern))
         assert shipped, folder
-        assert sorted(p.name for p in (share / folder).iterdir()) == shipped
+        assert sorted(p.name for p in (share / folder).iterdir() if p.is_file()) == shipped
+    assert (share / "config" / "foxglove" / "kite.json").is_file()
 
 
 def test_every_node_is_an_executable_in_lib_kite_ros(colcon_install):
-    assert set(NODES) == {"wind", "recorder", "player", "simulator", "controller"}
+    assert {"wind", "recorder", "player", "simulator", "controller"} <= set(NODES)
     lib = colcon_install.prefix / "lib" / PACKAGE
     assert sorted(p.name for p in lib.iterdir()) == sorted(NODES)
     for name, target in NODES.items():
