@@ -10,7 +10,7 @@ The tree shows the architecture:
   motor, one kite stepped in time, the stamp-ordered wind samples of a lockstep run;
 - :mod:`kite_ros.control`    a package of control laws behind one protocol (``ControlLaw``,
   ``make_law``, ``LAWS``), one module per law (``open_loop``: the paper's law of section 6,
-  ``pid``, ``lqr``), and ``fly``, the closed loop on the simulated kite;
+  ``pid``, ``lqr``, ``nmpc``), and ``fly``, the closed loop on the simulated kite;
 - :mod:`kite_ros.nodes`      thin rclpy shells: simulator, wind, controller, recorder, player;
 - :mod:`kite_ros.recording`  rosbag2/MCAP storage, no ROS runtime needed; :mod:`kite_ros.bag_ros`
   its rclpy side (message classes, QoS, decoding);
