@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench clean
+.PHONY: run test bench mutate clean
 
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -27,5 +27,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	for script in bench/bench_*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done
 
+# Mutation testing of the pure modules against the pure tests ([tool.mutmut] in pyproject.toml);
+# slow (hours on two cores), so not part of `make test`. Results: mutmut results / browse.
+mutate: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[mutate]'
+	$(BIN)/mutmut run
+	$(BIN)/mutmut results
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info mutants

@@ -44,6 +44,8 @@ TEST = [
     "colcon-ros==0.5.0",
     "colcon-python-setup-py==0.2.9",
 ]
+# `make mutate` only: mutation testing is slow and not part of CI.
+MUTATE = ["mutmut==3.8.1"]
 
 # Executable name -> entry point. Each node is exposed twice: a `kite-` console script on PATH,
 # and the short name that `ros2 run kite_ros <name>` resolves in lib/kite_ros: a launcher
@@ -82,7 +84,7 @@ setup(
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,
-    extras_require={"test": TEST},
+    extras_require={"test": TEST, "mutate": MUTATE},
     zip_safe=True,
     license="Apache-2.0",
     entry_points={"console_scripts": scripts},
