@@ -18,14 +18,14 @@ from rclpy.parameter import Parameter
 from kite_ros.nodes import reference
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, parameter_rows, topic_rows
 
-NODES = ("simulator", "wind", "controller", "recorder", "player")
+NODES = tuple(reference.NODES)
 STARTUP_S = 15.0
 # What rclpy gives every node, not in the nodes' own tables.
 STANDARD_TOPICS = {"/rosout", "/parameter_events"}
 
 
 def tables(node: str):
-    module = importlib.import_module(f"kite_ros.nodes.{node}")
+    module = importlib.import_module(reference.NODES[node])
     return module.PARAMETERS, module.TOPICS
 
 
@@ -73,7 +73,7 @@ def test_help_prints_every_parameter_and_topic_and_starts_nothing(node, flag, tm
 
 @pytest.mark.parametrize("node", NODES)
 def test_help_through_the_main_that_ros2_run_calls(node, tmp_path, ros_session):
-    code = (f"import sys; from kite_ros.nodes.{node} import main; "
+    code = (f"import sys; from {reference.NODES[node]} import main; "
             f"sys.argv = ['{node}', '--help', '--ros-args', '-p', 'rate:=2.0']; "
             "sys.exit(main())")
     result, log_dir = run([sys.executable, "-c", code], tmp_path, ros_session)
