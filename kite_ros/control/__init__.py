@@ -21,6 +21,7 @@ from kite_ros.control.law import (
     make_law,
 )
 from kite_ros.control.lqr import Lqr
+from kite_ros.control.nmpc import Nmpc
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -35,6 +36,7 @@ LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
     "pid": Pid,
     "lqr": Lqr,
+    "nmpc": Nmpc,
 }
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "LawFactory",
     "Lqr",
     "Measurement",
+    "Nmpc",
     "OpenLoop",
     "Pid",
     "closed_loop",
