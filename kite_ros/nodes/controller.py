@@ -74,8 +74,8 @@ PARAMETERS: dict[str, Param] = {
         "", "YAML of kite parameters (kite_ros.model.load_params); empty: the paper's Table 1",
         read_only=True),
     "law": Param(
-        "open_loop", "the control law: a name in kite_ros.control.LAWS (open_loop, pid, lqr) or "
-        "an import path package.module:Class"),
+        "open_loop", "the control law: a name in kite_ros.control.LAWS (open_loop, pid, lqr, "
+        "nmpc) or an import path package.module:Class"),
     "rate_hz": Param(
         20.0, "command rate (node clock); the law's design rate (lockstep: every tick)", "Hz",
         (0.1, 1000.0), read_only=True),
