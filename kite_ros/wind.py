@@ -199,6 +199,53 @@ class OneMinusCosineGust(WindProfile):
 
 
 @dataclass(frozen=True)
+class ExtremeOperatingGust(WindProfile):
+    """The extreme operating gust (EOG) of IEC 61400-1 (ed. 3, 6.3.2.2, eq. 17), any size.
+
+    W0(t) = mean − 0.37 · magnitude · sin(3π τ/duration) · (1 − cos(2π τ/duration)), with
+    τ = t − t_start, for 0 ≤ τ ≤ duration, ``mean`` elsewhere: a dip of 0.268 · magnitude at
+    τ ≈ 0.234 duration, a rise to mean + 0.74 · magnitude at mid-gust, a second dip, back to
+    ``mean``. The standard's V_gust (``magnitude``) and T = 10.5 s are for a wind turbine;
+    here both are fields, to scale the shape to the kite.
+
+    Parameters
+    ----------
+    mean : float
+        Wind speed outside the gust (the standard's V_hub), m/s.
+    magnitude : float
+        V_gust, m/s; the wind must stay a valid speed through the dip and the peak.
+    t_start : float
+        Start of the gust, s.
+    duration : float
+        T, the gust's length, s (the standard's 10.5 s).
+
+    """
+
+    mean: float = field(metadata=_meta("speed outside the gust", "m/s", SPEED_RANGE))
+    magnitude: float = field(metadata=_meta("V_gust of IEC 61400-1", "m/s", SPEED_RANGE))
+    t_start: float = field(metadata=_meta("start time", "s", TIME_RANGE))
+    duration: float = field(default=10.5, metadata=_meta("length T", "s", TIME_RANGE))
+
+    #: Extremes of −0.37 sin(3πx)(1 − cos 2πx) over 0 ≤ x ≤ 1 (the dip; the peak at x = 1/2).
+    DIP: ClassVar[float] = -0.2681
+    PEAK: ClassVar[float] = 0.74
+
+    def __post_init__(self) -> None:
+        _set(self, "mean", _speed("mean", self.mean))
+        _set(self, "magnitude", _number("magnitude", self.magnitude, 0.0,
+                                        min(-self.mean / self.DIP,
+                                            (MAX_SPEED - self.mean) / self.PEAK)))
+        _set(self, "t_start", _time("t_start", self.t_start))
+        _set(self, "duration", _duration("duration", self.duration))
+
+    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        phase = (t - self.t_start) / self.duration
+        inside = (phase >= 0.0) & (phase <= 1.0)
+        shape = np.sin(3.0 * np.pi * phase) * (1.0 - np.cos(2.0 * np.pi * phase))
+        return self.mean - np.where(inside, 0.37 * self.magnitude * shape, 0.0)
+
+
+@dataclass(frozen=True)
 class Sinusoid(WindProfile):
     """Periodic wind: W0(t) = mean + amplitude · sin(2π t/period + phase).
 
@@ -470,6 +517,7 @@ PROFILES: dict[str, type[WindProfile]] = {
     "step": Step,
     "ramp": Ramp,
     "gust": OneMinusCosineGust,
+    "eog": ExtremeOperatingGust,
     "sinusoid": Sinusoid,
     "turbulence": Turbulence,
     "csv": TimeSeries,

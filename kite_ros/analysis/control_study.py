@@ -4,23 +4,41 @@
   38.5–55°, r free in 0.7–1.3 m; peak, final and RMS altitude error of Q, time at a limit.
 - :func:`hopf_study` — scenario 3: W0 = 6.5 m/s, δ = 67° (inside the Hopf band), started 1° off
   in Γ; RMS of Γ about the equilibrium, and the kite with δ held (its limit cycle) beside.
+- :func:`larger_gust_study` — scenario 2: ±1 m/s ramps and 1-cosine gusts, the IEC EOG;
+  :func:`turbulence_study` — scenario 4; :func:`robustness_study` — scenario 5 (perturbed
+  kites, lagged and noisy sensors); margins (scenario 6) are :mod:`kite_ros.analysis.margins`.
 - Plain functions returning rows (dicts, SI units, angles in degrees where the key says so) and
   the flights, for ``kite-analyze control`` to write as CSV and figures.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from kite_ros.analysis.gust import PAPER_DELTA_RANGE
-from kite_ros.control import Flight, fly
-from kite_ros.model import KiteParams, simulate, useful_equilibrium
-from kite_ros.wind import section6_gust
+from kite_ros.control import Command, Flight, Measurement, fly
+from kite_ros.control.fly import DelayedSensors, fly_on
+from kite_ros.control.law import ActuatorLimits
+from kite_ros.control.schedule import trim
+from kite_ros.model import Bridle, KiteParams, airflow, simulate, useful_equilibrium
+from kite_ros.wind import (
+    Anemometer,
+    ExtremeOperatingGust,
+    OneMinusCosineGust,
+    Ramp,
+    Turbulence,
+    WindProfile,
+    section6_gust,
+)
 
-__all__ = ["GUST_R_RANGE", "HOPF", "gust_study", "hopf_study"]
+__all__ = ["CORNERS", "GUST_R_RANGE", "HOPF", "Held", "gust_set", "gust_study", "hopf_study",
+           "larger_gust_study", "perturbed", "robustness_study", "turbulence",
+           "turbulence_setpoint", "turbulence_study", "unheld_wind"]
 
 #: The reel's range in scenario 1 (m).
 GUST_R_RANGE = (0.7, 1.3)
@@ -65,19 +83,22 @@ def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "l
 
 
 def hopf_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "lqr"),
+               t_final: float | None = None,
                ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
     """Scenario 3 for each law, plus a ``held`` row: δ held at 67° (the uncontrolled kite).
 
-    r stays at ``params.r``; δ's range is the simulator's default, 20–80°. Rows give the RMS
+    ``t_final`` (s) defaults to ``HOPF``'s 300 s. r stays at ``params.r``; δ's range is the
+    simulator's default, 20–80°. Rows give the RMS
     and largest |Γ − Γ_eq| (deg) over the whole run and over its last 100 s, and the δ range.
     """
-    wind, delta, t_final = HOPF["wind"], HOPF["delta"], HOPF["t_final"]
+    wind, delta = HOPF["wind"], HOPF["delta"]
+    t_final = HOPF["t_final"] if t_final is None else t_final
     eq = useful_equilibrium(params, delta, wind)
     x0 = eq.state + np.array([HOPF["offset"], 0.0, 0.0, 0.0])
 
     def row(name: str, t: np.ndarray, gamma: np.ndarray, deltas: np.ndarray) -> dict:
         deviation = np.degrees(gamma - eq.gamma)
-        late = t >= t[-1] - 100.0
+        late = t >= t[-1] - min(100.0, t[-1] / 3.0)
         return {"law": name,
                 "rms_gamma_deg": float(np.sqrt(np.mean(deviation**2))),
                 "max_gamma_deg": float(np.max(np.abs(deviation))),
@@ -92,4 +113,210 @@ def hopf_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "lqr"),
         flights[law] = flight
     held = simulate(params, t_final, delta, wind, x0, dt=0.01)
     rows.append(row("held", held.t, held.x[:, 0], np.full(held.t.size, delta)))
+    return rows, flights
+
+
+#: Scenario 4's bridle angle at the mean wind (rad), see :func:`turbulence_setpoint`.
+TURBULENCE_DELTA = math.radians(35.0)
+#: The simulator's δ range (rad), used by scenarios 2, 4 and 5 (the paper's is scenario 1's).
+FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
+
+
+class Held:
+    """The uncontrolled kite as a law: δ and r held where they were at the reset."""
+
+    def __init__(self, setpoint: float) -> None:
+        self.setpoint = setpoint
+        self._command = Command(math.nan, math.nan)
+
+    def reset(self, measurement: Measurement) -> None:
+        """Hold the applied δ and r."""
+        self._command = Command(measurement.delta, measurement.r)
+
+    def update(self, measurement: Measurement) -> Command:
+        """The held bridle."""
+        return self._command
+
+
+def _flight_row(params: KiteParams, flight: Flight) -> dict[str, float | int]:
+    """Errors of Q, time at a limit, stall and ground contact of a flight."""
+    error = flight.error
+    dt = float(flight.t[1] - flight.t[0])
+    delta_rate = np.gradient(flight.delta, dt)
+    r_rate = np.gradient(flight.r, dt)
+    _, alpha = airflow(params, flight.x.T, Bridle(flight.delta, flight.r, delta_rate, 0.0,
+                                                  r_rate, 0.0), flight.wind)
+    return {"peak_error_m": float(np.max(np.abs(error))),
+            "final_error_m": float(error[-1]),
+            "rms_error_m": float(np.sqrt(np.mean(error**2))),
+            "time_at_limit_s": float(np.count_nonzero(flight.saturated) * dt),
+            "stalled": int(np.any(np.abs(alpha) > params.alpha_stall)),
+            "ground": int(any(e.kind == "frozen" for e in flight.events)),
+            "law_errors": sum(e.kind == "law_error" for e in flight.events)}
+
+
+def unheld_wind(params: KiteParams, setpoint: float, winds: np.ndarray,
+                limits: ActuatorLimits) -> float | None:
+    """The first wind of ``winds`` (m/s) at which no bridle within the ranges holds ``setpoint``.
+
+    ``None`` when every one has an equilibrium at the setpoint (model inversion, :func:`trim`).
+    """
+    for wind in winds:
+        try:
+            point = trim(params, setpoint, float(wind), limits)
+        except ValueError:
+            return float(wind)
+        if point.delta_saturated or point.r_saturated:
+            return float(wind)
+    return None
+
+
+def gust_set(t_final: float) -> dict[str, WindProfile]:
+    """Scenario 2's winds about 7 m/s: ±1 m/s ramps (5 s) and 1-cosine gusts (10 s), the EOG.
+
+    The EOG keeps the standard's T = 10.5 s and is scaled so that it rises 1 m/s (V_gust =
+    1/0.74 m/s), about what the kite can take at the section-6 setpoint.
+    """
+    onset = min(30.0, t_final / 4.0)
+    return {"ramp_up": Ramp(7.0, 8.0, onset, 5.0), "ramp_down": Ramp(7.0, 6.0, onset, 5.0),
+            "cosine_up": OneMinusCosineGust(7.0, 1.0, onset, 10.0),
+            "cosine_down": OneMinusCosineGust(7.0, -1.0, onset, 10.0),
+            "eog": ExtremeOperatingGust(7.0, 1.0 / ExtremeOperatingGust.PEAK, onset)}
+
+
+def larger_gust_study(params: KiteParams, laws: Sequence[str], t_final: float = 90.0,
+                      ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
+    """Scenario 2: each wind of :func:`gust_set` with each law, at the section-6 setpoint.
+
+    δ in 20–80°, r in 0.7–1.3 m. Where some wind of the profile has no equilibrium at the
+    setpoint within those ranges, the row says so in ``verdict`` and its errors are left out.
+    """
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    limits = ActuatorLimits(FULL_DELTA_RANGE, GUST_R_RANGE)
+    rows, flights = [], {}
+    for name, profile in gust_set(t_final).items():
+        winds = np.asarray(profile(np.arange(0.0, t_final, 0.05)))
+        grid = np.unique(np.round(winds, 2))
+        ordered = grid[np.argsort(np.abs(grid - 7.0))]
+        missing = unheld_wind(params, setpoint, ordered, limits)
+        for law in laws:
+            flight = fly(params, law, profile, t_final, setpoint=setpoint,
+                         delta_range=FULL_DELTA_RANGE, r_range=GUST_R_RANGE)
+            flights[f"{name}/{law}"] = flight
+            row: dict[str, Any] = {"wind": name, "law": law}
+            if missing is None:
+                row.update(_flight_row(params, flight))
+                row["verdict"] = "held" if row["peak_error_m"] < 0.05 else "not within 5 cm"
+            else:
+                row["verdict"] = (f"no equilibrium holds the setpoint at W0 = {missing:.2f} m/s "
+                                  f"within δ 20–80°, r 0.7–1.3 m")
+            rows.append(row)
+    return rows, flights
+
+
+def turbulence_setpoint(params: KiteParams) -> tuple[float, float]:
+    """Scenario 4's (mean wind m/s, setpoint m): Q of the δ = 35°, r = 1 m equilibrium at 7.5 m/s.
+
+    Every setpoint of this kite is held over a band of W0 only about 1.25 m/s wide, starting
+    near the wind where δ = 55° (section 6) or any higher δ trims it: this one puts 7.5 m/s near
+    the middle of its band (6.9–8.3 m/s with δ in 20–80°, r in 0.7–1.3 m), with δ 13° above
+    its stop and r mid-range.
+    """
+    mean = 7.5
+    return mean, params.l * math.sin(useful_equilibrium(params, TURBULENCE_DELTA, mean).gamma)
+
+
+def turbulence(mean: float, intensity: float, t_final: float, seed: int = 1) -> Turbulence:
+    """von Kármán turbulence, σ = intensity·mean, L_u = 150 m, one period = ``t_final``."""
+    return Turbulence(mean, intensity * mean, 150.0, "von_karman", seed, t_final, 2.0)
+
+
+def _fly_held(plant: KiteParams, wind: Any, t_final: float, delta0: float,
+              x0: np.ndarray | None, setpoint: float) -> Flight:
+    return fly_on(plant, plant, Held(setpoint), wind, t_final, setpoint=setpoint,
+                  delta0=delta0, delta_range=FULL_DELTA_RANGE, x0=x0)
+
+
+def turbulence_study(params: KiteParams, laws: Sequence[str],
+                     intensities: Sequence[float] = (0.05, 0.10, 0.15), t_final: float = 600.0,
+                     ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
+    """Scenario 4: RMS error of Q in seeded turbulence, each law and the kite with δ held."""
+    mean, setpoint = turbulence_setpoint(params)
+    delta0 = TURBULENCE_DELTA
+    rows, flights = [], {}
+    for intensity in intensities:
+        wind = turbulence(mean, intensity, t_final)
+        runs = {law: fly(params, law, wind, t_final, setpoint=setpoint, delta0=delta0,
+                         delta_range=FULL_DELTA_RANGE, r_range=GUST_R_RANGE) for law in laws}
+        runs["held"] = _fly_held(params, wind, t_final, delta0, None, setpoint)
+        for law, flight in runs.items():
+            flights[f"{intensity:.0%}/{law}"] = flight
+            rows.append({"intensity": intensity, "law": law, **_flight_row(params, flight)})
+        rms = {row["law"]: row["rms_error_m"] for row in rows[-len(runs):]}
+        feedback = [law for law in laws if law != "open_loop"]
+        if feedback and "open_loop" in rms:
+            best = min(feedback, key=lambda law: rms[law])
+            for row in rows[-len(runs):]:
+                row["best"] = int(row["law"] == best)
+                row["best_over_open_loop"] = rms[best] / rms["open_loop"]
+                row["best_over_held"] = rms[best] / rms["held"]
+    return rows, flights
+
+
+#: Scenario 5's corners: C_Nα, mass and centre of pressure (x_COP/c) scaled by these.
+CORNERS = tuple((cn, m, cop) for cn in (0.8, 1.2) for m in (0.8, 1.2) for cop in (0.9, 1.1))
+
+
+def perturbed(params: KiteParams, cn: float, mass: float, cop: float) -> KiteParams:
+    """``params`` with C_Nα × cn, mass × mass (and inertia with it) and x_COP/c × cop."""
+    aero = params.aero
+    return params.with_(m=params.m * mass, aero=dataclasses.replace(
+        aero, cn_alpha=aero.cn_alpha * cn, xcop_0=aero.xcop_0 * cop,  # type: ignore[attr-defined]
+        xcop_slope=aero.xcop_slope * cop))  # type: ignore[attr-defined]
+
+
+def robustness_study(params: KiteParams, laws: Sequence[str], t_gust: float = 120.0,
+                     t_turbulence: float = 600.0, intensity: float = 0.10,
+                     corners: Sequence[tuple[float, float, float]] = CORNERS,
+                     lag: float = 0.2, noise: float = 0.1, seed: int = 2,
+                     ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
+    """Scenario 5: scenarios 1 and 4 (one intensity) on perturbed kites, lagged noisy sensors.
+
+    Each law is built on ``params``; each kite of ``corners`` starts trimmed at the setpoint
+    (its own inversion, r in the reel's range). Sensors: every reading ``lag`` s old, the
+    anemometer with ``noise`` m/s of Gaussian noise. One row per (law, corner, scenario), and
+    per law a ``worst`` row for each scenario.
+    """
+    gust_setpoint = params.l * math.sin(useful_equilibrium(params, PAPER_DELTA_RANGE[1],
+                                                           7.0).gamma)
+    mean, turb_setpoint = turbulence_setpoint(params)
+    cases = (("gust", section6_gust(), t_gust, gust_setpoint, PAPER_DELTA_RANGE, "peak_error_m"),
+             ("turbulence", turbulence(mean, intensity, t_turbulence), t_turbulence,
+              turb_setpoint, FULL_DELTA_RANGE, "rms_error_m"))
+    rows: list[dict[str, Any]] = []
+    flights = {}
+    for case, wind, t_final, setpoint, delta_range, metric in cases:
+        limits = ActuatorLimits(delta_range, GUST_R_RANGE)
+        for law in laws:
+            worst: dict[str, Any] | None = None
+            for corner in corners:
+                plant = perturbed(params, *corner)
+                label = "C_Nα×{:g}, m×{:g}, x_COP×{:g}".format(*corner)
+                row: dict[str, Any] = {"scenario": case, "law": law, "kite": label}
+                try:
+                    point = trim(plant, setpoint, float(wind(0.0)), limits)
+                except ValueError as error:
+                    rows.append({**row, "verdict": f"no start: {error}"})
+                    continue
+                sensors = DelayedSensors(lag, Anemometer(noise, seed))
+                flight = fly_on(plant.with_(r=point.r), params, law, wind, t_final,
+                                setpoint=setpoint, delta0=point.delta, delta_range=delta_range,
+                                r_range=GUST_R_RANGE, x0=point.state, sensors=sensors)
+                flights[f"{case}/{law}/{label}"] = flight
+                row.update(_flight_row(plant, flight))
+                rows.append(row)
+                if worst is None or row[metric] > worst[metric]:
+                    worst = row
+            if worst is not None:
+                rows.append({**worst, "kite": f"worst: {worst['kite']}", "worst_of": metric})
     return rows, flights

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -22,9 +23,10 @@ from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, make_law
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
+from kite_ros.wind import Anemometer
 
-__all__ = ["PHYSICS_DT", "Flight", "FlightEvent", "Sensors", "closed_loop", "fly",
-           "true_measurement"]
+__all__ = ["PHYSICS_DT", "DelayedSensors", "Flight", "FlightEvent", "Sensors", "closed_loop",
+           "fly", "fly_on", "true_measurement"]
 
 #: Physics step (s): the simulator node's default ``physics_dt``.
 PHYSICS_DT = 0.01
@@ -108,6 +110,34 @@ def true_measurement(sim: KiteSimulation, wind: float) -> Measurement:
                        theta_rate=theta_rate, delta=bridle.delta, r=bridle.r,
                        altitude_q=sim.params.l * math.sin(gamma), delta_rate=bridle.delta_rate,
                        r_rate=bridle.r_rate)
+
+
+@dataclass
+class DelayedSensors:
+    """A sensor model: every reading ``delay`` s old, the wind through an anemometer.
+
+    Called at the control instants, it returns the true measurement (:func:`true_measurement`)
+    taken ``delay`` s before (the oldest one it has until then), stamped with the time it is
+    read; its wind is ``anemometer``'s reading of the true wind at that older time. Seeded
+    through the anemometer: the same flight gives the same readings.
+    """
+
+    delay: float
+    anemometer: Anemometer = field(default_factory=Anemometer)
+    _line: deque[Measurement] = field(init=False, repr=False, default_factory=deque)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.delay) and self.delay >= 0.0):
+            raise ValueError(f"delay must be finite and non-negative, got {self.delay}")
+
+    def __call__(self, sim: KiteSimulation, wind: float) -> Measurement:
+        """The reading at ``sim.t`` of what the sensors saw ``delay`` s earlier."""
+        now = sim.t
+        self._line.append(true_measurement(sim, float(self.anemometer.measure(wind))))
+        # 1e-9 s: sample times are sums of physics steps, a delay of whole periods must hit them.
+        while len(self._line) > 1 and self._line[1].t <= now - self.delay + 1e-9:
+            self._line.popleft()
+        return replace(self._line[0], t=now)
 
 
 def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], float],
@@ -221,17 +251,73 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
         or start.
 
     """
+    return fly_on(params, params, law, wind, t_final, setpoint=setpoint, delta0=delta0,
+                  delta_range=delta_range, r_range=r_range, x0=x0, rate_hz=rate_hz)
+
+
+def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
+           wind: float | Callable[[float], float], t_final: float, *,
+           setpoint: float | None = None, delta0: float = math.radians(55),
+           delta_range: tuple[float, float] = (math.radians(20), math.radians(80)),
+           r_range: tuple[float, float] | None = None, x0: np.ndarray | None = None,
+           rate_hz: float = 20.0, sensors: Sensors = true_measurement) -> Flight:
+    """:func:`fly` with a law designed on ``params`` flying the kite ``plant``, through ``sensors``.
+
+    For robustness studies: the law is built from ``params`` (the nominal kite), the simulation
+    from ``plant`` (the kite as it is; its ``r`` is where the reel starts), and the law reads
+    ``sensors`` (:data:`Sensors`, e.g. :class:`DelayedSensors`). The default setpoint and start
+    are the plant's. Other arguments as :func:`fly`.
+
+    Parameters
+    ----------
+    plant
+        The kite flown.
+    params
+        The kite the law is designed on.
+    law
+        A name in :data:`kite_ros.control.LAWS`, an import path ``package.module:Class``, or a
+        :class:`~kite_ros.control.law.ControlLaw` (its setpoint is set to ``setpoint``).
+    wind
+        W0 (m/s): a number or a function of time (s).
+    t_final
+        Duration (s).
+    setpoint
+        Altitude of Q to hold (m); ``None``: that of the useful equilibrium of ``delta0`` in
+        ``wind(0)`` with r = ``params.r``.
+    delta0
+        Initial bridle angle (rad), within ``delta_range``; the motor starts at rest on it.
+    delta_range
+        The δ motor's end stops (rad).
+    r_range
+        The reel's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
+    x0
+        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
+    rate_hz
+        Control rate (Hz); 1/rate_hz must be a whole number of :data:`PHYSICS_DT`.
+
+    Returns
+    -------
+    Flight
+        Sampled at every physics step; see :class:`Flight`.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments, a law that cannot be built, or no equilibrium for the default setpoint
+        or start.
+
+    """
     wind_at: Callable[[float], float] = wind if callable(wind) else _constant(float(wind))
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be positive and finite, got {rate_hz}")
     if setpoint is None or x0 is None:
-        trim = useful_equilibrium(params, delta0, float(wind_at(0.0)))
+        trim = useful_equilibrium(plant, delta0, float(wind_at(0.0)))
         setpoint = params.l * math.sin(trim.gamma) if setpoint is None else setpoint
     if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
         raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
     motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
     reel = None if r_range is None else ReelParams(r_min=r_range[0], r_max=r_range[1])
-    sim = KiteSimulation(params, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
+    sim = KiteSimulation(plant, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
                          None if x0 is None else tuple(float(v) for v in x0), reel)
     period = 1.0 / rate_hz
     if isinstance(law, str):
@@ -241,7 +327,7 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
         raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")
     else:
         law.setpoint = setpoint
-    return closed_loop(sim, law, wind_at, t_final, period)
+    return closed_loop(sim, law, wind_at, t_final, period, sensors)
 
 
 def _constant(value: float) -> Callable[[float], float]:

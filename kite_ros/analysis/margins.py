@@ -1,0 +1,101 @@
+"""Gain and phase margins of the linear laws (``pid``, ``lqr``) from the model's linearisation.
+
+- The loop is broken at the plant input (δ command), r fixed, with the law as it runs: discrete
+  at its control period, the plant (kite and δ servo) discretised with a zero-order hold.
+- ``lqr``: L(z) = K (zI − A_d)⁻¹ B_d (its own design model, the integral of the Q error
+  included); ``pid``: L(z) = l cos Γ/(∂Q/∂δ) · (K_p + K_i T/(z − 1)) · P_Γ(z).
+- :func:`stability_margins` is python-control's; gain margins in dB, phase margins in degrees,
+  ``inf`` where the loop never crosses.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import control
+import numpy as np
+
+from kite_ros.control.law import ActuatorLimits
+from kite_ros.control.lqr import LqrWeights, design_gain
+from kite_ros.control.pid import _MIN_SENSITIVITY, PidGains, sensitivities
+from kite_ros.control.schedule import linear_model, trim
+from kite_ros.model import KiteParams, useful_equilibrium
+
+__all__ = ["loop_margins", "margin_grid", "pid_loop", "lqr_loop"]
+
+
+def loop_margins(loop: control.StateSpace | control.TransferFunction,
+                 ) -> tuple[float, float, float]:
+    """(gain margin dB, phase margin deg, stability margin min|1 + L|) of the loop ``loop``.
+
+    The smallest over all crossings (python-control's ``stability_margins``); a lightly damped
+    mode that makes |L| wiggle about 1 gives several, and the worst is the one that counts.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # its fallback to 'frd' is announced
+        gm, pm, sm = control.stability_margins(loop)[:3]
+    gm_db = math.inf if not np.isfinite(gm) or gm <= 0 else 20.0 * math.log10(gm)
+    return gm_db, (float(pm) if np.isfinite(pm) else math.inf), float(sm)
+
+
+def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
+             period: float, near: tuple[float, float] | None = None,
+             weights: LqrWeights = LqrWeights()) -> control.StateSpace:
+    """The ``lqr`` law's loop transfer at the δ input at ``wind`` (m/s), r fixed."""
+    point = trim(params, setpoint, wind, limits, near=near)
+    a, b = linear_model(params, point, limits)
+    plant = control.c2d(control.ss(a, b, np.eye(a.shape[0]), 0.0), period, method="zoh")
+    gain = design_gain(params, point, limits, period, weights)
+    return control.ss(plant.A, plant.B, gain, 0.0, period)
+
+
+def pid_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
+             period: float, near: tuple[float, float] | None = None,
+             gains: PidGains = PidGains()) -> control.StateSpace:
+    """The ``pid`` law's loop transfer at the δ input at ``wind`` (m/s), r fixed."""
+    point = trim(params, setpoint, wind, limits, near=near)
+    a, b = linear_model(params, point, limits)
+    n = a.shape[0] - 1  # the law's own integral replaces the model's ∫e state
+    output = np.zeros((1, n))
+    output[0, 0] = params.l * math.cos(point.gamma)  # ΔQ = l cos Γ ΔΓ
+    plant = control.c2d(control.ss(a[:n, :n], b[:n], output, 0.0), period, method="zoh")
+    g_delta = sensitivities(params, point)[0]
+    g_delta = math.copysign(max(abs(g_delta), _MIN_SENSITIVITY), g_delta)
+    law = control.tf([gains.proportional, gains.integral * period - gains.proportional],
+                     [1.0, -1.0], period) * (1.0 / g_delta)
+    return control.series(plant, control.ss(law))
+
+
+def margin_grid(params: KiteParams, deltas: Sequence[float], winds: Sequence[float],
+                period: float = 0.05, delta_range: tuple[float, float] = (
+                    math.radians(20.0), math.radians(80.0))) -> list[dict[str, float | str]]:
+    """Margins of ``pid`` and ``lqr`` at each (δ, W0): the setpoint is that point's Q.
+
+    Rows: law, delta_deg, wind_m_s, gain_margin_db, phase_margin_deg, stability_margin
+    (min |1 + L|), and ``stable`` (the
+    closed loop's poles inside the unit circle); no row where the point has no equilibrium.
+    """
+    limits = ActuatorLimits(delta_range)
+    rows: list[dict[str, float | str]] = []
+    for delta in deltas:
+        for wind in winds:
+            try:
+                eq = useful_equilibrium(params, delta, wind)
+            except ValueError:
+                continue
+            setpoint = params.l * math.sin(eq.gamma)
+            for name, build in (("pid", pid_loop), ("lqr", lqr_loop)):
+                try:
+                    loop = build(params, setpoint, wind, limits, period,
+                                 near=(eq.theta, delta))
+                except ValueError:
+                    continue
+                gm, pm, sm = loop_margins(loop)
+                closed = control.feedback(loop, 1.0)
+                stable = bool(np.all(np.abs(closed.poles()) < 1.0))
+                rows.append({"law": name, "delta_deg": math.degrees(delta), "wind_m_s": wind,
+                             "gain_margin_db": gm, "phase_margin_deg": pm,
+                             "stability_margin": sm, "stable": int(stable)})
+    return rows
