@@ -97,21 +97,32 @@ def test_bad_bag_is_one_line_and_a_failing_status(tmp_path, capsys, make):
     assert not (tmp_path / "out").exists()
 
 
-def test_bad_parameter_file(tmp_path, capsys):
+@pytest.mark.parametrize("after", [False, True], ids=["before", "after"])
+def test_bad_parameter_file(tmp_path, capsys, after):
     bad = tmp_path / "kite.yaml"
     bad.write_text("kite:\n  m: -1\n")
-    assert main(["--out", str(tmp_path), "--params", str(bad), "modes"]) == 2
+    options = ["--out", str(tmp_path), "--params", str(bad)]
+    assert main(["modes", *options] if after else [*options, "modes"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "m must be positive" in err[0]
 
 
-def test_modes_subcommand_writes_tables_and_figures(tmp_path):
-    assert main(["--quiet", "--out", str(tmp_path), "modes", "--delta", "45", "--wind", "6"]) == 0
-    rows = {r["mode"]: r for r in _read(tmp_path / "tables_2_3_modes.csv")}
+@pytest.mark.parametrize("argv", [
+    ["--quiet", "--out", "{out}", "modes", "--delta", "45", "--wind", "6"],
+    ["modes", "--out", "{out}", "--delta", "45", "--quiet", "--wind", "6"],
+    ["--out", "{elsewhere}", "modes", "--quiet", "--out", "{out}", "--delta", "45"],
+], ids=["options-before", "options-after", "after-wins"])
+def test_modes_subcommand_writes_tables_and_figures(tmp_path, capsys, argv):
+    out = tmp_path / "out"
+    argv = [a.format(out=out, elsewhere=tmp_path / "elsewhere") for a in argv]
+    assert main(argv) == 0
+    assert capsys.readouterr().err == ""  # --quiet, wherever it was given
+    assert not (tmp_path / "elsewhere").exists()
+    rows = {r["mode"]: r for r in _read(out / "tables_2_3_modes.csv")}
     assert float(rows["pitch"]["eta_1_s"]) == pytest.approx(-5.02, rel=0.01)
     assert float(rows["pendulum"]["omega_rad_s"]) == pytest.approx(0.22, rel=0.01)
     for name in ("fig06_pitch_mode.png", "fig07_pendulum_mode.png"):
-        assert (tmp_path / name).stat().st_size > 10_000
+        assert (out / name).stat().st_size > 10_000
 
 
 def test_a_bag_with_clock_is_plotted_on_sim_time(tmp_path):

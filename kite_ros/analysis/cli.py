@@ -2,7 +2,7 @@
 
 Usage::
 
-    kite-analyze [--out DIR] [--params YAML] equilibria      # Figs. 3, 4, 5 and δ branches
+    kite-analyze equilibria [--out DIR] [--params YAML]      # Figs. 3, 4, 5 and δ branches
     kite-analyze modes [--delta DEG] [--wind M/S]              # Tables 2, 3; Figs. 6, 7
     kite-analyze stability-map [--grid N] [--no-criticality]   # Fig. 8: lines A and B
     kite-analyze orbits [--winds 6.5 7.5 10] [--orbit-delta 67]  # Figs. 9 and 10
@@ -12,8 +12,9 @@ Usage::
     kite-analyze bag BAG_DIR                                   # plots of a recorded run
 
 Figures and CSV files go to ``--out`` (``figures/`` by default), each CSV next to the figure of
-the same name. Progress goes to stderr. A bad input (a missing or broken bag, a missing or
-invalid parameter file) is one line on stderr and exit status 2.
+the same name. ``--out``, ``--params`` and ``--quiet`` go before or after the subcommand.
+Progress goes to stderr. A bad input (a missing or broken bag, a missing or invalid parameter
+file) is one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -507,39 +508,58 @@ def _grid_size(text: str) -> int:
     return value
 
 
+def _add_common_options(parser: argparse.ArgumentParser, defaults: bool) -> None:
+    """``--out``, ``--params``, ``--quiet``; ``defaults=False`` leaves them unset when absent."""
+
+    def default(value: Any) -> Any:
+        return value if defaults else argparse.SUPPRESS
+
+    parser.add_argument("--out", default=default("figures"),
+                        help="output directory (default: figures)")
+    parser.add_argument("--params", default=default(None),
+                        help="kite parameter YAML (default: Table 1, calibrated)")
+    parser.add_argument("--quiet", action="store_true", default=default(False),
+                        help="no progress on stderr")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kite-analyze",
         description="Reproduce the single-line kite paper's results from the model.",
     )
-    parser.add_argument("--out", default="figures", help="output directory (default: figures)")
-    parser.add_argument("--params", help="kite parameter YAML (default: Table 1, calibrated)")
-    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("equilibria", help="Figs. 3-5 and equilibria against δ")
-    modes = sub.add_parser("modes", help="Tables 2-3, Figs. 6-7")
+    _add_common_options(parser, defaults=True)
+    # The same options after the subcommand; without defaults there, so that a value given
+    # before the subcommand is not overwritten by the subcommand's default.
+    common = argparse.ArgumentParser(add_help=False)
+    _add_common_options(common, defaults=False)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return commands.add_parser(name, help=help, parents=[common])
+
+    command("equilibria", help="Figs. 3-5 and equilibria against δ")
+    modes = command("modes", help="Tables 2-3, Figs. 6-7")
     modes.add_argument("--delta", type=float, default=45.0, help="bridle angle (deg)")
     modes.add_argument("--wind", type=float, default=6.0, help="wind speed (m/s)")
-    smap = sub.add_parser("stability-map", help="Fig. 8")
+    smap = command("stability-map", help="Fig. 8")
     smap.add_argument("--grid", type=_grid_size, default=200, help="grid points per axis")
     smap.add_argument("--no-criticality", action="store_true",
                       help="skip the Hopf criticality scan along line B")
-    orbits = sub.add_parser("orbits", help="Figs. 9-10")
+    orbits = command("orbits", help="Figs. 9-10")
     orbits.add_argument("--winds", type=float, nargs="+", default=[6.5, 7.5, 10.0],
                         help="wind speeds of the bifurcation diagrams (m/s)")
     orbits.add_argument("--orbit-wind", type=float, default=6.5, help="Fig. 10 wind (m/s)")
     orbits.add_argument("--orbit-delta", type=float, default=67.0, help="Fig. 10 δ (deg)")
-    sub.add_parser("gust", help="Figs. 11-12 and the control's saturation")
-    ctl = sub.add_parser("control", help="closed-loop scenarios 1-6 (issue 8): CSV, figures, "
-                                         "table")
+    command("gust", help="Figs. 11-12 and the control's saturation")
+    ctl = command("control", help="closed-loop scenarios 1-6 (issue 8): CSV, figures, table")
     ctl.add_argument("--quick", action="store_true",
                      help="short flights, one intensity, two kites, a 2 x 2 margin grid")
     ctl.add_argument("--laws", nargs="+", default=None,
                      help="laws to fly (default: every law in kite_ros.control.LAWS)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
-    sub.add_parser("all", help="every figure above")
-    bag = sub.add_parser("bag", help="plots of a recorded run")
+    command("all", help="every figure above")
+    bag = command("bag", help="plots of a recorded run")
     bag.add_argument("bag_dir", help="rosbag2 MCAP bag directory")
     return parser
 
