@@ -152,8 +152,8 @@ def test_profile_fields():
     assert wind.profile_fields("ramp") == (("start", "end", "t_start", "duration"), ())
     assert wind.profile_fields("sinusoid") == (("mean", "amplitude", "period"), ("phase",))
     assert wind.profile_fields("csv") == (("csv_path",), ())
-    assert set(wind.PROFILES) == {"constant", "step", "ramp", "gust", "sinusoid", "turbulence",
-                                  "csv"}
+    assert set(wind.PROFILES) == {"constant", "step", "ramp", "gust", "eog", "sinusoid",
+                                  "turbulence", "csv"}
 
 
 def test_section6_gust_and_its_config_file_agree():

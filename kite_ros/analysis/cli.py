@@ -332,8 +332,9 @@ def run_gust(params: Any, out: Path, progress: Progress) -> list[Path]:
 
 
 def run_control(params: Any, out: Path, progress: Progress, quick: bool,
-                laws: Sequence[str], nmpc_long: bool) -> list[Path]:
-    """The closed-loop scenarios 1-6 of issue 8: a CSV and a figure each, and one table."""
+                laws: Sequence[str], nmpc_long: bool,
+                scenarios: Sequence[int] = (1, 2, 3, 4, 5, 6)) -> list[Path]:
+    """The closed-loop scenarios of issue 8: a CSV and a figure each, and one table over them."""
     from kite_ros.analysis import control_figures as cf
     from kite_ros.analysis import control_study as cs
     from kite_ros.analysis.margins import margin_grid
@@ -349,117 +350,128 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
         files.append(write_csv(out / f"control_{name}.csv", rows))
 
     # 1: the section-6 gust
-    rows, flights = cs.gust_study(params, laws, t_final=45.0 if quick else 120.0)
-    save("s1_gust", rows)
-    files.append(cf.plot_flights(flights, out / "control_s1_gust.png",
-                                 "Scenario 1: section-6 gust, δ 38.5-55°, r 0.7-1.3 m"))
-    for row in rows:
-        met = (row["peak_error_m"] <= 0.05 and abs(row["final_error_m"]) <= 0.01
-               and not row["at_limit_end"])
-        table.append({"scenario": "1 gust 7->7.5 m/s", "case": "", "law": row["law"],
-                      "metric": "peak / final |Q - setpoint| (m)",
-                      "value": f"{row['peak_error_m']:.3f} / {row['final_error_m']:+.4f}",
-                      "target": "<= 0.05 / <= 0.01, off limits at end",
-                      "verdict": "met" if met else "not met"})
-    progress.say("scenario 1: " + ", ".join(f"{r['law']} peak {r['peak_error_m']:.3f} m"
-                                           for r in rows))
+    if 1 in scenarios:
+        rows, flights = cs.gust_study(params, laws, t_final=45.0 if quick else 120.0)
+        save("s1_gust", rows)
+        files.append(cf.plot_flights(flights, out / "control_s1_gust.png",
+                                     "Scenario 1: section-6 gust, δ 38.5-55°, r 0.7-1.3 m"))
+        for row in rows:
+            met = (row["peak_error_m"] <= 0.05 and abs(row["final_error_m"]) <= 0.01
+                   and not row["at_limit_end"])
+            table.append({"scenario": "1 gust 7->7.5 m/s", "case": "", "law": row["law"],
+                          "metric": "peak / final |Q - setpoint| (m)",
+                          "value": f"{row['peak_error_m']:.3f} / {row['final_error_m']:+.4f}",
+                          "target": "<= 0.05 / <= 0.01, off limits at end",
+                          "verdict": "met" if met else "not met"})
+        progress.say("scenario 1: " + ", ".join(f"{r['law']} peak {r['peak_error_m']:.3f} m"
+                                               for r in rows))
+
     # 2: larger gusts up and down
-    rows, flights = cs.larger_gust_study(params, laws, t_final=30.0 if quick else 90.0)
-    save("s2_larger_gusts", rows)
-    files.append(cf.plot_flights(flights, out / "control_s2_larger_gusts.png",
-                                 "Scenario 2: ±1 m/s ramps, 1-cosine gusts, IEC EOG "
-                                 "(δ 20-80°, r 0.7-1.3 m)"))
-    for row in rows:
-        held = "peak_error_m" in row
-        table.append({"scenario": "2 larger gusts", "case": row["wind"], "law": row["law"],
-                      "metric": "peak |Q - setpoint| (m)",
-                      "value": f"{row['peak_error_m']:.3f}" if held else "",
-                      "target": "held where an equilibrium exists", "verdict": row["verdict"]})
-    progress.say("scenario 2: done")
+    if 2 in scenarios:
+        rows, flights = cs.larger_gust_study(params, laws, t_final=30.0 if quick else 90.0)
+        save("s2_larger_gusts", rows)
+        files.append(cf.plot_flights(flights, out / "control_s2_larger_gusts.png",
+                                     "Scenario 2: ±1 m/s ramps, 1-cosine gusts, IEC EOG "
+                                     "(δ 20-80°, r 0.7-1.3 m)"))
+        for row in rows:
+            held = "peak_error_m" in row
+            table.append({"scenario": "2 larger gusts", "case": row["wind"], "law": row["law"],
+                          "metric": "peak |Q - setpoint| (m)",
+                          "value": f"{row['peak_error_m']:.3f}" if held else "",
+                          "target": "held where an equilibrium exists", "verdict": row["verdict"]})
+        progress.say("scenario 2: done")
+
     # 3: the Hopf band
-    hopf_laws = [law for law in laws if law != "pid"]
-    rows, flights = cs.hopf_study(params, hopf_laws, t_final=20.0 if quick else None)
-    save("s3_hopf", rows)
-    files.append(cf.plot_flights({f"/{k}": v for k, v in flights.items()},
-                                 out / "control_s3_hopf.png",
-                                 "Scenario 3: W0 = 6.5 m/s, δ = 67° (Hopf band), Γ 1° off",
-                                 quantity="gamma"))
-    for row in rows:
-        table.append({"scenario": "3 Hopf band", "case": "", "law": row["law"],
-                      "metric": "RMS of Γ - Γ_eq (deg)", "value": f"{row['rms_gamma_deg']:.3f}",
-                      "target": "< 0.1 (lqr, nmpc)",
-                      "verdict": ("met" if row["rms_gamma_deg"] < 0.1 else "not met")
-                      if row["law"] in ("lqr", "nmpc") else "shown beside"})
-    if "pid" in laws:
-        table.append({"scenario": "3 Hopf band", "case": "", "law": "pid",
-                      "metric": "RMS of Γ - Γ_eq (deg)", "value": "", "target": "",
-                      "verdict": "not flown: the target is for lqr and nmpc (pid on Q alone "
-                                 "does not stabilise the band, scenario 6)"})
-    progress.say("scenario 3: " + ", ".join(f"{r['law']} {r['rms_gamma_deg']:.3f}°"
-                                           for r in rows))
+    if 3 in scenarios:
+        hopf_laws = [law for law in laws if law != "pid"]
+        rows, flights = cs.hopf_study(params, hopf_laws, t_final=20.0 if quick else None)
+        save("s3_hopf", rows)
+        files.append(cf.plot_flights({f"/{k}": v for k, v in flights.items()},
+                                     out / "control_s3_hopf.png",
+                                     "Scenario 3: W0 = 6.5 m/s, δ = 67° (Hopf band), Γ 1° off",
+                                     quantity="gamma"))
+        for row in rows:
+            table.append({"scenario": "3 Hopf band", "case": "", "law": row["law"],
+                          "metric": "RMS of Γ - Γ_eq (deg)", "value": f"{row['rms_gamma_deg']:.3f}",
+                          "target": "< 0.1 (lqr, nmpc)",
+                          "verdict": ("met" if row["rms_gamma_deg"] < 0.1 else "not met")
+                          if row["law"] in ("lqr", "nmpc") else "shown beside"})
+        if "pid" in laws:
+            table.append({"scenario": "3 Hopf band", "case": "", "law": "pid",
+                          "metric": "RMS of Γ - Γ_eq (deg)", "value": "", "target": "",
+                          "verdict": "not flown: the target is for lqr and nmpc (pid on Q alone "
+                                     "does not stabilise the band, scenario 6)"})
+        progress.say("scenario 3: " + ", ".join(f"{r['law']} {r['rms_gamma_deg']:.3f}°"
+                                               for r in rows))
+
     # 4: turbulence
-    intensities = (0.10,) if quick else (0.05, 0.10, 0.15)
-    rows, flights = cs.turbulence_study(params, long_laws, intensities,
-                                        t_final=30.0 if quick else 600.0)
-    rows += [{"intensity": i, "law": law, "verdict": not_flown}
-             for i in intensities for law in skipped]
-    save("s4_turbulence", rows)
-    files.append(cf.plot_flights(flights, out / "control_s4_turbulence.png",
-                                 "Scenario 4: von Kármán turbulence about 7.5 m/s, seeded"))
-    for row in rows:
-        if "rms_error_m" not in row:
+    if 4 in scenarios:
+        intensities = (0.10,) if quick else (0.05, 0.10, 0.15)
+        rows, flights = cs.turbulence_study(params, long_laws, intensities,
+                                            t_final=30.0 if quick else 600.0)
+        rows += [{"intensity": i, "law": law, "verdict": not_flown}
+                 for i in intensities for law in skipped]
+        save("s4_turbulence", rows)
+        files.append(cf.plot_flights(flights, out / "control_s4_turbulence.png",
+                                     "Scenario 4: von Kármán turbulence about 7.5 m/s, seeded"))
+        for row in rows:
+            if "rms_error_m" not in row:
+                table.append({"scenario": "4 turbulence", "case": f"{row['intensity']:.0%}",
+                              "law": row["law"], "metric": "RMS |Q - setpoint| (m)", "value": "",
+                              "target": "", "verdict": row["verdict"]})
+                continue
+            ratios = ""
+            if row.get("best"):
+                ratios = (f"best: {row['best_over_open_loop']:.3f}x open loop, "
+                          f"{row['best_over_held']:.3f}x held")
+                ok = (row["best_over_open_loop"] <= 0.3 and row["best_over_held"] <= 0.1
+                      and not row["stalled"] and not row["ground"])
+                ratios += "; met" if ok else "; not met"
             table.append({"scenario": "4 turbulence", "case": f"{row['intensity']:.0%}",
-                          "law": row["law"], "metric": "RMS |Q - setpoint| (m)", "value": "",
-                          "target": "", "verdict": row["verdict"]})
-            continue
-        ratios = ""
-        if row.get("best"):
-            ratios = (f"best: {row['best_over_open_loop']:.3f}x open loop, "
-                      f"{row['best_over_held']:.3f}x held")
-            ok = (row["best_over_open_loop"] <= 0.3 and row["best_over_held"] <= 0.1
-                  and not row["stalled"] and not row["ground"])
-            ratios += "; met" if ok else "; not met"
-        table.append({"scenario": "4 turbulence", "case": f"{row['intensity']:.0%}",
-                      "law": row["law"], "metric": "RMS |Q - setpoint| (m)",
-                      "value": f"{row['rms_error_m']:.4f}"
-                               + (" stalled" if row["stalled"] else "")
-                               + (" ground" if row["ground"] else ""),
-                      "target": "best <= 0.3x open loop, <= 0.1x held", "verdict": ratios})
-    progress.say("scenario 4: done")
+                          "law": row["law"], "metric": "RMS |Q - setpoint| (m)",
+                          "value": f"{row['rms_error_m']:.4f}"
+                                   + (" stalled" if row["stalled"] else "")
+                                   + (" ground" if row["ground"] else ""),
+                          "target": "best <= 0.3x open loop, <= 0.1x held", "verdict": ratios})
+        progress.say("scenario 4: done")
+
     # 5: robustness
-    corners = cs.CORNERS[::7] if quick else cs.CORNERS
-    rows, flights = cs.robustness_study(params, long_laws, t_gust=45.0 if quick else 120.0,
-                                        t_turbulence=30.0 if quick else 600.0,
-                                        corners=corners)
-    rows += [{"scenario": s, "law": law, "kite": "", "verdict": not_flown}
-             for s in ("gust", "turbulence") for law in skipped]
-    save("s5_robustness", rows)
-    files.append(cf.plot_worst(rows, out / "control_s5_robustness.png"))
-    for row in rows:
-        if "worst_of" in row or "verdict" in row:
-            metric = row.get("worst_of", "")
-            table.append({"scenario": f"5 robustness ({row['scenario']})",
-                          "case": row.get("kite", ""), "law": row["law"],
-                          "metric": f"worst {metric} (m)" if metric else "",
-                          "value": f"{row[metric]:.4f}" if metric else "",
-                          "target": "worst case reported", "verdict": row.get("verdict", "")})
-    progress.say("scenario 5: done")
+    if 5 in scenarios:
+        corners = cs.CORNERS[::7] if quick else cs.CORNERS
+        rows, flights = cs.robustness_study(params, long_laws, t_gust=45.0 if quick else 120.0,
+                                            t_turbulence=30.0 if quick else 600.0,
+                                            corners=corners)
+        rows += [{"scenario": s, "law": law, "kite": "", "verdict": not_flown}
+                 for s in ("gust", "turbulence") for law in skipped]
+        save("s5_robustness", rows)
+        files.append(cf.plot_worst(rows, out / "control_s5_robustness.png"))
+        for row in rows:
+            if "worst_of" in row or "verdict" in row:
+                metric = row.get("worst_of", "")
+                table.append({"scenario": f"5 robustness ({row['scenario']})",
+                              "case": row.get("kite", ""), "law": row["law"],
+                              "metric": f"worst {metric} (m)" if metric else "",
+                              "value": f"{row[metric]:.4f}" if metric else "",
+                              "target": "worst case reported", "verdict": row.get("verdict", "")})
+        progress.say("scenario 5: done")
+
     # 6: margins
-    deltas = np.radians([45.0, 67.0] if quick else np.arange(40.0, 77.6, 2.5))
-    winds = [6.5, 8.0] if quick else list(np.arange(6.0, 10.01, 0.5))
-    rows = margin_grid(params, deltas, winds)
-    save("s6_margins", rows)
-    files.append(cf.plot_margins(rows, out / "control_s6_margins.png", hopf=(60.7, 75.5)))
-    for law in ("pid", "lqr"):
-        mine = [r for r in rows if r["law"] == law]
-        good = [r for r in mine if r["stable"] and r["gain_margin_db"] >= 6.0
-                and r["phase_margin_deg"] >= 45.0]
-        table.append({"scenario": "6 margins", "case": f"{len(mine)} grid points", "law": law,
-                      "metric": "points with >= 6 dB and >= 45 deg (closed loop stable)",
-                      "value": f"{len(good)}/{len(mine)}",
-                      "target": "all where the law flies",
-                      "verdict": "met" if mine and len(good) == len(mine) else "not met"})
-    progress.say("scenario 6: done")
+    if 6 in scenarios:
+        deltas = np.radians([45.0, 67.0] if quick else np.arange(40.0, 77.6, 2.5))
+        winds = [6.5, 8.0] if quick else list(np.arange(6.0, 10.01, 0.5))
+        rows = margin_grid(params, deltas, winds)
+        save("s6_margins", rows)
+        files.append(cf.plot_margins(rows, out / "control_s6_margins.png", hopf=(60.7, 75.5)))
+        for law in ("pid", "lqr"):
+            mine = [r for r in rows if r["law"] == law]
+            good = [r for r in mine if r["stable"] and r["gain_margin_db"] >= 6.0
+                    and r["phase_margin_deg"] >= 45.0]
+            table.append({"scenario": "6 margins", "case": f"{len(mine)} grid points", "law": law,
+                          "metric": "points with >= 6 dB and >= 45 deg (closed loop stable)",
+                          "value": f"{len(good)}/{len(mine)}",
+                          "target": "all where the law flies",
+                          "verdict": "met" if mine and len(good) == len(mine) else "not met"})
+        progress.say("scenario 6: done")
     files.append(write_csv(out / "control_table.csv", table))
     files.append(_write_markdown(out / "control_table.md", table))
     return files
@@ -556,6 +568,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="short flights, one intensity, two kites, a 2 x 2 margin grid")
     ctl.add_argument("--laws", nargs="+", default=None,
                      help="laws to fly (default: every law in kite_ros.control.LAWS)")
+    ctl.add_argument("--scenarios", type=int, nargs="+", choices=range(1, 7),
+                     default=[1, 2, 3, 4, 5, 6], help="which scenarios (default: all six)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
     command("all", help="every figure above")
@@ -608,7 +622,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if unknown:
                     raise _InputError(f"unknown law(s) {', '.join(unknown)}: use "
                                       f"{', '.join(LAWS)}")
-                files += run_control(params, out, progress, args.quick, laws, args.nmpc_long)
+                files += run_control(params, out, progress, args.quick, laws, args.nmpc_long,
+                                     sorted(set(args.scenarios)))
     except (_InputError, BagError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from kite_ros.aero import FlatPlateAero, LinearAero
 from kite_ros.analysis.gust import PAPER_DELTA_RANGE
 from kite_ros.control import Command, Flight, Measurement, fly
 from kite_ros.control.fly import DelayedSensors, fly_on
@@ -189,7 +190,8 @@ def larger_gust_study(params: KiteParams, laws: Sequence[str], t_final: float = 
     """Scenario 2: each wind of :func:`gust_set` with each law, at the section-6 setpoint.
 
     δ in 20–80°, r in 0.7–1.3 m. Where some wind of the profile has no equilibrium at the
-    setpoint within those ranges, the row says so in ``verdict`` and its errors are left out.
+    setpoint within those ranges, the row says so in ``verdict`` and its errors are left out;
+    elsewhere the law holds Q if it ends within 1 cm of the setpoint.
     """
     setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
     limits = ActuatorLimits(FULL_DELTA_RANGE, GUST_R_RANGE)
@@ -206,7 +208,8 @@ def larger_gust_study(params: KiteParams, laws: Sequence[str], t_final: float = 
             row: dict[str, Any] = {"wind": name, "law": law}
             if missing is None:
                 row.update(_flight_row(params, flight))
-                row["verdict"] = "held" if row["peak_error_m"] < 0.05 else "not within 5 cm"
+                settled = abs(row["final_error_m"]) <= 0.01 and not row["law_errors"]
+                row["verdict"] = "held (ends within 1 cm)" if settled else "not held"
             else:
                 row["verdict"] = (f"no equilibrium holds the setpoint at W0 = {missing:.2f} m/s "
                                   f"within δ 20–80°, r 0.7–1.3 m")
@@ -227,7 +230,7 @@ def turbulence_setpoint(params: KiteParams) -> tuple[float, float]:
 
 
 def turbulence(mean: float, intensity: float, t_final: float, seed: int = 1) -> Turbulence:
-    """von Kármán turbulence, σ = intensity·mean, L_u = 150 m, one period = ``t_final``."""
+    """Von Kármán turbulence, σ = intensity·mean, L_u = 150 m, one period = ``t_final``."""
     return Turbulence(mean, intensity * mean, 150.0, "von_karman", seed, t_final, 2.0)
 
 
@@ -252,7 +255,7 @@ def turbulence_study(params: KiteParams, laws: Sequence[str],
         for law, flight in runs.items():
             flights[f"{intensity:.0%}/{law}"] = flight
             rows.append({"intensity": intensity, "law": law, **_flight_row(params, flight)})
-        rms = {row["law"]: row["rms_error_m"] for row in rows[-len(runs):]}
+        rms = {str(row["law"]): float(row["rms_error_m"]) for row in rows[-len(runs):]}
         feedback = [law for law in laws if law != "open_loop"]
         if feedback and "open_loop" in rms:
             best = min(feedback, key=lambda law: rms[law])
@@ -268,11 +271,18 @@ CORNERS = tuple((cn, m, cop) for cn in (0.8, 1.2) for m in (0.8, 1.2) for cop in
 
 
 def perturbed(params: KiteParams, cn: float, mass: float, cop: float) -> KiteParams:
-    """``params`` with C_Nα × cn, mass × mass (and inertia with it) and x_COP/c × cop."""
+    """``params`` with C_Nα × cn, mass × mass (and inertia with it) and x_COP/c × cop.
+
+    The aerodynamics must be a :class:`~kite_ros.aero.FlatPlateAero` or
+    :class:`~kite_ros.aero.LinearAero` (their constants are what is scaled).
+    """
     aero = params.aero
+    if not isinstance(aero, (FlatPlateAero, LinearAero)):
+        raise ValueError(f"cannot perturb the aerodynamic model {type(aero).__name__}: "
+                         f"use FlatPlateAero or LinearAero")
     return params.with_(m=params.m * mass, aero=dataclasses.replace(
-        aero, cn_alpha=aero.cn_alpha * cn, xcop_0=aero.xcop_0 * cop,  # type: ignore[attr-defined]
-        xcop_slope=aero.xcop_slope * cop))  # type: ignore[attr-defined]
+        aero, cn_alpha=aero.cn_alpha * cn, xcop_0=aero.xcop_0 * cop,
+        xcop_slope=aero.xcop_slope * cop))
 
 
 def robustness_study(params: KiteParams, laws: Sequence[str], t_gust: float = 120.0,

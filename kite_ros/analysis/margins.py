@@ -23,7 +23,10 @@ from kite_ros.control.pid import _MIN_SENSITIVITY, PidGains, sensitivities
 from kite_ros.control.schedule import linear_model, trim
 from kite_ros.model import KiteParams, useful_equilibrium
 
-__all__ = ["loop_margins", "margin_grid", "pid_loop", "lqr_loop"]
+__all__ = ["loop_margins", "lqr_loop", "margin_grid", "pid_loop"]
+
+_LQR_WEIGHTS = LqrWeights()  # the laws' defaults, as they fly
+_PID_GAINS = PidGains()
 
 
 def loop_margins(loop: control.StateSpace | control.TransferFunction,
@@ -34,7 +37,9 @@ def loop_margins(loop: control.StateSpace | control.TransferFunction,
     mode that makes |L| wiggle about 1 gives several, and the worst is the one that counts.
     """
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # its fallback to 'frd' is announced
+        # Its fallback to 'frd' is announced, and a pole at z = 1 (an integrator) is evaluated.
+        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
         gm, pm, sm = control.stability_margins(loop)[:3]
     gm_db = math.inf if not np.isfinite(gm) or gm <= 0 else 20.0 * math.log10(gm)
     return gm_db, (float(pm) if np.isfinite(pm) else math.inf), float(sm)
@@ -42,7 +47,7 @@ def loop_margins(loop: control.StateSpace | control.TransferFunction,
 
 def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
              period: float, near: tuple[float, float] | None = None,
-             weights: LqrWeights = LqrWeights()) -> control.StateSpace:
+             weights: LqrWeights = _LQR_WEIGHTS) -> control.StateSpace:
     """The ``lqr`` law's loop transfer at the δ input at ``wind`` (m/s), r fixed."""
     point = trim(params, setpoint, wind, limits, near=near)
     a, b = linear_model(params, point, limits)
@@ -53,7 +58,7 @@ def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorL
 
 def pid_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
              period: float, near: tuple[float, float] | None = None,
-             gains: PidGains = PidGains()) -> control.StateSpace:
+             gains: PidGains = _PID_GAINS) -> control.StateSpace:
     """The ``pid`` law's loop transfer at the δ input at ``wind`` (m/s), r fixed."""
     point = trim(params, setpoint, wind, limits, near=near)
     a, b = linear_model(params, point, limits)

@@ -13,8 +13,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -294,6 +294,8 @@ def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
         Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
     rate_hz
         Control rate (Hz); 1/rate_hz must be a whole number of :data:`PHYSICS_DT`.
+    sensors
+        What the law reads (:data:`Sensors`); perfect sensors by default.
 
     Returns
     -------

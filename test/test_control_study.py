@@ -1,0 +1,119 @@
+"""kite-analyze control: the EOG shape, the sensor model, the margins, the quick run's files."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import control
+import numpy as np
+import pytest
+
+from kite_ros.actuator import MotorParams
+from kite_ros.analysis.cli import main
+from kite_ros.analysis.margins import loop_margins
+from kite_ros.control.fly import DelayedSensors, true_measurement
+from kite_ros.model import KiteParams
+from kite_ros.simulation import KiteSimulation
+from kite_ros.wind import Anemometer, ExtremeOperatingGust, profile_from_dict
+
+
+def test_eog_is_the_iec_61400_1_formula():
+    gust = ExtremeOperatingGust(mean=7.0, magnitude=2.0, t_start=30.0)
+    t = np.linspace(20.0, 50.0, 3001)
+    tau = t - 30.0
+    # IEC 61400-1 ed. 3, eq. 17: V = V_hub − 0.37 V_gust sin(3πt/T)(1 − cos(2πt/T)), T = 10.5 s.
+    shape = np.sin(3 * np.pi * tau / 10.5) * (1 - np.cos(2 * np.pi * tau / 10.5))
+    expected = np.where((tau >= 0) & (tau <= 10.5), 7.0 - 0.37 * 2.0 * shape, 7.0)
+    np.testing.assert_allclose(gust(t), expected, rtol=0, atol=1e-12)
+    assert gust(30.0 + 10.5 / 2) == pytest.approx(7.0 + 0.74 * 2.0, abs=1e-12)
+    assert gust(29.0) == 7.0 and gust(41.0) == 7.0
+    fine = gust(np.linspace(30.0, 40.5, 200001))
+    assert fine.min() == pytest.approx(7.0 + ExtremeOperatingGust.DIP * 2.0, abs=1e-4)
+    assert profile_from_dict({"profile": "eog", "mean": 7.0, "magnitude": 2.0,
+                              "t_start": 30.0})(35.25) == gust(35.25)
+
+
+def test_eog_refuses_a_gust_that_would_reverse_the_wind():
+    with pytest.raises(ValueError, match="magnitude"):
+        ExtremeOperatingGust(mean=1.0, magnitude=4.0, t_start=0.0)
+
+
+def test_delayed_sensors_read_the_state_of_four_periods_before_with_seeded_noise():
+    params = KiteParams()
+    sim = KiteSimulation(params, MotorParams(), 0.01, math.radians(55.0), 7.0,
+                         (math.radians(70.0), 0.0, math.radians(10.0), 0.0))
+    sensors = DelayedSensors(0.2, Anemometer(0.3, seed=5))
+    reference = Anemometer(0.3, seed=5)
+    truths, readings = [], []
+    for k in range(12):
+        wind = 7.0 + 0.01 * k
+        truths.append(true_measurement(sim, float(reference.measure(wind))))
+        readings.append(sensors(sim, wind))
+        sim.advance(5, wind)
+    for k, reading in enumerate(readings):
+        old = truths[max(0, k - 4)]  # 0.2 s = 4 periods of 0.05 s; the first reading until then
+        assert reading.t == truths[k].t
+        assert (reading.gamma, reading.theta_rate, reading.wind, reading.delta) == (
+            old.gamma, old.theta_rate, old.wind, old.delta)
+    assert readings[5].gamma != readings[4].gamma
+
+
+def test_delayed_sensors_refuse_a_negative_delay():
+    with pytest.raises(ValueError, match="delay"):
+        DelayedSensors(-0.1)
+
+
+def test_margins_of_plants_with_known_crossovers():
+    # L(s) = 2/(s + 1)³: phase −180° at ω = √3 where |L| = 1/4 (12.04 dB); |L| = 1 at
+    # ω = √(2^(2/3) − 1), phase −3 atan ω.
+    gm, pm, _ = loop_margins(control.tf([2.0], [1.0, 3.0, 3.0, 1.0]))
+    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-6)
+    assert pm == pytest.approx(180.0 - 3 * math.degrees(math.atan(math.sqrt(2 ** (2 / 3) - 1))),
+                               abs=1e-4)
+    # A sampled integrator one period late, L(z) = kT/(z (z − 1)): phase −180° at ωT = π/3
+    # where |L| = kT; |L| = 1 at ωT = 2 asin(kT/2), phase margin 90° − 3 asin(kT/2).
+    gm, pm, _ = loop_margins(control.tf([0.25], [1.0, -1.0, 0.0], 0.05))
+    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-6)
+    assert pm == pytest.approx(90.0 - 3 * math.degrees(math.asin(0.125)), abs=1e-4)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("control")
+    status = main(["control", "--quick", "--laws", "open_loop", "lqr", "--out", str(out),
+                   "--quiet"])
+    return status, out
+
+
+def test_quick_run_writes_a_figure_and_a_csv_per_scenario_and_the_table(quick_run):
+    status, out = quick_run
+    assert status == 0
+    for name in ("s1_gust", "s2_larger_gusts", "s3_hopf", "s4_turbulence", "s5_robustness",
+                 "s6_margins"):
+        assert (out / f"control_{name}.png").stat().st_size > 0
+        assert (out / f"control_{name}.csv").stat().st_size > 0
+    with (out / "control_table.csv").open() as f:
+        table = list(csv.DictReader(f))
+    assert (out / "control_table.md").read_text().count("\n") == len(table) + 2
+    scenarios = {row["scenario"].split()[0] for row in table}
+    assert scenarios == {"1", "2", "3", "4", "5", "6"}
+    for scenario in ("1", "2", "3", "4"):
+        assert {row["law"] for row in table if row["scenario"].startswith(scenario)} >= {
+            "open_loop", "lqr"}
+    winds = {row["case"] for row in table if row["scenario"].startswith("2")}
+    assert winds == {"ramp_up", "ramp_down", "cosine_up", "cosine_down", "eog"}
+    assert {row["law"] for row in table if row["scenario"].startswith("6")} == {"pid", "lqr"}
+    robust = [row for row in table if row["scenario"].startswith("5")]
+    assert {(row["scenario"], row["law"]) for row in robust} == {
+        (f"5 robustness ({s})", law) for s in ("gust", "turbulence")
+        for law in ("open_loop", "lqr")}
+    # Below 7 m/s no bridle holds the section-6 setpoint: said, not measured.
+    down = [row for row in table if row["case"] == "ramp_down"]
+    assert all(row["verdict"].startswith("no equilibrium holds the setpoint at W0 = ")
+               and row["value"] == "" for row in down)
+
+
+def test_control_refuses_an_unknown_law(tmp_path, capsys):
+    assert main(["control", "--quick", "--laws", "bang_bang", "--out", str(tmp_path)]) == 2
+    assert "bang_bang" in capsys.readouterr().err
