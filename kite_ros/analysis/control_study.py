@@ -245,13 +245,17 @@ def turbulence_study(params: KiteParams, laws: Sequence[str],
                      ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
     """Scenario 4: RMS error of Q in seeded turbulence, each law and the kite with δ held."""
     mean, setpoint = turbulence_setpoint(params)
-    delta0 = TURBULENCE_DELTA
+    limits = ActuatorLimits(FULL_DELTA_RANGE, GUST_R_RANGE)
     rows, flights = [], {}
     for intensity in intensities:
         wind = turbulence(mean, intensity, t_final)
-        runs = {law: fly(params, law, wind, t_final, setpoint=setpoint, delta0=delta0,
-                         delta_range=FULL_DELTA_RANGE, r_range=GUST_R_RANGE) for law in laws}
-        runs["held"] = _fly_held(params, wind, t_final, delta0, None, setpoint)
+        # Start trimmed at the setpoint in the wind of t = 0, so no start transient is counted.
+        start = trim(params, setpoint, float(wind(0.0)), limits)
+        plant = params.with_(r=start.r)
+        runs = {law: fly_on(plant, params, law, wind, t_final, setpoint=setpoint,
+                            delta0=start.delta, delta_range=FULL_DELTA_RANGE,
+                            r_range=GUST_R_RANGE, x0=start.state) for law in laws}
+        runs["held"] = _fly_held(plant, wind, t_final, start.delta, start.state, setpoint)
         for law, flight in runs.items():
             flights[f"{intensity:.0%}/{law}"] = flight
             rows.append({"intensity": intensity, "law": law, **_flight_row(params, flight)})
