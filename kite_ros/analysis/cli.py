@@ -464,10 +464,12 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
         files.append(cf.plot_margins(rows, out / "control_s6_margins.png", hopf=(60.7, 75.5)))
         for law in ("pid", "lqr"):
             mine = [r for r in rows if r["law"] == law]
-            good = [r for r in mine if r["stable"] and r["gain_margin_db"] >= 6.0
-                    and r["phase_margin_deg"] >= 45.0]
+            # |…|: a negative gain margin is a reduction the loop tolerates, a negative phase
+            # margin a crossover past −180°; both count by their distance.
+            good = [r for r in mine if r["stable"] and abs(r["gain_margin_db"]) >= 6.0
+                    and abs(r["phase_margin_deg"]) >= 45.0]
             table.append({"scenario": "6 margins", "case": f"{len(mine)} grid points", "law": law,
-                          "metric": "points with >= 6 dB and >= 45 deg (closed loop stable)",
+                          "metric": "points with |GM| >= 6 dB, |PM| >= 45 deg, stable",
                           "value": f"{len(good)}/{len(mine)}",
                           "target": "all where the law flies",
                           "verdict": "met" if mine and len(good) == len(mine) else "not met"})

@@ -65,7 +65,7 @@ def plot_margins(rows: Sequence[Mapping[str, Any]], path: Path,
             values = np.array([float(r[key]) if r["stable"] else -math.inf for r in mine])
             shown = np.clip(np.where(np.isfinite(values), values, np.sign(values) * 99),
                             -10 if unit == "dB" else -90, 30 if unit == "dB" else 120)
-            ok = (values >= target)
+            ok = np.abs(values) >= target  # a reduction (negative) margin counts too
             scatter = ax.scatter(winds, deltas, c=shown, cmap="RdYlGn", s=60, marker="s")
             ax.scatter(winds[~ok], deltas[~ok], facecolors="none", edgecolors="k", s=60,
                        marker="s", lw=0.8)
@@ -75,8 +75,8 @@ def plot_margins(rows: Sequence[Mapping[str, Any]], path: Path,
                 ax.legend(fontsize=7, loc="lower right")
             ax.set_xlabel("W0 (m/s)")
             ax.set_ylabel("δ (deg)")
-            ax.set_title(f"{law}: {key.split('_')[0]} margin; outlined: below {target:g} {unit} "
-                         "or closed loop unstable", fontsize=8)
+            ax.set_title(f"{law}: {key.split('_')[0]} margin; outlined: |margin| below "
+                         f"{target:g} {unit} or closed loop unstable", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
