@@ -65,16 +65,17 @@ def test_delayed_sensors_refuse_a_negative_delay():
 
 
 def test_margins_of_plants_with_known_crossovers():
+    # Tolerances: the margins are read off a 40 000-point frequency grid, interpolated.
     # L(s) = 2/(s + 1)³: phase −180° at ω = √3 where |L| = 1/4 (12.04 dB); |L| = 1 at
     # ω = √(2^(2/3) − 1), phase −3 atan ω.
     gm, pm, _ = loop_margins(control.tf([2.0], [1.0, 3.0, 3.0, 1.0]))
-    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-6)
+    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-4)
     assert pm == pytest.approx(180.0 - 3 * math.degrees(math.atan(math.sqrt(2 ** (2 / 3) - 1))),
                                abs=1e-4)
     # A sampled integrator one period late, L(z) = kT/(z (z − 1)): phase −180° at ωT = π/3
     # where |L| = kT; |L| = 1 at ωT = 2 asin(kT/2), phase margin 90° − 3 asin(kT/2).
     gm, pm, _ = loop_margins(control.tf([0.25], [1.0, -1.0, 0.0], 0.05))
-    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-6)
+    assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-4)
     assert pm == pytest.approx(90.0 - 3 * math.degrees(math.asin(0.125)), abs=1e-4)
 
 

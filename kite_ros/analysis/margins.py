@@ -4,8 +4,8 @@
   at its control period, the plant (kite and δ servo) discretised with a zero-order hold.
 - ``lqr``: L(z) = K (zI − A_d)⁻¹ B_d (its own design model, the integral of the Q error
   included); ``pid``: L(z) = l cos Γ/(∂Q/∂δ) · (K_p + K_i T/(z − 1)) · P_Γ(z).
-- :func:`stability_margins` is python-control's; gain margins in dB, phase margins in degrees,
-  ``inf`` where the loop never crosses.
+- :func:`loop_margins` uses python-control's ``stability_margins``; gain margins in dB, phase
+  margins in degrees, ``inf`` where the loop never crosses.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from kite_ros.model import KiteParams, useful_equilibrium
 
 __all__ = ["loop_margins", "lqr_loop", "margin_grid", "pid_loop"]
 
+_FREQUENCIES = 40_000
 _LQR_WEIGHTS = LqrWeights()  # the laws' defaults, as they fly
 _PID_GAINS = PidGains()
 
@@ -33,14 +34,17 @@ def loop_margins(loop: control.StateSpace | control.TransferFunction,
                  ) -> tuple[float, float, float]:
     """(gain margin dB, phase margin deg, stability margin min|1 + L|) of the loop ``loop``.
 
-    The smallest over all crossings (python-control's ``stability_margins``); a lightly damped
-    mode that makes |L| wiggle about 1 gives several, and the worst is the one that counts.
+    The smallest over all crossings, from python-control's ``stability_margins`` on the loop's
+    response at 40 000 log-spaced frequencies (10⁻⁴ rad/s to just below Nyquist for a discrete
+    loop, to 10³ rad/s for a continuous one): the kite's pendulum mode is so lightly damped
+    (about 0.005 1/s at 0.2 rad/s) that the default grid misplaces the crossings next to it.
     """
+    top = math.pi / loop.dt * (1.0 - 1e-6) if loop.dt else 1.0e3
+    omega = np.logspace(-4.0, math.log10(top), _FREQUENCIES)
     with warnings.catch_warnings():
-        # Its fallback to 'frd' is announced, and a pole at z = 1 (an integrator) is evaluated.
-        warnings.simplefilter("ignore", UserWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        gm, pm, sm = control.stability_margins(loop)[:3]
+        warnings.simplefilter("ignore", RuntimeWarning)  # a pole at z = 1 (an integrator)
+        response = control.frd(loop, omega)
+        gm, pm, sm = control.stability_margins(response)[:3]
     gm_db = math.inf if not np.isfinite(gm) or gm <= 0 else 20.0 * math.log10(gm)
     return gm_db, (float(pm) if np.isfinite(pm) else math.inf), float(sm)
 
