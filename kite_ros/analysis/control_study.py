@@ -220,9 +220,9 @@ def larger_gust_study(params: KiteParams, laws: Sequence[str], t_final: float = 
 def turbulence_setpoint(params: KiteParams) -> tuple[float, float]:
     """Scenario 4's (mean wind m/s, setpoint m): Q of the δ = 35°, r = 1 m equilibrium at 7.5 m/s.
 
-    Every setpoint of this kite is held over a band of W0 only about 1.25 m/s wide, starting
+    Every setpoint of this kite is held over a band of W0 only 1.25–1.5 m/s wide, starting
     near the wind where δ = 55° (section 6) or any higher δ trims it: this one puts 7.5 m/s near
-    the middle of its band (6.9–8.3 m/s with δ in 20–80°, r in 0.7–1.3 m), with δ 13° above
+    the middle of its band (6.9–8.3 m/s with δ in 20–80°, r in 0.7–1.3 m), with δ 15° above
     its stop and r mid-range.
     """
     mean = 7.5
