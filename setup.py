@@ -29,33 +29,43 @@ CORE = [
     "matplotlib==3.11.2",
     "control==0.10.2",
     "casadi==3.8.2",
+    "foxglove-sdk==0.30.3",
+    "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
 ]
 TEST = [
     "pytest==9.2.0",
     "pytest-timeout==2.4.0",
     "sympy==1.14.0",
-    "rosbags==0.11.9",
     "ruff==0.17.7",
     "mypy==2.4.1",
+    "websockets==17.4",
+    # test/test_colcon_build.py builds the package with the real colcon (ament_python).
+    "colcon-core==0.21.3",
+    "colcon-ros==0.5.0",
+    "colcon-python-setup-py==0.2.9",
 ]
+# `make mutate` only: mutation testing is slow and not part of CI.
+MUTATE = ["mutmut==3.8.1"]
 
-# Executable name -> entry point. Each node is exposed twice: the short name that
-# `ros2 run kite_ros <name>` resolves in lib/kite_ros, and a `kite-` name for PATH.
+# Executable name -> entry point. Each node is exposed twice: a `kite-` console script on PATH,
+# and the short name that `ros2 run kite_ros <name>` resolves in lib/kite_ros: a launcher
+# (ros2_run/<name>) installed there as a data file, so that no bare name lands on PATH.
 NODES = {
     "wind": "kite_ros.nodes.wind:main",
     "recorder": "kite_ros.nodes.recorder:main",
     "player": "kite_ros.nodes.player:main",
     "simulator": "kite_ros.nodes.simulator:main",
     "controller": "kite_ros.nodes.controller:main",
+    "foxglove": "kite_ros.nodes.foxglove_bridge:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
     "kite-scenario": "kite_ros.scenario:main",
     "kite-analyze": "kite_ros.analysis.cli:main",
+    "kite-ctl": "kite_ros.ctl:main",
 }
 
-scripts = [f"{name}={target}" for name, target in NODES.items()]
-scripts += [f"kite-{name}={target}" for name, target in NODES.items()]
+scripts = [f"kite-{name}={target}" for name, target in NODES.items()]
 scripts += [f"{name}={target}" for name, target in TOOLS.items()]
 
 setup(
@@ -67,12 +77,14 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", sorted(glob("config/*"))),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.*"))),
+        (f"share/{PACKAGE}/config/foxglove", ["config/foxglove/kite.json"]),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
+        (f"lib/{PACKAGE}", [f"ros2_run/{name}" for name in NODES]),
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,
-    extras_require={"test": TEST},
+    extras_require={"test": TEST, "mutate": MUTATE},
     zip_safe=True,
     license="Apache-2.0",
     entry_points={"console_scripts": scripts},

@@ -253,8 +253,7 @@ def run_orbits(params: Any, out: Path, progress: Progress, winds: Sequence[float
         write_csv(out / "fig09_equilibria.csv", fixed_rows),
         figures.plot_bifurcation(
             diagrams, out / "fig09_bifurcation.png",
-            "Fig. 9: bifurcation diagrams (continuous aerodynamics, eq. 26; grey orbits past "
-            "the kite's stall)",
+            "Fig. 9: bifurcation diagrams (continuous aerodynamics, eq. 26)",
         ),
         figures.plot_orbit_properties(
             diagrams, out / "fig09_orbit_properties.png",
@@ -341,6 +340,8 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
 
     files: list[Path] = []
     table: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]]
+    flights: dict[str, Any]
     long_laws = [law for law in laws if nmpc_long or law != "nmpc"]
     skipped = [law for law in laws if law not in long_laws]
     not_flown = ("not flown: nmpc runs at about 0.7x real time (a 600 s flight takes ~7 min); "
@@ -457,9 +458,9 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
 
     # 6: margins
     if 6 in scenarios:
-        deltas = np.radians([45.0, 67.0] if quick else np.arange(40.0, 77.6, 2.5))
+        deltas = list(np.radians([45.0, 67.0] if quick else np.arange(40.0, 77.6, 2.5)))
         winds = [6.5, 8.0] if quick else list(np.arange(6.0, 10.01, 0.5))
-        rows = margin_grid(params, deltas, winds)
+        rows = list(margin_grid(params, deltas, winds))
         save("s6_margins", rows)
         files.append(cf.plot_margins(rows, out / "control_s6_margins.png", hopf=(60.7, 75.5)))
         for law in ("pid", "lqr"):

@@ -68,7 +68,7 @@ def _error_row(law: str, flight: Flight) -> dict[str, float | str]:
 
 def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "lqr"),
                t_final: float = 120.0, r_range: tuple[float, float] | None = GUST_R_RANGE,
-               ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
+               ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
     """Scenario 1 for each law: one row each, and the flights by law name.
 
     ``r_range`` is the reel's (m), ``None`` for δ alone. The open loop never moves r (it is
@@ -85,7 +85,7 @@ def gust_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "pid", "l
 
 def hopf_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "lqr"),
                t_final: float | None = None,
-               ) -> tuple[list[dict[str, float | str]], dict[str, Flight]]:
+               ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
     """Scenario 3 for each law, plus a ``held`` row: δ held at 67° (the uncontrolled kite).
 
     ``t_final`` (s) defaults to ``HOPF``'s 300 s. r stays at ``params.r``; δ's range is the

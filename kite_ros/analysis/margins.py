@@ -11,8 +11,8 @@
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import control
 import numpy as np
@@ -32,21 +32,40 @@ _PID_GAINS = PidGains()
 
 def loop_margins(loop: control.StateSpace | control.TransferFunction,
                  ) -> tuple[float, float, float]:
-    """(gain margin dB, phase margin deg, stability margin min|1 + L|) of the loop ``loop``.
+    """(gain margin dB, phase margin deg, stability margin min|1 + L|) of the SISO loop ``loop``.
 
-    The smallest over all crossings, from python-control's ``stability_margins`` on the loop's
-    response at 40 000 log-spaced frequencies (10⁻⁴ rad/s to just below Nyquist for a discrete
-    loop, to 10³ rad/s for a continuous one): the kite's pendulum mode is so lightly damped
-    (about 0.005 1/s at 0.2 rad/s) that the default grid misplaces the crossings next to it.
+    The smallest over all crossings of L's response at 40 000 log-spaced frequencies (10⁻⁴
+    rad/s to Nyquist for a discrete loop, to 10³ rad/s for a continuous one), each crossing
+    interpolated linearly: the kite's pendulum mode is so lightly damped (about 0.005 1/s at
+    0.2 rad/s) that python-control's own grid misplaces the crossings next to it. The phase
+    margin is the distance of L's phase from −180° where |L| = 1; a gain margin below 0 dB is
+    the gain reduction the loop tolerates.
     """
-    top = math.pi / loop.dt * (1.0 - 1e-6) if loop.dt else 1.0e3
+    system = control.ss(loop)
+    dt = float(system.dt) if system.dt else 0.0
+    top = math.pi / dt if dt else 1.0e3
     omega = np.logspace(-4.0, math.log10(top), _FREQUENCIES)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a pole at z = 1 (an integrator)
-        response = control.frd(loop, omega)
-        gm, pm, sm = control.stability_margins(response)[:3]
-    gm_db = math.inf if not np.isfinite(gm) or gm <= 0 else 20.0 * math.log10(gm)
-    return gm_db, (float(pm) if np.isfinite(pm) else math.inf), float(sm)
+    point = np.exp(1j * omega * dt) if dt else 1j * omega
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (system.A, system.B, system.C, system.D))
+    shifted = point[:, None, None] * np.eye(a.shape[0]) - a
+    response = (c @ np.linalg.solve(shifted, np.broadcast_to(b, (omega.size, *b.shape))))
+    h = response[:, 0, 0] + d[0, 0]
+    gains, margins_deg = [], []
+    for i in np.flatnonzero(np.diff(np.sign(h.imag)) != 0):  # phase crossings of ±180°
+        s_ = h[i].imag / (h[i].imag - h[i + 1].imag)
+        crossing = h[i] + s_ * (h[i + 1] - h[i])
+        if crossing.real < 0:
+            gains.append(-20.0 * math.log10(abs(crossing.real)))
+    if abs(h[-1].imag) < 1e-9 * abs(h[-1]) and h[-1].real < 0:  # exactly at Nyquist
+        gains.append(-20.0 * math.log10(abs(h[-1].real)))
+    size = np.abs(h) - 1.0
+    for i in np.flatnonzero(np.diff(np.sign(size)) != 0):  # gain crossings
+        s_ = size[i] / (size[i] - size[i + 1])
+        crossing = h[i] + s_ * (h[i + 1] - h[i])
+        margins_deg.append(180.0 - abs(math.degrees(np.angle(crossing))))
+    gm = min(gains, key=abs) if gains else math.inf
+    pm = min(margins_deg) if margins_deg else math.inf
+    return gm, pm, float(np.min(np.abs(1.0 + h)))
 
 
 def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
@@ -79,7 +98,7 @@ def pid_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorL
 
 def margin_grid(params: KiteParams, deltas: Sequence[float], winds: Sequence[float],
                 period: float = 0.05, delta_range: tuple[float, float] = (
-                    math.radians(20.0), math.radians(80.0))) -> list[dict[str, float | str]]:
+                    math.radians(20.0), math.radians(80.0))) -> list[dict[str, Any]]:
     """Margins of ``pid`` and ``lqr`` at each (δ, W0): the setpoint is that point's Q.
 
     Rows: law, delta_deg, wind_m_s, gain_margin_db, phase_margin_deg, stability_margin
@@ -87,7 +106,7 @@ def margin_grid(params: KiteParams, deltas: Sequence[float], winds: Sequence[flo
     closed loop's poles inside the unit circle); no row where the point has no equilibrium.
     """
     limits = ActuatorLimits(delta_range)
-    rows: list[dict[str, float | str]] = []
+    rows: list[dict[str, Any]] = []
     for delta in deltas:
         for wind in winds:
             try:
