@@ -104,15 +104,14 @@ def test_lqr_in_lockstep_flies_the_gust_as_fly_does_and_holds_a_setpoint_change(
     # A setpoint change: the law rebuilds its table (the simulator waits), then holds it.
     setpoint = probe.publisher("/altitude_setpoint", Float64, topic_qos(latched=True))
     assert probe.wait_for_subscribers("/altitude_setpoint", 1, timeout=STARTUP_S)
-    began = time.monotonic()
     setpoint.publish(Float64(data=94.6))
     nodes["controller"].wait_for_output(r"altitude setpoint now 94\.6 m")
     changed_at = t_last()
-    fly_until(changed_at + 1.0)
-    print(f"setpoint change: {time.monotonic() - began:.2f} s wall to fly 1 s past it")
-    fly_until(changed_at + 25.0)
+    # changed_at is the probe's view, which may lag the lockstep pair: judge the last 5 s.
+    fly_until(changed_at + 40.0)
+    end = t_last()
     last = [KITE.l * math.sin(m.position[0]) for m in joints.messages
-            if stamp_s(m) > changed_at + 20.0]
+            if stamp_s(m) > end - 5.0]
     assert np.max(np.abs(np.array(last) - 94.6)) < 0.01
     for name, node in nodes.items():
         assert node.returncode is None, f"{name} ended:\n{node.output()}"
@@ -133,7 +132,7 @@ def test_a_user_law_by_import_path_and_law_changes(launch, probe):
     assert probe.wait_for_publishers("/bridle_angle_cmd", 1, timeout=STARTUP_S), node.output()
     for topic in ("/wind", "/joint_states"):
         assert probe.wait_for_subscribers(topic, 1, timeout=STARTUP_S), node.output()
-    assert "law kite_test_laws:HoldAngle" in node.output()
+    node.wait_for_output(r"law kite_test_laws:HoldAngle")
     message = Vector3Stamped()
     message.vector.x = 7.0
     wind.publish(message)
