@@ -76,7 +76,9 @@ SIMULATOR_TOPICS = ("/pose", "/line_angle", "/joint_states", "/altitude", "/brid
 CONTROLLER_TOPICS = ("/bridle_angle_cmd", "/bridle_angle_cmd/stamped", "/saturated",
                      "/bridle_length_cmd")
 WIND_TOPICS = ("/wind", "/wind/true")
-ALL_TOPICS = SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
+TF_TOPICS = ("/tf",)
+"""world → kite: the simulator's where tf2_msgs is installed, else the recorder's, from /pose."""
+ALL_TOPICS = SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS + TF_TOPICS
 
 COMPARED_LAWS = ("open_loop", "lqr")
 """The main job's two runs: the paper's law and the best closed-loop law."""

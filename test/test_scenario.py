@@ -37,6 +37,7 @@ from kite_ros.scenario import (
     RATE_HZ,
     SIM_START_S,
     SIMULATOR_TOPICS,
+    TF_TOPICS,
     WIND_TOPICS,
     motor_range,
     parse_args,
@@ -164,8 +165,10 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
     _, bag, wall = controlled
     counts, schemas = mcap_counts(bag)
     # The open loop does not move r: no /bridle_length_cmd.
-    assert set(counts) == set(SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS) - {
+    assert set(counts) == set(SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS + TF_TOPICS) - {
         "/bridle_length_cmd"}
+    assert schemas["/tf"] == "tf2_msgs/msg/TFMessage"
+    assert counts["/tf"] == counts["/pose"]
     assert schemas["/pose"] == "geometry_msgs/msg/PoseStamped"
     assert schemas["/bridle_angle_cmd/stamped"] == "sensor_msgs/msg/JointState"
     decoded = read_with_rosbags(bag)

@@ -7,8 +7,8 @@ topic and a field of a recorded run. Built with ``foxglove.layouts`` (foxglove-s
 - 3D: the ``markers`` (plate, line) and the wind arrow of the ``kite`` script, following the
   ``kite`` frame (from ``/tf`` in a bag, ``/foxglove/transforms`` live).
 - Plots: Q's altitude (l·sin Γ, from ``joint_states``) against ``altitude_setpoint``; Γ and θ;
-  δ commanded (dashed) against applied, with the motor's limits; wind, true and measured; line
-  tension.
+  δ commanded (dashed) against applied, with the motor's limits; r applied; wind, true and
+  measured; line tension.
 - State transitions: stalled, frozen, slack line (from the JSON of ``flight_state``), saturated.
 - Raw messages (``flight_state``) and the nodes' parameters.
 
@@ -137,6 +137,7 @@ def layout() -> fl.Layout:
              series(f"{SCRIPT_OUTPUT}.delta_min", "δ min", line_style="dotted"),
              series(f"{SCRIPT_OUTPUT}.delta_max", "δ max", line_style="dotted"),
              y_label="rad"),
+        plot("Bridle length r", series("/bridle_length.data", "r applied"), y_label="m"),
         plot("Wind", series("/wind/true.vector.x", "true"),
              series("/wind.vector.x", "measured", line_style="dashed"), y_label="m/s"),
         plot("Line tension", series("/line_tension.data", "tension"), y_label="N"),
