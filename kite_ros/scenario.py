@@ -602,11 +602,17 @@ def main(argv: Iterable[str] | None = None) -> int:
         return code
     # The main job: the same gust with each law, one bag each, then side by side.
     base = config.bag_path()
+    outputs = {law: base.with_name(f"{base.name}_{law}") for law in COMPARED_LAWS}
+    taken = [str(path) for path in (base, *outputs.values()) if path.exists()]
+    if taken:  # refuse before flying anything, not after the first run
+        print(f"[kite-scenario] error: {', '.join(taken)} exists already; choose another "
+              f"--output", file=sys.stderr, flush=True)
+        return 1
     summaries: dict[str, ScenarioSummary] = {}
     code = 0
     for law in COMPARED_LAWS:
         r_range = DEFAULT_R_RANGE if law != "open_loop" and not config.fixed_r else None
-        one = replace(config, law=law, r_range=r_range, output=base.with_name(f"{base.name}_{law}"),
+        one = replace(config, law=law, r_range=r_range, output=outputs[law],
                       log_dir=None if config.log_dir is None else config.log_dir / law)
         code, _bag, summary = run(one)
         if summary is not None:

@@ -45,7 +45,8 @@ def test_a_signal_mid_run_leaves_a_finalised_bag(tmp_path, sig):
     stderr_path = tmp_path / "stderr.txt"
     with stderr_path.open("w") as stderr:
         orchestrator = subprocess.Popen(
-            [str(BIN / "kite-scenario"), "--duration", "600", "--output", str(bag),
+            [str(BIN / "kite-scenario"), "--law", "open_loop", "--duration", "600",
+             "--output", str(bag),
              "--log-dir", str(tmp_path / "log")],
             stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=tmp_path,
             start_new_session=True)
