@@ -304,7 +304,8 @@ def test_every_profile_field_is_a_parameter_of_the_node():
     assert "turbulence: dryden | von_karman (unset: dryden)" in \
         wind_node.PARAMETERS["spectrum"].description
     assert wind_node.PARAMETERS["duration"].description == (
-        "ramp: rise time; gust: length; turbulence: synthesis period (unset: 1800.0)")
+        "ramp: rise time; gust: length; eog: length T (unset: 10.5); turbulence: synthesis "
+        "period (unset: 1800.0)")
 
 
 def test_a_new_profile_is_one_dataclass(monkeypatch):
