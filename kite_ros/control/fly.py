@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams
-from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, make_law
+from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, check_setpoint, make_law
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
 from kite_ros.wind import Anemometer
@@ -266,48 +266,8 @@ def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
     For robustness studies: the law is built from ``params`` (the nominal kite), the simulation
     from ``plant`` (the kite as it is; its ``r`` is where the reel starts), and the law reads
     ``sensors`` (:data:`Sensors`, e.g. :class:`DelayedSensors`). The default setpoint and start
-    are the plant's. Other arguments as :func:`fly`.
-
-    Parameters
-    ----------
-    plant
-        The kite flown.
-    params
-        The kite the law is designed on.
-    law
-        A name in :data:`kite_ros.control.LAWS`, an import path ``package.module:Class``, or a
-        :class:`~kite_ros.control.law.ControlLaw` (its setpoint is set to ``setpoint``).
-    wind
-        W0 (m/s): a number or a function of time (s).
-    t_final
-        Duration (s).
-    setpoint
-        Altitude of Q to hold (m); ``None``: that of the useful equilibrium of ``delta0`` in
-        ``wind(0)`` with r = ``params.r``.
-    delta0
-        Initial bridle angle (rad), within ``delta_range``; the motor starts at rest on it.
-    delta_range
-        The δ motor's end stops (rad).
-    r_range
-        The reel's end stops (m), containing ``params.r``; ``None`` keeps r at ``params.r``.
-    x0
-        Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
-    rate_hz
-        Control rate (Hz); 1/rate_hz must be a whole number of :data:`PHYSICS_DT`.
-    sensors
-        What the law reads (:data:`Sensors`); perfect sensors by default.
-
-    Returns
-    -------
-    Flight
-        Sampled at every physics step; see :class:`Flight`.
-
-    Raises
-    ------
-    ValueError
-        Bad arguments, a law that cannot be built, or no equilibrium for the default setpoint
-        or start.
-
+    are the plant's; ``sensors`` defaults to perfect ones. The other arguments, the result and
+    the errors are those of :func:`fly`.
     """
     wind_at: Callable[[float], float] = wind if callable(wind) else _constant(float(wind))
     if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -315,8 +275,7 @@ def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
     if setpoint is None or x0 is None:
         trim = useful_equilibrium(plant, delta0, float(wind_at(0.0)))
         setpoint = params.l * math.sin(trim.gamma) if setpoint is None else setpoint
-    if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
-        raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+    check_setpoint(params, setpoint)
     motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
     reel = None if r_range is None else ReelParams(r_min=r_range[0], r_max=r_range[1])
     sim = KiteSimulation(plant, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),

@@ -24,7 +24,8 @@ from typing import Protocol, runtime_checkable
 from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 
-__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "make_law"]
+__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement",
+           "check_period", "check_setpoint", "make_law"]
 
 
 @dataclass(frozen=True)
@@ -152,6 +153,18 @@ class LawFactory(Protocol):
                  period: float) -> ControlLaw:
         """The law for kite ``params``, motors ``limits``, ``setpoint`` (m), ``period`` (s)."""
         ...
+
+
+def check_setpoint(params: KiteParams, setpoint: float) -> None:
+    """``ValueError`` unless the altitude of Q ``setpoint`` (m) is within (0, l)."""
+    if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
+        raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+
+
+def check_period(period: float) -> None:
+    """``ValueError`` unless the control ``period`` (s) is positive and finite."""
+    if not (math.isfinite(period) and period > 0):
+        raise ValueError(f"period must be positive and finite, got {period}")
 
 
 def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: float,

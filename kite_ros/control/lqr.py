@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits, Command, Measurement
+from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
 from kite_ros.control.schedule import (
     WIND_GRID,
     OperatingPoint,
@@ -99,14 +99,12 @@ class Lqr:
 
     def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
                  period: float, weights: LqrWeights = LqrWeights()) -> None:
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be positive and finite, got {period}")
+        check_period(period)
         self.params = params
         self.limits = limits
         self.period = period
         self.weights = weights
-        if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
-            raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+        check_setpoint(params, setpoint)
         self.setpoint = setpoint
         self.table: WindTable | None = None
         self._table_setpoint = math.nan

@@ -36,7 +36,7 @@ from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 
 from kite_ros.actuator import ServoParams
-from kite_ros.control.law import ActuatorLimits, Command, Measurement
+from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -161,10 +161,8 @@ class Nmpc:
 
     def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
                  period: float, settings: NmpcParams | None = None) -> None:
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be positive and finite, got {period}")
-        if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
-            raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+        check_period(period)
+        check_setpoint(params, setpoint)
         self.params = params
         self.limits = limits
         self.setpoint = setpoint

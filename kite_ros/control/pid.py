@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits, Command, Measurement
+from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
 from kite_ros.control.schedule import WIND_GRID, OperatingPoint, WindTable, trim
 from kite_ros.model import KiteParams, line_angle, pitch_balance
 
@@ -89,10 +89,8 @@ class Pid:
 
     def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
                  period: float, gains: PidGains = PidGains()) -> None:
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be positive and finite, got {period}")
-        if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
-            raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+        check_period(period)
+        check_setpoint(params, setpoint)
         self.params = params
         self.limits = limits
         self.period = period

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits
+from kite_ros.control.law import ActuatorLimits, check_setpoint
 from kite_ros.control.open_loop import DELTA_SEARCH
 from kite_ros.model import (
     Bridle,
@@ -131,8 +131,7 @@ def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimit
     angle nearest those (a branch followed from a flight); ``None`` takes the paper's, the
     lowest.
     """
-    if not (math.isfinite(setpoint) and 0.0 < setpoint < params.l):
-        raise ValueError(f"setpoint must be within (0, l = {params.l:g}) m, got {setpoint}")
+    check_setpoint(params, setpoint)
     gamma = math.asin(setpoint / params.l)
     theta_near, delta_near = (None, None) if near is None else near
     theta = _pitch(params, gamma, wind, theta_near)
