@@ -56,7 +56,10 @@ MOTOR_RANGE = motor_range()  # the paper's 38.5°-55°: the law saturates in the
 
 ALTITUDE_TOL_M = 0.05
 DELTA_TOL_RAMP_DEG = 1.0
-DELTA_TOL_STEADY_DEG = 0.05
+# Three seconds after the ramp the motor rests on the 38.5° stop in the bag and in the model
+# alike (measured gap 6e-15°); 1e-9° is round-off with room, and still fails a motor that has
+# not settled or rests elsewhere.
+DELTA_TOL_STEADY_DEG = 1e-9
 
 
 def gust() -> Ramp:

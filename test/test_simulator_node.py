@@ -11,6 +11,7 @@ import math
 import signal
 import time
 
+import harness
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
@@ -157,6 +158,27 @@ def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, 
     altitude = np.array([m.data for m in inboxes["altitude"].messages])
     assert np.max(np.abs(altitude - EQ.altitude)) < 1e-6
     assert np.all(np.isfinite(altitude))
+
+
+def test_sim_clock_paces_at_the_factor_asked(launch, probe):
+    """At 3x, a factor this machine sustains, the sim clock runs 3x the wall clock to ±10 %.
+
+    A run that is behind says so ("cannot keep up"); only then may it be slower. The window is
+    judged on the stamps the probe received (sim time) against its own steady clock.
+    """
+    node, inboxes = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 3.0},
+                          topics=("pose",), wait=("pose",))
+    probe.spin_for(0.5)  # past the start-up
+    first = (time.monotonic(), stamp_s(inboxes["pose"].messages[-1]))
+    probe.spin_for(4.0)
+    last = (time.monotonic(), stamp_s(inboxes["pose"].messages[-1]))
+    factor = (last[1] - first[1]) / (last[0] - first[0])
+    if "cannot keep up" in node.output():
+        assert factor < 3.3, node.output()
+    else:
+        # ±10 %: the two ends are each known to a publish period (20 ms of sim) and to the
+        # probe's wake-up; a node pacing at 5x or 2x of 3x is far outside.
+        assert factor == pytest.approx(3.0, rel=0.10), node.output()
 
 
 def last_stamp(inbox) -> float:
@@ -434,9 +456,11 @@ def test_live_parameters_are_validated(launch, probe):
 def test_clean_exit_on_signal(launch, probe, node_name, sig):
     topic = "/altitude" if node_name == "simulator" else "/bridle_angle_cmd"
     probe.subscribe(topic, Float64)
+    existing = harness.fastdds_segments()
     node = launch(node_name)
     assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), node.output()
     probe.spin_for(0.3)
+    segments = node.shm_segments()
     sent = time.monotonic()
     node.send(sig)
     code = node.wait(5.0)
@@ -444,3 +468,9 @@ def test_clean_exit_on_signal(launch, probe, node_name, sig):
     assert time.monotonic() - sent < 2.0
     assert node.signals_sent == [sig]
     assert "Traceback" not in node.output()
+    # A clean exit removes the node's Fast DDS shared-memory segments (as the wind node test
+    # judges them: not those that were there before it, nor those a live process still maps).
+    assert segments, "the node mapped no /dev/shm/fastdds_* file"
+    left = ({p for p in segments if p.exists()} - existing
+            - harness.mapped_by_live_processes())
+    assert not left, left
