@@ -577,11 +577,12 @@ def test_the_run_plots_judge_the_recorded_run(recorded_run, tmp_path):
     series, missing = read_run(bag)
     assert not missing, missing
     assert {s.time_base for s in series.values()} == {"sim"}
-    # Run's gust starts at 5 s of sim time (the first /clock is at 0). The series are placed
-    # on sim time through their log times, and the wind node publishes in bursts ahead of the
-    # lockstep ticks, so its samples land up to a few tenths of a second early.
+    # Run's gust starts at 5 s of sim time (the first /clock is at 0). Log times place the
+    # samples on sim time only to within the wind node's bursts (seen 0.25 s early and 0.66 s
+    # late), so the gust is dated by the samples' stamps: to one wind period (50 ms).
     wind = series["wind_true"]
-    assert figures.gust_start(wind.t, wind.values) == pytest.approx(5.0, abs=0.3)
+    assert wind.stamps is not None
+    assert figures.gust_start(wind.stamps, wind.values) == pytest.approx(5.0, abs=0.051)
     # The model flown offline on the recorded δ and wind is the flight the nodes flew.
     t0, flight = figures.offline_flight(KITE, series)
     stamps, gamma = stamped_line_angle(bag)

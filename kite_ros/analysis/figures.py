@@ -633,7 +633,10 @@ def plot_recorded_run(series: dict[str, Any], missing: Sequence[str], path: str 
     flag_ax.set_ylabel("flags (raised: true)")
 
     wind = series.get("wind_true") or series.get("wind")
-    gust = gust_start(wind.t, wind.values) if wind is not None else None
+    # Dated by the samples' own stamps where the bag has them: log times put a lockstep run's
+    # wind on sim time only to within the bursts in which the wind node publishes.
+    gust = None if wind is None else gust_start(
+        wind.t if wind.stamps is None else wind.stamps, wind.values)
     for ax in axes.flat:
         if gust is not None:
             ax.axvline(gust, color="tab:green", linestyle=":", linewidth=1.0,
