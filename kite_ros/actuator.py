@@ -42,6 +42,7 @@ from dataclasses import dataclass, fields
 from typing import ClassVar
 
 from kite_ros.model import Bridle
+from kite_ros.parameter_fields import parameter
 
 __all__ = [
     "BridleMotor",
@@ -56,6 +57,8 @@ __all__ = [
 #: Largest ω_n·dt accepted: the zero-order-hold servo is then within a few per cent of the
 #: continuous one and far from its discrete stability limit (ω_n·dt ≈ 2 at ζ = 1).
 MAX_STEP_BANDWIDTH = 0.5
+
+
 
 #: Position, rate and acceleration of a servo at one instant (rad or m, per s, per s²).
 Sample = tuple[float, float, float]
@@ -122,12 +125,23 @@ class MotorParams(ServoParams):
 
     quantity: ClassVar[str] = "bridle angle"
 
-    natural_frequency: float = 25.0
-    damping: float = 0.9
-    rate_limit: float = math.radians(60.0)
-    accel_limit: float = math.radians(1800.0)
-    delta_min: float = math.radians(20.0)
-    delta_max: float = math.radians(80.0)
+    natural_frequency: float = parameter(
+        25.0, "motor_natural_frequency", "bridle servo natural frequency", "rad/s",
+        (0.1, 10000.0))
+    damping: float = parameter(0.9, "motor_damping", "bridle servo damping ratio", "",
+                               (0.01, 100.0))
+    rate_limit: float = parameter(
+        math.radians(60.0), "motor_rate_limit_deg_s", "bridle motor speed limit", "deg/s",
+        (0.01, 1.0e5), degrees=True)
+    accel_limit: float = parameter(
+        math.radians(1800.0), "motor_accel_limit_deg_s2", "bridle motor acceleration limit",
+        "deg/s^2", (0.01, 1.0e7), degrees=True)
+    delta_min: float = parameter(math.radians(20.0), "delta_min_deg",
+                                 "bridle motor lower end stop", "deg", (1.0, 179.0),
+                                 degrees=True)
+    delta_max: float = parameter(math.radians(80.0), "delta_max_deg",
+                                 "bridle motor upper end stop", "deg", (1.0, 179.0),
+                                 degrees=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -149,12 +163,18 @@ class ReelParams(ServoParams):
 
     quantity: ClassVar[str] = "bridle length"
 
-    natural_frequency: float = 15.0
-    damping: float = 0.9
-    rate_limit: float = 0.5
-    accel_limit: float = 5.0
-    r_min: float = 0.7
-    r_max: float = 1.3
+    natural_frequency: float = parameter(
+        15.0, "reel_natural_frequency", "reel servo natural frequency", "rad/s", (0.1, 10000.0))
+    damping: float = parameter(0.9, "reel_damping", "reel servo damping ratio", "",
+                               (0.01, 100.0))
+    rate_limit: float = parameter(0.5, "reel_rate_limit", "reel speed limit", "m/s",
+                                  (1.0e-4, 1.0e3))
+    accel_limit: float = parameter(5.0, "reel_accel_limit", "reel acceleration limit",
+                                   "m/s^2", (1.0e-4, 1.0e5))
+    r_min: float = parameter(0.7, "r_min", "reel lower end stop (bridle length)", "m",
+                             (0.01, 100.0))
+    r_max: float = parameter(1.3, "r_max", "reel upper end stop (bridle length)", "m",
+                             (0.01, 100.0))
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -21,7 +21,7 @@ from typing import Any, Generic, TypeVar
 T = TypeVar("T")
 
 __all__ = ["CLOCK_MODES", "NS", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period",
-           "Plan", "TickSamples", "WindIntake", "stamp_ns"]
+           "Plan", "Throttle", "TickSamples", "WindIntake", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -54,13 +54,14 @@ def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> s
     return str(value)
 
 
-class _Throttle:
+class Throttle:
     """At most one warning of each kind per :data:`WARNING_PERIOD_S` of wall time."""
 
     def __init__(self) -> None:
         self._last: dict[str, float] = {}
 
     def __call__(self, kind: str, now: float) -> bool:
+        """Whether a warning of ``kind`` may go out at wall time ``now`` (s); if so, noted."""
         if now - self._last.get(kind, -math.inf) < WARNING_PERIOD_S:
             return False
         self._last[kind] = now
@@ -136,7 +137,7 @@ class WindIntake:
     def __init__(self, period_ns: int = 0, capacity: int = WIND_BUFFER) -> None:
         self.period_ns = period_ns
         self.samples: TickSamples[float] = TickSamples(capacity)
-        self._throttle = _Throttle()
+        self._throttle = Throttle()
 
     def receive(self, stamp: int, speed: float, now: float) -> tuple[bool, str | None]:
         """Keep a (checked) sample for its tick.
@@ -319,7 +320,7 @@ class Pacer:
         self._found_at: float | None = None  # lockstep: when the answering nodes were seen
         self._waiting_since = 0.0
         self._clock_sent = 0.0
-        self._throttle = _Throttle()
+        self._throttle = Throttle()
 
     @property
     def tick_ns(self) -> int:

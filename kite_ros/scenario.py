@@ -197,8 +197,8 @@ def setpoint_and_line(config_file: str = SCENARIO_FILE) -> tuple[float, float]:
     """
     import yaml
 
+    from kite_ros.control_loop import default_setpoint
     from kite_ros.model import KiteParams, load_params
-    from kite_ros.nodes.controller import default_setpoint
 
     with (config_dir() / config_file).open() as stream:
         values = yaml.safe_load(stream)["controller"]["ros__parameters"]

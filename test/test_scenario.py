@@ -28,8 +28,8 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from kite_ros.control import fly, open_loop_delta, open_loop_schedule
+from kite_ros.control_loop import default_setpoint
 from kite_ros.model import KiteParams, simulate
-from kite_ros.nodes.controller import default_setpoint
 from kite_ros.recording import BagWriter
 from kite_ros.scenario import (
     CONTROLLER_TOPICS,

@@ -8,7 +8,7 @@ import numpy as np
 
 from kite_ros.actuator import MotorParams
 from kite_ros.model import KiteParams
-from kite_ros.nodes.simulator import SensorModel
+from kite_ros.sensors import SensorModel
 from kite_ros.simulation import KiteSimulation
 
 

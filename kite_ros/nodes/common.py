@@ -34,7 +34,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -51,6 +51,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from kite_ros.parameter_fields import parameter_default
 from kite_ros.ros_env import apply_loopback_defaults
 
 T = TypeVar("T")
@@ -205,6 +206,18 @@ class Param:
         if isinstance(self.default, Parameter.Type):
             return self.default
         return Parameter.Type.from_parameter_value(self.default)
+
+
+def field_parameters(cls: type, *, read_only: bool = False) -> dict[str, Param]:
+    """One row per field of the dataclass ``cls``, from its field metadata.
+
+    The metadata is :func:`kite_ros.parameter_fields.parameter`'s: name, description, unit,
+    range; the default is given in the parameter's unit.
+    """
+    return {f.metadata["parameter"]: Param(parameter_default(f), f.metadata["description"],
+                                           f.metadata["unit"], f.metadata["range"],
+                                           read_only=read_only)
+            for f in fields(cls)}
 
 
 class ParameterError(ValueError):

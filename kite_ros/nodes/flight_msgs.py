@@ -38,12 +38,18 @@ STATE_TOPICS: dict[str, Any] = {
 
 
 def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool,
-                   markers: bool) -> dict[str, Any]:
-    """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``."""
-    gamma, dgamma, theta, dtheta = snap.state
+                   markers: bool,
+                   sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
+    """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``.
+
+    ``sensed``: (Γ, Γ̇, θ, θ̇) and altitude as the sensors read them
+    (:meth:`kite_ros.sensors.SensorModel.read`), for ``joint_states``, ``line_angle`` and
+    ``altitude``; the other topics stay true.
+    """
+    (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
     messages: dict[str, Any] = {
         name: Float64(data=float(value)) for name, value in zip(
-            FLOATS, (gamma, snap.altitude, snap.delta, snap.r, snap.alpha, snap.tension),
+            FLOATS, (gamma, altitude, snap.delta, snap.r, snap.alpha, snap.tension),
             strict=True)}
     pose = PoseStamped()
     pose.header.stamp, pose.header.frame_id = stamp, FRAME_ID

@@ -1,38 +1,20 @@
 """The simulator node: the kite model, flown with the bridle motor, as ROS topics.
 
-- A shell over :class:`kite_ros.simulation.KiteSimulation` (model, motor, flight states), paced
-  by :class:`kite_ros.lockstep.Pacer` (wall or sim clock, ``end_time_s``, lockstep); the state's
-  messages are built by :mod:`kite_ros.nodes.flight_msgs`.
+- A shell over :class:`kite_ros.simulation.KiteSimulation`, paced by
+  :class:`kite_ros.lockstep.Pacer` (wall or sim clock, ``end_time_s``, lockstep), configured by
+  :mod:`kite_ros.simulator_config`; sensors :class:`kite_ros.sensors.SensorModel`; messages
+  :mod:`kite_ros.nodes.flight_msgs`.
 - Frame ``world`` (ENU, x downwind, z up), ``kite`` at the centre of mass; SI units, radians.
-- Publishes the state once a period: ``pose``, ``line_angle``, ``joint_states``, ``altitude``,
-  ``bridle_angle``, ``angle_of_attack``, ``line_tension``, ``flight_state`` (JSON); ``markers``
-  at ``marker_rate_hz``; ``/tf`` where tf2_msgs exists; ``/clock`` in ``clock_mode: sim``.
-- Subscribes ``bridle_angle_cmd`` (Float64, rad), ``bridle_length_cmd`` (Float64, m; with
-  ``reel_enabled``), ``bridle_angle_cmd/stamped`` (JointState, joints ``bridle_angle`` and, when
-  the law moves r, ``bridle_length``; its stamp answers a lockstep tick, both commands applied from
-  it) and ``wind`` (Vector3Stamped, m/s, x = W0); bad input dropped with a logged reason.
-- The reel (``reel_enabled``): r moves within [``r_min``, ``r_max``] m by a servo like δ's
-  (:class:`kite_ros.actuator.ReelParams`); off, r stays at the kite's r.
-- Sensors (optional, off by default): seeded Gaussian noise on Γ, θ and their rates and a
-  latency (whole publish periods) on what the controller reads (``joint_states``, ``line_angle``,
-  ``altitude``): :class:`SensorModel`. A late reading goes out stamped when it arrives, so a
-  lockstep tick still gets one; ``pose``, ``markers`` and the rest stay true. Deterministic for
-  a seed: lockstep stays reproducible.
-- Service ``~/reset`` (std_srvs/Trigger): back to the initial state, the clock running on.
+- Topics and parameters: :data:`TOPICS`, :data:`PARAMETERS` (``kite-simulator --help``); bad
+  input is dropped with a logged reason.
 - Behaviour: README.md, "The nodes' behaviour"; tested in ``test/test_simulator_node.py`` and,
-  without ROS, ``test/test_lockstep.py``.
+  without ROS, ``test/test_lockstep.py``, ``test/test_sensor_model.py``.
 """
 
 from __future__ import annotations
 
-import math
 import time
-from collections import deque
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -43,8 +25,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from kite_ros.actuator import MotorParams, ReelParams
-from kite_ros.lockstep import NS, WIND_BUFFER, Pacer, PacerConfig, Period, Plan, stamp_ns
-from kite_ros.model import KiteParams, load_params
+from kite_ros.lockstep import WIND_BUFFER, Pacer, Period, Plan, stamp_ns
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import (
     InputCheck,
@@ -54,14 +35,20 @@ from kite_ros.nodes.common import (
     Topic,
     bind_parameters,
     declare_parameters,
+    field_parameters,
     run_node,
     topic_qos,
 )
 from kite_ros.nodes.flight_msgs import HAVE_TF, STATE_TOPICS, state_messages
-from kite_ros.simulation import FlightSnapshot, KiteSimulation
-
-FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
-          "ground": "the kite reached the ground", "non-finite": "the state became non-finite"}
+from kite_ros.sensors import SensorParams
+from kite_ros.simulator_config import (
+    FROZEN,
+    SimulatorConfig,
+    build_config,
+    describe,
+    make_simulation,
+    stamped_command,
+)
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -111,43 +98,12 @@ PARAMETERS: dict[str, Param] = {
         "s", (0.0, 60.0), read_only=True),
     "lockstep_timeout_s": Param(
         1.0, "lockstep: longest wait for an answer (wall time)", "s", (0.001, 3600.0)),
-    "motor_natural_frequency": Param(
-        25.0, "bridle servo natural frequency", "rad/s", (0.1, 10000.0)),
-    "motor_damping": Param(0.9, "bridle servo damping ratio", "", (0.01, 100.0)),
-    "motor_rate_limit_deg_s": Param(60.0, "bridle motor speed limit", "deg/s", (0.01, 1.0e5)),
-    "motor_accel_limit_deg_s2": Param(
-        1800.0, "bridle motor acceleration limit", "deg/s^2", (0.01, 1.0e7)),
-    "delta_min_deg": Param(20.0, "bridle motor lower end stop", "deg", (1.0, 179.0)),
-    "delta_max_deg": Param(80.0, "bridle motor upper end stop", "deg", (1.0, 179.0)),
-    "sensor_noise_line_angle": Param(
-        0.0, "σ of the Gaussian noise on Γ (joint_states, line_angle)", "rad", (0.0, 1.0),
-        read_only=True),
-    "sensor_noise_line_angle_rate": Param(
-        0.0, "σ of the noise on Γ̇ (joint_states)", "rad/s", (0.0, 10.0), read_only=True),
-    "sensor_noise_pitch": Param(
-        0.0, "σ of the noise on θ (joint_states)", "rad", (0.0, 1.0), read_only=True),
-    "sensor_noise_pitch_rate": Param(
-        0.0, "σ of the noise on θ̇ (joint_states)", "rad/s", (0.0, 10.0), read_only=True),
-    "sensor_seed": Param(0, "seed of the sensor noise", "", (0, 2**31 - 1), read_only=True),
-    "sensor_latency_s": Param(
-        0.0, "latency of joint_states, line_angle and altitude (rounded to whole publish "
-        "periods)", "s", (0.0, 10.0), read_only=True),
+    **field_parameters(MotorParams),
+    **field_parameters(SensorParams, read_only=True),
     "reel_enabled": Param(
         False, "move the bridle length r with the reel (bridle_length_cmd); false: r stays at "
         "the kite's r", read_only=True),
-    "r_min": Param(0.7, "reel lower end stop (bridle length)", "m", (0.01, 100.0),
-                   read_only=True),
-    "r_max": Param(1.3, "reel upper end stop (bridle length)", "m", (0.01, 100.0),
-                   read_only=True),
-    "reel_natural_frequency": Param(
-        15.0, "reel servo natural frequency", "rad/s", (0.1, 10000.0),
-        read_only=True),
-    "reel_damping": Param(0.9, "reel servo damping ratio", "", (0.01, 100.0),
-                          read_only=True),
-    "reel_rate_limit": Param(0.5, "reel speed limit", "m/s", (1.0e-4, 1.0e3),
-                             read_only=True),
-    "reel_accel_limit": Param(5.0, "reel acceleration limit", "m/s^2",
-                              (1.0e-4, 1.0e5), read_only=True),
+    **field_parameters(ReelParams, read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -186,134 +142,6 @@ TOPICS: dict[str, Topic] = {
 }
 
 
-@dataclass(frozen=True)
-class SimulatorConfig:
-    """What the node runs on, built from its parameters by :func:`build_config`."""
-
-    kite: KiteParams
-    motor: MotorParams
-    reel: ReelParams | None
-    initial_delta: float
-    initial_state: tuple[float, ...] | None
-    physics_dt: float
-    steps_per_publish: int
-    marker_every: int
-    pacer: PacerConfig
-    noise: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    seed: int = 0
-    latency_periods: int = 0
-
-
-#: The noise parameters, in the order of the state (Γ, Γ̇, θ, θ̇).
-NOISE_PARAMETERS = ("sensor_noise_line_angle", "sensor_noise_line_angle_rate",
-                    "sensor_noise_pitch", "sensor_noise_pitch_rate")
-
-
-class SensorModel:
-    """What the state sensors read: the true state ``latency`` periods ago, plus noise.
-
-    Each publish period :meth:`read` takes the true snapshot and returns the (Γ, Γ̇, θ, θ̇) and
-    centre-of-mass altitude the sensors give now: the values of ``latency`` periods before (the
-    first ones until then), Γ, Γ̇, θ, θ̇ with zero-mean Gaussian noise of σ ``noise`` (rad,
-    rad/s), drawn in order from a generator seeded with ``seed``. The altitude is delayed only.
-    """
-
-    def __init__(self, noise: tuple[float, float, float, float], seed: int,
-                 latency: int) -> None:
-        self.noise = np.asarray(noise, dtype=float)
-        self._rng = np.random.default_rng(seed)
-        self._past: deque[tuple[tuple[float, ...], float]] = deque(maxlen=latency + 1)
-
-    @property
-    def active(self) -> bool:
-        """Whether the sensors differ from the truth at all."""
-        return bool(np.any(self.noise > 0)) or self._past.maxlen != 1
-
-    def read(self, snap: FlightSnapshot) -> tuple[tuple[float, ...], float]:
-        """((Γ, Γ̇, θ, θ̇), altitude) as read now."""
-        self._past.append((tuple(snap.state), snap.altitude))
-        state, altitude = self._past[0]
-        noisy = np.asarray(state) + self._rng.standard_normal(4) * self.noise
-        return tuple(float(v) for v in noisy), altitude
-
-
-def motor_from(values: Mapping[str, Any]) -> MotorParams:
-    """The motor of the node's parameters (degrees on the parameters, radians here)."""
-    try:
-        return MotorParams(
-            natural_frequency=float(values["motor_natural_frequency"]),
-            damping=float(values["motor_damping"]),
-            rate_limit=math.radians(values["motor_rate_limit_deg_s"]),
-            accel_limit=math.radians(values["motor_accel_limit_deg_s2"]),
-            delta_min=math.radians(values["delta_min_deg"]),
-            delta_max=math.radians(values["delta_max_deg"]))
-    except ValueError as error:
-        raise ValueError(f"motor parameters (motor_*, delta_min_deg, delta_max_deg): "
-                         f"{error}") from None
-
-
-def reel_from(values: Mapping[str, Any]) -> ReelParams | None:
-    """The reel of the node's parameters, or None when ``reel_enabled`` is false."""
-    if not values["reel_enabled"]:
-        return None
-    try:
-        return ReelParams(
-            natural_frequency=float(values["reel_natural_frequency"]),
-            damping=float(values["reel_damping"]),
-            rate_limit=float(values["reel_rate_limit"]),
-            accel_limit=float(values["reel_accel_limit"]),
-            r_min=float(values["r_min"]), r_max=float(values["r_max"]))
-    except ValueError as error:
-        raise ValueError(f"reel parameters (reel_*, r_min, r_max): {error}") from None
-
-
-def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
-    """Build and check the configuration; ``ValueError`` names the offending parameter.
-
-    The initial state is checked where it is made, by :func:`make_simulation`.
-    """
-    if values.get("use_sim_time"):
-        raise ValueError("use_sim_time must be false: the simulator is the clock "
-                         "(clock_mode: sim publishes /clock)")
-    path = values["kite_params_file"]
-    motor = motor_from(values)
-    dt = float(values["physics_dt"])
-    reel = reel_from(values)
-    try:
-        motor.check_step(dt)
-        if reel is not None:
-            reel.check_step(dt)
-    except ValueError as error:
-        raise ValueError(f"physics_dt: {error}") from None
-    rate = float(values["publish_rate_hz"])
-    steps = round(1.0 / (rate * dt))
-    if steps < 1 or abs(steps * dt * rate - 1.0) > 1e-9:
-        raise ValueError(f"publish_rate_hz ({rate:g} Hz) must be 1/(n·physics_dt) for a whole "
-                         f"n; physics_dt = {dt:g} s")
-    given = values.get("initial_state")
-    latency = round(float(values["sensor_latency_s"]) * rate)
-    return SimulatorConfig(
-        kite=load_params(path) if path else KiteParams(), motor=motor, reel=reel,
-        initial_delta=math.radians(values["initial_delta_deg"]),
-        initial_state=None if given is None or len(given) == 0 else tuple(given),
-        physics_dt=dt, steps_per_publish=steps,
-        marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
-        pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
-        noise=tuple(float(values[name]) for name in NOISE_PARAMETERS),  # type: ignore[arg-type]
-        seed=int(values["sensor_seed"]), latency_periods=latency)
-
-
-def make_simulation(config: SimulatorConfig) -> KiteSimulation:
-    """The simulation of ``config``; ``ParameterError`` if its initial state does not exist."""
-    try:
-        return KiteSimulation(config.kite, config.motor, config.physics_dt,
-                              config.initial_delta, config.pacer.wind_speed,
-                              config.initial_state, config.reel)
-    except ValueError as error:
-        raise ParameterError(f"invalid parameter: initial_delta_deg / initial_state / "
-                             f"wind_speed / r_min / r_max: {error}") from None
-
-
 class SimulatorNode(KiteNode):
     """Integrates the kite and publishes its state; see the module docstring."""
 
@@ -323,8 +151,11 @@ class SimulatorNode(KiteNode):
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
         self.config = c = bind_parameters(self, build_config, self._apply)
-        self.sim = make_simulation(c)
-        self._sensors = SensorModel(c.noise, c.seed, c.latency_periods)
+        try:
+            self.sim = make_simulation(c)
+        except ValueError as error:
+            raise ParameterError(f"invalid parameter: {error}") from None
+        self._sensors = c.sensors.model(c.publish_rate_hz)
         self._pacer = Pacer(c.pacer, time.monotonic(), self.get_clock().now().nanoseconds)
         qos = topic_qos()
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
@@ -354,15 +185,7 @@ class SimulatorNode(KiteNode):
         self._timer = self.create_timer(c.pacer.timer_period_s, self._on_timer)
         if self._pacer.started:
             self._publish(0, self._pacer.tick_ns)
-        eq, p = self.sim.snapshot(), c.pacer
-        self.get_logger().info(
-            f"kite at Γ = {math.degrees(eq.state[0]):.3f}°, θ = {math.degrees(eq.state[2]):.3f}°,"
-            f" altitude {eq.altitude:.3f} m, δ = {math.degrees(eq.delta):g}°, wind "
-            f"{eq.wind:g} m/s; {p.clock_mode} clock"
-            + (f" x{p.real_time_factor:g}" if p.clock_mode == "sim" and p.real_time_factor
-               else "") + (", lockstep" if p.lockstep else "")
-            + f", {NS / p.period_ns:g} Hz, physics dt {c.physics_dt:g} s"
-            + (f", reel r in [{c.reel.r_min:g}, {c.reel.r_max:g}] m" if c.reel else ""))
+        self.get_logger().info(describe(c, self.sim.snapshot()))
 
     def _delta_check(self, topic: str) -> InputCheck:
         m = self.config.motor
@@ -402,23 +225,13 @@ class SimulatorNode(KiteNode):
             self.sim.reel.set_command(message.data)
 
     def _on_stamped_command(self, message: JointState) -> None:
-        names = list(message.name)
-        if "bridle_angle" not in names or names.index("bridle_angle") >= len(message.position):
-            self.get_logger().warning("dropped a message on bridle_angle_cmd/stamped: no "
-                                      "position for joint 'bridle_angle'",
+        try:
+            delta, length = stamped_command(list(message.name), message.position,
+                                            self.sim.reel is not None)
+        except ValueError as error:
+            self.get_logger().warning(f"dropped a message on bridle_angle_cmd/stamped: {error}",
                                       throttle_duration_sec=1.0)
             return
-        delta = message.position[names.index("bridle_angle")]
-        length = None
-        if "bridle_length" in names:
-            if names.index("bridle_length") >= len(message.position) or self.sim.reel is None:
-                self.get_logger().warning(
-                    "dropped a message on bridle_angle_cmd/stamped: joint 'bridle_length' "
-                    + ("without a position" if self.sim.reel is not None
-                       else "but the reel is off (reel_enabled: false)"),
-                    throttle_duration_sec=1.0)
-                return
-            length = message.position[names.index("bridle_length")]
         if not self._stamped_check.accept({"position": delta}) or (
                 length is not None and
                 not self._stamped_reel_check.accept({"bridle_length": length})):
@@ -478,15 +291,10 @@ class SimulatorNode(KiteNode):
     def _publish(self, index: int, ns: int, wind_stale: bool = False) -> None:
         stamp = Time(nanoseconds=ns).to_msg()
         snap = self.sim.snapshot()
-        messages = state_messages(self.sim.params, snap, stamp, wind_stale=wind_stale,
-                                  markers=index % self.config.marker_every == 0)
-        if self._sensors.active:
-            (gamma, dgamma, theta, dtheta), altitude = self._sensors.read(snap)
-            joints = messages["joint_states"]
-            joints.position[0], joints.velocity[0] = gamma, dgamma
-            joints.position[1], joints.velocity[1] = theta, dtheta
-            messages["line_angle"].data = gamma
-            messages["altitude"].data = altitude
+        messages = state_messages(
+            self.sim.params, snap, stamp, wind_stale=wind_stale,
+            markers=index % self.config.marker_every == 0,
+            sensed=self._sensors.read(snap) if self._sensors.active else None)
         for name, message in messages.items():
             self._state_pubs[name].publish(message)
         self._publish_clock(ns)

@@ -1,0 +1,134 @@
+"""What the simulator node runs on, built from its parameters. No ROS.
+
+- :func:`build_config` checks the parameter values (a mapping by name, SI units, degrees in the
+  ``…_deg`` names) and returns a :class:`SimulatorConfig`; a ``ValueError`` names the parameter.
+- The motor, reel and sensor parameters come from their dataclasses' fields
+  (:mod:`kite_ros.parameter_fields`): :class:`~kite_ros.actuator.MotorParams`,
+  :class:`~kite_ros.actuator.ReelParams`, :class:`~kite_ros.sensors.SensorParams`.
+- :func:`make_simulation` builds the :class:`~kite_ros.simulation.KiteSimulation` of a config;
+  :func:`stamped_command` reads a stamped command's joints (δ in rad, r in m).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from kite_ros.actuator import MotorParams, ReelParams
+from kite_ros.lockstep import NS, PacerConfig
+from kite_ros.model import KiteParams, load_params
+from kite_ros.parameter_fields import from_parameters
+from kite_ros.sensors import SensorParams
+from kite_ros.simulation import FlightSnapshot, KiteSimulation
+
+__all__ = ["FROZEN", "SimulatorConfig", "build_config", "describe", "make_simulation",
+           "motor_from", "reel_from", "stamped_command"]
+
+#: Why a simulation froze, by :attr:`KiteSimulation.frozen`.
+FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
+          "ground": "the kite reached the ground", "non-finite": "the state became non-finite"}
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """What the node runs on, built from its parameters by :func:`build_config`."""
+
+    kite: KiteParams
+    motor: MotorParams
+    reel: ReelParams | None
+    initial_delta: float
+    initial_state: tuple[float, ...] | None
+    physics_dt: float
+    steps_per_publish: int
+    marker_every: int
+    pacer: PacerConfig
+    sensors: SensorParams
+    publish_rate_hz: float
+
+
+def motor_from(values: Mapping[str, Any]) -> MotorParams:
+    """The motor of the node's parameters (degrees on the parameters, radians here)."""
+    return from_parameters(MotorParams, values)
+
+
+def reel_from(values: Mapping[str, Any]) -> ReelParams | None:
+    """The reel of the node's parameters, or None when ``reel_enabled`` is false."""
+    return from_parameters(ReelParams, values) if values["reel_enabled"] else None
+
+
+def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
+    """Build and check the configuration; ``ValueError`` names the offending parameter.
+
+    The initial state is checked where it is made, by :func:`make_simulation`.
+    """
+    if values.get("use_sim_time"):
+        raise ValueError("use_sim_time must be false: the simulator is the clock "
+                         "(clock_mode: sim publishes /clock)")
+    path = values["kite_params_file"]
+    motor = motor_from(values)
+    dt = float(values["physics_dt"])
+    reel = reel_from(values)
+    try:
+        motor.check_step(dt)
+        if reel is not None:
+            reel.check_step(dt)
+    except ValueError as error:
+        raise ValueError(f"physics_dt: {error}") from None
+    rate = float(values["publish_rate_hz"])
+    steps = round(1.0 / (rate * dt))
+    if steps < 1 or abs(steps * dt * rate - 1.0) > 1e-9:
+        raise ValueError(f"publish_rate_hz ({rate:g} Hz) must be 1/(n·physics_dt) for a whole "
+                         f"n; physics_dt = {dt:g} s")
+    given = values.get("initial_state")
+    return SimulatorConfig(
+        kite=load_params(path) if path else KiteParams(), motor=motor, reel=reel,
+        initial_delta=math.radians(values["initial_delta_deg"]),
+        initial_state=None if given is None or len(given) == 0 else tuple(given),
+        physics_dt=dt, steps_per_publish=steps,
+        marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
+        pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
+        sensors=from_parameters(SensorParams, values), publish_rate_hz=rate)
+
+
+def make_simulation(config: SimulatorConfig) -> KiteSimulation:
+    """The simulation of ``config``; ``ValueError`` if its initial state does not exist."""
+    try:
+        return KiteSimulation(config.kite, config.motor, config.physics_dt,
+                              config.initial_delta, config.pacer.wind_speed,
+                              config.initial_state, config.reel)
+    except ValueError as error:
+        raise ValueError(f"initial_delta_deg / initial_state / wind_speed / r_min / r_max: "
+                         f"{error}") from None
+
+
+def stamped_command(names: Sequence[str], positions: Sequence[float],
+                    reel_on: bool) -> tuple[float, float | None]:
+    """(δ, r or None) of a ``bridle_angle_cmd/stamped`` message's joints; ``ValueError``: why not.
+
+    ``names`` and ``positions`` are the message's; r only with the joint ``bridle_length``.
+    """
+    if "bridle_angle" not in names or names.index("bridle_angle") >= len(positions):
+        raise ValueError("no position for joint 'bridle_angle'")
+    delta = float(positions[names.index("bridle_angle")])
+    if "bridle_length" not in names:
+        return delta, None
+    if not reel_on:
+        raise ValueError("joint 'bridle_length' but the reel is off (reel_enabled: false)")
+    if names.index("bridle_length") >= len(positions):
+        raise ValueError("joint 'bridle_length' without a position")
+    return delta, float(positions[names.index("bridle_length")])
+
+
+def describe(config: SimulatorConfig, start: FlightSnapshot) -> str:
+    """The start-up line: where the kite starts, the clock, the rates and the reel."""
+    p = config.pacer
+    return (f"kite at Γ = {math.degrees(start.state[0]):.3f}°, "
+            f"θ = {math.degrees(start.state[2]):.3f}°, altitude {start.altitude:.3f} m, "
+            f"δ = {math.degrees(start.delta):g}°, wind {start.wind:g} m/s; {p.clock_mode} clock"
+            + (f" x{p.real_time_factor:g}" if p.clock_mode == "sim" and p.real_time_factor
+               else "") + (", lockstep" if p.lockstep else "")
+            + f", {NS / p.period_ns:g} Hz, physics dt {config.physics_dt:g} s"
+            + (f", reel r in [{config.reel.r_min:g}, {config.reel.r_max:g}] m"
+               if config.reel else ""))
