@@ -9,6 +9,7 @@ piece is the aerodynamic coefficient model, evaluated at the α that sympy compu
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -181,10 +182,21 @@ def test_line_tension_matches_symbolic_momentum_balance(derivation, aero):
     assert worst < 1e-9
 
 
-def _no_aero():
-    from kite_ros.aero import TabulatedAero
+@dataclass(frozen=True)
+class _NoAero:
+    """C_N ≡ 0 (x_COP at mid-chord, never used): a free double pendulum.
 
-    return TabulatedAero(alpha=[-math.pi, math.pi], cn=[0.0, 0.0], xcop_over_c=[0.5, 0.5])
+    The same as a zero table, without a table lookup per call (they cost 40 % of these runs).
+    """
+
+    alpha_stall: float = math.inf
+
+    def coefficients(self, alpha, xp=np):
+        return 0.0 * alpha, 0.5 + 0.0 * alpha
+
+
+def _no_aero():
+    return _NoAero()
 
 
 def test_energy_conserved_without_aerodynamics():

@@ -74,10 +74,15 @@ def _gust_altitude_target():
     return params, eq, params.l * math.sin(eq.gamma)
 
 
-def test_section6_gust_without_control_climbs_to_about_96_m():
+@pytest.fixture(scope="module")
+def uncontrolled_gust():
+    """The kite at δ = 55° through the section-6 gust, 150 s: read by two tests, flown once."""
+    return simulate(KiteParams(), 150.0, DELTA_55, section6_gust())
+
+
+def test_section6_gust_without_control_climbs_to_about_96_m(uncontrolled_gust):
     params, eq, _ = _gust_altitude_target()
-    wind = section6_gust()
-    traj = simulate(params, 150.0, DELTA_55, wind)
+    traj = uncontrolled_gust
     assert traj.ended_by is None
     before = np.interp(29.0, traj.t, traj.altitude)
     after = traj.altitude[-1]
@@ -88,7 +93,7 @@ def test_section6_gust_without_control_climbs_to_about_96_m():
     assert after == pytest.approx(useful_equilibrium(params, DELTA_55, 7.5).altitude, abs=0.05)
 
 
-def test_section6_gust_with_open_loop_control_holds_the_altitude():
+def test_section6_gust_with_open_loop_control_holds_the_altitude(uncontrolled_gust):
     params, _, h0 = _gust_altitude_target()
     wind = section6_gust()
     schedule = open_loop_schedule(params, h0, wind, 150.0)
@@ -101,8 +106,7 @@ def test_section6_gust_with_open_loop_control_holds_the_altitude():
     assert np.all(np.diff(traj.delta[traj.t > 30]) <= 1e-9)
     # the altitude comes back to h0 and the transient is far smaller than the uncontrolled climb
     assert q_altitude[-1] == pytest.approx(h0, abs=0.05)
-    uncontrolled = simulate(params, 150.0, DELTA_55, wind)
-    climb = params.l * math.sin(uncontrolled.x[-1, 0]) - h0
+    climb = params.l * math.sin(uncontrolled_gust.x[-1, 0]) - h0
     assert np.max(np.abs(q_altitude - h0)) < 0.5 * climb
 
 
