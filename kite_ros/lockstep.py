@@ -40,6 +40,9 @@ LOCKSTEP_POLL_S = 0.01
 """Lockstep as fast as possible: the timer period (wall s) that starts the run and times out."""
 WARNING_PERIOD_S = 5.0
 """Least wall time between two repeated warnings of one kind."""
+LOCKSTEP_WAIT_WARNING_S = 2.0
+"""Lockstep: a wait for answers longer than this (wall s) is said, naming what is missing, and
+again every :data:`WARNING_PERIOD_S` (a dead controller or wind node, with a long timeout)."""
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -290,7 +293,8 @@ class Pacer:
     - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
       answering publishers are seen. Each next period waits for a stamped command at or after
       the pending tick (``lockstep_command``) and, with ``lockstep_wind_period_ns``, the tick's
-      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`; after
+      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`, a wait past
+      :data:`LOCKSTEP_WAIT_WARNING_S` is said (what is missing, throttled), and after
       ``lockstep_timeout_s`` it flies on with what it has and says so (throttled).
     - Wind: in lockstep a period is flown with its tick's sample (:class:`WindIntake`); with
       none (none yet, or a time-out), and out of lockstep, with the latest wind received;
@@ -422,7 +426,14 @@ class Pacer:
             if (self.published + 1) * c.period_ns > (now - self._wall0) * c.speed * NS:
                 return
         if not self._answered():
-            if now - self._waiting_since < c.lockstep_timeout_s:
+            waited = now - self._waiting_since
+            if waited < c.lockstep_timeout_s:
+                if waited >= LOCKSTEP_WAIT_WARNING_S and self._throttle("waiting", now):
+                    plan.log.append((
+                        "warning",
+                        f"lockstep: waiting {waited:.1f} s so far for "
+                        f"{' and '.join(self.waiting_for)} at t = {self.tick_ns / NS:.3f} s "
+                        f"(lockstep_timeout_s = {c.lockstep_timeout_s:g} s)"))
                 if now - self._clock_sent >= CLOCK_REPEAT_S:
                     plan.clock = True
                     self._clock_sent = now
@@ -437,11 +448,21 @@ class Pacer:
         self._fly(plan, now)
         self._waiting_since = now
 
-    def _answered(self) -> bool:
+    @property
+    def waiting_for(self) -> tuple[str, ...]:
+        """Lockstep: the answers the pending tick still lacks (topic names); () otherwise."""
         c = self.config
+        if not (c.lockstep and self.started):
+            return ()
+        missing = []
         if c.lockstep_command and self._answer_ns < self.tick_ns:
-            return False
-        return not c.lockstep_wind_period_ns or self.intake.ready(self.tick_ns)
+            missing.append("a bridle_angle_cmd/stamped stamped at or after the tick")
+        if c.lockstep_wind_period_ns and not self.intake.ready(self.tick_ns):
+            missing.append("the tick's wind sample")
+        return tuple(missing)
+
+    def _answered(self) -> bool:
+        return not self.waiting_for
 
     def _holding_at_end(self, plan: Plan) -> bool:
         """Whether the next period would pass ``end_ns``; if so the timer stops."""

@@ -10,6 +10,7 @@ from kite_ros.lockstep import (
     LOCKSTEP_POLL_S,
     MAX_CATCH_UP_S,
     NS,
+    LOCKSTEP_WAIT_WARNING_S,
     WARNING_PERIOD_S,
     Pacer,
     PacerConfig,
@@ -343,3 +344,22 @@ def test_lockstep_wind_age_is_the_ticks_time_minus_the_samples_stamp():
     p.on_wind(START - 600 * MS, 7.5, t)  # 0.6 s old at the tick
     plan = p.on_command(START, t)
     assert plan.periods[0].wind_stale and logged(plan, "no wind message for 0.5 s")
+
+
+def test_a_long_lockstep_wait_is_said_naming_what_is_missing():
+    p, t = started_lockstep(lockstep_timeout_s=3600.0)
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
+                             "the tick's wind sample")
+    p.on_wind(START, 7.25, t)  # the wind node answers; the controller is dead
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",)
+    assert not p.on_timer(t + LOCKSTEP_WAIT_WARNING_S - 0.01).log
+    plan = p.on_timer(t + LOCKSTEP_WAIT_WARNING_S)
+    assert plan.log == [("warning", "lockstep: waiting 2.0 s so far for a "
+                                    "bridle_angle_cmd/stamped stamped at or after the tick at "
+                                    "t = 1.000 s (lockstep_timeout_s = 3600 s)")]
+    assert not p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + 1.0).log  # throttled
+    plan = p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + WARNING_PERIOD_S)
+    assert logged(plan, "waiting 7.0 s so far") and plan.periods == [] and p.timeouts == 0
+    assert stamps(p.on_command(START, t + 10.0)) == [START + PERIOD]  # answered: flies on
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
+                             "the tick's wind sample")

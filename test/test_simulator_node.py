@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import time
 
@@ -474,3 +475,16 @@ def test_clean_exit_on_signal(launch, probe, node_name, sig):
     left = ({p for p in segments if p.exists()} - existing
             - harness.mapped_by_live_processes())
     assert not left, left
+
+
+def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch, probe):
+    """A dead controller under a long lockstep_timeout_s: a throttled warning, not silence."""
+    probe.publisher("/bridle_angle_cmd/stamped", JointState)  # seen, but it never answers
+    node, inboxes = start(launch, probe, params={
+        "clock_mode": "sim", "lockstep": True, "lockstep_timeout_s": 3600.0,
+        "lockstep_start_delay_s": 0.1}, topics=("flight_state",), wait=("flight_state",))
+    waiting = (r"lockstep: waiting \d+\.\d s so far for a bridle_angle_cmd/stamped stamped at "
+               r"or after the tick at t = 1\.000 s \(lockstep_timeout_s = 3600 s\)")
+    assert probe.spin_until(lambda: re.search(waiting, node.output()), STARTUP_S), \
+        node.output()
+    assert {state["t"] for state in flight(inboxes)} <= {0.0}  # it flew nothing meanwhile
