@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -102,16 +103,26 @@ def test_setpoint_changes_and_unreachable_setpoints_are_refused(launch, probe):
     assert setpoint_parameter(probe) == 94.3
     for bad, reason in ((100.0, "outside"), (150.0, "outside"), (0.0, "outside"),
                         (-5.0, "outside"), (99.9, "no unstalled pitch")):
+        probe.spin_for(1.1)  # past the 1 s throttle of the topic's refusals
         rig.setpoint.publish(Float64(data=bad))
         assert probe.spin_until(
             lambda bad=bad: f"refused altitude setpoint {bad:g} m" in rig.node.output(), 5.0)
         assert reason in rig.node.output()
+    # A flood of unreachable setpoints is refused throttled, those not shown counted.
+    probe.spin_for(1.1)
+    for k in range(20):
+        rig.setpoint.publish(Float64(data=99.0 + 0.01 * k))
+        probe.spin_for(0.02)
+    assert rig.node.output().count("refused altitude setpoint 99.") == 1, rig.node.output()
+    probe.spin_for(1.1)
     # One at a time: the latched topic keeps only the last sample, so a burst may lose all but
     # it (and the log is throttled: the inf that follows within a second is counted, not shown).
     rig.setpoint.publish(Float64(data=math.nan))
     assert probe.spin_until(
         lambda: "dropped a message on altitude_setpoint: data = nan is not finite"
         in rig.node.output(), 5.0), rig.node.output()
+    assert re.search(r"data = nan is not finite \(\d+ more refused since the last warning\)",
+                     rig.node.output()), rig.node.output()
     rig.setpoint.publish(Float64(data=math.inf))
     probe.spin_for(0.5)
     assert {m.data for m in rig.cmd.messages[-5:]} == {good}

@@ -8,9 +8,9 @@ import pytest
 
 from kite_ros.lockstep import (
     LOCKSTEP_POLL_S,
+    LOCKSTEP_WAIT_WARNING_S,
     MAX_CATCH_UP_S,
     NS,
-    LOCKSTEP_WAIT_WARNING_S,
     WARNING_PERIOD_S,
     Pacer,
     PacerConfig,

@@ -392,6 +392,11 @@ class InputCheck:
                 break
         if problem is None:
             return True
+        self.refuse(problem)
+        return False
+
+    def refuse(self, problem: str) -> None:
+        """Count a message refused for ``problem`` and log it, throttled, with those suppressed."""
         self.rejected += 1
         now = time.monotonic()
         if now - self._last_warning >= self._period_s:
@@ -402,7 +407,6 @@ class InputCheck:
             self._suppressed = 0
         else:
             self._suppressed += 1
-        return False
 
 
 # Usage: the tables as text (``--help``) and as Markdown (the README's reference) -----------

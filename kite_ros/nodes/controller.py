@@ -198,9 +198,8 @@ class ControllerNode(KiteNode):
     def _on_state(self, message: JointState) -> None:
         state = state_from(message, self.config.kite)
         if state is None:
-            self.get_logger().warning(
-                "dropped a message on joint_states: it needs joints line_angle, pitch and "
-                "bridle_angle with position and velocity", throttle_duration_sec=1.0)
+            self._state_check.refuse("it needs joints line_angle, pitch and bridle_angle with "
+                                     "position and velocity")
             return
         if self._state_check.accept(dict(zip(STATE_FIELDS, state, strict=True))):
             self._answer(self.loop.on_state(stamp_ns(message.header.stamp), state,
@@ -219,8 +218,8 @@ class ControllerNode(KiteNode):
             (result,) = self.set_parameters([Parameter("altitude_setpoint", value=altitude)])
             reason = None if result.successful else result.reason
         if reason is not None:
-            self.get_logger().warning(f"refused altitude setpoint {altitude:g} m: {reason}; "
-                                      f"keeping {loop.setpoint:g} m")
+            self._setpoint_check.refuse(f"refused altitude setpoint {altitude:g} m: {reason}; "
+                                        f"keeping {loop.setpoint:g} m")
 
     def _on_timer(self) -> None:
         self._answer(self.loop.on_timer(self._now_ns()))

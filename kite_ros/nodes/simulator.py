@@ -219,8 +219,7 @@ class SimulatorNode(KiteNode):
 
     def _on_length_command(self, message: Float64) -> None:
         if self.sim.reel is None:
-            self.get_logger().warning("dropped a message on bridle_length_cmd: the reel is off "
-                                      "(reel_enabled: false)", throttle_duration_sec=1.0)
+            self._reel_check.refuse("the reel is off (reel_enabled: false)")
         elif self._reel_check.accept({"data": message.data}):
             self.sim.reel.set_command(message.data)
 
@@ -229,8 +228,7 @@ class SimulatorNode(KiteNode):
             delta, length = stamped_command(list(message.name), message.position,
                                             self.sim.reel is not None)
         except ValueError as error:
-            self.get_logger().warning(f"dropped a message on bridle_angle_cmd/stamped: {error}",
-                                      throttle_duration_sec=1.0)
+            self._stamped_check.refuse(str(error))
             return
         if not self._stamped_check.accept({"position": delta}) or (
                 length is not None and
