@@ -401,6 +401,9 @@ def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_s
     gamma = held.pop()
     assert gamma < math.pi / 2 and (event != "past_zenith" or gamma > math.radians(85))
     assert node.output().count("simulation frozen") == 1
+    # It says how to fly again (issue 14: it used to say "restart the node").
+    assert "(call the ~/reset service to fly again)" in node.output()
+    assert "restart" not in node.output()
     # ~/reset flies again from the initial state, the clock running on: the same flight
     # freezes the same way a second time.
     t_frozen = states[-1]["t"]
