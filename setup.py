@@ -57,6 +57,7 @@ NODES = {
     "simulator": "kite_ros.nodes.simulator:main",
     "controller": "kite_ros.nodes.controller:main",
     "foxglove": "kite_ros.nodes.foxglove_bridge:main",
+    "suite": "kite_ros.nodes.suite:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",

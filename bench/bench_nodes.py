@@ -9,9 +9,11 @@
    controller answers with its stamped command, the simulator integrates and publishes the
    next — as the wall time between successive ``/clock`` ticks (median, p99); the speed-up of
    the whole run (sim seconds per wall second) and the CPU of each node.
+3. The same lockstep run with the three nodes composed in one ``kite-suite`` process (one
+   executor), and its speed as a ratio to phase 2's, measured in the same run.
 
-Each node is its own process in a private ROS domain, loopback only (the test harness). Every
-phase is bounded by a wall-time limit.
+Outside phase 3 each node is its own process; all run in a private ROS domain, loopback only (the
+test harness). Every phase is bounded by a wall-time limit.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import harness
 
 from kite_ros.ros_env import config_dir
 
+BIN = Path(sys.executable).parent
 TICK_S = os.sysconf("SC_CLK_TCK")
 
 
@@ -78,19 +81,29 @@ def realtime(launcher, probe, seconds: float) -> None:
         node.stop()
 
 
-def lockstep(launcher, probe, sim_seconds: float, limit_s: float) -> None:
+def lockstep(launcher, probe, sim_seconds: float, limit_s: float, composed: bool) -> float:
+    """Fly the scenario in lockstep; return the speed-up (sim s per wall s)."""
     from rosgraph_msgs.msg import Clock
 
     from kite_ros.nodes.common import topic_qos
 
     clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
     scenario = config_dir() / "scenario_section6_gust.yaml"
-    wind = launcher("wind", params_file=config_dir() / "wind_section6_gust.yaml",
-                    params={"use_sim_time": True, "rate_hz": 50.0})
-    controller = launcher("controller", params_file=scenario)
-    simulator = launcher("simulator", params_file=scenario,
-                         params={"lockstep_timeout_s": 60.0})
-    nodes = {"wind": wind, "controller": controller, "simulator": simulator}
+    wind_file = config_dir() / "wind_section6_gust.yaml"
+    wind_params = {"use_sim_time": True, "rate_hz": 50.0}
+    simulator_params = {"lockstep_timeout_s": 60.0}
+    if composed:  # one kite-suite process: per-node overrides, both files (sections per node)
+        simulator = launcher(
+            "suite", executable=[BIN / "kite-suite", "--nodes", "simulator,controller,wind"],
+            params_file=scenario, extra_args=["--params-file", str(wind_file)],
+            params={**{f"wind:{k}": v for k, v in wind_params.items()},
+                    **{f"simulator:{k}": v for k, v in simulator_params.items()}})
+        nodes = {"suite": simulator}
+    else:
+        wind = launcher("wind", params_file=wind_file, params=wind_params)
+        controller = launcher("controller", params_file=scenario)
+        simulator = launcher("simulator", params_file=scenario, params=simulator_params)
+        nodes = {"wind": wind, "controller": controller, "simulator": simulator}
     assert probe.wait_for_publishers("/clock", 1, timeout=20), simulator.output()
     simulator.wait_for_output("lockstep: answering nodes found, starting", timeout=20)
     assert probe.spin_until(lambda: len(clock) > 0, 20)
@@ -112,7 +125,8 @@ def lockstep(launcher, probe, sim_seconds: float, limit_s: float) -> None:
     step = np.flatnonzero(np.diff(ticks) > 0)
     period = np.diff(times[np.r_[0, step + 1]]) / np.maximum(np.round(
         np.diff(ticks[np.r_[0, step + 1]]) / 0.02), 1)
-    print(f"lockstep, section-6 scenario: {flown:.1f} s of sim time in {wall:.1f} s wall"
+    layout = "one process (kite-suite)" if composed else "one process per node"
+    print(f"lockstep, section-6 scenario, {layout}: {flown:.1f} s of sim time in {wall:.1f} s wall"
           f"{'' if done else ' (wall-time limit reached)'}: speed-up {flown / wall:.1f}x")
     print(f"  loop round trip per 20 ms period (tick -> wind -> controller -> simulator -> "
           f"tick): {stats_ms(period)}")
@@ -123,6 +137,7 @@ def lockstep(launcher, probe, sim_seconds: float, limit_s: float) -> None:
           f"math check {'ok' if math.isfinite(flown) else 'bad'}")
     for node in nodes.values():
         node.stop()
+    return flown / wall
 
 
 def main() -> None:
@@ -141,13 +156,18 @@ def main() -> None:
             realtime(launcher, probe, args.realtime_s)
         finally:
             launcher.stop_all()
-        probe.close()
-        probe = harness.Probe("kite_bench")
-        launcher = harness.Launcher(log_dir, session)
-        try:
-            lockstep(launcher, probe, args.lockstep_s, args.limit_s)
-        finally:
-            launcher.stop_all()
+        speed = {}
+        for composed in (False, True):
+            probe.close()
+            probe = harness.Probe("kite_bench")
+            launcher = harness.Launcher(log_dir, session)
+            try:
+                speed[composed] = lockstep(launcher, probe, args.lockstep_s, args.limit_s,
+                                           composed)
+            finally:
+                launcher.stop_all()
+        print(f"composition: one process is {speed[True] / speed[False]:.2f}x the lockstep "
+              "speed of one process per node (same run)")
     finally:
         probe.close()
         session.close()

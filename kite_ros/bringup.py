@@ -139,6 +139,11 @@ class NodeSpec:
     publishes
         Topics this node must be publishing before it counts as ready (the graph shows a
         publisher of the node's name on each).
+    arguments
+        The program's own arguments, before ``--ros-args``.
+    nodes
+        Graph names of the nodes the process hosts (``kite-suite``: several); default
+        ``(name,)``. Readiness, subscriptions and failures are asked by these names.
 
     """
 
@@ -148,12 +153,20 @@ class NodeSpec:
     params: Mapping[str, Any] = field(default_factory=dict)
     remap: Mapping[str, str] = field(default_factory=dict)
     publishes: tuple[str, ...] = ()
+    arguments: tuple[str, ...] = ()
+    nodes: tuple[str, ...] = ()
+
+    @property
+    def hosted(self) -> tuple[str, ...]:
+        """The graph names of the process's nodes."""
+        return self.nodes or (self.name,)
 
     def command(self) -> list[str]:
         """The node's command line."""
         program = Path(self.executable) if os.path.isabs(self.executable) \
             else executable_path(self.executable)
-        return [str(program), *ros_args(self.params, self.params_files, self.remap)]
+        return [str(program), *self.arguments,
+                *ros_args(self.params, self.params_files, self.remap)]
 
 
 class NodeError(RuntimeError):
@@ -420,7 +433,15 @@ class Bringup:
             if code is not None and name not in allowed:
                 raise NodeError(self._failure(name, f"ended with exit code {code}"))
 
+    def process_of(self, name: str) -> str:
+        """The process (its spec's name) that hosts graph node ``name``, or ``name`` itself."""
+        for process, started in self.nodes.items():
+            if name in started.spec.hosted:
+                return process
+        return name
+
     def _failure(self, name: str, what: str) -> str:
+        name = self.process_of(name)
         process = self.nodes[name]
         return (f"node {name} (pid {process.pid}) {what}; last lines of {process.log_path}:\n"
                 + _indent(process.log_tail()))
@@ -445,15 +466,20 @@ class Bringup:
             self.watcher.spin_once(0.02)
 
     def wait_ready(self, name: str, timeout: float = 30.0) -> None:
-        """Wait until node ``name`` is in the graph and publishes every topic of its spec."""
+        """Wait until the nodes of process ``name`` are in the graph and publish its topics.
+
+        Every node the process hosts must be in the graph, and every topic of its spec must
+        have a publisher among them.
+        """
         spec = self.nodes[name].spec
         assert self.watcher is not None, "use Bringup as a context manager"
         watcher = self.watcher
+        hosted = set(spec.hosted)
 
         def ready() -> bool:
-            if name not in watcher.node_names():
+            if not hosted <= watcher.node_names():
                 return False
-            return all(name in watcher.publisher_nodes(t) for t in spec.publishes)
+            return all(hosted & watcher.publisher_nodes(t) for t in spec.publishes)
 
         self.wait_until(ready, timeout, f"{name} in the graph, publishing "
                         f"{', '.join(spec.publishes) or 'nothing required'}", node=name)
@@ -471,12 +497,12 @@ class Bringup:
 
     def wait_idle(self, name: str, timeout: float = 10.0, window: float = 0.25,
                   cpu_fraction: float = 0.05) -> bool:
-        """Wait until node ``name`` uses under ``cpu_fraction`` of a core over ``window`` s.
+        """Wait until node ``name``'s process uses under ``cpu_fraction`` of a core over a window.
 
         A recorder that has written everything it was sent goes idle: this is how a caller
         knows it has caught up. False if it is still busy after ``timeout`` s.
         """
-        process = self.nodes[name]
+        process = self.nodes[self.process_of(name)]
         deadline = time.monotonic() + timeout
         last = cpu_seconds(process.pid)
         while time.monotonic() < deadline:

@@ -24,6 +24,8 @@ saturation and the time at a limit, where the bag is.
 With no ``--law`` (the main job, ``make run``) it flies twice, :data:`COMPARED_LAWS`: the paper's
 open loop and the best closed-loop law (lqr, r free), two lockstep runs and two bags
 (``<bag>_open_loop``, ``<bag>_lqr``), and prints their errors side by side.
+``--composed`` runs the four nodes in one ``kite-suite`` process (one executor) instead of one
+process each; the lockstep bag is the same, bit for bit.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
@@ -98,6 +100,13 @@ START_DELAY_S = 2.0
 """Wall time between the simulator seeing its answering nodes and its first tick: time for the
 recorder to subscribe to the simulator's topics (and for the others to match each other)."""
 
+RECORDER_IDLE_CPU = 0.05
+"""Share of a core under which the recorder's process has caught up (nothing else runs in it)."""
+COMPOSED_IDLE_CPU = 0.25
+"""The same for ``--composed``, where the other nodes share the recorder's process: their timers
+(the recorder's graph scan, the wind's repeats, the controller's) cost about 10 % of a core
+while the simulator holds (measured on 2 loaded cores), against ~100 % while the recorder writes."""
+
 STALL_TIMEOUT_S = 20.0
 """Wall seconds without a new ``/clock`` tick after which the run is declared stalled."""
 
@@ -118,6 +127,7 @@ class ScenarioConfig:
     topics: tuple[str, ...] = ALL_TOPICS
     domain_id: int | None = None
     log_dir: Path | None = None
+    composed: bool = False
 
     def bag_path(self) -> Path:
         """The bag directory: ``--output``, or ``bags/scenario_<date>-<time>``."""
@@ -170,6 +180,24 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
             publishes=tuple(t for t in CONTROLLER_TOPICS
                             if config.r_range or t != "/bridle_length_cmd"))
     return specs
+
+
+def composed_spec(specs: dict[str, NodeSpec]) -> NodeSpec:
+    """The nodes of ``specs`` as one ``kite-suite`` process (``--composed``).
+
+    Each node keeps its own parameters: the files (whose sections are per node) are passed
+    once each, and every override is addressed to its node (``-p simulator:lockstep:=true``).
+    """
+    files: list[str | Path] = []
+    for spec in specs.values():
+        files += [path for path in spec.params_files if path not in files]
+    return NodeSpec(
+        "suite", "kite-suite", arguments=("--nodes", ",".join(specs)),
+        params_files=tuple(files),
+        params={f"{name}:{key}": value for name, spec in specs.items()
+                for key, value in spec.params.items()},
+        publishes=tuple(topic for spec in specs.values() for topic in spec.publishes),
+        nodes=tuple(specs))
 
 
 def _reel(config: ScenarioConfig, simulator: bool = False) -> dict[str, Any]:
@@ -238,6 +266,8 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
     if domain_id is None:
         domain_id, lock = claim_domain_id()
     specs = node_specs(config, bag)
+    if config.composed:
+        specs = {"suite": composed_spec(specs)}
     code = 0
     wall_start = time.monotonic()
     try:
@@ -274,18 +304,13 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     assert bringup.watcher is not None
     watcher = bringup.watcher
     watcher.watch_clock()
-    bringup.start(specs["recorder"])
-    bringup.wait_ready("recorder")
-    # Nothing is published before the first tick, and the simulator holds it until it sees
-    # the wind: the recorder subscribes to the others at leisure, the wind opens the gate.
-    for group in (("simulator", "controller"), ("wind",)):
-        names = [name for name in group if name in specs]
-        for name in names:
-            bringup.start(specs[name])
-        for name in names:
-            bringup.wait_ready(name)
-            bringup.wait_subscribed("recorder",
-                                    [t for t in specs[name].publishes if t in config.topics])
+    if "suite" in specs:  # one process: its recorder is built first, the others follow at once
+        bringup.start(specs["suite"])
+        bringup.wait_ready("suite")
+        bringup.wait_subscribed("recorder",
+                                [t for t in specs["suite"].publishes if t in config.topics])
+    else:
+        _start_in_order(bringup, specs, config)
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
@@ -308,8 +333,25 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
             say(f"t = {_since_start(last_ns):.1f} s")
             next_report = now + 10.0
     # The simulator holds at end_time_s: nothing new is published while the recorder drains.
-    if not bringup.wait_idle("recorder"):
+    idle = COMPOSED_IDLE_CPU if "suite" in specs else RECORDER_IDLE_CPU
+    if not bringup.wait_idle("recorder", cpu_fraction=idle):
         say("warning: the recorder is still busy; stopping anyway")
+
+
+def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
+                    config: ScenarioConfig) -> None:
+    bringup.start(specs["recorder"])
+    bringup.wait_ready("recorder")
+    # Nothing is published before the first tick, and the simulator holds it until it sees
+    # the wind: the recorder subscribes to the others at leisure, the wind opens the gate.
+    for group in (("simulator", "controller"), ("wind",)):
+        names = [name for name in group if name in specs]
+        for name in names:
+            bringup.start(specs[name])
+        for name in names:
+            bringup.wait_ready(name)
+            bringup.wait_subscribed("recorder",
+                                    [t for t in specs[name].publishes if t in config.topics])
 
 
 def _since_start(clock_ns: int) -> float:
@@ -539,6 +581,9 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
     parser.add_argument("--topics", type=_topic_list,
                         help="comma-separated topics to record (default: every topic of the "
                              "suite); 'key' for " + ",".join(KEY_TOPICS))
+    parser.add_argument("--composed", action="store_true",
+                        help="every node in one process (kite-suite, one executor) instead of "
+                             "one process each")
     parser.add_argument("--domain-id", type=int,
                         help="ROS_DOMAIN_ID (default: a free one, claimed with a lock file)")
     parser.add_argument("--log-dir", type=Path,
@@ -577,7 +622,8 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                           compare=not args.law and not args.no_control,
                           fixed_r=bool(args.fixed_r), realtime=args.realtime,
                           gust_start_s=args.gust_start, topics=topics,
-                          domain_id=args.domain_id, log_dir=args.log_dir)
+                          domain_id=args.domain_id, log_dir=args.log_dir,
+                          composed=args.composed)
 
 
 def _topic_list(text: str) -> tuple[str, ...]:

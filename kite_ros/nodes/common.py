@@ -492,15 +492,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
     ``--help`` prints :func:`usage` and returns 0 without starting ROS; an argument outside
     ``--ros-args`` is refused with exit code 2.
 
-    Otherwise sets the loopback ROS environment defaults, initialises rclpy with ``args`` (so
-    ``--ros-args`` work), builds the node and spins it on a ``SingleThreadedExecutor``. SIGINT
-    and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the context
-    down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a SIGTERM
-    that arrives before rclpy is initialised). A signal that lands mid-spin can make ``spin``
-    raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take) instead of
-    ``ExternalShutdownException``: once the context is shut down that is the same clean exit.
-    Parameters refused at start-up are logged as one error line and give
-    :data:`EXIT_BAD_PARAMETER`.
+    Otherwise runs the node with :func:`run_nodes`.
     """
     argv = list(sys.argv if args is None else args)
     program = Path(argv[0]).name if argv else _node_name(node_factory)
@@ -513,16 +505,36 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
         sys.stderr.write(f"{program}: unknown argument(s) {' '.join(extra)}; parameters go "
                          f"after --ros-args (see {program} --help)\n")
         return EXIT_BAD_PARAMETER
+    return run_nodes([node_factory], argv)
+
+
+def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str]) -> int:
+    """Run nodes in one process on one executor until SIGINT, SIGTERM or an external shutdown.
+
+    The shared part of :func:`run_node` and :mod:`kite_ros.nodes.suite` (composition): sets the
+    loopback ROS environment defaults, initialises rclpy with ``argv`` (so ``--ros-args`` work;
+    a ``-p node:name:=value`` or a params-file section reaches the node of that name only),
+    builds the nodes in the order given, spins them on one ``SingleThreadedExecutor`` and, at
+    the end, destroys them in the reverse order (a recorder built first finalises its bag last).
+    SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the
+    context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a
+    SIGTERM that arrives before rclpy is initialised). A signal that lands mid-spin can make
+    ``spin`` raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take)
+    instead of ``ExternalShutdownException``: once the context is shut down that is the same
+    clean exit. Parameters refused at start-up are logged as one error line, naming the node,
+    and give :data:`EXIT_BAD_PARAMETER`.
+    """
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
     signal.signal(signal.SIGTERM, _interrupt)
-    node: Node | None = None
+    nodes: list[Node] = []
     executor: SingleThreadedExecutor | None = None
     try:
         rclpy.init(args=argv)
-        node = node_factory()
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for factory in node_factories:
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -533,14 +545,14 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
         if rclpy.ok():
             raise
     except (ParameterError, ParameterException) as error:
-        name = node.get_name() if node is not None else _node_name(node_factory)
+        name = _node_name(node_factories[len(nodes)])
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
         try:
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
-            if node is not None:
+            for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()
         except KeyboardInterrupt:
