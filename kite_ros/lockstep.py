@@ -20,8 +20,8 @@ from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["CLOCK_MODES", "NS", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period",
-           "Plan", "Throttle", "TickSamples", "WindIntake", "stamp_ns"]
+__all__ = ["CLOCK_MODES", "NS", "STALE_COMMAND", "STALE_WIND", "WIND_BUFFER", "Pacer",
+           "PacerConfig", "Period", "Plan", "Throttle", "TickSamples", "WindIntake", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -32,6 +32,7 @@ player far ahead of a loaded lockstep pair must not push out the sample of a tic
 that tick would wait for ever."""
 CLOCK_MODES = ("wall", "sim")
 STALE_WIND = ("hold", "fallback")
+STALE_COMMAND = ("hold", "safe")
 CLOCK_REPEAT_S = 0.1
 """Lockstep: while waiting, ``/clock`` is sent again this often (wall s): it is best effort."""
 MAX_CATCH_UP_S = 1.0
@@ -199,6 +200,8 @@ class PacerConfig:
     wind_speed: float
     wind_timeout_s: float
     stale_wind: str
+    command_timeout_s: float = 0.0
+    stale_command: str = "hold"
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
@@ -221,7 +224,10 @@ class PacerConfig:
             lockstep_timeout_s=float(values["lockstep_timeout_s"]),
             wind_speed=float(values["wind_speed"]),
             wind_timeout_s=float(values["wind_timeout_s"]),
-            stale_wind=_choice(values, "stale_wind", STALE_WIND))
+            stale_wind=_choice(values, "stale_wind", STALE_WIND),
+            command_timeout_s=float(values.get("command_timeout_s", 0.0)),
+            stale_command=_choice({"stale_command": "hold", **values}, "stale_command",
+                                  STALE_COMMAND))
 
     @property
     def speed(self) -> float:
@@ -242,13 +248,15 @@ class Period:
     """One publish period to fly: integrate it at ``wind`` (m/s), then publish the state.
 
     ``index``: the state's number (periods since the initial state); ``stamp_ns``: its stamp;
-    ``wind_stale``: whether the wind was stale when it was chosen.
+    ``wind_stale``: whether the wind was stale when it was chosen; ``command_stale``: whether
+    the bridle commands had stopped (``command_timeout_s``).
     """
 
     index: int
     stamp_ns: int
     wind: float
     wind_stale: bool
+    command_stale: bool = False
 
 
 @dataclass
@@ -278,6 +286,8 @@ class Plan:
     clock: bool = False
     hold: bool = False
     resume: bool = False
+    safe_command: bool = False
+    """The commands stopped and ``stale_command`` is ``safe``: command the safe δ and r now."""
 
 
 class Pacer:
@@ -296,6 +306,9 @@ class Pacer:
       wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`, a wait past
       :data:`LOCKSTEP_WAIT_WARNING_S` is said (what is missing, throttled), and after
       ``lockstep_timeout_s`` it flies on with what it has and says so (throttled).
+    - Commands: none for ``command_timeout_s`` of sim time after one came is stale: said
+      once, flagged on each period, then held or (``stale_command: safe``) replaced by the
+      node's safe command (:attr:`Plan.safe_command`) until the next one.
     - Wind: in lockstep a period is flown with its tick's sample (:class:`WindIntake`); with
       none (none yet, or a time-out), and out of lockstep, with the latest wind received;
       ``wind_speed`` before the first. Older than ``wind_timeout_s`` it is stale: said once,
@@ -311,6 +324,9 @@ class Pacer:
         self.holding = False
         """Whether the timer is stopped at ``end_ns``."""
         self.wind_stale = False
+        self.command_stale = False
+        """Whether the bridle commands stopped for ``command_timeout_s`` (sim time)."""
+        self._command_received_ns: int | None = None  # sim time (since start) of the last one
         self.timeouts = 0
         """Lockstep: periods flown without their answer."""
         self.intake = WindIntake(config.lockstep_wind_period_ns)
@@ -367,6 +383,15 @@ class Pacer:
         self._answer_ns = max(self._answer_ns, stamp)
         plan = Plan()
         self._lockstep(plan, now)
+        return plan
+
+    def command_received(self) -> Plan:
+        """A bridle command (on any command topic) came in: the commands are fresh again."""
+        plan = Plan()
+        self._command_received_ns = self.published * self.config.period_ns
+        if self.command_stale:
+            self.command_stale = False
+            plan.log.append(("info", "bridle commands are back"))
         return plan
 
     def on_wind(self, stamp: int, speed: float, now: float) -> Plan:
@@ -491,9 +516,28 @@ class Pacer:
 
     def _fly(self, plan: Plan, now: float) -> None:
         wind = self._wind_for_period(plan)
+        self._check_command(plan)
         self.published += 1
-        plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale))
+        plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale,
+                                   self.command_stale))
         self._clock_sent = now
+
+    def _check_command(self, plan: Plan) -> None:
+        """Mark the commands stale once none came for ``command_timeout_s`` of sim time.
+
+        Before the first command the node flies its initial one: that is not stale.
+        """
+        c = self.config
+        if self.command_stale or c.command_timeout_s <= 0 or self._command_received_ns is None:
+            return
+        age_s = (self.published * c.period_ns - self._command_received_ns) / NS
+        if age_s <= c.command_timeout_s:
+            return
+        self.command_stale = True
+        plan.safe_command = c.stale_command == "safe"
+        plan.log.append(("warning", f"no bridle command for {c.command_timeout_s:g} s: " + (
+            "going to the safe command (safe_delta_deg; r: the kite's)" if plan.safe_command
+            else "holding the last one")))
 
     def _wind_for_period(self, plan: Plan) -> float:
         """The wind for the next period: in lockstep the tick's sample, else the latest."""

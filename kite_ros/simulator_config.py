@@ -46,6 +46,7 @@ class SimulatorConfig:
     pacer: PacerConfig
     sensors: SensorParams
     publish_rate_hz: float
+    safe_delta: float
 
 
 def motor_from(values: Mapping[str, Any]) -> MotorParams:
@@ -89,7 +90,8 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
         physics_dt=dt, steps_per_publish=steps,
         marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
         pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
-        sensors=from_parameters(SensorParams, values), publish_rate_hz=rate)
+        sensors=from_parameters(SensorParams, values), publish_rate_hz=rate,
+        safe_delta=math.radians(values["safe_delta_deg"]))
 
 
 def make_simulation(config: SimulatorConfig) -> KiteSimulation:

@@ -363,3 +363,24 @@ def test_a_long_lockstep_wait_is_said_naming_what_is_missing():
     assert stamps(p.on_command(START, t + 10.0)) == [START + PERIOD]  # answered: flies on
     assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
                              "the tick's wind sample")
+
+
+def test_commands_that_stop_go_stale_once_then_safe_until_the_next():
+    p = pacer(clock_mode="wall", command_timeout_s=0.1, stale_command="safe")
+    plan = p.on_timer(0.2)  # no command yet: the initial one is not stale
+    assert not any(pd.command_stale for pd in plan.periods) and not plan.safe_command
+    assert p.command_received() == Plan()
+    plan = p.on_timer(0.4)  # 10 periods, 0.2 s without a command
+    # Stale once older than 0.1 s at the start of a period: from the 7th on.
+    assert [pd.command_stale for pd in plan.periods] == [False] * 6 + [True] * 4
+    assert plan.safe_command and plan.log == [(
+        "warning", "no bridle command for 0.1 s: going to the safe command (safe_delta_deg; r: "
+                   "the kite's)")]
+    plan = p.on_timer(0.6)
+    assert all(pd.command_stale for pd in plan.periods) and not plan.safe_command and not plan.log
+    assert p.command_received().log == [("info", "bridle commands are back")]
+    assert not any(pd.command_stale for pd in p.on_timer(0.7).periods)
+    held = pacer(clock_mode="wall", command_timeout_s=0.1)  # the default: hold the last one
+    held.command_received()
+    plan = held.on_timer(0.2)
+    assert not plan.safe_command and logged(plan, "holding the last one")

@@ -491,3 +491,23 @@ def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch
     assert probe.spin_until(lambda: re.search(waiting, node.output()), STARTUP_S), \
         node.output()
     assert {state["t"] for state in flight(inboxes)} <= {0.0}  # it flew nothing meanwhile
+
+
+def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):
+    """turtlesim's command timeout: flagged, logged once, the safe δ commanded, then back."""
+    cmd = probe.publisher("/bridle_angle_cmd", Float64)
+    node, inboxes = start(launch, probe, params={
+        "command_timeout_s": 0.5, "stale_command": "safe", "safe_delta_deg": 40.0},
+        topics=("flight_state", "bridle_angle"), wait=("flight_state",))
+    assert probe.wait_for_subscribers("/bridle_angle_cmd", 1, timeout=STARTUP_S)
+    probe.spin_for(0.5)
+    assert not last_flight(inboxes)["command_stale"]  # no command yet: the initial one holds
+    cmd.publish(Float64(data=math.radians(50.0)))  # then the controller dies
+    assert probe.spin_until(lambda: last_flight(inboxes).get("command_stale"), 5.0), \
+        node.output()
+    assert node.output().count("no bridle command for 0.5 s: going to the safe command") == 1
+    assert probe.spin_until(lambda: abs(inboxes["bridle_angle"].messages[-1].data
+                                        - math.radians(40.0)) < 1e-6, 5.0)
+    cmd.publish(Float64(data=math.radians(50.0)))
+    assert probe.spin_until(lambda: not last_flight(inboxes)["command_stale"], 5.0)
+    assert "bridle commands are back" in node.output()

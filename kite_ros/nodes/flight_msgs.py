@@ -38,7 +38,7 @@ STATE_TOPICS: dict[str, Any] = {
 
 
 def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool,
-                   markers: bool,
+                   markers: bool, command_stale: bool = False,
                    sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
     """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``.
 
@@ -66,7 +66,7 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     messages["joint_states"] = joints
     messages["flight_state"] = String(data=json.dumps({
         "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
-        "wind_stale": wind_stale}))
+        "wind_stale": wind_stale, "command_stale": command_stale}))
     if markers:
         messages["markers"] = marker_array(params, snap, stamp)
     if HAVE_TF:

@@ -65,6 +65,14 @@ PARAMETERS: dict[str, Param] = {
     "wind_timeout_s": Param(
         1.0, "a wind message older than this is stale; 0: never", "s", (0.0, 3600.0)),
     "stale_wind": Param("hold", "stale wind: hold the last one | fallback to wind_speed"),
+    "command_timeout_s": Param(
+        1.0, "after a first bridle command, none for this long (sim time) is stale; 0: never",
+        "s", (0.0, 3600.0)),
+    "stale_command": Param(
+        "hold", "stale commands: hold the last one | safe: command safe_delta_deg (and the "
+        "kite's r)"),
+    "safe_delta_deg": Param(55.0, "stale_command safe: the bridle angle commanded", "deg",
+                            (1.0, 179.0)),
     "physics_dt": Param(0.01, "RK4 step", "s", (1.0e-4, 0.1), read_only=True),
     "publish_rate_hz": Param(
         50.0, "state publication rate (an integer number of physics steps)", "Hz", (0.1, 1000.0),
@@ -122,7 +130,7 @@ TOPICS: dict[str, Topic] = {
     "flight_state": Topic(
         "publishes", String,
         "one JSON object: t, stalled, past_zenith, on_ground, line_slack, frozen, wind, "
-        "wind_stale"),
+        "wind_stale, command_stale"),
     "markers": Topic("publishes", MarkerArray, "the plate and the line, at marker_rate_hz", "m"),
     "/tf": Topic("publishes", "tf2_msgs/msg/TFMessage", "world → kite", "m, quaternion",
                  when="tf2_msgs installed"),
@@ -216,12 +224,14 @@ class SimulatorNode(KiteNode):
     def _on_command(self, message: Float64) -> None:
         if self._cmd_check.accept({"data": message.data}):
             self.sim.motor.set_command(message.data)
+            self._carry_out(self._pacer.command_received())
 
     def _on_length_command(self, message: Float64) -> None:
         if self.sim.reel is None:
             self._reel_check.refuse("the reel is off (reel_enabled: false)")
         elif self._reel_check.accept({"data": message.data}):
             self.sim.reel.set_command(message.data)
+            self._carry_out(self._pacer.command_received())
 
     def _on_stamped_command(self, message: JointState) -> None:
         try:
@@ -238,6 +248,7 @@ class SimulatorNode(KiteNode):
         self.sim.motor.set_command(delta)
         if length is not None and self.sim.reel is not None:
             self.sim.reel.set_command(length)
+        self._carry_out(self._pacer.command_received())
         self._carry_out(self._pacer.on_command(stamp_ns(message.header.stamp), time.monotonic()))
 
     def _on_wind(self, message: Vector3Stamped) -> None:
@@ -266,6 +277,10 @@ class SimulatorNode(KiteNode):
                 logger.warning(text)
             else:
                 logger.info(text)
+        if plan.safe_command:
+            self.sim.motor.set_command(self.config.safe_delta)
+            if self.sim.reel is not None:
+                self.sim.reel.set_command(self.config.kite.r)
         if plan.publish:
             self._publish(self._pacer.published, self._pacer.tick_ns, self._pacer.wind_stale)
         for period in plan.periods:
@@ -284,13 +299,14 @@ class SimulatorNode(KiteNode):
             self.get_logger().error(
                 f"simulation frozen at t = {self.sim.t:.3f} s: {FROZEN[self.sim.frozen]}; the "
                 "last valid state is held (call the ~/reset service to fly again)")
-        self._publish(period.index, period.stamp_ns, period.wind_stale)
+        self._publish(period.index, period.stamp_ns, period.wind_stale, period.command_stale)
 
-    def _publish(self, index: int, ns: int, wind_stale: bool = False) -> None:
+    def _publish(self, index: int, ns: int, wind_stale: bool = False,
+                 command_stale: bool = False) -> None:
         stamp = Time(nanoseconds=ns).to_msg()
         snap = self.sim.snapshot()
         messages = state_messages(
-            self.sim.params, snap, stamp, wind_stale=wind_stale,
+            self.sim.params, snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
             markers=index % self.config.marker_every == 0,
             sensed=self._sensors.read(snap) if self._sensors.active else None)
         for name, message in messages.items():
