@@ -511,3 +511,14 @@ def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(l
     cmd.publish(Float64(data=math.radians(50.0)))
     assert probe.spin_until(lambda: not last_flight(inboxes)["command_stale"], 5.0)
     assert "bridle commands are back" in node.output()
+
+
+def test_a_second_sim_clock_in_the_graph_is_refused(launch, probe):
+    """One clock owner per graph: a second sim-mode simulator exits, naming the first."""
+    first, _ = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 1.0},
+                     topics=(), wait=("clock",))
+    second = launch("simulator", name="simulator2", params={"clock_mode": "sim"})
+    assert second.wait(STARTUP_S) == EXIT_BAD_PARAMETER, second.output()
+    assert "/clock already has a publisher (/simulator): one clock owner per graph" \
+        in second.output()
+    assert first.returncode is None and probe.node.count_publishers("/clock") == 1

@@ -50,6 +50,10 @@ from kite_ros.simulator_config import (
     stamped_command,
 )
 
+CLOCK_OWNER_WAIT_S = 0.5
+"""Sim mode: wall time (s) a new simulator looks for another ``/clock`` publisher before it
+becomes the graph's clock (discovery on loopback takes well under that)."""
+
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
         "", "YAML of kite parameters (kite_ros.model.load_params); empty: the paper's Table 1",
@@ -168,8 +172,10 @@ class SimulatorNode(KiteNode):
         qos = topic_qos()
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
                             for name, kind in STATE_TOPICS.items()}
-        self._clock_pub = (self.create_publisher(Clock, "/clock", topic_qos(clock=True))
-                           if c.pacer.clock_mode == "sim" else None)
+        self._clock_pub = None
+        if c.pacer.clock_mode == "sim":
+            self._refuse_second_clock()
+            self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
         self._cmd_check = self._delta_check("bridle_angle_cmd")
         self._stamped_check = self._delta_check("bridle_angle_cmd/stamped")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
@@ -194,6 +200,21 @@ class SimulatorNode(KiteNode):
         if self._pacer.started:
             self._publish(0, self._pacer.tick_ns)
         self.get_logger().info(describe(c, self.sim.snapshot()))
+
+    def _refuse_second_clock(self) -> None:
+        """One clock owner per graph: two would send time back and forth."""
+        deadline = time.monotonic() + CLOCK_OWNER_WAIT_S
+        while True:
+            owners = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                      for info in self.get_publishers_info_by_topic("/clock")]
+            if owners:
+                raise ParameterError(
+                    f"clock_mode: sim, but /clock already has a publisher ({', '.join(owners)}):"
+                    " one clock owner per graph (a sim-mode simulator or a player with clock: "
+                    "true); use another ROS_DOMAIN_ID, or clock_mode: wall")
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.05)
 
     def _delta_check(self, topic: str) -> InputCheck:
         m = self.config.motor
