@@ -210,10 +210,11 @@ SIM_PROFILES = [
 
 @pytest.mark.parametrize("config", SIM_PROFILES, ids=lambda c: c["profile"])
 def test_sim_time(launch, probe, config):
-    """With use_sim_time the profile runs on /clock, from the first clock reading."""
+    """With use_sim_time the profile runs on /clock: its time is sim time minus start_time."""
     clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
     node, (true,) = _start(launch, probe, topics=("/wind/true",),
-                           params={"use_sim_time": True, "rate_hz": 10.0, **config})
+                           params={"use_sim_time": True, "rate_hz": 10.0, "start_time": 1000.0,
+                                   **config})
     assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
     probe.spin_for(0.5)
     assert len(true) == 0  # no clock, no time: nothing published
@@ -230,9 +231,10 @@ def test_sim_time(launch, probe, config):
                           for m in true.messages])
     assert len(stamps_ns) > 20, node.output()
     assert stamps_ns[0] >= 1_000 * 10**9  # sim time, not wall time
-    # The first reading publishes at profile time 0; each sample is the profile at its stamp.
+    # The first reading, at start_time, publishes profile time 0; each sample is the profile at
+    # its stamp.
     profile = wind.profile_from_dict(config)
-    t = (stamps_ns - stamps_ns[0]) * 1e-9
+    t = (stamps_ns - 1_000 * 10**9) * 1e-9
     speeds = np.array([m.vector.x for m in true.messages])
     np.testing.assert_allclose(speeds, profile(t), rtol=0, atol=1e-9)
     assert np.ptp(speeds) > 0.5
@@ -375,3 +377,41 @@ def test_domain_ids_are_exclusive(ros_session):
         lock.close()
     with pytest.raises(RuntimeError, match="held by another test run"):
         harness.claim_domain_id([ros_session.domain_id])
+
+
+RAMP = {"profile": "ramp", "start": 7.0, "end": 9.0, "t_start": 0.0, "duration": 2000.0}
+
+
+def test_a_restarted_wind_node_continues_its_profile(launch, probe):
+    """The profile's time is the clock's minus start_time, not the time since the node started.
+
+    Issue 14: a restarted wind node replayed its profile from t = 0. Sim time (default origin:
+    the simulator's sim_start_time_s, 1 s) and the wall clock (start_time anchors it).
+    """
+    profile = wind.profile_from_dict(RAMP)
+    anchor = time.time() - 500.0  # the run started 500 s ago
+    for restart in range(2):
+        node, (true,) = _start(launch, probe, topics=("/wind/true",),
+                               params={**RAMP, "start_time": anchor, "rate_hz": 20.0})
+        messages = _collect(probe, true, 5)
+        node.send(signal.SIGINT)
+        assert node.wait(5.0) == 0, node.output()
+        t = np.array([_stamp_s(m) for m in messages]) - anchor
+        assert np.all(t > 500.0), restart
+        np.testing.assert_allclose([m.vector.x for m in messages], profile(t), atol=1e-6)
+    clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
+    node, (true,) = _start(launch, probe, topics=("/wind/true",),
+                           params={**RAMP, "use_sim_time": True})
+    assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
+    sim_ns = 601 * 10**9  # a node started while the run is at profile time 600 s
+    deadline = time.monotonic() + 10.0
+    while len(true) < 3 and time.monotonic() < deadline:
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(sim_ns, 10**9)
+        clock.publish(message)
+        sim_ns += 25_000_000
+        probe.spin_for(0.01)
+    assert len(true) >= 3, node.output()
+    t = np.array([_stamp_s(m) for m in true.messages]) - 1.0
+    assert t[0] >= 600.0
+    np.testing.assert_allclose([m.vector.x for m in true.messages], profile(t), atol=1e-9)

@@ -3,8 +3,9 @@
 - Publishes ``wind`` (the measured W0 along +x, m/s, ENU) and ``wind/true`` (noise-free).
 - ``profile`` is one of :data:`kite_ros.wind.PROFILES`; that profile's fields are flat
   parameters, built here from the profile dataclasses' fields and metadata.
-- Profile time runs from the node's start (wall clock) or its first ``/clock`` reading
-  (``use_sim_time``); see the README, "The nodes' behaviour".
+- Profile time is the node's clock minus ``start_time``: by default from the node's start
+  (wall clock) or sim time minus :data:`SIM_START_S` (``use_sim_time``); see the README, "The
+  nodes' behaviour".
 - While sim time stands still the last sample is sent again every :data:`REPEAT_PERIOD_S` of
   wall time, unchanged, for subscribers that matched after it.
 """
@@ -35,6 +36,8 @@ from kite_ros.nodes.common import (
 FRAME_ID = "world"
 REPEAT_PERIOD_S = 0.5
 """Wall time (s) after which a sample is sent again while sim time stands still."""
+SIM_START_S = 1.0
+"""Sim time (s) of profile time 0 by default: the simulator's ``sim_start_time_s`` default."""
 
 _SEED = (0, 2**31 - 1)
 _FIELD_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER,
@@ -98,6 +101,12 @@ PARAMETERS: dict[str, Param] = {
     "rate_hz": Param(20.0, "publish rate", "Hz", (0.1, 1000.0)),
     "noise_std": Param(0.0, "anemometer noise standard deviation", "m/s", (0.0, 10.0)),
     "noise_seed": Param(0, "anemometer noise seed", "", _SEED),
+    "start_time": Param(
+        Parameter.Type.DOUBLE,
+        "the clock time of profile time 0 (s since the epoch on the wall clock, sim s with "
+        "use_sim_time), so that a restarted node continues the profile; unset: the node's start "
+        "(wall clock), the simulator's sim_start_time_s default, 1 s (use_sim_time)", "s",
+        (0.0, 1.0e10), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -146,8 +155,12 @@ class WindNode(KiteNode):
         self._measured = create_publisher(self, TOPICS, "wind")
         self._true = create_publisher(self, TOPICS, "wind/true")
         sim_time = self.get_parameter("use_sim_time").value
-        # Wall time starts now; sim time at the first /clock reading the timer sees.
-        self._t0: Time | None = None if sim_time else self.get_clock().now()
+        start = self.get_parameter_or("start_time").value
+        clock_type = self.get_clock().clock_type
+        # The profile's time 0 on the node's clock; a restarted node with it continues.
+        self._t0 = (Time(seconds=start, clock_type=clock_type) if start is not None
+                    else Time(seconds=SIM_START_S, clock_type=clock_type) if sim_time
+                    else self.get_clock().now())
         self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
         self._last: list[tuple[Any, Vector3Stamped]] = []
         self._last_wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -173,11 +186,10 @@ class WindNode(KiteNode):
 
     def _publish(self) -> None:
         now = self.get_clock().now()
-        if self._t0 is None:
-            if now.nanoseconds == 0:  # sim time before the first /clock message
-                return
-            self._t0 = now
-        t = (now - self._t0).nanoseconds * 1e-9
+        if now.nanoseconds == 0:  # sim time before the first /clock message
+            return
+        # Before time 0 the profile's start holds.
+        t = max((now - self._t0).nanoseconds * 1e-9, 0.0)
         true_speed = self._config.profile(t)
         stamp = now.to_msg()
         self._last = []
