@@ -249,7 +249,8 @@ class Period:
 
     ``index``: the state's number (periods since the initial state); ``stamp_ns``: its stamp;
     ``wind_stale``: whether the wind was stale when it was chosen; ``command_stale``: whether
-    the bridle commands had stopped (``command_timeout_s``).
+    the bridle commands had stopped (``command_timeout_s``); ``waited_for``: lockstep, the
+    answers it was flown without, after ``lockstep_timeout_s`` (empty when all came).
     """
 
     index: int
@@ -257,6 +258,7 @@ class Period:
     wind: float
     wind_stale: bool
     command_stale: bool = False
+    waited_for: tuple[str, ...] = ()
 
 
 @dataclass
@@ -464,13 +466,16 @@ class Pacer:
                     self._clock_sent = now
                 return
             self.timeouts += 1
+            missing = self.waiting_for
             if self._throttle("timeout", now):
                 plan.log.append((
                     "warning",
                     f"lockstep: no answer within {c.lockstep_timeout_s:g} s at t = "
                     f"{self.tick_ns / NS:.3f} s; going on with the last command and wind "
                     f"({self.timeouts} time-outs so far)"))
-        self._fly(plan, now)
+            self._fly(plan, now, missing)
+        else:
+            self._fly(plan, now)
         self._waiting_since = now
 
     @property
@@ -514,12 +519,12 @@ class Pacer:
             self._epoch_ns += round((wall0 - self._wall0) * NS)
         self._wall0 = wall0
 
-    def _fly(self, plan: Plan, now: float) -> None:
+    def _fly(self, plan: Plan, now: float, waited_for: tuple[str, ...] = ()) -> None:
         wind = self._wind_for_period(plan)
         self._check_command(plan)
         self.published += 1
         plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale,
-                                   self.command_stale))
+                                   self.command_stale, waited_for))
         self._clock_sent = now
 
     def _check_command(self, plan: Plan) -> None:

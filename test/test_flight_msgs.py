@@ -52,7 +52,7 @@ def test_the_equilibrium_as_messages():
     state = json.loads(m["flight_state"].data)
     assert state == {"t": 0.0, "stalled": False, "past_zenith": False, "on_ground": False,
                      "line_slack": False, "frozen": None, "wind": 7.0, "wind_stale": True,
-                     "command_stale": False}
+                     "command_stale": False, "waiting_for": []}
     plate, line = m["markers"].markers
     assert (plate.type, line.type) == (Marker.CUBE, Marker.LINE_STRIP)
     assert (plate.scale.x, plate.scale.y) == pytest.approx((KITE.c, KITE.A / KITE.c))

@@ -306,6 +306,8 @@ def test_lockstep_times_out_and_goes_on_with_what_it_has():
     assert p.on_timer(t + 0.999).periods == []
     plan = p.on_timer(t + 1.0)
     assert [pd.wind for pd in plan.periods] == [7.25] and p.timeouts == 1
+    assert plan.periods[0].waited_for == (
+        "a bridle_angle_cmd/stamped stamped at or after the tick",)
     assert plan.log == [("warning", "lockstep: no answer within 1 s at t = 1.000 s; going on "
                                     "with the last command and wind (1 time-outs so far)")]
     plan = p.on_timer(t + 2.0)  # the next tick times out too; the warning is throttled
@@ -360,7 +362,9 @@ def test_a_long_lockstep_wait_is_said_naming_what_is_missing():
     assert not p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + 1.0).log  # throttled
     plan = p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + WARNING_PERIOD_S)
     assert logged(plan, "waiting 7.0 s so far") and plan.periods == [] and p.timeouts == 0
-    assert stamps(p.on_command(START, t + 10.0)) == [START + PERIOD]  # answered: flies on
+    plan = p.on_command(START, t + 10.0)
+    assert stamps(plan) == [START + PERIOD]  # answered: flies on, without a gap
+    assert plan.periods[0].waited_for == ()
     assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
                              "the tick's wind sample")
 

@@ -491,6 +491,14 @@ def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch
     assert probe.spin_until(lambda: re.search(waiting, node.output()), STARTUP_S), \
         node.output()
     assert {state["t"] for state in flight(inboxes)} <= {0.0}  # it flew nothing meanwhile
+    # A timeout a person would accept, set live: the tick is flown without its answer, and its
+    # state says what it lacked.
+    (result,) = probe.set_parameters("/simulator", {"lockstep_timeout_s": 0.5})
+    assert result.successful, result.reason
+    assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 10.0), \
+        node.output()
+    assert last_flight(inboxes)["waiting_for"] == [
+        "a bridle_angle_cmd/stamped stamped at or after the tick"]
 
 
 def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):

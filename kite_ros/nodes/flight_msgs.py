@@ -39,6 +39,7 @@ STATE_TOPICS: dict[str, Any] = {
 
 def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool,
                    markers: bool, command_stale: bool = False,
+                   waiting_for: tuple[str, ...] = (),
                    sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
     """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``.
 
@@ -66,7 +67,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     messages["joint_states"] = joints
     messages["flight_state"] = String(data=json.dumps({
         "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
-        "wind_stale": wind_stale, "command_stale": command_stale}))
+        "wind_stale": wind_stale, "command_stale": command_stale,
+        "waiting_for": list(waiting_for)}))
     if markers:
         messages["markers"] = marker_array(params, snap, stamp)
     if HAVE_TF:

@@ -134,7 +134,8 @@ TOPICS: dict[str, Topic] = {
     "flight_state": Topic(
         "publishes", String,
         "one JSON object: t, stalled, past_zenith, on_ground, line_slack, frozen, wind, "
-        "wind_stale, command_stale"),
+        "wind_stale, command_stale, waiting_for (lockstep: the answers a state was flown "
+        "without, after lockstep_timeout_s)"),
     "markers": Topic("publishes", MarkerArray, "the plate and the line, at marker_rate_hz", "m"),
     "/tf": Topic("publishes", "tf2_msgs/msg/TFMessage", "world → kite", "m, quaternion",
                  when="tf2_msgs installed"),
@@ -320,14 +321,16 @@ class SimulatorNode(KiteNode):
             self.get_logger().error(
                 f"simulation frozen at t = {self.sim.t:.3f} s: {FROZEN[self.sim.frozen]}; the "
                 "last valid state is held (call the ~/reset service to fly again)")
-        self._publish(period.index, period.stamp_ns, period.wind_stale, period.command_stale)
+        self._publish(period.index, period.stamp_ns, period.wind_stale, period.command_stale,
+                      period.waited_for)
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False,
-                 command_stale: bool = False) -> None:
+                 command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
         stamp = Time(nanoseconds=ns).to_msg()
         snap = self.sim.snapshot()
         messages = state_messages(
             self.sim.params, snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
+            waiting_for=waiting_for,
             markers=index % self.config.marker_every == 0,
             sensed=self._sensors.read(snap) if self._sensors.active else None)
         for name, message in messages.items():
