@@ -31,6 +31,10 @@ CORE = [
     "casadi==3.8.2",
     "foxglove-sdk==0.30.3",
     "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
+    # kite-analyze ensemble (kite_ros.ensemble): Monte-Carlo flights on a Dask cluster.
+    "dask==2026.11.0",
+    "distributed==2026.11.0",
+    "tqdm==4.70.1",
 ]
 TEST = [
     "pytest==9.2.0",
@@ -43,6 +47,8 @@ TEST = [
     "colcon-core==0.21.3",
     "colcon-ros==0.5.0",
     "colcon-python-setup-py==0.2.9",
+    # kite_ros.ensemble writes Parquet when pyarrow is there (optional at run time).
+    "pyarrow==26.0.1",
 ]
 # `make mutate` only: mutation testing is slow and not part of CI.
 MUTATE = ["mutmut==3.8.1"]

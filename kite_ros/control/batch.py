@@ -1,0 +1,544 @@
+"""Many closed-loop flights at once: kites, motors and the ``pid``/``lqr`` laws on arrays.
+
+- :class:`BatchKite`: N kites' parameters as arrays; the model's functions take it as
+  ``params`` with ``xp=numpy`` (one implementation of each equation, vectorised over kites).
+- :class:`BatchServo`: the servo of :mod:`kite_ros.actuator` on N motors, the same equations
+  written on arrays (the scalar class works on floats only).
+- :class:`BatchPid`, :class:`BatchLqr`: ``Pid.update`` and ``Lqr.update`` on N measurements,
+  with the scalar laws' own tables (their ``build_table``, i.e. ``trim``, ``sensitivities``
+  and ``design_gain``) and the same formulas.
+- :func:`fly_batch`: the loop of :func:`kite_ros.control.fly.closed_loop` with
+  :class:`~kite_ros.control.fly.DelayedSensors`, on N kites; it returns per-flight metrics
+  (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given.
+- SI units and radians; the altitude is that of Q, l·sin Γ (m).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from kite_ros.actuator import MotorParams, ReelParams, ServoParams
+from kite_ros.control.law import ActuatorLimits, make_law
+from kite_ros.control.lqr import Lqr
+from kite_ros.control.pid import _MIN_SENSITIVITY, Pid
+from kite_ros.control.schedule import WIND_GRID, WindTable
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    flight_events,
+    line_angle,
+    line_tension,
+    rk4_step,
+)
+from kite_ros.model.equilibrium import _roots  # the model's root search, as schedule uses it
+from kite_ros.model.integrate import TERMINAL_EVENTS
+
+__all__ = ["BATCH_LAWS", "BatchKite", "BatchLqr", "BatchMeasurement", "BatchMetrics",
+           "BatchPid", "BatchServo", "FROZEN_CODES", "batch_kite", "fly_batch", "lag_periods"]
+
+_SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is not saturated
+#: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
+FROZEN_CODES = ("", "non-finite", *TERMINAL_EVENTS)
+
+
+class _ArrayAero:
+    """An aerodynamic model whose constants are arrays: the model's own ``coefficients``."""
+
+    def __init__(self, model: Any, **changes: Any) -> None:
+        for f in fields(model):
+            setattr(self, f.name, getattr(model, f.name))
+        for name, value in changes.items():
+            if not hasattr(self, name):
+                raise ValueError(f"the {type(model).__name__} aerodynamic model has no {name!r}")
+            setattr(self, name, value)
+        self._coefficients = type(model).coefficients
+
+    def coefficients(self, alpha: Any, xp: Any = np) -> tuple[Any, Any]:
+        """``(C_N, x_COP/c)`` at ``alpha`` (rad), by the model's method on these constants."""
+        return self._coefficients(self, alpha, xp)  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class BatchKite:
+    """N kites' :class:`~kite_ros.model.KiteParams` fields, each a float or an (N,) array."""
+
+    m: Any
+    c: Any
+    A: Any
+    r_g: Any
+    r: Any
+    l: Any
+    x_com: Any
+    rho: Any
+    g: Any
+    aero: Any
+
+    @property
+    def alpha_stall(self) -> Any:
+        """Stall angle (rad)."""
+        return self.aero.alpha_stall
+
+    @property
+    def inertia(self) -> Any:
+        """I_y = m·r_g² (kg·m²)."""
+        return self.m * self.r_g**2
+
+
+def batch_kite(kites: Sequence[KiteParams]) -> BatchKite:
+    """The kites as one :class:`BatchKite`; they may differ in any number and aero constant."""
+    if not kites:
+        raise ValueError("batch_kite needs at least one kite")
+    model = kites[0].aero
+    if any(type(k.aero) is not type(model) for k in kites):
+        raise ValueError("the kites of a batch must share their aerodynamic model's type")
+
+    def column(values: list[Any]) -> Any:
+        return values[0] if all(v == values[0] for v in values) else np.array(values, float)
+
+    aero = _ArrayAero(model, **{f.name: column([getattr(k.aero, f.name) for k in kites])
+                                for f in fields(model)})
+    values = {f.name: column([getattr(k, f.name) for k in kites])
+              for f in fields(KiteParams) if f.name != "aero"}
+    return BatchKite(aero=aero, **values)
+
+
+class BatchServo:
+    """N servos of one :class:`~kite_ros.actuator.ServoParams`: ``Servo`` on arrays."""
+
+    def __init__(self, params: ServoParams, position: np.ndarray) -> None:
+        self.params = params
+        self.position = np.array(position, dtype=float)
+        self.rate = np.zeros_like(self.position)
+        self.command = self.position.copy()
+
+    def acceleration(self, dt: float) -> np.ndarray:
+        """The accelerations held over the next step (``Servo.acceleration``'s steps)."""
+        p = self.params
+        position, rate = self.position, self.rate
+        lo, hi = p.range
+        omega = p.natural_frequency
+        command = np.minimum(np.maximum(self.command, lo), hi)
+        accel = omega * omega * (command - position) - 2.0 * p.damping * omega * rate
+        accel = np.minimum(np.maximum(accel, -p.accel_limit), p.accel_limit)
+        accel = np.minimum(np.maximum(accel, (-p.rate_limit - rate) / dt),
+                           (p.rate_limit - rate) / dt)
+        upper = _stoppable_accel(hi - position, rate, dt, p.accel_limit)
+        lower = -_stoppable_accel(position - lo, -rate, dt, p.accel_limit)
+        return np.where(lower > upper, 0.5 * (lower + upper),
+                        np.minimum(np.maximum(accel, lower), upper))
+
+    def advance(self, dt: float) -> tuple[tuple[Any, Any, Any], ...]:
+        """Advance by ``dt`` (s); (position, rate, acceleration) at the start, middle and end."""
+        accel = self.acceleration(dt)
+        position, rate = self.position, self.rate
+
+        def at(s: float) -> tuple[Any, Any, Any]:
+            return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
+
+        samples = (at(0.0), at(0.5 * dt), at(dt))
+        self.position, self.rate = samples[2][0], samples[2][1]
+        return samples
+
+
+def _stoppable_accel(room: np.ndarray, rate: np.ndarray, dt: float,
+                     a_max: float) -> np.ndarray:
+    """``kite_ros.actuator._stoppable_accel`` on arrays (see its derivation there)."""
+    qa = dt * dt / (2.0 * a_max)
+    qb = dt * dt + rate * dt / a_max
+    qc = 1.5 * rate * dt + rate * rate / (2.0 * a_max) - room
+    root = (-qb + np.sqrt(np.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+    return np.where(0.5 * rate * dt > room, np.maximum(-rate / dt, -a_max),
+                    np.maximum(root, -a_max))
+
+
+class BatchMeasurement(NamedTuple):
+    """:class:`~kite_ros.control.law.Measurement` of N kites, each field an (N,) array."""
+
+    wind: np.ndarray
+    gamma: np.ndarray
+    gamma_rate: np.ndarray
+    theta: np.ndarray
+    theta_rate: np.ndarray
+    delta: np.ndarray
+    r: np.ndarray
+    altitude_q: np.ndarray
+    delta_rate: np.ndarray
+    r_rate: np.ndarray
+
+
+class _Tables:
+    """Each kite's table of the scalar law (its own ``build_table``), shared where equal.
+
+    A scalar law builds its table when it is reset: from the grid wind nearest the measured
+    one, the first row's pitch and bridle angle the roots of eqs. 23–24 nearest the measured
+    (θ, δ), the other rows following their neighbours. Kites that start at the same grid wind
+    and pick the same pitch root (the bridle root follows: every kite starts with δ = δ0) get
+    the same table, so one is built per such group, from its first kite's reading; tables are
+    kept per process (:data:`_TABLE_CACHE`) for the next batch of the same ensemble.
+    """
+
+    def __init__(self, name: str, law: Pid | Lqr, reset: BatchMeasurement) -> None:
+        starts = np.argmin(np.abs(WIND_GRID[:, None] - reset.wind[None, :]), axis=0)
+        branch = np.full(reset.wind.size, -1)
+        for start in np.unique(starts):
+            members = np.flatnonzero(starts == start)
+            roots = _pitch_roots(law.params, law.setpoint, float(WIND_GRID[start]))
+            if roots.size:
+                branch[members] = np.argmin(np.abs(roots[:, None] - reset.theta[members]), axis=0)
+        self.groups: list[tuple[WindTable, np.ndarray]] = []
+        #: Kites whose law could not be reset (``reset`` raises ``ValueError``), (N,).
+        self.failed = np.zeros(reset.wind.size, dtype=bool)
+        design = (name, law.params, law.limits, law.setpoint, law.period)
+        for start, root in sorted(set(zip(starts.tolist(), branch.tolist()))):
+            members = np.flatnonzero((starts == start) & (branch == root))
+            key = (*design, start, root)
+            if key not in _TABLE_CACHE:
+                try:
+                    _TABLE_CACHE[key] = law.build_table(_measurement(reset, int(members[0])))
+                except ValueError:
+                    _TABLE_CACHE[key] = None
+            table = _TABLE_CACHE[key]
+            if table is None:
+                self.failed[members] = True
+            else:
+                self.groups.append((table, members))
+
+    def at(self, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows and slopes (N, columns) at ``wind`` (``WindTable.at``), and where it answers."""
+        width = self.groups[0][0].values.shape[1] if self.groups else 1
+        rows = np.zeros((wind.size, width))
+        slopes = np.zeros((wind.size, width))
+        valid = np.zeros(wind.size, dtype=bool)
+        for table, members in self.groups:
+            w = wind[members]
+            lo, hi = table.flyable
+            ok = np.isfinite(w) & (w >= lo) & (w <= hi)
+            valid[members] = ok
+            if lo == hi:
+                rows[members] = table.values[0]
+                continue
+            winds = table.winds[table.first:table.last + 1]
+            w = np.where(ok, w, lo)
+            i = np.minimum(np.searchsorted(winds, w, side="right") - 1, winds.size - 2)
+            span = winds[i + 1] - winds[i]
+            s = ((w - winds[i]) / span)[:, None]
+            below, above = table.values[i], table.values[i + 1]
+            slopes[members] = (above - below) / span[:, None]
+            rows[members] = (1.0 - s) * below + s * above
+        return rows, slopes, valid
+
+
+#: Tables by (law, params, limits, setpoint, period, start grid index, pitch root); ``None``
+#: where the law cannot be reset. The scalar laws' tables take about a second each.
+_TABLE_CACHE: dict[tuple[Any, ...], WindTable | None] = {}
+
+
+def _pitch_roots(params: KiteParams, setpoint: float, wind: float) -> np.ndarray:
+    """The unstalled pitches (rad) among which ``trim`` picks the one nearest a flight's θ.
+
+    The smallest adapter over ``kite_ros.control.schedule._pitch``'s search (same grid, same
+    bracketing root search of the model), which returns only the chosen root.
+    """
+    gamma = math.asin(setpoint / params.l)
+    top = min(params.alpha_stall, math.pi / 2) - 1e-9
+    grid = np.linspace(1e-6, top, 2001)
+    return np.array(_roots(lambda th: line_angle(params, th, wind) - gamma, grid))
+
+
+def _measurement(m: BatchMeasurement, k: int) -> Any:
+    from kite_ros.control.law import Measurement
+
+    return Measurement(0.0, *(float(v[k]) for v in m))
+
+
+class _BatchLaw:
+    """What the batch laws share: the scalar law they vectorise, limits, state per kite."""
+
+    def __init__(self, name: str, law: Pid | Lqr, n: int) -> None:
+        self.name = name
+        self.law = law
+        self.limits: ActuatorLimits = law.limits
+        self.setpoint = float(law.setpoint)
+        self.period = float(law.period)
+        self.integral = np.zeros(n)
+        self.tables: _Tables | None = None
+
+    def _clamp_r(self, want_r: np.ndarray, trim_saturated: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        assert self.limits.r_range is not None
+        r_lo, r_hi = self.limits.r_range
+        r = np.minimum(np.maximum(want_r, r_lo), r_hi)
+        saturated = (np.abs(r - want_r) > _SATURATION_TOL) | (
+            (trim_saturated > 0.5) & ((r == r_lo) | (r == r_hi)))
+        return r, saturated
+
+
+class BatchPid(_BatchLaw):
+    """:class:`~kite_ros.control.pid.Pid` on N kites (its gains, tables and formulas)."""
+
+    def reset(self, m: BatchMeasurement) -> None:
+        """Clear the integrals; the tables follow the flights (``Pid.reset``)."""
+        self.integral = np.zeros(m.wind.size)
+        self.tables = _Tables(self.name, self.law, m)
+
+    def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
+        """(δ, r, δ saturated, r saturated, answered): ``Pid.update`` per kite.
+
+        Where the table does not answer (``Pid.update`` raises) the outputs are meaningless
+        and the integral is kept.
+        """
+        assert self.tables is not None and isinstance(self.law, Pid)
+        k = self.law.gains
+        row, _, valid = self.tables.at(m.wind)
+        delta_ref, r_ref, _, _, g_delta, g_r, trim_delta_saturated, trim_r_saturated = row.T
+        g_delta = np.copysign(np.maximum(np.abs(g_delta), _MIN_SENSITIVITY), g_delta)
+        error = m.altitude_q - self.setpoint
+        error_rate = self.law.params.l * np.cos(m.gamma) * m.gamma_rate
+        wanted = -(k.proportional * error + self.integral + k.derivative * error_rate)
+        lo, hi = self.limits.delta_range
+        want_delta = delta_ref + wanted / g_delta
+        delta = np.minimum(np.maximum(want_delta, lo), hi)
+        delta_saturated = (np.abs(delta - want_delta) > _SATURATION_TOL) | (
+            (trim_delta_saturated > 0.5) & ((delta == lo) | (delta == hi)))
+        applied = (delta - delta_ref) * g_delta
+        r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
+        if self.limits.r_range is not None:
+            moves = np.abs(g_r) > 0
+            divisor = np.where(moves, g_r, 1.0)
+            want_r = r_ref + (wanted - applied) / divisor
+            clamped, clamped_saturated = self._clamp_r(want_r, trim_r_saturated)
+            r = np.where(moves, clamped, m.r)
+            r_saturated = moves & clamped_saturated
+            applied = np.where(moves, applied + (r - r_ref) * g_r, applied)
+        step = self.period * (k.integral * error - (applied - wanted) / k.tracking_time)
+        self.integral = np.where(valid, self.integral + step, self.integral)
+        return delta, r, delta_saturated, r_saturated, valid
+
+
+class BatchLqr(_BatchLaw):
+    """:class:`~kite_ros.control.lqr.Lqr` on N kites (its tables of trims and gains)."""
+
+    def reset(self, m: BatchMeasurement) -> None:
+        """Clear the integrals, take the winds; the tables follow the flights (``Lqr.reset``)."""
+        self.integral = np.zeros(m.wind.size)
+        self.wind = m.wind.copy()
+        self.tables = _Tables(self.name, self.law, m)
+
+    def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
+        """(δ, r, δ saturated, r saturated, answered): ``Lqr.update`` per kite."""
+        assert self.tables is not None
+        row, slope, valid = self.tables.at(m.wind)
+        wind_rate = (m.wind - self.wind) / self.period
+        self.wind = np.where(valid, m.wind, self.wind)
+        delta_ref, r_ref, gamma_ref, theta_ref = row[:, :4].T
+        delta_rate_ref, r_rate_ref, _, theta_rate_ref = (slope[:, :4] * wind_rate[:, None]).T
+        uses_r = self.limits.r_range is not None
+        deviation = [m.gamma - gamma_ref, m.gamma_rate, m.theta - theta_ref,
+                     m.theta_rate - theta_rate_ref, m.delta - delta_ref,
+                     m.delta_rate - delta_rate_ref]
+        if uses_r:
+            deviation += [m.r - r_ref, m.r_rate - r_rate_ref]
+        deviation.append(self.integral)
+        states = np.stack(deviation, axis=1)
+        gain = row[:, 6:].reshape(m.wind.size, 2 if uses_r else 1, len(deviation))
+        u = -np.einsum("nij,nj->ni", gain, states)
+        lo, hi = self.limits.delta_range
+        want_delta = delta_ref + u[:, 0]
+        delta = np.minimum(np.maximum(want_delta, lo), hi)
+        delta_saturated = (np.abs(delta - want_delta) > _SATURATION_TOL) | (
+            (row[:, 4] > 0.5) & ((delta == lo) | (delta == hi)))
+        r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
+        if uses_r:
+            r, r_saturated = self._clamp_r(r_ref + u[:, 1], row[:, 5])
+        error = m.altitude_q - self.setpoint
+        holds = valid & ~(delta_saturated | r_saturated)
+        self.integral = np.where(holds, self.integral + error * self.period, self.integral)
+        return delta, r, delta_saturated, r_saturated, valid
+
+
+#: The laws :func:`fly_batch` vectorises, by name.
+BATCH_LAWS: dict[str, tuple[type[Pid] | type[Lqr], type[BatchPid] | type[BatchLqr]]] = {
+    "pid": (Pid, BatchPid),
+    "lqr": (Lqr, BatchLqr),
+}
+
+
+@dataclass(frozen=True)
+class BatchMetrics:
+    """What :func:`fly_batch` measures of each flight, (N,) arrays; e = Q − setpoint (m).
+
+    Attributes
+    ----------
+    peak_error, rms_error, final_error
+        max |e|, √(mean e²) and e at the last sample, over the physics steps flown (m).
+    time_at_limits
+        Time with an actuator at a limit the law wanted to pass (s).
+    delta_travel, r_travel
+        Σ|Δδ| (rad) and Σ|Δr| (m) of the applied bridle.
+    stalled, slack
+        |α| past the stall angle / a negative line tension at some control instant.
+    frozen
+        Index in :data:`FROZEN_CODES`: why the simulation froze (0: it did not).
+    law_errors
+        Control instants at which the law could not answer (the last command held).
+    duration
+        Time flown (s) until the end or the freeze.
+    reset_failed
+        The law could not be reset on the first reading (``fly_on`` raises ``ValueError``
+        there): the other metrics of that flight mean nothing.
+
+    """
+
+    peak_error: np.ndarray
+    rms_error: np.ndarray
+    final_error: np.ndarray
+    time_at_limits: np.ndarray
+    delta_travel: np.ndarray
+    r_travel: np.ndarray
+    stalled: np.ndarray
+    slack: np.ndarray
+    frozen: np.ndarray
+    law_errors: np.ndarray
+    duration: np.ndarray
+    reset_failed: np.ndarray
+
+
+def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLimits,
+              setpoint: float, x0: np.ndarray, delta0: float, wind_mid: np.ndarray,
+              wind_control: np.ndarray, t_final: float, rate_hz: float = 20.0,
+              wind_noise: np.ndarray | None = None, lag: np.ndarray | None = None,
+              dt: float = 0.01) -> BatchMetrics:
+    """Fly N kites ``plant`` under ``law`` (``"pid"`` or ``"lqr"``, designed on ``params``).
+
+    The flights are those of :func:`kite_ros.control.fly.fly_on` with ``x0`` (4, N), δ
+    starting at ``delta0`` (rad) and the motors of ``limits``' ranges, and with
+    ``DelayedSensors(lag, Anemometer(noise))``: ``wind_mid`` (steps, N) is the true wind at
+    each physics step's middle, ``wind_control`` (K, N) at each control instant (K = steps /
+    steps per period + 1), ``wind_noise`` (K + 1, N) the anemometer's noise (m/s) of the reset
+    reading and of each control instant, ``lag`` (N,) the sensors' delay in whole control
+    periods (``DelayedSensors`` rounds a delay up to them). Returns :class:`BatchMetrics`.
+    """
+    scalar_law, batch_law = BATCH_LAWS[law]
+    period = 1.0 / rate_hz
+    steps_per_period = round(period / dt)
+    steps = round(t_final / dt)
+    n = x0.shape[1]
+    controls = steps // steps_per_period + 1
+    if wind_mid.shape != (steps, n) or wind_control.shape != (controls, n):
+        raise ValueError(f"winds must be ({steps}, {n}) and ({controls}, {n}), got "
+                         f"{wind_mid.shape} and {wind_control.shape}")
+    noise = np.zeros((controls + 1, n)) if wind_noise is None else wind_noise
+    lags = np.zeros(n, dtype=int) if lag is None else np.asarray(lag, dtype=int)
+    built = make_law(law, params, limits, setpoint, period, {law: scalar_law})
+    controller = batch_law(law, built, n)  # type: ignore[arg-type]
+    motor = BatchServo(MotorParams(delta_min=limits.delta_range[0],
+                                   delta_max=limits.delta_range[1]),
+                       np.full(n, float(delta0)))
+    reel = None if limits.r_range is None else BatchServo(
+        ReelParams(r_min=limits.r_range[0], r_max=limits.r_range[1]),
+        np.broadcast_to(np.asarray(plant.r, dtype=float), (n,)))
+    x = tuple(np.array(v, dtype=float) for v in x0)
+    r_fixed = np.broadcast_to(np.asarray(plant.r, dtype=float), (n,)).copy()
+    bridle = Bridle(motor.position.copy(), r_fixed.copy(), 0.0, 0.0, 0.0, 0.0)
+    sim_wind = wind_control[0].copy()
+    size = int(lags.max()) + 1
+    history = np.empty((size, len(BatchMeasurement._fields), n))
+    columns = np.arange(n)
+
+    def reading(k: int) -> BatchMeasurement:
+        gamma, gamma_rate, theta, theta_rate = x
+        true = np.stack([wind_control[k] + noise[k + 1], gamma, gamma_rate, theta, theta_rate,
+                         bridle.delta, bridle.r, plant.l * np.sin(gamma),
+                         np.broadcast_to(bridle.delta_rate, (n,)),
+                         np.broadcast_to(bridle.r_rate, (n,))])
+        history[k % size] = true
+        late = k - lags
+        chosen = np.where(late >= 0, history[late % size, :, columns].T, first_reading)
+        return BatchMeasurement(*chosen)
+
+    peak = np.zeros(n)
+    square = np.zeros(n)
+    samples = np.zeros(n)
+    final = np.zeros(n)
+    at_limits = np.zeros(n)
+    delta_travel = np.zeros(n)
+    r_travel = np.zeros(n)
+    stalled = np.zeros(n, dtype=bool)
+    slack = np.zeros(n, dtype=bool)
+    frozen = np.zeros(n, dtype=int)
+    law_errors = np.zeros(n, dtype=int)
+    alive = np.ones(n, dtype=bool)
+    command_delta, command_r = motor.position.copy(), r_fixed.copy()
+    saturated = np.zeros(n, dtype=bool)
+    applied = (bridle.delta, bridle.r)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        gamma, gamma_rate, theta, theta_rate = x
+        first_reading = np.stack([wind_control[0] + noise[0], gamma, gamma_rate, theta,
+                                  theta_rate, bridle.delta, bridle.r, plant.l * np.sin(gamma),
+                                  np.zeros(n), np.zeros(n)])
+        controller.reset(BatchMeasurement(*first_reading))
+        tables = controller.tables
+        assert tables is not None
+        for i in range(steps + 1):
+            if i % steps_per_period == 0:
+                measured = reading(i // steps_per_period)
+                delta, r, d_sat, r_sat, valid = controller.update(measured)
+                answered = valid & alive
+                law_errors += alive & ~valid
+                command_delta = np.where(answered, delta, command_delta)
+                command_r = np.where(answered, r, command_r)
+                saturated = np.where(answered, d_sat | r_sat, saturated)
+                motor.command = command_delta
+                if reel is not None:
+                    reel.command = command_r
+                # The flight states the simulator reports, at the control instants.
+                _, alpha = airflow(plant, x, bridle, sim_wind, np)
+                tension = line_tension(plant, x, bridle, sim_wind, np)
+                stalled |= alive & (np.abs(alpha) > plant.alpha_stall)
+                slack |= alive & (tension < 0.0)
+            error = plant.l * np.sin(x[0]) - setpoint
+            peak = np.where(alive, np.maximum(peak, np.abs(error)), peak)
+            square += np.where(alive, error * error, 0.0)
+            samples += alive
+            final = np.where(alive, error, final)
+            at_limits += alive & saturated
+            if i == steps:
+                break
+            w = wind_mid[i]
+            delta_s = motor.advance(dt)
+            r_s = ((r_fixed, 0.0, 0.0),) * 3 if reel is None else reel.advance(dt)
+            bridles = tuple(Bridle(d[0], q[0], d[1], d[2], q[1], q[2])
+                            for d, q in zip(delta_s, r_s))
+            new = rk4_step(plant, x, dt, bridles, (w, w, w), np)  # type: ignore[arg-type]
+            finite = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
+                      & np.isfinite(new[3]))
+            events = flight_events(plant, new, bridles[2], w, np)
+            reason = np.where(~finite, 1, 0)
+            for code, name in enumerate(TERMINAL_EVENTS, start=2):
+                reason = np.where((reason == 0) & (events[name] <= 0.0), code, reason)
+            stops = alive & (reason > 0)
+            frozen = np.where(stops, reason, frozen)
+            alive = alive & ~stops
+            x = tuple(np.where(alive, v, old) for v, old in zip(new, x))
+            end = bridles[2]
+            bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(end, bridle)))
+            sim_wind = np.where(alive, w, sim_wind)
+            delta_travel += np.where(alive, np.abs(bridle.delta - applied[0]), 0.0)
+            r_travel += np.where(alive, np.abs(bridle.r - applied[1]), 0.0)
+            applied = (bridle.delta, bridle.r)
+    return BatchMetrics(peak_error=peak, rms_error=np.sqrt(square / samples), final_error=final,
+                        time_at_limits=at_limits * dt, delta_travel=delta_travel,
+                        r_travel=r_travel, stalled=stalled, slack=slack, frozen=frozen,
+                        law_errors=law_errors, duration=(samples - 1) * dt,
+                        reset_failed=tables.failed)
+
+
+def lag_periods(delay: float, period: float) -> int:
+    """Whole control periods by which ``DelayedSensors(delay)`` delays its readings."""
+    return max(0, math.ceil((delay - 1e-9) / period))
