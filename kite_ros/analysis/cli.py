@@ -576,6 +576,14 @@ def _parser() -> argparse.ArgumentParser:
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
     command("all", help="every figure above")
+    ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
+    ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
+                          "(config/ensemble_*.yaml)")
+    ensemble.add_argument("--scheduler", default=None,
+                          help="Dask scheduler address, e.g. tcp://host:8786 (default: an "
+                               "embedded LocalCluster)")
+    ensemble.add_argument("--workers", type=int, default=None,
+                          help="LocalCluster worker processes (default: one per CPU)")
     bag = command("bag", help="plots of a recorded run")
     bag.add_argument("bag_dir", help="rosbag2 MCAP bag directory")
     return parser
@@ -586,10 +594,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     progress = Progress(not args.quiet)
     out = Path(args.out)
+    from kite_ros.ensemble.engine import EnsembleError
     from kite_ros.recording import BagError
 
     try:
-        if args.command == "bag":
+        if args.command == "ensemble":
+            from kite_ros.ensemble.cli import run_ensemble
+
+            files = run_ensemble(args.spec, out, args.scheduler, args.workers, not args.quiet)
+        elif args.command == "bag":
             if not Path(args.bag_dir).exists():
                 raise _InputError(f"{args.bag_dir}: no such bag directory")
             files = run_bag(args.bag_dir, out, progress)
@@ -627,7 +640,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       f"{', '.join(LAWS)}")
                 files += run_control(params, out, progress, args.quick, laws, args.nmpc_long,
                                      sorted(set(args.scenarios)))
-    except (_InputError, BagError) as exc:
+    except (_InputError, BagError, EnsembleError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
     for path in files:

@@ -39,10 +39,10 @@ from kite_ros.model import (
 from kite_ros.model.equilibrium import _roots  # the model's root search, as schedule uses it
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
-__all__ = ["BATCH_LAWS", "BatchKite", "BatchLqr", "BatchMeasurement", "BatchMetrics",
-           "BatchPid", "BatchServo", "FROZEN_CODES", "batch_kite", "fly_batch", "lag_periods"]
+__all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
+           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods"]
 
-_SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is not saturated
+_SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is no saturation
 #: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
 FROZEN_CODES = ("", "non-finite", *TERMINAL_EVENTS)
 
@@ -94,7 +94,7 @@ def batch_kite(kites: Sequence[KiteParams]) -> BatchKite:
     """The kites as one :class:`BatchKite`; they may differ in any number and aero constant."""
     if not kites:
         raise ValueError("batch_kite needs at least one kite")
-    model = kites[0].aero
+    model: Any = kites[0].aero
     if any(type(k.aero) is not type(model) for k in kites):
         raise ValueError("the kites of a batch must share their aerodynamic model's type")
 
@@ -376,7 +376,8 @@ class BatchMetrics:
     Attributes
     ----------
     peak_error, rms_error, final_error
-        max |e|, √(mean e²) and e at the last sample, over the physics steps flown (m).
+        max |e| and √(mean e²) over the samples from the settling time on (NaN if the flight
+        ended before), e at the last sample (m).
     time_at_limits
         Time with an actuator at a limit the law wanted to pass (s).
     delta_travel, r_travel
@@ -386,7 +387,8 @@ class BatchMetrics:
     frozen
         Index in :data:`FROZEN_CODES`: why the simulation froze (0: it did not).
     law_errors
-        Control instants at which the law could not answer (the last command held).
+        Times the law stopped answering (``"law_error"`` events of ``closed_loop``: the last
+        command is held until it answers again).
     duration
         Time flown (s) until the end or the freeze.
     reset_failed
@@ -413,7 +415,7 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
               setpoint: float, x0: np.ndarray, delta0: float, wind_mid: np.ndarray,
               wind_control: np.ndarray, t_final: float, rate_hz: float = 20.0,
               wind_noise: np.ndarray | None = None, lag: np.ndarray | None = None,
-              dt: float = 0.01) -> BatchMetrics:
+              dt: float = 0.01, settle: float = 0.0) -> BatchMetrics:
     """Fly N kites ``plant`` under ``law`` (``"pid"`` or ``"lqr"``, designed on ``params``).
 
     The flights are those of :func:`kite_ros.control.fly.fly_on` with ``x0`` (4, N), δ
@@ -422,8 +424,10 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     each physics step's middle, ``wind_control`` (K, N) at each control instant (K = steps /
     steps per period + 1), ``wind_noise`` (K + 1, N) the anemometer's noise (m/s) of the reset
     reading and of each control instant, ``lag`` (N,) the sensors' delay in whole control
-    periods (``DelayedSensors`` rounds a delay up to them). Returns :class:`BatchMetrics`.
+    periods (``DelayedSensors`` rounds a delay up to them). The peak and RMS errors are those
+    from ``settle`` (s) on. Returns :class:`BatchMetrics`.
     """
+    kites: Any = plant  # the model's functions take it as params (duck-typed arrays)
     scalar_law, batch_law = BATCH_LAWS[law]
     period = 1.0 / rate_hz
     steps_per_period = round(period / dt)
@@ -465,6 +469,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     peak = np.zeros(n)
     square = np.zeros(n)
     samples = np.zeros(n)
+    settled = np.zeros(n)
+    first = math.ceil(settle / dt - 1e-9)
     final = np.zeros(n)
     at_limits = np.zeros(n)
     delta_travel = np.zeros(n)
@@ -474,6 +480,7 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     frozen = np.zeros(n, dtype=int)
     law_errors = np.zeros(n, dtype=int)
     alive = np.ones(n, dtype=bool)
+    failing = np.zeros(n, dtype=bool)
     command_delta, command_r = motor.position.copy(), r_fixed.copy()
     saturated = np.zeros(n, dtype=bool)
     applied = (bridle.delta, bridle.r)
@@ -490,7 +497,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
                 measured = reading(i // steps_per_period)
                 delta, r, d_sat, r_sat, valid = controller.update(measured)
                 answered = valid & alive
-                law_errors += alive & ~valid
+                law_errors += alive & ~valid & ~failing
+                failing = ~valid
                 command_delta = np.where(answered, delta, command_delta)
                 command_r = np.where(answered, r, command_r)
                 saturated = np.where(answered, d_sat | r_sat, saturated)
@@ -498,27 +506,30 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
                 if reel is not None:
                     reel.command = command_r
                 # The flight states the simulator reports, at the control instants.
-                _, alpha = airflow(plant, x, bridle, sim_wind, np)
-                tension = line_tension(plant, x, bridle, sim_wind, np)
+                _, alpha = airflow(kites, x, bridle, sim_wind, np)
+                tension = line_tension(kites, x, bridle, sim_wind, np)
                 stalled |= alive & (np.abs(alpha) > plant.alpha_stall)
                 slack |= alive & (tension < 0.0)
             error = plant.l * np.sin(x[0]) - setpoint
-            peak = np.where(alive, np.maximum(peak, np.abs(error)), peak)
-            square += np.where(alive, error * error, 0.0)
             samples += alive
             final = np.where(alive, error, final)
+            if i >= first:
+                peak = np.where(alive, np.maximum(peak, np.abs(error)), peak)
+                square += np.where(alive, error * error, 0.0)
+                settled += alive
             at_limits += alive & saturated
             if i == steps:
                 break
             w = wind_mid[i]
             delta_s = motor.advance(dt)
             r_s = ((r_fixed, 0.0, 0.0),) * 3 if reel is None else reel.advance(dt)
-            bridles = tuple(Bridle(d[0], q[0], d[1], d[2], q[1], q[2])
-                            for d, q in zip(delta_s, r_s))
-            new = rk4_step(plant, x, dt, bridles, (w, w, w), np)  # type: ignore[arg-type]
+            b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2])
+                          for d, q in zip(delta_s, r_s))
+            bridles = (b0, b1, b2)
+            new = rk4_step(kites, x, dt, bridles, (w, w, w), np)
             finite = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
                       & np.isfinite(new[3]))
-            events = flight_events(plant, new, bridles[2], w, np)
+            events = flight_events(kites, new, bridles[2], w, np)
             reason = np.where(~finite, 1, 0)
             for code, name in enumerate(TERMINAL_EVENTS, start=2):
                 reason = np.where((reason == 0) & (events[name] <= 0.0), code, reason)
@@ -532,7 +543,10 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
             delta_travel += np.where(alive, np.abs(bridle.delta - applied[0]), 0.0)
             r_travel += np.where(alive, np.abs(bridle.r - applied[1]), 0.0)
             applied = (bridle.delta, bridle.r)
-    return BatchMetrics(peak_error=peak, rms_error=np.sqrt(square / samples), final_error=final,
+    none = settled == 0
+    return BatchMetrics(peak_error=np.where(none, np.nan, peak),
+                        rms_error=np.where(none, np.nan, np.sqrt(square / np.maximum(settled, 1))),
+                        final_error=final,
                         time_at_limits=at_limits * dt, delta_travel=delta_travel,
                         r_travel=r_travel, stalled=stalled, slack=slack, frozen=frozen,
                         law_errors=law_errors, duration=(samples - 1) * dt,

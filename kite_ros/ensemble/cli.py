@@ -1,0 +1,45 @@
+"""``kite-analyze ensemble``: load the spec, fly it where asked, write the outputs.
+
+Every failure the user can fix (a bad spec, no scheduler, workers of another version, a
+``--workers`` count below one) is raised as :class:`~kite_ros.ensemble.engine.EnsembleError`,
+which the command prints as one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from kite_ros.ensemble.engine import EnsembleError, connect, run
+from kite_ros.ensemble.report import write_outputs
+from kite_ros.ensemble.spec import SpecError, load_spec
+
+__all__ = ["run_ensemble"]
+
+
+def run_ensemble(spec_path: str, out: Path, scheduler: str | None, workers: int | None,
+                 progress: bool) -> list[Path]:
+    """Run the spec at ``spec_path`` on ``scheduler`` (or a LocalCluster); the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    if workers is not None and workers < 1:
+        raise EnsembleError(f"--workers must be at least 1, got {workers}")
+    if scheduler is not None and workers is not None:
+        raise EnsembleError("--workers sizes the embedded LocalCluster: it does not apply "
+                            "with --scheduler")
+    try:
+        spec = load_spec(spec_path)
+    except SpecError as error:
+        raise EnsembleError(str(error)) from None
+    # Dask's own log lines would bury the one line an error gets.
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    if scheduler is None:
+        result = run(spec, workers=workers, progress=progress)
+    else:
+        client = connect(scheduler)
+        try:
+            result = run(spec, client, progress=progress)
+        finally:
+            client.close()
+    return write_outputs(result, out)

@@ -1,0 +1,189 @@
+"""Monte-Carlo ensembles on real Dask processes (issue 10), all on 127.0.0.1.
+
+A LocalCluster in this process, and a `dask scheduler` with `dask worker` processes started
+here: the rows equal the serial run's bit for bit, a worker killed mid-ensemble loses nothing,
+and an unreachable scheduler or a worker of another version is one error line. Marked `dask`
+(and `ros`, so that `-m "not ros"` stays the pure and fast selection): `pytest -m dask`.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from kite_ros.ensemble import connect, load_spec, run, write_outputs
+
+pytestmark = [pytest.mark.dask, pytest.mark.ros]
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "config" / "ensemble_smoke.yaml"
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(SMOKE)
+
+
+@pytest.fixture(scope="module")
+def serial(spec):
+    return run(spec, serial=True)
+
+
+def _same_rows(a: list[dict], b: list[dict]) -> bool:
+    # repr: bit-for-bit floats, and NaN equal to NaN.
+    return repr(a) == repr(b)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Processes:
+    """Processes started by a test, stopped by pid at its end."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.started: list[subprocess.Popen] = []
+        self.log_dir = log_dir
+
+    def start(self, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
+        log = (self.log_dir / f"process{len(self.started)}.log").open("w")
+        process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
+                                   env={**os.environ, **(env or {})})
+        self.started.append(process)
+        return process
+
+    def scheduler(self) -> str:
+        port = _free_port()
+        self.start([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                    "--no-dashboard"])
+        address = f"tcp://127.0.0.1:{port}"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    return address
+            time.sleep(0.2)
+        raise AssertionError(f"the scheduler did not listen on {address}")
+
+    def worker(self, address: str, nanny: bool = True,
+               env: dict[str, str] | None = None) -> subprocess.Popen:
+        return self.start([str(BIN / "dask"), "worker", address, "--host", "127.0.0.1",
+                           "--nthreads", "1", "--no-dashboard",
+                           "--nanny" if nanny else "--no-nanny"], env)
+
+    def stop(self) -> None:
+        for process in reversed(self.started):
+            if process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+        for process in self.started:
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+@pytest.fixture
+def processes(tmp_path):
+    started = Processes(tmp_path)
+    yield started
+    started.stop()
+
+
+def test_local_cluster_rows_equal_serial(spec, serial):
+    result = run(spec, workers=2)
+    assert result.workers == 2
+    assert _same_rows(result.rows, serial.rows)
+
+
+def test_remote_scheduler_rows_equal_serial(spec, serial, processes, tmp_path):
+    address = processes.scheduler()
+    processes.worker(address)
+    processes.worker(address)
+    client = connect(address)
+    try:
+        client.wait_for_workers(2, timeout=60)
+        result = run(spec, client)
+    finally:
+        client.close()
+    assert _same_rows(result.rows, serial.rows)
+    # The command on the same cluster writes the same rows as the serial run's outputs.
+    done = subprocess.run([str(BIN / "kite-analyze"), "ensemble", "--spec", str(SMOKE),
+                           "--out", str(tmp_path / "remote"), "--scheduler", address,
+                           "--quiet"], capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    write_outputs(serial, tmp_path / "serial")
+    name = f"{spec.name}_rows.csv"
+    assert (tmp_path / "remote" / name).read_text() == (tmp_path / "serial" / name).read_text()
+
+
+def test_a_killed_worker_loses_no_run(spec, serial, processes):
+    address = processes.scheduler()
+    workers = [processes.worker(address, nanny=False) for _ in range(2)]
+    client = connect(address)
+    outcome: dict = {}
+    try:
+        client.wait_for_workers(2, timeout=60)
+        pids = client.run(os.getpid)
+
+        def fly() -> None:
+            try:
+                outcome["result"] = run(spec, client)
+            except Exception as error:  # reported by the assertion below
+                outcome["error"] = error
+
+        flying = threading.Thread(target=fly)
+        flying.start()
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            busy = [a for a, keys in client.processing().items() if keys]
+            victim = busy[0] if busy else None
+            time.sleep(0.05)
+        assert victim is not None and flying.is_alive()
+        os.kill(pids[victim], signal.SIGKILL)
+        flying.join(timeout=180)
+        assert not flying.is_alive()
+        assert "error" not in outcome, outcome.get("error")
+        assert sum(w.poll() is not None for w in workers) == 1  # one worker died mid-ensemble
+    finally:
+        client.close()
+    assert _same_rows(outcome["result"].rows, serial.rows)
+
+
+def _one_line_failure(args: list[str]) -> str:
+    done = subprocess.run([str(BIN / "kite-analyze"), "ensemble", "--spec", str(SMOKE),
+                           "--quiet", *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path):
+    port = _free_port()
+    line = _one_line_failure(["--out", str(tmp_path), "--scheduler", f"tcp://127.0.0.1:{port}"])
+    assert f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port}" in line
+
+
+def test_worker_of_another_version_is_one_line(processes, tmp_path):
+    # A worker whose environment has another kite_ros installed: its metadata comes first.
+    site = tmp_path / "other"
+    info = site / "kite_ros-9.9.9.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: kite_ros\nVersion: 9.9.9\n")
+    address = processes.scheduler()
+    processes.worker(address, env={"PYTHONPATH": str(site)})
+    line = _one_line_failure(["--out", str(tmp_path / "out"), "--scheduler", address])
+    assert "has kite_ros 9.9.9, this client 0.1.0" in line
