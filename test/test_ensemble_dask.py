@@ -54,10 +54,12 @@ class Processes:
 
     def __init__(self, log_dir: Path) -> None:
         self.started: list[subprocess.Popen] = []
+        self.logs: list = []
         self.log_dir = log_dir
 
     def start(self, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
         log = (self.log_dir / f"process{len(self.started)}.log").open("w")
+        self.logs.append(log)
         process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
                                    env={**os.environ, **(env or {})})
         self.started.append(process)
@@ -92,6 +94,8 @@ class Processes:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+        for log in self.logs:
+            log.close()
 
 
 @pytest.fixture
@@ -101,36 +105,38 @@ def processes(tmp_path):
     started.stop()
 
 
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A scheduler and two workers (without nannies: a worker killed stays dead)."""
+    started = Processes(tmp_path_factory.mktemp("cluster"))
+    try:
+        address = started.scheduler()
+        workers = [started.worker(address, nanny=False) for _ in range(2)]
+        yield address, workers
+    finally:
+        started.stop()
+
+
 def test_local_cluster_rows_equal_serial(spec, serial):
     result = run(spec, workers=2)
     assert result.workers == 2
     assert _same_rows(result.rows, serial.rows)
 
 
-def test_remote_scheduler_rows_equal_serial(spec, serial, processes, tmp_path):
-    address = processes.scheduler()
-    processes.worker(address)
-    processes.worker(address)
-    client = connect(address)
-    try:
-        client.wait_for_workers(2, timeout=60)
-        result = run(spec, client)
-    finally:
-        client.close()
-    assert _same_rows(result.rows, serial.rows)
-    # The command on the same cluster writes the same rows as the serial run's outputs.
+def test_remote_scheduler_rows_equal_serial(spec, serial, cluster, tmp_path):
+    address, _ = cluster
     done = subprocess.run([str(BIN / "kite-analyze"), "ensemble", "--spec", str(SMOKE),
                            "--out", str(tmp_path / "remote"), "--scheduler", address,
                            "--quiet"], capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr
+    assert "2 Dask worker(s)" in (tmp_path / "remote" / f"{spec.name}_summary.txt").read_text()
     write_outputs(serial, tmp_path / "serial")
     name = f"{spec.name}_rows.csv"
     assert (tmp_path / "remote" / name).read_text() == (tmp_path / "serial" / name).read_text()
 
 
-def test_a_killed_worker_loses_no_run(spec, serial, processes):
-    address = processes.scheduler()
-    workers = [processes.worker(address, nanny=False) for _ in range(2)]
+def test_a_killed_worker_loses_no_run(spec, serial, cluster):
+    address, workers = cluster
     client = connect(address)
     outcome: dict = {}
     try:
@@ -150,13 +156,14 @@ def test_a_killed_worker_loses_no_run(spec, serial, processes):
         while victim is None and time.monotonic() < deadline:
             busy = [a for a, keys in client.processing().items() if keys]
             victim = busy[0] if busy else None
-            time.sleep(0.05)
+            time.sleep(0.02)
         assert victim is not None and flying.is_alive()
         os.kill(pids[victim], signal.SIGKILL)
         flying.join(timeout=180)
         assert not flying.is_alive()
         assert "error" not in outcome, outcome.get("error")
         assert sum(w.poll() is not None for w in workers) == 1  # one worker died mid-ensemble
+        assert outcome["result"].workers == 1
     finally:
         client.close()
     assert _same_rows(outcome["result"].rows, serial.rows)

@@ -37,7 +37,7 @@ def run_ensemble(spec_path: str, out: Path, scheduler: str | None, workers: int 
     if scheduler is None:
         result = run(spec, workers=workers, progress=progress)
     else:
-        client = connect(scheduler)
+        client = connect(scheduler, timeout=5.0)
         try:
             result = run(spec, client, progress=progress)
         finally:

@@ -181,14 +181,15 @@ def _run_dask(spec: EnsembleSpec, client: Any, progress: bool) -> EnsembleResult
 
     tasks = plan(spec)
     start = time.perf_counter()
-    shared = client.scatter(spec, broadcast=True)
-    futures = [client.submit(run_task, shared, law, indices, retries=RETRIES, pure=False)
+    # The spec goes with each task (it is small): scattered data would be lost with the
+    # workers holding it, and the tasks that need it with them.
+    futures = [client.submit(run_task, spec, law, indices, retries=RETRIES, pure=False)
                for law, indices in tasks]
     order = {future.key: i for i, future in enumerate(futures)}
     results: list[list[dict[str, Any]] | None] = [None] * len(futures)
     try:
         with _bar(spec, progress) as bar:
-            for future in as_completed(futures):
+            for future in as_completed(futures, loop=client.loop):
                 i = order[future.key]
                 try:
                     results[i] = future.result()
