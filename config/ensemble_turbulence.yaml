@@ -9,20 +9,21 @@ duration: 60.0          # s
 settle_time: 10.0       # s
 laws: [pid, lqr]
 task_size: 250          # runs per task: ~12 MB of winds per task, no trajectories kept
-setpoint: null          # m: the design kite's equilibrium at delta0_deg in 8 m/s (mid-grid)
+setpoint: 94.27         # m: the design kite's equilibrium at 45° in 7 m/s; the laws hold it
+                        # from 6.7 to 8.1 m/s (their tables), the turbulence takes W0 beyond
 delta0_deg: 45.0
 delta_range_deg: [20.0, 80.0]
 r_range: [0.7, 1.3]     # m
 rate_hz: 20.0
 map: [wind.mean, wind.turbulence.intensity]
 wind:
-  mean: {grid: [7.5, 8.0, 8.5, 9.0]}       # m/s
+  mean: {grid: [7.0, 7.2, 7.4, 7.6]}       # m/s
   turbulence:
-    intensity: {grid: [0.25, 0.5, 0.75, 1.0]}   # m/s, sigma_u
+    intensity: {grid: [0.1, 0.2, 0.3, 0.4]}     # m/s, sigma_u
     length_scale: 150.0 # m, MIL-F-8785C at about 30 m
     spectrum: dryden
-    f_max: 1.0          # Hz: the pitch mode is at 1.7 Hz, the kite barely feels more
-    period: 120.0       # s: 120 components a run
+    f_max: 0.5          # Hz: about 1 % of the Dryden variance lies above
+    period: 600.0       # s: misses 2 L_u/(W0 T) ≈ 7 % of it at the low end; 300 components
 kite_errors:
   cn_alpha: {uniform: [-0.1, 0.1]}
   mass: {uniform: [-0.1, 0.1]}

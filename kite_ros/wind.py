@@ -410,6 +410,26 @@ class Turbulence(WindProfile):
         """Standard deviation of the synthesised u over one period, m/s (≤ intensity)."""
         return float(np.sqrt(0.5 * np.sum(self._amplitudes**2)))
 
+    def on_grid(self, step: float, samples: int) -> NDArray[np.float64]:
+        """W0 (m/s) at t = 0, step, …, (samples − 1)·step: the same sum by one inverse FFT.
+
+        For many samples (ensembles): O(n log n) instead of O(n · components); equal to
+        calling the profile to rounding. ``duration`` must be a whole number of ``step``s
+        with every component below the grid's Nyquist frequency, else ``ValueError``.
+        """
+        size = round(self.duration / step)
+        if size < 1 or abs(size * step - self.duration) > 1e-9 * self.duration:
+            raise ValueError(f"duration ({self.duration:g} s) must be a whole number of "
+                             f"steps ({step:g} s)")
+        count = self._frequencies.size
+        if 2 * count >= size:
+            raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
+        spectrum = np.zeros(size, dtype=complex)
+        spectrum[1:count + 1] = self._amplitudes * np.exp(1j * self._phases)
+        # Σ a_k cos(2π k j/size + φ_k) = Re(size · ifft(a_k e^{iφ_k}))_j
+        gust = np.fft.ifft(spectrum).real * size
+        return self.mean + gust[np.arange(samples) % size]
+
     def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         # Reduced to one period first: exact periodicity, and cos(ω t) keeps its precision at
         # large t.

@@ -89,7 +89,7 @@ def test_invalid_spec_names_the_field(change, field):
 def test_unreadable_spec_file(tmp_path):
     path = tmp_path / "broken.yaml"
     path.write_text("runs: [1,\n")
-    with pytest.raises(SpecError, match="broken.yaml: cannot read the spec"):
+    with pytest.raises(SpecError, match=r"broken\.yaml: cannot read the spec"):
         load_spec(path)
 
 

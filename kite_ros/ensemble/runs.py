@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -29,7 +30,7 @@ from kite_ros.control.batch import (
 )
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, Flight, fly_on
 from kite_ros.control.law import ActuatorLimits, Measurement
-from kite_ros.ensemble.spec import EnsembleSpec
+from kite_ros.ensemble.spec import Distribution, EnsembleSpec
 from kite_ros.model import KiteParams, airflow, line_tension, load_params, useful_equilibrium
 from kite_ros.model.equilibrium import line_angle, pitch_balance
 from kite_ros.model.scalar_math import SCALAR
@@ -51,12 +52,12 @@ def draw(spec: EnsembleSpec, index: int) -> dict[str, float]:
     if not 0 <= index < spec.runs:
         raise ValueError(f"run index must be in [0, {spec.runs}), got {index}")
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(index,)))
-    grid = spec.grid_fields()
+    drawn, grid = _fields(spec)
     cell = np.unravel_index(index % math.prod(len(d.values) for _, d in grid),
                             [len(d.values) for _, d in grid]) if grid else ()
     coordinates = dict(zip((name for name, _ in grid), (int(c) for c in cell)))
     values: dict[str, float] = {}
-    for name, dist in spec.distributions():
+    for name, dist in drawn:
         if dist.kind == "grid":
             values[name] = dist.values[coordinates[name]]
         elif dist.kind == "uniform":
@@ -68,6 +69,12 @@ def draw(spec: EnsembleSpec, index: int) -> dict[str, float]:
     values["turbulence_seed"] = int(rng.integers(2**31 - 1))
     values["noise_seed"] = int(rng.integers(2**62))
     return values
+
+
+@functools.lru_cache(maxsize=8)
+def _fields(spec: EnsembleSpec) -> tuple[list[tuple[str, Distribution]],
+                                         list[tuple[str, Distribution]]]:
+    return spec.distributions(), spec.grid_fields()
 
 
 @dataclass(frozen=True, eq=False)
@@ -281,8 +288,15 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray
     wind_control = np.empty((control.size, len(runs)))
     noise = np.empty((control.size + 1, len(runs)))
     for j, run in enumerate(runs):
-        wind_mid[:, j] = run.wind(mid)
-        wind_control[:, j] = run.wind(control)
+        wind = run.wind
+        assert isinstance(wind, GustyWind)
+        wind_mid[:, j] = wind.base(mid)
+        wind_control[:, j] = wind.base(control)
+        if wind.turbulence is not None:
+            # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
+            u = wind.turbulence.on_grid(0.5 * dt, 2 * steps + 1) - wind.turbulence.mean
+            wind_mid[:, j] += u[1::2]
+            wind_control[:, j] += u[::2 * every]
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
         noise[:, j] = run.wind_noise * z
     lags = np.array([lag_periods(run.lag, period) for run in runs])
