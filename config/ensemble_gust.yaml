@@ -9,7 +9,7 @@ seed: 6
 duration: 60.0          # s
 settle_time: 20.0       # s: a perturbed kite starts off the setpoint; the gust comes at 30 s
 laws: [pid, lqr]
-task_size: 250          # runs per task (bench/bench_ensemble.py)
+task_size: 500          # runs per task (see README, Ensembles: speed)
 setpoint: null          # m: the design kite's equilibrium at delta0_deg in 7 m/s
 delta0_deg: 55.0
 delta_range_deg: [20.0, 80.0]

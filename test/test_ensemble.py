@@ -264,3 +264,16 @@ def _mapping(path: Path) -> dict:
     import yaml
 
     return yaml.safe_load(path.read_text())
+
+
+def test_turbulence_on_grid_is_the_same_sum():
+    from kite_ros.wind import Turbulence
+
+    turbulence = Turbulence(mean=7.0, intensity=0.4, length_scale=150.0, seed=3,
+                            duration=600.0, f_max=0.5)
+    times = np.arange(130_000) * 0.005  # past one period: it repeats
+    assert np.max(np.abs(turbulence.on_grid(0.005, times.size) - turbulence(times))) < 1e-12
+    with pytest.raises(ValueError, match="whole number"):
+        turbulence.on_grid(0.007, 10)
+    with pytest.raises(ValueError, match="too long"):
+        turbulence.on_grid(1.5, 10)
