@@ -68,7 +68,7 @@ class Processes:
     def scheduler(self) -> str:
         port = _free_port()
         self.start([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                    "--no-dashboard"])
+                    "--no-dashboard", "--dashboard-address", "127.0.0.1:0"])
         address = f"tcp://127.0.0.1:{port}"
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:

@@ -120,8 +120,11 @@ def local_cluster(workers: int | None = None) -> Iterator[Any]:
     from distributed import Client, LocalCluster
 
     count = workers or os.cpu_count() or 1
+    # No dashboard; the scheduler's HTTP routes (health, metrics) on a free loopback port
+    # instead of their default 8787, which another cluster may hold.
     cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address=None,
+                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                            silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     try:
