@@ -61,8 +61,8 @@ def _peak_rss() -> int:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=1000, help="runs of the cluster ensemble")
-    parser.add_argument("--duration", type=float, default=20.0, help="flight time (s)")
+    parser.add_argument("--runs", type=int, default=400, help="runs of the cluster ensemble")
+    parser.add_argument("--duration", type=float, default=10.0, help="flight time (s)")
     args = parser.parse_args()
     base = baseline()
     print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s")
