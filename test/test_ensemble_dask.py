@@ -82,6 +82,8 @@ class Processes:
                env: dict[str, str] | None = None) -> subprocess.Popen:
         return self.start([str(BIN / "dask"), "worker", address, "--host", "127.0.0.1",
                            "--nthreads", "1", "--no-dashboard",
+                           # its HTTP routes would listen on every interface otherwise
+                           "--dashboard-address", "127.0.0.1:0",
                            "--nanny" if nanny else "--no-nanny"], env)
 
     def stop(self) -> None:
