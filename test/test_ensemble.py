@@ -35,6 +35,7 @@ from kite_ros.ensemble import (
     wilson_interval,
     write_outputs,
 )
+from kite_ros.ensemble.report import write_rows
 from kite_ros.ensemble.runs import design_kite, limits, setpoint, start_states
 from kite_ros.model import KiteParams, useful_equilibrium
 
@@ -239,7 +240,7 @@ def test_outputs(smoke, tmp_path, monkeypatch):
     text = (tmp_path / "with" / "smoke_summary.txt").read_text()
     assert "95 % Wilson interval" in text and "p95" in text
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if pyarrow were not installed
-    names = {f.name for f in write_outputs(result, tmp_path / "without")}
+    names = {f.name for f in write_rows(result, tmp_path / "without")}
     assert "smoke_rows.csv" in names and "smoke_rows.parquet" not in names
 
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from kite_ros.ensemble import connect, load_spec, run, write_outputs
+from kite_ros.ensemble import connect, load_spec, run
+from kite_ros.ensemble.report import write_rows
 
 pytestmark = [pytest.mark.dask, pytest.mark.ros]
 
@@ -114,6 +115,7 @@ def cluster(tmp_path_factory):
     try:
         address = started.scheduler()
         workers = [started.worker(address, nanny=False) for _ in range(2)]
+        _wait_for_workers(address, 2)
         yield address, workers
     finally:
         started.stop()
@@ -132,7 +134,7 @@ def test_remote_scheduler_rows_equal_serial(spec, serial, cluster, tmp_path):
                            "--quiet"], capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr
     assert "2 Dask worker(s)" in (tmp_path / "remote" / f"{spec.name}_summary.txt").read_text()
-    write_outputs(serial, tmp_path / "serial")
+    write_rows(serial, tmp_path / "serial")
     name = f"{spec.name}_rows.csv"
     assert (tmp_path / "remote" / name).read_text() == (tmp_path / "serial" / name).read_text()
 
@@ -142,7 +144,6 @@ def test_a_killed_worker_loses_no_run(spec, serial, cluster):
     client = connect(address)
     outcome: dict = {}
     try:
-        client.wait_for_workers(2, timeout=60)
         pids = client.run(os.getpid)
 
         def fly() -> None:
@@ -171,6 +172,13 @@ def test_a_killed_worker_loses_no_run(spec, serial, cluster):
     assert _same_rows(outcome["result"].rows, serial.rows)
 
 
+def _wait_for_workers(address: str, count: int) -> None:
+    from distributed import Client
+
+    with Client(address, timeout=30, set_as_default=False) as client:
+        client.wait_for_workers(count, timeout=120)
+
+
 def _one_line_failure(args: list[str]) -> str:
     done = subprocess.run([str(BIN / "kite-analyze"), "ensemble", "--spec", str(SMOKE),
                            "--quiet", *args], capture_output=True, text=True, timeout=120)
@@ -194,5 +202,6 @@ def test_worker_of_another_version_is_one_line(processes, tmp_path):
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: kite_ros\nVersion: 9.9.9\n")
     address = processes.scheduler()
     processes.worker(address, env={"PYTHONPATH": str(site)})
+    _wait_for_workers(address, 1)
     line = _one_line_failure(["--out", str(tmp_path / "out"), "--scheduler", address])
     assert "has kite_ros 9.9.9, this client 0.1.0" in line

@@ -74,11 +74,11 @@ def _worker_version() -> str:
     return package_version()
 
 
-def connect(address: str, timeout: float = 10.0) -> Any:
+def connect(address: str, timeout: float = 10.0, worker_timeout: float = 60.0) -> Any:
     """A Dask client of the scheduler at ``address``, its workers checked.
 
     Raises :class:`EnsembleError` when the scheduler cannot be reached within ``timeout`` (s),
-    has no worker after that long, or a worker runs another kite_ros version.
+    has no worker after ``worker_timeout`` (s), or a worker runs another kite_ros version.
     """
     from distributed import Client
 
@@ -88,14 +88,14 @@ def connect(address: str, timeout: float = 10.0) -> Any:
         raise EnsembleError(f"cannot reach the Dask scheduler at {address}: "
                             f"{str(error).splitlines()[0]}") from None
     try:
-        check_workers(client, timeout)
+        check_workers(client, worker_timeout)
     except EnsembleError:
         client.close()
         raise
     return client
 
 
-def check_workers(client: Any, timeout: float = 10.0) -> None:
+def check_workers(client: Any, timeout: float = 60.0) -> None:
     """:class:`EnsembleError` unless ``client`` has workers, all of this kite_ros version."""
     try:
         client.wait_for_workers(1, timeout=timeout)

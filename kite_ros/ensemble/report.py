@@ -20,7 +20,8 @@ import numpy as np
 
 from kite_ros.ensemble.engine import EnsembleResult
 
-__all__ = ["PERCENTILES", "success_map", "summary", "wilson_interval", "write_outputs"]
+__all__ = ["PERCENTILES", "success_map", "summary", "wilson_interval", "write_outputs",
+           "write_rows"]
 
 #: Percentiles of the summary.
 PERCENTILES = (5, 50, 95, 99)
@@ -115,10 +116,8 @@ def success_map(result: EnsembleResult, law: str) -> tuple[np.ndarray, np.ndarra
         return np.array(xs), np.array(ys), wins / counts
 
 
-def write_outputs(result: EnsembleResult, out: Path) -> list[Path]:
-    """Write the rows, the figures and the summary into ``out``; the paths written."""
-    import matplotlib.pyplot as plt
-
+def write_rows(result: EnsembleResult, out: Path) -> list[Path]:
+    """Write the rows as CSV, and Parquet where pyarrow is installed; the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     name = result.spec.name
     files = []
@@ -139,6 +138,15 @@ def write_outputs(result: EnsembleResult, out: Path) -> list[Path]:
         pq.write_table(pa.Table.from_pylist([{c: row.get(c) for c in columns}
                                              for row in result.rows]), path)
         files.append(path)
+    return files
+
+
+def write_outputs(result: EnsembleResult, out: Path) -> list[Path]:
+    """Write the rows, the figures and the summary into ``out``; the paths written."""
+    import matplotlib.pyplot as plt
+
+    files = write_rows(result, out)
+    name = result.spec.name
     by_law = _by_law(result)
     for metric in _PLOTTED:
         fig, (hist, cdf) = plt.subplots(1, 2, figsize=(10, 4))
