@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams, ServoParams
-from kite_ros.control.law import ActuatorLimits, make_law
+from kite_ros.control.law import ActuatorLimits, Measurement, make_law
 from kite_ros.control.lqr import Lqr
 from kite_ros.control.pid import _MIN_SENSITIVITY, Pid
 from kite_ros.control.schedule import WIND_GRID, WindTable
@@ -99,7 +99,11 @@ def batch_kite(kites: Sequence[KiteParams]) -> BatchKite:
         raise ValueError("the kites of a batch must share their aerodynamic model's type")
 
     def column(values: list[Any]) -> Any:
-        return values[0] if all(v == values[0] for v in values) else np.array(values, float)
+        first = values[0]
+        if all(v is first for v in values) or (
+                isinstance(first, (int, float)) and all(v == first for v in values)):
+            return first  # shared: a float (or a model's table) instead of an array
+        return np.array(values, dtype=float)
 
     aero = _ArrayAero(model, **{f.name: column([getattr(k.aero, f.name) for k in kites])
                                 for f in fields(model)})
@@ -251,9 +255,8 @@ def _pitch_roots(params: KiteParams, setpoint: float, wind: float) -> np.ndarray
     return np.array(_roots(lambda th: line_angle(params, th, wind) - gamma, grid))
 
 
-def _measurement(m: BatchMeasurement, k: int) -> Any:
-    from kite_ros.control.law import Measurement
-
+def _measurement(m: BatchMeasurement, k: int) -> Measurement:
+    """Kite ``k``'s reading as the scalar laws take it (the time does not enter them)."""
     return Measurement(0.0, *(float(v[k]) for v in m))
 
 
