@@ -525,8 +525,10 @@ def test_a_second_sim_clock_in_the_graph_is_refused(launch, probe):
     """One clock owner per graph: a second sim-mode simulator exits, naming the first."""
     first, _ = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 1.0},
                      topics=(), wait=("clock",))
+    time.sleep(5.5)  # past the first one's own watch (CLOCK_OWNER_WATCH_S): it is the owner
     second = launch("simulator", name="simulator2", params={"clock_mode": "sim"})
     assert second.wait(STARTUP_S) == EXIT_BAD_PARAMETER, second.output()
-    assert "/clock already has a publisher (/simulator): one clock owner per graph" \
-        in second.output()
+    # Named once discovery has the first node's name (within the 0.5 s it looks).
+    assert re.search(r"/clock already has a publisher \((/simulator|a node not yet named)\): "
+                     r"one clock owner per graph", second.output()), second.output()
     assert first.returncode is None and probe.node.count_publishers("/clock") == 1

@@ -562,7 +562,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str]) -> 
         if rclpy.ok():
             raise
     except (ParameterError, ParameterException) as error:
-        name = _node_name(node_factories[len(nodes)])
+        name = _node_name(node_factories[min(len(nodes), len(node_factories) - 1)])
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:

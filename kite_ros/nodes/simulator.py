@@ -52,7 +52,10 @@ from kite_ros.simulator_config import (
 
 CLOCK_OWNER_WAIT_S = 0.5
 """Sim mode: wall time (s) a new simulator looks for another ``/clock`` publisher before it
-becomes the graph's clock (discovery on loopback takes well under that)."""
+becomes the graph's clock (discovery on loopback usually takes a few hundred ms)."""
+CLOCK_OWNER_WATCH_S = 5.0
+"""Sim mode: for this long after start-up (wall s) a simulator still yields to another
+``/clock`` publisher it discovers late, and stops (a loaded machine discovers slowly)."""
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -174,9 +177,11 @@ class SimulatorNode(KiteNode):
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
                             for name, kind in STATE_TOPICS.items()}
         self._clock_pub = None
+        self._clock_watch_until = self._clock_watched = 0.0
         if c.pacer.clock_mode == "sim":
-            self._refuse_second_clock()
+            self._refuse_second_clock(CLOCK_OWNER_WAIT_S)
             self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
+            self._clock_watch_until = time.monotonic() + CLOCK_OWNER_WATCH_S
         self._cmd_check = self._delta_check("bridle_angle_cmd")
         self._stamped_check = self._delta_check("bridle_angle_cmd/stamped")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
@@ -202,18 +207,25 @@ class SimulatorNode(KiteNode):
             self._publish(0, self._pacer.tick_ns)
         self.get_logger().info(describe(c, self.sim.snapshot()))
 
-    def _refuse_second_clock(self) -> None:
+    def _refuse_second_clock(self, wait_s: float) -> None:
         """One clock owner per graph: two would send time back and forth."""
-        deadline = time.monotonic() + CLOCK_OWNER_WAIT_S
+        deadline = time.monotonic() + wait_s
+        ours = ((self.get_namespace(), self.get_name()) if self._clock_pub is not None
+                else None)
         while True:
             owners = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                      for info in self.get_publishers_info_by_topic("/clock")]
-            if owners:
+                      for info in self.get_publishers_info_by_topic("/clock")
+                      if (info.node_namespace, info.node_name) != ours]
+            # An endpoint can be discovered before its node's name: wait for the name a little.
+            named = [o for o in owners if "_NODE_NAME_UNKNOWN_" not in o]
+            done = time.monotonic() >= deadline
+            if owners and (len(named) == len(owners) or done):
                 raise ParameterError(
-                    f"clock_mode: sim, but /clock already has a publisher ({', '.join(owners)}):"
-                    " one clock owner per graph (a sim-mode simulator or a player with clock: "
-                    "true); use another ROS_DOMAIN_ID, or clock_mode: wall")
-            if time.monotonic() >= deadline:
+                    f"clock_mode: sim, but /clock already has a publisher "
+                    f"({', '.join(named) or 'a node not yet named'}): one clock owner per graph "
+                    "(a sim-mode simulator or a player with clock: true); use another "
+                    "ROS_DOMAIN_ID, or clock_mode: wall")
+            if done:
                 return
             time.sleep(0.05)
 
@@ -238,6 +250,10 @@ class SimulatorNode(KiteNode):
     # Inputs --------------------------------------------------------------------------------
 
     def _on_timer(self) -> None:
+        now = time.monotonic()
+        if now < self._clock_watch_until and now >= self._clock_watched + 0.1:
+            self._clock_watched = now  # a graph query, ten times a second at most
+            self._refuse_second_clock(0.0)
         # Lockstep starts once the answering nodes publish: count them until then.
         answerers = (0, 0) if self._pacer.started else (
             self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
