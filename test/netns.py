@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -206,8 +207,58 @@ finally:
 """
 """A node that prints ``clock <ns>`` when ``/clock`` moves: the tests' eyes inside a host."""
 
+SEQUENCE = """
+import sys, time, rclpy
+from std_msgs.msg import Int64
+from kite_ros.nodes.common import topic_qos
+count, rate_hz = int(sys.argv[1]), float(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node("kite_netns_sequence")
+publisher = node.create_publisher(Int64, "/sequence", topic_qos())
+while publisher.get_subscription_count() == 0:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print("matched", flush=True)
+for number in range(count):
+    publisher.publish(Int64(data=number))
+    time.sleep(1.0 / rate_hz)
+time.sleep(2.0)  # time for the last repairs before the writer goes
+print("sent", count, flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+"""Publishes ``/sequence`` 0..N-1 (argv: N, rate) with the suite's QoS once a reader matched."""
+
 
 def last_clock_ns(output: str) -> int:
     """The latest ``/clock`` the :data:`WATCHER` printed, or -1."""
     values = [int(line.split()[1]) for line in output.splitlines() if line.startswith("clock ")]
     return values[-1] if values else -1
+
+
+def nft_available() -> str | None:
+    """Why packets cannot be dropped here (no ``nft``), or None."""
+    if shutil.which("nft"):
+        return None
+    return "nftables' nft is not installed (apt-get install nftables)"
+
+
+def drop_share(host: Host, percent: int) -> None:
+    """Drop ``percent`` % of the UDP packets ``host`` receives on its link, at random (nftables).
+
+    ``tc netem`` is not in this kernel; nftables' ``numgen random`` is. Dropped on input, so
+    the sender sees a lost packet, not an error (an output rule fails its ``sendto`` with
+    EPERM). The table lives in the host's namespace and goes with it.
+    """
+    rule = (f"table inet kite_loss {{\n chain in {{\n  type filter hook input priority 0;\n"
+            f"  iifname {IFACE} meta l4proto udp numgen random mod 100 < {percent} counter drop\n"
+            " }\n}\n")
+    subprocess.run(["ip", "netns", "exec", host.netns, "nft", "-f", "-"], input=rule, text=True,
+                   check=True, capture_output=True, timeout=10)
+
+
+def dropped(host: Host) -> int:
+    """Packets the :func:`drop_share` rule of ``host`` has dropped so far."""
+    out = subprocess.run(["ip", "netns", "exec", host.netns, "nft", "list", "table", "inet",
+                          "kite_loss"], capture_output=True, text=True, check=True,
+                         timeout=10).stdout
+    return sum(int(n) for n in re.findall(r"counter packets (\d+)", out))

@@ -14,6 +14,7 @@ recorder's bag and the logs are what it reads, and a watcher node inside host ``
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -97,11 +98,15 @@ GUST_AT_S = 8.0  # s after the wind node's start; the lqr law needs a few s to s
 MOTORS = {"delta_min_deg": 38.5, "delta_max_deg": 55.0, "r_min": 0.7, "r_max": 1.3}
 WALL_TOPICS = ["/joint_states", "/bridle_angle_cmd", "/wind", "/flight_state"]
 
+GUST_FILE = config_dir() / "wind_section6_gust.yaml"
 
-def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, launch, tmp_path):
-    bag = tmp_path / "bag"
+
+def start_wall_clock_suite(hosts: Hosts, launch: harness.Launcher, bag: Path,
+                           wind: Mapping[str, Any], topics: Sequence[str] = WALL_TOPICS,
+                           ) -> dict[str, harness.NodeProcess]:
+    """Recorder and simulator on a, controller (lqr) and then the wind (``wind``) on b."""
     nodes = {"recorder": hosts.start(launch, "a", "recorder", params={
-        "output": str(bag), "topics": WALL_TOPICS, "discovery_period_s": 0.05})}
+        "output": str(bag), "topics": list(topics), "discovery_period_s": 0.05})}
     nodes["recorder"].wait_for_output("recording to", timeout=STARTUP_S)
     nodes["simulator"] = hosts.start(launch, "a", "simulator", params={
         "publish_rate_hz": 20.0, **MOTORS, "reel_enabled": True})
@@ -110,19 +115,32 @@ def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, lau
     # The wind starts the gust's clock: only once the law is up (seconds under load).
     nodes["controller"].wait_for_output(r"law lqr, holding Q", timeout=STARTUP_S)
     nodes["simulator"].wait_for_output(r"kite at Γ", timeout=STARTUP_S)
-    nodes["wind"] = hosts.start(launch, "b", "wind",
-                                params_file=config_dir() / "wind_section6_gust.yaml",
-                                params={"t_start": GUST_AT_S, "rate_hz": 20.0})
+    nodes["wind"] = hosts.start(launch, "b", "wind", params_file=wind.get("params_file"),
+                                params={"rate_hz": 20.0, **wind.get("params", {})})
     try:
         wait_recording(nodes["recorder"], WALL_TOPICS)
     except AssertionError as error:
         raise AssertionError(f"{error}\n{logs(nodes)}") from None
+    return nodes
+
+
+def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, launch, tmp_path):
+    bag = tmp_path / "bag"
+    nodes = start_wall_clock_suite(hosts, launch, bag, GUST)
     time.sleep(FLY_S)
     codes = stop(nodes)
     assert codes == dict.fromkeys(codes, 0), logs(nodes)
-
     with BagReader(bag) as reader:
         decoded = decode_messages(reader, WALL_TOPICS)
+    assert_gust_held(decoded, nodes, "two hosts, wall clock")
+
+
+GUST = {"params_file": GUST_FILE, "params": {"t_start": GUST_AT_S}}
+
+
+def assert_gust_held(decoded: Mapping[str, list[tuple[int, Any]]],
+                     nodes: Mapping[str, harness.NodeProcess], label: str) -> None:
+    """Host b's wind and commands reached host a, and Q stayed within 5 cm of the setpoint."""
     commands = [m.data for _, m in decoded["/bridle_angle_cmd"]]
     winds = [m.vector.x for _, m in decoded["/wind"]]
     first_command_ns = decoded["/bridle_angle_cmd"][0][0]
@@ -132,17 +150,50 @@ def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, lau
     delta = np.array([m.position[2] for m in joints])
     r = np.array([m.position[3] for m in joints])
     setpoint = default_setpoint(KITE)
-    print(f"\ntwo hosts, wall clock: {len(commands)} commands from b, {len(winds)} wind samples, "
+    print(f"\n{label}: {len(commands)} commands from b, {len(winds)} wind samples, "
           f"{len(joints)} states; |Q - setpoint| max {np.abs(q - setpoint).max():.4f} m; "
           f"applied δ {np.degrees(delta.min()):.2f}°..{np.degrees(delta.max()):.2f}°, "
           f"r {r.min():.3f}..{r.max():.3f} m")
     assert first_command_ns < gust_ns, f"the law started after the gust\n{logs(nodes)}"
-    # Host b's nodes reached host a: the gust's wind and the law's answers to it.
     assert len(commands) > 0.8 * FLY_S * 20.0 and len(winds) > 0.8 * FLY_S * 20.0
     assert max(winds) == 7.5 and min(winds) == 7.0
     assert np.degrees(delta.max() - delta.min()) > 1.0  # the law moved the bridle for the gust
     # Held: within 5 cm of the setpoint throughout, as in lockstep (test_closed_loop_nodes).
     assert np.abs(q - setpoint).max() < 0.05
+
+
+LOSS_PERCENT = 5
+SEQUENCE_N = 300
+
+
+def test_reliable_qos_carries_the_run_through_5_percent_packet_loss(hosts, launch, tmp_path):
+    if (reason := netns.nft_available()) is not None:
+        pytest.fail(reason) if os.environ.get("CI") == "true" else pytest.skip(reason)
+    for host in hosts.net.hosts.values():
+        netns.drop_share(host, LOSS_PERCENT)
+    bag = tmp_path / "bag"
+    topics = [*WALL_TOPICS, "/sequence"]
+    nodes = start_wall_clock_suite(hosts, launch, bag, GUST, topics)
+    started = time.monotonic()
+    # Numbered messages from b at the suite's rate and QoS: which ones reach a's recorder.
+    nodes["sequence"] = hosts.start(launch, "b", "sequence", command=[
+        sys.executable, "-c", netns.SEQUENCE, str(SEQUENCE_N), "20"])
+    nodes["sequence"].wait_for_output(r"sent \d+", timeout=SEQUENCE_N / 20.0 + STARTUP_S)
+    time.sleep(max(0.0, FLY_S - (time.monotonic() - started)))
+    codes = stop(nodes)
+    assert codes == dict.fromkeys(codes, 0), logs(nodes)
+    dropped = {name: netns.dropped(host) for name, host in hosts.net.hosts.items()}
+    with BagReader(bag) as reader:
+        decoded = decode_messages(reader, topics)
+    # In log-time order: a repaired sample was received (log time) after its successors.
+    numbers = [m.data for _, m in decoded["/sequence"]]
+    repaired = sum(1 for before, after in zip(numbers, numbers[1:], strict=False)
+                   if after < before)
+    print(f"\n{LOSS_PERCENT} % loss: packets dropped {dropped}; /sequence received "
+          f"{len(numbers)} of {SEQUENCE_N}, {repaired} of them repaired after their successors")
+    assert all(n > 50 for n in dropped.values())  # the rule did drop on both hosts
+    assert sorted(numbers) == list(range(SEQUENCE_N))  # reliable: every one, once
+    assert_gust_held(decoded, nodes, f"{LOSS_PERCENT} % loss")
 
 
 LOCKSTEP_S = 6.0
@@ -158,9 +209,10 @@ def fly_lockstep(hosts: Hosts, launch: harness.Launcher, bag: Path,
 
     def start(name: str) -> None:
         spec = specs[name]
-        nodes[name] = hosts.start(launch, place[name], name, command=[harness.BIN / spec.executable],
-                                  params=spec.params, params_file=next(iter(spec.params_files),
-                                                                       None))
+        params_file = next(iter(spec.params_files), None)
+        nodes[name] = hosts.start(launch, place[name], name,
+                                  command=[harness.BIN / spec.executable], params=spec.params,
+                                  params_file=params_file)
 
     start("recorder")
     nodes["watcher"] = hosts.start(launch, place["simulator"], "watcher",
@@ -220,3 +272,47 @@ def test_a_lockstep_run_over_two_hosts_records_what_one_host_records(hosts, laun
               f"{len(differ)} differ")
         assert len(single[topic]) >= ticks and sorted(single[topic]) == sorted(split[topic])
         assert differ == []
+
+
+PARTITION_S = 5.0
+
+
+def test_a_partition_of_5_s_is_flagged_flown_through_and_healed(hosts, launch, tmp_path):
+    bag = tmp_path / "bag"
+    nodes = start_wall_clock_suite(hosts, launch, bag, {})
+    nodes["controller"].wait_for_output("commanding", timeout=STARTUP_S)
+    time.sleep(4.0)
+    cut_ns = time.time_ns()
+    hosts.net.link("a", up=False)
+    time.sleep(PARTITION_S)
+    hosts.net.link("a", up=True)
+    healed_ns = time.time_ns()
+    time.sleep(8.0)
+    codes = stop(nodes)
+    assert codes == dict.fromkeys(codes, 0), logs(nodes)
+
+    with BagReader(bag) as reader:
+        decoded = decode_messages(reader, WALL_TOPICS)
+    flight = [(t, json.loads(m.data)) for t, m in decoded["/flight_state"]]
+    during = [f for t, f in flight if cut_ns + 2 * NS < t < healed_ns]
+    after = [f for t, f in flight if t > healed_ns + 4 * NS]
+    commands_after = [t for t, _ in decoded["/bridle_angle_cmd"] if t > healed_ns]
+    joints = decoded["/joint_states"]
+    # The simulator's own topics reach the recorder on its host throughout: every period.
+    stamps = np.array([m.header.stamp.sec * NS + m.header.stamp.nanosec for _, m in joints])
+    gaps = np.diff(stamps) / NS
+    q = np.array([KITE.l * math.sin(m.position[0]) for _, m in joints])
+    print(f"\npartition {PARTITION_S:g} s: {len(during)} flight states during it, wind_stale "
+          f"{sum(f['wind_stale'] for f in during)}, command_stale "
+          f"{sum(bool(f.get('command_stale')) for f in during)}; first command "
+          f"{(commands_after[0] - healed_ns) / NS if commands_after else None} s after healing;"
+          f" largest state gap {gaps.max():.3f} s; |Q - setpoint| max "
+          f"{np.abs(q - default_setpoint(KITE)).max():.4f} m")
+    assert during and all(f["wind_stale"] for f in during), logs(nodes)
+    assert all(f["command_stale"] for f in during), logs(nodes)
+    assert not any(f["frozen"] for _, f in flight)
+    assert gaps.max() < 1.5 / 20.0, "the recorder lost states published on its own host"
+    # Healed: wind and commands flow again and neither is stale.
+    assert commands_after and (commands_after[0] - healed_ns) / NS < 5.0, logs(nodes)
+    assert after and not any(f["wind_stale"] or f["command_stale"] for f in after)
+    assert np.all(np.isfinite(q))
