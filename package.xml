@@ -24,6 +24,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-cryptography</exec_depend>
   <!-- tf2_msgs is optional: the simulator broadcasts world -> kite on /tf only where it exists. -->
   <exec_depend>tf2_msgs</exec_depend>
 

@@ -31,6 +31,7 @@ CORE = [
     "casadi==3.8.2",
     "foxglove-sdk==0.30.3",
     "rosbags==0.11.9",  # the recorder's /tf (kite_ros.recording.tf)
+    "cryptography==50.0.2",  # kite-keystore: the secure mode's CA and host certificates
 ]
 TEST = [
     "pytest==9.2.0",
@@ -63,6 +64,7 @@ TOOLS = {
     "kite-scenario": "kite_ros.scenario:main",
     "kite-analyze": "kite_ros.analysis.cli:main",
     "kite-ctl": "kite_ros.ctl:main",
+    "kite-keystore": "kite_ros.keystore:main",
 }
 
 scripts = [f"kite-{name}={target}" for name, target in NODES.items()]

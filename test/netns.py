@@ -262,3 +262,28 @@ def dropped(host: Host) -> int:
                           "kite_loss"], capture_output=True, text=True, check=True,
                          timeout=10).stdout
     return sum(int(n) for n in re.findall(r"counter packets (\d+)", out))
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """One node of the secure mode: its host and its own TCP listening port."""
+
+    host: Host
+    port: int
+
+
+def secure_profile(node: Endpoint, peers: Sequence[Endpoint], ca: Path, cert: Path, key: Path,
+                   path: Path) -> Path:
+    """``config/fastdds-secure.xml`` filled for ``node``, TLS files and ``peers``, at ``path``."""
+    template = (config_dir() / "fastdds-secure.xml").read_text()
+    locators = "\n            ".join(
+        f"<locator><tcpv4><address>{p.host.address}</address>"
+        f"<physical_port>{p.port}</physical_port></tcpv4></locator>"
+        for p in peers if p != node)
+    values = {"@SELF@": node.host.address, "@PORT@": str(node.port), "@CA@": str(ca),
+              "@CERT@": str(cert), "@KEY@": str(key), "@PEERS@": locators}
+    text = template
+    for placeholder, value in values.items():
+        text = text.replace(placeholder, value)
+    path.write_text(text)
+    return path

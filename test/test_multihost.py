@@ -14,6 +14,7 @@ recorder's bag and the logs are what it reads, and a watcher node inside host ``
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -187,8 +188,7 @@ def test_reliable_qos_carries_the_run_through_5_percent_packet_loss(hosts, launc
         decoded = decode_messages(reader, topics)
     # In log-time order: a repaired sample was received (log time) after its successors.
     numbers = [m.data for _, m in decoded["/sequence"]]
-    repaired = sum(1 for before, after in zip(numbers, numbers[1:], strict=False)
-                   if after < before)
+    repaired = sum(1 for before, after in itertools.pairwise(numbers) if after < before)
     print(f"\n{LOSS_PERCENT} % loss: packets dropped {dropped}; /sequence received "
           f"{len(numbers)} of {SEQUENCE_N}, {repaired} of them repaired after their successors")
     assert all(n > 50 for n in dropped.values())  # the rule did drop on both hosts
