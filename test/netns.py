@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import ipaddress
+import json
 import os
 import re
 import shutil
@@ -228,6 +229,36 @@ rclpy.try_shutdown()
 """
 """Publishes ``/sequence`` 0..N-1 (argv: N, rate) with the suite's QoS once a reader matched."""
 
+SNIFFER = """
+import json, socket, sys, time
+needle, seconds = sys.argv[1].encode(), float(sys.argv[2])
+sniffer = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0800))
+sniffer.settimeout(0.2)
+counts = {"tcp": 0, "udp": 0, "tcp_with_needle": 0, "udp_with_needle": 0}
+end = time.monotonic() + seconds
+print("sniffing", flush=True)
+while time.monotonic() < end:
+    try:
+        frame = sniffer.recv(65535)
+    except TimeoutError:
+        continue
+    protocol = {6: "tcp", 17: "udp"}.get(frame[14 + 9])
+    if protocol:
+        counts[protocol] += 1
+        counts[protocol + "_with_needle"] += needle in frame
+print("sniffed " + json.dumps(counts), flush=True)
+"""
+"""Counts the IPv4 TCP and UDP packets on the host's links for argv[2] s, and those whose
+bytes contain argv[1] (a topic name: in clear on UDP, never under TLS)."""
+
+
+def sniffed(output: str) -> dict[str, int]:
+    """The counts the :data:`SNIFFER` printed."""
+    match = re.search(r"sniffed (\{.*\})", output)
+    if match is None:
+        raise AssertionError(f"the sniffer printed no counts:\n{output}")
+    return dict(json.loads(match.group(1)))
+
 
 def last_clock_ns(output: str) -> int:
     """The latest ``/clock`` the :data:`WATCHER` printed, or -1."""
@@ -287,3 +318,11 @@ def secure_profile(node: Endpoint, peers: Sequence[Endpoint], ca: Path, cert: Pa
         text = text.replace(placeholder, value)
     path.write_text(text)
     return path
+
+
+def leftovers() -> list[str]:
+    """``kite-`` namespaces and ``/etc/netns/kite-*`` folders that exist now (none after a run)."""
+    found = [n for n in namespaces() if n.startswith(PREFIX)]
+    if ETC_NETNS.is_dir():
+        found += [str(p) for p in ETC_NETNS.glob(f"{PREFIX}*")]
+    return found

@@ -33,8 +33,8 @@ import pytest
 
 from kite_ros.bag_ros import decode_messages
 from kite_ros.bringup import cpu_seconds
+from kite_ros.control_loop import default_setpoint
 from kite_ros.model import KiteParams
-from kite_ros.nodes.controller import default_setpoint
 from kite_ros.recording import BagReader
 from kite_ros.ros_env import config_dir
 from kite_ros.scenario import NS, RATE_HZ, SIM_START_S, STOP_ORDER, ScenarioConfig, node_specs
@@ -94,6 +94,7 @@ def logs(nodes: Mapping[str, harness.NodeProcess]) -> str:
 
 
 FLY_S = 20.0
+SNIFF_S = 20.0
 GUST_AT_S = 8.0  # s after the wind node's start; the lqr law needs a few s to start
 # The lqr law with the bridle motor and the reel, as test_closed_loop_nodes flies it in lockstep.
 MOTORS = {"delta_min_deg": 38.5, "delta_max_deg": 55.0, "r_min": 0.7, "r_max": 1.3}
@@ -127,6 +128,11 @@ def start_wall_clock_suite(hosts: Hosts, launch: harness.Launcher, bag: Path,
 
 def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, launch, tmp_path):
     bag = tmp_path / "bag"
+    # Host a's links through discovery: over UDP the topic names go by in clear (the same
+    # sniffer finds none under TLS, test_secure).
+    sniffer = hosts.start(launch, "a", "sniffer", command=[
+        sys.executable, "-c", netns.SNIFFER, "bridle_angle_cmd", str(SNIFF_S)])
+    sniffer.wait_for_output("sniffing", timeout=STARTUP_S)
     nodes = start_wall_clock_suite(hosts, launch, bag, GUST)
     time.sleep(FLY_S)
     codes = stop(nodes)
@@ -134,6 +140,9 @@ def test_two_hosts_hold_the_altitude_through_a_gust_on_the_wall_clock(hosts, lau
     with BagReader(bag) as reader:
         decoded = decode_messages(reader, WALL_TOPICS)
     assert_gust_held(decoded, nodes, "two hosts, wall clock")
+    counts = netns.sniffed(sniffer.wait_for_output("sniffed", timeout=SNIFF_S).string)
+    print(f"host a's links over the first {SNIFF_S:g} s: {counts}")
+    assert counts["udp_with_needle"] > 0 and counts["tcp"] == 0
 
 
 GUST = {"params_file": GUST_FILE, "params": {"t_start": GUST_AT_S}}
@@ -316,3 +325,10 @@ def test_a_partition_of_5_s_is_flagged_flown_through_and_healed(hosts, launch, t
     assert commands_after and (commands_after[0] - healed_ns) / NS < 5.0, logs(nodes)
     assert after and not any(f["wind_stale"] or f["command_stale"] for f in after)
     assert np.all(np.isfinite(q))
+
+
+@pytest.mark.netns
+def test_no_kite_namespace_is_left_behind():
+    """Runs last in this file: every namespace, link and folder the tests made is gone."""
+    netns.require()
+    assert netns.leftovers() == []

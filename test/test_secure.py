@@ -33,6 +33,7 @@ from kite_ros import keystore
 
 STARTUP_S = 30.0
 INTRUDE_S = 8.0
+SNIFF_S = 20.0
 
 INTRUDER = """
 import json, math, sys, time, rclpy
@@ -147,6 +148,10 @@ def reached(node: harness.NodeProcess, topic: str) -> int:
 @pytest.mark.netns
 def test_an_intruder_without_the_suites_certificate_reaches_nothing(suite, launch, tmp_path):
     bag = tmp_path / "bag"
+    # Host a's links from before discovery on: the topic names go by in every discovery.
+    sniffer = launch("sniffer", executable=suite.endpoints["recorder"].host.command(
+        [sys.executable, "-c", netns.SNIFFER, "bridle_angle_cmd", str(SNIFF_S)]))
+    sniffer.wait_for_output("sniffing", timeout=STARTUP_S)
     nodes = {
         "recorder": suite.start(launch, "recorder", "a", params={
             "output": str(bag), "topics": ["/joint_states", "/bridle_angle_cmd"],
@@ -180,6 +185,11 @@ def test_an_intruder_without_the_suites_certificate_reaches_nothing(suite, launc
               f"{setpoints}")
     print(f"intruder with the suite's certificate: saw {insider['nodes']}, matched "
           f"{insider['matched']}; reached the simulator {got_in[0]}, the controller {got_in[1]}")
+    counts = netns.sniffed(sniffer.wait_for_output(r"sniffed", timeout=SNIFF_S).string)
+    print(f"host a's links over the first {SNIFF_S:g} s: {counts}")
+    # Encrypted: TCP all along (the suite, the intruders), never the topic name in clear (on
+    # UDP test_multihost's sniffer finds it).
+    assert counts["tcp"] > 100 and counts["udp"] == 0 and counts["tcp_with_needle"] == 0
     for what, (report, commands, setpoints) in outcome.items():
         assert report["nodes"] == ["intruder"], f"{what}: discovered the suite\n{logs()}"
         assert report["matched"] == {"bridle_angle_cmd": 0, "altitude_setpoint": 0}, what
@@ -252,3 +262,10 @@ def test_kite_keystore_refuses_with_one_line_and_exit_1(tmp_path, capsys, argv, 
     err = capsys.readouterr().err
     assert err.startswith("kite-keystore: error: ") and message in err and err.count("\n") == 1
     assert sorted(keys.iterdir()) == before
+
+
+@pytest.mark.netns
+def test_no_kite_namespace_is_left_behind():
+    """Runs last in this file: every namespace, link and folder the tests made is gone."""
+    netns.require()
+    assert netns.leftovers() == []
