@@ -297,6 +297,7 @@ def test_a_partition_of_5_s_is_flagged_flown_through_and_healed(hosts, launch, t
     hosts.net.link("a", up=True)
     healed_ns = time.time_ns()
     time.sleep(8.0)
+    stopping_ns = time.time_ns()  # the wind stops first: later states may flag it stale
     codes = stop(nodes)
     assert codes == dict.fromkeys(codes, 0), logs(nodes)
 
@@ -304,7 +305,7 @@ def test_a_partition_of_5_s_is_flagged_flown_through_and_healed(hosts, launch, t
         decoded = decode_messages(reader, WALL_TOPICS)
     flight = [(t, json.loads(m.data)) for t, m in decoded["/flight_state"]]
     during = [f for t, f in flight if cut_ns + 2 * NS < t < healed_ns]
-    after = [f for t, f in flight if t > healed_ns + 4 * NS]
+    after = [f for t, f in flight if healed_ns + 4 * NS < t < stopping_ns]
     commands_after = [t for t, _ in decoded["/bridle_angle_cmd"] if t > healed_ns]
     joints = decoded["/joint_states"]
     # The simulator's own topics reach the recorder on its host throughout: every period.
@@ -321,6 +322,11 @@ def test_a_partition_of_5_s_is_flagged_flown_through_and_healed(hosts, launch, t
     assert all(f["command_stale"] for f in during), logs(nodes)
     assert not any(f["frozen"] for _, f in flight)
     assert gaps.max() < 1.5 / 20.0, "the recorder lost states published on its own host"
+    # What b sent reached a's recorder except while the link was down: no other gap in the wind.
+    wind_ns = [t for t, _ in decoded["/wind"]]
+    lost = [(t0, t1) for t0, t1 in itertools.pairwise(wind_ns) if t1 - t0 > NS
+            and not (cut_ns - NS < t0 and t1 < healed_ns + 2 * NS)]
+    assert lost == [], "wind samples lost outside the partition"
     # Healed: wind and commands flow again and neither is stale.
     assert commands_after and (commands_after[0] - healed_ns) / NS < 5.0, logs(nodes)
     assert after and not any(f["wind_stale"] or f["command_stale"] for f in after)
