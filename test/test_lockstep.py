@@ -8,6 +8,7 @@ import pytest
 
 from kite_ros.lockstep import (
     LOCKSTEP_POLL_S,
+    LOCKSTEP_WAIT_WARNING_S,
     MAX_CATCH_UP_S,
     NS,
     WARNING_PERIOD_S,
@@ -305,6 +306,8 @@ def test_lockstep_times_out_and_goes_on_with_what_it_has():
     assert p.on_timer(t + 0.999).periods == []
     plan = p.on_timer(t + 1.0)
     assert [pd.wind for pd in plan.periods] == [7.25] and p.timeouts == 1
+    assert plan.periods[0].waited_for == (
+        "a bridle_angle_cmd/stamped stamped at or after the tick",)
     assert plan.log == [("warning", "lockstep: no answer within 1 s at t = 1.000 s; going on "
                                     "with the last command and wind (1 time-outs so far)")]
     plan = p.on_timer(t + 2.0)  # the next tick times out too; the warning is throttled
@@ -343,3 +346,45 @@ def test_lockstep_wind_age_is_the_ticks_time_minus_the_samples_stamp():
     p.on_wind(START - 600 * MS, 7.5, t)  # 0.6 s old at the tick
     plan = p.on_command(START, t)
     assert plan.periods[0].wind_stale and logged(plan, "no wind message for 0.5 s")
+
+
+def test_a_long_lockstep_wait_is_said_naming_what_is_missing():
+    p, t = started_lockstep(lockstep_timeout_s=3600.0)
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
+                             "the tick's wind sample")
+    p.on_wind(START, 7.25, t)  # the wind node answers; the controller is dead
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",)
+    assert not p.on_timer(t + LOCKSTEP_WAIT_WARNING_S - 0.01).log
+    plan = p.on_timer(t + LOCKSTEP_WAIT_WARNING_S)
+    assert plan.log == [("warning", "lockstep: waiting 2.0 s so far for a "
+                                    "bridle_angle_cmd/stamped stamped at or after the tick at "
+                                    "t = 1.000 s (lockstep_timeout_s = 3600 s)")]
+    assert not p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + 1.0).log  # throttled
+    plan = p.on_timer(t + LOCKSTEP_WAIT_WARNING_S + WARNING_PERIOD_S)
+    assert logged(plan, "waiting 7.0 s so far") and plan.periods == [] and p.timeouts == 0
+    plan = p.on_command(START, t + 10.0)
+    assert stamps(plan) == [START + PERIOD]  # answered: flies on, without a gap
+    assert plan.periods[0].waited_for == ()
+    assert p.waiting_for == ("a bridle_angle_cmd/stamped stamped at or after the tick",
+                             "the tick's wind sample")
+
+
+def test_commands_that_stop_go_stale_once_then_safe_until_the_next():
+    p = pacer(clock_mode="wall", command_timeout_s=0.1, stale_command="safe")
+    plan = p.on_timer(0.2)  # no command yet: the initial one is not stale
+    assert not any(pd.command_stale for pd in plan.periods) and not plan.safe_command
+    assert p.command_received() == Plan()
+    plan = p.on_timer(0.4)  # 10 periods, 0.2 s without a command
+    # Stale once older than 0.1 s at the start of a period: from the 7th on.
+    assert [pd.command_stale for pd in plan.periods] == [False] * 6 + [True] * 4
+    assert plan.safe_command and plan.log == [(
+        "warning", "no bridle command for 0.1 s: going to the safe command (safe_delta_deg; r: "
+                   "the kite's)")]
+    plan = p.on_timer(0.6)
+    assert all(pd.command_stale for pd in plan.periods) and not plan.safe_command and not plan.log
+    assert p.command_received().log == [("info", "bridle commands are back")]
+    assert not any(pd.command_stale for pd in p.on_timer(0.7).periods)
+    held = pacer(clock_mode="wall", command_timeout_s=0.1)  # the default: hold the last one
+    held.command_received()
+    plan = held.on_timer(0.2)
+    assert not plan.safe_command and logged(plan, "holding the last one")

@@ -50,6 +50,10 @@ from kite_ros.simulator_config import (
     stamped_command,
 )
 
+CLOCK_OWNER_WAIT_S = 0.5
+"""Sim mode: wall time (s) a new simulator looks for another ``/clock`` publisher before it
+becomes the graph's clock (discovery on loopback takes well under that)."""
+
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
         "", "YAML of kite parameters (kite_ros.model.load_params); empty: the paper's Table 1",
@@ -65,6 +69,14 @@ PARAMETERS: dict[str, Param] = {
     "wind_timeout_s": Param(
         1.0, "a wind message older than this is stale; 0: never", "s", (0.0, 3600.0)),
     "stale_wind": Param("hold", "stale wind: hold the last one | fallback to wind_speed"),
+    "command_timeout_s": Param(
+        1.0, "after a first bridle command, none for this long (sim time) is stale; 0: never",
+        "s", (0.0, 3600.0)),
+    "stale_command": Param(
+        "hold", "stale commands: hold the last one | safe: command safe_delta_deg (and the "
+        "kite's r)"),
+    "safe_delta_deg": Param(55.0, "stale_command safe: the bridle angle commanded", "deg",
+                            (1.0, 179.0)),
     "physics_dt": Param(0.01, "RK4 step", "s", (1.0e-4, 0.1), read_only=True),
     "publish_rate_hz": Param(
         50.0, "state publication rate (an integer number of physics steps)", "Hz", (0.1, 1000.0),
@@ -122,7 +134,8 @@ TOPICS: dict[str, Topic] = {
     "flight_state": Topic(
         "publishes", String,
         "one JSON object: t, stalled, past_zenith, on_ground, line_slack, frozen, wind, "
-        "wind_stale"),
+        "wind_stale, command_stale, waiting_for (lockstep: the answers a state was flown "
+        "without, after lockstep_timeout_s)"),
     "markers": Topic("publishes", MarkerArray, "the plate and the line, at marker_rate_hz", "m"),
     "/tf": Topic("publishes", "tf2_msgs/msg/TFMessage", "world → kite", "m, quaternion",
                  when="tf2_msgs installed"),
@@ -160,8 +173,10 @@ class SimulatorNode(KiteNode):
         qos = topic_qos()
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
                             for name, kind in STATE_TOPICS.items()}
-        self._clock_pub = (self.create_publisher(Clock, "/clock", topic_qos(clock=True))
-                           if c.pacer.clock_mode == "sim" else None)
+        self._clock_pub = None
+        if c.pacer.clock_mode == "sim":
+            self._refuse_second_clock()
+            self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
         self._cmd_check = self._delta_check("bridle_angle_cmd")
         self._stamped_check = self._delta_check("bridle_angle_cmd/stamped")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
@@ -186,6 +201,21 @@ class SimulatorNode(KiteNode):
         if self._pacer.started:
             self._publish(0, self._pacer.tick_ns)
         self.get_logger().info(describe(c, self.sim.snapshot()))
+
+    def _refuse_second_clock(self) -> None:
+        """One clock owner per graph: two would send time back and forth."""
+        deadline = time.monotonic() + CLOCK_OWNER_WAIT_S
+        while True:
+            owners = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                      for info in self.get_publishers_info_by_topic("/clock")]
+            if owners:
+                raise ParameterError(
+                    f"clock_mode: sim, but /clock already has a publisher ({', '.join(owners)}):"
+                    " one clock owner per graph (a sim-mode simulator or a player with clock: "
+                    "true); use another ROS_DOMAIN_ID, or clock_mode: wall")
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.05)
 
     def _delta_check(self, topic: str) -> InputCheck:
         m = self.config.motor
@@ -216,21 +246,21 @@ class SimulatorNode(KiteNode):
     def _on_command(self, message: Float64) -> None:
         if self._cmd_check.accept({"data": message.data}):
             self.sim.motor.set_command(message.data)
+            self._carry_out(self._pacer.command_received())
 
     def _on_length_command(self, message: Float64) -> None:
         if self.sim.reel is None:
-            self.get_logger().warning("dropped a message on bridle_length_cmd: the reel is off "
-                                      "(reel_enabled: false)", throttle_duration_sec=1.0)
+            self._reel_check.refuse("the reel is off (reel_enabled: false)")
         elif self._reel_check.accept({"data": message.data}):
             self.sim.reel.set_command(message.data)
+            self._carry_out(self._pacer.command_received())
 
     def _on_stamped_command(self, message: JointState) -> None:
         try:
             delta, length = stamped_command(list(message.name), message.position,
                                             self.sim.reel is not None)
         except ValueError as error:
-            self.get_logger().warning(f"dropped a message on bridle_angle_cmd/stamped: {error}",
-                                      throttle_duration_sec=1.0)
+            self._stamped_check.refuse(str(error))
             return
         if not self._stamped_check.accept({"position": delta}) or (
                 length is not None and
@@ -240,6 +270,7 @@ class SimulatorNode(KiteNode):
         self.sim.motor.set_command(delta)
         if length is not None and self.sim.reel is not None:
             self.sim.reel.set_command(length)
+        self._carry_out(self._pacer.command_received())
         self._carry_out(self._pacer.on_command(stamp_ns(message.header.stamp), time.monotonic()))
 
     def _on_wind(self, message: Vector3Stamped) -> None:
@@ -268,6 +299,10 @@ class SimulatorNode(KiteNode):
                 logger.warning(text)
             else:
                 logger.info(text)
+        if plan.safe_command:
+            self.sim.motor.set_command(self.config.safe_delta)
+            if self.sim.reel is not None:
+                self.sim.reel.set_command(self.config.kite.r)
         if plan.publish:
             self._publish(self._pacer.published, self._pacer.tick_ns, self._pacer.wind_stale)
         for period in plan.periods:
@@ -286,13 +321,16 @@ class SimulatorNode(KiteNode):
             self.get_logger().error(
                 f"simulation frozen at t = {self.sim.t:.3f} s: {FROZEN[self.sim.frozen]}; the "
                 "last valid state is held (call the ~/reset service to fly again)")
-        self._publish(period.index, period.stamp_ns, period.wind_stale)
+        self._publish(period.index, period.stamp_ns, period.wind_stale, period.command_stale,
+                      period.waited_for)
 
-    def _publish(self, index: int, ns: int, wind_stale: bool = False) -> None:
+    def _publish(self, index: int, ns: int, wind_stale: bool = False,
+                 command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
         stamp = Time(nanoseconds=ns).to_msg()
         snap = self.sim.snapshot()
         messages = state_messages(
-            self.sim.params, snap, stamp, wind_stale=wind_stale,
+            self.sim.params, snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
+            waiting_for=waiting_for,
             markers=index % self.config.marker_every == 0,
             sensed=self._sensors.read(snap) if self._sensors.active else None)
         for name, message in messages.items():
