@@ -1,9 +1,10 @@
 """The fast equations of motion against an independent symbolic derivation.
 
 sympy builds T, V and the generalised forces from the kinematics of MODEL.md alone (r_G, the
-plate normal, the air-relative velocity), with δ(t) and r(t) as unknown functions of time, and
-forms Lagrange's equations. Nothing here is taken from kite_ros.model.dynamics: the only shared
-piece is the aerodynamic coefficient model, evaluated at the α that sympy computes.
+plate normal, the air-relative velocity), with δ(t), r(t) and the line length l(t) (the ground
+winch) as unknown functions of time, and forms Lagrange's equations. Nothing here is taken from
+kite_ros.model.dynamics: the only shared piece is the aerodynamic coefficient model, evaluated at
+the α that sympy computes.
 """
 
 from __future__ import annotations
@@ -15,7 +16,15 @@ import pytest
 import sympy as sp
 
 from kite_ros.aero import FlatPlateAero, LinearAero
-from kite_ros.model import Bridle, KiteParams, energy, line_tension, simulate, state_derivative
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    Schedule,
+    energy,
+    line_tension,
+    simulate,
+    state_derivative,
+)
 from kite_ros.model.scalar_math import SCALAR
 
 
@@ -28,9 +37,10 @@ def derivation():
     th = sp.Function("theta")(t)
     dl = sp.Function("delta")(t)
     rr = sp.Function("r")(t)
+    ll = sp.Function("l")(t)  # the winch's line length; the symbol l stands for its value
 
     r_com = sp.Matrix(
-        [l * sp.cos(gam) + rr * sp.cos(dl - th), l * sp.sin(gam) + rr * sp.sin(dl - th)]
+        [ll * sp.cos(gam) + rr * sp.cos(dl - th), ll * sp.sin(gam) + rr * sp.sin(dl - th)]
     )
     v_com = r_com.diff(t)
     kinetic = (
@@ -55,27 +65,30 @@ def derivation():
         eqs.append(sp.diff(lagrangian.diff(dq), t) - lagrangian.diff(q) - force_q)
 
     # Replace derivatives by plain symbols, then solve for the accelerations.
-    names = "G dG ddG T dT ddT D dD ddD R dR ddR".split()
+    names = "G dG ddG T dT ddT D dD ddD R dR ddR dL ddL".split()
     sym = dict(zip(names, sp.symbols(names)))
     subs = [
         (gam.diff(t, 2), sym["ddG"]),
         (th.diff(t, 2), sym["ddT"]),
         (dl.diff(t, 2), sym["ddD"]),
         (rr.diff(t, 2), sym["ddR"]),
+        (ll.diff(t, 2), sym["ddL"]),
         (gam.diff(t), sym["dG"]),
         (th.diff(t), sym["dT"]),
         (dl.diff(t), sym["dD"]),
         (rr.diff(t), sym["dR"]),
+        (ll.diff(t), sym["dL"]),
         (gam, sym["G"]),
         (th, sym["T"]),
         (dl, sym["D"]),
         (rr, sym["R"]),
+        (ll, l),
     ]
     eqs = [e.subs(subs) for e in eqs]
     # The equations are linear in the accelerations: M·(Γ̈, θ̈) = b, solved numerically below
     # (a symbolic solve of these expressions takes minutes and adds nothing).
     mass, rhs = sp.linear_eq_to_matrix(eqs, [sym["ddG"], sym["ddT"]])
-    args = [sym[n] for n in names if not n.startswith("dd") or n in ("ddD", "ddR")]
+    args = [sym[n] for n in names if n not in ("ddG", "ddT")]
     args += [m, l, r_g, rho, area, g, x_com, chord, wind, cn, xcop]
     mass_f = sp.lambdify(args, mass.tolist(), "math")
     rhs_f = sp.lambdify(args, rhs.tolist(), "math")
@@ -85,23 +98,28 @@ def derivation():
             np.array(mass_f(*values), dtype=float), np.array(rhs_f(*values), dtype=float)
         ).ravel()
 
-    alpha_f = sp.lambdify(
-        [*args[:10], m, l, r_g, rho, area, g, x_com, chord, wind], alpha.subs(subs), "math"
-    )
+    alpha_f = sp.lambdify(args[:-2], alpha.subs(subs), "math")  # all but C_N, xcop
     energy_f = sp.lambdify(args, (kinetic + potential).subs(subs), "math")
     # Line tension from the kite's momentum balance along the line, with a_G = r̈_G differentiated
     # here: T = u(Γ)·(F − m g k − m a_G), the accelerations Γ̈, θ̈ as extra arguments.
-    line = sp.Matrix([sp.cos(gam), sp.sin(gam)])
+    line = sp.Matrix([sp.cos(gam), sp.sin(gam)])  # the tension acts along −u(Γ)
     accel_com = r_com.diff(t, 2)
     tension = line.dot(force - m * g * sp.Matrix([0, 1]) - m * accel_com).subs(subs)
     tension_f = sp.lambdify([*args, sym["ddG"], sym["ddT"]], tension, "math")
     return accel, alpha_f, energy_f, tension_f
 
 
-def _constants(params, wind):
-    """The derivation's constant arguments, in lambdify's order."""
-    return (params.m, params.l, params.r_g, params.rho, params.A, params.g, params.x_com,
-            params.c, wind)
+def _ordered(state, b):
+    """The derivation's arguments of the motion, in lambdify's order:
+    Γ Γ̇ θ θ̇ δ δ̇ δ̈ r ṙ r̈ l̇ l̈ (Γ̈ and θ̈ are the unknowns; l itself is with the constants)."""
+    return (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel, b.l_rate,
+            b.l_accel)
+
+
+def _constants(params, wind, b):
+    """The derivation's constant arguments, in lambdify's order; l from the bridle."""
+    return (params.m, params.l if b.l is None else b.l, params.r_g, params.rho, params.A,
+            params.g, params.x_com, params.c, wind)
 
 
 def _random_case(rng):
@@ -118,6 +136,10 @@ def _random_case(rng):
         delta_accel=rng.uniform(-5.0, 5.0),
         r_rate=rng.uniform(-0.5, 0.5),
         r_accel=rng.uniform(-2.0, 2.0),
+        # the winch: a line of 20–200 m reeling at up to 3 m/s
+        l=rng.uniform(20.0, 200.0),
+        l_rate=rng.uniform(-3.0, 3.0),
+        l_accel=rng.uniform(-5.0, 5.0),
     )
     return state, bridle, rng.uniform(0.0, 15.0)
 
@@ -130,9 +152,8 @@ def test_fast_rhs_matches_symbolic_lagrangian(derivation, aero):
     worst = 0.0
     for _ in range(300):
         state, b, wind = _random_case(rng)
-        consts = _constants(params, wind)
-        # lambdify's argument order: G dG T dT D dD ddD R dR ddR (ddG, ddT are the unknowns)
-        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        consts = _constants(params, wind, b)
+        ordered = _ordered(state, b)
         alpha = alpha_f(*ordered, *consts)
         cn, xcop = aero.coefficients(alpha, SCALAR)
         expected = accel(*ordered, *consts, cn, xcop)
@@ -149,18 +170,18 @@ def test_energy_matches_symbolic(derivation):
     rng = np.random.default_rng(7)
     for _ in range(50):
         state, b, wind = _random_case(rng)
-        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
-        consts = _constants(params, wind)
+        ordered = _ordered(state, b)
+        consts = _constants(params, wind, b)
         expected = energy_f(*ordered, *consts, 0.0, 0.0)
         assert energy(params, state, b) == pytest.approx(expected, rel=1e-12, abs=1e-9)
 
 
 @pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat_plate", "linear"])
 def test_line_tension_matches_symbolic_momentum_balance(derivation, aero):
-    """The tension at random states and bridle motions, δ̇, δ̈, ṙ, r̈ all non-zero.
+    """The tension at random states and bridle and winch motions, δ̇, δ̈, ṙ, r̈, l̇, l̈ non-zero.
 
     At equilibrium (the test below) the rate terms of a_G vanish, so only this test sees a wrong
-    sign or factor in (2ṙφ̇ + rφ̈) or (r̈ − rφ̇²).
+    sign or factor in (2ṙφ̇ + rφ̈), (r̈ − rφ̇²), l̈ or the winch's 2l̇Γ̇.
     """
     accel, alpha_f, _, tension_f = derivation
     params = KiteParams(aero=aero)
@@ -168,8 +189,8 @@ def test_line_tension_matches_symbolic_momentum_balance(derivation, aero):
     worst = 0.0
     for _ in range(300):
         state, b, wind = _random_case(rng)
-        consts = _constants(params, wind)
-        ordered = (*state, b.delta, b.delta_rate, b.delta_accel, b.r, b.r_rate, b.r_accel)
+        consts = _constants(params, wind, b)
+        ordered = _ordered(state, b)
         cn, xcop = aero.coefficients(alpha_f(*ordered, *consts), SCALAR)
         gamma_accel, theta_accel = accel(*ordered, *consts, cn, xcop)
         expected = tension_f(*ordered, *consts, cn, xcop, gamma_accel, theta_accel)
@@ -252,3 +273,102 @@ def test_free_kite_swings_at_the_closed_form_double_pendulum_frequencies():
         # amplitude: the swing's own nonlinearity and RK4; 10 % more r_g² in the mass matrix
         # gives 0.8.
         np.testing.assert_allclose(gamma, expected, atol=1e-5 * scale * abs(a))
+
+
+# Today's numbers for a fixed line (δ, r moving), as float.hex, recorded from the fixed-line code
+# before the winch terms existed: random cases of np.random.default_rng(99) drawn as in
+# _random_case without l; per case (Γ̈, θ̈, tension, energy, α).
+_FIXED_LINE_GOLDEN = [
+    ("0x1.51c1b752a1cc7p+0", "0x1.e5e55ea3c20ccp+6", "0x1.a3bd8c27b4c44p+1",
+     "0x1.9b8df9b52581ap+7", "0x1.923296fd74d68p-6"),
+    ("0x1.a818d10b8bd6ep+2", "0x1.13a6db7f6835bp+8", "0x1.8262cc0fa6ac8p+2",
+     "0x1.525df5bb5327fp+7", "0x1.4f16baeac98bfp+0"),
+    ("-0x1.2d18b2995c060p+5", "-0x1.4331f15c31baap+11", "-0x1.6d5e33c60eb8ep+6",
+     "0x1.9b1525c29a89fp+8", "-0x1.81fc770b9ae74p-1"),
+    ("0x1.82c53dc702c38p+4", "-0x1.2fff96c7542e4p+11", "0x1.3667b49652873p+9",
+     "0x1.21f1300696fd3p+8", "0x1.6095aad23fad5p+0"),
+    ("-0x1.5ea0e2c607a92p-10", "0x1.45d0be6345613p+6", "-0x1.2a527282a4f16p+5",
+     "0x1.15c5d205e7f4ap+8", "-0x1.4e850d1141e44p-1"),
+    ("-0x1.7ee5f1f8fea97p+5", "-0x1.ba0ba5efa7218p+6", "-0x1.e0231f249d3d6p+8",
+     "0x1.984f8560a014dp+8", "-0x1.27a97942dca67p+0"),
+]
+
+
+def test_fixed_line_reduces_exactly_to_the_fixed_line_equations():
+    """l̇ = l̈ = 0 gives today's fixed-line numbers bit for bit, in both forms of a fixed line.
+
+    A bridle without l (the fixed line of params.l), one with l = params.l and zero rates, and a
+    kite whose params.l is the bridle's l all give exactly the recorded values.
+    """
+    from dataclasses import replace
+
+    from kite_ros.model import airflow
+
+    rng = np.random.default_rng(99)
+    golden = iter(_FIXED_LINE_GOLDEN)
+    for aero in (FlatPlateAero(), LinearAero()):
+        params = KiteParams(aero=aero)
+        for _ in range(3):
+            state = (rng.uniform(0.1, 1.4), rng.uniform(-0.5, 0.5), rng.uniform(-0.6, 0.9),
+                     rng.uniform(-3.0, 3.0))
+            b = Bridle(rng.uniform(0.3, 1.4), rng.uniform(0.5, 1.5), rng.uniform(-1.0, 1.0),
+                       rng.uniform(-5.0, 5.0), rng.uniform(-0.5, 0.5), rng.uniform(-2.0, 2.0))
+            wind = rng.uniform(0.0, 15.0)
+            expected = [float.fromhex(v) for v in next(golden)]
+            long_line = replace(params, l=250.0)
+            for kite, bridle in ((params, b), (params, b._replace(l=params.l)),
+                                 (long_line, b._replace(l=250.0))):
+                d = state_derivative(kite, state, bridle, wind, SCALAR)
+                got = [d[1], d[3], line_tension(kite, state, bridle, wind, SCALAR),
+                       energy(kite, state, bridle, SCALAR),
+                       airflow(kite, state, bridle, wind, SCALAR)[1]]
+                if kite is params:
+                    assert got == expected
+            # the long line: the same equations whether l comes from params or the bridle
+            assert got == [*state_derivative(long_line, state, b, wind, SCALAR)[1::2],
+                           line_tension(long_line, state, b, wind, SCALAR),
+                           energy(long_line, state, b, SCALAR),
+                           airflow(long_line, state, b, wind, SCALAR)[1]]
+    # and a whole fixed-step flight with δ, r and W0 moving, to the last bit (recorded likewise)
+    run = simulate(KiteParams(), 20.0, lambda t: math.radians(45 + 5 * math.sin(t)),
+                   lambda t: 6.0 + 0.5 * math.sin(0.3 * t), x0=[0.9, 0.05, 0.3, 0.2], dt=0.01,
+                   bridle_length=lambda t: 1.0 + 0.1 * math.sin(0.7 * t), l=100.0)
+    assert [float(v).hex() for v in run.x[-1]] == [
+        "0x1.0e76d234fdec5p+0", "-0x1.8322dfe30154bp-7", "0x1.1e74fa4eb9eefp-3",
+        "0x1.0594d575d2cc1p-5"]
+    np.testing.assert_array_equal(run.l, 100.0)
+
+
+def test_energy_balance_with_the_winch_reeling():
+    """With C_N ≡ 0, T + V changes by exactly the work of the line: d(T+V)/dt = −T·l̇.
+
+    The hanging kite swinging 40° out, its line forced in and out by ±20 m (l̇ up to 2.5 m/s)
+    over 100 s. It starts with the bridle along the line (φ = Γ), so the pitch mode is only
+    driven by the winch and the tension stays smooth enough for Simpson's rule on 0.01 s
+    samples (a whirling bridle, as above, puts 150 N spikes into T). The winch's work ∫T·l̇ dt
+    must account for the kite's energy change at every sample.
+    """
+    from scipy.integrate import cumulative_simpson
+
+    params = KiteParams(aero=_no_aero())
+    w = 2 * math.pi / 50.0
+    line = Schedule(value=lambda t: 100.0 + 20.0 * math.sin(w * t),
+                    rate=lambda t: 20.0 * w * math.cos(w * t),
+                    accel=lambda t: -20.0 * w * w * math.sin(w * t))
+    delta = math.radians(45)
+    x0 = [math.radians(-90 + 40), 0.0, delta + math.radians(90 - 40), 0.0]
+    run = simulate(params, 100.0, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
+                   atol=1e-12)
+    assert run.t[-1] == pytest.approx(100.0)
+    l_rate = np.array([line.rate(t) for t in run.t])
+    bridle = Bridle(delta, params.r, l=run.l, l_rate=l_rate)
+    kite_energy = energy(params, run.x.T, bridle)
+    winch_work = cumulative_simpson(run.tension * l_rate, x=run.t, initial=0.0)
+    exchanged = np.ptp(winch_work)
+    # the winch does real work: tens of joules, against a kite energy of the same order
+    assert exchanged > 10.0
+    balance = kite_energy - kite_energy[0] + winch_work
+    # measured 6e-10 J; a winch term off by a factor moves it by joules
+    assert np.max(np.abs(balance)) < 1e-8 * exchanged
+    # without the line's work the energy is far from constant
+    assert np.ptp(kite_energy) > 0.3 * exchanged

@@ -17,6 +17,7 @@ from kite_ros.model.dynamics import (
     com_velocity,
     energy,
     generalised_forces,
+    line_length,
     line_tension,
     state_derivative,
 )
@@ -64,6 +65,7 @@ __all__ = [
     "jacobian",
     "kite_pose",
     "line_angle",
+    "line_length",
     "line_tension",
     "load_factor",
     "load_params",

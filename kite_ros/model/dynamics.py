@@ -5,25 +5,37 @@ Frame and coordinates
 Earth frame T: x downwind (the wind blows along +x), z up; the motion is in the x–z plane.
 Generalised coordinates: Γ, the elevation of the main line above the ground (the paper's
 "azimuth"), and θ, the kite's pitch (nose up positive). The state is x = (Γ, Γ̇, θ, θ̇) in rad and
-rad/s. The bridle (length r from the confluence point Q to the centre of mass G, angle δ) may move
-with time; its rates enter the equations (the rheonomic terms), so they are part of
-:class:`Bridle`.
+rad/s. The bridle (length r from the confluence point Q to the centre of mass G, angle δ) and the
+main line (length l, ground winch to Q) may move with time; their rates enter the equations (the
+rheonomic terms), so they are part of :class:`Bridle`. A bridle without a line length uses
+``params.l`` (fixed), and the equations are then exactly those of a fixed line.
 
 Derivation (checked against a sympy derivation in ``test/test_dynamics_derivation.py``)
 ---------------------------------------------------------------------------------------
 With φ = δ − θ and ψ = φ − Γ, the centre of mass is r_G = l·u(Γ) + r·u(φ), u(a) = (cos a, sin a),
-so that ∂r_G/∂Γ = l·e(Γ) and ∂r_G/∂θ = −r·e(φ), with e(a) = (−sin a, cos a). For
-T = ½m|v_G|² + ½m r_g² θ̇² and V = m g z_G, Lagrange's equations are
-m (∂r_G/∂q)·(a_G + g k) + m r_g² θ̈ δ_qθ = Q_q, where
-a_G = l Γ̈ e(Γ) − l Γ̇² u(Γ) + (r̈ − r φ̇²) u(φ) + (2 ṙ φ̇ + r φ̈) e(φ). Collecting Γ̈ and θ̈:
+so that ∂r_G/∂Γ = l·e(Γ) and ∂r_G/∂θ = −r·e(φ), with e(a) = (−sin a, cos a); l, δ and r are
+given functions of time, not coordinates. For T = ½m|v_G|² + ½m r_g² θ̇² and V = m g z_G,
+Lagrange's equations are m (∂r_G/∂q)·(a_G + g k) + m r_g² θ̈ δ_qθ = Q_q, where
+a_G = (l̈ − l Γ̇²) u(Γ) + (2 l̇ Γ̇ + l Γ̈) e(Γ) + (r̈ − r φ̇²) u(φ) + (2 ṙ φ̇ + r φ̈) e(φ).
+With e(Γ)·u(φ) = sin ψ, e(Γ)·e(φ) = cos ψ, e(φ)·u(Γ) = −sin ψ, collecting Γ̈ and θ̈:
 
-    m [ l²          −l r cos ψ ] [Γ̈]   [ Q_Γ − m l ((r̈ − rφ̇²) sin ψ + (2ṙφ̇ + rδ̈) cos ψ + g cos Γ) ]
-      [ −l r cos ψ   r² + r_g² ] [θ̈] = [ Q_θ + m r (l Γ̇² sin ψ + 2ṙφ̇ + r δ̈ + g cos φ)         ]
+    m [ l²          −l r cos ψ ] [Γ̈]   [ b_Γ ]
+      [ −l r cos ψ   r² + r_g² ] [θ̈] = [ b_θ ],
 
-whose determinant is m² l² (r_g² + r² sin² ψ), the paper's |A| (eq. 20). The generalised
+    b_Γ = Q_Γ − m l (2l̇Γ̇ + (r̈ − rφ̇²) sin ψ + (2ṙφ̇ + rδ̈) cos ψ + g cos Γ),
+    b_θ = Q_θ + m r ((lΓ̇² − l̈) sin ψ + 2l̇Γ̇ cos ψ + 2ṙφ̇ + rδ̈ + g cos φ),
+
+whose determinant is m² l² (r_g² + r² sin² ψ), the paper's |A| (eq. 20). The winch adds the
+Coriolis term 2l̇Γ̇ (reeling in spins the line up, as a skater pulling in her arms) and the line's
+own acceleration l̈ along u(Γ), which only the pitch equation feels. The generalised
 aerodynamic forces are Q_Γ = N l cos(Γ + θ) and Q_θ = N (x_cp − r cos δ) (eqs. 12–13), with the
 normal force N = ½ ρ A |V_A|² C_N(α), V_A = v_G − W0 i, α = θ + atan(V_A·k / V_A·i) (eq. 11) and
-x_cp = x_G − x_COP(α) (eq. 10).
+x_cp = x_G − x_COP(α) (eq. 10). v_G = l̇ u(Γ) + l Γ̇ e(Γ) + ṙ u(φ) + r φ̇ e(φ) carries the
+reeling speed into the airspeed.
+
+The line pulls Q towards the winch with the tension T along −u(Γ); Q moves at l̇ u(Γ) + l Γ̇ e(Γ),
+so the line does work −T l̇ on the kite: d(T + V)/dt = P_aero + P_bridle − T l̇, and T·l̇ is the
+power the winch takes in (reel-out, positive) or gives (reel-in, negative).
 
 All functions take ``xp``: numpy (the default, vectorised over any number of kites that share
 the parameters) or :data:`~kite_ros.model.scalar_math.SCALAR` for plain floats.
@@ -44,6 +56,7 @@ __all__ = [
     "com_velocity",
     "energy",
     "generalised_forces",
+    "line_length",
     "line_tension",
     "normal_force",
     "state_derivative",
@@ -51,7 +64,7 @@ __all__ = [
 
 
 class Bridle(NamedTuple):
-    """Bridle geometry and its motion at one instant.
+    """Bridle and line geometry and their motion at one instant: the rheonomic inputs.
 
     Attributes
     ----------
@@ -59,6 +72,9 @@ class Bridle(NamedTuple):
         Bridle angle δ (rad) and its first and second time derivatives (rad/s, rad/s²).
     r, r_rate, r_accel
         Bridle length r (m) and its derivatives (m/s, m/s²).
+    l, l_rate, l_accel
+        Main line length l (m), ground winch to Q, and its derivatives (m/s, m/s²); ``l=None``
+        is the fixed line of ``params.l`` (the rates must then be zero).
 
     """
 
@@ -68,15 +84,24 @@ class Bridle(NamedTuple):
     delta_accel: Any = 0.0
     r_rate: Any = 0.0
     r_accel: Any = 0.0
+    l: Any = None
+    l_rate: Any = 0.0
+    l_accel: Any = 0.0
+
+
+def line_length(params: KiteParams, bridle: Bridle) -> Any:
+    """The main line length l (m) at this instant: ``bridle.l``, or ``params.l`` if it is None."""
+    return params.l if bridle.l is None else bridle.l
 
 
 def com_position(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> tuple[Any, Any]:
     """Centre of mass (x_G, z_G) in the earth frame (m), eq. 1."""
     gamma, theta = x[0], x[2]
     phi = bridle.delta - theta
+    l = line_length(params, bridle)
     return (
-        params.l * xp.cos(gamma) + bridle.r * xp.cos(phi),
-        params.l * xp.sin(gamma) + bridle.r * xp.sin(phi),
+        l * xp.cos(gamma) + bridle.r * xp.cos(phi),
+        l * xp.sin(gamma) + bridle.r * xp.sin(phi),
     )
 
 
@@ -87,10 +112,14 @@ def com_velocity(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> tu
     dphi = bridle.delta_rate - dtheta
     cos_phi, sin_phi = xp.cos(phi), xp.sin(phi)
     r_dphi = bridle.r * dphi
-    l_dgamma = params.l * dgamma
+    l_dgamma = line_length(params, bridle) * dgamma
+    cos_gamma, sin_gamma = xp.cos(gamma), xp.sin(gamma)
+    # The reeling term comes last: with l̇ = 0 it adds an exact zero to the fixed-line sum.
     return (
-        -l_dgamma * xp.sin(gamma) + bridle.r_rate * cos_phi - r_dphi * sin_phi,
-        l_dgamma * xp.cos(gamma) + bridle.r_rate * sin_phi + r_dphi * cos_phi,
+        -l_dgamma * sin_gamma + bridle.r_rate * cos_phi - r_dphi * sin_phi
+        + bridle.l_rate * cos_gamma,
+        l_dgamma * cos_gamma + bridle.r_rate * sin_phi + r_dphi * cos_phi
+        + bridle.l_rate * sin_gamma,
     )
 
 
@@ -127,7 +156,7 @@ def generalised_forces(
     """Generalised aerodynamic forces (Q_Γ, Q_θ) in N·m (eqs. 12–13)."""
     normal_force_, x_cp = normal_force(params, x, bridle, wind, xp)
     return (
-        normal_force_ * params.l * xp.cos(x[0] + x[2]),
+        normal_force_ * line_length(params, bridle) * xp.cos(x[0] + x[2]),
         normal_force_ * (x_cp - bridle.r * xp.cos(bridle.delta)),
     )
 
@@ -151,21 +180,25 @@ def state_derivative(
         numpy or :data:`~kite_ros.model.scalar_math.SCALAR`.
     """
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
-    l, g, r_g = params.l, params.g, params.r_g
+    l, g, r_g = line_length(params, bridle), params.g, params.r_g
     r, dr = bridle.r, bridle.r_rate
+    dl, ddl = bridle.l_rate, bridle.l_accel
     phi = bridle.delta - theta
     dphi = bridle.delta_rate - dtheta
     psi = phi - gamma
     sin_psi, cos_psi = xp.sin(psi), xp.cos(psi)
     q_gamma, q_theta = generalised_forces(params, x, bridle, wind, xp)
-    # Right-hand side b of M·q̈ = b, per unit mass.
+    # Right-hand side b of M·q̈ = b, per unit mass. The winch terms come last in each sum: with
+    # l̇ = l̈ = 0 they add exact zeros, so a fixed line gives today's numbers bit for bit.
     b_gamma = q_gamma / params.m - l * (
         (bridle.r_accel - r * dphi * dphi) * sin_psi
         + (2.0 * dr * dphi + r * bridle.delta_accel) * cos_psi
         + g * xp.cos(gamma)
+        + 2.0 * dl * dgamma
     )
     b_theta = q_theta / params.m + r * (
         l * dgamma * dgamma * sin_psi + 2.0 * dr * dphi + r * bridle.delta_accel + g * xp.cos(phi)
+        + (2.0 * dl * dgamma * cos_psi - ddl * sin_psi)
     )
     # M⁻¹ per unit mass: adj(M) / (l² (r_g² + r² sin²ψ)).
     det = l * l * (r_g * r_g + r * r * sin_psi * sin_psi)
@@ -180,7 +213,8 @@ def line_tension(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any 
 
     The line is a massless rod pinned at both ends, so the force it exerts on the kite is along
     −u(Γ). The Γ equation holds the line's moment about the ground; the tension follows from the
-    kite's momentum balance along the line: T = u(Γ)·(F_aero − m g k − m a_G).
+    kite's momentum balance along the line: T = u(Γ)·(F_aero − m g k − m a_G). The winch enters
+    through l̈ in a_G and through l̇ in θ̈ and the airspeed; T·l̇ is the winch's power (W).
     """
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
     _, _, _, theta_accel = state_derivative(params, x, bridle, wind, xp)
@@ -191,9 +225,10 @@ def line_tension(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any 
     # a_G projected on u(Γ), using u(Γ)·e(Γ) = 0, u(Γ)·u(φ) = cos ψ and u(Γ)·e(φ) = −sin ψ.
     psi = phi - gamma
     a_along = (
-        -params.l * dgamma * dgamma
+        -line_length(params, bridle) * dgamma * dgamma
         + (bridle.r_accel - r * dphi * dphi) * xp.cos(psi)
         - (2.0 * dr * dphi + r * ddphi) * xp.sin(psi)
+        + bridle.l_accel
     )
     force, _ = normal_force(params, x, bridle, wind, xp)
     # n = (sin θ, cos θ), so n·u(Γ) = sin(Γ + θ); k·u(Γ) = sin Γ.

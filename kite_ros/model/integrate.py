@@ -1,8 +1,8 @@
 """Time integration of the kite: fixed-step RK4 and adaptive (scipy), with flight events.
 
-Inputs are *schedules*: a number (held constant) or a function of time in seconds. A bridle
-schedule also supplies the first and second derivatives that the rheonomic equations need: a
-:class:`Schedule` can give them exactly; for a plain function they are taken by central
+Inputs are *schedules*: a number (held constant) or a function of time in seconds. A bridle or
+line-length schedule also supplies the first and second derivatives that the rheonomic equations
+need: a :class:`Schedule` can give them exactly; for a plain function they are taken by central
 differences.
 
 Two integrators share one right-hand side (:func:`kite_ros.model.dynamics.state_derivative`):
@@ -27,7 +27,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from kite_ros.model.checks import DELTA_RANGE, WIND_RANGE, check_delta, check_wind
-from kite_ros.model.dynamics import Bridle, airflow, com_position, state_derivative
+from kite_ros.model.dynamics import (
+    Bridle,
+    airflow,
+    com_position,
+    line_tension,
+    state_derivative,
+)
 from kite_ros.model.equilibrium import useful_equilibrium
 from kite_ros.model.params import KiteParams
 from kite_ros.model.scalar_math import SCALAR
@@ -44,6 +50,9 @@ __all__ = [
 ]
 
 _DIFF_STEP = 1e-4  # s, for derivatives of a plain function of time
+
+#: Longest main line accepted (m): far beyond any single-line kite, short enough to catch units.
+LINE_LENGTH_MAX = 1.0e4
 
 
 @dataclass(frozen=True)
@@ -114,21 +123,37 @@ def _sample(wind: float | Callable[[Any], Any], times: np.ndarray) -> np.ndarray
     return values
 
 
-def _values(schedule: Schedule, times: np.ndarray) -> np.ndarray:
+def _values(schedule: Schedule, times: np.ndarray,
+            which: str = "value") -> np.ndarray:
+    f = getattr(schedule, which)
     if schedule.constant:
-        return np.full(times.shape, schedule.value(0.0))
-    return np.array([schedule.value(t) for t in times.tolist()])
+        return np.full(times.shape, f(0.0))
+    return np.array([f(t) for t in times.tolist()])
 
 
-def _bridle_at(delta: Schedule, r: Schedule, t: float) -> Bridle:
-    return Bridle(
-        delta=delta.value(t),
-        r=r.value(t),
-        delta_rate=delta.rate(t),
-        delta_accel=delta.accel(t),
-        r_rate=r.rate(t),
-        r_accel=r.accel(t),
-    )
+def _bridle_at(delta: Schedule, r: Schedule, line: Schedule | None, t: float) -> Bridle:
+    if line is None:  # the fixed line of params.l
+        return Bridle(
+            delta=delta.value(t),
+            r=r.value(t),
+            delta_rate=delta.rate(t),
+            delta_accel=delta.accel(t),
+            r_rate=r.rate(t),
+            r_accel=r.accel(t),
+        )
+    return Bridle(delta.value(t), r.value(t), delta.rate(t), delta.accel(t), r.rate(t),
+                  r.accel(t), line.value(t), line.rate(t), line.accel(t))
+
+
+def _bridles(delta: Schedule, r: Schedule, line: Schedule | None, times: np.ndarray) -> Bridle:
+    """The inputs at ``times`` as one Bridle of arrays, rates included (the numpy path)."""
+    def sampled(s: Schedule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _values(s, times), _values(s, times, "rate"), _values(s, times, "accel")
+
+    (d, dd, ddd), (r_, dr, ddr) = sampled(delta), sampled(r)
+    if line is None:
+        return Bridle(d, r_, dd, ddd, dr, ddr)
+    return Bridle(d, r_, dd, ddd, dr, ddr, *sampled(line))
 
 
 def rk4_step(
@@ -238,6 +263,11 @@ class Trajectory:
         Bridle angle applied at each time (rad), shape (M,).
     wind
         Wind speed at each time (m/s), shape (M,).
+    r, l
+        Bridle length and main line length applied at each time (m), shape (M,).
+    tension
+        Line tension at each time (N), shape (M,), with the bridle's and the winch's rates;
+        negative where the rigid line of the model pushes (a real line would be slack).
     events
         ``(time, name)`` of each event, in order; ``stall`` is reported at each crossing.
     params
@@ -252,6 +282,12 @@ class Trajectory:
     r: np.ndarray
     params: KiteParams
     events: list[tuple[float, str]] = field(default_factory=list)
+    l: np.ndarray = field(default_factory=lambda: np.empty(0))
+    tension: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    def __post_init__(self) -> None:
+        if len(self.l) == 0:  # built without a line: the fixed one of params.l
+            self.l = np.full(self.t.shape, self.params.l)
 
     def __iter__(self) -> Iterator[np.ndarray]:
         return iter((self.t, self.x))
@@ -259,12 +295,15 @@ class Trajectory:
     @property
     def altitude(self) -> np.ndarray:
         """Height of the centre of mass (m)."""
-        return com_position(self.params, self.x.T, Bridle(self.delta, self.r))[1]
+        return com_position(self.params, self.x.T, self._geometry())[1]
 
     @property
     def alpha(self) -> np.ndarray:
-        """Angle of attack (rad); uses δ̇ = ṙ = 0, exact for a fixed bridle."""
-        return airflow(self.params, self.x.T, Bridle(self.delta, self.r), self.wind)[1]
+        """Angle of attack (rad); uses δ̇ = ṙ = l̇ = 0, exact for a fixed bridle and line."""
+        return airflow(self.params, self.x.T, self._geometry(), self.wind)[1]
+
+    def _geometry(self) -> Bridle:
+        return Bridle(self.delta, self.r, l=self.l)
 
     @property
     def ended_by(self) -> str | None:
@@ -284,6 +323,7 @@ def simulate(
     dt: float | None = None,
     *,
     bridle_length: ScheduleLike | None = None,
+    l: ScheduleLike | None = None,
     max_step: float = 0.05,
     rtol: float = 1e-9,
     atol: float = 1e-11,
@@ -307,6 +347,10 @@ def simulate(
         ``rtol``/``atol``, output every ``max_step`` at most), the analysis path.
     bridle_length
         Bridle length r (m) as a number or function of time; ``params.r`` by default.
+    l
+        Main line length (m), as the winch applies it: a number, a function of time or a
+        :class:`Schedule` (whose rate and acceleration are then used exactly); ``None`` is the
+        fixed line of ``params.l``. It must stay within (r, :data:`LINE_LENGTH_MAX`].
     max_step, rtol, atol
         Adaptive path only: largest step and output interval (s), relative and absolute
         tolerances of DOP853.
@@ -325,6 +369,10 @@ def simulate(
     r_s = _checked(
         as_schedule(params.r if bridle_length is None else bridle_length), "r", (0.0, params.l)
     )
+    line_s = None if l is None else _checked(as_schedule(l), "l", (params.r, LINE_LENGTH_MAX))
+    if line_s is not None and not params.r < line_s.value(0.0) <= LINE_LENGTH_MAX:
+        raise ValueError(f"l must be within ({params.r:g}, {LINE_LENGTH_MAX:g}] m, got "
+                         f"{line_s.value(0.0)}")
     wind_at = _checked(as_schedule(wind), "wind", WIND_RANGE).value
     check_delta(delta_s.value(0.0))
     check_wind(wind_at(0.0))
@@ -334,13 +382,15 @@ def simulate(
     if x0.shape != (4,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be 4 finite numbers (Γ, Γ̇, θ, θ̇), got {x0}")
     if dt is None:
-        t, x, events = _adaptive(params, t_final, x0, delta_s, r_s, wind_at, max_step, rtol, atol)
+        t, x, events = _adaptive(params, t_final, x0, delta_s, r_s, line_s, wind_at, max_step,
+                                 rtol, atol)
     else:
-        t, x, events = _fixed(params, t_final, x0, delta_s, r_s, wind, dt)
-    deltas = _values(delta_s, t)
-    rs = _values(r_s, t)
+        t, x, events = _fixed(params, t_final, x0, delta_s, r_s, line_s, wind, dt)
+    bridles = _bridles(delta_s, r_s, line_s, t)
     winds = _sample(wind, t)
-    return Trajectory(t, x, deltas, winds, rs, params, events)
+    ls = np.full(t.shape, params.l) if line_s is None else bridles.l
+    return Trajectory(t, x, bridles.delta, winds, bridles.r, params, events, ls,
+                      line_tension(params, x.T, bridles, winds))
 
 
 def _fixed(
@@ -349,6 +399,7 @@ def _fixed(
     x0: np.ndarray,
     delta: Schedule,
     r: Schedule,
+    line: Schedule | None,
     wind: float | Callable[[Any], Any],
     dt: float,
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
@@ -357,10 +408,10 @@ def _fixed(
     # evaluated once, and a fixed bridle is built once, instead of three times a step.
     half_steps = np.arange(2 * steps + 1) * (0.5 * dt)
     winds = _sample(wind, half_steps).tolist()
-    if delta.constant and r.constant:
-        bridles = [_bridle_at(delta, r, 0.0)] * len(half_steps)
+    if delta.constant and r.constant and (line is None or line.constant):
+        bridles = [_bridle_at(delta, r, line, 0.0)] * len(half_steps)
     else:
-        bridles = [_bridle_at(delta, r, t) for t in half_steps.tolist()]
+        bridles = [_bridle_at(delta, r, line, t) for t in half_steps.tolist()]
     x = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
     out = [x]
     events: list[tuple[float, str]] = []
@@ -395,6 +446,7 @@ def _adaptive(
     x0: np.ndarray,
     delta: Schedule,
     r: Schedule,
+    line: Schedule | None,
     wind_at: Callable[[float], float],
     max_step: float,
     rtol: float,
@@ -402,14 +454,13 @@ def _adaptive(
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
     def rhs(t: float, x: np.ndarray) -> list[float]:
         return list(
-            state_derivative(params, x.tolist(), _bridle_at(delta, r, t), wind_at(t), SCALAR)
+            state_derivative(params, x.tolist(), _bridle_at(delta, r, line, t), wind_at(t), SCALAR)
         )
 
     def event(name: str) -> Callable[[float, np.ndarray], float]:
         def f(t: float, x: np.ndarray) -> float:
-            return float(
-                flight_events(params, x.tolist(), _bridle_at(delta, r, t), wind_at(t), SCALAR)[name]
-            )
+            bridle = _bridle_at(delta, r, line, t)
+            return float(flight_events(params, x.tolist(), bridle, wind_at(t), SCALAR)[name])
 
         f.terminal = name in TERMINAL_EVENTS  # type: ignore[attr-defined]
         return f

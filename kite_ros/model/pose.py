@@ -38,16 +38,26 @@ class Pose(NamedTuple):
 
 
 def kite_pose(
-    params: KiteParams, gamma: float, theta: float, delta: float, r: float | None = None
+    params: KiteParams, gamma: float, theta: float, delta: float, r: float | None = None,
+    l: float | None = None,
 ) -> Pose:
-    """Pose of the ``kite`` frame in ``world`` for line angle Γ, pitch θ, bridle angle δ (rad)."""
-    bridle = Bridle(delta, params.r if r is None else r)
+    """Pose of the ``kite`` frame in ``world`` for line angle Γ, pitch θ, bridle angle δ (rad).
+
+    ``r`` and ``l`` (m) default to ``params.r`` and ``params.l``.
+    """
+    bridle = Bridle(delta, params.r if r is None else r, l=l)
     x, z = com_position(params, (gamma, 0.0, theta, 0.0), bridle, SCALAR)
     # q_z(π) = (0, 0, 1, 0) times q_y(−θ) = (0, −sin θ/2, 0, cos θ/2) is (sin θ/2, 0, cos θ/2, 0).
     s, c = math.sin(theta / 2.0), math.cos(theta / 2.0)
     return Pose(x, 0.0, z, s, 0.0, c, 0.0)
 
 
-def line_anchor_point(params: KiteParams, gamma: float) -> tuple[float, float, float]:
-    """The confluence point Q, where the main line meets the bridle, in ``world`` (m)."""
-    return params.l * math.cos(gamma), 0.0, params.l * math.sin(gamma)
+def line_anchor_point(
+    params: KiteParams, gamma: float, l: float | None = None
+) -> tuple[float, float, float]:
+    """The confluence point Q, where the main line meets the bridle, in ``world`` (m).
+
+    ``l`` is the line length (m), ``params.l`` by default.
+    """
+    length = params.l if l is None else l
+    return length * math.cos(gamma), 0.0, length * math.sin(gamma)
