@@ -252,10 +252,18 @@ class BridleMotor(Servo):
 
 
 def bridle_samples(
-    delta: tuple[Sample, Sample, Sample], r: tuple[Sample, Sample, Sample]
+    delta: tuple[Sample, Sample, Sample], r: tuple[Sample, Sample, Sample],
+    line: tuple[Sample, Sample, Sample] | None = None,
 ) -> tuple[Bridle, Bridle, Bridle]:
-    """The three :class:`~kite_ros.model.Bridle` values of one step from δ's and r's samples."""
-    b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta, r))
+    """The three :class:`~kite_ros.model.Bridle` values of one step from δ's and r's samples.
+
+    ``line``: the winch's (l, l̇, l̈) samples, or ``None`` for the fixed line of ``params.l``.
+    """
+    if line is None:
+        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta, r))
+    else:
+        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2], w[0], w[1], w[2])
+                      for d, q, w in zip(delta, r, line))
     return b0, b1, b2
 
 

@@ -4,7 +4,8 @@ No ROS here: the simulator node is a shell over :class:`KiteSimulation`, which o
 advances it with :func:`kite_ros.model.rk4_step` (the scalar path), the
 :class:`~kite_ros.actuator.BridleMotor` (δ) and, when r is a control, a reel
 (:class:`~kite_ros.actuator.Servo` on :class:`~kite_ros.actuator.ReelParams`), and reports
-what the flight is doing. Without a reel r stays at ``params.r``.
+what the flight is doing. Without a reel r stays at ``params.r``; with a ground winch
+(:class:`~kite_ros.winch.Winch`) the line length l follows it, otherwise l stays at ``params.l``.
 
 Flight states
 -------------
@@ -13,6 +14,9 @@ Flight states
 ``line_slack``
     The line tension is negative: the rigid line of the model is pushing, which a real line
     cannot. The model goes on (it has no slack line); reported so that nobody trusts it blindly.
+    Reeling in fast, or paying out faster than the kite pulls, can do this with the winch.
+``winch_overloaded``
+    The drum torque the line asks for is past the winch drive's ``max_torque`` (reported only).
 ``past_zenith``
     Γ reached 90°, the model's validity limit (the paper's equations assume the kite downwind
     of the anchor), and ``on_ground``: the centre of mass reached z = 0. Both are terminal
@@ -41,6 +45,7 @@ from kite_ros.model import (
 from kite_ros.model.integrate import TERMINAL_EVENTS
 from kite_ros.model.pose import Pose, kite_pose, line_anchor_point
 from kite_ros.model.scalar_math import SCALAR
+from kite_ros.winch import Winch, WinchParams
 
 __all__ = ["FlightSnapshot", "KiteSimulation"]
 
@@ -77,6 +82,13 @@ class FlightSnapshot:
         The flight states (see the module docstring).
     frozen
         ``"zenith"``, ``"ground"`` or ``"non-finite"`` once the simulation is frozen, else None.
+    l, l_rate
+        Line length (m) and reel-out speed (m/s) the winch applies (``params.l`` and 0 without).
+    winch_power, winch_energy
+        Reel-out power T·l̇ (W) now, and the work the winch has taken from the line since the
+        start, ∫T·l̇ dt (J; negative when it has put more in than it got back).
+    winch_overloaded
+        See the module docstring; False without a winch.
 
     """
 
@@ -97,6 +109,11 @@ class FlightSnapshot:
     past_zenith: bool
     on_ground: bool
     frozen: str | None
+    l: float = math.nan
+    l_rate: float = 0.0
+    winch_power: float = 0.0
+    winch_energy: float = 0.0
+    winch_overloaded: bool = False
 
     def flags(self) -> dict[str, bool]:
         """The four flight states by name."""
@@ -125,12 +142,15 @@ class KiteSimulation:
     reel
         The bridle-length reel, or ``None``: r stays at ``params.r``. The reel starts at rest
         on ``params.r``, which must be within its range.
+    winch
+        The ground winch, or ``None``: l stays at ``params.l``. It starts at rest on
+        ``params.l``, which must be within its range.
 
     """
 
     def __init__(self, params: KiteParams, motor: MotorParams, dt: float, delta: float,
                  wind: float, state: Sequence[float] | None = None,
-                 reel: ReelParams | None = None) -> None:
+                 reel: ReelParams | None = None, winch: WinchParams | None = None) -> None:
         motor.check_step(dt)
         if not motor.delta_min <= delta <= motor.delta_max:
             raise ValueError(
@@ -141,8 +161,14 @@ class KiteSimulation:
             if not reel.r_min <= params.r <= reel.r_max:
                 raise ValueError(f"the kite's bridle length r = {params.r:g} m is outside the "
                                  f"reel's range [{reel.r_min:g}, {reel.r_max:g}] m")
+        if winch is not None:
+            winch.check_step(dt)
+            if not winch.l_min <= params.l <= winch.l_max:
+                raise ValueError(f"the kite's line length l = {params.l:g} m is outside the "
+                                 f"winch's range [{winch.l_min:g}, {winch.l_max:g}] m")
         self.params = params
         self.dt = dt
+        self._winch_params = winch
         self._initial = (delta, wind, None if state is None else tuple(state))
         self._motor_params = motor
         self._reel_params = reel
@@ -169,9 +195,16 @@ class KiteSimulation:
         #: ``set_command``.
         self.reel = None if self._reel_params is None else Servo(self._reel_params,
                                                                    self.params.r)
+        #: The ground winch; ``None`` when l is fixed at ``params.l``. Command l with its
+        #: ``set_command``.
+        self.winch = None if self._winch_params is None else Winch(self._winch_params,
+                                                                     self.params.l)
         self.wind = float(wind)
         self.frozen: str | None = None
-        self._bridle = Bridle(delta, self.params.r)
+        self.winch_energy = 0.0
+        self._winch_power = 0.0
+        self._bridle = Bridle(delta, self.params.r,
+                              l=None if self.winch is None else self.params.l)
 
     @property
     def t(self) -> float:
@@ -201,10 +234,14 @@ class KiteSimulation:
             self.steps += 1
             if self.frozen is not None:
                 continue
-            if self.reel is None:
+            if self.reel is None and self.winch is None:
                 bridles = self.motor.step(self.dt, self.params.r)
             else:
-                bridles = bridle_samples(self.motor.advance(self.dt), self.reel.advance(self.dt))
+                fixed = (self.params.r, 0.0, 0.0)
+                bridles = bridle_samples(
+                    self.motor.advance(self.dt),
+                    (fixed, fixed, fixed) if self.reel is None else self.reel.advance(self.dt),
+                    None if self.winch is None else self.winch.advance(self.dt))
             x = rk4_step(self.params, self.state, self.dt, bridles, winds)
             reason = self._terminal(x, bridles[2])
             if reason is not None:
@@ -212,6 +249,11 @@ class KiteSimulation:
                 continue
             self.state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
             self._bridle = bridles[2]
+            if self.winch is not None:  # the line's work on the drum, by the trapezoid rule
+                power = float(line_tension(self.params, self.state, bridles[2], self.wind,
+                                           SCALAR)) * bridles[2].l_rate
+                self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
+                self._winch_power = power
 
     def _terminal(self, x: Sequence[float], bridle: Bridle) -> str | None:
         if not all(math.isfinite(v) for v in x):
@@ -231,15 +273,20 @@ class KiteSimulation:
             _, alpha = airflow(params, x, bridle, self.wind, SCALAR)
             tension = float(line_tension(params, x, bridle, self.wind, SCALAR))
         else:  # held: what the held state would give at rest
-            held = Bridle(bridle.delta, bridle.r)
+            held = Bridle(bridle.delta, bridle.r, l=bridle.l)
             _, alpha = airflow(params, x, held, self.wind, SCALAR)
             tension = float(line_tension(params, x, held, self.wind, SCALAR))
-        pose = kite_pose(params, gamma, theta, bridle.delta, bridle.r)
+        pose = kite_pose(params, gamma, theta, bridle.delta, bridle.r, bridle.l)
+        l = params.l if bridle.l is None else float(bridle.l)
+        load = None if self.winch is None or self.frozen is not None else \
+            self.winch.load(tension, float(bridle.l_accel))
         return FlightSnapshot(
             t=self.t, state=x, delta=bridle.delta, delta_rate=bridle.delta_rate, r=bridle.r,
             r_rate=bridle.r_rate,
-            wind=self.wind, pose=pose, anchor_q=line_anchor_point(params, gamma),
+            wind=self.wind, pose=pose, anchor_q=line_anchor_point(params, gamma, l),
             altitude=pose.z, alpha=float(alpha), tension=tension,
             stalled=abs(alpha) > params.alpha_stall, line_slack=tension < 0.0,
             past_zenith=self.frozen == "zenith", on_ground=self.frozen == "ground",
-            frozen=self.frozen)
+            frozen=self.frozen, l=l, l_rate=0.0 if load is None else float(bridle.l_rate),
+            winch_power=0.0 if load is None else load.power, winch_energy=self.winch_energy,
+            winch_overloaded=load is not None and load.overloaded)
