@@ -22,7 +22,7 @@ from kite_ros.control import (
 )
 from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
 from kite_ros.control.pid import Pid, PidGains, sensitivities
-from kite_ros.control.schedule import WIND_GRID, linear_model, state_names, trim
+from kite_ros.control.schedule import WIND_GRID, WindTable, linear_model, state_names, trim
 from kite_ros.model import KiteParams, jacobian, rk4_step, useful_equilibrium
 from kite_ros.model.dynamics import Bridle
 
@@ -241,7 +241,8 @@ def test_each_lqr_gain_in_the_table_solves_the_discrete_riccati_equation(r_range
     assert table.flyable[0] == pytest.approx(7.0) and table.flyable[1] >= 7.5
     weights = LqrWeights()
     for wind in (7.0, 7.3, 7.5):
-        row, _ = table.at(wind)
+        row, _, off_table = table.at(wind)
+        assert not off_table
         gain = row[6:].reshape(-1, n)
         point = trim(PARAMS, SETPOINT, wind, limits, near=(START.theta, DELTA_55))
         assert row[0] == pytest.approx(point.delta, abs=1e-9)
@@ -275,7 +276,7 @@ def test_pid_table_holds_the_model_static_sensitivities():
     law.reset(measurement())
     assert law.table is not None
     for wind in (7.0, 7.5):
-        row, _ = law.table.at(wind)
+        row, _, _ = law.table.at(wind)
         point = trim(PARAMS, SETPOINT, wind, limits)
         h = 1e-5
 
@@ -284,7 +285,81 @@ def test_pid_table_holds_the_model_static_sensitivities():
 
         by_delta = (q(point.delta + h, point.r) - q(point.delta - h, point.r)) / (2 * h)
         by_r = (q(point.delta, point.r + h) - q(point.delta, point.r - h)) / (2 * h)
-        assert row[4] == pytest.approx(by_delta, rel=1e-5)
-        assert row[5] == pytest.approx(by_r, rel=1e-5)
-        assert sensitivities(PARAMS, point) == pytest.approx((row[4], row[5]))
+        assert row[6] == pytest.approx(by_delta, rel=1e-5)
+        assert row[7] == pytest.approx(by_r, rel=1e-5)
+        assert sensitivities(PARAMS, point) == pytest.approx((row[6], row[7]))
     assert WIND_GRID[1] - WIND_GRID[0] == pytest.approx(0.1)
+
+
+# --- the shared gain schedule ----------------------------------------------------------------
+
+def test_wind_table_builds_rows_as_the_wind_reaches_them_and_clamps_off_its_rows():
+    calls = []
+
+    def build(wind, previous):
+        calls.append(wind)
+        if wind < 6.95 or wind > 8.05:
+            raise ValueError("no row")
+        return np.array([wind * wind, 0.0 if previous is None else previous[1] + 1.0])
+
+    table = WindTable(WIND_GRID, 7.02, build)
+    assert calls == [7.0]  # a new table costs one row, not the grid
+    row, slope, off = table.at(7.05)
+    assert not off and calls == [7.0, 7.1]
+    assert row[0] == pytest.approx(0.5 * (49.0 + 7.1**2)) and slope[0] == pytest.approx(14.1)
+    # Continued outward in order, each row from its neighbour.
+    row, _, off = table.at(7.55)
+    assert not off and row[1] == pytest.approx(5.5)
+    # Off the rows: the nearest edge's, flat, flagged; the search stops at the first gap.
+    row, slope, off = table.at(9.3)
+    assert off and row[0] == pytest.approx(8.0**2) and not slope.any()
+    assert calls.count(8.1) == 1 and 8.2 not in calls
+    row, _, off = table.at(3.0)
+    assert off and row[0] == pytest.approx(49.0)
+    assert table.flyable == (pytest.approx(7.0), pytest.approx(8.0))
+    with pytest.raises(ValueError, match="finite"):
+        table.at(math.nan)
+
+
+def test_wind_table_starts_at_the_nearest_wind_with_a_row_or_says_none_has_one():
+    def build(wind, previous):
+        if wind < 7.45:
+            raise ValueError("too little wind")
+        return np.array([wind])
+
+    assert WindTable(WIND_GRID, 7.0, build).at(7.0)[0][0] == pytest.approx(7.5)
+    with pytest.raises(ValueError, match=r"no operating point at any W0.*too little wind"):
+        WindTable(WIND_GRID, 7.0, lambda wind, previous: build(wind - 99.0, None))
+
+
+@pytest.mark.parametrize("name", ["pid", "lqr"])
+@pytest.mark.parametrize("r_range", [None, R_RANGE])
+def test_a_wind_below_the_table_clamps_the_schedule_and_flags_the_command(name, r_range):
+    law = build(name, r_range)
+    law.reset(measurement())
+    below = law.update(measurement(wind=5.0))  # no bridle holds Q at 95 m in 5 m/s
+    assert below.off_table and below.delta_saturated
+    assert below.r_saturated == (r_range is not None)
+    assert PAPER_RANGE[0] <= below.delta <= PAPER_RANGE[1]
+    assert math.isfinite(below.r)
+    law.update(measurement())  # lqr feeds forward the 40 m/s² of that jump of the wind
+    back = law.update(measurement())
+    assert not back.off_table and not back.saturated
+
+
+@pytest.mark.parametrize("name", ["pid", "lqr"])
+def test_a_setpoint_change_starts_a_new_table_and_clears_the_integral(name):
+    law = build(name, R_RANGE)
+    law.reset(measurement())
+    old = law.table
+    for _ in range(40):
+        assert not law.update(measurement(gamma=START.gamma + 1e-4)).saturated
+    assert law._integral != 0.0
+    law.setpoint = SETPOINT - 1.0
+    fresh = build(name, R_RANGE)
+    fresh.setpoint = SETPOINT - 1.0
+    # The same answers as a law built for the new setpoint, from the same flight: the old
+    # integral is gone.
+    for _ in range(3):
+        assert law.update(measurement()) == fresh.update(measurement())
+    assert law.table is not old and law.schedule.setpoint == SETPOINT - 1.0

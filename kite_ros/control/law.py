@@ -112,6 +112,10 @@ class Command:
         control).
     delta_saturated, r_saturated
         Whether the law wanted more than that actuator's range gives.
+    off_table
+        Whether a scheduled law met a wind outside the winds its table holds the setpoint at:
+        it flies the nearest edge's operating point and gains, and flags its actuators
+        saturated (no bridle in the ranges holds the setpoint there).
 
     """
 
@@ -119,6 +123,7 @@ class Command:
     r: float
     delta_saturated: bool = False
     r_saturated: bool = False
+    off_table: bool = False
 
     @property
     def saturated(self) -> bool:
@@ -140,8 +145,9 @@ class ControlLaw(Protocol):
     def update(self, measurement: Measurement) -> Command:
         """The command for the period that starts at ``measurement.t``.
 
-        Raises ``ValueError`` when the law cannot answer (for example, no equilibrium holds the
-        setpoint at this wind); the caller then keeps the last command and says why.
+        Raises ``ValueError`` when the law cannot answer (for example, a non-finite
+        measurement, or a setpoint no wind holds); the caller then keeps the last command and
+        says why. The built-in laws answer in any finite wind, flagging what they cannot hold.
         """
         ...
 

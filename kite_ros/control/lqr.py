@@ -9,9 +9,13 @@
   measured W0. z* includes the rates of the operating point, dz*/dW0 · dW0/dt (dW0/dt from
   successive anemometer readings): in a ramp the servos are asked to move with the trim
   instead of being held back. The integral stops while an actuator saturates (anti-windup).
-- The tables are computed when the law is reset (the first measurement, if not before), and
-  again for a new setpoint: the operating points are followed along W0 from the flight's own
-  (θ, δ), so that a kite in the Hopf band stays on its branch of high pitch.
+- The tables (:class:`~kite_ros.control.schedule.GainSchedule`) start when the law is reset
+  (the first measurement, if not before), and again for a new setpoint: the operating points
+  are followed along W0 from the flight's own (θ, δ), so that a kite in the Hopf band stays on
+  its branch of high pitch. Rows are designed when the wind first reaches them, so a
+  setpoint change costs its tick two rows (about 50 ms of CPU), not the grid (0.4–0.65 s).
+  Off the table the scheduling wind clamps to its edge, the command says so and the
+  integral stops.
 - SI units and radians.
 """
 
@@ -25,12 +29,11 @@ import numpy as np
 
 from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
 from kite_ros.control.schedule import (
-    WIND_GRID,
+    GainSchedule,
     OperatingPoint,
     WindTable,
     linear_model,
     state_names,
-    trim,
 )
 from kite_ros.model import KiteParams
 
@@ -106,43 +109,34 @@ class Lqr:
         self.weights = weights
         check_setpoint(params, setpoint)
         self.setpoint = setpoint
-        self.table: WindTable | None = None
-        self._table_setpoint = math.nan
+        #: Per wind: the operating point, then K row by row.
+        self.schedule = GainSchedule(
+            params, limits,
+            lambda point: design_gain(params, point, limits, period, weights).ravel())
         self._integral = 0.0
         self._wind = math.nan
 
-    def build_table(self, measurement: Measurement) -> WindTable:
-        """Per wind: (δ*, r*, Γ*, θ*, δ saturated, r saturated, K…), from this flight."""
-        m = measurement
-
-        def row(wind: float, previous: np.ndarray | None) -> np.ndarray:
-            near = (m.theta, m.delta) if previous is None else (previous[3], previous[0])
-            point = trim(self.params, self.setpoint, wind, self.limits, near=near)
-            gain = design_gain(self.params, point, self.limits, self.period, self.weights)
-            head = [point.delta, point.r, point.gamma, point.theta,
-                    float(point.delta_saturated), float(point.r_saturated)]
-            return np.concatenate([head, gain.ravel()])
-
-        return WindTable(WIND_GRID, m.wind, row)
+    @property
+    def table(self) -> WindTable | None:
+        """The schedule's table for the current flight and setpoint (``None`` before reset)."""
+        return self.schedule.table
 
     def reset(self, measurement: Measurement) -> None:
         """Clear the integral of the altitude error; the tables follow this flight."""
         self._integral = 0.0
         self._wind = measurement.wind
-        self.table = self.build_table(measurement)
-        self._table_setpoint = self.setpoint
+        self.schedule.reset(measurement, self.setpoint)
 
     def update(self, measurement: Measurement) -> Command:
-        """The scheduled state feedback at the measured wind; ``ValueError`` off the table."""
-        if self.table is None or self._table_setpoint != self.setpoint:
+        """The scheduled state feedback at the measured wind (clamped to the table, flagged)."""
+        if self.schedule.stale(self.setpoint):
             self.reset(measurement)
-        assert self.table is not None
         m = measurement
-        row, slope = self.table.at(m.wind)
+        at = self.schedule.at(m)
         wind_rate = (m.wind - self._wind) / self.period
         self._wind = m.wind
-        delta_ref, r_ref, gamma_ref, theta_ref = row[:4]
-        delta_rate_ref, r_rate_ref, _, theta_rate_ref = slope[:4] * wind_rate
+        delta_ref, r_ref, gamma_ref, theta_ref = at.point
+        delta_rate_ref, r_rate_ref, _, theta_rate_ref = at.rate * wind_rate
         uses_r = self.limits.r_range is not None
         deviation = [m.gamma - gamma_ref, m.gamma_rate, m.theta - theta_ref,
                      m.theta_rate - theta_rate_ref, m.delta - delta_ref,
@@ -150,22 +144,24 @@ class Lqr:
         if uses_r:
             deviation += [m.r - r_ref, m.r_rate - r_rate_ref]
         deviation.append(self._integral)
-        gain = row[6:].reshape(2 if uses_r else 1, len(deviation))
+        gain = at.extra.reshape(2 if uses_r else 1, len(deviation))
         u = -gain @ np.array(deviation)
         lo, hi = self.limits.delta_range
         want_delta = delta_ref + float(u[0])
         delta = min(max(want_delta, lo), hi)
         delta_saturated = abs(delta - want_delta) > _SATURATION_TOL
         # A trim already on a stop is a saturation too: the setpoint needs more than the range.
-        delta_saturated = delta_saturated or (row[4] > 0.5 and delta in (lo, hi))
+        # Off the table no bridle in the ranges holds the setpoint at this wind.
+        delta_saturated = (delta_saturated or at.off_table
+                           or (at.delta_saturated and delta in (lo, hi)))
         r, r_saturated = m.r, False
         if self.limits.r_range is not None:
             r_lo, r_hi = self.limits.r_range
             want_r = r_ref + float(u[1])
             r = min(max(want_r, r_lo), r_hi)
-            r_saturated = (abs(r - want_r) > _SATURATION_TOL
-                           or (row[5] > 0.5 and r in (r_lo, r_hi)))
+            r_saturated = (abs(r - want_r) > _SATURATION_TOL or at.off_table
+                           or (at.r_saturated and r in (r_lo, r_hi)))
         error = m.altitude_q - self.setpoint
         if not (delta_saturated or r_saturated):
             self._integral += error * self.period
-        return Command(delta, r, delta_saturated, r_saturated)
+        return Command(delta, r, delta_saturated, r_saturated, off_table=at.off_table)

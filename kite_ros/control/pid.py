@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
-from kite_ros.control.schedule import WIND_GRID, OperatingPoint, WindTable, trim
+from kite_ros.control.schedule import GainSchedule, OperatingPoint, WindTable
 from kite_ros.model import KiteParams, line_angle, pitch_balance
 
 __all__ = ["Pid", "PidGains", "sensitivities"]
@@ -96,37 +96,31 @@ class Pid:
         self.period = period
         self.gains = gains
         self.setpoint = setpoint
-        self.table: WindTable | None = None
-        self._table_setpoint = math.nan
+        #: Per wind: the operating point, then (∂Q/∂δ, ∂Q/∂r).
+        self.schedule = GainSchedule(
+            params, limits, lambda point: np.array(sensitivities(params, point)))
         self._integral = 0.0
 
-    def build_table(self, measurement: Measurement) -> WindTable:
-        """Per wind: (δ*, r*, Γ*, θ*, ∂Q/∂δ, ∂Q/∂r, δ* saturated, r* saturated)."""
-        m = measurement
-
-        def row(wind: float, previous: np.ndarray | None) -> np.ndarray:
-            near = (m.theta, m.delta) if previous is None else (previous[3], previous[0])
-            point = trim(self.params, self.setpoint, wind, self.limits, near=near)
-            return np.array([point.delta, point.r, point.gamma, point.theta,
-                             *sensitivities(self.params, point),
-                             float(point.delta_saturated), float(point.r_saturated)])
-
-        return WindTable(WIND_GRID, m.wind, row)
+    @property
+    def table(self) -> WindTable | None:
+        """The schedule's table for the current flight and setpoint (``None`` before reset)."""
+        return self.schedule.table
 
     def reset(self, measurement: Measurement) -> None:
         """Clear the integral; the feed-forward follows this flight."""
         self._integral = 0.0
-        self.table = self.build_table(measurement)
-        self._table_setpoint = self.setpoint
+        self.schedule.reset(measurement, self.setpoint)
 
     def update(self, measurement: Measurement) -> Command:
-        """Feed-forward and PID at the measured wind; ``ValueError`` off the table."""
-        if self.table is None or self._table_setpoint != self.setpoint:
+        """Feed-forward and PID at the measured wind (clamped to the table's edge, flagged)."""
+        if self.schedule.stale(self.setpoint):
             self.reset(measurement)
-        assert self.table is not None
         m, k = measurement, self.gains
-        (delta_ref, r_ref, _, _, g_delta, g_r, trim_delta_saturated,
-         trim_r_saturated), _ = self.table.at(m.wind)
+        at = self.schedule.at(m)
+        delta_ref, r_ref = at.point[:2]
+        g_delta, g_r = at.extra
+        trim_delta_saturated = at.delta_saturated or at.off_table
+        trim_r_saturated = at.r_saturated or at.off_table
         g_delta = math.copysign(max(abs(g_delta), _MIN_SENSITIVITY), g_delta)
         error = m.altitude_q - self.setpoint
         error_rate = self.params.l * math.cos(m.gamma) * m.gamma_rate
@@ -137,7 +131,7 @@ class Pid:
         # The feedback is measured from the trim within the ranges, so that a trim beyond them
         # (the setpoint unreachable) does not wind the integral up; it saturates all the same.
         delta_saturated = (abs(delta - want_delta) > _SATURATION_TOL
-                           or (trim_delta_saturated > 0.5 and delta in (lo, hi)))
+                           or (trim_delta_saturated and delta in (lo, hi)))
         applied = (delta - delta_ref) * g_delta
         r, r_saturated = m.r, False
         if self.limits.r_range is not None and abs(g_r) > 0:
@@ -145,8 +139,11 @@ class Pid:
             want_r = r_ref + (wanted - applied) / g_r
             r = min(max(want_r, r_lo), r_hi)
             r_saturated = (abs(r - want_r) > _SATURATION_TOL
-                           or (trim_r_saturated > 0.5 and r in (r_lo, r_hi)))
+                           or (trim_r_saturated and r in (r_lo, r_hi)))
             applied += (r - r_ref) * g_r
-        self._integral += self.period * (
-            k.integral * error - (applied - wanted) / k.tracking_time)
-        return Command(delta, r, delta_saturated, r_saturated)
+        if not at.off_table:  # off the table the setpoint is not held: nothing to integrate
+            self._integral += self.period * (
+                k.integral * error - (applied - wanted) / k.tracking_time)
+        return Command(delta, r, delta_saturated or at.off_table,
+                       r_saturated or (at.off_table and self.limits.r_range is not None),
+                       off_table=at.off_table)

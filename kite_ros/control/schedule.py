@@ -5,7 +5,12 @@
 - :func:`linear_model`: the continuous linearisation of the kite with both servos and the
   integral of the altitude error, from :func:`kite_ros.model.jacobian` and central differences
   of :func:`kite_ros.model.state_derivative` in the bridle's δ, δ̇, δ̈, r, ṙ, r̈.
-- :class:`WindTable`: any per-wind quantity on a grid of W0, interpolated linearly.
+- :class:`WindTable`: any per-wind quantity on a grid of W0, computed lazily (a row when the
+  wind first needs it) and interpolated linearly; off its rows it clamps W0 to the nearest edge
+  and says so.
+- :class:`GainSchedule`: the table lifecycle ``pid`` and ``lqr`` share: operating points
+  followed along W0 from the flight's own (θ, δ), started afresh on ``reset`` and when the
+  setpoint changes.
 - SI units, radians; the altitude is that of Q, l·sin Γ (m).
 """
 
@@ -17,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits, check_setpoint
+from kite_ros.control.law import ActuatorLimits, Measurement, check_setpoint
 from kite_ros.control.open_loop import DELTA_SEARCH
 from kite_ros.model import (
     Bridle,
@@ -28,10 +33,10 @@ from kite_ros.model import (
     pitch_balance,
     state_derivative,
 )
-from kite_ros.model.equilibrium import _roots  # the model's bracketing root search, reused
+from kite_ros.model.equilibrium import grid_roots
 
-__all__ = ["DELTA_MARGIN", "WIND_GRID", "OperatingPoint", "WindTable", "linear_model",
-           "state_names", "trim"]
+__all__ = ["DELTA_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint", "Scheduled",
+           "WindTable", "linear_model", "state_names", "trim"]
 
 #: How far inside its (lower, upper) limit (rad) the trim keeps δ when r can take over: at the
 #: end of a rising gust, the paper's saturating case, both actuators are then off their limits,
@@ -92,7 +97,7 @@ def _pitch(params: KiteParams, gamma: float, wind: float, near: float | None) ->
     """
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = _roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
     return _nearest(roots, near, f"no unstalled pitch gives a line angle of "
                     f"{math.degrees(gamma):.6g}° at wind = {wind:.6g} m/s")
 
@@ -101,7 +106,7 @@ def _bridle_angle(params: KiteParams, theta: float, wind: float, r: float,
                   near: float | None) -> float:
     """A bridle angle (rad) that makes θ an equilibrium (eq. 23) with bridle length r."""
     grid = np.linspace(DELTA_SEARCH[0], DELTA_SEARCH[1], 721)
-    roots = _roots(lambda d: pitch_balance(params, theta, d, wind, r), grid)
+    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind, r), grid)
     return _nearest(roots, near, f"no bridle angle holds pitch {math.degrees(theta):.6g}° at "
                     f"wind = {wind:.6g} m/s, r = {r:.4g} m")
 
@@ -210,47 +215,157 @@ def _input_column(params: KiteParams, x: np.ndarray, bridle: Bridle, wind: float
 
 
 class WindTable:
-    """Rows (arrays) computed along a grid of W0 from a starting wind, interpolated linearly.
+    """Rows (arrays) along a grid of W0 from a starting wind, computed lazily, interpolated.
 
     ``build(wind, previous)`` returns the row at ``wind`` given the row of the neighbouring
-    grid wind it continues from (``None`` for the first, at the grid wind nearest ``start``),
-    or raises ``ValueError``: there is no row there, and the table ends on that side (a branch
-    of operating points followed across a gap would be a guess). :meth:`at` raises
-    ``ValueError`` off the rows.
+    grid wind it continues from (``None`` for the first), or raises ``ValueError``: there is no
+    row there, and the table ends on that side (a branch of operating points followed across a
+    gap would be a guess). The first row is at the grid wind nearest ``start`` that has one
+    (nearest first); ``ValueError`` if no grid wind has a row. The others are built, outward
+    and in order, when :meth:`at` first needs them, so that a new table costs a row or two, not
+    the grid: in the controller node a setpoint change does not block a control period.
     """
 
     def __init__(self, winds: Sequence[float] | np.ndarray, start: float,
                  build: Callable[[float, np.ndarray | None], np.ndarray]) -> None:
         self.winds = np.asarray(winds, dtype=float)
-        first = int(np.argmin(np.abs(self.winds - start)))
-        rows: dict[int, np.ndarray] = {first: np.asarray(build(float(self.winds[first]), None))}
-        for direction in (1, -1):
-            i = first + direction
-            while 0 <= i < self.winds.size:
-                try:
-                    rows[i] = np.asarray(build(float(self.winds[i]), rows[i - direction]))
-                except ValueError:
-                    break
-                i += direction
-        self.first, self.last = min(rows), max(rows)
-        self.values = np.stack([rows[i] for i in range(self.first, self.last + 1)])
+        self._build = build
+        self._rows: dict[int, np.ndarray] = {}
+        errors = []
+        for i in np.argsort(np.abs(self.winds - start), kind="stable"):
+            try:
+                self._rows[int(i)] = np.asarray(build(float(self.winds[i]), None))
+            except ValueError as error:
+                errors.append(str(error))
+                continue
+            break
+        if not self._rows:
+            raise ValueError(f"no operating point at any W0 from {self.winds[0]:g} to "
+                             f"{self.winds[-1]:g} m/s: {errors[0]}")
+        first = next(iter(self._rows))
+        self.first, self.last = first, first
+        self._open = {1: first < self.winds.size - 1, -1: first > 0}
+
+    def _extend(self, direction: int, index: int) -> None:
+        """Build rows on side ``direction`` (±1) until ``index`` or the table's end."""
+        edge = self.last if direction > 0 else self.first
+        while self._open[direction] and (index - edge) * direction > 0:
+            nxt = edge + direction
+            try:
+                self._rows[nxt] = np.asarray(self._build(float(self.winds[nxt]),
+                                                         self._rows[edge]))
+            except ValueError:
+                self._open[direction] = False
+                break
+            edge = nxt
+            self._open[direction] = 0 <= edge + direction < self.winds.size
+        if direction > 0:
+            self.last = edge
+        else:
+            self.first = edge
 
     @property
     def flyable(self) -> tuple[float, float]:
-        """The lowest and highest grid wind with a row (m/s)."""
+        """The lowest and highest grid wind with a row (m/s); builds the whole table."""
+        self._extend(1, self.winds.size - 1)
+        self._extend(-1, 0)
         return float(self.winds[self.first]), float(self.winds[self.last])
 
-    def at(self, wind: float) -> tuple[np.ndarray, np.ndarray]:
-        """The row at ``wind`` (m/s), interpolated, and its slope d(row)/dW0 (per m/s)."""
-        lo, hi = self.flyable
-        if not (math.isfinite(wind) and lo <= wind <= hi):
-            raise ValueError(f"no operating point at W0 = {wind:.4g} m/s: the setpoint is held "
-                             f"from {lo:g} to {hi:g} m/s")
-        if lo == hi:
-            return self.values[0].copy(), np.zeros_like(self.values[0])
-        winds = self.winds[self.first:self.last + 1]
-        i = min(int(np.searchsorted(winds, wind, side="right")) - 1, winds.size - 2)
-        width = winds[i + 1] - winds[i]
-        s = (wind - winds[i]) / width
-        slope = (self.values[i + 1] - self.values[i]) / width
-        return (1.0 - s) * self.values[i] + s * self.values[i + 1], slope
+    def at(self, wind: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The row at ``wind`` (m/s), interpolated, its slope d(row)/dW0, and if off the rows.
+
+        Off the rows (``wind`` outside the winds that have one) the row is the nearest edge's
+        and the slope zero. ``ValueError`` for a non-finite wind.
+        """
+        if not math.isfinite(wind):
+            raise ValueError(f"the wind must be finite, got {wind}")
+        i = int(np.searchsorted(self.winds, wind, side="right")) - 1
+        self._extend(1, min(i + 1, self.winds.size - 1))
+        self._extend(-1, max(i, 0))
+        lo, hi = float(self.winds[self.first]), float(self.winds[self.last])
+        if not lo <= wind <= hi:
+            edge = self._rows[self.first if wind < lo else self.last]
+            return edge.copy(), np.zeros_like(edge), True
+        if self.first == self.last:
+            return self._rows[self.first].copy(), np.zeros_like(self._rows[self.first]), False
+        i = min(max(i, self.first), self.last - 1)
+        width = self.winds[i + 1] - self.winds[i]
+        s = (wind - self.winds[i]) / width
+        slope = (self._rows[i + 1] - self._rows[i]) / width
+        return (1.0 - s) * self._rows[i] + s * self._rows[i + 1], slope, False
+
+
+@dataclass(frozen=True)
+class Scheduled:
+    """What a :class:`GainSchedule` gives at the measured wind.
+
+    Attributes
+    ----------
+    point
+        The operating point's (δ*, r*, Γ*, θ*) (rad, m, rad, rad), interpolated.
+    rate
+        d(δ*, r*, Γ*, θ*)/dW0 (per m/s); zero off the table.
+    delta_saturated, r_saturated
+        Whether the trim needs more than that actuator's range (the setpoint is not held).
+    off_table
+        Whether the wind is outside the winds the setpoint is held at: the scheduling wind is
+        clamped to the nearest edge of the table.
+    extra
+        The law's own columns (gains, sensitivities), interpolated.
+
+    """
+
+    point: np.ndarray
+    rate: np.ndarray
+    delta_saturated: bool
+    r_saturated: bool
+    off_table: bool
+    extra: np.ndarray
+
+
+class GainSchedule:
+    """The operating points of a setpoint over W0 and a law's own columns, for one flight.
+
+    Each row is (δ*, r*, Γ*, θ*, δ* saturated, r* saturated, *``columns(point)``): the
+    :func:`trim` at that wind, followed along W0 from the flight's own (θ, δ) at the wind of
+    :meth:`reset` (so that a kite in the Hopf band stays on its branch of high pitch), then
+    the law's columns. The law resets it (and its own integrators) when :meth:`stale`: first,
+    and when its setpoint changes.
+    """
+
+    _HEAD = 6
+
+    def __init__(self, params: KiteParams, limits: ActuatorLimits,
+                 columns: Callable[[OperatingPoint], np.ndarray]) -> None:
+        self.params = params
+        self.limits = limits
+        self.columns = columns
+        self.table: WindTable | None = None
+        self.setpoint = math.nan
+
+    def reset(self, measurement: Measurement, setpoint: float) -> None:
+        """A new table for ``setpoint`` (m) from this flight's (θ, δ) at its wind."""
+        check_setpoint(self.params, setpoint)
+        m = measurement
+
+        def row(wind: float, previous: np.ndarray | None) -> np.ndarray:
+            near = (m.theta, m.delta) if previous is None else (previous[3], previous[0])
+            point = trim(self.params, setpoint, wind, self.limits, near=near)
+            head = [point.delta, point.r, point.gamma, point.theta,
+                    float(point.delta_saturated), float(point.r_saturated)]
+            return np.concatenate([head, np.asarray(self.columns(point), dtype=float)])
+
+        self.table = WindTable(WIND_GRID, m.wind, row)
+        self.setpoint = setpoint
+
+    def stale(self, setpoint: float) -> bool:
+        """Whether the law must :meth:`reset` first: no table yet, or one for another setpoint."""
+        return self.table is None or setpoint != self.setpoint
+
+    def at(self, measurement: Measurement) -> Scheduled:
+        """The schedule at the measured wind; ``RuntimeError`` before :meth:`reset`."""
+        if self.table is None:
+            raise RuntimeError("GainSchedule.at before reset")
+        row, slope, off = self.table.at(measurement.wind)
+        return Scheduled(row[:4], slope[:4], bool(row[4] > 0.5), bool(row[5] > 0.5), off,
+                         row[self._HEAD:])

@@ -26,6 +26,7 @@ __all__ = [
     "Equilibrium",
     "bridle_for_pitch",
     "equilibria",
+    "grid_roots",
     "line_angle",
     "load_factor",
     "minimum_wind",
@@ -115,7 +116,7 @@ def _make(params: KiteParams, theta: float, delta: float, r: float, wind: float)
     )
 
 
-def _roots(function: Any, grid: np.ndarray) -> list[float]:
+def grid_roots(function: Any, grid: np.ndarray) -> list[float]:
     """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not."""
     values = function(grid)
     roots = []
@@ -164,7 +165,7 @@ def equilibria(
     if params.alpha_stall < math.pi / 2:
         # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
         grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
-    for theta in _roots(lambda th: pitch_balance(params, th, delta, wind, r), grid):
+    for theta in grid_roots(lambda th: pitch_balance(params, th, delta, wind, r), grid):
         eq = _make(params, theta, delta, r, wind)
         if 0.0 < eq.gamma < math.pi / 2:
             found.append(eq)
@@ -218,7 +219,7 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = _roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
     if not roots:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
@@ -237,7 +238,7 @@ def bridle_for_pitch(
     """
     lo, hi = delta_range
     grid = np.linspace(lo, hi, 721)
-    roots = _roots(lambda d: pitch_balance(params, theta, d, wind), grid)
+    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind), grid)
     if not roots:
         raise ValueError(
             f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "
