@@ -84,6 +84,27 @@ def test_the_law_with_the_section6_range(launch, probe):
     assert "holding Q at 95.024 m" in rig.node.output()
 
 
+def test_a_setpoint_above_the_range_publishes_the_upper_stop_saturated(launch, probe):
+    """Issue 15: 0.1 m above the 7 m/s equilibrium of δ = 55° the law needs about 57.4°.
+
+    The upper clamp is exercised with a margin of 2.4°, not a rounding accident at 55°.
+    """
+    expected = open_loop_delta(KITE, SETPOINT + 0.1, 7.0, RANGE)
+    assert expected.saturated and math.degrees(expected.delta_required) > 57.0
+    rig = Rig(launch, probe, params={**SECTION6, "altitude_setpoint": SETPOINT + 0.1,
+                                     "wind_timeout_s": 0.0})
+    rig.blow(7.0)
+    rig.settle_on(math.radians(55))
+    assert rig.cmd.messages[-1].data == RANGE[1] == expected.delta
+    assert probe.spin_until(lambda: rig.saturated.messages, 2.0)
+    assert rig.saturated.messages[-1].data is True
+    # Back at the 55° equilibrium's own setpoint: 55°, no longer saturated.
+    rig.setpoint.publish(Float64(data=SETPOINT))
+    assert probe.spin_until(lambda: rig.saturated.messages[-1].data is False, 5.0), \
+        rig.node.output()
+    assert abs(rig.cmd.messages[-1].data - math.radians(55)) < 1e-9
+
+
 def setpoint_parameter(probe) -> float:
     return probe.get_parameters("/controller", ["altitude_setpoint"])["altitude_setpoint"]
 
