@@ -7,6 +7,8 @@
 - :mod:`~kite_ros.control.lqr`: gain-scheduled discrete LQR with integral action;
 - :mod:`~kite_ros.control.schedule`: trim (model inversion), linear models and tables over W0
   that ``pid`` and ``lqr`` share;
+- :mod:`~kite_ros.control.winch_mode`: the winch mode of ``pid`` and ``lqr`` (the ground winch
+  holds the altitude, the bridle shapes the transient);
 - :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
 - :data:`LAWS`: the laws by name.
 """
@@ -30,12 +32,14 @@ from kite_ros.control.open_loop import (
     open_loop_schedule,
 )
 from kite_ros.control.pid import Pid
+from kite_ros.control.winch_mode import WinchMode, winch_capable
 
-#: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them.
+#: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them. ``pid``
+#: and ``lqr`` fly their winch mode (:class:`WinchMode`) when the limits give a winch range.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
-    "pid": Pid,
-    "lqr": Lqr,
+    "pid": winch_capable(Pid),
+    "lqr": winch_capable(Lqr),
     "nmpc": Nmpc,
 }
 
@@ -55,6 +59,7 @@ __all__ = [
     "Nmpc",
     "OpenLoop",
     "Pid",
+    "WinchMode",
     "closed_loop",
     "fly",
     "make_law",

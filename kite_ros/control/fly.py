@@ -7,7 +7,10 @@
   command is held (zero-order hold) until the next period. Physics steps of
   :data:`PHYSICS_DT` (the node's default) integrate the kite and the motors; the wind of each
   step is its mid-step value.
-- SI units and radians; the altitude is that of Q, l·sin Γ (m).
+- The ground winch (optional): a law that commands ``line_length`` drives it; otherwise it
+  follows the ``l`` schedule given to :func:`fly`, or holds. Its motion is limited by its servo
+  (speed, acceleration, end stops), so the flight's ``l`` is what it applied.
+- SI units and radians; the altitude is that of Q, l·sin Γ (m), at the line length applied.
 """
 
 from __future__ import annotations
@@ -21,8 +24,10 @@ import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, check_setpoint, make_law
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.model import KiteParams, line_tension, useful_equilibrium
+from kite_ros.model.scalar_math import SCALAR
 from kite_ros.simulation import KiteSimulation
+from kite_ros.winch import HAND_WINCH, WinchParams
 from kite_ros.wind import Anemometer
 
 __all__ = ["PHYSICS_DT", "DelayedSensors", "Flight", "FlightEvent", "Sensors", "closed_loop",
@@ -45,8 +50,9 @@ class FlightEvent:
         Time (s).
     kind
         ``"law_error"`` (the law raised ``ValueError``: the last command is kept),
-        ``"law_recovered"`` (it answers again) or ``"frozen"`` (zenith, ground or non-finite:
-        the flight ends there).
+        ``"law_recovered"`` (it answers again), ``"line_slack"`` (the tension went negative:
+        a real line would go slack; the message gives the reel speed), ``"line_taut"`` (positive
+        again) or ``"frozen"`` (zenith, ground or non-finite: the flight ends there).
     message
         What the law or the simulation said.
 
@@ -80,7 +86,13 @@ class Flight:
     saturated
         Whether any actuator is at a limit the law wanted to pass, (M,) bool.
     events
-        Law errors and the end of the flight, in time order.
+        Law errors, slack line and the end of the flight, in time order.
+    l, l_command
+        Line length the winch applies and its command (m), (M,); ``params.l`` without a winch.
+    tension
+        Line tension (N), (M,), with the motors' and the winch's rates; negative: slack line.
+    winch_power
+        Reel-out power T·l̇ (W), (M,): positive when the kite drives the winch.
 
     """
 
@@ -95,21 +107,34 @@ class Flight:
     setpoint: np.ndarray
     saturated: np.ndarray
     events: list[FlightEvent]
+    l: np.ndarray
+    l_command: np.ndarray
+    tension: np.ndarray
+    winch_power: np.ndarray
 
     @property
     def error(self) -> np.ndarray:
         """Altitude error of Q against the setpoint (m), (M,)."""
         return self.altitude_q - self.setpoint
 
+    @property
+    def winch_energy(self) -> float:
+        """Work the winch took from the line over the flight, ∫T·l̇ dt (J), trapezoid rule."""
+        p = self.winch_power
+        return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(self.t)))
+
 
 def true_measurement(sim: KiteSimulation, wind: float) -> Measurement:
     """What perfect sensors give: the true state, the applied δ and r, the true wind."""
     gamma, gamma_rate, theta, theta_rate = sim.state
     bridle = sim.bridle
+    length = sim.params.l if bridle.l is None else float(bridle.l)
     return Measurement(t=sim.t, wind=wind, gamma=gamma, gamma_rate=gamma_rate, theta=theta,
                        theta_rate=theta_rate, delta=bridle.delta, r=bridle.r,
-                       altitude_q=sim.params.l * math.sin(gamma), delta_rate=bridle.delta_rate,
-                       r_rate=bridle.r_rate)
+                       altitude_q=length * math.sin(gamma), delta_rate=bridle.delta_rate,
+                       r_rate=bridle.r_rate,
+                       line_length=None if sim.winch is None else length,
+                       line_rate=0.0 if sim.winch is None else float(bridle.l_rate))
 
 
 @dataclass
@@ -141,8 +166,12 @@ class DelayedSensors:
 
 
 def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], float],
-                t_final: float, period: float, sensors: Sensors = true_measurement) -> Flight:
+                t_final: float, period: float, sensors: Sensors = true_measurement,
+                line: Callable[[float], float] | None = None) -> Flight:
     """Fly ``sim`` under ``law`` for ``t_final`` (s), the law called every ``period`` (s).
+
+    ``line``: the winch's command (m) as a function of time, every physics step, while the law
+    commands no line length; ``None`` holds the winch where it is.
 
     ``wind`` is a function of the simulation's time (s); ``period`` must be a whole number of
     ``sim.dt``. The law is reset on the first measurement. A law that raises ``ValueError``
@@ -159,16 +188,21 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     steps = round(t_final / sim.dt)
     t = np.empty(steps + 1)
     x = np.empty((steps + 1, 4))
-    applied = np.empty((steps + 1, 2))
-    commanded = np.empty((steps + 1, 2))
+    applied = np.empty((steps + 1, 3))
+    commanded = np.empty((steps + 1, 3))
+    tension = np.empty(steps + 1)
+    power = np.zeros(steps + 1)
     winds = np.empty(steps + 1)
     setpoint = np.empty(steps + 1)
     saturated = np.zeros(steps + 1, dtype=bool)
     events: list[FlightEvent] = []
     bridle = sim.bridle
-    command = (bridle.delta, bridle.r)
+    winch = sim.winch
+    command = (bridle.delta, bridle.r, sim.params.l if winch is None else winch.command)
+    law_line = False
     flags = False
     failing = False
+    slack = False
     t0 = sim.t
     law.reset(sensors(sim, float(wind(t0))))
     for i in range(steps + 1):
@@ -184,14 +218,30 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
                 if failing:
                     events.append(FlightEvent(now, "law_recovered", ""))
                 failing = False
-                command, flags = (answer.delta, answer.r), answer.saturated
+                law_line = answer.line_length is not None and winch is not None
+                command = (answer.delta, answer.r,
+                           answer.line_length if law_line else command[2])  # type: ignore[assignment]
+                flags = answer.saturated
                 sim.motor.set_command(answer.delta)
                 if sim.reel is not None:
                     sim.reel.set_command(answer.r)
+                if law_line:
+                    winch.set_command(command[2])  # type: ignore[union-attr]
+        if winch is not None and line is not None and not law_line:
+            command = (command[0], command[1], float(line(now)))
+            winch.set_command(command[2])
         bridle = sim.bridle
         t[i], x[i], winds[i] = now, sim.state, sim.wind
-        applied[i] = bridle.delta, bridle.r
+        applied[i] = bridle.delta, bridle.r, sim.params.l if bridle.l is None else bridle.l
         commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
+        tension[i] = line_tension(sim.params, sim.state, bridle, sim.wind, SCALAR)
+        if winch is not None:
+            power[i] = tension[i] * bridle.l_rate
+        if (tension[i] < 0.0) != slack:
+            slack = not slack
+            rate = 0.0 if winch is None else float(bridle.l_rate)
+            events.append(FlightEvent(now, "line_slack" if slack else "line_taut",
+                                      f"T = {tension[i]:.3g} N at l̇ = {rate:.3g} m/s"))
         if i == steps:
             break
         sim.advance(1, float(wind(now + 0.5 * sim.dt)))
@@ -203,15 +253,18 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     winds[0] = float(wind(t0))  # before the first step the kite sat in the initial wind
     return Flight(t=t[:end], x=x[:end], delta=applied[:end, 0], r=applied[:end, 1],
                   delta_command=commanded[:end, 0], r_command=commanded[:end, 1],
-                  wind=winds[:end], altitude_q=sim.params.l * np.sin(x[:end, 0]),
-                  setpoint=setpoint[:end], saturated=saturated[:end], events=events)
+                  wind=winds[:end], altitude_q=applied[:end, 2] * np.sin(x[:end, 0]),
+                  setpoint=setpoint[:end], saturated=saturated[:end], events=events,
+                  l=applied[:end, 2], l_command=commanded[:end, 2], tension=tension[:end],
+                  winch_power=power[:end])
 
 
 def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float], float],
         t_final: float, *, setpoint: float | None = None, delta0: float = math.radians(55),
         delta_range: tuple[float, float] = (math.radians(20), math.radians(80)),
         r_range: tuple[float, float] | None = None, x0: np.ndarray | None = None,
-        rate_hz: float = 20.0) -> Flight:
+        rate_hz: float = 20.0, l: float | Callable[[float], float] | None = None,
+        l_range: tuple[float, float] | None = None, winch: WinchParams | None = None) -> Flight:
     """Fly the kite in closed loop with the simulator's motors; every angle in radians.
 
     Parameters
@@ -238,6 +291,16 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
         Initial state (Γ, Γ̇, θ, θ̇); ``None`` starts at that equilibrium.
     rate_hz
         Control rate (Hz); 1/rate_hz must be a whole number of :data:`PHYSICS_DT`.
+    l
+        Main line length (m): a number (a fixed line of that length, ``params.l`` by default)
+        or a function of time, the ground winch's command while the law commands none.
+    l_range
+        The winch's end stops (m), containing the starting line; with it the law may command
+        the winch (``pid`` and ``lqr`` fly their winch mode). ``None``: a law cannot.
+    winch
+        The winch's dynamics (:data:`~kite_ros.winch.HAND_WINCH` by default); its range is
+        replaced by ``l_range`` when that is given. A winch is there when ``l`` is a function
+        or ``l_range`` is given.
 
     Returns
     -------
@@ -252,7 +315,8 @@ def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float
 
     """
     return fly_on(params, params, law, wind, t_final, setpoint=setpoint, delta0=delta0,
-                  delta_range=delta_range, r_range=r_range, x0=x0, rate_hz=rate_hz)
+                  delta_range=delta_range, r_range=r_range, x0=x0, rate_hz=rate_hz, l=l,
+                  l_range=l_range, winch=winch)
 
 
 def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
@@ -260,7 +324,10 @@ def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
            setpoint: float | None = None, delta0: float = math.radians(55),
            delta_range: tuple[float, float] = (math.radians(20), math.radians(80)),
            r_range: tuple[float, float] | None = None, x0: np.ndarray | None = None,
-           rate_hz: float = 20.0, sensors: Sensors = true_measurement) -> Flight:
+           rate_hz: float = 20.0, sensors: Sensors = true_measurement,
+           l: float | Callable[[float], float] | None = None,
+           l_range: tuple[float, float] | None = None, winch: WinchParams | None = None,
+           ) -> Flight:
     """:func:`fly` with a law designed on ``params`` flying the kite ``plant``, through ``sensors``.
 
     For robustness studies: the law is built from ``params`` (the nominal kite), the simulation
@@ -272,23 +339,37 @@ def fly_on(plant: KiteParams, params: KiteParams, law: str | ControlLaw,
     wind_at: Callable[[float], float] = wind if callable(wind) else _constant(float(wind))
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be positive and finite, got {rate_hz}")
+    line = l if callable(l) else None
+    if l is not None:  # the kite starts on the line it is given
+        start = float(line(0.0)) if line is not None else float(l)  # type: ignore[arg-type]
+        if not (math.isfinite(start) and plant.r < start):
+            raise ValueError(f"l must be a finite line length above r = {plant.r:g} m, got "
+                             f"{start}")
+        plant, params = replace(plant, l=start), replace(params, l=start)
+    winch_params = None
+    if line is not None or l_range is not None:
+        winch_params = winch or HAND_WINCH
+        if l_range is not None:
+            winch_params = replace(winch_params, l_min=l_range[0], l_max=l_range[1])
     if setpoint is None or x0 is None:
         trim = useful_equilibrium(plant, delta0, float(wind_at(0.0)))
         setpoint = params.l * math.sin(trim.gamma) if setpoint is None else setpoint
-    check_setpoint(params, setpoint)
+    check_setpoint(params if l_range is None else replace(params, l=max(params.l, l_range[1])),
+                   setpoint)
     motor = MotorParams(delta_min=delta_range[0], delta_max=delta_range[1])
     reel = None if r_range is None else ReelParams(r_min=r_range[0], r_max=r_range[1])
     sim = KiteSimulation(plant, motor, PHYSICS_DT, delta0, float(wind_at(0.0)),
-                         None if x0 is None else tuple(float(v) for v in x0), reel)
+                         None if x0 is None else tuple(float(v) for v in x0), reel, winch_params)
     period = 1.0 / rate_hz
     if isinstance(law, str):
-        limits = ActuatorLimits(delta_range, r_range, motor, reel or ReelParams())
+        limits = ActuatorLimits(delta_range, r_range, motor, reel or ReelParams(), l_range,
+                                winch_params or HAND_WINCH)
         law = make_law(law, params, limits, setpoint, period)
     elif not isinstance(law, ControlLaw):
         raise ValueError(f"law must be a name, an import path or a ControlLaw, got {law!r}")
     else:
         law.setpoint = setpoint
-    return closed_loop(sim, law, wind_at, t_final, period, sensors)
+    return closed_loop(sim, law, wind_at, t_final, period, sensors, line)
 
 
 def _constant(value: float) -> Callable[[float], float]:

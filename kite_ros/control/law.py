@@ -23,6 +23,7 @@ from typing import Protocol, runtime_checkable
 
 from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
+from kite_ros.winch import WinchParams
 
 __all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement",
            "check_period", "check_setpoint", "make_law"]
@@ -42,6 +43,11 @@ class ActuatorLimits:
     delta_servo, r_servo
         The motors' dynamics (natural frequency, damping, speed and acceleration limits) that a
         model-based law designs with; their own end stops are ignored, the ranges above rule.
+    l_range
+        (min, max) main line length l (m) the ground winch reaches, or ``None``: the law does
+        not command the winch (``Command.line_length`` stays None).
+    l_servo
+        The winch's dynamics, as ``delta_servo``.
 
     """
 
@@ -49,6 +55,8 @@ class ActuatorLimits:
     r_range: tuple[float, float] | None = None
     delta_servo: ServoParams = field(default_factory=MotorParams)
     r_servo: ServoParams = field(default_factory=ReelParams)
+    l_range: tuple[float, float] | None = None
+    l_servo: ServoParams = field(default_factory=WinchParams)
 
     def __post_init__(self) -> None:
         lo, hi = self.delta_range
@@ -59,6 +67,10 @@ class ActuatorLimits:
             r_lo, r_hi = self.r_range
             if not (math.isfinite(r_lo) and math.isfinite(r_hi) and 0.0 < r_lo < r_hi):
                 raise ValueError(f"r_range must satisfy 0 < min < max (m), got {self.r_range}")
+        if self.l_range is not None:
+            l_lo, l_hi = self.l_range
+            if not (math.isfinite(l_lo) and math.isfinite(l_hi) and 0.0 < l_lo < l_hi):
+                raise ValueError(f"l_range must satisfy 0 < min < max (m), got {self.l_range}")
 
 
 @dataclass(frozen=True)
@@ -83,6 +95,9 @@ class Measurement:
         Altitude of the confluence point Q, l·sin Γ (m).
     delta_rate, r_rate
         The motors' speeds (rad/s, m/s), from their encoders (``joint_states`` velocities).
+    line_length, line_rate
+        Main line length l (m) and reel-out speed (m/s) from the winch's encoder; ``None`` when
+        there is no winch (the line is the kite's ``params.l``).
 
     """
 
@@ -97,6 +112,8 @@ class Measurement:
     altitude_q: float
     delta_rate: float = 0.0
     r_rate: float = 0.0
+    line_length: float | None = None
+    line_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -116,6 +133,11 @@ class Command:
         Whether a scheduled law met a wind outside the winds its table holds the setpoint at:
         it flies the nearest edge's operating point and gains, and flags its actuators
         saturated (no bridle in the ranges holds the setpoint there).
+    line_length
+        Line length for the ground winch (m), within its range; ``None`` when the law does not
+        command the winch (the winch then holds, or follows its own schedule).
+    line_saturated
+        Whether the law wanted a line outside the winch's range.
 
     """
 
@@ -124,11 +146,13 @@ class Command:
     delta_saturated: bool = False
     r_saturated: bool = False
     off_table: bool = False
+    line_length: float | None = None
+    line_saturated: bool = False
 
     @property
     def saturated(self) -> bool:
         """Whether any actuator is at a limit the law wanted to pass."""
-        return self.delta_saturated or self.r_saturated
+        return self.delta_saturated or self.r_saturated or self.line_saturated
 
 
 @runtime_checkable
