@@ -1,15 +1,19 @@
 """Winch mode of a bridle law: the ground winch holds the altitude, δ and r shape the transient.
 
-- The winch: Q = l·sin Γ, so the line that puts Q on the setpoint h at the measured Γ is
-  l* = h / sin Γ. The command is l* plus the servo's lag, 2ζ/ω_n · dl*/dt (dl*/dt =
-  −h cos Γ Γ̇ / sin² Γ), clamped to the winch's range. Γ settles where the bridle and the wind
-  put it (the equilibria do not depend on l), and the line follows: this is how a kite flier
-  holds altitude.
-- The bridle law (``pid`` or ``lqr``, built for the kite's nominal line ``params.l`` and the
-  setpoint) sees the flight as deviations from its design point: its Γ is the measured Γ minus a
-  slow average of it (time constant ``time_constant``), plus its own setpoint's Γ, and its wind
-  is the wind it was reset in. It damps the pendulum swing and the gust's transient and keeps its
-  trim bridle, instead of hunting for a bridle that holds Q on a fixed line.
+- The winch, on the slow time scale: the equilibria of the kite do not depend on l, so at a
+  cruise bridle δ_c the kite settles at Γ_c(W0) and Q = l·sin Γ_c. The winch's target is the
+  line that puts that Q on the setpoint h, l* = h / sin Γ_c(W̄), at the anemometer's wind
+  low-passed over ``time_constant`` (W̄), clamped to its range and approached at no more than
+  ``reel_speed``.
+- The bridle law (``pid`` or ``lqr``), built for the kite on its starting line, holds Q as it
+  does without a winch, within the stable part of its range ``delta_range`` (the low bridle
+  angles, where point P is stable from 5 to 10 m/s): it takes the gust's transient, and as the
+  winch brings the line to l* its δ returns to δ_c.
+- Why slow: the winch's motion enters the line's dynamics through the Coriolis term 2 l̇ Γ̇ and
+  the airspeed. Reeling in as the kite climbs in a gust spins it further up (past the zenith at
+  0.3 m/s and more, measured at 10 m/s); paying out as it falls back in a lull takes its little
+  tension (about 1 N for this 0.3 kg kite) and it tumbles. Measured (README "Ground winch"):
+  0.1 m/s keeps both the 7 → 10 and the 7 → 5.5 m/s ramps in flight.
 - SI units and radians.
 """
 
@@ -19,61 +23,73 @@ import math
 from dataclasses import replace
 
 from kite_ros.control.law import ActuatorLimits, Command, ControlLaw, LawFactory, Measurement
-from kite_ros.model import KiteParams
+from kite_ros.model import KiteParams, useful_equilibrium
 
-__all__ = ["WinchMode", "winch_capable"]
+__all__ = ["CRUISE_DELTA", "REEL_SPEED", "STABLE_DELTA_RANGE", "TIME_CONSTANT", "WinchMode",
+           "winch_capable"]
 
-#: Slow average of Γ (s): several pendulum periods (≈ 20–30 s on a 100 m line) would let the
-#: law fight the swing for too long; 10 s hands the slow part to the winch within one swing.
-TIME_CONSTANT = 10.0
+#: The cruise bridle angle (rad): P is stable at it from 5.5 to 10 m/s (pendulum mode
+#: η ≤ −0.056 1/s), with the most margin above the lull's wind of the angles in 20–40°.
+CRUISE_DELTA = math.radians(30.0)
+#: The bridle's range in winch mode (rad): higher δ tumbles the kite in a 5.5 m/s lull.
+STABLE_DELTA_RANGE = (math.radians(20.0), math.radians(40.0))
+#: Low-pass time constant of the wind the winch follows (s).
+TIME_CONSTANT = 4.0
+#: Fastest approach of the line to its target (m/s).
+REEL_SPEED = 0.1
 
 
 class WinchMode:
     """``inner`` (a bridle law) with the winch holding the altitude; see the module docstring."""
 
     def __init__(self, inner: ControlLaw, params: KiteParams, limits: ActuatorLimits,
-                 setpoint: float, period: float, time_constant: float = TIME_CONSTANT) -> None:
+                 period: float, cruise_delta: float = CRUISE_DELTA,
+                 time_constant: float = TIME_CONSTANT, reel_speed: float = REEL_SPEED) -> None:
         if limits.l_range is None:
             raise ValueError("the winch mode needs the winch's range (limits.l_range)")
         self.inner = inner
         self.params = params
         self.limits = limits
-        self.setpoint = setpoint
         self.period = period
+        self.cruise_delta = cruise_delta
         self.time_constant = time_constant
-        self._design_gamma = math.asin(inner.setpoint / params.l)
-        self._slow_gamma = self._design_gamma
-        self._design_wind = math.nan
+        self.reel_speed = reel_speed
+        self._wind = math.nan
+        self._line = params.l
 
-    def _inner_view(self, m: Measurement) -> Measurement:
-        gamma = m.gamma - self._slow_gamma + self._design_gamma
-        return replace(m, gamma=gamma, altitude_q=self.params.l * math.sin(gamma),
-                       line_length=None, line_rate=0.0)
+    @property
+    def setpoint(self) -> float:
+        """Altitude of Q to hold (m): the bridle law's."""
+        return self.inner.setpoint
+
+    @setpoint.setter
+    def setpoint(self, value: float) -> None:
+        self.inner.setpoint = value
 
     def reset(self, measurement: Measurement) -> None:
-        """Start afresh: the slow Γ on the measured one, the bridle law reset in its view."""
-        self._slow_gamma = measurement.gamma
-        self._design_wind = measurement.wind
-        self.inner.reset(self._inner_view(measurement))
+        """Start afresh: the wind filter on the measured wind, the line where it is."""
+        self._wind = measurement.wind
+        self._line = self.params.l if measurement.line_length is None \
+            else measurement.line_length
+        self.inner.reset(measurement)
 
     def update(self, measurement: Measurement) -> Command:
-        """The bridle law's command on its view, with the winch's line length."""
-        if math.isnan(self._design_wind):
+        """The bridle law's command, with the winch's line length."""
+        if math.isnan(self._wind):
             self.reset(measurement)
-        m = measurement
-        self._slow_gamma += (m.gamma - self._slow_gamma) * min(1.0, self.period
-                                                                / self.time_constant)
-        command = self.inner.update(self._inner_view(m))
+        self._wind += (measurement.wind - self._wind) * min(1.0, self.period
+                                                            / self.time_constant)
+        command = self.inner.update(measurement)
         lo, hi = self.limits.l_range  # type: ignore[misc]
-        sin_g = math.sin(m.gamma)
-        if sin_g <= self.setpoint / hi:  # the kite too low for the longest line
-            return replace(command, line_length=hi, line_saturated=True)
-        servo = self.limits.l_servo
-        lag = 2.0 * servo.damping / servo.natural_frequency
-        wanted = self.setpoint / sin_g - lag * self.setpoint * math.cos(m.gamma) \
-            * m.gamma_rate / (sin_g * sin_g)
-        length = min(max(wanted, lo), hi)
-        return replace(command, line_length=length, line_saturated=length != wanted)
+        try:
+            gamma = useful_equilibrium(self.params, self.cruise_delta, self._wind).gamma
+        except ValueError:  # no flight at the cruise bridle: hold the line, say so
+            return replace(command, line_length=self._line, line_saturated=True)
+        wanted = self.setpoint / math.sin(gamma)
+        target = min(max(wanted, lo), hi)
+        step = self.reel_speed * self.period
+        self._line = min(max(target, self._line - step), self._line + step)
+        return replace(command, line_length=self._line, line_saturated=target != wanted)
 
 
 def winch_capable(factory: LawFactory) -> LawFactory:
@@ -83,11 +99,14 @@ def winch_capable(factory: LawFactory) -> LawFactory:
               period: float) -> ControlLaw:
         if limits.l_range is None:
             return factory(params, limits, setpoint, period)
-        # The bridle law is designed on the nominal line, at the setpoint if that line reaches
-        # it, else at a Q of 90 % of l.
-        inner_setpoint = setpoint if setpoint < params.l else 0.9 * params.l
-        inner = factory(params, replace(limits, l_range=None), inner_setpoint, period)
-        return WinchMode(inner, params, limits, setpoint, period)
+        lo, hi = limits.delta_range
+        stable = (max(lo, STABLE_DELTA_RANGE[0]), min(hi, STABLE_DELTA_RANGE[1]))
+        if not stable[0] < stable[1]:
+            raise ValueError(f"the winch mode needs a bridle range overlapping "
+                             f"{[round(math.degrees(v)) for v in STABLE_DELTA_RANGE]}°")
+        inner = factory(params, replace(limits, delta_range=stable, l_range=None), setpoint,
+                        period)
+        return WinchMode(inner, params, limits, period)
 
     build.__doc__ = factory.__doc__
     return build
