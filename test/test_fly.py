@@ -120,8 +120,10 @@ def test_a_law_that_recovers_is_recorded_too():
 def test_the_flight_ends_where_the_simulation_freezes():
     flight = fly(PARAMS, Drop(), 12.0, 30.0, setpoint=SETPOINT,
                  x0=np.array([math.radians(85), 0.3, 0.1, 0.0]))
-    assert [e.kind for e in flight.events] == ["frozen"]
-    assert flight.events[0].message == "zenith"
+    # the line goes slack on the way up (reported); the flight ends at the zenith
+    assert [e.kind for e in flight.events if not e.kind.startswith("line_")] == ["frozen"]
+    assert flight.events[-1].message == "zenith"
+    assert {"line_slack", "line_taut"} >= {e.kind for e in flight.events[:-1]}
     assert flight.t[-1] < 30.0 and flight.t.size == flight.x.shape[0]
     assert np.all(flight.x[:, 0] < math.pi / 2)
     assert flight.setpoint[-1] == SETPOINT  # fly sets an instance's setpoint
