@@ -575,6 +575,10 @@ def _parser() -> argparse.ArgumentParser:
                      default=[1, 2, 3, 4, 5, 6], help="which scenarios (default: all six)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
+    winch = command("winch", help="the ground winch (issue 9): modes against l, envelope, "
+                                  "large gusts, pumping")
+    winch.add_argument("--quick", action="store_true",
+                       help="fewer line lengths, a coarse envelope, short gusts, one cycle")
     command("all", help="every figure above")
     bag = command("bag", help="plots of a recorded run")
     bag.add_argument("bag_dir", help="rosbag2 MCAP bag directory")
@@ -627,6 +631,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       f"{', '.join(LAWS)}")
                 files += run_control(params, out, progress, args.quick, laws, args.nmpc_long,
                                      sorted(set(args.scenarios)))
+            if args.command == "winch":
+                from kite_ros.analysis.winch_study import run_winch
+
+                files += run_winch(params, out, progress, args.quick)
     except (_InputError, BagError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,376 @@
+"""The ground winch studies (issue 9): modes against l, flight envelope, large gusts, pumping.
+
+- :func:`modes_against_line` and :func:`hopf_band_against_line`: the model's stability at a
+  given line length (``dataclasses.replace(params, l=...)``: with l constant the equations are
+  those of a fixed line of that length; the equilibria do not depend on l, their modes do).
+- :func:`flight_envelope`: the (W0, altitude of Q) that each actuator set holds in steady flight:
+  a stable, unstalled point P with Q = l·sin Γ on the setpoint, for δ alone (r = params.r,
+  l = params.l), δ and r, and δ, r and the winch's line range.
+- :func:`gust_flights`: the 7 → 10 and 7 → 5.5 m/s ramps flown by ``pid`` with δ only, with δ
+  and r, and in its winch mode.
+- :func:`pumping_demo`: an AWE pumping cycle (reel out at a held tension, bridle powered; reel
+  in depowered) and its net energy per cycle from the winch power.
+- SI units and radians inside; degrees only in column names that say so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from kite_ros.analysis.stability_map import hopf_points, point_stability
+from kite_ros.control import Command, Flight, Measurement, fly
+from kite_ros.control.winch_mode import CRUISE_DELTA
+from kite_ros.model import Bridle, KiteParams, airflow, line_tension, modes, useful_equilibrium
+from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
+from kite_ros.wind import Ramp
+
+__all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_flights",
+           "hopf_band_against_line", "modes_against_line", "pumping_demo", "section6_setpoint"]
+
+FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
+R_RANGE = (0.7, 1.3)
+#: The large gusts: 7 → 10 m/s and the drop 7 → 5.5 m/s, 5 s ramps at t = 20 s.
+GUST_WINDS = {"gust_7_to_10": Ramp(7.0, 10.0, 20.0, 5.0),
+              "drop_7_to_5.5": Ramp(7.0, 5.5, 20.0, 5.0)}
+#: How close the issue asks the winch law to hold Q in the large gusts (m).
+GUST_TOLERANCE = 0.5
+
+
+def section6_setpoint(params: KiteParams) -> float:
+    """The section-6 setpoint (m): Q of the δ = 55° equilibrium at 7 m/s on ``params.l``."""
+    return params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+
+
+def modes_against_line(params: KiteParams, lengths: Sequence[float],
+                       delta: float = math.radians(45.0), wind: float = 6.0
+                       ) -> list[dict[str, Any]]:
+    """Pitch and pendulum modes of P at (δ, W0) for each line length (m)."""
+    rows = []
+    for length in lengths:
+        for mode in modes(replace(params, l=float(length)), delta, wind):
+            rows.append({"l_m": float(length), "mode": mode.name, "eta_per_s": mode.eta,
+                         "omega_rad_s": mode.omega,
+                         "period_s": 2 * math.pi / mode.omega if mode.omega > 0 else math.inf})
+    return rows
+
+
+def hopf_band_against_line(params: KiteParams, lengths: Sequence[float],
+                           winds: Sequence[float], delta_grid: np.ndarray
+                           ) -> list[dict[str, Any]]:
+    """Hopf points of P along δ at each (l, W0): where it loses and regains stability."""
+    rows = []
+    for length in lengths:
+        kite = replace(params, l=float(length))
+        for wind in winds:
+            points, abscissa = hopf_points(kite, float(wind), delta_grid)
+            unstable = np.isfinite(abscissa) & (abscissa > 0)
+            rows.append({
+                "l_m": float(length), "wind_m_s": float(wind),
+                "hopf_delta_deg": " ".join(f"{math.degrees(p.delta):.3f}" for p in points),
+                "unstable_delta_min_deg": (math.degrees(delta_grid[unstable].min())
+                                           if unstable.any() else math.nan),
+                "unstable_delta_max_deg": (math.degrees(delta_grid[unstable].max())
+                                           if unstable.any() else math.nan),
+            })
+    return rows
+
+
+def _stable_gammas(params: KiteParams, deltas: np.ndarray, winds: np.ndarray) -> np.ndarray:
+    """Γ of a stable P on the (wind, δ) grid, NaN where there is none (shape (W, D))."""
+    abscissa, _, _, gamma = point_stability(params, deltas[None, :], winds[:, None])
+    return np.where(np.isfinite(abscissa) & (abscissa < 0), gamma, np.nan)
+
+
+def _held(q: np.ndarray, altitudes: np.ndarray) -> np.ndarray:
+    """Which altitudes lie between two neighbours of ``q`` (..., D) along its last axis, (A,)."""
+    lo = np.fmin(q[..., :-1], q[..., 1:]).reshape(-1)
+    hi = np.fmax(q[..., :-1], q[..., 1:]).reshape(-1)
+    ok = np.isfinite(lo) & np.isfinite(hi)
+    lo, hi = lo[ok], hi[ok]
+    return np.array([bool(np.any((lo <= h) & (h <= hi))) for h in altitudes])
+
+
+def flight_envelope(params: KiteParams, winds: np.ndarray, altitudes: np.ndarray,
+                    l_range: tuple[float, float], deltas: np.ndarray | None = None,
+                    rs: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """For each (W0, altitude of Q): whether δ, δ + r and δ + r + winch hold it steadily.
+
+    Held: some bridle (δ on ``deltas``, r on ``rs`` within 0.7–1.3 m) has a stable P, and a line
+    length (``params.l``, or within ``l_range`` with the winch) puts Q = l·sin Γ on it.
+    Between grid points Q is taken as continuous in δ (a stable neighbour pair brackets it).
+    """
+    deltas = np.radians(np.linspace(20.0, 80.0, 61)) if deltas is None else deltas
+    rs = np.linspace(*R_RANGE, 7) if rs is None else rs
+    per_r = np.stack([_stable_gammas(replace(params, r=float(r)), deltas, winds) for r in rs])
+    nominal = _stable_gammas(params, deltas, winds)
+    rows = []
+    for i, wind in enumerate(winds):
+        sin_nominal = np.sin(nominal[i])
+        sin_all = np.sin(per_r[:, i, :])
+        delta_only = _held(params.l * sin_nominal, altitudes)
+        delta_r = _held(params.l * sin_all, altitudes) | _held(params.l * sin_all.T, altitudes)
+        s = sin_all[np.isfinite(sin_all)]
+        winch = ((altitudes[:, None] >= l_range[0] * s[None, :])
+                 & (altitudes[:, None] <= l_range[1] * s[None, :])).any(axis=1) \
+            if s.size else np.zeros(altitudes.shape, bool)
+        for h, a, b, c in zip(altitudes, delta_only, delta_r, winch):
+            rows.append({"wind_m_s": float(wind), "altitude_m": float(h), "delta": int(a),
+                         "delta_r": int(b), "delta_r_winch": int(c)})
+    return rows
+
+
+def _summary(params: KiteParams, name: str, wind: str, flight: Flight) -> dict[str, Any]:
+    bridle = Bridle(flight.delta, flight.r, l=flight.l)
+    alpha = airflow(params, flight.x.T, bridle, flight.wind)[1]
+    error = flight.error
+    beyond = np.flatnonzero(np.abs(error) > GUST_TOLERANCE)
+    frozen = [e.message for e in flight.events if e.kind == "frozen"]
+    stalled = np.flatnonzero(np.abs(alpha) > params.alpha_stall)
+    slack = np.flatnonzero(flight.tension < 0.0)
+    held = not beyond.size and not frozen and not stalled.size and not slack.size
+    return {"actuators": name, "wind": wind, "held_within_0.5m": int(held),
+            "peak_error_m": float(np.max(np.abs(error))), "final_error_m": float(error[-1]),
+            "first_beyond_0.5m_s": float(flight.t[beyond[0]]) if beyond.size else math.nan,
+            "first_stall_s": float(flight.t[stalled[0]]) if stalled.size else math.nan,
+            "first_slack_s": float(flight.t[slack[0]]) if slack.size else math.nan,
+            "ended_by": frozen[0] if frozen else "",
+            "end_s": float(flight.t[-1]),
+            "l_min_m": float(flight.l.min()), "l_max_m": float(flight.l.max()),
+            "delta_min_deg": math.degrees(float(flight.delta.min())),
+            "delta_max_deg": math.degrees(float(flight.delta.max())),
+            "tension_min_n": float(flight.tension.min())}
+
+
+def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
+                 winch: WinchParams = HAND_WINCH) -> tuple[list[dict[str, Any]],
+                                                           dict[str, Flight]]:
+    """The large gusts at the section-6 setpoint, flown with δ; δ + r; δ + r + winch.
+
+    δ in 20–80° (the winch mode narrows it to its stable 20–40°), r in 0.7–1.3 m, the line in
+    the winch's range. With the winch the kite starts at the cruise bridle on the line that puts
+    its Q on the setpoint.
+    """
+    setpoint = section6_setpoint(params)
+    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    rows, flights = [], {}
+    for wind_name, profile in GUST_WINDS.items():
+        runs = {
+            "delta": fly(params, law, profile, t_final, setpoint=setpoint,
+                         delta_range=FULL_DELTA_RANGE),
+            "delta_r": fly(params, law, profile, t_final, setpoint=setpoint,
+                           delta_range=FULL_DELTA_RANGE, r_range=R_RANGE),
+            "delta_r_winch": fly(params, law, profile, t_final, setpoint=setpoint,
+                                 delta_range=FULL_DELTA_RANGE, r_range=R_RANGE,
+                                 delta0=CRUISE_DELTA, l=start_line,
+                                 l_range=(winch.l_min, winch.l_max), winch=winch),
+        }
+        for name, flight in runs.items():
+            flights[f"{wind_name}/{name}"] = flight
+            rows.append(_summary(params, name, wind_name, flight))
+    return rows, flights
+
+
+@dataclass
+class PumpingLaw:
+    """An AWE pumping cycle for this kite; a :class:`~kite_ros.control.ControlLaw`.
+
+    Reel-out: the bridle at ``power_delta`` (high tension), the reel speed adjusted every period
+    to hold the line tension at ``tension`` (N), estimated from the model at the measured state
+    and reel speed (integral action on the speed, gain ``gain`` m/s per N·s), up to the winch's
+    speed. At ``l_high`` (m) the bridle goes to ``depower_delta`` and the winch reels in at
+    ``reel_in_speed`` (m/s) to ``l_low``, then the next cycle starts. ``setpoint`` is unused
+    (the protocol needs one).
+    """
+
+    params: KiteParams
+    tension: float
+    power_delta: float = math.radians(55.0)
+    depower_delta: float = math.radians(20.0)
+    l_low: float = 90.0
+    l_high: float = 110.0
+    reel_in_speed: float = 0.3
+    gain: float = 0.2
+    max_speed: float = 1.0
+    period: float = 0.05
+    setpoint: float = 50.0
+
+    def __post_init__(self) -> None:
+        self._out = True
+        self._speed = 0.0
+        self._line = self.l_low
+
+    def reset(self, measurement: Measurement) -> None:
+        """Start a reel-out from the measured line."""
+        self._out, self._speed = True, 0.0
+        self._line = self.params.l if measurement.line_length is None \
+            else measurement.line_length
+
+    def update(self, measurement: Measurement) -> Command:
+        """The bridle of the phase and the next line length."""
+        m = measurement
+        line = self.params.l if m.line_length is None else m.line_length
+        if self._out and line >= self.l_high:
+            self._out = False
+        elif not self._out and line <= self.l_low:
+            self._out, self._speed = True, 0.0
+        if self._out:
+            bridle = Bridle(m.delta, m.r, m.delta_rate, 0.0, m.r_rate, 0.0, line, m.line_rate)
+            tension = float(line_tension(self.params, (m.gamma, m.gamma_rate, m.theta,
+                                                       m.theta_rate), bridle, m.wind))
+            self._speed = min(max(self._speed + self.gain * (tension - self.tension)
+                                  * self.period, 0.0), self.max_speed)
+            self._line += self._speed * self.period
+            return Command(self.power_delta, m.r, line_length=self._line)
+        self._line -= self.reel_in_speed * self.period
+        return Command(self.depower_delta, m.r, line_length=self._line)
+
+
+def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
+                 winch: WinchParams = SMALL_GENERATOR) -> tuple[list[dict[str, Any]], Flight]:
+    """Pumping cycles between 80 and 120 m of line at ``wind``; the net energy of each.
+
+    The reel-out tension held is 80 % of the powered bridle's static tension at ``wind``.
+    A cycle runs from one start of reel-out to the next; the energy is ∫T·l̇ dt of the winch
+    power over it (positive: the kite gave more than the winch spent reeling in).
+    """
+    law = PumpingLaw(params, tension=0.0)
+    static = useful_equilibrium(params, law.power_delta, wind)
+    law.tension = 0.8 * float(line_tension(params, static.state,
+                                           Bridle(law.power_delta, params.r), wind))
+    kite = replace(params, l=law.l_low)
+    # Long enough for the cycles: about 100 s each at 7 m/s (20 m out, 20 m in at 0.3 m/s).
+    flight = fly(kite, law, wind, 110.0 * cycles + 10.0, setpoint=law.setpoint,
+                 delta0=law.power_delta, l_range=(winch.l_min, winch.l_max), winch=winch,
+                 l=law.l_low)
+    # a cycle starts where the law powers the bridle for a reel-out (and at the start)
+    powered = flight.delta_command > 0.5 * (law.power_delta + law.depower_delta)
+    starts = np.r_[0, np.flatnonzero(powered[1:] & ~powered[:-1]) + 1]
+    power = flight.winch_power
+    rows = []
+    for k in range(len(starts) - 1):
+        a, b = starts[k], starts[k + 1]
+        seg = slice(a, b + 1)
+        t, p = flight.t[seg], power[seg]
+        out = powered[a:b]
+        dt = np.diff(t)
+        pieces = 0.5 * (p[1:] + p[:-1]) * dt
+        rows.append({"cycle": k + 1, "start_s": float(t[0]), "duration_s": float(t[-1] - t[0]),
+                     "reel_out_energy_j": float(pieces[out].sum()),
+                     "reel_in_energy_j": float(pieces[~out].sum()),
+                     "net_energy_j": float(pieces.sum()),
+                     "mean_power_w": float(pieces.sum() / (t[-1] - t[0])),
+                     "tension_target_n": law.tension,
+                     "tension_mean_out_n": float(np.mean(flight.tension[seg][1:][out]))
+                     if out.any() else math.nan,
+                     "tension_mean_in_n": float(np.mean(flight.tension[seg][1:][~out]))
+                     if (~out).any() else math.nan,
+                     "slack_steps": int(np.count_nonzero(flight.tension[seg] < 0))})
+    return rows, flight
+
+
+def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False) -> list[Any]:
+    """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
+
+    ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle.
+    """
+    import matplotlib.pyplot as plt
+
+    from kite_ros.analysis.cli import write_csv
+
+    files = []
+    lengths = [25.0, 100.0, 400.0] if quick else [25.0, 50.0, 100.0, 200.0, 300.0, 400.0]
+    mode_rows = modes_against_line(params, lengths)
+    files.append(write_csv(out / "winch_modes_vs_l.csv", mode_rows))
+    winds = [6.5, 7.5, 10.0]
+    grid = np.radians(np.linspace(10.0, 88.0, 80 if quick else 400))
+    band_rows = hopf_band_against_line(params, lengths, winds, grid)
+    files.append(write_csv(out / "winch_hopf_band_vs_l.csv", band_rows))
+    progress.say("modes and Hopf band against l")
+    fig, (ax_m, ax_h) = plt.subplots(1, 2, figsize=(11, 4.2))
+    pend = [r for r in mode_rows if r["mode"] == "pendulum"]
+    ax_m.plot([r["l_m"] for r in pend], [r["period_s"] for r in pend], "o-", label="period (s)")
+    ax_m.plot([r["l_m"] for r in pend], [-1.0 / r["eta_per_s"] for r in pend], "s--",
+              label="decay time −1/η (s)")
+    ax_m.set(xlabel="line length l (m)", ylabel="s", xscale="log", yscale="log",
+             title="Pendulum mode at δ = 45°, W0 = 6 m/s")
+    ax_m.legend()
+    for wind in winds:
+        rows = [r for r in band_rows if r["wind_m_s"] == wind]
+        ls = [r["l_m"] for r in rows]
+        ax_h.fill_between(ls, [r["unstable_delta_min_deg"] for r in rows],
+                          [r["unstable_delta_max_deg"] for r in rows], alpha=0.3,
+                          label=f"P unstable, W0 = {wind:g} m/s")
+    ax_h.set(xlabel="line length l (m)", ylabel="δ (deg)", xscale="log",
+             title="Hopf band (δ where P is unstable) against l")
+    ax_h.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "winch_modes_hopf_vs_l.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    env_winds = np.linspace(3.0, 15.0, 13 if quick else 49)
+    altitudes = np.linspace(5.0, 195.0, 20 if quick else 96)
+    l_range = (HAND_WINCH.l_min, HAND_WINCH.l_max)
+    env = flight_envelope(params, env_winds, altitudes, l_range,
+                          np.radians(np.linspace(20.0, 80.0, 25 if quick else 61)),
+                          np.linspace(*R_RANGE, 3 if quick else 7))
+    files.append(write_csv(out / "winch_flight_envelope.csv", env))
+    progress.say("flight envelope")
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for key, marker, size, label in (
+            ("delta_r_winch", "s", 30, f"δ + r + winch (l {l_range[0]:g}–{l_range[1]:g} m)"),
+            ("delta_r", "o", 14, "δ + r (r 0.7–1.3 m), l = 100 m"),
+            ("delta", ".", 8, "δ only (20–80°), l = 100 m")):
+        held = [r for r in env if r[key]]
+        if held:
+            ax.scatter([r["wind_m_s"] for r in held], [r["altitude_m"] for r in held],
+                       marker=marker, s=size, label=label)
+    ax.set(xlabel="W0 (m/s)", ylabel="altitude of Q held (m)",
+           title="Steady flight envelope (stable, unstalled P)")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    files.append(out / "winch_flight_envelope.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    gust_rows, flights = gust_flights(params, 100.0 if quick else 200.0)
+    files.append(write_csv(out / "winch_large_gusts.csv", gust_rows))
+    progress.say("large gusts: " + "; ".join(
+        f"{r['wind']}/{r['actuators']} peak {r['peak_error_m']:.2f} m {r['ended_by']}"
+        for r in gust_rows))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for col, wind_name in enumerate(GUST_WINDS):
+        for name in ("delta", "delta_r", "delta_r_winch"):
+            f = flights[f"{wind_name}/{name}"]
+            axes[0, col].plot(f.t, f.error, label=name)
+            axes[1, col].plot(f.t, f.l, label=name)
+        axes[0, col].axhspan(-GUST_TOLERANCE, GUST_TOLERANCE, color="0.85")
+        axes[0, col].set(ylabel="Q − setpoint (m)", title=wind_name, ylim=(-15, 15))
+        axes[1, col].set(xlabel="t (s)", ylabel="line length l (m)")
+        axes[0, col].legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out / "winch_large_gusts.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    pump_rows, pump = pumping_demo(params, cycles=1 if quick else 3)
+    files.append(write_csv(out / "winch_pumping.csv", pump_rows))
+    progress.say("pumping: " + "; ".join(f"cycle {r['cycle']} {r['net_energy_j']:.1f} J"
+                                         for r in pump_rows))
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    axes[0].plot(pump.t, pump.l)
+    axes[0].set(ylabel="l (m)", title="Pumping demo at 7 m/s (small generator)")
+    axes[1].plot(pump.t, pump.tension)
+    axes[1].set(ylabel="tension (N)")
+    axes[2].plot(pump.t, pump.winch_power)
+    axes[2].set(xlabel="t (s)", ylabel="winch power T·l̇ (W)")
+    fig.tight_layout()
+    files.append(out / "winch_pumping.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+    return files
