@@ -149,3 +149,24 @@ def test_simulate_with_a_reeling_line_reports_l_and_tension():
     # and differs from the fixed line's at the same states: l̇ moves the airspeed
     fixed = line_tension(params, run.x.T, Bridle(DELTA_30, params.r, l=run.l), 7.0)
     assert np.min(np.abs(fixed - run.tension)) > 1e-3
+
+
+def test_pid_winch_mode_flies_the_drop_that_grounds_the_bridle_alone():
+    """7 → 5.5 m/s at the section-6 setpoint: δ + r hit the ground, the winch mode flies on.
+
+    It does not hold Q within the issue's 0.5 m (peak 7.7 m, measured; README "Ground winch"),
+    but it keeps the kite flying: no stall, no slack line, Q back within 2 m at 100 s.
+    """
+    from kite_ros.analysis.winch_study import GUST_WINDS, gust_flights
+
+    rows, _ = gust_flights(KiteParams(), t_final=100.0)
+    by = {(r["wind"], r["actuators"]): r for r in rows}
+    drop = "drop_7_to_5.5"
+    assert by[(drop, "delta")]["ended_by"] == "ground"
+    assert by[(drop, "delta_r")]["ended_by"] == "ground"
+    winch = by[(drop, "delta_r_winch")]
+    assert winch["ended_by"] == "" and winch["end_s"] == pytest.approx(100.0)
+    assert math.isnan(winch["first_stall_s"]) and math.isnan(winch["first_slack_s"])
+    assert abs(winch["final_error_m"]) < 2.0 and winch["peak_error_m"] < 10.0
+    assert winch["l_max_m"] > winch["l_min_m"] + 5.0  # the winch did the work
+    assert set(GUST_WINDS) == {w for w, _ in by}

@@ -1,0 +1,57 @@
+"""The winch studies of kite-analyze winch: modes against l, the envelope, pumping energy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_ros.analysis.winch_study import flight_envelope, modes_against_line, pumping_demo
+from kite_ros.model import KiteParams, modes
+
+
+def test_modes_against_line_at_100_m_are_the_papers_and_the_pendulum_slows_with_l():
+    params = KiteParams()
+    rows = modes_against_line(params, [25.0, 100.0, 200.0])
+    at_100 = {r["mode"]: r for r in rows if r["l_m"] == 100.0}
+    for mode in modes(params, math.radians(45.0), 6.0):
+        assert at_100[mode.name]["eta_per_s"] == mode.eta
+    # Table 2: pendulum η = −0.16 1/s, ω = 0.22 rad/s at l = 100 m
+    assert at_100["pendulum"]["eta_per_s"] == pytest.approx(-0.16, abs=0.005)
+    assert at_100["pendulum"]["omega_rad_s"] == pytest.approx(0.22, abs=0.005)
+    pendulum = [r["omega_rad_s"] for r in rows if r["mode"] == "pendulum"]
+    pitch = [r["omega_rad_s"] for r in rows if r["mode"] == "pitch"]
+    assert pendulum[0] > pendulum[1] > pendulum[2]  # a longer line swings slower
+    assert max(pitch) - min(pitch) < 0.05 * pitch[0]  # the pitch mode hardly sees l
+
+
+def test_the_winch_envelope_contains_the_bridles_and_covers_every_flyable_wind():
+    params = KiteParams()
+    winds = np.array([3.0, 4.0, 6.0, 8.0, 12.0])
+    altitudes = np.linspace(5.0, 145.0, 29)
+    rows = flight_envelope(params, winds, altitudes, (10.0, 150.0),
+                           np.radians(np.linspace(20.0, 80.0, 31)), np.linspace(0.7, 1.3, 3))
+    for row in rows:
+        assert row["delta"] <= row["delta_r"] <= row["delta_r_winch"]
+    for wind in winds[1:]:  # above the minimum wind of this bridle range (3–3.5 m/s)
+        held = [r["altitude_m"] for r in rows if r["wind_m_s"] == wind and r["delta_r_winch"]]
+        only_bridle = [r for r in rows if r["wind_m_s"] == wind and r["delta_r"]]
+        # the winch holds a band of tens of metres where the bridle holds at most a few
+        assert max(held) - min(held) > 40.0
+        assert len(held) > 3 * max(1, len(only_bridle))
+    # Q above the longest line, or flat on the ground, is out of reach
+    assert not any(r["delta_r_winch"] for r in rows if r["altitude_m"] > 150.0)
+
+
+def test_pumping_cycle_energy_is_the_winch_power_integrated():
+    rows, flight = pumping_demo(KiteParams(), cycles=1)
+    assert len(rows) >= 1
+    cycle = rows[0]
+    mask = (flight.t >= cycle["start_s"]) & (flight.t <= cycle["start_s"] + cycle["duration_s"])
+    energy = np.trapezoid(flight.winch_power[mask], flight.t[mask])
+    assert cycle["net_energy_j"] == pytest.approx(energy, rel=1e-9, abs=1e-9)
+    assert cycle["net_energy_j"] == pytest.approx(cycle["reel_out_energy_j"]
+                                                  + cycle["reel_in_energy_j"])
+    assert cycle["reel_out_energy_j"] > 0 > cycle["reel_in_energy_j"]
+    assert cycle["slack_steps"] == 0
