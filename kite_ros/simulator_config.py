@@ -22,9 +22,10 @@ from kite_ros.model import KiteParams, load_params
 from kite_ros.parameter_fields import from_parameters
 from kite_ros.sensors import SensorParams
 from kite_ros.simulation import FlightSnapshot, KiteSimulation
+from kite_ros.winch import WinchParams
 
 __all__ = ["FROZEN", "SimulatorConfig", "build_config", "describe", "make_simulation",
-           "motor_from", "reel_from", "stamped_command"]
+           "motor_from", "reel_from", "stamped_command", "winch_from"]
 
 #: Why a simulation froze, by :attr:`KiteSimulation.frozen`.
 FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
@@ -46,6 +47,7 @@ class SimulatorConfig:
     pacer: PacerConfig
     sensors: SensorParams
     publish_rate_hz: float
+    winch: WinchParams | None = None
 
 
 def motor_from(values: Mapping[str, Any]) -> MotorParams:
@@ -56,6 +58,11 @@ def motor_from(values: Mapping[str, Any]) -> MotorParams:
 def reel_from(values: Mapping[str, Any]) -> ReelParams | None:
     """The reel of the node's parameters, or None when ``reel_enabled`` is false."""
     return from_parameters(ReelParams, values) if values["reel_enabled"] else None
+
+
+def winch_from(values: Mapping[str, Any]) -> WinchParams | None:
+    """The ground winch of the node's parameters, or None when ``winch_enabled`` is false."""
+    return from_parameters(WinchParams, values) if values.get("winch_enabled") else None
 
 
 def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
@@ -70,10 +77,13 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
     motor = motor_from(values)
     dt = float(values["physics_dt"])
     reel = reel_from(values)
+    winch = winch_from(values)
     try:
         motor.check_step(dt)
         if reel is not None:
             reel.check_step(dt)
+        if winch is not None:
+            winch.check_step(dt)
     except ValueError as error:
         raise ValueError(f"physics_dt: {error}") from None
     rate = float(values["publish_rate_hz"])
@@ -89,7 +99,7 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
         physics_dt=dt, steps_per_publish=steps,
         marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
         pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
-        sensors=from_parameters(SensorParams, values), publish_rate_hz=rate)
+        sensors=from_parameters(SensorParams, values), publish_rate_hz=rate, winch=winch)
 
 
 def make_simulation(config: SimulatorConfig) -> KiteSimulation:
@@ -97,10 +107,10 @@ def make_simulation(config: SimulatorConfig) -> KiteSimulation:
     try:
         return KiteSimulation(config.kite, config.motor, config.physics_dt,
                               config.initial_delta, config.pacer.wind_speed,
-                              config.initial_state, config.reel)
+                              config.initial_state, config.reel, config.winch)
     except ValueError as error:
-        raise ValueError(f"initial_delta_deg / initial_state / wind_speed / r_min / r_max: "
-                         f"{error}") from None
+        raise ValueError(f"initial_delta_deg / initial_state / wind_speed / r_min / r_max / "
+                         f"l_min / l_max: {error}") from None
 
 
 def stamped_command(names: Sequence[str], positions: Sequence[float],
@@ -131,4 +141,6 @@ def describe(config: SimulatorConfig, start: FlightSnapshot) -> str:
                else "") + (", lockstep" if p.lockstep else "")
             + f", {NS / p.period_ns:g} Hz, physics dt {config.physics_dt:g} s"
             + (f", reel r in [{config.reel.r_min:g}, {config.reel.r_max:g}] m"
-               if config.reel else ""))
+               if config.reel else "")
+            + (f", winch l in [{config.winch.l_min:g}, {config.winch.l_max:g}] m"
+               if config.winch else ""))

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from kite_ros.actuator import Servo, ServoParams
+from kite_ros.parameter_fields import parameter
 
 __all__ = ["HAND_WINCH", "SMALL_GENERATOR", "Winch", "WinchLoad", "WinchParams"]
 
@@ -62,15 +63,23 @@ class WinchParams(ServoParams):
 
     quantity: ClassVar[str] = "line length"
 
-    natural_frequency: float = 3.0
-    damping: float = 1.0
-    rate_limit: float = 1.0
-    accel_limit: float = 2.0
-    l_min: float = 10.0
-    l_max: float = 150.0
-    drum_radius: float = 0.1
-    inertia: float = 0.01
-    max_torque: float = 10.0
+    natural_frequency: float = parameter(
+        3.0, "winch_natural_frequency", "winch servo natural frequency", "rad/s",
+        (0.01, 10000.0))
+    damping: float = parameter(1.0, "winch_damping", "winch servo damping ratio", "",
+                               (0.01, 100.0))
+    rate_limit: float = parameter(1.0, "winch_rate_limit", "winch reel speed limit", "m/s",
+                                  (1.0e-4, 1.0e3))
+    accel_limit: float = parameter(2.0, "winch_accel_limit", "winch acceleration limit",
+                                   "m/s^2", (1.0e-4, 1.0e5))
+    l_min: float = parameter(10.0, "l_min", "winch shortest line", "m", (0.01, 1.0e4))
+    l_max: float = parameter(150.0, "l_max", "winch longest line", "m", (0.01, 1.0e4))
+    drum_radius: float = parameter(0.1, "winch_drum_radius", "winch drum radius", "m",
+                                   (1.0e-3, 10.0))
+    inertia: float = parameter(0.01, "winch_inertia", "winch drum and motor inertia at the drum",
+                               "kg m^2", (1.0e-6, 1.0e4))
+    max_torque: float = parameter(10.0, "winch_max_torque", "winch drive's largest torque",
+                                  "N m", (1.0e-3, 1.0e6))
 
     def __post_init__(self) -> None:
         super().__post_init__()

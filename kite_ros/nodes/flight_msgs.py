@@ -28,10 +28,10 @@ except ImportError:
 
 FRAME_ID = "world"
 CHILD_FRAME_ID = "kite"
-JOINTS = ("line_angle", "pitch", "bridle_angle", "bridle_length")
+JOINTS = ("line_angle", "pitch", "bridle_angle", "bridle_length", "line_length")
 HAVE_TF = TFMessage is not None
 FLOATS = ("line_angle", "altitude", "bridle_angle", "bridle_length", "angle_of_attack",
-          "line_tension")
+          "line_tension", "line_length", "winch_power")
 STATE_TOPICS: dict[str, Any] = {
     **dict.fromkeys(FLOATS, Float64), "pose": PoseStamped, "joint_states": JointState,
     "flight_state": String, "markers": MarkerArray, **({"/tf": TFMessage} if HAVE_TF else {})}
@@ -49,8 +49,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
     messages: dict[str, Any] = {
         name: Float64(data=float(value)) for name, value in zip(
-            FLOATS, (gamma, altitude, snap.delta, snap.r, snap.alpha, snap.tension),
-            strict=True)}
+            FLOATS, (gamma, altitude, snap.delta, snap.r, snap.alpha, snap.tension, snap.l,
+                     snap.winch_power), strict=True)}
     pose = PoseStamped()
     pose.header.stamp, pose.header.frame_id = stamp, FRAME_ID
     p = snap.pose
@@ -61,8 +61,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     joints = JointState()
     joints.header.stamp = stamp
     joints.name = list(JOINTS)
-    joints.position = [gamma, theta, snap.delta, snap.r]
-    joints.velocity = [dgamma, dtheta, snap.delta_rate, snap.r_rate]
+    joints.position = [gamma, theta, snap.delta, snap.r, snap.l]
+    joints.velocity = [dgamma, dtheta, snap.delta_rate, snap.r_rate, snap.l_rate]
     messages["joint_states"] = joints
     messages["flight_state"] = String(data=json.dumps({
         "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
@@ -75,7 +75,10 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
 
 
 def marker_array(params: KiteParams, snap: FlightSnapshot, stamp: Any) -> MarkerArray:
-    """The kite as a plate (CUBE) and the line from the anchor through Q to the kite."""
+    """The kite as a plate (CUBE) and the line from the anchor through Q to the kite.
+
+    Q is at the line's current length (the winch's), so the line is drawn as long as it is.
+    """
     kite = Marker()
     kite.header.stamp, kite.header.frame_id = stamp, FRAME_ID
     kite.ns, kite.id, kite.type, kite.action = "kite", 0, Marker.CUBE, Marker.ADD

@@ -49,6 +49,7 @@ from kite_ros.simulator_config import (
     make_simulation,
     stamped_command,
 )
+from kite_ros.winch import WinchParams
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -104,6 +105,10 @@ PARAMETERS: dict[str, Param] = {
         False, "move the bridle length r with the reel (bridle_length_cmd); false: r stays at "
         "the kite's r", read_only=True),
     **field_parameters(ReelParams, read_only=True),
+    "winch_enabled": Param(
+        False, "move the main line's length l with the ground winch (line_length_cmd); false: "
+        "l stays at the kite's l", read_only=True),
+    **field_parameters(WinchParams, read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -112,18 +117,24 @@ TOPICS: dict[str, Topic] = {
     "line_angle": Topic("publishes", Float64, "Γ, the elevation of the line", "rad"),
     "joint_states": Topic("publishes", JointState,
                           "joints line_angle, pitch, bridle_angle (applied δ), bridle_length "
-                          "(applied r)", "rad, rad/s; m, m/s"),
+                          "(applied r), line_length (applied l)", "rad, rad/s; m, m/s"),
     "altitude": Topic("publishes", Float64, "height of the centre of mass", "m"),
     "bridle_angle": Topic("publishes", Float64, "δ applied by the motor", "rad"),
     "bridle_length": Topic("publishes", Float64, "r applied by the reel (the kite's r when off)",
                            "m"),
     "angle_of_attack": Topic("publishes", Float64, "α", "rad"),
     "line_tension": Topic("publishes", Float64, "tension of the main line", "N"),
+    "line_length": Topic("publishes", Float64,
+                         "main line length l the winch applies (the kite's l when off)", "m"),
+    "winch_power": Topic("publishes", Float64,
+                         "reel-out power T·l̇ (positive: the kite drives the winch; 0 when off)",
+                         "W"),
     "flight_state": Topic(
         "publishes", String,
         "one JSON object: t, stalled, past_zenith, on_ground, line_slack, frozen, wind, "
         "wind_stale"),
-    "markers": Topic("publishes", MarkerArray, "the plate and the line, at marker_rate_hz", "m"),
+    "markers": Topic("publishes", MarkerArray,
+                     "the plate and the line at its current length, at marker_rate_hz", "m"),
     "/tf": Topic("publishes", "tf2_msgs/msg/TFMessage", "world → kite", "m, quaternion",
                  when="tf2_msgs installed"),
     "/clock": Topic("publishes", Clock, "sim time, once a period", qos="clock",
@@ -132,6 +143,10 @@ TOPICS: dict[str, Topic] = {
     "bridle_length_cmd": Topic(
         "subscribes", Float64, "the reel's command r, held (refused while reel_enabled is false)",
         "m"),
+    "line_length_cmd": Topic(
+        "subscribes", Float64,
+        "the winch's command l, held (refused while winch_enabled is false, or outside "
+        "[l_min, l_max])", "m"),
     "bridle_angle_cmd/stamped": Topic(
         "subscribes", JointState,
         "the same, joint bridle_angle (and bridle_length, m, with the reel); its stamp answers a "
@@ -169,6 +184,10 @@ class SimulatorNode(KiteNode):
         self._stamped_reel_check = self._length_check("bridle_angle_cmd/stamped")
         self.create_subscription(Float64, "bridle_angle_cmd", self._on_command, qos)
         self.create_subscription(Float64, "bridle_length_cmd", self._on_length_command, qos)
+        winch = c.winch
+        self._line_check = InputCheck(self, "line_length_cmd", {
+            "data": (winch.l_min, winch.l_max) if winch is not None else (c.kite.l,) * 2})
+        self.create_subscription(Float64, "line_length_cmd", self._on_line_command, qos)
         self._stamped_sub = self.create_subscription(JointState, "bridle_angle_cmd/stamped",
                                                      self._on_stamped_command, qos)
         # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
@@ -223,6 +242,13 @@ class SimulatorNode(KiteNode):
                                       "(reel_enabled: false)", throttle_duration_sec=1.0)
         elif self._reel_check.accept({"data": message.data}):
             self.sim.reel.set_command(message.data)
+
+    def _on_line_command(self, message: Float64) -> None:
+        if self.sim.winch is None:
+            self.get_logger().warning("dropped a message on line_length_cmd: the winch is off "
+                                      "(winch_enabled: false)", throttle_duration_sec=1.0)
+        elif self._line_check.accept({"data": message.data}):
+            self.sim.winch.set_command(message.data)
 
     def _on_stamped_command(self, message: JointState) -> None:
         try:

@@ -1,0 +1,71 @@
+"""The simulator's ground winch over real DDS: line_length_cmd in; line_length, winch_power,
+joint_states and the markers out. The simulator runs as its own process (harness ``launch``)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from visualization_msgs.msg import MarkerArray
+
+from kite_ros.model import KiteParams
+
+pytestmark = pytest.mark.ros
+
+STARTUP_S = 15.0
+KITE = KiteParams()
+SIM_FAST = {"clock_mode": "sim", "real_time_factor": 10.0}
+TOPICS = {"line_length": Float64, "winch_power": Float64, "joint_states": JointState,
+          "markers": MarkerArray}
+
+
+def _start(launch, probe, params):
+    inboxes = {name: probe.subscribe(f"/{name}", kind) for name, kind in TOPICS.items()}
+    node = launch("simulator", params=params)
+    for name in ("line_length", "joint_states"):
+        if not probe.wait_for_publishers(f"/{name}", 1, timeout=STARTUP_S):
+            pytest.fail(f"no publisher on /{name} in {STARTUP_S} s:\n{node.output()}")
+    command = probe.publisher("/line_length_cmd", Float64)
+    assert probe.wait_for_subscribers("/line_length_cmd", 1, timeout=STARTUP_S)
+    return node, inboxes, command
+
+
+def test_the_winch_takes_line_length_cmd_and_refuses_bad_ones(launch, probe):
+    node, inboxes, command = _start(launch, probe, {**SIM_FAST, "winch_enabled": True,
+                                                    "l_min": 50.0, "l_max": 150.0})
+    for value in (math.nan, -10.0, 500.0):  # one a warning period (1 s), each its own line
+        command.publish(Float64(data=value))
+        probe.spin_for(1.2)
+    output = node.output()
+    assert "dropped a message on line_length_cmd: data = nan is not finite" in output
+    assert "dropped a message on line_length_cmd: data = -10 is outside [50, 150]" in output
+    assert "dropped a message on line_length_cmd: data = 500 is outside [50, 150]" in output
+    assert node.returncode is None
+    assert {m.data for m in inboxes["line_length"].messages} == {KITE.l}
+    # A good one is obeyed within the hand winch's 1 m/s; the kite does work on the drum.
+    command.publish(Float64(data=103.0))
+    assert probe.spin_until(
+        lambda: abs(inboxes["line_length"].messages[-1].data - 103.0) < 1e-3, 20.0), output
+    joints = inboxes["joint_states"].messages[-1]
+    assert joints.name[4] == "line_length"
+    assert joints.position[4] == pytest.approx(103.0, abs=0.05)
+    rates = [m.velocity[4] for m in inboxes["joint_states"].messages]
+    assert 0.5 < max(rates) <= 1.0 + 1e-9
+    assert max(m.data for m in inboxes["winch_power"].messages) > 0.1  # reeling out: P = T·l̇
+    # the markers draw the line to Q at its new length
+    line = next(m for m in inboxes["markers"].messages[-1].markers if m.ns == "line")
+    q = line.points[1]
+    assert math.hypot(q.x, q.z) == pytest.approx(inboxes["line_length"].messages[-1].data,
+                                                 abs=0.2)
+    assert node.returncode is None
+
+
+def test_without_the_winch_a_line_command_is_refused(launch, probe):
+    node, inboxes, command = _start(launch, probe, SIM_FAST)
+    command.publish(Float64(data=110.0))
+    probe.spin_for(1.5)
+    assert "dropped a message on line_length_cmd: the winch is off" in node.output()
+    assert {m.data for m in inboxes["line_length"].messages} == {KITE.l}
+    assert {m.data for m in inboxes["winch_power"].messages} == {0.0}
