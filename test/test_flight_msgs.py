@@ -47,8 +47,11 @@ def test_the_equilibrium_as_messages():
     assert m["bridle_angle"].data == DELTA
     joints = m["joint_states"]
     assert m["bridle_length"].data == KITE.r
-    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length"]
-    np.testing.assert_allclose(joints.position, [eq.gamma, eq.theta, DELTA, KITE.r], atol=1e-9)
+    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length",
+                                 "line_length"]
+    np.testing.assert_allclose(joints.position, [eq.gamma, eq.theta, DELTA, KITE.r, KITE.l],
+                               atol=1e-9)
+    assert m["line_length"].data == KITE.l and m["winch_power"].data == 0.0
     state = json.loads(m["flight_state"].data)
     assert state == {"t": 0.0, "stalled": False, "past_zenith": False, "on_ground": False,
                      "line_slack": False, "frozen": None, "wind": 7.0, "wind_stale": True}
