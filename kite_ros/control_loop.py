@@ -40,10 +40,12 @@ DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
 #: Lockstep: most state samples kept for the ticks to come (the simulator sends one per tick
 #: and waits for its answer, so a few are ever ahead).
 STATE_BUFFER = 64
-#: The joints of ``joint_states`` a feedback law reads (bridle_length optional: r fixed).
+#: The joints of ``joint_states`` a feedback law reads (bridle_length and line_length optional:
+#: r and l fixed at the kite's).
 STATE_JOINTS = ("line_angle", "pitch", "bridle_angle")
-#: The fields of a state tuple (positions and velocities of those joints and bridle_length).
-STATE_FIELDS = tuple(f"{joint}.{field}" for joint in (*STATE_JOINTS, "bridle_length")
+OPTIONAL_JOINTS = ("bridle_length", "line_length")
+#: The fields of a state tuple (positions and velocities of those joints).
+STATE_FIELDS = tuple(f"{joint}.{field}" for joint in (*STATE_JOINTS, *OPTIONAL_JOINTS)
                      for field in ("position", "velocity"))
 #: Wall time (s) between two warnings that a lockstep tick's wind sample is missing.
 MISSING_WIND_PERIOD_S = 5.0
@@ -62,11 +64,12 @@ class ControllerConfig:
     wind_timeout_s: float
     lockstep: bool
     lockstep_wind_period_s: float
+    l_range: tuple[float, float] | None = None
 
     @property
     def limits(self) -> ActuatorLimits:
         """The motors' ranges the law is built with."""
-        return ActuatorLimits(self.delta_range, self.r_range)
+        return ActuatorLimits(self.delta_range, self.r_range, l_range=self.l_range)
 
 
 def default_setpoint(kite: KiteParams) -> float:
@@ -92,10 +95,20 @@ def build_config(values: Mapping[str, Any]) -> ControllerConfig:
             raise ValueError(f"r_min, r_max ([{r_lo:g}, {r_hi:g}] m) must contain the kite's "
                              f"r = {kite.r:g} m, r_min < r_max")
         r_range = (float(r_lo), float(r_hi))
+    l_lo, l_hi = values.get("l_min"), values.get("l_max")
+    if (l_lo is None) != (l_hi is None):
+        raise ValueError("l_min and l_max: set both (the winch is a control) or neither")
+    l_range = None
+    if l_lo is not None and l_hi is not None:
+        if not float(l_lo) <= kite.l <= float(l_hi) or not l_lo < l_hi:
+            raise ValueError(f"l_min, l_max ([{l_lo:g}, {l_hi:g}] m) must contain the kite's "
+                             f"l = {kite.l:g} m, l_min < l_max")
+        l_range = (float(l_lo), float(l_hi))
     setpoint = values.get("altitude_setpoint")
     setpoint = default_setpoint(kite) if setpoint is None else float(setpoint)
-    if not 0.0 < setpoint < kite.l:
-        raise ValueError(f"altitude_setpoint must be within (0, l = {kite.l:g}) m, "
+    top = kite.l if l_range is None else l_range[1]
+    if not 0.0 < setpoint < top:
+        raise ValueError(f"altitude_setpoint must be within (0, {top:g}) m (the longest line), "
                          f"got {setpoint:g}")
     if values["lockstep"] and not values.get("use_sim_time"):
         raise ValueError("lockstep needs use_sim_time: true (it answers /clock ticks)")
@@ -104,7 +117,8 @@ def build_config(values: Mapping[str, Any]) -> ControllerConfig:
                             delta_range=(lo, hi), r_range=r_range,
                             wind_timeout_s=float(values["wind_timeout_s"]),
                             lockstep=bool(values["lockstep"]),
-                            lockstep_wind_period_s=float(values["lockstep_wind_period_s"]))
+                            lockstep_wind_period_s=float(values["lockstep_wind_period_s"]),
+                            l_range=l_range)
 
 
 def build_law(config: ControllerConfig) -> ControlLaw:
@@ -118,7 +132,8 @@ def build_law(config: ControllerConfig) -> ControlLaw:
 
 def law_key(config: ControllerConfig) -> tuple[Any, ...]:
     """What a law is built from: a change of any of these builds a new one."""
-    return (config.law_spec, config.kite, config.rate_hz, config.delta_range, config.r_range)
+    return (config.law_spec, config.kite, config.rate_hz, config.delta_range, config.r_range,
+            config.l_range)
 
 
 def reads_state(law: ControlLaw) -> bool:
@@ -135,17 +150,17 @@ class JointStateLike(Protocol):
 
 
 def state_from(message: JointStateLike, kite: KiteParams) -> tuple[float, ...] | None:
-    """(Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ) from ``joint_states``; None if a joint is missing.
+    """(Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇) from ``joint_states``; None if a joint is missing.
 
-    Without a ``bridle_length`` joint r is the kite's, at rest.
+    Without a ``bridle_length`` joint r is the kite's, at rest; without ``line_length``, l.
     """
     names = list(message.name)
     if not all(name in names for name in STATE_JOINTS):
         return None
     values = []
-    for name in (*STATE_JOINTS, "bridle_length"):
+    for name in (*STATE_JOINTS, *OPTIONAL_JOINTS):
         if name not in names:
-            values += [kite.r, 0.0]
+            values += [kite.r if name == "bridle_length" else kite.l, 0.0]
             continue
         i = names.index(name)
         if i >= len(message.position) or i >= len(message.velocity):
@@ -156,11 +171,11 @@ def state_from(message: JointStateLike, kite: KiteParams) -> tuple[float, ...] |
 
 def measurement(t: float, wind: float, state: tuple[float, ...], kite: KiteParams) -> Measurement:
     """The law's measurement at ``t`` (s) from the wind (m/s) and a :func:`state_from` tuple."""
-    gamma, gamma_rate, theta, theta_rate, delta, delta_rate, r, r_rate = state
+    gamma, gamma_rate, theta, theta_rate, delta, delta_rate, r, r_rate, l, l_rate = state
     return Measurement(t=t, wind=wind, gamma=gamma, gamma_rate=gamma_rate, theta=theta,
                        theta_rate=theta_rate, delta=delta, r=r,
-                       altitude_q=kite.l * math.sin(gamma), delta_rate=delta_rate,
-                       r_rate=r_rate)
+                       altitude_q=l * math.sin(gamma), delta_rate=delta_rate,
+                       r_rate=r_rate, line_length=l, line_rate=l_rate)
 
 
 @dataclass(frozen=True)
@@ -233,8 +248,9 @@ class ControlLoop:
 
         The open loop is checked at the wind now; a feedback law says so when it runs.
         """
-        if not 0.0 < altitude < config.kite.l:
-            return f"outside (0, l = {config.kite.l:g}) m"
+        top = config.kite.l if config.l_range is None else config.l_range[1]
+        if not 0.0 < altitude < top:
+            return f"outside (0, l = {top:g}) m"
         if self._wind is not None and not reads_state(law):
             try:
                 open_loop_delta(config.kite, altitude, self._wind, config.delta_range)
@@ -364,7 +380,8 @@ class ControlLoop:
         """For a wind-only law before any joint_states: Q at the setpoint, δ as commanded."""
         kite, lo_hi = self.config.kite, self.config.delta_range
         delta = self.command.delta if self.command is not None else sum(lo_hi) / 2
-        return (math.asin(self.setpoint / kite.l), 0.0, 0.0, 0.0, delta, 0.0, kite.r, 0.0)
+        return (math.asin(self.setpoint / kite.l), 0.0, 0.0, 0.0, delta, 0.0, kite.r, 0.0,
+                kite.l, 0.0)
 
     def _hold(self, kind: str, why: str) -> None:
         """Keep the last command; log ``why`` once per episode of this ``kind``."""

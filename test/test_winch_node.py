@@ -69,3 +69,29 @@ def test_without_the_winch_a_line_command_is_refused(launch, probe):
     assert "dropped a message on line_length_cmd: the winch is off" in node.output()
     assert {m.data for m in inboxes["line_length"].messages} == {KITE.l}
     assert {m.data for m in inboxes["winch_power"].messages} == {0.0}
+
+
+def test_the_controllers_winch_mode_commands_the_simulators_winch(launch, probe):
+    """pid with l_min/l_max publishes line_length_cmd; the simulator's winch follows it."""
+    commands = probe.subscribe("/line_length_cmd", Float64)
+    lengths = probe.subscribe("/line_length", Float64)
+    nodes = {
+        "simulator": launch("simulator", params={"winch_enabled": True, "l_min": 10.0,
+                                                 "l_max": 150.0}),
+        "controller": launch("controller", params={"law": "pid", "l_min": 10.0,
+                                                   "l_max": 150.0}),
+        "wind": launch("wind"),  # constant 7 m/s
+    }
+
+    def output() -> str:
+        return "\n".join(f"--- {name}\n{node.output()}" for name, node in nodes.items())
+
+    assert probe.wait_for_publishers("/line_length_cmd", 1, timeout=STARTUP_S), output()
+    assert probe.spin_until(lambda: len(commands.messages) >= 20, 20.0), output()
+    assert all(10.0 <= m.data <= 150.0 for m in commands.messages)
+    # The winch mode walks the line (≤ 0.1 m/s) to the cruise bridle's line for Q = 95 m
+    # (102.6 m at 7 m/s); the simulator's winch applies it.
+    assert probe.spin_until(
+        lambda: lengths.messages and lengths.messages[-1].data > KITE.l + 0.2, 20.0), output()
+    assert commands.messages[-1].data > KITE.l
+    assert all(node.returncode is None for node in nodes.values()), output()

@@ -104,7 +104,9 @@ def winch_capable(factory: LawFactory) -> LawFactory:
         if not stable[0] < stable[1]:
             raise ValueError(f"the winch mode needs a bridle range overlapping "
                              f"{[round(math.degrees(v)) for v in STABLE_DELTA_RANGE]}°")
-        inner = factory(params, replace(limits, delta_range=stable, l_range=None), setpoint,
+        # A setpoint above the kite's own line: the bridle law is designed on the longest.
+        design = params if setpoint < params.l else replace(params, l=limits.l_range[1])
+        inner = factory(design, replace(limits, delta_range=stable, l_range=None), setpoint,
                         period)
         return WinchMode(inner, params, limits, period)
 

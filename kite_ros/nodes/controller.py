@@ -75,6 +75,11 @@ PARAMETERS: dict[str, Param] = {
                    "m", (0.01, 100.0)),
     "r_max": Param(Parameter.Type.DOUBLE, "longest bridle length the reel gives", "m",
                    (0.01, 100.0)),
+    "l_min": Param(Parameter.Type.DOUBLE,
+                   "shortest line the ground winch gives; unset (with l_max): l is no control "
+                   "(pid and lqr fly their winch mode when set)", "m", (0.01, 1.0e4)),
+    "l_max": Param(Parameter.Type.DOUBLE, "longest line the ground winch gives", "m",
+                   (0.01, 1.0e4)),
     "wind_timeout_s": Param(
         1.0, "a wind (or, for a feedback law, joint_states) message older than this is stale; "
         "0: never", "s", (0.0, 3600.0)),
@@ -105,7 +110,10 @@ TOPICS: dict[str, Topic] = {
         "publishes", JointState,
         "the same command(s), joint bridle_angle (and bridle_length with r_min/r_max), stamped "
         "with the time (tick) it answers", "rad, m"),
-    "saturated": Topic("publishes", Bool, "the law asked for δ or r outside its range"),
+    "line_length_cmd": Topic("publishes", Float64,
+                             "the ground winch's command l, when the law commands it", "m",
+                             when="l_min/l_max set"),
+    "saturated": Topic("publishes", Bool, "the law asked for δ, r or l outside its range"),
 }
 
 
@@ -123,6 +131,7 @@ class ControllerNode(KiteNode):
         self._loop = ControlLoop(config, self._take_built(config))
         self._cmd = create_publisher(self, TOPICS, "bridle_angle_cmd")
         self._length_cmd = create_publisher(self, TOPICS, "bridle_length_cmd")
+        self._line_cmd = create_publisher(self, TOPICS, "line_length_cmd")
         self._stamped = create_publisher(self, TOPICS, "bridle_angle_cmd/stamped")
         self._saturated = create_publisher(self, TOPICS, "saturated")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
@@ -250,6 +259,8 @@ class ControllerNode(KiteNode):
         self._cmd.publish(Float64(data=command.delta))
         if moves_r:
             self._length_cmd.publish(Float64(data=command.r))
+        if command.line_length is not None:
+            self._line_cmd.publish(Float64(data=command.line_length))
         self._saturated.publish(Bool(data=command.saturated))
         stamped = JointState()
         stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
