@@ -17,7 +17,8 @@ from kite_ros.model import KiteParams, useful_equilibrium
 
 MS = 1_000_000
 EQ = useful_equilibrium(KiteParams(), math.radians(55.0), 7.0)
-STATE = (EQ.gamma, 0.0, EQ.theta, 0.0, math.radians(55.0), 0.0, KiteParams().r, 0.0)
+STATE = (EQ.gamma, 0.0, EQ.theta, 0.0, math.radians(55.0), 0.0, KiteParams().r, 0.0,
+         KiteParams().l, 0.0)
 
 
 def loop(law: str = "open_loop", lockstep: bool = False, **values) -> ControlLoop:
@@ -39,11 +40,17 @@ def test_the_state_of_joint_states_and_the_measurement_of_it():
     joints = SimpleNamespace(name=["pitch", "line_angle", "bridle_angle"],
                              position=[0.2, 1.1, 0.9], velocity=[0.01, 0.02, 0.03])
     state = state_from(joints, KiteParams())
-    assert state == (1.1, 0.02, 0.2, 0.01, 0.9, 0.03, KiteParams().r, 0.0)
-    joints.velocity = [0.01]
-    assert state_from(joints, KiteParams()) is None  # a joint without its velocity
+    assert state == (1.1, 0.02, 0.2, 0.01, 0.9, 0.03, KiteParams().r, 0.0, KiteParams().l, 0.0)
     m = measurement(2.0, 7.0, state, KiteParams())
     assert m.altitude_q == KiteParams().l * math.sin(1.1) and m.delta_rate == 0.03
+    # the winch's joint: Q at the applied line length
+    wound = SimpleNamespace(name=[*joints.name, "line_length"], position=[*joints.position, 120.0],
+                            velocity=[*joints.velocity, -0.5])
+    m = measurement(2.0, 7.0, state_from(wound, KiteParams()), KiteParams())
+    assert m.altitude_q == 120.0 * math.sin(1.1)
+    assert (m.line_length, m.line_rate) == (120.0, -0.5)
+    joints.velocity = [0.01]
+    assert state_from(joints, KiteParams()) is None  # a joint without its velocity
 
 
 def test_free_running_holds_without_wind_then_commands_then_holds_stale_wind_once():
