@@ -22,8 +22,24 @@ from kite_ros.control import (
 )
 from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
 from kite_ros.control.pid import Pid, PidGains, sensitivities
-from kite_ros.control.schedule import WIND_GRID, WindTable, linear_model, state_names, trim
-from kite_ros.model import KiteParams, jacobian, rk4_step, useful_equilibrium
+from kite_ros.control.schedule import (
+    ENVELOPE_MARGIN,
+    WIND_GRID,
+    WindTable,
+    envelope_top,
+    linear_model,
+    reachable_setpoint,
+    state_names,
+    trim,
+)
+from kite_ros.model import (
+    KiteParams,
+    jacobian,
+    line_angle,
+    pitch_balance,
+    rk4_step,
+    useful_equilibrium,
+)
 from kite_ros.model.dynamics import Bridle
 
 PARAMS = KiteParams()
@@ -238,12 +254,15 @@ def test_each_lqr_gain_in_the_table_solves_the_discrete_riccati_equation(r_range
     n = len(state_names(limits))
     table = law.table
     assert table is not None
-    assert table.flyable[0] == pytest.approx(7.0) and table.flyable[1] >= 7.5
+    assert table.flyable[0] < 6.5 and table.flyable[1] >= 7.5
+    # The setpoint is held from 7 m/s up; below it would take the kite over the top of the
+    # envelope, and the reference is lowered (the row says so).
+    assert table.at(7.0)[0][6] == 0.0 and table.at(6.8)[0][6] == 1.0
     weights = LqrWeights()
     for wind in (7.0, 7.3, 7.5):
         row, _, off_table = table.at(wind)
         assert not off_table
-        gain = row[6:].reshape(-1, n)
+        gain = row[8:].reshape(-1, n)
         point = trim(PARAMS, SETPOINT, wind, limits, near=(START.theta, DELTA_55))
         assert row[0] == pytest.approx(point.delta, abs=1e-9)
         # A fresh discretisation and an independent Riccati solver (scipy, not python-control).
@@ -285,9 +304,9 @@ def test_pid_table_holds_the_model_static_sensitivities():
 
         by_delta = (q(point.delta + h, point.r) - q(point.delta - h, point.r)) / (2 * h)
         by_r = (q(point.delta, point.r + h) - q(point.delta, point.r - h)) / (2 * h)
-        assert row[6] == pytest.approx(by_delta, rel=1e-5)
-        assert row[7] == pytest.approx(by_r, rel=1e-5)
-        assert sensitivities(PARAMS, point) == pytest.approx((row[6], row[7]))
+        assert row[8] == pytest.approx(by_delta, rel=1e-5)
+        assert row[9] == pytest.approx(by_r, rel=1e-5)
+        assert sensitivities(PARAMS, point) == pytest.approx((row[8], row[9]))
     assert WIND_GRID[1] - WIND_GRID[0] == pytest.approx(0.1)
 
 
@@ -363,3 +382,32 @@ def test_a_setpoint_change_starts_a_new_table_and_clears_the_integral(name):
     for _ in range(3):
         assert law.update(measurement()) == fresh.update(measurement())
     assert law.table is not old and law.schedule.setpoint == SETPOINT - 1.0
+
+
+def test_the_reference_stays_below_the_top_of_the_envelope():
+    # At 7 m/s the section-6 setpoint is 1° of pitch below the top: held as it is.
+    assert reachable_setpoint(PARAMS, SETPOINT, 7.0) == (SETPOINT, False)
+    # At 6.5 m/s no pitch reaches it: the reference is the altitude ENVELOPE_MARGIN below the
+    # top, on the low side; on the high side (the Hopf band) the margin is above the top.
+    top = envelope_top(PARAMS, 6.5)
+    grid = np.linspace(1e-4, PARAMS.alpha_stall - 1e-4, 20001)
+    assert top == pytest.approx(grid[np.argmax(line_angle(PARAMS, grid, 6.5))], abs=1e-3)
+    for side, near in ((-1.0, None), (1.0, top + 0.1)):
+        aim, lowered = reachable_setpoint(PARAMS, SETPOINT, 6.5, near)
+        gamma = line_angle(PARAMS, top + side * ENVELOPE_MARGIN, 6.5)
+        assert lowered and aim == pytest.approx(PARAMS.l * math.sin(gamma), abs=1e-9)
+        assert aim < SETPOINT
+
+
+@pytest.mark.parametrize("r_range", [None, R_RANGE])
+def test_a_command_that_would_trim_past_the_top_is_pulled_back_to_it(r_range):
+    law = build("lqr", r_range, delta_range=(math.radians(20), math.radians(80)))
+    law.reset(measurement())
+    at = law.schedule.at(measurement(wind=6.8))
+    assert at.off_table and at.point[3] < at.top
+    delta, r, capped = law.schedule.protect(6.8, at, math.radians(80), 1.3 if r_range else 1.0)
+    assert capped and at.point[0] < delta < math.radians(80)
+    assert abs(float(pitch_balance(PARAMS, at.top, delta, 6.8, r))) < 1e-9
+    # A command that trims below the top is left as it is.
+    assert law.schedule.protect(6.8, at, float(at.point[0]), float(at.point[1])) == (
+        float(at.point[0]), float(at.point[1]), False)

@@ -15,7 +15,8 @@
   its branch of high pitch. Rows are designed when the wind first reaches them, so a
   setpoint change costs its tick two rows (about 50 ms of CPU), not the grid (0.4–0.65 s).
   Off the table the scheduling wind clamps to its edge, the command says so and the
-  integral stops.
+  integral stops. The reference stays ``ENVELOPE_MARGIN`` below the top of the envelope, and a
+  command that would trim the kite past the top is pulled back (``GainSchedule.protect``).
 - SI units and radians.
 """
 
@@ -68,13 +69,13 @@ class LqrWeights:
     altitude: float = 0.25
     gamma_rate: float = 0.02
     theta: float = math.radians(2.0)
-    theta_rate: float = math.radians(20.0)
+    theta_rate: float = math.radians(80.0)
     delta: float = math.radians(10.0)
     delta_rate: float = math.radians(60.0)
     r: float = 0.2
     r_rate: float = 0.5
     integral: float = 0.625
-    delta_command: float = math.radians(5.0)
+    delta_command: float = math.radians(3.5)
     r_command: float = 0.1
 
 
@@ -161,6 +162,9 @@ class Lqr:
             r = min(max(want_r, r_lo), r_hi)
             r_saturated = (abs(r - want_r) > _SATURATION_TOL or at.off_table
                            or (at.r_saturated and r in (r_lo, r_hi)))
+        delta, r, capped = self.schedule.protect(m.wind, at, delta, r)
+        delta_saturated = delta_saturated or capped
+        r_saturated = r_saturated or (capped and uses_r)
         error = m.altitude_q - self.setpoint
         if not (delta_saturated or r_saturated):
             self._integral += error * self.period

@@ -141,9 +141,11 @@ class Pid:
             r_saturated = (abs(r - want_r) > _SATURATION_TOL
                            or (trim_r_saturated and r in (r_lo, r_hi)))
             applied += (r - r_ref) * g_r
-        if not at.off_table:  # off the table the setpoint is not held: nothing to integrate
+        delta, r, capped = self.schedule.protect(m.wind, at, delta, r)
+        if not (at.off_table or capped):  # the setpoint is not held: nothing to integrate
             self._integral += self.period * (
                 k.integral * error - (applied - wanted) / k.tracking_time)
-        return Command(delta, r, delta_saturated or at.off_table,
-                       r_saturated or (at.off_table and self.limits.r_range is not None),
+        uses_r = self.limits.r_range is not None
+        return Command(delta, r, delta_saturated or at.off_table or capped,
+                       r_saturated or ((at.off_table or capped) and uses_r),
                        off_table=at.off_table)

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq, minimize_scalar
 
 from kite_ros.control.law import ActuatorLimits, Measurement, check_setpoint
 from kite_ros.control.open_loop import DELTA_SEARCH
@@ -35,8 +36,9 @@ from kite_ros.model import (
 )
 from kite_ros.model.equilibrium import grid_roots
 
-__all__ = ["DELTA_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint", "Scheduled",
-           "WindTable", "linear_model", "state_names", "trim"]
+__all__ = ["DELTA_MARGIN", "ENVELOPE_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint",
+           "Scheduled", "WindTable", "envelope_top", "linear_model", "reachable_setpoint",
+           "state_names", "trim"]
 
 #: How far inside its (lower, upper) limit (rad) the trim keeps δ when r can take over: at the
 #: end of a rising gust, the paper's saturating case, both actuators are then off their limits,
@@ -46,6 +48,12 @@ DELTA_MARGIN = (math.radians(2.0), 0.0)
 #: The winds (m/s) the gain tables are computed at; the flyable part of it depends on the
 #: setpoint. 0.1 m/s apart: the trim's δ changes by about 3° over a step, smoothly.
 WIND_GRID = np.round(np.arange(3.0, 16.0 + 1e-9, 0.1), 10)
+#: How close (rad) a scheduled law's reference pitch comes to the top of the envelope, the
+#: pitch of the highest equilibrium line angle at a wind (:func:`envelope_top`). There ∂Γ/∂θ
+#: is zero and changes sign: a law that asks for more altitude than the wind gives pushes the
+#: kite over the top, where more δ lowers it, and stalls it (measured in 10 % turbulence). At
+#: 0.75° the section-6 setpoint, 1.0° below the top at 7 m/s, is not touched.
+ENVELOPE_MARGIN = math.radians(0.75)
 _STEP = 1e-6  # relative step of the central differences
 _SATURATION_TOL = 1e-9
 
@@ -119,6 +127,31 @@ def _bridle_length(params: KiteParams, theta: float, delta: float, wind: float) 
     denominator = math.cos(delta) - math.cos(delta - theta) / force if force > 0 else math.nan
     r = arm / denominator if denominator != 0 else math.nan
     return r if 0.0 < r < params.l else math.nan
+
+
+def envelope_top(params: KiteParams, wind: float) -> float:
+    """The unstalled pitch (rad) whose equilibrium line angle (eq. 24) is highest at ``wind``."""
+    grid = np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 2001)
+    i = int(np.argmax(line_angle(params, grid, wind)))
+    bounds = (float(grid[max(i - 1, 0)]), float(grid[min(i + 1, grid.size - 1)]))
+    found = minimize_scalar(lambda th: -float(line_angle(params, th, wind)), bounds=bounds,
+                            method="bounded", options={"xatol": 1e-10})
+    return float(found.x)
+
+
+def reachable_setpoint(params: KiteParams, setpoint: float, wind: float,
+                       theta_near: float | None = None) -> tuple[float, bool]:
+    """The altitude of Q (m) a scheduled law aims for at ``wind``, and whether it is lowered.
+
+    ``setpoint``, unless holding it takes the pitch within :data:`ENVELOPE_MARGIN` of the top
+    of the envelope, or past it; then the altitude at that margin, on the side of the top the
+    kite flies (the low pitches, or the high ones of the Hopf band when ``theta_near``, rad,
+    is above the top).
+    """
+    top = envelope_top(params, wind)
+    side = 1.0 if theta_near is not None and theta_near > top else -1.0
+    highest = params.l * math.sin(float(line_angle(params, top + side * ENVELOPE_MARGIN, wind)))
+    return (setpoint, False) if setpoint <= highest else (highest, True)
 
 
 def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
@@ -308,8 +341,11 @@ class Scheduled:
     delta_saturated, r_saturated
         Whether the trim needs more than that actuator's range (the setpoint is not held).
     off_table
-        Whether the wind is outside the winds the setpoint is held at: the scheduling wind is
-        clamped to the nearest edge of the table.
+        Whether the setpoint is not held at this wind: the wind is outside the table's (the
+        scheduling wind is clamped to its nearest edge), or the reference is lowered below
+        the setpoint, which would take the kite over the top of the envelope.
+    top
+        The pitch of the top of the envelope at this wind (rad), :func:`envelope_top`.
     extra
         The law's own columns (gains, sensitivities), interpolated.
 
@@ -320,20 +356,22 @@ class Scheduled:
     delta_saturated: bool
     r_saturated: bool
     off_table: bool
+    top: float
     extra: np.ndarray
 
 
 class GainSchedule:
     """The operating points of a setpoint over W0 and a law's own columns, for one flight.
 
-    Each row is (δ*, r*, Γ*, θ*, δ* saturated, r* saturated, *``columns(point)``): the
-    :func:`trim` at that wind, followed along W0 from the flight's own (θ, δ) at the wind of
-    :meth:`reset` (so that a kite in the Hopf band stays on its branch of high pitch), then
-    the law's columns. The law resets it (and its own integrators) when :meth:`stale`: first,
-    and when its setpoint changes.
+    Each row is (δ*, r*, Γ*, θ*, δ* saturated, r* saturated, lowered, *``columns(point)``):
+    the :func:`trim` at that wind for the :func:`reachable_setpoint` (the setpoint, or lower
+    where it would take the kite over the top of the envelope: ``lowered``), followed along W0
+    from the flight's own (θ, δ) at the wind of :meth:`reset` (so that a kite in the Hopf band
+    stays on its branch of high pitch), then the law's columns. The law resets it (and its own
+    integrators) when :meth:`stale`: first, and when its setpoint changes.
     """
 
-    _HEAD = 6
+    _HEAD = 8
 
     def __init__(self, params: KiteParams, limits: ActuatorLimits,
                  columns: Callable[[OperatingPoint], np.ndarray]) -> None:
@@ -350,9 +388,11 @@ class GainSchedule:
 
         def row(wind: float, previous: np.ndarray | None) -> np.ndarray:
             near = (m.theta, m.delta) if previous is None else (previous[3], previous[0])
-            point = trim(self.params, setpoint, wind, self.limits, near=near)
+            aim, lowered = reachable_setpoint(self.params, setpoint, wind, near[0])
+            point = trim(self.params, aim, wind, self.limits, near=near)
             head = [point.delta, point.r, point.gamma, point.theta,
-                    float(point.delta_saturated), float(point.r_saturated)]
+                    float(point.delta_saturated), float(point.r_saturated), float(lowered),
+                    envelope_top(self.params, wind)]
             return np.concatenate([head, np.asarray(self.columns(point), dtype=float)])
 
         self.table = WindTable(WIND_GRID, m.wind, row)
@@ -367,5 +407,33 @@ class GainSchedule:
         if self.table is None:
             raise RuntimeError("GainSchedule.at before reset")
         row, slope, off = self.table.at(measurement.wind)
-        return Scheduled(row[:4], slope[:4], bool(row[4] > 0.5), bool(row[5] > 0.5), off,
-                         row[self._HEAD:])
+        return Scheduled(row[:4], slope[:4], bool(row[4] > 0.5), bool(row[5] > 0.5),
+                         off or bool(row[6] > 0.5), float(row[7]), row[self._HEAD:])
+
+    def protect(self, wind: float, at: Scheduled, delta: float,
+                r: float) -> tuple[float, float, bool]:
+        """The command (δ rad, r m) kept from trimming the kite past the top of the envelope.
+
+        On the low-pitch side of the top (the operating point's pitch below it), a bridle
+        whose equilibrium pitch at ``wind`` is above the top is pulled back, along the line
+        from the operating point's bridle, to the one that trims the top: past it more δ
+        lowers the kite, and a feedback asking to climb would push it on into a stall (the
+        pitch mode, about 4 1/s, follows the bridle's trim within a quarter second). Returns
+        the command and whether it was pulled back. The high-pitch side (the Hopf band) is
+        left alone: below its top lies the low side, which is stable.
+        """
+        top = at.top
+        reference = (float(at.point[0]), float(at.point[1]))
+        if not at.point[3] < top:
+            return delta, r, False
+
+        def balance(s: float) -> float:
+            return float(pitch_balance(self.params, top, reference[0] + s * (delta - reference[0]),
+                                       wind, reference[1] + s * (r - reference[1])))
+
+        inside = balance(0.0)
+        if inside == 0.0 or math.copysign(1.0, balance(1.0)) == math.copysign(1.0, inside):
+            return delta, r, False
+        s = brentq(balance, 0.0, 1.0, xtol=1e-9)
+        return (reference[0] + s * (delta - reference[0]),
+                reference[1] + s * (r - reference[1]), True)
