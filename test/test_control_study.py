@@ -11,7 +11,7 @@ import pytest
 
 from kite_ros.actuator import MotorParams
 from kite_ros.analysis.cli import main
-from kite_ros.analysis.margins import loop_margins
+from kite_ros.analysis.margins import disk_margin, loop_margins
 from kite_ros.control.fly import DelayedSensors, true_measurement
 from kite_ros.model import KiteParams
 from kite_ros.simulation import KiteSimulation
@@ -77,6 +77,19 @@ def test_margins_of_plants_with_known_crossovers():
     gm, pm, _ = loop_margins(control.tf([0.25], [1.0, -1.0, 0.0], 0.05))
     assert gm == pytest.approx(20 * math.log10(4.0), abs=1e-4)
     assert pm == pytest.approx(90.0 - 3 * math.degrees(math.asin(0.125)), abs=1e-4)
+
+
+def test_disk_margin_is_the_balanced_sensitivity_peak_and_bounds_the_classical_margins():
+    loop = control.tf([2.0], [1.0, 3.0, 3.0, 1.0])
+    alpha, gain_db, phase_deg = disk_margin(loop)
+    s = 1j * np.logspace(-4, 3, 200_001)
+    value = 2.0 / (s + 1.0) ** 3
+    peak = np.max(np.abs((1.0 - value) / (1.0 + value))) / 2.0  # |(S − T)/2|
+    assert alpha == pytest.approx(1.0 / peak, rel=1e-4)
+    assert gain_db == pytest.approx(20 * math.log10((2 + alpha) / (2 - alpha)), rel=1e-9)
+    assert phase_deg == pytest.approx(math.degrees(2 * math.atan(alpha / 2)), rel=1e-9)
+    gm, pm, _ = loop_margins(loop)
+    assert gain_db <= gm and phase_deg <= pm
 
 
 @pytest.fixture(scope="module")

@@ -474,6 +474,16 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                           "value": f"{len(good)}/{len(mine)}",
                           "target": "all where the law flies",
                           "verdict": "met" if mine and len(good) == len(mine) else "not met"})
+            disk = [r for r in mine if r["stable"] and r["disk_gain_margin_db"] >= 6.0
+                    and r["disk_phase_margin_deg"] >= 45.0]
+            worst = min(mine, key=lambda r: r["disk_margin"]) if mine else None
+            table.append({"scenario": "6 margins", "case": f"{len(mine)} grid points", "law": law,
+                          "metric": "points with disk margins >= 6 dB, 45 deg, stable",
+                          "value": f"{len(disk)}/{len(mine)}" + (
+                              f" (worst {worst['disk_gain_margin_db']:.2f} dB, "
+                              f"{worst['disk_phase_margin_deg']:.1f} deg)" if worst else ""),
+                          "target": "all where the law flies",
+                          "verdict": "met" if mine and len(disk) == len(mine) else "not met"})
         progress.say("scenario 6: done")
     files.append(write_csv(out / "control_table.csv", table))
     files.append(_write_markdown(out / "control_table.md", table))

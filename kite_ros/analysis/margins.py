@@ -4,8 +4,10 @@
   at its control period, the plant (kite and δ servo) discretised with a zero-order hold.
 - ``lqr``: L(z) = K (zI − A_d)⁻¹ B_d (its own design model, the integral of the Q error
   included); ``pid``: L(z) = l cos Γ/(∂Q/∂δ) · (K_p + K_i T/(z − 1)) · P_Γ(z).
-- :func:`loop_margins` uses python-control's ``stability_margins``; gain margins in dB, phase
-  margins in degrees, ``inf`` where the loop never crosses.
+- :func:`loop_margins`: classical gain margins in dB, phase margins in degrees, ``inf`` where
+  the loop never crosses; :func:`disk_margin`: python-control's balanced disk margin
+  (``control.disk_margins``, skew 0), the gain (dB) and phase (deg) variations the loop
+  tolerates together, at every frequency at once.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from kite_ros.control.pid import _MIN_SENSITIVITY, PidGains, sensitivities
 from kite_ros.control.schedule import linear_model, trim
 from kite_ros.model import KiteParams, useful_equilibrium
 
-__all__ = ["loop_margins", "lqr_loop", "margin_grid", "pid_loop"]
+__all__ = ["disk_margin", "loop_margins", "lqr_loop", "margin_grid", "pid_loop"]
 
 _FREQUENCIES = 40_000
 _LQR_WEIGHTS = LqrWeights()  # the laws' defaults, as they fly
@@ -68,6 +70,22 @@ def loop_margins(loop: control.StateSpace | control.TransferFunction,
     return gm, pm, float(np.min(np.abs(1.0 + h)))
 
 
+def disk_margin(loop: control.StateSpace | control.TransferFunction,
+                ) -> tuple[float, float, float]:
+    """(disk margin α, disk gain margin dB, disk phase margin deg) of the SISO ``loop``.
+
+    ``control.disk_margins`` with skew 0 on 4 000 log-spaced frequencies from 10⁻⁴ rad/s to
+    Nyquist (10³ rad/s for a continuous loop). α = 1/‖(S − T)/2‖∞; it bounds the classical
+    margins from below: a loop with disk margins of 6 dB and 45° has classical ones at least
+    as large.
+    """
+    system = control.ss(loop)
+    top = math.pi / float(system.dt) if system.dt else 1.0e3
+    omega = np.logspace(-4.0, math.log10(top) - 1e-9, 4000)
+    alpha, gain, phase = control.disk_margins(system, omega, skew=0.0)
+    return float(alpha), float(gain), float(phase)  # python-control gives the gain in dB
+
+
 def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
              period: float, near: tuple[float, float] | None = None,
              weights: LqrWeights = _LQR_WEIGHTS) -> control.StateSpace:
@@ -102,7 +120,8 @@ def margin_grid(params: KiteParams, deltas: Sequence[float], winds: Sequence[flo
     """Margins of ``pid`` and ``lqr`` at each (δ, W0): the setpoint is that point's Q.
 
     Rows: law, delta_deg, wind_m_s, gain_margin_db, phase_margin_deg, stability_margin
-    (min |1 + L|), and ``stable`` (the
+    (min |1 + L|), disk_margin, disk_gain_margin_db, disk_phase_margin_deg
+    (:func:`disk_margin`) and ``stable`` (the
     closed loop's poles inside the unit circle); no row where the point has no equilibrium.
     """
     limits = ActuatorLimits(delta_range)
@@ -121,9 +140,12 @@ def margin_grid(params: KiteParams, deltas: Sequence[float], winds: Sequence[flo
                 except ValueError:
                     continue
                 gm, pm, sm = loop_margins(loop)
+                alpha, dgm, dpm = disk_margin(loop)
                 closed = control.feedback(loop, 1.0)
                 stable = bool(np.all(np.abs(closed.poles()) < 1.0))
                 rows.append({"law": name, "delta_deg": math.degrees(delta), "wind_m_s": wind,
                              "gain_margin_db": gm, "phase_margin_deg": pm,
-                             "stability_margin": sm, "stable": int(stable)})
+                             "stability_margin": sm, "disk_margin": alpha,
+                             "disk_gain_margin_db": dgm, "disk_phase_margin_deg": dpm,
+                             "stable": int(stable)})
     return rows
