@@ -20,8 +20,8 @@ from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["CLOCK_MODES", "NS", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period",
-           "Plan", "TickSamples", "WindIntake", "stamp_ns"]
+__all__ = ["CLOCK_MODES", "NS", "STALE_COMMAND", "STALE_WIND", "WIND_BUFFER", "Pacer",
+           "PacerConfig", "Period", "Plan", "Throttle", "TickSamples", "WindIntake", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -32,6 +32,7 @@ player far ahead of a loaded lockstep pair must not push out the sample of a tic
 that tick would wait for ever."""
 CLOCK_MODES = ("wall", "sim")
 STALE_WIND = ("hold", "fallback")
+STALE_COMMAND = ("hold", "safe")
 CLOCK_REPEAT_S = 0.1
 """Lockstep: while waiting, ``/clock`` is sent again this often (wall s): it is best effort."""
 MAX_CATCH_UP_S = 1.0
@@ -40,6 +41,9 @@ LOCKSTEP_POLL_S = 0.01
 """Lockstep as fast as possible: the timer period (wall s) that starts the run and times out."""
 WARNING_PERIOD_S = 5.0
 """Least wall time between two repeated warnings of one kind."""
+LOCKSTEP_WAIT_WARNING_S = 2.0
+"""Lockstep: a wait for answers longer than this (wall s) is said, naming what is missing, and
+again every :data:`WARNING_PERIOD_S` (a dead controller or wind node, with a long timeout)."""
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -54,13 +58,14 @@ def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> s
     return str(value)
 
 
-class _Throttle:
+class Throttle:
     """At most one warning of each kind per :data:`WARNING_PERIOD_S` of wall time."""
 
     def __init__(self) -> None:
         self._last: dict[str, float] = {}
 
     def __call__(self, kind: str, now: float) -> bool:
+        """Whether a warning of ``kind`` may go out at wall time ``now`` (s); if so, noted."""
         if now - self._last.get(kind, -math.inf) < WARNING_PERIOD_S:
             return False
         self._last[kind] = now
@@ -136,7 +141,7 @@ class WindIntake:
     def __init__(self, period_ns: int = 0, capacity: int = WIND_BUFFER) -> None:
         self.period_ns = period_ns
         self.samples: TickSamples[float] = TickSamples(capacity)
-        self._throttle = _Throttle()
+        self._throttle = Throttle()
 
     def receive(self, stamp: int, speed: float, now: float) -> tuple[bool, str | None]:
         """Keep a (checked) sample for its tick.
@@ -195,6 +200,8 @@ class PacerConfig:
     wind_speed: float
     wind_timeout_s: float
     stale_wind: str
+    command_timeout_s: float = 0.0
+    stale_command: str = "hold"
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
@@ -217,7 +224,10 @@ class PacerConfig:
             lockstep_timeout_s=float(values["lockstep_timeout_s"]),
             wind_speed=float(values["wind_speed"]),
             wind_timeout_s=float(values["wind_timeout_s"]),
-            stale_wind=_choice(values, "stale_wind", STALE_WIND))
+            stale_wind=_choice(values, "stale_wind", STALE_WIND),
+            command_timeout_s=float(values.get("command_timeout_s", 0.0)),
+            stale_command=_choice({"stale_command": "hold", **values}, "stale_command",
+                                  STALE_COMMAND))
 
     @property
     def speed(self) -> float:
@@ -238,13 +248,17 @@ class Period:
     """One publish period to fly: integrate it at ``wind`` (m/s), then publish the state.
 
     ``index``: the state's number (periods since the initial state); ``stamp_ns``: its stamp;
-    ``wind_stale``: whether the wind was stale when it was chosen.
+    ``wind_stale``: whether the wind was stale when it was chosen; ``command_stale``: whether
+    the bridle commands had stopped (``command_timeout_s``); ``waited_for``: lockstep, the
+    answers it was flown without, after ``lockstep_timeout_s`` (empty when all came).
     """
 
     index: int
     stamp_ns: int
     wind: float
     wind_stale: bool
+    command_stale: bool = False
+    waited_for: tuple[str, ...] = ()
 
 
 @dataclass
@@ -274,6 +288,8 @@ class Plan:
     clock: bool = False
     hold: bool = False
     resume: bool = False
+    safe_command: bool = False
+    """The commands stopped and ``stale_command`` is ``safe``: command the safe δ and r now."""
 
 
 class Pacer:
@@ -289,8 +305,12 @@ class Pacer:
     - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
       answering publishers are seen. Each next period waits for a stamped command at or after
       the pending tick (``lockstep_command``) and, with ``lockstep_wind_period_ns``, the tick's
-      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`; after
+      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`, a wait past
+      :data:`LOCKSTEP_WAIT_WARNING_S` is said (what is missing, throttled), and after
       ``lockstep_timeout_s`` it flies on with what it has and says so (throttled).
+    - Commands: none for ``command_timeout_s`` of sim time after one came is stale: said
+      once, flagged on each period, then held or (``stale_command: safe``) replaced by the
+      node's safe command (:attr:`Plan.safe_command`) until the next one.
     - Wind: in lockstep a period is flown with its tick's sample (:class:`WindIntake`); with
       none (none yet, or a time-out), and out of lockstep, with the latest wind received;
       ``wind_speed`` before the first. Older than ``wind_timeout_s`` it is stale: said once,
@@ -306,6 +326,9 @@ class Pacer:
         self.holding = False
         """Whether the timer is stopped at ``end_ns``."""
         self.wind_stale = False
+        self.command_stale = False
+        """Whether the bridle commands stopped for ``command_timeout_s`` (sim time)."""
+        self._command_received_ns: int | None = None  # sim time (since start) of the last one
         self.timeouts = 0
         """Lockstep: periods flown without their answer."""
         self.intake = WindIntake(config.lockstep_wind_period_ns)
@@ -319,7 +342,7 @@ class Pacer:
         self._found_at: float | None = None  # lockstep: when the answering nodes were seen
         self._waiting_since = 0.0
         self._clock_sent = 0.0
-        self._throttle = _Throttle()
+        self._throttle = Throttle()
 
     @property
     def tick_ns(self) -> int:
@@ -362,6 +385,15 @@ class Pacer:
         self._answer_ns = max(self._answer_ns, stamp)
         plan = Plan()
         self._lockstep(plan, now)
+        return plan
+
+    def command_received(self) -> Plan:
+        """A bridle command (on any command topic) came in: the commands are fresh again."""
+        plan = Plan()
+        self._command_received_ns = self.published * self.config.period_ns
+        if self.command_stale:
+            self.command_stale = False
+            plan.log.append(("info", "bridle commands are back"))
         return plan
 
     def on_wind(self, stamp: int, speed: float, now: float) -> Plan:
@@ -421,26 +453,46 @@ class Pacer:
             if (self.published + 1) * c.period_ns > (now - self._wall0) * c.speed * NS:
                 return
         if not self._answered():
-            if now - self._waiting_since < c.lockstep_timeout_s:
+            waited = now - self._waiting_since
+            if waited < c.lockstep_timeout_s:
+                if waited >= LOCKSTEP_WAIT_WARNING_S and self._throttle("waiting", now):
+                    plan.log.append((
+                        "warning",
+                        f"lockstep: waiting {waited:.1f} s so far for "
+                        f"{' and '.join(self.waiting_for)} at t = {self.tick_ns / NS:.3f} s "
+                        f"(lockstep_timeout_s = {c.lockstep_timeout_s:g} s)"))
                 if now - self._clock_sent >= CLOCK_REPEAT_S:
                     plan.clock = True
                     self._clock_sent = now
                 return
             self.timeouts += 1
+            missing = self.waiting_for
             if self._throttle("timeout", now):
                 plan.log.append((
                     "warning",
                     f"lockstep: no answer within {c.lockstep_timeout_s:g} s at t = "
                     f"{self.tick_ns / NS:.3f} s; going on with the last command and wind "
                     f"({self.timeouts} time-outs so far)"))
-        self._fly(plan, now)
+            self._fly(plan, now, missing)
+        else:
+            self._fly(plan, now)
         self._waiting_since = now
 
-    def _answered(self) -> bool:
+    @property
+    def waiting_for(self) -> tuple[str, ...]:
+        """Lockstep: the answers the pending tick still lacks (topic names); () otherwise."""
         c = self.config
+        if not (c.lockstep and self.started):
+            return ()
+        missing = []
         if c.lockstep_command and self._answer_ns < self.tick_ns:
-            return False
-        return not c.lockstep_wind_period_ns or self.intake.ready(self.tick_ns)
+            missing.append("a bridle_angle_cmd/stamped stamped at or after the tick")
+        if c.lockstep_wind_period_ns and not self.intake.ready(self.tick_ns):
+            missing.append("the tick's wind sample")
+        return tuple(missing)
+
+    def _answered(self) -> bool:
+        return not self.waiting_for
 
     def _holding_at_end(self, plan: Plan) -> bool:
         """Whether the next period would pass ``end_ns``; if so the timer stops."""
@@ -467,11 +519,30 @@ class Pacer:
             self._epoch_ns += round((wall0 - self._wall0) * NS)
         self._wall0 = wall0
 
-    def _fly(self, plan: Plan, now: float) -> None:
+    def _fly(self, plan: Plan, now: float, waited_for: tuple[str, ...] = ()) -> None:
         wind = self._wind_for_period(plan)
+        self._check_command(plan)
         self.published += 1
-        plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale))
+        plan.periods.append(Period(self.published, self.tick_ns, wind, self.wind_stale,
+                                   self.command_stale, waited_for))
         self._clock_sent = now
+
+    def _check_command(self, plan: Plan) -> None:
+        """Mark the commands stale once none came for ``command_timeout_s`` of sim time.
+
+        Before the first command the node flies its initial one: that is not stale.
+        """
+        c = self.config
+        if self.command_stale or c.command_timeout_s <= 0 or self._command_received_ns is None:
+            return
+        age_s = (self.published * c.period_ns - self._command_received_ns) / NS
+        if age_s <= c.command_timeout_s:
+            return
+        self.command_stale = True
+        plan.safe_command = c.stale_command == "safe"
+        plan.log.append(("warning", f"no bridle command for {c.command_timeout_s:g} s: " + (
+            "going to the safe command (safe_delta_deg; r: the kite's)" if plan.safe_command
+            else "holding the last one")))
 
     def _wind_for_period(self, plan: Plan) -> float:
         """The wind for the next period: in lockstep the tick's sample, else the latest."""

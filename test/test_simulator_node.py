@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import time
 
@@ -400,6 +401,9 @@ def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_s
     gamma = held.pop()
     assert gamma < math.pi / 2 and (event != "past_zenith" or gamma > math.radians(85))
     assert node.output().count("simulation frozen") == 1
+    # It says how to fly again (issue 14: it used to say "restart the node").
+    assert "(call the ~/reset service to fly again)" in node.output()
+    assert "restart" not in node.output()
     # ~/reset flies again from the initial state, the clock running on: the same flight
     # freezes the same way a second time.
     t_frozen = states[-1]["t"]
@@ -474,3 +478,55 @@ def test_clean_exit_on_signal(launch, probe, node_name, sig):
     left = ({p for p in segments if p.exists()} - existing
             - harness.mapped_by_live_processes())
     assert not left, left
+
+
+def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch, probe):
+    """A dead controller under a long lockstep_timeout_s: a throttled warning, not silence."""
+    probe.publisher("/bridle_angle_cmd/stamped", JointState)  # seen, but it never answers
+    node, inboxes = start(launch, probe, params={
+        "clock_mode": "sim", "lockstep": True, "lockstep_timeout_s": 3600.0,
+        "lockstep_start_delay_s": 0.1}, topics=("flight_state",), wait=("flight_state",))
+    waiting = (r"lockstep: waiting \d+\.\d s so far for a bridle_angle_cmd/stamped stamped at "
+               r"or after the tick at t = 1\.000 s \(lockstep_timeout_s = 3600 s\)")
+    assert probe.spin_until(lambda: re.search(waiting, node.output()), STARTUP_S), \
+        node.output()
+    assert {state["t"] for state in flight(inboxes)} <= {0.0}  # it flew nothing meanwhile
+    # A timeout a person would accept, set live: the tick is flown without its answer, and its
+    # state says what it lacked.
+    (result,) = probe.set_parameters("/simulator", {"lockstep_timeout_s": 0.5})
+    assert result.successful, result.reason
+    assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 10.0), \
+        node.output()
+    assert last_flight(inboxes)["waiting_for"] == [
+        "a bridle_angle_cmd/stamped stamped at or after the tick"]
+
+
+def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):
+    """turtlesim's command timeout: flagged, logged once, the safe δ commanded, then back."""
+    cmd = probe.publisher("/bridle_angle_cmd", Float64)
+    node, inboxes = start(launch, probe, params={
+        "command_timeout_s": 0.5, "stale_command": "safe", "safe_delta_deg": 40.0},
+        topics=("flight_state", "bridle_angle"), wait=("flight_state",))
+    assert probe.wait_for_subscribers("/bridle_angle_cmd", 1, timeout=STARTUP_S)
+    probe.spin_for(0.5)
+    assert not last_flight(inboxes)["command_stale"]  # no command yet: the initial one holds
+    cmd.publish(Float64(data=math.radians(50.0)))  # then the controller dies
+    assert probe.spin_until(lambda: last_flight(inboxes).get("command_stale"), 5.0), \
+        node.output()
+    assert node.output().count("no bridle command for 0.5 s: going to the safe command") == 1
+    assert probe.spin_until(lambda: abs(inboxes["bridle_angle"].messages[-1].data
+                                        - math.radians(40.0)) < 1e-6, 5.0)
+    cmd.publish(Float64(data=math.radians(50.0)))
+    assert probe.spin_until(lambda: not last_flight(inboxes)["command_stale"], 5.0)
+    assert "bridle commands are back" in node.output()
+
+
+def test_a_second_sim_clock_in_the_graph_is_refused(launch, probe):
+    """One clock owner per graph: a second sim-mode simulator exits, naming the first."""
+    first, _ = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 1.0},
+                     topics=(), wait=("clock",))
+    second = launch("simulator", name="simulator2", params={"clock_mode": "sim"})
+    assert second.wait(STARTUP_S) == EXIT_BAD_PARAMETER, second.output()
+    assert "/clock already has a publisher (/simulator): one clock owner per graph" \
+        in second.output()
+    assert first.returncode is None and probe.node.count_publishers("/clock") == 1

@@ -34,7 +34,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -51,6 +51,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from kite_ros.parameter_fields import parameter_default
 from kite_ros.ros_env import apply_loopback_defaults
 
 T = TypeVar("T")
@@ -205,6 +206,18 @@ class Param:
         if isinstance(self.default, Parameter.Type):
             return self.default
         return Parameter.Type.from_parameter_value(self.default)
+
+
+def field_parameters(cls: type, *, read_only: bool = False) -> dict[str, Param]:
+    """One row per field of the dataclass ``cls``, from its field metadata.
+
+    The metadata is :func:`kite_ros.parameter_fields.parameter`'s: name, description, unit,
+    range; the default is given in the parameter's unit.
+    """
+    return {f.metadata["parameter"]: Param(parameter_default(f), f.metadata["description"],
+                                           f.metadata["unit"], f.metadata["range"],
+                                           read_only=read_only)
+            for f in fields(cls)}
 
 
 class ParameterError(ValueError):
@@ -379,6 +392,11 @@ class InputCheck:
                 break
         if problem is None:
             return True
+        self.refuse(problem)
+        return False
+
+    def refuse(self, problem: str) -> None:
+        """Count a message refused for ``problem`` and log it, throttled, with those suppressed."""
         self.rejected += 1
         now = time.monotonic()
         if now - self._last_warning >= self._period_s:
@@ -389,7 +407,6 @@ class InputCheck:
             self._suppressed = 0
         else:
             self._suppressed += 1
-        return False
 
 
 # Usage: the tables as text (``--help``) and as Markdown (the README's reference) -----------
@@ -492,15 +509,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
     ``--help`` prints :func:`usage` and returns 0 without starting ROS; an argument outside
     ``--ros-args`` is refused with exit code 2.
 
-    Otherwise sets the loopback ROS environment defaults, initialises rclpy with ``args`` (so
-    ``--ros-args`` work), builds the node and spins it on a ``SingleThreadedExecutor``. SIGINT
-    and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the context
-    down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a SIGTERM
-    that arrives before rclpy is initialised). A signal that lands mid-spin can make ``spin``
-    raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take) instead of
-    ``ExternalShutdownException``: once the context is shut down that is the same clean exit.
-    Parameters refused at start-up are logged as one error line and give
-    :data:`EXIT_BAD_PARAMETER`.
+    Otherwise runs the node with :func:`run_nodes`.
     """
     argv = list(sys.argv if args is None else args)
     program = Path(argv[0]).name if argv else _node_name(node_factory)
@@ -513,16 +522,36 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
         sys.stderr.write(f"{program}: unknown argument(s) {' '.join(extra)}; parameters go "
                          f"after --ros-args (see {program} --help)\n")
         return EXIT_BAD_PARAMETER
+    return run_nodes([node_factory], argv)
+
+
+def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str]) -> int:
+    """Run nodes in one process on one executor until SIGINT, SIGTERM or an external shutdown.
+
+    The shared part of :func:`run_node` and :mod:`kite_ros.nodes.suite` (composition): sets the
+    loopback ROS environment defaults, initialises rclpy with ``argv`` (so ``--ros-args`` work;
+    a ``-p node:name:=value`` or a params-file section reaches the node of that name only),
+    builds the nodes in the order given, spins them on one ``SingleThreadedExecutor`` and, at
+    the end, destroys them in the reverse order (a recorder built first finalises its bag last).
+    SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the
+    context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a
+    SIGTERM that arrives before rclpy is initialised). A signal that lands mid-spin can make
+    ``spin`` raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take)
+    instead of ``ExternalShutdownException``: once the context is shut down that is the same
+    clean exit. Parameters refused at start-up are logged as one error line, naming the node,
+    and give :data:`EXIT_BAD_PARAMETER`.
+    """
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
     signal.signal(signal.SIGTERM, _interrupt)
-    node: Node | None = None
+    nodes: list[Node] = []
     executor: SingleThreadedExecutor | None = None
     try:
         rclpy.init(args=argv)
-        node = node_factory()
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for factory in node_factories:
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -533,14 +562,14 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
         if rclpy.ok():
             raise
     except (ParameterError, ParameterException) as error:
-        name = node.get_name() if node is not None else _node_name(node_factory)
+        name = _node_name(node_factories[len(nodes)])
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
         try:
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
-            if node is not None:
+            for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()
         except KeyboardInterrupt:

@@ -38,12 +38,19 @@ STATE_TOPICS: dict[str, Any] = {
 
 
 def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool,
-                   markers: bool) -> dict[str, Any]:
-    """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``."""
-    gamma, dgamma, theta, dtheta = snap.state
+                   markers: bool, command_stale: bool = False,
+                   waiting_for: tuple[str, ...] = (),
+                   sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
+    """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``.
+
+    ``sensed``: (Γ, Γ̇, θ, θ̇) and altitude as the sensors read them
+    (:meth:`kite_ros.sensors.SensorModel.read`), for ``joint_states``, ``line_angle`` and
+    ``altitude``; the other topics stay true.
+    """
+    (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
     messages: dict[str, Any] = {
         name: Float64(data=float(value)) for name, value in zip(
-            FLOATS, (gamma, snap.altitude, snap.delta, snap.r, snap.alpha, snap.tension),
+            FLOATS, (gamma, altitude, snap.delta, snap.r, snap.alpha, snap.tension),
             strict=True)}
     pose = PoseStamped()
     pose.header.stamp, pose.header.frame_id = stamp, FRAME_ID
@@ -60,7 +67,8 @@ def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind
     messages["joint_states"] = joints
     messages["flight_state"] = String(data=json.dumps({
         "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
-        "wind_stale": wind_stale}))
+        "wind_stale": wind_stale, "command_stale": command_stale,
+        "waiting_for": list(waiting_for)}))
     if markers:
         messages["markers"] = marker_array(params, snap, stamp)
     if HAVE_TF:
