@@ -19,7 +19,12 @@ $(STAMP): setup.py pyproject.toml package.xml
 run: $(STAMP)
 	$(BIN)/kite-scenario
 
+# The network-namespace tests (test_multihost, test_secure) drop packets with nftables (tc netem
+# is not in this kernel): installed here where it is missing and apt-get can (root); elsewhere
+# those tests skip, and under CI=true they fail.
 test: $(STAMP)
+	@if ! command -v nft >/dev/null && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nftables; fi
 	$(BIN)/ruff check kite_ros test bench
 	$(BIN)/mypy
 	$(BIN)/pytest -q
