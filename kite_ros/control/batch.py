@@ -36,7 +36,7 @@ from kite_ros.model import (
     line_tension,
     rk4_step,
 )
-from kite_ros.model.equilibrium import _roots  # the model's root search, as schedule uses it
+from kite_ros.model.equilibrium import grid_roots  # the model's root search, as schedule's
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
@@ -252,7 +252,7 @@ def _pitch_roots(params: KiteParams, setpoint: float, wind: float) -> np.ndarray
     gamma = math.asin(setpoint / params.l)
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    return np.array(_roots(lambda th: line_angle(params, th, wind) - gamma, grid))
+    return np.array(grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid))
 
 
 def _measurement(m: BatchMeasurement, k: int) -> Measurement:

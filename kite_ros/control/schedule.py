@@ -298,6 +298,13 @@ class WindTable:
             self.first = edge
 
     @property
+    def values(self) -> np.ndarray:
+        """Every row, from the lowest to the highest grid wind with one; builds the table."""
+        self._extend(1, self.winds.size - 1)
+        self._extend(-1, 0)
+        return np.stack([self._rows[i] for i in range(self.first, self.last + 1)])
+
+    @property
     def flyable(self) -> tuple[float, float]:
         """The lowest and highest grid wind with a row (m/s); builds the whole table."""
         self._extend(1, self.winds.size - 1)
@@ -382,7 +389,12 @@ class GainSchedule:
         self.setpoint = math.nan
 
     def reset(self, measurement: Measurement, setpoint: float) -> None:
-        """A new table for ``setpoint`` (m) from this flight's (θ, δ) at its wind."""
+        """Start a new table for ``setpoint`` (m) from this flight's (θ, δ) at its wind."""
+        self.table = self.build(measurement, setpoint)
+        self.setpoint = setpoint
+
+    def build(self, measurement: Measurement, setpoint: float) -> WindTable:
+        """A table for ``setpoint`` (m) from this flight's (θ, δ) at its wind; kept nowhere."""
         check_setpoint(self.params, setpoint)
         m = measurement
 
@@ -395,8 +407,7 @@ class GainSchedule:
                     envelope_top(self.params, wind)]
             return np.concatenate([head, np.asarray(self.columns(point), dtype=float)])
 
-        self.table = WindTable(WIND_GRID, m.wind, row)
-        self.setpoint = setpoint
+        return WindTable(WIND_GRID, m.wind, row)
 
     def stale(self, setpoint: float) -> bool:
         """Whether the law must :meth:`reset` first: no table yet, or one for another setpoint."""
