@@ -36,7 +36,7 @@ from kite_ros.model import (
     line_tension,
     rk4_step,
 )
-from kite_ros.model.equilibrium import grid_roots  # the model's root search, as schedule's
+from kite_ros.model.equilibrium import grid_roots  # the model's root search, as schedule uses it
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
