@@ -4,6 +4,12 @@ Fast DDS multicasts discovery on every interface by default; these machines may 
 loopback. :func:`loopback_env` gives the variables that keep discovery and data on 127.0.0.1 and
 shared memory, and :func:`apply_loopback_defaults` sets the ones a user has not set, so that every
 executable of the package is safe even when started by hand. No ROS import here.
+
+- ``FASTDDS_DEFAULT_PROFILES_FILE``: the shipped ``config/fastdds-localhost.xml`` (UDP on
+  127.0.0.1, shared memory, unicast discovery with 127.0.0.1 as initial peer).
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``: rmw_fastrtps then leaves the profile's
+  transports alone. ``LOCALHOST`` would append a UDPv4 transport of rmw's own, without the
+  profile's interface whitelist, whose sockets are bound to 0.0.0.0 and the host's address.
 """
 
 from __future__ import annotations
@@ -53,7 +59,7 @@ def loopback_env(domain_id: int | None = None, log_dir: str | None = None) -> di
     """
     env = {
         "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
         "FASTDDS_DEFAULT_PROFILES_FILE": str(config_dir() / PROFILE_NAME),
         "ROS_LOG_DIR": log_dir or str(Path(tempfile.gettempdir()) / "kite_ros-log"),
     }
