@@ -30,7 +30,6 @@ import difflib
 import faulthandler
 import inspect
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -50,7 +49,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
+from kite_ros.nodes import signals
 from kite_ros.ros_env import apply_loopback_defaults
 
 T = TypeVar("T")
@@ -480,10 +481,6 @@ def _user_arguments(arguments: Sequence[str]) -> list[str]:
     return outside
 
 
-def _interrupt(_signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run_node(node_factory: Callable[[], Node], args: list[str] | None,
              parameters: Mapping[str, Param], topics: Mapping[str, Topic]) -> int:
     """Run one node until SIGINT, SIGTERM or an external shutdown; return the exit code.
@@ -494,13 +491,11 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
 
     Otherwise sets the loopback ROS environment defaults, initialises rclpy with ``args`` (so
     ``--ros-args`` work), builds the node and spins it on a ``SingleThreadedExecutor``. SIGINT
-    and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the context
-    down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a SIGTERM
-    that arrives before rclpy is initialised). A signal that lands mid-spin can make ``spin``
-    raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take) instead of
-    ``ExternalShutdownException``: once the context is shut down that is the same clean exit.
-    Parameters refused at start-up are logged as one error line and give
-    :data:`EXIT_BAD_PARAMETER`.
+    and SIGTERM end it cleanly with 0 and no traceback, through the project's own handlers
+    (:mod:`kite_ros.nodes.signals`; rclpy's are off): the spin returns, the node is destroyed,
+    then the context is shut down; signals during that are logged and ignored. A node that
+    called :func:`~kite_ros.nodes.signals.request_stop` exits with the code it gave. Parameters
+    refused at start-up are logged as one error line and give :data:`EXIT_BAD_PARAMETER`.
     """
     argv = list(sys.argv if args is None else args)
     program = Path(argv[0]).name if argv else _node_name(node_factory)
@@ -515,37 +510,29 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
         return EXIT_BAD_PARAMETER
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
-    signal.signal(signal.SIGTERM, _interrupt)
+    signals.STOP.install(_node_name(node_factory))
     node: Node | None = None
     executor: SingleThreadedExecutor | None = None
     try:
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         node = node_factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        signals.spin(executor)
+    except ExternalShutdownException:
         pass
-    except RuntimeError:
-        # A signal landing mid-spin surfaces as RCLError ("context is not valid") or, under
-        # traffic, as a failed take on a subscription whose context just went. Once the context
-        # is shut down both are the clean exit the signal asked for; before, they are real errors.
-        if rclpy.ok():
-            raise
     except (ParameterError, ParameterException) as error:
         name = node.get_name() if node is not None else _node_name(node_factory)
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
-        try:
-            if executor is not None:
-                executor.shutdown(timeout_sec=1.0)
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:
-            pass
-    return EXIT_OK
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        signals.STOP.ignore()
+    return signals.STOP.exit_code
 
 
 def _node_name(node_factory: Callable[[], Node]) -> str:

@@ -11,7 +11,8 @@
   executor calls): the executor rebuilds its wait set per message, which costs far more than
   writing one.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
-- SIGINT and SIGTERM finalise the bag; after a SIGKILL, ``kite-bag recover <bag>``.
+- SIGINT and SIGTERM finalise the bag (a burst of them too: later ones are logged and ignored);
+  after a SIGKILL, ``kite-bag recover <bag>``.
 """
 
 from __future__ import annotations
@@ -252,10 +253,10 @@ class RecorderNode(KiteNode):
     def destroy_node(self) -> None:
         """Destroy the node, then finalise the bag.
 
-        The subscriptions go first. After a signal the context is already shut down while the
-        middleware's threads still serve the node's readers, and a Fast DDS thread crashed the
-        process (SIGSEGV) in that window while the bag was being written and synced, leaving it
-        without ``metadata.yaml``. With the readers gone first, finalising is plain file work.
+        The subscriptions go first: a Fast DDS thread serving the node's readers once crashed
+        the process (SIGSEGV) while the bag was being written and synced, leaving it without
+        ``metadata.yaml``. With the readers gone first, finalising is plain file work, and
+        ``run_node`` ignores further signals while it runs (:mod:`kite_ros.nodes.signals`).
         """
         name = self.get_name()
         try:
