@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
+import subprocess
 
 import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
+from harness import BIN, deep_qos
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Message as McapMessage
@@ -189,3 +193,78 @@ def test_sim_time_without_clock_still_discovers_and_flushes(launch, probe, tmp_p
     with open(storage, "rb") as stream:
         log_times = {m.log_time for _, _, m in make_reader(stream).iter_messages()}
     assert log_times == {0}
+
+
+@contextlib.contextmanager
+def small_tmpfs(path, size):
+    """A tmpfs of ``size`` at ``path``, unmounted afterwards; skipped (failed under CI=true)
+    where this process may not mount one."""
+    path.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        reason = f"cannot mount a tmpfs (root needed): {mounted.stderr.strip()}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", str(path)], check=True)
+
+
+def complete_chunk_messages(storage):
+    """Messages in the complete chunks of a storage file cut short, by the mcap library alone."""
+    count = 0
+    with open(storage, "rb") as stream:
+        try:
+            for record in StreamReader(stream, skip_magic=False).records:
+                count += isinstance(record, McapMessage)
+        except Exception:
+            pass
+    return count
+
+
+def test_full_disk_one_error_line_and_every_flushed_chunk_recoverable(launch, probe, tmp_path):
+    with small_tmpfs(tmp_path / "disk", "1m") as disk:
+        bag = disk / "full"
+        node = launch("recorder", params={"output": str(bag), "flush_period_s": 0.1,
+                                          "chunk_size": 64 * 1024, "compression": "none"})
+        node.wait_for_output("recording to", timeout=30)
+        publisher = probe.publisher("/fill", String, deep_qos(1000))
+        assert probe.wait_for_subscribers("/fill", 1, timeout=30)
+        payload = "".join(chr(33 + (i * 7919) % 94) for i in range(4096))
+        sent = 0
+        while node.returncode is None and sent < 2000:  # 8 MB for a 1 MB disk
+            publisher.publish(String(data=f"{sent}:{payload}"))
+            sent += 1
+            probe.spin_for(0.002)
+        code = node.wait(30)
+        output = node.output()
+        assert code not in (None, 0), output
+        assert "Traceback" not in output, output
+        errors = [line for line in output.splitlines() if "[ERROR]" in line]
+        assert len(errors) == 1, output
+        assert str(bag / "full_0.mcap") in errors[0] and "No space left on device" in errors[0]
+        assert not (bag / "metadata.yaml").exists()
+        on_disk = complete_chunk_messages(bag / "full_0.mcap")
+        assert on_disk > 0
+
+        # Recovering in place needs room the disk does not have: a clean failure, no leftovers.
+        recover = subprocess.run([str(BIN / "kite-bag"), "recover", str(bag)],
+                                 capture_output=True, text=True)
+        assert recover.returncode == 1, recover
+        assert "Traceback" not in recover.stderr
+        assert len(recover.stderr.splitlines()) == 1, recover.stderr
+        assert "No space left on device" in recover.stderr and "--output" in recover.stderr
+        assert sorted(p.name for p in bag.iterdir()) == ["full_0.mcap"]
+
+        elsewhere = tmp_path / "recovered"
+        recover = subprocess.run([str(BIN / "kite-bag"), "recover", str(bag), "--output",
+                                  str(elsewhere)], capture_output=True, text=True)
+        assert recover.returncode == 0, recover
+        assert sorted(p.name for p in bag.iterdir()) == ["full_0.mcap"]  # left as it was
+    decoded, types, _ = read_bag(elsewhere)
+    assert types == {"/fill": "std_msgs/msg/String"}
+    assert len(decoded["/fill"]) == on_disk
+    assert [m.data.split(":")[0] for m in decoded["/fill"]] == [str(i) for i in range(on_disk)]

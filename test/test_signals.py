@@ -100,14 +100,17 @@ def test_other_nodes_exit_0_on_a_burst_of_sigint_and_sigterm(launch, probe, name
     assert "Traceback" not in node.output()
 
 
-def test_stop_request_keeps_the_first_exit_code():
+def test_stop_request_keeps_the_first_failure_code():
     stop = signals.StopRequest()
     assert not stop.requested
     stop.request(1)
     stop.request(0)
+    stop.request(2)
     assert stop.requested and stop.exit_code == 1
     stop._on_signal(signal.SIGINT, None)  # logged, and nothing else changes
     assert stop.exit_code == 1
     fresh = signals.StopRequest()
     fresh._on_signal(signal.SIGTERM, None)
     assert fresh.requested and fresh.exit_code == 0
+    fresh.request(1)  # a failure while stopping on a signal
+    assert fresh.exit_code == 1

@@ -33,6 +33,7 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
+from kite_ros.nodes import signals
 from kite_ros.nodes.common import (
     KiteNode,
     Param,
@@ -60,6 +61,12 @@ PARAMETERS: dict[str, Param] = {
     "flush_period_s": Param(
         1.0, "write the open chunk at least this often, bounding what a SIGKILL loses (0: only "
         "when full)", "s", (0.0, 3600.0), read_only=True),
+    "max_bag_size": Param(0, "split: begin the next storage file after this many bytes "
+                          "(rosbag2's max_bag_size; 0: never)", "bytes", (0, 2**50),
+                          read_only=True),
+    "max_bag_duration": Param(0.0, "split: begin the next storage file after this much log "
+                              "time (rosbag2's max_bag_duration; 0: never)", "s", (0.0, 1.0e7),
+                              read_only=True),
     "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
                                 read_only=True),
     "queue_depth": Param(
@@ -87,6 +94,8 @@ class RecorderConfig:
     compression: str
     chunk_size: int
     flush_period_s: float
+    max_bag_size: int
+    max_bag_duration_s: float
     discovery_period_s: float
     queue_depth: int
     take_batch: int
@@ -113,6 +122,8 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
         compression=values["compression"],
         chunk_size=int(values["chunk_size"]),
         flush_period_s=float(values["flush_period_s"]),
+        max_bag_size=int(values["max_bag_size"]),
+        max_bag_duration_s=float(values["max_bag_duration"]),
         discovery_period_s=float(values["discovery_period_s"]),
         queue_depth=int(values["queue_depth"]),
         take_batch=int(values["take_batch"]),
@@ -131,7 +142,9 @@ class RecorderNode(KiteNode):
         self.config = bind_parameters(self, build_config, lambda _config: None)
         try:
             self.bag = BagWriter(
-                self.config.output, self.config.compression, self.config.chunk_size
+                self.config.output, self.config.compression, self.config.chunk_size,
+                max_bag_size=self.config.max_bag_size,
+                max_bag_duration_ns=round(self.config.max_bag_duration_s * 1e9),
             )
         except BagError as error:
             raise ParameterError(f"output: {error}") from None
@@ -153,6 +166,8 @@ class RecorderNode(KiteNode):
         return topic not in self.config.exclude
 
     def _scan_graph(self) -> None:
+        if self.bag is None:  # stopped on a write error
+            return
         for topic, _types in self.get_topic_names_and_types():
             if topic in self._recorded or not self._wanted(topic):
                 continue
@@ -175,6 +190,9 @@ class RecorderNode(KiteNode):
             self.bag.add_topic(topic, type_name, offered,
                                type_description_hash=str(publishers[0].topic_type_hash))
         except BagError as error:
+            if self.bag is not None and self.bag.failed is not None:
+                self._stop_on(error)
+                return
             self.get_logger().warning(f"not recording {topic}: {error}")
             self._recorded[topic] = None
             return
@@ -189,8 +207,13 @@ class RecorderNode(KiteNode):
                 tf.TF_TOPIC not in self._recorded:
             # No node publishes /tf (no tf2_msgs wheel): world → kite from each pose instead.
             assert self.bag is not None
-            self.bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered, definition=tf.tf_definition(),
-                               type_description_hash=tf.tf_type_hash())
+            try:
+                self.bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered,
+                                   definition=tf.tf_definition(),
+                                   type_description_hash=tf.tf_type_hash())
+            except BagError as error:
+                self._stop_on(error)
+                return
             self._recorded[tf.TF_TOPIC] = None
             self._tf_from = topic
 
@@ -224,13 +247,31 @@ class RecorderNode(KiteNode):
                 data, info = message
         except InvalidHandle:
             pass  # the subscription went (shutdown) between two takes
+        except BagError as error:
+            self._stop_on(error)
         finally:
             self._unflushed += taken
 
     def _flush(self) -> None:
         if self.bag is not None and self._unflushed:
-            self.bag.flush()
+            try:
+                self.bag.flush()
+            except BagError as error:
+                self._stop_on(error)
             self._unflushed = 0
+
+    def _stop_on(self, error: BagError) -> None:
+        """A write failed (a full disk): one error line, no more writing, exit code 1.
+
+        The storage file keeps every chunk written before; it is not finalised (that would
+        fail the same way), and ``kite-bag recover`` rebuilds a bag from it.
+        """
+        bag, self.bag = self.bag, None
+        where = bag.path if bag is not None else self.config.output
+        self.get_logger().error(
+            f"{error}; recording stopped, the bag is not finalised: 'kite-bag recover "
+            f"--output DIR {where}' rebuilds it from the chunks written before")
+        signals.request_stop(1)
 
     def close_bag(self, name: str) -> None:
         """Finalise the bag (idempotent); logs what it holds, as ``<name>_bag``.
@@ -240,7 +281,14 @@ class RecorderNode(KiteNode):
         if self.bag is None:
             return
         bag, self.bag = self.bag, None
-        metadata = bag.close()
+        try:
+            metadata = bag.close()
+        except BagError as error:
+            rclpy.logging.get_logger(f"{name}_bag").error(
+                f"{error}; the bag is not finalised: 'kite-bag recover --output DIR "
+                f"{bag.path}' rebuilds it from the chunks written before")
+            signals.request_stop(1)
+            return
         counts = ", ".join(f"{t.topic_metadata.name}: {t.message_count}"
                            for t in metadata.topics_with_message_count)
         # Usually runs after the context is shut down, when the node's logger can no longer

@@ -54,9 +54,12 @@ class StopRequest:
             signal.signal(sig, signal.SIG_IGN)
 
     def request(self, exit_code: int = 0) -> None:
-        """Ask :func:`spin` to return; the first request's exit code is kept."""
-        if not self.requested:
-            self.requested = True
+        """Ask :func:`spin` to return; the first non-zero exit code asked for is kept.
+
+        A failure while stopping (the recorder's last write) still gives a non-zero exit.
+        """
+        self.requested = True
+        if not self.exit_code:
             self.exit_code = exit_code
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:

@@ -12,13 +12,14 @@
 from __future__ import annotations
 
 import contextlib
+import heapq
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
-from kite_ros.recording.errors import BagError
+from kite_ros.recording.errors import BagError, StorageWriteError
 from kite_ros.recording.metadata import (
     METADATA_FILENAME,
     BagMetadata,
@@ -64,8 +65,23 @@ def storage_file_name(bag: Path, storage: str = DEFAULT_STORAGE) -> str:
     return f"{Path(bag).name}_0{storage_plugin(storage).extension}"
 
 
+@dataclass
+class _FileSpan:
+    """One storage file of a bag being written: its name, time range and count."""
+
+    name: str
+    start_ns: int | None = None
+    end_ns: int = 0
+    count: int = 0
+
+    def info(self) -> FileInformation:
+        start = self.start_ns or 0
+        duration = self.end_ns - start if self.start_ns is not None else 0
+        return FileInformation(self.name, start, duration, self.count)
+
+
 class BagWriter:
-    """Write a rosbag2 bag directory with one MCAP file.
+    """Write a rosbag2 bag directory: one MCAP file, or several (a split bag).
 
     Parameters
     ----------
@@ -77,22 +93,35 @@ class BagWriter:
         Uncompressed bytes per chunk (default: the storage's). A SIGKILL loses at most the chunk
         being filled (and whatever came after the last :meth:`flush`).
     file_name
-        Name of the storage file; default ``<name>_0.mcap``.
+        Name of the (first) storage file; default ``<name>_0.mcap``.
     storage
         A key of :data:`STORAGE_PLUGINS`; ``"mcap"``, the only one.
+    max_bag_size
+        Bytes after which the storage file is finalised and the next one begun,
+        ``<name>_1.mcap``, ... (rosbag2's ``max_bag_size``; 0: never split on size). A file ends
+        up to one chunk larger: the size is checked before each message.
+    max_bag_duration_ns
+        Log-time span of one storage file (rosbag2's ``max_bag_duration``; 0: never split on
+        time).
 
-    Use as a context manager, or call :meth:`close`; only then are the MCAP summary and
-    ``metadata.yaml`` written.
+    Each storage file is a complete MCAP (summary, statistics, ``rosbag2`` record) with every
+    topic registered, and ``metadata.yaml`` lists them all (``relative_file_paths``, ``files``),
+    rewritten at each split. Use as a context manager, or call :meth:`close`; only then is the
+    last file finalised. A write that fails (a full disk) raises
+    :class:`~kite_ros.recording.errors.StorageWriteError`; the bag is then :attr:`failed` and
+    :meth:`close` writes nothing more.
 
     """
 
     def __init__(
         self, path: str | os.PathLike[str], compression: str = "zstd",
         chunk_size: int | None = None, file_name: str | None = None,
-        storage: str = DEFAULT_STORAGE,
+        storage: str = DEFAULT_STORAGE, max_bag_size: int = 0, max_bag_duration_ns: int = 0,
     ) -> None:
         self.path = Path(path)
         self.plugin = storage_plugin(storage)
+        if max_bag_size < 0 or max_bag_duration_ns < 0:
+            raise BagError(f"{self.path}: max_bag_size and max_bag_duration must be >= 0")
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise BagError(f"{self.path} exists already and is not an empty directory")
         try:
@@ -100,20 +129,48 @@ class BagWriter:
         except OSError as exc:
             raise BagError(f"cannot create bag directory {self.path}: {exc.strerror}") from None
         self.compression = compression
-        self._storage: StorageWriter = self.plugin.open_writer(
-            self.path / (file_name or storage_file_name(self.path, storage)), compression,
-            chunk_size or self.plugin.default_chunk_size,
-        )
+        self.chunk_size = chunk_size or self.plugin.default_chunk_size
+        self.max_bag_size = max_bag_size
+        self.max_bag_duration_ns = max_bag_duration_ns
         self._topics: dict[str, TopicMetadata] = {}
+        self._definitions: dict[str, MessageDefinition] = {}
         self._counts: dict[str, int] = {}
-        self._start_ns: int | None = None
-        self._end_ns = 0
+        self._files: list[_FileSpan] = []
         self._closed = False
+        self.failed: BagError | None = None
+        """The write error that stopped the bag, if one did."""
+        self._storage: StorageWriter = self._open_file(
+            file_name or storage_file_name(self.path, storage))
+
+    def _open_file(self, name: str) -> StorageWriter:
+        with self._guarded():
+            storage = self.plugin.open_writer(self.path / name, self.compression,
+                                              self.chunk_size)
+            self._files.append(_FileSpan(name))
+            for topic_name, topic in self._topics.items():
+                storage.add_topic(topic, self._definitions[topic_name])
+        return storage
+
+    @contextlib.contextmanager
+    def _guarded(self) -> Iterator[None]:
+        """Around each storage call: a write error marks the bag failed, and is raised."""
+        if self.failed is not None:
+            raise self.failed
+        try:
+            yield
+        except StorageWriteError as error:
+            self.failed = error
+            raise
 
     @property
     def storage_path(self) -> Path:
-        """The storage file."""
+        """The storage file being written."""
         return self._storage.path
+
+    @property
+    def storage_paths(self) -> list[Path]:
+        """Every storage file so far, in order."""
+        return [self.path / span.name for span in self._files]
 
     @property
     def message_count(self) -> int:
@@ -150,52 +207,86 @@ class BagWriter:
             offered_qos_profiles=offered_qos_profiles or QosProfiles(),
             type_description_hash=type_description_hash,
         )
-        self._storage.add_topic(topic, definition or message_definition(type))
+        definition = definition or message_definition(type)
+        with self._guarded():
+            self._storage.add_topic(topic, definition)
         self._topics[name] = topic
+        self._definitions[name] = definition
         self._counts[name] = 0
         return topic
+
+    def _split_due(self, log_time_ns: int) -> bool:
+        span = self._files[-1]
+        if span.count == 0:
+            return False
+        if self.max_bag_size and self._storage.size >= self.max_bag_size:
+            return True
+        return bool(self.max_bag_duration_ns and span.start_ns is not None
+                    and log_time_ns - span.start_ns >= self.max_bag_duration_ns)
+
+    def split(self) -> None:
+        """Finalise the storage file being written and begin the next one."""
+        metadata = self.metadata()
+        with self._guarded():
+            self._storage.close(metadata.serialized())
+        self._storage = self._open_file(
+            f"{self.path.name}_{len(self._files)}{self.plugin.extension}")
+        with self._guarded():
+            self.metadata().write(self.path)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int = 0) -> None:
         """Append one CDR-serialized message; times in ns."""
         if topic not in self._counts:
             raise BagError(f"{self.path}: topic {topic} was not added")
-        self._storage.write(topic, data, log_time_ns, publish_time_ns)
+        if self._split_due(log_time_ns):
+            self.split()
+        with self._guarded():
+            self._storage.write(topic, data, log_time_ns, publish_time_ns)
         self._counts[topic] += 1
-        if self._start_ns is None or log_time_ns < self._start_ns:
-            self._start_ns = log_time_ns
-        if log_time_ns > self._end_ns:
-            self._end_ns = log_time_ns
+        span = self._files[-1]
+        span.count += 1
+        if span.start_ns is None or log_time_ns < span.start_ns:
+            span.start_ns = log_time_ns
+        span.end_ns = max(span.end_ns, log_time_ns)
 
     def flush(self) -> None:
         """Write the chunk being filled, so that a SIGKILL from now on loses nothing so far."""
-        self._storage.flush()
+        with self._guarded():
+            self._storage.flush()
 
     def metadata(self) -> BagMetadata:
         """Return the bag's metadata as it stands."""
-        start = self._start_ns or 0
-        duration = self._end_ns - start if self._start_ns is not None else 0
-        count = self.message_count
-        file_name = self._storage.path.name
+        files = [span.info() for span in self._files]
+        written = [span for span in self._files if span.start_ns is not None]
+        start = min((span.start_ns or 0 for span in written), default=0)
+        end = max((span.end_ns for span in written), default=0)
         return BagMetadata(
             storage_identifier=self.plugin.identifier,
-            relative_file_paths=[file_name],
+            relative_file_paths=[f.path for f in files],
             starting_time_ns=start,
-            duration_ns=duration,
-            message_count=count,
+            duration_ns=end - start,
+            message_count=self.message_count,
             topics_with_message_count=[
                 TopicInformation(t, self._counts[n]) for n, t in self._topics.items()
             ],
-            files=[FileInformation(file_name, start, duration, count)],
+            files=files,
         )
 
     def close(self) -> BagMetadata:
-        """Finalise the MCAP file and write ``metadata.yaml``; safe to call twice."""
+        """Finalise the storage file and write ``metadata.yaml``; safe to call twice.
+
+        A bag that :attr:`failed` is left as it is (its complete chunks for ``kite-bag
+        recover``); a failure now raises :class:`~kite_ros.recording.errors.StorageWriteError`.
+        """
         metadata = self.metadata()
-        if self._closed:
+        if self._closed or self.failed is not None:
+            self._closed = True
             return metadata
         self._closed = True
-        self._storage.close(metadata.serialized())
-        metadata.write(self.path)
+        with self._guarded():
+            self._storage.close(metadata.serialized())
+        with self._guarded():
+            metadata.write(self.path)
         return metadata
 
     def __enter__(self) -> BagWriter:
@@ -227,7 +318,7 @@ class TopicSummary:
 
 
 class BagReader:
-    """Read a rosbag2 bag directory (or a single storage file of one, ``.mcap``).
+    """Read a rosbag2 bag directory, split or not (or a single storage file of one, ``.mcap``).
 
     Raises :class:`BagError` for a missing or malformed ``metadata.yaml``, a missing, truncated
     or corrupt storage file, a storage not in :data:`STORAGE_PLUGINS`, or (in :meth:`messages`)
@@ -255,19 +346,34 @@ class BagReader:
             files = [self.path / Path(p).name for p in self.metadata.relative_file_paths]
             if not files:
                 raise BagError(f"{self.path}: metadata.yaml lists no storage file")
-        if len(files) != 1:
-            raise BagError(f"{self.path}: split bags ({len(files)} files) are not supported")
-        if not files[0].is_file():
-            raise BagError(f"{self.path}: storage file {files[0].name} is missing")
-        self._storage: StorageReader = self.plugin.open_reader(files[0])
-        summary = self._storage.summary()
-        self._topics = [
-            TopicSummary(t, summary.topic_message_counts.get(t.name, 0))
-            for t in self._storage.topics()
-        ]
-        self.message_count = summary.message_count
-        self.start_time_ns = summary.start_time_ns
-        self.end_time_ns = summary.end_time_ns
+        for file in files:
+            if not file.is_file():
+                raise BagError(f"{self.path}: storage file {file.name} is missing")
+        self._storages: list[StorageReader] = []
+        try:
+            for file in files:
+                self._storages.append(self.plugin.open_reader(file))
+        except BagError:
+            self.close()
+            raise
+        self._storage = self._storages[0]
+        topics: dict[str, TopicMetadata] = {}
+        counts: dict[str, int] = {}
+        starts, ends = [], []
+        self.message_count = 0
+        for storage in self._storages:
+            summary = storage.summary()
+            for topic in storage.topics():
+                topics.setdefault(topic.name, topic)
+                counts[topic.name] = counts.get(topic.name, 0) + \
+                    summary.topic_message_counts.get(topic.name, 0)
+            self.message_count += summary.message_count
+            if summary.message_count:
+                starts.append(summary.start_time_ns)
+                ends.append(summary.end_time_ns)
+        self._topics = [TopicSummary(t, counts[name]) for name, t in topics.items()]
+        self.start_time_ns = min(starts, default=0)
+        self.end_time_ns = max(ends, default=0)
 
     @property
     def storage_identifier(self) -> str:
@@ -276,8 +382,13 @@ class BagReader:
 
     @property
     def storage_path(self) -> Path:
-        """The storage file."""
+        """The (first) storage file."""
         return self._storage.path
+
+    @property
+    def storage_paths(self) -> list[Path]:
+        """Every storage file, in order (more than one: a split bag)."""
+        return [storage.path for storage in self._storages]
 
     @property
     def topics(self) -> list[TopicSummary]:
@@ -304,7 +415,11 @@ class BagReader:
 
     def definitions(self) -> dict[str, MessageDefinition]:
         """Return the schema of each type, as stored."""
-        return self._storage.definitions()
+        definitions: dict[str, MessageDefinition] = {}
+        for storage in self._storages:
+            for name, definition in storage.definitions().items():
+                definitions.setdefault(name, definition)
+        return definitions
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Messages in log-time order, of all topics or of ``topics`` (each must exist)."""
@@ -312,11 +427,20 @@ class BagReader:
             topics = list(topics)
             for name in topics:
                 self.topic(name)
-        return self._storage.messages(topics)
+        if len(self._storages) == 1:
+            return self._storage.messages(topics)
+        # A split bag's files follow each other in time; a merge keeps log-time order across a
+        # boundary all the same. Each file reads only the selected topics it has.
+        selected = None if topics is None else set(topics)
+        streams = [storage.messages(None if selected is None else
+                                    [t.name for t in storage.topics() if t.name in selected])
+                   for storage in self._storages]
+        return heapq.merge(*streams, key=lambda message: message.log_time_ns)
 
     def close(self) -> None:
-        """Close the file."""
-        self._storage.close()
+        """Close the files."""
+        for storage in self._storages:
+            storage.close()
 
     def __enter__(self) -> BagReader:
         return self
@@ -337,87 +461,134 @@ class RecoveryReport:
     complete_chunks: int
     damaged_chunks: int
     truncated_at: int | None
-    original: Path
+    originals: list[Path]
+    """The source files: renamed ``*.orig`` (in place), or where they were (``output``)."""
     topics: dict[str, int] = field(default_factory=dict)
 
 
-def _storage_file_of(bag: Path) -> Path:
-    """The one storage file of ``bag`` (no ``metadata.yaml`` to name it after a SIGKILL)."""
+def _storage_files_of(bag: Path) -> list[Path]:
+    """The storage files of ``bag`` in order (no ``metadata.yaml`` to name them after a SIGKILL).
+
+    ``<name>_0.mcap``, ``<name>_1.mcap``, ... as the writer names them (a split bag), else the
+    one storage file the directory has.
+    """
     if bag.is_file():
-        return bag
+        return [bag]
     if not bag.is_dir():
         raise BagError(f"{bag}: no such bag")
     for plugin in STORAGE_PLUGINS.values():
-        expected = bag / storage_file_name(bag, plugin.identifier)
-        if expected.is_file():
-            return expected
+        numbered: list[Path] = []
+        while (candidate := bag / f"{bag.name}_{len(numbered)}{plugin.extension}").is_file():
+            numbered.append(candidate)
+        if numbered:
+            return numbered
     extensions = tuple(p.extension for p in STORAGE_PLUGINS.values())
     candidates = sorted(p for p in bag.iterdir() if p.is_file() and p.name.endswith(extensions))
     if len(candidates) != 1:
         raise BagError(f"{bag}: expected one storage file ({', '.join(extensions)}), "
                        f"found {len(candidates)}")
-    return candidates[0]
+    return candidates
 
 
-def recover(bag: str | os.PathLike[str], compression: str = "zstd") -> RecoveryReport:
+def recover(bag: str | os.PathLike[str], compression: str = "zstd",
+            output: str | os.PathLike[str] | None = None) -> RecoveryReport:
     """Rebuild a bag whose storage file was cut short (writer killed) or has damaged chunks.
 
-    Every message of every intact chunk (the storage plugin's ``salvage``) is copied into a new,
-    finalised file of the same format (for MCAP: indexes, statistics, summary, ``rosbag2``
-    record) that takes the original's name, and ``metadata.yaml`` is written. The original file
-    is kept beside it as ``<name>_0.mcap.orig``. Raises :class:`BagError` if there is nothing
-    to recover from.
+    Every message of every intact chunk of every storage file (the storage plugin's
+    ``salvage``; a split bag's files in order) is copied into one new, finalised file of the
+    same format (for MCAP: indexes, statistics, summary, ``rosbag2`` record), with
+    ``metadata.yaml``. With ``output``, that is a new bag directory and the original is not
+    touched (a full disk: write it elsewhere). Without, it is built in ``<bag>/.recovering``
+    and then takes the first file's name, the originals kept beside it as ``*.orig``.
+
+    On any failure (nothing to recover, a full disk) nothing is left behind that blocks a
+    retry: the staging directory, or the ``output`` this call created, is removed and the
+    originals are where they were. Raises :class:`BagError`.
     """
-    bag_dir = Path(bag)
-    source = _storage_file_of(bag_dir)
-    plugin = _plugin_of_file(source)
-    bag_dir = source.parent
-    original = source.with_name(source.name + ".orig")
-    if original.exists():
-        raise BagError(f"{original} exists: a recovery was started before; move it away first")
-    staging = bag_dir / ".recovering"
-    if staging.exists():
-        raise BagError(f"{staging} exists: remove it first")
-    writer = BagWriter(staging, compression=compression, file_name=source.name,
-                       storage=plugin.identifier)
+    sources = _storage_files_of(Path(bag))
+    plugin = _plugin_of_file(sources[0])
+    bag_dir = sources[0].parent
+    if output is not None:
+        target = Path(output)
+        if target.exists() and (not target.is_dir() or any(target.iterdir())):
+            raise BagError(f"{target} exists already and is not an empty directory")
+        file_name = storage_file_name(target, plugin.identifier)
+    else:
+        target = bag_dir / ".recovering"
+        file_name = sources[0].name
+        for source in sources:
+            original = source.with_name(source.name + ".orig")
+            if original.exists():
+                raise BagError(f"{original} exists: a recovery was started before; "
+                               "move it away first")
+        if target.exists():
+            raise BagError(f"{target} exists: remove it first")
+    created = not target.exists()
     counts: dict[str, int] = {}
-
-    def on_topic(topic: TopicMetadata, definition: MessageDefinition) -> None:
-        writer.add_topic(topic.name, topic.type, topic.offered_qos_profiles,
-                         topic.serialization_format, topic.type_description_hash, definition)
-        counts[topic.name] = 0
-
-    def on_message(message: BagMessage) -> None:
-        writer.write(message.topic, message.data, message.log_time_ns, message.publish_time_ns)
-        counts[message.topic] += 1
-
+    total = SalvageReport()
     try:
-        report: SalvageReport = plugin.salvage(source, on_topic, on_message)
-        writer.close()
-        if not counts:
-            raise BagError(f"{source}: no intact topic or message to recover")
-    except BaseException:
-        with contextlib.suppress(Exception):
+        writer = BagWriter(target, compression=compression, file_name=file_name,
+                           storage=plugin.identifier)
+        try:
+            def on_topic(topic: TopicMetadata, definition: MessageDefinition) -> None:
+                if not writer.has_topic(topic.name):
+                    writer.add_topic(topic.name, topic.type, topic.offered_qos_profiles,
+                                     topic.serialization_format, topic.type_description_hash,
+                                     definition)
+                    counts[topic.name] = 0
+
+            def on_message(message: BagMessage) -> None:
+                writer.write(message.topic, message.data, message.log_time_ns,
+                             message.publish_time_ns)
+                counts[message.topic] += 1
+
+            for source in sources:
+                report: SalvageReport = plugin.salvage(source, on_topic, on_message)
+                total.messages += report.messages
+                total.complete_chunks += report.complete_chunks
+                total.damaged_chunks += report.damaged_chunks
+                if report.truncated_at is not None:
+                    total.truncated_at = report.truncated_at
             writer.close()
-        _remove_tree(staging)
+        except BaseException:
+            with contextlib.suppress(Exception):
+                writer.close()  # the file is removed below; this only releases it
+            raise
+        if not counts:
+            raise BagError(f"{sources[0]}: no intact topic or message to recover")
+    except BaseException as error:
+        _remove_tree(target, keep_directory=not created)
+        if isinstance(error, StorageWriteError):
+            raise StorageWriteError(f"recovery failed: {error}; nothing was changed"
+                                    + ("" if output is not None else
+                                       " (write it elsewhere: --output DIR)")) from None
         raise
-    source.replace(original)
-    (staging / source.name).replace(source)
-    (staging / METADATA_FILENAME).replace(bag_dir / METADATA_FILENAME)
-    _remove_tree(staging)
+    if output is not None:
+        return RecoveryReport(
+            bag=target, recovered_messages=total.messages,
+            complete_chunks=total.complete_chunks, damaged_chunks=total.damaged_chunks,
+            truncated_at=total.truncated_at, originals=sources, topics=counts)
+    originals = [source.with_name(source.name + ".orig") for source in sources]
+    for source, original in zip(sources, originals, strict=True):
+        source.replace(original)
+    (target / file_name).replace(bag_dir / file_name)
+    (target / METADATA_FILENAME).replace(bag_dir / METADATA_FILENAME)
+    _remove_tree(target)
     return RecoveryReport(
-        bag=bag_dir, recovered_messages=report.messages, complete_chunks=report.complete_chunks,
-        damaged_chunks=report.damaged_chunks, truncated_at=report.truncated_at,
-        original=original, topics=counts,
+        bag=bag_dir, recovered_messages=total.messages, complete_chunks=total.complete_chunks,
+        damaged_chunks=total.damaged_chunks, truncated_at=total.truncated_at,
+        originals=originals, topics=counts,
     )
 
 
-def _remove_tree(path: Path) -> None:
+def _remove_tree(path: Path, keep_directory: bool = False) -> None:
+    """Remove the files of a flat directory this module wrote, and the directory itself."""
     if not path.exists():
         return
     for child in path.iterdir():
         child.unlink()
-    path.rmdir()
+    if not keep_directory:
+        path.rmdir()
 
 
 __all__ = [

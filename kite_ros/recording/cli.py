@@ -4,7 +4,8 @@
   (a sim-time or lockstep run, whose log times are wall clock), the sim-time duration beside the
   wall-clock one;
 - ``kite-bag check <bag>`` reads every message and verifies the chunk CRCs;
-- ``kite-bag recover <bag>`` rebuilds a bag cut short by a killed recorder.
+- ``kite-bag recover <bag> [--output DIR]`` rebuilds a bag cut short by a killed recorder or a
+  full disk, in place or into a new bag directory.
 
 Errors are one line on stderr and exit status 1 (2 for a usage error), never a traceback.
 """
@@ -71,9 +72,10 @@ def _seconds(ns: int) -> str:
 def info_text(path: str) -> str:
     """Summarise a bag as ``ros2 bag info`` does."""
     with BagReader(path) as bag:
-        size = bag.storage_path.stat().st_size
+        size = sum(path.stat().st_size for path in bag.storage_paths)
+        names = [path.name for path in bag.storage_paths]
         lines = [
-            f"Files:             {bag.storage_path.name}",
+            "Files:             " + "\n                   ".join(names),
             f"Bag size:          {_human_size(size)}",
             "Storage id:        mcap",
             f"ROS Distro:        {bag.metadata.ros_distro if bag.metadata else 'unknown'}",
@@ -112,6 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     rec = verbs.add_parser("recover", help="rebuild a bag cut short, from its complete chunks")
     rec.add_argument("bag", help="bag directory (or its .mcap file)")
     rec.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    rec.add_argument("--output", metavar="DIR", default=None,
+                     help="write the recovered bag to this new directory and leave the original "
+                          "as it is (default: in place, the original kept as *.orig)")
     args = parser.parse_args(argv)
     try:
         if args.verb == "info":
@@ -124,13 +129,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    f"{bag.message_count}")
             print(f"{args.bag}: {count} messages, all chunks intact")
         else:
-            report = recover(args.bag, compression=args.compression)
+            report = recover(args.bag, compression=args.compression, output=args.output)
             where = (f"file cut at byte {report.truncated_at}" if report.truncated_at is not None
                      else "file ended on a record boundary")
+            kept = ("original left as it was" if args.output is not None else
+                    "original kept as " + ", ".join(p.name for p in report.originals))
             print(f"recovered {report.recovered_messages} messages on {len(report.topics)} topics "
                   f"from {report.complete_chunks} complete chunks ({where}; "
-                  f"{report.damaged_chunks} damaged chunks skipped) into {report.bag}; "
-                  f"original kept as {report.original.name}")
+                  f"{report.damaged_chunks} damaged chunks skipped) into {report.bag}; {kept}")
     except (BagError, OSError) as exc:
         print("kite-bag: error: " + " ".join(str(exc).split()), file=sys.stderr)
         return 1

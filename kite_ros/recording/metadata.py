@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from kite_ros.recording.errors import BagError
+from kite_ros.recording.errors import BagError, StorageWriteError
 from kite_ros.recording.protocol import TopicMetadata
 from kite_ros.recording.qos import QosProfiles
 
@@ -113,8 +113,12 @@ class BagMetadata:
         """Write ``directory/metadata.yaml`` atomically (a reader never sees half a file)."""
         path = directory / METADATA_FILENAME
         tmp = path.with_suffix(".yaml.tmp")
-        tmp.write_text(_dump({TOP_KEY: self.to_dict()}), encoding="utf-8")
-        tmp.replace(path)
+        try:
+            tmp.write_text(_dump({TOP_KEY: self.to_dict()}), encoding="utf-8")
+            tmp.replace(path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise StorageWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
         return path
 
     @classmethod

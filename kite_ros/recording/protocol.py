@@ -1,7 +1,8 @@
 """The small protocol between a bag and its storage format.
 
 - A bag (:mod:`kite_ros.recording.bag`) is a directory with ``metadata.yaml`` and one storage
-  file, whose format ``metadata.yaml`` names (``storage_identifier``, as rosbag2's plugins).
+  file or more (a split bag), whose format ``metadata.yaml`` names (``storage_identifier``, as
+  rosbag2's plugins).
 - A storage format is one module that provides a :class:`StoragePlugin`: a
   :class:`StorageWriter`, a :class:`StorageReader` and a salvage function for a damaged file.
   The bag picks it from ``kite_ros.recording.bag.STORAGE_PLUGINS`` by identifier (writing, and
@@ -65,6 +66,10 @@ class StorageWriter(Protocol):
 
     def flush(self) -> None:
         """Put everything buffered (the open chunk) into the file."""
+
+    @property
+    def size(self) -> int:
+        """Bytes in the file so far (the open chunk not counted)."""
 
     def close(self, serialized_metadata: str) -> None:
         """Store the bag metadata (rosbag2's YAML) in the file and finalise it."""

@@ -31,7 +31,7 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from kite_ros.recording.errors import BagError
+from kite_ros.recording.errors import BagError, StorageWriteError
 from kite_ros.recording.msgdefs import MessageDefinition
 from kite_ros.recording.protocol import (
     BagMessage,
@@ -131,30 +131,57 @@ class McapStorageWriter:
             compression=COMPRESSIONS[compression],
             enable_crcs=True,
         )
-        self._writer.start(profile=PROFILE, library=_library())
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
+        try:
+            self._writer.start(profile=PROFILE, library=_library())
+        except OSError as exc:
+            raise self._failure(exc) from None
+
+    def _failure(self, exc: OSError) -> StorageWriteError:
+        """The one error of a failed write (ENOSPC, EIO, ...); the file is closed, as it is.
+
+        Everything the file held before (complete chunks) stays for ``kite-bag recover``;
+        nothing more is written to it, not even the summary, which would fail the same way.
+        """
+        if not self._closed:
+            self._closed = True
+            self._file.close()
+        return StorageWriteError(f"cannot write {self.path}: {exc.strerror or exc}")
 
     def add_topic(self, topic: TopicMetadata, definition: MessageDefinition) -> None:
         """Register a topic (a Channel), and its type's Schema the first time the type is seen."""
         if topic.name in self._channels:
             raise BagError(f"topic {topic.name} is registered already")
-        schema_id = self._schemas.get(topic.type)
-        if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=topic.type, encoding=definition.encoding, data=definition.text.encode()
+        self._check_open()
+        try:
+            schema_id = self._schemas.get(topic.type)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(
+                    name=topic.type, encoding=definition.encoding, data=definition.text.encode()
+                )
+                self._schemas[topic.type] = schema_id
+            self._channels[topic.name] = self._writer.register_channel(
+                topic=topic.name,
+                message_encoding=topic.serialization_format,
+                schema_id=schema_id,
+                metadata={
+                    QOS_KEY: topic.offered_qos_profiles.to_yaml(),
+                    TYPE_HASH_KEY: topic.type_description_hash,
+                },
             )
-            self._schemas[topic.type] = schema_id
-        self._channels[topic.name] = self._writer.register_channel(
-            topic=topic.name,
-            message_encoding=topic.serialization_format,
-            schema_id=schema_id,
-            metadata={
-                QOS_KEY: topic.offered_qos_profiles.to_yaml(),
-                TYPE_HASH_KEY: topic.type_description_hash,
-            },
-        )
+        except OSError as exc:
+            raise self._failure(exc) from None
+
+    @property
+    def size(self) -> int:
+        """Bytes in the file so far (the open chunk not counted)."""
+        return self._file.tell()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"{self.path}: the storage file is closed")
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Append one message; :class:`BagError` for an unregistered topic."""
@@ -162,23 +189,35 @@ class McapStorageWriter:
             channel_id = self._channels[topic]
         except KeyError:
             raise BagError(f"topic {topic} was not added to the bag") from None
-        self._writer.add_message(channel_id, log_time_ns, data, publish_time_ns)
+        self._check_open()
+        try:
+            self._writer.add_message(channel_id, log_time_ns, data, publish_time_ns)
+        except OSError as exc:
+            raise self._failure(exc) from None
 
     def flush(self) -> None:
         """Close the open chunk and write it (a SIGKILL after this loses nothing so far)."""
-        self._writer.flush()
+        self._check_open()
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            raise self._failure(exc) from None
 
     def close(self, serialized_metadata: str) -> None:
-        """Write the ``rosbag2`` metadata record, the last chunk and the summary; fsync."""
+        """Write the ``rosbag2`` metadata record, the last chunk and the summary; fsync.
+
+        :class:`BagError` naming the file and the cause if that fails (a full disk).
+        """
         if self._closed:
             return
-        self._closed = True
         try:
             self._writer.add_metadata(METADATA_RECORD, {"serialized_metadata": serialized_metadata})
             self._writer.finish()
             self._file.fsync()
-        finally:
-            self._file.close()
+        except OSError as exc:
+            raise self._failure(exc) from None
+        self._closed = True
+        self._file.close()
 
 
 def _topic_from_channel(channel: Channel, schema: Schema | None) -> TopicMetadata:
