@@ -268,3 +268,62 @@ def test_full_disk_one_error_line_and_every_flushed_chunk_recoverable(launch, pr
     assert types == {"/fill": "std_msgs/msg/String"}
     assert len(decoded["/fill"]) == on_disk
     assert [m.data.split(":")[0] for m in decoded["/fill"]] == [str(i) for i in range(on_disk)]
+
+
+def test_a_late_publisher_is_recorded_from_its_first_matched_message(launch, probe, tmp_path):
+    """Graph events, not the rescan: with a 60 s rescan only an event can find the topic.
+
+    The publisher appears after the recorder's start-up scan, waits (at most 10 s) for a
+    subscriber to match, then publishes at ~1 kHz; ≥ 99.9 % must be in the bag.
+    """
+    bag = tmp_path / "late"
+    node = launch("recorder", params={"output": str(bag), "discovery_period_s": 60.0})
+    node.wait_for_output("recording to", timeout=30)
+    probe.spin_for(1.0)  # the start-up scan is long over
+    n = 2000
+    publisher = probe.publisher("/late", Float64, deep_qos(n))
+    assert probe.wait_for_subscribers("/late", 1, timeout=10), \
+        f"the recorder did not subscribe to a new topic within 10 s:\n{node.output()}"
+    for i in range(n):
+        publisher.publish(Float64(data=float(i)))
+        if i % 20 == 19:
+            probe.spin_for(0.02)
+    from rclpy.duration import Duration
+
+    assert publisher.wait_for_all_acked(Duration(seconds=10))
+    probe.spin_for(0.5)
+    assert node.stop() == 0, node.output()
+    decoded, _, _ = read_bag(bag)
+    values = [m.data for m in decoded["/late"]]
+    assert len(values) >= 0.999 * n
+    assert values == [float(i) for i in range(n)][-len(values):]
+
+
+def test_split_bag_by_duration_is_played_back(launch, probe, tmp_path):
+    bag = tmp_path / "split"
+    node = launch("recorder", params={"output": str(bag), "max_bag_duration": 0.5,
+                                      "flush_period_s": 0.1})
+    node.wait_for_output("recording to", timeout=30)
+    publisher = probe.publisher("/tick", Float64, deep_qos(1000))
+    assert probe.wait_for_subscribers("/tick", 1, timeout=10)
+    n = 150
+    for i in range(n):  # 1.5 s at 100 Hz: three files or more
+        publisher.publish(Float64(data=float(i)))
+        probe.spin_for(0.01)
+    from rclpy.duration import Duration
+
+    assert publisher.wait_for_all_acked(Duration(seconds=10))
+    probe.spin_for(0.5)
+    assert node.stop() == 0, node.output()
+    files = sorted(p.name for p in bag.glob("*.mcap"))
+    assert len(files) >= 3, files
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert sorted(info["relative_file_paths"]) == files
+    decoded, _, _ = read_bag(bag)
+    assert [m.data for m in decoded["/tick"]] == [float(i) for i in range(n)]
+
+    inbox = probe.subscribe("/tick", Float64, deep_qos(1000))
+    player = launch("player", params={"bag": str(bag), "rate": 4.0})
+    assert probe.spin_until(lambda: len(inbox) >= n, timeout=30), (len(inbox), player.output())
+    assert [m.data for m in inbox.messages] == [float(i) for i in range(n)]
+    assert player.wait(30) == 0, player.output()

@@ -456,3 +456,80 @@ def test_sigkilled_writer_is_recovered(tmp_path):
     with AnyReader([bag]) as reader:
         values = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()]
     assert values == [float(i) for i in range(5000)]
+
+
+def _write_split(path, **split):
+    """300 messages per topic at 100 Hz over 3 s, as _write_bag, into a split bag."""
+    written = []
+    with BagWriter(path, chunk_size=4096, **split) as bag:
+        for topic, (type_name, _, _) in TOPICS.items():
+            bag.add_topic(topic, type_name, RELIABLE)
+        for i in range(300):
+            for k, (topic, (_, make, _)) in enumerate(TOPICS.items()):
+                log_ns = T0 + i * 10_000_000 + k * 1000
+                data = serialize_message(make(i))
+                bag.write(topic, data, log_ns, log_ns - 1)
+                written.append((topic, log_ns, data))
+    return written
+
+
+@pytest.mark.parametrize("split", [{"max_bag_duration_ns": 1_000_000_000},
+                                   {"max_bag_size": 40_000}], ids=["duration", "size"])
+def test_split_bag_every_file_complete_and_listed(tmp_path, split):
+    path = tmp_path / "split"
+    written = _write_split(path, **split)
+    files = sorted(path.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) >= 3
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [f.name for f in files]
+    assert [f["path"] for f in info["files"]] == [f.name for f in files]
+    assert sum(f["message_count"] for f in info["files"]) == len(written) == info["message_count"]
+    per_file = []
+    for file, listed in zip(files, info["files"], strict=True):
+        with open(file, "rb") as stream:  # each one a complete MCAP with every topic
+            reader = make_reader(stream, validate_crcs=True)
+            summary = reader.get_summary()
+            assert {c.topic for c in summary.channels.values()} == set(TOPICS)
+            times = [m.log_time for _, _, m in reader.iter_messages()]
+        assert summary.statistics.message_count == listed["message_count"] == len(times)
+        assert listed["starting_time"]["nanoseconds_since_epoch"] == min(times)
+        assert listed["duration"]["nanoseconds"] == max(times) - min(times)
+        if "max_bag_duration_ns" in split:
+            assert max(times) - min(times) < split["max_bag_duration_ns"]
+        else:  # checked before each message: the last chunk began under the limit
+            assert summary.chunk_indexes[-1].chunk_start_offset < split["max_bag_size"]
+        per_file.append(times)
+    assert [t for times in per_file for t in times] == [w[1] for w in written]
+    with RosbagsReader(path) as reader:  # an independent reader opens the split bag
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    assert got == written
+    with BagReader(path) as bag:
+        assert bag.message_count == len(written)
+        assert len(bag.storage_paths) == len(files)
+        assert [t.message_count for t in bag.topics] == [300] * len(TOPICS)
+        assert [(m.topic, m.log_time_ns, m.data) for m in bag.messages()] == written
+        assert [m.log_time_ns for m in bag.messages(["/status"])] == \
+            [w[1] for w in written if w[0] == "/status"]
+    result = _run_cli("info", path)
+    assert result.returncode == 0, result.stderr
+    assert all(f.name in result.stdout for f in files)
+    assert f"Messages:          {len(written)}" in result.stdout
+
+
+def test_split_bag_cut_short_is_recovered_into_one_file(tmp_path):
+    path = tmp_path / "splitcut"
+    written = _write_split(path, max_bag_duration_ns=1_000_000_000)
+    files = sorted(path.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    (path / "metadata.yaml").unlink()
+    last = files[-1]
+    chunks = _chunk_messages(last)
+    cut = chunks[2][0]
+    last.write_bytes(last.read_bytes()[:cut])  # the last file as a SIGKILL leaves it
+    kept = len(written) - sum(len(messages) for _, messages in chunks[3:])
+    result = _run_cli("recover", path)
+    assert result.returncode == 0, result.stderr
+    with RosbagsReader(path) as reader:
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    assert got == written[:kept]
+    assert sorted(p.name for p in path.iterdir()) == sorted(
+        ["metadata.yaml", files[0].name] + [f.name + ".orig" for f in files])

@@ -1,7 +1,13 @@
 """The recorder node: topics of the ROS graph into a rosbag2 MCAP bag, as ``ros2 bag record``.
 
 - One raw subscription per topic (CDR bytes straight into the file), typed from the graph,
-  found by a graph scan every ``discovery_period_s``.
+  found on the graph event of its first publisher (:mod:`kite_ros.nodes.graph_events`), so a
+  late publisher is recorded from its first matched message; a rescan every
+  ``discovery_period_s`` is the safety net.
+- Split bags as rosbag2's: ``max_bag_size`` (bytes) and ``max_bag_duration`` (s of log time);
+  each file a complete MCAP, all listed in ``metadata.yaml``.
+- A failed write (a full disk): one error line naming the file and the cause, exit code 1; the
+  chunks written before stay for ``kite-bag recover --output DIR``.
 - Subscription QoS from the publishers' offers, rosbag2's rule: reliable only if every publisher
   is, transient-local only if every one is; the offers are stored per topic (channel metadata,
   ``metadata.yaml``).
@@ -43,6 +49,7 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
 )
+from kite_ros.nodes.graph_events import GraphEvents
 from kite_ros.recording import BagError, BagWriter, QosProfiles, tf
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
@@ -67,8 +74,9 @@ PARAMETERS: dict[str, Param] = {
     "max_bag_duration": Param(0.0, "split: begin the next storage file after this much log "
                               "time (rosbag2's max_bag_duration; 0: never)", "s", (0.0, 1.0e7),
                               read_only=True),
-    "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
-                                read_only=True),
+    "discovery_period_s": Param(
+        2.0, "period of a graph rescan for new topics, a safety net: graph events find them at "
+        "once", "s", (0.05, 60.0), read_only=True),
     "queue_depth": Param(
         1000, "subscription history (keep-last): bursts wait there while the recorder writes",
         "messages", (1, 100000), read_only=True),
@@ -137,6 +145,7 @@ class RecorderNode(KiteNode):
 
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
+        self._graph_events: GraphEvents | None = None
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
@@ -153,6 +162,11 @@ class RecorderNode(KiteNode):
         self._unflushed = 0
         self.get_logger().info(f"recording to {self.config.output}")
         self._scan_graph()
+        try:
+            self._graph_events = GraphEvents(self, self._scan_graph)
+        except OSError as error:
+            self.get_logger().warning(f"no graph events ({error}): new topics are found by the "
+                                      f"rescan every {self.config.discovery_period_s} s only")
         # Steady, not the node clock: under sim time the node clock stands still until /clock
         # moves, and discovery and flushing must not wait for it.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -307,6 +321,8 @@ class RecorderNode(KiteNode):
         ``run_node`` ignores further signals while it runs (:mod:`kite_ros.nodes.signals`).
         """
         name = self.get_name()
+        if self._graph_events is not None:
+            self._graph_events.stop()  # its thread waits on the node's graph guard condition
         try:
             super().destroy_node()
         finally:
