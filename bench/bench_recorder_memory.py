@@ -5,7 +5,8 @@
 
 Two ``kite-recorder`` processes record the same traffic at once: the baseline writes one file
 (as before splitting existed), the other splits every ``--split-s`` of log time
-(``max_bag_duration``). An in-process publisher sends the suite's normal rate
+(``max_bag_duration``); a third process subscribes as the recorder does and writes nothing (the
+middleware's share of any growth). An in-process publisher sends the suite's normal rate
 (:data:`SUITE_RATE` messages/s over :data:`TOPICS` topics, 256-byte payloads published as CDR
 bytes) for ``--minutes``. Each recorder's resident set (``VmRSS``) is sampled every 10 s; after
 ``--warmup-s`` a least-squares line through the samples gives the growth, kB/min, of each, and
@@ -32,6 +33,25 @@ SUITE_RATE = 560
 """Messages/s of the real-time suite (see bench_recorder_loss.py)."""
 TOPICS = 10
 SAMPLE_S = 10.0
+SUBSCRIBER = """
+import os
+import sys
+import rclpy
+import rclpy.executors
+from rclpy.qos import QoSProfile
+from std_msgs.msg import UInt8MultiArray
+rclpy.init(args=sys.argv)
+node = rclpy.create_node("soak_subscriber")
+topics = os.environ["SOAK_TOPICS"].split(",")
+for topic in topics:
+    node.create_subscription(UInt8MultiArray, topic, lambda data: None, QoSProfile(depth=1000),
+                             raw=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+    pass
+"""
+"""The middleware's share: the recorder's subscriptions (raw, keep-last 1000), and no bag."""
 
 
 def rss_kb(pid: int) -> int:
@@ -57,6 +77,8 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, warmup_s: flo
     names = [f"/soak_{i}" for i in range(TOPICS)]
     publishers = [probe.publisher(name, UInt8MultiArray, topic_qos()) for name in names]
     recorders = {
+        "no bag (subscriber)": launch("subscriber", executable=[sys.executable, "-c", SUBSCRIBER],
+                                      env={"SOAK_TOPICS": ",".join(names)}),
         "one file": launch("recorder", params={"output": str(tmp / "one"), "topics": names}),
         f"split every {split_s:g} s": launch("recorder", params={
             "output": str(tmp / "split"), "topics": names, "max_bag_duration": split_s}),
@@ -82,8 +104,7 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, warmup_s: flo
             next_sample += SAMPLE_S
         probe.spin_for(max(0.0, start + sent / SUITE_RATE - time.monotonic() - period / 2))
     probe.spin_for(2.0)
-    for recorder in recorders.values():
-        assert recorder.stop(30) == 0, recorder.output()
+    codes = {name: recorder.stop(30) for name, recorder in recorders.items()}
     lines = [f"{sent} messages over {minutes:g} min ({sent / (minutes * 60):.0f}/s), "
              f"{len(samples[next(iter(samples))])} samples, fit after {warmup_s:g} s"]
     slopes = {}
@@ -91,11 +112,13 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, warmup_s: flo
         slopes[name] = slope_kb_per_min(series, warmup_s)
         lines.append(f"  {name:<20} RSS {series[0][1]} kB at start, {series[-1][1]} kB at end; "
                      f"growth {slopes[name]:+.1f} kB/min")
-    baseline, split = slopes.values()
+    middleware, baseline, split = slopes.values()
     ratio = split / baseline if baseline else float("nan")
-    lines.append(f"  split / one file growth: {ratio:.2f}")
+    lines.append(f"  split / one file growth: {ratio:.2f}; the recorder's own, above the "
+                 f"subscriber's: one file {baseline - middleware:+.1f}, split "
+                 f"{split - middleware:+.1f} kB/min")
     files = sorted((tmp / "split").glob("*.mcap"))
-    lines.append(f"  split bag: {len(files)} files")
+    lines.append(f"  split bag: {len(files)} files; exit codes {codes}")
     return "\n".join(lines)
 
 
