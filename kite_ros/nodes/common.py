@@ -33,7 +33,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -52,6 +52,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from kite_ros.nodes import signals
+from kite_ros.parameter_fields import parameter_default
 from kite_ros.ros_env import apply_loopback_defaults
 
 T = TypeVar("T")
@@ -206,6 +207,18 @@ class Param:
         if isinstance(self.default, Parameter.Type):
             return self.default
         return Parameter.Type.from_parameter_value(self.default)
+
+
+def field_parameters(cls: type, *, read_only: bool = False) -> dict[str, Param]:
+    """One row per field of the dataclass ``cls``, from its field metadata.
+
+    The metadata is :func:`kite_ros.parameter_fields.parameter`'s: name, description, unit,
+    range; the default is given in the parameter's unit.
+    """
+    return {f.metadata["parameter"]: Param(parameter_default(f), f.metadata["description"],
+                                           f.metadata["unit"], f.metadata["range"],
+                                           read_only=read_only)
+            for f in fields(cls)}
 
 
 class ParameterError(ValueError):
@@ -380,6 +393,11 @@ class InputCheck:
                 break
         if problem is None:
             return True
+        self.refuse(problem)
+        return False
+
+    def refuse(self, problem: str) -> None:
+        """Count a message refused for ``problem`` and log it, throttled, with those suppressed."""
         self.rejected += 1
         now = time.monotonic()
         if now - self._last_warning >= self._period_s:
@@ -390,7 +408,6 @@ class InputCheck:
             self._suppressed = 0
         else:
             self._suppressed += 1
-        return False
 
 
 # Usage: the tables as text (``--help``) and as Markdown (the README's reference) -----------
