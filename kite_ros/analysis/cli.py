@@ -474,6 +474,16 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                           "value": f"{len(good)}/{len(mine)}",
                           "target": "all where the law flies",
                           "verdict": "met" if mine and len(good) == len(mine) else "not met"})
+            disk = [r for r in mine if r["stable"] and r["disk_gain_margin_db"] >= 6.0
+                    and r["disk_phase_margin_deg"] >= 45.0]
+            worst = min(mine, key=lambda r: r["disk_margin"]) if mine else None
+            table.append({"scenario": "6 margins", "case": f"{len(mine)} grid points", "law": law,
+                          "metric": "points with disk margins >= 6 dB, 45 deg, stable",
+                          "value": f"{len(disk)}/{len(mine)}" + (
+                              f" (worst {worst['disk_gain_margin_db']:.2f} dB, "
+                              f"{worst['disk_phase_margin_deg']:.1f} deg)" if worst else ""),
+                          "target": "all where the law flies",
+                          "verdict": "met" if mine and len(disk) == len(mine) else "not met"})
         progress.say("scenario 6: done")
     files.append(write_csv(out / "control_table.csv", table))
     files.append(_write_markdown(out / "control_table.md", table))
@@ -575,7 +585,19 @@ def _parser() -> argparse.ArgumentParser:
                      default=[1, 2, 3, 4, 5, 6], help="which scenarios (default: all six)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
+    winch = command("winch", help="the ground winch (issue 9): modes against l, envelope, "
+                                  "large gusts, pumping")
+    winch.add_argument("--quick", action="store_true",
+                       help="fewer line lengths, a coarse envelope, short gusts, one cycle")
     command("all", help="every figure above")
+    ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
+    ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
+                          "(config/ensemble_*.yaml)")
+    ensemble.add_argument("--scheduler", default=None,
+                          help="Dask scheduler address, e.g. tcp://host:8786 (default: an "
+                               "embedded LocalCluster)")
+    ensemble.add_argument("--workers", type=int, default=None,
+                          help="LocalCluster worker processes (default: one per CPU)")
     bag = command("bag", help="plots of a recorded run")
     bag.add_argument("bag_dir", help="rosbag2 MCAP bag directory")
     return parser
@@ -586,10 +608,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     progress = Progress(not args.quiet)
     out = Path(args.out)
+    from kite_ros.ensemble.engine import EnsembleError
     from kite_ros.recording import BagError
 
     try:
-        if args.command == "bag":
+        if args.command == "ensemble":
+            from kite_ros.ensemble.cli import run_ensemble
+
+            files = run_ensemble(args.spec, out, args.scheduler, args.workers, not args.quiet)
+        elif args.command == "bag":
             if not Path(args.bag_dir).exists():
                 raise _InputError(f"{args.bag_dir}: no such bag directory")
             files = run_bag(args.bag_dir, out, progress)
@@ -627,7 +654,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       f"{', '.join(LAWS)}")
                 files += run_control(params, out, progress, args.quick, laws, args.nmpc_long,
                                      sorted(set(args.scenarios)))
-    except (_InputError, BagError) as exc:
+            if args.command == "winch":
+                from kite_ros.analysis.winch_study import run_winch
+
+                files += run_winch(params, out, progress, args.quick)
+    except (_InputError, BagError, EnsembleError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
     for path in files:
