@@ -30,7 +30,6 @@ import difflib
 import faulthandler
 import inspect
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -50,7 +49,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
+from kite_ros.nodes import signals
 from kite_ros.parameter_fields import parameter_default
 from kite_ros.ros_env import apply_loopback_defaults
 
@@ -497,10 +498,6 @@ def _user_arguments(arguments: Sequence[str]) -> list[str]:
     return outside
 
 
-def _interrupt(_signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run_node(node_factory: Callable[[], Node], args: list[str] | None,
              parameters: Mapping[str, Param], topics: Mapping[str, Topic]) -> int:
     """Run one node until SIGINT, SIGTERM or an external shutdown; return the exit code.
@@ -533,48 +530,39 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str]) -> 
     a ``-p node:name:=value`` or a params-file section reaches the node of that name only),
     builds the nodes in the order given, spins them on one ``SingleThreadedExecutor`` and, at
     the end, destroys them in the reverse order (a recorder built first finalises its bag last).
-    SIGINT and SIGTERM end it cleanly with 0 and no traceback: rclpy's own handlers shut the
-    context down and ours turns SIGTERM into the KeyboardInterrupt SIGINT gives (it also covers a
-    SIGTERM that arrives before rclpy is initialised). A signal that lands mid-spin can make
-    ``spin`` raise a ``RuntimeError`` (``RCLError`` "context is not valid", or a failed take)
-    instead of ``ExternalShutdownException``: once the context is shut down that is the same
-    clean exit. Parameters refused at start-up are logged as one error line, naming the node,
-    and give :data:`EXIT_BAD_PARAMETER`.
+    SIGINT and SIGTERM end it cleanly with 0 and no traceback, through the project's own
+    handlers (:mod:`kite_ros.nodes.signals`; rclpy's are off): the spin returns, the nodes are
+    destroyed, then the context is shut down; signals during that are logged and ignored. A node
+    that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
+    gave. Parameters refused at start-up are logged as one error line, naming the node, and give
+    :data:`EXIT_BAD_PARAMETER`.
     """
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
-    signal.signal(signal.SIGTERM, _interrupt)
+    signals.STOP.install(_node_name(node_factories[0]) if len(node_factories) == 1 else "suite")
     nodes: list[Node] = []
     executor: SingleThreadedExecutor | None = None
     try:
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         executor = SingleThreadedExecutor()
         for factory in node_factories:
             nodes.append(factory())
             executor.add_node(nodes[-1])
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        signals.spin(executor)
+    except ExternalShutdownException:
         pass
-    except RuntimeError:
-        # A signal landing mid-spin surfaces as RCLError ("context is not valid") or, under
-        # traffic, as a failed take on a subscription whose context just went. Once the context
-        # is shut down both are the clean exit the signal asked for; before, they are real errors.
-        if rclpy.ok():
-            raise
     except (ParameterError, ParameterException) as error:
         name = _node_name(node_factories[len(nodes)])
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
-        try:
-            if executor is not None:
-                executor.shutdown(timeout_sec=1.0)
-            for node in reversed(nodes):
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:
-            pass
-    return EXIT_OK
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
+        signals.STOP.ignore()
+    return signals.STOP.exit_code
 
 
 def _node_name(node_factory: Callable[[], Node]) -> str:

@@ -1,7 +1,13 @@
 """The recorder node: topics of the ROS graph into a rosbag2 MCAP bag, as ``ros2 bag record``.
 
 - One raw subscription per topic (CDR bytes straight into the file), typed from the graph,
-  found by a graph scan every ``discovery_period_s``.
+  found on the graph event of its first publisher (:mod:`kite_ros.nodes.graph_events`), so a
+  late publisher is recorded from its first matched message; a rescan every
+  ``discovery_period_s`` is the safety net.
+- Split bags as rosbag2's: ``max_bag_size`` (bytes) and ``max_bag_duration`` (s of log time);
+  each file a complete MCAP, all listed in ``metadata.yaml``.
+- A failed write (a full disk): one error line naming the file and the cause, exit code 1; the
+  chunks written before stay for ``kite-bag recover --output DIR``.
 - Subscription QoS from the publishers' offers, rosbag2's rule: reliable only if every publisher
   is, transient-local only if every one is; the offers are stored per topic (channel metadata,
   ``metadata.yaml``).
@@ -11,7 +17,8 @@
   executor calls): the executor rebuilds its wait set per message, which costs far more than
   writing one.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
-- SIGINT and SIGTERM finalise the bag; after a SIGKILL, ``kite-bag recover <bag>``.
+- SIGINT and SIGTERM finalise the bag (a burst of them too: later ones are logged and ignored);
+  after a SIGKILL, ``kite-bag recover <bag>``.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
+from kite_ros.nodes import signals
 from kite_ros.nodes.common import (
     KiteNode,
     Param,
@@ -41,6 +49,7 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
 )
+from kite_ros.nodes.graph_events import GraphEvents
 from kite_ros.recording import BagError, BagWriter, QosProfiles, tf
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
@@ -59,8 +68,15 @@ PARAMETERS: dict[str, Param] = {
     "flush_period_s": Param(
         1.0, "write the open chunk at least this often, bounding what a SIGKILL loses (0: only "
         "when full)", "s", (0.0, 3600.0), read_only=True),
-    "discovery_period_s": Param(0.5, "graph scan period for new topics", "s", (0.05, 60.0),
-                                read_only=True),
+    "max_bag_size": Param(0, "split: begin the next storage file after this many bytes "
+                          "(rosbag2's max_bag_size; 0: never)", "bytes", (0, 2**50),
+                          read_only=True),
+    "max_bag_duration": Param(0.0, "split: begin the next storage file after this much log "
+                              "time (rosbag2's max_bag_duration; 0: never)", "s", (0.0, 1.0e7),
+                              read_only=True),
+    "discovery_period_s": Param(
+        2.0, "period of a graph rescan for new topics, a safety net: graph events find them at "
+        "once", "s", (0.05, 60.0), read_only=True),
     "queue_depth": Param(
         1000, "subscription history (keep-last): bursts wait there while the recorder writes",
         "messages", (1, 100000), read_only=True),
@@ -86,6 +102,8 @@ class RecorderConfig:
     compression: str
     chunk_size: int
     flush_period_s: float
+    max_bag_size: int
+    max_bag_duration_s: float
     discovery_period_s: float
     queue_depth: int
     take_batch: int
@@ -112,6 +130,8 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
         compression=values["compression"],
         chunk_size=int(values["chunk_size"]),
         flush_period_s=float(values["flush_period_s"]),
+        max_bag_size=int(values["max_bag_size"]),
+        max_bag_duration_s=float(values["max_bag_duration"]),
         discovery_period_s=float(values["discovery_period_s"]),
         queue_depth=int(values["queue_depth"]),
         take_batch=int(values["take_batch"]),
@@ -125,12 +145,15 @@ class RecorderNode(KiteNode):
 
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
+        self._graph_events: GraphEvents | None = None
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
         try:
             self.bag = BagWriter(
-                self.config.output, self.config.compression, self.config.chunk_size
+                self.config.output, self.config.compression, self.config.chunk_size,
+                max_bag_size=self.config.max_bag_size,
+                max_bag_duration_ns=round(self.config.max_bag_duration_s * 1e9),
             )
         except BagError as error:
             raise ParameterError(f"output: {error}") from None
@@ -139,6 +162,11 @@ class RecorderNode(KiteNode):
         self._unflushed = 0
         self.get_logger().info(f"recording to {self.config.output}")
         self._scan_graph()
+        try:
+            self._graph_events = GraphEvents(self, self._scan_graph)
+        except OSError as error:
+            self.get_logger().warning(f"no graph events ({error}): new topics are found by the "
+                                      f"rescan every {self.config.discovery_period_s} s only")
         # Steady, not the node clock: under sim time the node clock stands still until /clock
         # moves, and discovery and flushing must not wait for it.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -152,6 +180,8 @@ class RecorderNode(KiteNode):
         return topic not in self.config.exclude
 
     def _scan_graph(self) -> None:
+        if self.bag is None:  # stopped on a write error
+            return
         for topic, _types in self.get_topic_names_and_types():
             if topic in self._recorded or not self._wanted(topic):
                 continue
@@ -174,6 +204,9 @@ class RecorderNode(KiteNode):
             self.bag.add_topic(topic, type_name, offered,
                                type_description_hash=str(publishers[0].topic_type_hash))
         except BagError as error:
+            if self.bag is not None and self.bag.failed is not None:
+                self._stop_on(error)
+                return
             self.get_logger().warning(f"not recording {topic}: {error}")
             self._recorded[topic] = None
             return
@@ -188,8 +221,13 @@ class RecorderNode(KiteNode):
                 tf.TF_TOPIC not in self._recorded:
             # No node publishes /tf (no tf2_msgs wheel): world → kite from each pose instead.
             assert self.bag is not None
-            self.bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered, definition=tf.tf_definition(),
-                               type_description_hash=tf.tf_type_hash())
+            try:
+                self.bag.add_topic(tf.TF_TOPIC, tf.TF_TYPE, offered,
+                                   definition=tf.tf_definition(),
+                                   type_description_hash=tf.tf_type_hash())
+            except BagError as error:
+                self._stop_on(error)
+                return
             self._recorded[tf.TF_TOPIC] = None
             self._tf_from = topic
 
@@ -223,13 +261,31 @@ class RecorderNode(KiteNode):
                 data, info = message
         except InvalidHandle:
             pass  # the subscription went (shutdown) between two takes
+        except BagError as error:
+            self._stop_on(error)
         finally:
             self._unflushed += taken
 
     def _flush(self) -> None:
         if self.bag is not None and self._unflushed:
-            self.bag.flush()
+            try:
+                self.bag.flush()
+            except BagError as error:
+                self._stop_on(error)
             self._unflushed = 0
+
+    def _stop_on(self, error: BagError) -> None:
+        """A write failed (a full disk): one error line, no more writing, exit code 1.
+
+        The storage file keeps every chunk written before; it is not finalised (that would
+        fail the same way), and ``kite-bag recover`` rebuilds a bag from it.
+        """
+        bag, self.bag = self.bag, None
+        where = bag.path if bag is not None else self.config.output
+        self.get_logger().error(
+            f"{error}; recording stopped, the bag is not finalised: 'kite-bag recover "
+            f"--output DIR {where}' rebuilds it from the chunks written before")
+        signals.request_stop(1)
 
     def close_bag(self, name: str) -> None:
         """Finalise the bag (idempotent); logs what it holds, as ``<name>_bag``.
@@ -239,7 +295,14 @@ class RecorderNode(KiteNode):
         if self.bag is None:
             return
         bag, self.bag = self.bag, None
-        metadata = bag.close()
+        try:
+            metadata = bag.close()
+        except BagError as error:
+            rclpy.logging.get_logger(f"{name}_bag").error(
+                f"{error}; the bag is not finalised: 'kite-bag recover --output DIR "
+                f"{bag.path}' rebuilds it from the chunks written before")
+            signals.request_stop(1)
+            return
         counts = ", ".join(f"{t.topic_metadata.name}: {t.message_count}"
                            for t in metadata.topics_with_message_count)
         # Usually runs after the context is shut down, when the node's logger can no longer
@@ -252,12 +315,14 @@ class RecorderNode(KiteNode):
     def destroy_node(self) -> None:
         """Destroy the node, then finalise the bag.
 
-        The subscriptions go first. After a signal the context is already shut down while the
-        middleware's threads still serve the node's readers, and a Fast DDS thread crashed the
-        process (SIGSEGV) in that window while the bag was being written and synced, leaving it
-        without ``metadata.yaml``. With the readers gone first, finalising is plain file work.
+        The subscriptions go first: a Fast DDS thread serving the node's readers once crashed
+        the process (SIGSEGV) while the bag was being written and synced, leaving it without
+        ``metadata.yaml``. With the readers gone first, finalising is plain file work, and
+        ``run_node`` ignores further signals while it runs (:mod:`kite_ros.nodes.signals`).
         """
         name = self.get_name()
+        if self._graph_events is not None:
+            self._graph_events.stop()  # its thread waits on the node's graph guard condition
         try:
             super().destroy_node()
         finally:
