@@ -7,9 +7,11 @@ executable of the package is safe even when started by hand. No ROS import here.
 
 - ``FASTDDS_DEFAULT_PROFILES_FILE``: the shipped ``config/fastdds-localhost.xml`` (UDP on
   127.0.0.1, shared memory, unicast discovery with 127.0.0.1 as initial peer).
-- ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``: rmw_fastrtps then leaves the profile's
-  transports alone. ``LOCALHOST`` would append a UDPv4 transport of rmw's own, without the
-  profile's interface whitelist, whose sockets are bound to 0.0.0.0 and the host's address.
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: the project's isolation rule, which keeps
+  discovery on this host even where the profile is missing or broken. rmw_fastrtps then adds a
+  UDPv4 transport of its own beside the profile's, without its interface whitelist: its two
+  output sockets (send-only, ephemeral ports) are bound to 0.0.0.0 and the host's address, while
+  everything the nodes listen on stays on 127.0.0.1 (``test/test_sockets.py``; README, "Sockets").
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def loopback_env(domain_id: int | None = None, log_dir: str | None = None) -> di
     """
     env = {
         "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
         "FASTDDS_DEFAULT_PROFILES_FILE": str(config_dir() / PROFILE_NAME),
         "ROS_LOG_DIR": log_dir or str(Path(tempfile.gettempdir()) / "kite_ros-log"),
     }

@@ -368,7 +368,7 @@ def test_domain_ids_are_exclusive(ros_session):
     import os
 
     assert os.environ["ROS_DOMAIN_ID"] == str(ros_session.domain_id)
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     other, lock = harness.claim_domain_id()
     try:
         assert other != ros_session.domain_id
