@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from kite_ros.control import ActuatorLimits, Measurement, OpenLoop, open_loop_delta
@@ -55,3 +56,22 @@ def test_the_law_object_reports_delta_saturation_and_keeps_r():
     assert command.delta == RANGE[1]
     assert command.delta_saturated and command.saturated and not command.r_saturated
     assert command.r == 1.1
+
+
+def test_spline_schedule_is_scipys_spline_and_its_derivatives():
+    """The schedule's own piece evaluation against scipy's PPoly, inside and beyond the knots.
+
+    Measured gap 1.8e-15 (round-off of two Horner orders); 1e-12 still fails a wrong piece, a
+    dropped coefficient or a wrong derivative factor by orders of magnitude.
+    """
+    from scipy.interpolate import CubicSpline
+
+    from kite_ros.control.open_loop import spline_schedule
+
+    knots = np.arange(0.0, 10.0, 0.05)
+    spline = CubicSpline(knots, np.sin(knots) + 0.1 * knots**2)
+    schedule = spline_schedule(spline)
+    for t in np.random.default_rng(7).uniform(-1.0, 11.0, 500):
+        assert schedule.value(t) == pytest.approx(float(spline(t)), abs=1e-12)
+        assert schedule.rate(t) == pytest.approx(float(spline(t, 1)), abs=1e-12)
+        assert schedule.accel(t) == pytest.approx(float(spline(t, 2)), abs=1e-12)

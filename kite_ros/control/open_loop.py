@@ -14,6 +14,7 @@ r·sin(δ − θ) higher, under a metre for the Table 1 kite.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -117,13 +118,37 @@ def open_loop_schedule(
     """
     times = np.arange(0.0, t_final + 2 * period, period)
     deltas = [open_loop_delta(params, altitude, wind(t), delta_range).delta for t in times]
-    spline = CubicSpline(times, deltas)
-    rate, accel = spline.derivative(1), spline.derivative(2)
-    return Schedule(
-        value=lambda t: float(spline(t)),
-        rate=lambda t: float(rate(t)),
-        accel=lambda t: float(accel(t)),
-    )
+    return spline_schedule(CubicSpline(times, deltas))
+
+
+def spline_schedule(spline: CubicSpline) -> Schedule:
+    """A cubic spline as a :class:`Schedule`: its value, slope and curvature at a time (s).
+
+    Evaluated here, one polynomial piece in Horner form, instead of through scipy's ``PPoly``
+    call, which costs ~20 µs a scalar: the integrator asks three times per RK4 stage, and that
+    was half the time of a flight. Beyond the knots the end pieces extend, as scipy's do.
+    """
+    knots = [float(x) for x in spline.x]
+    pieces = [(float(c3), float(c2), float(c1), float(c0)) for c3, c2, c1, c0 in spline.c.T]
+    last = len(pieces) - 1
+
+    def piece(t: float) -> tuple[float, float, float, float, float]:
+        i = min(max(bisect.bisect_right(knots, t) - 1, 0), last)
+        return (t - knots[i], *pieces[i])
+
+    def value(t: float) -> float:
+        dt, c3, c2, c1, c0 = piece(t)
+        return ((c3 * dt + c2) * dt + c1) * dt + c0
+
+    def rate(t: float) -> float:
+        dt, c3, c2, c1, _ = piece(t)
+        return (3.0 * c3 * dt + 2.0 * c2) * dt + c1
+
+    def accel(t: float) -> float:
+        dt, c3, c2, _, _ = piece(t)
+        return 6.0 * c3 * dt + 2.0 * c2
+
+    return Schedule(value=value, rate=rate, accel=accel)
 
 
 class OpenLoop:
