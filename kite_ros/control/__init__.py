@@ -23,7 +23,6 @@ from kite_ros.control.law import (
     make_law,
 )
 from kite_ros.control.lqr import Lqr
-from kite_ros.control.nmpc import Nmpc
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -33,6 +32,26 @@ from kite_ros.control.open_loop import (
 )
 from kite_ros.control.pid import Pid
 from kite_ros.control.winch_mode import WinchMode, winch_capable
+from kite_ros.model import KiteParams
+
+
+def nmpc(params: KiteParams, limits: ActuatorLimits, setpoint: float,
+         period: float) -> ControlLaw:
+    """The :class:`~kite_ros.control.nmpc.Nmpc` law; CasADi is imported on first use."""
+    from kite_ros.control.nmpc import Nmpc
+
+    return Nmpc(params, limits, setpoint, period)
+
+
+def __getattr__(name: str) -> object:
+    # ``kite_ros.control.Nmpc`` without importing CasADi with the package (half a second of
+    # every node's and worker's start-up).
+    if name == "Nmpc":
+        from kite_ros.control.nmpc import Nmpc
+
+        return Nmpc
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: The laws by name, as the controller node's ``law`` parameter and ``fly`` take them. ``pid``
 #: and ``lqr`` fly their winch mode (:class:`WinchMode`) when the limits give a winch range.
@@ -40,7 +59,7 @@ LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
     "pid": winch_capable(Pid),
     "lqr": winch_capable(Lqr),
-    "nmpc": Nmpc,
+    "nmpc": nmpc,
 }
 
 __all__ = [

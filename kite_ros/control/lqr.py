@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
@@ -82,6 +81,8 @@ class LqrWeights:
 def design_gain(params: KiteParams, point: OperatingPoint, limits: ActuatorLimits,
                 period: float, weights: LqrWeights = LqrWeights()) -> np.ndarray:
     """The discrete LQR gain K (inputs × states of :func:`state_names`) about ``point``."""
+    import control  # python-control (and the matplotlib it imports): ~1.5 s, paid only here
+
     a, b = linear_model(params, point, limits)
     plant = control.c2d(control.ss(a, b, np.eye(a.shape[0]), 0.0), period, method="zoh")
     scale = {
