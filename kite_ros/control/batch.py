@@ -5,8 +5,9 @@
 - :class:`BatchServo`: the servo of :mod:`kite_ros.actuator` on N motors, the same equations
   written on arrays (the scalar class works on floats only).
 - :class:`BatchPid`, :class:`BatchLqr`: ``Pid.update`` and ``Lqr.update`` on N measurements,
-  with the scalar laws' own tables (their ``build_table``, i.e. ``trim``, ``sensitivities``
-  and ``design_gain``) and the same formulas.
+  with the scalar laws' own tables (their ``GainSchedule.build``: ``trim``, ``sensitivities``
+  and ``design_gain``), the schedule's own lookup (``WindTable.at``, ``Scheduled.of``) and
+  envelope guard (``GainSchedule.protect``) on arrays, and the laws' formulas on arrays.
 - :func:`fly_batch`: the loop of :func:`kite_ros.control.fly.closed_loop` with
   :class:`~kite_ros.control.fly.DelayedSensors`, on N kites; it returns per-flight metrics
   (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given.
@@ -26,17 +27,24 @@ from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.control.law import ActuatorLimits, Measurement, make_law
 from kite_ros.control.lqr import Lqr
 from kite_ros.control.pid import _MIN_SENSITIVITY, Pid
-from kite_ros.control.schedule import WIND_GRID, WindTable
+from kite_ros.control.schedule import (
+    _HEAD,
+    WIND_GRID,
+    Scheduled,
+    WindTable,
+    envelope_top,
+    pitch_roots,
+    reachable_setpoint,
+    state_names,
+)
 from kite_ros.model import (
     Bridle,
     KiteParams,
     airflow,
     flight_events,
-    line_angle,
     line_tension,
     rk4_step,
 )
-from kite_ros.model.equilibrium import grid_roots  # the model's root search, as schedule uses it
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
@@ -177,82 +185,74 @@ class BatchMeasurement(NamedTuple):
 
 
 class _Tables:
-    """Each kite's table of the scalar law (its own ``build_table``), shared where equal.
+    """Each kite's table of the scalar law (its ``GainSchedule.build``), shared where equal.
 
     A scalar law builds its table when it is reset: from the grid wind nearest the measured
     one, the first row's pitch and bridle angle the roots of eqs. 23–24 nearest the measured
-    (θ, δ), the other rows following their neighbours. Kites that start at the same grid wind
-    and pick the same pitch root (the bridle root follows: every kite starts with δ = δ0) get
-    the same table, so one is built per such group, from its first kite's reading; tables are
-    kept per process (:data:`_TABLE_CACHE`) for the next batch of the same ensemble.
+    (θ, δ) for the :func:`~kite_ros.control.schedule.reachable_setpoint` there (which depends
+    on θ's side of the top of the envelope), the other rows following their neighbours. Kites
+    that start at the same grid wind, on the same side of the top, nearest the same pitch root
+    and with the same δ get the same table, so one is built per such group, from its first
+    kite's reading; tables (lazy: rows built as the winds reach them) are kept per process
+    (:data:`_TABLE_CACHE`) for the next batch of the same ensemble.
     """
 
     def __init__(self, name: str, law: Pid | Lqr, reset: BatchMeasurement) -> None:
+        params, setpoint = law.params, law.setpoint
         starts = np.argmin(np.abs(WIND_GRID[:, None] - reset.wind[None, :]), axis=0)
-        branch = np.full(reset.wind.size, -1)
-        for start in np.unique(starts):
-            members = np.flatnonzero(starts == start)
-            roots = _pitch_roots(law.params, law.setpoint, float(WIND_GRID[start]))
-            if roots.size:
-                branch[members] = np.argmin(np.abs(roots[:, None] - reset.theta[members]), axis=0)
+        keys: list[tuple[int, bool, int, float]] = []
+        branches: dict[tuple[int, bool], np.ndarray] = {}
+        tops = {int(i): envelope_top(params, float(WIND_GRID[i])) for i in np.unique(starts)}
+        for k in range(reset.wind.size):
+            start, theta = int(starts[k]), float(reset.theta[k])
+            high = theta > tops[start]
+            if (start, high) not in branches:
+                aim, _ = reachable_setpoint(params, setpoint, float(WIND_GRID[start]), theta)
+                branches[start, high] = np.array(pitch_roots(
+                    params, math.asin(aim / params.l), float(WIND_GRID[start])))
+            roots = branches[start, high]
+            root = int(np.argmin(np.abs(roots - theta))) if roots.size else -1
+            keys.append((start, high, root, float(reset.delta[k])))
         self.groups: list[tuple[WindTable, np.ndarray]] = []
         #: Kites whose law could not be reset (``reset`` raises ``ValueError``), (N,).
         self.failed = np.zeros(reset.wind.size, dtype=bool)
-        design = (name, law.params, law.limits, law.setpoint, law.period)
-        for start, root in sorted(set(zip(starts.tolist(), branch.tolist()))):
-            members = np.flatnonzero((starts == start) & (branch == root))
-            key = (*design, start, root)
-            if key not in _TABLE_CACHE:
+        design = (name, params, law.limits, setpoint, law.period)
+        for key in sorted(set(keys)):
+            members = np.array([k for k, other in enumerate(keys) if other == key])
+            cached = (*design, *key)
+            if cached not in _TABLE_CACHE:
                 try:
-                    _TABLE_CACHE[key] = law.build_table(_measurement(reset, int(members[0])))
+                    _TABLE_CACHE[cached] = law.schedule.build(
+                        _measurement(reset, int(members[0])), setpoint)
                 except ValueError:
-                    _TABLE_CACHE[key] = None
-            table = _TABLE_CACHE[key]
+                    _TABLE_CACHE[cached] = None
+            table = _TABLE_CACHE[cached]
             if table is None:
                 self.failed[members] = True
             else:
                 self.groups.append((table, members))
 
-    def at(self, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows and slopes (N, columns) at ``wind`` (``WindTable.at``), and where it answers."""
-        width = self.groups[0][0].values.shape[1] if self.groups else 1
-        rows = np.zeros((wind.size, width))
-        slopes = np.zeros((wind.size, width))
-        valid = np.zeros(wind.size, dtype=bool)
+    def at(self, wind: np.ndarray, columns: int) -> tuple[Scheduled, np.ndarray]:
+        """The schedules at ``wind`` (``GainSchedule.at`` on N kites), and where they answer.
+
+        A row has ``columns`` values. Where the law does not answer (it could not be reset,
+        or the wind is not finite: ``Pid.update``/``Lqr.update`` raise) the values are zeros.
+        """
+        valid = np.isfinite(wind) & ~self.failed
+        rows = np.zeros((wind.size, columns))
+        slopes = np.zeros((wind.size, columns))
+        off = np.zeros(wind.size, dtype=bool)
         for table, members in self.groups:
-            w = wind[members]
-            lo, hi = table.flyable
-            ok = np.isfinite(w) & (w >= lo) & (w <= hi)
-            valid[members] = ok
-            if lo == hi:
-                rows[members] = table.values[0]
-                continue
-            winds = table.winds[table.first:table.last + 1]
-            w = np.where(ok, w, lo)
-            i = np.minimum(np.searchsorted(winds, w, side="right") - 1, winds.size - 2)
-            span = winds[i + 1] - winds[i]
-            s = ((w - winds[i]) / span)[:, None]
-            below, above = table.values[i], table.values[i + 1]
-            slopes[members] = (above - below) / span[:, None]
-            rows[members] = (1.0 - s) * below + s * above
-        return rows, slopes, valid
+            ok = valid[members]
+            if ok.any():
+                answering = members[ok]
+                rows[answering], slopes[answering], off[answering] = table.at(wind[answering])
+        return Scheduled.of(rows, slopes, off), valid
 
 
-#: Tables by (law, params, limits, setpoint, period, start grid index, pitch root); ``None``
-#: where the law cannot be reset. The scalar laws' tables take about a second each.
+#: Tables by (law, params, limits, setpoint, period, start grid index, side of the top,
+#: pitch root, δ); ``None`` where the law cannot be reset.
 _TABLE_CACHE: dict[tuple[Any, ...], WindTable | None] = {}
-
-
-def _pitch_roots(params: KiteParams, setpoint: float, wind: float) -> np.ndarray:
-    """The unstalled pitches (rad) among which ``trim`` picks the one nearest a flight's θ.
-
-    The smallest adapter over ``kite_ros.control.schedule._pitch``'s search (same grid, same
-    bracketing root search of the model), which returns only the chosen root.
-    """
-    gamma = math.asin(setpoint / params.l)
-    top = min(params.alpha_stall, math.pi / 2) - 1e-9
-    grid = np.linspace(1e-6, top, 2001)
-    return np.array(grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid))
 
 
 def _measurement(m: BatchMeasurement, k: int) -> Measurement:
@@ -269,6 +269,7 @@ class _BatchLaw:
         self.limits: ActuatorLimits = law.limits
         self.setpoint = float(law.setpoint)
         self.period = float(law.period)
+        self.uses_r = law.limits.r_range is not None
         self.integral = np.zeros(n)
         self.tables: _Tables | None = None
 
@@ -278,7 +279,7 @@ class _BatchLaw:
         r_lo, r_hi = self.limits.r_range
         r = np.minimum(np.maximum(want_r, r_lo), r_hi)
         saturated = (np.abs(r - want_r) > _SATURATION_TOL) | (
-            (trim_saturated > 0.5) & ((r == r_lo) | (r == r_hi)))
+            trim_saturated & ((r == r_lo) | (r == r_hi)))
         return r, saturated
 
 
@@ -293,13 +294,16 @@ class BatchPid(_BatchLaw):
     def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
         """(δ, r, δ saturated, r saturated, answered): ``Pid.update`` per kite.
 
-        Where the table does not answer (``Pid.update`` raises) the outputs are meaningless
+        Where the law does not answer (``Pid.update`` raises) the outputs are meaningless
         and the integral is kept.
         """
         assert self.tables is not None and isinstance(self.law, Pid)
         k = self.law.gains
-        row, _, valid = self.tables.at(m.wind)
-        delta_ref, r_ref, _, _, g_delta, g_r, trim_delta_saturated, trim_r_saturated = row.T
+        at, valid = self.tables.at(m.wind, _HEAD + 2)
+        delta_ref, r_ref = at.point[0], at.point[1]
+        g_delta, g_r = at.extra
+        trim_delta_saturated = at.delta_saturated | at.off_table
+        trim_r_saturated = at.r_saturated | at.off_table
         g_delta = np.copysign(np.maximum(np.abs(g_delta), _MIN_SENSITIVITY), g_delta)
         error = m.altitude_q - self.setpoint
         error_rate = self.law.params.l * np.cos(m.gamma) * m.gamma_rate
@@ -308,10 +312,10 @@ class BatchPid(_BatchLaw):
         want_delta = delta_ref + wanted / g_delta
         delta = np.minimum(np.maximum(want_delta, lo), hi)
         delta_saturated = (np.abs(delta - want_delta) > _SATURATION_TOL) | (
-            (trim_delta_saturated > 0.5) & ((delta == lo) | (delta == hi)))
+            trim_delta_saturated & ((delta == lo) | (delta == hi)))
         applied = (delta - delta_ref) * g_delta
         r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
-        if self.limits.r_range is not None:
+        if self.uses_r:
             moves = np.abs(g_r) > 0
             divisor = np.where(moves, g_r, 1.0)
             want_r = r_ref + (wanted - applied) / divisor
@@ -319,9 +323,12 @@ class BatchPid(_BatchLaw):
             r = np.where(moves, clamped, m.r)
             r_saturated = moves & clamped_saturated
             applied = np.where(moves, applied + (r - r_ref) * g_r, applied)
+        delta, r, capped = self.law.schedule.protect(m.wind, at, delta, r)
+        held = valid & ~(at.off_table | capped)  # elsewhere the setpoint is not held
         step = self.period * (k.integral * error - (applied - wanted) / k.tracking_time)
-        self.integral = np.where(valid, self.integral + step, self.integral)
-        return delta, r, delta_saturated, r_saturated, valid
+        self.integral = np.where(held, self.integral + step, self.integral)
+        lost = at.off_table | capped
+        return (delta, r, delta_saturated | lost, r_saturated | (lost & self.uses_r), valid)
 
 
 class BatchLqr(_BatchLaw):
@@ -336,29 +343,34 @@ class BatchLqr(_BatchLaw):
     def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
         """(δ, r, δ saturated, r saturated, answered): ``Lqr.update`` per kite."""
         assert self.tables is not None
-        row, slope, valid = self.tables.at(m.wind)
+        states = len(state_names(self.limits))
+        inputs = 2 if self.uses_r else 1
+        at, valid = self.tables.at(m.wind, _HEAD + inputs * states)
         wind_rate = (m.wind - self.wind) / self.period
         self.wind = np.where(valid, m.wind, self.wind)
-        delta_ref, r_ref, gamma_ref, theta_ref = row[:, :4].T
-        delta_rate_ref, r_rate_ref, _, theta_rate_ref = (slope[:, :4] * wind_rate[:, None]).T
-        uses_r = self.limits.r_range is not None
+        delta_ref, r_ref, gamma_ref, theta_ref = at.point
+        delta_rate_ref, r_rate_ref, _, theta_rate_ref = at.rate * wind_rate
         deviation = [m.gamma - gamma_ref, m.gamma_rate, m.theta - theta_ref,
                      m.theta_rate - theta_rate_ref, m.delta - delta_ref,
                      m.delta_rate - delta_rate_ref]
-        if uses_r:
+        if self.uses_r:
             deviation += [m.r - r_ref, m.r_rate - r_rate_ref]
         deviation.append(self.integral)
-        states = np.stack(deviation, axis=1)
-        gain = row[:, 6:].reshape(m.wind.size, 2 if uses_r else 1, len(deviation))
-        u = -np.einsum("nij,nj->ni", gain, states)
+        gain = at.extra.T.reshape(m.wind.size, inputs, states)
+        u = -np.einsum("nij,jn->ni", gain, np.array(deviation))
         lo, hi = self.limits.delta_range
         want_delta = delta_ref + u[:, 0]
         delta = np.minimum(np.maximum(want_delta, lo), hi)
-        delta_saturated = (np.abs(delta - want_delta) > _SATURATION_TOL) | (
-            (row[:, 4] > 0.5) & ((delta == lo) | (delta == hi)))
+        # As Lqr.update: a trim on a stop, or off the table, is a saturation too.
+        delta_saturated = ((np.abs(delta - want_delta) > _SATURATION_TOL) | at.off_table
+                           | (at.delta_saturated & ((delta == lo) | (delta == hi))))
         r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
-        if uses_r:
-            r, r_saturated = self._clamp_r(r_ref + u[:, 1], row[:, 5])
+        if self.uses_r:
+            r, r_saturated = self._clamp_r(r_ref + u[:, 1], at.r_saturated)
+            r_saturated = r_saturated | at.off_table
+        delta, r, capped = self.law.schedule.protect(m.wind, at, delta, r)
+        delta_saturated = delta_saturated | capped
+        r_saturated = r_saturated | (capped & self.uses_r)
         error = m.altitude_q - self.setpoint
         holds = valid & ~(delta_saturated | r_saturated)
         self.integral = np.where(holds, self.integral + error * self.period, self.integral)
@@ -541,7 +553,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
             alive = alive & ~stops
             x = tuple(np.where(alive, v, old) for v, old in zip(new, x))
             end = bridles[2]
-            bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(end, bridle)))
+            # The line is the design's fixed one (l None): only δ and r and their motion.
+            bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(end[:6], bridle[:6])))
             sim_wind = np.where(alive, w, sim_wind)
             delta_travel += np.where(alive, np.abs(bridle.delta - applied[0]), 0.0)
             r_travel += np.where(alive, np.abs(bridle.r - applied[1]), 0.0)

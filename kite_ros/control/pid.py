@@ -106,10 +106,6 @@ class Pid:
         """The schedule's table for the current flight and setpoint (``None`` before reset)."""
         return self.schedule.table
 
-    def build_table(self, measurement: Measurement) -> WindTable:
-        """A table of :attr:`schedule` for this setpoint from ``measurement``, not kept."""
-        return self.schedule.build(measurement, self.setpoint)
-
     def reset(self, measurement: Measurement) -> None:
         """Clear the integral; the feed-forward follows this flight."""
         self._integral = 0.0

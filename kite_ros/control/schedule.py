@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
@@ -37,8 +38,8 @@ from kite_ros.model import (
 from kite_ros.model.equilibrium import grid_roots
 
 __all__ = ["DELTA_MARGIN", "ENVELOPE_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint",
-           "Scheduled", "WindTable", "envelope_top", "linear_model", "reachable_setpoint",
-           "state_names", "trim"]
+           "Scheduled", "WindTable", "envelope_top", "linear_model", "pitch_roots",
+           "reachable_setpoint", "state_names", "trim"]
 
 #: How far inside its (lower, upper) limit (rad) the trim keeps δ when r can take over: at the
 #: end of a rising gust, the paper's saturating case, both actuators are then off their limits,
@@ -97,15 +98,20 @@ def _nearest(roots: list[float], near: float | None, what: str) -> float:
     return roots[0] if near is None else min(roots, key=lambda v: abs(v - near))
 
 
-def _pitch(params: KiteParams, gamma: float, wind: float, near: float | None) -> float:
-    """An unstalled pitch (rad) whose equilibrium line angle (eq. 24) is Γ.
+def pitch_roots(params: KiteParams, gamma: float, wind: float) -> list[float]:
+    """The unstalled pitches (rad, ascending) whose equilibrium line angle (eq. 24) is Γ.
 
     Γ(θ) rises to a maximum and falls again, so a Γ below the top has two pitches: the low one
     the paper's law takes, and the high one of the Hopf band near the top of the envelope.
     """
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+    return grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+
+
+def _pitch(params: KiteParams, gamma: float, wind: float, near: float | None) -> float:
+    """The :func:`pitch_roots` root nearest ``near`` (the lowest without one)."""
+    roots = pitch_roots(params, gamma, wind)
     return _nearest(roots, near, f"no unstalled pitch gives a line angle of "
                     f"{math.degrees(gamma):.6g}° at wind = {wind:.6g} m/s")
 
@@ -298,41 +304,44 @@ class WindTable:
             self.first = edge
 
     @property
-    def values(self) -> np.ndarray:
-        """Every row, from the lowest to the highest grid wind with one; builds the table."""
-        self._extend(1, self.winds.size - 1)
-        self._extend(-1, 0)
-        return np.stack([self._rows[i] for i in range(self.first, self.last + 1)])
-
-    @property
     def flyable(self) -> tuple[float, float]:
         """The lowest and highest grid wind with a row (m/s); builds the whole table."""
         self._extend(1, self.winds.size - 1)
         self._extend(-1, 0)
         return float(self.winds[self.first]), float(self.winds[self.last])
 
-    def at(self, wind: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    def at(self, wind: Any) -> tuple[np.ndarray, np.ndarray, Any]:
         """The row at ``wind`` (m/s), interpolated, its slope d(row)/dW0, and if off the rows.
 
         Off the rows (``wind`` outside the winds that have one) the row is the nearest edge's
-        and the slope zero. ``ValueError`` for a non-finite wind.
+        and the slope zero. ``wind`` may be an (N,) array (N kites on one table): the rows and
+        slopes are then (N, columns), the flags (N,). ``ValueError`` for a non-finite wind.
         """
-        if not math.isfinite(wind):
+        winds = np.atleast_1d(np.asarray(wind, dtype=float))
+        if not np.isfinite(winds).all():
             raise ValueError(f"the wind must be finite, got {wind}")
-        i = int(np.searchsorted(self.winds, wind, side="right")) - 1
-        self._extend(1, min(i + 1, self.winds.size - 1))
-        self._extend(-1, max(i, 0))
-        lo, hi = float(self.winds[self.first]), float(self.winds[self.last])
-        if not lo <= wind <= hi:
-            edge = self._rows[self.first if wind < lo else self.last]
-            return edge.copy(), np.zeros_like(edge), True
+        i = np.searchsorted(self.winds, winds, side="right") - 1
+        self._extend(1, min(int(i.max()) + 1, self.winds.size - 1))
+        self._extend(-1, max(int(i.min()), 0))
+        lo, hi = self.winds[self.first], self.winds[self.last]
+        off = (winds < lo) | (winds > hi)
+        rows = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
         if self.first == self.last:
-            return self._rows[self.first].copy(), np.zeros_like(self._rows[self.first]), False
-        i = min(max(i, self.first), self.last - 1)
-        width = self.winds[i + 1] - self.winds[i]
-        s = (wind - self.winds[i]) / width
-        slope = (self._rows[i + 1] - self._rows[i]) / width
-        return (1.0 - s) * self._rows[i] + s * self._rows[i + 1], slope, False
+            row, slope = rows[np.zeros(winds.size, dtype=int)], np.zeros((winds.size,
+                                                                         rows.shape[1]))
+        else:
+            # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope.
+            w = np.minimum(np.maximum(winds, lo), hi)
+            i = np.minimum(np.maximum(np.searchsorted(self.winds, w, side="right") - 1,
+                                      self.first), self.last - 1)
+            width = self.winds[i + 1] - self.winds[i]
+            s = ((w - self.winds[i]) / width)[:, None]
+            below, above = rows[i - self.first], rows[i + 1 - self.first]
+            row = (1.0 - s) * below + s * above
+            slope = np.where(off[:, None], 0.0, (above - below) / width[:, None])
+        if np.ndim(wind) == 0:
+            return row[0], slope[0], bool(off[0])
+        return row, slope, off
 
 
 @dataclass(frozen=True)
@@ -356,29 +365,46 @@ class Scheduled:
     extra
         The law's own columns (gains, sensitivities), interpolated.
 
+    On N kites (:meth:`of` N rows) each field gains a last axis of N: ``point`` and ``rate``
+    are (4, N), ``extra`` (columns, N), the flags and ``top`` (N,) arrays.
+
     """
 
     point: np.ndarray
     rate: np.ndarray
-    delta_saturated: bool
-    r_saturated: bool
-    off_table: bool
-    top: float
+    delta_saturated: Any
+    r_saturated: Any
+    off_table: Any
+    top: Any
     extra: np.ndarray
+
+    @classmethod
+    def of(cls, row: np.ndarray, slope: np.ndarray, off: Any) -> Scheduled:
+        """From a :class:`GainSchedule` table's :meth:`WindTable.at` at one wind or at N."""
+        head, rate = row.T, slope.T  # columns first, with or without the kites' axis
+        flags = head[4:7] > 0.5
+        if np.ndim(off) == 0:
+            return cls(head[:4], rate[:4], bool(flags[0]), bool(flags[1]),
+                       off or bool(flags[2]), float(head[7]), head[_HEAD:])
+        return cls(head[:4], rate[:4], flags[0], flags[1], off | flags[2], head[7],
+                   head[_HEAD:])
+
+
+#: Columns of a :class:`GainSchedule` row before the law's own.
+_HEAD = 8
 
 
 class GainSchedule:
     """The operating points of a setpoint over W0 and a law's own columns, for one flight.
 
-    Each row is (δ*, r*, Γ*, θ*, δ* saturated, r* saturated, lowered, *``columns(point)``):
+    Each row is (δ*, r*, Γ*, θ*, δ* saturated, r* saturated, lowered, :func:`envelope_top`,
+    *``columns(point)``):
     the :func:`trim` at that wind for the :func:`reachable_setpoint` (the setpoint, or lower
     where it would take the kite over the top of the envelope: ``lowered``), followed along W0
     from the flight's own (θ, δ) at the wind of :meth:`reset` (so that a kite in the Hopf band
     stays on its branch of high pitch), then the law's columns. The law resets it (and its own
     integrators) when :meth:`stale`: first, and when its setpoint changes.
     """
-
-    _HEAD = 8
 
     def __init__(self, params: KiteParams, limits: ActuatorLimits,
                  columns: Callable[[OperatingPoint], np.ndarray]) -> None:
@@ -417,12 +443,9 @@ class GainSchedule:
         """The schedule at the measured wind; ``RuntimeError`` before :meth:`reset`."""
         if self.table is None:
             raise RuntimeError("GainSchedule.at before reset")
-        row, slope, off = self.table.at(measurement.wind)
-        return Scheduled(row[:4], slope[:4], bool(row[4] > 0.5), bool(row[5] > 0.5),
-                         off or bool(row[6] > 0.5), float(row[7]), row[self._HEAD:])
+        return Scheduled.of(*self.table.at(measurement.wind))
 
-    def protect(self, wind: float, at: Scheduled, delta: float,
-                r: float) -> tuple[float, float, bool]:
+    def protect(self, wind: Any, at: Scheduled, delta: Any, r: Any) -> tuple[Any, Any, Any]:
         """The command (δ rad, r m) kept from trimming the kite past the top of the envelope.
 
         On the low-pitch side of the top (the operating point's pitch below it), a bridle
@@ -431,20 +454,25 @@ class GainSchedule:
         lowers the kite, and a feedback asking to climb would push it on into a stall (the
         pitch mode, about 4 1/s, follows the bridle's trim within a quarter second). Returns
         the command and whether it was pulled back. The high-pitch side (the Hopf band) is
-        left alone: below its top lies the low side, which is stable.
+        left alone: below its top lies the low side, which is stable. On N kites (``at`` of
+        N rows, the others (N,) arrays or floats) each is (N,).
         """
-        top = at.top
-        reference = (float(at.point[0]), float(at.point[1]))
-        if not at.point[3] < top:
-            return delta, r, False
+        delta_ref, r_ref, theta_ref = at.point[[0, 1, 3]]
+        shape = np.broadcast(wind, at.top, delta_ref, r_ref, delta, r).shape
+        w, top, d0, r0, d1, r1 = (np.broadcast_to(v, shape).ravel()
+                                  for v in (wind, at.top, delta_ref, r_ref, delta, r))
 
-        def balance(s: float) -> float:
-            return float(pitch_balance(self.params, top, reference[0] + s * (delta - reference[0]),
-                                       wind, reference[1] + s * (r - reference[1])))
+        def balance(s: float, k: Any = slice(None)) -> Any:
+            return pitch_balance(self.params, top[k], d0[k] + s * (d1[k] - d0[k]), w[k],
+                                 r0[k] + s * (r1[k] - r0[k]))
 
         inside = balance(0.0)
-        if inside == 0.0 or math.copysign(1.0, balance(1.0)) == math.copysign(1.0, inside):
-            return delta, r, False
-        s = brentq(balance, 0.0, 1.0, xtol=1e-9)
-        return (reference[0] + s * (delta - reference[0]),
-                reference[1] + s * (r - reference[1]), True)
+        capped = (np.broadcast_to(theta_ref < at.top, shape).ravel() & (inside != 0.0)
+                  & (np.copysign(1.0, balance(1.0)) != np.copysign(1.0, inside)))
+        delta_out, r_out = d1.copy(), r1.copy()
+        for k in np.flatnonzero(capped):  # where the line crosses the top: rare, one by one
+            s = brentq(lambda s, k=k: float(balance(s, k)), 0.0, 1.0, xtol=1e-9)
+            delta_out[k], r_out[k] = d0[k] + s * (d1[k] - d0[k]), r0[k] + s * (r1[k] - r0[k])
+        if shape:
+            return delta_out, r_out, capped
+        return (delta_out[0], r_out[0], True) if capped[0] else (delta, r, False)
