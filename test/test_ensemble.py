@@ -145,10 +145,14 @@ def test_batch_law_equals_the_scalar_law(name, smoke):
 
     def measurements() -> list[Measurement]:
         gamma = trim.gamma + rng.normal(0, 0.01, n)
+        # One kite in three reads a wind anywhere from below to above the table (the laws
+        # clamp the scheduling wind to its edge and say off_table).
+        winds = np.where(np.arange(n) % 3 == 0, rng.uniform(1.0, 18.0, n),
+                         rng.uniform(6.95, 7.7, n))
         return [Measurement(0.0, float(w), float(g), float(gr), float(th), float(tr),
                             float(d), params.r, params.l * math.sin(g), float(dr), 0.0)
                 for w, g, gr, th, tr, d, dr in zip(
-                    rng.uniform(6.95, 7.7, n), gamma, rng.normal(0, 0.01, n),
+                    winds, gamma, rng.normal(0, 0.01, n),
                     trim.theta + rng.normal(0, 0.005, n), rng.normal(0, 0.05, n),
                     trim.delta + rng.normal(0, 0.02, n), rng.normal(0, 0.1, n))]
 
@@ -163,22 +167,18 @@ def test_batch_law_equals_the_scalar_law(name, smoke):
         law.reset(m)
     batch = batch_class(name, scalar_class(params, limit, held, 0.05), n)
     batch.reset(batched(first))
-    answered = 0
+    off_table = 0
     for _ in range(40):
         readings = measurements()
         delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()  # a finite wind always has an answer, on the table or at its edge
         for j, (law, m) in enumerate(zip(laws, readings)):
-            try:
-                command = law.update(m)
-            except ValueError:
-                assert not valid[j]
-                continue
-            answered += 1
-            assert valid[j]
+            command = law.update(m)
+            off_table += command.off_table
             assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0)
             assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0)
             assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
-    assert answered > 100
+    assert 10 < off_table < 40 * n - 10
 
 
 def test_start_states_are_the_useful_equilibria(smoke):
