@@ -283,6 +283,7 @@ class WindTable:
                              f"{self.winds[-1]:g} m/s: {errors[0]}")
         first = next(iter(self._rows))
         self.first, self.last = first, first
+        self._stacked: np.ndarray | None = None  # the rows first..last, until one is added
         self._open = {1: first < self.winds.size - 1, -1: first > 0}
 
     def _extend(self, direction: int, index: int) -> None:
@@ -297,6 +298,7 @@ class WindTable:
                 self._open[direction] = False
                 break
             edge = nxt
+            self._stacked = None
             self._open[direction] = 0 <= edge + direction < self.winds.size
         if direction > 0:
             self.last = edge
@@ -325,10 +327,11 @@ class WindTable:
         self._extend(-1, max(int(i.min()), 0))
         lo, hi = self.winds[self.first], self.winds[self.last]
         off = (winds < lo) | (winds > hi)
-        rows = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
+        if self._stacked is None:
+            self._stacked = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
+        rows = self._stacked
         if self.first == self.last:
-            row, slope = rows[np.zeros(winds.size, dtype=int)], np.zeros((winds.size,
-                                                                         rows.shape[1]))
+            row, slope = np.repeat(rows, winds.size, axis=0), np.zeros((winds.size, rows.shape[1]))
         else:
             # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope.
             w = np.minimum(np.maximum(winds, lo), hi)
