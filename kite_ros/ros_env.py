@@ -4,6 +4,14 @@ Fast DDS multicasts discovery on every interface by default; these machines may 
 loopback. :func:`loopback_env` gives the variables that keep discovery and data on 127.0.0.1 and
 shared memory, and :func:`apply_loopback_defaults` sets the ones a user has not set, so that every
 executable of the package is safe even when started by hand. No ROS import here.
+
+- ``FASTDDS_DEFAULT_PROFILES_FILE``: the shipped ``config/fastdds-localhost.xml`` (UDP on
+  127.0.0.1, shared memory, unicast discovery with 127.0.0.1 as initial peer).
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: the project's isolation rule, which keeps
+  discovery on this host even where the profile is missing or broken. rmw_fastrtps then adds a
+  UDPv4 transport of its own beside the profile's, without its interface whitelist: its two
+  output sockets (send-only, ephemeral ports) are bound to 0.0.0.0 and the host's address, while
+  everything the nodes listen on stays on 127.0.0.1 (``test/test_sockets.py``; README, "Sockets").
 """
 
 from __future__ import annotations
