@@ -185,8 +185,14 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
         # simulator holds there (end_time_s), however late the orchestrator sees the clock.
         np.testing.assert_allclose(np.diff(t), PERIOD_S, atol=1e-6, err_msg=topic)
         assert t[-1] == pytest.approx(DURATION_S, abs=1e-6), topic
-        # Only the wind may reach the recorder late (see kite_ros.scenario); nothing may be
-        # lost of what the gust changes.
+        # Only the wind may reach the recorder late, and why (issue 15 asked): kite-scenario
+        # starts the clock once the graph shows the recorder's subscriptions to the wind topics,
+        # but a subscription in the graph is not yet a match on the wind node's writer, and
+        # samples written before the match are lost (volatile durability). The recorder now
+        # subscribes on the graph event, yet a run at load ~3 (CI alongside) still lost the first
+        # 0.70 s (14 ticks) of /wind. A tick-exact start needs the wind's samples kept for late
+        # readers (transient local with a depth), not done; so the bound is the gust's start,
+        # so that nothing the gust changes is lost.
         if topic in WIND_TOPICS:
             assert t[0] <= GUST_START_S - 2.0, topic
             assert counts[topic] >= len(t) >= ticks / 2
