@@ -111,10 +111,11 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     assert 0 < inboxes["line_tension"].messages[-1].data < 10.0
     joints = inboxes["joint_states"].messages[-1]
     assert inboxes["bridle_length"].messages[-1].data == KITE.r
-    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length"]
-    np.testing.assert_allclose(joints.position, [EQ.gamma, EQ.theta, math.radians(55), KITE.r],
-                               atol=1e-9)
-    np.testing.assert_allclose(joints.velocity, [0, 0, 0, 0], atol=1e-9)
+    assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length",
+                                 "line_length"]
+    np.testing.assert_allclose(
+        joints.position, [EQ.gamma, EQ.theta, math.radians(55), KITE.r, KITE.l], atol=1e-9)
+    np.testing.assert_allclose(joints.velocity, [0, 0, 0, 0, 0], atol=1e-9)
     state = flight(inboxes)[-1]
     assert {k: state[k] for k in ("stalled", "past_zenith", "on_ground", "line_slack",
                                   "frozen", "wind", "wind_stale")} == {
@@ -169,7 +170,9 @@ def test_sim_clock_paces_at_the_factor_asked(launch, probe):
     """
     node, inboxes = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 3.0},
                           topics=("pose",), wait=("pose",))
-    probe.spin_for(0.5)  # past the start-up
+    # The first tick comes after the clock-owner check (CLOCK_OWNER_WAIT_S), then past start-up.
+    assert probe.spin_until(lambda: len(inboxes["pose"]) > 0, STARTUP_S), node.output()
+    probe.spin_for(0.5)
     first = (time.monotonic(), stamp_s(inboxes["pose"].messages[-1]))
     probe.spin_for(4.0)
     last = (time.monotonic(), stamp_s(inboxes["pose"].messages[-1]))
