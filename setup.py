@@ -48,6 +48,8 @@ TEST = [
     "colcon-core==0.21.3",
     "colcon-ros==0.5.0",
     "colcon-python-setup-py==0.2.9",
+    # test_secure's TLS bring-up gets one rerun (@pytest.mark.flaky); colcon-core brings it too.
+    "pytest-rerunfailures==16.7",
     # kite_ros.ensemble writes Parquet when pyarrow is there (optional at run time).
     "pyarrow==26.0.1",
 ]

@@ -144,6 +144,11 @@ def reached(node: harness.NodeProcess, topic: str) -> int:
     return count
 
 
+# One rerun: in one full CI run of 620 tests the recorder did not see the simulator's
+# /joint_states on its own host within 30 s of TLS discovery (b's commands it had); alone the test
+# passed 4 of 4 runs in 36 s. The rerun starts a new suite, so what it proves is unchanged: an
+# intruder never gets through, a valid one does.
+@pytest.mark.flaky(reruns=1, reruns_delay=2)
 @pytest.mark.ros
 @pytest.mark.netns
 def test_an_intruder_without_the_suites_certificate_reaches_nothing(suite, launch, tmp_path):
@@ -165,7 +170,10 @@ def test_an_intruder_without_the_suites_certificate_reaches_nothing(suite, launc
 
     # The suite itself talks over TLS: a's recorder records b's commands.
     for topic in ("/joint_states", "/bridle_angle_cmd"):
-        nodes["recorder"].wait_for_output(rf"recording {re.escape(topic)} \[", STARTUP_S)
+        try:
+            nodes["recorder"].wait_for_output(rf"recording {re.escape(topic)} \[", STARTUP_S)
+        except AssertionError as error:
+            raise AssertionError(f"{error}\n{logs()}") from None
     nodes["controller"].wait_for_output("law open_loop", STARTUP_S)
     for line in ("Error configuring TLS", "without security"):
         assert line not in logs()
