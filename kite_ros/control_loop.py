@@ -78,6 +78,23 @@ def default_setpoint(kite: KiteParams) -> float:
     return kite.l * math.sin(useful_equilibrium(kite, delta, wind).gamma)
 
 
+def _control_range(values: Mapping[str, Any], name: str, kite_value: float,
+                   why: str) -> tuple[float, float] | None:
+    """``(<name>_min, <name>_max)`` in m, or ``None`` when neither is set (not a control).
+
+    ``ValueError`` when only one is set, or when they do not hold the kite's own ``kite_value``.
+    """
+    lo, hi = values.get(f"{name}_min"), values.get(f"{name}_max")
+    if (lo is None) != (hi is None):
+        raise ValueError(f"{name}_min and {name}_max: set both ({why}) or neither")
+    if lo is None or hi is None:
+        return None
+    if not float(lo) <= kite_value <= float(hi) or not lo < hi:
+        raise ValueError(f"{name}_min, {name}_max ([{lo:g}, {hi:g}] m) must contain the kite's "
+                         f"{name} = {kite_value:g} m, {name}_min < {name}_max")
+    return float(lo), float(hi)
+
+
 def build_config(values: Mapping[str, Any]) -> ControllerConfig:
     """Build and check the configuration; ``ValueError`` names the offending parameter."""
     path = values["kite_params_file"]
@@ -86,24 +103,8 @@ def build_config(values: Mapping[str, Any]) -> ControllerConfig:
     if not lo < hi:
         raise ValueError(f"delta_min_deg ({values['delta_min_deg']:g}) must be below "
                          f"delta_max_deg ({values['delta_max_deg']:g})")
-    r_lo, r_hi = values.get("r_min"), values.get("r_max")
-    if (r_lo is None) != (r_hi is None):
-        raise ValueError("r_min and r_max: set both (r is a control) or neither")
-    r_range = None
-    if r_lo is not None and r_hi is not None:
-        if not float(r_lo) <= kite.r <= float(r_hi) or not r_lo < r_hi:
-            raise ValueError(f"r_min, r_max ([{r_lo:g}, {r_hi:g}] m) must contain the kite's "
-                             f"r = {kite.r:g} m, r_min < r_max")
-        r_range = (float(r_lo), float(r_hi))
-    l_lo, l_hi = values.get("l_min"), values.get("l_max")
-    if (l_lo is None) != (l_hi is None):
-        raise ValueError("l_min and l_max: set both (the winch is a control) or neither")
-    l_range = None
-    if l_lo is not None and l_hi is not None:
-        if not float(l_lo) <= kite.l <= float(l_hi) or not l_lo < l_hi:
-            raise ValueError(f"l_min, l_max ([{l_lo:g}, {l_hi:g}] m) must contain the kite's "
-                             f"l = {kite.l:g} m, l_min < l_max")
-        l_range = (float(l_lo), float(l_hi))
+    r_range = _control_range(values, "r", kite.r, "r is a control")
+    l_range = _control_range(values, "l", kite.l, "the winch is a control")
     setpoint = values.get("altitude_setpoint")
     setpoint = default_setpoint(kite) if setpoint is None else float(setpoint)
     top = kite.l if l_range is None else l_range[1]
