@@ -56,16 +56,26 @@ def build_order(names: Sequence[str]) -> list[str]:
     return [name for name in NODE_CLASSES if name in names]
 
 
+class _Parser(argparse.ArgumentParser):
+    """Lists the nodes in ``--help`` only: their summaries import every node module."""
+
+    def format_help(self) -> str:
+        nodes = "\n".join(f"  {name:<11}{summary(node_class(name))}" for name in NODE_CLASSES)
+        self.epilog = f"nodes (each one's parameters and topics: kite-<node> --help):\n{nodes}"
+        return super().format_help()
+
+
 def parser(program: str) -> argparse.ArgumentParser:
     """The command line outside ``--ros-args``."""
-    nodes = "\n".join(f"  {name:<11}{summary(node_class(name))}" for name in NODE_CLASSES)
-    return argparse.ArgumentParser(
+    cli = _Parser(
         prog=program,
         usage=f"{program} [-h] [--nodes NAME[,NAME...]] [--ros-args [-p [NODE:]NAME:=VALUE]... "
               "[--params-file FILE]... [-r FROM:=TO]...]",
         description=__doc__.splitlines()[0].replace("``", ""),
-        epilog=f"nodes (each one's parameters and topics: kite-<node> --help):\n{nodes}",
         formatter_class=argparse.RawDescriptionHelpFormatter)
+    cli.add_argument("--nodes", default=",".join(DEFAULT_NODES),
+                     help=f"comma-separated nodes to host (default {','.join(DEFAULT_NODES)})")
+    return cli
 
 
 def main(args: list[str] | None = None) -> int:
@@ -74,8 +84,6 @@ def main(args: list[str] | None = None) -> int:
     program = Path(argv[0]).name if argv else "kite-suite"
     own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     cli = parser(program)
-    cli.add_argument("--nodes", default=",".join(DEFAULT_NODES),
-                     help=f"comma-separated nodes to host (default {','.join(DEFAULT_NODES)})")
     options = cli.parse_args(own)
     try:
         names = build_order([name for name in options.nodes.split(",") if name])
