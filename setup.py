@@ -67,6 +67,8 @@ NODES = {
     "controller": "kite_ros.nodes.controller:main",
     "foxglove": "kite_ros.nodes.foxglove_bridge:main",
     "suite": "kite_ros.nodes.suite:main",
+    "fleet-simulator": "kite_ros.nodes.fleet_simulator:main",
+    "fleet-controller": "kite_ros.nodes.fleet_controller:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",

@@ -231,29 +231,42 @@ class KiteSimulation:
         self.wind = float(wind)
         winds = (self.wind, self.wind, self.wind)
         for _ in range(steps):
-            self.steps += 1
-            if self.frozen is not None:
-                continue
-            if self.reel is None and self.winch is None:
-                bridles = self.motor.step(self.dt, self.params.r)
-            else:
-                fixed = (self.params.r, 0.0, 0.0)
-                bridles = bridle_samples(
-                    self.motor.advance(self.dt),
-                    (fixed, fixed, fixed) if self.reel is None else self.reel.advance(self.dt),
-                    None if self.winch is None else self.winch.advance(self.dt))
-            x = rk4_step(self.params, self.state, self.dt, bridles, winds)
-            reason = self._terminal(x, bridles[2])
-            if reason is not None:
-                self.frozen = reason
-                continue
-            self.state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-            self._bridle = bridles[2]
-            if self.winch is not None:  # the line's work on the drum, by the trapezoid rule
-                power = float(line_tension(self.params, self.state, bridles[2], self.wind,
-                                           SCALAR)) * bridles[2].l_rate
-                self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
-                self._winch_power = power
+            bridles = self.begin_step()
+            if bridles is not None:
+                self.end_step(rk4_step(self.params, self.state, self.dt, bridles, winds),
+                              bridles)
+
+    def begin_step(self) -> tuple[Bridle, Bridle, Bridle] | None:
+        """Start one physics step: the clock moves on and the motors advance.
+
+        Returns the bridle at the step's start, middle and end, or None while frozen. The step
+        is finished by :meth:`end_step` with the integrated state (a fleet integrates many
+        kites' steps at once between the two).
+        """
+        self.steps += 1
+        if self.frozen is not None:
+            return None
+        if self.reel is None and self.winch is None:
+            return self.motor.step(self.dt, self.params.r)
+        fixed = (self.params.r, 0.0, 0.0)
+        return bridle_samples(
+            self.motor.advance(self.dt),
+            (fixed, fixed, fixed) if self.reel is None else self.reel.advance(self.dt),
+            None if self.winch is None else self.winch.advance(self.dt))
+
+    def end_step(self, x: Sequence[float], bridles: tuple[Bridle, Bridle, Bridle]) -> None:
+        """Finish the step :meth:`begin_step` started: take the end state ``x``, or freeze."""
+        reason = self._terminal(x, bridles[2])
+        if reason is not None:
+            self.frozen = reason
+            return
+        self.state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+        self._bridle = bridles[2]
+        if self.winch is not None:  # the line's work on the drum, by the trapezoid rule
+            power = float(line_tension(self.params, self.state, bridles[2], self.wind,
+                                       SCALAR)) * bridles[2].l_rate
+            self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
+            self._winch_power = power
 
     def _terminal(self, x: Sequence[float], bridle: Bridle) -> str | None:
         if not all(math.isfinite(v) for v in x):
