@@ -94,6 +94,13 @@ KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped")
 command, one message each per tick (about 400 KiB for the 120 s run)."""
 
 STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
+FLEET_STOP_ORDER = ["fleet_controller", "fleet_simulator", "recorder"]
+"""``--kites``: the controller first, so the fleet waits at a whole tick."""
+FLEET_TOPICS = tuple(t for t in SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
+                     if t not in ("/clock", "/bridle_length_cmd"))
+"""Each kite's topics in a fleet (under ``/kite<k>``); ``/clock`` is the fleet's."""
+TURBULENCE_LENGTH_M = 100.0
+"""``--turbulence``: the turbulence scale length L_u (m) around the mean 7 m/s."""
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
 START_DELAY_S = 2.0
@@ -128,6 +135,10 @@ class ScenarioConfig:
     domain_id: int | None = None
     log_dir: Path | None = None
     composed: bool = False
+    kites: int = 0
+    """``--kites``: a fleet of this many kites (0: the single-kite suite)."""
+    turbulence: float | None = None
+    """``--turbulence``: with ``kites``, each kite's own seeded turbulence of this σ (m/s)."""
 
     def bag_path(self) -> Path:
         """The bag directory: ``--output``, or ``bags/scenario_<date>-<time>``."""
@@ -143,6 +154,8 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
     lockstep), the wind :data:`WIND_FILE`; the overrides here set the tick rate and what the
     orchestration relies on.
     """
+    if config.kites:
+        return fleet_specs(config, bag)
     period_s = 1.0 / RATE_HZ
     scenario_file = config_dir() / SCENARIO_FILE
     specs = {
@@ -180,6 +193,71 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
             publishes=tuple(t for t in CONTROLLER_TOPICS
                             if config.r_range or t != "/bridle_length_cmd"))
     return specs
+
+
+def fleet_topics(config: ScenarioConfig) -> list[str]:
+    """What a fleet run records: each kite's share of ``--topics`` (and ``/clock``)."""
+    from kite_ros.fleet import namespaces
+
+    return [*(["/clock"] if "/clock" in config.topics else []),
+            *(f"{ns}{topic}" for ns in namespaces(config.kites) for topic in config.topics
+              if topic in FLEET_TOPICS)]
+
+
+def _sections() -> dict[str, dict[str, Any]]:
+    """The scenario's and the wind's parameter files, by node section."""
+    import yaml
+
+    sections = {}
+    for name in (SCENARIO_FILE, WIND_FILE):
+        with (config_dir() / name).open() as stream:
+            sections.update({node: values["ros__parameters"]
+                             for node, values in yaml.safe_load(stream).items()})
+    return sections
+
+
+def fleet_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
+    """The nodes of a ``--kites`` run: recorder, fleet simulator and fleet controller.
+
+    The fleet nodes take the single nodes' sections of :data:`SCENARIO_FILE` (and the wind's
+    of :data:`WIND_FILE`, or ``--turbulence``) as overrides: their nodes have other names.
+    """
+    from kite_ros.fleet import namespaces
+
+    period_s = 1.0 / RATE_HZ
+    sections = _sections()
+    if config.turbulence is None:
+        wind = {**sections["wind"], **({"t_start": config.gust_start_s}
+                                       if config.gust_start_s is not None else {})}
+    else:
+        wind = {"profile": "turbulence", "mean": 7.0, "intensity": config.turbulence,
+                "length_scale": TURBULENCE_LENGTH_M, "seed": 0}
+    # An empty string cannot go on a command line (-p name:=): it is the default anyway.
+    simulator = {key: value for key, value in sections["simulator"].items()
+                 if key not in ("lockstep_command", "lockstep_wind_period_s") and value != ""}
+    return {
+        "recorder": NodeSpec(
+            "recorder", "kite-recorder",
+            params={"output": str(bag), "topics": fleet_topics(config),
+                    "discovery_period_s": 0.05}),
+        "fleet_simulator": NodeSpec(
+            "fleet_simulator", "kite-fleet-simulator",
+            params={**simulator, **wind, "kites": config.kites,
+                    "wind_per_kite": config.turbulence is not None,
+                    "publish_rate_hz": RATE_HZ, "sim_start_time_s": SIM_START_S,
+                    "end_time_s": config.duration_s,
+                    "real_time_factor": 1.0 if config.realtime else 0.0,
+                    "lockstep_timeout_s": 3600.0, "lockstep_start_delay_s": START_DELAY_S},
+            publishes=tuple(f"{ns}{topic}" for ns in namespaces(config.kites)
+                            for topic in FLEET_TOPICS if topic in SIMULATOR_TOPICS + WIND_TOPICS)
+            + ("/clock",)),
+        "fleet_controller": NodeSpec(
+            "fleet_controller", "kite-fleet-controller",
+            params={**sections["controller"], "kites": config.kites, "law": config.law,
+                    "lockstep_wind_period_s": period_s},
+            publishes=tuple(f"{ns}{topic}" for ns in namespaces(config.kites)
+                            for topic in FLEET_TOPICS if topic in CONTROLLER_TOPICS)),
+    }
 
 
 def composed_spec(specs: dict[str, NodeSpec]) -> NodeSpec:
@@ -272,7 +350,7 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
     wall_start = time.monotonic()
     try:
         with Bringup(log_dir, domain_id, log=say) as bringup:
-            bringup.stop_order = STOP_ORDER
+            bringup.stop_order = FLEET_STOP_ORDER if config.kites else STOP_ORDER
             say(f"ROS_DOMAIN_ID={domain_id} (loopback only); node logs in {log_dir}")
             try:
                 _bring_up_and_fly(bringup, specs, config, say)
@@ -294,7 +372,14 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
         say(f"error: no finalised bag at {bag}")
         return code or 1, bag, None
     setpoint, line_length = setpoint_and_line()
-    summary = summarize(bag, gust_start_s(config), setpoint, line_length)
+    if config.kites:  # the first kite's summary in full, then the fleet's table
+        from kite_ros.fleet import namespaces
+
+        fleet = {ns: summarize(bag, gust_start_s(config), setpoint, line_length, ns)
+                 for ns in namespaces(config.kites)}
+        summary = replace(fleet["/kite1"], fleet=fleet)
+    else:
+        summary = summarize(bag, gust_start_s(config), setpoint, line_length)
     summary.law = config.law if config.control else None
     return code, bag, summary
 
@@ -342,16 +427,20 @@ def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
                     config: ScenarioConfig) -> None:
     bringup.start(specs["recorder"])
     bringup.wait_ready("recorder")
+    recorded = specs["recorder"].params["topics"]
     # Nothing is published before the first tick, and the simulator holds it until it sees
     # the wind: the recorder subscribes to the others at leisure, the wind opens the gate.
-    for group in (("simulator", "controller"), ("wind",)):
+    # A fleet: the controller opens the gate (the fleet simulator samples the wind itself).
+    groups = ((("fleet_simulator",), ("fleet_controller",)) if "fleet_simulator" in specs
+              else (("simulator", "controller"), ("wind",)))
+    for group in groups:
         names = [name for name in group if name in specs]
         for name in names:
             bringup.start(specs[name])
         for name in names:
             bringup.wait_ready(name)
             bringup.wait_subscribed("recorder",
-                                    [t for t in specs[name].publishes if t in config.topics])
+                                    [t for t in specs[name].publishes if t in recorded])
 
 
 def _since_start(clock_ns: int) -> float:
@@ -391,10 +480,15 @@ class ScenarioSummary:
     saturated_count: int = 0
     saturated_first: float | None = None
     flags_seen: dict[str, int] = field(default_factory=dict)
+    namespace: str = ""
+    """The kite's namespace in a fleet (``/kite1``); empty for the single kite."""
+    fleet: dict[str, ScenarioSummary] = field(default_factory=dict)
+    """``--kites``: every kite's summary, by namespace."""
 
     def format(self) -> str:
         """The summary as the lines a person reads."""
         lines = [*([f"law: {self.law}"] if self.law else []),
+                 *([f"kite: {self.namespace}"] if self.namespace else []),
                  f"bag: {self.bag} ({self.size_bytes / 1024:.1f} KiB)",
                  f"sim time recorded: {self.t_first:.2f} .. {self.t_last:.2f} s",
                  "topics:"]
@@ -404,7 +498,7 @@ class ScenarioSummary:
         def metres(value: float | None) -> str:
             return "n/a" if value is None else f"{value:.3f} m"
 
-        controlled = "/bridle_angle_cmd/stamped" in self.counts
+        controlled = f"{self.namespace}/bridle_angle_cmd/stamped" in self.counts
         reference = (f"the setpoint {self.setpoint:.3f} m" if controlled else
                      f"the controller's setpoint {self.setpoint:.3f} m (no controller ran)")
         if self.q_final is None:
@@ -427,11 +521,20 @@ class ScenarioSummary:
                                            f"{math.degrees(pair[1]):.2f}°"))
         if self.applied_r is not None and self.applied_r[0] != self.applied_r[1]:
             lines.append(f"r applied: {self.applied_r[0]:.3f} .. {self.applied_r[1]:.3f} m")
-        if "/saturated" in self.counts:
+        saturated = f"{self.namespace}/saturated"
+        if saturated in self.counts:
             lines.append("saturation: " + (
-                f"{self.saturated_count} of {self.counts['/saturated']} commands saturated "
+                f"{self.saturated_count} of {self.counts[saturated]} commands saturated "
                 f"({self.time_at_limit:.2f} s at a limit), first at t = "
                 f"{self.saturated_first:.2f} s" if self.saturated_count else "none"))
+        if self.fleet:
+            lines.append(f"the fleet, {len(self.fleet)} kites (height of Q against the setpoint):")
+            lines += [f"  {ns}: RMS error " + ("n/a" if s.q_rms_error is None else
+                                               f"{s.q_rms_error:.3f} m")
+                      + ", final error " + ("n/a" if s.q_final_error is None else
+                                            f"{s.q_final_error:+.3f} m")
+                      + f", {s.counts.get(f'{ns}/joint_states', 0)} states"
+                      for ns, s in self.fleet.items()]
         if self.flags_seen:
             lines.append("flight states seen: " + ", ".join(
                 f"{name} ({count} samples)" for name, count in self.flags_seen.items()))
@@ -485,7 +588,8 @@ def _joint(message: Any, name: str) -> float:
     return float(message.position[list(message.name).index(name)])
 
 
-def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float) -> ScenarioSummary:
+def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float,
+              namespace: str = "") -> ScenarioSummary:
     """Read a scenario bag back, in one pass, and sum it up.
 
     ``setpoint`` is the controller's (altitude of Q, m), ``line_length`` the kite's l (m): Q's
@@ -497,9 +601,11 @@ def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float)
     with BagReader(bag) as reader:
         counts = {t.name: t.message_count for t in sorted(reader.topics, key=lambda t: t.name)}
         size = reader.storage_path.stat().st_size
-        decoded = decode_messages(reader, [t for t in SUMMARY_TOPICS if counts.get(t)])
-    messages = {topic: [m for _, m in pairs] for topic, pairs in decoded.items()}
-    summary = ScenarioSummary(bag=bag, size_bytes=size, counts=counts, t_first=math.nan,
+        decoded = decode_messages(reader, [namespace + t for t in SUMMARY_TOPICS
+                                           if counts.get(namespace + t)])
+    messages = {topic[len(namespace):]: [m for _, m in pairs] for topic, pairs in decoded.items()}
+    summary = ScenarioSummary(bag=bag, size_bytes=size, counts=counts, namespace=namespace,
+                              t_first=math.nan,
                               t_last=math.nan, gust_start=gust_start, setpoint=setpoint)
     times: list[float] = []
     if poses := messages.get("/pose"):
@@ -581,6 +687,12 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
     parser.add_argument("--topics", type=_topic_list,
                         help="comma-separated topics to record (default: every topic of the "
                              "suite); 'key' for " + ",".join(KEY_TOPICS))
+    parser.add_argument("--kites", type=int, default=0, metavar="N",
+                        help="fly N kites in /kite1 .. /kiteN: one fleet simulator, one fleet "
+                             "controller (records --topics per kite; default: the key topics)")
+    parser.add_argument("--turbulence", type=float, metavar="SIGMA",
+                        help="with --kites: instead of the gust, turbulence of SIGMA m/s around "
+                             "7 m/s, each kite its own (seed k - 1)")
     parser.add_argument("--composed", action="store_true",
                         help="every node in one process (kite-suite, one executor) instead of "
                              "one process each")
@@ -593,6 +705,13 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
         parser.error(f"--duration must be positive, got {args.duration}")
     if args.gust_start is not None and not 0 <= args.gust_start < 1e6:
         parser.error(f"--gust-start must be in [0, 1e6) s, got {args.gust_start}")
+    if args.kites and not 1 <= args.kites <= 1000:
+        parser.error(f"--kites must be within [1, 1000], got {args.kites}")
+    if args.kites and (args.no_control or args.composed):
+        parser.error("--kites needs the controller (lockstep) and separate processes: drop "
+                     + ("--no-control" if args.no_control else "--composed"))
+    if args.turbulence is not None and (not args.kites or not 0 < args.turbulence <= 5):
+        parser.error("--turbulence needs --kites and SIGMA in (0, 5] m/s")
     if args.no_control and args.law:
         parser.error("--law needs a controller: drop --no-control")
     law = args.law or COMPARED_LAWS[0]
@@ -612,18 +731,19 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
             parser.error(f"--r-range must hold the kite's r = 1 m, MIN < MAX, got {r_range}")
     elif law != "open_loop":
         r_range = DEFAULT_R_RANGE
-    if args.fixed_r:
+    if args.fixed_r or args.kites:  # a fleet flies the bridle motor only
         r_range = None
-    topics = args.topics or ALL_TOPICS
+    topics = args.topics or (KEY_TOPICS if args.kites else ALL_TOPICS)
     if args.no_control:
         topics = tuple(t for t in topics if t not in CONTROLLER_TOPICS)
     return ScenarioConfig(duration_s=args.duration, output=args.output,
                           control=not args.no_control, law=law, r_range=r_range,
                           compare=not args.law and not args.no_control,
-                          fixed_r=bool(args.fixed_r), realtime=args.realtime,
+                          fixed_r=bool(args.fixed_r or args.kites), realtime=args.realtime,
                           gust_start_s=args.gust_start, topics=topics,
                           domain_id=args.domain_id, log_dir=args.log_dir,
-                          composed=args.composed)
+                          composed=args.composed, kites=args.kites,
+                          turbulence=args.turbulence)
 
 
 def _topic_list(text: str) -> tuple[str, ...]:
