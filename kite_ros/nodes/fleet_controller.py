@@ -48,6 +48,7 @@ from kite_ros.nodes.common import (
     run_node,
     topic_qos,
 )
+from kite_ros.nodes.fleet_simulator import QUIET_PUB, QUIET_SUB
 
 SHARED = tuple(name for name in controller.PARAMETERS
                if name not in ("r_min", "r_max", "l_min", "l_max"))
@@ -94,22 +95,27 @@ class FleetControllerNode(KiteNode):
             wind_qos.depth, state_qos.depth = WIND_BUFFER, STATE_BUFFER
         self._cmd, self._stamped, self._saturated, self._checks = [], [], [], []
         reads = any(reads_state(loop.law) for loop in self._loops)
+        quiet, quiet_sub = QUIET_PUB, QUIET_SUB
         for i, ns in enumerate(self._namespaces):
-            self._cmd.append(self.create_publisher(Float64, f"{ns}/bridle_angle_cmd", qos))
+            self._cmd.append(self.create_publisher(Float64, f"{ns}/bridle_angle_cmd", qos,
+                                                   event_callbacks=quiet))
             self._stamped.append(self.create_publisher(
-                JointState, f"{ns}/bridle_angle_cmd/stamped", qos))
-            self._saturated.append(self.create_publisher(Bool, f"{ns}/saturated", qos))
+                JointState, f"{ns}/bridle_angle_cmd/stamped", qos, event_callbacks=quiet))
+            self._saturated.append(self.create_publisher(Bool, f"{ns}/saturated", qos,
+                                                         event_callbacks=quiet))
             self._checks.append((InputCheck(self, f"{ns}/wind", {"vector.x": WIND_RANGE}),
                                  InputCheck(self, f"{ns}/joint_states"),
                                  InputCheck(self, f"{ns}/altitude_setpoint")))
             self.create_subscription(Vector3Stamped, f"{ns}/wind",
-                                     lambda m, i=i: self._on_wind(i, m), wind_qos)
+                                     lambda m, i=i: self._on_wind(i, m), wind_qos,
+                                     event_callbacks=quiet_sub)
             if reads:  # the open loop reads the anemometer only: no state callbacks
                 self.create_subscription(JointState, f"{ns}/joint_states",
-                                         lambda m, i=i: self._on_state(i, m), state_qos)
+                                         lambda m, i=i: self._on_state(i, m), state_qos,
+                                         event_callbacks=quiet_sub)
             self.create_subscription(Float64, f"{ns}/altitude_setpoint",
                                      lambda m, i=i: self._on_setpoint(i, m),
-                                     topic_qos(latched=True))
+                                     topic_qos(latched=True), event_callbacks=quiet_sub)
         if self.get_parameter_or("altitude_setpoints").value is None:
             self.set_parameters([Parameter("altitude_setpoints",
                                            value=[c.setpoint for c in configs])])

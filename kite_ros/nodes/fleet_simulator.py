@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -66,6 +67,11 @@ WIND_SHARED = tuple(name for name in wind_node.PARAMETERS if name not in ("rate_
 """The wind node's parameters a fleet takes (sampled once a tick, from the fleet's start)."""
 FULL_RATE = ("pose", "line_angle", "joint_states")
 """Published every period whatever ``telemetry_every`` says (and each kite's wind)."""
+QUIET_PUB = PublisherEventCallbacks(use_default_callbacks=False)
+QUIET_SUB = SubscriptionEventCallbacks(use_default_callbacks=False)
+"""No QoS-event handlers on the per-kite endpoints: rclpy's defaults (an incompatible-QoS
+warning) add one waitable per endpoint to every wait of the executor, which at 20 kites cost
+more than the kites' physics (profiled)."""
 
 PARAMETERS: dict[str, Param] = {
     "kites": Param(3, "number of kites, in namespaces /kite1 … /kite<kites>", "",
@@ -79,8 +85,8 @@ PARAMETERS: dict[str, Param] = {
         False, "per-kite wind: kite k's seed (turbulence) and noise_seed are seed + k - 1 and "
         "noise_seed + k - 1; false: one wind field, the same for every kite", read_only=True),
     "telemetry_every": Param(
-        1, "publish the telemetry topics (all but pose, line_angle, joint_states, wind, markers) "
-        "every this many periods", "", (1, 1000), read_only=True),
+        1, "publish the telemetry topics (all but pose, line_angle, joint_states, wind and "
+        "markers) every this many periods", "", (1, 1000), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -138,19 +144,24 @@ class _Kite:
         qos = topic_qos()
         self.ns = ns
         self.profile, self.anemometer = profile, anemometer
-        self.pubs = {name: node.create_publisher(kind, f"{ns}/{name}", qos)
+        quiet = QUIET_PUB
+        self.pubs = {name: node.create_publisher(kind, f"{ns}/{name}", qos, event_callbacks=quiet)
                      for name, kind in STATE_TOPICS.items() if not name.startswith("/")}
-        self.wind_pub = node.create_publisher(Vector3Stamped, f"{ns}/wind", qos)
-        self.true_pub = node.create_publisher(Vector3Stamped, f"{ns}/wind/true", qos)
+        self.wind_pub = node.create_publisher(Vector3Stamped, f"{ns}/wind", qos,
+                                              event_callbacks=quiet)
+        self.true_pub = node.create_publisher(Vector3Stamped, f"{ns}/wind/true", qos,
+                                              event_callbacks=quiet)
         self.answer_ns = -1
         self.wind: list[Vector3Stamped] = []  # the tick's two wind messages, for repeats
         self.cmd_check = node.delta_check(f"{ns}/bridle_angle_cmd")
         self.stamped_check = node.delta_check(f"{ns}/bridle_angle_cmd/stamped")
+        quiet_sub = QUIET_SUB
         node.create_subscription(Float64, f"{ns}/bridle_angle_cmd",
-                                 lambda m: node.on_command(index, m), qos)
+                                 lambda m: node.on_command(index, m), qos,
+                                 event_callbacks=quiet_sub)
         self.stamped_sub = node.create_subscription(
             JointState, f"{ns}/bridle_angle_cmd/stamped",
-            lambda m: node.on_stamped_command(index, m), qos)
+            lambda m: node.on_stamped_command(index, m), qos, event_callbacks=quiet_sub)
 
 
 class FleetSimulatorNode(KiteNode):
@@ -298,7 +309,8 @@ class FleetSimulatorNode(KiteNode):
                 message.header.stamp = stamp
                 message.header.frame_id = FRAME_ID
                 message.vector.x = speed
-                publisher.publish(message)
+                if everything or publisher is kite.wind_pub:
+                    publisher.publish(message)
                 kite.wind.append(message)
             messages = state_messages(sim.params, sim.snapshot(), stamp, wind_stale=False,
                                       waiting_for=waiting_for, markers=markers)
