@@ -22,6 +22,7 @@ from kite_ros import wind
 from kite_ros.actuator import MotorParams
 from kite_ros.fleet import FleetSimulation, controller_configs, kite_winds, namespaces
 from kite_ros.model import KiteParams
+from kite_ros.scenario import KEY_TOPICS, node_specs, parse_args
 from kite_ros.simulation import KiteSimulation
 
 RATE_HZ = 20.0
@@ -152,3 +153,26 @@ def test_three_kites_in_lockstep_no_cross_talk_each_equals_its_single_kite_run(l
                                    "use_sim_time": True, "rate_hz": RATE_HZ})])
         for name in TOPICS:
             assert kite[name] == alone[name], (k + 1, name)
+
+
+def test_kite_scenario_kites_flags_and_nodes(tmp_path):
+    config = parse_args(["--kites", "3", "--law", "lqr", "--turbulence", "0.4"])
+    assert (config.kites, config.turbulence, config.r_range, config.topics) == (
+        3, 0.4, None, KEY_TOPICS)  # a fleet flies the bridle motor only
+    specs = node_specs(config, tmp_path / "bag")
+    assert set(specs) == {"recorder", "fleet_simulator", "fleet_controller"}
+    simulator = specs["fleet_simulator"].params
+    assert (simulator["kites"], simulator["wind_per_kite"], simulator["profile"],
+            simulator["intensity"]) == (3, True, "turbulence", 0.4)
+    assert specs["fleet_controller"].params["law"] == "lqr"
+    assert specs["recorder"].params["topics"] == [
+        f"/kite{k}{t}" for k in (1, 2, 3) for t in KEY_TOPICS]
+    assert "/kite3/bridle_angle_cmd/stamped" in specs["fleet_controller"].publishes
+    one_field = node_specs(parse_args(["--kites", "2"]), tmp_path / "bag")
+    assert one_field["fleet_simulator"].params["profile"] == "ramp"
+    assert one_field["fleet_simulator"].params["wind_per_kite"] is False
+    for bad in (["--kites", "2", "--no-control"], ["--kites", "2", "--composed"],
+                ["--turbulence", "0.5"], ["--kites", "0", "--turbulence", "0.5"],
+                ["--kites", "1001"]):
+        with pytest.raises(SystemExit):
+            parse_args(bad)
