@@ -43,6 +43,10 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
+TELEMETRY_EVERY = 1
+"""The fleet simulator's ``telemetry_every`` (``--telemetry-every``)."""
+
+
 def start(launcher, kites: int, rtf: float) -> dict:
     """The nodes of a run: the single-kite suite (``kites`` 0) or a fleet of ``kites``."""
     lockstep = {"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
@@ -55,11 +59,14 @@ def start(launcher, kites: int, rtf: float) -> dict:
                 "simulator": launcher("simulator", params={
                     **lockstep, "lockstep_wind_period_s": PERIOD_S})}
     return {"controller": launcher("fleet-controller", params={**controller, "kites": kites}),
-            "simulator": launcher("fleet-simulator", params={**lockstep, "kites": kites})}
+            "simulator": launcher("fleet-simulator", params={
+                **lockstep, "kites": kites, "telemetry_every": TELEMETRY_EVERY})}
 
 
-def fly(log_dir: Path, session, kites: int, window_s: float, rtf: float = 0.0) -> float:
-    """One bounded run; prints and returns its speed (sim s per wall s)."""
+def fly(log_dir: Path, session, kites: int, window_s: float,
+        rtf: float = 0.0) -> tuple[float, float]:
+    """One bounded run; prints it and returns its speed (sim s per wall s) and the CPU (ms) of
+    its busiest process per kite and period."""
     from rosgraph_msgs.msg import Clock
 
     from kite_ros.nodes.common import topic_qos
@@ -84,13 +91,18 @@ def fly(log_dir: Path, session, kites: int, window_s: float, rtf: float = 0.0) -
         wall = time.monotonic() - wall0
         speed = (sim_t() - t0) / wall
         cpu = {name: (cpu_seconds(node.pid) - cpu0[name]) / wall for name, node in nodes.items()}
+        periods = speed * wall / PERIOD_S
+        per_kite_ms = {name: (cpu_seconds(node.pid) - cpu0[name]) / max(periods, 1) /
+                       max(kites, 1) * 1e3 for name, node in nodes.items()}
         what = "single-kite suite" if kites == 0 else f"fleet of {kites:3d}"
         pace = "real time" if rtf else "as fast as lockstep goes"
         timeouts = "time-outs" in simulator.output()
         print(f"  {what}, {pace}: speed {speed:6.2f}x ({speed * max(kites, 1):7.1f} kite-s per "
               "wall s); CPU " + ", ".join(f"{n} {v * 100:.0f} %" for n, v in cpu.items())
+              + "; CPU per kite-period " + ", ".join(f"{n} {v:.2f} ms"
+                                                    for n, v in per_kite_ms.items())
               + (" (lockstep time-outs)" if timeouts else ""), flush=True)
-        return speed
+        return speed, max(per_kite_ms.values())
     finally:
         launcher.stop_all()
         probe.close()
@@ -102,34 +114,42 @@ def main() -> None:
                         help="wall time measured per run, after its first tick")
     parser.add_argument("--ladder", default="1,5,10,20,30,40,60,80",
                         help="comma-separated fleet sizes to step up")
+    parser.add_argument("--telemetry-every", type=int, default=1,
+                        help="the fleet simulator's telemetry_every (default 1: every topic at "
+                             "every period, as the single simulator)")
     args = parser.parse_args()
+    global TELEMETRY_EVERY
+    TELEMETRY_EVERY = args.telemetry_every
     ladder = [int(n) for n in args.ladder.split(",")]
     log_dir = Path(tempfile.mkdtemp(prefix="kite_ros-bench-fleet-"))
     session = harness.configure(log_dir)
     print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}; "
-          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; fleet "
+          f"telemetry_every {TELEMETRY_EVERY}")
     try:
         print("1. baseline, lockstep 50 Hz:")
-        single = fly(log_dir, session, 0, args.window_s)
+        single, single_cpu = fly(log_dir, session, 0, args.window_s)
         print("2. lockstep speed at N = 10:")
-        ten = fly(log_dir, session, 10, args.window_s)
+        ten, ten_cpu = fly(log_dir, session, 10, args.window_s)
         print(f"   N = 10: {ten:.2f}x real time, {ten / single:.2f} of the single kite's speed; "
-              f"{10 * ten / single:.2f}x its kite-seconds per wall second (same run)")
+              f"{10 * ten / single:.2f}x its kite-seconds per wall second (same run); the "
+              f"busiest process's CPU per kite-period {ten_cpu:.2f} ms against {single_cpu:.2f} ms"
+              f" (a core at 50 Hz would carry {1e3 / 50 / ten_cpu:.0f} kites at that cost)")
         print("3. the largest N in real time at 50 Hz:")
         holds, fails = 0, None
         for n in ladder:
-            if fly(log_dir, session, n, args.window_s) < 1.0:
+            if fly(log_dir, session, n, args.window_s)[0] < 1.0:
                 fails = n
                 break
             holds = n
         if fails is not None and holds and fails - holds > 1:
             middle = (holds + fails) // 2
-            if fly(log_dir, session, middle, args.window_s) >= 1.0:
+            if fly(log_dir, session, middle, args.window_s)[0] >= 1.0:
                 holds = middle
             else:
                 fails = middle
         if holds:
-            paced = fly(log_dir, session, holds, args.window_s, rtf=1.0)
+            paced, _ = fly(log_dir, session, holds, args.window_s, rtf=1.0)
             verdict = "holds" if paced >= REAL_TIME else "does NOT hold"
             print(f"   largest N as fast as lockstep goes ≥ 1x: {holds}"
                   + (f" (N = {fails} did not)" if fails else " (the whole ladder)")

@@ -176,3 +176,27 @@ def test_kite_scenario_kites_flags_and_nodes(tmp_path):
                 ["--kites", "1001"]):
         with pytest.raises(SystemExit):
             parse_args(bad)
+
+
+@pytest.mark.ros
+def test_a_kites_setpoint_topic_sets_its_entry_only(launch, probe):
+    from std_msgs.msg import Float64
+
+    from kite_ros.nodes.common import topic_qos
+
+    node = launch("fleet-controller", params={"kites": 2, "altitude_setpoints": [94.0, 95.0]})
+    setpoint = probe.publisher("/kite2/altitude_setpoint", Float64, topic_qos(latched=True))
+    assert probe.wait_for_subscribers("/kite2/altitude_setpoint", 1, timeout=20), node.output()
+
+    def setpoints() -> list[float]:
+        return list(probe.get_parameters("/fleet_controller", ["altitude_setpoints"])
+                    ["altitude_setpoints"])
+
+    setpoint.publish(Float64(data=94.5))
+    assert probe.spin_until(lambda: setpoints() == [94.0, 94.5], timeout=10), node.output()
+    setpoint.publish(Float64(data=math.nan))  # refused, with a logged reason; nothing changes
+    node.wait_for_output("/kite2/altitude_setpoint", timeout=10)
+    assert setpoints() == [94.0, 94.5]
+    (result,) = probe.set_parameters("/fleet_controller", {"altitude_setpoints": [94.0]})
+    assert not result.successful and "one setpoint per kite" in result.reason
+    assert node.stop() == 0, node.output()
