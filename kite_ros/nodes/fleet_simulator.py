@@ -97,7 +97,9 @@ TOPICS: dict[str, Topic] = {
                            "next tick", "m/s"),
     "/kite<k>/wind/true": Topic("publishes", Vector3Stamped, "kite k's noise-free W0", "m/s"),
     "/clock": simulator.TOPICS["/clock"],
-    "/kite<k>/bridle_angle_cmd": simulator.TOPICS["bridle_angle_cmd"],
+    "/kite<k>/bridle_angle_cmd": Topic(
+        "subscribes", Float64, "the motor's command δ, held (not in lockstep: the stamped "
+        "command carries the same δ)", "rad", when="lockstep: false"),
     "/kite<k>/bridle_angle_cmd/stamped": Topic(
         "subscribes", JointState,
         "joint bridle_angle; its stamp answers a lockstep tick (the fleet flies on once every "
@@ -156,9 +158,10 @@ class _Kite:
         self.cmd_check = node.delta_check(f"{ns}/bridle_angle_cmd")
         self.stamped_check = node.delta_check(f"{ns}/bridle_angle_cmd/stamped")
         quiet_sub = QUIET_SUB
-        node.create_subscription(Float64, f"{ns}/bridle_angle_cmd",
-                                 lambda m: node.on_command(index, m), qos,
-                                 event_callbacks=quiet_sub)
+        if not node.config.sim.pacer.lockstep:  # in lockstep the stamped one carries the same δ
+            node.create_subscription(Float64, f"{ns}/bridle_angle_cmd",
+                                     lambda m: node.on_command(index, m), qos,
+                                     event_callbacks=quiet_sub)
         self.stamped_sub = node.create_subscription(
             JointState, f"{ns}/bridle_angle_cmd/stamped",
             lambda m: node.on_stamped_command(index, m), qos, event_callbacks=quiet_sub)
