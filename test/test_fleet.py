@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import harness
@@ -200,3 +201,26 @@ def test_a_kites_setpoint_topic_sets_its_entry_only(launch, probe):
     (result,) = probe.set_parameters("/fleet_controller", {"altitude_setpoints": [94.0]})
     assert not result.successful and "one setpoint per kite" in result.reason
     assert node.stop() == 0, node.output()
+
+
+@pytest.mark.ros
+def test_on_the_wall_clock_every_kite_flies_and_is_commanded(launch, probe):
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import Float64
+
+    poses = [probe.subscribe(f"/kite{k}/pose", PoseStamped) for k in (1, 2)]
+    commands = [probe.subscribe(f"/kite{k}/bridle_angle_cmd", Float64) for k in (1, 2)]
+    simulator = launch("fleet-simulator", params={"kites": 2, "telemetry_every": 5})
+    controller = launch("fleet-controller", params={"kites": 2,
+                                                    "altitude_setpoints": [94.0, 95.0]})
+    assert probe.wait_for_publishers("/kite2/pose", 1, timeout=20), simulator.output()
+    assert probe.spin_until(lambda: all(len(box) >= 20 for box in poses + commands), 30), (
+        simulator.output(), controller.output())
+    # The same wind, different setpoints: only the second kite's law holds the higher Q.
+    first, second = (box.messages[-1].data for box in commands)
+    assert first < second
+    stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in poses[0].messages]
+    # Whole periods apart (a loaded machine may make the wall clock skip some, and say so).
+    gaps = [(b - a) / 0.02 for a, b in itertools.pairwise(stamps)]
+    assert all(g >= 1 - 1e-6 and g == pytest.approx(round(g), abs=1e-4) for g in gaps)
+    assert controller.stop() == 0 and simulator.stop() == 0
