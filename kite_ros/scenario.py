@@ -26,6 +26,10 @@ open loop and the best closed-loop law (lqr, r free), two lockstep runs and two 
 (``<bag>_open_loop``, ``<bag>_lqr``), and prints their errors side by side.
 ``--composed`` runs the four nodes in one ``kite-suite`` process (one executor) instead of one
 process each; the lockstep bag is the same, bit for bit.
+``--kites N`` flies a fleet instead (README, "Fleet"): the recorder, ``kite-fleet-simulator``
+(N kites in ``/kite1`` … ``/kiteN``, their wind its own: the gust for all, or with
+``--turbulence SIGMA`` each kite's seeded turbulence) and ``kite-fleet-controller`` (the law per
+kite); it records ``--topics`` (default: the key topics) for every kite.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
