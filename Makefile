@@ -34,9 +34,10 @@ bench: $(STAMP)
 
 # Mutation testing of the pure modules against the pure tests ([tool.mutmut] in pyproject.toml);
 # slow (hours on two cores), so not part of `make test`. Results: mutmut results / browse.
+# All the pure modules' mutants, or one module's: make mutate MUTANTS='kite_ros.actuator.*'
 mutate: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
-	$(BIN)/mutmut run
+	$(BIN)/mutmut run $(MUTANTS)
 	$(BIN)/mutmut results
 
 clean:

@@ -74,15 +74,39 @@ def test_the_motor_never_passes_its_end_stops(damping):
     assert motor.state.delta == pytest.approx(params.delta_max, abs=1e-4)
 
 
+@pytest.mark.parametrize("damping", [0.05, 0.2])
+def test_a_motor_driven_to_its_end_stop_brakes_no_earlier_than_it_must(damping):
+    # Never passing a stop is half of the braking rule; the other half is that it brakes at
+    # the last moment. Bang-bang over 50° at 60°/s and 600°/s² takes 50/60 + 0.1 = 0.933 s;
+    # braking in whole held steps adds a few steps (measured: at rest on the stop at 0.98 s).
+    # A rule that brakes a step early, or on a wrong braking distance, arrives after 1.1 s.
+    params = MotorParams(natural_frequency=40.0, damping=damping, rate_limit=math.radians(60),
+                         accel_limit=math.radians(600), delta_min=math.radians(20),
+                         delta_max=math.radians(80))
+    motor = BridleMotor(params, math.radians(30))
+    motor.set_command(math.radians(170))
+    t, delta, rate, _ = run(motor, 1.5).T
+    at_rest = t_first(np.stack([delta, rate], axis=1),
+                      lambda s: abs(s[0] - params.delta_max) < 1e-9 and abs(s[1]) < 1e-9)
+    bang_bang = math.radians(50) / params.rate_limit + params.rate_limit / params.accel_limit
+    assert bang_bang < t[at_rest] <= bang_bang + 0.1
+    assert np.all(delta <= params.delta_max + 1e-12)
+
+
 def test_samples_within_a_step_are_consistent_kinematics():
     motor = BridleMotor(MotorParams(), math.radians(50))
     motor.set_command(math.radians(60))
-    for _ in range(5):
-        motor.step(DT, 1.0)
+    motor.step(DT, 1.0)
     b0, bm, b1 = motor.step(DT, 1.0)
-    assert b0.delta_accel == bm.delta_accel == b1.delta_accel
-    assert bm.delta_rate == pytest.approx(b0.delta_rate + 0.5 * DT * b0.delta_accel)
-    assert b1.delta == pytest.approx(b0.delta + DT * b0.delta_rate + 0.5 * DT**2 * b0.delta_accel)
+    # Still accelerating (at the speed limit the acceleration is 0 and the parabola's
+    # quadratic term would go unchecked): the term is 0.5·DT²·ä ≈ 9e-5 rad here.
+    assert b0.delta_accel == bm.delta_accel == b1.delta_accel == MotorParams().accel_limit
+    assert bm.delta_rate == pytest.approx(b0.delta_rate + 0.5 * DT * b0.delta_accel,
+                                          rel=0, abs=1e-12)
+    assert bm.delta == pytest.approx(
+        b0.delta + 0.5 * DT * b0.delta_rate + 0.125 * DT**2 * b0.delta_accel, rel=0, abs=1e-12)
+    assert b1.delta == pytest.approx(
+        b0.delta + DT * b0.delta_rate + 0.5 * DT**2 * b0.delta_accel, rel=0, abs=1e-12)
     assert motor.state.delta == b1.delta and motor.state.rate == b1.delta_rate
     assert (b0.r, b0.r_rate, b0.r_accel) == (1.0, 0.0, 0.0)
 
@@ -119,6 +143,8 @@ def test_moving_bridle_reaches_the_new_equilibrium():
     ({"accel_limit": math.inf}, "accel_limit"),
     ({"delta_min": 1.0, "delta_max": 0.5}, "range"),
     ({"delta_max": 3.5}, "range"),
+    ({"delta_min": 0.5, "delta_max": 0.5}, "range"),  # an empty range is no range
+    ({"delta_max": math.pi}, "range"),  # δ = 180° folds the bridle back on the plate
     ({"damping": True}, "damping"),
 ])
 def test_bad_parameters_are_refused(changes, name):
@@ -129,7 +155,9 @@ def test_bad_parameters_are_refused(changes, name):
 def test_step_length_is_checked_against_the_bandwidth():
     params = MotorParams(natural_frequency=25.0)
     params.check_step(0.02)
-    with pytest.raises(ValueError, match="natural_frequency"):
+    # The message gives the product and the largest ω_n the step allows: 25·0.05 = 1.25, 0.5/0.05.
+    with pytest.raises(ValueError, match=r"natural_frequency·dt = 1\.25 exceeds 0\.5.*"
+                                         r"natural_frequency ≤ 10 rad/s at dt = 0\.05 s"):
         params.check_step(0.05)
     with pytest.raises(ValueError, match="positive"):
         params.check_step(0.0)
@@ -200,6 +228,7 @@ def test_delta_and_r_samples_make_one_bridle_per_instant():
 
 @pytest.mark.parametrize(("changes", "name"), [
     ({"r_min": 1.3, "r_max": 0.7}, "reel range"),
+    ({"r_min": 1.0, "r_max": 1.0}, "reel range"),
     ({"r_min": -0.1}, "r_min"),
     ({"rate_limit": 0.0}, "rate_limit"),
 ])
