@@ -103,8 +103,10 @@ FLEET_STOP_ORDER = ["fleet_controller", "fleet_simulator", "recorder"]
 FLEET_TOPICS = tuple(t for t in SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
                      if t not in ("/clock", "/bridle_length_cmd"))
 """Each kite's topics in a fleet (under ``/kite<k>``); ``/clock`` is the fleet's."""
+TURBULENCE_MEAN = 7.5
+"""``--turbulence``: the mean wind (m/s), the gust's end."""
 TURBULENCE_LENGTH_M = 100.0
-"""``--turbulence``: the turbulence scale length L_u (m) around the mean 7 m/s."""
+"""``--turbulence``: the turbulence scale length L_u (m)."""
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
 START_DELAY_S = 2.0
@@ -234,7 +236,7 @@ def fleet_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         wind = {**sections["wind"], **({"t_start": config.gust_start_s}
                                        if config.gust_start_s is not None else {})}
     else:
-        wind = {"profile": "turbulence", "mean": 7.0, "intensity": config.turbulence,
+        wind = {"profile": "turbulence", "mean": TURBULENCE_MEAN, "intensity": config.turbulence,
                 "length_scale": TURBULENCE_LENGTH_M, "seed": 0}
     # An empty string cannot go on a command line (-p name:=): it is the default anyway.
     simulator = {key: value for key, value in sections["simulator"].items()
@@ -695,8 +697,9 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                         help="fly N kites in /kite1 .. /kiteN: one fleet simulator, one fleet "
                              "controller (records --topics per kite; default: the key topics)")
     parser.add_argument("--turbulence", type=float, metavar="SIGMA",
-                        help="with --kites: instead of the gust, turbulence of SIGMA m/s around "
-                             "7 m/s, each kite its own (seed k - 1)")
+                        help="with --kites and a feedback --law: instead of the gust, turbulence "
+                             f"of SIGMA m/s around {TURBULENCE_MEAN:g} m/s, each kite its own "
+                             "(seed k - 1)")
     parser.add_argument("--composed", action="store_true",
                         help="every node in one process (kite-suite, one executor) instead of "
                              "one process each")
@@ -716,6 +719,11 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                      + ("--no-control" if args.no_control else "--composed"))
     if args.turbulence is not None and (not args.kites or not 0 < args.turbulence <= 5):
         parser.error("--turbulence needs --kites and SIGMA in (0, 5] m/s")
+    if args.turbulence is not None and args.law in (None, "open_loop"):
+        # Below about 7 m/s the open loop finds no δ for the setpoint: a kite whose first tick
+        # is there has no command to answer with, and lockstep would wait for it for ever.
+        parser.error("--turbulence needs a feedback --law (lqr, pid, ...): the open loop "
+                     "cannot command below about 7 m/s")
     if args.no_control and args.law:
         parser.error("--law needs a controller: drop --no-control")
     law = args.law or COMPARED_LAWS[0]

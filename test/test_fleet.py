@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import harness
 import pytest
@@ -174,6 +175,8 @@ def test_kite_scenario_kites_flags_and_nodes(tmp_path):
     assert one_field["fleet_simulator"].params["wind_per_kite"] is False
     for bad in (["--kites", "2", "--no-control"], ["--kites", "2", "--composed"],
                 ["--turbulence", "0.5"], ["--kites", "0", "--turbulence", "0.5"],
+                ["--kites", "2", "--turbulence", "0.5"],  # the open loop: refused
+                ["--kites", "2", "--turbulence", "0.5", "--law", "open_loop"],
                 ["--kites", "1001"]):
         with pytest.raises(SystemExit):
             parse_args(bad)
@@ -224,3 +227,21 @@ def test_on_the_wall_clock_every_kite_flies_and_is_commanded(launch, probe):
     gaps = [(b - a) / 0.02 for a, b in itertools.pairwise(stamps)]
     assert all(g >= 1 - 1e-6 and g == pytest.approx(round(g), abs=1e-4) for g in gaps)
     assert controller.stop() == 0 and simulator.stop() == 0
+
+
+@pytest.mark.ros
+def test_kite_scenario_flies_a_fleet_and_records_every_kite(tmp_path):
+    import subprocess
+
+    result = subprocess.run(
+        [str(harness.BIN / "kite-scenario"), "--kites", "2", "--law", "lqr",
+         "--turbulence", "0.3", "--duration", "2", "--output", str(tmp_path / "bag"),
+         "--log-dir", str(tmp_path / "log")],
+        capture_output=True, text=True, timeout=240, cwd=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    ticks = (2 * 20) + 1  # the scenario's 20 Hz tick, the initial state included
+    for k in (1, 2):
+        for topic in ("joint_states", "pose", "bridle_angle_cmd/stamped"):
+            assert re.search(rf"/kite{k}/{topic}\s+{ticks}\b", result.stdout), result.stdout
+        assert re.search(rf"  /kite{k}: RMS error \d+\.\d+ m, final error [+-]\d+\.\d+ m, "
+                         rf"{ticks} states", result.stdout), result.stdout
