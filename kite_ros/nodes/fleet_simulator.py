@@ -23,6 +23,7 @@ from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -119,11 +120,8 @@ class FleetConfig:
     telemetry_every: int
 
 
-def _unset_to_none(value: Any) -> Any:
-    return None if value.__class__.__name__ == "Type" else value
-
-
-SIMULATOR_DEFAULTS = {name: _unset_to_none(p.default) for name, p in simulator.PARAMETERS.items()}
+SIMULATOR_DEFAULTS = {name: None if isinstance(p.default, Parameter.Type) else p.default
+                      for name, p in simulator.PARAMETERS.items()}
 """A single simulator's defaults, for the parameters a fleet does not take."""
 
 
