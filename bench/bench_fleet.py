@@ -3,8 +3,8 @@
     .venv/bin/python bench/bench_fleet.py [--window-s 8] [--ladder 1,5,10,20,30,40,60,80]
 
 Every run is in lockstep at 50 Hz (the simulators' default rate), a constant 7 m/s wind, the
-open-loop law, in a private ROS domain, loopback only (the test harness), each bounded to
-``--window-s`` of wall time after its first tick:
+open-loop law (``--law``), in a private ROS domain, loopback only (the test harness), each
+bounded to ``--window-s`` of wall time after its first tick:
 
 1. Baseline: one kite, the single-kite suite (``kite-simulator``, ``kite-controller``,
    ``kite-wind``, one process each), as fast as lockstep goes: its speed (sim s per wall s).
@@ -45,6 +45,8 @@ def cpu_seconds(pid: int) -> float:
 
 TELEMETRY_EVERY = 1
 """The fleet simulator's ``telemetry_every`` (``--telemetry-every``)."""
+LAW = "open_loop"
+"""The controllers' law (``--law``)."""
 
 
 def start(launcher, kites: int, rtf: float) -> dict:
@@ -52,7 +54,7 @@ def start(launcher, kites: int, rtf: float) -> dict:
     lockstep = {"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
                 "real_time_factor": rtf, "lockstep_timeout_s": 60.0}
     controller = {"use_sim_time": True, "lockstep": True, "rate_hz": RATE_HZ,
-                  "lockstep_wind_period_s": PERIOD_S}
+                  "lockstep_wind_period_s": PERIOD_S, "law": LAW}
     if kites == 0:
         return {"wind": launcher("wind", params={"use_sim_time": True, "rate_hz": RATE_HZ}),
                 "controller": launcher("controller", params=controller),
@@ -117,15 +119,18 @@ def main() -> None:
     parser.add_argument("--telemetry-every", type=int, default=1,
                         help="the fleet simulator's telemetry_every (default 1: every topic at "
                              "every period, as the single simulator)")
+    parser.add_argument("--law", default="open_loop",
+                        help="every controller's law (default open_loop, section 6's; lqr costs "
+                             "a fraction of its equilibrium solve per update)")
     args = parser.parse_args()
-    global TELEMETRY_EVERY
-    TELEMETRY_EVERY = args.telemetry_every
+    global TELEMETRY_EVERY, LAW
+    TELEMETRY_EVERY, LAW = args.telemetry_every, args.law
     ladder = [int(n) for n in args.ladder.split(",")]
     log_dir = Path(tempfile.mkdtemp(prefix="kite_ros-bench-fleet-"))
     session = harness.configure(log_dir)
     print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; fleet "
-          f"telemetry_every {TELEMETRY_EVERY}")
+          f"telemetry_every {TELEMETRY_EVERY}, law {LAW}")
     try:
         print("1. baseline, lockstep 50 Hz:")
         single, single_cpu = fly(log_dir, session, 0, args.window_s)
