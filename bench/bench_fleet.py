@@ -86,7 +86,11 @@ def fly(log_dir: Path, session, kites: int, window_s: float,
             c = clock.messages[-1].clock
             return c.sec + c.nanosec * 1e-9
 
-        probe.spin_for(0.5)  # past the first ticks' matching
+        # The window opens at the first answered tick: a law's one-off set-up (lqr imports
+        # python-control and builds its schedule, seconds) is start-up, not speed.
+        first = sim_t()
+        assert probe.spin_until(lambda: sim_t() > first, 180), simulator.output()
+        probe.spin_for(0.5)
         t0, wall0 = sim_t(), time.monotonic()
         cpu0 = {name: cpu_seconds(node.pid) for name, node in nodes.items()}
         probe.spin_for(window_s)
