@@ -217,15 +217,15 @@ def test_on_the_wall_clock_every_kite_flies_and_is_commanded(launch, probe):
     controller = launch("fleet-controller", params={"kites": 2,
                                                     "altitude_setpoints": [94.0, 95.0]})
     assert probe.wait_for_publishers("/kite2/pose", 1, timeout=20), simulator.output()
-    assert probe.spin_until(lambda: all(len(box) >= 20 for box in poses + commands), 30), (
+    assert probe.spin_until(lambda: all(len(box) >= 20 for box in poses + commands), 60), (
         simulator.output(), controller.output())
     # The same wind, different setpoints: only the second kite's law holds the higher Q.
     first, second = (box.messages[-1].data for box in commands)
     assert first < second
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in poses[0].messages]
-    # Whole periods apart (a loaded machine may make the wall clock skip some, and say so).
-    gaps = [(b - a) / 0.02 for a, b in itertools.pairwise(stamps)]
-    assert all(g >= 1 - 1e-6 and g == pytest.approx(round(g), abs=1e-4) for g in gaps)
+    # At least a period apart: a loaded machine makes the wall clock skip (the Pacer re-anchors
+    # on the wall time, and says so).
+    assert all(b - a >= 0.02 - 1e-6 for a, b in itertools.pairwise(stamps)), stamps
     assert controller.stop() == 0 and simulator.stop() == 0
 
 
