@@ -36,6 +36,9 @@ CORE = [
     "dask==2026.11.0",
     "distributed==2026.11.0",
     "tqdm==4.70.1",
+    # The ensembles' compiled physics steps (kite_ros.compiled); without it they run on numpy.
+    "numba==0.68.1",
+    "llvmlite==0.50.0",
 ]
 TEST = [
     "pytest==9.2.0",

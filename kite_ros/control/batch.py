@@ -16,14 +16,25 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams, ServoParams
+from kite_ros.compiled import (
+    METRIC_ROWS,
+    STATE_ROWS,
+    CompileError,
+    closed_loop_kernel,
+    compiles,
+    kernel_choice,
+    param_table,
+)
 from kite_ros.control.law import ActuatorLimits, Measurement, make_law
 from kite_ros.control.lqr import Lqr
 from kite_ros.control.pid import _MIN_SENSITIVITY, Pid
@@ -48,7 +59,8 @@ from kite_ros.model import (
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
-           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods"]
+           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods",
+           "servo_samples"]
 
 _SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is no saturation
 #: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
@@ -66,6 +78,7 @@ class _ArrayAero:
                 raise ValueError(f"the {type(model).__name__} aerodynamic model has no {name!r}")
             setattr(self, name, value)
         self._coefficients = type(model).coefficients
+        self.model_type = type(model)  # for the compiled kernel (kite_ros.compiled)
 
     def coefficients(self, alpha: Any, xp: Any = np) -> tuple[Any, Any]:
         """``(C_N, x_COP/c)`` at ``alpha`` (rad), by the model's method on these constants."""
@@ -120,6 +133,32 @@ def batch_kite(kites: Sequence[KiteParams]) -> BatchKite:
     return BatchKite(aero=aero, **values)
 
 
+def servo_samples(params: Any, position: Any, rate: Any, command: Any, dt: Any,
+                  xp: Any = np) -> tuple[tuple[Any, Any, Any], ...]:
+    """A servo's (position, rate, acceleration) at the start, middle and end of a step ``dt``.
+
+    ``Servo.acceleration``'s steps on arrays (``xp=numpy``) or traced
+    (:mod:`kite_ros.compiled`): ``params`` a :class:`~kite_ros.actuator.ServoParams`, the
+    others (N,) arrays; the acceleration is held over the step.
+    """
+    lo, hi = params.range
+    omega = params.natural_frequency
+    command = xp.minimum(xp.maximum(command, lo), hi)
+    accel = omega * omega * (command - position) - 2.0 * params.damping * omega * rate
+    accel = xp.minimum(xp.maximum(accel, -params.accel_limit), params.accel_limit)
+    accel = xp.minimum(xp.maximum(accel, (-params.rate_limit - rate) / dt),
+                       (params.rate_limit - rate) / dt)
+    upper = _stoppable_accel(hi - position, rate, dt, params.accel_limit, xp)
+    lower = -_stoppable_accel(position - lo, -rate, dt, params.accel_limit, xp)
+    accel = xp.where(lower > upper, 0.5 * (lower + upper),
+                     xp.minimum(xp.maximum(accel, lower), upper))
+
+    def at(s: Any) -> tuple[Any, Any, Any]:
+        return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
+
+    return at(0.0), at(0.5 * dt), at(dt)
+
+
 class BatchServo:
     """N servos of one :class:`~kite_ros.actuator.ServoParams`: ``Servo`` on arrays."""
 
@@ -129,44 +168,21 @@ class BatchServo:
         self.rate = np.zeros_like(self.position)
         self.command = self.position.copy()
 
-    def acceleration(self, dt: float) -> np.ndarray:
-        """The accelerations held over the next step (``Servo.acceleration``'s steps)."""
-        p = self.params
-        position, rate = self.position, self.rate
-        lo, hi = p.range
-        omega = p.natural_frequency
-        command = np.minimum(np.maximum(self.command, lo), hi)
-        accel = omega * omega * (command - position) - 2.0 * p.damping * omega * rate
-        accel = np.minimum(np.maximum(accel, -p.accel_limit), p.accel_limit)
-        accel = np.minimum(np.maximum(accel, (-p.rate_limit - rate) / dt),
-                           (p.rate_limit - rate) / dt)
-        upper = _stoppable_accel(hi - position, rate, dt, p.accel_limit)
-        lower = -_stoppable_accel(position - lo, -rate, dt, p.accel_limit)
-        return np.where(lower > upper, 0.5 * (lower + upper),
-                        np.minimum(np.maximum(accel, lower), upper))
-
     def advance(self, dt: float) -> tuple[tuple[Any, Any, Any], ...]:
         """Advance by ``dt`` (s); (position, rate, acceleration) at the start, middle and end."""
-        accel = self.acceleration(dt)
-        position, rate = self.position, self.rate
-
-        def at(s: float) -> tuple[Any, Any, Any]:
-            return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
-
-        samples = (at(0.0), at(0.5 * dt), at(dt))
+        samples = servo_samples(self.params, self.position, self.rate, self.command, dt)
         self.position, self.rate = samples[2][0], samples[2][1]
         return samples
 
 
-def _stoppable_accel(room: np.ndarray, rate: np.ndarray, dt: float,
-                     a_max: float) -> np.ndarray:
+def _stoppable_accel(room: Any, rate: Any, dt: Any, a_max: Any, xp: Any = np) -> Any:
     """``kite_ros.actuator._stoppable_accel`` on arrays (see its derivation there)."""
     qa = dt * dt / (2.0 * a_max)
     qb = dt * dt + rate * dt / a_max
     qc = 1.5 * rate * dt + rate * rate / (2.0 * a_max) - room
-    root = (-qb + np.sqrt(np.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
-    return np.where(0.5 * rate * dt > room, np.maximum(-rate / dt, -a_max),
-                    np.maximum(root, -a_max))
+    root = (-qb + xp.sqrt(xp.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+    return xp.where(0.5 * rate * dt > room, xp.maximum(-rate / dt, -a_max),
+                    xp.maximum(root, -a_max))
 
 
 class BatchMeasurement(NamedTuple):
@@ -430,7 +446,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
               setpoint: float, x0: np.ndarray, delta0: float, wind_mid: np.ndarray,
               wind_control: np.ndarray, t_final: float, rate_hz: float = 20.0,
               wind_noise: np.ndarray | None = None, lag: np.ndarray | None = None,
-              dt: float = 0.01, settle: float = 0.0) -> BatchMetrics:
+              dt: float = 0.01, settle: float = 0.0, kernel: str | None = None
+              ) -> BatchMetrics:
     """Fly N kites ``plant`` under ``law`` (``"pid"`` or ``"lqr"``, designed on ``params``).
 
     The flights are those of :func:`kite_ros.control.fly.fly_on` with ``x0`` (4, N), δ
@@ -440,9 +457,11 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     steps per period + 1), ``wind_noise`` (K + 1, N) the anemometer's noise (m/s) of the reset
     reading and of each control instant, ``lag`` (N,) the sensors' delay in whole control
     periods (``DelayedSensors`` rounds a delay up to them). The peak and RMS errors are those
-    from ``settle`` (s) on. Returns :class:`BatchMetrics`.
+    from ``settle`` (s) on. ``kernel`` (``auto``, ``numba``, ``numpy``; ``None``: the
+    ``KITE_ROS_KERNEL`` variable, see :func:`kite_ros.compiled.kernel_choice`) chooses how the
+    physics steps between control instants run: compiled, or on numpy arrays (the
+    reference). The laws run on numpy either way. Returns :class:`BatchMetrics`.
     """
-    kites: Any = plant  # the model's functions take it as params (duck-typed arrays)
     scalar_law, batch_law = BATCH_LAWS[law]
     period = 1.0 / rate_hz
     steps_per_period = round(period / dt)
@@ -452,121 +471,176 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     if wind_mid.shape != (steps, n) or wind_control.shape != (controls, n):
         raise ValueError(f"winds must be ({steps}, {n}) and ({controls}, {n}), got "
                          f"{wind_mid.shape} and {wind_control.shape}")
+    physics = _physics(plant, kernel)
+    wind_mid = np.ascontiguousarray(wind_mid, dtype=float)
     noise = np.zeros((controls + 1, n)) if wind_noise is None else wind_noise
     lags = np.zeros(n, dtype=int) if lag is None else np.asarray(lag, dtype=int)
     built = make_law(law, params, limits, setpoint, period, {law: scalar_law})
     controller = batch_law(law, built, n)  # type: ignore[arg-type]
-    motor = BatchServo(MotorParams(delta_min=limits.delta_range[0],
-                                   delta_max=limits.delta_range[1]),
-                       np.full(n, float(delta0)))
-    reel = None if limits.r_range is None else BatchServo(
-        ReelParams(r_min=limits.r_range[0], r_max=limits.r_range[1]),
-        np.broadcast_to(np.asarray(plant.r, dtype=float), (n,)))
-    x = tuple(np.array(v, dtype=float) for v in x0)
-    r_fixed = np.broadcast_to(np.asarray(plant.r, dtype=float), (n,)).copy()
-    bridle = Bridle(motor.position.copy(), r_fixed.copy(), 0.0, 0.0, 0.0, 0.0)
-    sim_wind = wind_control[0].copy()
+    motor = MotorParams(delta_min=limits.delta_range[0], delta_max=limits.delta_range[1])
+    reel = None if limits.r_range is None else ReelParams(r_min=limits.r_range[0],
+                                                          r_max=limits.r_range[1])
+    r_fixed = np.broadcast_to(np.asarray(plant.r, dtype=float), (n,))
+    # The flights' state and metrics, one column a flight (rows: compiled.STATE_ROWS and
+    # METRIC_ROWS); both physics paths advance them in place.
+    state = np.zeros((len(STATE_ROWS), n))
+    state[_S["gamma"]:_S["theta_rate"] + 1] = x0
+    for row in ("delta", "motor_position", "motor_command"):
+        state[_S[row]] = float(delta0)
+    for row in ("r", "reel_position", "reel_command"):
+        state[_S[row]] = r_fixed
+    state[_S["wind"]] = wind_control[0]
+    metrics = np.zeros((len(METRIC_ROWS), n))
+    metrics[_M["alive"]] = 1.0
     size = int(lags.max()) + 1
     history = np.empty((size, len(BatchMeasurement._fields), n))
     columns = np.arange(n)
+    gamma, gamma_rate, theta, theta_rate = state[:4]
+
+    def true_reading(k: int, noise_row: int) -> np.ndarray:
+        return np.stack([wind_control[k] + noise[noise_row], gamma, gamma_rate, theta,
+                         theta_rate, state[_S["delta"]], state[_S["r"]],
+                         plant.l * np.sin(gamma), state[_S["delta_rate"]],
+                         state[_S["r_rate"]]])
 
     def reading(k: int) -> BatchMeasurement:
-        gamma, gamma_rate, theta, theta_rate = x
-        true = np.stack([wind_control[k] + noise[k + 1], gamma, gamma_rate, theta, theta_rate,
-                         bridle.delta, bridle.r, plant.l * np.sin(gamma),
-                         np.broadcast_to(bridle.delta_rate, (n,)),
-                         np.broadcast_to(bridle.r_rate, (n,))])
-        history[k % size] = true
+        history[k % size] = true_reading(k, k + 1)
         late = k - lags
         chosen = np.where(late >= 0, history[late % size, :, columns].T, first_reading)
         return BatchMeasurement(*chosen)
 
-    peak = np.zeros(n)
-    square = np.zeros(n)
-    samples = np.zeros(n)
-    settled = np.zeros(n)
     first = math.ceil(settle / dt - 1e-9)
-    final = np.zeros(n)
-    at_limits = np.zeros(n)
-    delta_travel = np.zeros(n)
-    r_travel = np.zeros(n)
-    stalled = np.zeros(n, dtype=bool)
-    slack = np.zeros(n, dtype=bool)
-    frozen = np.zeros(n, dtype=int)
     law_errors = np.zeros(n, dtype=int)
-    alive = np.ones(n, dtype=bool)
     failing = np.zeros(n, dtype=bool)
-    command_delta, command_r = motor.position.copy(), r_fixed.copy()
-    saturated = np.zeros(n, dtype=bool)
-    applied = (bridle.delta, bridle.r)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        gamma, gamma_rate, theta, theta_rate = x
-        first_reading = np.stack([wind_control[0] + noise[0], gamma, gamma_rate, theta,
-                                  theta_rate, bridle.delta, bridle.r, plant.l * np.sin(gamma),
-                                  np.zeros(n), np.zeros(n)])
+        first_reading = true_reading(0, 0)
         controller.reset(BatchMeasurement(*first_reading))
         tables = controller.tables
         assert tables is not None
-        for i in range(steps + 1):
-            if i % steps_per_period == 0:
-                measured = reading(i // steps_per_period)
-                delta, r, d_sat, r_sat, valid = controller.update(measured)
-                answered = valid & alive
-                law_errors += alive & ~valid & ~failing
-                failing = ~valid
-                command_delta = np.where(answered, delta, command_delta)
-                command_r = np.where(answered, r, command_r)
-                saturated = np.where(answered, d_sat | r_sat, saturated)
-                motor.command = command_delta
-                if reel is not None:
-                    reel.command = command_r
-                # The flight states the simulator reports, at the control instants.
-                _, alpha = airflow(kites, x, bridle, sim_wind, np)
-                tension = line_tension(kites, x, bridle, sim_wind, np)
-                stalled |= alive & (np.abs(alpha) > plant.alpha_stall)
-                slack |= alive & (tension < 0.0)
-            error = plant.l * np.sin(x[0]) - setpoint
-            samples += alive
-            final = np.where(alive, error, final)
-            if i >= first:
-                peak = np.where(alive, np.maximum(peak, np.abs(error)), peak)
-                square += np.where(alive, error * error, 0.0)
-                settled += alive
-            at_limits += alive & saturated
-            if i == steps:
-                break
-            w = wind_mid[i]
-            delta_s = motor.advance(dt)
-            r_s = ((r_fixed, 0.0, 0.0),) * 3 if reel is None else reel.advance(dt)
-            b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2])
-                          for d, q in zip(delta_s, r_s))
-            bridles = (b0, b1, b2)
-            new = rk4_step(kites, x, dt, bridles, (w, w, w), np)
-            finite = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
-                      & np.isfinite(new[3]))
-            events = flight_events(kites, new, bridles[2], w, np)
-            reason = np.where(~finite, 1, 0)
-            for code, name in enumerate(TERMINAL_EVENTS, start=2):
-                reason = np.where((reason == 0) & (events[name] <= 0.0), code, reason)
-            stops = alive & (reason > 0)
-            frozen = np.where(stops, reason, frozen)
-            alive = alive & ~stops
-            x = tuple(np.where(alive, v, old) for v, old in zip(new, x))
-            end = bridles[2]
-            # The line is the design's fixed one (l None): only δ and r and their motion.
-            bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(end[:6], bridle[:6])))
-            sim_wind = np.where(alive, w, sim_wind)
-            delta_travel += np.where(alive, np.abs(bridle.delta - applied[0]), 0.0)
-            r_travel += np.where(alive, np.abs(bridle.r - applied[1]), 0.0)
-            applied = (bridle.delta, bridle.r)
-    none = settled == 0
-    return BatchMetrics(peak_error=np.where(none, np.nan, peak),
-                        rms_error=np.where(none, np.nan, np.sqrt(square / np.maximum(settled, 1))),
-                        final_error=final,
-                        time_at_limits=at_limits * dt, delta_travel=delta_travel,
-                        r_travel=r_travel, stalled=stalled, slack=slack, frozen=frozen,
-                        law_errors=law_errors, duration=(samples - 1) * dt,
+        for begin in range(0, steps + 1, steps_per_period):
+            delta, r, d_sat, r_sat, valid = controller.update(reading(begin // steps_per_period))
+            alive = metrics[_M["alive"]] > 0.0
+            answered = valid & alive
+            law_errors += alive & ~valid & ~failing
+            failing = ~valid
+            for row, value in (("motor_command", delta), ("reel_command", r)):
+                state[_S[row]] = np.where(answered, value, state[_S[row]])
+            metrics[_M["saturated"]] = np.where(answered, d_sat | r_sat,
+                                                metrics[_M["saturated"]])
+            physics(state, metrics, wind_mid, begin, min(begin + steps_per_period, steps + 1),
+                    steps, first, float(setpoint), float(dt), motor, reel)
+    m = dict(zip(METRIC_ROWS, metrics))
+    none = m["settled"] == 0
+    return BatchMetrics(peak_error=np.where(none, np.nan, m["peak"]),
+                        rms_error=np.where(none, np.nan,
+                                           np.sqrt(m["square"] / np.maximum(m["settled"], 1))),
+                        final_error=m["final"].copy(),
+                        time_at_limits=m["at_limits"] * dt, delta_travel=m["delta_travel"].copy(),
+                        r_travel=m["r_travel"].copy(), stalled=m["stalled"] > 0,
+                        slack=m["slack"] > 0, frozen=m["frozen"].astype(int),
+                        law_errors=law_errors, duration=(m["samples"] - 1) * dt,
                         reset_failed=tables.failed)
+
+
+_S = {name: k for k, name in enumerate(STATE_ROWS)}
+_M = {name: k for k, name in enumerate(METRIC_ROWS)}
+_Physics = Callable[[np.ndarray, np.ndarray, np.ndarray, int, int, int, int, float, float,
+                     MotorParams, "ReelParams | None"], None]
+
+
+def _physics(plant: BatchKite, kernel: str | None) -> _Physics:
+    """The physics steps of :func:`fly_batch`: compiled where chosen and possible, else numpy."""
+    choice = kernel_choice(kernel)
+    if choice == "numba" and not compiles(plant.aero):
+        if (kernel or os.environ.get("KITE_ROS_KERNEL")) == "numba":
+            model = getattr(plant.aero, "model_type", type(plant.aero))
+            raise CompileError(f"the {model.__name__} aerodynamic model has no "
+                               f"compiled kernel: use the numpy one (KITE_ROS_KERNEL=numpy)")
+        choice = "numpy"
+    if choice == "numpy":
+        return functools.partial(_physics_numpy, plant)
+    advance = closed_loop_kernel(plant.aero)
+    tables: dict[int, np.ndarray] = {}
+
+    def compiled(state: np.ndarray, metrics: np.ndarray, wind_mid: np.ndarray, begin: int,
+                 end: int, steps: int, first: int, setpoint: float, dt: float,
+                 motor: MotorParams, reel: ReelParams | None) -> None:
+        n = state.shape[1]
+        if n not in tables:
+            tables[n] = param_table(plant, n)
+        advance(tables[n], state, metrics, wind_mid, begin, end, steps, first, setpoint, dt,
+                _servo_row(motor), _servo_row(reel or motor), reel is not None)
+
+    return compiled
+
+
+def _servo_row(params: ServoParams) -> np.ndarray:
+    lo, hi = params.range
+    return np.array([params.natural_frequency, params.damping, params.rate_limit,
+                     params.accel_limit, lo, hi])
+
+
+def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind_mid: np.ndarray,
+                   begin: int, end: int, steps: int, first: int, setpoint: float, dt: float,
+                   motor: MotorParams, reel: ReelParams | None) -> None:
+    """Physics steps ``begin`` to ``end`` (excluded) of :func:`fly_batch`, on numpy arrays."""
+    m = {name: metrics[k] for k, name in enumerate(METRIC_ROWS)}
+    alive = m["alive"] > 0.0
+    x = tuple(state[:4].copy())
+    bridle = Bridle(*state[_S["delta"]:_S["r_accel"] + 1].copy())
+    sim_wind = state[_S["wind"]].copy()
+    # The flight states the simulator reports, at the control instants.
+    _, alpha = airflow(kites, x, bridle, sim_wind, np)
+    tension = line_tension(kites, x, bridle, sim_wind, np)
+    m["stalled"][alive & (np.abs(alpha) > kites.alpha_stall)] = 1.0
+    m["slack"][alive & (tension < 0.0)] = 1.0
+    saturated = m["saturated"] > 0.0
+    servo = state[_S["motor_position"]:_S["motor_command"] + 1].copy()
+    winch = state[_S["reel_position"]:_S["reel_command"] + 1].copy()
+    for i in range(begin, end):
+        error = kites.l * np.sin(x[0]) - setpoint
+        m["samples"] += alive
+        m["final"][:] = np.where(alive, error, m["final"])
+        if i >= first:
+            m["peak"][:] = np.where(alive, np.maximum(m["peak"], np.abs(error)), m["peak"])
+            m["square"] += np.where(alive, error * error, 0.0)
+            m["settled"] += alive
+        m["at_limits"] += alive & saturated
+        if i == steps:
+            break
+        w = wind_mid[i]
+        delta_s = servo_samples(motor, servo[0], servo[1], servo[2], dt)
+        servo[0], servo[1] = delta_s[2][0], delta_s[2][1]
+        if reel is None:
+            r_s: tuple[tuple[Any, Any, Any], ...] = ((bridle.r, 0.0, 0.0),) * 3
+        else:
+            r_s = servo_samples(reel, winch[0], winch[1], winch[2], dt)
+            winch[0], winch[1] = r_s[2][0], r_s[2][1]
+        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta_s, r_s))
+        bridles = (b0, b1, b2)
+        new = rk4_step(kites, x, dt, bridles, (w, w, w), np)
+        finite = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
+                  & np.isfinite(new[3]))
+        events = flight_events(kites, new, bridles[2], w, np)
+        reason = np.where(~finite, 1, 0)
+        for code, name in enumerate(TERMINAL_EVENTS, start=2):
+            reason = np.where((reason == 0) & (events[name] <= 0.0), code, reason)
+        stops = alive & (reason > 0)
+        m["frozen"][:] = np.where(stops, reason, m["frozen"])
+        alive = alive & ~stops
+        x = tuple(np.where(alive, v, old) for v, old in zip(new, x))
+        applied = bridle
+        # The line is the design's fixed one (l None): only δ and r and their motion.
+        bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(bridles[2][:6], bridle[:6])))
+        sim_wind = np.where(alive, w, sim_wind)
+        m["delta_travel"] += np.where(alive, np.abs(bridle.delta - applied.delta), 0.0)
+        m["r_travel"] += np.where(alive, np.abs(bridle.r - applied.r), 0.0)
+    m["alive"][:] = alive
+    state[:4] = x
+    state[_S["delta"]:_S["r_accel"] + 1] = bridle[:6]
+    state[_S["wind"]] = sim_wind
+    state[_S["motor_position"]:_S["motor_rate"] + 1] = servo[:2]
+    state[_S["reel_position"]:_S["reel_rate"] + 1] = winch[:2]
 
 
 def lag_periods(delay: float, period: float) -> int:

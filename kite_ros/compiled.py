@@ -1,0 +1,431 @@
+"""Compiled (numba) kernels generated from the model's own equations, and the kernel choice.
+
+- Nothing here restates an equation. :func:`trace` runs a model function (``rk4_step``,
+  ``flight_events``, ``airflow``, ``line_tension``, the batch servo's step) with ``xp`` a
+  tracing namespace and every input a :class:`Symbol`; each operation it performs becomes one
+  line of scalar Python (``t7 = t3 * t5``, ``t8 = np.sin(t7)``), in the model's own order, so
+  the kernel computes what the numpy path computes, operation for operation.
+- :func:`closed_loop_kernel` writes those functions and the loop of
+  :func:`kite_ros.control.batch.fly_batch`'s physics steps (:data:`_LOOP`) to a module
+  named by the hash of its source, under ``$KITE_ROS_CACHE`` (default
+  ``$XDG_CACHE_HOME/kite_ros``, ``~/.cache/kite_ros``), and compiles it with numba
+  (``cache=True``: a process that finds the module and numba's cache beside it does not
+  compile again). A model change changes the source, hence the module and its cache.
+- :func:`kernel_choice`: ``KITE_ROS_KERNEL`` = ``auto`` (numba where it imports, the default),
+  ``numba`` (required: an error where it is missing) or ``numpy`` (the reference path).
+  Aerodynamic models with closed forms (``FlatPlateAero``, ``LinearAero``) compile;
+  others (``TabulatedAero``) fly on numpy.
+- The numpy path stays the reference: ``test/test_compiled.py`` checks that both agree.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.util
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import fields
+from pathlib import Path
+from types import ModuleType, SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+__all__ = ["KERNELS", "METRIC_ROWS", "STATE_ROWS", "CompileError", "Symbol", "Tape",
+           "closed_loop_kernel", "compiles", "kernel_choice", "kernel_module", "numba_available",
+           "param_table", "trace", "traced_source"]
+
+#: The values of ``KITE_ROS_KERNEL`` (and of ``fly_batch``'s ``kernel``).
+KERNELS = ("auto", "numba", "numpy")
+
+#: Rows of the flights' state array (N columns): the kite, its bridle, the simulator's wind,
+#: the motor's and the reel's position, rate and command.
+STATE_ROWS = ("gamma", "gamma_rate", "theta", "theta_rate", "delta", "r", "delta_rate",
+              "delta_accel", "r_rate", "r_accel", "wind", "motor_position", "motor_rate",
+              "motor_command", "reel_position", "reel_rate", "reel_command")
+#: Rows of the flights' metric array (floats; the flags are 0.0 or 1.0, ``frozen`` a code).
+METRIC_ROWS = ("peak", "square", "samples", "settled", "final", "at_limits", "delta_travel",
+               "r_travel", "stalled", "slack", "frozen", "alive", "saturated")
+
+
+class CompileError(RuntimeError):
+    """The compiled kernel was asked for and cannot be had (no numba, an untraceable model)."""
+
+
+class Tape:
+    """The lines a traced computation emits, in order, each expression once."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self._seen: dict[str, Symbol] = {}
+
+    def emit(self, expression: str) -> Symbol:
+        """The symbol bound to ``expression``, a new line only if no line computed it yet.
+
+        The same operation on the same operands gives the same float: cos Γ, used by several
+        of the model's functions, is computed once a stage.
+        """
+        if expression not in self._seen:
+            name = f"t{len(self.lines)}"
+            self.lines.append(f"{name} = {expression}")
+            self._seen[expression] = Symbol(self, name)
+        return self._seen[expression]
+
+
+def _operand(value: Any) -> str:
+    if isinstance(value, Symbol):
+        return value.name
+    if isinstance(value, bool):
+        return repr(value)
+    number = float(value)
+    if math.isinf(number):
+        return "inf" if number > 0 else "(-inf)"
+    if math.isnan(number):
+        raise CompileError("a NaN constant in a traced function")
+    return f"({number!r})"
+
+
+class Symbol:
+    """A traced float: arithmetic and comparisons on it are recorded on its :class:`Tape`."""
+
+    __slots__ = ("name", "tape")
+
+    def __init__(self, tape: Tape, name: str) -> None:
+        self.tape = tape
+        self.name = name
+
+    def _binary(self, op: str, other: Any, reflected: bool = False) -> Symbol:
+        a, b = self.name, _operand(other)
+        return self.tape.emit(f"{b} {op} {a}" if reflected else f"{a} {op} {b}")
+
+    def __add__(self, other: Any) -> Symbol:
+        return self._binary("+", other)
+
+    def __radd__(self, other: Any) -> Symbol:
+        return self._binary("+", other, True)
+
+    def __sub__(self, other: Any) -> Symbol:
+        return self._binary("-", other)
+
+    def __rsub__(self, other: Any) -> Symbol:
+        return self._binary("-", other, True)
+
+    def __mul__(self, other: Any) -> Symbol:
+        return self._binary("*", other)
+
+    def __rmul__(self, other: Any) -> Symbol:
+        return self._binary("*", other, True)
+
+    def __truediv__(self, other: Any) -> Symbol:
+        return self._binary("/", other)
+
+    def __rtruediv__(self, other: Any) -> Symbol:
+        return self._binary("/", other, True)
+
+    def __pow__(self, other: Any) -> Symbol:
+        return self._binary("**", other)
+
+    def __gt__(self, other: Any) -> Symbol:
+        return self._binary(">", other)
+
+    def __lt__(self, other: Any) -> Symbol:
+        return self._binary("<", other)
+
+    def __ge__(self, other: Any) -> Symbol:
+        return self._binary(">=", other)
+
+    def __le__(self, other: Any) -> Symbol:
+        return self._binary("<=", other)
+
+    def __neg__(self) -> Symbol:
+        return self.tape.emit(f"-{self.name}")
+
+    def __abs__(self) -> Symbol:
+        return self.tape.emit(f"abs({self.name})")
+
+    def __bool__(self) -> bool:
+        # A Python branch on a value cannot be traced: the model must branch through xp.where.
+        raise CompileError("a traced function branched in Python on a value")
+
+
+def _call(tape: Tape, function: str) -> Callable[..., Any]:
+    def record(*args: Any) -> Symbol:
+        return tape.emit(f"np.{function}({', '.join(_operand(a) for a in args)})")
+    return record
+
+
+def _namespace(tape: Tape) -> SimpleNamespace:
+    """The ``xp`` of a traced computation: numpy's scalar functions, recorded."""
+    def where(condition: Any, a: Any, b: Any) -> Symbol:
+        return tape.emit(f"{_operand(a)} if {_operand(condition)} else {_operand(b)}")
+
+    names = ("sin", "cos", "sqrt", "arctan2", "minimum", "maximum", "copysign")
+    return SimpleNamespace(where=where, **{name: _call(tape, name) for name in names})
+
+
+def trace(name: str, function: Callable[..., Any], arguments: Sequence[str],
+          build: Callable[[Callable[[str], Symbol], Any], Any]) -> str:
+    """The source of ``def name(*arguments)``: ``function`` traced.
+
+    ``build(symbol, xp)`` calls the model function with ``symbol(argument)`` for each input
+    and returns its outputs (a tuple of symbols or numbers).
+    """
+    tape = Tape()
+    symbols = {a: Symbol(tape, a) for a in arguments}
+
+    def symbol(argument: str) -> Symbol:
+        return symbols[argument]
+
+    outputs = build(symbol, _namespace(tape))
+    body = [f"    {line}" for line in tape.lines]
+    result = ", ".join(_operand(v) for v in outputs)
+    return "\n".join([f"def {name}({', '.join(arguments)}):", *body,
+                      f"    return ({result},)", ""])
+
+
+def _aero_type(model: Any) -> type:
+    """The model's class; a batch's arrays of constants (``_ArrayAero``) name theirs."""
+    return getattr(model, "model_type", type(model))  # type: ignore[no-any-return]
+
+
+def _aero_fields(model: Any) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(_aero_type(model)))
+
+
+def compiles(model: Any) -> bool:
+    """Whether the aerodynamic model ``model`` has closed forms the kernel can trace."""
+    from kite_ros.aero import FlatPlateAero, LinearAero
+
+    return _aero_type(model) in (FlatPlateAero, LinearAero)
+
+
+def _param_names(model: Any) -> tuple[str, ...]:
+    from kite_ros.model import KiteParams
+
+    kite = tuple(f"p_{f.name}" for f in fields(KiteParams) if f.name != "aero")
+    return kite + tuple(f"a_{name}" for name in _aero_fields(model))
+
+
+def param_table(params: Any, n: int) -> np.ndarray:
+    """The kernel's parameter rows (n columns) of ``params``, a KiteParams or a BatchKite."""
+    rows = [getattr(params, name[2:]) if name.startswith("p_") else
+            getattr(params.aero, name[2:]) for name in _param_names(params.aero)]
+    return np.ascontiguousarray(
+        np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in rows]))
+
+
+def traced_source(model: Any) -> str:
+    """The traced functions of a kite whose aerodynamics are of ``model``'s type."""
+    from kite_ros.control.batch import servo_samples
+    from kite_ros.model import Bridle, airflow, flight_events, line_tension, rk4_step
+
+    aero_type: Any = _aero_type(model)
+    names = _param_names(model)
+    bridle_fields = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")
+
+    def kite(symbol: Callable[[str], Symbol], xp: Any) -> Any:
+        aero = SimpleNamespace(**{n: symbol(f"a_{n}") for n in _aero_fields(model)})
+        values = {n[2:]: symbol(n) for n in names if n.startswith("p_")}
+        params = SimpleNamespace(
+            **values, alpha_stall=aero.alpha_stall,
+            aero=SimpleNamespace(alpha_stall=aero.alpha_stall,
+                                 coefficients=lambda alpha, xp: aero_type.coefficients(
+                                     aero, alpha, xp)))
+        return params
+
+    def bridle(symbol: Callable[[str], Symbol], prefix: str) -> Bridle:
+        return Bridle(*(symbol(f"{prefix}{f}") for f in bridle_fields))
+
+    state = ("g", "dg", "th", "dth")
+    b_args = [f"{p}{f}" for p in ("b0_", "b1_", "b2_") for f in bridle_fields]
+    step = trace("kite_step", rk4_step, [*names, *state, "dt", *b_args, "w"],
+                 lambda s, xp: rk4_step(kite(s, xp), tuple(s(v) for v in state), s("dt"),
+                                        (bridle(s, "b0_"), bridle(s, "b1_"), bridle(s, "b2_")),
+                                        (s("w"), s("w"), s("w")), xp))
+
+    def events(s: Callable[[str], Symbol], xp: Any) -> Any:
+        found = flight_events(kite(s, xp), tuple(s(v) for v in state), bridle(s, "b_"), s("w"),
+                              xp)
+        return found["zenith"], found["ground"]
+
+    one = [*names, *state, *(f"b_{f}" for f in bridle_fields), "w"]
+    ends = trace("kite_events", flight_events, one, events)
+
+    def flags(s: Callable[[str], Symbol], xp: Any) -> Any:
+        params, x, b = kite(s, xp), tuple(s(v) for v in state), bridle(s, "b_")
+        return airflow(params, x, b, s("w"), xp)[1], line_tension(params, x, b, s("w"), xp)
+
+    flag = trace("kite_flags", airflow, one, flags)
+    servo_args = ["natural_frequency", "damping", "rate_limit", "accel_limit", "lo", "hi",
+                  "position", "rate", "command", "dt"]
+
+    def servo(s: Callable[[str], Symbol], xp: Any) -> Any:
+        params = SimpleNamespace(**{n: s(n) for n in servo_args[:4]}, range=(s("lo"), s("hi")))
+        samples = servo_samples(params, s("position"), s("rate"), s("command"), s("dt"), xp)
+        return tuple(v for sample in samples for v in sample)
+
+    moves = trace("servo_step", servo_samples, servo_args, servo)
+    return "\n\n".join([step, ends, flag, moves])
+
+
+# The physics steps of fly_batch between two control instants, on every flight still alive:
+# the control instant's stall and slack flags, then for each step the altitude error's
+# metrics and, but for the last sample, the servos, one RK4 step and the freeze checks. Each
+# line does what fly_batch's numpy loop does on its arrays, flight by flight.
+_LOOP = '''
+@numba.njit(cache=True)
+def advance(P, S, M, wind_mid, i0, i1, steps, first, setpoint, dt, motor, reel, uses_reel):
+    for j in range(S.shape[1]):
+        if M[ALIVE, j] == 0.0:
+            continue
+        PARAMS_UNPACK
+        g, dg, th, dth = S[0, j], S[1, j], S[2, j], S[3, j]
+        d, r, dd, ddd, dr, ddr = S[4, j], S[5, j], S[6, j], S[7, j], S[8, j], S[9, j]
+        wind = S[10, j]
+        mp, mr, mc = S[11, j], S[12, j], S[13, j]
+        rp, rr, rc = S[14, j], S[15, j], S[16, j]
+        alpha, tension = kite_flags(PARAMS, g, dg, th, dth, d, r, dd, ddd, dr, ddr, wind)
+        if abs(alpha) > a_alpha_stall:
+            M[STALLED, j] = 1.0
+        if tension < 0.0:
+            M[SLACK, j] = 1.0
+        saturated = M[SATURATED, j]
+        for i in range(i0, i1):
+            error = p_l * np.sin(g) - setpoint
+            M[SAMPLES, j] += 1.0
+            M[FINAL, j] = error
+            if i >= first:
+                M[PEAK, j] = np.maximum(M[PEAK, j], np.abs(error))
+                M[SQUARE, j] += error * error
+                M[SETTLED, j] += 1.0
+            M[AT_LIMITS, j] += saturated
+            if i == steps:
+                break
+            w = wind_mid[i, j]
+            (m0, m0r, m0a, m1, m1r, m1a, m2, m2r, m2a) = servo_step(
+                motor[0], motor[1], motor[2], motor[3], motor[4], motor[5], mp, mr, mc, dt)
+            if uses_reel:
+                (q0, q0r, q0a, q1, q1r, q1a, q2, q2r, q2a) = servo_step(
+                    reel[0], reel[1], reel[2], reel[3], reel[4], reel[5], rp, rr, rc, dt)
+            else:
+                q0, q0r, q0a, q1, q1r, q1a, q2, q2r, q2a = r, 0.0, 0.0, r, 0.0, 0.0, r, 0.0, 0.0
+            n0, n1, n2, n3 = kite_step(PARAMS, g, dg, th, dth, dt,
+                                       m0, q0, m0r, m0a, q0r, q0a, m1, q1, m1r, m1a, q1r, q1a,
+                                       m2, q2, m2r, m2a, q2r, q2a, w)
+            reason = 0.0
+            if not (np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2)
+                    and np.isfinite(n3)):
+                reason = 1.0
+            else:
+                zenith, ground = kite_events(PARAMS, n0, n1, n2, n3, m2, q2, m2r, m2a, q2r,
+                                             q2a, w)
+                if zenith <= 0.0:
+                    reason = 2.0
+                elif ground <= 0.0:
+                    reason = 3.0
+            if reason > 0.0:
+                M[FROZEN, j] = reason
+                M[ALIVE, j] = 0.0
+                break
+            M[DELTA_TRAVEL, j] += np.abs(m2 - d)
+            M[R_TRAVEL, j] += np.abs(q2 - r)
+            g, dg, th, dth = n0, n1, n2, n3
+            d, r, dd, ddd, dr, ddr = m2, q2, m2r, m2a, q2r, q2a
+            wind = w
+            mp, mr = m2, m2r
+            if uses_reel:
+                rp, rr = q2, q2r
+        S[0, j], S[1, j], S[2, j], S[3, j] = g, dg, th, dth
+        S[4, j], S[5, j], S[6, j], S[7, j], S[8, j], S[9, j] = d, r, dd, ddd, dr, ddr
+        S[10, j] = wind
+        S[11, j], S[12, j] = mp, mr
+        S[14, j], S[15, j] = rp, rr
+'''
+
+
+def _loop(model: Any) -> str:
+    names = _param_names(model)
+    unpack = "\n        ".join(f"{n} = P[{k}, j]" for k, n in enumerate(names))
+    text = _LOOP.replace("PARAMS_UNPACK", unpack).replace("PARAMS", ", ".join(names))
+    constants = "\n".join(f"{name.upper()} = {k}" for k, name in enumerate(METRIC_ROWS))
+    return constants + "\n" + text
+
+
+def numba_available() -> bool:
+    """Whether numba imports here."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def kernel_choice(kernel: str | None = None) -> str:
+    """``numba`` or ``numpy``: ``kernel`` or else ``KITE_ROS_KERNEL`` (see the module doc)."""
+    wanted = kernel or os.environ.get("KITE_ROS_KERNEL", "auto") or "auto"
+    if wanted not in KERNELS:
+        raise ValueError(f"KITE_ROS_KERNEL must be one of {', '.join(KERNELS)}, got {wanted!r}")
+    if wanted == "numba" and not numba_available():
+        raise CompileError("the numba kernel was asked for (KITE_ROS_KERNEL=numba) but numba "
+                           "is not installed: pip install numba, or KITE_ROS_KERNEL=numpy")
+    if wanted == "auto":
+        return "numba" if numba_available() else "numpy"
+    return wanted
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("KITE_ROS_CACHE")
+    if root:
+        return Path(root)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "kite_ros"
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel_module(source: str) -> ModuleType:
+    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    name = f"kite_ros_kernel_{digest}"
+    if name in sys.modules:
+        return sys.modules[name]
+    folder = _cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.py"
+    # Written once: numba's cache is keyed on the file's time stamp, so it must not change.
+    if not path.exists() or path.read_text() != source:
+        partial = path.with_suffix(f".{os.getpid()}.tmp")
+        partial.write_text(source)
+        partial.replace(path)  # atomic: workers starting together read a whole file
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def closed_loop_kernel(model: Any) -> Callable[..., None]:
+    """The compiled ``advance`` of ``fly_batch`` for ``model``'s type of aerodynamics.
+
+    Its arguments: see :data:`_LOOP`; :class:`CompileError` if it cannot be had.
+    """
+    return kernel_module(model).advance  # type: ignore[no-any-return]
+
+
+def kernel_module(model: Any) -> ModuleType:
+    """The compiled module of ``model``'s type of aerodynamics.
+
+    It holds ``advance`` and the traced functions ``kite_step``, ``kite_events``,
+    ``kite_flags``, ``servo_step`` (their arguments: the ``def`` lines of
+    :func:`traced_source`).
+    """
+    if not numba_available():
+        raise CompileError("numba is not installed")
+    if not compiles(model):
+        raise CompileError(f"the {_aero_type(model).__name__} aerodynamic model is not "
+                           f"compiled")
+    traced = traced_source(model)
+    header = ("# Generated by kite_ros.compiled from the model's equations: do not edit.\n"
+              "import numba\nimport numpy as np\nfrom math import inf\n\n")
+    jitted = "\n".join(f"{name} = numba.njit(cache=True)({name})" for name in
+                       ("kite_step", "kite_events", "kite_flags", "servo_step"))
+    source = header + traced + "\n" + jitted + "\n\n" + _loop(model)
+    return _kernel_module(source)
