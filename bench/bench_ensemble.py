@@ -3,13 +3,19 @@
     nice -n 10 .venv/bin/python bench/bench_ensemble.py [--runs N] [--duration S]
 
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
-1,000 kites, one core, this process) in kite-steps per second.
+1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
+numpy path and on the compiled one (``KITE_ROS_KERNEL=numpy|numba``, :mod:`kite_ros.compiled`),
+both in this run; the laws run on numpy either way. CPU seconds are counted beside the wall
+clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
+it would do alone.
 
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
-   sizes, tables already built: the per-task overhead against the work.
-2. The LocalCluster (loopback, one thread a worker) with 1 and with 2 workers on the same
-   ensemble, each measured on its second pass (the first builds each worker's law tables):
-   kite-steps/s, against the 10 M/s target, and the 2-worker/1-worker scaling (target ≥ 1.7×).
+   sizes, tables already built: the per-task overhead against the work; then where a task's
+   time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling.
+2. The LocalCluster (loopback, one thread a worker): numpy with 2 workers, compiled with 1 and
+   with 2, on the same ensemble, each measured on its second pass (the first builds each
+   worker's law tables and loads the kernel): kite-steps/s against the 10 M/s target, and the
+   2-worker/1-worker scaling (target ≥ 1.7×).
 3. Memory: the workers' peak RSS after ensembles of N and 4N runs of the 10,000-run spec's
    draws; bounded means the same peak (no trajectories are kept, rows only).
 """
@@ -17,7 +23,10 @@ Everything against a baseline measured in the same run: today's ``rk4_batch`` (o
 from __future__ import annotations
 
 import argparse
+import cProfile
 import math
+import os
+import pstats
 import resource
 import time
 from pathlib import Path
@@ -31,6 +40,7 @@ from kite_ros.model import KiteParams, rk4_batch, useful_equilibrium
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "config" / "ensemble_turbulence.yaml"
+KERNELS = ("numpy", "numba")
 
 
 def baseline(n: int = 1000, t_final: float = 5.0) -> float:
@@ -59,34 +69,70 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux
 
 
+def _cpu() -> float:
+    return time.process_time()
+
+
+def _task_rates(spec, size: int) -> tuple[float, float]:
+    """(kite-steps per wall second, per CPU second) of one ``pid`` task of ``size`` runs."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    rows = run_task(spec, "pid", range(size))
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    steps = sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
+    return steps / wall, steps / cpu
+
+
+#: Where a task's time goes: (label, functions whose cumulative time it is).
+_PARTS = (("law updates (numpy)", ("update",)),
+          ("physics steps", ("_physics_numpy", "compiled")),
+          ("wind sampling (turbulence FFT)", ("on_grid",)))
+
+
+def _breakdown(spec, size: int) -> str:
+    profile = cProfile.Profile()
+    profile.runcall(run_task, spec, "pid", range(size))
+    stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+    total = sum(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "run_task")
+    parts = []
+    for label, names in _PARTS:
+        spent = sum(ct for (path, _, name), (_, _, _, ct, _) in stats.items()
+                    if name in names and "kite_ros" in path)
+        parts.append(f"{label} {spent / total:.0%}")
+    return ", ".join(parts)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=400, help="runs of the cluster ensemble")
+    parser.add_argument("--runs", type=int, default=200, help="runs of the cluster ensemble")
     parser.add_argument("--duration", type=float, default=10.0, help="flight time (s)")
     args = parser.parse_args()
     base = baseline()
     print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s")
 
-    print("\n1. task size (pid, this process, tables built):")
+    print("\n1. task size (pid, this process, tables built), wall and per CPU second:")
     spec = spec_with(1000, args.duration)
-    run_task(spec, "pid", range(0, 64))  # builds the tables these runs need
-    for size in (25, 100, 250, 1000):
-        start = time.perf_counter()
-        rows = run_task(spec, "pid", range(size))
-        elapsed = time.perf_counter() - start
-        steps = sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
-        print(f"   {size:5d} runs a task: {steps / elapsed / 1e6:6.3f} M kite-steps/s "
-              f"({steps / elapsed / base:.2f}x baseline), {elapsed / size * 1e3:.1f} ms a run")
+    for kernel in KERNELS:
+        os.environ["KITE_ROS_KERNEL"] = kernel
+        run_task(spec, "pid", range(0, 64))  # builds the tables these runs need, the kernel
+        for size in (25, 100, 500):
+            wall, cpu = _task_rates(spec, size)
+            print(f"   {kernel:5} {size:4d} runs a task: {wall / 1e6:6.3f} M kite-steps/s "
+                  f"({wall / base:.2f}x baseline), {cpu / 1e6:6.3f} M per CPU second")
+        print(f"   {kernel:5} where 500 runs' time goes: {_breakdown(spec, 500)}")
 
     print(f"\n2. LocalCluster, {args.runs} runs of {args.duration:g} s, pid and lqr:")
     spec = spec_with(args.runs, args.duration, ("pid", "lqr"))
     rates = {}
-    for workers in (1, 2):
+    for kernel, workers in (("numpy", 2), ("numba", 1), ("numba", 2)):
+        os.environ["KITE_ROS_KERNEL"] = kernel  # the workers start with it
         with local_cluster(workers) as client:
-            run(spec, client)  # each worker builds its tables
+            run(spec, client)  # each worker builds its tables, loads the kernel
+            before = client.run(_cpu)
             result = run(spec, client)
-            rates[workers] = steps_per_second(result)
-            if workers == 2:
+            cpu = sum(client.run(_cpu).values()) - sum(before.values())
+            rates[kernel, workers] = steps_per_second(result)
+            per_cpu = result.kite_steps / cpu
+            if (kernel, workers) == ("numba", 2):
                 memory = dict(client.run(_peak_rss))
                 small = spec_with(args.runs, args.duration, ("pid",))
                 big = spec_with(4 * args.runs, args.duration, ("pid",))
@@ -94,11 +140,14 @@ def main() -> None:
                 after_small = dict(client.run(_peak_rss))
                 run(big, client)
                 after_big = dict(client.run(_peak_rss))
-        print(f"   {workers} worker(s): {rates[workers] / 1e6:6.3f} M kite-steps/s "
-              f"({rates[workers] / base:.2f}x baseline; target 10 M/s: "
-              f"{'met' if rates[workers] >= 1e7 else 'missed'})")
-    scaling = rates[2] / rates[1]
-    print(f"   2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "
+        rate = rates[kernel, workers]
+        print(f"   {kernel:5} {workers} worker(s): {rate / 1e6:6.3f} M kite-steps/s "
+              f"({rate / base:.2f}x baseline; target 10 M/s: "
+              f"{'met' if rate >= 1e7 else 'missed'}); {per_cpu / 1e6:.3f} M per worker CPU "
+              f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s)")
+    print(f"   compiled / numpy, 2 workers: {rates['numba', 2] / rates['numpy', 2]:.2f}x")
+    scaling = rates["numba", 2] / rates["numba", 1]
+    print(f"   compiled, 2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "
           f"{'met' if scaling >= 1.7 else 'missed'})")
 
     print("\n3. memory, peak RSS per worker (MB):")

@@ -424,10 +424,11 @@ class Turbulence(WindProfile):
         count = self._frequencies.size
         if 2 * count >= size:
             raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
-        spectrum = np.zeros(size, dtype=complex)
+        spectrum = np.zeros(size // 2 + 1, dtype=complex)
         spectrum[1:count + 1] = self._amplitudes * np.exp(1j * self._phases)
-        # Σ a_k cos(2π k j/size + φ_k) = Re(size · ifft(a_k e^{iφ_k}))_j
-        gust = np.fft.ifft(spectrum).real * size
+        # Σ a_k cos(2π k j/size + φ_k) = Re(size · ifft(a_k e^{iφ_k}))_j = (size/2) · irfft_j:
+        # the real transform, a quarter of the complex one's time.
+        gust = np.fft.irfft(spectrum, n=size) * (0.5 * size)
         return self.mean + gust[np.arange(samples) % size]
 
     def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
