@@ -13,9 +13,9 @@ it would do alone.
    sizes, tables already built: the per-task overhead against the work; then where a task's
    time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling.
 2. The LocalCluster (loopback, one thread a worker): numpy with 2 workers, compiled with 1 and
-   with 2, on the same ensemble, each measured on its second pass (the first builds each
-   worker's law tables and loads the kernel): kite-steps/s against the 10 M/s target, and the
-   2-worker/1-worker scaling (target ≥ 1.7×).
+   with 2, on the same ensemble, each measured after every worker flew its first 64 runs of
+   each law (which builds the worker's law tables and loads the kernel): kite-steps/s against
+   the 10 M/s target, and the 2-worker/1-worker scaling (target ≥ 1.7×).
 3. Memory: the workers' peak RSS after ensembles of N and 4N runs of the 10,000-run spec's
    draws; bounded means the same peak (no trajectories are kept, rows only).
 """
@@ -73,6 +73,11 @@ def _cpu() -> float:
     return time.process_time()
 
 
+def _warm(spec) -> None:
+    for law in spec.laws:
+        run_task(spec, law, range(min(64, spec.runs)))
+
+
 def _task_rates(spec, size: int) -> tuple[float, float]:
     """(kite-steps per wall second, per CPU second) of one ``pid`` task of ``size`` runs."""
     wall, cpu = time.perf_counter(), time.process_time()
@@ -126,7 +131,7 @@ def main() -> None:
     for kernel, workers in (("numpy", 2), ("numba", 1), ("numba", 2)):
         os.environ["KITE_ROS_KERNEL"] = kernel  # the workers start with it
         with local_cluster(workers) as client:
-            run(spec, client)  # each worker builds its tables, loads the kernel
+            client.run(_warm, spec)  # every worker builds its tables, loads the kernel
             before = client.run(_cpu)
             result = run(spec, client)
             cpu = sum(client.run(_cpu).values()) - sum(before.values())

@@ -26,6 +26,7 @@ import importlib.util
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -387,7 +388,11 @@ def _kernel_module(source: str) -> ModuleType:
     if name in sys.modules:
         return sys.modules[name]
     folder = _cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: a folder of this user's under the temporary one
+        folder = Path(tempfile.gettempdir()) / f"kite_ros-{os.getuid()}"
+        folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.py"
     # Written once: numba's cache is keyed on the file's time stamp, so it must not change.
     if not path.exists() or path.read_text() != source:
