@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.aero import LinearAero, TabulatedAero
@@ -109,9 +110,10 @@ def test_compiled_servo_equals_numpy():
 
 
 @pytest.mark.parametrize("law", ["pid", "lqr"])
-def test_compiled_closed_loop_rows_equal_numpy(law, monkeypatch):
+@pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
+def test_compiled_closed_loop_rows_equal_numpy(law, r_range, monkeypatch):
     """Whole ensemble flights (turbulence, gusts, kite errors, noise, lag): the same rows."""
-    spec = load_spec(SMOKE)
+    spec = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range})
     indices = list(range(spec.runs))
     monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
     reference = run_task(spec, law, indices)
