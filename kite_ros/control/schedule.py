@@ -36,6 +36,7 @@ from kite_ros.model import (
     state_derivative,
 )
 from kite_ros.model.equilibrium import grid_roots
+from kite_ros.model.scalar_math import SCALAR
 
 __all__ = ["DELTA_MARGIN", "ENVELOPE_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint",
            "Scheduled", "WindTable", "envelope_top", "linear_model", "pitch_roots",
@@ -473,8 +474,13 @@ class GainSchedule:
         capped = (np.broadcast_to(theta_ref < at.top, shape).ravel() & (inside != 0.0)
                   & (np.copysign(1.0, balance(1.0)) != np.copysign(1.0, inside)))
         delta_out, r_out = d1.copy(), r1.copy()
-        for k in np.flatnonzero(capped):  # where the line crosses the top: rare, one by one
-            s = brentq(lambda s, k=k: float(balance(s, k)), 0.0, 1.0, xtol=1e-9)
+        for k in np.flatnonzero(capped):  # where the line crosses the top: one by one
+            # On floats and the scalar namespace: the same residual at a tenth of the cost of
+            # numpy's 0-d arithmetic (a few per cent of an ensemble's kites are capped).
+            t, a, da, v, b, db = (float(x) for x in (top[k], d0[k], d1[k] - d0[k], w[k], r0[k],
+                                                     r1[k] - r0[k]))
+            s = brentq(lambda s, t=t, a=a, da=da, v=v, b=b, db=db: pitch_balance(
+                self.params, t, a + s * da, v, b + s * db, SCALAR), 0.0, 1.0, xtol=1e-9)
             delta_out[k], r_out[k] = d0[k] + s * (d1[k] - d0[k]), r0[k] + s * (r1[k] - r0[k])
         if shape:
             return delta_out, r_out, capped
