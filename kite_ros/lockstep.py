@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["CLOCK_MODES", "NS", "STALE_COMMAND", "STALE_WIND", "WIND_BUFFER", "Pacer",
-           "PacerConfig", "Period", "Plan", "Throttle", "TickSamples", "WindIntake", "stamp_ns"]
+__all__ = ["CLOCK_MODES", "CLOCK_OWNER_WAIT_S", "CLOCK_OWNER_WATCH_S", "NS", "STALE_COMMAND",
+           "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period", "Plan", "Throttle",
+           "TickSamples", "WindIntake", "clock_owner_refusal", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -30,6 +31,12 @@ WIND_BUFFER = 4000
 ``wind`` subscription in lockstep, so that samples running ahead are not lost to the queue. A
 player far ahead of a loaded lockstep pair must not push out the sample of a tick still to come:
 that tick would wait for ever."""
+CLOCK_OWNER_WAIT_S = 0.5
+"""Sim mode: wall time (s) a new simulator looks for another ``/clock`` publisher before it
+becomes the graph's clock (discovery on loopback usually takes a few hundred ms)."""
+CLOCK_OWNER_WATCH_S = 5.0
+"""Sim mode: for this long after start-up (wall s) a simulator still yields to another
+``/clock`` publisher it discovers late, and stops (a loaded machine discovers slowly)."""
 CLOCK_MODES = ("wall", "sim")
 STALE_WIND = ("hold", "fallback")
 STALE_COMMAND = ("hold", "safe")
@@ -49,6 +56,22 @@ again every :data:`WARNING_PERIOD_S` (a dead controller or wind node, with a lon
 def stamp_ns(stamp: Any) -> int:
     """A ROS time message (``sec``, ``nanosec``) in ns."""
     return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def clock_owner_refusal(owners: Sequence[str], done: bool) -> str | None:
+    """Sim mode: why a simulator may not own ``/clock``, or None (yet).
+
+    ``owners``: the other ``/clock`` publishers as ``namespace/name`` (an endpoint discovered
+    before its node's name has ``_NODE_NAME_UNKNOWN_``: its name is waited for until ``done``).
+    One clock owner per graph: two would send time back and forth.
+    """
+    named = [o for o in owners if "_NODE_NAME_UNKNOWN_" not in o]
+    if not owners or (len(named) < len(owners) and not done):
+        return None
+    return (f"clock_mode: sim, but /clock already has a publisher "
+            f"({', '.join(named) or 'a node not yet named'}): one clock owner per graph "
+            "(a sim-mode simulator or a player with clock: true); use another ROS_DOMAIN_ID, "
+            "or clock_mode: wall")
 
 
 def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> str:

@@ -19,13 +19,14 @@ from typing import Any
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.lockstep import NS, PacerConfig
 from kite_ros.model import KiteParams, load_params
+from kite_ros.model.checks import WIND_RANGE
 from kite_ros.parameter_fields import from_parameters
 from kite_ros.sensors import SensorParams
 from kite_ros.simulation import FlightSnapshot, KiteSimulation
 from kite_ros.winch import WinchParams
 
-__all__ = ["FROZEN", "SimulatorConfig", "build_config", "describe", "make_simulation",
-           "motor_from", "reel_from", "stamped_command", "winch_from"]
+__all__ = ["FROZEN", "SimulatorConfig", "build_config", "describe", "input_ranges",
+           "make_simulation", "motor_from", "reel_from", "stamped_command", "winch_from"]
 
 #: Why a simulation froze, by :attr:`KiteSimulation.frozen`.
 FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
@@ -49,6 +50,8 @@ class SimulatorConfig:
     publish_rate_hz: float
     safe_delta: float
     winch: WinchParams | None = None
+    telemetry_every: int = 1
+    """Periods between two publications of the telemetry topics (``telemetry_rate_hz``)."""
 
 
 def motor_from(values: Mapping[str, Any]) -> MotorParams:
@@ -92,6 +95,10 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
     if steps < 1 or abs(steps * dt * rate - 1.0) > 1e-9:
         raise ValueError(f"publish_rate_hz ({rate:g} Hz) must be 1/(n·physics_dt) for a whole "
                          f"n; physics_dt = {dt:g} s")
+    telemetry_hz = float(values.get("telemetry_rate_hz", 0.0))
+    if not 0.0 <= telemetry_hz <= rate:  # also refuses NaN
+        raise ValueError(f"telemetry_rate_hz must be in [0, publish_rate_hz = {rate:g}] Hz "
+                         f"(0: publish_rate_hz), got {telemetry_hz:g}")
     given = values.get("initial_state")
     return SimulatorConfig(
         kite=load_params(path) if path else KiteParams(), motor=motor, reel=reel,
@@ -101,7 +108,8 @@ def build_config(values: Mapping[str, Any]) -> SimulatorConfig:
         marker_every=max(1, round(rate / float(values["marker_rate_hz"]))),
         pacer=PacerConfig.from_parameters(values, steps * round(dt * NS)),
         sensors=from_parameters(SensorParams, values), publish_rate_hz=rate,
-        safe_delta=math.radians(values["safe_delta_deg"]), winch=winch)
+        safe_delta=math.radians(values["safe_delta_deg"]), winch=winch,
+        telemetry_every=max(1, round(rate / telemetry_hz)) if telemetry_hz else 1)
 
 
 def make_simulation(config: SimulatorConfig) -> KiteSimulation:
@@ -113,6 +121,23 @@ def make_simulation(config: SimulatorConfig) -> KiteSimulation:
     except ValueError as error:
         raise ValueError(f"initial_delta_deg / initial_state / wind_speed / r_min / r_max / "
                          f"l_min / l_max: {error}") from None
+
+
+def input_ranges(config: SimulatorConfig) -> dict[str, dict[str, tuple[float, float]]]:
+    """The accepted range of each input field by topic (rad, m; the wind's in m/s).
+
+    r without a reel and l without a winch: only the kite's own (the node refuses those
+    commands before the check anyway).
+    """
+    m, reel, winch, kite = config.motor, config.reel, config.winch, config.kite
+    delta = (m.delta_min, m.delta_max)
+    r = (reel.r_min, reel.r_max) if reel is not None else (kite.r, kite.r)
+    return {"bridle_angle_cmd": {"data": delta},
+            "bridle_angle_cmd/stamped": {"position": delta, "bridle_length": r},
+            "bridle_length_cmd": {"data": r},
+            "line_length_cmd": {"data": (winch.l_min, winch.l_max) if winch is not None
+                                else (kite.l, kite.l)},
+            "wind": {"vector.x": WIND_RANGE}}
 
 
 def stamped_command(names: Sequence[str], positions: Sequence[float],

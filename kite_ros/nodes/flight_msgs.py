@@ -32,82 +32,125 @@ JOINTS = ("line_angle", "pitch", "bridle_angle", "bridle_length", "line_length")
 HAVE_TF = TFMessage is not None
 FLOATS = ("line_angle", "altitude", "bridle_angle", "bridle_length", "angle_of_attack",
           "line_tension", "line_length", "winch_power")
+FULL_RATE = ("joint_states", "pose", "line_angle", *(("/tf",) if HAVE_TF else ()))
+"""Published every period whatever ``telemetry_rate_hz`` says: the state a law or a viewer
+follows. ``joint_states`` first: a feedback law waits for it before answering a tick."""
+TELEMETRY = tuple(name for name in FLOATS if name not in FULL_RATE) + ("flight_state",)
+"""Published at ``telemetry_rate_hz`` (default: every period); ``markers`` at its own rate."""
 STATE_TOPICS: dict[str, Any] = {
-    **dict.fromkeys(FLOATS, Float64), "pose": PoseStamped, "joint_states": JointState,
-    "flight_state": String, "markers": MarkerArray, **({"/tf": TFMessage} if HAVE_TF else {})}
+    "joint_states": JointState, "pose": PoseStamped, "line_angle": Float64,
+    **({"/tf": TFMessage} if HAVE_TF else {}),
+    **dict.fromkeys(TELEMETRY[:-1], Float64), "flight_state": String, "markers": MarkerArray}
+
+
+class StateMessages:
+    """The state topics' messages of one kite, built once and refilled for each snapshot.
+
+    ``publish`` serialises a message at once, so one object per topic serves every period: a
+    period then sets the fields that change and builds nothing (the header frames, joint names
+    and marker shapes are set here once).
+    """
+
+    def __init__(self, params: KiteParams) -> None:
+        self.floats = {name: Float64() for name in FLOATS}
+        self.pose = PoseStamped()
+        self.pose.header.frame_id = FRAME_ID
+        self.joints = JointState()
+        self.joints.name = list(JOINTS)
+        self.flight_state = String()
+        self.markers = marker_array(params)
+        self.tf = transform() if HAVE_TF else None
+
+    def fill(self, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool, markers: bool,
+             telemetry: bool = True, command_stale: bool = False,
+             waiting_for: tuple[str, ...] = (),
+             sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
+        """The messages of ``snap`` by topic, in publication order, stamped ``stamp``.
+
+        ``markers``: with ``markers``; ``telemetry``: with the :data:`TELEMETRY` topics.
+        ``sensed``: (Γ, Γ̇, θ, θ̇) and altitude as the sensors read them
+        (:meth:`kite_ros.sensors.SensorModel.read`), for ``joint_states``, ``line_angle`` and
+        ``altitude``; the other topics stay true.
+        """
+        (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
+        joints, pose, p = self.joints, self.pose, snap.pose
+        joints.header.stamp = stamp
+        joints.position = [gamma, theta, snap.delta, snap.r, snap.l]
+        joints.velocity = [dgamma, dtheta, snap.delta_rate, snap.r_rate, snap.l_rate]
+        pose.header.stamp = stamp
+        position, o = pose.pose.position, pose.pose.orientation
+        position.x, position.y, position.z = p.x, p.y, p.z
+        o.x, o.y, o.z, o.w = p.qx, p.qy, p.qz, p.qw
+        self.floats["line_angle"].data = float(gamma)
+        messages: dict[str, Any] = {"joint_states": joints, "pose": pose,
+                                    "line_angle": self.floats["line_angle"]}
+        if self.tf is not None:
+            messages["/tf"] = self.tf
+            header, t = self.tf.transforms[0].header, self.tf.transforms[0].transform
+            header.stamp = stamp
+            t.translation.x, t.translation.y, t.translation.z = p.x, p.y, p.z
+            t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = p.qx, p.qy, p.qz, p.qw
+        if telemetry:
+            for name, value in zip(TELEMETRY[:-1], (
+                    altitude, snap.delta, snap.r, snap.alpha, snap.tension, snap.l,
+                    snap.winch_power), strict=True):
+                message = messages[name] = self.floats[name]
+                message.data = float(value)
+            self.flight_state.data = json.dumps({
+                "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
+                "wind_stale": wind_stale, "command_stale": command_stale,
+                "waiting_for": list(waiting_for)})
+            messages["flight_state"] = self.flight_state
+        if markers:
+            plate, line = self.markers.markers
+            plate.header.stamp = line.header.stamp = stamp
+            plate.pose.position.x, plate.pose.position.z = p.x, p.z
+            o = plate.pose.orientation
+            o.x, o.y, o.z, o.w = p.qx, p.qy, p.qz, p.qw
+            qx, _, qz = snap.anchor_q
+            line.points = [Point(), Point(x=qx, z=qz), Point(x=p.x, z=p.z)]
+            messages["markers"] = self.markers
+        return messages
 
 
 def state_messages(params: KiteParams, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool,
                    markers: bool, command_stale: bool = False,
                    waiting_for: tuple[str, ...] = (),
                    sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
-    """The messages of ``snap`` by topic, stamped ``stamp``; ``markers``: with ``markers``.
+    """The messages of ``snap`` by topic, stamped ``stamp``, in new objects (every topic).
 
-    ``sensed``: (Γ, Γ̇, θ, θ̇) and altitude as the sensors read them
-    (:meth:`kite_ros.sensors.SensorModel.read`), for ``joint_states``, ``line_angle`` and
-    ``altitude``; the other topics stay true.
+    See :meth:`StateMessages.fill`.
     """
-    (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
-    messages: dict[str, Any] = {
-        name: Float64(data=float(value)) for name, value in zip(
-            FLOATS, (gamma, altitude, snap.delta, snap.r, snap.alpha, snap.tension, snap.l,
-                     snap.winch_power), strict=True)}
-    pose = PoseStamped()
-    pose.header.stamp, pose.header.frame_id = stamp, FRAME_ID
-    p = snap.pose
-    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = p.x, p.y, p.z
-    o = pose.pose.orientation
-    o.x, o.y, o.z, o.w = p.qx, p.qy, p.qz, p.qw
-    messages["pose"] = pose
-    joints = JointState()
-    joints.header.stamp = stamp
-    joints.name = list(JOINTS)
-    joints.position = [gamma, theta, snap.delta, snap.r, snap.l]
-    joints.velocity = [dgamma, dtheta, snap.delta_rate, snap.r_rate, snap.l_rate]
-    messages["joint_states"] = joints
-    messages["flight_state"] = String(data=json.dumps({
-        "t": round(snap.t, 9), **snap.flags(), "frozen": snap.frozen, "wind": snap.wind,
-        "wind_stale": wind_stale, "command_stale": command_stale,
-        "waiting_for": list(waiting_for)}))
-    if markers:
-        messages["markers"] = marker_array(params, snap, stamp)
-    if HAVE_TF:
-        messages["/tf"] = transform(snap, stamp)
-    return messages
+    return StateMessages(params).fill(snap, stamp, wind_stale=wind_stale, markers=markers,
+                                      command_stale=command_stale, waiting_for=waiting_for,
+                                      sensed=sensed)
 
 
-def marker_array(params: KiteParams, snap: FlightSnapshot, stamp: Any) -> MarkerArray:
-    """The kite as a plate (CUBE) and the line from the anchor through Q to the kite.
+def marker_array(params: KiteParams) -> MarkerArray:
+    """The kite as a plate (CUBE) and the line from the anchor through Q to the kite: shapes.
 
-    Q is at the line's current length (the winch's), so the line is drawn as long as it is.
+    :meth:`StateMessages.fill` places them; Q is at the line's current length (the winch's),
+    so the line is drawn as long as it is.
     """
     kite = Marker()
-    kite.header.stamp, kite.header.frame_id = stamp, FRAME_ID
+    kite.header.frame_id = FRAME_ID
     kite.ns, kite.id, kite.type, kite.action = "kite", 0, Marker.CUBE, Marker.ADD
-    kite.pose.position.x, kite.pose.position.z = snap.pose.x, snap.pose.z
-    o = kite.pose.orientation
-    o.x, o.y, o.z, o.w = snap.pose.qx, snap.pose.qy, snap.pose.qz, snap.pose.qw
     # A flat plate: chord along the kite's x, span A/c along y, thin along the normal.
     kite.scale.x, kite.scale.y, kite.scale.z = params.c, params.A / params.c, 0.02
     kite.color.r, kite.color.g, kite.color.b, kite.color.a = 0.9, 0.2, 0.1, 1.0
     line = Marker()
-    line.header.stamp, line.header.frame_id = stamp, FRAME_ID
+    line.header.frame_id = FRAME_ID
     line.ns, line.id, line.type, line.action = "line", 0, Marker.LINE_STRIP, Marker.ADD
     line.pose.orientation.w = 1.0
     line.scale.x = 0.05
     line.color.r = line.color.g = line.color.b = 0.2
     line.color.a = 1.0
-    qx, _, qz = snap.anchor_q
-    line.points = [Point(), Point(x=qx, z=qz), Point(x=snap.pose.x, z=snap.pose.z)]
     return MarkerArray(markers=[kite, line])
 
 
-def transform(snap: FlightSnapshot, stamp: Any) -> Any:
-    """``world → kite`` as a TFMessage (only where tf2_msgs exists)."""
+def transform() -> Any:
+    """``world → kite`` as a TFMessage, frames only (only where tf2_msgs exists)."""
     message = TransformStamped()
-    message.header.stamp, message.header.frame_id = stamp, FRAME_ID
+    message.header.frame_id = FRAME_ID
     message.child_frame_id = CHILD_FRAME_ID
-    t, r = message.transform.translation, message.transform.rotation
-    t.x, t.y, t.z = snap.pose.x, snap.pose.y, snap.pose.z
-    r.x, r.y, r.z, r.w = snap.pose.qx, snap.pose.qy, snap.pose.qz, snap.pose.qw
     return TFMessage(transforms=[message])
