@@ -55,6 +55,8 @@ TEST = [
 ]
 # `make mutate` only: mutation testing is slow and not part of CI.
 MUTATE = ["mutmut==3.8.1"]
+# bench/bench_nodes.py --profile only: a sampling profiler of the running nodes.
+BENCH = ["py-spy==0.4.3"]
 
 # Executable name -> entry point. Each node is exposed twice: a `kite-` console script on PATH,
 # and the short name that `ros2 run kite_ros <name>` resolves in lib/kite_ros: a launcher
@@ -95,7 +97,7 @@ setup(
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,
-    extras_require={"test": TEST, "mutate": MUTATE},
+    extras_require={"test": TEST, "mutate": MUTATE, "bench": BENCH},
     zip_safe=True,
     license="Apache-2.0",
     entry_points={"console_scripts": scripts},

@@ -1,30 +1,47 @@
-"""Benchmark of the node suite over DDS on loopback (not a test): latency, jitter, CPU, speed-up.
+"""Benchmark of the node suite over DDS on loopback (not a test): speed, round trip, CPU, start-up.
 
-    .venv/bin/python bench/bench_nodes.py [--lockstep-s 600] [--realtime-s 10]
+    .venv/bin/python bench/bench_nodes.py [--baseline-ref main] [--lockstep-s 120]
+        [--realtime-s 10] [--profile DIR]
 
-1. Real time (``clock_mode: wall``, defaults, 50 Hz): the simulator's publish-period jitter as
-   the probe receives ``/pose`` (and the stamps' own spacing), and the CPU of each node.
-2. Lockstep (sim clock, the section-6 scenario: wind node at 50 Hz, controller, simulator): the
-   round trip of one period — the simulator publishes a tick, the wind node samples it, the
-   controller answers with its stamped command, the simulator integrates and publishes the
-   next — as the wall time between successive ``/clock`` ticks (median, p99); the speed-up of
-   the whole run (sim seconds per wall second) and the CPU of each node.
-3. The same lockstep run with the three nodes composed in one ``kite-suite`` process (one
-   executor), and its speed as a ratio to phase 2's, measured in the same run.
+Each phase runs the **baseline** (the nodes of git ref ``--baseline-ref``, checked out into a
+temporary worktree and imported from it with ``PYTHONPATH``, on this venv) and this tree's nodes,
+one after the other in the same run, so that the ratios hold on a loaded machine:
 
-Outside phase 3 each node is its own process; all run in a private ROS domain, loopback only (the
-test harness). Every phase is bounded by a wall-time limit.
+- ``new``: this tree with the options that cost speed as they were (every topic at full rate);
+  in lockstep the wind node sends each sample one period ahead (``sample_ahead``).
+- ``new, telemetry 5 Hz``: the same, and the simulator's ``telemetry_rate_hz: 5``.
+
+1. Real time (``clock_mode: wall``, 50 Hz, wind and controller): the CPU of each node, and the
+   publish period as the probe receives ``/pose``.
+2. Lockstep, the nodes of ``kite-scenario`` (20 Hz, section-6 gust, open loop) with the
+   recorder recording every topic: the speed-up (sim s per wall s, from the first tick, so
+   without start-up), the loop round trip (tick → wind → controller → simulator → tick: the wall
+   time between successive new ``/clock`` ticks, median and p99) and the CPU of each node.
+3. The same in one ``kite-suite`` process (recorder, simulator, controller, wind).
+4. Start-up: the wall time from exec to each node's first message (wind ``/wind``, simulator
+   ``/pose``, controller ``/bridle_angle_cmd``; started together, wall clock) and from
+   ``kite-scenario`` to its first ``/clock`` tick.
+
+``--profile DIR``: py-spy (the ``bench`` extra) samples every node of phase 2 for a few seconds;
+the top frames are printed and the raw stacks left in DIR. All runs are in a private ROS domain,
+loopback only (the test harness); every phase is bounded by a wall-time limit.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import collections
 import os
+import re
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,10 +49,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 
 import harness
 
-from kite_ros.ros_env import config_dir
+from kite_ros import bringup, scenario
 
 BIN = Path(sys.executable).parent
 TICK_S = os.sysconf("SC_CLK_TCK")
+PROFILE_S = 5.0
+
+
+class Variant:
+    """Which code a run uses (``env``: the baseline's PYTHONPATH) and the extra parameters."""
+
+    def __init__(self, label: str, env: Mapping[str, str] | None = None,
+                 params: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+        self.label, self.env, self.params = label, dict(env or {}), dict(params or {})
+
+    def extra(self, node: str, lockstep: bool) -> dict[str, Any]:
+        extra = dict(self.params.get(node, {}))
+        if not lockstep:
+            extra.pop("sample_ahead", None)  # wall clock: it does nothing
+        return extra
 
 
 def cpu_seconds(pid: int) -> float:
@@ -44,133 +76,284 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
-def stats_ms(values_s: np.ndarray) -> str:
+def stats_ms(values_s: Any) -> str:
     v = np.asarray(values_s) * 1e3
-    return (f"median {np.median(v):.3f} ms, p99 {np.percentile(v, 99):.3f} ms, "
-            f"max {np.max(v):.3f} ms (n = {len(v)})")
+    return (f"median {np.median(v):.2f} ms, p99 {np.percentile(v, 99):.2f} ms "
+            f"(n = {len(v)})")
 
 
-def realtime(launcher, probe, seconds: float) -> None:
+def cpu_text(cpu: Mapping[str, float]) -> str:
+    return ", ".join(f"{name} {value * 100:.1f} %" for name, value in cpu.items())
+
+
+def launch(launcher: Any, variant: Variant, name: str, executable: str,
+           files: tuple[Any, ...] = (), params: Mapping[str, Any] | None = None,
+           arguments: tuple[str, ...] = ()) -> Any:
+    command = [str(BIN / executable), *arguments, *bringup.ros_args(params, list(files), {})]
+    return launcher(name, executable=command, env=variant.env)
+
+
+def realtime(launcher: Any, probe: Any, variant: Variant, seconds: float) -> dict[str, float]:
     from geometry_msgs.msg import PoseStamped
 
     pose = probe.subscribe("/pose", PoseStamped)
-    wind = launcher("wind", params={"speed": 7.0})
-    controller = launcher("controller")
-    simulator = launcher("simulator")
-    assert probe.wait_for_publishers("/pose", 1, timeout=20), simulator.output()
-    probe.spin_for(1.0)  # let start-up settle
+    nodes = {name: launch(launcher, variant, name, f"kite-{name}",
+                          params={**({"speed": 7.0} if name == "wind" else {}),
+                                  **variant.extra(name, False)})
+             for name in ("wind", "controller", "simulator")}
+    assert probe.wait_for_publishers("/pose", 1, timeout=60), nodes["simulator"].output()
+    probe.spin_for(2.0)  # let start-up settle
     pose.clear()
-    nodes = {"wind": wind, "controller": controller, "simulator": simulator}
     cpu0 = {name: cpu_seconds(node.pid) for name, node in nodes.items()}
     wall0 = time.monotonic()
     probe.spin_for(seconds)
     wall = time.monotonic() - wall0
     cpu = {name: (cpu_seconds(node.pid) - cpu0[name]) / wall for name, node in nodes.items()}
     arrivals = np.diff(pose.times)
-    stamps = np.diff([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-                      for m in pose.messages])
-    print(f"real time, 50 Hz, {seconds:g} s: {len(pose)} poses "
-          f"({len(pose) / wall:.2f} Hz received)")
-    print(f"  arrival period: {stats_ms(arrivals)}; jitter (std) "
-          f"{np.std(arrivals) * 1e3:.3f} ms, p99 |period - 20 ms| "
-          f"{np.percentile(np.abs(arrivals - 0.02), 99) * 1e3:.3f} ms")
-    print(f"  stamp period: min {np.min(stamps) * 1e3:.6f} ms, max {np.max(stamps) * 1e3:.6f} ms")
-    print("  CPU (fraction of one core): "
-          + ", ".join(f"{name} {value * 100:.1f} %" for name, value in cpu.items()))
+    print(f"  {variant.label}: CPU {cpu_text(cpu)}; /pose period {stats_ms(arrivals)}, "
+          f"jitter (std) {np.std(arrivals) * 1e3:.2f} ms")
     for node in nodes.values():
         node.stop()
+    return cpu
 
 
-def lockstep(launcher, probe, sim_seconds: float, limit_s: float, composed: bool) -> float:
-    """Fly the scenario in lockstep; return the speed-up (sim s per wall s)."""
+def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, limit_s: float,
+             composed: bool, bag: Path, profile: Path | None = None) -> float:
+    """Fly the scenario's nodes in lockstep; return the speed-up (sim s per wall s)."""
     from rosgraph_msgs.msg import Clock
 
     from kite_ros.nodes.common import topic_qos
 
+    config = scenario.ScenarioConfig(duration_s=sim_seconds, law="open_loop")
+    specs = scenario.node_specs(config, bag)
+    specs = {name: replace(spec, params={**spec.params, **variant.extra(name, True)})
+             for name, spec in specs.items()}
     clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
-    scenario = config_dir() / "scenario_section6_gust.yaml"
-    wind_file = config_dir() / "wind_section6_gust.yaml"
-    wind_params = {"use_sim_time": True, "rate_hz": 50.0}
-    simulator_params = {"lockstep_timeout_s": 60.0}
-    if composed:  # one kite-suite process: per-node overrides, both files (sections per node)
-        simulator = launcher(
-            "suite", executable=[BIN / "kite-suite", "--nodes", "simulator,controller,wind"],
-            params_file=scenario, extra_args=["--params-file", str(wind_file)],
-            params={**{f"wind:{k}": v for k, v in wind_params.items()},
-                    **{f"simulator:{k}": v for k, v in simulator_params.items()}})
-        nodes = {"suite": simulator}
+    if composed:
+        suite = scenario.composed_spec(specs)
+        nodes = {"suite": launch(launcher, variant, "suite", suite.executable,
+                                 suite.params_files, suite.params, suite.arguments)}
+        simulator = nodes["suite"]
     else:
-        wind = launcher("wind", params_file=wind_file, params=wind_params)
-        controller = launcher("controller", params_file=scenario)
-        simulator = launcher("simulator", params_file=scenario, params=simulator_params)
-        nodes = {"wind": wind, "controller": controller, "simulator": simulator}
-    assert probe.wait_for_publishers("/clock", 1, timeout=20), simulator.output()
-    simulator.wait_for_output("lockstep: answering nodes found, starting", timeout=20)
-    assert probe.spin_until(lambda: len(clock) > 0, 20)
+        nodes = {}
+        for name in ("recorder", "simulator", "controller", "wind"):
+            spec = specs[name]
+            nodes[name] = launch(launcher, variant, name, spec.executable, spec.params_files,
+                                 spec.params)
+            if name == "recorder":
+                nodes[name].wait_for_output("recording", timeout=60)
+        simulator = nodes["simulator"]
+    simulator.wait_for_output("lockstep: answering nodes found, starting", timeout=120)
+    assert probe.spin_until(lambda: len(clock) > 0, 60), simulator.output()
     cpu0 = {name: cpu_seconds(node.pid) for name, node in nodes.items()}
     wall0 = time.monotonic()
 
     def sim_t() -> float:
         c = clock.messages[-1].clock
-        return c.sec + c.nanosec * 1e-9 - 1.0
+        return c.sec + c.nanosec * 1e-9 - scenario.SIM_START_S
 
     t_start = sim_t()
-    done = probe.spin_until(lambda: sim_t() >= sim_seconds, limit_s)
+    spies = []
+    if profile is not None:
+        spies = [subprocess.Popen(
+            [str(BIN / "py-spy"), "record", "--pid", str(node.pid), "-d", f"{PROFILE_S:g}",
+             "-r", "250", "-f", "raw", "--nonblocking", "-o", str(profile / f"{name}.txt")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for name, node in nodes.items()]
+    done = probe.spin_until(lambda: sim_t() >= sim_seconds - 1e-6, limit_s)
     wall = time.monotonic() - wall0
     cpu = {name: (cpu_seconds(node.pid) - cpu0[name]) / wall for name, node in nodes.items()}
+    for spy in spies:
+        spy.wait()
     flown = sim_t() - t_start
     ticks = np.array([c.clock.sec + c.clock.nanosec * 1e-9 for c in clock.messages])
     times = np.array(clock.times)
-    # Successive distinct ticks (a repeated tick, republished while waiting, would be a retry).
-    step = np.flatnonzero(np.diff(ticks) > 0)
-    period = np.diff(times[np.r_[0, step + 1]]) / np.maximum(np.round(
-        np.diff(ticks[np.r_[0, step + 1]]) / 0.02), 1)
-    layout = "one process (kite-suite)" if composed else "one process per node"
-    print(f"lockstep, section-6 scenario, {layout}: {flown:.1f} s of sim time in {wall:.1f} s wall"
-          f"{'' if done else ' (wall-time limit reached)'}: speed-up {flown / wall:.1f}x")
-    print(f"  loop round trip per 20 ms period (tick -> wind -> controller -> simulator -> "
-          f"tick): {stats_ms(period)}")
-    print("  CPU (fraction of one core): "
-          + ", ".join(f"{name} {value * 100:.1f} %" for name, value in cpu.items()))
+    new = np.r_[0, np.flatnonzero(np.diff(ticks) > 0) + 1]  # a repeated tick is a retry
+    period = np.diff(times[new]) / np.maximum(
+        np.round(np.diff(ticks[new]) * scenario.RATE_HZ), 1)
     timeouts = "time-outs" in simulator.output()
-    print(f"  lockstep time-outs: {'yes' if timeouts else 'none'}; "
-          f"math check {'ok' if math.isfinite(flown) else 'bad'}")
+    print(f"  {variant.label}: {flown:.1f} s of sim time in {wall:.2f} s wall"
+          f"{'' if done else ' (wall-time limit reached)'}: speed-up {flown / wall:.1f}x; "
+          f"round trip {stats_ms(period)}; CPU {cpu_text(cpu)}"
+          f"{'; lockstep time-outs!' if timeouts else ''}")
+    for name in reversed(list(nodes)):
+        nodes[name].stop()
+    return flown / wall
+
+
+def first_messages(launcher: Any, probe: Any, variant: Variant, limit_s: float) -> dict[str, float]:
+    """Exec → first message of each node, all three started together (wall clock)."""
+    from geometry_msgs.msg import PoseStamped, Vector3Stamped
+    from std_msgs.msg import Float64
+
+    inboxes = {"wind": probe.subscribe("/wind", Vector3Stamped),
+               "simulator": probe.subscribe("/pose", PoseStamped),
+               "controller": probe.subscribe("/bridle_angle_cmd", Float64)}
+    start = time.monotonic()
+    nodes = {name: launch(launcher, variant, name, f"kite-{name}",
+                          params={"speed": 7.0} if name == "wind" else None)
+             for name in inboxes}
+    first: dict[str, float] = {}
+
+    def all_in() -> bool:
+        for name, inbox in inboxes.items():
+            if name not in first and len(inbox):
+                first[name] = inbox.times[0] - start
+        return len(first) == len(inboxes)
+
+    probe.spin_until(all_in, limit_s)
     for node in nodes.values():
         node.stop()
-    return flown / wall
+    return first
+
+
+def scenario_first_tick(probe: Any, variant: Variant, session: Any, out: Path,
+                        limit_s: float) -> float:
+    """``kite-scenario`` → its first ``/clock`` tick (wall s)."""
+    from rosgraph_msgs.msg import Clock
+
+    from kite_ros.nodes.common import topic_qos
+
+    clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
+    start = time.monotonic()
+    process = subprocess.Popen(
+        [str(BIN / "kite-scenario"), "--law", "open_loop", "--duration", "2",
+         "--domain-id", str(session.domain_id), "--output", str(out / "bag"),
+         "--log-dir", str(out / "log")],
+        env=session.env(variant.env), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True)
+    try:
+        probe.spin_until(lambda: len(clock) > 0, limit_s)
+        first = clock.times[0] - start if len(clock) else float("nan")
+        process.wait(timeout=limit_s)
+    finally:
+        if process.poll() is None:
+            process.terminate()
+            process.wait(timeout=30)
+    return first
+
+
+def top_frames(path: Path, n: int = 8) -> list[str]:
+    """py-spy raw stacks: the frames with the most samples in them (inclusive), and own."""
+    inclusive: collections.Counter[str] = collections.Counter()
+    own: collections.Counter[str] = collections.Counter()
+    total = 0
+    for line in path.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        samples = int(count)
+        total += samples
+        frames = [re.sub(r" \(/.*?/((site-packages|kite_ros)/)", r" (\1", f)
+                  for f in stack.split(";")]
+        for frame in set(frames):
+            inclusive[frame] += samples
+        own[frames[-1]] += samples
+    rows = [f"    {100 * k / total:5.1f} % in  {f}" for f, k in inclusive.most_common(40)
+            if not re.match(r"<module>|main |run_node|spin |SingleThreadedExecutor|Task\.|"
+                            r"await_or_execute|Executor\._(take|make)|_bootstrap|run ", f)][:n]
+    rows += [f"    {100 * k / total:5.1f} % own {f}" for f, k in own.most_common(4)]
+    return rows
+
+
+def baseline_tree(ref: str, root: Path) -> Path:
+    """A detached worktree of ``ref`` under ``root``."""
+    repo = Path(__file__).resolve().parent.parent
+    path = root / "baseline"
+    subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", "--quiet", str(path),
+                    ref], check=True)
+    return path
+
+
+def phase(title: str, variants: list[Variant], run: Callable[[Variant], Any],
+          log_dir: Path, session: Any) -> dict[str, Any]:
+    print(title, flush=True)
+    results = {}
+    for variant in variants:
+        probe = harness.Probe("kite_bench")
+        launcher = harness.Launcher(log_dir, session)
+        try:
+            results[variant.label] = run(variant, launcher, probe)
+        finally:
+            launcher.stop_all()
+            probe.close()
+        sys.stdout.flush()
+    return results
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline-ref", default="main",
+                        help="git ref of the baseline nodes (default main)")
     parser.add_argument("--realtime-s", type=float, default=10.0)
-    parser.add_argument("--lockstep-s", type=float, default=600.0, help="sim seconds to fly")
-    parser.add_argument("--limit-s", type=float, default=600.0, help="wall-time limit")
+    parser.add_argument("--lockstep-s", type=float, default=120.0, help="sim seconds to fly")
+    parser.add_argument("--limit-s", type=float, default=300.0, help="wall-time limit a run")
+    parser.add_argument("--profile", type=Path, help="py-spy the lockstep nodes into DIR")
+    parser.add_argument("--phases", default="realtime,lockstep,composed,startup")
     args = parser.parse_args()
-    log_dir = Path(tempfile.mkdtemp(prefix="kite_ros-bench-"))
+    work = Path(tempfile.mkdtemp(prefix="kite_ros-bench-"))
+    if args.profile:
+        args.profile.mkdir(parents=True, exist_ok=True)
+    log_dir = work / "log"
+    log_dir.mkdir()
+    base = baseline_tree(args.baseline_ref, work)
     session = harness.configure(log_dir)
-    print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}")
-    probe = harness.Probe("kite_bench")
+    commit = subprocess.check_output(["git", "-C", str(base), "rev-parse", "--short", "HEAD"],
+                                     text=True).strip()
+    print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}; baseline "
+          f"{args.baseline_ref} = {commit}; "
+          f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    baseline = Variant("baseline", env={"PYTHONPATH": str(base)})
+    ahead = {"wind": {"sample_ahead": True}}
+    new = Variant("new", params=ahead)
+    decimated = Variant("new, telemetry 5 Hz",
+                        params={**ahead, "simulator": {"telemetry_rate_hz": 5.0}})
+    variants = [baseline, new, decimated]
+    phases = args.phases.split(",")
+    bags = iter(range(1000))
     try:
-        launcher = harness.Launcher(log_dir, session)
-        try:
-            realtime(launcher, probe, args.realtime_s)
-        finally:
-            launcher.stop_all()
-        speed = {}
+        if "realtime" in phases:
+            cpu = phase(f"1. real time, 50 Hz, {args.realtime_s:g} s (CPU: share of one core)",
+                        variants, lambda v, launcher, probe: realtime(
+                            launcher, probe, v, args.realtime_s), log_dir, session)
+            for label in (new.label, decimated.label):
+                ratio = cpu[label]["simulator"] / cpu["baseline"]["simulator"]
+                print(f"  simulator CPU, {label}: {ratio:.2f}x the baseline's")
         for composed in (False, True):
-            probe.close()
-            probe = harness.Probe("kite_bench")
-            launcher = harness.Launcher(log_dir, session)
-            try:
-                speed[composed] = lockstep(launcher, probe, args.lockstep_s, args.limit_s,
-                                           composed)
-            finally:
-                launcher.stop_all()
-        print(f"composition: one process is {speed[True] / speed[False]:.2f}x the lockstep "
-              "speed of one process per node (same run)")
+            if ("composed" if composed else "lockstep") not in phases:
+                continue
+            layout = "one kite-suite process" if composed else "one process per node"
+            speed = phase(
+                f"{3 if composed else 2}. lockstep, kite-scenario's nodes, every topic recorded, "
+                f"{layout}, {args.lockstep_s:g} s of sim time", variants,
+                lambda v, launcher, probe, composed=composed: lockstep(
+                    launcher, probe, v, args.lockstep_s, args.limit_s, composed,
+                    work / f"bag{next(bags)}",
+                    args.profile if args.profile and v is decimated and not composed else None),
+                log_dir, session)
+            for label in (new.label, decimated.label):
+                print(f"  speed-up, {label}: {speed[label] / speed['baseline']:.2f}x the "
+                      "baseline's")
+        if args.profile:
+            for path in sorted(args.profile.glob("*.txt")):
+                print(f"  py-spy, {path.stem} (lockstep, {decimated.label}):")
+                print("\n".join(top_frames(path)))
+        if "startup" in phases:
+            firsts = phase("4. start-up: exec -> first message (s)", [baseline, new],
+                           lambda v, launcher, probe: first_messages(launcher, probe, v,
+                                                                     args.limit_s),
+                           log_dir, session)
+            for label, first in firsts.items():
+                print(f"  {label}: " + ", ".join(f"{n} {t:.2f}" for n, t in first.items()))
+            ticks = phase("   kite-scenario -> first /clock tick (s)", [baseline, new],
+                          lambda v, launcher, probe: scenario_first_tick(
+                              probe, v, session, work / f"scenario{next(bags)}", args.limit_s),
+                          log_dir, session)
+            print("  " + ", ".join(f"{label} {t:.2f}" for label, t in ticks.items()))
+        print(f"load average at the end {os.getloadavg()[0]:.1f}")
     finally:
-        probe.close()
         session.close()
+        subprocess.run(["git", "-C", str(base), "worktree", "remove", "--force", str(base)],
+                       check=False)
+        shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -253,7 +254,24 @@ class KiteNode(Node):
     expected ... got ..." without the name, and "undeclared parameter(s): []" (its generator is
     consumed before the list is built). Both services call :meth:`set_parameters_atomically`,
     so the checks go there, before rclpy's.
+
+    Its publishers and subscriptions watch no QoS events unless asked (``event_callbacks``):
+    rclpy's default handlers (incompatible QoS and type, logged) are two waitables per endpoint,
+    and the Python executor walks every waitable on every wake-up. For the simulator's 16
+    publishers that was half the CPU of each wake-up (652 → 311 µs measured); the peer's own
+    handlers (rclpy's and rclcpp's defaults) still report a mismatch.
     """
+
+    def create_publisher(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """:meth:`rclpy.node.Node.create_publisher`, without default event handlers."""
+        kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(*args, **kwargs)
+
+    def create_subscription(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """:meth:`rclpy.node.Node.create_subscription`, without default event handlers."""
+        kwargs.setdefault("event_callbacks",
+                          SubscriptionEventCallbacks(use_default_callbacks=False))
+        return super().create_subscription(*args, **kwargs)
 
     def set_parameters_atomically(
             self, parameter_list: list[Parameter[Any]]) -> SetParametersResult:

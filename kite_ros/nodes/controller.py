@@ -133,6 +133,7 @@ class ControllerNode(KiteNode):
         self._length_cmd = create_publisher(self, TOPICS, "bridle_length_cmd")
         self._line_cmd = create_publisher(self, TOPICS, "line_length_cmd")
         self._stamped = create_publisher(self, TOPICS, "bridle_angle_cmd/stamped")
+        self._stamped_msg = JointState()  # refilled for each answer: publish copies it
         self._saturated = create_publisher(self, TOPICS, "saturated")
         self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
         self._state_check = InputCheck(self, "joint_states")
@@ -255,18 +256,18 @@ class ControllerNode(KiteNode):
         if answer is None:
             return
         command, moves_r = answer.command, self.config.r_range is not None
+        # The stamped command first: it answers a lockstep tick, the rest can follow.
+        stamped = self._stamped_msg
+        stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
+        stamped.name = ["bridle_angle", "bridle_length"] if moves_r else ["bridle_angle"]
+        stamped.position = [command.delta, command.r] if moves_r else [command.delta]
+        self._stamped.publish(stamped)
         self._cmd.publish(Float64(data=command.delta))
         if moves_r:
             self._length_cmd.publish(Float64(data=command.r))
         if command.line_length is not None:
             self._line_cmd.publish(Float64(data=command.line_length))
         self._saturated.publish(Bool(data=command.saturated))
-        stamped = JointState()
-        stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
-        stamped.name = ["bridle_angle", "bridle_length"] if moves_r else ["bridle_angle"]
-        stamped.position = [command.delta, command.r] if moves_r else [command.delta]
-        self._stamped.publish(stamped)
-
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros controller`` / ``kite-controller``."""

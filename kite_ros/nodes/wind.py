@@ -8,6 +8,9 @@
   nodes' behaviour".
 - While sim time stands still the last sample is sent again every :data:`REPEAT_PERIOD_S` of
   wall time, unchanged, for subscribers that matched after it.
+- ``sample_ahead`` (sim time): each timer call also sends the next period's sample, stamped
+  one period ahead, so that a lockstep tick finds its sample already in and the controller
+  answers the tick at once (one hop fewer per tick). The samples by stamp are the same.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 
@@ -107,6 +111,10 @@ PARAMETERS: dict[str, Param] = {
         "use_sim_time), so that a restarted node continues the profile; unset: the node's start "
         "(wall clock), the simulator's sim_start_time_s default, 1 s (use_sim_time)", "s",
         (0.0, 1.0e10), read_only=True),
+    "sample_ahead": Param(
+        False, "use_sim_time: also send the next sample (stamped now + 1/rate_hz) at each call, "
+        "so that a lockstep tick (the simulator's publish period equal to 1/rate_hz) finds it "
+        "already in; false: each sample at its own stamp", read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -163,6 +171,8 @@ class WindNode(KiteNode):
                     else self.get_clock().now())
         self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
         self._last: list[tuple[Any, Vector3Stamped]] = []
+        self._ahead = bool(sim_time and self.get_parameter("sample_ahead").value)
+        self._sent_ns = -1  # the newest stamp sent
         self._last_wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_sent = self._last_wall.now()
         if sim_time:
@@ -188,19 +198,24 @@ class WindNode(KiteNode):
         now = self.get_clock().now()
         if now.nanoseconds == 0:  # sim time before the first /clock message
             return
-        # Before time 0 the profile's start holds.
-        t = max((now - self._t0).nanoseconds * 1e-9, 0.0)
-        true_speed = self._config.profile(t)
-        stamp = now.to_msg()
+        stamps = [now] if now.nanoseconds > self._sent_ns else []
+        if self._ahead:
+            stamps.append(now + Duration(nanoseconds=round(1e9 / self._config.rate_hz)))
         self._last = []
-        for publisher, speed in ((self._true, true_speed),
-                                 (self._measured, self._anemometer.measure(true_speed))):
-            message = Vector3Stamped()
-            message.header.stamp = stamp
-            message.header.frame_id = FRAME_ID
-            message.vector.x = speed
-            publisher.publish(message)
-            self._last.append((publisher, message))
+        for stamp in stamps:
+            # Before time 0 the profile's start holds.
+            t = max((stamp - self._t0).nanoseconds * 1e-9, 0.0)
+            true_speed = self._config.profile(t)
+            # The measured sample first: a lockstep tick waits for it.
+            for publisher, speed in ((self._measured, self._anemometer.measure(true_speed)),
+                                     (self._true, true_speed)):
+                message = Vector3Stamped()
+                message.header.stamp = stamp.to_msg()
+                message.header.frame_id = FRAME_ID
+                message.vector.x = speed
+                publisher.publish(message)
+                self._last.append((publisher, message))
+            self._sent_ns = stamp.nanoseconds
         self._last_sent = self._last_wall.now()
 
     def _repeat_while_clock_stands(self) -> None:
