@@ -44,8 +44,11 @@ CLOCK_REPEAT_S = 0.1
 """Lockstep: while waiting, ``/clock`` is sent again this often (wall s): it is best effort."""
 MAX_CATCH_UP_S = 1.0
 """Paced modes: most sim time flown per timer call; a larger backlog is dropped, and said."""
-LOCKSTEP_POLL_S = 0.01
-"""Lockstep as fast as possible: the timer period (wall s) that starts the run and times out."""
+LOCKSTEP_POLL_S = 0.05
+"""Lockstep as fast as possible: the timer period (wall s) that starts the run and times out.
+The ticks themselves come from the answers; the start, the ``/clock`` repeats
+(:data:`CLOCK_REPEAT_S`) and the time-outs need no finer, and each timer wake-up costs the
+simulator's executor about 0.3 ms of CPU (at 10 ms that was two wake-ups per tick at 20×)."""
 WARNING_PERIOD_S = 5.0
 """Least wall time between two repeated warnings of one kind."""
 LOCKSTEP_WAIT_WARNING_S = 2.0

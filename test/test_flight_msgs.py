@@ -12,7 +12,14 @@ from visualization_msgs.msg import Marker
 
 from kite_ros.actuator import MotorParams
 from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
-from kite_ros.nodes.flight_msgs import HAVE_TF, STATE_TOPICS, state_messages
+from kite_ros.nodes.flight_msgs import (
+    FULL_RATE,
+    HAVE_TF,
+    STATE_TOPICS,
+    TELEMETRY,
+    StateMessages,
+    state_messages,
+)
 from kite_ros.simulation import KiteSimulation
 
 KITE = KiteParams()
@@ -60,3 +67,22 @@ def test_the_equilibrium_as_messages():
     assert (plate.type, line.type) == (Marker.CUBE, Marker.LINE_STRIP)
     assert (plate.scale.x, plate.scale.y) == pytest.approx((KITE.c, KITE.A / KITE.c))
     assert (line.points[2].x, line.points[2].z) == pytest.approx((p.x, p.z))
+
+
+def test_refilled_messages_are_the_fresh_ones_and_telemetry_can_be_left_out():
+    from rclpy.serialization import serialize_message
+
+    sim = KiteSimulation(KITE, MotorParams(), 0.01, DELTA, 7.0)
+    reused = StateMessages(KITE)
+    for k in range(3):
+        sim.advance(5, 7.0 + k)
+        snap, stamp = sim.snapshot(), Time(sec=k, nanosec=5)
+        fresh = state_messages(KITE, snap, stamp, wind_stale=False, markers=True)
+        refilled = reused.fill(snap, stamp, wind_stale=False, markers=True)
+        assert list(refilled) == list(fresh)
+        for name, message in fresh.items():
+            assert serialize_message(refilled[name]) == serialize_message(message), (k, name)
+    lean = reused.fill(snap, stamp, wind_stale=False, markers=False, telemetry=False)
+    assert list(lean) == list(FULL_RATE)
+    assert list(STATE_TOPICS)[:len(FULL_RATE)] == list(FULL_RATE)
+    assert set(TELEMETRY) | set(FULL_RATE) | {"markers"} == set(STATE_TOPICS)

@@ -17,6 +17,7 @@ from kite_ros.lockstep import (
     Plan,
     TickSamples,
     WindIntake,
+    clock_owner_refusal,
     stamp_ns,
 )
 
@@ -388,3 +389,12 @@ def test_commands_that_stop_go_stale_once_then_safe_until_the_next():
     held.command_received()
     plan = held.on_timer(0.2)
     assert not plan.safe_command and logged(plan, "holding the last one")
+
+
+def test_one_clock_owner_a_named_one_or_an_unnamed_one_once_the_wait_is_over():
+    assert clock_owner_refusal([], done=True) is None
+    refusal = clock_owner_refusal(["/sim2"], done=False)
+    assert refusal is not None and "/sim2" in refusal and "one clock owner" in refusal
+    unknown = ["/_NODE_NAME_UNKNOWN_"]
+    assert clock_owner_refusal(unknown, done=False) is None  # its name may still come
+    assert "a node not yet named" in (clock_owner_refusal(unknown, done=True) or "")

@@ -10,7 +10,7 @@ import pytest
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.nodes import simulator
 from kite_ros.sensors import SensorParams
-from kite_ros.simulator_config import build_config, make_simulation, stamped_command
+from kite_ros.simulator_config import build_config, input_ranges, make_simulation, stamped_command
 
 SERVOS = {MotorParams: False, ReelParams: True, SensorParams: True}  # class: read-only
 
@@ -76,3 +76,25 @@ def test_a_stamped_command_gives_delta_and_r_or_says_why_not():
         stamped_command(["bridle_angle", "bridle_length"], [0.9, 1.0], False)
     with pytest.raises(ValueError, match="'bridle_length' without a position"):
         stamped_command(["bridle_angle", "bridle_length"], [0.9], True)
+
+
+def test_telemetry_rate_decimates_by_whole_periods_and_refuses_what_it_cannot_do():
+    assert build_config(defaults()).telemetry_every == 1  # 0: every period, as before
+    assert build_config(defaults() | {"telemetry_rate_hz": 5.0}).telemetry_every == 10
+    assert build_config(defaults() | {"telemetry_rate_hz": 50.0}).telemetry_every == 1
+    for bad in (60.0, float("nan"), -1.0):
+        with pytest.raises(ValueError, match="telemetry_rate_hz"):
+            build_config(defaults() | {"telemetry_rate_hz": bad})
+
+
+def test_input_ranges_follow_the_motor_reel_and_winch():
+    ranges = input_ranges(build_config(defaults()))
+    motor = MotorParams()
+    assert ranges["bridle_angle_cmd"]["data"] == (motor.delta_min, motor.delta_max)
+    assert ranges["bridle_angle_cmd/stamped"]["position"] == (motor.delta_min, motor.delta_max)
+    assert ranges["bridle_length_cmd"]["data"] == (1.0, 1.0)  # no reel: only the kite's r
+    reel = ReelParams()
+    with_reel = input_ranges(build_config(defaults() | {"reel_enabled": True}))
+    assert with_reel["bridle_angle_cmd/stamped"]["bridle_length"] == (reel.r_min, reel.r_max)
+    assert set(ranges) == {"bridle_angle_cmd", "bridle_angle_cmd/stamped", "bridle_length_cmd",
+                           "line_length_cmd", "wind"}

@@ -415,3 +415,37 @@ def test_a_restarted_wind_node_continues_its_profile(launch, probe):
     t = np.array([_stamp_s(m) for m in true.messages]) - 1.0
     assert t[0] >= 600.0
     np.testing.assert_allclose([m.vector.x for m in true.messages], profile(t), atol=1e-9)
+
+
+def test_sample_ahead_sends_each_ticks_sample_a_tick_early_and_the_same(launch, probe):
+    """sample_ahead: at tick k the sample of tick k+1 goes out; by stamp, the samples are the
+    ones a node without it sends at their own ticks, noise included, bit for bit."""
+    clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
+    params = {**RAMP, "use_sim_time": True, "rate_hz": 20.0, "noise_std": 0.3, "noise_seed": 4}
+    inboxes = {}
+    for name, ahead in (("plain", False), ("ahead", True)):
+        inboxes[name] = probe.subscribe(f"/{name}/wind", Vector3Stamped, harness.deep_qos())
+        launch("wind", namespace=f"/{name}", params={**params, "sample_ahead": ahead})
+        assert probe.wait_for_publishers(f"/{name}/wind", 1, timeout=STARTUP_S)
+    assert probe.wait_for_subscribers("/clock", 2, timeout=STARTUP_S)
+
+    def stamps(name):
+        return {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                for m in inboxes[name].messages}
+
+    ticks = [1_000 * 10**9 + k * 50_000_000 for k in range(20)]
+    for k, tick in enumerate(ticks):
+        if k > 0:  # the ahead node sent this tick's sample at the tick before
+            assert tick in stamps("ahead"), k
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(tick, 10**9)
+        clock.publish(message)
+        assert probe.spin_until(
+            lambda tick=tick: tick in stamps("plain") and tick + 50_000_000 in stamps("ahead"),
+            10.0), k
+    by_stamp = {name: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m.vector.x
+                       for m in inboxes[name].messages} for name in inboxes}
+    assert set(by_stamp["plain"]) == set(ticks)
+    assert set(by_stamp["ahead"]) == {*ticks, ticks[-1] + 50_000_000}
+    assert all(by_stamp["ahead"][t] == by_stamp["plain"][t] for t in ticks)
+    assert len(set(by_stamp["plain"].values())) > 10  # the noise is in it
