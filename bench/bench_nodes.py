@@ -181,6 +181,32 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     return flown / wall
 
 
+def joint_states(bag: Path) -> dict[int, tuple[float, ...]]:
+    """The recorded ``/joint_states`` positions and velocities by stamp (ns)."""
+    from rosbags.highlevel import AnyReader
+
+    out = {}
+    with AnyReader([bag]) as reader:
+        connections = [c for c in reader.connections if c.topic == "/joint_states"]
+        for connection, _, raw in reader.messages(connections=connections):
+            m = reader.deserialize(raw, connection.msgtype)
+            out[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = (
+                *m.position, *m.velocity)
+    return out
+
+
+def same_flight(runs: Mapping[str, Path]) -> str:
+    """Whether each run's recorded states are the baseline's, bit for bit, at common stamps."""
+    states = {label: joint_states(bag) for label, bag in runs.items()}
+    base = states.pop("baseline")
+    rows = []
+    for label, run in states.items():
+        common = sorted(set(base) & set(run))
+        same = all(base[t] == run[t] for t in common)
+        rows.append(f"{label}: {'identical' if same else 'DIFFERENT'} ({len(common)} states)")
+    return "; ".join(rows)
+
+
 def first_messages(launcher: Any, probe: Any, variant: Variant, limit_s: float) -> dict[str, float]:
     """Exec → first message of each node, all three started together (wall clock)."""
     from geometry_msgs.msg import PoseStamped, Vector3Stamped
@@ -321,14 +347,16 @@ def main() -> None:
             if ("composed" if composed else "lockstep") not in phases:
                 continue
             layout = "one kite-suite process" if composed else "one process per node"
+            bag_of: dict[str, Path] = {}
             speed = phase(
                 f"{3 if composed else 2}. lockstep, kite-scenario's nodes, every topic recorded, "
                 f"{layout}, {args.lockstep_s:g} s of sim time", variants,
-                lambda v, launcher, probe, composed=composed: lockstep(
+                lambda v, launcher, probe, composed=composed, bag_of=bag_of: lockstep(
                     launcher, probe, v, args.lockstep_s, args.limit_s, composed,
-                    work / f"bag{next(bags)}",
+                    bag_of.setdefault(v.label, work / f"bag{next(bags)}"),
                     args.profile if args.profile and v is decimated and not composed else None),
                 log_dir, session)
+            print(f"  /joint_states against the baseline's: {same_flight(bag_of)}")
             for label in (new.label, decimated.label):
                 print(f"  speed-up, {label}: {speed[label] / speed['baseline']:.2f}x the "
                       "baseline's")
