@@ -439,10 +439,13 @@ def test_sample_ahead_sends_each_ticks_sample_a_tick_early_and_the_same(launch, 
             assert tick in stamps("ahead"), k
         message = Clock()
         message.clock.sec, message.clock.nanosec = divmod(tick, 10**9)
-        clock.publish(message)
-        assert probe.spin_until(
-            lambda tick=tick: tick in stamps("plain") and tick + 50_000_000 in stamps("ahead"),
-            10.0), k
+        deadline = time.monotonic() + 20.0
+        # Sent again until answered, as the simulator does: /clock is best effort, and a
+        # repeated tick moves no timer.
+        while not (tick in stamps("plain") and tick + 50_000_000 in stamps("ahead")):
+            assert time.monotonic() < deadline, (k, sorted(stamps("plain")))
+            clock.publish(message)
+            probe.spin_for(0.05)
     by_stamp = {name: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m.vector.x
                        for m in inboxes[name].messages} for name in inboxes}
     assert set(by_stamp["plain"]) == set(ticks)

@@ -2,8 +2,10 @@
 
 - Frame ``world`` (ENU, x downwind, z up), child frame ``kite`` at the centre of mass; SI units,
   radians, as :class:`kite_ros.simulation.FlightSnapshot` has them.
-- :data:`STATE_TOPICS`: the state topics and their types; :func:`state_messages`: one snapshot
-  as their messages, in the order they are published.
+- :data:`STATE_TOPICS`: the state topics and their types, in the order they are published
+  (:data:`FULL_RATE` first, then :data:`TELEMETRY`, then ``markers``).
+- :class:`StateMessages`: one message object per topic, refilled for each snapshot (the
+  simulator's); :func:`state_messages`: one snapshot as new messages.
 - ``/tf`` only where tf2_msgs is importable (the PyPI wheels have none): :data:`HAVE_TF`.
 """
 
