@@ -44,7 +44,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 TELEMETRY_EVERY = 1
-"""The fleet simulator's ``telemetry_every`` (``--telemetry-every``)."""
+"""Periods between two telemetry publications of the fleet (``--telemetry-every``)."""
 LAW = "open_loop"
 """The controllers' law (``--law``)."""
 
@@ -62,7 +62,7 @@ def start(launcher, kites: int, rtf: float) -> dict:
                     **lockstep, "lockstep_wind_period_s": PERIOD_S})}
     return {"controller": launcher("fleet-controller", params={**controller, "kites": kites}),
             "simulator": launcher("fleet-simulator", params={
-                **lockstep, "kites": kites, "telemetry_every": TELEMETRY_EVERY})}
+                **lockstep, "kites": kites, "telemetry_rate_hz": RATE_HZ / TELEMETRY_EVERY})}
 
 
 def fly(log_dir: Path, session, kites: int, window_s: float,
@@ -121,8 +121,8 @@ def main() -> None:
     parser.add_argument("--ladder", default="1,5,10,20,30,40,60,80",
                         help="comma-separated fleet sizes to step up")
     parser.add_argument("--telemetry-every", type=int, default=1,
-                        help="the fleet simulator's telemetry_every (default 1: every topic at "
-                             "every period, as the single simulator)")
+                        help="the fleet's telemetry every this many periods (its "
+                             "telemetry_rate_hz = 50 / this; default 1: every topic every period)")
     parser.add_argument("--law", default="open_loop",
                         help="every controller's law (default open_loop, section 6's; lqr costs "
                              "a fraction of its equilibrium solve per update)")
@@ -134,7 +134,7 @@ def main() -> None:
     session = harness.configure(log_dir)
     print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; fleet "
-          f"telemetry_every {TELEMETRY_EVERY}, law {LAW}")
+          f"telemetry every {TELEMETRY_EVERY} periods, law {LAW}")
     try:
         print("1. baseline, lockstep 50 Hz:")
         single, single_cpu = fly(log_dir, session, 0, args.window_s)

@@ -213,7 +213,7 @@ def test_on_the_wall_clock_every_kite_flies_and_is_commanded(launch, probe):
 
     poses = [probe.subscribe(f"/kite{k}/pose", PoseStamped) for k in (1, 2)]
     commands = [probe.subscribe(f"/kite{k}/bridle_angle_cmd", Float64) for k in (1, 2)]
-    simulator = launch("fleet-simulator", params={"kites": 2, "telemetry_every": 5})
+    simulator = launch("fleet-simulator", params={"kites": 2, "telemetry_rate_hz": 10.0})
     controller = launch("fleet-controller", params={"kites": 2,
                                                     "altitude_setpoints": [94.0, 95.0]})
     assert probe.wait_for_publishers("/kite2/pose", 1, timeout=20), simulator.output()

@@ -49,7 +49,7 @@ from kite_ros.nodes.common import (
     run_node,
     topic_qos,
 )
-from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, state_messages
+from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, StateMessages
 from kite_ros.simulator_config import (
     FROZEN,
     SimulatorConfig,
@@ -60,14 +60,12 @@ from kite_ros.simulator_config import (
 )
 
 SHARED = ("kite_params_file", "initial_delta_deg", "initial_state", "wind_speed", "physics_dt",
-          "publish_rate_hz", "marker_rate_hz", "clock_mode", "real_time_factor",
-          "sim_start_time_s", "end_time_s", "lockstep", "lockstep_start_delay_s",
-          "lockstep_timeout_s", *field_parameters(MotorParams))
+          "publish_rate_hz", "marker_rate_hz", "telemetry_rate_hz", "clock_mode",
+          "real_time_factor", "sim_start_time_s", "end_time_s", "lockstep",
+          "lockstep_start_delay_s", "lockstep_timeout_s", *field_parameters(MotorParams))
 """The simulator's parameters a fleet takes, the same for every kite."""
 WIND_SHARED = tuple(name for name in wind_node.PARAMETERS if name not in ("rate_hz", "start_time"))
 """The wind node's parameters a fleet takes (sampled once a tick, from the fleet's start)."""
-FULL_RATE = ("pose", "line_angle", "joint_states")
-"""Published every period whatever ``telemetry_every`` says (and each kite's wind)."""
 QUIET_PUB = PublisherEventCallbacks(use_default_callbacks=False)
 QUIET_SUB = SubscriptionEventCallbacks(use_default_callbacks=False)
 """No QoS-event handlers on the per-kite endpoints: rclpy's defaults (an incompatible-QoS
@@ -85,9 +83,6 @@ PARAMETERS: dict[str, Param] = {
     "wind_per_kite": Param(
         False, "per-kite wind: kite k's seed (turbulence) and noise_seed are seed + k - 1 and "
         "noise_seed + k - 1; false: one wind field, the same for every kite", read_only=True),
-    "telemetry_every": Param(
-        1, "publish the telemetry topics (all but pose, line_angle, joint_states, wind and "
-        "markers) every this many periods", "", (1, 1000), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -117,7 +112,6 @@ class FleetConfig:
     sim: SimulatorConfig
     wind: wind_node.WindConfig
     wind_per_kite: bool
-    telemetry_every: int
 
 
 SIMULATOR_DEFAULTS = {name: None if isinstance(p.default, Parameter.Type) else p.default
@@ -132,8 +126,7 @@ def build_fleet_config(values: Mapping[str, Any]) -> FleetConfig:
     # Lockstep waits for commands only: the fleet samples the wind itself, at the tick.
     sim = build_config({**SIMULATOR_DEFAULTS, **{name: values[name] for name in SHARED},
                         "lockstep_wind_period_s": 0.0, "wind_timeout_s": 0.0})
-    return FleetConfig(kites, sim, wind_node.build_config(values), bool(values["wind_per_kite"]),
-                       int(values["telemetry_every"]))
+    return FleetConfig(kites, sim, wind_node.build_config(values), bool(values["wind_per_kite"]))
 
 
 class _Kite:
@@ -151,6 +144,7 @@ class _Kite:
                                               event_callbacks=quiet)
         self.true_pub = node.create_publisher(Vector3Stamped, f"{ns}/wind/true", qos,
                                               event_callbacks=quiet)
+        self.messages = StateMessages(node.config.sim.kite)  # refilled each period
         self.answer_ns = -1
         self.wind: list[Vector3Stamped] = []  # the tick's two wind messages, for repeats
         self.cmd_check = node.delta_check(f"{ns}/bridle_angle_cmd")
@@ -299,7 +293,7 @@ class FleetSimulatorNode(KiteNode):
         stamp = Time(nanoseconds=ns).to_msg()
         c = self.config
         t = max((ns - self._t0_ns) * 1e-9, 0.0)  # profile time, as the wind node reckons it
-        everything = index % c.telemetry_every == 0
+        everything = index % c.sim.telemetry_every == 0 or bool(waiting_for)
         markers = index % c.sim.marker_every == 0
         for i, (kite, sim) in enumerate(zip(self._kites, self.fleet.kites, strict=True)):
             true_speed = float(kite.profile(t))
@@ -313,10 +307,11 @@ class FleetSimulatorNode(KiteNode):
                 if everything or publisher is kite.wind_pub:
                     publisher.publish(message)
                 kite.wind.append(message)
-            messages = state_messages(sim.params, sim.snapshot(), stamp, wind_stale=False,
-                                      waiting_for=waiting_for, markers=markers)
+            messages = kite.messages.fill(sim.snapshot(), stamp, wind_stale=False,
+                                          waiting_for=waiting_for, markers=markers,
+                                          telemetry=everything)
             for name, message in messages.items():
-                if name in kite.pubs and (everything or name in FULL_RATE or name == "markers"):
+                if name in kite.pubs:
                     kite.pubs[name].publish(message)
         self._publish_clock(ns)
 
