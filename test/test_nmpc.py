@@ -7,10 +7,11 @@ import math
 import casadi
 import numpy as np
 import pytest
+from scipy.linalg import solve_discrete_are
 
 from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
 from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
-from kite_ros.control.nmpc import Nmpc, NmpcParams
+from kite_ros.control.nmpc import Nmpc, NmpcParams, _dare
 from kite_ros.model import Bridle, KiteParams, state_derivative, useful_equilibrium
 from kite_ros.model.casadi_math import CASADI
 
@@ -37,6 +38,26 @@ def test_casadi_evaluation_is_the_numpy_model(aero):
         expected = np.array(state_derivative(params, state, Bridle(*bridle), wind))
         got = np.asarray(f(state, bridle, wind)).ravel()
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("delta, wind, r_range", [(55.0, 7.0, (0.7, 1.3)), (67.0, 6.5, None)],
+                         ids=["gust_r_free", "hopf_band_r_fixed"])
+def test_terminal_riccati_is_scipys(delta, wind, r_range):
+    # The law's own doubling solver against scipy's QZ one, on the transcription's
+    # linearisation at the operating points of the gust (r free) and of the Hopf band, where
+    # the pendulum mode is unstable (largest |eigenvalue| of A just above 1).
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(delta), wind)
+    setpoint = params.l * math.sin(eq.gamma)
+    law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0)), r_range),
+               setpoint, PERIOD)
+    z_ref, u_ref = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
+    a, b = (np.asarray(m) for m in law._linear(z_ref, u_ref, wind, params.r))
+    weight = np.asarray(law._state_weight(z_ref, setpoint))
+    q = weight.T @ weight
+    expected = solve_discrete_are(a, b, q, law._move_weight)
+    got = _dare(a, b, q, law._move_weight)
+    assert np.abs(got - expected).max() < 1e-8 * np.abs(expected).max()
 
 
 def _law(limits, **settings):

@@ -32,7 +32,6 @@ from typing import Any
 
 import casadi
 import numpy as np
-from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 
 from kite_ros.actuator import ServoParams
@@ -60,6 +59,8 @@ _BAND = 0.1
 #: Largest constraint violation (rad, m, rad/s) of an iterate the solver stopped on early that
 #: the law still uses.
 _FEASIBLE_TOL = 1e-6
+#: Doubling steps of :func:`_dare`, at most: 2⁶⁰ periods of the Riccati recursion.
+_DARE_STEPS = 60
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,31 @@ def _inside(value: float, bounds: tuple[float, float]) -> float:
     lo, hi = bounds
     margin = _BAND * (hi - lo)
     return min(max(value, lo + margin), hi - margin)
+
+
+def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The stabilising solution P of the discrete algebraic Riccati equation.
+
+    P = AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q, by the structured doubling algorithm (each step
+    doubles the horizon of the Riccati recursion, so it converges quadratically). It equals
+    :func:`scipy.linalg.solve_discrete_are` to 1e-10 (``test/test_nmpc.py``) but costs only
+    8×8 products and solves: scipy's QZ route took 16 ms of CPU (100 ms of wall time) per call
+    on the loaded 2-core machine, most of it in threaded BLAS, and the law solves it again
+    whenever its operating point moves, which in a transient is every period.
+    """
+    eye = np.eye(a.shape[0])
+    g = b @ np.linalg.solve(r, b.T)
+    h = q
+    for _ in range(_DARE_STEPS):
+        w = eye + g @ h
+        wa, wg = np.linalg.solve(w, a), np.linalg.solve(w, g)
+        h_next = h + a.T @ h @ wa
+        g = g + a @ wg @ a.T
+        a = a @ wa
+        if np.max(np.abs(h_next - h)) <= 1e-13 * np.max(np.abs(h_next)):
+            return h_next
+        h = h_next
+    raise ValueError("NMPC: the Riccati equation of the terminal cost did not converge")
 
 
 def _nearest_root(f: Callable[[Any], Any], bracket: tuple[float, float],
@@ -385,7 +411,7 @@ class Nmpc:
                                              theta_measured)
         a, b = (np.asarray(m) for m in self._linear(z_ref, u_ref, wind, r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
-        cost_to_go = solve_discrete_are(a, b, weight.T @ weight, self._move_weight)
+        cost_to_go = _dare(a, b, weight.T @ weight, self._move_weight)
         # P = F Fᵀ; a tiny ridge keeps the factor defined for the states P hardly weighs.
         factor = np.linalg.cholesky(cost_to_go + 1e-9 * np.eye(a.shape[0]))
         self._terminal_key = key
