@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi
@@ -52,7 +53,7 @@ def test_terminal_riccati_is_scipys(delta, wind, r_range):
     law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0)), r_range),
                setpoint, PERIOD)
     z_ref, u_ref = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
-    a, b = (np.asarray(m) for m in law._linear(z_ref, u_ref, wind, params.r))
+    _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, wind, params.r))
     weight = np.asarray(law._state_weight(z_ref, setpoint))
     q = weight.T @ weight
     expected = solve_discrete_are(a, b, q, law._move_weight)
@@ -75,7 +76,8 @@ def _measurement(params, eq, delta, wind, gamma_offset=0.0):
 
 def test_wind_up_moves_delta_down():
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
-    params, eq, law = _law(limits)
+    # A cold start: more SQP steps than a warm-started period needs.
+    params, eq, law = _law(limits, max_iterations=10)
     delta = math.radians(55.0)
     calm = law.update(_measurement(params, eq, delta, 7.0))
     law.reset(_measurement(params, eq, delta, 7.0))
@@ -97,14 +99,19 @@ def test_saturation_is_flagged_at_the_limit():
 
 
 def test_a_failed_solve_falls_back_and_says_so():
+    # δ at its upper stop and still moving up at the servo's full rate: within one period the
+    # acceleration limit cannot stop it (π/3 rad/s needs 21 rad/s² over 50 ms and the motor
+    # would still overshoot), so no plan keeps δ in range and the QP is infeasible.
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
-    params, eq, law = _law(limits, max_iterations=1)
-    delta = math.radians(55.0)
-    first = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    params, eq, law = _law(limits)
+    delta = math.radians(80.0)
+    overshooting = dataclasses.replace(_measurement(params, eq, delta, 7.0),
+                                       delta_rate=limits.delta_servo.rate_limit)
+    first = law.update(overshooting)
     assert first.status == "fallback_hold"
-    assert first.solver_status == "Maximum_Iterations_Exceeded"
+    assert first.solver_status.startswith("error")
     assert first.delta == delta
-    second = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    second = law.update(overshooting)
     assert second.status == "fallback_plan"
 
 

@@ -1,13 +1,13 @@
-"""Nonlinear MPC of the kite on δ (and r), with CasADi and IPOPT; no ROS here.
+"""Nonlinear MPC of the kite on δ (and r), with CasADi: Newton SQP, a dense QP; no ROS here.
 
 - Prediction model: the model's own equations (:func:`kite_ros.model.state_derivative` with
   ``xp=CASADI``, rheonomic terms included) driven by the bridle servos, each a second-order
   system δ̈ = ω_n² (δ_ref − δ) − 2 ζ ω_n δ̇ on the motor's command, with the servos of
   :class:`~kite_ros.control.law.ActuatorLimits` (their rate and acceleration limits become
   constraints). The measured δ̇, ṙ start the prediction.
-- Transcription: multiple shooting, one interval per control period, RK4 with
-  :attr:`NmpcParams.substeps` steps per interval; the commands are held over each interval (the
-  motor's zero-order hold). The wind measured now is held over the horizon.
+- Transcription: single shooting from the measured state, one interval per control period,
+  RK4 with :attr:`NmpcParams.substeps` steps per interval; the commands are held over each
+  interval (the motor's zero-order hold). The wind measured now is held over the horizon.
 - Constraints: the actuator ranges on commands and servo positions, the servo rate limits, and
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
@@ -16,22 +16,35 @@
   clear of their limits when r is a control (the pair that holds Q is not unique; this keeps
   both off their limits). The last node carries the infinite-horizon LQR
   cost-to-go about that point (discrete Riccati equation of the same transcription).
-- Solver: IPOPT, warm-started from the previous solution shifted by one period, with a bounded
-  iteration count. Every command says what happened (:class:`NmpcCommand.status`): when the
-  solver fails, the law falls back to the previous plan's next command, or holds the measured
-  bridle when it has none.
+- Solver: sequential quadratic programming in the commands alone, warm-started from the
+  previous plan shifted by one period, at most :attr:`NmpcParams.max_iterations` steps a
+  period. Each step is a dense QP (DAQP) with the cost's exact Hessian (the dynamics'
+  second-order term through the adjoints, eigenvalues clipped positive), the servo limits
+  as linear constraints (the servo models are linear), and a backtracking line search. The
+  prediction model, its derivatives and the cost are compiled to C once and cached on disk.
+  Every command says what happened (:class:`NmpcCommand.status`): when the QP fails, the law
+  falls back to the previous plan's next command, or holds the measured bridle when it has
+  none.
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi
 import numpy as np
+from scipy.linalg import eigh
 from scipy.optimize import brentq
 
 from kite_ros.actuator import ServoParams
@@ -56,11 +69,69 @@ _REFERENCE_TOL = (1e-3, 1e-4, 1e-4, math.radians(0.1))
 #: Fraction of each actuator's range, at either end, that the operating point keeps clear of
 #: when r is a control, so that neither ends on a limit.
 _BAND = 0.1
-#: Largest constraint violation (rad, m, rad/s) of an iterate the solver stopped on early that
-#: the law still uses.
-_FEASIBLE_TOL = 1e-6
+#: Solver options per QP solver (:attr:`NmpcParams.qp_solver`): quiet.
+_QP_OPTIONS: dict[str, dict[str, Any]] = {
+    "qpoases": {"printLevel": "none"},
+    "osqp": {"osqp": {"verbose": False}},
+}
+#: How the generated C is compiled; -O1 builds in a fraction of -O2's time and runs as fast here.
+_CFLAGS = ("-O1", "-shared", "-fPIC")
+
 #: Doubling steps of :func:`_dare`, at most: 2⁶⁰ periods of the Riccati recursion.
 _DARE_STEPS = 60
+
+#: Smallest eigenvalue (relative to the largest) that :func:`_convexified` leaves.
+_CONVEXIFY_FLOOR = 1e-8
+#: Halvings of the Newton step, at most, in the backtracking line search on the cost.
+_LINE_SEARCH_STEPS = 8
+
+_LOG = logging.getLogger(__name__)
+
+
+def _cache_dir() -> Path:
+    """Where compiled prediction models are kept: ``$XDG_CACHE_HOME/kite_ros/nmpc``."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "kite_ros" / "nmpc"
+
+
+def _compiled(functions: list[casadi.Function], name: str) -> list[casadi.Function]:
+    """``functions`` generated as C, compiled with the C compiler (``$CC``, else gcc), loaded.
+
+    The shared object is cached in :func:`_cache_dir` under a hash of its source, the compiler
+    flags and CasADi's version, so only the first law built for a kite pays the compiler; a
+    change of the model or its parameters changes the source, hence the file. Without a
+    compiler, or when it fails, the functions themselves are returned (CasADi's virtual machine:
+    the same numbers, slower) and a warning is logged.
+    """
+    compiler = shutil.which(os.environ.get("CC") or "gcc")
+    if compiler is None:
+        _LOG.warning("NMPC: no C compiler (gcc or $CC) found; the prediction model is "
+                     "interpreted, not compiled (slower)")
+        return functions
+    generator = casadi.CodeGenerator(f"{name}.c")
+    for function in functions:
+        generator.add(function)
+    source = generator.dump()
+    key = "\n".join([source, str(casadi.__version__), *_CFLAGS]).encode()  # type: ignore[attr-defined]
+    directory = _cache_dir()
+    library = directory / f"{name}_{hashlib.sha256(key).hexdigest()[:16]}.so"
+    if not library.exists():
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            # Built aside and renamed into place, so that laws built in parallel never load a
+            # half-written file.
+            with tempfile.TemporaryDirectory(dir=directory) as build:
+                c_file, built = Path(build) / f"{name}.c", Path(build) / f"{name}.so"
+                c_file.write_text(source)
+                subprocess.run([compiler, *_CFLAGS, str(c_file), "-o", str(built), "-lm"],
+                               check=True, capture_output=True, timeout=600)
+                os.replace(built, library)
+        except (OSError, subprocess.SubprocessError) as error:
+            detail = getattr(error, "stderr", b"") or b""
+            _LOG.warning("NMPC: compiling the prediction model failed (%s %s); it is "
+                         "interpreted instead (slower)", error, detail.decode(errors="replace"))
+            return functions
+    return [casadi.external(function.name(), str(library)) for function in functions]
 
 
 @dataclass(frozen=True)
@@ -82,7 +153,14 @@ class NmpcParams:
     pitch_rate_weight
         Weight of the θ̇ term.
     max_iterations
-        IPOPT's iteration limit per control period.
+        SQP iterations per control period, at most; 1 is the real-time iteration.
+    tolerance
+        Largest step of the commands (rad, m) below which the plan counts as converged.
+    qp_solver
+        CasADi's QP solver (``conic`` plugin) for the dense QP of each step.
+    compiled
+        Compile the prediction model to C (cached on disk, see :func:`_compiled`); False, or no
+        compiler, interprets it.
 
     """
 
@@ -95,7 +173,10 @@ class NmpcParams:
     r_move_scale: float = 0.01
     trim_weight: float = 1e-3
     pitch_rate_weight: float = 0.1
-    max_iterations: int = 15
+    max_iterations: int = 3
+    tolerance: float = 1e-6
+    qp_solver: str = "daqp"
+    compiled: bool = True
 
 
 @dataclass(frozen=True)
@@ -105,13 +186,14 @@ class NmpcCommand(Command):
     Attributes
     ----------
     status
-        ``"solved"``; ``"iteration_limit"`` (IPOPT stopped at its limit on a feasible plan, which
-        is used); ``"fallback_plan"`` (the solver failed: the previous plan's next command);
+        ``"solved"``; ``"iteration_limit"`` (the SQP stopped at its limit; the plan, which
+        meets the constraints, is used); ``"fallback_plan"`` (the QP failed: the previous
+        plan's next command);
         ``"fallback_hold"`` (failed with no plan: the measured δ and r held).
     solver_status
-        IPOPT's own return status.
+        ``"converged"``, ``"iteration limit"`` or the error of the failed QP.
     iterations
-        IPOPT iterations this period.
+        SQP iterations this period.
     solve_time
         Wall time of the solve (s).
 
@@ -134,11 +216,11 @@ def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndar
     """The stabilising solution P of the discrete algebraic Riccati equation.
 
     P = AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q, by the structured doubling algorithm (each step
-    doubles the horizon of the Riccati recursion, so it converges quadratically). It equals
-    :func:`scipy.linalg.solve_discrete_are` to 1e-10 (``test/test_nmpc.py``) but costs only
-    8×8 products and solves: scipy's QZ route took 16 ms of CPU (100 ms of wall time) per call
-    on the loaded 2-core machine, most of it in threaded BLAS, and the law solves it again
-    whenever its operating point moves, which in a transient is every period.
+    doubles the horizon of the Riccati recursion; quadratic convergence). It equals
+    :func:`scipy.linalg.solve_discrete_are` to rounding (``test/test_nmpc.py``), but costs
+    only 8×8 products and solves: scipy's QZ route spends a tenth of a core's second per call
+    in threaded BLAS on a loaded machine, and the law recomputes P whenever its operating
+    point moves.
     """
     eye = np.eye(a.shape[0])
     g = b @ np.linalg.solve(r, b.T)
@@ -152,7 +234,20 @@ def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndar
         if np.max(np.abs(h_next - h)) <= 1e-13 * np.max(np.abs(h_next)):
             return h_next
         h = h_next
-    raise ValueError("NMPC: the Riccati equation of the terminal cost did not converge")
+    raise ValueError("NMPC: the Riccati equation of the terminal cost did not converge "
+                     "(operating point not stabilisable)")
+
+
+def _convexified(hessian: np.ndarray) -> np.ndarray:
+    """``hessian`` with its eigenvalues clipped to a small positive floor.
+
+    The QP needs it positive definite; the exact Hessian need not be.
+    LAPACK's relatively robust representation driver (``evr``): 0.4 ms of CPU for the 40×40
+    Hessian on the loaded machine, where numpy's divide-and-conquer ``eigh`` took 11 ms.
+    """
+    eigenvalues, vectors = eigh(hessian, driver="evr")
+    floor = _CONVEXIFY_FLOOR * max(float(eigenvalues.max()), 1.0)
+    return (vectors * np.maximum(eigenvalues, floor)) @ vectors.T  # type: ignore[no-any-return]
 
 
 def _nearest_root(f: Callable[[Any], Any], bracket: tuple[float, float],
@@ -202,7 +297,6 @@ class Nmpc:
         self.moves_r = limits.r_range is not None
         self._build()
         self._guess: np.ndarray | None = None
-        self._multipliers: tuple[np.ndarray, np.ndarray] | None = None
         self._sent: np.ndarray | None = None  # the last command
         self._terminal_key: tuple[float, float, float, float] | None = None
         self._terminal_value = np.empty(0)
@@ -220,6 +314,8 @@ class Nmpc:
         servos = self._servos()
         nu = len(servos)
         nz = 4 + 2 * nu
+        n = self.intervals
+        stride = nz + nu
         z = casadi.SX.sym("z", nz)
         u = casadi.SX.sym("u", nu)
         wind = casadi.SX.sym("wind")
@@ -252,15 +348,18 @@ class Nmpc:
             k4 = rhs(zk + h * k3, u)
             zk = zk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         self._step = casadi.Function("step", [z, u, wind, r_fixed], [zk])
+        linearised = casadi.Function("linearised", [z, u, wind, r_fixed],
+                                     [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
 
-        n = self.intervals
+        # The plan w = (z_0, u_0, z_1, u_1, ..., z_N), the cost's parameters p.
+        w = casadi.SX.sym("w", n * stride + nz)
+        zs = [w[k * stride:k * stride + nz] for k in range(n + 1)]
+        us = [w[k * stride + nz:(k + 1) * stride] for k in range(n)]
         setpoint = casadi.SX.sym("setpoint")
         u_prev = casadi.SX.sym("u_prev", nu)
         z_ref = casadi.SX.sym("z_ref", nz)
         u_ref = casadi.SX.sym("u_ref", nu)
         terminal_factor = casadi.SX.sym("terminal_factor", nz, nz)
-        zs = [casadi.SX.sym(f"z{k}", nz) for k in range(n + 1)]
-        us = [casadi.SX.sym(f"u{k}", nu) for k in range(n)]
         move_scales = [s.delta_move_scale, s.r_move_scale][:nu]
         half_ranges = [0.5 * (hi - lo) for _, (lo, hi) in servos]
         l = self.params.l
@@ -274,12 +373,10 @@ class Nmpc:
         self._state_weight = casadi.Function(
             "state_weight", [z, setpoint],
             [casadi.jacobian(casadi.vertcat(*state_residuals(z)), z)])
-        self._linear = casadi.Function(
-            "linear", [z, u, wind, r_fixed], [casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
         self._move_weight = np.diag([1.0 / scale ** 2 for scale in move_scales])
 
         residuals: list[Any] = []
-        constraints = []
+        servo_accelerations: list[Any] = []
         lbg: list[float] = []
         ubg: list[float] = []
         previous = u_prev
@@ -291,42 +388,35 @@ class Nmpc:
                 residuals.append((us[k][i] - previous[i]) / move_scales[i])
                 residuals.append(trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
             previous = us[k]
-            constraints.append(self._step(zs[k], us[k], wind, r_fixed) - zs[k + 1])
-            lbg += [0.0] * nz
-            ubg += [0.0] * nz
-            for i, (servo, _) in enumerate(servos):
-                constraints.append(accelerations(zs[k], us[k])[i])
+            servo_accelerations += accelerations(zs[k], us[k])
+            for servo, _ in servos:
                 lbg.append(-servo.accel_limit)
                 ubg.append(servo.accel_limit)
         # Terminal cost: the infinite-horizon LQR cost-to-go about the operating point, so that
         # a horizon shorter than the pendulum mode still sees where the kite settles.
         residuals.append(casadi.mtimes(terminal_factor.T, zs[n] - z_ref))
-
-        variables = []
-        for k in range(n):
-            variables += [zs[k], us[k]]
-        variables.append(zs[n])
-        x = casadi.vertcat(*variables)
         p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, z_ref, u_ref,
                            casadi.vec(terminal_factor))
         residual = casadi.vertcat(*residuals)
-        g = casadi.vertcat(*constraints)
-        nlp = {"x": x, "f": casadi.sumsqr(residual), "g": g, "p": p}
-        options: dict[str, Any] = {
-            "print_time": False,
-            "ipopt": {
-                "print_level": 0,
-                "max_iter": s.max_iterations,
-                "tol": 1e-6,
-                "acceptable_tol": 1e-4,
-                "warm_start_init_point": "yes",
-                "mu_init": 1e-4,
-                "sb": "yes",
-            },
-        }
-        self._solver = casadi.nlpsol("nmpc", "ipopt", nlp, options)
-        self._lbg = np.array(lbg)
-        self._ubg = np.array(ubg)
+        cost = 0.5 * casadi.sumsqr(residual)
+        cost_hessian, cost_gradient = casadi.hessian(cost, w)
+        residual_function = casadi.Function(
+            "cost", [w, p], [cost, cost_gradient, cost_hessian])
+        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step.
+        adjoint = casadi.SX.sym("adjoint", nz)
+        zu = casadi.vertcat(z, u)
+        step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(zk)])
+        weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
+        curvature = casadi.Function("curvature", [zu, wind, r_fixed, adjoint],
+                                    [casadi.hessian(weighted, zu)[0]])
+        if s.compiled:
+            linearised, residual_function, curvature = _compiled(
+                [linearised, residual_function, curvature], f"kite_nmpc_newton_{nz}")
+        self._node_linearised = linearised
+        # The servo models are linear: their accelerations are a constant matrix times the plan.
+        self._accel_matrix = casadi.Function(
+            "accel", [w], [casadi.jacobian(casadi.vertcat(*servo_accelerations), w)])(0).full()
+        self._accel_lo, self._accel_hi = np.array(lbg), np.array(ubg)
         self._nz, self._nu = nz, nu
 
         # Bounds per node: free kite, servos in range and within their rate limits.
@@ -340,6 +430,75 @@ class Nmpc:
         self._u_lo, self._u_hi = np.array(u_lo), np.array(u_hi)
         self._lbx = np.array((z_lo + u_lo) * n + z_lo)
         self._ubx = np.array((z_hi + u_hi) * n + z_hi)
+        # Index sets of the plan: every node's state, every command, the servo states after
+        # the first node (the first is the measurement, fixed).
+        self._z_index = np.array([k * stride + j for k in range(n + 1) for j in range(nz)])
+        self._u_index = np.array([k * stride + nz + i for k in range(n) for i in range(nu)])
+        self._servo_index = np.array([k * stride + j for k in range(1, n + 1)
+                                      for j in range(4, nz)])
+        rows = self._accel_matrix.shape[0] + self._servo_index.size
+        self._qp = casadi.conic("nmpc_qp", s.qp_solver, {
+            "h": casadi.Sparsity.dense(n * nu, n * nu),
+            "a": casadi.Sparsity.dense(rows, n * nu)},
+            {"error_on_fail": True, "print_time": False, **_QP_OPTIONS.get(s.qp_solver, {})})
+        self._newton = self._newton_function(linearised, residual_function, curvature.map(n))
+
+    def _newton_function(self, linearised: casadi.Function, cost: casadi.Function,
+                         curvature: casadi.Function) -> casadi.Function:
+        """The Newton QP of the single-shooting problem: (z0, U, p) -> its data and the cost.
+
+        The plan's nodes are the model rolled out from the measured node z0 under the commands
+        U (nu × N); the cost's gradient and exact Hessian in U follow from the sensitivities
+        of the rollout (dz_k/dU) and the adjoints λ_k of the cost through the dynamics. The
+        servo models are linear, so their ranges, rates and accelerations are linear in U.
+        """
+        nz, nu, n = self._nz, self._nu, self.intervals
+        z0 = casadi.MX.sym("z0", nz)
+        commands = casadi.MX.sym("U", nu, n)
+        p = casadi.MX.sym("p", cost.size1_in(1))
+        wind, r_fixed = p[0], p[2 + nu]
+        nodes, a_mats, b_mats = [z0], [], []
+        for k in range(n):
+            following, a_k, b_k = linearised(nodes[k], commands[:, k], wind, r_fixed)
+            nodes.append(following)
+            a_mats.append(a_k)
+            b_mats.append(b_k)
+        plan_parts = []
+        for k in range(n):
+            plan_parts += [nodes[k], commands[:, k]]
+        plan = casadi.vertcat(*plan_parts, nodes[n])
+        value, gradient, hessian = cost(plan, p)
+        stride = nz + nu
+        # Adjoints: λ_N = ∂f/∂z_N, λ_k = ∂f/∂z_k + A_kᵀ λ_{k+1}.
+        adjoints: list[Any] = [None] * (n + 1)
+        adjoints[n] = gradient[n * stride:n * stride + nz]
+        for k in range(n - 1, 0, -1):
+            adjoints[k] = (gradient[k * stride:k * stride + nz]
+                           + casadi.mtimes(a_mats[k].T, adjoints[k + 1]))
+        blocks = curvature(casadi.vertcat(casadi.horzcat(*nodes[:n]), commands), wind, r_fixed,
+                           casadi.horzcat(*adjoints[1:]))
+        second_order = casadi.diagcat(*[blocks[:, k * stride:(k + 1) * stride]
+                                        for k in range(n)], casadi.MX(nz, nz))
+        # Sensitivities of the plan to the commands: dw/dU (T), in the plan's order.
+        gain = casadi.MX(nz, n * nu)
+        rows = []
+        for k in range(n):
+            rows += [gain, casadi.MX(casadi.DM.eye(n * nu)[k * nu:(k + 1) * nu, :])]
+            gain = casadi.mtimes(a_mats[k], gain) + casadi.horzcat(
+                casadi.MX(nz, k * nu), b_mats[k], casadi.MX(nz, (n - k - 1) * nu))
+        t_map = casadi.vertcat(*rows, gain)
+        full = hessian + second_order
+        servo = self._servo_index.tolist()
+        accel = casadi.DM(self._accel_matrix)
+        level = casadi.vertcat(casadi.mtimes(accel, plan), plan[servo])
+        return casadi.Function("newton", [z0, commands, p], [
+            value,
+            casadi.densify(casadi.mtimes([t_map.T, full, t_map])),
+            casadi.mtimes(t_map.T, gradient),
+            casadi.densify(casadi.vertcat(casadi.mtimes(accel, t_map), t_map[servo, :])),
+            casadi.DM(np.concatenate([self._accel_lo, self._lbx[self._servo_index]])) - level,
+            casadi.DM(np.concatenate([self._accel_hi, self._ubx[self._servo_index]])) - level,
+            plan])
 
     # --- the operating point and the terminal cost ----------------------------------------------
 
@@ -409,7 +568,7 @@ class Nmpc:
             return self._terminal_value
         z_ref, u_ref = self._operating_point(wind, r_measured, delta_measured,
                                              theta_measured)
-        a, b = (np.asarray(m) for m in self._linear(z_ref, u_ref, wind, r_measured))
+        _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind, r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
         cost_to_go = _dare(a, b, weight.T @ weight, self._move_weight)
         # P = F Fᵀ; a tiny ridge keeps the factor defined for the states P hardly weighs.
@@ -437,7 +596,6 @@ class Nmpc:
     def reset(self, measurement: Measurement) -> None:
         """Forget the plan (no warm start, no fallback plan); the applied δ, r are the last move."""
         self._guess = None
-        self._multipliers = None
         self._sent = np.array([measurement.delta, measurement.r][:self._nu])
 
     def update(self, measurement: Measurement) -> NmpcCommand:
@@ -464,47 +622,51 @@ class Nmpc:
                                    + [nodes[-1]])
         else:
             guess = self._guess
-        guess = np.clip(guess, self._lbx, self._ubx)
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
-        lbx[:nz] = ubx[:nz] = guess[:nz] = z0
+        plan = np.clip(guess, self._lbx, self._ubx)
+        plan[:nz] = z0
         reference = self._terminal(m.wind, m.r, m.delta, m.theta)
         p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r], reference])
-        kwargs: dict[str, Any] = {}
-        if self._multipliers is not None:
-            kwargs = {"lam_x0": self._multipliers[0], "lam_g0": self._multipliers[1]}
         start = time.perf_counter()
+        iterations, converged, usable, solver_status = 0, False, False, ""
+        commands = plan[self._u_index].reshape(n, nu).T.copy()
+        u_lo, u_hi = np.tile(self._u_lo, n), np.tile(self._u_hi, n)
         try:
-            solution = self._solver(x0=guess, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg,
-                                    ubg=self._ubg, **kwargs)
-            stats = self._solver.stats()
-            solver_status = str(stats["return_status"])
-            iterations = int(stats["iter_count"])
-            x_opt = np.asarray(solution["x"]).ravel()
-            g_opt = np.asarray(solution["g"]).ravel()
-            violation = max(float(np.max(self._lbg - g_opt, initial=0.0)),
-                            float(np.max(g_opt - self._ubg, initial=0.0)))
-            usable = bool(stats["success"]) or violation < _FEASIBLE_TOL
-            usable = usable and bool(np.all(np.isfinite(x_opt)))
-        except RuntimeError as error:  # CasADi raises on NaN in the model's evaluation
-            solver_status, iterations, usable = f"error: {error}", 0, False
+            value, hessian, gradient, rows, lower, upper, rolled = (
+                np.asarray(v) for v in self._newton(z0, commands, p))
+            while iterations < self.settings.max_iterations and not converged:
+                convex = _convexified(hessian)
+                flat = commands.T.ravel()
+                step = np.asarray(self._qp(h=convex, g=gradient, a=rows, lba=lower, uba=upper,
+                                           lbx=u_lo - flat, ubx=u_hi - flat)["x"]).ravel()
+                iterations += 1
+                slope = float(gradient.ravel() @ step)
+                alpha = 1.0
+                for _ in range(_LINE_SEARCH_STEPS):
+                    trial = (flat + alpha * step).reshape(n, nu).T
+                    outputs = [np.asarray(v) for v in self._newton(z0, trial, p)]
+                    if outputs[0].item() <= value.item() + 1e-4 * alpha * slope:
+                        break
+                    alpha *= 0.5
+                commands = trial
+                value, hessian, gradient, rows, lower, upper, rolled = outputs
+                usable = True
+                converged = float(np.max(np.abs(alpha * step))) < self.settings.tolerance
+            plan = rolled.ravel() if usable else plan
+            solver_status = "converged" if converged else "iteration limit"
+        except RuntimeError as error:  # the QP failed, or NaN in the model's evaluation
+            solver_status = f"error: {error}"
+        usable = usable and bool(np.all(np.isfinite(plan)))
         solve_time = time.perf_counter() - start
 
         if usable:
-            status = "solved" if solver_status == "Solve_Succeeded" else "iteration_limit"
-            u0 = x_opt[nz:nz + nu]
-            plan = x_opt
-            self._multipliers = (np.asarray(solution["lam_x"]).ravel(),
-                                 np.asarray(solution["lam_g"]).ravel())
+            status = "solved" if converged else "iteration_limit"
         elif self._guess is not None:
             status = "fallback_plan"
             plan = self._guess
-            u0 = plan[nz:nz + nu]
-            self._multipliers = None
         else:
             status = "fallback_hold"
             plan = guess
-            u0 = np.clip(measured_u, self._u_lo, self._u_hi)
-            self._multipliers = None
+        u0 = plan[nz:nz + nu] if status != "fallback_hold" else measured_u
         u0 = np.clip(u0, self._u_lo, self._u_hi)
         # Warm start of the next period: the plan shifted by one interval, its end repeated.
         self._guess = np.concatenate([plan[stride:], plan[-stride:]])
