@@ -149,3 +149,16 @@ def test_holds_the_hopf_band_better_than_open_loop():
     assert errors["open_loop"] > 0.4, errors
     assert errors["nmpc"] < 0.2, errors
     assert errors["nmpc"] < 0.5 * errors["open_loop"], errors
+
+
+def test_without_a_compiler_the_model_is_interpreted(monkeypatch, caplog):
+    # $CC names a compiler that does not exist: the law says so and solves as before, with
+    # CasADi's virtual machine instead of the compiled model.
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    with caplog.at_level("WARNING", logger="kite_ros.control.nmpc"):
+        params, eq, law = _law(limits, max_iterations=10)
+    assert "no C compiler" in caplog.text
+    command = law.update(_measurement(params, eq, math.radians(55.0), 7.1))
+    assert command.status == "solved"
+    assert command.delta < math.radians(55.0)
