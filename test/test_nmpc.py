@@ -162,3 +162,20 @@ def test_without_a_compiler_the_model_is_interpreted(monkeypatch, caplog):
     command = law.update(_measurement(params, eq, math.radians(55.0), 7.1))
     assert command.status == "solved"
     assert command.delta < math.radians(55.0)
+
+
+def test_holds_q_with_r_free_without_swinging_along_the_valley():
+    # The bench's gust ranges at a constant 7 m/s, from the equilibrium at δ = 55° (on the
+    # stop), r = 1 m. The pairs (δ, r) that hold Q form a valley; an operating point that
+    # followed the measured δ along it made a limit cycle (δ 45–55°, r 0.74–1.0 m, Q off by
+    # up to 3.7 cm within 16 s). Held: Q within 1 cm and the bridle still once settled.
+    params = KiteParams()
+    delta_range, r_range = (math.radians(38.5), math.radians(55.0)), (0.7, 1.3)
+    eq = useful_equilibrium(params, delta_range[1], 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    law = Nmpc(params, ActuatorLimits(delta_range, r_range), setpoint, PERIOD)
+    flight = fly(params, law, 7.0, 16.0, setpoint=setpoint, delta0=delta_range[1],
+                 delta_range=delta_range, r_range=r_range)
+    late = flight.t > 8.0
+    assert np.abs(flight.error[late]).max() < 0.01
+    assert np.ptp(flight.delta[late]) < math.radians(1.0)

@@ -561,7 +561,15 @@ class Nmpc:
 
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
                   theta_measured: float) -> np.ndarray:
-        """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged."""
+        """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged.
+
+        With r a control the operating point's δ starts from the previous operating point's,
+        not from the measured δ: the pair (δ, r) that holds Q is a valley, and a reference
+        that followed the kite along it fed the kite's swing back into the plan (a limit
+        cycle of δ over 38.5–55° and r over 0.74–1.27 m, 13 s period, in the section-6 gust).
+        """
+        if self.moves_r and self._terminal_key is not None:
+            delta_measured = float(self._terminal_value[self._nz])
         key = (wind, self.setpoint, r_measured, delta_measured)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
@@ -639,6 +647,9 @@ class Nmpc:
                 step = np.asarray(self._qp(h=convex, g=gradient, a=rows, lba=lower, uba=upper,
                                            lbx=u_lo - flat, ubx=u_hi - flat)["x"]).ravel()
                 iterations += 1
+                # Converged on the QP's full step: a step the line search shortened (or could
+                # not make descend) does not show that the plan is optimal.
+                converged = float(np.max(np.abs(step))) < self.settings.tolerance
                 slope = float(gradient.ravel() @ step)
                 alpha = 1.0
                 for _ in range(_LINE_SEARCH_STEPS):
@@ -650,7 +661,6 @@ class Nmpc:
                 commands = trial
                 value, hessian, gradient, rows, lower, upper, rolled = outputs
                 usable = True
-                converged = float(np.max(np.abs(alpha * step))) < self.settings.tolerance
             plan = rolled.ravel() if usable else plan
             solver_status = "converged" if converged else "iteration limit"
         except RuntimeError as error:  # the QP failed, or NaN in the model's evaluation
