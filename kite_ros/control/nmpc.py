@@ -14,8 +14,9 @@
   l·Γ̇ (m/s), θ̇ (rad/s), the command moves, and a small pull of the commands to the
   operating point's: the equilibrium that holds the setpoint at the measured wind, with δ and r
   clear of their limits when r is a control (the pair that holds Q is not unique; this keeps
-  both off their limits). The last node carries the infinite-horizon LQR
-  cost-to-go about that point (discrete Riccati equation of the same transcription).
+  both off their limits, and δ starts from the previous operating point's, not the kite's).
+  The last node carries the infinite-horizon LQR cost-to-go about that point (discrete
+  Riccati equation of the same transcription).
 - Solver: sequential quadratic programming in the commands alone, warm-started from the
   previous plan shifted by one period, at most :attr:`NmpcParams.max_iterations` steps a
   period. Each step is a dense QP (DAQP) with the cost's exact Hessian (the dynamics'
@@ -506,10 +507,10 @@ class Nmpc:
                          theta_measured: float) -> tuple[np.ndarray, np.ndarray]:
         """The equilibrium that holds the setpoint at ``wind``: its node and its commands.
 
-        With r a control, δ is the measured δ kept :data:`_BAND` clear of its limits and r
-        solves eq. 23 (which is linear in 1/r); if that r is not as clear of its limits it is
-        clamped so and δ solves eq. 23 instead. With r fixed, δ is the
-        root of eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
+        With r a control, δ is ``delta_measured`` (the caller's anchor) kept :data:`_BAND` clear
+        of its limits and r solves eq. 23 (which is linear in 1/r); if that r is not as clear of
+        its limits it is clamped so and δ solves eq. 23 instead. With r fixed, δ is the root of
+        eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
         then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled
         equilibrium at all.
         """
@@ -568,14 +569,14 @@ class Nmpc:
         that followed the kite along it fed the kite's swing back into the plan (a limit
         cycle of δ over 38.5–55° and r over 0.74–1.27 m, 13 s period, in the section-6 gust).
         """
+        delta_anchor = delta_measured
         if self.moves_r and self._terminal_key is not None:
-            delta_measured = float(self._terminal_value[self._nz])
-        key = (wind, self.setpoint, r_measured, delta_measured)
+            delta_anchor = float(self._terminal_value[self._nz])
+        key = (wind, self.setpoint, r_measured, delta_anchor)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
-        z_ref, u_ref = self._operating_point(wind, r_measured, delta_measured,
-                                             theta_measured)
+        z_ref, u_ref = self._operating_point(wind, r_measured, delta_anchor, theta_measured)
         _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind, r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
         cost_to_go = _dare(a, b, weight.T @ weight, self._move_weight)
