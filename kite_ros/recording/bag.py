@@ -173,6 +173,19 @@ class BagWriter:
         return [self.path / span.name for span in self._files]
 
     @property
+    def index_bytes(self) -> int:
+        """Bytes of index the current storage file keeps for its summary (its chunks' only).
+
+        The one part of a bag's memory that grows with the file; a split starts it again.
+        """
+        return self._storage.index_bytes
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks in the current storage file so far."""
+        return self._storage.chunk_count
+
+    @property
     def message_count(self) -> int:
         """Messages written so far."""
         return sum(self._counts.values())

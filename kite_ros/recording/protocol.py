@@ -71,6 +71,14 @@ class StorageWriter(Protocol):
     def size(self) -> int:
         """Bytes in the file so far (the open chunk not counted)."""
 
+    @property
+    def index_bytes(self) -> int:
+        """Bytes of index kept in memory for the file's summary, the one part that grows."""
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks written to the file so far."""
+
     def close(self, serialized_metadata: str) -> None:
         """Store the bag metadata (rosbag2's YAML) in the file and finalise it."""
 

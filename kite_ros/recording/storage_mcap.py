@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import BinaryIO
 
 import mcap
-from mcap.data_stream import ReadDataStream
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -101,6 +101,42 @@ class _UnbufferedFile:
         os.close(self._fd)
 
 
+class _PackedChunkIndexes:
+    """Stands in for the mcap writer's list of Chunk Index records: it keeps their bytes.
+
+    A one-file bag must keep one Chunk Index per chunk until the summary is written: 73 bytes
+    + 10 per channel with messages in the chunk + the compression's name (177 B for 10 topics
+    and zstd). mcap's writer keeps each as a dataclass with a dict and boxed ints, ~1 kB
+    (tracemalloc: 62 kB/min at the suite's rate, one chunk a second). ``append`` serializes the
+    record at once; ``finish`` iterates and calls ``write`` on each item, so the one item is
+    this object, which writes them all.
+    """
+
+    def __init__(self) -> None:
+        self.records = bytearray()
+        self.count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self.records += builder.end()
+        self.count += 1
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self) -> Iterator[_PackedChunkIndexes]:
+        return iter((self,))
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.records)
+
+
+#: The writer's private list that :class:`_PackedChunkIndexes` replaces (mcap is pinned; a test
+#: checks the summary it writes).
+_CHUNK_INDEXES_ATTRIBUTE = "_Writer__chunk_indices"
+
+
 class McapStorageWriter:
     """Writes one MCAP file of a rosbag2 bag (see the module docstring for the layout).
 
@@ -135,6 +171,11 @@ class McapStorageWriter:
             compression=COMPRESSIONS[compression],
             enable_crcs=True,
         )
+        if getattr(self._writer, _CHUNK_INDEXES_ATTRIBUTE, None) != []:
+            raise RuntimeError(f"mcap {mcap.__version__}: its Writer has no empty "
+                               f"{_CHUNK_INDEXES_ATTRIBUTE} list to replace")
+        self._chunk_indexes = _PackedChunkIndexes()
+        setattr(self._writer, _CHUNK_INDEXES_ATTRIBUTE, self._chunk_indexes)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
@@ -182,6 +223,16 @@ class McapStorageWriter:
     def size(self) -> int:
         """Bytes in the file so far (the open chunk not counted)."""
         return self._file.tell()
+
+    @property
+    def index_bytes(self) -> int:
+        """Bytes of Chunk Index records held for the summary (one per chunk written so far)."""
+        return len(self._chunk_indexes.records)
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks written so far."""
+        return self._chunk_indexes.count
 
     def _check_open(self) -> None:
         if self._closed:
