@@ -1,7 +1,7 @@
 """Recorder memory over a soak (not a test): a split bag against one file, in the same run.
 
     .venv/bin/python bench/bench_recorder_memory.py [--minutes 30] [--split-s 60]
-        [--rate 560] [--tracemalloc]
+        [--rate 560] [--tracemalloc] [--variant-env KEY=VALUE ...]
 
 Two ``kite-recorder`` processes record the same traffic at once: one writes one file, the other
 splits every ``--split-s`` of log time (``max_bag_duration``); a third process subscribes as the
@@ -22,7 +22,9 @@ baseline's.
 ``--tracemalloc`` runs both recorders under :mod:`tracemalloc` (a wrapper: the recorder itself
 has no hook) and prints, per recorder, the allocations that grew most between the middle and
 the end of the run: the Python share of the growth. It costs CPU and memory of its own, so its
-RSS slopes are not the soak's. Run it under ``nice``.
+RSS slopes are not the soak's. ``--variant-env`` adds a fourth recorder, split, with more
+environment (glibc's ``MALLOC_MMAP_THRESHOLD_``, say): the share of the C heap's behaviour. Run it
+under ``nice``.
 """
 
 from __future__ import annotations
@@ -69,7 +71,7 @@ import threading
 import time
 import tracemalloc
 
-tracemalloc.start(8)
+tracemalloc.start(1)
 
 
 def report():
@@ -134,7 +136,7 @@ def chunk_index_bytes(bag: Path) -> tuple[int, int]:
 
 
 def soak(launch, probe, tmp: Path, minutes: float, split_s: float, rate: float,
-         traced: bool) -> str:
+         traced: bool, variant_env: dict[str, str]) -> str:
     from rclpy.serialization import serialize_message
     from std_msgs.msg import UInt8MultiArray
 
@@ -144,11 +146,11 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, rate: float,
     publishers = [probe.publisher(name, UInt8MultiArray, topic_qos()) for name in names]
     split_name = f"split every {split_s:g} s"
 
-    def recorder(name: str, params: dict) -> object:
+    def recorder(name: str, params: dict, env: dict[str, str] | None = None) -> object:
         if not traced:
-            return launch("recorder", params=params)
+            return launch("recorder", params=params, env=env)
         return launch("recorder", params=params, executable=[sys.executable, "-c", TRACED_RECORDER],
-                      env={"SOAK_TRACE_FROM_S": str(minutes * 30),
+                      env={**(env or {}), "SOAK_TRACE_FROM_S": str(minutes * 30),
                            "SOAK_TRACE_FILE": str(tmp / f"trace-{name.split()[0]}.txt")})
 
     recorders = {
@@ -158,6 +160,11 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, rate: float,
         split_name: recorder(split_name, {"output": str(tmp / "split"), "topics": names,
                                           "max_bag_duration": split_s}),
     }
+    variant = "split, " + " ".join(f"{k}={v}" for k, v in variant_env.items())
+    if variant_env:
+        recorders[variant] = recorder("variant", {"output": str(tmp / "variant"),
+                                                  "topics": names, "max_bag_duration": split_s},
+                                      variant_env)
     for publisher in publishers:
         deadline = time.monotonic() + 180  # a loaded machine, tracemalloc: slow starts
         while publisher.get_subscription_count() < len(recorders):
@@ -190,13 +197,15 @@ def soak(launch, probe, tmp: Path, minutes: float, split_s: float, rate: float,
         slopes[name], error = slope_kb_per_min(series, fit_from_s)
         lines.append(f"  {name:<20} RSS {series[0][1]} kB at start, {series[-1][1]} kB at end; "
                      f"growth {slopes[name]:+.1f} ± {error:.1f} kB/min")
-    middleware, one_file, split = slopes.values()
+    middleware, one_file, split = (slopes[name] for name in
+                                   ("no bag (subscriber)", "one file", split_name))
     chunks, index_bytes = chunk_index_bytes(tmp / "one")
     lines.append(f"  one file's index, which the format requires: {chunks} chunks × "
                  f"{index_bytes / max(chunks, 1):.0f} B = {index_bytes / 1024:.0f} kB, "
                  f"{index_bytes / 1024 / minutes:.1f} kB/min")
     lines.append(f"  above the subscriber's: one file {one_file - middleware:+.1f}, split "
-                 f"{split - middleware:+.1f} kB/min")
+                 f"{split - middleware:+.1f} kB/min"
+                 + (f", {variant} {slopes[variant] - middleware:+.1f}" if variant_env else ""))
     files = sorted((tmp / "split").glob("*.mcap"))
     lines.append(f"  split bag: {len(files)} files; exit codes {codes}")
     for name, text in traces.items():
@@ -211,6 +220,9 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=SUITE_RATE, help="messages/s")
     parser.add_argument("--tracemalloc", action="store_true",
                         help="run the recorders under tracemalloc and print what grew")
+    parser.add_argument("--variant-env", action="append", default=[], metavar="KEY=VALUE",
+                        help="a fourth recorder, split, with this environment (glibc's "
+                             "MALLOC_* tunables, say); repeatable")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="kite_bench_") as directory:
         tmp = Path(directory)
@@ -219,9 +231,9 @@ def main() -> None:
         launcher = harness.Launcher(tmp, session)
         probe = harness.Probe()
         try:
+            variant_env = dict(item.split("=", 1) for item in args.variant_env)
             print(soak(launcher, probe, tmp, args.minutes, args.split_s, args.rate,
-                       args.tracemalloc),
-                  flush=True)
+                       args.tracemalloc, variant_env), flush=True)
         finally:
             launcher.stop_all()
             probe.close()
