@@ -122,8 +122,9 @@ def pin_mmap_threshold(size: int = MMAP_THRESHOLD) -> bool:
     glibc raises its threshold to the size of each mapped block that is freed (up to 32 MB),
     so after the first chunk the recorder's chunk buffers (``flush_period_s`` of data, 100 kB to
     ``chunk_size``, several copies each: records, compression) come from the main heap, between
-    the middleware's small long-lived blocks, and the heap grows in holes it cannot give back:
-    +70 kB/min of ``[heap]`` at the suite's rate against +16 with the threshold pinned
+    the middleware's small long-lived blocks, and the heap grows in holes it keeps: at the
+    suite's rate a split recorder's RSS grew 1.0 MB over minutes 1-10, 0.4 MB pinned, and
+    one file's +25.7 kB/min, +17.2 pinned, of which its index is 10.4
     (``bench/bench_recorder_memory.py``). Pinned, each buffer is unmapped when freed. This is
     process-wide (the ``MALLOC_MMAP_THRESHOLD_`` tunable, set by a call); in ``kite-suite`` the
     other nodes' blocks of 64 kB or more are mapped too, which costs a system call per block.
