@@ -36,6 +36,9 @@ CORE = [
     "dask==2026.11.0",
     "distributed==2026.11.0",
     "tqdm==4.70.1",
+    # The ensembles' compiled physics steps (kite_ros.compiled); without it they run on numpy.
+    "numba==0.68.1",
+    "llvmlite==0.50.0",
 ]
 TEST = [
     "pytest==9.2.0",
@@ -55,6 +58,8 @@ TEST = [
 ]
 # `make mutate` only: mutation testing is slow and not part of CI.
 MUTATE = ["mutmut==3.8.1"]
+# bench/bench_nodes.py --profile only: a sampling profiler of the running nodes.
+BENCH = ["py-spy==0.4.3"]
 
 # Executable name -> entry point. Each node is exposed twice: a `kite-` console script on PATH,
 # and the short name that `ros2 run kite_ros <name>` resolves in lib/kite_ros: a launcher
@@ -67,6 +72,8 @@ NODES = {
     "controller": "kite_ros.nodes.controller:main",
     "foxglove": "kite_ros.nodes.foxglove_bridge:main",
     "suite": "kite_ros.nodes.suite:main",
+    "fleet-simulator": "kite_ros.nodes.fleet_simulator:main",
+    "fleet-controller": "kite_ros.nodes.fleet_controller:main",
 }
 TOOLS = {
     "kite-bag": "kite_ros.recording.cli:main",
@@ -95,7 +102,7 @@ setup(
     ],
     python_requires=">=3.10",
     install_requires=ROS + CORE,
-    extras_require={"test": TEST, "mutate": MUTATE},
+    extras_require={"test": TEST, "mutate": MUTATE, "bench": BENCH},
     zip_safe=True,
     license="Apache-2.0",
     entry_points={"console_scripts": scripts},

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi
 import numpy as np
 import pytest
+from scipy.linalg import solve_discrete_are
 
 from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
 from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
-from kite_ros.control.nmpc import Nmpc, NmpcParams
+from kite_ros.control.nmpc import Nmpc, NmpcParams, _dare
 from kite_ros.model import Bridle, KiteParams, state_derivative, useful_equilibrium
 from kite_ros.model.casadi_math import CASADI
 
@@ -39,6 +41,26 @@ def test_casadi_evaluation_is_the_numpy_model(aero):
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("delta, wind, r_range", [(55.0, 7.0, (0.7, 1.3)), (67.0, 6.5, None)],
+                         ids=["gust_r_free", "hopf_band_r_fixed"])
+def test_terminal_riccati_is_scipys(delta, wind, r_range):
+    # The law's own doubling solver against scipy's QZ one, on the transcription's
+    # linearisation at the operating points of the gust (r free) and of the Hopf band, where
+    # the pendulum mode is unstable (largest |eigenvalue| of A just above 1).
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(delta), wind)
+    setpoint = params.l * math.sin(eq.gamma)
+    law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0)), r_range),
+               setpoint, PERIOD)
+    z_ref, u_ref = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
+    _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, wind, params.r))
+    weight = np.asarray(law._state_weight(z_ref, setpoint))
+    q = weight.T @ weight
+    expected = solve_discrete_are(a, b, q, law._move_weight)
+    got = _dare(a, b, q, law._move_weight)
+    assert np.abs(got - expected).max() < 1e-8 * np.abs(expected).max()
+
+
 def _law(limits, **settings):
     params = KiteParams()
     eq = useful_equilibrium(params, math.radians(55.0), 7.0)
@@ -54,7 +76,8 @@ def _measurement(params, eq, delta, wind, gamma_offset=0.0):
 
 def test_wind_up_moves_delta_down():
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
-    params, eq, law = _law(limits)
+    # A cold start: more SQP steps than a warm-started period needs.
+    params, eq, law = _law(limits, max_iterations=10)
     delta = math.radians(55.0)
     calm = law.update(_measurement(params, eq, delta, 7.0))
     law.reset(_measurement(params, eq, delta, 7.0))
@@ -76,14 +99,19 @@ def test_saturation_is_flagged_at_the_limit():
 
 
 def test_a_failed_solve_falls_back_and_says_so():
+    # δ at its upper stop and still moving up at the servo's full rate: within one period the
+    # acceleration limit cannot stop it (π/3 rad/s needs 21 rad/s² over 50 ms and the motor
+    # would still overshoot), so no plan keeps δ in range and the QP is infeasible.
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
-    params, eq, law = _law(limits, max_iterations=1)
-    delta = math.radians(55.0)
-    first = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    params, eq, law = _law(limits)
+    delta = math.radians(80.0)
+    overshooting = dataclasses.replace(_measurement(params, eq, delta, 7.0),
+                                       delta_rate=limits.delta_servo.rate_limit)
+    first = law.update(overshooting)
     assert first.status == "fallback_hold"
-    assert first.solver_status == "Maximum_Iterations_Exceeded"
+    assert first.solver_status.startswith("error")
     assert first.delta == delta
-    second = law.update(_measurement(params, eq, delta, 7.2, math.radians(1.0)))
+    second = law.update(overshooting)
     assert second.status == "fallback_plan"
 
 
@@ -121,3 +149,16 @@ def test_holds_the_hopf_band_better_than_open_loop():
     assert errors["open_loop"] > 0.4, errors
     assert errors["nmpc"] < 0.2, errors
     assert errors["nmpc"] < 0.5 * errors["open_loop"], errors
+
+
+def test_without_a_compiler_the_model_is_interpreted(monkeypatch, caplog):
+    # $CC names a compiler that does not exist: the law says so and solves as before, with
+    # CasADi's virtual machine instead of the compiled model.
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    with caplog.at_level("WARNING", logger="kite_ros.control.nmpc"):
+        params, eq, law = _law(limits, max_iterations=10)
+    assert "no C compiler" in caplog.text
+    command = law.update(_measurement(params, eq, math.radians(55.0), 7.1))
+    assert command.status == "solved"
+    assert command.delta < math.radians(55.0)
