@@ -11,9 +11,10 @@ import pytest
 
 from kite_ros.actuator import MotorParams
 from kite_ros.analysis.cli import main
+from kite_ros.analysis.control_study import setpoint_band
 from kite_ros.analysis.margins import disk_margin, loop_margins
 from kite_ros.control.fly import DelayedSensors, true_measurement
-from kite_ros.model import KiteParams
+from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
 from kite_ros.wind import Anemometer, ExtremeOperatingGust, profile_from_dict
 
@@ -115,6 +116,10 @@ def test_quick_run_writes_a_figure_and_a_csv_per_scenario_and_the_table(quick_ru
     for scenario in ("1", "2", "3", "4"):
         assert {row["law"] for row in table if row["scenario"].startswith(scenario)} >= {
             "open_loop", "lqr"}
+    # The winch mode is an extra row beside the δ/r laws, with its own ratios.
+    winched = [row for row in table if row["scenario"].startswith("4")
+               and row["law"] == "lqr+winch"]
+    assert len(winched) == 1 and winched[0]["verdict"].startswith("best with the winch: ")
     winds = {row["case"] for row in table if row["scenario"].startswith("2")}
     assert winds == {"ramp_up", "ramp_down", "cosine_up", "cosine_down", "eog"}
     assert {row["law"] for row in table if row["scenario"].startswith("6")} == {"pid", "lqr"}
@@ -131,3 +136,15 @@ def test_quick_run_writes_a_figure_and_a_csv_per_scenario_and_the_table(quick_ru
 def test_control_refuses_an_unknown_law(tmp_path, capsys):
     assert main(["control", "--quick", "--laws", "bang_bang", "--out", str(tmp_path)]) == 2
     assert "bang_bang" in capsys.readouterr().err
+
+
+def test_setpoint_band_brackets_the_equilibria_it_is_built_from():
+    params = KiteParams()
+    winds = np.array([5.0, 7.0, 7.5])
+    lo, hi = setpoint_band(params, winds, n_delta=61, n_r=3)
+    # The grid holds δ = 55°, r = 1 m: its stable P at 7 and 7.5 m/s lies in the band.
+    for i, wind in enumerate(winds[1:], start=1):
+        q = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), wind).gamma)
+        assert lo[i] <= q <= hi[i]
+    # More wind lifts the top of the band (the kite flies higher in a stronger wind).
+    assert hi[0] < hi[1] < hi[2]

@@ -408,8 +408,13 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
     # 4: turbulence
     if 4 in scenarios:
         intensities = (0.10,) if quick else (0.05, 0.10, 0.15)
+        # pid and lqr fly again in their winch mode: extra rows, the baselines unchanged.
+        winch_laws = [law for law in ("pid", "lqr") if law in long_laws]
         rows, flights = cs.turbulence_study(params, long_laws, intensities,
-                                            t_final=30.0 if quick else 600.0)
+                                            t_final=30.0 if quick else 600.0,
+                                            winch_laws=winch_laws)
+        if not quick:  # what δ and r can hold in these winds (~1 min of CPU)
+            save("s4_envelope_bound", cs.envelope_bound(params, intensities))
         rows += [{"intensity": i, "law": law, "verdict": not_flown}
                  for i in intensities for law in skipped]
         save("s4_turbulence", rows)
@@ -422,12 +427,13 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                               "target": "", "verdict": row["verdict"]})
                 continue
             ratios = ""
-            if row.get("best"):
-                ratios = (f"best: {row['best_over_open_loop']:.3f}x open loop, "
-                          f"{row['best_over_held']:.3f}x held")
-                ok = (row["best_over_open_loop"] <= 0.3 and row["best_over_held"] <= 0.1
-                      and not row["stalled"] and not row["ground"])
-                ratios += "; met" if ok else "; not met"
+            for key, what in (("best", "best"), ("best_winch", "best with the winch")):
+                if row.get(key):
+                    ratios = (f"{what}: {row[key + '_over_open_loop']:.3f}x open loop, "
+                              f"{row[key + '_over_held']:.3f}x held")
+                    ok = (row[key + "_over_open_loop"] <= 0.3 and row[key + "_over_held"] <= 0.1
+                          and not row["stalled"] and not row["ground"])
+                    ratios += "; met" if ok else "; not met"
             table.append({"scenario": "4 turbulence", "case": f"{row['intensity']:.0%}",
                           "law": row["law"], "metric": "RMS |Q - setpoint| (m)",
                           "value": f"{row['rms_error_m']:.4f}"

@@ -27,6 +27,7 @@ from kite_ros.control.fly import DelayedSensors, fly_on
 from kite_ros.control.law import ActuatorLimits
 from kite_ros.control.schedule import trim
 from kite_ros.model import Bridle, KiteParams, airflow, simulate, useful_equilibrium
+from kite_ros.winch import HAND_WINCH
 from kite_ros.wind import (
     Anemometer,
     ExtremeOperatingGust,
@@ -37,9 +38,10 @@ from kite_ros.wind import (
     section6_gust,
 )
 
-__all__ = ["CORNERS", "GUST_R_RANGE", "HOPF", "Held", "gust_set", "gust_study", "hopf_study",
-           "larger_gust_study", "perturbed", "robustness_study", "turbulence",
-           "turbulence_setpoint", "turbulence_study", "unheld_wind"]
+__all__ = ["CORNERS", "GUST_R_RANGE", "HOPF", "WINCH_L_RANGE", "Held", "envelope_bound",
+           "gust_set", "gust_study", "hopf_study", "larger_gust_study", "perturbed",
+           "robustness_study", "setpoint_band", "turbulence", "turbulence_setpoint",
+           "turbulence_study", "unheld_wind"]
 
 #: The reel's range in scenario 1 (m).
 GUST_R_RANGE = (0.7, 1.3)
@@ -117,6 +119,8 @@ def hopf_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "lqr"),
     return rows, flights
 
 
+#: Scenario 4's winch range (m): the hand winch's (:data:`kite_ros.winch.HAND_WINCH`).
+WINCH_L_RANGE = HAND_WINCH.range
 #: Scenario 4's bridle angle at the mean wind (rad), see :func:`turbulence_setpoint`.
 TURBULENCE_DELTA = math.radians(35.0)
 #: The simulator's δ range (rad), used by scenarios 2, 4 and 5 (the paper's is scenario 1's).
@@ -242,13 +246,21 @@ def _fly_held(plant: KiteParams, wind: Any, t_final: float, delta0: float,
 
 def turbulence_study(params: KiteParams, laws: Sequence[str],
                      intensities: Sequence[float] = (0.05, 0.10, 0.15), t_final: float = 600.0,
+                     winch_laws: Sequence[str] = (), seed: int = 1,
+                     l_range: tuple[float, float] = WINCH_L_RANGE,
                      ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
-    """Scenario 4: RMS error of Q in seeded turbulence, each law and the kite with δ held."""
+    """Scenario 4: RMS error of Q in seeded turbulence, each law and the kite with δ held.
+
+    ``winch_laws`` (``pid``, ``lqr``) are flown again in their winch mode (the hand winch within
+    ``l_range``, m), as extra rows ``<law>+winch``; they are not among the laws the ``best``
+    ratios pick from (those are δ and r alone), and carry ratios of their own,
+    ``best_winch_over_open_loop`` and ``best_winch_over_held``, against the same baselines.
+    """
     mean, setpoint = turbulence_setpoint(params)
     limits = ActuatorLimits(FULL_DELTA_RANGE, GUST_R_RANGE)
     rows, flights = [], {}
     for intensity in intensities:
-        wind = turbulence(mean, intensity, t_final)
+        wind = turbulence(mean, intensity, t_final, seed)
         # Start trimmed at the setpoint in the wind of t = 0, so no start transient is counted.
         start = trim(params, setpoint, float(wind(0.0)), limits)
         plant = params.with_(r=start.r)
@@ -256,18 +268,96 @@ def turbulence_study(params: KiteParams, laws: Sequence[str],
                             delta0=start.delta, delta_range=FULL_DELTA_RANGE,
                             r_range=GUST_R_RANGE, x0=start.state) for law in laws}
         runs["held"] = _fly_held(plant, wind, t_final, start.delta, start.state, setpoint)
+        for law in winch_laws:
+            runs[f"{law}+winch"] = fly_on(plant, params, law, wind, t_final, setpoint=setpoint,
+                                          delta0=start.delta, delta_range=FULL_DELTA_RANGE,
+                                          r_range=GUST_R_RANGE, x0=start.state, l_range=l_range)
         for law, flight in runs.items():
             flights[f"{intensity:.0%}/{law}"] = flight
-            rows.append({"intensity": intensity, "law": law, **_flight_row(params, flight)})
+            rows.append({"intensity": intensity, "seed": seed, "law": law,
+                         **_flight_row(params, flight),
+                         "line_min_m": float(np.min(flight.l)),
+                         "line_max_m": float(np.max(flight.l))})
         rms = {str(row["law"]): float(row["rms_error_m"]) for row in rows[-len(runs):]}
         feedback = [law for law in laws if law != "open_loop"]
+        winched = [f"{law}+winch" for law in winch_laws]
         if feedback and "open_loop" in rms:
             best = min(feedback, key=lambda law: rms[law])
             for row in rows[-len(runs):]:
                 row["best"] = int(row["law"] == best)
                 row["best_over_open_loop"] = rms[best] / rms["open_loop"]
                 row["best_over_held"] = rms[best] / rms["held"]
+        if winched and "open_loop" in rms:
+            best = min(winched, key=lambda law: rms[law])
+            for row in rows[-len(runs):]:
+                row["best_winch"] = int(row["law"] == best)
+                row["best_winch_over_open_loop"] = rms[best] / rms["open_loop"]
+                row["best_winch_over_held"] = rms[best] / rms["held"]
     return rows, flights
+
+
+def setpoint_band(params: KiteParams, winds: np.ndarray,
+                  delta_range: tuple[float, float] = FULL_DELTA_RANGE,
+                  r_range: tuple[float, float] = GUST_R_RANGE, n_delta: int = 241,
+                  n_r: int = 25) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest Q (m) of a stable, unstalled P at each wind, δ and r in range.
+
+    P is found on a grid of ``n_delta`` bridle angles × ``n_r`` bridle lengths
+    (:func:`~kite_ros.analysis.stability_map.point_stability`); NaN where none is stable.
+    """
+    from kite_ros.analysis.stability_map import point_stability
+
+    deltas = np.linspace(*delta_range, n_delta)
+    q = []
+    for r in np.linspace(*r_range, n_r):
+        abscissa, _, _, gamma = point_stability(params.with_(r=float(r)), deltas[None, :],
+                                                winds[:, None])
+        stable = np.isfinite(abscissa) & (abscissa < 0.0)
+        q.append(np.where(stable, params.l * np.sin(gamma), np.nan))
+    stacked = np.stack(q)
+    with np.errstate(all="ignore"):
+        return np.nanmin(stacked, axis=(0, 2)), np.nanmax(stacked, axis=(0, 2))
+
+
+def envelope_bound(params: KiteParams, intensities: Sequence[float] = (0.05, 0.10, 0.15),
+                   seeds: Sequence[int] = (1, 2), t_final: float = 600.0,
+                   smoothing: Sequence[float] = (0.0, 5.0)) -> list[dict[str, Any]]:
+    """How far scenario 4's wind takes the setpoint out of what δ and r can hold.
+
+    Per intensity, seed and smoothing window (s): the fraction of the time the wind (a moving
+    average over the window; 0: as it blows) lies where no stable P within δ 20–80°,
+    r 0.7–1.3 m has Q at the setpoint, and the quasi-static floor of the RMS error: the RMS of
+    the distance from the setpoint to the nearest Q those bridles hold in that wind. A law
+    that keeps the kite near its equilibria cannot do better; the kite's inertia lets it ride
+    through a lull shorter than its pendulum mode (~29 s), which the smoothed rows allow for.
+    """
+    mean, setpoint = turbulence_setpoint(params)
+    winds = np.round(np.arange(3.0, 14.0 + 1e-9, 0.05), 6)
+    lo, hi = setpoint_band(params, winds)
+    holds = (lo <= setpoint) & (setpoint <= hi)
+    band = (float(winds[holds].min()), float(winds[holds].max()))
+    t = np.arange(0.0, t_final, 0.01)
+    rows = []
+    for seed in seeds:
+        for intensity in intensities:
+            blown = np.asarray(turbulence(mean, intensity, t_final, seed)(t))
+            for window in smoothing:
+                n = max(1, round(window / 0.01))
+                # The signal is periodic over t_final: a circular moving average.
+                v = blown if n == 1 else np.real(np.fft.ifft(
+                    np.fft.fft(blown) * np.fft.fft(np.r_[np.ones(n), np.zeros(t.size - n)] / n)))
+                low, high = np.interp(v, winds, lo), np.interp(v, winds, hi)
+                gap = np.where(setpoint > high, setpoint - high,
+                               np.where(setpoint < low, low - setpoint, 0.0))
+                gap = np.where(np.isnan(gap), setpoint, gap)  # no stable P at all: no flight
+                rows.append({"intensity": intensity, "seed": seed, "smoothing_s": window,
+                             "band_lo_m_s": band[0], "band_hi_m_s": band[1],
+                             "wind_min_m_s": float(v.min()), "wind_max_m_s": float(v.max()),
+                             "outside_fraction": float(np.mean(gap > 0.0)),
+                             "below_fraction": float(np.mean(v < band[0])),
+                             "rms_floor_m": float(np.sqrt(np.mean(gap**2))),
+                             "max_gap_m": float(gap.max())})
+    return rows
 
 
 #: Scenario 5's corners: C_Nα, mass and centre of pressure (x_COP/c) scaled by these.
