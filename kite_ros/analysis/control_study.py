@@ -383,13 +383,14 @@ def robustness_study(params: KiteParams, laws: Sequence[str], t_gust: float = 12
                      t_turbulence: float = 600.0, intensity: float = 0.10,
                      corners: Sequence[tuple[float, float, float]] = CORNERS,
                      lag: float = 0.2, noise: float = 0.1, seed: int = 2,
+                     scenarios: Sequence[str] = ("gust", "turbulence"),
                      ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
     """Scenario 5: scenarios 1 and 4 (one intensity) on perturbed kites, lagged noisy sensors.
 
     Each law is built on ``params``; each kite of ``corners`` starts trimmed at the setpoint
     (its own inversion, r in the reel's range). Sensors: every reading ``lag`` s old, the
     anemometer with ``noise`` m/s of Gaussian noise. One row per (law, corner, scenario), and
-    per law a ``worst`` row for each scenario.
+    per law a ``worst`` row for each scenario; ``scenarios`` picks ``gust`` and ``turbulence``.
     """
     gust_setpoint = params.l * math.sin(useful_equilibrium(params, PAPER_DELTA_RANGE[1],
                                                            7.0).gamma)
@@ -400,6 +401,8 @@ def robustness_study(params: KiteParams, laws: Sequence[str], t_gust: float = 12
     rows: list[dict[str, Any]] = []
     flights = {}
     for case, wind, t_final, setpoint, delta_range, metric in cases:
+        if case not in scenarios:
+            continue
         limits = ActuatorLimits(delta_range, GUST_R_RANGE)
         for law in laws:
             worst: dict[str, Any] | None = None
