@@ -61,9 +61,16 @@ def test_open_loop_through_the_paper_gust_matches_todays_result():
     assert flight.events == []
 
 
-def test_results_are_sampled_at_every_physics_step_with_commands_held():
-    flight = fly(PARAMS, "lqr", section6_gust(), 33.0, r_range=(0.7, 1.3))
-    m = round(33.0 / PHYSICS_DT) + 1
+@pytest.fixture(scope="module")
+def lqr_with_reel():
+    """lqr through the section-6 gust, δ in the paper's range, r free: read by two tests."""
+    return fly(PARAMS, "lqr", section6_gust(), 60.0, delta_range=PAPER_DELTA_RANGE,
+               r_range=(0.7, 1.3))
+
+
+def test_results_are_sampled_at_every_physics_step_with_commands_held(lqr_with_reel):
+    flight = lqr_with_reel
+    m = round(60.0 / PHYSICS_DT) + 1
     assert flight.t.shape == (m,) and flight.x.shape == (m, 4)
     for name in ("delta", "r", "delta_command", "r_command", "wind", "altitude_q", "setpoint",
                  "saturated"):
@@ -90,9 +97,8 @@ def test_without_r_range_r_stays_at_the_kite_bridle_length(law):
     assert np.all(flight.r == PARAMS.r)
 
 
-def test_with_r_range_the_reel_moves_r_within_its_range():
-    flight = fly(PARAMS, "lqr", section6_gust(), 60.0, delta_range=PAPER_DELTA_RANGE,
-                 r_range=(0.7, 1.3))
+def test_with_r_range_the_reel_moves_r_within_its_range(lqr_with_reel):
+    flight = lqr_with_reel
     assert flight.r.max() > PARAMS.r + 0.05 and np.all((flight.r >= 0.7) & (flight.r <= 1.3))
 
 

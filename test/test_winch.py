@@ -157,11 +157,12 @@ def test_pid_winch_mode_flies_the_drop_that_grounds_the_bridle_alone():
     It does not hold Q within the issue's 0.5 m (peak 7.7 m, measured; README "Ground winch"),
     but it keeps the kite flying: no stall, no slack line, Q back within 2 m at 100 s.
     """
-    from kite_ros.analysis.winch_study import GUST_WINDS, gust_flights
+    from kite_ros.analysis.winch_study import gust_flights
 
-    rows, _ = gust_flights(KiteParams(), t_final=100.0)
-    by = {(r["wind"], r["actuators"]): r for r in rows}
     drop = "drop_7_to_5.5"
+    # The drop alone: the 7 → 10 m/s gust's three 100 s flights are checked nowhere here.
+    rows, _ = gust_flights(KiteParams(), t_final=100.0, winds=[drop])
+    by = {(r["wind"], r["actuators"]): r for r in rows}
     assert by[(drop, "delta")]["ended_by"] == "ground"
     assert by[(drop, "delta_r")]["ended_by"] == "ground"
     winch = by[(drop, "delta_r_winch")]
@@ -169,4 +170,4 @@ def test_pid_winch_mode_flies_the_drop_that_grounds_the_bridle_alone():
     assert math.isnan(winch["first_stall_s"]) and math.isnan(winch["first_slack_s"])
     assert abs(winch["final_error_m"]) < 2.0 and winch["peak_error_m"] < 10.0
     assert winch["l_max_m"] > winch["l_min_m"] + 5.0  # the winch did the work
-    assert set(GUST_WINDS) == {w for w, _ in by}
+    assert set(by) == {(drop, name) for name in ("delta", "delta_r", "delta_r_winch")}

@@ -147,18 +147,19 @@ def _summary(params: KiteParams, name: str, wind: str, flight: Flight) -> dict[s
 
 
 def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
-                 winch: WinchParams = HAND_WINCH) -> tuple[list[dict[str, Any]],
-                                                           dict[str, Flight]]:
+                 winch: WinchParams = HAND_WINCH, winds: Sequence[str] = tuple(GUST_WINDS),
+                 ) -> tuple[list[dict[str, Any]], dict[str, Flight]]:
     """The large gusts at the section-6 setpoint, flown with δ; δ + r; δ + r + winch.
 
     δ in 20–80° (the winch mode narrows it to its stable 20–40°), r in 0.7–1.3 m, the line in
     the winch's range. With the winch the kite starts at the cruise bridle on the line that puts
-    its Q on the setpoint.
+    its Q on the setpoint. ``winds``: the names of :data:`GUST_WINDS` to fly, all by default.
     """
     setpoint = section6_setpoint(params)
     start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
     rows, flights = [], {}
-    for wind_name, profile in GUST_WINDS.items():
+    for wind_name in winds:
+        profile = GUST_WINDS[wind_name]
         runs = {
             "delta": fly(params, law, profile, t_final, setpoint=setpoint,
                          delta_range=FULL_DELTA_RANGE),

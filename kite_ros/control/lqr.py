@@ -36,6 +36,7 @@ from kite_ros.control.schedule import (
     state_names,
 )
 from kite_ros.model import KiteParams
+from kite_ros.model.memo import memoized
 
 __all__ = ["Lqr", "LqrWeights", "design_gain"]
 
@@ -78,6 +79,7 @@ class LqrWeights:
     r_command: float = 0.1
 
 
+@memoized(maxsize=4096)
 def design_gain(params: KiteParams, point: OperatingPoint, limits: ActuatorLimits,
                 period: float, weights: LqrWeights = LqrWeights()) -> np.ndarray:
     """The discrete LQR gain K (inputs × states of :func:`state_names`) about ``point``."""
@@ -96,7 +98,9 @@ def design_gain(params: KiteParams, point: OperatingPoint, limits: ActuatorLimit
     commands = [weights.delta_command] + ([weights.r_command] if limits.r_range else [])
     r = np.diag(np.array(commands) ** -2.0)
     gain, _, _ = control.dlqr(plant.A, plant.B, q, r)
-    return np.asarray(gain)
+    gain = np.array(gain)
+    gain.flags.writeable = False  # memoized: every caller gets this same array
+    return gain
 
 
 class Lqr:

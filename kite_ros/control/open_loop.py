@@ -25,6 +25,7 @@ from scipy.interpolate import CubicSpline
 from kite_ros.control.law import ActuatorLimits, Command, Measurement
 from kite_ros.model import KiteParams, Schedule, bridle_for_pitch, pitch_for_line_angle
 from kite_ros.model.checks import check_wind
+from kite_ros.model.memo import memoized
 
 __all__ = ["DELTA_SEARCH", "BridleCommand", "OpenLoop", "open_loop_delta", "open_loop_schedule"]
 
@@ -58,6 +59,7 @@ class BridleCommand:
     theta: float
 
 
+@memoized(maxsize=4096)
 def open_loop_delta(
     params: KiteParams,
     altitude: float,

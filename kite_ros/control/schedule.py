@@ -36,6 +36,7 @@ from kite_ros.model import (
     state_derivative,
 )
 from kite_ros.model.equilibrium import grid_roots
+from kite_ros.model.memo import memoized
 
 __all__ = ["DELTA_MARGIN", "ENVELOPE_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint",
            "Scheduled", "WindTable", "envelope_top", "linear_model", "pitch_roots",
@@ -135,6 +136,7 @@ def _bridle_length(params: KiteParams, theta: float, delta: float, wind: float) 
     return r if 0.0 < r < params.l else math.nan
 
 
+@memoized(maxsize=4096)
 def envelope_top(params: KiteParams, wind: float) -> float:
     """The unstalled pitch (rad) whose equilibrium line angle (eq. 24) is highest at ``wind``."""
     grid = np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 2001)
@@ -145,6 +147,7 @@ def envelope_top(params: KiteParams, wind: float) -> float:
     return float(found.x)
 
 
+@memoized(maxsize=4096)
 def reachable_setpoint(params: KiteParams, setpoint: float, wind: float,
                        theta_near: float | None = None) -> tuple[float, bool]:
     """The altitude of Q (m) a scheduled law aims for at ``wind``, and whether it is lowered.
@@ -160,6 +163,7 @@ def reachable_setpoint(params: KiteParams, setpoint: float, wind: float,
     return (setpoint, False) if setpoint <= highest else (highest, True)
 
 
+@memoized(maxsize=4096)
 def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,
          margin: tuple[float, float] = DELTA_MARGIN,
          near: tuple[float, float] | None = None) -> OperatingPoint:

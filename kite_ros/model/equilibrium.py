@@ -20,6 +20,7 @@ from scipy.optimize import brentq
 
 from kite_ros.model.checks import check_delta, check_wind
 from kite_ros.model.dynamics import Bridle, com_position
+from kite_ros.model.memo import memoized
 from kite_ros.model.params import KiteParams
 
 __all__ = [
@@ -172,6 +173,7 @@ def equilibria(
     return found
 
 
+@memoized(maxsize=1024)
 def useful_equilibrium(
     params: KiteParams, delta: float, wind: float, r: float | None = None
 ) -> Equilibrium:

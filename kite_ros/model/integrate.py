@@ -452,15 +452,25 @@ def _adaptive(
     rtol: float,
     atol: float,
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
+    fixed = (_bridle_at(delta, r, line, 0.0)
+             if delta.constant and r.constant and (line is None or line.constant) else None)
+
+    def bridle_at(t: float) -> Bridle:
+        return _bridle_at(delta, r, line, t) if fixed is None else fixed
+
     def rhs(t: float, x: np.ndarray) -> list[float]:
-        return list(
-            state_derivative(params, x.tolist(), _bridle_at(delta, r, line, t), wind_at(t), SCALAR)
-        )
+        return list(state_derivative(params, x.tolist(), bridle_at(t), wind_at(t), SCALAR))
+
+    # solve_ivp asks the three event functions in turn at the same (t, x): evaluated once.
+    last: list[Any] = [None, None, {}]
 
     def event(name: str) -> Callable[[float, np.ndarray], float]:
         def f(t: float, x: np.ndarray) -> float:
-            bridle = _bridle_at(delta, r, line, t)
-            return float(flight_events(params, x.tolist(), bridle, wind_at(t), SCALAR)[name])
+            state = x.tolist()
+            if last[0] != t or last[1] != state:
+                last[:] = [t, state, flight_events(params, state, bridle_at(t), wind_at(t),
+                                                   SCALAR)]
+            return float(last[2][name])
 
         f.terminal = name in TERMINAL_EVENTS  # type: ignore[attr-defined]
         return f
