@@ -237,9 +237,13 @@ def test_energy_conserved_without_aerodynamics():
     assert np.ptp(traj.x[:, 0]) > math.radians(50)
     # The fixed-step path converges to the same: this free double pendulum whirls its bridle
     # (θ spans > 200°), far from the simulator's regime, so it needs a step of 1 ms here.
-    fixed = simulate(params, 100.0, delta, 0.0, x0=x0, dt=0.001)
+    # 20 s of it, not 100 s (20 000 RK4 steps instead of 100 000): its drift grows steadily,
+    # 1.7e-7 at 20 s and 7.4e-7 at 100 s (measured), so 2e-6 over 20 s is the old 1e-5 over
+    # 100 s at the same rate, and the bridle has whirled by then.
+    fixed = simulate(params, 20.0, delta, 0.0, x0=x0, dt=0.001)
     e_fixed = energy(params, fixed.x.T, Bridle(delta, params.r))
-    assert np.ptp(e_fixed) / abs(e_fixed[0]) < 1e-5
+    assert np.ptp(fixed.x[:, 2]) > math.radians(200)
+    assert np.ptp(e_fixed) / abs(e_fixed[0]) < 2e-6
 
 
 def test_line_tension_at_equilibrium_balances_forces():
