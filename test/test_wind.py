@@ -304,3 +304,45 @@ def test_the_wind_node_refuses_what_the_simulator_and_the_controller_would_drop(
             profile_from_dict(fields)
     for name in ("speed", "before", "after", "start", "end", "base", "mean"):
         assert wind_node.PARAMETERS[name].range == WIND_RANGE, name
+
+
+# One valid set of fields for each profile of wind.PROFILES but csv (whose one field is a path).
+VALID_FIELDS = {
+    "constant": {"speed": 7},
+    "step": {"before": 7, "after": 8, "t_step": 3},
+    "ramp": {"start": 7, "end": 8, "t_start": 30, "duration": 5},
+    "gust": {"base": 7, "amplitude": 1, "t_start": 1, "duration": 2},
+    "eog": {"mean": 7, "magnitude": 1, "t_start": 1, "duration": 10},
+    "sinusoid": {"mean": 7, "amplitude": 1, "period": 5, "phase": 1},
+    "turbulence": {"mean": 7, "intensity": 1, "length_scale": 100, "duration": 60, "f_max": 2},
+}
+# Fields that are not a number: the spectrum's name and the seed, an integer.
+NOT_FLOATS = {"spectrum", "seed"}
+
+
+@pytest.mark.parametrize("name", sorted(VALID_FIELDS))
+def test_every_numeric_field_is_checked_under_its_name_and_kept_as_a_float(name):
+    # Each field's own check, not just some: NaN in any numeric field is refused in a message
+    # that starts with that field's name, and integers and numpy scalars are stored as float
+    # (what the node's parameter and a YAML file give is an int as often as a float).
+    required, optional = wind.profile_fields(name)
+    numeric = [f for f in required + optional if f not in NOT_FLOATS]
+    assert set(numeric) == set(VALID_FIELDS[name]), "the table above misses a field"
+    profile = wind.PROFILES[name](**{k: np.int64(v) for k, v in VALID_FIELDS[name].items()})
+    for field_name in numeric:
+        value = getattr(profile, field_name)
+        assert type(value) is float and value == VALID_FIELDS[name][field_name], field_name
+        with pytest.raises(ValueError, match=rf"^{field_name} "):
+            wind.PROFILES[name](**{**VALID_FIELDS[name], field_name: math.nan})
+
+
+def test_anemometer_fields_are_checked_under_their_names_and_kept_as_numbers():
+    anemometer = Anemometer(noise_std=np.int64(1), seed=np.int64(3))
+    assert type(anemometer.noise_std) is float and anemometer.noise_std == 1.0
+    assert type(anemometer.seed) is int and anemometer.seed == 3
+    # The seed given is the sequence's seed: the same readings as numpy's generator of it.
+    expected = 7.0 + np.random.default_rng(3).standard_normal(4)
+    np.testing.assert_array_equal(anemometer.measure(np.full(4, 7.0)), expected)
+    for field_name, bad in (("noise_std", math.nan), ("noise_std", 61.0), ("seed", -1)):
+        with pytest.raises(ValueError, match=rf"^{field_name} "):
+            Anemometer(**{field_name: bad})
