@@ -35,7 +35,7 @@ SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summ
 Start order and end
     The lockstep simulator starts its clock ``lockstep_start_delay_s`` after it sees its
     answering nodes (the controller's stamped command and the wind); nothing is published
-    before that first tick. The recorder comes first, then the simulator and the controller,
+    before that first tick. The recorder, the simulator and the controller start together,
     and only once the recorder has subscribed to all their topics, the wind, which opens the
     gate. The start delay (:data:`START_DELAY_S`) lets the wind's writer match the others'
     readers (a sample written before its match is lost for good, volatile durability) and the
@@ -431,22 +431,25 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
 
 def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
                     config: ScenarioConfig) -> None:
-    bringup.start(specs["recorder"])
-    bringup.wait_ready("recorder")
-    recorded = specs["recorder"].params["topics"]
     # Nothing is published before the first tick, and the simulator holds it until it sees
-    # the wind: the recorder subscribes to the others at leisure, the wind opens the gate.
-    # A fleet: the controller opens the gate (the fleet simulator samples the wind itself).
-    groups = ((("fleet_simulator",), ("fleet_controller",)) if "fleet_simulator" in specs
-              else (("simulator", "controller"), ("wind",)))
+    # the wind: the recorder, the simulator and the controller start together (their imports
+    # overlap) and the recorder subscribes to the others at leisure; the wind, the quickest to
+    # start, then opens the gate. A fleet: the controller opens the gate (the fleet simulator
+    # samples the wind itself).
+    recorded = specs["recorder"].params["topics"]
+    groups = ((("recorder", "fleet_simulator"), ("fleet_controller",))
+              if "fleet_simulator" in specs
+              else (("recorder", "simulator", "controller"), ("wind",)))
     for group in groups:
         names = [name for name in group if name in specs]
         for name in names:
             bringup.start(specs[name])
         for name in names:
             bringup.wait_ready(name)
-            bringup.wait_subscribed("recorder",
-                                    [t for t in specs[name].publishes if t in recorded])
+        for name in names:
+            if name != "recorder":
+                bringup.wait_subscribed("recorder",
+                                        [t for t in specs[name].publishes if t in recorded])
 
 
 def _since_start(clock_ns: int) -> float:
