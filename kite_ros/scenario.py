@@ -33,17 +33,17 @@ kite); it records ``--topics`` (default: the key topics) for every kite.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
-    The lockstep simulator starts its clock ``lockstep_start_delay_s`` after it sees its
-    answering nodes (the controller's stamped command and the wind); nothing is published
-    before that first tick. The recorder, the simulator and the controller start together,
-    and only once the recorder has subscribed to all their topics, the wind, which opens the
-    gate. The start delay (:data:`START_DELAY_S`) lets the wind's writer match the others'
-    readers (a sample written before its match is lost for good, volatile durability) and the
-    recorder subscribe to ``/wind``; the recorder's discovery of a new node can take seconds
-    on a loaded machine, so only the wind topics may miss their first samples (7 m/s, long
-    before the gust). At the end the simulator holds on its own at the last tick
-    (``end_time_s``, so the bag covers exactly ``--duration`` however loaded the machine); once
-    the recorder has caught up the nodes stop, the recorder last.
+    Nothing is published before the first tick, and the lockstep simulator holds it (its
+    ``lockstep_start_delay_s`` is :data:`START_HOLD_S`). The recorder, the simulator and the
+    controller start together; once the recorder has subscribed to all their topics, the
+    wind; once the recorder has subscribed to the wind's topics too, the bring-up sets the
+    simulator's delay to 0 and the run starts: no fixed wait, and no topic misses its first
+    samples. A sample a node missed while the writers matched the readers comes again while sim
+    time stands still (the wind's repeats, the simulator's ``/clock`` repeats). A fleet keeps
+    its start delay (:data:`START_DELAY_S`): there the recorder may miss the first samples.
+    At the end the simulator holds on its own at the last tick (``end_time_s``, so the bag
+    covers exactly ``--duration`` however loaded the machine); once the recorder has caught up
+    the nodes stop, the recorder last.
 """
 
 from __future__ import annotations
@@ -110,8 +110,13 @@ TURBULENCE_LENGTH_M = 100.0
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
 START_DELAY_S = 2.0
-"""Wall time between the simulator seeing its answering nodes and its first tick: time for the
-recorder to subscribe to the simulator's topics (and for the others to match each other)."""
+"""``--kites``: wall time between the fleet simulator seeing its controller and its first tick:
+time for the recorder to subscribe to the fleet's topics (and for the others to match each
+other)."""
+START_HOLD_S = 60.0
+"""The single-kite simulator's start delay: it holds the first tick until the bring-up has seen
+the recorder subscribed to every topic and sets the delay to 0 (:func:`_open_the_gate`); this
+long only so that it cannot start on its own first."""
 
 RECORDER_IDLE_CPU = 0.05
 """Share of a core under which the recorder's process has caught up (nothing else runs in it)."""
@@ -182,7 +187,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
                     "lockstep_wind_period_s": period_s,
                     # Never go on without an answer: a slow machine only makes the run slower.
                     "lockstep_timeout_s": 3600.0,
-                    "lockstep_start_delay_s": START_DELAY_S},
+                    "lockstep_start_delay_s": START_HOLD_S},
             publishes=SIMULATOR_TOPICS),
         "wind": NodeSpec(
             "wind", "kite-wind", params_files=(config_dir() / WIND_FILE,),
@@ -402,6 +407,8 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
                                 [t for t in specs["suite"].publishes if t in config.topics])
     else:
         _start_in_order(bringup, specs, config)
+    if "fleet_simulator" not in specs:
+        _open_the_gate(bringup)
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
@@ -450,6 +457,28 @@ def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
             if name != "recorder":
                 bringup.wait_subscribed("recorder",
                                         [t for t in specs[name].publishes if t in recorded])
+
+
+def _open_the_gate(bringup: Bringup) -> None:
+    """Let the simulator start: every node is up and the recorder subscribed to its topics.
+
+    A wind sample or a command a node missed while its writer matched the others' readers is
+    sent again while sim time stands still (the wind's repeats, the simulator's ``/clock``
+    repeats), so the subscriptions the recorder holds are the one condition left.
+    """
+    assert bringup.watcher is not None
+    try:
+        # The orchestrator's own checks while it waits: a node that ends, a signal.
+        bringup.watcher.set_parameters("simulator", {"lockstep_start_delay_s": 0.0},
+                                       spin=lambda timeout: _spin_checked(bringup, timeout))
+    except RuntimeError as error:
+        raise NodeError(f"could not start the simulator's clock: {error}") from error
+
+
+def _spin_checked(bringup: Bringup, timeout: float) -> None:
+    bringup.check()
+    assert bringup.watcher is not None
+    bringup.watcher.spin_once(timeout)
 
 
 def _since_start(clock_ns: int) -> float:

@@ -78,8 +78,9 @@ PARAMETERS: dict[str, Param] = {
     "lockstep_start_delay_s": Param(
         0.5,
         "lockstep: wall time between seeing the answering nodes and the first tick, for them to "
-        "discover each other",
-        "s", (0.0, 60.0), read_only=True),
+        "discover each other; live: an orchestrator holds the start with a long one and sets 0 "
+        "once its nodes are subscribed",
+        "s", (0.0, 60.0)),
     "lockstep_timeout_s": Param(
         1.0, "lockstep: longest wait for an answer (wall time)", "s", (0.001, 3600.0)),
     **field_parameters(MotorParams),
