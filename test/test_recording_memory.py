@@ -9,9 +9,6 @@ the writer's code (mcap and ``kite_ros.recording``) may grow by the index and no
 from __future__ import annotations
 
 import gc
-import subprocess
-import sys
-import textwrap
 import tracemalloc
 import weakref
 from pathlib import Path
@@ -127,29 +124,3 @@ def test_writer_memory_grows_by_the_index_alone(tmp_path):
     # both ends of the span are 5 chunks into a file.
     assert files == 8
     assert split_growth <= 6 * 512 + 2048, split_growth
-
-
-MAPPED = textwrap.dedent("""
-    import ctypes, sys
-    from kite_ros.nodes.recorder import pin_mmap_threshold
-    libc = ctypes.CDLL(None)
-    libc.malloc.restype = ctypes.c_void_p
-    libc.free.argtypes = [ctypes.c_void_p]
-    if sys.argv[1] == "pin":  # as the recorder does, before its first chunk
-        assert pin_mmap_threshold()
-    libc.free(libc.malloc(8_000_000))  # a mapped block: unpinned, glibc raises its threshold
-    block = libc.malloc(4_000_000)  # larger than any hole the heap has after the imports
-    size_word = ctypes.c_size_t.from_address(block - ctypes.sizeof(ctypes.c_size_t)).value
-    print(bool(size_word & 2))  # glibc's IS_MMAPPED bit of the block's header
-""")
-
-
-def test_pinned_threshold_maps_chunk_sized_blocks():
-    """The recorder pins glibc's mmap threshold: a chunk-sized block is mapped, not heap."""
-    def mapped(mode: str) -> str:
-        result = subprocess.run([sys.executable, "-c", MAPPED, mode], capture_output=True,
-                                text=True, timeout=60, check=True)
-        return result.stdout.strip()
-
-    assert mapped("default") == "False"  # glibc's dynamic threshold: from the heap
-    assert mapped("pin") == "True"

@@ -23,7 +23,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import functools
 import time
 from collections.abc import Mapping
@@ -110,37 +109,6 @@ class RecorderConfig:
     take_batch: int
 
 
-MMAP_THRESHOLD = 64 * 1024
-"""Bytes from which glibc's malloc maps each new block on its own (``M_MMAP_THRESHOLD``)."""
-TRIM_THRESHOLD = 128 * 1024
-"""Free bytes at the top of the heap that glibc gives back (``M_TRIM_THRESHOLD``, its default)."""
-
-
-def pin_mmap_threshold(size: int = MMAP_THRESHOLD) -> bool:
-    """Have glibc map every new block of ``size`` bytes or more, for good; False if not glibc.
-
-    glibc raises its threshold to the size of each mapped block that is freed (up to 32 MB),
-    so after the first chunk the recorder's chunk buffers (``flush_period_s`` of data, 100 kB to
-    ``chunk_size``, several copies each: records, compression) come from the main heap, between
-    the middleware's small long-lived blocks, and the heap grows in holes it keeps: at the
-    suite's rate a split recorder's RSS grew 1.0 MB over minutes 1-10, 0.4 MB pinned, and
-    one file's +25.7 kB/min, +17.2 pinned, of which its index is 10.4
-    (``bench/bench_recorder_memory.py``). Pinned, each buffer is unmapped when freed. This is
-    process-wide (the ``MALLOC_MMAP_THRESHOLD_`` tunable, set by a call); in ``kite-suite`` the
-    other nodes' blocks of 64 kB or more are mapped too, which costs a system call per block.
-    """
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    m_trim_threshold, m_mmap_threshold = -1, -3  # malloc.h
-    # Both, as the tunable at start-up leaves them: a mapped block freed before this call may
-    # have raised the trim threshold with the other.
-    return bool(mallopt(m_mmap_threshold, size)) and bool(mallopt(m_trim_threshold,
-                                                                  TRIM_THRESHOLD))
-
-
 def default_output() -> Path:
     """``bags/kite_<YYYY_MM_DD-HH_MM_SS>``, rosbag2's naming under ``bags/``."""
     return Path("bags") / datetime.now().strftime("kite_%Y_%m_%d-%H_%M_%S")
@@ -179,7 +147,6 @@ class RecorderNode(KiteNode):
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
         self._graph_events: GraphEvents | None = None
         super().__init__(self.NODE_NAME)
-        pin_mmap_threshold()
         declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
         try:
