@@ -110,9 +110,9 @@ TURBULENCE_LENGTH_M = 100.0
 """The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
 START_DELAY_S = 2.0
-"""``--kites``: wall time between the fleet simulator seeing its controller and its first tick:
-time for the recorder to subscribe to the fleet's topics (and for the others to match each
-other)."""
+"""Wall time between a lockstep simulator of :func:`node_specs` seeing its inputs and its first
+tick: time for the recorder to subscribe (and for the others to match each other). :func:`run`
+holds the single-kite simulator instead (:data:`START_HOLD_S`); a fleet keeps this delay."""
 START_HOLD_S = 60.0
 """The single-kite simulator's start delay: it holds the first tick until the bring-up has seen
 the recorder subscribed to every topic and sets the delay to 0 (:func:`_open_the_gate`); this
@@ -187,7 +187,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
                     "lockstep_wind_period_s": period_s,
                     # Never go on without an answer: a slow machine only makes the run slower.
                     "lockstep_timeout_s": 3600.0,
-                    "lockstep_start_delay_s": START_HOLD_S},
+                    "lockstep_start_delay_s": START_DELAY_S},
             publishes=SIMULATOR_TOPICS),
         "wind": NodeSpec(
             "wind", "kite-wind", params_files=(config_dir() / WIND_FILE,),
@@ -355,6 +355,9 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
     if domain_id is None:
         domain_id, lock = claim_domain_id()
     specs = node_specs(config, bag)
+    if "simulator" in specs:  # held until _open_the_gate; the specs alone start after a delay
+        held = {**specs["simulator"].params, "lockstep_start_delay_s": START_HOLD_S}
+        specs["simulator"] = replace(specs["simulator"], params=held)
     if config.composed:
         specs = {"suite": composed_spec(specs)}
     code = 0
