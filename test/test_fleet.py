@@ -38,7 +38,7 @@ TURBULENCE = {"profile": "turbulence", "mean": 7.4, "intensity": 0.2, "length_sc
 # same at any pace: lockstep).
 LOCKSTEP = {"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
             "real_time_factor": 1.0, "end_time_s": DURATION_S, "lockstep_timeout_s": 60.0,
-            "lockstep_start_delay_s": 2.0}
+            "lockstep_start_delay_s": 5.0}  # for the probe to match every kite's writers
 CONTROLLER = {"use_sim_time": True, "lockstep": True, "rate_hz": RATE_HZ,
               "lockstep_wind_period_s": 1.0 / RATE_HZ}
 

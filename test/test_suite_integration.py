@@ -58,6 +58,9 @@ class Run:
         self.nodes["simulator"] = launch(
             "simulator", params={"clock_mode": "sim", **lockstep, "lockstep_command": control,
                                  "lockstep_timeout_s": 30.0, "sim_start_time_s": START_S,
+                                 # Time for a recorder to subscribe to the wind before the
+                                 # first tick: lockstep now flies a wall second in ~6 sim s.
+                                 "lockstep_start_delay_s": 3.0,
                                  "delta_min_deg": 38.5, "delta_max_deg": 55.0})
         for topic in ("/pose", "/joint_states", "/flight_state"):
             assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), self.output()
