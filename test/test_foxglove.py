@@ -252,9 +252,7 @@ def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
             stamps = [ns for ns, _ in client.data[subs["/pose"]]]
             times = list(client.times)
         assert len(times) > 100 and times == sorted(times)
-        # Within a few ticks: the run goes on while the snapshot is taken, and at lockstep's
-        # speed a few wall milliseconds are several 20 ms ticks (seen: 100 and 120 ms).
-        assert abs(stamps[-1] - times[-1]) < 0.25e9
+        assert abs(stamps[-1] - times[-1]) < 0.1e9
         assert times[-1] - times[0] > 4e9  # seconds of sim time, not of wall time
         # The frames: the kite where /pose puts it, the anchor at the origin.
         with client.lock:
