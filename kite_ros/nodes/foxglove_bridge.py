@@ -7,8 +7,9 @@ Built on ``foxglove-sdk``'s WebSocket server; the Foxglove app connects to
   as a channel of raw CDR with its ``ros2msg`` schema: the bytes from the wire (a raw
   subscription, QoS chosen as the recorder chooses it) and the schema text the recorder writes
   (:func:`kite_ros.recording.message_definition`), so a live run and its bag look the same.
-- **Time.** With ``use_sim_time`` the server has the ``time`` capability: each ``/clock`` message
-  is broadcast as the server time, and messages carry sim-time log times (ns).
+- **Time.** With ``use_sim_time`` the server has the ``time`` capability: the node's sim time
+  (its ROS clock, fed by ``/clock``) is the server time, broadcast as it changes, and messages
+  carry it as their log times (ns).
 - **Frames.** Each ``pose`` (geometry_msgs/PoseStamped, frame ``world``) is also sent on
   ``/foxglove/transforms`` as Foxglove ``FrameTransforms``: ``world → kite`` (the pose) and
   ``world → line_anchor`` (identity: the anchor is the origin of ``world``), so the 3D panel
@@ -369,6 +370,7 @@ class FoxgloveBridgeNode(KiteNode):
         self.transforms = FrameTransformsChannel(TRANSFORMS_TOPIC)
         self._pose_topic = self.resolve_topic_name("pose")
         self._clock_topic = "/clock"
+        self._server_time_ns = -1  # the last server time broadcast (sim time, ns)
         if self.config.bag is not None:
             self._start_bag(self.config.bag)
         else:
@@ -436,15 +438,29 @@ class FoxgloveBridgeNode(KiteNode):
 
     def _log_time(self, info: MessageInfo) -> int:
         if self.sim_time:
-            return int(self.get_clock().now().nanoseconds)
+            return self._broadcast_server_time()
         return int(info["received_timestamp"] or time.time_ns())
+
+    def _broadcast_server_time(self) -> int:
+        """Send the node's sim time (ns) as the server time when it has changed; return it.
+
+        The server time is the node's ROS clock, the clock the log times are read from.
+        Two subscriptions see ``/clock``: rclpy's time source (keep-last 1, so always the
+        newest sample) and the forwarding one (``queue_depth`` deep, so it may be working
+        through a backlog when lockstep runs fast). Broadcasting the forwarded samples
+        would leave the server time behind the data it has sent.
+        """
+        now_ns = int(self.get_clock().now().nanoseconds)
+        if now_ns != self._server_time_ns:
+            self._server_time_ns = now_ns
+            self.server.broadcast_time(now_ns)
+        return now_ns
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         if topic == self._clock_topic and self.sim_time and self.server is not None:
             clock = deserialize_message(data, ClockMsg).clock
-            now_ns = clock.sec * 1_000_000_000 + clock.nanosec
-            self.server.broadcast_time(now_ns)
-            self._channels[topic].log(data, log_time=now_ns)
+            self._channels[topic].log(data, log_time=clock.sec * 1_000_000_000 + clock.nanosec)
+            self._broadcast_server_time()
             return
         log_ns = self._log_time(info)
         self._channels[topic].log(data, log_time=log_ns)
