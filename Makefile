@@ -37,7 +37,7 @@ bench: $(STAMP)
 # All the pure modules' mutants, or one module's: make mutate MUTANTS='kite_ros.actuator.*'
 mutate: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
-	$(BIN)/mutmut run $(MUTANTS)
+	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
 clean:

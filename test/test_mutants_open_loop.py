@@ -1,0 +1,90 @@
+"""kite_ros.control.open_loop: refusals, the search range and the schedule (against mutmut).
+
+The flight tests fly the law inside its range; these pin what they leave free: each refusal
+and its message, the search range beyond the motor's and the knots of the schedule.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from kite_ros.control.open_loop import DELTA_SEARCH, open_loop_delta, open_loop_schedule
+from kite_ros.model import KiteParams, useful_equilibrium
+
+PARAMS = KiteParams()
+RANGE = (math.radians(20.0), math.radians(55.0))
+TOP = PARAMS.l * math.sin(useful_equilibrium(PARAMS, math.radians(55.0), 7.0).gamma)
+
+
+def test_the_search_range_is_one_to_89_degrees():
+    assert DELTA_SEARCH == (math.radians(1.0), math.radians(89.0))
+
+
+def test_a_setpoint_outside_the_line_is_refused_by_name():
+    for altitude in (0.0, -1.0, PARAMS.l, PARAMS.l + 1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match=re.escape(
+                f"altitude setpoint must be within (0, l = {PARAMS.l:g}) m, got {altitude}")):
+            open_loop_delta(PARAMS, altitude, 7.0, RANGE)
+    # Just inside the line is a setpoint (too high to fly, which is another refusal).
+    with pytest.raises(ValueError, match=r"^no unstalled pitch gives a line angle of 89\.997"):
+        open_loop_delta(PARAMS, PARAMS.l * (1 - 1e-9), 7.0, RANGE)
+
+
+def test_a_bad_motor_range_is_refused_by_name():
+    for bad in ((0.0, 1.0), (-0.1, 1.0), (1.0, 1.0), (1.0, 0.5), (0.5, math.pi),
+                (0.5, math.nan), (math.nan, 1.0), (0.5, math.inf)):
+        with pytest.raises(ValueError, match=re.escape(
+                f"delta_range must satisfy 0 < min < max < 180°, got {bad}")):
+            open_loop_delta(PARAMS, TOP, 7.0, bad)
+    # The widest range there is, and a narrow one, are accepted.
+    assert open_loop_delta(PARAMS, TOP, 7.0, (1e-9, math.pi - 1e-9)).delta == pytest.approx(
+        math.radians(55.0), abs=1e-6)
+    narrow = open_loop_delta(PARAMS, TOP, 7.0, (math.radians(30.0), math.radians(30.5)))
+    assert narrow.saturated and narrow.delta == math.radians(30.5)
+
+
+def test_a_bad_wind_is_refused():
+    with pytest.raises(ValueError, match="wind"):
+        open_loop_delta(PARAMS, TOP, math.nan, RANGE)
+
+
+def test_the_law_searches_past_a_narrow_motor_range_to_say_what_it_wanted():
+    # The motor reaches only 30-31°; the law still finds the 55° it needs, and its line angle
+    # and pitch are those of the setpoint's equilibrium.
+    command = open_loop_delta(PARAMS, TOP, 7.0, (math.radians(30.0), math.radians(31.0)))
+    assert command.delta_required == pytest.approx(math.radians(55.0), abs=1e-6)
+    assert command.delta == math.radians(31.0) and command.saturated
+    kite = useful_equilibrium(PARAMS, math.radians(55.0), 7.0)
+    assert command.gamma == pytest.approx(math.asin(TOP / PARAMS.l), rel=1e-15)
+    assert command.gamma == pytest.approx(kite.gamma, abs=1e-9)
+    assert command.theta == pytest.approx(kite.theta, abs=1e-7)
+    # Without a range the search range is the motor's: the default command is the solution.
+    free = open_loop_delta(PARAMS, TOP - 0.5, 7.0)
+    assert not free.saturated and free.delta == free.delta_required
+    assert math.degrees(free.delta) == pytest.approx(47.843, abs=1e-3)
+
+
+def test_the_schedule_is_the_law_at_every_tick_and_beyond_the_last():
+    def wind(t):
+        return 7.0 + 0.2 * math.sin(t)
+
+    t_final, period = 2.0, 0.1
+    schedule = open_loop_schedule(PARAMS, TOP - 0.5, wind, t_final, RANGE, period)
+    for k in range(int(round((t_final + period) / period)) + 1):
+        t = k * period
+        expected = open_loop_delta(PARAMS, TOP - 0.5, wind(t), RANGE).delta
+        assert schedule.value(t) == pytest.approx(expected, abs=1e-12), t
+    # The default period is 50 ms: the spline passes through the law at each 50 ms tick.
+    default = open_loop_schedule(PARAMS, TOP - 0.5, wind, 0.5, RANGE)
+    for k in range(11):
+        t = 0.05 * k
+        expected = open_loop_delta(PARAMS, TOP - 0.5, wind(t), RANGE).delta
+        assert default.value(t) == pytest.approx(expected, abs=1e-12), t
+    # The default range is the search range: at 7.5 m/s the law leaves the paper's 38.5° stop.
+    low = open_loop_schedule(PARAMS, TOP, lambda t: 7.5, 0.2)
+    assert low.value(0.1) == pytest.approx(
+        open_loop_delta(PARAMS, TOP, 7.5).delta_required, abs=1e-12)
+    assert low.value(0.1) < math.radians(38.0)

@@ -1,0 +1,160 @@
+"""kite_ros.control.pid and .lqr: one period of each law against its formula (against mutmut).
+
+The flight tests check signs, saturation and anti-windup on whole flights; these check the
+arithmetic of a single update against the module docstrings' formulas, term by term: the PID
+correction and its back-calculation, the hand-over to r, the LQR state feedback with its
+integral, and the flags. The schedule the laws read (their trim and columns) is taken as given
+here; test_control_laws checks it against the model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_ros.control import ActuatorLimits, Measurement
+from kite_ros.control.lqr import Lqr, LqrWeights
+from kite_ros.control.pid import Pid, PidGains
+from kite_ros.model import KiteParams, useful_equilibrium
+
+PARAMS = KiteParams()
+PERIOD = 0.05
+WIDE = (math.radians(20.0), math.radians(80.0))
+R_RANGE = (0.7, 1.3)
+START = useful_equilibrium(PARAMS, math.radians(55.0), 7.0)
+SETPOINT = PARAMS.l * math.sin(START.gamma)
+
+
+def _measured(error=0.0, gamma_rate=0.0, wind=7.0, **kw):
+    gamma = math.asin((SETPOINT + error) / PARAMS.l)
+    values = {"t": 0.0, "wind": wind, "gamma": gamma, "gamma_rate": gamma_rate,
+              "theta": START.theta, "theta_rate": 0.0, "delta": math.radians(55.0), "r": 1.0,
+              "altitude_q": SETPOINT + error}
+    return Measurement(**{**values, **kw})
+
+
+def test_the_documented_gains_and_weights_are_the_defaults():
+    assert PidGains() == PidGains(proportional=0.3, integral=0.02, derivative=0.0,
+                                  tracking_time=2.0)
+    assert LqrWeights() == LqrWeights(
+        altitude=0.25, gamma_rate=0.02, theta=math.radians(2.0), theta_rate=math.radians(80.0),
+        delta=math.radians(10.0), delta_rate=math.radians(60.0), r=0.2, r_rate=0.5,
+        integral=0.625, delta_command=math.radians(3.5), r_command=0.1)
+
+
+def test_one_pid_period_is_the_feed_forward_minus_the_scaled_correction():
+    gains = PidGains(proportional=0.3, integral=0.05, derivative=0.4, tracking_time=2.0)
+    law = Pid(PARAMS, ActuatorLimits(WIDE), SETPOINT, PERIOD, gains)
+    m = _measured(error=0.2, gamma_rate=0.01)
+    law.reset(m)
+    at = law.schedule.at(m)
+    delta_ref, g_delta = at.point[0], at.extra[0]
+    assert abs(g_delta) > 0.5  # above the floor the law puts on it
+    e, e_rate = 0.2, PARAMS.l * math.cos(m.gamma) * 0.01
+    wanted = -(0.3 * e + 0.4 * e_rate)
+    first = law.update(m)
+    assert first.delta == pytest.approx(delta_ref + wanted / g_delta, abs=1e-12)
+    assert first.r == 1.0 and not first.saturated and not first.off_table
+    # Unsaturated, the integral gains period·K_i·e, and enters the next correction.
+    integral = PERIOD * 0.05 * e
+    second = law.update(m)
+    assert second.delta == pytest.approx(delta_ref - (0.3 * e + integral + 0.4 * e_rate)
+                                         / g_delta, abs=1e-12)
+    third = law.update(m)
+    assert third.delta == pytest.approx(delta_ref - (0.3 * e + 2 * integral + 0.4 * e_rate)
+                                        / g_delta, abs=1e-12)
+
+
+def test_a_saturated_pid_period_backs_its_integral_off_by_the_clipped_part():
+    gains = PidGains(proportional=2.0, integral=0.1, derivative=0.0, tracking_time=3.0)
+    top = math.radians(56.0)
+    law = Pid(PARAMS, ActuatorLimits((math.radians(20.0), top)), SETPOINT, PERIOD, gains)
+    low = _measured(error=-1.0)  # 1 m low: the law wants to climb, past the 56° stop
+    law.reset(low)
+    at = law.schedule.at(low)
+    delta_ref, g_delta = at.point[0], at.extra[0]
+    wanted = -(2.0 * -1.0)
+    assert delta_ref + wanted / g_delta > top
+    clipped = law.update(low)
+    assert clipped.delta == top and clipped.delta_saturated and not clipped.r_saturated
+    applied = (top - delta_ref) * g_delta
+    integral = PERIOD * (0.1 * -1.0 - (applied - wanted) / 3.0)
+    # At the setpoint only the integral is left, and it shows in the command.
+    at_setpoint = law.update(_measured(error=0.0))
+    assert at_setpoint.delta == pytest.approx(delta_ref - integral / g_delta, abs=1e-12)
+    assert not at_setpoint.saturated
+
+
+def test_with_r_the_pid_hands_what_delta_cannot_give_to_r():
+    gains = PidGains(proportional=2.0, integral=0.0, derivative=0.0, tracking_time=2.0)
+    bottom = math.radians(50.0)
+    law = Pid(PARAMS, ActuatorLimits((bottom, WIDE[1]), R_RANGE), SETPOINT, PERIOD, gains)
+    high = _measured(error=0.2)  # 0.2 m high: the law wants to sink, past the 50° stop
+    law.reset(high)
+    at = law.schedule.at(high)
+    (delta_ref, r_ref), (g_delta, g_r) = at.point[:2], at.extra
+    wanted = -0.4
+    assert delta_ref + wanted / g_delta < bottom
+    command = law.update(high)
+    assert command.delta == bottom and command.delta_saturated
+    want_r = r_ref + (wanted - (bottom - delta_ref) * g_delta) / g_r
+    assert R_RANGE[0] < want_r < R_RANGE[1]
+    assert command.r == pytest.approx(want_r, abs=1e-12) and not command.r_saturated
+    # Far more than r can give as well: both on their stops, both flagged.
+    far = law.update(_measured(error=3.0))
+    assert far.delta == bottom and far.r in R_RANGE and far.delta_saturated and far.r_saturated
+
+
+def _lqr_expected(law, m, integral, wind_rate=0.0):
+    at = law.schedule.at(m)
+    delta_ref, r_ref, gamma_ref, theta_ref = at.point
+    rates = at.rate * wind_rate
+    uses_r = law.limits.r_range is not None
+    deviation = [m.gamma - gamma_ref, m.gamma_rate, m.theta - theta_ref,
+                 m.theta_rate - rates[3], m.delta - delta_ref, m.delta_rate - rates[0]]
+    if uses_r:
+        deviation += [m.r - r_ref, m.r_rate - rates[1]]
+    deviation.append(integral)
+    gain = at.extra.reshape(2 if uses_r else 1, len(deviation))
+    u = -gain @ np.array(deviation)
+    return delta_ref + u[0], (r_ref + u[1] if uses_r else m.r)
+
+
+@pytest.mark.parametrize("r_range", [None, R_RANGE])
+def test_one_lqr_period_is_the_state_feedback_and_its_integral(r_range):
+    law = Lqr(PARAMS, ActuatorLimits(WIDE, r_range), SETPOINT, PERIOD)
+    m = _measured(error=0.05, gamma_rate=0.002, theta_rate=0.01, delta_rate=0.02, r=1.01,
+                  r_rate=0.003, theta=START.theta + 0.002, delta=math.radians(55.3))
+    law.reset(m)
+    first = law.update(m)
+    delta, r = _lqr_expected(law, m, 0.0)
+    assert first.delta == pytest.approx(delta, abs=1e-12)
+    assert first.r == pytest.approx(r, abs=1e-12)
+    assert not first.saturated and not first.off_table
+    # The integral of the altitude error, and the feed-forward of the wind's rate.
+    m2 = _measured(error=0.05, gamma_rate=0.002, theta_rate=0.01, delta_rate=0.02, r=1.01,
+                   r_rate=0.003, theta=START.theta + 0.002, delta=math.radians(55.3),
+                   wind=7.02)
+    second = law.update(m2)
+    delta, r = _lqr_expected(law, m2, 0.05 * PERIOD, wind_rate=0.02 / PERIOD)
+    assert second.delta == pytest.approx(delta, abs=1e-12)
+    assert second.r == pytest.approx(r, abs=1e-12)
+    third = law.update(m2)
+    delta, r = _lqr_expected(law, m2, 2 * 0.05 * PERIOD)
+    assert third.delta == pytest.approx(delta, abs=1e-12)
+
+
+def test_a_saturated_lqr_period_does_not_integrate():
+    top = math.radians(55.5)
+    law = Lqr(PARAMS, ActuatorLimits((math.radians(20.0), top)), SETPOINT, PERIOD)
+    low = _measured(error=-1.0)
+    law.reset(low)
+    assert _lqr_expected(law, low, 0.0)[0] > top
+    clipped = law.update(low)
+    assert clipped.delta == top and clipped.delta_saturated and not clipped.r_saturated
+    # Nothing integrated: on the trim, the next command is the trim's feedback without it.
+    trim = _measured(error=0.0)
+    after = law.update(trim)
+    assert after.delta == pytest.approx(_lqr_expected(law, trim, 0.0)[0], abs=1e-12)
