@@ -137,3 +137,14 @@ def test_aero_from_dict_refuses_unknown_models_and_keys_by_name():
     # alpha_deg is a table's; a plate refuses it by its own name.
     _refused("unknown aero parameter(s) for flat_plate: alpha_deg",
              lambda: aero_from_dict({"alpha_deg": [0, 1]}))
+
+
+def test_tables_are_stored_as_floats_and_take_numbers_written_as_text():
+    # A parameter file may quote its numbers; the table reads them as float() does.
+    table = TabulatedAero(alpha=["0", "0.5"], cn=[0, 1], xcop_over_c=["0.25", "0.5"])
+    for values in (table.alpha, table.cn, table.xcop_over_c):
+        assert isinstance(values, np.ndarray) and values.dtype == np.float64
+    assert table.coefficients(0.25) == pytest.approx((0.5, 0.375), rel=1e-15)
+    spec = aero_from_dict({"model": "tabulated", "alpha_deg": ["0", "90"], "cn": [0, 1],
+                           "xcop_over_c": [0.2, 0.5]})
+    np.testing.assert_allclose(spec.alpha, [0.0, math.pi / 2], rtol=1e-15)
