@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
 import pytest
 
 from kite_ros.control.open_loop import DELTA_SEARCH, open_loop_delta, open_loop_schedule
@@ -88,3 +89,27 @@ def test_the_schedule_is_the_law_at_every_tick_and_beyond_the_last():
     assert low.value(0.1) == pytest.approx(
         open_loop_delta(PARAMS, TOP, 7.5).delta_required, abs=1e-12)
     assert low.value(0.1) < math.radians(38.0)
+
+
+def test_spline_schedule_picks_the_first_piece_of_any_spline():
+    # open_loop_schedule's not-a-knot splines have the same cubic on their first two pieces;
+    # a clamped spline does not, and before and on its first piece the first one is used.
+    from scipy.interpolate import CubicSpline
+
+    from kite_ros.control.open_loop import spline_schedule
+
+    knots = np.array([0.0, 1.0, 2.0, 3.0])
+    spline = CubicSpline(knots, [0.0, 1.0, 0.0, 2.0], bc_type="clamped")
+    schedule = spline_schedule(spline)
+    for t in (-0.5, 0.0, 0.3, 0.9, 1.5, 2.9, 3.5):
+        assert schedule.value(t) == pytest.approx(float(spline(t)), abs=1e-12)
+        assert schedule.rate(t) == pytest.approx(float(spline(t, 1)), abs=1e-12)
+        assert schedule.accel(t) == pytest.approx(float(spline(t, 2)), abs=1e-12)
+
+
+def test_the_law_object_keeps_what_it_was_built_with():
+    from kite_ros.control import ActuatorLimits, OpenLoop
+
+    limits = ActuatorLimits(RANGE)
+    law = OpenLoop(PARAMS, limits, TOP, 0.1)
+    assert (law.params, law.limits, law.setpoint, law.period) == (PARAMS, limits, TOP, 0.1)

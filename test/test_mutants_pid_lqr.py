@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from kite_ros.control import ActuatorLimits, Measurement
-from kite_ros.control.lqr import Lqr, LqrWeights
+from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
 from kite_ros.control.pid import Pid, PidGains
+from kite_ros.control.schedule import trim
 from kite_ros.model import KiteParams, useful_equilibrium
 
 PARAMS = KiteParams()
@@ -158,3 +159,102 @@ def test_a_saturated_lqr_period_does_not_integrate():
     trim = _measured(error=0.0)
     after = law.update(trim)
     assert after.delta == pytest.approx(_lqr_expected(law, trim, 0.0)[0], abs=1e-12)
+
+
+def test_the_laws_keep_what_they_were_built_with():
+    # The batch laws of kite_ros.control.batch read them off the law.
+    limits = ActuatorLimits(WIDE, R_RANGE)
+    gains, weights = PidGains(integral=0.03), LqrWeights(altitude=0.2)
+    pid = Pid(PARAMS, limits, SETPOINT, PERIOD, gains)
+    lqr = Lqr(PARAMS, limits, SETPOINT, PERIOD, weights)
+    for law in (pid, lqr):
+        assert (law.params, law.limits, law.setpoint, law.period) == (
+            PARAMS, limits, SETPOINT, PERIOD)
+    assert pid.gains is gains and lqr.weights is weights
+
+
+def test_the_lqr_gains_are_designed_with_its_own_weights():
+    weights = LqrWeights(altitude=0.1, delta_command=math.radians(2.0))
+    law = Lqr(PARAMS, ActuatorLimits(WIDE), SETPOINT, PERIOD, weights)
+    m = _measured()
+    law.reset(m)
+    at = law.schedule.at(m)
+    point = trim(PARAMS, SETPOINT, 7.0, ActuatorLimits(WIDE), near=(m.theta, m.delta))
+    np.testing.assert_allclose(
+        at.extra, design_gain(PARAMS, point, ActuatorLimits(WIDE), PERIOD, weights).ravel(),
+        rtol=1e-9)
+    assert not np.allclose(
+        at.extra, design_gain(PARAMS, point, ActuatorLimits(WIDE), PERIOD).ravel(), rtol=1e-3)
+
+
+PAPER = (math.radians(38.5), math.radians(55.0))
+
+
+def test_the_lqr_feeds_the_rate_of_r_forward_where_r_follows_the_wind():
+    # At 7.5 m/s on the paper's 38.5° stop r holds the setpoint and moves with the wind.
+    limits = ActuatorLimits(PAPER, R_RANGE)
+    law = Lqr(PARAMS, limits, SETPOINT, PERIOD)
+    point = trim(PARAMS, SETPOINT, 7.5, limits)
+    m = _measured(wind=7.5, theta=point.theta, delta=point.delta, r=point.r, r_rate=0.01)
+    law.reset(m)
+    law.update(m)
+    m2 = _measured(wind=7.53, theta=point.theta, delta=point.delta, r=point.r, r_rate=0.01)
+    assert abs(law.schedule.at(m2).rate[1]) > 0.01  # dr*/dW0
+    second = law.update(m2)
+    delta, r = _lqr_expected(law, m2, 0.0, wind_rate=0.03 / PERIOD)
+    assert second.delta == pytest.approx(delta, abs=1e-12)
+    assert second.r == pytest.approx(r, abs=1e-12)
+
+
+@pytest.mark.parametrize("r_range", [None, R_RANGE])
+def test_off_the_table_the_lqr_flags_its_actuators_even_inside_their_ranges(r_range):
+    # 6.5 m/s holds no bridle at 95 m: the law flies the 7 m/s edge, inside the ranges.
+    law = Lqr(PARAMS, ActuatorLimits(WIDE, r_range), SETPOINT, PERIOD)
+    m = _measured()
+    law.reset(m)
+    off = _measured(wind=6.5)
+    command = law.update(off)
+    assert command.off_table
+    assert WIDE[0] < command.delta < WIDE[1]
+    assert command.delta_saturated
+    assert command.r_saturated == (r_range is not None)
+
+
+def test_a_trim_on_its_stop_is_not_a_saturation_once_the_feedback_leaves_the_stop():
+    # 7.5 m/s needs less than the paper's 38.5°: the trim sits on the stop, flagged. A kite far
+    # below the setpoint makes the law climb off the stop: then nothing is saturated.
+    law = Lqr(PARAMS, ActuatorLimits(PAPER), SETPOINT, PERIOD)
+    point = trim(PARAMS, SETPOINT, 7.5, ActuatorLimits(PAPER))
+    assert point.delta_saturated and point.delta == PAPER[0]
+    m = _measured(wind=7.5, error=-0.5, theta=point.theta, delta=point.delta)
+    law.reset(m)
+    command = law.update(m)
+    assert PAPER[0] < command.delta < PAPER[1]
+    assert not command.delta_saturated
+    # And on the stop the trim's saturation is the command's.
+    m = _measured(wind=7.5, error=0.3, theta=point.theta, delta=point.delta)
+    on_stop = law.update(m)
+    assert on_stop.delta == PAPER[0] and on_stop.delta_saturated
+
+
+def test_lqr_flags_r_clamped_to_its_stop_and_a_trim_of_r_on_its_stop():
+    limits = ActuatorLimits(PAPER, R_RANGE)
+    # r clamped: the trim is inside r's range, the feedback wants more.
+    point = trim(PARAMS, SETPOINT, 7.5, limits)
+    assert not point.r_saturated
+    law = Lqr(PARAMS, limits, SETPOINT, PERIOD)
+    m = _measured(wind=7.5, error=-1.0, theta=point.theta, delta=point.delta, r=point.r)
+    law.reset(m)
+    clamped = law.update(m)
+    assert clamped.r == R_RANGE[0] and clamped.r_saturated
+    assert PAPER[0] < clamped.delta < PAPER[1] and not clamped.delta_saturated
+    # A trim of r on its stop (8 m/s needs a bridle longer than 1.3 m): the feedback that
+    # takes r off the stop clears the flag.
+    point = trim(PARAMS, SETPOINT, 8.0, limits)
+    assert point.r_saturated and point.r == R_RANGE[1]
+    law = Lqr(PARAMS, limits, SETPOINT, PERIOD)
+    m = _measured(wind=8.0, error=-0.5, theta=point.theta, delta=point.delta, r=point.r)
+    law.reset(m)
+    inside = law.update(m)
+    assert R_RANGE[0] < inside.r < R_RANGE[1]
+    assert not inside.r_saturated
