@@ -75,6 +75,11 @@ def test_flat_plate_refuses_each_bad_constant_by_name():
     chord = "xcop_0 and the centre of pressure at stall must lie on the chord (0..1)"
     _refused(chord, lambda: FlatPlateAero(xcop_0=-0.01, xcop_slope=0.0))
     _refused(chord, lambda: FlatPlateAero(xcop_0=1.01, xcop_slope=0.0))
+    # Its attached-flow constants are checked one by one, each by its own name.
+    _refused("xcop_0 must be finite, got nan", lambda: FlatPlateAero(xcop_0=math.nan))
+    _refused("xcop_slope must be finite, got nan", lambda: FlatPlateAero(xcop_slope=math.nan))
+    # x_0 past the trailing edge, x_COP at stall back on the chord.
+    _refused(chord, lambda: FlatPlateAero(xcop_0=1.2, xcop_slope=-1.0, alpha_stall=0.5))
     # x_COP at stall past the trailing edge, x_0 on the chord.
     _refused(chord, lambda: FlatPlateAero(xcop_0=0.5, xcop_slope=2.0, alpha_stall=0.5))
     _refused(chord, lambda: FlatPlateAero(xcop_0=0.5, xcop_slope=-2.0, alpha_stall=0.5))
