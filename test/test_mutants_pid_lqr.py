@@ -258,3 +258,24 @@ def test_lqr_flags_r_clamped_to_its_stop_and_a_trim_of_r_on_its_stop():
     inside = law.update(m)
     assert R_RANGE[0] < inside.r < R_RANGE[1]
     assert not inside.r_saturated
+
+
+def test_a_pid_at_the_setpoint_on_a_trim_beyond_its_stops_says_it_is_saturated():
+    # The wanted correction is zero, so the command is the trim itself, on the stop without
+    # clamping: the trim's saturation is what flags it.
+    law = Pid(PARAMS, ActuatorLimits(PAPER), SETPOINT, PERIOD)
+    point = trim(PARAMS, SETPOINT, 7.5, ActuatorLimits(PAPER))
+    assert point.delta_saturated
+    m = _measured(wind=7.5, theta=point.theta, delta=point.delta)
+    law.reset(m)
+    command = law.update(m)
+    assert command.delta == PAPER[0] and command.delta_saturated and not command.off_table
+    # With r: at 8 m/s both are beyond their stops.
+    limits = ActuatorLimits(PAPER, R_RANGE)
+    point = trim(PARAMS, SETPOINT, 8.0, limits)
+    assert point.r_saturated and point.r == R_RANGE[1]
+    law = Pid(PARAMS, limits, SETPOINT, PERIOD)
+    m = _measured(wind=8.0, theta=point.theta, delta=point.delta, r=point.r)
+    law.reset(m)
+    command = law.update(m)
+    assert command.r == R_RANGE[1] and command.r_saturated and not command.off_table
