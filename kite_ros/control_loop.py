@@ -32,8 +32,8 @@ from kite_ros.lockstep import NS, Throttle, TickSamples, WindIntake
 from kite_ros.model import KiteParams, load_params, useful_equilibrium
 
 __all__ = ["DEFAULT_SETPOINT_AT", "STATE_BUFFER", "STATE_FIELDS", "STATE_JOINTS", "Answer",
-           "ControlLoop", "ControllerConfig", "build_config", "build_law", "default_setpoint",
-           "law_key", "measurement", "reads_state", "state_from"]
+           "ControlLoop", "ControllerConfig", "build_config", "build_law",
+           "default_setpoint", "law_for", "law_key", "measurement", "reads_state", "state_from"]
 
 #: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
 DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
@@ -135,6 +135,23 @@ def law_key(config: ControllerConfig) -> tuple[Any, ...]:
     """What a law is built from: a change of any of these builds a new one."""
     return (config.law_spec, config.kite, config.rate_hz, config.delta_range, config.r_range,
             config.l_range)
+
+
+def law_for(config: ControllerConfig, loop: ControlLoop | None, setpoint_name: str) -> ControlLaw:
+    """The law ``config`` runs: ``loop``'s own (its state kept) unless what builds it changed.
+
+    ``loop`` None: a new one. ``ValueError`` when ``config``'s setpoint, a new one, is out of
+    ``loop``'s law's reach at its wind; the message starts with ``setpoint_name``.
+    """
+    if loop is not None and config.setpoint != loop.config.setpoint:
+        reason = loop.unreachable(config.setpoint, config, loop.law)
+        if reason is not None:
+            raise ValueError(f"{setpoint_name} {config.setpoint:g} m: {reason}")
+    if loop is not None and law_key(config) == law_key(loop.config):
+        return loop.law
+    law = build_law(config)
+    law.setpoint = config.setpoint
+    return law
 
 
 def reads_state(law: ControlLaw) -> bool:

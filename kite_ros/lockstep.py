@@ -228,6 +228,7 @@ class PacerConfig:
     stale_wind: str
     command_timeout_s: float = 0.0
     stale_command: str = "hold"
+    lockstep_hold: bool = False
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
@@ -239,6 +240,9 @@ class PacerConfig:
         if lockstep and not values["lockstep_command"] and not values["lockstep_wind_period_s"]:
             raise ValueError("lockstep with lockstep_command false and lockstep_wind_period_s 0 "
                              "waits for nothing")
+        hold = bool(values.get("lockstep_hold", False))
+        if hold and not lockstep:
+            raise ValueError("lockstep_hold needs lockstep: true")
         return cls(
             period_ns=period_ns, clock_mode=clock_mode,
             real_time_factor=float(values["real_time_factor"]),
@@ -253,7 +257,8 @@ class PacerConfig:
             stale_wind=_choice(values, "stale_wind", STALE_WIND),
             command_timeout_s=float(values.get("command_timeout_s", 0.0)),
             stale_command=_choice({"stale_command": "hold", **values}, "stale_command",
-                                  STALE_COMMAND))
+                                  STALE_COMMAND),
+            lockstep_hold=hold)
 
     @property
     def speed(self) -> float:
@@ -329,11 +334,13 @@ class Pacer:
       stops (:attr:`Plan.hold`) until :meth:`reconfigure` raises it (paced modes fly on without a
       backlog; on the wall clock the stamps skip the hold, staying wall time).
     - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
-      answering publishers are seen. Each next period waits for a stamped command at or after
-      the pending tick (``lockstep_command``) and, with ``lockstep_wind_period_ns``, the tick's
-      wind sample; meanwhile ``/clock`` is repeated every :data:`CLOCK_REPEAT_S`, a wait past
-      :data:`LOCKSTEP_WAIT_WARNING_S` is said (what is missing, throttled), and after
-      ``lockstep_timeout_s`` it flies on with what it has and says so (throttled).
+      answering publishers are seen and, with ``lockstep_hold``, after the hold is released
+      (:meth:`reconfigure` with it false; both said). Each next period waits for a stamped
+      command at or after the pending tick (``lockstep_command``) and, with
+      ``lockstep_wind_period_ns``, the tick's wind sample; meanwhile ``/clock`` is repeated
+      every :data:`CLOCK_REPEAT_S`, a wait past :data:`LOCKSTEP_WAIT_WARNING_S` is said (what
+      is missing, throttled), and after ``lockstep_timeout_s`` it flies on with what it has and
+      says so (throttled).
     - Commands: none for ``command_timeout_s`` of sim time after one came is stale: said
       once, flagged on each period, then held or (``stale_command: safe``) replaced by the
       node's safe command (:attr:`Plan.safe_command`) until the next one.
@@ -366,6 +373,7 @@ class Pacer:
         self._wind_received_ns: int | None = None  # sim time (since start) of the last one
         self._answer_ns = -1  # lockstep: the newest stamp of a command received
         self._found_at: float | None = None  # lockstep: when the answering nodes were seen
+        self._hold_said = False  # lockstep_hold: whether the hold has been said
         self._waiting_since = 0.0
         self._clock_sent = 0.0
         self._throttle = Throttle()
@@ -441,7 +449,17 @@ class Pacer:
 
     def reconfigure(self, config: PacerConfig, now: float) -> Plan:
         """The live parameters changed (the read-only ones are as before)."""
+        was_held = self.config.lockstep_hold
         self.config, plan = config, Plan()
+        if config.lockstep_hold != was_held:
+            if self.started:
+                plan.log.append(("warning", f"lockstep_hold = {config.lockstep_hold}: the run "
+                                            "has started, there is no first tick to hold"))
+            elif config.lockstep_hold:
+                self._hold_said = False  # said at the next timer call
+            else:
+                plan.log.append(("info", "lockstep: the hold is released (lockstep_hold = "
+                                         "false); starting once the answering nodes are in"))
         if self.holding and not self._holding_at_end(plan):
             self.holding = False
             plan.log.append(("info", f"end_time_s = {config.end_ns / NS:g} s: flying on"))
@@ -458,6 +476,13 @@ class Pacer:
         if not self.started:
             if answerers is None:
                 return  # only the timer starts the run: it knows who is there
+            if c.lockstep_hold:
+                self._found_at = None  # the start delay counts from the release
+                if not self._hold_said:
+                    self._hold_said = True
+                    plan.log.append(("info", "lockstep: holding the first tick until "
+                                             "lockstep_hold is set false"))
+                return
             commands, winds = answerers
             if (c.lockstep_command and commands == 0) or (c.lockstep_wind_period_ns and
                                                           winds == 0):

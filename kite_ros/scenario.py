@@ -33,14 +33,14 @@ kite); it records ``--topics`` (default: the key topics) for every kite.
 SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summarised.
 
 Start order and end
-    Nothing is published before the first tick, and the lockstep simulator holds it (its
-    ``lockstep_start_delay_s`` is :data:`START_HOLD_S`). The recorder, the simulator and the
-    controller start together; once the recorder has subscribed to all their topics, the
-    wind; once the recorder has subscribed to the wind's topics too, the bring-up sets the
-    simulator's delay to 0 and the run starts: no fixed wait, and no topic misses its first
-    samples. A sample a node missed while the writers matched the readers comes again while sim
-    time stands still (the wind's repeats, the simulator's ``/clock`` repeats). A fleet keeps
-    its start delay (:data:`START_DELAY_S`): there the recorder may miss the first samples.
+    Nothing is published before the first tick, and the lockstep simulator holds it (it starts
+    with ``lockstep_hold`` true). The recorder, the simulator and the controller start
+    together; once the recorder has subscribed to all their topics, the wind; once the recorder
+    has subscribed to the wind's topics too, the bring-up releases the hold and the run starts:
+    no fixed wait, and no topic misses its first samples. A sample a node missed while the
+    writers matched the readers comes again while sim time stands still (the wind's repeats,
+    the simulator's ``/clock`` repeats). A fleet is held and released the same way, once the
+    recorder has subscribed to the fleet controller's topics.
     At the end the simulator holds on its own at the last tick (``end_time_s``, so the bag
     covers exactly ``--duration`` however loaded the machine); once the recorder has caught up
     the nodes stop, the recorder last.
@@ -112,11 +112,10 @@ TURBULENCE_LENGTH_M = 100.0
 START_DELAY_S = 2.0
 """Wall time between a lockstep simulator of :func:`node_specs` seeing its inputs and its first
 tick: time for the recorder to subscribe (and for the others to match each other). :func:`run`
-holds the single-kite simulator instead (:data:`START_HOLD_S`); a fleet keeps this delay."""
-START_HOLD_S = 60.0
-"""The single-kite simulator's start delay: it holds the first tick until the bring-up has seen
-the recorder subscribed to every topic and sets the delay to 0 (:func:`_open_the_gate`); this
-long only so that it cannot start on its own first."""
+holds the simulator instead (``lockstep_hold``) until the bring-up has seen the recorder
+subscribed to every topic, and releases it (:func:`_open_the_gate`)."""
+HELD = {"lockstep_hold": True, "lockstep_start_delay_s": 0.0}
+"""How :func:`run` starts the simulator: held, and once released, at once."""
 
 RECORDER_IDLE_CPU = 0.05
 """Share of a core under which the recorder's process has caught up (nothing else runs in it)."""
@@ -355,9 +354,8 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
     if domain_id is None:
         domain_id, lock = claim_domain_id()
     specs = node_specs(config, bag)
-    if "simulator" in specs:  # held until _open_the_gate; the specs alone start after a delay
-        held = {**specs["simulator"].params, "lockstep_start_delay_s": START_HOLD_S}
-        specs["simulator"] = replace(specs["simulator"], params=held)
+    simulator = _simulator_name(specs)  # held until _open_the_gate releases it
+    specs[simulator] = replace(specs[simulator], params={**specs[simulator].params, **HELD})
     if config.composed:
         specs = {"suite": composed_spec(specs)}
     code = 0
@@ -410,8 +408,7 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
                                 [t for t in specs["suite"].publishes if t in config.topics])
     else:
         _start_in_order(bringup, specs, config)
-    if "fleet_simulator" not in specs:
-        _open_the_gate(bringup)
+    _open_the_gate(bringup, _simulator_name(specs) if "suite" not in specs else "simulator", say)
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
@@ -427,6 +424,9 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
         now = time.monotonic()
         if watcher.clock_ns != last_ns:
             last_ns, last_change = watcher.clock_ns or 0, now
+        elif now - last_change > STALL_TIMEOUT_S and last_ns < 0:
+            raise NodeError(f"the simulator has not started {STALL_TIMEOUT_S:g} s after its "
+                            "release (lockstep_hold false); see its log")
         elif now - last_change > STALL_TIMEOUT_S:
             raise NodeError(f"the simulation stalled at t = {_since_start(last_ns):.2f} s "
                             f"(no /clock tick for {STALL_TIMEOUT_S:g} s); see the logs")
@@ -462,20 +462,27 @@ def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
                                         [t for t in specs[name].publishes if t in recorded])
 
 
-def _open_the_gate(bringup: Bringup) -> None:
-    """Let the simulator start: every node is up and the recorder subscribed to its topics.
+def _simulator_name(specs: dict[str, NodeSpec]) -> str:
+    return "fleet_simulator" if "fleet_simulator" in specs else "simulator"
+
+
+def _open_the_gate(bringup: Bringup, simulator: str, say: Any) -> None:
+    """Release the simulator's hold: every node is up and the recorder subscribed to its topics.
 
     A wind sample or a command a node missed while its writer matched the others' readers is
     sent again while sim time stands still (the wind's repeats, the simulator's ``/clock``
-    repeats), so the subscriptions the recorder holds are the one condition left.
+    repeats), so the subscriptions the recorder holds are the one condition left. A refused or
+    unanswered release is an error; one that answered but did not start the run is the
+    stall check's (:data:`STALL_TIMEOUT_S`).
     """
     assert bringup.watcher is not None
     try:
         # The orchestrator's own checks while it waits: a node that ends, a signal.
-        bringup.watcher.set_parameters("simulator", {"lockstep_start_delay_s": 0.0},
+        bringup.watcher.set_parameters(simulator, {"lockstep_hold": False},
                                        spin=lambda timeout: _spin_checked(bringup, timeout))
     except RuntimeError as error:
-        raise NodeError(f"could not start the simulator's clock: {error}") from error
+        raise NodeError(f"could not release the {simulator}'s first tick: {error}") from error
+    say(f"released the {simulator}'s first tick (lockstep_hold false)")
 
 
 def _spin_checked(bringup: Bringup, timeout: float) -> None:

@@ -267,6 +267,35 @@ def started_lockstep(**values) -> tuple[Pacer, float]:
     return p, 1.0
 
 
+def test_lockstep_hold_keeps_the_first_tick_until_released():
+    held = {**VALUES, **LOCKSTEP, "lockstep_hold": True}
+    p = pacer(**{**LOCKSTEP, "lockstep_hold": True})
+    plan = p.on_timer(0.0, (1, 1))
+    assert plan.log == [("info", "lockstep: holding the first tick until lockstep_hold is set "
+                                 "false")] and not plan.publish
+    assert p.on_timer(90.0, (1, 1)) == Plan()  # held however long: no start of its own
+    assert not p.started
+    plan = p.reconfigure(PacerConfig.from_parameters({**held, "lockstep_hold": False}, PERIOD),
+                         100.0)
+    assert plan.log == [("info", "lockstep: the hold is released (lockstep_hold = false); "
+                                 "starting once the answering nodes are in")]
+    assert p.on_timer(100.0, (1, 1)) == Plan()  # the start delay counts from the release
+    assert p.on_timer(100.25, (1, 1)) == Plan()
+    plan = p.on_timer(100.5, (1, 1))
+    assert plan.publish and p.started and p.tick_ns == START
+    # Holding again once started holds nothing, and says so.
+    plan = p.reconfigure(PacerConfig.from_parameters(held, PERIOD), 101.0)
+    assert plan.log == [("warning", "lockstep_hold = True: the run has started, there is no "
+                                    "first tick to hold")]
+    assert p.on_command(START, 101.0).periods == []
+    assert stamps(p.on_wind(START, 7.0, 101.0)) == [START + PERIOD]  # it flies on
+
+
+def test_lockstep_hold_needs_lockstep():
+    with pytest.raises(ValueError, match="lockstep_hold needs lockstep"):
+        pacer(lockstep_hold=True)
+
+
 def test_lockstep_waits_for_the_command_and_the_ticks_wind_sample():
     p, t = started_lockstep()
     assert p.on_timer(t + 0.01).periods == []

@@ -281,18 +281,14 @@ def turbulence_study(params: KiteParams, laws: Sequence[str],
         rms = {str(row["law"]): float(row["rms_error_m"]) for row in rows[-len(runs):]}
         feedback = [law for law in laws if law != "open_loop"]
         winched = [f"{law}+winch" for law in winch_laws]
-        if feedback and "open_loop" in rms:
-            best = min(feedback, key=lambda law: rms[law])
+        for group, column in ((feedback, "best"), (winched, "best_winch")):
+            if not group or "open_loop" not in rms:
+                continue
+            best = min(group, key=rms.__getitem__)
             for row in rows[-len(runs):]:
-                row["best"] = int(row["law"] == best)
-                row["best_over_open_loop"] = rms[best] / rms["open_loop"]
-                row["best_over_held"] = rms[best] / rms["held"]
-        if winched and "open_loop" in rms:
-            best = min(winched, key=lambda law: rms[law])
-            for row in rows[-len(runs):]:
-                row["best_winch"] = int(row["law"] == best)
-                row["best_winch_over_open_loop"] = rms[best] / rms["open_loop"]
-                row["best_winch_over_held"] = rms[best] / rms["held"]
+                row[column] = int(row["law"] == best)
+                row[f"{column}_over_open_loop"] = rms[best] / rms["open_loop"]
+                row[f"{column}_over_held"] = rms[best] / rms["held"]
     return rows, flights
 
 

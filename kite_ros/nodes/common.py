@@ -297,6 +297,15 @@ class KiteNode(Node):
         return None
 
 
+def log_lines(logger: Any, lines: Sequence[tuple[str, str]], prefix: str = "") -> None:
+    """Log a pure module's ``(level, text)`` lines (``info``, ``warning``) after ``prefix``."""
+    for level, text in lines:
+        if level == "warning":  # one call site per severity: rclpy insists
+            logger.warning(prefix + text)
+        else:
+            logger.info(prefix + text)
+
+
 def declare_parameters(node: Node, table: Mapping[str, Param]) -> None:
     """Declare a node's parameters from its table, each with its descriptor.
 

@@ -21,27 +21,14 @@ from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
 from kite_ros.control import ControlLaw
-from kite_ros.control_loop import (
-    STATE_BUFFER,
-    STATE_FIELDS,
-    Answer,
-    ControllerConfig,
-    ControlLoop,
-    build_config,
-    build_law,
-    law_key,
-    state_from,
-)
-from kite_ros.lockstep import WIND_BUFFER, stamp_ns
-from kite_ros.model.checks import WIND_RANGE
+from kite_ros.control_loop import Answer, ControllerConfig, ControlLoop, build_config, law_for
+from kite_ros.lockstep import stamp_ns
 from kite_ros.nodes.common import (
-    InputCheck,
     KiteNode,
     Param,
     Topic,
@@ -49,9 +36,10 @@ from kite_ros.nodes.common import (
     create_publisher,
     create_subscription,
     declare_parameters,
+    log_lines,
     run_node,
-    topic_qos,
 )
+from kite_ros.nodes.control_io import LoopInputs, fill_stamped, input_qos
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -135,13 +123,8 @@ class ControllerNode(KiteNode):
         self._stamped = create_publisher(self, TOPICS, "bridle_angle_cmd/stamped")
         self._stamped_msg = JointState()  # refilled for each answer: publish copies it
         self._saturated = create_publisher(self, TOPICS, "saturated")
-        self._wind_check = InputCheck(self, "wind", {"vector.x": WIND_RANGE})
-        self._state_check = InputCheck(self, "joint_states")
-        self._setpoint_check = InputCheck(self, "altitude_setpoint")
-        # Lockstep: samples running ahead of the ticks queue for them, none lost to the depth.
-        wind_qos, state_qos = topic_qos(), topic_qos()
-        if config.lockstep:
-            wind_qos.depth, state_qos.depth = WIND_BUFFER, STATE_BUFFER
+        self._inputs = LoopInputs(self)
+        wind_qos, state_qos = input_qos(config.lockstep)
         self.create_subscription(Vector3Stamped, "wind", self._on_wind, wind_qos)
         create_subscription(self, TOPICS, "joint_states", self._on_state, state_qos)
         # Latched: a controller that starts after the last setpoint was sent still gets it.
@@ -174,17 +157,7 @@ class ControllerNode(KiteNode):
 
     def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
         config = build_config(values)
-        loop = self._loop
-        if loop is not None and config.setpoint != loop.config.setpoint:
-            reason = loop.unreachable(config.setpoint, config, loop.law)
-            if reason is not None:
-                raise ValueError(f"altitude_setpoint {config.setpoint:g} m: {reason}")
-        if loop is None or law_key(config) != law_key(loop.config):
-            law = build_law(config)
-            law.setpoint = config.setpoint
-        else:
-            law = loop.law
-        self._built = (config, law)
+        self._built = (config, law_for(config, self._loop, "altitude_setpoint"))
         return config
 
     def _take_built(self, config: ControllerConfig) -> ControlLaw:
@@ -200,23 +173,13 @@ class ControllerNode(KiteNode):
     # Inputs --------------------------------------------------------------------------------
 
     def _on_wind(self, message: Vector3Stamped) -> None:
-        v = message.vector
-        if self._wind_check.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
-            self._answer(self.loop.on_wind(stamp_ns(message.header.stamp), v.x,
-                                               self._now_ns(), time.monotonic()))
+        self._answer(self._inputs.on_wind(self.loop, message))
 
     def _on_state(self, message: JointState) -> None:
-        state = state_from(message, self.config.kite)
-        if state is None:
-            self._state_check.refuse("it needs joints line_angle, pitch and bridle_angle with "
-                                     "position and velocity")
-            return
-        if self._state_check.accept(dict(zip(STATE_FIELDS, state, strict=True))):
-            self._answer(self.loop.on_state(stamp_ns(message.header.stamp), state,
-                                                self._now_ns(), time.monotonic()))
+        self._answer(self._inputs.on_state(self.loop, message))
 
     def _on_setpoint(self, message: Float64) -> None:
-        if self._setpoint_check.accept({"data": message.data}):
+        if self._inputs.setpoint.accept({"data": message.data}):
             self._accept_setpoint(message.data)
 
     def _accept_setpoint(self, altitude: float) -> None:
@@ -228,7 +191,7 @@ class ControllerNode(KiteNode):
             (result,) = self.set_parameters([Parameter("altitude_setpoint", value=altitude)])
             reason = None if result.successful else result.reason
         if reason is not None:
-            self._setpoint_check.refuse(f"refused altitude setpoint {altitude:g} m: {reason}; "
+            self._inputs.setpoint.refuse(f"refused altitude setpoint {altitude:g} m: {reason}; "
                                         f"keeping {loop.setpoint:g} m")
 
     def _on_timer(self) -> None:
@@ -243,13 +206,8 @@ class ControllerNode(KiteNode):
         return int(self.get_clock().now().nanoseconds)
 
     def _flush_log(self) -> None:
-        logger, log = self.get_logger(), self.loop.log
-        for level, text in log:
-            if level == "warning":  # one call site per severity: rclpy insists
-                logger.warning(text)
-            else:
-                logger.info(text)
-        log.clear()
+        log_lines(self.get_logger(), self.loop.log)
+        self.loop.log.clear()
 
     def _answer(self, answer: Answer | None) -> None:
         self._flush_log()
@@ -257,11 +215,7 @@ class ControllerNode(KiteNode):
             return
         command, moves_r = answer.command, self.config.r_range is not None
         # The stamped command first: it answers a lockstep tick, the rest can follow.
-        stamped = self._stamped_msg
-        stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
-        stamped.name = ["bridle_angle", "bridle_length"] if moves_r else ["bridle_angle"]
-        stamped.position = [command.delta, command.r] if moves_r else [command.delta]
-        self._stamped.publish(stamped)
+        self._stamped.publish(fill_stamped(self._stamped_msg, answer, moves_r))
         self._cmd.publish(Float64(data=command.delta))
         if moves_r:
             self._length_cmd.publish(Float64(data=command.r))

@@ -18,36 +18,25 @@ from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 
-from kite_ros.control_loop import (
-    STATE_BUFFER,
-    STATE_FIELDS,
-    Answer,
-    ControllerConfig,
-    ControlLoop,
-    build_law,
-    law_key,
-    reads_state,
-    state_from,
-)
+from kite_ros.control_loop import Answer, ControllerConfig, ControlLoop, law_for, reads_state
 from kite_ros.fleet import MAX_KITES, controller_configs, namespaces
-from kite_ros.lockstep import WIND_BUFFER, stamp_ns
-from kite_ros.model.checks import WIND_RANGE
+from kite_ros.lockstep import stamp_ns
 from kite_ros.nodes import controller
 from kite_ros.nodes.common import (
-    InputCheck,
     KiteNode,
     Param,
     Topic,
     bind_parameters,
     declare_parameters,
+    log_lines,
     run_node,
     topic_qos,
 )
+from kite_ros.nodes.control_io import LoopInputs, fill_stamped, input_qos
 from kite_ros.nodes.fleet_simulator import QUIET_PUB, QUIET_SUB
 
 SHARED = tuple(name for name in controller.PARAMETERS
@@ -90,10 +79,10 @@ class FleetControllerNode(KiteNode):
         self._loops = [ControlLoop(config, law) for config, law in self._built]
         self._namespaces = namespaces(len(configs))
         lockstep = configs[0].lockstep
-        qos, wind_qos, state_qos = topic_qos(), topic_qos(), topic_qos()
-        if lockstep:  # samples running ahead of the ticks queue for them
-            wind_qos.depth, state_qos.depth = WIND_BUFFER, STATE_BUFFER
-        self._cmd, self._stamped, self._saturated, self._checks = [], [], [], []
+        qos = topic_qos()
+        wind_qos, state_qos = input_qos(lockstep)
+        self._cmd, self._stamped, self._saturated, self._inputs = [], [], [], []
+        self._stamped_msg = JointState()  # refilled for each answer: publish copies it
         reads = any(reads_state(loop.law) for loop in self._loops)
         quiet, quiet_sub = QUIET_PUB, QUIET_SUB
         for i, ns in enumerate(self._namespaces):
@@ -103,9 +92,7 @@ class FleetControllerNode(KiteNode):
                 JointState, f"{ns}/bridle_angle_cmd/stamped", qos, event_callbacks=quiet))
             self._saturated.append(self.create_publisher(Bool, f"{ns}/saturated", qos,
                                                          event_callbacks=quiet))
-            self._checks.append((InputCheck(self, f"{ns}/wind", {"vector.x": WIND_RANGE}),
-                                 InputCheck(self, f"{ns}/joint_states"),
-                                 InputCheck(self, f"{ns}/altitude_setpoint")))
+            self._inputs.append(LoopInputs(self, f"{ns}/"))
             self.create_subscription(Vector3Stamped, f"{ns}/wind",
                                      lambda m, i=i: self._on_wind(i, m), wind_qos,
                                      event_callbacks=quiet_sub)
@@ -133,21 +120,9 @@ class FleetControllerNode(KiteNode):
                                       "l_max": None})
         if self._loops and len(configs) != len(self._loops):
             raise ValueError("kites is read-only")
-        built = []
-        for i, config in enumerate(configs):
-            loop = self._loops[i] if self._loops else None
-            if loop is not None and config.setpoint != loop.config.setpoint:
-                reason = loop.unreachable(config.setpoint, config, loop.law)
-                if reason is not None:
-                    raise ValueError(f"kite {i + 1}: altitude setpoint {config.setpoint:g} m: "
-                                     f"{reason}")
-            if loop is None or law_key(config) != law_key(loop.config):
-                law = build_law(config)
-                law.setpoint = config.setpoint
-            else:
-                law = loop.law
-            built.append((config, law))
-        self._built = built
+        self._built = [(config, law_for(config, self._loops[i] if self._loops else None,
+                                        f"kite {i + 1}: altitude setpoint"))
+                       for i, config in enumerate(configs)]
         return configs
 
     def _apply(self, _configs: list[ControllerConfig]) -> None:
@@ -158,24 +133,13 @@ class FleetControllerNode(KiteNode):
     # Inputs --------------------------------------------------------------------------------
 
     def _on_wind(self, i: int, message: Vector3Stamped) -> None:
-        v = message.vector
-        if self._checks[i][0].accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
-            self._answer(i, self._loops[i].on_wind(stamp_ns(message.header.stamp), v.x,
-                                                   self._now_ns(), time.monotonic()))
+        self._answer(i, self._inputs[i].on_wind(self._loops[i], message))
 
     def _on_state(self, i: int, message: JointState) -> None:
-        loop = self._loops[i]
-        state = state_from(message, loop.config.kite)
-        if state is None:
-            self._checks[i][1].refuse("it needs joints line_angle, pitch and bridle_angle with "
-                                      "position and velocity")
-            return
-        if self._checks[i][1].accept(dict(zip(STATE_FIELDS, state, strict=True))):
-            self._answer(i, loop.on_state(stamp_ns(message.header.stamp), state,
-                                          self._now_ns(), time.monotonic()))
+        self._answer(i, self._inputs[i].on_state(self._loops[i], message))
 
     def _on_setpoint(self, i: int, message: Float64) -> None:
-        check = self._checks[i][2]
+        check = self._inputs[i].setpoint
         if not check.accept({"data": message.data}):
             return
         setpoints = [loop.config.setpoint for loop in self._loops]
@@ -202,13 +166,8 @@ class FleetControllerNode(KiteNode):
         return int(self.get_clock().now().nanoseconds)
 
     def _flush_log(self, i: int) -> None:
-        logger, log = self.get_logger(), self._loops[i].log
-        for level, text in log:
-            if level == "warning":  # one call site per severity: rclpy insists
-                logger.warning(f"{self._namespaces[i]}: {text}")
-            else:
-                logger.info(f"{self._namespaces[i]}: {text}")
-        log.clear()
+        log_lines(self.get_logger(), self._loops[i].log, f"{self._namespaces[i]}: ")
+        self._loops[i].log.clear()
 
     def _answer(self, i: int, answer: Answer | None) -> None:
         if self._loops[i].log:
@@ -218,11 +177,7 @@ class FleetControllerNode(KiteNode):
         command = answer.command
         self._cmd[i].publish(Float64(data=command.delta))
         self._saturated[i].publish(Bool(data=command.saturated))
-        stamped = JointState()
-        stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
-        stamped.name = ["bridle_angle"]
-        stamped.position = [command.delta]
-        self._stamped[i].publish(stamped)
+        self._stamped[i].publish(fill_stamped(self._stamped_msg, answer, False))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -3,7 +3,8 @@
 - A shell over :class:`kite_ros.fleet.FleetSimulation` (N
   :class:`~kite_ros.simulation.KiteSimulation` stepped together on numpy arrays), paced by one
   :class:`kite_ros.lockstep.Pacer` (wall or sim clock, ``end_time_s``, lockstep: each period
-  waits for every kite's stamped command); messages :mod:`kite_ros.nodes.flight_msgs`.
+  waits for every kite's stamped command; its plans carried out by
+  :class:`kite_ros.nodes.paced.PacedNode`); messages :mod:`kite_ros.nodes.flight_msgs`.
 - Kite k's topics are a single simulator's under ``/kite<k>`` (:data:`TOPICS`); ``/clock`` is
   the fleet's. The bridle motor only: no reel, winch or sensor model (r and l stay the kite's).
 - The wind is the fleet's own: each kite's profile (:mod:`kite_ros.wind`, the wind node's
@@ -33,13 +34,12 @@ from std_srvs.srv import Trigger
 from kite_ros import wind
 from kite_ros.actuator import MotorParams
 from kite_ros.fleet import MAX_KITES, FleetSimulation, kite_winds, namespaces
-from kite_ros.lockstep import Pacer, Period, Plan, stamp_ns
+from kite_ros.lockstep import Pacer, Period, stamp_ns
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes import simulator
 from kite_ros.nodes import wind as wind_node
 from kite_ros.nodes.common import (
     InputCheck,
-    KiteNode,
     Param,
     ParameterError,
     Topic,
@@ -50,8 +50,9 @@ from kite_ros.nodes.common import (
     topic_qos,
 )
 from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, StateMessages
+from kite_ros.nodes.paced import PacedNode
+from kite_ros.simulation import KiteSimulation
 from kite_ros.simulator_config import (
-    FROZEN,
     SimulatorConfig,
     build_config,
     describe,
@@ -61,7 +62,7 @@ from kite_ros.simulator_config import (
 
 SHARED = ("kite_params_file", "initial_delta_deg", "initial_state", "wind_speed", "physics_dt",
           "publish_rate_hz", "marker_rate_hz", "telemetry_rate_hz", "clock_mode",
-          "real_time_factor", "sim_start_time_s", "end_time_s", "lockstep",
+          "real_time_factor", "sim_start_time_s", "end_time_s", "lockstep", "lockstep_hold",
           "lockstep_start_delay_s", "lockstep_timeout_s", *field_parameters(MotorParams))
 """The simulator's parameters a fleet takes, the same for every kite."""
 WIND_SHARED = tuple(name for name in wind_node.PARAMETERS if name not in ("rate_hz", "start_time"))
@@ -159,7 +160,7 @@ class _Kite:
             lambda m: node.on_stamped_command(index, m), qos, event_callbacks=quiet_sub)
 
 
-class FleetSimulatorNode(KiteNode):
+class FleetSimulatorNode(PacedNode):
     """Integrates the fleet and publishes each kite's state; see the module docstring."""
 
     NODE_NAME = "fleet_simulator"
@@ -180,11 +181,9 @@ class FleetSimulatorNode(KiteNode):
                        in enumerate(zip(namespaces(c.kites), winds, strict=True))]
         self._tick_winds = [c.sim.pacer.wind_speed] * c.kites
         self._answered_ns = -1
-        self._clock_pub = None
         if c.sim.pacer.clock_mode == "sim":
             self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._frozen_logged = [False] * c.kites
         self._timer = self.create_timer(c.sim.pacer.timer_period_s, self._on_timer)
         if self._pacer.started:
             self._publish(0, self._pacer.tick_ns)
@@ -246,7 +245,7 @@ class FleetSimulatorNode(KiteNode):
                   if sim.frozen]
         for sim in self.fleet.kites:
             sim.restart()
-        self._frozen_logged = [False] * len(self._kites)
+        self._frozen_logged.clear()
         response.success = True
         response.message = (f"reset {len(self._kites)} kites to the initial state at t = "
                             f"{self.fleet.kites[0].t:.3f} s"
@@ -256,39 +255,26 @@ class FleetSimulatorNode(KiteNode):
 
     # Outputs: what the pacer says ----------------------------------------------------------
 
-    def _carry_out(self, plan: Plan) -> None:
-        logger = self.get_logger()
-        for level, text in plan.log:
-            if level == "warning":  # one call site per severity: rclpy insists
-                logger.warning(text)
-            else:
-                logger.info(text)
-        if plan.publish:
-            self._publish(self._pacer.published, self._pacer.tick_ns)
-        for period in plan.periods:
-            self._fly(period)
-        if plan.clock:  # still waiting: the tick's winds again too, for a late subscriber
-            for kite in self._kites:
-                for publisher, message in zip((kite.true_pub, kite.wind_pub), kite.wind,
-                                              strict=False):
-                    publisher.publish(message)
-            self._publish_clock(self._pacer.tick_ns)
-        if plan.hold:
-            self._timer.cancel()
-        if plan.resume:
-            self._timer.reset()
+    def _simulations(self) -> list[tuple[str, KiteSimulation]]:
+        return [(kite.ns, sim) for kite, sim in zip(self._kites, self.fleet.kites,
+                                                    strict=True)]
 
-    def _fly(self, period: Period) -> None:
+    def _advance(self, _period: Period) -> None:
         self.fleet.advance(self.config.sim.steps_per_publish, self._tick_winds)
-        for i, (kite, sim) in enumerate(zip(self._kites, self.fleet.kites, strict=True)):
-            if sim.frozen is not None and not self._frozen_logged[i]:
-                self._frozen_logged[i] = True
-                self.get_logger().error(
-                    f"{kite.ns} frozen at t = {sim.t:.3f} s: {FROZEN[sim.frozen]}; its last "
-                    "valid state is held (call ~/reset to fly again)")
-        self._publish(period.index, period.stamp_ns, period.waited_for)
 
-    def _publish(self, index: int, ns: int, waiting_for: tuple[str, ...] = ()) -> None:
+    def _command_safe(self) -> None:
+        for sim in self.fleet.kites:
+            sim.motor.set_command(self.config.sim.safe_delta)
+
+    def _repeat_tick(self) -> None:
+        for kite in self._kites:  # the tick's winds again too, for a late subscriber
+            for publisher, message in zip((kite.true_pub, kite.wind_pub), kite.wind,
+                                          strict=False):
+                publisher.publish(message)
+        super()._repeat_tick()
+
+    def _publish(self, index: int, ns: int, wind_stale: bool = False,
+                 command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
         """Every kite's state at stamp ``ns``, and its wind for the period from it."""
         stamp = Time(nanoseconds=ns).to_msg()
         c = self.config
@@ -307,17 +293,14 @@ class FleetSimulatorNode(KiteNode):
                 if everything or publisher is kite.wind_pub:
                     publisher.publish(message)
                 kite.wind.append(message)
-            messages = kite.messages.fill(sim.snapshot(), stamp, wind_stale=False,
+            messages = kite.messages.fill(sim.snapshot(), stamp, wind_stale=wind_stale,
+                                          command_stale=command_stale,
                                           waiting_for=waiting_for, markers=markers,
                                           telemetry=everything)
             for name, message in messages.items():
                 if name in kite.pubs:
                     kite.pubs[name].publish(message)
         self._publish_clock(ns)
-
-    def _publish_clock(self, ns: int) -> None:
-        if self._clock_pub is not None:
-            self._clock_pub.publish(Clock(clock=Time(nanoseconds=ns).to_msg()))
 
 
 def main(args: list[str] | None = None) -> int:

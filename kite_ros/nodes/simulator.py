@@ -1,7 +1,8 @@
 """The simulator node: the kite model, flown with the bridle motor, as ROS topics.
 
 - A shell over :class:`kite_ros.simulation.KiteSimulation`, paced by
-  :class:`kite_ros.lockstep.Pacer` (wall or sim clock, ``end_time_s``, lockstep), configured by
+  :class:`kite_ros.lockstep.Pacer` (wall or sim clock, ``end_time_s``, lockstep; its plans
+  carried out by :class:`kite_ros.nodes.paced.PacedNode`), configured by
   :mod:`kite_ros.simulator_config`; sensors :class:`kite_ros.sensors.SensorModel`; messages
   :mod:`kite_ros.nodes.flight_msgs`.
 - Frame ``world`` (ENU, x downwind, z up), ``kite`` at the centre of mass; SI units, radians.
@@ -25,10 +26,9 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from kite_ros import lockstep
-from kite_ros.lockstep import WIND_BUFFER, Pacer, Period, Plan, stamp_ns
+from kite_ros.lockstep import WIND_BUFFER, Pacer, Period, stamp_ns
 from kite_ros.nodes.common import (
     InputCheck,
-    KiteNode,
     ParameterError,
     bind_parameters,
     declare_parameters,
@@ -36,9 +36,10 @@ from kite_ros.nodes.common import (
     topic_qos,
 )
 from kite_ros.nodes.flight_msgs import FULL_RATE, HAVE_TF, STATE_TOPICS, StateMessages
+from kite_ros.nodes.paced import PacedNode
 from kite_ros.nodes.simulator_tables import PARAMETERS, TOPICS
+from kite_ros.simulation import KiteSimulation
 from kite_ros.simulator_config import (
-    FROZEN,
     SimulatorConfig,
     build_config,
     describe,
@@ -50,7 +51,7 @@ from kite_ros.simulator_config import (
 __all__ = ["PARAMETERS", "TOPICS", "SimulatorNode", "main"]
 
 
-class SimulatorNode(KiteNode):
+class SimulatorNode(PacedNode):
     """Integrates the kite and publishes its state; see the module docstring."""
 
     NODE_NAME = "simulator"
@@ -69,7 +70,6 @@ class SimulatorNode(KiteNode):
         self._state_pubs = {name: self.create_publisher(kind, name, qos)
                             for name, kind in STATE_TOPICS.items()}
         self._messages = StateMessages(self.sim.params)
-        self._clock_pub, self._clock_msg = None, Clock()
         self._clock_watch_until = self._clock_watched = 0.0
         if c.pacer.clock_mode == "sim":
             self._refuse_second_clock(lockstep.CLOCK_OWNER_WAIT_S)
@@ -88,7 +88,6 @@ class SimulatorNode(KiteNode):
         self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind,
                                                   wind_qos)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._frozen_logged = False
         if not HAVE_TF:
             self.get_logger().info("tf2_msgs is not installed: no world -> kite on /tf "
                                    "(pose and markers carry the same information)")
@@ -184,7 +183,7 @@ class SimulatorNode(KiteNode):
                   response: Trigger.Response) -> Trigger.Response:
         frozen = self.sim.frozen
         self.sim.restart()
-        self._frozen_logged = False
+        self._frozen_logged.clear()
         response.success = True
         response.message = (f"reset to the initial state at t = {self.sim.t:.3f} s"
                             + (f" (it was frozen: {frozen})" if frozen else ""))
@@ -193,37 +192,16 @@ class SimulatorNode(KiteNode):
 
     # Outputs: what the pacer says ----------------------------------------------------------
 
-    def _carry_out(self, plan: Plan) -> None:
-        logger = self.get_logger()
-        for level, text in plan.log:
-            if level == "warning":  # one call site per severity: rclpy insists
-                logger.warning(text)
-            else:
-                logger.info(text)
-        if plan.safe_command:
-            self.sim.motor.set_command(self.config.safe_delta)
-            if self.sim.reel is not None:
-                self.sim.reel.set_command(self.config.kite.r)
-        if plan.publish:
-            self._publish(self._pacer.published, self._pacer.tick_ns, self._pacer.wind_stale)
-        for period in plan.periods:
-            self._fly(period)
-        if plan.clock:
-            self._publish_clock(self._pacer.tick_ns)
-        if plan.hold:
-            self._timer.cancel()
-        if plan.resume:
-            self._timer.reset()
+    def _simulations(self) -> list[tuple[str, KiteSimulation]]:
+        return [("simulation", self.sim)]
 
-    def _fly(self, period: Period) -> None:
+    def _advance(self, period: Period) -> None:
         self.sim.advance(self.config.steps_per_publish, period.wind)
-        if self.sim.frozen is not None and not self._frozen_logged:
-            self._frozen_logged = True
-            self.get_logger().error(
-                f"simulation frozen at t = {self.sim.t:.3f} s: {FROZEN[self.sim.frozen]}; the "
-                "last valid state is held (call the ~/reset service to fly again)")
-        self._publish(period.index, period.stamp_ns, period.wind_stale, period.command_stale,
-                      period.waited_for)
+
+    def _command_safe(self) -> None:
+        self.sim.motor.set_command(self.config.safe_delta)
+        if self.sim.reel is not None:
+            self.sim.reel.set_command(self.config.kite.r)
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False,
                  command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
@@ -242,11 +220,6 @@ class SimulatorNode(KiteNode):
         self._publish_clock(ns)
         for name, message in messages.items():
             self._state_pubs[name].publish(message)
-
-    def _publish_clock(self, ns: int) -> None:
-        if self._clock_pub is not None:
-            self._clock_msg.clock = Time(nanoseconds=ns).to_msg()
-            self._clock_pub.publish(self._clock_msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,11 +1,14 @@
 """The simulator node's tables: its parameters and topics (``kite-simulator --help``).
 
 - :data:`PARAMETERS`: read by :func:`kite_ros.simulator_config.build_config` (SI units, degrees
-  only in ``…_deg`` names); the motor, sensor, reel and winch rows come from their dataclasses.
+  only in ``…_deg`` names); the clock and lockstep rows from :data:`PACING`, the motor, sensor,
+  reel and winch rows from their dataclasses.
 - :data:`TOPICS`: names relative to the node's namespace, SI units, radians, frame ``world``.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.parameter import Parameter
@@ -20,6 +23,46 @@ from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import Param, Topic, field_parameters
 from kite_ros.sensors import SensorParams
 from kite_ros.winch import WinchParams
+
+PACING: tuple[tuple[str, Any, str, str, tuple[float, float] | None, bool], ...] = (
+    # name, default, description, unit, range, read-only
+    ("physics_dt", 0.01, "RK4 step", "s", (1.0e-4, 0.1), True),
+    ("publish_rate_hz", 50.0, "state publication rate (an integer number of physics steps)",
+     "Hz", (0.1, 1000.0), True),
+    ("marker_rate_hz", 10.0, "markers publication rate (sim time)", "Hz", (0.1, 1000.0), True),
+    ("telemetry_rate_hz", 0.0,
+     "rate of altitude, bridle_angle, bridle_length, angle_of_attack, line_tension, "
+     "line_length, winch_power and flight_state (sim time; also on a lockstep time-out); "
+     "pose, line_angle, joint_states and /clock stay at publish_rate_hz; 0: publish_rate_hz",
+     "Hz", (0.0, 1000.0), False),
+    ("clock_mode", "wall", "wall: real time | sim: publish /clock, run at real_time_factor", "",
+     None, True),
+    ("real_time_factor", 0.0, "sim mode: sim seconds per wall second; 0: as fast as possible",
+     "", (0.0, 10000.0), True),
+    ("sim_start_time_s", 1.0, "sim mode: sim time of the initial state", "s", (0.0, 1.0e9),
+     True),
+    ("end_time_s", 0.0,
+     "sim time after the initial state at which the simulation holds (the last tick at or "
+     "before it); 0: no end; raising it flies on", "s", (0.0, 1.0e9), False),
+    ("lockstep", False, "sim mode: wait for answers before each period", "", None, True),
+    ("lockstep_command", True,
+     "lockstep: wait for a bridle_angle_cmd/stamped at/after the state's time", "", None, True),
+    ("lockstep_wind_period_s", 0.0,
+     "lockstep: also wait for a wind sample stamped after t - this; 0: do not wait for wind",
+     "s", (0.0, 60.0), True),
+    ("lockstep_hold", False,
+     "lockstep: hold the first tick until this is set false (an orchestrator's start gate: "
+     "it starts the node held and releases it once its nodes are subscribed); the hold and "
+     "the release are logged; once the run has started it holds nothing (said)", "", None,
+     False),
+    ("lockstep_start_delay_s", 0.5,
+     "lockstep: wall time between seeing the answering nodes (and the release of "
+     "lockstep_hold) and the first tick, for them to discover each other", "s", (0.0, 60.0),
+     False),
+    ("lockstep_timeout_s", 1.0, "lockstep: longest wait for an answer (wall time)", "s",
+     (0.001, 3600.0), False),
+)
+"""The pacer's rows (:class:`kite_ros.lockstep.PacerConfig`), the fleet's too."""
 
 PARAMETERS: dict[str, Param] = {
     "kite_params_file": Param(
@@ -44,45 +87,8 @@ PARAMETERS: dict[str, Param] = {
         "kite's r)"),
     "safe_delta_deg": Param(55.0, "stale_command safe: the bridle angle commanded", "deg",
                             (1.0, 179.0)),
-    "physics_dt": Param(0.01, "RK4 step", "s", (1.0e-4, 0.1), read_only=True),
-    "publish_rate_hz": Param(
-        50.0, "state publication rate (an integer number of physics steps)", "Hz", (0.1, 1000.0),
-        read_only=True),
-    "marker_rate_hz": Param(
-        10.0, "markers publication rate (sim time)", "Hz", (0.1, 1000.0), read_only=True),
-    "telemetry_rate_hz": Param(
-        0.0, "rate of altitude, bridle_angle, bridle_length, angle_of_attack, line_tension, "
-        "line_length, winch_power and flight_state (sim time; also on a lockstep time-out); "
-        "pose, line_angle, joint_states and /clock stay at publish_rate_hz; 0: publish_rate_hz",
-        "Hz", (0.0, 1000.0)),
-    "clock_mode": Param(
-        "wall", "wall: real time | sim: publish /clock, run at real_time_factor", read_only=True),
-    "real_time_factor": Param(
-        0.0, "sim mode: sim seconds per wall second; 0: as fast as possible", "", (0.0, 10000.0),
-        read_only=True),
-    "sim_start_time_s": Param(
-        1.0, "sim mode: sim time of the initial state", "s", (0.0, 1.0e9), read_only=True),
-    "end_time_s": Param(
-        0.0,
-        "sim time after the initial state at which the simulation holds (the last tick at or "
-        "before it); 0: no end; raising it flies on",
-        "s", (0.0, 1.0e9)),
-    "lockstep": Param(False, "sim mode: wait for answers before each period", read_only=True),
-    "lockstep_command": Param(
-        True, "lockstep: wait for a bridle_angle_cmd/stamped at/after the state's time",
-        read_only=True),
-    "lockstep_wind_period_s": Param(
-        0.0,
-        "lockstep: also wait for a wind sample stamped after t - this; 0: do not wait for wind",
-        "s", (0.0, 60.0), read_only=True),
-    "lockstep_start_delay_s": Param(
-        0.5,
-        "lockstep: wall time between seeing the answering nodes and the first tick, for them to "
-        "discover each other; live: an orchestrator holds the start with a long one and sets 0 "
-        "once its nodes are subscribed",
-        "s", (0.0, 60.0)),
-    "lockstep_timeout_s": Param(
-        1.0, "lockstep: longest wait for an answer (wall time)", "s", (0.001, 3600.0)),
+    **{name: Param(default, description, unit, bounds, read_only=fixed)
+       for name, default, description, unit, bounds, fixed in PACING},
     **field_parameters(MotorParams),
     **field_parameters(SensorParams, read_only=True),
     "reel_enabled": Param(
