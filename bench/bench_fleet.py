@@ -14,27 +14,34 @@ bounded to ``--window-s`` of wall time after its first tick:
    speed drops below 1; one bisection between the last two rungs; then that N at
    ``real_time_factor: 1`` must fly ≥ 0.99 s of sim time per wall second.
 
-Prints the load average before and after: the machine is shared.
+Prints the load average before and after: the machine is shared. ``--profile DIR``: py-spy
+(the ``bench`` extra) samples both fleet nodes of the N = 10 run for a few seconds and prints
+their busiest frames; ``--only-ten`` stops after that run.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import harness
+from bench_nodes import BIN, top_frames
 
 RATE_HZ = 50.0
 PERIOD_S = 1.0 / RATE_HZ
 REAL_TIME = 0.99
 """Share of the wall clock a real-time run must fly (sim s per wall s)."""
 TICK_S = os.sysconf("SC_CLK_TCK")
+PROFILE_S = 5.0
+"""Wall time py-spy samples each node (``--profile``)."""
 
 
 def cpu_seconds(pid: int) -> float:
@@ -66,7 +73,7 @@ def start(launcher, kites: int, rtf: float) -> dict:
 
 
 def fly(log_dir: Path, session, kites: int, window_s: float,
-        rtf: float = 0.0) -> tuple[float, float]:
+        rtf: float = 0.0, profile: Path | None = None) -> tuple[float, float]:
     """One bounded run; prints it and returns its speed (sim s per wall s) and the CPU (ms) of
     its busiest process per kite and period."""
     from rosgraph_msgs.msg import Clock
@@ -93,7 +100,13 @@ def fly(log_dir: Path, session, kites: int, window_s: float,
         probe.spin_for(0.5)
         t0, wall0 = sim_t(), time.monotonic()
         cpu0 = {name: cpu_seconds(node.pid) for name, node in nodes.items()}
+        spies = [] if profile is None else [subprocess.Popen(
+            [str(BIN / "py-spy"), "record", "--pid", str(node.pid), "-d", f"{PROFILE_S:g}",
+             "-r", "250", "-f", "raw", "--nonblocking", "-o", str(profile / f"{name}.txt")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for name, node in nodes.items()]
         probe.spin_for(window_s)
+        for spy in spies:
+            spy.wait()
         wall = time.monotonic() - wall0
         speed = (sim_t() - t0) / wall
         cpu = {name: (cpu_seconds(node.pid) - cpu0[name]) / wall for name, node in nodes.items()}
@@ -126,7 +139,11 @@ def main() -> None:
     parser.add_argument("--law", default="open_loop",
                         help="every controller's law (default open_loop, section 6's; lqr costs "
                              "a fraction of its equilibrium solve per update)")
+    parser.add_argument("--profile", type=Path, help="py-spy the N = 10 run's nodes into DIR")
+    parser.add_argument("--only-ten", action="store_true", help="stop after the N = 10 run")
     args = parser.parse_args()
+    if args.profile:
+        args.profile.mkdir(parents=True, exist_ok=True)
     global TELEMETRY_EVERY, LAW
     TELEMETRY_EVERY, LAW = args.telemetry_every, args.law
     ladder = [int(n) for n in args.ladder.split(",")]
@@ -139,11 +156,17 @@ def main() -> None:
         print("1. baseline, lockstep 50 Hz:")
         single, single_cpu = fly(log_dir, session, 0, args.window_s)
         print("2. lockstep speed at N = 10:")
-        ten, ten_cpu = fly(log_dir, session, 10, args.window_s)
+        ten, ten_cpu = fly(log_dir, session, 10, args.window_s, profile=args.profile)
         print(f"   N = 10: {ten:.2f}x real time, {ten / single:.2f} of the single kite's speed; "
               f"{10 * ten / single:.2f}x its kite-seconds per wall second (same run); the "
               f"busiest process's CPU per kite-period {ten_cpu:.2f} ms against {single_cpu:.2f} ms"
               f" (a core at 50 Hz would carry {1e3 / 50 / ten_cpu:.0f} kites at that cost)")
+        if args.profile:
+            for path in sorted(args.profile.glob("*.txt")):
+                print(f"   py-spy, fleet {path.stem} (N = 10, lockstep):")
+                print("\n".join(top_frames(path, 14)))
+        if args.only_ten:
+            return
         print("3. the largest N in real time at 50 Hz:")
         holds, fails = 0, None
         for n in ladder:
