@@ -297,6 +297,11 @@ class KiteNode(Node):
         return None
 
 
+def heard(publisher: Any) -> bool:
+    """Whether ``publisher`` has a subscriber now (one matched later gets the next message)."""
+    return bool(publisher.get_subscription_count())
+
+
 def log_lines(logger: Any, lines: Sequence[tuple[str, str]], prefix: str = "") -> None:
     """Log a pure module's ``(level, text)`` lines (``info``, ``warning``) after ``prefix``."""
     for level, text in lines:

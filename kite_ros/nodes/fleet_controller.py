@@ -32,6 +32,7 @@ from kite_ros.nodes.common import (
     Topic,
     bind_parameters,
     declare_parameters,
+    heard,
     log_lines,
     run_node,
     topic_qos,
@@ -174,10 +175,14 @@ class FleetControllerNode(KiteNode):
             self._flush_log(i)
         if answer is None:
             return
+        # Only where someone listens: in lockstep the fleet simulator hears the stamped one only.
         command = answer.command
-        self._cmd[i].publish(Float64(data=command.delta))
-        self._saturated[i].publish(Bool(data=command.saturated))
-        self._stamped[i].publish(fill_stamped(self._stamped_msg, answer, False))
+        if heard(self._stamped[i]):
+            self._stamped[i].publish(fill_stamped(self._stamped_msg, answer, False))
+        if heard(self._cmd[i]):
+            self._cmd[i].publish(Float64(data=command.delta))
+        if heard(self._saturated[i]):
+            self._saturated[i].publish(Bool(data=command.saturated))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -46,10 +46,11 @@ from kite_ros.nodes.common import (
     bind_parameters,
     declare_parameters,
     field_parameters,
+    heard,
     run_node,
     topic_qos,
 )
-from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, StateMessages
+from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, TELEMETRY, StateMessages
 from kite_ros.nodes.paced import PacedNode
 from kite_ros.simulation import KiteSimulation
 from kite_ros.simulator_config import (
@@ -148,6 +149,9 @@ class _Kite:
         self.messages = StateMessages(node.config.sim.kite)  # refilled each period
         self.answer_ns = -1
         self.wind: list[Vector3Stamped] = []  # the tick's two wind messages, for repeats
+        self.wind_msgs = [Vector3Stamped(), Vector3Stamped()]  # true, measured: refilled
+        for message in self.wind_msgs:
+            message.header.frame_id = FRAME_ID
         self.cmd_check = node.delta_check(f"{ns}/bridle_angle_cmd")
         self.stamped_check = node.delta_check(f"{ns}/bridle_angle_cmd/stamped")
         quiet_sub = QUIET_SUB
@@ -275,7 +279,11 @@ class FleetSimulatorNode(PacedNode):
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False,
                  command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
-        """Every kite's state at stamp ``ns``, and its wind for the period from it."""
+        """Every kite's state at stamp ``ns``, and its wind for the period from it.
+
+        A topic nobody subscribes to is not published (nor its message filled): with N kites
+        that is most of them, and each ``publish()`` costs about 50 µs whether heard or not.
+        """
         stamp = Time(nanoseconds=ns).to_msg()
         c = self.config
         t = max((ns - self._t0_ns) * 1e-9, 0.0)  # profile time, as the wind node reckons it
@@ -284,22 +292,23 @@ class FleetSimulatorNode(PacedNode):
         for i, (kite, sim) in enumerate(zip(self._kites, self.fleet.kites, strict=True)):
             true_speed = float(kite.profile(t))
             self._tick_winds[i] = measured = kite.anemometer.measure(true_speed)
-            kite.wind = []
-            for publisher, speed in ((kite.true_pub, true_speed), (kite.wind_pub, measured)):
-                message = Vector3Stamped()
+            kite.wind = kite.wind_msgs
+            for publisher, message, speed in zip((kite.true_pub, kite.wind_pub), kite.wind,
+                                                 (true_speed, measured), strict=True):
                 message.header.stamp = stamp
-                message.header.frame_id = FRAME_ID
                 message.vector.x = speed
-                if everything or publisher is kite.wind_pub:
+                if (everything or publisher is kite.wind_pub) and heard(publisher):
                     publisher.publish(message)
-                kite.wind.append(message)
-            messages = kite.messages.fill(sim.snapshot(), stamp, wind_stale=wind_stale,
-                                          command_stale=command_stale,
-                                          waiting_for=waiting_for, markers=markers,
-                                          telemetry=everything)
+            heard_pubs = {name: pub for name, pub in kite.pubs.items() if heard(pub)}
+            if not heard_pubs:
+                continue
+            messages = kite.messages.fill(
+                sim.snapshot(), stamp, wind_stale=wind_stale, command_stale=command_stale,
+                waiting_for=waiting_for, markers=markers and "markers" in heard_pubs,
+                telemetry=everything and not heard_pubs.keys().isdisjoint(TELEMETRY))
             for name, message in messages.items():
-                if name in kite.pubs:
-                    kite.pubs[name].publish(message)
+                if name in heard_pubs:
+                    heard_pubs[name].publish(message)
         self._publish_clock(ns)
 
 
