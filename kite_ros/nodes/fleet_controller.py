@@ -187,5 +187,5 @@ class FleetControllerNode(KiteNode):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros fleet_controller`` / ``kite-fleet-controller``."""
-    return run_node(FleetControllerNode, args, PARAMETERS, TOPICS)
+    return run_node(FleetControllerNode, args, PARAMETERS, TOPICS, events=True)
 

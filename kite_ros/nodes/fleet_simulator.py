@@ -314,4 +314,4 @@ class FleetSimulatorNode(PacedNode):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros fleet_simulator`` / ``kite-fleet-simulator``."""
-    return run_node(FleetSimulatorNode, args, PARAMETERS, TOPICS)
+    return run_node(FleetSimulatorNode, args, PARAMETERS, TOPICS, events=True)
