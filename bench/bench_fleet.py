@@ -120,7 +120,8 @@ def fly(log_dir: Path, session, kites: int, window_s: float,
               "wall s); CPU " + ", ".join(f"{n} {v * 100:.0f} %" for n, v in cpu.items())
               + "; CPU per kite-period " + ", ".join(f"{n} {v:.2f} ms"
                                                     for n, v in per_kite_ms.items())
-              + (" (lockstep time-outs)" if timeouts else ""), flush=True)
+              + (" (lockstep time-outs)" if timeouts else "")
+              + f"; load {os.getloadavg()[0]:.1f}", flush=True)
         return speed, max(per_kite_ms.values())
     finally:
         launcher.stop_all()
