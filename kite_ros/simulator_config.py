@@ -6,7 +6,7 @@
   (:mod:`kite_ros.parameter_fields`): :class:`~kite_ros.actuator.MotorParams`,
   :class:`~kite_ros.actuator.ReelParams`, :class:`~kite_ros.sensors.SensorParams`.
 - :func:`make_simulation` builds the :class:`~kite_ros.simulation.KiteSimulation` of a config;
-  :func:`stamped_command` reads a stamped command's joints (δ in rad, r in m).
+  :func:`stamped_command` reads a stamped command's joints (δ in rad, r and l in m).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.lockstep import NS, PacerConfig
@@ -25,8 +25,9 @@ from kite_ros.sensors import SensorParams
 from kite_ros.simulation import FlightSnapshot, KiteSimulation
 from kite_ros.winch import WinchParams
 
-__all__ = ["FROZEN", "SimulatorConfig", "build_config", "describe", "input_ranges",
-           "make_simulation", "motor_from", "reel_from", "stamped_command", "winch_from"]
+__all__ = ["FROZEN", "SimulatorConfig", "StampedCommand", "build_config", "describe",
+           "input_ranges", "make_simulation", "motor_from", "reel_from", "stamped_command",
+           "winch_from"]
 
 #: Why a simulation froze, by :attr:`KiteSimulation.frozen`.
 FROZEN = {"zenith": "the line reached the zenith (Γ ≥ 90°), the model's validity limit",
@@ -132,30 +133,50 @@ def input_ranges(config: SimulatorConfig) -> dict[str, dict[str, tuple[float, fl
     m, reel, winch, kite = config.motor, config.reel, config.winch, config.kite
     delta = (m.delta_min, m.delta_max)
     r = (reel.r_min, reel.r_max) if reel is not None else (kite.r, kite.r)
+    line = (winch.l_min, winch.l_max) if winch is not None else (kite.l, kite.l)
     return {"bridle_angle_cmd": {"data": delta},
-            "bridle_angle_cmd/stamped": {"position": delta, "bridle_length": r},
+            "bridle_angle_cmd/stamped": {"position": delta, "bridle_length": r,
+                                         "line_length": line},
             "bridle_length_cmd": {"data": r},
-            "line_length_cmd": {"data": (winch.l_min, winch.l_max) if winch is not None
-                                else (kite.l, kite.l)},
+            "line_length_cmd": {"data": line},
             "wind": {"vector.x": WIND_RANGE}}
 
 
-def stamped_command(names: Sequence[str], positions: Sequence[float],
-                    reel_on: bool) -> tuple[float, float | None]:
-    """(δ, r or None) of a ``bridle_angle_cmd/stamped`` message's joints; ``ValueError``: why not.
+class StampedCommand(NamedTuple):
+    """The commands of one ``bridle_angle_cmd/stamped`` message.
 
-    ``names`` and ``positions`` are the message's; r only with the joint ``bridle_length``.
+    ``delta`` (rad); ``r`` and ``line_length`` (m), or ``None`` when the message has no
+    ``bridle_length`` / ``line_length`` joint.
+    """
+
+    delta: float
+    r: float | None
+    line_length: float | None
+
+
+def stamped_command(names: Sequence[str], positions: Sequence[float], reel_on: bool,
+                    winch_on: bool = False) -> StampedCommand:
+    """The commands of a ``bridle_angle_cmd/stamped`` message's joints; ``ValueError``: why not.
+
+    ``names`` and ``positions`` are the message's; r only with the joint ``bridle_length``
+    (and the reel on), l only with the joint ``line_length`` (and the winch on).
     """
     if "bridle_angle" not in names or names.index("bridle_angle") >= len(positions):
         raise ValueError("no position for joint 'bridle_angle'")
     delta = float(positions[names.index("bridle_angle")])
-    if "bridle_length" not in names:
-        return delta, None
-    if not reel_on:
-        raise ValueError("joint 'bridle_length' but the reel is off (reel_enabled: false)")
-    if names.index("bridle_length") >= len(positions):
-        raise ValueError("joint 'bridle_length' without a position")
-    return delta, float(positions[names.index("bridle_length")])
+    optional: dict[str, float | None] = {}
+    for joint, on, what in (("bridle_length", reel_on, "the reel is off (reel_enabled: false)"),
+                            ("line_length", winch_on,
+                             "the winch is off (winch_enabled: false)")):
+        optional[joint] = None
+        if joint not in names:
+            continue
+        if not on:
+            raise ValueError(f"joint {joint!r} but {what}")
+        if names.index(joint) >= len(positions):
+            raise ValueError(f"joint {joint!r} without a position")
+        optional[joint] = float(positions[names.index(joint)])
+    return StampedCommand(delta, optional["bridle_length"], optional["line_length"])
 
 
 def describe(config: SimulatorConfig, start: FlightSnapshot) -> str:

@@ -68,14 +68,25 @@ def test_a_bad_motor_or_reel_value_is_refused_naming_its_parameters():
 
 
 def test_a_stamped_command_gives_delta_and_r_or_says_why_not():
-    assert stamped_command(["bridle_angle"], [0.9], False) == (0.9, None)
-    assert stamped_command(["bridle_length", "bridle_angle"], [1.1, 0.9], True) == (0.9, 1.1)
+    assert stamped_command(["bridle_angle"], [0.9], False) == (0.9, None, None)
+    assert stamped_command(["bridle_length", "bridle_angle"], [1.1, 0.9], True) == \
+        (0.9, 1.1, None)
     with pytest.raises(ValueError, match="no position for joint 'bridle_angle'"):
         stamped_command(["bridle_angle"], [], False)
     with pytest.raises(ValueError, match="the reel is off"):
         stamped_command(["bridle_angle", "bridle_length"], [0.9, 1.0], False)
     with pytest.raises(ValueError, match="'bridle_length' without a position"):
         stamped_command(["bridle_angle", "bridle_length"], [0.9], True)
+    # The winch's line, joint line_length, only with the winch on.
+    command = stamped_command(["bridle_angle", "bridle_length", "line_length"],
+                              [0.9, 1.1, 101.5], True, winch_on=True)
+    assert command == (0.9, 1.1, 101.5) and command.line_length == 101.5
+    assert stamped_command(["line_length", "bridle_angle"], [99.0, 0.9], False,
+                           winch_on=True) == (0.9, None, 99.0)
+    with pytest.raises(ValueError, match="'line_length' but the winch is off"):
+        stamped_command(["bridle_angle", "line_length"], [0.9, 101.0], False)
+    with pytest.raises(ValueError, match="'line_length' without a position"):
+        stamped_command(["bridle_angle", "line_length"], [0.9], False, winch_on=True)
 
 
 def test_telemetry_rate_decimates_by_whole_periods_and_refuses_what_it_cannot_do():
@@ -96,5 +107,9 @@ def test_input_ranges_follow_the_motor_reel_and_winch():
     reel = ReelParams()
     with_reel = input_ranges(build_config(defaults() | {"reel_enabled": True}))
     assert with_reel["bridle_angle_cmd/stamped"]["bridle_length"] == (reel.r_min, reel.r_max)
+    with_winch = input_ranges(build_config(defaults() | {"winch_enabled": True, "l_min": 50.0,
+                                                          "l_max": 120.0}))
+    assert with_winch["bridle_angle_cmd/stamped"]["line_length"] == (50.0, 120.0)
+    assert with_winch["line_length_cmd"]["data"] == (50.0, 120.0)
     assert set(ranges) == {"bridle_angle_cmd", "bridle_angle_cmd/stamped", "bridle_length_cmd",
                            "line_length_cmd", "wind"}

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
+from harness import deep_qos
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
+from kite_ros.control import fly
 from kite_ros.model import KiteParams
 
 pytestmark = pytest.mark.ros
@@ -95,3 +98,48 @@ def test_the_controllers_winch_mode_commands_the_simulators_winch(launch, probe)
         lambda: lengths.messages and lengths.messages[-1].data > KITE.l + 0.2, 20.0), output()
     assert commands.messages[-1].data > KITE.l
     assert all(node.returncode is None for node in nodes.values()), output()
+
+
+def test_a_lockstep_run_with_the_winch_is_the_pure_flight(launch, probe):
+    """The stamped command carries the winch's l: the nodes fly what ``fly`` flies, to rounding.
+
+    Before the line joint was in ``bridle_angle_cmd/stamped`` the simulator flew each period on
+    whichever ``line_length_cmd`` had arrived, usually the previous period's.
+    """
+    period_s, start_s, t_end = 0.02, 1.0, 20.0
+    joints = probe.subscribe("/joint_states", JointState, deep_qos())
+    lockstep = {"lockstep": True, "lockstep_wind_period_s": period_s}
+    winch = {"l_min": 10.0, "l_max": 150.0}
+    nodes = {
+        "controller": launch("controller", params={
+            "use_sim_time": True, **lockstep, **winch, "law": "pid", "rate_hz": 1 / period_s}),
+        "simulator": launch("simulator", params={
+            "clock_mode": "sim", **lockstep, **winch, "winch_enabled": True,
+            "lockstep_timeout_s": 60.0, "sim_start_time_s": start_s})}
+
+    def output() -> str:
+        return "\n".join(f"--- {name}\n{node.output()}" for name, node in nodes.items())
+
+    assert probe.wait_for_publishers("/joint_states", 1, timeout=STARTUP_S), output()
+    assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, STARTUP_S), output()
+    nodes["wind"] = launch("wind", params={"rate_hz": 1 / period_s, "use_sim_time": True})
+
+    def stamp_s(message) -> float:
+        return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9 - start_s
+
+    assert probe.spin_until(lambda: joints.messages and stamp_s(joints.messages[-1]) >= t_end,
+                            120.0), output()
+    names = list(joints.messages[-1].name)
+    t = np.array([stamp_s(m) for m in joints.messages])
+    line = np.array([m.position[names.index("line_length")] for m in joints.messages])
+    gamma = np.array([m.position[names.index("line_angle")] for m in joints.messages])
+    keep = t <= t_end + 1e-9
+    assert keep.sum() > 0.9 * t_end / period_s  # the probe saw (nearly) every period
+    pure = fly(KITE, "pid", 7.0, t_end, rate_hz=1 / period_s, l_range=(10.0, 150.0))
+    index = np.round(t[keep] / pure.t[1]).astype(int)
+    assert np.ptp(pure.l) > 0.2  # the winch mode walks the line (≤ 0.1 m/s)
+    assert np.max(np.abs(line[keep] - pure.l[index])) < 1e-9
+    assert np.max(np.abs(line[keep] * np.sin(gamma[keep]) - pure.altitude_q[index])) < 1e-9
+    for name, node in nodes.items():
+        assert node.returncode is None, f"{name} ended:\n{node.output()}"
+        assert "Traceback" not in node.output()

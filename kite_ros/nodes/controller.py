@@ -108,8 +108,8 @@ TOPICS: dict[str, Topic] = {
                                when="r_min/r_max set"),
     "bridle_angle_cmd/stamped": Topic(
         "publishes", JointState,
-        "the same command(s), joint bridle_angle (and bridle_length with r_min/r_max), stamped "
-        "with the time (tick) it answers", "rad, m"),
+        "the same command(s), joint bridle_angle (and bridle_length with r_min/r_max, "
+        "line_length with l_min/l_max), stamped with the time (tick) it answers", "rad, m"),
     "line_length_cmd": Topic("publishes", Float64,
                              "the ground winch's command l, when the law commands it", "m",
                              when="l_min/l_max set"),
@@ -259,8 +259,10 @@ class ControllerNode(KiteNode):
         # The stamped command first: it answers a lockstep tick, the rest can follow.
         stamped = self._stamped_msg
         stamped.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
-        stamped.name = ["bridle_angle", "bridle_length"] if moves_r else ["bridle_angle"]
-        stamped.position = [command.delta, command.r] if moves_r else [command.delta]
+        joints = {"bridle_angle": command.delta, "bridle_length": command.r if moves_r else None,
+                  "line_length": command.line_length}
+        stamped.name = [name for name, value in joints.items() if value is not None]
+        stamped.position = [value for value in joints.values() if value is not None]
         self._stamped.publish(stamped)
         self._cmd.publish(Float64(data=command.delta))
         if moves_r:

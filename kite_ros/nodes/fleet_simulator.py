@@ -227,7 +227,7 @@ class FleetSimulatorNode(KiteNode):
         """Kite ``index``'s stamped command: it answers the ticks up to its stamp, for that kite."""
         kite = self._kites[index]
         try:
-            delta, _ = stamped_command(list(message.name), message.position, False)
+            delta = stamped_command(list(message.name), message.position, False).delta
         except ValueError as error:
             kite.stamped_check.refuse(str(error))
             return

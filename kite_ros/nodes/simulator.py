@@ -159,18 +159,21 @@ class SimulatorNode(KiteNode):
     def _on_stamped_command(self, message: JointState) -> None:
         check = self._checks["bridle_angle_cmd/stamped"]
         try:
-            delta, length = stamped_command(list(message.name), message.position,
-                                            self.sim.reel is not None)
+            command = stamped_command(list(message.name), message.position,
+                                      self.sim.reel is not None, self.sim.winch is not None)
         except ValueError as error:
             check.refuse(str(error))
             return
-        if not check.accept({"position": delta} if length is None
-                            else {"position": delta, "bridle_length": length}):
+        fields = {"position": command.delta, "bridle_length": command.r,
+                  "line_length": command.line_length}
+        if not check.accept({k: v for k, v in fields.items() if v is not None}):
             return
-        # Both commands from the one message that answers the tick: lockstep stays bit for bit.
-        self.sim.motor.set_command(delta)
-        if length is not None and self.sim.reel is not None:
-            self.sim.reel.set_command(length)
+        # Every command from the one message that answers the tick: lockstep stays bit for bit.
+        self.sim.motor.set_command(command.delta)
+        if command.r is not None and self.sim.reel is not None:
+            self.sim.reel.set_command(command.r)
+        if command.line_length is not None and self.sim.winch is not None:
+            self.sim.winch.set_command(command.line_length)
         self._carry_out(self._pacer.command_received())
         self._carry_out(self._pacer.on_command(stamp_ns(message.header.stamp), time.monotonic()))
 

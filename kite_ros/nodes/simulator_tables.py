@@ -136,8 +136,8 @@ TOPICS: dict[str, Topic] = {
         "[l_min, l_max])", "m"),
     "bridle_angle_cmd/stamped": Topic(
         "subscribes", JointState,
-        "the same, joint bridle_angle (and bridle_length, m, with the reel); its stamp answers a "
-        "lockstep tick", "rad, m"),
+        "the same, joint bridle_angle (and bridle_length, m, with the reel; line_length, m, "
+        "with the winch); its stamp answers a lockstep tick", "rad, m"),
     "wind": Topic("subscribes", Vector3Stamped,
                   "the wind, x = W0, held (lockstep: samples kept for their ticks)", "m/s"),
     "~/reset": Topic("serves", Trigger, "fly again from the initial state"),
