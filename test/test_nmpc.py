@@ -141,14 +141,21 @@ def test_holds_the_hopf_band_better_than_open_loop():
     # The Hopf-band tuning: lighter damping of the climb rate than the gust's default.
     nmpc = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0))),
                 params.l * math.sin(eq.gamma), PERIOD, NmpcParams(climb_scale=0.2))
-    errors = {}
+    errors, flights = {}, {}
     for name, law in (("open_loop", "open_loop"), ("nmpc", nmpc)):
-        flight = fly(params, law, wind, 20.0, delta0=delta, x0=x0)
+        flight = flights[name] = fly(params, law, wind, 20.0, delta0=delta, x0=x0)
         late = flight.t > 14.0
         errors[name] = float(np.degrees(np.abs(flight.x[late, 0] - eq.gamma)).max())
     assert errors["open_loop"] > 0.4, errors
     assert errors["nmpc"] < 0.2, errors
     assert errors["nmpc"] < 0.5 * errors["open_loop"], errors
+    # It holds *this* equilibrium, in the band: Q has a second one at this wind, δ = 51.3°,
+    # θ = 8.71°, stable, which a reference following the measured pitch led the plan to
+    # (δ 51.5° at 20 s). Here δ stays within the band (60.7-75.5° at 6.5 m/s) and θ ends on
+    # the band's pitch, 12.83°.
+    flight = flights["nmpc"]
+    assert np.degrees(flight.delta.min()) > 60.0
+    assert abs(math.degrees(flight.x[-1, 2] - eq.theta)) < 0.5
 
 
 def test_without_a_compiler_the_model_is_interpreted(monkeypatch, caplog):

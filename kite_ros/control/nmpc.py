@@ -564,19 +564,24 @@ class Nmpc:
                   theta_measured: float) -> np.ndarray:
         """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged.
 
-        With r a control the operating point's δ starts from the previous operating point's,
-        not from the measured δ: the pair (δ, r) that holds Q is a valley, and a reference
-        that followed the kite along it fed the kite's swing back into the plan (a limit
-        cycle of δ over 38.5–55° and r over 0.74–1.27 m, 13 s period, in the section-6 gust).
+        The operating point's δ and θ start from the previous operating point's (after a
+        reset, from the measured ones), not from the kite's:
+        - with r a control, the pair (δ, r) that holds Q is a valley, and a reference that
+          followed the kite along it fed the kite's swing back into the plan (a limit cycle of
+          δ over 38.5–55° and r over 0.74–1.27 m, 13 s period, in the section-6 gust);
+        - with r fixed, the setpoint may have two equilibria (two pitches, eq. 24), one in the
+          Hopf band: a reference that took the root nearest the measured pitch let the plan
+          carry the kite out of the band to the other one (δ 67° → 51.3° in 20 s at 6.5 m/s).
         """
-        delta_anchor = delta_measured
-        if self.moves_r and self._terminal_key is not None:
+        delta_anchor, theta_anchor = delta_measured, theta_measured
+        if self._terminal_key is not None:
             delta_anchor = float(self._terminal_value[self._nz])
+            theta_anchor = float(self._terminal_value[2])
         key = (wind, self.setpoint, r_measured, delta_anchor)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
-        z_ref, u_ref = self._operating_point(wind, r_measured, delta_anchor, theta_measured)
+        z_ref, u_ref = self._operating_point(wind, r_measured, delta_anchor, theta_anchor)
         _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind, r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
         cost_to_go = _dare(a, b, weight.T @ weight, self._move_weight)
@@ -603,8 +608,9 @@ class Nmpc:
         return z0
 
     def reset(self, measurement: Measurement) -> None:
-        """Forget the plan (no warm start, no fallback plan); the applied δ, r are the last move."""
+        """Forget the plan and the operating point followed; the applied δ, r are the last move."""
         self._guess = None
+        self._terminal_key = None
         self._sent = np.array([measurement.delta, measurement.r][:self._nu])
 
     def update(self, measurement: Measurement) -> NmpcCommand:
