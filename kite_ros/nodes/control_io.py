@@ -4,8 +4,9 @@
   topic's check), in a namespace; each message handed to the loop returns its answer, if any.
 - :func:`input_qos`: the wind's and the state's QoS (lockstep: deep enough for the samples
   running ahead of their ticks).
-- :func:`fill_stamped`: an answer as the stamped command (joint ``bridle_angle``, rad, and with
-  the reel ``bridle_length``, m), stamped with the tick it answers.
+- :func:`fill_stamped`: an answer as the stamped command (joint ``bridle_angle``, rad, with
+  the reel ``bridle_length``, m, with the winch ``line_length``, m), stamped with the tick it
+  answers.
 """
 
 from __future__ import annotations
@@ -68,9 +69,15 @@ class LoopInputs:
 
 
 def fill_stamped(message: JointState, answer: Answer, moves_r: bool) -> JointState:
-    """``message`` refilled as ``answer``'s stamped command (publish copies it)."""
+    """``message`` refilled as ``answer``'s stamped command (publish copies it).
+
+    Joint ``bridle_angle``, then ``bridle_length`` with ``moves_r`` and ``line_length`` when the
+    law commands l.
+    """
     command = answer.command
     message.header.stamp = Time(nanoseconds=answer.stamp_ns).to_msg()
-    message.name = ["bridle_angle", "bridle_length"] if moves_r else ["bridle_angle"]
-    message.position = [command.delta, command.r] if moves_r else [command.delta]
+    joints = {"bridle_angle": command.delta, "bridle_length": command.r if moves_r else None,
+              "line_length": command.line_length}
+    message.name = [name for name, value in joints.items() if value is not None]
+    message.position = [value for value in joints.values() if value is not None]
     return message

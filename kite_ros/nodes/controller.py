@@ -96,8 +96,8 @@ TOPICS: dict[str, Topic] = {
                                when="r_min/r_max set"),
     "bridle_angle_cmd/stamped": Topic(
         "publishes", JointState,
-        "the same command(s), joint bridle_angle (and bridle_length with r_min/r_max), stamped "
-        "with the time (tick) it answers", "rad, m"),
+        "the same command(s), joint bridle_angle (and bridle_length with r_min/r_max, "
+        "line_length with l_min/l_max), stamped with the time (tick) it answers", "rad, m"),
     "line_length_cmd": Topic("publishes", Float64,
                              "the ground winch's command l, when the law commands it", "m",
                              when="l_min/l_max set"),

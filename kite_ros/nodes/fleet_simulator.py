@@ -230,7 +230,7 @@ class FleetSimulatorNode(PacedNode):
         """Kite ``index``'s stamped command: it answers the ticks up to its stamp, for that kite."""
         kite = self._kites[index]
         try:
-            delta, _ = stamped_command(list(message.name), message.position, False)
+            delta = stamped_command(list(message.name), message.position, False).delta
         except ValueError as error:
             kite.stamped_check.refuse(str(error))
             return
