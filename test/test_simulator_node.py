@@ -504,6 +504,25 @@ def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch
         "a bridle_angle_cmd/stamped stamped at or after the tick"]
 
 
+def test_lockstep_hold_keeps_the_first_tick_until_released_and_says_so(launch, probe):
+    """The orchestrator's start gate: held however long, started once set false, both logged."""
+    probe.publisher("/bridle_angle_cmd/stamped", JointState)  # seen, but it never answers
+    node, inboxes = start(launch, probe, params={
+        "clock_mode": "sim", "lockstep": True, "lockstep_hold": True,
+        "lockstep_start_delay_s": 0.0, "lockstep_timeout_s": 0.2},
+        topics=("flight_state",), wait=("flight_state",))
+    assert probe.spin_until(lambda: "lockstep: holding the first tick until lockstep_hold is "
+                                    "set false" in node.output(), STARTUP_S), node.output()
+    probe.spin_for(1.5)  # the answering publisher is there: without the hold it would start
+    assert flight(inboxes) == [] and "starting" not in node.output()
+    (result,) = probe.set_parameters("/simulator", {"lockstep_hold": False})
+    assert result.successful, result.reason
+    assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 10.0), \
+        node.output()
+    assert "lockstep: the hold is released (lockstep_hold = false)" in node.output()
+    assert "lockstep: answering nodes found, starting" in node.output()
+
+
 def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):
     """turtlesim's command timeout: flagged, logged once, the safe δ commanded, then back."""
     cmd = probe.publisher("/bridle_angle_cmd", Float64)
