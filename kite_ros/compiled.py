@@ -11,6 +11,9 @@
   ``$XDG_CACHE_HOME/kite_ros``, ``~/.cache/kite_ros``), and compiles it with numba
   (``cache=True``: a process that finds the module and numba's cache beside it does not
   compile again). A model change changes the source, hence the module and its cache.
+- :func:`guard_crossings`: the envelope guard's root-finding (``GainSchedule.protect``) on
+  all the capped commands of a batch at once, on eq. 23's residual traced from
+  ``pitch_balance``; the scalar laws' ``brentq`` stays the reference.
 - :func:`kernel_choice`: ``KITE_ROS_KERNEL`` = ``auto`` (numba where it imports, the default),
   ``numba`` (required: an error where it is missing) or ``numpy`` (the reference path).
   Aerodynamic models with closed forms (``FlatPlateAero``, ``LinearAero``) compile;
@@ -36,8 +39,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["KERNELS", "METRIC_ROWS", "STATE_ROWS", "CompileError", "Symbol", "Tape",
-           "closed_loop_kernel", "compiles", "kernel_choice", "kernel_module", "numba_available",
-           "param_table", "trace", "traced_source"]
+           "closed_loop_kernel", "compiles", "guard_crossings", "kernel_choice", "kernel_module",
+           "numba_available", "param_table", "trace", "traced_source"]
 
 #: The values of ``KITE_ROS_KERNEL`` (and of ``fly_batch``'s ``kernel``).
 KERNELS = ("auto", "numba", "numpy")
@@ -221,7 +224,7 @@ def param_table(params: Any, n: int) -> np.ndarray:
 def traced_source(model: Any) -> str:
     """The traced functions of a kite whose aerodynamics are of ``model``'s type."""
     from kite_ros.control.batch import servo_samples
-    from kite_ros.model import Bridle, airflow, flight_events, line_tension, rk4_step
+    from kite_ros.model import Bridle, airflow, flight_events, line_tension, pitch_balance, rk4_step
 
     aero_type: Any = _aero_type(model)
     names = _param_names(model)
@@ -269,7 +272,13 @@ def traced_source(model: Any) -> str:
         return tuple(v for sample in samples for v in sample)
 
     moves = trace("servo_step", servo_samples, servo_args, servo)
-    return "\n\n".join([step, ends, flag, moves])
+
+    def balance(s: Callable[[str], Symbol], xp: Any) -> Any:
+        return (pitch_balance(kite(s, xp), s("theta"), s("delta"), s("wind"), s("length"), xp),)
+
+    residual = trace("kite_balance", pitch_balance, [*names, "theta", "delta", "wind", "length"],
+                     balance)
+    return "\n\n".join([step, ends, flag, moves, residual])
 
 
 # The physics steps of fly_batch between two control instants, on every flight still alive:
@@ -347,10 +356,59 @@ def advance(P, S, M, wind_mid, i0, i1, steps, first, setpoint, dt, motor, reel, 
 '''
 
 
+# The envelope guard's crossings (GainSchedule.protect): for each capped command, the s in
+# [0, 1] where eq. 23's residual at the top's pitch changes sign along the line from the
+# operating point's bridle (s = 0) to the command (s = 1), the design kite's parameters in
+# P[:, 0]. Regula falsi, Illinois variant (the end kept twice has its residual halved), with
+# a bisection wherever two steps did not halve the bracket, to a bracket of 1e-15: the root
+# to rounding, where brentq's (xtol 1e-9) is within 1e-9.
+_GUARD = '''
+@numba.njit(cache=True)
+def crossings(P, top, d0, dd, w, r0, dr, out):
+    j = 0
+    for k in range(top.size):
+        PARAMS_UNPACK
+        a, b = 0.0, 1.0
+        fa = kite_balance(PARAMS, top[k], d0[k] + a * dd[k], w[k], r0[k] + a * dr[k])[0]
+        fb = kite_balance(PARAMS, top[k], d0[k] + b * dd[k], w[k], r0[k] + b * dr[k])[0]
+        kept = 0
+        widths = (2.0, 2.0)
+        for _ in range(200):
+            width = b - a
+            if width <= 1e-15 or fa == 0.0 or fb == 0.0:
+                break
+            c = (a * fb - b * fa) / (fb - fa)
+            if not (a < c < b) or width > 0.5 * widths[0]:
+                c = 0.5 * (a + b)
+            widths = (widths[1], width)
+            fc = kite_balance(PARAMS, top[k], d0[k] + c * dd[k], w[k], r0[k] + c * dr[k])[0]
+            if fc == 0.0:
+                a, b = c, c
+                break
+            if (fc > 0.0) == (fb > 0.0):
+                b, fb = c, fc
+                if kept == -1:
+                    fa *= 0.5
+                kept = -1
+            else:
+                a, fa = c, fc
+                if kept == 1:
+                    fb *= 0.5
+                kept = 1
+        if fa == 0.0:
+            out[k] = a
+        elif fb == 0.0:
+            out[k] = b
+        else:
+            out[k] = 0.5 * (a + b)
+'''
+
+
 def _loop(model: Any) -> str:
     names = _param_names(model)
     unpack = "\n        ".join(f"{n} = P[{k}, j]" for k, n in enumerate(names))
-    text = _LOOP.replace("PARAMS_UNPACK", unpack).replace("PARAMS", ", ".join(names))
+    text = "".join(t.replace("PARAMS_UNPACK", unpack).replace("PARAMS", ", ".join(names))
+                   for t in (_LOOP, _GUARD))
     constants = "\n".join(f"{name.upper()} = {k}" for k, name in enumerate(METRIC_ROWS))
     return constants + "\n" + text
 
@@ -415,12 +473,30 @@ def closed_loop_kernel(model: Any) -> Callable[..., None]:
     return kernel_module(model).advance  # type: ignore[no-any-return]
 
 
+def guard_crossings(params: Any) -> Callable[..., np.ndarray]:
+    """The compiled crossings of ``GainSchedule.protect`` for the design kite ``params``.
+
+    ``crossings(top, δ0, Δδ, W0, r0, Δr)`` (arrays of the capped commands) gives each one's
+    s in [0, 1] (:data:`_GUARD`); :class:`CompileError` if it cannot be had.
+    """
+    solve = kernel_module(params.aero).crossings
+    table = param_table(params, 1)
+
+    def crossings(*columns: np.ndarray) -> np.ndarray:
+        arrays = [np.ascontiguousarray(c, dtype=float) for c in columns]
+        out = np.empty(arrays[0].size)
+        solve(table, *arrays, out)
+        return out
+
+    return crossings
+
+
 def kernel_module(model: Any) -> ModuleType:
     """The compiled module of ``model``'s type of aerodynamics.
 
-    It holds ``advance`` and the traced functions ``kite_step``, ``kite_events``,
-    ``kite_flags``, ``servo_step`` (their arguments: the ``def`` lines of
-    :func:`traced_source`).
+    It holds ``advance``, ``crossings`` and the traced functions ``kite_step``,
+    ``kite_events``, ``kite_flags``, ``servo_step``, ``kite_balance`` (their arguments: the
+    ``def`` lines of :func:`traced_source`).
     """
     if not numba_available():
         raise CompileError("numba is not installed")
@@ -431,6 +507,6 @@ def kernel_module(model: Any) -> ModuleType:
     header = ("# Generated by kite_ros.compiled from the model's equations: do not edit.\n"
               "import numba\nimport numpy as np\nfrom math import inf\n\n")
     jitted = "\n".join(f"{name} = numba.njit(cache=True)({name})" for name in
-                       ("kite_step", "kite_events", "kite_flags", "servo_step"))
+                       ("kite_step", "kite_events", "kite_flags", "servo_step", "kite_balance"))
     source = header + traced + "\n" + jitted + "\n\n" + _loop(model)
     return _kernel_module(source)

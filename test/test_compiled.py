@@ -2,12 +2,15 @@
 
 The kernel's functions are traced from the model's own (rk4_step, flight_events, airflow,
 line_tension, the batch servo); these tests check that the compiled code computes what numpy
-computes, to 1e-12, over random states, bridles, winds and kites, and in closed-loop ensemble
-runs; and that the choice of kernel and its fallback to numpy behave as documented.
+computes, to 1e-12, over random states, bridles, winds and kites, that the envelope guard's
+compiled root-finding gives brentq's commands to its tolerance, and that closed-loop ensemble
+runs give the numpy path's rows to 1e-9 (:data:`ROWS_TOL`); and that the choice of kernel
+and its fallback to numpy behave as documented.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,15 +23,28 @@ from kite_ros.aero import LinearAero, TabulatedAero
 from kite_ros.compiled import (
     CompileError,
     Tape,
+    guard_crossings,
     kernel_choice,
     kernel_module,
     numba_available,
     param_table,
     trace,
 )
+from kite_ros.control import Lqr
 from kite_ros.control.batch import batch_kite, servo_samples
+from kite_ros.control.law import ActuatorLimits, Measurement
+from kite_ros.control.schedule import Scheduled
 from kite_ros.ensemble import load_spec, run_task
-from kite_ros.model import Bridle, KiteParams, airflow, flight_events, line_tension, rk4_step
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    flight_events,
+    line_tension,
+    pitch_balance,
+    rk4_step,
+    useful_equilibrium,
+)
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 
@@ -36,11 +52,16 @@ SMOKE = Path(__file__).resolve().parents[1] / "config" / "ensemble_smoke.yaml"
 N = 400
 
 
-def _close(a, b) -> None:
+#: How far closed-loop rows of the compiled path may lie from the numpy path's: the envelope
+#: guard's crossings are brentq's on numpy, to its xtol of 1e-9, and to rounding compiled.
+ROWS_TOL = 1e-9
+
+
+def _close(a, b, tol: float = 1e-12) -> None:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     assert np.array_equal(np.isnan(a), np.isnan(b))
     ok = ~np.isnan(a)
-    assert np.all(np.abs(a[ok] - b[ok]) <= 1e-12 * np.maximum(1.0, np.abs(b[ok])))
+    assert np.all(np.abs(a[ok] - b[ok]) <= tol * np.maximum(1.0, np.abs(b[ok])))
 
 
 def _kites(rng, aero) -> tuple[object, np.ndarray]:
@@ -124,10 +145,40 @@ def test_compiled_closed_loop_rows_equal_numpy(law, r_range, monkeypatch):
         assert a.keys() == b.keys()
         for key, value in b.items():
             if isinstance(value, float):
-                _close(a[key], value)
+                _close(a[key], value, ROWS_TOL)
             else:
                 assert a[key] == value, key
     assert any(row["time_at_limits"] > 0 for row in reference)  # the limits were reached
+
+
+@pytest.mark.parametrize("r_range", [None, (0.7, 1.3)], ids=["fixed_r", "reel"])
+def test_compiled_guard_crossings_equal_brentq(r_range):
+    """GainSchedule.protect with the compiled crossings: brentq's command, to its xtol."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20), math.radians(80)), r_range, MotorParams(),
+                            ReelParams())
+    law = Lqr(params, limits, 94.27, 0.05)
+    trim = useful_equilibrium(params, math.radians(45), 7.0)
+    law.reset(Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                          params.l * math.sin(trim.gamma)))
+    rng = np.random.default_rng(9)
+    n = 2000
+    winds = rng.uniform(6.0, 9.0, n)
+    at = Scheduled.of(*law.schedule.table.at(winds))
+    # Commands around the top's bridle: most cross it, some do not, some far past it.
+    delta = at.point[0] + rng.uniform(-0.1, 0.6, n)
+    r = at.point[1] + (rng.uniform(-0.3, 0.3, n) if r_range else 0.0)
+    expected = law.schedule.protect(winds, at, delta, r)
+    compiled = law.schedule.protect(winds, at, delta, r, guard_crossings(params))
+    capped = expected[2]
+    assert np.array_equal(compiled[2], capped) and 200 < capped.sum() < n - 200
+    span = np.abs(delta - at.point[0]) + np.abs(r - at.point[1])
+    for got, want in zip(compiled[:2], expected[:2]):
+        assert np.all(np.abs(got - want) <= 1e-9 * span + 1e-15)
+        assert np.array_equal(got[~capped], want[~capped])
+    # The compiled crossing is the root to rounding: the residual at the top vanishes there.
+    residual = pitch_balance(params, at.top, compiled[0], winds, compiled[1])
+    assert np.all(np.abs(residual[capped]) < 1e-13)
 
 
 def test_kernel_choice_and_fallback(monkeypatch):
@@ -147,13 +198,14 @@ def test_kernel_choice_and_fallback(monkeypatch):
 
 
 def test_a_model_without_closed_form_flies_on_numpy(monkeypatch):
-    from kite_ros.control.batch import _physics
+    from kite_ros.control.batch import _kernel, _physics
 
     table = TabulatedAero(np.radians([-90.0, 0.0, 90.0]), [-1.0, 0.0, 1.0], [0.5, 0.25, 0.5])
     plant = batch_kite([KiteParams(aero=table)])
-    assert _physics(plant, "auto").func.__name__ == "_physics_numpy"  # type: ignore[attr-defined]
+    assert _kernel(plant, "auto") == "numpy"
+    assert _physics(plant, "numpy").func.__name__ == "_physics_numpy"  # type: ignore[attr-defined]
     with pytest.raises(CompileError, match="TabulatedAero aerodynamic model has no compiled"):
-        _physics(plant, "numba")
+        _kernel(plant, "numba")
 
 
 def test_tracing_refuses_a_python_branch_on_a_value():

@@ -23,6 +23,7 @@ from kite_ros.control.batch import (
     batch_kite,
 )
 from kite_ros.control.law import Measurement
+from kite_ros.control.schedule import Scheduled
 from kite_ros.ensemble import (
     SpecError,
     draw,
@@ -179,6 +180,49 @@ def test_batch_law_equals_the_scalar_law(name, smoke):
             assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0)
             assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
     assert 10 < off_table < 40 * n - 10
+
+
+@pytest.mark.parametrize("name", ["pid", "lqr"])
+def test_stacked_table_lookup_is_each_tables_bit_for_bit(name, smoke):
+    """_Tables.at (every group's WindTable at once) against each group's own WindTable.at."""
+    params = design_kite(smoke)
+    scalar_class, batch_class = {"pid": (Pid, BatchPid), "lqr": (Lqr, BatchLqr)}[name]
+    trim = useful_equilibrium(params, math.radians(smoke.delta0_deg), 7.0)
+    rng = np.random.default_rng(4)
+    n = 40
+    # Starts over 1.5 m/s of wind (several grid winds: several groups, tables built lazily),
+    # and two δ (more groups on the same grid wind).
+    first = BatchMeasurement(
+        wind=rng.uniform(6.6, 8.1, n), gamma=np.full(n, trim.gamma), gamma_rate=np.zeros(n),
+        theta=np.full(n, trim.theta), theta_rate=np.zeros(n),
+        delta=np.where(np.arange(n) % 2 == 0, trim.delta, trim.delta + 0.01),
+        r=np.full(n, params.r), altitude_q=np.full(n, params.l * math.sin(trim.gamma)),
+        delta_rate=np.zeros(n), r_rate=np.zeros(n))
+    batch = batch_class(name, scalar_class(params, limits(smoke), setpoint(smoke, params),
+                                           0.05), n)
+    batch.reset(first)
+    tables = batch.tables
+    assert len(tables.groups) > 5
+    columns = tables.groups[0][0].at(7.0)[0].size  # the schedule's head and the law's own
+    wind = first.wind.copy()
+    for step in range(60):
+        # A random walk from the starts, off the tables' rows on both sides, and a NaN.
+        wind = wind + rng.normal(0.0, 0.4, n)
+        readings = wind.copy()
+        readings[step % n] = math.nan
+        got, valid = tables.at(readings, columns)
+        assert np.array_equal(valid, np.isfinite(readings))
+        for table, members in tables.groups:
+            answering = members[np.isfinite(readings[members])]
+            if not answering.size:
+                continue
+            want = Scheduled.of(*table.at(readings[answering]))
+            for field in ("point", "rate", "extra"):
+                assert np.array_equal(getattr(got, field)[:, answering], getattr(want, field))
+            for field in ("delta_saturated", "r_saturated", "off_table", "top"):
+                assert np.array_equal(getattr(got, field)[answering], getattr(want, field))
+        assert np.all(got.point[:, ~valid] == 0.0)
+    assert got.off_table.any() and not got.off_table.all()
 
 
 def test_start_states_are_the_useful_equilibria(smoke):

@@ -32,6 +32,7 @@ from kite_ros.compiled import (
     CompileError,
     closed_loop_kernel,
     compiles,
+    guard_crossings,
     kernel_choice,
     param_table,
 )
@@ -232,6 +233,8 @@ class _Tables:
         self.groups: list[tuple[WindTable, np.ndarray]] = []
         #: Kites whose law could not be reset (``reset`` raises ``ValueError``), (N,).
         self.failed = np.zeros(reset.wind.size, dtype=bool)
+        #: Each kite's group (an index in :attr:`groups`; -1 where the law was not reset).
+        self.group = np.full(reset.wind.size, -1)
         design = (name, params, law.limits, setpoint, law.period)
         for key in sorted(set(keys)):
             members = np.array([k for k, other in enumerate(keys) if other == key])
@@ -246,23 +249,69 @@ class _Tables:
             if table is None:
                 self.failed[members] = True
             else:
+                self.group[members] = len(self.groups)
                 self.groups.append((table, members))
+        # The groups' rows on one grid, (groups, grid winds, columns), filled as they are built,
+        # and the rows each group has in it (first, last; first > last: none yet).
+        self._rows = np.zeros((0, WIND_GRID.size, 0))
+        self._first = np.zeros(len(self.groups), dtype=int)
+        self._last = np.full(len(self.groups), -1)
+
+    def _grow(self, wind: np.ndarray, group: np.ndarray, columns: int) -> None:
+        """Build the rows ``WindTable.at`` would build for each group's winds; copy them in."""
+        grid = WIND_GRID.size
+        if self._rows.shape[2] != columns:
+            self._rows = np.zeros((len(self.groups), grid, columns))
+            self._last[:] = -1
+        i = np.searchsorted(WIND_GRID, wind, side="right") - 1
+        low = np.full(len(self.groups), grid)
+        high = np.full(len(self.groups), -1)
+        np.minimum.at(low, group, i)
+        np.maximum.at(high, group, i)
+        for g in np.flatnonzero(high >= 0):
+            table = self.groups[g][0]
+            # WindTable.at's own extension (private: the batch reads the table's rows itself).
+            table._extend(1, min(int(high[g]) + 1, grid - 1))
+            table._extend(-1, max(int(low[g]), 0))
+            if (table.first, table.last) != (self._first[g], self._last[g]):
+                for k in range(table.first, table.last + 1):
+                    self._rows[g, k] = table._rows[k]
+                self._first[g], self._last[g] = table.first, table.last
 
     def at(self, wind: np.ndarray, columns: int) -> tuple[Scheduled, np.ndarray]:
         """The schedules at ``wind`` (``GainSchedule.at`` on N kites), and where they answer.
 
         A row has ``columns`` values. Where the law does not answer (it could not be reset,
         or the wind is not finite: ``Pid.update``/``Lqr.update`` raise) the values are zeros.
+        ``WindTable.at`` of every group at once: its operations, kite by kite, on the groups'
+        rows stacked (``test_ensemble`` checks it bit for bit).
         """
         valid = np.isfinite(wind) & ~self.failed
         rows = np.zeros((wind.size, columns))
         slopes = np.zeros((wind.size, columns))
         off = np.zeros(wind.size, dtype=bool)
-        for table, members in self.groups:
-            ok = valid[members]
-            if ok.any():
-                answering = members[ok]
-                rows[answering], slopes[answering], off[answering] = table.at(wind[answering])
+        answering = np.flatnonzero(valid)
+        if answering.size:
+            w, g = wind[answering], self.group[answering]
+            self._grow(w, g, columns)
+            first, last = self._first[g], self._last[g]
+            lo, hi = WIND_GRID[first], WIND_GRID[last]
+            outside = (w < lo) | (w > hi)
+            single = first == last
+            # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope.
+            clamped = np.minimum(np.maximum(w, lo), hi)
+            i = np.minimum(np.maximum(np.searchsorted(WIND_GRID, clamped, side="right") - 1,
+                                      first), last - 1)
+            i = np.where(single, first, i)
+            above_i = np.where(single, first, i + 1)
+            below, above = self._rows[g, i], self._rows[g, above_i]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                width = WIND_GRID[above_i] - WIND_GRID[i]
+                s = ((clamped - WIND_GRID[i]) / width)[:, None]
+                row = (1.0 - s) * below + s * above
+                slope = np.where(outside[:, None], 0.0, (above - below) / width[:, None])
+            row[single], slope[single] = below[single], 0.0
+            rows[answering], slopes[answering], off[answering] = row, slope, outside
         return Scheduled.of(rows, slopes, off), valid
 
 
@@ -288,6 +337,14 @@ class _BatchLaw:
         self.uses_r = law.limits.r_range is not None
         self.integral = np.zeros(n)
         self.tables: _Tables | None = None
+        #: The envelope guard's solver of all capped commands at once (compiled), or None:
+        #: ``GainSchedule.protect``'s ``brentq``, command by command.
+        self.crossings: Callable[..., np.ndarray] | None = None
+
+    def _protect(self, wind: np.ndarray, at: Scheduled, delta: np.ndarray, r: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.law.schedule.protect(  # type: ignore[no-any-return]
+            wind, at, delta, r, self.crossings)
 
     def _clamp_r(self, want_r: np.ndarray, trim_saturated: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -339,7 +396,7 @@ class BatchPid(_BatchLaw):
             r = np.where(moves, clamped, m.r)
             r_saturated = moves & clamped_saturated
             applied = np.where(moves, applied + (r - r_ref) * g_r, applied)
-        delta, r, capped = self.law.schedule.protect(m.wind, at, delta, r)
+        delta, r, capped = self._protect(m.wind, at, delta, r)
         held = valid & ~(at.off_table | capped)  # elsewhere the setpoint is not held
         step = self.period * (k.integral * error - (applied - wanted) / k.tracking_time)
         self.integral = np.where(held, self.integral + step, self.integral)
@@ -384,7 +441,7 @@ class BatchLqr(_BatchLaw):
         if self.uses_r:
             r, r_saturated = self._clamp_r(r_ref + u[:, 1], at.r_saturated)
             r_saturated = r_saturated | at.off_table
-        delta, r, capped = self.law.schedule.protect(m.wind, at, delta, r)
+        delta, r, capped = self._protect(m.wind, at, delta, r)
         delta_saturated = delta_saturated | capped
         r_saturated = r_saturated | (capped & self.uses_r)
         error = m.altitude_q - self.setpoint
@@ -459,8 +516,10 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     periods (``DelayedSensors`` rounds a delay up to them). The peak and RMS errors are those
     from ``settle`` (s) on. ``kernel`` (``auto``, ``numba``, ``numpy``; ``None``: the
     ``KITE_ROS_KERNEL`` variable, see :func:`kite_ros.compiled.kernel_choice`) chooses how the
-    physics steps between control instants run: compiled, or on numpy arrays (the
-    reference). The laws run on numpy either way. Returns :class:`BatchMetrics`.
+    physics steps between control instants run, compiled or on numpy arrays (the reference),
+    and the envelope guard's root-finding (:func:`kite_ros.compiled.guard_crossings`, or the
+    scalar laws' ``brentq``); the rest of the laws runs on numpy either way. Returns
+    :class:`BatchMetrics`.
     """
     scalar_law, batch_law = BATCH_LAWS[law]
     period = 1.0 / rate_hz
@@ -471,12 +530,15 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     if wind_mid.shape != (steps, n) or wind_control.shape != (controls, n):
         raise ValueError(f"winds must be ({steps}, {n}) and ({controls}, {n}), got "
                          f"{wind_mid.shape} and {wind_control.shape}")
-    physics = _physics(plant, kernel)
+    choice = _kernel(plant, kernel)
+    physics = _physics(plant, choice)
     wind_mid = np.ascontiguousarray(wind_mid, dtype=float)
     noise = np.zeros((controls + 1, n)) if wind_noise is None else wind_noise
     lags = np.zeros(n, dtype=int) if lag is None else np.asarray(lag, dtype=int)
     built = make_law(law, params, limits, setpoint, period, {law: scalar_law})
     controller = batch_law(law, built, n)  # type: ignore[arg-type]
+    if choice == "numba" and compiles(params.aero):
+        controller.crossings = guard_crossings(params)
     motor = MotorParams(delta_min=limits.delta_range[0], delta_max=limits.delta_range[1])
     reel = None if limits.r_range is None else ReelParams(r_min=limits.r_range[0],
                                                           r_max=limits.r_range[1])
@@ -548,8 +610,8 @@ _Physics = Callable[[np.ndarray, np.ndarray, np.ndarray, int, int, int, int, flo
                      MotorParams, "ReelParams | None"], None]
 
 
-def _physics(plant: BatchKite, kernel: str | None) -> _Physics:
-    """The physics steps of :func:`fly_batch`: compiled where chosen and possible, else numpy."""
+def _kernel(plant: BatchKite, kernel: str | None) -> str:
+    """``numba`` or ``numpy``: :func:`fly_batch`'s kernel, compiled where chosen and possible."""
     choice = kernel_choice(kernel)
     if choice == "numba" and not compiles(plant.aero):
         if (kernel or os.environ.get("KITE_ROS_KERNEL")) == "numba":
@@ -557,6 +619,11 @@ def _physics(plant: BatchKite, kernel: str | None) -> _Physics:
             raise CompileError(f"the {model.__name__} aerodynamic model has no "
                                f"compiled kernel: use the numpy one (KITE_ROS_KERNEL=numpy)")
         choice = "numpy"
+    return choice
+
+
+def _physics(plant: BatchKite, choice: str) -> _Physics:
+    """The physics steps of :func:`fly_batch` on the kernel ``choice``."""
     if choice == "numpy":
         return functools.partial(_physics_numpy, plant)
     advance = closed_loop_kernel(plant.aero)

@@ -453,7 +453,9 @@ class GainSchedule:
             raise RuntimeError("GainSchedule.at before reset")
         return Scheduled.of(*self.table.at(measurement.wind))
 
-    def protect(self, wind: Any, at: Scheduled, delta: Any, r: Any) -> tuple[Any, Any, Any]:
+    def protect(self, wind: Any, at: Scheduled, delta: Any, r: Any,
+                crossings: Callable[..., np.ndarray] | None = None
+                ) -> tuple[Any, Any, Any]:
         """The command (δ rad, r m) kept from trimming the kite past the top of the envelope.
 
         On the low-pitch side of the top (the operating point's pitch below it), a bridle
@@ -463,7 +465,9 @@ class GainSchedule:
         pitch mode, about 4 1/s, follows the bridle's trim within a quarter second). Returns
         the command and whether it was pulled back. The high-pitch side (the Hopf band) is
         left alone: below its top lies the low side, which is stable. On N kites (``at`` of
-        N rows, the others (N,) arrays or floats) each is (N,).
+        N rows, the others (N,) arrays or floats) each is (N,). ``crossings(top, δ0, Δδ, W0,
+        r0, Δr)``, if given, solves the capped commands' crossings all at once (the batch
+        laws' compiled solver, tested against this ``brentq``): the s in [0, 1] of each.
         """
         delta_ref, r_ref, theta_ref = at.point[[0, 1, 3]]
         shape = np.broadcast(wind, at.top, delta_ref, r_ref, delta, r).shape
@@ -477,15 +481,18 @@ class GainSchedule:
         inside = balance(0.0)
         capped = (np.broadcast_to(theta_ref < at.top, shape).ravel() & (inside != 0.0)
                   & (np.copysign(1.0, balance(1.0)) != np.copysign(1.0, inside)))
-        delta_out, r_out = d1.copy(), r1.copy()
-        for k in np.flatnonzero(capped):  # where the line crosses the top: one by one
+        k = np.flatnonzero(capped)
+        if crossings is not None:
+            s = crossings(top[k], d0[k], d1[k] - d0[k], w[k], r0[k], r1[k] - r0[k])
+        else:  # where the line crosses the top: one by one
             # On floats and the scalar namespace: the same residual at a tenth of the cost of
             # numpy's 0-d arithmetic (a few per cent of an ensemble's kites are capped).
-            t, a, da, v, b, db = (float(x) for x in (top[k], d0[k], d1[k] - d0[k], w[k], r0[k],
-                                                     r1[k] - r0[k]))
-            s = brentq(lambda s, t=t, a=a, da=da, v=v, b=b, db=db: pitch_balance(
+            s = np.array([brentq(lambda s, t=t, a=a, da=da, v=v, b=b, db=db: pitch_balance(
                 self.params, t, a + s * da, v, b + s * db, SCALAR), 0.0, 1.0, xtol=1e-9)
-            delta_out[k], r_out[k] = d0[k] + s * (d1[k] - d0[k]), r0[k] + s * (r1[k] - r0[k])
+                for t, a, da, v, b, db in zip(*(x.tolist() for x in (
+                    top[k], d0[k], d1[k] - d0[k], w[k], r0[k], r1[k] - r0[k])))])
+        delta_out, r_out = d1.copy(), r1.copy()
+        delta_out[k], r_out[k] = d0[k] + s * (d1[k] - d0[k]), r0[k] + s * (r1[k] - r0[k])
         if shape:
             return delta_out, r_out, capped
         return (delta_out[0], r_out[0], True) if capped[0] else (delta, r, False)
