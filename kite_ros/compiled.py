@@ -284,10 +284,11 @@ def traced_source(model: Any) -> str:
 # The physics steps of fly_batch between two control instants, on every flight still alive:
 # the control instant's stall and slack flags, then for each step the altitude error's
 # metrics and, but for the last sample, the servos, one RK4 step and the freeze checks. Each
-# line does what fly_batch's numpy loop does on its arrays, flight by flight.
+# line does what fly_batch's numpy loop does on its arrays, flight by flight. ``winds`` is
+# (N, steps): each flight's winds at the steps' middles, in a row.
 _LOOP = '''
 @numba.njit(cache=True)
-def advance(P, S, M, wind_mid, i0, i1, steps, first, setpoint, dt, motor, reel, uses_reel):
+def advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel, uses_reel):
     for j in range(S.shape[1]):
         if M[ALIVE, j] == 0.0:
             continue
@@ -314,7 +315,7 @@ def advance(P, S, M, wind_mid, i0, i1, steps, first, setpoint, dt, motor, reel, 
             M[AT_LIMITS, j] += saturated
             if i == steps:
                 break
-            w = wind_mid[i, j]
+            w = winds[j, i]
             (m0, m0r, m0a, m1, m1r, m1a, m2, m2r, m2a) = servo_step(
                 motor[0], motor[1], motor[2], motor[3], motor[4], motor[5], mp, mr, mc, dt)
             if uses_reel:

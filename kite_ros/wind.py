@@ -17,6 +17,7 @@ gives; :func:`section6_gust` is the gust of the paper's section 6.
 from __future__ import annotations
 
 import csv
+import functools
 import math
 import numbers
 from collections.abc import Mapping
@@ -414,7 +415,9 @@ class Turbulence(WindProfile):
         """W0 (m/s) at t = 0, step, …, (samples − 1)·step: the same sum by one inverse FFT.
 
         For many samples (ensembles): O(n log n) instead of O(n · components); equal to
-        calling the profile to rounding. ``duration`` must be a whole number of ``step``s
+        calling the profile to rounding. Fewer samples than a quarter of the period's take
+        the chirp z-transform of :func:`_chirp_sum`: two FFTs of about samples + components
+        points instead of one of the period. ``duration`` must be a whole number of ``step``s
         with every component below the grid's Nyquist frequency, else ``ValueError``.
         """
         size = round(self.duration / step)
@@ -424,8 +427,11 @@ class Turbulence(WindProfile):
         count = self._frequencies.size
         if 2 * count >= size:
             raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
+        coefficients = self._amplitudes * np.exp(1j * self._phases)
+        if 4 * (samples + count) < size:
+            return self.mean + _chirp_sum(coefficients, size, samples)
         spectrum = np.zeros(size // 2 + 1, dtype=complex)
-        spectrum[1:count + 1] = self._amplitudes * np.exp(1j * self._phases)
+        spectrum[1:count + 1] = coefficients
         # Σ a_k cos(2π k j/size + φ_k) = Re(size · ifft(a_k e^{iφ_k}))_j = (size/2) · irfft_j:
         # the real transform, a quarter of the complex one's time.
         gust = np.fft.irfft(spectrum, n=size) * (0.5 * size)
@@ -442,6 +448,58 @@ class Turbulence(WindProfile):
             angles = np.outer(chunk, self._frequencies) + self._phases
             gust[begin:begin + step] = np.cos(angles) @ self._amplitudes
         return self.mean + gust.reshape(t.shape)
+
+
+def _chirp_sum(coefficients: NDArray[np.complex128], size: int, samples: int
+               ) -> NDArray[np.float64]:
+    """Re Σ_k c_k e^{2πi k j/size} for k = 1 … K and j = 0 … samples − 1 (Bluestein).
+
+    k j = (k² + j² − (j − k)²)/2 makes the sum a convolution of c_k V^{k²} with V^{−m²},
+    V = e^{iπ/size}, by FFT; each phase m² is reduced modulo 2·size in integers first, so
+    the chirp keeps the precision of a phase below 2π.
+    """
+    count = coefficients.size
+    inward, kernel, outward = _chirp(size, samples, count)
+    weighted = np.zeros(kernel.size, dtype=complex)
+    weighted[1:count + 1] = coefficients * inward
+    folded = np.fft.ifft(np.fft.fft(weighted) * kernel)[:samples]
+    return np.real(folded * outward)
+
+
+def _phase(m: NDArray[np.int64], size: int) -> NDArray[np.complex128]:
+    """V^{m²} = e^{iπ m²/size}, m² reduced modulo 2·size exactly (int64)."""
+    return np.exp(1j * np.pi * ((m * m) % (2 * size)) / size)
+
+
+@functools.lru_cache(maxsize=8)
+def _chirp(size: int, samples: int, count: int) -> tuple[NDArray[np.complex128], ...]:
+    """The chirps of :func:`_chirp_sum` (they depend on the sizes only).
+
+    V^{k²} (k = 1 … count), the FFT of V^{−m²} at m = −count … samples − 1 wrapped on a fast
+    length, and V^{j²} (j < samples).
+    """
+    length = _fast_length(samples + count + 1)
+    m = np.arange(-count, samples)
+    kernel = np.zeros(length, dtype=complex)
+    kernel[m % length] = np.conj(_phase(m, size))
+    return (_phase(np.arange(1, count + 1), size), np.fft.fft(kernel),
+            _phase(np.arange(samples), size))
+
+
+def _fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c ≥ n (an FFT length pocketfft does fast)."""
+    best = 1 << max(n - 1, 0).bit_length()
+    power5 = 1
+    while power5 < best:
+        power3 = power5
+        while power3 < best:
+            value = power3
+            while value < n:
+                value *= 2
+            best = min(best, value)
+            power3 *= 3
+        power5 *= 5
+    return best
 
 
 @dataclass(frozen=True, eq=False)

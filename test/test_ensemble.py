@@ -318,6 +318,10 @@ def test_turbulence_on_grid_is_the_same_sum():
                             duration=600.0, f_max=0.5)
     times = np.arange(130_000) * 0.005  # past one period: it repeats
     assert np.max(np.abs(turbulence.on_grid(0.005, times.size) - turbulence(times))) < 1e-12
+    # Up to a quarter of the period, the chirp z-transform (a 60 s flight's half steps, and 3).
+    for samples in (12_001, 3):
+        assert np.max(np.abs(turbulence.on_grid(0.005, samples)
+                             - turbulence(times[:samples]))) < 1e-13
     with pytest.raises(ValueError, match="whole number"):
         turbulence.on_grid(0.007, 10)
     with pytest.raises(ValueError, match="too long"):

@@ -268,7 +268,11 @@ class _Tables:
         high = np.full(len(self.groups), -1)
         np.minimum.at(low, group, i)
         np.maximum.at(high, group, i)
-        for g in np.flatnonzero(high >= 0):
+        # Only groups whose winds reach past their rows (on a side still open, or not: then
+        # _extend returns at once) can grow.
+        grows = (high >= 0) & ((np.minimum(high + 1, grid - 1) > self._last)
+                               | (np.maximum(low, 0) < self._first))
+        for g in np.flatnonzero(grows):
             table = self.groups[g][0]
             # WindTable.at's own extension (private: the batch reads the table's rows itself).
             table._extend(1, min(int(high[g]) + 1, grid - 1))
@@ -532,7 +536,9 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
                          f"{wind_mid.shape} and {wind_control.shape}")
     choice = _kernel(plant, kernel)
     physics = _physics(plant, choice)
-    wind_mid = np.ascontiguousarray(wind_mid, dtype=float)
+    # The winds flight by flight, one row a flight (the kernel reads them so; a transposed
+    # array, as run_task gives, is not copied).
+    wind_by_kite = np.ascontiguousarray(wind_mid.T, dtype=float)
     noise = np.zeros((controls + 1, n)) if wind_noise is None else wind_noise
     lags = np.zeros(n, dtype=int) if lag is None else np.asarray(lag, dtype=int)
     built = make_law(law, params, limits, setpoint, period, {law: scalar_law})
@@ -589,7 +595,7 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
                 state[_S[row]] = np.where(answered, value, state[_S[row]])
             metrics[_M["saturated"]] = np.where(answered, d_sat | r_sat,
                                                 metrics[_M["saturated"]])
-            physics(state, metrics, wind_mid, begin, min(begin + steps_per_period, steps + 1),
+            physics(state, metrics, wind_by_kite, begin, min(begin + steps_per_period, steps + 1),
                     steps, first, float(setpoint), float(dt), motor, reel)
     m = dict(zip(METRIC_ROWS, metrics))
     none = m["settled"] == 0
@@ -629,13 +635,13 @@ def _physics(plant: BatchKite, choice: str) -> _Physics:
     advance = closed_loop_kernel(plant.aero)
     tables: dict[int, np.ndarray] = {}
 
-    def compiled(state: np.ndarray, metrics: np.ndarray, wind_mid: np.ndarray, begin: int,
+    def compiled(state: np.ndarray, metrics: np.ndarray, wind: np.ndarray, begin: int,
                  end: int, steps: int, first: int, setpoint: float, dt: float,
                  motor: MotorParams, reel: ReelParams | None) -> None:
         n = state.shape[1]
         if n not in tables:
             tables[n] = param_table(plant, n)
-        advance(tables[n], state, metrics, wind_mid, begin, end, steps, first, setpoint, dt,
+        advance(tables[n], state, metrics, wind, begin, end, steps, first, setpoint, dt,
                 _servo_row(motor), _servo_row(reel or motor), reel is not None)
 
     return compiled
@@ -647,7 +653,7 @@ def _servo_row(params: ServoParams) -> np.ndarray:
                      params.accel_limit, lo, hi])
 
 
-def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind_mid: np.ndarray,
+def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind: np.ndarray,
                    begin: int, end: int, steps: int, first: int, setpoint: float, dt: float,
                    motor: MotorParams, reel: ReelParams | None) -> None:
     """Physics steps ``begin`` to ``end`` (excluded) of :func:`fly_batch`, on numpy arrays."""
@@ -675,7 +681,7 @@ def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind_mid:
         m["at_limits"] += alive & saturated
         if i == steps:
             break
-        w = wind_mid[i]
+        w = wind[:, i]
         delta_s = servo_samples(motor, servo[0], servo[1], servo[2], dt)
         servo[0], servo[1] = delta_s[2][0], delta_s[2][1]
         if reel is None:

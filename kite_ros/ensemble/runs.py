@@ -284,26 +284,28 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray
     times = np.arange(steps + 1) * dt
     mid = times[:-1] + 0.5 * dt
     control = times[::every]
-    wind_mid = np.empty((steps, len(runs)))
-    wind_control = np.empty((control.size, len(runs)))
-    noise = np.empty((control.size + 1, len(runs)))
+    # Run by run, one row a run (contiguous: a column of a (steps, N) array would take a
+    # cache line a sample); fly_batch takes their transposes, (steps, N) views.
+    wind_mid = np.empty((len(runs), steps))
+    wind_control = np.empty((len(runs), control.size))
+    noise = np.empty((len(runs), control.size + 1))
     for j, run in enumerate(runs):
         wind = run.wind
         assert isinstance(wind, GustyWind)
-        wind_mid[:, j] = wind.base(mid)
-        wind_control[:, j] = wind.base(control)
+        wind_mid[j] = wind.base(mid)
+        wind_control[j] = wind.base(control)
         if wind.turbulence is not None:
             # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
             u = wind.turbulence.on_grid(0.5 * dt, 2 * steps + 1) - wind.turbulence.mean
-            wind_mid[:, j] += u[1::2]
-            wind_control[:, j] += u[::2 * every]
+            wind_mid[j] += u[1::2]
+            wind_control[j] += u[::2 * every]
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
-        noise[:, j] = run.wind_noise * z
+        noise[j] = run.wind_noise * z
     lags = np.array([lag_periods(run.lag, period) for run in runs])
     plant: BatchKite = batch_kite([run.plant for run in runs])
     m = fly_batch(plant, runs[0].params, law, limits(spec), setpoint(spec, runs[0].params),
-                  x0, math.radians(spec.delta0_deg), wind_mid, wind_control, spec.duration,
-                  spec.rate_hz, noise, lags, dt, spec.settle_time)
+                  x0, math.radians(spec.delta0_deg), wind_mid.T, wind_control.T, spec.duration,
+                  spec.rate_hz, noise.T, lags, dt, spec.settle_time)
     rows = []
     for j, run in enumerate(runs):
         if m.reset_failed[j]:
