@@ -1,6 +1,6 @@
 """Speed of the ensembles (issue 10): closed-loop kite-steps per second on the LocalCluster.
 
-    nice -n 10 .venv/bin/python bench/bench_ensemble.py [--runs N] [--duration S]
+    nice -n 10 .venv/bin/python bench/bench_ensemble.py [--runs N] [--duration S] [--task-size K]
 
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
@@ -12,12 +12,15 @@ it would do alone.
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
    sizes, tables already built: the per-task overhead against the work; then where a task's
    time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling.
-2. The LocalCluster (loopback, one thread a worker): numpy with 2 workers, compiled with 1 and
-   with 2, on the same ensemble, each measured after every worker flew its first 64 runs of
+2. The LocalCluster (loopback, one thread a worker): numpy and compiled, each with 1 and with
+   2 workers, on the same ensemble (``--task-size`` runs a task, so that 2 workers share
+   several tasks of each law), each measured after every worker flew its first 64 runs of
    each law (which builds the worker's law tables and loads the kernel): kite-steps/s against
    the 10 M/s target, and the 2-worker/1-worker scaling (target ≥ 1.7×).
-3. Memory: the workers' peak RSS after ensembles of N and 4N runs of the 10,000-run spec's
+3. Memory: the workers' peak RSS after ensembles of N/4 and N runs of the 10,000-run spec's
    draws; bounded means the same peak (no trajectories are kept, rows only).
+
+The machine's load (1-minute average) is printed with the figures: the machine is shared.
 """
 
 from __future__ import annotations
@@ -54,11 +57,18 @@ def baseline(n: int = 1000, t_final: float = 5.0) -> float:
     return n * round(t_final / 0.01) / (time.perf_counter() - start)
 
 
-def spec_with(runs: int, duration: float, laws: tuple[str, ...] = ("pid",)):
+def spec_with(runs: int, duration: float, laws: tuple[str, ...] = ("pid",),
+              task_size: int | None = None):
     data = yaml.safe_load(SPEC.read_text())
     data.update(runs=runs, duration=duration, settle_time=min(data["settle_time"], duration / 2),
                 laws=list(laws))
+    if task_size is not None:
+        data["task_size"] = task_size
     return load_spec(data)
+
+
+def load() -> str:
+    return f"load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
 
 
 def steps_per_second(result) -> float:
@@ -108,27 +118,33 @@ def _breakdown(spec, size: int) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=200, help="runs of the cluster ensemble")
-    parser.add_argument("--duration", type=float, default=10.0, help="flight time (s)")
+    parser.add_argument("--runs", type=int, default=800, help="runs of the cluster ensemble")
+    parser.add_argument("--duration", type=float, default=60.0,
+                        help="flight time (s; the turbulence spec's: 60)")
+    parser.add_argument("--task-size", type=int, default=200,
+                        help="runs a task of the cluster ensemble")
     args = parser.parse_args()
     base = baseline()
-    print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s")
+    print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s "
+          f"({load()})")
 
-    print("\n1. task size (pid, this process, tables built), wall and per CPU second:")
-    spec = spec_with(1000, args.duration)
+    print(f"\n1. task size (pid, {args.duration:g} s flights, this process, tables built), wall "
+          f"and per CPU second ({load()}):")
+    spec = spec_with(2000, args.duration)
     for kernel in KERNELS:
         os.environ["KITE_ROS_KERNEL"] = kernel
         run_task(spec, "pid", range(0, 64))  # builds the tables these runs need, the kernel
-        for size in (25, 100, 500):
+        for size in (100, 500, 1000):
             wall, cpu = _task_rates(spec, size)
             print(f"   {kernel:5} {size:4d} runs a task: {wall / 1e6:6.3f} M kite-steps/s "
                   f"({wall / base:.2f}x baseline), {cpu / 1e6:6.3f} M per CPU second")
         print(f"   {kernel:5} where 500 runs' time goes: {_breakdown(spec, 500)}")
 
-    print(f"\n2. LocalCluster, {args.runs} runs of {args.duration:g} s, pid and lqr:")
-    spec = spec_with(args.runs, args.duration, ("pid", "lqr"))
+    print(f"\n2. LocalCluster, {args.runs} runs of {args.duration:g} s, pid and lqr, "
+          f"{args.task_size} runs a task:")
+    spec = spec_with(args.runs, args.duration, ("pid", "lqr"), args.task_size)
     rates = {}
-    for kernel, workers in (("numpy", 2), ("numba", 1), ("numba", 2)):
+    for kernel, workers in (("numpy", 1), ("numpy", 2), ("numba", 1), ("numba", 2)):
         os.environ["KITE_ROS_KERNEL"] = kernel  # the workers start with it
         with local_cluster(workers) as client:
             client.run(_warm, spec)  # every worker builds its tables, loads the kernel
@@ -139,8 +155,8 @@ def main() -> None:
             per_cpu = result.kite_steps / cpu
             if (kernel, workers) == ("numba", 2):
                 memory = dict(client.run(_peak_rss))
-                small = spec_with(args.runs, args.duration, ("pid",))
-                big = spec_with(4 * args.runs, args.duration, ("pid",))
+                small = spec_with(args.runs // 4, args.duration, ("pid",))
+                big = spec_with(args.runs, args.duration, ("pid",))
                 run(small, client)
                 after_small = dict(client.run(_peak_rss))
                 run(big, client)
@@ -149,16 +165,18 @@ def main() -> None:
         print(f"   {kernel:5} {workers} worker(s): {rate / 1e6:6.3f} M kite-steps/s "
               f"({rate / base:.2f}x baseline; target 10 M/s: "
               f"{'met' if rate >= 1e7 else 'missed'}); {per_cpu / 1e6:.3f} M per worker CPU "
-              f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s)")
+              f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s); "
+              f"{load()}")
     print(f"   compiled / numpy, 2 workers: {rates['numba', 2] / rates['numpy', 2]:.2f}x")
-    scaling = rates["numba", 2] / rates["numba", 1]
-    print(f"   compiled, 2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "
-          f"{'met' if scaling >= 1.7 else 'missed'})")
+    for kernel in KERNELS:
+        scaling = rates[kernel, 2] / rates[kernel, 1]
+        print(f"   {kernel:5} 2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "
+              f"{'met' if scaling >= 1.7 else 'missed'})")
 
     print("\n3. memory, peak RSS per worker (MB):")
-    for name, values in (("after the timed runs", memory), (f"after {args.runs} runs",
-                                                            after_small),
-                         (f"after {4 * args.runs} runs", after_big)):
+    for name, values in (("after the timed runs", memory),
+                         (f"after {args.runs // 4} runs", after_small),
+                         (f"after {args.runs} runs", after_big)):
         print(f"   {name:>22}: " + ", ".join(f"{v / 1024:.0f}" for v in values.values()))
     print(f"   this client: {_peak_rss() / 1024:.0f} MB")
 

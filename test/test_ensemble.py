@@ -206,10 +206,12 @@ def test_stacked_table_lookup_is_each_tables_bit_for_bit(name, smoke):
     columns = tables.groups[0][0].at(7.0)[0].size  # the schedule's head and the law's own
     wind = first.wind.copy()
     for step in range(60):
-        # A random walk from the starts, off the tables' rows on both sides, and a NaN.
+        # A random walk from the starts, off the tables' rows on both sides, and a NaN at
+        # every other instant.
         wind = wind + rng.normal(0.0, 0.4, n)
         readings = wind.copy()
-        readings[step % n] = math.nan
+        if step % 2:
+            readings[step % n] = math.nan
         got, valid = tables.at(readings, columns)
         assert np.array_equal(valid, np.isfinite(readings))
         for table, members in tables.groups:

@@ -251,35 +251,52 @@ class _Tables:
             else:
                 self.group[members] = len(self.groups)
                 self.groups.append((table, members))
-        # The groups' rows on one grid, (groups, grid winds, columns), filled as they are built,
-        # and the rows each group has in it (first, last; first > last: none yet).
-        self._rows = np.zeros((0, WIND_GRID.size, 0))
-        self._first = np.zeros(len(self.groups), dtype=int)
-        self._last = np.full(len(self.groups), -1)
+        # The groups' rows on one grid, (groups · grid winds, columns), filled as they are
+        # built; the rows each group has in it (first, last; first > last: none yet), and the
+        # grid rows asked of its table so far (asking again for those builds nothing).
+        count = len(self.groups)
+        self._rows = np.zeros((0, 0))
+        self._first = np.zeros(count, dtype=int)
+        self._last = np.full(count, -1)
+        self._asked = (np.full(count, WIND_GRID.size), np.full(count, -1))
+        # The kites that have a table, ordered by group, and where each group's begin there.
+        self._answering = np.flatnonzero(self.group >= 0)
+        self._order = np.argsort(self.group[self._answering], kind="stable")
+        self._begins = np.searchsorted(self.group[self._answering][self._order],
+                                       np.arange(count))
 
-    def _grow(self, wind: np.ndarray, group: np.ndarray, columns: int) -> None:
-        """Build the rows ``WindTable.at`` would build for each group's winds; copy them in."""
+    def _grow(self, wind: np.ndarray, group: np.ndarray, columns: int, every: bool) -> None:
+        """Build the rows ``WindTable.at`` would build for each group's winds; copy them in.
+
+        ``every``: ``wind`` is that of every kite with a table (else of those in ``group``).
+        """
         grid = WIND_GRID.size
-        if self._rows.shape[2] != columns:
-            self._rows = np.zeros((len(self.groups), grid, columns))
+        if self._rows.shape[1] != columns:
+            self._rows = np.zeros((len(self.groups) * grid, columns))
             self._last[:] = -1
         i = np.searchsorted(WIND_GRID, wind, side="right") - 1
-        low = np.full(len(self.groups), grid)
-        high = np.full(len(self.groups), -1)
-        np.minimum.at(low, group, i)
-        np.maximum.at(high, group, i)
-        # Only groups whose winds reach past their rows (on a side still open, or not: then
-        # _extend returns at once) can grow.
-        grows = (high >= 0) & ((np.minimum(high + 1, grid - 1) > self._last)
-                               | (np.maximum(low, 0) < self._first))
+        if every:
+            ordered = i[self._order]
+            low = np.minimum.reduceat(ordered, self._begins)
+            high = np.maximum.reduceat(ordered, self._begins)
+        else:
+            low = np.full(len(self.groups), grid)
+            high = np.full(len(self.groups), -1)
+            np.minimum.at(low, group, i)
+            np.maximum.at(high, group, i)
+        # As WindTable.at: rows up to the one past the highest wind, down to the lowest's.
+        up, down = np.minimum(high + 1, grid - 1), np.maximum(low, 0)
+        asked_down, asked_up = self._asked
+        grows = (high >= 0) & ((up > asked_up) | (down < asked_down))
         for g in np.flatnonzero(grows):
             table = self.groups[g][0]
             # WindTable.at's own extension (private: the batch reads the table's rows itself).
-            table._extend(1, min(int(high[g]) + 1, grid - 1))
-            table._extend(-1, max(int(low[g]), 0))
+            table._extend(1, int(up[g]))
+            table._extend(-1, int(down[g]))
+            asked_up[g], asked_down[g] = max(asked_up[g], up[g]), min(asked_down[g], down[g])
             if (table.first, table.last) != (self._first[g], self._last[g]):
                 for k in range(table.first, table.last + 1):
-                    self._rows[g, k] = table._rows[k]
+                    self._rows[g * grid + k] = table._rows[k]
                 self._first[g], self._last[g] = table.first, table.last
 
     def at(self, wind: np.ndarray, columns: int) -> tuple[Scheduled, np.ndarray]:
@@ -291,13 +308,13 @@ class _Tables:
         rows stacked (``test_ensemble`` checks it bit for bit).
         """
         valid = np.isfinite(wind) & ~self.failed
+        answering = np.flatnonzero(valid)
         rows = np.zeros((wind.size, columns))
         slopes = np.zeros((wind.size, columns))
         off = np.zeros(wind.size, dtype=bool)
-        answering = np.flatnonzero(valid)
         if answering.size:
             w, g = wind[answering], self.group[answering]
-            self._grow(w, g, columns)
+            self._grow(w, g, columns, answering.size == self._answering.size)
             first, last = self._first[g], self._last[g]
             lo, hi = WIND_GRID[first], WIND_GRID[last]
             outside = (w < lo) | (w > hi)
@@ -308,13 +325,16 @@ class _Tables:
                                       first), last - 1)
             i = np.where(single, first, i)
             above_i = np.where(single, first, i + 1)
-            below, above = self._rows[g, i], self._rows[g, above_i]
+            base = g * WIND_GRID.size
+            below, above = self._rows[base + i], self._rows[base + above_i]
             with np.errstate(invalid="ignore", divide="ignore"):
                 width = WIND_GRID[above_i] - WIND_GRID[i]
                 s = ((clamped - WIND_GRID[i]) / width)[:, None]
                 row = (1.0 - s) * below + s * above
                 slope = np.where(outside[:, None], 0.0, (above - below) / width[:, None])
             row[single], slope[single] = below[single], 0.0
+            if answering.size == wind.size:
+                return Scheduled.of(row, slope, outside), valid
             rows[answering], slopes[answering], off[answering] = row, slope, outside
         return Scheduled.of(rows, slopes, off), valid
 
