@@ -6,8 +6,10 @@
   written on arrays (the scalar class works on floats only).
 - :class:`BatchPid`, :class:`BatchLqr`: ``Pid.update`` and ``Lqr.update`` on N measurements,
   with the scalar laws' own tables (their ``GainSchedule.build``: ``trim``, ``sensitivities``
-  and ``design_gain``), the schedule's own lookup (``WindTable.at``, ``Scheduled.of``) and
-  envelope guard (``GainSchedule.protect``) on arrays, and the laws' formulas on arrays.
+  and ``design_gain``), the schedule's lookup (``WindTable.at``'s operations on every
+  table's rows at once, tested bit for bit against it; ``Scheduled.of``), the envelope guard
+  (``GainSchedule.protect``; its root-finding compiled with the kernel:
+  :func:`kite_ros.compiled.guard_crossings`) and the laws' formulas on arrays.
 - :func:`fly_batch`: the loop of :func:`kite_ros.control.fly.closed_loop` with
   :class:`~kite_ros.control.fly.DelayedSensors`, on N kites; it returns per-flight metrics
   (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given.
