@@ -5,7 +5,8 @@
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
 numpy path and on the compiled one (``KITE_ROS_KERNEL=numpy|numba``, :mod:`kite_ros.compiled`),
-both in this run; the laws run on numpy either way. CPU seconds are counted beside the wall
+both in this run (compiled: the envelope guard's root-finding too; the rest of the laws runs
+on numpy either way). CPU seconds are counted beside the wall
 clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
 it would do alone.
 
