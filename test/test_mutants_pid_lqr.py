@@ -103,6 +103,11 @@ def test_with_r_the_pid_hands_what_delta_cannot_give_to_r():
     want_r = r_ref + (wanted - (bottom - delta_ref) * g_delta) / g_r
     assert R_RANGE[0] < want_r < R_RANGE[1]
     assert command.r == pytest.approx(want_r, abs=1e-12) and not command.r_saturated
+    # δ and r together applied what was wanted, so nothing was backed off into the integral
+    # (K_i = 0 here): the same reading gets the same command.
+    again = law.update(high)
+    assert again.delta == bottom
+    assert again.r == pytest.approx(command.r, abs=1e-12)
     # Far more than r can give as well: both on their stops, both flagged.
     far = law.update(_measured(error=3.0))
     assert far.delta == bottom and far.r in R_RANGE and far.delta_saturated and far.r_saturated
