@@ -284,3 +284,15 @@ def test_a_pid_at_the_setpoint_on_a_trim_beyond_its_stops_says_it_is_saturated()
     law.reset(m)
     command = law.update(m)
     assert command.r == R_RANGE[1] and command.r_saturated and not command.off_table
+
+
+def test_off_the_table_the_pid_flags_delta_and_integrates_nothing():
+    # 6.5 m/s holds no bridle at 95 m: the law flies the table's edge, δ inside its range.
+    law = Pid(PARAMS, ActuatorLimits(WIDE), SETPOINT, PERIOD)
+    law.reset(_measured())
+    off = _measured(wind=6.5, error=0.2)
+    first = law.update(off)
+    assert first.off_table and first.delta_saturated and not first.r_saturated
+    assert WIDE[0] < first.delta < WIDE[1]
+    # The setpoint is not held there, so the error is not integrated: the same command again.
+    assert law.update(off).delta == first.delta
