@@ -22,6 +22,7 @@ import numbers
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -83,14 +84,28 @@ def _duration(name: str, value: object) -> float:
     return _number(name, value, 0.0, MAX_TIME, lo_open=True)
 
 
+#: The float counterparts of the numpy functions that the piecewise-linear profiles use
+#: (``xp``, as in the model): a simulator asks for one time a step, where numpy on a 0-d array
+#: costs ten times the arithmetic. Plain arithmetic only, so a float gives the very number the
+#: array would (``kite_ros.model``'s SCALAR cannot be imported here: the model imports this
+#: light module).
+_FLOAT = SimpleNamespace(full_like=lambda t, value: value, where=lambda c, a, b: a if c else b,
+                         minimum=min, maximum=max)
+
+
 class WindProfile:
     """Base of the wind profiles: the scalar/array calling convention.
 
-    Subclasses implement :meth:`_evaluate` on a float64 array of times.
+    Subclasses implement :meth:`_evaluate` on a float64 array of times; those that set
+    ``_FLOATS`` also on a float with ``xp`` = the float functions above.
     """
+
+    _FLOATS: ClassVar[bool] = False
 
     def __call__(self, t: ArrayLike) -> Any:
         """Return the wind speed W0 (m/s) at ``t`` (s): float for a scalar, else t's shape."""
+        if self._FLOATS and isinstance(t, (int, float)):
+            return float(self._evaluate(float(t), _FLOAT))  # type: ignore[call-arg]
         times = np.asarray(t, dtype=float)
         speed = self._evaluate(times)
         if times.ndim == 0:
@@ -115,8 +130,10 @@ class Constant(WindProfile):
     def __post_init__(self) -> None:
         _set(self, "speed", _speed("speed", self.speed))
 
-    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.full_like(t, self.speed)
+    _FLOATS = True
+
+    def _evaluate(self, t: Any, xp: Any = np) -> Any:
+        return xp.full_like(t, self.speed)
 
 
 @dataclass(frozen=True)
@@ -132,8 +149,10 @@ class Step(WindProfile):
         _set(self, "after", _speed("after", self.after))
         _set(self, "t_step", _time("t_step", self.t_step))
 
-    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.where(t < self.t_step, self.before, self.after)
+    _FLOATS = True
+
+    def _evaluate(self, t: Any, xp: Any = np) -> Any:
+        return xp.where(t < self.t_step, self.before, self.after)
 
 
 @dataclass(frozen=True)
@@ -154,8 +173,10 @@ class Ramp(WindProfile):
         _set(self, "t_start", _time("t_start", self.t_start))
         _set(self, "duration", _duration("duration", self.duration))
 
-    def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
-        fraction = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
+    _FLOATS = True
+
+    def _evaluate(self, t: Any, xp: Any = np) -> Any:
+        fraction = xp.minimum(xp.maximum((t - self.t_start) / self.duration, 0.0), 1.0)
         return self.start + (self.end - self.start) * fraction
 
 

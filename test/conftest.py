@@ -9,7 +9,7 @@ session with the real ``colcon build``.
 
 Every test that starts ROS is marked ``ros``: those using these fixtures automatically, whole
 files that start nodes otherwise by ``pytestmark = pytest.mark.ros``. ``pytest -m "not ros"``
-runs the pure tests alone.
+runs the pure tests alone, on two pytest-xdist workers (:func:`pytest_cmdline_main`).
 """
 
 from __future__ import annotations
@@ -29,6 +29,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import harness
 
 _LOG_DIR = Path(tempfile.mkdtemp(prefix="kite_ros-test-log-"))
+
+
+#: Workers for ``-m "not ros"``: one per core of the 2-core machines this runs on.
+PURE_WORKERS = 2
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config: pytest.Config) -> None:
+    """Run ``-m "not ros"`` on :data:`PURE_WORKERS` xdist workers unless told otherwise.
+
+    Only the pure selection: the ROS tests share one DDS domain per session and time their
+    nodes, so the full suite stays serial. An explicit ``-n``/``--dist``, ``-p no:xdist``,
+    ``--pdb``, ``--collect-only`` or a run inside mutmut (which runs pytest in its own process
+    and follows the tests there) keeps the serial run.
+    """
+    option = config.option
+    if (not hasattr(option, "numprocesses") or option.numprocesses is not None
+            or option.dist != "no" or option.tx
+            or "".join((option.markexpr or "").split()) != "notros"
+            or option.usepdb or option.collectonly or "mutmut" in sys.modules
+            or "PYTEST_XDIST_WORKER" in os.environ):
+        return
+    option.numprocesses, option.dist = PURE_WORKERS, "load"
+    option.tx = ["popen"] * PURE_WORKERS
 
 
 def pytest_configure(config: pytest.Config) -> None:

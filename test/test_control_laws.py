@@ -184,13 +184,20 @@ def test_trim_hands_over_to_r_before_delta_reaches_its_stop():
 # --- anti-windup --------------------------------------------------------------------------
 
 def _gust_and_back(t):
-    """7 → 7.5 m/s at 30 s, back to 7 m/s at 80 s (5 s ramps): 45 s on δ's lower stop."""
-    return 7.0 + 0.5 * np.clip((t - 30.0) / 5.0, 0, 1) - 0.5 * np.clip((t - 80.0) / 5.0, 0, 1)
+    """7 → 7.5 m/s at 30 s, back to 7 m/s at 80 s (5 s ramps): 45 s on δ's lower stop.
+
+    ``fly`` asks for one float a step: min/max, as np.clip on a float costs a tenth of the
+    flight.
+    """
+    return (7.0 + 0.5 * min(max((t - 30.0) / 5.0, 0.0), 1.0)
+            - 0.5 * min(max((t - 80.0) / 5.0, 0.0), 1.0))
 
 
 def _undershoot(gains):
     law = Pid(PARAMS, ActuatorLimits(PAPER_RANGE), SETPOINT, PERIOD, gains)
-    flight = fly(PARAMS, law, _gust_and_back, 150.0, delta_range=PAPER_RANGE)
+    # To 120 s, not 150 s: the undershoot's deepest point comes 88 s in with each of the three
+    # gains (measured), and 120 s still holds the pendulum's next swing (~29 s) after it.
+    flight = fly(PARAMS, law, _gust_and_back, 120.0, delta_range=PAPER_RANGE)
     held = (flight.t > 45) & (flight.t < 80)
     return -np.min(flight.error[flight.t > 80]), flight.error[held], flight.saturated[held]
 

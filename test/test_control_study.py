@@ -93,44 +93,66 @@ def test_disk_margin_is_the_balanced_sensitivity_peak_and_bounds_the_classical_m
     assert gain_db <= gm and phase_deg <= pm
 
 
-@pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("control")
-    status = main(["control", "--quick", "--laws", "open_loop", "lqr", "--out", str(out),
-                   "--quiet"])
-    return status, out
+#: The quick run's files by scenario (``control_<name>.png`` and ``.csv``).
+SCENARIO_FILES = {1: "s1_gust", 2: "s2_larger_gusts", 3: "s3_hopf", 4: "s4_turbulence",
+                  5: "s5_robustness", 6: "s6_margins"}
 
 
-def test_quick_run_writes_a_figure_and_a_csv_per_scenario_and_the_table(quick_run):
-    status, out = quick_run
+def _quick_run(out, scenario: int) -> list[dict[str, str]]:
+    """``kite-analyze control --quick`` of one scenario: its figure, CSV and table rows.
+
+    One run per scenario, not one of all six: the same files and rows, and the six runs
+    (5-20 s each) spread over the pure suite's workers instead of one ~45 s test.
+    """
+    status = main(["control", "--quick", "--laws", "open_loop", "lqr", "--scenarios",
+                   str(scenario), "--out", str(out), "--quiet"])
     assert status == 0
-    for name in ("s1_gust", "s2_larger_gusts", "s3_hopf", "s4_turbulence", "s5_robustness",
-                 "s6_margins"):
-        assert (out / f"control_{name}.png").stat().st_size > 0
-        assert (out / f"control_{name}.csv").stat().st_size > 0
+    for name, number in SCENARIO_FILES.items():
+        for suffix in ("png", "csv"):
+            path = out / f"control_{name}.{suffix}"
+            assert path.stat().st_size > 0 if number == scenario else not path.exists()
     with (out / "control_table.csv").open() as f:
         table = list(csv.DictReader(f))
     assert (out / "control_table.md").read_text().count("\n") == len(table) + 2
-    scenarios = {row["scenario"].split()[0] for row in table}
-    assert scenarios == {"1", "2", "3", "4", "5", "6"}
-    for scenario in ("1", "2", "3", "4"):
-        assert {row["law"] for row in table if row["scenario"].startswith(scenario)} >= {
-            "open_loop", "lqr"}
-    # The winch mode is an extra row beside the δ/r laws, with its own ratios.
-    winched = [row for row in table if row["scenario"].startswith("4")
-               and row["law"] == "lqr+winch"]
-    assert len(winched) == 1 and winched[0]["verdict"].startswith("best with the winch: ")
-    winds = {row["case"] for row in table if row["scenario"].startswith("2")}
-    assert winds == {"ramp_up", "ramp_down", "cosine_up", "cosine_down", "eog"}
-    assert {row["law"] for row in table if row["scenario"].startswith("6")} == {"pid", "lqr"}
-    robust = [row for row in table if row["scenario"].startswith("5")]
-    assert {(row["scenario"], row["law"]) for row in robust} == {
-        (f"5 robustness ({s})", law) for s in ("gust", "turbulence")
-        for law in ("open_loop", "lqr")}
+    assert {row["scenario"].split()[0] for row in table} == {str(scenario)}
+    return table
+
+
+@pytest.mark.parametrize("scenario", [1, 3])
+def test_quick_run_writes_a_figure_a_csv_and_a_row_per_law(tmp_path, scenario):
+    table = _quick_run(tmp_path, scenario)
+    assert {row["law"] for row in table} >= {"open_loop", "lqr"}
+
+
+def test_quick_run_of_the_larger_gusts_says_where_no_equilibrium_holds(tmp_path):
+    table = _quick_run(tmp_path, 2)
+    assert {row["law"] for row in table} >= {"open_loop", "lqr"}
+    assert {row["case"] for row in table} == {"ramp_up", "ramp_down", "cosine_up",
+                                              "cosine_down", "eog"}
     # Below 7 m/s no bridle holds the section-6 setpoint: said, not measured.
     down = [row for row in table if row["case"] == "ramp_down"]
-    assert all(row["verdict"].startswith("no equilibrium holds the setpoint at W0 = ")
-               and row["value"] == "" for row in down)
+    assert down and all(row["verdict"].startswith("no equilibrium holds the setpoint at W0 = ")
+                        and row["value"] == "" for row in down)
+
+
+def test_quick_run_of_the_turbulence_rates_the_winch_mode_beside_the_laws(tmp_path):
+    table = _quick_run(tmp_path, 4)
+    assert {row["law"] for row in table} >= {"open_loop", "lqr"}
+    # The winch mode is an extra row beside the δ/r laws, with its own ratios.
+    winched = [row for row in table if row["law"] == "lqr+winch"]
+    assert len(winched) == 1 and winched[0]["verdict"].startswith("best with the winch: ")
+
+
+def test_quick_run_of_the_robustness_reports_the_worst_kite_per_case_and_law(tmp_path):
+    table = _quick_run(tmp_path, 5)
+    assert {(row["scenario"], row["law"]) for row in table} == {
+        (f"5 robustness ({s})", law) for s in ("gust", "turbulence")
+        for law in ("open_loop", "lqr")}
+
+
+def test_quick_run_of_the_margins_rates_the_linear_laws(tmp_path):
+    table = _quick_run(tmp_path, 6)
+    assert {row["law"] for row in table} == {"pid", "lqr"}
 
 
 def test_control_refuses_an_unknown_law(tmp_path, capsys):

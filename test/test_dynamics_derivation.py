@@ -221,16 +221,19 @@ def _no_aero():
 
 
 def test_energy_conserved_without_aerodynamics():
-    """With C_N ≡ 0 the kite is a double pendulum: T + V stays constant over 100 s.
+    """With C_N ≡ 0 the kite is a double pendulum: T + V stays constant over 30 s.
 
     Upright, the line is an inverted pendulum and the kite falls to the ground, so it swings
-    hanging below its anchor: Γ around −90°, 40° out, with the bridle swinging too.
+    hanging below its anchor: Γ around −90°, 40° out, with the bridle swinging too. 30 s, not
+    100 s: the line's swing (~20 s) is complete by then and Γ spans the same 82°; the drift
+    measured 3e-12 at 30 s and 1e-11 at 100 s, so the 1e-8 bound is as far off either way,
+    and a wrong term breaks it within one swing.
     """
     params = KiteParams(aero=_no_aero())
     x0 = [math.radians(-90 + 40), 0.0, math.radians(20), 1.0]
     delta = math.radians(45)
-    traj = simulate(params, 100.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
-    assert traj.t[-1] == pytest.approx(100.0)
+    traj = simulate(params, 30.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
+    assert traj.t[-1] == pytest.approx(30.0)
     e = energy(params, traj.x.T, Bridle(delta, params.r))
     assert np.ptp(e) / abs(e[0]) < 1e-8
     # the motion is real, not a kite at rest
@@ -359,10 +362,11 @@ def test_energy_balance_with_the_winch_reeling():
     """With C_N ≡ 0, T + V changes by exactly the work of the line: d(T+V)/dt = −T·l̇.
 
     The hanging kite swinging 40° out, its line forced in and out by ±20 m (l̇ up to 2.5 m/s)
-    over 100 s. It starts with the bridle along the line (φ = Γ), so the pitch mode is only
-    driven by the winch and the tension stays smooth enough for Simpson's rule on 0.01 s
-    samples (a whirling bridle, as above, puts 150 N spikes into T). The winch's work ∫T·l̇ dt
-    must account for the kite's energy change at every sample.
+    over one 50 s cycle of the winch (two were flown before: the same work exchanged, 131 J,
+    and the same 5e-12 relative balance, measured). It starts with the bridle along the line
+    (φ = Γ), so the pitch mode is only driven by the winch and the tension stays smooth enough
+    for Simpson's rule on 0.01 s samples (a whirling bridle, as above, puts 150 N spikes into
+    T). The winch's work ∫T·l̇ dt must account for the kite's energy change at every sample.
     """
     from scipy.integrate import cumulative_simpson
 
@@ -373,9 +377,9 @@ def test_energy_balance_with_the_winch_reeling():
                     accel=lambda t: -20.0 * w * w * math.sin(w * t))
     delta = math.radians(45)
     x0 = [math.radians(-90 + 40), 0.0, delta + math.radians(90 - 40), 0.0]
-    run = simulate(params, 100.0, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
+    run = simulate(params, 50.0, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
                    atol=1e-12)
-    assert run.t[-1] == pytest.approx(100.0)
+    assert run.t[-1] == pytest.approx(50.0)
     l_rate = np.array([line.rate(t) for t in run.t])
     bridle = Bridle(delta, params.r, l=run.l, l_rate=l_rate)
     kite_energy = energy(params, run.x.T, bridle)
