@@ -43,6 +43,8 @@ CORE = [
 TEST = [
     "pytest==9.2.0",
     "pytest-timeout==2.4.0",
+    # `pytest -m "not ros"` runs on two workers (test/conftest.py); the full suite stays serial.
+    "pytest-xdist==3.8.0",
     "sympy==1.14.0",
     "ruff==0.17.7",
     "mypy==2.4.1",

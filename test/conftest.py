@@ -28,6 +28,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import harness
 
+# One BLAS thread in the test processes (and the nodes and workers they start), set before
+# numpy loads OpenBLAS (pytest and harness do not import it): the model's matrices are small
+# (4-162 rows), and OpenBLAS's threads spin for each other on a loaded 2-core machine, where a
+# 162 x 162 solve took 56 ms instead of 0.8 ms (measured at load 6; the orbit continuation is
+# a hundred of them).
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
 _LOG_DIR = Path(tempfile.mkdtemp(prefix="kite_ros-test-log-"))
 
 
