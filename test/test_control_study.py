@@ -107,7 +107,7 @@ def _quick_run(out, scenario: int) -> list[dict[str, str]]:
     status = main(["control", "--quick", "--laws", "open_loop", "lqr", "--scenarios",
                    str(scenario), "--out", str(out), "--quiet"])
     assert status == 0
-    for name, number in SCENARIO_FILES.items():
+    for number, name in SCENARIO_FILES.items():
         for suffix in ("png", "csv"):
             path = out / f"control_{name}.{suffix}"
             assert path.stat().st_size > 0 if number == scenario else not path.exists()
