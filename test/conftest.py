@@ -59,7 +59,10 @@ def pytest_cmdline_main(config: pytest.Config) -> None:
             or option.usepdb or option.collectonly or "mutmut" in sys.modules
             or "PYTEST_XDIST_WORKER" in os.environ):
         return
-    option.numprocesses, option.dist = PURE_WORKERS, "load"
+    # worksteal: an idle worker takes tests queued on the busy one, so a few long tests at
+    # the end of one queue do not leave the other core idle (measured: load's fixed split
+    # took 67 s where one process took 41 s).
+    option.numprocesses, option.dist = PURE_WORKERS, "worksteal"
     option.tx = ["popen"] * PURE_WORKERS
 
 
