@@ -246,9 +246,13 @@ def test_bridle_command_moves_the_motor_within_its_limits(launch, probe):
         lambda: inboxes["bridle_angle"].messages and
         abs(inboxes["bridle_angle"].messages[-1].data - math.radians(45)) < 1e-6, 10.0)
     delta = np.array([m.data for m in inboxes["bridle_angle"].messages])
-    # Monotonic down to the command; the ζ = 0.9 servo overshoots it by a hair at most.
-    assert np.all(np.diff(delta) <= 1e-6)
-    assert np.min(delta) > math.radians(45) - math.radians(0.01)
+    # Monotonic down to the command but for the servo's overshoot: ζ = 0.9, braking from its
+    # rate limit, it passes 45° by 2.22e-6 rad (BridleMotor alone, dt 0.01 s) and returns;
+    # the return between two samples is at most that, whatever the sampling phase (1e-6 was
+    # below it: 1.57e-6 seen).
+    overshoot = 2.3e-6
+    assert np.all(np.diff(delta) <= overshoot)
+    assert np.min(delta) > math.radians(45) - overshoot
     rates = np.array([m.velocity[2] for m in inboxes["joint_states"].messages])
     assert np.min(rates) == pytest.approx(-math.radians(20), rel=1e-9)  # the rate limit
     assert node.returncode is None
