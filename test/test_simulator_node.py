@@ -246,9 +246,13 @@ def test_bridle_command_moves_the_motor_within_its_limits(launch, probe):
         lambda: inboxes["bridle_angle"].messages and
         abs(inboxes["bridle_angle"].messages[-1].data - math.radians(45)) < 1e-6, 10.0)
     delta = np.array([m.data for m in inboxes["bridle_angle"].messages])
-    # Monotonic down to the command; the ζ = 0.9 servo overshoots it by a hair at most.
-    assert np.all(np.diff(delta) <= 1e-6)
-    assert np.min(delta) > math.radians(45) - math.radians(0.01)
+    # Monotonic down to the command but for the servo's overshoot: ζ = 0.9, braking from its
+    # rate limit, it passes 45° by 2.22e-6 rad (BridleMotor alone, dt 0.01 s) and returns;
+    # the return between two samples is at most that, whatever the sampling phase (1e-6 was
+    # below it: 1.57e-6 seen).
+    overshoot = 2.3e-6
+    assert np.all(np.diff(delta) <= overshoot)
+    assert np.min(delta) > math.radians(45) - overshoot
     rates = np.array([m.velocity[2] for m in inboxes["joint_states"].messages])
     assert np.min(rates) == pytest.approx(-math.radians(20), rel=1e-9)  # the rate limit
     assert node.returncode is None
@@ -502,6 +506,25 @@ def test_a_lockstep_simulator_left_without_answers_says_what_it_waits_for(launch
         node.output()
     assert last_flight(inboxes)["waiting_for"] == [
         "a bridle_angle_cmd/stamped stamped at or after the tick"]
+
+
+def test_lockstep_hold_keeps_the_first_tick_until_released_and_says_so(launch, probe):
+    """The orchestrator's start gate: held however long, started once set false, both logged."""
+    probe.publisher("/bridle_angle_cmd/stamped", JointState)  # seen, but it never answers
+    node, inboxes = start(launch, probe, params={
+        "clock_mode": "sim", "lockstep": True, "lockstep_hold": True,
+        "lockstep_start_delay_s": 0.0, "lockstep_timeout_s": 0.2},
+        topics=("flight_state",), wait=("flight_state",))
+    assert probe.spin_until(lambda: "lockstep: holding the first tick until lockstep_hold is "
+                                    "set false" in node.output(), STARTUP_S), node.output()
+    probe.spin_for(1.5)  # the answering publisher is there: without the hold it would start
+    assert flight(inboxes) == [] and "starting" not in node.output()
+    (result,) = probe.set_parameters("/simulator", {"lockstep_hold": False})
+    assert result.successful, result.reason
+    assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 10.0), \
+        node.output()
+    assert "lockstep: the hold is released (lockstep_hold = false)" in node.output()
+    assert "lockstep: answering nodes found, starting" in node.output()
 
 
 def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):
