@@ -9,7 +9,7 @@ session with the real ``colcon build``.
 
 Every test that starts ROS is marked ``ros``: those using these fixtures automatically, whole
 files that start nodes otherwise by ``pytestmark = pytest.mark.ros``. ``pytest -m "not ros"``
-runs the pure tests alone.
+runs the pure tests alone, on two pytest-xdist workers (:func:`pytest_cmdline_main`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,42 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import harness
 
+# One BLAS thread in the test processes (and the nodes and workers they start), set before
+# numpy loads OpenBLAS (pytest and harness do not import it): the model's matrices are small
+# (4-162 rows), and OpenBLAS's threads spin for each other on a loaded 2-core machine, where a
+# 162 x 162 solve took 56 ms instead of 0.8 ms (measured at load 6; the orbit continuation is
+# a hundred of them).
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
 _LOG_DIR = Path(tempfile.mkdtemp(prefix="kite_ros-test-log-"))
+
+
+#: Workers for ``-m "not ros"``: one per core of the 2-core machines this runs on.
+PURE_WORKERS = 2
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config: pytest.Config) -> None:
+    """Run ``-m "not ros"`` on :data:`PURE_WORKERS` xdist workers unless told otherwise.
+
+    Only the pure selection: the ROS tests share one DDS domain per session and time their
+    nodes, so the full suite stays serial. An explicit ``-n``/``--dist``, ``-p no:xdist``,
+    ``--pdb``, ``--collect-only`` or a run inside mutmut (which runs pytest in its own process
+    and follows the tests there) keeps the serial run.
+    """
+    option = config.option
+    if (not hasattr(option, "numprocesses") or option.numprocesses is not None
+            or option.dist != "no" or option.tx
+            or "".join((option.markexpr or "").split()) != "notros"
+            or option.usepdb or option.collectonly or "mutmut" in sys.modules
+            or "PYTEST_XDIST_WORKER" in os.environ):
+        return
+    # worksteal: an idle worker takes tests queued on the busy one, so a few long tests at
+    # the end of one queue do not leave the other core idle (measured: load's fixed split
+    # took 67 s where one process took 41 s).
+    option.numprocesses, option.dist = PURE_WORKERS, "worksteal"
+    option.tx = ["popen"] * PURE_WORKERS
 
 
 def pytest_configure(config: pytest.Config) -> None:
