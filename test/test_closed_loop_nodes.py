@@ -107,8 +107,10 @@ def test_lqr_in_lockstep_flies_the_gust_as_fly_does_and_holds_a_setpoint_change(
     setpoint.publish(Float64(data=94.6))
     nodes["controller"].wait_for_output(r"altitude setpoint now 94\.6 m")
     changed_at = t_last()
-    # changed_at is the probe's view, which may lag the lockstep pair: judge the last 5 s.
-    fly_until(changed_at + 40.0)
+    # changed_at is the probe's view, which lags the lockstep pair by several sim seconds at
+    # its speed (11x and more): fly 60 s past it, the law settles within 1 cm in about 35 s,
+    # and judge the last 5 s.
+    fly_until(changed_at + 60.0)
     end = t_last()
     last = [KITE.l * math.sin(m.position[0]) for m in joints.messages
             if stamp_s(m) > end - 5.0]

@@ -225,4 +225,4 @@ class ControllerNode(KiteNode):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros controller`` / ``kite-controller``."""
-    return run_node(ControllerNode, args, PARAMETERS, TOPICS)
+    return run_node(ControllerNode, args, PARAMETERS, TOPICS, events=True)

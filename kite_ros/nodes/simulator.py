@@ -227,4 +227,4 @@ class SimulatorNode(PacedNode):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros simulator`` / ``kite-simulator``."""
-    return run_node(SimulatorNode, args, PARAMETERS, TOPICS)
+    return run_node(SimulatorNode, args, PARAMETERS, TOPICS, events=True)

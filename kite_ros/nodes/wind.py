@@ -230,4 +230,4 @@ class WindNode(KiteNode):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros wind`` / ``kite-wind``."""
-    return run_node(WindNode, args, PARAMETERS, TOPICS)
+    return run_node(WindNode, args, PARAMETERS, TOPICS, events=True)
