@@ -70,8 +70,6 @@ def test_the_equilibrium_as_messages():
 
 
 def test_refilled_messages_are_the_fresh_ones_and_telemetry_can_be_left_out():
-    from rclpy.serialization import serialize_message
-
     sim = KiteSimulation(KITE, MotorParams(), 0.01, DELTA, 7.0)
     reused = StateMessages(KITE)
     for k in range(3):
@@ -81,7 +79,9 @@ def test_refilled_messages_are_the_fresh_ones_and_telemetry_can_be_left_out():
         refilled = reused.fill(snap, stamp, wind_stale=False, markers=True)
         assert list(refilled) == list(fresh)
         for name, message in fresh.items():
-            assert serialize_message(refilled[name]) == serialize_message(message), (k, name)
+            # Field by field (the generated __eq__): their CDR bytes may differ in the
+            # alignment padding, which the serializer does not zero (seen once: pose, byte 24).
+            assert refilled[name] == message, (k, name)
     lean = reused.fill(snap, stamp, wind_stale=False, markers=False, telemetry=False)
     assert list(lean) == list(FULL_RATE)
     assert list(STATE_TOPICS)[:len(FULL_RATE)] == list(FULL_RATE)

@@ -570,8 +570,10 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     destroyed, then the context is shut down; signals during that are logged and ignored.
     ``events``: rclpy's ``EventsExecutor`` instead (its C++ queue of events rebuilds no wait set
     per wake-up, a Python walk over every endpoint: the fleet nodes' N kites' endpoints made
-    that most of their CPU). Spun in the same ``spin_once`` loop, where it idles (0.3 % of a
-    core measured, against 0.9 %); its own ``spin()`` busy-loops here. A node
+    that most of their CPU, and it halves the single loop's round trip). Spun in the same
+    ``spin_once`` loop, where it idles (0.3–0.5 % of a core measured, against 0.9–1.6 %); its
+    own ``spin()`` busy-loops here. It takes no guard conditions, so a node that waits on
+    graph events (the recorder) cannot use it. A node
     that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
     gave. Parameters refused at start-up are logged as one error line, naming the node, and give
     :data:`EXIT_BAD_PARAMETER`.
