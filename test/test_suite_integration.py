@@ -38,10 +38,14 @@ SECTION6_WIND = config_dir() / "wind_section6_gust.yaml"
 
 
 class Run:
-    """Wind node, optional controller, lockstep simulator; the probe records the flight."""
+    """Wind node, optional controller, lockstep simulator; the probe records the flight.
+
+    ``real_time_factor``: the simulator's pace (sim s per wall s; 0, as fast as it goes).
+    """
 
     def __init__(self, launch, probe, *, control: bool, wind_params: dict | None = None,
-                 wind_file=SECTION6_WIND, setpoint: float | None = None):
+                 wind_file=SECTION6_WIND, setpoint: float | None = None,
+                 real_time_factor: float = 0.0):
         self.probe = probe
         # Deep histories: the run outpaces the one-process probe (see harness.deep_qos).
         self.pose = probe.subscribe("/pose", PoseStamped, deep_qos())
@@ -61,6 +65,9 @@ class Run:
                                  # Time for a recorder to subscribe to the wind before the
                                  # first tick: lockstep now flies a wall second in ~6 sim s.
                                  "lockstep_start_delay_s": 3.0,
+                                 # 0: as fast as the loop goes; lockstep flies the same at
+                                 # any pace.
+                                 "real_time_factor": real_time_factor,
                                  "delta_min_deg": 38.5, "delta_max_deg": 55.0})
         for topic in ("/pose", "/joint_states", "/flight_state"):
             assert probe.wait_for_publishers(topic, 1, timeout=STARTUP_S), self.output()
