@@ -219,6 +219,33 @@ class _NoAero:
 def _no_aero():
     return _NoAero()
 
+def free_pendulum() -> tuple[KiteParams, float, list[float]]:
+    """(params, δ, x0) of the energy tests: C_N ≡ 0, hanging 40° out, the bridle turning."""
+    return (KiteParams(aero=_no_aero()), math.radians(45),
+            [math.radians(-90 + 40), 0.0, math.radians(20), 1.0])
+
+
+def reeled_line_energy(amplitude: float, period: float, t_final: float):
+    """The hanging kite (C_N ≡ 0, 40° out, bridle along the line) on a line reeled ±amplitude m
+    about 100 m with ``period`` s, flown ``t_final`` s: (run, T + V, ∫T·l̇ dt) at its samples.
+    """
+    from scipy.integrate import cumulative_simpson
+
+    params = KiteParams(aero=_no_aero())
+    w = 2 * math.pi / period
+    line = Schedule(value=lambda t: 100.0 + amplitude * math.sin(w * t),
+                    rate=lambda t: amplitude * w * math.cos(w * t),
+                    accel=lambda t: -amplitude * w * w * math.sin(w * t))
+    delta = math.radians(45)
+    x0 = [math.radians(-90 + 40), 0.0, delta + math.radians(90 - 40), 0.0]
+    run = simulate(params, t_final, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
+                   atol=1e-12)
+    l_rate = np.array([line.rate(t) for t in run.t])
+    kite_energy = energy(params, run.x.T, Bridle(delta, params.r, l=run.l, l_rate=l_rate))
+    winch_work = cumulative_simpson(run.tension * l_rate, x=run.t, initial=0.0)
+    return run, kite_energy, winch_work
+
+
 
 def test_energy_conserved_without_aerodynamics():
     """With C_N ≡ 0 the kite is a double pendulum: T + V stays constant over 30 s.
@@ -229,9 +256,7 @@ def test_energy_conserved_without_aerodynamics():
     measured 3e-12 at 30 s and 1e-11 at 100 s, so the 1e-8 bound is as far off either way,
     and a wrong term breaks it within one swing.
     """
-    params = KiteParams(aero=_no_aero())
-    x0 = [math.radians(-90 + 40), 0.0, math.radians(20), 1.0]
-    delta = math.radians(45)
+    params, delta, x0 = free_pendulum()
     traj = simulate(params, 30.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
     assert traj.t[-1] == pytest.approx(30.0)
     e = energy(params, traj.x.T, Bridle(delta, params.r))
@@ -368,22 +393,8 @@ def test_energy_balance_with_the_winch_reeling():
     for Simpson's rule on 0.01 s samples (a whirling bridle, as above, puts 150 N spikes into
     T). The winch's work ∫T·l̇ dt must account for the kite's energy change at every sample.
     """
-    from scipy.integrate import cumulative_simpson
-
-    params = KiteParams(aero=_no_aero())
-    w = 2 * math.pi / 50.0
-    line = Schedule(value=lambda t: 100.0 + 20.0 * math.sin(w * t),
-                    rate=lambda t: 20.0 * w * math.cos(w * t),
-                    accel=lambda t: -20.0 * w * w * math.sin(w * t))
-    delta = math.radians(45)
-    x0 = [math.radians(-90 + 40), 0.0, delta + math.radians(90 - 40), 0.0]
-    run = simulate(params, 50.0, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
-                   atol=1e-12)
+    run, kite_energy, winch_work = reeled_line_energy(20.0, 50.0, 50.0)
     assert run.t[-1] == pytest.approx(50.0)
-    l_rate = np.array([line.rate(t) for t in run.t])
-    bridle = Bridle(delta, params.r, l=run.l, l_rate=l_rate)
-    kite_energy = energy(params, run.x.T, bridle)
-    winch_work = cumulative_simpson(run.tension * l_rate, x=run.t, initial=0.0)
     exchanged = np.ptp(winch_work)
     # the winch does real work: tens of joules, against a kite energy of the same order
     assert exchanged > 10.0

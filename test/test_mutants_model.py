@@ -13,12 +13,10 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import cumulative_simpson
-from test_dynamics_derivation import _no_aero
+from test_dynamics_derivation import free_pendulum, reeled_line_energy
 
 from kite_ros.model import KiteParams, simulate
 from kite_ros.model.dynamics import Bridle, com_position, com_velocity, energy
-from kite_ros.model.integrate import Schedule
 from kite_ros.model.scalar_math import SCALAR
 
 
@@ -61,9 +59,7 @@ def test_energy_is_kinetic_plus_potential_of_the_centre_of_mass():
 
 def test_a_free_double_pendulum_keeps_its_energy_for_five_seconds():
     """The first 5 s of test_energy_conserved_without_aerodynamics, with its tolerance."""
-    params = KiteParams(aero=_no_aero())
-    x0 = [math.radians(-90 + 40), 0.0, math.radians(20), 1.0]
-    delta = math.radians(45)
+    params, delta, x0 = free_pendulum()
     traj = simulate(params, 5.0, delta, 0.0, x0=x0, rtol=1e-11, atol=1e-12)
     assert traj.t[-1] == pytest.approx(5.0)
     e = energy(params, traj.x.T, Bridle(delta, params.r))
@@ -74,19 +70,8 @@ def test_a_free_double_pendulum_keeps_its_energy_for_five_seconds():
 
 def test_the_reeled_line_work_balances_the_energy_for_ten_seconds():
     """test_energy_balance_with_the_winch_reeling on a faster line: ±5 m every 10 s, for 10 s."""
-    params = KiteParams(aero=_no_aero())
-    w = 2 * math.pi / 10.0
-    line = Schedule(value=lambda t: 100.0 + 5.0 * math.sin(w * t),
-                    rate=lambda t: 5.0 * w * math.cos(w * t),
-                    accel=lambda t: -5.0 * w * w * math.sin(w * t))
-    delta = math.radians(45)
-    x0 = [math.radians(-90 + 40), 0.0, delta + math.radians(90 - 40), 0.0]
-    run = simulate(params, 10.0, delta, 0.0, x0=x0, l=line, max_step=0.01, rtol=1e-11,
-                   atol=1e-12)
+    run, kite_energy, winch_work = reeled_line_energy(5.0, 10.0, 10.0)
     assert run.t[-1] == pytest.approx(10.0)
-    l_rate = np.array([line.rate(t) for t in run.t])
-    kite_energy = energy(params, run.x.T, Bridle(delta, params.r, l=run.l, l_rate=l_rate))
-    winch_work = cumulative_simpson(run.tension * l_rate, x=run.t, initial=0.0)
     exchanged = np.ptp(winch_work)
     assert exchanged > 5.0
     balance = kite_energy - kite_energy[0] + winch_work
