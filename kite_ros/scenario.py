@@ -408,7 +408,7 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
                                 [t for t in specs["suite"].publishes if t in config.topics])
     else:
         _start_in_order(bringup, specs, config)
-    _open_the_gate(bringup, _simulator_name(specs) if "suite" not in specs else "simulator", say)
+    _open_the_gate(bringup, _simulator_name(specs), say)  # "simulator" inside kite-suite too
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"

@@ -263,6 +263,10 @@ class KiteNode(Node):
     handlers (rclpy's and rclcpp's defaults) still report a mismatch.
     """
 
+    def now_ns(self) -> int:
+        """The node's clock now (ns; sim time with ``use_sim_time``)."""
+        return int(self.get_clock().now().nanoseconds)
+
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
         """:meth:`rclpy.node.Node.create_publisher`, without default event handlers."""
         kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))

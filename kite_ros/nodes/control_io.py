@@ -14,7 +14,6 @@ from __future__ import annotations
 import time
 
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
@@ -22,7 +21,7 @@ from sensor_msgs.msg import JointState
 from kite_ros.control_loop import STATE_BUFFER, STATE_FIELDS, Answer, ControlLoop, state_from
 from kite_ros.lockstep import WIND_BUFFER, stamp_ns
 from kite_ros.model.checks import WIND_RANGE
-from kite_ros.nodes.common import InputCheck, topic_qos
+from kite_ros.nodes.common import InputCheck, KiteNode, topic_qos
 
 __all__ = ["LoopInputs", "fill_stamped", "input_qos"]
 
@@ -38,21 +37,18 @@ def input_qos(lockstep: bool) -> tuple[QoSProfile, QoSProfile]:
 class LoopInputs:
     """The checks of one loop's inputs under ``prefix`` (``""`` or ``"/kite2/"``)."""
 
-    def __init__(self, node: Node, prefix: str = "") -> None:
+    def __init__(self, node: KiteNode, prefix: str = "") -> None:
         self._node = node
         self.wind = InputCheck(node, f"{prefix}wind", {"vector.x": WIND_RANGE})
         self.state = InputCheck(node, f"{prefix}joint_states")
         self.setpoint = InputCheck(node, f"{prefix}altitude_setpoint")
-
-    def _now_ns(self) -> int:
-        return int(self._node.get_clock().now().nanoseconds)
 
     def on_wind(self, loop: ControlLoop, message: Vector3Stamped) -> Answer | None:
         """A wind message for ``loop``: checked, then its answer (if it makes one)."""
         v = message.vector
         if not self.wind.accept({"vector.x": v.x, "vector.y": v.y, "vector.z": v.z}):
             return None
-        return loop.on_wind(stamp_ns(message.header.stamp), v.x, self._now_ns(),
+        return loop.on_wind(stamp_ns(message.header.stamp), v.x, self._node.now_ns(),
                             time.monotonic())
 
     def on_state(self, loop: ControlLoop, message: JointState) -> Answer | None:
@@ -64,7 +60,7 @@ class LoopInputs:
             return None
         if not self.state.accept(dict(zip(STATE_FIELDS, state, strict=True))):
             return None
-        return loop.on_state(stamp_ns(message.header.stamp), state, self._now_ns(),
+        return loop.on_state(stamp_ns(message.header.stamp), state, self._node.now_ns(),
                              time.monotonic())
 
 

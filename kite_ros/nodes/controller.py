@@ -195,15 +195,12 @@ class ControllerNode(KiteNode):
                                         f"keeping {loop.setpoint:g} m")
 
     def _on_timer(self) -> None:
-        self._answer(self.loop.on_timer(self._now_ns()))
+        self._answer(self.loop.on_timer(self.now_ns()))
 
     def _on_clock(self, message: Clock) -> None:
         self._answer(self.loop.on_clock(stamp_ns(message.clock), time.monotonic()))
 
     # Output --------------------------------------------------------------------------------
-
-    def _now_ns(self) -> int:
-        return int(self.get_clock().now().nanoseconds)
 
     def _flush_log(self) -> None:
         log_lines(self.get_logger(), self.loop.log)

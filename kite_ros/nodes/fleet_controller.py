@@ -152,7 +152,7 @@ class FleetControllerNode(KiteNode):
                          f"keeping {self._loops[i].setpoint:g} m")
 
     def _on_timer(self) -> None:
-        now = self._now_ns()
+        now = self.now_ns()
         for i, loop in enumerate(self._loops):
             self._answer(i, loop.on_timer(now))
 
@@ -162,9 +162,6 @@ class FleetControllerNode(KiteNode):
             self._answer(i, loop.on_clock(tick, wall))
 
     # Output --------------------------------------------------------------------------------
-
-    def _now_ns(self) -> int:
-        return int(self.get_clock().now().nanoseconds)
 
     def _flush_log(self, i: int) -> None:
         log_lines(self.get_logger(), self._loops[i].log, f"{self._namespaces[i]}: ")

@@ -450,7 +450,7 @@ class FoxgloveBridgeNode(KiteNode):
         through a backlog when lockstep runs fast). Broadcasting the forwarded samples
         would leave the server time behind the data it has sent.
         """
-        now_ns = int(self.get_clock().now().nanoseconds)
+        now_ns = self.now_ns()
         if now_ns != self._server_time_ns:
             self._server_time_ns = now_ns
             self.server.broadcast_time(now_ns)
