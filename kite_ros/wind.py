@@ -499,28 +499,14 @@ def _chirp(size: int, samples: int, count: int) -> tuple[NDArray[np.complex128],
     V^{k²} (k = 1 … count), the FFT of V^{−m²} at m = −count … samples − 1 wrapped on a fast
     length, and V^{j²} (j < samples).
     """
-    length = _fast_length(samples + count + 1)
+    from scipy.fft import next_fast_len  # ensembles only: the nodes need no scipy.fft
+
+    length = next_fast_len(samples + count + 1)
     m = np.arange(-count, samples)
     kernel = np.zeros(length, dtype=complex)
     kernel[m % length] = np.conj(_phase(m, size))
     return (_phase(np.arange(1, count + 1), size), np.fft.fft(kernel),
             _phase(np.arange(samples), size))
-
-
-def _fast_length(n: int) -> int:
-    """The smallest 2^a 3^b 5^c ≥ n (an FFT length pocketfft does fast)."""
-    best = 1 << max(n - 1, 0).bit_length()
-    power5 = 1
-    while power5 < best:
-        power3 = power5
-        while power3 < best:
-            value = power3
-            while value < n:
-                value *= 2
-            best = min(best, value)
-            power3 *= 3
-        power5 *= 5
-    return best
 
 
 @dataclass(frozen=True, eq=False)
