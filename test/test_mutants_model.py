@@ -10,14 +10,27 @@ and the conservative terms of state_derivative under test in the mutation run as
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 from test_dynamics_derivation import free_pendulum, reeled_line_energy
 
-from kite_ros.model import KiteParams, simulate
-from kite_ros.model.dynamics import Bridle, com_position, com_velocity, energy
+from kite_ros.model import KiteParams, kite_pose, load_params, simulate
+from kite_ros.model.checks import check_delta, check_in_range, check_wind
+from kite_ros.model.dynamics import (
+    Bridle,
+    airflow,
+    com_position,
+    com_velocity,
+    energy,
+    generalised_forces,
+    line_tension,
+    normal_force,
+    state_derivative,
+)
 from kite_ros.model.scalar_math import SCALAR
+from kite_ros.wind import MAX_SPEED
 
 
 def test_the_centre_of_mass_moves_as_its_position_differentiates():
@@ -77,3 +90,90 @@ def test_the_reeled_line_work_balances_the_energy_for_ten_seconds():
     balance = kite_energy - kite_energy[0] + winch_work
     assert np.max(np.abs(balance)) < 1e-8 * exchanged
     assert np.ptp(kite_energy) > 0.3 * exchanged
+
+
+def test_scalar_evaluation_stays_in_plain_floats():
+    """SCALAR is there so that the simulator's single kite avoids numpy's per-call overhead on 0-d
+    values: every function of the dynamics must return Python floats with it, all the way down
+    (a call that drops ``xp`` falls back to numpy and returns numpy scalars).
+    """
+    params = KiteParams()
+    x = (0.9, 0.03, 0.35, -0.4)
+    bridle = Bridle(0.95, 1.05, 0.2, 0.5, -0.1, 0.3, l=98.0, l_rate=0.7, l_accel=0.2)
+    values = [*com_position(params, x, bridle, SCALAR), *com_velocity(params, x, bridle, SCALAR),
+              energy(params, x, bridle, SCALAR)]
+    for function in (airflow, normal_force, generalised_forces, state_derivative, line_tension):
+        out = function(params, x, bridle, 6.0, SCALAR)
+        values += list(out) if isinstance(out, tuple) else [out]
+    assert [type(v).__name__ for v in values] == ["float"] * len(values)
+
+
+@pytest.mark.parametrize(
+    ("changes", "words"),
+    [
+        ({"m": 0.0}, "m must be positive, got 0.0"),  # zero is not positive
+        ({"m": True}, "m must be a number, got True"),  # a bool is not a number here
+        ({"r": 100.0}, "r (bridle, 100.0 m) must be shorter than l (line, 100.0 m)"),  # r = l
+        ({"aero": "flat_plate"}, "aero must be an aerodynamic model, got 'flat_plate'"),
+    ],
+)
+def test_parameters_at_their_limits_are_refused(changes, words):
+    with pytest.raises(ValueError, match=f"^{re.escape(words)}$"):
+        KiteParams(**changes)
+    # with_ validates its copy as the constructor does
+    with pytest.raises(ValueError, match=f"^{re.escape(words)}$"):
+        KiteParams().with_(**changes)
+
+
+def test_parameters_on_their_limits_are_accepted():
+    # the centre of mass may sit on the leading or the trailing edge
+    assert KiteParams(x_com=0.0).x_com == 0.0
+    assert KiteParams(x_com=0.8).x_com == 0.8
+    assert KiteParams().with_(m=0.35, x_com=0.0) == KiteParams(m=0.35, x_com=0.0)
+
+
+def test_parameter_mappings_and_their_errors_name_their_origin(tmp_path):
+    # the fields at top level, without a kite: mapping, from a mapping or a file
+    assert load_params({"m": 0.35, "l": 50.0}) == KiteParams(m=0.35, l=50.0)
+    path = tmp_path / "top.yaml"
+    path.write_text("m: 0.35\nl: 50.0\n")
+    assert load_params(path) == KiteParams(m=0.35, l=50.0)
+    cases = [
+        ({"mass": 1, "span": 2}, "<mapping>: unknown kite parameter(s): mass, span"),
+        ({"aero": "flat_plate"}, "<mapping>: aero must be a mapping with a 'model' key"),
+        ({"kite": [1, 2]}, "<mapping>: expected a mapping of kite parameters, got list"),
+    ]
+    for source, words in cases:
+        with pytest.raises(ValueError, match=f"^{re.escape(words)}$"):
+            load_params(source)
+
+
+def test_range_checks_at_and_beyond_their_bounds():
+    for wind in (0.0, MAX_SPEED):  # closed interval
+        assert check_wind(wind) == wind
+    words = "wind (W0) must be within [0, 60] m/s, got 60.5"
+    with pytest.raises(ValueError, match=f"^{re.escape(words)}$"):
+        check_wind(60.5)
+    # None is no wind: a clear error, not a numpy TypeError
+    with pytest.raises(ValueError, match=re.escape("wind (W0) must be finite, got None")):
+        check_wind(None)
+    with pytest.raises(ValueError, match=re.escape("delta (bridle angle) must be finite, got")):
+        check_delta(None)
+    for delta in (0.0, math.pi):  # open interval
+        with pytest.raises(ValueError, match=re.escape("delta (bridle angle) must be within")):
+            check_delta(delta)
+    assert check_delta(1e-9) == 1e-9
+    # without a unit, nothing stands between the range and the value
+    with pytest.raises(ValueError, match=r"^x must be within \[0, 1\] *, got 5$"):
+        check_in_range("x", 5, 0.0, 1.0)
+
+
+def test_pose_of_a_given_bridle_and_line_in_plain_floats():
+    params = KiteParams()
+    gamma, theta, delta, r, l = 0.7, 0.3, 0.9, 1.3, 60.0
+    pose = kite_pose(params, gamma, theta, delta, r=r, l=l)
+    assert (pose.x, pose.z) == pytest.approx(
+        (l * math.cos(gamma) + r * math.cos(delta - theta),
+         l * math.sin(gamma) + r * math.sin(delta - theta)), rel=1e-15)
+    # the simulator publishes it each tick: plain floats (SCALAR), no numpy scalars
+    assert [type(v).__name__ for v in pose] == ["float"] * 7
