@@ -16,7 +16,16 @@ import numpy as np
 import pytest
 from test_dynamics_derivation import free_pendulum, reeled_line_energy
 
-from kite_ros.model import KiteParams, kite_pose, load_params, simulate
+from kite_ros.model import (
+    KiteParams,
+    equilibria,
+    kite_pose,
+    line_angle,
+    load_params,
+    minimum_wind,
+    pitch_balance,
+    simulate,
+)
 from kite_ros.model.checks import check_delta, check_in_range, check_wind
 from kite_ros.model.dynamics import (
     Bridle,
@@ -29,6 +38,7 @@ from kite_ros.model.dynamics import (
     normal_force,
     state_derivative,
 )
+from kite_ros.model.equilibrium import grid_roots
 from kite_ros.model.scalar_math import SCALAR
 from kite_ros.wind import MAX_SPEED
 
@@ -177,3 +187,73 @@ def test_pose_of_a_given_bridle_and_line_in_plain_floats():
          l * math.sin(gamma) + r * math.sin(delta - theta)), rel=1e-15)
     # the simulator publishes it each tick: plain floats (SCALAR), no numpy scalars
     assert [type(v).__name__ for v in pose] == ["float"] * 7
+
+
+def test_equilibria_of_a_longer_bridle_are_fixed_points_of_its_dynamics():
+    """At r ≠ params.r (= 1 m, where σ = x_cp/r and x_cp·r agree) the equilibria are those of
+    the bridle asked for: fixed points of state_derivative with that bridle, at rest."""
+    params = KiteParams()
+    delta, wind, r = math.radians(40), 6.0, 1.3
+    found = equilibria(params, delta, wind, r=r)
+    assert found
+    for eq in found:
+        assert eq.r == r
+        assert pitch_balance(params, eq.theta, delta, wind, r=r) == pytest.approx(0.0, abs=1e-10)
+        derivative = state_derivative(params, eq.state, Bridle(delta, r), wind)
+        assert np.max(np.abs(derivative)) < 1e-9
+        assert eq.altitude == pytest.approx(com_position(params, eq.state, Bridle(delta, r))[1],
+                                            rel=1e-15)
+
+
+def test_pitch_balance_and_line_angle_evaluate_symbolically():
+    """Eqs. 23-24 through ``xp`` all the way down (compiled.py traces pitch_balance so): with
+    CasADi symbols they are expressions that evaluate to the numpy values."""
+    import casadi
+
+    from kite_ros.model.casadi_math import CASADI
+
+    params = KiteParams()
+    theta = casadi.SX.sym("theta")
+    delta, wind = math.radians(40), 6.0
+    balance = casadi.Function("balance", [theta], [pitch_balance(params, theta, delta, wind,
+                                                                 xp=CASADI)])
+    angle = casadi.Function("angle", [theta], [line_angle(params, theta, wind, xp=CASADI)])
+    for pitch in (-0.2, 0.1, 0.3, 0.6):  # the stalled pitch 0.6 too
+        assert float(balance(pitch)) == pytest.approx(
+            float(pitch_balance(params, pitch, delta, wind)), rel=1e-13, abs=1e-15)
+        assert float(angle(pitch)) == pytest.approx(float(line_angle(params, pitch, wind)),
+                                                    rel=1e-13, abs=1e-15)
+
+
+def test_minimum_wind_scales_as_the_square_root_of_the_mass():
+    """The equilibria depend on W0 through β = ρAW0²/(2mg) alone (eqs. 23-25), so the minimum
+    wind scales as √m: a kite 36 times lighter needs a sixth of it, below 1 m/s here."""
+    params = KiteParams()
+    delta = math.radians(45)
+    w_min = minimum_wind(params, delta)
+    light = minimum_wind(params.with_(m=params.m / 36), delta)
+    assert light < 1.0
+    assert light == pytest.approx(w_min / 6, abs=2e-6)  # each bisection stops within 1e-6
+    # beyond ~90° no wind holds the kite: the search gives up at its default 40 m/s
+    words = "no equilibrium up to 40.0 m/s at delta = 100°"
+    with pytest.raises(ValueError, match=re.escape(words)):
+        minimum_wind(params, math.radians(100))
+
+
+def test_grid_roots_on_a_grid_point_across_a_jump_and_at_scale():
+    grid = np.linspace(0.0, 1.0, 11)  # 0.5 is one of its points, exactly
+    assert grid_roots(lambda x: x - 0.5, grid) == [0.5]  # once, not from both its brackets
+    assert grid_roots(lambda x: x, grid) == [0.0]  # on the first point
+    # A jump is not a root: its residual is the jump, above 1e-9 of the bracket's values
+    # (at least 1e-9 absolute).
+    assert grid_roots(lambda x: np.where(x < 0.55, -1.0, 1.0), grid) == []
+    assert grid_roots(lambda x: np.where(x < 0.55, -1.5e-9, 1.5e-9), grid) == []
+    # the bracket's own two values set the scale, not a large value next to it
+    assert grid_roots(lambda x: np.where(x < 0.55, -1.0, 1.0) + np.where(x > 0.65, 1e10, 0.0),
+                      grid) == []
+    # a steep function's root is kept: its residual is small against its values
+    (root,) = grid_roots(lambda x: 1e12 * (x - 1 / 3), grid)
+    assert root == pytest.approx(1 / 3, abs=1e-12)
+    # a grid value of exactly 1 is no root: Brent's method finds the root 1e-10 beyond it
+    (root,) = grid_roots(lambda x: 1e10 * (0.5 - x) + 1.0, grid)
+    assert root == pytest.approx(0.5 + 1e-10, abs=1e-12)
