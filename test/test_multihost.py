@@ -277,8 +277,10 @@ def test_a_lockstep_run_over_two_hosts_records_what_one_host_records(hosts, laun
     ticks = round(LOCKSTEP_S * RATE_HZ)
     for topic in COMPARED:
         differ = [k for k in single[topic] if split[topic].get(k) != single[topic][k]]
+        only = {run: sorted(set(a) - set(b)) for run, a, b in (
+            ("one host", single[topic], split[topic]), ("two hosts", split[topic], single[topic]))}
         print(f"{topic}: {len(single[topic])} messages on one host, {len(split[topic])} on two; "
-              f"{len(differ)} differ")
+              f"{len(differ)} differ; stamps (ns) on one run only: {only}")
         assert len(single[topic]) >= ticks and sorted(single[topic]) == sorted(split[topic])
         assert differ == []
 

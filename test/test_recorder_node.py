@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import os
 import signal
@@ -327,3 +328,35 @@ def test_split_bag_by_duration_is_played_back(launch, probe, tmp_path):
     assert probe.spin_until(lambda: len(inbox) >= n, timeout=30), (len(inbox), player.output())
     assert [m.data for m in inbox.messages] == [float(i) for i in range(n)]
     assert player.wait(30) == 0, player.output()
+
+
+BURST_N = 300
+
+
+def test_a_stop_records_what_the_readers_hold_already(launch, probe, tmp_path):
+    """A burst the middleware has acknowledged, then a signal at once: all of it is in the bag.
+
+    300 messages of 100 kB of noise reach the recorder's reader faster than its callbacks take
+    them (one per executor iteration, ``take_batch: 1``, each compressed into the bag); the
+    signal then ends the spin with many still in the reader, and the recorder drains them
+    before it lets the reader go.
+    """
+    from rclpy.duration import Duration
+
+    bag = tmp_path / "bag"
+    node = launch("recorder", params={"output": str(bag), "discovery_period_s": 0.1,
+                                      "queue_depth": BURST_N, "take_batch": 1})
+    node.wait_for_output("recording to", timeout=15)
+    publisher = probe.publisher("/burst", String, deep_qos(BURST_N))
+    assert probe.wait_for_subscribers("/burst", 1, timeout=15)
+    node.wait_for_output("recording /burst", timeout=15)
+    noise = base64.b64encode(os.urandom(75_000)).decode()  # 100 kB that zstd cannot shrink
+    for i in range(BURST_N):
+        publisher.publish(String(data=f"{i:04d}{noise}"))
+    assert publisher.wait_for_all_acked(Duration(seconds=10))
+    node.send(signal.SIGINT)
+    assert node.wait(30) == 0, node.output()
+    decoded, _, _ = read_bag(bag)
+    # In log-time order: a fragmented sample's receipt is its last fragment's, not in order.
+    got = sorted(int(m.data[:4]) for m in decoded["/burst"])
+    assert got == list(range(BURST_N)), f"lost: {sorted(set(range(BURST_N)) - set(got))}"

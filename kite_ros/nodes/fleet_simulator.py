@@ -249,7 +249,7 @@ class FleetSimulatorNode(PacedNode):
                   if sim.frozen]
         for sim in self.fleet.kites:
             sim.restart()
-        self._frozen_logged.clear()
+        self._restarted()
         response.success = True
         response.message = (f"reset {len(self._kites)} kites to the initial state at t = "
                             f"{self.fleet.kites[0].t:.3f} s"
@@ -287,7 +287,7 @@ class FleetSimulatorNode(PacedNode):
         stamp = Time(nanoseconds=ns).to_msg()
         c = self.config
         t = max((ns - self._t0_ns) * 1e-9, 0.0)  # profile time, as the wind node reckons it
-        everything = index % c.sim.telemetry_every == 0 or bool(waiting_for)
+        everything = self._telemetry(index, c.sim.telemetry_every, waiting_for)
         markers = index % c.sim.marker_every == 0
         for i, (kite, sim) in enumerate(zip(self._kites, self.fleet.kites, strict=True)):
             true_speed = float(kite.profile(t))

@@ -38,6 +38,7 @@ class PacedNode(KiteNode):
         super().__init__(name)
         self._clock_msg = Clock()  # refilled for each tick: publish copies it
         self._frozen_logged: set[int] = set()
+        self._telemetry_due = False  # the next state carries the telemetry, whatever its index
 
     # What a subclass flies -------------------------------------------------------------------
 
@@ -57,6 +58,23 @@ class PacedNode(KiteNode):
     def _command_safe(self) -> None:
         """The commands stopped (``stale_command: safe``): command the safe ones."""
         raise NotImplementedError
+
+    def _restarted(self) -> None:
+        """The kites were reset (``~/reset``): the next state says at once that they fly.
+
+        A flight that froze again within one telemetry period would otherwise go out frozen
+        only; a new freeze is logged again.
+        """
+        self._frozen_logged.clear()
+        self._telemetry_due = True
+
+    def _telemetry(self, index: int, every: int, waiting_for: tuple[str, ...]) -> bool:
+        """Whether state ``index`` carries the telemetry.
+
+        Every ``every``-th does, and each while lockstep waits, and the first after a reset.
+        """
+        due, self._telemetry_due = self._telemetry_due, False
+        return due or index % every == 0 or bool(waiting_for)
 
     # What the pacer says -------------------------------------------------------------------
 

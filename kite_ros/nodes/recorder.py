@@ -145,6 +145,7 @@ class RecorderNode(KiteNode):
 
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
+        self._recorded: dict[str, Any] = {}  # topic → its subscription (None: not recorded)
         self._graph_events: GraphEvents | None = None
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
@@ -157,7 +158,6 @@ class RecorderNode(KiteNode):
             )
         except BagError as error:
             raise ParameterError(f"output: {error}") from None
-        self._recorded: dict[str, Any] = {}
         self._tf_from: str | None = None
         self._unflushed = 0
         self.get_logger().info(f"recording to {self.config.output}")
@@ -266,6 +266,25 @@ class RecorderNode(KiteNode):
         finally:
             self._unflushed += taken
 
+    def _drain(self) -> None:
+        """Record what the readers still hold: messages delivered before the stop, not taken.
+
+        A stop (a signal) ends the spin between two callbacks; what the middleware had already
+        received and acknowledged would otherwise be lost with the readers.
+        """
+        for topic, subscription in list(self._recorded.items()):
+            if subscription is None:
+                continue
+            while self.bag is not None:
+                try:
+                    with subscription.handle:
+                        message = subscription.handle.take_message(subscription.msg_type, True)
+                except InvalidHandle:
+                    break
+                if message is None:
+                    break
+                self._on_message(topic, *message)
+
     def _flush(self) -> None:
         if self.bag is not None and self._unflushed:
             try:
@@ -324,6 +343,7 @@ class RecorderNode(KiteNode):
         if self._graph_events is not None:
             self._graph_events.stop()  # its thread waits on the node's graph guard condition
         try:
+            self._drain()
             super().destroy_node()
         finally:
             self.close_bag(name)

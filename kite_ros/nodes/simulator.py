@@ -186,7 +186,7 @@ class SimulatorNode(PacedNode):
                   response: Trigger.Response) -> Trigger.Response:
         frozen = self.sim.frozen
         self.sim.restart()
-        self._frozen_logged.clear()
+        self._restarted()
         response.success = True
         response.message = (f"reset to the initial state at t = {self.sim.t:.3f} s"
                             + (f" (it was frozen: {frozen})" if frozen else ""))
@@ -214,7 +214,7 @@ class SimulatorNode(PacedNode):
         messages = self._messages.fill(
             snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
             waiting_for=waiting_for, markers=index % c.marker_every == 0,
-            telemetry=index % c.telemetry_every == 0 or bool(waiting_for),
+            telemetry=self._telemetry(index, c.telemetry_every, waiting_for),
             sensed=self._sensors.read(snap) if self._sensors.active else None)
         # The tick right after the state a law reads: the answers need nothing else, and the
         # telemetry goes out while they are on their way.
