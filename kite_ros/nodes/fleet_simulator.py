@@ -148,9 +148,9 @@ class _Kite:
                                               event_callbacks=quiet)
         self.messages = StateMessages(node.config.sim.kite)  # refilled each period
         self.answer_ns = -1
-        self.wind: list[Vector3Stamped] = []  # the tick's two wind messages, for repeats
-        self.wind_msgs = [Vector3Stamped(), Vector3Stamped()]  # true, measured: refilled
-        for message in self.wind_msgs:
+        self.wind = (Vector3Stamped(), Vector3Stamped())  # true, measured: refilled each tick
+        self.wind_sent = False  # a tick's wind went out: a repeat of the tick sends it again
+        for message in self.wind:
             message.header.frame_id = FRAME_ID
         self.cmd_check = node.delta_check(f"{ns}/bridle_angle_cmd")
         self.stamped_check = node.delta_check(f"{ns}/bridle_angle_cmd/stamped")
@@ -272,9 +272,9 @@ class FleetSimulatorNode(PacedNode):
 
     def _repeat_tick(self) -> None:
         for kite in self._kites:  # the tick's winds again too, for a late subscriber
-            for publisher, message in zip((kite.true_pub, kite.wind_pub), kite.wind,
-                                          strict=False):
-                publisher.publish(message)
+            if kite.wind_sent:
+                kite.true_pub.publish(kite.wind[0])
+                kite.wind_pub.publish(kite.wind[1])
         super()._repeat_tick()
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False,
@@ -292,7 +292,7 @@ class FleetSimulatorNode(PacedNode):
         for i, (kite, sim) in enumerate(zip(self._kites, self.fleet.kites, strict=True)):
             true_speed = float(kite.profile(t))
             self._tick_winds[i] = measured = kite.anemometer.measure(true_speed)
-            kite.wind = kite.wind_msgs
+            kite.wind_sent = True
             for publisher, message, speed in zip((kite.true_pub, kite.wind_pub), kite.wind,
                                                  (true_speed, measured), strict=True):
                 message.header.stamp = stamp
