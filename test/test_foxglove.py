@@ -229,11 +229,12 @@ def test_live_run_is_forwarded_as_the_probe_receives_it(launch, probe):
         assert {"clientPublish", "parameters", "services", "time"} <= \
             set(info[0]["capabilities"])
         altitude = probe.subscribe("/altitude", Float64, deep_qos())
-        # The gust at 5 s moves the altitude. Paced at twice real time, as a user watches a
-        # run live: as fast as lockstep goes (12-14x) the bridge, one Python process sharing
-        # 2 cores with four others, fell behind and the client missed poses (a gap in 364
-        # of 599, in the clean-clone CI run); the recorder is the lossless path.
-        run = Run(launch, probe, control=True, real_time_factor=2.0)
+        # The gust at 5 s moves the altitude. Paced at real time, as a user watches a run
+        # live: faster, the bridge (one Python process sharing 2 cores with four others)
+        # fell behind and the client missed poses (a gap in 364 of 599 at lockstep's 12-14x,
+        # in 366 of 491 at 2x on a loaded machine, in clean-clone CI runs); the recorder is
+        # the lossless path.
+        run = Run(launch, probe, control=True, real_time_factor=1.0)
         subs = client.subscribe(["/pose", "/altitude", "/foxglove/transforms"])
         assert client.channels["/pose"]["schemaName"] == "geometry_msgs/msg/PoseStamped"
         assert client.channels["/pose"]["encoding"] == "cdr"

@@ -46,13 +46,18 @@ OTHER_TOPICS = {"pose": PoseStamped, "joint_states": JointState, "flight_state":
 
 
 def start(launch, probe, params=None, topics=FLOAT_TOPICS + tuple(OTHER_TOPICS),
-          wait=("altitude",), **kwargs):
+          wait=("altitude",), deep=False, **kwargs):
     """Start the simulator with ``topics`` watched; wait until the ``wait`` topics match.
 
     The probe is one Python process: at a high speed-up it keeps up with a few topics only
-    (a slow reader of a keep-last-10 topic loses samples), so fast tests watch few.
+    (a slow reader of a keep-last-10 topic loses samples), so fast tests watch few. ``deep``:
+    deep histories (:func:`harness.deep_qos`), which the middleware's threads fill, for a
+    test that reads every sample after the fact (a CI run at load saw a 0.25 s bridle move
+    at 10x go unseen in keep-last 10); a test that waits on the newest sample keeps
+    keep-last 10, or it waits behind the backlog.
     """
-    inboxes = {name: probe.subscribe(f"/{name}", OTHER_TOPICS.get(name, Float64))
+    qos = harness.deep_qos() if deep else None
+    inboxes = {name: probe.subscribe(f"/{name}", OTHER_TOPICS.get(name, Float64), qos)
                for name in topics}
     node = launch("simulator", params=params, **kwargs)
     for name in wait:
@@ -72,16 +77,16 @@ def last_flight(inboxes) -> dict:
 
 
 def assert_all_finite(inboxes) -> None:
-    """Nothing published was NaN or infinite."""
-    for name in FLOAT_TOPICS:
+    """Nothing published on the watched topics was NaN or infinite."""
+    for name in (name for name in FLOAT_TOPICS if name in inboxes):
         values = [m.data for m in inboxes[name].messages]
         assert np.all(np.isfinite(values)), name
-    for m in inboxes["pose"].messages:
+    for m in inboxes["pose"].messages if "pose" in inboxes else ():
         p, o = m.pose.position, m.pose.orientation
         assert np.all(np.isfinite([p.x, p.y, p.z, o.x, o.y, o.z, o.w]))
-    for m in inboxes["joint_states"].messages:
+    for m in inboxes["joint_states"].messages if "joint_states" in inboxes else ():
         assert np.all(np.isfinite(list(m.position) + list(m.velocity)))
-    for state in flight(inboxes):
+    for state in flight(inboxes) if "flight_state" in inboxes else ():
         assert math.isfinite(state["t"]) and math.isfinite(state["wind"])
 
 
@@ -138,7 +143,7 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
 def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, probe):
     clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
     node, inboxes = start(launch, probe, params={"clock_mode": "sim", "real_time_factor": 20.0},
-                          topics=("altitude", "pose"), wait=("altitude", "clock"))
+                          topics=("altitude", "pose"), wait=("altitude", "clock"), deep=True)
     wall = time.monotonic()
     probe.spin_for(3.0)
     wall = time.monotonic() - wall
@@ -147,8 +152,8 @@ def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, 
     # Paced at 20: never faster. Slower as much as a loaded 2-core machine makes it (idle:
     # 19-20); only "well faster than real time" is asserted, the speed is bench/'s business.
     assert 3.0 < sim_span / wall < 21.0, node.output()
-    # In order on the 20 ms grid of the publish period; a one-process probe reading 2000
-    # messages a second may miss a few (keep-last 10), not many.
+    # In order on the 20 ms grid of the publish period; the probe's deep history keeps what
+    # reaches it, but the simulator's keep-last-10 writer may still drop for a starved reader.
     periods = np.diff(stamps) / 0.02
     np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
     assert np.all(np.round(periods) >= 1) and len(stamps) > 0.8 * (sim_span / 0.02)
@@ -237,7 +242,9 @@ def test_end_time_on_the_wall_clock_keeps_stamps_on_wall_time(launch, probe):
 
 
 def test_bridle_command_moves_the_motor_within_its_limits(launch, probe):
-    node, inboxes = start(launch, probe, params={**SIM_FAST, "motor_rate_limit_deg_s": 20.0})
+    node, inboxes = start(launch, probe, params={**SIM_FAST, "motor_rate_limit_deg_s": 20.0},
+                          topics=("bridle_angle", "joint_states"), wait=("bridle_angle",),
+                          deep=True)
     command = probe.publisher("/bridle_angle_cmd", Float64)
     assert probe.wait_for_subscribers("/bridle_angle_cmd", 1, timeout=STARTUP_S)
     inboxes["bridle_angle"].clear()
@@ -393,9 +400,12 @@ def test_sensor_noise_and_latency_reach_the_sensor_topics_only(launch, probe):
 ])
 def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_state, wind,
                                                         event):
+    # The one unfrozen state after the reset is followed by frozen ones at 50 a second: a
+    # keep-last-10 reader that falls behind loses it (a loaded machine did), a deep one not.
     node, inboxes = start(launch, probe, params={**SIM_FAST, "initial_state": initial_state,
                                                  "wind_speed": wind},
-                          wait=FLOAT_TOPICS + tuple(OTHER_TOPICS))
+                          topics=("flight_state", "line_angle"),
+                          wait=("flight_state", "line_angle"), deep=True)
     assert probe.spin_until(lambda: any(s[event] for s in flight(inboxes)), 15.0), \
         node.output()
     probe.spin_for(0.5)
