@@ -234,7 +234,7 @@ def test_minimum_wind_scales_as_the_square_root_of_the_mass():
     light = minimum_wind(params.with_(m=params.m / 36), delta)
     assert light < 1.0
     assert light == pytest.approx(w_min / 6, abs=2e-6)  # each bisection stops within 1e-6
-    # beyond ~90° no wind holds the kite: the search gives up at its default 40 m/s
+    # at δ = 100° no wind holds the kite (measured up to 40 m/s): the search stops at its default
     words = "no equilibrium up to 40.0 m/s at delta = 100°"
     with pytest.raises(ValueError, match=re.escape(words)):
         minimum_wind(params, math.radians(100))
