@@ -39,7 +39,9 @@ from kite_ros.model.dynamics import (
     state_derivative,
 )
 from kite_ros.model.equilibrium import grid_roots
+from kite_ros.model.memo import memoized
 from kite_ros.model.scalar_math import SCALAR
+from kite_ros.model.stability import eigenmodes
 from kite_ros.wind import MAX_SPEED
 
 
@@ -257,3 +259,51 @@ def test_grid_roots_on_a_grid_point_across_a_jump_and_at_scale():
     # a grid value of exactly 1 is no root: Brent's method finds the root 1e-10 beyond it
     (root,) = grid_roots(lambda x: 1e10 * (0.5 - x) + 1.0, grid)
     assert root == pytest.approx(0.5 + 1e-10, abs=1e-12)
+
+
+def test_memoized_keeps_maxsize_results_and_computes_unhashable_arguments():
+    calls = []
+
+    @memoized(maxsize=2)
+    def square(x):
+        calls.append(x)
+        return x * x
+
+    assert [square(3), square(3)] == [9, 9] and calls == [3]
+    square(4)
+    square(5)  # the third distinct argument evicts the least recently used, 3
+    assert square(3) == 9 and calls == [3, 4, 5, 3]
+    assert square.cache_info().maxsize == 2
+    square.cache_clear()
+    assert square.cache_info().currsize == 0
+    total = memoized(maxsize=1)(lambda values: sum(values))
+    assert total([1, 2]) == 3  # a list cannot be hashed: computed, not cached
+
+
+def _oscillator(omega, zeta):
+    """The 2×2 companion block of q̈ + 2ζωq̇ + ω²q = 0."""
+    return np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
+
+
+@pytest.mark.parametrize(("zeta_pitch", "zeta_line"), [(0.3, 0.05), (1.5, 0.05), (2.0, 3.0)])
+def test_eigenmodes_of_two_uncoupled_oscillators_are_their_closed_forms(zeta_pitch, zeta_line):
+    """Γ and θ uncoupled: the pendulum mode is the line's oscillator (eigenvector on Γ alone),
+    the pitch mode the bridle's; an overdamped mode reports its slower root."""
+    def slowest(omega, zeta):
+        root = np.sqrt(complex(zeta * zeta - 1.0))
+        return -zeta * omega + omega * root if zeta > 1 else complex(-zeta * omega,
+                                                                     omega * abs(root))
+
+    w_line, w_pitch, l, r = 0.3, 16.0, 100.0, 1.0
+    matrix = np.zeros((4, 4))
+    matrix[:2, :2] = _oscillator(w_line, zeta_line)
+    matrix[2:, 2:] = _oscillator(w_pitch, zeta_pitch)
+    pitch, pendulum = eigenmodes(matrix, l, r)
+    assert (pitch.name, pendulum.name) == ("pitch", "pendulum")
+    assert pitch.eigenvalue == pytest.approx(slowest(w_pitch, zeta_pitch), rel=1e-12)
+    assert pendulum.eigenvalue == pytest.approx(slowest(w_line, zeta_line), rel=1e-12)
+    # each vector scaled to its own coordinate, the other one untouched
+    np.testing.assert_allclose(pitch.vector[[0, 2]], [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(pendulum.vector[[0, 2]], [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pitch.vector[3], pitch.eigenvalue, rtol=1e-12)
+    np.testing.assert_allclose(pendulum.vector[1], pendulum.eigenvalue, rtol=1e-12)
