@@ -307,3 +307,29 @@ def test_eigenmodes_of_two_uncoupled_oscillators_are_their_closed_forms(zeta_pit
     np.testing.assert_allclose(pendulum.vector[[0, 2]], [1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(pitch.vector[3], pitch.eigenvalue, rtol=1e-12)
     np.testing.assert_allclose(pendulum.vector[1], pendulum.eigenvalue, rtol=1e-12)
+
+
+@pytest.mark.parametrize("pitch_of_line", [50.0, 90.0])
+def test_eigenmodes_scale_each_vector_by_the_larger_of_l_gamma_and_r_theta(pitch_of_line):
+    """A coupled system built from its modes, A = V Λ V⁻¹ with v = (q, λq) for q = (q_Γ, q_θ):
+    each mode comes back with its eigenvalue and v / q_Γ if |q_Γ|·l ≥ |q_θ|·r, else v / q_θ.
+    The pendulum mode's θ share (50 or 90 rad per rad of Γ, r = 1.3 m against l = 100 m) puts
+    |q_θ|·r below and above |q_Γ|·l = 100."""
+    l, r = 100.0, 1.3
+    shapes = {"pendulum": (complex(-0.05, 0.3), np.array([1.0, pitch_of_line])),
+              "pitch": (complex(-2.0, 15.0), np.array([0.001, 1.0]))}
+    columns, values = [], []
+    for lam, q in shapes.values():
+        for root in (lam, lam.conjugate()):
+            columns.append(np.array([q[0], root * q[0], q[1], root * q[1]]))
+            values.append(root)
+    vectors = np.array(columns).T
+    matrix = (vectors @ np.diag(values) @ np.linalg.inv(vectors)).real
+    found = {mode.name: mode for mode in eigenmodes(matrix, l, r)}
+    assert list(found) == ["pitch", "pendulum"]
+    for name, (lam, q) in shapes.items():
+        mode = found[name]
+        assert mode.eigenvalue == pytest.approx(lam, rel=1e-9)
+        scale = q[0] if abs(q[0]) * l >= abs(q[1]) * r else q[1]
+        np.testing.assert_allclose(mode.vector, [q[0] / scale, lam * q[0] / scale,
+                                                 q[1] / scale, lam * q[1] / scale], rtol=1e-9)
