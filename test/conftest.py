@@ -14,6 +14,7 @@ runs the pure tests alone, on two pytest-xdist workers (:func:`pytest_cmdline_ma
 
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import subprocess
@@ -64,6 +65,33 @@ def pytest_cmdline_main(config: pytest.Config) -> None:
     # took 67 s where one process took 41 s).
     option.numprocesses, option.dist = PURE_WORKERS, "worksteal"
     option.tx = ["popen"] * PURE_WORKERS
+
+
+def _pure_selection(config: pytest.Config) -> bool:
+    return "".join((config.option.markexpr or "").split()) == "notros"
+
+
+def _marked_ros_as_a_whole(path: Path) -> bool:
+    """Whether the test file's module-level ``pytestmark`` includes ``pytest.mark.ros``."""
+    for node in ast.parse(path.read_bytes(), str(path)).body:
+        if (isinstance(node, ast.Assign)
+                and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in node.targets)):
+            return any(isinstance(n, ast.Attribute) and n.attr == "ros"
+                       and ast.unparse(n) == "pytest.mark.ros" for n in ast.walk(node.value))
+    return False
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """Under ``-m "not ros"``, skip the files marked ``ros`` as a whole instead of importing them.
+
+    Their every test would be deselected anyway; importing them (rclpy, the nodes) and
+    rewriting their asserts cost each xdist worker about 3 s of its collection.
+    """
+    if (_pure_selection(config) and collection_path.suffix == ".py"
+            and collection_path.name.startswith("test_")
+            and _marked_ros_as_a_whole(collection_path)):
+        return True
+    return None
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -273,6 +274,7 @@ class WindTable:
     def __init__(self, winds: Sequence[float] | np.ndarray, start: float,
                  build: Callable[[float, np.ndarray | None], np.ndarray]) -> None:
         self.winds = np.asarray(winds, dtype=float)
+        self._grid = self.winds.tolist()  # for bisect in :meth:`_at_one`
         self._build = build
         self._rows: dict[int, np.ndarray] = {}
         errors = []
@@ -324,6 +326,8 @@ class WindTable:
         and the slope zero. ``wind`` may be an (N,) array (N kites on one table): the rows and
         slopes are then (N, columns), the flags (N,). ``ValueError`` for a non-finite wind.
         """
+        if np.ndim(wind) == 0:
+            return self._at_one(float(wind))
         winds = np.atleast_1d(np.asarray(wind, dtype=float))
         if not np.isfinite(winds).all():
             raise ValueError(f"the wind must be finite, got {wind}")
@@ -347,8 +351,34 @@ class WindTable:
             below, above = rows[i - self.first], rows[i + 1 - self.first]
             row = (1.0 - s) * below + s * above
             slope = np.where(off[:, None], 0.0, (above - below) / width[:, None])
-        if np.ndim(wind) == 0:
-            return row[0], slope[0], bool(off[0])
+        return row, slope, off
+
+    def _at_one(self, wind: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """:meth:`at` of one wind, on floats: the same arithmetic at a fifth of numpy's cost.
+
+        A control period of a scalar law calls it once; on (1,) arrays numpy's per-call
+        overhead made it as costly as the five physics steps of the period.
+        """
+        if not math.isfinite(wind):
+            raise ValueError(f"the wind must be finite, got {wind}")
+        grid = self.winds
+        i = bisect_right(self._grid, wind) - 1  # np.searchsorted(..., side="right") - 1
+        self._extend(1, min(i + 1, grid.size - 1))
+        self._extend(-1, max(i, 0))
+        lo, hi = float(grid[self.first]), float(grid[self.last])
+        off = wind < lo or wind > hi
+        if self._stacked is None:
+            self._stacked = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
+        rows = self._stacked
+        if self.first == self.last:
+            return rows[0].copy(), np.zeros(rows.shape[1]), off
+        w = min(max(wind, lo), hi)
+        i = min(max(bisect_right(self._grid, w) - 1, self.first), self.last - 1)
+        width = float(grid[i + 1] - grid[i])
+        s = (w - float(grid[i])) / width
+        below, above = rows[i - self.first], rows[i + 1 - self.first]
+        row = (1.0 - s) * below + s * above
+        slope = np.zeros(rows.shape[1]) if off else (above - below) / width
         return row, slope, off
 
 
@@ -470,6 +500,9 @@ class GainSchedule:
         laws' compiled solver, tested against this ``brentq``): the s in [0, 1] of each.
         """
         delta_ref, r_ref, theta_ref = at.point[[0, 1, 3]]
+        if all(np.ndim(v) == 0 for v in (wind, at.top, delta_ref, delta, r)):
+            return self._protect_one(float(wind), float(at.top), float(delta_ref),
+                                     float(r_ref), float(theta_ref), delta, r)
         shape = np.broadcast(wind, at.top, delta_ref, r_ref, delta, r).shape
         w, top, d0, r0, d1, r1 = (np.broadcast_to(v, shape).ravel()
                                   for v in (wind, at.top, delta_ref, r_ref, delta, r))
@@ -493,6 +526,24 @@ class GainSchedule:
                     top[k], d0[k], d1[k] - d0[k], w[k], r0[k], r1[k] - r0[k])))])
         delta_out, r_out = d1.copy(), r1.copy()
         delta_out[k], r_out[k] = d0[k] + s * (d1[k] - d0[k]), r0[k] + s * (r1[k] - r0[k])
-        if shape:
-            return delta_out, r_out, capped
-        return (delta_out[0], r_out[0], True) if capped[0] else (delta, r, False)
+        return delta_out, r_out, capped
+
+    def _protect_one(self, wind: float, top: float, d0: float, r0: float, theta_ref: float,
+                     delta: Any, r: Any) -> tuple[Any, Any, bool]:
+        """:meth:`protect` of one kite, on floats (the residual in the scalar namespace).
+
+        The same test and the same ``brentq`` as the arrays' path, without numpy's overhead
+        on (1,) arrays, which cost a scalar law more than its control period's physics.
+        """
+        d1, r1 = float(delta), float(r)
+
+        def balance(s: float) -> float:
+            return pitch_balance(self.params, top, d0 + s * (d1 - d0), wind,
+                                 r0 + s * (r1 - r0), SCALAR)
+
+        inside = balance(0.0)
+        if not (theta_ref < top and inside != 0.0
+                and math.copysign(1.0, balance(1.0)) != math.copysign(1.0, inside)):
+            return delta, r, False
+        s = brentq(balance, 0.0, 1.0, xtol=1e-9)
+        return d0 + s * (d1 - d0), r0 + s * (r1 - r0), True
