@@ -24,8 +24,7 @@ import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control.law import ActuatorLimits, ControlLaw, Measurement, check_setpoint, make_law
-from kite_ros.model import KiteParams, line_tension, useful_equilibrium
-from kite_ros.model.scalar_math import SCALAR
+from kite_ros.model import Bridle, KiteParams, line_tension, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
 from kite_ros.winch import HAND_WINCH, WinchParams
 from kite_ros.wind import Anemometer
@@ -190,8 +189,7 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     x = np.empty((steps + 1, 4))
     applied = np.empty((steps + 1, 3))
     commanded = np.empty((steps + 1, 3))
-    tension = np.empty(steps + 1)
-    power = np.zeros(steps + 1)
+    rates = np.empty((steps + 1, 6))  # δ̇, δ̈, ṙ, r̈, l̇, l̈: the bridle the tension is taken at
     winds = np.empty(steps + 1)
     setpoint = np.empty(steps + 1)
     saturated = np.zeros(steps + 1, dtype=bool)
@@ -202,7 +200,6 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
     law_line = False
     flags = False
     failing = False
-    slack = False
     t0 = sim.t
     law.reset(sensors(sim, float(wind(t0))))
     for i in range(steps + 1):
@@ -233,15 +230,9 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
         bridle = sim.bridle
         t[i], x[i], winds[i] = now, sim.state, sim.wind
         applied[i] = bridle.delta, bridle.r, sim.params.l if bridle.l is None else bridle.l
+        rates[i] = (bridle.delta_rate, bridle.delta_accel, bridle.r_rate, bridle.r_accel,
+                    bridle.l_rate, bridle.l_accel)
         commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
-        tension[i] = line_tension(sim.params, sim.state, bridle, sim.wind, SCALAR)
-        if winch is not None:
-            power[i] = tension[i] * bridle.l_rate
-        if (tension[i] < 0.0) != slack:
-            slack = not slack
-            rate = 0.0 if winch is None else float(bridle.l_rate)
-            events.append(FlightEvent(now, "line_slack" if slack else "line_taut",
-                                      f"T = {tension[i]:.3g} N at l̇ = {rate:.3g} m/s"))
         if i == steps:
             break
         sim.advance(1, float(wind(now + 0.5 * sim.dt)))
@@ -250,13 +241,56 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
             steps = i
             break
     end = steps + 1
+    tension, power = _tension(sim, x[:end], applied[:end], rates[:end], winds[:end])
+    events = _with_slack_events(events, t[:end], tension, rates[:end, 4], winch is not None)
     winds[0] = float(wind(t0))  # before the first step the kite sat in the initial wind
     return Flight(t=t[:end], x=x[:end], delta=applied[:end, 0], r=applied[:end, 1],
                   delta_command=commanded[:end, 0], r_command=commanded[:end, 1],
                   wind=winds[:end], altitude_q=applied[:end, 2] * np.sin(x[:end, 0]),
                   setpoint=setpoint[:end], saturated=saturated[:end], events=events,
-                  l=applied[:end, 2], l_command=commanded[:end, 2], tension=tension[:end],
-                  winch_power=power[:end])
+                  l=applied[:end, 2], l_command=commanded[:end, 2], tension=tension,
+                  winch_power=power)
+
+
+def _tension(sim: KiteSimulation, x: np.ndarray, applied: np.ndarray, rates: np.ndarray,
+             winds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The line tension (N) and the winch power T·l̇ (W) at every recorded step, at once.
+
+    :func:`~kite_ros.model.line_tension` on the flight's arrays, after the loop: the same
+    arithmetic as one call a step on floats, at a fraction of its cost (a fifth of a flight's).
+    """
+    line = (applied[:, 2], rates[:, 4], rates[:, 5]) if sim.winch is not None else ()
+    bridle = Bridle(applied[:, 0], applied[:, 1], *rates[:, :4].T, *line)
+    tension = np.asarray(line_tension(sim.params, x.T, bridle, winds, np), dtype=float)
+    power = tension * rates[:, 4] if sim.winch is not None else np.zeros(tension.size)
+    return tension, power
+
+
+def _with_slack_events(events: list[FlightEvent], t: np.ndarray, tension: np.ndarray,
+                       l_rate: np.ndarray, winch: bool) -> list[FlightEvent]:
+    """``events`` with a ``line_slack``/``line_taut`` event where the tension changes sign.
+
+    Each goes after the loop's events of its own instant (a law's answer comes first) and
+    before the later ones (``frozen`` is stamped at the end of its step).
+    """
+    slack = tension < 0.0
+    changes = np.flatnonzero(slack != np.concatenate([[False], slack[:-1]]))
+    if changes.size == 0:
+        return events
+    merged: list[FlightEvent] = []
+    pending = iter(events)
+    event = next(pending, None)
+    for i in changes.tolist():
+        while event is not None and event.t <= t[i]:
+            merged.append(event)
+            event = next(pending, None)
+        rate = float(l_rate[i]) if winch else 0.0
+        merged.append(FlightEvent(float(t[i]), "line_slack" if slack[i] else "line_taut",
+                                  f"T = {tension[i]:.3g} N at l̇ = {rate:.3g} m/s"))
+    if event is not None:
+        merged.append(event)
+    merged.extend(pending)
+    return merged
 
 
 def fly(params: KiteParams, law: str | ControlLaw, wind: float | Callable[[float], float],
