@@ -347,6 +347,35 @@ def test_wind_table_builds_rows_as_the_wind_reaches_them_and_clamps_off_its_rows
         table.at(math.nan)
 
 
+
+def test_wind_table_gives_one_wind_what_it_gives_an_array_of_winds():
+    # One wind is looked up on floats (the scalar laws' path), an array of them on numpy (the
+    # batch laws'): the same rows, slopes and flags, bit for bit, on and off the rows, and on a
+    # table of a single row (flat: no slope anywhere).
+    def build(wind, previous):
+        if wind < 6.95 or wind > 8.05:
+            raise ValueError("no row")
+        return np.array([wind * wind, math.sin(wind)])
+
+    def single(wind, previous):
+        if abs(wind - 7.0) > 0.01:
+            raise ValueError("no row")
+        return np.array([49.0, 1.0])
+
+    winds = np.array([3.0, 6.96, 7.0, 7.05, 7.33, 7.999, 8.0, 9.3])
+    ends = winds < 6.99
+    ends[-1] = True  # 3 and 9.3 m/s are off the rows of 7-8 m/s
+    for table, off_rows in ((WindTable(WIND_GRID, 7.02, build), ends),
+                            (WindTable(WIND_GRID, 7.0, single), winds != 7.0)):
+        rows, slopes, offs = table.at(winds)
+        assert offs.tolist() == off_rows.tolist()
+        assert table.first < table.last or not slopes.any()
+        for k, wind in enumerate(winds.tolist()):
+            row, slope, off = table.at(wind)
+            assert off == offs[k] and isinstance(off, bool)
+            np.testing.assert_array_equal(row, rows[k])
+            np.testing.assert_array_equal(slope, slopes[k])
+
 def test_wind_table_starts_at_the_nearest_wind_with_a_row_or_says_none_has_one():
     def build(wind, previous):
         if wind < 7.45:
