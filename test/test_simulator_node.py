@@ -207,21 +207,26 @@ def hold_at(probe, inboxes, end_s: float) -> float:
 def test_end_time_holds_on_the_last_tick_and_raising_it_flies_on(launch, probe):
     node, inboxes = start(launch, probe, params=SIM_FAST, topics=("pose",), wait=("pose",))
     assert probe.spin_until(lambda: inboxes["pose"].messages, STARTUP_S)
-    # An end between two ticks, 1.5 s of sim time ahead: the last tick before it is held.
-    expected = hold_at(probe, inboxes, last_stamp(inboxes["pose"]) - 1.0 + 1.511)
+    # An end between two ticks, 10 s of sim time (1 s of wall time) ahead, so that the call
+    # setting it lands before the run gets there (1.5 s ahead, a loaded run flew past it):
+    # the last tick before it is held.
+    expected = hold_at(probe, inboxes, last_stamp(inboxes["pose"]) - 1.0 + 10.011)
     node.wait_for_output(r"end_time_s = [\d.]+ s reached", timeout=5.0)
     count, cpu = len(inboxes["pose"].messages), cpu_seconds(node.pid)
     probe.spin_for(1.0)
     assert len(inboxes["pose"].messages) == count  # nothing more while held...
     assert cpu_seconds(node.pid) - cpu < 0.3  # ...and no busy loop
     assert last_stamp(inboxes["pose"]) == pytest.approx(expected, abs=1e-9)
-    # Raised: it flies on from the held state, paced without a backlog (no burst, no warning).
+    # Raised: it flies on from the held state, paced without a backlog (no burst, no warning;
+    # before the hold a loaded machine may have made it say it cannot keep up).
+    logged = len(node.output())
     wall = time.monotonic()
     expected = hold_at(probe, inboxes, expected - 1.0 + 1.0)
     assert time.monotonic() - wall > 0.09  # 1 s of sim time at x10
     stamps = np.array([stamp_s(m) for m in inboxes["pose"].messages])
     assert np.all(np.diff(stamps) > 0) and stamps[-1] == pytest.approx(expected, abs=1e-9)
-    assert "flying on" in node.output() and "cannot keep up" not in node.output()
+    raised = node.output()[logged:]
+    assert "flying on" in raised and "cannot keep up" not in raised
     # The kite was held, not reset: 7 m/s and 55° all along, still the equilibrium.
     z = [m.pose.position.z for m in inboxes["pose"].messages]
     assert np.max(np.abs(np.array(z) - EQ.altitude)) < 1e-6
