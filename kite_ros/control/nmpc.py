@@ -167,7 +167,7 @@ class NmpcParams:
 
     horizon: float = 1.0
     substeps: int = 1
-    altitude_scale: float = 0.2
+    altitude_scale: float = 0.08
     climb_scale: float = 0.05
     pitch_rate_scale: float = 0.05
     delta_move_scale: float = math.radians(1.0)
