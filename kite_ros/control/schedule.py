@@ -336,9 +336,7 @@ class WindTable:
         self._extend(-1, max(int(i.min()), 0))
         lo, hi = self.winds[self.first], self.winds[self.last]
         off = (winds < lo) | (winds > hi)
-        if self._stacked is None:
-            self._stacked = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
-        rows = self._stacked
+        rows = self._stacked_rows()
         if self.first == self.last:
             row, slope = np.repeat(rows, winds.size, axis=0), np.zeros((winds.size, rows.shape[1]))
         else:
@@ -352,6 +350,12 @@ class WindTable:
             row = (1.0 - s) * below + s * above
             slope = np.where(off[:, None], 0.0, (above - below) / width[:, None])
         return row, slope, off
+
+    def _stacked_rows(self) -> np.ndarray:
+        """The rows ``first``..``last`` as one array, stacked once until a row is added."""
+        if self._stacked is None:
+            self._stacked = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
+        return self._stacked
 
     def _at_one(self, wind: float) -> tuple[np.ndarray, np.ndarray, bool]:
         """:meth:`at` of one wind, on floats: the same arithmetic at a fifth of numpy's cost.
@@ -367,9 +371,7 @@ class WindTable:
         self._extend(-1, max(i, 0))
         lo, hi = float(grid[self.first]), float(grid[self.last])
         off = wind < lo or wind > hi
-        if self._stacked is None:
-            self._stacked = np.stack([self._rows[k] for k in range(self.first, self.last + 1)])
-        rows = self._stacked
+        rows = self._stacked_rows()
         if self.first == self.last:
             return rows[0].copy(), np.zeros(rows.shape[1]), off
         w = min(max(wind, lo), hi)
