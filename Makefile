@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench mutate mutate-model clean
+.PHONY: run test bench mutate mutate-model mutate-control clean
 
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -40,19 +40,20 @@ mutate: $(STAMP)
 	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
-# model/ against its own fast selection ([tool.mutmut-model] in pyproject.toml), in its own
-# mutmut state: a copy of the tree in mutants/model/ whose pyproject.toml has that table as
-# [tool.mutmut], so the main run's recorded results stay. One module's mutants:
+# model/ (or control/'s unscored files) against its own fast selection ([tool.mutmut-model],
+# [tool.mutmut-control] in pyproject.toml), in its own mutmut state: a copy of the tree in
+# mutants/model/ (mutants/control/) whose pyproject.toml has that table as [tool.mutmut], so the
+# main run's recorded results stay. One module's mutants:
 # make mutate-model MUTANTS='kite_ros.model.dynamics.*'; results: cd mutants/model && mutmut results
-mutate-model: $(STAMP)
+mutate-model mutate-control: mutate-%: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
-	mkdir -p mutants/model
+	mkdir -p mutants/$*
 	tar -c --exclude=./.venv --exclude=./.git --exclude=./mutants --exclude=__pycache__ \
-		--exclude=./bags . | tar -x -C mutants/model
-	sed -i -e 's/^\[tool\.mutmut\]$$/[tool.mutmut-all]/' -e 's/^\[tool\.mutmut-model\]$$/[tool.mutmut]/' \
-		mutants/model/pyproject.toml
-	cd mutants/model && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
-	cd mutants/model && $(CURDIR)/$(BIN)/mutmut results
+		--exclude=./bags . | tar -x -C mutants/$*
+	sed -i -e 's/^\[tool\.mutmut\]$$/[tool.mutmut-all]/' -e 's/^\[tool\.mutmut-$*\]$$/[tool.mutmut]/' \
+		mutants/$*/pyproject.toml
+	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
+	cd mutants/$* && $(CURDIR)/$(BIN)/mutmut results
 
 clean:
 	rm -rf $(VENV) build *.egg-info mutants
