@@ -163,6 +163,9 @@ def test_make_law_names_what_went_wrong_exactly():
                                 "'kite_ros.no_such': No module named 'kite_ros.no_such'",
         f"{__name__}:Missing": f"control law '{__name__}:Missing': '{__name__}' has no "
                                f"'Missing'",
+        # Split at the first colon: the module's name has none.
+        f"{__name__}:Recorder:x": f"control law '{__name__}:Recorder:x': '{__name__}' has no "
+                                  f"'Recorder:x'",
         f"{__name__}:PARAMS": f"control law '{__name__}:PARAMS' is not a class or function",
         f"{__name__}:_raises_type_error": f"control law '{__name__}:_raises_type_error' "
                                           f"could not be built: no such argument",
