@@ -12,11 +12,30 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.control import ActuatorLimits, Command, Measurement
 from kite_ros.control.law import check_period, check_setpoint, make_law
+from kite_ros.control.schedule import (
+    ENVELOPE_MARGIN,
+    WIND_GRID,
+    GainSchedule,
+    OperatingPoint,
+    Scheduled,
+    WindTable,
+    _bridle_angle,
+    _bridle_length,
+    _nearest,
+    envelope_top,
+    linear_model,
+    pitch_roots,
+    reachable_setpoint,
+    state_names,
+    trim,
+)
 from kite_ros.control.winch_mode import (
     CRUISE_DELTA,
     REEL_SPEED,
@@ -25,7 +44,15 @@ from kite_ros.control.winch_mode import (
     WinchMode,
     winch_capable,
 )
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.model import (
+    KiteParams,
+    jacobian,
+    line_angle,
+    pitch_balance,
+    state_derivative,
+    useful_equilibrium,
+)
+from kite_ros.model.dynamics import Bridle
 from kite_ros.winch import WinchParams
 
 PARAMS = KiteParams()
@@ -315,3 +342,314 @@ def test_with_no_flight_at_the_cruise_bridle_the_line_is_held_and_flagged():
     assert command.line_length == held and command.line_saturated
     assert command.delta == math.radians(33.0) and command.off_table
     assert len(inner.updates) == 2
+
+
+# --- schedule.py ----------------------------------------------------------------------------------
+# The section-6 kite at its setpoint (Q at 95 m, P at δ = 55°, 7 m/s), as test_control_laws.
+
+DELTA_55 = math.radians(55.0)
+PAPER_RANGE = (math.radians(38.5), DELTA_55)
+START = useful_equilibrium(PARAMS, DELTA_55, 7.0)
+SIX = PARAMS.l * math.sin(START.gamma)
+
+
+def _at_p(wind=7.0, theta=START.theta, delta=DELTA_55):
+    return Measurement(t=0.0, wind=wind, gamma=START.gamma, gamma_rate=0.0, theta=theta,
+                       theta_rate=0.0, delta=delta, r=1.0, altitude_q=SIX)
+
+
+def test_the_state_names_are_the_linear_models_states_in_order():
+    assert state_names(ActuatorLimits(PAPER_RANGE)) == (
+        "gamma", "gamma_rate", "theta", "theta_rate", "delta", "delta_rate",
+        "altitude_error_integral")
+    assert state_names(ActuatorLimits(PAPER_RANGE, (0.7, 1.3))) == (
+        "gamma", "gamma_rate", "theta", "theta_rate", "delta", "delta_rate", "r", "r_rate",
+        "altitude_error_integral")
+
+
+def _column(point, field, h):
+    """∂ẋ/∂field of the kite, by central differences of step h (not the module's)."""
+    bridle = Bridle(point.delta, point.r)
+    value = getattr(bridle, field)
+    up, down = (np.array(state_derivative(PARAMS, point.state,
+                                          bridle._replace(**{field: value + s}), point.wind))
+                for s in (h, -h))
+    return (up - down) / (2.0 * h)
+
+
+@pytest.mark.parametrize("r_range", [None, (0.7, 1.3)])
+def test_the_linear_model_is_the_kite_with_its_servos_entry_by_entry(r_range):
+    servo = MotorParams(natural_frequency=7.0, damping=0.6)
+    reel = ReelParams(natural_frequency=3.0, damping=0.9)
+    limits = ActuatorLimits(PAPER_RANGE, r_range, delta_servo=servo, r_servo=reel)
+    point = OperatingPoint(7.2, 1.2, 0.45, 0.75, 1.1, False, False)
+    a, b = linear_model(PARAMS, point, limits)
+    servos = [("delta", servo)] + ([("r", reel)] if r_range else [])
+    n = 4 + 2 * len(servos) + 1
+    expected_a, expected_b = np.zeros((n, n)), np.zeros((n, len(servos)))
+    expected_a[:4, :4] = jacobian(PARAMS, point.state, Bridle(point.delta, point.r), 7.2)
+    for k, (name, params) in enumerate(servos):
+        w2, two_zw = params.natural_frequency ** 2, 2 * params.damping * params.natural_frequency
+        pos, rate, accel = (_column(point, f, 1e-5) for f in
+                            (name, f"{name}_rate", f"{name}_accel"))
+        i = 4 + 2 * k
+        expected_a[:4, i] = pos - w2 * accel  # ü = ω²(u − pos) − 2ζω u̇ in ∂f/∂ü
+        expected_a[:4, i + 1] = rate - two_zw * accel
+        expected_b[:4, k] = w2 * accel
+        expected_a[i, i + 1] = 1.0
+        expected_a[i + 1, i], expected_a[i + 1, i + 1] = -w2, -two_zw
+        expected_b[i + 1, k] = w2
+    expected_a[n - 1, 0] = PARAMS.l * math.cos(1.2)
+    assert a.shape == expected_a.shape and b.shape == expected_b.shape
+    np.testing.assert_allclose(a, expected_a, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(b, expected_b, rtol=1e-6, atol=1e-9)
+    assert np.all(np.abs(expected_a[[1, 3], 4:n - 1]) > 1e-6)  # each servo state is felt
+    assert np.all(a[(expected_a == 0.0)] == 0.0) and np.all(b[(expected_b == 0.0)] == 0.0)
+
+
+def _rows(calls, lo=6.95, hi=8.05):
+    def build(wind, previous):
+        calls.append((wind, None if previous is None else previous.tolist()))
+        if wind < lo or wind > hi:
+            raise ValueError(f"no row at {wind:g}")
+        return [wind * wind, 0.0 if previous is None else previous[1] + 1.0]
+    return build
+
+
+def test_wind_table_interpolates_between_rows_and_is_exact_on_them_and_at_its_edges():
+    table = WindTable(WIND_GRID, 7.0, _rows([]))
+    table.flyable  # noqa: B018  (builds the rows 7.0 .. 8.0)
+    cases = [7.0, 7.04, 7.1, 7.37, 7.9, 7.96, 8.0]
+    rows, slopes, offs = table.at(np.array(cases))
+    for k, wind in enumerate(cases):
+        # The grid interval [w0, w1] holding the wind (the last one for 8.0 m/s); the second
+        # column counts the rows from 7 m/s.
+        j = min(max(i for i, g in enumerate(WIND_GRID) if g <= wind), 49)
+        w0, w1 = float(WIND_GRID[j]), float(WIND_GRID[j + 1])
+        s = (wind - w0) / (w1 - w0)
+        expected = [(1 - s) * w0 * w0 + s * w1 * w1, j - 40 + s]
+        slope = [(w1 * w1 - w0 * w0) / (w1 - w0), 1.0 / (w1 - w0)]
+        for row, rate, off in (table.at(wind), (rows[k], slopes[k], offs[k])):
+            assert not off, wind
+            np.testing.assert_allclose(row, expected, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(rate, slope, rtol=1e-9)
+    for wind, edge in ((6.9999, 7.0), (8.0001, 8.0), (-5.0, 7.0), (99.0, 8.0)):
+        for row, rate, off in (table.at(wind), tuple(v[0] for v in table.at(np.array([wind])))):
+            assert off and not np.any(rate)
+            np.testing.assert_allclose(row, [edge * edge, round((edge - 7.0) * 10)],
+                                       rtol=1e-12)
+
+
+def test_wind_table_builds_only_the_rows_asked_for_each_from_its_neighbour():
+    for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
+        calls = []
+        table = WindTable(WIND_GRID, 7.32, _rows(calls))
+        assert calls == [(pytest.approx(7.3), None)] and table.first == table.last == 43
+        lookup(table, 7.45)  # needs 7.4 and 7.5: two rows up, none down
+        assert [w for w, _ in calls] == pytest.approx([7.3, 7.4, 7.5])
+        assert calls[2][1] == [pytest.approx(7.4 ** 2), 1.0]
+        lookup(table, 7.21)  # needs 7.2
+        assert [w for w, _ in calls] == pytest.approx([7.3, 7.4, 7.5, 7.2])
+        assert (table.first, table.last) == (42, 45)
+        lookup(table, 3.0)  # down to 7.0, then 6.9 has none: stops there for good
+        assert [w for w, _ in calls][4:] == pytest.approx([7.1, 7.0, 6.9])
+        lookup(table, 2.0)
+        assert len(calls) == 7 and table.first == 40
+
+
+def test_wind_table_on_a_short_grid_never_builds_past_its_ends():
+    calls = []
+    table = WindTable([1.0, 2.0, 3.0], 2.6, _rows(calls, 0.0, 99.0))
+    assert [w for w, _ in calls] == [3.0]
+    assert table.at(99.0)[2] and [w for w, _ in calls] == [3.0]
+    assert table.flyable == (1.0, 3.0) and [w for w, _ in calls] == [3.0, 2.0, 1.0]
+    assert table.at(0.0)[2] and len(calls) == 3
+    ties = []
+    WindTable([1.0, 2.0, 3.0], 2.5, _rows(ties, 0.0, 99.0))
+    assert ties == [(2.0, None)]  # equally near: the lower wind first
+    below = []
+    table = WindTable([1.0, 2.0, 3.0], 0.0, _rows(below, 0.0, 99.0))
+    assert table.at(np.array([0.5]))[2].tolist() == [True] and len(below) == 1
+
+
+def test_wind_table_says_which_winds_have_no_row_and_refuses_non_finite_winds():
+    with pytest.raises(ValueError) as error:
+        WindTable([1.0, 2.0], 1.0, _rows([], 5.0, 6.0))
+    assert str(error.value) == "no operating point at any W0 from 1 to 2 m/s: no row at 1"
+    table = WindTable([1.0, 2.0], 1.0, _rows([], 0.0, 6.0))
+    assert table.winds.dtype == float
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError) as error:
+            table.at(bad)
+        assert str(error.value) == f"the wind must be finite, got {bad}"
+    with pytest.raises(ValueError) as error:
+        table.at(np.array([1.0, math.nan]))
+    assert str(error.value) == "the wind must be finite, got [ 1. nan]"
+
+
+def test_a_table_of_one_row_is_flat_everywhere():
+    table = WindTable([1.0, 2.0, 3.0], 2.0, _rows([], 1.5, 2.5))
+    for wind in (1.0, 2.0, 2.7):
+        row, slope, off = table.at(wind)
+        assert row.tolist() == [4.0, 0.0] and slope.tolist() == [0.0, 0.0]
+        assert off == (wind != 2.0)
+    rows, slopes, offs = table.at(np.array([1.0, 2.0, 2.7]))
+    assert rows.tolist() == [[4.0, 0.0]] * 3 and not slopes.any() and slopes.shape == (3, 2)
+    assert offs.tolist() == [True, False, True]
+
+
+def _head(delta, r, gamma, theta, flags, top, *extra):
+    return np.array([delta, r, gamma, theta, *flags, top, *extra])
+
+
+def test_scheduled_reads_the_rows_columns_and_flags_for_one_kite_and_for_n():
+    row = _head(0.7, 1.1, 1.2, 0.4, (1.0, 0.0, 0.0), 0.5, 11.0, 12.0)
+    slope = np.arange(10.0)
+    one = Scheduled.of(row, slope, False)
+    assert one.point.tolist() == [0.7, 1.1, 1.2, 0.4] and one.rate.tolist() == [0, 1, 2, 3]
+    assert (one.delta_saturated, one.r_saturated, one.off_table) == (True, False, False)
+    assert one.top == 0.5 and isinstance(one.top, float) and one.extra.tolist() == [11, 12]
+    assert Scheduled.of(row, slope, True).off_table is True
+    lowered = Scheduled.of(_head(0.7, 1.1, 1.2, 0.4, (0.0, 1.0, 1.0), 0.5), slope[:8], False)
+    assert (lowered.delta_saturated, lowered.r_saturated, lowered.off_table) == (
+        False, True, True)
+    rows = np.stack([row, _head(0.6, 1.0, 1.1, 0.3, (0.0, 1.0, 1.0), 0.45, 21.0, 22.0),
+                     _head(0.6, 1.0, 1.1, 0.3, (0.0, 0.0, 0.0), 0.45, 31.0, 32.0)])
+    many = Scheduled.of(rows, np.stack([slope] * 3), np.array([False, False, True]))
+    assert many.point.shape == (4, 3) and many.point[:, 1].tolist() == [0.6, 1.0, 1.1, 0.3]
+    assert many.rate[:, 2].tolist() == [0, 1, 2, 3]
+    assert many.delta_saturated.tolist() == [True, False, False]
+    assert many.r_saturated.tolist() == [False, True, False]
+    assert many.off_table.tolist() == [False, True, True]
+    assert many.top.tolist() == [0.5, 0.45, 0.45]
+    assert many.extra.tolist() == [[11, 21, 31], [12, 22, 32]]
+
+
+def test_a_gain_schedule_is_stale_until_reset_for_its_setpoint():
+    limits = ActuatorLimits(PAPER_RANGE)
+    schedule = GainSchedule(PARAMS, limits, lambda point: [point.wind])
+    assert (schedule.params, schedule.limits) == (PARAMS, limits)
+    assert schedule.table is None and math.isnan(schedule.setpoint) and schedule.stale(SIX)
+    with pytest.raises(RuntimeError) as error:
+        schedule.at(_at_p())
+    assert str(error.value) == "GainSchedule.at before reset"
+    schedule.reset(_at_p(), SIX)
+    assert schedule.setpoint == SIX and isinstance(schedule.table, WindTable)
+    assert not schedule.stale(SIX) and schedule.stale(SIX - 1.0)
+    with pytest.raises(ValueError, match="setpoint must be within"):
+        schedule.build(_at_p(), PARAMS.l)
+
+
+def test_a_gain_schedules_rows_are_the_trims_with_the_laws_columns():
+    limits = ActuatorLimits(PAPER_RANGE, (0.7, 1.3))
+    schedule = GainSchedule(PARAMS, limits, lambda point: [2.0 * point.delta, point.wind])
+    schedule.reset(_at_p(), SIX)
+    for wind in (7.0, 7.3, 6.8):  # 6.8 m/s: the reference lowered below the setpoint
+        row = schedule.table.at(wind)[0]
+        aim, lowered = reachable_setpoint(PARAMS, SIX, wind)
+        point = trim(PARAMS, aim, wind, limits)
+        np.testing.assert_allclose(row, [point.delta, point.r, point.gamma, point.theta,
+                                         point.delta_saturated, point.r_saturated, lowered,
+                                         envelope_top(PARAMS, wind), 2.0 * point.delta, wind],
+                                   rtol=1e-9, atol=1e-12)
+        assert lowered == (wind == 6.8)
+        at = schedule.at(_at_p(wind))
+        assert at.extra.tolist() == pytest.approx([2.0 * point.delta, wind], rel=1e-9)
+
+
+def test_a_gain_schedule_from_a_kite_in_the_hopf_band_follows_the_high_pitches():
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    low, high = pitch_roots(PARAMS, START.gamma, 7.0)
+    assert low == pytest.approx(START.theta, abs=1e-9)
+    delta_high = trim(PARAMS, SIX, 7.0, limits, near=(high, DELTA_55)).delta
+    schedule = GainSchedule(PARAMS, limits, lambda point: [])
+    schedule.reset(_at_p(theta=high, delta=delta_high), SIX)
+    for wind in (7.0, 7.3, 7.6):
+        row = schedule.table.at(wind)[0]
+        assert row[3] > envelope_top(PARAMS, wind) + ENVELOPE_MARGIN  # the high branch
+        assert float(line_angle(PARAMS, row[3], wind)) == pytest.approx(START.gamma, abs=1e-9)
+        assert float(pitch_balance(PARAMS, row[3], row[0], wind, 1.0)) == pytest.approx(
+            0.0, abs=1e-9)
+
+
+def test_the_pitches_of_a_line_angle_are_both_roots_of_eq_24_below_stall():
+    roots = pitch_roots(PARAMS, START.gamma, 7.0)
+    assert len(roots) == 2 and roots[0] < envelope_top(PARAMS, 7.0) < roots[1]
+    assert roots[1] < PARAMS.alpha_stall
+    for theta in roots:
+        assert float(line_angle(PARAMS, theta, 7.0)) == pytest.approx(START.gamma, abs=1e-10)
+    with pytest.raises(ValueError) as error:
+        trim(PARAMS, SIX, 6.0, ActuatorLimits(PAPER_RANGE))
+    assert str(error.value) == (f"no unstalled pitch gives a line angle of "
+                                f"{math.degrees(START.gamma):.6g}° at wind = 6 m/s")
+
+
+def test_the_bridle_angle_and_length_solve_eq_23():
+    theta = START.theta
+    delta = _bridle_angle(PARAMS, theta, 7.0, 1.0, None)
+    assert delta == pytest.approx(DELTA_55, abs=1e-9)
+    assert float(pitch_balance(PARAMS, theta, delta, 7.0, 1.0)) == pytest.approx(0.0, abs=1e-12)
+    for d in (math.radians(50.0), math.radians(60.0)):
+        r = _bridle_length(PARAMS, theta, d, 7.0)
+        assert 0.0 < r < PARAMS.l
+        assert float(pitch_balance(PARAMS, theta, d, 7.0, r)) == pytest.approx(0.0, abs=1e-12)
+    assert _bridle_length(PARAMS, theta, DELTA_55, 7.0) == pytest.approx(1.0, abs=1e-9)
+    assert math.isnan(_bridle_length(PARAMS, -0.2, DELTA_55, 7.0))  # no lift: no r
+    with pytest.raises(ValueError) as error:
+        _bridle_angle(PARAMS, 0.05, 7.0, 1.0, None)  # too low a pitch for any δ
+    assert str(error.value) == ("no bridle angle holds pitch 2.86479° at wind = 7 m/s, "
+                                "r = 1 m")
+
+
+def test_the_nearest_root_or_the_lowest():
+    assert _nearest([0.1, 0.5, 0.9], None, "none") == 0.1
+    assert _nearest([0.1, 0.5, 0.9], 0.6, "none") == 0.5
+    assert _nearest([0.1, 0.5, 0.9], 0.8, "none") == 0.9
+    with pytest.raises(ValueError) as error:
+        _nearest([], 0.5, "no root here")
+    assert str(error.value) == "no root here"
+
+
+def test_the_top_protection_of_n_kites_is_each_kites_and_solves_its_crossing():
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.7, 1.3))
+    schedule = GainSchedule(PARAMS, limits, lambda point: [])
+    schedule.reset(_at_p(), SIX)
+    winds = np.array([6.8, 6.8, 7.0, 6.9])
+    at = schedule.table and Scheduled.of(*schedule.table.at(winds))
+    wanted_delta = np.array([math.radians(80.0), float(at.point[0, 1]), math.radians(75.0),
+                             math.radians(78.0)])
+    wanted_r = np.array([1.3, float(at.point[1, 1]), 1.0, 1.2])
+    delta, r, capped = schedule.protect(winds, at, wanted_delta, wanted_r)
+    seen = []
+
+    def crossings(top, d0, dd, w, r0, dr):
+        seen.append([v.tolist() for v in (top, d0, dd, w, r0, dr)])
+        return np.array([brentq(lambda s, k=k: float(pitch_balance(
+            PARAMS, top[k], d0[k] + s * dd[k], w[k], r0[k] + s * dr[k])), 0.0, 1.0, xtol=1e-12)
+            for k in range(top.size)])
+
+    by_solver = schedule.protect(winds, at, wanted_delta, wanted_r, crossings)
+    k = np.flatnonzero(capped)
+    assert seen and seen[0][3] == winds[k].tolist()
+    assert seen[0][1] == at.point[0, k].tolist() and seen[0][4] == at.point[1, k].tolist()
+    np.testing.assert_allclose(seen[0][2], wanted_delta[k] - at.point[0, k])
+    np.testing.assert_allclose(seen[0][5], wanted_r[k] - at.point[1, k])
+    assert seen[0][0] == at.top[k].tolist()
+    np.testing.assert_allclose(by_solver[0], delta, atol=1e-8)
+    np.testing.assert_allclose(by_solver[1], r, atol=1e-8)
+    assert by_solver[2].tolist() == capped.tolist()
+    assert capped.tolist()[:2] == [True, False]
+    for j in range(4):
+        one = Scheduled.of(*schedule.table.at(float(winds[j])))
+        d1, r1, c1 = schedule.protect(float(winds[j]), one, float(wanted_delta[j]),
+                                      float(wanted_r[j]))
+        assert c1 == capped[j] and d1 == pytest.approx(delta[j], abs=1e-12)
+        assert r1 == pytest.approx(r[j], abs=1e-12)
+        if c1:  # on the line from the trim's bridle, trimming the top
+            s = (d1 - one.point[0]) / (wanted_delta[j] - one.point[0])
+            assert 0.0 < s < 1.0
+            assert r1 == pytest.approx(one.point[1] + s * (wanted_r[j] - one.point[1]),
+                                       abs=1e-12)
+            assert abs(float(pitch_balance(PARAMS, one.top, d1, winds[j], r1))) < 1e-9
+        else:
+            assert (d1, r1) == (wanted_delta[j], wanted_r[j])
