@@ -53,6 +53,7 @@ from kite_ros.model import (
     useful_equilibrium,
 )
 from kite_ros.model.dynamics import Bridle
+from kite_ros.model.scalar_math import SCALAR
 from kite_ros.winch import WinchParams
 
 PARAMS = KiteParams()
@@ -615,7 +616,7 @@ def test_the_top_protection_of_n_kites_is_each_kites_and_solves_its_crossing():
     schedule = GainSchedule(PARAMS, limits, lambda point: [])
     schedule.reset(_at_p(), SIX)
     winds = np.array([6.8, 6.8, 7.0, 6.9])
-    at = schedule.table and Scheduled.of(*schedule.table.at(winds))
+    at = Scheduled.of(*schedule.table.at(winds))
     wanted_delta = np.array([math.radians(80.0), float(at.point[0, 1]), math.radians(75.0),
                              math.radians(78.0)])
     wanted_r = np.array([1.3, float(at.point[1, 1]), 1.0, 1.2])
@@ -653,3 +654,69 @@ def test_the_top_protection_of_n_kites_is_each_kites_and_solves_its_crossing():
             assert abs(float(pitch_balance(PARAMS, one.top, d1, winds[j], r1))) < 1e-9
         else:
             assert (d1, r1) == (wanted_delta[j], wanted_r[j])
+
+
+def test_the_bridle_length_is_a_length_between_0_and_l_or_nan():
+    theta = 0.3
+    # A load factor below 1 (β C_N = 0.31 at 2 m/s): eq. 23 still has its r.
+    r = _bridle_length(PARAMS, theta, math.radians(120.0), 2.0)
+    assert 0.0 < r < PARAMS.l
+    assert float(pitch_balance(PARAMS, theta, math.radians(120.0), 2.0, r)) == pytest.approx(
+        0.0, abs=1e-12)
+    assert math.isnan(_bridle_length(PARAMS, 0.0, 1.0, 7.0))  # C_N = 0: no force, no r
+    assert math.isnan(_bridle_length(PARAMS, theta, math.radians(100.0), 7.0))  # r < 0
+    # The ends of (0, l) are out: r exactly l (the same kite on a line of that length), and
+    # r exactly 0 (the centre of mass on the centre of pressure: no arm).
+    r = _bridle_length(PARAMS, theta, math.radians(30.0), 4.0)
+    assert _bridle_length(replace(PARAMS, l=math.nextafter(r, 2.0)), theta,
+                          math.radians(30.0), 4.0) == r
+    assert math.isnan(_bridle_length(replace(PARAMS, l=r), theta, math.radians(30.0), 4.0))
+    no_arm = replace(PARAMS, x_com=PARAMS.c * float(PARAMS.aero.coefficients(theta)[1]))
+    assert math.isnan(_bridle_length(no_arm, theta, 1.0, 7.0))
+
+
+def test_a_flag_is_raised_past_half_way_between_a_flagged_and_a_clear_row():
+    # Interpolated at the middle wind between a saturated row and a clear one, a flag is 0.5:
+    # not yet raised.
+    half = Scheduled.of(_head(0.7, 1.1, 1.2, 0.4, (0.5, 0.5, 0.5), 0.5), np.zeros(8), False)
+    assert (half.delta_saturated, half.r_saturated, half.off_table) == (False, False, False)
+    many = Scheduled.of(_head(0.7, 1.1, 1.2, 0.4, (0.5, 0.5, 0.5), 0.5)[None, :],
+                        np.zeros((1, 8)), np.array([False]))
+    assert not (many.delta_saturated[0] or many.r_saturated[0] or many.off_table[0])
+
+
+# pitch_balance is exactly 0.0 (both namespaces) at δ = 55°, r = 1 m, 7 m/s and this pitch.
+EXACT_TOP = 0.13921829541082031
+
+
+def _scheduled(top, theta_ref):
+    return Scheduled(np.array([DELTA_55, 1.0, START.gamma, theta_ref]), np.zeros(4), False,
+                     False, False, top, np.zeros(0))
+
+
+def _protect_both(schedule, at, delta, r):
+    """The one-kite and the N-kite paths, the second's answer for its one kite."""
+    many = Scheduled(at.point[:, None], at.rate[:, None], np.array([False]), np.array([False]),
+                     np.array([False]), np.array([at.top]), np.zeros((0, 1)))
+    d, rr, capped = schedule.protect(np.array([7.0]), many, np.array([delta]), np.array([r]))
+    return schedule.protect(7.0, at, delta, r), (float(d[0]), float(rr[0]), bool(capped[0]))
+
+
+def test_a_trim_on_the_top_or_a_reference_pitch_on_it_is_left_alone():
+    assert pitch_balance(PARAMS, EXACT_TOP, DELTA_55, 7.0, 1.0, SCALAR) == 0.0
+    assert float(pitch_balance(PARAMS, EXACT_TOP, DELTA_55, 7.0, 1.0)) == 0.0
+    schedule = GainSchedule(PARAMS, ActuatorLimits((math.radians(20.0), math.radians(80.0))),
+                            lambda point: [])
+    # The trim's bridle trims the top itself: nothing to pull back, whichever way δ goes.
+    for delta in (math.radians(45.0), math.radians(65.0)):
+        for answer in _protect_both(schedule, _scheduled(EXACT_TOP, EXACT_TOP - 0.05), delta,
+                                    1.0):
+            assert answer == (delta, 1.0, False)
+    # A reference pitch exactly on the top is on neither side: left alone; just below, the
+    # same command (it trims past the top at 0.2 rad) is pulled back.
+    wanted = math.radians(80.0)
+    for answer in _protect_both(schedule, _scheduled(0.2, 0.2), wanted, 1.0):
+        assert answer == (wanted, 1.0, False)
+    for answer in _protect_both(schedule, _scheduled(0.2, math.nextafter(0.2, 0.0)), wanted,
+                                1.0):
+        assert answer[2] and DELTA_55 < answer[0] < wanted
