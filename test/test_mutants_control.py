@@ -17,6 +17,7 @@ import pytest
 from scipy.optimize import brentq
 
 from kite_ros.actuator import MotorParams, ReelParams
+from kite_ros.aero import LinearAero
 from kite_ros.control import ActuatorLimits, Command, Measurement
 from kite_ros.control.law import check_period, check_setpoint, make_law
 from kite_ros.control.schedule import (
@@ -720,3 +721,29 @@ def test_a_trim_on_the_top_or_a_reference_pitch_on_it_is_left_alone():
     for answer in _protect_both(schedule, _scheduled(0.2, math.nextafter(0.2, 0.0)), wanted,
                                 1.0):
         assert answer[2] and DELTA_55 < answer[0] < wanted
+
+
+def test_the_pitches_are_searched_up_to_the_stall_or_90_degrees_and_finely():
+    # No root at or past the stall: the line angle of a pitch 5e-10 rad past it has only the
+    # low, unstalled one.
+    stall = PARAMS.alpha_stall
+    beyond = float(line_angle(PARAMS, stall + 5e-10, 7.0))
+    assert all(theta < stall for theta in pitch_roots(PARAMS, beyond, 7.0))
+    # Without a stall (the linear model) up to 90°: the high root of 1.4 rad (80°) is found.
+    linear = replace(PARAMS, aero=LinearAero())
+    roots = pitch_roots(linear, float(line_angle(linear, 1.4, 7.0)), 7.0)
+    assert len(roots) == 2 and roots[1] == pytest.approx(1.4, abs=1e-9)
+    # Two roots 0.3° apart, across the top of the envelope: both found.
+    top = envelope_top(PARAMS, 7.0)
+    near_top = float(line_angle(PARAMS, top - 0.0025, 7.0))
+    roots = pitch_roots(PARAMS, near_top, 7.0)
+    assert len(roots) == 2 and roots[0] == pytest.approx(top - 0.0025, abs=1e-9)
+    assert roots[1] == pytest.approx(top + 0.0025, abs=2e-4)
+
+
+def test_the_bridle_angle_is_the_one_for_the_bridle_length_given():
+    theta = START.theta
+    at_1, at_12 = (_bridle_angle(PARAMS, theta, 7.0, r, None) for r in (1.0, 1.2))
+    assert at_12 > at_1 + math.radians(1.0)  # longer bridle: more δ for the same pitch
+    assert float(pitch_balance(PARAMS, theta, at_12, 7.0, 1.2)) == pytest.approx(0.0,
+                                                                                abs=1e-12)
