@@ -747,3 +747,19 @@ def test_the_bridle_angle_is_the_one_for_the_bridle_length_given():
     assert at_12 > at_1 + math.radians(1.0)  # longer bridle: more δ for the same pitch
     assert float(pitch_balance(PARAMS, theta, at_12, 7.0, 1.2)) == pytest.approx(0.0,
                                                                                 abs=1e-12)
+
+
+def test_a_lowered_reference_in_the_hopf_band_stays_on_the_high_side_of_the_top():
+    # Below 7 m/s the setpoint is out of reach and the reference is lowered to the margin
+    # beside the top: on the high side for a kite followed along the high branch.
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    high = pitch_roots(PARAMS, START.gamma, 7.0)[1]
+    delta_high = trim(PARAMS, SIX, 7.0, limits, near=(high, DELTA_55)).delta
+    schedule = GainSchedule(PARAMS, limits, lambda point: [])
+    schedule.reset(_at_p(theta=high, delta=delta_high), SIX)
+    for wind in (6.9, 6.8, 6.6):
+        row = schedule.table.at(wind)[0]
+        top = envelope_top(PARAMS, wind)
+        assert row[6] == 1.0 and row[3] > top  # lowered, high side
+        assert row[2] == pytest.approx(float(line_angle(PARAMS, top + ENVELOPE_MARGIN, wind)),
+                                       abs=1e-9)
