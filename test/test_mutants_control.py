@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from decimal import Decimal
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -763,3 +765,11 @@ def test_a_lowered_reference_in_the_hopf_band_stays_on_the_high_side_of_the_top(
         assert row[6] == 1.0 and row[3] > top  # lowered, high side
         assert row[2] == pytest.approx(float(line_angle(PARAMS, top + ENVELOPE_MARGIN, wind)),
                                        abs=1e-9)
+
+
+def test_a_gain_schedules_rows_are_floats_whatever_numbers_the_law_gives():
+    schedule = GainSchedule(PARAMS, ActuatorLimits(PAPER_RANGE),
+                            lambda point: [Fraction(1, 3), Decimal("0.25")])
+    schedule.reset(_at_p(), SIX)
+    row = schedule.table.at(7.0)[0]
+    assert row.dtype == np.float64 and row[8:].tolist() == [1 / 3, 0.25]
