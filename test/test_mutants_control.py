@@ -773,3 +773,22 @@ def test_a_gain_schedules_rows_are_floats_whatever_numbers_the_law_gives():
     schedule.reset(_at_p(), SIX)
     row = schedule.table.at(7.0)[0]
     assert row.dtype == np.float64 and row[8:].tolist() == [1 / 3, 0.25]
+
+
+def test_wind_table_on_a_grid_wind_gives_its_row_and_the_slope_above_it():
+    for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
+        calls = []
+        table = WindTable(WIND_GRID, 7.3, _rows(calls))
+        row, slope, off = lookup(table, float(WIND_GRID[44]))  # 7.4 m/s, on the grid
+        assert [w for w, _ in calls] == pytest.approx([7.3, 7.4, 7.5])
+        w0, w1 = float(WIND_GRID[44]), float(WIND_GRID[45])
+        np.testing.assert_allclose(np.ravel(row), [w0 * w0, 1.0], rtol=1e-12)
+        np.testing.assert_allclose(np.ravel(slope), [(w1 * w1 - w0 * w0) / (w1 - w0),
+                                                     1.0 / (w1 - w0)], rtol=1e-9)
+        assert not np.any(off)
+
+
+def test_wind_table_takes_winds_of_any_numeric_type():
+    table = WindTable(WIND_GRID, 7.0, _rows([]))
+    rows, _, off = table.at([Fraction(7, 1), Decimal("7.5")])
+    assert rows[:, 0].tolist() == pytest.approx([49.0, 56.25]) and not off.any()
