@@ -800,3 +800,11 @@ def test_wind_table_reaches_the_last_grid_wind_from_one_wind_and_from_n():
         row, _, off = lookup(table, 2.5)
         assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (4.0 + 9.0))
         assert table.last == 2
+
+
+def test_wind_table_reaches_the_first_grid_wind_from_one_wind_and_from_n():
+    for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
+        table = WindTable([1.0, 2.0, 3.0], 3.0, _rows([], 0.0, 99.0))
+        row, _, off = lookup(table, 1.5)
+        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (1.0 + 4.0))
+        assert table.first == 0
