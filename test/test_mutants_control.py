@@ -480,7 +480,7 @@ def test_wind_table_says_which_winds_have_no_row_and_refuses_non_finite_winds():
     with pytest.raises(ValueError) as error:
         WindTable([1.0, 2.0], 1.0, _rows([], 5.0, 6.0))
     assert str(error.value) == "no operating point at any W0 from 1 to 2 m/s: no row at 1"
-    table = WindTable([1.0, 2.0], 1.0, _rows([], 0.0, 6.0))
+    table = WindTable([1, 2], 1.0, _rows([], 0.0, 6.0))
     assert table.winds.dtype == float
     for bad in (math.nan, math.inf, -math.inf):
         with pytest.raises(ValueError) as error:
@@ -808,3 +808,9 @@ def test_wind_table_reaches_the_first_grid_wind_from_one_wind_and_from_n():
         row, _, off = lookup(table, 1.5)
         assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (1.0 + 4.0))
         assert table.first == 0
+
+
+def test_wind_table_starts_at_the_lower_of_two_equally_near_winds_on_a_long_grid():
+    calls = []
+    WindTable(np.arange(20.0), 5.5, _rows(calls, 0.0, 99.0))
+    assert calls == [(5.0, None)]
