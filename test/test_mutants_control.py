@@ -478,8 +478,8 @@ def test_wind_table_on_a_short_grid_never_builds_past_its_ends():
 
 def test_wind_table_says_which_winds_have_no_row_and_refuses_non_finite_winds():
     with pytest.raises(ValueError) as error:
-        WindTable([1.0, 2.0], 1.0, _rows([], 5.0, 6.0))
-    assert str(error.value) == "no operating point at any W0 from 1 to 2 m/s: no row at 1"
+        WindTable([1.0, 2.0, 3.0], 1.0, _rows([], 5.0, 6.0))
+    assert str(error.value) == "no operating point at any W0 from 1 to 3 m/s: no row at 1"
     table = WindTable([1, 2], 1.0, _rows([], 0.0, 6.0))
     assert table.winds.dtype == float
     for bad in (math.nan, math.inf, -math.inf):
@@ -814,3 +814,10 @@ def test_wind_table_starts_at_the_lower_of_two_equally_near_winds_on_a_long_grid
     calls = []
     WindTable(np.arange(20.0), 5.5, _rows(calls, 0.0, 99.0))
     assert calls == [(5.0, None)]
+
+
+def test_wind_table_started_next_to_its_last_wind_still_builds_it():
+    for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
+        table = WindTable([1.0, 2.0, 3.0], 2.0, _rows([], 0.0, 99.0))
+        row, _, off = lookup(table, 2.5)
+        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (4.0 + 9.0))
