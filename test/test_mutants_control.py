@@ -816,8 +816,9 @@ def test_wind_table_starts_at_the_lower_of_two_equally_near_winds_on_a_long_grid
     assert calls == [(5.0, None)]
 
 
-def test_wind_table_started_next_to_its_last_wind_still_builds_it():
+def test_wind_table_started_next_to_its_first_or_last_wind_still_builds_it():
     for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
-        table = WindTable([1.0, 2.0, 3.0], 2.0, _rows([], 0.0, 99.0))
-        row, _, off = lookup(table, 2.5)
-        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (4.0 + 9.0))
+        for wind, expected in ((2.5, 0.5 * (4.0 + 9.0)), (1.5, 0.5 * (1.0 + 4.0))):
+            table = WindTable([1.0, 2.0, 3.0], 2.0, _rows([], 0.0, 99.0))
+            row, _, off = lookup(table, wind)
+            assert not np.any(off) and np.ravel(row)[0] == pytest.approx(expected)
