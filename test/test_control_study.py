@@ -5,14 +5,12 @@ from __future__ import annotations
 import csv
 import math
 
-import control
 import numpy as np
 import pytest
 
 from kite_ros.actuator import MotorParams
 from kite_ros.analysis.cli import main
 from kite_ros.analysis.control_study import setpoint_band
-from kite_ros.analysis.margins import disk_margin, loop_margins
 from kite_ros.control.fly import DelayedSensors, true_measurement
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
@@ -65,7 +63,15 @@ def test_delayed_sensors_refuse_a_negative_delay():
         DelayedSensors(-0.1)
 
 
+# python-control (with scipy.signal: ~2.5 s of CPU) is imported by the tests that use it, not at
+# collection, where every pytest-xdist worker would pay for it.
+
+
 def test_margins_of_plants_with_known_crossovers():
+    import control
+
+    from kite_ros.analysis.margins import loop_margins
+
     # Tolerances: the margins are read off a 40 000-point frequency grid, interpolated.
     # L(s) = 2/(s + 1)³: phase −180° at ω = √3 where |L| = 1/4 (12.04 dB); |L| = 1 at
     # ω = √(2^(2/3) − 1), phase −3 atan ω.
@@ -81,6 +87,10 @@ def test_margins_of_plants_with_known_crossovers():
 
 
 def test_disk_margin_is_the_balanced_sensitivity_peak_and_bounds_the_classical_margins():
+    import control
+
+    from kite_ros.analysis.margins import disk_margin, loop_margins
+
     loop = control.tf([2.0], [1.0, 3.0, 3.0, 1.0])
     alpha, gain_db, phase_deg = disk_margin(loop)
     s = 1j * np.logspace(-4, 3, 200_001)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from scipy import integrate, signal
+from scipy import integrate
 
 from kite_ros import wind
 from kite_ros.ros_env import config_dir
@@ -226,6 +226,8 @@ def test_psd_integrates_to_the_variance():
 
 @pytest.mark.parametrize(("spectrum", "slope"), [("dryden", -2.0), ("von_karman", -5.0 / 3.0)])
 def test_turbulence_spectrum_follows_the_model(spectrum, slope):
+    from scipy import signal  # here, not at collection: ~1.5 s of CPU on every xdist worker
+
     _, series = _series(spectrum)
     frequency, estimate = signal.welch(series, fs=FS, nperseg=1024)
     model = turbulence_psd(frequency, SIGMA, SCALE, MEAN, spectrum)

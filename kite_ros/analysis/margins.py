@@ -44,14 +44,8 @@ def loop_margins(loop: control.StateSpace | control.TransferFunction,
     the gain reduction the loop tolerates.
     """
     system = control.ss(loop)
-    dt = float(system.dt) if system.dt else 0.0
-    top = math.pi / dt if dt else 1.0e3
-    omega = np.logspace(-4.0, math.log10(top), _FREQUENCIES)
-    point = np.exp(1j * omega * dt) if dt else 1j * omega
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (system.A, system.B, system.C, system.D))
-    shifted = point[:, None, None] * np.eye(a.shape[0]) - a
-    response = (c @ np.linalg.solve(shifted, np.broadcast_to(b, (omega.size, *b.shape))))
-    h = response[:, 0, 0] + d[0, 0]
+    top = math.pi / float(system.dt) if system.dt else 1.0e3
+    h = _response(system, np.logspace(-4.0, math.log10(top), _FREQUENCIES))
     gains, margins_deg = [], []
     for i in np.flatnonzero(np.diff(np.sign(h.imag)) != 0):  # phase crossings of ±180°
         s_ = h[i].imag / (h[i].imag - h[i + 1].imag)
@@ -82,8 +76,32 @@ def disk_margin(loop: control.StateSpace | control.TransferFunction,
     system = control.ss(loop)
     top = math.pi / float(system.dt) if system.dt else 1.0e3
     omega = np.logspace(-4.0, math.log10(top) - 1e-9, 4000)
-    alpha, gain, phase = control.disk_margins(system, omega, skew=0.0)
-    return float(alpha), float(gain), float(phase)  # python-control gives the gain in dB
+    # control.disk_margins' SISO computation, skew 0, on one batched frequency response of
+    # S − I/2 (it solves (zI − A) x = B frequency by frequency: 4 000 solves a loop).
+    one = control.ss([], [], [], np.eye(1))
+    alpha = 1.0 / np.abs(_response(control.ss(one.feedback(system) - 0.5 * one), omega))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gamma_min = (1.0 - 0.5 * alpha) / (1.0 + 0.5 * alpha)  # the disk's real-axis ends
+        gamma_max = (1.0 + 0.5 * alpha) / (1.0 - 0.5 * alpha)
+        gain = 20.0 * np.log10(np.minimum(1.0 / gamma_min, gamma_max))
+        cosine = (1.0 + gamma_min * gamma_max) / (gamma_min + gamma_max)
+        phase = np.where(np.abs(cosine) >= 1.0, math.inf, np.rad2deg(np.arccos(cosine)))
+    gain = np.where(np.isnan(gain), math.inf, gain)
+    phase = np.where(np.isinf(gamma_max), 90.0, phase)
+    return float(np.min(alpha)), float(np.min(gain)), float(np.min(phase))
+
+
+def _response(system: control.StateSpace, omega: np.ndarray) -> np.ndarray:
+    """The SISO ``system``'s frequency response at ``omega`` (rad/s), in one batched solve.
+
+    C (zI − A)⁻¹ B + D with z = e^{jωT} for a discrete system of period T, jω otherwise.
+    """
+    dt = float(system.dt) if system.dt else 0.0
+    point = np.exp(1j * omega * dt) if dt else 1j * omega
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (system.A, system.B, system.C, system.D))
+    shifted = point[:, None, None] * np.eye(a.shape[0]) - a
+    response = (c @ np.linalg.solve(shifted, np.broadcast_to(b, (omega.size, *b.shape))))
+    return response[:, 0, 0] + d[0, 0]
 
 
 def lqr_loop(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimits,

@@ -109,7 +109,8 @@ def pitch_roots(params: KiteParams, gamma: float, wind: float) -> list[float]:
     """
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    return grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+    return grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
+                      lambda th: line_angle(params, th, wind, SCALAR) - gamma)
 
 
 def _pitch(params: KiteParams, gamma: float, wind: float, near: float | None) -> float:
@@ -123,7 +124,8 @@ def _bridle_angle(params: KiteParams, theta: float, wind: float, r: float,
                   near: float | None) -> float:
     """A bridle angle (rad) that makes θ an equilibrium (eq. 23) with bridle length r."""
     grid = np.linspace(DELTA_SEARCH[0], DELTA_SEARCH[1], 721)
-    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind, r), grid)
+    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind, r), grid,
+                       lambda d: pitch_balance(params, theta, d, wind, r, SCALAR))
     return _nearest(roots, near, f"no bridle angle holds pitch {math.degrees(theta):.6g}° at "
                     f"wind = {wind:.6g} m/s, r = {r:.4g} m")
 

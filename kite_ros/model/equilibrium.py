@@ -22,6 +22,7 @@ from kite_ros.model.checks import check_delta, check_wind
 from kite_ros.model.dynamics import Bridle, com_position
 from kite_ros.model.memo import memoized
 from kite_ros.model.params import KiteParams
+from kite_ros.model.scalar_math import SCALAR
 
 __all__ = [
     "Equilibrium",
@@ -117,8 +118,15 @@ def _make(params: KiteParams, theta: float, delta: float, r: float, wind: float)
     )
 
 
-def grid_roots(function: Any, grid: np.ndarray) -> list[float]:
-    """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not."""
+def grid_roots(function: Any, grid: np.ndarray, scalar: Any = None,
+               first: bool = False) -> list[float]:
+    """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not.
+
+    ``scalar``: the same function on one float (its model calls with ``xp=SCALAR``), for the
+    refinement and the check; numpy's overhead on 0-d values was two thirds of a root's cost.
+    ``first``: stop at the first root, for callers that take the lowest.
+    """
+    at = scalar or (lambda s: float(function(s)))
     values = function(grid)
     roots = []
     for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) <= 0):
@@ -128,10 +136,12 @@ def grid_roots(function: Any, grid: np.ndarray) -> list[float]:
         elif values[i + 1] == 0.0:
             continue  # found as the next bracket's left end
         else:
-            root = brentq(lambda s: float(function(s)), a, b, xtol=_ROOT_TOL)
+            root = brentq(at, a, b, xtol=_ROOT_TOL)
         scale = max(1.0, float(np.max(np.abs(values[i : i + 2]))))
-        if abs(float(function(root))) < 1e-9 * scale:
+        if abs(float(at(root))) < 1e-9 * scale:
             roots.append(root)
+            if first:
+                break
     return roots
 
 
@@ -166,7 +176,8 @@ def equilibria(
     if params.alpha_stall < math.pi / 2:
         # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
         grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
-    for theta in grid_roots(lambda th: pitch_balance(params, th, delta, wind, r), grid):
+    for theta in grid_roots(lambda th: pitch_balance(params, th, delta, wind, r), grid,
+                            lambda th: pitch_balance(params, th, delta, wind, r, SCALAR)):
         eq = _make(params, theta, delta, r, wind)
         if 0.0 < eq.gamma < math.pi / 2:
             found.append(eq)
@@ -221,7 +232,8 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
+    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
+                       lambda th: line_angle(params, th, wind, SCALAR) - gamma, first=True)
     if not roots:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
@@ -240,7 +252,8 @@ def bridle_for_pitch(
     """
     lo, hi = delta_range
     grid = np.linspace(lo, hi, 721)
-    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind), grid)
+    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind), grid,
+                       lambda d: pitch_balance(params, theta, d, wind, xp=SCALAR), first=True)
     if not roots:
         raise ValueError(
             f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "
