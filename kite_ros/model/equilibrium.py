@@ -11,7 +11,9 @@ solutions; the useful one (the paper's point P) is the one below stall.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -118,17 +120,19 @@ def _make(params: KiteParams, theta: float, delta: float, r: float, wind: float)
     )
 
 
-def grid_roots(function: Any, grid: np.ndarray, scalar: Any = None,
-               first: bool = False) -> list[float]:
+def grid_roots(function: Any, grid: np.ndarray, scalar: Any = None) -> list[float]:
     """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not.
 
     ``scalar``: the same function on one float (its model calls with ``xp=SCALAR``), for the
     refinement and the check; numpy's overhead on 0-d values was two thirds of a root's cost.
-    ``first``: stop at the first root, for callers that take the lowest.
     """
+    return list(iter_roots(function, grid, scalar))
+
+
+def iter_roots(function: Any, grid: np.ndarray, scalar: Any = None) -> Iterator[float]:
+    """:func:`grid_roots` one at a time, lowest first: a caller that takes one refines no more."""
     at = scalar or (lambda s: float(function(s)))
     values = function(grid)
-    roots = []
     for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) <= 0):
         a, b = grid[i], grid[i + 1]
         if values[i] == 0.0:
@@ -139,10 +143,7 @@ def grid_roots(function: Any, grid: np.ndarray, scalar: Any = None,
             root = brentq(at, a, b, xtol=_ROOT_TOL)
         scale = max(1.0, float(np.max(np.abs(values[i : i + 2]))))
         if abs(float(at(root))) < 1e-9 * scale:
-            roots.append(root)
-            if first:
-                break
-    return roots
+            yield root
 
 
 def equilibria(
@@ -168,20 +169,32 @@ def equilibria(
         0 < Γ < 90°), otherwise one or three solutions (possibly two at a fold).
 
     """
+    return list(_airborne(params, delta, wind, r))
+
+
+@functools.lru_cache(maxsize=16)
+def _theta_grid(alpha_stall: float) -> np.ndarray:
+    """:data:`_THETA_GRID`, with grid points on ±α_s for a stalling model (built once)."""
+    if alpha_stall >= math.pi / 2:
+        return _THETA_GRID
+    # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
+    grid = np.union1d(_THETA_GRID, [-alpha_stall, alpha_stall])
+    grid.flags.writeable = False
+    return grid
+
+
+def _airborne(params: KiteParams, delta: float, wind: float,
+              r: float | None) -> Iterator[Equilibrium]:
+    """:func:`equilibria` one at a time, by pitch: :func:`useful_equilibrium` takes the first."""
     delta = float(check_delta(delta))
     wind = float(check_wind(wind))
     r = params.r if r is None else float(r)
-    found = []
-    grid = _THETA_GRID
-    if params.alpha_stall < math.pi / 2:
-        # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
-        grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
-    for theta in grid_roots(lambda th: pitch_balance(params, th, delta, wind, r), grid,
+    for theta in iter_roots(lambda th: pitch_balance(params, th, delta, wind, r),
+                            _theta_grid(params.alpha_stall),
                             lambda th: pitch_balance(params, th, delta, wind, r, SCALAR)):
         eq = _make(params, theta, delta, r, wind)
         if 0.0 < eq.gamma < math.pi / 2:
-            found.append(eq)
-    return found
+            yield eq
 
 
 @memoized(maxsize=1024)
@@ -196,7 +209,7 @@ def useful_equilibrium(
         If there is none at this δ and W0 (the wind is too low, or every solution is stalled).
 
     """
-    for eq in equilibria(params, delta, wind, r):
+    for eq in _airborne(params, delta, wind, r):
         if not eq.stalled:
             return eq
     raise ValueError(
@@ -232,15 +245,15 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
-                       lambda th: line_angle(params, th, wind, SCALAR) - gamma, first=True)
-    if not roots:
+    root = next(iter_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
+                           lambda th: line_angle(params, th, wind, SCALAR) - gamma), None)
+    if root is None:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
             f"at wind = {wind:.6g} m/s"
         )
     # Γ rises with θ up to its maximum, then falls: the low-pitch root is the one the kite flies.
-    return roots[0]
+    return root
 
 
 def bridle_for_pitch(
@@ -252,11 +265,11 @@ def bridle_for_pitch(
     """
     lo, hi = delta_range
     grid = np.linspace(lo, hi, 721)
-    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind), grid,
-                       lambda d: pitch_balance(params, theta, d, wind, xp=SCALAR), first=True)
-    if not roots:
+    root = next(iter_roots(lambda d: pitch_balance(params, theta, d, wind), grid,
+                           lambda d: pitch_balance(params, theta, d, wind, xp=SCALAR)), None)
+    if root is None:
         raise ValueError(
             f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "
             f"pitch {math.degrees(theta):.6g}° at wind = {wind:.6g} m/s"
         )
-    return roots[0]
+    return root
