@@ -8,9 +8,13 @@
     @CA@     ca.cert.pem                  @CERT@  this host's HOST.cert.pem
     @KEY@    this host's HOST.key.pem     (all issued by kite-keystore)
     @PEERS@  one <locator><tcpv4><address>ADDRESS</address><physical_port>PORT</physical_port>
-             </tcpv4></locator> per other node of the suite
+             </tcpv4></locator> per other node of the suite that this one dials: of each
+             pair the one with the lower port (on equal ports, the lower address) dials; with
+             nobody to dial, no <initialPeersList> at all (an empty one is an XML error, on
+             which Fast DDS drops this whole profile and runs the node on UDP in the clear)
   and run the node with FASTDDS_DEFAULT_PROFILES_FILE=<the filled file> and
-  ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (README, "Secure mode").
+  ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (README, "Secure mode"). `kite-keystore profile`
+  fills it so.
 
   Both ends present a certificate and require the other's (VERIFY_PEER and
   VERIFY_FAIL_IF_NO_PEER_CERT) chained to @CA@: a peer without one never completes the TLS

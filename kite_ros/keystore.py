@@ -9,6 +9,10 @@
   off the hosts, copy each host only its own key, its certificate and ``ca.cert.pem``.
 - The Fast DDS TLS transport (``config/fastdds-secure.xml``) checks that the peer's certificate
   chains to ``ca.cert.pem``; it checks neither names nor addresses (README, "Secure mode").
+- ``kite-keystore profile DIR HOST --listen ADDRESS:PORT [--peer ADDRESS:PORT ...]`` prints
+  ``config/fastdds-secure.xml`` filled for one node of HOST: its listening endpoint, HOST's key
+  and certificate and DIR's ``ca.cert.pem``, and as initial peers the suite's other nodes that
+  this one dials (:func:`dials`: of each pair only one end dials).
 - Nothing is overwritten: an existing file, a missing CA or a bad value is one error line and
   exit 1 (argparse's usage errors: 2).
 """
@@ -22,6 +26,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from cryptography import x509
@@ -29,8 +34,11 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from kite_ros.ros_env import config_dir
+
 CA_KEY = "ca.key.pem"
 CA_CERT = "ca.cert.pem"
+SECURE_PROFILE = "fastdds-secure.xml"
 DEFAULT_DAYS = 365
 HOST_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,62}")
 
@@ -150,8 +158,85 @@ def issue(directory: Path, host: str, addresses: Sequence[str] = (),
     return key_path, cert_path
 
 
+@dataclass(frozen=True)
+class Endpoint:
+    """Where one node of the secure mode listens: an IPv4 address and its own TCP port."""
+
+    address: str
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> Endpoint:
+        """``"10.0.0.1:7411"`` as an endpoint; :class:`KeystoreError` if it is not one."""
+        address, _, port = text.rpartition(":")
+        try:
+            ipaddress.IPv4Address(address)
+            number = int(port)
+        except ValueError:
+            raise KeystoreError(f"{text!r} is not ADDRESS:PORT (an IPv4 address)") from None
+        if not 1 <= number <= 65535:
+            raise KeystoreError(f"{text!r}: the port must be in 1..65535")
+        return cls(address, number)
+
+    def locator(self) -> str:
+        """The endpoint as a Fast DDS ``tcpv4`` locator element."""
+        return (f"<locator><tcpv4><address>{self.address}</address>"
+                f"<physical_port>{self.port}</physical_port></tcpv4></locator>")
+
+
+def dials(node: Endpoint, peer: Endpoint) -> bool:
+    """Whether ``node`` opens the TCP connection to ``peer``.
+
+    Of each pair the end with the lower port (the lower address on equal ports) dials, the
+    higher one waits for it. Fast DDS follows this rule for the participants it discovers (``OpenOutputChannel`` of its
+    TCP transport), but dials every initial peer. When both ends of a pair dial each other, the
+    accepted channel replaces the outgoing one while that one's TLS handshake is still running,
+    and the handshake goes on in freed memory: a segmentation fault in ``BIO_ctrl`` (seen here
+    with Fast DDS 3.2, in about half of the runs of ``test_secure.py``; never with one dialler).
+    """
+    return ((peer.port, ipaddress.IPv4Address(peer.address))
+            > (node.port, ipaddress.IPv4Address(node.address)))
+
+
+def fill_profile(node: Endpoint, dialled: Sequence[Endpoint], ca: Path, cert: Path,
+                 key: Path) -> str:
+    """``config/fastdds-secure.xml`` for ``node`` with these TLS files, dialling ``dialled``.
+
+    With nobody to dial the list of initial peers is left out: an empty one is an XML error, on
+    which Fast DDS drops the whole profile and runs the node on its default UDP transport, in
+    the clear (its log says ``Error parsing participant profile``).
+    """
+    text = (config_dir() / SECURE_PROFILE).read_text()
+    if dialled:
+        peers = "\n            ".join(peer.locator() for peer in dialled)
+        text = text.replace("@PEERS@", peers)
+    else:
+        text = re.sub(r"\s*<initialPeersList>\s*@PEERS@\s*</initialPeersList>", "", text)
+    values = {"@SELF@": node.address, "@PORT@": str(node.port), "@CA@": str(ca),
+              "@CERT@": str(cert), "@KEY@": str(key)}
+    for placeholder, value in values.items():
+        text = text.replace(placeholder, value)
+    return text
+
+
+def secure_profile(directory: Path, host: str, node: Endpoint,
+                   suite: Sequence[Endpoint]) -> str:
+    """The secure profile of ``node`` on ``host``.
+
+    ``host``'s identity and the CA of ``directory``, and as initial peers the nodes of
+    ``suite`` it :func:`dials`.
+    """
+    key, cert = host_files(directory, host)
+    for path in (directory / CA_CERT, key, cert):
+        if not path.is_file():
+            raise KeystoreError(f"{path} does not exist (kite-keystore init / issue)")
+    dialled = [peer for peer in suite if peer != node and dials(node, peer)]
+    return fill_profile(node, dialled, (directory / CA_CERT).resolve(), cert.resolve(),
+                        key.resolve())
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """The command line: ``init DIR`` or ``issue DIR HOST [--ip ADDRESS ...]``."""
+    """The command line: ``init``, ``issue`` or ``profile`` (the module docstring)."""
     parser = argparse.ArgumentParser(
         prog="kite-keystore", description="CA and host certificates for the secure mode "
         "(Fast DDS TCP with mutual TLS, config/fastdds-secure.xml)")
@@ -166,6 +251,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     host.add_argument("--ip", action="append", default=[], metavar="ADDRESS",
                       help="an address of the host (repeatable)")
     host.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity (days)")
+    profile = commands.add_parser("profile", help="print the Fast DDS secure profile of one "
+                                  "node of HOST (FASTDDS_DEFAULT_PROFILES_FILE)")
+    profile.add_argument("directory", type=Path, metavar="DIR")
+    profile.add_argument("host", metavar="HOST")
+    profile.add_argument("--listen", required=True, metavar="ADDRESS:PORT",
+                         help="where this node listens (HOST's address, a port of its own)")
+    profile.add_argument("--peer", action="append", default=[], metavar="ADDRESS:PORT",
+                         help="where another node of the suite listens (repeatable)")
     return parser.parse_args(argv)
 
 
@@ -175,6 +268,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "init":
             print(make_ca(args.directory, args.name, args.days))
+        elif args.command == "profile":
+            node = Endpoint.parse(args.listen)
+            suite = [Endpoint.parse(peer) for peer in args.peer]
+            print(secure_profile(args.directory, args.host, node, suite), end="")
         else:
             for path in issue(args.directory, args.host, args.ip, args.days):
                 print(path)

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import pytest
 
+from kite_ros import keystore
 from kite_ros.ros_env import config_dir
 
 PREFIX = "kite-"
@@ -302,22 +303,10 @@ class Endpoint:
     host: Host
     port: int
 
-
-def secure_profile(node: Endpoint, peers: Sequence[Endpoint], ca: Path, cert: Path, key: Path,
-                   path: Path) -> Path:
-    """``config/fastdds-secure.xml`` filled for ``node``, TLS files and ``peers``, at ``path``."""
-    template = (config_dir() / "fastdds-secure.xml").read_text()
-    locators = "\n            ".join(
-        f"<locator><tcpv4><address>{p.host.address}</address>"
-        f"<physical_port>{p.port}</physical_port></tcpv4></locator>"
-        for p in peers if p != node)
-    values = {"@SELF@": node.host.address, "@PORT@": str(node.port), "@CA@": str(ca),
-              "@CERT@": str(cert), "@KEY@": str(key), "@PEERS@": locators}
-    text = template
-    for placeholder, value in values.items():
-        text = text.replace(placeholder, value)
-    path.write_text(text)
-    return path
+    @property
+    def tcp(self) -> keystore.Endpoint:
+        """Where it listens, as ``kite-keystore profile`` takes it."""
+        return keystore.Endpoint(self.host.address, self.port)
 
 
 def leftovers() -> list[str]:

@@ -165,7 +165,14 @@ def assert_gust_held(decoded: Mapping[str, list[tuple[int, Any]]],
           f"applied δ {np.degrees(delta.min()):.2f}°..{np.degrees(delta.max()):.2f}°, "
           f"r {r.min():.3f}..{r.max():.3f} m")
     assert first_command_ns < gust_ns, f"the law started after the gust\n{logs(nodes)}"
-    assert len(commands) > 0.8 * FLY_S * 20.0 and len(winds) > 0.8 * FLY_S * 20.0
+    # At 20 Hz from the first message to the last, without a hole of 1 s: a count over all of
+    # FLY_S would also count the processes' start-up, which load stretches (313 commands in one
+    # CI run, against 320 = 0.8 · 20 s · 20 Hz).
+    for topic in ("/bridle_angle_cmd", "/wind"):
+        times = np.array([t for t, _ in decoded[topic]]) / NS
+        span = times[-1] - times[0]
+        assert len(times) > 0.8 * span * 20.0 and span > 0.5 * FLY_S, (topic, len(times), span)
+        assert np.diff(times).max() < 1.0, (topic, np.diff(times).max())
     assert max(winds) == 7.5 and min(winds) == 7.0
     assert np.degrees(delta.max() - delta.min()) > 1.0  # the law moved the bridle for the gust
     # Held: within 5 cm of the setpoint throughout, as in lockstep (test_closed_loop_nodes).

@@ -75,22 +75,24 @@ class SecureSuite:
     def env(self, node: str, identity: str | None, keys: Path | None = None) -> dict[str, str]:
         """The secure environment of ``node`` with ``identity``'s key and CA from ``keys``
         (default: the suite's keystore); identity None: TCP without TLS."""
-        endpoint = self.endpoints[node]
-        path = self.tmp / f"fastdds-{node}.xml"
-        # The suite dials its own nodes only; an intruder knows where they listen. (When the
-        # suite also dialled the intruder, whose handshake failed, every node of the suite
-        # died of a segmentation fault in Fast DDS once the valid intruder joined seconds later,
-        # in 3 runs of 3; not when it joined 12 s later. README, "Secure mode".)
-        peers = [e for name, e in self.endpoints.items() if not name.startswith("intruder")]
-        if identity is None:
-            netns.secure_profile(endpoint, peers, Path(), Path(), Path(), path)
-            # No <tls> element at all: a plain TCP participant.
-            text = re.sub(r"\s*<tls>.*</tls>", "", path.read_text(), flags=re.S)
-            path.write_text(text)
+        endpoint = self.endpoints[node].tcp
+        keys = keys or self.keys
+        members = [e.tcp for name, e in self.endpoints.items() if not name.startswith("intruder")]
+        if not node.startswith("intruder"):
+            assert identity is not None
+            text = keystore.secure_profile(keys, identity, endpoint, members)
         else:
-            keys = keys or self.keys
-            key, cert = keystore.host_files(keys, identity)
-            netns.secure_profile(endpoint, peers, keys / keystore.CA_CERT, cert, key, path)
+            # An intruder knows where the suite listens and dials every node of it; the suite
+            # knows nothing of it, so never dials it and no pair dials both ways (when it did,
+            # every node of the suite died of a segmentation fault in Fast DDS: README,
+            # "Secure mode").
+            key, cert = keystore.host_files(keys, identity or "c")
+            text = keystore.fill_profile(endpoint, members, keys / keystore.CA_CERT, cert, key)
+            if identity is None:
+                # No <tls> element at all: a plain TCP participant.
+                text = re.sub(r"\s*<tls>.*</tls>", "", text, flags=re.S)
+        path = self.tmp / f"fastdds-{node}.xml"
+        path.write_text(text)
         return {"FASTDDS_DEFAULT_PROFILES_FILE": str(path),
                 "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT"}
 
@@ -175,8 +177,11 @@ def test_an_intruder_without_the_suites_certificate_reaches_nothing(suite, launc
         except AssertionError as error:
             raise AssertionError(f"{error}\n{logs()}") from None
     nodes["controller"].wait_for_output("law open_loop", STARTUP_S)
-    for line in ("Error configuring TLS", "without security"):
-        assert line not in logs()
+    # Each node on its profile: a profile Fast DDS cannot parse leaves the node on UDP in the
+    # clear, one whose TLS files do not load on plain TCP.
+    for name, process in nodes.items():
+        for line in ("XMLPARSER", "Error configuring TLS", "without security"):
+            assert line not in process.output(), f"{name}: {line}\n{logs()}"
 
     outsiders = {"no certificate": intrude(suite, launch, None),
                  "another CA's certificate": intrude(suite, launch, "c", suite.keys / "rogue")}
@@ -252,7 +257,49 @@ def test_kite_keystore_issues_host_certificates_that_chain_to_its_ca(tmp_path, c
     capsys.readouterr()
 
 
+def test_kite_keystore_profile_dials_each_pair_from_one_end(tmp_path, capsys):
+    """Four nodes on two hosts: each lists as initial peers only the nodes with a higher port
+    (on equal ports a higher address), so of every pair one end dials; the last node lists
+    none, and no empty list either (Fast DDS refuses the whole profile over one)."""
+    from xml.etree import ElementTree
+
+    keys = tmp_path / "keys"
+    keystore.make_ca(keys)
+    keystore.issue(keys, "a", ["10.0.0.1"])
+    keystore.issue(keys, "b", ["10.0.0.2"])
+    suite = ["10.0.0.1:7410", "10.0.0.1:7411", "10.0.0.2:7411", "10.0.0.2:7420"]
+    ns = {"d": "http://www.eprosima.com"}
+    dialled = {}
+    for listen in suite:
+        host = "a" if listen.startswith("10.0.0.1") else "b"
+        argv = ["profile", str(keys), host, "--listen", listen]
+        for peer in suite:
+            argv += ["--peer", peer]
+        assert keystore.main(argv) == 0
+        root = ElementTree.fromstring(capsys.readouterr().out)
+        locators = root.findall(".//d:initialPeersList/d:locator/d:tcpv4", ns)
+        dialled[listen] = [f"{loc.findtext('d:address', namespaces=ns)}:"
+                           f"{loc.findtext('d:physical_port', namespaces=ns)}" for loc in locators]
+        address, port = listen.split(":")
+        assert root.findtext(".//d:interfaceWhiteList/d:address", namespaces=ns) == address
+        assert root.findtext(".//d:listening_ports/d:port", namespaces=ns) == port
+        assert root.findtext(".//d:tls/d:private_key_file", namespaces=ns) == str(
+            (keys / f"{host}.key.pem").resolve())
+        assert "@" not in ElementTree.tostring(root, encoding="unicode")
+    assert dialled == {"10.0.0.1:7410": suite[1:], "10.0.0.1:7411": suite[2:],
+                       "10.0.0.2:7411": suite[3:], "10.0.0.2:7420": []}
+    last = keystore.secure_profile(keys, "b", keystore.Endpoint("10.0.0.2", 7420),
+                                   [keystore.Endpoint.parse(p) for p in suite])
+    assert ElementTree.fromstring(last).find(".//d:initialPeersList", ns) is None
+    pairs = [(x, y) for x in suite for y in suite if x < y]
+    assert all((y in dialled[x]) != (x in dialled[y]) for x, y in pairs)
+
+
 @pytest.mark.parametrize(("argv", "message"), [
+    (["profile", "{keys}", "kite-a", "--listen", "10.0.0.1"], "is not ADDRESS:PORT"),
+    (["profile", "{keys}", "kite-a", "--listen", "10.0.0.1:0"], "the port must be in 1..65535"),
+    (["profile", "{keys}", "kite-z", "--listen", "10.0.0.1:7410"], "kite-z.key.pem does not"),
+    (["profile", "{empty}", "kite-a", "--listen", "10.0.0.1:7410"], "ca.cert.pem does not"),
     (["init", "{keys}"], "exists already; not overwriting it"),
     (["issue", "{keys}", "kite-a"], "exists already; not overwriting it"),
     (["issue", "{empty}", "kite-b"], "no CA in"),
