@@ -68,7 +68,7 @@ def disk_margin(loop: control.StateSpace | control.TransferFunction,
                 ) -> tuple[float, float, float]:
     """(disk margin α, disk gain margin dB, disk phase margin deg) of the SISO ``loop``.
 
-    ``control.disk_margins`` with skew 0 on 4 000 log-spaced frequencies from 10⁻⁴ rad/s to
+    ``control.disk_margins``' result with skew 0 on 4 000 log-spaced frequencies from 10⁻⁴ rad/s to
     Nyquist (10³ rad/s for a continuous loop). α = 1/‖(S − T)/2‖∞; it bounds the classical
     margins from below: a loop with disk margins of 6 dB and 45° has classical ones at least
     as large.
