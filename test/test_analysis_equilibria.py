@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from kite_ros.aero import FlatPlateAero
+from kite_ros.aero import FlatPlateAero, LinearAero
 from kite_ros.analysis.branches import (
     delta_branches,
     equilibrium_grid,
@@ -26,6 +26,7 @@ from kite_ros.model import (
     KiteParams,
     equilibria,
     line_angle,
+    lowest_wind_for_line_angle,
     pitch_balance,
     state_derivative,
     useful_equilibrium,
@@ -142,3 +143,24 @@ def test_continuous_stall_is_the_flat_plate_outside_the_drop():
     cn, _ = table.coefficients(np.array([inside]))
     lo, hi = plate.coefficients(np.radians(30.0))[0], plate.coefficients(np.radians(32.0))[0]
     assert min(lo, hi) < cn[0] < max(lo, hi)
+
+
+@pytest.mark.parametrize("aero", [FlatPlateAero(), LinearAero()], ids=["flat", "linear"])
+@pytest.mark.parametrize("gamma_deg", [30.0, 60.0, 71.8, 85.0])
+def test_lowest_wind_for_a_line_angle_is_where_eq_24_first_reaches_it(aero, gamma_deg):
+    """Eq. 24 by brute force: a fine grid of pitches below stall reaches Γ a hair above the
+    returned wind and not a hair below, and the returned pitch gives Γ there."""
+    params = KiteParams().with_(aero=aero)
+    gamma = math.radians(gamma_deg)
+    wind, theta = lowest_wind_for_line_angle(params, gamma)
+    grid = np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 200_001)
+    assert line_angle(params, grid, wind * (1 - 1e-4)).max() < gamma
+    assert line_angle(params, grid, wind * (1 + 1e-4)).max() > gamma
+    assert line_angle(params, theta, wind) == pytest.approx(gamma, abs=1e-9)
+    assert 0.0 < theta < params.alpha_stall
+
+
+def test_lowest_wind_for_a_line_angle_refuses_angles_out_of_range():
+    for gamma in (0.0, -0.1, math.pi / 2, math.nan):
+        with pytest.raises(ValueError, match="line angle"):
+            lowest_wind_for_line_angle(KiteParams(), gamma)

@@ -13,7 +13,13 @@ from scipy.linalg import solve_discrete_are
 from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
 from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
 from kite_ros.control.nmpc import Nmpc, NmpcParams, _dare
-from kite_ros.model import Bridle, KiteParams, state_derivative, useful_equilibrium
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    lowest_wind_for_line_angle,
+    state_derivative,
+    useful_equilibrium,
+)
 from kite_ros.model.casadi_math import CASADI
 
 PERIOD = 0.05
@@ -52,7 +58,8 @@ def test_terminal_riccati_is_scipys(delta, wind, r_range):
     setpoint = params.l * math.sin(eq.gamma)
     law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0)), r_range),
                setpoint, PERIOD)
-    z_ref, u_ref = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
+    z_ref, u_ref, at = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
+    assert at == wind
     _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, wind, params.r))
     weight = np.asarray(law._state_weight(z_ref, setpoint))
     q = weight.T @ weight
@@ -113,6 +120,29 @@ def test_a_failed_solve_falls_back_and_says_so():
     assert first.delta == delta
     second = law.update(overshooting)
     assert second.status == "fallback_plan"
+
+
+def test_below_the_lowest_wind_that_holds_q_it_flies_the_edge_and_flags_it():
+    # The section-6 setpoint is held from 6.943 m/s up (lowest_wind_for_line_angle); a noisy
+    # anemometer at that edge reads less half the time. Like a gain schedule at its table's edge
+    # the law takes the edge's operating point and says so, instead of raising every period.
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    params, eq, law = _law(limits, max_iterations=10)
+    delta = math.radians(55.0)
+    edge, _ = lowest_wind_for_line_angle(params, eq.gamma)
+    assert 6.9 < edge < 7.0
+    held = law.update(_measurement(params, eq, delta, 7.0))
+    assert not held.off_table
+    for wind in (edge * 1.0005, 6.8, 5.0):
+        law.reset(_measurement(params, eq, delta, wind))
+        lull = law.update(_measurement(params, eq, delta, wind))
+        assert lull.status in ("solved", "iteration_limit")
+        assert lull.off_table == (wind < edge)
+        assert limits.delta_range[0] <= lull.delta <= limits.delta_range[1]
+        if wind > 6.0:
+            # A little less wind than the setpoint needs: the bridle goes up, toward more lift
+            # (in 5 m/s the kite falls whatever δ does, and the plan's first move is down).
+            assert lull.delta > delta + math.radians(1.0)
 
 
 def test_registered_and_rejects_bad_input():

@@ -55,6 +55,7 @@ from kite_ros.model import (
     KiteParams,
     line_angle,
     load_factor,
+    lowest_wind_for_line_angle,
     pitch_balance,
     state_derivative,
 )
@@ -64,6 +65,9 @@ __all__ = ["Nmpc", "NmpcCommand", "NmpcParams"]
 
 #: Distance to a bound (rad or m) within which a command counts as on that limit.
 _BOUND_TOL = 1e-6
+#: Relative distance above the lowest wind that holds the setpoint within which the search grid
+#: of the pitch may miss its two roots (they meet at the edge); the edge's own point is taken.
+_EDGE_MARGIN = 0.01
 #: Changes of wind (m/s), setpoint (m), r (m) and δ (rad) below which the operating point and
 #: terminal cost are kept.
 _REFERENCE_TOL = (1e-3, 1e-4, 1e-4, math.radians(0.1))
@@ -301,6 +305,7 @@ class Nmpc:
         self._sent: np.ndarray | None = None  # the last command
         self._terminal_key: tuple[float, float, float, float] | None = None
         self._terminal_value = np.empty(0)
+        self._off_envelope = False  # the operating point followed is the envelope's edge
 
     # --- the prediction model and the NLP, built once -----------------------------------------
 
@@ -504,15 +509,17 @@ class Nmpc:
     # --- the operating point and the terminal cost ----------------------------------------------
 
     def _operating_point(self, wind: float, r_measured: float, delta_measured: float,
-                         theta_measured: float) -> tuple[np.ndarray, np.ndarray]:
-        """The equilibrium that holds the setpoint at ``wind``: its node and its commands.
+                         theta_measured: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """The equilibrium that holds the setpoint at ``wind``: node, commands, its wind.
 
         With r a control, δ is ``delta_measured`` (the caller's anchor) kept :data:`_BAND` clear
         of its limits and r solves eq. 23 (which is linear in 1/r); if that r is not as clear of
         its limits it is clamped so and δ solves eq. 23 instead. With r fixed, δ is the root of
         eq. 23 nearest the measured δ. A δ out of range is clamped: the equilibrium is
-        then the nearest one the motors reach. ``ValueError`` when the setpoint has no unstalled
-        equilibrium at all.
+        then the nearest one the motors reach. Below the lowest wind that holds the setpoint
+        (a lull, or a noisy reading at the envelope's edge) the operating point is that wind's,
+        as a gain schedule clamps at its table's edge. ``ValueError`` when even that has no
+        unstalled equilibrium.
         """
         params = self.params
         gamma = math.asin(self.setpoint / params.l)
@@ -522,8 +529,12 @@ class Nmpc:
                               (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9),
                               theta_measured)
         if theta is None:
-            raise ValueError(f"NMPC: no unstalled equilibrium holds Q at {self.setpoint:.4g} m "
-                             f"in a wind of {wind:.4g} m/s")
+            edge_wind, edge_theta = lowest_wind_for_line_angle(params, gamma)
+            # Just above the edge the two pitches lie within one cell of the search grid.
+            if wind > edge_wind * (1.0 + _EDGE_MARGIN):
+                raise ValueError(f"NMPC: no unstalled equilibrium holds Q at "
+                                 f"{self.setpoint:.4g} m in a wind of {wind:.4g} m/s")
+            wind, theta = edge_wind, edge_theta
         lo, hi = self.limits.delta_range
 
         def bridle_for_pitch(r: float) -> float:
@@ -558,7 +569,7 @@ class Nmpc:
         if self.moves_r:
             node += [r, 0.0]
             commands.append(r)
-        return np.array(node), np.array(commands)
+        return np.array(node), np.array(commands), wind
 
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
                   theta_measured: float) -> np.ndarray:
@@ -581,14 +592,17 @@ class Nmpc:
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
-        z_ref, u_ref = self._operating_point(wind, r_measured, delta_anchor, theta_anchor)
-        _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind, r_measured))
+        z_ref, u_ref, wind_ref = self._operating_point(wind, r_measured, delta_anchor,
+                                                       theta_anchor)
+        _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind_ref,
+                                                                 r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
         cost_to_go = _dare(a, b, weight.T @ weight, self._move_weight)
         # P = F Fᵀ; a tiny ridge keeps the factor defined for the states P hardly weighs.
         factor = np.linalg.cholesky(cost_to_go + 1e-9 * np.eye(a.shape[0]))
         self._terminal_key = key
         self._terminal_value = np.concatenate([z_ref, u_ref, factor.ravel(order="F")])
+        self._off_envelope = wind_ref != wind
         return self._terminal_value
 
     # --- one control period ---------------------------------------------------------------------
@@ -694,6 +708,7 @@ class Nmpc:
             r=float(u0[1]) if self.moves_r else m.r,
             delta_saturated=bool(at_limit[0]),
             r_saturated=bool(at_limit[1]) if self.moves_r else False,
+            off_table=self._off_envelope,
             status=status,
             solver_status=solver_status,
             iterations=iterations,

@@ -30,6 +30,7 @@ __all__ = [
     "grid_roots",
     "line_angle",
     "load_factor",
+    "lowest_wind_for_line_angle",
     "minimum_wind",
     "pitch_balance",
     "pitch_for_line_angle",
@@ -229,6 +230,40 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         )
     # Γ rises with θ up to its maximum, then falls: the low-pitch root is the one the kite flies.
     return roots[0]
+
+
+@memoized(maxsize=64)
+def lowest_wind_for_line_angle(params: KiteParams, gamma: float) -> tuple[float, float]:
+    """The lowest wind W0 (m/s) at which an unstalled pitch θ gives the line angle Γ, and θ.
+
+    The edge of the winds that hold an altitude, where the two pitches of eq. 24 meet. In
+    traction (β C_N sin θ > 0) eq. 24 gives Γ ≥ γ exactly where β C_N(θ) cos(θ + γ) ≥ cos γ;
+    β is W0² times :func:`load_factor` at 1 m/s, so the edge is
+    W0² = cos γ / (β(1 m/s) · max C_N(θ) cos(θ + γ)) over 0 < θ < min(α_stall, 90°), at the
+    maximising θ. Raises ``ValueError`` for Γ outside (0°, 90°) or when no pitch pulls there.
+    """
+    if not 0.0 < gamma < math.pi / 2:
+        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
+    top = min(params.alpha_stall, math.pi / 2) - 1e-9
+
+    def lift(theta: Any) -> Any:
+        return params.aero.coefficients(theta)[0] * np.cos(theta + gamma)
+
+    grid = np.linspace(1e-6, top, 2001)
+    values = lift(grid)
+    best = int(np.argmax(values))
+    if values[best] <= 0.0:
+        raise ValueError(f"no unstalled pitch pulls the kite to {math.degrees(gamma):.6g}°")
+    # The maximum within the grid cells either side of the best grid point (golden section).
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    while hi - lo > 1e-12:
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        lo, hi = (lo, b) if float(lift(a)) >= float(lift(b)) else (a, hi)
+    theta = 0.5 * (lo + hi)
+    if float(lift(theta)) < values[best]:  # a kink of a tabulated C_N at the grid point
+        theta = float(grid[best])
+    return math.sqrt(math.cos(gamma) / (load_factor(params, 1.0) * float(lift(theta)))), theta
 
 
 def bridle_for_pitch(
