@@ -130,8 +130,9 @@ class Command:
     delta_saturated, r_saturated
         Whether the law wanted more than that actuator's range gives.
     off_table
-        Whether a scheduled law met a wind outside the winds its table holds the setpoint at:
-        it flies the nearest edge's operating point and gains, and flags its actuators
+        Whether the law met a wind outside the winds that hold the setpoint: it flies the
+        nearest edge's operating point (``nmpc``: below the lowest such wind). A scheduled law
+        (outside the winds of its table) takes that edge's gains too and flags its actuators
         saturated (no bridle in the ranges holds the setpoint there).
     line_length
         Line length for the ground winch (m), within its range; ``None`` when the law does not
