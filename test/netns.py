@@ -309,9 +309,16 @@ class Endpoint:
         return keystore.Endpoint(self.host.address, self.port)
 
 
+def run_tag() -> str:
+    """The tag of this test process's networks: other runs' namespaces never carry it."""
+    return f"{os.getpid() % 100000}"
+
+
 def leftovers() -> list[str]:
-    """``kite-`` namespaces and ``/etc/netns/kite-*`` folders that exist now (none after a run)."""
-    found = [n for n in namespaces() if n.startswith(PREFIX)]
+    """This process's ``kite-`` namespaces and ``/etc/netns`` folders that exist now (none
+    after a run; another run's, in parallel, are not ours to judge)."""
+    mine = f"{PREFIX}{run_tag()}-"
+    found = [n for n in namespaces() if n.startswith(mine)]
     if ETC_NETNS.is_dir():
-        found += [str(p) for p in ETC_NETNS.glob(f"{PREFIX}*")]
+        found += [str(p) for p in ETC_NETNS.glob(f"{mine}*")]
     return found

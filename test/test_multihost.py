@@ -65,7 +65,7 @@ class Hosts:
 def make_hosts(tmp_path: Path, names: Sequence[str]) -> Iterator[Hosts]:
     """Namespaces ``names`` on one bridge, each with its filled multi-host profile."""
     netns.require()
-    with netns.Network(f"{os.getpid() % 100000}", names) as net:
+    with netns.Network(netns.run_tag(), names) as net:
         peers = list(net.hosts.values())
         env = {name: netns.multihost_env(netns.multihost_profile(
             host, peers, tmp_path / f"fastdds-{name}.xml")) for name, host in net.hosts.items()}

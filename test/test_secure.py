@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -113,7 +112,7 @@ def suite(tmp_path: Path) -> Iterator[SecureSuite]:
     netns.require()
     keys = tmp_path / "keys"
     keystore.make_ca(keys)
-    with netns.Network(f"{os.getpid() % 100000}", ["a", "b", "c"]) as net:
+    with netns.Network(netns.run_tag(), ["a", "b", "c"]) as net:
         for name, host in net.hosts.items():
             keystore.issue(keys, name, [host.address])
         # Another CA's identity for host c: a certificate, but not one the suite trusts.
