@@ -11,7 +11,9 @@ solutions; the useful one (the paper's point P) is the one below stall.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +24,7 @@ from kite_ros.model.checks import check_delta, check_wind
 from kite_ros.model.dynamics import Bridle, com_position
 from kite_ros.model.memo import memoized
 from kite_ros.model.params import KiteParams
+from kite_ros.model.scalar_math import SCALAR
 
 __all__ = [
     "Equilibrium",
@@ -30,6 +33,7 @@ __all__ = [
     "grid_roots",
     "line_angle",
     "load_factor",
+    "lowest_wind_for_line_angle",
     "minimum_wind",
     "pitch_balance",
     "pitch_for_line_angle",
@@ -117,10 +121,19 @@ def _make(params: KiteParams, theta: float, delta: float, r: float, wind: float)
     )
 
 
-def grid_roots(function: Any, grid: np.ndarray) -> list[float]:
-    """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not."""
+def grid_roots(function: Any, grid: np.ndarray, scalar: Any = None) -> list[float]:
+    """Roots of a scalar function bracketed on a grid, refined; jumps across a stall are not.
+
+    ``scalar``: the same function on one float (its model calls with ``xp=SCALAR``), for the
+    refinement and the check; numpy's overhead on 0-d values was two thirds of a root's cost.
+    """
+    return list(iter_roots(function, grid, scalar))
+
+
+def iter_roots(function: Any, grid: np.ndarray, scalar: Any = None) -> Iterator[float]:
+    """:func:`grid_roots` one at a time, lowest first: a caller that takes one refines no more."""
+    at = scalar or (lambda s: float(function(s)))
     values = function(grid)
-    roots = []
     for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) <= 0):
         a, b = grid[i], grid[i + 1]
         if values[i] == 0.0:
@@ -128,11 +141,10 @@ def grid_roots(function: Any, grid: np.ndarray) -> list[float]:
         elif values[i + 1] == 0.0:
             continue  # found as the next bracket's left end
         else:
-            root = brentq(lambda s: float(function(s)), a, b, xtol=_ROOT_TOL)
+            root = brentq(at, a, b, xtol=_ROOT_TOL)
         scale = max(1.0, float(np.max(np.abs(values[i : i + 2]))))
-        if abs(float(function(root))) < 1e-9 * scale:
-            roots.append(root)
-    return roots
+        if abs(float(at(root))) < 1e-9 * scale:
+            yield root
 
 
 def equilibria(
@@ -158,19 +170,32 @@ def equilibria(
         0 < Γ < 90°), otherwise one or three solutions (possibly two at a fold).
 
     """
+    return list(_airborne(params, delta, wind, r))
+
+
+@functools.lru_cache(maxsize=16)
+def _theta_grid(alpha_stall: float) -> np.ndarray:
+    """:data:`_THETA_GRID`, with grid points on ±α_s for a stalling model (built once)."""
+    if alpha_stall >= math.pi / 2:
+        return _THETA_GRID
+    # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
+    grid = np.union1d(_THETA_GRID, [-alpha_stall, alpha_stall])
+    grid.flags.writeable = False
+    return grid
+
+
+def _airborne(params: KiteParams, delta: float, wind: float,
+              r: float | None) -> Iterator[Equilibrium]:
+    """:func:`equilibria` one at a time, by pitch: :func:`useful_equilibrium` takes the first."""
     delta = float(check_delta(delta))
     wind = float(check_wind(wind))
     r = params.r if r is None else float(r)
-    found = []
-    grid = _THETA_GRID
-    if params.alpha_stall < math.pi / 2:
-        # Grid points on ±α_s keep a root just below stall out of the bracket of the stall jump.
-        grid = np.union1d(grid, [-params.alpha_stall, params.alpha_stall])
-    for theta in grid_roots(lambda th: pitch_balance(params, th, delta, wind, r), grid):
+    for theta in iter_roots(lambda th: pitch_balance(params, th, delta, wind, r),
+                            _theta_grid(params.alpha_stall),
+                            lambda th: pitch_balance(params, th, delta, wind, r, SCALAR)):
         eq = _make(params, theta, delta, r, wind)
         if 0.0 < eq.gamma < math.pi / 2:
-            found.append(eq)
-    return found
+            yield eq
 
 
 @memoized(maxsize=1024)
@@ -185,7 +210,7 @@ def useful_equilibrium(
         If there is none at this δ and W0 (the wind is too low, or every solution is stalled).
 
     """
-    for eq in equilibria(params, delta, wind, r):
+    for eq in _airborne(params, delta, wind, r):
         if not eq.stalled:
             return eq
     raise ValueError(
@@ -221,14 +246,49 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
         raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
     top = min(params.alpha_stall, math.pi / 2) - 1e-9
     grid = np.linspace(1e-6, top, 2001)
-    roots = grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid)
-    if not roots:
+    root = next(iter_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
+                           lambda th: line_angle(params, th, wind, SCALAR) - gamma), None)
+    if root is None:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
             f"at wind = {wind:.6g} m/s"
         )
     # Γ rises with θ up to its maximum, then falls: the low-pitch root is the one the kite flies.
-    return roots[0]
+    return root
+
+
+@memoized(maxsize=64)
+def lowest_wind_for_line_angle(params: KiteParams, gamma: float) -> tuple[float, float]:
+    """The lowest wind W0 (m/s) at which an unstalled pitch θ gives the line angle Γ, and θ.
+
+    The edge of the winds that hold an altitude, where the two pitches of eq. 24 meet. In
+    traction (β C_N sin θ > 0) eq. 24 gives Γ ≥ γ exactly where β C_N(θ) cos(θ + γ) ≥ cos γ;
+    β is W0² times :func:`load_factor` at 1 m/s, so the edge is
+    W0² = cos γ / (β(1 m/s) · max C_N(θ) cos(θ + γ)) over 0 < θ < min(α_stall, 90°), at the
+    maximising θ. Raises ``ValueError`` for Γ outside (0°, 90°) or when no pitch pulls there.
+    """
+    if not 0.0 < gamma < math.pi / 2:
+        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
+    top = min(params.alpha_stall, math.pi / 2) - 1e-9
+
+    def lift(theta: Any) -> Any:
+        return params.aero.coefficients(theta)[0] * np.cos(theta + gamma)
+
+    grid = np.linspace(1e-6, top, 2001)
+    values = lift(grid)
+    best = int(np.argmax(values))
+    if values[best] <= 0.0:
+        raise ValueError(f"no unstalled pitch pulls the kite to {math.degrees(gamma):.6g}°")
+    # The maximum within the grid cells either side of the best grid point (golden section).
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    while hi - lo > 1e-12:
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        lo, hi = (lo, b) if float(lift(a)) >= float(lift(b)) else (a, hi)
+    theta = 0.5 * (lo + hi)
+    if float(lift(theta)) < values[best]:  # a kink of a tabulated C_N at the grid point
+        theta = float(grid[best])
+    return math.sqrt(math.cos(gamma) / (load_factor(params, 1.0) * float(lift(theta)))), theta
 
 
 def bridle_for_pitch(
@@ -240,10 +300,11 @@ def bridle_for_pitch(
     """
     lo, hi = delta_range
     grid = np.linspace(lo, hi, 721)
-    roots = grid_roots(lambda d: pitch_balance(params, theta, d, wind), grid)
-    if not roots:
+    root = next(iter_roots(lambda d: pitch_balance(params, theta, d, wind), grid,
+                           lambda d: pitch_balance(params, theta, d, wind, xp=SCALAR)), None)
+    if root is None:
         raise ValueError(
             f"no bridle angle in [{math.degrees(lo):.4g}°, {math.degrees(hi):.4g}°] holds "
             f"pitch {math.degrees(theta):.6g}° at wind = {wind:.6g} m/s"
         )
-    return roots[0]
+    return root
