@@ -12,6 +12,7 @@ from scipy.linalg import solve_discrete_are
 
 from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
 from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
+from kite_ros.control.fly import DelayedSensors, fly_on, true_measurement
 from kite_ros.control.nmpc import Nmpc, NmpcParams, _dare
 from kite_ros.model import (
     Bridle,
@@ -143,6 +144,47 @@ def test_below_the_lowest_wind_that_holds_q_it_flies_the_edge_and_flags_it():
             # A little less wind than the setpoint needs: the bridle goes up, toward more lift
             # (in 5 m/s the kite falls whatever δ does, and the plan's first move is down).
             assert lull.delta > delta + math.radians(1.0)
+
+
+def test_told_the_sensors_lag_it_solves_from_the_state_now():
+    # Readings 0.2 s old (DelayedSensors) while the kite swings back from 2° off; told the lag,
+    # the law rolls each reading forward over the four commands sent since. The simulator's true
+    # state at each control instant is the reference: the rolled state must be ten times nearer
+    # to it than the reading is (measured: 130× in Γ, 18× in Γ̇, 24× in θ, 29× in θ̇; the rest
+    # is the model's servo against the plant's).
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    law = Nmpc(params, limits, params.l * math.sin(eq.gamma), PERIOD, NmpcParams(sensor_lag=0.2))
+    delayed = DelayedSensors(0.2)
+    truth, readings, solved_from = {}, {}, {}
+
+    def sensors(sim, wind):
+        truth[round(sim.t, 6)] = true_measurement(sim, wind)
+        reading = delayed(sim, wind)
+        readings[round(sim.t, 6)] = reading
+        return reading
+
+    initial_node = law._initial_node
+    law._initial_node = lambda m: solved_from.setdefault(round(m.t, 6), initial_node(m))
+    x0 = np.array([eq.gamma + math.radians(2.0), 0.0, eq.theta, 0.0])
+    fly_on(params, params, law, 7.0, 2.0, setpoint=law.setpoint, delta0=math.radians(55.0),
+           x0=x0, sensors=sensors)
+    rolled, stale = [], []
+    for t, z in solved_from.items():
+        if t < 0.2 + 1e-9:
+            continue  # the reset's guess: the bridle held before the flight
+        now, reading = truth[t], readings[t]
+        state = np.array([now.gamma, now.gamma_rate, now.theta, now.theta_rate])
+        rolled.append(np.abs(z[:4] - state))
+        stale.append(np.abs(np.array([reading.gamma, reading.gamma_rate, reading.theta,
+                                      reading.theta_rate]) - state))
+    rolled, stale = np.array(rolled).max(axis=0), np.array(stale).max(axis=0)
+    print(f"\n|rolled - true| max {rolled}, |reading - true| max {stale}")
+    assert len(solved_from) >= 40
+    assert np.all(rolled < 0.1 * stale)
+    with pytest.raises(ValueError, match="sensor_lag"):
+        Nmpc(params, limits, law.setpoint, PERIOD, NmpcParams(sensor_lag=-0.1))
 
 
 def test_registered_and_rejects_bad_input():

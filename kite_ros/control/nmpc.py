@@ -38,6 +38,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,6 +167,10 @@ class NmpcParams:
     compiled
         Compile the prediction model to C (cached on disk, see :func:`_compiled`); False, or no
         compiler, interprets it.
+    sensor_lag
+        Age of the measurements the law is given (s), rounded to whole control periods: each
+        solve starts from the measured state rolled forward that many periods by the model,
+        under the commands sent meanwhile (0: the measurement as it is).
 
     """
 
@@ -182,6 +187,7 @@ class NmpcParams:
     tolerance: float = 1e-6
     qp_solver: str = "daqp"
     compiled: bool = True
+    sensor_lag: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -294,6 +300,9 @@ class Nmpc:
         self.setpoint = setpoint
         self.period = period
         self.settings = settings or NmpcParams()
+        if not (math.isfinite(self.settings.sensor_lag) and self.settings.sensor_lag >= 0.0):
+            raise ValueError(f"sensor_lag must be finite and >= 0 s, got "
+                             f"{self.settings.sensor_lag}")
         intervals = round(self.settings.horizon / period)
         if intervals < 2:
             raise ValueError(f"the horizon ({self.settings.horizon} s) must span at least two "
@@ -303,6 +312,8 @@ class Nmpc:
         self._build()
         self._guess: np.ndarray | None = None
         self._sent: np.ndarray | None = None  # the last command
+        # The commands sent over the sensors' lag, oldest first.
+        self._in_flight: deque[np.ndarray] = deque(maxlen=round(self.settings.sensor_lag / period))
         self._terminal_key: tuple[float, float, float, float] | None = None
         self._terminal_value = np.empty(0)
         self._off_envelope = False  # the operating point followed is the envelope's edge
@@ -608,14 +619,18 @@ class Nmpc:
     # --- one control period ---------------------------------------------------------------------
 
     def _initial_node(self, m: Measurement) -> np.ndarray:
-        """The measured state; the servo positions within their ranges and rates within limits.
+        """The state now: the measured one, rolled forward over the sensors' lag.
 
-        A measurement a hair outside a bound must not make the problem infeasible.
+        The roll-out is the model's under the commands sent meanwhile; then the servo positions
+        are kept within their ranges and rates within limits: a measurement a hair outside a
+        bound must not make the problem infeasible.
         """
         measured = [m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.delta_rate]
         if self.moves_r:
             measured += [m.r, m.r_rate]
         z0 = np.array(measured)
+        for u in self._in_flight:
+            z0 = np.asarray(self._step(z0, u, m.wind, m.r)).ravel()
         for i, (servo, (lo, hi)) in enumerate(self._servos()):
             z0[4 + 2 * i] = min(max(z0[4 + 2 * i], lo), hi)
             z0[5 + 2 * i] = min(max(z0[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
@@ -626,6 +641,8 @@ class Nmpc:
         self._guess = None
         self._terminal_key = None
         self._sent = np.array([measurement.delta, measurement.r][:self._nu])
+        # Over the lag before a reset the bridle is taken as held where it is measured.
+        self._in_flight.extend([self._sent] * (self._in_flight.maxlen or 0))
 
     def update(self, measurement: Measurement) -> NmpcCommand:
         """Solve the horizon from ``measurement``; the first command of the plan.
@@ -636,11 +653,13 @@ class Nmpc:
         values = (m.wind, m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.r)
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"NMPC: non-finite measurement {m}")
-        z0 = self._initial_node(m)
         nz, nu, n = self._nz, self._nu, self.intervals
         stride = nz + nu
         measured_u = np.array([m.delta, m.r][:nu])
         u_prev = self._sent if self._sent is not None else measured_u
+        while len(self._in_flight) < (self._in_flight.maxlen or 0):  # no reset: held before
+            self._in_flight.appendleft(u_prev)
+        z0 = self._initial_node(m)
         if self._guess is None:
             # A cold start: the model rolled out with the applied bridle held, a guess without
             # defects in the dynamics.
@@ -702,6 +721,7 @@ class Nmpc:
         # Warm start of the next period: the plan shifted by one interval, its end repeated.
         self._guess = np.concatenate([plan[stride:], plan[-stride:]])
         self._sent = u0
+        self._in_flight.append(u0)
         at_limit = (np.abs(u0 - self._u_lo) < _BOUND_TOL) | (np.abs(u0 - self._u_hi) < _BOUND_TOL)
         return NmpcCommand(
             delta=float(u0[0]),
