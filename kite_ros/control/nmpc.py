@@ -641,8 +641,7 @@ class Nmpc:
         self._guess = None
         self._terminal_key = None
         self._sent = np.array([measurement.delta, measurement.r][:self._nu])
-        # Over the lag before a reset the bridle is taken as held where it is measured.
-        self._in_flight.extend([self._sent] * (self._in_flight.maxlen or 0))
+        self._in_flight.clear()  # the next update takes the measured bridle as held over the lag
 
     def update(self, measurement: Measurement) -> NmpcCommand:
         """Solve the horizon from ``measurement``; the first command of the plan.
@@ -657,7 +656,8 @@ class Nmpc:
         stride = nz + nu
         measured_u = np.array([m.delta, m.r][:nu])
         u_prev = self._sent if self._sent is not None else measured_u
-        while len(self._in_flight) < (self._in_flight.maxlen or 0):  # no reset: held before
+        # Before the first commands of a flight (or of a reset) the bridle was held.
+        while len(self._in_flight) < (self._in_flight.maxlen or 0):
             self._in_flight.appendleft(u_prev)
         z0 = self._initial_node(m)
         if self._guess is None:

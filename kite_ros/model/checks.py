@@ -45,3 +45,10 @@ def check_delta(delta: Any) -> Any:
 def check_wind(wind: Any) -> Any:
     """Validate a wind speed W0 (m/s)."""
     return check_in_range("wind (W0)", wind, *WIND_RANGE, unit="m/s")
+
+
+def check_line_angle(gamma: float) -> float:
+    """Validate a line angle Γ (rad) of an airborne kite: within (0°, 90°)."""
+    if not 0.0 < gamma < math.pi / 2:
+        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
+    return gamma

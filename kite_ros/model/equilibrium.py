@@ -18,9 +18,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
-from kite_ros.model.checks import check_delta, check_wind
+from kite_ros.model.checks import check_delta, check_line_angle, check_wind
 from kite_ros.model.dynamics import Bridle, com_position
 from kite_ros.model.memo import memoized
 from kite_ros.model.params import KiteParams
@@ -236,16 +236,19 @@ def minimum_wind(params: KiteParams, delta: float, w_max: float = 40.0, tol: flo
     return hi
 
 
+def _unstalled_pitches(params: KiteParams) -> np.ndarray:
+    """The 2001 pitches (rad) searched for a line angle: from 0 to the stall or 90°."""
+    return np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 2001)
+
+
 def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float:
     """The unstalled pitch θ (rad) whose equilibrium line angle (eq. 24) is Γ (rad).
 
     Used by the open-loop control law. Raises ``ValueError`` when no pitch below stall gives Γ.
     """
     wind = float(check_wind(wind))
-    if not 0.0 < gamma < math.pi / 2:
-        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
-    top = min(params.alpha_stall, math.pi / 2) - 1e-9
-    grid = np.linspace(1e-6, top, 2001)
+    check_line_angle(gamma)
+    grid = _unstalled_pitches(params)
     root = next(iter_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
                            lambda th: line_angle(params, th, wind, SCALAR) - gamma), None)
     if root is None:
@@ -267,25 +270,20 @@ def lowest_wind_for_line_angle(params: KiteParams, gamma: float) -> tuple[float,
     W0² = cos γ / (β(1 m/s) · max C_N(θ) cos(θ + γ)) over 0 < θ < min(α_stall, 90°), at the
     maximising θ. Raises ``ValueError`` for Γ outside (0°, 90°) or when no pitch pulls there.
     """
-    if not 0.0 < gamma < math.pi / 2:
-        raise ValueError(f"line angle must be within (0°, 90°), got {math.degrees(gamma):.6g}°")
-    top = min(params.alpha_stall, math.pi / 2) - 1e-9
+    check_line_angle(gamma)
 
     def lift(theta: Any) -> Any:
         return params.aero.coefficients(theta)[0] * np.cos(theta + gamma)
 
-    grid = np.linspace(1e-6, top, 2001)
+    grid = _unstalled_pitches(params)
     values = lift(grid)
     best = int(np.argmax(values))
     if values[best] <= 0.0:
         raise ValueError(f"no unstalled pitch pulls the kite to {math.degrees(gamma):.6g}°")
-    # The maximum within the grid cells either side of the best grid point (golden section).
-    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-    ratio = (math.sqrt(5.0) - 1.0) / 2.0
-    while hi - lo > 1e-12:
-        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-        lo, hi = (lo, b) if float(lift(a)) >= float(lift(b)) else (a, hi)
-    theta = 0.5 * (lo + hi)
+    # The maximum within the grid cells either side of the best grid point.
+    bounds = (grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)])
+    theta = float(minimize_scalar(lambda th: -float(lift(th)), bounds=bounds, method="bounded",
+                                  options={"xatol": 1e-12}).x)
     if float(lift(theta)) < values[best]:  # a kink of a tabulated C_N at the grid point
         theta = float(grid[best])
     return math.sqrt(math.cos(gamma) / (load_factor(params, 1.0) * float(lift(theta)))), theta
