@@ -794,20 +794,16 @@ def test_wind_table_takes_winds_of_any_numeric_type():
     assert rows[:, 0].tolist() == pytest.approx([49.0, 56.25]) and not off.any()
 
 
-def test_wind_table_reaches_the_last_grid_wind_from_one_wind_and_from_n():
+@pytest.mark.parametrize(("start", "wind", "expected", "edge", "index"), [
+    (1.0, 2.5, 0.5 * (4.0 + 9.0), "last", 2), (3.0, 1.5, 0.5 * (1.0 + 4.0), "first", 0)],
+    ids=["last", "first"])
+def test_wind_table_reaches_the_grid_wind_at_its_edge_from_one_wind_and_from_n(
+        start, wind, expected, edge, index):
     for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
-        table = WindTable([1.0, 2.0, 3.0], 1.0, _rows([], 0.0, 99.0))
-        row, _, off = lookup(table, 2.5)
-        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (4.0 + 9.0))
-        assert table.last == 2
-
-
-def test_wind_table_reaches_the_first_grid_wind_from_one_wind_and_from_n():
-    for lookup in (lambda table, w: table.at(w), lambda table, w: table.at(np.array([w]))):
-        table = WindTable([1.0, 2.0, 3.0], 3.0, _rows([], 0.0, 99.0))
-        row, _, off = lookup(table, 1.5)
-        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(0.5 * (1.0 + 4.0))
-        assert table.first == 0
+        table = WindTable([1.0, 2.0, 3.0], start, _rows([], 0.0, 99.0))
+        row, _, off = lookup(table, wind)
+        assert not np.any(off) and np.ravel(row)[0] == pytest.approx(expected)
+        assert getattr(table, edge) == index
 
 
 def test_wind_table_starts_at_the_lower_of_two_equally_near_winds_on_a_long_grid():
