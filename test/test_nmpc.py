@@ -261,3 +261,41 @@ def test_holds_q_with_r_free_without_swinging_along_the_valley():
     late = flight.t > 8.0
     assert np.abs(flight.error[late]).max() < 0.01
     assert np.ptp(flight.delta[late]) < math.radians(1.0)
+
+
+def _winch_law(**settings):
+    # The winch study's start: the cruise bridle δ = 30° at 7 m/s, on the line that puts Q on
+    # the section-6 setpoint.
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    eq = useful_equilibrium(params, math.radians(30.0), 7.0)
+    kite = dataclasses.replace(params, l=setpoint / math.sin(eq.gamma))
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), l_range=(10.0, 150.0))
+    return kite, eq, Nmpc(kite, limits, setpoint, PERIOD, NmpcParams(**settings))
+
+
+def test_with_the_winch_it_holds_the_trim_and_its_operating_point_is_the_cruise_line():
+    kite, eq, law = _winch_law(max_iterations=10)
+    delta = math.radians(30.0)
+    trim = Measurement(0.0, 7.0, eq.gamma, 0.0, eq.theta, 0.0, delta, kite.r, law.setpoint,
+                       line_length=kite.l)
+    command = law.update(trim)
+    assert command.status == "solved"
+    # On the trim the law holds the line and the bridle.
+    assert command.line_length == pytest.approx(kite.l, abs=1e-3)
+    assert abs(command.delta - delta) < math.radians(0.05)
+    assert not command.saturated
+    # In 10 m/s the kite at the cruise bridle flies higher on the line: the operating point is
+    # the shorter line that puts Q back on the setpoint (eqs. 23-24 do not depend on l).
+    z_ref, u_ref, at = law._operating_point(10.0, kite.r, delta, eq.theta)
+    high = useful_equilibrium(kite, delta, 10.0)
+    assert at == 10.0
+    assert z_ref[0] == pytest.approx(high.gamma, abs=1e-6)
+    assert u_ref[-1] == pytest.approx(law.setpoint / math.sin(high.gamma), rel=1e-6)
+    assert u_ref[-1] < kite.l - 5.0
+    # A measured line outside the winch's range is clamped into it, never infeasible.
+    z0 = law._initial_node(dataclasses.replace(trim, line_length=200.0))
+    assert z0[-2] == 150.0
+    # Without the winch's range the law leaves the line alone.
+    params, eq55, plain = _law(ActuatorLimits((math.radians(20.0), math.radians(80.0))))
+    assert plain.update(_measurement(params, eq55, math.radians(55.0), 7.0)).line_length is None

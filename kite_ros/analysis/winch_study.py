@@ -8,6 +8,9 @@
   l = params.l), δ and r, and δ, r and the winch's line range.
 - :func:`gust_flights`: the 7 → 10 and 7 → 5.5 m/s ramps flown by ``pid`` with δ only, with δ
   and r, and in its winch mode.
+- :func:`gust_bound`: the best any law can do in a large gust, the winch included: the smallest
+  peak |Q error| of an open-loop plan over the whole ramp with the wind known in advance (an
+  optimal-control problem; a lower bound on the peak of every causal law).
 - :func:`pumping_demo`: an AWE pumping cycle (reel out at a held tension, bridle powered; reel
   in depowered) and its net energy per cycle from the winch power.
 - SI units and radians inside; degrees only in column names that say so.
@@ -22,14 +25,23 @@ from typing import Any
 
 import numpy as np
 
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.analysis.stability_map import hopf_points, point_stability
 from kite_ros.control import Command, Flight, Measurement, fly
 from kite_ros.control.winch_mode import CRUISE_DELTA
-from kite_ros.model import Bridle, KiteParams, airflow, line_tension, modes, useful_equilibrium
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    line_tension,
+    modes,
+    state_derivative,
+    useful_equilibrium,
+)
 from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
 from kite_ros.wind import Ramp
 
-__all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_flights",
+__all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_bound", "gust_flights",
            "hopf_band_against_line", "modes_against_line", "pumping_demo", "section6_setpoint"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
@@ -174,6 +186,115 @@ def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
             flights[f"{wind_name}/{name}"] = flight
             rows.append(_summary(params, name, wind_name, flight))
     return rows, flights
+
+
+def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: float = 0.05,
+               substeps: int = 2, winch: WinchParams | None = HAND_WINCH,
+               tension_floor: float = 0.05, delta_range: tuple[float, float] = FULL_DELTA_RANGE,
+               ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The smallest peak |Q error| any plan reaches in a large gust; the plan.
+
+    The optimal-control problem, solved by direct multiple shooting (IPOPT), from the start of
+    the ramp (the kite at rest at the cruise bridle on the start line of :func:`gust_flights`)
+    to ``t_end`` (s), one interval per control ``period`` (s), RK4 with ``substeps`` steps:
+    - the model's own equations (:func:`~kite_ros.model.state_derivative`), with δ, r and l
+      moved by their accelerations, piecewise constant: every motion within the motors' and
+      the winch's ranges, speed and acceleration limits (``MotorParams()`` within
+      ``delta_range``, ``ReelParams()``, ``winch``; ``winch=None`` holds the start line) is
+      allowed, so the servos' own dynamics only narrow the choice;
+    - the wind of :data:`GUST_WINDS` known over the whole ramp (linear within an interval);
+    - no slack line (tension ≥ ``tension_floor`` N) and no stall (|α| ≤ α_stall) at every node;
+    - the plan ends at rest in an equilibrium (the kite does not carry the problem past the end);
+    - minimised: the peak |l·sin Γ − setpoint| over the nodes (plus a 1e-6 pull on the
+      accelerations, each over its limit, to make the plan unique).
+    A causal law knows the wind only as it comes, and flies limited servos: the peak is a lower
+    bound on every law's. Returns the summary row and the plan (``t``, ``x`` the nodes
+    (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇) × time, ``wind``, ``tension``, ``alpha``).
+    """
+    import casadi
+
+    from kite_ros.model.casadi_math import CASADI
+
+    setpoint = section6_setpoint(params)
+    start = useful_equilibrium(params, CRUISE_DELTA, 7.0)
+    profile = GUST_WINDS[wind_name]
+    motor, reel = MotorParams(), ReelParams()
+    n = round((t_end - profile.t_start) / period)
+    x = casadi.SX.sym("x", 10)
+    a = casadi.SX.sym("a", 3)
+    w = casadi.SX.sym("w")
+
+    def parts(xx: Any, aa: Any) -> tuple[list[Any], Bridle]:
+        return ([xx[i] for i in range(4)],
+                Bridle(xx[4], xx[6], xx[5], aa[0], xx[7], aa[1], xx[8], xx[9], aa[2]))
+
+    def rhs(xx: Any, aa: Any, ww: Any) -> Any:
+        kite, bridle = parts(xx, aa)
+        return casadi.vertcat(*state_derivative(params, kite, bridle, ww, CASADI),
+                              xx[5], aa[0], xx[7], aa[1], xx[9], aa[2])
+
+    w_start, w_end = casadi.SX.sym("w_start"), casadi.SX.sym("w_end")
+    h = period / substeps
+    xk = x
+    for j in range(substeps):
+        w0, wm, w1 = (w_start + (w_end - w_start) * (j + f) / substeps for f in (0.0, 0.5, 1.0))
+        k1 = rhs(xk, a, w0)
+        k2 = rhs(xk + 0.5 * h * k1, a, wm)
+        k3 = rhs(xk + 0.5 * h * k2, a, wm)
+        k4 = rhs(xk + h * k3, a, w1)
+        xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    step = casadi.Function("step", [x, a, w_start, w_end], [xk]).map(n)
+    kite, bridle = parts(x, a)
+    loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
+                                                 airflow(params, kite, bridle, w, CASADI)[1]])
+    t = profile.t_start + period * np.arange(n + 1)
+    winds = np.array([float(profile(v)) for v in t])
+    w_row = casadi.DM(winds[:-1]).T
+    opti = casadi.Opti()
+    nodes, accels, peak = opti.variable(10, n + 1), opti.variable(3, n), opti.variable()
+    x0 = [start.gamma, 0.0, start.state[2], 0.0, CRUISE_DELTA, 0.0, params.r, 0.0,
+          setpoint / math.sin(start.gamma), 0.0]
+    opti.subject_to(nodes[:, 0] == x0)
+    opti.subject_to(nodes[:, 1:] == step(nodes[:, :n], accels, w_row, casadi.DM(winds[1:]).T))
+    tension, alpha = loads.map(n)(nodes[:, :n], accels, w_row)
+    opti.subject_to(tension >= tension_floor)
+    opti.subject_to(opti.bounded(-params.alpha_stall, alpha, params.alpha_stall))
+    opti.subject_to(opti.bounded(-peak, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, peak))
+    scale: Any = 0.0
+    line = HAND_WINCH if winch is None else winch
+    for i, (servo, (lo, hi)) in enumerate(((motor, delta_range), (reel, R_RANGE),
+                                           (line, (line.l_min, line.l_max)))):
+        if i == 2 and winch is None:
+            opti.subject_to(accels[i, :] == 0.0)
+            continue
+        opti.subject_to(opti.bounded(lo, nodes[4 + 2 * i, :], hi))
+        opti.subject_to(opti.bounded(-servo.rate_limit, nodes[5 + 2 * i, :], servo.rate_limit))
+        opti.subject_to(opti.bounded(-servo.accel_limit, accels[i, :], servo.accel_limit))
+        scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
+    opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), winds[-1]) == 0)
+    opti.minimize(peak + 1e-6 * scale)
+    opti.set_initial(nodes, np.tile(np.array(x0)[:, None], (1, n + 1)))
+    opti.set_initial(peak, 1.0)
+    opti.solver("ipopt", {"print_time": False, "expand": True},
+                {"max_iter": 3000, "print_level": 0, "sb": "yes", "tol": 1e-8})
+    try:
+        solution: Any = opti.solve()
+        status = "solved"
+    except RuntimeError as error:  # IPOPT did not converge: the last iterate, said so
+        solution, status = opti.debug, f"failed: {str(error).splitlines()[-1]}"
+    xs, acc = np.asarray(solution.value(nodes)), np.asarray(solution.value(accels))
+    t_load, a_load = (np.asarray(v).ravel() for v in loads.map(n)(xs[:, :n], acc, w_row))
+    plan = {"t": t, "x": xs, "wind": winds, "tension": t_load, "alpha": a_load}
+    row = {"wind": wind_name, "solver": status,
+           "peak_bound_m": float(np.max(np.abs(xs[8] * np.sin(xs[0]) - setpoint))),
+           "tension_min_n": float(t_load.min()),
+           "alpha_max_deg": math.degrees(float(np.max(np.abs(a_load)))),
+           "l_min_m": float(xs[8].min()), "l_max_m": float(xs[8].max()),
+           "reel_speed_max_m_s": float(np.max(np.abs(xs[9]))),
+           "delta_min_deg": math.degrees(float(xs[4].min())),
+           "delta_max_deg": math.degrees(float(xs[4].max())),
+           "r_min_m": float(xs[6].min()), "r_max_m": float(xs[6].max())}
+    return row, plan
 
 
 @dataclass

@@ -54,7 +54,9 @@ from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_per
 from kite_ros.model import (
     Bridle,
     KiteParams,
+    airflow,
     line_angle,
+    line_tension,
     load_factor,
     lowest_wind_for_line_angle,
     pitch_balance,
@@ -152,8 +154,8 @@ class NmpcParams:
         RK4 steps per control period in the prediction.
     altitude_scale, climb_scale, pitch_rate_scale
         Scales of the altitude error of Q (m), of l·Γ̇ (m/s) and of θ̇ (rad/s) in the cost.
-    delta_move_scale, r_move_scale
-        Scales of one period's command move of δ (rad) and r (m).
+    delta_move_scale, r_move_scale, line_move_scale
+        Scales of one period's command move of δ (rad), r (m) and the winch's line (m).
     trim_weight
         Weight of the pull of the commands to the operating point's.
     pitch_rate_weight
@@ -171,6 +173,14 @@ class NmpcParams:
         Age of the measurements the law is given (s), rounded to whole control periods: each
         solve starts from the measured state rolled forward that many periods by the model,
         under the commands sent meanwhile (0: the measurement as it is).
+    cruise_delta
+        With the winch: the bridle angle (rad) of the operating point, where the winch puts Q
+        on the setpoint (clamped clear of δ's limits).
+    tension_floor, tension_scale
+        With the winch: the line tension (N) below which the cost grows, and its scale (N).
+    stall_margin, stall_scale
+        With the winch: the margin (rad) below the stall angle of |α| past which the cost
+        grows, and its scale (rad).
 
     """
 
@@ -188,6 +198,12 @@ class NmpcParams:
     qp_solver: str = "daqp"
     compiled: bool = True
     sensor_lag: float = 0.0
+    line_move_scale: float = 0.05
+    cruise_delta: float = math.radians(30.0)
+    tension_floor: float = 0.3
+    tension_scale: float = 0.05
+    stall_margin: float = math.radians(3.0)
+    stall_scale: float = math.radians(0.5)
 
 
 @dataclass(frozen=True)
@@ -309,6 +325,9 @@ class Nmpc:
                              f"control periods of {period} s")
         self.intervals = intervals
         self.moves_r = limits.r_range is not None
+        self.moves_l = limits.l_range is not None
+        #: Index of the winch's command among the commands (None: no winch).
+        self._l_command = 1 + int(self.moves_r) if self.moves_l else None
         self._build()
         self._guess: np.ndarray | None = None
         self._sent: np.ndarray | None = None  # the last command
@@ -321,10 +340,22 @@ class Nmpc:
     # --- the prediction model and the NLP, built once -----------------------------------------
 
     def _servos(self) -> list[tuple[ServoParams, tuple[float, float]]]:
+        """The servos of the commands, in order: δ, then r and the winch when they move."""
         servos = [(self.limits.delta_servo, self.limits.delta_range)]
         if self.limits.r_range is not None:
             servos.append((self.limits.r_servo, self.limits.r_range))
+        if self.limits.l_range is not None:
+            servos.append((self.limits.l_servo, self.limits.l_range))
         return servos
+
+    def _applied(self, m: Measurement) -> np.ndarray:
+        """The commands' servo positions as measured: δ, then r and l when they are commands."""
+        applied = [m.delta]
+        if self.moves_r:
+            applied.append(m.r)
+        if self.moves_l:
+            applied.append(self.params.l if m.line_length is None else m.line_length)
+        return np.array(applied)
 
     def _build(self) -> None:
         s = self.settings
@@ -343,14 +374,20 @@ class Nmpc:
                     - 2.0 * servo.damping * servo.natural_frequency * zz[5 + 2 * i]
                     for i, (servo, _) in enumerate(servos)]
 
-        def rhs(zz: Any, uu: Any) -> Any:
-            acc = accelerations(zz, uu)
+        def bridle_of(zz: Any, acc: list[Any]) -> Bridle:
             if self.moves_r:
                 bridle = Bridle(zz[4], zz[6], zz[5], acc[0], zz[7], acc[1])
             else:
                 bridle = Bridle(zz[4], r_fixed, zz[5], acc[0])
-            kite = state_derivative(self.params, [zz[i] for i in range(4)], bridle, wind,
-                                    CASADI)
+            if self._l_command is not None:
+                i = self._l_command
+                bridle = bridle._replace(l=zz[4 + 2 * i], l_rate=zz[5 + 2 * i], l_accel=acc[i])
+            return bridle
+
+        def rhs(zz: Any, uu: Any) -> Any:
+            acc = accelerations(zz, uu)
+            kite = state_derivative(self.params, [zz[i] for i in range(4)], bridle_of(zz, acc),
+                                    wind, CASADI)
             servo_rates = []
             for i in range(nu):
                 servo_rates += [zz[5 + 2 * i], acc[i]]
@@ -377,14 +414,27 @@ class Nmpc:
         z_ref = casadi.SX.sym("z_ref", nz)
         u_ref = casadi.SX.sym("u_ref", nu)
         terminal_factor = casadi.SX.sym("terminal_factor", nz, nz)
-        move_scales = [s.delta_move_scale, s.r_move_scale][:nu]
+        move_scales = [s.delta_move_scale] + [s.r_move_scale] * self.moves_r \
+            + [s.line_move_scale] * self.moves_l
         half_ranges = [0.5 * (hi - lo) for _, (lo, hi) in servos]
-        l = self.params.l
 
         def state_residuals(zz: Any) -> list[Any]:
+            l = self.params.l if self._l_command is None else zz[4 + 2 * self._l_command]
             return [(l * casadi.sin(zz[0]) - setpoint) / s.altitude_scale,
                     l * zz[1] / s.climb_scale,
                     math.sqrt(s.pitch_rate_weight) * zz[3] / s.pitch_rate_scale]
+
+        def margin_residuals(zz: Any, uu: Any) -> list[Any]:
+            # With the winch: one-sided penalties (zero inside the margins) on a line tension
+            # below the floor and on an angle of attack within the margin of the stall.
+            if self._l_command is None:
+                return []
+            kite, bridle = [zz[i] for i in range(4)], bridle_of(zz, accelerations(zz, uu))
+            tension = line_tension(self.params, kite, bridle, wind, CASADI)
+            alpha = airflow(self.params, kite, bridle, wind, CASADI)[1]
+            stall = self.params.alpha_stall - s.stall_margin
+            return [casadi.fmax(s.tension_floor - tension, 0.0) / s.tension_scale,
+                    casadi.fmax(casadi.fabs(alpha) - stall, 0.0) / s.stall_scale]
 
         # The stage cost's weight on the state, linearised, for the terminal cost (DARE).
         self._state_weight = casadi.Function(
@@ -401,6 +451,7 @@ class Nmpc:
         for k in range(n):
             if k > 0:
                 residuals += state_residuals(zs[k])
+            residuals += margin_residuals(zs[k], us[k])
             for i in range(nu):
                 residuals.append((us[k][i] - previous[i]) / move_scales[i])
                 residuals.append(trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
@@ -533,6 +584,8 @@ class Nmpc:
         unstalled equilibrium.
         """
         params = self.params
+        if self.moves_l:
+            return self._winch_operating_point(wind, r_measured, theta_measured)
         gamma = math.asin(self.setpoint / params.l)
         # Near the top of the envelope eqs. 23 and 24 have two roots each (one either side of
         # the highest Q): the law keeps to the branch the kite flies on.
@@ -582,6 +635,39 @@ class Nmpc:
             commands.append(r)
         return np.array(node), np.array(commands), wind
 
+    def _winch_operating_point(self, wind: float, r_measured: float, theta_measured: float
+                               ) -> tuple[np.ndarray, np.ndarray, float]:
+        """With the winch: the equilibrium at the cruise bridle, on the line that holds Q.
+
+        δ is :attr:`NmpcParams.cruise_delta` kept :data:`_BAND` clear of its limits, r the
+        kite's own (``params.r`` kept as clear, or the measured r when it is not a control);
+        the equilibria do not depend on l, so the line is setpoint / sin Γ, clamped to the
+        winch's range (then the nearest Q the winch reaches). ``ValueError`` when the cruise
+        bridle has no unstalled equilibrium at ``wind``.
+        """
+        params = self.params
+        delta = _inside(self.settings.cruise_delta, self.limits.delta_range)
+        r = r_measured
+        if self.limits.r_range is not None:
+            r = _inside(params.r, self.limits.r_range)
+        theta = _nearest_root(lambda th: pitch_balance(params, th, delta, wind, r),
+                              (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9),
+                              theta_measured)
+        if theta is None:
+            raise ValueError(f"NMPC: no unstalled equilibrium at the cruise bridle "
+                             f"δ = {math.degrees(delta):.4g}°, r = {r:.4g} m, wind {wind:.4g} m/s")
+        gamma = float(line_angle(params, theta, wind))
+        line = min(max(self.setpoint / math.sin(gamma), self.limits.l_range[0]),  # type: ignore[index]
+                   self.limits.l_range[1])  # type: ignore[index]
+        node = [gamma, 0.0, theta, 0.0, delta, 0.0]
+        commands = [delta]
+        if self.moves_r:
+            node += [r, 0.0]
+            commands.append(r)
+        node += [line, 0.0]
+        commands.append(line)
+        return np.array(node), np.array(commands), wind
+
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
                   theta_measured: float) -> np.ndarray:
         """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged.
@@ -628,6 +714,9 @@ class Nmpc:
         measured = [m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.delta_rate]
         if self.moves_r:
             measured += [m.r, m.r_rate]
+        if self.moves_l:
+            measured += [self.params.l if m.line_length is None else m.line_length,
+                         m.line_rate]
         z0 = np.array(measured)
         for u in self._in_flight:
             z0 = np.asarray(self._step(z0, u, m.wind, m.r)).ravel()
@@ -640,7 +729,7 @@ class Nmpc:
         """Forget the plan and the operating point followed; the applied δ, r are the last move."""
         self._guess = None
         self._terminal_key = None
-        self._sent = np.array([measurement.delta, measurement.r][:self._nu])
+        self._sent = self._applied(measurement)
         self._in_flight.clear()  # the next update takes the measured bridle as held over the lag
 
     def update(self, measurement: Measurement) -> NmpcCommand:
@@ -649,12 +738,13 @@ class Nmpc:
         Raises ``ValueError`` for a non-finite measurement.
         """
         m = measurement
-        values = (m.wind, m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.r)
+        values = (m.wind, m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.r,
+                  *self._applied(m), m.line_rate)
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"NMPC: non-finite measurement {m}")
         nz, nu, n = self._nz, self._nu, self.intervals
         stride = nz + nu
-        measured_u = np.array([m.delta, m.r][:nu])
+        measured_u = self._applied(m)
         u_prev = self._sent if self._sent is not None else measured_u
         # Before the first commands of a flight (or of a reset) the bridle was held.
         while len(self._in_flight) < (self._in_flight.maxlen or 0):
@@ -723,12 +813,15 @@ class Nmpc:
         self._sent = u0
         self._in_flight.append(u0)
         at_limit = (np.abs(u0 - self._u_lo) < _BOUND_TOL) | (np.abs(u0 - self._u_hi) < _BOUND_TOL)
+        line = self._l_command
         return NmpcCommand(
             delta=float(u0[0]),
             r=float(u0[1]) if self.moves_r else m.r,
             delta_saturated=bool(at_limit[0]),
             r_saturated=bool(at_limit[1]) if self.moves_r else False,
             off_table=self._off_envelope,
+            line_length=None if line is None else float(u0[line]),
+            line_saturated=False if line is None else bool(at_limit[line]),
             status=status,
             solver_status=solver_status,
             iterations=iterations,
