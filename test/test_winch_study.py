@@ -7,8 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from kite_ros.analysis.winch_study import flight_envelope, modes_against_line, pumping_demo
+from kite_ros.analysis.winch_study import (
+    flight_envelope,
+    gust_bound,
+    modes_against_line,
+    pumping_demo,
+)
 from kite_ros.model import KiteParams, modes
+from kite_ros.winch import HAND_WINCH
 
 
 def test_modes_against_line_at_100_m_are_the_papers_and_the_pendulum_slows_with_l():
@@ -55,3 +61,22 @@ def test_pumping_cycle_energy_is_the_winch_power_integrated():
                                                   + cycle["reel_in_energy_j"])
     assert cycle["reel_out_energy_j"] > 0 > cycle["reel_in_energy_j"]
     assert cycle["slack_steps"] == 0
+
+
+def test_the_gust_bound_plan_obeys_the_model_and_the_limits():
+    # The first 2 s of the 7 → 10 m/s ramp (the full problem takes minutes): the plan holds Q,
+    # and it is a motion the kite and the actuators can make.
+    params = KiteParams()
+    row, plan = gust_bound(params, "gust_7_to_10", t_end=22.0, end_at_rest=False)
+    assert row["solver"] == "solved"
+    assert row["peak_bound_m"] < 0.01
+    x = plan["x"]
+    assert plan["tension"].min() >= 0.05 - 1e-6
+    assert np.abs(plan["alpha"]).max() <= params.alpha_stall + 1e-6
+    assert np.abs(x[9]).max() <= HAND_WINCH.rate_limit + 1e-6
+    assert math.radians(20.0) - 1e-6 <= x[4].min() and x[4].max() <= math.radians(80.0) + 1e-6
+    # The nodes are the model's motion: Γ̇ and θ̇ are the slopes of Γ and θ.
+    dt = np.diff(plan["t"])
+    for angle, rate in ((0, 1), (2, 3)):
+        slope = np.diff(x[angle]) / dt
+        np.testing.assert_allclose(slope, 0.5 * (x[rate][1:] + x[rate][:-1]), atol=2e-3)

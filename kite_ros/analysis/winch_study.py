@@ -191,7 +191,7 @@ def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
 def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: float = 0.05,
                substeps: int = 2, winch: WinchParams | None = HAND_WINCH,
                tension_floor: float = 0.05, delta_range: tuple[float, float] = FULL_DELTA_RANGE,
-               ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+               end_at_rest: bool = True) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The smallest peak |Q error| any plan reaches in a large gust; the plan.
 
     The optimal-control problem, solved by direct multiple shooting (IPOPT), from the start of
@@ -204,7 +204,8 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
       allowed, so the servos' own dynamics only narrow the choice;
     - the wind of :data:`GUST_WINDS` known over the whole ramp (linear within an interval);
     - no slack line (tension ≥ ``tension_floor`` N) and no stall (|α| ≤ α_stall) at every node;
-    - the plan ends at rest in an equilibrium (the kite does not carry the problem past the end);
+    - the plan ends at rest in an equilibrium, unless not ``end_at_rest`` (the kite does not
+      carry the problem past the end);
     - minimised: the peak |l·sin Γ − setpoint| over the nodes (plus a 1e-6 pull on the
       accelerations, each over its limit, to make the plan unique).
     A causal law knows the wind only as it comes, and flies limited servos: the peak is a lower
@@ -271,7 +272,8 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
         opti.subject_to(opti.bounded(-servo.rate_limit, nodes[5 + 2 * i, :], servo.rate_limit))
         opti.subject_to(opti.bounded(-servo.accel_limit, accels[i, :], servo.accel_limit))
         scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
-    opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), winds[-1]) == 0)
+    if end_at_rest:
+        opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), winds[-1]) == 0)
     opti.minimize(peak + 1e-6 * scale)
     opti.set_initial(nodes, np.tile(np.array(x0)[:, None], (1, n + 1)))
     opti.set_initial(peak, 1.0)
@@ -398,7 +400,8 @@ def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
 def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False) -> list[Any]:
     """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
 
-    ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle.
+    ``quick``: fewer line lengths, a coarse envelope, 100 s gusts without their optimal-plan
+    bound (:func:`gust_bound`), one pumping cycle.
     """
     import matplotlib.pyplot as plt
 
@@ -465,6 +468,11 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False) 
     progress.say("large gusts: " + "; ".join(
         f"{r['wind']}/{r['actuators']} peak {r['peak_error_m']:.2f} m {r['ended_by']}"
         for r in gust_rows))
+    if not quick:  # the optimal plans: several minutes of CPU each
+        bound_rows = [gust_bound(params, name)[0] for name in GUST_WINDS]
+        files.append(write_csv(out / "winch_gust_bound.csv", bound_rows))
+        progress.say("large gusts, best plan with the wind known: " + "; ".join(
+            f"{r['wind']} peak {r['peak_bound_m']:.3f} m" for r in bound_rows))
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, wind_name in enumerate(GUST_WINDS):
         for name in ("delta", "delta_r", "delta_r_winch"):

@@ -1,10 +1,20 @@
-"""Nonlinear MPC of the kite on δ (and r), with CasADi: Newton SQP, a dense QP; no ROS here.
+"""Nonlinear MPC of the kite on δ (and r, and the winch), with CasADi: Newton SQP, a dense QP.
+
+No ROS here.
 
 - Prediction model: the model's own equations (:func:`kite_ros.model.state_derivative` with
   ``xp=CASADI``, rheonomic terms included) driven by the bridle servos, each a second-order
   system δ̈ = ω_n² (δ_ref − δ) − 2 ζ ω_n δ̇ on the motor's command, with the servos of
   :class:`~kite_ros.control.law.ActuatorLimits` (their rate and acceleration limits become
   constraints). The measured δ̇, ṙ start the prediction.
+- The ground winch, when ``limits.l_range`` is given: a third command, the line length, on the
+  winch's servo (``limits.l_servo``: reel speed, acceleration and range limits, as the bridle's
+  servos), l, l̇, l̈ entering the model as its rheonomic terms and Q = l·sin Γ the state's own
+  l. The operating point is the cruise bridle (:attr:`NmpcParams.cruise_delta`) on the line
+  that puts its Q on the setpoint; a line tension below :attr:`NmpcParams.tension_floor` and
+  an |α| within :attr:`NmpcParams.stall_margin` of the stall are costed (one-sided, zero
+  inside), and ``Command.line_length`` is the line commanded. Without ``l_range`` the law is
+  the δ (and r) law, unchanged.
 - Transcription: single shooting from the measured state, one interval per control period,
   RK4 with :attr:`NmpcParams.substeps` steps per interval; the commands are held over each
   interval (the motor's zero-order hold). The wind measured now is held over the horizon.
@@ -290,7 +300,7 @@ def _nearest_root(f: Callable[[Any], Any], bracket: tuple[float, float],
 
 
 class Nmpc:
-    """Nonlinear MPC on δ, and on r when ``limits.r_range`` is given.
+    """Nonlinear MPC on δ, on r when ``limits.r_range`` is given, on l when ``limits.l_range`` is.
 
     Parameters
     ----------
