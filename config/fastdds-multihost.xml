@@ -41,9 +41,9 @@
       </rtps>
     </participant>
     <!-- Same-host data sharing would bypass the network (and a partition of it). A heartbeat
-         every 0.1 s (Fast DDS: 3 s) repairs a lost sample before the suite's keep-last-10
-         history at 20 Hz overwrites it: measured with 5 % loss, 1 sample of 300 was lost
-         with 3 s. -->
+         every 0.1 s (Fast DDS: 3 s) repairs a lost sample before the suite's keep-last-100
+         history overwrites it: measured with 5 % loss and keep-last 10 at 20 Hz, 1 sample of
+         300 was lost with 3 s. -->
     <data_writer profile_name="multihost_writer" is_default_profile="true">
       <qos><data_sharing><kind>OFF</kind></data_sharing></qos>
       <times><heartbeat_period><sec>0</sec><nanosec>100000000</nanosec></heartbeat_period></times>

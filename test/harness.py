@@ -187,9 +187,10 @@ class NodeProcess:
 def deep_qos(depth: int = 10000) -> Any:
     """Reliable, keep-last ``depth``: a probe slower than a lockstep run still misses nothing.
 
-    The suite's own QoS keeps 10 samples; a lockstep run publishes a period every few ms, faster
-    than one Python process reading several topics takes them, and a keep-last-10 reader then
-    loses the oldest. The middleware's threads fill this deep history instead.
+    The suite's own QoS keeps 100 samples; a lockstep run publishes a period every few ms,
+    faster than one Python process reading several topics takes them, and a keep-last reader
+    loses the oldest once it falls that far behind. The middleware's threads fill this deep
+    history instead.
     """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

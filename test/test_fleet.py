@@ -34,7 +34,7 @@ SETPOINTS = (94.0, 94.5, 95.0)
 TURBULENCE = {"profile": "turbulence", "mean": 7.4, "intensity": 0.2, "length_scale": 50.0,
               "seed": 11}
 # Paced at real time: lockstep as fast as it goes outruns the probe's reading of 9 topics,
-# and the nodes' keep-last-10 writers then drop what it has not taken (the results are the
+# and the nodes' keep-last writers then drop what it has not taken (the results are the
 # same at any pace: lockstep).
 LOCKSTEP = {"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
             "real_time_factor": 1.0, "end_time_s": DURATION_S, "lockstep_timeout_s": 60.0,

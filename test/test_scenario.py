@@ -177,7 +177,10 @@ def test_every_topic_is_recorded_at_its_rate(controlled):
     decoded = read_with_rosbags(bag)
     ticks = round(DURATION_S * RATE_HZ)
     for topic in ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/wind", "/wind/true"):
-        t = stamps(decoded[topic])
+        # In stamp order: a sample the transport dropped under load and the writer resent
+        # reaches the recorder after newer ones, and is logged (receive time) after them, as
+        # rosbag2 logs it (seen in CI: 8 /pose samples logged after 4 newer ones).
+        t = np.sort(stamps(decoded[topic]))
         if topic in WIND_TOPICS:
             # While the clock stands still the wind node repeats its last sample (same stamp).
             t = np.unique(t)

@@ -50,11 +50,11 @@ def start(launch, probe, params=None, topics=FLOAT_TOPICS + tuple(OTHER_TOPICS),
     """Start the simulator with ``topics`` watched; wait until the ``wait`` topics match.
 
     The probe is one Python process: at a high speed-up it keeps up with a few topics only
-    (a slow reader of a keep-last-10 topic loses samples), so fast tests watch few. ``deep``:
+    (a slow reader of a keep-last topic loses samples), so fast tests watch few. ``deep``:
     deep histories (:func:`harness.deep_qos`), which the middleware's threads fill, for a
     test that reads every sample after the fact (a CI run at load saw a 0.25 s bridle move
     at 10x go unseen in keep-last 10); a test that waits on the newest sample keeps
-    keep-last 10, or it waits behind the backlog.
+    the suite's keep-last 100, or it waits behind the backlog.
     """
     qos = harness.deep_qos() if deep else None
     inboxes = {name: probe.subscribe(f"/{name}", OTHER_TOPICS.get(name, Float64), qos)
@@ -153,7 +153,7 @@ def test_sim_clock_runs_faster_than_real_time_and_holds_the_equilibrium(launch, 
     # 19-20); only "well faster than real time" is asserted, the speed is bench/'s business.
     assert 3.0 < sim_span / wall < 21.0, node.output()
     # In order on the 20 ms grid of the publish period; the probe's deep history keeps what
-    # reaches it, but the simulator's keep-last-10 writer may still drop for a starved reader.
+    # reaches it, but the simulator's keep-last-100 writer may still drop for a starved reader.
     periods = np.diff(stamps) / 0.02
     np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
     assert np.all(np.round(periods) >= 1) and len(stamps) > 0.8 * (sim_span / 0.02)
@@ -406,7 +406,7 @@ def test_sensor_noise_and_latency_reach_the_sensor_topics_only(launch, probe):
 def test_terminal_flight_states_freeze_and_are_reported(launch, probe, initial_state, wind,
                                                         event):
     # The one unfrozen state after the reset is followed by frozen ones at 50 a second: a
-    # keep-last-10 reader that falls behind loses it (a loaded machine did), a deep one not.
+    # keep-last reader that falls behind loses it (a loaded machine did), a deep one not.
     node, inboxes = start(launch, probe, params={**SIM_FAST, "initial_state": initial_state,
                                                  "wind_speed": wind},
                           topics=("flight_state", "line_angle"),

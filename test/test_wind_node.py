@@ -348,7 +348,7 @@ def test_topic_qos():
 
     data, clock = topic_qos(), topic_qos(clock=True)
     assert (data.reliability, data.depth, data.durability) == (
-        ReliabilityPolicy.RELIABLE, 10, DurabilityPolicy.VOLATILE)
+        ReliabilityPolicy.RELIABLE, 100, DurabilityPolicy.VOLATILE)
     assert (clock.reliability, clock.depth) == (ReliabilityPolicy.BEST_EFFORT, 1)
 
 

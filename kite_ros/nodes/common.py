@@ -64,15 +64,24 @@ EXIT_BAD_PARAMETER = 2
 """Exit code of a node whose parameters are refused at start-up."""
 
 
+#: History of the data topics (keep-last, samples). A reliable writer can resend only what its
+#: history still holds: in lockstep at 11x a 20-50 Hz topic is written at 220-550 Hz of wall
+#: time, so keep-last 10 held 20-45 ms, less than the 0.1 s heartbeat of the network profiles,
+#: and a burst the transport dropped under load (8 samples, seen in CI) was lost for good.
+#: 100 samples hold 0.2-0.45 s at 11x and 5 s at 20 Hz of real time.
+DATA_DEPTH = 100
+
+
 def topic_qos(*, clock: bool = False, latched: bool = False) -> QoSProfile:
     """QoS of the suite's topics.
 
-    Data topics are reliable, volatile, keep-last 10 (a late subscriber gets no history, a slow
-    one loses the oldest samples first). ``clock=True`` gives what ``/clock`` needs, rclcpp's
-    ``ClockQoS``: best effort, keep-last 1, so that a time source never queues stale time and a
-    best-effort subscriber such as rclpy's own time source matches it. ``latched=True``: reliable,
-    transient-local, keep-last 1, as ``/map`` or ``/robot_description``: a subscriber that comes
-    late still gets the last sample (publisher and subscription must both be latched to match).
+    Data topics are reliable, volatile, keep-last :data:`DATA_DEPTH` (a late subscriber gets no
+    history, a slow one loses the oldest samples first). ``clock=True`` gives what ``/clock``
+    needs, rclcpp's ``ClockQoS``: best effort, keep-last 1, so that a time source never queues
+    stale time and a best-effort subscriber such as rclpy's own time source matches it.
+    ``latched=True``: reliable, transient-local, keep-last 1, as ``/map`` or
+    ``/robot_description``: a subscriber that comes late still gets the last sample (publisher
+    and subscription must both be latched to match).
     """
     if clock:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -82,7 +91,7 @@ def topic_qos(*, clock: bool = False, latched: bool = False) -> QoSProfile:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
