@@ -1,7 +1,9 @@
 """The controller node's loop without ROS: measurements in, the law's commands out.
 
 - :func:`build_config`: the node's parameter values (by name; degrees in ``…_deg`` names) as a
-  :class:`ControllerConfig`; ``ValueError`` names the offending parameter.
+  :class:`ControllerConfig`; ``ValueError`` names the offending parameter. The law's own
+  settings come as comma-separated ``name=value`` items (:func:`parse_law_settings`, values
+  read as YAML scalars), handed to :func:`~kite_ros.control.make_law`.
 - :func:`state_from` and :func:`measurement`: ``joint_states`` as the law's
   :class:`~kite_ros.control.Measurement` (Γ, θ in rad, rates in rad/s, r in m, Q's altitude
   l·sin Γ in m).
@@ -15,9 +17,12 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
+
+import yaml
 
 from kite_ros.control import (
     ActuatorLimits,
@@ -33,7 +38,8 @@ from kite_ros.model import KiteParams, load_params, useful_equilibrium
 
 __all__ = ["DEFAULT_SETPOINT_AT", "STATE_BUFFER", "STATE_FIELDS", "STATE_JOINTS", "Answer",
            "ControlLoop", "ControllerConfig", "build_config", "build_law",
-           "default_setpoint", "law_for", "law_key", "measurement", "reads_state", "state_from"]
+           "default_setpoint", "law_for", "law_key", "measurement", "parse_law_settings",
+           "reads_state", "state_from"]
 
 #: Where the default setpoint comes from: the equilibrium at δ = 55°, W0 = 7 m/s (section 6).
 DEFAULT_SETPOINT_AT = (math.radians(55.0), 7.0)
@@ -65,6 +71,14 @@ class ControllerConfig:
     lockstep: bool
     lockstep_wind_period_s: float
     l_range: tuple[float, float] | None = None
+    law_settings: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def law_label(self) -> str:
+        """The law and its settings, as the logs give them: ``nmpc (sensor_lag=0.2)``."""
+        if not self.law_settings:
+            return self.law_spec
+        return f"{self.law_spec} ({', '.join(f'{k}={v}' for k, v in self.law_settings)})"
 
     @property
     def limits(self) -> ActuatorLimits:
@@ -95,6 +109,32 @@ def _control_range(values: Mapping[str, Any], name: str, kite_value: float,
     return float(lo), float(hi)
 
 
+def parse_law_settings(text: str) -> tuple[tuple[str, Any], ...]:
+    """Comma-separated ``name=value`` items as ``(name, value)`` pairs, values YAML scalars.
+
+    ``"sensor_lag=0.2, compiled=false"`` gives ``(("sensor_lag", 0.2), ("compiled", False))``;
+    ``""``, none. ``ValueError`` (naming ``law_settings``) for an item without ``=``, a name
+    that is not an identifier, a name given twice, or a value that is not a scalar.
+    """
+    pairs: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not re.fullmatch(r"[A-Za-z_]\w*", name):
+            raise ValueError(f"law_settings: {item!r} is not name=value")
+        if name in pairs:
+            raise ValueError(f"law_settings: {name} is given twice")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError:
+            value = None
+        if not isinstance(value, (bool, int, float, str)):
+            raise ValueError(f"law_settings: {name}={text!r} is not a number, true/false or "
+                             f"a word")
+        pairs[name] = value
+    return tuple(pairs.items())
+
+
 def build_config(values: Mapping[str, Any]) -> ControllerConfig:
     """Build and check the configuration; ``ValueError`` names the offending parameter."""
     path = values["kite_params_file"]
@@ -119,14 +159,15 @@ def build_config(values: Mapping[str, Any]) -> ControllerConfig:
                             wind_timeout_s=float(values["wind_timeout_s"]),
                             lockstep=bool(values["lockstep"]),
                             lockstep_wind_period_s=float(values["lockstep_wind_period_s"]),
-                            l_range=l_range)
+                            l_range=l_range,
+                            law_settings=parse_law_settings(str(values.get("law_settings") or "")))
 
 
 def build_law(config: ControllerConfig) -> ControlLaw:
     """The law of ``config``; ``ValueError`` (make_law's, naming it) if it cannot be built."""
     try:
         return make_law(config.law_spec, config.kite, config.limits, config.setpoint,
-                        1.0 / config.rate_hz)
+                        1.0 / config.rate_hz, settings=dict(config.law_settings))
     except ValueError as error:
         raise ValueError(f"law: {error}") from None
 
@@ -134,7 +175,7 @@ def build_law(config: ControllerConfig) -> ControlLaw:
 def law_key(config: ControllerConfig) -> tuple[Any, ...]:
     """What a law is built from: a change of any of these builds a new one."""
     return (config.law_spec, config.kite, config.rate_hz, config.delta_range, config.r_range,
-            config.l_range)
+            config.l_range, config.law_settings)
 
 
 def law_for(config: ControllerConfig, loop: ControlLoop | None, setpoint_name: str) -> ControlLaw:
@@ -248,7 +289,7 @@ class ControlLoop:
         """Run on a new configuration and its law (the same object when it was kept)."""
         if law is not self.law:
             self.law = law
-            self.log.append(("info", f"law now {config.law_spec}"))
+            self.log.append(("info", f"law now {config.law_label}"))
             if self._measured is not None:
                 # From the current measurement: the new law takes over where the kite is.
                 law.reset(self._measured)

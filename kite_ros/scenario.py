@@ -136,6 +136,8 @@ class ScenarioConfig:
     output: Path | None = None
     control: bool = True
     law: str = "open_loop"
+    law_settings: tuple[str, ...] = ()
+    """``--law-setting``: the law's own settings, ``name=value`` items (its ``law_settings``)."""
     r_range: tuple[float, float] | None = None
     compare: bool = False
     fixed_r: bool = False
@@ -199,7 +201,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         specs["controller"] = NodeSpec(
             "controller", "kite-controller", params_files=(scenario_file,),
             params={"use_sim_time": True, "lockstep": True, "lockstep_wind_period_s": period_s,
-                    "law": config.law, **_reel(config)},
+                    "law": config.law, **_law_settings(config), **_reel(config)},
             publishes=tuple(t for t in CONTROLLER_TOPICS
                             if config.r_range or t != "/bridle_length_cmd"))
     return specs
@@ -264,7 +266,7 @@ def fleet_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         "fleet_controller": NodeSpec(
             "fleet_controller", "kite-fleet-controller",
             params={**sections["controller"], "kites": config.kites, "law": config.law,
-                    "lockstep_wind_period_s": period_s},
+                    **_law_settings(config), "lockstep_wind_period_s": period_s},
             publishes=tuple(f"{ns}{topic}" for ns in namespaces(config.kites)
                             for topic in FLEET_TOPICS if topic in CONTROLLER_TOPICS)),
     }
@@ -286,6 +288,11 @@ def composed_spec(specs: dict[str, NodeSpec]) -> NodeSpec:
                 for key, value in spec.params.items()},
         publishes=tuple(topic for spec in specs.values() for topic in spec.publishes),
         nodes=tuple(specs))
+
+
+def _law_settings(config: ScenarioConfig) -> dict[str, Any]:
+    """The controller's ``law_settings``, when given."""
+    return {"law_settings": ", ".join(config.law_settings)} if config.law_settings else {}
 
 
 def _reel(config: ScenarioConfig, simulator: bool = False) -> dict[str, Any]:
@@ -722,6 +729,10 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                         help="the controller's law: a name in kite_ros.control.LAWS or an import "
                              "path package.module:Class (default: the main job, "
                              + " beside ".join(COMPARED_LAWS) + ", two runs)")
+    parser.add_argument("--law-setting", action="append", default=[], metavar="NAME=VALUE",
+                        help="one of the law's own settings (repeat for more; SI units, "
+                             "radians), e.g. --law nmpc --law-setting sensor_lag=0.2: the "
+                             "controller's law_settings")
     parser.add_argument("--r-range", type=float, nargs=2, metavar=("MIN", "MAX"),
                         help="bridle length r free within [MIN, MAX] m (default "
                              f"{DEFAULT_R_RANGE[0]:g} {DEFAULT_R_RANGE[1]:g} for any law but "
@@ -768,14 +779,18 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
                      "cannot command below about 7 m/s")
     if args.no_control and args.law:
         parser.error("--law needs a controller: drop --no-control")
+    if args.law_setting and not args.law:
+        parser.error("--law-setting needs --law (the main job flies two laws)")
     law = args.law or COMPARED_LAWS[0]
     if args.law:
         from kite_ros.control import ActuatorLimits, make_law
+        from kite_ros.control_loop import parse_law_settings
         from kite_ros.model import KiteParams
 
-        try:  # a bad name or path: said now, not after the nodes are up
+        try:  # a bad name, path or setting: said now, not after the nodes are up
             make_law(args.law, KiteParams(), ActuatorLimits(motor_range(), DEFAULT_R_RANGE),
-                     setpoint_and_line()[0], 1.0 / RATE_HZ)
+                     setpoint_and_line()[0], 1.0 / RATE_HZ,
+                     settings=dict(parse_law_settings(", ".join(args.law_setting))))
         except ValueError as error:
             parser.error(str(error))
     r_range = None
@@ -791,7 +806,8 @@ def parse_args(argv: Sequence[str] | None = None) -> ScenarioConfig:
     if args.no_control:
         topics = tuple(t for t in topics if t not in CONTROLLER_TOPICS)
     return ScenarioConfig(duration_s=args.duration, output=args.output,
-                          control=not args.no_control, law=law, r_range=r_range,
+                          control=not args.no_control, law=law,
+                          law_settings=tuple(args.law_setting), r_range=r_range,
                           compare=not args.law and not args.no_control,
                           fixed_r=bool(args.fixed_r or args.kites), realtime=args.realtime,
                           gust_start_s=args.gust_start, topics=topics,

@@ -165,21 +165,37 @@ def test_a_user_law_by_import_path_and_law_changes(launch, probe):
         (result,) = probe.set_parameters("/controller", {"law": bad})
         assert not result.successful and reason in result.reason, result.reason
     assert probe.get_parameters("/controller", ["law"])["law"] == "kite_test_laws:HoldAngle"
-    # A good one switches: the open loop at 7 m/s and the default setpoint commands 55°.
+    # Its own settings reach it (the law built again), a misspelt one is refused.
+    (result,) = probe.set_parameters("/controller", {"law_settings": "hold_delta=0.8"})
+    assert result.successful, result.reason
+    assert feed_until(lambda: cmd.messages[-1].data == 0.8), node.output()
+    assert "law now kite_test_laws:HoldAngle (hold_delta=0.8)" in node.output()
+    (result,) = probe.set_parameters("/controller", {"law_settings": "hold_delt=0.7"})
+    assert not result.successful and "no setting hold_delt" in result.reason, result.reason
+    # A good one switches: the open loop at 7 m/s and the default setpoint commands 55°; it
+    # takes no settings, so they go with it.
     (result,) = probe.set_parameters("/controller", {"law": "open_loop"})
+    assert not result.successful and "takes no settings" in result.reason, result.reason
+    (result,) = probe.set_parameters("/controller", {"law": "open_loop", "law_settings": ""},
+                                     atomic=True)
     assert result.successful, result.reason
     assert feed_until(lambda: cmd.messages[-1].data == pytest.approx(math.radians(55), abs=1e-9))
     assert "law now open_loop" in node.output()
     assert node.returncode is None
 
 
-@pytest.mark.parametrize(("law", "reason"), [
-    ("nope", "unknown control law 'nope'"),
-    ("no_such_module_here:Law", "cannot import 'no_such_module_here'"),
-    ("kite_test_laws:not_a_law", "does not implement the ControlLaw"),
+@pytest.mark.parametrize(("law", "settings", "reason"), [
+    ("nope", "", "unknown control law 'nope'"),
+    ("no_such_module_here:Law", "", "cannot import 'no_such_module_here'"),
+    ("kite_test_laws:not_a_law", "", "does not implement the ControlLaw"),
+    ("pid", "proportionl=0.5", "PidGains has no setting 'proportionl' (did you mean "
+                               "'proportional'?"),
+    ("lqr", "altitude=high", "LqrWeights.altitude takes a number"),
+    ("pid", "integral=0.01, proportional", "law_settings: 'proportional' is not name=value"),
 ])
-def test_a_bad_law_at_startup_exits_2_with_the_reason(launch, law, reason):
-    node = launch("controller", params={"law": law}, env=law_env())
+def test_a_bad_law_at_startup_exits_2_with_the_reason(launch, law, settings, reason):
+    params = {"law": law, **({"law_settings": settings} if settings else {})}
+    node = launch("controller", params=params, env=law_env())
     assert node.wait(STARTUP_S) == EXIT_BAD_PARAMETER, node.output()
     error_lines = [line for line in node.output().splitlines() if "[ERROR]" in line]
     assert len(error_lines) == 1 and "law" in error_lines[0] and reason in error_lines[0], \

@@ -17,8 +17,10 @@ from kite_ros.control import (
     Command,
     ControlLaw,
     Measurement,
+    WinchMode,
     fly,
     make_law,
+    settings_from,
 )
 from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
 from kite_ros.control.pid import Pid, PidGains, sensitivities
@@ -63,6 +65,14 @@ class HoldLaw:
 
     def update(self, measurement):
         return Command(self.delta, measurement.r)
+
+
+class SetLaw(HoldLaw):
+    """A user's law with settings of its own: it keeps what it was given."""
+
+    def __init__(self, params, limits, setpoint, period, settings=None):
+        super().__init__(params, limits, setpoint, period)
+        self.settings = settings
 
 
 class NotALaw:
@@ -110,6 +120,66 @@ def test_a_user_law_is_loaded_by_its_import_path():
 def test_a_bad_name_or_path_is_a_value_error_naming_it(spec, match):
     with pytest.raises(ValueError, match=match):
         make_law(spec, PARAMS, ActuatorLimits(PAPER_RANGE), SETPOINT, PERIOD)
+
+
+def test_laws_take_their_own_settings_by_name():
+    limits = ActuatorLimits(PAPER_RANGE, R_RANGE)
+    pid = make_law("pid", PARAMS, limits, SETPOINT, PERIOD,
+                   settings={"proportional": 0.5, "integral": 0})
+    assert pid.gains == PidGains(proportional=0.5, integral=0.0)
+    assert isinstance(pid.gains.integral, float)  # an integer is taken for a float
+    lqr = make_law("lqr", PARAMS, limits, SETPOINT, PERIOD, settings={"altitude": 0.1})
+    assert lqr.weights == LqrWeights(altitude=0.1)
+    # The winch mode's bridle law gets them too.
+    winch = make_law("pid", PARAMS, ActuatorLimits(PAPER_RANGE, R_RANGE, l_range=(60.0, 140.0)),
+                     SETPOINT, PERIOD, settings={"tracking_time": 3.0})
+    assert isinstance(winch, WinchMode) and winch.inner.gains == PidGains(tracking_time=3.0)
+    # No settings (or empty ones): the defaults, and a user's law is called as before.
+    assert make_law("pid", PARAMS, limits, SETPOINT, PERIOD, settings={}).gains == PidGains()
+    assert make_law(f"{__name__}:HoldLaw", PARAMS, limits, SETPOINT, PERIOD, settings={})
+    user = make_law(f"{__name__}:SetLaw", PARAMS, limits, SETPOINT, PERIOD,
+                    settings={"anything": "as given"})
+    assert user.settings == {"anything": "as given"}
+
+
+def test_nmpc_takes_its_settings_by_name():
+    from kite_ros.control.nmpc import NmpcParams
+
+    law = make_law("nmpc", PARAMS, ActuatorLimits(PAPER_RANGE, R_RANGE), SETPOINT, PERIOD,
+                   settings={"sensor_lag": 0.2, "max_iterations": 2})
+    assert law.settings == NmpcParams(sensor_lag=0.2, max_iterations=2)
+    assert law._in_flight.maxlen == 4  # 0.2 s of 50 ms periods
+
+
+@pytest.mark.parametrize(("spec", "settings", "match"), [
+    ("pid", {"proportionl": 1.0}, r"PidGains has no setting 'proportionl' \(did you mean "
+                                  r"'proportional'\? it has proportional, integral, derivative"),
+    ("lqr", {"altitude": "high"}, r"LqrWeights.altitude takes a number \(default 0.25\), got "
+                                  r"'high'"),
+    ("lqr", {"altitude": True}, "LqrWeights.altitude takes a number"),
+    ("pid", {"integral": math.nan}, "PidGains.integral must be finite, got nan"),
+    ("pid", {"integral": -math.inf}, "PidGains.integral must be finite"),
+    ("open_loop", {"proportional": 1.0}, r"'open_loop' takes no settings \(given proportional"),
+    (f"{__name__}:HoldLaw", {"x": 1}, "takes no settings"),
+])
+def test_a_bad_setting_is_a_value_error_naming_it(spec, settings, match):
+    with pytest.raises(ValueError, match=match):
+        make_law(spec, PARAMS, ActuatorLimits(PAPER_RANGE, R_RANGE), SETPOINT, PERIOD,
+                 settings=settings)
+
+
+def test_settings_from_takes_each_fields_own_type():
+    from kite_ros.control.nmpc import NmpcParams
+
+    settings = settings_from(NmpcParams, {"substeps": 2, "compiled": False, "qp_solver": "qrqp",
+                                          "horizon": 2})
+    assert settings == NmpcParams(substeps=2, compiled=False, qp_solver="qrqp", horizon=2.0)
+    for name, value, match in (("substeps", 1.5, "takes an integer \\(default 1\\), got 1.5"),
+                               ("substeps", True, "takes an integer"),
+                               ("compiled", 1, "takes true or false"),
+                               ("qp_solver", 3, "takes a string")):
+        with pytest.raises(ValueError, match=f"NmpcParams.{name} {match}"):
+            settings_from(NmpcParams, {name: value})
 
 
 def test_a_bad_setpoint_is_refused_when_the_law_is_built():

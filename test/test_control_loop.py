@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
+import pytest
+
 from kite_ros.control_loop import (
     ControlLoop,
     build_config,
     build_law,
+    law_key,
     measurement,
+    parse_law_settings,
     state_from,
 )
 from kite_ros.lockstep import NS, WARNING_PERIOD_S
@@ -121,3 +125,28 @@ def test_lockstep_waits_for_a_late_wind_sample_and_says_so_throttled():
     control.on_wind(70 * MS, 7.0, 0, 1.0 + WARNING_PERIOD_S)
     assert len(warnings(control)) == 1
     assert control.on_wind(15 * MS, 7.0, 0, 7.0) is not None  # the late one: answered
+
+
+def test_law_settings_are_comma_separated_names_and_yaml_scalars():
+    assert parse_law_settings("") == parse_law_settings(" , ") == ()
+    assert parse_law_settings("sensor_lag=0.2, compiled=false,qp_solver=qrqp , substeps=2") == (
+        ("sensor_lag", 0.2), ("compiled", False), ("qp_solver", "qrqp"), ("substeps", 2))
+    for text, match in (("sensor_lag", "'sensor_lag' is not name=value"),
+                        ("2x=1", "'2x=1' is not name=value"),
+                        ("a=1, a=2", "a is given twice"),
+                        ("a=[1", "a='\\[1' is not a number"),
+                        ("a=", "a='' is not a number"),
+                        ("a={b: 1}", "a='{b: 1}' is not a number, true/false or a word")):
+        with pytest.raises(ValueError, match=f"law_settings: {match}"):
+            parse_law_settings(text)
+
+
+def test_law_settings_reach_the_law_and_a_change_builds_a_new_one():
+    control = loop("pid", law_settings="proportional=0.5")
+    assert control.law.gains.proportional == 0.5
+    assert control.config.law_label == "pid (proportional=0.5)"
+    assert loop("pid").config.law_label == "pid"
+    assert law_key(control.config) != law_key(loop("pid").config)
+    with pytest.raises(ValueError, match="law: control law 'pid' could not be built: PidGains "
+                                         "has no setting 'proportionl'"):
+        loop("pid", law_settings="proportionl=0.5")

@@ -40,6 +40,7 @@ from kite_ros.scenario import (
     TF_TOPICS,
     WIND_TOPICS,
     motor_range,
+    node_specs,
     parse_args,
     setpoint_and_line,
     summarize,
@@ -304,9 +305,17 @@ def test_the_law_flags():
     assert parse_args(["--law", "lqr", "--fixed-r"]).r_range is None
     assert parse_args(["--law", "pid", "--r-range", "0.8", "1.2"]).r_range == (0.8, 1.2)
     assert parse_args(["--law", "open_loop"]).r_range is None
+    tuned = parse_args(["--law", "pid", "--law-setting", "proportional=0.5",
+                        "--law-setting", "integral=0.01"])
+    assert tuned.law_settings == ("proportional=0.5", "integral=0.01")
+    controller = node_specs(tuned, Path("bag"))["controller"]
+    assert controller.params["law_settings"] == "proportional=0.5, integral=0.01"
+    assert "law_settings" not in node_specs(lqr, Path("bag"))["controller"].params
     for bad in (["--law", "nope"], ["--law", "no_such_module:Law"], ["--no-control", "--law",
                                                                       "lqr"],
-                ["--law", "lqr", "--r-range", "1.1", "1.3"]):
+                ["--law", "lqr", "--r-range", "1.1", "1.3"],
+                ["--law", "pid", "--law-setting", "proportionl=0.5"],
+                ["--law-setting", "proportional=0.5"]):
         with pytest.raises(SystemExit) as exit_info:
             parse_args(bad)
         assert exit_info.value.code == 2

@@ -10,8 +10,13 @@
 - :mod:`~kite_ros.control.winch_mode`: the winch mode of ``pid`` and ``lqr`` (the ground winch
   holds the altitude, the bridle shapes the transient);
 - :mod:`~kite_ros.control.fly`: :func:`fly`, the closed loop on the simulated kite and motors;
-- :data:`LAWS`: the laws by name.
+- :data:`LAWS`: the laws by name; ``pid``, ``lqr`` and ``nmpc`` take their settings by name
+  (:class:`PidGains`, :class:`LqrWeights`, ``NmpcParams``) through ``make_law``'s ``settings``.
 """
+
+from collections.abc import Mapping
+from functools import partial
+from typing import Any
 
 from kite_ros.control.fly import PHYSICS_DT, Flight, FlightEvent, closed_loop, fly, true_measurement
 from kite_ros.control.law import (
@@ -21,8 +26,9 @@ from kite_ros.control.law import (
     LawFactory,
     Measurement,
     make_law,
+    settings_from,
 )
-from kite_ros.control.lqr import Lqr
+from kite_ros.control.lqr import Lqr, LqrWeights
 from kite_ros.control.open_loop import (
     DELTA_SEARCH,
     BridleCommand,
@@ -30,17 +36,31 @@ from kite_ros.control.open_loop import (
     open_loop_delta,
     open_loop_schedule,
 )
-from kite_ros.control.pid import Pid
+from kite_ros.control.pid import Pid, PidGains
 from kite_ros.control.winch_mode import WinchMode, winch_capable
 from kite_ros.model import KiteParams
 
 
-def nmpc(params: KiteParams, limits: ActuatorLimits, setpoint: float,
-         period: float) -> ControlLaw:
-    """The :class:`~kite_ros.control.nmpc.Nmpc` law; CasADi is imported on first use."""
-    from kite_ros.control.nmpc import Nmpc
+def _pid(params: KiteParams, limits: ActuatorLimits, setpoint: float, period: float,
+        settings: Mapping[str, Any] | None = None) -> ControlLaw:
+    """:class:`Pid` with :class:`PidGains` ``settings`` (its winch mode with a winch range)."""
+    gains = settings_from(PidGains, settings or {})
+    return winch_capable(partial(Pid, gains=gains))(params, limits, setpoint, period)
 
-    return Nmpc(params, limits, setpoint, period)
+
+def _lqr(params: KiteParams, limits: ActuatorLimits, setpoint: float, period: float,
+        settings: Mapping[str, Any] | None = None) -> ControlLaw:
+    """:class:`Lqr` with :class:`LqrWeights` ``settings`` (its winch mode with a winch range)."""
+    weights = settings_from(LqrWeights, settings or {})
+    return winch_capable(partial(Lqr, weights=weights))(params, limits, setpoint, period)
+
+
+def nmpc(params: KiteParams, limits: ActuatorLimits, setpoint: float, period: float,
+         settings: Mapping[str, Any] | None = None) -> ControlLaw:
+    """:class:`~kite_ros.control.nmpc.Nmpc` with ``NmpcParams`` ``settings`` (CasADi: first use)."""
+    from kite_ros.control.nmpc import Nmpc, NmpcParams
+
+    return Nmpc(params, limits, setpoint, period, settings_from(NmpcParams, settings or {}))
 
 
 def __getattr__(name: str) -> object:
@@ -57,8 +77,8 @@ def __getattr__(name: str) -> object:
 #: and ``lqr`` fly their winch mode (:class:`WinchMode`) when the limits give a winch range.
 LAWS: dict[str, LawFactory] = {
     "open_loop": OpenLoop,
-    "pid": winch_capable(Pid),
-    "lqr": winch_capable(Lqr),
+    "pid": _pid,
+    "lqr": _lqr,
     "nmpc": nmpc,
 }
 
@@ -74,15 +94,18 @@ __all__ = [
     "FlightEvent",
     "LawFactory",
     "Lqr",
+    "LqrWeights",
     "Measurement",
     "Nmpc",
     "OpenLoop",
     "Pid",
+    "PidGains",
     "WinchMode",
     "closed_loop",
     "fly",
     "make_law",
     "open_loop_delta",
     "open_loop_schedule",
+    "settings_from",
     "true_measurement",
 ]

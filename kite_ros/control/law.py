@@ -10,23 +10,30 @@
 - The law never imports ROS: the same object runs in :func:`kite_ros.control.fly`, in an
   ensemble worker and in the controller node.
 - :func:`make_law` builds a law from a name in :data:`kite_ros.control.LAWS` or from an import
-  path ``package.module:Class`` (a user's own law).
+  path ``package.module:Class`` (a user's own law), with the law's own settings by name
+  (``settings``: a built-in law's :func:`settings_from` its settings dataclass, such as
+  ``PidGains`` or ``NmpcParams``; a user's law takes them as its factory's ``settings``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import importlib
+import inspect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 from kite_ros.winch import WinchParams
 
 __all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement",
-           "check_period", "check_setpoint", "make_law"]
+           "check_period", "check_setpoint", "make_law", "settings_from"]
+
+S = TypeVar("S")
 
 
 @dataclass(frozen=True)
@@ -198,18 +205,64 @@ def check_period(period: float) -> None:
         raise ValueError(f"period must be positive and finite, got {period}")
 
 
+def _typed(kind: type, name: str, value: Any, default: Any) -> Any:
+    """``value`` as the type of the field ``name``'s ``default``; ``ValueError`` if it is not."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not math.isfinite(value):
+                raise ValueError(f"{kind.__name__}.{name} must be finite, got {value}")
+            return float(value)
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    else:
+        raise ValueError(f"{kind.__name__}.{name} cannot be set by name")
+    wanted = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    raise ValueError(f"{kind.__name__}.{name} takes {wanted[type(default)]} "
+                     f"(default {default!r}), got {value!r}")
+
+
+def settings_from(kind: type[S], settings: Mapping[str, Any]) -> S:
+    """The settings dataclass ``kind`` with ``settings``' fields over its defaults.
+
+    Each value must have the type of the field's default (an integer is taken for a float;
+    floats must be finite). ``ValueError`` names an unknown field, with the closest one, or a
+    value of the wrong type.
+    """
+    defaults = kind()
+    names = [f.name for f in dataclasses.fields(kind)]  # type: ignore[arg-type]
+    values = {}
+    for name, value in settings.items():
+        if name not in names:
+            closest = difflib.get_close_matches(name, names, n=1, cutoff=0.0)
+            raise ValueError(f"{kind.__name__} has no setting {name!r} (did you mean "
+                             f"{closest[0]!r}? it has {', '.join(names)})")
+        values[name] = _typed(kind, name, value, getattr(defaults, name))
+    return dataclasses.replace(defaults, **values)  # type: ignore[type-var]
+
+
 def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: float,
-             period: float, laws: Mapping[str, LawFactory] | None = None) -> ControlLaw:
+             period: float, laws: Mapping[str, LawFactory] | None = None,
+             settings: Mapping[str, Any] | None = None) -> ControlLaw:
     """Build the law ``spec``: a name in ``laws`` or an import path ``package.module:Class``.
 
-    ``laws`` defaults to :data:`kite_ros.control.LAWS`. Raises ``ValueError`` naming ``spec``
-    and what is wrong: an unknown name (with the known ones), a module or attribute that does
-    not import, or an object that is not a law.
+    ``laws`` defaults to :data:`kite_ros.control.LAWS`. ``settings``: the law's own settings
+    by name, passed as its factory's ``settings`` keyword (empty or None: none passed, the
+    law's defaults). Raises ``ValueError`` naming ``spec`` and what is wrong: an unknown name
+    (with the known ones), a module or attribute that does not import, an object that is not a
+    law, settings for a law that takes none, or a setting it refuses.
     """
     if laws is None:
         from kite_ros.control import LAWS  # the package's table, which imports this module
 
         laws = LAWS
+    factory: Any  # a LawFactory, which may also take ``settings``
     if ":" in spec:
         module_name, _, attribute = spec.partition(":")
         try:
@@ -227,8 +280,18 @@ def make_law(spec: str, params: KiteParams, limits: ActuatorLimits, setpoint: fl
                          f"or an import path package.module:Class")
     if not callable(factory):
         raise ValueError(f"control law {spec!r} is not a class or function")
+    extra = {}
+    if settings:
+        try:
+            signature = inspect.signature(factory)
+        except ValueError:  # no signature to read (a builtin): let the call say
+            signature = None
+        if signature is not None and "settings" not in signature.parameters:
+            raise ValueError(f"control law {spec!r} takes no settings (given "
+                             f"{', '.join(settings)})")
+        extra = {"settings": dict(settings)}
     try:
-        law = factory(params, limits, setpoint, period)
+        law = factory(params, limits, setpoint, period, **extra)
     except (TypeError, ValueError) as error:
         raise ValueError(f"control law {spec!r} could not be built: {error}") from None
     if not isinstance(law, ControlLaw):

@@ -48,6 +48,11 @@ PARAMETERS: dict[str, Param] = {
     "law": Param(
         "open_loop", "the control law: a name in kite_ros.control.LAWS (open_loop, pid, lqr, "
         "nmpc) or an import path package.module:Class"),
+    "law_settings": Param(
+        "", "the law's own settings, comma-separated name=value (SI units, radians), e.g. "
+        "'sensor_lag=0.2, horizon=1.5': the fields of pid's PidGains, lqr's LqrWeights, nmpc's "
+        "NmpcParams (kite_ros.control), a user's law its factory's settings; empty: the law's "
+        "defaults"),
     "rate_hz": Param(
         20.0, "command rate (node clock); the law's design rate (lockstep: every tick)", "Hz",
         (0.1, 1000.0), read_only=True),
@@ -138,7 +143,7 @@ class ControllerNode(KiteNode):
             self.create_timer(1.0 / config.rate_hz, self._on_timer)
         lo, hi = config.delta_range
         self.get_logger().info(
-            f"law {config.law_spec}, holding Q at {config.setpoint:.3f} m, δ within "
+            f"law {config.law_label}, holding Q at {config.setpoint:.3f} m, δ within "
             f"[{math.degrees(lo):g}°, {math.degrees(hi):g}°]"
             + (f", r within [{config.r_range[0]:g}, {config.r_range[1]:g}] m"
                if config.r_range else "")
