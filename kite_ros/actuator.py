@@ -227,12 +227,13 @@ class Servo:
         p = self.params
         position, rate = self.position, self.rate
         lo, hi = p.range
-        omega = p.natural_frequency
-        accel = omega * omega * (p.clamp(self.command) - position) - 2.0 * p.damping * omega * rate
-        accel = min(max(accel, -p.accel_limit), p.accel_limit)
-        accel = min(max(accel, (-p.rate_limit - rate) / dt), (p.rate_limit - rate) / dt)
-        upper = _stoppable_accel(hi - position, rate, dt, p.accel_limit)
-        lower = -_stoppable_accel(position - lo, -rate, dt, p.accel_limit)
+        omega, a_max, v_max = p.natural_frequency, p.accel_limit, p.rate_limit
+        command = min(max(self.command, lo), hi)  # p.clamp, without a call a step
+        accel = omega * omega * (command - position) - 2.0 * p.damping * omega * rate
+        accel = min(max(accel, -a_max), a_max)
+        accel = min(max(accel, (-v_max - rate) / dt), (v_max - rate) / dt)
+        upper = _stoppable_accel(hi - position, rate, dt, a_max)
+        lower = -_stoppable_accel(position - lo, -rate, dt, a_max)
         if lower > upper:  # a range narrower than one braking distance: split the difference
             return 0.5 * (lower + upper)
         return min(max(accel, lower), upper)
@@ -241,12 +242,15 @@ class Servo:
         """Advance by ``dt`` (s); (position, rate, acceleration) at the start, middle and end."""
         accel = self.acceleration(dt)
         position, rate = self.position, self.rate
-
-        def at(s: float) -> Sample:
-            return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
-
-        samples = (at(0.0), at(0.5 * dt), at(dt))
-        self.position, self.rate = samples[2][0], samples[2][1]
+        # The parabola at s = 0, dt/2, dt, written out: a closure's three calls cost more.
+        half = 0.5 * dt
+        half_accel = 0.5 * accel
+        end = (position + rate * dt + half_accel * dt * dt, rate + accel * dt, accel)
+        samples = ((position + rate * 0.0 + half_accel * 0.0 * 0.0, rate + accel * 0.0, accel),
+                   (position + rate * half + half_accel * half * half, rate + accel * half,
+                    accel),
+                   end)
+        self.position, self.rate = end[0], end[1]
         return samples
 
 
@@ -279,12 +283,14 @@ def bridle_samples(
 
     ``line``: the winch's (l, l̇, l̈) samples, or ``None`` for the fixed line of ``params.l``.
     """
-    if line is None:
-        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta, r))
-    else:
-        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2], w[0], w[1], w[2])
-                      for d, q, w in zip(delta, r, line))
-    return b0, b1, b2
+    # Written out, through tuple.__new__: the generator and Bridle's keyword-default __new__
+    # were a third of a servo step.
+    (d0, d1, d2), (q0, q1, q2) = delta, r
+    w0, w1, w2 = ((None, 0.0, 0.0),) * 3 if line is None else line
+    new = tuple.__new__
+    return (new(Bridle, (d0[0], q0[0], d0[1], d0[2], q0[1], q0[2], w0[0], w0[1], w0[2])),
+            new(Bridle, (d1[0], q1[0], d1[1], d1[2], q1[1], q1[2], w1[0], w1[1], w1[2])),
+            new(Bridle, (d2[0], q2[0], d2[1], d2[2], q2[1], q2[2], w2[0], w2[1], w2[2])))
 
 
 def _stoppable_accel(room: float, rate: float, dt: float, a_max: float) -> float:

@@ -98,6 +98,15 @@ def pytest_configure(config: pytest.Config) -> None:
     harness.configure(_LOG_DIR)
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # A session in a process that ran the model before (mutmut's children fork from its own
+    # process, after its stats run): the model's traced scalar kernels are traced again, from
+    # the code as it is now (kite_ros.model.scalar_math.clear_kernels).
+    scalar_math = sys.modules.get("kite_ros.model.scalar_math")
+    if scalar_math is not None:
+        scalar_math.clear_kernels()
+
+
 def pytest_unconfigure(config: pytest.Config) -> None:
     harness.session().close()
     shutil.rmtree(_LOG_DIR, ignore_errors=True)

@@ -48,6 +48,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from kite_ros.model.params import KiteParams
+from kite_ros.model.scalar_math import SCALAR, scalar_kernel
 
 __all__ = [
     "Bridle",
@@ -177,8 +178,14 @@ def state_derivative(
     params
         Kite parameters.
     xp
-        numpy or :data:`~kite_ros.model.scalar_math.SCALAR`.
+        numpy or :data:`~kite_ros.model.scalar_math.SCALAR` (then this function traced into
+        straight-line code, :func:`~kite_ros.model.scalar_math.scalar_kernel`).
     """
+    if xp is SCALAR:
+        kernel = scalar_kernel(state_derivative, params, ("state", "bridle", "float"),
+                               bridle.l is None)
+        if kernel is not None:
+            return kernel(*x, *bridle, wind)  # type: ignore[return-value]
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
     l, g, r_g = line_length(params, bridle), params.g, params.r_g
     r, dr = bridle.r, bridle.r_rate
@@ -216,6 +223,11 @@ def line_tension(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any 
     kite's momentum balance along the line: T = u(Γ)·(F_aero − m g k − m a_G). The winch enters
     through l̈ in a_G and through l̇ in θ̈ and the airspeed; T·l̇ is the winch's power (W).
     """
+    if xp is SCALAR:
+        kernel = scalar_kernel(line_tension, params, ("state", "bridle", "float"),
+                               bridle.l is None, _single)
+        if kernel is not None:
+            return kernel(*x, *bridle, wind)[0]
     gamma, dgamma, theta, dtheta = x[0], x[1], x[2], x[3]
     _, _, _, theta_accel = state_derivative(params, x, bridle, wind, xp)
     r, dr = bridle.r, bridle.r_rate
@@ -233,6 +245,10 @@ def line_tension(params: KiteParams, x: Any, bridle: Bridle, wind: Any, xp: Any 
     force, _ = normal_force(params, x, bridle, wind, xp)
     # n = (sin θ, cos θ), so n·u(Γ) = sin(Γ + θ); k·u(Γ) = sin Γ.
     return force * xp.sin(gamma + theta) - params.m * params.g * xp.sin(gamma) - params.m * a_along
+
+
+def _single(value: Any) -> tuple[Any]:
+    return (value,)
 
 
 def energy(params: KiteParams, x: Any, bridle: Bridle, xp: Any = np) -> Any:

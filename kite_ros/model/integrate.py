@@ -36,7 +36,7 @@ from kite_ros.model.dynamics import (
 )
 from kite_ros.model.equilibrium import useful_equilibrium
 from kite_ros.model.params import KiteParams
-from kite_ros.model.scalar_math import SCALAR
+from kite_ros.model.scalar_math import SCALAR, scalar_kernel
 
 __all__ = [
     "TERMINAL_EVENTS",
@@ -171,6 +171,13 @@ def rk4_step(
     may be arrays (broadcast together): it then advances many kites at once.
     """
     (b0, b1, b2), (w0, w1, w2) = bridles, winds
+    if xp is SCALAR:  # this function traced into straight-line code (scalar_kernel)
+        fixed_line = b0.l is None
+        if fixed_line == (b1.l is None) == (b2.l is None):
+            kernel = scalar_kernel(rk4_step, params, ("state", "float", "bridles", "floats"),
+                                   fixed_line)
+            if kernel is not None:
+                return kernel(*x, dt, *b0, *b1, *b2, w0, w1, w2)  # type: ignore[return-value]
     g, dg, th, dth = x
     half = 0.5 * dt
     # Written out per component: generator expressions would double the cost of a step.
@@ -237,6 +244,12 @@ def flight_events(
 
     ``stall``: α_s − |α| (rad); ``zenith``: 90° − Γ (rad); ``ground``: z_G (m).
     """
+    if xp is SCALAR:
+        kernel = scalar_kernel(flight_events, params, ("state", "bridle", "float"),
+                               bridle.l is None, _event_values)
+        if kernel is not None:
+            stall, zenith, ground = kernel(*x, *bridle, wind)
+            return {"stall": stall, "zenith": zenith, "ground": ground}
     _, alpha = airflow(params, x, bridle, wind, xp)
     _, z = com_position(params, x, bridle, xp)
     return {
@@ -244,6 +257,10 @@ def flight_events(
         "zenith": math.pi / 2 - x[0],
         "ground": z,
     }
+
+
+def _event_values(events: dict[str, Any]) -> tuple[Any, Any, Any]:
+    return events["stall"], events["zenith"], events["ground"]
 
 
 TERMINAL_EVENTS = ("zenith", "ground")

@@ -1,18 +1,29 @@
-"""A numpy-like namespace over :mod:`math` for plain floats.
+"""A numpy-like namespace over :mod:`math` for plain floats, and the model traced onto it.
 
-The model's functions take ``xp``, the array namespace to compute with, so that one
-implementation of each equation serves both a batch of kites (``xp=numpy``, vectorised) and the
-simulator's single kite (``xp=SCALAR``), where numpy's per-call overhead on 0-d values would make
-the real-time loop several times slower.
+- :data:`SCALAR`: the model's functions take ``xp``, the array namespace to compute with, so
+  that one implementation of each equation serves both a batch of kites (``xp=numpy``,
+  vectorised) and the simulator's single kite (``xp=SCALAR``), where numpy's per-call overhead
+  on 0-d values would make the real-time loop several times slower.
+- :func:`scalar_kernel`: a model function called with ``xp=SCALAR`` runs as a straight-line
+  Python function of floats instead, traced from that same function (the tracer of
+  :mod:`kite_ros.compiled`) with the kite's parameters folded in: the same operations on the
+  same floats in the same order, so the same results bit for bit, without the calls, the
+  ``xp`` look-ups and the :class:`~kite_ros.model.Bridle` field reads of each evaluation
+  (an RK4 step of the Table 1 kite: ~60 → ~25 µs). Written once per kite and input layout.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import re
+from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+
+__all__ = ["SCALAR", "clear_kernels", "scalar_kernel"]
 
 
 def _where(condition: bool, a: float, b: float) -> float:
@@ -33,3 +44,120 @@ SCALAR = SimpleNamespace(
     maximum=max,
     interp=_interp,
 )
+
+#: The fields of a Bridle, in order (``kite_ros.model.dynamics.Bridle._fields``).
+_BRIDLE = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel", "l", "l_rate",
+           "l_accel")
+
+#: What a traced function's inputs are, after ``params``: ``state`` (Γ, Γ̇, θ, θ̇), ``float``,
+#: ``bridle`` (one Bridle, its nine fields), ``bridles`` (three), ``floats`` (three).
+_WIDTH = {"state": 4, "float": 1, "bridle": 9, "bridles": 27, "floats": 3}
+
+Kernel = Callable[..., tuple[Any, ...]]
+
+
+def _straight_line(function: Callable[..., Any], params: Any, layout: tuple[str, ...],
+                   fixed_line: bool, outputs: Callable[[Any], tuple[Any, ...]]) -> Kernel:
+    """``function(params, *inputs, xp)`` traced on symbolic inputs, as Python source, run."""
+    from kite_ros.compiled import trace
+    from kite_ros.model.dynamics import Bridle
+
+    names: list[str] = []
+    for k, kind in enumerate(layout):
+        if kind == "state":
+            names += [f"x{k}_{i}" for i in range(4)]
+        elif kind in ("bridle", "bridles"):
+            names += [f"b{k}_{j}_{f}" for j in range(1 if kind == "bridle" else 3)
+                      for f in _BRIDLE]
+        else:
+            names += [f"v{k}_{i}" for i in range(_WIDTH[kind])]
+
+    def build(symbol: Callable[[str], Any], xp: Any) -> tuple[Any, ...]:
+        def bridle(k: int, j: int) -> Any:
+            # A fixed line is params.l, as line_length takes it: folded in like the kite's.
+            return Bridle(*(None if fixed_line and f == "l" else symbol(f"b{k}_{j}_{f}")
+                            for f in _BRIDLE))
+
+        inputs: list[Any] = []
+        for k, kind in enumerate(layout):
+            if kind == "state":
+                inputs.append(tuple(symbol(f"x{k}_{i}") for i in range(4)))
+            elif kind == "float":
+                inputs.append(symbol(f"v{k}_0"))
+            elif kind == "floats":
+                inputs.append(tuple(symbol(f"v{k}_{i}") for i in range(3)))
+            elif kind == "bridle":
+                inputs.append(bridle(k, 0))
+            else:
+                inputs.append(tuple(bridle(k, j) for j in range(3)))
+        return outputs(function(params, *inputs, xp))
+
+    source = trace("kernel", function, names, build)
+    # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
+    source = re.sub(r"\bnp\.(\w+)\(", r"\1(", source)
+    namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
+    exec(compile(source, f"<{function.__name__} traced>", "exec"), namespace)  # noqa: S102
+    return namespace["kernel"]  # type: ignore[no-any-return]
+
+
+@functools.lru_cache(maxsize=256)
+def _kernel_of(function: Callable[..., Any], params: Any, layout: tuple[str, ...],
+               fixed_line: bool, outputs: Callable[[Any], tuple[Any, ...]]) -> Kernel | None:
+    from kite_ros.compiled import CompileError, compiles
+
+    if not compiles(params.aero):
+        return None
+    try:
+        return _straight_line(function, params, layout, fixed_line, outputs)
+    except CompileError:  # a model that branches in Python: the generic path stays
+        return None
+
+
+#: The kernels by the identity of the kite's parameters (hashing a KiteParams costs more than
+#: a small kernel's call); each entry holds its params, so an id is not reused while listed.
+_BY_ID: dict[tuple[int, Any, bool], tuple[Any, Kernel | None]] = {}
+
+
+def _as_tuple(value: Any) -> tuple[Any, ...]:
+    return tuple(value)
+
+
+def scalar_kernel(function: Callable[..., Any], params: Any, layout: tuple[str, ...],
+                  fixed_line: bool,
+                  outputs: Callable[[Any], tuple[Any, ...]] = _as_tuple) -> Kernel | None:
+    """``function`` of the kite ``params`` as a straight-line function of floats, or None.
+
+    ``function(params, *inputs, xp)`` is a model function whose inputs, after ``params``, are
+    of the kinds of ``layout`` (``state``, ``float``, ``bridle``, ``bridles``, ``floats``: see
+    :data:`_WIDTH`); the kernel takes them flattened, in that order, a Bridle as its nine
+    fields, and returns ``outputs`` of the function's result (its tuple by default) as a
+    tuple. ``fixed_line``: the bridles' ``l`` is None (the line of ``params.l``); the kernel
+    then ignores the ``l`` it is passed. None where the kite cannot be traced (tabulated
+    aerodynamics, a parameter object that is not a :class:`~kite_ros.model.KiteParams`).
+    """
+    key = (id(params), function, fixed_line)
+    entry = _BY_ID.get(key)
+    if entry is not None and entry[0] is params:
+        return entry[1]
+    from kite_ros.model.params import KiteParams
+
+    kernel = None
+    if type(params) is KiteParams:
+        try:
+            kernel = _kernel_of(function, params, layout, fixed_line, outputs)
+        except TypeError:  # an unhashable aerodynamic model
+            kernel = None
+    if len(_BY_ID) >= 1024:
+        _BY_ID.clear()
+    _BY_ID[key] = (params, kernel)
+    return kernel
+
+
+def clear_kernels() -> None:
+    """Forget every kernel: the next call traces the model functions as they are now.
+
+    For a process that changes the model's code under it (mutmut's mutants, switched in a
+    forked child): a kernel traced before holds the equations of then.
+    """
+    _BY_ID.clear()
+    _kernel_of.cache_clear()

@@ -1,0 +1,113 @@
+"""The model's scalar kernels (``kite_ros.model.scalar_math.scalar_kernel``) against the model.
+
+A model function called with ``xp=SCALAR`` runs as straight-line code traced from itself; the
+same function on a namespace of the same math functions that is not SCALAR runs its own body.
+Both must give the same floats, bit for bit, over random states, bridles, lines and winds,
+attached and stalled, for each kind of aerodynamics the kernels trace; the others (tabulated)
+keep the generic path.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from kite_ros.aero import LinearAero, TabulatedAero
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    flight_events,
+    line_tension,
+    rk4_step,
+    simulate,
+    state_derivative,
+)
+from kite_ros.model import scalar_math
+from kite_ros.model.scalar_math import SCALAR, scalar_kernel
+
+#: The same functions as SCALAR, but not SCALAR: the model functions run their own bodies.
+GENERIC = SimpleNamespace(**vars(SCALAR))
+
+KITES = {
+    "table1": KiteParams(),
+    "linear": KiteParams(aero=LinearAero()),
+    "heavier_shorter": KiteParams(m=0.45, l=60.0, r=0.8, r_g=0.22, x_com=0.35),
+}
+
+
+def _case(rng: random.Random, moving_line: bool) -> tuple[tuple[float, ...], Bridle, float]:
+    x = (rng.uniform(0.05, 1.5), rng.uniform(-1.0, 1.0), rng.uniform(-0.8, 0.8),
+         rng.uniform(-6.0, 6.0))
+    line = ((rng.uniform(40.0, 150.0), rng.uniform(-3.0, 3.0), rng.uniform(-5.0, 5.0))
+            if moving_line else (None, 0.0, 0.0))
+    bridle = Bridle(rng.uniform(0.3, 1.4), rng.uniform(0.6, 1.4), rng.uniform(-1.0, 1.0),
+                    rng.uniform(-20.0, 20.0), rng.uniform(-0.5, 0.5), rng.uniform(-5.0, 5.0),
+                    *line)
+    return x, bridle, rng.uniform(0.0, 20.0)
+
+
+@pytest.mark.parametrize("moving_line", [False, True], ids=["fixed_line", "winch"])
+@pytest.mark.parametrize("name", sorted(KITES))
+def test_kernels_equal_the_model_bit_for_bit(name: str, moving_line: bool) -> None:
+    params = KITES[name]
+    rng = random.Random(f"{name}-{moving_line}")
+    stalled = 0
+    for _ in range(300):
+        x, bridle, wind = _case(rng, moving_line)
+        mid, end = (_case(rng, moving_line)[1:] for _ in range(2))
+        bridles, winds = (bridle, mid[0], end[0]), (wind, mid[1], end[1])
+        assert (state_derivative(params, x, bridle, wind, SCALAR)
+                == state_derivative(params, x, bridle, wind, GENERIC))
+        assert (line_tension(params, x, bridle, wind, SCALAR)
+                == line_tension(params, x, bridle, wind, GENERIC))
+        events = flight_events(params, x, bridle, wind, SCALAR)
+        assert events == flight_events(params, x, bridle, wind, GENERIC)
+        assert (rk4_step(params, x, 0.01, bridles, winds, SCALAR)
+                == rk4_step(params, x, 0.01, bridles, winds, GENERIC))
+        stalled += events["stall"] < 0
+    # Both branches of the flat plate's stall law are exercised; the linear law never stalls.
+    assert 30 < stalled < 270 if math.isfinite(params.alpha_stall) else stalled == 0
+    layout = ("state", "bridle", "float")
+    assert scalar_kernel(state_derivative, params, layout, not moving_line) is not None
+
+
+def test_a_flight_is_the_same_flight_bit_for_bit() -> None:
+    params = KITES["table1"]
+
+    def fly(xp: SimpleNamespace) -> list[tuple[float, ...]]:
+        # simulate's fixed-step loop, as it calls rk4_step, with ``xp`` for SCALAR.
+        x = (0.9, 0.0, 0.1, 0.0)
+        out = [x]
+        for i in range(2000):
+            t = i * 0.01
+            bridles = tuple(Bridle(0.7 + 0.1 * math.sin(s), 1.0, 0.1 * math.cos(s),
+                                   -0.1 * math.sin(s)) for s in (t, t + 0.005, t + 0.01))
+            x = rk4_step(params, x, 0.01, bridles, (6.0 + math.sin(t), 6.0, 6.0), xp)
+            out.append(x)
+        return out
+
+    assert fly(SCALAR) == fly(GENERIC)
+
+
+def test_tabulated_aerodynamics_keep_the_generic_path() -> None:
+    alpha = np.radians([-90.0, 0.0, 90.0])
+    params = KiteParams(aero=TabulatedAero(alpha, [-1.2, 0.0, 1.2], [0.5, 0.2, 0.5]))
+    assert scalar_kernel(state_derivative, params, ("state", "bridle", "float"), True) is None
+    x, bridle = (0.9, 0.1, 0.1, -0.2), Bridle(0.8, 1.0)
+    assert (state_derivative(params, x, bridle, 6.0, SCALAR)
+            == state_derivative(params, x, bridle, 6.0, GENERIC))
+    assert simulate(params, 1.0, 0.8, 6.0, x, dt=0.01).x.shape == (101, 4)
+
+
+def test_clear_kernels_traces_the_model_again() -> None:
+    params = KITES["table1"]
+    layout = ("state", "bridle", "float")
+    first = scalar_kernel(state_derivative, params, layout, True)
+    assert scalar_kernel(state_derivative, params, layout, True) is first
+    scalar_math.clear_kernels()
+    again = scalar_kernel(state_derivative, params, layout, True)
+    assert again is not None and again is not first
