@@ -23,10 +23,10 @@ from kite_ros.model import (
     flight_events,
     line_tension,
     rk4_step,
+    scalar_math,
     simulate,
     state_derivative,
 )
-from kite_ros.model import scalar_math
 from kite_ros.model.scalar_math import SCALAR, scalar_kernel
 
 #: The same functions as SCALAR, but not SCALAR: the model functions run their own bodies.

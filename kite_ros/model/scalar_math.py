@@ -96,7 +96,7 @@ def _straight_line(function: Callable[..., Any], params: Any, layout: tuple[str,
     # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
     source = re.sub(r"\bnp\.(\w+)\(", r"\1(", source)
     namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
-    exec(compile(source, f"<{function.__name__} traced>", "exec"), namespace)  # noqa: S102
+    exec(compile(source, f"<{function.__name__} traced>", "exec"), namespace)
     return namespace["kernel"]  # type: ignore[no-any-return]
 
 
