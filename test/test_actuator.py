@@ -174,6 +174,17 @@ def test_command_must_be_finite_and_is_clamped_to_the_range():
     assert isinstance(motor.step(DT, 1.0)[0], Bridle)
 
 
+def test_a_command_past_the_end_stop_moves_the_motor_as_one_on_the_stop():
+    # The clamp acts on the command itself, not only at the stops: the approach is the same.
+    params = MotorParams(rate_limit=math.radians(600.0), accel_limit=math.radians(1.0e5))
+    past, on = BridleMotor(params, math.radians(60)), BridleMotor(params, math.radians(60))
+    past.set_command(params.delta_max + 0.5)
+    on.set_command(params.delta_max)
+    steps = [(past.advance(DT), on.advance(DT)) for _ in range(100)]
+    assert all(a == b for a, b in steps)
+    assert on.position == pytest.approx(params.delta_max, abs=1e-4)
+
+
 # --- the bridle-length reel: the same servo on r --------------------------------------------
 
 def run_reel(reel: Servo, seconds: float, dt: float = DT) -> np.ndarray:
