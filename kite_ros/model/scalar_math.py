@@ -9,7 +9,10 @@
   :mod:`kite_ros.compiled`) with the kite's parameters folded in: the same operations on the
   same floats in the same order, so the same results bit for bit, without the calls, the
   ``xp`` look-ups and the :class:`~kite_ros.model.Bridle` field reads of each evaluation
-  (an RK4 step of the Table 1 kite: ~60 → ~25 µs). Written once per kite and input layout.
+  (an RK4 step of the Table 1 kite: 51 → 31 µs of CPU on a loaded 2-core machine). Traced
+  once per kite, function and line (fixed or a winch's), in ~10 ms.
+- A function that branches in Python on a value, a model without closed forms (tabulated),
+  or a parameter object that is not a KiteParams keeps the generic path.
 """
 
 from __future__ import annotations
