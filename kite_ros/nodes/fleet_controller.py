@@ -112,7 +112,7 @@ class FleetControllerNode(KiteNode):
         else:
             self.create_timer(1.0 / configs[0].rate_hz, self._on_timer)
         self.get_logger().info(
-            f"{len(configs)} kites, law {configs[0].law_spec}, holding Q at "
+            f"{len(configs)} kites, law {configs[0].law_label}, holding Q at "
             + ", ".join(f"{c.setpoint:.3f}" for c in configs) + " m, "
             + ("lockstep" if lockstep else f"{configs[0].rate_hz:g} Hz"))
 
