@@ -595,6 +595,9 @@ def _parser() -> argparse.ArgumentParser:
                                   "large gusts, pumping")
     winch.add_argument("--quick", action="store_true",
                        help="fewer line lengths, a coarse envelope, short gusts, one cycle")
+    winch.add_argument("--gust-bound", action="store_true",
+                       help="also the large gusts' optimal-plan bound, the wind known (about "
+                            "40 min of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
@@ -663,7 +666,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.command == "winch":
                 from kite_ros.analysis.winch_study import run_winch
 
-                files += run_winch(params, out, progress, args.quick)
+                files += run_winch(params, out, progress, args.quick, args.gust_bound)
     except (_InputError, BagError, EnsembleError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

@@ -397,11 +397,12 @@ def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
     return rows, flight
 
 
-def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False) -> list[Any]:
+def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
+              bound: bool = False) -> list[Any]:
     """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
 
-    ``quick``: fewer line lengths, a coarse envelope, 100 s gusts without their optimal-plan
-    bound (:func:`gust_bound`), one pumping cycle.
+    ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle. ``bound``:
+    the large gusts' optimal-plan bound too (:func:`gust_bound`, ~40 min of CPU for the two).
     """
     import matplotlib.pyplot as plt
 
@@ -468,7 +469,7 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False) 
     progress.say("large gusts: " + "; ".join(
         f"{r['wind']}/{r['actuators']} peak {r['peak_error_m']:.2f} m {r['ended_by']}"
         for r in gust_rows))
-    if not quick:  # the optimal plans: several minutes of CPU each
+    if bound:  # the optimal plans: 6 and 36 min of CPU
         bound_rows = [gust_bound(params, name)[0] for name in GUST_WINDS]
         files.append(write_csv(out / "winch_gust_bound.csv", bound_rows))
         progress.say("large gusts, best plan with the wind known: " + "; ".join(
