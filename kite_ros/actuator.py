@@ -246,7 +246,7 @@ class Servo:
         half = 0.5 * dt
         half_accel = 0.5 * accel
         end = (position + rate * dt + half_accel * dt * dt, rate + accel * dt, accel)
-        samples = ((position + rate * 0.0 + half_accel * 0.0 * 0.0, rate + accel * 0.0, accel),
+        samples = ((position, rate, accel),
                    (position + rate * half + half_accel * half * half, rate + accel * half,
                     accel),
                    end)

@@ -118,18 +118,18 @@ def parse_law_settings(text: str) -> tuple[tuple[str, Any], ...]:
     """
     pairs: dict[str, Any] = {}
     for item in filter(None, (part.strip() for part in text.split(","))):
-        name, sep, text = item.partition("=")
+        name, sep, given = item.partition("=")
         name = name.strip()
         if not sep or not re.fullmatch(r"[A-Za-z_]\w*", name):
             raise ValueError(f"law_settings: {item!r} is not name=value")
         if name in pairs:
             raise ValueError(f"law_settings: {name} is given twice")
         try:
-            value = yaml.safe_load(text) if text.strip() else None
+            value = yaml.safe_load(given) if given.strip() else None
         except yaml.YAMLError:
             value = None
         if not isinstance(value, (bool, int, float, str)):
-            raise ValueError(f"law_settings: {name}={text!r} is not a number, true/false or "
+            raise ValueError(f"law_settings: {name}={given!r} is not a number, true/false or "
                              f"a word")
         pairs[name] = value
     return tuple(pairs.items())

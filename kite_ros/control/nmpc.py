@@ -748,8 +748,8 @@ class Nmpc:
         Raises ``ValueError`` for a non-finite measurement.
         """
         m = measurement
-        values = (m.wind, m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.r,
-                  *self._applied(m), m.line_rate)
+        values = (m.wind, m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.r, *self._applied(m),
+                  m.line_rate)
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"NMPC: non-finite measurement {m}")
         nz, nu, n = self._nz, self._nu, self.intervals

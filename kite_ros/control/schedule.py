@@ -36,7 +36,7 @@ from kite_ros.model import (
     pitch_balance,
     state_derivative,
 )
-from kite_ros.model.equilibrium import grid_roots
+from kite_ros.model.equilibrium import grid_roots, line_angle_pitches
 from kite_ros.model.memo import memoized
 from kite_ros.model.scalar_math import SCALAR
 
@@ -105,12 +105,10 @@ def pitch_roots(params: KiteParams, gamma: float, wind: float) -> list[float]:
     """The unstalled pitches (rad, ascending) whose equilibrium line angle (eq. 24) is Γ.
 
     Γ(θ) rises to a maximum and falls again, so a Γ below the top has two pitches: the low one
-    the paper's law takes, and the high one of the Hopf band near the top of the envelope.
+    the paper's law takes, and the high one of the Hopf band near the top of the envelope
+    (:func:`~kite_ros.model.equilibrium.line_angle_pitches`, all of them).
     """
-    top = min(params.alpha_stall, math.pi / 2) - 1e-9
-    grid = np.linspace(1e-6, top, 2001)
-    return grid_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
-                      lambda th: line_angle(params, th, wind, SCALAR) - gamma)
+    return list(line_angle_pitches(params, gamma, wind))
 
 
 def _pitch(params: KiteParams, gamma: float, wind: float, near: float | None) -> float:

@@ -32,6 +32,7 @@ __all__ = [
     "equilibria",
     "grid_roots",
     "line_angle",
+    "line_angle_pitches",
     "load_factor",
     "lowest_wind_for_line_angle",
     "minimum_wind",
@@ -241,6 +242,16 @@ def _unstalled_pitches(params: KiteParams) -> np.ndarray:
     return np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 2001)
 
 
+def line_angle_pitches(params: KiteParams, gamma: float, wind: float) -> Iterator[float]:
+    """The unstalled pitches θ (rad), lowest first, whose equilibrium line angle (eq. 24) is Γ.
+
+    Γ(θ) rises to a maximum and falls again, so a Γ below the top has two pitches: the low one
+    the kite flies (the paper's), the high one of the Hopf band near the top of the envelope.
+    """
+    return iter_roots(lambda th: line_angle(params, th, wind) - gamma, _unstalled_pitches(params),
+                      lambda th: line_angle(params, th, wind, SCALAR) - gamma)
+
+
 def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float:
     """The unstalled pitch θ (rad) whose equilibrium line angle (eq. 24) is Γ (rad).
 
@@ -248,9 +259,7 @@ def pitch_for_line_angle(params: KiteParams, gamma: float, wind: float) -> float
     """
     wind = float(check_wind(wind))
     check_line_angle(gamma)
-    grid = _unstalled_pitches(params)
-    root = next(iter_roots(lambda th: line_angle(params, th, wind) - gamma, grid,
-                           lambda th: line_angle(params, th, wind, SCALAR) - gamma), None)
+    root = next(line_angle_pitches(params, gamma, wind), None)
     if root is None:
         raise ValueError(
             f"no unstalled pitch gives a line angle of {math.degrees(gamma):.6g}° "
