@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from kite_ros.model import (
     minimum_wind,
     pitch_balance,
     simulate,
+    useful_equilibrium,
 )
 from kite_ros.model.checks import check_delta, check_in_range, check_wind
 from kite_ros.model.dynamics import (
@@ -39,6 +41,15 @@ from kite_ros.model.dynamics import (
     state_derivative,
 )
 from kite_ros.model.equilibrium import grid_roots
+from kite_ros.model.integrate import (
+    Schedule,
+    _checked,
+    _sample,
+    as_schedule,
+    flight_events,
+    rk4_batch,
+    rk4_step,
+)
 from kite_ros.model.memo import memoized
 from kite_ros.model.scalar_math import SCALAR
 from kite_ros.model.stability import eigenmodes
@@ -333,3 +344,348 @@ def test_eigenmodes_scale_each_vector_by_the_larger_of_l_gamma_and_r_theta(pitch
         scale = q[0] if abs(q[0]) * l >= abs(q[1]) * r else q[1]
         np.testing.assert_allclose(mode.vector, [q[0] / scale, lam * q[0] / scale,
                                                  q[1] / scale, lam * q[1] / scale], rtol=1e-9)
+
+
+# --- integrate.py -----------------------------------------------------------------------------
+# The schedules, the two integration paths and their events against hand formulas: the RK4
+# combination of state_derivative's stages, the central differences of a quartic, the grids the
+# paths sample, the fields of a Trajectory against the schedules it was given.
+
+DELTA_45 = math.radians(45)
+
+#: SCALAR's functions, but not SCALAR: the model functions run their own bodies, not the kernels.
+GENERIC = SimpleNamespace(**vars(SCALAR))
+
+
+def test_a_number_a_function_and_a_schedule_as_schedules():
+    constant = as_schedule(2)
+    assert constant.constant is True
+    assert [constant.value(t) for t in (0.0, 7.5)] == [2.0, 2.0]
+    assert type(constant.value(1.0)) is float
+    assert (constant.rate(3.0), constant.accel(3.0)) == (0.0, 0.0)
+    quartic = as_schedule(lambda t: np.float64(t) ** 4)
+    assert quartic.constant is False
+    assert quartic.value(2.0) == 16.0 and type(quartic.value(2.0)) is float
+    # Central differences of step h = 1e-4: (f(t+h) − f(t−h)) / 2h = 4t³ + 4th², exact but for
+    # rounding (~1e-11 here), and (f(t+h) − 2f(t) + f(t−h)) / h² = 12t² + 2h² (rounding ~4e-7).
+    h = 1e-4
+    assert quartic.rate(2.0) == pytest.approx(32.0 + 8.0 * h * h, abs=1e-9)
+    assert quartic.rate(-1.0) == pytest.approx(-4.0 - 4.0 * h * h, abs=1e-9)
+    assert quartic.accel(2.0) == pytest.approx(48.0, abs=1e-6)
+    assert quartic.accel(-1.0) == pytest.approx(12.0, abs=1e-6)
+    assert as_schedule(quartic) is quartic
+
+
+def test_checked_schedules_refuse_values_beyond_their_bounds_and_keep_the_rest():
+    ramp = as_schedule(lambda t: t)
+    checked = _checked(ramp, "x", (0.0, 1.0))
+    assert (checked.value(0.0), checked.value(1.0), checked.value(0.5)) == (0.0, 1.0, 0.5)
+    assert checked.rate is ramp.rate and checked.accel is ramp.accel
+    assert checked.constant is False
+    with pytest.raises(ValueError, match=r"^the x schedule returned 1\.5 at t = 1\.5 s$"):
+        checked.value(1.5)
+    with pytest.raises(ValueError, match=r"^the x schedule returned -0\.25 at t = -0\.25 s$"):
+        checked.value(-0.25)
+    undefined = _checked(as_schedule(lambda t: math.nan), "wind", (0.0, 1.0))
+    with pytest.raises(ValueError, match=r"^the wind schedule returned nan at t = 0\.123457 s$"):
+        undefined.value(0.1234567)
+    constant = as_schedule(5.0)  # simulate checks a constant itself, once
+    assert _checked(constant, "x", (0.0, 1.0)) is constant
+
+
+def _eq45():
+    params = KiteParams()
+    return params, useful_equilibrium(params, DELTA_45, 6.0)
+
+
+def test_simulate_refuses_bad_durations_steps_and_initial_states():
+    params, eq = _eq45()
+    for t_final in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match=rf"^t_final must be positive and finite, got "
+                                             rf"{re.escape(str(t_final))}$"):
+            simulate(params, t_final, DELTA_45, 6.0, x0=eq.state, dt=0.01)
+    for dt in (0.0, -0.01, 1.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match=rf"^dt must be in \(0, 1\] s, got "
+                                             rf"{re.escape(str(dt))}$"):
+            simulate(params, 0.1, DELTA_45, 6.0, x0=eq.state, dt=dt)
+    one = simulate(params, 0.5, DELTA_45, 6.0, x0=eq.state, dt=1.0)  # dt = 1 s is allowed
+    assert one.t.tolist() == [0.0, 1.0]
+    np.testing.assert_allclose(one.x[-1], eq.state, atol=1e-9)  # at rest, it stays there
+    for x0 in ([0.9, 0.0, 0.1], [0.9, 0.0, 0.1, 0.0, 0.0], [0.9, math.inf, 0.1, 0.0]):
+        with pytest.raises(ValueError, match=r"^x0 must be 4 finite numbers \(Γ, Γ̇, θ, θ̇\), "
+                                             r"got \["):
+            simulate(params, 0.1, DELTA_45, 6.0, x0=x0, dt=0.01)
+
+
+def test_simulate_checks_each_schedule_by_its_name_and_bounds():
+    params, eq = _eq45()
+
+    def fly(**inputs):
+        args = {"delta": DELTA_45, "wind": 6.0, **inputs}
+        return simulate(params, 0.05, args.pop("delta"), args.pop("wind"), x0=eq.state, dt=0.01,
+                        **args)
+
+    def after(t0, before, later):
+        return lambda t: before if t < t0 else later
+
+    cases = [
+        ({"delta": after(0.02, DELTA_45, 3.5)}, "the delta schedule returned 3.5 at t = 0.02 s"),
+        ({"bridle_length": after(0.02, 1.0, 100.5)},
+         "the r schedule returned 100.5 at t = 0.02 s"),
+        ({"bridle_length": after(0.02, 1.0, -0.1)}, "the r schedule returned -0.1 at t = 0.02 s"),
+        ({"l": after(0.02, 100.0, 0.5)}, "the l schedule returned 0.5 at t = 0.02 s"),
+        ({"l": after(0.02, 100.0, 10000.5)}, "the l schedule returned 10000.5 at t = 0.02 s"),
+        ({"wind": after(0.02, 6.0, 60.5)}, "the wind schedule returned 60.5 at t = 0.02 s"),
+        ({"wind": after(0.02, 6.0, -0.5)}, "the wind schedule returned -0.5 at t = 0.02 s"),
+        # constants, checked once: the line within (r, 10 km], the bridle within [0, l]
+        ({"l": 1.0}, "l must be within (1, 10000] m, got 1.0"),
+        ({"l": 10000.000000000002}, "l must be within (1, 10000] m, got 10000.000000000002"),
+        ({"bridle_length": -0.5}, "bridle length r must be within [0, 100] m, got -0.5"),
+        ({"bridle_length": 100.5}, "bridle length r must be within [0, 100] m, got 100.5"),
+        ({"bridle_length": math.nan}, "bridle length r must be finite, got nan"),
+        ({"delta": 0.0}, "delta"),
+        ({"wind": 60.5}, "wind (W0) must be within [0, 60] m/s, got 60.5"),
+    ]
+    for inputs, words in cases:
+        with pytest.raises(ValueError, match=re.escape(words)):
+            fly(**inputs)
+    # on their bounds, and within them, they fly
+    assert fly(l=10000.0).l.tolist() == [10000.0] * 6
+    assert fly(wind=after(0.02, 6.0, 60.0)).wind.tolist() == [6.0] * 2 + [60.0] * 4
+    assert fly(wind=0.0).wind.tolist() == [0.0] * 6
+    assert fly(bridle_length=lambda t: 0.9 + t).r == pytest.approx(0.9 + np.arange(6) * 0.01,
+                                                                    rel=1e-15)
+
+
+def test_a_run_without_x0_starts_at_the_equilibrium_of_its_inputs_at_zero():
+    params = KiteParams()
+    delta, wind, r = (lambda t: DELTA_45 + 0.1 * t), (lambda t: 6.0 + t), (lambda t: 1.2 - 0.1 * t)
+    for dt in (0.01, None):
+        traj = simulate(params, 0.05, delta, wind, dt=dt, bridle_length=r)
+        eq = useful_equilibrium(params, DELTA_45, 6.0, 1.2)
+        np.testing.assert_array_equal(traj.x[0], eq.state)
+
+
+def test_the_fixed_step_grid_and_its_half_step_samples():
+    params, eq = _eq45()
+    asked = []
+
+    def wind(t):
+        asked.append(np.array(t, dtype=float))
+        return 6.0 + 0.0 * np.asarray(t)
+
+    traj = simulate(params, 0.3, DELTA_45, wind, x0=eq.state, dt=0.1)  # 0.3 / 0.1 = 2.99…96
+    np.testing.assert_array_equal(traj.t, np.arange(4) * 0.1)
+    # a vectorised profile is asked at t = 0 (checked), once at the 2n + 1 half steps and once
+    # at the output times
+    assert len(asked) == 3 and asked[0] == 0.0
+    np.testing.assert_array_equal(asked[1], np.arange(7) * 0.05)
+    np.testing.assert_array_equal(asked[2], traj.t)
+    assert len(simulate(params, 1.0, DELTA_45, 6.0, x0=eq.state, dt=0.1).t) == 11  # 10.0…02
+    short = simulate(params, 0.25, DELTA_45, 6.0, x0=eq.state, dt=0.1)
+    np.testing.assert_array_equal(short.t, np.arange(4) * 0.1)  # the last step passes t_final
+
+
+def test_wind_samples_of_numbers_and_of_profiles_of_arrays_or_floats():
+    times = np.array([0.0, 0.25, 0.5, 0.75])
+    assert _sample(6, times).tolist() == [6.0] * 4
+    assert _sample(lambda t: 6.0 + t, times).tolist() == [6.0, 6.25, 6.5, 6.75]
+    # a profile of floats only: asked at each time (its branch cannot take an array)
+    assert _sample(lambda t: 6.0 if t < 0.5 else 7.0, times).tolist() == [6.0, 6.0, 7.0, 7.0]
+    assert _sample(lambda t: math.sqrt(36.0 + t), times)[1] == math.sqrt(36.25)  # TypeError
+    assert _sample(lambda t: 5.0, times).tolist() == [5.0] * 4  # one number for the array
+    assert _sample(lambda t: np.full(times.shape, 0.0) + np.where(t > 0.6, MAX_SPEED, 0.0),
+                   times).tolist() == [0.0, 0.0, 0.0, MAX_SPEED]  # both bounds included
+    bad = lambda t: np.where(t > 0.6, -1.0, np.where(t > 0.4, 60.5, 6.0))  # noqa: E731
+    with pytest.raises(ValueError, match=r"^the wind schedule returned 60\.5 at t = 0\.5 s$"):
+        _sample(bad, times)
+    with pytest.raises(ValueError, match=r"^the wind schedule returned nan at t = 0\.25 s$"):
+        _sample(lambda t: math.nan if t > 0.1 else 6.0, times)
+
+
+def _rk4_by_hand(params, x, dt, bridles, winds):
+    """Classical RK4 written out: stages at the start, twice the middle, the end; 1-2-2-1 / 6."""
+    x = np.array(x, dtype=float)
+    k1 = np.array(state_derivative(params, tuple(x), bridles[0], winds[0], GENERIC))
+    k2 = np.array(state_derivative(params, tuple(x + dt / 2 * k1), bridles[1], winds[1], GENERIC))
+    k3 = np.array(state_derivative(params, tuple(x + dt / 2 * k2), bridles[1], winds[1], GENERIC))
+    k4 = np.array(state_derivative(params, tuple(x + dt * k3), bridles[2], winds[2], GENERIC))
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@pytest.mark.parametrize("line", [None, 97.0], ids=["fixed_line", "winch"])
+def test_one_rk4_step_is_the_classical_formula_on_its_three_inputs(line):
+    params = KiteParams()
+    x, dt = (0.9, 0.05, 0.3, -0.4), 0.02
+    moving = {} if line is None else {"l_rate": 0.7, "l_accel": -0.3}
+    bridles = tuple(Bridle(0.8 + 0.01 * k, 1.0 + 0.02 * k, 0.3 - 0.1 * k, 2.0 * k, -0.1, 0.5,
+                           None if line is None else line + 0.1 * k, **moving) for k in range(3))
+    winds = (6.0, 6.5, 7.5)
+    expected = _rk4_by_hand(params, x, dt, bridles, winds)
+    generic = rk4_step(params, x, dt, bridles, winds, GENERIC)
+    np.testing.assert_allclose(generic, expected, rtol=1e-14, atol=1e-15)
+    # the kernel of SCALAR is the function's own body traced: the same floats, bit for bit
+    assert rk4_step(params, x, dt, bridles, winds) == generic
+    assert [type(v) for v in rk4_step(params, x, dt, bridles, winds)] == [float] * 4
+    # numpy: two kites at once, each its own step
+    other = (1.1, -0.2, 0.2, 0.3)
+    stacked = tuple(np.array(pair) for pair in zip(x, other))
+    both = rk4_step(params, stacked, dt, bridles, winds, np)
+    np.testing.assert_allclose(np.array(both)[:, 0], expected, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.array(both)[:, 1],
+                               _rk4_by_hand(params, other, dt, bridles, winds),
+                               rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("line", [None, 97.0], ids=["fixed_line", "winch"])
+def test_scalar_steps_and_events_run_their_kernels(monkeypatch, line):
+    """With SCALAR, rk4_step and flight_events run as traced straight-line code (the
+    simulator's speed): once traced, a call evaluates no model function."""
+    from kite_ros.model import integrate
+
+    params = KiteParams()
+    x = (0.9, 0.05, 0.3, -0.4)
+    bridle = Bridle(0.8, 1.0, l=line)
+    rk4_step(params, x, 0.01, (bridle,) * 3, (6.0,) * 3)  # traced here, if not before
+    flight_events(params, x, bridle, 6.0, SCALAR)
+    calls = []
+
+    def counted(function):
+        def wrapper(*args, **kwargs):
+            calls.append(function.__name__)
+            return function(*args, **kwargs)
+        return wrapper
+
+    for name in ("state_derivative", "airflow", "com_position"):
+        monkeypatch.setattr(integrate, name, counted(getattr(integrate, name)))
+    step = rk4_step(params, x, 0.01, (bridle,) * 3, (6.0,) * 3)
+    events = flight_events(params, x, bridle, 6.0, SCALAR)
+    assert calls == []
+    assert step == rk4_step(params, x, 0.01, (bridle,) * 3, (6.0,) * 3, GENERIC)
+    assert events == flight_events(params, x, bridle, 6.0, GENERIC)
+    assert calls == ["state_derivative"] * 4 + ["airflow", "com_position"]  # the generic path
+
+
+def test_flight_events_are_the_stall_margin_the_zenith_angle_and_the_height():
+    params = KiteParams()
+    x = np.array([[0.9, 1.5, -0.01], [0.0, 0.1, -2.0], [0.3, 0.5, 0.2], [0.0, -1.0, 0.4]])
+    bridle = Bridle(np.array([0.8, 0.9, 0.7]), np.array([1.0, 1.2, 0.9]),
+                    l=np.array([100.0, 50.0, 20.0]))
+    wind = np.array([6.0, 8.0, 3.0])
+    events = flight_events(params, x, bridle, wind)
+    _, alpha = airflow(params, x, bridle, wind)
+    np.testing.assert_allclose(events["stall"], params.alpha_stall - np.abs(alpha), rtol=1e-15)
+    np.testing.assert_allclose(events["zenith"], math.pi / 2 - x[0], rtol=1e-15)
+    height = bridle.l * np.sin(x[0]) + bridle.r * np.sin(bridle.delta - x[2])
+    np.testing.assert_allclose(events["ground"], height, rtol=1e-14)
+    for k in range(3):  # one kite at a time in floats: the same three numbers
+        one = flight_events(params, tuple(x[:, k]), Bridle(*(f[k] for f in bridle[:2]),
+                                                           l=bridle.l[k]), wind[k], SCALAR)
+        assert list(one) == ["stall", "zenith", "ground"]
+        assert [one[n] for n in one] == pytest.approx([events[n][k] for n in one], rel=1e-13)
+
+
+def test_batch_of_kites_in_a_wind_of_time_against_single_kites():
+    """rk4_batch takes the wind at t, t + dt/2 and t + dt of each step; a non-integer r."""
+    params = KiteParams(r=1.3)
+    deltas = [1, 1]  # ints, as a person might pass them: taken as floats (rad)
+    x0 = np.stack([useful_equilibrium(params, 1.0, 6.0).state + [0.02 * k, 0, 0, 0]
+                   for k in range(2)], axis=1)
+
+    def wind(t):
+        return 6.0 + 2.0 * math.sin(3.0 * t)
+
+    times, states = rk4_batch(params, x0, 1.0, 0.01, deltas,
+                              lambda t: np.array([wind(t), wind(t) + 1.0]))
+    np.testing.assert_array_equal(times, np.arange(101) * 0.01)
+    assert states.shape == (101, 4, 2)
+    for k in range(2):
+        single = simulate(params, 1.0, 1.0, (lambda t, k=k: wind(t) + k), x0=x0[:, k], dt=0.01)
+        np.testing.assert_allclose(states[:, :, k], single.x, rtol=0, atol=1e-12)
+    # a wind given as a number
+    _, steady = rk4_batch(params, x0, 0.1, 0.01, deltas, 6.0)
+    single = simulate(params, 0.1, 1.0, 6.0, x0=x0[:, 1], dt=0.01)
+    np.testing.assert_allclose(steady[:, :, 1], single.x, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dt", [0.01, None], ids=["fixed", "adaptive"])
+def test_a_trajectory_holds_the_inputs_it_flew(dt):
+    """δ, r, l and W0 of each sample are the schedules' values; the tension is the line's with
+    the schedules' rates; the altitude is l·sin Γ + r·sin(δ − θ)."""
+    params, eq = _eq45()
+    w = 2.0
+
+    def moving(value, amplitude):
+        return Schedule(lambda t: value + amplitude * math.sin(w * t),
+                        lambda t: amplitude * w * math.cos(w * t),
+                        lambda t: -amplitude * w * w * math.sin(w * t))
+
+    delta, r, line = moving(DELTA_45, 0.02), moving(1.0, 0.02), moving(100.0, 0.5)
+
+    def wind(t):
+        return 6.0 + 0.5 * np.sin(t)
+
+    traj = simulate(params, 0.5, delta, wind, x0=eq.state, dt=dt, bridle_length=r, l=line,
+                    max_step=0.1)
+    t, x = traj
+    assert t is traj.t and x is traj.x
+    n = 51 if dt else 6
+    np.testing.assert_allclose(t, np.linspace(0.0, 0.5, n), rtol=1e-15, atol=1e-15)
+    assert traj.params is params and traj.events == [] and traj.ended_by is None
+    np.testing.assert_array_equal(traj.delta, [delta.value(s) for s in t])
+    np.testing.assert_array_equal(traj.r, [r.value(s) for s in t])
+    np.testing.assert_array_equal(traj.l, [line.value(s) for s in t])
+    np.testing.assert_array_equal(traj.wind, wind(t))
+    for k in (0, n // 2, n - 1):
+        bridle = Bridle(delta.value(t[k]), r.value(t[k]), delta.rate(t[k]), delta.accel(t[k]),
+                        r.rate(t[k]), r.accel(t[k]), line.value(t[k]), line.rate(t[k]),
+                        line.accel(t[k]))
+        assert traj.tension[k] == pytest.approx(
+            line_tension(params, tuple(x[k]), bridle, wind(t[k]), GENERIC), rel=1e-12)
+    height = traj.l * np.sin(x[:, 0]) + traj.r * np.sin(traj.delta - x[:, 2])
+    np.testing.assert_allclose(traj.altitude, height, rtol=1e-14)
+    assert traj.altitude[0] > 60.0
+
+
+def test_the_adaptive_output_grid_is_every_max_step_at_most():
+    params, eq = _eq45()
+    grid = simulate(params, 1.0, DELTA_45, 6.0, x0=eq.state, max_step=0.1).t
+    np.testing.assert_allclose(grid, np.linspace(0.0, 1.0, 11), rtol=0, atol=1e-15)
+    assert len(simulate(params, 0.95, DELTA_45, 6.0, x0=eq.state, max_step=0.1).t) == 11
+    assert simulate(params, 0.05, DELTA_45, 6.0, x0=eq.state, max_step=0.2).t.tolist() == [
+        0.0, 0.05]
+
+
+@pytest.mark.parametrize("dt", [0.001, None], ids=["fixed", "adaptive"])
+def test_events_are_the_sign_changes_of_the_event_functions(dt):
+    """A nose-up kick stalls the kite and unstalls it; with no wind it then falls. Each event
+    is a sign change of flight_events between two output samples (the fixed path reports it
+    at the step that crossed, the adaptive path at its root, between the samples)."""
+    params, eq = _eq45()
+    traj = simulate(params, 30.0, DELTA_45, lambda t: 6.0 if t < 1.0 else 0.0,
+                    x0=eq.state + [0, 0, 0, 8.0], dt=dt, max_step=0.01)
+    assert traj.ended_by == "ground"
+    names = [name for _, name in traj.events]
+    assert names.count("stall") >= 2 and names[-1] == "ground" and "zenith" not in names
+    times = [te for te, _ in traj.events]
+    assert times == sorted(times) and times[-1] == traj.t[-1]
+    values = flight_events(params, traj.x.T, Bridle(traj.delta, traj.r), traj.wind)
+    for name in ("stall", "ground"):
+        crossings = np.nonzero(np.diff(values[name] > 0))[0]
+        found = [te for te, n in traj.events if n == name]
+        if dt is None:  # the root is between the samples, the last (terminal) one on it
+            assert len(found) == len(crossings) or name == "ground"
+            for te, i in zip(found, crossings):
+                assert traj.t[i] <= te <= traj.t[i + 1]
+        else:
+            np.testing.assert_array_equal(found, traj.t[crossings + 1])
+    assert traj.altitude[-1] == pytest.approx(0.0, abs=1e-6 if dt is None else 0.05)
+    if dt is None:
+        assert np.all(np.diff(traj.t) > 0)
+
+
+def test_a_state_that_overflows_stops_the_fixed_step_path_with_its_time():
+    params, _ = _eq45()
+    with pytest.raises(FloatingPointError,
+                       match=r"^the state became non-finite at t = 0\.01 s$"):
+        simulate(params, 0.05, DELTA_45, 6.0, x0=[0.5, 1e155, 0.3, 0.0], dt=0.01)

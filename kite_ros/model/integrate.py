@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from kite_ros.model.checks import DELTA_RANGE, WIND_RANGE, check_delta, check_wind
+from kite_ros.model.checks import DELTA_RANGE, WIND_RANGE, check_delta, check_in_range, check_wind
 from kite_ros.model.dynamics import (
     Bridle,
     airflow,
@@ -393,6 +393,9 @@ def simulate(
     wind_at = _checked(as_schedule(wind), "wind", WIND_RANGE).value
     check_delta(delta_s.value(0.0))
     check_wind(wind_at(0.0))
+    # A constant r skips _checked's per-value check: a negative one flew silently, a NaN one
+    # hung the adaptive path.
+    check_in_range("bridle length r", r_s.value(0.0), 0.0, params.l, "m")
     if x0 is None:
         x0 = useful_equilibrium(params, delta_s.value(0.0), wind_at(0.0), r_s.value(0.0)).state
     x0 = np.asarray(x0, dtype=float)
