@@ -818,3 +818,297 @@ def test_wind_table_started_next_to_its_first_or_last_wind_still_builds_it():
             table = WindTable([1.0, 2.0, 3.0], 2.0, _rows([], 0.0, 99.0))
             row, _, off = lookup(table, wind)
             assert not np.any(off) and np.ravel(row)[0] == pytest.approx(expected)
+
+
+# --- fly.py -----------------------------------------------------------------------------------
+# The closed loop's bookkeeping against what it was given: a scripted law whose answers and
+# errors are chosen, the zero-order hold of its commands, the wind of each step, the events,
+# the arrays of a Flight; fly_on's arguments and the law it builds (an import path to a law
+# defined here records how it was built).
+
+from kite_ros.actuator import MotorParams as _MotorParams  # noqa: E402
+from kite_ros.control.fly import (  # noqa: E402
+    PHYSICS_DT,
+    DelayedSensors,
+    FlightEvent,
+    _with_slack_events,
+    closed_loop,
+    fly,
+    fly_on,
+    true_measurement,
+)
+from kite_ros.model import line_tension, simulate  # noqa: E402
+from kite_ros.simulation import KiteSimulation  # noqa: E402
+from kite_ros.wind import Anemometer  # noqa: E402
+
+DELTA_55 = math.radians(55)
+
+
+class Scripted:
+    """A law that answers its script in turn (the last answer from then on); an exception in
+    the script is raised instead. Records what it is given."""
+
+    built: list = []  # noqa: RUF012  (fly_on's import-path law: how each one was built)
+
+    def __init__(self, params=None, limits=None, setpoint=50.0, period=None, script=None):
+        Scripted.built.append((params, limits, setpoint, period))
+        self.setpoint = setpoint
+        self.script = list(script or [Command(DELTA_55, 1.0)])
+        self.seen: list[Measurement] = []
+        self.reset_with = None
+
+    def reset(self, measurement):
+        self.reset_with = measurement
+
+    def update(self, measurement):
+        self.seen.append(measurement)
+        answer = self.script[min(len(self.seen), len(self.script)) - 1]
+        if isinstance(answer, Exception):
+            raise answer
+        return answer
+
+
+def _sim(winch=None, state=None, reel=None):
+    return KiteSimulation(KiteParams(), _MotorParams(), PHYSICS_DT, DELTA_55, 6.0, state, reel,
+                          winch)
+
+
+def test_true_measurement_reads_the_simulation_as_it_is():
+    for winch in (None, WinchParams()):
+        sim = _sim(winch)
+        if winch is not None:
+            sim.winch.set_command(101.0)
+        sim.motor.set_command(math.radians(58))
+        sim.advance(5, 6.5)
+        m = true_measurement(sim, 7.25)
+        bridle = sim.bridle
+        assert (m.t, m.wind) == (sim.t, 7.25)
+        assert (m.gamma, m.gamma_rate, m.theta, m.theta_rate) == sim.state
+        assert (m.delta, m.r, m.delta_rate, m.r_rate) == (bridle.delta, bridle.r,
+                                                          bridle.delta_rate, bridle.r_rate)
+        assert m.delta_rate > 0.0
+        if winch is None:
+            assert (m.line_length, m.line_rate) == (None, 0.0)
+            assert m.altitude_q == 100.0 * math.sin(sim.state[0])
+        else:
+            assert (m.line_length, m.line_rate) == (bridle.l, bridle.l_rate)
+            assert m.line_rate > 0.0 and m.line_length > 100.0
+            assert m.altitude_q == bridle.l * math.sin(sim.state[0])
+
+
+def test_delayed_sensors_read_what_was_seen_delay_seconds_before():
+    for delay, words in ((-0.01, "-0.01"), (math.nan, "nan"), (math.inf, "inf")):
+        with pytest.raises(ValueError,
+                           match=rf"^delay must be finite and non-negative, got {words}$"):
+            DelayedSensors(delay)
+    sim = _sim()
+    sensors = DelayedSensors(0.03, Anemometer())
+    readings, truths = [], []
+    for k in range(8):
+        truths.append(true_measurement(sim, 6.0 + k))
+        readings.append(sensors(sim, 6.0 + k))
+        sim.motor.set_command(DELTA_55 + 0.01 * k)
+        sim.advance(1, 6.0)
+    for k, reading in enumerate(readings):
+        assert reading.t == truths[k].t  # stamped when read
+        seen = truths[max(0, k - 3)]  # three steps of 0.01 s before, the oldest one until then
+        assert replace(reading, t=seen.t) == seen
+    assert DelayedSensors(0.0)(sim, 6.0) == true_measurement(sim, 6.0)
+    noisy = DelayedSensors(0.0, Anemometer(noise_std=0.5, seed=3))
+    expected = Anemometer(noise_std=0.5, seed=3).measure(6.0)
+    assert noisy(sim, 6.0).wind == expected
+
+
+def test_closed_loop_refuses_a_bad_duration_or_period():
+    for t_final in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match=r"^t_final must be positive and finite, got "):
+            closed_loop(_sim(), Scripted(), lambda t: 6.0, t_final, 0.05)
+    for period in (0.015, 0.004, 0.0500001):
+        with pytest.raises(ValueError, match=rf"^the control period \({period:g} s\) must be a "
+                                             r"whole number of physics steps \(0\.01 s\)$"):
+            closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, period)
+    assert len(closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, 0.01).t) == 11
+
+
+def test_closed_loop_holds_each_answer_for_a_period_and_records_the_flight():
+    sim = _sim()
+    x0 = sim.state
+    answers = [Command(DELTA_55, 1.0), Command(DELTA_55, 1.0, delta_saturated=True),
+               ValueError("no answer"), ValueError("still none"), Command(DELTA_55, 1.0)]
+    law = Scripted(script=answers)
+    flight = closed_loop(sim, law, lambda t: 6.0, 0.2, 0.04)
+    np.testing.assert_array_equal(flight.t, np.arange(21) * 0.01)
+    assert law.reset_with == true_measurement(_sim(), 6.0)
+    assert [m.t for m in law.seen] == pytest.approx([0.0, 0.04, 0.08, 0.12, 0.16, 0.2])
+    assert law.seen[1] == true_measurement(_sim_after(4), 6.0)
+    # the answer of each period held over its four steps; an error keeps the last command
+    assert flight.saturated.tolist() == [False] * 4 + [True] * 12 + [False] * 5
+    assert flight.events == [FlightEvent(pytest.approx(0.08), "law_error", "no answer"),
+                             FlightEvent(pytest.approx(0.16), "law_recovered", "")]
+    assert flight.delta_command.tolist() == [DELTA_55] * 21
+    assert flight.r_command.tolist() == [1.0] * 21 and flight.l_command.tolist() == [100.0] * 21
+    # δ held where the motor rests: the kite flies as simulate flies it, step for step
+    reference = simulate(KiteParams(), 0.2, DELTA_55, 6.0, x0=x0, dt=0.01)
+    np.testing.assert_allclose(flight.x, reference.x, rtol=0, atol=1e-12)
+    assert flight.delta.tolist() == [DELTA_55] * 21 and flight.r.tolist() == [1.0] * 21
+    assert flight.l.tolist() == [100.0] * 21
+    np.testing.assert_allclose(flight.altitude_q, 100.0 * np.sin(flight.x[:, 0]), rtol=1e-15)
+    np.testing.assert_allclose(flight.tension, line_tension(
+        KiteParams(), flight.x.T, Bridle(flight.delta, flight.r), flight.wind), rtol=1e-13)
+    assert flight.setpoint.tolist() == [50.0] * 21
+    assert flight.winch_power.tolist() == [0.0] * 21
+    np.testing.assert_allclose(flight.error, flight.altitude_q - 50.0, rtol=0, atol=0)
+
+
+def _sim_after(steps):
+    sim = _sim()
+    sim.advance(steps, 6.0)
+    return sim
+
+
+def test_closed_loop_winds_setpoints_and_a_first_answer_that_fails():
+    """W(0) before the first step, then each step's mid-step wind; the law's setpoint as it
+    changes; the motors' first positions while the law has not answered."""
+    sim = _sim()
+
+    def wind(t):
+        return 6.0 + t
+
+    class Moving(Scripted):
+        def update(self, measurement):
+            self.setpoint = 50.0 + measurement.t
+            return super().update(measurement)
+
+    law = Moving(script=[ValueError("not yet"), Command(math.radians(60), 1.0)])
+    flight = closed_loop(sim, law, wind, 0.1, 0.05)
+    assert flight.wind.tolist() == pytest.approx([6.0] + [6.005 + 0.01 * k for k in range(10)],
+                                                 rel=1e-15)
+    assert [m.wind for m in law.seen] == pytest.approx([6.0, 6.05, 6.1], rel=1e-15)
+    assert law.reset_with.wind == 6.0
+    assert flight.delta_command.tolist() == [DELTA_55] * 5 + [math.radians(60)] * 6
+    assert flight.setpoint.tolist() == pytest.approx([50.0] * 5 + [50.05] * 5 + [50.1])
+    assert flight.events[0] == FlightEvent(0.0, "law_error", "not yet")
+    assert flight.events[1].kind == "law_recovered" and flight.events[1].t == pytest.approx(0.05)
+    assert flight.delta[-1] > DELTA_55  # the motor follows the command
+
+
+def test_closed_loop_stops_where_the_kite_freezes():
+    sim = _sim(state=(math.radians(89.5), 0.1, 0.2, 0.0))
+    flight = closed_loop(sim, Scripted(), lambda t: 6.0, 1.0, 0.05)
+    assert flight.events[-1].kind == "frozen" and flight.events[-1].message == "zenith"
+    n = len(flight.t)
+    assert 1 < n < 101 and flight.events[-1].t == pytest.approx(n * 0.01)
+    assert len(flight.x) == len(flight.tension) == len(flight.wind) == n
+    assert np.all(flight.x[:, 0] < math.pi / 2)
+
+
+def test_slack_events_go_after_the_loop_events_of_their_instant():
+    t = np.arange(6) * 0.1
+    tension = np.array([1.0, -0.5, -0.2, 2.0, 3.0, -1.0])
+    l_rate = np.array([0.0, 0.25, 0.5, 0.75, 1.0, 1.25])
+    loop = [FlightEvent(0.1, "law_error", "a"), FlightEvent(0.25, "law_recovered", ""),
+            FlightEvent(0.3, "law_error", "b"), FlightEvent(0.55, "frozen", "ground")]
+    merged = _with_slack_events(loop, t, tension, l_rate, True)
+    assert [(e.t, e.kind) for e in merged] == [
+        (0.1, "law_error"), (0.1, "line_slack"), (0.25, "law_recovered"), (0.3, "law_error"),
+        (pytest.approx(0.3), "line_taut"), (0.5, "line_slack"), (0.55, "frozen")]
+    assert merged[1].message == "T = -0.5 N at l̇ = 0.25 m/s"
+    assert merged[4].message == "T = 2 N at l̇ = 0.75 m/s"
+    assert merged[5].message == "T = -1 N at l̇ = 1.25 m/s"
+    fixed = _with_slack_events([], t, tension, l_rate, False)
+    assert fixed[0].message == "T = -0.5 N at l̇ = 0 m/s"
+    assert _with_slack_events(loop, t, np.abs(tension), l_rate, True) == loop
+    starts_slack = _with_slack_events([], t[:2], np.array([-1.0, -2.0]), l_rate[:2], True)
+    assert [(e.t, e.kind) for e in starts_slack] == [(0.0, "line_slack")]
+    # the loop's events after the last change keep their order
+    tail = _with_slack_events([FlightEvent(0.0, "law_error", "a"),
+                               FlightEvent(0.45, "law_recovered", ""),
+                               FlightEvent(0.5, "frozen", "ground")],
+                              t, np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0]), l_rate, True)
+    assert [e.kind for e in tail] == ["law_error", "line_slack", "law_recovered", "frozen"]
+
+
+def test_a_winch_follows_the_line_schedule_and_its_power_is_tension_times_reel_speed():
+    sim = _sim(WinchParams())
+    flight = closed_loop(sim, Scripted(), lambda t: 6.0, 0.5, 0.05,
+                         line=lambda t: 100.0 + 2.0 * t)
+    np.testing.assert_allclose(flight.l_command, 100.0 + 2.0 * flight.t, rtol=1e-15)
+    assert flight.l[0] == 100.0 and flight.l[-1] > 100.05
+    np.testing.assert_allclose(flight.altitude_q, flight.l * np.sin(flight.x[:, 0]), rtol=1e-15)
+    speed = flight.winch_power / flight.tension  # l̇, against the line's own differences
+    np.testing.assert_allclose(np.diff(flight.l) / 0.01, 0.5 * (speed[1:] + speed[:-1]),
+                               rtol=0, atol=2e-3)
+    assert np.max(speed) > 0.3
+    # a law that commands the line takes over from the schedule
+    law = Scripted(script=[Command(DELTA_55, 1.0, line_length=99.0)])
+    taken = closed_loop(_sim(WinchParams()), law, lambda t: 6.0, 0.2, 0.05,
+                        line=lambda t: 120.0)
+    assert taken.l_command.tolist() == [99.0] * 21 and taken.l[-1] < 100.0
+    # without a winch the law's line is not followed
+    ignored = closed_loop(_sim(), Scripted(script=[Command(DELTA_55, 1.0, line_length=99.0)]),
+                          lambda t: 6.0, 0.1, 0.05)
+    assert ignored.l_command.tolist() == [100.0] * 11 and ignored.l.tolist() == [100.0] * 11
+
+
+def test_fly_on_refuses_bad_arguments_with_their_messages():
+    params = KiteParams()
+    for rate in (0.0, -20.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match=r"^rate_hz must be positive and finite, got "):
+            fly(params, Scripted(), 6.0, 0.1, rate_hz=rate)
+    for l, words in ((1.0, "1.0"), (lambda t: 0.5, "0.5"), (math.nan, "nan")):
+        with pytest.raises(ValueError, match=rf"^l must be a finite line length above r = 1 m, "
+                                             rf"got {words}$"):
+            fly(params, Scripted(), 6.0, 0.1, l=l)
+    with pytest.raises(ValueError,
+                       match=r"^law must be a name, an import path or a ControlLaw, got 3$"):
+        fly(params, 3, 6.0, 0.1)
+    with pytest.raises(ValueError, match=r"^setpoint must be within \(0, l = 100\) m, got 100"):
+        fly(params, Scripted(), 6.0, 0.1, setpoint=100.0)
+    # with a winch range the setpoint may be up to its longest line
+    assert fly(params, Scripted(), 6.0, 0.1, setpoint=100.0, l_range=(50.0, 120.0)).setpoint[0] \
+        == 100.0
+
+
+def test_fly_on_builds_the_law_on_params_and_flies_the_plant():
+    params, plant = KiteParams(), KiteParams(m=0.33)
+    Scripted.built.clear()
+    flight = fly_on(plant, params, "test_mutants_control:Scripted", lambda t: 6.0 + t, 0.1,
+                    delta_range=(math.radians(30), math.radians(70)), r_range=(0.9, 1.1),
+                    rate_hz=10.0, l=80.0, l_range=(70.0, 90.0))
+    ((built_params, limits, setpoint, period),) = Scripted.built
+    trim = useful_equilibrium(replace(plant, l=80.0), DELTA_55, 6.0)
+    assert built_params == replace(params, l=80.0)
+    assert setpoint == 80.0 * math.sin(trim.gamma) and period == 0.1
+    assert limits.delta_range == (math.radians(30), math.radians(70))
+    assert limits.r_range == (0.9, 1.1) and limits.l_range == (70.0, 90.0)
+    assert (limits.delta_servo.delta_min, limits.delta_servo.delta_max) == limits.delta_range
+    assert (limits.r_servo.r_min, limits.r_servo.r_max) == (0.9, 1.1)
+    assert (limits.l_servo.l_min, limits.l_servo.l_max) == (70.0, 90.0)
+    np.testing.assert_array_equal(flight.x[0], trim.state)  # the plant's equilibrium at 80 m
+    assert flight.l.tolist() == [80.0] * 11 and flight.wind[0] == 6.0
+    # no ranges: the reel and the winch are the defaults, r and l not controls
+    Scripted.built.clear()
+    fly(params, "test_mutants_control:Scripted", 6.0, 0.1)
+    ((_, limits, setpoint, period),) = Scripted.built
+    assert limits.r_range is None and limits.l_range is None and period == 0.05
+    assert limits.r_servo == ReelParams() and limits.l_servo == WinchParams()
+    assert setpoint == 100.0 * math.sin(useful_equilibrium(params, DELTA_55, 6.0).gamma)
+
+
+def test_fly_sets_a_given_laws_setpoint_and_clamps_at_the_motors_ranges():
+    params = KiteParams()
+    law = Scripted(setpoint=10.0, script=[Command(math.radians(85), 1.3)])
+    flight = fly(params, law, 6.0, 0.5, setpoint=40.0, delta0=math.radians(50),
+                 delta_range=(math.radians(20), math.radians(52)), r_range=(0.9, 1.05),
+                 x0=np.array([0.9, 0.0, 0.2, 0.0]))
+    assert law.setpoint == 40.0 and flight.setpoint.tolist() == [40.0] * 51
+    assert flight.x[0].tolist() == [0.9, 0.0, 0.2, 0.0]
+    assert flight.delta[0] == math.radians(50)
+    assert flight.delta[-1] == pytest.approx(math.radians(52), abs=1e-9)  # the motor's stop
+    assert flight.r[-1] == pytest.approx(1.05, abs=1e-9)  # the reel's stop
+    assert law.seen[0].wind == 6.0 and len(law.seen) == 11  # 20 Hz
+    # a line schedule brings the default winch; a number, a fixed line of that length
+    reeled = fly(params, Scripted(), 6.0, 0.2, l=lambda t: 100.0 - 5.0 * t)
+    assert reeled.l[-1] < 100.0 and reeled.l_command[-1] == pytest.approx(99.0)
+    fixed = fly(params, Scripted(), 6.0, 0.1, l=90.0)
+    assert fixed.l.tolist() == [90.0] * 11 and fixed.l_command.tolist() == [90.0] * 11
