@@ -501,6 +501,9 @@ def test_wind_samples_of_numbers_and_of_profiles_of_arrays_or_floats():
         _sample(bad, times)
     with pytest.raises(ValueError, match=r"^the wind schedule returned nan at t = 0\.25 s$"):
         _sample(lambda t: math.nan if t > 0.1 else 6.0, times)
+    # whole numbers come back as floats, and a single time of a profile of floats is its value
+    assert _sample(lambda t: np.full(t.shape, 6), times).dtype == np.float64
+    assert _sample(lambda t: math.sqrt(36.0 + t), np.array([0.25])).tolist() == [math.sqrt(36.25)]
 
 
 def _rk4_by_hand(params, x, dt, bridles, winds):
@@ -689,3 +692,49 @@ def test_a_state_that_overflows_stops_the_fixed_step_path_with_its_time():
     with pytest.raises(FloatingPointError,
                        match=r"^the state became non-finite at t = 0\.01 s$"):
         simulate(params, 0.05, DELTA_45, 6.0, x0=[0.5, 1e155, 0.3, 0.0], dt=0.01)
+
+
+def _moving(value, amplitude, w):
+    return Schedule(lambda t: value + amplitude * math.sin(w * t),
+                    lambda t: amplitude * w * math.cos(w * t),
+                    lambda t: -amplitude * w * w * math.sin(w * t))
+
+
+def _inputs_at(t, schedules):
+    """The Bridle of the schedules (δ, r[, l]) at t: each value with its rate and acceleration."""
+    (d, dd, ddd), (r, dr, ddr), *line = [(s.value(t), s.rate(t), s.accel(t)) for s in schedules]
+    return Bridle(d, r, dd, ddd, dr, ddr, *(line[0] if line else ()))
+
+
+@pytest.mark.parametrize("winch", [False, True], ids=["fixed_line", "winch"])
+def test_both_paths_fly_the_schedules_values_and_rates(winch):
+    """The fixed path is RK4 on the inputs at t, t + dt/2, t + dt, each rate and acceleration
+    as its schedule gives it; DOP853 at tight tolerances agrees with RK4 at a 1 ms step."""
+    params, eq = _eq45()
+    schedules = [_moving(DELTA_45, 0.05, 3.0), _moving(1.0, 0.05, 2.0)]
+    if winch:
+        schedules.append(_moving(100.0, 1.0, 1.5))
+    line = {"l": schedules[2]} if winch else {}
+
+    def wind(t):
+        return 6.0 + 0.5 * math.sin(t)
+
+    def by_hand(t_final, dt):
+        x, out = tuple(eq.state), [tuple(eq.state)]
+        for i in range(round(t_final / dt)):
+            t = i * dt
+            x = tuple(_rk4_by_hand(params, x, dt, [_inputs_at(s, schedules)
+                                                   for s in (t, t + dt / 2, t + dt)],
+                                   [wind(t), wind(t + dt / 2), wind(t + dt)]))
+            out.append(x)
+        return np.array(out)
+
+    fixed = simulate(params, 0.05, schedules[0], wind, x0=eq.state, dt=0.01,
+                     bridle_length=schedules[1], **line)
+    np.testing.assert_allclose(fixed.x, by_hand(0.05, 0.01), rtol=1e-13, atol=1e-13)
+    adaptive = simulate(params, 0.5, schedules[0], wind, x0=eq.state, bridle_length=schedules[1],
+                        max_step=0.1, rtol=1e-11, atol=1e-12, **line)
+    reference = by_hand(0.5, 0.001)[::100]
+    # measured: within 1e-9 (θ̇ of the winch case; RK4's own error at 1 ms), 4e-11 without it
+    np.testing.assert_allclose(adaptive.x, reference, rtol=0, atol=1e-8)
+    assert np.max(np.abs(reference[:, 3])) > 0.05  # the bridle's motion moves the kite
