@@ -611,25 +611,22 @@ def test_batch_of_kites_in_a_wind_of_time_against_single_kites():
     np.testing.assert_allclose(steady[:, :, 1], single.x, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("winch", [False, True], ids=["fixed_line", "winch"])
 @pytest.mark.parametrize("dt", [0.01, None], ids=["fixed", "adaptive"])
-def test_a_trajectory_holds_the_inputs_it_flew(dt):
+def test_a_trajectory_holds_the_inputs_it_flew(dt, winch):
     """δ, r, l and W0 of each sample are the schedules' values; the tension is the line's with
     the schedules' rates; the altitude is l·sin Γ + r·sin(δ − θ)."""
     params, eq = _eq45()
-    w = 2.0
-
-    def moving(value, amplitude):
-        return Schedule(lambda t: value + amplitude * math.sin(w * t),
-                        lambda t: amplitude * w * math.cos(w * t),
-                        lambda t: -amplitude * w * w * math.sin(w * t))
-
-    delta, r, line = moving(DELTA_45, 0.02), moving(1.0, 0.02), moving(100.0, 0.5)
+    schedules = [_moving(DELTA_45, 0.02, 2.0), _moving(1.0, 0.02, 2.0)]
+    if winch:
+        schedules.append(_moving(100.0, 0.5, 2.0))
+    delta, r = schedules[:2]
 
     def wind(t):
         return 6.0 + 0.5 * np.sin(t)
 
-    traj = simulate(params, 0.5, delta, wind, x0=eq.state, dt=dt, bridle_length=r, l=line,
-                    max_step=0.1)
+    traj = simulate(params, 0.5, delta, wind, x0=eq.state, dt=dt, bridle_length=r,
+                    l=schedules[2] if winch else None, max_step=0.1)
     t, x = traj
     assert t is traj.t and x is traj.x
     n = 51 if dt else 6
@@ -637,14 +634,12 @@ def test_a_trajectory_holds_the_inputs_it_flew(dt):
     assert traj.params is params and traj.events == [] and traj.ended_by is None
     np.testing.assert_array_equal(traj.delta, [delta.value(s) for s in t])
     np.testing.assert_array_equal(traj.r, [r.value(s) for s in t])
-    np.testing.assert_array_equal(traj.l, [line.value(s) for s in t])
+    np.testing.assert_array_equal(traj.l, [schedules[2].value(s) for s in t] if winch
+                                  else [100.0] * n)
     np.testing.assert_array_equal(traj.wind, wind(t))
     for k in (0, n // 2, n - 1):
-        bridle = Bridle(delta.value(t[k]), r.value(t[k]), delta.rate(t[k]), delta.accel(t[k]),
-                        r.rate(t[k]), r.accel(t[k]), line.value(t[k]), line.rate(t[k]),
-                        line.accel(t[k]))
-        assert traj.tension[k] == pytest.approx(
-            line_tension(params, tuple(x[k]), bridle, wind(t[k]), GENERIC), rel=1e-12)
+        assert traj.tension[k] == pytest.approx(line_tension(
+            params, tuple(x[k]), _inputs_at(t[k], schedules), wind(t[k]), GENERIC), rel=1e-12)
     height = traj.l * np.sin(x[:, 0]) + traj.r * np.sin(traj.delta - x[:, 2])
     np.testing.assert_allclose(traj.altitude, height, rtol=1e-14)
     assert traj.altitude[0] > 60.0
