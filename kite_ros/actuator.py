@@ -1,7 +1,8 @@
 """The bridle motors: onboard servos that move δ and r towards the controller's commands.
 
 No ROS here; the simulator is a shell over :class:`BridleMotor` (δ) and a :class:`Servo` on
-:class:`ReelParams` (r). One servo implementation serves both; only the parameters differ.
+:class:`ReelParams` (r). One servo step, :func:`servo_samples`, serves them, the ground winch
+and the batch flights (on arrays, or compiled); only the parameters differ.
 
 Model
 -----
@@ -39,9 +40,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from typing import Any, ClassVar
+
+import numpy as np
 
 from kite_ros.model import Bridle
+from kite_ros.model.scalar_math import traced_kernel
 from kite_ros.parameter_fields import parameter
 
 __all__ = [
@@ -52,6 +56,7 @@ __all__ = [
     "Servo",
     "ServoParams",
     "bridle_samples",
+    "servo_samples",
 ]
 
 #: Largest ω_n·dt accepted: the zero-order-hold servo is then within a few per cent of the
@@ -216,42 +221,28 @@ class Servo:
         self.rate = 0.0
         self.command = float(position)
 
+    @property
+    def params(self) -> ServoParams:
+        """The servo's dynamics and limits; a new value takes effect at the next step."""
+        return self._params
+
+    @params.setter
+    def params(self, params: ServoParams) -> None:
+        self._params = params
+        self._step = _servo_step(params)
+
     def set_command(self, value: float) -> None:
         """Set the commanded position; a value outside the range is clamped to it."""
         if not math.isfinite(value):
             raise ValueError(f"{self.params.quantity} command must be finite, got {value}")
         self.command = float(value)
 
-    def acceleration(self, dt: float) -> float:
-        """The acceleration the servo holds over the next step of ``dt`` (s)."""
-        p = self.params
-        position, rate = self.position, self.rate
-        lo, hi = p.range
-        omega, a_max, v_max = p.natural_frequency, p.accel_limit, p.rate_limit
-        command = min(max(self.command, lo), hi)  # p.clamp, without a call a step
-        accel = omega * omega * (command - position) - 2.0 * p.damping * omega * rate
-        accel = min(max(accel, -a_max), a_max)
-        accel = min(max(accel, (-v_max - rate) / dt), (v_max - rate) / dt)
-        upper = _stoppable_accel(hi - position, rate, dt, a_max)
-        lower = -_stoppable_accel(position - lo, -rate, dt, a_max)
-        if lower > upper:  # a range narrower than one braking distance: split the difference
-            return 0.5 * (lower + upper)
-        return min(max(accel, lower), upper)
-
     def advance(self, dt: float) -> tuple[Sample, Sample, Sample]:
         """Advance by ``dt`` (s); (position, rate, acceleration) at the start, middle and end."""
-        accel = self.acceleration(dt)
-        position, rate = self.position, self.rate
-        # The parabola at s = 0, dt/2, dt, written out: a closure's three calls cost more.
-        half = 0.5 * dt
-        half_accel = 0.5 * accel
-        end = (position + rate * dt + half_accel * dt * dt, rate + accel * dt, accel)
-        samples = ((position, rate, accel),
-                   (position + rate * half + half_accel * half * half, rate + accel * half,
-                    accel),
-                   end)
-        self.position, self.rate = end[0], end[1]
-        return samples
+        p0, v0, a0, p1, v1, a1, p2, v2, a2 = self._step(self.position, self.rate, self.command,
+                                                        dt)
+        self.position, self.rate = p2, v2
+        return (p0, v0, a0), (p1, v1, a1), (p2, v2, a2)
 
 
 class BridleMotor(Servo):
@@ -293,7 +284,50 @@ def bridle_samples(
             new(Bridle, (d2[0], q2[0], d2[1], d2[2], q2[1], q2[2], w2[0], w2[1], w2[2])))
 
 
-def _stoppable_accel(room: float, rate: float, dt: float, a_max: float) -> float:
+def servo_samples(params: Any, position: Any, rate: Any, command: Any, dt: Any,
+                  xp: Any = np) -> tuple[tuple[Any, Any, Any], ...]:
+    """A servo's (position, rate, acceleration) at the start, middle and end of a step ``dt``.
+
+    The servo's one step (the module docstring's limits 1–3), the acceleration held over the
+    step: on floats (``xp=SCALAR``; :class:`Servo` runs it traced into straight-line code),
+    on arrays of N servos (``xp=numpy``, the batch flights) or traced for the compiled
+    kernel (:mod:`kite_ros.compiled`). ``params``: a :class:`ServoParams`.
+    """
+    lo, hi = params.range
+    omega = params.natural_frequency
+    command = xp.minimum(xp.maximum(command, lo), hi)
+    accel = omega * omega * (command - position) - 2.0 * params.damping * omega * rate
+    accel = xp.minimum(xp.maximum(accel, -params.accel_limit), params.accel_limit)
+    accel = xp.minimum(xp.maximum(accel, (-params.rate_limit - rate) / dt),
+                       (params.rate_limit - rate) / dt)
+    upper = _stoppable_accel(hi - position, rate, dt, params.accel_limit, xp)
+    lower = -_stoppable_accel(position - lo, -rate, dt, params.accel_limit, xp)
+    # A range narrower than one braking distance: split the difference.
+    accel = xp.where(lower > upper, 0.5 * (lower + upper),
+                     xp.minimum(xp.maximum(accel, lower), upper))
+
+    def at(s: Any) -> tuple[Any, Any, Any]:
+        return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
+
+    return at(0.0), at(0.5 * dt), at(dt)
+
+
+def _servo_step(params: ServoParams) -> Any:
+    """:func:`servo_samples` of ``params`` traced into a function of floats.
+
+    (position, rate, command, dt) → the three samples' nine values: the operations of
+    ``xp=SCALAR`` in the same order, without its calls and look-ups.
+    """
+    def build(symbol: Any, xp: Any) -> tuple[Any, ...]:
+        samples = servo_samples(params, symbol("position"), symbol("rate"), symbol("command"),
+                                symbol("dt"), xp)
+        return tuple(value for sample in samples for value in sample)
+
+    return traced_kernel(("servo_samples", params), servo_samples,
+                         ("position", "rate", "command", "dt"), build)
+
+
+def _stoppable_accel(room: Any, rate: Any, dt: Any, a_max: Any, xp: Any) -> Any:
     """Largest constant acceleration over ``dt`` that keeps the motor short of an end stop.
 
     ``room`` (rad) is the distance to the end stop ahead, ``rate`` (rad/s) the speed towards it.
@@ -305,11 +339,10 @@ def _stoppable_accel(room: float, rate: float, dt: float, a_max: float) -> float
     increasing; its larger root is the bound. A state that breaks the invariant (by rounding, on
     a stop) stops within the step, braking at a_max at most.
     """
-    if 0.5 * rate * dt > room:
-        return max(-rate / dt, -a_max)
-    # (dt²/2a) a² + (dt² + v dt/a) a + (3 v dt/2 + v²/2a − room) = 0, larger root.
     qa = dt * dt / (2.0 * a_max)
     qb = dt * dt + rate * dt / a_max
     qc = 1.5 * rate * dt + rate * rate / (2.0 * a_max) - room
-    root = (-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
-    return max(root, -a_max)
+    # (dt²/2a) a² + (dt² + v dt/a) a + (3 v dt/2 + v²/2a − room) = 0, larger root.
+    root = (-qb + xp.sqrt(xp.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
+    return xp.where(0.5 * rate * dt > room, xp.maximum(-rate / dt, -a_max),
+                    xp.maximum(root, -a_max))

@@ -223,7 +223,7 @@ def param_table(params: Any, n: int) -> np.ndarray:
 
 def traced_source(model: Any) -> str:
     """The traced functions of a kite whose aerodynamics are of ``model``'s type."""
-    from kite_ros.control.batch import servo_samples
+    from kite_ros.actuator import servo_samples
     from kite_ros.model import Bridle, airflow, flight_events, line_tension, pitch_balance, rk4_step
 
     aero_type: Any = _aero_type(model)

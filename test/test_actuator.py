@@ -7,8 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from kite_ros.actuator import BridleMotor, MotorParams, ReelParams, Servo, bridle_samples
+from kite_ros.actuator import (
+    BridleMotor,
+    MotorParams,
+    ReelParams,
+    Servo,
+    bridle_samples,
+    servo_samples,
+)
 from kite_ros.model import Bridle, KiteParams, rk4_step, simulate, useful_equilibrium
+from kite_ros.model.scalar_math import SCALAR
 
 DT = 0.01
 
@@ -251,3 +259,34 @@ def test_bad_reel_parameters_are_refused(changes, name):
 def test_reel_command_must_be_finite():
     with pytest.raises(ValueError, match="bridle length command must be finite"):
         Servo(ReelParams(), 1.0).set_command(math.inf)
+
+
+@pytest.mark.parametrize("params", [MotorParams(), ReelParams(),
+                                    ReelParams(r_min=0.999, r_max=1.001)],
+                         ids=["motor", "reel", "narrow_reel"])
+def test_the_servo_on_floats_is_its_step_on_arrays_bit_for_bit(params):
+    # Servo.advance runs servo_samples traced into straight-line code; the batch flights run
+    # it on arrays. Both must be the same operations: random states, near and on the stops,
+    # at and past the speed limit, commands beyond the range; the narrow reel's range is
+    # shorter than one braking distance (the split-the-difference branch).
+    rng = np.random.default_rng(3)
+    lo, hi = params.range
+    n = 2000
+    position = np.concatenate([rng.uniform(lo, hi, n - 4), [lo, hi, lo, hi]])
+    rate = np.concatenate([rng.normal(0.0, 1.5 * params.rate_limit, n - 4),
+                           [0.0, 0.0, -params.rate_limit, params.rate_limit]])
+    command = rng.uniform(lo - 0.3, hi + 0.3, n)
+    arrays = servo_samples(params, position, rate, command, 0.01)
+    branches = set()
+    for j in range(n):
+        servo = Servo(params, position[j])
+        servo.rate, servo.command = float(rate[j]), float(command[j])
+        traced = servo.advance(0.01)
+        plain = servo_samples(params, float(position[j]), float(rate[j]), float(command[j]),
+                              0.01, SCALAR)
+        expected = tuple(tuple(float(v[j]) for v in sample) for sample in arrays)
+        assert traced == plain == expected, j
+        assert (servo.position, servo.rate) == expected[2][:2]
+        accel = traced[0][2]
+        branches.add("limited" if abs(accel) == params.accel_limit else "free")
+    assert branches == {"limited", "free"}

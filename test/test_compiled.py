@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from kite_ros.actuator import MotorParams, ReelParams
+from kite_ros.actuator import MotorParams, ReelParams, servo_samples
 from kite_ros.aero import LinearAero, TabulatedAero
 from kite_ros.compiled import (
     CompileError,
@@ -31,7 +31,7 @@ from kite_ros.compiled import (
     trace,
 )
 from kite_ros.control import Lqr
-from kite_ros.control.batch import batch_kite, servo_samples
+from kite_ros.control.batch import batch_kite
 from kite_ros.control.law import ActuatorLimits, Measurement
 from kite_ros.control.schedule import Scheduled
 from kite_ros.ensemble import load_spec, run_task

@@ -2,8 +2,8 @@
 
 - :class:`BatchKite`: N kites' parameters as arrays; the model's functions take it as
   ``params`` with ``xp=numpy`` (one implementation of each equation, vectorised over kites).
-- :class:`BatchServo`: the servo of :mod:`kite_ros.actuator` on N motors, the same equations
-  written on arrays (the scalar class works on floats only).
+- :class:`BatchServo`: the servo of :mod:`kite_ros.actuator` on N motors, its own step
+  (:func:`~kite_ros.actuator.servo_samples`) on arrays.
 - :class:`BatchPid`, :class:`BatchLqr`: ``Pid.update`` and ``Lqr.update`` on N measurements,
   with the scalar laws' own tables (their ``GainSchedule.build``: ``trim``, ``sensitivities``
   and ``design_gain``), the schedule's lookup (``WindTable.at``'s operations on every
@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from kite_ros.actuator import MotorParams, ReelParams, ServoParams
+from kite_ros.actuator import MotorParams, ReelParams, ServoParams, servo_samples
 from kite_ros.compiled import (
     METRIC_ROWS,
     STATE_ROWS,
@@ -62,8 +62,7 @@ from kite_ros.model import (
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
-           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods",
-           "servo_samples"]
+           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods"]
 
 _SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is no saturation
 #: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
@@ -136,32 +135,6 @@ def batch_kite(kites: Sequence[KiteParams]) -> BatchKite:
     return BatchKite(aero=aero, **values)
 
 
-def servo_samples(params: Any, position: Any, rate: Any, command: Any, dt: Any,
-                  xp: Any = np) -> tuple[tuple[Any, Any, Any], ...]:
-    """A servo's (position, rate, acceleration) at the start, middle and end of a step ``dt``.
-
-    ``Servo.acceleration``'s steps on arrays (``xp=numpy``) or traced
-    (:mod:`kite_ros.compiled`): ``params`` a :class:`~kite_ros.actuator.ServoParams`, the
-    others (N,) arrays; the acceleration is held over the step.
-    """
-    lo, hi = params.range
-    omega = params.natural_frequency
-    command = xp.minimum(xp.maximum(command, lo), hi)
-    accel = omega * omega * (command - position) - 2.0 * params.damping * omega * rate
-    accel = xp.minimum(xp.maximum(accel, -params.accel_limit), params.accel_limit)
-    accel = xp.minimum(xp.maximum(accel, (-params.rate_limit - rate) / dt),
-                       (params.rate_limit - rate) / dt)
-    upper = _stoppable_accel(hi - position, rate, dt, params.accel_limit, xp)
-    lower = -_stoppable_accel(position - lo, -rate, dt, params.accel_limit, xp)
-    accel = xp.where(lower > upper, 0.5 * (lower + upper),
-                     xp.minimum(xp.maximum(accel, lower), upper))
-
-    def at(s: Any) -> tuple[Any, Any, Any]:
-        return position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel
-
-    return at(0.0), at(0.5 * dt), at(dt)
-
-
 class BatchServo:
     """N servos of one :class:`~kite_ros.actuator.ServoParams`: ``Servo`` on arrays."""
 
@@ -176,16 +149,6 @@ class BatchServo:
         samples = servo_samples(self.params, self.position, self.rate, self.command, dt)
         self.position, self.rate = samples[2][0], samples[2][1]
         return samples
-
-
-def _stoppable_accel(room: Any, rate: Any, dt: Any, a_max: Any, xp: Any = np) -> Any:
-    """``kite_ros.actuator._stoppable_accel`` on arrays (see its derivation there)."""
-    qa = dt * dt / (2.0 * a_max)
-    qb = dt * dt + rate * dt / a_max
-    qc = 1.5 * rate * dt + rate * rate / (2.0 * a_max) - room
-    root = (-qb + xp.sqrt(xp.maximum(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa)
-    return xp.where(0.5 * rate * dt > room, xp.maximum(-rate / dt, -a_max),
-                    xp.maximum(root, -a_max))
 
 
 class BatchMeasurement(NamedTuple):

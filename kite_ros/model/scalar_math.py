@@ -20,13 +20,13 @@ from __future__ import annotations
 import functools
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Hashable, Sequence
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-__all__ = ["SCALAR", "clear_kernels", "scalar_kernel"]
+__all__ = ["SCALAR", "clear_kernels", "scalar_kernel", "traced_kernel"]
 
 
 def _where(condition: bool, a: float, b: float) -> float:
@@ -95,11 +95,15 @@ def _straight_line(function: Callable[..., Any], params: Any, layout: tuple[str,
                 inputs.append(tuple(bridle(k, j) for j in range(3)))
         return outputs(function(params, *inputs, xp))
 
-    source = trace("kernel", function, names, build)
+    return _run(trace("kernel", function, names, build), function.__name__)
+
+
+def _run(source: str, name: str) -> Kernel:
+    """The traced ``def kernel(...)`` of ``source``, compiled on :data:`SCALAR`."""
     # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
     source = re.sub(r"\bnp\.(\w+)\(", r"\1(", source)
     namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
-    exec(compile(source, f"<{function.__name__} traced>", "exec"), namespace)
+    exec(compile(source, f"<{name} traced>", "exec"), namespace)
     return namespace["kernel"]  # type: ignore[no-any-return]
 
 
@@ -156,6 +160,31 @@ def scalar_kernel(function: Callable[..., Any], params: Any, layout: tuple[str, 
     return kernel
 
 
+#: Kernels of :func:`traced_kernel`, by their key.
+_TRACED: dict[Hashable, Kernel] = {}
+
+
+def traced_kernel(key: Hashable, function: Callable[..., Any], arguments: Sequence[str],
+                  build: Callable[[Callable[[str], Any], Any], tuple[Any, ...]]) -> Kernel:
+    """``function``'s computation on the floats ``arguments`` as a straight-line function.
+
+    For functions of other parameters than a kite's (a servo's, say): ``build(symbol, xp)``
+    calls ``function`` with ``symbol(name)`` for each argument, its parameters folded in,
+    and returns its outputs as a flat tuple; the kernel takes the arguments in order and
+    returns that tuple, computed by the same operations in the same order. Traced once per
+    ``key`` (which must name the parameters folded in), until :func:`clear_kernels`.
+    """
+    from kite_ros.compiled import trace
+
+    kernel = _TRACED.get(key)
+    if kernel is None:
+        if len(_TRACED) >= 1024:
+            _TRACED.clear()
+        kernel = _TRACED[key] = _run(trace("kernel", function, arguments, build),
+                                     function.__name__)
+    return kernel
+
+
 def clear_kernels() -> None:
     """Forget every kernel: the next call traces the model functions as they are now.
 
@@ -163,4 +192,5 @@ def clear_kernels() -> None:
     forked child): a kernel traced before holds the equations of then.
     """
     _BY_ID.clear()
+    _TRACED.clear()
     _kernel_of.cache_clear()
