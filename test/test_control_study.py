@@ -10,9 +10,17 @@ import pytest
 
 from kite_ros.actuator import MotorParams
 from kite_ros.analysis.cli import main
-from kite_ros.analysis.control_study import setpoint_band
+from kite_ros.analysis.control_study import (
+    FULL_DELTA_RANGE,
+    GUST_R_RANGE,
+    setpoint_band,
+    turbulence,
+    turbulence_setpoint,
+    turbulence_start,
+)
 from kite_ros.control.fly import DelayedSensors, true_measurement
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.control.law import ActuatorLimits
+from kite_ros.model import Bridle, KiteParams, jacobian, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
 from kite_ros.wind import Anemometer, ExtremeOperatingGust, profile_from_dict
 
@@ -180,3 +188,24 @@ def test_setpoint_band_brackets_the_equilibria_it_is_built_from():
         assert lo[i] <= q <= hi[i]
     # More wind lifts the top of the band (the kite flies higher in a stronger wind).
     assert hi[0] < hi[1] < hi[2]
+
+
+def test_scenario_4_setpoint_is_held_on_the_pitched_up_branch_over_the_10_percent_winds():
+    # The setting of scenario 4 (turbulence_setpoint's reasoning): at every wind the 10 %
+    # turbulence about 10 m/s blows (seed 1: 7.41-13.44 m/s), δ and r within their ranges
+    # hold the setpoint with a stable P on the pitched-up branch, r taking over at δ's stop.
+    params = KiteParams()
+    mean, setpoint = turbulence_setpoint(params)
+    assert mean == 10.0 and setpoint == pytest.approx(100.0 * math.sin(math.radians(70.0)))
+    winds = np.asarray(turbulence(mean, 0.10, 600.0, 1)(np.arange(0.0, 600.0, 0.05)))
+    assert 7.3 < winds.min() < 7.5 and 13.3 < winds.max() < 13.5
+    limits = ActuatorLimits(FULL_DELTA_RANGE, GUST_R_RANGE)
+    for wind in (winds.min(), 8.5, mean, 12.0, winds.max()):
+        point = turbulence_start(params, float(wind), limits)
+        assert not point.delta_saturated and not point.r_saturated, wind
+        assert math.radians(70.0) < point.delta <= FULL_DELTA_RANGE[1]
+        assert math.radians(12.0) < point.theta < math.radians(20.0)  # pitched up
+        kite = params.with_(r=point.r)
+        assert params.l * math.sin(point.gamma) == pytest.approx(setpoint, abs=1e-9)
+        a = jacobian(kite, point.state, Bridle(point.delta, point.r), float(wind))
+        assert np.max(np.linalg.eigvals(a).real) < 0.0, wind  # a stable P

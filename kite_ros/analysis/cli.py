@@ -419,7 +419,8 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                  for i in intensities for law in skipped]
         save("s4_turbulence", rows)
         files.append(cf.plot_flights(flights, out / "control_s4_turbulence.png",
-                                     "Scenario 4: von Kármán turbulence about 7.5 m/s, seeded"))
+                                     f"Scenario 4: von Kármán turbulence about "
+                                     f"{cs.turbulence_setpoint(params)[0]:g} m/s, seeded"))
         for row in rows:
             if "rms_error_m" not in row:
                 table.append({"scenario": "4 turbulence", "case": f"{row['intensity']:.0%}",

@@ -25,7 +25,7 @@ from kite_ros.analysis.gust import PAPER_DELTA_RANGE
 from kite_ros.control import Command, Flight, Measurement, fly
 from kite_ros.control.fly import DelayedSensors, fly_on
 from kite_ros.control.law import ActuatorLimits
-from kite_ros.control.schedule import trim
+from kite_ros.control.schedule import OperatingPoint, trim
 from kite_ros.model import Bridle, KiteParams, airflow, simulate, useful_equilibrium
 from kite_ros.winch import HAND_WINCH
 from kite_ros.wind import (
@@ -41,7 +41,7 @@ from kite_ros.wind import (
 __all__ = ["CORNERS", "GUST_R_RANGE", "HOPF", "WINCH_L_RANGE", "Held", "envelope_bound",
            "gust_set", "gust_study", "hopf_study", "larger_gust_study", "perturbed",
            "robustness_study", "setpoint_band", "turbulence", "turbulence_setpoint",
-           "turbulence_study", "unheld_wind"]
+           "turbulence_start", "turbulence_study", "unheld_wind"]
 
 #: The reel's range in scenario 1 (m).
 GUST_R_RANGE = (0.7, 1.3)
@@ -121,8 +121,10 @@ def hopf_study(params: KiteParams, laws: Sequence[str] = ("open_loop", "lqr"),
 
 #: Scenario 4's winch range (m): the hand winch's (:data:`kite_ros.winch.HAND_WINCH`).
 WINCH_L_RANGE = HAND_WINCH.range
-#: Scenario 4's bridle angle at the mean wind (rad), see :func:`turbulence_setpoint`.
-TURBULENCE_DELTA = math.radians(35.0)
+#: Scenario 4's mean wind (m/s) and its setpoint's line angle (rad), see
+#: :func:`turbulence_setpoint`.
+TURBULENCE_MEAN = 10.0
+TURBULENCE_LINE_ANGLE = math.radians(70.0)
 #: The simulator's δ range (rad), used by scenarios 2, 4 and 5 (the paper's is scenario 1's).
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 
@@ -222,15 +224,32 @@ def larger_gust_study(params: KiteParams, laws: Sequence[str], t_final: float = 
 
 
 def turbulence_setpoint(params: KiteParams) -> tuple[float, float]:
-    """Scenario 4's (mean wind m/s, setpoint m): Q of the δ = 35°, r = 1 m equilibrium at 7.5 m/s.
+    """Scenario 4's (mean wind m/s, setpoint m): 10 m/s and Q at a line angle of 70°.
 
-    Every setpoint of this kite is held over a band of W0 only 1.25–1.5 m/s wide, starting
-    near the wind where δ = 55° (section 6) or any higher δ trims it: this one puts 7.5 m/s near
-    the middle of its band (6.9–8.3 m/s with δ in 20–80°, r in 0.7–1.3 m), with δ 15° above
-    its stop and r mid-range.
+    The setpoint (93.97 m for Table 1's l) is held by a stable P with δ in 20–80° and r in
+    0.7–1.3 m from 6.65 m/s to at least 14 m/s, from 7 m/s up on the pitched-up branch
+    (:func:`turbulence_start`): δ 71–80°, θ 13–19°, r from 1 m down to 0.74 m as the wind
+    rises. So the 10 % turbulence about 10 m/s stays within what δ and r can hold, and the
+    15 % all but 0.2–0.4 % of the time (:func:`envelope_bound`, seeds 1 and 2). On the paper's
+    low-pitch branch no setpoint is held over winds that wide (its Q range at a wind is 10 m
+    wide at 6 m/s, 1.5 m at 10 m/s, and its lowest Q climbs 8 m from 7 to 10 m/s), and the
+    earlier setting, Q of the δ = 35°, r = 1 m equilibrium at 7.5 m/s (94.80 m), lost its band
+    in every lull below 6.9 m/s: 19 % of the time at 10 %, 30 % at 15 %.
     """
-    mean = 7.5
-    return mean, params.l * math.sin(useful_equilibrium(params, TURBULENCE_DELTA, mean).gamma)
+    return TURBULENCE_MEAN, params.l * math.sin(TURBULENCE_LINE_ANGLE)
+
+
+def turbulence_start(params: KiteParams, wind: float, limits: ActuatorLimits) -> OperatingPoint:
+    """Scenario 4's start: trimmed at its setpoint in ``wind`` (m/s), on the pitched-up branch.
+
+    Where eqs. 23–24 hold the setpoint twice, the equilibrium nearest the δ = 80° one at the
+    mean wind (θ about 18°): the branch past the top of the envelope, where the normal force
+    leans downwind; ``ValueError`` where there is none.
+    """
+    _, setpoint = turbulence_setpoint(params)
+    top = FULL_DELTA_RANGE[1]
+    branch = useful_equilibrium(params, top, TURBULENCE_MEAN)
+    return trim(params, setpoint, wind, limits, near=(float(branch.state[2]), top))
 
 
 def turbulence(mean: float, intensity: float, t_final: float, seed: int = 1) -> Turbulence:
@@ -262,7 +281,7 @@ def turbulence_study(params: KiteParams, laws: Sequence[str],
     for intensity in intensities:
         wind = turbulence(mean, intensity, t_final, seed)
         # Start trimmed at the setpoint in the wind of t = 0, so no start transient is counted.
-        start = trim(params, setpoint, float(wind(0.0)), limits)
+        start = turbulence_start(params, float(wind(0.0)), limits)
         plant = params.with_(r=start.r)
         runs = {law: fly_on(plant, params, law, wind, t_final, setpoint=setpoint,
                             delta0=start.delta, delta_range=FULL_DELTA_RANGE,
@@ -407,7 +426,8 @@ def robustness_study(params: KiteParams, laws: Sequence[str], t_gust: float = 12
                 label = "C_Nα×{:g}, m×{:g}, x_COP×{:g}".format(*corner)
                 row: dict[str, Any] = {"scenario": case, "law": law, "kite": label}
                 try:
-                    point = trim(plant, setpoint, float(wind(0.0)), limits)
+                    point = (trim(plant, setpoint, float(wind(0.0)), limits) if case == "gust"
+                             else turbulence_start(plant, float(wind(0.0)), limits))
                 except ValueError as error:
                     rows.append({**row, "verdict": f"no start: {error}"})
                     continue
