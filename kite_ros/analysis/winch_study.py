@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -28,6 +29,7 @@ import numpy as np
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.analysis.stability_map import hopf_points, point_stability
 from kite_ros.control import Command, Flight, Measurement, fly
+from kite_ros.control.nmpc import NmpcParams
 from kite_ros.control.winch_mode import CRUISE_DELTA
 from kite_ros.model import (
     Bridle,
@@ -42,7 +44,8 @@ from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
 from kite_ros.wind import Ramp
 
 __all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_bound", "gust_flights",
-           "hopf_band_against_line", "modes_against_line", "pumping_demo", "section6_setpoint"]
+           "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight", "pumping_demo",
+           "section6_setpoint"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 R_RANGE = (0.7, 1.3)
@@ -186,6 +189,61 @@ def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
             flights[f"{wind_name}/{name}"] = flight
             rows.append(_summary(params, name, wind_name, flight))
     return rows, flights
+
+
+class _Timed:
+    """A control law whose every update's CPU time (s, this process's) is recorded."""
+
+    def __init__(self, law: Any) -> None:
+        self.law = law
+        self.cpu: list[float] = []
+
+    @property
+    def setpoint(self) -> float:
+        return float(self.law.setpoint)
+
+    @setpoint.setter
+    def setpoint(self, value: float) -> None:
+        self.law.setpoint = value
+
+    def reset(self, measurement: Measurement) -> None:
+        self.law.reset(measurement)
+
+    def update(self, measurement: Measurement) -> Command:
+        start = time.process_time()
+        command = self.law.update(measurement)
+        self.cpu.append(time.process_time() - start)
+        return command  # type: ignore[no-any-return]
+
+
+def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | None = None,
+                     winch: WinchParams = HAND_WINCH, t_final: float = 40.0
+                     ) -> tuple[dict[str, Any], Flight]:
+    """A large gust flown by ``nmpc`` with δ, r and the winch; its summary and the flight.
+
+    The start and ranges of :func:`gust_flights`' winch column (δ 20–80°, r 0.7–1.3 m, the
+    line in ``winch``'s range, the cruise bridle on the start line). The summary adds the
+    law's CPU time per control period (median, p99, s) and how many periods fell back.
+    """
+    from kite_ros.control import ActuatorLimits
+    from kite_ros.control.nmpc import Nmpc
+
+    setpoint = section6_setpoint(params)
+    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    l_range = (winch.l_min, winch.l_max)
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
+    law = _Timed(Nmpc(params, limits, setpoint, 0.05, settings))
+    flight = fly(params, law, GUST_WINDS[wind_name], t_final, setpoint=setpoint,  # type: ignore[arg-type]
+                 delta_range=FULL_DELTA_RANGE, r_range=R_RANGE, delta0=CRUISE_DELTA,
+                 l=start_line, l_range=l_range, winch=winch)
+    row = _summary(params, "nmpc_winch", wind_name, flight)
+    cpu = np.array(law.cpu)
+    peak = int(np.argmax(np.abs(flight.error)))
+    row.update({"peak_at_s": float(flight.t[peak]),
+                "cpu_median_s": float(np.median(cpu)), "cpu_p99_s": float(np.percentile(cpu, 99)),
+                "winch": "hand" if winch is HAND_WINCH else "generator"
+                if winch is SMALL_GENERATOR else "other"})
+    return row, flight
 
 
 def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: float = 0.05,

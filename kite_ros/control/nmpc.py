@@ -51,12 +51,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import casadi
 import numpy as np
-from scipy.linalg import eigh
+from scipy.linalg import eigh, expm
 from scipy.optimize import brentq
 
 from kite_ros.actuator import ServoParams
@@ -191,6 +192,24 @@ class NmpcParams:
     stall_margin, stall_scale
         With the winch: the margin (rad) below the stall angle of |α| past which the cost
         grows, and its scale (rad).
+    tail_intervals, tail_interval, tail_substeps
+        Coarse intervals appended after the horizon's control periods (0: none), each
+        ``tail_interval`` s long with one command, the kite integrated by ``tail_substeps``
+        RK4 steps and the servos exactly (they are linear; RK4 in 0.1 s steps is unstable on
+        the 25 rad/s bridle motor). They let the prediction see seconds ahead at the cost of a
+        few commands; their stage costs are weighted by their length.
+    wind_trend_window
+        Time (s) of the anemometer's recent readings whose least-squares slope is the wind's
+        trend Ẇ; the prediction then takes the wind as W + Ẇ·τ over the horizon (0: the wind
+        measured now held, no trend).
+    wind_trend_limit, wind_trend_horizon
+        The bound on |Ẇ| (m/s²), and the time (s) ahead past which the trend is held: the
+        wind at ``wind_trend_horizon`` is also the operating point's.
+    hold_line
+        With the winch: the operating point keeps the line of the previous one (after a reset,
+        the measured) and puts Q on the setpoint with δ (either pitch of eq. 24, within δ's
+        band); only where no δ does it, the band's end whose line is nearest and that line.
+        False: the cruise bridle on the line that holds Q.
 
     """
 
@@ -214,6 +233,13 @@ class NmpcParams:
     tension_scale: float = 0.05
     stall_margin: float = math.radians(3.0)
     stall_scale: float = math.radians(0.5)
+    tail_intervals: int = 0
+    tail_interval: float = 0.25
+    tail_substeps: int = 2
+    wind_trend_window: float = 0.0
+    wind_trend_limit: float = 0.5
+    wind_trend_horizon: float = 2.0
+    hold_line: bool = False
 
 
 @dataclass(frozen=True)
@@ -333,7 +359,29 @@ class Nmpc:
         if intervals < 2:
             raise ValueError(f"the horizon ({self.settings.horizon} s) must span at least two "
                              f"control periods of {period} s")
-        self.intervals = intervals
+        tail = self.settings
+        if not (tail.tail_intervals >= 0 and tail.tail_substeps >= 1
+                and math.isfinite(tail.tail_interval) and tail.tail_interval > 0.0):
+            raise ValueError(f"tail_intervals must be >= 0, tail_substeps >= 1 and "
+                             f"tail_interval > 0 s, got {tail.tail_intervals}, "
+                             f"{tail.tail_substeps}, {tail.tail_interval}")
+        if not all(math.isfinite(v) and v >= 0.0 for v in (
+                tail.wind_trend_window, tail.wind_trend_limit, tail.wind_trend_horizon)):
+            raise ValueError("wind_trend_window, wind_trend_limit and wind_trend_horizon must "
+                             "be finite and >= 0")
+        #: Control periods of the horizon; then the tail's coarse intervals.
+        self.fine_intervals = intervals
+        self.intervals = intervals + tail.tail_intervals
+        durations = [period] * intervals + [tail.tail_interval] * tail.tail_intervals
+        starts = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+        #: Each interval's weight in the stage cost (its length in periods), and the time ahead
+        #: (s, the interval's middle, at most the trend's horizon) at which its wind is taken.
+        self._lengths = np.array(durations) / period
+        self._trend_times = np.minimum(starts + 0.5 * np.array(durations),
+                                       tail.wind_trend_horizon)
+        # The anemometer's recent readings (t, W0) for the trend.
+        self._winds: deque[tuple[float, float]] = deque(
+            maxlen=max(round(tail.wind_trend_window / period) + 1, 1))
         self.moves_r = limits.r_range is not None
         self.moves_l = limits.l_range is not None
         #: Index of the winch's command among the commands (None: no winch).
@@ -343,7 +391,7 @@ class Nmpc:
         self._sent: np.ndarray | None = None  # the last command
         # The commands sent over the sensors' lag, oldest first.
         self._in_flight: deque[np.ndarray] = deque(maxlen=round(self.settings.sensor_lag / period))
-        self._terminal_key: tuple[float, float, float, float] | None = None
+        self._terminal_key: tuple[float, ...] | None = None
         self._terminal_value = np.empty(0)
         self._off_envelope = False  # the operating point followed is the envelope's edge
 
@@ -414,6 +462,13 @@ class Nmpc:
         self._step = casadi.Function("step", [z, u, wind, r_fixed], [zk])
         linearised = casadi.Function("linearised", [z, u, wind, r_fixed],
                                      [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
+        steps = [(zk, linearised)]
+        if s.tail_intervals:
+            tail_end = self._tail_step(z, u, servos, rhs, s.tail_interval, s.tail_substeps)
+            self._tail = casadi.Function("tail_step", [z, u, wind, r_fixed], [tail_end])
+            steps.append((tail_end, casadi.Function(
+                "tail_linearised", [z, u, wind, r_fixed],
+                [tail_end, casadi.jacobian(tail_end, z), casadi.jacobian(tail_end, u)])))
 
         # The plan w = (z_0, u_0, z_1, u_1, ..., z_N), the cost's parameters p.
         w = casadi.SX.sym("w", n * stride + nz)
@@ -421,6 +476,7 @@ class Nmpc:
         us = [w[k * stride + nz:(k + 1) * stride] for k in range(n)]
         setpoint = casadi.SX.sym("setpoint")
         u_prev = casadi.SX.sym("u_prev", nu)
+        wind_rate = casadi.SX.sym("wind_rate")
         z_ref = casadi.SX.sym("z_ref", nz)
         u_ref = casadi.SX.sym("u_ref", nu)
         terminal_factor = casadi.SX.sym("terminal_factor", nz, nz)
@@ -434,14 +490,14 @@ class Nmpc:
                     l * zz[1] / s.climb_scale,
                     math.sqrt(s.pitch_rate_weight) * zz[3] / s.pitch_rate_scale]
 
-        def margin_residuals(zz: Any, uu: Any) -> list[Any]:
+        def margin_residuals(zz: Any, uu: Any, wind_k: Any) -> list[Any]:
             # With the winch: one-sided penalties (zero inside the margins) on a line tension
             # below the floor and on an angle of attack within the margin of the stall.
             if self._l_command is None:
                 return []
             kite, bridle = [zz[i] for i in range(4)], bridle_of(zz, accelerations(zz, uu))
-            tension = line_tension(self.params, kite, bridle, wind, CASADI)
-            alpha = airflow(self.params, kite, bridle, wind, CASADI)[1]
+            tension = line_tension(self.params, kite, bridle, wind_k, CASADI)
+            alpha = airflow(self.params, kite, bridle, wind_k, CASADI)[1]
             stall = self.params.alpha_stall - s.stall_margin
             return [casadi.fmax(s.tension_floor - tension, 0.0) / s.tension_scale,
                     casadi.fmax(casadi.fabs(alpha) - stall, 0.0) / s.stall_scale]
@@ -459,12 +515,16 @@ class Nmpc:
         previous = u_prev
         trim_root = math.sqrt(s.trim_weight)
         for k in range(n):
+            # A coarse interval stands for its length in periods: its node's state and
+            # margins weigh that much, its move as the same rate spread over it.
+            weight = math.sqrt(self._lengths[k])
             if k > 0:
-                residuals += state_residuals(zs[k])
-            residuals += margin_residuals(zs[k], us[k])
+                residuals += [weight * e for e in state_residuals(zs[k])]
+            wind_k = wind + wind_rate * self._trend_times[k]
+            residuals += [weight * e for e in margin_residuals(zs[k], us[k], wind_k)]
             for i in range(nu):
-                residuals.append((us[k][i] - previous[i]) / move_scales[i])
-                residuals.append(trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
+                residuals.append((us[k][i] - previous[i]) / move_scales[i] / weight)
+                residuals.append(weight * trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
             previous = us[k]
             servo_accelerations += accelerations(zs[k], us[k])
             for servo, _ in servos:
@@ -473,23 +533,27 @@ class Nmpc:
         # Terminal cost: the infinite-horizon LQR cost-to-go about the operating point, so that
         # a horizon shorter than the pendulum mode still sees where the kite settles.
         residuals.append(casadi.mtimes(terminal_factor.T, zs[n] - z_ref))
-        p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, z_ref, u_ref,
+        p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, wind_rate, z_ref, u_ref,
                            casadi.vec(terminal_factor))
         residual = casadi.vertcat(*residuals)
         cost = 0.5 * casadi.sumsqr(residual)
         cost_hessian, cost_gradient = casadi.hessian(cost, w)
         residual_function = casadi.Function(
             "cost", [w, p], [cost, cost_gradient, cost_hessian])
-        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step.
+        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step
+        # (and the tail's step).
         adjoint = casadi.SX.sym("adjoint", nz)
         zu = casadi.vertcat(z, u)
-        step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(zk)])
-        weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
-        curvature = casadi.Function("curvature", [zu, wind, r_fixed, adjoint],
-                                    [casadi.hessian(weighted, zu)[0]])
+        functions = [residual_function]
+        for i, (end, step_linearised) in enumerate(steps):
+            step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
+            weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
+            functions += [step_linearised, casadi.Function(
+                "curvature" if i == 0 else "tail_curvature", [zu, wind, r_fixed, adjoint],
+                [casadi.hessian(weighted, zu)[0]])]
         if s.compiled:
-            linearised, residual_function, curvature = _compiled(
-                [linearised, residual_function, curvature], f"kite_nmpc_newton_{nz}")
+            functions = _compiled(functions, f"kite_nmpc_newton_{nz}")
+        residual_function, linearised, curvature = functions[:3]
         self._node_linearised = linearised
         # The servo models are linear: their accelerations are a constant matrix times the plan.
         self._accel_matrix = casadi.Function(
@@ -519,11 +583,59 @@ class Nmpc:
             "h": casadi.Sparsity.dense(n * nu, n * nu),
             "a": casadi.Sparsity.dense(rows, n * nu)},
             {"error_on_fail": True, "print_time": False, **_QP_OPTIONS.get(s.qp_solver, {})})
-        self._newton = self._newton_function(linearised, residual_function, curvature.map(n))
+        fine = self.fine_intervals
+        mapped = [(linearised, curvature.map(fine))]
+        if n > fine:
+            mapped.append((functions[3], functions[4].map(n - fine)))
+        self._newton = self._newton_function(mapped, residual_function)
 
-    def _newton_function(self, linearised: casadi.Function, cost: casadi.Function,
-                         curvature: casadi.Function) -> casadi.Function:
+    def _tail_step(self, z: Any, u: Any, servos: list[tuple[ServoParams, tuple[float, float]]],
+                   rhs: Callable[[Any, Any], Any], duration: float, substeps: int) -> Any:
+        """One coarse interval: the kite by RK4 in ``substeps`` steps, the servos exactly.
+
+        Each servo is linear, so its state at any time of the interval is the matrix
+        exponential's; the RK4 stages of the kite take the servo states (and accelerations,
+        through ``rhs``) at their own times.
+        """
+        h = duration / substeps
+
+        def servos_after(zz: Any, tau: float) -> list[Any]:
+            out = []
+            for i, (servo, _) in enumerate(servos):
+                w, zeta = servo.natural_frequency, servo.damping
+                transition = expm(np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]]) * tau)
+                offset, rate = zz[4 + 2 * i] - u[i], zz[5 + 2 * i]
+                out += [u[i] + transition[0, 0] * offset + transition[0, 1] * rate,
+                        transition[1, 0] * offset + transition[1, 1] * rate]
+            return out
+
+        kite = [z[i] for i in range(4)]
+        servo_state = [z[i] for i in range(4, z.shape[0])]
+        for _ in range(substeps):
+            now = casadi.vertcat(*kite, *servo_state)
+            here = casadi.vertcat(*servo_state)
+            half = casadi.vertcat(*servos_after(now, 0.5 * h))
+            end = casadi.vertcat(*servos_after(now, h))
+
+            def f(k: Any, servo_now: Any) -> Any:
+                return rhs(casadi.vertcat(k, servo_now), u)[:4]
+
+            k0 = casadi.vertcat(*kite)
+            k1 = f(k0, here)
+            k2 = f(k0 + 0.5 * h * k1, half)
+            k3 = f(k0 + 0.5 * h * k2, half)
+            k4 = f(k0 + h * k3, end)
+            following = k0 + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            kite = [following[i] for i in range(4)]
+            servo_state = [end[i] for i in range(end.shape[0])]
+        return casadi.vertcat(*kite, *servo_state)
+
+    def _newton_function(self, steps: list[tuple[casadi.Function, casadi.Function]],
+                         cost: casadi.Function) -> casadi.Function:
         """The Newton QP of the single-shooting problem: (z0, U, p) -> its data and the cost.
+
+        ``steps``: the (linearised step, mapped curvature) of the control periods, then of the
+        tail's coarse intervals if any.
 
         The plan's nodes are the model rolled out from the measured node z0 under the commands
         U (nu × N); the cost's gradient and exact Hessian in U follow from the sensitivities
@@ -534,10 +646,13 @@ class Nmpc:
         z0 = casadi.MX.sym("z0", nz)
         commands = casadi.MX.sym("U", nu, n)
         p = casadi.MX.sym("p", cost.size1_in(1))
-        wind, r_fixed = p[0], p[2 + nu]
+        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
+        winds = [wind + wind_rate * float(t) for t in self._trend_times]
+        fine = self.fine_intervals
         nodes, a_mats, b_mats = [z0], [], []
         for k in range(n):
-            following, a_k, b_k = linearised(nodes[k], commands[:, k], wind, r_fixed)
+            linearised = steps[0][0] if k < fine else steps[1][0]
+            following, a_k, b_k = linearised(nodes[k], commands[:, k], winds[k], r_fixed)
             nodes.append(following)
             a_mats.append(a_k)
             b_mats.append(b_k)
@@ -553,8 +668,12 @@ class Nmpc:
         for k in range(n - 1, 0, -1):
             adjoints[k] = (gradient[k * stride:k * stride + nz]
                            + casadi.mtimes(a_mats[k].T, adjoints[k + 1]))
-        blocks = curvature(casadi.vertcat(casadi.horzcat(*nodes[:n]), commands), wind, r_fixed,
-                           casadi.horzcat(*adjoints[1:]))
+        node_commands = casadi.vertcat(casadi.horzcat(*nodes[:n]), commands)
+        spans = [(0, fine), (fine, n)][:len(steps)]
+        blocks = casadi.horzcat(*[
+            curvature(node_commands[:, a:b], casadi.horzcat(*winds[a:b]), r_fixed,
+                      casadi.horzcat(*adjoints[1 + a:1 + b]))
+            for (_, curvature), (a, b) in zip(steps, spans)])
         second_order = casadi.diagcat(*[blocks[:, k * stride:(k + 1) * stride]
                                         for k in range(n)], casadi.MX(nz, nz))
         # Sensitivities of the plan to the commands: dw/dU (T), in the plan's order.
@@ -581,7 +700,8 @@ class Nmpc:
     # --- the operating point and the terminal cost ----------------------------------------------
 
     def _operating_point(self, wind: float, r_measured: float, delta_measured: float,
-                         theta_measured: float) -> tuple[np.ndarray, np.ndarray, float]:
+                         theta_measured: float, line: float | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, float]:
         """The equilibrium that holds the setpoint at ``wind``: node, commands, its wind.
 
         With r a control, δ is ``delta_measured`` (the caller's anchor) kept :data:`_BAND` clear
@@ -591,11 +711,13 @@ class Nmpc:
         then the nearest one the motors reach. Below the lowest wind that holds the setpoint
         (a lull, or a noisy reading at the envelope's edge) the operating point is that wind's,
         as a gain schedule clamps at its table's edge. ``ValueError`` when even that has no
-        unstalled equilibrium.
+        unstalled equilibrium. With the winch, :meth:`_winch_operating_point` on ``line`` (the
+        anchor of :attr:`NmpcParams.hold_line`; None: ``params.l``).
         """
         params = self.params
         if self.moves_l:
-            return self._winch_operating_point(wind, r_measured, theta_measured)
+            return self._winch_operating_point(wind, r_measured, delta_measured, theta_measured,
+                                               params.l if line is None else line)
         gamma = math.asin(self.setpoint / params.l)
         # Near the top of the envelope eqs. 23 and 24 have two roots each (one either side of
         # the highest Q): the law keeps to the branch the kite flies on.
@@ -645,7 +767,8 @@ class Nmpc:
             commands.append(r)
         return np.array(node), np.array(commands), wind
 
-    def _winch_operating_point(self, wind: float, r_measured: float, theta_measured: float
+    def _winch_operating_point(self, wind: float, r_measured: float, delta_anchor: float,
+                               theta_measured: float, line_anchor: float
                                ) -> tuple[np.ndarray, np.ndarray, float]:
         """With the winch: the equilibrium at the cruise bridle, on the line that holds Q.
 
@@ -660,6 +783,8 @@ class Nmpc:
         r = r_measured
         if self.limits.r_range is not None:
             r = _inside(params.r, self.limits.r_range)
+        if self.settings.hold_line:
+            delta = self._line_holding_bridle(wind, r, delta_anchor, theta_measured, line_anchor)
         theta = _nearest_root(lambda th: pitch_balance(params, th, delta, wind, r),
                               (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9),
                               theta_measured)
@@ -678,8 +803,43 @@ class Nmpc:
         commands.append(line)
         return np.array(node), np.array(commands), wind
 
+    def _line_holding_bridle(self, wind: float, r: float, delta_anchor: float,
+                             theta_anchor: float, line: float) -> float:
+        """The δ within its band that puts Q on the setpoint on ``line`` at ``wind``.
+
+        Of the pitches of eq. 24 for Γ = asin(setpoint / line), those whose δ (eq. 23) lies in
+        the band, the nearest ``theta_anchor``; with none, the band's end whose equilibrium
+        needs the line nearest ``line`` (the winch then makes up the rest).
+        """
+        params = self.params
+        band = (_inside(self.limits.delta_range[0], self.limits.delta_range),
+                _inside(self.limits.delta_range[1], self.limits.delta_range))
+        pitches = (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9)
+        candidates: list[tuple[float, float]] = []  # (|θ − anchor|, δ)
+        if self.setpoint < line:
+            gamma = math.asin(self.setpoint / line)
+            grid = np.linspace(*pitches, 721)
+            gap = line_angle(params, grid, wind) - gamma
+            for i in np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:])):
+                theta = brentq(lambda th: float(line_angle(params, th, wind)) - gamma,
+                               grid[i], grid[i + 1])
+                delta = _nearest_root(partial(pitch_balance, params, theta, wind=wind, r=r),
+                                      band, delta_anchor)
+                if delta is not None:
+                    candidates.append((abs(theta - theta_anchor), delta))
+        if candidates:
+            return min(candidates)[1]
+        needed = []
+        for end in band:
+            theta = _nearest_root(partial(pitch_balance, params, delta=end, wind=wind, r=r),
+                                  pitches, theta_anchor)
+            gamma_end = float(line_angle(params, theta, wind)) if theta is not None else math.nan
+            needed.append(abs(self.setpoint / math.sin(gamma_end) - line)
+                          if 0.0 < gamma_end < math.pi else math.inf)
+        return band[int(np.argmin(needed))]
+
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
-                  theta_measured: float) -> np.ndarray:
+                  theta_measured: float, line_measured: float) -> np.ndarray:
         """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged.
 
         The operating point's δ and θ start from the previous operating point's (after a
@@ -692,15 +852,18 @@ class Nmpc:
           carry the kite out of the band to the other one (δ 67° → 51.3° in 20 s at 6.5 m/s).
         """
         delta_anchor, theta_anchor = delta_measured, theta_measured
+        line_anchor = line_measured
         if self._terminal_key is not None:
             delta_anchor = float(self._terminal_value[self._nz])
             theta_anchor = float(self._terminal_value[2])
+            if self._l_command is not None:
+                line_anchor = float(self._terminal_value[self._nz + self._l_command])
         key = (wind, self.setpoint, r_measured, delta_anchor)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
         z_ref, u_ref, wind_ref = self._operating_point(wind, r_measured, delta_anchor,
-                                                       theta_anchor)
+                                                       theta_anchor, line_anchor)
         _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind_ref,
                                                                  r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
@@ -735,10 +898,26 @@ class Nmpc:
             z0[5 + 2 * i] = min(max(z0[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
         return z0
 
+    def _wind_trend(self, t: float, wind: float) -> float:
+        """Ẇ (m/s²): the least-squares slope of the readings of the trend's window, bounded.
+
+        0 without a window (:attr:`NmpcParams.wind_trend_window`) or before three readings.
+        """
+        if self.settings.wind_trend_window <= 0.0:
+            return 0.0
+        self._winds.append((t, wind))
+        if len(self._winds) < 3:
+            return 0.0
+        times, winds = np.array(self._winds).T
+        slope = float(np.polyfit(times - times[-1], winds, 1)[0])
+        limit = self.settings.wind_trend_limit
+        return min(max(slope, -limit), limit)
+
     def reset(self, measurement: Measurement) -> None:
         """Forget the plan and the operating point followed; the applied δ, r are the last move."""
         self._guess = None
         self._terminal_key = None
+        self._winds.clear()
         self._sent = self._applied(measurement)
         self._in_flight.clear()  # the next update takes the measured bridle as held over the lag
 
@@ -764,16 +943,20 @@ class Nmpc:
             # A cold start: the model rolled out with the applied bridle held, a guess without
             # defects in the dynamics.
             nodes = [z0]
-            for _ in range(n):
-                nodes.append(np.asarray(self._step(nodes[-1], measured_u, m.wind, m.r)).ravel())
+            for k in range(n):
+                advance = self._step if k < self.fine_intervals else self._tail
+                nodes.append(np.asarray(advance(nodes[-1], measured_u, m.wind, m.r)).ravel())
             guess = np.concatenate([np.concatenate([node, measured_u]) for node in nodes[:-1]]
                                    + [nodes[-1]])
         else:
             guess = self._guess
         plan = np.clip(guess, self._lbx, self._ubx)
         plan[:nz] = z0
-        reference = self._terminal(m.wind, m.r, m.delta, m.theta)
-        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r], reference])
+        wind_rate = self._wind_trend(m.t, m.wind)
+        # The operating point at the wind the trend predicts where the prediction holds it.
+        reference = self._terminal(m.wind + wind_rate * self.settings.wind_trend_horizon, m.r,
+                                   m.delta, m.theta, self._applied(m)[-1])
+        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r, wind_rate], reference])
         start = time.perf_counter()
         iterations, converged, usable, solver_status = 0, False, False, ""
         commands = plan[self._u_index].reshape(n, nu).T.copy()
@@ -818,8 +1001,14 @@ class Nmpc:
             plan = guess
         u0 = plan[nz:nz + nu] if status != "fallback_hold" else measured_u
         u0 = np.clip(u0, self._u_lo, self._u_hi)
-        # Warm start of the next period: the plan shifted by one interval, its end repeated.
-        self._guess = np.concatenate([plan[stride:], plan[-stride:]])
+        # Warm start of the next period: the plan shifted by one period, its end repeated (with
+        # a tail, the first coarse interval's command also starts one period earlier).
+        if self.fine_intervals == n:
+            self._guess = np.concatenate([plan[stride:], plan[-stride:]])
+        else:
+            edge = self.fine_intervals * stride
+            self._guess = np.concatenate([plan[stride:edge], plan[edge:edge + stride],
+                                          plan[edge:]])
         self._sent = u0
         self._in_flight.append(u0)
         at_limit = (np.abs(u0 - self._u_lo) < _BOUND_TOL) | (np.abs(u0 - self._u_hi) < _BOUND_TOL)
