@@ -544,16 +544,22 @@ class Nmpc:
         # (and the tail's step).
         adjoint = casadi.SX.sym("adjoint", nz)
         zu = casadi.vertcat(z, u)
-        functions = [residual_function]
+        # The line search needs only the cost: the rollout by the steps alone and the cost.
+        functions = [residual_function, casadi.Function("cost_value", [w, p], [cost])]
         for i, (end, step_linearised) in enumerate(steps):
+            prefix = "" if i == 0 else "tail_"
             step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
             weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
             functions += [step_linearised, casadi.Function(
-                "curvature" if i == 0 else "tail_curvature", [zu, wind, r_fixed, adjoint],
-                [casadi.hessian(weighted, zu)[0]])]
+                f"{prefix}curvature", [zu, wind, r_fixed, adjoint],
+                [casadi.hessian(weighted, zu)[0]]),
+                casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
         if s.compiled:
             functions = _compiled(functions, f"kite_nmpc_newton_{nz}")
-        residual_function, linearised, curvature = functions[:3]
+        residual_function, value_function = functions[:2]
+        # (linearised step, curvature, step) of the control period, then of the tail.
+        kinds = [functions[2 + 3 * i:5 + 3 * i] for i in range(len(steps))]
+        linearised = kinds[0][0]
         self._node_linearised = linearised
         # The servo models are linear: their accelerations are a constant matrix times the plan.
         self._accel_matrix = casadi.Function(
@@ -584,10 +590,30 @@ class Nmpc:
             "a": casadi.Sparsity.dense(rows, n * nu)},
             {"error_on_fail": True, "print_time": False, **_QP_OPTIONS.get(s.qp_solver, {})})
         fine = self.fine_intervals
-        mapped = [(linearised, curvature.map(fine))]
+        mapped = [(kinds[0][0], kinds[0][1].map(fine))]
         if n > fine:
-            mapped.append((functions[3], functions[4].map(n - fine)))
+            mapped.append((kinds[1][0], kinds[1][1].map(n - fine)))
         self._newton = self._newton_function(mapped, residual_function)
+        self._cost_value = self._value_function([kind[2] for kind in kinds], value_function)
+
+    def _value_function(self, steps: list[casadi.Function], cost: casadi.Function
+                        ) -> casadi.Function:
+        """The cost of the commands U from z0: (z0, U, p) -> cost, for the line search.
+
+        ``steps``: the step of a control period, then the tail's if any.
+        """
+        nz, nu, n = self._nz, self._nu, self.intervals
+        z0 = casadi.MX.sym("z0", nz)
+        commands = casadi.MX.sym("U", nu, n)
+        p = casadi.MX.sym("p", cost.size1_in(1))
+        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
+        parts, node = [], z0
+        for k in range(n):
+            parts += [node, commands[:, k]]
+            step = steps[0] if k < self.fine_intervals else steps[1]
+            node = step(node, commands[:, k], wind + wind_rate * float(self._trend_times[k]),
+                        r_fixed)
+        return casadi.Function("value", [z0, commands, p], [cost(casadi.vertcat(*parts, node), p)])
 
     def _tail_step(self, z: Any, u: Any, servos: list[tuple[ServoParams, tuple[float, float]]],
                    rhs: Callable[[Any, Any], Any], duration: float, substeps: int) -> Any:
@@ -963,7 +989,7 @@ class Nmpc:
         u_lo, u_hi = np.tile(self._u_lo, n), np.tile(self._u_hi, n)
         try:
             value, hessian, gradient, rows, lower, upper, rolled = (
-                np.asarray(v) for v in self._newton(z0, commands, p))
+                v.full() for v in self._newton(z0, commands, p))
             while iterations < self.settings.max_iterations and not converged:
                 convex = _convexified(hessian)
                 flat = commands.T.ravel()
@@ -977,12 +1003,12 @@ class Nmpc:
                 alpha = 1.0
                 for _ in range(_LINE_SEARCH_STEPS):
                     trial = (flat + alpha * step).reshape(n, nu).T
-                    outputs = [np.asarray(v) for v in self._newton(z0, trial, p)]
-                    if outputs[0].item() <= value.item() + 1e-4 * alpha * slope:
+                    if float(self._cost_value(z0, trial, p)) <= value.item() + 1e-4 * alpha * slope:
                         break
                     alpha *= 0.5
                 commands = trial
-                value, hessian, gradient, rows, lower, upper, rolled = outputs
+                value, hessian, gradient, rows, lower, upper, rolled = (
+                    v.full() for v in self._newton(z0, trial, p))
                 usable = True
             plan = rolled.ravel() if usable else plan
             solver_status = "converged" if converged else "iteration limit"
