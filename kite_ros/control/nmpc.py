@@ -210,6 +210,9 @@ class NmpcParams:
         the measured) and puts Q on the setpoint with δ (either pitch of eq. 24, within δ's
         band); only where no δ does it, the band's end whose line is nearest and that line.
         False: the cruise bridle on the line that holds Q.
+    hold_line_clearance
+        The fraction of δ's and r's ranges, at either end, that the line-holding operating
+        point keeps clear of.
 
     """
 
@@ -240,6 +243,7 @@ class NmpcParams:
     wind_trend_limit: float = 0.5
     wind_trend_horizon: float = 2.0
     hold_line: bool = False
+    hold_line_clearance: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -810,7 +814,8 @@ class Nmpc:
         if self.limits.r_range is not None:
             r = _inside(params.r, self.limits.r_range)
         if self.settings.hold_line:
-            delta = self._line_holding_bridle(wind, r, delta_anchor, theta_measured, line_anchor)
+            delta, r = self._line_holding_bridle(wind, r, delta_anchor, theta_measured,
+                                                 line_anchor)
         theta = _nearest_root(lambda th: pitch_balance(params, th, delta, wind, r),
                               (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9),
                               theta_measured)
@@ -830,39 +835,65 @@ class Nmpc:
         return np.array(node), np.array(commands), wind
 
     def _line_holding_bridle(self, wind: float, r: float, delta_anchor: float,
-                             theta_anchor: float, line: float) -> float:
-        """The δ within its band that puts Q on the setpoint on ``line`` at ``wind``.
+                             theta_anchor: float, line: float) -> tuple[float, float]:
+        """The bridle (δ, r) within their bands that puts Q on the setpoint on ``line``.
 
-        Of the pitches of eq. 24 for Γ = asin(setpoint / line), those whose δ (eq. 23) lies in
-        the band, the nearest ``theta_anchor``; with none, the band's end whose equilibrium
-        needs the line nearest ``line`` (the winch then makes up the rest).
+        The bands keep :attr:`NmpcParams.hold_line_clearance` of each range clear at either
+        end. Of the pitches of eq. 24 for Γ = asin(setpoint / line) at ``wind``, those with a
+        δ (eq. 23) in its band, the nearest ``theta_anchor``, at the r nearest ``r`` (within
+        r's band when r is a control) that has one; with none, the bridle on the bands' edges
+        whose equilibrium needs the line nearest ``line`` (the winch makes up the rest).
         """
         params = self.params
-        band = (_inside(self.limits.delta_range[0], self.limits.delta_range),
-                _inside(self.limits.delta_range[1], self.limits.delta_range))
+
+        def clear(bounds: tuple[float, float]) -> tuple[float, float]:
+            margin = self.settings.hold_line_clearance * (bounds[1] - bounds[0])
+            return bounds[0] + margin, bounds[1] - margin
+
+        band = clear(self.limits.delta_range)
+        rs = [r]
+        if self.limits.r_range is not None:
+            r_band = clear(self.limits.r_range)
+            rs += sorted(np.linspace(r_band[0], r_band[1], 25), key=lambda v: abs(v - r))
         pitches = (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9)
-        candidates: list[tuple[float, float]] = []  # (|θ − anchor|, δ)
+        grid = np.linspace(*pitches, 721)
+        gammas = line_angle(params, grid, wind)
+        thetas = []
         if self.setpoint < line:
             gamma = math.asin(self.setpoint / line)
-            grid = np.linspace(*pitches, 721)
-            gap = line_angle(params, grid, wind) - gamma
-            for i in np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:])):
-                theta = brentq(lambda th: float(line_angle(params, th, wind)) - gamma,
-                               grid[i], grid[i + 1])
-                delta = _nearest_root(partial(pitch_balance, params, theta, wind=wind, r=r),
+            gap = gammas - gamma
+            thetas = [brentq(lambda th: float(line_angle(params, th, wind)) - gamma,
+                             grid[i], grid[i + 1])
+                      for i in np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:]))]
+        if not thetas:  # the line is too short at this wind: the highest line angle's pitch
+            thetas = [float(grid[np.argmax(np.where(gammas < 0.5 * math.pi, gammas, -np.inf))])]
+        candidates: list[tuple[float, float, float, float]] = []  # (|θ − anchor|, |Δr|, δ, r)
+        for theta in thetas:
+            for r_try in rs:
+                delta = _nearest_root(partial(pitch_balance, params, theta, wind=wind, r=r_try),
                                       band, delta_anchor)
                 if delta is not None:
-                    candidates.append((abs(theta - theta_anchor), delta))
+                    candidates.append((abs(theta - theta_anchor), abs(r_try - r), delta,
+                                       float(r_try)))
+                    break
         if candidates:
-            return min(candidates)[1]
-        needed = []
-        for end in band:
-            theta = _nearest_root(partial(pitch_balance, params, delta=end, wind=wind, r=r),
-                                  pitches, theta_anchor)
-            gamma_end = float(line_angle(params, theta, wind)) if theta is not None else math.nan
-            needed.append(abs(self.setpoint / math.sin(gamma_end) - line)
-                          if 0.0 < gamma_end < math.pi else math.inf)
-        return band[int(np.argmin(needed))]
+            _, _, delta, r_held = min(candidates)
+            return delta, r_held
+        edges: list[tuple[float, float, float]] = []  # (|needed line − line|, δ, r)
+        for edge in band:
+            for r_try in rs:
+                theta = _nearest_root(partial(pitch_balance, params, delta=edge, wind=wind,
+                                              r=r_try), pitches, theta_anchor)
+                if theta is None:
+                    continue
+                gamma_edge = float(line_angle(params, theta, wind))
+                if 0.0 < gamma_edge < math.pi:
+                    edges.append((abs(self.setpoint / math.sin(gamma_edge) - line), edge,
+                                  float(r_try)))
+        if not edges:
+            return band[0], r
+        _, delta, r_held = min(edges)
+        return delta, r_held
 
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
                   theta_measured: float, line_measured: float) -> np.ndarray:
