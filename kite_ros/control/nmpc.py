@@ -57,7 +57,7 @@ from typing import Any
 
 import casadi
 import numpy as np
-from scipy.linalg import eigh, expm
+from scipy.linalg import eigh
 from scipy.optimize import brentq
 
 from kite_ros.actuator import ServoParams
@@ -192,12 +192,12 @@ class NmpcParams:
     stall_margin, stall_scale
         With the winch: the margin (rad) below the stall angle of |α| past which the cost
         grows, and its scale (rad).
-    tail_intervals, tail_interval, tail_substeps
+    tail_intervals, tail_interval
         Coarse intervals appended after the horizon's control periods (0: none), each
-        ``tail_interval`` s long with one command, the kite integrated by ``tail_substeps``
-        RK4 steps and the servos exactly (they are linear; RK4 in 0.1 s steps is unstable on
-        the 25 rad/s bridle motor). They let the prediction see seconds ahead at the cost of a
-        few commands; their stage costs are weighted by their length.
+        ``tail_interval`` s long (a whole number of periods) with one command held, integrated
+        in the periods' own RK4 steps (coarser steps mispredict the pitch: 1.2 rad off after
+        0.25 s in two steps at 9 m/s). They let the prediction see seconds ahead for a few more
+        commands; their stage costs are weighted by their length.
     wind_trend_window
         Time (s) of the anemometer's recent readings whose least-squares slope is the wind's
         trend Ẇ; the prediction then takes the wind as W + Ẇ·τ over the horizon (0: the wind
@@ -238,7 +238,6 @@ class NmpcParams:
     stall_scale: float = math.radians(0.5)
     tail_intervals: int = 0
     tail_interval: float = 0.25
-    tail_substeps: int = 2
     wind_trend_window: float = 0.0
     wind_trend_limit: float = 0.5
     wind_trend_horizon: float = 2.0
@@ -364,11 +363,13 @@ class Nmpc:
             raise ValueError(f"the horizon ({self.settings.horizon} s) must span at least two "
                              f"control periods of {period} s")
         tail = self.settings
-        if not (tail.tail_intervals >= 0 and tail.tail_substeps >= 1
-                and math.isfinite(tail.tail_interval) and tail.tail_interval > 0.0):
-            raise ValueError(f"tail_intervals must be >= 0, tail_substeps >= 1 and "
-                             f"tail_interval > 0 s, got {tail.tail_intervals}, "
-                             f"{tail.tail_substeps}, {tail.tail_interval}")
+        self._tail_periods = round(tail.tail_interval / period) if math.isfinite(
+            tail.tail_interval) else 0
+        if not (tail.tail_intervals >= 0 and self._tail_periods >= 1
+                and abs(self._tail_periods * period - tail.tail_interval) < 1e-9):
+            raise ValueError(f"tail_intervals must be >= 0 and tail_interval a whole number of "
+                             f"control periods of {period} s, got {tail.tail_intervals}, "
+                             f"{tail.tail_interval}")
         if not all(math.isfinite(v) and v >= 0.0 for v in (
                 tail.wind_trend_window, tail.wind_trend_limit, tail.wind_trend_horizon)):
             raise ValueError("wind_trend_window, wind_trend_limit and wind_trend_horizon must "
@@ -468,7 +469,9 @@ class Nmpc:
                                      [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
         steps = [(zk, linearised)]
         if s.tail_intervals:
-            tail_end = self._tail_step(z, u, servos, rhs, s.tail_interval, s.tail_substeps)
+            tail_end = z
+            for _ in range(self._tail_periods):
+                tail_end = self._step(tail_end, u, wind, r_fixed)
             self._tail = casadi.Function("tail_step", [z, u, wind, r_fixed], [tail_end])
             steps.append((tail_end, casadi.Function(
                 "tail_linearised", [z, u, wind, r_fixed],
@@ -618,47 +621,6 @@ class Nmpc:
             node = step(node, commands[:, k], wind + wind_rate * float(self._trend_times[k]),
                         r_fixed)
         return casadi.Function("value", [z0, commands, p], [cost(casadi.vertcat(*parts, node), p)])
-
-    def _tail_step(self, z: Any, u: Any, servos: list[tuple[ServoParams, tuple[float, float]]],
-                   rhs: Callable[[Any, Any], Any], duration: float, substeps: int) -> Any:
-        """One coarse interval: the kite by RK4 in ``substeps`` steps, the servos exactly.
-
-        Each servo is linear, so its state at any time of the interval is the matrix
-        exponential's; the RK4 stages of the kite take the servo states (and accelerations,
-        through ``rhs``) at their own times.
-        """
-        h = duration / substeps
-
-        def servos_after(zz: Any, tau: float) -> list[Any]:
-            out = []
-            for i, (servo, _) in enumerate(servos):
-                w, zeta = servo.natural_frequency, servo.damping
-                transition = expm(np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]]) * tau)
-                offset, rate = zz[4 + 2 * i] - u[i], zz[5 + 2 * i]
-                out += [u[i] + transition[0, 0] * offset + transition[0, 1] * rate,
-                        transition[1, 0] * offset + transition[1, 1] * rate]
-            return out
-
-        kite = [z[i] for i in range(4)]
-        servo_state = [z[i] for i in range(4, z.shape[0])]
-        for _ in range(substeps):
-            now = casadi.vertcat(*kite, *servo_state)
-            here = casadi.vertcat(*servo_state)
-            half = casadi.vertcat(*servos_after(now, 0.5 * h))
-            end = casadi.vertcat(*servos_after(now, h))
-
-            def f(k: Any, servo_now: Any) -> Any:
-                return rhs(casadi.vertcat(k, servo_now), u)[:4]
-
-            k0 = casadi.vertcat(*kite)
-            k1 = f(k0, here)
-            k2 = f(k0 + 0.5 * h * k1, half)
-            k3 = f(k0 + 0.5 * h * k2, half)
-            k4 = f(k0 + h * k3, end)
-            following = k0 + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            kite = [following[i] for i in range(4)]
-            servo_state = [end[i] for i in range(end.shape[0])]
-        return casadi.vertcat(*kite, *servo_state)
 
     def _newton_function(self, steps: list[tuple[casadi.Function, casadi.Function]],
                          cost: casadi.Function) -> casadi.Function:

@@ -1,0 +1,87 @@
+"""nmpc with the ground winch: its line-holding operating point, its wind trend, the large gust."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from kite_ros.analysis.winch_study import (
+    FULL_DELTA_RANGE,
+    GUST_TOLERANCE,
+    R_RANGE,
+    nmpc_gust_flight,
+    section6_setpoint,
+)
+from kite_ros.control import ActuatorLimits
+from kite_ros.control.nmpc import Nmpc, NmpcParams
+from kite_ros.model import KiteParams, line_angle, pitch_balance
+from kite_ros.winch import HAND_WINCH
+
+PERIOD = 0.05
+#: The line that puts Q of the cruise bridle (δ = 30°) at 7 m/s on the section-6 setpoint.
+START_LINE = 102.58
+
+
+def _law(**settings):
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    return params, Nmpc(params, limits, section6_setpoint(params), PERIOD, NmpcParams(**settings))
+
+
+def test_the_line_holding_operating_point_takes_a_new_wind_with_the_bridle():
+    params, law = _law(hold_line=True, hold_line_clearance=0.02)
+    setpoint = law.setpoint
+    # 10 m/s on the start line: the high pitch of eq. 24 (the optimal plan's: θ ≈ 19°, δ near
+    # 80°, r short), an equilibrium with Q on the setpoint on the same line.
+    node, commands, _ = law._winch_operating_point(10.0, params.r, math.radians(30.0),
+                                                   math.radians(6.2), START_LINE)
+    delta, r, line = commands
+    assert line == pytest.approx(START_LINE, abs=1e-9)
+    assert line * math.sin(node[0]) == pytest.approx(setpoint, abs=1e-6)
+    assert math.degrees(node[2]) > 15.0 and math.degrees(delta) > 70.0 and r < params.r
+    assert pitch_balance(params, node[2], delta, 10.0, r) == pytest.approx(0.0, abs=1e-9)
+    # 5.5 m/s: no pitch lifts Q to the setpoint on the start line; the point is that of the
+    # highest line angle, on the longer line that holds Q there.
+    node, commands, _ = law._winch_operating_point(5.5, params.r, math.radians(30.0),
+                                                   math.radians(6.2), START_LINE)
+    highest = max(line_angle(params, math.radians(t / 10.0), 5.5) for t in range(1, 300))
+    assert node[0] == pytest.approx(highest, abs=math.radians(0.1))
+    assert commands[2] > START_LINE
+    assert commands[2] * math.sin(node[0]) == pytest.approx(setpoint, abs=1e-6)
+    # Without hold_line: the cruise bridle on its own line (the law before it).
+    _, plain = _law()
+    _, commands, _ = plain._winch_operating_point(10.0, params.r, math.radians(30.0),
+                                                  math.radians(6.2), START_LINE)
+    assert commands[0] == pytest.approx(math.radians(30.0)) and commands[2] < 98.0
+
+
+def test_the_wind_trend_is_the_slope_of_its_window_bounded():
+    _, law = _law(wind_trend_window=1.0, wind_trend_limit=0.5)
+    slopes = [law._wind_trend(0.05 * k, 7.0 + 0.3 * 0.05 * k) for k in range(40)]
+    assert slopes[:2] == [0.0, 0.0]  # fewer than three readings: no trend
+    assert slopes[-1] == pytest.approx(0.3, abs=1e-9)
+    slopes = [law._wind_trend(2.0 + 0.05 * k, 7.0 - 2.0 * 0.05 * k) for k in range(40)]
+    assert slopes[-1] == -0.5
+    with pytest.raises(ValueError, match="wind_trend"):
+        _law(wind_trend_window=-1.0)
+    with pytest.raises(ValueError, match="tail"):
+        _law(tail_intervals=2, tail_interval=0.0)
+
+
+def test_nmpc_with_the_winch_holds_the_large_gust():
+    # Issue 9's gust: 7 → 10 m/s over 5 s from t = 20 s at the section-6 setpoint, the hand
+    # winch. With the line-holding operating point the law takes the new wind with the bridle
+    # (δ to 80°, r shortened, the kite pitched up to ~20°: the optimal plan's strategy) and the
+    # winch trims the line: measured peak 0.29 m at 23.7 s, min tension 0.51 N, 3e-5 m off at
+    # 40 s. The bound is the issue's target (0.5 m), not the measurement. The same law without
+    # the winch (no l_range, the start line fixed) ends 3.9 m off with the line slack; with the
+    # cruise operating point (session 9's winch law) the peak is 2.2 m.
+    row, _ = nmpc_gust_flight(KiteParams(), "gust_7_to_10",
+                              NmpcParams(hold_line=True, hold_line_clearance=0.02), HAND_WINCH,
+                              t_final=30.0)
+    assert row["peak_error_m"] < GUST_TOLERANCE
+    assert abs(row["final_error_m"]) < 0.05
+    assert math.isnan(row["first_stall_s"]) and math.isnan(row["first_slack_s"])
+    assert row["tension_min_n"] > 0.0
