@@ -17,7 +17,13 @@ No ROS here.
   the δ (and r) law, unchanged.
 - Transcription: single shooting from the measured state, one interval per control period,
   RK4 with :attr:`NmpcParams.substeps` steps per interval; the commands are held over each
-  interval (the motor's zero-order hold). The wind measured now is held over the horizon.
+  interval (the motor's zero-order hold). Optionally coarse intervals after them
+  (:attr:`NmpcParams.tail_intervals`), a whole number of periods each, one command each. The
+  wind measured now is held over the horizon, or (:attr:`NmpcParams.wind_trend_window`)
+  extrapolated on its recent trend, bounded.
+- With the winch and :attr:`NmpcParams.hold_line`, the operating point keeps its line and
+  takes the new wind with the bridle (δ and r; the high pitch of eq. 24 in a rising wind, as
+  the optimal plan of :func:`kite_ros.analysis.winch_study.gust_bound` does).
 - Constraints: the actuator ranges on commands and servo positions, the servo rate limits, and
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
