@@ -75,9 +75,11 @@ def test_nmpc_with_the_winch_holds_the_large_gust():
     # winch. With the line-holding operating point the law takes the new wind with the bridle
     # (δ to 80°, r shortened, the kite pitched up to ~20°: the optimal plan's strategy) and the
     # winch trims the line: measured peak 0.29 m at 23.7 s, min tension 0.51 N, 3e-5 m off at
-    # 40 s. The bound is the issue's target (0.5 m), not the measurement. The same law without
-    # the winch (no l_range, the start line fixed) ends 3.9 m off with the line slack; with the
-    # cruise operating point (session 9's winch law) the peak is 2.2 m.
+    # 40 s. The bound is the issue's target (0.5 m), not the measurement. With the winch
+    # disabled it fails: the same law on a winch frozen at 1 mm/s peaks at 1.32 m and ends
+    # 0.67 m off at 30 s (the winch's trim of ±0.3 m is needed); nmpc without the winch (no
+    # l_range, the start line fixed) ends 3.9 m off, the line slack; session 9's winch law
+    # (the cruise operating point) peaks at 2.2 m.
     row, _ = nmpc_gust_flight(KiteParams(), "gust_7_to_10",
                               NmpcParams(hold_line=True, hold_line_clearance=0.02), HAND_WINCH,
                               t_final=30.0)
