@@ -17,7 +17,13 @@ No ROS here.
   the δ (and r) law, unchanged.
 - Transcription: single shooting from the measured state, one interval per control period,
   RK4 with :attr:`NmpcParams.substeps` steps per interval; the commands are held over each
-  interval (the motor's zero-order hold). The wind measured now is held over the horizon.
+  interval (the motor's zero-order hold). Optionally coarse intervals after them
+  (:attr:`NmpcParams.tail_intervals`), a whole number of periods each, one command each. The
+  wind measured now is held over the horizon, or (:attr:`NmpcParams.wind_trend_window`)
+  extrapolated on its recent trend, bounded.
+- With the winch and :attr:`NmpcParams.hold_line`, the operating point keeps its line and
+  takes the new wind with the bridle (δ and r; the high pitch of eq. 24 in a rising wind, as
+  the optimal plan of :func:`kite_ros.analysis.winch_study.gust_bound` does).
 - Constraints: the actuator ranges on commands and servo positions, the servo rate limits, and
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
@@ -51,6 +57,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -191,6 +198,27 @@ class NmpcParams:
     stall_margin, stall_scale
         With the winch: the margin (rad) below the stall angle of |α| past which the cost
         grows, and its scale (rad).
+    tail_intervals, tail_interval
+        Coarse intervals appended after the horizon's control periods (0: none), each
+        ``tail_interval`` s long (a whole number of periods) with one command held, integrated
+        in the periods' own RK4 steps (coarser steps mispredict the pitch: 1.2 rad off after
+        0.25 s in two steps at 9 m/s). They let the prediction see seconds ahead for a few more
+        commands; their stage costs are weighted by their length.
+    wind_trend_window
+        Time (s) of the anemometer's recent readings whose least-squares slope is the wind's
+        trend Ẇ; the prediction then takes the wind as W + Ẇ·τ over the horizon (0: the wind
+        measured now held, no trend).
+    wind_trend_limit, wind_trend_horizon
+        The bound on |Ẇ| (m/s²), and the time (s) ahead past which the trend is held: the
+        wind at ``wind_trend_horizon`` is also the operating point's.
+    hold_line
+        With the winch: the operating point keeps the line of the previous one (after a reset,
+        the measured) and puts Q on the setpoint with δ (either pitch of eq. 24, within δ's
+        band); only where no δ does it, the band's end whose line is nearest and that line.
+        False: the cruise bridle on the line that holds Q.
+    hold_line_clearance
+        The fraction of δ's and r's ranges, at either end, that the line-holding operating
+        point keeps clear of.
 
     """
 
@@ -214,6 +242,13 @@ class NmpcParams:
     tension_scale: float = 0.05
     stall_margin: float = math.radians(3.0)
     stall_scale: float = math.radians(0.5)
+    tail_intervals: int = 0
+    tail_interval: float = 0.25
+    wind_trend_window: float = 0.0
+    wind_trend_limit: float = 0.5
+    wind_trend_horizon: float = 2.0
+    hold_line: bool = False
+    hold_line_clearance: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -333,7 +368,31 @@ class Nmpc:
         if intervals < 2:
             raise ValueError(f"the horizon ({self.settings.horizon} s) must span at least two "
                              f"control periods of {period} s")
-        self.intervals = intervals
+        tail = self.settings
+        self._tail_periods = round(tail.tail_interval / period) if math.isfinite(
+            tail.tail_interval) else 0
+        if not (tail.tail_intervals >= 0 and self._tail_periods >= 1
+                and abs(self._tail_periods * period - tail.tail_interval) < 1e-9):
+            raise ValueError(f"tail_intervals must be >= 0 and tail_interval a whole number of "
+                             f"control periods of {period} s, got {tail.tail_intervals}, "
+                             f"{tail.tail_interval}")
+        if not all(math.isfinite(v) and v >= 0.0 for v in (
+                tail.wind_trend_window, tail.wind_trend_limit, tail.wind_trend_horizon)):
+            raise ValueError("wind_trend_window, wind_trend_limit and wind_trend_horizon must "
+                             "be finite and >= 0")
+        #: Control periods of the horizon; then the tail's coarse intervals.
+        self.fine_intervals = intervals
+        self.intervals = intervals + tail.tail_intervals
+        durations = [period] * intervals + [tail.tail_interval] * tail.tail_intervals
+        starts = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+        #: Each interval's weight in the stage cost (its length in periods), and the time ahead
+        #: (s, the interval's middle, at most the trend's horizon) at which its wind is taken.
+        self._lengths = np.array(durations) / period
+        self._trend_times = np.minimum(starts + 0.5 * np.array(durations),
+                                       tail.wind_trend_horizon)
+        # The anemometer's recent readings (t, W0) for the trend.
+        self._winds: deque[tuple[float, float]] = deque(
+            maxlen=max(round(tail.wind_trend_window / period) + 1, 1))
         self.moves_r = limits.r_range is not None
         self.moves_l = limits.l_range is not None
         #: Index of the winch's command among the commands (None: no winch).
@@ -343,7 +402,7 @@ class Nmpc:
         self._sent: np.ndarray | None = None  # the last command
         # The commands sent over the sensors' lag, oldest first.
         self._in_flight: deque[np.ndarray] = deque(maxlen=round(self.settings.sensor_lag / period))
-        self._terminal_key: tuple[float, float, float, float] | None = None
+        self._terminal_key: tuple[float, ...] | None = None
         self._terminal_value = np.empty(0)
         self._off_envelope = False  # the operating point followed is the envelope's edge
 
@@ -414,6 +473,15 @@ class Nmpc:
         self._step = casadi.Function("step", [z, u, wind, r_fixed], [zk])
         linearised = casadi.Function("linearised", [z, u, wind, r_fixed],
                                      [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
+        steps = [(zk, linearised)]
+        if s.tail_intervals:
+            tail_end = z
+            for _ in range(self._tail_periods):
+                tail_end = self._step(tail_end, u, wind, r_fixed)
+            self._tail = casadi.Function("tail_step", [z, u, wind, r_fixed], [tail_end])
+            steps.append((tail_end, casadi.Function(
+                "tail_linearised", [z, u, wind, r_fixed],
+                [tail_end, casadi.jacobian(tail_end, z), casadi.jacobian(tail_end, u)])))
 
         # The plan w = (z_0, u_0, z_1, u_1, ..., z_N), the cost's parameters p.
         w = casadi.SX.sym("w", n * stride + nz)
@@ -421,6 +489,7 @@ class Nmpc:
         us = [w[k * stride + nz:(k + 1) * stride] for k in range(n)]
         setpoint = casadi.SX.sym("setpoint")
         u_prev = casadi.SX.sym("u_prev", nu)
+        wind_rate = casadi.SX.sym("wind_rate")
         z_ref = casadi.SX.sym("z_ref", nz)
         u_ref = casadi.SX.sym("u_ref", nu)
         terminal_factor = casadi.SX.sym("terminal_factor", nz, nz)
@@ -434,14 +503,14 @@ class Nmpc:
                     l * zz[1] / s.climb_scale,
                     math.sqrt(s.pitch_rate_weight) * zz[3] / s.pitch_rate_scale]
 
-        def margin_residuals(zz: Any, uu: Any) -> list[Any]:
+        def margin_residuals(zz: Any, uu: Any, wind_k: Any) -> list[Any]:
             # With the winch: one-sided penalties (zero inside the margins) on a line tension
             # below the floor and on an angle of attack within the margin of the stall.
             if self._l_command is None:
                 return []
             kite, bridle = [zz[i] for i in range(4)], bridle_of(zz, accelerations(zz, uu))
-            tension = line_tension(self.params, kite, bridle, wind, CASADI)
-            alpha = airflow(self.params, kite, bridle, wind, CASADI)[1]
+            tension = line_tension(self.params, kite, bridle, wind_k, CASADI)
+            alpha = airflow(self.params, kite, bridle, wind_k, CASADI)[1]
             stall = self.params.alpha_stall - s.stall_margin
             return [casadi.fmax(s.tension_floor - tension, 0.0) / s.tension_scale,
                     casadi.fmax(casadi.fabs(alpha) - stall, 0.0) / s.stall_scale]
@@ -459,12 +528,16 @@ class Nmpc:
         previous = u_prev
         trim_root = math.sqrt(s.trim_weight)
         for k in range(n):
+            # A coarse interval stands for its length in periods: its node's state and
+            # margins weigh that much, its move as the same rate spread over it.
+            weight = math.sqrt(self._lengths[k])
             if k > 0:
-                residuals += state_residuals(zs[k])
-            residuals += margin_residuals(zs[k], us[k])
+                residuals += [weight * e for e in state_residuals(zs[k])]
+            wind_k = wind + wind_rate * self._trend_times[k]
+            residuals += [weight * e for e in margin_residuals(zs[k], us[k], wind_k)]
             for i in range(nu):
-                residuals.append((us[k][i] - previous[i]) / move_scales[i])
-                residuals.append(trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
+                residuals.append((us[k][i] - previous[i]) / move_scales[i] / weight)
+                residuals.append(weight * trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
             previous = us[k]
             servo_accelerations += accelerations(zs[k], us[k])
             for servo, _ in servos:
@@ -473,23 +546,33 @@ class Nmpc:
         # Terminal cost: the infinite-horizon LQR cost-to-go about the operating point, so that
         # a horizon shorter than the pendulum mode still sees where the kite settles.
         residuals.append(casadi.mtimes(terminal_factor.T, zs[n] - z_ref))
-        p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, z_ref, u_ref,
+        p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, wind_rate, z_ref, u_ref,
                            casadi.vec(terminal_factor))
         residual = casadi.vertcat(*residuals)
         cost = 0.5 * casadi.sumsqr(residual)
         cost_hessian, cost_gradient = casadi.hessian(cost, w)
         residual_function = casadi.Function(
             "cost", [w, p], [cost, cost_gradient, cost_hessian])
-        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step.
+        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step
+        # (and the tail's step).
         adjoint = casadi.SX.sym("adjoint", nz)
         zu = casadi.vertcat(z, u)
-        step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(zk)])
-        weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
-        curvature = casadi.Function("curvature", [zu, wind, r_fixed, adjoint],
-                                    [casadi.hessian(weighted, zu)[0]])
+        # The line search needs only the cost: the rollout by the steps alone and the cost.
+        functions = [residual_function, casadi.Function("cost_value", [w, p], [cost])]
+        for i, (end, step_linearised) in enumerate(steps):
+            prefix = "" if i == 0 else "tail_"
+            step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
+            weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
+            functions += [step_linearised, casadi.Function(
+                f"{prefix}curvature", [zu, wind, r_fixed, adjoint],
+                [casadi.hessian(weighted, zu)[0]]),
+                casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
         if s.compiled:
-            linearised, residual_function, curvature = _compiled(
-                [linearised, residual_function, curvature], f"kite_nmpc_newton_{nz}")
+            functions = _compiled(functions, f"kite_nmpc_newton_{nz}")
+        residual_function, value_function = functions[:2]
+        # (linearised step, curvature, step) of the control period, then of the tail.
+        kinds = [functions[2 + 3 * i:5 + 3 * i] for i in range(len(steps))]
+        linearised = kinds[0][0]
         self._node_linearised = linearised
         # The servo models are linear: their accelerations are a constant matrix times the plan.
         self._accel_matrix = casadi.Function(
@@ -519,11 +602,38 @@ class Nmpc:
             "h": casadi.Sparsity.dense(n * nu, n * nu),
             "a": casadi.Sparsity.dense(rows, n * nu)},
             {"error_on_fail": True, "print_time": False, **_QP_OPTIONS.get(s.qp_solver, {})})
-        self._newton = self._newton_function(linearised, residual_function, curvature.map(n))
+        fine = self.fine_intervals
+        mapped = [(kinds[0][0], kinds[0][1].map(fine))]
+        if n > fine:
+            mapped.append((kinds[1][0], kinds[1][1].map(n - fine)))
+        self._newton = self._newton_function(mapped, residual_function)
+        self._cost_value = self._value_function([kind[2] for kind in kinds], value_function)
 
-    def _newton_function(self, linearised: casadi.Function, cost: casadi.Function,
-                         curvature: casadi.Function) -> casadi.Function:
+    def _value_function(self, steps: list[casadi.Function], cost: casadi.Function
+                        ) -> casadi.Function:
+        """The cost of the commands U from z0: (z0, U, p) -> cost, for the line search.
+
+        ``steps``: the step of a control period, then the tail's if any.
+        """
+        nz, nu, n = self._nz, self._nu, self.intervals
+        z0 = casadi.MX.sym("z0", nz)
+        commands = casadi.MX.sym("U", nu, n)
+        p = casadi.MX.sym("p", cost.size1_in(1))
+        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
+        parts, node = [], z0
+        for k in range(n):
+            parts += [node, commands[:, k]]
+            step = steps[0] if k < self.fine_intervals else steps[1]
+            node = step(node, commands[:, k], wind + wind_rate * float(self._trend_times[k]),
+                        r_fixed)
+        return casadi.Function("value", [z0, commands, p], [cost(casadi.vertcat(*parts, node), p)])
+
+    def _newton_function(self, steps: list[tuple[casadi.Function, casadi.Function]],
+                         cost: casadi.Function) -> casadi.Function:
         """The Newton QP of the single-shooting problem: (z0, U, p) -> its data and the cost.
+
+        ``steps``: the (linearised step, mapped curvature) of the control periods, then of the
+        tail's coarse intervals if any.
 
         The plan's nodes are the model rolled out from the measured node z0 under the commands
         U (nu × N); the cost's gradient and exact Hessian in U follow from the sensitivities
@@ -534,10 +644,13 @@ class Nmpc:
         z0 = casadi.MX.sym("z0", nz)
         commands = casadi.MX.sym("U", nu, n)
         p = casadi.MX.sym("p", cost.size1_in(1))
-        wind, r_fixed = p[0], p[2 + nu]
+        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
+        winds = [wind + wind_rate * float(t) for t in self._trend_times]
+        fine = self.fine_intervals
         nodes, a_mats, b_mats = [z0], [], []
         for k in range(n):
-            following, a_k, b_k = linearised(nodes[k], commands[:, k], wind, r_fixed)
+            linearised = steps[0][0] if k < fine else steps[1][0]
+            following, a_k, b_k = linearised(nodes[k], commands[:, k], winds[k], r_fixed)
             nodes.append(following)
             a_mats.append(a_k)
             b_mats.append(b_k)
@@ -553,8 +666,12 @@ class Nmpc:
         for k in range(n - 1, 0, -1):
             adjoints[k] = (gradient[k * stride:k * stride + nz]
                            + casadi.mtimes(a_mats[k].T, adjoints[k + 1]))
-        blocks = curvature(casadi.vertcat(casadi.horzcat(*nodes[:n]), commands), wind, r_fixed,
-                           casadi.horzcat(*adjoints[1:]))
+        node_commands = casadi.vertcat(casadi.horzcat(*nodes[:n]), commands)
+        spans = [(0, fine), (fine, n)][:len(steps)]
+        blocks = casadi.horzcat(*[
+            curvature(node_commands[:, a:b], casadi.horzcat(*winds[a:b]), r_fixed,
+                      casadi.horzcat(*adjoints[1 + a:1 + b]))
+            for (_, curvature), (a, b) in zip(steps, spans)])
         second_order = casadi.diagcat(*[blocks[:, k * stride:(k + 1) * stride]
                                         for k in range(n)], casadi.MX(nz, nz))
         # Sensitivities of the plan to the commands: dw/dU (T), in the plan's order.
@@ -581,7 +698,8 @@ class Nmpc:
     # --- the operating point and the terminal cost ----------------------------------------------
 
     def _operating_point(self, wind: float, r_measured: float, delta_measured: float,
-                         theta_measured: float) -> tuple[np.ndarray, np.ndarray, float]:
+                         theta_measured: float, line: float | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, float]:
         """The equilibrium that holds the setpoint at ``wind``: node, commands, its wind.
 
         With r a control, δ is ``delta_measured`` (the caller's anchor) kept :data:`_BAND` clear
@@ -591,11 +709,13 @@ class Nmpc:
         then the nearest one the motors reach. Below the lowest wind that holds the setpoint
         (a lull, or a noisy reading at the envelope's edge) the operating point is that wind's,
         as a gain schedule clamps at its table's edge. ``ValueError`` when even that has no
-        unstalled equilibrium.
+        unstalled equilibrium. With the winch, :meth:`_winch_operating_point` on ``line`` (the
+        anchor of :attr:`NmpcParams.hold_line`; None: ``params.l``).
         """
         params = self.params
         if self.moves_l:
-            return self._winch_operating_point(wind, r_measured, theta_measured)
+            return self._winch_operating_point(wind, r_measured, delta_measured, theta_measured,
+                                               params.l if line is None else line)
         gamma = math.asin(self.setpoint / params.l)
         # Near the top of the envelope eqs. 23 and 24 have two roots each (one either side of
         # the highest Q): the law keeps to the branch the kite flies on.
@@ -645,7 +765,8 @@ class Nmpc:
             commands.append(r)
         return np.array(node), np.array(commands), wind
 
-    def _winch_operating_point(self, wind: float, r_measured: float, theta_measured: float
+    def _winch_operating_point(self, wind: float, r_measured: float, delta_anchor: float,
+                               theta_measured: float, line_anchor: float
                                ) -> tuple[np.ndarray, np.ndarray, float]:
         """With the winch: the equilibrium at the cruise bridle, on the line that holds Q.
 
@@ -660,6 +781,9 @@ class Nmpc:
         r = r_measured
         if self.limits.r_range is not None:
             r = _inside(params.r, self.limits.r_range)
+        if self.settings.hold_line:
+            delta, r = self._line_holding_bridle(wind, r, delta_anchor, theta_measured,
+                                                 line_anchor)
         theta = _nearest_root(lambda th: pitch_balance(params, th, delta, wind, r),
                               (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9),
                               theta_measured)
@@ -678,8 +802,69 @@ class Nmpc:
         commands.append(line)
         return np.array(node), np.array(commands), wind
 
+    def _line_holding_bridle(self, wind: float, r: float, delta_anchor: float,
+                             theta_anchor: float, line: float) -> tuple[float, float]:
+        """The bridle (δ, r) within their bands that puts Q on the setpoint on ``line``.
+
+        The bands keep :attr:`NmpcParams.hold_line_clearance` of each range clear at either
+        end. Of the pitches of eq. 24 for Γ = asin(setpoint / line) at ``wind``, those with a
+        δ (eq. 23) in its band, the nearest ``theta_anchor``, at the r nearest ``r`` (within
+        r's band when r is a control) that has one; with none, the bridle on the bands' edges
+        whose equilibrium needs the line nearest ``line`` (the winch makes up the rest).
+        """
+        params = self.params
+
+        def clear(bounds: tuple[float, float]) -> tuple[float, float]:
+            margin = self.settings.hold_line_clearance * (bounds[1] - bounds[0])
+            return bounds[0] + margin, bounds[1] - margin
+
+        band = clear(self.limits.delta_range)
+        rs = [r]
+        if self.limits.r_range is not None:
+            r_band = clear(self.limits.r_range)
+            rs += sorted(np.linspace(r_band[0], r_band[1], 25), key=lambda v: abs(v - r))
+        pitches = (1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9)
+        grid = np.linspace(*pitches, 721)
+        gammas = line_angle(params, grid, wind)
+        thetas = []
+        if self.setpoint < line:
+            gamma = math.asin(self.setpoint / line)
+            gap = gammas - gamma
+            thetas = [brentq(lambda th: float(line_angle(params, th, wind)) - gamma,
+                             grid[i], grid[i + 1])
+                      for i in np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:]))]
+        if not thetas:  # the line is too short at this wind: the highest line angle's pitch
+            thetas = [float(grid[np.argmax(np.where(gammas < 0.5 * math.pi, gammas, -np.inf))])]
+        candidates: list[tuple[float, float, float, float]] = []  # (|θ − anchor|, |Δr|, δ, r)
+        for theta in thetas:
+            for r_try in rs:
+                delta = _nearest_root(partial(pitch_balance, params, theta, wind=wind, r=r_try),
+                                      band, delta_anchor)
+                if delta is not None:
+                    candidates.append((abs(theta - theta_anchor), abs(r_try - r), delta,
+                                       float(r_try)))
+                    break
+        if candidates:
+            _, _, delta, r_held = min(candidates)
+            return delta, r_held
+        edges: list[tuple[float, float, float]] = []  # (|needed line − line|, δ, r)
+        for edge in band:
+            for r_try in rs:
+                theta = _nearest_root(partial(pitch_balance, params, delta=edge, wind=wind,
+                                              r=r_try), pitches, theta_anchor)
+                if theta is None:
+                    continue
+                gamma_edge = float(line_angle(params, theta, wind))
+                if 0.0 < gamma_edge < math.pi:
+                    edges.append((abs(self.setpoint / math.sin(gamma_edge) - line), edge,
+                                  float(r_try)))
+        if not edges:
+            return band[0], r
+        _, delta, r_held = min(edges)
+        return delta, r_held
+
     def _terminal(self, wind: float, r_measured: float, delta_measured: float,
-                  theta_measured: float) -> np.ndarray:
+                  theta_measured: float, line_measured: float) -> np.ndarray:
         """Operating point and terminal-cost factor, as NLP parameters; cached while unchanged.
 
         The operating point's δ and θ start from the previous operating point's (after a
@@ -692,15 +877,18 @@ class Nmpc:
           carry the kite out of the band to the other one (δ 67° → 51.3° in 20 s at 6.5 m/s).
         """
         delta_anchor, theta_anchor = delta_measured, theta_measured
+        line_anchor = line_measured
         if self._terminal_key is not None:
             delta_anchor = float(self._terminal_value[self._nz])
             theta_anchor = float(self._terminal_value[2])
+            if self._l_command is not None:
+                line_anchor = float(self._terminal_value[self._nz + self._l_command])
         key = (wind, self.setpoint, r_measured, delta_anchor)
         if self._terminal_key is not None and all(
                 abs(a - b) < tol for a, b, tol in zip(key, self._terminal_key, _REFERENCE_TOL)):
             return self._terminal_value
         z_ref, u_ref, wind_ref = self._operating_point(wind, r_measured, delta_anchor,
-                                                       theta_anchor)
+                                                       theta_anchor, line_anchor)
         _, a, b = (np.asarray(m) for m in self._node_linearised(z_ref, u_ref, wind_ref,
                                                                  r_measured))
         weight = np.asarray(self._state_weight(z_ref, self.setpoint))
@@ -735,10 +923,26 @@ class Nmpc:
             z0[5 + 2 * i] = min(max(z0[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
         return z0
 
+    def _wind_trend(self, t: float, wind: float) -> float:
+        """Ẇ (m/s²): the least-squares slope of the readings of the trend's window, bounded.
+
+        0 without a window (:attr:`NmpcParams.wind_trend_window`) or before three readings.
+        """
+        if self.settings.wind_trend_window <= 0.0:
+            return 0.0
+        self._winds.append((t, wind))
+        if len(self._winds) < 3:
+            return 0.0
+        times, winds = np.array(self._winds).T
+        slope = float(np.polyfit(times - times[-1], winds, 1)[0])
+        limit = self.settings.wind_trend_limit
+        return min(max(slope, -limit), limit)
+
     def reset(self, measurement: Measurement) -> None:
         """Forget the plan and the operating point followed; the applied δ, r are the last move."""
         self._guess = None
         self._terminal_key = None
+        self._winds.clear()
         self._sent = self._applied(measurement)
         self._in_flight.clear()  # the next update takes the measured bridle as held over the lag
 
@@ -764,23 +968,27 @@ class Nmpc:
             # A cold start: the model rolled out with the applied bridle held, a guess without
             # defects in the dynamics.
             nodes = [z0]
-            for _ in range(n):
-                nodes.append(np.asarray(self._step(nodes[-1], measured_u, m.wind, m.r)).ravel())
+            for k in range(n):
+                advance = self._step if k < self.fine_intervals else self._tail
+                nodes.append(np.asarray(advance(nodes[-1], measured_u, m.wind, m.r)).ravel())
             guess = np.concatenate([np.concatenate([node, measured_u]) for node in nodes[:-1]]
                                    + [nodes[-1]])
         else:
             guess = self._guess
         plan = np.clip(guess, self._lbx, self._ubx)
         plan[:nz] = z0
-        reference = self._terminal(m.wind, m.r, m.delta, m.theta)
-        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r], reference])
+        wind_rate = self._wind_trend(m.t, m.wind)
+        # The operating point at the wind the trend predicts where the prediction holds it.
+        reference = self._terminal(m.wind + wind_rate * self.settings.wind_trend_horizon, m.r,
+                                   m.delta, m.theta, self._applied(m)[-1])
+        p = np.concatenate([[m.wind, self.setpoint], u_prev, [m.r, wind_rate], reference])
         start = time.perf_counter()
         iterations, converged, usable, solver_status = 0, False, False, ""
         commands = plan[self._u_index].reshape(n, nu).T.copy()
         u_lo, u_hi = np.tile(self._u_lo, n), np.tile(self._u_hi, n)
         try:
             value, hessian, gradient, rows, lower, upper, rolled = (
-                np.asarray(v) for v in self._newton(z0, commands, p))
+                v.full() for v in self._newton(z0, commands, p))
             while iterations < self.settings.max_iterations and not converged:
                 convex = _convexified(hessian)
                 flat = commands.T.ravel()
@@ -794,12 +1002,12 @@ class Nmpc:
                 alpha = 1.0
                 for _ in range(_LINE_SEARCH_STEPS):
                     trial = (flat + alpha * step).reshape(n, nu).T
-                    outputs = [np.asarray(v) for v in self._newton(z0, trial, p)]
-                    if outputs[0].item() <= value.item() + 1e-4 * alpha * slope:
+                    if float(self._cost_value(z0, trial, p)) <= value.item() + 1e-4 * alpha * slope:
                         break
                     alpha *= 0.5
                 commands = trial
-                value, hessian, gradient, rows, lower, upper, rolled = outputs
+                value, hessian, gradient, rows, lower, upper, rolled = (
+                    v.full() for v in self._newton(z0, trial, p))
                 usable = True
             plan = rolled.ravel() if usable else plan
             solver_status = "converged" if converged else "iteration limit"
@@ -818,8 +1026,14 @@ class Nmpc:
             plan = guess
         u0 = plan[nz:nz + nu] if status != "fallback_hold" else measured_u
         u0 = np.clip(u0, self._u_lo, self._u_hi)
-        # Warm start of the next period: the plan shifted by one interval, its end repeated.
-        self._guess = np.concatenate([plan[stride:], plan[-stride:]])
+        # Warm start of the next period: the plan shifted by one period, its end repeated (with
+        # a tail, the first coarse interval's command also starts one period earlier).
+        if self.fine_intervals == n:
+            self._guess = np.concatenate([plan[stride:], plan[-stride:]])
+        else:
+            edge = self.fine_intervals * stride
+            self._guess = np.concatenate([plan[stride:edge], plan[edge:edge + stride],
+                                          plan[edge:]])
         self._sent = u0
         self._in_flight.append(u0)
         at_limit = (np.abs(u0 - self._u_lo) < _BOUND_TOL) | (np.abs(u0 - self._u_hi) < _BOUND_TOL)
