@@ -43,6 +43,7 @@ from kite_ros.model.dynamics import (
 from kite_ros.model.equilibrium import grid_roots
 from kite_ros.model.integrate import (
     Schedule,
+    Trajectory,
     _checked,
     _sample,
     as_schedule,
@@ -645,6 +646,16 @@ def test_a_trajectory_holds_the_inputs_it_flew(dt, winch):
     assert traj.altitude[0] > 60.0
 
 
+def test_a_trajectory_built_without_a_line_has_the_kites():
+    params = KiteParams(l=80.0)
+    one = np.zeros(1)
+    built = Trajectory(np.arange(3.0), np.zeros((3, 4)), np.ones(3), np.ones(3), np.ones(3),
+                       params)
+    assert built.l.tolist() == [80.0] * 3 and built.tension.size == 0
+    single = Trajectory(one, np.zeros((1, 4)), one, one, one, params, l=np.array([50.0]))
+    assert single.l.tolist() == [50.0]
+
+
 def test_the_adaptive_output_grid_is_every_max_step_at_most():
     params, eq = _eq45()
     grid = simulate(params, 1.0, DELTA_45, 6.0, x0=eq.state, max_step=0.1).t
@@ -732,4 +743,9 @@ def test_both_paths_fly_the_schedules_values_and_rates(winch):
     reference = by_hand(0.5, 0.001)[::100]
     # measured: within 1e-9 (θ̇ of the winch case; RK4's own error at 1 ms), 4e-11 without it
     np.testing.assert_allclose(adaptive.x, reference, rtol=0, atol=1e-8)
+    # the defaults: output every 0.05 s, rtol 1e-9 and atol 1e-11 (measured within 5.7e-8)
+    default = simulate(params, 0.5, schedules[0], wind, x0=eq.state, bridle_length=schedules[1],
+                       **line)
+    np.testing.assert_allclose(default.t, np.linspace(0.0, 0.5, 11), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(default.x[::2], reference, rtol=0, atol=2e-7)
     assert np.max(np.abs(reference[:, 3])) > 0.05  # the bridle's motion moves the kite
