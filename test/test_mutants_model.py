@@ -438,6 +438,8 @@ def test_simulate_checks_each_schedule_by_its_name_and_bounds():
         ({"l": after(0.02, 100.0, 10000.5)}, "the l schedule returned 10000.5 at t = 0.02 s"),
         ({"wind": after(0.02, 6.0, 60.5)}, "the wind schedule returned 60.5 at t = 0.02 s"),
         ({"wind": after(0.02, 6.0, -0.5)}, "the wind schedule returned -0.5 at t = 0.02 s"),
+        ({"wind": lambda t: t - 1.0}, "the wind schedule returned -1.0 at t = 0 s"),  # at once
+        ({"l": lambda t: 1.0 + t}, "l must be within (1, 10000] m, got 1.0"),  # starts on r
         # constants, checked once: the line within (r, 10 km], the bridle within [0, l]
         ({"l": 1.0}, "l must be within (1, 10000] m, got 1.0"),
         ({"l": 10000.000000000002}, "l must be within (1, 10000] m, got 10000.000000000002"),
@@ -749,3 +751,14 @@ def test_both_paths_fly_the_schedules_values_and_rates(winch):
     np.testing.assert_allclose(default.t, np.linspace(0.0, 0.5, 11), rtol=0, atol=1e-15)
     np.testing.assert_allclose(default.x[::2], reference, rtol=0, atol=2e-7)
     assert np.max(np.abs(reference[:, 3])) > 0.05  # the bridle's motion moves the kite
+
+
+def test_the_first_step_that_crosses_an_event_reports_it():
+    """The event functions' signs at the start are taken with the start's inputs: a bridle
+    that swings the kite's centre of mass below the ground within the first half step (z =
+    l·sin Γ + r·sin(δ − θ): 0.1 + sin(0.1) > 0 at δ(0) = 0.6, 0.1 + sin(−0.15) < 0 at δ(dt/2))
+    is reported at the first step."""
+    params = KiteParams()
+    traj = simulate(params, 0.01, lambda t: 0.6 - 50.0 * t, 6.0, x0=[0.001, 0.0, 0.5, 0.0],
+                    dt=0.01)
+    assert traj.events == [(0.01, "ground")] and traj.ended_by == "ground"
