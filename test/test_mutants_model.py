@@ -762,3 +762,13 @@ def test_the_first_step_that_crosses_an_event_reports_it():
     traj = simulate(params, 0.01, lambda t: 0.6 - 50.0 * t, 6.0, x0=[0.001, 0.0, 0.5, 0.0],
                     dt=0.01)
     assert traj.events == [(0.01, "ground")] and traj.ended_by == "ground"
+
+
+@pytest.mark.parametrize("dt", [0.01, None], ids=["fixed", "adaptive"])
+def test_a_constant_line_flies_as_the_kite_of_that_line(dt):
+    params, eq = _eq45()
+    x0 = eq.state + [0.05, 0.0, 0.0, 0.0]
+    reeled = simulate(params, 1.0, DELTA_45, 6.0, x0=x0, dt=dt, l=80.0, max_step=0.1)
+    shorter = simulate(params.with_(l=80.0), 1.0, DELTA_45, 6.0, x0=x0, dt=dt, max_step=0.1)
+    np.testing.assert_allclose(reeled.x, shorter.x, rtol=0, atol=1e-10)
+    assert np.ptp(reeled.x[:, 0]) > 1e-3  # it swings (at the 80 m line's rate, not 100 m's)
