@@ -299,3 +299,39 @@ def test_with_the_winch_it_holds_the_trim_and_its_operating_point_is_the_cruise_
     # Without the winch's range the law leaves the line alone.
     params, eq55, plain = _law(ActuatorLimits((math.radians(20.0), math.radians(80.0))))
     assert plain.update(_measurement(params, eq55, math.radians(55.0), 7.0)).line_length is None
+
+
+def test_the_newton_data_are_the_derivatives_of_the_plans_cost():
+    # The cost's gradient and exact Hessian in the commands, assembled from one node's stage
+    # cost mapped over the horizon, the moves and terminal cost, and the adjoints and
+    # curvature of the rollout, against central differences of the cost alone. The tension
+    # floor above the trim's tension (2.3 N) makes its margin active, and smooth, at every node.
+    kite, eq, law = _winch_law(tension_floor=5.0, compiled=False)
+    calls = []
+    newton = law._newton
+    law._newton = lambda *arguments: calls.append(arguments) or newton(*arguments)
+    law.update(Measurement(0.0, 7.5, eq.gamma - 0.02, 0.01, eq.theta, 0.0, math.radians(30.0),
+                           kite.r, law.setpoint, line_length=kite.l))
+    z0, commands, p = calls[0]
+    value, hessian, gradient = (v.full() for v in newton(z0, commands, p)[:3])
+    assert float(law._cost_value(z0, commands, p)) == pytest.approx(value.item(), rel=1e-12)
+    flat = commands.T.ravel()
+    n, nu = commands.shape[1], commands.shape[0]
+    # Steps of 1e-5 rad in δ and 1e-4 m in the line: their truncation error is far below the
+    # tolerances, their rounding too.
+    steps = np.tile([1e-5, 1e-4], n)
+    fd_gradient, fd_hessian = np.empty(flat.size), np.empty((flat.size, flat.size))
+    for j, h in enumerate(steps):
+        ends = []
+        for sign in (1.0, -1.0):
+            moved = flat.copy()
+            moved[j] += sign * h
+            ends.append(moved.reshape(n, nu).T)
+        fd_gradient[j] = (float(law._cost_value(z0, ends[0], p))
+                          - float(law._cost_value(z0, ends[1], p))) / (2.0 * h)
+        fd_hessian[:, j] = (newton(z0, ends[0], p)[2].full().ravel()
+                            - newton(z0, ends[1], p)[2].full().ravel()) / (2.0 * h)
+    scale = np.abs(gradient).max()
+    assert np.abs(fd_gradient - gradient.ravel()).max() < 1e-6 * scale
+    assert np.abs(fd_hessian - hessian).max() < 1e-5 * np.abs(hessian).max()
+    assert np.abs(hessian - hessian.T).max() < 1e-9 * np.abs(hessian).max()

@@ -521,23 +521,38 @@ class Nmpc:
             [casadi.jacobian(casadi.vertcat(*state_residuals(z)), z)])
         self._move_weight = np.diag([1.0 / scale ** 2 for scale in move_scales])
 
-        residuals: list[Any] = []
+        # The cost is a stage cost per node (its state residuals, but the first node's, which
+        # is the measurement; its margins; its pull to the trim) plus the command moves and the
+        # terminal cost. The stage cost is generated for one node and mapped over the horizon:
+        # the exact Hessian of the whole horizon's cost written out was 2.9 MB of C with the
+        # winch (33 s of gcc), one node's is a twentieth of it.
+        weight_sym = casadi.SX.sym("weight")
+        state_on = casadi.SX.sym("state_on")
+        wind_node = casadi.SX.sym("wind_node")
+        trim_root = math.sqrt(s.trim_weight)
+        stage_residual = casadi.vertcat(
+            *[state_on * weight_sym * e for e in state_residuals(z)],
+            *[weight_sym * e for e in margin_residuals(z, u, wind_node)],
+            *[weight_sym * trim_root * (u[i] - u_ref[i]) / half_ranges[i] for i in range(nu)])
+        zu = casadi.vertcat(z, u)
+        stage_value = 0.5 * casadi.sumsqr(stage_residual)
+        stage_hessian, stage_gradient = casadi.hessian(stage_value, zu)
+        stage_inputs = [zu, wind_node, r_fixed, setpoint, u_ref, weight_sym, state_on]
+        stage = casadi.Function("stage", stage_inputs,
+                                [stage_value, stage_gradient, stage_hessian])
+        stage_only = casadi.Function("stage_value", stage_inputs, [stage_value])
+
+        moves: list[Any] = []
         servo_accelerations: list[Any] = []
         lbg: list[float] = []
         ubg: list[float] = []
         previous = u_prev
-        trim_root = math.sqrt(s.trim_weight)
         for k in range(n):
             # A coarse interval stands for its length in periods: its node's state and
             # margins weigh that much, its move as the same rate spread over it.
             weight = math.sqrt(self._lengths[k])
-            if k > 0:
-                residuals += [weight * e for e in state_residuals(zs[k])]
-            wind_k = wind + wind_rate * self._trend_times[k]
-            residuals += [weight * e for e in margin_residuals(zs[k], us[k], wind_k)]
             for i in range(nu):
-                residuals.append((us[k][i] - previous[i]) / move_scales[i] / weight)
-                residuals.append(weight * trim_root * (us[k][i] - u_ref[i]) / half_ranges[i])
+                moves.append((us[k][i] - previous[i]) / move_scales[i] / weight)
             previous = us[k]
             servo_accelerations += accelerations(zs[k], us[k])
             for servo, _ in servos:
@@ -545,20 +560,18 @@ class Nmpc:
                 ubg.append(servo.accel_limit)
         # Terminal cost: the infinite-horizon LQR cost-to-go about the operating point, so that
         # a horizon shorter than the pendulum mode still sees where the kite settles.
-        residuals.append(casadi.mtimes(terminal_factor.T, zs[n] - z_ref))
+        moves.append(casadi.mtimes(terminal_factor.T, zs[n] - z_ref))
         p = casadi.vertcat(wind, setpoint, u_prev, r_fixed, wind_rate, z_ref, u_ref,
                            casadi.vec(terminal_factor))
-        residual = casadi.vertcat(*residuals)
-        cost = 0.5 * casadi.sumsqr(residual)
-        cost_hessian, cost_gradient = casadi.hessian(cost, w)
-        residual_function = casadi.Function(
-            "cost", [w, p], [cost, cost_gradient, cost_hessian])
+        rest_value = 0.5 * casadi.sumsqr(casadi.vertcat(*moves))
+        rest_hessian, rest_gradient = casadi.hessian(rest_value, w)
+        rest = casadi.Function("moves", [w, p], [rest_value, rest_gradient, rest_hessian])
+        rest_only = casadi.Function("moves_value", [w, p], [rest_value])
         # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step
         # (and the tail's step).
         adjoint = casadi.SX.sym("adjoint", nz)
-        zu = casadi.vertcat(z, u)
         # The line search needs only the cost: the rollout by the steps alone and the cost.
-        functions = [residual_function, casadi.Function("cost_value", [w, p], [cost])]
+        functions = [stage, stage_only, rest, rest_only]
         for i, (end, step_linearised) in enumerate(steps):
             prefix = "" if i == 0 else "tail_"
             step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
@@ -569,9 +582,9 @@ class Nmpc:
                 casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
         if s.compiled:
             functions = _compiled(functions, f"kite_nmpc_newton_{nz}")
-        residual_function, value_function = functions[:2]
+        residual_function, value_function = self._horizon_cost(functions[:4], nz, nu, p.numel())
         # (linearised step, curvature, step) of the control period, then of the tail.
-        kinds = [functions[2 + 3 * i:5 + 3 * i] for i in range(len(steps))]
+        kinds = [functions[4 + 3 * i:7 + 3 * i] for i in range(len(steps))]
         linearised = kinds[0][0]
         self._node_linearised = linearised
         # The servo models are linear: their accelerations are a constant matrix times the plan.
@@ -608,6 +621,37 @@ class Nmpc:
             mapped.append((kinds[1][0], kinds[1][1].map(n - fine)))
         self._newton = self._newton_function(mapped, residual_function)
         self._cost_value = self._value_function([kind[2] for kind in kinds], value_function)
+
+    def _horizon_cost(self, parts: list[casadi.Function], nz: int, nu: int, n_p: int
+                      ) -> tuple[casadi.Function, casadi.Function]:
+        """The cost of a plan from its parts: (w, p) -> (cost, gradient, Hessian), and -> cost.
+
+        ``parts``: the stage cost of one node (with its gradient and Hessian in the node's
+        state and command, and alone), then the moves' and terminal cost's (likewise, in w).
+        The plan w = (z_0, u_0, ..., z_N) holds node k's (z_k, u_k) contiguously, so the stage
+        gradients stack and the stage Hessians are the diagonal blocks.
+        """
+        stage, stage_only, rest, rest_only = parts
+        n = self.intervals
+        stride = nz + nu
+        w = casadi.MX.sym("w", n * stride + nz)
+        p = casadi.MX.sym("p", n_p)
+        wind, setpoint, r_fixed, wind_rate = p[0], p[1], p[2 + nu], p[3 + nu]
+        u_ref = p[4 + nu + nz:4 + 2 * nu + nz]
+        nodes = casadi.reshape(w[:n * stride], stride, n)
+        winds = wind + wind_rate * casadi.DM(self._trend_times).T
+        weights = casadi.DM(np.sqrt(self._lengths)).T
+        state_on = casadi.DM([[0.0] + [1.0] * (n - 1)])
+        arguments = [nodes, winds, r_fixed, setpoint, u_ref, weights, state_on]
+        values, gradients, hessians = stage.map(n)(*arguments)
+        rest_value, rest_gradient, rest_hessian = rest(w, p)
+        value = casadi.sum2(values) + rest_value
+        gradient = casadi.vertcat(casadi.vec(gradients), casadi.MX(nz, 1)) + rest_gradient
+        hessian = casadi.diagcat(*[hessians[:, k * stride:(k + 1) * stride] for k in range(n)],
+                                 casadi.MX(nz, nz)) + rest_hessian
+        only = casadi.sum2(stage_only.map(n)(*arguments)) + rest_only(w, p)
+        return (casadi.Function("cost", [w, p], [value, gradient, hessian]),
+                casadi.Function("cost_value", [w, p], [only]))
 
     def _value_function(self, steps: list[casadi.Function], cost: casadi.Function
                         ) -> casadi.Function:
