@@ -59,7 +59,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import casadi
 import numpy as np
@@ -643,13 +643,14 @@ class Nmpc:
         weights = casadi.DM(np.sqrt(self._lengths)).T
         state_on = casadi.DM([[0.0] + [1.0] * (n - 1)])
         arguments = [nodes, winds, r_fixed, setpoint, u_ref, weights, state_on]
-        values, gradients, hessians = stage.map(n)(*arguments)
-        rest_value, rest_gradient, rest_hessian = rest(w, p)
+        # (CasADi's stubs cannot type a Function's outputs.)
+        values, gradients, hessians = cast(Any, stage.map(n)(*arguments))
+        rest_value, rest_gradient, rest_hessian = cast(Any, rest(w, p))
         value = casadi.sum2(values) + rest_value
         gradient = casadi.vertcat(casadi.vec(gradients), casadi.MX(nz, 1)) + rest_gradient
         hessian = casadi.diagcat(*[hessians[:, k * stride:(k + 1) * stride] for k in range(n)],
                                  casadi.MX(nz, nz)) + rest_hessian
-        only = casadi.sum2(stage_only.map(n)(*arguments)) + rest_only(w, p)
+        only = casadi.sum2(cast(Any, stage_only.map(n)(*arguments))) + rest_only(w, p)
         return (casadi.Function("cost", [w, p], [value, gradient, hessian]),
                 casadi.Function("cost_value", [w, p], [only]))
 
