@@ -145,9 +145,10 @@ def test_laws_take_their_own_settings_by_name():
 def test_nmpc_takes_its_settings_by_name():
     from kite_ros.control.nmpc import NmpcParams
 
+    # (compiled: a flag among them, and no compile for a law that does not solve here.)
     law = make_law("nmpc", PARAMS, ActuatorLimits(PAPER_RANGE, R_RANGE), SETPOINT, PERIOD,
-                   settings={"sensor_lag": 0.2, "max_iterations": 2})
-    assert law.settings == NmpcParams(sensor_lag=0.2, max_iterations=2)
+                   settings={"sensor_lag": 0.2, "max_iterations": 2, "compiled": False})
+    assert law.settings == NmpcParams(sensor_lag=0.2, max_iterations=2, compiled=False)
     assert law._in_flight.maxlen == 4  # 0.2 s of 50 ms periods
 
 

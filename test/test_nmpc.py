@@ -57,8 +57,9 @@ def test_terminal_riccati_is_scipys(delta, wind, r_range):
     params = KiteParams()
     eq = useful_equilibrium(params, math.radians(delta), wind)
     setpoint = params.l * math.sin(eq.gamma)
+    # (No solve: the prediction model is not compiled.)
     law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(80.0)), r_range),
-               setpoint, PERIOD)
+               setpoint, PERIOD, NmpcParams(compiled=False))
     z_ref, u_ref, at = law._operating_point(wind, params.r, math.radians(delta), eq.theta)
     assert at == wind
     _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, wind, params.r))

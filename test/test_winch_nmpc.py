@@ -31,7 +31,8 @@ def _law(**settings):
 
 
 def test_the_line_holding_operating_point_takes_a_new_wind_with_the_bridle():
-    params, law = _law(hold_line=True, hold_line_clearance=0.02)
+    # (The operating point alone: no solve, so the prediction model is not compiled.)
+    params, law = _law(hold_line=True, hold_line_clearance=0.02, compiled=False)
     setpoint = law.setpoint
     # 10 m/s on the start line: the high pitch of eq. 24 (the optimal plan's: θ ≈ 19°, δ near
     # 80°, r short), an equilibrium with Q on the setpoint on the same line.
@@ -51,23 +52,23 @@ def test_the_line_holding_operating_point_takes_a_new_wind_with_the_bridle():
     assert commands[2] > START_LINE
     assert commands[2] * math.sin(node[0]) == pytest.approx(setpoint, abs=1e-6)
     # Without hold_line: the cruise bridle on its own line (the law before it).
-    _, plain = _law()
+    _, plain = _law(compiled=False)
     _, commands, _ = plain._winch_operating_point(10.0, params.r, math.radians(30.0),
                                                   math.radians(6.2), START_LINE)
     assert commands[0] == pytest.approx(math.radians(30.0)) and commands[2] < 98.0
 
 
 def test_the_wind_trend_is_the_slope_of_its_window_bounded():
-    _, law = _law(wind_trend_window=1.0, wind_trend_limit=0.5)
+    _, law = _law(wind_trend_window=1.0, wind_trend_limit=0.5, compiled=False)
     slopes = [law._wind_trend(0.05 * k, 7.0 + 0.3 * 0.05 * k) for k in range(40)]
     assert slopes[:2] == [0.0, 0.0]  # fewer than three readings: no trend
     assert slopes[-1] == pytest.approx(0.3, abs=1e-9)
     slopes = [law._wind_trend(2.0 + 0.05 * k, 7.0 - 2.0 * 0.05 * k) for k in range(40)]
     assert slopes[-1] == -0.5
     with pytest.raises(ValueError, match="wind_trend"):
-        _law(wind_trend_window=-1.0)
+        _law(wind_trend_window=-1.0, compiled=False)
     with pytest.raises(ValueError, match="tail"):
-        _law(tail_intervals=2, tail_interval=0.0)
+        _law(tail_intervals=2, tail_interval=0.0, compiled=False)
 
 
 def test_nmpc_with_the_winch_holds_the_large_gust():
@@ -80,9 +81,11 @@ def test_nmpc_with_the_winch_holds_the_large_gust():
     # 0.67 m off at 30 s (the winch's trim of ±0.3 m is needed); nmpc without the winch (no
     # l_range, the start line fixed) ends 3.9 m off, the line slack; session 9's winch law
     # (the cruise operating point) peaks at 2.2 m.
+    # The ramp at 3 s instead of 20 s: the kite starts in steady flight, so this is the same
+    # flight 17 s sooner (measured: the same peak to 1e-10 m, the same error 5 s after the ramp).
     row, _ = nmpc_gust_flight(KiteParams(), "gust_7_to_10",
                               NmpcParams(hold_line=True, hold_line_clearance=0.02), HAND_WINCH,
-                              t_final=30.0)
+                              t_final=13.0, ramp_start=3.0)
     assert row["peak_error_m"] < GUST_TOLERANCE
     assert abs(row["final_error_m"]) < 0.05
     assert math.isnan(row["first_stall_s"]) and math.isnan(row["first_slack_s"])

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -217,13 +218,15 @@ class _Timed:
 
 
 def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | None = None,
-                     winch: WinchParams = HAND_WINCH, t_final: float = 40.0
-                     ) -> tuple[dict[str, Any], Flight]:
+                     winch: WinchParams = HAND_WINCH, t_final: float = 40.0,
+                     ramp_start: float | None = None) -> tuple[dict[str, Any], Flight]:
     """A large gust flown by ``nmpc`` with δ, r and the winch; its summary and the flight.
 
     The start and ranges of :func:`gust_flights`' winch column (δ 20–80°, r 0.7–1.3 m, the
     line in ``winch``'s range, the cruise bridle on the start line). The summary adds the
     law's CPU time per control period (median, p99, s) and how many periods fell back.
+    ``ramp_start``: the ramp's start (s) instead of :data:`GUST_WINDS`' 20 s (the kite starts
+    in steady flight, so an earlier ramp is the same flight sooner).
     """
     from kite_ros.control import ActuatorLimits
     from kite_ros.control.nmpc import Nmpc
@@ -233,7 +236,10 @@ def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | 
     l_range = (winch.l_min, winch.l_max)
     limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
     law = _Timed(Nmpc(params, limits, setpoint, 0.05, settings))
-    flight = fly(params, law, GUST_WINDS[wind_name], t_final, setpoint=setpoint,  # type: ignore[arg-type]
+    wind = GUST_WINDS[wind_name]
+    if ramp_start is not None:
+        wind = dataclasses.replace(wind, t_start=ramp_start)
+    flight = fly(params, law, wind, t_final, setpoint=setpoint,  # type: ignore[arg-type]
                  delta_range=FULL_DELTA_RANGE, r_range=R_RANGE, delta0=CRUISE_DELTA,
                  l=start_line, l_range=l_range, winch=winch)
     row = _summary(params, "nmpc_winch", wind_name, flight)

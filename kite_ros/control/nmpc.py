@@ -581,7 +581,11 @@ class Nmpc:
                 [casadi.hessian(weighted, zu)[0]]),
                 casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
         if s.compiled:
-            functions = _compiled(functions, f"kite_nmpc_newton_{nz}")
+            # The cost and the dynamics in files of their own: laws that differ only in their
+            # weights, margins or horizon share the dynamics, whose curvature is the larger part
+            # of the compiler's time (9 of 13 s with the winch).
+            functions = (_compiled(functions[:4], f"kite_nmpc_cost_{nz}")
+                         + _compiled(functions[4:], f"kite_nmpc_dynamics_{nz}"))
         residual_function, value_function = self._horizon_cost(functions[:4], nz, nu, p.numel())
         # (linearised step, curvature, step) of the control period, then of the tail.
         kinds = [functions[4 + 3 * i:7 + 3 * i] for i in range(len(steps))]
