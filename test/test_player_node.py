@@ -110,9 +110,12 @@ def test_slow_playback_offers_the_recorded_qos_while_it_plays(launch, probe, tmp
 
 
 def test_play_into_a_recorder_started_with_it_keeps_every_message(launch, tmp_path):
-    """Both started at once, both on their defaults: the player waits for the recorder's
-    subscriptions (which appear only once the recorder has seen the player's publishers), so
-    nothing of the bag's start is lost, on a reliable, a best-effort and a latched topic."""
+    """Both on their defaults, the recorder started once the player waits: the player waits
+    for the recorder's subscriptions (which appear only once the recorder has seen the player's
+    publishers), so nothing of the bag's start is lost, on a reliable, a best-effort and a
+    latched topic. (Started in the other order, a loaded machine can let the recorder subscribe
+    before the player first looks, and the player then has nothing to wait for: seen once at
+    load 5-6, every message kept but no wait to test.)"""
     source, copy = tmp_path / "source", tmp_path / "copy"
     n = 300  # per topic, 5 ms apart: 600 messages/s over 1.5 s
     latched = QosProfiles((QosProfile(durability="transient_local"),))
@@ -128,10 +131,11 @@ def test_play_into_a_recorder_started_with_it_keeps_every_message(launch, tmp_pa
             bag.write("/wind/speed", serialize_message(Float64(data=float(i))), t + 1000)
             if i % 3 == 0:
                 bag.write("/kite/status", serialize_message(String(data=f"status {i}")), t + 2000)
-    recorder = launch("recorder", params={"output": str(copy)})
     player = launch("player", params={"bag": str(source)})
+    player.wait_for_output(r"waiting for 1 subscriber on each of 3 topics \(at most 10 s\)",
+                           timeout=60.0)
+    recorder = launch("recorder", params={"output": str(copy)})
     assert player.wait(60) == 0, player.output()
-    assert "waiting for 1 subscriber on each of 3 topics (at most 10 s)" in player.output()
     assert "subscribers matched after" in player.output(), player.output()
     assert "playing anyway" not in player.output()
     time.sleep(0.5)  # the recorder drains what it has taken

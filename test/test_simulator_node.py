@@ -101,8 +101,12 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     stamps = np.array([stamp_s(m) for m in poses])
     assert abs(stamps[-1] - time.time()) < 1.0
     np.testing.assert_allclose(np.diff(stamps), 0.02, atol=1e-6)
+    # The arrival rate as the least-squares slope of arrival time against count: a loaded
+    # test process that takes a burst late moves the first or last arrival, and the rate from
+    # those two alone, by more than 10 % (seen at load 5-6: 56.3 Hz from the end points).
     arrivals = np.array(inboxes["pose"].times)
-    assert (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) == pytest.approx(50.0, rel=0.1)
+    period = np.polyfit(np.arange(arrivals.size), arrivals, 1)[0]
+    assert 1.0 / period == pytest.approx(50.0, rel=0.1)
 
     expected = kite_pose(KITE, EQ.gamma, EQ.theta, math.radians(55))
     pose = poses[-1]
@@ -288,10 +292,16 @@ def test_wind_topic_drives_the_kite_and_staleness_is_logged_once(launch, probe):
     assert last_flight(inboxes).get("wind") == 6.0
     probe.spin_for(1.0)
     assert node.output().count("no wind message for 2 s: falling back to wind_speed") == 1
+    # One message is fresh for 2 s of sim time, 0.2 s of wall time at 10x: any state flown
+    # since may show it (the last one received may already be stale again on a loaded
+    # machine, whose test process takes the states in bursts).
+    seen = len(inboxes["flight_state"].messages)
     wind.publish(message)
-    assert probe.spin_until(lambda: last_flight(inboxes).get("wind") == 7.5, 5.0)
+    assert probe.spin_until(
+        lambda: any(state.get("wind") == 7.5 for state in flight(inboxes)[seen:]), 5.0)
     assert "wind messages are back" in node.output()
-    assert not last_flight(inboxes).get("wind_stale")
+    back = next(state for state in flight(inboxes)[seen:] if state.get("wind") == 7.5)
+    assert not back.get("wind_stale")
 
 
 def test_bad_input_is_dropped_and_logged_and_nothing_nan_is_published(launch, probe):
