@@ -8,12 +8,15 @@ import numpy as np
 import pytest
 
 from kite_ros.analysis.winch_study import (
+    GUST_TOLERANCE,
     flight_envelope,
     gust_bound,
     modes_against_line,
     pumping_demo,
+    quasi_steady_drop_peak,
+    steady_reeling_line_angle,
 )
-from kite_ros.model import KiteParams, modes
+from kite_ros.model import KiteParams, line_angle, modes
 from kite_ros.winch import HAND_WINCH
 
 
@@ -80,3 +83,29 @@ def test_the_gust_bound_plan_obeys_the_model_and_the_limits():
     for angle, rate in ((0, 1), (2, 3)):
         slope = np.diff(x[angle]) / dt
         np.testing.assert_allclose(slope, 0.5 * (x[rate][1:] + x[rate][:-1]), atol=2e-3)
+
+
+def test_the_highest_steady_line_angle_falls_as_the_line_is_paid_out():
+    params = KiteParams()
+    # On a fixed line it is the top of eq. 24 (reached within δ's 20–80°): 72.1° at 7 m/s.
+    pitches = np.linspace(1e-3, params.alpha_stall - 1e-3, 20001)
+    top = float(np.max(line_angle(params, pitches, 7.0)))
+    assert steady_reeling_line_angle(params, 7.0, 0.0) == pytest.approx(top, abs=1e-3)
+    # Paying out takes the airspeed (the kite moves with the line): 72.1° → 64.3° at 0.5 m/s;
+    # reeling in lifts it (82.5°).
+    out, faster = (steady_reeling_line_angle(params, 7.0, v) for v in (0.5, 1.0))
+    assert faster < out < top - math.radians(5.0)
+    assert steady_reeling_line_angle(params, 7.0, -0.5) > top + math.radians(5.0)
+
+
+def test_no_quasi_steady_flight_holds_the_drop_and_the_winch_speed_does_not_bind():
+    # The drop 7 → 5.5 m/s flown through steady states only: Γ_max at 5.5 m/s (61.6°) needs
+    # 108 m of line, but paying out faster than a few tenths of a m/s lowers Γ_max below the
+    # line angle that holds Q. Measured: 3.46 m (3.47 m on this coarse table), the fastest
+    # reel-out 0.57 m/s, under the hand winch's 1 m/s; the optimal plan's dynamics reach 0.43 m.
+    row = quasi_steady_drop_peak(KiteParams(), t_end=40.0, speeds=6, winds=4)
+    assert row["quasi_steady_peak_m"] > 4 * GUST_TOLERANCE
+    assert row["reel_speed_max_m_s"] < HAND_WINCH.rate_limit
+    assert row["gamma_max_end_deg"] == pytest.approx(61.6, abs=0.1)
+    with pytest.raises(ValueError, match="not a drop"):
+        quasi_steady_drop_peak(KiteParams(), "gust_7_to_10")

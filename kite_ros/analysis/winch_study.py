@@ -11,6 +11,9 @@
 - :func:`gust_bound`: the best any law can do in a large gust, the winch included: the smallest
   peak |Q error| of an open-loop plan over the whole ramp with the wind known in advance (an
   optimal-control problem; a lower bound on the peak of every causal law).
+- :func:`steady_reeling_line_angle` and :func:`quasi_steady_drop_peak`: the highest line angle
+  of the kite at rest on a line reeled at a steady speed, and the smallest peak |Q error| in a
+  drop of a flight that is at every instant in such a steady state.
 - :func:`pumping_demo`: an AWE pumping cycle (reel out at a held tension, bridle powered; reel
   in depowered) and its net energy per cycle from the winch power.
 - SI units and radians inside; degrees only in column names that say so.
@@ -27,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from kite_ros.actuator import MotorParams, ReelParams
+from kite_ros.analysis.branches import useful_equilibria
 from kite_ros.analysis.stability_map import hopf_points, point_stability
 from kite_ros.control import Command, Flight, Measurement, fly
 from kite_ros.control.nmpc import NmpcParams
@@ -45,7 +49,7 @@ from kite_ros.wind import Ramp
 
 __all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_bound", "gust_flights",
            "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight", "pumping_demo",
-           "section6_setpoint"]
+           "quasi_steady_drop_peak", "section6_setpoint", "steady_reeling_line_angle"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 R_RANGE = (0.7, 1.3)
@@ -356,6 +360,115 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
            "r_min_m": float(xs[6].min()), "r_max_m": float(xs[6].max())}
     return row, plan
 
+
+
+def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float,
+                              deltas: np.ndarray | None = None, rs: np.ndarray | None = None,
+                              steps: int = 10) -> float:
+    """The highest line angle Γ (rad) of the kite at rest on a line reeled at a steady speed.
+
+    At rest: Γ̇ = θ̇ = 0 and l̈ = 0, the line reeled out at ``reel_speed`` (m/s; negative: in),
+    so the kite moves along the line at that speed (an inertial frame: the equilibrium does not
+    depend on l). For each bridle (δ on ``deltas``, default 20–80° every 1°; r on ``rs``,
+    default 0.7–1.3 m in 7), the fixed line's point P (``reel_speed`` 0) is continued in the
+    speed over ``steps`` steps by Newton's method on (Γ̈, θ̈) = 0. The highest Γ of those that
+    converge with the line in traction and |α| below the stall; NaN when none does.
+    """
+    deltas = np.radians(np.arange(20.0, 80.5, 1.0)) if deltas is None else deltas
+    rs = np.linspace(*R_RANGE, 7) if rs is None else rs
+    delta, r = (a.ravel() for a in np.meshgrid(deltas, rs))
+    theta = np.empty_like(delta)
+    gamma = np.empty_like(delta)
+    for j, r_j in enumerate(rs):
+        cells = slice(j * deltas.size, (j + 1) * deltas.size)
+        theta[cells], gamma[cells] = useful_equilibria(params, deltas, wind, float(r_j))
+    z = np.stack([gamma, theta])
+
+    def residual(zz: np.ndarray, speed: float) -> np.ndarray:
+        bridle = Bridle(delta, r, l=params.l, l_rate=speed)
+        derivative = state_derivative(params, (zz[0], 0.0, zz[1], 0.0), bridle, wind)
+        return np.stack([derivative[1], derivative[3]])
+
+    eps = 1e-7
+    for speed in np.linspace(0.0, reel_speed, steps + 1)[1:]:
+        for _ in range(12):
+            f = residual(z, speed)
+            columns = [(residual(z + eps * e[:, None], speed) - f) / eps
+                       for e in np.eye(2)]
+            # The 2×2 Newton step of every cell at once (Cramer's rule).
+            a, b = columns[0]
+            c, d = columns[1]
+            det = a * d - b * c
+            z = z - np.stack([d * f[0] - c * f[1], a * f[1] - b * f[0]]) / det
+    bridle = Bridle(delta, r, l=params.l, l_rate=reel_speed)
+    state = (z[0], 0.0, z[1], 0.0)
+    alpha = airflow(params, state, bridle, wind)[1]
+    ok = (np.all(np.abs(residual(z, reel_speed)) < 1e-9, axis=0) & (z[0] > 0.0)
+          & (z[0] < 0.5 * math.pi) & (np.abs(alpha) < params.alpha_stall)
+          & (line_tension(params, state, bridle, wind) > 0.0))
+    return float(np.max(z[0][ok])) if ok.any() else math.nan
+
+
+def quasi_steady_drop_peak(params: KiteParams, wind_name: str = "drop_7_to_5.5",
+                           winch: WinchParams = HAND_WINCH, t_end: float = 60.0,
+                           speeds: int = 11, winds: int = 7) -> dict[str, Any]:
+    """The smallest peak |Q error| in a drop of a flight that is always at a steady state.
+
+    A quasi-steady flight: at every instant the kite at rest on the line reeled at its
+    current speed l̇ (:func:`steady_reeling_line_angle`), so Q = l·sin Γ with Γ at most
+    Γ_max(W, l̇), which falls as the line is paid out. From the start line of
+    :func:`gust_flights` at the ramp's start to ``t_end`` (s), the line paid out (0 ≤ l̇ ≤ the
+    winch's speed; its acceleration and servo ignored, a relaxation) as fast as Q stays within
+    the peak: a longer line only helps later, so that is the best such flight (reeling in is
+    left out: it holds Q only while the line shortens, and a flight that ends at rest needs the
+    line that holds Q at rest at the new wind). The peak is
+    bisected to 1 mm; Γ_max is interpolated on ``winds`` winds over the ramp and ``speeds``
+    speeds from rest to the winch's. Not a bound on every law: a flight may hold Q beyond
+    these steady states by its dynamics (the optimal plan of :func:`gust_bound` does).
+    Returns the summary row.
+    """
+    profile = GUST_WINDS[wind_name]
+    if profile.end >= profile.start:
+        raise ValueError(f"{wind_name} is not a drop: the line is paid out only in a drop")
+    setpoint = section6_setpoint(params)
+    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    wind_grid = np.linspace(profile.end, profile.start, winds)
+    speed_grid = np.linspace(0.0, winch.rate_limit, speeds)
+    # Γ_max per (wind, speed); where no steady state exists, no Γ is reachable.
+    table = np.nan_to_num(np.array([[steady_reeling_line_angle(params, float(w), float(v))
+                                     for v in speed_grid] for w in wind_grid]), nan=-math.inf)
+    times = np.arange(profile.t_start, t_end, 0.01)
+    tops = np.array([[np.interp(float(profile(t)), wind_grid, table[:, k])
+                      for k in range(speeds)] for t in times])
+
+    def flight(peak: float) -> tuple[bool, float, float]:
+        """(Q held within ``peak`` to t_end, the line at the end, the fastest speed used)."""
+        line, fastest = start_line, 0.0
+        for top in tops:
+            need = math.asin(min((setpoint - peak) / line, 1.0))
+            short = np.flatnonzero(top < need)
+            if short.size and short[0] == 0:
+                return False, line, fastest
+            if short.size:  # Γ_max falls with the speed: where it meets the need
+                k = short[0]
+                speed = float(speed_grid[k - 1] + (speed_grid[k] - speed_grid[k - 1])
+                              * (top[k - 1] - need) / (top[k - 1] - top[k]))
+            else:
+                speed = winch.rate_limit
+            fastest = max(fastest, speed)
+            line += speed * 0.01
+        return True, line, fastest
+
+    lo, hi = 0.0, 20.0
+    while hi - lo > 1e-3:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if flight(mid)[0] else (mid, hi)
+    _, line_end, fastest = flight(hi)
+    return {"wind": wind_name, "quasi_steady_peak_m": hi, "l_end_m": line_end,
+            "reel_speed_max_m_s": fastest,
+            "gamma_max_start_deg": math.degrees(table[-1, 0]),
+            "gamma_max_end_deg": math.degrees(table[0, 0]),
+            "gamma_max_end_full_speed_deg": math.degrees(table[0, -1])}
 
 @dataclass
 class PumpingLaw:
