@@ -57,6 +57,30 @@ def test_the_line_holding_operating_point_takes_a_new_wind_with_the_bridle():
     assert commands[0] == pytest.approx(math.radians(30.0)) and commands[2] < 98.0
 
 
+def test_the_fold_margin_keeps_the_operating_point_off_the_highest_line_angle():
+    params, law = _law(hold_line=True, hold_line_clearance=0.02, fold_margin=math.radians(2.0))
+    setpoint = law.setpoint
+    pitches = [math.radians(t / 100.0) for t in range(1, 2900)]
+    for wind in (5.5, 6.5):
+        highest = max(line_angle(params, t, wind) for t in pitches)
+        fold_theta = max(pitches, key=lambda t: line_angle(params, t, wind))
+        node, commands, _ = law._winch_operating_point(wind, params.r, math.radians(30.0),
+                                                       math.radians(6.2), START_LINE)
+        # 2° below the highest line angle, on the low-pitch side, on the longer line that
+        # holds Q there; an equilibrium of eq. 23.
+        assert node[0] == pytest.approx(highest - math.radians(2.0), abs=1e-6)
+        assert node[2] < fold_theta
+        assert commands[2] > START_LINE
+        assert commands[2] * math.sin(node[0]) == pytest.approx(setpoint, abs=1e-6)
+        assert pitch_balance(params, node[2], commands[0], wind, commands[1]) == pytest.approx(
+            0.0, abs=1e-9)
+    # 6.5 m/s: the start line's Γ (67.9°) is within 2° of the highest (69.4°), so the line
+    # counts as too short; without the margin the point stays on the start line.
+    _, plain = _law(hold_line=True, hold_line_clearance=0.02)
+    _, commands, _ = plain._winch_operating_point(6.5, params.r, math.radians(30.0),
+                                                  math.radians(6.2), START_LINE)
+    assert commands[2] == pytest.approx(START_LINE, abs=1e-9)
+
 def test_the_wind_trend_is_the_slope_of_its_window_bounded():
     _, law = _law(wind_trend_window=1.0, wind_trend_limit=0.5)
     slopes = [law._wind_trend(0.05 * k, 7.0 + 0.3 * 0.05 * k) for k in range(40)]

@@ -23,7 +23,8 @@ No ROS here.
   extrapolated on its recent trend, bounded.
 - With the winch and :attr:`NmpcParams.hold_line`, the operating point keeps its line and
   takes the new wind with the bridle (δ and r; the high pitch of eq. 24 in a rising wind, as
-  the optimal plan of :func:`kite_ros.analysis.winch_study.gust_bound` does).
+  the optimal plan of :func:`kite_ros.analysis.winch_study.gust_bound` does);
+  :attr:`NmpcParams.fold_margin` keeps that point off the top of the envelope in a lull.
 - Constraints: the actuator ranges on commands and servo positions, the servo rate limits, and
   the servo acceleration limit at every node.
 - Cost (dimensionless, each term over its scale): the error of the altitude of Q, l·sin Γ (m),
@@ -219,6 +220,11 @@ class NmpcParams:
     hold_line_clearance
         The fraction of δ's and r's ranges, at either end, that the line-holding operating
         point keeps clear of.
+    fold_margin
+        With :attr:`hold_line`: where the line is too short at the wind for Γ below the
+        highest line angle less this margin (rad), the operating point is the pitch of that
+        lower Γ on its low-pitch side, on the longer line that holds Q (0: the highest line
+        angle's pitch, the fold, where the linearisation is degenerate).
 
     """
 
@@ -249,6 +255,7 @@ class NmpcParams:
     wind_trend_horizon: float = 2.0
     hold_line: bool = False
     hold_line_clearance: float = 0.1
+    fold_margin: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -878,8 +885,21 @@ class Nmpc:
             thetas = [brentq(lambda th: float(line_angle(params, th, wind)) - gamma,
                              grid[i], grid[i + 1])
                       for i in np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:]))]
+        highest = int(np.argmax(np.where(gammas < 0.5 * math.pi, gammas, -np.inf)))
+        fold = self.settings.fold_margin
+        if fold > 0.0 and self.setpoint < line \
+                and math.asin(self.setpoint / line) > gammas[highest] - fold:
+            thetas = []  # within the margin of the fold: the line counts as too short
+        if not thetas and fold > 0.0:
+            # Off the fold by the margin, on its low-pitch side: a longer line, a lower α.
+            gap = gammas[:highest + 1] - (gammas[highest] - fold)
+            below = np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:]))
+            if below.size:
+                target = float(gammas[highest] - fold)
+                thetas = [brentq(lambda th: float(line_angle(params, th, wind)) - target,
+                                 grid[below[-1]], grid[below[-1] + 1])]
         if not thetas:  # the line is too short at this wind: the highest line angle's pitch
-            thetas = [float(grid[np.argmax(np.where(gammas < 0.5 * math.pi, gammas, -np.inf))])]
+            thetas = [float(grid[highest])]
         candidates: list[tuple[float, float, float, float]] = []  # (|θ − anchor|, |Δr|, δ, r)
         for theta in thetas:
             for r_try in rs:
