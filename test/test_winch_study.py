@@ -16,7 +16,7 @@ from kite_ros.analysis.winch_study import (
     quasi_steady_drop_peak,
     steady_reeling_line_angle,
 )
-from kite_ros.model import KiteParams, line_angle, modes
+from kite_ros.model import KiteParams, line_angle, modes, simulate
 from kite_ros.winch import HAND_WINCH
 
 
@@ -96,6 +96,13 @@ def test_the_highest_steady_line_angle_falls_as_the_line_is_paid_out():
     out, faster = (steady_reeling_line_angle(params, 7.0, v) for v in (0.5, 1.0))
     assert faster < out < top - math.radians(5.0)
     assert steady_reeling_line_angle(params, 7.0, -0.5) > top + math.radians(5.0)
+    # One bridle's steady state is where the simulated kite settles on a line paid out at
+    # that speed (δ = 45°, r = 1 m, 0.3 m/s: 64.58°, the simulation 64.58° after 60 s).
+    delta = math.radians(45.0)
+    steady = steady_reeling_line_angle(params, 7.0, 0.3, deltas=np.array([delta]),
+                                       rs=np.array([params.r]))
+    flight = simulate(params, 60.0, delta, 7.0, l=lambda t: 100.0 + 0.3 * t, dt=0.01)
+    assert float(np.asarray(flight.x)[-1, 0]) == pytest.approx(steady, abs=math.radians(0.01))
 
 
 def test_no_quasi_steady_flight_holds_the_drop_and_the_winch_speed_does_not_bind():
