@@ -597,8 +597,8 @@ def _parser() -> argparse.ArgumentParser:
     winch.add_argument("--quick", action="store_true",
                        help="fewer line lengths, a coarse envelope, short gusts, one cycle")
     winch.add_argument("--gust-bound", action="store_true",
-                       help="also the large gusts' optimal-plan bound, the wind known (about "
-                            "40 min of CPU)")
+                       help="also the large gusts' optimal-plan bound, the wind known, and "
+                            "the drop's quasi-steady peak (about 40 min of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "

@@ -573,7 +573,8 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
     """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
 
     ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle. ``bound``:
-    the large gusts' optimal-plan bound too (:func:`gust_bound`, ~40 min of CPU for the two).
+    the large gusts' optimal-plan bound too (:func:`gust_bound`, ~40 min of CPU for the two),
+    and the drop's quasi-steady peak (:func:`quasi_steady_drop_peak`, ~1 min).
     """
     import matplotlib.pyplot as plt
 
@@ -645,6 +646,10 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
         files.append(write_csv(out / "winch_gust_bound.csv", bound_rows))
         progress.say("large gusts, best plan with the wind known: " + "; ".join(
             f"{r['wind']} peak {r['peak_bound_m']:.3f} m" for r in bound_rows))
+        steady_row = quasi_steady_drop_peak(params)
+        files.append(write_csv(out / "winch_quasi_steady.csv", [steady_row]))
+        progress.say(f"the drop through steady states only: peak "
+                     f"{steady_row['quasi_steady_peak_m']:.2f} m")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, wind_name in enumerate(GUST_WINDS):
         for name in ("delta", "delta_r", "delta_r_winch"):
