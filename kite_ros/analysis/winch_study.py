@@ -361,7 +361,6 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
     return row, plan
 
 
-
 def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float,
                               deltas: np.ndarray | None = None, rs: np.ndarray | None = None,
                               steps: int = 10) -> float:
@@ -421,11 +420,10 @@ def quasi_steady_drop_peak(params: KiteParams, wind_name: str = "drop_7_to_5.5",
     winch's speed; its acceleration and servo ignored, a relaxation) as fast as Q stays within
     the peak: a longer line only helps later, so that is the best such flight (reeling in is
     left out: it holds Q only while the line shortens, and a flight that ends at rest needs the
-    line that holds Q at rest at the new wind). The peak is
-    bisected to 1 mm; Γ_max is interpolated on ``winds`` winds over the ramp and ``speeds``
-    speeds from rest to the winch's. Not a bound on every law: a flight may hold Q beyond
-    these steady states by its dynamics (the optimal plan of :func:`gust_bound` does).
-    Returns the summary row.
+    line that holds Q at rest at the new wind). The peak is bisected to 1 mm; Γ_max is
+    interpolated on ``winds`` winds over the ramp and ``speeds`` speeds from rest to the
+    winch's. Not a bound on every law: a flight may hold Q beyond these steady states by its
+    dynamics (the optimal plan of :func:`gust_bound` does). Returns the summary row.
     """
     profile = GUST_WINDS[wind_name]
     if profile.end >= profile.start:
@@ -469,6 +467,7 @@ def quasi_steady_drop_peak(params: KiteParams, wind_name: str = "drop_7_to_5.5",
             "gamma_max_start_deg": math.degrees(table[-1, 0]),
             "gamma_max_end_deg": math.degrees(table[0, 0]),
             "gamma_max_end_full_speed_deg": math.degrees(table[0, -1])}
+
 
 @dataclass
 class PumpingLaw:
