@@ -59,7 +59,8 @@ def test_the_line_holding_operating_point_takes_a_new_wind_with_the_bridle():
 
 
 def test_the_fold_margin_keeps_the_operating_point_off_the_highest_line_angle():
-    params, law = _law(hold_line=True, hold_line_clearance=0.02, fold_margin=math.radians(2.0))
+    params, law = _law(hold_line=True, hold_line_clearance=0.02, fold_margin=math.radians(2.0),
+                       compiled=False)
     setpoint = law.setpoint
     pitches = [math.radians(t / 100.0) for t in range(1, 2900)]
     for wind in (5.5, 6.5):
@@ -77,10 +78,11 @@ def test_the_fold_margin_keeps_the_operating_point_off_the_highest_line_angle():
             0.0, abs=1e-9)
     # 6.5 m/s: the start line's Γ (67.9°) is within 2° of the highest (69.4°), so the line
     # counts as too short; without the margin the point stays on the start line.
-    _, plain = _law(hold_line=True, hold_line_clearance=0.02)
+    _, plain = _law(hold_line=True, hold_line_clearance=0.02, compiled=False)
     _, commands, _ = plain._winch_operating_point(6.5, params.r, math.radians(30.0),
                                                   math.radians(6.2), START_LINE)
     assert commands[2] == pytest.approx(START_LINE, abs=1e-9)
+
 
 def test_the_wind_trend_is_the_slope_of_its_window_bounded():
     _, law = _law(wind_trend_window=1.0, wind_trend_limit=0.5, compiled=False)
