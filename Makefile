@@ -8,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench mutate mutate-model mutate-control clean
+.PHONY: run test bench mutate mutate-model mutate-control mutate-batch mutate-recording clean
 
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -40,12 +40,13 @@ mutate: $(STAMP)
 	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
-# model/ (or control/'s unscored files) against its own fast selection ([tool.mutmut-model],
-# [tool.mutmut-control] in pyproject.toml), in its own mutmut state: a copy of the tree in
-# mutants/model/ (mutants/control/) whose pyproject.toml has that table as [tool.mutmut], so the
-# main run's recorded results stay. One module's mutants:
+# model/ (or control/'s unscored files, control/batch.py, recording/) against its own fast
+# selection ([tool.mutmut-model], [tool.mutmut-control], [tool.mutmut-batch],
+# [tool.mutmut-recording] in pyproject.toml), in its own mutmut state: a copy of the tree in
+# mutants/model/ (mutants/control/, …) whose pyproject.toml has that table as [tool.mutmut], so
+# the main run's recorded results stay. One module's mutants:
 # make mutate-model MUTANTS='kite_ros.model.dynamics.*'; results: cd mutants/model && mutmut results
-mutate-model mutate-control: mutate-%: $(STAMP)
+mutate-model mutate-control mutate-batch mutate-recording: mutate-%: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
 	mkdir -p mutants/$*
 	tar -c --exclude=./.venv --exclude=./.git --exclude=./mutants --exclude=__pycache__ \
