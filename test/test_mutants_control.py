@@ -1112,3 +1112,59 @@ def test_fly_sets_a_given_laws_setpoint_and_clamps_at_the_motors_ranges():
     assert reeled.l[-1] < 100.0 and reeled.l_command[-1] == pytest.approx(99.0)
     fixed = fly(params, Scripted(), 6.0, 0.1, l=90.0)
     assert fixed.l.tolist() == [90.0] * 11 and fixed.l_command.tolist() == [90.0] * 11
+
+
+def test_the_tension_is_the_lines_at_each_steps_moving_bridle_and_winch():
+    """T at each recorded step is `line_tension` of that step's state, bridle (δ, r with their
+    rates and accelerations), line (l, l̇, l̈) and wind, one call a step on floats (the docstring
+    of `_tension`); the power is T·l̇, and 0 without a winch."""
+    for winch in (None, WinchParams()):
+        law = Scripted(script=[Command(math.radians(60), 1.2, line_length=103.0)])
+        flight = closed_loop(_sim(winch, reel=ReelParams()), law, lambda t: 6.0 + 0.5 * t,
+                             0.3, 0.05)
+        twin = _sim(winch, reel=ReelParams())  # the same commands, stepped by hand
+        twin.motor.set_command(math.radians(60))
+        twin.reel.set_command(1.2)
+        if winch is not None:
+            twin.winch.set_command(103.0)
+        tension, bridles = [], []
+        for i in range(len(flight.t)):
+            tension.append(float(line_tension(twin.params, twin.state, twin.bridle, twin.wind,
+                                              SCALAR)))
+            bridles.append(twin.bridle)
+            twin.advance(1, 6.0 + 0.5 * (i + 0.5) * PHYSICS_DT)
+        moving = ("delta_rate", "delta_accel", "r_rate", "r_accel", "l_rate", "l_accel")
+        rates = {name: [getattr(b, name) for b in bridles] for name in moving}
+        np.testing.assert_allclose(flight.tension, tension, rtol=1e-12, atol=1e-12)
+        if winch is None:
+            assert flight.winch_power.tolist() == [0.0] * len(flight.t)
+            assert all(np.any(rates[name]) for name in moving[:4])  # the motors move
+        else:
+            assert all(np.any(rates[name]) for name in moving)  # and so does the winch
+            np.testing.assert_allclose(flight.winch_power,
+                                       np.multiply(tension, rates["l_rate"]),
+                                       rtol=1e-12, atol=1e-12)
+            assert np.max(np.abs(flight.winch_power)) > 0.1
+
+
+def test_a_line_schedule_leaves_the_bridle_commands_as_the_law_gave_them():
+    flight = closed_loop(_sim(WinchParams()), Scripted(script=[Command(DELTA_55, 1.0)]),
+                         lambda t: 6.0, 0.1, 0.05, line=lambda t: 100.0 + t)
+    assert flight.delta_command.tolist() == [DELTA_55] * 11
+    assert flight.r_command.tolist() == [1.0] * 11
+
+
+def test_a_tension_of_exactly_zero_is_not_slack():
+    t = np.arange(4) * 0.1
+    no_change = _with_slack_events([], t, np.array([1.0, 0.0, 0.0, 2.0]), np.zeros(4), False)
+    assert no_change == []
+    assert [e.kind for e in _with_slack_events(
+        [], t, np.array([1.0, -1e-300, 0.0, 2.0]), np.zeros(4), False)] == ["line_slack",
+                                                                            "line_taut"]
+
+
+def test_slack_events_after_every_loop_event():
+    t = np.arange(4) * 0.1
+    merged = _with_slack_events([FlightEvent(0.0, "law_error", "a")], t,
+                                np.array([1.0, 1.0, -1.0, -1.0]), np.zeros(4), False)
+    assert [(e.t, e.kind) for e in merged] == [(0.0, "law_error"), (0.2, "line_slack")]
