@@ -57,7 +57,7 @@ from kite_ros.model import (
 )
 from kite_ros.model.dynamics import Bridle
 from kite_ros.model.scalar_math import SCALAR
-from kite_ros.winch import WinchParams
+from kite_ros.winch import SMALL_GENERATOR, WinchParams
 
 PARAMS = KiteParams()
 PERIOD = 0.05
@@ -1168,3 +1168,54 @@ def test_slack_events_after_every_loop_event():
     merged = _with_slack_events([FlightEvent(0.0, "law_error", "a")], t,
                                 np.array([1.0, 1.0, -1.0, -1.0]), np.zeros(4), False)
     assert [(e.t, e.kind) for e in merged] == [(0.0, "law_error"), (0.2, "line_slack")]
+
+
+def test_a_flights_slack_events_are_where_its_tension_changes_sign_at_the_reel_speed():
+    """A generator reeling out in a light wind slackens the line and takes it up again: each
+    change of sign of the recorded tension is an event giving T and l̇ = P / T at that step."""
+    law = Scripted(script=[Command(DELTA_55, 1.0, line_length=150.0)])
+    flight = closed_loop(_sim(SMALL_GENERATOR), law, lambda t: 3.0, 0.2, 0.05)
+    slack = flight.tension < 0.0
+    changes = [i for i in range(len(slack)) if slack[i] != (slack[i - 1] if i else False)]
+    assert len(changes) >= 3
+    expected = [(flight.t[i], "line_slack" if slack[i] else "line_taut",
+                 f"T = {flight.tension[i]:.3g} N at l̇ = "
+                 f"{flight.winch_power[i] / flight.tension[i]:.3g} m/s") for i in changes]
+    assert [(e.t, e.kind, e.message) for e in flight.events] == expected
+    assert all(not e.message.endswith("l̇ = 0 m/s") for e in flight.events)
+
+
+def test_a_period_off_a_whole_number_of_steps_by_2e_8_of_itself_is_refused():
+    with pytest.raises(ValueError, match=r"^the control period \(0\.05 s\) must be a whole"):
+        closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, 0.05 + 1e-9)
+    assert len(closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, 3 * 0.01).t) == 11
+
+
+def test_before_the_laws_first_answer_the_winch_holds_its_command_or_follows_the_schedule():
+    """A law failing from the start: no flag raised (it asked for nothing), the winch kept on
+    the command it had, or on the line schedule when there is one."""
+    sim = _sim(WinchParams())
+    sim.winch.set_command(104.0)
+    failing = Scripted(script=[ValueError("not yet")])
+    held = closed_loop(sim, failing, lambda t: 6.0, 0.1, 0.05)
+    assert held.l_command.tolist() == [104.0] * 11
+    assert held.saturated.dtype == bool and held.saturated.tolist() == [False] * 11
+    scheduled = closed_loop(_sim(WinchParams()), Scripted(script=[ValueError("not yet")]),
+                            lambda t: 6.0, 0.1, 0.05, line=lambda t: 100.0 + 2.0 * t)
+    np.testing.assert_allclose(scheduled.l_command, 100.0 + 2.0 * scheduled.t, rtol=1e-15)
+
+
+def test_fly_takes_the_winch_it_is_given():
+    """SMALL_GENERATOR reels 0.5 m in 0.5 s; the hand winch's 2 m/s² cannot pass 0.25 m."""
+    flight = fly(KiteParams(), Scripted(), 6.0, 0.5, l=lambda t: 100.0 + 4.0 * t,
+                 winch=SMALL_GENERATOR)
+    assert flight.l[-1] - 100.0 > 0.3
+
+
+def test_fly_on_flies_at_20_hz_by_default_and_at_any_positive_rate():
+    law = Scripted()
+    fly_on(KiteParams(), KiteParams(), law, 6.0, 0.1)
+    assert [m.t for m in law.seen] == pytest.approx([0.0, 0.05, 0.1])
+    slow = Scripted()
+    fly(KiteParams(), slow, 6.0, 2.0, rate_hz=0.5)
+    assert [m.t for m in slow.seen] == pytest.approx([0.0, 2.0])
