@@ -1219,3 +1219,36 @@ def test_fly_on_flies_at_20_hz_by_default_and_at_any_positive_rate():
     slow = Scripted()
     fly(KiteParams(), slow, 6.0, 2.0, rate_hz=0.5)
     assert [m.t for m in slow.seen] == pytest.approx([0.0, 2.0])
+
+
+def test_fly_with_a_start_and_no_setpoint_holds_the_equilibriums_altitude():
+    x0 = np.array([0.9, 0.0, 0.2, 0.0])
+    flight = fly(KiteParams(), Scripted(), 6.0, 0.1, x0=x0)
+    trim = useful_equilibrium(KiteParams(), DELTA_55, 6.0)
+    assert flight.setpoint.tolist() == [100.0 * math.sin(trim.gamma)] * 11
+    assert flight.x[0].tolist() == x0.tolist()
+
+
+def test_a_line_schedule_starts_the_kite_on_its_value_at_0():
+    reeled = fly(KiteParams(), Scripted(), 6.0, 0.1, l=lambda t: 95.0 + 5.0 * t)
+    assert reeled.l[0] == 95.0
+    with pytest.raises(ValueError, match=r"^l must be a finite line length above r = 1 m, got "
+                                         r"0\.5$"):
+        fly(KiteParams(), Scripted(), 6.0, 0.1, l=lambda t: 0.5 + 100.0 * t)
+
+
+def test_true_measurement_reads_the_reels_rate():
+    sim = _sim(reel=ReelParams())
+    sim.reel.set_command(1.2)
+    sim.advance(5, 6.0)
+    m = true_measurement(sim, 6.0)
+    assert m.r_rate == sim.bridle.r_rate and m.r_rate > 0.0
+
+
+def test_delayed_sensors_without_delay_read_the_present_every_time():
+    sim = _sim()
+    sensors = DelayedSensors(0.0)
+    for _ in range(4):
+        assert sensors(sim, 6.0) == true_measurement(sim, 6.0)
+        sim.motor.set_command(math.radians(60))
+        sim.advance(1, 6.0)
