@@ -1,0 +1,107 @@
+"""kite_ros.recording against rosbag2's formats (against mutmut).
+
+The QoS profiles as rosbag2 stores them: the version-9 mapping, key by key and in rosbag2's
+order, durations as {sec, nsec} (``RMW_DURATION_INFINITE`` is {9223372036, 854775807}), the
+version-8 integer policies as rmw's enum values (``rmw/types.h``), and the errors a bad
+profile gives, by their messages.
+"""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from kite_ros.recording.errors import BagError
+from kite_ros.recording.qos import DURATION_INFINITE_NS, QosProfile, QosProfiles
+
+#: rmw's enums in order (rmw/types.h): the integers a metadata file of version 8 stores.
+RMW_HISTORY = ["system_default", "keep_last", "keep_all", "unknown"]
+RMW_RELIABILITY = ["system_default", "reliable", "best_effort", "unknown", "best_available"]
+RMW_DURABILITY = ["system_default", "transient_local", "volatile", "unknown", "best_available"]
+RMW_LIVELINESS = ["system_default", "automatic", None, "manual_by_topic", "unknown",
+                  "best_available"]  # 2: manual_by_node, deprecated, without a string in rmw
+
+ODD = QosProfile(history="keep_all", depth=3, reliability="best_effort",
+                 durability="transient_local", deadline_ns=1_500_000_001,
+                 lifespan_ns=DURATION_INFINITE_NS, liveliness="manual_by_topic",
+                 liveliness_lease_duration_ns=999_999_999, avoid_ros_namespace_conventions=True)
+ODD_DICT = {"history": "keep_all", "depth": 3, "reliability": "best_effort",
+            "durability": "transient_local", "deadline": {"sec": 1, "nsec": 500_000_001},
+            "lifespan": {"sec": 9223372036, "nsec": 854775807}, "liveliness": "manual_by_topic",
+            "liveliness_lease_duration": {"sec": 0, "nsec": 999_999_999},
+            "avoid_ros_namespace_conventions": True}
+
+
+def test_the_defaults_are_a_reliable_volatile_keep_last_10_with_unspecified_durations():
+    assert QosProfile().to_dict() == {
+        "history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile",
+        "deadline": {"sec": 0, "nsec": 0}, "lifespan": {"sec": 0, "nsec": 0},
+        "liveliness": "system_default", "liveliness_lease_duration": {"sec": 0, "nsec": 0},
+        "avoid_ros_namespace_conventions": False}
+    assert DURATION_INFINITE_NS == 9223372036854775807
+
+
+def test_a_profile_is_its_version_9_mapping_in_rosbag2s_key_order_and_back():
+    assert ODD.to_dict() == ODD_DICT
+    assert list(ODD.to_dict()) == list(ODD_DICT)
+    assert QosProfile.from_dict(ODD_DICT) == ODD
+    assert QosProfiles((ODD, QosProfile())).to_list() == [ODD_DICT, QosProfile().to_dict()]
+
+
+def test_a_version_8_profile_has_rmws_enum_integers():
+    for names, key in ((RMW_HISTORY, "history"), (RMW_RELIABILITY, "reliability"),
+                       (RMW_DURABILITY, "durability"), (RMW_LIVELINESS, "liveliness")):
+        for value, name in enumerate(names):
+            if name is not None:
+                assert getattr(QosProfile.from_dict({**ODD_DICT, key: value}), key) == name
+        for value in (-1, len(names), True, False, 1.0, None):
+            with pytest.raises(BagError, match=rf"^unknown {key} QoS policy {value!r}$"):
+                QosProfile.from_dict({**ODD_DICT, key: value})
+
+
+def test_policy_names_are_taken_in_any_case_and_nothing_else_is():
+    upper = QosProfile.from_dict({**ODD_DICT, "history": "KEEP_ALL", "reliability": "Best_Effort",
+                                  "durability": "TRANSIENT_LOCAL", "liveliness": "Automatic"})
+    assert (upper.history, upper.reliability, upper.durability, upper.liveliness) == (
+        "keep_all", "best_effort", "transient_local", "automatic")
+    for key, value in (("liveliness", ""), ("history", "keep_some"), ("reliability", "durable"),
+                       ("durability", "reliable"), ("liveliness", "manual_by_node")):
+        with pytest.raises(BagError, match=rf"^unknown {key} QoS policy '{value}'$"):
+            QosProfile.from_dict({**ODD_DICT, key: value})
+
+
+def test_a_profile_takes_numbers_as_text_and_names_a_missing_or_bad_field():
+    text = {**ODD_DICT, "depth": "7", "deadline": {"sec": "2", "nsec": "5"},
+            "avoid_ros_namespace_conventions": 0}
+    parsed = QosProfile.from_dict(text)
+    assert (parsed.depth, parsed.deadline_ns) == (7, 2_000_000_005)
+    assert parsed.avoid_ros_namespace_conventions is False
+    for key in ODD_DICT:
+        partial = {k: v for k, v in ODD_DICT.items() if k != key}
+        with pytest.raises(BagError) as caught:
+            QosProfile.from_dict(partial)
+        assert str(caught.value) == f"malformed QoS profile {partial!r}: KeyError({key!r})"
+    for key, bad, error in (("depth", "ten", ValueError), ("deadline", 5, TypeError),
+                            ("lifespan", {"sec": 1}, KeyError)):
+        with pytest.raises(BagError, match=rf"^malformed QoS profile .*: {error.__name__}\("):
+            QosProfile.from_dict({**ODD_DICT, key: bad})
+
+
+def test_the_channel_metadata_string_is_a_block_yaml_list_without_the_last_newline():
+    profiles = QosProfiles((ODD, QosProfile()))
+    text = profiles.to_yaml()
+    assert not text.endswith("\n") and text.startswith("- history: keep_all\n  depth: 3\n")
+    assert yaml.safe_load(text) == [ODD_DICT, QosProfile().to_dict()]
+    assert QosProfiles.parse(text) == profiles
+    assert QosProfiles.parse(profiles.to_list()) == profiles
+    assert QosProfiles().to_yaml() == "[]" and QosProfiles.parse("[]") == QosProfiles()
+
+
+def test_no_profiles_parse_as_none_and_anything_else_is_an_error():
+    for empty in (None, "", "null", "~"):
+        assert QosProfiles.parse(empty) == QosProfiles()
+    for value, name in (("history: keep_last", "dict"), ("3", "int"), ({"a": 1}, "dict")):
+        with pytest.raises(BagError, match=rf"^offered_qos_profiles must be a list, got {name}$"):
+            QosProfiles.parse(value)
+    with pytest.raises(BagError, match=r"^offered_qos_profiles is not YAML: "):
+        QosProfiles.parse("- [unclosed")
