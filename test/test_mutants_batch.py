@@ -2,17 +2,19 @@
 
 test_ensemble checks the batch servo, laws, table lookup and flights bit for bit against the
 scalar ones; these check what those comparisons leave open: the sensors' delay in whole control
-periods against :class:`~kite_ros.control.fly.DelayedSensors` itself.
+periods against :class:`~kite_ros.control.fly.DelayedSensors` itself, and servos that are
+advanced before anyone commands them (a ``Servo`` starts commanded to where it is).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from kite_ros.actuator import MotorParams
-from kite_ros.control.batch import lag_periods
+from kite_ros.actuator import MotorParams, ReelParams, Servo
+from kite_ros.control.batch import BatchServo, lag_periods
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors
 from kite_ros.model import KiteParams
 from kite_ros.simulation import KiteSimulation
@@ -33,3 +35,15 @@ def test_lag_periods_is_the_delay_delayed_sensors_give_at_the_control_instants(d
     lag = lag_periods(delay, period)
     for k, (now, seen) in enumerate(read_at):
         assert seen == pytest.approx(read_at[max(0, k - lag)][0], abs=1e-12), (k, now)
+
+
+def test_batch_servos_never_commanded_hold_where_they_start_as_a_servo_does():
+    for params, starts in ((MotorParams(), [0.5, 1.0]), (ReelParams(), [0.9, 1.2])):
+        batch = BatchServo(params, np.array(starts))
+        servos = [Servo(params, start) for start in starts]
+        for _ in range(3):
+            samples = batch.advance(PHYSICS_DT)
+            for j, servo in enumerate(servos):
+                assert [tuple(float(v[j]) for v in s) for s in samples] == \
+                    [tuple(s) for s in servo.advance(PHYSICS_DT)]
+        assert batch.position.tolist() == starts and batch.rate.tolist() == [0.0, 0.0]

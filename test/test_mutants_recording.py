@@ -2,8 +2,10 @@
 
 The QoS profiles as rosbag2 stores them: the version-9 mapping, key by key and in rosbag2's
 order, durations as {sec, nsec} (``RMW_DURATION_INFINITE`` is {9223372036, 854775807}), the
-version-8 integer policies as rmw's enum values (``rmw/types.h``), and the errors a bad
-profile gives, by their messages.
+version-8 integer policies as rmw's enum values (``rmw/types.h``), the channel metadata string
+in block style as yaml-cpp writes it, and the errors a bad profile gives, by their messages.
+The message definitions of a type that ships only ``.idl`` files, as rosbag2 writes them
+(``ros2idl``: each file after its delimiter, the includes after the file that includes them).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import pytest
 import yaml
 
 from kite_ros.recording.errors import BagError
+from kite_ros.recording.msgdefs import DELIMITER, ENCODING_IDL, message_definition
 from kite_ros.recording.qos import DURATION_INFINITE_NS, QosProfile, QosProfiles
 
 #: rmw's enums in order (rmw/types.h): the integers a metadata file of version 8 stores.
@@ -105,3 +108,26 @@ def test_no_profiles_parse_as_none_and_anything_else_is_an_error():
             QosProfiles.parse(value)
     with pytest.raises(BagError, match=r"^offered_qos_profiles is not YAML: "):
         QosProfiles.parse("- [unclosed")
+
+
+def test_one_profiles_channel_metadata_string_is_yaml_cpps_block_style():
+    assert QosProfiles((QosProfile(),)).to_yaml() == (
+        "- history: keep_last\n  depth: 10\n  reliability: reliable\n  durability: volatile\n"
+        "  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n"
+        "  liveliness: system_default\n  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
+        "  avoid_ros_namespace_conventions: false")
+
+
+def test_a_type_with_only_idl_files_is_its_idl_and_its_includes(tmp_path, monkeypatch):
+    msg = tmp_path / "share" / "kite_idl_only" / "msg"
+    msg.mkdir(parents=True)
+    root = ('#include "kite_idl_only/msg/Part.idl"\n\nmodule kite_idl_only { module msg {\n'
+            "  struct Whole { kite_idl_only::msg::Part part; double x; };\n}; };\n")
+    part = "module kite_idl_only { module msg {\n  struct Part { int32 n; };\n}; };\n"
+    (msg / "Whole.idl").write_text(root, encoding="utf-8")
+    (msg / "Part.idl").write_text(part, encoding="utf-8")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path))
+    definition = message_definition("kite_idl_only/msg/Whole")
+    assert definition.encoding == ENCODING_IDL
+    assert definition.text == (DELIMITER + "IDL: kite_idl_only/msg/Whole\n" + root + "\n"
+                               + DELIMITER + "IDL: kite_idl_only/msg/Part\n" + part)
