@@ -131,3 +131,39 @@ def test_a_type_with_only_idl_files_is_its_idl_and_its_includes(tmp_path, monkey
     assert definition.encoding == ENCODING_IDL
     assert definition.text == (DELIMITER + "IDL: kite_idl_only/msg/Whole\n" + root + "\n"
                                + DELIMITER + "IDL: kite_idl_only/msg/Part\n" + part)
+
+
+def _msg_package(tmp_path, package, files):
+    msg = tmp_path / "share" / package / "msg"
+    msg.mkdir(parents=True)
+    for name, text in files.items():
+        (msg / f"{name}.msg").write_text(text, encoding="utf-8")
+
+
+@pytest.mark.parametrize(("length", "deep"), [(50, False), (51, True)])
+def test_a_definition_nests_50_files_deep_and_no_deeper(tmp_path, monkeypatch, length, deep):
+    package = f"kite_chain{length}"
+    _msg_package(tmp_path, package, {f"T{k}": f"T{k + 1} next\nfloat64 x\n"
+                                     for k in range(length - 1)}
+                 | {f"T{length - 1}": "float64 x\n"})
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path))
+    if deep:
+        with pytest.raises(BagError, match=rf"^recursion too deep resolving the definition of "
+                                           rf"{package}/msg/T0$"):
+            message_definition(f"{package}/msg/T0")
+    else:
+        text = message_definition(f"{package}/msg/T0").text
+        assert text.count(DELIMITER) == length - 1 and f"MSG: {package}/T49\n" in text
+
+
+def test_a_dependency_met_twice_is_written_once_and_a_cycle_ends(tmp_path, monkeypatch):
+    _msg_package(tmp_path, "kite_diamond", {"A": "B b\nC c\n", "B": "D d\n", "C": "D d\n",
+                                            "D": "float64 x\n"})
+    _msg_package(tmp_path, "kite_cycle", {"P": "Q q\n", "Q": "P p\n"})
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path))
+    diamond = message_definition("kite_diamond/msg/A").text
+    assert diamond == ("B b\nC c\n\n" + DELIMITER + "MSG: kite_diamond/B\nD d\n\n" + DELIMITER
+                       + "MSG: kite_diamond/D\nfloat64 x\n\n" + DELIMITER
+                       + "MSG: kite_diamond/C\nD d\n")
+    cycle = message_definition("kite_cycle/msg/P").text
+    assert cycle.startswith("Q q\n\n" + DELIMITER + "MSG: kite_cycle/Q\nP p\n")
