@@ -2,8 +2,10 @@
 
 test_ensemble checks the batch servo, laws, table lookup and flights bit for bit against the
 scalar ones; these check what those comparisons leave open: the sensors' delay in whole control
-periods against :class:`~kite_ros.control.fly.DelayedSensors` itself, and servos that are
-advanced before anyone commands them (a ``Servo`` starts commanded to where it is).
+periods against :class:`~kite_ros.control.fly.DelayedSensors` itself, servos that are
+advanced before anyone commands them (a ``Servo`` starts commanded to where it is), and the
+laws with r as a control (test_ensemble's spec keeps r fixed), kite by kite against the
+scalar ``Pid`` and ``Lqr``.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ import numpy as np
 import pytest
 
 from kite_ros.actuator import MotorParams, ReelParams, Servo
-from kite_ros.control.batch import BatchServo, lag_periods
+from kite_ros.control import ActuatorLimits, Lqr, Measurement, Pid
+from kite_ros.control.batch import BatchLqr, BatchMeasurement, BatchPid, BatchServo, lag_periods
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors
-from kite_ros.model import KiteParams
+from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
 
 
@@ -47,3 +50,47 @@ def test_batch_servos_never_commanded_hold_where_they_start_as_a_servo_does():
                 assert [tuple(float(v[j]) for v in s) for s in samples] == \
                     [tuple(s) for s in servo.advance(PHYSICS_DT)]
         assert batch.position.tolist() == starts and batch.rate.tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("name", ["pid", "lqr"])
+def test_the_batch_laws_with_r_as_a_control_are_the_scalar_laws(name):
+    """Readings around the trim, r anywhere in its range and beyond it, the winds on and off
+    the table: each kite's δ, r and flags are its scalar law's."""
+    params = KiteParams()  # test_mutants_pid_lqr's kite, limits and setpoint: its tables
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.7, 1.3))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    scalar_class, batch_class = {"pid": (Pid, BatchPid), "lqr": (Lqr, BatchLqr)}[name]
+    rng = np.random.default_rng(5)
+    n = 4
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [scalar_class(params, limits, held, 0.05) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = batch_class(name, scalar_class(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    r_saturated = 0
+    for _ in range(15):
+        gamma = trim.gamma + rng.normal(0, 0.01, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), float(tr),
+                                float(d), float(r), params.l * math.sin(g), float(dr), float(rr))
+                    for w, g, gr, th, tr, d, r, dr, rr in zip(
+                        rng.uniform(6.9, 7.2, n), gamma, rng.normal(0, 0.01, n),
+                        trim.theta + rng.normal(0, 0.005, n), rng.normal(0, 0.01, n),
+                        trim.delta + rng.normal(0, 0.01, n), rng.uniform(0.6, 1.4, n),
+                        rng.normal(0, 0.02, n), rng.normal(0, 0.02, n))]
+        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            r_saturated += command.r_saturated
+    assert 0 < r_saturated < 15 * n  # r at its stops and within them
