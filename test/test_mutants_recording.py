@@ -10,11 +10,20 @@ The message definitions of a type that ships only ``.idl`` files, as rosbag2 wri
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import yaml
 
 from kite_ros.recording.errors import BagError
-from kite_ros.recording.msgdefs import DELIMITER, ENCODING_IDL, message_definition
+from kite_ros.recording.msgdefs import (
+    DELIMITER,
+    ENCODING_IDL,
+    DefinitionNotFoundError,
+    message_definition,
+    share_prefixes,
+)
 from kite_ros.recording.qos import DURATION_INFINITE_NS, QosProfile, QosProfiles
 
 #: rmw's enums in order (rmw/types.h): the integers a metadata file of version 8 stores.
@@ -167,3 +176,21 @@ def test_a_dependency_met_twice_is_written_once_and_a_cycle_ends(tmp_path, monke
                        + "MSG: kite_diamond/C\nD d\n")
     cycle = message_definition("kite_cycle/msg/P").text
     assert cycle.startswith("Q q\n\n" + DELIMITER + "MSG: kite_cycle/Q\nP p\n")
+
+
+def test_the_share_prefixes_are_ament_prefix_paths_then_sys_prefix(monkeypatch):
+    monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
+    assert share_prefixes() == [Path(sys.prefix)]
+    monkeypatch.setenv("AMENT_PREFIX_PATH", "")
+    assert share_prefixes() == [Path(sys.prefix)]
+    monkeypatch.setenv("AMENT_PREFIX_PATH", "/opt/a::/opt/b")
+    assert share_prefixes() == [Path("/opt/a"), Path("/opt/b"), Path(sys.prefix)]
+
+
+def test_a_type_with_no_file_names_the_prefixes_searched(tmp_path, monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", f"{tmp_path / 'a'}:{tmp_path / 'b'}")
+    with pytest.raises(DefinitionNotFoundError) as caught:
+        message_definition("kite_nowhere/msg/Missing")
+    assert str(caught.value) == (f"no .idl file for kite_nowhere/msg/Missing in "
+                                 f"share/kite_nowhere/msg under {tmp_path / 'a'}, "
+                                 f"{tmp_path / 'b'}, {sys.prefix}")
