@@ -75,13 +75,21 @@ def test_the_batch_laws_with_r_as_a_control_are_the_scalar_laws(name):
                                   for f in BatchMeasurement._fields))
 
     batch.reset(batched(first))
+
+    def winds():
+        if name == "lqr":  # its table's far rows cost seconds to design
+            return rng.uniform(6.9, 7.2, n)
+        # one kite in two off the table: its trim is flagged, so r's flag is r on a stop
+        return np.where(np.arange(n) % 2 == 0, rng.uniform(1.0, 18.0, n),
+                        rng.uniform(6.9, 7.2, n))
+
     r_saturated = 0
     for _ in range(15):
         gamma = trim.gamma + rng.normal(0, 0.01, n)
         readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), float(tr),
                                 float(d), float(r), params.l * math.sin(g), float(dr), float(rr))
                     for w, g, gr, th, tr, d, r, dr, rr in zip(
-                        rng.uniform(6.9, 7.2, n), gamma, rng.normal(0, 0.01, n),
+                        winds(), gamma, rng.normal(0, 0.01, n),
                         trim.theta + rng.normal(0, 0.005, n), rng.normal(0, 0.01, n),
                         trim.delta + rng.normal(0, 0.01, n), rng.uniform(0.6, 1.4, n),
                         rng.normal(0, 0.02, n), rng.normal(0, 0.02, n))]
