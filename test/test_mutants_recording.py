@@ -6,6 +6,8 @@ version-8 integer policies as rmw's enum values (``rmw/types.h``), the channel m
 in block style as yaml-cpp writes it, and the errors a bad profile gives, by their messages.
 The message definitions of a type that ships only ``.idl`` files, as rosbag2 writes them
 (``ros2idl``: each file after its delimiter, the includes after the file that includes them).
+``metadata.yaml`` as rosbag2 (yaml-cpp) writes it: block style, keys in rosbag2's order,
+sequences indented under their key, no line folded, an empty map as ``~``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,12 @@ import pytest
 import yaml
 
 from kite_ros.recording.errors import BagError
+from kite_ros.recording.metadata import (
+    BagMetadata,
+    FileInformation,
+    TopicInformation,
+    ros_distro,
+)
 from kite_ros.recording.msgdefs import (
     DELIMITER,
     ENCODING_IDL,
@@ -24,6 +32,7 @@ from kite_ros.recording.msgdefs import (
     message_definition,
     share_prefixes,
 )
+from kite_ros.recording.protocol import TopicMetadata
 from kite_ros.recording.qos import DURATION_INFINITE_NS, QosProfile, QosProfiles
 
 #: rmw's enums in order (rmw/types.h): the integers a metadata file of version 8 stores.
@@ -194,3 +203,51 @@ def test_a_type_with_no_file_names_the_prefixes_searched(tmp_path, monkeypatch):
     assert str(caught.value) == (f"no .idl file for kite_nowhere/msg/Missing in "
                                  f"share/kite_nowhere/msg under {tmp_path / 'a'}, "
                                  f"{tmp_path / 'b'}, {sys.prefix}")
+
+
+LONG_NOTE = "a note " * 100  # 700 characters with spaces: yaml-cpp does not fold it
+
+BAG = BagMetadata(
+    storage_identifier="mcap", relative_file_paths=["run_0.mcap"],
+    starting_time_ns=1_000_000_000_123, duration_ns=5_000, message_count=3,
+    topics_with_message_count=[TopicInformation(TopicMetadata(
+        "/kite/pose", "geometry_msgs/msg/PoseStamped", "cdr", QosProfiles(),
+        "RIHS01_ab"), 3)],
+    files=[FileInformation("run_0.mcap", 1_000_000_000_123, 5_000, 3)],
+    compression_format="zstd", compression_mode="file", custom_data={"note": LONG_NOTE},
+    ros_distro="jazzy", version=8)
+
+
+def test_metadata_is_rosbag2s_block_yaml_in_its_key_order():
+    assert BAG.serialized() == (
+        "version: 8\nstorage_identifier: mcap\nduration:\n  nanoseconds: 5000\n"
+        "starting_time:\n  nanoseconds_since_epoch: 1000000000123\nmessage_count: 3\n"
+        "topics_with_message_count:\n  - topic_metadata:\n      name: /kite/pose\n"
+        "      type: geometry_msgs/msg/PoseStamped\n      serialization_format: cdr\n"
+        "      offered_qos_profiles: []\n      type_description_hash: RIHS01_ab\n"
+        "    message_count: 3\ncompression_format: zstd\ncompression_mode: file\n"
+        "relative_file_paths:\n  - run_0.mcap\nfiles:\n  - path: run_0.mcap\n"
+        "    starting_time:\n      nanoseconds_since_epoch: 1000000000123\n"
+        "    duration:\n      nanoseconds: 5000\n    message_count: 3\n"
+        f"custom_data:\n  note: '{LONG_NOTE}'\nros_distro: jazzy\n")
+    empty = BagMetadata("mcap", [], 0, 0, 0, [], [], ros_distro="kilted")
+    assert "\ncustom_data: ~\n" in empty.serialized()
+
+
+def test_metadata_reads_back_every_field():
+    assert BagMetadata.from_dict(BAG.to_dict()) == BAG
+    bare = dict(BAG.to_dict(), compression_format=None, compression_mode=None, ros_distro=None,
+                custom_data=None)
+    read = BagMetadata.from_dict(bare)
+    assert (read.compression_format, read.compression_mode, read.ros_distro,
+            read.custom_data) == ("", "", "", {})
+
+
+def test_the_distribution_recorded_is_ros_distros_or_kilted(monkeypatch):
+    monkeypatch.setenv("ROS_DISTRO", "jazzy")
+    assert ros_distro() == "jazzy"
+    assert BagMetadata("mcap", [], 0, 0, 0, [], []).ros_distro == "jazzy"
+    monkeypatch.setenv("ROS_DISTRO", "")
+    assert ros_distro() == "kilted"
+    monkeypatch.delenv("ROS_DISTRO")
+    assert ros_distro() == "kilted"
