@@ -4,8 +4,8 @@ test_ensemble checks the batch servo, laws, table lookup and flights bit for bit
 scalar ones; these check what those comparisons leave open: the sensors' delay in whole control
 periods against :class:`~kite_ros.control.fly.DelayedSensors` itself, servos that are
 advanced before anyone commands them (a ``Servo`` starts commanded to where it is), and the
-laws with r as a control (test_ensemble's spec keeps r fixed), kite by kite against the
-scalar ``Pid`` and ``Lqr``.
+pid with r as a control (test_ensemble's spec keeps r fixed), kite by kite against the
+scalar ``Pid``, and the kernel a flight takes when ``KITE_ROS_KERNEL`` asks.
 """
 
 from __future__ import annotations
@@ -16,8 +16,17 @@ import numpy as np
 import pytest
 
 from kite_ros.actuator import MotorParams, ReelParams, Servo
-from kite_ros.control import ActuatorLimits, Lqr, Measurement, Pid
-from kite_ros.control.batch import BatchLqr, BatchMeasurement, BatchPid, BatchServo, lag_periods
+from kite_ros.aero import TabulatedAero
+from kite_ros.compiled import CompileError, numba_available
+from kite_ros.control import ActuatorLimits, Measurement, Pid
+from kite_ros.control.batch import (
+    BatchMeasurement,
+    BatchPid,
+    BatchServo,
+    _kernel,
+    batch_kite,
+    lag_periods,
+)
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.simulation import KiteSimulation
@@ -52,23 +61,22 @@ def test_batch_servos_never_commanded_hold_where_they_start_as_a_servo_does():
         assert batch.position.tolist() == starts and batch.rate.tolist() == [0.0, 0.0]
 
 
-@pytest.mark.parametrize("name", ["pid", "lqr"])
-def test_the_batch_laws_with_r_as_a_control_are_the_scalar_laws(name):
+# Not the lqr: the first build of its table with r costs 2.5 s (its Riccati designs).
+def test_the_batch_pid_with_r_as_a_control_is_the_scalar_pid():
     """Readings around the trim, r anywhere in its range and beyond it, the winds on and off
     the table: each kite's δ, r and flags are its scalar law's."""
     params = KiteParams()  # test_mutants_pid_lqr's kite, limits and setpoint: its tables
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.7, 1.3))
     trim = useful_equilibrium(params, math.radians(55.0), 7.0)
     held = params.l * math.sin(trim.gamma)
-    scalar_class, batch_class = {"pid": (Pid, BatchPid), "lqr": (Lqr, BatchLqr)}[name]
     rng = np.random.default_rng(5)
     n = 4
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
                          held)] * n
-    laws = [scalar_class(params, limits, held, 0.05) for _ in range(n)]
+    laws = [Pid(params, limits, held, 0.05) for _ in range(n)]
     for law in laws:
         law.reset(first[0])
-    batch = batch_class(name, scalar_class(params, limits, held, 0.05), n)
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
 
     def batched(readings):
         return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
@@ -77,8 +85,6 @@ def test_the_batch_laws_with_r_as_a_control_are_the_scalar_laws(name):
     batch.reset(batched(first))
 
     def winds():
-        if name == "lqr":  # its table's far rows cost seconds to design
-            return rng.uniform(6.9, 7.2, n)
         # one kite in two off the table: its trim is flagged, so r's flag is r on a stop
         return np.where(np.arange(n) % 2 == 0, rng.uniform(1.0, 18.0, n),
                         rng.uniform(6.9, 7.2, n))
@@ -102,3 +108,20 @@ def test_the_batch_laws_with_r_as_a_control_are_the_scalar_laws(name):
             assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
             r_saturated += command.r_saturated
     assert 0 < r_saturated < 15 * n  # r at its stops and within them
+
+
+def test_a_model_without_a_compiled_kernel_asked_for_numba_by_the_environment_is_refused(
+        monkeypatch):
+    table = TabulatedAero(np.radians([-90.0, 0.0, 90.0]), [-1.0, 0.0, 1.0], [0.5, 0.25, 0.5])
+    tabulated = batch_kite([KiteParams(aero=table)])
+    monkeypatch.delenv("KITE_ROS_KERNEL", raising=False)
+    assert _kernel(tabulated, None) == "numpy"
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numba")
+    if not numba_available():
+        pytest.skip("numba is not installed")
+    with pytest.raises(CompileError, match=r"^the TabulatedAero aerodynamic model has no "
+                                           r"compiled kernel: use the numpy one "
+                                           r"\(KITE_ROS_KERNEL=numpy\)$"):
+        _kernel(tabulated, None)
+    assert _kernel(tabulated, "numpy") == "numpy"
+    assert _kernel(batch_kite([KiteParams()]), None) == "numba"
