@@ -251,3 +251,26 @@ def test_the_distribution_recorded_is_ros_distros_or_kilted(monkeypatch):
     assert ros_distro() == "kilted"
     monkeypatch.delenv("ROS_DISTRO")
     assert ros_distro() == "kilted"
+
+
+def test_metadata_read_names_the_file_and_what_is_wrong(tmp_path):
+    with pytest.raises(BagError) as caught:
+        BagMetadata.read(tmp_path)
+    assert str(caught.value) == (f"{tmp_path}: no metadata.yaml (not a bag, or cut short: try "
+                                 f"'kite-bag recover {tmp_path}')")
+    path = tmp_path / "metadata.yaml"
+    for text in ("- 1\n- 2\n", "other: {}\n", "rosbag2_bagfile_information: 3\n"):
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(BagError) as caught:
+            BagMetadata.read(tmp_path)
+        assert str(caught.value) == f"{path}: no 'rosbag2_bagfile_information' mapping"
+    path.write_text("rosbag2_bagfile_information:\n  version: 10\n", encoding="utf-8")
+    with pytest.raises(BagError) as caught:
+        BagMetadata.read(tmp_path)
+    assert str(caught.value) == f"{path}: metadata version 10 not supported (4..9)"
+    path.write_text("rosbag2_bagfile_information:\n  version: 9\n", encoding="utf-8")
+    with pytest.raises(BagError) as caught:
+        BagMetadata.read(tmp_path)
+    assert str(caught.value).startswith(f"{path}: malformed metadata: KeyError(")
+    assert BAG.write(tmp_path) == path
+    assert BagMetadata.read(tmp_path) == BAG
