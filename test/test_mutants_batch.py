@@ -125,3 +125,13 @@ def test_a_model_without_a_compiled_kernel_asked_for_numba_by_the_environment_is
         _kernel(tabulated, None)
     assert _kernel(tabulated, "numpy") == "numpy"
     assert _kernel(batch_kite([KiteParams()]), None) == "numba"
+
+
+def test_batch_kite_shares_what_the_kites_share_and_stacks_the_rest_as_floats():
+    table = TabulatedAero(np.radians([-90.0, 0.0, 90.0]), [-1.0, 0.0, 1.0], [0.5, 0.25, 0.5])
+    same = batch_kite([KiteParams(aero=table), KiteParams(aero=table)])
+    assert same.m == KiteParams().m and isinstance(same.m, float)
+    assert same.aero.cn is table.cn  # a model's table, shared as it is
+    apart = batch_kite([KiteParams(m=1, l=100), KiteParams(m=2, l=100.0)])
+    assert apart.m.dtype == float and apart.m.tolist() == [1.0, 2.0]
+    assert apart.l == 100  # equal numbers shared, of whatever type
