@@ -274,3 +274,12 @@ def test_metadata_read_names_the_file_and_what_is_wrong(tmp_path):
     assert str(caught.value).startswith(f"{path}: malformed metadata: KeyError(")
     assert BAG.write(tmp_path) == path
     assert BagMetadata.read(tmp_path) == BAG
+
+
+def test_metadata_from_a_mapping_says_metadata_where_no_file_is_named():
+    with pytest.raises(BagError) as caught:
+        BagMetadata.from_dict({})
+    assert str(caught.value) == "metadata: malformed metadata: KeyError('version')"
+    with pytest.raises(BagError) as caught:
+        BagMetadata.from_dict({"version": 3})
+    assert str(caught.value) == "metadata: metadata version 3 not supported (4..9)"
