@@ -283,3 +283,19 @@ def test_metadata_from_a_mapping_says_metadata_where_no_file_is_named():
     with pytest.raises(BagError) as caught:
         BagMetadata.from_dict({"version": 3})
     assert str(caught.value) == "metadata: metadata version 3 not supported (4..9)"
+
+
+def test_metadata_reads_back_a_topics_format_profiles_and_no_hash_at_version_4():
+    topic = TopicInformation(TopicMetadata("/wind", "std_msgs/msg/Float64", "ros1",
+                                           QosProfiles((ODD,)), ""), 1)
+    old = BagMetadata("mcap", [], 0, 0, 1, [topic], [], ros_distro="humble", version=4)
+    assert BagMetadata.from_dict(old.to_dict()) == old
+    assert BagMetadata.from_dict({**old.to_dict(), "version": "4"}).version == 4
+
+
+def test_sizes_are_bytes_then_binary_units_to_one_decimal():
+    from kite_ros.recording.cli import _human_size
+
+    assert [_human_size(n) for n in (0, 1023, 1024, 1536, 1024**2 - 1, 1024**2, 5 * 1024**3,
+                                     1024**4)] == [
+        "0 B", "1023 B", "1.0 KiB", "1.5 KiB", "1024.0 KiB", "1.0 MiB", "5.0 GiB", "1024.0 GiB"]
