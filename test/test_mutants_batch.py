@@ -125,6 +125,7 @@ def test_a_model_without_a_compiled_kernel_asked_for_numba_by_the_environment_is
         _kernel(tabulated, None)
     assert _kernel(tabulated, "numpy") == "numpy"
     assert _kernel(batch_kite([KiteParams()]), None) == "numba"
+    assert _kernel(batch_kite([KiteParams()]), "numpy") == "numpy"  # the argument first
 
 
 def test_batch_kite_shares_what_the_kites_share_and_stacks_the_rest_as_floats():
