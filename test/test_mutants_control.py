@@ -57,7 +57,7 @@ from kite_ros.model import (
 )
 from kite_ros.model.dynamics import Bridle
 from kite_ros.model.scalar_math import SCALAR
-from kite_ros.winch import WinchParams
+from kite_ros.winch import SMALL_GENERATOR, WinchParams
 
 PARAMS = KiteParams()
 PERIOD = 0.05
@@ -1112,3 +1112,143 @@ def test_fly_sets_a_given_laws_setpoint_and_clamps_at_the_motors_ranges():
     assert reeled.l[-1] < 100.0 and reeled.l_command[-1] == pytest.approx(99.0)
     fixed = fly(params, Scripted(), 6.0, 0.1, l=90.0)
     assert fixed.l.tolist() == [90.0] * 11 and fixed.l_command.tolist() == [90.0] * 11
+
+
+def test_the_tension_is_the_lines_at_each_steps_moving_bridle_and_winch():
+    """T at each recorded step is `line_tension` of that step's state, bridle (δ, r with their
+    rates and accelerations), line (l, l̇, l̈) and wind, one call a step on floats (the docstring
+    of `_tension`); the power is T·l̇, and 0 without a winch."""
+    for winch in (None, WinchParams()):
+        law = Scripted(script=[Command(math.radians(60), 1.2, line_length=103.0)])
+        flight = closed_loop(_sim(winch, reel=ReelParams()), law, lambda t: 6.0 + 0.5 * t,
+                             0.3, 0.05)
+        twin = _sim(winch, reel=ReelParams())  # the same commands, stepped by hand
+        twin.motor.set_command(math.radians(60))
+        twin.reel.set_command(1.2)
+        if winch is not None:
+            twin.winch.set_command(103.0)
+        tension, bridles = [], []
+        for i in range(len(flight.t)):
+            tension.append(float(line_tension(twin.params, twin.state, twin.bridle, twin.wind,
+                                              SCALAR)))
+            bridles.append(twin.bridle)
+            twin.advance(1, 6.0 + 0.5 * (i + 0.5) * PHYSICS_DT)
+        moving = ("delta_rate", "delta_accel", "r_rate", "r_accel", "l_rate", "l_accel")
+        rates = {name: [getattr(b, name) for b in bridles] for name in moving}
+        np.testing.assert_allclose(flight.tension, tension, rtol=1e-12, atol=1e-12)
+        if winch is None:
+            assert flight.winch_power.tolist() == [0.0] * len(flight.t)
+            assert all(np.any(rates[name]) for name in moving[:4])  # the motors move
+        else:
+            assert all(np.any(rates[name]) for name in moving)  # and so does the winch
+            np.testing.assert_allclose(flight.winch_power,
+                                       np.multiply(tension, rates["l_rate"]),
+                                       rtol=1e-12, atol=1e-12)
+            assert np.max(np.abs(flight.winch_power)) > 0.1
+
+
+def test_a_line_schedule_leaves_the_bridle_commands_as_the_law_gave_them():
+    flight = closed_loop(_sim(WinchParams()), Scripted(script=[Command(DELTA_55, 1.0)]),
+                         lambda t: 6.0, 0.1, 0.05, line=lambda t: 100.0 + t)
+    assert flight.delta_command.tolist() == [DELTA_55] * 11
+    assert flight.r_command.tolist() == [1.0] * 11
+
+
+def test_a_tension_of_exactly_zero_is_not_slack():
+    t = np.arange(4) * 0.1
+    no_change = _with_slack_events([], t, np.array([1.0, 0.0, 0.0, 2.0]), np.zeros(4), False)
+    assert no_change == []
+    assert [e.kind for e in _with_slack_events(
+        [], t, np.array([1.0, -1e-300, 0.0, 2.0]), np.zeros(4), False)] == ["line_slack",
+                                                                            "line_taut"]
+
+
+def test_slack_events_after_every_loop_event():
+    t = np.arange(4) * 0.1
+    merged = _with_slack_events([FlightEvent(0.0, "law_error", "a")], t,
+                                np.array([1.0, 1.0, -1.0, -1.0]), np.zeros(4), False)
+    assert [(e.t, e.kind) for e in merged] == [(0.0, "law_error"), (0.2, "line_slack")]
+
+
+def test_a_flights_slack_events_are_where_its_tension_changes_sign_at_the_reel_speed():
+    """A generator reeling out in a light wind slackens the line and takes it up again: each
+    change of sign of the recorded tension is an event giving T and l̇ = P / T at that step."""
+    law = Scripted(script=[Command(DELTA_55, 1.0, line_length=150.0)])
+    flight = closed_loop(_sim(SMALL_GENERATOR), law, lambda t: 3.0, 0.2, 0.05)
+    slack = flight.tension < 0.0
+    changes = [i for i in range(len(slack)) if slack[i] != (slack[i - 1] if i else False)]
+    assert len(changes) >= 3
+    expected = [(flight.t[i], "line_slack" if slack[i] else "line_taut",
+                 f"T = {flight.tension[i]:.3g} N at l̇ = "
+                 f"{flight.winch_power[i] / flight.tension[i]:.3g} m/s") for i in changes]
+    assert [(e.t, e.kind, e.message) for e in flight.events] == expected
+    assert all(not e.message.endswith("l̇ = 0 m/s") for e in flight.events)
+
+
+def test_a_period_off_a_whole_number_of_steps_by_2e_8_of_itself_is_refused():
+    with pytest.raises(ValueError, match=r"^the control period \(0\.05 s\) must be a whole"):
+        closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, 0.05 + 1e-9)
+    assert len(closed_loop(_sim(), Scripted(), lambda t: 6.0, 0.1, 3 * 0.01).t) == 11
+
+
+def test_before_the_laws_first_answer_the_winch_holds_its_command_or_follows_the_schedule():
+    """A law failing from the start: no flag raised (it asked for nothing), the winch kept on
+    the command it had, or on the line schedule when there is one."""
+    sim = _sim(WinchParams())
+    sim.winch.set_command(104.0)
+    failing = Scripted(script=[ValueError("not yet")])
+    held = closed_loop(sim, failing, lambda t: 6.0, 0.1, 0.05)
+    assert held.l_command.tolist() == [104.0] * 11
+    assert held.saturated.dtype == bool and held.saturated.tolist() == [False] * 11
+    scheduled = closed_loop(_sim(WinchParams()), Scripted(script=[ValueError("not yet")]),
+                            lambda t: 6.0, 0.1, 0.05, line=lambda t: 100.0 + 2.0 * t)
+    np.testing.assert_allclose(scheduled.l_command, 100.0 + 2.0 * scheduled.t, rtol=1e-15)
+
+
+def test_fly_takes_the_winch_it_is_given():
+    """SMALL_GENERATOR reels 0.5 m in 0.5 s; the hand winch's 2 m/s² cannot pass 0.25 m."""
+    flight = fly(KiteParams(), Scripted(), 6.0, 0.5, l=lambda t: 100.0 + 4.0 * t,
+                 winch=SMALL_GENERATOR)
+    assert flight.l[-1] - 100.0 > 0.3
+
+
+def test_fly_on_flies_at_20_hz_by_default_and_at_any_positive_rate():
+    law = Scripted()
+    fly_on(KiteParams(), KiteParams(), law, 6.0, 0.1)
+    assert [m.t for m in law.seen] == pytest.approx([0.0, 0.05, 0.1])
+    slow = Scripted()
+    fly(KiteParams(), slow, 6.0, 2.0, rate_hz=0.5)
+    assert [m.t for m in slow.seen] == pytest.approx([0.0, 2.0])
+
+
+def test_fly_with_a_start_and_no_setpoint_holds_the_equilibriums_altitude():
+    x0 = np.array([0.9, 0.0, 0.2, 0.0])
+    flight = fly(KiteParams(), Scripted(), 6.0, 0.1, x0=x0)
+    trim = useful_equilibrium(KiteParams(), DELTA_55, 6.0)
+    assert flight.setpoint.tolist() == [100.0 * math.sin(trim.gamma)] * 11
+    assert flight.x[0].tolist() == x0.tolist()
+
+
+def test_a_line_schedule_starts_the_kite_on_its_value_at_0():
+    reeled = fly(KiteParams(), Scripted(), 6.0, 0.1, l=lambda t: 95.0 + 5.0 * t)
+    assert reeled.l[0] == 95.0
+    with pytest.raises(ValueError, match=r"^l must be a finite line length above r = 1 m, got "
+                                         r"0\.5$"):
+        fly(KiteParams(), Scripted(), 6.0, 0.1, l=lambda t: 0.5 + 100.0 * t)
+
+
+def test_true_measurement_reads_the_reels_rate():
+    sim = _sim(reel=ReelParams())
+    sim.reel.set_command(1.2)
+    sim.advance(5, 6.0)
+    m = true_measurement(sim, 6.0)
+    assert m.r_rate == sim.bridle.r_rate and m.r_rate > 0.0
+
+
+def test_delayed_sensors_without_delay_read_the_present_every_time():
+    sim = _sim()
+    sensors = DelayedSensors(0.0)
+    for _ in range(4):
+        assert sensors(sim, 6.0) == true_measurement(sim, 6.0)
+        sim.motor.set_command(math.radians(60))
+        sim.advance(1, 6.0)
