@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from kite_ros.control import LAWS, ActuatorLimits, Command, Measurement, fly
+from kite_ros.control import LAWS, ActuatorLimits, TimedLaw, fly
 from kite_ros.control.nmpc import Nmpc
 from kite_ros.model import Bridle, KiteParams, state_derivative, useful_equilibrium
 from kite_ros.model.scalar_math import SCALAR
@@ -33,38 +33,11 @@ DELTA_RANGE = (math.radians(38.5), math.radians(55.0))
 R_RANGE = (0.7, 1.3)
 
 
-class Timed:
-    """A law whose every ``update`` is timed: wall clock and process CPU time (s)."""
-
-    def __init__(self, law) -> None:
-        self.law = law
-        self.times: list[float] = []
-        self.cpu: list[float] = []
-
-    @property
-    def setpoint(self) -> float:
-        return self.law.setpoint
-
-    @setpoint.setter
-    def setpoint(self, value: float) -> None:
-        self.law.setpoint = value
-
-    def reset(self, measurement: Measurement) -> None:
-        self.law.reset(measurement)
-
-    def update(self, measurement: Measurement) -> Command:
-        start, cpu = time.perf_counter(), time.process_time()
-        command = self.law.update(measurement)
-        self.times.append(time.perf_counter() - start)
-        self.cpu.append(time.process_time() - cpu)
-        return command
-
-
 def timed_flight(params: KiteParams, name: str, flight: float):
     eq = useful_equilibrium(params, DELTA_RANGE[1], 7.0)
     setpoint = params.l * math.sin(eq.gamma)
     limits = ActuatorLimits(DELTA_RANGE, R_RANGE)
-    law = Timed(LAWS[name](params, limits, setpoint, 1.0 / RATE_HZ))
+    law = TimedLaw(LAWS[name](params, limits, setpoint, 1.0 / RATE_HZ))
     result = fly(params, law, section6_gust(), flight, setpoint=setpoint,
                  delta_range=DELTA_RANGE, r_range=R_RANGE, rate_hz=RATE_HZ)
     return np.array(law.times), np.array(law.cpu), result

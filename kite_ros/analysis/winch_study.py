@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -33,7 +32,7 @@ import numpy as np
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.analysis.branches import useful_equilibria
 from kite_ros.analysis.stability_map import hopf_points, point_stability
-from kite_ros.control import Command, Flight, Measurement, fly
+from kite_ros.control import Command, Flight, Measurement, TimedLaw, fly
 from kite_ros.control.nmpc import NmpcParams
 from kite_ros.control.winch_mode import CRUISE_DELTA
 from kite_ros.model import (
@@ -196,31 +195,6 @@ def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
     return rows, flights
 
 
-class _Timed:
-    """A control law whose every update's CPU time (s, this process's) is recorded."""
-
-    def __init__(self, law: Any) -> None:
-        self.law = law
-        self.cpu: list[float] = []
-
-    @property
-    def setpoint(self) -> float:
-        return float(self.law.setpoint)
-
-    @setpoint.setter
-    def setpoint(self, value: float) -> None:
-        self.law.setpoint = value
-
-    def reset(self, measurement: Measurement) -> None:
-        self.law.reset(measurement)
-
-    def update(self, measurement: Measurement) -> Command:
-        start = time.process_time()
-        command = self.law.update(measurement)
-        self.cpu.append(time.process_time() - start)
-        return command  # type: ignore[no-any-return]
-
-
 def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | None = None,
                      winch: WinchParams = HAND_WINCH, t_final: float = 40.0,
                      ramp_start: float | None = None) -> tuple[dict[str, Any], Flight]:
@@ -239,11 +213,11 @@ def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | 
     start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
     l_range = (winch.l_min, winch.l_max)
     limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
-    law = _Timed(Nmpc(params, limits, setpoint, 0.05, settings))
+    law = TimedLaw(Nmpc(params, limits, setpoint, 0.05, settings))
     wind = GUST_WINDS[wind_name]
     if ramp_start is not None:
         wind = dataclasses.replace(wind, t_start=ramp_start)
-    flight = fly(params, law, wind, t_final, setpoint=setpoint,  # type: ignore[arg-type]
+    flight = fly(params, law, wind, t_final, setpoint=setpoint,
                  delta_range=FULL_DELTA_RANGE, r_range=R_RANGE, delta0=CRUISE_DELTA,
                  l=start_line, l_range=l_range, winch=winch)
     row = _summary(params, "nmpc_winch", wind_name, flight)

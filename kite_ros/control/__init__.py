@@ -25,6 +25,7 @@ from kite_ros.control.law import (
     ControlLaw,
     LawFactory,
     Measurement,
+    TimedLaw,
     make_law,
     settings_from,
 )
@@ -100,6 +101,7 @@ __all__ = [
     "OpenLoop",
     "Pid",
     "PidGains",
+    "TimedLaw",
     "WinchMode",
     "closed_loop",
     "fly",

@@ -22,6 +22,7 @@ import difflib
 import importlib
 import inspect
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar, runtime_checkable
@@ -30,7 +31,7 @@ from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 from kite_ros.winch import WinchParams
 
-__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement",
+__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "TimedLaw",
            "check_period", "check_setpoint", "make_law", "settings_from"]
 
 S = TypeVar("S")
@@ -191,6 +192,36 @@ class LawFactory(Protocol):
                  period: float) -> ControlLaw:
         """The law for kite ``params``, motors ``limits``, ``setpoint`` (m), ``period`` (s)."""
         ...
+
+
+class TimedLaw:
+    """``law`` with every ``update`` timed: wall clock (``times``) and process CPU (``cpu``), s."""
+
+    def __init__(self, law: ControlLaw) -> None:
+        self.law = law
+        self.times: list[float] = []
+        self.cpu: list[float] = []
+
+    @property
+    def setpoint(self) -> float:
+        """The wrapped law's setpoint (m)."""
+        return float(self.law.setpoint)
+
+    @setpoint.setter
+    def setpoint(self, value: float) -> None:
+        self.law.setpoint = value
+
+    def reset(self, measurement: Measurement) -> None:
+        """Reset the wrapped law."""
+        self.law.reset(measurement)
+
+    def update(self, measurement: Measurement) -> Command:
+        """The wrapped law's command, its wall and CPU time recorded."""
+        start, cpu = time.perf_counter(), time.process_time()
+        command = self.law.update(measurement)
+        self.times.append(time.perf_counter() - start)
+        self.cpu.append(time.process_time() - cpu)
+        return command
 
 
 def check_setpoint(params: KiteParams, setpoint: float) -> None:
