@@ -438,6 +438,7 @@ class Nmpc:
         servos = self._servos()
         nu = len(servos)
         nz = 4 + 2 * nu
+        self._nz, self._nu = nz, nu
         n = self.intervals
         stride = nz + nu
         z = casadi.SX.sym("z", nz)
@@ -593,7 +594,7 @@ class Nmpc:
             # of the compiler's time (9 of 13 s with the winch).
             functions = (_compiled(functions[:4], f"kite_nmpc_cost_{nz}")
                          + _compiled(functions[4:], f"kite_nmpc_dynamics_{nz}"))
-        residual_function, value_function = self._horizon_cost(functions[:4], nz, nu, p.numel())
+        residual_function, value_function = self._horizon_cost(functions[:4], p.numel())
         # (linearised step, curvature, step) of the control period, then of the tail.
         kinds = [functions[4 + 3 * i:7 + 3 * i] for i in range(len(steps))]
         linearised = kinds[0][0]
@@ -602,7 +603,6 @@ class Nmpc:
         self._accel_matrix = casadi.Function(
             "accel", [w], [casadi.jacobian(casadi.vertcat(*servo_accelerations), w)])(0).full()
         self._accel_lo, self._accel_hi = np.array(lbg), np.array(ubg)
-        self._nz, self._nu = nz, nu
 
         # Bounds per node: free kite, servos in range and within their rate limits.
         z_lo = [-math.inf] * 4
@@ -633,7 +633,15 @@ class Nmpc:
         self._newton = self._newton_function(mapped, residual_function)
         self._cost_value = self._value_function([kind[2] for kind in kinds], value_function)
 
-    def _horizon_cost(self, parts: list[casadi.Function], nz: int, nu: int, n_p: int
+    def _interval_winds(self, p: Any) -> tuple[list[Any], Any]:
+        """Each interval's wind and the fixed bridle length r, from the cost's parameters ``p``.
+
+        An interval's wind is the measured one on its trend, at the interval's trend time.
+        """
+        wind, r_fixed, wind_rate = p[0], p[2 + self._nu], p[3 + self._nu]
+        return [wind + wind_rate * float(t) for t in self._trend_times], r_fixed
+
+    def _horizon_cost(self, parts: list[casadi.Function], n_p: int
                       ) -> tuple[casadi.Function, casadi.Function]:
         """The cost of a plan from its parts: (w, p) -> (cost, gradient, Hessian), and -> cost.
 
@@ -643,14 +651,14 @@ class Nmpc:
         gradients stack and the stage Hessians are the diagonal blocks.
         """
         stage, stage_only, rest, rest_only = parts
-        n = self.intervals
+        nz, nu, n = self._nz, self._nu, self.intervals
         stride = nz + nu
         w = casadi.MX.sym("w", n * stride + nz)
         p = casadi.MX.sym("p", n_p)
-        wind, setpoint, r_fixed, wind_rate = p[0], p[1], p[2 + nu], p[3 + nu]
-        u_ref = p[4 + nu + nz:4 + 2 * nu + nz]
+        setpoint, u_ref = p[1], p[4 + nu + nz:4 + 2 * nu + nz]
+        interval_winds, r_fixed = self._interval_winds(p)
         nodes = casadi.reshape(w[:n * stride], stride, n)
-        winds = wind + wind_rate * casadi.DM(self._trend_times).T
+        winds = casadi.horzcat(*interval_winds)
         weights = casadi.DM(np.sqrt(self._lengths)).T
         state_on = casadi.DM([[0.0] + [1.0] * (n - 1)])
         arguments = [nodes, winds, r_fixed, setpoint, u_ref, weights, state_on]
@@ -675,13 +683,12 @@ class Nmpc:
         z0 = casadi.MX.sym("z0", nz)
         commands = casadi.MX.sym("U", nu, n)
         p = casadi.MX.sym("p", cost.size1_in(1))
-        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
+        winds, r_fixed = self._interval_winds(p)
         parts, node = [], z0
         for k in range(n):
             parts += [node, commands[:, k]]
             step = steps[0] if k < self.fine_intervals else steps[1]
-            node = step(node, commands[:, k], wind + wind_rate * float(self._trend_times[k]),
-                        r_fixed)
+            node = step(node, commands[:, k], winds[k], r_fixed)
         return casadi.Function("value", [z0, commands, p], [cost(casadi.vertcat(*parts, node), p)])
 
     def _newton_function(self, steps: list[tuple[casadi.Function, casadi.Function]],
@@ -700,8 +707,7 @@ class Nmpc:
         z0 = casadi.MX.sym("z0", nz)
         commands = casadi.MX.sym("U", nu, n)
         p = casadi.MX.sym("p", cost.size1_in(1))
-        wind, r_fixed, wind_rate = p[0], p[2 + nu], p[3 + nu]
-        winds = [wind + wind_rate * float(t) for t in self._trend_times]
+        winds, r_fixed = self._interval_winds(p)
         fine = self.fine_intervals
         nodes, a_mats, b_mats = [z0], [], []
         for k in range(n):
