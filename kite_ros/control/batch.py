@@ -642,63 +642,96 @@ def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind: np.
                    begin: int, end: int, steps: int, first: int, setpoint: float, dt: float,
                    motor: MotorParams, reel: ReelParams | None) -> None:
     """Physics steps ``begin`` to ``end`` (excluded) of :func:`fly_batch`, on numpy arrays."""
-    m = {name: metrics[k] for k, name in enumerate(METRIC_ROWS)}
-    alive = m["alive"] > 0.0
-    x = tuple(state[:4].copy())
-    bridle = Bridle(*state[_S["delta"]:_S["r_accel"] + 1].copy())
-    sim_wind = state[_S["wind"]].copy()
-    # The flight states the simulator reports, at the control instants.
-    _, alpha = airflow(kites, x, bridle, sim_wind, np)
-    tension = line_tension(kites, x, bridle, sim_wind, np)
-    m["stalled"][alive & (np.abs(alpha) > kites.alpha_stall)] = 1.0
-    m["slack"][alive & (tension < 0.0)] = 1.0
-    saturated = m["saturated"] > 0.0
-    servo = state[_S["motor_position"]:_S["motor_command"] + 1].copy()
-    winch = state[_S["reel_position"]:_S["reel_command"] + 1].copy()
+    s = {name: state[k].copy() for k, name in enumerate(STATE_ROWS)}
+    m = {name: metrics[k].copy() for k, name in enumerate(METRIC_ROWS)}
+    period_flags(kites, s, m, np)
     for i in range(begin, end):
-        error = kites.l * np.sin(x[0]) - setpoint
-        m["samples"] += alive
-        m["final"][:] = np.where(alive, error, m["final"])
-        if i >= first:
-            m["peak"][:] = np.where(alive, np.maximum(m["peak"], np.abs(error)), m["peak"])
-            m["square"] += np.where(alive, error * error, 0.0)
-            m["settled"] += alive
-        m["at_limits"] += alive & saturated
+        sample_metrics(kites, s, m, setpoint, i >= first, np)
         if i == steps:
             break
-        w = wind[:, i]
-        delta_s = servo_samples(motor, servo[0], servo[1], servo[2], dt)
-        servo[0], servo[1] = delta_s[2][0], delta_s[2][1]
-        if reel is None:
-            r_s: tuple[tuple[Any, Any, Any], ...] = ((bridle.r, 0.0, 0.0),) * 3
-        else:
-            r_s = servo_samples(reel, winch[0], winch[1], winch[2], dt)
-            winch[0], winch[1] = r_s[2][0], r_s[2][1]
-        b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta_s, r_s))
-        bridles = (b0, b1, b2)
-        new = rk4_step(kites, x, dt, bridles, (w, w, w), np)
-        finite = (np.isfinite(new[0]) & np.isfinite(new[1]) & np.isfinite(new[2])
-                  & np.isfinite(new[3]))
-        events = flight_events(kites, new, bridles[2], w, np)
-        reason = np.where(~finite, 1, 0)
-        for code, name in enumerate(TERMINAL_EVENTS, start=2):
-            reason = np.where((reason == 0) & (events[name] <= 0.0), code, reason)
-        stops = alive & (reason > 0)
-        m["frozen"][:] = np.where(stops, reason, m["frozen"])
-        alive = alive & ~stops
-        x = tuple(np.where(alive, v, old) for v, old in zip(new, x))
-        applied = bridle
-        # The line is the design's fixed one (l None): only δ and r and their motion.
-        bridle = Bridle(*(np.where(alive, v, old) for v, old in zip(bridles[2][:6], bridle[:6])))
-        sim_wind = np.where(alive, w, sim_wind)
-        m["delta_travel"] += np.where(alive, np.abs(bridle.delta - applied.delta), 0.0)
-        m["r_travel"] += np.where(alive, np.abs(bridle.r - applied.r), 0.0)
-    m["alive"][:] = alive
-    state[:4] = x
-    state[_S["delta"]:_S["r_accel"] + 1] = bridle[:6]
-    state[_S["wind"]] = sim_wind
-    state[_S["motor_position"]:_S["motor_rate"] + 1] = servo[:2]
-    state[_S["reel_position"]:_S["reel_rate"] + 1] = winch[:2]
+        physics_step(kites, s, m, wind[:, i], dt, motor, reel, np)
+    for k, name in enumerate(STATE_ROWS):
+        state[k] = s[name]
+    for k, name in enumerate(METRIC_ROWS):
+        metrics[k] = m[name]
+
+
+# fly_batch's flights between two control instants, one physics step at a time, on the rows
+# of its state and metric arrays (``s``, ``m``: a value per row, each an (N,) array, or a
+# traced float of one flight; compiled.STATE_ROWS and METRIC_ROWS), updated in place. The
+# numpy path runs them on arrays; the SIMD kernel (kite_ros.simd) is them traced, in C.
+_BRIDLE_ROWS = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")
+_KITE_ROWS = ("gamma", "gamma_rate", "theta", "theta_rate")
+
+
+def period_flags(kites: Any, s: dict[str, Any], m: dict[str, Any], xp: Any) -> None:
+    """The flight states the simulator reports, at a control instant: stall and slack line."""
+    x = tuple(s[name] for name in _KITE_ROWS)
+    bridle = Bridle(*(s[name] for name in _BRIDLE_ROWS))
+    _, alpha = airflow(kites, x, bridle, s["wind"], xp)
+    tension = line_tension(kites, x, bridle, s["wind"], xp)
+    alive = m["alive"] > 0.0
+    m["stalled"] = xp.where(alive, xp.where(abs(alpha) > kites.alpha_stall, 1.0, m["stalled"]),
+                            m["stalled"])
+    m["slack"] = xp.where(alive, xp.where(tension < 0.0, 1.0, m["slack"]), m["slack"])
+
+
+def sample_metrics(kites: Any, s: dict[str, Any], m: dict[str, Any], setpoint: float,
+                   settling: bool, xp: Any) -> None:
+    """One physics step's sample of the altitude error (m), on the flights alive.
+
+    ``settling``: the step is past the settling time, so the peak and RMS count it.
+    """
+    error = kites.l * xp.sin(s["gamma"]) - setpoint
+    alive = m["alive"] > 0.0
+    m["samples"] = m["samples"] + xp.where(alive, 1.0, 0.0)
+    m["final"] = xp.where(alive, error, m["final"])
+    if settling:
+        m["peak"] = xp.where(alive, xp.maximum(m["peak"], abs(error)), m["peak"])
+        m["square"] = m["square"] + xp.where(alive, error * error, 0.0)
+        m["settled"] = m["settled"] + xp.where(alive, 1.0, 0.0)
+    m["at_limits"] = m["at_limits"] + xp.where(alive, xp.where(m["saturated"] > 0.0, 1.0, 0.0),
+                                               0.0)
+
+
+def physics_step(kites: Any, s: dict[str, Any], m: dict[str, Any], w: Any, dt: float,
+                 motor: Any, reel: Any, xp: Any) -> None:
+    """One physics step ``dt`` (s) in the wind ``w`` (m/s): the servos, RK4, the freeze checks.
+
+    A flight whose step is not finite, or crosses the zenith or the ground, is frozen at its
+    last valid state (``m["frozen"]``: its code in :data:`FROZEN_CODES`); the servos step on.
+    ``reel`` None: r is fixed (no reel).
+    """
+    alive = m["alive"] > 0.0
+    x = tuple(s[name] for name in _KITE_ROWS)
+    delta_s = servo_samples(motor, s["motor_position"], s["motor_rate"], s["motor_command"], dt,
+                            xp)
+    s["motor_position"], s["motor_rate"] = delta_s[2][0], delta_s[2][1]
+    if reel is None:
+        r_s: tuple[tuple[Any, Any, Any], ...] = ((s["r"], 0.0, 0.0),) * 3
+    else:
+        r_s = servo_samples(reel, s["reel_position"], s["reel_rate"], s["reel_command"], dt, xp)
+        s["reel_position"], s["reel_rate"] = r_s[2][0], r_s[2][1]
+    b0, b1, b2 = (Bridle(d[0], q[0], d[1], d[2], q[1], q[2]) for d, q in zip(delta_s, r_s))
+    new = rk4_step(kites, x, dt, (b0, b1, b2), (w, w, w), xp)
+    finite = xp.isfinite(new[0]) * xp.isfinite(new[1]) * xp.isfinite(new[2]) * xp.isfinite(new[3])
+    events = flight_events(kites, new, b2, w, xp)
+    reason = xp.where(finite, 0.0, 1.0)
+    for code, name in enumerate(TERMINAL_EVENTS, start=2):
+        reason = xp.where(reason > 0.0, reason, xp.where(events[name] <= 0.0, float(code), 0.0))
+    stops = xp.where(alive, reason > 0.0, False)
+    m["frozen"] = xp.where(stops, reason, m["frozen"])
+    alive = xp.where(stops, False, alive)
+    m["alive"] = xp.where(alive, 1.0, 0.0)
+    for name, value in zip(_KITE_ROWS, new):
+        s[name] = xp.where(alive, value, s[name])
+    applied_delta, applied_r = s["delta"], s["r"]
+    # The line is the design's fixed one (l None): only δ and r and their motion.
+    for name, value in zip(_BRIDLE_ROWS, b2[:6]):
+        s[name] = xp.where(alive, value, s[name])
+    s["wind"] = xp.where(alive, w, s["wind"])
+    m["delta_travel"] = m["delta_travel"] + xp.where(alive, abs(s["delta"] - applied_delta), 0.0)
+    m["r_travel"] = m["r_travel"] + xp.where(alive, abs(s["r"] - applied_r), 0.0)
 
 
 def lag_periods(delay: float, period: float) -> int:
