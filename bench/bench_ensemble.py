@@ -4,16 +4,17 @@
 
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
-numpy path and on the compiled one (``KITE_ROS_KERNEL=numpy|numba``, :mod:`kite_ros.compiled`),
-both in this run (compiled: the envelope guard's root-finding too; the rest of the laws runs
-on numpy either way). CPU seconds are counted beside the wall
+numpy path and on the compiled ones (``KITE_ROS_KERNEL=numpy|numba|simd``: numba's, one kite
+at a time, :mod:`kite_ros.compiled`; the same steps in C's vector lanes, :mod:`kite_ros.simd`),
+all in this run (compiled: the envelope guard's root-finding too, in numba; the rest of the
+laws runs on numpy either way). CPU seconds are counted beside the wall
 clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
 it would do alone.
 
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
    sizes, tables already built: the per-task overhead against the work; then where a task's
    time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling.
-2. The LocalCluster (loopback, one thread a worker): numpy and compiled, each with 1 and with
+2. The LocalCluster (loopback, one thread a worker): each kernel with 1 and with
    2 workers, on the same ensemble (``--task-size`` runs a task, so that 2 workers share
    several tasks of each law), each measured after every worker flew its first 64 runs of
    each law (which builds the worker's law tables and loads the kernel): kite-steps/s against
@@ -44,7 +45,7 @@ from kite_ros.model import KiteParams, rk4_batch, useful_equilibrium
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "config" / "ensemble_turbulence.yaml"
-KERNELS = ("numpy", "numba")
+KERNELS = ("numpy", "numba", "simd")
 
 
 def baseline(n: int = 1000, t_final: float = 5.0) -> float:
@@ -100,7 +101,7 @@ def _task_rates(spec, size: int) -> tuple[float, float]:
 
 #: Where a task's time goes: (label, functions whose cumulative time it is).
 _PARTS = (("law updates (numpy)", ("update",)),
-          ("physics steps", ("_physics_numpy", "compiled")),
+          ("physics steps", ("_physics_numpy", "compiled", "vectorised")),
           ("wind sampling (turbulence FFT)", ("on_grid",)))
 
 
@@ -135,7 +136,7 @@ def main() -> None:
     for kernel in KERNELS:
         os.environ["KITE_ROS_KERNEL"] = kernel
         run_task(spec, "pid", range(0, 64))  # builds the tables these runs need, the kernel
-        for size in (100, 500, 1000):
+        for size in (100, 500, 2000):
             wall, cpu = _task_rates(spec, size)
             print(f"   {kernel:5} {size:4d} runs a task: {wall / 1e6:6.3f} M kite-steps/s "
                   f"({wall / base:.2f}x baseline), {cpu / 1e6:6.3f} M per CPU second")
@@ -145,7 +146,7 @@ def main() -> None:
           f"{args.task_size} runs a task:")
     spec = spec_with(args.runs, args.duration, ("pid", "lqr"), args.task_size)
     rates = {}
-    for kernel, workers in (("numpy", 1), ("numpy", 2), ("numba", 1), ("numba", 2)):
+    for kernel, workers in ((k, w) for k in KERNELS for w in (1, 2)):
         os.environ["KITE_ROS_KERNEL"] = kernel  # the workers start with it
         with local_cluster(workers) as client:
             client.run(_warm, spec)  # every worker builds its tables, loads the kernel
@@ -154,7 +155,7 @@ def main() -> None:
             cpu = sum(client.run(_cpu).values()) - sum(before.values())
             rates[kernel, workers] = steps_per_second(result)
             per_cpu = result.kite_steps / cpu
-            if (kernel, workers) == ("numba", 2):
+            if (kernel, workers) == (KERNELS[-1], 2):
                 memory = dict(client.run(_peak_rss))
                 small = spec_with(args.runs // 4, args.duration, ("pid",))
                 big = spec_with(args.runs, args.duration, ("pid",))
@@ -168,7 +169,9 @@ def main() -> None:
               f"{'met' if rate >= 1e7 else 'missed'}); {per_cpu / 1e6:.3f} M per worker CPU "
               f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s); "
               f"{load()}")
-    print(f"   compiled / numpy, 2 workers: {rates['numba', 2] / rates['numpy', 2]:.2f}x")
+    for kernel in KERNELS[1:]:
+        print(f"   {kernel} / numpy, 2 workers: {rates[kernel, 2] / rates['numpy', 2]:.2f}x")
+    print(f"   simd / numba, 2 workers: {rates['simd', 2] / rates['numba', 2]:.2f}x")
     for kernel in KERNELS:
         scaling = rates[kernel, 2] / rates[kernel, 1]
         print(f"   {kernel:5} 2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "

@@ -15,7 +15,9 @@
   all the capped commands of a batch at once, on eq. 23's residual traced from
   ``pitch_balance``; the scalar laws' ``brentq`` stays the reference.
 - :func:`kernel_choice`: ``KITE_ROS_KERNEL`` = ``auto`` (numba where it imports, the default),
-  ``numba`` (required: an error where it is missing) or ``numpy`` (the reference path).
+  ``numba`` (required: an error where it is missing), ``numpy`` (the reference path) or
+  ``simd`` (the numpy path's steps traced into C and run in vector lanes: :mod:`kite_ros.simd`;
+  a C compiler required).
   Aerodynamic models with closed forms (``FlatPlateAero``, ``LinearAero``) compile;
   others (``TabulatedAero``) fly on numpy.
 - The numpy path stays the reference: ``test/test_compiled.py`` checks that both agree.
@@ -43,7 +45,7 @@ __all__ = ["KERNELS", "METRIC_ROWS", "STATE_ROWS", "CompileError", "Symbol", "Ta
            "numba_available", "param_table", "trace", "traced_source"]
 
 #: The values of ``KITE_ROS_KERNEL`` (and of ``fly_batch``'s ``kernel``).
-KERNELS = ("auto", "numba", "numpy")
+KERNELS = ("auto", "numba", "numpy", "simd")
 
 #: Rows of the flights' state array (N columns): the kite, its bridle, the simulator's wind,
 #: the motor's and the reel's position, rate and command.
@@ -161,12 +163,12 @@ def _call(tape: Tape, function: str) -> Callable[..., Any]:
     return record
 
 
-def _namespace(tape: Tape) -> SimpleNamespace:
+def traced_namespace(tape: Tape) -> SimpleNamespace:
     """The ``xp`` of a traced computation: numpy's scalar functions, recorded."""
     def where(condition: Any, a: Any, b: Any) -> Symbol:
         return tape.emit(f"{_operand(a)} if {_operand(condition)} else {_operand(b)}")
 
-    names = ("sin", "cos", "sqrt", "arctan2", "minimum", "maximum", "copysign")
+    names = ("sin", "cos", "sqrt", "arctan2", "minimum", "maximum", "copysign", "isfinite")
     return SimpleNamespace(where=where, **{name: _call(tape, name) for name in names})
 
 
@@ -183,7 +185,7 @@ def trace(name: str, function: Callable[..., Any], arguments: Sequence[str],
     def symbol(argument: str) -> Symbol:
         return symbols[argument]
 
-    outputs = build(symbol, _namespace(tape))
+    outputs = build(symbol, traced_namespace(tape))
     body = [f"    {line}" for line in tape.lines]
     result = ", ".join(_operand(v) for v in outputs)
     return "\n".join([f"def {name}({', '.join(arguments)}):", *body,
@@ -206,7 +208,7 @@ def compiles(model: Any) -> bool:
     return _aero_type(model) in (FlatPlateAero, LinearAero)
 
 
-def _param_names(model: Any) -> tuple[str, ...]:
+def kernel_parameters(model: Any) -> tuple[str, ...]:
     from kite_ros.model import KiteParams
 
     kite = tuple(f"p_{f.name}" for f in fields(KiteParams) if f.name != "aero")
@@ -216,9 +218,24 @@ def _param_names(model: Any) -> tuple[str, ...]:
 def param_table(params: Any, n: int) -> np.ndarray:
     """The kernel's parameter rows (n columns) of ``params``, a KiteParams or a BatchKite."""
     rows = [getattr(params, name[2:]) if name.startswith("p_") else
-            getattr(params.aero, name[2:]) for name in _param_names(params.aero)]
+            getattr(params.aero, name[2:]) for name in kernel_parameters(params.aero)]
     return np.ascontiguousarray(
         np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in rows]))
+
+
+def traced_kite(model: Any, symbol: Callable[[str], Symbol]) -> Any:
+    """A kite of ``model``'s aerodynamics whose parameters are the traced inputs ``p_*``, ``a_*``.
+
+    It stands for ``params`` in the model's functions (:func:`kernel_parameters` names them).
+    """
+    aero_type: Any = _aero_type(model)
+    aero = SimpleNamespace(**{n: symbol(f"a_{n}") for n in _aero_fields(model)})
+    values = {n[2:]: symbol(n) for n in kernel_parameters(model) if n.startswith("p_")}
+    return SimpleNamespace(
+        **values, alpha_stall=aero.alpha_stall,
+        aero=SimpleNamespace(alpha_stall=aero.alpha_stall,
+                             coefficients=lambda alpha, xp: aero_type.coefficients(
+                                 aero, alpha, xp)))
 
 
 def traced_source(model: Any) -> str:
@@ -226,19 +243,8 @@ def traced_source(model: Any) -> str:
     from kite_ros.actuator import servo_samples
     from kite_ros.model import Bridle, airflow, flight_events, line_tension, pitch_balance, rk4_step
 
-    aero_type: Any = _aero_type(model)
-    names = _param_names(model)
+    names = kernel_parameters(model)
     bridle_fields = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")
-
-    def kite(symbol: Callable[[str], Symbol], xp: Any) -> Any:
-        aero = SimpleNamespace(**{n: symbol(f"a_{n}") for n in _aero_fields(model)})
-        values = {n[2:]: symbol(n) for n in names if n.startswith("p_")}
-        params = SimpleNamespace(
-            **values, alpha_stall=aero.alpha_stall,
-            aero=SimpleNamespace(alpha_stall=aero.alpha_stall,
-                                 coefficients=lambda alpha, xp: aero_type.coefficients(
-                                     aero, alpha, xp)))
-        return params
 
     def bridle(symbol: Callable[[str], Symbol], prefix: str) -> Bridle:
         return Bridle(*(symbol(f"{prefix}{f}") for f in bridle_fields))
@@ -246,20 +252,21 @@ def traced_source(model: Any) -> str:
     state = ("g", "dg", "th", "dth")
     b_args = [f"{p}{f}" for p in ("b0_", "b1_", "b2_") for f in bridle_fields]
     step = trace("kite_step", rk4_step, [*names, *state, "dt", *b_args, "w"],
-                 lambda s, xp: rk4_step(kite(s, xp), tuple(s(v) for v in state), s("dt"),
+                 lambda s, xp: rk4_step(traced_kite(model, s), tuple(s(v) for v in state),
+                                        s("dt"),
                                         (bridle(s, "b0_"), bridle(s, "b1_"), bridle(s, "b2_")),
                                         (s("w"), s("w"), s("w")), xp))
 
     def events(s: Callable[[str], Symbol], xp: Any) -> Any:
-        found = flight_events(kite(s, xp), tuple(s(v) for v in state), bridle(s, "b_"), s("w"),
-                              xp)
+        found = flight_events(traced_kite(model, s), tuple(s(v) for v in state),
+                              bridle(s, "b_"), s("w"), xp)
         return found["zenith"], found["ground"]
 
     one = [*names, *state, *(f"b_{f}" for f in bridle_fields), "w"]
     ends = trace("kite_events", flight_events, one, events)
 
     def flags(s: Callable[[str], Symbol], xp: Any) -> Any:
-        params, x, b = kite(s, xp), tuple(s(v) for v in state), bridle(s, "b_")
+        params, x, b = traced_kite(model, s), tuple(s(v) for v in state), bridle(s, "b_")
         return airflow(params, x, b, s("w"), xp)[1], line_tension(params, x, b, s("w"), xp)
 
     flag = trace("kite_flags", airflow, one, flags)
@@ -274,7 +281,8 @@ def traced_source(model: Any) -> str:
     moves = trace("servo_step", servo_samples, servo_args, servo)
 
     def balance(s: Callable[[str], Symbol], xp: Any) -> Any:
-        return (pitch_balance(kite(s, xp), s("theta"), s("delta"), s("wind"), s("length"), xp),)
+        return (pitch_balance(traced_kite(model, s), s("theta"), s("delta"), s("wind"),
+                              s("length"), xp),)
 
     residual = trace("kite_balance", pitch_balance, [*names, "theta", "delta", "wind", "length"],
                      balance)
@@ -406,7 +414,7 @@ def crossings(P, top, d0, dd, w, r0, dr, out):
 
 
 def _loop(model: Any) -> str:
-    names = _param_names(model)
+    names = kernel_parameters(model)
     unpack = "\n        ".join(f"{n} = P[{k}, j]" for k, n in enumerate(names))
     text = "".join(t.replace("PARAMS_UNPACK", unpack).replace("PARAMS", ", ".join(names))
                    for t in (_LOOP, _GUARD))
@@ -420,24 +428,38 @@ def numba_available() -> bool:
 
 
 def kernel_choice(kernel: str | None = None) -> str:
-    """``numba`` or ``numpy``: ``kernel`` or else ``KITE_ROS_KERNEL`` (see the module doc)."""
+    """``numba``, ``numpy`` or ``simd``: ``kernel`` or else ``KITE_ROS_KERNEL`` (module doc)."""
     wanted = kernel or os.environ.get("KITE_ROS_KERNEL", "auto") or "auto"
     if wanted not in KERNELS:
         raise ValueError(f"KITE_ROS_KERNEL must be one of {', '.join(KERNELS)}, got {wanted!r}")
     if wanted == "numba" and not numba_available():
         raise CompileError("the numba kernel was asked for (KITE_ROS_KERNEL=numba) but numba "
                            "is not installed: pip install numba, or KITE_ROS_KERNEL=numpy")
+    if wanted == "simd":
+        from kite_ros.simd import c_compiler
+
+        if c_compiler() is None:
+            raise CompileError("the SIMD kernel was asked for (KITE_ROS_KERNEL=simd) but there "
+                               "is no C compiler (gcc, or $CC): KITE_ROS_KERNEL=numba or numpy")
     if wanted == "auto":
         return "numba" if numba_available() else "numpy"
     return wanted
 
 
-def _cache_dir() -> Path:
+def cache_dir() -> Path:
+    """The compiled kernels' folder (made if missing): ``$KITE_ROS_CACHE``, else the user's cache.
+
+    A home that cannot be written: a folder of this user's under the temporary one.
+    """
     root = os.environ.get("KITE_ROS_CACHE")
-    if root:
-        return Path(root)
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "kite_ros"
+    folder = Path(root) if root else Path(base) / "kite_ros"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        folder = Path(tempfile.gettempdir()) / f"kite_ros-{os.getuid()}"
+        folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 @functools.lru_cache(maxsize=8)
@@ -446,13 +468,7 @@ def _kernel_module(source: str) -> ModuleType:
     name = f"kite_ros_kernel_{digest}"
     if name in sys.modules:
         return sys.modules[name]
-    folder = _cache_dir()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError:  # a read-only home: a folder of this user's under the temporary one
-        folder = Path(tempfile.gettempdir()) / f"kite_ros-{os.getuid()}"
-        folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{name}.py"
+    path = cache_dir() / f"{name}.py"
     # Written once: numba's cache is keyed on the file's time stamp, so it must not change.
     if not path.exists() or path.read_text() != source:
         partial = path.with_suffix(f".{os.getpid()}.tmp")

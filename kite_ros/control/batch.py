@@ -36,6 +36,7 @@ from kite_ros.compiled import (
     compiles,
     guard_crossings,
     kernel_choice,
+    numba_available,
     param_table,
 )
 from kite_ros.control.law import ActuatorLimits, Measurement, make_law
@@ -528,7 +529,7 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     lags = np.zeros(n, dtype=int) if lag is None else np.asarray(lag, dtype=int)
     built = make_law(law, params, limits, setpoint, period, {law: scalar_law})
     controller = batch_law(law, built, n)  # type: ignore[arg-type]
-    if choice == "numba" and compiles(params.aero):
+    if choice in ("numba", "simd") and numba_available() and compiles(params.aero):
         controller.crossings = guard_crossings(params)
     motor = MotorParams(delta_min=limits.delta_range[0], delta_max=limits.delta_range[1])
     reel = None if limits.r_range is None else ReelParams(r_min=limits.r_range[0],
@@ -602,10 +603,10 @@ _Physics = Callable[[np.ndarray, np.ndarray, np.ndarray, int, int, int, int, flo
 
 
 def _kernel(plant: BatchKite, kernel: str | None) -> str:
-    """``numba`` or ``numpy``: :func:`fly_batch`'s kernel, compiled where chosen and possible."""
+    """:func:`fly_batch`'s kernel (``numba``, ``numpy``, ``simd``), compiled where possible."""
     choice = kernel_choice(kernel)
-    if choice == "numba" and not compiles(plant.aero):
-        if (kernel or os.environ.get("KITE_ROS_KERNEL")) == "numba":
+    if choice in ("numba", "simd") and not compiles(plant.aero):
+        if (kernel or os.environ.get("KITE_ROS_KERNEL")) == choice:
             model = getattr(plant.aero, "model_type", type(plant.aero))
             raise CompileError(f"the {model.__name__} aerodynamic model has no "
                                f"compiled kernel: use the numpy one (KITE_ROS_KERNEL=numpy)")
@@ -617,8 +618,25 @@ def _physics(plant: BatchKite, choice: str) -> _Physics:
     """The physics steps of :func:`fly_batch` on the kernel ``choice``."""
     if choice == "numpy":
         return functools.partial(_physics_numpy, plant)
-    advance = closed_loop_kernel(plant.aero)
     tables: dict[int, np.ndarray] = {}
+    if choice == "simd":
+        from kite_ros import simd
+
+        kernels: dict[bool, Callable[..., None]] = {}
+
+        def vectorised(state: np.ndarray, metrics: np.ndarray, wind: np.ndarray, begin: int,
+                       end: int, steps: int, first: int, setpoint: float, dt: float,
+                       motor: MotorParams, reel: ReelParams | None) -> None:
+            n = state.shape[1]
+            if n not in tables:
+                tables[n] = param_table(plant, n)
+            if (reel is not None) not in kernels:
+                kernels[reel is not None] = simd.advance(plant.aero, reel is not None)
+            kernels[reel is not None](tables[n], state, metrics, wind, begin, end, steps, first,
+                                      setpoint, dt, _servo_row(motor), _servo_row(reel or motor))
+
+        return vectorised
+    advance = closed_loop_kernel(plant.aero)
 
     def compiled(state: np.ndarray, metrics: np.ndarray, wind: np.ndarray, begin: int,
                  end: int, steps: int, first: int, setpoint: float, dt: float,
@@ -676,7 +694,7 @@ def period_flags(kites: Any, s: dict[str, Any], m: dict[str, Any], xp: Any) -> N
     m["slack"] = xp.where(alive, xp.where(tension < 0.0, 1.0, m["slack"]), m["slack"])
 
 
-def sample_metrics(kites: Any, s: dict[str, Any], m: dict[str, Any], setpoint: float,
+def sample_metrics(kites: Any, s: dict[str, Any], m: dict[str, Any], setpoint: Any,
                    settling: bool, xp: Any) -> None:
     """One physics step's sample of the altitude error (m), on the flights alive.
 
@@ -694,7 +712,7 @@ def sample_metrics(kites: Any, s: dict[str, Any], m: dict[str, Any], setpoint: f
                                                0.0)
 
 
-def physics_step(kites: Any, s: dict[str, Any], m: dict[str, Any], w: Any, dt: float,
+def physics_step(kites: Any, s: dict[str, Any], m: dict[str, Any], w: Any, dt: Any,
                  motor: Any, reel: Any, xp: Any) -> None:
     """One physics step ``dt`` (s) in the wind ``w`` (m/s): the servos, RK4, the freeze checks.
 
