@@ -1,6 +1,7 @@
 """Speed of the ensembles (issue 10): closed-loop kite-steps per second on the LocalCluster.
 
     nice -n 10 .venv/bin/python bench/bench_ensemble.py [--runs N] [--duration S] [--task-size K]
+        [--kernels numpy,numba,simd]
 
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
@@ -125,7 +126,10 @@ def main() -> None:
                         help="flight time (s; the turbulence spec's: 60)")
     parser.add_argument("--task-size", type=int, default=200,
                         help="runs a task of the cluster ensemble")
+    parser.add_argument("--kernels", default=",".join(KERNELS),
+                        help=f"the kernels to measure, of {','.join(KERNELS)}")
     args = parser.parse_args()
+    kernels = tuple(k for k in KERNELS if k in args.kernels.split(","))
     base = baseline()
     print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s "
           f"({load()})")
@@ -133,7 +137,7 @@ def main() -> None:
     print(f"\n1. task size (pid, {args.duration:g} s flights, this process, tables built), wall "
           f"and per CPU second ({load()}):")
     spec = spec_with(2000, args.duration)
-    for kernel in KERNELS:
+    for kernel in kernels:
         os.environ["KITE_ROS_KERNEL"] = kernel
         run_task(spec, "pid", range(0, 64))  # builds the tables these runs need, the kernel
         for size in (100, 500, 2000):
@@ -146,7 +150,7 @@ def main() -> None:
           f"{args.task_size} runs a task:")
     spec = spec_with(args.runs, args.duration, ("pid", "lqr"), args.task_size)
     rates = {}
-    for kernel, workers in ((k, w) for k in KERNELS for w in (1, 2)):
+    for kernel, workers in ((k, w) for k in kernels for w in (1, 2)):
         os.environ["KITE_ROS_KERNEL"] = kernel  # the workers start with it
         with local_cluster(workers) as client:
             client.run(_warm, spec)  # every worker builds its tables, loads the kernel
@@ -155,7 +159,7 @@ def main() -> None:
             cpu = sum(client.run(_cpu).values()) - sum(before.values())
             rates[kernel, workers] = steps_per_second(result)
             per_cpu = result.kite_steps / cpu
-            if (kernel, workers) == (KERNELS[-1], 2):
+            if (kernel, workers) == (kernels[-1], 2):
                 memory = dict(client.run(_peak_rss))
                 small = spec_with(args.runs // 4, args.duration, ("pid",))
                 big = spec_with(args.runs, args.duration, ("pid",))
@@ -169,10 +173,11 @@ def main() -> None:
               f"{'met' if rate >= 1e7 else 'missed'}); {per_cpu / 1e6:.3f} M per worker CPU "
               f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s); "
               f"{load()}")
-    for kernel in KERNELS[1:]:
-        print(f"   {kernel} / numpy, 2 workers: {rates[kernel, 2] / rates['numpy', 2]:.2f}x")
-    print(f"   simd / numba, 2 workers: {rates['simd', 2] / rates['numba', 2]:.2f}x")
-    for kernel in KERNELS:
+    for kernel, other in (("numba", "numpy"), ("simd", "numpy"), ("simd", "numba")):
+        if (kernel, 2) in rates and (other, 2) in rates:
+            print(f"   {kernel} / {other}, 2 workers: "
+                  f"{rates[kernel, 2] / rates[other, 2]:.2f}x")
+    for kernel in kernels:
         scaling = rates[kernel, 2] / rates[kernel, 1]
         print(f"   {kernel:5} 2 workers / 1 worker: {scaling:.2f}x (target >= 1.7x: "
               f"{'met' if scaling >= 1.7 else 'missed'})")

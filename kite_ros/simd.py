@@ -113,18 +113,18 @@ def _c(node: ast.expr, inputs: frozenset[str]) -> str:
 
 
 def _body(inputs: Sequence[str], build: Callable[[Callable[[str], Symbol], Any], dict[str, Any]],
-          load: Callable[[str], str], store: Callable[[str], str]) -> list[str]:
+          place: Callable[[str], str]) -> list[str]:
     """C statements: ``inputs`` loaded, ``build`` traced, its changed outputs stored.
 
     ``build(symbol, xp)`` runs the numpy path's function on traced floats and returns the
-    values of the rows it may have changed; ``load(name)``/``store(name)`` are the C lvalues of
-    an input and an output.
+    values of the rows it may have changed; ``place(name)`` is the C lvalue an input is read
+    from and an output written to.
     """
     tape = Tape()
     symbols = {name: Symbol(tape, name) for name in inputs}
     outputs = build(symbols.__getitem__, traced_namespace(tape))
     names = frozenset(inputs)
-    lines = [f"const double v_{name} = {load(name)};" for name in inputs]
+    lines = [f"const double v_{name} = {place(name)};" for name in inputs]
     for line in tape.lines:
         target, expression = line.split(" = ", 1)
         value = _c(ast.parse(expression, mode="eval").body, names)
@@ -136,7 +136,7 @@ def _body(inputs: Sequence[str], build: Callable[[Callable[[str], Symbol], Any],
             text = f"v_{value.name}" if value.name in names else value.name
         else:
             text = repr(float(value))
-        lines.append(f"{store(name)} = {text};")
+        lines.append(f"{place(name)} = {text};")
     return lines
 
 
@@ -156,7 +156,7 @@ def c_source(model: Any, uses_reel: bool) -> str:
     metric_index = {name: k for k, name in enumerate(METRIC_ROWS)}
     per_kite = [*params, *STATE_ROWS, *METRIC_ROWS]
 
-    def load(name: str) -> str:
+    def place(name: str) -> str:
         if name in state_index:
             return f"S[{state_index[name]} * n + k]"
         if name in metric_index:
@@ -166,9 +166,6 @@ def c_source(model: Any, uses_reel: bool) -> str:
         if name.startswith(("mo_", "re_")) or name in ("setpoint", "dt"):
             return name  # the same for every flight: a local of advance
         return f"P[{params.index(name)} * n + k]"
-
-    def store(name: str) -> str:
-        return load(name)
 
     def rows(s: Callable[[str], Symbol]) -> tuple[dict[str, Any], dict[str, Any]]:
         return ({name: s(name) for name in STATE_ROWS}, {name: s(name) for name in METRIC_ROWS})
@@ -199,7 +196,7 @@ def c_source(model: Any, uses_reel: bool) -> str:
     scalars = [*(f"mo_{f}" for f in _SERVO), *(f"re_{f}" for f in _SERVO)]
 
     def loop(inputs: Sequence[str], build: Callable[..., dict[str, Any]]) -> list[str]:
-        body = _body(inputs, build, load, store)
+        body = _body(inputs, build, place)
         return ["#pragma omp simd", "for (size_t k = 0; k < n; k++) {",
                 *(f"  {line}" for line in body), "}"]
 
@@ -216,9 +213,8 @@ def c_source(model: Any, uses_reel: bool) -> str:
          *(f"  const double {p}{f} = {array}[{j}];" for p, array in (("mo_", "motor"),
                                                                     ("re_", "reel"))
            for j, f in enumerate(_SERVO)),
-         "  long i = i0;",
          *indent(loop(per_kite, flags), 2),
-         "  for (; i < i1; i++) {",
+         "  for (long i = i0; i < i1; i++) {",
          "    if (i >= first) {",
          *indent(loop(with_setpoint, sample(True)), 6),
          "    } else {",
