@@ -8,7 +8,8 @@ seed: 10
 duration: 60.0          # s
 settle_time: 10.0       # s
 laws: [pid, lqr]
-task_size: 500          # runs per task: ~30 MB of winds a task, no trajectories kept
+task_size: 1000         # runs per task: ~60 MB of winds a task, no trajectories kept; the laws'
+                        # numpy updates cost per call, so bigger tasks fly faster (README)
 setpoint: 94.27         # m: the design kite's equilibrium at 45° in 7 m/s; the laws hold it
                         # from 6.7 to 8.1 m/s (their tables), the turbulence takes W0 beyond
 delta0_deg: 45.0
