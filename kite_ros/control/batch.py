@@ -619,24 +619,19 @@ def _physics(plant: BatchKite, choice: str) -> _Physics:
     if choice == "numpy":
         return functools.partial(_physics_numpy, plant)
     tables: dict[int, np.ndarray] = {}
-    if choice == "simd":
-        from kite_ros import simd
+    kernels: dict[bool, Callable[..., None]] = {}
 
-        kernels: dict[bool, Callable[..., None]] = {}
+    def kernel(uses_reel: bool) -> Callable[..., None]:
+        """The compiled steps, with or without the reel (the SIMD kernel has one of each)."""
+        if uses_reel not in kernels:
+            if choice == "simd":
+                from kite_ros import simd
 
-        def vectorised(state: np.ndarray, metrics: np.ndarray, wind: np.ndarray, begin: int,
-                       end: int, steps: int, first: int, setpoint: float, dt: float,
-                       motor: MotorParams, reel: ReelParams | None) -> None:
-            n = state.shape[1]
-            if n not in tables:
-                tables[n] = param_table(plant, n)
-            if (reel is not None) not in kernels:
-                kernels[reel is not None] = simd.advance(plant.aero, reel is not None)
-            kernels[reel is not None](tables[n], state, metrics, wind, begin, end, steps, first,
-                                      setpoint, dt, _servo_row(motor), _servo_row(reel or motor))
-
-        return vectorised
-    advance = closed_loop_kernel(plant.aero)
+                kernels[uses_reel] = simd.advance(plant.aero, uses_reel)
+            else:
+                kernels[uses_reel] = functools.partial(_numba_advance,
+                                                       closed_loop_kernel(plant.aero), uses_reel)
+        return kernels[uses_reel]
 
     def compiled(state: np.ndarray, metrics: np.ndarray, wind: np.ndarray, begin: int,
                  end: int, steps: int, first: int, setpoint: float, dt: float,
@@ -644,10 +639,14 @@ def _physics(plant: BatchKite, choice: str) -> _Physics:
         n = state.shape[1]
         if n not in tables:
             tables[n] = param_table(plant, n)
-        advance(tables[n], state, metrics, wind, begin, end, steps, first, setpoint, dt,
-                _servo_row(motor), _servo_row(reel or motor), reel is not None)
+        kernel(reel is not None)(tables[n], state, metrics, wind, begin, end, steps, first,
+                                 setpoint, dt, _servo_row(motor), _servo_row(reel or motor))
 
     return compiled
+
+
+def _numba_advance(advance: Callable[..., None], uses_reel: bool, *arguments: Any) -> None:
+    advance(*arguments, uses_reel)
 
 
 def _servo_row(params: ServoParams) -> np.ndarray:
