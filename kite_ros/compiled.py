@@ -5,7 +5,10 @@
   tracing namespace and every input a :class:`Symbol`; each operation it performs becomes one
   line of scalar Python (``t7 = t3 * t5``, ``t8 = np.sin(t7)``), in the model's own order, so
   the kernel computes what the numpy path computes, operation for operation.
-- :func:`closed_loop_kernel` writes those functions and the loop of
+- :func:`flight_steps`: ``fly_batch``'s numpy steps (``period_flags``, ``sample_metrics``,
+  ``physics_step`` of :mod:`kite_ros.control.batch`) on one flight's rows, to trace; the
+  numba loop (:data:`_LOOP`) and the SIMD kernel (:mod:`kite_ros.simd`) run them traced.
+- :func:`closed_loop_kernel` writes the traced functions and the loop of
   :func:`kite_ros.control.batch.fly_batch`'s physics steps (:data:`_LOOP`) to a module
   named by the hash of its source, under ``$KITE_ROS_CACHE`` (default
   ``$XDG_CACHE_HOME/kite_ros``, ``~/.cache/kite_ros``), and compiles it with numba
@@ -20,7 +23,8 @@
   a C compiler required).
   Aerodynamic models with closed forms (``FlatPlateAero``, ``LinearAero``) compile;
   others (``TabulatedAero``) fly on numpy.
-- The numpy path stays the reference: ``test/test_compiled.py`` checks that both agree.
+- The numpy path stays the reference: ``test/test_compiled.py`` and ``test/test_simd.py``
+  check that the kernels agree with it.
 """
 
 from __future__ import annotations
@@ -40,9 +44,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["KERNELS", "METRIC_ROWS", "STATE_ROWS", "CompileError", "Symbol", "Tape",
-           "closed_loop_kernel", "compiles", "guard_crossings", "kernel_choice", "kernel_module",
-           "numba_available", "param_table", "trace", "traced_source"]
+__all__ = ["KERNELS", "METRIC_ROWS", "ROWS", "SERVO_FIELDS", "STATE_ROWS", "CompileError",
+           "Symbol", "Tape", "cache_dir", "closed_loop_kernel", "compiles", "flight_steps",
+           "guard_crossings", "kernel_choice", "kernel_module", "kernel_parameters",
+           "numba_available", "param_table", "trace", "traced_kite", "traced_namespace",
+           "traced_source"]
 
 #: The values of ``KITE_ROS_KERNEL`` (and of ``fly_batch``'s ``kernel``).
 KERNELS = ("auto", "numba", "numpy", "simd")
@@ -209,6 +215,7 @@ def compiles(model: Any) -> bool:
 
 
 def kernel_parameters(model: Any) -> tuple[str, ...]:
+    """The traced inputs of a kite's parameters: ``p_<KiteParams field>``, ``a_<aero field>``."""
     from kite_ros.model import KiteParams
 
     kite = tuple(f"p_{f.name}" for f in fields(KiteParams) if f.name != "aero")
@@ -289,79 +296,91 @@ def traced_source(model: Any) -> str:
     return "\n\n".join([step, ends, flag, moves, residual])
 
 
-# The physics steps of fly_batch between two control instants, on every flight still alive:
-# the control instant's stall and slack flags, then for each step the altitude error's
-# metrics and, but for the last sample, the servos, one RK4 step and the freeze checks. Each
-# line does what fly_batch's numpy loop does on its arrays, flight by flight. ``winds`` is
-# (N, steps): each flight's winds at the steps' middles, in a row.
+#: The servos' constants as traced inputs, ``mo_*`` the bridle motor's, ``re_*`` the reel's.
+SERVO_FIELDS = ("natural_frequency", "damping", "rate_limit", "accel_limit", "lo", "hi")
+#: A flight's rows: the inputs and the outputs of :func:`flight_steps`' functions.
+ROWS = (*STATE_ROWS, *METRIC_ROWS)
+
+_Build = Callable[[Callable[[str], Symbol], Any], dict[str, Any]]
+
+
+def flight_steps(model: Any) -> dict[str, tuple[tuple[str, ...], _Build]]:
+    """``fly_batch``'s steps on one flight's rows, to trace: name → (inputs, build).
+
+    The numpy path's own functions (:mod:`kite_ros.control.batch`): ``flags``
+    (``period_flags``), ``sample_settled`` and ``sample`` (``sample_metrics`` past the
+    settling time and before it), ``step_fixed`` and ``step_reel`` (``physics_step``, r fixed
+    or reeled). Inputs: the kite's parameters (:func:`kernel_parameters`), its :data:`ROWS`,
+    and ``setpoint`` (m; the samples) or ``w`` (m/s), ``dt`` (s) and the servos'
+    :data:`SERVO_FIELDS` (the steps). ``build(symbol, xp)`` returns every row's value after.
+    """
+    from kite_ros.control import batch
+
+    def rows(s: Callable[[str], Symbol]) -> tuple[dict[str, Any], dict[str, Any]]:
+        return {n: s(n) for n in STATE_ROWS}, {n: s(n) for n in METRIC_ROWS}
+
+    def servo(s: Callable[[str], Symbol], prefix: str) -> SimpleNamespace:
+        return SimpleNamespace(**{f: s(f"{prefix}{f}") for f in SERVO_FIELDS[:4]},
+                               range=(s(f"{prefix}lo"), s(f"{prefix}hi")))
+
+    def flags(s: Callable[[str], Symbol], xp: Any) -> dict[str, Any]:
+        state, metrics = rows(s)
+        batch.period_flags(traced_kite(model, s), state, metrics, xp)
+        return {**state, **metrics}
+
+    def sample(settling: bool) -> _Build:
+        def build(s: Callable[[str], Symbol], xp: Any) -> dict[str, Any]:
+            state, metrics = rows(s)
+            batch.sample_metrics(traced_kite(model, s), state, metrics, s("setpoint"),
+                                 settling, xp)
+            return {**state, **metrics}
+        return build
+
+    def step(uses_reel: bool) -> _Build:
+        def build(s: Callable[[str], Symbol], xp: Any) -> dict[str, Any]:
+            state, metrics = rows(s)
+            batch.physics_step(traced_kite(model, s), state, metrics, s("w"), s("dt"),
+                               servo(s, "mo_"), servo(s, "re_") if uses_reel else None, xp)
+            return {**state, **metrics}
+        return build
+
+    flight = (*kernel_parameters(model), *ROWS)
+    servos = tuple(f"{p}{f}" for p in ("mo_", "re_") for f in SERVO_FIELDS)
+    stepping = (*flight, "w", "dt", *servos)
+    return {"flags": (flight, flags),
+            "sample_settled": ((*flight, "setpoint"), sample(True)),
+            "sample": ((*flight, "setpoint"), sample(False)),
+            "step_fixed": (stepping, step(False)), "step_reel": (stepping, step(True))}
+
+
+# The physics steps of fly_batch between two control instants, flight by flight: the
+# functions of flight_steps (the numpy path's own steps, traced) on each flight's rows in
+# turn, the flight left at its first frozen step. ``winds`` is (N, steps): each flight's winds
+# at the steps' middles, in a row.
 _LOOP = '''
 @numba.njit(cache=True)
 def advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel, uses_reel):
+    UNPACK_SERVOS
     for j in range(S.shape[1]):
         if M[ALIVE, j] == 0.0:
             continue
-        PARAMS_UNPACK
-        g, dg, th, dth = S[0, j], S[1, j], S[2, j], S[3, j]
-        d, r, dd, ddd, dr, ddr = S[4, j], S[5, j], S[6, j], S[7, j], S[8, j], S[9, j]
-        wind = S[10, j]
-        mp, mr, mc = S[11, j], S[12, j], S[13, j]
-        rp, rr, rc = S[14, j], S[15, j], S[16, j]
-        alpha, tension = kite_flags(PARAMS, g, dg, th, dth, d, r, dd, ddd, dr, ddr, wind)
-        if abs(alpha) > a_alpha_stall:
-            M[STALLED, j] = 1.0
-        if tension < 0.0:
-            M[SLACK, j] = 1.0
-        saturated = M[SATURATED, j]
+        UNPACK_PARAMS
+        UNPACK_ROWS
+        ALL_ROWS = flags(ALL_PARAMS, ALL_ROWS)
         for i in range(i0, i1):
-            error = p_l * np.sin(g) - setpoint
-            M[SAMPLES, j] += 1.0
-            M[FINAL, j] = error
             if i >= first:
-                M[PEAK, j] = np.maximum(M[PEAK, j], np.abs(error))
-                M[SQUARE, j] += error * error
-                M[SETTLED, j] += 1.0
-            M[AT_LIMITS, j] += saturated
+                ALL_ROWS = sample_settled(ALL_PARAMS, ALL_ROWS, setpoint)
+            else:
+                ALL_ROWS = sample(ALL_PARAMS, ALL_ROWS, setpoint)
             if i == steps:
                 break
-            w = winds[j, i]
-            (m0, m0r, m0a, m1, m1r, m1a, m2, m2r, m2a) = servo_step(
-                motor[0], motor[1], motor[2], motor[3], motor[4], motor[5], mp, mr, mc, dt)
             if uses_reel:
-                (q0, q0r, q0a, q1, q1r, q1a, q2, q2r, q2a) = servo_step(
-                    reel[0], reel[1], reel[2], reel[3], reel[4], reel[5], rp, rr, rc, dt)
+                ALL_ROWS = step_reel(ALL_PARAMS, ALL_ROWS, winds[j, i], dt, ALL_SERVOS)
             else:
-                q0, q0r, q0a, q1, q1r, q1a, q2, q2r, q2a = r, 0.0, 0.0, r, 0.0, 0.0, r, 0.0, 0.0
-            n0, n1, n2, n3 = kite_step(PARAMS, g, dg, th, dth, dt,
-                                       m0, q0, m0r, m0a, q0r, q0a, m1, q1, m1r, m1a, q1r, q1a,
-                                       m2, q2, m2r, m2a, q2r, q2a, w)
-            reason = 0.0
-            if not (np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2)
-                    and np.isfinite(n3)):
-                reason = 1.0
-            else:
-                zenith, ground = kite_events(PARAMS, n0, n1, n2, n3, m2, q2, m2r, m2a, q2r,
-                                             q2a, w)
-                if zenith <= 0.0:
-                    reason = 2.0
-                elif ground <= 0.0:
-                    reason = 3.0
-            if reason > 0.0:
-                M[FROZEN, j] = reason
-                M[ALIVE, j] = 0.0
+                ALL_ROWS = step_fixed(ALL_PARAMS, ALL_ROWS, winds[j, i], dt, ALL_SERVOS)
+            if alive == 0.0:
                 break
-            M[DELTA_TRAVEL, j] += np.abs(m2 - d)
-            M[R_TRAVEL, j] += np.abs(q2 - r)
-            g, dg, th, dth = n0, n1, n2, n3
-            d, r, dd, ddd, dr, ddr = m2, q2, m2r, m2a, q2r, q2a
-            wind = w
-            mp, mr = m2, m2r
-            if uses_reel:
-                rp, rr = q2, q2r
-        S[0, j], S[1, j], S[2, j], S[3, j] = g, dg, th, dth
-        S[4, j], S[5, j], S[6, j], S[7, j], S[8, j], S[9, j] = d, r, dd, ddd, dr, ddr
-        S[10, j] = wind
-        S[11, j], S[12, j] = mp, mr
-        S[14, j], S[15, j] = rp, rr
+        STORE_ROWS
 '''
 
 
@@ -376,10 +395,10 @@ _GUARD = '''
 def crossings(P, top, d0, dd, w, r0, dr, out):
     j = 0
     for k in range(top.size):
-        PARAMS_UNPACK
+        UNPACK_PARAMS
         a, b = 0.0, 1.0
-        fa = kite_balance(PARAMS, top[k], d0[k] + a * dd[k], w[k], r0[k] + a * dr[k])[0]
-        fb = kite_balance(PARAMS, top[k], d0[k] + b * dd[k], w[k], r0[k] + b * dr[k])[0]
+        fa = kite_balance(ALL_PARAMS, top[k], d0[k] + a * dd[k], w[k], r0[k] + a * dr[k])[0]
+        fb = kite_balance(ALL_PARAMS, top[k], d0[k] + b * dd[k], w[k], r0[k] + b * dr[k])[0]
         kept = 0
         widths = (2.0, 2.0)
         for _ in range(200):
@@ -390,7 +409,7 @@ def crossings(P, top, d0, dd, w, r0, dr, out):
             if not (a < c < b) or width > 0.5 * widths[0]:
                 c = 0.5 * (a + b)
             widths = (widths[1], width)
-            fc = kite_balance(PARAMS, top[k], d0[k] + c * dd[k], w[k], r0[k] + c * dr[k])[0]
+            fc = kite_balance(ALL_PARAMS, top[k], d0[k] + c * dd[k], w[k], r0[k] + c * dr[k])[0]
             if fc == 0.0:
                 a, b = c, c
                 break
@@ -415,11 +434,36 @@ def crossings(P, top, d0, dd, w, r0, dr, out):
 
 def _loop(model: Any) -> str:
     names = kernel_parameters(model)
-    unpack = "\n        ".join(f"{n} = P[{k}, j]" for k, n in enumerate(names))
-    text = "".join(t.replace("PARAMS_UNPACK", unpack).replace("PARAMS", ", ".join(names))
-                   for t in (_LOOP, _GUARD))
+    servos = [f"{p}{f}" for p in ("mo_", "re_") for f in SERVO_FIELDS]
+    state = {name: k for k, name in enumerate(STATE_ROWS)}
+    metric = {name: k for k, name in enumerate(METRIC_ROWS)}
+
+    def place(name: str) -> str:
+        return f"S[{state[name]}, j]" if name in state else f"M[{metric[name]}, j]"
+
+    lines = {
+        "UNPACK_SERVOS": "\n    ".join(
+            f"{name} = {'motor' if name.startswith('mo_') else 'reel'}[{k % 6}]"
+            for k, name in enumerate(servos)),
+        "UNPACK_PARAMS": "\n        ".join(f"{n} = P[{k}, j]" for k, n in enumerate(names)),
+        "UNPACK_ROWS": "\n        ".join(f"{n} = {place(n)}" for n in ROWS),
+        "STORE_ROWS": "\n        ".join(f"{place(n)} = {n}" for n in ROWS),
+        "ALL_ROWS": ", ".join(ROWS), "ALL_PARAMS": ", ".join(names),
+        "ALL_SERVOS": ", ".join(servos)}
+    text = _LOOP + _GUARD
+    for placeholder, replacement in lines.items():
+        text = text.replace(placeholder, replacement)
     constants = "\n".join(f"{name.upper()} = {k}" for k, name in enumerate(METRIC_ROWS))
     return constants + "\n" + text
+
+
+def _rows_source(model: Any) -> str:
+    """:func:`flight_steps` traced: each a function of its inputs returning every row."""
+    def every_row(build: _Build) -> Callable[[Callable[[str], Symbol], Any], tuple[Any, ...]]:
+        return lambda s, xp: tuple(build(s, xp)[row] for row in ROWS)
+
+    return "\n\n".join(trace(name, build, inputs, every_row(build))
+                       for name, (inputs, build) in flight_steps(model).items())
 
 
 def numba_available() -> bool:
@@ -523,7 +567,9 @@ def kernel_module(model: Any) -> ModuleType:
     traced = traced_source(model)
     header = ("# Generated by kite_ros.compiled from the model's equations: do not edit.\n"
               "import numba\nimport numpy as np\nfrom math import inf\n\n")
-    jitted = "\n".join(f"{name} = numba.njit(cache=True)({name})" for name in
-                       ("kite_step", "kite_events", "kite_flags", "servo_step", "kite_balance"))
-    source = header + traced + "\n" + jitted + "\n\n" + _loop(model)
+    names = ("kite_step", "kite_events", "kite_flags", "servo_step", "kite_balance",
+             *flight_steps(model))
+    jitted = "\n".join(f"{name} = numba.njit(cache=True)({name})" for name in names)
+    source = (header + traced + "\n\n" + _rows_source(model) + "\n" + jitted + "\n\n"
+              + _loop(model))
     return _kernel_module(source)

@@ -676,7 +676,8 @@ def _physics_numpy(kites: Any, state: np.ndarray, metrics: np.ndarray, wind: np.
 # fly_batch's flights between two control instants, one physics step at a time, on the rows
 # of its state and metric arrays (``s``, ``m``: a value per row, each an (N,) array, or a
 # traced float of one flight; compiled.STATE_ROWS and METRIC_ROWS), updated in place. The
-# numpy path runs them on arrays; the SIMD kernel (kite_ros.simd) is them traced, in C.
+# numpy path runs them on arrays; the compiled kernels are them traced
+# (kite_ros.compiled.flight_steps), one flight at a time in numba or in C's vector lanes.
 _BRIDLE_ROWS = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")
 _KITE_ROWS = ("gamma", "gamma_rate", "theta", "theta_rate")
 
