@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +40,7 @@ from kite_ros.ensemble import (
 from kite_ros.ensemble.report import write_rows
 from kite_ros.ensemble.runs import design_kite, limits, setpoint, start_states
 from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.simd import c_compiler
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "config" / "ensemble_smoke.yaml"
@@ -328,3 +330,30 @@ def test_turbulence_on_grid_is_the_same_sum():
         turbulence.on_grid(0.007, 10)
     with pytest.raises(ValueError, match="too long"):
         turbulence.on_grid(1.5, 10)
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
+def test_the_kernel_asked_for_flies_every_task(monkeypatch):
+    """``run(kernel=...)`` reaches fly_batch: simd's rows are numpy's to 1e-9, not bit for bit."""
+    monkeypatch.delenv("KITE_ROS_KERNEL", raising=False)
+    spec = load_spec(SMOKE)
+    reference = run(spec, serial=True, kernel="numpy").rows
+    vectorised = run(spec, serial=True, kernel="simd").rows
+    gaps = [abs(a[key] - value) / max(1.0, abs(value))
+            for a, b in zip(vectorised, reference) for key, value in b.items()
+            if isinstance(value, float) and math.isfinite(value)]
+    assert 0.0 < max(gaps) <= 1e-9
+
+
+def test_cli_kernel_errors_are_one_line(tmp_path):
+    """A kernel this machine cannot have, or no kernel at all by that name: one line, exit 2."""
+    for extra, environment, says in (
+            (["--kernel", "simd"], {"CC": str(tmp_path / "no-such-cc")}, "no C compiler"),
+            ([], {"KITE_ROS_KERNEL": "fastest"}, "KITE_ROS_KERNEL must be one of")):
+        done = subprocess.run([sys.executable, "-m", "kite_ros.analysis.cli", "ensemble",
+                               "--spec", str(SMOKE), "--out", str(tmp_path / "out"), *extra],
+                              capture_output=True, text=True, timeout=120,
+                              env={**os.environ, **environment})
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and says in lines[0], done.stderr

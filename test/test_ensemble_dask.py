@@ -19,8 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from kite_ros.ensemble import connect, load_spec, run
+from kite_ros.ensemble import EnsembleError, connect, load_spec, run
+from kite_ros.ensemble.engine import local_cluster
 from kite_ros.ensemble.report import write_rows
+from kite_ros.simd import c_compiler
 
 pytestmark = [pytest.mark.dask, pytest.mark.ros]
 
@@ -205,3 +207,17 @@ def test_worker_of_another_version_is_one_line(processes, tmp_path):
     _wait_for_workers(address, 1)
     line = _one_line_failure(["--out", str(tmp_path / "out"), "--scheduler", address])
     assert "has kite_ros 9.9.9, this client 0.1.0" in line
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="no C compiler here")
+def test_a_worker_that_cannot_fly_the_kernel_is_refused_before_any_task(spec):
+    """Workers without a C compiler, asked for simd: one error naming the worker, no rows."""
+    with local_cluster(1) as client:
+        # A lambda, pickled by value: it sets the worker's environment, not a copy of ours.
+        client.run(lambda: os.environ.__setitem__("CC", "/nonexistent/cc"))
+        assert set(client.run(lambda: os.environ["CC"]).values()) == {"/nonexistent/cc"}
+        with pytest.raises(EnsembleError, match="cannot fly the simd kernel as this client"):
+            run(spec, client, kernel="simd")
+        # The kernel it has still flies, and the rows are the serial run's bit for bit.
+        assert _same_rows(run(spec, client, kernel="numba").rows,
+                          run(spec, serial=True, kernel="numba").rows)

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from kite_ros.compiled import KERNELS
+
 __all__ = ["main"]
 
 
@@ -608,6 +610,9 @@ def _parser() -> argparse.ArgumentParser:
                                "embedded LocalCluster)")
     ensemble.add_argument("--workers", type=int, default=None,
                           help="LocalCluster worker processes (default: one per CPU)")
+    ensemble.add_argument("--kernel", default=None, choices=KERNELS,
+                          help="the batched flights' kernel, the same on every worker "
+                               "(default: $KITE_ROS_KERNEL, else auto; simd is the fastest)")
     bag = command("bag", help="plots of a recorded run")
     bag.add_argument("bag_dir", help="rosbag2 MCAP bag directory")
     return parser
@@ -625,7 +630,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "ensemble":
             from kite_ros.ensemble.cli import run_ensemble
 
-            files = run_ensemble(args.spec, out, args.scheduler, args.workers, not args.quiet)
+            files = run_ensemble(args.spec, out, args.scheduler, args.workers, not args.quiet,
+                                 args.kernel)
         elif args.command == "bag":
             if not Path(args.bag_dir).exists():
                 raise _InputError(f"{args.bag_dir}: no such bag directory")

@@ -1,8 +1,9 @@
 """``kite-analyze ensemble``: load the spec, fly it where asked, write the outputs.
 
-Every failure the user can fix (a bad spec, no scheduler, workers of another version, a
-``--workers`` count below one) is raised as :class:`~kite_ros.ensemble.engine.EnsembleError`,
-which the command prints as one line and exits with status 2.
+Every failure the user can fix (a bad spec, no scheduler, workers of another version or
+without the kernel asked for, a ``--workers`` count below one) is raised as
+:class:`~kite_ros.ensemble.engine.EnsembleError`, which the command prints as one line and
+exits with status 2.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from kite_ros.ensemble.engine import EnsembleError, connect, run
+from kite_ros.ensemble.engine import EnsembleError, connect, kernel_name, run
 from kite_ros.ensemble.report import write_outputs
 from kite_ros.ensemble.spec import SpecError, load_spec
 
@@ -18,8 +19,11 @@ __all__ = ["run_ensemble"]
 
 
 def run_ensemble(spec_path: str, out: Path, scheduler: str | None, workers: int | None,
-                 progress: bool) -> list[Path]:
-    """Run the spec at ``spec_path`` on ``scheduler`` (or a LocalCluster); the files written."""
+                 progress: bool, kernel: str | None = None) -> list[Path]:
+    """Run the spec at ``spec_path`` on ``scheduler`` (or a LocalCluster); the files written.
+
+    ``kernel``: the batched flights' (None: ``KITE_ROS_KERNEL``, else ``auto``).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -32,14 +36,15 @@ def run_ensemble(spec_path: str, out: Path, scheduler: str | None, workers: int 
         spec = load_spec(spec_path)
     except SpecError as error:
         raise EnsembleError(str(error)) from None
+    kernel = kernel_name(kernel)
     # Dask's own log lines would bury the one line an error gets.
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     if scheduler is None:
-        result = run(spec, workers=workers, progress=progress)
+        result = run(spec, workers=workers, progress=progress, kernel=kernel)
     else:
-        client = connect(scheduler, timeout=5.0)
+        client = connect(scheduler, timeout=5.0, kernel=kernel)
         try:
-            result = run(spec, client, progress=progress)
+            result = run(spec, client, progress=progress, kernel=kernel)
         finally:
             client.close()
     return write_outputs(result, out)

@@ -6,6 +6,11 @@
   ran. A worker that dies loses nothing: the scheduler runs its tasks again elsewhere.
 - :func:`connect` reaches a scheduler (``tcp://host:8786``) and checks that every worker has
   this version of kite_ros; :class:`EnsembleError` says what is wrong in one line.
+- The kernel of the batched flights (``kernel``, else ``KITE_ROS_KERNEL``, else ``auto``; see
+  :func:`kite_ros.compiled.kernel_choice`) goes with every task, and every worker must fly the
+  one this client would: a worker that would fall back to another (no numba, no C compiler)
+  is an :class:`EnsembleError` before any task runs, so the rows stay the same wherever they
+  ran.
 """
 
 from __future__ import annotations
@@ -20,12 +25,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from kite_ros.compiled import CompileError, kernel_choice
 from kite_ros.control.fly import PHYSICS_DT
 from kite_ros.ensemble.runs import plan, run_task
 from kite_ros.ensemble.spec import EnsembleSpec
 
-__all__ = ["EnsembleError", "EnsembleResult", "connect", "local_cluster", "package_version",
-           "run"]
+__all__ = ["EnsembleError", "EnsembleResult", "check_workers", "connect", "kernel_name",
+           "local_cluster", "package_version", "run"]
 
 #: Retries of a task that raised (a worker that dies is handled by the scheduler itself).
 RETRIES = 2
@@ -74,11 +80,13 @@ def _worker_version() -> str:
     return package_version()
 
 
-def connect(address: str, timeout: float = 10.0, worker_timeout: float = 60.0) -> Any:
+def connect(address: str, timeout: float = 10.0, worker_timeout: float = 60.0,
+            kernel: str | None = None) -> Any:
     """A Dask client of the scheduler at ``address``, its workers checked.
 
     Raises :class:`EnsembleError` when the scheduler cannot be reached within ``timeout`` (s),
-    has no worker after ``worker_timeout`` (s), or a worker runs another kite_ros version.
+    has no worker after ``worker_timeout`` (s), or a worker runs another kite_ros version or
+    cannot fly ``kernel`` as this client would (:func:`check_workers`).
     """
     from distributed import Client
 
@@ -88,15 +96,18 @@ def connect(address: str, timeout: float = 10.0, worker_timeout: float = 60.0) -
         raise EnsembleError(f"cannot reach the Dask scheduler at {address}: "
                             f"{str(error).splitlines()[0]}") from None
     try:
-        check_workers(client, worker_timeout)
+        check_workers(client, worker_timeout, kernel)
     except EnsembleError:
         client.close()
         raise
     return client
 
 
-def check_workers(client: Any, timeout: float = 60.0) -> None:
-    """:class:`EnsembleError` unless ``client`` has workers, all of this kite_ros version."""
+def check_workers(client: Any, timeout: float = 60.0, kernel: str | None = None) -> None:
+    """:class:`EnsembleError` unless ``client`` has workers, all of this kite_ros version.
+
+    And all flying ``kernel`` (None: ``KITE_ROS_KERNEL``, else ``auto``) as this client would.
+    """
     try:
         client.wait_for_workers(1, timeout=timeout)
     except TimeoutError:
@@ -112,11 +123,44 @@ def check_workers(client: Any, timeout: float = 60.0) -> None:
         address, version = sorted(other.items())[0]
         raise EnsembleError(f"Dask worker {address} has kite_ros {version}, this client "
                             f"{mine}: install the same version on every worker")
+    name = kernel_name(kernel)
+    here = _worker_kernel(name)
+    theirs = {address: k for address, k in client.run(_worker_kernel, name).items() if k != here}
+    if theirs:
+        address, flies = sorted(theirs.items())[0]
+        raise EnsembleError(f"Dask worker {address} cannot fly the {name} kernel as this client "
+                            f"does ({here}): it has {flies}; install the same packages and "
+                            f"compiler on every worker, or choose a kernel they all have")
+
+
+def kernel_name(kernel: str | None = None) -> str:
+    """The kernel an ensemble asks for: ``kernel``, else ``KITE_ROS_KERNEL``, else ``auto``.
+
+    :class:`EnsembleError` for a name :func:`~kite_ros.compiled.kernel_choice` refuses, or one
+    this process cannot have.
+    """
+    name = kernel or os.environ.get("KITE_ROS_KERNEL") or "auto"
+    try:
+        kernel_choice(name)
+    except (ValueError, CompileError) as error:
+        raise EnsembleError(str(error)) from None
+    return name
+
+
+def _worker_kernel(name: str) -> str:
+    """The kernel ``name`` resolves to in this process, or why it cannot be had."""
+    try:
+        return kernel_choice(name)
+    except (ValueError, CompileError) as error:
+        return f"no {name} kernel ({error})"
 
 
 @contextmanager
-def local_cluster(workers: int | None = None) -> Iterator[Any]:
-    """A client of a LocalCluster of ``workers`` processes (default: the CPUs), loopback only."""
+def local_cluster(workers: int | None = None, kernel: str | None = None) -> Iterator[Any]:
+    """A client of a LocalCluster of ``workers`` processes (default: the CPUs), loopback only.
+
+    Its workers checked as :func:`check_workers` does, for ``kernel``.
+    """
     from distributed import Client, LocalCluster
 
     count = workers or os.cpu_count() or 1
@@ -128,7 +172,7 @@ def local_cluster(workers: int | None = None) -> Iterator[Any]:
                            silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     try:
-        check_workers(client)
+        check_workers(client, kernel=kernel)
         yield client
     finally:
         client.close()
@@ -136,7 +180,8 @@ def local_cluster(workers: int | None = None) -> Iterator[Any]:
 
 
 def run(spec: EnsembleSpec, client: Any = None, *, workers: int | None = None,
-        serial: bool = False, progress: bool = False) -> EnsembleResult:
+        serial: bool = False, progress: bool = False, kernel: str | None = None
+        ) -> EnsembleResult:
     """Fly the ensemble ``spec``; see the module docstring.
 
     Parameters
@@ -151,15 +196,19 @@ def run(spec: EnsembleSpec, client: Any = None, *, workers: int | None = None,
         Run every task here, in order, without Dask (the reference the clusters must equal).
     progress
         A progress bar with the time left on stderr (tqdm).
+    kernel
+        The batched flights' kernel (``auto``, ``numba``, ``numpy``, ``simd``; None:
+        ``KITE_ROS_KERNEL``, else ``auto``), the same in every task.
 
     """
+    name = kernel_name(kernel)
     if serial:
-        return _run_serial(spec, progress)
+        return _run_serial(spec, progress, name)
     if client is None:
-        with local_cluster(workers) as own:
-            return _run_dask(spec, own, progress)
-    check_workers(client)
-    return _run_dask(spec, client, progress)
+        with local_cluster(workers, name) as own:
+            return _run_dask(spec, own, progress, name)
+    check_workers(client, kernel=name)
+    return _run_dask(spec, client, progress, name)
 
 
 def _bar(spec: EnsembleSpec, enabled: bool) -> Any:
@@ -169,25 +218,25 @@ def _bar(spec: EnsembleSpec, enabled: bool) -> Any:
                 desc=spec.name, smoothing=0.1)
 
 
-def _run_serial(spec: EnsembleSpec, progress: bool) -> EnsembleResult:
+def _run_serial(spec: EnsembleSpec, progress: bool, kernel: str) -> EnsembleResult:
     start = time.perf_counter()
     rows: list[dict[str, Any]] = []
     with _bar(spec, progress) as bar:
         for law, indices in plan(spec):
-            rows += run_task(spec, law, indices)
+            rows += run_task(spec, law, indices, kernel=kernel)
             bar.update(len(indices))
     return EnsembleResult(spec, rows, time.perf_counter() - start, 0)
 
 
-def _run_dask(spec: EnsembleSpec, client: Any, progress: bool) -> EnsembleResult:
+def _run_dask(spec: EnsembleSpec, client: Any, progress: bool, kernel: str) -> EnsembleResult:
     from distributed import as_completed
 
     tasks = plan(spec)
     start = time.perf_counter()
     # The spec goes with each task (it is small): scattered data would be lost with the
     # workers holding it, and the tasks that need it with them.
-    futures = [client.submit(run_task, spec, law, indices, retries=RETRIES, pure=False)
-               for law, indices in tasks]
+    futures = [client.submit(run_task, spec, law, indices, kernel=kernel, retries=RETRIES,
+                             pure=False) for law, indices in tasks]
     order = {future.key: i for i, future in enumerate(futures)}
     results: list[list[dict[str, Any]] | None] = [None] * len(futures)
     try:

@@ -275,8 +275,8 @@ def _scalar_row(spec: EnsembleSpec, run: Run, law: str, x0: np.ndarray) -> dict[
     return _outcome(spec, row)
 
 
-def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray
-                ) -> list[dict[str, Any]]:
+def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
+                kernel: str | None) -> list[dict[str, Any]]:
     dt = PHYSICS_DT
     period = 1.0 / spec.rate_hz
     steps = round(spec.duration / dt)
@@ -305,7 +305,7 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray
     plant: BatchKite = batch_kite([run.plant for run in runs])
     m = fly_batch(plant, runs[0].params, law, limits(spec), setpoint(spec, runs[0].params),
                   x0, math.radians(spec.delta0_deg), wind_mid.T, wind_control.T, spec.duration,
-                  spec.rate_hz, noise.T, lags, dt, spec.settle_time)
+                  spec.rate_hz, noise.T, lags, dt, spec.settle_time, kernel)
     rows = []
     for j, run in enumerate(runs):
         if m.reset_failed[j]:
@@ -324,12 +324,13 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray
     return rows
 
 
-def run_task(spec: EnsembleSpec, law: str, indices: Sequence[int], batch: bool = True
-             ) -> list[dict[str, Any]]:
+def run_task(spec: EnsembleSpec, law: str, indices: Sequence[int], batch: bool = True,
+             kernel: str | None = None) -> list[dict[str, Any]]:
     """The rows of runs ``indices`` under ``law``, in that order (one Dask task).
 
     ``batch=False`` flies ``pid`` and ``lqr`` one by one with ``fly_on`` too: the reference
-    the batched flights are tested against.
+    the batched flights are tested against. ``kernel``: ``fly_batch``'s (``auto``, ``numba``,
+    ``numpy``, ``simd``; None: ``KITE_ROS_KERNEL``, see :func:`kite_ros.compiled.kernel_choice`).
     """
     params = design_kite(spec)
     runs, rows_by_run, started = [], {}, []
@@ -353,7 +354,7 @@ def run_task(spec: EnsembleSpec, law: str, indices: Sequence[int], batch: bool =
     if flying:
         states = x0[:, started]
         if batch and law in BATCH_LAWS:
-            rows: list[dict[str, Any]] = _batch_rows(spec, flying, law, states)
+            rows: list[dict[str, Any]] = _batch_rows(spec, flying, law, states, kernel)
         else:
             rows = [_scalar_row(spec, run, law, states[:, j]) for j, run in enumerate(flying)]
         rows_by_run.update((row["run"], row) for row in rows)
