@@ -161,15 +161,24 @@ def local_cluster(workers: int | None = None, kernel: str | None = None) -> Iter
 
     Its workers checked as :func:`check_workers` does, for ``kernel``.
     """
+    import dask
     from distributed import Client, LocalCluster
 
     count = workers or os.cpu_count() or 1
     # No dashboard; the scheduler's HTTP routes (health, metrics) on a free loopback port
-    # instead of their default 8787, which another cluster may hold.
-    cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                           silence_logs=logging.ERROR)
+    # instead of their default 8787, which another cluster may hold. glibc's own heap trimming
+    # instead of Dask's MALLOC_TRIM_THRESHOLD_=65536, under which the laws' per-instant arrays
+    # went back to the kernel and faulted in again at every instant (one 1,000-run task: 0.3-0.5
+    # M page faults against 3-5 thousand, 0.74-0.83 M kite-steps per CPU second against
+    # 1.02-1.13 M); the task bounds the memory either way.
+    environ = {name: value for name, value in
+               dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if name != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                               silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     try:
         check_workers(client, kernel=kernel)
