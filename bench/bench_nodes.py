@@ -22,8 +22,11 @@ one after the other in the same run, so that the ratios hold on a loaded machine
    ``/pose``, controller ``/bridle_angle_cmd``; started together, wall clock) and from
    ``kite-scenario`` to its first ``/clock`` tick.
 
-``--profile DIR``: py-spy (the ``bench`` extra) samples every node of phase 2 for a few seconds;
-the top frames are printed and the raw stacks left in DIR. All runs are in a private ROS domain,
+``--profile DIR``: py-spy (the ``bench`` extra, or one on ``PATH``) samples every process of
+phases 2 and 3 (``new``) for a few seconds; the top frames are printed and the raw stacks left in
+``DIR/apart`` and ``DIR/suite``. ``--hops``: where a lockstep period's wall time goes, from the
+publish times the recorder stored (tick → the controller's answer → the simulator's state →
+the next tick, and the wind's next sample), medians and p90. All runs are in a private ROS domain,
 loopback only (the test harness); every phase is bounded by a wall-time limit.
 """
 
@@ -118,7 +121,8 @@ def realtime(launcher: Any, probe: Any, variant: Variant, seconds: float) -> dic
 
 
 def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, limit_s: float,
-             composed: bool, bag: Path, profile: Path | None = None) -> float:
+             composed: bool, bag: Path, profile: Path | None = None,
+             hops: bool = False) -> float:
     """Fly the scenario's nodes in lockstep; return the speed-up (sim s per wall s)."""
     from rosgraph_msgs.msg import Clock
 
@@ -155,8 +159,9 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     t_start = sim_t()
     spies = []
     if profile is not None:
+        profile.mkdir(parents=True, exist_ok=True)
         spies = [subprocess.Popen(
-            [str(BIN / "py-spy"), "record", "--pid", str(node.pid), "-d", f"{PROFILE_S:g}",
+            [py_spy(), "record", "--pid", str(node.pid), "-d", f"{PROFILE_S:g}",
              "-r", "250", "-f", "raw", "--nonblocking", "-o", str(profile / f"{name}.txt")],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             for name, node in nodes.items()]
@@ -178,6 +183,8 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
           f"{'; lockstep time-outs!' if timeouts else ''}")
     for name in reversed(list(nodes)):
         nodes[name].stop()
+    if hops:
+        print(f"    hops: {hop_timeline(bag)}")
     return flown / wall
 
 
@@ -193,6 +200,62 @@ def joint_states(bag: Path) -> dict[int, tuple[float, ...]]:
             out[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = (
                 *m.position, *m.velocity)
     return out
+
+
+def publish_times(bag: Path) -> dict[str, dict[int, int]]:
+    """Per lockstep topic, each stamp's first publish time (ns, the publisher's clock).
+
+    The recorder stores every message's ``source_timestamp`` as its MCAP publish time.
+    """
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    types = {"/clock": Clock, "/bridle_angle_cmd/stamped": JointState,
+             "/joint_states": JointState, "/wind": None}
+    out: dict[str, dict[int, int]] = {topic: {} for topic in types}
+    for path in sorted(bag.glob("*.mcap")):
+        with path.open("rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages(topics=list(types)):
+                kind = types[channel.topic]
+                if kind is None:  # a Vector3Stamped: the stamp is the CDR's first 8 bytes
+                    sec, nanosec = np.frombuffer(message.data, "<i4", 2, 4)
+                    stamp = int(sec) * 10**9 + int(nanosec)
+                else:
+                    m = deserialize_message(message.data, kind)
+                    stamp = stamp_of(m.clock if kind is Clock else m.header.stamp)
+                out[channel.topic].setdefault(stamp, message.publish_time)
+    return out
+
+
+def stamp_of(stamp: Any) -> int:
+    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
+
+
+def hop_timeline(bag: Path) -> str:
+    """Where a lockstep period's wall time goes, from the recorded publish times (medians).
+
+    For each tick k: ``/clock`` k out → the controller's stamped answer k out → the
+    simulator's ``/joint_states`` k+1 out → ``/clock`` k+1 out; and ``/clock`` k → the wind
+    sample k+1 (the wind node's hop, off the loop with ``sample_ahead``).
+    """
+    pub = publish_times(bag)
+    period = round(1e9 / scenario.RATE_HZ)
+    hops: dict[str, list[int]] = collections.defaultdict(list)
+    for k in sorted(pub["/clock"])[5:-5]:  # not the start and the end hold
+        c, cmd = pub["/clock"][k], pub["/bridle_angle_cmd/stamped"].get(k)
+        js, nxt = pub["/joint_states"].get(k + period), pub["/clock"].get(k + period)
+        if cmd is None or js is None or nxt is None:
+            continue
+        hops["tick -> answer (controller)"].append(cmd - c)
+        hops["answer -> joint_states (simulator)"].append(js - cmd)
+        hops["joint_states -> tick (simulator)"].append(nxt - js)
+        wind = pub["/wind"].get(k + period)
+        if wind is not None:
+            hops["tick -> next wind sample (wind)"].append(wind - c)
+    return "; ".join(f"{name} {np.median(v) / 1e6:.2f} ms (p90 {np.percentile(v, 90) / 1e6:.2f})"
+                     for name, v in hops.items())
 
 
 def same_flight(runs: Mapping[str, Path]) -> str:
@@ -259,6 +322,15 @@ def scenario_first_tick(probe: Any, variant: Variant, session: Any, out: Path,
     return first
 
 
+def py_spy() -> str:
+    """The py-spy executable: this venv's (the ``bench`` extra), else the first on ``PATH``."""
+    own = BIN / "py-spy"
+    found = str(own) if own.exists() else shutil.which("py-spy")
+    if found is None:
+        raise SystemExit("--profile needs py-spy (the bench extra, or one on PATH)")
+    return found
+
+
 def top_frames(path: Path, n: int = 8) -> list[str]:
     """py-spy raw stacks: the frames with the most samples in them (inclusive), and own."""
     inclusive: collections.Counter[str] = collections.Counter()
@@ -313,6 +385,8 @@ def main() -> None:
     parser.add_argument("--lockstep-s", type=float, default=120.0, help="sim seconds to fly")
     parser.add_argument("--limit-s", type=float, default=300.0, help="wall-time limit a run")
     parser.add_argument("--profile", type=Path, help="py-spy the lockstep nodes into DIR")
+    parser.add_argument("--hops", action="store_true",
+                        help="lockstep: the median wall time of each hop, from the bag")
     parser.add_argument("--phases", default="realtime,lockstep,composed,startup")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="kite_ros-bench-"))
@@ -354,15 +428,17 @@ def main() -> None:
                 lambda v, launcher, probe, composed=composed, bag_of=bag_of: lockstep(
                     launcher, probe, v, args.lockstep_s, args.limit_s, composed,
                     bag_of.setdefault(v.label, work / f"bag{next(bags)}"),
-                    args.profile if args.profile and v is decimated and not composed else None),
+                    args.profile / ("suite" if composed else "apart") if args.profile and v is new
+                    else None,
+                    args.hops),
                 log_dir, session)
             print(f"  /joint_states against the baseline's: {same_flight(bag_of)}")
             for label in (new.label, decimated.label):
                 print(f"  speed-up, {label}: {speed[label] / speed['baseline']:.2f}x the "
                       "baseline's")
         if args.profile:
-            for path in sorted(args.profile.glob("*.txt")):
-                print(f"  py-spy, {path.stem} (lockstep, {decimated.label}):")
+            for path in sorted(args.profile.glob("*/*.txt")):
+                print(f"  py-spy, {path.parent.name}/{path.stem} (lockstep, {new.label}):")
                 print("\n".join(top_frames(path)))
         if "startup" in phases:
             firsts = phase("4. start-up: exec -> first message (s)", [baseline, new],
