@@ -196,7 +196,7 @@ def test_lockstep_answers_each_clock_tick_with_its_stamp(launch, probe):
     clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
     rig = Rig(launch, probe, params={**SECTION6, "use_sim_time": True, "lockstep": True,
                                      "lockstep_wind_period_s": 0.05})
-    assert probe.wait_for_subscribers("/clock", 2, timeout=STARTUP_S)  # time source + lockstep
+    assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
 
     def tick(ns: int) -> None:
         message = Clock()
@@ -218,6 +218,11 @@ def test_lockstep_answers_each_clock_tick_with_its_stamp(launch, probe):
 
     rig.blow(7.0, stamp_ns=10**9)
     assert tick_until_answered(10**9), rig.node.output()
+    # One /clock subscription: the lockstep one also sets the node's sim time (rclpy's time
+    # source's is gone), so a tick wakes the node once.
+    assert probe.spin_until(lambda: clock.get_subscription_count() == 1, 5.0)
+    probe.spin_for(0.5)
+    assert clock.get_subscription_count() == 1
     # The next tick is not answered until a wind sample of that tick (stamp > t − 0.05 s) comes.
     for _ in range(5):
         tick(1_050_000_000)
@@ -238,7 +243,7 @@ def test_lockstep_answers_a_tick_with_that_ticks_wind_sample(launch, probe):
     clock = probe.publisher("/clock", Clock, topic_qos(clock=True))
     rig = Rig(launch, probe, params={**SECTION6, "use_sim_time": True, "lockstep": True,
                                      "lockstep_wind_period_s": 0.02})
-    assert probe.wait_for_subscribers("/clock", 2, timeout=STARTUP_S)
+    assert probe.wait_for_subscribers("/clock", 1, timeout=STARTUP_S)
     t0 = 1_000_000_000
     tick_ns = [t0 + k * 20_000_000 for k in range(5)]  # 1.00, 1.02, ... 1.08 s
     winds = [7.0, 7.1, 7.2, 7.3, 7.15]

@@ -138,6 +138,7 @@ class ControllerNode(KiteNode):
             # The default the config computed, so that the parameter tells the truth.
             self.set_parameters([Parameter("altitude_setpoint", value=config.setpoint)])
         if config.lockstep:
+            self._own_clock_subscription()
             create_subscription(self, TOPICS, "/clock", self._on_clock)
         else:
             self.create_timer(1.0 / config.rate_hz, self._on_timer)
@@ -202,7 +203,21 @@ class ControllerNode(KiteNode):
     def _on_timer(self) -> None:
         self._answer(self.loop.on_timer(self.now_ns()))
 
+    def _own_clock_subscription(self) -> None:
+        """Lockstep: one ``/clock`` subscription, ours, which also sets the node's sim time.
+
+        rclpy's time source subscribes to ``/clock`` for ``use_sim_time`` (best effort, depth
+        1, as ours): each tick then woke the node twice, the time source's callback often
+        first, on the loop's critical path. Its subscription goes; :meth:`_on_clock` hands each
+        tick to it (``clock_callback``, what its subscription called) before answering.
+        """
+        source = self._time_source
+        if source._clock_sub is not None:
+            self.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+
     def _on_clock(self, message: Clock) -> None:
+        self._time_source.clock_callback(message)  # the node's sim time: see above
         self._answer(self.loop.on_clock(stamp_ns(message.clock), time.monotonic()))
 
     # Output --------------------------------------------------------------------------------
