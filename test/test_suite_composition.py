@@ -1,12 +1,13 @@
 """kite-suite: nodes in one process fly the lockstep run of separate processes, bit for bit.
 
 ``kite-scenario --composed`` runs recorder, simulator, controller and wind as nodes of one
-``kite-suite`` process on one executor; without it, each is a process of its own. In lockstep
-each tick is flown with the wind sample and the command stamped with that tick, so which process
-delivers them, and when, must not change a bit of what is computed: the states (``/pose``,
-``/joint_states``, with the applied δ and r) and commands (``/bridle_angle_cmd/stamped``) of the
-two bags are compared per stamp with ``==``, read with rosbags (not kite_ros's reader). The law
-is ``lqr`` with r free, so the feedback path (sensors, both motors) is in the comparison.
+``kite-suite`` process (an ``EventsExecutor``, the recorder on a thread of its own); without it,
+each is a process of its own. In lockstep each tick is flown with the wind sample and the
+command stamped with that tick, so which process delivers them, and when, must not change a
+bit of what is computed: the states (``/pose``, ``/joint_states``, with the applied δ and r) and
+commands (``/bridle_angle_cmd/stamped``) of the two bags are compared per stamp with ``==``,
+read with rosbags (not kite_ros's reader). The law is ``lqr`` with r free, so the feedback path
+(sensors, both motors) is in the comparison.
 """
 
 from __future__ import annotations

@@ -31,7 +31,9 @@ import faulthandler
 import inspect
 import math
 import sys
+import threading
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -586,7 +588,11 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     that most of their CPU, and it halves the single loop's round trip). Spun in the same
     ``spin_once`` loop, where it idles (0.3–0.5 % of a core measured, against 0.9–1.6 %); its
     own ``spin()`` busy-loops here. It takes no guard conditions, so a node that waits on
-    graph events (the recorder) cannot use it. A node
+    graph events (the recorder) cannot use it: with ``events``, a node whose class sets
+    ``GUARD_CONDITIONS`` true is spun by a ``SingleThreadedExecutor`` of its own on a second
+    thread (:func:`kite_ros.nodes.signals.spin` there too), the others by the
+    ``EventsExecutor`` (``kite-suite``: the recorder's walk over its own endpoints only, not
+    over every node's, at every wake-up of any of them). A node
     that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
     gave. Parameters refused at start-up are logged as one error line, naming the node, and give
     :data:`EXIT_BAD_PARAMETER`.
@@ -596,12 +602,19 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     signals.STOP.install(_node_name(node_factories[0]) if len(node_factories) == 1 else "suite")
     nodes: list[Node] = []
     executor: Executor | None = None
+    side: _SideSpin | None = None
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         executor = EventsExecutor() if events else SingleThreadedExecutor()
         for factory in node_factories:
             nodes.append(factory())
-            executor.add_node(nodes[-1])
+            if events and getattr(factory, "GUARD_CONDITIONS", False):
+                side = side or _SideSpin()
+                side.executor.add_node(nodes[-1])
+            else:
+                executor.add_node(nodes[-1])
+        if side is not None:
+            side.start()
         signals.spin(executor)
     except ExternalShutdownException:
         pass
@@ -610,6 +623,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
+        if side is not None:
+            side.stop()  # before any node goes: its thread may be in a callback
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         for node in reversed(nodes):
@@ -617,6 +632,39 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
         rclpy.try_shutdown()
         signals.STOP.ignore()
     return signals.STOP.exit_code
+
+
+class _SideSpin:
+    """A ``SingleThreadedExecutor`` spun on a thread of its own until the stop request.
+
+    An exception there (other than an external shutdown) is logged and stops the process
+    with exit code 1.
+    """
+
+    def __init__(self) -> None:
+        self.executor = SingleThreadedExecutor()
+        self._thread = threading.Thread(target=self._run, name="guard-condition-nodes",
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            signals.spin(self.executor)
+        except ExternalShutdownException:
+            pass
+        except Exception:  # any failure there: said, and the process stops
+            rclpy.logging.get_logger("suite").error(
+                f"a node's executor thread failed:\n{traceback.format_exc()}")
+            signals.request_stop(1)
+
+    def stop(self) -> None:
+        """Ask the thread to end (the stop request), join it, shut its executor down."""
+        if self._thread.is_alive():
+            signals.STOP.request(0)
+            self._thread.join()
+        self.executor.shutdown(timeout_sec=1.0)
 
 
 def _node_name(node_factory: Callable[[], Node]) -> str:

@@ -142,6 +142,11 @@ class RecorderNode(KiteNode):
     """Records topics to a bag until shut down; :meth:`destroy_node` finalises the bag."""
 
     NODE_NAME = "recorder"
+    GUARD_CONDITIONS = True
+    """It waits on the graph's guard condition (:mod:`kite_ros.nodes.graph_events`), which
+    rclpy's ``EventsExecutor`` does not take; its raw callbacks take the message info, which
+    that executor fails on too (``SystemError: null argument to internal routine``, rclpy
+    9.1.2). So it is spun by a ``SingleThreadedExecutor`` (``run_nodes``)."""
 
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node

@@ -1,10 +1,12 @@
-"""``kite-suite``: the suite's nodes in one process, on one executor (ROS 2 composition).
+"""``kite-suite``: the suite's nodes in one process (ROS 2 composition).
 
 - What a ``component_container`` does on a ROS 2 install, for this suite: the wind,
   controller and simulator nodes (and, with ``--nodes``, the recorder) are built in one process
-  and spun by one ``SingleThreadedExecutor``. Each stays the node it is alone: its name,
-  parameters, topics and services are unchanged, and its topics still go through DDS, so the
-  recorder, Foxglove and ``kite-ctl`` see them as from separate processes.
+  and spun by one ``EventsExecutor`` (the recorder, which that executor cannot take, by a
+  ``SingleThreadedExecutor`` of its own on a second thread: ``run_nodes``). Each stays the
+  node it is alone: its name, parameters, topics and services are unchanged, and its topics
+  still go through DDS, so the recorder, Foxglove and ``kite-ctl`` see them as from separate
+  processes.
 - Parameters: one ``--params-file`` holds a section per node (``simulator: ros__parameters:``,
   as the shipped ``config/*.yaml`` do); ``-p simulator:lockstep:=true`` sets one node's
   parameter, a bare ``-p name:=value`` every node's (and a node without it refuses it).
@@ -95,7 +97,8 @@ def main(args: list[str] | None = None) -> int:
         sys.stderr.write(f"{program}: error: --nodes names no node\n")
         return EXIT_BAD_PARAMETER
     ros = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    return run_nodes([node_class(name) for name in names], [argv[0] if argv else program, *ros])
+    return run_nodes([node_class(name) for name in names], [argv[0] if argv else program, *ros],
+                     events=True)
 
 
 if __name__ == "__main__":
