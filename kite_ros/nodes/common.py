@@ -634,8 +634,20 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     return signals.STOP.exit_code
 
 
+SIDE_PAUSE_S = 0.0005
+"""Pause (s) of the second thread of :func:`run_nodes` after each callback, the GIL let go.
+
+Messages gather meanwhile, so that one wait (a walk over the node's endpoints in Python) and
+one callback (the recorder drains its subscription) serve several, and the nodes of the loop
+run without the thread taking the interpreter at every message. ``kite-suite`` lockstep with
+the recorder, three runs against no pause at load 3.7-5.5: 5.5x -> 10.6x, 5.1x -> 8.0x,
+7.6x -> 13.5x; 2 ms was slower than 0.5 ms (8.4x)."""
+
+
 class _SideSpin:
     """A ``SingleThreadedExecutor`` spun on a thread of its own until the stop request.
+
+    It pauses :data:`SIDE_PAUSE_S` after each callback.
 
     An exception there (other than an external shutdown) is logged and stops the process
     with exit code 1.
@@ -651,7 +663,9 @@ class _SideSpin:
 
     def _run(self) -> None:
         try:
-            signals.spin(self.executor)
+            while not signals.STOP.requested and self.executor.context.ok():
+                self.executor.spin_once(timeout_sec=signals.POLL_S)
+                time.sleep(SIDE_PAUSE_S)
         except ExternalShutdownException:
             pass
         except Exception:  # any failure there: said, and the process stops
