@@ -266,7 +266,9 @@ def same_flight(runs: Mapping[str, Path]) -> str:
     for label, run in states.items():
         common = sorted(set(base) & set(run))
         same = all(base[t] == run[t] for t in common)
-        rows.append(f"{label}: {'identical' if same else 'DIFFERENT'} ({len(common)} states)")
+        rows.append(f"{label}: {'identical' if same else 'DIFFERENT'} ({len(common)} states"
+                    + ("" if len(base) == len(run) == len(common) else
+                       f"; the baseline's bag {len(base)}, this one's {len(run)}") + ")")
     return "; ".join(rows)
 
 
