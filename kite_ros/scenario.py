@@ -578,10 +578,13 @@ class ScenarioSummary:
             lines.append(f"r applied: {self.applied_r[0]:.3f} .. {self.applied_r[1]:.3f} m")
         saturated = f"{self.namespace}/saturated"
         if saturated in self.counts:
+            # The first one's time needs a /saturated per stamped command (none lost).
+            first = ("" if self.saturated_first is None
+                     else f", first at t = {self.saturated_first:.2f} s")
             lines.append("saturation: " + (
                 f"{self.saturated_count} of {self.counts[saturated]} commands saturated "
-                f"({self.time_at_limit:.2f} s at a limit), first at t = "
-                f"{self.saturated_first:.2f} s" if self.saturated_count else "none"))
+                f"({self.time_at_limit:.2f} s at a limit){first}" if self.saturated_count
+                else "none"))
         if self.fleet:
             lines.append(f"the fleet, {len(self.fleet)} kites (height of Q against the setpoint):")
             lines += [f"  {ns}: RMS error " + ("n/a" if s.q_rms_error is None else

@@ -342,3 +342,17 @@ def test_law_lqr_flies_the_gust_as_fly_does_with_r_free(tmp_path):
     assert "law: lqr" in result.stdout and "r applied: " in result.stdout
     assert f"RMS error {np.sqrt(np.mean(error ** 2)):.3f} m" in result.stdout
     assert "/bridle_length_cmd" in mcap_counts(bag)[0]
+
+
+def test_the_summary_says_the_saturation_without_its_first_time_when_a_flag_is_missing():
+    """A bag whose /saturated count differs from its stamped commands' (one lost): the count
+    and the time at a limit are said, the first one's time (which needs the pairs) is not."""
+    from kite_ros.scenario import ScenarioSummary
+
+    summary = ScenarioSummary(
+        bag=Path("bag"), size_bytes=2048, counts={"/bridle_angle_cmd/stamped": 1191,
+                                                  "/saturated": 1200},
+        t_first=0.0, t_last=60.0, gust_start=10.0, setpoint=94.8, saturated_count=40)
+    text = summary.format()
+    assert "saturation: 40 of 1200 commands saturated (2.00 s at a limit)\n" in text + "\n"
+    assert "first at t" not in text
