@@ -97,6 +97,9 @@ KEY_TOPICS = ("/wind", "/pose", "/joint_states", "/bridle_angle_cmd/stamped")
 """What the committed reference bag keeps: the wind, the state (pose, Γ, θ, applied δ) and the
 command, one message each per tick (about 400 KiB for the 120 s run)."""
 
+WATCH_PERIOD_S = 0.05
+"""Wall time (s) between two looks of the orchestrator at ``/clock`` while the run flies."""
+
 STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
 FLEET_STOP_ORDER = ["fleet_controller", "fleet_simulator", "recorder"]
 """``--kites``: the controller first, so the fleet waits at a whole tick."""
@@ -427,7 +430,11 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     next_report = time.monotonic() + 10.0
     while (watcher.clock_ns or 0) < end_ns:
         bringup.check()
-        watcher.spin_once(0.05)
+        # Twenty looks a second, not one wake-up per tick (hundreds a second in lockstep, CPU
+        # the loop's processes need): /clock is keep-last 1, so one take gets the newest tick.
+        time.sleep(WATCH_PERIOD_S)
+        for _ in range(4):  # the /clock callback, and whatever else is ready before it
+            watcher.spin_once(0.0)
         now = time.monotonic()
         if watcher.clock_ns != last_ns:
             last_ns, last_change = watcher.clock_ns or 0, now
