@@ -31,7 +31,9 @@ import faulthandler
 import inspect
 import math
 import sys
+import threading
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -586,7 +588,12 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     that most of their CPU, and it halves the single loop's round trip). Spun in the same
     ``spin_once`` loop, where it idles (0.3–0.5 % of a core measured, against 0.9–1.6 %); its
     own ``spin()`` busy-loops here. It takes no guard conditions, so a node that waits on
-    graph events (the recorder) cannot use it. A node
+    graph events (the recorder) cannot use it: with ``events``, a node whose class sets
+    ``GUARD_CONDITIONS`` true is spun by a ``SingleThreadedExecutor`` of its own on a second
+    thread (:func:`kite_ros.nodes.signals.spin` there too), the others by the
+    ``EventsExecutor`` (``kite-suite``: the recorder's walk over its own endpoints only, not
+    over every node's, at every wake-up of any of them). Such nodes' executor, alone or on the
+    second thread, pauses :data:`PAUSE_S` after each callback. A node
     that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
     gave. Parameters refused at start-up are logged as one error line, naming the node, and give
     :data:`EXIT_BAD_PARAMETER`.
@@ -596,13 +603,22 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     signals.STOP.install(_node_name(node_factories[0]) if len(node_factories) == 1 else "suite")
     nodes: list[Node] = []
     executor: Executor | None = None
+    side: _SideSpin | None = None
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         executor = EventsExecutor() if events else SingleThreadedExecutor()
         for factory in node_factories:
             nodes.append(factory())
-            executor.add_node(nodes[-1])
-        signals.spin(executor)
+            if events and getattr(factory, "GUARD_CONDITIONS", False):
+                side = side or _SideSpin()
+                side.executor.add_node(nodes[-1])
+            else:
+                executor.add_node(nodes[-1])
+        if side is not None:
+            side.start()
+        # A process of guard-condition nodes only (the recorder alone) pauses as the side does.
+        alone = not events and all(getattr(f, "GUARD_CONDITIONS", False) for f in node_factories)
+        signals.spin(executor, PAUSE_S if alone else 0.0)
     except ExternalShutdownException:
         pass
     except (ParameterError, ParameterException) as error:
@@ -610,6 +626,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
         rclpy.logging.get_logger(name).error(str(error))
         return EXIT_BAD_PARAMETER
     finally:
+        if side is not None:
+            side.stop()  # before any node goes: its thread may be in a callback
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         for node in reversed(nodes):
@@ -617,6 +635,54 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
         rclpy.try_shutdown()
         signals.STOP.ignore()
     return signals.STOP.exit_code
+
+
+PAUSE_S = 0.0005
+"""Pause (s) after each callback of a node whose class sets ``GUARD_CONDITIONS`` (the
+recorder), alone or on the second thread of :func:`run_nodes`, the GIL let go.
+
+Messages gather meanwhile, so that one wait (a walk over the node's endpoints in Python) and
+one callback (the recorder drains its subscription) serve several, and the nodes of the loop
+run without the thread taking the interpreter at every message. ``kite-suite`` lockstep with
+the recorder, three runs against no pause at load 3.7-5.5: 5.5x -> 10.6x, 5.1x -> 8.0x,
+7.6x -> 13.5x; 2 ms was slower than 0.5 ms (8.4x). The recorder as a process of its own, two
+runs: its CPU 41.5 -> 28.7 % and 45.4 -> 34.5 % of a core (the loop's speed-up within the
+noise of a machine at load 4-5)."""
+
+
+class _SideSpin:
+    """A ``SingleThreadedExecutor`` spun on a thread of its own until the stop request.
+
+    It pauses :data:`PAUSE_S` after each callback.
+
+    An exception there (other than an external shutdown) is logged and stops the process
+    with exit code 1.
+    """
+
+    def __init__(self) -> None:
+        self.executor = SingleThreadedExecutor()
+        self._thread = threading.Thread(target=self._run, name="guard-condition-nodes",
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            signals.spin(self.executor, PAUSE_S)
+        except ExternalShutdownException:
+            pass
+        except Exception:  # any failure there: said, and the process stops
+            rclpy.logging.get_logger("suite").error(
+                f"a node's executor thread failed:\n{traceback.format_exc()}")
+            signals.request_stop(1)
+
+    def stop(self) -> None:
+        """Ask the thread to end (the stop request), join it, shut its executor down."""
+        if self._thread.is_alive():
+            signals.STOP.request(0)
+            self._thread.join()
+        self.executor.shutdown(timeout_sec=1.0)
 
 
 def _node_name(node_factory: Callable[[], Node]) -> str:

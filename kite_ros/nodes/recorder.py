@@ -15,7 +15,8 @@
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
   executor calls): the executor rebuilds its wait set per message, which costs far more than
-  writing one.
+  writing one. After each callback the spin pauses 0.5 ms (``common.PAUSE_S``), so that the
+  messages of a burst gather and one wake-up takes them.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - SIGINT and SIGTERM finalise the bag (a burst of them too: later ones are logged and ignored);
   after a SIGKILL, ``kite-bag recover <bag>``.
@@ -142,6 +143,11 @@ class RecorderNode(KiteNode):
     """Records topics to a bag until shut down; :meth:`destroy_node` finalises the bag."""
 
     NODE_NAME = "recorder"
+    GUARD_CONDITIONS = True
+    """It waits on the graph's guard condition (:mod:`kite_ros.nodes.graph_events`), which
+    rclpy's ``EventsExecutor`` does not take; its raw callbacks take the message info, which
+    that executor fails on too (``SystemError: null argument to internal routine``, rclpy
+    9.1.2). So it is spun by a ``SingleThreadedExecutor`` (``run_nodes``)."""
 
     def __init__(self) -> None:
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
