@@ -592,8 +592,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     ``GUARD_CONDITIONS`` true is spun by a ``SingleThreadedExecutor`` of its own on a second
     thread (:func:`kite_ros.nodes.signals.spin` there too), the others by the
     ``EventsExecutor`` (``kite-suite``: the recorder's walk over its own endpoints only, not
-    over every node's, at every wake-up of any of them). Such nodes' executor, alone or on the
-    second thread, pauses :data:`PAUSE_S` after each callback. A node
+    over every node's, at every wake-up of any of them). A node
     that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
     gave. Parameters refused at start-up are logged as one error line, naming the node, and give
     :data:`EXIT_BAD_PARAMETER`.
@@ -616,9 +615,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
                 executor.add_node(nodes[-1])
         if side is not None:
             side.start()
-        # A process of guard-condition nodes only (the recorder alone) pauses as the side does.
-        alone = not events and all(getattr(f, "GUARD_CONDITIONS", False) for f in node_factories)
-        signals.spin(executor, PAUSE_S if alone else 0.0)
+        signals.spin(executor)
     except ExternalShutdownException:
         pass
     except (ParameterError, ParameterException) as error:
@@ -637,23 +634,20 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     return signals.STOP.exit_code
 
 
-PAUSE_S = 0.0005
-"""Pause (s) after each callback of a node whose class sets ``GUARD_CONDITIONS`` (the
-recorder), alone or on the second thread of :func:`run_nodes`, the GIL let go.
+SIDE_PAUSE_S = 0.0005
+"""Pause (s) of the second thread of :func:`run_nodes` after each callback, the GIL let go.
 
 Messages gather meanwhile, so that one wait (a walk over the node's endpoints in Python) and
 one callback (the recorder drains its subscription) serve several, and the nodes of the loop
 run without the thread taking the interpreter at every message. ``kite-suite`` lockstep with
 the recorder, three runs against no pause at load 3.7-5.5: 5.5x -> 10.6x, 5.1x -> 8.0x,
-7.6x -> 13.5x; 2 ms was slower than 0.5 ms (8.4x). The recorder as a process of its own, two
-runs: its CPU 41.5 -> 28.7 % and 45.4 -> 34.5 % of a core (the loop's speed-up within the
-noise of a machine at load 4-5)."""
+7.6x -> 13.5x; 2 ms was slower than 0.5 ms (8.4x)."""
 
 
 class _SideSpin:
     """A ``SingleThreadedExecutor`` spun on a thread of its own until the stop request.
 
-    It pauses :data:`PAUSE_S` after each callback.
+    It pauses :data:`SIDE_PAUSE_S` after each callback.
 
     An exception there (other than an external shutdown) is logged and stops the process
     with exit code 1.
@@ -669,7 +663,9 @@ class _SideSpin:
 
     def _run(self) -> None:
         try:
-            signals.spin(self.executor, PAUSE_S)
+            while not signals.STOP.requested and self.executor.context.ok():
+                self.executor.spin_once(timeout_sec=signals.POLL_S)
+                time.sleep(SIDE_PAUSE_S)
         except ExternalShutdownException:
             pass
         except Exception:  # any failure there: said, and the process stops

@@ -15,8 +15,7 @@
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
   executor calls): the executor rebuilds its wait set per message, which costs far more than
-  writing one. After each callback the spin pauses 0.5 ms (``common.PAUSE_S``), so that the
-  messages of a burst gather and one wake-up takes them.
+  writing one.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - SIGINT and SIGTERM finalise the bag (a burst of them too: later ones are logged and ignored);
   after a SIGKILL, ``kite-bag recover <bag>``.

@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import signal
-import time
 from types import FrameType
 
 import rclpy.logging
@@ -83,13 +82,7 @@ def request_stop(exit_code: int) -> None:
     STOP.request(exit_code)
 
 
-def spin(executor: Executor, pause_s: float = 0.0) -> None:
-    """Spin ``executor`` until a stop is requested or its context is shut down.
-
-    ``pause_s`` > 0: sleep that long (s) after each callback, so that messages gather and one
-    wake-up serves several (see :data:`kite_ros.nodes.common.PAUSE_S`).
-    """
+def spin(executor: Executor) -> None:
+    """Spin ``executor`` until a stop is requested or its context is shut down."""
     while not STOP.requested and executor.context.ok():
         executor.spin_once(timeout_sec=POLL_S)
-        if pause_s > 0:
-            time.sleep(pause_s)
