@@ -35,7 +35,7 @@ from kite_ros.nodes.common import (
     run_node,
     topic_qos,
 )
-from kite_ros.nodes.flight_msgs import HAVE_TF, STATE_TOPICS, StateMessages
+from kite_ros.nodes.flight_msgs import FULL_RATE, HAVE_TF, STATE_TOPICS, StateMessages
 from kite_ros.nodes.paced import PacedNode
 from kite_ros.nodes.simulator_tables import PARAMETERS, TOPICS
 from kite_ros.simulation import KiteSimulation
@@ -216,10 +216,10 @@ class SimulatorNode(PacedNode):
             waiting_for=waiting_for, markers=index % c.marker_every == 0,
             telemetry=self._telemetry(index, c.telemetry_every, waiting_for),
             sensed=self._sensors.read(snap) if self._sensors.active else None)
-        # The tick right after joint_states, the state a feedback law reads: the answers need
-        # nothing else, and the other topics go out while they are on their way (each publish
-        # to another process costs 50-150 µs, and the loop waits for the tick).
-        self._state_pubs["joint_states"].publish(messages.pop("joint_states"))
+        # The tick right after the state a law reads: the answers need nothing else, and the
+        # telemetry goes out while they are on their way.
+        for name in FULL_RATE:
+            self._state_pubs[name].publish(messages.pop(name))
         self._publish_clock(ns)
         for name, message in messages.items():
             self._state_pubs[name].publish(message)
