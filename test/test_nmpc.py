@@ -314,8 +314,8 @@ def test_the_newton_data_are_the_derivatives_of_the_plans_cost():
     law.update(Measurement(0.0, 7.5, eq.gamma - 0.02, 0.01, eq.theta, 0.0, math.radians(30.0),
                            kite.r, law.setpoint, line_length=kite.l))
     z0, commands, p = calls[0]
-    value, hessian, gradient = (v.full() for v in newton(z0, commands, p)[:3])
-    assert float(law._cost_value(z0, commands, p)) == pytest.approx(value.item(), rel=1e-12)
+    value, hessian, gradient = newton(z0, commands, p)[:3]
+    assert law._cost_value(z0, commands, p)[0].item() == pytest.approx(value.item(), rel=1e-12)
     flat = commands.T.ravel()
     n, nu = commands.shape[1], commands.shape[0]
     # Steps of 1e-5 rad in δ and 1e-4 m in the line: their truncation error is far below the
@@ -328,10 +328,10 @@ def test_the_newton_data_are_the_derivatives_of_the_plans_cost():
             moved = flat.copy()
             moved[j] += sign * h
             ends.append(moved.reshape(n, nu).T)
-        fd_gradient[j] = (float(law._cost_value(z0, ends[0], p))
-                          - float(law._cost_value(z0, ends[1], p))) / (2.0 * h)
-        fd_hessian[:, j] = (newton(z0, ends[0], p)[2].full().ravel()
-                            - newton(z0, ends[1], p)[2].full().ravel()) / (2.0 * h)
+        fd_gradient[j] = (law._cost_value(z0, ends[0], p)[0].item()
+                          - law._cost_value(z0, ends[1], p)[0].item()) / (2.0 * h)
+        fd_hessian[:, j] = (newton(z0, ends[0], p)[2].ravel()
+                            - newton(z0, ends[1], p)[2].ravel()) / (2.0 * h)
     scale = np.abs(gradient).max()
     assert np.abs(fd_gradient - gradient.ravel()).max() < 1e-6 * scale
     assert np.abs(fd_hessian - hessian).max() < 1e-5 * np.abs(hessian).max()
