@@ -128,15 +128,25 @@ def spline_schedule(spline: CubicSpline) -> Schedule:
 
     Evaluated here, one polynomial piece in Horner form, instead of through scipy's ``PPoly``
     call, which costs ~20 µs a scalar: the integrator asks three times per RK4 stage, and that
-    was half the time of a flight. Beyond the knots the end pieces extend, as scipy's do.
+    was half the time of a flight. Beyond the knots the end pieces extend, as scipy's do. The
+    piece of the last time asked is kept: the integrators ask for the value, the rate and the
+    acceleration at each time in turn.
     """
     knots = [float(x) for x in spline.x]
     pieces = [(float(c3), float(c2), float(c1), float(c0)) for c3, c2, c1, c0 in spline.c.T]
     last = len(pieces) - 1
+    # (t, its piece), replaced whole: a reader sees one time's pair, whichever thread wrote it.
+    kept: list[tuple[float, tuple[float, float, float, float, float]]] = [
+        (math.nan, (0.0, 0.0, 0.0, 0.0, 0.0))]
 
     def piece(t: float) -> tuple[float, float, float, float, float]:
+        seen, found = kept[0]
+        if seen == t:
+            return found
         i = min(max(bisect.bisect_right(knots, t) - 1, 0), last)
-        return (t - knots[i], *pieces[i])
+        found = (t - knots[i], *pieces[i])
+        kept[0] = (t, found)
+        return found
 
     def value(t: float) -> float:
         dt, c3, c2, c1, c0 = piece(t)

@@ -478,8 +478,13 @@ def _adaptive(
     def bridle_at(t: float) -> Bridle:
         return _bridle_at(delta, r, line, t) if fixed is None else fixed
 
-    def rhs(t: float, x: np.ndarray) -> list[float]:
-        return list(state_derivative(params, x.tolist(), bridle_at(t), wind_at(t), SCALAR))
+    # state_derivative's own kernel, looked up once: the same floats in the same order.
+    kernel = scalar_kernel(state_derivative, params, ("state", "bridle", "float"), line is None)
+
+    def rhs(t: float, x: np.ndarray) -> tuple[float, ...]:
+        if kernel is not None:
+            return kernel(*x.tolist(), *bridle_at(t), wind_at(t))
+        return state_derivative(params, x.tolist(), bridle_at(t), wind_at(t), SCALAR)
 
     # solve_ivp asks the three event functions in turn at the same (t, x): evaluated once.
     last: list[Any] = [None, None, {}]
