@@ -19,6 +19,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -185,14 +186,16 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
         raise ValueError(f"the control period ({period:g} s) must be a whole number of physics "
                          f"steps ({sim.dt:g} s)")
     steps = round(t_final / sim.dt)
-    t = np.empty(steps + 1)
-    x = np.empty((steps + 1, 4))
-    applied = np.empty((steps + 1, 3))
-    commanded = np.empty((steps + 1, 3))
-    rates = np.empty((steps + 1, 6))  # δ̇, δ̈, ṙ, r̈, l̇, l̈: the bridle the tension is taken at
-    winds = np.empty(steps + 1)
-    setpoint = np.empty(steps + 1)
-    saturated = np.zeros(steps + 1, dtype=bool)
+    # One row a physics step, appended to lists and made arrays after the flight: eight numpy
+    # item assignments a step cost ~4 µs, as much as a tenth of the step itself.
+    t: list[float] = []
+    x: list[tuple[float, float, float, float]] = []
+    applied: list[tuple[Any, Any, Any]] = []
+    commanded: list[tuple[Any, Any, Any]] = []
+    rates: list[tuple[Any, ...]] = []  # δ̇, δ̈, ṙ, r̈, l̇, l̈: the bridle the tension is taken at
+    winds: list[float] = []
+    setpoint: list[float] = []
+    saturated: list[bool] = []
     events: list[FlightEvent] = []
     bridle = sim.bridle
     winch = sim.winch
@@ -228,11 +231,15 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
             command = (command[0], command[1], float(line(now)))
             winch.set_command(command[2])
         bridle = sim.bridle
-        t[i], x[i], winds[i] = now, sim.state, sim.wind
-        applied[i] = bridle.delta, bridle.r, sim.params.l if bridle.l is None else bridle.l
-        rates[i] = (bridle.delta_rate, bridle.delta_accel, bridle.r_rate, bridle.r_accel,
-                    bridle.l_rate, bridle.l_accel)
-        commanded[i], setpoint[i], saturated[i] = command, law.setpoint, flags
+        t.append(now)
+        x.append(sim.state)
+        winds.append(sim.wind)
+        applied.append((bridle.delta, bridle.r, sim.params.l if bridle.l is None else bridle.l))
+        rates.append((bridle.delta_rate, bridle.delta_accel, bridle.r_rate, bridle.r_accel,
+                      bridle.l_rate, bridle.l_accel))
+        commanded.append(command)
+        setpoint.append(law.setpoint)
+        saturated.append(flags)
         if i == steps:
             break
         sim.advance(1, float(wind(now + 0.5 * sim.dt)))
@@ -240,15 +247,19 @@ def closed_loop(sim: KiteSimulation, law: ControlLaw, wind: Callable[[float], fl
             events.append(FlightEvent(sim.t, "frozen", sim.frozen))
             steps = i
             break
-    end = steps + 1
-    tension, power = _tension(sim, x[:end], applied[:end], rates[:end], winds[:end])
-    events = _with_slack_events(events, t[:end], tension, rates[:end, 4], winch is not None)
-    winds[0] = float(wind(t0))  # before the first step the kite sat in the initial wind
-    return Flight(t=t[:end], x=x[:end], delta=applied[:end, 0], r=applied[:end, 1],
-                  delta_command=commanded[:end, 0], r_command=commanded[:end, 1],
-                  wind=winds[:end], altitude_q=applied[:end, 2] * np.sin(x[:end, 0]),
-                  setpoint=setpoint[:end], saturated=saturated[:end], events=events,
-                  l=applied[:end, 2], l_command=commanded[:end, 2], tension=tension,
+    t_, x_ = np.array(t, dtype=float), np.array(x, dtype=float)
+    winds_ = np.array(winds, dtype=float)
+    applied_, rates_ = np.array(applied, dtype=float), np.array(rates, dtype=float)
+    commanded_ = np.array(commanded, dtype=float)
+    tension, power = _tension(sim, x_, applied_, rates_, winds_)
+    events = _with_slack_events(events, t_, tension, rates_[:, 4], winch is not None)
+    winds_[0] = float(wind(t0))  # before the first step the kite sat in the initial wind
+    return Flight(t=t_, x=x_, delta=applied_[:, 0], r=applied_[:, 1],
+                  delta_command=commanded_[:, 0], r_command=commanded_[:, 1],
+                  wind=winds_, altitude_q=applied_[:, 2] * np.sin(x_[:, 0]),
+                  setpoint=np.array(setpoint, dtype=float),
+                  saturated=np.array(saturated, dtype=bool), events=events,
+                  l=applied_[:, 2], l_command=commanded_[:, 2], tension=tension,
                   winch_power=power)
 
 
