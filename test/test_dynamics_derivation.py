@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-import sympy as sp
 
 from kite_ros.aero import FlatPlateAero, LinearAero
 from kite_ros.model import (
@@ -31,6 +30,8 @@ from kite_ros.model.scalar_math import SCALAR
 
 @pytest.fixture(scope="module")
 def derivation():
+    import sympy as sp  # here, not at collection: only these tests need it
+
     t = sp.symbols("t")
     m, l, r_g, rho, area, g, x_com, chord, wind = sp.symbols("m l r_g rho A g x_com c W0")
     cn, xcop = sp.symbols("C_N xcop")  # values of the aero model at the α below

@@ -31,7 +31,6 @@ from test_suite_integration import KITE, STARTUP_S, Run
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from kite_ros.analysis import figures
 from kite_ros.analysis.cli import main as analyze
 from kite_ros.analysis.recorded import read_run
 from kite_ros.control import open_loop_delta
@@ -578,6 +577,8 @@ def stamped_line_angle(bag):
 
 
 def test_the_run_plots_judge_the_recorded_run(recorded_run, tmp_path):
+    from kite_ros.analysis import figures  # matplotlib: only here, not at collection
+
     bag, _ = recorded_run
     series, missing = read_run(bag)
     assert not missing, missing
