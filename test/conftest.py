@@ -37,6 +37,14 @@ import harness
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
+# Bytecode caches on, for this process and every one it starts. An environment with
+# PYTHONDONTWRITEBYTECODE=1 (this machine's) makes each xdist worker, each node process and each
+# Dask worker compile kite_ros again and pytest rewrite every test module again: a pure worker's
+# collection took 9.2-9.9 s of CPU against 3.6-4.2 s with the caches, a node's imports 2.05 s
+# against 1.65 s. The caches are the usual __pycache__ folders (gitignored).
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 _LOG_DIR = Path(tempfile.mkdtemp(prefix="kite_ros-test-log-"))
 
 
