@@ -328,7 +328,8 @@ def test_client_commands_parameters_and_reset(launch, probe):
             {"name": "/controller.delta_min_deg", "value": 60.0, "type": "float64"}]})
         assert client.parameters("s2") == {"/controller.delta_min_deg": 38.5}
         assert client.wait(lambda: any("refused delta_min_deg" in m["message"]
-                                       for m in client.json if m["op"] == "status"))
+                                       for m in client.json if m["op"] == "status")), (
+            client.ops("status"), bridge.output())
         client.send({"op": "getParameters", "id": "all", "parameterNames": []})
         everything = client.parameters("all")
         assert everything.get("/simulator.lockstep") is True, sorted(everything)
