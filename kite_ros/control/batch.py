@@ -504,11 +504,13 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     steps per period + 1), ``wind_noise`` (K + 1, N) the anemometer's noise (m/s) of the reset
     reading and of each control instant, ``lag`` (N,) the sensors' delay in whole control
     periods (``DelayedSensors`` rounds a delay up to them). The peak and RMS errors are those
-    from ``settle`` (s) on. ``kernel`` (``auto``, ``numba``, ``numpy``; ``None``: the
+    from ``settle`` (s) on. ``kernel`` (``auto``, ``numba``, ``numpy``, ``simd``; ``None``: the
     ``KITE_ROS_KERNEL`` variable, see :func:`kite_ros.compiled.kernel_choice`) chooses how the
-    physics steps between control instants run, compiled or on numpy arrays (the reference),
-    and the envelope guard's root-finding (:func:`kite_ros.compiled.guard_crossings`, or the
-    scalar laws' ``brentq``); the rest of the laws runs on numpy either way. Returns
+    physics steps between control instants run: compiled (numba, one flight at a time, or C in
+    vector lanes, :mod:`kite_ros.simd`) or on numpy arrays (the reference); with numba or simd
+    the envelope guard's root-finding is numba's (:func:`kite_ros.compiled.guard_crossings`)
+    where numba imports, else the scalar laws' ``brentq``; the rest of the laws runs on numpy
+    either way. Returns
     :class:`BatchMetrics`.
     """
     scalar_law, batch_law = BATCH_LAWS[law]
