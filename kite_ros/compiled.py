@@ -1,10 +1,11 @@
 """Compiled (numba) kernels generated from the model's own equations, and the kernel choice.
 
-- Nothing here restates an equation. :func:`trace` runs a model function (``rk4_step``,
-  ``flight_events``, ``airflow``, ``line_tension``, the batch servo's step) with ``xp`` a
-  tracing namespace and every input a :class:`Symbol`; each operation it performs becomes one
-  line of scalar Python (``t7 = t3 * t5``, ``t8 = np.sin(t7)``), in the model's own order, so
-  the kernel computes what the numpy path computes, operation for operation.
+- Nothing here restates an equation. :func:`trace` runs a model function (``fly_batch``'s
+  steps below, which call ``rk4_step``, ``flight_events``, ``airflow``, ``line_tension`` and
+  the servo's ``servo_samples``; ``pitch_balance``) with ``xp`` a tracing namespace and
+  every input a :class:`Symbol`; each operation it performs becomes one line of scalar
+  Python (``t7 = t3 * t5``, ``t8 = np.sin(t7)``), in the model's own order, so the kernel
+  computes what the numpy path computes, operation for operation.
 - :func:`flight_steps`: ``fly_batch``'s numpy steps (``period_flags``, ``sample_metrics``,
   ``physics_step`` of :mod:`kite_ros.control.batch`) on one flight's rows, to trace; the
   numba loop (:data:`_LOOP`) and the SIMD kernel (:mod:`kite_ros.simd`) run them traced.
@@ -246,54 +247,22 @@ def traced_kite(model: Any, symbol: Callable[[str], Symbol]) -> Any:
 
 
 def traced_source(model: Any) -> str:
-    """The traced functions of a kite whose aerodynamics are of ``model``'s type."""
-    from kite_ros.actuator import servo_samples
-    from kite_ros.model import Bridle, airflow, flight_events, line_tension, pitch_balance, rk4_step
+    """``kite_balance``, the envelope guard's residual, traced for ``model``'s aerodynamics.
+
+    ``kite_balance(*kernel_parameters, theta, delta, wind, length)``: eq. 24's
+    :func:`~kite_ros.model.pitch_balance` at the pitch θ (rad), bridle δ (rad), wind (m/s) and
+    bridle length (m), which :data:`_GUARD`'s root-finding calls.
+    """
+    from kite_ros.model import pitch_balance
 
     names = kernel_parameters(model)
-    bridle_fields = ("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")
-
-    def bridle(symbol: Callable[[str], Symbol], prefix: str) -> Bridle:
-        return Bridle(*(symbol(f"{prefix}{f}") for f in bridle_fields))
-
-    state = ("g", "dg", "th", "dth")
-    b_args = [f"{p}{f}" for p in ("b0_", "b1_", "b2_") for f in bridle_fields]
-    step = trace("kite_step", rk4_step, [*names, *state, "dt", *b_args, "w"],
-                 lambda s, xp: rk4_step(traced_kite(model, s), tuple(s(v) for v in state),
-                                        s("dt"),
-                                        (bridle(s, "b0_"), bridle(s, "b1_"), bridle(s, "b2_")),
-                                        (s("w"), s("w"), s("w")), xp))
-
-    def events(s: Callable[[str], Symbol], xp: Any) -> Any:
-        found = flight_events(traced_kite(model, s), tuple(s(v) for v in state),
-                              bridle(s, "b_"), s("w"), xp)
-        return found["zenith"], found["ground"]
-
-    one = [*names, *state, *(f"b_{f}" for f in bridle_fields), "w"]
-    ends = trace("kite_events", flight_events, one, events)
-
-    def flags(s: Callable[[str], Symbol], xp: Any) -> Any:
-        params, x, b = traced_kite(model, s), tuple(s(v) for v in state), bridle(s, "b_")
-        return airflow(params, x, b, s("w"), xp)[1], line_tension(params, x, b, s("w"), xp)
-
-    flag = trace("kite_flags", airflow, one, flags)
-    servo_args = ["natural_frequency", "damping", "rate_limit", "accel_limit", "lo", "hi",
-                  "position", "rate", "command", "dt"]
-
-    def servo(s: Callable[[str], Symbol], xp: Any) -> Any:
-        params = SimpleNamespace(**{n: s(n) for n in servo_args[:4]}, range=(s("lo"), s("hi")))
-        samples = servo_samples(params, s("position"), s("rate"), s("command"), s("dt"), xp)
-        return tuple(v for sample in samples for v in sample)
-
-    moves = trace("servo_step", servo_samples, servo_args, servo)
 
     def balance(s: Callable[[str], Symbol], xp: Any) -> Any:
         return (pitch_balance(traced_kite(model, s), s("theta"), s("delta"), s("wind"),
                               s("length"), xp),)
 
-    residual = trace("kite_balance", pitch_balance, [*names, "theta", "delta", "wind", "length"],
-                     balance)
-    return "\n\n".join([step, ends, flag, moves, residual])
+    return trace("kite_balance", pitch_balance, [*names, "theta", "delta", "wind", "length"],
+                 balance)
 
 
 #: The servos' constants as traced inputs, ``mo_*`` the bridle motor's, ``re_*`` the reel's.
@@ -555,21 +524,26 @@ def guard_crossings(params: Any) -> Callable[..., np.ndarray]:
 def kernel_module(model: Any) -> ModuleType:
     """The compiled module of ``model``'s type of aerodynamics.
 
-    It holds ``advance``, ``crossings`` and the traced functions ``kite_step``,
-    ``kite_events``, ``kite_flags``, ``servo_step``, ``kite_balance`` (their arguments: the
-    ``def`` lines of :func:`traced_source`).
+    It holds ``advance``, ``crossings``, the traced ``kite_balance`` (see
+    :func:`traced_source`) and :func:`flight_steps`' functions, each of its inputs returning
+    every one of :data:`ROWS`. Built once per type and process (the source is traced anew
+    only for a new type).
     """
     if not numba_available():
         raise CompileError("numba is not installed")
     if not compiles(model):
         raise CompileError(f"the {_aero_type(model).__name__} aerodynamic model is not "
                            f"compiled")
-    traced = traced_source(model)
+    return _module_of(_aero_type(model))
+
+
+@functools.lru_cache(maxsize=8)
+def _module_of(aero_type: type) -> ModuleType:
+    model = SimpleNamespace(model_type=aero_type)  # the type is all the tracing reads
     header = ("# Generated by kite_ros.compiled from the model's equations: do not edit.\n"
               "import numba\nimport numpy as np\nfrom math import inf\n\n")
-    names = ("kite_step", "kite_events", "kite_flags", "servo_step", "kite_balance",
-             *flight_steps(model))
+    names = ("kite_balance", *flight_steps(model))
     jitted = "\n".join(f"{name} = numba.njit(cache=True)({name})" for name in names)
-    source = (header + traced + "\n\n" + _rows_source(model) + "\n" + jitted + "\n\n"
-              + _loop(model))
+    source = (header + traced_source(model) + "\n\n" + _rows_source(model) + "\n" + jitted
+              + "\n\n" + _loop(model))
     return _kernel_module(source)

@@ -33,6 +33,7 @@ import shutil
 import subprocess
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -253,6 +254,12 @@ def _library(source: str) -> ctypes.CDLL:
     return library
 
 
+@functools.lru_cache(maxsize=8)
+def _built(aero_type: type, uses_reel: bool) -> ctypes.CDLL:
+    """The library of ``aero_type``'s kites, traced once per type and process."""
+    return _library(c_source(SimpleNamespace(model_type=aero_type), uses_reel))
+
+
 def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
     """``advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel)`` in C.
 
@@ -262,7 +269,8 @@ def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
     if not compiles(model):
         raise CompileError(f"the {getattr(model, 'model_type', type(model)).__name__} "
                            f"aerodynamic model is not compiled")
-    run = _library(c_source(model, uses_reel)).advance
+    aero_type: type = getattr(model, "model_type", type(model))
+    run = _built(aero_type, uses_reel).advance
 
     def call(P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int, i1: int,
              steps: int, first: int, setpoint: float, dt: float, motor: np.ndarray,

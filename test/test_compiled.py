@@ -18,9 +18,11 @@ import numpy as np
 import pytest
 import yaml
 
-from kite_ros.actuator import MotorParams, ReelParams, servo_samples
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.aero import LinearAero, TabulatedAero
 from kite_ros.compiled import (
+    METRIC_ROWS,
+    STATE_ROWS,
     CompileError,
     Tape,
     guard_crossings,
@@ -31,18 +33,14 @@ from kite_ros.compiled import (
     trace,
 )
 from kite_ros.control import Lqr
-from kite_ros.control.batch import batch_kite
+from kite_ros.control.batch import batch_kite, period_flags, physics_step, sample_metrics
 from kite_ros.control.law import ActuatorLimits, Measurement
 from kite_ros.control.schedule import Scheduled
 from kite_ros.ensemble import load_spec, run_task
 from kite_ros.model import (
     Bridle,
     KiteParams,
-    airflow,
-    flight_events,
-    line_tension,
     pitch_balance,
-    rk4_step,
     useful_equilibrium,
 )
 
@@ -87,47 +85,65 @@ def _bridle(rng) -> Bridle:
                   rng.normal(0, 10, N), rng.normal(0, 0.3, N), rng.normal(0, 3, N))
 
 
-def _each(function, table, *columns):
-    """``function`` (a compiled scalar function) on each kite's column; outputs (k, N)."""
-    out = [function(*table[:, j], *(float(c[j]) if np.ndim(c) else float(c) for c in columns))
-           for j in range(N)]
-    return np.array(out).T
+def _rows(rng) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """N flights' rows (STATE_ROWS, METRIC_ROWS): random states, bridles, servos and metrics.
+
+    Some flights are frozen already, some saturated; some stall, go slack or overrun the wind.
+    """
+    x = _states(rng)
+    b = _bridle(rng)
+    state = dict(zip(STATE_ROWS[:4], x)) | {
+        "delta": b.delta, "r": b.r, "delta_rate": b.delta_rate, "delta_accel": b.delta_accel,
+        "r_rate": b.r_rate, "r_accel": b.r_accel, "wind": rng.uniform(0.5, 15.0, N),
+        "motor_position": rng.uniform(0.3, 1.4, N), "motor_rate": rng.normal(0, 2.0, N),
+        "motor_command": rng.uniform(0.1, 1.6, N), "reel_position": rng.uniform(0.7, 1.3, N),
+        "reel_rate": rng.normal(0, 0.3, N), "reel_command": rng.uniform(0.5, 1.5, N)}
+    metrics = {name: rng.uniform(0.0, 5.0, N) for name in METRIC_ROWS}
+    for flag in ("stalled", "slack", "alive", "saturated"):
+        metrics[flag] = (rng.uniform(size=N) < 0.7).astype(float)
+    metrics["frozen"] = np.where(metrics["alive"] > 0.0, 0.0, 2.0)
+    return state, metrics
 
 
 @pytest.mark.parametrize("aero", [KiteParams().aero, LinearAero()], ids=["flat_plate", "linear"])
-def test_compiled_model_functions_equal_numpy(aero):
+def test_compiled_flight_steps_equal_numpy(aero):
+    """Each traced step numba runs (flight_steps) against the numpy path's function, kite by kite.
+
+    The steps: the period's flags, the metrics' sample (settling or not), the physics step with
+    r fixed or reeled (the servos, RK4, the freeze checks).
+    """
     rng = np.random.default_rng(5)
     plant, table = _kites(rng, aero)
     module = kernel_module(plant.aero)
-    x = _states(rng)
-    bridles = (_bridle(rng), _bridle(rng), _bridle(rng))
+    servo_rows = [float(v) for p in (MotorParams(), ReelParams())
+                  for v in (p.natural_frequency, p.damping, p.rate_limit, p.accel_limit,
+                            *p.range)]
+    setpoint, dt = 94.0, 0.01
     wind = rng.uniform(0.5, 15.0, N)
-    dt = 0.01
-    expected = rk4_step(plant, x, dt, bridles, (wind, wind, wind), np)
-    _close(_each(module.kite_step, table, *x, dt, *bridles[0][:6], *bridles[1][:6],
-                 *bridles[2][:6], wind), expected)
-    events = flight_events(plant, x, bridles[0], wind, np)
-    _close(_each(module.kite_events, table, *x, *bridles[0][:6], wind),
-           [events["zenith"], events["ground"]])
-    _, alpha = airflow(plant, x, bridles[0], wind, np)
-    assert np.any(np.abs(alpha) > plant.alpha_stall) or isinstance(aero, LinearAero)
-    _close(_each(module.kite_flags, table, *x, *bridles[0][:6], wind),
-           [alpha, line_tension(plant, x, bridles[0], wind, np)])
-
-
-def test_compiled_servo_equals_numpy():
-    rng = np.random.default_rng(8)
-    module = kernel_module(KiteParams().aero)
-    for params in (MotorParams(), ReelParams()):
-        lo, hi = params.range
-        position = rng.uniform(lo, hi, N)
-        rate = rng.normal(0, params.rate_limit, N)
-        command = rng.uniform(lo - 0.2, hi + 0.2, N)  # beyond the stops too
-        row = np.array([params.natural_frequency, params.damping, params.rate_limit,
-                        params.accel_limit, lo, hi])[:, None] * np.ones(N)
-        expected = [v for sample in servo_samples(params, position, rate, command, 0.01)
-                    for v in sample]
-        _close(_each(module.servo_step, row, position, rate, command, 0.01), expected)
+    numpy_steps = {
+        "flags": lambda s, m: period_flags(plant, s, m, np),
+        "sample_settled": lambda s, m: sample_metrics(plant, s, m, setpoint, True, np),
+        "sample": lambda s, m: sample_metrics(plant, s, m, setpoint, False, np),
+        "step_fixed": lambda s, m: physics_step(plant, s, m, wind, dt, MotorParams(), None, np),
+        "step_reel": lambda s, m: physics_step(plant, s, m, wind, dt, MotorParams(),
+                                               ReelParams(), np)}
+    extra = {"flags": (), "sample_settled": (setpoint,), "sample": (setpoint,),
+             "step_fixed": ("w", dt, *servo_rows), "step_reel": ("w", dt, *servo_rows)}
+    for name, numpy_step in numpy_steps.items():
+        state, metrics = _rows(rng)
+        rows = np.array([*(state[n] for n in STATE_ROWS), *(metrics[n] for n in METRIC_ROWS)])
+        function = getattr(module, name)
+        compiled = np.array([
+            function(*table[:, j], *rows[:, j],
+                     *(wind[j] if value == "w" else value for value in extra[name]))
+            for j in range(N)]).T
+        numpy_step(state, metrics)
+        expected = np.array([*(state[n] for n in STATE_ROWS),
+                             *(metrics[n] for n in METRIC_ROWS)])
+        _close(compiled, expected)
+        assert not np.array_equal(expected, rows), name  # the step changed some rows
+    frozen = np.array(metrics["frozen"])
+    assert {0.0, 2.0} <= set(np.unique(frozen))  # alive flights and frozen ones were stepped
 
 
 @pytest.mark.parametrize("law", ["pid", "lqr"])
