@@ -7,6 +7,7 @@ import contextlib
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 import yaml
@@ -360,3 +361,39 @@ def test_a_stop_records_what_the_readers_hold_already(launch, probe, tmp_path):
     # In log-time order: a fragmented sample's receipt is its last fragment's, not in order.
     got = sorted(int(m.data[:4]) for m in decoded["/burst"])
     assert got == list(range(BURST_N)), f"lost: {sorted(set(range(BURST_N)) - set(got))}"
+
+
+def test_a_node_stopped_while_the_recorder_lags_leaves_its_last_samples_in_the_bag(launch,
+                                                                                    tmp_path):
+    """The wind node at 1 kHz, the recorder stopped (SIGSTOP) 2 s, then the wind node stopped.
+
+    Its samples of those 2 s did not all reach the stopped reader (its queue overflowed);
+    a reliable writer repairs such losses only while it exists. The stopping node waits for its
+    readers' acknowledgements (``wait_for_readers``) and the profile's 0.1 s heartbeat has the
+    reader ask for what it missed: the bag ends at the stop. Before, it ended 1.9-2.0 s early.
+    """
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "bag"
+    recorder = launch("recorder", params={"output": str(bag), "topics": ["/wind"],
+                                          "discovery_period_s": 0.1})
+    recorder.wait_for_output("recording to", timeout=30)
+    wind = launch("wind", params={"rate_hz": 1000.0})
+    recorder.wait_for_output("recording /wind", timeout=30)
+    time.sleep(1.0)
+    os.kill(recorder.pid, signal.SIGSTOP)
+    try:
+        time.sleep(2.0)
+        stopped_at = time.time()
+        wind.send(signal.SIGINT)
+        time.sleep(0.3)
+    finally:
+        os.kill(recorder.pid, signal.SIGCONT)
+    assert wind.wait(20) == 0, wind.output()
+    assert "not acknowledged" not in wind.output()
+    recorder.send(signal.SIGINT)
+    assert recorder.wait(30) == 0, recorder.output()
+    with AnyReader([bag]) as reader:
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                  for m in (reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages())]
+    assert max(stamps) > stopped_at - 0.1, f"the bag ends {stopped_at - max(stamps):.2f} s early"

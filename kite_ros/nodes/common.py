@@ -46,6 +46,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -627,11 +628,43 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
             side.stop()  # before any node goes: its thread may be in a callback
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
+        wait_for_readers(nodes)
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         signals.STOP.ignore()
     return signals.STOP.exit_code
+
+
+ACK_TIMEOUT_S = 2.0
+"""How long (s) a stopping process waits for its readers to acknowledge what it has published.
+
+A reliable writer repairs what its readers missed (a slow reader's full queue drops samples,
+which a NACK then asks for again) only while it exists: a node stopped while the recorder lagged
+took the samples of its last moments with it (a recorder stopped 2 s with SIGSTOP while the
+wind node published at 1 kHz, then the wind node stopped: the bag ended 2.0 s, then 1.9 s before
+the stop; in ``kite-scenario`` at load 8 the lqr run's commands ended 2.3 s of sim time early)."""
+
+
+def wait_for_readers(nodes: Sequence[Node], timeout: float = ACK_TIMEOUT_S) -> None:
+    """Wait until every reader has acknowledged every sample of the nodes' reliable publishers.
+
+    ``timeout`` s at most in all (DDS acknowledgements: the spin need not run); a warning names
+    the topics still waiting when the time is up (a reader stopped, or gone unnoticed).
+    """
+    deadline = time.monotonic() + timeout
+    waiting = []
+    for node in nodes:
+        for publisher in node.publishers:
+            if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            remaining = max(0.0, deadline - time.monotonic())
+            if not publisher.wait_for_all_acked(Duration(seconds=remaining)):
+                waiting.append(publisher.topic_name)
+    if waiting:
+        nodes[0].get_logger().warning(
+            f"stopping with samples not acknowledged by every reader after {timeout:g} s, on "
+            f"{', '.join(sorted(set(waiting)))}: a reader stopped or gone; they may be lost")
 
 
 SIDE_PAUSE_S = 0.0005
