@@ -1,4 +1,4 @@
-"""The bag writer's memory: what it keeps per file, and that a split releases it (pure, no ROS).
+"""The bag writer's memory: what it keeps per file, that a split frees it; the recorder's trim.
 
 A one-file MCAP must keep one Chunk Index record per chunk until its summary is written; a split
 bag finalises each file and must then hold only the current file's. Both are checked by the
@@ -8,12 +8,14 @@ the writer's code (mcap and ``kite_ros.recording``) may grow by the index and no
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import tracemalloc
 import weakref
 from pathlib import Path
 
 import mcap
+import pytest
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
 
@@ -124,3 +126,32 @@ def test_writer_memory_grows_by_the_index_alone(tmp_path):
     # both ends of the span are 5 chunks into a file.
     assert files == 8
     assert split_growth <= 6 * 512 + 2048, split_growth
+
+
+def test_the_recorders_trim_hands_the_heaps_free_pages_back():
+    """Blocks freed between live ones stay resident until ``release_free_heap`` (glibc's
+    ``malloc_trim(0)``) returns their pages: 40 MB of 1 kB blocks, 63 of each 64 freed."""
+    from kite_ros.nodes.recorder import _malloc_trim, release_free_heap
+
+    if _malloc_trim() is None:
+        pytest.skip("this C library has no malloc_trim")
+
+    def rss_kb() -> int:
+        status = Path("/proc/self/status").read_text().splitlines()
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+
+    libc = ctypes.CDLL(None)
+    libc.malloc.restype = ctypes.c_void_p
+    libc.free.argtypes = [ctypes.c_void_p]
+    libc.memset.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
+    blocks = [libc.malloc(1024) for _ in range(40_000)]
+    for block in blocks:
+        libc.memset(block, 1, 1024)  # touched: resident
+    for i, block in enumerate(blocks):
+        if i % 64:
+            libc.free(block)
+    before = rss_kb()
+    release_free_heap()
+    assert before - rss_kb() > 20_000  # most of the 39 MB freed (measured: 37 MB back)
+    for block in blocks[::64]:
+        libc.free(block)

@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import time
 from collections.abc import Mapping
@@ -165,6 +166,7 @@ class RecorderNode(KiteNode):
             raise ParameterError(f"output: {error}") from None
         self._tf_from: str | None = None
         self._unflushed = 0
+        self._next_trim = time.monotonic() + TRIM_PERIOD_S
         self.get_logger().info(f"recording to {self.config.output}")
         self._scan_graph()
         try:
@@ -297,6 +299,9 @@ class RecorderNode(KiteNode):
             except BagError as error:
                 self._stop_on(error)
             self._unflushed = 0
+        if time.monotonic() >= self._next_trim:
+            self._next_trim = time.monotonic() + TRIM_PERIOD_S
+            release_free_heap()
 
     def _stop_on(self, error: BagError) -> None:
         """A write failed (a full disk): one error line, no more writing, exit code 1.
@@ -352,6 +357,33 @@ class RecorderNode(KiteNode):
             super().destroy_node()
         finally:
             self.close_bag(name)
+
+
+TRIM_PERIOD_S = 60.0
+"""How often (s, steady time, at a flush) the recorder hands the C heap's free pages back.
+
+Measured (``bench/bench_recorder_memory.py``'s traffic, split every 60 s, 24 min, second half,
+load 5-8): a trim every 60 s, +5.3 ± 3.3 and +0.7 ± 2.1 kB/min, against +14.0 ± 0.4 and
++20.1 ± 0.5 kB/min without, in the same runs; a subscriber writing nothing, flat in both."""
+
+
+@functools.cache
+def _malloc_trim() -> Any:
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):  # a C library without it (musl, macOS)
+        return None
+
+
+def release_free_heap() -> None:
+    """Return the C heap's free pages to the system (glibc's ``malloc_trim(0)``; elsewhere none).
+
+    The chunk buffers (hundreds of kB, freed at each chunk) and the middleware's small blocks
+    share glibc's heap; the free pages between live blocks stay resident until trimmed.
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def main(args: list[str] | None = None) -> int:
