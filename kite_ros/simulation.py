@@ -6,6 +6,10 @@ advances it with :func:`kite_ros.model.rk4_step` (the scalar path), the
 (:class:`~kite_ros.actuator.Servo` on :class:`~kite_ros.actuator.ReelParams`), and reports
 what the flight is doing. Without a reel r stays at ``params.r``; with a ground winch
 (:class:`~kite_ros.winch.Winch`) the line length l follows it, otherwise l stays at ``params.l``.
+:meth:`KiteSimulation.advance` takes each step in one straight-line function traced from those
+(:func:`_physics_step`): the same floats as :meth:`~KiteSimulation.begin_step` and
+:meth:`~KiteSimulation.end_step`, without their calls (a step of the Table 1 kite: 32 → 27 µs of
+CPU, 47 → 40 µs with a winch, on a loaded 2-core machine).
 
 Flight states
 -------------
@@ -31,8 +35,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
-from kite_ros.actuator import BridleMotor, MotorParams, ReelParams, Servo, bridle_samples
+from kite_ros.actuator import (
+    BridleMotor,
+    MotorParams,
+    ReelParams,
+    Servo,
+    ServoParams,
+    bridle_samples,
+    servo_samples,
+)
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -44,7 +57,7 @@ from kite_ros.model import (
 )
 from kite_ros.model.integrate import TERMINAL_EVENTS
 from kite_ros.model.pose import Pose, kite_pose, line_anchor_point
-from kite_ros.model.scalar_math import SCALAR
+from kite_ros.model.scalar_math import SCALAR, Kernel, traced_kernel
 from kite_ros.winch import Winch, WinchParams
 
 __all__ = ["FlightSnapshot", "KiteSimulation"]
@@ -205,6 +218,8 @@ class KiteSimulation:
         self._winch_power = 0.0
         self._bridle = Bridle(delta, self.params.r,
                               l=None if self.winch is None else self.params.l)
+        #: The traced step (:func:`_physics_step`) and the parameters it was traced for.
+        self._kernel: tuple[tuple[Any, ...], Kernel | None] | None = None
 
     @property
     def t(self) -> float:
@@ -230,11 +245,70 @@ class KiteSimulation:
         """
         self.wind = float(wind)
         winds = (self.wind, self.wind, self.wind)
+        kernel = self._step_kernel()
         for _ in range(steps):
+            if kernel is not None and self.frozen is None and self._fused_step(kernel):
+                continue
             bridles = self.begin_step()
             if bridles is not None:
                 self.end_step(rk4_step(self.params, self.state, self.dt, bridles, winds),
                               bridles)
+
+    def _step_kernel(self) -> Kernel | None:
+        """The traced physics step of this kite and these servos (:func:`_physics_step`)."""
+        params, motor = self.params, self.motor.params
+        reel = None if self.reel is None else self.reel.params
+        winch = None if self.winch is None else self.winch.params
+        cached = self._kernel  # by identity: hashing the parameters costs more than a step
+        if cached is not None:
+            key = cached[0]
+            if key[0] is params and key[1] is motor and key[2] is reel and key[3] is winch:
+                return cached[1]
+        kernel = _physics_step(params, motor, reel, winch)
+        self._kernel = ((params, motor, reel, winch), kernel)
+        return kernel
+
+    def _fused_step(self, kernel: Kernel) -> bool:
+        """One physics step by ``kernel``: :meth:`begin_step` and :meth:`end_step` in one call.
+
+        False, with nothing changed, where the kernel raised (a math domain error of a
+        non-finite state, say): the step is then taken the long way, which stops on a
+        non-finite state before it evaluates the events, or raises as it always did.
+        """
+        motor, reel, winch = self.motor, self.reel, self.winch
+        try:
+            out = kernel(*self.state, motor.position, motor.rate, motor.command,
+                         *((self.params.r, 0.0, 0.0) if reel is None else
+                           (reel.position, reel.rate, reel.command)),
+                         *((0.0, 0.0) if winch is None else
+                           (winch.position, winch.rate, winch.command)),
+                         self.dt, self.wind)
+        except (ArithmeticError, ValueError):
+            return False
+        self.steps += 1
+        motor.position, motor.rate = out[4], out[5]
+        if reel is not None:
+            reel.position, reel.rate = out[7], out[8]
+        if winch is not None:
+            winch.position, winch.rate = out[10], out[11]
+        x0, x1, x2, x3 = out[0], out[1], out[2], out[3]
+        if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)
+                and math.isfinite(x3)):
+            self.frozen = "non-finite"
+        elif out[13] <= 0.0:  # TERMINAL_EVENTS, in their order
+            self.frozen = "zenith"
+        elif out[14] <= 0.0:
+            self.frozen = "ground"
+        else:
+            self.state = (x0, x1, x2, x3)
+            self._bridle = tuple.__new__(Bridle, (out[4], out[7], out[5], out[6], out[8], out[9],
+                                                  None if winch is None else out[10], out[11],
+                                                  out[12]))
+            if winch is not None:  # the line's work on the drum, by the trapezoid rule
+                power = out[15] * out[11]
+                self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
+                self._winch_power = power
+        return True
 
     def begin_step(self) -> tuple[Bridle, Bridle, Bridle] | None:
         """Start one physics step: the clock moves on and the motors advance.
@@ -303,3 +377,65 @@ class KiteSimulation:
             frozen=self.frozen, l=l, l_rate=0.0 if load is None else float(bridle.l_rate),
             winch_power=0.0 if load is None else load.power, winch_energy=self.winch_energy,
             winch_overloaded=load is not None and load.overloaded)
+
+
+def _physics_step(params: KiteParams, motor: ServoParams, reel: ServoParams | None,
+                  winch: ServoParams | None) -> Kernel | None:
+    """One physics step of :class:`KiteSimulation`, traced into one straight-line function.
+
+    The servo steps (:func:`~kite_ros.actuator.servo_samples`), the bridles they give, RK4
+    (:func:`~kite_ros.model.rk4_step`), the flight events at the step's end and, with a
+    winch, the line tension there: the functions ``begin_step`` and ``end_step`` call, with
+    the same inputs, traced as one (the tracer of :mod:`kite_ros.model.scalar_math`), so the
+    same operations on the same floats, without the calls between them.
+
+    Inputs: Γ, Γ̇, θ, θ̇; the motor's position, rate and command; the reel's (or r, ṙ, r̈ of the
+    fixed bridle: r, 0, 0); the winch's (or l̇, l̈ of the fixed line: 0, 0); dt (s) and the
+    wind (m/s). Outputs: the state at the step's end (4), the motor's, the reel's and the
+    line's (position, rate, accel) there (3 each; the fixed ones' inputs without a reel or a
+    winch), the zenith and ground events there and the tension (N; 0 without a winch).
+    None where the kite cannot be traced (:func:`~kite_ros.model.scalar_math.scalar_kernel`).
+    """
+    from kite_ros.compiled import CompileError, compiles
+
+    if type(params) is not KiteParams or not compiles(params.aero):
+        return None
+    arguments = ("g", "dg", "th", "dth", "m_position", "m_rate", "m_command",
+                 *(("r", "r_rate", "r_accel") if reel is None else
+                   ("r_position", "r_rate", "r_command")),
+                 *(("l_rate", "l_accel") if winch is None else
+                   ("l_position", "l_rate", "l_command")),
+                 "dt", "wind")
+
+    def build(symbol: Any, xp: Any) -> tuple[Any, ...]:
+        dt, wind = symbol("dt"), symbol("wind")
+        # The samples' types are bridle_samples' floats; here they are traced symbols.
+        delta: Any = servo_samples(motor, symbol("m_position"), symbol("m_rate"),
+                                   symbol("m_command"), dt, xp)
+        r: Any
+        if reel is None:
+            fixed = (symbol("r"), symbol("r_rate"), symbol("r_accel"))
+            r = (fixed, fixed, fixed)
+        else:
+            r = servo_samples(reel, symbol("r_position"), symbol("r_rate"), symbol("r_command"),
+                              dt, xp)
+        if winch is None:
+            line: Any = (None, symbol("l_rate"), symbol("l_accel"))
+            bridles = bridle_samples(delta, r, (line, line, line))
+            end = (symbol("l_rate"), symbol("l_rate"), symbol("l_accel"))
+        else:
+            samples: Any = servo_samples(winch, symbol("l_position"), symbol("l_rate"),
+                                    symbol("l_command"), dt, xp)
+            bridles = bridle_samples(delta, r, samples)
+            end = samples[2]
+        x = rk4_step(params, tuple(symbol(v) for v in arguments[:4]), dt, bridles,
+                     (wind, wind, wind), xp)
+        events = flight_events(params, x, bridles[2], wind, xp)
+        tension = 0.0 if winch is None else line_tension(params, x, bridles[2], wind, xp)
+        return (*x, *delta[2], *r[2], *end, events["zenith"], events["ground"], tension)
+
+    try:
+        return traced_kernel(("KiteSimulation step", params, motor, reel, winch), _physics_step,
+                             arguments, build)
+    except (CompileError, TypeError):  # a model that branches in Python; unhashable params
+        return None

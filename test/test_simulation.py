@@ -141,3 +141,61 @@ def test_a_reel_that_cannot_hold_the_kites_bridle_length_is_refused():
         KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams(r_min=1.1, r_max=1.3))
     with pytest.raises(ValueError, match="natural_frequency"):
         KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0, reel=ReelParams(natural_frequency=80.0))
+
+
+def _long_way(sim: KiteSimulation, steps: int, wind: float) -> None:
+    """``advance`` as the fleet takes its steps: begin_step, rk4_step, end_step."""
+    sim.wind = float(wind)
+    for _ in range(steps):
+        bridles = sim.begin_step()
+        if bridles is not None:
+            sim.end_step(rk4_step(sim.params, sim.state, sim.dt, bridles, (wind,) * 3), bridles)
+
+
+def _everything(sim: KiteSimulation) -> tuple:
+    servos = [s for s in (sim.motor, sim.reel, sim.winch) if s is not None]
+    return (sim.steps, sim.state, sim.bridle, sim.frozen, sim.winch_energy,
+            [(s.position, s.rate, s.command) for s in servos], sim.snapshot())
+
+
+@pytest.mark.parametrize("servos", ["motor", "reel", "winch", "reel and winch"])
+@pytest.mark.parametrize("start", [None, "zenith", "ground"])
+def test_advance_is_the_begin_and_end_steps_bit_for_bit(servos, start):
+    """``advance`` takes a step in one traced kernel: the same floats as the two halves."""
+    from kite_ros.winch import SMALL_GENERATOR
+
+    kwargs = {"reel": ReelParams() if "reel" in servos else None,
+              "winch": SMALL_GENERATOR if "winch" in servos else None}
+    state, wind = {None: (None, 7.0), "zenith": ((math.radians(85), 0.3, 0.1, 0.0), 12.0),
+                   "ground": ((math.radians(10), 0.0, 0.2, 0.0), 0.5)}[start]
+    fast, slow = (KiteSimulation(KITE, MOTOR, 0.01, DELTA, wind, state, **kwargs)
+                  for _ in range(2))
+    assert fast._step_kernel() is not None
+    for k, (steps, w) in enumerate([(1, wind), (7, wind + 0.4), (40, wind - 0.3)] * 8):
+        for sim in (fast, slow):
+            sim.motor.set_command(math.radians(30 + 40 * (k % 2)))
+            if sim.reel is not None:
+                sim.reel.set_command(0.8 + 0.4 * (k % 2))
+            if sim.winch is not None:
+                sim.winch.set_command(95.0 + 10.0 * (k % 2))
+        fast.advance(steps, w)
+        _long_way(slow, steps, w)
+        assert _everything(fast) == _everything(slow), (k, fast.frozen)
+    assert fast.frozen == start
+
+
+def test_a_step_the_kernel_cannot_take_is_taken_the_long_way(monkeypatch):
+    """A kernel that raises (a math domain error, say) changes nothing: the step is the model's."""
+    import kite_ros.simulation as simulation
+
+    def refusing(*args):
+        raise ValueError("math domain error")
+
+    monkeypatch.setattr(simulation, "_physics_step", lambda *args: refusing)
+    sim, reference = (KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0) for _ in range(2))
+    sim.motor.set_command(math.radians(40))
+    reference.motor.set_command(math.radians(40))
+    sim.advance(20, 7.3)
+    _long_way(reference, 20, 7.3)
+    assert _everything(sim) == _everything(reference)
+    assert sim.state != KiteSimulation(KITE, MOTOR, 0.01, DELTA, 7.0).state
