@@ -27,6 +27,7 @@ from kite_ros.model import (
     simulate,
     state_derivative,
 )
+from kite_ros.model.equilibrium import line_angle, pitch_balance
 from kite_ros.model.scalar_math import SCALAR, scalar_kernel
 
 #: The same functions as SCALAR, but not SCALAR: the model functions run their own bodies.
@@ -111,3 +112,19 @@ def test_clear_kernels_traces_the_model_again() -> None:
     scalar_math.clear_kernels()
     again = scalar_kernel(state_derivative, params, layout, True)
     assert again is not None and again is not first
+
+
+@pytest.mark.parametrize("name", sorted(KITES))
+def test_equilibrium_residuals_equal_the_model_bit_for_bit(name: str) -> None:
+    """eq. 23's residual and eq. 24's line angle, traced: the root finders' scalar refinement."""
+    params = KITES[name]
+    rng = random.Random(f"equilibrium-{name}")
+    for _ in range(2000):
+        theta, delta = rng.uniform(-math.pi, math.pi), rng.uniform(0.1, 1.5)
+        wind, r = rng.uniform(0.0, 20.0), rng.uniform(0.5, 1.5)
+        assert (pitch_balance(params, theta, delta, wind, r, SCALAR)
+                == pitch_balance(params, theta, delta, wind, r, GENERIC))
+        assert (pitch_balance(params, theta, delta, wind, xp=SCALAR)
+                == pitch_balance(params, theta, delta, wind, xp=GENERIC))
+        assert line_angle(params, theta, wind, SCALAR) == line_angle(params, theta, wind, GENERIC)
+    assert scalar_kernel(pitch_balance, params, ("float",) * 4, True, lambda v: (v,)) is not None

@@ -24,7 +24,7 @@ from kite_ros.model.checks import check_delta, check_line_angle, check_wind
 from kite_ros.model.dynamics import Bridle, com_position
 from kite_ros.model.memo import memoized
 from kite_ros.model.params import KiteParams
-from kite_ros.model.scalar_math import SCALAR
+from kite_ros.model.scalar_math import SCALAR, scalar_kernel
 
 __all__ = [
     "Equilibrium",
@@ -83,6 +83,10 @@ class Equilibrium:
         return np.array([self.gamma, 0.0, self.theta, 0.0])
 
 
+def _single(value: Any) -> tuple[Any]:
+    return (value,)
+
+
 def load_factor(params: KiteParams, wind: Any) -> Any:
     """β = ρ A W0² / (2 m g): dynamic-pressure force per unit C_N over the weight (eq. 25)."""
     return params.rho * params.A * np.square(wind) / (2.0 * params.m * params.g)
@@ -93,6 +97,11 @@ def pitch_balance(
 ) -> Any:
     """Residual of eq. 23 (dimensionless): zero at an equilibrium pitch θ (rad)."""
     r = params.r if r is None else r
+    if xp is SCALAR:  # this function traced into straight-line code (scalar_kernel)
+        kernel = scalar_kernel(pitch_balance, params, ("float", "float", "float", "float"),
+                               True, _single)
+        if kernel is not None:
+            return kernel(theta, delta, wind, r)[0]
     cn, xcop_over_c = params.aero.coefficients(theta, xp)
     sigma = (params.x_com - params.c * xcop_over_c) / r
     return xp.cos(delta - theta) + load_factor(params, wind) * (sigma - xp.cos(delta)) * cn
@@ -103,6 +112,10 @@ def line_angle(params: KiteParams, theta: Any, wind: Any, xp: Any = np) -> Any:
 
     Γ lies in (−90°, 90°) when the line is in traction (β C_N sin θ > 0), outside otherwise.
     """
+    if xp is SCALAR:  # traced, as pitch_balance
+        kernel = scalar_kernel(line_angle, params, ("float", "float"), True, _single)
+        if kernel is not None:
+            return kernel(theta, wind)[0]
     force = load_factor(params, wind) * params.aero.coefficients(theta, xp)[0]
     return xp.arctan2(force * xp.cos(theta) - 1.0, force * xp.sin(theta))
 
