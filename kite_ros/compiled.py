@@ -460,7 +460,11 @@ def _loop(model: Any) -> str:
 def _rows_source(model: Any) -> str:
     """:func:`flight_steps` traced: each a function of its inputs returning every row."""
     def every_row(build: _Build) -> Callable[[Callable[[str], Symbol], Any], tuple[Any, ...]]:
-        return lambda s, xp: tuple(build(s, xp)[row] for row in ROWS)
+        def rows(s: Callable[[str], Symbol], xp: Any) -> tuple[Any, ...]:
+            after = build(s, xp)  # once: a build per row traced the same lines 30 times over
+            return tuple(after[row] for row in ROWS)
+
+        return rows
 
     return "\n\n".join(trace(name, build, inputs, every_row(build))
                        for name, (inputs, build) in flight_steps(model).items())
