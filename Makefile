@@ -8,7 +8,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench mutate mutate-model mutate-control mutate-batch mutate-recording clean
+.PHONY: run test bench mutate mutate-model mutate-control mutate-batch mutate-recording \
+	mutate-wind mutate-lockstep $(patsubst mutate-%,recheck-%,$(MUTATE_STATES)) clean
 
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -40,21 +41,34 @@ mutate: $(STAMP)
 	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
-# model/ (or control/'s unscored files, control/batch.py, recording/) against its own fast
-# selection ([tool.mutmut-model], [tool.mutmut-control], [tool.mutmut-batch],
-# [tool.mutmut-recording] in pyproject.toml), in its own mutmut state: a copy of the tree in
+# model/ (or control/'s unscored files, control/batch.py, recording/, wind.py, lockstep.py)
+# against its own fast selection ([tool.mutmut-model], [tool.mutmut-control], …,
+# [tool.mutmut-lockstep] in pyproject.toml), in its own mutmut state: a copy of the tree in
 # mutants/model/ (mutants/control/, …) whose pyproject.toml has that table as [tool.mutmut], so
 # the main run's recorded results stay. One module's mutants:
 # make mutate-model MUTANTS='kite_ros.model.dynamics.*'; results: cd mutants/model && mutmut results
-mutate-model mutate-control mutate-batch mutate-recording: mutate-%: $(STAMP)
+MUTATE_STATES := mutate-model mutate-control mutate-batch mutate-recording mutate-wind mutate-lockstep
+$(MUTATE_STATES): mutate-%: mutants-copy-%
+	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
+	cd mutants/$* && $(CURDIR)/$(BIN)/mutmut results
+
+# The re-check loop (bench/mutants_recheck.py): mutmut's mutant generation alone, then each
+# mutant in a child forked from one process that collected TESTS, a time-out counted as killed:
+# make recheck-recording MUTANTS='kite_ros.recording.bag.*' TESTS='test/test_recording.py'
+# Verdicts: mutants/recording/recheck.tsv.
+RECHECK_STATES := $(patsubst mutate-%,recheck-%,$(MUTATE_STATES))
+$(RECHECK_STATES): recheck-%: mutants-copy-%
+	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py generate
+	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py check \
+		--out recheck.tsv $(MUTANTS) -- $(TESTS)
+
+mutants-copy-%: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
 	mkdir -p mutants/$*
 	tar -c --exclude=./.venv --exclude=./.git --exclude=./mutants --exclude=__pycache__ \
 		--exclude=./bags . | tar -x -C mutants/$*
 	sed -i -e 's/^\[tool\.mutmut\]$$/[tool.mutmut-all]/' -e 's/^\[tool\.mutmut-$*\]$$/[tool.mutmut]/' \
 		mutants/$*/pyproject.toml
-	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
-	cd mutants/$* && $(CURDIR)/$(BIN)/mutmut results
 
 clean:
 	rm -rf $(VENV) build *.egg-info mutants
