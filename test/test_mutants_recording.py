@@ -17,7 +17,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 
+from kite_ros.recording import bag as bag_module
+from kite_ros.recording.bag import BagReader, BagWriter, storage_plugin
 from kite_ros.recording.errors import BagError
 from kite_ros.recording.metadata import (
     BagMetadata,
@@ -299,3 +302,433 @@ def test_sizes_are_bytes_then_binary_units_to_one_decimal():
     assert [_human_size(n) for n in (0, 1023, 1024, 1536, 1024**2 - 1, 1024**2, 5 * 1024**3,
                                      1024**4)] == [
         "0 B", "1023 B", "1.0 KiB", "1.5 KiB", "1024.0 KiB", "1.0 MiB", "5.0 GiB", "1024.0 GiB"]
+
+
+# --- bag.py: the writer's checks, its files and their spans, split bags (small and fast) ---
+
+STRING = "std_msgs/msg/String"
+
+
+def _two_plugins(monkeypatch):
+    """The storage table with a second row, a copy of MCAP's under another name and extension."""
+    import dataclasses
+
+
+    copy = dataclasses.replace(bag_module.MCAP, identifier="mcap_copy", extension=".mcx")
+    monkeypatch.setitem(bag_module.STORAGE_PLUGINS, copy.identifier, copy)
+    return copy
+
+
+def test_an_unknown_storage_names_every_supported_one(tmp_path, monkeypatch):
+    _two_plugins(monkeypatch)
+    with pytest.raises(BagError) as caught:
+        storage_plugin("sqlite3")
+    assert str(caught.value) == "storage 'sqlite3' is not supported (supported: mcap, mcap_copy)"
+    (tmp_path / "run.db3").write_bytes(b"")
+    with pytest.raises(BagError) as caught:
+        BagReader(tmp_path / "run.db3")
+    assert str(caught.value) == (f"{tmp_path / 'run.db3'}: not a storage file of a supported "
+                                 "format (.mcap, .mcx)")
+
+
+def test_the_writer_refuses_a_negative_limit_and_a_path_that_is_taken(tmp_path):
+    for limits in ({"max_bag_size": -1}, {"max_bag_duration_ns": -1}):
+        with pytest.raises(BagError) as caught:
+            BagWriter(tmp_path / "negative", **limits)
+        assert str(caught.value) == (f"{tmp_path / 'negative'}: max_bag_size and "
+                                     "max_bag_duration must be >= 0")
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    for taken in ("file", "full"):
+        with pytest.raises(BagError) as caught:
+            BagWriter(tmp_path / taken)
+        assert str(caught.value) == (f"{tmp_path / taken} exists already and is not an empty "
+                                     "directory")
+
+
+def test_the_writer_takes_an_empty_directory_and_makes_missing_parents(tmp_path):
+    (tmp_path / "empty").mkdir()
+    for path in (tmp_path / "empty", tmp_path / "a" / "b" / "run"):
+        with BagWriter(path) as writer:
+            assert (writer.max_bag_size, writer.max_bag_duration_ns) == (0, 0)
+        assert {p.name for p in path.iterdir()} == {f"{path.name}_0.mcap", "metadata.yaml"}
+    with BagWriter(tmp_path / "limits", max_bag_size=5, max_bag_duration_ns=7) as writer:
+        assert (writer.max_bag_size, writer.max_bag_duration_ns) == (5, 7)
+
+
+def test_an_empty_bag_and_one_from_log_time_0_start_at_0(tmp_path):
+    with BagWriter(tmp_path / "empty") as writer:
+        writer.add_topic("/status", STRING)
+    metadata = writer.metadata()
+    assert (metadata.starting_time_ns, metadata.duration_ns, metadata.message_count) == (0, 0, 0)
+    assert metadata.files == [FileInformation("empty_0.mcap", 0, 0, 0)]
+    with BagWriter(tmp_path / "zero") as writer:
+        writer.add_topic("/status", STRING)
+        for log_ns in (5, 0, 9):
+            writer.write("/status", b"\x00\x01\x00\x00", log_ns)
+    metadata = writer.metadata()
+    assert (metadata.starting_time_ns, metadata.duration_ns) == (0, 9)
+    assert metadata.files == [FileInformation("zero_0.mcap", 0, 9, 3)]
+    with BagReader(tmp_path / "zero") as reader:  # no publish time given: 0
+        assert [(m.log_time_ns, m.publish_time_ns) for m in reader.messages()] == [
+            (0, 0), (5, 0), (9, 0)]
+
+
+def test_a_topics_serialization_format_is_kept(tmp_path):
+    with BagWriter(tmp_path / "run") as writer:
+        assert writer.add_topic("/status", STRING, serialization_format="json"
+                                ).serialization_format == "json"
+        writer.write("/status", b"{}", 1)
+    with BagReader(tmp_path / "run") as reader:
+        assert reader.topic("/status").metadata.serialization_format == "json"
+
+
+def _split_by(path, times, **limits):
+    """A bag of two topics (the second never written) split by ``limits``; its metadata."""
+    with BagWriter(path, chunk_size=1, **limits) as writer:
+        writer.add_topic("/status", STRING)
+        writer.add_topic("/quiet", "std_msgs/msg/Float64")
+        for log_ns in times:
+            writer.write("/status", log_ns.to_bytes(8, "little"), log_ns, log_ns - 1)
+    return writer.metadata()
+
+
+def _check_split(path, metadata, files):
+    """The bag's files, each a complete MCAP with both topics, as ``files`` lists them."""
+    assert metadata.files == files
+    assert metadata.relative_file_paths == [f.path for f in files]
+    assert BagMetadata.read(path) == metadata
+    for file in files:
+        with open(path / file.path, "rb") as stream:
+            summary = make_reader(stream, validate_crcs=True).get_summary()
+            assert sorted(c.topic for c in summary.channels.values()) == ["/quiet", "/status"]
+            assert summary.statistics.message_count == file.message_count
+            assert next(iter(summary.metadata_indexes)).name == "rosbag2"
+    with BagReader(path) as reader:
+        assert [(m.log_time_ns, m.publish_time_ns, m.data) for m in reader.messages()] == [
+            (t, t - 1, t.to_bytes(8, "little")) for file in files
+            for t in range(file.starting_time_ns, file.starting_time_ns + file.duration_ns + 1)
+            if t in TIMES]
+
+
+TIMES = (10, 11, 19, 20, 29, 30, 31)
+
+
+def test_a_bag_splits_when_a_message_is_max_bag_duration_after_the_files_first(tmp_path):
+    metadata = _split_by(tmp_path / "run", TIMES, max_bag_duration_ns=10)
+    _check_split(tmp_path / "run", metadata, [
+        FileInformation("run_0.mcap", 10, 9, 3), FileInformation("run_1.mcap", 20, 9, 2),
+        FileInformation("run_2.mcap", 30, 1, 2)])
+    assert (metadata.starting_time_ns, metadata.duration_ns, metadata.message_count) == (10, 21, 7)
+
+
+def test_a_bag_splits_when_its_file_has_reached_max_bag_size(tmp_path):
+    # chunk_size=1: each message is a chunk, written at once, so the size after the first
+    # message of a file is the same in every file; at exactly that size the file is full.
+    with BagWriter(tmp_path / "probe", chunk_size=1) as probe:
+        probe.add_topic("/status", STRING)
+        probe.add_topic("/quiet", "std_msgs/msg/Float64")
+        probe.write("/status", (10).to_bytes(8, "little"), 10, 9)
+        one = probe._storage.size
+    metadata = _split_by(tmp_path / "run", TIMES[:3], max_bag_size=one)
+    _check_split(tmp_path / "run", metadata, [
+        FileInformation("run_0.mcap", 10, 0, 1), FileInformation("run_1.mcap", 11, 0, 1),
+        FileInformation("run_2.mcap", 19, 0, 1)])
+    metadata = _split_by(tmp_path / "bigger", TIMES[:3], max_bag_size=one + 1)
+    assert [f.message_count for f in metadata.files] == [2, 1]
+
+
+def test_a_split_bag_reads_as_one(tmp_path):
+    with BagWriter(tmp_path / "run", chunk_size=1, max_bag_duration_ns=3) as writer:
+        for topic in ("/a", "/b"):
+            writer.add_topic(topic, STRING)
+        for log_ns in range(1, 7):
+            for topic in ("/a", "/b"):
+                writer.write(topic, topic.encode() + bytes([log_ns]), log_ns)
+    assert [f.message_count for f in writer.metadata().files] == [6, 6]
+    with BagReader(tmp_path / "run") as reader:
+        assert (reader.message_count, reader.start_time_ns, reader.end_time_ns) == (12, 1, 6)
+        assert [(t.name, t.message_count) for t in reader.topics] == [("/a", 6), ("/b", 6)]
+        for selected in (["/b"], ["/a"], ["/a", "/b"]):
+            assert [(m.topic, m.log_time_ns) for m in reader.messages(selected)] == [
+                (topic, t) for t in range(1, 7) for topic in ("/a", "/b") if topic in selected]
+        with pytest.raises(BagError) as caught:
+            reader.messages(["/c"])
+        assert str(caught.value) == f"{tmp_path / 'run'}: no topic /c (the bag has: /a, /b)"
+
+
+def test_an_empty_bag_reads_as_empty_from_its_directory_and_its_file(tmp_path):
+    BagWriter(tmp_path / "empty").close()
+    for path in (tmp_path / "empty", tmp_path / "empty" / "empty_0.mcap"):
+        with BagReader(path) as reader:
+            assert (reader.message_count, reader.start_time_ns, reader.end_time_ns,
+                    reader.duration_ns, reader.topics) == (0, 0, 0, 0, [])
+            assert list(reader.messages()) == []
+            with pytest.raises(BagError) as caught:
+                reader.topic("/a")
+            assert str(caught.value) == f"{path}: no topic /a (the bag has: none)"
+            assert (reader.metadata is None) == path.is_file()
+
+
+def test_a_closed_bag_takes_no_topic_and_closes_again_as_it_was(tmp_path):
+    writer = BagWriter(tmp_path / "run")
+    writer.add_topic("/a", STRING)
+    first = writer.close()
+    with pytest.raises(BagError) as caught:
+        writer.add_topic("/b", STRING)
+    assert str(caught.value) == f"{tmp_path / 'run'}: bag is closed"
+    (tmp_path / "run" / "metadata.yaml").unlink()
+    assert writer.close() == first
+    assert not (tmp_path / "run" / "metadata.yaml").exists()  # not written a second time
+
+
+def test_a_full_disk_fails_the_bag_which_then_writes_nothing(tmp_path, monkeypatch):
+    import errno
+
+    from kite_ros.recording import storage_mcap
+    from kite_ros.recording.errors import StorageWriteError
+
+    writer = BagWriter(tmp_path / "run", chunk_size=1)
+    writer.add_topic("/a", STRING)
+    writer.write("/a", b"kept", 1)
+    size = writer._storage.size
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(storage_mcap.os, "write", full)
+    message = f"cannot write {tmp_path / 'run' / 'run_0.mcap'}: No space left on device"
+    with pytest.raises(StorageWriteError) as caught:
+        writer.write("/a", b"lost", 2)
+    assert str(caught.value) == message and writer.failed is caught.value
+    for call in (lambda: writer.write("/a", b"lost", 3), writer.flush, writer.split,
+                 lambda: writer.add_topic("/b", STRING)):
+        with pytest.raises(StorageWriteError) as again:
+            call()
+        assert again.value is caught.value
+    monkeypatch.undo()
+    assert writer.close().message_count == 1  # no error: the bag is left as it is
+    assert writer.close().message_count == 1
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["run_0.mcap"]
+    assert (tmp_path / "run" / "run_0.mcap").stat().st_size == size
+
+
+# --- bag.recover and storage_mcap.salvage on small files, every count of the report ---
+
+PROFILES = QosProfiles((ODD,))
+
+
+def _chunks(path):
+    """[(start offset, end offset, [(topic, log_ns, publish_ns, data)])] of each chunk."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+        topic_of = {cid: ch.topic for cid, ch in summary.channels.items()}
+        out = []
+        for index in summary.chunk_indexes:
+            stream.seek(index.chunk_start_offset + 9)
+            records = breakup_chunk(Chunk.read(ReadDataStream(stream)))
+            out.append((index.chunk_start_offset, index.chunk_start_offset + index.chunk_length,
+                        [(topic_of[r.channel_id], r.log_time, r.publish_time, r.data)
+                         for r in records if isinstance(r, Message)]))
+    return out
+
+
+def _small_bag(path, times, **options):
+    """Two topics, /a (ODD's QoS, a hash given) and /b, one message of each at every time."""
+    with BagWriter(path, chunk_size=1, compression="none", **options) as writer:
+        writer.add_topic("/a", STRING, PROFILES, type_description_hash="RIHS01_aa")
+        writer.add_topic("/b", "std_msgs/msg/Float64")
+        for log_ns in times:
+            for topic in ("/a", "/b"):
+                writer.write(topic, topic.encode() + log_ns.to_bytes(4, "little"), log_ns,
+                             log_ns - 7)
+    return writer
+
+
+def _damage(path, chunk):
+    """Flip one byte of the last message in ``chunk`` (start, end, …): its CRC fails."""
+    data = bytearray(path.read_bytes())
+    data[chunk[1] - 1] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_recover_rebuilds_a_cut_file_in_place_with_every_topic_as_it_was(tmp_path):
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 20))
+    file = bag / "run_0.mcap"
+    chunks = _chunks(file)
+    kept = [m for *_, messages in chunks[:6] for m in messages]
+    _damage(file, chunks[2])
+    lost = chunks[2][2]
+    cut = chunks[6][0] + 5
+    file.write_bytes(file.read_bytes()[:cut])
+    (bag / "metadata.yaml").unlink()
+    report = bag_module.recover(bag, compression="none")
+    expected = [m for m in kept if m not in lost]
+    assert (report.bag, report.recovered_messages, report.damaged_chunks,
+            report.truncated_at, report.originals) == (
+        bag, len(expected), 1, chunks[6][0], [bag / "run_0.mcap.orig"])
+    assert report.complete_chunks == 5
+    assert report.topics == {"/a": sum(m[0] == "/a" for m in expected),
+                             "/b": sum(m[0] == "/b" for m in expected)}
+    assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml", "run_0.mcap",
+                                                     "run_0.mcap.orig"]
+    assert (bag / "run_0.mcap.orig").stat().st_size == cut
+    with BagReader(bag) as reader:
+        assert [(m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                for m in reader.messages()] == expected
+        a, b = reader.topics
+        assert (a.name, a.type, a.metadata.offered_qos_profiles,
+                a.metadata.type_description_hash) == ("/a", STRING, PROFILES, "RIHS01_aa")
+        assert (b.name, b.type, b.metadata.offered_qos_profiles) == (
+            "/b", "std_msgs/msg/Float64", QosProfiles())
+        assert reader.definitions()[STRING] == message_definition(STRING)
+    with open(bag / "run_0.mcap", "rb") as stream:  # the compression asked for
+        summary = make_reader(stream).get_summary()
+        assert {index.compression for index in summary.chunk_indexes} == {""}
+
+
+def test_recover_sums_the_report_over_a_split_bags_files(tmp_path):
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 16), max_bag_duration_ns=3)
+    files = [bag / "run_0.mcap", bag / "run_1.mcap"]
+    chunks = [_chunks(file) for file in files]
+    assert [len(c) for c in chunks] == [6, 6]
+    _damage(files[0], chunks[0][1])
+    _damage(files[1], chunks[1][4])
+    cut = chunks[0][5][0] + 2  # the first file cut in its last chunk, the second one whole
+    files[0].write_bytes(files[0].read_bytes()[:cut])
+    (bag / "metadata.yaml").unlink()
+    output = tmp_path / "out"
+    report = bag_module.recover(bag, output=output)
+    intact = chunks[0][:1] + chunks[0][2:5] + chunks[1][:4] + chunks[1][5:]
+    expected = [m for *_, messages in intact for m in messages]
+    assert (report.bag, report.originals, report.recovered_messages, report.complete_chunks,
+            report.damaged_chunks, report.truncated_at) == (
+        output, files, len(expected), len(intact), 2, chunks[0][5][0])
+    assert report.topics == {"/a": sum(m[0] == "/a" for m in expected),
+                             "/b": sum(m[0] == "/b" for m in expected)}
+    assert sorted(p.name for p in bag.iterdir()) == ["run_0.mcap", "run_1.mcap"]
+    with BagReader(output) as reader:
+        assert reader.storage_paths == [output / "out_0.mcap"]
+        assert [(m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                for m in reader.messages()] == expected
+
+
+def test_recover_refuses_a_staging_directory_or_originals_left_behind(tmp_path):
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 13))
+    (bag / ".recovering").mkdir()
+    with pytest.raises(BagError) as caught:
+        bag_module.recover(bag)
+    assert str(caught.value) == f"{bag / '.recovering'} exists: remove it first"
+    (bag / ".recovering").rmdir()
+    (bag / "run_0.mcap.orig").write_bytes(b"")
+    with pytest.raises(BagError) as caught:
+        bag_module.recover(bag)
+    assert str(caught.value) == (f"{bag / 'run_0.mcap.orig'} exists: a recovery was started "
+                                 "before; move it away first")
+
+
+def test_a_failed_recovery_leaves_an_empty_output_it_was_given_and_removes_one_it_made(tmp_path):
+    bag = tmp_path / "run"
+    bag.mkdir()
+    (bag / "run_0.mcap").write_bytes(MAGIC_BYTES)  # a header, then nothing
+    for made in (False, True):
+        output = tmp_path / f"out{made}"
+        if not made:
+            output.mkdir()
+        with pytest.raises(BagError) as caught:
+            bag_module.recover(bag, output=output)
+        assert str(caught.value) == f"{bag / 'run_0.mcap'}: no intact topic or message to recover"
+        assert output.exists() is not made
+        if not made:
+            assert list(output.iterdir()) == []
+    with pytest.raises(BagError):
+        bag_module.recover(bag)
+    assert sorted(p.name for p in bag.iterdir()) == ["run_0.mcap"]
+
+
+MAGIC_BYTES = bytes([137, 77, 67, 65, 80, 48, 13, 10])
+
+
+# --- cli.py: kite-bag info's whole text, the Clock decoding's edges, check and recover ---
+
+CLOCK = "rosgraph_msgs/msg/Clock"
+WALL0 = 1_700_000_000_123_456_789  # Nov 14 2023 22:13:20.123 UTC
+
+
+def _clock(ns, order="little"):
+    """A CDR Clock: the encapsulation header of ``order``, then int32 sec, uint32 nanosec."""
+    sec, nanosec = divmod(ns, 10**9)
+    header = b"\x00\x01\x00\x00" if order == "little" else b"\x00\x00\x00\x00"
+    return (header + sec.to_bytes(4, order, signed=True)
+            + nanosec.to_bytes(4, order))
+
+
+def test_a_stamp_is_utc_to_the_millisecond_and_the_nanoseconds_since_the_epoch(monkeypatch):
+    import time
+
+    from kite_ros.recording.cli import _stamp
+
+    monkeypatch.setenv("TZ", "Asia/Tokyo")  # not the machine's zone: UTC all the same
+    time.tzset()
+    try:
+        assert _stamp(WALL0) == "Nov 14 2023 22:13:20.123 (1700000000.123456789)"
+        # 0.999999999 s is 1.000000 s as a float's microseconds: the second is not rounded up
+        assert _stamp(999_999_999) == "Jan 01 1970 00:00:00.999 (0.999999999)"
+        assert _stamp(WALL0 + 876_543_210) == "Nov 14 2023 22:13:20.999 (1700000000.999999999)"
+    finally:
+        monkeypatch.undo()
+        time.tzset()
+
+
+def test_kite_bag_info_prints_ros2_bag_infos_text(tmp_path, monkeypatch, capsys):
+    from kite_ros.recording.cli import _human_size, main
+
+    monkeypatch.setenv("ROS_DISTRO", "jazzy")
+    bag = tmp_path / "run"
+    with BagWriter(bag, max_bag_duration_ns=10**9) as writer:
+        writer.add_topic(CLOCK_TOPIC, CLOCK)
+        writer.add_topic("/kite/altitude", "std_msgs/msg/Float64")
+        for k in range(3):  # sim time 1.5 s, 2.0 s, 2.5 s at 1.2 s of wall time each
+            writer.write(CLOCK_TOPIC, _clock(1_500_000_000 + k * 500_000_000),
+                         WALL0 + k * 1_200_000_000)
+        writer.write("/kite/altitude", bytes(12), WALL0 + 5)
+    size = _human_size(sum(p.stat().st_size for p in writer.storage_paths))
+    assert main(["info", str(bag)]) == 0
+    assert capsys.readouterr().out == (
+        "Files:             run_0.mcap\n"
+        "                   run_1.mcap\n"
+        "                   run_2.mcap\n"
+        f"Bag size:          {size}\n"
+        "Storage id:        mcap\n"
+        "ROS Distro:        jazzy\n"
+        "Duration:          2.400000000s\n"
+        "Sim duration:      1.000000000s (/clock 1.500000000 s to 2.500000000 s; Duration is "
+        "wall clock)\n"
+        "Start:             Nov 14 2023 22:13:20.123 (1700000000.123456789)\n"
+        "End:               Nov 14 2023 22:13:22.523 (1700000002.523456789)\n"
+        "Messages:          4\n"
+        "Topic information: Topic: /clock         | Type: rosgraph_msgs/msg/Clock | Count: 3 | "
+        "Serialization Format: cdr\n"
+        "                   Topic: /kite/altitude | Type: std_msgs/msg/Float64 | Count: 1 | "
+        "Serialization Format: cdr\n")
+    assert main(["info", str(bag / "run_1.mcap")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "Files:             run_1.mcap"
+    assert lines[3] == "ROS Distro:        unknown"  # a storage file alone has no metadata
+    assert lines[5] == ("Sim duration:      0.000000000s (/clock 2.000000000 s to 2.000000000 s; "
+                        "Duration is wall clock)")
+    BagWriter(tmp_path / "empty").close()
+    assert main(["info", str(tmp_path / "empty")]) == 0
+    assert capsys.readouterr().out.splitlines()[-2:] == ["Messages:          0",
+                                                         "Topic information: "]
+
+
+CLOCK_TOPIC = "/clock"

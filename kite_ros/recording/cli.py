@@ -31,7 +31,8 @@ def _human_size(size: float) -> str:
 
 
 def _stamp(ns: int) -> str:
-    when = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc)
+    # whole seconds: ns / 1e9 rounds to microseconds, and x.9999995 s would print as x + 1
+    when = datetime.fromtimestamp(ns // 10**9, tz=timezone.utc)
     milliseconds = (ns // 1_000_000) % 1000
     return f"{when:%b %d %Y %H:%M:%S}.{milliseconds:03d} ({ns // 10**9}.{ns % 10**9:09d})"
 
