@@ -8,6 +8,9 @@ The message definitions of a type that ships only ``.idl`` files, as rosbag2 wri
 (``ros2idl``: each file after its delimiter, the includes after the file that includes them).
 ``metadata.yaml`` as rosbag2 (yaml-cpp) writes it: block style, keys in rosbag2's order,
 sequences indented under their key, no line folded, an empty map as ``~``.
+The bag writer's checks and its files' spans, split bags by size and by time (small: one
+message a chunk), a full disk, ``recover``'s report on cut and damaged files counted from the
+files' own chunk indexes, and ``kite-bag info``'s whole text.
 """
 
 from __future__ import annotations
@@ -732,3 +735,99 @@ def test_kite_bag_info_prints_ros2_bag_infos_text(tmp_path, monkeypatch, capsys)
 
 
 CLOCK_TOPIC = "/clock"
+
+
+def test_a_clock_is_refused_unless_its_header_is_cdrs_and_its_nanoseconds_are_under_a_second():
+    from kite_ros.recording.cli import clock_ns
+
+    body = (7).to_bytes(4, "little") + (5).to_bytes(4, "little")
+    for header in (b"\x00\x02\x00\x00", b"\x01\x01\x00\x00", b"\x01\x00\x00\x00"):
+        with pytest.raises(BagError) as caught:
+            clock_ns(header + body)
+        assert str(caught.value) == "/clock: 12-byte message is not a CDR Clock"
+    assert clock_ns(b"\x00\x01\x07\x00" + body) == 7 * 10**9 + 5  # options: any bytes
+    for order in ("little", "big"):
+        assert clock_ns(_clock(-3 * 10**9 + 999_999_999, order)) == -2_000_000_001
+        header = b"\x00\x01\x00\x00" if order == "little" else b"\x00\x00\x00\x00"
+        for nanosec in (10**9, 2**31, 2**32 - 1):  # uint32: never negative
+            with pytest.raises(BagError) as caught:
+                clock_ns(header + bytes(4) + nanosec.to_bytes(4, order))
+            assert str(caught.value) == f"/clock: nanosec {nanosec} out of range"
+
+
+def test_the_sim_duration_needs_a_clock_topic_of_clocks_with_a_message(tmp_path, capsys):
+    from kite_ros.recording.cli import main
+
+    cases = {"other_name": [("/sim_clock", CLOCK, _clock(10**9))],
+             "other_type": [(CLOCK_TOPIC, "std_msgs/msg/Float64", bytes(12))],
+             "no_message": [(CLOCK_TOPIC, CLOCK, None)]}
+    for name, topics in cases.items():
+        with BagWriter(tmp_path / name) as writer:
+            for topic, type_name, data in topics:
+                writer.add_topic(topic, type_name)
+                if data is not None:
+                    writer.write(topic, data, WALL0)
+        assert main(["info", str(tmp_path / name)]) == 0
+        assert "Sim duration" not in capsys.readouterr().out, name
+
+
+def _help(capsys, *argv):
+    from kite_ros.recording.cli import main
+
+    with pytest.raises(SystemExit) as caught:
+        main([*argv, "--help"])
+    assert caught.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_kite_bags_help_names_the_command_its_verbs_and_their_arguments(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "100")  # argparse wraps at the terminal's width
+    assert _help(capsys) == (
+        "usage: kite-bag [-h] {info,check,recover} ...\n\n"
+        "``kite-bag``: inspect and repair bags from the command line.\n\n"
+        "positional arguments:\n  {info,check,recover}\n"
+        "    info                print a bag's topics, counts and time range\n"
+        "    check               read every message, verifying chunk CRCs\n"
+        "    recover             rebuild a bag cut short, from its complete chunks\n\n"
+        "options:\n  -h, --help            show this help message and exit\n")
+    for verb in ("info", "check"):
+        assert _help(capsys, verb) == (
+            f"usage: kite-bag {verb} [-h] bag\n\npositional arguments:\n"
+            "  bag         bag directory (or its .mcap file)\n\n"
+            "options:\n  -h, --help  show this help message and exit\n")
+    assert _help(capsys, "recover") == (
+        "usage: kite-bag recover [-h] [--compression {zstd,lz4,none}] [--output DIR] bag\n\n"
+        "positional arguments:\n  bag                   bag directory (or its .mcap file)\n\n"
+        "options:\n  -h, --help            show this help message and exit\n"
+        "  --compression {zstd,lz4,none}\n"
+        "  --output DIR          write the recovered bag to this new directory and leave the "
+        "original as it\n                        is (default: in place, the original kept as "
+        "*.orig)\n")
+
+
+def test_kite_bag_check_and_recover_say_what_they_did(tmp_path, capsys):
+    from kite_ros.recording.cli import main
+
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 14))
+    assert main(["check", str(bag)]) == 0
+    assert capsys.readouterr().out == f"{bag}: 8 messages, all chunks intact\n"
+    file = bag / "run_0.mcap"
+    chunks = _chunks(file)
+    file.write_bytes(file.read_bytes()[:chunks[-1][0] + 3])
+    (bag / "metadata.yaml").unlink()
+    kept = sum(len(messages) for *_, messages in chunks[:-1])
+    assert main(["recover", str(bag), "--output", str(tmp_path / "out")]) == 0
+    assert capsys.readouterr().out == (
+        f"recovered {kept} messages on 2 topics from {len(chunks) - 1} complete chunks (file "
+        f"cut at byte {chunks[-1][0]}; 0 damaged chunks skipped) into {tmp_path / 'out'}; "
+        "original left as it was\n")
+    whole = len(_chunks(tmp_path / "out" / "out_0.mcap"))
+    assert main(["recover", str(tmp_path / "out" / "out_0.mcap"), "--compression", "lz4"]) == 0
+    assert capsys.readouterr().out == (
+        f"recovered {kept} messages on 2 topics from {whole} complete chunks (file "
+        f"ended on a record boundary; 0 damaged chunks skipped) into {tmp_path / 'out'}; "
+        "original kept as out_0.mcap.orig\n")
+    with open(tmp_path / "out" / "out_0.mcap", "rb") as stream:
+        summary = make_reader(stream).get_summary()
+        assert {index.compression for index in summary.chunk_indexes} == {"lz4"}
