@@ -35,10 +35,11 @@ from kite_ros.recording.msgdefs import (
     DELIMITER,
     ENCODING_IDL,
     DefinitionNotFoundError,
+    MessageDefinition,
     message_definition,
     share_prefixes,
 )
-from kite_ros.recording.protocol import TopicMetadata
+from kite_ros.recording.protocol import BagMessage, SalvageReport, TopicMetadata
 from kite_ros.recording.qos import DURATION_INFINITE_NS, QosProfile, QosProfiles
 
 #: rmw's enums in order (rmw/types.h): the integers a metadata file of version 8 stores.
@@ -831,3 +832,152 @@ def test_kite_bag_check_and_recover_say_what_they_did(tmp_path, capsys):
     with open(tmp_path / "out" / "out_0.mcap", "rb") as stream:
         summary = make_reader(stream).get_summary()
         assert {index.compression for index in summary.chunk_indexes} == {"lz4"}
+
+
+# --- storage_mcap.py: the writer's and reader's errors, unbuffered writes, salvage's edges ---
+
+
+def test_the_mcap_writer_refuses_a_compression_a_chunk_size_and_a_path_it_cannot_take(tmp_path):
+    from kite_ros.recording.storage_mcap import McapStorageWriter
+
+    for options, message in (
+            ({"compression": "gzip"},
+             "compression must be one of ['lz4', 'none', 'zstd'], got 'gzip'"),
+            ({"chunk_size": 0}, "chunk_size must be positive, got 0"),
+            ({"chunk_size": -5}, "chunk_size must be positive, got -5")):
+        with pytest.raises(BagError) as caught:
+            McapStorageWriter(tmp_path / "a.mcap", **options)
+        assert str(caught.value) == message
+        assert not (tmp_path / "a.mcap").exists()
+    McapStorageWriter(tmp_path / "a.mcap", chunk_size=1).close("")
+    with pytest.raises(BagError) as caught:
+        McapStorageWriter(tmp_path / "a.mcap")
+    assert str(caught.value) == f"{tmp_path / 'a.mcap'} exists already"
+    with pytest.raises(BagError) as caught:
+        McapStorageWriter(tmp_path / "none" / "a.mcap")
+    assert str(caught.value) == (f"cannot create {tmp_path / 'none' / 'a.mcap'}: No such file "
+                                 "or directory")
+
+
+def test_a_write_the_kernel_takes_in_pieces_is_written_whole(tmp_path, monkeypatch):
+    from kite_ros.recording import storage_mcap
+
+    real = storage_mcap.os.write
+    sizes = []
+
+    def seven_bytes_at_a_time(fd, data):
+        sizes.append(len(data))
+        return real(fd, bytes(data[:7]))
+
+    monkeypatch.setattr(storage_mcap.os, "write", seven_bytes_at_a_time)
+    writer = _small_bag(tmp_path / "run", range(10, 13))
+    monkeypatch.undo()
+    assert max(sizes) > 7  # the writes were longer than the pieces
+    assert writer.metadata().message_count == 6
+    with BagReader(tmp_path / "run") as reader:
+        assert [m.log_time_ns for m in reader.messages()] == [10, 10, 11, 11, 12, 12]
+    assert (tmp_path / "run" / "run_0.mcap").stat().st_size == writer._storage._file.tell()
+
+
+def test_the_mcap_reader_names_a_missing_a_foreign_a_cut_and_an_unfinished_file(tmp_path):
+    from kite_ros.recording.storage_mcap import MAGIC, McapStorageReader
+
+    missing = tmp_path / "missing.mcap"
+    with pytest.raises(BagError) as caught:
+        McapStorageReader(missing)
+    assert str(caught.value) == f"cannot open {missing}: No such file or directory"
+    cut = ("truncated MCAP file (no footer); 'kite-bag recover' rebuilds it from its complete "
+           "chunks")
+    _small_bag(tmp_path / "run", range(10, 12))
+    whole = (tmp_path / "run" / "run_0.mcap").read_bytes()
+    for name, data, message in (
+            ("foreign", b"PK\x03\x04" + whole[4:], "not an MCAP file (bad magic)"),
+            ("empty", b"", "not an MCAP file (bad magic)"),
+            ("magic", MAGIC, cut), ("magic_twice", MAGIC + MAGIC[:7] + b"\x00", cut),
+            ("cut", whole[:-1], cut)):
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(data)
+        with pytest.raises(BagError) as caught:
+            McapStorageReader(path)
+        assert str(caught.value) == f"{path}: {message}", name
+    two = tmp_path / "two.mcap"  # header magic, footer magic, nothing between: mcap refuses it
+    two.write_bytes(MAGIC + MAGIC)
+    with pytest.raises(BagError) as caught:
+        McapStorageReader(two)
+    assert str(caught.value).startswith(f"{two}: corrupt MCAP file: ")
+
+
+def test_an_mcap_file_without_statistics_is_refused(tmp_path):
+    from mcap.writer import Writer
+
+    from kite_ros.recording.storage_mcap import McapStorageReader
+
+    path = tmp_path / "bare.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream, use_statistics=False)
+        writer.start(profile="ros2", library="test")
+        writer.finish()
+    with pytest.raises(BagError) as caught:
+        McapStorageReader(path)
+    assert str(caught.value) == f"{path}: MCAP file has no summary/statistics section"
+
+
+def test_salvage_refuses_a_file_shorter_than_the_magic_or_without_it(tmp_path):
+    from kite_ros.recording.storage_mcap import MAGIC, salvage
+
+    for data, message in ((MAGIC[:7], "not an MCAP file (shorter than its magic)"),
+                          (b"", "not an MCAP file (shorter than its magic)"),
+                          (b"\x00" + MAGIC[1:], "not an MCAP file (bad magic)")):
+        path = tmp_path / "x.mcap"
+        path.write_bytes(data)
+        with pytest.raises(BagError) as caught:
+            salvage(path, lambda *_: None, lambda *_: None)
+        assert str(caught.value) == f"{path}: {message}"
+    path.write_bytes(MAGIC)
+    assert salvage(path, lambda *_: None, lambda *_: None) == SalvageReport()
+
+
+def test_salvage_takes_records_outside_chunks_and_stops_at_a_cut_header(tmp_path):
+    from mcap.writer import Writer
+
+    from kite_ros.recording.storage_mcap import salvage
+
+    path = tmp_path / "flat.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream, use_chunking=False)
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema(name=STRING, encoding="ros2msg", data=b"string data\n")
+        channel = writer.register_channel(topic="/a", message_encoding="cdr", schema_id=schema,
+                                          metadata={"offered_qos_profiles": PROFILES.to_yaml(),
+                                                    "topic_type_hash": "RIHS01_aa"})
+        bare = writer.register_channel(topic="/b", message_encoding="json", schema_id=0)
+        for log_ns, channel_id in ((5, channel), (6, bare), (7, channel)):
+            writer.add_message(channel_id, log_ns, bytes([log_ns]), log_ns - 1)
+        writer.finish()
+    topics, messages = [], []
+    data = path.read_bytes()
+    report = salvage(path, lambda topic, definition: topics.append((topic, definition)),
+                     messages.append)
+    assert report == SalvageReport(messages=3, complete_chunks=0, damaged_chunks=0)
+    assert topics == [
+        (TopicMetadata("/a", STRING, "cdr", PROFILES, "RIHS01_aa"),
+         MessageDefinition(STRING, "ros2msg", "string data\n")),
+        (TopicMetadata("/b", "", "json", QosProfiles(), ""), MessageDefinition("", "", ""))]
+    assert messages == [BagMessage("/a", b"\x05", 5, 4), BagMessage("/b", b"\x06", 6, 5),
+                        BagMessage("/a", b"\x07", 7, 6)]
+    offsets = _record_offsets(data)
+    last_message = offsets[7]  # magic, header, schema, two channels, then the three messages
+    for cut, truncated_at in ((last_message + 8, last_message), (last_message + 9, last_message),
+                              (last_message, None)):
+        path.write_bytes(data[:cut])
+        report = salvage(path, lambda *_: None, lambda *_: None)
+        assert (report.messages, report.truncated_at) == (2, truncated_at), cut
+
+
+def _record_offsets(data):
+    """Offsets of the records after the magic: opcode, 8-byte length, body."""
+    offsets, offset = [0], 8
+    while offset < len(data) - 8:
+        offsets.append(offset)
+        offset += 9 + int.from_bytes(data[offset + 1:offset + 9], "little")
+    return offsets
