@@ -15,6 +15,7 @@ files' own chunk indexes, and ``kite-bag info``'s whole text.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -981,3 +982,77 @@ def _record_offsets(data):
         offsets.append(offset)
         offset += 9 + int.from_bytes(data[offset + 1:offset + 9], "little")
     return offsets
+
+
+def test_kite_bag_without_a_verb_is_a_usage_error(capsys):
+    from kite_ros.recording.cli import main
+
+    with pytest.raises(SystemExit) as caught:
+        main([])
+    assert caught.value.code == 2
+    assert capsys.readouterr().err.endswith(
+        "kite-bag: error: the following arguments are required: verb\n")
+
+
+def test_an_mcap_file_is_rw_r__r__and_names_its_library(tmp_path):
+    import stat
+    from importlib.metadata import version
+
+    import mcap
+
+    umask = os.umask(0)
+    try:
+        _small_bag(tmp_path / "run", range(10, 12))
+    finally:
+        os.umask(umask)
+    file = tmp_path / "run" / "run_0.mcap"
+    assert stat.S_IMODE(file.stat().st_mode) == 0o644
+    with open(file, "rb") as stream:
+        header = make_reader(stream).get_header()
+    assert (header.profile, header.library) == (
+        "ros2", f"kite_ros {version('kite_ros')}; {mcap.writer.LIBRARY_IDENTIFIER}")
+
+
+def test_topics_of_one_type_share_its_schema_and_each_chunk_is_counted(tmp_path):
+    with BagWriter(tmp_path / "run", chunk_size=1) as writer:
+        for topic in ("/a", "/b", "/c"):
+            writer.add_topic(topic, STRING)
+        writer.add_topic("/d", "std_msgs/msg/Float64")
+        assert writer.chunk_count == 0
+        for log_ns in range(10, 15):
+            writer.write("/a", b"\x00\x01\x00\x00", log_ns)
+        count = writer.chunk_count
+    with open(tmp_path / "run" / "run_0.mcap", "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert count == len(summary.chunk_indexes) == 5
+    assert sorted(s.name for s in summary.schemas.values()) == ["std_msgs/msg/Float64", STRING]
+    schema_of = {c.topic: c.schema_id for c in summary.channels.values()}
+    assert schema_of["/a"] == schema_of["/b"] == schema_of["/c"] != schema_of["/d"]
+
+
+def test_a_closed_mcap_file_takes_nothing_more_and_closes_again_as_a_no_op(tmp_path):
+    from kite_ros.recording.storage_mcap import McapStorageWriter
+
+    path = tmp_path / "a.mcap"
+    storage = McapStorageWriter(path)
+    storage.add_topic(TopicMetadata("/a", STRING), message_definition(STRING))
+    storage.close("")
+    size = path.stat().st_size
+    for call in (lambda: storage.write("/a", b"", 1, 1), storage.flush,
+                 lambda: storage.add_topic(TopicMetadata("/b", STRING),
+                                           message_definition(STRING))):
+        with pytest.raises(BagError) as caught:
+            call()
+        assert str(caught.value) == f"{path}: the storage file is closed"
+    storage.close("again")
+    assert path.stat().st_size == size
+
+
+def test_a_damaged_chunk_is_found_when_its_messages_are_read(tmp_path):
+    _small_bag(tmp_path / "run", range(10, 14))
+    file = tmp_path / "run" / "run_0.mcap"
+    _damage(file, _chunks(file)[1])
+    with BagReader(tmp_path / "run") as reader:  # the summary is intact: it opens
+        with pytest.raises(BagError) as caught:
+            list(reader.messages())
+        assert str(caught.value).startswith(f"{file}: corrupt MCAP data: ")
