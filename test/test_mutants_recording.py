@@ -1056,3 +1056,30 @@ def test_a_damaged_chunk_is_found_when_its_messages_are_read(tmp_path):
         with pytest.raises(BagError) as caught:
             list(reader.messages())
         assert str(caught.value).startswith(f"{file}: corrupt MCAP data: ")
+
+
+def test_an_empty_mcap_files_summary_is_zeros_and_a_bad_schema_text_is_salvaged_replaced(
+        tmp_path):
+    from mcap.writer import Writer
+
+    from kite_ros.recording.protocol import StorageSummary
+    from kite_ros.recording.storage_mcap import McapStorageReader, salvage
+
+    BagWriter(tmp_path / "empty").close()
+    with BagWriter(tmp_path / "topic") as writer:
+        writer.add_topic("/a", STRING)
+    for name, counts in (("empty", {}), ("topic", {"/a": 0})):
+        reader = McapStorageReader(tmp_path / name / f"{name}_0.mcap")
+        assert reader.summary() == StorageSummary(0, 0, 0, counts)
+        reader.close()
+    path = tmp_path / "latin1.mcap"
+    with open(path, "wb") as stream:
+        mcap_writer = Writer(stream, use_chunking=False)
+        mcap_writer.start(profile="ros2", library="test")
+        schema = mcap_writer.register_schema(name=STRING, encoding="ros2msg",
+                                             data=b"# caf\xe9\nstring data\n")
+        mcap_writer.register_channel(topic="/a", message_encoding="cdr", schema_id=schema)
+        mcap_writer.finish()
+    definitions = []
+    salvage(path, lambda topic, definition: definitions.append(definition), lambda _: None)
+    assert definitions == [MessageDefinition(STRING, "ros2msg", "# caf\ufffd\nstring data\n")]
