@@ -1083,3 +1083,23 @@ def test_an_empty_mcap_files_summary_is_zeros_and_a_bad_schema_text_is_salvaged_
     definitions = []
     salvage(path, lambda topic, definition: definitions.append(definition), lambda _: None)
     assert definitions == [MessageDefinition(STRING, "ros2msg", "# caf\ufffd\nstring data\n")]
+
+
+def test_salvage_skips_a_message_of_an_unknown_channel_and_keeps_the_rest_of_its_chunk(tmp_path):
+    from mcap.writer import Writer
+
+    from kite_ros.recording.storage_mcap import salvage
+
+    path = tmp_path / "unknown.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema(name=STRING, encoding="ros2msg", data=b"string data\n")
+        channel = writer.register_channel(topic="/a", message_encoding="cdr", schema_id=schema)
+        for log_ns, channel_id in ((1, channel), (2, channel + 98), (3, channel)):
+            writer.add_message(channel_id, log_ns, bytes([log_ns]), log_ns)
+        writer.finish()
+    messages = []
+    assert salvage(path, lambda *_: None, messages.append) == SalvageReport(
+        messages=2, complete_chunks=1, damaged_chunks=0)
+    assert [m.log_time_ns for m in messages] == [1, 3]
