@@ -444,7 +444,7 @@ def test_a_bag_splits_when_its_file_has_reached_max_bag_size(tmp_path):
     assert [f.message_count for f in metadata.files] == [2, 1]
 
 
-def test_a_split_bag_reads_as_one(tmp_path):
+def test_a_bag_in_several_files_reads_as_one(tmp_path):
     with BagWriter(tmp_path / "run", chunk_size=1, max_bag_duration_ns=3) as writer:
         for topic in ("/a", "/b"):
             writer.add_topic(topic, STRING)
@@ -598,7 +598,7 @@ def test_recover_rebuilds_a_cut_file_in_place_with_every_topic_as_it_was(tmp_pat
         assert {index.compression for index in summary.chunk_indexes} == {""}
 
 
-def test_recover_sums_the_report_over_a_split_bags_files(tmp_path):
+def test_recover_sums_the_report_over_the_files_of_a_bag_that_was_split(tmp_path):
     bag = tmp_path / "run"
     _small_bag(bag, range(10, 16), max_bag_duration_ns=3)
     files = [bag / "run_0.mcap", bag / "run_1.mcap"]
@@ -1103,3 +1103,19 @@ def test_salvage_skips_a_message_of_an_unknown_channel_and_keeps_the_rest_of_its
     assert salvage(path, lambda *_: None, messages.append) == SalvageReport(
         messages=2, complete_chunks=1, damaged_chunks=0)
     assert [m.log_time_ns for m in messages] == [1, 3]
+
+
+def test_recover_keeps_the_definition_of_a_type_that_is_not_installed(tmp_path):
+    custom = MessageDefinition("kite_mut/msg/Custom", "ros2msg", "float64 x\n")
+    bag = tmp_path / "run"
+    with BagWriter(bag, chunk_size=1) as writer:
+        writer.add_topic("/x", custom.type_name, type_description_hash="RIHS01_cc",
+                         definition=custom)
+        for log_ns in (10, 11, 12):
+            writer.write("/x", bytes(12), log_ns)
+    (bag / "metadata.yaml").unlink()
+    bag_module.recover(bag)
+    with BagReader(bag) as reader:
+        assert reader.definitions() == {custom.type_name: custom}
+        assert reader.topic("/x").metadata.type_description_hash == "RIHS01_cc"
+        assert reader.message_count == 3
