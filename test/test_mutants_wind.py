@@ -192,3 +192,26 @@ def test_the_metadata_helper_and_the_spectrums_default():
     f = np.array([0.0, 0.3])
     np.testing.assert_array_equal(turbulence_psd(f, 1.0, 50.0, 7.0),
                                   turbulence_psd(f, 1.0, 50.0, 7.0, "dryden"))
+
+
+def test_a_numpy_integer_seed_is_kept_as_an_int():
+    turbulence = Turbulence(mean=7.0, intensity=0.1, length_scale=50.0, seed=np.int64(3),
+                            duration=10.0)
+    assert type(turbulence.seed) is int and turbulence.seed == 3
+    sensor = wind.Anemometer(0.1, np.int64(4))
+    assert type(sensor.seed) is int and sensor.seed == 4
+
+
+def test_integer_samples_become_floats():
+    series = TimeSeries(np.array([0, 1, 2]), np.array([7, 8, 9]))
+    assert series.t.dtype == np.float64 and series.speed.dtype == np.float64
+    listed = TimeSeries([0, 1], [7, 8])
+    assert listed.t.dtype == np.float64 and listed.speed.dtype == np.float64
+
+
+def test_blank_field_rows_and_indented_comments_are_skipped(tmp_path):
+    path = tmp_path / "wind.csv"
+    path.write_text("   # a comment after spaces\nt,speed\n , \n0.0,7.0\n  # more\n1.0,8.0\n")
+    series = TimeSeries.from_csv(path)
+    np.testing.assert_array_equal(series.t, [0.0, 1.0])
+    np.testing.assert_array_equal(series.speed, [7.0, 8.0])
