@@ -21,6 +21,7 @@ import difflib
 import itertools
 import math
 import os
+import signal
 import statistics
 import sys
 import time
@@ -59,6 +60,19 @@ class Graph:
                                       start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        # Ctrl-C is taken between two spins, not inside one: a KeyboardInterrupt raised inside
+        # rclpy's executor once left `topic echo` needing SIGTERM after SIGINT (a CI run).
+        self.interrupted = False
+        signal.signal(signal.SIGINT, self._interrupt)
+
+    def _interrupt(self, _signum: int, _frame: Any) -> None:
+        self.interrupted = True
+
+    def spin_once(self, timeout: float) -> None:
+        """One spin of ``timeout`` s at most; KeyboardInterrupt after it if Ctrl-C came."""
+        self.executor.spin_once(timeout_sec=timeout)
+        if self.interrupted:
+            raise KeyboardInterrupt
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
@@ -73,7 +87,7 @@ class Graph:
             left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            self.executor.spin_once(timeout_sec=min(left, 0.05))
+            self.spin_once(min(left, 0.05))
         return True
 
     def result(self, future: Any, what: str) -> Any:
@@ -314,7 +328,7 @@ def topic_echo(graph: Graph, topic: str, count: int | None) -> None:
     if not graph.spin_until(lambda: received > 0):
         raise CtlError(f"no message on {graph.topic_name(topic)} in {graph.timeout:g} s")
     while count is None or received < count:
-        graph.executor.spin_once(timeout_sec=0.1)
+        graph.spin_once(0.1)
 
 
 def topic_hz(graph: Graph, topic: str, window: int, duration: float) -> str:

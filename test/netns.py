@@ -186,6 +186,7 @@ def multihost_env(profile: Path) -> dict[str, str]:
 
 WATCHER = """
 import sys, time, rclpy
+from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from kite_ros.nodes.common import topic_qos
 rclpy.init()
@@ -201,7 +202,7 @@ try:
         if last[0] != printed:
             print(f"clock {last[0]}", flush=True)
             printed = last[0]
-except KeyboardInterrupt:
+except (KeyboardInterrupt, ExternalShutdownException):  # rclpy's handler races Python's
     pass
 finally:
     node.destroy_node()
