@@ -295,19 +295,16 @@ class KiteSimulation:
         if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)
                 and math.isfinite(x3)):
             self.frozen = "non-finite"
-        elif out[13] <= 0.0:  # TERMINAL_EVENTS, in their order
-            self.frozen = "zenith"
-        elif out[14] <= 0.0:
-            self.frozen = "ground"
-        else:
-            self.state = (x0, x1, x2, x3)
-            self._bridle = tuple.__new__(Bridle, (out[4], out[7], out[5], out[6], out[8], out[9],
-                                                  None if winch is None else out[10], out[11],
-                                                  out[12]))
-            if winch is not None:  # the line's work on the drum, by the trapezoid rule
-                power = out[15] * out[11]
-                self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
-                self._winch_power = power
+            return True
+        reason = _first_terminal(out[13:_TENSION])
+        if reason is not None:
+            self.frozen = reason
+            return True
+        self._accept((x0, x1, x2, x3),
+                     tuple.__new__(Bridle, (out[4], out[7], out[5], out[6], out[8], out[9],
+                                            None if winch is None else out[10], out[11],
+                                            out[12])),
+                     out[_TENSION])
         return True
 
     def begin_step(self) -> tuple[Bridle, Bridle, Bridle] | None:
@@ -334,11 +331,18 @@ class KiteSimulation:
         if reason is not None:
             self.frozen = reason
             return
-        self.state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-        self._bridle = bridles[2]
+        state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+        tension = 0.0 if self.winch is None else float(
+            line_tension(self.params, state, bridles[2], self.wind, SCALAR))
+        self._accept(state, bridles[2], tension)
+
+    def _accept(self, state: tuple[float, float, float, float], bridle: Bridle,
+                tension: float) -> None:
+        """Take a step's end: the state, the bridle, and with a winch the line's work (N, m/s)."""
+        self.state = state
+        self._bridle = bridle
         if self.winch is not None:  # the line's work on the drum, by the trapezoid rule
-            power = float(line_tension(self.params, self.state, bridles[2], self.wind,
-                                       SCALAR)) * bridles[2].l_rate
+            power = tension * bridle.l_rate
             self.winch_energy += 0.5 * self.dt * (self._winch_power + power)
             self._winch_power = power
 
@@ -346,10 +350,7 @@ class KiteSimulation:
         if not all(math.isfinite(v) for v in x):
             return "non-finite"
         events = flight_events(self.params, x, bridle, self.wind, SCALAR)
-        for name in TERMINAL_EVENTS:  # the model's own terminal events, as simulate() uses them
-            if events[name] <= 0.0:
-                return name
-        return None
+        return _first_terminal([events[name] for name in TERMINAL_EVENTS])
 
     def snapshot(self) -> FlightSnapshot:
         """The current state and everything derived from it."""
@@ -377,6 +378,18 @@ class KiteSimulation:
             frozen=self.frozen, l=l, l_rate=0.0 if load is None else float(bridle.l_rate),
             winch_power=0.0 if load is None else load.power, winch_energy=self.winch_energy,
             winch_overloaded=load is not None and load.overloaded)
+
+
+_TENSION = 13 + len(TERMINAL_EVENTS)
+"""Index of the tension in :func:`_physics_step`'s outputs, after the terminal events' values."""
+
+
+def _first_terminal(values: Sequence[float]) -> str | None:
+    """The first of the model's terminal events (as simulate() uses them) whose value is <= 0."""
+    for name, value in zip(TERMINAL_EVENTS, values, strict=True):
+        if value <= 0.0:
+            return name
+    return None
 
 
 def _physics_step(params: KiteParams, motor: ServoParams, reel: ServoParams | None,
@@ -432,7 +445,8 @@ def _physics_step(params: KiteParams, motor: ServoParams, reel: ServoParams | No
                      (wind, wind, wind), xp)
         events = flight_events(params, x, bridles[2], wind, xp)
         tension = 0.0 if winch is None else line_tension(params, x, bridles[2], wind, xp)
-        return (*x, *delta[2], *r[2], *end, events["zenith"], events["ground"], tension)
+        return (*x, *delta[2], *r[2], *end, *(events[name] for name in TERMINAL_EVENTS),
+                tension)
 
     try:
         return traced_kernel(("KiteSimulation step", params, motor, reel, winch), _physics_step,
