@@ -45,6 +45,7 @@ from kite_ros.compiled import (
     CompileError,
     Symbol,
     Tape,
+    aero_type,
     cache_dir,
     compiles,
     flight_steps,
@@ -255,9 +256,9 @@ def _library(source: str) -> ctypes.CDLL:
 
 
 @functools.lru_cache(maxsize=8)
-def _built(aero_type: type, uses_reel: bool) -> ctypes.CDLL:
-    """The library of ``aero_type``'s kites, traced once per type and process."""
-    return _library(c_source(SimpleNamespace(model_type=aero_type), uses_reel))
+def _built(model_type: type, uses_reel: bool) -> ctypes.CDLL:
+    """The library of ``model_type``'s kites, traced once per type and process."""
+    return _library(c_source(SimpleNamespace(model_type=model_type), uses_reel))
 
 
 def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
@@ -267,10 +268,8 @@ def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
     :class:`CompileError` where it cannot be had (no compiler, a model without closed forms).
     """
     if not compiles(model):
-        raise CompileError(f"the {getattr(model, 'model_type', type(model)).__name__} "
-                           f"aerodynamic model is not compiled")
-    aero_type: type = getattr(model, "model_type", type(model))
-    run = _built(aero_type, uses_reel).advance
+        raise CompileError(f"the {aero_type(model).__name__} aerodynamic model is not compiled")
+    run = _built(aero_type(model), uses_reel).advance
 
     def call(P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int, i1: int,
              steps: int, first: int, setpoint: float, dt: float, motor: np.ndarray,
