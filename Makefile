@@ -8,8 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench mutate mutate-model mutate-control mutate-batch mutate-recording \
-	mutate-wind mutate-lockstep $(patsubst mutate-%,recheck-%,$(MUTATE_STATES)) clean
+.PHONY: run test bench mutate clean
 
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -57,6 +56,9 @@ $(MUTATE_STATES): mutate-%: mutants-copy-%
 # make recheck-recording MUTANTS='kite_ros.recording.bag.*' TESTS='test/test_recording.py'
 # Verdicts: mutants/recording/recheck.tsv.
 RECHECK_STATES := $(patsubst mutate-%,recheck-%,$(MUTATE_STATES))
+# Here, not on the first .PHONY line: make expands a prerequisite list as it reads it, and
+# MUTATE_STATES was still empty there.
+.PHONY: $(MUTATE_STATES) $(RECHECK_STATES)
 $(RECHECK_STATES): recheck-%: mutants-copy-%
 	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py generate
 	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py check \
