@@ -278,6 +278,23 @@ def test_own_reader_and_errors(bag_path, tmp_path):
         assert empty.message_count == 0 and empty.topic("/a").message_count == 0
 
 
+@pytest.mark.parametrize("times", [(-1, 0), (1, -5), (2**64, 0), (1.5, 0), (1, math.nan)])
+def test_a_time_outside_mcaps_range_is_refused_and_the_bag_still_closes(tmp_path, times):
+    # MCAP stores unsigned 64-bit nanoseconds; a bad time reached mcap's struct.pack, and the
+    # message left in the open chunk made the close fail too, losing the recording.
+    data = serialize_message(Float64(data=1.0))
+    with BagWriter(tmp_path / "w") as bag:
+        bag.add_topic("/a", "std_msgs/msg/Float64")
+        bag.write("/a", data, 10, 9)
+        name = "log time" if times[0] != 1 else "publish time"
+        with pytest.raises(BagError, match=rf"/a: {name} .* ns is not an integer in \[0, 2\^64\)"):
+            bag.write("/a", data, *times)
+        bag.write("/a", data, 2**64 - 1, 0)
+    with BagReader(tmp_path / "w") as back:
+        assert [(m.log_time_ns, m.publish_time_ns) for m in back.messages(["/a"])] == [
+            (10, 9), (2**64 - 1, 0)]
+
+
 def test_storage_is_picked_from_the_table(bag_path, tmp_path, monkeypatch):
     """Writer, reader and recovery take the storage from STORAGE_PLUGINS, by name or extension."""
     path, _ = bag_path

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import numbers
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -248,9 +249,15 @@ class BagWriter:
             self.metadata().write(self.path)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int = 0) -> None:
-        """Append one CDR-serialized message; times in ns."""
+        """Append one CDR-serialized message; times in ns, integers in [0, 2⁶⁴)."""
         if topic not in self._counts:
             raise BagError(f"{self.path}: topic {topic} was not added")
+        # Checked before the storage sees them: MCAP stores unsigned 64-bit times, and a bad
+        # one left in the open chunk would fail its every later flush and the close.
+        for name, value in (("log time", log_time_ns), ("publish time", publish_time_ns)):
+            if not isinstance(value, numbers.Integral) or not 0 <= value < 2**64:
+                raise BagError(f"{self.path}: {topic}: {name} {value!r} ns is not an integer "
+                               "in [0, 2^64)")
         if self._split_due(log_time_ns):
             self.split()
         with self._guarded():
