@@ -230,16 +230,30 @@ class NodeProcess:
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL, ``timeout`` s apart, to this pid; the exit code."""
-        for sig in STOP_SIGNALS:
-            if self.returncode is not None:
-                break
-            self.signals_sent.append(sig)
-            self.process.send_signal(sig)
+        stop_processes([self], timeout)
+        return self.process.wait()
+
+
+def stop_processes(processes: Sequence[NodeProcess], timeout: float = 5.0) -> None:
+    """Stop the processes at once: SIGINT to each, then SIGTERM, then SIGKILL to those left.
+
+    The signals are ``timeout`` s apart; each process is waited for by its own pid. Stopping
+    several at once overlaps their shut-downs (each takes a few tenths of a second: its
+    readers' acknowledgements, its participant's destruction).
+    """
+    for sig in STOP_SIGNALS:
+        running = [p for p in processes if p.returncode is None]
+        if not running:
+            return
+        for process in running:
+            process.signals_sent.append(sig)
+            process.process.send_signal(sig)
+        deadline = time.monotonic() + timeout
+        for process in running:
             try:
-                self.process.wait(timeout=timeout)
+                process.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 continue
-        return self.process.wait()
 
 
 class GraphWatcher:
@@ -352,9 +366,10 @@ class Bringup:
     log
         Where progress lines go (default: stderr).
 
-    On leaving the ``with`` block, every node still running is stopped, in
-    :attr:`stop_order` if the caller set it, else in reverse start order, and the signal
-    handlers the orchestrator replaced are restored.
+    On leaving the ``with`` block, every node still running is stopped, in the groups of
+    :attr:`stop_order` if the caller set it (one group after the other, the nodes of a group
+    at once), then one by one in reverse start order, and the signal handlers the
+    orchestrator replaced are restored.
 
     """
 
@@ -368,7 +383,7 @@ class Bringup:
         self.env = child_env(domain_id=domain_id, log_dir=str(self.log_dir))
         self.env.update({"PYTHONUNBUFFERED": "1", "RCUTILS_COLORIZED_OUTPUT": "0"})
         self.nodes: dict[str, NodeProcess] = {}
-        self.stop_order: list[str] | None = None
+        self.stop_order: Sequence[Sequence[str]] | None = None
         self.exit_codes: dict[str, int] = {}
         self._log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self._signal: int | None = None
@@ -517,27 +532,35 @@ class Bringup:
             last = now
         return False
 
-    def stop(self, name: str) -> int:
-        """Stop one node (SIGINT → SIGTERM → SIGKILL); its exit code, also in :attr:`exit_codes`."""
-        process = self.nodes[name]
-        # A second signal to the orchestrator must not cut a node's stop short.
-        code = process.stop(self.stop_timeout)
-        self.exit_codes[name] = code
-        forced = [s.name for s in process.signals_sent[1:]]
-        self._log(f"stopped {name}: exit code {code}"
-                  + (f" (needed {', '.join(forced)})" if forced else ""))
-        return code
+    def stop(self, *names: str) -> dict[str, int]:
+        """Stop these nodes at once (SIGINT → SIGTERM → SIGKILL); their exit codes.
+
+        The codes are also in :attr:`exit_codes`.
+        """
+        processes = [self.nodes[name] for name in names]
+        stop_processes(processes, self.stop_timeout)
+        codes = {}
+        for name, process in zip(names, processes):
+            codes[name] = self.exit_codes[name] = process.process.wait()
+            forced = [s.name for s in process.signals_sent[1:]]
+            self._log(f"stopped {name}: exit code {codes[name]}"
+                      + (f" (needed {', '.join(forced)})" if forced else ""))
+        return codes
 
     def shutdown(self) -> dict[str, int]:
-        """Stop every node still running, in :attr:`stop_order` then reverse start order."""
-        order = list(self.stop_order or [])
-        order += [name for name in reversed(self.nodes) if name not in order]
+        """Stop every node still running: the groups of :attr:`stop_order`, then the others."""
+        groups = [list(group) for group in self.stop_order or ()]
+        grouped = {name for group in groups for name in group}
+        groups += [[name] for name in reversed(self.nodes) if name not in grouped]
+        # A second signal to the orchestrator must not cut a node's stop short.
         previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT,
                                                                         signal.SIGTERM)}
         try:
-            for name in order:
-                if name in self.nodes and name not in self.exit_codes:
-                    self.stop(name)
+            for group in groups:
+                running = [name for name in group
+                           if name in self.nodes and name not in self.exit_codes]
+                if running:
+                    self.stop(*running)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

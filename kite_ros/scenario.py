@@ -100,8 +100,11 @@ command, one message each per tick (about 400 KiB for the 120 s run)."""
 WATCH_PERIOD_S = 0.05
 """Wall time (s) between two looks of the orchestrator at ``/clock`` while the run flies."""
 
-STOP_ORDER = ["wind", "controller", "simulator", "recorder"]
-FLEET_STOP_ORDER = ["fleet_controller", "fleet_simulator", "recorder"]
+STOP_ORDER = (("wind", "controller", "simulator"), ("recorder",))
+"""The nodes are stopped in these groups, one after the other, the nodes of a group at once:
+the sources together (the simulator holds at ``end_time_s``, so nothing new is published while
+they go), then the recorder, which has acknowledged what they sent (``wait_for_readers``)."""
+FLEET_STOP_ORDER = (("fleet_controller",), ("fleet_simulator",), ("recorder",))
 """``--kites``: the controller first, so the fleet waits at a whole tick."""
 FLEET_TOPICS = tuple(t for t in SIMULATOR_TOPICS + CONTROLLER_TOPICS + WIND_TOPICS
                      if t not in ("/clock", "/bridle_length_cmd"))
@@ -417,7 +420,7 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
         bringup.wait_subscribed("recorder",
                                 [t for t in specs["suite"].publishes if t in config.topics])
     else:
-        _start_in_order(bringup, specs, config)
+        _start_all(bringup, specs)
     _open_the_gate(bringup, _simulator_name(specs), say)  # "simulator" inside kite-suite too
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
@@ -453,27 +456,18 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
         say("warning: the recorder is still busy; stopping anyway")
 
 
-def _start_in_order(bringup: Bringup, specs: dict[str, NodeSpec],
-                    config: ScenarioConfig) -> None:
-    # Nothing is published before the first tick, and the simulator holds it until it sees
-    # the wind: the recorder, the simulator and the controller start together (their imports
-    # overlap) and the recorder subscribes to the others at leisure; the wind, the quickest to
-    # start, then opens the gate. A fleet: the controller opens the gate (the fleet simulator
-    # samples the wind itself).
+def _start_all(bringup: Bringup, specs: dict[str, NodeSpec]) -> None:
+    # Nothing is published before the first tick, which the simulator holds until
+    # _open_the_gate releases it (HELD): every node starts at once (their imports overlap),
+    # and the recorder subscribes to the others at leisure.
     recorded = specs["recorder"].params["topics"]
-    groups = ((("recorder", "fleet_simulator"), ("fleet_controller",))
-              if "fleet_simulator" in specs
-              else (("recorder", "simulator", "controller"), ("wind",)))
-    for group in groups:
-        names = [name for name in group if name in specs]
-        for name in names:
-            bringup.start(specs[name])
-        for name in names:
-            bringup.wait_ready(name)
-        for name in names:
-            if name != "recorder":
-                bringup.wait_subscribed("recorder",
-                                        [t for t in specs[name].publishes if t in recorded])
+    for spec in specs.values():
+        bringup.start(spec)
+    for name in specs:
+        bringup.wait_ready(name)
+    for name, spec in specs.items():
+        if name != "recorder":
+            bringup.wait_subscribed("recorder", [t for t in spec.publishes if t in recorded])
 
 
 def _simulator_name(specs: dict[str, NodeSpec]) -> str:

@@ -85,7 +85,8 @@ def wait_recording(recorder: harness.NodeProcess, topics: Sequence[str]) -> None
 
 def stop(nodes: Mapping[str, harness.NodeProcess]) -> dict[str, int]:
     """Stop the nodes in the scenario's order (sources first, the recorder last)."""
-    order = [n for n in STOP_ORDER if n in nodes] + [n for n in nodes if n not in STOP_ORDER]
+    ordered = [n for group in STOP_ORDER for n in group]
+    order = [n for n in ordered if n in nodes] + [n for n in nodes if n not in ordered]
     return {name: nodes[name].stop() for name in order}
 
 
