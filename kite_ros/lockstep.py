@@ -51,6 +51,10 @@ The ticks themselves come from the answers; the start, the ``/clock`` repeats
 simulator's executor about 0.3 ms of CPU (at 10 ms that was two wake-ups per tick at 20×)."""
 WARNING_PERIOD_S = 5.0
 """Least wall time between two repeated warnings of one kind."""
+LOCKSTEP_MATCH_WAIT_S = 5.0
+"""Lockstep: the longest wait (wall s, from when the answering nodes are seen) for the writers
+to match every subscription the graph shows on their topics; past it the run starts anyway,
+and says how many were not matched (one with incompatible QoS never is)."""
 LOCKSTEP_WAIT_WARNING_S = 2.0
 """Lockstep: a wait for answers longer than this (wall s) is said, naming what is missing, and
 again every :data:`WARNING_PERIOD_S` (a dead controller or wind node, with a long timeout)."""
@@ -335,7 +339,9 @@ class Pacer:
       backlog; on the wall clock the stamps skip the hold, staying wall time).
     - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
       answering publishers are seen and, with ``lockstep_hold``, after the hold is released
-      (:meth:`reconfigure` with it false; both said). Each next period waits for a stamped
+      (:meth:`reconfigure` with it false; both said), once the node's writers have matched
+      every subscription the graph shows (at most :data:`LOCKSTEP_MATCH_WAIT_S` later; said if
+      not). Each next period waits for a stamped
       command at or after the pending tick (``lockstep_command``) and, with
       ``lockstep_wind_period_ns``, the tick's wind sample; meanwhile ``/clock`` is repeated
       every :data:`CLOCK_REPEAT_S`, a wait past :data:`LOCKSTEP_WAIT_WARNING_S` is said (what
@@ -385,15 +391,18 @@ class Pacer:
 
     # Events --------------------------------------------------------------------------------
 
-    def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0)) -> Plan:
+    def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0),
+                 unmatched: int = 0) -> Plan:
         """The node's timer fired at wall time ``now``.
 
         ``answerers``: lockstep, before the start: how many publishers the stamped command and
-        the wind have (the run starts once those it waits for are there).
+        the wind have (the run starts once those it waits for are there). ``unmatched``: how
+        many subscriptions the graph shows on the node's topics that its writers have not
+        matched yet (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`).
         """
         c, plan = self.config, Plan()
         if c.lockstep:
-            self._lockstep(plan, now, answerers)
+            self._lockstep(plan, now, answerers, unmatched)
         elif c.speed == 0:
             if not self._holding_at_end(plan):
                 self._fly(plan, now)
@@ -469,7 +478,8 @@ class Pacer:
 
     # The machine ---------------------------------------------------------------------------
 
-    def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None) -> None:
+    def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None,
+                  unmatched: int = 0) -> None:
         c = self.config
         if not c.lockstep:
             return
@@ -491,11 +501,19 @@ class Pacer:
             # sample published before that match is lost, and its tick never answered.
             if self._found_at is None:
                 self._found_at = now
-            if now - self._found_at < c.lockstep_start_delay_s:
+            waited = now - self._found_at
+            if waited < c.lockstep_start_delay_s:
+                return
+            # A subscription in the graph that a writer has not matched yet (the recorder's,
+            # say) would lose the samples before the match (volatile durability).
+            if unmatched and waited < LOCKSTEP_MATCH_WAIT_S:
                 return
             self.started = True
             self._wall0 = self._waiting_since = self._clock_sent = now
-            plan.log.append(("info", "lockstep: answering nodes found, starting"))
+            plan.log.append(("info", "lockstep: answering nodes found, starting") if not unmatched
+                            else ("warning", f"lockstep: answering nodes found, starting with "
+                                             f"{unmatched} subscription(s) in the graph not "
+                                             f"matched after {waited:.1f} s"))
             plan.publish = True
             return
         if self._holding_at_end(plan):

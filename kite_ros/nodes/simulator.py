@@ -130,10 +130,15 @@ class SimulatorNode(PacedNode):
         if now < self._clock_watch_until and now >= self._clock_watched + 0.1:
             self._clock_watched = now  # a graph query, ten times a second at most
             self._refuse_second_clock(0.0)
-        # Lockstep starts once the answering nodes publish: count them until then.
-        answerers = (0, 0) if self._pacer.started else (
-            self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
-        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers))
+        # Lockstep starts once the answering nodes publish and every subscriber is matched.
+        if self._pacer.started:
+            self._carry_out(self._pacer.on_timer(time.monotonic()))
+            return
+        answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
+        writers = [*self._state_pubs.values(), *([self._clock_pub] if self._clock_pub else [])]
+        unmatched = sum(max(0, self.count_subscribers(w.topic_name) - w.get_subscription_count())
+                        for w in writers)
+        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers, unmatched))
 
     def _on_command(self, message: Float64) -> None:
         if self._checks["bridle_angle_cmd"].accept({"data": message.data}):
