@@ -19,9 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.duration import Duration
 from rclpy.parameter import Parameter
-from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from kite_ros.bag_ros import message_class, playback_qos
@@ -34,6 +32,7 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
     topic_qos,
+    wait_for_readers,
 )
 from kite_ros.recording import BagError, BagReader
 
@@ -228,9 +227,8 @@ class PlayerNode(KiteNode):
                 pass
             if self._stop.is_set():
                 return
-            for publisher in self.publishers_by_topic.values():
-                if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                    publisher.wait_for_all_acked(Duration(seconds=2))
+            # Before "done" (what a caller waits for): the readers have every sample.
+            wait_for_readers([self])
             self.get_logger().info(f"done: published {self.published} messages")
         except BagError as error:
             self.get_logger().error(str(error))
