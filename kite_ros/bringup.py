@@ -389,7 +389,8 @@ class Bringup:
         self._signal: int | None = None
         self._interrupt_raised = False
         self._previous_handlers: dict[int, Any] = {}
-        self.watcher: GraphWatcher | None = None
+        self._watcher: GraphWatcher | None = None
+        self._entered = False
 
     # set-up and tear-down -----------------------------------------------------------------
 
@@ -398,16 +399,29 @@ class Bringup:
             self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
         # The watcher's participant must be loopback-only like the nodes'.
         os.environ.update(loopback_env(domain_id=self.domain_id, log_dir=str(self.log_dir)))
-        self.watcher = GraphWatcher(self.domain_id)
+        self._entered = True
         return self
+
+    @property
+    def watcher(self) -> GraphWatcher:
+        """The orchestrator's view of the graph, made at its first use.
+
+        Not at ``__enter__``: the first nodes then start while it is built (rclpy's import and
+        a participant, 0.7 s at load 5), and discovery overlaps their imports.
+        """
+        if not self._entered:  # its participant needs the loopback environment __enter__ sets
+            raise RuntimeError("use Bringup as a context manager")
+        if self._watcher is None:
+            self._watcher = GraphWatcher(self.domain_id)
+        return self._watcher
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  traceback: TracebackType | None) -> None:
         try:
             self.shutdown()
         finally:
-            if self.watcher is not None:
-                self.watcher.close()
+            if self._watcher is not None:
+                self._watcher.close()
             for sig, handler in self._previous_handlers.items():
                 signal.signal(sig, handler)
 
@@ -469,7 +483,6 @@ class Bringup:
         ``node``, if given, as the one that did not get ready), and :class:`Interrupted` on a
         signal.
         """
-        assert self.watcher is not None, "use Bringup as a context manager"
         deadline = time.monotonic() + timeout
         while not predicate():
             self.check()
@@ -487,7 +500,6 @@ class Bringup:
         have a publisher among them.
         """
         spec = self.nodes[name].spec
-        assert self.watcher is not None, "use Bringup as a context manager"
         watcher = self.watcher
         hosted = set(spec.hosted)
 
@@ -503,7 +515,6 @@ class Bringup:
     def wait_subscribed(self, subscriber: str, topics: Iterable[str],
                         timeout: float = 30.0) -> None:
         """Wait until node ``subscriber`` has a subscription on every one of ``topics``."""
-        assert self.watcher is not None, "use Bringup as a context manager"
         watcher = self.watcher
         topics = list(topics)
         self.wait_until(lambda: all(subscriber in watcher.subscriber_nodes(t) for t in topics),
@@ -524,7 +535,6 @@ class Bringup:
             end = time.monotonic() + window
             while time.monotonic() < end:
                 self.check()
-                assert self.watcher is not None
                 self.watcher.spin_once(0.02)
             now = cpu_seconds(process.pid)
             if now - last < cpu_fraction * window:

@@ -411,16 +411,15 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
 
 def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: ScenarioConfig,
                       say: Any) -> None:
-    assert bringup.watcher is not None
-    watcher = bringup.watcher
-    watcher.watch_clock()
     if "suite" in specs:  # one process: its recorder is built first, the others follow at once
         bringup.start(specs["suite"])
+        bringup.watcher.watch_clock()
         bringup.wait_ready("suite")
         bringup.wait_subscribed("recorder",
                                 [t for t in specs["suite"].publishes if t in config.topics])
     else:
         _start_all(bringup, specs)
+    watcher = bringup.watcher
     _open_the_gate(bringup, _simulator_name(specs), say)  # "simulator" inside kite-suite too
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
@@ -463,6 +462,7 @@ def _start_all(bringup: Bringup, specs: dict[str, NodeSpec]) -> None:
     recorded = specs["recorder"].params["topics"]
     for spec in specs.values():
         bringup.start(spec)
+    bringup.watcher.watch_clock()  # the ticks to come; the watcher is made here, as they start
     for name in specs:
         bringup.wait_ready(name)
     for name, spec in specs.items():
@@ -483,7 +483,6 @@ def _open_the_gate(bringup: Bringup, simulator: str, say: Any) -> None:
     unanswered release is an error; one that answered but did not start the run is the
     stall check's (:data:`STALL_TIMEOUT_S`).
     """
-    assert bringup.watcher is not None
     try:
         # The orchestrator's own checks while it waits: a node that ends, a signal.
         bringup.watcher.set_parameters(simulator, {"lockstep_hold": False},
@@ -495,7 +494,6 @@ def _open_the_gate(bringup: Bringup, simulator: str, say: Any) -> None:
 
 def _spin_checked(bringup: Bringup, timeout: float) -> None:
     bringup.check()
-    assert bringup.watcher is not None
     bringup.watcher.spin_once(timeout)
 
 
