@@ -79,9 +79,10 @@ def topic_qos(*, clock: bool = False, latched: bool = False) -> QoSProfile:
     """QoS of the suite's topics.
 
     Data topics are reliable, volatile, keep-last :data:`DATA_DEPTH` (a late subscriber gets no
-    history, a slow one loses the oldest samples first). ``clock=True`` gives what ``/clock``
-    needs, rclcpp's ``ClockQoS``: best effort, keep-last 1, so that a time source never queues
-    stale time and a best-effort subscriber such as rclpy's own time source matches it.
+    history, a slow one loses the oldest samples first). ``clock=True`` gives what a ``/clock``
+    subscription needs, rclcpp's ``ClockQoS``: best effort, keep-last 1, so that a time source
+    never queues stale time and matches any clock publisher (this suite's publish with
+    :func:`clock_writer_qos`).
     ``latched=True``: reliable, transient-local, keep-last 1, as ``/map`` or
     ``/robot_description``: a subscriber that comes late still gets the last sample (publisher
     and subscription must both be latched to match).
@@ -97,6 +98,18 @@ def topic_qos(*, clock: bool = False, latched: bool = False) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def clock_writer_qos() -> QoSProfile:
+    """QoS of a ``/clock`` publisher: reliable, volatile, keep-last :data:`DATA_DEPTH`.
+
+    Every ``/clock`` subscription (``topic_qos(clock=True)``, best effort, keep-last 1: a time
+    source) matches it and still gets only the newest time, while a reliable reader (a recorder
+    mirroring the offer, as rosbag2's does) gets every tick repaired as on the data topics.
+    With rclcpp's best-effort ``ClockQoS`` on the writer too, a recorder under load lost ticks
+    in bursts (a lockstep run at load 5-6: 445 of 601 ticks in the bag, every data topic whole).
+    """
+    return topic_qos()
 
 
 QosKind = Literal["data", "clock", "latched", "adapted"]
@@ -143,9 +156,15 @@ class Topic:
         return f"{package}/{kind}/{self.msg_type.__name__}"
 
     def profile(self) -> QoSProfile:
-        """The QoS profile of a ``data``, ``clock`` or ``latched`` topic."""
+        """The QoS profile of a ``data``, ``clock`` or ``latched`` topic.
+
+        A ``clock`` publisher is :func:`clock_writer_qos`'s, a ``clock`` subscription rclcpp's
+        ``ClockQoS`` (:func:`topic_qos`).
+        """
         if self.qos == "adapted":
             raise ValueError("an adapted QoS is chosen at run time")
+        if self.qos == "clock" and self.direction == "publishes":
+            return clock_writer_qos()
         return topic_qos(clock=self.qos == "clock", latched=self.qos == "latched")
 
 

@@ -44,6 +44,7 @@ from kite_ros.nodes.common import (
     ParameterError,
     Topic,
     bind_parameters,
+    clock_writer_qos,
     declare_parameters,
     field_parameters,
     heard,
@@ -186,7 +187,7 @@ class FleetSimulatorNode(PacedNode):
         self._tick_winds = [c.sim.pacer.wind_speed] * c.kites
         self._answered_ns = -1
         if c.sim.pacer.clock_mode == "sim":
-            self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
+            self._clock_pub = self.create_publisher(Clock, "/clock", clock_writer_qos())
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(c.sim.pacer.timer_period_s, self._on_timer)
         if self._pacer.started:

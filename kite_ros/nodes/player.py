@@ -29,9 +29,9 @@ from kite_ros.nodes.common import (
     ParameterError,
     Topic,
     bind_parameters,
+    clock_writer_qos,
     declare_parameters,
     run_node,
-    topic_qos,
     wait_for_readers,
 )
 from kite_ros.recording import BagError, BagReader
@@ -132,7 +132,7 @@ class PlayerNode(KiteNode):
             self.publishers_by_topic[topic.name] = self.create_publisher(
                 msg_type, name, playback_qos(topic)
             )
-        self.clock_publisher = (self.create_publisher(Clock, "/clock", topic_qos(clock=True))
+        self.clock_publisher = (self.create_publisher(Clock, "/clock", clock_writer_qos())
                                 if self.config.clock else None)
         self.published = 0
         self._thread = threading.Thread(target=self._play, name="player", daemon=True)

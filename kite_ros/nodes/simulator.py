@@ -31,6 +31,7 @@ from kite_ros.nodes.common import (
     InputCheck,
     ParameterError,
     bind_parameters,
+    clock_writer_qos,
     declare_parameters,
     run_node,
     topic_qos,
@@ -73,7 +74,7 @@ class SimulatorNode(PacedNode):
         self._clock_watch_until = self._clock_watched = 0.0
         if c.pacer.clock_mode == "sim":
             self._refuse_second_clock(lockstep.CLOCK_OWNER_WAIT_S)
-            self._clock_pub = self.create_publisher(Clock, "/clock", topic_qos(clock=True))
+            self._clock_pub = self.create_publisher(Clock, "/clock", clock_writer_qos())
             self._clock_watch_until = time.monotonic() + lockstep.CLOCK_OWNER_WATCH_S
         self._make_checks()
         self.create_subscription(Float64, "bridle_angle_cmd", self._on_command, qos)
