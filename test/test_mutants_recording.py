@@ -835,6 +835,27 @@ def test_kite_bag_check_and_recover_say_what_they_did(tmp_path, capsys):
         assert {index.compression for index in summary.chunk_indexes} == {"lz4"}
 
 
+def test_kite_bag_recover_in_place_names_every_original_of_a_bag_in_two_files(tmp_path, capsys):
+    from kite_ros.recording.cli import main
+
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 16), max_bag_duration_ns=3)
+    files = [bag / "run_0.mcap", bag / "run_1.mcap"]
+    chunks = [_chunks(file) for file in files]
+    assert [len(c) for c in chunks] == [6, 6]
+    files[0].write_bytes(files[0].read_bytes()[:chunks[0][5][0] + 2])
+    (bag / "metadata.yaml").unlink()
+    intact = chunks[0][:5] + chunks[1]
+    kept = sum(len(messages) for *_, messages in intact)
+    assert main(["recover", str(bag), "--compression", "none"]) == 0
+    assert capsys.readouterr().out == (
+        f"recovered {kept} messages on 2 topics from {len(intact)} complete chunks (file cut at "
+        f"byte {chunks[0][5][0]}; 0 damaged chunks skipped) into {bag}; original kept as "
+        "run_0.mcap.orig, run_1.mcap.orig\n")
+    assert sorted(p.name for p in bag.iterdir()) == [
+        "metadata.yaml", "run_0.mcap", "run_0.mcap.orig", "run_1.mcap.orig"]
+
+
 # --- storage_mcap.py: the writer's and reader's errors, unbuffered writes, salvage's edges ---
 
 
