@@ -353,15 +353,20 @@ def _dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndar
     eye = np.eye(a.shape[0])
     g = b @ np.linalg.solve(r, b.T)
     h = q
-    for _ in range(_DARE_STEPS):
-        w = eye + g @ h
-        wa, wg = np.linalg.solve(w, a), np.linalg.solve(w, g)
-        h_next = h + a.T @ h @ wa
-        g = g + a @ wg @ a.T
-        a = a @ wa
-        if np.max(np.abs(h_next - h)) <= 1e-13 * np.max(np.abs(h_next)):
-            return h_next
-        h = h_next
+    # Unstabilisable, the recursion grows past any float: stop there (inf <= 1e-13 · inf
+    # would pass the convergence test).
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(_DARE_STEPS):
+            w = eye + g @ h
+            wa, wg = np.linalg.solve(w, a), np.linalg.solve(w, g)
+            h_next = h + a.T @ h @ wa
+            g = g + a @ wg @ a.T
+            a = a @ wa
+            if not np.all(np.isfinite(h_next)):
+                break
+            if np.max(np.abs(h_next - h)) <= 1e-13 * np.max(np.abs(h_next)):
+                return h_next
+            h = h_next
     raise ValueError("NMPC: the Riccati equation of the terminal cost did not converge "
                      "(operating point not stabilisable)")
 
