@@ -40,13 +40,14 @@ mutate: $(STAMP)
 	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
-# model/ (or control/'s unscored files, control/batch.py, recording/, wind.py, lockstep.py)
-# against its own fast selection ([tool.mutmut-model], [tool.mutmut-control], …,
-# [tool.mutmut-lockstep] in pyproject.toml), in its own mutmut state: a copy of the tree in
+# model/ (or control/'s unscored files, control/batch.py, recording/, wind.py, lockstep.py,
+# control/nmpc.py) against its own fast selection ([tool.mutmut-model], [tool.mutmut-control],
+# …, [tool.mutmut-nmpc] in pyproject.toml), in its own mutmut state: a copy of the tree in
 # mutants/model/ (mutants/control/, …) whose pyproject.toml has that table as [tool.mutmut], so
 # the main run's recorded results stay. One module's mutants:
 # make mutate-model MUTANTS='kite_ros.model.dynamics.*'; results: cd mutants/model && mutmut results
-MUTATE_STATES := mutate-model mutate-control mutate-batch mutate-recording mutate-wind mutate-lockstep
+MUTATE_STATES := mutate-model mutate-control mutate-batch mutate-recording mutate-wind mutate-lockstep \
+	mutate-nmpc
 $(MUTATE_STATES): mutate-%: mutants-copy-%
 	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	cd mutants/$* && $(CURDIR)/$(BIN)/mutmut results
