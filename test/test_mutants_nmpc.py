@@ -6,6 +6,7 @@ pieces on a law built without a compiler.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -14,7 +15,24 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from kite_ros.control.nmpc import _cache_dir, _compiled, _convexified, _dare, _inside, _nearest_root
+from kite_ros.analysis.winch_study import FULL_DELTA_RANGE, R_RANGE, section6_setpoint
+from kite_ros.control import ActuatorLimits, Measurement
+from kite_ros.control.nmpc import (
+    Nmpc,
+    NmpcParams,
+    _cache_dir,
+    _compiled,
+    _convexified,
+    _dare,
+    _InPlace,
+    _inside,
+    _nearest_root,
+)
+from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.winch import HAND_WINCH
+
+PERIOD = 0.05
+DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 
 
 def test_inside_clamps_to_the_bounds_narrowed_by_a_tenth_at_each_end():
@@ -102,3 +120,101 @@ def test_compiled_falls_back_to_the_function_without_a_compiler_or_when_it_fails
     assert message.startswith("NMPC: compiling the prediction model failed (Command ")
     assert message.endswith("; it is interpreted instead (slower)")
     assert list((tmp_path / "kite_ros" / "nmpc").iterdir()) == []
+
+
+def _matrix_function() -> casadi.Function:
+    a, x, c = casadi.SX.sym("a", 2, 3), casadi.SX.sym("x", 3), casadi.SX.sym("c")
+    return casadi.Function("f", [a, x, c], [casadi.mtimes(a, x) + c, a.T * c, casadi.sum1(x)],
+                           ["a", "x", "c"], ["y", "at", "s"])
+
+
+def test_in_place_gives_the_functions_outputs_bit_for_bit_as_dense_arrays():
+    f = _matrix_function()
+    a, x, c = np.arange(6.0).reshape(2, 3) / 7.0, np.array([0.3, -1.1, 2.5]), 1.9
+    expected = [np.asarray(out) for out in f(a, x, c)]
+    got = _InPlace(f)(a, x, c)
+    assert [g.shape for g in got] == [(2, 1), (3, 2), (1, 1)]
+    for g, e in zip(got, expected, strict=True):
+        assert g.flags.c_contiguous and np.array_equal(g, e)
+    again = _InPlace(f)
+    first = again(a, x, c)
+    first[0][:] = 0.0  # a copy: the next call is not changed by it
+    assert np.array_equal(again(a, x, c)[0], expected[0])
+    # Inputs by name, in the order given; the others are zero.
+    only = _InPlace(f, ("c", "a"))
+    for g, e in zip(only(c, a), f(a, np.zeros(3), c), strict=True):
+        assert np.array_equal(g, np.asarray(e))
+    with pytest.raises(ValueError):  # one argument too many
+        only(c, a, x)
+
+
+def test_in_place_refuses_a_sparse_input_or_output():
+    x = casadi.SX.sym("x", casadi.Sparsity.diag(2))
+    y = casadi.SX.sym("y", 2)
+    with pytest.raises(ValueError) as caught:
+        _InPlace(casadi.Function("g", [x], [casadi.sum2(x)]))
+    assert str(caught.value) == "g: input 0 is not dense"
+    sparse_out = casadi.Function("h", [y], [casadi.diag(y)])
+    with pytest.raises(ValueError) as caught:
+        _InPlace(sparse_out)
+    assert str(caught.value) == "h: output 0 is not dense"
+
+
+# --- the law's small pieces, on laws built without a compiler ----------------------------------
+
+def _winch_law(**settings) -> tuple[KiteParams, Nmpc]:
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    return params, Nmpc(params, limits, section6_setpoint(params), PERIOD,
+                        NmpcParams(compiled=False, **settings))
+
+
+def _at(params: KiteParams, delta_deg: float, wind: float, **fields) -> Measurement:
+    eq = useful_equilibrium(params, math.radians(delta_deg), wind)
+    values = {"t": 0.0, "wind": wind, "gamma": eq.gamma, "gamma_rate": 0.0, "theta": eq.theta,
+              "theta_rate": 0.0, "delta": math.radians(delta_deg), "r": params.r,
+              "altitude_q": params.l * math.sin(eq.gamma), **fields}
+    return Measurement(**values)
+
+
+def test_the_applied_commands_are_delta_then_r_then_the_line_the_kites_without_one():
+    params, law = _winch_law()
+    m = _at(params, 30.0, 7.0, r=1.05, line_length=101.5)
+    assert law._applied(m).tolist() == [math.radians(30.0), 1.05, 101.5]
+    unmeasured = dataclasses.replace(m, line_length=None)
+    assert law._applied(unmeasured).tolist() == [math.radians(30.0), 1.05, params.l]
+    plain = Nmpc(params, ActuatorLimits(DELTA_RANGE), law.setpoint, PERIOD,
+                 NmpcParams(compiled=False))
+    assert plain._applied(m).tolist() == [math.radians(30.0)]
+
+
+def test_each_intervals_wind_is_the_trend_at_its_middle_bounded_by_the_trend_horizon():
+    _, law = _winch_law(horizon=0.2, tail_intervals=3, tail_interval=0.5,
+                        wind_trend_window=1.0, wind_trend_horizon=1.0)
+    # Four periods of 0.05 s, then three of 0.5 s: middles 0.025 … 0.175 s, 0.45, 0.95, 1.45 s.
+    middles = [0.025, 0.075, 0.125, 0.175, 0.45, 0.95, 1.0]
+    nu = 3
+    p = np.zeros(4 + nu + 2)
+    p[0], p[2 + nu], p[3 + nu] = 7.0, 1.1, 0.4  # W0 (m/s), r (m), Ẇ (m/s²)
+    winds, r_fixed = law._interval_winds(p)
+    assert r_fixed == 1.1
+    np.testing.assert_allclose(winds, [7.0 + 0.4 * t for t in middles], rtol=0.0, atol=1e-12)
+
+
+def test_after_a_reset_the_first_move_is_costed_from_the_reset_bridle():
+    # On the trim, the move cost alone pulls the first command off it, towards the last
+    # command; after a reset that is the bridle measured at the reset.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    commands = {}
+    for reset_deg in (50.0, 55.0, 60.0):
+        law = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), setpoint, PERIOD,
+                   NmpcParams(compiled=False, max_iterations=10))
+        law.reset(_at(params, reset_deg, 7.0))
+        command = law.update(_at(params, 55.0, 7.0))
+        assert command.status == "solved" and 0.7 <= command.r <= 1.3
+        commands[reset_deg] = math.degrees(command.delta)
+    assert commands[55.0] == pytest.approx(55.0, abs=1e-6)
+    assert commands[50.0] < 54.0 and commands[60.0] > 56.0
