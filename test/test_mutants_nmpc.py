@@ -218,3 +218,60 @@ def test_after_a_reset_the_first_move_is_costed_from_the_reset_bridle():
         commands[reset_deg] = math.degrees(command.delta)
     assert commands[55.0] == pytest.approx(55.0, abs=1e-6)
     assert commands[50.0] < 54.0 and commands[60.0] > 56.0
+
+
+def test_three_readings_make_a_trend_and_none_are_kept_without_a_window():
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+               NmpcParams(compiled=False, wind_trend_window=1.0))
+    slopes = [law._wind_trend(0.05 * k, 7.0 + 0.3 * 0.05 * k) for k in range(4)]
+    assert slopes[:2] == [0.0, 0.0]
+    assert slopes[2:] == pytest.approx([0.3, 0.3], abs=1e-9)
+    none = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                NmpcParams(compiled=False))
+    assert [none._wind_trend(0.05 * k, 7.0 + 0.1 * k) for k in range(5)] == [0.0] * 5
+
+
+def _plain_law(**settings) -> Nmpc:
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    return Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                NmpcParams(compiled=False, **settings))
+
+
+def test_the_law_refuses_each_setting_it_cannot_run_by_its_bound_and_message():
+    tail = ("tail_intervals must be >= 0 and tail_interval a whole number of control periods of "
+            "0.05 s, got {}, {}")
+    trend = ("wind_trend_window, wind_trend_limit and wind_trend_horizon must be finite and "
+             ">= 0")
+    for settings, message in (
+            ({"sensor_lag": -0.01}, "sensor_lag must be finite and >= 0 s, got -0.01"),
+            ({"sensor_lag": math.nan}, "sensor_lag must be finite and >= 0 s, got nan"),
+            ({"sensor_lag": math.inf}, "sensor_lag must be finite and >= 0 s, got inf"),
+            ({"horizon": 0.074}, "the horizon (0.074 s) must span at least two control periods "
+                                 "of 0.05 s"),
+            ({"tail_intervals": -1}, tail.format(-1, 0.25)),
+            ({"tail_intervals": 2, "tail_interval": 0.0}, tail.format(2, 0.0)),
+            ({"tail_intervals": 2, "tail_interval": 0.07}, tail.format(2, 0.07)),
+            ({"tail_intervals": 2, "tail_interval": math.inf}, tail.format(2, math.inf)),
+            ({"wind_trend_window": -1.0}, trend), ({"wind_trend_limit": -0.5}, trend),
+            ({"wind_trend_horizon": -2.0}, trend), ({"wind_trend_window": math.inf}, trend),
+            ({"wind_trend_limit": math.nan}, trend)):
+        with pytest.raises(ValueError) as caught:
+            _plain_law(**settings)
+        assert str(caught.value) == message, settings
+    # At the bounds: taken.
+    law = _plain_law(horizon=0.1, tail_intervals=1, tail_interval=0.05, wind_trend_window=0.0,
+                     wind_trend_limit=0.0, wind_trend_horizon=0.0, sensor_lag=0.0)
+    assert (law.fine_intervals, law.intervals) == (2, 3)
+    assert not (law.moves_r or law.moves_l)
+
+
+def test_the_trend_is_fitted_over_the_window_alone():
+    # A 1 s window at 20 Hz holds 21 readings: a kink 21 readings back leaves the slope exact.
+    law = _plain_law(wind_trend_window=1.0, wind_trend_limit=5.0)
+    winds = [7.0] * 9 + [7.0 + 0.3 * 0.05 * k for k in range(1, 21)]
+    slopes = [law._wind_trend(0.05 * k, w) for k, w in enumerate(winds)]
+    assert slopes[-1] == pytest.approx(0.3, abs=1e-12)
+    assert abs(slopes[-2] - 0.3) > 1e-3  # one reading of the flat part still in the window
