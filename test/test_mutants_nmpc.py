@@ -178,6 +178,13 @@ def _at(params: KiteParams, delta_deg: float, wind: float, **fields) -> Measurem
     return Measurement(**values)
 
 
+def _plain_law(**settings) -> Nmpc:
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    return Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                NmpcParams(compiled=False, **settings))
+
+
 def test_the_applied_commands_are_delta_then_r_then_the_line_the_kites_without_one():
     params, law = _winch_law()
     m = _at(params, 30.0, 7.0, r=1.05, line_length=101.5)
@@ -190,11 +197,11 @@ def test_the_applied_commands_are_delta_then_r_then_the_line_the_kites_without_o
 
 
 def test_each_intervals_wind_is_the_trend_at_its_middle_bounded_by_the_trend_horizon():
-    _, law = _winch_law(horizon=0.2, tail_intervals=3, tail_interval=0.5,
-                        wind_trend_window=1.0, wind_trend_horizon=1.0)
+    law = _plain_law(horizon=0.2, tail_intervals=3, tail_interval=0.5, wind_trend_window=1.0,
+                     wind_trend_horizon=1.0)
     # Four periods of 0.05 s, then three of 0.5 s: middles 0.025 … 0.175 s, 0.45, 0.95, 1.45 s.
     middles = [0.025, 0.075, 0.125, 0.175, 0.45, 0.95, 1.0]
-    nu = 3
+    nu = 1
     p = np.zeros(4 + nu + 2)
     p[0], p[2 + nu], p[3 + nu] = 7.0, 1.1, 0.4  # W0 (m/s), r (m), Ẇ (m/s²)
     winds, r_fixed = law._interval_winds(p)
@@ -233,13 +240,6 @@ def test_three_readings_make_a_trend_and_none_are_kept_without_a_window():
     assert [none._wind_trend(0.05 * k, 7.0 + 0.1 * k) for k in range(5)] == [0.0] * 5
 
 
-def _plain_law(**settings) -> Nmpc:
-    params = KiteParams()
-    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
-    return Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
-                NmpcParams(compiled=False, **settings))
-
-
 def test_the_law_refuses_each_setting_it_cannot_run_by_its_bound_and_message():
     tail = ("tail_intervals must be >= 0 and tail_interval a whole number of control periods of "
             "0.05 s, got {}, {}")
@@ -275,3 +275,41 @@ def test_the_trend_is_fitted_over_the_window_alone():
     slopes = [law._wind_trend(0.05 * k, w) for k, w in enumerate(winds)]
     assert slopes[-1] == pytest.approx(0.3, abs=1e-12)
     assert abs(slopes[-2] - 0.3) > 1e-3  # one reading of the flat part still in the window
+
+
+def test_nearest_root_resolves_two_roots_a_five_hundredth_of_the_bracket_apart():
+    def pair(v):
+        return (v - 5.0) * (v - 5.02)
+
+    assert _nearest_root(pair, (0.0, 10.0), 6.0) == pytest.approx(5.02, abs=1e-10)
+    assert _nearest_root(pair, (0.0, 10.0), 4.0) == pytest.approx(5.0, abs=1e-10)
+
+
+def test_dare_of_no_state_weight_on_a_stable_system_is_zero_and_scales_with_the_weights():
+    a = np.array([[0.5, 0.2], [0.0, 0.8]])
+    b = np.array([[0.0], [1.0]])
+    r = np.array([[1.0]])
+    assert np.array_equal(_dare(a, b, np.zeros((2, 2)), r), np.zeros((2, 2)))
+    for scale in (1e-6, 1.0, 1e6):  # a relative convergence test: any scale converges
+        q, rs = scale * np.diag([1.0, 2.0]), scale * r
+        np.testing.assert_allclose(_dare(a, b, q, rs), solve_discrete_are(a, b, q, rs),
+                                   rtol=1e-10, atol=0.0)
+
+
+def test_the_initial_node_is_the_measured_state_within_the_servos_ranges_and_rates():
+    params, law = _winch_law()
+    servos = law._servos()
+    (d_lo, _), (_, r_hi), (l_lo, l_hi) = (bounds for _, bounds in servos)
+    d_rate, r_rate, l_rate = (servo.rate_limit for servo, _ in servos)
+    inside = _at(params, 30.0, 7.0, r=1.05, line_length=101.5, delta_rate=0.1 * d_rate,
+                 r_rate=-0.1 * r_rate, line_rate=0.2 * l_rate)
+    expected = [inside.gamma, 0.0, inside.theta, 0.0, math.radians(30.0), 0.1 * d_rate, 1.05,
+                -0.1 * r_rate, 101.5, 0.2 * l_rate]
+    assert law._initial_node(inside).tolist() == expected
+    outside = dataclasses.replace(inside, delta=d_lo - 0.01, r=r_hi + 0.01, line_length=None,
+                                  delta_rate=-2.0 * d_rate, r_rate=3.0 * r_rate,
+                                  line_rate=-5.0 * l_rate)
+    assert law._initial_node(outside).tolist() == [
+        inside.gamma, 0.0, inside.theta, 0.0, d_lo, -d_rate, r_hi, r_rate,
+        params.l, -l_rate]  # no line measured: the kite's (inside the winch's range)
+    assert l_lo < params.l < l_hi
