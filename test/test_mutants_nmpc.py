@@ -313,3 +313,45 @@ def test_the_initial_node_is_the_measured_state_within_the_servos_ranges_and_rat
         inside.gamma, 0.0, inside.theta, 0.0, d_lo, -d_rate, r_hi, r_rate,
         params.l, -l_rate]  # no line measured: the kite's (inside the winch's range)
     assert l_lo < params.l < l_hi
+
+
+def test_the_line_search_cost_is_the_newton_cost_with_a_tail_too():
+    # The line search's cost of the commands (its own rollout, the tail's coarse step after
+    # the control periods) against the Newton function's, at the plan and off it.
+    law = _plain_law(horizon=0.2, tail_intervals=2, tail_interval=0.25, max_iterations=1)
+    params = law.params
+    calls = []
+    newton = law._newton
+    law._newton = lambda *arguments: calls.append(arguments) or newton(*arguments)
+    law.update(_at(params, 55.0, 7.2, gamma_rate=0.01))
+    z0, commands, p = calls[0]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        moved = commands + rng.normal(scale=math.radians(1.0), size=commands.shape)
+        value = newton(z0, moved, p)[0].item()
+        assert law._cost_value(z0, moved, p)[0].item() == pytest.approx(value, rel=1e-12)
+
+
+def test_holding_the_line_the_first_operating_point_keeps_the_line_measured():
+    params, law = _winch_law(hold_line=True)
+    theta = useful_equilibrium(params, math.radians(30.0), 7.0).theta
+    for line in (101.0, 104.0):
+        law._terminal_key = None  # as after a reset: the anchors are the measured ones
+        node = law._terminal(7.0, params.r, math.radians(30.0), theta, line)[:law._nz]
+        assert node[8] == pytest.approx(line, abs=1e-6)
+        assert line * math.sin(node[0]) == pytest.approx(law.setpoint, abs=1e-6)
+
+
+def test_the_next_operating_point_starts_from_the_last_ones_pitch_not_the_kites():
+    # In the Hopf band (δ = 67°, 6.5 m/s) Q has a second equilibrium at a lower pitch
+    # (δ = 51.3°, θ = 8.71°): a kite swinging towards it must not take the reference there.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(67.0), 6.5)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    first = law._terminal(6.5, params.r, math.radians(67.0), eq.theta, params.l)
+    assert first[2] == pytest.approx(eq.theta, abs=1e-9)
+    assert first[law._nz] == pytest.approx(math.radians(67.0), abs=1e-6)
+    swung = law._terminal(6.51, params.r, math.radians(51.3), math.radians(8.71), params.l)
+    assert abs(math.degrees(swung[2] - eq.theta)) < 0.5
+    assert abs(math.degrees(swung[law._nz]) - 67.0) < 1.0
