@@ -28,7 +28,7 @@ from kite_ros.control.nmpc import (
     _inside,
     _nearest_root,
 )
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.model import KiteParams, pitch_balance, useful_equilibrium
 from kite_ros.winch import HAND_WINCH
 
 PERIOD = 0.05
@@ -340,6 +340,18 @@ def test_holding_the_line_the_first_operating_point_keeps_the_line_measured():
         node = law._terminal(7.0, params.r, math.radians(30.0), theta, line)[:law._nz]
         assert node[8] == pytest.approx(line, abs=1e-6)
         assert line * math.sin(node[0]) == pytest.approx(law.setpoint, abs=1e-6)
+    # The next one (a new wind) keeps the operating point's line, not the kite's.
+    node = law._terminal(7.05, params.r, math.radians(30.0), theta, 101.0)[:law._nz]
+    assert node[8] == pytest.approx(104.0, abs=1e-6)
+    # On a winch with r fixed too (the line's command is then the third of the node's pairs).
+    limits = ActuatorLimits(FULL_DELTA_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    fixed = Nmpc(params, limits, law.setpoint, PERIOD,
+                 NmpcParams(compiled=False, hold_line=True))
+    assert fixed._terminal(7.0, params.r, math.radians(30.0), theta, 102.0)[6] == pytest.approx(
+        102.0, abs=1e-6)
+    node = fixed._terminal(7.05, params.r, math.radians(30.0), theta, 101.0)[:fixed._nz]
+    assert node[6] == pytest.approx(102.0, abs=1e-6)
 
 
 def test_the_next_operating_point_starts_from_the_last_ones_pitch_not_the_kites():
@@ -355,3 +367,26 @@ def test_the_next_operating_point_starts_from_the_last_ones_pitch_not_the_kites(
     swung = law._terminal(6.51, params.r, math.radians(51.3), math.radians(8.71), params.l)
     assert abs(math.degrees(swung[2] - eq.theta)) < 0.5
     assert abs(math.degrees(swung[law._nz]) - 67.0) < 1.0
+
+
+def test_the_operating_point_is_kept_while_its_inputs_stay_within_their_tolerances():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    first = law._terminal(7.0, params.r, math.radians(55.0), eq.theta, params.l).copy()
+    kept = law._terminal(7.0 + 5e-4, params.r + 5e-5, math.radians(55.04), eq.theta, params.l)
+    assert np.array_equal(kept, first)
+    moved = law._terminal(7.0 + 2e-3, params.r, math.radians(55.0), eq.theta, params.l)
+    assert not np.array_equal(moved, first)
+
+
+def test_with_r_fixed_the_operating_point_is_at_the_measured_r():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    value = law._terminal(7.0, 1.1, math.radians(55.0), eq.theta, params.l)
+    theta, delta = value[2], value[law._nz]
+    assert pitch_balance(params, theta, delta, 7.0, 1.1) == pytest.approx(0.0, abs=1e-9)
+    assert abs(pitch_balance(params, theta, delta, 7.0, params.r)) > 1e-3
