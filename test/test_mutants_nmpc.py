@@ -390,3 +390,28 @@ def test_with_r_fixed_the_operating_point_is_at_the_measured_r():
     theta, delta = value[2], value[law._nz]
     assert pitch_balance(params, theta, delta, 7.0, 1.1) == pytest.approx(0.0, abs=1e-9)
     assert abs(pitch_balance(params, theta, delta, 7.0, params.r)) > 1e-3
+    # With the winch too: the cruise bridle's pitch at the measured r.
+    limits = ActuatorLimits(FULL_DELTA_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    winch = Nmpc(params, limits, section6_setpoint(params), PERIOD, NmpcParams(compiled=False))
+    value = winch._terminal(7.0, 1.1, math.radians(30.0), eq.theta, 102.0)
+    theta, delta = value[2], value[winch._nz]
+    assert delta == pytest.approx(math.radians(30.0), abs=1e-12)
+    assert pitch_balance(params, theta, delta, 7.0, 1.1) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_terminal_factor_is_the_cholesky_factor_of_the_riccati_cost_to_go():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), params.l * math.sin(eq.gamma),
+               PERIOD, NmpcParams(compiled=False))
+    value = law._terminal(7.0, params.r, math.radians(55.0), eq.theta, params.l)
+    nz, nu = law._nz, law._nu
+    z_ref, u_ref = value[:nz], value[nz:nz + nu]
+    _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, 7.0, params.r))
+    weight = np.asarray(law._state_weight(z_ref, law.setpoint))
+    expected = solve_discrete_are(a, b, weight.T @ weight, law._move_weight)
+    factor = value[nz + nu:].reshape((nz, nz), order="F")
+    assert np.array_equal(factor, np.tril(factor))
+    scale = np.abs(expected).max()
+    assert np.abs(factor @ factor.T - expected).max() < 1e-8 * scale
