@@ -8,7 +8,8 @@ Run from a mutmut state directory (``mutants/recording``, …: the copy ``make m
 - ``list [GLOB …]``: the mutants' names, from mutmut's ``.meta`` files.
 - ``check [--timeout S] [--out FILE] NAME|GLOB|@FILE … -- PYTEST-ARGS``: one child per
   mutant, forked from a process that collected the tests and ran none, ``MUTANT_UNDER_TEST``
-  set as mutmut sets it, ``pytest -x --tb=no -p no:xdist``. The first child runs the real code
+  set as mutmut sets it, ``pytest -x --tb=no -p no:xdist``, in the order of the names and
+  globs given (a list of functions, smallest first). The first child runs the real code
   and must pass. A child still running after ``--timeout`` seconds is killed and counted as
   killed. One line per mutant: ``name  killed|survived|timeout  exit-code  seconds``; the
   mutants ``--out`` already holds are skipped (a loop stopped half way resumes).
@@ -44,11 +45,20 @@ def generate() -> None:
 
 
 def mutant_names(patterns: list[str]) -> list[str]:
-    """Names of the generated mutants matching any of ``patterns`` (all without)."""
+    """Names of the generated mutants matching any of ``patterns`` (all without).
+
+    In the order of the patterns (a pattern's matches in mutmut's order), so that a list of
+    functions, smallest first, runs in that order.
+    """
     names: list[str] = []
     for meta in sorted(Path("mutants").rglob("*.py.meta")):
         names.extend(json.loads(meta.read_text())["exit_code_by_key"])
-    return [n for n in names if not patterns or any(fnmatch.fnmatch(n, p) for p in patterns)]
+    if not patterns:
+        return names
+    ordered: dict[str, None] = {}
+    for pattern in patterns:
+        ordered.update((n, None) for n in names if n not in ordered and fnmatch.fnmatch(n, pattern))
+    return list(ordered)
 
 
 def _run_child(name: str, tests: list[str]) -> int:
