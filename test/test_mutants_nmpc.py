@@ -410,8 +410,12 @@ def test_the_terminal_factor_is_the_cholesky_factor_of_the_riccati_cost_to_go():
     z_ref, u_ref = value[:nz], value[nz:nz + nu]
     _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, 7.0, params.r))
     weight = np.asarray(law._state_weight(z_ref, law.setpoint))
+    cost_to_go = _dare(a, b, weight.T @ weight, law._move_weight)
     expected = solve_discrete_are(a, b, weight.T @ weight, law._move_weight)
+    assert np.abs(cost_to_go - expected).max() < 1e-8 * np.abs(expected).max()
     factor = value[nz + nu:].reshape((nz, nz), order="F")
     assert np.array_equal(factor, np.tril(factor))
-    scale = np.abs(expected).max()
-    assert np.abs(factor @ factor.T - expected).max() < 1e-8 * scale
+    # F·Fᵀ = P + 1e-9·I, P as Cholesky reads it (its lower triangle), to the factorisation's
+    # rounding (measured 3.7e-9; P's entries reach 3e8 here, so eps · |P| is 7e-8).
+    lower = np.tril(cost_to_go)
+    assert np.abs(factor @ factor.T - (lower + np.tril(lower, -1).T)).max() < 1e-6
