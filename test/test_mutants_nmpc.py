@@ -1,0 +1,421 @@
+"""kite_ros.control.nmpc against the survivors of its mutation run (README, "Mutation testing").
+
+Pure and fast: the helpers against their formulas, the compiled model's cache, the law's small
+pieces on a law built without a compiler.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import casadi
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+from kite_ros.analysis.winch_study import FULL_DELTA_RANGE, R_RANGE, section6_setpoint
+from kite_ros.control import ActuatorLimits, Measurement
+from kite_ros.control.nmpc import (
+    Nmpc,
+    NmpcParams,
+    _cache_dir,
+    _compiled,
+    _convexified,
+    _dare,
+    _InPlace,
+    _inside,
+    _nearest_root,
+)
+from kite_ros.model import KiteParams, pitch_balance, useful_equilibrium
+from kite_ros.winch import HAND_WINCH
+
+PERIOD = 0.05
+DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
+
+
+def test_inside_clamps_to_the_bounds_narrowed_by_a_tenth_at_each_end():
+    assert [_inside(v, (2.0, 4.0)) for v in (1.0, 2.0, 2.5, 3.9, 9.0)] == pytest.approx(
+        [2.2, 2.2, 2.5, 3.8, 3.8], abs=1e-15)
+    assert _inside(-5.0, (-10.0, 0.0)) == -5.0
+
+
+def test_dare_is_scipys_and_refuses_a_system_it_cannot_stabilise():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(4, 4))
+    b = rng.normal(size=(4, 2))
+    q = np.diag([1.0, 2.0, 0.5, 3.0])
+    r = np.diag([0.7, 1.3])
+    expected = solve_discrete_are(a, b, q, r)
+    np.testing.assert_allclose(_dare(a, b, q, r), expected, rtol=1e-9, atol=1e-9)
+    # An unstable mode no input reaches: the recursion grows past any float. It once passed
+    # the convergence test there (inf <= 1e-13 · inf) and returned P = inf.
+    for a, b in (([[2.0]], [[0.0]]), ([[2.0, 0.0], [0.0, 0.5]], [[0.0], [1.0]])):
+        with pytest.raises(ValueError) as caught:
+            _dare(np.array(a), np.array(b), np.eye(len(a)), np.array([[1.0]]))
+        assert str(caught.value) == ("NMPC: the Riccati equation of the terminal cost did "
+                                     "not converge (operating point not stabilisable)")
+
+
+def test_convexified_clips_the_eigenvalues_to_1e_8_of_the_largest_or_of_one():
+    rotation = np.array([[math.cos(0.3), -math.sin(0.3)], [math.sin(0.3), math.cos(0.3)]])
+    for eigenvalues, clipped in (([4.0, -1.0], [4e-8, 4.0]), ([0.5, -2.0], [1e-8, 0.5]),
+                                 ([3.0, 2.0], [2.0, 3.0])):
+        hessian = rotation @ np.diag(eigenvalues) @ rotation.T
+        got = _convexified(hessian)
+        np.testing.assert_allclose(np.linalg.eigvalsh(got), clipped, rtol=1e-6, atol=0.0)
+        np.testing.assert_allclose(got, got.T, rtol=0.0, atol=1e-15)
+
+
+def test_nearest_root_takes_the_root_nearest_or_none():
+    assert _nearest_root(np.cos, (0.0, 10.0), 5.0) == pytest.approx(1.5 * math.pi, abs=1e-10)
+    assert _nearest_root(np.cos, (0.0, 10.0), 7.0) == pytest.approx(2.5 * math.pi, abs=1e-10)
+    assert _nearest_root(np.cos, (0.0, 10.0), -3.0) == pytest.approx(0.5 * math.pi, abs=1e-10)
+    assert _nearest_root(np.cos, (2.0, 4.0), 3.0) is None
+    assert _nearest_root(lambda v: v - 9.99, (0.0, 10.0), 0.0) == pytest.approx(9.99, abs=1e-10)
+
+
+def test_the_cache_is_under_xdg_cache_home_else_the_home_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert _cache_dir() == tmp_path / "kite_ros" / "nmpc"
+    monkeypatch.setenv("XDG_CACHE_HOME", "")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert _cache_dir() == tmp_path / "home" / ".cache" / "kite_ros" / "nmpc"
+
+
+def _square() -> casadi.Function:
+    x = casadi.SX.sym("x")
+    return casadi.Function("square", [x], [x * x + 1.0])
+
+
+def test_compiled_builds_once_into_the_cache_and_loads_it(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    (loaded,) = _compiled([_square()], "mut_square")
+    assert loaded.name() == "square" and float(loaded(3.0)) == 10.0
+    directory = tmp_path / "kite_ros" / "nmpc"
+    (library,) = directory.iterdir()  # the build directory is gone
+    assert library.name.startswith("mut_square_") and library.suffix == ".so"
+    assert len(library.stem) == len("mut_square_") + 16
+    built = library.stat().st_mtime_ns
+    (again,) = _compiled([_square()], "mut_square")
+    assert float(again(-2.0)) == 5.0 and library.stat().st_mtime_ns == built
+
+
+def test_compiled_falls_back_to_the_function_without_a_compiler_or_when_it_fails(
+        monkeypatch, tmp_path, caplog):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    square = _square()
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    with caplog.at_level(logging.WARNING, logger="kite_ros.control.nmpc"):
+        assert _compiled([square], "mut_square") == [square]
+    assert caplog.messages == ["NMPC: no C compiler (gcc or $CC) found; the prediction model "
+                               "is interpreted, not compiled (slower)"]
+    caplog.clear()
+    monkeypatch.setenv("CC", "false")  # a "compiler" that fails
+    with caplog.at_level(logging.WARNING, logger="kite_ros.control.nmpc"):
+        assert _compiled([square], "mut_square") == [square]
+    (message,) = caplog.messages
+    assert message.startswith("NMPC: compiling the prediction model failed (Command ")
+    assert message.endswith("; it is interpreted instead (slower)")
+    assert list((tmp_path / "kite_ros" / "nmpc").iterdir()) == []
+
+
+def _matrix_function() -> casadi.Function:
+    a, x, c = casadi.SX.sym("a", 2, 3), casadi.SX.sym("x", 3), casadi.SX.sym("c")
+    return casadi.Function("f", [a, x, c], [casadi.mtimes(a, x) + c, a.T * c, casadi.sum1(x)],
+                           ["a", "x", "c"], ["y", "at", "s"])
+
+
+def test_in_place_gives_the_functions_outputs_bit_for_bit_as_dense_arrays():
+    f = _matrix_function()
+    a, x, c = np.arange(6.0).reshape(2, 3) / 7.0, np.array([0.3, -1.1, 2.5]), 1.9
+    expected = [np.asarray(out) for out in f(a, x, c)]
+    got = _InPlace(f)(a, x, c)
+    assert [g.shape for g in got] == [(2, 1), (3, 2), (1, 1)]
+    for g, e in zip(got, expected, strict=True):
+        assert g.flags.c_contiguous and np.array_equal(g, e)
+    again = _InPlace(f)
+    first = again(a, x, c)
+    first[0][:] = 0.0  # a copy: the next call is not changed by it
+    assert np.array_equal(again(a, x, c)[0], expected[0])
+    # Inputs by name, in the order given; the others are zero.
+    only = _InPlace(f, ("c", "a"))
+    for g, e in zip(only(c, a), f(a, np.zeros(3), c), strict=True):
+        assert np.array_equal(g, np.asarray(e))
+    with pytest.raises(ValueError):  # one argument too many
+        only(c, a, x)
+
+
+def test_in_place_refuses_a_sparse_input_or_output():
+    x = casadi.SX.sym("x", casadi.Sparsity.diag(2))
+    y = casadi.SX.sym("y", 2)
+    with pytest.raises(ValueError) as caught:
+        _InPlace(casadi.Function("g", [x], [casadi.sum2(x)]))
+    assert str(caught.value) == "g: input 0 is not dense"
+    sparse_out = casadi.Function("h", [y], [casadi.diag(y)])
+    with pytest.raises(ValueError) as caught:
+        _InPlace(sparse_out)
+    assert str(caught.value) == "h: output 0 is not dense"
+
+
+# --- the law's small pieces, on laws built without a compiler ----------------------------------
+
+def _winch_law(**settings) -> tuple[KiteParams, Nmpc]:
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    return params, Nmpc(params, limits, section6_setpoint(params), PERIOD,
+                        NmpcParams(compiled=False, **settings))
+
+
+def _at(params: KiteParams, delta_deg: float, wind: float, **fields) -> Measurement:
+    eq = useful_equilibrium(params, math.radians(delta_deg), wind)
+    values = {"t": 0.0, "wind": wind, "gamma": eq.gamma, "gamma_rate": 0.0, "theta": eq.theta,
+              "theta_rate": 0.0, "delta": math.radians(delta_deg), "r": params.r,
+              "altitude_q": params.l * math.sin(eq.gamma), **fields}
+    return Measurement(**values)
+
+
+def _plain_law(**settings) -> Nmpc:
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    return Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                NmpcParams(compiled=False, **settings))
+
+
+def test_the_applied_commands_are_delta_then_r_then_the_line_the_kites_without_one():
+    params, law = _winch_law()
+    m = _at(params, 30.0, 7.0, r=1.05, line_length=101.5)
+    assert law._applied(m).tolist() == [math.radians(30.0), 1.05, 101.5]
+    unmeasured = dataclasses.replace(m, line_length=None)
+    assert law._applied(unmeasured).tolist() == [math.radians(30.0), 1.05, params.l]
+    plain = Nmpc(params, ActuatorLimits(DELTA_RANGE), law.setpoint, PERIOD,
+                 NmpcParams(compiled=False))
+    assert plain._applied(m).tolist() == [math.radians(30.0)]
+
+
+def test_each_intervals_wind_is_the_trend_at_its_middle_bounded_by_the_trend_horizon():
+    law = _plain_law(horizon=0.2, tail_intervals=3, tail_interval=0.5, wind_trend_window=1.0,
+                     wind_trend_horizon=1.0)
+    # Four periods of 0.05 s, then three of 0.5 s: middles 0.025 … 0.175 s, 0.45, 0.95, 1.45 s.
+    middles = [0.025, 0.075, 0.125, 0.175, 0.45, 0.95, 1.0]
+    nu = 1
+    p = np.zeros(4 + nu + 2)
+    p[0], p[2 + nu], p[3 + nu] = 7.0, 1.1, 0.4  # W0 (m/s), r (m), Ẇ (m/s²)
+    winds, r_fixed = law._interval_winds(p)
+    assert r_fixed == 1.1
+    np.testing.assert_allclose(winds, [7.0 + 0.4 * t for t in middles], rtol=0.0, atol=1e-12)
+
+
+def test_after_a_reset_the_first_move_is_costed_from_the_reset_bridle():
+    # On the trim, the move cost alone pulls the first command off it, towards the last
+    # command; after a reset that is the bridle measured at the reset.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    commands = {}
+    for reset_deg in (50.0, 55.0, 60.0):
+        law = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), setpoint, PERIOD,
+                   NmpcParams(compiled=False, max_iterations=10))
+        law.reset(_at(params, reset_deg, 7.0))
+        command = law.update(_at(params, 55.0, 7.0))
+        assert command.status == "solved" and 0.7 <= command.r <= 1.3
+        commands[reset_deg] = math.degrees(command.delta)
+    assert commands[55.0] == pytest.approx(55.0, abs=1e-6)
+    assert commands[50.0] < 54.0 and commands[60.0] > 56.0
+
+
+def test_three_readings_make_a_trend_and_none_are_kept_without_a_window():
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+               NmpcParams(compiled=False, wind_trend_window=1.0))
+    slopes = [law._wind_trend(0.05 * k, 7.0 + 0.3 * 0.05 * k) for k in range(4)]
+    assert slopes[:2] == [0.0, 0.0]
+    assert slopes[2:] == pytest.approx([0.3, 0.3], abs=1e-9)
+    none = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                NmpcParams(compiled=False))
+    assert [none._wind_trend(0.05 * k, 7.0 + 0.1 * k) for k in range(5)] == [0.0] * 5
+
+
+def test_the_law_refuses_each_setting_it_cannot_run_by_its_bound_and_message():
+    tail = ("tail_intervals must be >= 0 and tail_interval a whole number of control periods of "
+            "0.05 s, got {}, {}")
+    trend = ("wind_trend_window, wind_trend_limit and wind_trend_horizon must be finite and "
+             ">= 0")
+    for settings, message in (
+            ({"sensor_lag": -0.01}, "sensor_lag must be finite and >= 0 s, got -0.01"),
+            ({"sensor_lag": math.nan}, "sensor_lag must be finite and >= 0 s, got nan"),
+            ({"sensor_lag": math.inf}, "sensor_lag must be finite and >= 0 s, got inf"),
+            ({"horizon": 0.074}, "the horizon (0.074 s) must span at least two control periods "
+                                 "of 0.05 s"),
+            ({"tail_intervals": -1}, tail.format(-1, 0.25)),
+            ({"tail_intervals": 2, "tail_interval": 0.0}, tail.format(2, 0.0)),
+            ({"tail_intervals": 2, "tail_interval": 0.07}, tail.format(2, 0.07)),
+            ({"tail_intervals": 2, "tail_interval": math.inf}, tail.format(2, math.inf)),
+            ({"wind_trend_window": -1.0}, trend), ({"wind_trend_limit": -0.5}, trend),
+            ({"wind_trend_horizon": -2.0}, trend), ({"wind_trend_window": math.inf}, trend),
+            ({"wind_trend_limit": math.nan}, trend)):
+        with pytest.raises(ValueError) as caught:
+            _plain_law(**settings)
+        assert str(caught.value) == message, settings
+    # At the bounds: taken.
+    law = _plain_law(horizon=0.1, tail_intervals=1, tail_interval=0.05, wind_trend_window=0.0,
+                     wind_trend_limit=0.0, wind_trend_horizon=0.0, sensor_lag=0.0)
+    assert (law.fine_intervals, law.intervals) == (2, 3)
+    assert not (law.moves_r or law.moves_l)
+
+
+def test_the_trend_is_fitted_over_the_window_alone():
+    # A 1 s window at 20 Hz holds 21 readings: a kink 21 readings back leaves the slope exact.
+    law = _plain_law(wind_trend_window=1.0, wind_trend_limit=5.0)
+    winds = [7.0] * 9 + [7.0 + 0.3 * 0.05 * k for k in range(1, 21)]
+    slopes = [law._wind_trend(0.05 * k, w) for k, w in enumerate(winds)]
+    assert slopes[-1] == pytest.approx(0.3, abs=1e-12)
+    assert abs(slopes[-2] - 0.3) > 1e-3  # one reading of the flat part still in the window
+
+
+def test_nearest_root_resolves_two_roots_a_five_hundredth_of_the_bracket_apart():
+    def pair(v):
+        return (v - 5.0) * (v - 5.02)
+
+    assert _nearest_root(pair, (0.0, 10.0), 6.0) == pytest.approx(5.02, abs=1e-10)
+    assert _nearest_root(pair, (0.0, 10.0), 4.0) == pytest.approx(5.0, abs=1e-10)
+
+
+def test_dare_of_no_state_weight_on_a_stable_system_is_zero_and_scales_with_the_weights():
+    a = np.array([[0.5, 0.2], [0.0, 0.8]])
+    b = np.array([[0.0], [1.0]])
+    r = np.array([[1.0]])
+    assert np.array_equal(_dare(a, b, np.zeros((2, 2)), r), np.zeros((2, 2)))
+    for scale in (1e-6, 1.0, 1e6):  # a relative convergence test: any scale converges
+        q, rs = scale * np.diag([1.0, 2.0]), scale * r
+        np.testing.assert_allclose(_dare(a, b, q, rs), solve_discrete_are(a, b, q, rs),
+                                   rtol=1e-10, atol=0.0)
+
+
+def test_the_initial_node_is_the_measured_state_within_the_servos_ranges_and_rates():
+    params, law = _winch_law()
+    servos = law._servos()
+    (d_lo, _), (_, r_hi), (l_lo, l_hi) = (bounds for _, bounds in servos)
+    d_rate, r_rate, l_rate = (servo.rate_limit for servo, _ in servos)
+    inside = _at(params, 30.0, 7.0, r=1.05, line_length=101.5, delta_rate=0.1 * d_rate,
+                 r_rate=-0.1 * r_rate, line_rate=0.2 * l_rate)
+    expected = [inside.gamma, 0.0, inside.theta, 0.0, math.radians(30.0), 0.1 * d_rate, 1.05,
+                -0.1 * r_rate, 101.5, 0.2 * l_rate]
+    assert law._initial_node(inside).tolist() == expected
+    outside = dataclasses.replace(inside, delta=d_lo - 0.01, r=r_hi + 0.01, line_length=None,
+                                  delta_rate=-2.0 * d_rate, r_rate=3.0 * r_rate,
+                                  line_rate=-5.0 * l_rate)
+    assert law._initial_node(outside).tolist() == [
+        inside.gamma, 0.0, inside.theta, 0.0, d_lo, -d_rate, r_hi, r_rate,
+        params.l, -l_rate]  # no line measured: the kite's (inside the winch's range)
+    assert l_lo < params.l < l_hi
+
+
+def test_the_line_search_cost_is_the_newton_cost_with_a_tail_too():
+    # The line search's cost of the commands (its own rollout, the tail's coarse step after
+    # the control periods) against the Newton function's, at the plan and off it.
+    law = _plain_law(horizon=0.2, tail_intervals=2, tail_interval=0.25, max_iterations=1)
+    params = law.params
+    calls = []
+    newton = law._newton
+    law._newton = lambda *arguments: calls.append(arguments) or newton(*arguments)
+    law.update(_at(params, 55.0, 7.2, gamma_rate=0.01))
+    z0, commands, p = calls[0]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        moved = commands + rng.normal(scale=math.radians(1.0), size=commands.shape)
+        value = newton(z0, moved, p)[0].item()
+        assert law._cost_value(z0, moved, p)[0].item() == pytest.approx(value, rel=1e-12)
+
+
+def test_holding_the_line_the_first_operating_point_keeps_the_line_measured():
+    params, law = _winch_law(hold_line=True)
+    theta = useful_equilibrium(params, math.radians(30.0), 7.0).theta
+    for line in (101.0, 104.0):
+        law._terminal_key = None  # as after a reset: the anchors are the measured ones
+        node = law._terminal(7.0, params.r, math.radians(30.0), theta, line)[:law._nz]
+        assert node[8] == pytest.approx(line, abs=1e-6)
+        assert line * math.sin(node[0]) == pytest.approx(law.setpoint, abs=1e-6)
+    # The next one (a new wind) keeps the operating point's line, not the kite's.
+    node = law._terminal(7.05, params.r, math.radians(30.0), theta, 101.0)[:law._nz]
+    assert node[8] == pytest.approx(104.0, abs=1e-6)
+    # On a winch with r fixed too (the line's command is then the third of the node's pairs).
+    limits = ActuatorLimits(FULL_DELTA_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    fixed = Nmpc(params, limits, law.setpoint, PERIOD,
+                 NmpcParams(compiled=False, hold_line=True))
+    assert fixed._terminal(7.0, params.r, math.radians(30.0), theta, 102.0)[6] == pytest.approx(
+        102.0, abs=1e-6)
+    node = fixed._terminal(7.05, params.r, math.radians(30.0), theta, 101.0)[:fixed._nz]
+    assert node[6] == pytest.approx(102.0, abs=1e-6)
+
+
+def test_the_next_operating_point_starts_from_the_last_ones_pitch_not_the_kites():
+    # In the Hopf band (δ = 67°, 6.5 m/s) Q has a second equilibrium at a lower pitch
+    # (δ = 51.3°, θ = 8.71°): a kite swinging towards it must not take the reference there.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(67.0), 6.5)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    first = law._terminal(6.5, params.r, math.radians(67.0), eq.theta, params.l)
+    assert first[2] == pytest.approx(eq.theta, abs=1e-9)
+    assert first[law._nz] == pytest.approx(math.radians(67.0), abs=1e-6)
+    swung = law._terminal(6.51, params.r, math.radians(51.3), math.radians(8.71), params.l)
+    assert abs(math.degrees(swung[2] - eq.theta)) < 0.5
+    assert abs(math.degrees(swung[law._nz]) - 67.0) < 1.0
+
+
+def test_the_operating_point_is_kept_while_its_inputs_stay_within_their_tolerances():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    first = law._terminal(7.0, params.r, math.radians(55.0), eq.theta, params.l).copy()
+    kept = law._terminal(7.0 + 5e-4, params.r + 5e-5, math.radians(55.04), eq.theta, params.l)
+    assert np.array_equal(kept, first)
+    moved = law._terminal(7.0 + 2e-3, params.r, math.radians(55.0), eq.theta, params.l)
+    assert not np.array_equal(moved, first)
+
+
+def test_with_r_fixed_the_operating_point_is_at_the_measured_r():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE), params.l * math.sin(eq.gamma), PERIOD,
+               NmpcParams(compiled=False))
+    value = law._terminal(7.0, 1.1, math.radians(55.0), eq.theta, params.l)
+    theta, delta = value[2], value[law._nz]
+    assert pitch_balance(params, theta, delta, 7.0, 1.1) == pytest.approx(0.0, abs=1e-9)
+    assert abs(pitch_balance(params, theta, delta, 7.0, params.r)) > 1e-3
+    # With the winch too: the cruise bridle's pitch at the measured r.
+    limits = ActuatorLimits(FULL_DELTA_RANGE, l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max),
+                            l_servo=HAND_WINCH)
+    winch = Nmpc(params, limits, section6_setpoint(params), PERIOD, NmpcParams(compiled=False))
+    value = winch._terminal(7.0, 1.1, math.radians(30.0), eq.theta, 102.0)
+    theta, delta = value[2], value[winch._nz]
+    assert delta == pytest.approx(math.radians(30.0), abs=1e-12)
+    assert pitch_balance(params, theta, delta, 7.0, 1.1) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_terminal_factor_is_the_cholesky_factor_of_the_riccati_cost_to_go():
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), params.l * math.sin(eq.gamma),
+               PERIOD, NmpcParams(compiled=False))
+    value = law._terminal(7.0, params.r, math.radians(55.0), eq.theta, params.l)
+    nz, nu = law._nz, law._nu
+    z_ref, u_ref = value[:nz], value[nz:nz + nu]
+    _, a, b = (np.asarray(m) for m in law._node_linearised(z_ref, u_ref, 7.0, params.r))
+    weight = np.asarray(law._state_weight(z_ref, law.setpoint))
+    cost_to_go = _dare(a, b, weight.T @ weight, law._move_weight)
+    expected = solve_discrete_are(a, b, weight.T @ weight, law._move_weight)
+    assert np.abs(cost_to_go - expected).max() < 1e-8 * np.abs(expected).max()
+    factor = value[nz + nu:].reshape((nz, nz), order="F")
+    assert np.array_equal(factor, np.tril(factor))
+    # F·Fᵀ = P + 1e-9·I, P as Cholesky reads it (its lower triangle), to the factorisation's
+    # rounding (measured 3.7e-9; P's entries reach 3e8 here, so eps · |P| is 7e-8).
+    lower = np.tril(cost_to_go)
+    assert np.abs(factor @ factor.T - (lower + np.tril(lower, -1).T)).max() < 1e-6
