@@ -11,24 +11,41 @@ scalar ``Pid``, and the kernel a flight takes when ``KITE_ROS_KERNEL`` asks.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
-from kite_ros.actuator import MotorParams, ReelParams, Servo
+from kite_ros.actuator import MotorParams, ReelParams, Servo, servo_samples
 from kite_ros.aero import TabulatedAero
-from kite_ros.compiled import CompileError, numba_available
-from kite_ros.control import ActuatorLimits, Measurement, Pid
+from kite_ros.compiled import METRIC_ROWS, STATE_ROWS, CompileError, numba_available
+from kite_ros.control import ActuatorLimits, Lqr, Measurement, Pid
 from kite_ros.control.batch import (
+    FROZEN_CODES,
+    BatchLqr,
     BatchMeasurement,
     BatchPid,
     BatchServo,
     _kernel,
     batch_kite,
+    fly_batch,
     lag_periods,
+    period_flags,
+    physics_step,
+    sample_metrics,
 )
-from kite_ros.control.fly import PHYSICS_DT, DelayedSensors
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on
+from kite_ros.ensemble import load_spec, run_task
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    flight_events,
+    line_tension,
+    rk4_step,
+    useful_equilibrium,
+)
 from kite_ros.simulation import KiteSimulation
 
 
@@ -136,3 +153,296 @@ def test_batch_kite_shares_what_the_kites_share_and_stacks_the_rest_as_floats():
     apart = batch_kite([KiteParams(m=1, l=100), KiteParams(m=2, l=100.0)])
     assert apart.m.dtype == float and apart.m.tolist() == [1.0, 2.0]
     assert apart.l == 100  # equal numbers shared, of whatever type
+
+
+# fly_batch's steps (period_flags, sample_metrics, physics_step) on the numpy path, kite by kite
+# against what their docstrings say, each written out here on one kite's floats.
+STEP_N = 12
+
+
+def _step_rows(rng, n: int = STEP_N):
+    """n flights' rows: random states, servos and metrics; flights alive and frozen."""
+    state = {"gamma": rng.uniform(0.2, 1.4, n), "gamma_rate": rng.normal(0, 0.5, n),
+             "theta": rng.uniform(-0.5, 1.2, n), "theta_rate": rng.normal(0, 3.0, n),
+             "delta": rng.uniform(0.3, 1.4, n), "r": rng.uniform(0.7, 1.3, n),
+             "delta_rate": rng.normal(0, 1, n), "delta_accel": rng.normal(0, 10, n),
+             "r_rate": rng.normal(0, 0.3, n), "r_accel": rng.normal(0, 3, n),
+             "wind": rng.uniform(0.5, 15.0, n), "motor_position": rng.uniform(0.3, 1.4, n),
+             "motor_rate": rng.normal(0, 2.0, n), "motor_command": rng.uniform(0.1, 1.6, n),
+             "reel_position": rng.uniform(0.7, 1.3, n), "reel_rate": rng.normal(0, 0.3, n),
+             "reel_command": rng.uniform(0.5, 1.5, n)}
+    metrics = {name: rng.uniform(0.5, 5.0, n) for name in METRIC_ROWS}
+    for flag in ("stalled", "slack", "alive", "saturated"):
+        metrics[flag] = (np.arange(n) % 3 != (0 if flag == "alive" else 1)).astype(float)
+    metrics["frozen"] = np.where(metrics["alive"] > 0.0, 0.0, 2.0)
+    return state, metrics
+
+
+def _step_kites(rng, n: int = STEP_N):
+    base = KiteParams()
+    return [base.with_(m=base.m * rng.uniform(0.8, 1.2), l=rng.uniform(20.0, 150.0),
+                       x_com=rng.uniform(0.3, 0.5)) for _ in range(n)]
+
+
+def _copy(rows):
+    return {name: np.array(value, dtype=float) for name, value in rows.items()}
+
+
+@pytest.mark.parametrize("settling", [True, False])
+def test_a_sample_adds_the_altitude_error_of_each_flight_alive(settling):
+    rng = np.random.default_rng(21)
+    kites = _step_kites(rng)
+    state, metrics = _step_rows(rng)
+    before = _copy(metrics)
+    setpoint = 40.0
+    sample_metrics(batch_kite(kites), state, metrics, setpoint, settling, np)
+    for j, kite in enumerate(kites):
+        error = kite.l * math.sin(state["gamma"][j]) - setpoint
+        got = {name: float(metrics[name][j]) for name in METRIC_ROWS}
+        was = {name: float(before[name][j]) for name in METRIC_ROWS}
+        want = dict(was)
+        if was["alive"] > 0.0:
+            want["samples"] += 1.0
+            want["final"] = error
+            if settling:
+                want["peak"] = max(was["peak"], abs(error))
+                want["square"] += error * error
+                want["settled"] += 1.0
+            want["at_limits"] += 1.0 if was["saturated"] > 0.0 else 0.0
+        assert got == pytest.approx(want, rel=1e-14, abs=0), j
+    alive = before["alive"] > 0.0
+    assert alive.any() and not alive.all() and (before["saturated"][alive] > 0).any()
+    assert (before["saturated"][alive] == 0).any()
+    # Both sides of the running peak: some errors above it, some below.
+    error = batch_kite(kites).l * np.sin(state["gamma"]) - setpoint
+    assert (np.abs(error) > before["peak"])[alive].any()
+    assert (np.abs(error) < before["peak"])[alive].any()
+
+
+def test_the_period_flags_are_stall_and_slack_of_the_flights_alive():
+    rng = np.random.default_rng(22)
+    kites = _step_kites(rng, 30)
+    state, metrics = _step_rows(rng, 30)
+    state["theta_rate"] = rng.normal(0, 30.0, 30)  # large rates: some slack lines
+    before = _copy(metrics)
+    period_flags(batch_kite(kites), state, metrics, np)
+    seen = {"stall": 0, "slack": 0}
+    for j, kite in enumerate(kites):
+        x = tuple(float(state[name][j]) for name in ("gamma", "gamma_rate", "theta",
+                                                      "theta_rate"))
+        bridle = Bridle(*(float(state[name][j]) for name in (
+            "delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")))
+        wind = float(state["wind"][j])
+        _, alpha = airflow(kite, x, bridle, wind)
+        tension = line_tension(kite, x, bridle, wind)
+        alive = before["alive"][j] > 0.0
+        stalls, slack = abs(alpha) > kite.aero.alpha_stall, tension < 0.0
+        seen["stall"] += alive and stalls and before["stalled"][j] == 0.0
+        seen["slack"] += alive and slack and before["slack"][j] == 0.0
+        assert metrics["stalled"][j] == (1.0 if alive and stalls else before["stalled"][j]), j
+        assert metrics["slack"][j] == (1.0 if alive and slack else before["slack"][j]), j
+        for name in METRIC_ROWS:
+            if name not in ("stalled", "slack"):
+                assert metrics[name][j] == before[name][j]
+    assert seen["stall"] and seen["slack"]  # flags raised here, not only kept
+    # and flights alive that neither stall nor go slack, their flags down
+    assert any(before["alive"][j] > 0 and metrics["stalled"][j] == 0.0 for j in range(30))
+    assert any(before["alive"][j] > 0 and metrics["slack"][j] == 0.0 for j in range(30))
+
+
+@pytest.mark.parametrize("reeled", [False, True], ids=["fixed_r", "reel"])
+def test_a_physics_step_is_the_servos_then_rk4_then_the_freeze_checks_kite_by_kite(reeled):
+    """Each flight: the motors' servo steps, one RK4 step on the bridle they give, then the
+    flight frozen (its code, its last state kept) where the step is not finite or crosses the
+    zenith or the ground; the servos step on in frozen flights."""
+    rng = np.random.default_rng(23 + reeled)
+    kites = _step_kites(rng)
+    state, metrics = _step_rows(rng)
+    # Flights alive that freeze in this step: not finite, past the zenith, into the ground.
+    state["gamma_rate"][1] = math.nan
+    state["gamma"][2], state["gamma_rate"][2] = math.pi / 2 - 1e-4, 2.0
+    for name, value in (("gamma", 1e-3), ("gamma_rate", -1.0), ("theta", 0.5),
+                        ("theta_rate", 0.0), ("motor_position", 0.3), ("motor_rate", 0.0)):
+        state[name][4] = value  # δ − θ < 0: Q a metre up, the kite's centre below ground
+    before = _copy(state)
+    was = _copy(metrics)
+    motor, reel = MotorParams(), ReelParams() if reeled else None
+    wind, dt = rng.uniform(3.0, 12.0, STEP_N), 0.01
+    physics_step(batch_kite(kites), state, metrics, wind, dt, motor, reel, np)
+    codes = []
+    for j, kite in enumerate(kites):
+        b = {name: float(before[name][j]) for name in STATE_ROWS}
+        d = servo_samples(motor, b["motor_position"], b["motor_rate"], b["motor_command"], dt)
+        q = ((b["r"], 0.0, 0.0),) * 3 if reel is None else servo_samples(
+            reel, b["reel_position"], b["reel_rate"], b["reel_command"], dt)
+        bridles = tuple(Bridle(d[i][0], q[i][0], d[i][1], d[i][2], q[i][1], q[i][2])
+                        for i in range(3))
+        w = float(wind[j])
+        x = (b["gamma"], b["gamma_rate"], b["theta"], b["theta_rate"])
+        new = rk4_step(kite, x, dt, bridles, (w, w, w), np)
+        events = flight_events(kite, new, bridles[2], w)
+        code = (1 if not all(math.isfinite(v) for v in new) else 2 if events["zenith"] <= 0
+                else 3 if events["ground"] <= 0 else 0)
+        alive = was["alive"][j] > 0.0
+        want = dict(b)
+        want["motor_position"], want["motor_rate"] = d[2][0], d[2][1]
+        if reel is not None:
+            want["reel_position"], want["reel_rate"] = q[2][0], q[2][1]
+        want_m = {name: float(was[name][j]) for name in METRIC_ROWS}
+        if alive and code:
+            want_m["frozen"], want_m["alive"] = float(code), 0.0
+            codes.append(code)
+        elif alive:
+            want.update(zip(("gamma", "gamma_rate", "theta", "theta_rate"), new))
+            want.update(zip(("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel"),
+                            bridles[2]))
+            want["wind"] = w
+            want_m["delta_travel"] += abs(bridles[2].delta - b["delta"])
+            want_m["r_travel"] += abs(bridles[2].r - b["r"])
+        want = {name: float(value) for name, value in want.items()}
+        got = {name: float(state[name][j]) for name in STATE_ROWS}
+        got_m = {name: float(metrics[name][j]) for name in METRIC_ROWS}
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12, nan_ok=True), j
+        assert got_m == pytest.approx(want_m, rel=1e-12, abs=1e-12), j
+    assert sorted(codes) == [1, 2, 3]
+    assert FROZEN_CODES[1:] == ("non-finite", "zenith", "ground")
+    moved = (metrics["alive"] > 0) & (was["alive"] > 0)
+    assert moved.sum() >= 4
+    if reeled:
+        assert (metrics["r_travel"] != was["r_travel"])[moved].all()
+
+
+SMOKE = Path(__file__).resolve().parents[1] / "config" / "ensemble_smoke.yaml"
+
+
+@pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
+def test_short_batched_pid_flights_are_the_scalar_flights_on_numpy(r_range, monkeypatch):
+    """fly_batch (numpy's steps) against fly_on, run by run: three of the smoke ensemble's
+    runs (gusts, turbulence, kite errors, noise, lag), 1.5 s, settled from 0.5 s."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    spec = load_spec({**yaml.safe_load(SMOKE.read_text()), "duration": 1.5,
+                      "r_range": r_range})
+    indices = [0, 4, 5]
+    batch = run_task(spec, "pid", indices)
+    scalar = run_task(spec, "pid", indices, batch=False)
+    for a, b in zip(batch, scalar, strict=True):
+        assert a.keys() == b.keys()
+        for key, value in b.items():
+            if isinstance(value, float):
+                assert a[key] == pytest.approx(value, abs=1e-9, rel=1e-9, nan_ok=True), key
+            else:
+                assert a[key] == value, key
+    # the readings delayed by one period and by two
+    assert {lag_periods(row["sensors.lag"], 0.05) for row in scalar} == {1, 2}
+
+
+def test_the_batch_lqr_is_the_scalar_lqr_kite_by_kite_through_a_wind_it_cannot_read():
+    """r fixed (a cheap table); readings around the trim, winds on and off the table, δ at its
+    stops and within them; one kite reads a NaN wind once (the scalar law raises and keeps its
+    state; the batch one says it did not answer and keeps its wind and integral)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(40.0), math.radians(70.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(8)
+    n = 4
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    saturated = 0
+    for step in range(12):
+        winds = np.where(np.arange(n) == 3, rng.uniform(1.0, 18.0, n), rng.uniform(6.9, 7.3, n))
+        if step == 5:
+            winds[0] = math.nan
+        gamma = trim.gamma + rng.normal(0, 0.02, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), float(tr),
+                                float(d), params.r, params.l * math.sin(g) + float(e),
+                                float(dr), 0.0)
+                    for w, g, gr, th, tr, d, e, dr in zip(
+                        winds, gamma, rng.normal(0, 0.02, n),
+                        trim.theta + rng.normal(0, 0.02, n), rng.normal(0, 0.05, n),
+                        trim.delta + rng.normal(0, 0.05, n), rng.normal(0, 1.0, n),
+                        rng.normal(0, 0.1, n))]
+        with np.errstate(invalid="ignore", divide="ignore"):  # as fly_batch calls it
+            delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.tolist() == [step != 5, True, True, True]
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            if not valid[j]:
+                with pytest.raises(ValueError):
+                    law.update(m)
+                continue
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), (step, j)
+            assert r[j] == command.r
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            saturated += command.delta_saturated
+    assert 0 < saturated < 12 * n - 1
+
+
+def _flight_metrics(flight, settle: float) -> dict[str, float]:
+    """fly_batch's metrics of one scalar flight (as the ensemble's scalar rows take them)."""
+    e = flight.error
+    settled = e[math.ceil(settle / PHYSICS_DT - 1e-9):]
+    frozen = [event.message for event in flight.events if event.kind == "frozen"]
+    return {"peak_error": float(np.max(np.abs(settled))) if settled.size else math.nan,
+            "rms_error": float(np.sqrt(np.mean(settled**2))) if settled.size else math.nan,
+            "final_error": float(e[-1]),
+            "time_at_limits": float(np.count_nonzero(flight.saturated) * PHYSICS_DT),
+            "delta_travel": float(np.sum(np.abs(np.diff(flight.delta)))),
+            "r_travel": float(np.sum(np.abs(np.diff(flight.r)))),
+            "frozen": FROZEN_CODES.index(frozen[0]) if frozen else 0,
+            "duration": float(flight.t[-1] - flight.t[0])}
+
+
+@pytest.mark.parametrize("settle", [0.3, 5.0])
+def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(settle,
+                                                                           monkeypatch):
+    """Three kites at 7 m/s for 1.5 s, true sensors: one reads NaN winds at control instants
+    3-4 and 8 (two law errors: its last command held), one starts at Γ̇ = −1.5 rad/s (it
+    swings up past the zenith, frozen there as fly_on freezes it); the others' metrics are
+    fly_on's. Settled past the
+    end: no peak, no RMS."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state, trim.state]).T.copy()
+    x0[1, 2] = -1.5  # Γ̇
+    t_final, dt = 1.5, PHYSICS_DT
+    steps, controls = round(t_final / dt), round(t_final / dt) // 5 + 1
+    wind_mid = np.full((steps, 3), 7.0)
+    wind_control = np.full((controls, 3), 7.0)
+    wind_control[[3, 4, 8], 1] = math.nan
+    with pytest.raises(ValueError, match=r"^winds must be \(150, 3\) and \(31, 3\), got "
+                                         r"\(150, 2\) and \(31, 3\)$"):
+        fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0,
+                  wind_mid[:, :2], wind_control, t_final, settle=settle)
+    m = fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0, wind_mid,
+                  wind_control, t_final, settle=settle)
+    assert m.law_errors.tolist() == [0, 2, 0]
+    assert m.reset_failed.tolist() == [False] * 3
+    assert m.duration[1] == t_final and np.isfinite(m.final_error[1])
+    for j in (0, 2):
+        flight = fly_on(params, params, "pid", 7.0, t_final, setpoint=held, delta0=delta0,
+                        delta_range=limits.delta_range, x0=x0[:, j])
+        want = _flight_metrics(flight, settle)
+        got = {name: float(getattr(m, name)[j]) for name in want if name != "frozen"}
+        got["frozen"] = int(m.frozen[j])
+        assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True), j
+    assert FROZEN_CODES[m.frozen[2]] == "zenith" and m.duration[2] < t_final
+    assert m.frozen[0] == 0 and m.duration[0] == pytest.approx(t_final)
+    assert m.stalled.tolist() == [False, False, True]  # the dive past the stall angle
+    assert not m.slack[0]
+    assert np.isnan(m.peak_error).all() == (settle > t_final)
+    assert m.time_at_limits[0] > 0  # the raised setpoint takes δ to a stop
