@@ -11,6 +11,7 @@ scalar ``Pid``, and the kernel a flight takes when ``KITE_ROS_KERNEL`` asks.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ from kite_ros.control.batch import (
     sample_metrics,
 )
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on
+from kite_ros.control.schedule import envelope_top
 from kite_ros.ensemble import load_spec, run_task
 from kite_ros.model import (
     Bridle,
@@ -446,3 +448,63 @@ def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(sett
     assert not m.slack[0]
     assert np.isnan(m.peak_error).all() == (settle > t_final)
     assert m.time_at_limits[0] > 0  # the raised setpoint takes δ to a stop
+
+
+def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_own_tables():
+    """At 7 m/s the design kite's top is at θ = 0.157 rad and a setpoint of 96 m is beyond it:
+    the reachable setpoint is lower below the top than above it, and eq. 24 has two pitch
+    roots on each side. Kites started below the top, just above it (nearest the lower root)
+    and well above it (nearest the upper one) each get the table their scalar Pid builds."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    held = 96.0
+    top = envelope_top(params, 7.0)
+    assert 0.156 < top < 0.157
+    thetas = [0.13, 0.157, 0.18, 0.13]
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, theta, 0.0, trim.delta, params.r,
+                         params.l * math.sin(trim.gamma)) for theta in thetas]
+    n = len(first)
+    laws = [Pid(params, limits, held, 0.05) for _ in range(n)]
+    for law, m in zip(laws, first):
+        law.reset(m)
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    assert batch.tables.group.tolist() == [0, 1, 2, 0]
+    trims = {tuple(table.at(7.0)[0][:4]) for table, _ in batch.tables.groups}
+    assert len(trims) == 3  # three different tables: a kite given another's would show it
+    rng = np.random.default_rng(9)
+    for _ in range(4):
+        readings = [replace(m, wind=float(w), gamma_rate=float(gr))
+                    for m, w, gr in zip(first, rng.uniform(6.9, 7.3, n), rng.normal(0, 0.01, n))]
+        delta, _, d_sat, _, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), j
+            assert d_sat[j] == command.delta_saturated
+
+
+def test_batch_kite_stacks_the_aero_constants_the_kites_differ_in():
+    """An aero constant that differs is an array; the batch's coefficients are each kite's."""
+    aero = replace(KiteParams().aero, cn_alpha=3.0, alpha_stall=0.4)
+    kites = [KiteParams(), KiteParams().with_(m=2.0, aero=aero)]
+    plant = batch_kite(kites)
+    assert plant.aero.cn_alpha.tolist() == [KiteParams().aero.cn_alpha, 3.0]
+    assert plant.alpha_stall.tolist() == [KiteParams().aero.alpha_stall, 0.4]
+    assert plant.aero.cn_90 == KiteParams().aero.cn_90
+    alpha = np.array([0.2, 0.2])
+    cn, xcop = plant.aero.coefficients(alpha, np)
+    for j, kite in enumerate(kites):
+        assert (cn[j], xcop[j]) == kite.aero.coefficients(0.2, np)
+    assert plant.inertia.tolist() == [k.m * k.r_g**2 for k in kites]
+    with pytest.raises(ValueError, match=r"^the FlatPlateAero aerodynamic model has no "
+                                         r"'span'$"):
+        type(plant.aero)(KiteParams().aero, span=1.0)
+    with pytest.raises(ValueError, match=r"^batch_kite needs at least one kite$"):
+        batch_kite([])
