@@ -37,7 +37,7 @@ from kite_ros.control.batch import (
     sample_metrics,
 )
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on
-from kite_ros.control.schedule import envelope_top
+from kite_ros.control.schedule import WIND_GRID, Scheduled, envelope_top
 from kite_ros.ensemble import load_spec, run_task
 from kite_ros.model import (
     Bridle,
@@ -508,3 +508,52 @@ def test_batch_kite_stacks_the_aero_constants_the_kites_differ_in():
         type(plant.aero)(KiteParams().aero, span=1.0)
     with pytest.raises(ValueError, match=r"^batch_kite needs at least one kite$"):
         batch_kite([])
+
+
+def test_the_stacked_lookup_on_grid_winds_at_the_rows_edges_and_on_a_one_row_table():
+    """_Tables.at against each group's WindTable.at, bit for bit, where the random walk of
+    test_ensemble never goes: winds exactly on grid winds and on the built rows' edges, and
+    a table of one row (reset at 16.4 m/s: no slope, the edge's row)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    starts = np.array([7.0, 7.0, 16.4, 9.0])
+    n = starts.size
+    first = BatchMeasurement(
+        wind=starts, gamma=np.full(n, trim.gamma), gamma_rate=np.zeros(n),
+        theta=np.full(n, trim.theta), theta_rate=np.zeros(n),
+        delta=np.array([trim.delta, trim.delta + 0.01, trim.delta, trim.delta]),
+        r=np.full(n, params.r), altitude_q=np.full(n, held), delta_rate=np.zeros(n),
+        r_rate=np.zeros(n))
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
+    batch.reset(first)
+    tables = batch.tables
+    assert len(tables.groups) == 4
+    columns = tables.groups[0][0].at(7.0)[0].size
+
+    def check(readings):
+        got, valid = tables.at(readings, columns)
+        assert np.array_equal(valid, np.isfinite(readings))
+        for table, members in tables.groups:
+            answering = members[np.isfinite(readings[members])]
+            if not answering.size:
+                continue
+            want = Scheduled.of(*table.at(readings[answering]))
+            for field in ("point", "rate", "extra"):
+                assert np.array_equal(getattr(got, field)[:, answering], getattr(want, field))
+            for field in ("delta_saturated", "r_saturated", "off_table", "top"):
+                assert np.array_equal(getattr(got, field)[answering], getattr(want, field))
+        return got
+
+    grid = WIND_GRID
+    single = tables.groups[tables.group[2]][0]
+    got = check(np.array([7.0, 7.1, 16.6, 9.0]))
+    assert single.first == single.last  # one row (its table ends where the kite cannot fly)
+    assert np.all(got.rate[:, 2] == 0.0) and got.off_table[2]
+    for _ in range(3):  # the rows' edges, exactly, and grid winds inside them
+        edges = [(grid[t.first], grid[t.last]) for t, _ in tables.groups]
+        g = tables.group
+        check(np.array([edges[g[0]][0], edges[g[1]][1], 16.0, grid[np.searchsorted(grid, 9.3)]]))
+        check(np.array([edges[g[0]][1], edges[g[1]][0], 17.0, edges[g[3]][1] + 0.05]))
+        check(np.array([6.8, 7.3, math.nan, 8.6]))
