@@ -37,6 +37,7 @@ from kite_ros.control.batch import (
     sample_metrics,
 )
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on
+from kite_ros.control.pid import PidGains
 from kite_ros.control.schedule import WIND_GRID, Scheduled, envelope_top
 from kite_ros.ensemble import load_spec, run_task
 from kite_ros.model import (
@@ -557,3 +558,47 @@ def test_the_stacked_lookup_on_grid_winds_at_the_rows_edges_and_on_a_one_row_tab
         check(np.array([edges[g[0]][0], edges[g[1]][1], 16.0, grid[np.searchsorted(grid, 9.3)]]))
         check(np.array([edges[g[0]][1], edges[g[1]][0], 17.0, edges[g[3]][1] + 0.05]))
         check(np.array([6.8, 7.3, math.nan, 8.6]))
+
+
+def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_pid():
+    """A derivative gain (off by default), a δ range whose top is below the trims' δ and a
+    narrow range of r, on the table: large altitude errors take δ and r to their stops and
+    back, the flags of a trim on its stop included, kite by kite against the scalar Pid."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(56.0)), (0.9, 1.1))
+    gains = PidGains(proportional=0.3, integral=0.05, derivative=0.5)
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(6)
+    n = 6
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Pid(params, limits, held, 0.05, gains) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05, gains), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    seen = np.zeros((2, 2), dtype=int)  # (δ flag, r flag) counts
+    off = 0
+    for _ in range(15):
+        gamma = trim.gamma + rng.normal(0, 0.03, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), trim.theta, 0.0,
+                                trim.delta, float(r), params.l * math.sin(g), 0.0, 0.0)
+                    for w, g, gr, r in zip(rng.uniform(6.9, 7.3, n), gamma,
+                                           rng.normal(0, 0.05, n), rng.uniform(0.9, 1.1, n))]
+        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            off += command.off_table
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            seen[int(command.delta_saturated), int(command.r_saturated)] += 1
+    assert 0 < off < 15 * n // 4  # mostly on the table
+    assert seen[1].sum() and seen[0].sum() and seen[:, 1].sum() and seen[:, 0].sum()
