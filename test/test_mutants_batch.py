@@ -561,9 +561,9 @@ def test_the_stacked_lookup_on_grid_winds_at_the_rows_edges_and_on_a_one_row_tab
 
 
 def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_pid():
-    """A derivative gain (off by default), a δ range whose top is below the trims' δ and a
-    narrow range of r, on the table: large altitude errors take δ and r to their stops and
-    back, the flags of a trim on its stop included, kite by kite against the scalar Pid."""
+    """A derivative gain (off by default), δ's upper stop 1° above the start's trim and a
+    narrow range of r, mostly on the table: large altitude errors take δ and r to their stops
+    and back, kite by kite against the scalar Pid."""
     params = KiteParams()
     limits = ActuatorLimits((math.radians(20.0), math.radians(56.0)), (0.9, 1.1))
     gains = PidGains(proportional=0.3, integral=0.05, derivative=0.5)
