@@ -406,15 +406,17 @@ def _flight_metrics(flight, settle: float) -> dict[str, float]:
             "duration": float(flight.t[-1] - flight.t[0])}
 
 
-@pytest.mark.parametrize("settle", [0.3, 5.0])
+@pytest.mark.parametrize("settle", [None, 0.3, 5.0])
 def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(settle,
                                                                            monkeypatch):
     """Three kites at 7 m/s for 1.5 s, true sensors: one reads NaN winds at control instants
     3-4 and 8 (two law errors: its last command held), one starts at Γ̇ = −1.5 rad/s (it
     swings up past the zenith, frozen there as fly_on freezes it); the others' metrics are
     fly_on's. Settled past the
-    end: no peak, no RMS."""
+    end: no peak, no RMS; no settling time given: settled from the start."""
     monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    given = {} if settle is None else {"settle": settle}
+    settle = settle or 0.0
     params = KiteParams()
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
     delta0 = math.radians(55.0)
@@ -430,9 +432,9 @@ def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(sett
     with pytest.raises(ValueError, match=r"^winds must be \(150, 3\) and \(31, 3\), got "
                                          r"\(150, 2\) and \(31, 3\)$"):
         fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0,
-                  wind_mid[:, :2], wind_control, t_final, settle=settle)
+                  wind_mid[:, :2], wind_control, t_final, **given)
     m = fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0, wind_mid,
-                  wind_control, t_final, settle=settle)
+                  wind_control, t_final, **given)
     assert m.law_errors.tolist() == [0, 2, 0]
     assert m.reset_failed.tolist() == [False] * 3
     assert m.duration[1] == t_final and np.isfinite(m.final_error[1])
@@ -602,3 +604,44 @@ def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_
             seen[int(command.delta_saturated), int(command.r_saturated)] += 1
     assert 0 < off < 15 * n // 4  # mostly on the table
     assert seen[1].sum() and seen[0].sum() and seen[:, 1].sum() and seen[:, 0].sum()
+
+
+def test_fly_batch_runs_the_steps_of_the_kernel_it_is_given(monkeypatch):
+    """``kernel`` first, then ``KITE_ROS_KERNEL``: numpy's steps run for ``numpy`` and not for
+    ``numba``, whose flights (integer winds given: they are made floats) are numpy's to 1e-9."""
+    from kite_ros.control import batch as batch_module
+
+    calls = []
+    numpy_steps = batch_module._physics_numpy
+
+    def spy(*arguments):
+        calls.append(arguments[4])
+        return numpy_steps(*arguments)
+
+    monkeypatch.setattr(batch_module, "_physics_numpy", spy)
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    wind_mid, wind_control = np.full((50, 2), 7), np.full((11, 2), 7)
+
+    def flown(kernel):
+        calls.clear()
+        m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0,
+                      wind_mid, wind_control, 0.5, kernel=kernel)
+        return m, len(calls)
+
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numba")
+    reference, runs = flown("numpy")
+    assert runs == 11 and np.all(reference.delta_travel > 0)
+    if not numba_available():
+        pytest.skip("numba is not installed")
+    assert flown(None)[1] == 0
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    assert flown(None)[1] == 11
+    compiled, runs = flown("numba")
+    assert runs == 0
+    for name in ("final_error", "delta_travel", "duration", "time_at_limits"):
+        assert getattr(compiled, name) == pytest.approx(getattr(reference, name), abs=1e-9)
