@@ -645,3 +645,26 @@ def test_fly_batch_runs_the_steps_of_the_kernel_it_is_given(monkeypatch):
     assert runs == 0
     for name in ("final_error", "delta_travel", "duration", "time_at_limits"):
         assert getattr(compiled, name) == pytest.approx(getattr(reference, name), abs=1e-9)
+
+
+def test_fly_batch_takes_lags_and_noise_as_any_numbers_and_none_as_zeros(monkeypatch):
+    """Whole periods given as floats are whole periods; no lag, no noise: zeros of each."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    wind_mid = 7.0 + 0.3 * np.sin(np.arange(50) * 0.2)[:, None] * np.ones(2)
+    wind_control = np.vstack([wind_mid[::5], wind_mid[-1:]])  # (11, 2): the 11 instants
+
+    def flown(**given):
+        m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0,
+                      wind_mid, wind_control, 0.5, **given)
+        return np.array([m.final_error, m.delta_travel, m.peak_error])
+
+    delayed = flown(lag=np.array([0, 2]))
+    assert np.array_equal(flown(lag=np.array([0.0, 2.0])), delayed)
+    assert not np.array_equal(delayed[:, 0], delayed[:, 1])
+    assert np.array_equal(flown(), flown(lag=np.zeros(2), wind_noise=np.zeros((12, 2))))
