@@ -411,8 +411,8 @@ def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(sett
                                                                            monkeypatch):
     """Three kites at 7 m/s for 1.5 s, true sensors: one reads NaN winds at control instants
     3-4 and 8 (two law errors: its last command held), one starts at Γ̇ = −1.5 rad/s (it
-    swings up past the zenith, frozen there as fly_on freezes it); the others' metrics are
-    fly_on's. Settled past the
+    swings up past the zenith, frozen there as fly_on freezes it; a NaN read after that is no
+    law error); the others' metrics are fly_on's. Settled past the
     end: no peak, no RMS; no settling time given: settled from the start."""
     monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
     given = {} if settle is None else {"settle": settle}
@@ -429,13 +429,14 @@ def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(sett
     wind_mid = np.full((steps, 3), 7.0)
     wind_control = np.full((controls, 3), 7.0)
     wind_control[[3, 4, 8], 1] = math.nan
+    wind_control[-1, 2] = math.nan  # after its freeze: no law error counted
     with pytest.raises(ValueError, match=r"^winds must be \(150, 3\) and \(31, 3\), got "
                                          r"\(150, 2\) and \(31, 3\)$"):
         fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0,
                   wind_mid[:, :2], wind_control, t_final, **given)
     m = fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0, wind_mid,
                   wind_control, t_final, **given)
-    assert m.law_errors.tolist() == [0, 2, 0]
+    assert m.law_errors.tolist() == [0, 2, 0] and m.law_errors.dtype == int
     assert m.reset_failed.tolist() == [False] * 3
     assert m.duration[1] == t_final and np.isfinite(m.final_error[1])
     for j in (0, 2):
@@ -668,3 +669,28 @@ def test_fly_batch_takes_lags_and_noise_as_any_numbers_and_none_as_zeros(monkeyp
     assert np.array_equal(flown(lag=np.array([0.0, 2.0])), delayed)
     assert not np.array_equal(delayed[:, 0], delayed[:, 1])
     assert np.array_equal(flown(), flown(lag=np.zeros(2), wind_noise=np.zeros((12, 2))))
+
+
+def test_fly_batch_with_its_own_motor_ranges_a_reel_and_a_flight_that_overflows():
+    """δ in 25–56° and r in 0.8–1.2 m (not the motors' defaults), 0.49 s (49 steps: no control
+    instant at the 50th), against fly_on; a kite started at Γ̇ = 1e200 rad/s overflows in its
+    first step and is frozen as non-finite, without a warning."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(25.0), math.radians(56.0)), (0.8, 1.2))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    x0[1, 1] = 1e200
+    t_final = 0.49
+    wind_mid, wind_control = np.full((49, 2), 7.0), np.full((10, 2), 7.0)
+    m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0, wind_mid,
+                  wind_control, t_final, kernel="numpy")
+    flight = fly_on(params, params, "pid", 7.0, t_final, setpoint=held, delta0=delta0,
+                    delta_range=limits.delta_range, r_range=limits.r_range, x0=x0[:, 0])
+    want = _flight_metrics(flight, 0.0)
+    got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
+    got["frozen"] = int(m.frozen[0])
+    assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    assert want["r_travel"] > 0 and want["time_at_limits"] > 0  # δ on its stop, r moving
+    assert FROZEN_CODES[m.frozen[1]] == "non-finite" and m.duration[1] == 0.0
