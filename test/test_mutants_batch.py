@@ -36,7 +36,7 @@ from kite_ros.control.batch import (
     physics_step,
     sample_metrics,
 )
-from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on
+from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on, true_measurement
 from kite_ros.control.pid import PidGains
 from kite_ros.control.schedule import WIND_GRID, Scheduled, envelope_top
 from kite_ros.ensemble import load_spec, run_task
@@ -406,13 +406,14 @@ def _flight_metrics(flight, settle: float) -> dict[str, float]:
             "duration": float(flight.t[-1] - flight.t[0])}
 
 
-@pytest.mark.parametrize("settle", [None, 0.3, 5.0])
+@pytest.mark.parametrize("settle", [None, 0.3, 1.5, 5.0])
 def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(settle,
                                                                            monkeypatch):
-    """Three kites at 7 m/s for 1.5 s, true sensors: one reads NaN winds at control instants
-    3-4 and 8 (two law errors: its last command held), one starts at Γ̇ = −1.5 rad/s (it
-    swings up past the zenith, frozen there as fly_on freezes it; a NaN read after that is no
-    law error); the others' metrics are fly_on's. Settled past the
+    """Four kites at 7 m/s for 1.5 s, true sensors, against fly_on kite by kite: one reads NaN
+    winds at control instants 3-4 and 8 (two law errors, its last command and flags held, as
+    fly_on's law raising there), one starts at Γ̇ = −1.5 rad/s (it swings up past the zenith,
+    frozen there; a NaN read after that is no law error), one at θ̇ = −20 rad/s (its line
+    slack at the first instant). Settled from the last sample only: its RMS is |e|; past the
     end: no peak, no RMS; no settling time given: settled from the start."""
     monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
     given = {} if settle is None else {"settle": settle}
@@ -422,35 +423,47 @@ def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(sett
     delta0 = math.radians(55.0)
     trim = useful_equilibrium(params, delta0, 7.0)
     held = params.l * math.sin(trim.gamma) + 1.0
-    x0 = np.array([trim.state, trim.state, trim.state]).T.copy()
+    x0 = np.array([trim.state] * 4).T.copy()
     x0[1, 2] = -1.5  # Γ̇
+    x0[3, 3] = -20.0  # θ̇
     t_final, dt = 1.5, PHYSICS_DT
     steps, controls = round(t_final / dt), round(t_final / dt) // 5 + 1
-    wind_mid = np.full((steps, 3), 7.0)
-    wind_control = np.full((controls, 3), 7.0)
-    wind_control[[3, 4, 8], 1] = math.nan
+    wind_mid = np.full((steps, 4), 7.0)
+    wind_control = np.full((controls, 4), 7.0)
+    unread = (3, 4, 8)
+    wind_control[list(unread), 1] = math.nan
     wind_control[-1, 2] = math.nan  # after its freeze: no law error counted
-    with pytest.raises(ValueError, match=r"^winds must be \(150, 3\) and \(31, 3\), got "
-                                         r"\(150, 2\) and \(31, 3\)$"):
-        fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0,
-                  wind_mid[:, :2], wind_control, t_final, **given)
-    m = fly_batch(batch_kite([params] * 3), params, "pid", limits, held, x0, delta0, wind_mid,
+    with pytest.raises(ValueError, match=r"^winds must be \(150, 4\) and \(31, 4\), got "
+                                         r"\(150, 3\) and \(31, 4\)$"):
+        fly_batch(batch_kite([params] * 4), params, "pid", limits, held, x0, delta0,
+                  wind_mid[:, :3], wind_control, t_final, **given)
+    m = fly_batch(batch_kite([params] * 4), params, "pid", limits, held, x0, delta0, wind_mid,
                   wind_control, t_final, **given)
-    assert m.law_errors.tolist() == [0, 2, 0] and m.law_errors.dtype == int
-    assert m.reset_failed.tolist() == [False] * 3
-    assert m.duration[1] == t_final and np.isfinite(m.final_error[1])
-    for j in (0, 2):
+    assert m.law_errors.tolist() == [0, 2, 0, 0] and m.law_errors.dtype == int
+    assert m.reset_failed.tolist() == [False] * 4
+
+    def blind(sim, wind):
+        """True readings, but no wind at the unread instants."""
+        seen = math.nan if any(abs(sim.t - k * 0.05) < 1e-6 for k in unread) else wind
+        return true_measurement(sim, seen)
+
+    for j in range(4):
         flight = fly_on(params, params, "pid", 7.0, t_final, setpoint=held, delta0=delta0,
-                        delta_range=limits.delta_range, x0=x0[:, j])
+                        delta_range=limits.delta_range, x0=x0[:, j],
+                        sensors=blind if j == 1 else true_measurement)
         want = _flight_metrics(flight, settle)
         got = {name: float(getattr(m, name)[j]) for name in want if name != "frozen"}
         got["frozen"] = int(m.frozen[j])
         assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True), j
+        errors = sum(event.kind == "law_error" for event in flight.events)
+        assert errors == m.law_errors[j], j
     assert FROZEN_CODES[m.frozen[2]] == "zenith" and m.duration[2] < t_final
     assert m.frozen[0] == 0 and m.duration[0] == pytest.approx(t_final)
-    assert m.stalled.tolist() == [False, False, True]  # the dive past the stall angle
-    assert not m.slack[0]
+    assert m.stalled.tolist() == [False, False, True, False]  # the swing past the stall
+    assert m.slack.tolist() == [False, False, False, True]
     assert np.isnan(m.peak_error).all() == (settle > t_final)
+    if settle == t_final:
+        assert m.rms_error[0] == pytest.approx(abs(m.final_error[0]), rel=1e-12)
     assert m.time_at_limits[0] > 0  # the raised setpoint takes δ to a stop
 
 
