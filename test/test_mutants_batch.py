@@ -227,9 +227,11 @@ def test_the_period_flags_are_stall_and_slack_of_the_flights_alive():
     kites = _step_kites(rng, 30)
     state, metrics = _step_rows(rng, 30)
     state["theta_rate"] = rng.normal(0, 30.0, 30)  # large rates: some slack lines
+    for flag in ("stalled", "slack"):
+        metrics[flag][::2] = 0.0  # flags down on frozen flights too: they stay down
     before = _copy(metrics)
     period_flags(batch_kite(kites), state, metrics, np)
-    seen = {"stall": 0, "slack": 0}
+    seen = {"stall": 0, "slack": 0, "frozen stall": 0, "frozen slack": 0}
     for j, kite in enumerate(kites):
         x = tuple(float(state[name][j]) for name in ("gamma", "gamma_rate", "theta",
                                                       "theta_rate"))
@@ -242,12 +244,14 @@ def test_the_period_flags_are_stall_and_slack_of_the_flights_alive():
         stalls, slack = abs(alpha) > kite.aero.alpha_stall, tension < 0.0
         seen["stall"] += alive and stalls and before["stalled"][j] == 0.0
         seen["slack"] += alive and slack and before["slack"][j] == 0.0
+        seen["frozen stall"] += not alive and stalls and before["stalled"][j] == 0.0
+        seen["frozen slack"] += not alive and slack and before["slack"][j] == 0.0
         assert metrics["stalled"][j] == (1.0 if alive and stalls else before["stalled"][j]), j
         assert metrics["slack"][j] == (1.0 if alive and slack else before["slack"][j]), j
         for name in METRIC_ROWS:
             if name not in ("stalled", "slack"):
                 assert metrics[name][j] == before[name][j]
-    assert seen["stall"] and seen["slack"]  # flags raised here, not only kept
+    assert all(seen.values()), seen  # flags raised here, not only kept; frozen ones not raised
     # and flights alive that neither stall nor go slack, their flags down
     assert any(before["alive"][j] > 0 and metrics["stalled"][j] == 0.0 for j in range(30))
     assert any(before["alive"][j] > 0 and metrics["slack"][j] == 0.0 for j in range(30))
