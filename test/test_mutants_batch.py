@@ -475,13 +475,16 @@ def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_ow
     """At 7 m/s the design kite's top is at θ = 0.157 rad and a setpoint of 96 m is beyond it:
     the reachable setpoint is lower below the top than above it, and eq. 24 has two pitch
     roots on each side. Kites started below the top, just above it (nearest the lower root)
-    and well above it (nearest the upper one) each get the table their scalar Pid builds."""
+    and well above it (nearest the upper one) each get the table their scalar Pid builds; a
+    kite between the two sides' midpoints of their roots tells which side's roots were
+    taken."""
     params = KiteParams()
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
     held = 96.0
     top = envelope_top(params, 7.0)
     assert 0.156 < top < 0.157
-    thetas = [0.13, 0.157, 0.18, 0.13]
+    # 0.1577: above the top, nearer the upper of its side's roots, the lower of the other's
+    thetas = [0.13, 0.157, 0.18, 0.13, 0.1577]
     trim = useful_equilibrium(params, math.radians(55.0), 7.0)
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, theta, 0.0, trim.delta, params.r,
                          params.l * math.sin(trim.gamma)) for theta in thetas]
@@ -496,7 +499,7 @@ def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_ow
                                   for f in BatchMeasurement._fields))
 
     batch.reset(batched(first))
-    assert batch.tables.group.tolist() == [0, 1, 2, 0]
+    assert batch.tables.group.tolist() == [0, 1, 2, 0, 2]
     trims = {tuple(table.at(7.0)[0][:4]) for table, _ in batch.tables.groups}
     assert len(trims) == 3  # three different tables: a kite given another's would show it
     rng = np.random.default_rng(9)
