@@ -714,3 +714,46 @@ def test_fly_batch_with_its_own_motor_ranges_a_reel_and_a_flight_that_overflows(
     assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
     assert want["r_travel"] > 0 and want["time_at_limits"] > 0  # δ on its stop, r moving
     assert FROZEN_CODES[m.frozen[1]] == "non-finite" and m.duration[1] == 0.0
+
+
+def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
+    """r in 0.8–1.2 m, its rate fed back and forward: each kite's δ, r and flags are its
+    scalar law's, on and off the table (its Riccati designs with r cost 2–3 s: two kites)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.8, 1.2))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(12)
+    n = 2
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    r_saturated = 0
+    for step in range(8):
+        winds = np.array([rng.uniform(6.95, 7.25), rng.uniform(1.0, 18.0)])
+        gamma = trim.gamma + rng.normal(0, 0.02, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), 0.0,
+                                trim.delta, float(r), params.l * math.sin(g) + float(e), 0.0,
+                                float(rr))
+                    for w, g, gr, th, r, e, rr in zip(
+                        winds, gamma, rng.normal(0, 0.02, n),
+                        trim.theta + rng.normal(0, 0.01, n), rng.uniform(0.75, 1.25, n),
+                        rng.normal(0, 1.0, n), rng.normal(0, 0.05, n))]
+        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), (step, j)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0), (step, j)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            r_saturated += command.r_saturated
+    assert 0 < r_saturated < 8 * n
