@@ -49,6 +49,7 @@ from kite_ros.model import (
     rk4_step,
     useful_equilibrium,
 )
+from kite_ros.simd import c_compiler
 from kite_ros.simulation import KiteSimulation
 
 
@@ -629,7 +630,8 @@ def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_
 
 def test_fly_batch_runs_the_steps_of_the_kernel_it_is_given(monkeypatch):
     """``kernel`` first, then ``KITE_ROS_KERNEL``: numpy's steps run for ``numpy`` and not for
-    ``numba``, whose flights (integer winds given: they are made floats) are numpy's to 1e-9."""
+    ``numba``, whose flights (integer winds given: they are made floats) are numpy's to 1e-9;
+    the SIMD kernel runs for ``simd`` alone; the guard's compiled crossings for both."""
     from kite_ros.control import batch as batch_module
 
     calls = []
@@ -662,10 +664,26 @@ def test_fly_batch_runs_the_steps_of_the_kernel_it_is_given(monkeypatch):
     assert flown(None)[1] == 0
     monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
     assert flown(None)[1] == 11
+    guards, lanes = [], []
+    guard = batch_module.guard_crossings
+    monkeypatch.setattr(batch_module, "guard_crossings",
+                        lambda design: guards.append(design) or guard(design))
     compiled, runs = flown("numba")
     assert runs == 0
     for name in ("final_error", "delta_travel", "duration", "time_at_limits"):
         assert getattr(compiled, name) == pytest.approx(getattr(reference, name), abs=1e-9)
+    assert guards == [params]  # the envelope guard's compiled crossings, on numba only
+    flown("numpy")
+    assert guards == [params]
+    if c_compiler() is None:
+        return
+    from kite_ros import simd
+
+    vector = simd.advance
+    monkeypatch.setattr(simd, "advance", lambda *a: lanes.append(a[1]) or vector(*a))
+    flown("numba")
+    assert lanes == []
+    assert flown("simd")[1] == 0 and lanes == [False] and guards == [params] * 3
 
 
 def test_fly_batch_takes_lags_and_noise_as_any_numbers_and_none_as_zeros(monkeypatch):
