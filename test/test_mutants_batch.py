@@ -11,24 +11,45 @@ scalar ``Pid``, and the kernel a flight takes when ``KITE_ROS_KERNEL`` asks.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
-from kite_ros.actuator import MotorParams, ReelParams, Servo
+from kite_ros.actuator import MotorParams, ReelParams, Servo, servo_samples
 from kite_ros.aero import TabulatedAero
-from kite_ros.compiled import CompileError, numba_available
-from kite_ros.control import ActuatorLimits, Measurement, Pid
+from kite_ros.compiled import METRIC_ROWS, STATE_ROWS, CompileError, numba_available
+from kite_ros.control import ActuatorLimits, Lqr, Measurement, Pid
 from kite_ros.control.batch import (
+    FROZEN_CODES,
+    BatchLqr,
     BatchMeasurement,
     BatchPid,
     BatchServo,
     _kernel,
     batch_kite,
+    fly_batch,
     lag_periods,
+    period_flags,
+    physics_step,
+    sample_metrics,
 )
-from kite_ros.control.fly import PHYSICS_DT, DelayedSensors
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on, true_measurement
+from kite_ros.control.pid import PidGains
+from kite_ros.control.schedule import WIND_GRID, Scheduled, envelope_top
+from kite_ros.ensemble import load_spec, run_task
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    flight_events,
+    line_tension,
+    rk4_step,
+    useful_equilibrium,
+)
+from kite_ros.simd import c_compiler
 from kite_ros.simulation import KiteSimulation
 
 
@@ -136,3 +157,642 @@ def test_batch_kite_shares_what_the_kites_share_and_stacks_the_rest_as_floats():
     apart = batch_kite([KiteParams(m=1, l=100), KiteParams(m=2, l=100.0)])
     assert apart.m.dtype == float and apart.m.tolist() == [1.0, 2.0]
     assert apart.l == 100  # equal numbers shared, of whatever type
+
+
+# fly_batch's steps (period_flags, sample_metrics, physics_step) on the numpy path, kite by kite
+# against what their docstrings say, each written out here on one kite's floats.
+STEP_N = 12
+
+
+def _step_rows(rng, n: int = STEP_N):
+    """n flights' rows: random states, servos and metrics; flights alive and frozen."""
+    state = {"gamma": rng.uniform(0.2, 1.4, n), "gamma_rate": rng.normal(0, 0.5, n),
+             "theta": rng.uniform(-0.5, 1.2, n), "theta_rate": rng.normal(0, 3.0, n),
+             "delta": rng.uniform(0.3, 1.4, n), "r": rng.uniform(0.7, 1.3, n),
+             "delta_rate": rng.normal(0, 1, n), "delta_accel": rng.normal(0, 10, n),
+             "r_rate": rng.normal(0, 0.3, n), "r_accel": rng.normal(0, 3, n),
+             "wind": rng.uniform(0.5, 15.0, n), "motor_position": rng.uniform(0.3, 1.4, n),
+             "motor_rate": rng.normal(0, 2.0, n), "motor_command": rng.uniform(0.1, 1.6, n),
+             "reel_position": rng.uniform(0.7, 1.3, n), "reel_rate": rng.normal(0, 0.3, n),
+             "reel_command": rng.uniform(0.5, 1.5, n)}
+    metrics = {name: rng.uniform(0.5, 5.0, n) for name in METRIC_ROWS}
+    for flag in ("stalled", "slack", "alive", "saturated"):
+        metrics[flag] = (np.arange(n) % 3 != (0 if flag == "alive" else 1)).astype(float)
+    metrics["frozen"] = np.where(metrics["alive"] > 0.0, 0.0, 2.0)
+    return state, metrics
+
+
+def _step_kites(rng, n: int = STEP_N):
+    base = KiteParams()
+    return [base.with_(m=base.m * rng.uniform(0.8, 1.2), l=rng.uniform(20.0, 150.0),
+                       x_com=rng.uniform(0.3, 0.5)) for _ in range(n)]
+
+
+def _copy(rows):
+    return {name: np.array(value, dtype=float) for name, value in rows.items()}
+
+
+@pytest.mark.parametrize("settling", [True, False])
+def test_a_sample_adds_the_altitude_error_of_each_flight_alive(settling):
+    rng = np.random.default_rng(21)
+    kites = _step_kites(rng)
+    state, metrics = _step_rows(rng)
+    before = _copy(metrics)
+    setpoint = 40.0
+    sample_metrics(batch_kite(kites), state, metrics, setpoint, settling, np)
+    for j, kite in enumerate(kites):
+        error = kite.l * math.sin(state["gamma"][j]) - setpoint
+        got = {name: float(metrics[name][j]) for name in METRIC_ROWS}
+        was = {name: float(before[name][j]) for name in METRIC_ROWS}
+        want = dict(was)
+        if was["alive"] > 0.0:
+            want["samples"] += 1.0
+            want["final"] = error
+            if settling:
+                want["peak"] = max(was["peak"], abs(error))
+                want["square"] += error * error
+                want["settled"] += 1.0
+            want["at_limits"] += 1.0 if was["saturated"] > 0.0 else 0.0
+        assert got == pytest.approx(want, rel=1e-14, abs=0), j
+    alive = before["alive"] > 0.0
+    assert alive.any() and not alive.all() and (before["saturated"][alive] > 0).any()
+    assert (before["saturated"][alive] == 0).any()
+    # Both sides of the running peak: some errors above it, some below.
+    error = batch_kite(kites).l * np.sin(state["gamma"]) - setpoint
+    assert (np.abs(error) > before["peak"])[alive].any()
+    assert (np.abs(error) < before["peak"])[alive].any()
+
+
+def test_the_period_flags_are_stall_and_slack_of_the_flights_alive():
+    rng = np.random.default_rng(22)
+    kites = _step_kites(rng, 30)
+    state, metrics = _step_rows(rng, 30)
+    state["theta_rate"] = rng.normal(0, 30.0, 30)  # large rates: some slack lines
+    for flag in ("stalled", "slack"):
+        metrics[flag][::2] = 0.0  # flags down on frozen flights too: they stay down
+    before = _copy(metrics)
+    period_flags(batch_kite(kites), state, metrics, np)
+    seen = {"stall": 0, "slack": 0, "frozen stall": 0, "frozen slack": 0}
+    for j, kite in enumerate(kites):
+        x = tuple(float(state[name][j]) for name in ("gamma", "gamma_rate", "theta",
+                                                      "theta_rate"))
+        bridle = Bridle(*(float(state[name][j]) for name in (
+            "delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel")))
+        wind = float(state["wind"][j])
+        _, alpha = airflow(kite, x, bridle, wind)
+        tension = line_tension(kite, x, bridle, wind)
+        alive = before["alive"][j] > 0.0
+        stalls, slack = abs(alpha) > kite.aero.alpha_stall, tension < 0.0
+        seen["stall"] += alive and stalls and before["stalled"][j] == 0.0
+        seen["slack"] += alive and slack and before["slack"][j] == 0.0
+        seen["frozen stall"] += not alive and stalls and before["stalled"][j] == 0.0
+        seen["frozen slack"] += not alive and slack and before["slack"][j] == 0.0
+        assert metrics["stalled"][j] == (1.0 if alive and stalls else before["stalled"][j]), j
+        assert metrics["slack"][j] == (1.0 if alive and slack else before["slack"][j]), j
+        for name in METRIC_ROWS:
+            if name not in ("stalled", "slack"):
+                assert metrics[name][j] == before[name][j]
+    assert all(seen.values()), seen  # flags raised here, not only kept; frozen ones not raised
+    # and flights alive that neither stall nor go slack, their flags down
+    assert any(before["alive"][j] > 0 and metrics["stalled"][j] == 0.0 for j in range(30))
+    assert any(before["alive"][j] > 0 and metrics["slack"][j] == 0.0 for j in range(30))
+
+
+@pytest.mark.parametrize("reeled", [False, True], ids=["fixed_r", "reel"])
+def test_a_physics_step_is_the_servos_then_rk4_then_the_freeze_checks_kite_by_kite(reeled):
+    """Each flight: the motors' servo steps, one RK4 step on the bridle they give, then the
+    flight frozen (its code, its last state kept) where the step is not finite or crosses the
+    zenith or the ground; the servos step on in frozen flights."""
+    rng = np.random.default_rng(23 + reeled)
+    kites = _step_kites(rng)
+    state, metrics = _step_rows(rng)
+    # Flights alive that freeze in this step: not finite, past the zenith, into the ground.
+    state["gamma_rate"][1] = math.nan
+    state["gamma"][2], state["gamma_rate"][2] = math.pi / 2 - 1e-4, 2.0
+    for name, value in (("gamma", 1e-3), ("gamma_rate", -1.0), ("theta", 0.5),
+                        ("theta_rate", 0.0), ("motor_position", 0.3), ("motor_rate", 0.0)):
+        state[name][4] = value  # δ − θ < 0: Q a metre up, the kite's centre below ground
+    before = _copy(state)
+    was = _copy(metrics)
+    motor, reel = MotorParams(), ReelParams() if reeled else None
+    wind, dt = rng.uniform(3.0, 12.0, STEP_N), 0.01
+    physics_step(batch_kite(kites), state, metrics, wind, dt, motor, reel, np)
+    codes = []
+    for j, kite in enumerate(kites):
+        b = {name: float(before[name][j]) for name in STATE_ROWS}
+        d = servo_samples(motor, b["motor_position"], b["motor_rate"], b["motor_command"], dt)
+        q = ((b["r"], 0.0, 0.0),) * 3 if reel is None else servo_samples(
+            reel, b["reel_position"], b["reel_rate"], b["reel_command"], dt)
+        bridles = tuple(Bridle(d[i][0], q[i][0], d[i][1], d[i][2], q[i][1], q[i][2])
+                        for i in range(3))
+        w = float(wind[j])
+        x = (b["gamma"], b["gamma_rate"], b["theta"], b["theta_rate"])
+        new = rk4_step(kite, x, dt, bridles, (w, w, w), np)
+        events = flight_events(kite, new, bridles[2], w)
+        code = (1 if not all(math.isfinite(v) for v in new) else 2 if events["zenith"] <= 0
+                else 3 if events["ground"] <= 0 else 0)
+        alive = was["alive"][j] > 0.0
+        want = dict(b)
+        want["motor_position"], want["motor_rate"] = d[2][0], d[2][1]
+        if reel is not None:
+            want["reel_position"], want["reel_rate"] = q[2][0], q[2][1]
+        want_m = {name: float(was[name][j]) for name in METRIC_ROWS}
+        if alive and code:
+            want_m["frozen"], want_m["alive"] = float(code), 0.0
+            codes.append(code)
+        elif alive:
+            want.update(zip(("gamma", "gamma_rate", "theta", "theta_rate"), new))
+            want.update(zip(("delta", "r", "delta_rate", "delta_accel", "r_rate", "r_accel"),
+                            bridles[2]))
+            want["wind"] = w
+            want_m["delta_travel"] += abs(bridles[2].delta - b["delta"])
+            want_m["r_travel"] += abs(bridles[2].r - b["r"])
+        want = {name: float(value) for name, value in want.items()}
+        got = {name: float(state[name][j]) for name in STATE_ROWS}
+        got_m = {name: float(metrics[name][j]) for name in METRIC_ROWS}
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12, nan_ok=True), j
+        assert got_m == pytest.approx(want_m, rel=1e-12, abs=1e-12), j
+    assert sorted(codes) == [1, 2, 3]
+    assert FROZEN_CODES[1:] == ("non-finite", "zenith", "ground")
+    moved = (metrics["alive"] > 0) & (was["alive"] > 0)
+    assert moved.sum() >= 4
+    if reeled:
+        assert (metrics["r_travel"] != was["r_travel"])[moved].all()
+
+
+SMOKE = Path(__file__).resolve().parents[1] / "config" / "ensemble_smoke.yaml"
+
+
+@pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
+def test_short_batched_pid_flights_are_the_scalar_flights_on_numpy(r_range, monkeypatch):
+    """fly_batch (numpy's steps) against fly_on, run by run: three of the smoke ensemble's
+    runs (gusts, turbulence, kite errors, noise, lag), 1.5 s, settled from 0.5 s."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    spec = load_spec({**yaml.safe_load(SMOKE.read_text()), "duration": 1.5,
+                      "r_range": r_range})
+    indices = [0, 4, 5]
+    batch = run_task(spec, "pid", indices)
+    scalar = run_task(spec, "pid", indices, batch=False)
+    for a, b in zip(batch, scalar, strict=True):
+        assert a.keys() == b.keys()
+        for key, value in b.items():
+            if isinstance(value, float):
+                assert a[key] == pytest.approx(value, abs=1e-9, rel=1e-9, nan_ok=True), key
+            else:
+                assert a[key] == value, key
+    # the readings delayed by one period and by two
+    assert {lag_periods(row["sensors.lag"], 0.05) for row in scalar} == {1, 2}
+
+
+def test_the_batch_lqr_is_the_scalar_lqr_kite_by_kite_through_a_wind_it_cannot_read():
+    """r fixed (a cheap table); readings around the trim, winds on and off the table, δ at its
+    stops and within them; one kite reads a NaN wind once (the scalar law raises and keeps its
+    state; the batch one says it did not answer and keeps its wind and integral)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(40.0), math.radians(70.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(8)
+    n = 4
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    saturated = 0
+    for step in range(12):
+        winds = np.where(np.arange(n) == 3, rng.uniform(1.0, 18.0, n), rng.uniform(6.9, 7.3, n))
+        if step == 5:
+            winds[0] = math.nan
+        gamma = trim.gamma + rng.normal(0, 0.02, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), float(tr),
+                                float(d), params.r, params.l * math.sin(g) + float(e),
+                                float(dr), 0.0)
+                    for w, g, gr, th, tr, d, e, dr in zip(
+                        winds, gamma, rng.normal(0, 0.02, n),
+                        trim.theta + rng.normal(0, 0.02, n), rng.normal(0, 0.05, n),
+                        trim.delta + rng.normal(0, 0.05, n), rng.normal(0, 1.0, n),
+                        rng.normal(0, 0.1, n))]
+        with np.errstate(invalid="ignore", divide="ignore"):  # as fly_batch calls it
+            delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.tolist() == [step != 5, True, True, True]
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            if not valid[j]:
+                with pytest.raises(ValueError):
+                    law.update(m)
+                continue
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), (step, j)
+            assert r[j] == command.r
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            saturated += command.delta_saturated
+    assert 0 < saturated < 12 * n - 1
+
+
+def _flight_metrics(flight, settle: float) -> dict[str, float]:
+    """fly_batch's metrics of one scalar flight (as the ensemble's scalar rows take them)."""
+    e = flight.error
+    settled = e[math.ceil(settle / PHYSICS_DT - 1e-9):]
+    frozen = [event.message for event in flight.events if event.kind == "frozen"]
+    return {"peak_error": float(np.max(np.abs(settled))) if settled.size else math.nan,
+            "rms_error": float(np.sqrt(np.mean(settled**2))) if settled.size else math.nan,
+            "final_error": float(e[-1]),
+            "time_at_limits": float(np.count_nonzero(flight.saturated) * PHYSICS_DT),
+            "delta_travel": float(np.sum(np.abs(np.diff(flight.delta)))),
+            "r_travel": float(np.sum(np.abs(np.diff(flight.r)))),
+            "frozen": FROZEN_CODES.index(frozen[0]) if frozen else 0,
+            "duration": float(flight.t[-1] - flight.t[0])}
+
+
+@pytest.mark.parametrize("settle", [None, 0.3, 1.5, 5.0])
+def test_fly_batch_counts_law_errors_freezes_a_flight_and_settles_as_fly_on(settle,
+                                                                           monkeypatch):
+    """Four kites at 7 m/s for 1.5 s, true sensors, against fly_on kite by kite: one reads NaN
+    winds at control instants 3-4 and 8 (two law errors, its last command and flags held, as
+    fly_on's law raising there), one starts at Γ̇ = −1.5 rad/s (it swings up past the zenith,
+    frozen there; a NaN read after that is no law error), one at θ̇ = −20 rad/s (its line
+    slack at the first instant). Settled from the last sample only: its RMS is |e|; past the
+    end: no peak, no RMS; no settling time given: settled from the start."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    given = {} if settle is None else {"settle": settle}
+    settle = settle or 0.0
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state] * 4).T.copy()
+    x0[1, 2] = -1.5  # Γ̇
+    x0[3, 3] = -20.0  # θ̇
+    t_final, dt = 1.5, PHYSICS_DT
+    steps, controls = round(t_final / dt), round(t_final / dt) // 5 + 1
+    wind_mid = np.full((steps, 4), 7.0)
+    wind_control = np.full((controls, 4), 7.0)
+    unread = (3, 4, 8)
+    wind_control[list(unread), 1] = math.nan
+    wind_control[-1, 2] = math.nan  # after its freeze: no law error counted
+    with pytest.raises(ValueError, match=r"^winds must be \(150, 4\) and \(31, 4\), got "
+                                         r"\(150, 3\) and \(31, 4\)$"):
+        fly_batch(batch_kite([params] * 4), params, "pid", limits, held, x0, delta0,
+                  wind_mid[:, :3], wind_control, t_final, **given)
+    m = fly_batch(batch_kite([params] * 4), params, "pid", limits, held, x0, delta0, wind_mid,
+                  wind_control, t_final, **given)
+    assert m.law_errors.tolist() == [0, 2, 0, 0] and m.law_errors.dtype == int
+    assert m.reset_failed.tolist() == [False] * 4
+
+    def blind(sim, wind):
+        """True readings, but no wind at the unread instants."""
+        seen = math.nan if any(abs(sim.t - k * 0.05) < 1e-6 for k in unread) else wind
+        return true_measurement(sim, seen)
+
+    for j in range(4):
+        flight = fly_on(params, params, "pid", 7.0, t_final, setpoint=held, delta0=delta0,
+                        delta_range=limits.delta_range, x0=x0[:, j],
+                        sensors=blind if j == 1 else true_measurement)
+        want = _flight_metrics(flight, settle)
+        got = {name: float(getattr(m, name)[j]) for name in want if name != "frozen"}
+        got["frozen"] = int(m.frozen[j])
+        assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True), j
+        errors = sum(event.kind == "law_error" for event in flight.events)
+        assert errors == m.law_errors[j], j
+    assert FROZEN_CODES[m.frozen[2]] == "zenith" and m.duration[2] < t_final
+    assert m.frozen[0] == 0 and m.duration[0] == pytest.approx(t_final)
+    assert m.stalled.tolist() == [False, False, True, False]  # the swing past the stall
+    assert m.slack.tolist() == [False, False, False, True]
+    assert np.isnan(m.peak_error).all() == (settle > t_final)
+    if settle == t_final:
+        assert m.rms_error[0] == pytest.approx(abs(m.final_error[0]), rel=1e-12)
+    assert m.time_at_limits[0] > 0  # the raised setpoint takes δ to a stop
+
+
+def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_own_tables():
+    """At 7 m/s the design kite's top is at θ = 0.157 rad and a setpoint of 96 m is beyond it:
+    the reachable setpoint is lower below the top than above it, and eq. 24 has two pitch
+    roots on each side. Kites started below the top, just above it (nearest the lower root)
+    and well above it (nearest the upper one) each get the table their scalar Pid builds; a
+    kite between the two sides' midpoints of their roots tells which side's roots were
+    taken."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    held = 96.0
+    top = envelope_top(params, 7.0)
+    assert 0.156 < top < 0.157
+    # 0.1577: above the top, nearer the upper of its side's roots, the lower of the other's
+    thetas = [0.13, 0.157, 0.18, 0.13, 0.1577]
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, theta, 0.0, trim.delta, params.r,
+                         params.l * math.sin(trim.gamma)) for theta in thetas]
+    n = len(first)
+    laws = [Pid(params, limits, held, 0.05) for _ in range(n)]
+    for law, m in zip(laws, first):
+        law.reset(m)
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    assert batch.tables.group.tolist() == [0, 1, 2, 0, 2]
+    trims = {tuple(table.at(7.0)[0][:4]) for table, _ in batch.tables.groups}
+    assert len(trims) == 3  # three different tables: a kite given another's would show it
+    rng = np.random.default_rng(9)
+    for _ in range(4):
+        readings = [replace(m, wind=float(w), gamma_rate=float(gr))
+                    for m, w, gr in zip(first, rng.uniform(6.9, 7.3, n), rng.normal(0, 0.01, n))]
+        delta, _, d_sat, _, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), j
+            assert d_sat[j] == command.delta_saturated
+
+
+def test_batch_kite_stacks_the_aero_constants_the_kites_differ_in():
+    """An aero constant that differs is an array; the batch's coefficients are each kite's."""
+    aero = replace(KiteParams().aero, cn_alpha=3.0, alpha_stall=0.4)
+    kites = [KiteParams(), KiteParams().with_(m=2.0, aero=aero)]
+    plant = batch_kite(kites)
+    assert plant.aero.cn_alpha.tolist() == [KiteParams().aero.cn_alpha, 3.0]
+    assert plant.alpha_stall.tolist() == [KiteParams().aero.alpha_stall, 0.4]
+    assert plant.aero.cn_90 == KiteParams().aero.cn_90
+    alpha = np.array([0.2, 0.2])
+    cn, xcop = plant.aero.coefficients(alpha, np)
+    for j, kite in enumerate(kites):
+        assert (cn[j], xcop[j]) == kite.aero.coefficients(0.2, np)
+    assert plant.inertia.tolist() == [k.m * k.r_g**2 for k in kites]
+    with pytest.raises(ValueError, match=r"^the FlatPlateAero aerodynamic model has no "
+                                         r"'span'$"):
+        type(plant.aero)(KiteParams().aero, span=1.0)
+    with pytest.raises(ValueError, match=r"^batch_kite needs at least one kite$"):
+        batch_kite([])
+
+
+def test_the_stacked_lookup_on_grid_winds_at_the_rows_edges_and_on_a_one_row_table():
+    """_Tables.at against each group's WindTable.at, bit for bit, where the random walk of
+    test_ensemble never goes: winds exactly on grid winds and on the built rows' edges, and
+    a table of one row (reset at 16.4 m/s: no slope, the edge's row)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    starts = np.array([7.0, 7.0, 16.4, 9.0])
+    n = starts.size
+    first = BatchMeasurement(
+        wind=starts, gamma=np.full(n, trim.gamma), gamma_rate=np.zeros(n),
+        theta=np.full(n, trim.theta), theta_rate=np.zeros(n),
+        delta=np.array([trim.delta, trim.delta + 0.01, trim.delta, trim.delta]),
+        r=np.full(n, params.r), altitude_q=np.full(n, held), delta_rate=np.zeros(n),
+        r_rate=np.zeros(n))
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
+    batch.reset(first)
+    tables = batch.tables
+    assert len(tables.groups) == 4
+    columns = tables.groups[0][0].at(7.0)[0].size
+
+    def check(readings):
+        got, valid = tables.at(readings, columns)
+        assert np.array_equal(valid, np.isfinite(readings))
+        for table, members in tables.groups:
+            answering = members[np.isfinite(readings[members])]
+            if not answering.size:
+                continue
+            want = Scheduled.of(*table.at(readings[answering]))
+            for field in ("point", "rate", "extra"):
+                assert np.array_equal(getattr(got, field)[:, answering], getattr(want, field))
+            for field in ("delta_saturated", "r_saturated", "off_table", "top"):
+                assert np.array_equal(getattr(got, field)[answering], getattr(want, field))
+        return got
+
+    grid = WIND_GRID
+    single = tables.groups[tables.group[2]][0]
+    got = check(np.array([7.0, 7.1, 16.6, 9.0]))
+    assert single.first == single.last  # one row (its table ends where the kite cannot fly)
+    assert np.all(got.rate[:, 2] == 0.0) and got.off_table[2]
+    for _ in range(3):  # the rows' edges, exactly, and grid winds inside them
+        edges = [(grid[t.first], grid[t.last]) for t, _ in tables.groups]
+        g = tables.group
+        check(np.array([edges[g[0]][0], edges[g[1]][1], 16.0, grid[np.searchsorted(grid, 9.3)]]))
+        check(np.array([edges[g[0]][1], edges[g[1]][0], 17.0, edges[g[3]][1] + 0.05]))
+        check(np.array([6.8, 7.3, math.nan, 8.6]))
+
+
+def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_pid():
+    """A derivative gain (off by default), δ's upper stop 1° above the start's trim and a
+    narrow range of r, mostly on the table: large altitude errors take δ and r to their stops
+    and back, kite by kite against the scalar Pid."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(56.0)), (0.9, 1.1))
+    gains = PidGains(proportional=0.3, integral=0.05, derivative=0.5)
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(6)
+    n = 6
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Pid(params, limits, held, 0.05, gains) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05, gains), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    seen = np.zeros((2, 2), dtype=int)  # (δ flag, r flag) counts
+    off = 0
+    for _ in range(15):
+        gamma = trim.gamma + rng.normal(0, 0.03, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), trim.theta, 0.0,
+                                trim.delta, float(r), params.l * math.sin(g), 0.0, 0.0)
+                    for w, g, gr, r in zip(rng.uniform(6.9, 7.3, n), gamma,
+                                           rng.normal(0, 0.05, n), rng.uniform(0.9, 1.1, n))]
+        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            off += command.off_table
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            seen[int(command.delta_saturated), int(command.r_saturated)] += 1
+    assert 0 < off < 15 * n // 4  # mostly on the table
+    assert seen[1].sum() and seen[0].sum() and seen[:, 1].sum() and seen[:, 0].sum()
+
+
+def test_fly_batch_runs_the_steps_of_the_kernel_it_is_given(monkeypatch):
+    """``kernel`` first, then ``KITE_ROS_KERNEL``: numpy's steps run for ``numpy`` and not for
+    ``numba``, whose flights (integer winds given: they are made floats) are numpy's to 1e-9;
+    the SIMD kernel runs for ``simd`` alone; the guard's compiled crossings for both."""
+    from kite_ros.control import batch as batch_module
+
+    calls = []
+    numpy_steps = batch_module._physics_numpy
+
+    def spy(*arguments):
+        calls.append(arguments[4])
+        return numpy_steps(*arguments)
+
+    monkeypatch.setattr(batch_module, "_physics_numpy", spy)
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    wind_mid, wind_control = np.full((50, 2), 7), np.full((11, 2), 7)
+
+    def flown(kernel):
+        calls.clear()
+        m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0,
+                      wind_mid, wind_control, 0.5, kernel=kernel)
+        return m, len(calls)
+
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numba")
+    reference, runs = flown("numpy")
+    assert runs == 11 and np.all(reference.delta_travel > 0)
+    if not numba_available():
+        pytest.skip("numba is not installed")
+    assert flown(None)[1] == 0
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    assert flown(None)[1] == 11
+    guards, lanes = [], []
+    guard = batch_module.guard_crossings
+    monkeypatch.setattr(batch_module, "guard_crossings",
+                        lambda design: guards.append(design) or guard(design))
+    compiled, runs = flown("numba")
+    assert runs == 0
+    for name in ("final_error", "delta_travel", "duration", "time_at_limits"):
+        assert getattr(compiled, name) == pytest.approx(getattr(reference, name), abs=1e-9)
+    assert guards == [params]  # the envelope guard's compiled crossings, on numba only
+    flown("numpy")
+    assert guards == [params]
+    if c_compiler() is None:
+        return
+    from kite_ros import simd
+
+    vector = simd.advance
+    monkeypatch.setattr(simd, "advance", lambda *a: lanes.append(a[1]) or vector(*a))
+    flown("numba")
+    assert lanes == []
+    assert flown("simd")[1] == 0 and lanes == [False] and guards == [params] * 3
+
+
+def test_fly_batch_takes_lags_and_noise_as_any_numbers_and_none_as_zeros(monkeypatch):
+    """Whole periods given as floats are whole periods; no lag, no noise: zeros of each."""
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    wind_mid = 7.0 + 0.3 * np.sin(np.arange(50) * 0.2)[:, None] * np.ones(2)
+    wind_control = np.vstack([wind_mid[::5], wind_mid[-1:]])  # (11, 2): the 11 instants
+
+    def flown(**given):
+        m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0,
+                      wind_mid, wind_control, 0.5, **given)
+        return np.array([m.final_error, m.delta_travel, m.peak_error])
+
+    delayed = flown(lag=np.array([0, 2]))
+    assert np.array_equal(flown(lag=np.array([0.0, 2.0])), delayed)
+    assert not np.array_equal(delayed[:, 0], delayed[:, 1])
+    assert np.array_equal(flown(), flown(lag=np.zeros(2), wind_noise=np.zeros((12, 2))))
+
+
+def test_fly_batch_with_its_own_motor_ranges_a_reel_and_a_flight_that_overflows():
+    """δ in 25–56° and r in 0.8–1.2 m (not the motors' defaults), 0.49 s (49 steps: no control
+    instant at the 50th), against fly_on; a kite started at Γ̇ = 1e200 rad/s overflows in its
+    first step and is frozen as non-finite, without a warning."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(25.0), math.radians(56.0)), (0.8, 1.2))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 1.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    x0[1, 1] = 1e200
+    t_final = 0.49
+    wind_mid, wind_control = np.full((49, 2), 7.0), np.full((10, 2), 7.0)
+    m = fly_batch(batch_kite([params] * 2), params, "pid", limits, held, x0, delta0, wind_mid,
+                  wind_control, t_final, kernel="numpy")
+    flight = fly_on(params, params, "pid", 7.0, t_final, setpoint=held, delta0=delta0,
+                    delta_range=limits.delta_range, r_range=limits.r_range, x0=x0[:, 0])
+    want = _flight_metrics(flight, 0.0)
+    got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
+    got["frozen"] = int(m.frozen[0])
+    assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    assert want["r_travel"] > 0 and want["time_at_limits"] > 0  # δ on its stop, r moving
+    assert FROZEN_CODES[m.frozen[1]] == "non-finite" and m.duration[1] == 0.0
+
+
+def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
+    """r in 0.8–1.2 m, its rate fed back and forward: each kite's δ, r and flags are its
+    scalar law's, on and off the table (its Riccati designs with r cost 2–3 s: two kites)."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.8, 1.2))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    rng = np.random.default_rng(12)
+    n = 2
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                         held)] * n
+    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
+    for law in laws:
+        law.reset(first[0])
+    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
+
+    def batched(readings):
+        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                                  for f in BatchMeasurement._fields))
+
+    batch.reset(batched(first))
+    r_saturated = 0
+    for step in range(8):
+        winds = np.array([rng.uniform(6.95, 7.25), rng.uniform(1.0, 18.0)])
+        gamma = trim.gamma + rng.normal(0, 0.02, n)
+        readings = [Measurement(0.0, float(w), float(g), float(gr), float(th), 0.0,
+                                trim.delta, float(r), params.l * math.sin(g) + float(e), 0.0,
+                                float(rr))
+                    for w, g, gr, th, r, e, rr in zip(
+                        winds, gamma, rng.normal(0, 0.02, n),
+                        trim.theta + rng.normal(0, 0.01, n), rng.uniform(0.75, 1.25, n),
+                        rng.normal(0, 1.0, n), rng.normal(0, 0.05, n))]
+        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), (step, j)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0), (step, j)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+            r_saturated += command.r_saturated
+    assert 0 < r_saturated < 8 * n
+
+
+def test_fly_batch_on_narrow_motor_ranges_reaches_the_stops_fly_on_reaches():
+    """δ in 50–60° and r in 0.98–1.02 m, the setpoint 2 m below the trim's: δ on its lower stop
+    and r on its upper one, as in fly_on."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(50.0), math.radians(60.0)), (0.98, 1.02))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) - 2.0
+    x0 = np.array([trim.state]).T.copy()
+    m = fly_batch(batch_kite([params]), params, "pid", limits, held, x0, delta0,
+                  np.full((100, 1), 7.0), np.full((21, 1), 7.0), 1.0, kernel="numpy")
+    flight = fly_on(params, params, "pid", 7.0, 1.0, setpoint=held, delta0=delta0,
+                    delta_range=limits.delta_range, r_range=limits.r_range, x0=x0[:, 0])
+    want = _flight_metrics(flight, 0.0)
+    got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
+    got["frozen"] = int(m.frozen[0])
+    assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    assert flight.delta.min() == pytest.approx(math.radians(50.0), abs=1e-12)
+    assert flight.r.max() == pytest.approx(1.02, abs=1e-12)
