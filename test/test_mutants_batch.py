@@ -82,6 +82,23 @@ def test_batch_servos_never_commanded_hold_where_they_start_as_a_servo_does():
         assert batch.position.tolist() == starts and batch.rate.tolist() == [0.0, 0.0]
 
 
+def _batched(readings):
+    """Scalar measurements, one per kite, as one BatchMeasurement."""
+    return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
+                              for f in BatchMeasurement._fields))
+
+
+def _reset_kites(make_law, batch_class, name, first):
+    """A scalar law (``make_law()``) per measurement of ``first``, each reset on its own, and
+    the batch law of them all (``batch_class(name, make_law(), n)``) reset on ``first``."""
+    laws = [make_law() for _ in first]
+    for law, measurement in zip(laws, first):
+        law.reset(measurement)
+    batch = batch_class(name, make_law(), len(first))
+    batch.reset(_batched(first))
+    return laws, batch
+
+
 # Not the lqr: the first build of its table with r costs 2.5 s (its Riccati designs).
 def test_the_batch_pid_with_r_as_a_control_is_the_scalar_pid():
     """Readings around the trim, r anywhere in its range and beyond it, the winds on and off
@@ -94,16 +111,7 @@ def test_the_batch_pid_with_r_as_a_control_is_the_scalar_pid():
     n = 4
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
                          held)] * n
-    laws = [Pid(params, limits, held, 0.05) for _ in range(n)]
-    for law in laws:
-        law.reset(first[0])
-    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
-
-    def batched(readings):
-        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
-                                  for f in BatchMeasurement._fields))
-
-    batch.reset(batched(first))
+    laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05), BatchPid, "pid", first)
 
     def winds():
         # one kite in two off the table: its trim is flagged, so r's flag is r on a stop
@@ -120,7 +128,7 @@ def test_the_batch_pid_with_r_as_a_control_is_the_scalar_pid():
                         trim.theta + rng.normal(0, 0.005, n), rng.normal(0, 0.01, n),
                         trim.delta + rng.normal(0, 0.01, n), rng.uniform(0.6, 1.4, n),
                         rng.normal(0, 0.02, n), rng.normal(0, 0.02, n))]
-        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
         assert valid.all()
         for j, (law, m) in enumerate(zip(laws, readings)):
             command = law.update(m)
@@ -356,16 +364,7 @@ def test_the_batch_lqr_is_the_scalar_lqr_kite_by_kite_through_a_wind_it_cannot_r
     n = 4
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
                          held)] * n
-    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
-    for law in laws:
-        law.reset(first[0])
-    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
-
-    def batched(readings):
-        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
-                                  for f in BatchMeasurement._fields))
-
-    batch.reset(batched(first))
+    laws, batch = _reset_kites(lambda: Lqr(params, limits, held, 0.05), BatchLqr, "lqr", first)
     saturated = 0
     for step in range(12):
         winds = np.where(np.arange(n) == 3, rng.uniform(1.0, 18.0, n), rng.uniform(6.9, 7.3, n))
@@ -381,7 +380,7 @@ def test_the_batch_lqr_is_the_scalar_lqr_kite_by_kite_through_a_wind_it_cannot_r
                         trim.delta + rng.normal(0, 0.05, n), rng.normal(0, 1.0, n),
                         rng.normal(0, 0.1, n))]
         with np.errstate(invalid="ignore", divide="ignore"):  # as fly_batch calls it
-            delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+            delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
         assert valid.tolist() == [step != 5, True, True, True]
         for j, (law, m) in enumerate(zip(laws, readings)):
             if not valid[j]:
@@ -490,16 +489,7 @@ def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_ow
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, theta, 0.0, trim.delta, params.r,
                          params.l * math.sin(trim.gamma)) for theta in thetas]
     n = len(first)
-    laws = [Pid(params, limits, held, 0.05) for _ in range(n)]
-    for law, m in zip(laws, first):
-        law.reset(m)
-    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
-
-    def batched(readings):
-        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
-                                  for f in BatchMeasurement._fields))
-
-    batch.reset(batched(first))
+    laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05), BatchPid, "pid", first)
     assert batch.tables.group.tolist() == [0, 1, 2, 0, 2]
     trims = {tuple(table.at(7.0)[0][:4]) for table, _ in batch.tables.groups}
     assert len(trims) == 3  # three different tables: a kite given another's would show it
@@ -507,7 +497,7 @@ def test_kites_on_either_side_of_the_top_and_near_either_pitch_root_get_their_ow
     for _ in range(4):
         readings = [replace(m, wind=float(w), gamma_rate=float(gr))
                     for m, w, gr in zip(first, rng.uniform(6.9, 7.3, n), rng.normal(0, 0.01, n))]
-        delta, _, d_sat, _, valid = batch.update(batched(readings))
+        delta, _, d_sat, _, valid = batch.update(_batched(readings))
         assert valid.all()
         for j, (law, m) in enumerate(zip(laws, readings)):
             command = law.update(m)
@@ -597,16 +587,8 @@ def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_
     n = 6
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
                          held)] * n
-    laws = [Pid(params, limits, held, 0.05, gains) for _ in range(n)]
-    for law in laws:
-        law.reset(first[0])
-    batch = BatchPid("pid", Pid(params, limits, held, 0.05, gains), n)
-
-    def batched(readings):
-        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
-                                  for f in BatchMeasurement._fields))
-
-    batch.reset(batched(first))
+    laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05, gains), BatchPid,
+                               "pid", first)
     seen = np.zeros((2, 2), dtype=int)  # (δ flag, r flag) counts
     off = 0
     for _ in range(15):
@@ -615,7 +597,7 @@ def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_
                                 trim.delta, float(r), params.l * math.sin(g), 0.0, 0.0)
                     for w, g, gr, r in zip(rng.uniform(6.9, 7.3, n), gamma,
                                            rng.normal(0, 0.05, n), rng.uniform(0.9, 1.1, n))]
-        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
         assert valid.all()
         for j, (law, m) in enumerate(zip(laws, readings)):
             command = law.update(m)
@@ -745,16 +727,7 @@ def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
     n = 2
     first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
                          held)] * n
-    laws = [Lqr(params, limits, held, 0.05) for _ in range(n)]
-    for law in laws:
-        law.reset(first[0])
-    batch = BatchLqr("lqr", Lqr(params, limits, held, 0.05), n)
-
-    def batched(readings):
-        return BatchMeasurement(*(np.array([getattr(m, f) for m in readings])
-                                  for f in BatchMeasurement._fields))
-
-    batch.reset(batched(first))
+    laws, batch = _reset_kites(lambda: Lqr(params, limits, held, 0.05), BatchLqr, "lqr", first)
     r_saturated = 0
     for step in range(8):
         winds = np.array([rng.uniform(6.95, 7.25), rng.uniform(1.0, 18.0)])
@@ -766,7 +739,7 @@ def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
                         winds, gamma, rng.normal(0, 0.02, n),
                         trim.theta + rng.normal(0, 0.01, n), rng.uniform(0.75, 1.25, n),
                         rng.normal(0, 1.0, n), rng.normal(0, 0.05, n))]
-        delta, r, d_sat, r_sat, valid = batch.update(batched(readings))
+        delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
         assert valid.all()
         for j, (law, m) in enumerate(zip(laws, readings)):
             command = law.update(m)
