@@ -34,16 +34,16 @@ SIGINT or SIGTERM ends the run early the same way: the bag is finalised and summ
 
 Start order and end
     Nothing is published before the first tick, and the lockstep simulator holds it (it starts
-    with ``lockstep_hold`` true). The recorder, the simulator and the controller start
-    together; once the recorder has subscribed to all their topics, the wind; once the recorder
-    has subscribed to the wind's topics too, the bring-up releases the hold and the run starts:
-    no fixed wait, and no topic misses its first samples. A sample a node missed while the
-    writers matched the readers comes again while sim time stands still (the wind's repeats,
-    the simulator's ``/clock`` repeats). A fleet is held and released the same way, once the
-    recorder has subscribed to the fleet controller's topics.
+    with ``lockstep_hold`` true). Every node starts at once; once the recorder has subscribed
+    to all their topics, the bring-up releases the hold, and the simulator starts when its
+    writers have matched every subscription the graph shows: no fixed wait, and no topic
+    misses its first samples. A sample a node missed while the writers matched the readers
+    comes again while sim time stands still (the wind's repeats, the simulator's ``/clock``
+    repeats). A fleet is held and released the same way.
     At the end the simulator holds on its own at the last tick (``end_time_s``, so the bag
     covers exactly ``--duration`` however loaded the machine); once the recorder has caught up
-    the nodes stop, the recorder last.
+    the wind, the controller and the simulator stop together, then the recorder
+    (:data:`STOP_ORDER`).
 """
 
 from __future__ import annotations
