@@ -10,8 +10,9 @@ module does what a launch file does for the suite, with plain processes:
   environment (:func:`kite_ros.ros_env.child_env`) and one domain, each node's stdout and
   stderr into ``<log_dir>/<node>.log``; it waits for readiness on the ROS graph (through
   :class:`GraphWatcher`, a node of its own), aborts with the log tail of a node that dies early
-  (:class:`NodeError`), and shuts the nodes down in the order the caller gives (the recorder
-  last, so it keeps everything): SIGINT, then SIGTERM, then SIGKILL, to its own pids only;
+  (:class:`NodeError`), and shuts the nodes down in the order the caller gives, a group at
+  a time (the recorder last, so it keeps everything): SIGINT, then SIGTERM, then SIGKILL, to
+  its own pids only;
 - SIGINT and SIGTERM sent to the orchestrator are noted and raised as :class:`Interrupted` by
   the next check of whatever it is waiting on (every wait polls), so the caller's ``with``
   block ends and the same clean, ordered shutdown runs.
