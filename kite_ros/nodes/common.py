@@ -34,7 +34,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -110,6 +110,17 @@ def clock_writer_qos() -> QoSProfile:
     in bursts (a lockstep run at load 5-6: 445 of 601 ticks in the bag, every data topic whole).
     """
     return topic_qos()
+
+
+def unmatched_subscriptions(node: Node, writers: Iterable[Any]) -> int:
+    """Subscriptions the graph shows on the writers' topics that they have not matched yet.
+
+    A subscription appears in the graph before a writer has matched it, and a volatile writer's
+    samples before the match are lost to it: a lockstep start waits for this to be 0 (graph
+    queries: call it before the start, not every period).
+    """
+    return sum(max(0, node.count_subscribers(w.topic_name) - w.get_subscription_count())
+               for w in writers)
 
 
 QosKind = Literal["data", "clock", "latched", "adapted"]

@@ -50,6 +50,7 @@ from kite_ros.nodes.common import (
     heard,
     run_node,
     topic_qos,
+    unmatched_subscriptions,
 )
 from kite_ros.nodes.flight_msgs import FRAME_ID, STATE_TOPICS, TELEMETRY, StateMessages
 from kite_ros.nodes.paced import PacedNode
@@ -216,11 +217,18 @@ class FleetSimulatorNode(PacedNode):
     # Inputs --------------------------------------------------------------------------------
 
     def _on_timer(self) -> None:
-        # Lockstep starts once every kite's controller publishes and reads its wind.
-        answerers = (0, 0) if self._pacer.started else (min(
+        # Lockstep starts once every kite's controller publishes and reads its wind, and every
+        # subscriber in the graph is matched.
+        if self._pacer.started:
+            self._carry_out(self._pacer.on_timer(time.monotonic()))
+            return
+        answerers = (min(
             min(k.stamped_sub.get_publisher_count(), k.wind_pub.get_subscription_count())
             for k in self._kites), 0)
-        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers))
+        writers = [w for k in self._kites for w in (*k.pubs.values(), k.wind_pub, k.true_pub)]
+        writers += [self._clock_pub] if self._clock_pub is not None else []
+        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
+                                             unmatched_subscriptions(self, writers)))
 
     def on_command(self, index: int, message: Float64) -> None:
         """A plain bridle command for kite ``index`` (0-based)."""

@@ -35,6 +35,7 @@ from kite_ros.nodes.common import (
     declare_parameters,
     run_node,
     topic_qos,
+    unmatched_subscriptions,
 )
 from kite_ros.nodes.flight_msgs import FULL_RATE, HAVE_TF, STATE_TOPICS, StateMessages
 from kite_ros.nodes.paced import PacedNode
@@ -137,9 +138,8 @@ class SimulatorNode(PacedNode):
             return
         answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
         writers = [*self._state_pubs.values(), *([self._clock_pub] if self._clock_pub else [])]
-        unmatched = sum(max(0, self.count_subscribers(w.topic_name) - w.get_subscription_count())
-                        for w in writers)
-        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers, unmatched))
+        self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
+                                             unmatched_subscriptions(self, writers)))
 
     def _on_command(self, message: Float64) -> None:
         if self._checks["bridle_angle_cmd"].accept({"data": message.data}):
