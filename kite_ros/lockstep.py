@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -392,13 +392,14 @@ class Pacer:
     # Events --------------------------------------------------------------------------------
 
     def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0),
-                 unmatched: int = 0) -> Plan:
+                 unmatched: Callable[[], int] | None = None) -> Plan:
         """The node's timer fired at wall time ``now``.
 
         ``answerers``: lockstep, before the start: how many publishers the stamped command and
-        the wind have (the run starts once those it waits for are there). ``unmatched``: how
+        the wind have (the run starts once those it waits for are there). ``unmatched()``: how
         many subscriptions the graph shows on the node's topics that its writers have not
-        matched yet (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`).
+        matched yet (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`); asked only
+        when the run could start otherwise, since it queries the graph.
         """
         c, plan = self.config, Plan()
         if c.lockstep:
@@ -479,7 +480,7 @@ class Pacer:
     # The machine ---------------------------------------------------------------------------
 
     def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None,
-                  unmatched: int = 0) -> None:
+                  unmatched: Callable[[], int] | None = None) -> None:
         c = self.config
         if not c.lockstep:
             return
@@ -506,13 +507,14 @@ class Pacer:
                 return
             # A subscription in the graph that a writer has not matched yet (the recorder's,
             # say) would lose the samples before the match (volatile durability).
-            if unmatched and waited < LOCKSTEP_MATCH_WAIT_S:
+            left = 0 if unmatched is None else unmatched()
+            if left and waited < LOCKSTEP_MATCH_WAIT_S:
                 return
             self.started = True
             self._wall0 = self._waiting_since = self._clock_sent = now
-            plan.log.append(("info", "lockstep: answering nodes found, starting") if not unmatched
+            plan.log.append(("info", "lockstep: answering nodes found, starting") if not left
                             else ("warning", f"lockstep: answering nodes found, starting with "
-                                             f"{unmatched} subscription(s) in the graph not "
+                                             f"{left} subscription(s) in the graph not "
                                              f"matched after {waited:.1f} s"))
             plan.publish = True
             return

@@ -297,16 +297,16 @@ def test_lockstep_waits_for_its_writers_to_match_every_subscriber_in_the_graph()
     # the samples published before the match would be lost (seen: a bag without its first 43
     # ticks when the gate opened as soon as the graph showed the recorder).
     p = pacer(**LOCKSTEP, lockstep_start_delay_s=0.0)
-    assert p.on_timer(0.0, (1, 1), unmatched=2) == Plan()
-    assert p.on_timer(1.0, (1, 1), unmatched=1) == Plan()
-    plan = p.on_timer(1.05, (1, 1), unmatched=0)
+    assert p.on_timer(0.0, (1, 1), unmatched=lambda: 2) == Plan()
+    assert p.on_timer(1.0, (1, 1), unmatched=lambda: 1) == Plan()
+    plan = p.on_timer(1.05, (1, 1), unmatched=lambda: 0)
     assert plan.publish and p.started
     assert plan.log == [("info", "lockstep: answering nodes found, starting")]
     # A subscription that never matches (incompatible QoS) delays the start by the bound only.
     p = pacer(**LOCKSTEP, lockstep_start_delay_s=0.0)
-    assert p.on_timer(10.0, (1, 1), unmatched=1) == Plan()
-    assert p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S - 0.01, (1, 1), unmatched=1) == Plan()
-    plan = p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S, (1, 1), unmatched=1)
+    assert p.on_timer(10.0, (1, 1), unmatched=lambda: 1) == Plan()
+    assert p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S - 0.01, (1, 1), unmatched=lambda: 1) == Plan()
+    plan = p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S, (1, 1), unmatched=lambda: 1)
     assert plan.publish and p.started
     assert plan.log == [("warning", "lockstep: answering nodes found, starting with 1 "
                                     "subscription(s) in the graph not matched after 5.0 s")]

@@ -228,7 +228,7 @@ class FleetSimulatorNode(PacedNode):
         writers = [w for k in self._kites for w in (*k.pubs.values(), k.wind_pub, k.true_pub)]
         writers += [self._clock_pub] if self._clock_pub is not None else []
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
-                                             unmatched_subscriptions(self, writers)))
+                                             lambda: unmatched_subscriptions(self, writers)))
 
     def on_command(self, index: int, message: Float64) -> None:
         """A plain bridle command for kite ``index`` (0-based)."""
