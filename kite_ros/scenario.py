@@ -411,15 +411,21 @@ def run(config: ScenarioConfig, log: Any = None) -> tuple[int, Path, ScenarioSum
 
 def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: ScenarioConfig,
                       say: Any) -> None:
-    if "suite" in specs:  # one process: its recorder is built first, the others follow at once
-        bringup.start(specs["suite"])
-        bringup.watcher.watch_clock()
-        bringup.wait_ready("suite")
-        bringup.wait_subscribed("recorder",
-                                [t for t in specs["suite"].publishes if t in config.topics])
-    else:
-        _start_all(bringup, specs)
+    # Nothing is published before the first tick, which the simulator holds until
+    # _open_the_gate releases it (HELD): every process starts at once (their imports overlap;
+    # kite-suite is one, its recorder built first), the watcher is made while they start, and
+    # the recorder subscribes to the others at leisure.
+    for spec in specs.values():
+        bringup.start(spec)
     watcher = bringup.watcher
+    watcher.watch_clock()
+    for name in specs:
+        bringup.wait_ready(name)
+    recorded = (specs["suite"].params["recorder:topics"] if "suite" in specs
+                else specs["recorder"].params["topics"])
+    for name, spec in specs.items():
+        if name != "recorder":
+            bringup.wait_subscribed("recorder", [t for t in spec.publishes if t in recorded])
     _open_the_gate(bringup, _simulator_name(specs), say)  # "simulator" inside kite-suite too
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
@@ -453,21 +459,6 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     idle = COMPOSED_IDLE_CPU if "suite" in specs else RECORDER_IDLE_CPU
     if not bringup.wait_idle("recorder", cpu_fraction=idle):
         say("warning: the recorder is still busy; stopping anyway")
-
-
-def _start_all(bringup: Bringup, specs: dict[str, NodeSpec]) -> None:
-    # Nothing is published before the first tick, which the simulator holds until
-    # _open_the_gate releases it (HELD): every node starts at once (their imports overlap),
-    # and the recorder subscribes to the others at leisure.
-    recorded = specs["recorder"].params["topics"]
-    for spec in specs.values():
-        bringup.start(spec)
-    bringup.watcher.watch_clock()  # the ticks to come; the watcher is made here, as they start
-    for name in specs:
-        bringup.wait_ready(name)
-    for name, spec in specs.items():
-        if name != "recorder":
-            bringup.wait_subscribed("recorder", [t for t in spec.publishes if t in recorded])
 
 
 def _simulator_name(specs: dict[str, NodeSpec]) -> str:
