@@ -120,8 +120,11 @@ START_DELAY_S = 2.0
 tick: time for the recorder to subscribe (and for the others to match each other). :func:`run`
 holds the simulator instead (``lockstep_hold``) until the bring-up has seen the recorder
 subscribed to every topic, and releases it (:func:`_open_the_gate`)."""
-HELD = {"lockstep_hold": True, "lockstep_start_delay_s": 0.0}
-"""How :func:`run` starts the simulator: held, and once released, at once."""
+HELD = {"lockstep_hold": True, "lockstep_start_delay_s": 0.5}
+"""How :func:`run` starts the simulator: held, and once released, 0.5 s later, for its own view
+of the graph to show the recorder's subscriptions the bring-up saw (each participant discovers
+them on its own; 0.16-0.31 s on loopback) so that it waits for them to match. At once, a
+clean-clone CI run's fleet bag lost its first tick."""
 
 RECORDER_IDLE_CPU = 0.05
 """Share of a core under which the recorder's process has caught up (nothing else runs in it)."""
