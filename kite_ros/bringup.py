@@ -302,6 +302,10 @@ class GraphWatcher:
         """Names of the nodes subscribed to ``topic``."""
         return {info.node_name for info in self.node.get_subscriptions_info_by_topic(topic)}
 
+    def subscription_counts(self, topics: Iterable[str]) -> dict[str, int]:
+        """How many subscriptions this node's graph shows on each of ``topics`` (absolute)."""
+        return {topic: self.node.count_subscribers(topic) for topic in topics}
+
     def set_parameters(self, node: str, values: Mapping[str, Any], timeout: float = 10.0,
                        spin: Callable[[float], None] | None = None) -> None:
         """Set parameters of ``node`` through its ``set_parameters`` service.

@@ -81,6 +81,20 @@ def clock_owner_refusal(owners: Sequence[str], done: bool) -> str | None:
             "or clock_mode: wall")
 
 
+def _subscription_counts(entries: Sequence[str] | None) -> dict[str, int]:
+    """``lockstep_subscriptions``' ``TOPIC=COUNT`` entries as {topic: count}."""
+    counts: dict[str, int] = {}
+    for entry in entries or ():
+        topic, sep, count = entry.partition("=")
+        if not sep or not topic.startswith("/") or not count.isdecimal():
+            raise ValueError(f"lockstep_subscriptions: {entry!r} is not TOPIC=COUNT (an absolute "
+                             "topic name and a count of 0 or more)")
+        if topic in counts:
+            raise ValueError(f"lockstep_subscriptions: {topic} is given twice")
+        counts[topic] = int(count)
+    return counts
+
+
 def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> str:
     value = values[name]
     if value not in choices:
@@ -233,6 +247,9 @@ class PacerConfig:
     command_timeout_s: float = 0.0
     stale_command: str = "hold"
     lockstep_hold: bool = False
+    lockstep_subscriptions: Mapping[str, int] = field(default_factory=dict)
+    """Lockstep: subscriptions per topic (fully qualified) that the node's writers must have
+    matched before the first tick, as an orchestrator counted them in its own graph."""
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
@@ -262,7 +279,8 @@ class PacerConfig:
             command_timeout_s=float(values.get("command_timeout_s", 0.0)),
             stale_command=_choice({"stale_command": "hold", **values}, "stale_command",
                                   STALE_COMMAND),
-            lockstep_hold=hold)
+            lockstep_hold=hold,
+            lockstep_subscriptions=_subscription_counts(values.get("lockstep_subscriptions")))
 
     @property
     def speed(self) -> float:
@@ -340,9 +358,9 @@ class Pacer:
     - Lockstep (sim clock): the first state goes out ``lockstep_start_delay_s`` after the
       answering publishers are seen and, with ``lockstep_hold``, after the hold is released
       (:meth:`reconfigure` with it false; both said), once the node's writers have matched
-      every subscription the graph shows (at most :data:`LOCKSTEP_MATCH_WAIT_S` later; said if
-      not). Each next period waits for a stamped
-      command at or after the pending tick (``lockstep_command``) and, with
+      every subscription the graph shows and the ``lockstep_subscriptions`` an orchestrator
+      counted (at most :data:`LOCKSTEP_MATCH_WAIT_S` later; said if not). Each next period
+      waits for a stamped command at or after the pending tick (``lockstep_command``) and, with
       ``lockstep_wind_period_ns``, the tick's wind sample; meanwhile ``/clock`` is repeated
       every :data:`CLOCK_REPEAT_S`, a wait past :data:`LOCKSTEP_WAIT_WARNING_S` is said (what
       is missing, throttled), and after ``lockstep_timeout_s`` it flies on with what it has and

@@ -113,7 +113,6 @@ TURBULENCE_MEAN = 7.5
 """``--turbulence``: the mean wind (m/s), the gust's end."""
 TURBULENCE_LENGTH_M = 100.0
 """``--turbulence``: the turbulence scale length L_u (m)."""
-"""The wind first: in lockstep the simulator then waits, so the run ends on a whole tick."""
 
 START_DELAY_S = 2.0
 """Wall time between a lockstep simulator of :func:`node_specs` seeing its inputs and its first
@@ -121,10 +120,13 @@ tick: time for the recorder to subscribe (and for the others to match each other
 holds the simulator instead (``lockstep_hold``) until the bring-up has seen the recorder
 subscribed to every topic, and releases it (:func:`_open_the_gate`)."""
 HELD = {"lockstep_hold": True, "lockstep_start_delay_s": 0.5}
-"""How :func:`run` starts the simulator: held, and once released, 0.5 s later, for its own view
-of the graph to show the recorder's subscriptions the bring-up saw (each participant discovers
-them on its own; 0.16-0.31 s on loopback) so that it waits for them to match. At once, a
-clean-clone CI run's fleet bag lost its first tick."""
+"""How :func:`run` starts the simulator: held. The release hands over the subscriptions the
+bring-up's graph shows (``lockstep_subscriptions``), and the first tick waits until the
+simulator's writers have matched them: its own graph may not show them yet (each participant
+discovers the others on its own, 0.16-0.31 s on loopback; released at once on that view alone,
+a clean-clone CI run's fleet bag lost its first tick). The 0.5 s delay is for the other nodes'
+writers, whose matches no node here can see: the recorder's readers are discovered by all
+writers at the same time."""
 
 RECORDER_IDLE_CPU = 0.05
 """Share of a core under which the recorder's process has caught up (nothing else runs in it)."""
@@ -429,7 +431,8 @@ def _bring_up_and_fly(bringup: Bringup, specs: dict[str, NodeSpec], config: Scen
     for name, spec in specs.items():
         if name != "recorder":
             bringup.wait_subscribed("recorder", [t for t in spec.publishes if t in recorded])
-    _open_the_gate(bringup, _simulator_name(specs), say)  # "simulator" inside kite-suite too
+    _open_the_gate(bringup, _simulator_name(specs),  # "simulator" inside kite-suite too
+                   ["/clock", *(t for spec in specs.values() for t in spec.publishes)], say)
     period_ns = round(NS / RATE_HZ)
     end_ns = round(SIM_START_S * NS) + round(config.duration_s * NS) // period_ns * period_ns
     say(f"flying {config.duration_s:g} s of sim time"
@@ -468,18 +471,25 @@ def _simulator_name(specs: dict[str, NodeSpec]) -> str:
     return "fleet_simulator" if "fleet_simulator" in specs else "simulator"
 
 
-def _open_the_gate(bringup: Bringup, simulator: str, say: Any) -> None:
+def _open_the_gate(bringup: Bringup, simulator: str, topics: list[str], say: Any) -> None:
     """Release the simulator's hold: every node is up and the recorder subscribed to its topics.
 
     A wind sample or a command a node missed while its writer matched the others' readers is
     sent again while sim time stands still (the wind's repeats, the simulator's ``/clock``
-    repeats), so the subscriptions the recorder holds are the one condition left. A refused or
-    unanswered release is an error; one that answered but did not start the run is the
-    stall check's (:data:`STALL_TIMEOUT_S`).
+    repeats), so the subscriptions the recorder holds are the one condition left. The release
+    hands over the subscriptions this graph shows on ``topics`` (``lockstep_subscriptions``):
+    the simulator's own graph may not show them all yet, and its first tick waits until its
+    writers have matched them. A refused or unanswered release is an error; one that answered
+    but did not start the run is the stall check's (:data:`STALL_TIMEOUT_S`).
     """
+    seen = [f"{topic}={count}"
+            for topic, count in bringup.watcher.subscription_counts(topics).items() if count]
+    # The counts first: the hold's release starts the run.
+    release: dict[str, Any] = {"lockstep_subscriptions": seen} if seen else {}
+    release["lockstep_hold"] = False
     try:
         # The orchestrator's own checks while it waits: a node that ends, a signal.
-        bringup.watcher.set_parameters(simulator, {"lockstep_hold": False},
+        bringup.watcher.set_parameters(simulator, release,
                                        spin=lambda timeout: _spin_checked(bringup, timeout))
     except RuntimeError as error:
         raise NodeError(f"could not release the {simulator}'s first tick: {error}") from error

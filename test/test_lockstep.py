@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 
 import pytest
@@ -310,6 +311,22 @@ def test_lockstep_waits_for_its_writers_to_match_every_subscriber_in_the_graph()
     assert plan.publish and p.started
     assert plan.log == [("warning", "lockstep: answering nodes found, starting with 1 "
                                     "subscription(s) in the graph not matched after 5.0 s")]
+
+
+def test_lockstep_subscriptions_are_topic_count_pairs():
+    held = {**VALUES, **LOCKSTEP, "lockstep_hold": True}
+    config = PacerConfig.from_parameters(
+        {**held, "lockstep_subscriptions": ["/pose=2", "/kite1/pose=0", "/clock=13"]}, PERIOD)
+    assert config.lockstep_subscriptions == {"/pose": 2, "/kite1/pose": 0, "/clock": 13}
+    assert PacerConfig.from_parameters(held, PERIOD).lockstep_subscriptions == {}
+    for entry in ("pose=1", "/pose", "/pose=", "/pose=-1", "/pose=1.5", "=1"):
+        with pytest.raises(ValueError, match=re.escape(
+                f"lockstep_subscriptions: {entry!r} is not TOPIC=COUNT (an absolute topic name "
+                "and a count of 0 or more)")):
+            PacerConfig.from_parameters({**held, "lockstep_subscriptions": [entry]}, PERIOD)
+    with pytest.raises(ValueError, match="lockstep_subscriptions: /pose is given twice"):
+        PacerConfig.from_parameters({**held, "lockstep_subscriptions": ["/pose=1", "/pose=2"]},
+                                    PERIOD)
 
 
 def test_lockstep_hold_needs_lockstep():

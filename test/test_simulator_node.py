@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from kite_ros.bringup import cpu_seconds
+from kite_ros.lockstep import LOCKSTEP_MATCH_WAIT_S
 from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
 from kite_ros.model.pose import line_anchor_point
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
@@ -544,12 +545,39 @@ def test_lockstep_hold_keeps_the_first_tick_until_released_and_says_so(launch, p
                                     "set false" in node.output(), STARTUP_S), node.output()
     probe.spin_for(1.5)  # the answering publisher is there: without the hold it would start
     assert flight(inboxes) == [] and "starting" not in node.output()
-    (result,) = probe.set_parameters("/simulator", {"lockstep_hold": False})
-    assert result.successful, result.reason
+    # Released as kite-scenario releases it: with the subscriptions its graph shows (the probe's).
+    results = probe.set_parameters("/simulator", {"lockstep_subscriptions": ["/flight_state=1"],
+                                                  "lockstep_hold": False})
+    assert all(r.successful for r in results), [r.reason for r in results]
     assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 10.0), \
         node.output()
     assert "lockstep: the hold is released (lockstep_hold = false)" in node.output()
-    assert "lockstep: answering nodes found, starting" in node.output()
+    assert "lockstep: answering nodes found, starting\n" in node.output() + "\n"
+
+
+def test_a_release_waits_for_the_subscriptions_an_orchestrator_counted(launch, probe):
+    """Subscriptions another graph showed and this node's writers have not matched: waited for.
+
+    Three counted on flight_state where only the probe's exists: the start waits out
+    LOCKSTEP_MATCH_WAIT_S and says that 2 were never matched.
+    """
+    probe.publisher("/bridle_angle_cmd/stamped", JointState)
+    node, inboxes = start(launch, probe, params={
+        "clock_mode": "sim", "lockstep": True, "lockstep_hold": True,
+        "lockstep_start_delay_s": 0.0, "lockstep_timeout_s": 0.2},
+        topics=("flight_state",), wait=("flight_state",))
+    assert probe.spin_until(lambda: "holding the first tick" in node.output(), STARTUP_S), \
+        node.output()
+    results = probe.set_parameters("/simulator", {"lockstep_subscriptions": ["/flight_state=3"],
+                                                  "lockstep_hold": False})
+    assert all(r.successful for r in results), [r.reason for r in results]
+    released = time.monotonic()
+    assert probe.spin_until(lambda: last_flight(inboxes).get("t", 0.0) > 0.0, 15.0), \
+        node.output()
+    assert time.monotonic() - released >= LOCKSTEP_MATCH_WAIT_S - 0.5
+    said = re.search(r"lockstep: answering nodes found, starting with 2 subscription\(s\) in the "
+                     r"graph not matched after (\d+\.\d) s", node.output())
+    assert said and float(said[1]) >= LOCKSTEP_MATCH_WAIT_S, node.output()
 
 
 def test_a_dead_controller_on_the_wall_clock_makes_the_command_stale_then_safe(launch, probe):

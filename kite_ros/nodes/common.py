@@ -112,14 +112,19 @@ def clock_writer_qos() -> QoSProfile:
     return topic_qos()
 
 
-def unmatched_subscriptions(node: Node, writers: Iterable[Any]) -> int:
-    """Subscriptions the graph shows on the writers' topics that they have not matched yet.
+def unmatched_subscriptions(node: Node, writers: Iterable[Any],
+                            expected: Mapping[str, int] | None = None) -> int:
+    """Subscriptions on the writers' topics that they have not matched yet.
 
-    A subscription appears in the graph before a writer has matched it, and a volatile writer's
+    Per writer, those its node's graph shows, or ``expected[topic]`` (another node's count: an
+    orchestrator's graph may show a subscription before this node's does) if more. A
+    subscription appears in the graph before a writer has matched it, and a volatile writer's
     samples before the match are lost to it: a lockstep start waits for this to be 0 (graph
     queries: call it before the start, not every period).
     """
-    return sum(max(0, node.count_subscribers(w.topic_name) - w.get_subscription_count())
+    expected = expected or {}
+    return sum(max(0, node.count_subscribers(w.topic_name) - w.get_subscription_count(),
+                   expected.get(w.topic_name, 0) - w.get_subscription_count())
                for w in writers)
 
 

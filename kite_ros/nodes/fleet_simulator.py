@@ -66,7 +66,8 @@ from kite_ros.simulator_config import (
 SHARED = ("kite_params_file", "initial_delta_deg", "initial_state", "wind_speed", "physics_dt",
           "publish_rate_hz", "marker_rate_hz", "telemetry_rate_hz", "clock_mode",
           "real_time_factor", "sim_start_time_s", "end_time_s", "lockstep", "lockstep_hold",
-          "lockstep_start_delay_s", "lockstep_timeout_s", *field_parameters(MotorParams))
+          "lockstep_subscriptions", "lockstep_start_delay_s", "lockstep_timeout_s",
+          *field_parameters(MotorParams))
 """The simulator's parameters a fleet takes, the same for every kite."""
 WIND_SHARED = tuple(name for name in wind_node.PARAMETERS if name not in ("rate_hz", "start_time"))
 """The wind node's parameters a fleet takes (sampled once a tick, from the fleet's start)."""
@@ -228,7 +229,9 @@ class FleetSimulatorNode(PacedNode):
         writers = [w for k in self._kites for w in (*k.pubs.values(), k.wind_pub, k.true_pub)]
         writers += [self._clock_pub] if self._clock_pub is not None else []
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
-                                             lambda: unmatched_subscriptions(self, writers)))
+                                             lambda: unmatched_subscriptions(
+                                                 self, writers,
+                                                 self._pacer.config.lockstep_subscriptions)))
 
     def on_command(self, index: int, message: Float64) -> None:
         """A plain bridle command for kite ``index`` (0-based)."""

@@ -139,7 +139,9 @@ class SimulatorNode(PacedNode):
         answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
         writers = [*self._state_pubs.values(), *([self._clock_pub] if self._clock_pub else [])]
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
-                                             lambda: unmatched_subscriptions(self, writers)))
+                                             lambda: unmatched_subscriptions(
+                                                 self, writers,
+                                                 self._pacer.config.lockstep_subscriptions)))
 
     def _on_command(self, message: Float64) -> None:
         if self._checks["bridle_angle_cmd"].accept({"data": message.data}):

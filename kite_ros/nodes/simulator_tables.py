@@ -19,6 +19,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from kite_ros.actuator import MotorParams, ReelParams
+from kite_ros.lockstep import LOCKSTEP_MATCH_WAIT_S
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import Param, Topic, field_parameters
 from kite_ros.sensors import SensorParams
@@ -55,6 +56,12 @@ PACING: tuple[tuple[str, Any, str, str, tuple[float, float] | None, bool], ...] 
      "it starts the node held and releases it once its nodes are subscribed); the hold and "
      "the release are logged; once the run has started it holds nothing (said)", "", None,
      False),
+    ("lockstep_subscriptions", Parameter.Type.STRING_ARRAY,
+     "lockstep: TOPIC=COUNT entries, the subscriptions on each topic (absolute name) that the "
+     "node's writers must have matched before the first tick, besides those its own graph "
+     "shows (an orchestrator's count, set with the release of lockstep_hold: its graph may "
+     f"show a subscription before the node's does); waited for up to {LOCKSTEP_MATCH_WAIT_S:g} s",
+     "", None, False),
     ("lockstep_start_delay_s", 0.5,
      "lockstep: wall time between seeing the answering nodes (and the release of "
      "lockstep_hold) and the first tick, for them to discover each other", "s", (0.0, 60.0),
