@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 
 import harness
 
-from kite_ros import bringup, scenario
+from kite_ros import bringup, ros_env, scenario
 
 BIN = Path(sys.executable).parent
 TICK_S = os.sysconf("SC_CLK_TCK")
@@ -403,7 +403,10 @@ def main() -> None:
     print(f"ROS_DOMAIN_ID={session.domain_id} (loopback only), logs in {log_dir}; baseline "
           f"{args.baseline_ref} = {commit}; "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
-    baseline = Variant("baseline", env={"PYTHONPATH": str(base)})
+    # The baseline's own Fast DDS profile too: the transports are part of the code measured.
+    baseline = Variant("baseline", env={
+        "PYTHONPATH": str(base),
+        "FASTDDS_DEFAULT_PROFILES_FILE": str(base / "config" / ros_env.PROFILE_NAME)})
     ahead = {"wind": {"sample_ahead": True}}
     new = Variant("new", params=ahead)
     decimated = Variant("new, telemetry 5 Hz",
