@@ -114,3 +114,41 @@ def test_stop_request_keeps_the_first_failure_code():
     assert fresh.requested and fresh.exit_code == 0
     fresh.request(1)  # a failure while stopping on a signal
     assert fresh.exit_code == 1
+
+
+# A teardown that never ends: the middleware's participant teardown once spun for 12 min
+# (common.TEARDOWN_LIMIT_S). Here rclpy's own Node.destroy_node is made to hang, in the node's
+# process only, and the limit is cut to 1 s.
+HANGING_TEARDOWN = """
+import sys, time
+import rclpy.node
+from kite_ros.nodes import common
+common.TEARDOWN_LIMIT_S = 1.0
+rclpy.node.Node.destroy_node = lambda self: time.sleep(60)
+from kite_ros.nodes import recorder
+raise SystemExit(recorder.main(["kite-recorder", *sys.argv[1:]]))
+"""
+
+
+def test_a_hung_teardown_ends_the_process_after_the_bag_is_finalised(launch, probe, tmp_path):
+    bag = tmp_path / "hung"
+    node = launch("recorder", params={"output": str(bag)},
+                  executable=[sys.executable, "-c", HANGING_TEARDOWN])
+    node.wait_for_output("recording to", timeout=30)
+    publisher = probe.publisher("/hung", String, deep_qos(10))
+    assert probe.wait_for_subscribers("/hung", 1, timeout=30)
+    for i in range(10):
+        publisher.publish(String(data=str(i)))
+    assert publisher.wait_for_all_acked(Duration(seconds=30))
+    probe.spin_for(0.5)
+    started = time.monotonic()
+    node.send(signal.SIGINT)
+    code = node.wait(30)
+    output = node.output()
+    # The watchdog's end: status 1, every thread's stack, long before the 60 s "teardown".
+    assert code == 1 and time.monotonic() - started < 30, output
+    assert "Timeout (0:00:01)!" in output and "destroy_node" in output, output
+    # And the bag was finalised before the teardown began.
+    assert "bag finalised" in output, output
+    with RosbagsReader(bag) as reader:
+        assert [raw for _, _, raw in reader.messages()] and reader.message_count == 10

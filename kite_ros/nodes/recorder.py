@@ -153,6 +153,7 @@ class RecorderNode(KiteNode):
         self.bag: BagWriter | None = None  # destroy_node may run on a half-built node
         self._recorded: dict[str, Any] = {}  # topic → its subscription (None: not recorded)
         self._graph_events: GraphEvents | None = None
+        self._finished = False
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
@@ -341,22 +342,34 @@ class RecorderNode(KiteNode):
             f"{counts or 'no topics'})"
         )
 
-    def destroy_node(self) -> None:
-        """Destroy the node, then finalise the bag.
+    def finish(self) -> None:
+        """Stop recording and finalise the bag (idempotent), before the node's teardown.
 
-        The subscriptions go first: a Fast DDS thread serving the node's readers once crashed
-        the process (SIGSEGV) while the bag was being written and synced, leaving it without
-        ``metadata.yaml``. With the readers gone first, finalising is plain file work, and
-        ``run_node`` ignores further signals while it runs (:mod:`kite_ros.nodes.signals`).
+        The readers go first: a Fast DDS thread serving them once crashed the process (SIGSEGV)
+        while the bag was being written and synced, leaving it without ``metadata.yaml``. With
+        the readers gone, finalising is plain file work, and ``run_node`` ignores further
+        signals while it runs (:mod:`kite_ros.nodes.signals`). The bag is final before the
+        middleware tears the node down, which can hang (``common.TEARDOWN_LIMIT_S``).
         """
+        if self._finished:
+            return
+        self._finished = True
         name = self.get_name()
         if self._graph_events is not None:
             self._graph_events.stop()  # its thread waits on the node's graph guard condition
         try:
             self._drain()
-            super().destroy_node()
+            for topic, subscription in list(self._recorded.items()):
+                if subscription is not None:
+                    self._recorded[topic] = None
+                    self.destroy_subscription(subscription)
         finally:
             self.close_bag(name)
+
+    def destroy_node(self) -> None:
+        """Finalise the bag (:meth:`finish`), then destroy the node."""
+        self.finish()
+        super().destroy_node()
 
 
 TRIM_PERIOD_S = 60.0
