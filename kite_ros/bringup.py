@@ -38,7 +38,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import IO, Any
 
-from kite_ros.ros_env import child_env, loopback_env
+from kite_ros.ros_env import bounded_teardown, child_env, loopback_env
 
 __all__ = [
     "DOMAIN_IDS",
@@ -351,8 +351,9 @@ class GraphWatcher:
             return
         self._closed = True
         self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        with bounded_teardown():
+            self.node.destroy_node()
+            self._rclpy.try_shutdown(context=self.context)
 
 
 class Bringup:

@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from kite_ros.ros_env import apply_loopback_defaults
+from kite_ros.ros_env import apply_loopback_defaults, bounded_teardown
 
 __all__ = ["main"]
 
@@ -77,8 +77,9 @@ class Graph:
     def close(self) -> None:
         """Destroy the node and shut its context down."""
         self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
+        with bounded_teardown():
+            self.node.destroy_node()
+            self._rclpy.try_shutdown(context=self.context)
 
     def spin_until(self, done: Callable[[], bool], timeout: float | None = None) -> bool:
         """Spin until ``done()`` (True) or ``timeout`` s (default ``--timeout``) pass (False)."""

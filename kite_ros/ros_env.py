@@ -12,17 +12,42 @@ executable of the package is safe even when started by hand. No ROS import here.
   UDPv4 transport of its own beside the profile's, without its interface whitelist: its two
   output sockets (send-only, ephemeral ports) are bound to 0.0.0.0 and the host's address, while
   everything the nodes listen on stays on 127.0.0.1 (``test/test_sockets.py``; README, "Sockets").
+
+:func:`bounded_teardown` bounds the middleware's teardown of a process's nodes and context.
 """
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 PACKAGE = "kite_ros"
 PROFILE_NAME = "fastdds-localhost.xml"
+
+TEARDOWN_LIMIT_S = 10.0
+"""Longest wall time (s) for a process's teardown of its nodes and context in the middleware.
+
+Past it the process prints every thread's stack and ends with status 1 (``faulthandler``'s
+watchdog, a C thread: the hung thread holds the GIL). Seen once in 15 simultaneous stops of
+three nodes (session 15): a simulator's teardown spun 12 min at 64 % of a core in Fast DDS 3.2's
+``DomainParticipant::set_listener``, which waits with no time limit for a discovery callback
+that, to finish, needs the lock that loop keeps retaking (eProsima/Fast-DDS#6513). A normal
+teardown takes well under a second; what must outlive a hang (the recorder's bag) is done
+before it."""
+
+
+@contextlib.contextmanager
+def bounded_teardown() -> Iterator[None]:
+    """Within: destroy the nodes and shut the context down, within :data:`TEARDOWN_LIMIT_S`."""
+    faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 def config_dir() -> Path:

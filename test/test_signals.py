@@ -117,13 +117,13 @@ def test_stop_request_keeps_the_first_failure_code():
 
 
 # A teardown that never ends: the middleware's participant teardown once spun for 12 min
-# (common.TEARDOWN_LIMIT_S). Here rclpy's own Node.destroy_node is made to hang, in the node's
+# (ros_env.TEARDOWN_LIMIT_S). Here rclpy's own Node.destroy_node is made to hang, in the node's
 # process only, and the limit is cut to 1 s.
 HANGING_TEARDOWN = """
 import sys, time
 import rclpy.node
-from kite_ros.nodes import common
-common.TEARDOWN_LIMIT_S = 1.0
+from kite_ros import ros_env
+ros_env.TEARDOWN_LIMIT_S = 1.0
 rclpy.node.Node.destroy_node = lambda self: time.sleep(60)
 from kite_ros.nodes import recorder
 raise SystemExit(recorder.main(["kite-recorder", *sys.argv[1:]]))

@@ -58,7 +58,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from kite_ros.nodes import signals
 from kite_ros.parameter_fields import parameter_default
-from kite_ros.ros_env import apply_loopback_defaults
+from kite_ros.ros_env import apply_loopback_defaults, bounded_teardown
 
 T = TypeVar("T")
 
@@ -617,7 +617,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     builds the nodes in the order given, spins them on one ``SingleThreadedExecutor`` and, at
     the end, finishes them (a node's ``finish()``, if it has one: the recorder finalises its bag)
     and destroys them, each in the reverse order (a recorder built first goes last), the
-    teardown bounded by :data:`TEARDOWN_LIMIT_S`.
+    teardown bounded in time (:func:`kite_ros.ros_env.bounded_teardown`).
     SIGINT and SIGTERM end it cleanly with 0 and no traceback, through the project's own
     handlers (:mod:`kite_ros.nodes.signals`; rclpy's are off): the spin returns, the nodes are
     destroyed, then the context is shut down; signals during that are logged and ignored.
@@ -675,27 +675,12 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     return signals.STOP.exit_code
 
 
-TEARDOWN_LIMIT_S = 10.0
-"""Longest wall time (s) for the nodes' and the context's teardown in the middleware.
-
-Past it the process prints every thread's stack and ends with status 1 (``faulthandler``'s
-watchdog, a C thread: the hung thread holds the GIL). Seen once in 15 simultaneous stops of
-three nodes (session 15): a simulator's teardown spun 12 min at 64 % of a core in Fast DDS 3.2's
-``DomainParticipant::set_listener``, which waits with no time limit for a discovery callback
-that, to finish, needs the lock that loop keeps retaking (eProsima/Fast-DDS#6513). A normal
-teardown takes well under a second; what must outlive a hang (the recorder's bag) is done
-before it."""
-
-
 def _tear_down(nodes: Sequence[Node]) -> None:
-    """Destroy ``nodes`` in the reverse order, then shut the context down, within the limit."""
-    faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
-    try:
+    """Destroy ``nodes`` in the reverse order, then shut the context down (bounded in time)."""
+    with bounded_teardown():
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
-    finally:
-        faulthandler.cancel_dump_traceback_later()
 
 
 ACK_TIMEOUT_S = 2.0

@@ -349,7 +349,7 @@ class RecorderNode(KiteNode):
         while the bag was being written and synced, leaving it without ``metadata.yaml``. With
         the readers gone, finalising is plain file work, and ``run_node`` ignores further
         signals while it runs (:mod:`kite_ros.nodes.signals`). The bag is final before the
-        middleware tears the node down, which can hang (``common.TEARDOWN_LIMIT_S``).
+        middleware tears the node down, which can hang (``ros_env.TEARDOWN_LIMIT_S``).
         """
         if self._finished:
             return
