@@ -86,7 +86,12 @@ def derivation():
         (rr, sym["R"]),
         (ll, l),
     ]
-    eqs = [e.subs(subs) for e in eqs]
+    # xreplace, not subs: the same expressions in 0.5 s instead of 2.5 s (lambdify printed the
+    # same source from either for all five functions below, compared when this was changed).
+    # A key is replaced where it stands whole, before its arguments are looked at, so Γ̈ is
+    # never read as the derivative of a Γ already replaced.
+    replace = dict(subs)
+    eqs = [e.xreplace(replace) for e in eqs]
     # The equations are linear in the accelerations: M·(Γ̈, θ̈) = b, solved numerically below
     # (a symbolic solve of these expressions takes minutes and adds nothing).
     mass, rhs = sp.linear_eq_to_matrix(eqs, [sym["ddG"], sym["ddT"]])
@@ -100,13 +105,13 @@ def derivation():
             np.array(mass_f(*values), dtype=float), np.array(rhs_f(*values), dtype=float)
         ).ravel()
 
-    alpha_f = sp.lambdify(args[:-2], alpha.subs(subs), "math")  # all but C_N, xcop
-    energy_f = sp.lambdify(args, (kinetic + potential).subs(subs), "math")
+    alpha_f = sp.lambdify(args[:-2], alpha.xreplace(replace), "math")  # all but C_N, xcop
+    energy_f = sp.lambdify(args, (kinetic + potential).xreplace(replace), "math")
     # Line tension from the kite's momentum balance along the line, with a_G = r̈_G differentiated
     # here: T = u(Γ)·(F − m g k − m a_G), the accelerations Γ̈, θ̈ as extra arguments.
     line = sp.Matrix([sp.cos(gam), sp.sin(gam)])  # the tension acts along −u(Γ)
     accel_com = r_com.diff(t, 2)
-    tension = line.dot(force - m * g * sp.Matrix([0, 1]) - m * accel_com).subs(subs)
+    tension = line.dot(force - m * g * sp.Matrix([0, 1]) - m * accel_com).xreplace(replace)
     tension_f = sp.lambdify([*args, sym["ddG"], sym["ddT"]], tension, "math")
     return accel, alpha_f, energy_f, tension_f
 
