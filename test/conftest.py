@@ -15,6 +15,7 @@ runs the pure tests alone, on two pytest-xdist workers (:func:`pytest_cmdline_ma
 from __future__ import annotations
 
 import ast
+import functools
 import os
 import shutil
 import subprocess
@@ -79,9 +80,17 @@ def _pure_selection(config: pytest.Config) -> bool:
     return "".join((config.option.markexpr or "").split()) == "notros"
 
 
+@functools.cache
 def _marked_ros_as_a_whole(path: Path) -> bool:
-    """Whether the test file's module-level ``pytestmark`` includes ``pytest.mark.ros``."""
-    for node in ast.parse(path.read_bytes(), str(path)).body:
+    """Whether the test file's module-level ``pytestmark`` includes ``pytest.mark.ros``.
+
+    Parsed only if its text names the mark (parsing every test file cost each worker 0.3 s of
+    CPU), and once per file: pytest asks again for every directory and file argument given.
+    """
+    source = path.read_bytes()
+    if b"pytest.mark.ros" not in source:
+        return False
+    for node in ast.parse(source, str(path)).body:
         if (isinstance(node, ast.Assign)
                 and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in node.targets)):
             return any(isinstance(n, ast.Attribute) and n.attr == "ros"
