@@ -44,6 +44,7 @@ from kite_ros.model import (
     state_derivative,
     useful_equilibrium,
 )
+from kite_ros.model.memo import memoized
 from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
 from kite_ros.wind import Ramp
 
@@ -341,6 +342,25 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
     return row, plan
 
 
+@memoized(maxsize=256)
+def _rest_points(params: KiteParams, wind: float, deltas: tuple[float, ...],
+                 rs: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(Γ, θ) (rad) of the fixed line's point P of every bridle, δ fastest, r by r.
+
+    :func:`steady_reeling_line_angle`'s start, the same at every reel speed: a table of
+    speeds at one wind (:func:`quasi_steady_drop_peak`) asks for it once per speed.
+    Read-only arrays (memoized).
+    """
+    angles = np.array(deltas)
+    theta = np.empty(angles.size * len(rs))
+    gamma = np.empty_like(theta)
+    for j, r_j in enumerate(rs):
+        cells = slice(j * angles.size, (j + 1) * angles.size)
+        theta[cells], gamma[cells] = useful_equilibria(params, angles, wind, r_j)
+    gamma.flags.writeable = theta.flags.writeable = False
+    return gamma, theta
+
+
 def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float,
                               deltas: np.ndarray | None = None, rs: np.ndarray | None = None,
                               steps: int = 10) -> float:
@@ -356,12 +376,7 @@ def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float
     deltas = np.radians(np.arange(20.0, 80.5, 1.0)) if deltas is None else deltas
     rs = np.linspace(*R_RANGE, 7) if rs is None else rs
     delta, r = (a.ravel() for a in np.meshgrid(deltas, rs))
-    theta = np.empty_like(delta)
-    gamma = np.empty_like(delta)
-    for j, r_j in enumerate(rs):
-        cells = slice(j * deltas.size, (j + 1) * deltas.size)
-        theta[cells], gamma[cells] = useful_equilibria(params, deltas, wind, float(r_j))
-    z = np.stack([gamma, theta])
+    z = np.stack(_rest_points(params, wind, tuple(deltas.tolist()), tuple(rs.tolist())))
 
     def residual(zz: np.ndarray, speed: float) -> np.ndarray:
         bridle = Bridle(delta, r, l=params.l, l_rate=speed)
