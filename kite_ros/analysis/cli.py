@@ -623,7 +623,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     progress = Progress(not args.quiet)
     out = Path(args.out)
-    from kite_ros.ensemble.engine import EnsembleError
+    from kite_ros.ensemble.checks import EnsembleError
     from kite_ros.recording import BagError
 
     try:

@@ -2,7 +2,7 @@
 
 Every failure the user can fix (a bad spec, no scheduler, workers of another version or
 without the kernel asked for, a ``--workers`` count below one) is raised as
-:class:`~kite_ros.ensemble.engine.EnsembleError`, which the command prints as one line and
+:class:`~kite_ros.ensemble.checks.EnsembleError`, which the command prints as one line and
 exits with status 2.
 """
 
@@ -11,8 +11,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from kite_ros.ensemble.engine import EnsembleError, connect, kernel_name, run
-from kite_ros.ensemble.report import write_outputs
+from kite_ros.ensemble.checks import EnsembleError, kernel_name
 from kite_ros.ensemble.spec import SpecError, load_spec
 
 __all__ = ["run_ensemble"]
@@ -32,11 +31,17 @@ def run_ensemble(spec_path: str, out: Path, scheduler: str | None, workers: int 
     if scheduler is not None and workers is not None:
         raise EnsembleError("--workers sizes the embedded LocalCluster: it does not apply "
                             "with --scheduler")
+    # The kernel before the spec, whose law names import the laws (kite_ros.control, about
+    # 1 s of CPU), and the flights only after both: a kernel this machine cannot have is said
+    # at once.
+    kernel = kernel_name(kernel)
     try:
         spec = load_spec(spec_path)
     except SpecError as error:
         raise EnsembleError(str(error)) from None
-    kernel = kernel_name(kernel)
+    from kite_ros.ensemble.engine import connect, run
+    from kite_ros.ensemble.report import write_outputs
+
     # Dask's own log lines would bury the one line an error gets.
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     if scheduler is None:

@@ -27,6 +27,7 @@ from typing import Any
 
 from kite_ros.compiled import CompileError, kernel_choice
 from kite_ros.control.fly import PHYSICS_DT
+from kite_ros.ensemble.checks import EnsembleError, kernel_name
 from kite_ros.ensemble.runs import plan, run_task
 from kite_ros.ensemble.spec import EnsembleSpec
 
@@ -35,10 +36,6 @@ __all__ = ["EnsembleError", "EnsembleResult", "check_workers", "connect", "kerne
 
 #: Retries of a task that raised (a worker that dies is handled by the scheduler itself).
 RETRIES = 2
-
-
-class EnsembleError(RuntimeError):
-    """An ensemble that cannot run: no scheduler, workers of another version, a failed task."""
 
 
 @dataclass(frozen=True)
@@ -131,20 +128,6 @@ def check_workers(client: Any, timeout: float = 60.0, kernel: str | None = None)
         raise EnsembleError(f"Dask worker {address} cannot fly the {name} kernel as this client "
                             f"does ({here}): it has {flies}; install the same packages and "
                             f"compiler on every worker, or choose a kernel they all have")
-
-
-def kernel_name(kernel: str | None = None) -> str:
-    """The kernel an ensemble asks for: ``kernel``, else ``KITE_ROS_KERNEL``, else ``auto``.
-
-    :class:`EnsembleError` for a name :func:`~kite_ros.compiled.kernel_choice` refuses, or one
-    this process cannot have.
-    """
-    name = kernel or os.environ.get("KITE_ROS_KERNEL") or "auto"
-    try:
-        kernel_choice(name)
-    except (ValueError, CompileError) as error:
-        raise EnsembleError(str(error)) from None
-    return name
 
 
 def _worker_kernel(name: str) -> str:
