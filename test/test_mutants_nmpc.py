@@ -419,3 +419,75 @@ def test_the_terminal_factor_is_the_cholesky_factor_of_the_riccati_cost_to_go():
     # rounding (measured 3.7e-9; P's entries reach 3e8 here, so eps · |P| is 7e-8).
     lower = np.tril(cost_to_go)
     assert np.abs(factor @ factor.T - (lower + np.tril(lower, -1).T)).max() < 1e-6
+
+
+def test_compiled_keys_the_library_by_the_flags_and_casadis_version_beside_other_models(
+        monkeypatch, tmp_path):
+    # Two models in one cache, a change of the flags, a change of CasADi: each its own file,
+    # each built in the cache directory itself (renamed into place there).
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    directory = tmp_path / "kite_ros" / "nmpc"
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "not_a_directory"))
+    x = casadi.SX.sym("x")
+    (cube,) = _compiled([casadi.Function("cube", [x], [x * x * x])], "mut_cube")
+    (square,) = _compiled([_square()], "mut_square")  # the directory exists already
+    assert (float(cube(2.0)), float(square(2.0))) == (8.0, 5.0)
+    names = {path.name for path in directory.iterdir()}
+    assert len(names) == 2
+    monkeypatch.setattr("kite_ros.control.nmpc._CFLAGS", ("-O2", "-shared", "-fPIC"))
+    (again,) = _compiled([_square()], "mut_square")
+    assert float(again(3.0)) == 10.0
+    monkeypatch.setattr(casadi, "__version__", "0.0.0-mut")
+    _compiled([_square()], "mut_square")
+    assert len(list(directory.iterdir())) == 4
+
+
+def test_compiled_warns_with_the_compilers_own_error_and_each_failure_as_it_was(
+        monkeypatch, tmp_path, caplog):
+    # A compiler that fails with bytes that are not UTF-8 on stderr: its words in the warning.
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    failing = tmp_path / "failing_cc"
+    failing.write_bytes(b"#!/bin/sh\nprintf 'cc: bad \\377 flag' >&2\nexit 3\n")
+    failing.chmod(0o755)
+    monkeypatch.setenv("CC", str(failing))
+    square = _square()
+    with caplog.at_level(logging.WARNING, logger="kite_ros.control.nmpc"):
+        assert _compiled([square], "mut_square") == [square]
+    (message,) = caplog.messages
+    assert message.endswith(" returned non-zero exit status 3. cc: bad \ufffd flag); it is "
+                            "interpreted instead (slower)")
+    # A cache that cannot be made (its parent is a file): the OSError alone, no compiler words.
+    caplog.clear()
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "file"))
+    monkeypatch.delenv("CC")
+    with caplog.at_level(logging.WARNING, logger="kite_ros.control.nmpc"):
+        assert _compiled([square], "mut_square") == [square]
+    path = tmp_path / "file" / "kite_ros" / "nmpc"
+    assert caplog.messages == [f"NMPC: compiling the prediction model failed ([Errno 20] Not a "
+                               f"directory: '{path}' ); it is interpreted instead (slower)"]
+
+
+def test_each_operating_point_is_a_rest_point_of_the_prediction_model():
+    # The node and commands of the operating point, stepped one period at their own wind by
+    # the law's model: the same node (an equilibrium, every rate zero, the servos at rest on
+    # their commands), r fixed and free, with the winch, holding the line, below the edge.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    fixed = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD,
+                 NmpcParams(compiled=False))
+    free = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), setpoint, PERIOD,
+                NmpcParams(compiled=False))
+    _, winch = _winch_law()
+    _, holding = _winch_law(hold_line=True)
+    cases = [(fixed, 7.0, 1.1, None), (fixed, 6.0, params.r, None), (free, 7.3, params.r, None),
+             (winch, 8.0, params.r, None), (holding, 8.0, params.r, 102.6)]
+    for law, wind, r, line in cases:
+        node, commands, at = law._operating_point(wind, r, math.radians(55.0), eq.theta, line)
+        assert node.shape == (law._nz,) and commands.shape == (law._nu,)
+        assert np.all(node[1::2] == 0.0), (law.limits, wind)
+        assert np.array_equal(node[4::2], commands)
+        stepped = np.asarray(law._step(node, commands, at, r)).ravel()
+        np.testing.assert_allclose(stepped, node, rtol=0.0, atol=1e-9)
