@@ -28,7 +28,14 @@ from kite_ros.control.nmpc import (
     _inside,
     _nearest_root,
 )
-from kite_ros.model import KiteParams, pitch_balance, useful_equilibrium
+from kite_ros.model import (
+    Bridle,
+    KiteParams,
+    airflow,
+    line_tension,
+    pitch_balance,
+    useful_equilibrium,
+)
 from kite_ros.winch import HAND_WINCH
 
 PERIOD = 0.05
@@ -491,3 +498,97 @@ def test_each_operating_point_is_a_rest_point_of_the_prediction_model():
         assert np.array_equal(node[4::2], commands)
         stepped = np.asarray(law._step(node, commands, at, r)).ravel()
         np.testing.assert_allclose(stepped, node, rtol=0.0, atol=1e-9)
+
+
+def _cost_written_out(law: Nmpc, plan: np.ndarray, p: np.ndarray) -> float:
+    """The plan's cost, the sum the law's docstring and settings describe, in numpy."""
+    s, params = law.settings, law.params
+    nz, nu, n = law._nz, law._nu, law.intervals
+    stride = nz + nu
+    servos = law._servos()
+    wind, setpoint, u_prev = p[0], p[1], p[2:2 + nu]
+    r_fixed, wind_rate = p[2 + nu], p[3 + nu]
+    z_ref = p[4 + nu:4 + nu + nz]
+    u_ref = p[4 + nu + nz:4 + 2 * nu + nz]
+    factor = p[4 + 2 * nu + nz:].reshape((nz, nz), order="F")
+    move_scales = [s.delta_move_scale] + [s.r_move_scale] * law.moves_r \
+        + [s.line_move_scale] * law.moves_l
+    total, previous = 0.0, u_prev
+    for k in range(n):
+        z, u = plan[k * stride:k * stride + nz], plan[k * stride + nz:(k + 1) * stride]
+        weight = law._lengths[k]  # each term squared: the length itself
+        wind_k = wind + wind_rate * law._trend_times[k]
+        acc = [servo.natural_frequency ** 2 * (u[i] - z[4 + 2 * i])
+               - 2.0 * servo.damping * servo.natural_frequency * z[5 + 2 * i]
+               for i, (servo, _) in enumerate(servos)]
+        line = params.l if law._l_command is None else z[4 + 2 * law._l_command]
+        if k > 0:  # the first node is the measurement
+            total += 0.5 * weight * (((line * math.sin(z[0]) - setpoint) / s.altitude_scale) ** 2
+                                     + (line * z[1] / s.climb_scale) ** 2
+                                     + s.pitch_rate_weight * (z[3] / s.pitch_rate_scale) ** 2)
+        if law._l_command is not None:
+            i = law._l_command
+            bridle = Bridle(z[4], z[6] if law.moves_r else r_fixed, z[5], acc[0],
+                            z[7] if law.moves_r else 0.0, acc[1] if law.moves_r else 0.0,
+                            z[4 + 2 * i], z[5 + 2 * i], acc[i])
+            tension = line_tension(params, z[:4], bridle, wind_k)
+            alpha = airflow(params, z[:4], bridle, wind_k)[1]
+            stall = params.alpha_stall - s.stall_margin
+            total += 0.5 * weight * ((max(s.tension_floor - tension, 0.0) / s.tension_scale) ** 2
+                                     + (max(abs(alpha) - stall, 0.0) / s.stall_scale) ** 2)
+        for i, (_, (lo, hi)) in enumerate(servos):
+            total += 0.5 * weight * s.trim_weight * ((u[i] - u_ref[i]) / (0.5 * (hi - lo))) ** 2
+            total += 0.5 * ((u[i] - previous[i]) / move_scales[i]) ** 2 / weight
+        previous = u
+    total += 0.5 * float(np.sum((factor.T @ (plan[n * stride:] - z_ref)) ** 2))
+    return total
+
+
+@pytest.mark.parametrize("kind", ["r_fixed", "r_free_tail", "winch_margins"])
+def test_the_cost_of_a_plan_is_its_formula_and_the_plan_the_models_rollout(kind):
+    # Off the trim everywhere: every term of the cost non-zero (with the winch, the tension
+    # floor and the stall margin active), a trend in the wind, the tail's coarse intervals.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    settings = NmpcParams(compiled=False, horizon=0.2, wind_trend_window=1.0,
+                          wind_trend_horizon=0.6, trim_weight=0.3, pitch_rate_weight=0.7)
+    if kind == "r_fixed":
+        law = Nmpc(params, ActuatorLimits(DELTA_RANGE), setpoint, PERIOD, settings)
+    elif kind == "r_free_tail":
+        law = Nmpc(params, ActuatorLimits(DELTA_RANGE, (0.7, 1.3)), setpoint, PERIOD,
+                   dataclasses.replace(settings, tail_intervals=2, tail_interval=0.25))
+    else:
+        limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE,
+                                l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max), l_servo=HAND_WINCH)
+        law = Nmpc(params, limits, setpoint, PERIOD, dataclasses.replace(
+            settings, tension_floor=5.0, stall_margin=math.radians(27.0), tail_intervals=1,
+            tail_interval=0.1))
+    nz, nu, n = law._nz, law._nu, law.intervals
+    rng = np.random.default_rng(11)
+    z0 = np.concatenate([[eq.gamma - 0.02, 0.03, eq.theta + 0.01, -0.02]]
+                        + [[0.5 * (lo + hi) + 0.1 * (hi - lo), 0.01] for _, (lo, hi)
+                           in law._servos()])
+    centre = np.array([0.5 * (lo + hi) for _, (lo, hi) in law._servos()])
+    width = np.array([hi - lo for _, (lo, hi) in law._servos()])
+    commands = (centre + width * rng.uniform(-0.2, 0.2, size=(n, nu))).T
+    z_ref = z0 + rng.normal(scale=0.02, size=nz)
+    u_prev, u_ref = (centre + width * rng.uniform(-0.2, 0.2, size=nu) for _ in range(2))
+    factor = np.tril(rng.normal(size=(nz, nz)))
+    p = np.concatenate([[7.3, setpoint], u_prev, [1.05, 0.4], z_ref, u_ref,
+                        factor.ravel(order="F")])
+    outputs = law._newton(z0, commands, p)
+    value, plan = outputs[0].item(), outputs[-1].ravel()
+    # The plan: z0, then the model's step of each interval at its wind (a tail's, its own).
+    stride = nz + nu
+    node = z0
+    for k in range(n):
+        np.testing.assert_allclose(plan[k * stride:k * stride + nz], node, rtol=0, atol=1e-12)
+        assert np.array_equal(plan[k * stride + nz:(k + 1) * stride], commands[:, k])
+        step = law._step if k < law.fine_intervals else law._tail
+        wind_k = 7.3 + 0.4 * law._trend_times[k]
+        node = np.asarray(step(node, commands[:, k], wind_k, 1.05)).ravel()
+    np.testing.assert_allclose(plan[n * stride:], node, rtol=0, atol=1e-12)
+    expected = _cost_written_out(law, plan, p)
+    assert value == pytest.approx(expected, rel=1e-12)
+    assert law._cost_value(z0, commands, p)[0].item() == pytest.approx(expected, rel=1e-12)
