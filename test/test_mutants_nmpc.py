@@ -498,6 +498,11 @@ def test_each_operating_point_is_a_rest_point_of_the_prediction_model():
         assert np.array_equal(node[4::2], commands)
         stepped = np.asarray(law._step(node, commands, at, r)).ravel()
         np.testing.assert_allclose(stepped, node, rtol=0.0, atol=1e-9)
+    # Holding the line with no line given: the kite's own, params.l.
+    default = holding._operating_point(8.0, params.r, math.radians(55.0), eq.theta)
+    given = holding._operating_point(8.0, params.r, math.radians(55.0), eq.theta, params.l)
+    assert default[2] == given[2] and np.array_equal(default[0], given[0])
+    assert np.array_equal(default[1], given[1]) and default[1][2] == pytest.approx(params.l)
 
 
 def _cost_written_out(law: Nmpc, plan: np.ndarray, p: np.ndarray) -> float:
@@ -592,3 +597,47 @@ def test_the_cost_of_a_plan_is_its_formula_and_the_plan_the_models_rollout(kind)
     expected = _cost_written_out(law, plan, p)
     assert value == pytest.approx(expected, rel=1e-12)
     assert law._cost_value(z0, commands, p)[0].item() == pytest.approx(expected, rel=1e-12)
+    # The QP's constraints, linear in the commands (the servo models are linear): the servo
+    # accelerations at every node within their limits, the servo states after the first node
+    # within their ranges and rates; and the cost's gradient and exact Hessian in the commands.
+    servos = law._servos()
+
+    def levels(moved: np.ndarray) -> np.ndarray:
+        rolled = law._newton(z0, moved, p)[-1].ravel()
+        accelerations, states = [], []
+        for k in range(n):
+            z, u = rolled[k * stride:k * stride + nz], moved[:, k]
+            accelerations += [servo.natural_frequency ** 2 * (u[i] - z[4 + 2 * i])
+                              - 2.0 * servo.damping * servo.natural_frequency * z[5 + 2 * i]
+                              for i, (servo, _) in enumerate(servos)]
+            states += list(rolled[(k + 1) * stride + 4:(k + 1) * stride + nz])
+        return np.array(accelerations + states)
+
+    level = levels(commands)
+    bounds = [[(lo, -servo.rate_limit), (hi, servo.rate_limit)] for servo, (lo, hi) in servos]
+    lowest = [-servo.accel_limit for servo, _ in servos] * n \
+        + [v for _ in range(n) for (lo_hi, _) in bounds for v in lo_hi]
+    highest = [servo.accel_limit for servo, _ in servos] * n \
+        + [v for _ in range(n) for (_, lo_hi) in bounds for v in lo_hi]
+    rows, lower, upper, gradient, hessian = (np.asarray(outputs[i]) for i in (3, 4, 5, 2, 1))
+    np.testing.assert_allclose(lower.ravel(), np.array(lowest) - level, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(upper.ravel(), np.array(highest) - level, rtol=0, atol=1e-9)
+    flat = commands.T.ravel()
+    steps = np.tile([1e-5, 1e-5, 1e-4][:nu], n)
+    fd_rows, fd_gradient = np.empty(rows.shape), np.empty(flat.size)
+    fd_hessian = np.empty((flat.size, flat.size))
+    for j, h in enumerate(steps):
+        ends = []
+        for sign in (1.0, -1.0):
+            moved = flat.copy()
+            moved[j] += sign * h
+            ends.append(moved.reshape(n, nu).T)
+        fd_rows[:, j] = (levels(ends[0]) - levels(ends[1])) / (2.0 * h)
+        plus, minus = law._newton(z0, ends[0], p), law._newton(z0, ends[1], p)
+        fd_gradient[j] = (plus[0].item() - minus[0].item()) / (2.0 * h)
+        fd_hessian[:, j] = (plus[2].ravel() - minus[2].ravel()) / (2.0 * h)
+    # Measured, relative to the largest entry: rows 1.1e-11 (linear: rounding alone), gradient
+    # 8.9e-8 and Hessian 2.0e-7 (the winch's: central differences' truncation).
+    assert np.abs(fd_rows - rows).max() < 1e-9 * np.abs(rows).max()
+    assert np.abs(fd_gradient - gradient.ravel()).max() < 1e-6 * np.abs(gradient).max()
+    assert np.abs(fd_hessian - hessian).max() < 2e-6 * np.abs(hessian).max()
