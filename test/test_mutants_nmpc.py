@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import time
 
 import casadi
 import numpy as np
@@ -498,6 +499,10 @@ def test_each_operating_point_is_a_rest_point_of_the_prediction_model():
         assert np.array_equal(node[4::2], commands)
         stepped = np.asarray(law._step(node, commands, at, r)).ravel()
         np.testing.assert_allclose(stepped, node, rtol=0.0, atol=1e-9)
+    # Just below the lowest wind that holds Q (6.9447 m/s), within 1 % of it: its operating
+    # point, not a refusal (the 1 % is for winds above it whose roots the grid misses).
+    _, _, at = fixed._operating_point(6.91, params.r, math.radians(55.0), eq.theta)
+    assert at == pytest.approx(6.9447, abs=1e-4)
     # Holding the line with no line given: the kite's own, params.l.
     default = holding._operating_point(8.0, params.r, math.radians(55.0), eq.theta)
     given = holding._operating_point(8.0, params.r, math.radians(55.0), eq.theta, params.l)
@@ -641,3 +646,74 @@ def test_the_cost_of_a_plan_is_its_formula_and_the_plan_the_models_rollout(kind)
     assert np.abs(fd_rows - rows).max() < 1e-9 * np.abs(rows).max()
     assert np.abs(fd_gradient - gradient.ravel()).max() < 1e-6 * np.abs(gradient).max()
     assert np.abs(fd_hessian - hessian).max() < 2e-6 * np.abs(hessian).max()
+
+
+def _spied(law: Nmpc) -> list:
+    """The outputs of every call of ``law``'s Newton function, in order."""
+    outputs: list = []
+    newton = law._newton
+    law._newton = lambda *arguments: outputs.append(newton(*arguments)) or outputs[-1]
+    return outputs
+
+
+def test_the_command_says_how_the_solve_went_and_what_it_flags():
+    params = KiteParams()
+    law = _plain_law(max_iterations=10)
+    qp_calls = []
+    solve_qp = law._solve_qp
+    law._solve_qp = lambda *arguments: qp_calls.append(1) or solve_qp(*arguments)
+    m = _at(params, 55.0, 7.05)
+    before = time.perf_counter()
+    command = law.update(m)
+    elapsed = time.perf_counter() - before
+    assert (command.status, command.solver_status) == ("solved", "converged")
+    assert 2 <= command.iterations == len(qp_calls) < 10
+    assert 0.0 < command.solve_time < elapsed
+    # r fixed, no winch: r is the measured one, and neither it nor a line is flagged.
+    assert command.r == m.r and command.line_length is None
+    assert command.delta_saturated is False and command.r_saturated is False
+    assert command.line_saturated is False and command.off_table is False
+    # One step a period from off the trim: the iteration limit, said so.
+    short = _plain_law(max_iterations=1)
+    limited = short.update(_at(params, 55.0, 7.3))
+    assert (limited.status, limited.solver_status, limited.iterations) == (
+        "iteration_limit", "iteration limit", 1)
+
+
+@pytest.mark.parametrize("tail", [0, 2])
+def test_the_next_warm_start_is_the_plan_shifted_by_one_period(tail):
+    # The plan of the last Newton call, shifted by one period with its end repeated; with a
+    # tail, the first coarse interval's command also starts one period earlier.
+    params = KiteParams()
+    law = _plain_law(horizon=0.2, tail_intervals=tail, tail_interval=0.25, max_iterations=2)
+    outputs = _spied(law)
+    command = law.update(_at(params, 55.0, 7.2))
+    plan = outputs[-1][-1].ravel()
+    stride = law._nz + law._nu
+    edge = law.fine_intervals * stride
+    shifted = (np.concatenate([plan[stride:], plan[-stride:]]) if not tail else
+               np.concatenate([plan[stride:edge], plan[edge:edge + stride], plan[edge:]]))
+    assert np.array_equal(law._guess, shifted)
+    assert command.delta == plan[law._nz]
+    # The next period starts from its commands.
+    calls = len(outputs)
+    law.update(_at(params, 55.0, 7.2, t=PERIOD))
+    assert np.array_equal(outputs[calls][-1].ravel()[law._u_index], shifted[law._u_index])
+
+
+def test_over_the_sensors_lag_the_first_update_takes_the_bridle_as_held():
+    # Two periods of lag: before the first commands of a flight the measured bridle was held,
+    # so the first solve starts from the measured state rolled two periods under it.
+    params = KiteParams()
+    law = _plain_law(sensor_lag=2 * PERIOD)
+    m = _at(params, 55.0, 7.0, gamma_rate=0.02)
+    starts = []
+    initial_node = law._initial_node
+    law._initial_node = lambda reading: starts.append(initial_node(reading)) or starts[-1]
+    command = law.update(m)
+    held = law._applied(m)
+    node = np.array([m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.delta_rate])
+    for _ in range(2):
+        node = np.asarray(law._step(node, held, m.wind, m.r)).ravel()
+    assert np.array_equal(starts[0], node)
+    assert [u.tolist() for u in law._in_flight] == [held.tolist(), [command.delta]]
