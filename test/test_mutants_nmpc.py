@@ -35,6 +35,7 @@ from kite_ros.model import (
     airflow,
     line_tension,
     pitch_balance,
+    state_derivative,
     useful_equilibrium,
 )
 from kite_ros.winch import HAND_WINCH
@@ -717,3 +718,107 @@ def test_over_the_sensors_lag_the_first_update_takes_the_bridle_as_held():
         node = np.asarray(law._step(node, held, m.wind, m.r)).ravel()
     assert np.array_equal(starts[0], node)
     assert [u.tolist() for u in law._in_flight] == [held.tolist(), [command.delta]]
+
+
+def _laws_of_each_kind(**settings) -> list[Nmpc]:
+    """A law with r fixed, one with r free, one with the winch and r free, one with the winch
+    and r fixed, each on ``settings`` (compiled=False)."""
+    params = KiteParams()
+    setpoint = section6_setpoint(params)
+    winch = {"l_range": (HAND_WINCH.l_min, HAND_WINCH.l_max), "l_servo": HAND_WINCH}
+    return [Nmpc(params, limits, setpoint, PERIOD, NmpcParams(compiled=False, **settings))
+            for limits in (ActuatorLimits(DELTA_RANGE), ActuatorLimits(DELTA_RANGE, (0.7, 1.3)),
+                           ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, **winch),
+                           ActuatorLimits(FULL_DELTA_RANGE, **winch))]
+
+
+def _rk4_written_out(law: Nmpc, z: np.ndarray, u: np.ndarray, wind: float, r_fixed: float,
+                     periods: int = 1) -> np.ndarray:
+    """``periods`` control periods of the law's RK4 (its substeps each) in numpy, on the
+    model's own ``state_derivative`` and the servos' second-order equations."""
+    servos = law._servos()
+
+    def rhs(zz: np.ndarray) -> np.ndarray:
+        acc = [servo.natural_frequency ** 2 * (u[i] - zz[4 + 2 * i])
+               - 2.0 * servo.damping * servo.natural_frequency * zz[5 + 2 * i]
+               for i, (servo, _) in enumerate(servos)]
+        fields = {"delta": zz[4], "delta_rate": zz[5], "delta_accel": acc[0],
+                  "r": zz[6] if law.moves_r else r_fixed}
+        if law.moves_r:
+            fields.update(r_rate=zz[7], r_accel=acc[1])
+        if law.moves_l:
+            i = law._l_command
+            fields.update(l=zz[4 + 2 * i], l_rate=zz[5 + 2 * i], l_accel=acc[i])
+        kite = state_derivative(law.params, zz[:4], Bridle(**fields), wind)
+        servo_rates = [v for i in range(len(servos)) for v in (zz[5 + 2 * i], acc[i])]
+        return np.concatenate([np.asarray(kite, dtype=float), servo_rates])
+
+    h = law.period / law.settings.substeps
+    for _ in range(periods * law.settings.substeps):
+        k1 = rhs(z)
+        k2 = rhs(z + 0.5 * h * k1)
+        k3 = rhs(z + 0.5 * h * k2)
+        k4 = rhs(z + h * k3)
+        z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return z
+
+
+def test_the_prediction_step_is_rk4_of_the_model_and_the_servos():
+    # Each law's step (two substeps a period here), its tail's three periods, and the
+    # linearised step's Jacobians against central differences of the step.
+    rng = np.random.default_rng(17)
+    eq = useful_equilibrium(KiteParams(), math.radians(40.0), 7.0)
+    for law in _laws_of_each_kind(substeps=2, tail_intervals=1, tail_interval=3 * PERIOD):
+        servos = law._servos()
+        positions = [lo + rng.uniform(0.3, 0.7) * (hi - lo) for _, (lo, hi) in servos]
+        z = np.concatenate([[eq.gamma + 0.05, 0.02, eq.theta - 0.03, 0.1]]
+                           + [[x, 0.05 * servo.rate_limit]
+                              for x, (servo, _) in zip(positions, servos, strict=True)])
+        u = np.array([x + rng.uniform(-0.01, 0.01) * (hi - lo)
+                      for x, (_, (lo, hi)) in zip(positions, servos, strict=True)])
+        stepped = np.asarray(law._step(z, u, 7.4, 1.07)).ravel()
+        np.testing.assert_allclose(stepped, _rk4_written_out(law, z, u, 7.4, 1.07),
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(law._tail(z, u, 7.4, 1.07)).ravel(),
+                                   _rk4_written_out(law, z, u, 7.4, 1.07, periods=3),
+                                   rtol=1e-11, atol=1e-11)
+        following, a, b = (np.asarray(m) for m in law._node_linearised(z, u, 7.4, 1.07))
+        assert np.array_equal(following.ravel(), stepped)
+        for matrix, point, other in ((a, z, u), (b, u, z)):
+            for j in range(point.size):
+                h = 1e-6 * max(1.0, abs(point[j]))
+                ends = []
+                for sign in (1.0, -1.0):
+                    moved = point.copy()
+                    moved[j] += sign * h
+                    args = (moved, other) if point is z else (other, moved)
+                    ends.append(np.asarray(law._step(*args, 7.4, 1.07)).ravel())
+                np.testing.assert_allclose(matrix[:, j], (ends[0] - ends[1]) / (2 * h),
+                                           rtol=1e-5, atol=1e-6 * np.abs(matrix).max())
+
+
+def test_the_terminal_costs_weights_are_the_stage_costs_linearised():
+    # The state weight (the Jacobian of the state residuals) written out, and the move weight
+    # the inverse squares of the move scales.
+    s = NmpcParams(altitude_scale=0.07, climb_scale=0.04, pitch_rate_scale=0.03,
+                   pitch_rate_weight=0.6, delta_move_scale=0.02, r_move_scale=0.03,
+                   line_move_scale=0.4)
+    settings = {k: v for k, v in dataclasses.asdict(s).items() if k != "compiled"}
+    for law in _laws_of_each_kind(**settings):
+        nz = law._nz
+        z = np.linspace(0.3, 1.2, nz)
+        z[-2] = 101.0 if law.moves_l else z[-2]
+        line = z[4 + 2 * law._l_command] if law.moves_l else law.params.l
+        expected = np.zeros((3, nz))
+        expected[0, 0] = line * math.cos(z[0]) / s.altitude_scale
+        expected[1, 1] = line / s.climb_scale
+        expected[2, 3] = math.sqrt(s.pitch_rate_weight) / s.pitch_rate_scale
+        if law.moves_l:
+            expected[0, 4 + 2 * law._l_command] = math.sin(z[0]) / s.altitude_scale
+            expected[1, 4 + 2 * law._l_command] = z[1] / s.climb_scale
+        np.testing.assert_allclose(np.asarray(law._state_weight(z, 60.0)), expected,
+                                   rtol=1e-14, atol=0.0)
+        scales = [s.delta_move_scale] + [s.r_move_scale] * law.moves_r \
+            + [s.line_move_scale] * law.moves_l
+        np.testing.assert_allclose(law._move_weight, np.diag([1.0 / v ** 2 for v in scales]),
+                                   rtol=1e-15, atol=0.0)
