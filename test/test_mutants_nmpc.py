@@ -500,6 +500,9 @@ def test_each_operating_point_is_a_rest_point_of_the_prediction_model():
         assert np.array_equal(node[4::2], commands)
         stepped = np.asarray(law._step(node, commands, at, r)).ravel()
         np.testing.assert_allclose(stepped, node, rtol=0.0, atol=1e-9)
+        if at == wind:  # above the edge: Q on the setpoint (r fixed: at the measured r)
+            line = commands[-1] if law.moves_l else params.l
+            assert line * math.sin(node[0]) == pytest.approx(law.setpoint, abs=1e-6)
     # Just below the lowest wind that holds Q (6.9447 m/s), within 1 % of it: its operating
     # point, not a refusal (the 1 % is for winds above it whose roots the grid misses).
     _, _, at = fixed._operating_point(6.91, params.r, math.radians(55.0), eq.theta)
