@@ -825,3 +825,21 @@ def test_the_terminal_costs_weights_are_the_stage_costs_linearised():
             + [s.line_move_scale] * law.moves_l
         np.testing.assert_allclose(law._move_weight, np.diag([1.0 / v ** 2 for v in scales]),
                                    rtol=1e-15, atol=0.0)
+
+
+def test_a_bridle_the_motor_cannot_reach_is_clamped_to_the_nearer_end_of_its_range():
+    # Q at 7 m/s and r = 1.1 m needs δ = 57.4° (at 7.5 m/s and r = 1 m, 37.7°): with r fixed
+    # and no root in δ's range, the operating point takes the end of the range nearer it.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    setpoint = params.l * math.sin(eq.gamma)
+    for (lo_deg, hi_deg), wind, r, end_deg in (((54.0, 55.0), 7.5, params.r, 54.0),
+                                              ((20.0, 30.0), 7.0, 1.1, 30.0),
+                                              ((60.0, 70.0), 7.0, 1.1, 60.0)):
+        limits = ActuatorLimits((math.radians(lo_deg), math.radians(hi_deg)))
+        law = Nmpc(params, limits, setpoint, PERIOD, NmpcParams(compiled=False))
+        node, commands, at = law._operating_point(wind, r, math.radians(55.0), eq.theta)
+        assert at == wind
+        assert math.degrees(commands[0]) == pytest.approx(end_deg, abs=1e-9)
+        assert pitch_balance(params, node[2], commands[0], wind, r) == pytest.approx(0.0,
+                                                                                   abs=1e-9)
