@@ -33,6 +33,7 @@ from kite_ros.model import (
     Bridle,
     KiteParams,
     airflow,
+    line_angle,
     line_tension,
     pitch_balance,
     state_derivative,
@@ -843,3 +844,37 @@ def test_a_bridle_the_motor_cannot_reach_is_clamped_to_the_nearer_end_of_its_ran
         assert math.degrees(commands[0]) == pytest.approx(end_deg, abs=1e-9)
         assert pitch_balance(params, node[2], commands[0], wind, r) == pytest.approx(0.0,
                                                                                    abs=1e-9)
+
+
+def test_the_line_holding_bridle_takes_the_pitch_nearest_its_anchor_at_the_nearest_r():
+    # On the start line at 7 m/s both pitches of eq. 24 have a δ in its band (δ = 30° low,
+    # 73.9° high): the anchor picks one, at r itself. At 10 m/s no δ holds Q at r = 1 m: the
+    # r is the band's grid point nearest it that has one, every nearer grid point none.
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE,
+                            l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max), l_servo=HAND_WINCH)
+    law = Nmpc(params, limits, section6_setpoint(params), PERIOD,
+               NmpcParams(compiled=False, hold_line=True, hold_line_clearance=0.02))
+    line = 102.58
+    gamma = math.asin(law.setpoint / line)
+    for anchor_deg, delta_deg in ((6.2, 29.973), (12.0, 73.853), (25.0, 73.853)):
+        delta, r = law._line_holding_bridle(7.0, params.r, math.radians(30.0),
+                                            math.radians(anchor_deg), line)
+        assert (math.degrees(delta), r) == (pytest.approx(delta_deg, abs=1e-3), params.r)
+    delta, r = law._line_holding_bridle(10.0, params.r, math.radians(30.0), math.radians(6.2),
+                                        line)
+    band = (R_RANGE[0] + 0.012, R_RANGE[1] - 0.012)
+    grid = np.linspace(*band, 25)
+    assert np.min(np.abs(grid - r)) < 1e-12 and r < params.r
+    deltas = np.linspace(math.radians(21.2), math.radians(78.8), 2001)
+    pitches = np.linspace(1e-6, params.alpha_stall - 1e-9, 20001)
+    gap = line_angle(params, pitches, 10.0) - gamma
+    thetas = pitches[np.flatnonzero(np.sign(gap[:-1]) != np.sign(gap[1:]))]
+    assert thetas.size == 2
+    for v in grid[np.abs(grid - params.r) < abs(r - params.r) - 1e-12]:
+        for theta in thetas:
+            balance = pitch_balance(params, theta, deltas, 10.0, v)
+            assert np.all(np.sign(balance) == np.sign(balance[0])), v
+    assert pitch_balance(params, law._winch_operating_point(
+        10.0, params.r, math.radians(30.0), math.radians(6.2), line)[0][2], delta, 10.0,
+        r) == pytest.approx(0.0, abs=1e-9)
