@@ -878,3 +878,20 @@ def test_the_line_holding_bridle_takes_the_pitch_nearest_its_anchor_at_the_neare
     assert pitch_balance(params, law._winch_operating_point(
         10.0, params.r, math.radians(30.0), math.radians(6.2), line)[0][2], delta, 10.0,
         r) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_with_r_free_an_anchor_no_finite_r_balances_takes_r_at_the_top_of_its_band():
+    # δ = 90° (a range up to 110°): eq. 23's 1/r is negative, no r > 0 balances the pitch, so
+    # r is the top of its band (1.24 m for 0.7–1.3 m) and δ the root there (60.03°), as for
+    # an anchor of 65° whose r (1.64 m) is past the band.
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = Nmpc(params, ActuatorLimits((math.radians(20.0), math.radians(110.0)), (0.7, 1.3)),
+               params.l * math.sin(eq.gamma), PERIOD, NmpcParams(compiled=False))
+    for anchor_deg in (90.0, 65.0):
+        node, commands, _ = law._operating_point(7.0, params.r, math.radians(anchor_deg),
+                                                 eq.theta)
+        assert commands[1] == pytest.approx(1.24, abs=1e-12)
+        assert math.degrees(commands[0]) == pytest.approx(60.034, abs=1e-3)
+        assert pitch_balance(params, node[2], commands[0], 7.0, 1.24) == pytest.approx(
+            0.0, abs=1e-9)
