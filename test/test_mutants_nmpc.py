@@ -861,6 +861,10 @@ def test_the_line_holding_bridle_takes_the_pitch_nearest_its_anchor_at_the_neare
         delta, r = law._line_holding_bridle(7.0, params.r, math.radians(30.0),
                                             math.radians(anchor_deg), line)
         assert (math.degrees(delta), r) == (pytest.approx(delta_deg, abs=1e-3), params.r)
+        # At an r off the band's grid: that r itself.
+        delta, r = law._line_holding_bridle(7.0, 0.99, math.radians(30.0),
+                                            math.radians(anchor_deg), line)
+        assert r == 0.99 and abs(math.degrees(delta) - delta_deg) < 3.0
     delta, r = law._line_holding_bridle(10.0, params.r, math.radians(30.0), math.radians(6.2),
                                         line)
     band = (R_RANGE[0] + 0.012, R_RANGE[1] - 0.012)
