@@ -899,3 +899,24 @@ def test_with_r_free_an_anchor_no_finite_r_balances_takes_r_at_the_top_of_its_ba
         assert math.degrees(commands[0]) == pytest.approx(60.034, abs=1e-3)
         assert pitch_balance(params, node[2], commands[0], 7.0, 1.24) == pytest.approx(
             0.0, abs=1e-9)
+
+
+def test_outside_the_fold_margin_the_line_holding_point_keeps_its_line():
+    # The start line's Γ (67.9°) is 4.3° below the highest line angle at 7 m/s and 13.3° below
+    # it at 10 m/s: a fold margin of 2° leaves the point on that line, as without one.
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE,
+                            l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max), l_servo=HAND_WINCH)
+    points = {}
+    for fold in (0.0, math.radians(2.0)):
+        law = Nmpc(params, limits, section6_setpoint(params), PERIOD,
+                   NmpcParams(compiled=False, hold_line=True, hold_line_clearance=0.02,
+                              fold_margin=fold))
+        for wind in (7.0, 10.0):
+            node, commands, _ = law._winch_operating_point(wind, params.r, math.radians(30.0),
+                                                           math.radians(6.2), 102.58)
+            assert commands[2] == pytest.approx(102.58, abs=1e-9)
+            points[fold, wind] = (node, commands)
+    for wind in (7.0, 10.0):
+        for a, b in zip(points[0.0, wind], points[math.radians(2.0), wind], strict=True):
+            assert np.array_equal(a, b)
