@@ -920,3 +920,21 @@ def test_outside_the_fold_margin_the_line_holding_point_keeps_its_line():
     for wind in (7.0, 10.0):
         for a, b in zip(points[0.0, wind], points[math.radians(2.0), wind], strict=True):
             assert np.array_equal(a, b)
+
+
+def test_a_fold_margin_smaller_than_a_grid_cell_is_still_taken_below_the_fold():
+    # A margin of 1e-7 rad: the line angle a margin below the grid's highest lies within one
+    # cell of it on either side. The point is on the low-pitch side, at exactly that Γ.
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE,
+                            l_range=(HAND_WINCH.l_min, HAND_WINCH.l_max), l_servo=HAND_WINCH)
+    law = Nmpc(params, limits, section6_setpoint(params), PERIOD,
+               NmpcParams(compiled=False, hold_line=True, hold_line_clearance=0.02,
+                          fold_margin=1e-7))
+    grid = np.linspace(1e-6, min(params.alpha_stall, math.pi / 2) - 1e-9, 721)
+    gammas = line_angle(params, grid, 5.5)
+    highest = int(np.argmax(gammas))
+    node, _, _ = law._winch_operating_point(5.5, params.r, math.radians(30.0),
+                                            math.radians(6.2), 102.58)
+    assert node[0] == pytest.approx(gammas[highest] - 1e-7, abs=1e-12)
+    assert grid[highest - 1] < node[2] < grid[highest]
