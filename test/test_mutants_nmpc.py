@@ -10,6 +10,7 @@ import dataclasses
 import logging
 import math
 import time
+from functools import partial
 
 import casadi
 import numpy as np
@@ -938,3 +939,42 @@ def test_a_fold_margin_smaller_than_a_grid_cell_is_still_taken_below_the_fold():
                                             math.radians(6.2), 102.58)
     assert node[0] == pytest.approx(gammas[highest] - 1e-7, abs=1e-12)
     assert grid[highest - 1] < node[2] < grid[highest]
+
+
+def _recorded(calls: list, function, *arguments):
+    """``function(*arguments)``, its arguments appended to ``calls``."""
+    calls.append(arguments)
+    return function(*arguments)
+
+
+def test_a_cold_start_plans_from_the_measured_bridle_clamped_into_range():
+    # The first plan holds the measured bridle, clamped into the motor's range (a reading a
+    # hair outside it, either side); the first Newton point is those commands.
+    params = KiteParams()
+    for delta in (DELTA_RANGE[0] - 1e-3, DELTA_RANGE[1] + 1e-3):
+        law = _plain_law(horizon=0.1, max_iterations=1)
+        calls: list = []
+        law._newton = partial(_recorded, calls, law._newton)
+        m = dataclasses.replace(_at(params, 55.0, 7.0), delta=delta)
+        law.update(m)
+        clamped = min(max(delta, DELTA_RANGE[0]), DELTA_RANGE[1])
+        assert calls[0][1].tolist() == [[clamped, clamped]]
+
+
+def test_the_update_predicts_on_the_winds_trend_and_takes_its_operating_point_there():
+    # Readings rising at 0.3 m/s² over three periods: the cost's parameters carry that slope,
+    # and the operating point is the one of the wind the trend gives at its horizon (1 s).
+    params = KiteParams()
+    law = _plain_law(wind_trend_window=1.0, wind_trend_horizon=1.0, max_iterations=1)
+    calls, terminals = [], []
+    newton, terminal = law._newton, law._terminal
+    law._newton = lambda *arguments: calls.append(arguments) or newton(*arguments)
+    law._terminal = lambda *arguments: terminals.append(arguments) or terminal(*arguments)
+    for k in range(3):
+        law.update(_at(params, 55.0, 7.0 + 0.3 * PERIOD * k, t=PERIOD * k))
+    p = calls[-1][2]
+    nu = law._nu
+    assert p[0] == pytest.approx(7.0 + 0.3 * 2 * PERIOD, abs=1e-12)
+    assert p[3 + nu] == pytest.approx(0.3, abs=1e-9)
+    assert terminals[-1][0] == pytest.approx(7.0 + 0.3 * 2 * PERIOD + 0.3 * 1.0, abs=1e-9)
+    assert [t[0] for t in terminals[:2]] == [7.0, 7.0 + 0.3 * PERIOD]  # no trend before three
