@@ -1,7 +1,8 @@
 """kite_ros.control.nmpc against the survivors of its mutation run (README, "Mutation testing").
 
 Pure and fast: the helpers against their formulas, the compiled model's cache, the law's small
-pieces on a law built without a compiler.
+pieces on a law built without a compiler; the prediction step, the cost, its derivatives and
+the constraints against the same written out in numpy on the model's own functions.
 """
 
 from __future__ import annotations
