@@ -410,14 +410,15 @@ class Pacer:
     # Events --------------------------------------------------------------------------------
 
     def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0),
-                 unmatched: Callable[[], int] | None = None) -> Plan:
+                 unmatched: Callable[[Mapping[str, int]], int] | None = None) -> Plan:
         """The node's timer fired at wall time ``now``.
 
         ``answerers``: lockstep, before the start: how many publishers the stamped command and
-        the wind have (the run starts once those it waits for are there). ``unmatched()``: how
-        many subscriptions the graph shows on the node's topics that its writers have not
-        matched yet (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`); asked only
-        when the run could start otherwise, since it queries the graph.
+        the wind have (the run starts once those it waits for are there). ``unmatched(expected)``:
+        how many subscriptions on the node's topics its writers have not matched yet, of those
+        the graph shows or, if more, of ``expected`` (``lockstep_subscriptions``, given by the
+        Pacer) per topic (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`); asked
+        only when the run could start otherwise, since it queries the graph.
         """
         c, plan = self.config, Plan()
         if c.lockstep:
@@ -498,7 +499,7 @@ class Pacer:
     # The machine ---------------------------------------------------------------------------
 
     def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None,
-                  unmatched: Callable[[], int] | None = None) -> None:
+                  unmatched: Callable[[Mapping[str, int]], int] | None = None) -> None:
         c = self.config
         if not c.lockstep:
             return
@@ -525,7 +526,7 @@ class Pacer:
                 return
             # A subscription in the graph that a writer has not matched yet (the recorder's,
             # say) would lose the samples before the match (volatile durability).
-            left = 0 if unmatched is None else unmatched()
+            left = 0 if unmatched is None else unmatched(c.lockstep_subscriptions)
             if left and waited < LOCKSTEP_MATCH_WAIT_S:
                 return
             self.started = True

@@ -298,16 +298,17 @@ def test_lockstep_waits_for_its_writers_to_match_every_subscriber_in_the_graph()
     # the samples published before the match would be lost (seen: a bag without its first 43
     # ticks when the gate opened as soon as the graph showed the recorder).
     p = pacer(**LOCKSTEP, lockstep_start_delay_s=0.0)
-    assert p.on_timer(0.0, (1, 1), unmatched=lambda: 2) == Plan()
-    assert p.on_timer(1.0, (1, 1), unmatched=lambda: 1) == Plan()
-    plan = p.on_timer(1.05, (1, 1), unmatched=lambda: 0)
+    assert p.on_timer(0.0, (1, 1), unmatched=lambda _expected: 2) == Plan()
+    assert p.on_timer(1.0, (1, 1), unmatched=lambda _expected: 1) == Plan()
+    plan = p.on_timer(1.05, (1, 1), unmatched=lambda _expected: 0)
     assert plan.publish and p.started
     assert plan.log == [("info", "lockstep: answering nodes found, starting")]
     # A subscription that never matches (incompatible QoS) delays the start by the bound only.
     p = pacer(**LOCKSTEP, lockstep_start_delay_s=0.0)
-    assert p.on_timer(10.0, (1, 1), unmatched=lambda: 1) == Plan()
-    assert p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S - 0.01, (1, 1), unmatched=lambda: 1) == Plan()
-    plan = p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S, (1, 1), unmatched=lambda: 1)
+    assert p.on_timer(10.0, (1, 1), unmatched=lambda _expected: 1) == Plan()
+    assert p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S - 0.01, (1, 1),
+                      unmatched=lambda _expected: 1) == Plan()
+    plan = p.on_timer(10.0 + LOCKSTEP_MATCH_WAIT_S, (1, 1), unmatched=lambda _expected: 1)
     assert plan.publish and p.started
     assert plan.log == [("warning", "lockstep: answering nodes found, starting with 1 "
                                     "subscription(s) in the graph not matched after 5.0 s")]
@@ -319,6 +320,15 @@ def test_lockstep_subscriptions_are_topic_count_pairs():
         {**held, "lockstep_subscriptions": ["/pose=2", "/kite1/pose=0", "/clock=13"]}, PERIOD)
     assert config.lockstep_subscriptions == {"/pose": 2, "/kite1/pose": 0, "/clock": 13}
     assert PacerConfig.from_parameters(held, PERIOD).lockstep_subscriptions == {}
+    # The Pacer hands its counts to the node's check, once the run could start otherwise.
+    p = Pacer(PacerConfig.from_parameters({**held, "lockstep_hold": False,
+                                           "lockstep_start_delay_s": 0.0,
+                                           "lockstep_subscriptions": ["/pose=2"]}, PERIOD),
+              0.0, 0)
+    asked = []
+    assert p.on_timer(0.0, (1, 1), unmatched=lambda expected: asked.append(expected) or 1) \
+        == Plan()
+    assert asked == [{"/pose": 2}]
     for entry in ("pose=1", "/pose", "/pose=", "/pose=-1", "/pose=1.5", "=1"):
         with pytest.raises(ValueError, match=re.escape(
                 f"lockstep_subscriptions: {entry!r} is not TOPIC=COUNT (an absolute topic name "

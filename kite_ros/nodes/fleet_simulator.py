@@ -20,6 +20,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
@@ -229,9 +230,7 @@ class FleetSimulatorNode(PacedNode):
         writers = [w for k in self._kites for w in (*k.pubs.values(), k.wind_pub, k.true_pub)]
         writers += [self._clock_pub] if self._clock_pub is not None else []
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
-                                             lambda: unmatched_subscriptions(
-                                                 self, writers,
-                                                 self._pacer.config.lockstep_subscriptions)))
+                                             partial(unmatched_subscriptions, self, writers)))
 
     def on_command(self, index: int, message: Float64) -> None:
         """A plain bridle command for kite ``index`` (0-based)."""

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import time
+from functools import partial
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.time import Time
@@ -139,9 +140,7 @@ class SimulatorNode(PacedNode):
         answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
         writers = [*self._state_pubs.values(), *([self._clock_pub] if self._clock_pub else [])]
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
-                                             lambda: unmatched_subscriptions(
-                                                 self, writers,
-                                                 self._pacer.config.lockstep_subscriptions)))
+                                             partial(unmatched_subscriptions, self, writers)))
 
     def _on_command(self, message: Float64) -> None:
         if self._checks["bridle_angle_cmd"].accept({"data": message.data}):
