@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from stacked_lookup import assert_stacked_lookup_is_each_tables
 
 from kite_ros.actuator import MotorParams, ReelParams, Servo
 from kite_ros.control import Lqr, Pid
@@ -24,7 +25,6 @@ from kite_ros.control.batch import (
     batch_kite,
 )
 from kite_ros.control.law import Measurement
-from kite_ros.control.schedule import Scheduled
 from kite_ros.ensemble import (
     SpecError,
     draw,
@@ -214,17 +214,7 @@ def test_stacked_table_lookup_is_each_tables_bit_for_bit(name, smoke):
         readings = wind.copy()
         if step % 2:
             readings[step % n] = math.nan
-        got, valid = tables.at(readings, columns)
-        assert np.array_equal(valid, np.isfinite(readings))
-        for table, members in tables.groups:
-            answering = members[np.isfinite(readings[members])]
-            if not answering.size:
-                continue
-            want = Scheduled.of(*table.at(readings[answering]))
-            for field in ("point", "rate", "extra"):
-                assert np.array_equal(getattr(got, field)[:, answering], getattr(want, field))
-            for field in ("delta_saturated", "r_saturated", "off_table", "top"):
-                assert np.array_equal(getattr(got, field)[answering], getattr(want, field))
+        got, valid = assert_stacked_lookup_is_each_tables(tables, readings, columns)
         assert np.all(got.point[:, ~valid] == 0.0)
     assert got.off_table.any() and not got.off_table.all()
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from stacked_lookup import assert_stacked_lookup_is_each_tables
 
 from kite_ros.actuator import MotorParams, ReelParams, Servo, servo_samples
 from kite_ros.aero import TabulatedAero
@@ -38,7 +39,7 @@ from kite_ros.control.batch import (
 )
 from kite_ros.control.fly import PHYSICS_DT, DelayedSensors, fly_on, true_measurement
 from kite_ros.control.pid import PidGains
-from kite_ros.control.schedule import WIND_GRID, Scheduled, envelope_top
+from kite_ros.control.schedule import WIND_GRID, envelope_top
 from kite_ros.ensemble import load_spec, run_task
 from kite_ros.model import (
     Bridle,
@@ -88,6 +89,14 @@ def _batched(readings):
                               for f in BatchMeasurement._fields))
 
 
+def _at_trim(params, n):
+    """The trim of δ = 55° at 7 m/s, the Q it holds (m) and ``n`` copies of its measurement."""
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    return trim, held, [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta,
+                                    params.r, held)] * n
+
+
 def _reset_kites(make_law, batch_class, name, first):
     """A scalar law (``make_law()``) per measurement of ``first``, each reset on its own, and
     the batch law of them all (``batch_class(name, make_law(), n)``) reset on ``first``."""
@@ -105,12 +114,9 @@ def test_the_batch_pid_with_r_as_a_control_is_the_scalar_pid():
     the table: each kite's δ, r and flags are its scalar law's."""
     params = KiteParams()  # test_mutants_pid_lqr's kite, limits and setpoint: its tables
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.7, 1.3))
-    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
-    held = params.l * math.sin(trim.gamma)
     rng = np.random.default_rng(5)
     n = 4
-    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
-                         held)] * n
+    trim, held, first = _at_trim(params, n)
     laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05), BatchPid, "pid", first)
 
     def winds():
@@ -358,12 +364,9 @@ def test_the_batch_lqr_is_the_scalar_lqr_kite_by_kite_through_a_wind_it_cannot_r
     state; the batch one says it did not answer and keeps its wind and integral)."""
     params = KiteParams()
     limits = ActuatorLimits((math.radians(40.0), math.radians(70.0)))
-    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
-    held = params.l * math.sin(trim.gamma)
     rng = np.random.default_rng(8)
     n = 4
-    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
-                         held)] * n
+    trim, held, first = _at_trim(params, n)
     laws, batch = _reset_kites(lambda: Lqr(params, limits, held, 0.05), BatchLqr, "lqr", first)
     saturated = 0
     for step in range(12):
@@ -548,18 +551,7 @@ def test_the_stacked_lookup_on_grid_winds_at_the_rows_edges_and_on_a_one_row_tab
     columns = tables.groups[0][0].at(7.0)[0].size
 
     def check(readings):
-        got, valid = tables.at(readings, columns)
-        assert np.array_equal(valid, np.isfinite(readings))
-        for table, members in tables.groups:
-            answering = members[np.isfinite(readings[members])]
-            if not answering.size:
-                continue
-            want = Scheduled.of(*table.at(readings[answering]))
-            for field in ("point", "rate", "extra"):
-                assert np.array_equal(getattr(got, field)[:, answering], getattr(want, field))
-            for field in ("delta_saturated", "r_saturated", "off_table", "top"):
-                assert np.array_equal(getattr(got, field)[answering], getattr(want, field))
-        return got
+        return assert_stacked_lookup_is_each_tables(tables, readings, columns)[0]
 
     grid = WIND_GRID
     single = tables.groups[tables.group[2]][0]
@@ -581,12 +573,9 @@ def test_the_batch_pid_with_a_derivative_and_trims_past_its_stops_is_the_scalar_
     params = KiteParams()
     limits = ActuatorLimits((math.radians(20.0), math.radians(56.0)), (0.9, 1.1))
     gains = PidGains(proportional=0.3, integral=0.05, derivative=0.5)
-    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
-    held = params.l * math.sin(trim.gamma)
     rng = np.random.default_rng(6)
     n = 6
-    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
-                         held)] * n
+    trim, held, first = _at_trim(params, n)
     laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05, gains), BatchPid,
                                "pid", first)
     seen = np.zeros((2, 2), dtype=int)  # (δ flag, r flag) counts
@@ -721,12 +710,9 @@ def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
     scalar law's, on and off the table (its Riccati designs with r cost 2–3 s: two kites)."""
     params = KiteParams()
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)), (0.8, 1.2))
-    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
-    held = params.l * math.sin(trim.gamma)
     rng = np.random.default_rng(12)
     n = 2
-    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
-                         held)] * n
+    trim, held, first = _at_trim(params, n)
     laws, batch = _reset_kites(lambda: Lqr(params, limits, held, 0.05), BatchLqr, "lqr", first)
     r_saturated = 0
     for step in range(8):
