@@ -128,3 +128,29 @@ def test_equilibrium_residuals_equal_the_model_bit_for_bit(name: str) -> None:
                 == pitch_balance(params, theta, delta, wind, xp=GENERIC))
         assert line_angle(params, theta, wind, SCALAR) == line_angle(params, theta, wind, GENERIC)
     assert scalar_kernel(pitch_balance, params, ("float",) * 4, True, lambda v: (v,)) is not None
+
+
+def test_a_kernel_takes_min_and_max_as_the_builtins_and_skips_only_values_that_cannot_raise():
+    """``_run``'s trimming: the builtins' answers on NaN and signed zeros, the same exceptions."""
+    source = "\n".join([
+        "def kernel(a, b, c):",
+        "    t0 = np.maximum(a, b)",
+        "    t1 = np.minimum(a, (-0.0))",
+        "    t2 = a * c",  # read by no output, cannot raise: dropped
+        "    t3 = b / c",  # read by no output, can raise: kept
+        "    t4 = np.sqrt(c)",  # the same
+        "    return (t0, t1,)", ""])
+    kernel = scalar_math._run(source, "lean")
+    names = set(kernel.__code__.co_varnames)
+    assert {"t3", "t4"} <= names and "t2" not in names
+    assert "max" not in kernel.__code__.co_names and "min" not in kernel.__code__.co_names
+    values = (0.0, -0.0, 1.5, -2.0, math.inf, -math.inf, math.nan)
+    for a in values:
+        for b in values:
+            got = kernel(a, b, 4.0)
+            for value, want in zip(got, (max(a, b), min(a, -0.0)), strict=True):
+                assert repr(value) == repr(want), (a, b)  # NaN, -0.0 and 0.0 told apart
+    with pytest.raises(ZeroDivisionError):
+        kernel(1.0, 2.0, 0.0)
+    with pytest.raises(ValueError, match="math domain"):
+        kernel(1.0, 2.0, -1.0)
