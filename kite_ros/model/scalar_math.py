@@ -17,7 +17,6 @@
 
 from __future__ import annotations
 
-import ast
 import functools
 import math
 import re
@@ -104,31 +103,24 @@ def _run(source: str, name: str) -> Kernel:
     # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
     source = re.sub(r"\bnp\.(\w+)\(", r"\1(", source)
     namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
-    exec(compile(_lean(ast.parse(source)), f"<{name} traced>", "exec"), namespace)
+    exec(compile(_lean(source), f"<{name} traced>", "exec"), namespace)
     return namespace["kernel"]  # type: ignore[no-any-return]
 
 
-#: Operations on floats that cannot raise (overflow gives inf, not an exception): a traced
-#: value that no output reads is dropped only if it is one of these, so that a kernel raises
-#: exactly where its untrimmed self did (a division by zero, a math domain error).
-_CANNOT_RAISE = (ast.Add, ast.Sub, ast.Mult, ast.USub, ast.UAdd)
+#: A traced line (:func:`kite_ros.compiled.trace`: one operation on names and parenthesised
+#: constants, no spaces within an operand).
+_LINE = re.compile(r"    (\w+) = (.*)")
+#: Operations on floats that cannot raise (overflow gives inf, not an exception): + − × and
+#: comparisons, negation, abs, a conditional. A traced value that no output reads is dropped
+#: only if it is one of these, so that a kernel raises exactly where its untrimmed self did (a
+#: division by zero, a math domain error).
+_CANNOT_RAISE = re.compile(r"\S+ (?:[-+*]|[<>]=?) \S+|-\w+|abs\(\w+\)|\S+ if \S+ else \S+")
+_MIN_MAX = re.compile(r"(maximum|minimum)\((\S+), (\S+)\)")
+_NAME = re.compile(r"[A-Za-z_]\w*")
 
 
-def _cannot_raise(value: ast.expr) -> bool:
-    if isinstance(value, ast.BinOp | ast.UnaryOp):
-        return isinstance(value.op, _CANNOT_RAISE)
-    if isinstance(value, ast.Call):
-        return isinstance(value.func, ast.Name) and value.func.id == "abs"
-    return isinstance(value, ast.Compare | ast.IfExp | ast.Name | ast.Constant)
-
-
-def _is_operand(node: ast.expr) -> bool:
-    return isinstance(node, ast.Name | ast.Constant) or (
-        isinstance(node, ast.UnaryOp) and isinstance(node.operand, ast.Constant))
-
-
-def _lean(module: ast.Module) -> ast.Module:
-    """The traced kernel of ``module`` with the same results, bit for bit, in less time.
+def _lean(source: str) -> str:
+    """The traced kernel ``source`` with the same results, bit for bit, in less time.
 
     - ``maximum(a, b)`` (``max``) is ``b if b > a else a`` and ``minimum(a, b)`` (``min``)
       ``b if b < a else a``: the builtins' own rule (the second item only if it compares
@@ -139,29 +131,29 @@ def _lean(module: ast.Module) -> ast.Module:
 
     The same outputs, and the same exceptions, as the kernel as traced: compared on 228 000
     calls of the 57 kernels a part of the suite traces, with random, infinite, NaN and
-    signed-zero inputs. A physics step of the Table 1 kite: 21.8 → 18.5 µs.
+    signed-zero inputs. A physics step of the Table 1 kite: 21.8 → 18.5 µs a call; the
+    rewrite, on the source's text, costs 0.5 ms once (3.6 ms to compile the step either way;
+    the same rewrite on its syntax tree took 16 ms, as much as the kernel saves in 5 000
+    steps, and many kernels fly fewer).
     """
-    function = module.body[0]
-    assert isinstance(function, ast.FunctionDef)
-    *lines, result = function.body
-    live = {n.id for n in ast.walk(result) if isinstance(n, ast.Name)}
-    kept: list[ast.stmt] = []
+    head, *lines, result = source.rstrip("\n").split("\n")
+    live = set(_NAME.findall(result))
+    kept: list[str] = []
     for line in reversed(lines):
-        assert isinstance(line, ast.Assign) and isinstance(line.targets[0], ast.Name)
-        value = line.value
-        if line.targets[0].id not in live and _cannot_raise(value):
+        match = _LINE.fullmatch(line)
+        if match is None:
+            raise ValueError(f"not a traced line: {line!r}")
+        name, value = match.groups()
+        if name not in live and _CANNOT_RAISE.fullmatch(value):
             continue
-        if (isinstance(value, ast.Call) and isinstance(value.func, ast.Name)
-                and value.func.id in ("maximum", "minimum") and len(value.args) == 2
-                and not value.keywords and all(_is_operand(a) for a in value.args)):
-            a, b = value.args
-            compare = ast.Gt() if value.func.id == "maximum" else ast.Lt()
-            line.value = ast.IfExp(test=ast.Compare(left=b, ops=[compare], comparators=[a]),
-                                   body=b, orelse=a)
-        live.update(n.id for n in ast.walk(value) if isinstance(n, ast.Name))
+        live.update(_NAME.findall(value))
+        pair = _MIN_MAX.fullmatch(value)
+        if pair is not None:
+            a, b = pair.group(2), pair.group(3)
+            compare = ">" if pair.group(1) == "maximum" else "<"
+            line = f"    {name} = {b} if {b} {compare} {a} else {a}"
         kept.append(line)
-    function.body = [*reversed(kept), result]
-    return ast.fix_missing_locations(module)
+    return "\n".join([head, *reversed(kept), result, ""])
 
 
 @functools.lru_cache(maxsize=256)
