@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import gc
 import os
 import shutil
 import subprocess
@@ -122,6 +123,15 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     scalar_math = sys.modules.get("kite_ros.model.scalar_math")
     if scalar_math is not None:
         scalar_math.clear_kernels()
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    # What collection made (modules, test functions, parameters) lives to the end: frozen out
+    # of the cyclic collector, whose full passes then skip it. Measured on two xdist workers
+    # of -m "not ros" (gc callbacks): 1.97 -> 1.03 s of CPU in full passes (9-12 a worker,
+    # the tests' own gc.collect among them), each over 120 000-230 000 objects at the end
+    # instead of 250 000-370 000.
+    gc.freeze()
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
