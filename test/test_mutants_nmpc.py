@@ -433,6 +433,19 @@ def test_the_terminal_factor_is_the_cholesky_factor_of_the_riccati_cost_to_go():
     assert np.abs(factor @ factor.T - (lower + np.tril(lower, -1).T)).max() < 1e-6
 
 
+def test_the_terminal_factor_is_defined_where_the_cost_to_go_weighs_no_state(monkeypatch):
+    # A cost-to-go P that weighs no state at all (singular): the ridge keeps F·Fᵀ = P + 1e-9·I
+    # positive definite, so its factor is √1e-9 · I (a ridge taken off would fail there).
+    params = KiteParams()
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    law = _plain_law()
+    monkeypatch.setattr("kite_ros.control.nmpc._dare", lambda a, b, q, r: np.zeros_like(a))
+    value = law._terminal(7.0, params.r, math.radians(55.0), eq.theta, params.l)
+    nz, nu = law._nz, law._nu
+    factor = value[nz + nu:].reshape((nz, nz), order="F")
+    np.testing.assert_allclose(factor, math.sqrt(1e-9) * np.eye(nz), rtol=1e-12, atol=0.0)
+
+
 def test_compiled_keys_the_library_by_the_flags_and_casadis_version_beside_other_models(
         monkeypatch, tmp_path):
     # Two models in one cache, a change of the flags, a change of CasADi: each its own file,
@@ -832,13 +845,16 @@ def test_the_terminal_costs_weights_are_the_stage_costs_linearised():
 
 def test_a_bridle_the_motor_cannot_reach_is_clamped_to_the_nearer_end_of_its_range():
     # Q at 7 m/s and r = 1.1 m needs δ = 57.4° (at 7.5 m/s and r = 1 m, 37.7°): with r fixed
-    # and no root in δ's range, the operating point takes the end of the range nearer it.
+    # and no root in δ's range, the operating point takes the end of the range nearer it, at
+    # the measured r (at r = 0.7 m the residual of eq. 23 is 0.034 at 46° and 0.057 at 48°;
+    # at params.r = 1 m, −0.107 and −0.084: there the other end is nearer).
     params = KiteParams()
     eq = useful_equilibrium(params, math.radians(55.0), 7.0)
     setpoint = params.l * math.sin(eq.gamma)
     for (lo_deg, hi_deg), wind, r, end_deg in (((54.0, 55.0), 7.5, params.r, 54.0),
                                               ((20.0, 30.0), 7.0, 1.1, 30.0),
-                                              ((60.0, 70.0), 7.0, 1.1, 60.0)):
+                                              ((60.0, 70.0), 7.0, 1.1, 60.0),
+                                              ((46.0, 48.0), 7.0, 0.7, 46.0)):
         limits = ActuatorLimits((math.radians(lo_deg), math.radians(hi_deg)))
         law = Nmpc(params, limits, setpoint, PERIOD, NmpcParams(compiled=False))
         node, commands, at = law._operating_point(wind, r, math.radians(55.0), eq.theta)
@@ -962,11 +978,13 @@ def test_a_cold_start_plans_from_the_measured_bridle_clamped_into_range():
         assert calls[0][1].tolist() == [[clamped, clamped]]
 
 
-def test_the_update_predicts_on_the_winds_trend_and_takes_its_operating_point_there():
+@pytest.mark.parametrize("horizon", [1.0, 2.0])
+def test_the_update_predicts_on_the_winds_trend_and_takes_its_operating_point_there(horizon):
     # Readings rising at 0.3 m/s² over three periods: the cost's parameters carry that slope,
-    # and the operating point is the one of the wind the trend gives at its horizon (1 s).
+    # and the operating point is the one of the wind the trend gives at its horizon, W + Ẇ·τ
+    # (at τ = 1 s alone Ẇ·τ and Ẇ / τ agree).
     params = KiteParams()
-    law = _plain_law(wind_trend_window=1.0, wind_trend_horizon=1.0, max_iterations=1)
+    law = _plain_law(wind_trend_window=1.0, wind_trend_horizon=horizon, max_iterations=1)
     calls, terminals = [], []
     newton, terminal = law._newton, law._terminal
     law._newton = lambda *arguments: calls.append(arguments) or newton(*arguments)
@@ -977,5 +995,162 @@ def test_the_update_predicts_on_the_winds_trend_and_takes_its_operating_point_th
     nu = law._nu
     assert p[0] == pytest.approx(7.0 + 0.3 * 2 * PERIOD, abs=1e-12)
     assert p[3 + nu] == pytest.approx(0.3, abs=1e-9)
-    assert terminals[-1][0] == pytest.approx(7.0 + 0.3 * 2 * PERIOD + 0.3 * 1.0, abs=1e-9)
+    assert terminals[-1][0] == pytest.approx(7.0 + 0.3 * 2 * PERIOD + 0.3 * horizon, abs=1e-9)
     assert [t[0] for t in terminals[:2]] == [7.0, 7.0 + 0.3 * PERIOD]  # no trend before three
+
+
+@pytest.mark.parametrize("side", [0, 1])
+def test_a_failed_cold_start_holds_the_measured_servos_clamped_and_flags_each(side):
+    # The winch law's first solve fails (the Newton function raising, as a NaN in the model's
+    # evaluation does) from δ, r and the line each just outside its range: fallback_hold,
+    # every command at the nearer end of its range and flagged there, r and line included.
+    params, law = _winch_law()
+    outside = 1.0 if side else -1.0
+    lines = (HAND_WINCH.l_min, HAND_WINCH.l_max)
+    m = dataclasses.replace(_at(params, 40.0, 7.0), delta=FULL_DELTA_RANGE[side] + 0.05 * outside,
+                            r=R_RANGE[side] + 0.05 * outside, line_length=lines[side] + outside)
+
+    def failing(*_):
+        raise RuntimeError("NaN in the model")
+
+    law._newton = failing
+    command = law.update(m)
+    assert (command.status, command.solver_status) == ("fallback_hold", "error: NaN in the model")
+    assert (command.delta, command.r, command.line_length) == (
+        FULL_DELTA_RANGE[side], R_RANGE[side], lines[side])
+    assert command.delta_saturated is True and command.r_saturated is True
+    assert command.line_saturated is True
+
+
+def test_the_next_move_is_costed_from_the_command_sent_not_the_servos_reading():
+    # From a bridle 3° off the trim the first command moves visibly towards it; the second
+    # solve's previous command (the cost's p[2]) is that command, not the bridle measured.
+    params = KiteParams()
+    law = _plain_law(max_iterations=3)
+    calls: list = []
+    law._newton = partial(_recorded, calls, law._newton)
+    m = dataclasses.replace(_at(params, 55.0, 7.0), delta=math.radians(52.0))
+    first = law.update(m)
+    assert abs(first.delta - m.delta) > math.radians(0.1)
+    assert calls[0][2][2] == m.delta  # the first move is costed from the bridle held
+    law.update(dataclasses.replace(m, t=PERIOD))
+    assert calls[-1][2][2] == first.delta
+
+
+def test_holding_the_line_the_first_update_takes_the_operating_point_on_the_measured_line():
+    params, law = _winch_law(hold_line=True, max_iterations=1)
+    lines: list = []
+    operating_point = law._operating_point
+    law._operating_point = lambda *arguments: lines.append(arguments[4]) or operating_point(
+        *arguments)
+    line = params.l + 1.5
+    law.update(_at(params, 40.0, 7.0, line_length=line))
+    assert lines == [line]
+
+
+def test_the_plans_commands_stay_in_range_when_the_optimum_lies_beyond():
+    # δ's range ends at 40° and the setpoint is 55°'s: the optimum lies beyond the range, and
+    # each QP step is bounded so that the plan's commands stay within it.
+    params = KiteParams()
+    setpoint = params.l * math.sin(useful_equilibrium(params, math.radians(55.0), 7.0).gamma)
+    hi = math.radians(40.0)
+    law = Nmpc(params, ActuatorLimits((math.radians(20.0), hi)), setpoint, PERIOD,
+               NmpcParams(compiled=False, max_iterations=3))
+    m = _at(params, 39.0, 7.0)
+    for k in range(3):
+        law.update(dataclasses.replace(m, t=PERIOD * k))
+    assert law._guess[law._u_index].max() <= hi + 1e-9
+
+
+def _scripted_line_search(law: Nmpc, script) -> tuple[list, list]:
+    """``law``'s line search given the trial costs ``script(alpha, value, slope)``.
+
+    The QP's steps and the Newton values are the law's own; each trial's α is read back from
+    its commands (a power of two). Returns the trial α's of each SQP iteration and the QP's
+    calls' step bounds with the commands they started from.
+    """
+    newton, solve_qp = law._newton, law._solve_qp
+    state: dict = {}
+    alphas: list = []
+    bounds: list = []
+
+    def spied_newton(z0, commands, p):
+        out = newton(z0, commands, p)
+        state["value"], state["gradient"] = out[0], out[2]
+        state["flat"] = np.asarray(commands).T.ravel().copy()
+        return out
+
+    def spied_qp(*arguments):
+        out = solve_qp(*arguments)
+        state["step"] = out[0].ravel()
+        bounds.append((state["flat"], arguments[5], arguments[6]))
+        alphas.append([])
+        return out
+
+    def cost_value(z0, trial, p):
+        step = state["step"]
+        moved = np.asarray(trial).T.ravel() - state["flat"]
+        alpha = 2.0 ** round(math.log2(float(moved @ step) / float(step @ step)))
+        alphas[-1].append(alpha)
+        slope = float(state["gradient"].ravel() @ step)
+        return [np.array(script(alpha, state["value"].item(), slope))]
+
+    law._newton, law._solve_qp, law._cost_value = spied_newton, spied_qp, cost_value
+    return alphas, bounds
+
+
+def test_the_line_search_halves_the_full_step_until_the_armijo_test_passes():
+    # Trial costs scripted about the Armijo line v + 1e-4·α·slope (slope < 0): the search
+    # starts at the QP's full step, halves it, and takes the first α at or below the line.
+    params = KiteParams()
+    m = _at(params, 55.0, 7.3)
+    armijo = 1e-4
+    cases = [
+        # Too high until α = 1/8, then far below.
+        (lambda a, v, s: v + 1.0 if a > 0.2 else v - 1.0, [1.0, 0.5, 0.25, 0.125]),
+        # Exactly on the line at the full step: taken.
+        (lambda a, v, s: v + armijo * a * s, [1.0]),
+        # Above v by half the line's drop: a rise, refused.
+        (lambda a, v, s: v - 0.5 * armijo * a * s if a == 1.0 else v - 1.0, [1.0, 0.5]),
+        # At α = 1/2, a drop of 1e-4·|slope|: below the line 0.5e-4·|slope| below v, taken.
+        (lambda a, v, s: v + 1.0 if a == 1.0 else (v + armijo * s if a == 0.5 else v - 1.0),
+         [1.0, 0.5]),
+        # Never below the line: 8 halvings, the last trial taken.
+        (lambda a, v, s: v + 1.0, [2.0 ** -k for k in range(8)]),
+    ]
+    for script, expected in cases:
+        law = _plain_law(horizon=0.1, max_iterations=1)
+        alphas, bounds = _scripted_line_search(law, script)
+        command = law.update(m)
+        assert alphas == [expected]
+        (flat, lower, upper), = bounds
+        n = law.intervals
+        np.testing.assert_array_equal(lower, np.tile(law._u_lo, n) - flat)
+        np.testing.assert_array_equal(upper, np.tile(law._u_hi, n) - flat)
+        assert command.iterations == 1
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp", "qpoases"])
+def test_an_update_prints_nothing(qp_solver, capfd):
+    # Neither CasADi's timings nor the QP solver's own iteration log (qpOASES prints its
+    # banner when the solver is made, not when it solves).
+    params = KiteParams()
+    law = _plain_law(horizon=0.1, max_iterations=2, qp_solver=qp_solver)
+    capfd.readouterr()
+    command = law.update(_at(params, 55.0, 7.3))
+    assert command.iterations == 2
+    assert capfd.readouterr() == ("", "")
+
+
+def test_the_compiled_libraries_name_each_function_once(monkeypatch):
+    # The generated C of a law with a tail holds the period's step functions and the tail's;
+    # casadi.external loads a symbol by its name, so within a library every name is distinct.
+    libraries: list = []
+    monkeypatch.setattr("kite_ros.control.nmpc._compiled",
+                        lambda functions, name: libraries.append((name, functions)) or functions)
+    params = KiteParams()
+    Nmpc(params, ActuatorLimits(DELTA_RANGE), 50.0, PERIOD,
+         NmpcParams(horizon=0.1, tail_intervals=1, tail_interval=0.1))
+    assert [name for name, _ in libraries] == ["kite_nmpc_cost_6", "kite_nmpc_dynamics_6"]
+    names = [function.name() for _, functions in libraries for function in functions]
+    assert len(names) == 4 + 2 * 3 and len(set(names)) == len(names)
