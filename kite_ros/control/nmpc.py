@@ -669,9 +669,8 @@ class Nmpc:
         self._u_lo, self._u_hi = np.array(u_lo), np.array(u_hi)
         self._lbx = np.array((z_lo + u_lo) * n + z_lo)
         self._ubx = np.array((z_hi + u_hi) * n + z_hi)
-        # Index sets of the plan: every node's state, every command, the servo states after
-        # the first node (the first is the measurement, fixed).
-        self._z_index = np.array([k * stride + j for k in range(n + 1) for j in range(nz)])
+        # Index sets of the plan: every command, the servo states after the first node (the
+        # first is the measurement, fixed).
         self._u_index = np.array([k * stride + nz + i for k in range(n) for i in range(nu)])
         self._servo_index = np.array([k * stride + j for k in range(1, n + 1)
                                       for j in range(4, nz)])
