@@ -16,8 +16,8 @@ import pytest
 
 from kite_ros.control import ActuatorLimits, Measurement
 from kite_ros.control.lqr import Lqr, LqrWeights, design_gain
-from kite_ros.control.pid import Pid, PidGains
-from kite_ros.control.schedule import trim
+from kite_ros.control.pid import Pid, PidGains, sensitivities
+from kite_ros.control.schedule import OperatingPoint, trim
 from kite_ros.model import KiteParams, useful_equilibrium
 
 PARAMS = KiteParams()
@@ -213,16 +213,17 @@ def test_the_lqr_feeds_the_rate_of_r_forward_where_r_follows_the_wind():
 
 @pytest.mark.parametrize("r_range", [None, R_RANGE])
 def test_off_the_table_the_lqr_flags_its_actuators_even_inside_their_ranges(r_range):
-    # 6.5 m/s holds no bridle at 95 m: the law flies the 7 m/s edge, inside the ranges.
-    law = Lqr(PARAMS, ActuatorLimits(WIDE, r_range), SETPOINT, PERIOD)
-    m = _measured()
-    law.reset(m)
-    off = _measured(wind=6.5)
-    command = law.update(off)
-    assert command.off_table
-    assert WIDE[0] < command.delta < WIDE[1]
-    assert command.delta_saturated
-    assert command.r_saturated == (r_range is not None)
+    # 6.5 and 6.8 m/s hold no bridle at 95 m: the law flies the 7 m/s edge, δ inside its
+    # range; at 6.8 m/s r too (1.15 m), so only being off the table flags it.
+    for wind in (6.5, 6.8):
+        law = Lqr(PARAMS, ActuatorLimits(WIDE, r_range), SETPOINT, PERIOD)
+        law.reset(_measured())
+        command = law.update(_measured(wind=wind))
+        assert command.off_table
+        assert WIDE[0] < command.delta < WIDE[1]
+        assert command.delta_saturated
+        assert command.r_saturated == (r_range is not None)
+    assert r_range is None or R_RANGE[0] < command.r < R_RANGE[1]
 
 
 def test_a_trim_on_its_stop_is_not_a_saturation_once_the_feedback_leaves_the_stop():
@@ -296,3 +297,52 @@ def test_off_the_table_the_pid_flags_delta_and_integrates_nothing():
     assert WIDE[0] < first.delta < WIDE[1]
     # The setpoint is not held there, so the error is not integrated: the same command again.
     assert law.update(off).delta == first.delta
+
+
+def test_the_static_sensitivities_are_the_equilibriums_at_a_bridle_far_from_params_r():
+    # dQ/dδ and dQ/dr of the equilibrium at r = 0.75 m, by central differences of the
+    # equilibrium itself (at r ≈ params.r = 1 m a ∂P/∂δ taken there would pass as well).
+    delta, wind, r = math.radians(45.0), 7.5, 0.75
+    eq = useful_equilibrium(PARAMS, delta, wind, r)
+    point = OperatingPoint(wind, eq.gamma, eq.theta, delta, r, False, False)
+    h = 1e-5
+
+    def q(d, rr):
+        return PARAMS.l * math.sin(useful_equilibrium(PARAMS, d, wind, rr).gamma)
+
+    by_delta = (q(delta + h, r) - q(delta - h, r)) / (2 * h)
+    by_r = (q(delta, r + h) - q(delta, r - h)) / (2 * h)
+    assert sensitivities(PARAMS, point) == pytest.approx((by_delta, by_r), rel=1e-5)
+
+
+def test_a_pid_trim_of_r_on_its_stop_is_no_saturation_once_r_leaves_the_stop():
+    # δ in 40–50° and r in 0.9–1.05 m: at 7 m/s the trim's r is on its lower stop. A kite 1.5 m
+    # above the setpoint clamps δ on its stop, and what δ cannot give takes r off its stop:
+    # δ is flagged, r is not.
+    limits = ActuatorLimits((math.radians(40.0), math.radians(50.0)), (0.9, 1.05))
+    point = trim(PARAMS, SETPOINT, 7.0, limits)
+    assert point.r_saturated and point.r == 0.9
+    law = Pid(PARAMS, limits, SETPOINT, PERIOD)
+    m = _measured(wind=7.0, error=1.5, theta=point.theta, delta=point.delta, r=point.r)
+    law.reset(m)
+    command = law.update(m)
+    assert command.delta == math.radians(40.0) and command.delta_saturated
+    assert 0.91 < command.r < 1.04 and not command.r_saturated and not command.off_table
+
+
+def test_the_pid_hands_the_rest_to_r_where_q_moves_less_than_r():
+    # 6.9 m/s is off the table: the law flies its edge row, whose ∂Q/∂r is −0.98 m/m (of
+    # magnitude below 1). 1 m high, δ sinks onto its 50° stop and r takes what δ cannot give.
+    gains = PidGains(proportional=0.3, integral=0.0, derivative=0.0, tracking_time=2.0)
+    bottom = math.radians(50.0)
+    law = Pid(PARAMS, ActuatorLimits((bottom, WIDE[1]), R_RANGE), SETPOINT, PERIOD, gains)
+    high = _measured(error=1.0, wind=6.9)
+    law.reset(high)
+    at = law.schedule.at(high)
+    (delta_ref, r_ref), (g_delta, g_r) = at.point[:2], at.extra
+    assert at.off_table and 0.9 < abs(g_r) < 1.0
+    command = law.update(high)
+    assert command.delta == bottom
+    want_r = r_ref + (-0.3 - (bottom - delta_ref) * g_delta) / g_r
+    assert R_RANGE[0] < want_r < R_RANGE[1] and abs(want_r - high.r) > 0.03
+    assert command.r == pytest.approx(want_r, abs=1e-12)
