@@ -273,6 +273,25 @@ def test_grid_roots_on_a_grid_point_across_a_jump_and_at_scale():
     assert root == pytest.approx(0.5 + 1e-10, abs=1e-12)
 
 
+def test_grid_roots_refine_and_check_on_the_scalar_function_given():
+    # The grid is scanned with the array function; the refinement and its residual check
+    # call the scalar one (the model's own float path), not the array function on floats.
+    grid = np.linspace(0.0, 3.0, 31)
+    arrays, floats = [], []
+
+    def function(x):
+        arrays.append(np.ndim(x))
+        return np.cos(x)
+
+    def scalar(x):
+        floats.append(x)
+        return math.cos(x)
+
+    (root,) = grid_roots(function, grid, scalar)
+    assert root == pytest.approx(math.pi / 2, abs=1e-12)
+    assert arrays == [1] and len(floats) > 2
+
+
 def test_memoized_keeps_maxsize_results_and_computes_unhashable_arguments():
     calls = []
 
@@ -345,6 +364,40 @@ def test_eigenmodes_scale_each_vector_by_the_larger_of_l_gamma_and_r_theta(pitch
         scale = q[0] if abs(q[0]) * l >= abs(q[1]) * r else q[1]
         np.testing.assert_allclose(mode.vector, [q[0] / scale, lam * q[0] / scale,
                                                  q[1] / scale, lam * q[1] / scale], rtol=1e-9)
+
+
+def _modes_of_line_shares(modes, l, r):
+    """A = V Λ V⁻¹ from (eigenvalue, line share) pairs: each vector (q, λq) with q = (q_Γ, 1)
+    of line share |q_Γ|·l / (|q_Γ|·l + r) as given; a complex eigenvalue brings its conjugate."""
+    columns, values = [], []
+    for lam, share in modes:
+        q = np.array([share * r / ((1.0 - share) * l), 1.0])
+        for root in ((lam, lam.conjugate()) if isinstance(lam, complex) else (lam,)):
+            columns.append(np.array([q[0], root * q[0], q[1], root * q[1]]))
+            values.append(root)
+    vectors = np.array(columns, dtype=complex).T
+    return (vectors @ np.diag(values) @ np.linalg.inv(vectors)).real
+
+
+@pytest.mark.parametrize(("modes", "pitch", "pendulum"), [
+    # Two complex modes, the pendulum's the faster: the line shares alone name them.
+    ([(complex(-0.5, 20.0), 0.6), (complex(-0.05, 0.3), 0.4)], complex(-0.05, 0.3),
+     complex(-0.5, 20.0)),
+    # An overdamped pitch pair of shares 0.02 and 0.9 (mean 0.46) below a pendulum of 0.5.
+    ([(-3.0, 0.02), (-20.0, 0.9), (complex(-0.05, 0.3), 0.5)], -3.0, complex(-0.05, 0.3)),
+    # An overdamped pendulum pair of shares 0.5 and 0.99 (mean 0.745) above a pitch of 0.74.
+    ([(-0.2, 0.5), (-0.5, 0.99), (complex(-2.0, 15.0), 0.74)], complex(-2.0, 15.0), -0.2),
+], ids=["complex", "overdamped_pitch", "overdamped_pendulum"])
+def test_eigenmodes_name_the_mode_of_the_larger_mean_line_share_the_pendulum(modes, pitch,
+                                                                             pendulum):
+    """The line share |v_Γ|·l / (|v_Γ|·l + |v_θ|·r) of each eigenvector, averaged over a real
+    pair, orders the modes, whatever their speeds: close shares, so that a share scaled by
+    |λ|, by the vector's norm or by another power of l or r would order them otherwise."""
+    l, r = 100.0, 1.3
+    found = {mode.name: mode.eigenvalue for mode in eigenmodes(_modes_of_line_shares(modes, l, r),
+                                                               l, r)}
+    assert found["pitch"] == pytest.approx(pitch, rel=1e-9)
+    assert found["pendulum"] == pytest.approx(pendulum, rel=1e-9)
 
 
 # --- integrate.py -----------------------------------------------------------------------------
@@ -772,3 +825,64 @@ def test_a_constant_line_flies_as_the_kite_of_that_line(dt):
     shorter = simulate(params.with_(l=80.0), 1.0, DELTA_45, 6.0, x0=x0, dt=dt, max_step=0.1)
     np.testing.assert_allclose(reeled.x, shorter.x, rtol=0, atol=1e-10)
     assert np.ptp(reeled.x[:, 0]) > 1e-3  # it swings (at the 80 m line's rate, not 100 m's)
+
+
+@pytest.mark.parametrize("function", [pitch_balance, line_angle])
+def test_the_equilibrium_residuals_on_floats_run_their_traced_kernel(monkeypatch, function):
+    # On floats (SCALAR) eq. 23's residual and eq. 24's line angle run as the straight-line
+    # kernel traced from themselves (test_scalar_kernels: the same floats bit for bit): each
+    # asks for its kernel, of its own function, on the kite, a float per input and the fixed
+    # line, and returns that kernel's one output.
+    calls = []
+
+    def kernel(*inputs):
+        return (sum(inputs),)
+
+    monkeypatch.setattr("kite_ros.model.equilibrium.scalar_kernel",
+                        lambda *arguments: calls.append(arguments) or kernel)
+    params = KiteParams()
+    inputs = (0.1, 0.9, 7.0, 1.2) if function is pitch_balance else (0.1, 7.0)
+    assert function(params, *inputs, xp=SCALAR) == sum(inputs)
+    ((traced, kite, layout, fixed_line, outputs),) = calls
+    assert (traced, kite, layout, fixed_line) == (function, params, ("float",) * len(inputs), True)
+    assert outputs(2.5) == (2.5,)
+    if function is pitch_balance:  # r left out is params.r
+        assert pitch_balance(params, 0.1, 0.9, 7.0, xp=SCALAR) == 0.1 + 0.9 + 7.0 + params.r
+
+
+def test_equilibria_refine_their_pitches_on_eq_23_on_floats(monkeypatch):
+    # The pitch grid is scanned on arrays; each root is refined by eq. 23's residual on floats
+    # (xp=SCALAR: its traced kernel), at the kite's δ, W0 and r.
+    from kite_ros.model import equilibrium
+
+    scalars, kinds = [], []
+    iter_roots, balance = equilibrium.iter_roots, equilibrium.pitch_balance
+
+    def spied_roots(function, grid, scalar=None):
+        scalars.append(scalar)
+        return iter_roots(function, grid, scalar)
+
+    def spied_balance(params, theta, delta, wind, r=None, xp=np):
+        kinds.append(xp)
+        return balance(params, theta, delta, wind, r, xp)
+
+    monkeypatch.setattr(equilibrium, "iter_roots", spied_roots)
+    monkeypatch.setattr(equilibrium, "pitch_balance", spied_balance)
+    params = KiteParams()
+    (eq,) = equilibria(params, math.radians(55.0), 7.0, 1.1)
+    (scalar,) = scalars
+    kinds.clear()
+    assert scalar(eq.theta) == balance(params, eq.theta, math.radians(55.0), 7.0, 1.1, SCALAR)
+    assert kinds == [SCALAR]
+
+
+def test_the_first_steps_event_signs_are_taken_at_the_starts_wind():
+    # Moving back along the wind at 2 m/s (l·Γ̇) in a 3 m/s wind, the kite is past the stall;
+    # a wind of 12 m/s from a quarter step on puts it below: a stall crossing at the first
+    # step's end, seen against the start's wind, not the mid-step one.
+    params = KiteParams()
+    x0 = (1.0, -0.02, 0.2, 0.0)
+    dt = 0.01
+    trajectory = simulate(params, 2 * dt, math.radians(55.0),
+                          lambda t: np.where(np.asarray(t) < dt / 4, 3.0, 12.0), x0, dt=dt)
+    assert trajectory.events == [(dt, "stall")]
