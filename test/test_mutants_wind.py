@@ -215,3 +215,34 @@ def test_blank_field_rows_and_indented_comments_are_skipped(tmp_path):
     series = TimeSeries.from_csv(path)
     np.testing.assert_array_equal(series.t, [0.0, 1.0])
     np.testing.assert_array_equal(series.speed, [7.0, 8.0])
+
+
+def test_integer_times_give_float_winds():
+    # Times as integers (a list or an int64 array) are times in s like any other: the winds
+    # are the profile's floats, not truncated to the times' integer type.
+    for profile, expected in ((wind.Constant(7.5), [7.5, 7.5, 7.5]),
+                              (wind.Step(3.5, 7.25, 1.0), [3.5, 7.25, 7.25]),
+                              (wind.Ramp(6.0, 7.0, 0.0, 4.0), [6.0, 6.25, 6.5])):
+        for times in ([0, 1, 2], np.arange(3)):
+            got = profile(times)
+            assert got.dtype == np.float64 and got.tolist() == expected
+
+
+def test_a_float_time_runs_the_piecewise_linear_profiles_on_floats(monkeypatch):
+    # One time as a float (the simulator's step): Constant, Step and Ramp run their formula on
+    # the float functions (no numpy 0-d arrays), and give the float the array path gives.
+    used = []
+
+    def recorded(name, function):
+        return lambda *arguments: used.append(name) or function(*arguments)
+
+    floats = wind._FLOAT
+    monkeypatch.setattr(wind, "_FLOAT", type(floats)(
+        **{name: recorded(name, function) for name, function in vars(floats).items()}))
+    for profile, t, names in ((wind.Constant(7.5), 3.0, ["full_like"]),
+                              (wind.Step(3.5, 7.25, 1.0), 0.5, ["where"]),
+                              (wind.Ramp(6.0, 7.0, 0.0, 4.0), 1.0, ["maximum", "minimum"])):
+        used.clear()
+        value = profile(t)
+        assert type(value) is float and value == profile(np.array([t]))[0]
+        assert used == names
