@@ -329,7 +329,8 @@ def test_lockstep_subscriptions_are_topic_count_pairs():
     assert p.on_timer(0.0, (1, 1), unmatched=lambda expected: asked.append(expected) or 1) \
         == Plan()
     assert asked == [{"/pose": 2}]
-    for entry in ("pose=1", "/pose", "/pose=", "/pose=-1", "/pose=1.5", "=1"):
+    # "/pose=1=2": a count of "1=2" (the first "=" splits; a topic name holds no "=").
+    for entry in ("pose=1", "/pose", "/pose=", "/pose=-1", "/pose=1.5", "=1", "/pose=1=2"):
         with pytest.raises(ValueError, match=re.escape(
                 f"lockstep_subscriptions: {entry!r} is not TOPIC=COUNT (an absolute topic name "
                 "and a count of 0 or more)")):
