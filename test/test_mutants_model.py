@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 from test_dynamics_derivation import free_pendulum, reeled_line_energy
 
+from kite_ros.aero import TabulatedAero
 from kite_ros.model import (
     KiteParams,
     equilibria,
+    equilibrium,
     kite_pose,
     line_angle,
     load_params,
@@ -853,8 +855,6 @@ def test_the_equilibrium_residuals_on_floats_run_their_traced_kernel(monkeypatch
 def test_equilibria_refine_their_pitches_on_eq_23_on_floats(monkeypatch):
     # The pitch grid is scanned on arrays; each root is refined by eq. 23's residual on floats
     # (xp=SCALAR: its traced kernel), at the kite's δ, W0 and r.
-    from kite_ros.model import equilibrium
-
     scalars, kinds = [], []
     iter_roots, balance = equilibrium.iter_roots, equilibrium.pitch_balance
 
@@ -886,3 +886,21 @@ def test_the_first_steps_event_signs_are_taken_at_the_starts_wind():
     trajectory = simulate(params, 2 * dt, math.radians(55.0),
                           lambda t: np.where(np.asarray(t) < dt / 4, 3.0, 12.0), x0, dt=dt)
     assert trajectory.events == [(dt, "stall")]
+
+
+def test_the_adaptive_path_of_a_kite_without_a_kernel_flies_its_own_wind():
+    # Tabulated aerodynamics have no traced kernel: the adaptive path's right-hand side is the
+    # model on floats, at each time's wind. Against the fixed RK4 step of 1 ms in a wind of
+    # time: measured 1.3e-12 apart after 2 s.
+    alpha = np.radians(np.linspace(-90.0, 90.0, 37))
+    params = KiteParams(aero=TabulatedAero(alpha, *KiteParams().aero.coefficients(alpha)))
+    eq = useful_equilibrium(params, math.radians(55.0), 7.0)
+    x0 = eq.state + np.array([0.0, 0.05, 0.0, 0.0])
+
+    def gusty(t):
+        return 7.0 + 0.5 * np.sin(np.asarray(t))
+
+    adaptive = simulate(params, 2.0, math.radians(55.0), gusty, x0)
+    fixed = simulate(params, 2.0, math.radians(55.0), gusty, x0, dt=1e-3)
+    assert adaptive.t[-1] == fixed.t[-1] == 2.0
+    assert np.abs(adaptive.x[-1] - fixed.x[-1]).max() < 1e-9
