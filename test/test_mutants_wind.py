@@ -246,3 +246,58 @@ def test_a_float_time_runs_the_piecewise_linear_profiles_on_floats(monkeypatch):
         value = profile(t)
         assert type(value) is float and value == profile(np.array([t]))[0]
         assert used == names
+
+
+def test_speeds_times_and_durations_are_taken_to_their_bounds_and_refused_past_them():
+    # A speed from 0 (below 1 m/s too), a time up to MAX_TIME = 1e6 s and a duration up to it;
+    # past MAX_TIME each is refused by name, its range and the value.
+    assert wind.Constant(0.5).speed == 0.5 and wind.Constant(0.0).speed == 0.0
+    assert wind.Step(1.0, 2.0, 1e6).t_step == 1e6
+    assert wind.Ramp(6.0, 7.0, 0.0, 1e6).duration == 1e6
+    _raises("t_step must be in [0, 1e+06], got 2e+06", lambda: wind.Step(1.0, 2.0, 2e6))
+    _raises("duration must be in (0, 1e+06], got 2e+06", lambda: wind.Ramp(6.0, 7.0, 0.0, 2e6))
+
+
+def test_the_one_minus_cosine_gust_ends_after_its_duration():
+    # base 7 m/s, +2 m/s from t = 1 s for 2 s: the peak at 2 s, the base again from 3 s on
+    # (at t = 4 s the phase is 1.5, where 1 − cos would be at its peak once more).
+    gust = wind.OneMinusCosineGust(7.0, 2.0, 1.0, 2.0)
+    assert gust(np.array([0.5, 1.0, 2.0, 3.0, 4.0])).tolist() == [7.0, 7.0, 9.0, 7.0, 7.0]
+
+
+def test_the_eog_magnitude_keeps_the_dip_and_the_peak_valid_speeds():
+    # magnitude in [0, min(mean / 0.2681, (60 − mean) / 0.74)]: the dip bounds it at a mean of
+    # 7 m/s (26.11 m/s), the peak at 50 m/s (13.51 m/s).
+    eog = wind.ExtremeOperatingGust
+    assert [eog(7.0, m, 0.0).magnitude for m in (0.0, 0.5, 26.1)] == [0.0, 0.5, 26.1]
+    assert eog(50.0, 13.5, 0.0).magnitude == 13.5
+    _raises("magnitude must be in [0, 26.1097], got 26.2", lambda: eog(7.0, 26.2, 0.0))
+    _raises("magnitude must be in [0, 26.1097], got -0.1", lambda: eog(7.0, -0.1, 0.0))
+    _raises("magnitude must be in [0, 13.5135], got 13.6", lambda: eog(50.0, 13.6, 0.0))
+
+
+def test_the_sinusoids_amplitude_and_phase_are_taken_to_their_bounds():
+    # amplitude from 0 (below 1 m/s too); phase in [−2π, 2π], its ends included.
+    assert wind.Sinusoid(7.0, 0.5, 2.0).amplitude == 0.5
+    assert [wind.Sinusoid(7.0, 0.5, 2.0, phase).phase
+            for phase in (-2.0 * math.pi, -1.0, 2.0 * math.pi)] == [-2.0 * math.pi, -1.0,
+                                                                   2.0 * math.pi]
+    for phase, shown in ((2.0 * math.pi + 0.01, "6.29319"), (-2.0 * math.pi - 0.01, "-6.29319")):
+        _raises(f"phase must be in [-6.28319, 6.28319], got {shown}",
+                lambda phase=phase: wind.Sinusoid(7.0, 0.5, 2.0, phase))
+
+
+def test_profile_messages_list_the_names_comma_separated():
+    _raises("profile must be one of constant, step, ramp, gust, eog, sinusoid, turbulence, csv, "
+            "got 'nope'", lambda: wind.profile_fields("nope"))
+    _raises("unknown key(s) for the 'step' wind profile: aa, zz (it takes before, after, t_step)",
+            lambda: wind.profile_from_dict({"profile": "step", "before": 1.0, "after": 2.0,
+                                            "t_step": 1.0, "zz": 1, "aa": 2}))
+
+
+def test_the_anemometer_takes_any_int64_seed_and_reads_a_float_as_a_float():
+    assert wind.Anemometer(0.1, 2**63 - 1).seed == 2**63 - 1
+    assert wind.Anemometer(0.1, 1000).seed == 1000
+    _raises(f"seed must be in [0, {2**63 - 1}], got {2**63}", lambda: wind.Anemometer(0.1, 2**63))
+    reading = wind.Anemometer(0.1, 3).measure(7.0)
+    assert type(reading) is float and abs(reading - 7.0) < 1.0
