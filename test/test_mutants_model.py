@@ -904,3 +904,30 @@ def test_the_adaptive_path_of_a_kite_without_a_kernel_flies_its_own_wind():
     fixed = simulate(params, 2.0, math.radians(55.0), gusty, x0, dt=1e-3)
     assert adaptive.t[-1] == fixed.t[-1] == 2.0
     assert np.abs(adaptive.x[-1] - fixed.x[-1]).max() < 1e-9
+
+
+@pytest.mark.parametrize("line", [None, 104.0], ids=["fixed_line", "winch"])
+@pytest.mark.parametrize("function", [state_derivative, line_tension])
+def test_the_model_on_floats_runs_its_traced_kernel(monkeypatch, function, line):
+    # On floats (SCALAR) the right-hand side and the line tension run as the kernel traced from
+    # themselves (test_scalar_kernels: bit for bit): each asks for its kernel, of its own
+    # function, on the kite, with the state, the bridle and the wind, on the fixed line when
+    # the bridle carries none; the kernel takes the state's, the bridle's and the wind's floats.
+    calls, inputs = [], []
+
+    def kernel(*values):
+        inputs.append(values)
+        return (1.5, 2.5, 3.5, 4.5)
+
+    monkeypatch.setattr("kite_ros.model.dynamics.scalar_kernel",
+                        lambda *arguments: calls.append(arguments) or kernel)
+    params = KiteParams()
+    x, bridle = (0.9, 0.1, 0.2, -0.3), Bridle(0.8, 1.1, l=line)
+    got = function(params, x, bridle, 7.0, SCALAR)
+    assert got == ((1.5, 2.5, 3.5, 4.5) if function is state_derivative else 1.5)
+    ((traced, kite, layout, fixed_line, *outputs),) = calls
+    assert (traced, kite, layout, fixed_line) == (function, params, ("state", "bridle", "float"),
+                                                  line is None)
+    assert inputs == [(*x, *bridle, 7.0)]
+    if function is line_tension:
+        assert outputs[0](2.5) == (2.5,)
