@@ -79,24 +79,6 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
-def caught_up(pid: int, cpu_fraction: float, timeout: float = 10.0,
-              window: float = 0.25) -> bool:
-    """Whether process ``pid`` used under ``cpu_fraction`` of a core over a ``window`` (s).
-
-    Polled until ``timeout`` s: a recorder that has written all it was sent goes idle (as
-    ``Bringup.wait_idle``, for processes this bench launched itself).
-    """
-    deadline = time.monotonic() + timeout
-    last = cpu_seconds(pid)
-    while time.monotonic() < deadline:
-        time.sleep(window)
-        now = cpu_seconds(pid)
-        if now - last < cpu_fraction * window:
-            return True
-        last = now
-    return False
-
-
 def stats_ms(values_s: Any) -> str:
     v = np.asarray(values_s) * 1e3
     return (f"median {np.median(v):.2f} ms, p99 {np.percentile(v, 99):.2f} ms "
@@ -204,7 +186,7 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     # 4-5 kept 573 of 601 /joint_states).
     recorder = nodes["suite" if composed else "recorder"]
     idle = scenario.COMPOSED_IDLE_CPU if composed else scenario.RECORDER_IDLE_CPU
-    if not caught_up(recorder.pid, idle):
+    if not bringup.went_idle(recorder.pid, idle):
         print("  warning: the recorder was still busy after 10 s; stopping anyway")
     for name in reversed(list(nodes)):
         nodes[name].stop()

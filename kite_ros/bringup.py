@@ -52,6 +52,7 @@ __all__ = [
     "cpu_seconds",
     "executable_path",
     "ros_args",
+    "went_idle",
 ]
 
 DOMAIN_IDS = range(1, 102)
@@ -534,19 +535,14 @@ class Bringup:
         A recorder that has written everything it was sent goes idle: this is how a caller
         knows it has caught up. False if it is still busy after ``timeout`` s.
         """
-        process = self.nodes[self.process_of(name)]
-        deadline = time.monotonic() + timeout
-        last = cpu_seconds(process.pid)
-        while time.monotonic() < deadline:
-            end = time.monotonic() + window
+        def spin(seconds: float) -> None:
+            end = time.monotonic() + seconds
             while time.monotonic() < end:
                 self.check()
                 self.watcher.spin_once(0.02)
-            now = cpu_seconds(process.pid)
-            if now - last < cpu_fraction * window:
-                return True
-            last = now
-        return False
+
+        return went_idle(self.nodes[self.process_of(name)].pid, cpu_fraction, timeout, window,
+                         spin)
 
     def stop(self, *names: str) -> dict[str, int]:
         """Stop these nodes at once (SIGINT → SIGTERM → SIGKILL); their exit codes.
@@ -581,6 +577,24 @@ class Bringup:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         return self.exit_codes
+
+
+def went_idle(pid: int, cpu_fraction: float, timeout: float = 10.0, window: float = 0.25,
+              wait: Callable[[float], None] = time.sleep) -> bool:
+    """Whether process ``pid`` used under ``cpu_fraction`` of a core over a ``window`` (s).
+
+    Polled until ``timeout`` s, ``wait(window)`` between readings (a caller that must spin
+    meanwhile passes its own); False if it is still busy then.
+    """
+    deadline = time.monotonic() + timeout
+    last = cpu_seconds(pid)
+    while time.monotonic() < deadline:
+        wait(window)
+        now = cpu_seconds(pid)
+        if now - last < cpu_fraction * window:
+            return True
+        last = now
+    return False
 
 
 def cpu_seconds(pid: int) -> float:
