@@ -302,7 +302,8 @@ def servo_samples(params: Any, position: Any, rate: Any, command: Any, dt: Any,
                        (params.rate_limit - rate) / dt)
     upper = _stoppable_accel(hi - position, rate, dt, params.accel_limit, xp)
     lower = -_stoppable_accel(position - lo, -rate, dt, params.accel_limit, xp)
-    # A range narrower than one braking distance: split the difference.
+    # Bounds that cross (only by rounding, on a range a few floats wide: exactly, stopping
+    # within the step, a = -v/dt, keeps both stops' invariants): split the difference.
     accel = xp.where(lower > upper, 0.5 * (lower + upper),
                      xp.minimum(xp.maximum(accel, lower), upper))
 

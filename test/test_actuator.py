@@ -268,7 +268,8 @@ def test_the_servo_on_floats_is_its_step_on_arrays_bit_for_bit(params):
     # Servo.advance runs servo_samples traced into straight-line code; the batch flights run
     # it on arrays. Both must be the same operations: random states, near and on the stops,
     # at and past the speed limit, commands beyond the range; the narrow reel's range is
-    # shorter than one braking distance (the split-the-difference branch).
+    # shorter than one braking distance (the bounds still do not cross: see
+    # test_bounds_that_cross_by_rounding_split_the_difference).
     rng = np.random.default_rng(3)
     lo, hi = params.range
     n = 2000
@@ -290,3 +291,37 @@ def test_the_servo_on_floats_is_its_step_on_arrays_bit_for_bit(params):
         accel = traced[0][2]
         branches.add("limited" if abs(accel) == params.accel_limit else "free")
     assert branches == {"limited", "free"}
+
+
+def test_bounds_that_cross_by_rounding_split_the_difference():
+    # In exact arithmetic the two end stops' bounds never cross: stopping within the step
+    # (a = −v/dt) keeps both invariants, so lower ≤ −v/dt ≤ upper. Rounded, on a range one
+    # float wide (r_max the float after r_min), they can: the servo then takes their midpoint.
+    # Moving up from r_min at 3.1 such widths a step, with a stiff reel, the two bounds are
+    # ±1.4e-11 m/s² and cross; each written out from _stoppable_accel's docstring (braking
+    # at a_max, then a last step of −v'/dt; the larger root of its quadratic).
+    lo = 2.0
+    hi = math.nextafter(lo, 3.0)
+    params = ReelParams(accel_limit=1e5, r_min=lo, r_max=hi)
+    a, dt = params.accel_limit, DT
+    position, rate = lo, 3.1 * (hi - lo) / DT
+
+    def bound(room, v):
+        if 0.5 * v * dt > room:
+            return max(-v / dt, -a)
+        qa, qb = dt * dt / (2.0 * a), dt * dt + v * dt / a
+        qc = 1.5 * v * dt + v * v / (2.0 * a) - room
+        return max((-qb + math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))) / (2.0 * qa), -a)
+
+    upper, lower = bound(hi - position, rate), -bound(position - lo, -rate)
+    assert lower > upper and upper == pytest.approx(-1.3767e-11, rel=1e-4)
+    assert lower == pytest.approx(-1.3553e-11, rel=1e-4)
+    accel = 0.5 * (lower + upper)
+    expected = tuple((position + rate * s + 0.5 * accel * s * s, rate + accel * s, accel)
+                     for s in (0.0, 0.5 * dt, dt))
+    assert servo_samples(params, position, rate, hi, dt, SCALAR) == expected
+    arrays = servo_samples(params, np.array([position]), np.array([rate]), np.array([hi]), dt)
+    assert tuple(tuple(float(v[0]) for v in sample) for sample in arrays) == expected
+    servo = Servo(params, position)
+    servo.rate, servo.command = rate, hi
+    assert servo.advance(dt) == expected
