@@ -154,3 +154,33 @@ def test_a_kernel_takes_min_and_max_as_the_builtins_and_skips_only_values_that_c
         kernel(1.0, 2.0, 0.0)
     with pytest.raises(ValueError, match="math domain"):
         kernel(1.0, 2.0, -1.0)
+
+
+def _wind_then_state(params, wind, state, xp):
+    """A model function of a float, then a state: a layout none of the library's has."""
+    gamma, gamma_rate, theta, theta_rate = state
+    return (wind * xp.cos(gamma) + params.m * theta_rate, xp.sin(theta) - gamma_rate * wind)
+
+
+def test_a_kernel_takes_a_state_after_a_float_in_the_layouts_order():
+    # The kernel's arguments are the layout's, flattened in order: the float, then the
+    # state's four, each named once.
+    params = KiteParams()
+    kernel = scalar_kernel(_wind_then_state, params, ("float", "state"), True)
+    assert kernel is not None
+    wind, state = 6.5, (0.7, -0.2, 0.3, 0.05)
+    assert kernel(wind, *state) == (wind * math.cos(0.7) + params.m * 0.05,
+                                    math.sin(0.3) - (-0.2) * wind)
+
+
+def test_a_kite_of_a_subclass_of_kite_params_has_no_kernel():
+    # Only KiteParams itself is traced: a subclass may compute what the tracer cannot see.
+    class Heavier(KiteParams):
+        pass
+
+    kite = Heavier()
+    assert scalar_kernel(pitch_balance, kite, ("float",) * 4, True) is None
+    assert scalar_kernel(line_angle, kite, ("float", "float"), True) is None
+    # and its model functions keep the generic path, with the same numbers
+    assert pitch_balance(kite, 0.3, 0.9, 7.0, 1.0, SCALAR) == pitch_balance(
+        kite, 0.3, 0.9, 7.0, 1.0, GENERIC)
