@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.aero import LinearAero
 from kite_ros.control import ActuatorLimits, Command, Measurement
-from kite_ros.control.law import check_period, check_setpoint, make_law
+from kite_ros.control.law import check_period, check_setpoint, make_law, settings_from
 from kite_ros.control.schedule import (
     ENVELOPE_MARGIN,
     WIND_GRID,
@@ -51,6 +51,7 @@ from kite_ros.model import (
     KiteParams,
     jacobian,
     line_angle,
+    load_factor,
     pitch_balance,
     state_derivative,
     useful_equilibrium,
@@ -212,6 +213,26 @@ def test_make_law_names_what_went_wrong_exactly():
     law = make_law(f"{__name__}:Recorder", PARAMS, limits, SETPOINT, PERIOD, laws={})
     assert isinstance(law, Recorder) and law.built == (PARAMS, limits, SETPOINT, PERIOD)
 
+
+
+def test_two_settings_for_a_law_that_takes_none_are_named_comma_separated():
+    limits = ActuatorLimits(DELTA_RANGE)
+    with pytest.raises(ValueError) as error:
+        make_law(f"{__name__}:Recorder", PARAMS, limits, SETPOINT, PERIOD,
+                 settings={"gain": 1.0, "lag": 0.2})
+    assert str(error.value) == (f"control law '{__name__}:Recorder' takes no settings (given "
+                                f"gain, lag)")
+
+
+def test_a_setting_named_like_no_field_is_still_a_value_error_with_a_suggestion():
+    # No field is close to "zzz" (every similarity 0): the message still suggests one of them
+    # and lists them all, as for a near miss.
+    from kite_ros.control.pid import PidGains
+
+    with pytest.raises(ValueError, match=(
+            r"^PidGains has no setting 'zzz' \(did you mean '(proportional|integral|derivative|"
+            r"tracking_time)'\? it has proportional, integral, derivative, tracking_time\)$")):
+        settings_from(PidGains, {"zzz": 1.0})
 
 # --- winch_mode.py: winch_capable ----------------------------------------------------------------
 
@@ -1252,3 +1273,68 @@ def test_delayed_sensors_without_delay_read_the_present_every_time():
         assert sensors(sim, 6.0) == true_measurement(sim, 6.0)
         sim.motor.set_command(math.radians(60))
         sim.advance(1, 6.0)
+
+
+def test_a_flights_commands_setpoints_and_flags_are_floats_and_bools_whatever_the_law_gives():
+    # A law may answer in exact numbers (Fractions), keep an integer setpoint and flag with
+    # 0 and 1: the flight's columns are float64 and bool all the same, with those values.
+    answers = [Command(Fraction(11, 12), Fraction(1), delta_saturated=1),
+               Command(Fraction(23, 24), Fraction(9, 8), r_saturated=0)]
+    law = Scripted(setpoint=50, script=answers)
+    flight = closed_loop(_sim(reel=ReelParams()), law, lambda t: 6.0, 0.1, 0.05)
+    for column in (flight.delta_command, flight.r_command, flight.l_command, flight.setpoint):
+        assert column.dtype == np.float64
+    assert flight.saturated.dtype == np.bool_
+    assert flight.delta_command.tolist() == [11 / 12] * 5 + [23 / 24] * 6
+    assert flight.r_command.tolist() == [1.0] * 5 + [1.125] * 6
+    assert flight.setpoint.tolist() == [50.0] * 11
+    assert flight.saturated.tolist() == [True] * 5 + [False] * 6
+
+
+def test_fly_with_a_setpoint_and_a_start_needs_no_equilibrium_at_the_first_wind():
+    # At 3 m/s the 55° bridle has no unstalled equilibrium: the default setpoint and start
+    # would need one, but both are given.
+    with pytest.raises(ValueError, match="no unstalled equilibrium at delta = 55°, wind = 3"):
+        useful_equilibrium(KiteParams(), DELTA_55, 3.0)
+    x0 = np.array([0.9, 0.0, 0.2, 0.0])
+    flight = fly(KiteParams(), Scripted(), 3.0, 0.1, setpoint=60.0, x0=x0)
+    assert flight.x[0].tolist() == x0.tolist()
+    assert flight.setpoint.tolist() == [60.0] * len(flight.t) and len(flight.t) > 1
+
+
+def test_scheduled_reads_each_flag_from_its_own_column():
+    slope = np.zeros(8)
+    for flags in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)):
+        one = Scheduled.of(_head(0.7, 1.1, 1.2, 0.4, flags, 0.5), slope, False)
+        assert (one.delta_saturated, one.r_saturated, one.off_table) == tuple(
+            f == 1.0 for f in flags)
+    rows = np.stack([_head(0.7, 1.1, 1.2, 0.4, flags, 0.5)
+                     for flags in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0))])
+    many = Scheduled.of(rows, np.zeros((3, 8)), np.zeros(3, dtype=bool))
+    assert many.delta_saturated.tolist() == [False, False, True]
+    assert many.r_saturated.tolist() == [False, True, False]
+    assert many.off_table.tolist() == [True, False, False]
+
+
+def test_a_pitch_with_two_bridle_angles_close_together_gives_both_nearest_first():
+    # Eq. 23 in δ is R·cos(δ − φ) + C, with A = cos θ − F, B = sin θ, R = √(A² + B²),
+    # φ = atan2(B, A) and C = F·σ (F = β·C_N, σ = (x_com − c·x_cp/c)/r). A pitch whose line
+    # angle is above the ground has F·cos θ > 1, so φ > 90° and [1°, 89°] holds one root; a
+    # kite at 1 m/s (below the ground: only eq. 23 here) with its centre of mass ahead of the
+    # centre of pressure (σ < 0) and a 3 cm bridle has two, φ ∓ h, for the r that makes
+    # −C/R = cos h. At h = 0.3° they are 0.6° apart, between two points of a 50-point grid.
+    kite = replace(PARAMS, x_com=0.05)
+    theta, wind, h = 0.4, 1.0, math.radians(0.3)
+    cn, xcop_over_c = kite.aero.coefficients(theta)
+    force = float(load_factor(kite, wind) * cn)
+    arm = kite.x_com - kite.c * float(xcop_over_c)
+    a, b = math.cos(theta) - force, math.sin(theta)
+    phi = math.atan2(b, a)
+    r = -force * arm / (math.hypot(a, b) * math.cos(h))
+    assert arm < 0 and 0.03 < r < 0.032 and math.degrees(phi) == pytest.approx(25.47, abs=0.01)
+    low, high = phi - h, phi + h
+    for delta in (low, high):
+        assert float(pitch_balance(kite, theta, delta, wind, r)) == pytest.approx(0, abs=1e-14)
+    assert _bridle_angle(kite, theta, wind, r, None) == pytest.approx(low, abs=1e-10)
+    assert _bridle_angle(kite, theta, wind, r, phi + 0.1) == pytest.approx(high, abs=1e-10)
+    assert _bridle_angle(kite, theta, wind, r, phi - 0.001) == pytest.approx(low, abs=1e-10)

@@ -113,3 +113,38 @@ def test_the_law_object_keeps_what_it_was_built_with():
     limits = ActuatorLimits(RANGE)
     law = OpenLoop(PARAMS, limits, TOP, 0.1)
     assert (law.params, law.limits, law.setpoint, law.period) == (PARAMS, limits, TOP, 0.1)
+
+
+def test_the_schedule_in_a_gust_is_the_spline_through_one_tick_past_t_final():
+    # Knots at 0, period, …, t_final + period, one a tick (a not-a-knot spline): one knot
+    # more or less moves the spline between its knots, in a varying wind.
+    from scipy.interpolate import CubicSpline
+
+    from kite_ros.control.open_loop import spline_schedule
+
+    def gust(t):
+        return 7.0 + 0.4 * math.sin(3.0 * t)
+
+    t_final, period = 1.0, 0.1
+    schedule = open_loop_schedule(PARAMS, TOP - 0.5, gust, t_final, RANGE, period)
+    knots = np.array([k * period for k in range(12)])  # 0 … 1.1 s
+    laws = [open_loop_delta(PARAMS, TOP - 0.5, gust(t), RANGE).delta for t in knots]
+    expected = spline_schedule(CubicSpline(knots, laws))
+    for t in np.linspace(0.0, 1.3, 27):
+        assert schedule.value(t) == pytest.approx(expected.value(t), rel=1e-15, abs=0), t
+        assert schedule.rate(t) == pytest.approx(expected.rate(t), rel=1e-12, abs=1e-15), t
+    # the last tick's knot and no other past it: between 1.0 and 1.1 the spline is the law's
+    # through the knots above, not one through more of them
+    more = np.array([k * period for k in range(13)])
+    longer = spline_schedule(CubicSpline(more, laws + [
+        open_loop_delta(PARAMS, TOP - 0.5, gust(1.2), RANGE).delta]))
+    assert abs(schedule.value(1.05) - longer.value(1.05)) > 1e-9
+
+
+def test_the_schedule_saturates_at_the_motor_range_it_is_given():
+    # The motor reaches only 30-31°: every knot is its 31° stop (the law wants 47.8°).
+    narrow = (math.radians(30.0), math.radians(31.0))
+    schedule = open_loop_schedule(PARAMS, TOP - 0.5, lambda t: 7.0, 0.2, narrow, 0.1)
+    for t in (0.0, 0.05, 0.1, 0.2, 0.3):
+        assert schedule.value(t) == pytest.approx(math.radians(31.0), abs=1e-15), t
+    assert open_loop_delta(PARAMS, TOP - 0.5, 7.0, narrow).delta_required > math.radians(47.0)
