@@ -488,6 +488,43 @@ def test_a_closed_bag_takes_no_topic_and_closes_again_as_it_was(tmp_path):
     assert not (tmp_path / "run" / "metadata.yaml").exists()  # not written a second time
 
 
+
+def test_a_bag_stays_closed_however_often_it_is_closed_and_a_failed_one_once_closed(
+        tmp_path, monkeypatch):
+    import errno
+
+    from kite_ros.recording import storage_mcap
+    from kite_ros.recording.errors import StorageWriteError
+
+    writer = BagWriter(tmp_path / "run")
+    writer.add_topic("/a", STRING)
+    first = writer.close()
+    (tmp_path / "run" / "metadata.yaml").unlink()
+    for _ in range(2):  # the second and third close: nothing written, still closed
+        assert writer.close() == first
+        assert not (tmp_path / "run" / "metadata.yaml").exists()
+        with pytest.raises(BagError) as caught:
+            writer.add_topic("/b", STRING)
+        assert str(caught.value) == f"{tmp_path / 'run'}: bag is closed"
+    # A failed bag refuses with its failure until it is closed; closed, it is closed.
+    failing = BagWriter(tmp_path / "full", chunk_size=1)
+    failing.add_topic("/a", STRING)
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(storage_mcap.os, "write", full)
+    with pytest.raises(StorageWriteError):
+        failing.write("/a", b"lost", 1)
+    monkeypatch.undo()
+    failing.close()
+    for _ in range(2):
+        with pytest.raises(BagError) as caught:
+            failing.add_topic("/b", STRING)
+        assert type(caught.value) is BagError
+        assert str(caught.value) == f"{tmp_path / 'full'}: bag is closed"
+        failing.close()
+
 def test_a_full_disk_fails_the_bag_which_then_writes_nothing(tmp_path, monkeypatch):
     import errno
 
@@ -658,6 +695,24 @@ def test_a_failed_recovery_leaves_an_empty_output_it_was_given_and_removes_one_i
         bag_module.recover(bag)
     assert sorted(p.name for p in bag.iterdir()) == ["run_0.mcap"]
 
+
+
+def test_recover_refuses_an_output_that_is_a_file_or_holds_files_and_leaves_it_as_it_was(
+        tmp_path):
+    bag = tmp_path / "run"
+    _small_bag(bag, range(10, 13))
+    (tmp_path / "file").write_text("mine")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "notes.txt").write_text("mine too")
+    for taken in ("file", "full"):
+        with pytest.raises(BagError) as caught:
+            bag_module.recover(bag, output=tmp_path / taken)
+        assert str(caught.value) == (f"{tmp_path / taken} exists already and is not an empty "
+                                     "directory")
+    assert (tmp_path / "file").read_text() == "mine"
+    assert [p.name for p in (tmp_path / "full").iterdir()] == ["notes.txt"]
+    assert (tmp_path / "full" / "notes.txt").read_text() == "mine too"
+    assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml", "run_0.mcap"]
 
 MAGIC_BYTES = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
