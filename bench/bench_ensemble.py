@@ -14,7 +14,9 @@ it would do alone.
 
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
    sizes, tables already built: the per-task overhead against the work; then where a task's
-   time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling.
+   time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling,
+   each as a share and in CPU per kite-step, and the physics' own rate, the ceiling of a worker
+   whatever the rest costs (``--sizes``, ``--profile-size``).
 2. The LocalCluster (loopback, one thread a worker): each kernel with 1 and with
    2 workers, on the same ensemble (``--task-size`` runs a task, so that 2 workers share
    several tasks of each law), each measured after every worker flew its first 64 runs of
@@ -107,16 +109,24 @@ _PARTS = (("law updates (numpy)", ("update",)),
 
 
 def _breakdown(spec, size: int) -> str:
+    """Each part's share of a task's time and its CPU per kite-step (cProfile of one task).
+
+    The physics' own rate says what no change outside it can beat: a worker that did nothing
+    else would fly that many kite-steps per CPU second.
+    """
     profile = cProfile.Profile()
-    profile.runcall(run_task, spec, "pid", range(size))
+    rows = profile.runcall(run_task, spec, "pid", range(size))
+    steps = sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
     stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
     total = sum(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "run_task")
     parts = []
     for label, names in _PARTS:
         spent = sum(ct for (path, _, name), (_, _, _, ct, _) in stats.items()
                     if name in names and "kite_ros" in path)
-        parts.append(f"{label} {spent / total:.0%}")
-    return ", ".join(parts)
+        parts.append(f"{label} {spent / total:.0%} ({spent / steps * 1e6:.3f} us a kite-step"
+                     + (f", alone {steps / spent / 1e6:.2f} M per CPU second)"
+                        if label == "physics steps" and spent > 0 else ")"))
+    return ", ".join(parts) + f"; in all {total / steps * 1e6:.3f} us a kite-step (profiled)"
 
 
 def main() -> None:
@@ -126,6 +136,10 @@ def main() -> None:
                         help="flight time (s; the turbulence spec's: 60)")
     parser.add_argument("--task-size", type=int, default=200,
                         help="runs a task of the cluster ensemble")
+    parser.add_argument("--sizes", default="100,500,2000",
+                        help="runs a task of the task-size measurement, comma-separated")
+    parser.add_argument("--profile-size", type=int, default=500,
+                        help="runs of the profiled task")
     parser.add_argument("--kernels", default=",".join(KERNELS),
                         help=f"the kernels to measure, of {','.join(KERNELS)}")
     args = parser.parse_args()
@@ -136,15 +150,17 @@ def main() -> None:
 
     print(f"\n1. task size (pid, {args.duration:g} s flights, this process, tables built), wall "
           f"and per CPU second ({load()}):")
-    spec = spec_with(2000, args.duration)
+    sizes = [int(size) for size in args.sizes.split(",")]
+    spec = spec_with(max(*sizes, args.profile_size), args.duration)
     for kernel in kernels:
         os.environ["KITE_ROS_KERNEL"] = kernel
         run_task(spec, "pid", range(0, 64))  # builds the tables these runs need, the kernel
-        for size in (100, 500, 2000):
+        for size in sizes:
             wall, cpu = _task_rates(spec, size)
             print(f"   {kernel:5} {size:4d} runs a task: {wall / 1e6:6.3f} M kite-steps/s "
                   f"({wall / base:.2f}x baseline), {cpu / 1e6:6.3f} M per CPU second")
-        print(f"   {kernel:5} where 500 runs' time goes: {_breakdown(spec, 500)}")
+        print(f"   {kernel:5} where {args.profile_size} runs' time goes: "
+              f"{_breakdown(spec, args.profile_size)}")
 
     print(f"\n2. LocalCluster, {args.runs} runs of {args.duration:g} s, pid and lqr, "
           f"{args.task_size} runs a task:")
