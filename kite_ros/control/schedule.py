@@ -179,7 +179,10 @@ def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimit
 
     ``near`` = (θ, δ) (rad) picks, where eqs. 23–24 have two solutions, the pitch and bridle
     angle nearest those (a branch followed from a flight); ``None`` takes the paper's, the
-    lowest.
+    lowest. In practice only the pitch has a choice: with the line above the ground
+    (0 < Γ < 90°), eq. 23 is increasing in δ over 1–89° and has one root at most there, so
+    δ's half of ``near`` is a tie-break that a flyable setpoint never needs
+    (``test_mutants_control.py`` shows two close roots on a line below the ground).
     """
     check_setpoint(params, setpoint)
     gamma = math.asin(setpoint / params.l)
