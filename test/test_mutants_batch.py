@@ -755,3 +755,307 @@ def test_fly_batch_on_narrow_motor_ranges_reaches_the_stops_fly_on_reaches():
     assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
     assert flight.delta.min() == pytest.approx(math.radians(50.0), abs=1e-12)
     assert flight.r.max() == pytest.approx(1.02, abs=1e-12)
+
+
+def _on_the_stops(law_class, batch_class, r_range, readings_of):
+    """Kites reset at the trim of δ = 55° at 7 m/s, under δ in 20–50° (and ``r_range``): the
+    table's trim is on δ's upper stop (and r's lower one), flagged, on the table. One update
+    at exactly 7 m/s (a grid wind: the row itself) of the readings ``readings_of(point)``
+    (point: the table's δ*, r*, Γ*, θ* there), kite by kite against the scalar law."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(50.0)), r_range)
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    start = Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r, held)
+    probe = law_class(params, limits, held, 0.05)
+    probe.reset(start)
+    at = probe.schedule.at(start)
+    assert at.delta_saturated and not at.off_table
+    assert at.point[0] == limits.delta_range[1]
+    assert at.r_saturated == (r_range is not None)
+    readings = readings_of(params, held, [float(v) for v in at.point])
+    laws, batch = _reset_kites(lambda: law_class(params, limits, held, 0.05), batch_class,
+                               law_class.__name__.lower(), [start] * len(readings))
+    delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
+    assert valid.all()
+    for j, (law, m) in enumerate(zip(laws, readings)):
+        command = law.update(m)
+        assert (delta[j], r[j]) == (command.delta, command.r), j
+        assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated), j
+    return limits, delta, r, d_sat, r_sat
+
+
+def test_the_batch_pid_on_a_trim_flagged_on_its_stop_flags_a_command_exactly_on_the_stop():
+    """Q exactly at the setpoint, Γ̇ = 0 and no integral yet: the pid asks for the trim itself,
+    δ* exactly on its upper stop, which is a saturation (the trim's flag); a command moved
+    inside the range is none, one pushed past the stop is (clamped)."""
+    def readings(params, held, point):
+        trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+        return [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                            held + dq) for dq in (0.0, 1.0, -1.0)]
+
+    limits, delta, _, d_sat, _ = _on_the_stops(Pid, BatchPid, None, readings)
+    hi = limits.delta_range[1]
+    assert delta[0] == hi and delta[1] < hi - 0.1 and delta[2] == hi
+    assert d_sat.tolist() == [True, False, True]
+
+
+def test_the_batch_pid_on_a_trim_flagged_on_both_stops_flags_r_exactly_on_its_stop():
+    """As above with r in 0.9–1.1 m: the trim is δ* = 50° and r* = 0.9 m, both flagged. The
+    trim's own command is on both stops and both flags are up; a command that takes r off its
+    stop (inside the range) has no r flag; one that moves δ inside and leaves r on its stop
+    keeps r's."""
+    def readings(params, held, point):
+        trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+        return [Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r,
+                            held + dq) for dq in (0.0, 1.0, 0.1)]
+
+    limits, delta, r, d_sat, r_sat = _on_the_stops(Pid, BatchPid, (0.9, 1.1), readings)
+    hi, r_lo = limits.delta_range[1], limits.r_range[0]
+    assert (delta[0], r[0]) == (hi, r_lo) and d_sat[0] and r_sat[0]
+    assert delta[1] < hi - 0.1 and r[1] > r_lo and not d_sat[1] and not r_sat[1]
+    assert delta[2] < hi and r[2] == r_lo and not d_sat[2] and r_sat[2]
+
+
+def test_the_batch_lqr_on_a_trim_flagged_on_its_stop_flags_a_command_exactly_on_the_stop():
+    """A reading exactly at the table's trim (δ* on its upper stop, flagged), no wind change
+    and no integral: the lqr's correction is zero, δ is the stop, and that is a saturation; δ
+    read 0.02 rad above the trim moves the command inside (no flag), below it past the stop."""
+    def readings(params, held, point):
+        d, r, gamma, theta = point
+        return [Measurement(0.0, 7.0, gamma, 0.0, theta, 0.0, d + dd, r, held)
+                for dd in (0.0, -0.02, 0.02)]
+
+    limits, delta, _, d_sat, _ = _on_the_stops(Lqr, BatchLqr, None, readings)
+    hi = limits.delta_range[1]
+    assert delta[0] == hi and delta[1] < hi - 0.01 and delta[2] == hi
+    assert d_sat.tolist() == [True, False, True]
+
+
+def test_the_batch_pid_caps_its_commands_with_the_crossings_solver_it_is_given():
+    """A setpoint of 96 m at 7 m/s (beyond the top) from below the top, the altitude error
+    asking to climb: every command is pulled back to the top. The batch law's ``crossings``
+    (the compiled solver fly_batch gives it; here the same brentq as ``GainSchedule.protect``
+    on the columns it is handed) solves all of them in one call, and the commands are the
+    scalar Pid's (its brentq, command by command) to the solvers' tolerance."""
+    from scipy.optimize import brentq
+
+    from kite_ros.model import pitch_balance
+
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    below = params.l * math.sin(trim.gamma)
+    first = [Measurement(0.0, 7.0, trim.gamma, 0.0, 0.13, 0.0, trim.delta, params.r, below)] * 3
+    laws, batch = _reset_kites(lambda: Pid(params, limits, 96.0, 0.05), BatchPid, "pid", first)
+    calls = []
+
+    def crossings(top, d0, dd, wind, r0, dr):
+        calls.append(top.size)
+        def balance(s, t, a, da, v, b, db):
+            return pitch_balance(params, t, a + s * da, v, b + s * db)
+
+        return np.array([brentq(balance, 0.0, 1.0, args=column, xtol=1e-12)
+                         for column in zip(top, d0, dd, wind, r0, dr)])
+
+    batch.crossings = crossings
+    readings = [replace(m, altitude_q=below - dq) for m, dq in zip(first, (30.0, 10.0, 3.0))]
+    delta, r, d_sat, _, valid = batch.update(_batched(readings))
+    assert calls == [3] and valid.all() and d_sat.all()
+    for j, (law, m) in enumerate(zip(laws, readings)):
+        command = law.update(m)
+        assert command.delta_saturated
+        assert delta[j] == pytest.approx(command.delta, abs=1e-8, rel=0), j
+        assert r[j] == command.r
+
+
+def test_the_batch_lqr_with_r_following_the_wind_feeds_r_rate_forward_as_the_scalar_lqr():
+    """δ in 20–50°, r in 0.7–1.3 m: at 7 m/s the trim needs δ past its margin, so r* follows
+    the wind (dr*/dW0 ≠ 0 on the table). The wind changed since the reset gives r*'s rate,
+    which the lqr subtracts from the measured r rate: kite by kite against the scalar Lqr."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(20.0), math.radians(50.0)), (0.7, 1.3))
+    trim, held, first = _at_trim(params, 2)
+    laws, batch = _reset_kites(lambda: Lqr(params, limits, held, 0.05), BatchLqr, "lqr", first)
+    for winds in ((7.05, 7.02),):  # the rows of 7.0 and 7.1 m/s: their designs cost 1 s
+        readings = [Measurement(0.0, w, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, 1.0,
+                                held, 0.0, 0.01) for w in winds]
+        delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
+        assert valid.all()
+        for j, (law, m) in enumerate(zip(laws, readings)):
+            assert law.schedule.at(m).rate[1] != 0.0
+            command = law.update(m)
+            assert delta[j] == pytest.approx(command.delta, abs=1e-12, rel=0), (winds, j)
+            assert r[j] == pytest.approx(command.r, abs=1e-12, rel=0), (winds, j)
+            assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated)
+
+
+def test_the_first_control_instants_flags_read_its_own_wind():
+    """Two kites at the 7 m/s trim; the first reads 0.5 m/s at the first control instant (the
+    line slack there: gravity pushes the kite down its line), 7 m/s everywhere after. Only it
+    has a slack line (the flags of that instant are the simulator's at t = 0)."""
+    params = KiteParams()
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    assert line_tension(params, trim.state, Bridle(delta0, params.r), 0.5) < 0.0
+    assert line_tension(params, trim.state, Bridle(delta0, params.r), 7.0) > 0.0
+    x0 = np.array([trim.state, trim.state]).T.copy()
+    wind_control = np.full((3, 2), 7.0)
+    wind_control[0, 0] = 0.5
+    m = fly_batch(batch_kite([params] * 2), params, "pid",
+                  ActuatorLimits((math.radians(20.0), math.radians(80.0))),
+                  params.l * math.sin(trim.gamma), x0, delta0, np.full((10, 2), 7.0),
+                  wind_control, 0.1, kernel="numpy")
+    assert m.slack.tolist() == [True, False] and not m.stalled.any()
+    assert m.frozen.tolist() == [0, 0] and m.law_errors.tolist() == [0, 0]
+
+
+def test_fly_batch_on_a_narrow_reel_range_reaches_its_lower_stop_as_fly_on():
+    """δ in 50–60°, r in 0.995–1.02 m, the setpoint 2 m above the trim's: δ goes to its upper
+    stop and r to its lower one (the reel's range is the law's), as in fly_on."""
+    params = KiteParams()
+    limits = ActuatorLimits((math.radians(50.0), math.radians(60.0)), (0.995, 1.02))
+    delta0 = math.radians(55.0)
+    trim = useful_equilibrium(params, delta0, 7.0)
+    held = params.l * math.sin(trim.gamma) + 2.0
+    x0 = np.array([trim.state]).T.copy()
+    m = fly_batch(batch_kite([params]), params, "pid", limits, held, x0, delta0,
+                  np.full((100, 1), 7.0), np.full((21, 1), 7.0), 1.0, kernel="numpy")
+    flight = fly_on(params, params, "pid", 7.0, 1.0, setpoint=held, delta0=delta0,
+                    delta_range=limits.delta_range, r_range=limits.r_range, x0=x0[:, 0])
+    want = _flight_metrics(flight, 0.0)
+    got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
+    got["frozen"] = int(m.frozen[0])
+    assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    assert flight.r.min() == 0.995 and np.count_nonzero(flight.r == 0.995) > 20
+    assert flight.delta.max() == pytest.approx(math.radians(60.0), abs=1e-12)
+
+
+def _stacked_pid(params, starts, deltas, held):
+    """A batch pid of ``params`` (δ in 20–80°, setpoint ``held``) reset at the winds
+    ``starts`` (m/s) with the bridle angles ``deltas``, at ``params``' 55° trim at 7 m/s."""
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    n = len(starts)
+    first = BatchMeasurement(
+        wind=np.array(starts, dtype=float), gamma=np.full(n, trim.gamma),
+        gamma_rate=np.zeros(n), theta=np.full(n, trim.theta), theta_rate=np.zeros(n),
+        delta=np.array(deltas), r=np.full(n, params.r), altitude_q=np.full(n, held),
+        delta_rate=np.zeros(n), r_rate=np.zeros(n))
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), n)
+    batch.reset(first)
+    return batch.tables
+
+
+def test_the_stacked_lookup_in_the_grids_first_cell_and_on_the_last_row_a_table_can_build(
+        monkeypatch):
+    """_Tables.at against each group's WindTable.at, bit for bit: a table started on the grid's
+    first row (3 m/s) whose first lookup, in its first cell, gives it exactly rows 0 and 1; a
+    table started at 7 m/s asked first in that cell (it grows down to row 0); and a table
+    grown as far up as it can (8.4 m/s: the design kite has no trim above) read exactly on
+    its last row (on the table, with the slope of its last cell). New tables: not the ones
+    earlier tests grew (the process's cache)."""
+    from kite_ros.control import batch as batch_module
+    from kite_ros.control.batch import _HEAD
+
+    monkeypatch.setattr(batch_module, "_TABLE_CACHE", {})
+
+    params = KiteParams()
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    tables = _stacked_pid(params, [3.0, 7.0, 7.0], [trim.delta, trim.delta, trim.delta + 0.01],
+                          held)
+    assert tables.group.tolist() == [0, 1, 2]
+    columns = _HEAD + 2
+
+    def check(readings):
+        return assert_stacked_lookup_is_each_tables(tables, np.array(readings), columns)[0]
+
+    check([3.05, 3.05, 9.0])
+    first, top = tables.groups[0][0], tables.groups[2][0]
+    assert (first.first, first.last) == (0, 1)
+    assert tables.groups[1][0].first == 0
+    assert WIND_GRID[top.last] == pytest.approx(8.4, abs=1e-12)
+    got = check([3.0, 3.1, WIND_GRID[top.last]])
+    assert top.last == tables.groups[2][0].last  # it could not grow
+    assert not got.off_table[2] and got.rate[3, 2] != 0.0  # dθ*/dW0 of its last cell
+
+
+def test_the_stacked_lookup_up_to_the_grids_last_row(monkeypatch):
+    """A kite four times as heavy flies to 16 m/s, the grid's last wind: read just below it,
+    its table grows to that row; read exactly on it, the row itself, on the table."""
+    from kite_ros.control import batch as batch_module
+
+    monkeypatch.setattr(batch_module, "_TABLE_CACHE", {})
+    base = KiteParams()
+    heavy = base.with_(m=4.0 * base.m)
+    trim = useful_equilibrium(heavy, math.radians(55.0), 15.0)
+    held = heavy.l * math.sin(trim.gamma)
+    tables = _stacked_pid(heavy, [15.0, 15.0], [trim.delta, trim.delta + 0.01], held)
+    from kite_ros.control.batch import _HEAD
+
+    for readings in ([15.95, 15.0], [16.0, 15.95]):
+        got = assert_stacked_lookup_is_each_tables(tables, np.array(readings), _HEAD + 2)[0]
+        assert tables.groups[0][0].last == WIND_GRID.size - 1
+    assert not got.off_table.any() and WIND_GRID[-1] == 16.0
+
+
+def test_kites_whose_law_cannot_be_reset_get_no_table_and_no_group():
+    """A design with a stall at 0.1 rad: a kite read above the top of its envelope (θ = 0.3
+    rad) has no operating point at any grid wind (eq. 24 has no unstalled pitch on that
+    side: the scalar Pid's reset raises), so it is flagged, in no group (-1), and never
+    answered; the kites read below the top get their scalar law's tables and commands."""
+    base = KiteParams()
+    params = base.with_(aero=replace(base.aero, alpha_stall=0.1))
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    held = 95.0
+    first = [Measurement(0.0, 7.0, 1.25, 0.0, theta, 0.0, delta, params.r, held)
+             for theta, delta in ((0.05, 0.96), (0.3, 0.96), (0.06, 0.97))]
+    with pytest.raises(ValueError, match=r"^no operating point at any W0 from 3 to 16 m/s: "):
+        Pid(params, limits, held, 0.05).reset(first[1])
+    laws = [Pid(params, limits, held, 0.05) for _ in first]
+    for law, m in zip(laws, first):
+        if m.theta < 0.1:
+            law.reset(m)
+    batch = BatchPid("pid", Pid(params, limits, held, 0.05), len(first))
+    batch.reset(_batched(first))
+    assert batch.tables.failed.tolist() == [False, True, False]
+    assert batch.tables.group.tolist() == [0, -1, 1]
+    readings = [replace(m, wind=w) for m, w in zip(first, (7.05, 7.0, 6.9))]
+    with np.errstate(invalid="ignore", divide="ignore"):  # as fly_batch calls it
+        delta, r, d_sat, r_sat, valid = batch.update(_batched(readings))
+    assert valid.tolist() == [True, False, True]
+    for j in (0, 2):
+        command = laws[j].update(readings[j])
+        assert (delta[j], r[j]) == (command.delta, command.r), j
+        assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated), j
+
+
+def test_the_batch_laws_take_a_tabulated_design_whose_parameters_cannot_be_hashed():
+    """A TabulatedAero's arrays make its KiteParams unhashable: the batch pid builds its tables
+    without the process's cache (a bug fixed in session 17: the cache's lookup raised
+    TypeError), and a kite read above its top at 3 m/s, where eq. 24 has no pitch root on
+    that side, gets its scalar law's table: kite by kite its commands."""
+    angles = np.radians([-90.0, -30.0, 0.0, 30.0, 60.0, 90.0])
+    params = KiteParams(aero=TabulatedAero(angles, 2.5 * np.sin(angles), 0.25 + 0.0 * angles,
+                                           alpha_stall=math.radians(20.0)))
+    with pytest.raises(TypeError):
+        hash(params)
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    trim = useful_equilibrium(params, math.radians(55.0), 7.0)
+    held = params.l * math.sin(trim.gamma)
+    above = envelope_top(params, 3.0) + 0.01
+    first = [Measurement(0.0, 3.0, trim.gamma, 0.0, above, 0.0, trim.delta, params.r, held),
+             Measurement(0.0, 7.0, trim.gamma, 0.0, trim.theta, 0.0, trim.delta, params.r, held)]
+    from kite_ros.control.schedule import pitch_roots, reachable_setpoint
+
+    aim, _ = reachable_setpoint(params, held, 3.0, above)
+    assert pitch_roots(params, math.asin(aim / params.l), 3.0) == []
+    laws, batch = _reset_kites(lambda: Pid(params, limits, held, 0.05), BatchPid, "pid", first)
+    assert batch.tables.group.tolist() == [0, 1]
+    delta, r, d_sat, r_sat, valid = batch.update(_batched(first))
+    assert valid.all()
+    for j, (law, m) in enumerate(zip(laws, first)):
+        command = law.update(m)
+        assert (delta[j], r[j]) == (command.delta, command.r), j
+        assert (d_sat[j], r_sat[j]) == (command.delta_saturated, command.r_saturated), j

@@ -177,7 +177,9 @@ class _Tables:
     that start at the same grid wind, on the same side of the top, nearest the same pitch root
     and with the same δ get the same table, so one is built per such group, from its first
     kite's reading; tables (lazy: rows built as the winds reach them) are kept per process
-    (:data:`_TABLE_CACHE`) for the next batch of the same ensemble.
+    (:data:`_TABLE_CACHE`) for the next batch of the same ensemble, unless the design's
+    parameters cannot be hashed (a :class:`~kite_ros.aero.TabulatedAero`'s arrays): its
+    tables are built for each batch.
     """
 
     def __init__(self, name: str, law: Pid | Lqr, reset: BatchMeasurement) -> None:
@@ -201,17 +203,22 @@ class _Tables:
         self.failed = np.zeros(reset.wind.size, dtype=bool)
         #: Each kite's group (an index in :attr:`groups`; -1 where the law was not reset).
         self.group = np.full(reset.wind.size, -1)
-        design = (name, params, law.limits, setpoint, law.period)
+        design: tuple[Any, ...] = (name, params, law.limits, setpoint, law.period)
+        cache: dict[tuple[Any, ...], WindTable | None] = _TABLE_CACHE
+        try:
+            hash(design)
+        except TypeError:  # a TabulatedAero's arrays: built every time, as memoized does
+            design, cache = (), {}
         for key in sorted(set(keys)):
             members = np.array([k for k, other in enumerate(keys) if other == key])
             cached = (*design, *key)
-            if cached not in _TABLE_CACHE:
+            if cached not in cache:
                 try:
-                    _TABLE_CACHE[cached] = law.schedule.build(
+                    cache[cached] = law.schedule.build(
                         _measurement(reset, int(members[0])), setpoint)
                 except ValueError:
-                    _TABLE_CACHE[cached] = None
-            table = _TABLE_CACHE[cached]
+                    cache[cached] = None
+            table = cache[cached]
             if table is None:
                 self.failed[members] = True
             else:
