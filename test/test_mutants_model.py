@@ -25,12 +25,14 @@ from kite_ros.model import (
     kite_pose,
     line_angle,
     load_params,
+    lowest_wind_for_line_angle,
     minimum_wind,
     pitch_balance,
+    pitch_for_line_angle,
     simulate,
     useful_equilibrium,
 )
-from kite_ros.model.checks import check_delta, check_in_range, check_wind
+from kite_ros.model.checks import check_delta, check_in_range, check_line_angle, check_wind
 from kite_ros.model.dynamics import (
     Bridle,
     airflow,
@@ -931,3 +933,89 @@ def test_the_model_on_floats_runs_its_traced_kernel(monkeypatch, function, line)
     assert inputs == [(*x, *bridle, 7.0)]
     if function is line_tension:
         assert outputs[0](2.5) == (2.5,)
+
+
+def test_grid_roots_refines_a_root_to_half_its_tolerance():
+    """brentq at xtol = 1e-12 ends with a step of xtol/2 towards the root, which leaves it
+    within 5e-13 of it (``_ROOT_TOL``, not brentq's default 2e-12): roots of
+    1e-4·sign(x − c)·√|x − c| (brentq approaches such a root in its slow steps; the scale
+    keeps |f| at the root below grid_roots' check) at 30 places across the grid's cells."""
+    grid = np.linspace(0.0, 1.0, 11)
+    for k in range(30):
+        c = 0.1 + k / 37
+
+        def f(x, c=c):
+            return 1e-4 * np.sign(x - c) * np.sqrt(np.abs(x - c))
+
+        def f_scalar(x, c=c):
+            return 1e-4 * math.copysign(math.sqrt(abs(x - c)), x - c)
+
+        roots = grid_roots(f, grid, f_scalar)
+        assert len(roots) == 1 and abs(roots[0] - c) <= 5e-13, (c, roots)
+
+
+def test_the_adaptive_path_is_eighth_order_on_steps_of_at_most_max_step():
+    """At loose tolerances (rtol 1e-4, atol 1e-7) the steps are those of max_step (0.05 s),
+    and DOP853 (eighth order) on them is far more accurate than asked: Γ and Γ̇ of a swing
+    (the 7 m/s trim of δ = 55°, Γ 0.2 rad and θ 0.1 rad off) within 1e-9 of the same flight
+    at rtol 1e-13 (measured 1.1e-10 and 1.6e-10; RK45, fifth order, 3.6e-7 and 2.4e-7)."""
+    params = KiteParams()
+    delta = math.radians(55.0)
+    x0 = np.array(useful_equilibrium(params, delta, 7.0).state) + [0.2, 0.0, 0.1, 0.0]
+    reference = simulate(params, 2.0, delta, 7.0, x0, rtol=1e-13, atol=1e-15)
+    loose = simulate(params, 2.0, delta, 7.0, x0, rtol=1e-4, atol=1e-7)
+    assert np.array_equal(loose.t, reference.t) and loose.t.size == 41
+    assert np.max(np.abs(loose.x[:, :2] - reference.x[:, :2])) < 1e-9
+
+
+def test_the_adaptive_path_flies_a_gust_shorter_than_its_steps_in_steady_flight():
+    """From the 7 m/s trim of δ = 55° DOP853's error estimate would let its steps grow past a
+    second (1.19 s at the first); max_step (0.05 s) keeps them short enough to see a 0.2 s gust
+    of +3 m/s at 0.45 s: against the fixed 1 ms RK4 step through the same gust, Γ within
+    1e-5 rad and Γ̇ within 1e-4 rad/s (measured 1.4e-6 and 2.4e-5; the gust moves Γ by
+    4e-3 rad)."""
+    params = KiteParams()
+    delta = math.radians(55.0)
+
+    def gust(t):
+        return 7.0 + (3.0 if 0.45 <= t < 0.65 else 0.0)
+
+    fixed = simulate(params, 2.0, delta, gust, dt=1e-3)
+    adaptive = simulate(params, 2.0, delta, gust)
+    calm = simulate(params, 2.0, delta, 7.0)
+    at = np.rint(adaptive.t / 1e-3).astype(int)
+    assert np.allclose(fixed.t[at], adaptive.t, rtol=0, atol=1e-12)
+    assert np.max(np.abs(fixed.x[at, 0] - adaptive.x[:, 0])) < 1e-5
+    assert np.max(np.abs(fixed.x[at, 1] - adaptive.x[:, 1])) < 1e-4
+    assert np.max(np.abs(calm.x[:, 0] - adaptive.x[:, 0])) > 2e-3
+
+
+@pytest.mark.parametrize("gamma", [0.0, -0.1, math.pi / 2, 2.0, math.nan, -math.inf])
+def test_a_line_angle_outside_0_to_90_degrees_is_refused_by_its_exact_message(gamma):
+    """check_line_angle refuses Γ ≤ 0, Γ ≥ 90° and NaN, and so do its callers,
+    pitch_for_line_angle and lowest_wind_for_line_angle, first (no other test of the model
+    selection calls any of the three)."""
+    message = (r"^line angle must be within \(0°, 90°\), got "
+               + re.escape(f"{math.degrees(gamma):.6g}") + "°$")
+    with pytest.raises(ValueError, match=message):
+        check_line_angle(gamma)
+    with pytest.raises(ValueError, match=message):
+        pitch_for_line_angle(KiteParams(), gamma, 7.0)
+    with pytest.raises(ValueError, match=message):
+        lowest_wind_for_line_angle(KiteParams(), gamma)
+
+
+def test_a_line_angle_just_inside_its_range_is_taken_as_it_is():
+    """Γ = 1e-9 rad and 90° − 1e-9 rad pass check_line_angle unchanged (the same object);
+    pitch_for_line_angle then solves eq. 24 (the pitch's line angle is Γ) and refuses 90° −
+    1e-9 rad for want of an unstalled pitch, not for its range."""
+    params = KiteParams()
+    for gamma in (1e-9, math.pi / 2 - 1e-9, 1.2):
+        assert check_line_angle(gamma) is gamma
+    theta = pitch_for_line_angle(params, 1e-9, 7.0)
+    assert float(line_angle(params, theta, 7.0)) == pytest.approx(1e-9, abs=1e-12)
+    with pytest.raises(ValueError, match=r"^no unstalled pitch gives a line angle of 90° at "
+                                         r"wind = 7 m/s$"):
+        pitch_for_line_angle(params, math.pi / 2 - 1e-9, 7.0)
+    wind, theta = lowest_wind_for_line_angle(params, 1.2)
+    assert float(line_angle(params, theta, wind)) == pytest.approx(1.2, abs=1e-9)
