@@ -20,11 +20,12 @@ import yaml
 from stacked_lookup import assert_stacked_lookup_is_each_tables
 
 from kite_ros.actuator import MotorParams, ReelParams, Servo, servo_samples
-from kite_ros.aero import TabulatedAero
+from kite_ros.aero import LinearAero, TabulatedAero
 from kite_ros.compiled import METRIC_ROWS, STATE_ROWS, CompileError, numba_available
 from kite_ros.control import ActuatorLimits, Lqr, Measurement, Pid
 from kite_ros.control.batch import (
     FROZEN_CODES,
+    BatchKite,
     BatchLqr,
     BatchMeasurement,
     BatchPid,
@@ -48,6 +49,7 @@ from kite_ros.model import (
     flight_events,
     line_tension,
     rk4_step,
+    state_derivative,
     useful_equilibrium,
 )
 from kite_ros.simd import c_compiler
@@ -332,6 +334,68 @@ def test_a_physics_step_is_the_servos_then_rk4_then_the_freeze_checks_kite_by_ki
     assert moved.sum() >= 4
     if reeled:
         assert (metrics["r_travel"] != was["r_travel"])[moved].all()
+
+
+class _LastStageBlowsUp:
+    """Linear aerodynamics but at the fourth evaluation (RK4's last stage): there a normal
+    coefficient ``cn`` and the centre of pressure ``xcop`` (chords), whatever α is."""
+
+    alpha_stall = math.inf
+
+    def __init__(self, cn: float, xcop: float) -> None:
+        self.linear, self.cn, self.xcop, self.calls = LinearAero(), cn, xcop, 0
+
+    def coefficients(self, alpha, xp=np):
+        self.calls += 1
+        if self.calls == 4:
+            return np.full_like(alpha, self.cn), np.full_like(alpha, self.xcop)
+        return self.linear.coefficients(alpha, xp)
+
+
+def test_a_step_whose_line_rate_alone_overflows_freezes_the_flight():
+    # Γ̇ non-finite with Γ, θ and θ̇ finite: no physical kite found gives it (the README's
+    # batch.py rows), so an aerodynamic model makes it at RK4's last stage, whose Γ̈ feeds Γ̇
+    # alone. With ψ = δ − θ − Γ at 90°, M⁻¹'s off-diagonal l·r·cos ψ is below r² + r_g²: a b_Γ
+    # of 1.77e308 (the normal force's Q_Γ) overflows (r² + r_g²)·b_Γ, hence Γ̈, but not
+    # l·r·cos ψ·b_Γ; the centre of pressure on the bridle point (Q_θ = 0) keeps θ̈ finite.
+    base = KiteParams()
+    delta, gamma, dt, wind = math.radians(60.0), 1.0, 0.01, 7.0
+    x = (gamma, 0.0, delta - gamma - math.pi / 2, 0.0)
+    bridle = Bridle(delta, base.r, 0.0, 0.0, 0.0, 0.0)
+    linear = base.with_(aero=LinearAero())
+    def stage(k, h):  # the state a stage evaluates: x + h·k
+        return tuple(v + h * rate for v, rate in zip(x, k))
+
+    k1 = state_derivative(linear, x, bridle, wind, np)
+    k2 = state_derivative(linear, stage(k1, 0.5 * dt), bridle, wind, np)
+    k3 = state_derivative(linear, stage(k2, 0.5 * dt), bridle, wind, np)
+    x4 = stage(k3, dt)  # the last stage's state, where the model blows up
+    airspeed_sq, _ = airflow(linear, x4, bridle, wind, np)
+    cn = 1.77e308 * base.m / (0.5 * base.rho * base.A * airspeed_sq * base.l
+                              * math.cos(x4[0] + x4[2]))
+    aero = _LastStageBlowsUp(cn, (base.x_com - base.r * math.cos(delta)) / base.c)
+    kites = BatchKite(m=base.m, c=base.c, A=base.A, r_g=base.r_g, r=base.r, l=base.l,
+                      x_com=base.x_com, rho=base.rho, g=base.g, aero=aero)
+    with np.errstate(over="ignore", invalid="ignore"):
+        new = rk4_step(kites, tuple(np.array([v]) for v in x), dt, (bridle,) * 3, (wind,) * 3,
+                       np)
+    assert [bool(np.isfinite(v[0])) for v in new] == [True, False, True, True]
+    assert aero.calls == 4
+    rows = dict(zip(("gamma", "gamma_rate", "theta", "theta_rate"), x))
+    rows.update(delta=delta, r=base.r, delta_rate=0.0, delta_accel=0.0, r_rate=0.0,
+                r_accel=0.0, wind=wind, motor_position=delta, motor_rate=0.0,
+                motor_command=delta)
+    state = {name: np.array([float(value)]) for name, value in rows.items()}
+    metrics = {name: np.zeros(1) for name in METRIC_ROWS}
+    metrics["alive"][:] = 1.0
+    aero.calls = 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        physics_step(kites, state, metrics, np.array([wind]), dt, MotorParams(), None, np)
+    assert aero.calls == 4
+    assert FROZEN_CODES[int(metrics["frozen"][0])] == "non-finite"
+    assert metrics["alive"][0] == 0.0
+    assert [float(state[name][0]) for name in ("gamma", "gamma_rate", "theta",
+                                               "theta_rate")] == list(x)  # the last valid
 
 
 SMOKE = Path(__file__).resolve().parents[1] / "config" / "ensemble_smoke.yaml"
