@@ -95,16 +95,35 @@ def _straight_line(function: Callable[..., Any], params: Any, layout: tuple[str,
                 inputs.append(tuple(bridle(k, j) for j in range(3)))
         return outputs(function(params, *inputs, xp))
 
-    return _run(trace("kernel", function, names, build), function.__name__)
+    return _kernel(trace("kernel", function, names, build), function.__name__)
+
+
+def _lean_source(source: str) -> str:
+    # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
+    return _lean(re.sub(r"\bnp\.(\w+)\(", r"\1(", source))
+
+
+def _python(lean: str, name: str) -> Kernel:
+    namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
+    exec(compile(lean, f"<{name} traced>", "exec"), namespace)
+    return namespace["kernel"]  # type: ignore[no-any-return]
 
 
 def _run(source: str, name: str) -> Kernel:
-    """The traced ``def kernel(...)`` of ``source``, compiled on :data:`SCALAR`."""
-    # np.sin(t3) → sin(t3), one global look-up: SCALAR's own functions are bound to the names.
-    source = re.sub(r"\bnp\.(\w+)\(", r"\1(", source)
-    namespace: dict[str, Any] = {**vars(SCALAR), "inf": math.inf}
-    exec(compile(_lean(source), f"<{name} traced>", "exec"), namespace)
-    return namespace["kernel"]  # type: ignore[no-any-return]
+    """The traced ``def kernel(...)`` of ``source``, compiled on :data:`SCALAR`: the reference."""
+    return _python(_lean_source(source), name)
+
+
+def _kernel(source: str, name: str) -> Kernel:
+    """:func:`_run`'s kernel, as C where it can be (:func:`kite_ros.scalar_c.c_kernel`).
+
+    The C computes the same floats and calls the Python kernel wherever Python would raise.
+    """
+    from kite_ros.scalar_c import c_kernel
+
+    lean = _lean_source(source)
+    kernel = _python(lean, name)
+    return c_kernel(lean, kernel) or kernel
 
 
 #: A traced line (:func:`kite_ros.compiled.trace`: one operation on names and parenthesised
@@ -229,8 +248,8 @@ def traced_kernel(key: Hashable, function: Callable[..., Any], arguments: Sequen
     if kernel is None:
         if len(_TRACED) >= 1024:
             _TRACED.clear()
-        kernel = _TRACED[key] = _run(trace("kernel", function, arguments, build),
-                                     function.__name__)
+        kernel = _TRACED[key] = _kernel(trace("kernel", function, arguments, build),
+                                        function.__name__)
     return kernel
 
 
