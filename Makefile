@@ -35,9 +35,11 @@ bench: $(STAMP)
 # Mutation testing of the pure modules against the pure tests ([tool.mutmut] in pyproject.toml);
 # slow (hours on two cores), so not part of `make test`. Results: mutmut results / browse.
 # All the pure modules' mutants, or one module's: make mutate MUTANTS='kite_ros.actuator.*'
+# The scalar kernels run as Python (KITE_ROS_SCALAR=python): a model mutant traces anew, and in C
+# each of its kernels would cost a gcc run (kite_ros.scalar_c); the C is checked against them.
 mutate: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'
-	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
+	KITE_ROS_SCALAR=python nice -n 10 $(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	$(BIN)/mutmut results
 
 # model/ (or control/'s unscored files, control/batch.py, recording/, wind.py, lockstep.py,
@@ -49,7 +51,7 @@ mutate: $(STAMP)
 MUTATE_STATES := mutate-model mutate-control mutate-batch mutate-recording mutate-wind mutate-lockstep \
 	mutate-nmpc
 $(MUTATE_STATES): mutate-%: mutants-copy-%
-	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
+	cd mutants/$* && KITE_ROS_SCALAR=python nice -n 19 $(CURDIR)/$(BIN)/mutmut run --max-children 1 $(MUTANTS)
 	cd mutants/$* && $(CURDIR)/$(BIN)/mutmut results
 
 # The re-check loop (bench/mutants_recheck.py): mutmut's mutant generation alone, then each
@@ -62,8 +64,9 @@ RECHECK_STATES := $(patsubst mutate-%,recheck-%,$(MUTATE_STATES))
 .PHONY: $(MUTATE_STATES) $(RECHECK_STATES)
 $(RECHECK_STATES): recheck-%: mutants-copy-%
 	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py generate
-	cd mutants/$* && nice -n 19 $(CURDIR)/$(BIN)/python $(CURDIR)/bench/mutants_recheck.py check \
-		--out recheck.tsv $(MUTANTS) -- $(TESTS)
+	cd mutants/$* && KITE_ROS_SCALAR=python nice -n 19 $(CURDIR)/$(BIN)/python \
+		$(CURDIR)/bench/mutants_recheck.py check \
+			--out recheck.tsv $(MUTANTS) -- $(TESTS)
 
 mutants-copy-%: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[mutate]'

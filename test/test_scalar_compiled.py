@@ -91,13 +91,14 @@ def recorded() -> list[Recorded]:
             made[lean] = Recorded(lean, python, real)
         return made[lean].c
 
-    scalar_math.clear_kernels()
-    scalar_c.c_kernel = record  # type: ignore[assignment]
-    try:
-        _work()
-    finally:
-        scalar_c.c_kernel = real  # type: ignore[assignment]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("KITE_ROS_SCALAR", "c")  # whatever the session's switch says
+        patch.setattr(scalar_c, "c_kernel", record)
         scalar_math.clear_kernels()
+        try:
+            _work()
+        finally:
+            scalar_math.clear_kernels()
     return list(made.values())
 
 
@@ -236,7 +237,9 @@ def test_the_switch(monkeypatch) -> None:
         scalar_math.clear_kernels()
 
 
-def test_kernels_the_c_would_compute_otherwise_keep_python() -> None:
+def test_kernels_the_c_would_compute_otherwise_keep_python(monkeypatch) -> None:
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+
     def c_of(body: str) -> Any:
         source = f"def kernel(a, b):\n{body}\n    return (t1,)\n"
         return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
@@ -251,6 +254,7 @@ def test_kernels_the_c_would_compute_otherwise_keep_python() -> None:
 
 def test_one_build_per_structure_found_again_from_the_cache(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("KITE_ROS_CACHE", str(tmp_path))
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
     monkeypatch.setattr(scalar_c, "_BINDERS", {})
     source = "def kernel(a):\n    t0 = a * (0.25)\n    t1 = t0 / a\n    return (t1, t0,)\n"
     other = source.replace("(0.25)", "(3.0)")  # another kite's constant: the same structure
