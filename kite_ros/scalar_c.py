@@ -9,11 +9,13 @@ same order, so the same floats, bit for bit, at about a tenth of the Python kern
   array), not literals: one build serves every kite whose kernel has the same operations
   (the structure of the traced source, the constants blanked), so that tests and ensembles
   of many kites cost one gcc run per model function and layout, not one per kite.
-- IEEE arithmetic as CPython's: ``-O2 -ffp-contract=off`` (no FMA contraction), no
+- IEEE arithmetic as CPython's: ``-O1 -ffp-contract=off`` (no FMA contraction), no
   ``-ffast-math``, sin, cos and atan2 from glibc's libm, the one Python's :mod:`math` calls
   (``-fno-builtin-sin`` and the others: gcc neither folds nor fuses them into ``sincos``);
   sqrt is the correctly rounded IEEE operation either way. ``atan2`` is CPython's own
-  ``m_atan2`` (its special cases of infinities, NaN and zeros, then libm's).
+  ``m_atan2`` (its special cases of infinities, NaN and zeros, then libm's). ``-O1``: a physics
+  step runs as fast as at ``-O2`` (0.77 against 0.79 µs) and builds in 0.40 s of gcc's CPU
+  instead of 0.68 (the largest kernel, 990 lines of C).
 - Where Python would raise or give another type, the C gives up and calls the Python kernel,
   which raises (or returns) as it does: an input that is not a ``float`` (an int, a numpy
   float, None that the kernel reads), a divisor that is zero (ZeroDivisionError), the sine or
@@ -245,7 +247,7 @@ def c_source(skeleton: str, constants: int) -> str:
 
 def scalar_flags() -> list[str]:
     """The C compiler's flags: CPython's IEEE arithmetic, libm's sin, cos and atan2 as called."""
-    return ["-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-builtin-sin",
+    return ["-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-builtin-sin",
             "-fno-builtin-cos", "-fno-builtin-atan2", "-fno-strict-aliasing",
             f"-I{sysconfig.get_paths()['include']}"]
 
@@ -256,6 +258,13 @@ def _compiler_version(compiler: str) -> str:
 
 
 def _compiler() -> str | None:
+    """The C compiler (:func:`kite_ros.simd.c_compiler`) if Python's headers are there too."""
+    return _found(os.environ.get("CC"), os.environ.get("PATH"))
+
+
+@functools.lru_cache(maxsize=8)
+def _found(cc: str | None, path: str | None) -> str | None:
+    # By $CC and $PATH: looking (0.7 ms) costs more than a kernel's C, once per kite.
     from kite_ros.simd import c_compiler
 
     compiler = c_compiler()

@@ -88,7 +88,7 @@ def recorded() -> list[Recorded]:
 
     def record(lean: str, python: Callable[..., Any]) -> Any:
         if lean not in made:
-            made[lean] = Recorded(lean, python, real)
+            made[lean] = Recorded(lean, scalar_math._python(lean, "reference"), real)
         return made[lean].c
 
     with pytest.MonkeyPatch.context() as patch:

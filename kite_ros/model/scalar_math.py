@@ -122,8 +122,16 @@ def _kernel(source: str, name: str) -> Kernel:
     from kite_ros.scalar_c import c_kernel
 
     lean = _lean_source(source)
-    kernel = _python(lean, name)
-    return c_kernel(lean, kernel) or kernel
+    compiled: list[Kernel] = []
+
+    def python(*args: Any, **kwargs: Any) -> Any:
+        # The C's rare calls of its Python kernel: compiled at the first (3.7 ms for a
+        # physics step, more than the C costs to bind), the same kernel as _run's.
+        if not compiled:
+            compiled.append(_python(lean, name))
+        return compiled[0](*args, **kwargs)
+
+    return c_kernel(lean, python) or _python(lean, name)
 
 
 #: A traced line (:func:`kite_ros.compiled.trace`: one operation on names and parenthesised
