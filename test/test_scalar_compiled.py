@@ -1,12 +1,12 @@
 """The C scalar kernels (``kite_ros.scalar_c``) against the Python kernels they are built from.
 
 Every kernel a set of flights and model calls traces (the model's functions of three kites,
-fixed and moving lines; the closed loop's physics step with a fixed bridle, a reel and a
-winch; the servos) is built in C and called on random inputs and on edge inputs (±inf, NaN,
-±0.0, ±1e308, and inputs that are not floats) beside its Python kernel: the same outputs bit
-for bit (NaN as NaN: its sign and payload are the hardware's), of the same types, or the same
-exception with the same message. The C must be the path taken: on a normal flight it never
-calls its Python kernel.
+fixed and moving lines; the closed loop's physics step with a fixed bridle, a reel, a winch
+and both; the servos: the 26 structures the whole pure suite builds) is built in C and
+called on random inputs and on edge inputs (±inf, NaN, ±0.0, ±1e308, and inputs that are not
+floats) beside its Python kernel: the same outputs bit for bit (NaN as NaN: its sign and
+payload are the hardware's), of the same types, or the same exception with the same message.
+The C must be the path taken: on a normal flight it never calls its Python kernel.
 """
 
 from __future__ import annotations
@@ -79,6 +79,7 @@ def _work() -> None:
     fly(KITES[0], "pid", 7.0, 0.5)
     fly(KITES[0], "lqr", 7.0, 0.5, r_range=(0.7, 1.3))
     fly(KITES[0], "pid", 7.0, 0.5, l=lambda t: 100.0 + t, winch=HAND_WINCH)
+    fly(KITES[0], "lqr", 7.0, 0.5, r_range=(0.7, 1.3), l=lambda t: 100.0 + t, winch=HAND_WINCH)
 
 
 @pytest.fixture(scope="module")
