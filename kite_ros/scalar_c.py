@@ -3,7 +3,8 @@
 A traced kernel (``def kernel(...)``: one operation on floats a line, the kite's parameters
 folded in as constants) becomes a C function of a CPython extension module, called with the
 same arguments and returning the same tuple: the same operations on the same doubles in the
-same order, so the same floats, bit for bit, at about a tenth of the Python kernel's cost.
+same order, so the same floats, bit for bit, at about a twentieth of the Python kernel's cost
+(an RK4 step of the Table 1 kite: 16 → 0.72 µs of CPU).
 
 - The constants are the C function's inputs (``K[i]``, read from the bound function's own
   array), not literals: one build serves every kite whose kernel has the same operations
