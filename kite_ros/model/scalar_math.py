@@ -13,6 +13,9 @@
   once per kite, function and line (fixed or a winch's), in ~10 ms.
 - A function that branches in Python on a value, a model without closed forms (tabulated),
   or a parameter object that is not a KiteParams keeps the generic path.
+- Where a C compiler is there, each kernel runs as C (:mod:`kite_ros.scalar_c`, chosen by
+  ``KITE_ROS_SCALAR``): the same floats bit for bit, its Python kernel called wherever Python
+  would raise; the Python kernel (:func:`_run`) stays the reference.
 """
 
 from __future__ import annotations
