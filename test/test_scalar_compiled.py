@@ -276,3 +276,21 @@ def test_one_build_per_structure_found_again_from_the_cache(tmp_path, monkeypatc
     monkeypatch.setattr(scalar_c.subprocess, "run", no_compiler)
     again = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
     assert again is not None and again(2.0) == (0.25, 0.5)
+
+
+def test_a_c_kernels_own_python_kernel_takes_what_the_c_passes_on(monkeypatch) -> None:
+    # scalar_math._kernel's fallback, not the fixture's: keywords, non-floats and errors reach
+    # the Python kernel it compiles, whose traceback names the traced function.
+    source = "def kernel(a, b):\n    t0 = a / b\n    t1 = np.sin(t0)\n    return (t1, t0,)\n"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    kernel = scalar_math._kernel(source, "halve")
+    assert type(kernel).__name__ == "builtin_function_or_method"
+    want = (math.sin(0.5), 0.5)
+    assert kernel(1.0, 2.0) == want and kernel(1.0, b=2.0) == want and kernel(a=1.0, b=2.0) == want
+    assert kernel(1, 2.0) == want and kernel(np.float64(1.0), 2) == want
+    with pytest.raises(ZeroDivisionError) as error:
+        kernel(1.0, 0.0)
+    assert error.traceback[-1].path == "<halve traced>"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "python")
+    python = scalar_math._kernel(source, "halve")
+    assert python(1.0, b=2.0) == want and python.__code__.co_filename == "<halve traced>"

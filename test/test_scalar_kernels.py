@@ -184,3 +184,16 @@ def test_a_kite_of_a_subclass_of_kite_params_has_no_kernel():
     # and its model functions keep the generic path, with the same numbers
     assert pitch_balance(kite, 0.3, 0.9, 7.0, 1.0, SCALAR) == pitch_balance(
         kite, 0.3, 0.9, 7.0, 1.0, GENERIC)
+
+
+def test_a_kernels_code_names_the_model_function_it_was_traced_from(monkeypatch):
+    # A traceback through a Python kernel shows "<rk4_step traced>", not "<None traced>".
+    monkeypatch.setenv("KITE_ROS_SCALAR", "python")
+    scalar_math.clear_kernels()
+    try:
+        kernel = scalar_kernel(rk4_step, KiteParams(), ("state", "float", "bridles", "floats"),
+                               True)
+        assert kernel is not None
+        assert kernel.__code__.co_filename == "<rk4_step traced>"
+    finally:
+        scalar_math.clear_kernels()
