@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -294,3 +295,31 @@ def test_a_c_kernels_own_python_kernel_takes_what_the_c_passes_on(monkeypatch) -
     monkeypatch.setenv("KITE_ROS_SCALAR", "python")
     python = scalar_math._kernel(source, "halve")
     assert python(1.0, b=2.0) == want and python.__code__.co_filename == "<halve traced>"
+
+
+def test_the_compiler_is_looked_up_again_on_another_path(tmp_path, monkeypatch) -> None:
+    # The look-up is cached by ($CC, $PATH): a PATH without gcc finds none, whatever came before.
+    monkeypatch.delenv("CC", raising=False)
+    if shutil.which("gcc") is None:
+        pytest.skip("the compiler is $CC alone")
+    assert scalar_c._compiler() is not None
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert scalar_c._compiler() is None
+    monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
+    assert scalar_c.scalar_choice() == "python"
+
+
+def test_sine_and_cosine_of_one_angle_call_libms_sin_and_cos(tmp_path, monkeypatch) -> None:
+    # Not glibc's sincos, which gcc would fuse them into (-fno-builtin-sin, -fno-builtin-cos):
+    # the sin and cos that Python's math calls.
+    monkeypatch.setenv("KITE_ROS_CACHE", str(tmp_path))
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    source = ("def kernel(a):\n    t0 = sin(a)\n    t1 = cos(a)\n    t2 = arctan2(t0, t1)\n"
+              "    return (t0, t1, t2,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None and kernel(0.5) == (math.sin(0.5), math.cos(0.5), 0.5)
+    (library,) = tmp_path.glob("kite_ros_scalar_*.so")
+    symbols = library.read_bytes()
+    assert b"sincos" not in symbols
+    assert b"\0sin\0" in symbols and b"\0cos\0" in symbols and b"\0atan2\0" in symbols
