@@ -323,3 +323,19 @@ def test_sine_and_cosine_of_one_angle_call_libms_sin_and_cos(tmp_path, monkeypat
     symbols = library.read_bytes()
     assert b"sincos" not in symbols
     assert b"\0sin\0" in symbols and b"\0cos\0" in symbols and b"\0atan2\0" in symbols
+    assert b"libm.so" in symbols  # linked against libm (-lm), not left to the process's
+
+
+def test_scalar_choice_names_the_kernels_an_empty_switch_is_auto(monkeypatch) -> None:
+    monkeypatch.delenv("KITE_ROS_KERNEL", raising=False)
+    monkeypatch.delenv("KITE_ROS_SCALAR", raising=False)
+    assert scalar_c.scalar_choice() == "c"  # a compiler is there (the module's skipif)
+    monkeypatch.setenv("KITE_ROS_SCALAR", "")
+    assert scalar_c.scalar_choice() == "c"
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    assert scalar_c.scalar_choice() == "python"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    assert scalar_c.scalar_choice() == "c"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "python")
+    monkeypatch.delenv("KITE_ROS_KERNEL")
+    assert scalar_c.scalar_choice() == "python"
