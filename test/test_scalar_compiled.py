@@ -307,6 +307,12 @@ def test_the_compiler_is_looked_up_again_on_another_path(tmp_path, monkeypatch) 
     assert scalar_c._compiler() is None
     monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
     assert scalar_c.scalar_choice() == "python"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    with pytest.raises(RuntimeError) as error:
+        scalar_c.scalar_choice()
+    assert str(error.value) == ("the C scalar kernels were asked for (KITE_ROS_SCALAR=c) but "
+                                "there is no C compiler (gcc, or $CC) or no Python.h: "
+                                "KITE_ROS_SCALAR=python")
 
 
 def test_sine_and_cosine_of_one_angle_call_libms_sin_and_cos(tmp_path, monkeypatch) -> None:
