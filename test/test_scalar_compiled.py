@@ -345,3 +345,24 @@ def test_scalar_choice_names_the_kernels_an_empty_switch_is_auto(monkeypatch) ->
     monkeypatch.setenv("KITE_ROS_SCALAR", "python")
     monkeypatch.delenv("KITE_ROS_KERNEL")
     assert scalar_c.scalar_choice() == "python"
+
+
+def test_a_build_that_fails_says_why_and_leaves_no_file(tmp_path, monkeypatch) -> None:
+    # A compiler that fails: under auto the Python kernel, under c gcc's last line of stderr.
+    cc = tmp_path / "bin" / "cc"
+    cc.parent.mkdir()
+    cc.write_text("#!/bin/sh\necho 'cc: first' >&2\necho 'cc: no such target' >&2\nexit 3\n")
+    cc.chmod(0o755)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("KITE_ROS_CACHE", str(cache))
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    source = "def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
+    assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    with pytest.raises(RuntimeError) as error:
+        scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert str(error.value) == f"a C scalar kernel did not compile ({cc}): ['cc: no such target']"
+    assert list(cache.iterdir()) == []
