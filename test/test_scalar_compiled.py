@@ -366,3 +366,16 @@ def test_a_build_that_fails_says_why_and_leaves_no_file(tmp_path, monkeypatch) -
         scalar_c.c_kernel(source, scalar_math._python(source, "test"))
     assert str(error.value) == f"a C scalar kernel did not compile ({cc}): ['cc: no such target']"
     assert list(cache.iterdir()) == []
+
+
+def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
+    # Only `name = expression` lines and a returned tuple: anything else keeps Python.
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+
+    def c_of(source: str) -> Any:
+        return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+
+    assert c_of("def kernel(a):\n    t0 = t1 = a * (0.5)\n    return (t0, t1,)\n") is None
+    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
+    kernel = c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
+    assert kernel is not None and kernel(3.0) == (1.5,)
