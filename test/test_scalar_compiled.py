@@ -379,3 +379,12 @@ def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
     assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
     kernel = c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
     assert kernel is not None and kernel(3.0) == (1.5,)
+
+
+def test_inf_is_a_float_of_the_c(monkeypatch) -> None:
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = a if b else inf\n    t1 = -inf\n"
+              "    t2 = t1 if b else a\n    return (t0, t2,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None
+    assert kernel(2.0, 1.0) == (2.0, -math.inf) and kernel(2.0, 0.0) == (math.inf, 2.0)
