@@ -388,3 +388,15 @@ def test_inf_is_a_float_of_the_c(monkeypatch) -> None:
     kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
     assert kernel is not None
     assert kernel(2.0, 1.0) == (2.0, -math.inf) and kernel(2.0, 0.0) == (math.inf, 2.0)
+
+
+def test_a_bool_constant_is_a_bool_of_the_c(monkeypatch) -> None:
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = a > b\n    t1 = t0 if b else True\n"
+              "    return (t1, False,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None
+    for a, b in ((1.0, 2.0), (3.0, 2.0), (1.0, 0.0)):
+        got = kernel(a, b)
+        assert got == scalar_math._python(source, "test")(a, b)
+        assert all(type(value) is bool for value in got)
