@@ -400,3 +400,17 @@ def test_a_bool_constant_is_a_bool_of_the_c(monkeypatch) -> None:
         got = kernel(a, b)
         assert got == scalar_math._python(source, "test")(a, b)
         assert all(type(value) is bool for value in got)
+
+
+def test_each_functions_value_is_a_float_of_the_c(monkeypatch) -> None:
+    # Negated, in a conditional, under abs: each call's result is a float, as Python's.
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = sin(a)\n    t1 = -t0\n    t2 = cos(a)\n"
+              "    t3 = abs(t2)\n    t4 = sqrt(b)\n    t5 = t4 if a else t1\n"
+              "    t6 = arctan2(a, b)\n    t7 = -t6\n    t8 = abs(t7)\n    t9 = -t8\n"
+              "    return (t1, t3, t5, t9,)\n")
+    python = scalar_math._python(source, "test")
+    kernel = scalar_c.c_kernel(source, python)
+    assert kernel is not None
+    for a, b in ((0.5, 2.0), (0.0, 3.0), (-1.25, 0.5)):
+        assert kernel(a, b) == python(a, b)
