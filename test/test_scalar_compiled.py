@@ -414,3 +414,12 @@ def test_each_functions_value_is_a_float_of_the_c(monkeypatch) -> None:
     assert kernel is not None
     for a, b in ((0.5, 2.0), (0.0, 3.0), (-1.25, 0.5)):
         assert kernel(a, b) == python(a, b)
+
+
+def test_calls_of_other_functions_keep_python(monkeypatch) -> None:
+    # copysign and isfinite (traced_namespace's) take two arguments and one, as arctan2 and
+    # abs do: they are not those.
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    for call in ("copysign(a, b)", "isfinite(a)"):
+        source = f"def kernel(a, b):\n    t0 = {call}\n    return (t0,)\n"
+        assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None, call
