@@ -370,6 +370,7 @@ def test_a_build_that_fails_says_why_and_leaves_no_file(tmp_path, monkeypatch) -
 
 def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
     # Only `name = expression` lines and a returned tuple: anything else keeps Python.
+    # (Two targets: the C of the first is Python's; a read of the second has no C.)
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
 
     def c_of(source: str) -> Any:
@@ -377,6 +378,8 @@ def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
 
     assert c_of("def kernel(a):\n    t0 = t1 = a * (0.5)\n    return (t0, t1,)\n") is None
     assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
+    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    t0 += a\n    return (t0,)\n") is None
+    assert c_of("def kernel(a):\n    t0, t1 = a, a\n    return (t0, t1,)\n") is None
     kernel = c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
     assert kernel is not None and kernel(3.0) == (1.5,)
 
