@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -276,3 +277,152 @@ def test_one_build_per_structure_found_again_from_the_cache(tmp_path, monkeypatc
     monkeypatch.setattr(scalar_c.subprocess, "run", no_compiler)
     again = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
     assert again is not None and again(2.0) == (0.25, 0.5)
+
+
+def test_a_c_kernels_own_python_kernel_takes_what_the_c_passes_on(monkeypatch) -> None:
+    # scalar_math._kernel's fallback, not the fixture's: keywords, non-floats and errors reach
+    # the Python kernel it compiles, whose traceback names the traced function.
+    source = "def kernel(a, b):\n    t0 = a / b\n    t1 = np.sin(t0)\n    return (t1, t0,)\n"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    kernel = scalar_math._kernel(source, "halve")
+    assert type(kernel).__name__ == "builtin_function_or_method"
+    want = (math.sin(0.5), 0.5)
+    assert kernel(1.0, 2.0) == want and kernel(1.0, b=2.0) == want and kernel(a=1.0, b=2.0) == want
+    assert kernel(1, 2.0) == want and kernel(np.float64(1.0), 2) == want
+    with pytest.raises(ZeroDivisionError) as error:
+        kernel(1.0, 0.0)
+    assert error.traceback[-1].path == "<halve traced>"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "python")
+    python = scalar_math._kernel(source, "halve")
+    assert python(1.0, b=2.0) == want and python.__code__.co_filename == "<halve traced>"
+
+
+def test_the_compiler_is_looked_up_again_on_another_path(tmp_path, monkeypatch) -> None:
+    # The look-up is cached by ($CC, $PATH): a PATH without gcc finds none, whatever came before.
+    monkeypatch.delenv("CC", raising=False)
+    if shutil.which("gcc") is None:
+        pytest.skip("the compiler is $CC alone")
+    assert scalar_c._compiler() is not None
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert scalar_c._compiler() is None
+    monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
+    assert scalar_c.scalar_choice() == "python"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    with pytest.raises(RuntimeError) as error:
+        scalar_c.scalar_choice()
+    assert str(error.value) == ("the C scalar kernels were asked for (KITE_ROS_SCALAR=c) but "
+                                "there is no C compiler (gcc, or $CC) or no Python.h: "
+                                "KITE_ROS_SCALAR=python")
+
+
+def test_sine_and_cosine_of_one_angle_call_libms_sin_and_cos(tmp_path, monkeypatch) -> None:
+    # Not glibc's sincos, which gcc would fuse them into (-fno-builtin-sin, -fno-builtin-cos):
+    # the sin and cos that Python's math calls.
+    monkeypatch.setenv("KITE_ROS_CACHE", str(tmp_path))
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    source = ("def kernel(a):\n    t0 = sin(a)\n    t1 = cos(a)\n    t2 = arctan2(t0, t1)\n"
+              "    return (t0, t1, t2,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None and kernel(0.5) == (math.sin(0.5), math.cos(0.5), 0.5)
+    (library,) = tmp_path.glob("kite_ros_scalar_*.so")
+    symbols = library.read_bytes()
+    assert b"sincos" not in symbols
+    assert b"\0sin\0" in symbols and b"\0cos\0" in symbols and b"\0atan2\0" in symbols
+    assert b"libm.so" in symbols  # linked against libm (-lm), not left to the process's
+
+
+def test_scalar_choice_names_the_kernels_an_empty_switch_is_auto(monkeypatch) -> None:
+    monkeypatch.delenv("KITE_ROS_KERNEL", raising=False)
+    monkeypatch.delenv("KITE_ROS_SCALAR", raising=False)
+    assert scalar_c.scalar_choice() == "c"  # a compiler is there (the module's skipif)
+    monkeypatch.setenv("KITE_ROS_SCALAR", "")
+    assert scalar_c.scalar_choice() == "c"
+    monkeypatch.setenv("KITE_ROS_KERNEL", "numpy")
+    assert scalar_c.scalar_choice() == "python"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    assert scalar_c.scalar_choice() == "c"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "python")
+    monkeypatch.delenv("KITE_ROS_KERNEL")
+    assert scalar_c.scalar_choice() == "python"
+
+
+def test_a_build_that_fails_says_why_and_leaves_no_file(tmp_path, monkeypatch) -> None:
+    # A compiler that fails: under auto the Python kernel, under c gcc's last line of stderr.
+    cc = tmp_path / "bin" / "cc"
+    cc.parent.mkdir()
+    cc.write_text("#!/bin/sh\necho 'cc: first' >&2\necho 'cc: no such target' >&2\nexit 3\n")
+    cc.chmod(0o755)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("KITE_ROS_CACHE", str(cache))
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    source = "def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n"
+    monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
+    assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None
+    monkeypatch.setattr(scalar_c, "_BINDERS", {})
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    with pytest.raises(RuntimeError) as error:
+        scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert str(error.value) == f"a C scalar kernel did not compile ({cc}): ['cc: no such target']"
+    assert list(cache.iterdir()) == []
+
+
+def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
+    # Only `name = expression` lines and a returned tuple: anything else keeps Python.
+    # (Two targets: the C of the first is Python's; a read of the second has no C.)
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+
+    def c_of(source: str) -> Any:
+        return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+
+    assert c_of("def kernel(a):\n    t0 = t1 = a * (0.5)\n    return (t0, t1,)\n") is None
+    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
+    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    t0 += a\n    return (t0,)\n") is None
+    assert c_of("def kernel(a):\n    t0, t1 = a, a\n    return (t0, t1,)\n") is None
+    kernel = c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
+    assert kernel is not None and kernel(3.0) == (1.5,)
+
+
+def test_inf_is_a_float_of_the_c(monkeypatch) -> None:
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = a if b else inf\n    t1 = -inf\n"
+              "    t2 = t1 if b else a\n    return (t0, t2,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None
+    assert kernel(2.0, 1.0) == (2.0, -math.inf) and kernel(2.0, 0.0) == (math.inf, 2.0)
+
+
+def test_a_bool_constant_is_a_bool_of_the_c(monkeypatch) -> None:
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = a > b\n    t1 = t0 if b else True\n"
+              "    return (t1, False,)\n")
+    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    assert kernel is not None
+    for a, b in ((1.0, 2.0), (3.0, 2.0), (1.0, 0.0)):
+        got = kernel(a, b)
+        assert got == scalar_math._python(source, "test")(a, b)
+        assert all(type(value) is bool for value in got)
+
+
+def test_each_functions_value_is_a_float_of_the_c(monkeypatch) -> None:
+    # Negated, in a conditional, under abs: each call's result is a float, as Python's.
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    source = ("def kernel(a, b):\n    t0 = sin(a)\n    t1 = -t0\n    t2 = cos(a)\n"
+              "    t3 = abs(t2)\n    t4 = sqrt(b)\n    t5 = t4 if a else t1\n"
+              "    t6 = arctan2(a, b)\n    t7 = -t6\n    t8 = abs(t7)\n    t9 = -t8\n"
+              "    return (t1, t3, t5, t9,)\n")
+    python = scalar_math._python(source, "test")
+    kernel = scalar_c.c_kernel(source, python)
+    assert kernel is not None
+    for a, b in ((0.5, 2.0), (0.0, 3.0), (-1.25, 0.5)):
+        assert kernel(a, b) == python(a, b)
+
+
+def test_calls_of_other_functions_keep_python(monkeypatch) -> None:
+    # copysign and isfinite (traced_namespace's) take two arguments and one, as arctan2 and
+    # abs do: they are not those.
+    monkeypatch.setenv("KITE_ROS_SCALAR", "c")
+    for call in ("copysign(a, b)", "isfinite(a)"):
+        source = f"def kernel(a, b):\n    t0 = {call}\n    return (t0,)\n"
+        assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None, call
