@@ -800,14 +800,14 @@ def test_the_batch_lqr_with_r_as_a_control_is_the_scalar_lqr():
     assert 0 < r_saturated < 8 * n
 
 
-def test_fly_batch_on_narrow_motor_ranges_reaches_the_stops_fly_on_reaches():
-    """δ in 50–60° and r in 0.98–1.02 m, the setpoint 2 m below the trim's: δ on its lower stop
-    and r on its upper one, as in fly_on."""
+def _narrow_pid_flight(r_range: tuple[float, float], above: float):
+    """A 1 s pid flight at 7 m/s, δ in 50–60° and r in ``r_range``, the setpoint ``above`` (m)
+    the 55° trim's: ``fly_batch`` on numpy must give ``fly_on``'s metrics; ``fly_on``'s flight."""
     params = KiteParams()
-    limits = ActuatorLimits((math.radians(50.0), math.radians(60.0)), (0.98, 1.02))
+    limits = ActuatorLimits((math.radians(50.0), math.radians(60.0)), r_range)
     delta0 = math.radians(55.0)
     trim = useful_equilibrium(params, delta0, 7.0)
-    held = params.l * math.sin(trim.gamma) - 2.0
+    held = params.l * math.sin(trim.gamma) + above
     x0 = np.array([trim.state]).T.copy()
     m = fly_batch(batch_kite([params]), params, "pid", limits, held, x0, delta0,
                   np.full((100, 1), 7.0), np.full((21, 1), 7.0), 1.0, kernel="numpy")
@@ -817,6 +817,13 @@ def test_fly_batch_on_narrow_motor_ranges_reaches_the_stops_fly_on_reaches():
     got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
     got["frozen"] = int(m.frozen[0])
     assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    return flight
+
+
+def test_fly_batch_on_narrow_motor_ranges_reaches_the_stops_fly_on_reaches():
+    """δ in 50–60° and r in 0.98–1.02 m, the setpoint 2 m below the trim's: δ on its lower stop
+    and r on its upper one, as in fly_on."""
+    flight = _narrow_pid_flight((0.98, 1.02), -2.0)
     assert flight.delta.min() == pytest.approx(math.radians(50.0), abs=1e-12)
     assert flight.r.max() == pytest.approx(1.02, abs=1e-12)
 
@@ -977,20 +984,7 @@ def test_the_first_control_instants_flags_read_its_own_wind():
 def test_fly_batch_on_a_narrow_reel_range_reaches_its_lower_stop_as_fly_on():
     """δ in 50–60°, r in 0.995–1.02 m, the setpoint 2 m above the trim's: δ goes to its upper
     stop and r to its lower one (the reel's range is the law's), as in fly_on."""
-    params = KiteParams()
-    limits = ActuatorLimits((math.radians(50.0), math.radians(60.0)), (0.995, 1.02))
-    delta0 = math.radians(55.0)
-    trim = useful_equilibrium(params, delta0, 7.0)
-    held = params.l * math.sin(trim.gamma) + 2.0
-    x0 = np.array([trim.state]).T.copy()
-    m = fly_batch(batch_kite([params]), params, "pid", limits, held, x0, delta0,
-                  np.full((100, 1), 7.0), np.full((21, 1), 7.0), 1.0, kernel="numpy")
-    flight = fly_on(params, params, "pid", 7.0, 1.0, setpoint=held, delta0=delta0,
-                    delta_range=limits.delta_range, r_range=limits.r_range, x0=x0[:, 0])
-    want = _flight_metrics(flight, 0.0)
-    got = {name: float(getattr(m, name)[0]) for name in want if name != "frozen"}
-    got["frozen"] = int(m.frozen[0])
-    assert got == pytest.approx(want, abs=1e-9, rel=1e-9, nan_ok=True)
+    flight = _narrow_pid_flight((0.995, 1.02), 2.0)
     assert flight.r.min() == 0.995 and np.count_nonzero(flight.r == 0.995) > 20
     assert flight.delta.max() == pytest.approx(math.radians(60.0), abs=1e-12)
 
