@@ -297,6 +297,7 @@ _BINDERS: dict[str, Callable[[bytes, Any], Any] | None] = {}
 def _build(source: str) -> Callable[[bytes, Any], Any]:
     """``source``'s module built (or found) under the kernel cache, loaded: its ``bind``."""
     from kite_ros.compiled import cache_dir
+    from kite_ros.simd import build_library
 
     compiler = _compiler()
     if compiler is None:
@@ -306,22 +307,10 @@ def _build(source: str) -> Callable[[bytes, Any], Any]:
                                        sys.version]).encode()).hexdigest()[:16]
     name = f"kite_ros_scalar_{digest}"
     source = source.replace("@NAME@", name)
-    folder = cache_dir()
-    path = folder / f"{name}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
-    if not path.exists():
-        # Each process builds from its own files and renames: workers starting together
-        # neither read a half-written source nor load a half-written library.
-        c_file = folder / f"{name}.{os.getpid()}.c"
-        c_file.write_text(source)
-        partial = folder / f"{name}.{os.getpid()}.tmp"
-        built = subprocess.run([compiler, *flags, str(c_file), "-o", str(partial), "-lm"],
-                               capture_output=True, text=True)
-        if built.returncode != 0:
-            c_file.unlink()
-            raise RuntimeError(f"a C scalar kernel did not compile ({compiler}): "
-                               f"{built.stderr.strip().splitlines()[-1:]}")
-        partial.replace(path)
-        c_file.replace(folder / f"{name}.c")  # kept beside the library, to read
+    stem = cache_dir() / name
+    path = stem.with_name(f"{name}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}")
+    build_library(compiler, flags, source, stem, path, RuntimeError,
+                  "a C scalar kernel did not compile")
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
     spec = importlib.util.spec_from_file_location(name, path, loader=loader)
     assert spec is not None

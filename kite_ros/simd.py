@@ -53,7 +53,7 @@ from kite_ros.compiled import (
     traced_namespace,
 )
 
-__all__ = ["advance", "c_compiler", "c_source", "simd_flags"]
+__all__ = ["advance", "build_library", "c_compiler", "c_source", "simd_flags"]
 
 #: The traced calls in C: libm's (vectorised by libmvec), and numpy's NaN-propagating min/max.
 _CALLS = {"np.sin": "sin", "np.cos": "cos", "np.arctan2": "atan2", "np.sqrt": "sqrt",
@@ -222,6 +222,29 @@ def simd_flags() -> list[str]:
     return flags
 
 
+def build_library(compiler: str, flags: Sequence[str], source: str, stem: Path, path: Path,
+                  error: type[Exception], failure: str) -> None:
+    """Build the C ``source`` into the shared library ``path``, unless it is there already.
+
+    The source goes to ``stem.<pid>.c`` and the library to ``stem.<pid>.tmp``, renamed to
+    ``path`` when built (the source to ``stem.c``, kept to read): processes building at once
+    neither read a half-written source nor load a half-written library. A failed build
+    raises ``error("<failure> (<compiler>): <gcc's last stderr line>")``.
+    """
+    if path.exists():
+        return
+    c_file = stem.with_name(f"{stem.name}.{os.getpid()}.c")
+    c_file.write_text(source)
+    partial = stem.with_name(f"{stem.name}.{os.getpid()}.tmp")
+    built = subprocess.run([compiler, *flags, str(c_file), "-o", str(partial), "-lm"],
+                           capture_output=True, text=True)
+    if built.returncode != 0:
+        c_file.unlink()
+        raise error(f"{failure} ({compiler}): {built.stderr.strip().splitlines()[-1:]}")
+    partial.replace(path)
+    c_file.replace(stem.with_name(f"{stem.name}.c"))
+
+
 @functools.lru_cache(maxsize=8)
 def _library(source: str) -> ctypes.CDLL:
     compiler = c_compiler()
@@ -232,21 +255,10 @@ def _library(source: str) -> ctypes.CDLL:
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout
     digest = hashlib.sha256("\n".join([source, *flags, version]).encode()).hexdigest()[:16]
     folder = cache_dir()
-    path = folder / f"kite_ros_simd_{digest}.so"
-    if not path.exists():
-        # Each process builds from its own files and renames: workers starting together
-        # neither read a half-written source nor load a half-written library.
-        c_file = folder / f"kite_ros_simd_{digest}.{os.getpid()}.c"
-        c_file.write_text(source)
-        partial = path.with_suffix(f".{os.getpid()}.tmp")
-        built = subprocess.run([compiler, *flags, str(c_file), "-o", str(partial), "-lm"],
-                               capture_output=True, text=True)
-        if built.returncode != 0:
-            c_file.unlink()
-            raise CompileError(f"the SIMD kernel did not compile ({compiler}): "
-                               f"{built.stderr.strip().splitlines()[-1:]}")
-        partial.replace(path)
-        c_file.replace(path.with_suffix(".c"))  # kept beside the library, to read
+    stem = folder / f"kite_ros_simd_{digest}"
+    path = stem.with_suffix(".so")
+    build_library(compiler, flags, source, stem, path, CompileError,
+                  "the SIMD kernel did not compile")
     library = ctypes.CDLL(str(path))
     library.advance.restype = None
     library.advance.argtypes = [ctypes.c_size_t, *[ctypes.c_void_p] * 4, ctypes.c_size_t,
