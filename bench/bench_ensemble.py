@@ -93,12 +93,17 @@ def _warm(spec) -> None:
         run_task(spec, law, range(min(64, spec.runs)))
 
 
+def _kite_steps(rows) -> int:
+    """The 10 ms physics steps a task's rows flew (a failed run has no finite duration)."""
+    return sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
+
+
 def _task_rates(spec, size: int) -> tuple[float, float]:
     """(kite-steps per wall second, per CPU second) of one ``pid`` task of ``size`` runs."""
     wall, cpu = time.perf_counter(), time.process_time()
     rows = run_task(spec, "pid", range(size))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    steps = sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
+    steps = _kite_steps(rows)
     return steps / wall, steps / cpu
 
 
@@ -115,8 +120,7 @@ def _breakdown(spec, size: int) -> str:
     else would fly that many kite-steps per CPU second.
     """
     profile = cProfile.Profile()
-    rows = profile.runcall(run_task, spec, "pid", range(size))
-    steps = sum(round(r["duration"] / 0.01) for r in rows if math.isfinite(r["duration"]))
+    steps = _kite_steps(profile.runcall(run_task, spec, "pid", range(size)))
     stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
     total = sum(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "run_task")
     parts = []
