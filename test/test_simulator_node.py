@@ -24,7 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from kite_ros.bringup import cpu_seconds
 from kite_ros.lockstep import LOCKSTEP_MATCH_WAIT_S
-from kite_ros.model import KiteParams, kite_pose, useful_equilibrium
+from kite_ros.model import Bridle, KiteParams, kite_pose, line_tension, useful_equilibrium
 from kite_ros.model.pose import line_anchor_point
 from kite_ros.nodes.common import EXIT_BAD_PARAMETER, topic_qos
 
@@ -118,7 +118,12 @@ def test_wall_clock_publishes_the_equilibrium_on_every_topic(launch, probe):
     assert inboxes["line_angle"].messages[-1].data == pytest.approx(EQ.gamma, abs=1e-12)
     assert inboxes["bridle_angle"].messages[-1].data == pytest.approx(math.radians(55))
     assert inboxes["angle_of_attack"].messages[-1].data == pytest.approx(EQ.theta, abs=1e-9)
-    assert 0 < inboxes["line_tension"].messages[-1].data < 10.0
+    # The published tension is the model's at the equilibrium (2.3095 N) to the 1e-9 the state
+    # is held to, not merely inside a 0–10 N band; its terms of a moving bridle (2ṙφ̇ + rφ̈, zero
+    # here) are checked against the sympy derivation in test_dynamics_derivation.py.
+    at_rest = Bridle(math.radians(55), KITE.r, 0.0, 0.0, 0.0, 0.0)
+    assert inboxes["line_tension"].messages[-1].data == pytest.approx(
+        float(line_tension(KITE, tuple(EQ.state), at_rest, 7.0)), abs=1e-9)
     joints = inboxes["joint_states"].messages[-1]
     assert inboxes["bridle_length"].messages[-1].data == KITE.r
     assert list(joints.name) == ["line_angle", "pitch", "bridle_angle", "bridle_length",
