@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -335,15 +334,25 @@ def test_the_kernel_asked_for_flies_every_task(monkeypatch):
     assert 0.0 < max(gaps) <= 1e-9
 
 
-def test_cli_kernel_errors_are_one_line(tmp_path):
-    """A kernel this machine cannot have, or no kernel at all by that name: one line, exit 2."""
+def test_cli_kernel_errors_are_one_line(tmp_path, monkeypatch, capfd):
+    """A kernel this machine cannot have, or no kernel at all by that name: one line, exit 2.
+
+    Through the command's ``main`` in this process (the messages and the status are what is
+    checked); a real ``kite-analyze`` process is :func:`test_cli_invalid_spec_is_one_line`'s,
+    which takes the same path out (``EnsembleError``, one line, exit 2) after the spec.
+    """
+    from kite_ros.analysis.cli import main
+
     for extra, environment, says in (
             (["--kernel", "simd"], {"CC": str(tmp_path / "no-such-cc")}, "no C compiler"),
             ([], {"KITE_ROS_KERNEL": "fastest"}, "KITE_ROS_KERNEL must be one of")):
-        done = subprocess.run([sys.executable, "-m", "kite_ros.analysis.cli", "ensemble",
-                               "--spec", str(SMOKE), "--out", str(tmp_path / "out"), *extra],
-                              capture_output=True, text=True, timeout=120,
-                              env={**os.environ, **environment})
-        assert done.returncode == 2, done.stderr
-        lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and says in lines[0], done.stderr
+        with monkeypatch.context() as patch:
+            for name, value in environment.items():
+                patch.setenv(name, value)
+            status = main(["ensemble", "--spec", str(SMOKE), "--out", str(tmp_path / "out"),
+                           *extra])
+        out, err = capfd.readouterr()
+        assert status == 2, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and says in lines[0], err
+        assert not out and not (tmp_path / "out").exists()
