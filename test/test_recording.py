@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import math
 import os
 import shutil
@@ -334,9 +336,23 @@ def test_storage_is_picked_from_the_table(bag_path, tmp_path, monkeypatch):
         assert reader.storage_identifier == "mcap_copy" and reader.message_count == 10
 
 
-def _run_cli(*args):
+def _run_process(*args):
+    """``kite-bag`` in its own process, as a user runs it."""
     return subprocess.run([sys.executable, "-m", "kite_ros.recording.cli", *map(str, args)],
                           capture_output=True, text=True, timeout=60)
+
+
+def _run_cli(*args):
+    """``kite-bag``'s ``main`` in this process: its status and what it printed, as a process's.
+
+    What the tests check is the status and the text. A real process (:func:`_run_process`,
+    in ``test_cli_info`` and once for an error) costs 0.15-0.2 s of CPU in imports alone; an
+    exception escaping ``main`` (a traceback) fails the test here as it would there.
+    """
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        status = kite_bag([str(arg) for arg in args])
+    return subprocess.CompletedProcess(args, status, out.getvalue(), err.getvalue())
 
 
 def _assert_one_line_error(result, pattern):
@@ -349,7 +365,7 @@ def _assert_one_line_error(result, pattern):
 
 def test_cli_info(bag_path):
     path, written = bag_path
-    result = _run_cli("info", path)
+    result = _run_process("info", path)
     assert result.returncode == 0, result.stderr
     assert f"Messages:          {len(written)}" in result.stdout
     assert "Topic: /kite/pose" in result.stdout and "Count: 300" in result.stdout
@@ -363,7 +379,7 @@ def test_missing_metadata_and_corruption_are_clear_errors(bag_path, tmp_path):
     with pytest.raises(BagError, match=r"no metadata\.yaml"):
         BagReader(bare)
     _assert_one_line_error(_run_cli("info", bare), "no metadata.yaml")
-    _assert_one_line_error(_run_cli("info", tmp_path / "nowhere"), "no such bag")
+    _assert_one_line_error(_run_process("info", tmp_path / "nowhere"), "no such bag")
 
     broken = tmp_path / "broken"
     shutil.copytree(path, broken)
