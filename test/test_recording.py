@@ -7,6 +7,7 @@ import dataclasses
 import io
 import math
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -462,27 +463,33 @@ def test_truncated_file_recovers_every_complete_chunk(bag_path, tmp_path):
             assert recovered.message_count == len(expected)
 
 
+# The messages are serialized here and handed over in a pickle: the child imports only the
+# writer (rclpy and std_msgs cost another process 0.2 s of CPU to import).
 CHILD = textwrap.dedent("""
-    import os, signal, sys
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import Float64
+    import os, pickle, signal, sys
     from kite_ros.recording import BagWriter
+    with open(sys.argv[2], "rb") as stream:
+        values, lost = pickle.load(stream)
     bag = BagWriter(sys.argv[1], chunk_size=1 << 20)
     bag.add_topic("/x", "std_msgs/msg/Float64")
-    for i in range(int(sys.argv[2])):
-        bag.write("/x", serialize_message(Float64(data=float(i))), 1000 + i, 0)
+    for i, data in enumerate(values):
+        bag.write("/x", data, 1000 + i, 0)
         if i % 2000 == 1999:
             bag.flush()
     bag.flush()
     for i in range(5):  # in the open chunk when the process dies: lost
-        bag.write("/x", serialize_message(Float64(data=-1.0)), 10**9 + i, 0)
+        bag.write("/x", lost, 10**9 + i, 0)
     os.kill(os.getpid(), signal.SIGKILL)
 """)
 
 
 def test_sigkilled_writer_is_recovered(tmp_path):
     bag = tmp_path / "killed"
-    child = subprocess.run([sys.executable, "-c", CHILD, str(bag), "5000"], timeout=60)
+    messages = tmp_path / "messages.pickle"
+    messages.write_bytes(pickle.dumps(
+        ([serialize_message(Float64(data=float(i))) for i in range(5000)],
+         serialize_message(Float64(data=-1.0)))))
+    child = subprocess.run([sys.executable, "-c", CHILD, str(bag), str(messages)], timeout=60)
     assert child.returncode == -signal.SIGKILL
     assert not (bag / "metadata.yaml").exists()
     assert kite_bag(["recover", str(bag)]) == 0
