@@ -21,7 +21,7 @@ import yaml
 
 from kite_ros.recording.errors import BagError, StorageWriteError
 from kite_ros.recording.protocol import TopicMetadata
-from kite_ros.recording.qos import QosProfiles
+from kite_ros.recording.qos import QosProfiles, safe_load
 
 METADATA_FILENAME = "metadata.yaml"
 METADATA_VERSION = 9
@@ -129,7 +129,7 @@ class BagMetadata:
             raise BagError(f"{directory}: no {METADATA_FILENAME} (not a bag, or cut short: "
                            f"try 'kite-bag recover {directory}')")
         try:
-            document = yaml.safe_load(path.read_text(encoding="utf-8"))
+            document = safe_load(path.read_text(encoding="utf-8"))
         except yaml.MarkedYAMLError as exc:
             line = exc.problem_mark.line + 1 if exc.problem_mark else "?"
             raise BagError(f"{path}: not valid YAML (line {line}: {exc.problem})") from None
