@@ -81,6 +81,7 @@ from kite_ros.model import (
     state_derivative,
 )
 from kite_ros.model.casadi_math import CASADI
+from kite_ros.model.memo import memoized
 
 __all__ = ["Nmpc", "NmpcCommand", "NmpcParams"]
 
@@ -158,6 +159,94 @@ def _compiled(functions: list[casadi.Function], name: str) -> list[casadi.Functi
                          "interpreted instead (slower)", error, detail.decode(errors="replace"))
             return functions
     return [casadi.external(function.name(), str(library)) for function in functions]
+
+
+def _servo_accelerations(servos: tuple[tuple[ServoParams, tuple[float, float]], ...],
+                         zz: Any, uu: Any) -> list[Any]:
+    """Each servo's acceleration (second-order response to its command ``uu[i]``)."""
+    return [servo.natural_frequency ** 2 * (uu[i] - zz[4 + 2 * i])
+            - 2.0 * servo.damping * servo.natural_frequency * zz[5 + 2 * i]
+            for i, (servo, _) in enumerate(servos)]
+
+
+def _bridle_of(moves_r: bool, l_command: int | None, zz: Any, acc: list[Any],
+               r_fixed: Any) -> Bridle:
+    """The bridle (and line) of the prediction's state ``zz`` with servo accelerations ``acc``."""
+    if moves_r:
+        bridle = Bridle(zz[4], zz[6], zz[5], acc[0], zz[7], acc[1])
+    else:
+        bridle = Bridle(zz[4], r_fixed, zz[5], acc[0])
+    if l_command is not None:
+        i = l_command
+        bridle = bridle._replace(l=zz[4 + 2 * i], l_rate=zz[5 + 2 * i], l_accel=acc[i])
+    return bridle
+
+
+@memoized(maxsize=32)  # ~2.3 MB a model with the winch; the pure suite builds 22
+def _prediction_model(params: KiteParams,
+                      servos: tuple[tuple[ServoParams, tuple[float, float]], ...],
+                      moves_r: bool, l_command: int | None, period: float, substeps: int,
+                      tail_periods: int,
+                      ) -> tuple[casadi.Function, casadi.Function | None,
+                                 tuple[casadi.Function, ...]]:
+    """The prediction model of :class:`Nmpc`: its RK4 step over a control period, the tail's.
+
+    Returns the step (z, u, W0, r) → z, the tail's step over ``tail_periods`` periods (``None``
+    for 0) and, per kind (the period's, then the tail's), the linearised step (the end, ∂/∂z,
+    ∂/∂u), its curvature (the Hessian in (z, u) of λᵀ F, F the step: the second-order term of
+    the dynamics) and the step alone. It depends on the kite, the servos and the transcription
+    alone, not on the weights: laws that differ in those share it (memoized; CasADi functions
+    are immutable), which the symbolic Hessians made ~40 % of a law's construction.
+    """
+    nu = len(servos)
+    nz = 4 + 2 * nu
+    z = casadi.SX.sym("z", nz)
+    u = casadi.SX.sym("u", nu)
+    wind = casadi.SX.sym("wind")
+    r_fixed = casadi.SX.sym("r_fixed")
+
+    def rhs(zz: Any, uu: Any) -> Any:
+        acc = _servo_accelerations(servos, zz, uu)
+        kite = state_derivative(params, [zz[i] for i in range(4)],
+                                _bridle_of(moves_r, l_command, zz, acc, r_fixed), wind, CASADI)
+        servo_rates = []
+        for i in range(nu):
+            servo_rates += [zz[5 + 2 * i], acc[i]]
+        return casadi.vertcat(*kite, *servo_rates)
+
+    h = period / substeps
+    zk = z
+    for _ in range(substeps):
+        k1 = rhs(zk, u)
+        k2 = rhs(zk + 0.5 * h * k1, u)
+        k3 = rhs(zk + 0.5 * h * k2, u)
+        k4 = rhs(zk + h * k3, u)
+        zk = zk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    step = casadi.Function("step", [z, u, wind, r_fixed], [zk])
+    linearised = casadi.Function("linearised", [z, u, wind, r_fixed],
+                                 [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
+    steps = [(zk, linearised)]
+    tail = None
+    if tail_periods:
+        tail_end = z
+        for _ in range(tail_periods):
+            tail_end = step(tail_end, u, wind, r_fixed)
+        tail = casadi.Function("tail_step", [z, u, wind, r_fixed], [tail_end])
+        steps.append((tail_end, casadi.Function(
+            "tail_linearised", [z, u, wind, r_fixed],
+            [tail_end, casadi.jacobian(tail_end, z), casadi.jacobian(tail_end, u)])))
+    adjoint = casadi.SX.sym("adjoint", nz)
+    zu = casadi.vertcat(z, u)
+    functions: list[casadi.Function] = []
+    for i, (end, step_linearised) in enumerate(steps):
+        prefix = "" if i == 0 else "tail_"
+        step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
+        weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
+        functions += [step_linearised, casadi.Function(
+            f"{prefix}curvature", [zu, wind, r_fixed, adjoint],
+            [casadi.hessian(weighted, zu)[0]]),
+            casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
+    return step, tail, tuple(functions)
 
 
 @dataclass(frozen=True)
@@ -495,55 +584,22 @@ class Nmpc:
         self._nz, self._nu = nz, nu
         n = self.intervals
         stride = nz + nu
+        servo_tuple = tuple(servos)
+        self._step, tail, dynamics = _prediction_model(
+            self.params, servo_tuple, self.moves_r, self._l_command, self.period, s.substeps,
+            self._tail_periods if s.tail_intervals else 0)
+        if tail is not None:
+            self._tail = tail
         z = casadi.SX.sym("z", nz)
         u = casadi.SX.sym("u", nu)
         wind = casadi.SX.sym("wind")
         r_fixed = casadi.SX.sym("r_fixed")
 
         def accelerations(zz: Any, uu: Any) -> list[Any]:
-            return [servo.natural_frequency ** 2 * (uu[i] - zz[4 + 2 * i])
-                    - 2.0 * servo.damping * servo.natural_frequency * zz[5 + 2 * i]
-                    for i, (servo, _) in enumerate(servos)]
+            return _servo_accelerations(servo_tuple, zz, uu)
 
         def bridle_of(zz: Any, acc: list[Any]) -> Bridle:
-            if self.moves_r:
-                bridle = Bridle(zz[4], zz[6], zz[5], acc[0], zz[7], acc[1])
-            else:
-                bridle = Bridle(zz[4], r_fixed, zz[5], acc[0])
-            if self._l_command is not None:
-                i = self._l_command
-                bridle = bridle._replace(l=zz[4 + 2 * i], l_rate=zz[5 + 2 * i], l_accel=acc[i])
-            return bridle
-
-        def rhs(zz: Any, uu: Any) -> Any:
-            acc = accelerations(zz, uu)
-            kite = state_derivative(self.params, [zz[i] for i in range(4)], bridle_of(zz, acc),
-                                    wind, CASADI)
-            servo_rates = []
-            for i in range(nu):
-                servo_rates += [zz[5 + 2 * i], acc[i]]
-            return casadi.vertcat(*kite, *servo_rates)
-
-        h = self.period / s.substeps
-        zk = z
-        for _ in range(s.substeps):
-            k1 = rhs(zk, u)
-            k2 = rhs(zk + 0.5 * h * k1, u)
-            k3 = rhs(zk + 0.5 * h * k2, u)
-            k4 = rhs(zk + h * k3, u)
-            zk = zk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self._step = casadi.Function("step", [z, u, wind, r_fixed], [zk])
-        linearised = casadi.Function("linearised", [z, u, wind, r_fixed],
-                                     [zk, casadi.jacobian(zk, z), casadi.jacobian(zk, u)])
-        steps = [(zk, linearised)]
-        if s.tail_intervals:
-            tail_end = z
-            for _ in range(self._tail_periods):
-                tail_end = self._step(tail_end, u, wind, r_fixed)
-            self._tail = casadi.Function("tail_step", [z, u, wind, r_fixed], [tail_end])
-            steps.append((tail_end, casadi.Function(
-                "tail_linearised", [z, u, wind, r_fixed],
-                [tail_end, casadi.jacobian(tail_end, z), casadi.jacobian(tail_end, u)])))
+            return _bridle_of(self.moves_r, self._l_command, zz, acc, r_fixed)
 
         # The plan w = (z_0, u_0, z_1, u_1, ..., z_N), the cost's parameters p.
         w = casadi.SX.sym("w", n * stride + nz)
@@ -629,19 +685,8 @@ class Nmpc:
         rest_hessian, rest_gradient = casadi.hessian(rest_value, w)
         rest = casadi.Function("moves", [w, p], [rest_value, rest_gradient, rest_hessian])
         rest_only = casadi.Function("moves_value", [w, p], [rest_value])
-        # The second-order term of the dynamics: the Hessian of λᵀ F(z, u), F the RK4 step
-        # (and the tail's step).
-        adjoint = casadi.SX.sym("adjoint", nz)
         # The line search needs only the cost: the rollout by the steps alone and the cost.
-        functions = [stage, stage_only, rest, rest_only]
-        for i, (end, step_linearised) in enumerate(steps):
-            prefix = "" if i == 0 else "tail_"
-            step_zu = casadi.Function("s", [zu, wind, r_fixed], [casadi.vertcat(end)])
-            weighted = casadi.dot(adjoint, step_zu(zu, wind, r_fixed))
-            functions += [step_linearised, casadi.Function(
-                f"{prefix}curvature", [zu, wind, r_fixed, adjoint],
-                [casadi.hessian(weighted, zu)[0]]),
-                casadi.Function(f"{prefix}step_only", [z, u, wind, r_fixed], [end])]
+        functions = [stage, stage_only, rest, rest_only, *dynamics]
         if s.compiled:
             # The cost and the dynamics in files of their own: laws that differ only in their
             # weights, margins or horizon share the dynamics, whose curvature is the larger part
@@ -650,7 +695,7 @@ class Nmpc:
                          + _compiled(functions[4:], f"kite_nmpc_dynamics_{nz}"))
         residual_function, value_function = self._horizon_cost(functions[:4], p.numel())
         # (linearised step, curvature, step) of the control period, then of the tail.
-        kinds = [functions[4 + 3 * i:7 + 3 * i] for i in range(len(steps))]
+        kinds = [functions[4 + 3 * i:7 + 3 * i] for i in range(len(dynamics) // 3)]
         linearised = kinds[0][0]
         self._node_linearised = linearised
         # The servo models are linear: their accelerations are a constant matrix times the plan.
