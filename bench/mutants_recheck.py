@@ -1,4 +1,4 @@
-"""Re-check mutmut 3.8.1's mutants one by one against named tests (README, "Mutation testing").
+"""Re-check mutmut 3.8.1's mutants one by one against named tests (docs/mutation-testing.md).
 
 Run from a mutmut state directory (``mutants/recording``, …: the copy ``make mutate-*`` makes):
 

@@ -353,11 +353,12 @@ class _LastStageBlowsUp:
 
 
 def test_a_step_whose_line_rate_alone_overflows_freezes_the_flight():
-    # Γ̇ non-finite with Γ, θ and θ̇ finite: no physical kite found gives it (the README's
-    # batch.py rows), so an aerodynamic model makes it at RK4's last stage, whose Γ̈ feeds Γ̇
-    # alone. With ψ = δ − θ − Γ at 90°, M⁻¹'s off-diagonal l·r·cos ψ is below r² + r_g²: a b_Γ
-    # of 1.77e308 (the normal force's Q_Γ) overflows (r² + r_g²)·b_Γ, hence Γ̈, but not
-    # l·r·cos ψ·b_Γ; the centre of pressure on the bridle point (Q_θ = 0) keeps θ̈ finite.
+    # Γ̇ non-finite with Γ, θ and θ̇ finite: no physical kite found gives it (the batch.py rows
+    # of docs/mutation-testing.md), so an aerodynamic model makes it at RK4's last stage, whose
+    # Γ̈ feeds Γ̇ alone. With ψ = δ − θ − Γ at 90°, M⁻¹'s off-diagonal l·r·cos ψ is below
+    # r² + r_g²: a b_Γ of 1.77e308 (the normal force's Q_Γ) overflows (r² + r_g²)·b_Γ, hence
+    # Γ̈, but not l·r·cos ψ·b_Γ; the centre of pressure on the bridle point (Q_θ = 0) keeps θ̈
+    # finite.
     base = KiteParams()
     delta, gamma, dt, wind = math.radians(60.0), 1.0, 0.01, 7.0
     x = (gamma, 0.0, delta - gamma - math.pi / 2, 0.0)

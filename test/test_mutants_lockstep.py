@@ -1,4 +1,4 @@
-"""kite_ros.lockstep against the survivors of its mutation run (README, "Mutation testing").
+"""kite_ros.lockstep against the survivors of its mutation run (docs/mutation-testing.md).
 
 Pure and fast: the exact messages, the bounds taken or refused, the buffer's values kept with
 their stamps, the Pacer's plans period by period.

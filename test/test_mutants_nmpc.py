@@ -1,4 +1,4 @@
-"""kite_ros.control.nmpc against the survivors of its mutation run (README, "Mutation testing").
+"""kite_ros.control.nmpc against the survivors of its mutation run (docs/mutation-testing.md).
 
 Pure and fast: the helpers against their formulas, the compiled model's cache, the law's small
 pieces on a law built without a compiler; the prediction step, the cost, its derivatives and
