@@ -556,27 +556,34 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     metrics = np.zeros((len(METRIC_ROWS), n))
     metrics[_M["alive"]] = 1.0
     size = int(lags.max()) + 1
-    history = np.empty((size, len(BatchMeasurement._fields), n))
-    columns = np.arange(n)
-    gamma, gamma_rate, theta, theta_rate = state[:4]
+    fields_count = len(BatchMeasurement._fields)
+    history = np.empty((size, fields_count, n))
+    # Where field f of kite j lies in a slot of the history, flattened: a delayed reading is
+    # one gather from the flat history, (late mod size) slots on.
+    offsets = np.arange(fields_count)[:, None] * n + np.arange(n)
+    history_flat = history.reshape(-1)
 
-    def true_reading(k: int, noise_row: int) -> np.ndarray:
-        return np.stack([wind_control[k] + noise[noise_row], gamma, gamma_rate, theta,
-                         theta_rate, state[_S["delta"]], state[_S["r"]],
-                         plant.l * np.sin(gamma), state[_S["delta_rate"]],
-                         state[_S["r_rate"]]])
+    def true_reading(k: int, noise_row: int, into: np.ndarray) -> np.ndarray:
+        np.add(wind_control[k], noise[noise_row], out=into[0])
+        into[1:5] = state[_S["gamma"]:_S["theta_rate"] + 1]
+        into[5], into[6] = state[_S["delta"]], state[_S["r"]]
+        np.multiply(plant.l, np.sin(state[_S["gamma"]]), out=into[7])
+        into[8], into[9] = state[_S["delta_rate"]], state[_S["r_rate"]]
+        return into
 
     def reading(k: int) -> BatchMeasurement:
-        history[k % size] = true_reading(k, k + 1)
+        true_reading(k, k + 1, history[k % size])
         late = k - lags
-        chosen = np.where(late >= 0, history[late % size, :, columns].T, first_reading)
+        chosen = history_flat[(late % size) * (fields_count * n) + offsets]
+        if k < size - 1:  # some readings still from before the first: the reset's
+            chosen = np.where(late >= 0, chosen, first_reading)
         return BatchMeasurement(*chosen)
 
     first = math.ceil(settle / dt - 1e-9)
     law_errors = np.zeros(n, dtype=int)
     failing = np.zeros(n, dtype=bool)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        first_reading = true_reading(0, 0)
+        first_reading = true_reading(0, 0, np.empty((fields_count, n)))
         controller.reset(BatchMeasurement(*first_reading))
         tables = controller.tables
         assert tables is not None
