@@ -238,10 +238,13 @@ class _Tables:
         self._begins = np.searchsorted(self.group[self._answering][self._order],
                                        np.arange(count))
 
-    def _grow(self, wind: np.ndarray, group: np.ndarray, columns: int, every: bool) -> None:
+    def _grow(self, wind: np.ndarray, group: np.ndarray, columns: int, every: bool
+              ) -> np.ndarray:
         """Build the rows ``WindTable.at`` would build for each group's winds; copy them in.
 
         ``every``: ``wind`` is that of every kite with a table (else of those in ``group``).
+        Returns each wind's grid interval (the index of the grid wind at or below it; -1
+        below the grid).
         """
         grid = WIND_GRID.size
         if self._rows.shape[1] != columns:
@@ -271,6 +274,7 @@ class _Tables:
                 for k in range(table.first, table.last + 1):
                     self._rows[g * grid + k] = table._rows[k]
                 self._first[g], self._last[g] = table.first, table.last
+        return i
 
     def at(self, wind: np.ndarray, columns: int) -> tuple[Scheduled, np.ndarray]:
         """The schedules at ``wind`` (``GainSchedule.at`` on N kites), and where they answer.
@@ -282,22 +286,24 @@ class _Tables:
         """
         valid = np.isfinite(wind) & ~self.failed
         answering = np.flatnonzero(valid)
-        rows = np.zeros((wind.size, columns))
-        slopes = np.zeros((wind.size, columns))
-        off = np.zeros(wind.size, dtype=bool)
         if answering.size:
-            w, g = wind[answering], self.group[answering]
-            self._grow(w, g, columns, answering.size == self._answering.size)
+            every = answering.size == wind.size
+            w, g = (wind, self.group) if every else (wind[answering], self.group[answering])
+            i = self._grow(w, g, columns, answering.size == self._answering.size)
             first, last = self._first[g], self._last[g]
             lo, hi = WIND_GRID[first], WIND_GRID[last]
             outside = (w < lo) | (w > hi)
             single = first == last
-            # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope.
+            # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope. The
+            # clamped wind's interval is the wind's own held to the rows' (w is finite).
             clamped = np.minimum(np.maximum(w, lo), hi)
-            i = np.minimum(np.maximum(np.searchsorted(WIND_GRID, clamped, side="right") - 1,
-                                      first), last - 1)
-            i = np.where(single, first, i)
-            above_i = np.where(single, first, i + 1)
+            i = np.minimum(np.maximum(i, first), last - 1)
+            some_single = bool(single.any())
+            if some_single:
+                i = np.where(single, first, i)
+                above_i = np.where(single, first, i + 1)
+            else:
+                above_i = i + 1
             base = g * WIND_GRID.size
             below, above = self._rows[base + i], self._rows[base + above_i]
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -305,9 +311,14 @@ class _Tables:
                 s = ((clamped - WIND_GRID[i]) / width)[:, None]
                 row = (1.0 - s) * below + s * above
                 slope = np.where(outside[:, None], 0.0, (above - below) / width[:, None])
-            row[single], slope[single] = below[single], 0.0
-            if answering.size == wind.size:
+            if some_single:
+                row[single], slope[single] = below[single], 0.0
+            if every:
                 return Scheduled.of(row, slope, outside), valid
+        rows = np.zeros((wind.size, columns))
+        slopes = np.zeros((wind.size, columns))
+        off = np.zeros(wind.size, dtype=bool)
+        if answering.size:
             rows[answering], slopes[answering], off[answering] = row, slope, outside
         return Scheduled.of(rows, slopes, off), valid
 
