@@ -110,7 +110,7 @@ def _task_rates(spec, size: int) -> tuple[float, float]:
 #: Where a task's time goes: (label, functions whose cumulative time it is).
 _PARTS = (("law updates (numpy)", ("update",)),
           ("physics steps", ("_physics_numpy", "compiled")),
-          ("wind sampling (turbulence FFT)", ("on_grid",)))
+          ("wind sampling (turbulence FFT)", ("on_grids",)))
 
 
 def _breakdown(spec, size: int) -> str:

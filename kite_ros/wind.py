@@ -20,7 +20,7 @@ import csv
 import functools
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from types import SimpleNamespace
@@ -441,13 +441,7 @@ class Turbulence(WindProfile):
         points instead of one of the period. ``duration`` must be a whole number of ``step``s
         with every component below the grid's Nyquist frequency, else ``ValueError``.
         """
-        size = round(self.duration / step)
-        if size < 1 or abs(size * step - self.duration) > 1e-9 * self.duration:
-            raise ValueError(f"duration ({self.duration:g} s) must be a whole number of "
-                             f"steps ({step:g} s)")
-        count = self._frequencies.size
-        if 2 * count >= size:
-            raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
+        size, count = self._grid(step)
         coefficients = self._amplitudes * np.exp(1j * self._phases)
         if 4 * (samples + count) < size:
             return self.mean + _chirp_sum(coefficients, size, samples)
@@ -457,6 +451,42 @@ class Turbulence(WindProfile):
         # the real transform, a quarter of the complex one's time.
         gust = np.fft.irfft(spectrum, n=size) * (0.5 * size)
         return self.mean + gust[np.arange(samples) % size]
+
+    @staticmethod
+    def on_grids(turbulences: Sequence[Turbulence], step: float, samples: int
+                 ) -> NDArray[np.float64]:
+        """Each turbulence's :meth:`on_grid` (``step`` s, ``samples``), one row each (m/s).
+
+        The same values; the chirp z-transforms of turbulences with the same period and
+        components run as one FFT of their rows (numpy's per-row transforms: bit for bit
+        those of one row), which saves the calls' overhead in an ensemble's task.
+        """
+        out = np.empty((len(turbulences), samples))
+        chirped: dict[tuple[int, int], list[int]] = {}
+        for j, turbulence in enumerate(turbulences):
+            size, count = turbulence._grid(step)
+            if 4 * (samples + count) < size:
+                chirped.setdefault((size, count), []).append(j)
+            else:
+                out[j] = turbulence.on_grid(step, samples)
+        for (size, _), rows in chirped.items():
+            coefficients = np.array([turbulences[j]._amplitudes
+                                     * np.exp(1j * turbulences[j]._phases) for j in rows])
+            sums = _chirp_sum(coefficients, size, samples)
+            for j, row in zip(rows, sums):
+                out[j] = turbulences[j].mean + row
+        return out
+
+    def _grid(self, step: float) -> tuple[int, int]:
+        """(samples of the period, components) of :meth:`on_grid` at ``step``; or ValueError."""
+        size = round(self.duration / step)
+        if size < 1 or abs(size * step - self.duration) > 1e-9 * self.duration:
+            raise ValueError(f"duration ({self.duration:g} s) must be a whole number of "
+                             f"steps ({step:g} s)")
+        count = self._frequencies.size
+        if 2 * count >= size:
+            raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
+        return size, count
 
     def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         # Reduced to one period first: exact periodicity, and cos(ω t) keeps its precision at
@@ -477,13 +507,18 @@ def _chirp_sum(coefficients: NDArray[np.complex128], size: int, samples: int
 
     k j = (k² + j² − (j − k)²)/2 makes the sum a convolution of c_k V^{k²} with V^{−m²},
     V = e^{iπ/size}, by FFT; each phase m² is reduced modulo 2·size in integers first, so
-    the chirp keeps the precision of a phase below 2π.
+    the chirp keeps the precision of a phase below 2π. ``coefficients`` (K,) or (M, K):
+    each row's sum, (samples,) or (M, samples).
     """
-    count = coefficients.size
+    count = coefficients.shape[-1]
     inward, kernel, outward = _chirp(size, samples, count)
-    weighted = np.zeros(kernel.size, dtype=complex)
-    weighted[1:count + 1] = coefficients * inward
-    folded = np.fft.ifft(np.fft.fft(weighted) * kernel)[:samples]
+    weighted = np.zeros((*coefficients.shape[:-1], kernel.size), dtype=complex)
+    weighted[..., 1:count + 1] = coefficients * inward
+    # In place: a batch of rows is some MB, and each new temporary of that size costs fresh
+    # pages (page faults) where the allocator hands it back to the system between batches.
+    spectrum = np.fft.fft(weighted, out=weighted)
+    spectrum *= kernel
+    folded = np.fft.ifft(spectrum, out=spectrum)[..., :samples]
     return np.real(folded * outward)
 
 

@@ -321,6 +321,24 @@ def test_turbulence_on_grid_is_the_same_sum():
         turbulence.on_grid(1.5, 10)
 
 
+def test_turbulences_on_grids_are_each_on_grid_bit_for_bit():
+    from kite_ros.wind import Turbulence
+
+    def gust(seed: int, duration: float = 600.0, mean: float = 7.0) -> Turbulence:
+        return Turbulence(mean=mean, intensity=0.1 + 0.05 * seed, length_scale=150.0,
+                          seed=seed, duration=duration, f_max=0.5)
+
+    # Two periods (two batched FFTs), interleaved; one whose samples span its period (irfft).
+    turbulences = [gust(1), gust(2, 300.0), gust(3, mean=7.6), gust(4, 300.0), gust(5, 30.0)]
+    rows = Turbulence.on_grids(turbulences, 0.005, 12_001)
+    assert rows.shape == (5, 12_001)
+    for turbulence, row in zip(turbulences, rows):
+        assert np.array_equal(row, turbulence.on_grid(0.005, 12_001))
+    assert Turbulence.on_grids([], 0.005, 10).shape == (0, 10)
+    with pytest.raises(ValueError, match="whole number"):
+        Turbulence.on_grids([gust(1), gust(2)], 0.007, 10)
+
+
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
 def test_the_kernel_asked_for_flies_every_task(monkeypatch):
     """``run(kernel=...)`` reaches fly_batch: simd's rows are numpy's to 1e-9, not bit for bit."""

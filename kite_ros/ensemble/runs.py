@@ -45,6 +45,9 @@ METRICS = ("peak_error", "rms_error", "final_error", "time_at_limits", "delta_tr
            "r_travel", "stalled", "slack", "zenith", "ground", "law_errors", "duration",
            "success", "failure")
 _NEWTON_STEPS = 12  # a fixed count: each run's start is then the same in any batch
+#: Runs whose turbulences are sampled in one FFT: 8 rows of a turbulence spec's 24,500 points
+#: (3 MB) stay in the cache; 1 row a call costs 1.6× their time, 32 rows 1.7× (bench machine).
+_TURBULENCE_BATCH = 8
 
 
 def draw(spec: EnsembleSpec, index: int) -> dict[str, float]:
@@ -289,16 +292,22 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
     wind_mid = np.empty((len(runs), steps))
     wind_control = np.empty((len(runs), control.size))
     noise = np.empty((len(runs), control.size + 1))
-    for j, run in enumerate(runs):
-        wind = run.wind
-        assert isinstance(wind, GustyWind)
-        wind_mid[j] = wind.base(mid)
-        wind_control[j] = wind.base(control)
-        if wind.turbulence is not None:
-            # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
-            u = wind.turbulence.on_grid(0.5 * dt, 2 * steps + 1) - wind.turbulence.mean
+    for begin in range(0, len(runs), _TURBULENCE_BATCH):
+        winds: list[GustyWind] = []
+        for j, run in enumerate(runs[begin:begin + _TURBULENCE_BATCH], start=begin):
+            assert isinstance(run.wind, GustyWind)
+            winds.append(run.wind)
+            wind_mid[j] = run.wind.base(mid)
+            wind_control[j] = run.wind.base(control)
+        gusty = [(j, wind.turbulence) for j, wind in enumerate(winds, start=begin)
+                 if wind.turbulence is not None]
+        # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
+        sampled = Turbulence.on_grids([t for _, t in gusty], 0.5 * dt, 2 * steps + 1)
+        for (j, turbulence), speed in zip(gusty, sampled):
+            u = speed - turbulence.mean
             wind_mid[j] += u[1::2]
             wind_control[j] += u[::2 * every]
+    for j, run in enumerate(runs):
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
         noise[j] = run.wind_noise * z
     lags = np.array([lag_periods(run.lag, period) for run in runs])
