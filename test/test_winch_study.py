@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.analysis.winch_study import (
     GUST_TOLERANCE,
+    GUST_WINDS,
+    causal_gust_bound,
     flight_envelope,
     gust_bound,
     modes_against_line,
@@ -18,6 +21,14 @@ from kite_ros.analysis.winch_study import (
 )
 from kite_ros.model import KiteParams, line_angle, modes, simulate
 from kite_ros.winch import HAND_WINCH
+from kite_ros.wind import Ramp
+
+#: A small scenario tree: the first 2 s of the drop on the fixed start line with δ held near
+#: 30° (r moves), so that Q cannot be held exactly and the peak is not zero (1.4 mm).
+SMALL_DROP = {"t_end": 22.0, "end_at_rest": False, "winch": None,
+              "delta_range": (math.radians(29.9), math.radians(30.1))}
+#: The drop's ramp (−0.3 m/s²) stopped at 21 s, at 6.7 m/s.
+STOPPED_EARLY = Ramp(7.0, 6.7, 20.0, 1.0)
 
 
 def test_modes_against_line_at_100_m_are_the_papers_and_the_pendulum_slows_with_l():
@@ -83,6 +94,54 @@ def test_the_gust_bound_plan_obeys_the_model_and_the_limits():
     for angle, rate in ((0, 1), (2, 3)):
         slope = np.diff(x[angle]) / dt
         np.testing.assert_allclose(slope, 0.5 * (x[rate][1:] + x[rate][:-1]), atol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def small_drop_bound():
+    return gust_bound(KiteParams(), "drop_7_to_5.5", **SMALL_DROP)
+
+
+def test_a_branch_equal_to_the_main_wind_gives_the_gust_bound(small_drop_bound):
+    row, plan = small_drop_bound
+    assert row["solver"] == "solved"
+    assert row["peak_bound_m"] > 1e-3
+    rows, plans = causal_gust_bound(KiteParams(), "drop_7_to_5.5",
+                                    (GUST_WINDS["drop_7_to_5.5"],), **SMALL_DROP)
+    assert [r["solver"] for r in rows] == ["solved", "solved"]
+    assert rows[1]["shared_until_s"] == pytest.approx(SMALL_DROP["t_end"])
+    # Every interval shared: the two plans are one.
+    np.testing.assert_allclose(plans[0]["accel"], plans[1]["accel"], atol=1e-8)
+    np.testing.assert_allclose(plans[0]["x"], plans[1]["x"], atol=1e-8)
+    # And gust_bound's problem, which IPOPT solves from another KKT system (the tree's copies
+    # tied by equalities): measured 1.38525 against 1.38505 mm, two local optima of this
+    # non-convex problem 1.6e-7 apart in the objective (the peak plus the 1e-6 pull).
+    assert rows[0]["causal_bound_m"] == pytest.approx(row["peak_bound_m"], abs=1e-6)
+    np.testing.assert_allclose(plans[0]["x"], plan["x"], atol=1e-2)
+
+
+def test_the_plans_agree_until_their_winds_differ_and_the_bound_is_not_lower(small_drop_bound):
+    row, _ = small_drop_bound
+    rows, plans = causal_gust_bound(KiteParams(), "drop_7_to_5.5", (STOPPED_EARLY,),
+                                    **SMALL_DROP)
+    assert [r["solver"] for r in rows] == ["solved", "solved"]
+    assert rows[1]["shared_until_s"] == pytest.approx(21.0)
+    main, branch = plans
+    np.testing.assert_array_equal(main["t"], branch["t"])
+    shared = int(np.searchsorted(main["t"], 21.0 + 1e-9))  # nodes 0..20, intervals 0..20
+    np.testing.assert_allclose(main["wind"][:shared], branch["wind"][:shared], atol=1e-12)
+    assert np.all(main["wind"][shared:] < branch["wind"][shared:])
+    # A law deciding at 21.0 s has seen the same wind in both: the same accelerations on
+    # every interval that starts by then, so the same states; then the plans part.
+    np.testing.assert_allclose(main["accel"][:, :shared], branch["accel"][:, :shared],
+                               atol=1e-8)
+    np.testing.assert_allclose(main["x"][:, :shared], branch["x"][:, :shared], atol=1e-8)
+    assert np.abs(main["accel"][:, shared] - branch["accel"][:, shared]).max() > 0.1
+    # The bound is the worse plan's peak, and no lower than the main wind's alone (less the
+    # 1e-6 pull on the accelerations, which the tree's main plan may trade against its peak).
+    assert rows[0]["causal_bound_m"] == max(r["peak_bound_m"] for r in rows)
+    limits = np.array([MotorParams().accel_limit, ReelParams().accel_limit])
+    pull = float(np.sum((main["accel"][:2] / limits[:, None]) ** 2))
+    assert rows[0]["causal_bound_m"] >= row["peak_bound_m"] - 1e-6 * pull - 1e-8
 
 
 def test_the_highest_steady_line_angle_falls_as_the_line_is_paid_out():

@@ -601,6 +601,10 @@ def _parser() -> argparse.ArgumentParser:
     winch.add_argument("--gust-bound", action="store_true",
                        help="also the large gusts' optimal-plan bound, the wind known, and "
                             "the drop's quasi-steady peak (about 40 min of CPU)")
+    winch.add_argument("--causal-bound", action="store_true",
+                       help="also the drop's bound for causal laws: the drop and the same ramp "
+                            "stopped at 6.25 m/s, one plan each, equal until the winds part "
+                            "(compiled; an hour or more of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
@@ -673,7 +677,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.command == "winch":
                 from kite_ros.analysis.winch_study import run_winch
 
-                files += run_winch(params, out, progress, args.quick, args.gust_bound)
+                files += run_winch(params, out, progress, args.quick, args.gust_bound,
+                                   args.causal_bound)
     except (_InputError, BagError, EnsembleError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -46,11 +47,12 @@ from kite_ros.model import (
 )
 from kite_ros.model.memo import memoized
 from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
-from kite_ros.wind import Ramp
+from kite_ros.wind import Ramp, WindProfile
 
-__all__ = ["GUST_WINDS", "PumpingLaw", "flight_envelope", "gust_bound", "gust_flights",
-           "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight", "pumping_demo",
-           "quasi_steady_drop_peak", "section6_setpoint", "steady_reeling_line_angle"]
+__all__ = ["GUST_WINDS", "PumpingLaw", "causal_gust_bound", "flight_envelope", "gust_bound",
+           "gust_flights", "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight",
+           "pumping_demo", "quasi_steady_drop_peak", "section6_setpoint",
+           "steady_reeling_line_angle"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 R_RANGE = (0.7, 1.3)
@@ -253,17 +255,111 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
       accelerations, each over its limit, to make the plan unique).
     A causal law knows the wind only as it comes, and flies limited servos: the peak is a lower
     bound on every law's. Returns the summary row and the plan (``t``, ``x`` the nodes
-    (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇) × time, ``wind``, ``tension``, ``alpha``).
+    (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇) × time, ``accel`` (δ̈, r̈, l̈) × interval, ``wind``,
+    ``tension``, ``alpha``). The one-scenario case of :func:`causal_gust_bound`.
+    """
+    rows, plans = causal_gust_bound(params, wind_name, (), t_end, period, substeps, winch,
+                                    tension_floor, delta_range, end_at_rest)
+    row = {"wind": wind_name, "solver": rows[0]["solver"]}
+    row.update({k: v for k, v in rows[0].items() if k not in _CAUSAL_COLUMNS})
+    return row, plans[0]
+
+
+#: The columns :func:`causal_gust_bound` adds to a plan's summary.
+_CAUSAL_COLUMNS = ("wind", "scenario", "wind_profile", "shared_until_s", "solver",
+                   "causal_bound_m", "cpu_s")
+
+
+def causal_gust_bound(params: KiteParams, wind_name: str,
+                      branches: Sequence[WindProfile] = (Ramp(7.0, 6.25, 20.0, 2.5),),
+                      t_end: float = 60.0, period: float = 0.05, substeps: int = 2,
+                      winch: WinchParams | None = HAND_WINCH, tension_floor: float = 0.05,
+                      delta_range: tuple[float, float] = FULL_DELTA_RANGE,
+                      end_at_rest: bool = True,
+                      initial: Sequence[dict[str, np.ndarray]] | None = None,
+                      ipopt: dict[str, Any] | None = None, jit: bool = False,
+                      ) -> tuple[list[dict[str, Any]], list[dict[str, np.ndarray]]]:
+    """The smallest peak |Q error| a causal law can reach on the worse of several winds; plans.
+
+    A scenario tree (two-stage robust multiple shooting): one plan of :func:`gust_bound` per
+    wind, the :data:`GUST_WINDS` ``wind_name`` first and then each of ``branches`` (winds that
+    agree with it up to a time and then differ, e.g. the same ramp stopped early), on the same
+    nodes from the main wind's ramp start to ``t_end`` (s), each with every limit of
+    :func:`gust_bound` and ending at rest in its own final wind; and non-anticipativity: the
+    accelerations of interval k are equal in the main plan and a branch's while their winds
+    are equal at nodes 0..k (the plans' wind is linear between nodes, so that is on
+    [t_0, t_k]; to 1e-12 m/s): a law deciding at t_k has seen only the wind up to t_k, and with
+    equal controls from the same start the states are equal. Minimised: the largest peak
+    |Q error| over the plans (one epigraph variable; the pull on the accelerations averaged
+    over the plans, so that a branch equal to the main wind gives :func:`gust_bound`'s
+    problem). Every causal law, even one that knows the state and the wind exactly and has
+    ideal servos, peaks at least this high on one of the winds (if the solve is "solved").
+
+    ``initial``: a warm start, one plan per scenario (``t``, ``x``, ``accel`` as returned;
+    interpolated on these nodes, held past their ends). ``ipopt``: IPOPT options over the
+    defaults (e.g. ``linear_solver``: MUMPS by default; CasADi's build also has ``spral``, not
+    the HSL solvers; ``print_level``). ``jit``: the model compiled to C (needs a C compiler;
+    a minute to build; IPOPT's iterations 3× faster on the drop than the expanded graph's, in
+    a tenth of its memory). Returns one row per plan (``scenario``
+    0 the main wind; ``shared_until_s``, the last node where its wind is the main one's;
+    ``peak_bound_m`` its own peak, ``causal_bound_m`` the largest; the solver's status and CPU
+    time, s, the same in every row) and the plans (as :func:`gust_bound`'s).
+    """
+    import casadi
+
+    main = GUST_WINDS[wind_name]
+    n = round((t_end - main.t_start) / period)
+    t = main.t_start + period * np.arange(n + 1)
+    winds = [np.array([float(profile(v)) for v in t]) for profile in (main, *branches)]
+    model = _shooting(params, n, period, substeps, jit)
+    opti = casadi.Opti()
+    plans = [_add_plan(opti, params, model, w, winch, tension_floor, delta_range, end_at_rest)
+             for w in winds]
+    peak = opti.variable()
+    shared = [n + 1]
+    for (_, accels, _, _), w in zip(plans[1:], winds[1:], strict=True):
+        differs = np.flatnonzero(np.abs(w - winds[0]) > 1e-12)
+        shared.append(int(differs[0]) if differs.size else n + 1)
+        if shared[-1]:
+            opti.subject_to(accels[:, :min(shared[-1], n)] == plans[0][1][:, :min(shared[-1], n)])
+    for _, _, error, _ in plans:
+        opti.subject_to(opti.bounded(-peak, error, peak))
+    opti.minimize(peak + 1e-6 * sum(p[3] for p in plans) / len(plans))
+    opti.set_initial(peak, 1.0)
+    for (nodes, accels, _, _), guess in zip(plans, initial or (), strict=False):
+        opti.set_initial(nodes, np.array([np.interp(t, guess["t"], row) for row in guess["x"]]))
+        opti.set_initial(accels, np.array([np.interp(t[:-1], guess["t"][:-1], row)
+                                           for row in guess["accel"]]))
+    solution, status, cpu = _solve_plans(opti, ipopt, expand=not jit)
+    rows, results = [], []
+    for i, ((nodes, accels, _, _), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
+        row, plan = _plan_result(params, model, solution, nodes, accels, t, w)
+        rows.append({"wind": wind_name, "scenario": i,
+                     "wind_profile": repr(main if i == 0 else branches[i - 1]),
+                     "shared_until_s": float(t[until - 1]) if until else math.nan,
+                     "solver": status, **row, "cpu_s": cpu})
+        results.append(plan)
+    bound = max(r["peak_bound_m"] for r in rows)
+    for r in rows:
+        r["causal_bound_m"] = bound
+    return rows, results
+
+
+def _shooting(params: KiteParams, n: int, period: float, substeps: int,
+              jit: bool = False) -> tuple[Any, Any, Any]:
+    """The plans' model, for :func:`_add_plan`: ``rhs``, the mapped RK4 ``step`` and ``loads``.
+
+    ``rhs(x, a, w)``; one control period's RK4 step mapped over ``n`` intervals,
+    ``step(x, a, w_start, w_end)`` (the wind linear within it); ``loads(x, a, w)`` (tension N,
+    α rad). ``jit``: ``step`` and ``loads`` compiled to C (CasADi's JIT, the system's C
+    compiler, ``-O1``), and so their derivatives.
+    x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇), a = (δ̈, r̈, l̈): the model's own equations
+    (:func:`~kite_ros.model.state_derivative`) with δ, r and l moved by their accelerations.
     """
     import casadi
 
     from kite_ros.model.casadi_math import CASADI
 
-    setpoint = section6_setpoint(params)
-    start = useful_equilibrium(params, CRUISE_DELTA, 7.0)
-    profile = GUST_WINDS[wind_name]
-    motor, reel = MotorParams(), ReelParams()
-    n = round((t_end - profile.t_start) / period)
     x = casadi.SX.sym("x", 10)
     a = casadi.SX.sym("a", 3)
     w = casadi.SX.sym("w")
@@ -287,15 +383,36 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
         k3 = rhs(xk + 0.5 * h * k2, a, wm)
         k4 = rhs(xk + h * k3, a, w1)
         xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    step = casadi.Function("step", [x, a, w_start, w_end], [xk]).map(n)
+    compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": True,
+                                 "jit_options": {"flags": ["-O1"], "verbose": False}}
+                                if jit else {})
+    step = casadi.Function("step", [x, a, w_start, w_end], [xk], compiled).map(n)
     kite, bridle = parts(x, a)
     loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
-                                                 airflow(params, kite, bridle, w, CASADI)[1]])
-    t = profile.t_start + period * np.arange(n + 1)
-    winds = np.array([float(profile(v)) for v in t])
+                                                 airflow(params, kite, bridle, w, CASADI)[1]],
+                            compiled)
+    return rhs, step, loads
+
+
+def _add_plan(opti: Any, params: KiteParams, model: tuple[Any, Any, Any], winds: np.ndarray,
+              winch: WinchParams | None, tension_floor: float,
+              delta_range: tuple[float, float], end_at_rest: bool) -> tuple[Any, Any, Any, Any]:
+    """One plan of :func:`gust_bound` in ``opti``: its nodes, accelerations, Q error and pull.
+
+    ``winds`` (m/s) at the n + 1 nodes; the kite starts at rest at the cruise bridle on the
+    start line, and the plan keeps every limit of :func:`gust_bound`. Returns the nodes
+    (10 × (n + 1)) and accelerations (3 × n) variables, the Q error at the nodes (m, an
+    expression to bound) and the accelerations' sum of squares, each over its limit.
+    """
+    import casadi
+
+    rhs, step, loads = model
+    n = winds.size - 1
+    setpoint = section6_setpoint(params)
+    start = useful_equilibrium(params, CRUISE_DELTA, 7.0)
+    motor, reel = MotorParams(), ReelParams()
     w_row = casadi.DM(winds[:-1]).T
-    opti = casadi.Opti()
-    nodes, accels, peak = opti.variable(10, n + 1), opti.variable(3, n), opti.variable()
+    nodes, accels = opti.variable(10, n + 1), opti.variable(3, n)
     x0 = [start.gamma, 0.0, start.state[2], 0.0, CRUISE_DELTA, 0.0, params.r, 0.0,
           setpoint / math.sin(start.gamma), 0.0]
     opti.subject_to(nodes[:, 0] == x0)
@@ -303,7 +420,6 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
     tension, alpha = loads.map(n)(nodes[:, :n], accels, w_row)
     opti.subject_to(tension >= tension_floor)
     opti.subject_to(opti.bounded(-params.alpha_stall, alpha, params.alpha_stall))
-    opti.subject_to(opti.bounded(-peak, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, peak))
     scale: Any = 0.0
     line = HAND_WINCH if winch is None else winch
     for i, (servo, (lo, hi)) in enumerate(((motor, delta_range), (reel, R_RANGE),
@@ -317,21 +433,42 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
         scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
     if end_at_rest:
         opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), winds[-1]) == 0)
-    opti.minimize(peak + 1e-6 * scale)
     opti.set_initial(nodes, np.tile(np.array(x0)[:, None], (1, n + 1)))
-    opti.set_initial(peak, 1.0)
-    opti.solver("ipopt", {"print_time": False, "expand": True},
-                {"max_iter": 3000, "print_level": 0, "sb": "yes", "tol": 1e-8})
+    return nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale
+
+
+def _solve_plans(opti: Any, ipopt: dict[str, Any] | None = None,
+                 expand: bool = True) -> tuple[Any, str, float]:
+    """IPOPT on ``opti``: the solution (the last iterate if it failed), its status, CPU (s).
+
+    ``ipopt``: options over the defaults (3000 iterations, tol 1e-8, silent). ``expand``: the
+    problem as one SX graph (not with compiled functions, which it would inline).
+    """
+    opti.solver("ipopt", {"print_time": False, "expand": expand},
+                {"max_iter": 3000, "print_level": 0, "sb": "yes", "tol": 1e-8, **(ipopt or {})})
+    cpu = time.process_time()
     try:
         solution: Any = opti.solve()
         status = "solved"
     except RuntimeError as error:  # IPOPT did not converge: the last iterate, said so
         solution, status = opti.debug, f"failed: {str(error).splitlines()[-1]}"
+    return solution, status, time.process_time() - cpu
+
+
+def _plan_result(params: KiteParams, model: tuple[Any, Any, Any], solution: Any, nodes: Any,
+                 accels: Any, t: np.ndarray,
+                 winds: np.ndarray) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """A solved plan's summary (peak |Q error|, loads and ranges) and its arrays."""
+    import casadi
+
+    n = winds.size - 1
     xs, acc = np.asarray(solution.value(nodes)), np.asarray(solution.value(accels))
-    t_load, a_load = (np.asarray(v).ravel() for v in loads.map(n)(xs[:, :n], acc, w_row))
-    plan = {"t": t, "x": xs, "wind": winds, "tension": t_load, "alpha": a_load}
-    row = {"wind": wind_name, "solver": status,
-           "peak_bound_m": float(np.max(np.abs(xs[8] * np.sin(xs[0]) - setpoint))),
+    t_load, a_load = (np.asarray(v).ravel()
+                      for v in model[2].map(n)(xs[:, :n], acc, casadi.DM(winds[:-1]).T))
+    plan = {"t": t, "x": xs, "accel": acc.reshape(3, n), "wind": winds, "tension": t_load,
+            "alpha": a_load}
+    row = {"peak_bound_m": float(np.max(np.abs(xs[8] * np.sin(xs[0])
+                                                - section6_setpoint(params)))),
            "tension_min_n": float(t_load.min()),
            "alpha_max_deg": math.degrees(float(np.max(np.abs(a_load)))),
            "l_min_m": float(xs[8].min()), "l_max_m": float(xs[8].max()),
@@ -563,12 +700,14 @@ def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
 
 
 def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
-              bound: bool = False) -> list[Any]:
+              bound: bool = False, causal: bool = False) -> list[Any]:
     """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
 
     ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle. ``bound``:
     the large gusts' optimal-plan bound too (:func:`gust_bound`, ~40 min of CPU for the two),
-    and the drop's quasi-steady peak (:func:`quasi_steady_drop_peak`, ~1 min).
+    and the drop's quasi-steady peak (:func:`quasi_steady_drop_peak`, ~1 min). ``causal``: the
+    drop's bound for causal laws (:func:`causal_gust_bound`, its default branch, compiled),
+    ``winch_causal_bound.csv`` (a row per wind) and the plans, ``winch_causal_bound.npz``.
     """
     import matplotlib.pyplot as plt
 
@@ -644,6 +783,15 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
         files.append(write_csv(out / "winch_quasi_steady.csv", [steady_row]))
         progress.say(f"the drop through steady states only: peak "
                      f"{steady_row['quasi_steady_peak_m']:.2f} m")
+    if causal:
+        causal_rows, plans = causal_gust_bound(params, "drop_7_to_5.5", jit=True)
+        files.append(write_csv(out / "winch_causal_bound.csv", causal_rows))
+        arrays: dict[str, Any] = {f"{key}_{i}": plan[key] for i, plan in enumerate(plans)
+                                  for key in ("x", "accel", "wind")}
+        files.append(out / "winch_causal_bound.npz")
+        np.savez(files[-1], t=plans[0]["t"], **arrays)
+        progress.say(f"the drop, causal laws: peak ≥ {causal_rows[0]['causal_bound_m']:.3f} m "
+                     f"on the worse of {len(causal_rows)} winds ({causal_rows[0]['solver']})")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, wind_name in enumerate(GUST_WINDS):
         for name in ("delta", "delta_r", "delta_r_winch"):
