@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -267,7 +269,7 @@ def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: 
 
 #: The columns :func:`causal_gust_bound` adds to a plan's summary.
 _CAUSAL_COLUMNS = ("wind", "scenario", "wind_profile", "shared_until_s", "solver",
-                   "causal_bound_m", "cpu_s")
+                   "causal_bound_m", "cpu_s", "iterations")
 
 
 def causal_gust_bound(params: KiteParams, wind_name: str,
@@ -293,7 +295,9 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     |Q error| over the plans (one epigraph variable; the pull on the accelerations averaged
     over the plans, so that a branch equal to the main wind gives :func:`gust_bound`'s
     problem). Every causal law, even one that knows the state and the wind exactly and has
-    ideal servos, peaks at least this high on one of the winds (if the solve is "solved").
+    ideal servos, peaks at least as high as the problem's minimum on one of the winds. IPOPT
+    finds a local minimum (its plans are non-anticipative and keep every limit, so the minimum
+    is at most that); that it is the global one is not certified.
 
     ``initial``: a warm start, one plan per scenario (``t``, ``x``, ``accel`` as returned;
     interpolated on these nodes, held past their ends). ``ipopt``: IPOPT options over the
@@ -302,8 +306,9 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     a minute to build; IPOPT's iterations 3× faster on the drop than the expanded graph's, in
     a tenth of its memory). Returns one row per plan (``scenario``
     0 the main wind; ``shared_until_s``, the last node where its wind is the main one's;
-    ``peak_bound_m`` its own peak, ``causal_bound_m`` the largest; the solver's status and CPU
-    time, s, the same in every row) and the plans (as :func:`gust_bound`'s).
+    ``peak_bound_m`` its own peak, ``causal_bound_m`` the largest; the solver's status, CPU
+    time (s, IPOPT and the model's evaluations, not the compiler's) and iterations, the same in
+    every row) and the plans (as :func:`gust_bound`'s).
     """
     import casadi
 
@@ -311,7 +316,8 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     n = round((t_end - main.t_start) / period)
     t = main.t_start + period * np.arange(n + 1)
     winds = [np.array([float(profile(v)) for v in t]) for profile in (main, *branches)]
-    model = _shooting(params, n, period, substeps, jit)
+    build = tempfile.TemporaryDirectory(prefix="kite_jit_") if jit else None
+    model = _shooting(params, n, period, substeps, build.name if build else None)
     opti = casadi.Opti()
     plans = [_add_plan(opti, params, model, w, winch, tension_floor, delta_range, end_at_rest)
              for w in winds]
@@ -330,29 +336,31 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
         opti.set_initial(nodes, np.array([np.interp(t, guess["t"], row) for row in guess["x"]]))
         opti.set_initial(accels, np.array([np.interp(t[:-1], guess["t"][:-1], row)
                                            for row in guess["accel"]]))
-    solution, status, cpu = _solve_plans(opti, ipopt, expand=not jit)
+    solution, status, cpu, iterations = _solve_plans(opti, ipopt, expand=not jit)
     rows, results = [], []
     for i, ((nodes, accels, _, _), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
         row, plan = _plan_result(params, model, solution, nodes, accels, t, w)
         rows.append({"wind": wind_name, "scenario": i,
                      "wind_profile": repr(main if i == 0 else branches[i - 1]),
                      "shared_until_s": float(t[until - 1]) if until else math.nan,
-                     "solver": status, **row, "cpu_s": cpu})
+                     "solver": status, **row, "cpu_s": cpu, "iterations": iterations})
         results.append(plan)
     bound = max(r["peak_bound_m"] for r in rows)
     for r in rows:
         r["causal_bound_m"] = bound
+    if build:
+        build.cleanup()
     return rows, results
 
 
 def _shooting(params: KiteParams, n: int, period: float, substeps: int,
-              jit: bool = False) -> tuple[Any, Any, Any]:
+              build: str | None = None) -> tuple[Any, Any, Any]:
     """The plans' model, for :func:`_add_plan`: ``rhs``, the mapped RK4 ``step`` and ``loads``.
 
     ``rhs(x, a, w)``; one control period's RK4 step mapped over ``n`` intervals,
     ``step(x, a, w_start, w_end)`` (the wind linear within it); ``loads(x, a, w)`` (tension N,
-    α rad). ``jit``: ``step`` and ``loads`` compiled to C (CasADi's JIT, the system's C
-    compiler, ``-O1``), and so their derivatives.
+    α rad). ``build``: a directory where ``step`` and ``loads`` are compiled to C, and so
+    their derivatives (CasADi's JIT, the system's C compiler, ``-O1``; the caller removes it).
     x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇), a = (δ̈, r̈, l̈): the model's own equations
     (:func:`~kite_ros.model.state_derivative`) with δ, r and l moved by their accelerations.
     """
@@ -383,9 +391,11 @@ def _shooting(params: KiteParams, n: int, period: float, substeps: int,
         k3 = rhs(xk + 0.5 * h * k2, a, wm)
         k4 = rhs(xk + h * k3, a, w1)
         xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": True,
-                                 "jit_options": {"flags": ["-O1"], "verbose": False}}
-                                if jit else {})
+    compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": False,
+                                 "jit_options": {"flags": ["-O1"], "verbose": False,
+                                                 "cleanup": False,
+                                                 "directory": build + os.sep}}
+                                if build else {})
     step = casadi.Function("step", [x, a, w_start, w_end], [xk], compiled).map(n)
     kite, bridle = parts(x, a)
     loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
@@ -438,8 +448,11 @@ def _add_plan(opti: Any, params: KiteParams, model: tuple[Any, Any, Any], winds:
 
 
 def _solve_plans(opti: Any, ipopt: dict[str, Any] | None = None,
-                 expand: bool = True) -> tuple[Any, str, float]:
-    """IPOPT on ``opti``: the solution (the last iterate if it failed), its status, CPU (s).
+                 expand: bool = True) -> tuple[Any, str, float, int]:
+    """IPOPT on ``opti``: the solution (the last iterate if failed), status, CPU (s), iterations.
+
+    The status: "solved" (IPOPT's Solve_Succeeded), IPOPT's return status if it stopped
+    otherwise with a solution (Solved_To_Acceptable_Level), or "failed: " and the reason.
 
     ``ipopt``: options over the defaults (3000 iterations, tol 1e-8, silent). ``expand``: the
     problem as one SX graph (not with compiled functions, which it would inline).
@@ -449,10 +462,11 @@ def _solve_plans(opti: Any, ipopt: dict[str, Any] | None = None,
     cpu = time.process_time()
     try:
         solution: Any = opti.solve()
-        status = "solved"
+        status = solution.stats()["return_status"]
+        status = "solved" if status == "Solve_Succeeded" else status
     except RuntimeError as error:  # IPOPT did not converge: the last iterate, said so
         solution, status = opti.debug, f"failed: {str(error).splitlines()[-1]}"
-    return solution, status, time.process_time() - cpu
+    return solution, status, time.process_time() - cpu, int(solution.stats()["iter_count"])
 
 
 def _plan_result(params: KiteParams, model: tuple[Any, Any, Any], solution: Any, nodes: Any,
