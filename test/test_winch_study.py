@@ -142,6 +142,13 @@ def test_the_plans_agree_until_their_winds_differ_and_the_bound_is_not_lower(sma
     limits = np.array([MotorParams().accel_limit, ReelParams().accel_limit])
     pull = float(np.sum((main["accel"][:2] / limits[:, None]) ** 2))
     assert rows[0]["causal_bound_m"] >= row["peak_bound_m"] - 1e-6 * pull - 1e-8
+    # A warm start on these plans starts IPOPT on them (stopped before its first step).
+    again, started = causal_gust_bound(KiteParams(), "drop_7_to_5.5", (STOPPED_EARLY,),
+                                       initial=plans, ipopt={"max_iter": 0}, **SMALL_DROP)
+    assert again[0]["solver"].startswith("failed") and again[0]["iterations"] == 0
+    for p, s in zip(plans, started, strict=True):
+        np.testing.assert_allclose(s["x"], p["x"], atol=1e-6)
+        np.testing.assert_allclose(s["accel"], p["accel"], atol=1e-6)
 
 
 def test_the_highest_steady_line_angle_falls_as_the_line_is_paid_out():

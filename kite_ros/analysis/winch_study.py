@@ -300,7 +300,9 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     is at most that); that it is the global one is not certified.
 
     ``initial``: a warm start, one plan per scenario (``t``, ``x``, ``accel`` as returned;
-    interpolated on these nodes, held past their ends). ``ipopt``: IPOPT options over the
+    interpolated on these nodes, held past their ends; IPOPT then starts with its barrier
+    parameter at 1e-5 and moves the start only 1e-8 off the bounds).
+    ``ipopt``: IPOPT options over the
     defaults (e.g. ``linear_solver``: MUMPS by default; CasADi's build also has ``spral``, not
     the HSL solvers; ``print_level``). ``jit``: the model compiled to C (needs a C compiler;
     a minute to build; IPOPT's iterations 3× faster on the drop than the expanded graph's, in
@@ -331,12 +333,18 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     for _, _, error, _ in plans:
         opti.subject_to(opti.bounded(-peak, error, peak))
     opti.minimize(peak + 1e-6 * sum(p[3] for p in plans) / len(plans))
-    opti.set_initial(peak, 1.0)
+    guessed = []
     for (nodes, accels, _, _), guess in zip(plans, initial or (), strict=False):
-        opti.set_initial(nodes, np.array([np.interp(t, guess["t"], row) for row in guess["x"]]))
+        x_guess = np.array([np.interp(t, guess["t"], row) for row in guess["x"]])
+        opti.set_initial(nodes, x_guess)
         opti.set_initial(accels, np.array([np.interp(t[:-1], guess["t"][:-1], row)
                                            for row in guess["accel"]]))
-    solution, status, cpu, iterations = _solve_plans(opti, ipopt, expand=not jit)
+        guessed.append(float(np.max(np.abs(x_guess[8] * np.sin(x_guess[0])
+                                           - section6_setpoint(params)))))
+    opti.set_initial(peak, max(guessed, default=1.0))  # with a warm start, the guesses' peak
+    start = {"mu_init": 1e-5, "bound_push": 1e-8, "bound_frac": 1e-8} if initial else {}
+    solution, status, cpu, iterations = _solve_plans(opti, {**start, **(ipopt or {})},
+                                                     expand=not jit)
     rows, results = [], []
     for i, ((nodes, accels, _, _), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
         row, plan = _plan_result(params, model, solution, nodes, accels, t, w)
