@@ -301,12 +301,11 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
 
     ``initial``: a warm start, one plan per scenario (``t``, ``x``, ``accel`` as returned;
     interpolated on these nodes, held past their ends; IPOPT then starts with its barrier
-    parameter at 1e-5 and moves the start only 1e-8 off the bounds).
-    ``ipopt``: IPOPT options over the
-    defaults (e.g. ``linear_solver``: MUMPS by default; CasADi's build also has ``spral``, not
-    the HSL solvers; ``print_level``). ``jit``: the model compiled to C (needs a C compiler;
-    a minute to build; IPOPT's iterations 3× faster on the drop than the expanded graph's, in
-    a tenth of its memory). Returns one row per plan (``scenario``
+    parameter at 1e-5 and moves the start only 1e-8 off the bounds). ``ipopt``: IPOPT options
+    over the defaults (e.g. ``linear_solver``: MUMPS by default; CasADi's build also has
+    ``spral``, not the HSL solvers; ``print_level``). ``jit``: the model compiled to C (needs
+    a C compiler; a minute to build; IPOPT's iterations 3× faster on the drop than the
+    expanded graph's, in a thirtieth of its memory). Returns one row per plan (``scenario``
     0 the main wind; ``shared_until_s``, the last node where its wind is the main one's;
     ``peak_bound_m`` its own peak, ``causal_bound_m`` the largest; the solver's status, CPU
     time (s, IPOPT and the model's evaluations, not the compiler's) and iterations, the same in
