@@ -604,7 +604,7 @@ def _parser() -> argparse.ArgumentParser:
     winch.add_argument("--causal-bound", action="store_true",
                        help="also the drop's bound for causal laws: the drop and the same ramp "
                             "stopped at 6.25 m/s, one plan each, equal until the winds part "
-                            "(compiled; an hour or more of CPU)")
+                            "(compiled; about 16 min of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
