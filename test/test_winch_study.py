@@ -24,8 +24,10 @@ from kite_ros.winch import HAND_WINCH
 from kite_ros.wind import Ramp
 
 #: A small scenario tree: the first 2 s of the drop on the fixed start line with δ held near
-#: 30° (r moves), so that Q cannot be held exactly and the peak is not zero (1.4 mm).
-SMALL_DROP = {"t_end": 22.0, "end_at_rest": False, "winch": None,
+#: 30° (r moves), so that Q cannot be held exactly and the peak is not zero (1.4 mm). One RK4
+#: step a 50 ms interval: what these tests check is the tree's structure, not the model's
+#: accuracy, and the problem's derivatives cost half (the three solves 28 → 10 s of CPU).
+SMALL_DROP = {"t_end": 22.0, "end_at_rest": False, "winch": None, "substeps": 1,
               "delta_range": (math.radians(29.9), math.radians(30.1))}
 #: The drop's ramp (−0.3 m/s²) stopped at 21 s, at 6.7 m/s.
 STOPPED_EARLY = Ramp(7.0, 6.7, 20.0, 1.0)
@@ -113,8 +115,9 @@ def test_a_branch_equal_to_the_main_wind_gives_the_gust_bound(small_drop_bound):
     np.testing.assert_allclose(plans[0]["accel"], plans[1]["accel"], atol=1e-8)
     np.testing.assert_allclose(plans[0]["x"], plans[1]["x"], atol=1e-8)
     # And gust_bound's problem, which IPOPT solves from another KKT system (the tree's copies
-    # tied by equalities): measured 1.38525 against 1.38505 mm, two local optima of this
-    # non-convex problem 1.6e-7 apart in the objective (the peak plus the 1e-6 pull).
+    # tied by equalities): measured 1.38654 against 1.38634 mm (1.38525 against 1.38505 mm
+    # on two RK4 steps an interval), two local optima of this non-convex problem about 2e-7
+    # apart in the objective (the peak plus the 1e-6 pull).
     assert rows[0]["causal_bound_m"] == pytest.approx(row["peak_bound_m"], abs=1e-6)
     np.testing.assert_allclose(plans[0]["x"], plan["x"], atol=1e-2)
 
