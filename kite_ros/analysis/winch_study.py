@@ -811,8 +811,11 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
                                   for key in ("x", "accel", "wind")}
         files.append(out / "winch_causal_bound.npz")
         np.savez(files[-1], t=plans[0]["t"], **arrays)
-        progress.say(f"the drop, causal laws: peak ≥ {causal_rows[0]['causal_bound_m']:.3f} m "
-                     f"on the worse of {len(causal_rows)} winds ({causal_rows[0]['solver']})")
+        # A local minimum of a non-convex problem: no law does better on these winds only if
+        # IPOPT found the global one, so the line says what was found, not a certified bound.
+        progress.say(f"the drop, causal laws: the best non-anticipative plans found peak at "
+                     f"{causal_rows[0]['causal_bound_m']:.3f} m on the worse of "
+                     f"{len(causal_rows)} winds ({causal_rows[0]['solver']}; a local minimum)")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, wind_name in enumerate(GUST_WINDS):
         for name in ("delta", "delta_r", "delta_r_winch"):
