@@ -441,9 +441,9 @@ class Turbulence(WindProfile):
         points instead of one of the period. ``duration`` must be a whole number of ``step``s
         with every component below the grid's Nyquist frequency, else ``ValueError``.
         """
-        size, count = self._grid(step)
-        coefficients = self._amplitudes * np.exp(1j * self._phases)
-        if 4 * (samples + count) < size:
+        size, count, chirped = self._grid(step, samples)
+        coefficients = self._coefficients()
+        if chirped:
             return self.mean + _chirp_sum(coefficients, size, samples)
         spectrum = np.zeros(size // 2 + 1, dtype=complex)
         spectrum[1:count + 1] = coefficients
@@ -464,21 +464,24 @@ class Turbulence(WindProfile):
         out = np.empty((len(turbulences), samples))
         chirped: dict[tuple[int, int], list[int]] = {}
         for j, turbulence in enumerate(turbulences):
-            size, count = turbulence._grid(step)
-            if 4 * (samples + count) < size:
+            size, count, chirp = turbulence._grid(step, samples)
+            if chirp:
                 chirped.setdefault((size, count), []).append(j)
             else:
                 out[j] = turbulence.on_grid(step, samples)
         for (size, _), rows in chirped.items():
-            coefficients = np.array([turbulences[j]._amplitudes
-                                     * np.exp(1j * turbulences[j]._phases) for j in rows])
+            coefficients = np.array([turbulences[j]._coefficients() for j in rows])
             sums = _chirp_sum(coefficients, size, samples)
             for j, row in zip(rows, sums):
                 out[j] = turbulences[j].mean + row
         return out
 
-    def _grid(self, step: float) -> tuple[int, int]:
-        """(samples of the period, components) of :meth:`on_grid` at ``step``; or ValueError."""
+    def _grid(self, step: float, samples: int) -> tuple[int, int, bool]:
+        """:meth:`on_grid`'s grid at ``step``, or ValueError.
+
+        Returns (samples of the period, components, whether ``samples`` take the chirp
+        z-transform).
+        """
         size = round(self.duration / step)
         if size < 1 or abs(size * step - self.duration) > 1e-9 * self.duration:
             raise ValueError(f"duration ({self.duration:g} s) must be a whole number of "
@@ -486,7 +489,11 @@ class Turbulence(WindProfile):
         count = self._frequencies.size
         if 2 * count >= size:
             raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
-        return size, count
+        return size, count, 4 * (samples + count) < size
+
+    def _coefficients(self) -> NDArray[np.complex128]:
+        """a_k·e^{iφ_k}, the components' complex amplitudes (m/s) that the FFTs sum."""
+        return self._amplitudes * np.exp(1j * self._phases)
 
     def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         # Reduced to one period first: exact periodicity, and cos(ω t) keeps its precision at
