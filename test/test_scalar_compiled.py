@@ -119,6 +119,11 @@ def _outcome(kernel: Callable[..., Any], args: tuple[Any, ...]) -> tuple[Any, ..
     return ("returns", type(out), tuple((type(v), bits(v)) for v in out))
 
 
+def _c_of(source: str) -> Any:
+    """The C kernel of a traced kernel's ``source`` (None where it has none), beside its Python."""
+    return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+
+
 def _inputs(rng: random.Random, n: int) -> list[Any]:
     return [rng.choice((rng.uniform(0.1, 1.5), rng.uniform(-3.0, 3.0), rng.uniform(2.0, 120.0)))
             for _ in range(n)]
@@ -244,7 +249,7 @@ def test_kernels_the_c_would_compute_otherwise_keep_python(monkeypatch) -> None:
 
     def c_of(body: str) -> Any:
         source = f"def kernel(a, b):\n{body}\n    return (t1,)\n"
-        return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+        return _c_of(source)
 
     assert c_of("    t0 = a > b\n    t1 = t0 + t0") is None  # True + True is 2, an int
     assert c_of("    t0 = a > b\n    t1 = -t0") is None
@@ -260,8 +265,8 @@ def test_one_build_per_structure_found_again_from_the_cache(tmp_path, monkeypatc
     monkeypatch.setattr(scalar_c, "_BINDERS", {})
     source = "def kernel(a):\n    t0 = a * (0.25)\n    t1 = t0 / a\n    return (t1, t0,)\n"
     other = source.replace("(0.25)", "(3.0)")  # another kite's constant: the same structure
-    quarter = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
-    three = scalar_c.c_kernel(other, scalar_math._python(other, "test"))
+    quarter = _c_of(source)
+    three = _c_of(other)
     assert quarter is not None and three is not None
     assert quarter(2.0) == (0.25, 0.5) and three(2.0) == (3.0, 6.0)
     assert len(list(tmp_path.glob("kite_ros_scalar_*.so"))) == 1
@@ -275,7 +280,7 @@ def test_one_build_per_structure_found_again_from_the_cache(tmp_path, monkeypatc
         raise AssertionError(f"ran {args}")
 
     monkeypatch.setattr(scalar_c.subprocess, "run", no_compiler)
-    again = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    again = _c_of(source)
     assert again is not None and again(2.0) == (0.25, 0.5)
 
 
@@ -323,7 +328,7 @@ def test_sine_and_cosine_of_one_angle_call_libms_sin_and_cos(tmp_path, monkeypat
     monkeypatch.setattr(scalar_c, "_BINDERS", {})
     source = ("def kernel(a):\n    t0 = sin(a)\n    t1 = cos(a)\n    t2 = arctan2(t0, t1)\n"
               "    return (t0, t1, t2,)\n")
-    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    kernel = _c_of(source)
     assert kernel is not None and kernel(0.5) == (math.sin(0.5), math.cos(0.5), 0.5)
     (library,) = tmp_path.glob("kite_ros_scalar_*.so")
     symbols = library.read_bytes()
@@ -359,11 +364,11 @@ def test_a_build_that_fails_says_why_and_leaves_no_file(tmp_path, monkeypatch) -
     monkeypatch.setattr(scalar_c, "_BINDERS", {})
     source = "def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n"
     monkeypatch.setenv("KITE_ROS_SCALAR", "auto")
-    assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None
+    assert _c_of(source) is None
     monkeypatch.setattr(scalar_c, "_BINDERS", {})
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
     with pytest.raises(RuntimeError) as error:
-        scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+        _c_of(source)
     assert str(error.value) == f"a C scalar kernel did not compile ({cc}): ['cc: no such target']"
     assert list(cache.iterdir()) == []
 
@@ -373,14 +378,11 @@ def test_a_kernel_not_of_the_traced_form_has_no_c(monkeypatch) -> None:
     # (Two targets: the C of the first is Python's; a read of the second has no C.)
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
 
-    def c_of(source: str) -> Any:
-        return scalar_c.c_kernel(source, scalar_math._python(source, "test"))
-
-    assert c_of("def kernel(a):\n    t0 = t1 = a * (0.5)\n    return (t0, t1,)\n") is None
-    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
-    assert c_of("def kernel(a):\n    t0 = a * (0.5)\n    t0 += a\n    return (t0,)\n") is None
-    assert c_of("def kernel(a):\n    t0, t1 = a, a\n    return (t0, t1,)\n") is None
-    kernel = c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
+    assert _c_of("def kernel(a):\n    t0 = t1 = a * (0.5)\n    return (t0, t1,)\n") is None
+    assert _c_of("def kernel(a):\n    t0 = a * (0.5)\n    return t0\n") is None
+    assert _c_of("def kernel(a):\n    t0 = a * (0.5)\n    t0 += a\n    return (t0,)\n") is None
+    assert _c_of("def kernel(a):\n    t0, t1 = a, a\n    return (t0, t1,)\n") is None
+    kernel = _c_of("def kernel(a):\n    t0 = a * (0.5)\n    return (t0,)\n")
     assert kernel is not None and kernel(3.0) == (1.5,)
 
 
@@ -388,7 +390,7 @@ def test_inf_is_a_float_of_the_c(monkeypatch) -> None:
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
     source = ("def kernel(a, b):\n    t0 = a if b else inf\n    t1 = -inf\n"
               "    t2 = t1 if b else a\n    return (t0, t2,)\n")
-    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    kernel = _c_of(source)
     assert kernel is not None
     assert kernel(2.0, 1.0) == (2.0, -math.inf) and kernel(2.0, 0.0) == (math.inf, 2.0)
 
@@ -397,7 +399,7 @@ def test_a_bool_constant_is_a_bool_of_the_c(monkeypatch) -> None:
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
     source = ("def kernel(a, b):\n    t0 = a > b\n    t1 = t0 if b else True\n"
               "    return (t1, False,)\n")
-    kernel = scalar_c.c_kernel(source, scalar_math._python(source, "test"))
+    kernel = _c_of(source)
     assert kernel is not None
     for a, b in ((1.0, 2.0), (3.0, 2.0), (1.0, 0.0)):
         got = kernel(a, b)
@@ -425,4 +427,4 @@ def test_calls_of_other_functions_keep_python(monkeypatch) -> None:
     monkeypatch.setenv("KITE_ROS_SCALAR", "c")
     for call in ("copysign(a, b)", "isfinite(a)"):
         source = f"def kernel(a, b):\n    t0 = {call}\n    return (t0,)\n"
-        assert scalar_c.c_kernel(source, scalar_math._python(source, "test")) is None, call
+        assert _c_of(source) is None, call
