@@ -48,8 +48,8 @@ import numpy as np
 __all__ = ["KERNELS", "METRIC_ROWS", "ROWS", "SERVO_FIELDS", "STATE_ROWS", "CompileError",
            "Symbol", "Tape", "aero_type", "cache_dir", "closed_loop_kernel", "compiles",
            "flight_steps", "guard_crossings", "kernel_choice", "kernel_module",
-           "kernel_parameters", "numba_available", "param_table", "trace", "traced_kite",
-           "traced_namespace", "traced_source"]
+           "kernel_parameters", "law_constants", "law_kernel", "law_step", "numba_available",
+           "param_table", "trace", "traced_kite", "traced_namespace", "traced_source"]
 
 #: The values of ``KITE_ROS_KERNEL`` (and of ``fly_batch``'s ``kernel``).
 KERNELS = ("auto", "numba", "numpy", "simd")
@@ -111,8 +111,15 @@ class Symbol:
         self.name = name
 
     def _binary(self, op: str, other: Any, reflected: bool = False) -> Symbol:
+        if isinstance(other, np.ndarray):
+            return NotImplemented  # type: ignore[return-value]  # numpy's, element by element
         a, b = self.name, _operand(other)
         return self.tape.emit(f"{b} {op} {a}" if reflected else f"{a} {op} {b}")
+
+    def _logical(self, function: str, other: Any) -> Symbol:
+        if isinstance(other, np.ndarray):
+            return NotImplemented  # type: ignore[return-value]
+        return self.tape.emit(f"np.{function}({self.name}, {_operand(other)})")
 
     def __add__(self, other: Any) -> Symbol:
         return self._binary("+", other)
@@ -153,6 +160,30 @@ class Symbol:
     def __le__(self, other: Any) -> Symbol:
         return self._binary("<=", other)
 
+    def __eq__(self, other: Any) -> Symbol:  # type: ignore[override]
+        return self._binary("==", other)
+
+    def __ne__(self, other: Any) -> Symbol:  # type: ignore[override]
+        return self._binary("!=", other)
+
+    __hash__ = object.__hash__
+
+    # numpy's operators on boolean arrays: logical, not bitwise, on a traced flag too.
+    def __and__(self, other: Any) -> Symbol:
+        return self._logical("logical_and", other)
+
+    def __rand__(self, other: Any) -> Symbol:
+        return self._logical("logical_and", other)
+
+    def __or__(self, other: Any) -> Symbol:
+        return self._logical("logical_or", other)
+
+    def __ror__(self, other: Any) -> Symbol:
+        return self._logical("logical_or", other)
+
+    def __invert__(self) -> Symbol:
+        return self.tape.emit(f"np.logical_not({self.name})")
+
     def __neg__(self) -> Symbol:
         return self.tape.emit(f"-{self.name}")
 
@@ -164,19 +195,37 @@ class Symbol:
         raise CompileError("a traced function branched in Python on a value")
 
 
-def _call(tape: Tape, function: str) -> Callable[..., Any]:
+def _elementwise(record: Callable[..., Symbol], arity: int) -> Callable[..., Any]:
+    """``record`` on traced floats, and element by element on arrays of them (numpy's rules)."""
+    ufunc = np.frompyfunc(record, arity, 1)
+
+    def call(*args: Any) -> Any:
+        if any(isinstance(a, np.ndarray) for a in args):
+            return ufunc(*args)
+        return record(*args)
+
+    return call
+
+
+def _call(tape: Tape, function: str, arity: int) -> Callable[..., Any]:
     def record(*args: Any) -> Symbol:
         return tape.emit(f"np.{function}({', '.join(_operand(a) for a in args)})")
-    return record
+    return _elementwise(record, arity)
 
 
 def traced_namespace(tape: Tape) -> SimpleNamespace:
-    """The ``xp`` of a traced computation: numpy's scalar functions, recorded."""
+    """The ``xp`` of a traced computation: numpy's scalar functions, recorded.
+
+    Each also takes object arrays of traced floats (a row of a law's table), element by
+    element with numpy's broadcasting.
+    """
     def where(condition: Any, a: Any, b: Any) -> Symbol:
         return tape.emit(f"{_operand(a)} if {_operand(condition)} else {_operand(b)}")
 
-    names = ("sin", "cos", "sqrt", "arctan2", "minimum", "maximum", "copysign", "isfinite")
-    return SimpleNamespace(where=where, **{name: _call(tape, name) for name in names})
+    names = {"sin": 1, "cos": 1, "sqrt": 1, "arctan2": 2, "minimum": 2, "maximum": 2,
+             "copysign": 2, "isfinite": 1}
+    return SimpleNamespace(where=_elementwise(where, 3),
+                           **{name: _call(tape, name, arity) for name, arity in names.items()})
 
 
 def trace(name: str, function: Callable[..., Any], arguments: Sequence[str],
@@ -320,6 +369,122 @@ def flight_steps(model: Any) -> dict[str, tuple[tuple[str, ...], _Build]]:
             "sample_settled": ((*flight, "setpoint"), sample(True)),
             "sample": ((*flight, "setpoint"), sample(False)),
             "step_fixed": (stepping, step(False)), "step_reel": (stepping, step(True))}
+
+
+def law_step(law: Any) -> tuple[tuple[str, ...], tuple[str, ...], _Build, tuple[str, ...]]:
+    """A batch law's update of one kite, to trace: (per-kite inputs, constants, build, outputs).
+
+    ``law`` is a :class:`~kite_ros.control.batch.BatchPid` or ``BatchLqr``; what is traced is
+    its own numpy path: :func:`~kite_ros.control.batch.interpolate` of the rows ``below_<c>``
+    and ``above_<c>`` (columns c of its table, per-kite inputs too), ``Scheduled.of_columns``,
+    then its ``period_update`` (the envelope guard's test included, on the design kite,
+    traced :func:`traced_kite`). The per-kite inputs are ``batch.LAW_INPUTS``, its state
+    (``state_<name>``) and the rows; the constants its ``CONSTANTS`` and the design kite's
+    :func:`kernel_parameters`. The outputs: its ``OUTPUTS``, then its new ``STATE``.
+    """
+    from kite_ros.control import batch
+    from kite_ros.control.schedule import Scheduled
+
+    model = law.law.params.aero
+    columns = law.columns
+    rows = tuple(f"{side}_{c}" for side in ("below", "above") for c in range(columns))
+    kite = (*batch.LAW_INPUTS, *(f"state_{name}" for name in law.STATE), *rows)
+    outputs = (*law.OUTPUTS, *law.STATE)
+
+    def build(s: Callable[[str], Symbol], xp: Any) -> dict[str, Any]:
+        below, above = (np.array([s(f"{side}_{c}") for c in range(columns)], dtype=object)
+                        for side in ("below", "above"))
+        at = Scheduled.of_columns(*batch.interpolate(
+            s("wind"), s("lo"), s("hi"), s("grid_below"), s("grid_above"), s("single"), below,
+            above, xp))
+        reading = SimpleNamespace(**{name: s(name) for name in batch.BatchMeasurement._fields})
+        constants = SimpleNamespace(**{name: s(name) for name in law.CONSTANTS})
+        state = {name: s(f"state_{name}") for name in law.STATE}
+        after = law.period_update(constants, traced_kite(model, s), at, reading, state,
+                                  s("valid"), xp)
+        return {name: after[name] for name in outputs}
+
+    return kite, (*law.CONSTANTS, *kernel_parameters(model)), build, outputs
+
+
+def law_constants(law: Any) -> np.ndarray:
+    """The values of :func:`law_step`'s constants for ``law`` (its own, then its design kite's)."""
+    return np.array([*law.constants.values(), *param_table(law.law.params, 1)[:, 0]])
+
+
+# A batch law's compiled update (law_step traced: ``law_one``) on every kite, IEEE division
+# as numpy's (a table of one row divides 0 by 0, and takes that row):
+# X (per-kite inputs but the rows, × N), R the stacked rows of its tables, below and above
+# each kite's two rows in R, K the constants; Y (outputs × N) is written.
+_LAW_LOOP = '''
+@numba.njit(cache=True, error_model="numpy")
+def law_update(X, R, below, above, K, Y):
+    for k in range(X.shape[1]):
+        out = law_one(ALL_INPUTS)
+        STORE_OUTPUTS
+'''
+
+
+def law_kernel(kernel: str, law: Any) -> Callable[[np.ndarray, np.ndarray, np.ndarray,
+                                                  np.ndarray], np.ndarray]:
+    """``law``'s update compiled: ``update(X, R, below, above)`` gives Y (module comment above).
+
+    ``kernel``: ``numba`` (this module's loop) or ``simd`` (C in vector lanes,
+    :func:`kite_ros.simd.law_update`). :class:`CompileError` where it cannot be had.
+    """
+    if not compiles(law.law.params.aero):
+        raise CompileError(f"the {aero_type(law.law.params.aero).__name__} aerodynamic model "
+                           f"is not compiled")
+    constants = law_constants(law)
+    outputs = len(law.OUTPUTS) + len(law.STATE)
+    # What the traced code depends on (the constants are inputs): traced once a process.
+    key = (kernel, type(law), aero_type(law.law.params.aero), law.uses_r, law.columns)
+    if key not in _LAW_UPDATES:
+        if kernel == "simd":
+            from kite_ros import simd
+
+            _LAW_UPDATES[key] = simd.law_update(law)
+        elif numba_available():
+            _LAW_UPDATES[key] = _kernel_module(_law_source(law)).law_update
+        else:
+            raise CompileError("numba is not installed")
+    run = _LAW_UPDATES[key]
+
+    def update(X: np.ndarray, R: np.ndarray, below: np.ndarray, above: np.ndarray
+               ) -> np.ndarray:
+        Y = np.empty((outputs, X.shape[1]))
+        run(X, R, below, above, constants, Y)
+        return Y
+
+    return update
+
+
+_LAW_UPDATES: dict[tuple[Any, ...], Callable[..., None]] = {}
+
+
+def _law_source(law: Any) -> str:
+    """The numba module of ``law``'s :func:`law_step`, traced: ``law_one`` and its loop."""
+    kite, constants, build, outputs = law_step(law)
+    columns = law.columns
+    per_kite = kite[:len(kite) - 2 * columns]
+
+    def place(name: str) -> str:
+        if name in constants:
+            return f"K[{constants.index(name)}]"
+        if name.startswith(("below_", "above_")):
+            side, c = name.split("_")
+            return f"R[{side}[k], {c}]"
+        return f"X[{per_kite.index(name)}, k]"
+
+    inputs = (*kite, *constants)
+    source = trace("law_one", build, inputs,
+                   lambda s, xp: tuple(build(s, xp).values()))
+    loop = _LAW_LOOP.replace("ALL_INPUTS", ", ".join(place(n) for n in inputs)).replace(
+        "STORE_OUTPUTS", "\n        ".join(f"Y[{j}, k] = out[{j}]"
+                                           for j in range(len(outputs))))
+    return ("# Generated by kite_ros.compiled from a batch law's numpy path: do not edit.\n"
+            "import numba\nimport numpy as np\nfrom math import inf\n\n" + source
+            + '\nlaw_one = numba.njit(cache=True, error_model="numpy")(law_one)\n' + loop)
 
 
 # The physics steps of fly_batch between two control instants, flight by flight: the

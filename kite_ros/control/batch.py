@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
+from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -36,6 +38,7 @@ from kite_ros.compiled import (
     compiles,
     guard_crossings,
     kernel_choice,
+    law_kernel,
     numba_available,
     param_table,
 )
@@ -47,6 +50,7 @@ from kite_ros.control.schedule import (
     WIND_GRID,
     Scheduled,
     WindTable,
+    envelope_capped,
     envelope_top,
     pitch_roots,
     reachable_setpoint,
@@ -276,6 +280,34 @@ class _Tables:
                 self._first[g], self._last[g] = table.first, table.last
         return i
 
+    def locate(self, wind: np.ndarray, columns: int) -> _Located:
+        """Where ``WindTable.at`` of each kite's group reads its rows at ``wind`` (N,).
+
+        Builds the rows it needs first (rows of ``columns`` values). The index half of
+        :meth:`at`; :func:`interpolate` is the arithmetic half.
+        """
+        valid = np.isfinite(wind) & ~self.failed
+        answering = np.flatnonzero(valid)
+        every = answering.size == wind.size
+        if not answering.size:
+            return _Located(valid, answering, every, *(np.zeros(0),) * 6,
+                            *(np.zeros(0, dtype=int),) * 2)
+        w, g = (wind, self.group) if every else (wind[answering], self.group[answering])
+        i = self._grow(w, g, columns, answering.size == self._answering.size)
+        first, last = self._first[g], self._last[g]
+        single = first == last
+        # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope. The clamped
+        # wind's interval is the wind's own held to the rows' (w is finite).
+        i = np.minimum(np.maximum(i, first), last - 1)
+        if single.any():
+            i = np.where(single, first, i)
+            above_i = np.where(single, first, i + 1)
+        else:
+            above_i = i + 1
+        base = g * WIND_GRID.size
+        return _Located(valid, answering, every, w, WIND_GRID[first], WIND_GRID[last],
+                        WIND_GRID[i], WIND_GRID[above_i], single, base + i, base + above_i)
+
     def at(self, wind: np.ndarray, columns: int) -> tuple[Scheduled, np.ndarray]:
         """The schedules at ``wind`` (``GainSchedule.at`` on N kites), and where they answer.
 
@@ -284,43 +316,56 @@ class _Tables:
         ``WindTable.at`` of every group at once: its operations, kite by kite, on the groups'
         rows stacked (``test_ensemble`` checks it bit for bit).
         """
-        valid = np.isfinite(wind) & ~self.failed
-        answering = np.flatnonzero(valid)
+        found = self.locate(wind, columns)
+        valid, answering = found.valid, found.answering
         if answering.size:
-            every = answering.size == wind.size
-            w, g = (wind, self.group) if every else (wind[answering], self.group[answering])
-            i = self._grow(w, g, columns, answering.size == self._answering.size)
-            first, last = self._first[g], self._last[g]
-            lo, hi = WIND_GRID[first], WIND_GRID[last]
-            outside = (w < lo) | (w > hi)
-            single = first == last
-            # Off the rows the edge's wind: its row exactly (s is 0 or 1), no slope. The
-            # clamped wind's interval is the wind's own held to the rows' (w is finite).
-            clamped = np.minimum(np.maximum(w, lo), hi)
-            i = np.minimum(np.maximum(i, first), last - 1)
-            some_single = bool(single.any())
-            if some_single:
-                i = np.where(single, first, i)
-                above_i = np.where(single, first, i + 1)
-            else:
-                above_i = i + 1
-            base = g * WIND_GRID.size
-            below, above = self._rows[base + i], self._rows[base + above_i]
             with np.errstate(invalid="ignore", divide="ignore"):
-                width = WIND_GRID[above_i] - WIND_GRID[i]
-                s = ((clamped - WIND_GRID[i]) / width)[:, None]
-                row = (1.0 - s) * below + s * above
-                slope = np.where(outside[:, None], 0.0, (above - below) / width[:, None])
-            if some_single:
-                row[single], slope[single] = below[single], 0.0
-            if every:
-                return Scheduled.of(row, slope, outside), valid
-        rows = np.zeros((wind.size, columns))
-        slopes = np.zeros((wind.size, columns))
+                row, slope, outside = interpolate(
+                    found.wind, found.lo, found.hi, found.grid_below, found.grid_above,
+                    found.single, self._rows[found.below].T, self._rows[found.above].T, np)
+            if found.every:
+                return Scheduled.of_columns(row, slope, outside), valid
+        rows = np.zeros((columns, wind.size))
+        slopes = np.zeros((columns, wind.size))
         off = np.zeros(wind.size, dtype=bool)
         if answering.size:
-            rows[answering], slopes[answering], off[answering] = row, slope, outside
-        return Scheduled.of(rows, slopes, off), valid
+            rows[:, answering], slopes[:, answering], off[answering] = row, slope, outside
+        return Scheduled.of_columns(rows, slopes, off), valid
+
+
+class _Located(NamedTuple):
+    """:meth:`_Tables.locate`: the answering kites' winds, rows and grid winds (m/s)."""
+
+    valid: np.ndarray  # (N,): the kite's law answers
+    answering: np.ndarray  # the indices of those kites; the other fields are theirs
+    every: bool  # every kite answers
+    wind: np.ndarray
+    lo: np.ndarray  # the lowest and highest grid wind of the group's rows
+    hi: np.ndarray
+    grid_below: np.ndarray  # the grid winds of the rows interpolated between
+    grid_above: np.ndarray
+    single: np.ndarray  # the group has a single row
+    below: np.ndarray  # those rows' indices in the stacked rows
+    above: np.ndarray
+
+
+def interpolate(wind: Any, lo: Any, hi: Any, grid_below: Any, grid_above: Any, single: Any,
+                below: Any, above: Any, xp: Any) -> tuple[Any, Any, Any]:
+    """``WindTable.at``'s interpolation of the rows ``below`` and ``above``, columns first.
+
+    ``wind`` clamped to [``lo``, ``hi``] (m/s) and interpolated between ``grid_below`` and
+    ``grid_above``; ``single``: the table has one row (``below``). Returns the row, its slope
+    per m/s (zero off the rows) and whether the wind is off them. On N kites the rows are
+    (columns, N) and the rest (N,); traced (``xp`` of :mod:`kite_ros.compiled`), one kite's:
+    the rows object arrays of traced floats.
+    """
+    outside = (wind < lo) | (wind > hi)
+    clamped = xp.minimum(xp.maximum(wind, lo), hi)
+    width = grid_above - grid_below
+    s = (clamped - grid_below) / width
+    row = (1.0 - s) * below + s * above
+    slope = xp.where(outside, 0.0, (above - below) / width)
+    return xp.where(single, below, row), xp.where(single, 0.0, slope), outside
 
 
 #: Tables by (law, params, limits, setpoint, period, start grid index, side of the top,
@@ -334,7 +379,21 @@ def _measurement(m: BatchMeasurement, k: int) -> Measurement:
 
 
 class _BatchLaw:
-    """What the batch laws share: the scalar law they vectorise, limits, state per kite."""
+    """What the batch laws share: the scalar law they vectorise, limits, state per kite.
+
+    A period's update is :meth:`period` (the law's formulas, ``xp`` numpy or traced) on the
+    schedule :meth:`_Tables.at` gives, then the envelope guard's pull-back of the capped
+    commands (``GainSchedule.pull_back``); with :attr:`kernel` set, the lookup's arithmetic
+    and :meth:`period` run compiled (:func:`kite_ros.compiled.law_kernel`), traced from them.
+    """
+
+    #: The law's constants (:attr:`constants`), inputs of its compiled update.
+    CONSTANTS: tuple[str, ...] = ("setpoint", "period", "delta_lo", "delta_hi", "r_lo", "r_hi")
+    #: The per-kite state :meth:`period` takes and returns beside the reading.
+    STATE: tuple[str, ...] = ("integral",)
+    #: What :meth:`period` returns, by name.
+    OUTPUTS = ("delta", "r", "delta_saturated", "r_saturated", "capped", "top", "delta_ref",
+               "r_ref")
 
     def __init__(self, name: str, law: Pid | Lqr, n: int) -> None:
         self.name = name
@@ -348,72 +407,180 @@ class _BatchLaw:
         #: The envelope guard's solver of all capped commands at once (compiled), or None:
         #: ``GainSchedule.protect``'s ``brentq``, command by command.
         self.crossings: Callable[..., np.ndarray] | None = None
+        #: The compiled update (:func:`kite_ros.compiled.law_kernel`), or None: numpy's.
+        self.kernel: Callable[..., np.ndarray] | None = None
+        r_lo, r_hi = law.limits.r_range or (math.nan, math.nan)
+        #: The values of :attr:`CONSTANTS` (rad, m, s, and the gains).
+        self.constants = dict(zip(self.CONSTANTS, (
+            self.setpoint, self.period, *law.limits.delta_range, r_lo, r_hi,
+            *self._gains())))
 
-    def _protect(self, wind: np.ndarray, at: Scheduled, delta: np.ndarray, r: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.law.schedule.protect(  # type: ignore[no-any-return]
-            wind, at, delta, r, self.crossings)
+    def _gains(self) -> tuple[float, ...]:
+        return ()
 
-    def _clamp_r(self, want_r: np.ndarray, trim_saturated: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        assert self.limits.r_range is not None
-        r_lo, r_hi = self.limits.r_range
-        r = np.minimum(np.maximum(want_r, r_lo), r_hi)
-        saturated = (np.abs(r - want_r) > _SATURATION_TOL) | (
+    @property
+    def columns(self) -> int:
+        """The values of a row of the law's table: the schedule's head and the law's own."""
+        return _HEAD + 2
+
+    def period_update(self, c: Any, design: Any, at: Scheduled, m: Any, state: dict[str, Any],
+                      valid: Any, xp: Any) -> dict[str, Any]:
+        """One period of the law on the schedule ``at``: :attr:`OUTPUTS` and the new state.
+
+        ``c`` holds :attr:`CONSTANTS`, ``design`` is the design kite, ``m`` the reading,
+        ``state`` :attr:`STATE` and ``valid`` where the law answers: (N,) arrays with
+        ``xp`` numpy, one kite's traced floats with a traced ``xp``.
+        """
+        raise NotImplementedError
+
+    def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
+        """(δ, r, δ saturated, r saturated, answered): the scalar law's ``update`` per kite.
+
+        Where the law does not answer (the scalar law raises) the outputs are meaningless
+        and the state is kept.
+        """
+        assert self.tables is not None
+        n = m.wind.size
+        state = {name: getattr(self, name) for name in self.STATE}
+        if self.kernel is not None:
+            out = self._compiled(m, state)
+        else:
+            at, valid = self.tables.at(m.wind, self.columns)
+            c = SimpleNamespace(**self.constants)
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                out = self.period_update(c, self.law.params, at, m, state, valid, np)
+            out["valid"] = valid
+        for name in self.STATE:
+            setattr(self, name, np.broadcast_to(out[name], (n,)).astype(float))
+        capped = np.broadcast_to(out["capped"], (n,)).astype(bool)
+        delta, r = (np.broadcast_to(out[name], (n,)).astype(float) for name in ("delta", "r"))
+        if capped.any():
+            delta, r, _ = self.law.schedule.pull_back(capped, m.wind, out["top"],
+                                                      out["delta_ref"], out["r_ref"], delta,
+                                                      r, self.crossings)
+        flags = (np.broadcast_to(out[name], (n,)).astype(bool)
+                 for name in ("delta_saturated", "r_saturated"))
+        return (delta, r, *flags, out["valid"])
+
+    def _compiled(self, m: BatchMeasurement, state: dict[str, Any]) -> dict[str, Any]:
+        """:meth:`update`'s outputs and state from the compiled kernel (:attr:`kernel`)."""
+        assert self.tables is not None and self.kernel is not None
+        n = m.wind.size
+        found = self.tables.locate(m.wind, self.columns)
+        inputs = np.empty((len(LAW_INPUTS) + len(self.STATE), n))
+        below, above = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+        for j, value in enumerate(m):
+            inputs[j] = value
+        inputs[len(m)] = found.valid
+        rows = inputs[len(m) + 1:len(LAW_INPUTS)]
+        located = (found.lo, found.hi, found.grid_below, found.grid_above, found.single)
+        if found.every:
+            for j, value in enumerate(located):
+                rows[j] = value
+            below[:], above[:] = found.below, found.above
+        else:  # the others read the first row, to no effect: their law does not answer
+            rows[:] = 0.0
+            rows[-1] = 1.0  # single
+            for j, value in enumerate(located):
+                rows[j, found.answering] = value
+            below[found.answering], above[found.answering] = found.below, found.above
+        for j, name in enumerate(self.STATE):
+            inputs[len(LAW_INPUTS) + j] = state[name]
+        table = self.tables._rows
+        if table.shape[0] == 0:  # no kite has a table: nothing to read
+            table = np.zeros((1, self.columns))
+        out = self.kernel(inputs, table, below, above)
+        result: dict[str, Any] = dict(zip((*self.OUTPUTS, *self.STATE), out))
+        result["valid"] = found.valid
+        return result
+
+    def _clamp_r(self, c: Any, want_r: Any, trim_saturated: Any, xp: Any) -> tuple[Any, Any]:
+        r_lo, r_hi = c.r_lo, c.r_hi
+        r = xp.minimum(xp.maximum(want_r, r_lo), r_hi)
+        saturated = (abs(r - want_r) > _SATURATION_TOL) | (
             trim_saturated & ((r == r_lo) | (r == r_hi)))
         return r, saturated
+
+    def _capped(self, design: Any, m: Any, at: Scheduled, delta: Any, r: Any, xp: Any) -> Any:
+        """Whether the envelope guard pulls the command back (``GainSchedule.protect``)."""
+        return envelope_capped(design, m.wind, at.top, at.point[0], at.point[1], at.point[3],
+                               delta, r, xp)
+
+
+#: The inputs of a batch law's compiled update, kite by kite, before its state: the reading
+#: (:class:`BatchMeasurement`), whether the law answers, and :class:`_Located`'s winds.
+LAW_INPUTS = (*BatchMeasurement._fields, "valid", "lo", "hi", "grid_below", "grid_above",
+              "single")
 
 
 class BatchPid(_BatchLaw):
     """:class:`~kite_ros.control.pid.Pid` on N kites (its gains, tables and formulas)."""
+
+    CONSTANTS = (*_BatchLaw.CONSTANTS, "k_proportional", "k_integral", "k_derivative",
+                 "tracking_time")
+
+    def _gains(self) -> tuple[float, ...]:
+        assert isinstance(self.law, Pid)
+        k = self.law.gains
+        return (k.proportional, k.integral, k.derivative, k.tracking_time)
 
     def reset(self, m: BatchMeasurement) -> None:
         """Clear the integrals; the tables follow the flights (``Pid.reset``)."""
         self.integral = np.zeros(m.wind.size)
         self.tables = _Tables(self.name, self.law, m)
 
-    def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
-        """(δ, r, δ saturated, r saturated, answered): ``Pid.update`` per kite.
-
-        Where the law does not answer (``Pid.update`` raises) the outputs are meaningless
-        and the integral is kept.
-        """
-        assert self.tables is not None and isinstance(self.law, Pid)
-        k = self.law.gains
-        at, valid = self.tables.at(m.wind, _HEAD + 2)
+    def period_update(self, c: Any, design: Any, at: Scheduled, m: Any, state: dict[str, Any],
+                      valid: Any, xp: Any) -> dict[str, Any]:
+        """``Pid.update``'s formulas (see :meth:`_BatchLaw.period_update`)."""
+        integral = state["integral"]
         delta_ref, r_ref = at.point[0], at.point[1]
-        g_delta, g_r = at.extra
+        g_delta, g_r = at.extra[0], at.extra[1]
         trim_delta_saturated = at.delta_saturated | at.off_table
         trim_r_saturated = at.r_saturated | at.off_table
-        g_delta = np.copysign(np.maximum(np.abs(g_delta), _MIN_SENSITIVITY), g_delta)
-        error = m.altitude_q - self.setpoint
-        error_rate = self.law.params.l * np.cos(m.gamma) * m.gamma_rate
-        wanted = -(k.proportional * error + self.integral + k.derivative * error_rate)
-        lo, hi = self.limits.delta_range
+        g_delta = xp.copysign(xp.maximum(abs(g_delta), _MIN_SENSITIVITY), g_delta)
+        error = m.altitude_q - c.setpoint
+        error_rate = design.l * xp.cos(m.gamma) * m.gamma_rate
+        wanted = -(c.k_proportional * error + integral + c.k_derivative * error_rate)
+        lo, hi = c.delta_lo, c.delta_hi
         want_delta = delta_ref + wanted / g_delta
-        delta = np.minimum(np.maximum(want_delta, lo), hi)
-        delta_saturated = (np.abs(delta - want_delta) > _SATURATION_TOL) | (
+        delta = xp.minimum(xp.maximum(want_delta, lo), hi)
+        delta_saturated = (abs(delta - want_delta) > _SATURATION_TOL) | (
             trim_delta_saturated & ((delta == lo) | (delta == hi)))
         applied = (delta - delta_ref) * g_delta
-        r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
+        r, r_saturated = m.r, False
         if self.uses_r:
-            moves = np.abs(g_r) > 0
-            divisor = np.where(moves, g_r, 1.0)
+            moves = abs(g_r) > 0
+            divisor = xp.where(moves, g_r, 1.0)
             want_r = r_ref + (wanted - applied) / divisor
-            clamped, clamped_saturated = self._clamp_r(want_r, trim_r_saturated)
-            r = np.where(moves, clamped, m.r)
+            clamped, clamped_saturated = self._clamp_r(c, want_r, trim_r_saturated, xp)
+            r = xp.where(moves, clamped, m.r)
             r_saturated = moves & clamped_saturated
-            applied = np.where(moves, applied + (r - r_ref) * g_r, applied)
-        delta, r, capped = self._protect(m.wind, at, delta, r)
+            applied = xp.where(moves, applied + (r - r_ref) * g_r, applied)
+        capped = self._capped(design, m, at, delta, r, xp)
         held = valid & ~(at.off_table | capped)  # elsewhere the setpoint is not held
-        step = self.period * (k.integral * error - (applied - wanted) / k.tracking_time)
-        self.integral = np.where(held, self.integral + step, self.integral)
+        step = c.period * (c.k_integral * error - (applied - wanted) / c.tracking_time)
         lost = at.off_table | capped
-        return (delta, r, delta_saturated | lost, r_saturated | (lost & self.uses_r), valid)
+        return {"delta": delta, "r": r, "delta_saturated": delta_saturated | lost,
+                "r_saturated": r_saturated | (lost & self.uses_r), "capped": capped,
+                "top": at.top, "delta_ref": delta_ref, "r_ref": r_ref,
+                "integral": xp.where(held, integral + step, integral)}
 
 
 class BatchLqr(_BatchLaw):
     """:class:`~kite_ros.control.lqr.Lqr` on N kites (its tables of trims and gains)."""
+
+    STATE = ("integral", "wind")
+
+    def __init__(self, name: str, law: Pid | Lqr, n: int) -> None:
+        super().__init__(name, law, n)
+        self.wind = np.zeros(n)
+        self.states = len(state_names(self.limits))
+        self.inputs = 2 if self.uses_r else 1
+
+    @property
+    def columns(self) -> int:
+        """The values of a row of the law's table: the schedule's head and the gains."""
+        return _HEAD + self.inputs * self.states
 
     def reset(self, m: BatchMeasurement) -> None:
         """Clear the integrals, take the winds; the tables follow the flights (``Lqr.reset``)."""
@@ -421,14 +588,11 @@ class BatchLqr(_BatchLaw):
         self.wind = m.wind.copy()
         self.tables = _Tables(self.name, self.law, m)
 
-    def update(self, m: BatchMeasurement) -> tuple[np.ndarray, ...]:
-        """(δ, r, δ saturated, r saturated, answered): ``Lqr.update`` per kite."""
-        assert self.tables is not None
-        states = len(state_names(self.limits))
-        inputs = 2 if self.uses_r else 1
-        at, valid = self.tables.at(m.wind, _HEAD + inputs * states)
-        wind_rate = (m.wind - self.wind) / self.period
-        self.wind = np.where(valid, m.wind, self.wind)
+    def period_update(self, c: Any, design: Any, at: Scheduled, m: Any, state: dict[str, Any],
+                      valid: Any, xp: Any) -> dict[str, Any]:
+        """``Lqr.update``'s formulas (see :meth:`_BatchLaw.period_update`)."""
+        integral, wind = state["integral"], state["wind"]
+        wind_rate = (m.wind - wind) / c.period
         delta_ref, r_ref, gamma_ref, theta_ref = at.point
         delta_rate_ref, r_rate_ref, _, theta_rate_ref = at.rate * wind_rate
         deviation = [m.gamma - gamma_ref, m.gamma_rate, m.theta - theta_ref,
@@ -436,26 +600,32 @@ class BatchLqr(_BatchLaw):
                      m.delta_rate - delta_rate_ref]
         if self.uses_r:
             deviation += [m.r - r_ref, m.r_rate - r_rate_ref]
-        deviation.append(self.integral)
-        gain = at.extra.T.reshape(m.wind.size, inputs, states)
-        u = -np.einsum("nij,jn->ni", gain, np.array(deviation))
-        lo, hi = self.limits.delta_range
-        want_delta = delta_ref + u[:, 0]
-        delta = np.minimum(np.maximum(want_delta, lo), hi)
+        deviation.append(integral)
+        # u = −K (z − z*), K row by row in the table's columns; summed in the states' order.
+        gain = at.extra
+        u = [-functools.reduce(operator.add, (gain[i * self.states + j] * deviation[j]
+                                              for j in range(self.states)))
+             for i in range(self.inputs)]
+        lo, hi = c.delta_lo, c.delta_hi
+        want_delta = delta_ref + u[0]
+        delta = xp.minimum(xp.maximum(want_delta, lo), hi)
         # As Lqr.update: a trim on a stop, or off the table, is a saturation too.
-        delta_saturated = ((np.abs(delta - want_delta) > _SATURATION_TOL) | at.off_table
+        delta_saturated = ((abs(delta - want_delta) > _SATURATION_TOL) | at.off_table
                            | (at.delta_saturated & ((delta == lo) | (delta == hi))))
-        r, r_saturated = m.r, np.zeros(m.r.size, dtype=bool)
+        r, r_saturated = m.r, False
         if self.uses_r:
-            r, r_saturated = self._clamp_r(r_ref + u[:, 1], at.r_saturated)
+            r, r_saturated = self._clamp_r(c, r_ref + u[1], at.r_saturated, xp)
             r_saturated = r_saturated | at.off_table
-        delta, r, capped = self._protect(m.wind, at, delta, r)
+        capped = self._capped(design, m, at, delta, r, xp)
         delta_saturated = delta_saturated | capped
         r_saturated = r_saturated | (capped & self.uses_r)
-        error = m.altitude_q - self.setpoint
+        error = m.altitude_q - c.setpoint
         holds = valid & ~(delta_saturated | r_saturated)
-        self.integral = np.where(holds, self.integral + error * self.period, self.integral)
-        return delta, r, delta_saturated, r_saturated, valid
+        return {"delta": delta, "r": r, "delta_saturated": delta_saturated,
+                "r_saturated": r_saturated, "capped": capped, "top": at.top,
+                "delta_ref": delta_ref, "r_ref": r_ref,
+                "integral": xp.where(holds, integral + error * c.period, integral),
+                "wind": xp.where(valid, m.wind, wind)}
 
 
 #: The laws :func:`fly_batch` vectorises, by name.
@@ -551,6 +721,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     controller = batch_law(law, built, n)  # type: ignore[arg-type]
     if choice in ("numba", "simd") and numba_available() and compiles(params.aero):
         controller.crossings = guard_crossings(params)
+    if choice in ("numba", "simd") and compiles(params.aero):
+        controller.kernel = law_kernel(choice, controller)
     motor = MotorParams(delta_min=limits.delta_range[0], delta_max=limits.delta_range[1])
     reel = None if limits.r_range is None else ReelParams(r_min=limits.r_range[0],
                                                           r_max=limits.r_range[1])

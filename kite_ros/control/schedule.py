@@ -41,8 +41,8 @@ from kite_ros.model.memo import memoized
 from kite_ros.model.scalar_math import SCALAR
 
 __all__ = ["DELTA_MARGIN", "ENVELOPE_MARGIN", "WIND_GRID", "GainSchedule", "OperatingPoint",
-           "Scheduled", "WindTable", "envelope_top", "linear_model", "pitch_roots",
-           "reachable_setpoint", "state_names", "trim"]
+           "Scheduled", "WindTable", "envelope_capped", "envelope_top", "linear_model",
+           "pitch_roots", "reachable_setpoint", "state_names", "trim"]
 
 #: How far inside its (lower, upper) limit (rad) the trim keeps δ when r can take over: at the
 #: end of a rising gust, the paper's saturating case, both actuators are then off their limits,
@@ -425,16 +425,45 @@ class Scheduled:
     def of(cls, row: np.ndarray, slope: np.ndarray, off: Any) -> Scheduled:
         """From a :class:`GainSchedule` table's :meth:`WindTable.at` at one wind or at N."""
         head, rate = row.T, slope.T  # columns first, with or without the kites' axis
-        flags = head[4:7] > 0.5
         if np.ndim(off) == 0:
+            flags = head[4:7] > 0.5
             return cls(head[:4], rate[:4], bool(flags[0]), bool(flags[1]),
                        off or bool(flags[2]), float(head[7]), head[_HEAD:])
+        return cls.of_columns(head, rate, off)
+
+    @classmethod
+    def of_columns(cls, head: Any, rate: Any, off: Any) -> Scheduled:
+        """:meth:`of` from the rows' columns first: (columns, N) arrays, (N,) flags.
+
+        Or, traced, one kite's columns (an object array of traced floats) and its flag.
+        """
+        # Row by row: an object array's comparison would ask its traced floats for a bool.
+        flags = [head[k] > 0.5 for k in (4, 5, 6)]
         return cls(head[:4], rate[:4], flags[0], flags[1], off | flags[2], head[7],
                    head[_HEAD:])
 
 
 #: Columns of a :class:`GainSchedule` row before the law's own.
 _HEAD = 8
+
+
+def envelope_capped(params: Any, wind: Any, top: Any, delta_ref: Any, r_ref: Any,
+                    theta_ref: Any, delta: Any, r: Any, xp: Any = np) -> Any:
+    """Whether :meth:`GainSchedule.protect` pulls the command (δ rad, r m) back.
+
+    On the low-pitch side of the top (``theta_ref``, the operating point's pitch, below
+    ``top``, rad), the command is capped where eq. 23's residual at the top's pitch changes
+    sign on the line from the operating point's bridle (``delta_ref``, ``r_ref``) to it, at
+    ``wind`` (m/s). ``xp``: numpy, or a traced namespace (:mod:`kite_ros.compiled`) on one
+    kite's traced floats.
+    """
+    def balance(s: float) -> Any:
+        return pitch_balance(params, top, delta_ref + s * (delta - delta_ref), wind,
+                             r_ref + s * (r - r_ref), xp)
+
+    inside = balance(0.0)
+    return ((theta_ref < top) & (inside != 0.0)
+            & (xp.copysign(1.0, balance(1.0)) != xp.copysign(1.0, inside)))
 
 
 class GainSchedule:
@@ -509,16 +538,21 @@ class GainSchedule:
             return self._protect_one(float(wind), float(at.top), float(delta_ref),
                                      float(r_ref), float(theta_ref), delta, r)
         shape = np.broadcast(wind, at.top, delta_ref, r_ref, delta, r).shape
-        w, top, d0, r0, d1, r1 = (np.broadcast_to(v, shape).ravel()
-                                  for v in (wind, at.top, delta_ref, r_ref, delta, r))
+        w, top, d0, r0, d1, r1, theta0 = (
+            np.broadcast_to(v, shape).ravel()
+            for v in (wind, at.top, delta_ref, r_ref, delta, r, theta_ref))
+        capped = envelope_capped(self.params, w, top, d0, r0, theta0, d1, r1, np)
+        return self.pull_back(capped, w, top, d0, r0, d1, r1, crossings)
 
-        def balance(s: float, k: Any = slice(None)) -> Any:
-            return pitch_balance(self.params, top[k], d0[k] + s * (d1[k] - d0[k]), w[k],
-                                 r0[k] + s * (r1[k] - r0[k]))
+    def pull_back(self, capped: np.ndarray, w: np.ndarray, top: np.ndarray, d0: np.ndarray,
+                  r0: np.ndarray, d1: np.ndarray, r1: np.ndarray,
+                  crossings: Callable[..., np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`protect`'s second half on (N,) arrays: the ``capped`` commands pulled back.
 
-        inside = balance(0.0)
-        capped = (np.broadcast_to(theta_ref < at.top, shape).ravel() & (inside != 0.0)
-                  & (np.copysign(1.0, balance(1.0)) != np.copysign(1.0, inside)))
+        ``capped`` is :func:`envelope_capped`'s; the others its arguments. Returns the
+        commands (δ rad, r m), new arrays, and ``capped``.
+        """
         k = np.flatnonzero(capped)
         if crossings is not None:
             s = crossings(top[k], d0[k], d1[k] - d0[k], w[k], r0[k], r1[k] - r0[k])
