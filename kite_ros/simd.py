@@ -87,10 +87,11 @@ static inline double kr_min(double a, double b) {
 static inline double kr_max(double a, double b) {
   return a > b ? a : (b > a ? b : (a == b ? b : a + b));
 }
-/* numpy's logical functions on flags held as doubles (a NaN is true, as in numpy). */
-static inline double kr_and(double a, double b) { return (a != 0.0) & (b != 0.0); }
-static inline double kr_or(double a, double b) { return (a != 0.0) | (b != 0.0); }
-static inline double kr_not(double a) { return a == 0.0; }
+/* numpy's &, | and ~ of boolean arrays, on flags held as doubles, 0.0 or 1.0 (numpy takes
+   no floats there): arithmetic, which gcc vectorises where chains of masks it does not. */
+static inline double kr_and(double a, double b) { return a * b; }
+static inline double kr_or(double a, double b) { return a + b - a * b; }
+static inline double kr_not(double a) { return 1.0 - a; }
 """
 
 

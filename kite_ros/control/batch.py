@@ -448,19 +448,19 @@ class _BatchLaw:
             at, valid = self.tables.at(m.wind, self.columns)
             c = SimpleNamespace(**self.constants)
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                out = self.period_update(c, self.law.params, at, m, state, valid, np)
+                values = self.period_update(c, self.law.params, at, m, state, valid, np)
+            # (N,) arrays, where a formula gave a constant (no r: r never saturates).
+            out = {name: np.broadcast_to(value, (n,)).astype(bool if name in _FLAGS else float)
+                   for name, value in values.items()}
             out["valid"] = valid
         for name in self.STATE:
-            setattr(self, name, np.broadcast_to(out[name], (n,)).astype(float))
-        capped = np.broadcast_to(out["capped"], (n,)).astype(bool)
-        delta, r = (np.broadcast_to(out[name], (n,)).astype(float) for name in ("delta", "r"))
-        if capped.any():
-            delta, r, _ = self.law.schedule.pull_back(capped, m.wind, out["top"],
+            setattr(self, name, out[name])
+        delta, r = out["delta"], out["r"]
+        if out["capped"].any():
+            delta, r, _ = self.law.schedule.pull_back(out["capped"], m.wind, out["top"],
                                                       out["delta_ref"], out["r_ref"], delta,
                                                       r, self.crossings)
-        flags = (np.broadcast_to(out[name], (n,)).astype(bool)
-                 for name in ("delta_saturated", "r_saturated"))
-        return (delta, r, *flags, out["valid"])
+        return delta, r, out["delta_saturated"], out["r_saturated"], out["valid"]
 
     def _compiled(self, m: BatchMeasurement, state: dict[str, Any]) -> dict[str, Any]:
         """:meth:`update`'s outputs and state from the compiled kernel (:attr:`kernel`)."""
@@ -468,7 +468,6 @@ class _BatchLaw:
         n = m.wind.size
         found = self.tables.locate(m.wind, self.columns)
         inputs = np.empty((len(LAW_INPUTS) + len(self.STATE), n))
-        below, above = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
         for j, value in enumerate(m):
             inputs[j] = value
         inputs[len(m)] = found.valid
@@ -477,8 +476,9 @@ class _BatchLaw:
         if found.every:
             for j, value in enumerate(located):
                 rows[j] = value
-            below[:], above[:] = found.below, found.above
+            below, above = found.below, found.above
         else:  # the others read the first row, to no effect: their law does not answer
+            below, above = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
             rows[:] = 0.0
             rows[-1] = 1.0  # single
             for j, value in enumerate(located):
@@ -489,8 +489,11 @@ class _BatchLaw:
         table = self.tables._rows
         if table.shape[0] == 0:  # no kite has a table: nothing to read
             table = np.zeros((1, self.columns))
-        out = self.kernel(inputs, table, below, above)
+        out = self.kernel(inputs, table, np.ascontiguousarray(below, dtype=np.int64),
+                          np.ascontiguousarray(above, dtype=np.int64))
         result: dict[str, Any] = dict(zip((*self.OUTPUTS, *self.STATE), out))
+        for name in _FLAGS:
+            result[name] = result[name] != 0.0
         result["valid"] = found.valid
         return result
 
@@ -507,6 +510,8 @@ class _BatchLaw:
                                delta, r, xp)
 
 
+#: The flags among a batch law's outputs (the compiled update gives them as 0.0 or 1.0).
+_FLAGS = ("delta_saturated", "r_saturated", "capped")
 #: The inputs of a batch law's compiled update, kite by kite, before its state: the reading
 #: (:class:`BatchMeasurement`), whether the law answers, and :class:`_Located`'s winds.
 LAW_INPUTS = (*BatchMeasurement._fields, "valid", "lo", "hi", "grid_below", "grid_above",
