@@ -450,13 +450,13 @@ def law_kernel(kernel: str, law: Any) -> Callable[[np.ndarray, np.ndarray, np.nd
             raise CompileError("numba is not installed")
     run = _LAW_UPDATES[key]
 
-    def update(X: np.ndarray, R: np.ndarray, below: np.ndarray, above: np.ndarray
-               ) -> np.ndarray:
+    def law_update(X: np.ndarray, R: np.ndarray, below: np.ndarray, above: np.ndarray
+                   ) -> np.ndarray:
         Y = np.empty((outputs, X.shape[1]))
         run(X, R, below, above, constants, Y)
         return Y
 
-    return update
+    return law_update
 
 
 _LAW_UPDATES: dict[tuple[Any, ...], Callable[..., None]] = {}
