@@ -7,8 +7,8 @@ Everything against a baseline measured in the same run: today's ``rk4_batch`` (o
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
 numpy path and on the compiled ones (``KITE_ROS_KERNEL=numpy|numba|simd``: numba's, one kite
 at a time, :mod:`kite_ros.compiled`; the same steps in C's vector lanes, :mod:`kite_ros.simd`),
-all in this run (compiled: the envelope guard's root-finding too, in numba; the rest of the
-laws runs on numpy either way). CPU seconds are counted beside the wall
+all in this run (compiled: the laws' update too, on the same kernel, and the envelope guard's
+root-finding in numba; the table lookup's indices on numpy). CPU seconds are counted beside the wall
 clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
 it would do alone.
 
@@ -108,7 +108,7 @@ def _task_rates(spec, size: int) -> tuple[float, float]:
 
 
 #: Where a task's time goes: (label, functions whose cumulative time it is).
-_PARTS = (("law updates (numpy)", ("update",)),
+_PARTS = (("law updates", ("update",)),
           ("physics steps", ("_physics_numpy", "compiled")),
           ("wind sampling (turbulence FFT)", ("on_grids",)))
 

@@ -18,6 +18,9 @@
 - :func:`guard_crossings`: the envelope guard's root-finding (``GainSchedule.protect``) on
   all the capped commands of a batch at once, on eq. 23's residual traced from
   ``pitch_balance``; the scalar laws' ``brentq`` stays the reference.
+- :func:`law_kernel`: a batch law's update per control period (:func:`law_step`: its numpy
+  path's ``batch.interpolate`` and ``period_update``, traced) in numba or, for ``simd``, in
+  C (:func:`kite_ros.simd.law_update`), one loop over the kites.
 - :func:`kernel_choice`: ``KITE_ROS_KERNEL`` = ``auto`` (numba where it imports, the default),
   ``numba`` (required: an error where it is missing), ``numpy`` (the reference path) or
   ``simd`` (the numpy path's steps traced into C and run in vector lanes: :mod:`kite_ros.simd`;

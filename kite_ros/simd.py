@@ -16,6 +16,8 @@ math (libmvec: ``_ZGVdN4v_sin``, 4 lanes with AVX2). Nothing here restates an eq
 - gcc (``$CC``, else ``gcc``) builds a shared library at first use, named by the hash of its
   source, its flags and the compiler's version, under the kernel cache
   (``$KITE_ROS_CACHE``, see :mod:`kite_ros.compiled`); a process that finds it loads it.
+- :func:`law_update`: the batch laws' update of a control period
+  (:func:`kite_ros.compiled.law_step`, traced from their numpy path) the same way.
 - Chosen by ``KITE_ROS_KERNEL=simd`` (or ``fly_batch(kernel="simd")``): see
   :func:`kite_ros.compiled.kernel_choice`. Without a C compiler it is a :class:`CompileError`.
 

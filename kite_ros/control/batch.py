@@ -9,7 +9,9 @@
   and ``design_gain``), the schedule's lookup (``WindTable.at``'s operations on every
   table's rows at once, tested bit for bit against it; ``Scheduled.of``), the envelope guard
   (``GainSchedule.protect``; its root-finding compiled with the kernel:
-  :func:`kite_ros.compiled.guard_crossings`) and the laws' formulas on arrays.
+  :func:`kite_ros.compiled.guard_crossings`) and the laws' formulas on arrays
+  (``period_update``, with :func:`interpolate`: the numpy path, and what the compiled
+  update traces, :func:`kite_ros.compiled.law_kernel`).
 - :func:`fly_batch`: the loop of :func:`kite_ros.control.fly.closed_loop` with
   :class:`~kite_ros.control.fly.DelayedSensors`, on N kites; it returns per-flight metrics
   (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given.
@@ -701,9 +703,10 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     ``KITE_ROS_KERNEL`` variable, see :func:`kite_ros.compiled.kernel_choice`) chooses how the
     physics steps between control instants run: compiled (numba, one flight at a time, or C in
     vector lanes, :mod:`kite_ros.simd`) or on numpy arrays (the reference); with numba or simd
-    the envelope guard's root-finding is numba's (:func:`kite_ros.compiled.guard_crossings`)
-    where numba imports, else the scalar laws' ``brentq``; the rest of the laws runs on numpy
-    either way. Returns
+    the laws' update runs compiled too, on the same kernel (:func:`kite_ros.compiled.law_kernel`:
+    the schedule's interpolation, the formulas, the envelope guard's test), and the guard's
+    root-finding is numba's (:func:`kite_ros.compiled.guard_crossings`) where numba imports,
+    else the scalar laws' ``brentq``; the lookup's indices stay on numpy. Returns
     :class:`BatchMetrics`.
     """
     scalar_law, batch_law = BATCH_LAWS[law]
