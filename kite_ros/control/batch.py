@@ -383,17 +383,18 @@ def _measurement(m: BatchMeasurement, k: int) -> Measurement:
 class _BatchLaw:
     """What the batch laws share: the scalar law they vectorise, limits, state per kite.
 
-    A period's update is :meth:`period` (the law's formulas, ``xp`` numpy or traced) on the
-    schedule :meth:`_Tables.at` gives, then the envelope guard's pull-back of the capped
+    A period's update is :meth:`period_update` (the law's formulas, ``xp`` numpy or traced) on
+    the schedule :meth:`_Tables.at` gives, then the envelope guard's pull-back of the capped
     commands (``GainSchedule.pull_back``); with :attr:`kernel` set, the lookup's arithmetic
-    and :meth:`period` run compiled (:func:`kite_ros.compiled.law_kernel`), traced from them.
+    and :meth:`period_update` run compiled (:func:`kite_ros.compiled.law_kernel`), traced from
+    them.
     """
 
     #: The law's constants (:attr:`constants`), inputs of its compiled update.
     CONSTANTS: tuple[str, ...] = ("setpoint", "period", "delta_lo", "delta_hi", "r_lo", "r_hi")
-    #: The per-kite state :meth:`period` takes and returns beside the reading.
+    #: The per-kite state :meth:`period_update` takes and returns beside the reading.
     STATE: tuple[str, ...] = ("integral",)
-    #: What :meth:`period` returns, by name.
+    #: What :meth:`period_update` returns, by name, before the new state.
     OUTPUTS = ("delta", "r", "delta_saturated", "r_saturated", "capped", "top", "delta_ref",
                "r_ref")
 
