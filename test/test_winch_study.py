@@ -29,6 +29,12 @@ from kite_ros.wind import Ramp
 #: accuracy, and the problem's derivatives cost half (the three solves 28 → 10 s of CPU).
 SMALL_DROP = {"t_end": 22.0, "end_at_rest": False, "winch": None, "substeps": 1,
               "delta_range": (math.radians(29.9), math.radians(30.1))}
+#: The same on 100 ms intervals (20, not 40): CasADi's build of the problem and its derivatives,
+#: most of a solve's CPU, grows with them (the branch test's two solves 5.6 → 3.3 s). Not for
+#: the equal branch's test: its 1e-6 between the two problems' optima no longer sees the pull
+#: left unaveraged over the plans (the optima 1.4e-7 apart, against 6.4e-6 on 50 ms).
+#: At 200 ms the plans part by only 0.07 after 21 s, below what the branch test asks.
+COARSE_DROP = {**SMALL_DROP, "period": 0.1}
 #: The drop's ramp (−0.3 m/s²) stopped at 21 s, at 6.7 m/s.
 STOPPED_EARLY = Ramp(7.0, 6.7, 20.0, 1.0)
 
@@ -98,13 +104,8 @@ def test_the_gust_bound_plan_obeys_the_model_and_the_limits():
         np.testing.assert_allclose(slope, 0.5 * (x[rate][1:] + x[rate][:-1]), atol=2e-3)
 
 
-@pytest.fixture(scope="module")
-def small_drop_bound():
-    return gust_bound(KiteParams(), "drop_7_to_5.5", **SMALL_DROP)
-
-
-def test_a_branch_equal_to_the_main_wind_gives_the_gust_bound(small_drop_bound):
-    row, plan = small_drop_bound
+def test_a_branch_equal_to_the_main_wind_gives_the_gust_bound():
+    row, plan = gust_bound(KiteParams(), "drop_7_to_5.5", **SMALL_DROP)
     assert row["solver"] == "solved"
     assert row["peak_bound_m"] > 1e-3
     rows, plans = causal_gust_bound(KiteParams(), "drop_7_to_5.5",
@@ -122,15 +123,15 @@ def test_a_branch_equal_to_the_main_wind_gives_the_gust_bound(small_drop_bound):
     np.testing.assert_allclose(plans[0]["x"], plan["x"], atol=1e-2)
 
 
-def test_the_plans_agree_until_their_winds_differ_and_the_bound_is_not_lower(small_drop_bound):
-    row, _ = small_drop_bound
+def test_the_plans_agree_until_their_winds_differ_and_the_bound_is_not_lower():
+    row, _ = gust_bound(KiteParams(), "drop_7_to_5.5", **COARSE_DROP)
     rows, plans = causal_gust_bound(KiteParams(), "drop_7_to_5.5", (STOPPED_EARLY,),
-                                    **SMALL_DROP)
+                                    **COARSE_DROP)
     assert [r["solver"] for r in rows] == ["solved", "solved"]
     assert rows[1]["shared_until_s"] == pytest.approx(21.0)
     main, branch = plans
     np.testing.assert_array_equal(main["t"], branch["t"])
-    shared = int(np.searchsorted(main["t"], 21.0 + 1e-9))  # nodes 0..20, intervals 0..20
+    shared = int(np.searchsorted(main["t"], 21.0 + 1e-9))  # nodes 0..10, intervals 0..10
     np.testing.assert_allclose(main["wind"][:shared], branch["wind"][:shared], atol=1e-12)
     assert np.all(main["wind"][shared:] < branch["wind"][shared:])
     # A law deciding at 21.0 s has seen the same wind in both: the same accelerations on
@@ -147,7 +148,7 @@ def test_the_plans_agree_until_their_winds_differ_and_the_bound_is_not_lower(sma
     assert rows[0]["causal_bound_m"] >= row["peak_bound_m"] - 1e-6 * pull - 1e-8
     # A warm start on these plans starts IPOPT on them (stopped before its first step).
     again, started = causal_gust_bound(KiteParams(), "drop_7_to_5.5", (STOPPED_EARLY,),
-                                       initial=plans, ipopt={"max_iter": 0}, **SMALL_DROP)
+                                       initial=plans, ipopt={"max_iter": 0}, **COARSE_DROP)
     assert again[0]["solver"].startswith("failed") and again[0]["iterations"] == 0
     for p, s in zip(plans, started, strict=True):
         np.testing.assert_allclose(s["x"], p["x"], atol=1e-6)
