@@ -29,11 +29,12 @@ from kite_ros.wind import Ramp
 #: accuracy, and the problem's derivatives cost half (the three solves 28 → 10 s of CPU).
 SMALL_DROP = {"t_end": 22.0, "end_at_rest": False, "winch": None, "substeps": 1,
               "delta_range": (math.radians(29.9), math.radians(30.1))}
-#: The same on 100 ms intervals (20, not 40): CasADi's build of the problem and its derivatives,
-#: most of a solve's CPU, grows with them (the branch test's two solves 5.6 → 3.3 s). Not for
-#: the equal branch's test: its 1e-6 between the two problems' optima no longer sees the pull
-#: left unaveraged over the plans (the optima 1.4e-7 apart, against 6.4e-6 on 50 ms).
-#: At 200 ms the plans part by only 0.07 after 21 s, below what the branch test asks.
+#: The same on 100 ms intervals (20, not 40), for the branch test: CasADi's build of the problem
+#: and its derivatives, most of a solve's CPU, grows with them (its tree and warm start 5.6 s on
+#: 50 ms, its own gust bound, tree and warm start 3.6 s on 100 ms). Not for the equal branch's
+#: test: its 1e-6 between the two problems' optima no longer sees the pull left unaveraged over
+#: the plans (that mutant's optima 1.4e-7 apart, against 6.4e-6 on 50 ms). At 200 ms the plans
+#: part by only 0.07 after 21 s, below what the branch test asks.
 COARSE_DROP = {**SMALL_DROP, "period": 0.1}
 #: The drop's ramp (−0.3 m/s²) stopped at 21 s, at 6.7 m/s.
 STOPPED_EARLY = Ramp(7.0, 6.7, 20.0, 1.0)
