@@ -7,13 +7,15 @@ command stamped with that tick, so which process delivers them, and when, must n
 bit of what is computed: the states (``/pose``, ``/joint_states``, with the applied δ and r) and
 commands (``/bridle_angle_cmd/stamped``) of the two bags are compared per stamp with ``==``,
 read with rosbags (not kite_ros's reader). The law is ``lqr`` with r free, so the feedback path
-(sensors, both motors) is in the comparison.
+(sensors, both motors) is in the comparison. The suite's recorder takes its nodes' messages from
+the in-process bus: its bag holds what a recorder process records of the same run, byte for byte.
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -25,12 +27,13 @@ BIN = Path(sys.executable).parent
 COMPARED = ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/wind")
 
 
-def fly(tmp: Path, *flags: str) -> Path:
+def fly(tmp: Path, *flags: str, topics: tuple[str, ...] | None = COMPARED) -> Path:
+    """A ``kite-scenario`` run's bag; ``topics`` None: every topic (the scenario's default)."""
     bag = tmp / "bag"
+    chosen = ["--topics", ",".join(topics)] if topics is not None else []
     result = subprocess.run(
         [str(BIN / "kite-scenario"), "--law", "lqr", "--duration", "8", "--gust-start", "2",
-         "--topics", ",".join(COMPARED), "--output", str(bag), "--log-dir", str(tmp / "log"),
-         *flags],
+         *chosen, "--output", str(bag), "--log-dir", str(tmp / "log"), *flags],
         capture_output=True, text=True, timeout=240, cwd=tmp)
     assert result.returncode == 0, result.stdout + result.stderr
     return bag
@@ -81,3 +84,32 @@ def test_composed_lockstep_run_equals_the_separate_processes_bit_for_bit(tmp_pat
     for topic in COMPARED:
         assert len(apart[topic]) == len(composed[topic]) == ticks, topic
         assert composed[topic] == apart[topic], topic
+
+
+def raw_messages(bag: Path) -> dict[str, Counter[bytes]]:
+    """topic -> how often each CDR payload is in the bag."""
+    out: dict[str, Counter[bytes]] = {}
+    with AnyReader([bag]) as reader:
+        for connection, _log_ns, raw in reader.messages():
+            out.setdefault(connection.topic, Counter())[bytes(raw)] += 1
+    return out
+
+
+def test_the_suite_s_recorder_records_what_a_recorder_process_records_of_the_same_run(
+        tmp_path, launch, ros_session):
+    """Every topic: the in-process recorder's bytes are DDS's, and it misses nothing."""
+    outside = launch("recorder", params={"output": str(tmp_path / "outside"),
+                                         "discovery_period_s": 0.05})
+    outside.wait_for_output("recording to", timeout=60)
+    (tmp_path / "one").mkdir()
+    inside = raw_messages(fly(tmp_path / "one", "--composed", "--domain-id",
+                              str(ros_session.domain_id), topics=None))
+    assert outside.stop() == 0, outside.output()
+    recorded = raw_messages(tmp_path / "outside")  # every topic, the scenario's fewer
+    assert set(inside) <= set(recorded), outside.output()
+    for topic, messages in inside.items():
+        assert not recorded[topic] - messages, topic  # what the process got, the suite's has
+    # The process subscribed while the suite started: it has all but, at most, the first ones.
+    ticks = 8 * 20 + 1
+    assert sum(inside["/joint_states"].values()) >= ticks
+    assert sum(recorded["/joint_states"].values()) >= ticks - 20

@@ -55,8 +55,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
-from kite_ros.nodes import signals
+from kite_ros.nodes import in_process, signals
 from kite_ros.parameter_fields import parameter_default
 from kite_ros.ros_env import apply_loopback_defaults, bounded_teardown
 
@@ -315,15 +316,39 @@ class KiteNode(Node):
         return int(self.get_clock().now().nanoseconds)
 
     def create_publisher(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
-        """:meth:`rclpy.node.Node.create_publisher`, without default event handlers."""
+        """:meth:`rclpy.node.Node.create_publisher`, without default event handlers.
+
+        On the process's in-process bus, if it has one (:mod:`kite_ros.nodes.in_process`).
+        """
         kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
-        return super().create_publisher(*args, **kwargs)
+        publisher = super().create_publisher(*args, **kwargs)
+        bus = in_process.current()
+        if bus is not None:
+            bus.add_publisher(self, publisher)
+        return publisher
 
     def create_subscription(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
-        """:meth:`rclpy.node.Node.create_subscription`, without default event handlers."""
+        """:meth:`rclpy.node.Node.create_subscription`, without default event handlers.
+
+        Also delivered by the process's in-process bus, if it has one (not a raw one, a
+        recorder taps the bus itself; nor one whose callback takes the message info, which
+        the bus has not: DDS delivers to it).
+        """
         kwargs.setdefault("event_callbacks",
                           SubscriptionEventCallbacks(use_default_callbacks=False))
-        return super().create_subscription(*args, **kwargs)
+        subscription = super().create_subscription(*args, **kwargs)
+        bus = in_process.current()
+        if (bus is not None and not subscription.raw
+                and subscription._callback_type == Subscription.CallbackType.MessageOnly):
+            bus.add_subscription(self, subscription)
+        return subscription
+
+    def destroy_subscription(self, subscription: Any) -> bool:
+        """:meth:`rclpy.node.Node.destroy_subscription`, off the in-process bus first."""
+        bus = in_process.current()
+        if bus is not None:
+            bus.remove_subscription(subscription)
+        return super().destroy_subscription(subscription)
 
     def set_parameters_atomically(
             self, parameter_list: list[Parameter[Any]]) -> SetParametersResult:
@@ -608,7 +633,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None,
 
 
 def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
-              events: bool = False) -> int:
+              events: bool = False, in_process_delivery: bool = False) -> int:
     """Run nodes in one process on one executor until SIGINT, SIGTERM or an external shutdown.
 
     The shared part of :func:`run_node` and :mod:`kite_ros.nodes.suite` (composition): sets the
@@ -633,7 +658,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     over every node's, at every wake-up of any of them). A node
     that called :func:`~kite_ros.nodes.signals.request_stop` makes it exit with the code it
     gave. Parameters refused at start-up are logged as one error line, naming the node, and give
-    :data:`EXIT_BAD_PARAMETER`.
+    :data:`EXIT_BAD_PARAMETER`. ``in_process_delivery``: the nodes deliver to each other through an
+    in-process bus (:mod:`kite_ros.nodes.in_process`), drained between two waits of the spin.
     """
     apply_loopback_defaults()
     faulthandler.enable()  # a crash in the middleware leaves its Python stack in the node's log
@@ -641,6 +667,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
     nodes: list[Node] = []
     executor: Executor | None = None
     side: _SideSpin | None = None
+    bus = in_process.Bus() if in_process_delivery else None
+    in_process.install(bus)
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         executor = EventsExecutor() if events else SingleThreadedExecutor()
@@ -653,7 +681,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
                 executor.add_node(nodes[-1])
         if side is not None:
             side.start()
-        signals.spin(executor)
+        signals.spin(executor, bus.drain if bus is not None else None)
     except ExternalShutdownException:
         pass
     except (ParameterError, ParameterException) as error:
@@ -671,6 +699,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], argv: list[str], *,
             if finish is not None:
                 finish()
         _tear_down(nodes)
+        in_process.install(None)
         signals.STOP.ignore()
     return signals.STOP.exit_code
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
-from kite_ros.nodes import signals
+from kite_ros.nodes import in_process, signals
 from kite_ros.nodes.common import (
     KiteNode,
     Param,
@@ -154,9 +155,15 @@ class RecorderNode(KiteNode):
         self._recorded: dict[str, Any] = {}  # topic → its subscription (None: not recorded)
         self._graph_events: GraphEvents | None = None
         self._finished = False
+        # The bag is written from this node's thread and, in-process, from the bus's publishers.
+        self._lock = threading.RLock()
+        self._bus = in_process.current()
+        self._tapped: set[str] = set()  # topics the bus hands over (their DDS copies dropped)
+        self._parked: dict[str, Any] = {}  # tapped readers out of the executor (_park)
         super().__init__(self.NODE_NAME)
         declare_parameters(self, PARAMETERS)
         self.config = bind_parameters(self, build_config, lambda _config: None)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         try:
             self.bag = BagWriter(
                 self.config.output, self.config.compression, self.config.chunk_size,
@@ -190,6 +197,8 @@ class RecorderNode(KiteNode):
     def _scan_graph(self) -> None:
         if self.bag is None:  # stopped on a write error
             return
+        for topic in [t for t in self._parked if self._outside_publishers(t)]:
+            self._unpark(topic)
         for topic, _types in self.get_topic_names_and_types():
             if topic in self._recorded or not self._wanted(topic):
                 continue
@@ -219,9 +228,13 @@ class RecorderNode(KiteNode):
             self._recorded[topic] = None
             return
         qos = subscription_qos(offered.profiles, self.config.queue_depth)
-        self._recorded[topic] = self.create_subscription(
+        self._recorded[topic] = subscription = self.create_subscription(
             msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
         )
+        if self._bus is not None and self._bus.tap(
+                subscription, functools.partial(self._on_bus_message, topic)):
+            self._tapped.add(topic)
+            self._park(topic, subscription)
         self.get_logger().info(f"recording {topic} [{type_name}] "
                                f"({policy_name(qos.reliability)}, "
                                f"{policy_name(qos.durability)})")
@@ -239,26 +252,59 @@ class RecorderNode(KiteNode):
             self._recorded[tf.TF_TOPIC] = None
             self._tf_from = topic
 
+    def _park(self, topic: str, subscription: Any) -> None:
+        """Keep a tapped topic's reader out of the executor while only the bus publishes it.
+
+        It stays in the graph (an orchestrator waits for the recorder's subscriptions, a
+        publisher's start for its matches), but what DDS hands it then is only what the bus
+        delivered already (a publisher with an outside reader sends on DDS too): a wake-up of
+        this node's executor for each, its wait set walked in Python, took the interpreter from
+        the loop at every tick. :meth:`_unpark` when a publisher outside the bus appears.
+        """
+        if not self._outside_publishers(topic):
+            self._subscriptions.remove(subscription)
+            self._parked[topic] = subscription
+            self._wake_executor()
+
+    def _unpark(self, topic: str) -> None:
+        """Back into the executor: what it holds from the bus is dropped there."""
+        subscription = self._parked.pop(topic)
+        self._subscriptions.append(subscription)
+        self._wake_executor()
+
+    def _outside_publishers(self, topic: str) -> bool:
+        """Whether ``topic`` has a publisher that is not on this process's bus."""
+        assert self._bus is not None
+        if self.count_publishers(topic) <= self._bus.publishers_of(topic):
+            return False
+        return any(not self._bus.on_bus(info.node_namespace, info.node_name, topic)
+                   for info in self.get_publishers_info_by_topic(topic))
+
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
-        """Record the message the executor took, then what else waits on the subscription."""
+        """Record the message the executor took, then what else waits on the subscription.
+
+        In-process (``kite-suite``), what the bus's publishers sent is recorded from the bus
+        (:meth:`_on_bus_message`) and skipped here, where DDS delivers it too when an outside
+        reader has the publisher on DDS.
+        """
         bag = self.bag
         if bag is None:
             return
-        write = bag.write
         sim_clock = self.get_clock() if self.get_parameter("use_sim_time").value else None
         subscription = self._recorded.get(topic)
         handle = subscription.handle if subscription is not None else None
         msg_type = subscription.msg_type if subscription is not None else None
+        bus = self._bus if topic in self._tapped else None
         taken = 0
         try:
             while True:
-                if sim_clock is not None:
-                    log_ns = sim_clock.now().nanoseconds
-                else:
-                    log_ns = info["received_timestamp"] or time.time_ns()
-                write(topic, data, log_ns, info["source_timestamp"])
-                if topic == self._tf_from:
-                    write(tf.TF_TOPIC, tf.tf_from_pose(data), log_ns, info["source_timestamp"])
+                gid = info.get("publisher_gid")
+                if bus is None or gid is None or not bus.from_bus(self, topic, bytes(gid["data"])):
+                    if sim_clock is not None:
+                        log_ns = sim_clock.now().nanoseconds
+                    else:
+                        log_ns = info["received_timestamp"] or time.time_ns()
+                    self._write(topic, data, log_ns, info["source_timestamp"])
                 taken += 1
                 if handle is None or taken >= self.config.take_batch:
                     break
@@ -271,8 +317,28 @@ class RecorderNode(KiteNode):
             pass  # the subscription went (shutdown) between two takes
         except BagError as error:
             self._stop_on(error)
-        finally:
-            self._unflushed += taken
+
+    def _on_bus_message(self, topic: str, data: bytes, publish_ns: int) -> None:
+        """Record a message an in-process node published (its CDR bytes, from the bus)."""
+        if self.bag is None:
+            return
+        sim_clock = self.get_clock() if self._sim_time else None
+        log_ns = sim_clock.now().nanoseconds if sim_clock is not None else time.time_ns()
+        try:
+            self._write(topic, data, log_ns, publish_ns)
+        except BagError as error:
+            self._stop_on(error)
+
+    def _write(self, topic: str, data: bytes, log_ns: int, publish_ns: int) -> None:
+        """One message into the bag (and world → kite from a pose), under the bag's lock."""
+        with self._lock:
+            bag = self.bag
+            if bag is None:
+                return
+            bag.write(topic, data, log_ns, publish_ns)
+            if topic == self._tf_from:
+                bag.write(tf.TF_TOPIC, tf.tf_from_pose(data), log_ns, publish_ns)
+            self._unflushed += 1
 
     def _drain(self) -> None:
         """Record what the readers still hold: messages delivered before the stop, not taken.
@@ -294,12 +360,13 @@ class RecorderNode(KiteNode):
                 self._on_message(topic, *message)
 
     def _flush(self) -> None:
-        if self.bag is not None and self._unflushed:
-            try:
-                self.bag.flush()
-            except BagError as error:
-                self._stop_on(error)
-            self._unflushed = 0
+        with self._lock:
+            if self.bag is not None and self._unflushed:
+                try:
+                    self.bag.flush()
+                except BagError as error:
+                    self._stop_on(error)
+                self._unflushed = 0
         if time.monotonic() >= self._next_trim:
             self._next_trim = time.monotonic() + TRIM_PERIOD_S
             release_free_heap()
@@ -310,7 +377,8 @@ class RecorderNode(KiteNode):
         The storage file keeps every chunk written before; it is not finalised (that would
         fail the same way), and ``kite-bag recover`` rebuilds a bag from it.
         """
-        bag, self.bag = self.bag, None
+        with self._lock:
+            bag, self.bag = self.bag, None
         where = bag.path if bag is not None else self.config.output
         self.get_logger().error(
             f"{error}; recording stopped, the bag is not finalised: 'kite-bag recover "
@@ -322,9 +390,10 @@ class RecorderNode(KiteNode):
 
         ``name`` is the node's, taken before :meth:`destroy_node` (it is gone afterwards).
         """
-        if self.bag is None:
+        with self._lock:
+            bag, self.bag = self.bag, None
+        if bag is None:
             return
-        bag, self.bag = self.bag, None
         try:
             metadata = bag.close()
         except BagError as error:
@@ -359,6 +428,8 @@ class RecorderNode(KiteNode):
             self._graph_events.stop()  # its thread waits on the node's graph guard condition
         try:
             self._drain()
+            for topic in list(self._parked):
+                self._unpark(topic)  # destroy_subscription knows only the node's own list
             for topic, subscription in list(self._recorded.items()):
                 if subscription is not None:
                     self._recorded[topic] = None

@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable
 from types import FrameType
 
 import rclpy.logging
@@ -82,7 +83,12 @@ def request_stop(exit_code: int) -> None:
     STOP.request(exit_code)
 
 
-def spin(executor: Executor) -> None:
-    """Spin ``executor`` until a stop is requested or its context is shut down."""
+def spin(executor: Executor, before_wait: Callable[[], None] | None = None) -> None:
+    """Spin ``executor`` until a stop is requested or its context is shut down.
+
+    ``before_wait`` runs before each wait (an in-process bus's queued deliveries).
+    """
     while not STOP.requested and executor.context.ok():
+        if before_wait is not None:
+            before_wait()
         executor.spin_once(timeout_sec=POLL_S)

@@ -98,7 +98,7 @@ def main(args: list[str] | None = None) -> int:
         return EXIT_BAD_PARAMETER
     ros = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     return run_nodes([node_class(name) for name in names], [argv[0] if argv else program, *ros],
-                     events=True)
+                     events=True, in_process_delivery=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,349 @@
+"""In-process delivery between the nodes of one process (``kite-suite``); rclpy has none.
+
+- What rclcpp's intra-process communication does. A :class:`Bus` is made by
+  ``run_nodes(..., in_process_delivery=True)`` before the nodes are built;
+  :class:`~kite_ros.nodes.common.KiteNode` registers its volatile publishers and its
+  subscriptions on it (:func:`current`).
+- A publish on the bus hands the message object to the in-process subscriptions of the topic
+  (type and QoS compatible): queued, run by the process's spin loop (:meth:`Bus.drain`) before
+  its next DDS event, in publish order, as DDS gives them in lockstep. A message that its
+  publisher refills and publishes again before it was delivered goes out as a copy of what was
+  published (its CDR bytes deserialised).
+- Recorders tap a topic (:meth:`Bus.tap`): each publish hands them the CDR bytes
+  (``serialize_message``, once) instead of a DDS take. Their DDS reader stays, for the graph and
+  for outside publishers, and drops what came from the bus's publishers
+  (:meth:`Bus.from_bus`).
+- The topics still go out on DDS when a reader outside the bus is matched (the publisher's
+  match count less the in-process readers). The in-process readers then get a copy from DDS
+  too, which they drop while the topic has no publisher outside the bus. When it has one (a
+  user's command beside the controller's), the bus leaves them to DDS for that topic while an
+  outside reader is matched, so that they get each message once.
+- Transient-local (latched) publishers stay on DDS: a late reader gets the last sample there.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rosidl_parser import definition
+
+__all__ = ["Bus", "current"]
+
+Tap = Callable[[bytes, int], None]
+"""A recorder's intake: the CDR bytes of a message and its publish time (ns, wall clock)."""
+
+
+_PRIMITIVE_SIZE = {"boolean": 1, "octet": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2,
+                   "uint16": 2, "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "float": 4,
+                   "double": 8}
+"""Bytes of a primitive in CDR (XCDR1), each aligned to its size; wchar and long double: none."""
+
+Pads = list[tuple[int, int]]
+"""Alignment padding in a CDR body: (offset, bytes), offsets relative to the body."""
+Sizer = Callable[[Any, int, Pads], int]
+"""A value's CDR end offset, given its start offset; its padding appended to the list."""
+
+
+def _align(offset: int, n: int, pads: Pads) -> int:
+    pad = -offset % n
+    if pad:
+        pads.append((offset, pad))
+    return offset + pad
+
+
+def _type_sizer(kind: Any) -> Sizer:
+    """The end offset of a value of the rosidl type ``kind``; ValueError for wide types."""
+    if isinstance(kind, definition.BasicType):
+        if kind.typename not in _PRIMITIVE_SIZE:
+            raise ValueError(f"no CDR length for {kind.typename}")
+        n = _PRIMITIVE_SIZE[kind.typename]
+        return lambda _value, offset, pads: _align(offset, n, pads) + n
+    if isinstance(kind, (definition.UnboundedString, definition.BoundedString)):
+        return lambda value, offset, pads: (_align(offset, 4, pads) + 4
+                                            + len(value.encode("utf-8")) + 1)
+    if isinstance(kind, definition.NamespacedType):
+        return _message_sizer(getattr(importlib.import_module(".".join(kind.namespaces)),
+                                      kind.name))
+    if isinstance(kind, definition.AbstractNestedType):
+        element = kind.value_type
+        counted = isinstance(kind, definition.AbstractSequence)
+        if isinstance(element, definition.BasicType):
+            _type_sizer(element)  # refuses wide ones
+            n = _PRIMITIVE_SIZE[element.typename]
+
+            def primitives(value: Any, offset: int, pads: Pads) -> int:
+                if counted:
+                    offset = _align(offset, 4, pads) + 4
+                if len(value):  # an empty one is not aligned
+                    offset = _align(offset, n, pads) + n * len(value)
+                return offset
+
+            return primitives
+        each = _type_sizer(element)
+
+        def elements(value: Any, offset: int, pads: Pads) -> int:
+            if counted:
+                offset = _align(offset, 4, pads) + 4
+            for item in value:
+                offset = each(item, offset, pads)
+            return offset
+
+        return elements
+    raise ValueError(f"no CDR length for {kind}")
+
+
+@functools.cache
+def _message_sizer(msg_type: Any) -> Sizer:
+    fields = [(name.removeprefix("_"), _type_sizer(kind))
+              for name, kind in zip(msg_type.__slots__, msg_type.SLOT_TYPES)]
+
+    def message(value: Any, offset: int, pads: Pads) -> int:
+        for name, sizer in fields:
+            offset = sizer(getattr(value, name), offset, pads)
+        return offset
+
+    return message
+
+
+def _fixed(kind: Any) -> bool:
+    """Whether every value of the rosidl type ``kind`` has the same CDR layout."""
+    if isinstance(kind, definition.BasicType):
+        return True
+    if isinstance(kind, definition.NamespacedType):
+        msg_type = getattr(importlib.import_module(".".join(kind.namespaces)), kind.name)
+        return all(_fixed(field) for field in msg_type.SLOT_TYPES)
+    return isinstance(kind, definition.Array) and _fixed(kind.value_type)
+
+
+@functools.cache
+def _fixed_layout(msg_type: Any) -> tuple[int, Pads] | None:
+    """The length and padding of every ``msg_type`` message, if they are all alike (Float64)."""
+    if not all(_fixed(kind) for kind in msg_type.SLOT_TYPES):
+        return None
+    pads: Pads = []
+    return 4 + _message_sizer(msg_type)(msg_type(), 0, pads), pads
+
+
+def cdr_bytes(msg: Any) -> bytes:
+    """``msg``'s CDR bytes as a recorder process gets them from DDS.
+
+    The 4 header bytes and the body, its alignment padding zeroed, then zeros up to a multiple
+    of 4 bytes (an RTPS DATA submessage carries the payload padded so; a reader in the
+    publisher's own process gets it unpadded). ``serialize_message`` (rmw_fastrtps's
+    ``rmw_serialize``) returns a buffer as long as the type support's estimate, which exceeds
+    the body where a sequence of 8-byte elements is empty (a JointState without efforts: 8
+    bytes more, which rosbags refuses), and leaves the padding as the allocation had it.
+    """
+    msg_type: Any = type(msg)
+    layout = _fixed_layout(msg_type)
+    if layout is None:
+        pads: Pads = []
+        end = 4 + _message_sizer(msg_type)(msg, 0, pads)
+    else:
+        end, pads = layout
+    data = serialize_message(msg)
+    padded = end + (-end % 4)
+    if not pads and len(data) == padded and data[end:] == bytes(padded - end):
+        return data
+    body = bytearray(data[:end])
+    for offset, pad in pads:
+        body[4 + offset:4 + offset + pad] = bytes(pad)
+    return bytes(body) + bytes(padded - end)
+
+
+def _matches(publisher: QoSProfile, subscription: QoSProfile) -> bool:
+    """Whether DDS would match the two QoS (reliability and durability, the ones that differ)."""
+    if (subscription.reliability == ReliabilityPolicy.RELIABLE
+            and publisher.reliability != ReliabilityPolicy.RELIABLE):
+        return False
+    return not (subscription.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and publisher.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass(frozen=True)
+class _Reader:
+    """An in-process DDS reader of a topic: a subscription delivered by the bus, or a tap."""
+
+    subscription: Any
+    msg_type: type
+    qos: QoSProfile
+    callback: Callable[[Any], None] | None = None
+    tap: Tap | None = None
+
+
+@dataclass
+class _Sender:
+    """A bus publisher's state: the last object published and how often it was published."""
+
+    node: Any
+    publisher: Any
+    publish_dds: Callable[[Any], None]
+    last: Any = None
+    count: int = 0
+    readers: tuple[_Reader, ...] | None = None  # the topic's readers when ``matched`` was made
+    matched: tuple[int, list[Tap], list[Callable[[Any], None]]] = (0, [], [])
+
+
+class Bus:
+    """The in-process topics of one process; see the module docstring."""
+
+    def __init__(self) -> None:
+        self._readers: dict[str, tuple[_Reader, ...]] = {}
+        self._senders: dict[tuple[str, str, str], _Sender] = {}  # (namespace, node, topic)
+        self._queue: deque[tuple[Callable[[Any], None], Any, bytes | None, _Sender, int]] = \
+            deque()
+        self._from_bus: dict[bytes, bool] = {}
+
+    # Registration (the nodes' create_* and destroy_*) -----------------------------------------
+
+    def add_publisher(self, node: Any, publisher: Any) -> None:
+        """Put a volatile ``publisher`` of ``node`` on the bus (its ``publish`` replaced)."""
+        if publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+            return
+        topic = publisher.topic_name
+        sender = _Sender(node, publisher, publisher.publish)
+        self._senders[(node.get_namespace(), node.get_name(), topic)] = sender
+        publisher.publish = lambda msg: self._publish(sender, topic, msg)
+
+    def add_subscription(self, node: Any, subscription: Any) -> None:
+        """Deliver the bus's messages on the subscription's topic to its callback too.
+
+        Its DDS reader then drops what it gets while the topic has no publisher outside the
+        bus: copies of what the bus delivered (a publisher with an outside reader sends on DDS
+        too).
+        """
+        callback, topic = subscription.callback, subscription.topic_name
+
+        def from_dds(msg: Any) -> None:
+            if self.outside_publishers(node, topic):
+                callback(msg)
+
+        self._add(_Reader(subscription, subscription.msg_type, subscription.qos_profile,
+                          callback=callback))
+        subscription.callback = from_dds
+
+    def tap(self, subscription: Any, tap: Tap) -> bool:
+        """A recorder's raw ``subscription``: the bus's messages go to ``tap`` as CDR bytes.
+
+        False (and no tap) for a type whose CDR bytes :func:`cdr_bytes` cannot make (wide
+        characters): the subscription then takes them from DDS.
+        """
+        try:
+            _message_sizer(subscription.msg_type)
+        except ValueError:
+            return False
+        self._add(_Reader(subscription, subscription.msg_type, subscription.qos_profile,
+                          tap=tap))
+        return True
+
+    def _add(self, reader: _Reader) -> None:
+        topic = reader.subscription.topic_name
+        # A new tuple: a recorder registers from its own thread while the loop publishes.
+        self._readers[topic] = (*self._readers.get(topic, ()), reader)
+
+    def remove_subscription(self, subscription: Any) -> None:
+        """Forget ``subscription`` (before the node destroys it)."""
+        for topic, readers in list(self._readers.items()):
+            kept = tuple(r for r in readers if r.subscription is not subscription)
+            if len(kept) != len(readers):
+                self._readers[topic] = kept
+
+    def on_bus(self, namespace: str, node: str, topic: str) -> bool:
+        """Whether node ``namespace``/``node`` publishes ``topic`` on the bus."""
+        return (namespace, node, topic) in self._senders
+
+    def publishers_of(self, topic: str) -> int:
+        """How many of the bus's publishers publish ``topic``."""
+        return sum(key[2] == topic for key in self._senders)
+
+    def outside_publishers(self, node: Any, topic: str) -> bool:
+        """Whether ``node``'s graph shows a publisher of ``topic`` that is not on the bus.
+
+        A latched publisher of this process is one (it stays on DDS).
+        """
+        return bool(node.count_publishers(topic) > self.publishers_of(topic))
+
+    def from_bus(self, node: Any, topic: str, gid: bytes) -> bool:
+        """Whether a message a DDS reader of ``node`` got on ``topic`` came from a bus publisher.
+
+        ``gid``: the writer's, from the message info; looked up in the graph once per writer.
+        """
+        known = self._from_bus.get(gid)
+        if known is None:
+            for info in node.get_publishers_info_by_topic(topic):
+                self._from_bus[bytes(info.endpoint_gid)] = self.on_bus(
+                    info.node_namespace, info.node_name, topic)
+            known = self._from_bus.get(gid)
+        return bool(known)
+
+    # Delivery ------------------------------------------------------------------------------
+
+    @property
+    def pending(self) -> int:
+        """Messages queued for in-process subscriptions."""
+        return len(self._queue)
+
+    def drain(self) -> None:
+        """Run the queued deliveries, in order, with those they queue in turn."""
+        queue = self._queue
+        while queue:
+            callback, msg, data, sender, count = queue.popleft()
+            if sender.last is msg and sender.count != count:
+                assert data is not None
+                msg = deserialize_message(data, type(msg))  # refilled since: what was sent
+            callback(msg)
+
+    def _publish(self, sender: _Sender, topic: str, msg: Any) -> None:
+        publisher = sender.publisher
+        readers = self._readers.get(topic, ())
+        if readers is not sender.readers:
+            matched = [r for r in readers if r.msg_type is publisher.msg_type
+                       and _matches(publisher.qos_profile, r.qos)]
+            sender.readers = readers
+            sender.matched = (len(matched), [r.tap for r in matched if r.tap is not None],
+                              [r.callback for r in matched if r.callback is not None])
+        in_process, taps, subscribers = sender.matched
+        on_dds = publisher.get_subscription_count() > in_process  # an outside reader
+        if on_dds and subscribers and self.outside_publishers(sender.node, topic):
+            subscribers = []  # their readers take it from DDS with the outside publisher's
+        raw = isinstance(msg, bytes)
+        data = msg if raw else None
+        if data is None and (taps or subscribers):
+            data = cdr_bytes(msg) if taps else serialize_message(msg)
+        if taps:
+            assert data is not None
+            now_ns = time.time_ns()
+            for tap in taps:
+                tap(data, now_ns)
+        if on_dds:
+            sender.publish_dds(msg)
+        if subscribers:
+            assert data is not None
+            if raw:
+                msg = deserialize_message(data, publisher.msg_type)
+            sender.count += 1
+            sender.last = msg
+            for callback in subscribers:
+                self._queue.append((callback, msg, data, sender, sender.count))
+
+
+_CURRENT: Bus | None = None
+
+
+def current() -> Bus | None:
+    """The bus of this process's nodes, if ``run_nodes`` made one."""
+    return _CURRENT
+
+
+def install(bus: Bus | None) -> None:
+    """Make ``bus`` the one the nodes built from now on register on (None: none)."""
+    global _CURRENT
+    _CURRENT = bus
