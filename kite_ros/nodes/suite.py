@@ -4,9 +4,11 @@
   controller and simulator nodes (and, with ``--nodes``, the recorder) are built in one process
   and spun by one ``EventsExecutor`` (the recorder, which that executor cannot take, by a
   ``SingleThreadedExecutor`` of its own on a second thread: ``run_nodes``). Each stays the
-  node it is alone: its name, parameters, topics and services are unchanged, and its topics
-  still go through DDS, so the recorder, Foxglove and ``kite-ctl`` see them as from separate
-  processes.
+  node it is alone: its name, parameters, topics and services are unchanged.
+- Between themselves the nodes deliver in process (:mod:`kite_ros.nodes.in_process`: the
+  message objects to the subscribers, the CDR bytes to the recorder); a topic goes out on DDS
+  while a reader outside the process is matched, so Foxglove, ``kite-ctl`` and a recorder
+  process see it as from separate processes.
 - Parameters: one ``--params-file`` holds a section per node (``simulator: ros__parameters:``,
   as the shipped ``config/*.yaml`` do); ``-p simulator:lockstep:=true`` sets one node's
   parameter, a bare ``-p name:=value`` every node's (and a node without it refuses it).
