@@ -1,5 +1,6 @@
 """The simulator's clock and the lockstep bookkeeping, free of ROS.
 
+- :class:`SimTimer`: when a periodic timer fires on a clock that jumps (the wind node's).
 - :class:`TickSamples`: stamped samples kept, ordered by stamp, until their ``/clock`` tick.
 - :class:`WindIntake`: the wind as the simulator and the controller both take it in lockstep,
   so that both fly a tick with the same sample (the newest stamped at or before the tick).
@@ -21,8 +22,8 @@ from typing import Any, Generic, TypeVar
 T = TypeVar("T")
 
 __all__ = ["CLOCK_MODES", "CLOCK_OWNER_WAIT_S", "CLOCK_OWNER_WATCH_S", "NS", "STALE_COMMAND",
-           "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period", "Plan", "Throttle",
-           "TickSamples", "WindIntake", "clock_owner_refusal", "stamp_ns"]
+           "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period", "Plan", "SimTimer",
+           "Throttle", "TickSamples", "WindIntake", "clock_owner_refusal", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -100,6 +101,32 @@ def _choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> s
     if value not in choices:
         raise ValueError(f"{name} must be one of {' | '.join(choices)}, got {value!r}")
     return str(value)
+
+
+class SimTimer:
+    """When a timer of ``period_ns`` fires on a clock that jumps (sim time), as rcl's does.
+
+    Made at clock time ``start_ns``, it is due at ``start_ns`` plus each multiple of the period;
+    :meth:`due` at a clock time past one or more of them fires it once (the missed calls are
+    skipped, as rcl skips them). A clock gone back before the last call restarts it there.
+    """
+
+    def __init__(self, start_ns: int, period_ns: int) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"the period must be positive, got {period_ns} ns")
+        self.start_ns, self.period_ns = start_ns, period_ns
+        self.next_ns = start_ns + period_ns
+
+    def due(self, now_ns: int) -> bool:
+        """Whether the timer fires at clock time ``now_ns`` (ns); if so, it is called now."""
+        if now_ns < self.next_ns - self.period_ns:  # the clock went back past the last call
+            self.start_ns, self.next_ns = now_ns, now_ns + self.period_ns
+            return False
+        if now_ns < self.next_ns:
+            return False
+        calls = (now_ns - self.start_ns) // self.period_ns
+        self.next_ns = self.start_ns + (calls + 1) * self.period_ns
+        return True
 
 
 class Throttle:

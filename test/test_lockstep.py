@@ -17,6 +17,7 @@ from kite_ros.lockstep import (
     Pacer,
     PacerConfig,
     Plan,
+    SimTimer,
     TickSamples,
     WindIntake,
     clock_owner_refusal,
@@ -476,3 +477,28 @@ def test_one_clock_owner_a_named_one_or_an_unnamed_one_once_the_wait_is_over():
     unknown = ["/_NODE_NAME_UNKNOWN_"]
     assert clock_owner_refusal(unknown, done=False) is None  # its name may still come
     assert "a node not yet named" in (clock_owner_refusal(unknown, done=True) or "")
+
+
+def test_a_sim_timer_fires_at_each_multiple_of_its_period_since_it_was_made():
+    timer = SimTimer(0, 50 * MS)
+    assert [t for t in range(0, 200 * MS + 1, 10 * MS) if timer.due(t)] == \
+        [50 * MS, 100 * MS, 150 * MS, 200 * MS]
+    assert not timer.due(200 * MS)  # the same time again: called already
+
+
+def test_a_sim_timer_skips_the_calls_a_jump_passed_over_and_keeps_its_grid():
+    timer = SimTimer(0, 50 * MS)
+    assert timer.due(NS)  # the first /clock: 1 s, past 20 periods, fires once
+    assert not timer.due(NS + 49 * MS)
+    assert timer.due(NS + 50 * MS)
+    assert timer.due(NS + 170 * MS)  # 1.15 s passed: once, and the next is due at 1.2 s
+    assert not timer.due(NS + 199 * MS) and timer.due(NS + 200 * MS)
+
+
+def test_a_sim_timer_made_off_the_grid_keeps_its_own_and_restarts_on_a_clock_gone_back():
+    timer = SimTimer(7 * MS, 50 * MS)
+    assert not timer.due(50 * MS) and timer.due(57 * MS)
+    assert not timer.due(10 * MS)  # back before the last call: restarted at 10 ms
+    assert not timer.due(59 * MS) and timer.due(60 * MS)
+    with pytest.raises(ValueError):
+        SimTimer(0, 0)

@@ -21,12 +21,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 
 from kite_ros import wind
+from kite_ros.lockstep import NS, SimTimer
 from kite_ros.nodes.common import (
     KiteNode,
     Param,
@@ -169,7 +170,17 @@ class WindNode(KiteNode):
         self._t0 = (Time(seconds=start, clock_type=clock_type) if start is not None
                     else Time(seconds=SIM_START_S, clock_type=clock_type) if sim_time
                     else self.get_clock().now())
-        self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
+        self._timer: Any = None
+        self._sim_timer: SimTimer | None = None
+        if sim_time:
+            # Sim time: published from the clock's jump, in the call that sets it, not from a
+            # timer (the EventsExecutor's timer thread fired it 1-5 ms after the tick).
+            self._sim_timer = SimTimer(self.now_ns(), round(NS / self._config.rate_hz))
+            self._jump = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None),
+                post_callback=self._on_clock)
+        else:
+            self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
         self._last: list[tuple[Any, Vector3Stamped]] = []
         self._ahead = bool(sim_time and self.get_parameter("sample_ahead").value)
         self._sent_ns = -1  # the newest stamp sent
@@ -188,11 +199,20 @@ class WindNode(KiteNode):
                                                      self._config.noise_seed):
             self._anemometer = wind.Anemometer(config.noise_std, config.noise_seed)
         if config.rate_hz != self._config.rate_hz:
-            self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / config.rate_hz, self._publish)
+            if self._sim_timer is not None:
+                self._sim_timer = SimTimer(self.now_ns(), round(NS / config.rate_hz))
+            else:
+                self.destroy_timer(self._timer)
+                self._timer = self.create_timer(1.0 / config.rate_hz, self._publish)
         self._config = config
         self.get_logger().info(f"now publishing {config.profile} at {config.rate_hz:g} Hz, "
                                f"noise {config.noise_std:g} m/s")
+
+    def _on_clock(self, _jump: Any) -> None:
+        """Sim time moved: publish if the rate's period came (:class:`SimTimer`)."""
+        assert self._sim_timer is not None
+        if self._sim_timer.due(self.now_ns()):
+            self._publish()
 
     def _publish(self) -> None:
         now = self.get_clock().now()
