@@ -8,7 +8,9 @@
   nodes' behaviour".
 - While sim time stands still the last sample is sent again every :data:`REPEAT_PERIOD_S` of
   wall time, unchanged, for subscribers that matched after it.
-- ``sample_ahead`` (sim time): each timer call also sends the next period's sample, stamped
+- Sim time: published when the clock's jump passes the next period (:class:`SimTimer`, in the
+  call that sets the time), not from a timer.
+- ``sample_ahead`` (sim time): each call also sends the next period's sample, stamped
   one period ahead, so that a lockstep tick finds its sample already in and the controller
   answers the tick at once (one hop fewer per tick). The samples by stamp are the same.
 """
@@ -173,8 +175,9 @@ class WindNode(KiteNode):
         self._timer: Any = None
         self._sim_timer: SimTimer | None = None
         if sim_time:
-            # Sim time: published from the clock's jump, in the call that sets it, not from a
-            # timer (the EventsExecutor's timer thread fired it 1-5 ms after the tick).
+            # Sim time: published from the clock's jump, in the call that sets it. The
+            # EventsExecutor's ROS-time timer fired 1-5 ms after the tick, and once not at all
+            # (a lockstep run stalled waiting for that tick's sample).
             self._sim_timer = SimTimer(self.now_ns(), round(NS / self._config.rate_hz))
             self._jump = self.get_clock().create_jump_callback(
                 JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None),
