@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import tempfile
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -37,6 +35,14 @@ from kite_ros.analysis.branches import useful_equilibria
 from kite_ros.analysis.stability_map import hopf_points, point_stability
 from kite_ros.control import Command, Flight, Measurement, TimedLaw, fly
 from kite_ros.control.nmpc import NmpcParams
+from kite_ros.control.shooting import (
+    PlanVariables,
+    ShootingModel,
+    add_plan,
+    configure,
+    shooting_model,
+    solve,
+)
 from kite_ros.control.winch_mode import CRUISE_DELTA
 from kite_ros.model import (
     Bridle,
@@ -318,7 +324,7 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     t = main.t_start + period * np.arange(n + 1)
     winds = [np.array([float(profile(v)) for v in t]) for profile in (main, *branches)]
     build = tempfile.TemporaryDirectory(prefix="kite_jit_") if jit else None
-    model = _shooting(params, n, period, substeps, build.name if build else None)
+    model = shooting_model(params, n, period, substeps, build.name if build else None)
     opti = casadi.Opti()
     plans = [_add_plan(opti, params, model, w, winch, tension_floor, delta_range, end_at_rest)
              for w in winds]
@@ -342,8 +348,8 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
                                            - section6_setpoint(params)))))
     opti.set_initial(peak, max(guessed, default=1.0))  # with a warm start, the guesses' peak
     start = {"mu_init": 1e-5, "bound_push": 1e-8, "bound_frac": 1e-8} if initial else {}
-    solution, status, cpu, iterations = _solve_plans(opti, {**start, **(ipopt or {})},
-                                                     expand=not jit)
+    configure(opti, {**start, **(ipopt or {})}, expand=not jit)
+    solution, status, cpu, iterations = solve(opti)
     rows, results = [], []
     for i, ((nodes, accels, _, _), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
         row, plan = _plan_result(params, model, solution, nodes, accels, t, w)
@@ -360,123 +366,25 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     return rows, results
 
 
-def _shooting(params: KiteParams, n: int, period: float, substeps: int,
-              build: str | None = None) -> tuple[Any, Any, Any]:
-    """The plans' model, for :func:`_add_plan`: ``rhs``, the mapped RK4 ``step`` and ``loads``.
-
-    ``rhs(x, a, w)``; one control period's RK4 step mapped over ``n`` intervals,
-    ``step(x, a, w_start, w_end)`` (the wind linear within it); ``loads(x, a, w)`` (tension N,
-    α rad). ``build``: a directory where ``step`` and ``loads`` are compiled to C, and so
-    their derivatives (CasADi's JIT, the system's C compiler, ``-O1``; the caller removes it).
-    x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇), a = (δ̈, r̈, l̈): the model's own equations
-    (:func:`~kite_ros.model.state_derivative`) with δ, r and l moved by their accelerations.
-    """
-    import casadi
-
-    from kite_ros.model.casadi_math import CASADI
-
-    x = casadi.SX.sym("x", 10)
-    a = casadi.SX.sym("a", 3)
-    w = casadi.SX.sym("w")
-
-    def parts(xx: Any, aa: Any) -> tuple[list[Any], Bridle]:
-        return ([xx[i] for i in range(4)],
-                Bridle(xx[4], xx[6], xx[5], aa[0], xx[7], aa[1], xx[8], xx[9], aa[2]))
-
-    def rhs(xx: Any, aa: Any, ww: Any) -> Any:
-        kite, bridle = parts(xx, aa)
-        return casadi.vertcat(*state_derivative(params, kite, bridle, ww, CASADI),
-                              xx[5], aa[0], xx[7], aa[1], xx[9], aa[2])
-
-    w_start, w_end = casadi.SX.sym("w_start"), casadi.SX.sym("w_end")
-    h = period / substeps
-    xk = x
-    for j in range(substeps):
-        w0, wm, w1 = (w_start + (w_end - w_start) * (j + f) / substeps for f in (0.0, 0.5, 1.0))
-        k1 = rhs(xk, a, w0)
-        k2 = rhs(xk + 0.5 * h * k1, a, wm)
-        k3 = rhs(xk + 0.5 * h * k2, a, wm)
-        k4 = rhs(xk + h * k3, a, w1)
-        xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": False,
-                                 "jit_options": {"flags": ["-O1"], "verbose": False,
-                                                 "cleanup": False,
-                                                 "directory": build + os.sep}}
-                                if build else {})
-    step = casadi.Function("step", [x, a, w_start, w_end], [xk], compiled).map(n)
-    kite, bridle = parts(x, a)
-    loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
-                                                 airflow(params, kite, bridle, w, CASADI)[1]],
-                            compiled)
-    return rhs, step, loads
-
-
-def _add_plan(opti: Any, params: KiteParams, model: tuple[Any, Any, Any], winds: np.ndarray,
+def _add_plan(opti: Any, params: KiteParams, model: ShootingModel, winds: np.ndarray,
               winch: WinchParams | None, tension_floor: float,
-              delta_range: tuple[float, float], end_at_rest: bool) -> tuple[Any, Any, Any, Any]:
-    """One plan of :func:`gust_bound` in ``opti``: its nodes, accelerations, Q error and pull.
+              delta_range: tuple[float, float], end_at_rest: bool) -> PlanVariables:
+    """One plan of :func:`gust_bound` in ``opti`` (:func:`~kite_ros.control.shooting.add_plan`).
 
     ``winds`` (m/s) at the n + 1 nodes; the kite starts at rest at the cruise bridle on the
-    start line, and the plan keeps every limit of :func:`gust_bound`. Returns the nodes
-    (10 × (n + 1)) and accelerations (3 × n) variables, the Q error at the nodes (m, an
-    expression to bound) and the accelerations' sum of squares, each over its limit.
+    start line, and the plan keeps every limit of :func:`gust_bound`.
     """
-    import casadi
-
-    rhs, step, loads = model
-    n = winds.size - 1
     setpoint = section6_setpoint(params)
     start = useful_equilibrium(params, CRUISE_DELTA, 7.0)
-    motor, reel = MotorParams(), ReelParams()
-    w_row = casadi.DM(winds[:-1]).T
-    nodes, accels = opti.variable(10, n + 1), opti.variable(3, n)
     x0 = [start.gamma, 0.0, start.state[2], 0.0, CRUISE_DELTA, 0.0, params.r, 0.0,
           setpoint / math.sin(start.gamma), 0.0]
-    opti.subject_to(nodes[:, 0] == x0)
-    opti.subject_to(nodes[:, 1:] == step(nodes[:, :n], accels, w_row, casadi.DM(winds[1:]).T))
-    tension, alpha = loads.map(n)(nodes[:, :n], accels, w_row)
-    opti.subject_to(tension >= tension_floor)
-    opti.subject_to(opti.bounded(-params.alpha_stall, alpha, params.alpha_stall))
-    scale: Any = 0.0
-    line = HAND_WINCH if winch is None else winch
-    for i, (servo, (lo, hi)) in enumerate(((motor, delta_range), (reel, R_RANGE),
-                                           (line, (line.l_min, line.l_max)))):
-        if i == 2 and winch is None:
-            opti.subject_to(accels[i, :] == 0.0)
-            continue
-        opti.subject_to(opti.bounded(lo, nodes[4 + 2 * i, :], hi))
-        opti.subject_to(opti.bounded(-servo.rate_limit, nodes[5 + 2 * i, :], servo.rate_limit))
-        opti.subject_to(opti.bounded(-servo.accel_limit, accels[i, :], servo.accel_limit))
-        scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
-    if end_at_rest:
-        opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), winds[-1]) == 0)
-    opti.set_initial(nodes, np.tile(np.array(x0)[:, None], (1, n + 1)))
-    return nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale
+    servos = ((MotorParams(), delta_range), (ReelParams(), R_RANGE),
+              None if winch is None else (winch, (winch.l_min, winch.l_max)))
+    return add_plan(opti, params, model, x0, winds, setpoint, servos, tension_floor,
+                    end_at_rest)
 
 
-def _solve_plans(opti: Any, ipopt: dict[str, Any] | None = None,
-                 expand: bool = True) -> tuple[Any, str, float, int]:
-    """IPOPT on ``opti``: the solution (the last iterate if failed), status, CPU (s), iterations.
-
-    The status: "solved" (IPOPT's Solve_Succeeded), IPOPT's return status if it stopped
-    otherwise with a solution (Solved_To_Acceptable_Level), or "failed: " and the reason.
-
-    ``ipopt``: options over the defaults (3000 iterations, tol 1e-8, silent). ``expand``: the
-    problem as one SX graph (not with compiled functions, which it would inline).
-    """
-    opti.solver("ipopt", {"print_time": False, "expand": expand},
-                {"max_iter": 3000, "print_level": 0, "sb": "yes", "tol": 1e-8, **(ipopt or {})})
-    cpu = time.process_time()
-    try:
-        solution: Any = opti.solve()
-        status = solution.stats()["return_status"]
-        status = "solved" if status == "Solve_Succeeded" else status
-    except RuntimeError as error:  # IPOPT did not converge: the last iterate, said so
-        solution, status = opti.debug, f"failed: {str(error).splitlines()[-1]}"
-    return solution, status, time.process_time() - cpu, int(solution.stats()["iter_count"])
-
-
-def _plan_result(params: KiteParams, model: tuple[Any, Any, Any], solution: Any, nodes: Any,
+def _plan_result(params: KiteParams, model: ShootingModel, solution: Any, nodes: Any,
                  accels: Any, t: np.ndarray,
                  winds: np.ndarray) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """A solved plan's summary (peak |Q error|, loads and ranges) and its arrays."""

@@ -1,0 +1,158 @@
+"""Direct multiple shooting of the kite with δ, r and the line moved by their accelerations.
+
+No ROS here. The one transcription that the optimal-plan bounds
+(:func:`kite_ros.analysis.winch_study.gust_bound`, ``causal_gust_bound``) and the receding
+planner law (:mod:`kite_ros.control.planner`) build on.
+
+- :func:`shooting_model`: the model's own equations (:func:`~kite_ros.model.state_derivative`)
+  with x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇) and a = (δ̈, r̈, l̈), one interval's RK4 step
+  (the wind linear within it) mapped over the intervals, and the loads (tension, α).
+- :func:`add_plan`: one plan in a CasADi ``Opti``: nodes, piecewise-constant accelerations, a
+  start state, the winds at the nodes (numbers or ``Opti`` parameters), every servo's range,
+  speed and acceleration, tension floor and stall limit at the nodes, an optional end at rest.
+- :func:`solve`: IPOPT on the problem: solution (the last iterate if it failed), status, CPU.
+- SI units and radians.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import casadi
+import numpy as np
+
+from kite_ros.actuator import ServoParams
+from kite_ros.model import Bridle, KiteParams, airflow, line_tension, state_derivative
+from kite_ros.model.casadi_math import CASADI
+
+__all__ = ["PlanVariables", "ShootingModel", "add_plan", "configure", "shooting_model", "solve"]
+
+#: The transcription's model: ``rhs(x, a, w)``, the mapped ``step(x, a, w_start, w_end)`` and
+#: ``loads(x, a, w)`` (tension N, α rad).
+ShootingModel = tuple[Any, Any, Any]
+#: One plan's variables: its nodes (10 × (n + 1)), accelerations (3 × n), the Q error at the
+#: nodes (m, an expression) and the accelerations' sum of squares, each over its limit.
+PlanVariables = tuple[Any, Any, Any, Any]
+
+
+def shooting_model(params: KiteParams, n: int, period: float, substeps: int,
+                   build: str | None = None) -> ShootingModel:
+    """The plans' model, for :func:`add_plan`: ``rhs``, the mapped RK4 ``step`` and ``loads``.
+
+    ``rhs(x, a, w)``; one interval's RK4 step of ``period`` (s) in ``substeps`` steps, mapped
+    over ``n`` intervals, ``step(x, a, w_start, w_end)`` (the wind linear within it);
+    ``loads(x, a, w)`` (tension N, α rad). ``build``: a directory where ``step`` and ``loads``
+    are compiled to C, and so their derivatives (CasADi's JIT, the system's C compiler,
+    ``-O1``; the caller removes it). x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇), a = (δ̈, r̈, l̈):
+    the model's own equations with δ, r and l moved by their accelerations.
+    """
+    x = casadi.SX.sym("x", 10)
+    a = casadi.SX.sym("a", 3)
+    w = casadi.SX.sym("w")
+
+    def parts(xx: Any, aa: Any) -> tuple[list[Any], Bridle]:
+        return ([xx[i] for i in range(4)],
+                Bridle(xx[4], xx[6], xx[5], aa[0], xx[7], aa[1], xx[8], xx[9], aa[2]))
+
+    def rhs(xx: Any, aa: Any, ww: Any) -> Any:
+        kite, bridle = parts(xx, aa)
+        return casadi.vertcat(*state_derivative(params, kite, bridle, ww, CASADI),
+                              xx[5], aa[0], xx[7], aa[1], xx[9], aa[2])
+
+    w_start, w_end = casadi.SX.sym("w_start"), casadi.SX.sym("w_end")
+    h = period / substeps
+    xk = x
+    for j in range(substeps):
+        w0, wm, w1 = (w_start + (w_end - w_start) * (j + f) / substeps for f in (0.0, 0.5, 1.0))
+        k1 = rhs(xk, a, w0)
+        k2 = rhs(xk + 0.5 * h * k1, a, wm)
+        k3 = rhs(xk + 0.5 * h * k2, a, wm)
+        k4 = rhs(xk + h * k3, a, w1)
+        xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": False,
+                                 "jit_options": {"flags": ["-O1"], "verbose": False,
+                                                 "cleanup": False,
+                                                 "directory": build + os.sep}}
+                                if build else {})
+    step = casadi.Function("step", [x, a, w_start, w_end], [xk], compiled).map(n)
+    kite, bridle = parts(x, a)
+    loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
+                                                 airflow(params, kite, bridle, w, CASADI)[1]],
+                            compiled)
+    return rhs, step, loads
+
+
+def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, winds: Any,
+             setpoint: Any,
+             servos: Sequence[tuple[ServoParams, tuple[float, float]] | None],
+             tension_floor: float, end_at_rest: bool,
+             alpha_limit: float | None = None) -> PlanVariables:
+    """One plan in ``opti``: its nodes, accelerations, Q error and pull.
+
+    ``start``: the state at node 0 (10 numbers, or an ``Opti`` parameter); ``winds`` (m/s) at
+    the n + 1 nodes (an array, or a 1 × (n + 1) parameter); ``setpoint``: the altitude of Q
+    (m, a number or a parameter). ``servos``: for δ, r and l, the servo whose speed and
+    acceleration limits bound the motion and its range, or ``None``: that one is held
+    (acceleration 0). At every node but the last: tension ≥ ``tension_floor`` N and
+    |α| ≤ ``alpha_limit`` (rad; the stall by default). ``end_at_rest``: the last node is an
+    equilibrium in the last node's wind (every derivative zero). Returns the nodes
+    (10 × (n + 1)) and accelerations (3 × n) variables, the Q error l·sin Γ − setpoint at the
+    nodes (m, an expression to bound) and the accelerations' sum of squares, each over its
+    limit. A numeric ``start`` is also the nodes' initial guess.
+    """
+    rhs, step, loads = model
+    w = casadi.DM(np.asarray(winds, dtype=float)).T if isinstance(winds, np.ndarray) else winds
+    n = w.shape[1] - 1
+    nodes, accels = opti.variable(10, n + 1), opti.variable(3, n)
+    opti.subject_to(nodes[:, 0] == start)
+    opti.subject_to(nodes[:, 1:] == step(nodes[:, :n], accels, w[:, :n], w[:, 1:]))
+    tension, alpha = loads.map(n)(nodes[:, :n], accels, w[:, :n])
+    stall = params.alpha_stall if alpha_limit is None else alpha_limit
+    opti.subject_to(tension >= tension_floor)
+    opti.subject_to(opti.bounded(-stall, alpha, stall))
+    scale: Any = 0.0
+    for i, limits in enumerate(servos):
+        if limits is None:
+            opti.subject_to(accels[i, :] == 0.0)
+            continue
+        servo, (lo, hi) = limits
+        opti.subject_to(opti.bounded(lo, nodes[4 + 2 * i, :], hi))
+        opti.subject_to(opti.bounded(-servo.rate_limit, nodes[5 + 2 * i, :], servo.rate_limit))
+        opti.subject_to(opti.bounded(-servo.accel_limit, accels[i, :], servo.accel_limit))
+        scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
+    if end_at_rest:
+        opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), w[:, n]) == 0)
+    if not isinstance(start, casadi.MX):
+        opti.set_initial(nodes, np.tile(np.asarray(start, dtype=float)[:, None], (1, n + 1)))
+    return nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale
+
+
+def configure(opti: Any, ipopt: dict[str, Any] | None = None, expand: bool = True) -> None:
+    """IPOPT for ``opti``: 3000 iterations, tol 1e-8, silent; ``ipopt``: options over those.
+
+    ``expand``: the problem as one SX graph (not with compiled functions, which it would
+    inline).
+    """
+    opti.solver("ipopt", {"print_time": False, "expand": expand},
+                {"max_iter": 3000, "print_level": 0, "sb": "yes", "tol": 1e-8, **(ipopt or {})})
+
+
+def solve(opti: Any) -> tuple[Any, str, float, int]:
+    """IPOPT on the configured ``opti``: solution, status, CPU (s) and iterations.
+
+    The solution is the last iterate if IPOPT failed. The status: "solved" (IPOPT's
+    Solve_Succeeded), IPOPT's return status if it stopped otherwise with a solution
+    (Solved_To_Acceptable_Level), or "failed: " and the reason.
+    """
+    cpu = time.process_time()
+    try:
+        solution: Any = opti.solve()
+        status = solution.stats()["return_status"]
+        status = "solved" if status == "Solve_Succeeded" else status
+    except RuntimeError as error:  # IPOPT did not converge: the last iterate, said so
+        solution, status = opti.debug, f"failed: {str(error).splitlines()[-1]}"
+    return solution, status, time.process_time() - cpu, int(solution.stats()["iter_count"])
+
