@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -35,6 +36,7 @@ from kite_ros.analysis.branches import useful_equilibria
 from kite_ros.analysis.stability_map import hopf_points, point_stability
 from kite_ros.control import Command, Flight, Measurement, TimedLaw, fly
 from kite_ros.control.nmpc import NmpcParams
+from kite_ros.control.planner import PlannerParams
 from kite_ros.control.shooting import (
     PlanVariables,
     ShootingModel,
@@ -59,6 +61,7 @@ from kite_ros.wind import Ramp, WindProfile
 
 __all__ = ["GUST_WINDS", "PumpingLaw", "causal_gust_bound", "flight_envelope", "gust_bound",
            "gust_flights", "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight",
+           "planner_gust_flight",
            "pumping_demo", "quasi_steady_drop_peak", "section6_setpoint",
            "steady_reeling_line_angle"]
 
@@ -241,6 +244,52 @@ def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | 
     return row, flight
 
 
+def planner_gust_flight(params: KiteParams, wind_name: str,
+                        settings: PlannerParams | None = None,
+                        winch: WinchParams = SMALL_GENERATOR, t_final: float = 40.0,
+                        ramp_start: float | None = None) -> tuple[dict[str, Any], Flight, Any]:
+    """A large gust flown by the receding planner (:class:`~kite_ros.control.planner.Planner`).
+
+    The start and ranges of :func:`nmpc_gust_flight`. The summary adds the solves' CPU time
+    (median, max and total, s), how many failed, the largest servo tracking error against the
+    plan (δ rad, r m, l m) and the largest drift of Γ (rad) from the previous plan at a replan.
+    Returns the summary, the flight and the law (its ``solves`` and ``tracking``).
+    """
+    from kite_ros.control import ActuatorLimits
+    from kite_ros.control.planner import Planner
+
+    setpoint = section6_setpoint(params)
+    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    l_range = (winch.l_min, winch.l_max)
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
+    law = Planner(params, limits, setpoint, 0.05, settings)
+    wind = GUST_WINDS[wind_name]
+    if ramp_start is not None:
+        wind = dataclasses.replace(wind, t_start=ramp_start)
+    cpu = time.process_time()
+    flight = fly(params, law, wind, t_final, setpoint=setpoint,
+                 delta_range=FULL_DELTA_RANGE, r_range=R_RANGE, delta0=CRUISE_DELTA,
+                 l=start_line, l_range=l_range, winch=winch)
+    total = time.process_time() - cpu
+    row = _summary(params, "planner", wind_name, flight)
+    solves = np.array([s["cpu_s"] for s in law.solves])
+    tracking = np.abs(np.array([r[1:] for r in law.tracking]))
+    drift = np.array([s["drift"] for s in law.solves[1:]])
+    peak = int(np.argmax(np.abs(flight.error)))
+    row.update({"peak_at_s": float(flight.t[peak]), "solves": len(law.solves),
+                "solves_failed": sum(not s["status"] == "solved" for s in law.solves),
+                "solve_cpu_median_s": float(np.median(solves)),
+                "solve_cpu_max_s": float(solves.max()), "cpu_total_s": total,
+                "tracking_delta_max_rad": float(tracking[:, 0].max()),
+                "tracking_r_max_m": float(tracking[:, 1].max()),
+                "tracking_l_max_m": float(tracking[:, 2].max()),
+                "drift_gamma_max_rad": float(np.abs(drift[:, 0]).max()) if drift.size
+                else math.nan,
+                "winch": "hand" if winch is HAND_WINCH else "generator"
+                if winch is SMALL_GENERATOR else "other"})
+    return row, flight, law
+
+
 def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: float = 0.05,
                substeps: int = 2, winch: WinchParams | None = HAND_WINCH,
                tension_floor: float = 0.05, delta_range: tuple[float, float] = FULL_DELTA_RANGE,
@@ -330,16 +379,17 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
              for w in winds]
     peak = opti.variable()
     shared = [n + 1]
-    for (_, accels, _, _), w in zip(plans[1:], winds[1:], strict=True):
+    for branch, w in zip(plans[1:], winds[1:], strict=True):
         differs = np.flatnonzero(np.abs(w - winds[0]) > 1e-12)
         shared.append(int(differs[0]) if differs.size else n + 1)
         if shared[-1]:
-            opti.subject_to(accels[:, :min(shared[-1], n)] == plans[0][1][:, :min(shared[-1], n)])
-    for _, _, error, _ in plans:
-        opti.subject_to(opti.bounded(-peak, error, peak))
-    opti.minimize(peak + 1e-6 * sum(p[3] for p in plans) / len(plans))
+            k = min(shared[-1], n)
+            opti.subject_to(branch.accels[:, :k] == plans[0].accels[:, :k])
+    for p in plans:
+        opti.subject_to(opti.bounded(-peak, p.error, peak))
+    opti.minimize(peak + 1e-6 * sum(p.pull for p in plans) / len(plans))
     guessed = []
-    for (nodes, accels, _, _), guess in zip(plans, initial or (), strict=False):
+    for (nodes, accels, *_), guess in zip(plans, initial or (), strict=False):
         x_guess = np.array([np.interp(t, guess["t"], row) for row in guess["x"]])
         opti.set_initial(nodes, x_guess)
         opti.set_initial(accels, np.array([np.interp(t[:-1], guess["t"][:-1], row)
@@ -351,7 +401,7 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
     configure(opti, {**start, **(ipopt or {})}, expand=not jit)
     solution, status, cpu, iterations = solve(opti)
     rows, results = [], []
-    for i, ((nodes, accels, _, _), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
+    for i, ((nodes, accels, *_), w, until) in enumerate(zip(plans, winds, shared, strict=True)):
         row, plan = _plan_result(params, model, solution, nodes, accels, t, w)
         rows.append({"wind": wind_name, "scenario": i,
                      "wind_profile": repr(main if i == 0 else branches[i - 1]),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi
 import numpy as np
@@ -33,9 +33,22 @@ __all__ = ["PlanVariables", "ShootingModel", "add_plan", "configure", "shooting_
 #: The transcription's model: ``rhs(x, a, w)``, the mapped ``step(x, a, w_start, w_end)`` and
 #: ``loads(x, a, w)`` (tension N, α rad).
 ShootingModel = tuple[Any, Any, Any]
-#: One plan's variables: its nodes (10 × (n + 1)), accelerations (3 × n), the Q error at the
-#: nodes (m, an expression) and the accelerations' sum of squares, each over its limit.
-PlanVariables = tuple[Any, Any, Any, Any]
+
+
+class PlanVariables(NamedTuple):
+    """One plan's variables and expressions in an ``Opti``."""
+
+    nodes: Any
+    """The nodes, 10 × (n + 1)."""
+    accels: Any
+    """The accelerations, 3 × n."""
+    error: Any
+    """The Q error l·sin Γ − setpoint at the nodes (m), 1 × (n + 1)."""
+    pull: Any
+    """The accelerations' sum of squares, each over its limit."""
+    violation: Any
+    """With a ``penalty``: the sum over the nodes of the tension below the floor (N) and |α|
+    over its limit (rad), to be costed; 0 otherwise."""
 
 
 def shooting_model(params: KiteParams, n: int, period: float, substeps: int,
@@ -89,7 +102,7 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
              setpoint: Any,
              servos: Sequence[tuple[ServoParams, tuple[float, float]] | None],
              tension_floor: float, end_at_rest: bool,
-             alpha_limit: float | None = None) -> PlanVariables:
+             alpha_limit: float | None = None, soft: bool = False) -> PlanVariables:
     """One plan in ``opti``: its nodes, accelerations, Q error and pull.
 
     ``start``: the state at node 0 (10 numbers, or an ``Opti`` parameter); ``winds`` (m/s) at
@@ -101,7 +114,10 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
     equilibrium in the last node's wind (every derivative zero). Returns the nodes
     (10 × (n + 1)) and accelerations (3 × n) variables, the Q error l·sin Γ − setpoint at the
     nodes (m, an expression to bound) and the accelerations' sum of squares, each over its
-    limit. A numeric ``start`` is also the nodes' initial guess.
+    limit. A numeric ``start`` is also the nodes' initial guess. ``soft``: the tension floor
+    and the stall limit may be passed, by slacks whose sum is returned (``violation``) for the
+    caller to cost (an exact penalty: with a weight above their multipliers the plan keeps
+    them where it can, and a problem that cannot keep them still has a plan).
     """
     rhs, step, loads = model
     w = casadi.DM(np.asarray(winds, dtype=float)).T if isinstance(winds, np.ndarray) else winds
@@ -111,8 +127,19 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
     opti.subject_to(nodes[:, 1:] == step(nodes[:, :n], accels, w[:, :n], w[:, 1:]))
     tension, alpha = loads.map(n)(nodes[:, :n], accels, w[:, :n])
     stall = params.alpha_stall if alpha_limit is None else alpha_limit
-    opti.subject_to(tension >= tension_floor)
-    opti.subject_to(opti.bounded(-stall, alpha, stall))
+    violation: Any = 0.0
+    if soft:
+        below, over = opti.variable(1, n), opti.variable(1, n)
+        opti.subject_to(below >= 0.0)
+        opti.subject_to(over >= 0.0)
+        opti.set_initial(below, 0.0)
+        opti.set_initial(over, 0.0)
+        opti.subject_to(tension + below >= tension_floor)
+        opti.subject_to(opti.bounded(-stall - over, alpha, stall + over))
+        violation = casadi.sum2(below) + casadi.sum2(over)
+    else:
+        opti.subject_to(tension >= tension_floor)
+        opti.subject_to(opti.bounded(-stall, alpha, stall))
     scale: Any = 0.0
     for i, limits in enumerate(servos):
         if limits is None:
@@ -127,7 +154,8 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
         opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), w[:, n]) == 0)
     if not isinstance(start, casadi.MX):
         opti.set_initial(nodes, np.tile(np.asarray(start, dtype=float)[:, None], (1, n + 1)))
-    return nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale
+    return PlanVariables(nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale,
+                         violation)
 
 
 def configure(opti: Any, ipopt: dict[str, Any] | None = None, expand: bool = True) -> None:

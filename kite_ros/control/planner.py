@@ -1,0 +1,353 @@
+"""A receding-horizon planner on δ, r and the winch: the optimal plan of the winch study, replanned.
+
+No ROS here.
+
+- Every :attr:`PlannerParams.replan` s it solves, from the measured state (Γ, Γ̇, θ, θ̇, δ, δ̇,
+  r, ṙ, l, l̇) and the anemometer's wind, the optimal-control problem of
+  :func:`kite_ros.analysis.winch_study.gust_bound` over :attr:`PlannerParams.horizon` s: the
+  transcription of :mod:`kite_ros.control.shooting` (δ, r and l moved by piecewise-constant
+  accelerations within the servos' ranges, speeds and accelerations; tension floor and
+  |α| ≤ stall at the nodes; the end at rest in the forecast wind), minimising the peak
+  |Q error| over the horizon plus a mean-square term (the peak alone leaves the plan free
+  wherever it is below the peak).
+- The wind forecast is causal: the last reading held (``"hold"``), or its least-squares trend
+  over the last :attr:`PlannerParams.trend_window` s, bounded, extrapolated for
+  :attr:`PlannerParams.trend_horizon` s and then held (``"trend"``).
+- Between replans it flies the plan: each control period it commands the plan's δ, r and l at
+  the middle of the period with the lead the second-order servo needs to follow it
+  (u + 2ζ/ω_n·u̇ + ü/ω_n², clamped to the range). Each solve is warm-started on the previous
+  plan shifted; a failed solve keeps the previous plan.
+- The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
+  (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import numpy as np
+
+from kite_ros.control.law import (
+    ActuatorLimits,
+    Command,
+    Measurement,
+    check_period,
+    check_setpoint,
+    settings_from,
+)
+from kite_ros.control.shooting import add_plan, configure, shooting_model, solve
+from kite_ros.model import KiteParams
+
+__all__ = ["Planner", "PlannerParams"]
+
+#: Forecasts of the wind over the horizon; ``"tree"`` plans for both of the others at once.
+FORECASTS = ("hold", "trend", "tree")
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Horizon, transcription, forecast and solver limits of :class:`Planner`.
+
+    Attributes
+    ----------
+    horizon
+        The plan's length (s); a whole number of intervals.
+    interval
+        One plan interval (s): one acceleration per servo each.
+    substeps
+        RK4 steps per interval.
+    replan
+        Time between solves (s); a whole number of control periods.
+    forecast
+        ``"hold"`` (the last wind reading over the horizon), ``"trend"``, or ``"tree"``: a plan
+        for each of the two, their accelerations equal until the next replan (the law flies
+        one plan whichever comes), the larger of their peaks minimised.
+    trend_window, trend_limit, trend_horizon
+        The trend's least-squares window (s), its bound (m/s²) and how long it is extrapolated
+        before the wind is held (s).
+    tension_floor
+        Smallest line tension at the nodes (N).
+    stall_margin
+        How far below the stall the plan keeps |α| (rad).
+    peak_weight, error_weight, accel_weight
+        Weights of the cost's terms: the peak |Q error| over the horizon (m; 0: no peak term),
+        its mean square (1/m), and the mean square of the accelerations, each over its limit.
+    penalty
+        0: the tension floor and the stall limit are constraints; above 0, an exact penalty on
+        passing them (per N and per rad, summed over the nodes): the plan keeps them where it
+        can, and a state that cannot still has a plan.
+    max_iterations
+        IPOPT iterations per solve, at most.
+    tolerance
+        IPOPT's tolerance.
+    feasibility
+        Largest constraint violation of an iterate that IPOPT did not finish with that is
+        still flown (IPOPT's inf_pr, scaled; 0 flies only solved plans).
+    jit
+        Compile the model to C (CasADi's JIT, a minute of the C compiler when the law is built);
+        False: the expanded graph.
+    lead
+        Command the plan's positions with the servo's lead; False: the positions alone.
+
+    """
+
+    horizon: float = 15.0
+    interval: float = 0.1
+    substeps: int = 4
+    replan: float = 1.0
+    forecast: str = "hold"
+    trend_window: float = 1.0
+    trend_limit: float = 0.5
+    trend_horizon: float = 2.0
+    tension_floor: float = 0.05
+    stall_margin: float = 0.0
+    peak_weight: float = 1.0
+    error_weight: float = 1.0
+    accel_weight: float = 1e-6
+    penalty: float = 0.0
+    max_iterations: int = 500
+    tolerance: float = 1e-6
+    feasibility: float = 1e-6
+    jit: bool = True
+    lead: bool = True
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """A solved plan: its start time (s); per scenario, nodes and accelerations.
+
+    Nodes 10 × (n + 1), accelerations 3 × n; the law flies the first scenario's.
+    """
+
+    t: float
+    xs: list[np.ndarray]
+    accels: list[np.ndarray]
+
+    @property
+    def x(self) -> np.ndarray:
+        """The nodes flown."""
+        return self.xs[0]
+
+    @property
+    def accel(self) -> np.ndarray:
+        """The accelerations flown."""
+        return self.accels[0]
+
+
+class Planner:
+    """The receding-horizon planner law (:class:`~kite_ros.control.ControlLaw`) on δ, r and l.
+
+    Parameters
+    ----------
+    params
+        The kite (the plan's model).
+    limits
+        The motors' and the winch's ranges and servos; ``r_range`` and ``l_range`` are needed.
+    setpoint
+        Altitude of Q to hold (m).
+    period
+        Control period (s).
+    settings
+        :class:`PlannerParams`, or its fields by name.
+
+    Attributes
+    ----------
+    solves
+        One row a solve: ``t`` (s), ``status``, ``cpu_s``, ``iterations``, ``accepted``,
+        ``violation`` (the last iterate's constraint violation, IPOPT's inf_pr), the
+        plan's ``peak_m`` (its largest |Q error| over the horizon), ``wind`` (m/s, the reading)
+        and ``drift`` (the measured state less the previous plan's at that time, 10 values).
+    tracking
+        One row a control period: t (s) and the measured δ (rad), r (m) and l (m) less the
+        plan's at that time.
+
+    """
+
+    def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
+                 period: float, settings: PlannerParams | Mapping[str, Any] | None = None
+                 ) -> None:
+        self.settings = settings if isinstance(settings, PlannerParams) else \
+            settings_from(PlannerParams, settings or {})
+        s = self.settings
+        check_period(period)
+        if limits.r_range is None or limits.l_range is None:
+            raise ValueError("the planner moves δ, r and the winch: limits need r_range and "
+                             "l_range")
+        check_setpoint(KiteParams(l=max(params.l, limits.l_range[1])), setpoint)
+        if s.forecast not in FORECASTS:
+            raise ValueError(f"forecast must be one of {', '.join(FORECASTS)}, got "
+                             f"{s.forecast!r}")
+        self.n = round(s.horizon / s.interval)
+        if self.n < 2 or abs(self.n * s.interval - s.horizon) > 1e-9 * s.horizon:
+            raise ValueError(f"the horizon ({s.horizon} s) must be at least two whole intervals "
+                             f"({s.interval} s)")
+        self.replan_periods = round(s.replan / period)
+        if self.replan_periods < 1 or abs(self.replan_periods * period - s.replan) > 1e-9:
+            raise ValueError(f"replan ({s.replan} s) must be a whole number of control periods "
+                             f"({period} s)")
+        if s.substeps < 1 or s.max_iterations < 1:
+            raise ValueError("substeps and max_iterations must be at least 1")
+        self.params, self.limits, self.setpoint, self.period = params, limits, setpoint, period
+        self.servos = ((limits.delta_servo, limits.delta_range), (limits.r_servo, limits.r_range),
+                       (limits.l_servo, limits.l_range))
+        # The compiled model's shared objects stay loaded for the law's life.
+        self._build = tempfile.TemporaryDirectory(prefix="kite_plan_") if s.jit else None
+        model = shooting_model(params, self.n, s.interval, s.substeps,
+                               self._build.name if self._build else None)
+        self.scenarios = ("hold", "trend") if s.forecast == "tree" else (s.forecast,)
+        opti = casadi.Opti()
+        self._start, self._setpoint = opti.parameter(10), opti.parameter()
+        self._winds = [opti.parameter(1, self.n + 1) for _ in self.scenarios]
+        self._plans = [add_plan(opti, params, model, self._start, w, self._setpoint,
+                                self.servos, s.tension_floor, True,
+                                params.alpha_stall - s.stall_margin, soft=s.penalty > 0.0)
+                       for w in self._winds]
+        # The intervals that start before the next replan: flown whichever wind comes.
+        shared = min(math.ceil(s.replan / s.interval - 1e-9), self.n)
+        for plan in self._plans[1:]:
+            opti.subject_to(plan.accels[:, :shared] == self._plans[0].accels[:, :shared])
+        self._peak = opti.variable()
+        cost: Any = s.peak_weight * self._peak
+        for plan in self._plans:
+            # Node 0 is the measured state: its error is given, not planned.
+            opti.subject_to(opti.bounded(-self._peak, plan.error[:, 1:], self._peak))
+            cost += (s.error_weight * casadi.sumsqr(plan.error[:, 1:])
+                     + s.accel_weight * plan.pull) / (self.n * len(self._plans))
+            cost += s.penalty * plan.violation
+        opti.minimize(cost)
+        configure(opti, {"max_iter": s.max_iterations, "tol": s.tolerance, "mu_init": 1e-5,
+                         "bound_push": 1e-8, "bound_frac": 1e-8}, expand=not s.jit)
+        self._opti = opti
+        self.solves: list[dict[str, Any]] = []
+        self.tracking: list[tuple[float, float, float, float]] = []
+        self._plan: _Plan | None = None
+        self._calls = 0
+        self._readings: deque[tuple[float, float]] = deque()
+
+    @property
+    def plan(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """The plan flown: its start (s), nodes (10 × (n + 1)) and accelerations (3 × n)."""
+        return None if self._plan is None else (self._plan.t, self._plan.x, self._plan.accel)
+
+    def reset(self, measurement: Measurement) -> None:
+        """Forget the plan and the wind readings; the next update solves from ``measurement``."""
+        self._plan, self._calls = None, 0
+        self._readings.clear()
+
+    def update(self, measurement: Measurement) -> Command:
+        """The plan's servo commands for the period; a new plan every ``replan`` periods."""
+        m = measurement
+        if m.line_length is None:
+            raise ValueError("the planner commands the winch: the measurement has no line")
+        self._readings.append((m.t, m.wind))
+        while self._readings[0][0] < m.t - self.settings.trend_window - 1e-9:
+            self._readings.popleft()
+        if self._plan is None or self._calls % self.replan_periods == 0:
+            self._solve(m)
+        self._calls += 1
+        plan = self._plan
+        assert plan is not None
+        here = self._servo_state(plan, m.t)
+        self.tracking.append((m.t, m.delta - here[0][0], m.r - here[1][0],
+                              m.line_length - here[2][0]))
+        commands, saturated = [], []
+        for (u, v, a), (servo, (lo, hi)) in zip(self._servo_state(plan, m.t + 0.5 * self.period),
+                                                self.servos, strict=True):
+            w = servo.natural_frequency
+            ref = u + (2.0 * servo.damping * v / w + a / w ** 2 if self.settings.lead else 0.0)
+            commands.append(min(max(ref, lo), hi))
+            saturated.append(not lo <= ref <= hi)
+        return Command(commands[0], commands[1], saturated[0], saturated[1],
+                       line_length=commands[2], line_saturated=saturated[2])
+
+    def _servo_state(self, plan: _Plan, t: float) -> list[tuple[float, float, float]]:
+        """Position, speed and acceleration of δ, r and l in ``plan`` at ``t``."""
+        s = self.settings
+        tau = min(max(t - plan.t, 0.0), self.n * s.interval)
+        k = min(int(tau / s.interval), self.n - 1)
+        h = tau - k * s.interval
+        if t - plan.t >= self.n * s.interval:  # past the end: at rest there
+            return [(float(plan.x[4 + 2 * i, -1]), 0.0, 0.0) for i in range(3)]
+        out = []
+        for i in range(3):
+            u, v, a = plan.x[4 + 2 * i, k], plan.x[5 + 2 * i, k], plan.accel[i, k]
+            out.append((float(u + v * h + 0.5 * a * h * h), float(v + a * h), float(a)))
+        return out
+
+    def forecast(self, kind: str) -> np.ndarray:
+        """The wind (m/s) at the plan's nodes from the readings, ``"hold"`` or ``"trend"``."""
+        s = self.settings
+        times, winds = (np.array(v) for v in zip(*self._readings, strict=True))
+        ahead = s.interval * np.arange(self.n + 1)
+        slope = 0.0
+        if kind == "trend" and times.size >= 2 and np.ptp(times) > 0:
+            slope = float(np.clip(np.polyfit(times - times[-1], winds, 1)[0], -s.trend_limit,
+                                  s.trend_limit))
+        return winds[-1] + slope * np.minimum(ahead, s.trend_horizon)
+
+    def _shifted(self, x: np.ndarray, start: float, times: np.ndarray) -> np.ndarray:
+        """Nodes ``x`` of a plan that starts at ``start`` (s) at ``times``; held past its end."""
+        nodes = start + self.settings.interval * np.arange(self.n + 1)
+        return np.array([np.interp(times, nodes, row) for row in x])
+
+    def _solve(self, m: Measurement) -> None:
+        """A new plan from the measured state, warm-started on the previous one shifted."""
+        s = self.settings
+        assert m.line_length is not None
+        x = np.array([m.gamma, m.gamma_rate, m.theta, m.theta_rate, m.delta, m.delta_rate, m.r,
+                      m.r_rate, m.line_length, m.line_rate])
+        # The servos brake within their limits; a rounding past one would make the start
+        # infeasible.
+        for i, (servo, (lo, hi)) in enumerate(self.servos):
+            x[4 + 2 * i] = min(max(x[4 + 2 * i], lo), hi)
+            x[5 + 2 * i] = min(max(x[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
+        times = m.t + s.interval * np.arange(self.n + 1)
+        old = self._plan
+        opti = self._opti
+        opti.set_value(self._start, x)
+        opti.set_value(self._setpoint, self.setpoint)
+        drift = (np.full(10, math.nan) if old is None
+                 else x - self._shifted(old.x, old.t, times)[:, 0])
+        guessed = []
+        for i, (kind, winds, (nodes, accels, *_)) in enumerate(
+                zip(self.scenarios, self._winds, self._plans, strict=True)):
+            opti.set_value(winds, self.forecast(kind)[None, :])
+            if old is None:
+                guess_x = np.tile(x[:, None], (1, self.n + 1))
+                guess_a = np.zeros((3, self.n))
+            else:
+                guess_x = self._shifted(old.xs[i], old.t, times)
+                k = np.minimum(((times[:-1] - old.t) / s.interval + 1e-9).astype(int), self.n)
+                guess_a = np.where(k < self.n, old.accels[i][:, np.minimum(k, self.n - 1)], 0.0)
+                guess_x[:, 0] = x
+            opti.set_initial(nodes, guess_x)
+            opti.set_initial(accels, guess_a)
+            guessed.append(float(np.max(np.abs(guess_x[8, 1:] * np.sin(guess_x[0, 1:])
+                                               - self.setpoint))))
+        opti.set_initial(self._peak, max(guessed))
+        solution, status, cpu, iterations = solve(opti)
+        stats = solution.stats()
+        # IPOPT's own reason; an iterate within the constraints is a plan the kite can fly,
+        # if not the best one.
+        violation = float(stats["iterations"]["inf_pr"][-1]) if iterations else math.inf
+        feasible = violation <= s.feasibility
+        if status.startswith("failed"):
+            status = f"failed: {stats['return_status']}" + (", feasible" if feasible else "")
+        accepted = not status.startswith("failed") or feasible or old is None
+        peak = math.nan
+        if accepted:
+            xs = [np.asarray(solution.value(p[0])) for p in self._plans]
+            accels = [np.asarray(solution.value(p[1])).reshape(3, self.n) for p in self._plans]
+            self._plan = _Plan(m.t, xs, accels)
+            peak = max(float(np.max(np.abs(x[8, 1:] * np.sin(x[0, 1:]) - self.setpoint)))
+                       for x in xs)
+        self.solves.append({"t": m.t, "status": status, "cpu_s": cpu, "iterations": iterations,
+                            "accepted": accepted, "violation": violation, "peak_m": peak,
+                            "wind": m.wind,
+                            "drift": drift})
