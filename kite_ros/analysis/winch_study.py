@@ -160,6 +160,12 @@ def flight_envelope(params: KiteParams, winds: np.ndarray, altitudes: np.ndarray
 def _summary(params: KiteParams, name: str, wind: str, flight: Flight) -> dict[str, Any]:
     bridle = Bridle(flight.delta, flight.r, l=flight.l)
     alpha = airflow(params, flight.x.T, bridle, flight.wind)[1]
+    # α at the servos' and the winch's speeds too (differenced from the applied motion): a line
+    # reeled at 1 m/s moves the airspeed by as much, which the column above leaves out.
+    rates = [np.gradient(v, flight.t) for v in (flight.delta, flight.r, flight.l)]
+    moving = Bridle(flight.delta, flight.r, rates[0], 0.0, rates[1], 0.0, flight.l, rates[2])
+    alpha_moving = np.abs(airflow(params, flight.x.T, moving, flight.wind)[1])
+    stalled_moving = np.flatnonzero(alpha_moving > params.alpha_stall)
     error = flight.error
     beyond = np.flatnonzero(np.abs(error) > GUST_TOLERANCE)
     frozen = [e.message for e in flight.events if e.kind == "frozen"]
@@ -170,6 +176,9 @@ def _summary(params: KiteParams, name: str, wind: str, flight: Flight) -> dict[s
             "peak_error_m": float(np.max(np.abs(error))), "final_error_m": float(error[-1]),
             "first_beyond_0.5m_s": float(flight.t[beyond[0]]) if beyond.size else math.nan,
             "first_stall_s": float(flight.t[stalled[0]]) if stalled.size else math.nan,
+            "first_stall_moving_s": float(flight.t[stalled_moving[0]]) if stalled_moving.size
+            else math.nan,
+            "alpha_max_moving_deg": math.degrees(float(alpha_moving.max())),
             "first_slack_s": float(flight.t[slack[0]]) if slack.size else math.nan,
             "ended_by": frozen[0] if frozen else "",
             "end_s": float(flight.t[-1]),

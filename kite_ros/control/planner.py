@@ -16,7 +16,8 @@ No ROS here.
 - Between replans it flies the plan: each control period it commands the plan's δ, r and l at
   the middle of the period with the lead the second-order servo needs to follow it
   (u + 2ζ/ω_n·u̇ + ü/ω_n², clamped to the range). Each solve is warm-started on the previous
-  plan shifted; a failed solve keeps the previous plan.
+  plan shifted (or on the last iterate of a solve that failed); a failed solve keeps the
+  previous plan unless its last iterate is within the constraints.
 - The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
   (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
 """
@@ -86,6 +87,9 @@ class PlannerParams:
         IPOPT iterations per solve, at most.
     tolerance
         IPOPT's tolerance.
+    barrier
+        IPOPT's initial barrier parameter (``mu_init``): small trusts the warm start, larger
+        lets a solve move further from it (after a change of wind).
     feasibility
         Largest constraint violation of an iterate that IPOPT did not finish with that is
         still flown (IPOPT's inf_pr, scaled; 0 flies only solved plans).
@@ -113,7 +117,8 @@ class PlannerParams:
     penalty: float = 0.0
     max_iterations: int = 500
     tolerance: float = 1e-6
-    feasibility: float = 1e-6
+    barrier: float = 1e-5
+    feasibility: float = 1e-4
     jit: bool = True
     lead: bool = True
 
@@ -221,12 +226,13 @@ class Planner:
                      + s.accel_weight * plan.pull) / (self.n * len(self._plans))
             cost += s.penalty * plan.violation
         opti.minimize(cost)
-        configure(opti, {"max_iter": s.max_iterations, "tol": s.tolerance, "mu_init": 1e-5,
+        configure(opti, {"max_iter": s.max_iterations, "tol": s.tolerance, "mu_init": s.barrier,
                          "bound_push": 1e-8, "bound_frac": 1e-8}, expand=not s.jit)
         self._opti = opti
         self.solves: list[dict[str, Any]] = []
         self.tracking: list[tuple[float, float, float, float]] = []
         self._plan: _Plan | None = None
+        self._guess: _Plan | None = None
         self._calls = 0
         self._readings: deque[tuple[float, float]] = deque()
 
@@ -237,7 +243,8 @@ class Planner:
 
     def reset(self, measurement: Measurement) -> None:
         """Forget the plan and the wind readings; the next update solves from ``measurement``."""
-        self._plan, self._calls = None, 0
+        self._plan = self._guess = None
+        self._calls = 0
         self._readings.clear()
 
     def update(self, measurement: Measurement) -> Command:
@@ -308,12 +315,12 @@ class Planner:
             x[4 + 2 * i] = min(max(x[4 + 2 * i], lo), hi)
             x[5 + 2 * i] = min(max(x[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
         times = m.t + s.interval * np.arange(self.n + 1)
-        old = self._plan
+        flown, old = self._plan, self._guess
         opti = self._opti
         opti.set_value(self._start, x)
         opti.set_value(self._setpoint, self.setpoint)
-        drift = (np.full(10, math.nan) if old is None
-                 else x - self._shifted(old.x, old.t, times)[:, 0])
+        drift = (np.full(10, math.nan) if flown is None
+                 else x - self._shifted(flown.x, flown.t, times)[:, 0])
         guessed = []
         for i, (kind, winds, (nodes, accels, *_)) in enumerate(
                 zip(self.scenarios, self._winds, self._plans, strict=True)):
@@ -339,12 +346,15 @@ class Planner:
         feasible = violation <= s.feasibility
         if status.startswith("failed"):
             status = f"failed: {stats['return_status']}" + (", feasible" if feasible else "")
-        accepted = not status.startswith("failed") or feasible or old is None
+        accepted = not status.startswith("failed") or feasible or flown is None
+        xs = [np.asarray(solution.value(p.nodes)) for p in self._plans]
+        accels = [np.asarray(solution.value(p.accels)).reshape(3, self.n) for p in self._plans]
+        # The next solve goes on from this one's last iterate, flown or not: IPOPT's
+        # iterations add up over the replans where one solve is too few.
+        self._guess = _Plan(m.t, xs, accels)
         peak = math.nan
         if accepted:
-            xs = [np.asarray(solution.value(p[0])) for p in self._plans]
-            accels = [np.asarray(solution.value(p[1])).reshape(3, self.n) for p in self._plans]
-            self._plan = _Plan(m.t, xs, accels)
+            self._plan = self._guess
             peak = max(float(np.max(np.abs(x[8, 1:] * np.sin(x[0, 1:]) - self.setpoint)))
                        for x in xs)
         self.solves.append({"t": m.t, "status": status, "cpu_s": cpu, "iterations": iterations,
