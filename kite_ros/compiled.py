@@ -410,6 +410,27 @@ def law_step(law: Any) -> tuple[tuple[str, ...], tuple[str, ...], _Build, tuple[
     return kite, (*law.CONSTANTS, *kernel_parameters(model)), build, outputs
 
 
+def law_places(law: Any, constant: str, row: str, reading: str) -> Callable[[str], str]:
+    """How generated code names each input of :func:`law_step` for ``law``.
+
+    ``constant``, ``row`` and ``reading`` are formats: ``{i}`` the index among the constants or
+    the per-kite inputs but the rows, ``{side}`` (``below``/``above``), ``{column}`` and
+    ``{columns}`` a table row's element (numba indexes a 2-D array, C a flat one).
+    """
+    kite, constants, _, _ = law_step(law)
+    readings = kite[:len(kite) - 2 * law.columns]
+
+    def place(name: str) -> str:
+        if name in constants:
+            return constant.format(i=constants.index(name))
+        if name.startswith(("below_", "above_")):
+            side, column = name.split("_")
+            return row.format(side=side, column=column, columns=law.columns)
+        return reading.format(i=readings.index(name))
+
+    return place
+
+
 def law_constants(law: Any) -> np.ndarray:
     """The values of :func:`law_step`'s constants for ``law`` (its own, then its design kite's)."""
     return np.array([*law.constants.values(), *param_table(law.law.params, 1)[:, 0]])
@@ -468,16 +489,7 @@ _LAW_UPDATES: dict[tuple[Any, ...], Callable[..., None]] = {}
 def _law_source(law: Any) -> str:
     """The numba module of ``law``'s :func:`law_step`, traced: ``law_one`` and its loop."""
     kite, constants, build, outputs = law_step(law)
-    columns = law.columns
-    per_kite = kite[:len(kite) - 2 * columns]
-
-    def place(name: str) -> str:
-        if name in constants:
-            return f"K[{constants.index(name)}]"
-        if name.startswith(("below_", "above_")):
-            side, c = name.split("_")
-            return f"R[{side}[k], {c}]"
-        return f"X[{per_kite.index(name)}, k]"
+    place = law_places(law, "K[{i}]", "R[{side}[k], {column}]", "X[{i}, k]")
 
     inputs = (*kite, *constants)
     source = trace("law_one", build, inputs,

@@ -52,6 +52,7 @@ from kite_ros.compiled import (
     compiles,
     flight_steps,
     kernel_parameters,
+    law_places,
     law_step,
     traced_namespace,
 )
@@ -216,16 +217,7 @@ def law_source(law: Any) -> str:
     written; one loop over the kites.
     """
     kite, constants, build, outputs = law_step(law)
-    columns = law.columns
-    per_kite = kite[:len(kite) - 2 * columns]
-
-    def place(name: str) -> str:
-        if name in constants:
-            return f"K[{constants.index(name)}]"
-        if name.startswith(("below_", "above_")):
-            side, column = name.split("_")
-            return f"R[{side}[k] * {columns} + {column}]"
-        return f"X[{per_kite.index(name)} * n + k]"
+    place = law_places(law, "K[{i}]", "R[{side}[k] * {columns} + {column}]", "X[{i} * n + k]")
 
     def store(name: str) -> str:
         return f"Y[{outputs.index(name)} * n + k]"
