@@ -42,6 +42,7 @@ from kite_ros.control.shooting import (
     ShootingModel,
     add_plan,
     configure,
+    peak_error,
     shooting_model,
     solve,
 )
@@ -403,8 +404,7 @@ def causal_gust_bound(params: KiteParams, wind_name: str,
         opti.set_initial(nodes, x_guess)
         opti.set_initial(accels, np.array([np.interp(t[:-1], guess["t"][:-1], row)
                                            for row in guess["accel"]]))
-        guessed.append(float(np.max(np.abs(x_guess[8] * np.sin(x_guess[0])
-                                           - section6_setpoint(params)))))
+        guessed.append(peak_error(x_guess, section6_setpoint(params)))
     opti.set_initial(peak, max(guessed, default=1.0))  # with a warm start, the guesses' peak
     start = {"mu_init": 1e-5, "bound_push": 1e-8, "bound_frac": 1e-8} if initial else {}
     configure(opti, {**start, **(ipopt or {})}, expand=not jit)
@@ -455,8 +455,7 @@ def _plan_result(params: KiteParams, model: ShootingModel, solution: Any, nodes:
                       for v in model[2].map(n)(xs[:, :n], acc, casadi.DM(winds[:-1]).T))
     plan = {"t": t, "x": xs, "accel": acc.reshape(3, n), "wind": winds, "tension": t_load,
             "alpha": a_load}
-    row = {"peak_bound_m": float(np.max(np.abs(xs[8] * np.sin(xs[0])
-                                                - section6_setpoint(params)))),
+    row = {"peak_bound_m": peak_error(xs, section6_setpoint(params)),
            "tension_min_n": float(t_load.min()),
            "alpha_max_deg": math.degrees(float(np.max(np.abs(a_load)))),
            "l_min_m": float(xs[8].min()), "l_max_m": float(xs[8].max()),

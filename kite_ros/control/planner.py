@@ -42,7 +42,7 @@ from kite_ros.control.law import (
     check_setpoint,
     settings_from,
 )
-from kite_ros.control.shooting import add_plan, configure, shooting_model, solve
+from kite_ros.control.shooting import add_plan, configure, peak_error, shooting_model, solve
 from kite_ros.model import KiteParams
 
 __all__ = ["Planner", "PlannerParams"]
@@ -335,8 +335,7 @@ class Planner:
                 guess_x[:, 0] = x
             opti.set_initial(nodes, guess_x)
             opti.set_initial(accels, guess_a)
-            guessed.append(float(np.max(np.abs(guess_x[8, 1:] * np.sin(guess_x[0, 1:])
-                                               - self.setpoint))))
+            guessed.append(peak_error(guess_x, self.setpoint, first=1))
         opti.set_initial(self._peak, max(guessed))
         solution, status, cpu, iterations = solve(opti)
         stats = solution.stats()
@@ -355,8 +354,7 @@ class Planner:
         peak = math.nan
         if accepted:
             self._plan = self._guess
-            peak = max(float(np.max(np.abs(x[8, 1:] * np.sin(x[0, 1:]) - self.setpoint)))
-                       for x in xs)
+            peak = max(peak_error(nodes, self.setpoint, first=1) for nodes in xs)
         self.solves.append({"t": m.t, "status": status, "cpu_s": cpu, "iterations": iterations,
                             "accepted": accepted, "violation": violation, "peak_m": peak,
                             "wind": m.wind,

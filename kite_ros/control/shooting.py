@@ -28,7 +28,8 @@ from kite_ros.actuator import ServoParams
 from kite_ros.model import Bridle, KiteParams, airflow, line_tension, state_derivative
 from kite_ros.model.casadi_math import CASADI
 
-__all__ = ["PlanVariables", "ShootingModel", "add_plan", "configure", "shooting_model", "solve"]
+__all__ = ["PlanVariables", "ShootingModel", "add_plan", "configure", "peak_error",
+           "shooting_model", "solve"]
 
 #: The transcription's model: ``rhs(x, a, w)``, the mapped ``step(x, a, w_start, w_end)`` and
 #: ``loads(x, a, w)`` (tension N, α rad).
@@ -156,6 +157,15 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
         opti.set_initial(nodes, np.tile(np.asarray(start, dtype=float)[:, None], (1, n + 1)))
     return PlanVariables(nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale,
                          violation)
+
+
+def peak_error(nodes: np.ndarray, setpoint: float, first: int = 0) -> float:
+    """The largest |Q error| l·sin Γ − ``setpoint`` (m) of a plan's ``nodes`` from node ``first``.
+
+    ``nodes``: 10 × (n + 1), as :func:`add_plan`'s (a solution's values or a guess); the
+    numbers of :attr:`PlanVariables.error`.
+    """
+    return float(np.max(np.abs(nodes[8, first:] * np.sin(nodes[0, first:]) - setpoint)))
 
 
 def configure(opti: Any, ipopt: dict[str, Any] | None = None, expand: bool = True) -> None:
