@@ -197,7 +197,9 @@ class RecorderNode(KiteNode):
     def _scan_graph(self) -> None:
         if self.bag is None:  # stopped on a write error
             return
-        for topic in [t for t in self._parked if self._outside_publishers(t)]:
+        bus = self._bus
+        for topic in [t for t in self._parked
+                      if bus is not None and bus.outside_publishers(self, t)]:
             self._unpark(topic)
         for topic, _types in self.get_topic_names_and_types():
             if topic in self._recorded or not self._wanted(topic):
@@ -261,7 +263,8 @@ class RecorderNode(KiteNode):
         this node's executor for each, its wait set walked in Python, took the interpreter from
         the loop at every tick. :meth:`_unpark` when a publisher outside the bus appears.
         """
-        if not self._outside_publishers(topic):
+        assert self._bus is not None
+        if not self._bus.outside_publishers(self, topic):
             self._subscriptions.remove(subscription)
             self._parked[topic] = subscription
             self._wake_executor()
@@ -271,14 +274,6 @@ class RecorderNode(KiteNode):
         subscription = self._parked.pop(topic)
         self._subscriptions.append(subscription)
         self._wake_executor()
-
-    def _outside_publishers(self, topic: str) -> bool:
-        """Whether ``topic`` has a publisher that is not on this process's bus."""
-        assert self._bus is not None
-        if self.count_publishers(topic) <= self._bus.publishers_of(topic):
-            return False
-        return any(not self._bus.on_bus(info.node_namespace, info.node_name, topic)
-                   for info in self.get_publishers_info_by_topic(topic))
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         """Record the message the executor took, then what else waits on the subscription.
