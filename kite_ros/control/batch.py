@@ -500,17 +500,21 @@ class _BatchLaw:
         result["valid"] = found.valid
         return result
 
-    def _clamp_r(self, c: Any, want_r: Any, trim_saturated: Any, xp: Any) -> tuple[Any, Any]:
-        r_lo, r_hi = c.r_lo, c.r_hi
-        r = xp.minimum(xp.maximum(want_r, r_lo), r_hi)
-        saturated = (abs(r - want_r) > _SATURATION_TOL) | (
-            trim_saturated & ((r == r_lo) | (r == r_hi)))
-        return r, saturated
-
     def _capped(self, design: Any, m: Any, at: Scheduled, delta: Any, r: Any, xp: Any) -> Any:
         """Whether the envelope guard pulls the command back (``GainSchedule.protect``)."""
         return envelope_capped(design, m.wind, at.top, at.point[0], at.point[1], at.point[3],
                                delta, r, xp)
+
+
+def _clamp(want: Any, lo: Any, hi: Any, trim_saturated: Any, xp: Any) -> tuple[Any, Any]:
+    """``want`` held to [``lo``, ``hi``], and whether it saturated there.
+
+    Saturated: clamped by more than rounding, or on a stop where the trim itself is saturated
+    (``trim_saturated``), as the scalar laws.
+    """
+    held = xp.minimum(xp.maximum(want, lo), hi)
+    return held, (abs(held - want) > _SATURATION_TOL) | (
+        trim_saturated & ((held == lo) | (held == hi)))
 
 
 #: The flags among a batch law's outputs (the compiled update gives them as 0.0 or 1.0).
@@ -549,18 +553,16 @@ class BatchPid(_BatchLaw):
         error = m.altitude_q - c.setpoint
         error_rate = design.l * xp.cos(m.gamma) * m.gamma_rate
         wanted = -(c.k_proportional * error + integral + c.k_derivative * error_rate)
-        lo, hi = c.delta_lo, c.delta_hi
         want_delta = delta_ref + wanted / g_delta
-        delta = xp.minimum(xp.maximum(want_delta, lo), hi)
-        delta_saturated = (abs(delta - want_delta) > _SATURATION_TOL) | (
-            trim_delta_saturated & ((delta == lo) | (delta == hi)))
+        delta, delta_saturated = _clamp(want_delta, c.delta_lo, c.delta_hi, trim_delta_saturated,
+                                        xp)
         applied = (delta - delta_ref) * g_delta
         r, r_saturated = m.r, False
         if self.uses_r:
             moves = abs(g_r) > 0
             divisor = xp.where(moves, g_r, 1.0)
             want_r = r_ref + (wanted - applied) / divisor
-            clamped, clamped_saturated = self._clamp_r(c, want_r, trim_r_saturated, xp)
+            clamped, clamped_saturated = _clamp(want_r, c.r_lo, c.r_hi, trim_r_saturated, xp)
             r = xp.where(moves, clamped, m.r)
             r_saturated = moves & clamped_saturated
             applied = xp.where(moves, applied + (r - r_ref) * g_r, applied)
@@ -614,15 +616,13 @@ class BatchLqr(_BatchLaw):
         u = [-functools.reduce(operator.add, (gain[i * self.states + j] * deviation[j]
                                               for j in range(self.states)))
              for i in range(self.inputs)]
-        lo, hi = c.delta_lo, c.delta_hi
-        want_delta = delta_ref + u[0]
-        delta = xp.minimum(xp.maximum(want_delta, lo), hi)
+        delta, delta_saturated = _clamp(delta_ref + u[0], c.delta_lo, c.delta_hi,
+                                        at.delta_saturated, xp)
         # As Lqr.update: a trim on a stop, or off the table, is a saturation too.
-        delta_saturated = ((abs(delta - want_delta) > _SATURATION_TOL) | at.off_table
-                           | (at.delta_saturated & ((delta == lo) | (delta == hi))))
+        delta_saturated = delta_saturated | at.off_table
         r, r_saturated = m.r, False
         if self.uses_r:
-            r, r_saturated = self._clamp_r(c, r_ref + u[1], at.r_saturated, xp)
+            r, r_saturated = _clamp(r_ref + u[1], c.r_lo, c.r_hi, at.r_saturated, xp)
             r_saturated = r_saturated | at.off_table
         capped = self._capped(design, m, at, delta, r, xp)
         delta_saturated = delta_saturated | capped
