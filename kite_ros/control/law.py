@@ -31,10 +31,28 @@ from kite_ros.actuator import MotorParams, ReelParams, ServoParams
 from kite_ros.model import KiteParams
 from kite_ros.winch import WinchParams
 
-__all__ = ["ActuatorLimits", "Command", "ControlLaw", "LawFactory", "Measurement", "TimedLaw",
-           "check_period", "check_setpoint", "make_law", "settings_from"]
+__all__ = ["SATURATION_TOL", "ActuatorLimits", "Command", "ControlLaw", "LawFactory",
+           "Measurement", "TimedLaw", "check_period", "check_setpoint", "clamp", "make_law",
+           "settings_from"]
 
 S = TypeVar("S")
+
+#: How far a command may be moved onto a stop and still not count as saturated (rad or m):
+#: rounding error, not the range, put it there.
+SATURATION_TOL = 1e-9
+
+
+def clamp(want: float, bounds: tuple[float, float],
+          trim_saturated: bool = False) -> tuple[float, bool]:
+    """``want`` held to ``bounds`` (min, max), and whether the range limited it.
+
+    Saturated: moved by more than :data:`SATURATION_TOL`, or left on a stop where the trim it
+    is measured from is itself saturated (``trim_saturated``: the setpoint needs more than the
+    range).
+    """
+    lo, hi = bounds
+    held = min(max(want, lo), hi)
+    return held, abs(held - want) > SATURATION_TOL or (trim_saturated and held in (lo, hi))
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
+from kite_ros.control.law import (
+    ActuatorLimits,
+    Command,
+    Measurement,
+    check_period,
+    check_setpoint,
+    clamp,
+)
 from kite_ros.control.schedule import (
     GainSchedule,
     OperatingPoint,
@@ -40,7 +47,6 @@ from kite_ros.model.memo import memoized
 
 __all__ = ["Lqr", "LqrWeights", "design_gain"]
 
-_SATURATION_TOL = 1e-9  # rad or m: a command on a stop to rounding error has not saturated
 
 
 @dataclass(frozen=True)
@@ -152,21 +158,15 @@ class Lqr:
         deviation.append(self._integral)
         gain = at.extra.reshape(2 if uses_r else 1, len(deviation))
         u = -gain @ np.array(deviation)
-        lo, hi = self.limits.delta_range
-        want_delta = delta_ref + float(u[0])
-        delta = min(max(want_delta, lo), hi)
-        delta_saturated = abs(delta - want_delta) > _SATURATION_TOL
         # A trim already on a stop is a saturation too: the setpoint needs more than the range.
         # Off the table no bridle in the ranges holds the setpoint at this wind.
-        delta_saturated = (delta_saturated or at.off_table
-                           or (at.delta_saturated and delta in (lo, hi)))
+        delta, delta_saturated = clamp(delta_ref + float(u[0]), self.limits.delta_range,
+                                       at.delta_saturated)
+        delta_saturated = delta_saturated or at.off_table
         r, r_saturated = m.r, False
         if self.limits.r_range is not None:
-            r_lo, r_hi = self.limits.r_range
-            want_r = r_ref + float(u[1])
-            r = min(max(want_r, r_lo), r_hi)
-            r_saturated = (abs(r - want_r) > _SATURATION_TOL or at.off_table
-                           or (at.r_saturated and r in (r_lo, r_hi)))
+            r, r_saturated = clamp(r_ref + float(u[1]), self.limits.r_range, at.r_saturated)
+            r_saturated = r_saturated or at.off_table
         delta, r, capped = self.schedule.protect(m.wind, at, delta, r)
         delta_saturated = delta_saturated or capped
         r_saturated = r_saturated or (capped and uses_r)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from kite_ros.control.law import ActuatorLimits, Command, Measurement
+from kite_ros.control.law import ActuatorLimits, Command, Measurement, clamp
 from kite_ros.model import KiteParams, Schedule, bridle_for_pitch, pitch_for_line_angle
 from kite_ros.model.checks import check_wind
 from kite_ros.model.memo import memoized
@@ -32,7 +32,6 @@ __all__ = ["DELTA_SEARCH", "BridleCommand", "OpenLoop", "open_loop_delta", "open
 #: Bridle angles (rad) searched for the law's solution before the motor's range is applied, so
 #: that a saturated command can say how far outside the range the law wanted to go.
 DELTA_SEARCH = (math.radians(1.0), math.radians(89.0))
-_SATURATION_TOL = 1e-9  # rad
 
 
 @dataclass(frozen=True)
@@ -99,9 +98,8 @@ def open_loop_delta(
     required = bridle_for_pitch(
         params, theta, wind, (min(lo, DELTA_SEARCH[0]), max(hi, DELTA_SEARCH[1]))
     )
-    delta = min(max(required, lo), hi)
-    # A law that lands on a limit to rounding error has not saturated.
-    return BridleCommand(delta, required, abs(delta - required) > _SATURATION_TOL, gamma, theta)
+    delta, saturated = clamp(required, (lo, hi))
+    return BridleCommand(delta, required, saturated, gamma, theta)
 
 
 def open_loop_schedule(

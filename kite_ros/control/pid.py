@@ -18,7 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kite_ros.control.law import ActuatorLimits, Command, Measurement, check_period, check_setpoint
+from kite_ros.control.law import (
+    ActuatorLimits,
+    Command,
+    Measurement,
+    check_period,
+    check_setpoint,
+    clamp,
+)
 from kite_ros.control.schedule import GainSchedule, OperatingPoint, WindTable
 from kite_ros.model import KiteParams, line_angle, pitch_balance
 
@@ -28,7 +35,6 @@ __all__ = ["Pid", "PidGains", "sensitivities"]
 #: changes sign, and there δ has no static authority over Q.
 _MIN_SENSITIVITY = 0.5
 _STEP = 1e-6
-_SATURATION_TOL = 1e-9  # rad or m: a command on a stop to rounding error has not saturated
 
 
 @dataclass(frozen=True)
@@ -125,21 +131,15 @@ class Pid:
         error = m.altitude_q - self.setpoint
         error_rate = self.params.l * math.cos(m.gamma) * m.gamma_rate
         wanted = -(k.proportional * error + self._integral + k.derivative * error_rate)
-        lo, hi = self.limits.delta_range
-        want_delta = delta_ref + wanted / g_delta
-        delta = min(max(want_delta, lo), hi)
         # The feedback is measured from the trim within the ranges, so that a trim beyond them
         # (the setpoint unreachable) does not wind the integral up; it saturates all the same.
-        delta_saturated = (abs(delta - want_delta) > _SATURATION_TOL
-                           or (trim_delta_saturated and delta in (lo, hi)))
+        delta, delta_saturated = clamp(delta_ref + wanted / g_delta, self.limits.delta_range,
+                                       trim_delta_saturated)
         applied = (delta - delta_ref) * g_delta
         r, r_saturated = m.r, False
         if self.limits.r_range is not None and abs(g_r) > 0:
-            r_lo, r_hi = self.limits.r_range
-            want_r = r_ref + (wanted - applied) / g_r
-            r = min(max(want_r, r_lo), r_hi)
-            r_saturated = (abs(r - want_r) > _SATURATION_TOL
-                           or (trim_r_saturated and r in (r_lo, r_hi)))
+            r, r_saturated = clamp(r_ref + (wanted - applied) / g_r, self.limits.r_range,
+                                   trim_r_saturated)
             applied += (r - r_ref) * g_r
         delta, r, capped = self.schedule.protect(m.wind, at, delta, r)
         if not (at.off_table or capped):  # the setpoint is not held: nothing to integrate

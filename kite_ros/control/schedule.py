@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from kite_ros.control.law import ActuatorLimits, Measurement, check_setpoint
+from kite_ros.control.law import ActuatorLimits, Measurement, check_setpoint, clamp
 from kite_ros.control.open_loop import DELTA_SEARCH
 from kite_ros.model import (
     Bridle,
@@ -59,7 +59,6 @@ WIND_GRID = np.round(np.arange(3.0, 16.0 + 1e-9, 0.1), 10)
 #: 0.75° the section-6 setpoint, 1.0° below the top at 7 m/s, is not touched.
 ENVELOPE_MARGIN = math.radians(0.75)
 _STEP = 1e-6  # relative step of the central differences
-_SATURATION_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -188,12 +187,12 @@ def trim(params: KiteParams, setpoint: float, wind: float, limits: ActuatorLimit
     gamma = math.asin(setpoint / params.l)
     theta_near, delta_near = (None, None) if near is None else near
     theta = _pitch(params, gamma, wind, theta_near)
+
     lo, hi = limits.delta_range
 
     def point(delta: float, r: float, r_saturated: bool = False) -> OperatingPoint:
-        clamped = min(max(delta, lo), hi)
-        return OperatingPoint(wind, gamma, theta, clamped, r,
-                              abs(clamped - delta) > _SATURATION_TOL, r_saturated)
+        held, saturated = clamp(delta, (lo, hi))
+        return OperatingPoint(wind, gamma, theta, held, r, saturated, r_saturated)
 
     if limits.r_range is None:
         return point(_bridle_angle(params, theta, wind, params.r, delta_near), params.r)
