@@ -36,6 +36,17 @@ __all__ = ["EnsembleError", "EnsembleResult", "check_workers", "connect", "kerne
 
 #: Retries of a task that raised (a worker that dies is handled by the scheduler itself).
 RETRIES = 2
+#: The embedded LocalCluster's Dask settings that cost CPU and serve nothing here: the
+#: workers' statistical profiler (a stack sample every 10 ms, for a dashboard there is not),
+#: work stealing (the scheduler hands a task to a worker only when it has room for it, and
+#: the tasks are few and long), the event loops' unresponsiveness tick (every 20 ms) and the
+#: system monitors (every 0.5 s). An idle cluster of 2 workers: this process 4.1 → 1.8 % of a
+#: core, each worker 3.3 → 0.9 % (10 s, 2026-12-18). Memory is still watched (the nanny's
+#: own monitor, ``distributed.worker.memory.monitor-interval``).
+QUIET = {"distributed.worker.profile.enabled": False,
+         "distributed.scheduler.work-stealing": False,
+         "distributed.admin.tick.interval": "1s",
+         "distributed.admin.system-monitor.interval": "5s"}
 
 
 @dataclass(frozen=True)
@@ -157,7 +168,7 @@ def local_cluster(workers: int | None = None, kernel: str | None = None) -> Iter
     environ = {name: value for name, value in
                dask.config.get("distributed.nanny.pre-spawn-environ").items()
                if name != "MALLOC_TRIM_THRESHOLD_"}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ, **QUIET}):
         cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},

@@ -304,9 +304,9 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
         # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
         sampled = Turbulence.on_grids([t for _, t in gusty], 0.5 * dt, 2 * steps + 1)
         for (j, turbulence), speed in zip(gusty, sampled):
-            u = speed - turbulence.mean
-            wind_mid[j] += u[1::2]
-            wind_control[j] += u[::2 * every]
+            # u = speed − mean, at the samples used only (the same floats).
+            wind_mid[j] += speed[1::2] - turbulence.mean
+            wind_control[j] += speed[::2 * every] - turbulence.mean
     for j, run in enumerate(runs):
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
         noise[j] = run.wind_noise * z
