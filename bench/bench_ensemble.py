@@ -1,7 +1,7 @@
 """Speed of the ensembles (issue 10): closed-loop kite-steps per second on the LocalCluster.
 
     nice -n 10 .venv/bin/python bench/bench_ensemble.py [--runs N] [--duration S] [--task-size K]
-        [--kernels numpy,numba,simd]
+        [--kernels numpy,numba,simd] [--baseline-ref REV [--pairs P]]
 
 Everything against a baseline measured in the same run: today's ``rk4_batch`` (open loop,
 1,000 kites, one core, this process) in kite-steps per second. The physics steps run on the
@@ -12,6 +12,11 @@ root-finding in numba; the table lookup's indices on numpy). CPU seconds are cou
 clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
 it would do alone.
 
+0. With ``--baseline-ref REV``: one ``--profile-size``-run ``pid`` task of this tree and of git
+   revision REV (unpacked by ``git archive`` into a temporary folder and imported from it with
+   ``PYTHONPATH``, on this venv), each in a fresh process after 64 runs that build its tables
+   and load its kernel, alternately, ``--pairs`` times per kernel: kite-steps per CPU second
+   and each pair's ratio, so that a loaded machine moves both sides alike.
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
    sizes, tables already built: the per-task overhead against the work; then where a task's
    time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling,
@@ -21,7 +26,10 @@ it would do alone.
    2 workers, on the same ensemble (``--task-size`` runs a task, so that 2 workers share
    several tasks of each law), each measured after every worker flew its first 64 runs of
    each law (which builds the worker's law tables and loads the kernel): kite-steps/s against
-   the 10 M/s target, and the 2-worker/1-worker scaling (target ≥ 1.7×).
+   the 10 M/s target, and the 2-worker/1-worker scaling (target ≥ 1.7×); and where the CPU of
+   the ensemble went: the workers' and this process's (the client, and the LocalCluster's
+   scheduler and nannies, which run in it; every thread, from the first task submitted to the
+   last row back), and the share of the wall time the workers were on a CPU.
 3. Memory: the workers' peak RSS after ensembles of N/4 and N runs of the 10,000-run spec's
    draws; bounded means the same peak (no trajectories are kept, rows only).
 
@@ -36,6 +44,11 @@ import math
 import os
 import pstats
 import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -107,6 +120,57 @@ def _task_rates(spec, size: int) -> tuple[float, float]:
     return steps / wall, steps / cpu
 
 
+def _tree(ref: str) -> Path:
+    """Git revision ``ref`` of this repository, unpacked into a temporary folder."""
+    folder = Path(tempfile.mkdtemp(prefix="kite_ros_ref_"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
+
+
+def _task_in(tree: Path, kernel: str, size: int, duration: float) -> float:
+    """Kite-steps per CPU second of one ``size``-run ``pid`` task of ``tree``'s kite_ros.
+
+    In a fresh process (this file's ``--one-task``), after 64 runs that build its tables.
+    """
+    env = {**os.environ, "PYTHONPATH": str(tree), "KITE_ROS_KERNEL": kernel}
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one-task",
+                          str(size), "--duration", str(duration)], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    where, rate = out.split()[-2:]
+    if Path(where) != tree.resolve():
+        raise RuntimeError(f"the task imported kite_ros from {where}, not from {tree}")
+    return float(rate)
+
+
+def _one_task(size: int, duration: float) -> None:
+    """``--one-task``: print this process's kite_ros and the CPU rate of one ``pid`` task."""
+    import kite_ros
+
+    spec = spec_with(max(size, 64), duration)
+    run_task(spec, "pid", range(64))
+    print(Path(kite_ros.__file__).resolve().parents[1], _task_rates(spec, size)[1])
+
+
+def _pairs(ref: str, kernels: tuple[str, ...], size: int, duration: float, pairs: int) -> None:
+    """Phase 0: this tree against ``ref``, alternately, one task a side a pair."""
+    tree = _tree(ref)
+    try:
+        for kernel in kernels:
+            ratios = []
+            for pair in range(pairs):
+                ours = _task_in(ROOT, kernel, size, duration)
+                theirs = _task_in(tree, kernel, size, duration)
+                ratios.append(ours / theirs)
+                print(f"   {kernel:5} pair {pair + 1}: {ours / 1e6:.3f} M per CPU second, {ref} "
+                      f"{theirs / 1e6:.3f} M: {ours / theirs:.2f}x ({load()})", flush=True)
+            print(f"   {kernel:5} median {statistics.median(ratios):.2f}x {ref} "
+                  f"({min(ratios):.2f}-{max(ratios):.2f}x)")
+    finally:
+        shutil.rmtree(tree, ignore_errors=True)
+
+
 #: Where a task's time goes: (label, functions whose cumulative time it is).
 _PARTS = (("law updates", ("update",)),
           ("physics steps", ("_physics_numpy", "compiled")),
@@ -135,22 +199,34 @@ def _breakdown(spec, size: int) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=800, help="runs of the cluster ensemble")
+    parser.add_argument("--runs", type=int, default=2000, help="runs of the cluster ensemble")
     parser.add_argument("--duration", type=float, default=60.0,
                         help="flight time (s; the turbulence spec's: 60)")
-    parser.add_argument("--task-size", type=int, default=200,
-                        help="runs a task of the cluster ensemble")
-    parser.add_argument("--sizes", default="100,500,2000",
+    parser.add_argument("--task-size", type=int, default=1000,
+                        help="runs a task of the cluster ensemble (the turbulence spec's)")
+    parser.add_argument("--sizes", default="200,1000,2000",
                         help="runs a task of the task-size measurement, comma-separated")
-    parser.add_argument("--profile-size", type=int, default=500,
+    parser.add_argument("--profile-size", type=int, default=1000,
                         help="runs of the profiled task")
     parser.add_argument("--kernels", default=",".join(KERNELS),
                         help=f"the kernels to measure, of {','.join(KERNELS)}")
+    parser.add_argument("--baseline-ref", help="a git revision to measure the task against")
+    parser.add_argument("--pairs", type=int, default=3,
+                        help="alternate task pairs against --baseline-ref, per kernel")
+    parser.add_argument("--one-task", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.one_task is not None:
+        _one_task(args.one_task, args.duration)
+        return
     kernels = tuple(k for k in KERNELS if k in args.kernels.split(","))
     base = baseline()
     print(f"baseline: rk4_batch open loop, 1,000 kites, 1 core: {base / 1e6:.2f} M kite-steps/s "
           f"({load()})")
+
+    if args.baseline_ref:
+        print(f"\n0. one {args.profile_size}-run pid task ({args.duration:g} s flights), this tree "
+              f"against {args.baseline_ref}, fresh processes, alternately:")
+        _pairs(args.baseline_ref, kernels, args.profile_size, args.duration, args.pairs)
 
     print(f"\n1. task size (pid, {args.duration:g} s flights, this process, tables built), wall "
           f"and per CPU second ({load()}):")
@@ -175,8 +251,10 @@ def main() -> None:
         with local_cluster(workers) as client:
             client.run(_warm, spec)  # every worker builds its tables, loads the kernel
             before = client.run(_cpu)
+            here = _cpu()  # the LocalCluster's scheduler and nannies run in this process
             result = run(spec, client)
             cpu = sum(client.run(_cpu).values()) - sum(before.values())
+            here = _cpu() - here
             rates[kernel, workers] = steps_per_second(result)
             per_cpu = result.kite_steps / cpu
             if (kernel, workers) == (kernels[-1], 2):
@@ -193,6 +271,9 @@ def main() -> None:
               f"{'met' if rate >= 1e7 else 'missed'}); {per_cpu / 1e6:.3f} M per worker CPU "
               f"second, {workers * per_cpu / 1e6:.3f} M/s for {workers} idle core(s); "
               f"{load()}")
+        print(f"         CPU: workers {cpu:.2f} s, this process (client, scheduler, nannies) "
+              f"{here:.2f} s ({here / (cpu + here):.0%} of both); the workers on CPU "
+              f"{cpu / (workers * result.wall_time):.0%} of the wall time")
     for kernel, other in (("numba", "numpy"), ("simd", "numpy"), ("simd", "numba")):
         if (kernel, 2) in rates and (other, 2) in rates:
             print(f"   {kernel} / {other}, 2 workers: "
