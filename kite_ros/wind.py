@@ -417,14 +417,15 @@ class Turbulence(WindProfile):
             raise ValueError(f"duration · f_max must give 1..{self.MAX_COMPONENTS} frequency "
                              f"components, got {count} (duration={self.duration:g} s, "
                              f"f_max={self.f_max:g} Hz)")
-        df = 1.0 / self.duration
-        frequencies = df * np.arange(1, count + 1)
-        psd = turbulence_psd(frequencies, self.intensity, self.length_scale, self.mean,
-                             self.spectrum)
+        components = (self.duration, self.f_max, self.intensity, self.length_scale, self.mean,
+                      self.spectrum)
+        # An ensemble's turbulences share these (a grid cell's differ in their phases only).
+        omega, amplitudes = (_components(*components) if count <= _SHARED_COMPONENTS
+                             else _components.__wrapped__(*components))
         phases = np.random.default_rng(self.seed).uniform(0.0, 2.0 * np.pi, count)
-        for name, array in (("_frequencies", 2.0 * np.pi * frequencies),
-                            ("_amplitudes", np.sqrt(2.0 * psd * df)), ("_phases", phases)):
-            array.setflags(write=False)
+        phases.setflags(write=False)
+        for name, array in (("_frequencies", omega), ("_amplitudes", amplitudes),
+                            ("_phases", phases)):
             _set(self, name, array)
 
     @property
@@ -506,6 +507,25 @@ class Turbulence(WindProfile):
             angles = np.outer(chunk, self._frequencies) + self._phases
             gust[begin:begin + step] = np.cos(angles) @ self._amplitudes
         return self.mean + gust.reshape(t.shape)
+
+
+#: Components up to which :class:`Turbulence` shares its frequencies and amplitudes (1 MB).
+_SHARED_COMPONENTS = 65_536
+
+
+@functools.lru_cache(maxsize=32)
+def _components(duration: float, f_max: float, intensity: float, length_scale: float,
+                mean: float, spectrum: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:class:`Turbulence`'s angular frequencies (rad/s) and amplitudes (m/s), read-only."""
+    count = round(duration * f_max)
+    df = 1.0 / duration
+    frequencies = df * np.arange(1, count + 1)
+    psd = turbulence_psd(frequencies, intensity, length_scale, mean, spectrum)
+    omega = np.asarray(2.0 * np.pi * frequencies, dtype=np.float64)
+    amplitudes = np.asarray(np.sqrt(2.0 * psd * df), dtype=np.float64)
+    omega.setflags(write=False)
+    amplitudes.setflags(write=False)
+    return omega, amplitudes
 
 
 def _chirp_sum(coefficients: NDArray[np.complex128], size: int, samples: int

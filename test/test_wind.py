@@ -194,6 +194,23 @@ def _series(spectrum: str, seed: int = 1) -> tuple[Turbulence, np.ndarray]:
     return turbulence, turbulence(times)
 
 
+def test_turbulences_share_their_components_read_only():
+    """Equal parameters, other seeds: the same (shared, unwritable) components, their own phases."""
+    kwargs = dict(mean=7.0, intensity=0.3, length_scale=150.0, duration=600.0, f_max=0.5)
+    a, b = wind.Turbulence(seed=1, **kwargs), wind.Turbulence(seed=2, **kwargs)
+    assert a._amplitudes is b._amplitudes and a._frequencies is b._frequencies
+    assert not np.array_equal(a._phases, b._phases)
+    for array in (a._amplitudes, a._frequencies, a._phases):
+        with pytest.raises(ValueError):
+            array[0] = 0.0
+    # What they share is what each computed alone: the spectrum's amplitudes at k / duration.
+    f = (1.0 / 600.0) * np.arange(1, 301)  # Δf · k, as the synthesis
+    psd = wind.turbulence_psd(f, 0.3, 150.0, 7.0)
+    np.testing.assert_array_equal(a._frequencies, 2.0 * np.pi * f)
+    np.testing.assert_array_equal(a._amplitudes, np.sqrt(2.0 * psd * (1.0 / 600.0)))
+    assert wind.Turbulence(seed=1, **{**kwargs, "intensity": 0.2})._amplitudes is not a._amplitudes
+
+
 def test_turbulence_is_reproducible_from_the_seed():
     first, u1 = _series("dryden", seed=7)
     _, u2 = _series("dryden", seed=7)

@@ -56,9 +56,11 @@ def draw(spec: EnsembleSpec, index: int) -> dict[str, float]:
         raise ValueError(f"run index must be in [0, {spec.runs}), got {index}")
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(index,)))
     drawn, grid = _fields(spec)
-    cell = np.unravel_index(index % math.prod(len(d.values) for _, d in grid),
-                            [len(d.values) for _, d in grid]) if grid else ()
-    coordinates = dict(zip((name for name, _ in grid), (int(c) for c in cell)))
+    # The cell index % cells unravelled in C order (the last grid field fastest).
+    coordinates: dict[str, int] = {}
+    rest = index % math.prod(len(d.values) for _, d in grid)
+    for name, dist in reversed(grid):
+        rest, coordinates[name] = divmod(rest, len(dist.values))
     values: dict[str, float] = {}
     for name, dist in drawn:
         if dist.kind == "grid":
