@@ -56,9 +56,11 @@ def draw(spec: EnsembleSpec, index: int) -> dict[str, float]:
         raise ValueError(f"run index must be in [0, {spec.runs}), got {index}")
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(index,)))
     drawn, grid = _fields(spec)
-    cell = np.unravel_index(index % math.prod(len(d.values) for _, d in grid),
-                            [len(d.values) for _, d in grid]) if grid else ()
-    coordinates = dict(zip((name for name, _ in grid), (int(c) for c in cell)))
+    # The cell index % cells unravelled in C order (the last grid field fastest).
+    coordinates: dict[str, int] = {}
+    rest = index % math.prod(len(d.values) for _, d in grid)
+    for name, dist in reversed(grid):
+        rest, coordinates[name] = divmod(rest, len(dist.values))
     values: dict[str, float] = {}
     for name, dist in drawn:
         if dist.kind == "grid":
@@ -304,9 +306,9 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
         # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
         sampled = Turbulence.on_grids([t for _, t in gusty], 0.5 * dt, 2 * steps + 1)
         for (j, turbulence), speed in zip(gusty, sampled):
-            u = speed - turbulence.mean
-            wind_mid[j] += u[1::2]
-            wind_control[j] += u[::2 * every]
+            # u = speed − mean, at the samples used only (the same floats).
+            wind_mid[j] += speed[1::2] - turbulence.mean
+            wind_control[j] += speed[::2 * every] - turbulence.mean
     for j, run in enumerate(runs):
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
         noise[j] = run.wind_noise * z
