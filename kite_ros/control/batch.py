@@ -44,7 +44,7 @@ from kite_ros.compiled import (
     numba_available,
     param_table,
 )
-from kite_ros.control.law import ActuatorLimits, Measurement, make_law
+from kite_ros.control.law import SATURATION_TOL, ActuatorLimits, Measurement, make_law
 from kite_ros.control.lqr import Lqr
 from kite_ros.control.pid import _MIN_SENSITIVITY, Pid
 from kite_ros.control.schedule import (
@@ -71,7 +71,6 @@ from kite_ros.model.integrate import TERMINAL_EVENTS
 __all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
            "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods"]
 
-_SATURATION_TOL = 1e-9  # as the scalar laws: a command on a stop to rounding error is no saturation
 #: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
 FROZEN_CODES = ("", "non-finite", *TERMINAL_EVENTS)
 
@@ -513,7 +512,7 @@ def _clamp(want: Any, lo: Any, hi: Any, trim_saturated: Any, xp: Any) -> tuple[A
     (``trim_saturated``), as the scalar laws.
     """
     held = xp.minimum(xp.maximum(want, lo), hi)
-    return held, (abs(held - want) > _SATURATION_TOL) | (
+    return held, (abs(held - want) > SATURATION_TOL) | (
         trim_saturated & ((held == lo) | (held == hi)))
 
 
