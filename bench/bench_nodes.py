@@ -128,7 +128,7 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
 
     from kite_ros.nodes.common import topic_qos
 
-    config = scenario.ScenarioConfig(duration_s=sim_seconds, law="open_loop")
+    config = scenario.ScenarioConfig(duration_s=sim_seconds, law="open_loop", composed=composed)
     specs = scenario.node_specs(config, bag)
     specs = {name: replace(spec, params={**spec.params, **variant.extra(name, True)})
              for name, spec in specs.items()}

@@ -21,9 +21,9 @@ from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["CLOCK_MODES", "CLOCK_OWNER_WAIT_S", "CLOCK_OWNER_WATCH_S", "NS", "STALE_COMMAND",
-           "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period", "Plan", "SimTimer",
-           "Throttle", "TickSamples", "WindIntake", "clock_owner_refusal", "stamp_ns"]
+__all__ = ["CLOCK_MODES", "CLOCK_OWNER_WAIT_S", "CLOCK_OWNER_WATCH_S", "NS", "RECORDER_LAG",
+           "STALE_COMMAND", "STALE_WIND", "WIND_BUFFER", "Pacer", "PacerConfig", "Period", "Plan",
+           "SimTimer", "Throttle", "TickSamples", "WindIntake", "clock_owner_refusal", "stamp_ns"]
 
 NS = 1_000_000_000
 """Nanoseconds per second."""
@@ -56,6 +56,14 @@ LOCKSTEP_MATCH_WAIT_S = 5.0
 """Lockstep: the longest wait (wall s, from when the answering nodes are seen) for the writers
 to match every subscription the graph shows on their topics; past it the run starts anyway,
 and says how many were not matched (one with incompatible QoS never is)."""
+RECORDER_LAG = 25
+"""Lockstep with ``lockstep_recorder``: the most ticks the recorder's acknowledgement may lag
+behind the pending tick. Well under the 100 samples a writer's history keeps for repairs
+(``kite_ros.nodes.common.DATA_DEPTH``; a topic has one sample per tick, telemetry and answers
+going out after their tick's ``/clock``), so that whatever a lagging recorder still has to
+take, or to have resent, is still there: a separate recorder process under load lost ~20 of
+1 201 ``/joint_states`` of a fast run to that history before. Enough for the acknowledgements
+to be pipelined: the loop waits for none while the recorder keeps up."""
 LOCKSTEP_WAIT_WARNING_S = 2.0
 """Lockstep: a wait for answers longer than this (wall s) is said, naming what is missing, and
 again every :data:`WARNING_PERIOD_S` (a dead controller or wind node, with a long timeout)."""
@@ -277,6 +285,9 @@ class PacerConfig:
     lockstep_subscriptions: Mapping[str, int] = field(default_factory=dict)
     """Lockstep: subscriptions per topic (fully qualified) that the node's writers must have
     matched before the first tick, as an orchestrator counted them in its own graph."""
+    lockstep_recorder: str = ""
+    """Lockstep: the topic of a recorder's acknowledgements (the ``/clock`` times it wrote)
+    to wait for, at most :data:`RECORDER_LAG` ticks behind; empty: none."""
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any], period_ns: int) -> PacerConfig:
@@ -291,6 +302,9 @@ class PacerConfig:
         hold = bool(values.get("lockstep_hold", False))
         if hold and not lockstep:
             raise ValueError("lockstep_hold needs lockstep: true")
+        recorder = str(values.get("lockstep_recorder", ""))
+        if recorder and not lockstep:
+            raise ValueError("lockstep_recorder needs lockstep: true")
         return cls(
             period_ns=period_ns, clock_mode=clock_mode,
             real_time_factor=float(values["real_time_factor"]),
@@ -307,7 +321,8 @@ class PacerConfig:
             stale_command=_choice({"stale_command": "hold", **values}, "stale_command",
                                   STALE_COMMAND),
             lockstep_hold=hold,
-            lockstep_subscriptions=_subscription_counts(values.get("lockstep_subscriptions")))
+            lockstep_subscriptions=_subscription_counts(values.get("lockstep_subscriptions")),
+            lockstep_recorder=recorder)
 
     @property
     def speed(self) -> float:
@@ -391,7 +406,9 @@ class Pacer:
       ``lockstep_wind_period_ns``, the tick's wind sample; meanwhile ``/clock`` is repeated
       every :data:`CLOCK_REPEAT_S`, a wait past :data:`LOCKSTEP_WAIT_WARNING_S` is said (what
       is missing, throttled), and after ``lockstep_timeout_s`` it flies on with what it has and
-      says so (throttled).
+      says so (throttled). With ``lockstep_recorder`` a period also waits until the recorder
+      has written the tick :data:`RECORDER_LAG` ticks before (:meth:`on_recorded`), so that a
+      recorder that lags holds the loop back instead of losing messages.
     - Commands: none for ``command_timeout_s`` of sim time after one came is stale: said
       once, flagged on each period, then held or (``stale_command: safe``) replaced by the
       node's safe command (:attr:`Plan.safe_command`) until the next one.
@@ -423,6 +440,7 @@ class Pacer:
         self._wind = config.wind_speed
         self._wind_received_ns: int | None = None  # sim time (since start) of the last one
         self._answer_ns = -1  # lockstep: the newest stamp of a command received
+        self._recorded_ns = -1  # lockstep_recorder: the newest tick the recorder wrote
         self._found_at: float | None = None  # lockstep: when the answering nodes were seen
         self._hold_said = False  # lockstep_hold: whether the hold has been said
         self._waiting_since = 0.0
@@ -436,12 +454,13 @@ class Pacer:
 
     # Events --------------------------------------------------------------------------------
 
-    def on_timer(self, now: float, answerers: tuple[int, int] = (0, 0),
+    def on_timer(self, now: float, answerers: tuple[int, ...] = (0, 0),
                  unmatched: Callable[[Mapping[str, int]], int] | None = None) -> Plan:
         """The node's timer fired at wall time ``now``.
 
-        ``answerers``: lockstep, before the start: how many publishers the stamped command and
-        the wind have (the run starts once those it waits for are there). ``unmatched(expected)``:
+        ``answerers``: lockstep, before the start: how many publishers the stamped command, the
+        wind and (a third count) the recorder's acknowledgements have (the run starts once those
+        it waits for are there). ``unmatched(expected)``:
         how many subscriptions on the node's topics its writers have not matched yet, of those
         the graph shows or, if more, of ``expected`` (``lockstep_subscriptions``, given by the
         Pacer) per topic (the run waits for them, at most :data:`LOCKSTEP_MATCH_WAIT_S`); asked
@@ -473,6 +492,13 @@ class Pacer:
     def on_command(self, stamp: int, now: float) -> Plan:
         """A stamped bridle command (stamp in ns) came in: it answers the ticks up to its stamp."""
         self._answer_ns = max(self._answer_ns, stamp)
+        plan = Plan()
+        self._lockstep(plan, now)
+        return plan
+
+    def on_recorded(self, stamp: int, now: float) -> Plan:
+        """``lockstep_recorder``: the recorder wrote the ``/clock`` tick ``stamp`` (ns)."""
+        self._recorded_ns = max(self._recorded_ns, stamp)
         plan = Plan()
         self._lockstep(plan, now)
         return plan
@@ -525,7 +551,7 @@ class Pacer:
 
     # The machine ---------------------------------------------------------------------------
 
-    def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, int] | None = None,
+    def _lockstep(self, plan: Plan, now: float, answerers: tuple[int, ...] | None = None,
                   unmatched: Callable[[Mapping[str, int]], int] | None = None) -> None:
         c = self.config
         if not c.lockstep:
@@ -540,9 +566,10 @@ class Pacer:
                     plan.log.append(("info", "lockstep: holding the first tick until "
                                              "lockstep_hold is set false"))
                 return
-            commands, winds = answerers
-            if (c.lockstep_command and commands == 0) or (c.lockstep_wind_period_ns and
-                                                          winds == 0):
+            commands, winds, *recorders = answerers
+            if ((c.lockstep_command and commands == 0)
+                    or (c.lockstep_wind_period_ns and winds == 0)
+                    or (c.lockstep_recorder and not sum(recorders))):
                 return
             # They may not have matched each other yet (the controller the wind node, say): a
             # sample published before that match is lost, and its tick never answered.
@@ -606,6 +633,10 @@ class Pacer:
             missing.append("a bridle_angle_cmd/stamped stamped at or after the tick")
         if c.lockstep_wind_period_ns and not self.intake.ready(self.tick_ns):
             missing.append("the tick's wind sample")
+        behind_ns = self.tick_ns - RECORDER_LAG * c.period_ns
+        if c.lockstep_recorder and behind_ns >= self._epoch_ns and self._recorded_ns < behind_ns:
+            missing.append(f"the recorder's acknowledgement of t = {behind_ns / NS:.3f} s on "
+                           f"{c.lockstep_recorder}")
         return tuple(missing)
 
     def _answered(self) -> bool:

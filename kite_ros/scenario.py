@@ -135,6 +135,9 @@ COMPOSED_IDLE_CPU = 0.25
 (the recorder's graph scan, the wind's repeats, the controller's) cost about 10 % of a core
 while the simulator holds (measured on 2 loaded cores), against ~100 % while the recorder writes."""
 
+RECORDER_ACKS = "/recorder/recorded"
+"""The recorder's acknowledgements (its ``~/recorded``), which a lockstep simulator waits for."""
+
 STALL_TIMEOUT_S = 20.0
 """Wall seconds without a new ``/clock`` tick after which the run is declared stalled."""
 
@@ -199,7 +202,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
                     "lockstep_wind_period_s": period_s,
                     # Never go on without an answer: a slow machine only makes the run slower.
                     "lockstep_timeout_s": 3600.0,
-                    "lockstep_start_delay_s": START_DELAY_S},
+                    "lockstep_start_delay_s": START_DELAY_S, **_recorder_acks(config)},
             publishes=SIMULATOR_TOPICS),
         "wind": NodeSpec(
             "wind", "kite-wind", params_files=(config_dir() / WIND_FILE,),
@@ -270,7 +273,8 @@ def fleet_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
                     "publish_rate_hz": RATE_HZ, "sim_start_time_s": SIM_START_S,
                     "end_time_s": config.duration_s,
                     "real_time_factor": 1.0 if config.realtime else 0.0,
-                    "lockstep_timeout_s": 3600.0, "lockstep_start_delay_s": START_DELAY_S},
+                    "lockstep_timeout_s": 3600.0, "lockstep_start_delay_s": START_DELAY_S,
+                    **_recorder_acks(config)},
             publishes=tuple(f"{ns}{topic}" for ns in namespaces(config.kites)
                             for topic in FLEET_TOPICS if topic in SIMULATOR_TOPICS + WIND_TOPICS)
             + ("/clock",)),
@@ -299,6 +303,17 @@ def composed_spec(specs: dict[str, NodeSpec]) -> NodeSpec:
                 for key, value in spec.params.items()},
         publishes=tuple(topic for spec in specs.values() for topic in spec.publishes),
         nodes=tuple(specs))
+
+
+def _recorder_acks(config: ScenarioConfig) -> dict[str, Any]:
+    """The simulator's ``lockstep_recorder``: wait for a recorder process that records ``/clock``.
+
+    A separate recorder that lags would otherwise lose what the writers' histories no longer
+    hold; in one process (``--composed``) the recorder writes each message as it is published.
+    """
+    if config.composed or "/clock" not in config.topics:
+        return {}
+    return {"lockstep_recorder": RECORDER_ACKS}
 
 
 def _law_settings(config: ScenarioConfig) -> dict[str, Any]:

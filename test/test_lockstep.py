@@ -13,6 +13,7 @@ from kite_ros.lockstep import (
     LOCKSTEP_WAIT_WARNING_S,
     MAX_CATCH_UP_S,
     NS,
+    RECORDER_LAG,
     WARNING_PERIOD_S,
     Pacer,
     PacerConfig,
@@ -362,6 +363,35 @@ def test_lockstep_waits_for_the_command_and_the_ticks_wind_sample():
     assert p.on_wind(tick + PERIOD, 9.0, t + 0.07) == Plan()
     assert [pd.wind for pd in p.on_command(tick + PERIOD, t + 0.08).periods] == [8.0]
     assert p.timeouts == 0
+
+
+def test_lockstep_recorder_holds_the_loop_at_most_recorder_lag_ticks_ahead_of_the_bag():
+    # A recorder process that lags loses what its writers' histories no longer hold: the loop
+    # waits for its acknowledgements instead, pipelined (none while it keeps up).
+    with pytest.raises(ValueError, match="lockstep_recorder needs lockstep"):
+        pacer(lockstep_recorder="/recorder/recorded")
+    p = pacer(**{**LOCKSTEP, "lockstep_wind_period_s": 0.0}, lockstep_start_delay_s=0.0,
+              lockstep_recorder="/recorder/recorded")
+    assert p.on_timer(0.0, (1, 0)) == Plan()  # no recorder yet
+    assert p.on_timer(0.0, (1, 0, 0)) == Plan()
+    assert p.on_timer(0.1, (1, 0, 1)).publish and p.started
+    for k in range(RECORDER_LAG):  # the recorder says nothing: the loop runs ahead of it
+        assert stamps(p.on_command(START + k * PERIOD, 1.0)) == [START + (k + 1) * PERIOD]
+    assert p.on_command(START + RECORDER_LAG * PERIOD, 1.0).periods == []
+    assert p.waiting_for == ("the recorder's acknowledgement of t = 1.000 s on "
+                             "/recorder/recorded",)
+    assert p.on_recorded(START - PERIOD, 1.1).periods == []  # not far enough
+    assert stamps(p.on_recorded(START, 1.2)) == [START + (RECORDER_LAG + 1) * PERIOD]
+    # Acknowledged ahead (a batch): the loop runs until it is RECORDER_LAG ahead again.
+    assert p.on_recorded(START + 10 * PERIOD, 1.3).periods == []  # the command is not in
+    flown = [p.on_command(START + k * PERIOD, 1.4).periods
+             for k in range(RECORDER_LAG + 1, 2 * RECORDER_LAG + 20)]
+    assert sum(map(len, flown)) == 10 and p.tick_ns == START + (RECORDER_LAG + 11) * PERIOD
+    # Silent past lockstep_timeout_s: it flies on, as without any answer.
+    plan = p.on_timer(1.4 + 1.0)
+    assert len(plan.periods) == 1 and p.timeouts == 1
+    assert plan.periods[0].waited_for == ("the recorder's acknowledgement of t = 1.220 s on "
+                                          "/recorder/recorded",)
 
 
 def test_lockstep_on_commands_only_flies_the_latest_wind():

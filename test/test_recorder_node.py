@@ -397,3 +397,61 @@ def test_a_node_stopped_while_the_recorder_lags_leaves_its_last_samples_in_the_b
         stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
                   for m in (reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages())]
     assert max(stamps) > stopped_at - 0.1, f"the bag ends {stopped_at - max(stamps):.2f} s early"
+
+
+def test_a_recorder_process_that_lags_loses_nothing_of_a_fast_lockstep_run(launch, tmp_path):
+    """``kite-scenario``'s nodes, a process each, as fast as the loop goes; the recorder stopped
+    (SIGSTOP) 1.5 s mid-run, then every message of every tick is in its bag.
+
+    The simulator waits for the recorder's acknowledgements (``lockstep_recorder``, at most
+    ``RECORDER_LAG`` ticks behind), so the writers' keep-last histories still hold whatever the
+    recorder has to have resent. Before, the loop ran on: at 6x a 1.5 s stop is 180 ticks, more
+    than the 100 samples a writer keeps, and a lagging recorder process lost ~20 of 1 201
+    ``/joint_states`` in 2 of 5 bench runs.
+    """
+    from rosbags.highlevel import AnyReader
+
+    from kite_ros import scenario
+
+    duration_s = 30.0
+    ticks = round(duration_s * scenario.RATE_HZ) + 1
+    bag = tmp_path / "bag"
+    specs = scenario.node_specs(scenario.ScenarioConfig(duration_s=duration_s), bag)
+    assert specs["simulator"].params["lockstep_recorder"] == scenario.RECORDER_ACKS
+    nodes = {}
+    for name in ("recorder", "simulator", "controller", "wind"):
+        spec = specs[name]
+        nodes[name] = launch(name, executable=BIN / spec.executable, params=spec.params,
+                             params_file=(spec.params_files or (None,))[0])
+        if name == "recorder":
+            nodes[name].wait_for_output("recording to", timeout=60)
+    simulator, recorder = nodes["simulator"], nodes["recorder"]
+    simulator.wait_for_output("lockstep: answering nodes found, starting", timeout=120)
+    time.sleep(0.3)
+    os.kill(recorder.pid, signal.SIGSTOP)
+    try:
+        time.sleep(1.5)
+    finally:
+        os.kill(recorder.pid, signal.SIGCONT)
+    simulator.wait_for_output(r"end_time_s = 30 s reached", timeout=240)
+    for group in scenario.STOP_ORDER:
+        for name in group:
+            nodes[name].send(signal.SIGINT)
+        for name in group:
+            assert nodes[name].wait(60) == 0, nodes[name].output()
+    assert "time-outs" not in simulator.output()
+    stamps: dict[str, list[int]] = {}
+    with AnyReader([bag]) as reader:
+        for connection, _log_ns, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            stamp = getattr(message, "header", None)
+            stamp = message.clock if connection.topic == "/clock" else (
+                stamp.stamp if stamp is not None else None)
+            stamps.setdefault(connection.topic, []).append(
+                -1 if stamp is None else stamp.sec * 10**9 + stamp.nanosec)
+    counts = {topic: len(set(values)) if values[0] >= 0 else len(values)
+              for topic, values in stamps.items()}
+    every_tick = ("/clock", "/joint_states", "/pose", "/line_angle", "/altitude",
+                  "/flight_state", "/bridle_angle_cmd/stamped", "/bridle_angle_cmd", "/wind")
+    assert {topic: counts.get(topic) for topic in every_tick} == dict.fromkeys(every_tick, ticks)
+    assert len(stamps["/joint_states"]) == ticks  # and none twice

@@ -67,7 +67,8 @@ from kite_ros.simulator_config import (
 SHARED = ("kite_params_file", "initial_delta_deg", "initial_state", "wind_speed", "physics_dt",
           "publish_rate_hz", "marker_rate_hz", "telemetry_rate_hz", "clock_mode",
           "real_time_factor", "sim_start_time_s", "end_time_s", "lockstep", "lockstep_hold",
-          "lockstep_subscriptions", "lockstep_start_delay_s", "lockstep_timeout_s",
+          "lockstep_subscriptions", "lockstep_recorder", "lockstep_start_delay_s",
+          "lockstep_timeout_s",
           *field_parameters(MotorParams))
 """The simulator's parameters a fleet takes, the same for every kite."""
 WIND_SHARED = tuple(name for name in wind_node.PARAMETERS if name not in ("rate_hz", "start_time"))
@@ -191,6 +192,7 @@ class FleetSimulatorNode(PacedNode):
         self._answered_ns = -1
         if c.sim.pacer.clock_mode == "sim":
             self._clock_pub = self.create_publisher(Clock, "/clock", clock_writer_qos())
+        self._subscribe_recorder()
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(c.sim.pacer.timer_period_s, self._on_timer)
         if self._pacer.started:
@@ -226,7 +228,7 @@ class FleetSimulatorNode(PacedNode):
             return
         answerers = (min(
             min(k.stamped_sub.get_publisher_count(), k.wind_pub.get_subscription_count())
-            for k in self._kites), 0)
+            for k in self._kites), 0, self._recorders())
         writers = [w for k in self._kites for w in (*k.pubs.values(), k.wind_pub, k.true_pub)]
         writers += [self._clock_pub] if self._clock_pub is not None else []
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,

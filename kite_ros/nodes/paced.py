@@ -9,14 +9,15 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 
-from kite_ros.lockstep import Pacer, Period, Plan
-from kite_ros.nodes.common import KiteNode, log_lines
+from kite_ros.lockstep import Pacer, Period, Plan, stamp_ns
+from kite_ros.nodes.common import KiteNode, log_lines, topic_qos
 from kite_ros.simulation import KiteSimulation
 from kite_ros.simulator_config import FROZEN
 
@@ -33,6 +34,7 @@ class PacedNode(KiteNode):
     _pacer: Pacer
     _timer: Any
     _clock_pub: Any = None
+    _recorded_sub: Any = None
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
@@ -75,6 +77,22 @@ class PacedNode(KiteNode):
         """
         due, self._telemetry_due = self._telemetry_due, False
         return due or index % every == 0 or bool(waiting_for)
+
+    # The recorder's acknowledgements (``lockstep_recorder``) --------------------------------
+
+    def _subscribe_recorder(self) -> None:
+        """Subscribe to the recorder's acknowledgements, if the pacer waits for them."""
+        topic = self._pacer.config.lockstep_recorder
+        if topic:
+            self._recorded_sub = self.create_subscription(Clock, topic, self._on_recorded,
+                                                          topic_qos())
+
+    def _recorders(self) -> int:
+        """How many publishers the acknowledgements have (0 without ``lockstep_recorder``)."""
+        return 0 if self._recorded_sub is None else self._recorded_sub.get_publisher_count()
+
+    def _on_recorded(self, message: Clock) -> None:
+        self._carry_out(self._pacer.on_recorded(stamp_ns(message.clock), time.monotonic()))
 
     # What the pacer says -------------------------------------------------------------------
 

@@ -17,6 +17,10 @@
   executor calls): the executor rebuilds its wait set per message, which costs far more than
   writing one.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
+- Acknowledgements: every :data:`ACK_EVERY` ``/clock`` messages written it publishes the newest
+  on ``~/recorded`` (the same bytes), which a lockstep simulator with ``lockstep_recorder`` waits
+  for, so that a recorder that lags holds the loop back instead of losing what the writers'
+  histories no longer hold. It does not record its own acknowledgements.
 - SIGINT and SIGTERM finalise the bag (a burst of them too: later ones are logged and ignored);
   after a SIGKILL, ``kite-bag recover <bag>``.
 """
@@ -39,8 +43,10 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.parameter import Parameter
 from rclpy.subscription import MessageInfo
 from rclpy.topic_endpoint_info import TopicEndpointInfo
+from rosgraph_msgs.msg import Clock as ClockMessage
 
 from kite_ros.bag_ros import message_class, policy_name, profile_from_qos, subscription_qos
+from kite_ros.lockstep import RECORDER_LAG
 from kite_ros.nodes import in_process, signals
 from kite_ros.nodes.common import (
     KiteNode,
@@ -48,6 +54,7 @@ from kite_ros.nodes.common import (
     ParameterError,
     Topic,
     bind_parameters,
+    create_publisher,
     declare_parameters,
     run_node,
 )
@@ -56,6 +63,12 @@ from kite_ros.recording import BagError, BagWriter, QosProfiles, tf
 from kite_ros.recording.storage_mcap import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
+
+ACK_EVERY = RECORDER_LAG // 5
+"""``/clock`` messages written per acknowledgement on ``~/recorded``: one per tick was a
+wake-up of the lockstep simulator per tick. Well under :data:`~kite_ros.lockstep.RECORDER_LAG`,
+so that a simulator waiting for the recorder always has one on its way: it waits only while the
+recorder has more than ``RECORDER_LAG - ACK_EVERY`` ticks still to write."""
 
 PARAMETERS: dict[str, Param] = {
     "topics": Param(Parameter.Type.STRING_ARRAY, "topics to record; empty: every topic found",
@@ -91,6 +104,10 @@ TOPICS: dict[str, Topic] = {
     "(recorded topics)": Topic(
         "subscribes", None, "each topic in 'topics', or every one found but 'exclude', raw",
         qos="adapted"),
+    "~/recorded": Topic(
+        "publishes", ClockMessage, "the newest /clock time written to the bag, once every "
+        f"{ACK_EVERY} written (a lockstep simulator's lockstep_recorder waits for it)",
+        "s"),
 }
 
 
@@ -173,6 +190,9 @@ class RecorderNode(KiteNode):
         except BagError as error:
             raise ParameterError(f"output: {error}") from None
         self._tf_from: str | None = None
+        self._ack_pub = create_publisher(self, TOPICS, "~/recorded")
+        self._clock_written: bytes | None = None  # the newest /clock written, not yet said
+        self._clocks_unsaid = 0  # /clock messages written since the last acknowledgement
         self._unflushed = 0
         self._next_trim = time.monotonic() + TRIM_PERIOD_S
         self.get_logger().info(f"recording to {self.config.output}")
@@ -190,6 +210,8 @@ class RecorderNode(KiteNode):
             self.create_timer(self.config.flush_period_s, self._flush, clock=steady)
 
     def _wanted(self, topic: str) -> bool:
+        if topic == self._ack_pub.topic_name:
+            return False  # its own acknowledgements
         if self.config.topics:
             return topic in self.config.topics
         return topic not in self.config.exclude
@@ -312,6 +334,7 @@ class RecorderNode(KiteNode):
             pass  # the subscription went (shutdown) between two takes
         except BagError as error:
             self._stop_on(error)
+        self._acknowledge()
 
     def _on_bus_message(self, topic: str, data: bytes, publish_ns: int) -> None:
         """Record a message an in-process node published (its CDR bytes, from the bus)."""
@@ -323,6 +346,7 @@ class RecorderNode(KiteNode):
             self._write(topic, data, log_ns, publish_ns)
         except BagError as error:
             self._stop_on(error)
+        self._acknowledge()
 
     def _write(self, topic: str, data: bytes, log_ns: int, publish_ns: int) -> None:
         """One message into the bag (and world → kite from a pose), under the bag's lock."""
@@ -331,9 +355,23 @@ class RecorderNode(KiteNode):
             if bag is None:
                 return
             bag.write(topic, data, log_ns, publish_ns)
+            if topic == "/clock":
+                self._clock_written = data
+                self._clocks_unsaid += 1
             if topic == self._tf_from:
                 bag.write(tf.TF_TOPIC, tf.tf_from_pose(data), log_ns, publish_ns)
             self._unflushed += 1
+
+    def _acknowledge(self) -> None:
+        """Say the newest ``/clock`` tick written (``~/recorded``), once :data:`ACK_EVERY` were.
+
+        After a batch, not after each write: a recorder that lags says where it is once.
+        """
+        with self._lock:
+            if self._clocks_unsaid < ACK_EVERY:
+                return
+            data, self._clock_written, self._clocks_unsaid = self._clock_written, None, 0
+        self._ack_pub.publish(data)
 
     def _drain(self) -> None:
         """Record what the readers still hold: messages delivered before the stop, not taken.

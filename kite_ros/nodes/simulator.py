@@ -90,6 +90,7 @@ class SimulatorNode(PacedNode):
             wind_qos.depth = WIND_BUFFER
         self._wind_sub = self.create_subscription(Vector3Stamped, "wind", self._on_wind,
                                                   wind_qos)
+        self._subscribe_recorder()
         self.create_service(Trigger, "~/reset", self._on_reset)
         if not HAVE_TF:
             self.get_logger().info("tf2_msgs is not installed: no world -> kite on /tf "
@@ -137,7 +138,8 @@ class SimulatorNode(PacedNode):
         if self._pacer.started:
             self._carry_out(self._pacer.on_timer(time.monotonic()))
             return
-        answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count())
+        answerers = (self._stamped_sub.get_publisher_count(), self._wind_sub.get_publisher_count(),
+                     self._recorders())
         writers = [*self._state_pubs.values(), *([self._clock_pub] if self._clock_pub else [])]
         self._carry_out(self._pacer.on_timer(time.monotonic(), answerers,
                                              partial(unmatched_subscriptions, self, writers)))

@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from kite_ros.actuator import MotorParams, ReelParams
-from kite_ros.lockstep import LOCKSTEP_MATCH_WAIT_S
+from kite_ros.lockstep import LOCKSTEP_MATCH_WAIT_S, RECORDER_LAG
 from kite_ros.model.checks import WIND_RANGE
 from kite_ros.nodes.common import Param, Topic, field_parameters
 from kite_ros.sensors import SensorParams
@@ -62,6 +62,10 @@ PACING: tuple[tuple[str, Any, str, str, tuple[float, float] | None, bool], ...] 
      "shows (an orchestrator's count, set with the release of lockstep_hold: its graph may "
      f"show a subscription before the node's does); waited for up to {LOCKSTEP_MATCH_WAIT_S:g} s",
      "", None, False),
+    ("lockstep_recorder", "",
+     "lockstep: a recorder's acknowledgements to wait for (its ~/recorded: /recorder/recorded "
+     f"for kite-recorder), so that it lags at most {RECORDER_LAG} ticks behind and loses "
+     "nothing to the writers' histories; empty: do not wait", "", None, True),
     ("lockstep_start_delay_s", 0.5,
      "lockstep: wall time between seeing the answering nodes (and the release of "
      "lockstep_hold) and the first tick, for them to discover each other", "s", (0.0, 60.0),
