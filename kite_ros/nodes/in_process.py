@@ -10,7 +10,7 @@
   publisher refills and publishes again before it was delivered goes out as a copy of what was
   published (its CDR bytes deserialised).
 - Recorders tap a topic (:meth:`Bus.tap`): each publish hands them the CDR bytes
-  (``serialize_message``, once) instead of a DDS take. Their DDS reader stays, for the graph and
+  (:func:`cdr_bytes`, once) instead of a DDS take. Their DDS reader stays, for the graph and
   for outside publishers, and drops what came from the bus's publishers
   (:meth:`Bus.from_bus`).
 - The topics still go out on DDS when a reader outside the bus is matched (the publisher's
@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import functools
 import importlib
+import operator
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -41,122 +43,119 @@ Tap = Callable[[bytes, int], None]
 """A recorder's intake: the CDR bytes of a message and its publish time (ns, wall clock)."""
 
 
-_PRIMITIVE_SIZE = {"boolean": 1, "octet": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2,
-                   "uint16": 2, "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "float": 4,
-                   "double": 8}
-"""Bytes of a primitive in CDR (XCDR1), each aligned to its size; wchar and long double: none."""
+_PRIMITIVE_FORMAT = {"boolean": "?", "int8": "b", "uint8": "B", "int16": "h", "uint16": "H",
+                     "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q", "float": "f",
+                     "double": "d"}
+"""struct codes of the primitives in CDR (XCDR1, little endian), each aligned to its size; octet
+and char (bytes and str in Python), wchar and long double: none (taken from DDS instead)."""
+_HEADER = b"\x00\x01\x00\x00"
+"""The encapsulation header: CDR, little endian, no options (``serialize_message``'s)."""
+_COUNT = struct.Struct("<I")
 
-Pads = list[tuple[int, int]]
-"""Alignment padding in a CDR body: (offset, bytes), offsets relative to the body."""
-Sizer = Callable[[Any, int, Pads], int]
-"""A value's CDR end offset, given its start offset; its padding appended to the list."""
+Encoder = Callable[[Any, bytearray], None]
+"""Appends a value's CDR to a body, aligned relative to the body's start."""
 
 
-def _align(offset: int, n: int, pads: Pads) -> int:
-    pad = -offset % n
+def _pad(out: bytearray, n: int) -> None:
+    pad = -len(out) % n
     if pad:
-        pads.append((offset, pad))
-    return offset + pad
+        out += bytes(pad)
 
 
-def _type_sizer(kind: Any) -> Sizer:
-    """The end offset of a value of the rosidl type ``kind``; ValueError for wide types."""
+def _type_encoder(kind: Any) -> Encoder:
+    """The CDR encoder of a value of the rosidl type ``kind``; ValueError for the types above."""
     if isinstance(kind, definition.BasicType):
-        if kind.typename not in _PRIMITIVE_SIZE:
-            raise ValueError(f"no CDR length for {kind.typename}")
-        n = _PRIMITIVE_SIZE[kind.typename]
-        return lambda _value, offset, pads: _align(offset, n, pads) + n
+        if kind.typename not in _PRIMITIVE_FORMAT:
+            raise ValueError(f"no CDR encoding for {kind.typename}")
+        primitive = struct.Struct("<" + _PRIMITIVE_FORMAT[kind.typename])
+        n, pack = primitive.size, primitive.pack
+
+        def one(value: Any, out: bytearray) -> None:
+            _pad(out, n)
+            out += pack(value)
+
+        return one
     if isinstance(kind, (definition.UnboundedString, definition.BoundedString)):
-        return lambda value, offset, pads: (_align(offset, 4, pads) + 4
-                                            + len(value.encode("utf-8")) + 1)
+        def string(value: str, out: bytearray) -> None:
+            data = value.encode("utf-8")
+            _pad(out, 4)
+            out += _COUNT.pack(len(data) + 1)
+            out += data
+            out.append(0)
+
+        return string
     if isinstance(kind, definition.NamespacedType):
-        return _message_sizer(getattr(importlib.import_module(".".join(kind.namespaces)),
-                                      kind.name))
+        return _message_encoder(getattr(importlib.import_module(".".join(kind.namespaces)),
+                                        kind.name))
     if isinstance(kind, definition.AbstractNestedType):
         element = kind.value_type
         counted = isinstance(kind, definition.AbstractSequence)
         if isinstance(element, definition.BasicType):
-            _type_sizer(element)  # refuses wide ones
-            n = _PRIMITIVE_SIZE[element.typename]
+            _type_encoder(element)  # refuses those without
+            code = _PRIMITIVE_FORMAT[element.typename]
+            n = struct.calcsize(code)
 
-            def primitives(value: Any, offset: int, pads: Pads) -> int:
+            def primitives(value: Any, out: bytearray) -> None:
                 if counted:
-                    offset = _align(offset, 4, pads) + 4
+                    _pad(out, 4)
+                    out += _COUNT.pack(len(value))
                 if len(value):  # an empty one is not aligned
-                    offset = _align(offset, n, pads) + n * len(value)
-                return offset
+                    _pad(out, n)
+                    out += struct.pack(f"<{len(value)}{code}", *value)
 
             return primitives
-        each = _type_sizer(element)
+        each = _type_encoder(element)
 
-        def elements(value: Any, offset: int, pads: Pads) -> int:
+        def elements(value: Any, out: bytearray) -> None:
             if counted:
-                offset = _align(offset, 4, pads) + 4
+                _pad(out, 4)
+                out += _COUNT.pack(len(value))
             for item in value:
-                offset = each(item, offset, pads)
-            return offset
+                each(item, out)
 
         return elements
-    raise ValueError(f"no CDR length for {kind}")
+    raise ValueError(f"no CDR encoding for {kind}")
 
 
 @functools.cache
-def _message_sizer(msg_type: Any) -> Sizer:
-    fields = [(name.removeprefix("_"), _type_sizer(kind))
+def _message_encoder(msg_type: Any) -> Encoder:
+    fields = [(operator.attrgetter(name.removeprefix("_")), _type_encoder(kind))
               for name, kind in zip(msg_type.__slots__, msg_type.SLOT_TYPES)]
 
-    def message(value: Any, offset: int, pads: Pads) -> int:
-        for name, sizer in fields:
-            offset = sizer(getattr(value, name), offset, pads)
-        return offset
+    def message(value: Any, out: bytearray) -> None:
+        for get, encode in fields:
+            encode(get(value), out)
 
     return message
 
 
-def _fixed(kind: Any) -> bool:
-    """Whether every value of the rosidl type ``kind`` has the same CDR layout."""
-    if isinstance(kind, definition.BasicType):
-        return True
-    if isinstance(kind, definition.NamespacedType):
-        msg_type = getattr(importlib.import_module(".".join(kind.namespaces)), kind.name)
-        return all(_fixed(field) for field in msg_type.SLOT_TYPES)
-    return isinstance(kind, definition.Array) and _fixed(kind.value_type)
-
-
 @functools.cache
-def _fixed_layout(msg_type: Any) -> tuple[int, Pads] | None:
-    """The length and padding of every ``msg_type`` message, if they are all alike (Float64)."""
-    if not all(_fixed(kind) for kind in msg_type.SLOT_TYPES):
-        return None
-    pads: Pads = []
-    return 4 + _message_sizer(msg_type)(msg_type(), 0, pads), pads
+def _encodable(msg_type: Any) -> bool:
+    """Whether :func:`cdr_bytes` encodes ``msg_type`` (else ``serialize_message`` copies it)."""
+    try:
+        _message_encoder(msg_type)
+    except ValueError:
+        return False
+    return True
 
 
 def cdr_bytes(msg: Any) -> bytes:
     """``msg``'s CDR bytes as a recorder process gets them from DDS.
 
-    The 4 header bytes and the body, its alignment padding zeroed, then zeros up to a multiple
+    The 4 header bytes and the body, its alignment padding zeros, then zeros up to a multiple
     of 4 bytes (an RTPS DATA submessage carries the payload padded so; a reader in the
-    publisher's own process gets it unpadded). ``serialize_message`` (rmw_fastrtps's
-    ``rmw_serialize``) returns a buffer as long as the type support's estimate, which exceeds
-    the body where a sequence of 8-byte elements is empty (a JointState without efforts: 8
-    bytes more, which rosbags refuses), and leaves the padding as the allocation had it.
+    publisher's own process gets it unpadded). Encoded here, in Python, with :mod:`struct`:
+    ``serialize_message`` took 36-41 µs a message (Float64, JointState) against a few here,
+    at 17 topics a lockstep tick; its buffer is also as long as the type support's estimate,
+    which exceeds the body where a sequence of 8-byte elements is empty (a JointState without
+    efforts: 8 bytes more, which rosbags refuses), and its padding is what the allocation had.
+    ValueError for a type with a field of the kinds :data:`_PRIMITIVE_FORMAT` leaves out.
     """
     msg_type: Any = type(msg)
-    layout = _fixed_layout(msg_type)
-    if layout is None:
-        pads: Pads = []
-        end = 4 + _message_sizer(msg_type)(msg, 0, pads)
-    else:
-        end, pads = layout
-    data = serialize_message(msg)
-    padded = end + (-end % 4)
-    if not pads and len(data) == padded and data[end:] == bytes(padded - end):
-        return data
-    body = bytearray(data[:end])
-    for offset, pad in pads:
-        body[4 + offset:4 + offset + pad] = bytes(pad)
-    return bytes(body) + bytes(padded - end)
+    body = bytearray()
+    _message_encoder(msg_type)(msg, body)
+    _pad(body, 4)
+    return _HEADER + body
 
 
 def _matches(publisher: QoSProfile, subscription: QoSProfile) -> bool:
@@ -236,9 +235,7 @@ class Bus:
         False (and no tap) for a type whose CDR bytes :func:`cdr_bytes` cannot make (wide
         characters): the subscription then takes them from DDS.
         """
-        try:
-            _message_sizer(subscription.msg_type)
-        except ValueError:
+        if not _encodable(subscription.msg_type):
             return False
         self._add(_Reader(subscription, subscription.msg_type, subscription.qos_profile,
                           tap=tap))
@@ -317,7 +314,8 @@ class Bus:
         raw = isinstance(msg, bytes)
         data = msg if raw else None
         if data is None and (taps or subscribers):
-            data = cdr_bytes(msg) if taps else serialize_message(msg)
+            kind: Any = type(msg)
+            data = cdr_bytes(msg) if taps or _encodable(kind) else serialize_message(msg)
         if taps:
             assert data is not None
             now_ns = time.time_ns()
