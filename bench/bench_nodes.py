@@ -22,6 +22,10 @@ one after the other in the same run, so that the ratios hold on a loaded machine
    ``/pose``, controller ``/bridle_angle_cmd``; started together, wall clock) and from
    ``kite-scenario`` to its first ``/clock`` tick.
 
+The baseline's runs leave out the parameters of this tree's scenario that its nodes lack
+(:func:`unknown_parameters`: ``lockstep_recorder`` before 75994bf, so its separate recorder
+process is not waited for and may lose messages; the ``/joint_states`` line says how many it kept).
+
 ``--profile DIR``: py-spy (the ``bench`` extra, or one on ``PATH``) samples every process of
 phases 2 and 3 (``new``) for a few seconds; the top frames are printed and the raw stacks left in
 ``DIR/apart`` and ``DIR/suite``. ``--hops``: where a lockstep period's wall time goes, from the
@@ -60,11 +64,17 @@ PROFILE_S = 5.0
 
 
 class Variant:
-    """Which code a run uses (``env``: the baseline's PYTHONPATH) and the extra parameters."""
+    """Which code a run uses (``env``: the baseline's PYTHONPATH) and the extra parameters.
+
+    ``unknown``: parameters this tree's scenario sets that the variant's nodes do not have
+    (the baseline's refuse them), left out.
+    """
 
     def __init__(self, label: str, env: Mapping[str, str] | None = None,
-                 params: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+                 params: Mapping[str, Mapping[str, Any]] | None = None,
+                 unknown: tuple[str, ...] = ()) -> None:
         self.label, self.env, self.params = label, dict(env or {}), dict(params or {})
+        self.unknown = unknown
 
     def extra(self, node: str, lockstep: bool) -> dict[str, Any]:
         extra = dict(self.params.get(node, {}))
@@ -130,8 +140,9 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
 
     config = scenario.ScenarioConfig(duration_s=sim_seconds, law="open_loop", composed=composed)
     specs = scenario.node_specs(config, bag)
-    specs = {name: replace(spec, params={**spec.params, **variant.extra(name, True)})
-             for name, spec in specs.items()}
+    specs = {name: replace(spec, params={
+        **{k: v for k, v in spec.params.items() if k not in variant.unknown},
+        **variant.extra(name, True)}) for name, spec in specs.items()}
     clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
     if composed:
         suite = scenario.composed_spec(specs)
@@ -361,6 +372,12 @@ def top_frames(path: Path, n: int = 8) -> list[str]:
     return rows
 
 
+def unknown_parameters(base: Path) -> tuple[str, ...]:
+    """The simulator parameters this tree's scenario may set that the tree at ``base`` lacks."""
+    tables = (base / "kite_ros" / "nodes" / "simulator_tables.py").read_text()
+    return tuple(name for name in ("lockstep_recorder",) if f'"{name}"' not in tables)
+
+
 def baseline_tree(ref: str, root: Path) -> Path:
     """A detached worktree of ``ref`` under ``root``."""
     repo = Path(__file__).resolve().parent.parent
@@ -413,7 +430,8 @@ def main() -> None:
     # The baseline's own Fast DDS profile too: the transports are part of the code measured.
     baseline = Variant("baseline", env={
         "PYTHONPATH": str(base),
-        "FASTDDS_DEFAULT_PROFILES_FILE": str(base / "config" / ros_env.PROFILE_NAME)})
+        "FASTDDS_DEFAULT_PROFILES_FILE": str(base / "config" / ros_env.PROFILE_NAME)},
+        unknown=unknown_parameters(base))
     ahead = {"wind": {"sample_ahead": True}}
     new = Variant("new", params=ahead)
     decimated = Variant("new, telemetry 5 Hz",
