@@ -14,12 +14,12 @@ from typing import Any
 
 import pytest
 import rclpy
-from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from geometry_msgs.msg import Point, PoseStamped, Vector3Stamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, String
+from std_msgs.msg import Bool, Empty, Float64, String
 from visualization_msgs.msg import MarkerArray
 
 from kite_ros.model import KiteParams
@@ -157,9 +157,12 @@ def test_a_tap_gets_the_bytes_dds_sends_and_the_tapped_reader_sees_them_as_the_b
     pose = PoseStamped()
     pose.header.frame_id = "world"
     pose.pose.position.z = 9.5
+    drawn = marker_array(params)  # the line drawn, and text: blocks at other offsets
+    drawn.markers[1].points = [Point(), Point(x=1.5, z=2.5), Point(x=3.0, z=40.0)]
+    drawn.markers[0].text = "cerf-volant é"
     messages = [joints, JointState(name=["bridle_angle"], position=[0.4]), wind, pose,
                 Float64(data=0.25), Bool(data=True), Clock(), String(data='{"t": 1.5}'),
-                marker_array(params), MarkerArray()]
+                marker_array(params), MarkerArray(), drawn]
     talker, recorder = suite.node("talker"), suite.node("recorder")
     checked = 0
     for i, message in enumerate(messages):
@@ -184,6 +187,10 @@ def test_a_tap_gets_the_bytes_dds_sends_and_the_tapped_reader_sees_them_as_the_b
         assert suite.bus.from_bus(recorder, topic, gid)
         checked += 1
     assert checked == len(messages)
+    # A message without fields: DDS sends a placeholder byte, which the bus leaves to DDS.
+    empty = recorder.create_subscription(Empty, "/empty", lambda *_: None, topic_qos(),
+                                         raw=True)
+    assert not suite.bus.tap(empty, lambda *_: None)
 
 
 def test_a_reader_outside_the_bus_in_the_same_process_is_not_taken_for_an_in_process_one(

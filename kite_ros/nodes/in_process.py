@@ -85,8 +85,7 @@ def _type_encoder(kind: Any) -> Encoder:
 
         return string
     if isinstance(kind, definition.NamespacedType):
-        return _message_encoder(getattr(importlib.import_module(".".join(kind.namespaces)),
-                                        kind.name))
+        return _message_encoder(_message_class(kind))
     if isinstance(kind, definition.AbstractNestedType):
         element = kind.value_type
         counted = isinstance(kind, definition.AbstractSequence)
@@ -117,14 +116,86 @@ def _type_encoder(kind: Any) -> Encoder:
     raise ValueError(f"no CDR encoding for {kind}")
 
 
+def _message_class(kind: Any) -> Any:
+    """The Python class of the rosidl ``NamespacedType`` ``kind``."""
+    return getattr(importlib.import_module(".".join(kind.namespaces)), kind.name)
+
+
+def _leaves(msg_type: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    """The message's fields in CDR order, nested messages flattened: (dotted path, type)."""
+    out: list[tuple[str, Any]] = []
+    for name, kind in zip(msg_type.__slots__, msg_type.SLOT_TYPES):
+        path = prefix + name.removeprefix("_")
+        if isinstance(kind, definition.NamespacedType):
+            out += _leaves(_message_class(kind), path + ".")
+        else:
+            out.append((path, kind))
+    return out
+
+
+def _block_encoder(leaves: list[tuple[str, str]]) -> Encoder:
+    """Consecutive primitives (dotted path, struct code) as one ``struct`` pack.
+
+    The padding between them depends on where the block starts: one format for each start
+    offset modulo 8 (every alignment divides 8), taken by the body's length.
+    """
+    formats = []
+    for start in range(8):
+        offset, codes = start, "<"
+        for _, code in leaves:
+            n = struct.calcsize(code)
+            pad = -offset % n
+            codes += "x" * pad + code
+            offset += pad + n
+        formats.append(struct.Struct(codes).pack)
+    get = operator.attrgetter(*(path for path, _ in leaves))
+    if len(leaves) == 1:
+        def one(value: Any, out: bytearray) -> None:
+            out += formats[len(out) % 8](get(value))
+
+        return one
+
+    def block(value: Any, out: bytearray) -> None:
+        out += formats[len(out) % 8](*get(value))
+
+    return block
+
+
+def _field_encoder(path: str, encode: Encoder) -> Encoder:
+    """The encoder of the field at ``path`` (dotted) of a message."""
+    get = operator.attrgetter(path)
+
+    def field(value: Any, out: bytearray) -> None:
+        encode(get(value), out)
+
+    return field
+
+
 @functools.cache
 def _message_encoder(msg_type: Any) -> Encoder:
-    fields = [(operator.attrgetter(name.removeprefix("_")), _type_encoder(kind))
-              for name, kind in zip(msg_type.__slots__, msg_type.SLOT_TYPES)]
+    """The CDR encoder of a message: runs of primitives packed at once, the rest one by one.
+
+    ValueError for a message without fields (std_msgs/Empty: DDS sends a placeholder byte).
+    """
+    if not msg_type.SLOT_TYPES:
+        raise ValueError(f"no CDR encoding for {msg_type.__name__}, a message without fields")
+    parts: list[Encoder] = []
+    run: list[tuple[str, str]] = []
+    for path, kind in _leaves(msg_type):
+        if isinstance(kind, definition.BasicType):
+            _type_encoder(kind)  # refuses those without
+            run.append((path, _PRIMITIVE_FORMAT[kind.typename]))
+            continue
+        if run:
+            parts.append(_block_encoder(run))
+            run = []
+        parts.append(_field_encoder(path, _type_encoder(kind)))
+    if run:
+        parts.append(_block_encoder(run))
 
     def message(value: Any, out: bytearray) -> None:
-        for get, encode in fields:
-            encode(get(value), out)
+        for encode in parts:
+            encode(value, out)
 
     return message
 

@@ -255,7 +255,9 @@ class BagWriter:
         # Checked before the storage sees them: MCAP stores unsigned 64-bit times, and a bad
         # one left in the open chunk would fail its every later flush and the close.
         for name, value in (("log time", log_time_ns), ("publish time", publish_time_ns)):
-            if not isinstance(value, numbers.Integral) or not 0 <= value < 2**64:
+            # type() first: the ABC's isinstance took a quarter of a write's own time.
+            if not (type(value) is int or isinstance(value, numbers.Integral)) \
+                    or not 0 <= value < 2**64:
                 raise BagError(f"{self.path}: {topic}: {name} {value!r} ns is not an integer "
                                "in [0, 2^64)")
         if self._split_due(log_time_ns):
