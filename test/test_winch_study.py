@@ -88,9 +88,12 @@ def test_pumping_cycle_energy_is_the_winch_power_integrated():
 
 def test_the_gust_bound_plan_obeys_the_model_and_the_limits():
     # The first 2 s of the 7 → 10 m/s ramp (the full problem takes minutes): the plan holds Q,
-    # and it is a motion the kite and the actuators can make.
+    # and it is a motion the kite and the actuators can make. One RK4 step an interval, as
+    # SMALL_DROP: the limits and the slopes are the same claim (the slopes within 1.0e-3
+    # against 1.06e-3 on two steps), the problem's build half the CPU (6.4 → 3.4 s at load
+    # 7); the planner's tests fly the substeps' loop (4 an interval).
     params = KiteParams()
-    row, plan = gust_bound(params, "gust_7_to_10", t_end=22.0, end_at_rest=False)
+    row, plan = gust_bound(params, "gust_7_to_10", t_end=22.0, end_at_rest=False, substeps=1)
     assert row["solver"] == "solved"
     assert row["peak_bound_m"] < 0.01
     x = plan["x"]
