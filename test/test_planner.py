@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import casadi
 import numpy as np
 import pytest
 
@@ -12,8 +13,9 @@ from kite_ros.analysis.winch_study import (
     R_RANGE,
     section6_setpoint,
 )
-from kite_ros.control import ActuatorLimits, fly
-from kite_ros.control.planner import Planner, PlannerParams
+from kite_ros.control import ActuatorLimits, fly, make_law
+from kite_ros.control.planner import Planner, PlannerParams, PumpingPlanner
+from kite_ros.control.shooting import add_plan, shooting_model
 from kite_ros.control.winch_mode import CRUISE_DELTA
 from kite_ros.model import KiteParams, useful_equilibrium
 from kite_ros.winch import SMALL_GENERATOR
@@ -82,3 +84,86 @@ def test_the_trend_forecast_extrapolates_the_last_second(short_flight):
     # The ramp's −0.3 m/s², read over the last second, extrapolated for 2 s and then held.
     np.testing.assert_allclose(trend, held[0] - 0.3 * np.minimum(ahead, SHORT.trend_horizon),
                                atol=1e-9)
+
+
+#: The short plan ending on a cycle of 0.5 s instead of at rest.
+CYCLE = PlannerParams(horizon=2.0, replan=0.5, jit=False, terminal="cycle", cycle=0.5)
+
+
+@pytest.fixture(scope="module")
+def cycle_flight():
+    return _flight(CYCLE, 0.5)
+
+
+def test_a_cycle_end_closes_each_plan_on_itself_and_repeats_it_past_the_end(cycle_flight):
+    law, flight = cycle_flight
+    assert [s["status"] for s in law.solves] == ["solved"] * 2
+    start, nodes, _ = law.plan
+    # The last node is the node one cycle (5 intervals) before it, in every state.
+    assert law.cycle == 5
+    np.testing.assert_allclose(nodes[:, -1], nodes[:, -1 - law.cycle], rtol=0, atol=1e-9)
+    # Not at rest there: the plan is free to end moving (a rest point would also do).
+    assert np.abs(nodes[1::2, -1]).max() > 1e-6
+    # Past its end the plan flown is its last cycle again.
+    plan = law._plan
+    end = start + CYCLE.horizon
+    for t in (end + 0.13, end + 0.5 + 0.27, end + 3.0 + 0.41):
+        later = law._servo_state(plan, t)
+        np.testing.assert_allclose(later, law._servo_state(plan, t - 0.5 * math.ceil(
+            (t - end) / 0.5)), atol=1e-12)
+    assert np.abs(flight.error).max() < 0.01
+    assert flight.tension.min() > 0.0
+
+
+def test_the_terminal_cycle_must_be_whole_intervals_within_the_horizon():
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(20.0, 200.0),
+                            l_servo=SMALL_GENERATOR)
+    for cycle in (0.25, 2.5, 0.0):
+        with pytest.raises(ValueError, match="cycle"):
+            Planner(params, limits, 95.0, 0.05,
+                    PlannerParams(horizon=2.0, jit=False, terminal="cycle", cycle=cycle))
+    with pytest.raises(ValueError, match="terminal"):
+        Planner(params, limits, 95.0, 0.05, PlannerParams(horizon=2.0, jit=False,
+                                                           terminal="free"))
+
+
+def test_the_checks_between_the_nodes_are_the_substeps_states():
+    params = KiteParams()
+    coarse = shooting_model(params, 3, 0.1, 4)
+    fine = shooting_model(params, 1, 0.025, 1)
+    x = np.array([1.18, 0.02, 0.1, -0.3, 0.6, 0.1, 1.0, -0.05, 102.6, 1.2])
+    accels = np.array([[0.5, -1.0, 2.0], [0.1, 0.0, -0.2], [9.0, -10.0, 4.0]])
+    winds = np.array([7.0, 6.9, 6.8, 6.8])
+    ends, path = (np.asarray(v) for v in coarse[1](np.c_[x, x, x], accels, winds[:3],
+                                                  winds[1:]))
+    # The first interval's substeps, one 25 ms RK4 step at a time, the wind linear within it.
+    state = x
+    for j in range(4):
+        state = np.asarray(fine[1](state, accels[:, 0], 7.0 - 0.025 * j,
+                                   7.0 - 0.025 * (j + 1))[0]).ravel()
+        np.testing.assert_allclose(path[:, j], state, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(path[:, 3::4], ends)
+    # With `between` the floor and the stall limit hold after each substep too: 4 × 3 more
+    # of each.
+    counts = []
+    for between in (False, True):
+        opti = casadi.Opti()
+        add_plan(opti, params, coarse, x, winds, 95.0, (None, None, None), 0.05, False,
+                 between=between)
+        counts.append(opti.ng)
+    assert counts[1] - counts[0] == 2 * 12
+
+
+def test_the_pumping_planner_is_a_law_by_import_path_on_its_own_defaults():
+    params = KiteParams()
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(20.0, 200.0),
+                            l_servo=SMALL_GENERATOR)
+    law = make_law("kite_ros.control.planner:PumpingPlanner", params, limits, 95.0, 0.05,
+                   settings={"horizon": 2.0, "cycle": 1.0, "jit": False})
+    assert isinstance(law, PumpingPlanner)
+    s = law.settings
+    # The names given go over the pumping defaults, the others stay theirs.
+    assert (s.horizon, s.cycle, s.jit) == (2.0, 1.0, False)
+    assert (s.terminal, s.between, s.tension_floor) == ("cycle", True, 0.3)
+    assert law.cycle == 10

@@ -605,6 +605,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="also the drop's bound for causal laws: the drop and the same ramp "
                             "stopped at 6.25 m/s, one plan each, equal until the winds part "
                             "(compiled; about 16 min of CPU)")
+    winch.add_argument("--planner", action="store_true",
+                       help="also the large gusts flown by the pumping planner with the small "
+                            "generator, beside pid's rows (compiled; a few min of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "
@@ -678,7 +681,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from kite_ros.analysis.winch_study import run_winch
 
                 files += run_winch(params, out, progress, args.quick, args.gust_bound,
-                                   args.causal_bound)
+                                   args.causal_bound, args.planner)
     except (_InputError, BagError, EnsembleError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

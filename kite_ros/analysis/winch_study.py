@@ -687,7 +687,7 @@ def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
 
 
 def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
-              bound: bool = False, causal: bool = False) -> list[Any]:
+              bound: bool = False, causal: bool = False, planner: bool = False) -> list[Any]:
     """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
 
     ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle. ``bound``:
@@ -695,6 +695,9 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
     and the drop's quasi-steady peak (:func:`quasi_steady_drop_peak`, ~1 min). ``causal``: the
     drop's bound for causal laws (:func:`causal_gust_bound`, its default branch, compiled),
     ``winch_causal_bound.csv`` (a row per wind) and the plans, ``winch_causal_bound.npz``.
+    ``planner``: the large gusts flown by the pumping planner too (:func:`planner_gust_flight`
+    with :class:`~kite_ros.control.planner.PumpingPlannerParams` and the small generator, to
+    40 s after the ramp's start), rows ``planner`` of ``winch_large_gusts.csv`` beside pid's.
     """
     import matplotlib.pyplot as plt
 
@@ -757,6 +760,16 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
     plt.close(fig)
 
     gust_rows, flights = gust_flights(params, 100.0 if quick else 200.0)
+    laws = ["delta", "delta_r", "delta_r_winch"]
+    if planner:
+        from kite_ros.control.planner import PumpingPlannerParams
+
+        laws.append("planner")
+        for wind_name in GUST_WINDS:
+            row, flights[f"{wind_name}/planner"], _ = planner_gust_flight(
+                params, wind_name, PumpingPlannerParams(), SMALL_GENERATOR,
+                GUST_WINDS[wind_name].t_start + 40.0)
+            gust_rows.append(row)
     files.append(write_csv(out / "winch_large_gusts.csv", gust_rows))
     progress.say("large gusts: " + "; ".join(
         f"{r['wind']}/{r['actuators']} peak {r['peak_error_m']:.2f} m {r['ended_by']}"
@@ -784,7 +797,7 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
                      f"{len(causal_rows)} winds ({causal_rows[0]['solver']}; a local minimum)")
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, wind_name in enumerate(GUST_WINDS):
-        for name in ("delta", "delta_r", "delta_r_winch"):
+        for name in laws:
             f = flights[f"{wind_name}/{name}"]
             axes[0, col].plot(f.t, f.error, label=name)
             axes[1, col].plot(f.t, f.l, label=name)

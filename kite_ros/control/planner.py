@@ -7,7 +7,8 @@ No ROS here.
   :func:`kite_ros.analysis.winch_study.gust_bound` over :attr:`PlannerParams.horizon` s: the
   transcription of :mod:`kite_ros.control.shooting` (δ, r and l moved by piecewise-constant
   accelerations within the servos' ranges, speeds and accelerations; tension floor and
-  |α| ≤ stall at the nodes; the end at rest in the forecast wind), minimising the peak
+  |α| ≤ stall at the nodes; the end at rest in the forecast wind, or on a cycle: the last
+  node equal to the one :attr:`PlannerParams.cycle` s before it), minimising the peak
   |Q error| over the horizon plus a mean-square term (the peak alone leaves the plan free
   wherever it is below the peak).
 - The wind forecast is causal: the last reading held (``"hold"``), or its least-squares trend
@@ -45,10 +46,12 @@ from kite_ros.control.law import (
 from kite_ros.control.shooting import add_plan, configure, peak_error, shooting_model, solve
 from kite_ros.model import KiteParams
 
-__all__ = ["Planner", "PlannerParams"]
+__all__ = ["Planner", "PlannerParams", "PumpingPlanner", "PumpingPlannerParams"]
 
 #: Forecasts of the wind over the horizon; ``"tree"`` plans for both of the others at once.
 FORECASTS = ("hold", "trend", "tree")
+#: How a plan ends (:attr:`PlannerParams.terminal`).
+TERMINALS = ("rest", "cycle")
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,14 @@ class PlannerParams:
         RK4 steps per interval.
     replan
         Time between solves (s); a whole number of control periods.
+    terminal
+        How a plan ends: ``"rest"``, at rest in the forecast wind; ``"cycle"``, its last node
+        equal to the node :attr:`cycle` s before (every state): a cycle it can repeat in that
+        wind. A rest point is a cycle, so ``"cycle"`` allows every plan ``"rest"`` does and a
+        kite pumped by the winch besides, which in the drop to 5.5 m/s is the only way to hold
+        Q (no rest point there is high enough on the start line).
+    cycle
+        The terminal cycle's length (s); a whole number of intervals within the horizon.
     forecast
         ``"hold"`` (the last wind reading over the horizon), ``"trend"``, or ``"tree"``: a plan
         for each of the two, their accelerations equal until the next replan (the law flies
@@ -76,6 +87,9 @@ class PlannerParams:
         Smallest line tension at the nodes (N).
     stall_margin
         How far below the stall the plan keeps |α| (rad).
+    between
+        The tension floor and the stall limit also within the intervals, after each RK4
+        substep (:func:`~kite_ros.control.shooting.add_plan`); False: at the nodes only.
     peak_weight, error_weight, accel_weight
         Weights of the cost's terms: the peak |Q error| over the horizon (m; 0: no peak term),
         its mean square (1/m), and the mean square of the accelerations, each over its limit.
@@ -105,12 +119,15 @@ class PlannerParams:
     interval: float = 0.1
     substeps: int = 4
     replan: float = 1.0
+    terminal: str = "rest"
+    cycle: float = 1.5
     forecast: str = "hold"
     trend_window: float = 1.0
     trend_limit: float = 0.5
     trend_horizon: float = 2.0
     tension_floor: float = 0.05
     stall_margin: float = 0.0
+    between: bool = False
     peak_weight: float = 1.0
     error_weight: float = 1.0
     accel_weight: float = 1e-6
@@ -121,6 +138,27 @@ class PlannerParams:
     feasibility: float = 1e-4
     jit: bool = True
     lead: bool = True
+
+
+@dataclass(frozen=True)
+class PumpingPlannerParams(PlannerParams):
+    """:class:`PlannerParams` with the defaults that hold the drop to 5.5 m/s (issue 9).
+
+    The plan ends on a 3 s cycle (a kite pumped by the winch: no rest point at 5.5 m/s holds Q
+    on the start line, so a plan that ends at rest gives the altitude up); the cost mostly
+    the mean square of the Q error (the peak alone puts the error at ±peak at many nodes, and
+    the drift of the flight from the plan then raises it replan by replan); the tension floor
+    (0.3 N) and the stall limit (2° below) also within the intervals, where the reel's 10 m/s²
+    moves the airspeed by 1 m/s.
+    """
+
+    terminal: str = "cycle"
+    cycle: float = 3.0
+    tension_floor: float = 0.3
+    stall_margin: float = math.radians(2.0)
+    between: bool = True
+    peak_weight: float = 0.1
+    error_weight: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -174,11 +212,14 @@ class Planner:
 
     """
 
+    #: The settings' dataclass, whose defaults a mapping of ``settings`` goes over.
+    Settings: type[PlannerParams] = PlannerParams
+
     def __init__(self, params: KiteParams, limits: ActuatorLimits, setpoint: float,
                  period: float, settings: PlannerParams | Mapping[str, Any] | None = None
                  ) -> None:
         self.settings = settings if isinstance(settings, PlannerParams) else \
-            settings_from(PlannerParams, settings or {})
+            settings_from(self.Settings, settings or {})
         s = self.settings
         check_period(period)
         if limits.r_range is None or limits.l_range is None:
@@ -192,6 +233,15 @@ class Planner:
         if self.n < 2 or abs(self.n * s.interval - s.horizon) > 1e-9 * s.horizon:
             raise ValueError(f"the horizon ({s.horizon} s) must be at least two whole intervals "
                              f"({s.interval} s)")
+        if s.terminal not in TERMINALS:
+            raise ValueError(f"terminal must be one of {', '.join(TERMINALS)}, got "
+                             f"{s.terminal!r}")
+        #: The terminal cycle in intervals (0: the end at rest).
+        self.cycle = round(s.cycle / s.interval) if s.terminal == "cycle" else 0
+        if s.terminal == "cycle" and (not 1 <= self.cycle <= self.n or
+                                      abs(self.cycle * s.interval - s.cycle) > 1e-9 * s.cycle):
+            raise ValueError(f"the cycle ({s.cycle} s) must be a whole number of intervals "
+                             f"({s.interval} s) within the horizon ({s.horizon} s)")
         self.replan_periods = round(s.replan / period)
         if self.replan_periods < 1 or abs(self.replan_periods * period - s.replan) > 1e-9:
             raise ValueError(f"replan ({s.replan} s) must be a whole number of control periods "
@@ -210,8 +260,9 @@ class Planner:
         self._start, self._setpoint = opti.parameter(10), opti.parameter()
         self._winds = [opti.parameter(1, self.n + 1) for _ in self.scenarios]
         self._plans = [add_plan(opti, params, model, self._start, w, self._setpoint,
-                                self.servos, s.tension_floor, True,
-                                params.alpha_stall - s.stall_margin, soft=s.penalty > 0.0)
+                                self.servos, s.tension_floor, not self.cycle,
+                                params.alpha_stall - s.stall_margin, soft=s.penalty > 0.0,
+                                end_cycle=self.cycle, between=s.between)
                        for w in self._winds]
         # The intervals that start before the next replan: flown whichever wind comes.
         shared = min(math.ceil(s.replan / s.interval - 1e-9), self.n)
@@ -273,13 +324,26 @@ class Planner:
         return Command(commands[0], commands[1], saturated[0], saturated[1],
                        line_length=commands[2], line_saturated=saturated[2])
 
+    def _age(self, start: float, times: Any) -> np.ndarray:
+        """Times (s) into a plan that starts at ``start``; past its end, in its terminal cycle.
+
+        At rest, the end (the plan is held there); on a cycle, the cycle's time (the plan is
+        its last cycle repeated).
+        """
+        end = self.n * self.settings.interval
+        age = np.maximum(np.asarray(times, dtype=float) - start, 0.0)
+        if self.cycle:
+            cycle = self.cycle * self.settings.interval
+            age = np.where(age > end, end - cycle + np.mod(age - end, cycle), age)
+        return np.minimum(age, end)
+
     def _servo_state(self, plan: _Plan, t: float) -> list[tuple[float, float, float]]:
         """Position, speed and acceleration of δ, r and l in ``plan`` at ``t``."""
         s = self.settings
-        tau = min(max(t - plan.t, 0.0), self.n * s.interval)
+        tau = float(self._age(plan.t, t))
         k = min(int(tau / s.interval), self.n - 1)
         h = tau - k * s.interval
-        if t - plan.t >= self.n * s.interval:  # past the end: at rest there
+        if not self.cycle and t - plan.t >= self.n * s.interval:  # past the end: at rest there
             return [(float(plan.x[4 + 2 * i, -1]), 0.0, 0.0) for i in range(3)]
         out = []
         for i in range(3):
@@ -299,9 +363,13 @@ class Planner:
         return winds[-1] + slope * np.minimum(ahead, s.trend_horizon)
 
     def _shifted(self, x: np.ndarray, start: float, times: np.ndarray) -> np.ndarray:
-        """Nodes ``x`` of a plan that starts at ``start`` (s) at ``times``; held past its end."""
-        nodes = start + self.settings.interval * np.arange(self.n + 1)
-        return np.array([np.interp(times, nodes, row) for row in x])
+        """Nodes ``x`` of a plan that starts at ``start`` (s) at ``times``.
+
+        Past its end, held (at rest) or its last cycle repeated.
+        """
+        nodes = self.settings.interval * np.arange(self.n + 1)
+        ages = self._age(start, times)
+        return np.array([np.interp(ages, nodes, row) for row in x])
 
     def _solve(self, m: Measurement) -> None:
         """A new plan from the measured state, warm-started on the previous one shifted."""
@@ -330,8 +398,12 @@ class Planner:
                 guess_a = np.zeros((3, self.n))
             else:
                 guess_x = self._shifted(old.xs[i], old.t, times)
-                k = np.minimum(((times[:-1] - old.t) / s.interval + 1e-9).astype(int), self.n)
-                guess_a = np.where(k < self.n, old.accels[i][:, np.minimum(k, self.n - 1)], 0.0)
+                # The accelerations of the intervals flown at those times; at rest past the end.
+                ages = self._age(old.t, times[:-1] + 0.5 * s.interval)
+                k = np.minimum((ages / s.interval).astype(int), self.n - 1)
+                past = (self.cycle == 0) & (times[:-1] + 0.5 * s.interval - old.t
+                                            >= self.n * s.interval)
+                guess_a = np.where(past, 0.0, old.accels[i][:, k])
                 guess_x[:, 0] = x
             opti.set_initial(nodes, guess_x)
             opti.set_initial(accels, guess_a)
@@ -359,3 +431,13 @@ class Planner:
                             "accepted": accepted, "violation": violation, "peak_m": peak,
                             "wind": m.wind,
                             "drift": drift})
+
+
+class PumpingPlanner(Planner):
+    """:class:`Planner` with :class:`PumpingPlannerParams`' defaults: the law for the drop.
+
+    In the controller node as ``law:=kite_ros.control.planner:PumpingPlanner``; its settings by
+    name go over those defaults.
+    """
+
+    Settings = PumpingPlannerParams

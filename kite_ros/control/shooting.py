@@ -57,7 +57,9 @@ def shooting_model(params: KiteParams, n: int, period: float, substeps: int,
     """The plans' model, for :func:`add_plan`: ``rhs``, the mapped RK4 ``step`` and ``loads``.
 
     ``rhs(x, a, w)``; one interval's RK4 step of ``period`` (s) in ``substeps`` steps, mapped
-    over ``n`` intervals, ``step(x, a, w_start, w_end)`` (the wind linear within it);
+    over ``n`` intervals, ``step(x, a, w_start, w_end)`` (the wind linear within it): the
+    state at the interval's end, and the states after each of its substeps (10 × substeps,
+    the end last; mapped, the intervals' side by side);
     ``loads(x, a, w)`` (tension N, α rad). ``build``: a directory where ``step`` and ``loads``
     are compiled to C, and so their derivatives (CasADi's JIT, the system's C compiler,
     ``-O1``; the caller removes it). x = (Γ, Γ̇, θ, θ̇, δ, δ̇, r, ṙ, l, l̇), a = (δ̈, r̈, l̈):
@@ -79,6 +81,7 @@ def shooting_model(params: KiteParams, n: int, period: float, substeps: int,
     w_start, w_end = casadi.SX.sym("w_start"), casadi.SX.sym("w_end")
     h = period / substeps
     xk = x
+    path = []
     for j in range(substeps):
         w0, wm, w1 = (w_start + (w_end - w_start) * (j + f) / substeps for f in (0.0, 0.5, 1.0))
         k1 = rhs(xk, a, w0)
@@ -86,12 +89,14 @@ def shooting_model(params: KiteParams, n: int, period: float, substeps: int,
         k3 = rhs(xk + 0.5 * h * k2, a, wm)
         k4 = rhs(xk + h * k3, a, w1)
         xk = xk + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        path.append(xk)
     compiled: dict[str, Any] = ({"jit": True, "compiler": "shell", "jit_cleanup": False,
                                  "jit_options": {"flags": ["-O1"], "verbose": False,
                                                  "cleanup": False,
                                                  "directory": build + os.sep}}
                                 if build else {})
-    step = casadi.Function("step", [x, a, w_start, w_end], [xk], compiled).map(n)
+    step = casadi.Function("step", [x, a, w_start, w_end], [xk, casadi.horzcat(*path)],
+                           compiled).map(n)
     kite, bridle = parts(x, a)
     loads = casadi.Function("loads", [x, a, w], [line_tension(params, kite, bridle, w, CASADI),
                                                  airflow(params, kite, bridle, w, CASADI)[1]],
@@ -103,7 +108,8 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
              setpoint: Any,
              servos: Sequence[tuple[ServoParams, tuple[float, float]] | None],
              tension_floor: float, end_at_rest: bool,
-             alpha_limit: float | None = None, soft: bool = False) -> PlanVariables:
+             alpha_limit: float | None = None, soft: bool = False,
+             end_cycle: int = 0, between: bool = False) -> PlanVariables:
     """One plan in ``opti``: its nodes, accelerations, Q error and pull.
 
     ``start``: the state at node 0 (10 numbers, or an ``Opti`` parameter); ``winds`` (m/s) at
@@ -112,7 +118,14 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
     acceleration limits bound the motion and its range, or ``None``: that one is held
     (acceleration 0). At every node but the last: tension ≥ ``tension_floor`` N and
     |α| ≤ ``alpha_limit`` (rad; the stall by default). ``end_at_rest``: the last node is an
-    equilibrium in the last node's wind (every derivative zero). Returns the nodes
+    equilibrium in the last node's wind (every derivative zero). ``end_cycle``: the last node
+    equals node n − ``end_cycle`` (every state; 0: no such end): the plan ends on a cycle of
+    that many intervals, which its accelerations flown again repeat in a constant wind (a
+    rest point is such a cycle; a kite pumped on the line is another). ``between``: the
+    tension floor and the stall limit also after every RK4 substep of each interval, with
+    its acceleration (the last one the interval's end): reeled at 10 m/s², the line's speed,
+    and so the airspeed and the tension, change by 1 m/s within a 0.1 s interval. Returns the
+    nodes
     (10 × (n + 1)) and accelerations (3 × n) variables, the Q error l·sin Γ − setpoint at the
     nodes (m, an expression to bound) and the accelerations' sum of squares, each over its
     limit. A numeric ``start`` is also the nodes' initial guess. ``soft``: the tension floor
@@ -125,12 +138,22 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
     n = w.shape[1] - 1
     nodes, accels = opti.variable(10, n + 1), opti.variable(3, n)
     opti.subject_to(nodes[:, 0] == start)
-    opti.subject_to(nodes[:, 1:] == step(nodes[:, :n], accels, w[:, :n], w[:, 1:]))
+    ends, path = step(nodes[:, :n], accels, w[:, :n], w[:, 1:])
+    opti.subject_to(nodes[:, 1:] == ends)
     tension, alpha = loads.map(n)(nodes[:, :n], accels, w[:, :n])
+    if between:
+        substeps = path.shape[1] // n
+        # Each interval's acceleration and linear wind at its substeps' ends.
+        spread = casadi.DM(np.kron(np.eye(n), np.ones((1, substeps))))
+        share = casadi.DM(np.tile(np.arange(1, substeps + 1) / substeps, n)).T
+        w_path = w[:, :n] @ spread + share * ((w[:, 1:] - w[:, :n]) @ spread)
+        t_path, a_path = loads.map(n * substeps)(path, accels @ spread, w_path)
+        tension, alpha = casadi.horzcat(tension, t_path), casadi.horzcat(alpha, a_path)
+    checks = tension.shape[1]
     stall = params.alpha_stall if alpha_limit is None else alpha_limit
     violation: Any = 0.0
     if soft:
-        below, over = opti.variable(1, n), opti.variable(1, n)
+        below, over = opti.variable(1, checks), opti.variable(1, checks)
         opti.subject_to(below >= 0.0)
         opti.subject_to(over >= 0.0)
         opti.set_initial(below, 0.0)
@@ -153,6 +176,10 @@ def add_plan(opti: Any, params: KiteParams, model: ShootingModel, start: Any, wi
         scale += casadi.sumsqr(accels[i, :] / servo.accel_limit)
     if end_at_rest:
         opti.subject_to(rhs(nodes[:, n], casadi.DM.zeros(3), w[:, n]) == 0)
+    if end_cycle:
+        if not 0 < end_cycle <= n:
+            raise ValueError(f"end_cycle ({end_cycle}) must be within the plan's {n} intervals")
+        opti.subject_to(nodes[:, n] == nodes[:, n - end_cycle])
     if not isinstance(start, casadi.MX):
         opti.set_initial(nodes, np.tile(np.asarray(start, dtype=float)[:, None], (1, n + 1)))
     return PlanVariables(nodes, accels, nodes[8, :] * casadi.sin(nodes[0, :]) - setpoint, scale,
