@@ -160,10 +160,10 @@ def test_the_pumping_planner_is_a_law_by_import_path_on_its_own_defaults():
     limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(20.0, 200.0),
                             l_servo=SMALL_GENERATOR)
     law = make_law("kite_ros.control.planner:PumpingPlanner", params, limits, 95.0, 0.05,
-                   settings={"horizon": 2.0, "cycle": 1.0, "jit": False})
+                   settings={"horizon": 2.0, "cycle": 1.0})
     assert isinstance(law, PumpingPlanner)
     s = law.settings
     # The names given go over the pumping defaults, the others stay theirs.
-    assert (s.horizon, s.cycle, s.jit) == (2.0, 1.0, False)
-    assert (s.terminal, s.between, s.tension_floor) == ("cycle", True, 0.3)
+    assert (s.horizon, s.cycle) == (2.0, 1.0)
+    assert (s.terminal, s.between, s.tension_floor, s.jit) == ("cycle", True, 0.3, False)
     assert law.cycle == 10

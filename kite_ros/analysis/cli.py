@@ -607,7 +607,7 @@ def _parser() -> argparse.ArgumentParser:
                             "(compiled; about 16 min of CPU)")
     winch.add_argument("--planner", action="store_true",
                        help="also the large gusts flown by the pumping planner with the small "
-                            "generator, beside pid's rows (compiled; a few min of CPU)")
+                            "generator, beside pid's rows (about 15 min of CPU)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "

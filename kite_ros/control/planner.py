@@ -149,7 +149,10 @@ class PumpingPlannerParams(PlannerParams):
     the mean square of the Q error (the peak alone puts the error at ±peak at many nodes, and
     the drift of the flight from the plan then raises it replan by replan); the tension floor
     (0.3 N) and the stall limit (2° below) also within the intervals, where the reel's 10 m/s²
-    moves the airspeed by 1 m/s.
+    moves the airspeed by 1 m/s. The expanded graph (``jit=False``, 2.6 GB on the 15 s
+    horizon): with the substep checks and the model compiled, the first solve had not ended
+    after about 2.5 min of CPU (not found why), where the expanded graph's takes 57 s, most
+    of it building the graph, and each later one a few seconds.
     """
 
     terminal: str = "cycle"
@@ -159,6 +162,7 @@ class PumpingPlannerParams(PlannerParams):
     between: bool = True
     peak_weight: float = 0.1
     error_weight: float = 10.0
+    jit: bool = False
 
 
 @dataclass(frozen=True)
