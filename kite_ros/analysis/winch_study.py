@@ -173,7 +173,10 @@ def _summary(params: KiteParams, name: str, wind: str, flight: Flight) -> dict[s
     stalled = np.flatnonzero(np.abs(alpha) > params.alpha_stall)
     slack = np.flatnonzero(flight.tension < 0.0)
     held = not beyond.size and not frozen and not stalled.size and not slack.size
+    # The same with α at the servos' and the winch's speeds: the stall a reeling winch meets.
+    held_moving = not beyond.size and not frozen and not stalled_moving.size and not slack.size
     return {"actuators": name, "wind": wind, "held_within_0.5m": int(held),
+            "held_within_0.5m_moving": int(held_moving),
             "peak_error_m": float(np.max(np.abs(error))), "final_error_m": float(error[-1]),
             "first_beyond_0.5m_s": float(flight.t[beyond[0]]) if beyond.size else math.nan,
             "first_stall_s": float(flight.t[stalled[0]]) if stalled.size else math.nan,
