@@ -7,8 +7,9 @@ No ROS here.
   :func:`kite_ros.analysis.winch_study.gust_bound` over :attr:`PlannerParams.horizon` s: the
   transcription of :mod:`kite_ros.control.shooting` (δ, r and l moved by piecewise-constant
   accelerations within the servos' ranges, speeds and accelerations; tension floor and
-  |α| ≤ stall at the nodes; the end at rest in the forecast wind, or on a cycle: the last
-  node equal to the one :attr:`PlannerParams.cycle` s before it), minimising the peak
+  |α| ≤ stall at the nodes, and with :attr:`PlannerParams.between` within the intervals; the
+  end at rest in the forecast wind, or on a cycle: the last node equal to the one
+  :attr:`PlannerParams.cycle` s before it), minimising the peak
   |Q error| over the horizon plus a mean-square term (the peak alone leaves the plan free
   wherever it is below the peak).
 - The wind forecast is causal: the last reading held (``"hold"``), or its least-squares trend
@@ -19,6 +20,8 @@ No ROS here.
   (u + 2ζ/ω_n·u̇ + ü/ω_n², clamped to the range). Each solve is warm-started on the previous
   plan shifted (or on the last iterate of a solve that failed); a failed solve keeps the
   previous plan unless its last iterate is within the constraints.
+- :class:`PumpingPlanner`: the law with :class:`PumpingPlannerParams`' defaults, which hold
+  the drop to 5.5 m/s by pumping the kite on the line (a causal law; issue 9).
 - The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
   (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
 """
