@@ -11,6 +11,7 @@ from kite_ros.actuator import MotorParams, ReelParams
 from kite_ros.analysis.winch_study import (
     GUST_TOLERANCE,
     GUST_WINDS,
+    WinchResults,
     causal_gust_bound,
     flight_envelope,
     gust_bound,
@@ -18,6 +19,7 @@ from kite_ros.analysis.winch_study import (
     pumping_demo,
     quasi_steady_drop_peak,
     steady_reeling_line_angle,
+    winch_table_rows,
 )
 from kite_ros.model import KiteParams, line_angle, modes, simulate
 from kite_ros.winch import HAND_WINCH
@@ -190,3 +192,41 @@ def test_no_quasi_steady_flight_holds_the_drop_and_the_winch_speed_does_not_bind
     assert row["gamma_max_end_deg"] == pytest.approx(61.6, abs=0.1)
     with pytest.raises(ValueError, match="not a drop"):
         quasi_steady_drop_peak(KiteParams(), "gust_7_to_10")
+
+
+def _gust_row(actuators: str, wind: str, peak: float, stall: float = math.nan,
+              slack: float = math.nan) -> dict[str, object]:
+    held = peak <= GUST_TOLERANCE and math.isnan(stall) and math.isnan(slack)
+    return {"actuators": actuators, "wind": wind, "peak_error_m": peak,
+            "held_within_0.5m_moving": int(held), "first_stall_moving_s": stall,
+            "first_slack_s": slack, "ended_by": ""}
+
+
+def test_kite_analyze_controls_winch_rows_judge_the_winch_laws_and_show_the_others():
+    envelope = [{"wind_m_s": w, "altitude_m": 95.0, "delta": w == 7.0, "delta_r": w in (6.0, 7.0),
+                 "delta_r_winch": w >= 4.0} for w in (3.0, 4.0, 6.0, 7.0, 10.0)]
+    gusts = [_gust_row("delta", "drop", 12.0, stall=25.2, slack=25.2),
+             _gust_row("delta_r_winch", "drop", 7.7),
+             _gust_row("planner", "drop", 0.41), _gust_row("planner", "rise", 0.6)]
+    pumping = [{"cycle": 1, "net_energy_j": -3.25}]
+    rows = winch_table_rows(WinchResults([], envelope, gusts, pumping), planner_flown=True)
+    by = {(r["scenario"], r["case"], r["law"]): r for r in rows}
+    winch_envelope = by[("7 winch: envelope", "", "δ + r + winch")]
+    assert winch_envelope["value"] == "4 of 5 winds, 4–10 m/s"
+    assert winch_envelope["verdict"] == "met"
+    assert by[("7 winch: envelope", "", "δ only")]["verdict"] == "shown beside"
+    assert by[("7 winch: large gusts", "drop", "δ only")]["verdict"] == "shown beside: fails"
+    assert by[("7 winch: large gusts", "drop", "δ only")]["value"] == (
+        "12.000; stall at 25.2 s; slack at 25.2 s")
+    assert by[("7 winch: large gusts", "drop", "δ + r + winch (pid)")]["verdict"] == "not met"
+    planner = "δ + r + winch (PumpingPlanner, small generator)"
+    assert by[("7 winch: large gusts", "drop", planner)]["verdict"] == "met"
+    assert by[("7 winch: large gusts", "rise", planner)]["verdict"] == "not met"
+    assert by[("7 winch: pumping", "cycle 1", "reel out at constant tension, in at low tension")][
+        "value"] == "-3.2"
+    # a gap in the winch's winds above its smallest is not "every wind"
+    gapped = [dict(r, delta_r_winch=r["delta_r_winch"] and r["wind_m_s"] != 6.0)
+              for r in envelope]
+    rows = winch_table_rows(WinchResults([], gapped, [], []), planner_flown=False)
+    assert [r["verdict"] for r in rows if r["law"] == "δ + r + winch"] == ["not met"]
+    assert sorted(r["case"] for r in rows if r["law"] == planner) == sorted(GUST_WINDS)

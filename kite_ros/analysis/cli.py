@@ -7,7 +7,7 @@ Usage::
     kite-analyze stability-map [--grid N] [--no-criticality]   # Fig. 8: lines A and B
     kite-analyze orbits [--winds 6.5 7.5 10] [--orbit-delta 67]  # Figs. 9 and 10
     kite-analyze gust                                          # Figs. 11, 12; saturation
-    kite-analyze control [--quick] [--laws pid lqr] [--nmpc-long]  # closed-loop scenarios 1-6
+    kite-analyze control [--quick] [--laws pid lqr] [--nmpc-long]  # closed loop 1-6, winch 7
     kite-analyze all                                           # everything above
     kite-analyze bag BAG_DIR                                   # plots of a recorded run
 
@@ -334,8 +334,13 @@ def run_gust(params: Any, out: Path, progress: Progress) -> list[Path]:
 
 def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                 laws: Sequence[str], nmpc_long: bool,
-                scenarios: Sequence[int] = (1, 2, 3, 4, 5, 6)) -> list[Path]:
-    """The closed-loop scenarios of issue 8: a CSV and a figure each, and one table over them."""
+                scenarios: Sequence[int] = (1, 2, 3, 4, 5, 6, 7)) -> list[Path]:
+    """The closed-loop scenarios of issue 8 and the winch's results of issue 9 (7).
+
+    A CSV and a figure each, and one table over them. Scenario 7 is ``kite-analyze winch``'s
+    study (:func:`~kite_ros.analysis.winch_study.winch_results`) beside the δ and r results,
+    the large gusts flown by the pumping planner too unless ``quick``.
+    """
     from kite_ros.analysis import control_figures as cf
     from kite_ros.analysis import control_study as cs
     from kite_ros.analysis.margins import margin_grid
@@ -494,6 +499,15 @@ def run_control(params: Any, out: Path, progress: Progress, quick: bool,
                           "target": "all where the law flies",
                           "verdict": "met" if mine and len(disk) == len(mine) else "not met"})
         progress.say("scenario 6: done")
+
+    # 7: the ground winch beside δ and r (issue 9): envelope, large gusts, pumping
+    if 7 in scenarios:
+        from kite_ros.analysis.winch_study import winch_results, winch_table_rows
+
+        result = winch_results(params, out, progress, quick, planner=not quick)
+        files += result.files
+        table += winch_table_rows(result, planner_flown=not quick)
+        progress.say("scenario 7: done")
     files.append(write_csv(out / "control_table.csv", table))
     files.append(_write_markdown(out / "control_table.md", table))
     return files
@@ -585,13 +599,17 @@ def _parser() -> argparse.ArgumentParser:
     orbits.add_argument("--orbit-wind", type=float, default=6.5, help="Fig. 10 wind (m/s)")
     orbits.add_argument("--orbit-delta", type=float, default=67.0, help="Fig. 10 δ (deg)")
     command("gust", help="Figs. 11-12 and the control's saturation")
-    ctl = command("control", help="closed-loop scenarios 1-6 (issue 8): CSV, figures, table")
+    ctl = command("control", help="closed-loop scenarios 1-6 (issue 8) and 7, the ground winch "
+                                  "beside them (issue 9): CSV, figures, table")
     ctl.add_argument("--quick", action="store_true",
                      help="short flights, one intensity, two kites, a 2 x 2 margin grid")
     ctl.add_argument("--laws", nargs="+", default=None,
                      help="laws to fly (default: every law in kite_ros.control.LAWS)")
-    ctl.add_argument("--scenarios", type=int, nargs="+", choices=range(1, 7),
-                     default=[1, 2, 3, 4, 5, 6], help="which scenarios (default: all six)")
+    ctl.add_argument("--scenarios", type=int, nargs="+", choices=range(1, 8),
+                     default=[1, 2, 3, 4, 5, 6, 7],
+                     help="which scenarios (default: all seven; 7 is kite-analyze winch's "
+                          "study with the large gusts flown by the pumping planner too, about "
+                          "20 min of CPU, the planner left out with --quick)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
     winch = command("winch", help="the ground winch (issue 9): modes against l, envelope, "

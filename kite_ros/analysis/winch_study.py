@@ -27,7 +27,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -60,11 +60,10 @@ from kite_ros.model.memo import memoized
 from kite_ros.winch import HAND_WINCH, SMALL_GENERATOR, WinchParams
 from kite_ros.wind import Ramp, WindProfile
 
-__all__ = ["GUST_WINDS", "PumpingLaw", "causal_gust_bound", "flight_envelope", "gust_bound",
-           "gust_flights", "hopf_band_against_line", "modes_against_line", "nmpc_gust_flight",
-           "planner_gust_flight",
-           "pumping_demo", "quasi_steady_drop_peak", "section6_setpoint",
-           "steady_reeling_line_angle"]
+__all__ = ["GUST_WINDS", "PumpingLaw", "WinchResults", "causal_gust_bound", "flight_envelope",
+           "gust_bound", "gust_flights", "hopf_band_against_line", "modes_against_line",
+           "nmpc_gust_flight", "planner_gust_flight", "pumping_demo", "quasi_steady_drop_peak",
+           "section6_setpoint", "steady_reeling_line_angle", "winch_results", "winch_table_rows"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 R_RANGE = (0.7, 1.3)
@@ -689,9 +688,28 @@ def pumping_demo(params: KiteParams, wind: float = 7.0, cycles: int = 3,
     return rows, flight
 
 
+class WinchResults(NamedTuple):
+    """What :func:`winch_results` wrote (``files``) and the rows of its three results."""
+
+    files: list[Any]
+    envelope: list[dict[str, Any]]
+    """:func:`flight_envelope`'s rows."""
+    gusts: list[dict[str, Any]]
+    """The large gusts' rows (``winch_large_gusts.csv``)."""
+    pumping: list[dict[str, Any]]
+    """The pumping demo's cycles (``winch_pumping.csv``)."""
+
+
 def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
               bound: bool = False, causal: bool = False, planner: bool = False) -> list[Any]:
-    """``kite-analyze winch``: every study above as CSV and figures in ``out``; their paths.
+    """``kite-analyze winch``: :func:`winch_results`' files."""
+    return winch_results(params, out, progress, quick, bound, causal, planner).files
+
+
+def winch_results(params: KiteParams, out: Any, progress: Any, quick: bool = False,
+                  bound: bool = False, causal: bool = False,
+                  planner: bool = False) -> WinchResults:
+    """Every study above as CSV and figures in ``out``: the paths and the results' rows.
 
     ``quick``: fewer line lengths, a coarse envelope, 100 s gusts, one pumping cycle. ``bound``:
     the large gusts' optimal-plan bound too (:func:`gust_bound`, ~40 min of CPU for the two),
@@ -828,4 +846,62 @@ def run_winch(params: KiteParams, out: Any, progress: Any, quick: bool = False,
     files.append(out / "winch_pumping.png")
     fig.savefig(files[-1], dpi=120)
     plt.close(fig)
-    return files
+    return WinchResults(files, env, gust_rows, pump_rows)
+
+
+#: What each actuator set of the large gusts is called in a table.
+ACTUATOR_NAMES = {"delta": "δ only", "delta_r": "δ + r", "delta_r_winch": "δ + r + winch (pid)",
+                  "planner": "δ + r + winch (PumpingPlanner, small generator)"}
+
+
+def winch_table_rows(result: WinchResults, planner_flown: bool) -> list[dict[str, Any]]:
+    """The three results of issue 9 as rows of ``kite-analyze control``'s table.
+
+    Columns: scenario, case, law, metric, value, target, verdict. The envelope's target is
+    the issue's (with the winch every wind above the smallest it holds); a large gust is held
+    within :data:`GUST_TOLERANCE` without stall (α with the servos' and the winch's rates) or
+    slack line; the pumping cycles are reported, whatever their sign.
+    """
+    rows: list[dict[str, Any]] = []
+    winds = sorted({r["wind_m_s"] for r in result.envelope})
+    for key in ("delta", "delta_r", "delta_r_winch"):
+        held = sorted({r["wind_m_s"] for r in result.envelope if r[key]})
+        value = (f"{len(held)} of {len(winds)} winds, {held[0]:g}–{held[-1]:g} m/s" if held
+                 else f"none of {len(winds)} winds")
+        if key == "delta_r_winch":
+            above = [w for w in winds if held and w >= held[0]]
+            target = "every wind above the smallest held"
+            verdict = "met" if held and held == above else "not met"
+        else:
+            target, verdict = "", "shown beside"
+        rows.append({"scenario": "7 winch: envelope", "case": "",
+                     "law": {"delta_r_winch": "δ + r + winch"}.get(key, ACTUATOR_NAMES[key]),
+                     "metric": "winds with an altitude held in steady flight", "value": value,
+                     "target": target, "verdict": verdict})
+    for row in result.gusts:
+        faults = [f"{what} at {row[key]:.1f} s" for key, what in (
+            ("first_stall_moving_s", "stall"), ("first_slack_s", "slack"))
+            if not math.isnan(row[key])]
+        faults += [row["ended_by"]] if row["ended_by"] else []
+        winch_law = row["actuators"] in ("delta_r_winch", "planner")
+        gust_held = bool(row["held_within_0.5m_moving"])
+        rows.append({"scenario": "7 winch: large gusts", "case": row["wind"],
+                     "law": ACTUATOR_NAMES[row["actuators"]],
+                     "metric": "peak |Q - setpoint| (m)",
+                     "value": f"{row['peak_error_m']:.3f}" + "".join(f"; {f}" for f in faults),
+                     "target": f"<= {GUST_TOLERANCE:g} m, no stall, no slack",
+                     "verdict": ("met" if gust_held else "not met") if winch_law
+                     else "shown beside: " + ("held" if gust_held else "fails")})
+    if not planner_flown:
+        rows += [{"scenario": "7 winch: large gusts", "case": name,
+                  "law": ACTUATOR_NAMES["planner"], "metric": "peak |Q - setpoint| (m)",
+                  "value": "", "target": f"<= {GUST_TOLERANCE:g} m, no stall, no slack",
+                  "verdict": "not flown with --quick (about 15 min of CPU)"}
+                 for name in GUST_WINDS]
+    for row in result.pumping:
+        rows.append({"scenario": "7 winch: pumping", "case": f"cycle {row['cycle']}",
+                     "law": "reel out at constant tension, in at low tension",
+                     "metric": "net energy from the winch (J)",
+                     "value": f"{row['net_energy_j']:.1f}", "target": "reported",
+                     "verdict": "shown"})
+    return rows
