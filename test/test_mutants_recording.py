@@ -936,6 +936,49 @@ def test_the_mcap_writer_refuses_a_compression_a_chunk_size_and_a_path_it_cannot
                                  "or directory")
 
 
+def test_the_writers_message_append_writes_the_bytes_mcaps_add_message_writes(tmp_path):
+    """The same messages through the storage's own append and through mcap's ``add_message``.
+
+    Three topics, log times out of order (the statistics' and each chunk's start and end),
+    published at other times, empty and odd-sized data, chunks that close mid-run (zstd and
+    none): the two files are the same bytes, and mcap's reader gives the messages back.
+    """
+    def write(path, own):
+        with BagWriter(path, chunk_size=300, compression=compression) as writer:
+            writer.add_topic("/a", STRING, PROFILES, type_description_hash="RIHS01_aa")
+            writer.add_topic("/b", "std_msgs/msg/Float64")
+            writer.add_topic("/c", "std_msgs/msg/Float64")
+            storage = writer._storage
+            if not own:
+                storage._add_message = storage._writer.add_message
+            for k, log_ns in enumerate([50, 20, 70, 70, 10, 90, 30, 2**64 - 1, 0] * 6):
+                writer.write(("/a", "/b", "/c")[k % 3], bytes(range(k % 13)) * (k % 5),
+                             log_ns, (log_ns * 7 + k) % 2**64)
+        return (path / "run_0.mcap").read_bytes()
+
+    for compression in ("zstd", "none"):
+        own = write(tmp_path / compression / "own" / "run", True)
+        theirs = write(tmp_path / compression / "mcap" / "run", False)
+        assert own == theirs, compression
+        with open(tmp_path / compression / "own" / "run" / "run_0.mcap", "rb") as stream:
+            reader = make_reader(stream)
+            assert reader.get_summary().statistics.chunk_count > 2
+            assert len(list(reader.iter_messages())) == 54
+
+
+def test_numpy_integer_times_are_written_as_ints_and_the_bag_closes(tmp_path):
+    import numpy as np
+
+    with BagWriter(tmp_path / "w") as writer:
+        writer.add_topic("/a", "std_msgs/msg/Float64")
+        writer.write("/a", b"x", np.int64(5), np.uint64(3))
+        writer.write("/a", b"y", np.uint64(2**64 - 1), True)
+    with BagReader(tmp_path / "w") as reader:
+        assert [(m.log_time_ns, m.publish_time_ns) for m in reader.messages()] == [
+            (5, 3), (2**64 - 1, 1)]
+        assert (reader.start_time_ns, reader.end_time_ns) == (5, 2**64 - 1)
+
+
 def test_a_write_the_kernel_takes_in_pieces_is_written_whole(tmp_path, monkeypatch):
     from kite_ros.recording import storage_mcap
 

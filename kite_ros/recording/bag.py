@@ -19,6 +19,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 from kite_ros.recording.errors import BagError, StorageWriteError
 from kite_ros.recording.metadata import (
@@ -253,23 +254,42 @@ class BagWriter:
         if topic not in self._counts:
             raise BagError(f"{self.path}: topic {topic} was not added")
         # Checked before the storage sees them: MCAP stores unsigned 64-bit times, and a bad
-        # one left in the open chunk would fail its every later flush and the close.
-        for name, value in (("log time", log_time_ns), ("publish time", publish_time_ns)):
-            # type() first: the ABC's isinstance took a quarter of a write's own time.
-            if not (type(value) is int or isinstance(value, numbers.Integral)) \
-                    or not 0 <= value < 2**64:
-                raise BagError(f"{self.path}: {topic}: {name} {value!r} ns is not an integer "
-                               "in [0, 2^64)")
-        if self._split_due(log_time_ns):
+        # one left in the open chunk would fail its every later flush and the close. Plain ints
+        # in range first, at once: the general check took a third of a write's own time.
+        if not (type(log_time_ns) is int and type(publish_time_ns) is int
+                and 0 <= log_time_ns < 2**64 and 0 <= publish_time_ns < 2**64):
+            log_time_ns, publish_time_ns = self._checked_times(topic, log_time_ns,
+                                                               publish_time_ns)
+        if (self.max_bag_size or self.max_bag_duration_ns) and self._split_due(log_time_ns):
             self.split()
-        with self._guarded():
+        # _guarded's rule, inline: a generator context manager a message cost as much again
+        # as the rest of this method.
+        if self.failed is not None:
+            raise self.failed
+        try:
             self._storage.write(topic, data, log_time_ns, publish_time_ns)
+        except StorageWriteError as error:
+            self.failed = error
+            raise
         self._counts[topic] += 1
         span = self._files[-1]
         span.count += 1
         if span.start_ns is None or log_time_ns < span.start_ns:
             span.start_ns = log_time_ns
         span.end_ns = max(span.end_ns, log_time_ns)
+
+    def _checked_times(self, topic: str, log_time_ns: Any,
+                       publish_time_ns: Any) -> tuple[int, int]:
+        """Both times as ``int``; :class:`BagError` unless integers (any ``Integral``) in [0, 2⁶⁴).
+
+        ``int``: a NumPy integer kept as it came reached ``metadata.yaml``, which YAML cannot
+        write, and the bag did not close.
+        """
+        for name, value in (("log time", log_time_ns), ("publish time", publish_time_ns)):
+            if not isinstance(value, numbers.Integral) or not 0 <= int(value) < 2**64:
+                raise BagError(f"{self.path}: {topic}: {name} {value!r} ns is not an integer "
+                               "in [0, 2^64)")
+        return int(log_time_ns), int(publish_time_ns)
 
     def flush(self) -> None:
         """Write the chunk being filled, so that a SIGKILL from now on loses nothing so far."""

@@ -20,6 +20,7 @@ import functools
 import io
 import mmap
 import os
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -28,7 +29,7 @@ import mcap
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -136,6 +137,54 @@ class _PackedChunkIndexes:
 #: checks the summary it writes).
 _CHUNK_INDEXES_ATTRIBUTE = "_Writer__chunk_indices"
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+"""A Message record's head: opcode, record length, channel id, sequence, log and publish time
+(what ``mcap.records.Message.write`` writes field by field, then the data)."""
+_MESSAGE_FIELDS_SIZE = _MESSAGE_HEAD.size - 9  # the record length counts what follows it
+
+
+class _MessageAppender:
+    """``Writer.add_message`` for the chunked writer, in a few calls instead of about twenty.
+
+    The recorder writes each message of the suite on its loop's pace (17 a period): mcap's
+    method builds a ``Message`` dataclass and writes it through five ``RecordBuilder`` calls
+    that each ``struct.pack`` one field, then seeks back to patch the length. This packs the
+    head at once and updates the same state (statistics, the chunk's times and message index),
+    so the file is byte for byte what ``add_message`` writes (a test compares them); the chunk
+    is closed by the writer's own method, as ``add_message`` closes it.
+    """
+
+    def __init__(self, writer: Writer, chunk_size: int) -> None:
+        self._statistics = writer._Writer__statistics  # type: ignore[attr-defined]
+        self._chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        self._finalize_chunk = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
+        self._chunk_size = chunk_size
+
+    def __call__(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
+        stats, chunk = self._statistics, self._chunk
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer = chunk.record_writer._buffer
+        offset = buffer.tell()
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id, [])
+        index.records.append((log_time, offset))
+        chunk.num_messages += 1
+        buffer.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS_SIZE + len(data),
+                                        channel_id, 0, log_time, publish_time))
+        buffer.write(data)
+        if offset + _MESSAGE_HEAD.size + len(data) > self._chunk_size:
+            self._finalize_chunk()
+
 
 class McapStorageWriter:
     """Writes one MCAP file of a rosbag2 bag (see the module docstring for the layout).
@@ -176,6 +225,7 @@ class McapStorageWriter:
                                f"{_CHUNK_INDEXES_ATTRIBUTE} list to replace")
         self._chunk_indexes = _PackedChunkIndexes()
         setattr(self._writer, _CHUNK_INDEXES_ATTRIBUTE, self._chunk_indexes)
+        self._add_message = _MessageAppender(self._writer, chunk_size)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
@@ -246,7 +296,7 @@ class McapStorageWriter:
             raise BagError(f"topic {topic} was not added to the bag") from None
         self._check_open()
         try:
-            self._writer.add_message(channel_id, log_time_ns, data, publish_time_ns)
+            self._add_message(channel_id, log_time_ns, data, publish_time_ns)
         except OSError as exc:
             raise self._failure(exc) from None
 
