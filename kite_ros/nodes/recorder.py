@@ -14,8 +14,9 @@
 - Log time: the receive time (the middleware's; the node clock with ``use_sim_time``); publish
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
-  executor calls): the executor rebuilds its wait set per message, which costs far more than
-  writing one.
+  executor calls), then every other one: the executor rebuilds its wait set per wake-up, which
+  costs far more than writing a message. With ``wake_pause_s`` it then sleeps, so that the
+  next wake-up finds more (``kite-scenario``'s recorder process, which may lag).
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - Acknowledgements: every :data:`ACK_EVERY` ``/clock`` messages written it publishes the newest
   on ``~/recorded`` (the same bytes), which a lockstep simulator with ``lockstep_recorder`` waits
@@ -98,6 +99,9 @@ PARAMETERS: dict[str, Param] = {
     "take_batch": Param(
         1000, "most messages taken from one subscription per wake-up (1: one per executor "
         "iteration, rclpy's way)", "messages", (1, 100000), read_only=True),
+    "wake_pause_s": Param(
+        0.0, "sleep after each wake-up, so that messages gather and one wait serves many (a "
+        "recorder that may lag: kite-scenario's; 0: none)", "s", (0.0, 0.1), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -126,6 +130,7 @@ class RecorderConfig:
     discovery_period_s: float
     queue_depth: int
     take_batch: int
+    wake_pause_s: float
 
 
 def default_output() -> Path:
@@ -154,6 +159,7 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
         discovery_period_s=float(values["discovery_period_s"]),
         queue_depth=int(values["queue_depth"]),
         take_batch=int(values["take_batch"]),
+        wake_pause_s=float(values["wake_pause_s"]),
     )
 
 
@@ -253,7 +259,7 @@ class RecorderNode(KiteNode):
             return
         qos = subscription_qos(offered.profiles, self.config.queue_depth)
         self._recorded[topic] = subscription = self.create_subscription(
-            msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
+            msg_type, topic, functools.partial(self._on_wake, topic), qos, raw=True
         )
         if self._bus is not None and self._bus.tap(
                 subscription, functools.partial(self._on_bus_message, topic)):
@@ -297,44 +303,63 @@ class RecorderNode(KiteNode):
         self._subscriptions.append(subscription)
         self._wake_executor()
 
+    def _on_wake(self, topic: str, data: bytes, info: MessageInfo) -> None:
+        """The executor's callback: record what waits (:meth:`_on_message`), then pause."""
+        self._on_message(topic, data, info)
+        if self.config.wake_pause_s:
+            time.sleep(self.config.wake_pause_s)
+
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
-        """Record the message the executor took, then what else waits on the subscription.
+        """Record the message taken, what else waits on its subscription, then on the others.
+
+        One wake-up (a wait-set walk in Python) serves them all; the executor's takes then find
+        the others empty and call nothing.
 
         In-process (``kite-suite``), what the bus's publishers sent is recorded from the bus
         (:meth:`_on_bus_message`) and skipped here, where DDS delivers it too when an outside
         reader has the publisher on DDS.
         """
-        bag = self.bag
-        if bag is None:
+        if self.bag is None:
             return
         sim_clock = self.get_clock() if self.get_parameter("use_sim_time").value else None
+        try:
+            self._take(topic, data, info, sim_clock)
+            for other, subscription in list(self._recorded.items()):
+                if subscription is None or other == topic or other in self._parked:
+                    continue
+                with subscription.handle:
+                    message = subscription.handle.take_message(subscription.msg_type, True)
+                if message is not None:
+                    self._take(other, message[0], message[1], sim_clock)
+        except InvalidHandle:
+            pass  # a subscription went (shutdown) between two takes
+        except BagError as error:
+            self._stop_on(error)
+        self._acknowledge()
+
+    def _take(self, topic: str, data: bytes, info: MessageInfo, sim_clock: Clock | None) -> None:
+        """Record ``data`` and what else waits on ``topic``'s subscription (``take_batch``)."""
         subscription = self._recorded.get(topic)
         handle = subscription.handle if subscription is not None else None
         msg_type = subscription.msg_type if subscription is not None else None
         bus = self._bus if topic in self._tapped else None
         taken = 0
-        try:
-            while True:
-                gid = info.get("publisher_gid")
-                if bus is None or gid is None or not bus.from_bus(self, topic, bytes(gid["data"])):
-                    if sim_clock is not None:
-                        log_ns = sim_clock.now().nanoseconds
-                    else:
-                        log_ns = info["received_timestamp"] or time.time_ns()
-                    self._write(topic, data, log_ns, info["source_timestamp"])
-                taken += 1
-                if handle is None or taken >= self.config.take_batch:
-                    break
-                with handle:
-                    message = handle.take_message(msg_type, True)
-                if message is None:
-                    break
-                data, info = message
-        except InvalidHandle:
-            pass  # the subscription went (shutdown) between two takes
-        except BagError as error:
-            self._stop_on(error)
-        self._acknowledge()
+        while True:
+            gid = info.get("publisher_gid")
+            if bus is None or gid is None or not bus.from_bus(self, topic, bytes(gid["data"])):
+                if sim_clock is not None:
+                    log_ns = sim_clock.now().nanoseconds
+                else:
+                    log_ns = info["received_timestamp"] or time.time_ns()
+                self._write(topic, data, log_ns, info["source_timestamp"])
+            taken += 1
+            if handle is None or taken >= self.config.take_batch:
+                return
+            with handle:
+                message = handle.take_message(msg_type, True)
+            if message is None:
+                return
+            data, info = message
 
     def _on_bus_message(self, topic: str, data: bytes, publish_ns: int) -> None:
         """Record a message an in-process node published (its CDR bytes, from the bus)."""
