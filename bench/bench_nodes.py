@@ -373,10 +373,9 @@ def top_frames(path: Path, n: int = 8) -> list[str]:
 
 
 def unknown_parameters(base: Path) -> tuple[str, ...]:
-    """The parameters this tree's scenario may set that the nodes of the tree at ``base`` lack."""
-    declared_in = {"lockstep_recorder": "simulator_tables.py", "wake_pause_s": "recorder.py"}
-    return tuple(name for name, file in declared_in.items()
-                 if f'"{name}"' not in (base / "kite_ros" / "nodes" / file).read_text())
+    """The simulator parameters this tree's scenario may set that the tree at ``base`` lacks."""
+    tables = (base / "kite_ros" / "nodes" / "simulator_tables.py").read_text()
+    return tuple(name for name in ("lockstep_recorder",) if f'"{name}"' not in tables)
 
 
 def baseline_tree(ref: str, root: Path) -> Path:

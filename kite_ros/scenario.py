@@ -137,10 +137,6 @@ while the simulator holds (measured on 2 loaded cores), against ~100 % while the
 
 RECORDER_ACKS = "/recorder/recorded"
 """The recorder's acknowledgements (its ``~/recorded``), which a lockstep simulator waits for."""
-RECORDER_WAKE_PAUSE_S = 0.001
-"""The recorder process's ``wake_pause_s`` when the simulator waits for it (it may lag, by at
-most ``lockstep.RECORDER_LAG`` ticks): messages gather while it sleeps, and one wake-up, a walk
-over its 17 subscriptions in Python, serves several ticks' worth."""
 
 STALL_TIMEOUT_S = 20.0
 """Wall seconds without a new ``/clock`` tick after which the run is declared stalled."""
@@ -192,7 +188,7 @@ def node_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         "recorder": NodeSpec(
             "recorder", "kite-recorder",
             params={"output": str(bag), "topics": list(config.topics),
-                    "discovery_period_s": 0.05, **_recorder_pause(config)}),
+                    "discovery_period_s": 0.05}),
         "simulator": NodeSpec(
             "simulator", "kite-simulator", params_files=(scenario_file,),
             params={"clock_mode": "sim", "lockstep": True, "publish_rate_hz": RATE_HZ,
@@ -269,7 +265,7 @@ def fleet_specs(config: ScenarioConfig, bag: Path) -> dict[str, NodeSpec]:
         "recorder": NodeSpec(
             "recorder", "kite-recorder",
             params={"output": str(bag), "topics": fleet_topics(config),
-                    "discovery_period_s": 0.05, **_recorder_pause(config)}),
+                    "discovery_period_s": 0.05}),
         "fleet_simulator": NodeSpec(
             "fleet_simulator", "kite-fleet-simulator",
             params={**simulator, **wind, "kites": config.kites,
@@ -318,11 +314,6 @@ def _recorder_acks(config: ScenarioConfig) -> dict[str, Any]:
     if config.composed or "/clock" not in config.topics:
         return {}
     return {"lockstep_recorder": RECORDER_ACKS}
-
-
-def _recorder_pause(config: ScenarioConfig) -> dict[str, Any]:
-    """The recorder's ``wake_pause_s`` where the simulator waits for it (:func:`_recorder_acks`)."""
-    return {"wake_pause_s": RECORDER_WAKE_PAUSE_S} if _recorder_acks(config) else {}
 
 
 def _law_settings(config: ScenarioConfig) -> dict[str, Any]:

@@ -15,8 +15,7 @@
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
   executor calls), then every other one: the executor rebuilds its wait set per wake-up, which
-  costs far more than writing a message. With ``wake_pause_s`` it then sleeps, so that the
-  next wake-up finds more (``kite-scenario``'s recorder process, which may lag).
+  costs far more than writing a message.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - Acknowledgements: every :data:`ACK_EVERY` ``/clock`` messages written it publishes the newest
   on ``~/recorded`` (the same bytes), which a lockstep simulator with ``lockstep_recorder`` waits
@@ -99,9 +98,6 @@ PARAMETERS: dict[str, Param] = {
     "take_batch": Param(
         1000, "most messages taken from one subscription per wake-up (1: one per executor "
         "iteration, rclpy's way)", "messages", (1, 100000), read_only=True),
-    "wake_pause_s": Param(
-        0.0, "sleep after each wake-up, so that messages gather and one wait serves many (a "
-        "recorder that may lag: kite-scenario's; 0: none)", "s", (0.0, 0.1), read_only=True),
 }
 
 TOPICS: dict[str, Topic] = {
@@ -130,7 +126,6 @@ class RecorderConfig:
     discovery_period_s: float
     queue_depth: int
     take_batch: int
-    wake_pause_s: float
 
 
 def default_output() -> Path:
@@ -159,7 +154,6 @@ def build_config(values: Mapping[str, Any]) -> RecorderConfig:
         discovery_period_s=float(values["discovery_period_s"]),
         queue_depth=int(values["queue_depth"]),
         take_batch=int(values["take_batch"]),
-        wake_pause_s=float(values["wake_pause_s"]),
     )
 
 
@@ -259,7 +253,7 @@ class RecorderNode(KiteNode):
             return
         qos = subscription_qos(offered.profiles, self.config.queue_depth)
         self._recorded[topic] = subscription = self.create_subscription(
-            msg_type, topic, functools.partial(self._on_wake, topic), qos, raw=True
+            msg_type, topic, functools.partial(self._on_message, topic), qos, raw=True
         )
         if self._bus is not None and self._bus.tap(
                 subscription, functools.partial(self._on_bus_message, topic)):
@@ -302,12 +296,6 @@ class RecorderNode(KiteNode):
         subscription = self._parked.pop(topic)
         self._subscriptions.append(subscription)
         self._wake_executor()
-
-    def _on_wake(self, topic: str, data: bytes, info: MessageInfo) -> None:
-        """The executor's callback: record what waits (:meth:`_on_message`), then pause."""
-        self._on_message(topic, data, info)
-        if self.config.wake_pause_s:
-            time.sleep(self.config.wake_pause_s)
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
         """Record the message taken, what else waits on its subscription, then on the others.
