@@ -14,8 +14,8 @@
 - Log time: the receive time (the middleware's; the node clock with ``use_sim_time``); publish
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
-  executor calls), then every other one: the executor rebuilds its wait set per wake-up, which
-  costs far more than writing a message.
+  executor calls), then every other one (``take_batch`` 1: neither, rclpy's way): the
+  executor rebuilds its wait set per wake-up, which costs far more than writing a message.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - Acknowledgements: every :data:`ACK_EVERY` ``/clock`` messages written it publishes the newest
   on ``~/recorded`` (the same bytes), which a lockstep simulator with ``lockstep_recorder`` waits
@@ -301,7 +301,7 @@ class RecorderNode(KiteNode):
         """Record the message taken, what else waits on its subscription, then on the others.
 
         One wake-up (a wait-set walk in Python) serves them all; the executor's takes then find
-        the others empty and call nothing.
+        the others empty and call nothing. With ``take_batch`` 1, only the one message.
 
         In-process (``kite-suite``), what the bus's publishers sent is recorded from the bus
         (:meth:`_on_bus_message`) and skipped here, where DDS delivers it too when an outside
@@ -312,7 +312,9 @@ class RecorderNode(KiteNode):
         sim_clock = self.get_clock() if self.get_parameter("use_sim_time").value else None
         try:
             self._take(topic, data, info, sim_clock)
-            for other, subscription in list(self._recorded.items()):
+            # take_batch 1 is rclpy's way: one message a wake-up.
+            others = list(self._recorded.items()) if self.config.take_batch > 1 else []
+            for other, subscription in others:
                 if subscription is None or other == topic or other in self._parked:
                     continue
                 with subscription.handle:
