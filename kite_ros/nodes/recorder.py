@@ -14,8 +14,8 @@
 - Log time: the receive time (the middleware's; the node clock with ``use_sim_time``); publish
   time: the publisher's ``source_timestamp``.
 - A wake-up drains its subscription (``take_batch`` at most, with ``take_message``, what the
-  executor calls): the executor rebuilds its wait set per message, which costs far more than
-  writing one.
+  executor calls), then every other one (``take_batch`` 1: neither, rclpy's way): the
+  executor rebuilds its wait set per wake-up, which costs far more than writing a message.
 - Graph scan and flush run on a steady clock, so they go on while ``/clock`` stands still.
 - Acknowledgements: every :data:`ACK_EVERY` ``/clock`` messages written it publishes the newest
   on ``~/recorded`` (the same bytes), which a lockstep simulator with ``lockstep_recorder`` waits
@@ -298,43 +298,58 @@ class RecorderNode(KiteNode):
         self._wake_executor()
 
     def _on_message(self, topic: str, data: bytes, info: MessageInfo) -> None:
-        """Record the message the executor took, then what else waits on the subscription.
+        """Record the message taken, what else waits on its subscription, then on the others.
+
+        One wake-up (a wait-set walk in Python) serves them all; the executor's takes then find
+        the others empty and call nothing. With ``take_batch`` 1, only the one message.
 
         In-process (``kite-suite``), what the bus's publishers sent is recorded from the bus
         (:meth:`_on_bus_message`) and skipped here, where DDS delivers it too when an outside
         reader has the publisher on DDS.
         """
-        bag = self.bag
-        if bag is None:
+        if self.bag is None:
             return
         sim_clock = self.get_clock() if self.get_parameter("use_sim_time").value else None
+        try:
+            self._take(topic, data, info, sim_clock)
+            # take_batch 1 is rclpy's way: one message a wake-up.
+            others = list(self._recorded.items()) if self.config.take_batch > 1 else []
+            for other, subscription in others:
+                if subscription is None or other == topic or other in self._parked:
+                    continue
+                with subscription.handle:
+                    message = subscription.handle.take_message(subscription.msg_type, True)
+                if message is not None:
+                    self._take(other, message[0], message[1], sim_clock)
+        except InvalidHandle:
+            pass  # a subscription went (shutdown) between two takes
+        except BagError as error:
+            self._stop_on(error)
+        self._acknowledge()
+
+    def _take(self, topic: str, data: bytes, info: MessageInfo, sim_clock: Clock | None) -> None:
+        """Record ``data`` and what else waits on ``topic``'s subscription (``take_batch``)."""
         subscription = self._recorded.get(topic)
         handle = subscription.handle if subscription is not None else None
         msg_type = subscription.msg_type if subscription is not None else None
         bus = self._bus if topic in self._tapped else None
         taken = 0
-        try:
-            while True:
-                gid = info.get("publisher_gid")
-                if bus is None or gid is None or not bus.from_bus(self, topic, bytes(gid["data"])):
-                    if sim_clock is not None:
-                        log_ns = sim_clock.now().nanoseconds
-                    else:
-                        log_ns = info["received_timestamp"] or time.time_ns()
-                    self._write(topic, data, log_ns, info["source_timestamp"])
-                taken += 1
-                if handle is None or taken >= self.config.take_batch:
-                    break
-                with handle:
-                    message = handle.take_message(msg_type, True)
-                if message is None:
-                    break
-                data, info = message
-        except InvalidHandle:
-            pass  # the subscription went (shutdown) between two takes
-        except BagError as error:
-            self._stop_on(error)
-        self._acknowledge()
+        while True:
+            gid = info.get("publisher_gid")
+            if bus is None or gid is None or not bus.from_bus(self, topic, bytes(gid["data"])):
+                if sim_clock is not None:
+                    log_ns = sim_clock.now().nanoseconds
+                else:
+                    log_ns = info["received_timestamp"] or time.time_ns()
+                self._write(topic, data, log_ns, info["source_timestamp"])
+            taken += 1
+            if handle is None or taken >= self.config.take_batch:
+                return
+            with handle:
+                message = handle.take_message(msg_type, True)
+            if message is None:
+                return
+            data, info = message
 
     def _on_bus_message(self, topic: str, data: bytes, publish_ns: int) -> None:
         """Record a message an in-process node published (its CDR bytes, from the bus)."""
