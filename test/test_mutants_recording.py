@@ -966,6 +966,23 @@ def test_the_writers_message_append_writes_the_bytes_mcaps_add_message_writes(tm
             assert len(list(reader.iter_messages())) == 54
 
 
+def test_a_writer_without_the_private_state_the_append_knows_falls_back_to_add_message(
+        tmp_path, monkeypatch):
+    from kite_ros.recording import storage_mcap
+
+    def missing(self, writer, chunk_size):
+        raise AttributeError("'Writer' object has no attribute '_Writer__chunk_builder'")
+
+    monkeypatch.setattr(storage_mcap._MessageAppender, "__init__", missing)
+    with BagWriter(tmp_path / "w", chunk_size=64) as writer:
+        assert writer._storage._add_message == writer._storage._writer.add_message
+        writer.add_topic("/a", "std_msgs/msg/Float64")
+        for k in range(10):
+            writer.write("/a", bytes([k]) * 20, k, k)
+    with BagReader(tmp_path / "w") as reader:
+        assert [m.data for m in reader.messages()] == [bytes([k]) * 20 for k in range(10)]
+
+
 def test_numpy_integer_times_are_written_as_ints_and_the_bag_closes(tmp_path):
     import numpy as np
 

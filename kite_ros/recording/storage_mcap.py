@@ -225,7 +225,11 @@ class McapStorageWriter:
                                f"{_CHUNK_INDEXES_ATTRIBUTE} list to replace")
         self._chunk_indexes = _PackedChunkIndexes()
         setattr(self._writer, _CHUNK_INDEXES_ATTRIBUTE, self._chunk_indexes)
-        self._add_message = _MessageAppender(self._writer, chunk_size)
+        self._add_message: Callable[[int, int, bytes, int], None]
+        try:
+            self._add_message = _MessageAppender(self._writer, chunk_size)
+        except AttributeError:  # another mcap's Writer: its own add_message, the same bytes
+            self._add_message = self._writer.add_message
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
