@@ -10,10 +10,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test bench mutate clean
 
+# The set-up also builds the default compiled kernels (make run's laws, the shipped ensembles':
+# kite_ros/prebuild.py), once, rather than at a user's first run; any other kernel is built
+# at its first use.
 $(STAMP): setup.py pyproject.toml package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/python -m kite_ros.prebuild
 	touch $(STAMP)
 
 run: $(STAMP)
