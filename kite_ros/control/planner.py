@@ -20,8 +20,8 @@ No ROS here.
   (u + 2ζ/ω_n·u̇ + ü/ω_n², clamped to the range). Each solve is warm-started on the previous
   plan shifted (or on the last iterate of a solve that failed); a failed solve keeps the
   previous plan unless its last iterate is within the constraints.
-- :class:`PumpingPlanner`: the law with :class:`PumpingPlannerParams`' defaults, which hold
-  the drop to 5.5 m/s by pumping the kite on the line (a causal law; issue 9).
+- :class:`PumpingPlanner`: the law with :class:`PumpingPlannerParams`' defaults, which held
+  the drop to 5.5 m/s by pumping the kite on the line from some starts (a causal law; issue 9).
 - The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
   (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
 """
@@ -145,7 +145,10 @@ class PlannerParams:
 
 @dataclass(frozen=True)
 class PumpingPlannerParams(PlannerParams):
-    """:class:`PlannerParams` with the defaults that hold the drop to 5.5 m/s (issue 9).
+    """:class:`PlannerParams` with the defaults that held the drop to 5.5 m/s (issue 9).
+
+    Held within 0.41 m with the ramp 2 s after the start, not with it at 20 s (0.53 m, the line
+    slack at 30.2 s): see the README's winch section.
 
     The plan ends on a 3 s cycle (a kite pumped by the winch: no rest point at 5.5 m/s holds Q
     on the start line, so a plan that ends at rest gives the altitude up); the cost mostly
