@@ -90,7 +90,9 @@ def test_replayed_wind_reproduces_the_recorded_bridle_angles(launch, probe):
                         ("simulator", {"sim_start_time_s": REPLAY_FROM_STAMP_S})):
         spec = specs[name]
         (params_file,) = spec.params_files
-        launch(name, params={**spec.params, **extra}, params_file=params_file)
+        # No recorder here: a simulator told to wait for its acknowledgements never starts.
+        params = {key: value for key, value in spec.params.items() if key != "lockstep_recorder"}
+        launch(name, params={**params, **extra}, params_file=params_file)
     assert probe.wait_for_publishers("/joint_states", 1, timeout=20)
     assert probe.wait_for_publishers("/bridle_angle_cmd/stamped", 1, timeout=20)
     launch("player", params={"bag": str(REFERENCE), "topics": ["/wind"], "rate": 3.0,
