@@ -22,11 +22,9 @@ import functools
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import yaml
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
 #: A short flight builds the same kernels as a long one: they depend on the law, the kite's
 #: aerodynamic model and whether r is a control, not on the flight's length (s).
 SHORT = 1.0
@@ -37,12 +35,13 @@ def steps() -> list[tuple[str, Callable[[], object]]]:
     from kite_ros.control import fly
     from kite_ros.ensemble import load_spec, run_task
     from kite_ros.model import KiteParams
+    from kite_ros.ros_env import config_dir
     from kite_ros.scenario import COMPARED_LAWS
 
     flights: list[tuple[str, Callable[[], object]]] = [
         (f"fly {law}", functools.partial(fly, KiteParams(), law, 7.0, SHORT))
         for law in COMPARED_LAWS]
-    for path in sorted(CONFIG.glob("ensemble_*.yaml")):
+    for path in sorted(config_dir().glob("ensemble_*.yaml")):
         raw = yaml.safe_load(path.read_text())
         spec = load_spec({**raw, "runs": 1, "duration": SHORT,
                           "settle_time": min(raw.get("settle_time", 0.0), SHORT / 2)})

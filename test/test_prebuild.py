@@ -5,13 +5,14 @@ from __future__ import annotations
 import yaml
 
 from kite_ros import prebuild
+from kite_ros.ros_env import config_dir
 from kite_ros.scenario import COMPARED_LAWS
 
 
 def test_the_prebuild_flies_make_runs_laws_and_every_shipped_ensemble_law():
     names = [name for name, _ in prebuild.steps()]
     expected = [f"fly {law}" for law in COMPARED_LAWS]
-    specs = sorted(prebuild.CONFIG.glob("ensemble_*.yaml"))
+    specs = sorted(config_dir().glob("ensemble_*.yaml"))
     assert specs  # the shipped specs are found
     for path in specs:
         expected += [f"{path.name} {law}" for law in yaml.safe_load(path.read_text())["laws"]]
