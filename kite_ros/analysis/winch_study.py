@@ -849,8 +849,10 @@ def winch_results(params: KiteParams, out: Any, progress: Any, quick: bool = Fal
     return WinchResults(files, env, gust_rows, pump_rows)
 
 
-#: What each actuator set of the large gusts is called in a table.
-ACTUATOR_NAMES = {"delta": "δ only", "delta_r": "δ + r", "delta_r_winch": "δ + r + winch (pid)",
+#: What each actuator set of the envelope is called in a table.
+ENVELOPE_NAMES = {"delta": "δ only", "delta_r": "δ + r", "delta_r_winch": "δ + r + winch"}
+#: What each actuator set of the large gusts (each a law) is called in a table.
+ACTUATOR_NAMES = {**ENVELOPE_NAMES, "delta_r_winch": "δ + r + winch (pid)",
                   "planner": "δ + r + winch (PumpingPlanner, small generator)"}
 
 
@@ -864,7 +866,7 @@ def winch_table_rows(result: WinchResults, planner_flown: bool) -> list[dict[str
     """
     rows: list[dict[str, Any]] = []
     winds = sorted({r["wind_m_s"] for r in result.envelope})
-    for key in ("delta", "delta_r", "delta_r_winch"):
+    for key, name in ENVELOPE_NAMES.items():
         held = sorted({r["wind_m_s"] for r in result.envelope if r[key]})
         value = (f"{len(held)} of {len(winds)} winds, {held[0]:g}–{held[-1]:g} m/s" if held
                  else f"none of {len(winds)} winds")
@@ -874,8 +876,7 @@ def winch_table_rows(result: WinchResults, planner_flown: bool) -> list[dict[str
             verdict = "met" if held and held == above else "not met"
         else:
             target, verdict = "", "shown beside"
-        rows.append({"scenario": "7 winch: envelope", "case": "",
-                     "law": {"delta_r_winch": "δ + r + winch"}.get(key, ACTUATOR_NAMES[key]),
+        rows.append({"scenario": "7 winch: envelope", "case": "", "law": name,
                      "metric": "winds with an altitude held in steady flight", "value": value,
                      "target": target, "verdict": verdict})
     for row in result.gusts:
