@@ -13,6 +13,7 @@ behave as documented.
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import shutil
 import subprocess
@@ -33,8 +34,9 @@ from kite_ros.compiled import (
     numba_available,
     param_table,
 )
+from kite_ros.control import batch
 from kite_ros.control.batch import _physics_numpy, _servo_row, batch_kite
-from kite_ros.ensemble import load_spec, run_task
+from kite_ros.ensemble import load_spec, run_task, runs
 from kite_ros.model import KiteParams
 
 pytestmark = pytest.mark.skipif(simd.c_compiler() is None, reason="no C compiler")
@@ -94,6 +96,50 @@ def test_simd_closed_loop_rows_equal_numpy_and_numba(law, r_range, monkeypatch):
             _assert_rows_agree(rows[name, "simd"], rows[name, "numba"], 1e-12)
     assert any(row["ground"] or row["zenith"] for row in rows["rough", "simd"])
     assert any(row["success"] for row in rows["rough", "simd"])
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal values of one type, NaN equal to NaN: bit for bit, as rows go."""
+    return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a)
+                                              and isinstance(b, float) and math.isnan(b)))
+
+
+@pytest.mark.parametrize("law", ["pid", "lqr"])
+@pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
+def test_control_instants_in_c_are_the_loop_bit_for_bit(law, r_range, monkeypatch):
+    """fly_batch's instants in one C loop (simd.Periods) give the Python loop's rows exactly.
+
+    The tables start empty (a process's first task), so that C hands instants back both for
+    rows to build and for the envelope guard's pull-back; some flights freeze, some runs'
+    laws cannot be reset (rough winds).
+    """
+    monkeypatch.setenv("KITE_ROS_KERNEL", "simd")
+    monkeypatch.setattr(batch, "_TABLE_CACHE", {})
+    stops: list[tuple[int, int]] = []
+    run = simd.Periods.run
+
+    def counted(self, k0, k1, resume):
+        k, why = run(self, k0, k1, resume)
+        stops.append((k - k0, why))
+        return k, why
+
+    monkeypatch.setattr(simd.Periods, "run", counted)
+    fly_batch = runs.fly_batch
+    smoke = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range, "laws": [law]})
+    for spec in (smoke, _rough_spec(law, r_range)):
+        fused = run_task(spec, law, list(range(spec.runs)))
+        monkeypatch.setattr(runs, "fly_batch", functools.partial(fly_batch, fused=False))
+        loop = run_task(spec, law, list(range(spec.runs)))
+        monkeypatch.setattr(runs, "fly_batch", fly_batch)
+        assert len(fused) == len(loop)
+        for a, b in zip(fused, loop):
+            assert a.keys() == b.keys()
+            assert all(_same(a[key], b[key]) for key in b), (a, b)
+        assert any(row["ground"] or row["zenith"] for row in loop) or spec is smoke
+    whys = {why for _, why in stops}
+    assert {0, 1, 2} <= whys  # flown to the end, handed back for rows and for the guard
+    in_python = sum(1 for _, why in stops if why == 1)
+    assert sum(flown for flown, _ in stops) > in_python  # most instants flown in C
 
 
 def test_the_kernel_runs_in_vector_lanes():

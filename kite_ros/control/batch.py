@@ -40,6 +40,7 @@ from kite_ros.compiled import (
     compiles,
     guard_crossings,
     kernel_choice,
+    law_constants,
     law_kernel,
     numba_available,
     param_table,
@@ -457,12 +458,20 @@ class _BatchLaw:
             out["valid"] = valid
         for name in self.STATE:
             setattr(self, name, out[name])
+        delta, r = self.pull_back(out, m.wind)
+        return delta, r, out["delta_saturated"], out["r_saturated"], out["valid"]
+
+    def pull_back(self, out: dict[str, Any], wind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The commands (δ rad, r m) of the outputs ``out``, those it capped pulled back.
+
+        ``GainSchedule.pull_back`` at the measured ``wind`` (m/s), by :attr:`crossings`.
+        """
         delta, r = out["delta"], out["r"]
         if out["capped"].any():
-            delta, r, _ = self.law.schedule.pull_back(out["capped"], m.wind, out["top"],
+            delta, r, _ = self.law.schedule.pull_back(out["capped"], wind, out["top"],
                                                       out["delta_ref"], out["r_ref"], delta,
                                                       r, self.crossings)
-        return delta, r, out["delta_saturated"], out["r_saturated"], out["valid"]
+        return delta, r
 
     def _compiled(self, m: BatchMeasurement, state: dict[str, Any]) -> dict[str, Any]:
         """:meth:`update`'s outputs and state from the compiled kernel (:attr:`kernel`)."""
@@ -688,8 +697,8 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
               setpoint: float, x0: np.ndarray, delta0: float, wind_mid: np.ndarray,
               wind_control: np.ndarray, t_final: float, rate_hz: float = 20.0,
               wind_noise: np.ndarray | None = None, lag: np.ndarray | None = None,
-              dt: float = 0.01, settle: float = 0.0, kernel: str | None = None
-              ) -> BatchMetrics:
+              dt: float = 0.01, settle: float = 0.0, kernel: str | None = None,
+              fused: bool = True) -> BatchMetrics:
     """Fly N kites ``plant`` under ``law`` (``"pid"`` or ``"lqr"``, designed on ``params``).
 
     The flights are those of :func:`kite_ros.control.fly.fly_on` with ``x0`` (4, N), δ
@@ -706,7 +715,11 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     the laws' update runs compiled too, on the same kernel (:func:`kite_ros.compiled.law_kernel`:
     the schedule's interpolation, the formulas, the envelope guard's test), and the guard's
     root-finding is numba's (:func:`kite_ros.compiled.guard_crossings`) where numba imports,
-    else the scalar laws' ``brentq``; the lookup's indices stay on numpy. Returns
+    else the scalar laws' ``brentq``. With simd and ``fused`` the control instants run in one
+    C loop too (:class:`kite_ros.simd.Periods`: the readings, the lookup's indices, the law,
+    the selects and the physics), which hands an instant back only for the guard's pull-back
+    or for table rows to build; ``fused=False`` runs the loop here, one call of each kernel an
+    instant (the same floats: ``test_simd`` checks it bit for bit). Returns
     :class:`BatchMetrics`.
     """
     scalar_law, batch_law = BATCH_LAWS[law]
@@ -755,11 +768,12 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
     history_flat = history.reshape(-1)
 
     def true_reading(k: int, noise_row: int, into: np.ndarray) -> np.ndarray:
-        np.add(wind_control[k], noise[noise_row], out=into[0])
-        into[1:5] = state[_S["gamma"]:_S["theta_rate"] + 1]
-        into[5], into[6] = state[_S["delta"]], state[_S["r"]]
-        np.multiply(plant.l, np.sin(state[_S["gamma"]]), out=into[7])
-        into[8], into[9] = state[_S["delta_rate"]], state[_S["r_rate"]]
+        # The wind and the altitude of Q; the other fields are the state's rows of their name
+        # (simd.periods_source reads them so too).
+        np.add(wind_control[k], noise[noise_row], out=into[_READ["wind"]])
+        np.multiply(plant.l, np.sin(state[_S["gamma"]]), out=into[_READ["altitude_q"]])
+        for field, row in _READ_ROWS:
+            into[field] = state[row]
         return into
 
     def reading(k: int) -> BatchMeasurement:
@@ -771,25 +785,41 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
         return BatchMeasurement(*chosen)
 
     first = math.ceil(settle / dt - 1e-9)
-    law_errors = np.zeros(n, dtype=int)
-    failing = np.zeros(n, dtype=bool)
+    law_errors = np.zeros(n, dtype=np.int64)
+    failing = np.zeros(n)  # 1.0 where the law did not answer at the last instant
+
+    def instant(k: int) -> None:
+        """Control instant k: the law's update on the reading, then the period's physics."""
+        begin = k * steps_per_period
+        delta, r, d_sat, r_sat, valid = controller.update(reading(k))
+        alive = metrics[_M["alive"]] > 0.0
+        answered = valid & alive
+        law_errors[:] += alive & ~valid & (failing == 0.0)
+        failing[:] = ~valid
+        for row, value in (("motor_command", delta), ("reel_command", r)):
+            state[_S[row]] = np.where(answered, value, state[_S[row]])
+        metrics[_M["saturated"]] = np.where(answered, d_sat | r_sat, metrics[_M["saturated"]])
+        physics(state, metrics, wind_by_kite, begin, min(begin + steps_per_period, steps + 1),
+                steps, first, float(setpoint), float(dt), motor, reel)
+
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         first_reading = true_reading(0, 0, np.empty((fields_count, n)))
         controller.reset(BatchMeasurement(*first_reading))
         tables = controller.tables
         assert tables is not None
-        for begin in range(0, steps + 1, steps_per_period):
-            delta, r, d_sat, r_sat, valid = controller.update(reading(begin // steps_per_period))
-            alive = metrics[_M["alive"]] > 0.0
-            answered = valid & alive
-            law_errors += alive & ~valid & ~failing
-            failing = ~valid
-            for row, value in (("motor_command", delta), ("reel_command", r)):
-                state[_S[row]] = np.where(answered, value, state[_S[row]])
-            metrics[_M["saturated"]] = np.where(answered, d_sat | r_sat,
-                                                metrics[_M["saturated"]])
-            physics(state, metrics, wind_by_kite, begin, min(begin + steps_per_period, steps + 1),
-                    steps, first, float(setpoint), float(dt), motor, reel)
+        in_c = None
+        if fused and choice == "simd" and controller.kernel is not None:
+            in_c = _CPeriods(controller, plant, state, metrics, wind_by_kite, wind_control,
+                             noise, lags, history, first_reading, law_errors, failing,
+                             (steps, steps_per_period, first, float(setpoint), float(dt)),
+                             motor, reel)
+        k = 0
+        while k < controls:
+            if in_c is None:
+                instant(k)
+                k += 1
+            else:
+                k = in_c.fly(k, controls, instant)
     m = dict(zip(METRIC_ROWS, metrics))
     none = m["settled"] == 0
     return BatchMetrics(peak_error=np.where(none, np.nan, m["peak"]),
@@ -805,6 +835,89 @@ def fly_batch(plant: BatchKite, params: KiteParams, law: str, limits: ActuatorLi
 
 _S = {name: k for k, name in enumerate(STATE_ROWS)}
 _M = {name: k for k, name in enumerate(METRIC_ROWS)}
+_READ = {name: k for k, name in enumerate(BatchMeasurement._fields)}
+#: The reading's fields that are copies of the state's rows of the same name: all but the
+#: wind (the anemometer's, not the simulator's ``wind`` row) and the altitude of Q.
+STATE_READINGS = tuple(name for name in BatchMeasurement._fields
+                       if name in _S and name != "wind")
+_READ_ROWS = tuple((_READ[name], _S[name]) for name in STATE_READINGS)
+
+
+class _CPeriods:
+    """``fly_batch``'s control instants in C (:class:`kite_ros.simd.Periods`), on its arrays.
+
+    :meth:`fly` runs instants in C until one needs Python: the envelope guard's pull-back
+    (:meth:`_BatchLaw.pull_back`, then C resumes the instant), or a lookup that builds or
+    copies table rows, for which ``fly_batch``'s own ``instant`` runs it. The law's state lives
+    in :attr:`law_state` while C flies, in the law's attributes while Python does.
+    """
+
+    def __init__(self, law: _BatchLaw, plant: BatchKite, state: np.ndarray,
+                 metrics: np.ndarray, winds: np.ndarray, wind_control: np.ndarray,
+                 noise: np.ndarray, lags: np.ndarray, history: np.ndarray,
+                 first_reading: np.ndarray, law_errors: np.ndarray, failing: np.ndarray,
+                 sizes: tuple[int, int, int, float, float], motor: MotorParams,
+                 reel: ReelParams | None) -> None:
+        from kite_ros import simd
+
+        tables = law.tables
+        assert tables is not None
+        self.law, self.tables = law, tables
+        n, groups = state.shape[1], len(tables.groups)
+        self.outputs = (*law.OUTPUTS, *law.STATE)
+        self.x = np.zeros((len(LAW_INPUTS) + len(law.STATE), n))
+        self.y = np.zeros((len(self.outputs), n))
+        self.law_state = np.array([getattr(law, name) for name in law.STATE], dtype=float)
+        #: Each group's table: its first and last rows, whether it may grow up and down.
+        self.edges = np.zeros((4, groups), dtype=np.int64)
+        steps, steps_per_period, first, setpoint, dt = sizes
+        count = {"n": n, "size": history.shape[0], "steps": steps, "spp": steps_per_period,
+                 "first": first, "grid": WIND_GRID.size, "groups": groups,
+                 "stride": winds.shape[1], "setpoint": setpoint, "dt": dt}
+        asked_down, asked_up = tables._asked
+        arrays = {
+            "P": param_table(plant, n), "S": state, "M": metrics, "winds": winds,
+            "motor": _servo_row(motor), "reel": _servo_row(reel or motor),
+            "wind_control": np.ascontiguousarray(wind_control, dtype=float),
+            "noise": np.ascontiguousarray(noise, dtype=float), "history": history,
+            "first_reading": first_reading, "failed": tables.failed.astype(float),
+            "wind_grid": np.ascontiguousarray(WIND_GRID), "K": law_constants(law),
+            "X": self.x, "Y": self.y, "law_state": self.law_state, "failing": failing,
+            "lags": np.ascontiguousarray(lags, dtype=np.int64), "group": tables.group,
+            "rows_first": tables._first, "rows_last": tables._last,
+            "asked_down": asked_down, "asked_up": asked_up,
+            "table_first": self.edges[0], "table_last": self.edges[1],
+            "open_up": self.edges[2], "open_down": self.edges[3],
+            "low": np.zeros(groups, dtype=np.int64), "high": np.zeros(groups, dtype=np.int64),
+            "below": np.zeros(n, dtype=np.int64), "above": np.zeros(n, dtype=np.int64),
+            "law_errors": law_errors, "R": self._rows()}
+        self.periods = simd.Periods(law, count, arrays, simd.physics_function(
+            plant.aero, reel is not None), simd.law_function(law))
+
+    def _rows(self) -> np.ndarray:
+        rows = self.tables._rows
+        return rows if rows.shape[0] else np.zeros((1, self.law.columns))
+
+    def fly(self, k: int, controls: int, instant: Callable[[int], None]) -> int:
+        """Fly from instant ``k`` on; returns the next instant to fly (``controls``: done)."""
+        self.periods.point("R", self._rows())
+        for g, (table, _) in enumerate(self.tables.groups):
+            self.edges[:, g] = (table.first, table.last, table._open[1], table._open[-1])
+        k, why = self.periods.run(k, controls, False)
+        while why == 2:  # capped commands: the guard's pull-back, then the rest in C
+            out = dict(zip(self.outputs, self.y))
+            out["capped"] = out["capped"] != 0.0
+            delta, r = self.law.pull_back(out, self.x[_READ["wind"]])
+            self.y[self.outputs.index("delta")] = delta
+            self.y[self.outputs.index("r")] = r
+            k, why = self.periods.run(k, controls, True)
+        if why == 1:  # the lookup builds or copies rows: the instant on Python's loop
+            for j, name in enumerate(self.law.STATE):
+                setattr(self.law, name, self.law_state[j].copy())
+            instant(k)
+            self.law_state[:] = [getattr(self.law, name) for name in self.law.STATE]
+            k += 1
+        return k
 _Physics = Callable[[np.ndarray, np.ndarray, np.ndarray, int, int, int, int, float, float,
                      MotorParams, "ReelParams | None"], None]
 
