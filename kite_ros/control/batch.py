@@ -848,8 +848,9 @@ class _CPeriods:
 
     :meth:`fly` runs instants in C until one needs Python: the envelope guard's pull-back
     (:meth:`_BatchLaw.pull_back`, then C resumes the instant), or a lookup that builds or
-    copies table rows, for which ``fly_batch``'s own ``instant`` runs it. The law's state lives
-    in :attr:`law_state` while C flies, in the law's attributes while Python does.
+    copies table rows (:meth:`_Tables.locate`, then C flies the instant again; where that is
+    not enough, ``fly_batch``'s own ``instant`` flies it). The law's state lives in
+    :attr:`law_state` while C flies, in the law's attributes while Python does.
     """
 
     def __init__(self, law: _BatchLaw, plant: BatchKite, state: np.ndarray,
@@ -893,6 +894,7 @@ class _CPeriods:
             "law_errors": law_errors, "R": self._rows()}
         self.periods = simd.Periods(law, count, arrays, simd.physics_function(
             plant.aero, reel is not None), simd.law_function(law))
+        self._looked_up = -1  # the last instant whose lookup Python did
 
     def _rows(self) -> np.ndarray:
         rows = self.tables._rows
@@ -911,7 +913,12 @@ class _CPeriods:
             self.y[self.outputs.index("delta")] = delta
             self.y[self.outputs.index("r")] = r
             k, why = self.periods.run(k, controls, True)
-        if why == 1:  # the lookup builds or copies rows: the instant on Python's loop
+        if why == 1 and k != self._looked_up:
+            # The lookup builds or copies rows: Python's (``locate`` on the wind read, which
+            # C left in X), then C flies the instant from its reading again.
+            self.tables.locate(self.x[_READ["wind"]].copy(), self.law.columns)
+            self._looked_up = k
+        elif why == 1:  # still not flyable in C (a group with no rows): Python's loop
             for j, name in enumerate(self.law.STATE):
                 setattr(self.law, name, self.law_state[j].copy())
             instant(k)
