@@ -433,17 +433,18 @@ class Turbulence(WindProfile):
         """Standard deviation of the synthesised u over one period, m/s (≤ intensity)."""
         return float(np.sqrt(0.5 * np.sum(self._amplitudes**2)))
 
-    def on_grid(self, step: float, samples: int) -> NDArray[np.float64]:
-        """W0 (m/s) at t = 0, step, …, (samples − 1)·step: the same sum by one inverse FFT.
+    def on_grid(self, step: float, samples: int, start: float = 0.0) -> NDArray[np.float64]:
+        """W0 (m/s) at t = start + j·step (s), j < samples: the same sum by one inverse FFT.
 
-        For many samples (ensembles): O(n log n) instead of O(n · components); equal to
-        calling the profile to rounding. Fewer samples than a quarter of the period's take
-        the chirp z-transform of :func:`_chirp_sum`: two FFTs of about samples + components
-        points instead of one of the period. ``duration`` must be a whole number of ``step``s
+        A ``start`` turns each component's phase by ω_k·start. For many samples (ensembles):
+        O(n log n) instead of O(n · components); equal to calling the profile to rounding.
+        Fewer samples than a quarter of the period's take the chirp z-transform of
+        :func:`_chirp_sum`: two FFTs of about samples + components points instead of one of
+        the period. ``duration`` must be a whole number of ``step``s
         with every component below the grid's Nyquist frequency, else ``ValueError``.
         """
         size, count, chirped = self._grid(step, samples)
-        coefficients = self._coefficients()
+        coefficients = self._coefficients(start)
         if chirped:
             return self.mean + _chirp_sum(coefficients, size, samples)
         spectrum = np.zeros(size // 2 + 1, dtype=complex)
@@ -454,9 +455,9 @@ class Turbulence(WindProfile):
         return self.mean + gust[np.arange(samples) % size]
 
     @staticmethod
-    def on_grids(turbulences: Sequence[Turbulence], step: float, samples: int
-                 ) -> NDArray[np.float64]:
-        """Each turbulence's :meth:`on_grid` (``step`` s, ``samples``), one row each (m/s).
+    def on_grids(turbulences: Sequence[Turbulence], step: float, samples: int,
+                 start: float = 0.0) -> NDArray[np.float64]:
+        """Each turbulence's :meth:`on_grid` (``step`` s, ``samples``, ``start``), a row each (m/s).
 
         The same values; the chirp z-transforms of turbulences with the same period and
         components run as one FFT of their rows (numpy's per-row transforms: bit for bit
@@ -469,9 +470,9 @@ class Turbulence(WindProfile):
             if chirp:
                 chirped.setdefault((size, count), []).append(j)
             else:
-                out[j] = turbulence.on_grid(step, samples)
+                out[j] = turbulence.on_grid(step, samples, start)
         for (size, _), rows in chirped.items():
-            coefficients = np.array([turbulences[j]._coefficients() for j in rows])
+            coefficients = np.array([turbulences[j]._coefficients(start) for j in rows])
             sums = _chirp_sum(coefficients, size, samples)
             for j, row in zip(rows, sums):
                 out[j] = turbulences[j].mean + row
@@ -492,9 +493,15 @@ class Turbulence(WindProfile):
             raise ValueError(f"step {step:g} s is too long for f_max = {self.f_max:g} Hz")
         return size, count, 4 * (samples + count) < size
 
-    def _coefficients(self) -> NDArray[np.complex128]:
-        """a_k·e^{iφ_k}, the components' complex amplitudes (m/s) that the FFTs sum."""
-        return self._amplitudes * np.exp(1j * self._phases)
+    def _coefficients(self, start: float = 0.0) -> NDArray[np.complex128]:
+        """a_k·e^{i(φ_k + ω_k·start)}: the complex amplitudes (m/s) the FFTs sum from ``start``.
+
+        ``start`` (s) is reduced to one period first, as :meth:`_evaluate` reduces t.
+        """
+        if start == 0.0:
+            return self._amplitudes * np.exp(1j * self._phases)
+        shift = self._frequencies * math.fmod(start, self.duration)
+        return self._amplitudes * np.exp(1j * (self._phases + shift))
 
     def _evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         # Reduced to one period first: exact periodicity, and cos(ω t) keeps its precision at

@@ -321,6 +321,29 @@ def test_turbulence_on_grid_is_the_same_sum():
         turbulence.on_grid(1.5, 10)
 
 
+def test_turbulence_samples_are_the_sum_at_the_steps_middles_and_the_control_instants():
+    """Both grids (chirped, from a start), and the half steps' grid where a period is no
+    whole number of steps: the sum called at those times, to rounding."""
+    from kite_ros.ensemble.runs import turbulence_samples
+    from kite_ros.wind import Turbulence
+
+    dt, steps, every = 0.01, 6000, 5
+    for duration in (600.0, 600.005):  # the second only fits the half steps
+        turbulences = [Turbulence(mean=7.0, intensity=0.4, length_scale=150.0, seed=seed,
+                                  duration=duration, f_max=0.5) for seed in (3, 4)]
+        mids, controls = turbulence_samples(turbulences, dt, steps, every)
+        assert mids.shape == (2, steps) and controls.shape == (2, steps // every + 1)
+        for turbulence, mid, control in zip(turbulences, mids, controls):
+            assert np.max(np.abs(mid - turbulence((np.arange(steps) + 0.5) * dt))) < 1e-13
+            assert np.max(np.abs(control - turbulence(np.arange(steps // every + 1)
+                                                      * every * dt))) < 1e-13
+    turbulence = turbulences[0]
+    assert np.max(np.abs(turbulence.on_grid(0.005, 100, start=598.0)
+                         - turbulence(598.0 + np.arange(100) * 0.005))) < 1e-13
+    assert np.array_equal(turbulence.on_grid(0.005, 100, start=0.0),
+                          turbulence.on_grid(0.005, 100))
+
+
 def test_turbulences_on_grids_are_each_on_grid_bit_for_bit():
     from kite_ros.wind import Turbulence
 

@@ -303,12 +303,10 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
             wind_control[j] = run.wind.base(control)
         gusty = [(j, wind.turbulence) for j, wind in enumerate(winds, start=begin)
                  if wind.turbulence is not None]
-        # Sampled at every half step by FFT: the same sum as calling it, to 1e-14 m/s.
-        sampled = Turbulence.on_grids([t for _, t in gusty], 0.5 * dt, 2 * steps + 1)
-        for (j, turbulence), speed in zip(gusty, sampled):
-            # u = speed − mean, at the samples used only (the same floats).
-            wind_mid[j] += speed[1::2] - turbulence.mean
-            wind_control[j] += speed[::2 * every] - turbulence.mean
+        mids, controls = turbulence_samples([t for _, t in gusty], dt, steps, every)
+        for (j, turbulence), at_mid, at_control in zip(gusty, mids, controls):
+            wind_mid[j] += at_mid - turbulence.mean  # u = speed − mean
+            wind_control[j] += at_control - turbulence.mean
     for j, run in enumerate(runs):
         z = np.random.default_rng(int(run.values["noise_seed"])).standard_normal(control.size + 1)
         noise[j] = run.wind_noise * z
@@ -333,6 +331,25 @@ def _batch_rows(spec: EnsembleSpec, runs: list[Run], law: str, x0: np.ndarray,
             "law_errors": int(m.law_errors[j]), "duration": float(m.duration[j]),
             "success": False, "failure": frozen}))
     return rows
+
+
+def turbulence_samples(turbulences: Sequence[Turbulence], dt: float, steps: int, every: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Each turbulence's W0 (m/s) at the steps' middles and at the control instants.
+
+    Rows of ``steps`` samples at (i + ½)·``dt`` (s) and of steps // every + 1 at
+    k·``every``·``dt``. By FFT (:meth:`~kite_ros.wind.Turbulence.on_grids`), on those two
+    grids only: the same sum as calling it, to 1e-14 m/s. A period that is no whole number
+    of steps or of control periods takes every half step's grid instead (twice the samples,
+    most unused).
+    """
+    try:
+        mids = Turbulence.on_grids(turbulences, dt, steps, 0.5 * dt)
+        controls = Turbulence.on_grids(turbulences, every * dt, steps // every + 1)
+    except ValueError:
+        halves = Turbulence.on_grids(turbulences, 0.5 * dt, 2 * steps + 1)
+        mids, controls = halves[:, 1::2], halves[:, ::2 * every]
+    return mids, controls
 
 
 def run_task(spec: EnsembleSpec, law: str, indices: Sequence[int], batch: bool = True,
