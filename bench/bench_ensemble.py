@@ -8,9 +8,10 @@ Everything against a baseline measured in the same run: today's ``rk4_batch`` (o
 numpy path and on the compiled ones (``KITE_ROS_KERNEL=numpy|numba|simd``: numba's, one kite
 at a time, :mod:`kite_ros.compiled`; the same steps in C's vector lanes, :mod:`kite_ros.simd`),
 all in this run (compiled: the laws' update too, on the same kernel, and the envelope guard's
-root-finding in numba; the table lookup's indices on numpy). CPU seconds are counted beside the wall
-clock: on a machine shared with other jobs the kite-steps per CPU second of a worker say what
-it would do alone.
+root-finding in numba; on simd the whole loop of control instants runs in C, the lookup's
+indices and the selects too, but for the guard's pull-back and the tables' growth). CPU
+seconds are counted beside the wall clock: on a machine shared with other jobs the kite-steps
+per CPU second of a worker say what it would do alone.
 
 0. With ``--baseline-ref REV``: one ``--profile-size``-run ``pid`` task of this tree and of git
    revision REV (unpacked by ``git archive`` into a temporary folder and imported from it with
@@ -19,9 +20,10 @@ it would do alone.
    and each pair's ratio, so that a loaded machine moves both sides alike.
 1. Task size: ``run_task`` of the turbulence spec's ``pid`` in this process, for several task
    sizes, tables already built: the per-task overhead against the work; then where a task's
-   time goes (cProfile of one task): the law's updates, the physics steps, the winds' sampling,
-   each as a share and in CPU per kite-step, and the physics' own rate, the ceiling of a worker
-   whatever the rest costs (``--sizes``, ``--profile-size``).
+   time goes (cProfile of one task): the law's updates, the physics steps (on simd: the C loop
+   of control instants, law and physics in one), the winds' sampling, each as a share and in
+   CPU per kite-step, and the physics' own rate, the ceiling of a worker whatever the rest
+   costs (``--sizes``, ``--profile-size``).
 2. The LocalCluster (loopback, one thread a worker): each kernel with 1 and with
    2 workers, on the same ensemble (``--task-size`` runs a task, so that 2 workers share
    several tasks of each law), each measured after every worker flew its first 64 runs of
@@ -171,10 +173,11 @@ def _pairs(ref: str, kernels: tuple[str, ...], size: int, duration: float, pairs
         shutil.rmtree(tree, ignore_errors=True)
 
 
-#: Where a task's time goes: (label, functions whose cumulative time it is).
-_PARTS = (("law updates", ("update",)),
-          ("physics steps", ("_physics_numpy", "compiled")),
-          ("wind sampling (turbulence FFT)", ("on_grids",)))
+#: Where a task's time goes: (label, functions whose cumulative time it is, as ``file:name``).
+_PARTS = (("law updates", ("batch.py:update",)),
+          ("physics steps", ("batch.py:_physics_numpy", "batch.py:compiled")),
+          ("control instants in C (simd: readings, lookup, law and physics)", ("simd.py:run",)),
+          ("wind sampling (turbulence FFT)", ("wind.py:on_grids",)))
 
 
 def _breakdown(spec, size: int) -> str:
@@ -190,10 +193,12 @@ def _breakdown(spec, size: int) -> str:
     parts = []
     for label, names in _PARTS:
         spent = sum(ct for (path, _, name), (_, _, _, ct, _) in stats.items()
-                    if name in names and "kite_ros" in path)
+                    if f"{Path(path).name}:{name}" in names and "kite_ros" in path)
+        if spent == 0:
+            continue  # not on this kernel's path
         parts.append(f"{label} {spent / total:.0%} ({spent / steps * 1e6:.3f} us a kite-step"
                      + (f", alone {steps / spent / 1e6:.2f} M per CPU second)"
-                        if label == "physics steps" and spent > 0 else ")"))
+                        if label.startswith(("physics", "control")) else ")"))
     return ", ".join(parts) + f"; in all {total / steps * 1e6:.3f} us a kite-step (profiled)"
 
 
