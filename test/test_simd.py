@@ -4,7 +4,8 @@ The kernel is the numpy path's own steps (``period_flags``, ``sample_metrics``,
 ``physics_step`` of kite_ros.control.batch) traced into C and run in vector lanes. These tests
 check that whole closed-loop ensemble flights give the numpy path's rows to 1e-9 (as the numba
 kernel's, :data:`test_compiled.ROWS_TOL`: the envelope guard's brentq) and the numba kernel's
-to 1e-12, with flights that freeze among them; that physics steps equal the numpy path's to
+to 1e-12, with flights that freeze among them, and that the control instants in one C loop give
+the loop in Python's rows bit for bit; that physics steps equal the numpy path's to
 1e-12 where a kite freezes; that the lanes are vector lanes (libmvec's sines are called); that
 the generated C refuses what it cannot translate; and that the kernel's choice and errors
 behave as documented.
@@ -71,33 +72,6 @@ def _assert_rows_agree(got: list[dict], want: list[dict], tol: float) -> None:
                 assert a[key] == value, key
 
 
-@pytest.mark.parametrize("law", ["pid", "lqr"])
-@pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
-def test_simd_closed_loop_rows_equal_numpy_and_numba(law, r_range, monkeypatch):
-    """Gusts and turbulence, kite errors, noise, lag; limits reached and flights frozen.
-
-    Against the numpy path to :data:`ROWS_TOL` (its envelope guard is brentq's, to 1e-9),
-    against the numba kernel, whose guard is the same compiled one, to 1e-12.
-    """
-    smoke = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range})
-    rough = _rough_spec(law, r_range)
-    rows = {}
-    for kernel in ("numpy", "simd", "numba"):
-        if kernel == "numba" and not numba_available():
-            continue
-        monkeypatch.setenv("KITE_ROS_KERNEL", kernel)
-        for name, spec in (("smoke", smoke), ("rough", rough)):
-            if kernel != "numpy" or name == "smoke":
-                rows[name, kernel] = run_task(spec, law, list(range(spec.runs)))
-    _assert_rows_agree(rows["smoke", "simd"], rows["smoke", "numpy"], ROWS_TOL)
-    assert any(row["time_at_limits"] > 0 for row in rows["smoke", "numpy"])
-    if numba_available():
-        for name in ("smoke", "rough"):
-            _assert_rows_agree(rows[name, "simd"], rows[name, "numba"], 1e-12)
-    assert any(row["ground"] or row["zenith"] for row in rows["rough", "simd"])
-    assert any(row["success"] for row in rows["rough", "simd"])
-
-
 def _same(a: object, b: object) -> bool:
     """Equal values of one type, NaN equal to NaN: bit for bit, as rows go."""
     return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a)
@@ -106,15 +80,16 @@ def _same(a: object, b: object) -> bool:
 
 @pytest.mark.parametrize("law", ["pid", "lqr"])
 @pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
-def test_control_instants_in_c_are_the_loop_bit_for_bit(law, r_range, monkeypatch):
-    """fly_batch's instants in one C loop (simd.Periods) give the Python loop's rows exactly.
+def test_simd_closed_loop_rows_equal_numpy_and_numba(law, r_range, monkeypatch):
+    """Gusts and turbulence, kite errors, noise, lag; limits reached and flights frozen.
 
-    The tables start empty (a process's first task), so that C hands instants back both for
-    rows to build and for the envelope guard's pull-back; some flights freeze, some runs'
-    laws cannot be reset (rough winds).
+    Against the numpy path to :data:`ROWS_TOL` (its envelope guard is brentq's, to 1e-9),
+    against the numba kernel, whose guard is the same compiled one, to 1e-12. The control
+    instants in one C loop (simd.Periods, handing instants back for the guard's pull-back
+    and the tables' lookups) give the rows of the loop in Python bit for bit.
     """
-    monkeypatch.setenv("KITE_ROS_KERNEL", "simd")
-    monkeypatch.setattr(batch, "_TABLE_CACHE", {})
+    smoke = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range})
+    rough = _rough_spec(law, r_range)
     stops: list[tuple[int, int]] = []
     run = simd.Periods.run
 
@@ -124,22 +99,32 @@ def test_control_instants_in_c_are_the_loop_bit_for_bit(law, r_range, monkeypatc
         return k, why
 
     monkeypatch.setattr(simd.Periods, "run", counted)
-    fly_batch = runs.fly_batch
-    smoke = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range, "laws": [law]})
-    for spec in (smoke, _rough_spec(law, r_range)):
-        fused = run_task(spec, law, list(range(spec.runs)))
-        monkeypatch.setattr(runs, "fly_batch", functools.partial(fly_batch, fused=False))
-        loop = run_task(spec, law, list(range(spec.runs)))
-        monkeypatch.setattr(runs, "fly_batch", fly_batch)
-        assert len(fused) == len(loop)
-        for a, b in zip(fused, loop):
+    rows = {}
+    for kernel in ("numpy", "simd", "simd-loop", "numba"):
+        if kernel == "numba" and not numba_available():
+            continue
+        monkeypatch.setenv("KITE_ROS_KERNEL", kernel.split("-")[0])
+        if kernel == "simd-loop":
+            monkeypatch.setattr(runs, "fly_batch", functools.partial(batch.fly_batch,
+                                                                     fused=False))
+        for name, spec in (("smoke", smoke), ("rough", rough)):
+            if kernel != "numpy" or name == "smoke":
+                rows[name, kernel] = run_task(spec, law, list(range(spec.runs)))
+        monkeypatch.setattr(runs, "fly_batch", batch.fly_batch)
+    for name in ("smoke", "rough"):
+        for a, b in zip(rows[name, "simd"], rows[name, "simd-loop"], strict=True):
             assert a.keys() == b.keys()
             assert all(_same(a[key], b[key]) for key in b), (a, b)
-        assert any(row["ground"] or row["zenith"] for row in loop) or spec is smoke
-    whys = {why for _, why in stops}
-    assert {0, 1, 2} <= whys  # flown to the end, handed back for rows and for the guard
-    in_python = sum(1 for _, why in stops if why == 1)
-    assert sum(flown for flown, _ in stops) > in_python  # most instants flown in C
+    # Flown to the end, handed back for a lookup and for the guard; most instants in C.
+    assert {0, 1, 2} <= {why for _, why in stops}
+    assert sum(flown for flown, _ in stops) > sum(1 for _, why in stops if why == 1)
+    _assert_rows_agree(rows["smoke", "simd"], rows["smoke", "numpy"], ROWS_TOL)
+    assert any(row["time_at_limits"] > 0 for row in rows["smoke", "numpy"])
+    if numba_available():
+        for name in ("smoke", "rough"):
+            _assert_rows_agree(rows[name, "simd"], rows[name, "numba"], 1e-12)
+    assert any(row["ground"] or row["zenith"] for row in rows["rough", "simd"])
+    assert any(row["success"] for row in rows["rough", "simd"])
 
 
 def test_the_kernel_runs_in_vector_lanes():
