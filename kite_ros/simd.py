@@ -64,8 +64,8 @@ from kite_ros.compiled import (
     traced_namespace,
 )
 
-__all__ = ["Periods", "advance", "build_library", "c_compiler", "c_source", "law_function",
-           "law_source", "law_update", "periods_source", "physics_function", "simd_flags"]
+__all__ = ["Advance", "Periods", "advance", "build_library", "c_compiler", "c_source",
+           "law_function", "law_source", "law_update", "periods_source", "simd_flags"]
 
 #: The traced calls in C: libm's (vectorised by libmvec), and numpy's NaN-propagating min/max.
 _CALLS = {"np.sin": "sin", "np.cos": "cos", "np.arctan2": "atan2", "np.sqrt": "sqrt",
@@ -353,19 +353,19 @@ def _built(model_type: type, uses_reel: bool) -> ctypes.CDLL:
     return _library(c_source(SimpleNamespace(model_type=model_type), uses_reel))
 
 
-def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
-    """``advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel)`` in C.
+class Advance:
+    """The C ``advance`` of :func:`c_source` called on numpy arrays (:func:`advance` gives it).
 
-    The arrays as :func:`c_source` says, C-contiguous float64 (``winds``: one row a flight);
-    :class:`CompileError` where it cannot be had (no compiler, a model without closed forms).
+    :attr:`function` is the C function itself, which :class:`Periods` calls.
     """
-    if not compiles(model):
-        raise CompileError(f"the {aero_type(model).__name__} aerodynamic model is not compiled")
-    run = _built(aero_type(model), uses_reel).advance
 
-    def call(P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int, i1: int,
-             steps: int, first: int, setpoint: float, dt: float, motor: np.ndarray,
-             reel: np.ndarray) -> None:
+    def __init__(self, function: Any) -> None:
+        self.function = function
+
+    def __call__(self, P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int,
+                 i1: int, steps: int, first: int, setpoint: float, dt: float,
+                 motor: np.ndarray, reel: np.ndarray) -> None:
+        """Physics steps ``i0`` to ``i1`` (excluded) on the arrays, checked first."""
         n = S.shape[1]
         for array, rows in ((P, P.shape[0]), (S, len(STATE_ROWS)), (M, len(METRIC_ROWS))):
             if (array.dtype != np.float64 or not array.flags.c_contiguous
@@ -374,11 +374,20 @@ def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
         if (winds.dtype != np.float64 or not winds.flags.c_contiguous
                 or winds.shape[0] != n or i1 > winds.shape[1] + 1):
             raise ValueError("advance needs C-contiguous float64 winds, one row a flight")
-        run(n, P.ctypes.data, S.ctypes.data, M.ctypes.data, winds.ctypes.data,
-            winds.shape[1], i0, i1, steps, first, setpoint, dt, motor.ctypes.data,
-            reel.ctypes.data)
+        self.function(n, P.ctypes.data, S.ctypes.data, M.ctypes.data, winds.ctypes.data,
+                      winds.shape[1], i0, i1, steps, first, setpoint, dt, motor.ctypes.data,
+                      reel.ctypes.data)
 
-    return call
+
+def advance(model: Any, uses_reel: bool) -> Advance:
+    """``advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel)`` in C.
+
+    The arrays as :func:`c_source` says, C-contiguous float64 (``winds``: one row a flight);
+    :class:`CompileError` where it cannot be had (no compiler, a model without closed forms).
+    """
+    if not compiles(model):
+        raise CompileError(f"the {aero_type(model).__name__} aerodynamic model is not compiled")
+    return Advance(_built(aero_type(model), uses_reel).advance)
 
 
 # fly_batch's control instants k0..k1 (kite_ros.control.batch): at each, the reading into the
@@ -578,7 +587,7 @@ class Periods:
 
     ``arrays`` name the ``Flight`` fields' arrays (C-contiguous float64, int64 where C has
     ``long``), ``sizes`` its integers and floats; ``advance`` and ``update`` the kernels' C
-    functions (:func:`physics_function`, :func:`law_function`). The arrays are kept here (C
+    functions (:attr:`Advance.function`, :func:`law_function`). The arrays are kept here (C
     reads them); :meth:`point` changes one between calls.
     """
 
@@ -611,11 +620,6 @@ class Periods:
         """
         k = self._run(ctypes.byref(self._flight), k0, k1, int(resume), ctypes.byref(self._why))
         return int(k), int(self._why.value)
-
-
-def physics_function(model: Any, uses_reel: bool) -> Any:
-    """The C ``advance`` (:func:`c_source`) of ``model``'s kites, as :func:`advance` calls it."""
-    return _built(aero_type(model), uses_reel).advance
 
 
 _LAW_FUNCTIONS: dict[tuple[Any, ...], Any] = {}

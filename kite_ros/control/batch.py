@@ -892,8 +892,8 @@ class _CPeriods:
             "low": np.zeros(groups, dtype=np.int64), "high": np.zeros(groups, dtype=np.int64),
             "below": np.zeros(n, dtype=np.int64), "above": np.zeros(n, dtype=np.int64),
             "law_errors": law_errors, "R": self._rows()}
-        self.periods = simd.Periods(law, count, arrays, simd.physics_function(
-            plant.aero, reel is not None), simd.law_function(law))
+        self.periods = simd.Periods(law, count, arrays, simd.advance(
+            plant.aero, reel is not None).function, simd.law_function(law))
         self._looked_up = -1  # the last instant whose lookup Python did
 
     def _rows(self) -> np.ndarray:
