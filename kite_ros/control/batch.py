@@ -14,7 +14,8 @@
   update traces, :func:`kite_ros.compiled.law_kernel`).
 - :func:`fly_batch`: the loop of :func:`kite_ros.control.fly.closed_loop` with
   :class:`~kite_ros.control.fly.DelayedSensors`, on N kites; it returns per-flight metrics
-  (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given.
+  (:class:`BatchMetrics`), no trajectories, so its memory is O(N) plus the winds given; on
+  the simd kernel its loop over the control instants runs in C (:class:`_CPeriods`).
 - SI units and radians; the altitude is that of Q, l·sin Γ (m).
 """
 
@@ -69,8 +70,9 @@ from kite_ros.model import (
 )
 from kite_ros.model.integrate import TERMINAL_EVENTS
 
-__all__ = ["BATCH_LAWS", "FROZEN_CODES", "BatchKite", "BatchLqr", "BatchMeasurement",
-           "BatchMetrics", "BatchPid", "BatchServo", "batch_kite", "fly_batch", "lag_periods"]
+__all__ = ["BATCH_LAWS", "FROZEN_CODES", "STATE_READINGS", "BatchKite", "BatchLqr",
+           "BatchMeasurement", "BatchMetrics", "BatchPid", "BatchServo", "batch_kite",
+           "fly_batch", "lag_periods"]
 
 #: Frozen-simulation codes of :attr:`BatchMetrics.frozen` (0: flew to the end).
 FROZEN_CODES = ("", "non-finite", *TERMINAL_EVENTS)
