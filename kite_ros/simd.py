@@ -18,6 +18,13 @@ math (libmvec: ``_ZGVdN4v_sin``, 4 lanes with AVX2). Nothing here restates an eq
   (``$KITE_ROS_CACHE``, see :mod:`kite_ros.compiled`); a process that finds it loads it.
 - :func:`law_update`: the batch laws' update of a control period
   (:func:`kite_ros.compiled.law_step`, traced from their numpy path) the same way.
+- :class:`Periods`: ``fly_batch``'s loop over the control instants in C (:data:`_PERIODS`): at
+  each, the delayed reading, the schedule's lookup indices, ``law_update``, the selects after
+  the law and ``advance``, both called through pointers to their own libraries (the same
+  machine code as one call an instant). It stops before an instant it cannot fly as
+  ``fly_batch``'s Python loop would (a table needing rows built, or a row it has not copied)
+  and after a law update that capped a command (the envelope guard's pull-back is Python's),
+  so that ``fly_batch`` does that part and resumes it: the same floats as the loop.
 - Chosen by ``KITE_ROS_KERNEL=simd`` (or ``fly_batch(kernel="simd")``): see
   :func:`kite_ros.compiled.kernel_choice`. Without a C compiler it is a :class:`CompileError`.
 
@@ -57,8 +64,8 @@ from kite_ros.compiled import (
     traced_namespace,
 )
 
-__all__ = ["advance", "build_library", "c_compiler", "c_source", "law_source", "law_update",
-           "simd_flags"]
+__all__ = ["Advance", "Periods", "advance", "build_library", "c_compiler", "c_source",
+           "law_function", "law_source", "law_update", "periods_source", "simd_flags"]
 
 #: The traced calls in C: libm's (vectorised by libmvec), and numpy's NaN-propagating min/max.
 _CALLS = {"np.sin": "sin", "np.cos": "cos", "np.arctan2": "atan2", "np.sqrt": "sqrt",
@@ -346,19 +353,19 @@ def _built(model_type: type, uses_reel: bool) -> ctypes.CDLL:
     return _library(c_source(SimpleNamespace(model_type=model_type), uses_reel))
 
 
-def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
-    """``advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel)`` in C.
+class Advance:
+    """The C ``advance`` of :func:`c_source` called on numpy arrays (:func:`advance` gives it).
 
-    The arrays as :func:`c_source` says, C-contiguous float64 (``winds``: one row a flight);
-    :class:`CompileError` where it cannot be had (no compiler, a model without closed forms).
+    :attr:`function` is the C function itself, which :class:`Periods` calls.
     """
-    if not compiles(model):
-        raise CompileError(f"the {aero_type(model).__name__} aerodynamic model is not compiled")
-    run = _built(aero_type(model), uses_reel).advance
 
-    def call(P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int, i1: int,
-             steps: int, first: int, setpoint: float, dt: float, motor: np.ndarray,
-             reel: np.ndarray) -> None:
+    def __init__(self, function: Any) -> None:
+        self.function = function
+
+    def __call__(self, P: np.ndarray, S: np.ndarray, M: np.ndarray, winds: np.ndarray, i0: int,
+                 i1: int, steps: int, first: int, setpoint: float, dt: float,
+                 motor: np.ndarray, reel: np.ndarray) -> None:
+        """Physics steps ``i0`` to ``i1`` (excluded) on the arrays, checked first."""
         n = S.shape[1]
         for array, rows in ((P, P.shape[0]), (S, len(STATE_ROWS)), (M, len(METRIC_ROWS))):
             if (array.dtype != np.float64 or not array.flags.c_contiguous
@@ -367,8 +374,260 @@ def advance(model: Any, uses_reel: bool) -> Callable[..., None]:
         if (winds.dtype != np.float64 or not winds.flags.c_contiguous
                 or winds.shape[0] != n or i1 > winds.shape[1] + 1):
             raise ValueError("advance needs C-contiguous float64 winds, one row a flight")
-        run(n, P.ctypes.data, S.ctypes.data, M.ctypes.data, winds.ctypes.data,
-            winds.shape[1], i0, i1, steps, first, setpoint, dt, motor.ctypes.data,
-            reel.ctypes.data)
+        self.function(n, P.ctypes.data, S.ctypes.data, M.ctypes.data, winds.ctypes.data,
+                      winds.shape[1], i0, i1, steps, first, setpoint, dt, motor.ctypes.data,
+                      reel.ctypes.data)
 
-    return call
+
+def advance(model: Any, uses_reel: bool) -> Advance:
+    """``advance(P, S, M, winds, i0, i1, steps, first, setpoint, dt, motor, reel)`` in C.
+
+    The arrays as :func:`c_source` says, C-contiguous float64 (``winds``: one row a flight);
+    :class:`CompileError` where it cannot be had (no compiler, a model without closed forms).
+    """
+    if not compiles(model):
+        raise CompileError(f"the {aero_type(model).__name__} aerodynamic model is not compiled")
+    return Advance(_built(aero_type(model), uses_reel).advance)
+
+
+# fly_batch's control instants k0..k1 (kite_ros.control.batch): at each, the reading into the
+# history's slot k % size and the delayed one gathered into X (true_reading and reading), the
+# schedule's lookup indices (_Tables.locate and _grow's test), the law (law_update), then the
+# selects after it and the physics (advance). Stops (*why = 1) before an instant whose lookup
+# needs Python: a table asked for rows it may build, rows not yet copied into R, a table with
+# no rows; (*why = 2) after a law update that capped a command, its state not yet kept (resume
+# = 1 keeps it, with the commands Python pulled back, and flies on). The altitude read is libm's
+# sin, scalar (no vector variant is declared here), as numpy's on these arrays.
+_PERIODS = """\
+/* Generated by kite_ros.simd from fly_batch's loop: do not edit. */
+#include <math.h>
+#include <stddef.h>
+
+DEFINES
+
+typedef void (*advance_fn)(size_t, const double *, double *, double *, const double *, size_t,
+                           long, long, long, long, double, double, const double *,
+                           const double *);
+typedef void (*law_fn)(size_t, const double *, const double *, const long *, const long *,
+                       const double *, double *);
+
+STRUCT
+
+static void reading(const Flight *f, long k) {
+  const long n = f->n;
+  double *slot = f->history + (k % f->size) * FIELDS * n;
+  for (long j = 0; j < n; j++) {
+    slot[R_WIND * n + j] = f->wind_control[k * n + j] + f->noise[(k + 1) * n + j];
+    slot[R_ALTITUDE_Q * n + j] = f->P[P_L * n + j] * sin(f->S[S_GAMMA * n + j]);
+  }
+COPIES
+  for (long r = 0; r < FIELDS; r++) {
+    for (long j = 0; j < n; j++) {
+      const long late = k - f->lags[j];
+      f->X[r * n + j] = late < 0 ? f->first_reading[r * n + j]
+                                 : f->history[((late % f->size) * FIELDS + r) * n + j];
+    }
+  }
+}
+
+static int locate(const Flight *f) {
+  const long n = f->n, grid = f->grid;
+  for (long g = 0; g < f->groups; g++) { f->low[g] = grid; f->high[g] = -1; }
+  for (long j = 0; j < n; j++) {
+    const double w = f->X[R_WIND * n + j];
+    const int valid = isfinite(w) && f->failed[j] == 0.0;
+    f->X[X_VALID * n + j] = valid ? 1.0 : 0.0;
+    if (!valid) continue;
+    long a = 0, b = grid;  /* searchsorted(grid, w, side="right") - 1 */
+    while (a < b) { const long c = (a + b) / 2; if (f->wind_grid[c] <= w) a = c + 1; else b = c; }
+    const long g = f->group[j], i = a - 1;
+    f->below[j] = i;
+    if (i < f->low[g]) f->low[g] = i;
+    if (i > f->high[g]) f->high[g] = i;
+  }
+  for (long g = 0; g < f->groups; g++) {
+    if (f->low[g] == grid) continue;  /* no kite of the group answers */
+    if (f->rows_first[g] > f->rows_last[g]) return 1;
+    if (f->high[g] < 0) continue;
+    const long up = f->high[g] + 1 < grid - 1 ? f->high[g] + 1 : grid - 1;
+    const long down = f->low[g] > 0 ? f->low[g] : 0;
+    if (up > f->asked_up[g] || down < f->asked_down[g]) {
+      if (f->rows_first[g] != f->table_first[g] || f->rows_last[g] != f->table_last[g]) return 1;
+      if ((up > f->table_last[g] && f->open_up[g]) || (down < f->table_first[g] && f->open_down[g]))
+        return 1;
+    }
+  }
+  for (long g = 0; g < f->groups; g++) {  /* what _grow notes of the rows asked */
+    if (f->low[g] == grid || f->high[g] < 0) continue;
+    const long up = f->high[g] + 1 < grid - 1 ? f->high[g] + 1 : grid - 1;
+    const long down = f->low[g] > 0 ? f->low[g] : 0;
+    if (up > f->asked_up[g]) f->asked_up[g] = up;
+    if (down < f->asked_down[g]) f->asked_down[g] = down;
+  }
+  for (long j = 0; j < n; j++) {
+    if (f->X[X_VALID * n + j] == 0.0) {  /* reads the first row, to no effect */
+      f->X[X_LO * n + j] = f->X[X_HI * n + j] = 0.0;
+      f->X[X_GRID_BELOW * n + j] = f->X[X_GRID_ABOVE * n + j] = 0.0;
+      f->X[X_SINGLE * n + j] = 1.0;
+      f->below[j] = f->above[j] = 0;
+      continue;
+    }
+    const long g = f->group[j], first = f->rows_first[g], last = f->rows_last[g];
+    long i = f->below[j] > first ? f->below[j] : first, above;
+    if (i > last - 1) i = last - 1;
+    if (first == last) { i = first; above = first; } else { above = i + 1; }
+    f->X[X_LO * n + j] = f->wind_grid[first];
+    f->X[X_HI * n + j] = f->wind_grid[last];
+    f->X[X_GRID_BELOW * n + j] = f->wind_grid[i];
+    f->X[X_GRID_ABOVE * n + j] = f->wind_grid[above];
+    f->X[X_SINGLE * n + j] = first == last ? 1.0 : 0.0;
+    f->below[j] = g * grid + i;
+    f->above[j] = g * grid + above;
+  }
+  return 0;
+}
+
+static void commit(const Flight *f, long k) {
+  const long n = f->n;
+  for (long j = 0; j < n; j++) {
+    const int alive = f->M[M_ALIVE * n + j] > 0.0, valid = f->X[X_VALID * n + j] != 0.0;
+    if (alive && !valid && f->failing[j] == 0.0) f->law_errors[j] += 1;
+    f->failing[j] = valid ? 0.0 : 1.0;
+    if (alive && valid) {
+      f->S[S_MOTOR_COMMAND * n + j] = f->Y[Y_DELTA * n + j];
+      f->S[S_REEL_COMMAND * n + j] = f->Y[Y_R * n + j];
+      const int saturated = f->Y[Y_DELTA_SATURATED * n + j] != 0.0
+                            || f->Y[Y_R_SATURATED * n + j] != 0.0;
+      f->M[M_SATURATED * n + j] = saturated ? 1.0 : 0.0;
+    }
+    for (long s = 0; s < STATES; s++) f->law_state[s * n + j] = f->Y[(Y_STATE + s) * n + j];
+  }
+  const long begin = k * f->spp;
+  const long end = begin + f->spp < f->steps + 1 ? begin + f->spp : f->steps + 1;
+  f->advance(n, f->P, f->S, f->M, f->winds, f->stride, begin, end, f->steps, f->first,
+             f->setpoint, f->dt, f->motor, f->reel);
+}
+
+long periods(const Flight *f, long k0, long k1, long resume, long *why) {
+  const long n = f->n;
+  for (long k = k0; k < k1; k++) {
+    if (!(resume && k == k0)) {
+      reading(f, k);
+      if (locate(f)) { *why = 1; return k; }
+      for (long s = 0; s < STATES; s++)
+        for (long j = 0; j < n; j++) f->X[(X_STATE + s) * n + j] = f->law_state[s * n + j];
+      f->law_update(n, f->X, f->R, f->below, f->above, f->K, f->Y);
+      for (long j = 0; j < n; j++)
+        if (f->Y[Y_CAPPED * n + j] != 0.0) { *why = 2; return k; }
+    }
+    commit(f, k);
+  }
+  *why = 0;
+  return k1;
+}
+"""
+
+#: The fields of :data:`_PERIODS`' ``Flight``: (name, C type); ``*`` marks a pointer.
+_FLIGHT = (("n", "long"), ("size", "long"), ("steps", "long"), ("spp", "long"),
+           ("first", "long"), ("grid", "long"), ("groups", "long"), ("stride", "long"),
+           ("setpoint", "double"), ("dt", "double"),
+           *((name, "double*") for name in (
+               "P", "S", "M", "winds", "motor", "reel", "wind_control", "noise", "history",
+               "first_reading", "failed", "wind_grid", "R", "K", "X", "Y", "law_state",
+               "failing")),
+           *((name, "long*") for name in (
+               "lags", "group", "rows_first", "rows_last", "asked_down", "asked_up",
+               "table_first", "table_last", "open_up", "open_down", "low", "high", "below",
+               "above", "law_errors")),
+           ("advance", "advance_fn"), ("law_update", "law_fn"))
+_CTYPES: dict[str, Any] = {"long": ctypes.c_long, "double": ctypes.c_double}
+
+
+def periods_source(law: Any) -> str:
+    """The C of :data:`_PERIODS` for the batch law ``law`` (its rows' places as constants)."""
+    from kite_ros.control import batch
+
+    reading = batch.BatchMeasurement._fields
+    outputs = (*law.OUTPUTS, *law.STATE)
+    places = {"FIELDS": len(reading), "STATES": len(law.STATE),
+              "X_STATE": len(batch.LAW_INPUTS), "Y_STATE": len(law.OUTPUTS),
+              "P_L": kernel_parameters(law.law.params.aero).index("p_l"),
+              **{f"R_{name.upper()}": k for k, name in enumerate(reading)},
+              **{f"X_{name.upper()}": k for k, name in enumerate(batch.LAW_INPUTS)},
+              **{f"Y_{name.upper()}": k for k, name in enumerate(outputs)},
+              **{f"S_{name.upper()}": k for k, name in enumerate(STATE_ROWS)},
+              **{f"M_{name.upper()}": k for k, name in enumerate(METRIC_ROWS)}}
+    defines = "\n".join(f"#define {name} {value}L" for name, value in places.items())
+    members = [f"  {kind.rstrip('*')} {'*' if kind.endswith('*') else ''}{name};"
+               for name, kind in _FLIGHT]
+    struct = "\n".join(["typedef struct {", *members, "} Flight;"])
+    copies = "\n".join(
+        f"  for (long j = 0; j < n; j++) slot[R_{name.upper()} * n + j] = "
+        f"f->S[S_{name.upper()} * n + j];" for name in batch.STATE_READINGS)
+    return (_PERIODS.replace("DEFINES", defines).replace("STRUCT", struct)
+            .replace("COPIES", copies))
+
+
+class _Flight(ctypes.Structure):
+    _fields_ = [(name, _CTYPES[kind] if kind in _CTYPES else ctypes.c_void_p)
+                for name, kind in _FLIGHT]
+
+
+@functools.lru_cache(maxsize=8)
+def _periods_library(source: str) -> ctypes.CDLL:
+    library = _load(source)
+    library.periods.restype = ctypes.c_long
+    library.periods.argtypes = [ctypes.POINTER(_Flight), ctypes.c_long, ctypes.c_long,
+                                ctypes.c_long, ctypes.POINTER(ctypes.c_long)]
+    return library
+
+
+class Periods:
+    """:data:`_PERIODS` on one ``fly_batch``'s arrays: :meth:`run` flies control instants.
+
+    ``arrays`` name the ``Flight`` fields' arrays (C-contiguous float64, int64 where C has
+    ``long``), ``sizes`` its integers and floats; ``advance`` and ``update`` the kernels' C
+    functions (:attr:`Advance.function`, :func:`law_function`). The arrays are kept here (C
+    reads them); :meth:`point` changes one between calls.
+    """
+
+    def __init__(self, law: Any, sizes: dict[str, float], arrays: dict[str, np.ndarray],
+                 advance: Any, update: Any) -> None:
+        self._run = _periods_library(periods_source(law)).periods
+        self._arrays: dict[str, np.ndarray] = {}
+        self._flight = _Flight(**sizes)
+        self._flight.advance = ctypes.cast(advance, ctypes.c_void_p).value
+        self._flight.law_update = ctypes.cast(update, ctypes.c_void_p).value
+        for name, array in arrays.items():
+            self.point(name, array)
+        self._why = ctypes.c_long()
+
+    def point(self, name: str, array: np.ndarray) -> None:
+        """Field ``name`` of the ``Flight`` reads ``array`` from now on."""
+        kind = dict(_FLIGHT)[name]
+        wanted = np.float64 if kind == "double*" else np.int64
+        if array.dtype != wanted or not array.flags.c_contiguous:
+            raise ValueError(f"periods: {name} must be C-contiguous {np.dtype(wanted)}")
+        self._arrays[name] = array
+        setattr(self._flight, name, array.ctypes.data)
+
+    def run(self, k0: int, k1: int, resume: bool) -> tuple[int, int]:
+        """Fly instants ``k0``..``k1`` (excluded): (the first not flown, why it stopped).
+
+        Why: 0 all flown; 1 instant k needs Python's lookup (nothing of it flown); 2 its law
+        capped commands (X and Y hold its reading and the law's outputs, its state not kept):
+        ``resume`` flies instant ``k0`` from there.
+        """
+        k = self._run(ctypes.byref(self._flight), k0, k1, int(resume), ctypes.byref(self._why))
+        return int(k), int(self._why.value)
+
+
+_LAW_FUNCTIONS: dict[tuple[Any, ...], Any] = {}
+
+
+def law_function(law: Any) -> Any:
+    """The C ``law_update`` (:func:`law_source`) of the batch law ``law``, traced once a kind."""
+    key = (type(law), aero_type(law.law.params.aero), law.uses_r, law.columns)
+    if key not in _LAW_FUNCTIONS:
+        _LAW_FUNCTIONS[key] = _law_library(law_source(law)).law_update
+    return _LAW_FUNCTIONS[key]

@@ -4,7 +4,8 @@ The kernel is the numpy path's own steps (``period_flags``, ``sample_metrics``,
 ``physics_step`` of kite_ros.control.batch) traced into C and run in vector lanes. These tests
 check that whole closed-loop ensemble flights give the numpy path's rows to 1e-9 (as the numba
 kernel's, :data:`test_compiled.ROWS_TOL`: the envelope guard's brentq) and the numba kernel's
-to 1e-12, with flights that freeze among them; that physics steps equal the numpy path's to
+to 1e-12, with flights that freeze among them, and that the control instants in one C loop give
+the loop in Python's rows bit for bit; that physics steps equal the numpy path's to
 1e-12 where a kite freezes; that the lanes are vector lanes (libmvec's sines are called); that
 the generated C refuses what it cannot translate; and that the kernel's choice and errors
 behave as documented.
@@ -13,6 +14,7 @@ behave as documented.
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import shutil
 import subprocess
@@ -33,8 +35,9 @@ from kite_ros.compiled import (
     numba_available,
     param_table,
 )
+from kite_ros.control import batch
 from kite_ros.control.batch import _physics_numpy, _servo_row, batch_kite
-from kite_ros.ensemble import load_spec, run_task
+from kite_ros.ensemble import load_spec, run_task, runs
 from kite_ros.model import KiteParams
 
 pytestmark = pytest.mark.skipif(simd.c_compiler() is None, reason="no C compiler")
@@ -69,24 +72,52 @@ def _assert_rows_agree(got: list[dict], want: list[dict], tol: float) -> None:
                 assert a[key] == value, key
 
 
+def _same(a: object, b: object) -> bool:
+    """Equal values of one type, NaN equal to NaN: bit for bit, as rows go."""
+    return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a)
+                                              and isinstance(b, float) and math.isnan(b)))
+
+
 @pytest.mark.parametrize("law", ["pid", "lqr"])
 @pytest.mark.parametrize("r_range", [None, [0.7, 1.3]], ids=["fixed_r", "reel"])
 def test_simd_closed_loop_rows_equal_numpy_and_numba(law, r_range, monkeypatch):
     """Gusts and turbulence, kite errors, noise, lag; limits reached and flights frozen.
 
     Against the numpy path to :data:`ROWS_TOL` (its envelope guard is brentq's, to 1e-9),
-    against the numba kernel, whose guard is the same compiled one, to 1e-12.
+    against the numba kernel, whose guard is the same compiled one, to 1e-12. The control
+    instants in one C loop (simd.Periods, handing instants back for the guard's pull-back
+    and the tables' lookups) give the rows of the loop in Python bit for bit.
     """
     smoke = load_spec({**yaml.safe_load(SMOKE.read_text()), "r_range": r_range})
     rough = _rough_spec(law, r_range)
+    stops: list[tuple[int, int]] = []
+    run = simd.Periods.run
+
+    def counted(self, k0, k1, resume):
+        k, why = run(self, k0, k1, resume)
+        stops.append((k - k0, why))
+        return k, why
+
+    monkeypatch.setattr(simd.Periods, "run", counted)
     rows = {}
-    for kernel in ("numpy", "simd", "numba"):
+    for kernel in ("numpy", "simd", "simd-loop", "numba"):
         if kernel == "numba" and not numba_available():
             continue
-        monkeypatch.setenv("KITE_ROS_KERNEL", kernel)
+        monkeypatch.setenv("KITE_ROS_KERNEL", kernel.split("-")[0])
+        if kernel == "simd-loop":
+            monkeypatch.setattr(runs, "fly_batch", functools.partial(batch.fly_batch,
+                                                                     fused=False))
         for name, spec in (("smoke", smoke), ("rough", rough)):
             if kernel != "numpy" or name == "smoke":
                 rows[name, kernel] = run_task(spec, law, list(range(spec.runs)))
+        monkeypatch.setattr(runs, "fly_batch", batch.fly_batch)
+    for name in ("smoke", "rough"):
+        for a, b in zip(rows[name, "simd"], rows[name, "simd-loop"], strict=True):
+            assert a.keys() == b.keys()
+            assert all(_same(a[key], b[key]) for key in b), (a, b)
+    # Flown to the end, handed back for a lookup and for the guard; most instants in C.
+    assert {0, 1, 2} <= {why for _, why in stops}
+    assert sum(flown for flown, _ in stops) > sum(1 for _, why in stops if why == 1)
     _assert_rows_agree(rows["smoke", "simd"], rows["smoke", "numpy"], ROWS_TOL)
     assert any(row["time_at_limits"] > 0 for row in rows["smoke", "numpy"])
     if numba_available():
