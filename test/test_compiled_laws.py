@@ -53,7 +53,10 @@ def _same(got, want, tol=TOL):
     got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     assert np.array_equal(np.isnan(got), np.isnan(want))
     finite = ~np.isnan(want)
-    assert got[finite] == pytest.approx(want[finite], abs=tol, rel=0)
+    # |got − want| ≤ tol (infinities equal only to themselves), as pytest.approx(abs=tol,
+    # rel=0) would say: numpy's check in one pass, where approx built an object per element
+    # (2 000 comparisons of 200–400 kites: 3 s of this file's 6 s of CPU).
+    np.testing.assert_allclose(got[finite], want[finite], rtol=0, atol=tol, strict=True)
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
