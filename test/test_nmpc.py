@@ -13,7 +13,7 @@ from scipy.linalg import solve_discrete_are
 from kite_ros.aero import FlatPlateAero, LinearAero, TabulatedAero
 from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
 from kite_ros.control.fly import DelayedSensors, fly_on, true_measurement
-from kite_ros.control.nmpc import Nmpc, NmpcParams, _dare
+from kite_ros.control.nmpc import _BUILT, Nmpc, NmpcParams, _dare
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -96,6 +96,25 @@ def test_wind_up_moves_delta_down():
     assert abs(calm.delta - delta) < math.radians(0.05)
     assert gust.delta < delta - math.radians(0.02)
     assert not (calm.saturated or gust.saturated)
+
+
+def test_laws_of_one_configuration_share_their_functions_and_fly_alike_on_their_own_buffers():
+    # A law built like one before takes that one's functions and bounds (not its buffers or
+    # state): interleaved, two such laws give the commands of a law built alone, bit for bit.
+    limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
+    params, eq, first = _law(limits, max_iterations=10)
+    _, _, second = _law(limits, max_iterations=10)
+    assert second._newton_of_plan is first._newton_of_plan and second._lbx is first._lbx
+    assert second._newton is not first._newton and second._solve_qp is not first._solve_qp
+    assert not second._lbx.flags.writeable
+    _BUILT.clear()
+    _, _, alone = _law(limits, max_iterations=10)
+    assert alone._newton_of_plan is not first._newton_of_plan
+    delta = math.radians(55.0)
+    for wind in (7.0, 7.1, 7.05):
+        got = [dataclasses.replace(law.update(_measurement(params, eq, delta, wind)),
+                                   solve_time=0.0) for law in (first, second, alone)]
+        assert got[0] == got[1] == got[2]
 
 
 def test_saturation_is_flagged_at_the_limit():

@@ -114,6 +114,11 @@ _LINE_SEARCH_STEPS = 8
 
 _LOG = logging.getLogger(__name__)
 
+#: What :meth:`Nmpc._build` made, by configuration, least recently used first.
+_BUILT: dict[tuple[Any, ...], dict[str, Any]] = {}
+#: Configurations kept in :data:`_BUILT`, as many as :func:`_prediction_model` keeps.
+_BUILT_SIZE = 32
+
 
 def _cache_dir() -> Path:
     """Where compiled prediction models are kept: ``$XDG_CACHE_HOME/kite_ros/nmpc``."""
@@ -577,6 +582,45 @@ class Nmpc:
         return np.array(applied)
 
     def _build(self) -> None:
+        """The prediction model, the cost, the Newton QP and the bounds; each law its buffers.
+
+        What :meth:`_construct` makes depends on the kite, the limits, the period, the settings
+        and the compiler alone (``setpoint`` is a parameter of the functions), and none of it
+        changes after: a law of the same configuration as one built before takes that one's
+        (:data:`_BUILT`, the last :data:`_BUILT_SIZE`; a study flies a law per case and wind,
+        and each build was 33-97 ms of symbolic work, and the C generated again when compiled:
+        the pure tests' 104 laws about 5 s of CPU at load 7). The buffers the functions are
+        evaluated in (:class:`_InPlace`, with the QP solver's memory) are each law's own.
+        """
+        toolchain = ((shutil.which(os.environ.get("CC") or "gcc"), _cache_dir())
+                     if self.settings.compiled else None)
+        key: tuple[Any, ...] | None = (self.params, self.limits, self.period, self.settings,
+                                       toolchain)
+        built = None
+        try:
+            hash(key)
+        except TypeError:  # a kite that cannot be hashed (a TabulatedAero's arrays)
+            key = None
+        if key is not None:
+            built = _BUILT.pop(key, None)
+        if built is None:
+            before = set(vars(self))
+            self._construct()
+            built = {name: value for name, value in vars(self).items() if name not in before}
+            for value in built.values():
+                if isinstance(value, np.ndarray):
+                    value.flags.writeable = False  # shared by the laws of this configuration
+        else:
+            vars(self).update(built)
+        if key is not None:
+            _BUILT[key] = built  # the most recent last
+            while len(_BUILT) > _BUILT_SIZE:
+                del _BUILT[next(iter(_BUILT))]
+        self._solve_qp = _InPlace(self._qp, ("h", "g", "a", "lba", "uba", "lbx", "ubx"))
+        self._newton = _InPlace(self._newton_of_plan)
+        self._cost_value = _InPlace(self._value_of_plan)
+
+    def _construct(self) -> None:
         s = self.settings
         servos = self._servos()
         nu = len(servos)
@@ -724,14 +768,12 @@ class Nmpc:
             "h": casadi.Sparsity.dense(n * nu, n * nu),
             "a": casadi.Sparsity.dense(rows, n * nu)},
             {"error_on_fail": True, "print_time": False, **_QP_OPTIONS.get(s.qp_solver, {})})
-        self._solve_qp = _InPlace(self._qp, ("h", "g", "a", "lba", "uba", "lbx", "ubx"))
         fine = self.fine_intervals
         mapped = [(kinds[0][0], kinds[0][1].map(fine))]
         if n > fine:
             mapped.append((kinds[1][0], kinds[1][1].map(n - fine)))
-        self._newton = _InPlace(self._newton_function(mapped, residual_function))
-        self._cost_value = _InPlace(self._value_function([kind[2] for kind in kinds],
-                                                         value_function))
+        self._newton_of_plan = self._newton_function(mapped, residual_function)
+        self._value_of_plan = self._value_function([kind[2] for kind in kinds], value_function)
 
     def _interval_winds(self, p: Any) -> tuple[list[Any], Any]:
         """Each interval's wind and the fixed bridle length r, from the cost's parameters ``p``.
