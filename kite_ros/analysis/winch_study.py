@@ -496,7 +496,9 @@ def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float
     so the kite moves along the line at that speed (an inertial frame: the equilibrium does not
     depend on l). For each bridle (δ on ``deltas``, default 20–80° every 1°; r on ``rs``,
     default 0.7–1.3 m in 7), the fixed line's point P (``reel_speed`` 0) is continued in the
-    speed over ``steps`` steps by Newton's method on (Γ̈, θ̈) = 0. The highest Γ of those that
+    speed over ``steps`` steps by Newton's method on (Γ̈, θ̈) = 0 (each step until every
+    cell's Newton step is below 1e-13 rad, at most 12 iterations: 5 at 7 m/s). The highest Γ of
+    those that
     converge with the line in traction and |α| below the stall; NaN when none does.
     """
     deltas = np.radians(np.arange(20.0, 80.5, 1.0)) if deltas is None else deltas
@@ -519,7 +521,12 @@ def steady_reeling_line_angle(params: KiteParams, wind: float, reel_speed: float
             a, b = columns[0]
             c, d = columns[1]
             det = a * d - b * c
-            z = z - np.stack([d * f[0] - c * f[1], a * f[1] - b * f[0]]) / det
+            step = np.stack([d * f[0] - c * f[1], a * f[1] - b * f[0]]) / det
+            z = z - step
+            # Done when every cell still a number has converged (to 1e-13 rad: the next steps
+            # only round); a cell gone to NaN or infinity stays there.
+            if not np.any(np.abs(step[np.isfinite(step)]) > 1e-13):
+                break
     bridle = Bridle(delta, r, l=params.l, l_rate=reel_speed)
     state = (z[0], 0.0, z[1], 0.0)
     alpha = airflow(params, state, bridle, wind)[1]
