@@ -1148,6 +1148,9 @@ def test_the_compiled_libraries_name_each_function_once(monkeypatch):
     libraries: list = []
     monkeypatch.setattr("kite_ros.control.nmpc._compiled",
                         lambda functions, name: libraries.append((name, functions)) or functions)
+    # A memo of its own: this law is built whatever was built before it, and its uncompiled
+    # functions are not handed to a later law of the same configuration.
+    monkeypatch.setattr("kite_ros.control.nmpc._BUILT", {})
     params = KiteParams()
     Nmpc(params, ActuatorLimits(DELTA_RANGE), 50.0, PERIOD,
          NmpcParams(horizon=0.1, tail_intervals=1, tail_interval=0.1))
