@@ -257,6 +257,9 @@ def test_without_a_compiler_the_model_is_interpreted(monkeypatch, caplog):
     # $CC names a compiler that does not exist: the law says so and solves as before, with
     # CasADi's virtual machine instead of the compiled model.
     monkeypatch.setenv("CC", "/nonexistent/cc")
+    # A memo of its own: the law is built here (a law of a configuration built before takes
+    # that one's functions, and says nothing again).
+    monkeypatch.setattr("kite_ros.control.nmpc._BUILT", {})
     limits = ActuatorLimits((math.radians(20.0), math.radians(80.0)))
     with caplog.at_level("WARNING", logger="kite_ros.control.nmpc"):
         params, eq, law = _law(limits, max_iterations=10)
