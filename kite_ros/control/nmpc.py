@@ -589,8 +589,9 @@ class Nmpc:
         changes after: a law of the same configuration as one built before takes that one's
         (:data:`_BUILT`, the last :data:`_BUILT_SIZE`; a study flies a law per case and wind,
         and each build was 33-97 ms of symbolic work, and the C generated again when compiled:
-        the pure tests' 104 laws about 5 s of CPU at load 7). The buffers the functions are
-        evaluated in (:class:`_InPlace`, with the QP solver's memory) are each law's own.
+        the pure tests' 104 laws about 5 s of CPU at load 7); so :func:`_compiled`'s warnings
+        come at a configuration's first build only. The buffers the functions are evaluated in
+        (:class:`_InPlace`, with the QP solver's memory) are each law's own.
         """
         toolchain = ((shutil.which(os.environ.get("CC") or "gcc"), _cache_dir())
                      if self.settings.compiled else None)
