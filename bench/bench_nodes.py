@@ -18,6 +18,10 @@ one after the other in the same run, so that the ratios hold on a loaded machine
    without start-up), the loop round trip (tick → wind → controller → simulator → tick: the wall
    time between successive new ``/clock`` ticks, median and p99) and the CPU of each node.
 3. The same in one ``kite-suite`` process (recorder, simulator, controller, wind).
+   ``loop`` and ``loop-composed``: phases 2 and 3 without the recorder, the loop alone (wind,
+   controller, simulator; the recorder is not in it, but its readers and its acknowledgements
+   cost the loop's processes CPU at every tick); the same speed-up, round trip and CPU. No bag,
+   so no ``/joint_states`` comparison there and no hops: the recorded phases check the flight.
 4. Start-up: the wall time from exec to each node's first message (wind ``/wind``, simulator
    ``/pose``, controller ``/bridle_angle_cmd``; started together, wall clock) and from
    ``kite-scenario`` to its first ``/clock`` tick.
@@ -26,11 +30,15 @@ The baseline's runs leave out the parameters of this tree's scenario that its no
 (:func:`unknown_parameters`: ``lockstep_recorder`` before 75994bf, so its separate recorder
 process is not waited for and may lose messages; the ``/joint_states`` line says how many it kept).
 
+``--repeat N``: each lockstep phase flies its variants in turn N times (baseline, new, 5 Hz,
+baseline, ...) and prints each round and the median of the rounds' ratios.
+
 ``--profile DIR``: py-spy (the ``bench`` extra, or one on ``PATH``) samples every process of
-phases 2 and 3 (``new``) for a few seconds; the top frames are printed and the raw stacks left in
-``DIR/apart`` and ``DIR/suite``. ``--hops``: where a lockstep period's wall time goes, from the
-publish times the recorder stored (tick → the controller's answer → the simulator's state →
-the next tick, and the wind's next sample), medians and p90. All runs are in a private ROS domain,
+the lockstep phases (``new``) for a few seconds; the top frames are printed and the raw stacks
+left in ``DIR/<phase>`` (``lockstep``, ``composed``, ``loop``, ``loop-composed``).
+``--hops``: where a lockstep period's wall time goes, from the publish times the recorder stored
+(tick → the controller's answer → the simulator's state → the next tick, and the wind's next
+sample), medians and p90; the recorded phases only. All runs are in a private ROS domain,
 loopback only (the test harness); every phase is bounded by a wall-time limit.
 """
 
@@ -132,17 +140,22 @@ def realtime(launcher: Any, probe: Any, variant: Variant, seconds: float) -> dic
 
 def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, limit_s: float,
              composed: bool, bag: Path, profile: Path | None = None,
-             hops: bool = False) -> float:
-    """Fly the scenario's nodes in lockstep; return the speed-up (sim s per wall s)."""
+             hops: bool = False, record: bool = True) -> float:
+    """Fly the scenario's nodes in lockstep; return the speed-up (sim s per wall s).
+
+    ``record`` false: without the recorder (and the simulator waits for no acknowledgement).
+    """
     from rosgraph_msgs.msg import Clock
 
     from kite_ros.nodes.common import topic_qos
 
     config = scenario.ScenarioConfig(duration_s=sim_seconds, law="open_loop", composed=composed)
     specs = scenario.node_specs(config, bag)
+    left_out = (*variant.unknown, *(() if record else ("lockstep_recorder",)))
     specs = {name: replace(spec, params={
-        **{k: v for k, v in spec.params.items() if k not in variant.unknown},
-        **variant.extra(name, True)}) for name, spec in specs.items()}
+        **{k: v for k, v in spec.params.items() if k not in left_out},
+        **variant.extra(name, True)}) for name, spec in specs.items()
+        if record or name != "recorder"}
     clock = probe.subscribe("/clock", Clock, topic_qos(clock=True))
     if composed:
         suite = scenario.composed_spec(specs)
@@ -152,6 +165,8 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     else:
         nodes = {}
         for name in ("recorder", "simulator", "controller", "wind"):
+            if name not in specs:
+                continue
             spec = specs[name]
             nodes[name] = launch(launcher, variant, name, spec.executable, spec.params_files,
                                  spec.params)
@@ -195,13 +210,14 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     # As kite-scenario: the simulator holds at the end, and the recorder, which lags under
     # load, writes what it was sent before the writers go (stopped at once, a bench bag at load
     # 4-5 kept 573 of 601 /joint_states).
-    recorder = nodes["suite" if composed else "recorder"]
-    idle = scenario.COMPOSED_IDLE_CPU if composed else scenario.RECORDER_IDLE_CPU
-    if not bringup.went_idle(recorder.pid, idle):
-        print("  warning: the recorder was still busy after 10 s; stopping anyway")
+    if record:
+        recorder = nodes["suite" if composed else "recorder"]
+        idle = scenario.COMPOSED_IDLE_CPU if composed else scenario.RECORDER_IDLE_CPU
+        if not bringup.went_idle(recorder.pid, idle):
+            print("  warning: the recorder was still busy after 10 s; stopping anyway")
     for name in reversed(list(nodes)):
         nodes[name].stop()
-    if hops:
+    if hops and record:
         print(f"    hops: {hop_timeline(bag)}")
     return flown / wall
 
@@ -389,7 +405,9 @@ def baseline_tree(ref: str, root: Path) -> Path:
 
 def phase(title: str, variants: list[Variant], run: Callable[[Variant], Any],
           log_dir: Path, session: Any) -> dict[str, Any]:
-    print(title, flush=True)
+    """Run each variant in turn, with a probe and a launcher of its own; ``title`` first."""
+    if title:
+        print(title, flush=True)
     results = {}
     for variant in variants:
         probe = harness.Probe("kite_bench")
@@ -403,6 +421,11 @@ def phase(title: str, variants: list[Variant], run: Callable[[Variant], Any],
     return results
 
 
+LOCKSTEP_PHASES = (("lockstep", "2", False, True), ("composed", "3", True, True),
+                   ("loop", "3a", False, False), ("loop-composed", "3b", True, False))
+"""The lockstep phases: ``--phases`` name, number, in one process, with the recorder."""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline-ref", default="main",
@@ -413,7 +436,11 @@ def main() -> None:
     parser.add_argument("--profile", type=Path, help="py-spy the lockstep nodes into DIR")
     parser.add_argument("--hops", action="store_true",
                         help="lockstep: the median wall time of each hop, from the bag")
-    parser.add_argument("--phases", default="realtime,lockstep,composed,startup")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="lockstep phases: fly the variants in turn this many times, "
+                             "and give the median ratio")
+    parser.add_argument("--phases",
+                        default="realtime,lockstep,composed,loop,loop-composed,startup")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="kite_ros-bench-"))
     if args.profile:
@@ -447,25 +474,36 @@ def main() -> None:
             for label in (new.label, decimated.label):
                 ratio = cpu[label]["simulator"] / cpu["baseline"]["simulator"]
                 print(f"  simulator CPU, {label}: {ratio:.2f}x the baseline's")
-        for composed in (False, True):
-            if ("composed" if composed else "lockstep") not in phases:
+        for name, number, composed, record in LOCKSTEP_PHASES:
+            if name not in phases:
                 continue
             layout = "one kite-suite process" if composed else "one process per node"
-            bag_of: dict[str, Path] = {}
-            speed = phase(
-                f"{3 if composed else 2}. lockstep, kite-scenario's nodes, every topic recorded, "
-                f"{layout}, {args.lockstep_s:g} s of sim time", variants,
-                lambda v, launcher, probe, composed=composed, bag_of=bag_of: lockstep(
-                    launcher, probe, v, args.lockstep_s, args.limit_s, composed,
-                    bag_of.setdefault(v.label, work / f"bag{next(bags)}"),
-                    args.profile / ("suite" if composed else "apart") if args.profile and v is new
-                    else None,
-                    args.hops),
-                log_dir, session)
-            print(f"  /joint_states against the baseline's: {same_flight(bag_of)}")
-            for label in (new.label, decimated.label):
-                print(f"  speed-up, {label}: {speed[label] / speed['baseline']:.2f}x the "
-                      "baseline's")
+            what = "every topic recorded" if record else "no recorder (the loop alone)"
+            print(f"{number}. lockstep, kite-scenario's nodes, {what}, {layout}, "
+                  f"{args.lockstep_s:g} s of sim time", flush=True)
+            ratios: dict[str, list[float]] = collections.defaultdict(list)
+            for round_ in range(args.repeat):
+                bag_of: dict[str, Path] = {}
+                speed = phase(
+                    f" round {round_ + 1} of {args.repeat} (load average "
+                    f"{os.getloadavg()[0]:.1f})" if args.repeat > 1 else "", variants,
+                    lambda v, launcher, probe, composed=composed, record=record,
+                    bag_of=bag_of, name=name, first=round_ == 0: lockstep(
+                        launcher, probe, v, args.lockstep_s, args.limit_s, composed,
+                        bag_of.setdefault(v.label, work / f"bag{next(bags)}"),
+                        args.profile / name if args.profile and v is new and first else None,
+                        args.hops, record),
+                    log_dir, session)
+                if record:
+                    print(f"  /joint_states against the baseline's: {same_flight(bag_of)}")
+                for label in (new.label, decimated.label):
+                    ratios[label].append(speed[label] / speed["baseline"])
+                    print(f"  speed-up, {label}: {ratios[label][-1]:.2f}x the baseline's")
+            if args.repeat > 1:
+                for label, values in ratios.items():
+                    print(f"  speed-up, {label}, median of {args.repeat} rounds: "
+                          f"{np.median(values):.2f}x the baseline's "
+                          f"({', '.join(f'{v:.2f}' for v in values)})")
         if args.profile:
             for path in sorted(args.profile.glob("*/*.txt")):
                 print(f"  py-spy, {path.parent.name}/{path.stem} (lockstep, {new.label}):")

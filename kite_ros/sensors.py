@@ -66,11 +66,9 @@ class SensorModel:
         self.noise = np.asarray(noise, dtype=float)
         self._rng = np.random.default_rng(seed)
         self._past: deque[tuple[tuple[float, ...], float]] = deque(maxlen=latency + 1)
-
-    @property
-    def active(self) -> bool:
+        # Once: asked every publish period, and numpy's any() cost ~15 µs a call.
+        self.active = bool(np.any(self.noise > 0)) or latency != 0
         """Whether the sensors differ from the truth at all."""
-        return bool(np.any(self.noise > 0)) or self._past.maxlen != 1
 
     def read(self, snap: FlightSnapshot) -> tuple[tuple[float, ...], float]:
         """((Γ, Γ̇, θ, θ̇), altitude) as read now."""

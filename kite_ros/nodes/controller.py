@@ -36,6 +36,7 @@ from kite_ros.nodes.common import (
     create_publisher,
     create_subscription,
     declare_parameters,
+    heard,
     log_lines,
     run_node,
 )
@@ -231,14 +232,18 @@ class ControllerNode(KiteNode):
         if answer is None:
             return
         command, moves_r = answer.command, self.config.r_range is not None
-        # The stamped command first: it answers a lockstep tick, the rest can follow.
-        self._stamped.publish(fill_stamped(self._stamped_msg, answer, moves_r))
-        self._cmd.publish(Float64(data=command.delta))
-        if moves_r:
+        # The stamped command first: it answers a lockstep tick, the rest can follow. A topic
+        # nobody hears is not published (a late subscriber gets the next command).
+        if heard(self._stamped):
+            self._stamped.publish(fill_stamped(self._stamped_msg, answer, moves_r))
+        if heard(self._cmd):
+            self._cmd.publish(Float64(data=command.delta))
+        if moves_r and heard(self._length_cmd):
             self._length_cmd.publish(Float64(data=command.r))
-        if command.line_length is not None:
+        if command.line_length is not None and heard(self._line_cmd):
             self._line_cmd.publish(Float64(data=command.line_length))
-        self._saturated.publish(Bool(data=command.saturated))
+        if heard(self._saturated):
+            self._saturated.publish(Bool(data=command.saturated))
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kite_ros controller`` / ``kite-controller``."""

@@ -5,7 +5,8 @@
 - :data:`STATE_TOPICS`: the state topics and their types, in the order they are published
   (:data:`FULL_RATE` first, then :data:`TELEMETRY`, then ``markers``).
 - :class:`StateMessages`: one message object per topic, refilled for each snapshot (the
-  simulator's); :func:`state_messages`: one snapshot as new messages.
+  simulator's; the state first, :meth:`~StateMessages.fill_state`, the rest once the tick is
+  out, :meth:`~StateMessages.fill_rest`); :func:`state_messages`: one snapshot as new messages.
 - ``/tf`` only where tf2_msgs is importable (the PyPI wheels have none): :data:`HAVE_TF`.
 """
 
@@ -72,9 +73,17 @@ class StateMessages:
         ``markers``: with ``markers``; ``telemetry``: with the :data:`TELEMETRY` topics.
         ``sensed``: (Γ, Γ̇, θ, θ̇) and altitude as the sensors read them
         (:meth:`kite_ros.sensors.SensorModel.read`), for ``joint_states``, ``line_angle`` and
-        ``altitude``; the other topics stay true.
+        ``altitude``; the other topics stay true. :meth:`fill_state`, then :meth:`fill_rest`.
         """
-        (gamma, dgamma, theta, dtheta), altitude = sensed or (snap.state, snap.altitude)
+        return {**self.fill_state(snap, stamp, sensed),
+                **self.fill_rest(snap, stamp, wind_stale=wind_stale, markers=markers,
+                                 telemetry=telemetry, command_stale=command_stale,
+                                 waiting_for=waiting_for, sensed=sensed)}
+
+    def fill_state(self, snap: FlightSnapshot, stamp: Any,
+                   sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
+        """The :data:`FULL_RATE` messages of ``snap`` by topic, in that order (see :meth:`fill`)."""
+        gamma, dgamma, theta, dtheta = sensed[0] if sensed else snap.state
         joints, pose, p = self.joints, self.pose, snap.pose
         joints.header.stamp = stamp
         joints.position = [gamma, theta, snap.delta, snap.r, snap.l]
@@ -92,6 +101,19 @@ class StateMessages:
             header.stamp = stamp
             t.translation.x, t.translation.y, t.translation.z = p.x, p.y, p.z
             t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = p.qx, p.qy, p.qz, p.qw
+        return messages
+
+    def fill_rest(self, snap: FlightSnapshot, stamp: Any, *, wind_stale: bool, markers: bool,
+                  telemetry: bool = True, command_stale: bool = False,
+                  waiting_for: tuple[str, ...] = (),
+                  sensed: tuple[tuple[float, ...], float] | None = None) -> dict[str, Any]:
+        """The :data:`TELEMETRY` messages (``telemetry``), then ``markers``, by topic.
+
+        See :meth:`fill`.
+        """
+        altitude = sensed[1] if sensed else snap.altitude
+        p = snap.pose
+        messages: dict[str, Any] = {}
         if telemetry:
             for name, value in zip(TELEMETRY[:-1], (
                     altitude, snap.delta, snap.r, snap.alpha, snap.tension, snap.l,

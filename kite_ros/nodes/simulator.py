@@ -9,7 +9,8 @@
 - Topics and parameters: :data:`TOPICS`, :data:`PARAMETERS`
   (:mod:`kite_ros.nodes.simulator_tables`, ``kite-simulator --help``); bad input is dropped
   with a logged reason. Each period refills one message per topic (:class:`StateMessages`); the
-  telemetry nobody needs at full rate goes out at ``telemetry_rate_hz``.
+  telemetry nobody needs at full rate goes out at ``telemetry_rate_hz``, and a topic without a
+  subscriber is not published (a late one gets the next message).
 - Behaviour: README.md, "The nodes' behaviour"; tested in ``test/test_simulator_node.py`` and,
   without ROS, ``test/test_lockstep.py``, ``test/test_sensor_model.py``.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import time
 from functools import partial
+from typing import Any
 
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.time import Time
@@ -34,11 +36,12 @@ from kite_ros.nodes.common import (
     bind_parameters,
     clock_writer_qos,
     declare_parameters,
+    heard,
     run_node,
     topic_qos,
     unmatched_subscriptions,
 )
-from kite_ros.nodes.flight_msgs import FULL_RATE, HAVE_TF, STATE_TOPICS, StateMessages
+from kite_ros.nodes.flight_msgs import HAVE_TF, STATE_TOPICS, TELEMETRY, StateMessages
 from kite_ros.nodes.paced import PacedNode
 from kite_ros.nodes.simulator_tables import PARAMETERS, TOPICS
 from kite_ros.simulation import KiteSimulation
@@ -217,21 +220,34 @@ class SimulatorNode(PacedNode):
 
     def _publish(self, index: int, ns: int, wind_stale: bool = False,
                  command_stale: bool = False, waiting_for: tuple[str, ...] = ()) -> None:
+        """The state, then the tick, then the rest; a topic nobody hears is not published.
+
+        The tick right after the state a law reads (``joint_states``): the answers need nothing
+        else, and the rest is built and sent while they are on their way. An unheard topic's
+        ``publish()`` cost 20-40 µs (the message converted and serialised for nobody).
+        """
         stamp = Time(nanoseconds=ns).to_msg()
         snap = self.sim.snapshot()
-        c = self.config
-        messages = self._messages.fill(
-            snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
-            waiting_for=waiting_for, markers=index % c.marker_every == 0,
-            telemetry=self._telemetry(index, c.telemetry_every, waiting_for),
-            sensed=self._sensors.read(snap) if self._sensors.active else None)
-        # The tick right after the state a law reads: the answers need nothing else, and the
-        # telemetry goes out while they are on their way.
-        for name in FULL_RATE:
-            self._state_pubs[name].publish(messages.pop(name))
+        c, pubs = self.config, self._state_pubs
+        sensed = self._sensors.read(snap) if self._sensors.active else None
+        state = self._messages.fill_state(snap, stamp, sensed)
+        self._send(pubs["joint_states"], state.pop("joint_states"))
         self._publish_clock(ns)
-        for name, message in messages.items():
-            self._state_pubs[name].publish(message)
+        for name, message in state.items():
+            self._send(pubs[name], message)
+        telemetry = self._telemetry(index, c.telemetry_every, waiting_for)
+        rest = self._messages.fill_rest(
+            snap, stamp, wind_stale=wind_stale, command_stale=command_stale,
+            waiting_for=waiting_for, sensed=sensed,
+            markers=index % c.marker_every == 0 and heard(pubs["markers"]),
+            telemetry=telemetry and any(heard(pubs[name]) for name in TELEMETRY))
+        for name, message in rest.items():
+            self._send(pubs[name], message)
+
+    @staticmethod
+    def _send(publisher: Any, message: Any) -> None:
+        if heard(publisher):
+            publisher.publish(message)
 
 
 def main(args: list[str] | None = None) -> int:

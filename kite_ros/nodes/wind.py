@@ -37,6 +37,7 @@ from kite_ros.nodes.common import (
     bind_parameters,
     create_publisher,
     declare_parameters,
+    heard,
     run_node,
 )
 
@@ -236,7 +237,8 @@ class WindNode(KiteNode):
                 message.header.stamp = stamp.to_msg()
                 message.header.frame_id = FRAME_ID
                 message.vector.x = speed
-                publisher.publish(message)
+                if heard(publisher):  # kept for the repeats all the same, for a late one
+                    publisher.publish(message)
                 self._last.append((publisher, message))
             self._sent_ns = stamp.nanoseconds
         self._last_sent = self._last_wall.now()
