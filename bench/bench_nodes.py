@@ -16,7 +16,8 @@ one after the other in the same run, so that the ratios hold on a loaded machine
 2. Lockstep, the nodes of ``kite-scenario`` (20 Hz, section-6 gust, open loop) with the
    recorder recording every topic: the speed-up (sim s per wall s, from the first tick, so
    without start-up), the loop round trip (tick → wind → controller → simulator → tick: the wall
-   time between successive new ``/clock`` ticks, median and p99) and the CPU of each node.
+   time between successive new ``/clock`` ticks, median and p99) and the CPU of each node (share
+   of a core, and ms a period).
 3. The same in one ``kite-suite`` process (recorder, simulator, controller, wind).
    ``loop`` and ``loop-composed``: phases 2 and 3 without the recorder, the loop alone (wind,
    controller, simulator; the recorder is not in it, but its readers and its acknowledgements
@@ -203,9 +204,14 @@ def lockstep(launcher: Any, probe: Any, variant: Variant, sim_seconds: float, li
     period = np.diff(times[new]) / np.maximum(
         np.round(np.diff(ticks[new]) * scenario.RATE_HZ), 1)
     timeouts = "time-outs" in simulator.output()
+    # CPU a period (ms): less noisy than the speed on loaded cores, which it bounds.
+    per_period = {name: share * wall / max(flown * scenario.RATE_HZ, 1) * 1e3
+                  for name, share in cpu.items()}
     print(f"  {variant.label}: {flown:.1f} s of sim time in {wall:.2f} s wall"
           f"{'' if done else ' (wall-time limit reached)'}: speed-up {flown / wall:.1f}x; "
-          f"round trip {stats_ms(period)}; CPU {cpu_text(cpu)}"
+          f"round trip {stats_ms(period)}; CPU {cpu_text(cpu)}; CPU a period "
+          + ", ".join(f"{name} {ms:.2f}" for name, ms in per_period.items())
+          + f" (all {sum(per_period.values()):.2f} ms)"
           f"{'; lockstep time-outs!' if timeouts else ''}")
     # As kite-scenario: the simulator holds at the end, and the recorder, which lags under
     # load, writes what it was sent before the writers go (stopped at once, a bench bag at load

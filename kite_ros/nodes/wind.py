@@ -185,7 +185,11 @@ class WindNode(KiteNode):
                 post_callback=self._on_clock)
         else:
             self._timer = self.create_timer(1.0 / self._config.rate_hz, self._publish)
+        self._t0_ns = self._t0.nanoseconds
         self._last: list[tuple[Any, Vector3Stamped]] = []
+        # Refilled for each sample (publish copies it): this sample's and the one ahead's, each
+        # (measured, true). Stamps in ns, plain ints: rclpy's Time arithmetic cost ~40 µs a tick.
+        self._messages = [(self._message(), self._message()) for _ in range(2)]
         self._ahead = bool(sim_time and self.get_parameter("sample_ahead").value)
         self._sent_ns = -1  # the newest stamp sent
         self._last_wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -212,35 +216,46 @@ class WindNode(KiteNode):
         self.get_logger().info(f"now publishing {config.profile} at {config.rate_hz:g} Hz, "
                                f"noise {config.noise_std:g} m/s")
 
+    @staticmethod
+    def _message() -> Vector3Stamped:
+        message = Vector3Stamped()
+        message.header.frame_id = FRAME_ID
+        return message
+
     def _on_clock(self, _jump: Any) -> None:
         """Sim time moved: publish if the rate's period came (:class:`SimTimer`)."""
         assert self._sim_timer is not None
-        if self._sim_timer.due(self.now_ns()):
-            self._publish()
+        now_ns = self.now_ns()
+        if self._sim_timer.due(now_ns):
+            self._publish_at(now_ns)
 
     def _publish(self) -> None:
-        now = self.get_clock().now()
-        if now.nanoseconds == 0:  # sim time before the first /clock message
+        """The wall-clock timer's: the sample of now."""
+        self._publish_at(self.now_ns())
+
+    def _publish_at(self, now_ns: int) -> None:
+        """The sample of clock time ``now_ns`` (ns) and, with ``sample_ahead``, the next one."""
+        if now_ns == 0:  # sim time before the first /clock message
             return
-        stamps = [now] if now.nanoseconds > self._sent_ns else []
+        stamps = [now_ns] if now_ns > self._sent_ns else []
         if self._ahead:
-            stamps.append(now + Duration(nanoseconds=round(1e9 / self._config.rate_hz)))
+            stamps.append(now_ns + round(1e9 / self._config.rate_hz))
         self._last = []
-        for stamp in stamps:
+        for stamp_ns, messages in zip(stamps, self._messages):
             # Before time 0 the profile's start holds.
-            t = max((stamp - self._t0).nanoseconds * 1e-9, 0.0)
+            t = max((stamp_ns - self._t0_ns) * 1e-9, 0.0)
             true_speed = self._config.profile(t)
+            stamp = Time(nanoseconds=stamp_ns).to_msg()
             # The measured sample first: a lockstep tick waits for it.
-            for publisher, speed in ((self._measured, self._anemometer.measure(true_speed)),
-                                     (self._true, true_speed)):
-                message = Vector3Stamped()
-                message.header.stamp = stamp.to_msg()
-                message.header.frame_id = FRAME_ID
+            for publisher, message, speed in (
+                    (self._measured, messages[0], self._anemometer.measure(true_speed)),
+                    (self._true, messages[1], true_speed)):
+                message.header.stamp = stamp
                 message.vector.x = speed
                 if heard(publisher):  # kept for the repeats all the same, for a late one
                     publisher.publish(message)
                 self._last.append((publisher, message))
-            self._sent_ns = stamp.nanoseconds
+            self._sent_ns = stamp_ns
         self._last_sent = self._last_wall.now()
 
     def _repeat_while_clock_stands(self) -> None:
