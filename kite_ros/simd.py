@@ -13,6 +13,10 @@ math (libmvec: ``_ZGVdN4v_sin``, 4 lanes with AVX2). Nothing here restates an eq
   to rounding (``test/test_simd.py``: 1e-9 on whole ensemble rows, as the numba kernel), not
   bit for bit. Runs on one machine, or on machines with the same glibc and the same vector
   width, give the same rows.
+- A sine or cosine of the state that a step computes at its end (its events, of the new
+  state) is not computed again by the next step's first stage and sample: ``advance`` carries
+  it (:func:`_carries`), the same floats, since a kite's lanes take the same libmvec variant
+  in each of its loops (``test_simd`` compares with the C that computes them twice).
 - gcc (``$CC``, else ``gcc``) builds a shared library at first use, named by the hash of its
   source, its flags and the compiler's version, under the kernel cache
   (``$KITE_ROS_CACHE``, see :mod:`kite_ros.compiled`); a process that finds it loads it.
@@ -38,6 +42,7 @@ import ctypes
 import functools
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 from collections.abc import Callable, Sequence
@@ -161,7 +166,7 @@ def _body(inputs: Sequence[str], build: Callable[[Callable[[str], Symbol], Any],
     return lines
 
 
-def c_source(model: Any, uses_reel: bool) -> str:
+def c_source(model: Any, uses_reel: bool, carry: bool = True) -> str:
     """The C of ``advance`` for kites of ``model``'s aerodynamics, with or without the reel.
 
     ``advance(n, P, S, M, winds, stride, i0, i1, steps, first, setpoint, dt, motor, reel)``
@@ -169,7 +174,10 @@ def c_source(model: Any, uses_reel: bool) -> str:
     of :func:`kite_ros.compiled.param_table`), S (STATE_ROWS × n) and M (METRIC_ROWS × n) in
     place, ``winds[k * stride + i]`` flight k's wind at step i's middle (m/s), ``motor`` and
     ``reel`` the servos' :data:`~kite_ros.compiled.SERVO_FIELDS`. Each of
-    :func:`~kite_ros.compiled.flight_steps`' functions is one loop over the kites.
+    :func:`~kite_ros.compiled.flight_steps`' functions is one loop over the kites. With
+    ``carry`` the sines and cosines of :func:`_carries` are computed once, not at both ends
+    of a step; ``carry=False`` gives the C that computes them twice, the same floats (the
+    tests compare the two).
     """
     params = kernel_parameters(model)
     state = {name: k for k, name in enumerate(STATE_ROWS)}
@@ -188,31 +196,83 @@ def c_source(model: Any, uses_reel: bool) -> str:
 
     steps = flight_steps(model)
 
-    def loop(name: str, indent: int) -> list[str]:
-        inputs, build = steps[name]
-        body = _body(inputs, build, place)
+    def loop(body: list[str], indent: int) -> list[str]:
         return [" " * indent + line for line in
                 ["#pragma omp simd", "for (size_t k = 0; k < n; k++) {",
                  *(f"  {line}" for line in body), "}"]]
+
+    def traced(name: str) -> list[str]:
+        inputs, build = steps[name]
+        return _body(inputs, build, place)
+
+    step = traced("step_reel" if uses_reel else "step_fixed")
+    carries = _carries(step) if carry else []
+    stores = [f"C[{j} * n + k] = ({kept} ? {taken} : {now});"
+              for j, (_, _, now, kept, taken) in enumerate(carries)]
 
     servos = [f"  const double {p}{f} = {array}[{j}];"
               for p, array in (("mo_", "motor"), ("re_", "reel"))
               for j, f in enumerate(SERVO_FIELDS)]
     return "\n".join([
         _HEADER,
+        *(["#include <stdlib.h>"] if carries else []),
         "void advance(size_t n, const double *restrict P, double *restrict S,",
         "             double *restrict M, const double *restrict winds, size_t stride,",
         "             long i0, long i1, long steps, long first, double setpoint, double dt,",
         "             const double *restrict motor, const double *restrict reel) {",
         *servos,
-        *loop("flags", 2),
+        *([f"  double *restrict C = malloc(sizeof(double) * {len(carries)} * n);",
+           "  if (C == NULL) abort();  /* a few kB not to be had: no flight to fly either */"]
+          if carries else []),
+        *loop([*traced("flags"), *(f"C[{j} * n + k] = {f}(v_{row});"
+                                   for j, (f, row, *_) in enumerate(carries))], 2),
         "  for (long i = i0; i < i1; i++) {",
-        "    if (i >= first) {", *loop("sample_settled", 6),
-        "    } else {", *loop("sample", 6), "    }",
+        "    if (i >= first) {", *loop(_reading(traced("sample_settled"), carries), 6),
+        "    } else {", *loop(_reading(traced("sample"), carries), 6), "    }",
         "    if (i == steps) break;",
-        *loop("step_reel" if uses_reel else "step_fixed", 4),
+        *loop([*_reading(step, carries), *stores], 4),
         "  }",
+        *(["  free(C);"] if carries else []),
         "}", ""])
+
+
+_SELECT = re.compile(r"const double (t\d+) = \((t\d+) \? (t\d+) : v_(\w+)\);")
+_CALL = re.compile(r"const double (t\d+) = (sin|cos)\((\w+)\);")
+_STORE = re.compile(r"S\[\d+ \* n \+ k\] = (t\d+);")
+
+
+def _carries(step: list[str]) -> list[tuple[str, str, str, str, str]]:
+    """The sines and cosines of the state that a step's C computes twice, once at each end.
+
+    Where a state row's new value is a select ``x' = c ? a : x`` (the step taken, or the row
+    kept) and the step computes both ``f(x)`` (its first stage) and ``f(a)`` (the events at
+    its end), for f sine or cosine, the next step's ``f(x')`` is ``c ? f(a) : f(x)``: the same
+    floats without the call. ``advance`` keeps them in its scratch ``C`` (one row of n each):
+    the loop of the period's flags fills it (it reads the state as the first step does), each
+    step reads it for its ``f(x)`` and stores the next; so does each sample, of the state the
+    step after it reads. Nothing is carried from one call to the next (Python may change the
+    state between calls). Each (f, row, f(x), c, f(a)), those three names of the step's C.
+    """
+    selects = {m.group(1): m.groups()[1:] for m in map(_SELECT.fullmatch, step) if m}
+    calls = {m.group(2, 3): m.group(1) for m in map(_CALL.fullmatch, step) if m}
+    carries = []
+    for value in (m.group(1) for m in map(_STORE.fullmatch, step) if m):
+        kept, taken, row = selects.get(value, ("", "", ""))
+        carries += [(f, row, calls[f, f"v_{row}"], kept, calls[f, taken])
+                    for f in ("sin", "cos") if (f, f"v_{row}") in calls and (f, taken) in calls]
+    return carries
+
+
+def _reading(body: list[str], carries: list[tuple[str, str, str, str, str]]) -> list[str]:
+    """``body`` with its calls of :func:`_carries`' values read from the scratch ``C``."""
+    reads = {(f, f"v_{row}"): j for j, (f, row, *_) in enumerate(carries)}
+    out = []
+    for line in body:
+        call = _CALL.fullmatch(line)
+        j = None if call is None else reads.get((call.group(2), call.group(3)))
+        out.append(line if call is None or j is None
+                   else f"const double {call.group(1)} = C[{j} * n + k];")
+    return out
 
 
 def law_source(law: Any) -> str:

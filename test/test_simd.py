@@ -170,6 +170,47 @@ def test_a_kite_frozen_alone_keeps_its_last_state_as_on_numpy():
     assert np.allclose(M, M_numpy, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("uses_reel", [False, True], ids=["fixed_r", "reel"])
+def test_carried_sines_give_the_kernel_without_them_bit_for_bit(uses_reel):
+    """advance with a step's sines and cosines of Γ carried to the next (simd._carries) gives
+    the C that computes them again, bit for bit: S and M, over calls that sample before and
+    past the settling step and end on the last step, for 1 to 9 kites (every shape of the
+    vector loops' last lanes), with kites that freeze (their carried values are kept ones)."""
+    params = KiteParams()
+    motor = MotorParams()
+    source = simd.c_source(params.aero, uses_reel)
+    assert "C[0 * n + k]" in source  # something is carried
+    carried = simd.Advance(simd._library(source).advance)
+    computed = simd.Advance(simd._library(
+        simd.c_source(params.aero, uses_reel, carry=False)).advance)
+    rng = np.random.default_rng(21)
+    for n in range(1, 10):
+        plant = batch_kite([params] * n)
+        S = np.zeros((len(STATE_ROWS), n))
+        rows = {name: S[j] for j, name in enumerate(STATE_ROWS)}
+        rows["gamma"][:] = rng.uniform(0.2, 1.4, n)
+        rows["theta"][:] = rng.uniform(-0.2, 0.5, n)
+        rows["gamma_rate"][:] = rng.normal(0.0, 0.5, n)
+        rows["gamma_rate"][n // 2] = 100.0  # thrown: it freezes
+        rows["wind"][:] = 7.0
+        for name in ("delta", "motor_position", "motor_command"):
+            rows[name][:] = rng.uniform(0.6, 1.0, n)
+        for name in ("r", "reel_position", "reel_command"):
+            rows[name][:] = params.r
+        M = np.zeros((len(METRIC_ROWS), n))
+        M[METRIC_ROWS.index("alive")] = 1.0
+        winds = rng.uniform(4.0, 12.0, (n, 12))
+        arrays = {"carried": (S.copy(), M.copy()), "computed": (S.copy(), M.copy())}
+        for i0, i1 in ((0, 5), (5, 10), (10, 13)):
+            for kernel, (s, m) in zip((carried, computed), arrays.values()):
+                kernel(param_table(plant, n), s, m, winds, i0, i1, 12, 4, 70.0, 0.01,
+                       _servo_row(motor), _servo_row(motor))
+        (s1, m1), (s2, m2) = arrays.values()
+        assert m1[METRIC_ROWS.index("alive")][n // 2] == 0.0
+        assert np.array_equal(s1.view(np.int64), s2.view(np.int64)), n
+        assert np.array_equal(m1.view(np.int64), m2.view(np.int64)), n
+
+
 def test_translation_refuses_what_it_does_not_know():
     with pytest.raises(CompileError, match="no C for"):
         simd._c(ast.parse("t1 // t2", mode="eval").body, frozenset())
