@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi
@@ -13,7 +14,7 @@ from kite_ros.analysis.winch_study import (
     R_RANGE,
     section6_setpoint,
 )
-from kite_ros.control import ActuatorLimits, fly, make_law
+from kite_ros.control import ActuatorLimits, Measurement, fly, make_law
 from kite_ros.control.planner import Planner, PlannerParams, PumpingPlanner
 from kite_ros.control.shooting import add_plan, shooting_model
 from kite_ros.control.winch_mode import CRUISE_DELTA
@@ -166,4 +167,37 @@ def test_the_pumping_planner_is_a_law_by_import_path_on_its_own_defaults():
     # The names given go over the pumping defaults, the others stay theirs.
     assert (s.horizon, s.cycle) == (2.0, 1.0)
     assert (s.terminal, s.between, s.tension_floor, s.jit) == ("cycle", True, 0.3, False)
+    assert (s.forecast, s.replan_wind, s.rest_weight) == ("trend", 0.1, 1e-3)
     assert law.cycle == 10
+
+
+def test_the_rest_pull_moves_a_resting_plan_toward_the_cruise_line_and_a_wind_event_replans():
+    params = KiteParams()
+    setpoint = section6_setpoint(params)
+    limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=(20.0, 200.0),
+                            l_servo=SMALL_GENERATOR)
+    # At rest with Q on the setpoint, 5° above the cruise bridle: a shorter line, Γ nearer the
+    # zenith. Without the pull nothing moves it (measured: 0.15 mm in 1 s).
+    delta = CRUISE_DELTA + math.radians(5.0)
+    eq = useful_equilibrium(params, delta, 7.0)
+    line = setpoint / math.sin(eq.gamma)
+    law = Planner(params, limits, setpoint, 0.05,
+                  PlannerParams(horizon=0.6, replan=0.5, jit=False, terminal="cycle", cycle=0.3,
+                                rest_weight=1.0, replan_wind=0.1))
+    cruise = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    assert law.rest_line(7.0, line) == pytest.approx(cruise, rel=1e-12)
+    assert cruise > line + 0.5
+    # No rest point at 2 m/s: no pull (the measured line).
+    assert law.rest_line(2.0, line) == line
+    at_rest = Measurement(0.0, 7.0, eq.gamma, 0.0, eq.theta, 0.0, delta, eq.r, setpoint,
+                          line_length=line)
+    law.update(at_rest)
+    _, nodes, _ = law.plan
+    # The plan's end pays out toward the cruise bridle's line (measured: +4.6 cm in 0.6 s).
+    assert nodes[8, -1] > line + 0.01
+    # A reading 0.05 m/s off the plan's wind is flown on; 0.15 m/s replans at once, and the
+    # next scheduled solve is a replan period after it (at 0.6 s, not 0.5 s).
+    for k, wind in enumerate([7.05] + [6.85] * 10, start=1):
+        law.update(dataclasses.replace(at_rest, t=0.05 * k, wind=wind))
+    assert [s["t"] for s in law.solves] == pytest.approx([0.0, 0.1])
+    assert law.solves[-1]["wind"] == 6.85

@@ -15,6 +15,10 @@ No ROS here.
 - The wind forecast is causal: the last reading held (``"hold"``), or its least-squares trend
   over the last :attr:`PlannerParams.trend_window` s, bounded, extrapolated for
   :attr:`PlannerParams.trend_horizon` s and then held (``"trend"``).
+- It also replans at once when the wind reading leaves the plan's forecast by more than
+  :attr:`PlannerParams.replan_wind`; and the cost may pull the plan's terminal cycle toward
+  the cruise bridle's rest line in the forecast's last wind (:attr:`PlannerParams.rest_weight`),
+  so that in a steady wind it settles at rest.
 - Between replans it flies the plan: each control period it commands the plan's δ, r and l at
   the middle of the period with the lead the second-order servo needs to follow it
   (u + 2ζ/ω_n·u̇ + ü/ω_n², clamped to the range). Each solve is warm-started on the previous
@@ -47,7 +51,8 @@ from kite_ros.control.law import (
     settings_from,
 )
 from kite_ros.control.shooting import add_plan, configure, peak_error, shooting_model, solve
-from kite_ros.model import KiteParams
+from kite_ros.control.winch_mode import CRUISE_DELTA
+from kite_ros.model import KiteParams, useful_equilibrium
 
 __all__ = ["Planner", "PlannerParams", "PumpingPlanner", "PumpingPlannerParams"]
 
@@ -71,6 +76,10 @@ class PlannerParams:
         RK4 steps per interval.
     replan
         Time between solves (s); a whole number of control periods.
+    replan_wind
+        Replan at once when the wind reading is more than this (m/s) from the wind the plan
+        flown forecast for that time (0: only every :attr:`replan` s); the next scheduled
+        solve is then :attr:`replan` s later.
     terminal
         How a plan ends: ``"rest"``, at rest in the forecast wind; ``"cycle"``, its last node
         equal to the node :attr:`cycle` s before (every state): a cycle it can repeat in that
@@ -96,6 +105,14 @@ class PlannerParams:
     peak_weight, error_weight, accel_weight
         Weights of the cost's terms: the peak |Q error| over the horizon (m; 0: no peak term),
         its mean square (1/m), and the mean square of the accelerations, each over its limit.
+    rest_weight
+        Weight (1/m²) of the line's squared distance from the rest line, summed over the
+        terminal cycle's nodes (over the horizon's nodes, as the other terms): the line at
+        the cruise bridle's rest point that puts Q on the setpoint in the forecast's last wind
+        (h / sin Γ_c(W), the winch mode's target, within the winch's range). Only the end is
+        pulled, so the transient is free to reel; the cycles that hold Q alike (a shorter line,
+        Γ nearer the zenith, or the kite pumped) are not all as good, and in a steady wind the
+        plan settles at rest. 0: no such term.
     penalty
         0: the tension floor and the stall limit are constraints; above 0, an exact penalty on
         passing them (per N and per rad, summed over the nodes): the plan keeps them where it
@@ -122,6 +139,7 @@ class PlannerParams:
     interval: float = 0.1
     substeps: int = 4
     replan: float = 1.0
+    replan_wind: float = 0.0
     terminal: str = "rest"
     cycle: float = 1.5
     forecast: str = "hold"
@@ -134,6 +152,7 @@ class PlannerParams:
     peak_weight: float = 1.0
     error_weight: float = 1.0
     accel_weight: float = 1e-6
+    rest_weight: float = 0.0
     penalty: float = 0.0
     max_iterations: int = 500
     tolerance: float = 1e-6
@@ -147,22 +166,32 @@ class PlannerParams:
 class PumpingPlannerParams(PlannerParams):
     """:class:`PlannerParams` with the defaults that held the drop to 5.5 m/s (issue 9).
 
-    Held within 0.41 m with the ramp 2 s after the start, not with it at 20 s (0.53 m, the line
-    slack at 30.2 s): see the README's winch section.
+    Measured in the README's winch section (the issue's scenario, the ramp at 20 s, is
+    ``kite-analyze winch --planner``).
 
     The plan ends on a 3 s cycle (a kite pumped by the winch: no rest point at 5.5 m/s holds Q
     on the start line, so a plan that ends at rest gives the altitude up); the cost mostly
     the mean square of the Q error (the peak alone puts the error at ±peak at many nodes, and
     the drift of the flight from the plan then raises it replan by replan); the tension floor
     (0.3 N) and the stall limit (2° below) also within the intervals, where the reel's 10 m/s²
-    moves the airspeed by 1 m/s. The expanded graph (``jit=False``, 2.6 GB on the 15 s
-    horizon): with the substep checks and the model compiled, the first solve had not ended
-    after about 2.5 min of CPU (not found why), where the expanded graph's takes 57 s, most
-    of it building the graph, and each later one a few seconds.
+    moves the airspeed by 1 m/s. The wind forecast on its trend, and a replan as soon as the
+    reading is 0.1 m/s off the plan's forecast: with the wind held and a replan each second the
+    ramp moved 0.3 m/s under each plan and the flight's tension fell below the plan's floor
+    (the line slack after the ramp at 20 s). The end pulled toward the cruise bridle's rest
+    line (``rest_weight`` 1e-3): without it the plans' terminal cycles pumped and shortened the
+    line in the steady 7 m/s before the ramp (102.8 → 100.3 m, Γ → 71°), which met the ramp
+    in another state; pulled at every node instead (the same weight) the transient's reeling
+    was held back and the drop's peak was 0.75 m. The expanded graph (``jit=False``, 2.6 GB
+    on the 15 s horizon): with the substep checks and the model compiled, the first solve had
+    not ended after about 2.5 min of CPU (not found why), where the expanded graph's takes
+    57 s, most of it building the graph, and each later one a few seconds.
     """
 
     terminal: str = "cycle"
     cycle: float = 3.0
+    forecast: str = "trend"
+    replan_wind: float = 0.1
+    rest_weight: float = 1e-3
     tension_floor: float = 0.3
     stall_margin: float = math.radians(2.0)
     between: bool = True
@@ -173,14 +202,16 @@ class PumpingPlannerParams(PlannerParams):
 
 @dataclass(frozen=True)
 class _Plan:
-    """A solved plan: its start time (s); per scenario, nodes and accelerations.
+    """A solved plan: its start time (s); per scenario, nodes and accelerations; the wind flown.
 
-    Nodes 10 × (n + 1), accelerations 3 × n; the law flies the first scenario's.
+    Nodes 10 × (n + 1), accelerations 3 × n; the law flies the first scenario's, whose
+    forecast wind at the nodes (m/s, n + 1) is ``wind``.
     """
 
     t: float
     xs: list[np.ndarray]
     accels: list[np.ndarray]
+    wind: np.ndarray
 
     @property
     def x(self) -> np.ndarray:
@@ -269,6 +300,7 @@ class Planner:
         opti = casadi.Opti()
         self._start, self._setpoint = opti.parameter(10), opti.parameter()
         self._winds = [opti.parameter(1, self.n + 1) for _ in self.scenarios]
+        self._rest_lines = [opti.parameter() for _ in self.scenarios]
         self._plans = [add_plan(opti, params, model, self._start, w, self._setpoint,
                                 self.servos, s.tension_floor, not self.cycle,
                                 params.alpha_stall - s.stall_margin, soft=s.penalty > 0.0,
@@ -280,10 +312,12 @@ class Planner:
             opti.subject_to(plan.accels[:, :shared] == self._plans[0].accels[:, :shared])
         self._peak = opti.variable()
         cost: Any = s.peak_weight * self._peak
-        for plan in self._plans:
+        for plan, rest_line in zip(self._plans, self._rest_lines, strict=True):
             # Node 0 is the measured state: its error is given, not planned.
             opti.subject_to(opti.bounded(-self._peak, plan.error[:, 1:], self._peak))
             cost += (s.error_weight * casadi.sumsqr(plan.error[:, 1:])
+                     + s.rest_weight * casadi.sumsqr(plan.nodes[8, self.n - self.cycle:]
+                                                     - rest_line)
                      + s.accel_weight * plan.pull) / (self.n * len(self._plans))
             cost += s.penalty * plan.violation
         opti.minimize(cost)
@@ -316,8 +350,10 @@ class Planner:
         self._readings.append((m.t, m.wind))
         while self._readings[0][0] < m.t - self.settings.trend_window - 1e-9:
             self._readings.popleft()
-        if self._plan is None or self._calls % self.replan_periods == 0:
+        if (self._plan is None or self._calls % self.replan_periods == 0
+                or self._wind_moved(m)):
             self._solve(m)
+            self._calls = 0
         self._calls += 1
         plan = self._plan
         assert plan is not None
@@ -333,6 +369,27 @@ class Planner:
             saturated.append(not lo <= ref <= hi)
         return Command(commands[0], commands[1], saturated[0], saturated[1],
                        line_length=commands[2], line_saturated=saturated[2])
+
+    def _wind_moved(self, m: Measurement) -> bool:
+        """The reading is more than :attr:`PlannerParams.replan_wind` from the plan's wind."""
+        plan, threshold = self._plan, self.settings.replan_wind
+        if plan is None or threshold <= 0.0:
+            return False
+        nodes = self.settings.interval * np.arange(self.n + 1)
+        return abs(m.wind - float(np.interp(m.t - plan.t, nodes, plan.wind))) > threshold
+
+    def rest_line(self, wind: float, line: float) -> float:
+        """The line (m) that puts Q on the setpoint at the cruise bridle's rest in ``wind`` (m/s).
+
+        Within the winch's range; ``line`` (m, the measured one: no pull) where the kite has
+        no rest point at that bridle.
+        """
+        lo, hi = self.limits.l_range  # type: ignore[misc]
+        try:
+            gamma = useful_equilibrium(self.params, CRUISE_DELTA, wind).gamma
+        except ValueError:
+            return line
+        return min(max(self.setpoint / math.sin(gamma), lo), hi)
 
     def _age(self, start: float, times: Any) -> np.ndarray:
         """Times (s) into a plan that starts at ``start``; past its end, in its terminal cycle.
@@ -399,10 +456,12 @@ class Planner:
         opti.set_value(self._setpoint, self.setpoint)
         drift = (np.full(10, math.nan) if flown is None
                  else x - self._shifted(flown.x, flown.t, times)[:, 0])
-        guessed = []
-        for i, (kind, winds, (nodes, accels, *_)) in enumerate(
-                zip(self.scenarios, self._winds, self._plans, strict=True)):
-            opti.set_value(winds, self.forecast(kind)[None, :])
+        guessed, forecasts = [], []
+        for i, (kind, winds, rest_line, (nodes, accels, *_)) in enumerate(
+                zip(self.scenarios, self._winds, self._rest_lines, self._plans, strict=True)):
+            forecasts.append(self.forecast(kind))
+            opti.set_value(winds, forecasts[-1][None, :])
+            opti.set_value(rest_line, self.rest_line(float(forecasts[-1][-1]), x[8]))
             if old is None:
                 guess_x = np.tile(x[:, None], (1, self.n + 1))
                 guess_a = np.zeros((3, self.n))
@@ -432,7 +491,7 @@ class Planner:
         accels = [np.asarray(solution.value(p.accels)).reshape(3, self.n) for p in self._plans]
         # The next solve goes on from this one's last iterate, flown or not: IPOPT's
         # iterations add up over the replans where one solve is too few.
-        self._guess = _Plan(m.t, xs, accels)
+        self._guess = _Plan(m.t, xs, accels, forecasts[0])
         peak = math.nan
         if accepted:
             self._plan = self._guess
