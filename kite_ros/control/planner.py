@@ -51,8 +51,8 @@ from kite_ros.control.law import (
     settings_from,
 )
 from kite_ros.control.shooting import add_plan, configure, peak_error, shooting_model, solve
-from kite_ros.control.winch_mode import CRUISE_DELTA
-from kite_ros.model import KiteParams, useful_equilibrium
+from kite_ros.control.winch_mode import cruise_line
+from kite_ros.model import KiteParams
 
 __all__ = ["Planner", "PlannerParams", "PumpingPlanner", "PumpingPlannerParams"]
 
@@ -386,10 +386,9 @@ class Planner:
         """
         lo, hi = self.limits.l_range  # type: ignore[misc]
         try:
-            gamma = useful_equilibrium(self.params, CRUISE_DELTA, wind).gamma
+            return min(max(cruise_line(self.params, self.setpoint, wind), lo), hi)
         except ValueError:
             return line
-        return min(max(self.setpoint / math.sin(gamma), lo), hi)
 
     def _age(self, start: float, times: Any) -> np.ndarray:
         """Times (s) into a plan that starts at ``start``; past its end, in its terminal cycle.

@@ -26,7 +26,7 @@ from kite_ros.control.law import ActuatorLimits, Command, ControlLaw, LawFactory
 from kite_ros.model import KiteParams, useful_equilibrium
 
 __all__ = ["CRUISE_DELTA", "REEL_SPEED", "STABLE_DELTA_RANGE", "TIME_CONSTANT", "WinchMode",
-           "winch_capable"]
+           "cruise_line", "winch_capable"]
 
 #: The cruise bridle angle (rad): P is stable at it from 5.5 to 10 m/s (pendulum mode
 #: η ≤ −0.056 1/s), with the most margin above the lull's wind of the angles in 20–40°.
@@ -37,6 +37,21 @@ STABLE_DELTA_RANGE = (math.radians(20.0), math.radians(40.0))
 TIME_CONSTANT = 4.0
 #: Fastest approach of the line to its target (m/s).
 REEL_SPEED = 0.1
+
+
+def cruise_line(params: KiteParams, setpoint: float, wind: float,
+                cruise_delta: float = CRUISE_DELTA) -> float:
+    """The line (m) that puts Q on ``setpoint`` (m) at rest at ``cruise_delta`` in ``wind`` (m/s).
+
+    h / sin Γ_c(W): the equilibria do not depend on l. Not clamped to a winch's range.
+
+    Raises
+    ------
+    ValueError
+        Where the kite has no unstalled rest point at that bridle and wind.
+
+    """
+    return setpoint / math.sin(useful_equilibrium(params, cruise_delta, wind).gamma)
 
 
 class WinchMode:
@@ -82,10 +97,9 @@ class WinchMode:
         command = self.inner.update(measurement)
         lo, hi = self.limits.l_range  # type: ignore[misc]
         try:
-            gamma = useful_equilibrium(self.params, self.cruise_delta, self._wind).gamma
+            wanted = cruise_line(self.params, self.setpoint, self._wind, self.cruise_delta)
         except ValueError:  # no flight at the cruise bridle: hold the line, say so
             return replace(command, line_length=self._line, line_saturated=True)
-        wanted = self.setpoint / math.sin(gamma)
         target = min(max(wanted, lo), hi)
         step = self.reel_speed * self.period
         self._line = min(max(target, self._line - step), self._line + step)
