@@ -25,7 +25,8 @@ No ROS here.
   plan shifted (or on the last iterate of a solve that failed); a failed solve keeps the
   previous plan unless its last iterate is within the constraints.
 - :class:`PumpingPlanner`: the law with :class:`PumpingPlannerParams`' defaults, which held
-  the drop to 5.5 m/s by pumping the kite on the line from some starts (a causal law; issue 9).
+  the drop to 5.5 m/s within 0.24 m by pumping the kite on the line, a causal law, on the
+  issue's scenario (``kite-analyze winch --planner``; issue 9).
 - The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
   (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
 """
