@@ -181,8 +181,9 @@ class PumpingPlannerParams(PlannerParams):
     (the line slack after the ramp at 20 s). The end pulled toward the cruise bridle's rest
     line (``rest_weight`` 1e-3): without it the plans' terminal cycles pumped and shortened the
     line in the steady 7 m/s before the ramp (102.8 → 100.3 m, Γ → 71°), which met the ramp
-    in another state; pulled at every node instead (the same weight) the transient's reeling
-    was held back and the drop's peak was 0.75 m. The expanded graph (``jit=False``, 2.6 GB
+    in another state; pulled at every node instead (the same weight, the wind held) the
+    transient's reeling was held back and the drop's peak was 0.75 m; pulled at the end but
+    with the wind held and no event replans, 0.61 m. The expanded graph (``jit=False``, 2.6 GB
     on the 15 s horizon): with the substep checks and the model compiled, the first solve had
     not ended after about 2.5 min of CPU (not found why), where the expanded graph's takes
     57 s, most of it building the graph, and each later one a few seconds.
