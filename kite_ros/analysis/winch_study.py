@@ -46,7 +46,7 @@ from kite_ros.control.shooting import (
     shooting_model,
     solve,
 )
-from kite_ros.control.winch_mode import CRUISE_DELTA
+from kite_ros.control.winch_mode import CRUISE_DELTA, cruise_line
 from kite_ros.model import (
     Bridle,
     KiteParams,
@@ -201,7 +201,7 @@ def gust_flights(params: KiteParams, t_final: float = 200.0, law: str = "pid",
     its Q on the setpoint. ``winds``: the names of :data:`GUST_WINDS` to fly, all by default.
     """
     setpoint = section6_setpoint(params)
-    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    start_line = cruise_line(params, setpoint, 7.0)
     rows, flights = [], {}
     for wind_name in winds:
         profile = GUST_WINDS[wind_name]
@@ -236,7 +236,7 @@ def nmpc_gust_flight(params: KiteParams, wind_name: str, settings: NmpcParams | 
     from kite_ros.control.nmpc import Nmpc
 
     setpoint = section6_setpoint(params)
-    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    start_line = cruise_line(params, setpoint, 7.0)
     l_range = (winch.l_min, winch.l_max)
     limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
     law = TimedLaw(Nmpc(params, limits, setpoint, 0.05, settings))
@@ -271,7 +271,7 @@ def planner_gust_flight(params: KiteParams, wind_name: str,
     from kite_ros.control.planner import Planner
 
     setpoint = section6_setpoint(params)
-    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    start_line = cruise_line(params, setpoint, 7.0)
     l_range = (winch.l_min, winch.l_max)
     limits = ActuatorLimits(FULL_DELTA_RANGE, R_RANGE, l_range=l_range, l_servo=winch)
     law = Planner(params, limits, setpoint, 0.05, settings)
@@ -557,7 +557,7 @@ def quasi_steady_drop_peak(params: KiteParams, wind_name: str = "drop_7_to_5.5",
     if profile.end >= profile.start:
         raise ValueError(f"{wind_name} is not a drop: the line is paid out only in a drop")
     setpoint = section6_setpoint(params)
-    start_line = setpoint / math.sin(useful_equilibrium(params, CRUISE_DELTA, 7.0).gamma)
+    start_line = cruise_line(params, setpoint, 7.0)
     wind_grid = np.linspace(profile.end, profile.start, winds)
     speed_grid = np.linspace(0.0, winch.rate_limit, speeds)
     # Γ_max per (wind, speed); where no steady state exists, no Γ is reachable.
