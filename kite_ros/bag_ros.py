@@ -131,16 +131,21 @@ def playback_qos(topic: TopicSummary) -> QoSProfile:
     return qos_from_profile(profiles[0], depth=max(profiles[0].depth, depth))
 
 
-def decode_messages(reader: BagReader, topics: Iterable[str]) -> dict[str, list[tuple[int, Any]]]:
+def decode_messages(reader: BagReader, topics: Iterable[str],
+                    send_order: Iterable[str] = ()) -> dict[str, list[tuple[int, Any]]]:
     """Deserialise every message of ``topics`` (each must be in the bag) in one pass.
 
     Returns topic → ``[(log time in ns, message), …]`` in log-time order; every topic asked for
-    is a key, an empty list if it has no message. :class:`BagError` if a type is not installed
-    or a message does not decode, naming the topic.
+    is a key, an empty list if it has no message. The topics in ``send_order`` are in publish-time
+    order instead (ties in log order): a sample the transport lost and resent is logged when it
+    arrives, after newer ones, but keeps the time its publisher sent it at, so a topic without a
+    stamp is back in the order it was sent. :class:`BagError` if a type is not installed or a
+    message does not decode, naming the topic.
     """
     names = list(dict.fromkeys(topics))
     classes = {name: message_class(reader.topic(name).type) for name in names}
     decoded: dict[str, list[tuple[int, Any]]] = {name: [] for name in names}
+    sent: dict[str, list[int]] = {name: [] for name in send_order if name in decoded}
     if not names:
         return decoded
     for message in reader.messages(names):
@@ -150,6 +155,11 @@ def decode_messages(reader: BagReader, topics: Iterable[str]) -> dict[str, list[
             raise BagError(f"{reader.path}: a message on {message.topic} does not decode: "
                            f"{exc}") from None
         decoded[message.topic].append((message.log_time_ns, value))
+        if message.topic in sent:
+            sent[message.topic].append(message.publish_time_ns)
+    for name, publish_times in sent.items():
+        order = sorted(range(len(publish_times)), key=publish_times.__getitem__)
+        decoded[name] = [decoded[name][i] for i in order]
     return decoded
 
 

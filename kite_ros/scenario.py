@@ -654,6 +654,8 @@ def compare(summaries: dict[str, ScenarioSummary]) -> str:
 SUMMARY_TOPICS = ("/pose", "/joint_states", "/bridle_angle_cmd/stamped", "/saturated",
                   "/flight_state")
 """What :func:`summarize` decodes (those of them the bag has)."""
+SEND_ORDERED = ("/bridle_angle_cmd/stamped", "/saturated")
+"""What :func:`summarize` pairs message by message: the controller sends one of each a tick."""
 
 
 def _stamp_s(stamp: Any) -> float:
@@ -677,8 +679,10 @@ def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float,
     with BagReader(bag) as reader:
         counts = {t.name: t.message_count for t in sorted(reader.topics, key=lambda t: t.name)}
         size = reader.storage_path.stat().st_size
+        # /saturated has no stamp: paired with the stamped commands in the order both were sent.
         decoded = decode_messages(reader, [namespace + t for t in SUMMARY_TOPICS
-                                           if counts.get(namespace + t)])
+                                           if counts.get(namespace + t)],
+                                  send_order=[namespace + t for t in SEND_ORDERED])
     messages = {topic[len(namespace):]: [m for _, m in pairs] for topic, pairs in decoded.items()}
     summary = ScenarioSummary(bag=bag, size_bytes=size, counts=counts, namespace=namespace,
                               t_first=math.nan,
@@ -716,7 +720,8 @@ def summarize(bag: Path, gust_start: float, setpoint: float, line_length: float,
         if flags_messages := messages.get("/saturated"):
             flags = [m.data for m in flags_messages]
             summary.saturated_count = sum(flags)
-            # /saturated and the stamped command go out together, one pair per tick.
+            # /saturated and the stamped command go out together, one pair per tick, and are
+            # both in send order.
             first = next((i for i, f in enumerate(flags) if f), None)
             if first is not None and len(flags) == len(stamps):
                 summary.saturated_first = stamps[first]

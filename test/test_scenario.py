@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from kite_ros.control import fly, open_loop_delta, open_loop_schedule
 from kite_ros.control_loop import default_setpoint
@@ -51,6 +52,7 @@ pytestmark = pytest.mark.ros
 
 BIN = Path(sys.executable).parent
 DURATION_S = 30.0
+TYPESTORE = get_typestore(Stores.ROS2_KILTED)
 GUST_START_S = 10.0
 PERIOD_S = 1.0 / RATE_HZ
 MOTOR_RANGE = motor_range()  # the paper's 38.5°-55°: the law saturates in the gust
@@ -106,6 +108,20 @@ def mcap_counts(bag: Path) -> tuple[Counter[str], dict[str, str]]:
         schemas = {channel.topic: summary.schemas[channel.schema_id].name
                    for channel in summary.channels.values()}
     return counts, schemas
+
+
+def in_send_order(bag: Path, topic: str) -> list[object]:
+    """``topic``'s messages in publish-time order, via mcap's reader and rosbags' CDR decoder.
+
+    A sample the transport lost and resent is logged (receive time) after newer ones but keeps
+    its send time: a topic without a stamp (/saturated) is only in order by the latter.
+    """
+    (storage,) = bag.glob("*.mcap")
+    with storage.open("rb") as stream:
+        sent = [(message.publish_time, message.log_time, schema.name, message.data)
+                for schema, _channel, message in make_reader(stream).iter_messages(
+                    topics=[topic], log_time_order=True)]
+    return [TYPESTORE.deserialize_cdr(data, name) for _, _, name, data in sorted(sent)]
 
 
 def stamps(messages: list[tuple[float, object]]) -> np.ndarray:
@@ -249,8 +265,10 @@ def test_controlled_flight_matches_the_model(controlled):
     assert final.saturated and math.degrees(final.delta_required) < 38.5
     commanded = [m.position[0] for _, m in decoded["/bridle_angle_cmd/stamped"]]
     assert commanded[-1] == pytest.approx(final.delta, abs=1e-9)
-    saturated = [m.data for _, m in decoded["/saturated"]]
-    command_times = stamps(decoded["/bridle_angle_cmd/stamped"])
+    # In send order, the one order in which /saturated (no stamp) pairs with the commands.
+    saturated = [m.data for m in in_send_order(bag, "/saturated")]
+    command_times = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 - SIM_START_S
+                              for m in in_send_order(bag, "/bridle_angle_cmd/stamped")])
     first = command_times[saturated.index(True)]
     # It saturates during the rise, where the law's δ crosses 38.5°, and stays so.
     law_at_first = open_loop_delta(kite, h0, float(gust()(first)), MOTOR_RANGE)
@@ -356,3 +374,31 @@ def test_the_summary_says_the_saturation_without_its_first_time_when_a_flag_is_m
     text = summary.format()
     assert "saturation: 40 of 1200 commands saturated (2.00 s at a limit)\n" in text + "\n"
     assert "first at t" not in text
+
+
+def test_the_summary_pairs_saturation_flags_with_commands_in_send_order(tmp_path):
+    """A pair the transport lost and resent is logged after newer ones (receive time) but keeps
+    its send time: the summary pairs /saturated (no stamp) with the stamped commands by the
+    latter, so the first saturated command's time is the one sent, not the one logged first."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    flags = [False, False, True, True, True]  # sent at ticks 0..4, saturated from t = 1 s
+    flags_logged = [0, 2, 3, 1, 4]  # tick 1's flag arrives after tick 3's, its command did not
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/bridle_angle_cmd/stamped", "sensor_msgs/msg/JointState")
+        writer.add_topic("/saturated", "std_msgs/msg/Bool")
+        for order, tick in enumerate(flags_logged):
+            stamp = SIM_START_S + 0.5 * order
+            command = JointState(name=["bridle_angle"], position=[0.7])
+            command.header.stamp.sec, command.header.stamp.nanosec = int(stamp), round(
+                stamp % 1 * 1e9)
+            writer.write("/bridle_angle_cmd/stamped", serialize_message(command),
+                         2_000 + 10 * order, 1_000 + 10 * order)
+            writer.write("/saturated", serialize_message(Bool(data=flags[tick])),
+                         2_001 + 10 * order, 1_001 + 10 * tick)
+    summary = summarize(bag, 0.0, 95.0, 100.0)
+    assert summary.saturated_count == 3
+    assert summary.saturated_first == pytest.approx(1.0)  # in log order: 0.5 s
