@@ -166,8 +166,8 @@ def test_the_pumping_planner_is_a_law_by_import_path_on_its_own_defaults():
     s = law.settings
     # The names given go over the pumping defaults, the others stay theirs.
     assert (s.horizon, s.cycle) == (2.0, 1.0)
-    assert (s.terminal, s.between, s.tension_floor, s.jit) == ("cycle", True, 0.3, False)
-    assert (s.forecast, s.replan_wind, s.rest_weight) == ("trend", 0.1, 1e-3)
+    assert (s.terminal, s.between, s.tension_floor, s.jit) == ("cycle", True, 1.0, False)
+    assert (s.forecast, s.replan_wind, s.rest_weight) == ("trend", 0.1, 1e-2)
     assert law.cycle == 10
 
 

@@ -62,8 +62,9 @@ from kite_ros.wind import Ramp, WindProfile
 
 __all__ = ["GUST_WINDS", "PumpingLaw", "WinchResults", "causal_gust_bound", "flight_envelope",
            "gust_bound", "gust_flights", "hopf_band_against_line", "modes_against_line",
-           "nmpc_gust_flight", "planner_gust_flight", "pumping_demo", "quasi_steady_drop_peak",
-           "section6_setpoint", "steady_reeling_line_angle", "winch_results", "winch_table_rows"]
+           "nmpc_gust_flight", "planner_gust_flight", "planner_gust_flights", "pumping_demo",
+           "quasi_steady_drop_peak", "section6_setpoint", "steady_reeling_line_angle",
+           "winch_results", "winch_table_rows"]
 
 FULL_DELTA_RANGE = (math.radians(20.0), math.radians(80.0))
 R_RANGE = (0.7, 1.3)
@@ -300,6 +301,39 @@ def planner_gust_flight(params: KiteParams, wind_name: str,
                 "winch": "hand" if winch is HAND_WINCH else "generator"
                 if winch is SMALL_GENERATOR else "other"})
     return row, flight, law
+
+
+def _pumping_planner_flight(params: KiteParams, wind_name: str,
+                            t_final: float) -> tuple[dict[str, Any], Flight]:
+    from kite_ros.control.planner import PumpingPlannerParams
+
+    row, flight, _ = planner_gust_flight(params, wind_name, PumpingPlannerParams(),
+                                         SMALL_GENERATOR, t_final)
+    return row, flight
+
+
+def planner_gust_flights(params: KiteParams, t_final: float = 200.0,
+                         workers: int | None = None) -> list[tuple[dict[str, Any], Flight]]:
+    """Each of :data:`GUST_WINDS` flown by the pumping planner (:func:`planner_gust_flight`).
+
+    Its own settings (:class:`~kite_ros.control.planner.PumpingPlannerParams`), the small
+    generator. Each flight takes 15–30 min of CPU over 200 s (a solve a second, 4–7 s of CPU
+    each), so they fly side by side in processes of their own, ``workers`` at most (default:
+    one per wind, no more than the CPUs). Returns (summary, flight) per wind, in the order of
+    :data:`GUST_WINDS`; the summaries' CPU times are each process's own.
+    """
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    names = list(GUST_WINDS)
+    workers = workers or min(len(names), os.cpu_count() or 1)
+    if workers == 1:
+        return [_pumping_planner_flight(params, name, t_final) for name in names]
+    # spawn: a fresh interpreter, not a fork of one holding CasADi's and matplotlib's state.
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(_pumping_planner_flight, [params] * len(names), names,
+                             [t_final] * len(names)))
 
 
 def gust_bound(params: KiteParams, wind_name: str, t_end: float = 60.0, period: float = 0.05,
@@ -724,8 +758,9 @@ def winch_results(params: KiteParams, out: Any, progress: Any, quick: bool = Fal
     drop's bound for causal laws (:func:`causal_gust_bound`, its default branch, compiled),
     ``winch_causal_bound.csv`` (a row per wind) and the plans, ``winch_causal_bound.npz``.
     ``planner``: the large gusts flown by the pumping planner too (:func:`planner_gust_flight`
-    with :class:`~kite_ros.control.planner.PumpingPlannerParams` and the small generator, to
-    40 s after the ramp's start), rows ``planner`` of ``winch_large_gusts.csv`` beside pid's.
+    with :class:`~kite_ros.control.planner.PumpingPlannerParams` and the small generator, as
+    long as pid's flights, side by side: :func:`planner_gust_flights`), rows ``planner`` of
+    ``winch_large_gusts.csv`` beside pid's.
     """
     import matplotlib.pyplot as plt
 
@@ -787,16 +822,14 @@ def winch_results(params: KiteParams, out: Any, progress: Any, quick: bool = Fal
     fig.savefig(files[-1], dpi=120)
     plt.close(fig)
 
-    gust_rows, flights = gust_flights(params, 100.0 if quick else 200.0)
+    gust_t_final = 100.0 if quick else 200.0
+    gust_rows, flights = gust_flights(params, gust_t_final)
     laws = ["delta", "delta_r", "delta_r_winch"]
     if planner:
-        from kite_ros.control.planner import PumpingPlannerParams
-
         laws.append("planner")
-        for wind_name in GUST_WINDS:
-            row, flights[f"{wind_name}/planner"], _ = planner_gust_flight(
-                params, wind_name, PumpingPlannerParams(), SMALL_GENERATOR,
-                GUST_WINDS[wind_name].t_start + 40.0)
+        for wind_name, (row, flight) in zip(GUST_WINDS, planner_gust_flights(
+                params, gust_t_final), strict=True):
+            flights[f"{wind_name}/planner"] = flight
             gust_rows.append(row)
     files.append(write_csv(out / "winch_large_gusts.csv", gust_rows))
     progress.say("large gusts: " + "; ".join(

@@ -174,27 +174,30 @@ class PumpingPlannerParams(PlannerParams):
     on the start line, so a plan that ends at rest gives the altitude up); the cost mostly
     the mean square of the Q error (the peak alone puts the error at ±peak at many nodes, and
     the drift of the flight from the plan then raises it replan by replan); the tension floor
-    (0.3 N) and the stall limit (2° below) also within the intervals, where the reel's 10 m/s²
+    (1 N) and the stall limit (2° below) also within the intervals, where the reel's 10 m/s²
     moves the airspeed by 1 m/s. The wind forecast on its trend, and a replan as soon as the
     reading is 0.1 m/s off the plan's forecast: with the wind held and a replan each second the
     ramp moved 0.3 m/s under each plan and the flight's tension fell below the plan's floor
     (the line slack after the ramp at 20 s). The end pulled toward the cruise bridle's rest
-    line (``rest_weight`` 1e-3): without it the plans' terminal cycles pumped and shortened the
+    line (``rest_weight``): without it the plans' terminal cycles pumped and shortened the
     line in the steady 7 m/s before the ramp (102.8 → 100.3 m, Γ → 71°), which met the ramp
-    in another state; pulled at every node instead (the same weight, the wind held) the
-    transient's reeling was held back and the drop's peak was 0.75 m; pulled at the end but
-    with the wind held and no event replans, 0.61 m. The expanded graph (``jit=False``, 2.6 GB
-    on the 15 s horizon): with the substep checks and the model compiled, the first solve had
-    not ended after about 2.5 min of CPU (not found why), where the expanded graph's takes
-    57 s, most of it building the graph, and each later one a few seconds.
+    in another state; pulled at every node instead (1e-3, the wind held) the transient's
+    reeling was held back and the drop's peak was 0.75 m; pulled at the end but with the wind
+    held and no event replans, 0.61 m. At 1e-3 and a 0.3 N floor the drop was held over 60 s
+    but not 200 s (the kite drifted toward the zenith on a shortening line, slack at 148 s);
+    at 1e-2 with a 1 N floor the line is paid out to the rest line and the kite settles there.
+    The expanded graph (``jit=False``, 2.6 GB on the 15 s horizon): with the substep checks
+    and the model compiled, the first solve had not ended after about 2.5 min of CPU (not
+    found why), where the expanded graph's takes 57 s, most of it building the graph, and
+    each later one a few seconds.
     """
 
     terminal: str = "cycle"
     cycle: float = 3.0
     forecast: str = "trend"
     replan_wind: float = 0.1
-    rest_weight: float = 1e-3
-    tension_floor: float = 0.3
+    rest_weight: float = 1e-2
+    tension_floor: float = 1.0
     stall_margin: float = math.radians(2.0)
     between: bool = True
     peak_weight: float = 0.1
