@@ -609,7 +609,8 @@ def _parser() -> argparse.ArgumentParser:
                      default=[1, 2, 3, 4, 5, 6, 7],
                      help="which scenarios (default: all seven; 7 is kite-analyze winch's "
                           "study with the large gusts flown by the pumping planner too, about "
-                          "20 min of CPU, the planner left out with --quick)")
+                          "50 min of CPU, two processes side by side, the planner left out "
+                          "with --quick)")
     ctl.add_argument("--nmpc-long", action="store_true",
                      help="fly nmpc in the 600 s scenarios 4 and 5 too (about 7 min a flight)")
     winch = command("winch", help="the ground winch (issue 9): modes against l, envelope, "
@@ -625,7 +626,8 @@ def _parser() -> argparse.ArgumentParser:
                             "(compiled; about 16 min of CPU)")
     winch.add_argument("--planner", action="store_true",
                        help="also the large gusts flown by the pumping planner with the small "
-                            "generator, beside pid's rows (about 15 min of CPU)")
+                            "generator, beside pid's rows (about 47 min of CPU, the two "
+                            "winds side by side)")
     command("all", help="every figure above")
     ensemble = command("ensemble", help="Monte-Carlo flights of the laws on Dask (issue 10)")
     ensemble.add_argument("--spec", required=True, help="ensemble spec YAML "

@@ -937,7 +937,7 @@ def winch_table_rows(result: WinchResults, planner_flown: bool) -> list[dict[str
         rows += [{"scenario": "7 winch: large gusts", "case": name,
                   "law": ACTUATOR_NAMES["planner"], "metric": "peak |Q - setpoint| (m)",
                   "value": "", "target": f"<= {GUST_TOLERANCE:g} m, no stall, no slack",
-                  "verdict": "not flown with --quick (about 15 min of CPU)"}
+                  "verdict": "not flown with --quick (about 47 min of CPU)"}
                  for name in GUST_WINDS]
     for row in result.pumping:
         rows.append({"scenario": "7 winch: pumping", "case": f"cycle {row['cycle']}",
