@@ -25,8 +25,8 @@ No ROS here.
   plan shifted (or on the last iterate of a solve that failed); a failed solve keeps the
   previous plan unless its last iterate is within the constraints.
 - :class:`PumpingPlanner`: the law with :class:`PumpingPlannerParams`' defaults, which held
-  the drop to 5.5 m/s within 0.24 m by pumping the kite on the line, a causal law, on the
-  issue's scenario (``kite-analyze winch --planner``; issue 9).
+  the drop to 5.5 m/s (peak 0.26 m over 200 s, the line paid out to its rest; a causal law)
+  on the issue's scenario (``kite-analyze winch --planner``; issue 9).
 - The solve is instantaneous in the loop (``fly`` and lockstep); its CPU time is recorded
   (:attr:`Planner.solves`), not real time unless a solve fits the replan period.
 """
@@ -279,6 +279,9 @@ class Planner:
         if self.n < 2 or abs(self.n * s.interval - s.horizon) > 1e-9 * s.horizon:
             raise ValueError(f"the horizon ({s.horizon} s) must be at least two whole intervals "
                              f"({s.interval} s)")
+        # The nodes' times (s) into a plan, read at every period (the wind check) and solve.
+        self._node_times = s.interval * np.arange(self.n + 1)
+        self._node_times.flags.writeable = False
         if s.terminal not in TERMINALS:
             raise ValueError(f"terminal must be one of {', '.join(TERMINALS)}, got "
                              f"{s.terminal!r}")
@@ -380,8 +383,8 @@ class Planner:
         plan, threshold = self._plan, self.settings.replan_wind
         if plan is None or threshold <= 0.0:
             return False
-        nodes = self.settings.interval * np.arange(self.n + 1)
-        return abs(m.wind - float(np.interp(m.t - plan.t, nodes, plan.wind))) > threshold
+        flown = float(np.interp(m.t - plan.t, self._node_times, plan.wind))
+        return abs(m.wind - flown) > threshold
 
     def rest_line(self, wind: float, line: float) -> float:
         """The line (m) that puts Q on the setpoint at the cruise bridle's rest in ``wind`` (m/s).
@@ -426,21 +429,19 @@ class Planner:
         """The wind (m/s) at the plan's nodes from the readings, ``"hold"`` or ``"trend"``."""
         s = self.settings
         times, winds = (np.array(v) for v in zip(*self._readings, strict=True))
-        ahead = s.interval * np.arange(self.n + 1)
         slope = 0.0
         if kind == "trend" and times.size >= 2 and np.ptp(times) > 0:
             slope = float(np.clip(np.polyfit(times - times[-1], winds, 1)[0], -s.trend_limit,
                                   s.trend_limit))
-        return winds[-1] + slope * np.minimum(ahead, s.trend_horizon)
+        return winds[-1] + slope * np.minimum(self._node_times, s.trend_horizon)
 
     def _shifted(self, x: np.ndarray, start: float, times: np.ndarray) -> np.ndarray:
         """Nodes ``x`` of a plan that starts at ``start`` (s) at ``times``.
 
         Past its end, held (at rest) or its last cycle repeated.
         """
-        nodes = self.settings.interval * np.arange(self.n + 1)
         ages = self._age(start, times)
-        return np.array([np.interp(ages, nodes, row) for row in x])
+        return np.array([np.interp(ages, self._node_times, row) for row in x])
 
     def _solve(self, m: Measurement) -> None:
         """A new plan from the measured state, warm-started on the previous one shifted."""
@@ -453,7 +454,7 @@ class Planner:
         for i, (servo, (lo, hi)) in enumerate(self.servos):
             x[4 + 2 * i] = min(max(x[4 + 2 * i], lo), hi)
             x[5 + 2 * i] = min(max(x[5 + 2 * i], -servo.rate_limit), servo.rate_limit)
-        times = m.t + s.interval * np.arange(self.n + 1)
+        times = m.t + self._node_times
         flown, old = self._plan, self._guess
         opti = self._opti
         opti.set_value(self._start, x)
