@@ -138,6 +138,7 @@ def test_summary_reports_q_against_the_setpoint_and_the_centre_of_mass_apart(tmp
     """Q = l·sin Γ from /joint_states against the setpoint, peak and final; /pose is the CoM."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message
+    from rclpy.time import Time
     from sensor_msgs.msg import JointState
 
     line, setpoint, gust_at = 100.0, 95.0, 2.0
@@ -151,8 +152,7 @@ def test_summary_reports_q_against_the_setpoint_and_the_centre_of_mass_apart(tmp
             states = JointState(name=["line_angle", "pitch", "bridle_angle"],
                                 position=[math.asin(h / line), 0.2, math.radians(50.0 - i)])
             pose = PoseStamped()
-            states.header.stamp.sec, pose.header.stamp.sec = (int(stamp),) * 2
-            states.header.stamp.nanosec = pose.header.stamp.nanosec = round(stamp % 1 * 1e9)
+            states.header.stamp = pose.header.stamp = Time(seconds=stamp).to_msg()
             pose.pose.position.z = h + 0.6 - 0.1 * i
             writer.write("/joint_states", serialize_message(states), 10 + i)
             writer.write("/pose", serialize_message(pose), 10 + i)
@@ -381,6 +381,7 @@ def test_the_summary_pairs_saturation_flags_with_commands_in_send_order(tmp_path
     its send time: the summary pairs /saturated (no stamp) with the stamped commands by the
     latter, so the first saturated command's time is the one sent, not the one logged first."""
     from rclpy.serialization import serialize_message
+    from rclpy.time import Time
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool
 
@@ -393,8 +394,7 @@ def test_the_summary_pairs_saturation_flags_with_commands_in_send_order(tmp_path
         for order, tick in enumerate(flags_logged):
             stamp = SIM_START_S + 0.5 * order
             command = JointState(name=["bridle_angle"], position=[0.7])
-            command.header.stamp.sec, command.header.stamp.nanosec = int(stamp), round(
-                stamp % 1 * 1e9)
+            command.header.stamp = Time(seconds=stamp).to_msg()
             writer.write("/bridle_angle_cmd/stamped", serialize_message(command),
                          2_000 + 10 * order, 1_000 + 10 * order)
             writer.write("/saturated", serialize_message(Bool(data=flags[tick])),
